@@ -1,0 +1,101 @@
+"""Vectorised sample containers: what `ingest` produces and the smoother consumes.
+
+One container holds the samples of one source (an IMU, a camera, a gyro), as arrays, never as
+per-sample Python objects. Times are seconds on one common clock (the bus's timestamps).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = ["OrientationSamples", "RateSamples"]
+
+
+def _as_times(times: object, name: str = "times") -> np.ndarray:
+    t = np.asarray(times, dtype=float)
+    if t.ndim != 1:
+        raise ValueError(f"Expected `{name}` to have shape (N,), got {t.shape}")
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise ValueError(f"Expected `{name}` to be finite, got {t[bad[0]]} at index {bad[0]}")
+    return t
+
+
+@dataclass(frozen=True)
+class OrientationSamples:
+    """Attitude samples of one source, already in the vehicle frame.
+
+    Parameters
+    ----------
+    times : array_like, shape (N,)
+        Sample times in seconds. Need not be sorted; the smoother sorts and counts.
+    rotations : Rotation, length N
+        Vehicle-to-world attitude at each time.
+    source : str
+        Name of the source (``"imu"``, ``"camera"``, ...); the smoother looks up its noise.
+    """
+
+    times: np.ndarray
+    rotations: Rotation
+    source: str = "imu"
+
+    def __post_init__(self) -> None:
+        t = _as_times(self.times)
+        if not isinstance(self.rotations, Rotation):
+            raise TypeError(
+                f"Expected `rotations` to be a scipy Rotation, got {type(self.rotations).__name__}"
+            )
+        n_rot = 1 if self.rotations.single else len(self.rotations)
+        if self.rotations.single or n_rot != t.size:
+            raise ValueError(
+                f"Expected `rotations` to have length {t.size} (as `times`), got {n_rot}"
+            )
+        object.__setattr__(self, "times", t)
+
+    def __len__(self) -> int:
+        return self.times.size
+
+    def select(self, mask: np.ndarray) -> OrientationSamples:
+        """Samples where the boolean or integer index `mask` selects, same source."""
+        return OrientationSamples(self.times[mask], self.rotations[mask], self.source)
+
+
+@dataclass(frozen=True)
+class RateSamples:
+    """Angular-rate (gyro) samples of one source, body frame of the vehicle, rad/s.
+
+    Parameters
+    ----------
+    times : array_like, shape (N,)
+        Sample times in seconds.
+    rates : array_like, shape (N, 3)
+        Body-frame angular velocity in rad/s (already rotated into the vehicle frame).
+    source : str
+        Name of the source; the smoother looks up its noise.
+    """
+
+    times: np.ndarray
+    rates: np.ndarray = field(repr=False)
+    source: str = "gyro"
+
+    def __post_init__(self) -> None:
+        t = _as_times(self.times)
+        w = np.asarray(self.rates, dtype=float)
+        if w.shape != (t.size, 3):
+            raise ValueError(f"Expected `rates` to have shape ({t.size}, 3), got {w.shape}")
+        bad = np.argwhere(~np.isfinite(w))
+        if bad.size:
+            i = bad[0, 0]
+            raise ValueError(f"Expected `rates` to be finite, got {w[i].tolist()} at index {i}")
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "rates", w)
+
+    def __len__(self) -> int:
+        return self.times.size
+
+    def select(self, mask: np.ndarray) -> RateSamples:
+        """Samples where `mask` selects, same source."""
+        return RateSamples(self.times[mask], self.rates[mask], self.source)
