@@ -1,0 +1,115 @@
+"""Small SO(3) helpers: input validation, the Cayley map and its inverse, vectorised."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ._exceptions import FarFromGeodesicError
+
+__all__ = [
+    "HALF_TURN_MARGIN",
+    "ORTHOGONALITY_TOLERANCE",
+    "as_rotation",
+    "as_times",
+    "cayley",
+    "cayley_inverse",
+    "rotation_angle",
+]
+
+#: Largest ‖RᵀR − I‖ (max-abs entry) accepted for a matrix given as a rotation. Matrices
+#: decoded from 16-bit CAN signals are orthogonal to ~1e-9 once renormalised; 1e-6 rejects
+#: anything that was not meant to be a rotation while accepting float32 round-off (≈ 1e-7).
+ORTHOGONALITY_TOLERANCE = 1e-6
+
+#: A relative rotation with |cos(φ/2)| below this is treated as a half-turn: its Cayley
+#: coordinates 2 tan(φ/2) would exceed 2e6, far outside anything near a geodesic.
+HALF_TURN_MARGIN = 1e-6
+
+
+def as_times(times: object, name: str = "times", minimum: int = 2) -> np.ndarray:
+    """Validate strictly increasing finite times, shape (N,), N ≥ `minimum`."""
+    t = np.asarray(times, dtype=float)
+    if t.ndim != 1:
+        raise ValueError(f"Expected `{name}` to have shape (N,), got {t.shape}")
+    if t.size < minimum:
+        raise ValueError(f"Expected at least {minimum} samples in `{name}`, got {t.size}")
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise ValueError(f"Expected `{name}` to be finite, got {t[bad[0]]} at index {bad[0]}")
+    step = np.diff(t)
+    bad = np.flatnonzero(step <= 0)
+    if bad.size:
+        i = bad[0] + 1
+        raise ValueError(
+            f"Expected `{name}` to be strictly increasing, got {t[i]} after {t[i - 1]} at index {i}"
+        )
+    return t
+
+
+def as_rotation(rotations: object, n: int | None = None, name: str = "rotations") -> Rotation:
+    """A `Rotation` stack from a `Rotation` or an (N, 3, 3) array of rotation matrices.
+
+    Matrices are checked, not silently projected: orthogonality error above
+    `ORTHOGONALITY_TOLERANCE`, a determinant of −1 or a non-finite entry is a `ValueError`
+    naming the index.
+    """
+    if isinstance(rotations, Rotation):
+        if rotations.single:
+            raise ValueError(f"Expected `{name}` to be a stack of rotations, got a single one")
+        rot = rotations
+    else:
+        mats = np.asarray(rotations, dtype=float)
+        if mats.ndim != 3 or mats.shape[1:] != (3, 3):
+            raise ValueError(f"Expected `{name}` to have shape (N, 3, 3), got {mats.shape}")
+        bad = np.flatnonzero(~np.isfinite(mats).all(axis=(1, 2)))
+        if bad.size:
+            raise ValueError(f"Expected `{name}` to be finite, got NaN/inf at index {bad[0]}")
+        err = np.abs(np.einsum("nji,njk->nik", mats, mats) - np.eye(3)).max(axis=(1, 2))
+        bad = np.flatnonzero(err > ORTHOGONALITY_TOLERANCE)
+        if bad.size:
+            i = bad[0]
+            raise ValueError(
+                f"Expected `{name}` to be rotation matrices, got orthogonality error "
+                f"{err[i]:.3g} > {ORTHOGONALITY_TOLERANCE:g} at index {i}"
+            )
+        det = np.linalg.det(mats)
+        bad = np.flatnonzero(det < 0)
+        if bad.size:
+            raise ValueError(
+                f"Expected `{name}` to be rotation matrices, got determinant {det[bad[0]]:.6g} "
+                f"(a reflection) at index {bad[0]}"
+            )
+        rot = Rotation.from_matrix(mats)
+    if n is not None and len(rot) != n:
+        raise ValueError(f"Expected `{name}` to have length {n} (as `times`), got {len(rot)}")
+    return rot
+
+
+def cayley(v: np.ndarray) -> Rotation:
+    """cay(V) = (I + hat(V)/2)(I − hat(V)/2)⁻¹ for V of shape (M, 3).
+
+    The Cayley map is the rotation with Gibbs vector V/2: angle 2·atan(|V|/2) about V, i.e.
+    the unit quaternion (V/2, 1)/√(1 + |V|²/4) (scalar last, scipy's order).
+    """
+    q = np.concatenate([0.5 * v, np.ones(v.shape[:-1] + (1,))], axis=-1)
+    return Rotation.from_quat(q)
+
+
+def cayley_inverse(rot: Rotation, name: str = "rotations") -> np.ndarray:
+    """V = cay⁻¹(Q) = 2 q_xyz / q_w, shape (M, 3); a half-turn raises FarFromGeodesicError."""
+    q = rot.as_quat()
+    bad = np.flatnonzero(np.abs(q[:, 3]) < HALF_TURN_MARGIN)
+    if bad.size:
+        i = bad[0]
+        raise FarFromGeodesicError(
+            f"Expected every sample of `{name}` to be less than a half-turn (π) from the "
+            f"geodesic, got {np.degrees(rotation_angle(rot[i : i + 1])[0]):.4f}° at index {i}"
+        )
+    return 2.0 * q[:, :3] / q[:, 3:]
+
+
+def rotation_angle(rot: Rotation) -> np.ndarray:
+    """Rotation angle in [0, π] of each rotation, shape (M,)."""
+    q = rot.as_quat()
+    return 2.0 * np.arctan2(np.linalg.norm(q[:, :3], axis=1), np.abs(q[:, 3]))

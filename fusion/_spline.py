@@ -1,0 +1,192 @@
+"""Nearly cubic splines (Noakes) in bi-invariant SO(3), solved in O(n)."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ._exceptions import PoorApproximationWarning
+from ._geodesic import Geodesic
+from ._lspline import NaturalLSpline
+from ._quadrature import segment_energy
+from ._so3 import as_rotation, as_times, cayley, cayley_inverse, rotation_angle
+
+__all__ = ["POOR_APPROXIMATION_MU", "NearlyCubicSpline", "check_eval_times"]
+
+#: µ_γ(D) (rad) past which we warn. The spline solves the problem linearised about γ: it
+#: satisfies the Riemannian cubic equation up to O(µ²) while the accelerations it models are
+#: O(µ). At µ ≈ 0.5 rad (29°) the Cayley chart's own distortion (tan(φ/2) vs φ/2) reaches 8 %
+#: and the neglected terms are no longer small beside the kept ones; the paper's Example 6.1
+#: (µ = 0.106) is comfortably inside.
+POOR_APPROXIMATION_MU = 0.5
+
+
+def check_eval_times(times: object, t0: float, t1: float) -> np.ndarray:
+    """Evaluation times as a finite (M,) array inside [t0, t1] (no extrapolation)."""
+    t = np.atleast_1d(np.asarray(times, dtype=float))
+    if t.ndim != 1:
+        raise ValueError(f"Expected `times` to have shape (M,), got {t.shape}")
+    bad = np.flatnonzero(~np.isfinite(t) | (t < t0) | (t > t1))
+    if bad.size:
+        raise ValueError(
+            f"Expected `times` within the knots [{t0}, {t1}], got {t[bad[0]]} at index {bad[0]}"
+        )
+    return t
+
+
+def _rotate_normal_plane(z: list[np.ndarray], a: float, theta: np.ndarray) -> list[np.ndarray]:
+    """y = R₁(θ) z and its derivatives, θ = a (t − t_ref), from z and its derivatives.
+
+    R₁ turns components 2, 3 by −θ: with ζ = z₂ + i z₃, y₂ + i y₃ = e^{−iθ} ζ, so the k-th
+    derivative is e^{−iθ} (D − i a)^k ζ.
+    """
+    rot = np.exp(-1j * theta)
+    zeta = [zk[:, 1] + 1j * zk[:, 2] for zk in z]
+    out = []
+    for k in range(len(z)):
+        # (D − i a)^k ζ = Σ_j C(k, j) (−i a)^{k−j} ζ^{(j)}
+        acc = np.zeros_like(zeta[0])
+        coeff = 1.0
+        for j in range(k, -1, -1):
+            acc = acc + coeff * (-1j * a) ** (k - j) * zeta[j]
+            coeff = coeff * j / (k - j + 1)
+        eta = rot * acc
+        out.append(np.column_stack([z[k][:, 0], eta.real, eta.imag]))
+    return out
+
+
+class NearlyCubicSpline:
+    """Interpolating nearly cubic spline in bi-invariant SO(3) (L. Noakes).
+
+    Near a geodesic γ, the natural Riemannian cubic spline through the samples is replaced by
+    x(t) = γ(t)·cay(V(t)) with V a C² track-sum of bi-Jacobi fields along γ that interpolates
+    the data and satisfies the natural end conditions. In γ's parallel frame this is three
+    independent scalar natural L-splines (one cubic along the axis, two with L = D² + ω²/4
+    across it), each one symmetric tridiagonal solve: O(n) time and memory.
+
+    Parameters
+    ----------
+    times : array_like, shape (N,)
+        Strictly increasing knot times, N ≥ 2.
+    rotations : Rotation of length N, or ndarray, shape (N, 3, 3)
+        Samples x_i (vehicle-to-world). Matrices must be rotations (not projected).
+    geodesic : Geodesic, optional
+        The geodesic to linearise about; default `Geodesic.fit(times, rotations)`.
+
+    Notes
+    -----
+    Frame convention, as scipy's `RotationSpline`: angular rate and acceleration are in the
+    **body** frame by default, ω_body with x' = x·hat(ω_body); ``frame="world"`` gives
+    ω_world = x·ω_body (x' = hat(ω_world)·x) and d/dt ω_world = x·ω̇_body.
+
+    Raises
+    ------
+    ValueError
+        Bad times or rotations (named argument and index).
+    ConjugateIntervalError
+        An interval with ω·h ≥ 2π, where the bi-Jacobi system is singular.
+    FarFromGeodesicError
+        A sample a half-turn or more from γ(t_i).
+
+    Warns
+    -----
+    PoorApproximationWarning
+        If µ_γ(D) > `POOR_APPROXIMATION_MU`.
+    """
+
+    def __init__(
+        self,
+        times: np.ndarray,
+        rotations: Rotation | np.ndarray,
+        geodesic: Geodesic | None = None,
+    ) -> None:
+        t = as_times(times)
+        rot = as_rotation(rotations, t.size)
+        if geodesic is None:
+            geodesic = Geodesic.fit(t, rot)
+        self.times = t
+        self.rotations = rot
+        self.geodesic = geodesic
+        relative = geodesic(t).inv() * rot
+        self.offsets = rotation_angle(relative)
+        v = cayley_inverse(relative)
+        mu = float(self.offsets.max())
+        if mu > POOR_APPROXIMATION_MU:
+            warnings.warn(
+                f"Samples lie up to µ = {mu:.3g} rad from the geodesic (> "
+                f"{POOR_APPROXIMATION_MU} rad): the nearly cubic approximation is poor there; "
+                "fit shorter windows",
+                PoorApproximationWarning,
+                stacklevel=2,
+            )
+        # Normal-plane rotation rate of the parallel frame (Lemma 6.1): a = ω/2.
+        self._a = 0.5 * geodesic.omega
+        w = v @ geodesic.frame  # Pᵀ V, row-wise
+        theta = self._a * (t - geodesic.t_ref)
+        c, s = np.cos(theta), np.sin(theta)
+        f = np.column_stack([w[:, 0], c * w[:, 1] - s * w[:, 2], s * w[:, 1] + c * w[:, 2]])
+        self._lspline = NaturalLSpline(t, f, np.array([0.0, self._a, self._a]))
+
+    def distance_to_geodesic(self) -> float:
+        """µ_γ(D) = max_i d(x_i, γ(t_i)) in radians (the paper's Section 2)."""
+        return float(self.offsets.max())
+
+    def offset_field(self, times: np.ndarray, max_order: int = 0) -> list[np.ndarray]:
+        """V(t) = γ(t)ᵀ Y(t) as vectors and its derivatives, each (M, 3) (left-reduced)."""
+        z = self._lspline(times, max_order)
+        y = _rotate_normal_plane(z, self._a, self._a * (times - self.geodesic.t_ref))
+        return [yk @ self.geodesic.frame.T for yk in y]
+
+    def __call__(
+        self, times: np.ndarray, order: int = 0, frame: Literal["body", "world"] = "body"
+    ) -> Rotation | np.ndarray:
+        """Attitude (order 0), angular rate (1) or angular acceleration (2) at `times`.
+
+        Parameters
+        ----------
+        times : array_like, shape (M,)
+            Within [times[0], times[-1]].
+        order : {0, 1, 2}
+        frame : {"body", "world"}
+            Frame of the rate and acceleration (ignored for order 0).
+
+        Returns
+        -------
+        Rotation of length M, or ndarray, shape (M, 3)
+        """
+        if order not in (0, 1, 2):
+            raise ValueError(f"Expected `order` to be 0, 1 or 2, got {order!r}")
+        if frame not in ("body", "world"):
+            raise ValueError(f'Expected `frame` to be "body" or "world", got {frame!r}')
+        t = check_eval_times(times, self.times[0], self.times[-1])
+        v = self.offset_field(t, order)
+        q = cayley(v[0])
+        x = self.geodesic(t) * q
+        if order == 0:
+            return x
+        denominator = 1.0 + 0.25 * np.einsum("ij,ij->i", v[0], v[0])
+        numerator = v[1] - 0.5 * np.cross(v[0], v[1])
+        rate_q = numerator / denominator[:, None]  # body rate of cay(V)
+        carried = q.inv().apply(self.geodesic.rate)  # Qᵀ (ω n)
+        if order == 1:
+            out = carried + rate_q
+        else:
+            d_numerator = v[2] - 0.5 * np.cross(v[0], v[2])
+            d_denominator = 0.5 * np.einsum("ij,ij->i", v[0], v[1])
+            d_rate_q = (
+                d_numerator / denominator[:, None]
+                - numerator * (d_denominator / denominator**2)[:, None]
+            )
+            out = np.cross(carried, rate_q) + d_rate_q
+        return x.apply(out) if frame == "world" else out
+
+    def energy(self, per_segment: bool = False) -> float | np.ndarray:
+        """The paper's J = ∫ |∇ₜx′|² dt = ∫ |ω̇|² dt, by Gauss quadrature per interval.
+
+        Returns the total, or the (N − 1,) contributions of each interval.
+        """
+        parts = segment_energy(self.times, lambda t: self(t, 2))
+        return parts if per_segment else float(parts.sum())
