@@ -41,5 +41,5 @@ def segment_energy(
     half = 0.5 * (t1 - t0)
     # Nodes just inside each interval, so a piecewise evaluator picks that interval's piece.
     t = (t0 + t1)[:, None] * 0.5 + half[:, None] * x[None, :]
-    acc = np.asarray(acceleration(t.ravel()), dtype=float).reshape(t.shape + (-1,))
+    acc = np.asarray(acceleration(t.ravel()), dtype=float).reshape((*t.shape, -1))
     return (np.einsum("ijk,ijk->ij", acc, acc) * w[None, :]).sum(axis=1) * half

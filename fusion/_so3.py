@@ -92,7 +92,7 @@ def cayley(v: np.ndarray) -> Rotation:
     The Cayley map is the rotation with Gibbs vector V/2: angle 2·atan(|V|/2) about V, i.e.
     the unit quaternion (V/2, 1)/√(1 + |V|²/4) (scalar last, scipy's order).
     """
-    q = np.concatenate([0.5 * v, np.ones(v.shape[:-1] + (1,))], axis=-1)
+    q = np.concatenate([0.5 * v, np.ones((*v.shape[:-1], 1))], axis=-1)
     return Rotation.from_quat(q)
 
 
