@@ -1,0 +1,1 @@
+"""Shipped DBC message sets and their mapping files (package data)."""
