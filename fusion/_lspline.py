@@ -164,6 +164,8 @@ class NaturalLSpline:
         ab = np.zeros((2, h.size - 1))
         ab[0, 1:] = -alpha[1:-1]
         ab[1] = beta[:-1] + beta[1:]
+        if ab.shape[1] == 1:  # one interior knot: LAPACK's ptsv rejects an empty off-diagonal
+            return rhs / ab[1]
         return solveh_banded(ab, rhs, check_finite=False)
 
     def interval_index(self, t: np.ndarray) -> np.ndarray:
