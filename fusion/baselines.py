@@ -91,6 +91,14 @@ ZERO_NORM_TOL = 1e-12
 #: integrands, so the accepted (finer) value is far more accurate than this.
 ENERGY_RTOL = 1e-10
 
+#: Intervals are converged relative to at least this fraction of the total energy.
+ENERGY_FLOOR_FRACTION = 1e-6
+
+#: Absolute energy change always accepted. Zero-acceleration curves (geodesic data) give
+#: rounding-noise energies ~1e-26 (rad²/s³) that never settle relatively; any real energy of
+#: a vehicle trajectory is many orders above this.
+ENERGY_ATOL = 1e-20
+
 #: Maximum number of interval halvings in the energy quadrature (2¹⁰ pieces per interval).
 ENERGY_MAX_LEVELS = 10
 
@@ -229,8 +237,13 @@ def _adaptive_energy(
         e_fine = segment_energy(fine, acceleration)
         owner = np.searchsorted(knots, 0.5 * (fine[:-1] + fine[1:])) - 1
         e_new = np.bincount(owner, weights=e_fine, minlength=n)[active]
-        settled = np.abs(e_new - e[active]) <= ENERGY_RTOL * e_new
+        change = np.abs(e_new - e[active])
         e[active] = e_new
+        # Relative to the interval, but not below a fraction of the total: an interval
+        # carrying 1e-11 of J (a nearly straight stretch) is rounding-limited at ~1e-9 of
+        # itself and needs no more. ENERGY_ATOL covers curves with J = 0 up to rounding.
+        scale = np.maximum(e_new, ENERGY_FLOOR_FRACTION * e.sum())
+        settled = change <= ENERGY_RTOL * scale + ENERGY_ATOL
         active = active[~settled]
         if not active.size:
             return e

@@ -316,6 +316,19 @@ def test_s2_energy_matches_independent_quadrature(s2_data, cls):
                                rtol=1e-9)  # fmt: skip  # as for SO(3) above
 
 
+def test_energy_of_geodesic_data_is_zero_without_endless_refinement(caplog):
+    """Uniform rotation samples: scipy's spline reproduces the geodesic, so J is rounding
+    noise; the adaptive quadrature must accept it (absolute floor) instead of halving 10
+    times on every interval and warning."""
+    t = np.linspace(0.0, 10.0, 201)
+    rots = Rotation.from_rotvec(0.7 * t[:, None] * np.array([0.3, 0.4, 0.866]))
+    with caplog.at_level("WARNING", logger="fusion.baselines"):
+        j = RotationSplineBaseline(t, rots).energy()
+    # Accelerations are ~1e-13 (cancellation of O(|ω|²) terms), so J ~ 1e-24.
+    assert j < 1e-20
+    assert not caplog.records
+
+
 # --------------------------------------------------------------------------- paper figures
 
 
