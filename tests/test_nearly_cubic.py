@@ -3,6 +3,7 @@ properties a nearly cubic spline must have."""
 
 from __future__ import annotations
 
+import itertools
 import re
 
 import numpy as np
@@ -233,7 +234,7 @@ def test_energy_against_independent_adaptive_quadrature():
         quad(
             lambda s: float(np.sum(spline(np.array([s]), 2) ** 2)), a, b, epsabs=1e-13, epsrel=1e-11
         )[0]
-        for a, b in zip(t[:-1], t[1:], strict=True)
+        for a, b in itertools.pairwise(t)
     ]
     np.testing.assert_allclose(spline.energy(per_segment=True), parts, rtol=1e-9)
 

@@ -90,7 +90,8 @@ def test_bad_input():
         SphereNearlyCubicSpline(t, x * [[1], [1.1], [1]])
     geo = SphereGeodesic(0.0, np.array([1.0, 0, 0]), np.array([0, 0.1, 0]))
     with pytest.raises(
-        FarFromGeodesicError, match="quarter-turn from the geodesic, got 90.0000° at index 2"
+        FarFromGeodesicError,
+        match=re.escape("quarter-turn from the geodesic, got 90.0000° at index 2"),
     ):
         SphereNearlyCubicSpline(t, x, geo)
     with pytest.raises(ValueError, match=re.escape("Expected `points` to have shape (3, m + 1)")):
