@@ -1,1 +1,76 @@
-"""ingest package."""
+"""CAN/DBC decoding, log and bus readers: bytes → sample containers.
+
+Main entry points:
+
+* :func:`default_mapping`, :func:`load_mapping` — message set (DBC + TOML mapping).
+* :func:`read_log`, :func:`decode_log` — log files through python-can (:data:`LOG_READERS`).
+* :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
+* :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ._bits import SignalLayout, extract_physical, extract_raw
+from ._bus import BusReader, add_bus_arguments, bus_from_args
+from ._crc import crc8, e2e_crc, e2e_crc_rows
+from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
+from ._frames import FrameBatch, ReadProblem
+from ._logs import LOG_READERS, LogFormat, iter_log, read_log, register_log_format
+from ._mapping import (
+    DEFAULT_NORM_TOLERANCE,
+    KINDS,
+    Mapping,
+    MessageMapping,
+    default_mapping,
+    load_mapping,
+)
+from ._report import DecodeReport, Reason, RejectExample
+from .exceptions import BusError, IngestError, LogFormatError, LogReadError, MappingError
+
+# AprilTag exports (other helper) go below this line.
+
+
+def decode_log(path: str | Path, mapping: Mapping | None = None) -> DecodeResult:
+    """Read and decode a log file (default: the shipped classic-CAN message set)."""
+    return decode_frames(read_log(path), mapping if mapping is not None else default_mapping())
+
+
+__all__ = [
+    "DEFAULT_NORM_TOLERANCE",
+    "KINDS",
+    "LOG_READERS",
+    "AccelerationSamples",
+    "BusError",
+    "BusReader",
+    "DecodeReport",
+    "DecodeResult",
+    "Decoder",
+    "FrameBatch",
+    "IngestError",
+    "LogFormat",
+    "LogFormatError",
+    "LogReadError",
+    "Mapping",
+    "MappingError",
+    "MessageMapping",
+    "ReadProblem",
+    "Reason",
+    "RejectExample",
+    "SignalLayout",
+    "add_bus_arguments",
+    "bus_from_args",
+    "crc8",
+    "decode_frames",
+    "decode_log",
+    "default_mapping",
+    "e2e_crc",
+    "e2e_crc_rows",
+    "extract_physical",
+    "extract_raw",
+    "iter_log",
+    "load_mapping",
+    "read_log",
+    "register_log_format",
+]

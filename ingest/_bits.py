@@ -55,7 +55,7 @@ class SignalLayout:
     maximum: float | None
 
     @classmethod
-    def from_cantools(cls, signal) -> SignalLayout:  # noqa: ANN001 - cantools Signal
+    def from_cantools(cls, signal) -> SignalLayout:
         """Layout of a cantools ``Signal``."""
         length = int(signal.length)
         if signal.byte_order == "little_endian":
@@ -208,6 +208,6 @@ def insert_raw(data: np.ndarray, layout: SignalLayout, raw: np.ndarray) -> None:
         if byte_mask == 0:
             continue
         keep = np.uint8(~byte_mask & 0xFF)
-        data[:, b] = (data[:, b] & keep) | (np.asarray(byte_val, dtype=np.uint64) & np.uint64(
-            byte_mask
-        )).astype(np.uint8)
+        data[:, b] = (data[:, b] & keep) | (
+            np.asarray(byte_val, dtype=np.uint64) & np.uint64(byte_mask)
+        ).astype(np.uint8)

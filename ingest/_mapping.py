@@ -227,7 +227,7 @@ def _get_str(tbl: dict, key: str, where: str, default: str | None = None) -> str
     return v
 
 
-def _raise(exc: Exception):  # noqa: ANN202 - helper that never returns
+def _raise(exc: Exception):
     raise exc
 
 
@@ -383,7 +383,8 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str) -> MessageMapping:
         if lay.is_signed or lay.is_float or lay.scale != 1 or lay.offset != 0 or lay.length > 16:
             raise _fail(
                 where,
-                f"`counter` {counter!r} must be an unsigned integer signal of at most 16 bits with scale 1 and offset 0",
+                f"`counter` {counter!r} must be an unsigned integer signal of at most 16 bits"
+                " with scale 1 and offset 0",
             )
         layouts[counter] = lay
         modulus = 1 << lay.length
@@ -395,7 +396,8 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str) -> MessageMapping:
     ):
         raise _fail(
             where,
-            f"`max_counter_delta` must be an integer from 1 to counter modulus - 1, got {max_delta!r}",
+            "`max_counter_delta` must be an integer from 1 to counter modulus - 1,"
+            f" got {max_delta!r}",
         )
 
     checksum = tbl.get("checksum")
@@ -413,7 +415,8 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str) -> MessageMapping:
         ):
             raise _fail(
                 where,
-                f"`checksum` {checksum!r} must be a whole byte-aligned unsigned 8-bit signal (CRC-8)",
+                f"`checksum` {checksum!r} must be a whole byte-aligned unsigned 8-bit signal"
+                " (CRC-8)",
             )
         layouts[checksum] = lay
         if not (
@@ -421,7 +424,8 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str) -> MessageMapping:
         ):
             raise _fail(
                 where,
-                f"`crc_data_id` must be an integer 0..0xFFFF when `checksum` is set, got {data_id!r}",
+                "`crc_data_id` must be an integer 0..0xFFFF when `checksum` is set,"
+                f" got {data_id!r}",
             )
     elif data_id is not None:
         raise _fail(where, "`crc_data_id` given without `checksum`")
