@@ -1,0 +1,57 @@
+"""Synthetic drives and sensors: exact attitude truth and seeded IMU, gyro and camera samples.
+
+* `Trajectory` — analytic vehicle attitude ``R = Rz(ψ) Ry(θ) Rx(φ)`` with exact ω and α (body
+  and world frames) from closed-form Euler-angle derivatives; built from smooth `Signal` s.
+* `make_drive` — seeded random drives (``"city"``, ``"highway"``, ``"aggressive"``,
+  ``"static"``; see `PROFILES`, `DriveProfile`).
+* `AttitudeSensor`, `GyroSensor`, `CameraSensor`, `SensorSuite` — seeded sensor models that
+  return `fusion.OrientationSamples` / `fusion.RateSamples` and the injected truth.
+* `truth_table`, `write_truth_csv`, `read_truth_csv` — truth as a table / CSV file.
+
+Examples
+--------
+>>> from replay.synth import SensorSuite, make_drive
+>>> drive = make_drive(60.0, seed=1, profile="city")
+>>> rec = SensorSuite.standard().sample(drive, seed=2)
+>>> sorted(rec.samples)
+['camera', 'gyro', 'imu']
+>>> truth = drive.evaluate(rec.truths["imu"].true_times)
+"""
+
+from ._io import TRUTH_COLUMNS, read_truth_csv, truth_from_table, truth_table, write_truth_csv
+from ._scenarios import PROFILES, DriveProfile, make_drive
+from ._sensors import (
+    AttitudeSensor,
+    CameraSensor,
+    GyroSensor,
+    OrientationTruth,
+    RateTruth,
+    SensorSuite,
+    SyntheticRecording,
+)
+from ._signals import Constant, Signal, Sinusoid, TanhTrain
+from ._truth import Trajectory, TruthSamples
+
+__all__ = [
+    "PROFILES",
+    "TRUTH_COLUMNS",
+    "AttitudeSensor",
+    "CameraSensor",
+    "Constant",
+    "DriveProfile",
+    "GyroSensor",
+    "OrientationTruth",
+    "RateTruth",
+    "SensorSuite",
+    "Signal",
+    "Sinusoid",
+    "SyntheticRecording",
+    "TanhTrain",
+    "Trajectory",
+    "TruthSamples",
+    "make_drive",
+    "read_truth_csv",
+    "truth_from_table",
+    "truth_table",
+    "write_truth_csv",
+]
