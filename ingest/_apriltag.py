@@ -678,36 +678,40 @@ def _choose_branches(
     times: np.ndarray,
     candidates: np.ndarray,
     ratios: np.ndarray,
+    threshold: float,
     prior: OrientationSamples | None,
     max_gap: float,
 ) -> np.ndarray:
-    """Pick branch 0/1 per detection by continuity. `candidates`: quaternions (M, 2, 4).
+    """Pick IPPE branch 0/1 per detection. `candidates`: quaternions (M, 2, 4), time order.
 
-    With a `prior` (e.g. IMU attitude, world frame of the tags) the branch closest to the
-    prior slerped to the sample time wins wherever the prior covers that time. Elsewhere,
-    samples are walked in time order in segments without gaps > `max_gap`; each segment not
-    anchored by the prior starts at its most decisive sample (largest ambiguity ratio, whose
-    lower-error branch is trusted) and each neighbour takes the branch closest to the
-    attitude just chosen next to it.
+    1. Decisive samples (``ratio >= threshold``) keep the lower-error branch: the pixels
+       decide, and they must be able to overrule a continuity that followed the mirror branch
+       through a face-on pass (where the branches meet and cannot be told apart).
+    2. Ambiguous samples where a `prior` (e.g. IMU attitude in the tags' world frame) covers
+       the time take the branch closest to the prior slerped to that time.
+    3. The rest follow continuity: samples are walked in time order within segments without
+       gaps > `max_gap`, forwards then backwards, each taking the branch closest to the
+       attitude already chosen next to it. A segment with nothing chosen yet is seeded by its
+       most decisive sample's lower-error branch.
     """
     m = times.size
-    branch = np.full(m, -1, dtype=int)
+    branch = np.where(ratios >= threshold, 0, -1)
 
     def closest(ref: np.ndarray, idx: np.ndarray | int) -> np.ndarray:
         c = candidates[idx]  # (..., 2, 4)
         return np.argmax(np.abs(np.einsum("...bk,...k->...b", c, ref)), axis=-1)
 
-    if prior is not None and len(prior) >= 2:
+    if prior is not None and len(prior) < 2:
+        raise ValueError(f"Expected `prior` to hold at least 2 samples, got {len(prior)}")
+    if prior is not None:
         order = np.argsort(prior.times, kind="stable")
         pt = prior.times[order]
         keep = np.concatenate(([True], np.diff(pt) > 0))
         slerp = Slerp(pt[keep], prior.rotations[order][keep])
-        inside = (times >= pt[0]) & (times <= pt[-1])
-        if inside.any():
-            ref = slerp(times[inside]).as_quat()
-            branch[inside] = closest(ref, np.flatnonzero(inside))
-    elif prior is not None:
-        raise ValueError(f"Expected `prior` to hold at least 2 samples, got {len(prior)}")
+        use = (branch < 0) & (times >= pt[0]) & (times <= pt[-1])
+        if use.any():
+            idx = np.flatnonzero(use)
+            branch[idx] = closest(slerp(times[idx]).as_quat(), idx)
 
     breaks = np.flatnonzero(np.diff(times) > max_gap) + 1
     for seg in np.split(np.arange(m), breaks):
@@ -760,9 +764,10 @@ def attitudes_from_frames(
         Intrinsics, extrinsics and tag map.
     prior : OrientationSamples, optional
         Predicted vehicle attitude (e.g. from the IMU, expressed in the tags' world frame);
-        where it covers a sample time, the IPPE branch closest to it is chosen.
+        where it covers the time of an ambiguous sample, the IPPE branch closest to it wins.
     choose : {"continuity", "lowest_error"}
-        ``"continuity"`` (default) as described in the module docstring; ``"lowest_error"``
+        ``"continuity"`` (default): decisive samples keep the lower-error branch, ambiguous
+        ones take the branch closest to the prior or to their neighbour; ``"lowest_error"``
         always takes the branch with the smaller reprojection error (for comparison).
     per_frame : {"best", "all"}
         ``"best"`` keeps one sample per frame, the detection with the smallest σ, so times
@@ -841,7 +846,9 @@ def attitudes_from_frames(
     if choose == "lowest_error":
         branch = np.zeros(m, dtype=int)
     else:
-        branch = _choose_branches(sample_t, quats, ratios, prior, max_continuity_gap)
+        branch = _choose_branches(
+            sample_t, quats, ratios, ambiguity_threshold, prior, max_continuity_gap
+        )
     pick = np.arange(m) * 2 + branch
     r_ct_c, r_wc_c, r_wv_c = r_ct[pick], r_wc[pick], r_wv[pick]
     t_ct = tvecs[np.arange(m), branch]  # (M, 3) tag centre in camera

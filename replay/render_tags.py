@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -374,6 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--blur", type=float, default=0.6, help="optical blur σ, pixels")
     ap.add_argument("--quality", type=int, default=85, help="MJPG quality 0–100")
     ap.add_argument("--seed", type=int, default=0)
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = ap.parse_args(argv)
     config = demo_config(args.width, args.height)
     times = np.arange(round(args.seconds * args.fps)) / args.fps
@@ -385,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     video = write_video(args.out / "tags.avi", frames, args.fps, quality=args.quality, times=times)
     (args.out / "camera.toml").write_text(config.to_toml())
     write_truth(args.out / "truth.csv", times, rot, pos)
-    cmd = "python -m replay.render_tags " + " ".join(argv if argv is not None else [])
+    cmd = "python -m replay.render_tags " + " ".join(argv)
     (args.out / "COMMAND.txt").write_text(f"{cmd.strip()}\n# resolved arguments: {vars(args)}\n")
     print(f"wrote {video} ({video.stat().st_size} bytes, {len(frames)} frames)")  # CLI output
     return 0
