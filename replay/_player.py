@@ -6,7 +6,8 @@ The player schedules every frame against absolute time on a monotonic clock::
 
 so a late frame never delays the ones after it (delays do not accumulate). It sleeps
 (interruptibly, on a :class:`threading.Event`) until :data:`SPIN_MARGIN_S` before the target
-and then spins, yielding the GIL with ``time.sleep(0)``, for the rest. For every frame it
+and then spins for the rest: ``time.sleep(0)`` turns (yielding the GIL), then a busy wait for
+the last :data:`BUSY_SPIN_S`. For every frame it
 records the *lateness* ``actual_send_wall - target_wall`` and reports median / p95 / max in a
 :class:`PlaybackStats`.
 
@@ -34,6 +35,7 @@ import can
 import numpy as np
 
 __all__ = [
+    "BUSY_SPIN_S",
     "PROGRESS_INTERVAL_S",
     "SPIN_MARGIN_S",
     "PlaybackStats",
@@ -47,14 +49,24 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
-#: Seconds before a frame's target time at which the player stops sleeping and starts to spin.
-#: Measured on the 2-core development VM (``tests/bench/bench_player.py``): ``time.sleep`` and
-#: ``Event.wait`` overshoot by ~0.1 ms typically but by up to ~4 ms under load (p95 0.1–0.5 ms),
-#: so a 1 ms spin absorbs the usual overshoot while costing at most 1 ms of busy CPU per frame
-#: gap. Margins of 0.5 / 1 / 2 ms gave the same median lateness (the spin ends on time either
-#: way); 1 ms lowered p95 against 0.25 ms. At frame gaps below the margin the player spins
-#: all the time (as fast as the clock allows), which is what such rates need anyway.
-SPIN_MARGIN_S: Final[float] = 1e-3
+#: Seconds before a frame's target time at which the player stops sleeping and starts to spin
+#: (``time.sleep(0)`` turns, then a busy wait for the last :data:`BUSY_SPIN_S`).
+#: Measured on the shared 2-core development VM: ``time.sleep``/``Event.wait`` overshoot by
+#: ~0.1 ms (median) and 0.1–0.5 ms (p95), several ms under load. Interleaved runs of
+#: ``tests/bench/bench_player.py``-style playback (1 kHz + 200 Hz + 30 Hz, 2 s, 5 rounds)
+#: (yield-only spin) gave median lateness 0.108 ms without spinning (margin 0), 0.040–0.052 ms for
+#: margin from 0.1 to 2 ms; p95 varied between 0.09 and 1.7 ms from round to round with the
+#: load of other processes, with no margin consistently better. 0.5 ms covers the usual sleep
+#: overshoot while spinning less (fewer CPU cycles, and less scheduler penalty under load)
+#: than the 1–2 ms margins.
+SPIN_MARGIN_S: Final[float] = 0.5e-3
+
+#: Seconds before the target below which the spin stops yielding and busy-waits (holding the
+#: GIL). One ``time.sleep(0)`` turn takes 50–80 µs here, so yielding to the end leaves a
+#: median lateness of ~0.05 ms; busy-waiting the last 0.1 ms brought it to 0.2–9 µs in six
+#: alternating runs (p95, dominated by other processes' load, was unchanged), at the cost of
+#: blocking other Python threads for at most 0.1 ms per frame.
+BUSY_SPIN_S: Final[float] = 1e-4
 
 #: Minimum wall-clock seconds between two calls of the progress callback; one call per frame
 #: would cost more than the send itself at kHz frame rates.
@@ -437,6 +449,7 @@ class Player:
         realtime = math.isfinite(self.speed)
         inv_speed = 1.0 / self.speed
         margin = self.spin_margin
+        busy = BUSY_SPIN_S
         stamp_wall = self.timestamps == "wall"
         progress = self.progress
         progress_interval = self.progress_interval
@@ -465,10 +478,12 @@ class Player:
                 if remaining > margin and wait(remaining - margin):
                     stopped = True
                     break
-                # Final stretch: spin on the clock, yielding the GIL so receiver threads
-                # (and the thread that may call stop()) keep running.
-                while clock() < target:
-                    yield_gil(0)
+                # Final stretch: spin on the clock. Yield the GIL and CPU (sleep(0)) so
+                # receiver threads and the thread that may call stop() keep running, but
+                # busy-wait the last BUSY_SPIN_S, which a sleep(0) turn would overshoot.
+                while (left := target - clock()) > 0:
+                    if left > busy:
+                        yield_gil(0)
             if stamp_wall:
                 msg = copy.copy(msg)
                 msg.timestamp = wall_clock()
