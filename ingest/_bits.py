@@ -150,7 +150,8 @@ def extract_physical(data: np.ndarray, layout: SignalLayout) -> np.ndarray:
     bit-identical to cantools' per-frame decode for raw values below 2**53.
     """
     raw = extract_raw(data, layout)
-    return raw.astype(np.float64) * layout.scale + layout.offset
+    with np.errstate(invalid="ignore"):  # signalling-NaN float payloads stay NaN, quietly
+        return raw.astype(np.float64) * layout.scale + layout.offset
 
 
 def physical_to_raw(values: np.ndarray, layout: SignalLayout) -> np.ndarray:

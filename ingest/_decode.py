@@ -318,7 +318,7 @@ class Decoder:
         }
         for s in mm.checked_signals:
             v = values[s]
-            reject(~np.isfinite(v), Reason.NON_FINITE, lambda j, s=s, v=v: f"{s}={v[j]}")
+            reject(~np.isfinite(v), Reason.NON_FINITE, lambda j, s=s, v=v: f"{s}={float(v[j])}")
         for s in mm.checked_signals:
             lay, v = mm.layouts[s], values[s]
             if lay.minimum is None and lay.maximum is None:
@@ -328,7 +328,7 @@ class Decoder:
             reject(
                 (v < lo) | (v > hi),
                 Reason.OUT_OF_RANGE,
-                lambda j, s=s, v=v, lo=lo, hi=hi: f"{s}={v[j]!r} outside [{lo}, {hi}]",
+                lambda j, s=s, v=v, lo=lo, hi=hi: f"{s}={float(v[j])!r} outside [{lo}, {hi}]",
             )
         if mm.quaternion_order is not None:
             cols = np.stack([values[s] for s in mm.signals], axis=1)
@@ -358,7 +358,7 @@ class Decoder:
             reject(
                 back,
                 Reason.TIMESTAMP_BACKWARDS,
-                lambda j: f"t={tl[pos[j]]!r} s after {prevmax[pos[j]]!r} s",
+                lambda j: f"t={float(tl[pos[j]])!r} s after {float(prevmax[pos[j]])!r} s",
             )
             self._last_time[mm.name] = float(max(last_t, tl.max()))
 
