@@ -53,12 +53,12 @@ _log = logging.getLogger(__name__)
 #: (``time.sleep(0)`` turns, then a busy wait for the last :data:`BUSY_SPIN_S`).
 #: Measured on the shared 2-core development VM: ``time.sleep``/``Event.wait`` overshoot by
 #: ~0.1 ms (median) and 0.1–0.5 ms (p95), several ms under load. Interleaved runs of
-#: ``tests/bench/bench_player.py``-style playback (1 kHz + 200 Hz + 30 Hz, 2 s, 5 rounds)
-#: (yield-only spin) gave median lateness 0.108 ms without spinning (margin 0), 0.040–0.052 ms for
-#: margin from 0.1 to 2 ms; p95 varied between 0.09 and 1.7 ms from round to round with the
-#: load of other processes, with no margin consistently better. 0.5 ms covers the usual sleep
-#: overshoot while spinning less (fewer CPU cycles, and less scheduler penalty under load)
-#: than the 1–2 ms margins.
+#: ``tests/bench/bench_player.py``-style playback (1 kHz + 200 Hz + 30 Hz, 2 s, 5 rounds,
+#: yield-only spin) gave median lateness 0.108 ms without spinning (margin 0) and
+#: 0.040–0.052 ms for margins from 0.1 to 2 ms; p95 varied between 0.09 and 1.7 ms from
+#: round to round with the load of other processes, with no margin consistently better.
+#: 0.5 ms covers the usual sleep overshoot while spinning less (fewer CPU cycles, and less
+#: scheduler penalty under load) than the 1–2 ms margins.
 SPIN_MARGIN_S: Final[float] = 0.5e-3
 
 #: Seconds before the target below which the spin stops yielding and busy-waits (holding the
