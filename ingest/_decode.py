@@ -94,6 +94,10 @@ class DecodeResult:
         return out
 
 
+#: Message name under which corrupt log records are counted.
+CORRUPT_SOURCE = "(log)"
+
+
 def hex_id(frame_id: int, extended: bool) -> str:
     """Name of an unknown id in reports: ``0x123`` or ``0x12345678x`` (extended)."""
     return f"0x{frame_id:08X}x" if extended else f"0x{frame_id:03X}"
@@ -208,7 +212,7 @@ class Decoder:
         report = result.report
         report.read = len(batch) + len(batch.problems)
         for p in batch.problems:
-            report.add_rejection(p.origin, Reason.CORRUPT_RECORD, 1, [(p.location, p.detail)])
+            report.add_rejection(CORRUPT_SOURCE, Reason.CORRUPT_RECORD, 1, [(p.location, p.detail)])
         keys = frame_key(batch.arbitration_id, batch.is_extended)
         order = np.argsort(keys, kind="stable")  # stable: each id's frames stay in order
         sk = keys[order]

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from ._crc import e2e_crc
-from ._decode import DecodeResult, build_outputs, hex_id
+from ._decode import CORRUPT_SOURCE, DecodeResult, build_outputs, hex_id
 from ._frames import FrameBatch
 from ._mapping import Mapping, frame_key
 from ._report import Reason
@@ -25,7 +25,7 @@ def decode_frames_reference(batch: FrameBatch, mapping: Mapping) -> DecodeResult
     rep = result.report
     rep.read = len(batch) + len(batch.problems)
     for p in batch.problems:
-        rep.add_rejection(p.origin, Reason.CORRUPT_RECORD, 1, [(p.location, p.detail)])
+        rep.add_rejection(CORRUPT_SOURCE, Reason.CORRUPT_RECORD, 1, [(p.location, p.detail)])
     last_counter: dict[str, int] = {}
     last_time: dict[str, float] = {}
     accepted: dict[str, tuple[list, list]] = {m: ([], []) for m in mapping.messages}

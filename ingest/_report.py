@@ -53,7 +53,8 @@ class DecodeReport:
         Decoded frames by message name.
     rejected : Counter
         Rejected frames by ``(message, Reason)``; message is the DBC name, or the hex id
-        (``"0x123"``, ``"0x1234567x"`` for extended) when unknown, or the file for corrupt records.
+        (``"0x123"``, ``"0x01234567x"`` for extended) when unknown, ``"(log)"`` for corrupt
+        records.
     frames_lost : Counter
         Frames missing by counter gaps, by message (a jump of k means k - 1 lost).
     examples : list of RejectExample

@@ -13,8 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from fusion import OrientationSamples, RateSamples
 from ingest import (
-    DecodeResult,
     Decoder,
+    DecodeResult,
     Reason,
     SignalLayout,
     crc8,
