@@ -11,7 +11,7 @@ the achieved speed factor, and the process CPU share. Side by side in the same p
 
 Run from the repository root::
 
-    python tests/bench/bench_player.py            # ~35 s
+    python tests/bench/bench_player.py            # 2 rounds, ~45 s
     python tests/bench/bench_player.py --sweep    # + ~15 s
 """
 
@@ -133,6 +133,7 @@ def run_message_sync(frames):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=10.0, help="log seconds")
+    parser.add_argument("--rounds", type=int, default=2, help="alternating rounds")
     parser.add_argument("--sweep", action="store_true", help="also sweep the spin margin")
     args = parser.parse_args()
 
@@ -146,13 +147,21 @@ def main() -> None:
         f"{'run':<26} {'med ms':>8} {'p95 ms':>8} {'max ms':>8} {'speed ×':>10} {'CPU':>7} "
         f"{'rx':>13} {'ooo':>4}"
     )
-    s1 = run_player(frames, 1.0)
-    run_player(frames, 20.0)
-    run_player(frames, None)
-    base_med, base_p95 = run_message_sync(frames)
+    # Baseline and Player alternate, round by round: the load of other processes on this
+    # shared machine changes within seconds, and a fixed order would bias the comparison.
+    ratios_med, ratios_p95 = [], []
+    for _ in range(args.rounds):
+        base_med, base_p95 = run_message_sync(frames)
+        s1 = run_player(frames, 1.0)
+        run_player(frames, 20.0)
+        run_player(frames, None)
+        ratios_med.append(s1.lateness_median_ms / base_med)
+        ratios_p95.append(s1.lateness_p95_ms / base_p95)
     print(
-        f"Player/MessageSync at 1×: median lateness ×{s1.lateness_median_ms / base_med:.3f}, "
-        f"p95 ×{s1.lateness_p95_ms / base_p95:.3f}"
+        "Player/MessageSync at 1× per round: median lateness "
+        + ", ".join(f"×{r:.3g}" for r in ratios_med)
+        + "; p95 "
+        + ", ".join(f"×{r:.3g}" for r in ratios_p95)
     )
     if args.sweep:
         short = synthetic_log(3.0, seed=1)
