@@ -357,6 +357,10 @@ class Player:
     :meth:`stop` may be called from any thread; it wakes a sleeping player at once. A stopped
     player stays stopped (a later :meth:`play` returns immediately), so a stop issued just
     before :meth:`play` begins is never lost; make a new player to play again.
+
+    Frames are sent in input order. A frame stamped earlier than the one before it (logs
+    merged from several channels can be slightly out of order) has its target in the past:
+    it is sent at once and its lateness is counted like any other.
     """
 
     def __init__(
