@@ -217,7 +217,7 @@ class Decoder:
         order = np.argsort(keys, kind="stable")  # stable: each id's frames stay in order
         sk = keys[order]
         uniq, starts = np.unique(sk, return_index=True)
-        ends = np.append(starts[1:], sk.size)
+        ends = np.append(starts[1:], sk.size)[: starts.size]
         seen = set()
         for key, a, b in zip(uniq.tolist(), starts.tolist(), ends.tolist(), strict=True):
             idx = order[a:b]

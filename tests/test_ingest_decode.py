@@ -235,7 +235,8 @@ def test_mounting_applied_and_inverted(tmp_path):
     )
     text = text.replace(
         "[messages.IMU_RATE]\n",
-        '[messages.IMU_RATE]\nmounting = { euler = [0, 0, 90], convention = "xyz", units = "deg" }\n',
+        '[messages.IMU_RATE]\nmounting = { euler = [0, 0, 90], convention = "xyz", units = "deg" }'
+        "\n",
     )
     p = tmp_path / "mounted.toml"
     p.write_text(text)

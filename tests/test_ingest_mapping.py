@@ -1,0 +1,140 @@
+"""Mapping files: the shipped ones load; malformed ones fail with precise messages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ingest import MappingError, default_mapping, load_mapping
+
+DATA = Path(__file__).parents[1] / "ingest" / "data"
+RECORDINGS = Path(__file__).parents[1] / "recordings"
+
+
+def test_shipped_mappings_load_and_recordings_copies_match():
+    for fd in (False, True):
+        m = default_mapping(fd)
+        assert len(m.messages) == (8 if not fd else 7)
+        assert m.noise()["imu"] == pytest.approx(0.002)
+        # 0.1 deg in the mapping → rad
+        assert m.noise()["imu_euler"] == pytest.approx(0.1 * 3.141592653589793 / 180)
+    for name in ("nearcubic.dbc", "nearcubic_fd.dbc", "nearcubic.toml", "nearcubic_fd.toml"):
+        assert (RECORDINGS / name).read_text() == (DATA / name).read_text()
+    load_mapping(RECORDINGS / "nearcubic.toml")
+
+
+def _mapping_file(tmp_path, body: str) -> Path:
+    p = tmp_path / "m.toml"
+    p.write_text(
+        f'format = "nearcubic-mapping"\nversion = 1\ndbc = "{DATA / "nearcubic.dbc"}"\n' + body
+    )
+    return p
+
+
+BASE = '[messages.IMU_RATE]\nkind = "angular_rate"\nsignals = ["WX", "WY", "WZ"]\n'
+CASES = [
+    (
+        BASE.replace('"WZ"', '"WQ"'),
+        "[messages.IMU_RATE]: `signals` signal 'WQ' is not in DBC "
+        "message IMU_RATE (CRC, CNT, WX, WY, WZ)",
+    ),
+    (
+        BASE.replace("IMU_RATE", "NOPE"),
+        "[messages.NOPE]: no message 'NOPE' in the DBC (messages: "
+        "IMU_QUAT, IMU_RATE, IMU_EULER, CAM_POSE, CAM_POSE_INFO, SMO_QUAT, SMO_RATE, SMO_ACC)",
+    ),
+    (
+        BASE.replace("angular_rate", "speed"),
+        "[messages.IMU_RATE]: `kind` must be one of attitude, "
+        "camera_pose, smoother_attitude, angular_rate, smoother_rate, smoother_acceleration, "
+        "auxiliary; got 'speed'",
+    ),
+    (
+        BASE + 'units = "rpm"\n',
+        "[messages.IMU_RATE]: `units` must be one of rad/s, deg/s for 'angular_rate', got 'rpm'",
+    ),
+    (
+        BASE + 'checksum = "CRC"\n',
+        "[messages.IMU_RATE]: `crc_data_id` must be an integer "
+        "0..0xFFFF when `checksum` is set, got None",
+    ),
+    (
+        BASE + 'checksum = "WX"\ncrc_data_id = 1\n',
+        "[messages.IMU_RATE]: `checksum` 'WX' must be "
+        "a whole byte-aligned unsigned 8-bit signal (CRC-8)",
+    ),
+    (
+        BASE + 'counter = "WX"\n',
+        "[messages.IMU_RATE]: `counter` 'WX' must be an unsigned integer "
+        "signal of at most 16 bits with scale 1 and offset 0",
+    ),
+    (
+        BASE + 'counter = "CNT"\nmax_counter_delta = 16\n',
+        "[messages.IMU_RATE]: "
+        "`max_counter_delta` must be an integer from 1 to counter modulus - 1, got 16",
+    ),
+    (
+        BASE + "noise_sigma = -1\n",
+        "[messages.IMU_RATE]: `noise_sigma` must be a positive number, got -1",
+    ),
+    (
+        BASE + "colour = 1\n",
+        "[messages.IMU_RATE]: unknown keys ['colour'] (allowed: checksum, "
+        "counter, crc_data_id, euler_convention, extra_signals, kind, max_counter_delta, mounting, "
+        "noise_sigma, norm_tolerance, quaternion_order, sensor_time, signals, source, units)",
+    ),
+    (
+        BASE + "mounting = { quaternion = [1, 1, 0, 0] }\n",
+        "[messages.IMU_RATE] `mounting`: "
+        "`quaternion` must have unit norm, got norm 1.4142135623730951",
+    ),
+    (
+        BASE + 'mounting = { euler = [0, 0, 90], convention = "xYz" }\n',
+        "[messages.IMU_RATE] "
+        "`mounting`: Euler convention must be 3 axes, all lower case (extrinsic) or all upper case "
+        "(intrinsic), no axis twice in a row, e.g. 'ZYX'; got 'xYz'",
+    ),
+    (
+        '[messages.IMU_QUAT]\nkind = "attitude"\nsignals = ["QX", "QY", "QZ"]\n'
+        'quaternion_order = "wxyz"\n',
+        "[messages.IMU_QUAT]: quaternion order 'wxyz' needs 4 signals, got 3",
+    ),
+    (
+        '[messages.IMU_QUAT]\nkind = "attitude"\nsignals = ["QX", "QY", "QZ"]\n',
+        "[messages.IMU_QUAT]: an attitude needs exactly one of `quaternion_order`, "
+        "`euler_convention`",
+    ),
+    (
+        BASE + '[messages.SMO_RATE]\nkind = "angular_rate"\nsignals = ["WX", "WY", "WZ"]\n',
+        "[messages.SMO_RATE]: source 'gyro' already used by [messages.IMU_RATE] for rate samples",
+    ),
+    (
+        BASE + 'sensor_time = { signal = "WX", units = "min" }\n',
+        "[messages.IMU_RATE]: `sensor_time` units must be one of s, ms, us, ns, got 'min'",
+    ),
+]
+
+
+@pytest.mark.parametrize(("body", "message"), CASES)
+def test_mapping_errors_are_precise(tmp_path, body, message):
+    p = _mapping_file(tmp_path, body)
+    with pytest.raises(MappingError) as e:
+        load_mapping(p)
+    assert str(e.value) == f"{p} {message}"
+
+
+def test_top_level_errors(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text('format = "x"\n')
+    with pytest.raises(MappingError, match=r"`format` must be \"nearcubic-mapping\", got 'x'"):
+        load_mapping(p)
+    p.write_text("format = [\n")
+    with pytest.raises(MappingError, match="not valid TOML"):
+        load_mapping(p)
+    p.write_text('format = "nearcubic-mapping"\nversion = 1\ndbc = "nope.dbc"\n')
+    with pytest.raises(MappingError, match="cannot read DBC"):
+        load_mapping(p)
+    with pytest.raises(MappingError, match="cannot read mapping file"):
+        load_mapping(tmp_path / "absent.toml")
+    assert issubclass(MappingError, ValueError)
