@@ -241,7 +241,10 @@ class _AttitudeModel(_Sensor):
         q_true = trajectory.quaternions(times)
         noise = r_noise.normal(0.0, self.noise_std, (times.size, 3))
         flips = self._flips(times.size, r_flip)
-        q = _quat.multiply(q_true, _quat.exp(flips))
+        flipped = np.any(flips != 0.0, axis=1)
+        q = q_true.copy()
+        if flipped.any():  # compose only where needed: an IMU never flips
+            q[flipped] = _quat.multiply(q[flipped], _quat.exp(flips[flipped]))
         q = _quat.multiply(q, _quat.exp(noise))
         # Send as a CAN encoder would: w ≥ 0, components rounded to the resolution.
         q = _quantise(_quat.canonical(q), self.quantization)
@@ -261,7 +264,7 @@ class _AttitudeModel(_Sensor):
             rotations=Rotation.from_quat(q_true[keep]),
             noise=noise[keep],
             errors=errors[keep],
-            flipped=np.any(flips[keep] != 0, axis=1),
+            flipped=flipped[keep],
             flip_rotvecs=flips[keep],
             gaps=gaps,
         )
@@ -406,8 +409,13 @@ class GyroSensor(_Sensor):
         w_true = trajectory.angular_velocity(times, frame="body")
         b = np.asarray(self.bias, dtype=float)
         b0 = b * r_bias.choice([-1.0, 1.0], 3) if b.ndim == 0 else b
-        steps = r_bias.normal(0.0, self.bias_random_walk / np.sqrt(self.rate), (times.size, 3))
-        bias = b0 + np.cumsum(steps, axis=0) - steps[:1]  # walk starts at b0 on sample 0
+        if self.bias_random_walk > 0:
+            sd = self.bias_random_walk / np.sqrt(self.rate)
+            steps = r_bias.normal(0.0, sd, (times.size, 3))
+            steps[0] = 0.0  # the walk starts at b0 on sample 0
+            bias = b0 + np.cumsum(steps, axis=0)
+        else:
+            bias = np.broadcast_to(b0, (times.size, 3))
         noise = r_noise.normal(0.0, self.noise_std, (times.size, 3))
         measured = _quantise(w_true + bias + noise, self.quantization)
         gaps, keep = self._dropouts(times, trajectory.duration, r_drop)

@@ -259,7 +259,8 @@ class TanhTrain(Signal):
         ):
             coefs = [p.coef for p in _tanh_polys(shape, order)]
             lo = np.searchsorted(t, centers - TANH_CUTOFF * widths, side="left")
-            hi = np.searchsorted(t, centers + TANH_CUTOFF * widths, side="right")
+            # Window [start, end): samples at t ≥ end are in the risen-steps offset above.
+            hi = np.searchsorted(t, centers + TANH_CUTOFF * widths, side="left")
             # One Python iteration per term (turn, lane change), never per sample.
             for i in np.flatnonzero(hi > lo):
                 sl = slice(lo[i], hi[i])
