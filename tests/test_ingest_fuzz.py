@@ -89,7 +89,7 @@ line = st.one_of(
     st.builds(
         lambda t, i, d: f"({t:.6f}) vcan0 {i:03X}#{d.hex()}",
         st.floats(0, 1e4, allow_nan=False),
-        st.sampled_from(KNOWN_IDS + [0x7FF]),
+        st.sampled_from([*KNOWN_IDS, 0x7FF]),
         st.binary(max_size=9),
     ),
 )

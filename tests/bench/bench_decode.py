@@ -64,7 +64,7 @@ def main() -> None:
     mapping, batch = make_batch(a.frames, a.fd)
     n = len(batch)
     mb = batch.nbytes_payload / 1e6
-    res, t_fast = timed(decode_frames, batch, mapping)
+    _, t_fast = timed(decode_frames, batch, mapping)
     sub = make_batch(a.baseline_frames, a.fd)[1]
     ref, t_ref = timed(decode_frames_reference, sub, mapping)
     # same frames → same values (checked on the subset)
