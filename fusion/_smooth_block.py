@@ -131,6 +131,7 @@ class BlockData:
     index: np.ndarray
     gyro_t: np.ndarray
     gyro_w: np.ndarray
+    source: np.ndarray  # (N,) source index of each orientation sample
 
 
 @dataclass
@@ -153,6 +154,7 @@ class BlockFit:
     outlier: np.ndarray = field(repr=False)  # (N,) bool, flagged samples
     gated: np.ndarray = field(repr=False)  # (N,) bool, beyond OUTLIER_GATE (weight 0)
     index: np.ndarray = field(repr=False)  # (N,) caller positions of the samples
+    source: np.ndarray = field(repr=False)  # (N,) source index of the samples
 
     def z(self, t: np.ndarray, max_order: int = 2) -> list[np.ndarray]:
         """z and derivatives at `t` (M,), each (M, 3)."""
@@ -404,7 +406,7 @@ def fit_block(
         coef, bias = new_coef, new_bias
         fit = BlockFit(
             start, end, start, h, coef, geo, lam, bias, with_bias, mu, data.t.size, n_g,
-            iterations, np.zeros(data.t.size, bool), gated, data.index,
+            iterations, np.zeros(data.t.size, bool), gated, data.index, data.source,
         )  # fmt: skip
         if step < IRLS_TOLERANCE or (robust is None and n_g == 0):
             break
@@ -415,6 +417,9 @@ def fit_block(
             correction = _gyro_correction(fit, data)
     resid = np.linalg.norm(_orientation_residual(fit, data), axis=1) / data.sigma
     fit.outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
+    # µ over the samples kept as data: a flagged outlier says nothing about the geodesic.
+    keep = ~fit.outlier
+    fit.mu = float(dist[keep].max()) if keep.any() else float("nan")
     return fit
 
 

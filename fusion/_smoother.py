@@ -25,7 +25,7 @@ from __future__ import annotations
 import io
 import logging
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -532,14 +532,14 @@ class _Engine:
         g1 = int(np.searchsorted(self.gt, hi, side="right"))
         data = BlockData(
             self.ot[i0:i1], self.oq[i0:i1], self.sigma[self.okey[i0:i1]], self.oid[i0:i1],
-            self.gt[g0:g1], self.gw[g0:g1],
+            self.gt[g0:g1], self.gw[g0:g1], self.okey[i0:i1],
         )  # fmt: skip
         for fit in self._fit_split(data, lo, hi):
             track.blocks.append(fit)
             ids = fit.index[fit.outlier]
             if ids.size:
                 self.outlier_ids.append(ids)
-                src = self.okey[i0:i1][fit.outlier]
+                src = fit.source[fit.outlier]
                 for s, c in zip(*np.unique(src, return_counts=True), strict=True):
                     self.report["outliers"][self.sources[s]] += int(c)
         self.solved_until = hi
@@ -568,7 +568,7 @@ class _Engine:
             g = (data.gyro_t >= a) & (data.gyro_t <= b)
             sub = BlockData(
                 data.t[m], data.quat[m], data.sigma[m], data.index[m], data.gyro_t[g],
-                data.gyro_w[g],
+                data.gyro_w[g], data.source[m],
             )  # fmt: skip
             out.extend(self._fit_split(sub, a, b))
         return out

@@ -1,0 +1,196 @@
+"""Tests of fusion.AttitudeSmoother / StreamingSmoother on seeded synthetic data."""
+
+import io
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from fusion import OrientationSamples, RateSamples
+from fusion._smoother import AttitudeSmoother, OutsideTracksError
+
+DEG = np.pi / 180
+
+
+def truth(t):
+    """A smooth, non-geodesic attitude with analytic body ω (yaw-pitch-roll sinusoids)."""
+    e = np.column_stack([0.3 * np.sin(0.7 * t), 0.05 * np.sin(1.3 * t + 1), 0.04 * np.cos(1.1 * t)])
+    return Rotation.from_euler("ZYX", e)
+
+
+def body_rate(t, dt=1e-5):
+    r0, r1 = truth(t - dt), truth(t + dt)
+    return (r0.inv() * r1).as_rotvec() / (2 * dt)
+
+
+def make_data(seed=0, duration=8.0, sigma=0.2 * DEG, gyro_bias=0.0, gyro=True):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration, 1 / 200)
+    x = truth(t) * Rotation.from_rotvec(rng.normal(0, sigma, (t.size, 3)))
+    ori = OrientationSamples(t, x, "imu")
+    if not gyro:
+        return ori, None
+    w = body_rate(t) + gyro_bias + rng.normal(0, 0.01, (t.size, 3))
+    return ori, RateSamples(t, w, "gyro")
+
+
+def test_geodesic_data_is_reproduced():
+    # Noise-free samples of a geodesic: the block geodesic fit recovers it and the offset field
+    # is zero, so the estimate equals γ to round-off (1e-9 rad allows for the IRLS/solve
+    # tolerance scaled by the tiny residuals).
+    t = np.arange(0.0, 5.0, 0.01)
+    rate = np.array([0.1, -0.2, 0.4])
+    x = Rotation.from_rotvec([0.3, 0.1, -0.2]) * Rotation.from_rotvec(t[:, None] * rate)
+    res = AttitudeSmoother(smoothing=10.0).fit(OrientationSamples(t, x, "imu"))
+    tt = np.linspace(0.01, 4.98, 777)
+    xt = Rotation.from_rotvec([0.3, 0.1, -0.2]) * Rotation.from_rotvec(tt[:, None] * rate)
+    assert (res.attitude(tt).inv() * xt).magnitude().max() < 1e-9
+    assert np.abs(res.angular_velocity(tt) - rate).max() < 1e-8
+    assert np.abs(res.angular_acceleration(tt)).max() < 1e-6
+
+
+def test_c2_at_block_joins():
+    ori, gyro = make_data(1)
+    res = AttitudeSmoother().fit(ori, gyro)
+    joins = [b.start for b in res.blocks[1:]] + [b.end for b in res.blocks[:-1]]
+    h = 1e-4
+    for tj in joins:
+        for t in (tj - 2e-3, tj, tj + 2e-3):
+            tt = np.array([t - h, t, t + h])
+            x = res.attitude(tt)
+            w_fd = (x[0].inv() * x[2]).as_rotvec() / (2 * h)
+            w = res.angular_velocity(tt)
+            a = res.angular_acceleration(tt)
+            # Central differences: error O(h² · |third derivative|) ≲ 1e-6 here.
+            assert np.abs(w_fd - w[1]).max() < 1e-5
+            assert np.abs((w[2] - w[0]) / (2 * h) - a[1]).max() < 1e-3
+        # No jump: one-sided limits at the join itself agree (|α| ~ 1 rad/s², so a jump in
+        # α of 1e-6 would be visible; continuity means O(ε) differences only).
+        eps = 1e-9
+        a_l, a_r = res.angular_acceleration(np.array([tj - eps, tj + eps]))
+        assert np.abs(a_l - a_r).max() < 1e-5
+
+
+def test_streaming_equals_batch():
+    ori, gyro = make_data(2, duration=9.0)
+    sm = AttitudeSmoother()
+    res = sm.fit(ori, gyro)
+    st = sm.stream(output_step=0.01)
+    rows = []
+    for lo in np.arange(0.0, 9.0, 0.25):
+        m = (ori.times >= lo) & (ori.times < lo + 0.25)
+        rows.append(st.push([ori.select(m)], gyro.select(m)))
+    rows.append(st.finish())
+    out = np.concatenate(rows)
+    assert np.all(np.diff(out["t"]) > 0)
+    ref = res.to_structured(out["t"])
+    for name in out.dtype.names:
+        # Same blocks, same samples, same arithmetic: equal up to the sign of q and round-off.
+        if name.startswith("q"):
+            continue
+        assert np.abs(out[name] - ref[name]).max() < 1e-9, name
+    qa = Rotation.from_quat(np.column_stack([out[f"q{c}"] for c in "xyzw"]))
+    qb = res.attitude(out["t"])
+    assert (qa.inv() * qb).magnitude().max() < 1e-9
+    assert out["t"][0] <= 0.01 and out["t"][-1] >= 8.98
+
+
+def test_outliers_flagged_and_harmless():
+    ori, gyro = make_data(3)
+    clean = AttitudeSmoother().fit(ori, gyro)
+    rng = np.random.default_rng(4)
+    idx = rng.choice(len(ori), 20, replace=False)
+    axes = rng.normal(size=(20, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    flips = Rotation.from_rotvec(axes * rng.uniform(3 * DEG, 40 * DEG, 20)[:, None])
+    rot = ori.rotations.as_quat()
+    rot[idx] = (ori.rotations[idx] * flips).as_quat()
+    bad = OrientationSamples(ori.times, Rotation.from_quat(rot), "imu")
+    res = AttitudeSmoother().fit(bad, gyro)
+    _, resid, flag = res.residuals("imu")
+    assert flag[idx].all()
+    assert flag.sum() < 20 + 5  # a handful of false alarms at most (P ≈ 1.5e-5 each)
+    tt = np.linspace(0.1, 7.9, 500)
+    diff = (res.attitude(tt).inv() * clean.attitude(tt)).magnitude()
+    # The estimate moves by far less than the noise σ = 0.2°.
+    assert diff.max() < 0.02 * DEG
+
+
+def test_gaps_split_tracks():
+    ori, gyro = make_data(5, duration=10.0)
+    keep = (ori.times < 4.0) | (ori.times > 5.5)
+    res = AttitudeSmoother(max_gap=0.5).fit(ori.select(keep), gyro)
+    assert len(res.tracks) == 2
+    assert res.tracks[0][1] < 4.0 < 5.5 < res.tracks[1][0]
+    assert res.report["gyro_outside_tracks"] > 0
+    with pytest.raises(OutsideTracksError, match="inside a track"):
+        res.attitude([4.5])
+    with pytest.raises(OutsideTracksError):
+        res.angular_velocity([11.0])
+
+
+def test_unsorted_and_duplicates():
+    ori, gyro = make_data(6, duration=5.0, gyro=True)
+    res = AttitudeSmoother().fit(ori, gyro)
+    perm = np.random.default_rng(0).permutation(len(ori))
+    dup = np.concatenate([perm, perm[:10]])
+    shuffled = OrientationSamples(ori.times[dup], ori.rotations[dup], "imu")
+    res2 = AttitudeSmoother().fit(shuffled, gyro)
+    assert res2.report["duplicates"]["imu"] == 10
+    assert res2.report["unsorted"]["imu"] > 0
+    tt = np.linspace(0.1, 4.9, 100)
+    # Exact duplicates average to themselves: same estimate to round-off.
+    assert (res.attitude(tt).inv() * res2.attitude(tt)).magnitude().max() < 1e-9
+
+
+def test_bias_recovered():
+    ori, gyro = make_data(7, duration=8.0, gyro_bias=np.array([0.005, -0.005, 0.005]))
+    res = AttitudeSmoother().fit(ori, gyro)
+    b = res.gyro_bias(np.linspace(0.5, 7.5, 50))
+    # The bias is identified against the attitude's slope: per 2 s block of 400 samples at
+    # σ = 0.2° its precision is σ·sqrt(12 / (N T²)) ≈ 3e-4 rad/s, so 2e-3 is ~6σ per block;
+    # averaged over the blocks it must be well inside 5e-4.
+    err = b - [0.005, -0.005, 0.005]
+    assert np.abs(err).max() < 2e-3
+    assert np.abs(err.mean(axis=0)).max() < 5e-4
+
+
+def test_bad_input():
+    ori, gyro = make_data(8, duration=3.0)
+    with pytest.raises(ValueError, match="unknown|noise"):
+        AttitudeSmoother().fit(OrientationSamples(ori.times, ori.rotations, "lidar"))
+    with pytest.raises(ValueError, match="orientation_noise"):
+        AttitudeSmoother(orientation_noise={"imu": 0.0})
+    with pytest.raises(ValueError, match="gyro_noise"):
+        AttitudeSmoother(gyro_noise=-1)
+    with pytest.raises(ValueError, match="overlap"):
+        AttitudeSmoother(window=1.0, overlap=1.0)
+    with pytest.raises(ValueError, match="window"):
+        AttitudeSmoother(window=float("nan"))
+    with pytest.raises(ValueError, match="robust"):
+        AttitudeSmoother(robust="tukey")
+    with pytest.raises(ValueError, match="smoothing"):
+        AttitudeSmoother(smoothing="gcv")
+    with pytest.raises(ValueError, match="at least one"):
+        AttitudeSmoother().fit([OrientationSamples(np.empty(0), Rotation.random(0), "imu")])
+    with pytest.raises(ValueError, match="finite"):
+        OrientationSamples(np.array([0.0, np.nan]), Rotation.random(2, rng=0), "imu")
+    with pytest.raises(TypeError, match="RateSamples"):
+        AttitudeSmoother().fit(ori, [ori])
+    res = AttitudeSmoother().fit(ori, gyro)
+    with pytest.raises(ValueError, match="finite"):
+        res.attitude([np.nan])
+    with pytest.raises(ValueError, match="frame"):
+        res.angular_velocity([1.0], frame="ned")
+
+
+def test_csv_and_world_frame():
+    ori, gyro = make_data(9, duration=3.0)
+    res = AttitudeSmoother().fit(ori, gyro)
+    tt = np.linspace(0.5, 2.5, 11)
+    buf = io.StringIO()
+    res.to_csv(buf, tt)
+    lines = buf.getvalue().splitlines()
+    assert lines[0].startswith("t,track,qx") and len(lines) == 12
+    x = res.attitude(tt)
+    assert np.allclose(res.angular_velocity(tt, "world"), x.apply(res.angular_velocity(tt)))
