@@ -1,9 +1,10 @@
 """Seeded sensor models: IMU attitude, gyro and AprilTag camera poses from a `Trajectory`.
 
-Every sensor samples on a uniform grid ``phase + k / rate`` inside the drive, draws all its
-randomness on that full grid in a fixed order (so changing one option, e.g. the dropouts, does
-not change the noise of the samples that remain), removes samples inside random dropout gaps
-and stamps the rest with ``true time + latency + jitter``. It returns the `fusion` sample
+Every sensor samples on a uniform grid ``phase + k / rate`` inside the drive, draws its
+randomness on that full grid from one independent stream per stage (phase, noise, flips or
+bias, dropouts, jitter; so changing one option, e.g. the dropouts, does not change the noise of
+the samples that remain), removes samples inside random dropout gaps and stamps the rest with
+``true time + latency + jitter``. It returns the `fusion` sample
 container and a truth record of exactly what was injected, aligned sample by sample.
 
 Noise conventions

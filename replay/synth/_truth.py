@@ -17,6 +17,7 @@ uses finite differences.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -146,7 +147,7 @@ class Trajectory:
         roll = self.roll._eval(t, order, cache)
         return np.stack([self.yaw._eval(t, order, cache), pitch, roll])
 
-    def _chunked(self, t: object, width: int, fn) -> np.ndarray:
+    def _chunked(self, t: object, width: int, fn: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
         """Apply ``fn(t_chunk) -> (m, width)`` over cache-sized chunks of `t`, stacked (M, width).
 
         Every step is elementwise in time, so chunking changes nothing but speed: arrays of
