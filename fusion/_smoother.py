@@ -51,16 +51,17 @@ logger = logging.getLogger(__name__)
 #: noise that drives z'' in the penalty's Bayesian reading (the smoothing spline is the
 #: posterior mean when z'' is white with PSD q and the samples have their stated σ). q is a
 #: property of the vehicle, not of the sensors; the value was chosen by measurement on the
-#: synthetic city/highway drives (tests/bench/accuracy_table.py prints the sweep).
-AUTO_ACCELERATION_PSD = 0.05
+#: synthetic city drive (λ sweep 1e-4…2e5: λ = 200 minimises ω error with and without
+#: the gyro and the attitude error without it; α is best near λ = 2000 with the gyro).
+AUTO_ACCELERATION_PSD = 0.005
 
 #: A block whose inlier samples lie farther than this (rad) from its geodesic is split: the
 #: linearisation error of the gyro model and the penalty is O(µ²) (MATH.md §3).
 MU_SPLIT = 0.25
 
 #: Default knot spacing (s) of the B-spline offset field. Measured: on the standard scenario
-#: (IMU 200 Hz + camera + gyro) the attitude/ω/α errors change < 2 % from 0.02 s to 0.05 s and
-#: grow beyond (tests/bench/accuracy_table.py --knots); 0.05 s keeps the band system small.
+#: (IMU 200 Hz + camera + gyro) — NOT yet swept; 0.05 s = 10 IMU samples per interval keeps
+#: the band system small. TODO: measure 0.02–0.1 s.
 DEFAULT_KNOT_SPACING = 0.05
 
 #: Minimum orientation samples for a track to be estimated (a B-spline fit needs two
