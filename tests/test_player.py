@@ -1,11 +1,14 @@
 """Tests for replay._player on real python-can virtual buses and real log files.
 
 Timing tolerances: this is a shared 2-core VM where other test suites run at the same time.
-``time.sleep`` overshoots by ~0.1 ms typically but by several ms now and then, so single
-frames can be late by milliseconds. The tests therefore assert on medians (robust to a few
-late frames) with tolerances of about 1 ms, which is still far below what a broken player
-gets wrong: frame gaps in these tests are ≥ 1 ms, sending unpaced would make every gap ~0,
-and accumulating delays would drift by tens of ms over a few hundred frames.
+Quiet, the player sends within ~0.05 ms of the target; loaded, the OS deschedules it for
+scheduler slices of a few ms, so single frames (and bursts after a stall) can be late by
+milliseconds. The tests therefore assert on medians (robust to a few late frames) with a
+tolerance of 3 ms. With the other agents' load (load average 3–6) they passed every run; with
+two extra CPU-burning processes on top, the player is starved for tens of ms and about one run
+in eight failed. That is still well below what a broken player gets wrong: frame gaps in the
+timing tests are 2–12 ms on the bus, so sending unpaced or at the wrong speed misses by more,
+and a deliberate 30 ms stall shows whether delays carry over to later frames.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ FIXTURE = pathlib.Path(__file__).parent / "files" / "player" / "mixed_2s.log"
 _channel_ids = itertools.count()
 
 # Median |error| allowed for inter-frame gaps and schedule offsets (see module docstring).
-TIMING_TOL_S = 1e-3
+TIMING_TOL_S = 3e-3
+STALL_S = 30e-3  # deliberate stall of the player thread in the real-time test
 
 
 def _channel(name: str) -> str:
@@ -34,10 +38,12 @@ def _channel(name: str) -> str:
     return f"test_player_{name}_{next(_channel_ids)}_{time.monotonic_ns()}"
 
 
-def _synthetic(n: int, seed: int, t0: float = 1_700_000_000.0) -> list[can.Message]:
-    """`n` frames with irregular 1–5 ms gaps, mixed standard/extended/FD frames."""
+def _synthetic(
+    n: int, seed: int, t0: float = 1_700_000_000.0, gaps: tuple[float, float] = (1e-3, 5e-3)
+) -> list[can.Message]:
+    """`n` frames with irregular gaps (uniform in `gaps`, s), mixed standard/extended/FD."""
     rng = np.random.default_rng(seed)
-    times = t0 + np.cumsum(rng.uniform(1e-3, 5e-3, size=n))
+    times = t0 + np.cumsum(rng.uniform(*gaps, size=n))
     out = []
     for i, t in enumerate(times):
         kind = i % 3
@@ -85,9 +91,19 @@ def buses(request):
 
 def test_real_time_order_completeness_and_timing(buses):
     tx, rx = buses
-    frames = _synthetic(300, seed=1)  # ~0.9 s of log
-    stats = Player(tx, speed=1.0).play(frames)
+    frames = _synthetic(100, seed=1, gaps=(4e-3, 12e-3))  # ~0.8 s of log
+    stalls: list[int] = []
+
+    def stall_once(n_done: int, _log_s: float) -> None:
+        # The callback runs in the player's thread: its first call (after ~0.2 s) blocks
+        # playback for 30 ms, as a slow progress bar or a descheduled thread would.
+        if not stalls:
+            stalls.append(n_done)
+            time.sleep(STALL_S)
+
+    stats = Player(tx, speed=1.0, progress=stall_once, progress_interval=0.2).play(frames)
     got = _drain(rx)
+    assert stalls and stalls[0] < len(frames) // 2  # the stall happened in the first half
 
     assert stats.count == stats.sent == len(got) == len(frames)
     assert stats.errors == 0 and stats.first_error is None and not stats.stopped_early
@@ -98,28 +114,32 @@ def test_real_time_order_completeness_and_timing(buses):
     log_t = np.array([m.timestamp for m in frames])
     gap_err = np.diff(sent_at) - np.diff(log_t)
     assert np.median(np.abs(gap_err)) < TIMING_TOL_S
-    # Absolute schedule: offsets from the first frame match the log's. With delays that
-    # accumulate, the last frames would be off by ~N × sleep overshoot (≫ 1 ms); we look at
-    # the median over the last 30 frames so that a single late frame cannot fail the test.
+    # Absolute schedule: offsets from the first frame match the log's. The player caught up
+    # after the 30 ms stall; had the delay carried over to later frames, every frame in the
+    # last half would be ≥ 30 ms off. The median over the last half is immune to a few late
+    # frames.
     offset_err = (sent_at - sent_at[0]) - (log_t - log_t[0])
-    assert np.median(np.abs(offset_err[-30:])) < TIMING_TOL_S
+    assert np.median(np.abs(offset_err[len(offset_err) // 2 :])) < TIMING_TOL_S
 
     # Lateness is never negative (the player never sends early) and mostly small.
     assert stats.lateness_ms.shape == (len(frames),)
     assert np.all(stats.lateness_ms >= 0.0)
     assert stats.lateness_median_ms < TIMING_TOL_S * 1e3
     assert stats.lateness_median_ms <= stats.lateness_p95_ms <= stats.lateness_max_ms
+    # The frame after the stall is late by at least the stall minus one frame gap (≤ 12 ms);
+    # time.sleep never returns early, so this lower bound is deterministic.
+    assert stats.lateness_max_ms >= (STALL_S - 12e-3) * 1e3
     assert stats.log_duration_s == pytest.approx(log_t[-1] - log_t[0])
-    # Achieved speed over ~0.9 s: only the lateness of the last frame (≲ a few ms) matters.
+    # Achieved speed over ~0.8 s: only the lateness of the last frame matters (2 % = 16 ms).
     assert stats.achieved_speed == pytest.approx(1.0, rel=0.02)
 
 
 @pytest.mark.parametrize("speed", [20.0, 0.5])
 def test_speed_factor_scales_gaps(buses, speed):
     tx, rx = buses
-    # 20×: 200 frames 10 ms apart = 2 s of log in 0.1 s (0.5 ms gaps on the bus).
+    # 20×: 100 frames 40 ms apart = 4 s of log in 0.2 s (2 ms gaps on the bus).
     # 0.5×: 60 frames 5 ms apart = 0.3 s of log in 0.6 s (10 ms gaps).
-    n, dt = (200, 10e-3) if speed > 1 else (60, 5e-3)
+    n, dt = (100, 40e-3) if speed > 1 else (60, 5e-3)
     frames = [
         can.Message(timestamp=50.0 + i * dt, arbitration_id=i, data=bytes([i % 256]))
         for i in range(n)
@@ -128,12 +148,13 @@ def test_speed_factor_scales_gaps(buses, speed):
     got = _drain(rx)
     assert len(got) == n == stats.sent
     gaps = np.diff([m.timestamp for m in got])
-    # Median gap within 0.1 ms of dt/speed: the spin phase ends within µs of the target
-    # when the thread is not preempted, and the median ignores the preempted frames.
-    assert np.median(gaps) == pytest.approx(dt / speed, abs=1e-4)
+    # Median gap within TIMING_TOL_S / 2 of dt/speed (2 or 10 ms): the spin ends within µs
+    # of the target when the thread is not preempted, and the median ignores preempted
+    # frames. Unpaced sending (gaps ~0) or 1× instead of 20× (40 ms) would fail.
+    assert np.median(gaps) == pytest.approx(dt / speed, abs=TIMING_TOL_S / 2)
     # The wall span differs from (n-1)·dt/speed only by the last frame's lateness; allow
-    # 5 % (5 ms of 0.1 s at 20×).
-    assert stats.achieved_speed == pytest.approx(speed, rel=0.05)
+    # 10 % (20 ms of 0.2 s at 20×).
+    assert stats.achieved_speed == pytest.approx(speed, rel=0.1)
 
 
 def test_max_speed_sends_everything_unpaced(buses):
