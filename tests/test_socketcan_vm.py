@@ -1,0 +1,144 @@
+"""Runs the ``socketcan`` tests where a real kernel ``vcan0`` exists.
+
+``tests/socketcan/`` needs ``vcan0``, which CI's kernel cannot create ("Unknown device type").
+``tests/vm/vmrun.py`` then boots a throwaway kernel under QEMU and runs them in it. This file
+runs that and checks every collected socketcan test passed and none skipped. Under CI
+(``CI=true``) a missing QEMU or kernel is a failure; elsewhere it skips with the reason.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+VMRUN = REPO / "tests" / "vm" / "vmrun.py"
+SOCKETCAN_TESTS = "tests/socketcan"
+# vmrun's own hard limit (20 min by default) ends a hung VM; this only backs it up.
+OUTER_TIMEOUT_S = 25 * 60
+
+
+def _load_vmrun():
+    spec = importlib.util.spec_from_file_location("vmrun", VMRUN)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+vmrun = _load_vmrun()
+
+
+def _in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() in {"1", "true", "yes"}
+
+
+def _require_runner() -> None:
+    """Skip (fail under CI) when neither vcan0 nor the tools to boot the VM can be had."""
+    if os.environ.get(vmrun.IN_VM_ENV):
+        pytest.skip("already inside the VM; it does not boot another")
+    if vmrun.host_has_vcan():
+        return
+    missing = vmrun._missing_tools()
+    allowed, why_not = vmrun._apt_allowed()
+    if missing and not allowed:
+        reason = f"no vcan0 here and the VM needs {', '.join(missing)}, not installable: {why_not}"
+        if _in_ci():
+            pytest.fail(f"CI must run the socketcan tests: {reason}")
+        pytest.skip(reason)
+
+
+def _run(args: list[str], **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(VMRUN), *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=OUTER_TIMEOUT_S,
+        check=False,
+        **kwargs,
+    )
+
+
+def _summary_counts(stdout: str) -> dict[str, int]:
+    """Counts from pytest's closing line, e.g. ``8 passed, 1 skipped in 40.1s``."""
+    lines = [ln for ln in stdout.splitlines() if re.search(r"\bin [\d.]+s\b", ln)]
+    assert lines, f"no pytest summary line in the output:\n{stdout[-3000:]}"
+    return {
+        word.rstrip("s") if word in ("errors", "warnings") else word: int(n)
+        for n, word in re.findall(r"(\d+) (\w+)", lines[-1])
+    }
+
+
+def _collected_here() -> list[str]:
+    args = ["--collect-only", "-q", "-p", "no:cacheprovider", "-m", "socketcan", SOCKETCAN_TESTS]
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return [ln for ln in proc.stdout.splitlines() if "::" in ln]
+
+
+def test_module_load_order_puts_dependencies_first():
+    dep = (
+        "kernel/fs/9p/9p.ko: kernel/net/9p/9pnet.ko kernel/fs/netfs/netfs.ko\n"
+        "kernel/net/9p/9pnet.ko:\n"
+        "kernel/fs/netfs/netfs.ko:\n"
+        "kernel/net/can/can-raw.ko: kernel/net/can/can.ko\n"
+        "kernel/net/can/can.ko:\n"
+        "kernel/drivers/net/can/vcan.ko: kernel/drivers/net/can/dev/can-dev.ko\n"
+        "kernel/drivers/net/can/dev/can-dev.ko:\n"
+    )
+    order = vmrun.module_load_order(dep, builtin=["netfs"], wanted=["9p", "can-raw", "vcan"])
+    names = [name for name, _ in order]
+    assert names == ["9pnet", "9p", "can", "can_raw", "can_dev", "vcan"]
+    assert dict(order)["can_raw"] == "kernel/net/can/can-raw.ko"
+    with pytest.raises(KeyError, match="'nosuch'"):
+        vmrun.module_load_order(dep, builtin=[], wanted=["nosuch"])
+
+
+def test_runner_exit_code_streams_and_rw_share(tmp_path):
+    _require_runner()
+    script = (
+        "echo to-stdout; echo to-stderr >&2; "
+        f"echo written-inside > {tmp_path}/from_guest.txt; "
+        "test -e /sys/class/net/vcan0 || exit 99; exit 7"
+    )
+    proc = _run(["--rw", str(tmp_path), "--", "sh", "-c", script])
+    assert proc.returncode == 7, proc.stdout + proc.stderr
+    assert proc.stdout.splitlines() == ["to-stdout"]
+    assert "to-stderr" in proc.stderr.splitlines()
+    assert (tmp_path / "from_guest.txt").read_text() == "written-inside\n"
+
+
+def test_socketcan_suite_passes_over_real_vcan0(tmp_path):
+    _require_runner()
+    expected = _collected_here()
+    assert expected, f"no socketcan tests collected in {SOCKETCAN_TESTS}"
+    junit = tmp_path / "socketcan.xml"
+    pytest_args = ["-m", "pytest", "-m", "socketcan", SOCKETCAN_TESTS, "-q"]
+    pytest_args += ["-p", "no:cacheprovider", f"--junitxml={junit}"]
+    proc = _run(["--rw", str(tmp_path), "--", sys.executable, *pytest_args])
+    output = f"--- stdout ---\n{proc.stdout[-6000:]}\n--- stderr ---\n{proc.stderr[-4000:]}"
+    assert proc.returncode == 0, output
+
+    counts = _summary_counts(proc.stdout)
+    assert counts.get("passed") == len(expected), (counts, expected, output)
+    for bad in ("skipped", "failed", "error", "xfailed", "xpassed", "deselected"):
+        assert counts.get(bad, 0) == 0, (counts, output)
+
+    suite = ET.parse(junit).getroot()
+    suite = suite if suite.tag == "testsuite" else suite.find("testsuite")
+    assert int(suite.get("tests")) == len(expected)
+    assert int(suite.get("skipped")) == int(suite.get("failures")) == 0
+    assert int(suite.get("errors")) == 0
