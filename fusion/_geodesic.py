@@ -5,13 +5,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ._so3 import as_rotation, as_times, rotation_angle
+from ._quat import qangle, qconj, qexp, qlog, qmul
+from ._so3 import as_rotation, as_times
 
 __all__ = ["Geodesic", "SphereGeodesic", "parallel_frame"]
 
-#: Gauss–Newton-style refinement of `Geodesic.fit` stops once the chart intercept (rad) is
-#: below this; each pass costs O(N) and it typically converges in 3 passes.
-FIT_TOLERANCE = 1e-13
+#: `Geodesic.fit` re-centres until the chart intercept (rad) is below this; each pass costs
+#: O(N) and gains about a factor 10. γ is only the linearisation point (the spline through
+#: the data is exact for any γ), so 1e-10 rad is far below anything that matters.
+FIT_TOLERANCE = 1e-10
 FIT_MAX_PASSES = 20
 
 
@@ -48,6 +50,7 @@ class Geodesic:
             raise ValueError(f"Expected `t_ref` to be finite, got {t_ref}")
         self.t_ref = float(t_ref)
         self.start = start
+        self._start_quat = start.as_quat()
         self.rate = rate
         self.omega = float(np.linalg.norm(rate))
         # With ω = 0 every direction is parallel; e₁ is as good as any.
@@ -60,14 +63,18 @@ class Geodesic:
             f" rate={self.rate!r})"
         )
 
+    def quat(self, times: np.ndarray) -> np.ndarray:
+        """γ at `times` (M,) as unit quaternions (M, 4), scalar last."""
+        s = np.asarray(times, dtype=float) - self.t_ref
+        return qmul(self._start_quat, qexp(s[:, None] * self.rate))
+
     def __call__(self, times: np.ndarray) -> Rotation:
         """γ at `times` (M,) as a Rotation of length M."""
-        s = np.asarray(times, dtype=float) - self.t_ref
-        return self.start * Rotation.from_rotvec(s[:, None] * self.rate)
+        return Rotation.from_quat(self.quat(np.atleast_1d(times)))
 
     def distance(self, times: np.ndarray, rotations: Rotation) -> np.ndarray:
         """Riemannian distance d(x_i, γ(t_i)) (rad) of each sample, shape (M,)."""
-        return rotation_angle(self(times).inv() * rotations)
+        return qangle(qmul(qconj(self.quat(times)), rotations.as_quat()))
 
     @classmethod
     def fit(
@@ -93,20 +100,21 @@ class Geodesic:
         rot = as_rotation(rotations, t.size)
         t_ref = float(np.mean(t)) if t_ref is None else float(t_ref)
         s = t - t_ref
-        centre = rot[int(np.argmin(np.abs(s)))]
+        quat = rot.as_quat()
+        centre = quat[int(np.argmin(np.abs(s)))]
         s_mean = s.mean()
         s_c = s - s_mean
         ss = float(s_c @ s_c)
         rate = np.zeros(3)
         for _ in range(FIT_MAX_PASSES):
-            phi = (centre.inv() * rot).as_rotvec()
+            phi = qlog(qmul(qconj(centre), quat))
             phi_mean = phi.mean(axis=0)
             rate = (s_c @ (phi - phi_mean)) / ss if ss > 0 else np.zeros(3)
             intercept = phi_mean - s_mean * rate
-            centre = centre * Rotation.from_rotvec(intercept)
+            centre = qmul(centre, qexp(intercept))
             if np.linalg.norm(intercept) < FIT_TOLERANCE:
                 break
-        return cls(t_ref, centre, rate)
+        return cls(t_ref, Rotation.from_quat(centre), rate)
 
 
 class SphereGeodesic:

@@ -180,47 +180,68 @@ class NaturalLSpline:
         `interval` forces the piece used (e.g. the left piece at a knot, to test continuity).
         """
         i = self.interval_index(t) if interval is None else np.asarray(interval)
-        h = self.h[i][:, None]
-        v = (t - self.knots[i])[:, None] / h
-        x = self.a * h  # (M, C)
+        h = self.h[i]
+        v = (t - self.knots[i]) / h
         # Basis at v (weights of the right end) and 1 − v (left end), stacked on axis 0.
-        vv = np.stack(np.broadcast_arrays(1.0 - v, v, x)[:2])
-        xx = np.broadcast_to(x, vv.shape)
-        large = xx >= SERIES_THRESHOLD
-        any_large = bool(large.any())
-        x_pos = np.where(xx > 0, xx, 1.0)
-        ratio = _x_over_sin(xx)  # x / sin x
-        # S(v) = sin(xv)/sin(x) and S' are accurate as written for every 0 < x < π.
-        basis_s = [np.where(xx > 0, np.sin(x_pos * vv) / np.sin(x_pos), vv)]
-        x2 = xx * xx
-        terms = _terms_needed(float(np.max(xx, where=~large, initial=0.0)))
-        phi = _odd_poly_series(_PHI, x2, vv, terms)
-        if any_large:
-            xl, vl = xx[large], vv[large]
-            sl = np.sin(xl)
-            phi[large] = (np.cos(xl) * np.sin(xl * vl) - vl * sl * np.cos(xl * vl)) / (
-                2 * xl * sl * sl
-            )
-        basis_g = [h * h * phi]
-        if max_order >= 1:
-            basis_s.append(np.cos(xx * vv) * ratio / h)
-            phi_v = _odd_poly_series(_PHI_V, x2, vv, terms)
-            if any_large:
-                phi_v[large] = (
-                    xl * np.cos(xl) * np.cos(xl * vl) - sl * np.cos(xl * vl)
-                    + vl * xl * sl * np.sin(xl * vl)
-                ) / (2 * xl * sl * sl)  # fmt: skip
-            basis_g.append(h * phi_v)
-        a2 = self.a * self.a
-        for order in range(2, max_order + 1):
-            # L S = 0 and L G = S give the higher derivatives without new special cases.
-            basis_s.append(-a2 * basis_s[order - 2])
-            basis_g.append(-a2 * basis_g[order - 2] + basis_s[order - 2])
+        vv = np.stack([1.0 - v, v])
         f0, f1 = self.values[i], self.values[i + 1]
         m0, m1 = self.m[i], self.m[i + 1]
-        out = []
-        for order in range(max_order + 1):
-            sign = -1.0 if order % 2 else 1.0  # d/du of a function of (1 − v)
-            s, g = basis_s[order], basis_g[order]
-            out.append(sign * (f0 * s[0] + m0 * g[0]) + f1 * s[1] + m1 * g[1])
+        out = [np.empty_like(f0) for _ in range(max_order + 1)]
+        # Components sharing `a` share the basis: compute it once per distinct a.
+        for a_value in np.unique(self.a):
+            cols = np.flatnonzero(self.a == a_value)
+            basis_s, basis_g = _basis(float(a_value), h, vv, max_order)
+            for order in range(max_order + 1):
+                sign = -1.0 if order % 2 else 1.0  # d/du of a function of (1 − v)
+                s, g = basis_s[order], basis_g[order]
+                out[order][:, cols] = (
+                    sign * (f0[:, cols] * s[0][:, None] + m0[:, cols] * g[0][:, None])
+                    + f1[:, cols] * s[1][:, None]
+                    + m1[:, cols] * g[1][:, None]
+                )
         return out
+
+
+def _basis(
+    a: float, h: np.ndarray, vv: np.ndarray, max_order: int
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """S and G (with derivatives in u) at the stacked arguments `vv` (2, M), one value of a."""
+    if a == 0.0:
+        # The natural cubic spline: S = v, G = h² (v³ − v)/6.
+        basis_s = [vv, np.broadcast_to(1.0 / h, vv.shape)]
+        basis_g = [h * h * (vv**3 - vv) / 6.0, h * (3.0 * vv * vv - 1.0) / 6.0]
+        basis_s += [np.zeros_like(vv)] * 2
+        basis_g += [vv, np.broadcast_to(1.0 / h, vv.shape)]
+        return basis_s[: max_order + 1], basis_g[: max_order + 1]
+    x = a * h  # (M,)
+    large = x >= SERIES_THRESHOLD
+    # S(v) = sin(xv)/sin(x) and S' are accurate as written for every 0 < x < π.
+    inv_sin = 1.0 / np.sin(x)
+    xv = x * vv
+    sin_xv = np.sin(xv)
+    basis_s = [sin_xv * inv_sin]
+    x2 = x * x
+    terms = _terms_needed(float(np.max(x, where=~large, initial=0.0)))
+    phi = _odd_poly_series(_PHI, x2, vv, terms)
+    any_large = bool(large.any())
+    if any_large or max_order >= 1:
+        cos_xv = np.cos(xv)
+    if any_large:
+        xl, sl, cl = x[large], np.sin(x[large]), np.cos(x[large])
+        denominator = 2 * xl * sl * sl
+        phi[:, large] = (cl * sin_xv[:, large] - vv[:, large] * sl * cos_xv[:, large]) / denominator
+    basis_g = [h * h * phi]
+    if max_order >= 1:
+        basis_s.append(cos_xv * (a * inv_sin))
+        phi_v = _odd_poly_series(_PHI_V, x2, vv, terms)
+        if any_large:
+            phi_v[:, large] = (
+                (xl * cl - sl) * cos_xv[:, large] + vv[:, large] * xl * sl * sin_xv[:, large]
+            ) / denominator
+        basis_g.append(h * phi_v)
+    a2 = a * a
+    for order in range(2, max_order + 1):
+        # L S = 0 and L G = S give the higher derivatives without new special cases.
+        basis_s.append(-a2 * basis_s[order - 2])
+        basis_g.append(-a2 * basis_g[order - 2] + basis_s[order - 2])
+    return basis_s, basis_g

@@ -26,7 +26,7 @@ from scipy.linalg import cho_solve_banded, cholesky_banded
 from scipy.spatial.transform import Rotation
 
 from ._geodesic import Geodesic
-from ._smooth_quat import qapply_inv, qconj, qexp, qlog, qmul
+from ._quat import qapply_inv, qconj, qexp, qlog, qmul
 from ._spline import _rotate_normal_plane
 
 __all__ = ["BlockData", "BlockFit", "fit_block", "fit_geodesic"]

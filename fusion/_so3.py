@@ -14,6 +14,8 @@ __all__ = [
     "as_times",
     "cayley",
     "cayley_inverse",
+    "cayley_inverse_quat",
+    "cayley_quat",
     "rotation_angle",
 ]
 
@@ -86,27 +88,40 @@ def as_rotation(rotations: object, n: int | None = None, name: str = "rotations"
     return rot
 
 
-def cayley(v: np.ndarray) -> Rotation:
-    """cay(V) = (I + hat(V)/2)(I − hat(V)/2)⁻¹ for V of shape (M, 3).
+def cayley_quat(v: np.ndarray) -> np.ndarray:
+    """cay(V) = (I + hat(V)/2)(I − hat(V)/2)⁻¹ for V (M, 3), as unit quaternions (M, 4).
 
     The Cayley map is the rotation with Gibbs vector V/2: angle 2·atan(|V|/2) about V, i.e.
     the unit quaternion (V/2, 1)/√(1 + |V|²/4) (scalar last, scipy's order).
     """
     q = np.concatenate([0.5 * v, np.ones((*v.shape[:-1], 1))], axis=-1)
-    return Rotation.from_quat(q)
+    return q / np.sqrt(1.0 + 0.25 * np.einsum("...i,...i->...", v, v))[..., None]
 
 
-def cayley_inverse(rot: Rotation, name: str = "rotations") -> np.ndarray:
-    """V = cay⁻¹(Q) = 2 q_xyz / q_w, shape (M, 3); a half-turn raises FarFromGeodesicError."""
-    q = rot.as_quat()
+def cayley(v: np.ndarray) -> Rotation:
+    """cay(V) as a `Rotation` (see `cayley_quat`)."""
+    return Rotation.from_quat(cayley_quat(v))
+
+
+def cayley_inverse_quat(q: np.ndarray, name: str = "rotations") -> np.ndarray:
+    """V = cay⁻¹(Q) = 2 q_xyz / q_w from quaternions (M, 4), either sign; shape (M, 3).
+
+    A half-turn (|q_w| < `HALF_TURN_MARGIN`) raises `FarFromGeodesicError` naming the index.
+    """
     bad = np.flatnonzero(np.abs(q[:, 3]) < HALF_TURN_MARGIN)
     if bad.size:
         i = bad[0]
+        angle = 2.0 * np.arctan2(np.linalg.norm(q[i, :3]), abs(q[i, 3]))
         raise FarFromGeodesicError(
             f"Expected every sample of `{name}` to be less than a half-turn (π) from the "
-            f"geodesic, got {np.degrees(rotation_angle(rot[i : i + 1])[0]):.4f}° at index {i}"
+            f"geodesic, got {np.degrees(angle):.4f}° at index {i}"
         )
     return 2.0 * q[:, :3] / q[:, 3:]
+
+
+def cayley_inverse(rot: Rotation, name: str = "rotations") -> np.ndarray:
+    """V = cay⁻¹(Q) for a `Rotation` stack (see `cayley_inverse_quat`)."""
+    return cayley_inverse_quat(rot.as_quat(), name)
 
 
 def rotation_angle(rot: Rotation) -> np.ndarray:

@@ -12,7 +12,8 @@ from ._exceptions import PoorApproximationWarning
 from ._geodesic import Geodesic
 from ._lspline import NaturalLSpline
 from ._quadrature import segment_energy
-from ._so3 import as_rotation, as_times, cayley, cayley_inverse, rotation_angle
+from ._quat import cross, matvec, qangle, qapply, qapply_inv, qconj, qmul
+from ._so3 import as_rotation, as_times, cayley_inverse_quat, cayley_quat
 
 __all__ = ["POOR_APPROXIMATION_MU", "NearlyCubicSpline", "check_eval_times"]
 
@@ -55,6 +56,52 @@ def _rotate_normal_plane(z: list[np.ndarray], a: float, theta: np.ndarray) -> li
             coeff = coeff * j / (k - j + 1)
         eta = rot * acc
         out.append(np.column_stack([z[k][:, 0], eta.real, eta.imag]))
+    return out
+
+
+def frame_coordinates(geodesic: Geodesic, t: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Parallel-frame coordinates z = R₁(θ)ᵀ Pᵀ V of offsets V (M, 3) at times t (M,)."""
+    w = matvec(geodesic.frame.T, v)  # Pᵀ V, row-wise
+    theta = 0.5 * geodesic.omega * (t - geodesic.t_ref)
+    c, s = np.cos(theta), np.sin(theta)
+    return np.column_stack([w[:, 0], c * w[:, 1] - s * w[:, 2], s * w[:, 1] + c * w[:, 2]])
+
+
+def curve_from_offset(geodesic: Geodesic, t: np.ndarray, z: list[np.ndarray]) -> list[np.ndarray]:
+    """x = γ·cay(V) and its body rate and acceleration from frame coordinates z, z', z''.
+
+    Parameters
+    ----------
+    geodesic : Geodesic
+    t : ndarray, shape (M,)
+    z : list of ndarray, each (M, 3)
+        z and its first derivatives (1 to 3 entries).
+
+    Returns
+    -------
+    list of ndarray
+        Quaternions of x (M, 4), then (as many as `z` allows) ω_body (M, 3), ω̇_body (M, 3).
+    """
+    a = 0.5 * geodesic.omega  # normal-plane rotation rate of the parallel frame (Lemma 6.1)
+    y = _rotate_normal_plane(z, a, a * (t - geodesic.t_ref))
+    v = [matvec(geodesic.frame, yk) for yk in y]
+    q = cayley_quat(v[0])
+    out = [qmul(geodesic.quat(t), q)]
+    if len(v) == 1:
+        return out
+    denominator = 1.0 + 0.25 * np.einsum("ij,ij->i", v[0], v[0])
+    numerator = v[1] - 0.5 * cross(v[0], v[1])
+    rate_q = numerator / denominator[:, None]  # body rate of cay(V)
+    carried = qapply_inv(q, geodesic.rate)  # Qᵀ (ω n)
+    out.append(carried + rate_q)
+    if len(v) >= 3:
+        d_numerator = v[2] - 0.5 * cross(v[0], v[2])
+        d_denominator = 0.5 * np.einsum("ij,ij->i", v[0], v[1])
+        d_rate_q = (
+            d_numerator / denominator[:, None]
+            - numerator * (d_denominator / denominator**2)[:, None]
+        )
+        out.append(cross(carried, rate_q) + d_rate_q)
     return out
 
 
@@ -110,9 +157,9 @@ class NearlyCubicSpline:
         self.times = t
         self.rotations = rot
         self.geodesic = geodesic
-        relative = geodesic(t).inv() * rot
-        self.offsets = rotation_angle(relative)
-        v = cayley_inverse(relative)
+        relative = qmul(qconj(geodesic.quat(t)), rot.as_quat())
+        self.offsets = qangle(relative)
+        v = cayley_inverse_quat(relative)
         mu = float(self.offsets.max())
         if mu > POOR_APPROXIMATION_MU:
             warnings.warn(
@@ -124,10 +171,7 @@ class NearlyCubicSpline:
             )
         # Normal-plane rotation rate of the parallel frame (Lemma 6.1): a = ω/2.
         self._a = 0.5 * geodesic.omega
-        w = v @ geodesic.frame  # Pᵀ V, row-wise
-        theta = self._a * (t - geodesic.t_ref)
-        c, s = np.cos(theta), np.sin(theta)
-        f = np.column_stack([w[:, 0], c * w[:, 1] - s * w[:, 2], s * w[:, 1] + c * w[:, 2]])
+        f = frame_coordinates(geodesic, t, v)
         self._lspline = NaturalLSpline(t, f, np.array([0.0, self._a, self._a]))
 
     def distance_to_geodesic(self) -> float:
@@ -162,26 +206,10 @@ class NearlyCubicSpline:
         if frame not in ("body", "world"):
             raise ValueError(f'Expected `frame` to be "body" or "world", got {frame!r}')
         t = check_eval_times(times, self.times[0], self.times[-1])
-        v = self.offset_field(t, order)
-        q = cayley(v[0])
-        x = self.geodesic(t) * q
+        out = curve_from_offset(self.geodesic, t, self._lspline(t, order))
         if order == 0:
-            return x
-        denominator = 1.0 + 0.25 * np.einsum("ij,ij->i", v[0], v[0])
-        numerator = v[1] - 0.5 * np.cross(v[0], v[1])
-        rate_q = numerator / denominator[:, None]  # body rate of cay(V)
-        carried = q.inv().apply(self.geodesic.rate)  # Qᵀ (ω n)
-        if order == 1:
-            out = carried + rate_q
-        else:
-            d_numerator = v[2] - 0.5 * np.cross(v[0], v[2])
-            d_denominator = 0.5 * np.einsum("ij,ij->i", v[0], v[1])
-            d_rate_q = (
-                d_numerator / denominator[:, None]
-                - numerator * (d_denominator / denominator**2)[:, None]
-            )
-            out = np.cross(carried, rate_q) + d_rate_q
-        return x.apply(out) if frame == "world" else out
+            return Rotation.from_quat(out[0])
+        return qapply(out[0], out[order]) if frame == "world" else out[order]
 
     def energy(self, per_segment: bool = False) -> float | np.ndarray:
         """The paper's J = ∫ |∇ₜx′|² dt = ∫ |ω̇|² dt, by Gauss quadrature per interval.

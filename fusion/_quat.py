@@ -1,4 +1,4 @@
-"""Vectorised unit-quaternion helpers (scalar last, scipy's order) for the smoother's hot loops.
+"""Vectorised unit-quaternion helpers (scalar last, scipy's order) for hot paths.
 
 `scipy.spatial.transform.Rotation` composes in ~1 ms per call here regardless of size; these
 plain-numpy versions cost a few µs plus O(M), which matters with thousands of blocks.
@@ -8,7 +8,19 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["qapply_inv", "qconj", "qexp", "qlog", "qmul"]
+__all__ = ["cross", "matvec", "qangle", "qapply", "qapply_inv", "qconj", "qexp", "qlog", "qmul"]
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (M, 3) arrays (2× faster than `np.cross` for large M)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def matvec(matrix: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """`matrix` (3, 3) applied to each row of v (M, 3); einsum beats `v @ matrix.T` 5× here."""
+    return np.einsum("ij,mj->mi", matrix, v)
 
 
 def qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -53,5 +65,18 @@ def qapply_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors by the inverse of q: q̄ v q, (M, 3)."""
     u = -q[..., :3]
     w = q[..., 3:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
+
+
+def qapply(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors by q: q v q̄, (M, 3)."""
+    u = q[..., :3]
+    w = q[..., 3:]
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
+
+
+def qangle(q: np.ndarray) -> np.ndarray:
+    """Rotation angle in [0, π] of unit quaternions (M, 4)."""
+    return 2.0 * np.arctan2(np.linalg.norm(q[..., :3], axis=-1), np.abs(q[..., 3]))
