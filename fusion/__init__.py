@@ -10,6 +10,8 @@ NearlyCubicSpline, SphereNearlyCubicSpline
     L. Noakes' nearly cubic interpolating splines, O(n).
 OrientationSamples, RateSamples
     Vectorised sample containers.
+AttitudeSmoother, StreamingSmoother, SmootherResult, OutsideTracksError
+    The windowed smoother of noisy multi-sensor streams, batch and streaming.
 ConjugateIntervalError, FarFromGeodesicError, PoorApproximationWarning
     Errors (both `ValueError`) and the warning for data far from the geodesic.
 """
@@ -17,10 +19,15 @@ ConjugateIntervalError, FarFromGeodesicError, PoorApproximationWarning
 from ._exceptions import ConjugateIntervalError, FarFromGeodesicError, PoorApproximationWarning
 from ._geodesic import Geodesic, SphereGeodesic
 from ._samples import OrientationSamples, RateSamples
+from ._smoother import AttitudeSmoother, OutsideTracksError, SmootherResult, StreamingSmoother
 from ._sphere import SphereNearlyCubicSpline
 from ._spline import NearlyCubicSpline
 
 __all__ = [
+    "AttitudeSmoother",
+    "OutsideTracksError",
+    "SmootherResult",
+    "StreamingSmoother",
     "ConjugateIntervalError",
     "FarFromGeodesicError",
     "Geodesic",
