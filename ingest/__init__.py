@@ -6,6 +6,8 @@ Main entry points:
 * :func:`read_log`, :func:`decode_log` — log files through python-can (:data:`LOG_READERS`).
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
 * :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
+* :mod:`ingest.apriltag` — AprilTag camera poses from images and video (imports OpenCV, so it
+  is a submodule you import explicitly: ``from ingest import apriltag``).
 """
 
 from __future__ import annotations
@@ -28,8 +30,6 @@ from ._mapping import (
 )
 from ._report import DecodeReport, Reason, RejectExample
 from .exceptions import BusError, IngestError, LogFormatError, LogReadError, MappingError
-
-# AprilTag exports (other helper) go below this line.
 
 
 def decode_log(path: str | Path, mapping: Mapping | None = None) -> DecodeResult:
