@@ -8,9 +8,10 @@ import numpy as np
 
 __all__ = ["GAUSS_NODES", "segment_energy"]
 
-#: Nodes per interval. The integrands are smooth on each interval (trigonometric-polynomial
-#: times rational in the Cayley chart); 16 Gauss nodes integrate polynomials of degree 31
-#: exactly and leave < 1e-12 relative error on every interpolant we compare.
+#: Nodes per interval. 16 Gauss nodes integrate polynomials of degree 31 exactly; on nearly
+#: cubic splines (smooth, slowly varying integrands) they agree with adaptive quadrature to
+#: 1e-9 (tests/test_nearly_cubic.py). Chart-based baselines can have nearby poles (the Cayley
+#: chart near a half-turn) and refine adaptively on top of this (`fusion.baselines`).
 GAUSS_NODES = 16
 
 

@@ -103,7 +103,9 @@ def cayley(v: np.ndarray) -> Rotation:
     return Rotation.from_quat(cayley_quat(v))
 
 
-def cayley_inverse_quat(q: np.ndarray, name: str = "rotations") -> np.ndarray:
+def cayley_inverse_quat(
+    q: np.ndarray, name: str = "rotations", relative_to: str = "the geodesic"
+) -> np.ndarray:
     """V = cay⁻¹(Q) = 2 q_xyz / q_w from quaternions (M, 4), either sign; shape (M, 3).
 
     A half-turn (|q_w| < `HALF_TURN_MARGIN`) raises `FarFromGeodesicError` naming the index.
@@ -113,15 +115,17 @@ def cayley_inverse_quat(q: np.ndarray, name: str = "rotations") -> np.ndarray:
         i = bad[0]
         angle = 2.0 * np.arctan2(np.linalg.norm(q[i, :3]), abs(q[i, 3]))
         raise FarFromGeodesicError(
-            f"Expected every sample of `{name}` to be less than a half-turn (π) from the "
-            f"geodesic, got {np.degrees(angle):.4f}° at index {i}"
+            f"Expected every sample of `{name}` to be less than a half-turn (π) from "
+            f"{relative_to}, got {np.degrees(angle):.4f}° at index {i}"
         )
     return 2.0 * q[:, :3] / q[:, 3:]
 
 
-def cayley_inverse(rot: Rotation, name: str = "rotations") -> np.ndarray:
+def cayley_inverse(
+    rot: Rotation, name: str = "rotations", relative_to: str = "the geodesic"
+) -> np.ndarray:
     """V = cay⁻¹(Q) for a `Rotation` stack (see `cayley_inverse_quat`)."""
-    return cayley_inverse_quat(rot.as_quat(), name)
+    return cayley_inverse_quat(rot.as_quat(), name, relative_to)
 
 
 def rotation_angle(rot: Rotation) -> np.ndarray:

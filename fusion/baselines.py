@@ -58,6 +58,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 
 from ._quadrature import segment_energy
+from ._so3 import as_times, cayley, cayley_inverse
 
 __all__ = [
     "CayleyChartSpline",
@@ -73,10 +74,8 @@ logger = logging.getLogger(__name__)
 #: points are then normalised so the curve lies exactly on S².
 UNIT_NORM_TOL = 1e-5
 
-#: Smallest accepted ``|cos(θ/2)|`` (the quaternion's scalar part) of a rotation relative to
-#: the Cayley base. The chart vector is ``2 tan(θ/2) n``; at 1e-6 it already has length 2e6,
-#: so closer to a half-turn the chart (and any spline in it) is meaningless.
-HALF_TURN_TOL = 1e-6
+# Samples a half-turn from the base are rejected by `fusion._so3.cayley_inverse`
+# (`HALF_TURN_MARGIN`): the chart vector 2 tan(θ/2) n is meaningless there.
 
 #: Smallest accepted ``1 − x₃`` (distance of a point from the projection pole (0,0,1) along the
 #: axis); at 1e-12 the stereographic coordinates are ~1e6 and rounding dominates.
@@ -106,24 +105,6 @@ Frame = Literal["body", "world"]
 
 
 # --------------------------------------------------------------------------- validation
-
-
-def _check_times(times: object, n_min: int = 2) -> np.ndarray:
-    t = np.asarray(times, dtype=float)
-    if t.ndim != 1:
-        raise ValueError(f"Expected `times` to have shape (N,), got {t.shape}")
-    if t.size < n_min:
-        raise ValueError(f"Expected `times` to hold at least {n_min} samples, got {t.size}")
-    bad = np.flatnonzero(~np.isfinite(t))
-    if bad.size:
-        raise ValueError(f"Expected `times` to be finite, got {t[bad[0]]} at index {bad[0]}")
-    dec = np.flatnonzero(np.diff(t) <= 0)
-    if dec.size:
-        i = dec[0] + 1
-        raise ValueError(
-            f"Expected `times` to be strictly increasing, got {t[i]} after {t[i - 1]} at index {i}"
-        )
-    return t
 
 
 def _check_rotations(rotations: object, n: int, name: str = "rotations") -> Rotation:
@@ -259,29 +240,6 @@ def _adaptive_energy(
 # --------------------------------------------------------------------------- SO(3)
 
 
-def _cayley(v: np.ndarray) -> Rotation:
-    """ψ(v) = (I + hat(v)/2)(I − hat(v)/2)⁻¹ for v of shape (M, 3).
-
-    The Cayley vector is ``v = 2 tan(θ/2) n``, i.e. the quaternion ``(v/2, 1)`` up to scale.
-    """
-    return Rotation.from_quat(np.concatenate([0.5 * v, np.ones((len(v), 1))], axis=1))
-
-
-def _cayley_inv(q: Rotation, name: str = "rotations") -> np.ndarray:
-    """ψ⁻¹(Q) = vee(−2 (I+Q)⁻¹(I−Q)) = 2 q_vec / q_w, shape (M, 3); rejects half-turns."""
-    quat = np.atleast_2d(q.as_quat())
-    w = quat[:, 3]
-    bad = np.flatnonzero(np.abs(w) < HALF_TURN_TOL)
-    if bad.size:
-        i = bad[0]
-        angle = np.degrees(2 * np.arccos(np.clip(abs(w[i]), 0.0, 1.0)))
-        raise ValueError(
-            f"Expected `{name}` within a half-turn of the Cayley base, got a rotation of "
-            f"{angle:.6f}° relative to it at index {i} (the chart ψ⁻¹ is undefined there)"
-        )
-    return 2.0 * quat[:, :3] / w[:, None]
-
-
 class CayleyChartSpline(_Baseline):
     """Natural cubic spline in the Cayley chart of SO(3) (the paper's Section 6 baseline).
 
@@ -315,7 +273,7 @@ class CayleyChartSpline(_Baseline):
         base: Rotation | None = None,
         frame: Frame = "body",
     ) -> None:
-        self.times = _check_times(times)
+        self.times = as_times(times)
         self.rotations = _check_rotations(rotations, self.times.size)
         self.frame = _check_frame(frame)
         if base is None:
@@ -323,7 +281,7 @@ class CayleyChartSpline(_Baseline):
         if not isinstance(base, Rotation) or not base.single:
             raise ValueError(f"Expected `base` to be a single scipy Rotation, got {base!r}")
         self.base = base
-        self.chart_points = _cayley_inv(base.inv() * rotations)
+        self.chart_points = cayley_inverse(base.inv() * rotations, relative_to="the Cayley base")
         #: The natural cubic spline v(t) in the chart, shape (N, 3) values.
         self.chart_spline = CubicSpline(self.times, self.chart_points, bc_type="natural")
 
@@ -358,7 +316,7 @@ class CayleyChartSpline(_Baseline):
         """
         t, single = self._eval_times(times, order)
         v, omega, omega_dot = self._rates(t)
-        x = self.base * _cayley(v)
+        x = self.base * cayley(v)
         if order == 0:
             result = x
         else:
@@ -386,7 +344,7 @@ class RotationSplineBaseline(_Baseline):
     """
 
     def __init__(self, times: object, rotations: Rotation, frame: Frame = "body") -> None:
-        self.times = _check_times(times)
+        self.times = as_times(times)
         self.rotations = _check_rotations(rotations, self.times.size)
         self.frame = _check_frame(frame)
         self.spline = RotationSpline(self.times, rotations)
@@ -458,7 +416,7 @@ class StereographicSplineS2(_SphereBaseline):
     """
 
     def __init__(self, times: object, points: object) -> None:
-        self.times = _check_times(times)
+        self.times = as_times(times)
         self.points = _check_points(points, self.times.size)
         gap = 1.0 - self.points[:, 2]
         bad = np.flatnonzero(gap < POLE_TOL)
@@ -509,7 +467,7 @@ class NormalisedEuclideanSplineS2(_SphereBaseline):
     """
 
     def __init__(self, times: object, points: object) -> None:
-        self.times = _check_times(times)
+        self.times = as_times(times)
         self.points = _check_points(points, self.times.size)
         self.euclidean_spline = CubicSpline(self.times, self.points, bc_type="natural")
 

@@ -442,7 +442,7 @@ def test_bad_times(so3_data, s2_data, times, match):
 def test_too_few_samples_and_length_mismatch(so3_data, s2_data):
     times, rots = so3_data
     _, points = s2_data
-    with pytest.raises(ValueError, match=r"`times` to hold at least 2 samples, got 1"):
+    with pytest.raises(ValueError, match=r"Expected at least 2 samples in `times`, got 1"):
         CayleyChartSpline(times[:1], rots[:1])
     with pytest.raises(ValueError, match=r"`rotations` to have length 8 \(as `times`\), got 7"):
         CayleyChartSpline(times, rots[:7])
@@ -486,7 +486,10 @@ def test_cayley_rejects_half_turn(so3_data):
     r = Rotation.concatenate(
         [rots[:5], rots[0] * Rotation.from_rotvec([0.0, np.pi, 0.0]), rots[6:]]
     )
-    with pytest.raises(ValueError, match=r"`rotations` within a half-turn .* 180\.0+° .* index 5"):
+    with pytest.raises(
+        ValueError,
+        match=r"`rotations` to be less than a half-turn \(π\) from the Cayley base, got 180\.0+° at index 5",
+    ):
         CayleyChartSpline(times, r)
 
 
