@@ -488,7 +488,7 @@ def test_cayley_rejects_half_turn(so3_data):
     )
     with pytest.raises(
         ValueError,
-        match=r"`rotations` to be less than a half-turn \(π\) from the Cayley base, got 180\.0+° at index 5",
+        match=r"less than a half-turn \(π\) from the Cayley base, got 180\.0+° at index 5",
     ):
         CayleyChartSpline(times, r)
 
