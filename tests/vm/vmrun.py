@@ -42,6 +42,7 @@ import os
 import re
 import shlex
 import shutil
+import signal
 import struct
 import subprocess
 import sys
@@ -714,6 +715,31 @@ class _Forwarder:
             self.out.flush()
 
 
+# Run directories of failed runs are kept for their logs; older ones than this are removed.
+RUN_DIR_MAX_AGE_S = 24 * 3600
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the QEMU child: get SIGKILL when this script dies, even by SIGKILL (no orphan VMs)."""
+    import ctypes
+
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+def _raise_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _prune_old_runs(runs: Path) -> None:
+    now = time.time()
+    for old in runs.glob("run-*"):
+        with contextlib.suppress(OSError):
+            if now - old.stat().st_mtime > RUN_DIR_MAX_AGE_S:
+                shutil.rmtree(old, ignore_errors=True)
+
+
 def _read_float(path: Path) -> float | None:
     try:
         return float(path.read_text().strip())
@@ -737,6 +763,7 @@ def run_in_vm(
     record = prepare(cache_dir)
     runs = cache_dir / "runs"
     runs.mkdir(exist_ok=True)
+    _prune_old_runs(runs)
     run_dir = Path(tempfile.mkdtemp(dir=runs, prefix="run-"))
     rw_dirs = [Path(d).resolve() for d in rw_dirs]
     for path in (run_dir, cwd, *rw_dirs, *image_dirs):
@@ -809,7 +836,14 @@ def run_in_vm(
         forwarders.append(_Forwarder(run_dir / "console.log", sys.stderr.buffer))
     timed_out = False
     with open(run_dir / "qemu.log", "wb") as qemu_log:
-        proc = subprocess.Popen(qemu, stdin=subprocess.DEVNULL, stdout=qemu_log, stderr=qemu_log)
+        proc = subprocess.Popen(
+            qemu,
+            stdin=subprocess.DEVNULL,
+            stdout=qemu_log,
+            stderr=qemu_log,
+            preexec_fn=_die_with_parent,
+        )
+        previous_handler = signal.signal(signal.SIGTERM, _raise_on_sigterm)
         try:
             while proc.poll() is None:
                 for fw in forwarders:
@@ -820,6 +854,7 @@ def run_in_vm(
                     break
                 time.sleep(POLL_INTERVAL_S)
         finally:
+            signal.signal(signal.SIGTERM, previous_handler)
             if proc.poll() is None:
                 proc.kill()
             proc.wait()
