@@ -15,6 +15,10 @@ __all__ = ["Geodesic", "SphereGeodesic", "parallel_frame"]
 #: the data is exact for any γ), so 1e-10 rad is far below anything that matters.
 FIT_TOLERANCE = 1e-10
 FIT_MAX_PASSES = 20
+#: The re-centring passes run on at most this many evenly spaced samples; only the last pass
+#: uses all of them. The centre then differs from the all-sample fixed point by a second-order
+#: amount (≪ 1e-10 rad on the benchmarks), and a fit of 10⁶ samples costs ~2 passes, not ~7.
+FIT_SUBSAMPLE = 4096
 
 
 def parallel_frame(axis: np.ndarray) -> np.ndarray:
@@ -87,7 +91,8 @@ class Geodesic:
         φ_i ≈ c + (t_i − t_ref)·r by linear least squares; then move the centre to C·exp(c) and
         repeat until the intercept c vanishes. At the fixed point γ(t) = C·exp((t − t_ref) r)
         minimises Σ |log(C⁻¹x_i) − (t_i − t_ref) r|², a first-order stand-in for Σ d(x_i,
-        γ(t_i))² that is exact for data on a geodesic. Cost: O(N) per pass, a few passes.
+        γ(t_i))² that is exact for data on a geodesic. The re-centring passes use at most
+        `FIT_SUBSAMPLE` evenly spaced samples, then one line fit uses all: cost O(N).
         Requires the window's samples to lie within a half-turn of the centre.
 
         Parameters
@@ -102,19 +107,27 @@ class Geodesic:
         s = t - t_ref
         quat = rot.as_quat()
         centre = quat[int(np.argmin(np.abs(s)))]
-        s_mean = s.mean()
-        s_c = s - s_mean
-        ss = float(s_c @ s_c)
-        rate = np.zeros(3)
+        sub = np.unique(np.linspace(0, t.size - 1, min(t.size, FIT_SUBSAMPLE)).astype(int))
         for _ in range(FIT_MAX_PASSES):
-            phi = qlog(qmul(qconj(centre), quat))
-            phi_mean = phi.mean(axis=0)
-            rate = (s_c @ (phi - phi_mean)) / ss if ss > 0 else np.zeros(3)
-            intercept = phi_mean - s_mean * rate
-            centre = qmul(centre, qexp(intercept))
+            centre, rate, intercept = _recentre(centre, quat[sub], s[sub])
             if np.linalg.norm(intercept) < FIT_TOLERANCE:
                 break
+        if sub.size < t.size:
+            centre, rate, _ = _recentre(centre, quat, s)
         return cls(t_ref, Rotation.from_quat(centre), rate)
+
+
+def _recentre(
+    centre: np.ndarray, quat: np.ndarray, s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One pass of `Geodesic.fit`: line fit φ ≈ c + s r in the chart at `centre`, move it."""
+    phi = qlog(qmul(qconj(centre), quat))
+    s_c = s - s.mean()
+    ss = float(s_c @ s_c)
+    phi_mean = phi.mean(axis=0)
+    rate = (s_c @ (phi - phi_mean)) / ss if ss > 0 else np.zeros(3)
+    intercept = phi_mean - s.mean() * rate
+    return qmul(centre, qexp(intercept)), rate, intercept
 
 
 class SphereGeodesic:
