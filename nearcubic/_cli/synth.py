@@ -1,0 +1,135 @@
+"""``nearcubic synth``: a seeded synthetic drive encoded into a CAN log, plus its truth CSV."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from .. import pipeline
+from ._common import progress_factory
+
+#: Truth CSV rate by default: 100 Hz is finer than any sensor-noise-limited error structure
+#: and keeps a 30 s truth file near 0.7 MB (17-digit columns).
+DEFAULT_TRUTH_RATE = 100.0
+SUITES = ("standard", "fast")
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        v = math.nan
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+def add_synth_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--duration --seed --profile --suite --fd`` (shared with ``nearcubic play --synth``)."""
+    from replay.synth import PROFILES
+
+    g = parser.add_argument_group("synthetic drive (replay.synth)")
+    g.add_argument("--duration", type=_positive, default=30.0, help="seconds of drive (default 30)")
+    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g.add_argument(
+        "--profile", choices=sorted(PROFILES), default="city", help="drive profile (city)"
+    )
+    g.add_argument(
+        "--suite",
+        choices=SUITES,
+        default="standard",
+        help="sensors: standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz) or fast (IMU 1 kHz)",
+    )
+    g.add_argument("--fd", action="store_true", help="encode with the shipped CAN FD DBC")
+
+
+def synthesize(args: argparse.Namespace):
+    """(trajectory, recording, frame batch) for the synth arguments in `args`."""
+    import numpy as np
+
+    from replay.synth import SensorSuite, make_drive
+
+    drive_seq, sensor_seq = np.random.SeedSequence(args.seed).spawn(2)
+    drive = make_drive(args.duration, np.random.default_rng(drive_seq), args.profile)
+    suite = SensorSuite.standard() if args.suite == "standard" else SensorSuite.fast_imu()
+    rec = suite.sample(drive, sensor_seq)
+    mapping = pipeline.message_set(fd=args.fd)
+    batch = pipeline.encode_recording(rec.samples.values(), mapping)
+    return drive, rec, batch
+
+
+def describe(args: argparse.Namespace, rec, batch) -> str:
+    counts = ", ".join(f"{k} {len(v)}" for k, v in rec.samples.items())
+    dbc = "CAN FD" if args.fd else "classic CAN"
+    return (
+        f"synthetic {args.profile} drive, {args.duration:g} s, seed {args.seed}, "
+        f"{args.suite} suite ({counts} samples), {len(batch)} {dbc} frames"
+    )
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "synth",
+        help="write a synthetic drive as a CAN log (+ truth CSV)",
+        description="Simulate a seeded vehicle drive (exact attitude truth) with IMU, gyro "
+        "and camera sensor models, encode the samples with the shipped DBC (counters, E2E "
+        "CRC) and write them to a python-can log of any format. The same arguments always "
+        "give the same frames.",
+    )
+    parser.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        required=True,
+        help="log file: .log (candump), .asc, .blf, .csv, .trc or .mf4",
+    )
+    add_synth_arguments(parser)
+    parser.add_argument(
+        "--truth", type=Path, help="also write the truth (t, quaternion, ω, α) as CSV"
+    )
+    parser.add_argument(
+        "--truth-rate",
+        type=_positive,
+        default=DEFAULT_TRUTH_RATE,
+        metavar="HZ",
+        help=f"truth grid rate (default {DEFAULT_TRUTH_RATE:g} Hz)",
+    )
+    parser.set_defaults(func=run)
+
+
+def check_log_suffix(path: Path) -> None:
+    """Raise ``ingest.LogFormatError`` unless nearcubic can read `path`'s format back."""
+    from ingest import LOG_READERS, LogFormatError
+
+    if path.suffix.lower() not in LOG_READERS:
+        known = ", ".join(sorted(LOG_READERS))
+        raise LogFormatError(
+            f"cannot write log file {str(path)!r}: suffix {path.suffix.lower()!r} is not one "
+            f"of {known}"
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    from replay import write_log
+    from replay.synth import write_truth_csv
+
+    check_log_suffix(args.output)
+    drive, rec, batch = synthesize(args)
+    print(describe(args, rec, batch))
+    progress = progress_factory()
+    bar = progress(total=len(batch), desc="writing", unit="frame")
+
+    def advance(done: int, _log_seconds: float) -> None:
+        bar.update(done - bar.n)
+
+    try:
+        n = write_log(batch.to_messages(), args.output, progress=advance)
+    finally:
+        bar.close()
+    print(f"wrote {n} frames to {args.output}")
+    if args.truth is not None:
+        truth = drive.sample(args.truth_rate)
+        write_truth_csv(args.truth, truth)
+        print(f"wrote truth ({truth.times.size} rows at {args.truth_rate:g} Hz) to {args.truth}")
+    return 0

@@ -1,0 +1,482 @@
+"""Library-level post-processing behind the CLI: logs → decoded samples → smoother → outputs.
+
+Thin glue over :mod:`ingest` (decoding), :mod:`fusion` (the smoother) and :mod:`replay`
+(synthetic drives, encoding); every function here is usable without the command line::
+
+    from nearcubic import pipeline
+    mapping = pipeline.message_set()
+    decoded = pipeline.decode_logs(["drive.log"], mapping)
+    run = pipeline.smooth(decoded, pipeline.smoother_options(mapping=None))
+    print(pipeline.format_summary(run))
+    pipeline.write_table(run, "drive_smoothed.csv")
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import os
+from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Mapping as MappingABC
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from fusion import AttitudeSmoother, OrientationSamples, RateSamples, SmootherResult
+from ingest import (
+    DecodeResult,
+    FrameBatch,
+    Mapping,
+    decode_frames,
+    default_mapping,
+    load_mapping,
+    read_log,
+)
+
+__all__ = [
+    "BUNDLED_RECORDING",
+    "BUNDLED_TRUTH",
+    "DEFAULT_OUTPUT_RATE",
+    "SMOOTHER_INPUT_KINDS",
+    "SmoothRun",
+    "bundled_recording",
+    "decode_logs",
+    "encode_recording",
+    "encode_tag_attitudes",
+    "format_summary",
+    "message_set",
+    "output_times",
+    "plot_run",
+    "smooth",
+    "smoother_inputs",
+    "smoother_options",
+    "write_table",
+]
+
+log = logging.getLogger(__name__)
+
+#: File names (inside ``nearcubic/data``) of the recording `nearcubic smooth` runs on by default
+#: and of its truth (same bytes as ``recordings/``; see recordings/README.md).
+BUNDLED_RECORDING = "city_30s.log"
+BUNDLED_TRUTH = "city_30s_truth.csv"
+
+#: Default output grid (Hz): 100 Hz resolves vehicle attitude dynamics (body modes ≲ 3 Hz,
+#: road noise ≲ 3 Hz in the synthetic drives) with margin, at a file size one can open.
+DEFAULT_OUTPUT_RATE = 100.0
+
+#: Mapping kinds whose samples feed the smoother. ``smoother_*`` kinds are the smoother's own
+#: output sent back on the bus: feeding them in again would fit the result to itself.
+SMOOTHER_INPUT_KINDS = ("attitude", "camera_pose", "angular_rate")
+
+#: Output rows evaluated per progress step (bounded memory and a responsive progress bar).
+_ROWS_PER_STEP = 20_000
+
+ProgressFactory = Callable[..., object]
+
+
+def bundled_recording() -> tuple[Path, Path]:
+    """Paths of the bundled recording and its truth CSV (inside the installed package)."""
+    base = resources.files("nearcubic") / "data"
+    log_path = Path(str(base / BUNDLED_RECORDING))
+    truth = Path(str(base / BUNDLED_TRUTH))
+    if not log_path.is_file():
+        raise FileNotFoundError(
+            f"bundled recording {log_path} is missing: the package was installed without its "
+            "data files (package-data `nearcubic/data/*`)"
+        )
+    return log_path, truth
+
+
+def message_set(
+    dbc: str | os.PathLike | None = None,
+    mapping: str | os.PathLike | None = None,
+    fd: bool = False,
+) -> Mapping:
+    """The message set: a mapping file (with its DBC, or `dbc` instead), or the shipped one.
+
+    Parameters
+    ----------
+    dbc : path, optional
+        DBC to use. Without `mapping`, the shipped mapping is applied to this DBC (it must
+        define the shipped message names and signals).
+    mapping : path, optional
+        TOML mapping file (see :func:`ingest.load_mapping`).
+    fd : bool
+        Without `mapping`: use the shipped CAN FD message set.
+
+    Raises
+    ------
+    ingest.MappingError
+        The mapping or DBC cannot be read or do not fit together.
+    """
+    if mapping is not None:
+        return load_mapping(mapping, dbc=dbc)
+    if dbc is None:
+        return default_mapping(fd=fd)
+    name = "nearcubic_fd.toml" if fd else "nearcubic.toml"
+    with resources.as_file(resources.files("ingest") / "data" / name) as p:
+        return load_mapping(p, dbc=dbc)
+
+
+def decode_logs(
+    paths: Sequence[str | os.PathLike],
+    mapping: Mapping,
+    progress: ProgressFactory | None = None,
+) -> DecodeResult:
+    """Read and decode log files, in the order given, into one result with one report.
+
+    Each file is decoded on its own (counters and timestamps restart per file, so the
+    boundary between two files is not a counter jump); the samples are then concatenated as
+    consecutive pieces of one recording.
+
+    Parameters
+    ----------
+    paths : sequence of path
+        Log files of any suffix in :data:`ingest.LOG_READERS`.
+    mapping : Mapping
+    progress : callable, optional
+        ``progress(iterable, desc=..., unit=...)`` wrapping the file loop (e.g. ``tqdm``).
+
+    Raises
+    ------
+    ingest.LogFormatError, ingest.LogReadError
+        An unknown suffix or an unreadable file (nothing is decoded then).
+    """
+    if not paths:
+        raise ValueError("Expected at least one log file in `paths`, got none")
+    from ingest._logs import LOG_READERS
+
+    for p in paths:  # check every suffix first: fail before minutes of reading
+        suffix = Path(p).suffix.lower()
+        if suffix not in LOG_READERS:
+            read_log(p)  # raises LogFormatError with the list of known suffixes
+    it: Iterable = paths
+    if progress is not None and len(paths) > 1:
+        it = progress(paths, desc="decoding", unit="log")
+    results = [decode_frames(read_log(p), mapping) for p in it]
+    out = DecodeResult.concatenate(results)
+    out.report.check()
+    return out
+
+
+def smoother_inputs(
+    decoded: DecodeResult, mapping: Mapping
+) -> tuple[list[OrientationSamples], list[RateSamples]]:
+    """Non-empty orientation and rate samples of the kinds in `SMOOTHER_INPUT_KINDS`."""
+    sources = {mm.source for mm in mapping.messages.values() if mm.kind in SMOOTHER_INPUT_KINDS}
+    orient = [o for k, o in decoded.orientations.items() if k in sources and len(o)]
+    rates = [r for k, r in decoded.rates.items() if k in sources and len(r)]
+    return orient, rates
+
+
+def smoother_options(
+    mapping: Mapping | None = None,
+    noise: MappingABC[str, float] | None = None,
+    **options: object,
+) -> dict:
+    """Keyword arguments for :class:`fusion.AttitudeSmoother`, with per-source noise.
+
+    Noise σ per orientation source (rad), lowest to highest priority: the smoother's defaults
+    (IMU 0.2°, camera 1°: the synthetic sensor suite), the ``noise_sigma`` of every message
+    in `mapping` (pass a user's mapping here; the shipped mapping's figures describe no
+    particular sensor, so the CLI passes None for it), then `noise`. ``gyro_noise`` likewise
+    from the mapping's rate message, unless given in `options`.
+    """
+    orient = {"imu": 0.2 * math.pi / 180, "camera": 1.0 * math.pi / 180}
+    gyro = None
+    if mapping is not None:
+        for mm in mapping.messages.values():
+            if mm.noise_sigma is None or mm.kind not in SMOOTHER_INPUT_KINDS:
+                continue
+            if mm.family == "orientation":
+                orient[mm.source] = mm.noise_sigma
+            elif mm.family == "rate":
+                gyro = mm.noise_sigma
+    orient.update(noise or {})
+    out = {k: v for k, v in options.items() if v is not None}
+    out["orientation_noise"] = orient
+    if gyro is not None and "gyro_noise" not in out:
+        out["gyro_noise"] = gyro
+    return out
+
+
+@dataclass
+class SmoothRun:
+    """Everything one smoothing run produced.
+
+    Attributes
+    ----------
+    decoded : DecodeResult
+        Samples and the decode report.
+    orientations, rates : list
+        The smoother's inputs (non-empty containers).
+    result : SmootherResult
+    times : ndarray, shape (M,)
+        Output grid (inside tracks only).
+    options : dict
+        Arguments the smoother was built with.
+    """
+
+    decoded: DecodeResult
+    orientations: list[OrientationSamples]
+    rates: list[RateSamples]
+    result: SmootherResult
+    times: np.ndarray
+    options: dict
+
+
+def output_times(result: SmootherResult, rate: float = DEFAULT_OUTPUT_RATE) -> np.ndarray:
+    """The absolute grid ``k / rate`` restricted to the tracks (no output in gaps), (M,)."""
+    if not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"Expected `rate` to be a positive number of Hz, got {rate!r}")
+    parts = []
+    for t0, t1 in result.tracks:
+        k0, k1 = math.ceil(t0 * rate - 1e-9), math.floor(t1 * rate + 1e-9)
+        k = np.arange(k0, k1 + 1)
+        t = k / rate
+        parts.append(t[(t >= t0) & (t <= t1)])
+    return np.concatenate(parts) if parts else np.empty(0)
+
+
+def smooth(
+    decoded: DecodeResult,
+    mapping: Mapping,
+    options: dict,
+    rate: float = DEFAULT_OUTPUT_RATE,
+) -> SmoothRun:
+    """Run :class:`fusion.AttitudeSmoother` on decoded samples.
+
+    Raises
+    ------
+    ValueError
+        No orientation samples were decoded (naming what was decoded instead).
+    """
+    orient, rates = smoother_inputs(decoded, mapping)
+    if not orient:
+        got = decoded.report.n_decoded
+        raise ValueError(
+            f"no orientation samples to smooth: {got} frames decoded, none of an attitude or "
+            "camera-pose message (check the mapping)"
+        )
+    result = AttitudeSmoother(**options).fit(orient, rates)
+    return SmoothRun(decoded, orient, rates, result, output_times(result, rate), options)
+
+
+def _fmt_ms(x: float) -> str:
+    return f"{x:.3f}"
+
+
+def format_summary(run: SmoothRun) -> str:
+    """Multi-line summary: span, samples per source, tracks, outliers, residuals, bias."""
+    res = run.result
+    lines = []
+    starts = [s.times[0] for s in [*run.orientations, *run.rates]]
+    ends = [s.times[-1] for s in [*run.orientations, *run.rates]]
+    lines.append(
+        f"samples: {min(starts):.3f} s to {max(ends):.3f} s ({max(ends) - min(starts):.3f} s)"
+    )
+    for s in run.orientations:
+        lines.append(f"  orientation {s.source:<12} {len(s):>8}  {_rate_hz(s.times)}")
+    for s in run.rates:
+        lines.append(f"  rate        {s.source:<12} {len(s):>8}  {_rate_hz(s.times)}")
+    opts = run.options
+    noise = ", ".join(
+        f"{k} {math.degrees(v):.3g}°" for k, v in sorted(opts["orientation_noise"].items())
+    )
+    shown = {k: v for k, v in opts.items() if k != "orientation_noise"}
+    lines.append(f"smoother: {_options_text(shown)}; σ {noise}")
+    covered = sum(b - a for a, b in res.tracks)
+    lines.append(f"  tracks: {len(res.tracks)} covering {covered:.3f} s")
+    for i, (a, b) in enumerate(res.tracks[:10]):
+        lines.append(f"    track {i}: {a:.3f} s to {b:.3f} s")
+    if len(res.tracks) > 10:
+        lines.append(f"    ... {len(res.tracks) - 10} more")
+    lines.append(f"  blocks: {len(res.blocks)} ({res.report.get('split_blocks', 0)} split)")
+    skipped = res.report.get("skipped_tracks", [])
+    if skipped:
+        lines.append(f"  skipped tracks (too few samples): {len(skipped)}")
+    outside = res.report.get("gyro_outside_tracks", 0)
+    if outside:
+        lines.append(f"  gyro samples outside tracks: {outside}")
+    for what in ("duplicates", "unsorted"):
+        counts = {k: v for k, v in res.report.get(what, {}).items() if v}
+        if counts:
+            lines.append(f"  {what}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    lines.append("  orientation residuals (inliers), outliers:")
+    for s in run.orientations:
+        _, r, flag = res.residuals(s.source)
+        ok = np.isfinite(r) & ~flag
+        rms = math.degrees(math.sqrt(np.mean(r[ok] ** 2))) if ok.any() else math.nan
+        p95 = math.degrees(float(np.quantile(r[ok], 0.95))) if ok.any() else math.nan
+        n_out = int(np.sum(flag))
+        lines.append(
+            f"    {s.source:<12} RMS angle {rms:.4f}°  p95 {p95:.4f}°  outliers {n_out}"
+            f" ({100 * n_out / max(1, r.size):.2f} %)"
+        )
+    if run.rates and run.times.size:
+        bias = res.gyro_bias(run.times)
+        mean = bias.mean(axis=0)
+        lines.append(
+            "  gyro bias (mean over output grid): "
+            + ", ".join(f"{c} {v * 1e3:+.3f}" for c, v in zip("xyz", mean, strict=True))
+            + " mrad/s"
+        )
+    lines.append(f"  output grid: {run.times.size} rows")
+    return "\n".join(lines)
+
+
+def _rate_hz(t: np.ndarray) -> str:
+    if t.size < 2:
+        return ""
+    return f"~{(t.size - 1) / (t[-1] - t[0]):.1f} Hz"
+
+
+def _options_text(options: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in options.items()) or "defaults"
+
+
+def write_table(
+    run: SmoothRun, path: str | os.PathLike, progress: ProgressFactory | None = None
+) -> int:
+    """Write the output grid to ``.csv`` or ``.parquet`` (needs pyarrow); returns rows.
+
+    Columns: ``t, track, qx, qy, qz, qw, wx, wy, wz, ax, ay, az, bx, by, bz`` (quaternion
+    vehicle→world scalar last, body ω rad/s, body α rad/s², gyro bias rad/s).
+
+    Raises
+    ------
+    ValueError
+        Unknown suffix.
+    ModuleNotFoundError
+        ``.parquet`` without pyarrow installed.
+    """
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise ValueError(f"Expected an output file ending in .csv or .parquet, got {str(p)!r}")
+    t = run.times
+    steps = range(0, max(1, t.size), _ROWS_PER_STEP)
+    if progress is not None and t.size > _ROWS_PER_STEP:
+        steps = progress(steps, desc="writing", unit="chunk")
+    if suffix == ".parquet":
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise ModuleNotFoundError(
+                "writing .parquet needs pyarrow, which is not installed: "
+                "pip install 'nearcubic[parquet]' (or write .csv)"
+            ) from None
+        tables = [run.result.to_structured(t[i : i + _ROWS_PER_STEP]) for i in steps]
+        table = np.concatenate(tables) if tables else np.empty(0)
+        pq.write_table(pa.table({n: table[n] for n in table.dtype.names}), p)
+        return int(table.size)
+    with p.open("w", encoding="ascii", newline="") as f:
+        for i in steps:
+            chunk = t[i : i + _ROWS_PER_STEP]
+            buf = io.StringIO()
+            run.result.to_csv(buf, chunk)
+            text = buf.getvalue()
+            if i:  # header once
+                text = text.split("\n", 1)[1]
+            f.write(text)
+    return int(t.size)
+
+
+def plot_run(run: SmoothRun, path: str | os.PathLike) -> None:
+    """PNG: Euler angles of samples and estimate, body ω (with gyro) and body α."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res, t = run.result, run.times
+    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
+    est = np.degrees(res.attitude(t).as_euler("ZYX")) if t.size else np.empty((0, 3))
+    for s in run.orientations:
+        e = np.degrees(s.rotations.as_euler("ZYX"))
+        for k, name in enumerate(("yaw", "pitch", "roll")):
+            axes[0].plot(s.times, e[:, k], ".", ms=1.5, alpha=0.4, label=f"{s.source} {name}")
+    for k, name in enumerate(("yaw", "pitch", "roll")):
+        axes[0].plot(t, est[:, k], "-", lw=1.0, label=f"smoothed {name}")
+    axes[0].set_ylabel("angle (°), ZYX")
+    axes[0].legend(fontsize=6, ncol=3, loc="upper right")
+    for r in run.rates:
+        axes[1].plot(r.times, r.rates, ".", ms=1.0, alpha=0.3)
+    if t.size:
+        axes[1].plot(t, res.angular_velocity(t), "-", lw=1.0)
+        axes[2].plot(t, res.angular_acceleration(t), "-", lw=1.0)
+    axes[1].set_ylabel("ω body (rad/s)")
+    axes[2].set_ylabel("α body (rad/s²)")
+    axes[2].set_xlabel("t (s)")
+    for a, b in res.tracks:
+        for ax in axes:
+            ax.axvspan(a, b, color="0.9", zorder=-1)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+# --- samples → frames (synth, tags) -------------------------------------------------------
+
+
+def _message_for(mapping: Mapping, source: str, family: str) -> str:
+    for mm in mapping.messages.values():
+        if mm.source == source and mm.family == family and mm.kind in SMOOTHER_INPUT_KINDS:
+            return mm.name
+    have = sorted(
+        f"{mm.name} ({mm.source})" for mm in mapping.messages.values() if mm.family == family
+    )
+    raise ValueError(
+        f"the message set has no {family} message for source {source!r}; it has: "
+        + (", ".join(have) or "none")
+    )
+
+
+def encode_recording(
+    samples: Iterable[OrientationSamples | RateSamples], mapping: Mapping
+) -> FrameBatch:
+    """Encode sample containers into one bus-ordered batch (message chosen by ``source``)."""
+    from replay import encode
+
+    batches = []
+    for s in samples:
+        if isinstance(s, OrientationSamples):
+            name = _message_for(mapping, s.source, "orientation")
+            batches.append(encode.encode_orientations(s, mapping, name))
+        else:
+            name = _message_for(mapping, s.source, "rate")
+            batches.append(encode.encode_rates(s, mapping, name))
+    if not batches:
+        raise ValueError("Expected at least one sample container to encode, got none")
+    return encode.merge_batches(batches)
+
+
+def encode_tag_attitudes(tags: object, mapping: Mapping) -> FrameBatch:
+    """Encode :class:`ingest.apriltag.TagAttitudes` as camera-pose (+ info) frames.
+
+    The attitude goes to the mapping's ``camera_pose`` message for source ``"camera"``;
+    when the message set has an auxiliary ``CAM_POSE_INFO``-like message with ``TagId``,
+    ``Ambiguity`` and ``ReprojError`` signals, those go there at the same times.
+    ``Ambiguity`` is sent as the *inverse* ambiguity ratio e₁/e₂ ∈ (0, 1] (1: both IPPE
+    branches fit equally well), which fits the shipped signal's [0, 1.3107] range; the
+    ratio itself is unbounded.
+    """
+    from replay import encode
+
+    samples = tags.samples  # type: ignore[attr-defined]
+    name = _message_for(mapping, samples.source, "orientation")
+    batches = [encode.encode_orientations(samples, mapping, name)]
+    for mm in mapping.messages.values():
+        if mm.kind == "auxiliary" and {"TagId", "Ambiguity", "ReprojError"} <= set(mm.layouts):
+            vals = {
+                "TagId": np.asarray(tags.tag_ids, dtype=float),  # type: ignore[attr-defined]
+                "Ambiguity": 1.0 / np.asarray(tags.ambiguity_ratios),  # type: ignore[attr-defined]
+                "ReprojError": np.asarray(tags.reprojection_errors),  # type: ignore[attr-defined]
+            }
+            batches.append(encode.encode_signals(mapping, mm.name, samples.times, vals))
+            break
+    return encode.merge_batches(batches)
