@@ -43,6 +43,7 @@ __all__ = [
     "SMOOTHER_INPUT_KINDS",
     "SmoothRun",
     "bundled_recording",
+    "compare_truth",
     "decode_logs",
     "encode_recording",
     "encode_tag_attitudes",
@@ -326,6 +327,33 @@ def format_summary(run: SmoothRun) -> str:
         )
     lines.append(f"  output grid: {run.times.size} rows")
     return "\n".join(lines)
+
+
+def compare_truth(run: SmoothRun, truth_csv: str | os.PathLike) -> str:
+    """Errors of the estimate against a truth CSV (``replay.synth.write_truth_csv`` columns).
+
+    Compared at the truth times inside the tracks: attitude angle error (degrees, RMS and
+    max), body ω and body α error norms (RMS). Returns the lines to print.
+    """
+    from replay.synth import read_truth_csv
+
+    truth = read_truth_csv(truth_csv)
+    t = truth.times
+    inside = np.zeros(t.size, dtype=bool)
+    for a, b in run.result.tracks:
+        inside |= (t >= a) & (t <= b)
+    if not inside.any():
+        raise ValueError(f"no truth time of {str(truth_csv)!r} lies inside a smoothed track")
+    ti = t[inside]
+    err = (run.result.attitude(ti).inv() * truth.rotations[inside]).magnitude()
+    dw = run.result.angular_velocity(ti) - truth.angular_velocity[inside]
+    da = run.result.angular_acceleration(ti) - truth.angular_acceleration[inside]
+    rms = lambda v: math.sqrt(np.mean(np.sum(v**2, axis=-1)))  # noqa: E731
+    return (
+        f"against truth ({int(inside.sum())} of {t.size} truth times inside tracks): "
+        f"attitude RMS {math.degrees(rms(err[:, None])):.4f}° max "
+        f"{math.degrees(err.max()):.4f}°, ω RMS {rms(dw):.4f} rad/s, α RMS {rms(da):.3f} rad/s²"
+    )
 
 
 def _rate_hz(t: np.ndarray) -> str:

@@ -64,6 +64,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--plot", type=Path, help="write a PNG of samples and estimate")
     parser.add_argument(
+        "--truth",
+        type=Path,
+        help="truth CSV (as written by `nearcubic synth --truth`) to compare with; the "
+        "bundled recording's truth is used when no LOG is given",
+    )
+    parser.add_argument(
         "--rate",
         type=_positive,
         default=pipeline.DEFAULT_OUTPUT_RATE,
@@ -102,9 +108,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     logs = list(args.logs)
+    truth = args.truth
     if not logs:
-        log_path, _ = pipeline.bundled_recording()
+        log_path, bundled_truth = pipeline.bundled_recording()
         logs = [log_path]
+        truth = truth or bundled_truth
         print(f"no LOG given: using the bundled recording {log_path.name}")
     mapping = pipeline.message_set(args.dbc, args.mapping, fd=args.fd)
     if args.output is not None and args.output.suffix.lower() not in (".csv", ".parquet"):
@@ -143,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
         options["estimate_bias"] = False
     smoothed = pipeline.smooth(decoded, mapping, options, rate=args.rate)
     print(pipeline.format_summary(smoothed))
+    if truth is not None:
+        print(pipeline.compare_truth(smoothed, truth))
     if args.output is not None:
         rows = pipeline.write_table(smoothed, args.output, progress=progress)
         print(f"wrote {rows} rows to {args.output}")
