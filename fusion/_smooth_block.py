@@ -1,15 +1,35 @@
-"""One block of the attitude smoother: the penalised nearly cubic problem, banded, O(n).
+"""Blocks of the attitude smoother: the penalised nearly cubic problem, many blocks at once.
 
 Within a block the attitude is x(t) = γ(t)·cay(V(t)), V = P·R₁(θ)·z (MATH.md §3), and z, the
 offset in γ's parallel frame, is a uniform cubic B-spline (C² by construction) minimising::
 
     Σ_i w_i |z(t_i) − f_i|²  +  Σ_j w^g |z'(t_j) + a e₁ × z(t_j) + M_j b − g_j|²
-        + λ Σ_c ∫ (z_c'' + a_c² z_c)² dt,        a = (0, ω/2, ω/2)
+        + λ Σ_c ∫ |Dᵐ⁻² L_c z_c|² dt,     L_c = D² + a_c²,  a = (0, ω/2, ω/2)
 
 with f_i the samples' frame coordinates, g_j = R₁(θ_j)ᵀPᵀ ω_meas,j − ω e₁ the gyro rates in
-frame coordinates, M_j = R₁(θ_j)ᵀPᵀ and b the block's constant gyro bias (body frame).
+frame coordinates, M_j = R₁(θ_j)ᵀ and b the block's constant gyro bias (in γ's frame P).
+m = 2 (``penalty="acceleration"``, ∫|Lz|² ≈ ∫|α|²: a priori α is white noise) or m = 3
+(``penalty="jerk"``, ∫|D Lz|² ≈ ∫|α̇|²: α is Brownian). With a gyro measuring ω directly, the
+acceleration penalty makes ω a *linear* smoothing spline of the gyro and α = ω' rough; the
+jerk penalty is the matching prior one order up (measured: `tests/bench/accuracy_table.py`).
+
+Many blocks at once
+-------------------
+Blocks are independent, and independent banded systems stacked along the diagonal are still
+one banded system. `fit_blocks` therefore assembles all blocks of a chunk with one
+`np.bincount` per term and solves them with one `cholesky_banded` / `cho_solve_banded` call;
+geodesic fits, residuals and IRLS weights are segment sums over the concatenated samples.
+Each block's arithmetic does not depend on which other blocks share its chunk (converged
+blocks are frozen), so streaming and batch give the same numbers.
+
+Parallel frame: every block is solved in its own frame, conjugated by P (x' = Pᵀ x P), where
+γ'(t) = Pᵀγ(t)P turns about e₁ and P = I. The shared single-geodesic formulas of
+`fusion._spline` (`curve_from_offset`, `frame_coordinates`) then apply entry by entry through
+`_EntryGeodesic`, which holds each sample's own block geodesic.
+
 Coefficients are interleaved per knot (3 per knot), so the normal matrix is banded with 11
-super-diagonals; the bias adds a border of 3 dense columns, removed by a Schur complement.
+super-diagonals; the bias adds a border of 3 columns per block, removed by a Schur
+complement (the border columns of different blocks never share rows, so 3 columns serve all).
 
 Non-linearity: orientation residuals are exact in the Cayley chart; the gyro model is linear
 in z, and each iteration adds the exact-minus-linear rate of the current estimate to the gyro
@@ -26,10 +46,18 @@ from scipy.linalg import cho_solve_banded, cholesky_banded
 from scipy.spatial.transform import Rotation
 
 from ._geodesic import Geodesic
-from ._quat import qapply_inv, qconj, qexp, qlog, qmul
-from ._spline import _rotate_normal_plane
+from ._quat import qangle, qapply_inv, qconj, qexp, qlog, qmul
+from ._spline import NearlyCubicSpline, curve_from_offset, frame_coordinates
 
-__all__ = ["BlockData", "BlockFit", "fit_block", "fit_geodesic"]
+__all__ = [
+    "BlockFit",
+    "BlockSpec",
+    "InterpolatedBlock",
+    "SampleBuffers",
+    "SolverSettings",
+    "fit_blocks",
+    "interpolate_block",
+]
 
 #: Upper bandwidth of the interleaved normal matrix: a cubic B-spline overlaps 3 neighbours on
 #: each side, 3 components per knot, so rows 3j + c and 3(j + 3) + c' are ≤ 11 apart.
@@ -50,22 +78,25 @@ GEODESIC_TOLERANCE = 1e-12
 #: they get weight 0 and are flagged. Real manoeuvres this far from γ make µ large instead
 #: and split the block (`OUTLIER_GATE_FRACTION`).
 OUTLIER_GATE = 0.3
-#: If more than this fraction of a block's orientation weight lies beyond `OUTLIER_GATE` it is
-#: motion, not outliers: the block is split instead of gating.
+#: If more than this fraction of a block's orientation samples lies beyond `OUTLIER_GATE` it
+#: is motion, not outliers: the caller splits the block instead.
 OUTLIER_GATE_FRACTION = 0.2
 
 #: Prior σ (rad/s) on the block's gyro bias: keeps the bordered system regular when a block
 #: has almost no orientation data; 1 rad/s is far above any MEMS bias, so it does not bias.
 BIAS_PRIOR_SIGMA = 1.0
 
-#: IRLS / gyro re-linearisation: at most this many solves; stop once the coefficients move
-#: less than `IRLS_TOLERANCE` (rad; 1e-6 rad is 3e-4 of the best sensor's σ = 0.2°).
+#: IRLS / gyro re-linearisation: at most this many solves; a block stops once its coefficients
+#: move less than `IRLS_TOLERANCE` (rad; 1e-6 rad is 3e-4 of the best sensor's σ = 0.2°).
 IRLS_MAX_ITER = 8
 IRLS_TOLERANCE = 1e-6
 
 #: Standardised residual |r|/σ (a 3-vector norm) above which a sample is flagged as an
 #: outlier. For Gaussian noise |r|/σ is χ₃-distributed: P(χ₃ > 5) ≈ 1.5e-5.
 OUTLIER_FLAG_SIGMA = 5.0
+
+#: Third derivative of the uniform cubic B-spline basis (per unit u): constant per interval.
+_D3 = np.array([-1.0, 3.0, -3.0, 1.0])
 
 
 def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -79,59 +110,47 @@ def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return b, d, dd
 
 
-def geodesic_quat(geo: Geodesic, t: np.ndarray) -> np.ndarray:
-    """γ(t) as quaternions (M, 4)."""
-    return qmul(geo.start.as_quat(), qexp((t - geo.t_ref)[:, None] * geo.rate))
+@dataclass(frozen=True)
+class SolverSettings:
+    """Per-block problem settings (see `fusion.AttitudeSmoother`)."""
 
-
-def _angle(q: np.ndarray) -> np.ndarray:
-    """Rotation angle in [0, π] of unit quaternions (M, 4)."""
-    return 2.0 * np.arctan2(np.linalg.norm(q[:, :3], axis=1), np.abs(q[:, 3]))
-
-
-def fit_geodesic(t: np.ndarray, quat: np.ndarray, weight: np.ndarray, t_ref: float) -> Geodesic:
-    """Weighted least-squares geodesic: `Geodesic.fit` with per-sample weights.
-
-    Chart at centre C: φ_i = log(C⁻¹x_i), weighted line φ_i ≈ c + (t_i − t_ref) r, move the
-    centre to C·exp(c) and repeat until c vanishes. Times need not be distinct (several
-    sources); zero weights exclude samples.
-    """
-    s = t - t_ref
-    wsum = weight.sum()
-    s_mean = (weight @ s) / wsum
-    s_c = s - s_mean
-    ss = float(weight @ (s_c * s_c))
-    live = np.flatnonzero(weight > 0)
-    centre = quat[int(live[np.argmin(np.abs(s[live]))])]
-    rate = np.zeros(3)
-    for _ in range(GEODESIC_PASSES):
-        phi = qlog(qmul(qconj(centre), quat))
-        phi_mean = (weight @ phi) / wsum
-        rate = ((weight * s_c) @ phi) / ss if ss > 0 else np.zeros(3)
-        intercept = phi_mean - s_mean * rate
-        centre = qmul(centre, qexp(intercept))
-        centre /= np.linalg.norm(centre)
-        if np.linalg.norm(intercept) < GEODESIC_TOLERANCE:
-            break
-    return Geodesic(t_ref, Rotation.from_quat(centre), rate)
+    knot_spacing: float
+    lam: float
+    penalty: str  # "acceleration" or "jerk"
+    gyro_sigma: float
+    robust: str | None
+    robust_scale: float
+    estimate_bias: bool
 
 
 @dataclass
-class BlockData:
-    """Samples of one block, sorted by time (orientation sources merged).
+class SampleBuffers:
+    """Time-sorted samples a chunk of blocks indexes into (orientation sources merged).
 
-    t, quat, sigma, index : orientation times (N,), quaternions (N, 4), σ per sample (N,) and
-    the position of each sample in the caller's arrays (N,) (for residual reporting).
-    gyro_t, gyro_w : gyro times (G,) and body rates (G, 3); G may be 0.
+    t, quat, index, source : orientation times (N,), quaternions (N, 4), sample ids (N,) and
+    source index (N,); source_sigma (S,) : σ (rad) per source. gyro_t, gyro_w : gyro times (G,)
+    and body rates (G, 3).
     """
 
     t: np.ndarray
     quat: np.ndarray
-    sigma: np.ndarray
+    source_sigma: np.ndarray
     index: np.ndarray
+    source: np.ndarray
     gyro_t: np.ndarray
     gyro_w: np.ndarray
-    source: np.ndarray  # (N,) source index of each orientation sample
+
+
+@dataclass(frozen=True)
+class BlockSpec:
+    """One block to solve: interval [start, end] and its sample slices [i0, i1), [g0, g1)."""
+
+    start: float
+    end: float
+    i0: int
+    i1: int
+    g0: int
+    g1: int
 
 
 @dataclass
@@ -153,8 +172,9 @@ class BlockFit:
     iterations: int
     outlier: np.ndarray = field(repr=False)  # (N,) bool, flagged samples
     gated: np.ndarray = field(repr=False)  # (N,) bool, beyond OUTLIER_GATE (weight 0)
-    index: np.ndarray = field(repr=False)  # (N,) caller positions of the samples
+    index: np.ndarray = field(repr=False)  # (N,) sample ids
     source: np.ndarray = field(repr=False)  # (N,) source index of the samples
+    sample_t: np.ndarray = field(repr=False)  # (N,) sample times
 
     def z(self, t: np.ndarray, max_order: int = 2) -> list[np.ndarray]:
         """z and derivatives at `t` (M,), each (M, 3)."""
@@ -162,8 +182,7 @@ class BlockFit:
         x = (t - self.t0) / self.h
         j = np.clip(np.floor(x).astype(np.intp), 0, k - 1)
         b, d, dd = _basis(x - j)
-        idx = j[:, None] + np.arange(4)
-        c = self.coef[idx]  # (M, 4, 3)
+        c = self.coef[j[:, None] + np.arange(4)]  # (M, 4, 3)
         out = [np.einsum("mr,mrc->mc", b, c)]
         if max_order >= 1:
             out.append(np.einsum("mr,mrc->mc", d, c) / self.h)
@@ -173,272 +192,409 @@ class BlockFit:
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Quaternions (M, 4), body ω (M, 3) and body α (M, 3) at `t` (M,)."""
-        return evaluate_offset(self.geodesic, t, self.z(t, 2))
+        q, w, a = curve_from_offset(self.geodesic, t, self.z(t, 2))
+        return q, w, a
 
 
-def evaluate_offset(
-    geo: Geodesic, t: np.ndarray, z: list[np.ndarray]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """x = γ·cay(V), body ω and α from z, z', z'' (the formulas of `NearlyCubicSpline`)."""
-    a = 0.5 * geo.omega
-    y = _rotate_normal_plane(z, a, a * (t - geo.t_ref))
-    v = [yk @ geo.frame.T for yk in y]
-    q = np.concatenate([0.5 * v[0], np.ones((t.size, 1))], axis=1)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    x = qmul(geodesic_quat(geo, t), q)
-    denominator = 1.0 + 0.25 * np.einsum("ij,ij->i", v[0], v[0])
-    numerator = v[1] - 0.5 * np.cross(v[0], v[1])
-    rate_q = numerator / denominator[:, None]
-    carried = qapply_inv(q, np.broadcast_to(geo.rate, v[0].shape))
-    d_numerator = v[2] - 0.5 * np.cross(v[0], v[2])
-    d_denominator = 0.5 * np.einsum("ij,ij->i", v[0], v[1])
-    d_rate_q = (
-        d_numerator / denominator[:, None] - numerator * (d_denominator / denominator**2)[:, None]
-    )
-    return x, carried + rate_q, np.cross(carried, rate_q) + d_rate_q
+class _EntryGeodesic:
+    """Per-sample view of the chunk's block geodesics, each in its block's parallel frame.
+
+    Quacks like `Geodesic` for `curve_from_offset` / `frame_coordinates`: ``t_ref``, ``omega``
+    and ``rate`` are per entry, ``frame`` is I (the block frame conjugated away) and ``quat``
+    returns γ' at the entries' own times (precomputed; the argument must be those times).
+    """
+
+    frame = np.eye(3)
+
+    def __init__(self, t_ref: np.ndarray, omega: np.ndarray, quat: np.ndarray) -> None:
+        self.t_ref = t_ref
+        self.omega = omega
+        self.rate = np.column_stack([omega, np.zeros((omega.size, 2))])
+        self._quat = quat
+
+    def quat(self, times: np.ndarray) -> np.ndarray:
+        return self._quat
+
+    def subset(self, sel: np.ndarray) -> _EntryGeodesic:
+        return _EntryGeodesic(self.t_ref[sel], self.omega[sel], self._quat[sel])
 
 
-def _frame_coordinates(geo: Geodesic, t: np.ndarray, vec: np.ndarray) -> np.ndarray:
-    """R₁(θ)ᵀ Pᵀ vec, row-wise, θ = (ω/2)(t − t_ref); shape (M, 3)."""
-    w = vec @ geo.frame
-    theta = 0.5 * geo.omega * (t - geo.t_ref)
-    c, s = np.cos(theta), np.sin(theta)
-    return np.column_stack([w[:, 0], c * w[:, 1] - s * w[:, 2], s * w[:, 1] + c * w[:, 2]])
+def _segments(starts: np.ndarray, stops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenated ranges [starts_b, stops_b): buffer positions (E,) and block ids (E,)."""
+    lens = stops - starts
+    blk = np.repeat(np.arange(starts.size), lens)
+    offsets = np.cumsum(lens) - lens
+    return np.arange(lens.sum()) + np.repeat(starts - offsets, lens), blk
 
 
-def _frame_matrices(geo: Geodesic, t: np.ndarray) -> np.ndarray:
-    """M(t) = R₁(θ)ᵀ Pᵀ, shape (M, 3, 3)."""
-    theta = 0.5 * geo.omega * (t - geo.t_ref)
-    c, s = np.cos(theta), np.sin(theta)
-    r1t = np.zeros((t.size, 3, 3))
-    r1t[:, 0, 0] = 1.0
-    r1t[:, 1, 1] = c
-    r1t[:, 1, 2] = -s
-    r1t[:, 2, 1] = s
-    r1t[:, 2, 2] = c
-    return r1t @ geo.frame.T
+def _segsum(x: np.ndarray, blk: np.ndarray, n: int) -> np.ndarray:
+    """Per-block sums of x (E,) or (E, k) (empty blocks sum to 0, unlike `reduceat`)."""
+    if x.ndim == 1:
+        return np.bincount(blk, x, minlength=n)
+    flat = x.reshape(x.shape[0], -1)
+    out = np.stack([np.bincount(blk, flat[:, m], minlength=n) for m in range(flat.shape[1])], 1)
+    return out.reshape((n, *x.shape[1:]))
 
 
-class _Band:
-    """Upper banded storage (scipy's `solveh_banded` layout) of an n×n symmetric matrix."""
+def _fit_geodesics(
+    t: np.ndarray, q: np.ndarray, w: np.ndarray, blk: np.ndarray, t_ref: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted least-squares geodesics of all blocks: centres (B, 4) and rates (B, 3).
 
-    def __init__(self, n: int) -> None:
-        self.n = n
-        self.ab = np.zeros((BANDWIDTH + 1, n))
+    `Geodesic.fit`'s chart iteration with per-sample weights, per block: φ_i = log(C⁻¹x_i),
+    weighted line φ_i ≈ c + (t_i − t_ref) r, move C to C·exp(c), until c vanishes (a block
+    that has converged is frozen). Zero weights exclude samples; each block needs one live.
+    """
+    n = t_ref.size
+    s = t - t_ref[blk]
+    wsum = _segsum(w, blk, n)
+    s_mean = _segsum(w * s, blk, n) / wsum
+    s_c = s - s_mean[blk]
+    ss = _segsum(w * s_c * s_c, blk, n)
+    ss_safe = np.where(ss > 0, ss, 1.0)
+    # Centre: the live sample nearest t_ref (first in (block, |s|) order).
+    key = np.where(w > 0, np.abs(s), np.inf)
+    order = np.lexsort((key, blk))
+    first = order[np.searchsorted(blk[order], np.arange(n))]
+    centre = q[first].copy()
+    rate = np.zeros((n, 3))
+    live = np.ones(n, dtype=bool)
+    for _ in range(GEODESIC_PASSES):
+        phi = qlog(qmul(qconj(centre[blk]), q))
+        phi_mean = _segsum(w[:, None] * phi, blk, n) / wsum[:, None]
+        r = np.where((ss > 0)[:, None], _segsum((w * s_c)[:, None] * phi, blk, n), 0.0)
+        r /= ss_safe[:, None]
+        intercept = phi_mean - s_mean[:, None] * r
+        moved = qmul(centre, qexp(intercept))
+        moved /= np.linalg.norm(moved, axis=1, keepdims=True)
+        rate[live] = r[live]
+        centre[live] = moved[live]
+        live &= np.linalg.norm(intercept, axis=1) >= GEODESIC_TOLERANCE
+        if not live.any():
+            break
+    return centre, rate
 
 
 def _interval_gram(
-    j: np.ndarray, n_int: int, left: np.ndarray, right: np.ndarray, w: np.ndarray
+    gi: np.ndarray, n_int: int, left: np.ndarray, right: np.ndarray, w: np.ndarray
 ) -> np.ndarray:
-    """G[k, r, q] = Σ_{i: j_i = k} w_i left[i, r] right[i, q], shape (n_int, 4, 4)."""
-    prod = (w[:, None, None] * left[:, :, None] * right[:, None, :]).reshape(-1, 16)
-    out = np.empty((n_int, 16))
-    for m in range(16):
-        out[:, m] = np.bincount(j, prod[:, m], minlength=n_int)
-    return out.reshape(n_int, 4, 4)
+    """G[k, r·4 + q] = Σ_{i: gi_i = k} w_i left[i, r] right[i, q], shape (n_int, 16)."""
+    prod = (w[:, None, None] * left[:, :, None] * right[:, None, :]).reshape(-1)
+    idx = (gi[:, None] * 16 + np.arange(16)).reshape(-1)
+    return np.bincount(idx, prod, minlength=16 * n_int).reshape(n_int, 16)
 
 
-def _scatter_rhs(j: np.ndarray, basis: np.ndarray, values: np.ndarray, n_coef: int) -> np.ndarray:
-    """Σ_i basis[i, r] values[i] into coefficient j_i + r, shape (n_coef,)."""
-    return np.bincount((j[:, None] + np.arange(4)).ravel(), (basis * values[:, None]).ravel(),
-                       minlength=n_coef)  # fmt: skip
+class _Layout:
+    """Index bookkeeping of one chunk: coefficient and interval numbering, band positions."""
+
+    def __init__(self, n_int: np.ndarray) -> None:
+        self.n_blocks = n_int.size
+        self.n_int = n_int
+        n_coef = n_int + 3
+        self.cstart = np.cumsum(n_coef) - n_coef  # first coefficient (knot) of each block
+        self.istart = np.cumsum(n_int) - n_int  # first interval of each block
+        self.n_coef_total = int(n_coef.sum())
+        self.n = 3 * self.n_coef_total
+        self.n_int_total = int(n_int.sum())
+        self.int_blk = np.repeat(np.arange(self.n_blocks), n_int)
+        self.int_base = (
+            self.cstart[self.int_blk] + np.arange(self.n_int_total) - np.repeat(self.istart, n_int)
+        )
+        self.coef_blk = np.repeat(np.arange(self.n_blocks), n_coef)
+        self._band: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+    def band_index(self, comp_r: int, comp_q: int) -> tuple[np.ndarray, np.ndarray]:
+        """Flat band positions (n_int_total, k) and (r, q) selector of interval grams."""
+        key = (comp_r, comp_q)
+        if key not in self._band:
+            r, q = np.divmod(np.arange(16), 4)
+            keep = 3 * r + comp_r <= 3 * q + comp_q  # upper triangle, same for every interval
+            base = self.int_base[:, None]
+            row = 3 * (base + r[keep]) + comp_r
+            col = 3 * (base + q[keep]) + comp_q
+            self._band[key] = ((BANDWIDTH + row - col) * self.n + col).ravel(), np.flatnonzero(keep)
+        return self._band[key]
+
+    def add(self, items: list[tuple[np.ndarray, int, int]]) -> np.ndarray:
+        """Σ interval grams (n_int_total, 16) at component pairs, as an upper band (12, n)."""
+        idx, val = [], []
+        for g, comp_r, comp_q in items:
+            flat, sel = self.band_index(comp_r, comp_q)
+            idx.append(flat)
+            val.append(g[:, sel].ravel())
+        size = (BANDWIDTH + 1) * self.n
+        return np.bincount(np.concatenate(idx), np.concatenate(val), minlength=size).reshape(
+            BANDWIDTH + 1, self.n
+        )
 
 
-_INDEX_CACHE: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}
+def _penalty_grams(
+    layout: _Layout, h: np.ndarray, a: np.ndarray, lam: float, penalty: str
+) -> list[tuple[np.ndarray, int, int]]:
+    """λ ∫ |Dᵐ⁻² L_c z_c|² dt per interval: one 4×4 local matrix per block and component."""
+    bg, dg, ddg = _basis(_GL_X)
+    items = []
+    for comp in range(3):
+        ac2 = (a * a if comp else np.zeros_like(a))[:, None, None]  # (B, 1, 1)
+        hb = h[:, None, None]
+        if penalty == "jerk":  # D(z'' + a² z) = z''' + a² z'
+            op = _D3[None, None, :] / hb**3 + ac2 * dg[None] / hb
+        else:  # z'' + a² z
+            op = ddg[None] / hb**2 + ac2 * bg[None]
+        local = lam * h[:, None, None] * np.einsum("g,bgr,bgq->brq", _GL_W, op, op)
+        items.append((local.reshape(-1, 16)[layout.int_blk], comp, comp))
+    return items
 
 
-def _band_index(n_int: int, comp_r: int, comp_q: int) -> tuple[np.ndarray, np.ndarray]:
-    """Flat band positions and (r, q) selector of a per-interval 4×4 gram (upper part only)."""
-    key = (n_int, comp_r, comp_q)
-    hit = _INDEX_CACHE.get(key)
-    if hit is None:
-        n = 3 * (n_int + 3)
-        r, q = np.divmod(np.arange(16), 4)
-        keep = 3 * r + comp_r <= 3 * q + comp_q  # the same for every interval
-        ints = np.arange(n_int)[:, None]
-        row = 3 * (ints + r[keep]) + comp_r
-        col = 3 * (ints + q[keep]) + comp_q
-        hit = ((BANDWIDTH + row - col) * n + col).ravel(), np.flatnonzero(keep)
-        if len(_INDEX_CACHE) > 256:
-            _INDEX_CACHE.clear()
-        _INDEX_CACHE[key] = hit
-    return hit
+def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.ndarray]:
+    """Σ_r basis[:, r] coef[cb + r] for each basis (M, 4): list of (M, 3)."""
+    c = coef[cb[:, None] + np.arange(4)]  # (M, 4, 3)
+    return [np.einsum("mr,mrc->mc", b, c) for b in bases]
 
 
-def _add_grams(ab: np.ndarray, items: list[tuple[np.ndarray, int, int]]) -> None:
-    """ab += Σ grams g (n_int, 4, 4) placed at components (comp_r, comp_q): one bincount."""
-    idx, val = [], []
-    for g, comp_r, comp_q in items:
-        flat, sel = _band_index(g.shape[0], comp_r, comp_q)
-        idx.append(flat)
-        val.append(g.reshape(g.shape[0], 16)[:, sel].ravel())
-    ab += np.bincount(np.concatenate(idx), np.concatenate(val), minlength=ab.size).reshape(ab.shape)
-
-
-@dataclass
-class _Prepared:
-    """Everything about a block that does not change between IRLS iterations."""
-
-    j_o: np.ndarray
-    b_o: np.ndarray
-    f: np.ndarray
-    base: np.ndarray  # penalty + gyro part of the band
-    rhs_base: np.ndarray
-    border: np.ndarray | None  # (n, 3)
-    d_bias: np.ndarray | None  # (3, 3)
-    gyro: dict | None
-
-
-def fit_block(
-    data: BlockData,
-    start: float,
-    end: float,
-    knot_spacing: float,
-    lam: float,
-    gyro_sigma: float,
-    robust: str | None,
-    robust_scale: float,
-    estimate_bias: bool,
-) -> BlockFit:
-    """Solve one block. See the module docstring for the problem.
+def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) -> list[BlockFit]:
+    """Solve a chunk of blocks at once (see the module docstring for the problem).
 
     Parameters
     ----------
-    data : BlockData
-        Samples with ``start ≤ t ≤ end``; at least 2 distinct orientation times.
-    start, end : float
-        Block interval; the knots cover it on the grid ``start + k·h``.
-    knot_spacing : float
-        Target spacing; the block is divided into ceil((end − start)/spacing) equal intervals.
-    lam : float
-        Penalty weight λ > 0.
-    """
-    n_int = max(int(np.ceil((end - start) / knot_spacing - 1e-9)), 1)
-    h = (end - start) / n_int
-    n_coef = n_int + 3
-    n = 3 * n_coef
-    w0 = 1.0 / data.sigma**2
-    t_ref = 0.5 * (start + end)
+    buf : SampleBuffers
+        Samples; block b uses orientation [i0, i1) (≥ 2 distinct times) and gyro [g0, g1).
+    specs : list of BlockSpec
+        Blocks in any order; each is divided into ceil((end − start)/knot_spacing) equal
+        knot intervals starting at its `start`.
+    cfg : SolverSettings
 
-    geo = fit_geodesic(data.t, data.quat, w0, t_ref)
-    rel = qmul(qconj(geodesic_quat(geo, data.t)), data.quat)
-    dist = _angle(rel)
+    Returns
+    -------
+    list of BlockFit, in the order of `specs`.
+    """
+    nb = len(specs)
+    start = np.array([s.start for s in specs])
+    end = np.array([s.end for s in specs])
+    n_int = np.maximum(np.ceil((end - start) / cfg.knot_spacing - 1e-9).astype(np.intp), 1)
+    h = (end - start) / n_int
+    t_ref = 0.5 * (start + end)
+    lay = _Layout(n_int)
+
+    # Orientation entries (a sample in two overlapping blocks is two entries).
+    pos, blk = _segments(np.array([s.i0 for s in specs]), np.array([s.i1 for s in specs]))
+    t = buf.t[pos]
+    quat = buf.quat[pos]
+    sigma = buf.source_sigma[buf.source[pos]]
+    w0 = 1.0 / sigma**2
+    n_o = np.bincount(blk, minlength=nb)
+
+    # Geodesics; samples beyond OUTLIER_GATE of the first fit are excluded and the fit redone
+    # (only in blocks that keep some live weight).
+    centre, rate = _fit_geodesics(t, quat, w0, blk, t_ref)
+
+    def distances(centre: np.ndarray, rate: np.ndarray) -> np.ndarray:
+        g = qmul(centre[blk], qexp((t - t_ref[blk])[:, None] * rate[blk]))
+        return qangle(qmul(qconj(g), quat))
+
+    dist = distances(centre, rate)
     gated = dist > OUTLIER_GATE
     if gated.any():
-        live = np.where(gated, 0.0, w0)
-        if live.sum() > 0:
-            geo = fit_geodesic(data.t, data.quat, live, t_ref)
-            rel = qmul(qconj(geodesic_quat(geo, data.t)), data.quat)
-            dist = _angle(rel)
-            gated = dist > OUTLIER_GATE
+        keeps_live = _segsum((~gated).astype(float), blk, nb) > 0
+        gated &= keeps_live[blk]
+        redo = _segsum(gated.astype(float), blk, nb) > 0
+        if redo.any():
+            c2, r2 = _fit_geodesics(t, quat, np.where(gated, 0.0, w0), blk, t_ref)
+            centre[redo], rate[redo] = c2[redo], r2[redo]
+            dist = distances(centre, rate)
+            gated = (dist > OUTLIER_GATE) & keeps_live[blk]
     w_base = np.where(gated, 0.0, w0)
-    mu = float(dist[~gated].max()) if (~gated).any() else float("nan")
-    qr = rel.copy()
-    qr[gated] = (0.0, 0.0, 0.0, 1.0)  # gated samples: chart value unused (weight 0)
-    qr *= np.sign(qr[:, 3:4]) + (qr[:, 3:4] == 0)
-    v = 2.0 * qr[:, :3] / qr[:, 3:]
-    f = _frame_coordinates(geo, data.t, v)
-    a = 0.5 * geo.omega
+    geos = [Geodesic(t_ref[b], Rotation.from_quat(centre[b]), rate[b]) for b in range(nb)]
+    frames = np.stack([g.frame for g in geos])  # P per block
+    p_quat = Rotation.from_matrix(frames).as_quat()
+    omega = np.linalg.norm(rate, axis=1)
+    a = 0.5 * omega  # normal-plane turn rate of the parallel frame (Lemma 6.1)
+    c_conj = qmul(qmul(qconj(p_quat), centre), p_quat)  # γ'(t_ref) = Pᵀ γ(t_ref) P
 
-    # Orientation sample positions in the knot grid.
-    xo = (data.t - start) / h
-    j_o = np.clip(np.floor(xo).astype(np.intp), 0, n_int - 1)
+    def entry_geodesic(tt: np.ndarray, bb: np.ndarray) -> _EntryGeodesic:
+        half = 0.5 * (tt - t_ref[bb]) * omega[bb]
+        turn = np.column_stack([np.sin(half), np.zeros((tt.size, 2)), np.cos(half)])
+        return _EntryGeodesic(t_ref[bb], omega[bb], qmul(c_conj[bb], turn))
+
+    geo_o = entry_geodesic(t, blk)
+    data_c = qmul(qmul(qconj(p_quat[blk]), quat), p_quat[blk])  # samples in the block frame
+    rel = qmul(qconj(geo_o.quat(t)), data_c)
+    rel[gated] = (0.0, 0.0, 0.0, 1.0)  # gated samples: chart value unused (weight 0)
+    rel *= np.where(rel[:, 3:] < 0, -1.0, 1.0)
+    f = frame_coordinates(geo_o, t, 2.0 * rel[:, :3] / rel[:, 3:])
+    xo = (t - start[blk]) / h[blk]
+    j_o = np.clip(np.floor(xo).astype(np.intp), 0, n_int[blk] - 1)
     b_o = _basis(xo - j_o)[0]
+    gi_o = lay.istart[blk] + j_o
+    cb_o = lay.cstart[blk] + j_o
+    rhs_idx_o = (3 * (cb_o[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
 
-    # Penalty λ Σ_c ∫ (z_c'' + a_c² z_c)² dt: one local 4×4 matrix per component (uniform).
-    band = _Band(n)
-    bg, _, ddg = _basis(_GL_X)
-    items = []
-    for comp, ac in enumerate((0.0, a, a)):
-        op = ddg / (h * h) + ac * ac * bg  # (4 nodes, 4 basis)
-        local = lam * h * np.einsum("g,gr,gq->rq", _GL_W, op, op)
-        items.append((np.broadcast_to(local, (n_int, 4, 4)), comp, comp))
-    rhs = np.zeros(n)
+    items = _penalty_grams(lay, h, a, cfg.lam, cfg.penalty)
 
+    # Gyro entries.
+    gpos, gblk = _segments(np.array([s.g0 for s in specs]), np.array([s.g1 for s in specs]))
+    n_g = np.bincount(gblk, minlength=nb)
+    with_bias = cfg.estimate_bias and gpos.size > 0
     gyro = None
     border = d_bias = None
-    n_g = data.gyro_t.size
-    with_bias = estimate_bias and n_g > 0
-    if n_g:
-        wg = np.full(n_g, 1.0 / gyro_sigma**2)
-        xg = (data.gyro_t - start) / h
-        j_g = np.clip(np.floor(xg).astype(np.intp), 0, n_int - 1)
+    if gpos.size:
+        tg = buf.gyro_t[gpos]
+        wg = np.full(tg.size, 1.0 / cfg.gyro_sigma**2)
+        geo_g = entry_geodesic(tg, gblk)
+        xg = (tg - start[gblk]) / h[gblk]
+        j_g = np.clip(np.floor(xg).astype(np.intp), 0, n_int[gblk] - 1)
         b_g, d_g, _ = _basis(xg - j_g)
-        d_g = d_g / h
-        g_meas = _frame_coordinates(geo, data.gyro_t, data.gyro_w)
-        g_meas[:, 0] -= geo.omega
-        gdd = _interval_gram(j_g, n_int, d_g, d_g, wg)
-        gbb = _interval_gram(j_g, n_int, b_g, b_g, wg)
-        gbd = _interval_gram(j_g, n_int, b_g, d_g, wg)
+        d_g = d_g / h[gblk][:, None]
+        gi_g = lay.istart[gblk] + j_g
+        cb_g = lay.cstart[gblk] + j_g
+        ag = a[gblk]
+        w_meas = qapply_inv(p_quat[gblk], buf.gyro_w[gpos])  # Pᵀ ω_meas
+        g_meas = frame_coordinates(geo_g, tg, w_meas)
+        g_meas[:, 0] -= omega[gblk]
+        gdd = _interval_gram(gi_g, lay.n_int_total, d_g, d_g, wg)
+        gbb = _interval_gram(gi_g, lay.n_int_total, b_g, b_g, wg)
+        gbd = _interval_gram(gi_g, lay.n_int_total, b_g, d_g, wg).reshape(-1, 4, 4)
+        ai = a[lay.int_blk][:, None]
         # comp 2 row r, comp 3 col q: a (b_r d_q − d_r b_q); and its transpose (3 row, 2 col).
-        cross = a * (gbd - gbd.transpose(0, 2, 1))
-        items += [(gdd, 0, 0), (gdd + a * a * gbb, 1, 1), (gdd + a * a * gbb, 2, 2),
-                  (cross, 1, 2), (cross.transpose(0, 2, 1), 2, 1)]  # fmt: skip
-        gyro = {"j": j_g, "b": b_g, "d": d_g, "w": wg, "g": g_meas}
+        cross_g = (gbd - gbd.transpose(0, 2, 1)).reshape(-1, 16) * ai
+        diag = gdd + ai * ai * gbb
+        cross_t = cross_g.reshape(-1, 4, 4).transpose(0, 2, 1).reshape(-1, 16)
+        items += [(gdd, 0, 0), (diag, 1, 1), (diag, 2, 2), (cross_g, 1, 2), (cross_t, 2, 1)]
+        rhs_idx_g = (3 * (cb_g[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
+        gyro = (tg, wg, geo_g, b_g, d_g, cb_g, ag, g_meas, rhs_idx_g)
         if with_bias:
-            m = _frame_matrices(geo, data.gyro_t)  # (G, 3, 3)
-            # ∂r/∂b = M_j: rows per residual component; border rows per coefficient.
-            border = np.zeros((n, 3))
-            idx = j_g[:, None] + np.arange(4)
+            # ∂r/∂b = M_j = R₁(θ_j)ᵀ; border row (r, c) = Σ_j w_j (∂r_j/∂coef_{r,c})ᵀ M_j.
+            theta = ag * (tg - t_ref[gblk])
+            cs, sn = np.cos(theta), np.sin(theta)
+            m = np.zeros((tg.size, 3, 3))
+            m[:, 0, 0] = 1.0
+            m[:, 1, 1], m[:, 1, 2], m[:, 2, 1], m[:, 2, 2] = cs, -sn, sn, cs
             wm = wg[:, None, None] * m
-            e1 = d_g[:, :, None] * wm[:, None, 0, :]
-            e2 = d_g[:, :, None] * wm[:, None, 1, :] + a * b_g[:, :, None] * wm[:, None, 2, :]
-            e3 = d_g[:, :, None] * wm[:, None, 2, :] - a * b_g[:, :, None] * wm[:, None, 1, :]
-            for comp, e in enumerate((e1, e2, e3)):
-                for k in range(3):
-                    border[:, k] += np.bincount(
-                        (3 * idx + comp).ravel(), e[:, :, k].ravel(), minlength=n
-                    )
-            d_bias = np.eye(3) * (wg.sum() + 1.0 / BIAS_PRIOR_SIGMA**2)
-            gyro["m"] = m
+            e = np.empty((tg.size, 4, 3, 3))  # (entry, r, comp, k)
+            e[:, :, 0] = d_g[:, :, None] * wm[:, None, 0, :]
+            e[:, :, 1] = (
+                d_g[:, :, None] * wm[:, None, 1, :]
+                + (ag[:, None] * b_g)[:, :, None] * wm[:, None, 2, :]
+            )
+            e[:, :, 2] = (
+                d_g[:, :, None] * wm[:, None, 2, :]
+                - (ag[:, None] * b_g)[:, :, None] * wm[:, None, 1, :]
+            )
+            bidx = (rhs_idx_g[:, None] * 3 + np.arange(3)).ravel()
+            border = np.bincount(bidx, e.ravel(), minlength=3 * lay.n).reshape(lay.n, 3)
+            d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
+            gyro = (*gyro, m)
+    base = lay.add(items)
+    row_blk = np.repeat(lay.coef_blk, 3)
 
-    _add_grams(band.ab, items)
-    prep = _Prepared(j_o, b_o, f, band.ab.copy(), rhs, border, d_bias, gyro)
+    def solve(w: np.ndarray, correction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        goo = _interval_gram(gi_o, lay.n_int_total, b_o, b_o, w)
+        ab = base + lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])
+        vals = (w[:, None, None] * b_o[:, :, None] * f[:, None, :]).ravel()
+        rhs = np.bincount(rhs_idx_o, vals, minlength=lay.n)
+        rhs_bias = None
+        if gyro is not None:
+            tg, wg, _, b_g, d_g, cb_g, ag, g_meas, rhs_idx_g = gyro[:9]
+            g = g_meas - correction
+            turn = np.column_stack([np.zeros(g.shape[0]), g[:, 2], -g[:, 1]])
+            vals = wg[:, None, None] * (
+                d_g[:, :, None] * g[:, None, :] + (ag[:, None] * b_g)[:, :, None] * turn[:, None]
+            )
+            rhs += np.bincount(rhs_idx_g, vals.ravel(), minlength=lay.n)
+            if border is not None:
+                mg = np.einsum("gck,gc->gk", gyro[9], g)
+                rhs_bias = _segsum(wg[:, None] * mg, gblk, nb)
+        chol = cholesky_banded(ab, lower=False, check_finite=False)
+        if border is None:
+            x = cho_solve_banded((chol, False), rhs, check_finite=False)
+            return x.reshape(-1, 3), np.zeros((nb, 3))
+        sol = cho_solve_banded((chol, False), np.column_stack([rhs, border]), check_finite=False)
+        x0, ainv_b = sol[:, 0], sol[:, 1:]
+        schur = d_bias - _segsum(border[:, :, None] * ainv_b[:, None, :], row_blk, nb)
+        rb = rhs_bias - _segsum(border * x0[:, None], row_blk, nb)
+        bias = np.linalg.solve(schur, rb[:, :, None])[:, :, 0]
+        x = x0 - np.einsum("nk,nk->n", ainv_b, bias[row_blk])
+        return x.reshape(-1, 3), bias
 
-    irls = np.ones(data.t.size)
-    coef = np.zeros((n_coef, 3))
-    bias = np.zeros(3)
-    correction = np.zeros((n_g, 3))
-    iterations = 0
-    for iterations in range(1, IRLS_MAX_ITER + 1):
-        new_coef, new_bias = _solve(prep, w_base * irls, correction, n_int, n_coef, a)
-        step = np.abs(new_coef - coef).max() if iterations > 1 else np.inf
-        coef, bias = new_coef, new_bias
-        fit = BlockFit(
-            start, end, start, h, coef, geo, lam, bias, with_bias, mu, data.t.size, n_g,
-            iterations, np.zeros(data.t.size, bool), gated, data.index, data.source,
-        )  # fmt: skip
-        if step < IRLS_TOLERANCE or (robust is None and n_g == 0):
+    def orientation_residual(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        z = _gather_z(coef, cb_o[sel], b_o[sel])
+        q = curve_from_offset(geo_o.subset(sel), t[sel], z)[0]
+        return qangle(qmul(qconj(q), data_c[sel])) / sigma[sel]
+
+    def gyro_correction(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """(ω_exact − ω_lin) of the current estimate at gyro entries, frame coordinates."""
+        tg, _, geo_g, b_g, d_g, cb_g, ag = gyro[:7]
+        sub = geo_g.subset(sel)
+        z0, z1 = _gather_z(coef, cb_g[sel], b_g[sel], d_g[sel])
+        exact = curve_from_offset(sub, tg[sel], [z0, z1, np.zeros_like(z0)])[1]
+        exact_f = frame_coordinates(sub, tg[sel], exact)
+        exact_f[:, 0] -= sub.omega
+        lin = z1 + ag[sel][:, None] * np.column_stack([np.zeros(sel.size), -z0[:, 2], z0[:, 1]])
+        return exact_f - lin
+
+    irls = np.ones(t.size)
+    coef = np.zeros((lay.n_coef_total, 3))
+    bias = np.zeros((nb, 3))
+    correction = np.zeros((gpos.size, 3))
+    iterations = np.zeros(nb, dtype=np.intp)
+    active = np.ones(nb, dtype=bool)
+    for it in range(1, IRLS_MAX_ITER + 1):
+        new_coef, new_bias = solve(w_base * irls, correction)
+        step = np.abs(new_coef - coef).max(axis=1)
+        step = np.maximum.reduceat(step, lay.cstart) if it > 1 else np.full(nb, np.inf)
+        take = active[lay.coef_blk]
+        coef[take] = new_coef[take]
+        bias[active] = new_bias[active]
+        iterations[active] = it
+        active &= step >= IRLS_TOLERANCE
+        if cfg.robust is None:
+            active &= n_g > 0  # linear problem: one solve is exact
+        if it == IRLS_MAX_ITER or not active.any():
             break
-        if robust is not None:
-            resid = np.linalg.norm(_orientation_residual(fit, data), axis=1) / data.sigma
-            irls = _robust_weight(resid, robust, robust_scale)
-        if n_g:
-            correction = _gyro_correction(fit, data)
-    resid = np.linalg.norm(_orientation_residual(fit, data), axis=1) / data.sigma
-    fit.outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
+        if cfg.robust is not None:
+            sel = np.flatnonzero(active[blk])
+            irls[sel] = _robust_weight(
+                orientation_residual(coef, sel), cfg.robust, cfg.robust_scale
+            )
+        if gyro is not None:
+            sel = np.flatnonzero(active[gblk])
+            correction[sel] = gyro_correction(coef, sel)
+
+    resid = orientation_residual(coef, np.arange(t.size))
+    outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
     # µ over the samples kept as data: a flagged outlier says nothing about the geodesic.
-    keep = ~fit.outlier
-    fit.mu = float(dist[keep].max()) if keep.any() else float("nan")
-    return fit
-
-
-def _orientation_residual(fit: BlockFit, data: BlockData) -> np.ndarray:
-    """Rotation vectors log(x̂(t_i)ᵀ x_i), shape (N, 3) (exact, on the manifold)."""
-    q = fit.evaluate(data.t)[0]
-    return qlog(qmul(qconj(q), data.quat))
-
-
-def _gyro_correction(fit: BlockFit, data: BlockData) -> np.ndarray:
-    """(ω_exact − ω_lin) of the current estimate at the gyro times, in frame coordinates."""
-    t = data.gyro_t
-    z = fit.z(t, 1)
-    exact = evaluate_offset(fit.geodesic, t, [*z, np.zeros_like(z[0])])[1]
-    exact_f = _frame_coordinates(fit.geodesic, t, exact)
-    exact_f[:, 0] -= fit.geodesic.omega
-    a = 0.5 * fit.geodesic.omega
-    lin = z[1] + a * np.column_stack([np.zeros(t.size), -z[0][:, 2], z[0][:, 1]])
-    return exact_f - lin
+    mu = np.full(nb, -np.inf)
+    np.maximum.at(mu, blk[~outlier], dist[~outlier])
+    mu[~np.isfinite(mu)] = np.nan
+    bias_body = np.einsum("bij,bj->bi", frames, bias)  # P b'
+    o_off = np.cumsum(n_o) - n_o
+    fits = []
+    for b, s in enumerate(specs):
+        sl = slice(o_off[b], o_off[b] + n_o[b])
+        c0 = lay.cstart[b]
+        fits.append(
+            BlockFit(
+                s.start,
+                s.end,
+                s.start,
+                float(h[b]),
+                coef[c0 : c0 + n_int[b] + 3].copy(),
+                geos[b],
+                cfg.lam,
+                bias_body[b] if with_bias and n_g[b] else np.zeros(3),
+                bool(with_bias and n_g[b]),
+                float(mu[b]),
+                int(n_o[b]),
+                int(n_g[b]),
+                int(iterations[b]),
+                outlier[sl],
+                gated[sl],
+                buf.index[pos[sl]],
+                buf.source[pos[sl]],
+                t[sl],
+            )  # fmt: skip
+        )
+    return fits
 
 
 def _robust_weight(r: np.ndarray, kind: str, scale: float) -> np.ndarray:
@@ -448,40 +604,50 @@ def _robust_weight(r: np.ndarray, kind: str, scale: float) -> np.ndarray:
     return 1.0 / (1.0 + (r / scale) ** 2)  # cauchy
 
 
-def _solve(
-    prep: _Prepared, w: np.ndarray, correction: np.ndarray, n_int: int, n_coef: int, a: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Assemble the orientation part for weights `w` and solve the bordered banded system."""
-    n = 3 * n_coef
-    band = _Band(n)
-    band.ab[:] = prep.base
-    goo = _interval_gram(prep.j_o, n_int, prep.b_o, prep.b_o, w)
-    _add_grams(band.ab, [(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])
-    rhs = prep.rhs_base.copy()
-    for comp in range(3):
-        rhs[comp::3] += _scatter_rhs(prep.j_o, prep.b_o, w * prep.f[:, comp], n_coef)
-    rhs_bias = None
-    if prep.gyro is not None:
-        gy = prep.gyro
-        g = gy["g"] - correction
-        wg = gy["w"]
-        j, b, d = gy["j"], gy["b"], gy["d"]
-        rhs[0::3] += _scatter_rhs(j, d, wg * g[:, 0], n_coef)
-        rhs[1::3] += _scatter_rhs(j, d, wg * g[:, 1], n_coef) + _scatter_rhs(
-            j, b, a * wg * g[:, 2], n_coef
-        )
-        rhs[2::3] += _scatter_rhs(j, d, wg * g[:, 2], n_coef) - _scatter_rhs(
-            j, b, a * wg * g[:, 1], n_coef
-        )
-        if prep.border is not None:
-            rhs_bias = np.einsum("g,gck,gc->k", wg, gy["m"], g)
-    chol = cholesky_banded(band.ab, lower=False, check_finite=False)
-    if prep.border is None:
-        x = cho_solve_banded((chol, False), rhs, check_finite=False)
-        return x.reshape(n_coef, 3), np.zeros(3)
-    sol = cho_solve_banded((chol, False), np.column_stack([rhs, prep.border]), check_finite=False)
-    x0, ainv_b = sol[:, 0], sol[:, 1:]
-    schur = prep.d_bias - prep.border.T @ ainv_b
-    bias = np.linalg.solve(schur, rhs_bias - prep.border.T @ x0)
-    x = x0 - ainv_b @ bias
-    return x.reshape(n_coef, 3), bias
+@dataclass
+class InterpolatedBlock:
+    """``smoothing=None``: Noakes' nearly cubic spline through a block's samples.
+
+    ``start``/``end`` are the first and last sample times (the spline does not extrapolate).
+    The remaining attributes mirror `BlockFit` (nothing is fitted, nothing is flagged).
+    """
+
+    start: float
+    end: float
+    spline: NearlyCubicSpline = field(repr=False)
+    index: np.ndarray = field(repr=False)
+    source: np.ndarray = field(repr=False)
+    bias: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    bias_estimated: bool = False
+    lam: float = 0.0
+    iterations: int = 0
+    n_gyro: int = 0
+
+    @property
+    def geodesic(self) -> Geodesic:
+        return self.spline.geodesic
+
+    @property
+    def mu(self) -> float:
+        return self.spline.distance_to_geodesic()
+
+    @property
+    def n_orientation(self) -> int:
+        return self.spline.times.size
+
+    @property
+    def outlier(self) -> np.ndarray:
+        return np.zeros(self.index.size, dtype=bool)
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Quaternions (M, 4), body ω (M, 3) and body α (M, 3) at `t` (M,)."""
+        q = self.spline(t).as_quat()
+        return q, self.spline(t, 1), self.spline(t, 2)
+
+
+def interpolate_block(buf: SampleBuffers, spec: BlockSpec) -> InterpolatedBlock:
+    """The nearly cubic interpolating spline through samples [i0, i1) (distinct times)."""
+    sl = slice(spec.i0, spec.i1)
+    t = buf.t[sl]
+    spline = NearlyCubicSpline(t, Rotation.from_quat(buf.quat[sl]))
+    return InterpolatedBlock(float(t[0]), float(t[-1]), spline, buf.index[sl], buf.source[sl])

@@ -34,10 +34,18 @@ from scipy.spatial.transform import Rotation
 
 from ._samples import OrientationSamples, RateSamples
 from ._smooth_blend import blend, smoothstep
-from ._smooth_block import BlockData, BlockFit, fit_block
+from ._smooth_block import (
+    OUTLIER_GATE_FRACTION,
+    BlockFit,
+    BlockSpec,
+    SampleBuffers,
+    SolverSettings,
+    fit_blocks,
+    interpolate_block,
+)
 
 __all__ = [
-    "AUTO_ACCELERATION_PSD",
+    "AUTO_PSD",
     "MU_SPLIT",
     "AttitudeSmoother",
     "OutsideTracksError",
@@ -47,13 +55,21 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: ``smoothing="auto"``: λ = 1 / q with q the power spectral density (rad²/s³) of the white
-#: noise that drives z'' in the penalty's Bayesian reading (the smoothing spline is the
-#: posterior mean when z'' is white with PSD q and the samples have their stated σ). q is a
-#: property of the vehicle, not of the sensors; the value was chosen by measurement on the
-#: synthetic city drive (λ sweep 1e-4…2e5: λ = 200 minimises ω error with and without
-#: the gyro and the attitude error without it; α is best near λ = 2000 with the gyro).
-AUTO_ACCELERATION_PSD = 0.005
+#: ``smoothing="auto"``: λ = 1 / q with q the power spectral density of the white noise that
+#: drives the penalised derivative in the penalty's Bayesian reading: the smoothing spline is
+#: the posterior mean when Dᵐz is white with PSD q and the samples have their stated σ
+#: (residuals are weighted by 1/σ², so the stated σ enter λ's balance directly). q is a
+#: property of the vehicle's motion, not of the sensors: z'' ≈ α (rad²/s³) for
+#: ``penalty="acceleration"``, z''' ≈ α̇ (rad²/s⁵) for ``"jerk"``. Values measured by λ sweeps
+#: on synthetic city and highway drives (`tests/bench/accuracy_table.py --sweep`).
+AUTO_PSD = {"acceleration": 0.005, "jerk": 1.0}
+
+#: Default penalty; see `AUTO_PSD` and the accuracy table in the report.
+DEFAULT_PENALTY = "jerk"
+
+#: Blocks solved together as one banded system (bounded memory; any chunking gives the same
+#: numbers because blocks are independent).
+CHUNK_BLOCKS = 64
 
 #: A block whose inlier samples lie farther than this (rad) from its geodesic is split: the
 #: linearisation error of the gyro model and the penalty is O(µ²) (MATH.md §3).
@@ -98,6 +114,7 @@ class SmootherConfig:
     robust_scale: float
     knot_spacing: float
     estimate_bias: bool
+    penalty: str
 
     @property
     def step(self) -> float:
@@ -105,8 +122,10 @@ class SmootherConfig:
 
     @property
     def lam(self) -> float:
+        if self.smoothing is None:
+            return 0.0
         if self.smoothing == "auto":
-            return 1.0 / AUTO_ACCELERATION_PSD
+            return 1.0 / AUTO_PSD[self.penalty]
         return float(self.smoothing)  # type: ignore[arg-type]
 
 
@@ -164,6 +183,7 @@ class AttitudeSmoother:
         robust_scale: float = 2.5,
         knot_spacing: float = DEFAULT_KNOT_SPACING,
         estimate_bias: bool = True,
+        penalty: Literal["jerk", "acceleration"] = DEFAULT_PENALTY,
     ) -> None:
         window = _positive("window", window)
         overlap = _positive("overlap", overlap)
@@ -194,11 +214,13 @@ class AttitudeSmoother:
             raise ValueError(f'Expected `robust` to be "huber", "cauchy" or None, got {robust!r}')
         robust_scale = _positive("robust_scale", robust_scale)
         knot_spacing = _positive("knot_spacing", knot_spacing)
+        if penalty not in ("jerk", "acceleration"):
+            raise ValueError(f'Expected `penalty` to be "jerk" or "acceleration", got {penalty!r}')
         if knot_spacing > overlap:
             raise ValueError(f"Expected `knot_spacing` ≤ `overlap`, got {knot_spacing} > {overlap}")
         self.config = SmootherConfig(
             window, overlap, smoothing, noise, gyro_noise, max_gap, robust, robust_scale,
-            knot_spacing, bool(estimate_bias),
+            knot_spacing, bool(estimate_bias), penalty,
         )  # fmt: skip
 
     def fit(
@@ -220,7 +242,7 @@ class AttitudeSmoother:
         SmootherResult
         """
         orientations, rates = _normalise_inputs(orientations, rates, require_orientation=True)
-        engine = _Engine(self.config, keep_blocks=True)
+        engine = _Engine(self.config, record_outliers=True)
         engine.push(orientations, rates)
         engine.finish()
         return SmootherResult(self.config, engine, orientations)
@@ -294,6 +316,7 @@ class _Track:
     t0: float
     t1: float = math.nan
     blocks: list[BlockFit] = field(default_factory=list)
+    queued: int = 0  # blocks waiting in the engine's chunk queue
 
 
 class _Engine:
@@ -303,9 +326,17 @@ class _Engine:
     rates. A live offset into the buffers avoids O(n²) copying in batch mode.
     """
 
-    def __init__(self, config: SmootherConfig, keep_blocks: bool) -> None:
+    def __init__(self, config: SmootherConfig, record_outliers: bool) -> None:
         self.config = config
-        self.keep_blocks = keep_blocks
+        self.record_outliers = record_outliers
+        self.settings = SolverSettings(
+            config.knot_spacing, config.lam, config.penalty, config.gyro_noise, config.robust,
+            config.robust_scale, config.estimate_bias,
+        )  # fmt: skip
+        self.queue: list[tuple[_Track, BlockSpec]] = []
+        self.recent_ids = np.empty(0, dtype=np.int64)  # flagged ids that may recur (overlap)
+        self.recent_t = np.empty(0)
+        self.seen_sources: set[str] = set()
         self.sources = list(config.orientation_noise)
         self.sigma = np.array([config.orientation_noise[s] for s in self.sources])
         self.ot = np.empty(0)
@@ -326,9 +357,7 @@ class _Engine:
         self.last_orient = -math.inf  # latest orientation time of the current track
         self.tracks: list[_Track] = []
         self.n_tracks = 0
-        self.previous: BlockFit | None = None
         self.finished_until = -math.inf  # outputs at t < this (or ≤ for a closed track) final
-        self.ready: list[tuple[_Track, float, float, bool]] = []  # (track, lo, hi, closed)
         self.report = {
             "unsorted": {},
             "duplicates": {},
@@ -339,10 +368,7 @@ class _Engine:
             "split_blocks": 0,
         }
         self.outlier_ids: list[np.ndarray] = []
-        if config.smoothing is None:
-            self.interpolate = True
-        else:
-            self.interpolate = False
+        self.interpolate = config.smoothing is None
 
     # -- input ---------------------------------------------------------------------------
     def push(self, orientations: list[OrientationSamples], rates: list[RateSamples]) -> None:
@@ -351,6 +377,15 @@ class _Engine:
                 "Expected no gyro `rates` with smoothing=None (interpolation uses orientation "
                 "only); pass a smoothing λ or 'auto' to fuse the gyro"
             )
+        if self.interpolate:
+            sources = self.seen_sources | {o.source for o in orientations if len(o)}
+            if len(sources) > 1:
+                raise ValueError(
+                    "Expected a single orientation source in `orientations` with "
+                    f"smoothing=None (one spline cannot interpolate several sensors), got "
+                    f"{sorted(sources)}; pass a smoothing λ or 'auto' to fuse them"
+                )
+            self.seen_sources = sources
         ts, qs, keys = [], [], []
         for o in orientations:
             if o.source not in self.config.orientation_noise:
@@ -428,6 +463,11 @@ class _Engine:
         self.process()
 
     def process(self) -> None:
+        """Queue every block the data so far allow, then solve the queue."""
+        self._process()
+        self._flush()
+
+    def _process(self) -> None:
         cfg = self.config
         step, window = cfg.step, cfg.window
         while True:
@@ -440,7 +480,6 @@ class _Engine:
                 self.n_tracks += 1
                 self.tracks.append(self.track)
                 self.k = math.floor(t0 / step)
-                self.previous = None
                 self.finished_until = t0
             track = self.track
             lo = max(track.t0, self.k * step)
@@ -468,7 +507,7 @@ class _Engine:
                 hi = t1
             else:
                 hi = e
-            if closed and hi - lo < 0 and track.blocks:
+            if closed and hi - lo < 0 and (track.blocks or track.queued):
                 hi = lo
             self._solve(track, lo, hi)
             if closed:
@@ -484,6 +523,10 @@ class _Engine:
         g_new = int(np.searchsorted(self.gt, t_keep, side="left"))
         self.g_start = g_new
         # Compact occasionally: amortised O(n) in batch, bounded memory in streaming.
+        if (self.o_start > 4096 and self.o_start > self.ot.size // 2) or (
+            self.g_start > 4096 and self.g_start > self.gt.size // 2
+        ):
+            self._flush()  # queued blocks index into the buffers
         if self.o_start > 4096 and self.o_start > self.ot.size // 2:
             self.ot = self.ot[self.o_start :].copy()
             self.oq = self.oq[self.o_start :].copy()
@@ -497,13 +540,12 @@ class _Engine:
             self.g_start = 0
 
     def _close_track(self, track: _Track, t1: float) -> None:
+        self._flush()
         track.t1 = t1
-        self.ready.append((track, self.finished_until, t1, True))
         self.finished_until = math.inf
         # Gyro samples before the next track start are outside tracks.
         i_next = int(np.searchsorted(self.ot, t1, side="right"))
         self.track = None
-        self.previous = None
         self.solved_until = t1
         t_next = float(self.ot[i_next]) if i_next < self.ot.size else math.inf
         g_hi = int(np.searchsorted(self.gt, t_next, side="left"))
@@ -515,63 +557,99 @@ class _Engine:
             self.report["skipped_tracks"].append((track.t0, t1))
 
     def _solve(self, track: _Track, lo: float, hi: float) -> None:
-        cfg = self.config
-        i0 = int(np.searchsorted(self.ot, lo, side="left"))
+        """Queue block [lo, hi] of `track`; solved in chunks by `_flush`."""
+        i0 = max(int(np.searchsorted(self.ot, lo, side="left")), self.o_start)
         i1 = int(np.searchsorted(self.ot, hi, side="right"))
-        if not track.blocks and i1 - max(i0, self.o_start) < MIN_TRACK_SAMPLES and hi == track.t1:
-            pass
-        i0 = max(i0, self.o_start)
-        if self.interpolate:
-            raise NotImplementedError
         n_distinct = np.unique(self.ot[i0:i1]).size
         if n_distinct < 2 or (hi - lo) <= 0:
-            if track.blocks:
+            if track.blocks or track.queued:
                 return  # the previous block already covers [lo, hi] (degenerate tail)
             logger.warning("Skipping track [%.6f, %.6f]: fewer than 2 sample times", lo, hi)
             return
         g0 = max(int(np.searchsorted(self.gt, lo, side="left")), self.g_start)
         g1 = int(np.searchsorted(self.gt, hi, side="right"))
-        data = BlockData(
-            self.ot[i0:i1], self.oq[i0:i1], self.sigma[self.okey[i0:i1]], self.oid[i0:i1],
-            self.gt[g0:g1], self.gw[g0:g1], self.okey[i0:i1],
-        )  # fmt: skip
-        for fit in self._fit_split(data, lo, hi):
-            track.blocks.append(fit)
-            ids = fit.index[fit.outlier]
-            if ids.size:
-                self.outlier_ids.append(ids)
-                src = fit.source[fit.outlier]
-                for s, c in zip(*np.unique(src, return_counts=True), strict=True):
-                    self.report["outliers"][self.sources[s]] += int(c)
+        self.queue.append((track, BlockSpec(lo, hi, i0, i1, g0, g1)))
+        track.queued += 1
         self.solved_until = hi
+        if len(self.queue) >= CHUNK_BLOCKS:
+            self._flush()
 
-    def _fit_split(self, data: BlockData, lo: float, hi: float) -> list[BlockFit]:
+    def _buffers(self) -> SampleBuffers:
+        return SampleBuffers(self.ot, self.oq, self.sigma, self.oid, self.okey, self.gt, self.gw)
+
+    def _flush(self) -> None:
+        """Solve the queued blocks (one chunk) and append them to their tracks in order."""
+        if not self.queue:
+            return
+        buf = self._buffers()
+        specs = [spec for _, spec in self.queue]
+        if self.interpolate:
+            results = [[interpolate_block(buf, spec)] for spec in specs]
+        else:
+            results = self._solve_chunk(buf, specs)
+        for (track, _), fits in zip(self.queue, results, strict=True):
+            track.queued -= 1
+            for fit in fits:
+                track.blocks.append(fit)
+                self._count_outliers(fit)
+        self.queue = []
+
+    def _count_outliers(self, fit: BlockFit) -> None:
+        """Count each flagged sample once, although overlapping blocks may both flag it."""
+        keep = self.recent_t >= fit.start  # older flags cannot recur: blocks come in order
+        self.recent_ids, self.recent_t = self.recent_ids[keep], self.recent_t[keep]
+        ids = fit.index[fit.outlier]
+        if not ids.size:
+            return
+        new = ~np.isin(ids, self.recent_ids)
+        src = fit.source[fit.outlier][new]
+        for s, c in zip(*np.unique(src, return_counts=True), strict=True):
+            self.report["outliers"][self.sources[s]] += int(c)
+        self.recent_ids = np.concatenate([self.recent_ids, ids])
+        self.recent_t = np.concatenate([self.recent_t, fit.sample_t[fit.outlier]])
+        if self.record_outliers:
+            self.outlier_ids.append(ids)
+
+    def _solve_chunk(self, buf: SampleBuffers, specs: list[BlockSpec]) -> list[list[BlockFit]]:
+        """Fit blocks at once; split the ones too far from their geodesic (recursively)."""
         cfg = self.config
-        fit = fit_block(
-            data, lo, hi, cfg.knot_spacing, cfg.lam, cfg.gyro_noise, cfg.robust,
-            cfg.robust_scale, cfg.estimate_bias,
-        )  # fmt: skip
-        length = hi - lo
-        too_far = fit.mu > MU_SPLIT or (np.count_nonzero(fit.gated) > 0.2 * data.t.size)
-        if not too_far or length < 3 * cfg.overlap:
-            if too_far:
+        fits = fit_blocks(buf, specs, self.settings)
+        out: list[list[BlockFit]] = [[f] for f in fits]
+        subs, owner = [], []
+        for k, (spec, fit) in enumerate(zip(specs, fits, strict=True)):
+            length = spec.end - spec.start
+            gated = np.count_nonzero(fit.gated) > OUTLIER_GATE_FRACTION * fit.n_orientation
+            too_far = fit.mu > MU_SPLIT or gated
+            if not too_far:
+                continue
+            if length < 3 * cfg.overlap:
                 logger.warning(
                     "Block [%.3f, %.3f] is µ = %.3g rad from its geodesic but too short to "
-                    "split further", lo, hi, fit.mu,
+                    "split further", spec.start, spec.end, fit.mu,
                 )  # fmt: skip
-            return [fit]
-        self.report["split_blocks"] += 1
-        mid_a = lo + 0.5 * (length + cfg.overlap)
-        mid_b = lo + 0.5 * (length - cfg.overlap)
-        out = []
-        for a, b in ((lo, mid_a), (mid_b, hi)):
-            m = (data.t >= a) & (data.t <= b)
-            g = (data.gyro_t >= a) & (data.gyro_t <= b)
-            sub = BlockData(
-                data.t[m], data.quat[m], data.sigma[m], data.index[m], data.gyro_t[g],
-                data.gyro_w[g], data.source[m],
-            )  # fmt: skip
-            out.extend(self._fit_split(sub, a, b))
+                continue
+            self.report["split_blocks"] += 1
+            mid_a = spec.start + 0.5 * (length + cfg.overlap)
+            mid_b = spec.start + 0.5 * (length - cfg.overlap)
+            for a, b in ((spec.start, mid_a), (mid_b, spec.end)):
+                ot = buf.t[spec.i0 : spec.i1]
+                gt = buf.gyro_t[spec.g0 : spec.g1]
+                subs.append(
+                    BlockSpec(
+                        a,
+                        b,
+                        spec.i0 + int(np.searchsorted(ot, a, side="left")),
+                        spec.i0 + int(np.searchsorted(ot, b, side="right")),
+                        spec.g0 + int(np.searchsorted(gt, a, side="left")),
+                        spec.g0 + int(np.searchsorted(gt, b, side="right")),
+                    )  # fmt: skip
+                )
+                owner.append(k)
+        if subs:
+            for k in set(owner):
+                out[k] = []
+            for k, part in zip(owner, self._solve_chunk(buf, subs), strict=True):
+                out[k].extend(part)
         return out
 
 
@@ -786,7 +864,7 @@ class StreamingSmoother:
         if not math.isfinite(slack) or slack < 0:
             raise ValueError(f"Expected `arrival_slack` ≥ 0 and finite, got {arrival_slack!r}")
         self.arrival_slack = slack
-        self._engine = _Engine(self.config, keep_blocks=True)
+        self._engine = _Engine(self.config, record_outliers=False)
         self._emitted = -math.inf  # grid index of the last emitted row
 
     @property
