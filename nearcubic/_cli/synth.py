@@ -25,8 +25,9 @@ def _positive(text: str) -> float:
     return v
 
 
-def add_synth_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--duration --seed --profile --suite --fd`` (shared with ``nearcubic play --synth``)."""
+def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> None:
+    """``--duration --seed --profile --suite [--fd]`` (shared with ``nearcubic play``, whose
+    bus ``--fd`` also selects the CAN FD message set)."""
     from replay.synth import PROFILES
 
     g = parser.add_argument_group("synthetic drive (replay.synth)")
@@ -41,7 +42,8 @@ def add_synth_arguments(parser: argparse.ArgumentParser) -> None:
         default="standard",
         help="sensors: standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz) or fast (IMU 1 kHz)",
     )
-    g.add_argument("--fd", action="store_true", help="encode with the shipped CAN FD DBC")
+    if fd:
+        g.add_argument("--fd", action="store_true", help="encode with the shipped CAN FD DBC")
 
 
 def synthesize(args: argparse.Namespace):
@@ -54,7 +56,7 @@ def synthesize(args: argparse.Namespace):
     drive = make_drive(args.duration, np.random.default_rng(drive_seq), args.profile)
     suite = SensorSuite.standard() if args.suite == "standard" else SensorSuite.fast_imu()
     rec = suite.sample(drive, sensor_seq)
-    mapping = pipeline.message_set(fd=args.fd)
+    mapping = pipeline.message_set(fd=bool(args.fd))
     batch = pipeline.encode_recording(rec.samples.values(), mapping)
     return drive, rec, batch
 
