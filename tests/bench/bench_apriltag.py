@@ -49,7 +49,8 @@ def run(tilt_range: tuple[float, float], draws: int, rng: np.random.Generator) -
     ratio = np.radians(err) / res.sigmas
     return (
         f"| {tilt_range[0]:g}–{tilt_range[1]:g}° | {np.median(err):.3f}° | "
-        f"{np.percentile(err, 95):.3f}° | {err.max():.3f}° | {np.degrees(np.median(res.sigmas)):.3f}° | "
+        f"{np.percentile(err, 95):.3f}° | {err.max():.3f}° | "
+        f"{np.degrees(np.median(res.sigmas)):.3f}° | "
         f"{ratio.max():.1f} | {int(res.ambiguous.sum())}/{len(err)} |"
     )
 
