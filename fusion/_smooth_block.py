@@ -71,7 +71,7 @@ _GL_W = 0.5 * _GL_W
 
 #: Weighted chart fit of the geodesic: passes and tolerance (rad), as `Geodesic.fit`.
 GEODESIC_PASSES = 20
-GEODESIC_TOLERANCE = 1e-12
+GEODESIC_TOLERANCE = 1e-10  # γ is only the linearisation point (as `Geodesic.fit`)
 
 #: Samples farther than this (rad, 17°) from the first geodesic fit are gross outliers for
 #: the geodesic (e.g. a half-turn camera flip, where the Cayley chart does not even exist):
@@ -97,6 +97,12 @@ OUTLIER_FLAG_SIGMA = 5.0
 
 #: Third derivative of the uniform cubic B-spline basis (per unit u): constant per interval.
 _D3 = np.array([-1.0, 3.0, -3.0, 1.0])
+
+
+#: Power-basis coefficients of the uniform cubic B-spline weights b_r(u) = Σ_k B[r, k] uᵏ and
+#: of their u-derivatives (rows r = 0…3).
+_B_POLY = np.array([[1, -3, 3, -1], [4, 0, -6, 3], [1, 3, 3, -3], [0, 0, 0, 1]]) / 6.0
+_D_POLY = np.array([[-1, 2, -1], [0, -4, 3], [1, 2, -3], [0, 0, 1]]) / 2.0
 
 
 def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -231,9 +237,9 @@ def _segsum(x: np.ndarray, blk: np.ndarray, n: int) -> np.ndarray:
     """Per-block sums of x (E,) or (E, k) (empty blocks sum to 0, unlike `reduceat`)."""
     if x.ndim == 1:
         return np.bincount(blk, x, minlength=n)
-    flat = x.reshape(x.shape[0], -1)
-    out = np.stack([np.bincount(blk, flat[:, m], minlength=n) for m in range(flat.shape[1])], 1)
-    return out.reshape((n, *x.shape[1:]))
+    k = int(np.prod(x.shape[1:]))
+    idx = (blk[:, None] * k + np.arange(k)).ravel()
+    return np.bincount(idx, x.ravel(), minlength=n * k).reshape((n, *x.shape[1:]))
 
 
 def _fit_geodesics(
@@ -276,12 +282,26 @@ def _fit_geodesics(
 
 
 def _interval_gram(
-    gi: np.ndarray, n_int: int, left: np.ndarray, right: np.ndarray, w: np.ndarray
+    gi: np.ndarray, n_int: int, u: np.ndarray, w: np.ndarray, left: np.ndarray, right: np.ndarray
 ) -> np.ndarray:
-    """G[k, r·4 + q] = Σ_{i: gi_i = k} w_i left[i, r] right[i, q], shape (n_int, 16)."""
-    prod = (w[:, None, None] * left[:, :, None] * right[:, None, :]).reshape(-1)
-    idx = (gi[:, None] * 16 + np.arange(16)).reshape(-1)
-    return np.bincount(idx, prod, minlength=16 * n_int).reshape(n_int, 16)
+    """G[k, r·4 + q] = Σ_{i: gi_i = k} w_i l_r(u_i) r_q(u_i), shape (n_int, 16).
+
+    `left`, `right` are power-basis coefficients (4, ·) of the basis polynomials: the product
+    l_r r_q is a polynomial in u, so G is a fixed combination of the interval moments
+    Σ w uᵖ (one bincount per power instead of 16 products per sample).
+    """
+    deg = left.shape[1] + right.shape[1] - 2
+    conv = np.zeros((4, 4, deg + 1))
+    for k in range(left.shape[1]):
+        for m in range(right.shape[1]):
+            conv[:, :, k + m] += np.outer(left[:, k], right[:, m])
+    moments = np.empty((n_int, deg + 1))
+    pw = w
+    for p in range(deg + 1):
+        moments[:, p] = np.bincount(gi, pw, minlength=n_int)
+        if p < deg:
+            pw = pw * u
+    return moments @ conv.reshape(16, deg + 1).T
 
 
 class _Layout:
@@ -424,7 +444,8 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     f = frame_coordinates(geo_o, t, 2.0 * rel[:, :3] / rel[:, 3:])
     xo = (t - start[blk]) / h[blk]
     j_o = np.clip(np.floor(xo).astype(np.intp), 0, n_int[blk] - 1)
-    b_o = _basis(xo - j_o)[0]
+    u_o = xo - j_o
+    b_o = _basis(u_o)[0]
     gi_o = lay.istart[blk] + j_o
     cb_o = lay.cstart[blk] + j_o
     rhs_idx_o = (3 * (cb_o[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
@@ -443,7 +464,8 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         geo_g = entry_geodesic(tg, gblk)
         xg = (tg - start[gblk]) / h[gblk]
         j_g = np.clip(np.floor(xg).astype(np.intp), 0, n_int[gblk] - 1)
-        b_g, d_g, _ = _basis(xg - j_g)
+        u_g = xg - j_g
+        b_g, d_g, _ = _basis(u_g)
         d_g = d_g / h[gblk][:, None]
         gi_g = lay.istart[gblk] + j_g
         cb_g = lay.cstart[gblk] + j_g
@@ -451,9 +473,11 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         w_meas = qapply_inv(p_quat[gblk], buf.gyro_w[gpos])  # Pᵀ ω_meas
         g_meas = frame_coordinates(geo_g, tg, w_meas)
         g_meas[:, 0] -= omega[gblk]
-        gdd = _interval_gram(gi_g, lay.n_int_total, d_g, d_g, wg)
-        gbb = _interval_gram(gi_g, lay.n_int_total, b_g, b_g, wg)
-        gbd = _interval_gram(gi_g, lay.n_int_total, b_g, d_g, wg).reshape(-1, 4, 4)
+        hi_ = h[lay.int_blk][:, None]  # d_g carries 1/h; the polynomial grams do not
+        gdd = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _D_POLY, _D_POLY) / hi_**2
+        gbb = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _B_POLY, _B_POLY)
+        gbd = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _B_POLY, _D_POLY) / hi_
+        gbd = gbd.reshape(-1, 4, 4)
         ai = a[lay.int_blk][:, None]
         # comp 2 row r, comp 3 col q: a (b_r d_q − d_r b_q); and its transpose (3 row, 2 col).
         cross_g = (gbd - gbd.transpose(0, 2, 1)).reshape(-1, 16) * ai
@@ -488,7 +512,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     row_blk = np.repeat(lay.coef_blk, 3)
 
     def solve(w: np.ndarray, correction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        goo = _interval_gram(gi_o, lay.n_int_total, b_o, b_o, w)
+        goo = _interval_gram(gi_o, lay.n_int_total, u_o, w, _B_POLY, _B_POLY)
         ab = base + lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])
         vals = (w[:, None, None] * b_o[:, :, None] * f[:, None, :]).ravel()
         rhs = np.bincount(rhs_idx_o, vals, minlength=lay.n)
@@ -515,6 +539,12 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         bias = np.linalg.solve(schur, rb[:, :, None])[:, :, 0]
         x = x0 - np.einsum("nk,nk->n", ainv_b, bias[row_blk])
         return x.reshape(-1, 3), bias
+
+    def chart_residual(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """|z(t_i) − f_i|/σ_i: the Cayley-chart residual, for IRLS weights (it equals the
+        manifold residual to O(|V|²) relative, 0.2 % at |V| = 0.1 rad)."""
+        z = _gather_z(coef, cb_o[sel], b_o[sel])[0]
+        return np.linalg.norm(z - f[sel], axis=1) / sigma[sel]
 
     def orientation_residual(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
         z = _gather_z(coef, cb_o[sel], b_o[sel])
@@ -553,9 +583,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             break
         if cfg.robust is not None:
             sel = np.flatnonzero(active[blk])
-            irls[sel] = _robust_weight(
-                orientation_residual(coef, sel), cfg.robust, cfg.robust_scale
-            )
+            irls[sel] = _robust_weight(chart_residual(coef, sel), cfg.robust, cfg.robust_scale)
         if gyro is not None:
             sel = np.flatnonzero(active[gblk])
             correction[sel] = gyro_correction(coef, sel)
