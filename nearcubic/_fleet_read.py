@@ -1,0 +1,297 @@
+"""Reading one time window of a CAN log, seeking where the format allows.
+
+What each format does (`read_window`):
+
+* ``.log`` (candump -L): **seeks**. Every record line starts with ``(<seconds>)`` and candump
+  writes in reception order, so the byte offsets of the first record at or after `start`
+  and of the first after `stop` are found by bisection over the file (each probe reads one
+  or two lines). Only that byte range is read, through :func:`ingest.read_log` (so corrupt
+  lines are tolerated and counted exactly as for the whole file); line numbers are shifted
+  back to the original file's.
+* ``.blf`` (Vector BLF): **streams and skips**. python-can's ``BLFReader`` has no object
+  index (LOG_CONTAINER objects follow each other and an object may continue in the next
+  container), so frames before `start` are read and dropped; reading stops at the first
+  frame later than `stop` + `STREAM_STOP_SLACK` (the tail is never read).
+* ``.mf4`` (ASAM MDF4 via asammdf): **streams and skips**. python-can's ``MF4Reader`` merges
+  its channel groups in time order and offers no start time, so frames before `start` are
+  dropped and reading stops after `stop` + `STREAM_STOP_SLACK`.
+* ``.asc``, ``.csv``, ``.trc`` and registered formats: stream and skip like ``.blf``.
+
+:func:`log_time_range` gives a cheap (approximate: only chunk sizes depend on it) time range:
+head and tail lines for ``.log``, the file header for ``.blf`` when it has its stop time, the
+master channels for ``.mf4``; otherwise a full streaming pass.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ingest import FrameBatch, LogReadError, ReadProblem, iter_log, read_log
+from ingest._logs import LOG_READERS
+
+__all__ = ["STREAM_STOP_SLACK", "log_time_range", "problem_position", "read_window"]
+
+log = logging.getLogger(__name__)
+
+#: Streaming readers stop at the first frame this much (s) past the window's end: loggers
+#: write in reception order, and 1 s tolerates the small reordering of multi-channel buffers.
+STREAM_STOP_SLACK = 1.0
+
+#: Bytes read per block when counting lines before a seek offset (line numbers of problems).
+_COUNT_BLOCK = 1 << 24
+
+_CANDUMP_TS = re.compile(rb"^\s*\((\d+(?:\.\d+)?)\)")
+_LOCATION_INDEX = re.compile(r"(?::|@frame |@byte )(\d+)$")
+
+
+def _slice(batch: FrameBatch, mask: np.ndarray, problems: tuple[ReadProblem, ...]) -> FrameBatch:
+    """Rows `mask` of `batch` (the problems given instead of the batch's own)."""
+    return dataclasses.replace(
+        batch,
+        timestamps=batch.timestamps[mask],
+        arbitration_id=batch.arbitration_id[mask],
+        is_extended=batch.is_extended[mask],
+        length=batch.length[mask],
+        data=batch.data[mask],
+        is_remote=batch.is_remote[mask],
+        is_error=batch.is_error[mask],
+        locations=batch.locations[mask],
+        problems=problems,
+    )
+
+
+def split_batch(batch: FrameBatch, mask: np.ndarray, problems=()) -> FrameBatch:
+    """Public alias of the row selection used by the fleet tasks."""
+    return _slice(batch, np.asarray(mask, dtype=bool), tuple(problems))
+
+
+def problem_position(problem: ReadProblem) -> float:
+    """Line or frame index a problem's location names; ``inf`` for a byte offset (the end)."""
+    if "@byte " in problem.location:
+        return math.inf
+    m = _LOCATION_INDEX.search(problem.location)
+    return float(m.group(1)) if m else math.inf
+
+
+# --- candump seek --------------------------------------------------------------------------
+def _record_at(f, offset: int, size: int) -> tuple[int, float]:
+    """(byte offset, timestamp) of the first candump record line starting at ≥ `offset`."""
+    f.seek(offset)
+    pos = offset
+    if offset > 0:
+        f.seek(offset - 1)
+        if f.read(1) != b"\n":  # inside a line: skip to the next line start
+            pos = offset + len(f.readline())
+    while pos < size:
+        line = f.readline()
+        if not line:
+            break
+        m = _CANDUMP_TS.match(line)
+        if m:
+            return pos, float(m.group(1))
+        pos += len(line)
+    return size, math.inf
+
+
+def _first_line_at(f, size: int, t: float, after: bool) -> int:
+    """Byte offset of the first record with timestamp ≥ `t` (> `t` if `after`).
+
+    Bisection over byte offsets o with the monotone predicate "the first record at ≥ o
+    satisfies the bound" (records are in time order).
+    """
+    lo, hi = 0, size
+    while lo < hi:
+        mid = (lo + hi) // 2
+        pos, ts = _record_at(f, mid, size)
+        if (ts > t) if after else (ts >= t):
+            hi = mid
+        else:  # every offset ≤ pos starts at a record no later than this one: all fail
+            lo = pos + 1
+    return _record_at(f, lo, size)[0] if lo < size else size
+
+
+def _count_lines(path: Path, end: int) -> int:
+    n = 0
+    with path.open("rb") as f:
+        left = end
+        while left > 0:
+            block = f.read(min(_COUNT_BLOCK, left))
+            if not block:
+                break
+            n += block.count(b"\n")
+            left -= len(block)
+    return n
+
+
+def _read_candump_window(path: Path, start: float, stop: float) -> FrameBatch:
+    size = path.stat().st_size
+    with path.open("rb") as f:
+        a = 0 if start == -math.inf else _first_line_at(f, size, start, after=False)
+        b = size if stop == math.inf else _first_line_at(f, size, stop, after=True)
+        f.seek(a)
+        chunk = f.read(max(0, b - a))
+    line0 = _count_lines(path, a) if a else 0
+    fd, tmp = tempfile.mkstemp(suffix=".log", prefix="nearcubic-window-")
+    try:
+        with os.fdopen(fd, "wb") as out:
+            out.write(chunk)
+        part = read_log(tmp)
+    finally:
+        os.unlink(tmp)
+    origin = str(path)
+    problems = []
+    for p in part.problems:
+        line = p.location.rsplit(":", 1)[-1]
+        loc = f"{origin}:{int(line) + line0}" if line.isdigit() else f"{origin}:?"
+        problems.append(ReadProblem(origin, loc, p.detail.replace(tmp, origin)))
+    batch = dataclasses.replace(
+        part, origin=origin, locations=part.locations + line0, problems=tuple(problems)
+    )
+    # candump lines are in time order; a line out of order is kept only if inside the window
+    keep = (batch.timestamps >= start) & (batch.timestamps <= stop)
+    return _slice(batch, keep, batch.problems)
+
+
+# --- streaming -----------------------------------------------------------------------------
+def _read_streaming(path: Path, start: float, stop: float) -> FrameBatch:
+    problems: list[ReadProblem] = []
+    msgs, locs = [], []
+    it = iter_log(path, problems)
+    try:
+        for msg, loc in it:
+            ts = msg.timestamp
+            if ts > stop + STREAM_STOP_SLACK:
+                break
+            if start <= ts <= stop:
+                msgs.append(msg)
+                locs.append(loc)
+    finally:
+        it.close()
+    fmt = LOG_READERS[path.suffix.lower()]
+    return FrameBatch.from_messages(
+        msgs,
+        origin=str(path),
+        locations=locs,
+        location_kind="line" if fmt.text else "frame",
+        problems=problems,
+    )
+
+
+def read_window(path: str | os.PathLike, start: float, stop: float) -> tuple[FrameBatch, str]:
+    """Frames with ``start ≤ timestamp ≤ stop`` and the read problems met on the way.
+
+    Parameters
+    ----------
+    path : path
+        A log of any suffix in :data:`ingest.LOG_READERS`.
+    start, stop : float
+        Window (s, log time); ``-inf`` / ``inf`` for open ends.
+
+    Returns
+    -------
+    batch : FrameBatch
+        The frames in reception order, locations as in the whole file. ``problems`` holds
+        every problem read: attribute them with :func:`problem_position`.
+    method : str
+        ``"seek"`` or ``"stream"``.
+
+    Raises
+    ------
+    ingest.LogFormatError, ingest.LogReadError
+        As :func:`ingest.read_log`.
+    """
+    p = Path(path)
+    if not (start <= stop):
+        raise ValueError(f"Expected `start` ≤ `stop`, got start = {start}, stop = {stop}")
+    if p.suffix.lower() == ".log" and p.is_file():
+        if start == -math.inf and stop == math.inf:
+            return read_log(p), "whole"
+        return _read_candump_window(p, start, stop), "seek"
+    if start == -math.inf and stop == math.inf:
+        return read_log(p), "whole"
+    return _read_streaming(p, start, stop), "stream"
+
+
+def log_time_range(path: str | os.PathLike) -> tuple[float, float, str]:
+    """Approximate first and last frame timestamps of a log (s) and how they were found.
+
+    Raises
+    ------
+    ingest.LogFormatError, ingest.LogReadError
+        Unknown suffix, missing or unreadable file.
+    """
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in LOG_READERS:
+        read_log(p)  # raises LogFormatError naming the known suffixes
+    if not p.is_file():
+        raise LogReadError(f"cannot open log file {str(p)!r}: no such file")
+    if suffix == ".log":
+        size = p.stat().st_size
+        with p.open("rb") as f:
+            _, t0 = _record_at(f, 0, size)
+            t1 = -math.inf
+            back = 4096
+            while back < 2 * size + 4096:  # last record: scan the tail, growing it if needed
+                off = max(0, size - back)
+                pos, ts = _record_at(f, off, size)
+                while pos < size:
+                    t1 = max(t1, ts)
+                    f.seek(pos)
+                    pos += len(f.readline())
+                    pos, ts = _record_at(f, pos, size)
+                if t1 > -math.inf or off == 0:
+                    break
+                back *= 4
+        return t0, t1, "head/tail lines"
+    if suffix == ".blf":
+        import can
+
+        try:
+            reader = can.BLFReader(str(p))
+        except Exception as exc:
+            raise LogReadError(
+                f"cannot read Vector BLF file {str(p)!r}: {type(exc).__name__}: {exc}"
+            ) from exc
+        t0, t1 = reader.start_timestamp, reader.stop_timestamp
+        reader.stop()
+        if t1 > t0 > 0:
+            return float(t0), float(t1), "BLF header"
+    if suffix == ".mf4":
+        try:
+            return (*_mf4_range(p), "MDF4 master channels")
+        except Exception as exc:  # asammdf raises many types on a broken file
+            log.debug("MDF4 range of %s from master channels failed (%s); streaming", p, exc)
+    t0, t1 = math.inf, -math.inf
+    for msg, _ in iter_log(p, []):
+        t0 = min(t0, msg.timestamp)
+        t1 = max(t1, msg.timestamp)
+    return t0, t1, "full pass"
+
+
+def _mf4_range(p: Path) -> tuple[float, float]:
+    from asammdf import MDF
+
+    mdf = MDF(str(p))
+    try:
+        base = mdf.header.start_time.timestamp()
+        t0, t1 = math.inf, -math.inf
+        for i, g in enumerate(mdf.groups):
+            if not g.channel_group.cycles_nr:
+                continue
+            t = np.asarray(mdf.get_master(i))
+            if t.size:
+                t0, t1 = min(t0, float(t.min()) + base), max(t1, float(t.max()) + base)
+    finally:
+        mdf.close()
+    if not t0 <= t1:
+        raise ValueError("no timestamps")
+    return t0, t1
