@@ -1,0 +1,541 @@
+"""Live smoothing: bus → :class:`ingest.BusReader` → streaming smoother → estimates on the bus.
+
+:class:`LivePipeline` reads frames from any python-can bus, decodes them in batches (sample
+times are the bus's receive timestamps, or a message's sensor-time signal when the mapping has
+one), pushes the attitude and gyro samples into a :class:`fusion.StreamingSmoother` and
+publishes every finalised estimate as the smoother output messages of the mapping (in the
+shipped message set ``SMO_QUAT``, ``SMO_RATE``, ``SMO_ACC``: attitude quaternion, body angular
+velocity, body angular acceleration, with rolling counters and E2E CRCs). It keeps running
+:class:`LiveStats`: frames in, decoded and rejected (a :class:`ingest.DecodeReport`), estimates
+out, latency and throughput.
+
+Time base
+---------
+A frame replayed at ``speed`` × real time arrives compressed in wall time. With bus
+timestamps, the sample time of a frame is ``origin + (ts - ts0) * speed`` where ``ts0`` is the
+bus timestamp of the first frame read and ``origin`` defaults to ``ts0`` (so ``speed=1`` keeps
+the bus timestamps as they are). Messages with a sensor-time signal keep their sensor time.
+
+Latency of an estimate at sample time ``t`` is ``wall time of its publication − wall time at
+which t happened on the bus``; the latter is ``ts0 + (t − t0) / speed`` with ``(ts0, t0)`` the
+bus timestamp and sample time of the first frame (a live bus: ``speed = 1``, ``t0 = ts0``).
+The bus clock is assumed to be :func:`time.time` (true for python-can's ``virtual`` bus and the
+kernel's ``socketcan`` receive timestamps).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from fusion import AttitudeSmoother, OrientationSamples, RateSamples
+from ingest import BusReader, DecodeReport, Mapping, default_mapping
+from ingest._frames import FrameBatch
+
+from .encode import encode_batch, encode_orientations, encode_vectors
+
+__all__ = [
+    "DEFAULT_BATCH_SIZE",
+    "DEFAULT_OUTPUT_STEP",
+    "DEFAULT_RECV_TIMEOUT",
+    "LivePipeline",
+    "LiveStats",
+    "OutputMessages",
+    "output_messages",
+]
+
+log = logging.getLogger(__name__)
+
+#: Frames per decoded batch. A batch is decoded and pushed as one numpy call; at 20× replay of
+#: a 1 kHz + 200 Hz + 30 Hz stream (≈ 25 000 frames/s) 200 frames fill in 8 ms, which keeps the
+#: batching delay far below the 50 ms latency budget while the per-batch overhead (≈ 1 ms of
+#: decode + push) stays a small fraction of it.
+DEFAULT_BATCH_SIZE = 200
+
+#: Seconds one ``recv`` waits. A timeout also closes a batch, so on a slow bus a sample waits at
+#: most this long before it reaches the smoother; it also bounds how fast a stop is noticed.
+DEFAULT_RECV_TIMEOUT = 0.01
+
+#: Default output grid (s): 100 estimates/s, 300 frames/s of the three output messages.
+DEFAULT_OUTPUT_STEP = 0.01
+
+#: Wall seconds of one read slice: the stop event, duration and idle timeout are checked
+#: between slices (BusReader itself only knows duration and idle timeout).
+_SLICE_S = 0.05
+
+
+@dataclass(frozen=True)
+class OutputMessages:
+    """Names of the smoother output messages of a mapping (None: the mapping has none)."""
+
+    attitude: str | None
+    rate: str | None
+    acceleration: str | None
+
+    def names(self) -> list[str]:
+        return [n for n in (self.attitude, self.rate, self.acceleration) if n is not None]
+
+
+def output_messages(mapping: Mapping) -> OutputMessages:
+    """The first message of each smoother output kind in `mapping`."""
+    found: dict[str, str] = {}
+    for name, mm in mapping.messages.items():
+        found.setdefault(mm.kind, name)
+    return OutputMessages(
+        found.get("smoother_attitude"),
+        found.get("smoother_rate"),
+        found.get("smoother_acceleration"),
+    )
+
+
+@dataclass
+class LiveStats:
+    """Running statistics of a :class:`LivePipeline` (updated in place while it runs).
+
+    Attributes
+    ----------
+    frames_in : int
+        Frames read from the bus.
+    decode : DecodeReport
+        Decoded / rejected accounting of those frames.
+    used : Counter
+        Decoded samples pushed into the smoother, by source.
+    unused : Counter
+        Decoded samples not pushed, by source (e.g. another smoother's outputs, or a source
+        the smoother has no noise for).
+    estimates_out : int
+        Estimate rows published (each row is one frame of every output message).
+    frames_out, publish_errors : int
+        Output frames sent, and sends that raised :class:`can.CanError`.
+    estimate_times : ndarray, shape (E,)
+        Sample time of every published estimate, in order.
+    latency_s : ndarray, shape (E,)
+        Wall time of publication − wall time of the estimate's sample time.
+    published_wall : ndarray, shape (E,)
+        :func:`time.time` right after the row's last frame was sent.
+    wall_start, wall_last_frame, wall_end : float
+        :func:`time.time` at the first frame, the last batch of frames, the end of the run.
+    busy_s : float
+        Wall seconds spent decoding, smoothing and publishing (not waiting in ``recv``).
+    anchor : (float, float) or None
+        ``(ts0, t0)``: bus timestamp and sample time of the first frame.
+    speed : float
+        Replay speed the time base assumes.
+    smoother_report : dict
+        The streaming smoother's report (late samples, outliers, tracks).
+    stop_reason : str
+    flushed : int
+        Estimates published by the end-of-run flush (the last ones); they waited for the end
+        of the stream, not for a window, so :meth:`latency_percentiles` leaves them out.
+    """
+
+    frames_in: int = 0
+    decode: DecodeReport = field(default_factory=DecodeReport)
+    used: Counter = field(default_factory=Counter)
+    unused: Counter = field(default_factory=Counter)
+    estimates_out: int = 0
+    frames_out: int = 0
+    publish_errors: int = 0
+    estimate_times: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
+    latency_s: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
+    published_wall: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
+    wall_start: float = math.nan
+    wall_end: float = math.nan
+    busy_s: float = 0.0
+    anchor: tuple[float, float] | None = None
+    speed: float = 1.0
+    smoother_report: dict = field(default_factory=dict)
+    stop_reason: str = ""
+    flushed: int = 0
+    wall_last_frame: float = math.nan
+
+    @property
+    def wall_duration_s(self) -> float:
+        return self.wall_end - self.wall_start
+
+    @property
+    def active_s(self) -> float:
+        """Wall seconds from the first to the last batch of frames (idle tail excluded)."""
+        return self.wall_last_frame - self.wall_start
+
+    @property
+    def throughput_fps(self) -> float:
+        """Frames read per active wall second (NaN before two batches)."""
+        d = self.active_s
+        return self.frames_in / d if d > 0 else math.nan
+
+    @property
+    def busy_fraction(self) -> float:
+        """Share of wall time spent working; ``speed / busy_fraction`` estimates the highest
+        replay speed this pipeline could sustain."""
+        d = self.active_s
+        return self.busy_s / d if d > 0 else math.nan
+
+    def latency_percentiles(self) -> dict[str, float]:
+        """Median, p95 and max latency in seconds (NaN without estimates)."""
+        lat = self.latency_s[: self.latency_s.size - self.flushed]
+        if not lat.size:
+            return {"median": math.nan, "p95": math.nan, "max": math.nan}
+        med, p95, mx = np.percentile(lat, [50.0, 95.0, 100.0])
+        return {"median": float(med), "p95": float(p95), "max": float(mx)}
+
+    def grid_runs(self, step: float) -> list[tuple[float, int]]:
+        """Published estimate times as runs ``(t_first, count)`` of consecutive grid points.
+
+        The classic output messages carry no time; a reader that counted the frames (and
+        checked their counters) assigns times from these runs.
+        """
+        t = self.estimate_times
+        if not t.size:
+            return []
+        # A new run where the spacing is not one grid step (half a step of tolerance).
+        breaks = np.flatnonzero(np.abs(np.diff(t) - step) > 0.5 * step) + 1
+        starts = np.concatenate([[0], breaks])
+        ends = np.concatenate([breaks, [t.size]])
+        return [(float(t[a]), int(b - a)) for a, b in zip(starts, ends, strict=True)]
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (no per-estimate arrays)."""
+        lat = self.latency_percentiles()
+        return {
+            "frames_in": self.frames_in,
+            "decoded": self.decode.n_decoded,
+            "rejected": self.decode.n_rejected,
+            "rejected_by_reason": {str(k): v for k, v in self.decode.by_reason().items()},
+            "frames_lost_by_counter": dict(self.decode.frames_lost),
+            "used_samples": dict(self.used),
+            "unused_samples": dict(self.unused),
+            "estimates_out": self.estimates_out,
+            "frames_out": self.frames_out,
+            "publish_errors": self.publish_errors,
+            "wall_duration_s": self.wall_duration_s,
+            "active_s": self.active_s,
+            "throughput_fps": self.throughput_fps,
+            "busy_fraction": self.busy_fraction,
+            "latency_s": lat,
+            "speed": self.speed,
+            "anchor": list(self.anchor) if self.anchor else None,
+            "smoother_late_samples": int(self.smoother_report.get("late", 0)),
+            "smoother_outliers": dict(self.smoother_report.get("outliers", {})),
+            "stop_reason": self.stop_reason,
+            "flushed_estimates": self.flushed,
+        }
+
+    def summary(self) -> str:
+        lat = self.latency_percentiles()
+        return (
+            f"{self.frames_in} frames in ({self.decode.n_decoded} decoded, "
+            f"{self.decode.n_rejected} rejected), {self.estimates_out} estimates out, "
+            f"{self.throughput_fps:.0f} frames/s, busy {100 * self.busy_fraction:.0f} %, "
+            f"latency median {1e3 * lat['median']:.1f} ms p95 {1e3 * lat['p95']:.1f} ms "
+            f"max {1e3 * lat['max']:.1f} ms"
+        )
+
+
+#: ``on_estimates(rows)``: called with every block of newly published rows (`OUTPUT_DTYPE`).
+EstimateCallback = Callable[[np.ndarray], None]
+
+
+class LivePipeline:
+    """Decode a bus live, smooth, and publish the estimates back on a bus.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        Where frames are read (and, unless `publish_bus` is given, published). Not closed.
+    mapping : Mapping, optional
+        Message set (default :func:`ingest.default_mapping`). Its ``smoother_*`` messages are
+        the outputs; decoded samples of those kinds are counted as unused, not smoothed.
+    smoother : AttitudeSmoother, optional
+        Configuration (default ``AttitudeSmoother()``). Orientation sources without a noise in
+        its ``orientation_noise`` are counted as unused.
+    output_step : float
+        Output grid spacing in sample seconds.
+    arrival_slack : float
+        See :class:`fusion.StreamingSmoother`.
+    publish : bool
+        Send the estimates on the bus (else only compute and count them).
+    publish_bus : can.BusABC, optional
+        Send them on this bus instead.
+    speed : float
+        Replay speed of the source (1 for a live vehicle); see the module's time base.
+    time_origin : float, optional
+        Sample time given to the first frame's bus timestamp (default: that timestamp).
+    batch_size : int
+        Frames per decoded batch at most.
+    recv_timeout : float
+        Seconds one ``recv`` waits.
+    on_estimates : callable, optional
+        Called with each block of published rows (structured array, fields ``t``, ``qx`` …
+        ``qw``, ``wx`` … ``az``).
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        mapping: Mapping | None = None,
+        smoother: AttitudeSmoother | None = None,
+        *,
+        output_step: float = DEFAULT_OUTPUT_STEP,
+        arrival_slack: float = 0.0,
+        publish: bool = True,
+        publish_bus: can.BusABC | None = None,
+        speed: float = 1.0,
+        time_origin: float | None = None,
+        batch_size: int = DEFAULT_BATCH_SIZE,
+        recv_timeout: float = DEFAULT_RECV_TIMEOUT,
+        on_estimates: EstimateCallback | None = None,
+    ) -> None:
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"Expected `speed` to be positive and finite, got {speed!r}")
+        if time_origin is not None and not math.isfinite(time_origin):
+            raise ValueError(f"Expected `time_origin` to be finite or None, got {time_origin!r}")
+        self.bus = bus
+        self.mapping = mapping if mapping is not None else default_mapping()
+        self.smoother = smoother if smoother is not None else AttitudeSmoother()
+        self.stream = self.smoother.stream(output_step=output_step, arrival_slack=arrival_slack)
+        self.output_step = self.stream.output_step
+        self.outputs = output_messages(self.mapping)
+        if publish and not self.outputs.names():
+            raise ValueError(
+                "Expected the mapping to have smoother output messages (kinds "
+                "smoother_attitude/smoother_rate/smoother_acceleration) to publish, got none in "
+                f"{self.mapping.path}"
+            )
+        self.publish = bool(publish)
+        self.publish_bus = publish_bus if publish_bus is not None else bus
+        self.speed = float(speed)
+        self.time_origin = time_origin
+        self.reader = BusReader(bus, self.mapping, timeout=recv_timeout, batch_size=batch_size)
+        self.on_estimates = on_estimates
+        self.stats = LiveStats(speed=self.speed)
+        self._stop = threading.Event()
+        self._counters = dict.fromkeys(self.outputs.names(), 0)
+        self._bus_stamped = {
+            mm.source: mm.sensor_time is None for mm in self.mapping.messages.values()
+        }
+        self._orientation_sources = set(self.smoother.config.orientation_noise)
+        self._times: list[np.ndarray] = []
+        self._lat: list[np.ndarray] = []
+        self._pub: list[np.ndarray] = []
+
+    # -- control -----------------------------------------------------------------------
+    def stop(self) -> None:
+        """Ask :meth:`run` to end after the current batch (thread-safe)."""
+        self._stop.set()
+
+    def run(
+        self,
+        duration: float | None = None,
+        idle_timeout: float | None = None,
+        max_frames: int | None = None,
+        stop_event: threading.Event | None = None,
+        flush: bool = True,
+    ) -> LiveStats:
+        """Read, smooth and publish until a limit is reached; return the statistics.
+
+        Parameters
+        ----------
+        duration : float, optional
+            Wall seconds to run.
+        idle_timeout : float, optional
+            End when no frame arrived for this many seconds (counted from the start until
+            the first frame).
+        max_frames : int, optional
+            End after this many frames.
+        stop_event : threading.Event, optional
+            End when it is set (as does :meth:`stop`).
+        flush : bool
+            At the end, finish the smoother and publish the estimates of the remaining data
+            (they did not have a full window after them).
+        """
+        for name, v in (("duration", duration), ("idle_timeout", idle_timeout)):
+            if v is not None and not (v > 0):
+                raise ValueError(f"Expected `{name}` > 0 s or None, got {v!r}")
+        stats = self.stats
+        start = time.monotonic()
+        last_rx = start
+        reason = ""
+        while True:
+            if self._stop.is_set() or (stop_event is not None and stop_event.is_set()):
+                reason = "stopped"
+                break
+            now = time.monotonic()
+            if duration is not None and now - start >= duration:
+                reason = "duration"
+                break
+            if idle_timeout is not None and now - last_rx >= idle_timeout:
+                reason = "idle timeout"
+                break
+            if max_frames is not None and stats.frames_in >= max_frames:
+                reason = "max frames"
+                break
+            left = None if max_frames is None else max_frames - stats.frames_in
+            for result in self.reader.batches(max_frames=left, duration=_SLICE_S):
+                last_rx = time.monotonic()
+                stats.wall_last_frame = time.time()
+                t_work = time.perf_counter()
+                self._handle(result)
+                stats.busy_s += time.perf_counter() - t_work
+        if flush:
+            t_work = time.perf_counter()
+            before = stats.estimates_out
+            self._publish(self.stream.finish())
+            stats.flushed = stats.estimates_out - before
+            stats.busy_s += time.perf_counter() - t_work
+        stats.wall_end = time.time()
+        if math.isnan(stats.wall_start):
+            stats.wall_start = stats.wall_end
+        stats.stop_reason = reason
+        stats.smoother_report = self.stream.report
+        log.info("Live pipeline ended (%s): %s", reason, stats.summary())
+        return stats
+
+    def warm_up(self) -> float:
+        """Pay one-off costs (first solves, caches) on a throwaway smoother; returns seconds.
+
+        The first block solved in a process takes several times longer than later ones; a
+        live run that starts cold publishes its first estimates late.
+        """
+        t_start = time.perf_counter()
+        cfg = self.smoother.config
+        n = int(3 * cfg.window / 0.01)
+        t = np.arange(n) * 0.01
+        rot = Rotation.from_rotvec(np.outer(t, [0.0, 0.0, 0.1]))
+        w = np.tile([0.0, 0.0, 0.1], (n, 1))
+        stream = self.smoother.stream(output_step=self.output_step)
+        rates = [RateSamples(t, w, "gyro")] if cfg.smoothing is not None else []
+        stream.push([OrientationSamples(t, rot, s) for s in cfg.orientation_noise], rates)
+        stream.finish()
+        return time.perf_counter() - t_start
+
+    # -- work --------------------------------------------------------------------------
+    def _handle(self, result) -> None:
+        stats = self.stats
+        n = result.report.read
+        if stats.frames_in == 0 and n:
+            stats.wall_start = time.time()
+        stats.frames_in = self.reader.frames
+        stats.decode.merge(result.report)
+        if stats.anchor is None:
+            self._set_anchor(result)
+        orientations, rates = [], []
+        for src, o in result.orientations.items():
+            if not len(o):
+                continue
+            if src not in self._orientation_sources:
+                stats.unused[src] += len(o)
+                continue
+            orientations.append(OrientationSamples(self._time(src, o.times), o.rotations, src))
+            stats.used[src] += len(o)
+        for src, r in result.rates.items():
+            if not len(r):
+                continue
+            if src == "smoother":  # another pipeline's output on the same bus
+                stats.unused[src] += len(r)
+                continue
+            rates.append(RateSamples(self._time(src, r.times), r.rates, src))
+            stats.used[src] += len(r)
+        for src, a in result.accelerations.items():
+            stats.unused[src] += len(a)
+        if orientations or rates:
+            self._publish(self.stream.push(orientations, rates))
+
+    def _set_anchor(self, result) -> None:
+        """Pair the earliest bus timestamp of the first decoded batch with its sample time."""
+        bus_t = [
+            float(c.times.min())
+            for family in (result.orientations, result.rates, result.accelerations)
+            for src, c in family.items()
+            if len(c) and self._bus_stamped.get(src, True)
+        ]
+        if bus_t:
+            ts0 = min(bus_t)
+            self.stats.anchor = (ts0, ts0 if self.time_origin is None else self.time_origin)
+            return
+        sensor_t = [
+            float(c.times.min())
+            for family in (result.orientations, result.rates, result.accelerations)
+            for c in family.values()
+            if len(c)
+        ]
+        if sensor_t:
+            # Sensor times only: the samples carry no bus timestamp, the wall clock stands in.
+            self.stats.anchor = (time.time(), min(sensor_t))
+
+    def _time(self, source: str, times: np.ndarray) -> np.ndarray:
+        """Sample times of decoded `times` (bus timestamps, or sensor times)."""
+        if not self._bus_stamped.get(source, True):
+            return times
+        ts0, origin = self.stats.anchor
+        if self.speed == 1.0 and origin == ts0:
+            return times
+        return origin + (times - ts0) * self.speed
+
+    def _publish(self, rows: np.ndarray) -> None:
+        if not rows.size:
+            return
+        stats = self.stats
+        t = np.ascontiguousarray(rows["t"])
+        if self.publish:
+            done = self._send(rows, t)
+        else:
+            done = np.full(t.size, time.time())
+        ts0, t0 = stats.anchor if stats.anchor else (math.nan, math.nan)
+        self._times.append(t)
+        self._pub.append(done)
+        self._lat.append(done - (ts0 + (t - t0) / self.speed))
+        stats.estimate_times = np.concatenate(self._times)
+        stats.published_wall = np.concatenate(self._pub)
+        stats.latency_s = np.concatenate(self._lat)
+        stats.estimates_out += t.size
+        if self.on_estimates is not None:
+            self.on_estimates(rows)
+
+    def _send(self, rows: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Encode and send the rows' output frames; returns the wall time each row was out."""
+        out = self.outputs
+        batches: list[FrameBatch] = []
+        if out.attitude:
+            q = np.column_stack([rows[f"q{c}"] for c in "xyzw"])
+            rot = Rotation.from_quat(q)
+            batches.append(self._encode(out.attitude, OrientationSamples(t, rot, "smoother")))
+        for name, prefix in ((out.rate, "w"), (out.acceleration, "a")):
+            if name:
+                v = np.column_stack([rows[f"{prefix}{c}"] for c in "xyz"])
+                batches.append(self._encode(name, (t, v)))
+        messages = encode_batch(batches).to_messages()
+        per_row = len(batches)
+        done = np.empty(t.size)
+        send = self.publish_bus.send
+        stats = self.stats
+        for i, msg in enumerate(messages):
+            try:
+                send(msg)
+            except can.CanError as exc:
+                stats.publish_errors += 1
+                if stats.publish_errors == 1:
+                    log.warning("Publishing an estimate frame failed: %r", exc)
+            else:
+                stats.frames_out += 1
+            if i % per_row == per_row - 1:
+                done[i // per_row] = time.time()
+        return done
+
+    def _encode(self, name: str, data) -> FrameBatch:
+        n = len(data) if isinstance(data, OrientationSamples) else data[0].size
+        mm = self.mapping.messages[name]
+        start = self._counters[name]
+        self._counters[name] = (start + n) % mm.counter_modulus if mm.counter else 0
+        if isinstance(data, OrientationSamples):
+            return encode_orientations(data, self.mapping, name, start_counter=start)
+        return encode_vectors(data[0], data[1], self.mapping, name, start_counter=start)

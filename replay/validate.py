@@ -1,0 +1,677 @@
+"""End-to-end validation: synthetic drive → Player → bus → live pipeline → bus → truth.
+
+:func:`validate` makes a seeded synthetic drive with exact truth, encodes its 1 kHz IMU
+attitude, 200 Hz gyro and 30 Hz camera samples as frames of the mapping, plays them onto a bus
+with :class:`replay.Player` at `speed` × real time, runs a :class:`replay.live.LivePipeline` on
+the same bus, reads the published estimates back from the bus (decoded with :mod:`ingest`, so
+counters and CRCs are checked), compares them with the truth and returns a
+:class:`ValidationResult` whose ``report`` is JSON-ready (every check with its measured value,
+threshold and verdict).
+
+On python-can's ``virtual`` bus, player and pipeline run in threads of this process; on any
+other interface (e.g. ``socketcan`` on ``vcan0``) the player and the pipeline run in separate
+processes and this process only listens.
+
+Time of the estimates: the classic output messages carry no time. Estimate ``k`` of the
+read-back sequence gets the ``k``-th published sample time from the pipeline's grid runs; the
+counters (4 bit, checked by the decoder) prove that no frame was lost in between, and the
+``time_alignment`` check proves the times independently: the truth shift that minimises the
+angular-velocity error must be 0 grid steps.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import multiprocessing
+import queue
+import threading
+import time
+import uuid
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ingest import FrameBatch, Mapping, decode_frames, default_mapping
+
+from ._player import Player
+from .encode import encode_batch, encode_orientations, encode_rates
+from .live import DEFAULT_OUTPUT_STEP, LivePipeline, output_messages
+from .synth import SensorSuite, make_drive
+
+__all__ = [
+    "FAULTS",
+    "Thresholds",
+    "ValidationResult",
+    "drive_frames",
+    "validate",
+]
+
+log = logging.getLogger(__name__)
+
+_DEG = 180.0 / math.pi
+
+#: Faults `validate` can inject to prove that its checks fail on a broken chain:
+#: ``"drop"`` the player leaves out every 50th frame; ``"corrupt"`` one payload byte of every
+#: 100th frame is flipped (the CRC rejects it); ``"time-offset"`` the pipeline's time origin is
+#: shifted by `FAULT_OFFSET_STEPS` output steps (estimates published for the wrong times).
+FAULTS = ("drop", "corrupt", "time-offset")
+
+#: Grid steps of truth shift searched by the time-alignment check.
+ALIGNMENT_SEARCH_STEPS = 15
+
+#: Wall seconds of time-base bias the alignment check tolerates. The bus stamps a frame when
+#: it is sent, so the player's mean send lateness (measured 0.1–1 ms with the pipeline sharing
+#: the GIL, more under load) shifts sample times by lateness × speed: 20 ms at 20×.
+ALIGNMENT_TOLERANCE_WALL_S = 1.5e-3
+
+#: Output steps the ``"time-offset"`` fault shifts the pipeline's time origin by.
+FAULT_OFFSET_STEPS = 10
+
+#: Wall seconds without output frames after the pipeline stopped that end the read-back.
+_QUIET_S = 0.5
+
+#: Input message of each synthetic sensor in the shipped classic message set.
+_SENSOR_MESSAGES = {"imu": "IMU_QUAT", "gyro": "IMU_RATE", "camera": "CAM_POSE"}
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Pass limits of :func:`validate` (RMS over every estimate inside the drive).
+
+    The defaults were measured on the virtual bus (city drive, 10–15 s, 20× speed, seeds 0–2):
+    attitude RMS 0.03–0.05°, ω RMS 0.5–0.7°/s, α RMS 15–21°/s² (the exact-timestamp batch fit
+    gives 0.02°, 0.26°/s, 9.8°/s²: replaying at 20× multiplies the bus-timestamp jitter by 20).
+    The limits leave a factor 3–5 of margin for a loaded machine, and are still far below what
+    a broken chain gives (3 output steps of time offset: ≈ 0.3° and 3°/s).
+
+    Attributes
+    ----------
+    attitude_rms_deg, rate_rms_dps, accel_rms_dps2 : float
+    latency_margin_s : float
+        Allowed p95 latency beyond the smoother's inherent delay, wall seconds: the check is
+        ``p95 < (window + arrival_slack) / speed + latency_margin_s``.
+    min_coverage : float
+        Fraction of the drive the estimates must cover.
+    """
+
+    attitude_rms_deg: float = 0.25
+    rate_rms_dps: float = 2.5
+    accel_rms_dps2: float = 60.0
+    latency_margin_s: float = 0.05
+    min_coverage: float = 0.9
+
+
+@dataclass
+class ValidationResult:
+    """Outcome of :func:`validate`.
+
+    Attributes
+    ----------
+    passed : bool
+    report : dict
+        JSON-ready: ``passed``, ``config``, ``thresholds``, ``checks`` (list of ``name``,
+        ``value``, ``limit``, ``passed``, ``detail``), ``player``, ``pipeline``, ``readback``,
+        ``errors`` (RMS and max per quantity), ``plots``.
+    series : dict of str to ndarray
+        Per-estimate arrays for plotting: ``t``, ``attitude_error_deg``, ``w``, ``w_true``,
+        ``a``, ``a_true`` (deg/s, deg/s²), ``latency_s``; and input residuals
+        ``res_<source>_t``, ``res_<source>_deg``, ``res_<source>_flag``.
+    """
+
+    passed: bool
+    report: dict
+    series: dict = field(default_factory=dict, repr=False)
+
+    def write(self, path: str | Path) -> None:
+        """Write the report as JSON."""
+        Path(path).write_text(json.dumps(self.report, indent=2, default=_json_default) + "\n")
+
+    def plot(self, directory: str | Path) -> list[Path]:
+        """Write the PNG plots into `directory` (created); returns their paths."""
+        paths = _plot(self.series, Path(directory), self.report)
+        self.report["plots"] = [str(p) for p in paths]
+        return paths
+
+
+def _json_default(o):
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.floating):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def drive_frames(
+    duration: float, seed: int, profile: str, mapping: Mapping | None = None
+) -> tuple[object, object, list[can.Message]]:
+    """The synthetic drive, its recording (1 kHz IMU, 200 Hz gyro, 30 Hz camera) and frames.
+
+    Deterministic in (`duration`, `seed`, `profile`): a player process rebuilds the same frames.
+
+    Returns
+    -------
+    trajectory : replay.synth.Trajectory
+    recording : replay.synth.SyntheticRecording
+    messages : list of can.Message
+        Bus order, timestamps in drive seconds.
+    """
+    mapping = mapping if mapping is not None else default_mapping()
+    missing = [m for m in _SENSOR_MESSAGES.values() if m not in mapping.messages]
+    if missing:
+        raise ValueError(
+            f"Expected the mapping to have the input messages {missing} of the shipped set, "
+            f"got {sorted(mapping.messages)}"
+        )
+    drive = make_drive(duration, seed=seed, profile=profile)
+    rec = SensorSuite.fast_imu().sample(drive, seed=seed)
+    batches = []
+    for source, message in _SENSOR_MESSAGES.items():
+        s = rec.samples[source]
+        enc = encode_rates if source == "gyro" else encode_orientations
+        batches.append(enc(s, mapping, message))
+    return drive, rec, encode_batch(batches).to_messages()
+
+
+def _apply_fault(messages: list[can.Message], fault: str | None) -> list[can.Message]:
+    if fault == "drop":
+        return [m for i, m in enumerate(messages) if i % 50 != 49]
+    if fault == "corrupt":
+        out = list(messages)
+        for i in range(99, len(out), 100):
+            m = out[i]
+            data = bytearray(m.data)
+            data[3] ^= 0x10
+            out[i] = can.Message(
+                timestamp=m.timestamp,
+                arbitration_id=m.arbitration_id,
+                is_extended_id=m.is_extended_id,
+                data=data,
+                is_fd=m.is_fd,
+            )
+        return out
+    return messages
+
+
+# -- the two halves, runnable in threads or processes -----------------------------------------
+#: Wall seconds without input frames after which the pipeline of a validation run ends.
+PIPELINE_IDLE_S = 3.0
+
+
+def _pipeline_job(bus_kwargs, mapping_fd, speed, origin, ready, stop, results) -> None:
+    """Run a LivePipeline until the bus is idle or `stop`; put its statistics into `results`."""
+    try:
+        bus = can.Bus(**bus_kwargs)
+        try:
+            pipe = LivePipeline(
+                bus, default_mapping(fd=mapping_fd), speed=speed, time_origin=origin
+            )
+            pipe.warm_up()
+            ready.set()
+            stats = pipe.run(idle_timeout=PIPELINE_IDLE_S, stop_event=stop)
+        finally:
+            bus.shutdown()
+        results.put(
+            (
+                "pipeline",
+                {
+                    "summary": stats.to_dict(),
+                    "estimate_times": stats.estimate_times,
+                    "latency_s": stats.latency_s,
+                    "grid_runs": stats.grid_runs(pipe.output_step),
+                    "anchor": stats.anchor,
+                    "flushed": stats.flushed,
+                    "window": pipe.smoother.config.window + pipe.stream.arrival_slack,
+                    "output_step": pipe.output_step,
+                },
+            )
+        )
+    except Exception as exc:  # reported to the validating process, which raises it
+        ready.set()
+        results.put(("error", f"pipeline: {type(exc).__name__}: {exc}"))
+
+
+def _player_job(bus_kwargs, duration, seed, profile, mapping_fd, speed, fault, ready, go, results):
+    """Rebuild the drive's frames, wait for `go`, play them."""
+    try:
+        _, _, messages = drive_frames(duration, seed, profile, default_mapping(fd=mapping_fd))
+        messages = _apply_fault(messages, fault)
+        bus = can.Bus(**bus_kwargs)
+        try:
+            ready.set()
+            go.wait()
+            # spin_margin=0: the player's final busy-wait holds the GIL, which a pipeline
+            # thread in the same process needs; sleeping to the target costs ~0.1 ms lateness.
+            stats = Player(bus, speed=speed, spin_margin=0.0).play(messages)
+        finally:
+            bus.shutdown()
+        summary = {k: v for k, v in asdict(stats).items() if k != "lateness_ms"}
+        results.put(("player", {"summary": summary, "generated": len(messages)}))
+    except Exception as exc:
+        ready.set()
+        results.put(("error", f"player: {type(exc).__name__}: {exc}"))
+
+
+def _listen(bus: can.BusABC, ids: set[int], until: threading.Event, out: list) -> None:
+    """Collect frames with ids in `ids` until `until` is set and the bus is quiet."""
+    quiet_since = None
+    while True:
+        msg = bus.recv(timeout=0.05)
+        if msg is not None:
+            if msg.arbitration_id in ids and not msg.is_error_frame:
+                out.append(msg)
+            quiet_since = None
+            continue
+        if until.is_set():
+            now = time.monotonic()
+            quiet_since = now if quiet_since is None else quiet_since
+            if now - quiet_since >= _QUIET_S:
+                return
+
+
+def validate(
+    duration: float = 15.0,
+    speed: float = 20.0,
+    seed: int = 0,
+    profile: str = "city",
+    *,
+    interface: str = "virtual",
+    channel: str | None = None,
+    bus_options: dict | None = None,
+    fd: bool = False,
+    thresholds: Thresholds | None = None,
+    fault: str | None = None,
+    timeout: float | None = None,
+) -> ValidationResult:
+    """Run the whole chain once and check it against the truth.
+
+    Parameters
+    ----------
+    duration : float
+        Drive seconds.
+    speed : float
+        Replay speed factor.
+    seed : int
+    profile : str
+        Drive profile (`replay.synth.PROFILES`).
+    interface, channel : str
+        python-can bus. ``"virtual"`` (default; a fresh channel name unless given) runs player
+        and pipeline in threads; anything else runs them in separate processes.
+    bus_options : dict, optional
+        Extra keyword arguments of :func:`can.Bus` (e.g. ``bitrate``).
+    fd : bool
+        Use the shipped CAN FD message set (its outputs carry their sample time).
+    thresholds : Thresholds, optional
+    fault : str, optional
+        One of `FAULTS`, to check that the validation catches it.
+    timeout : float, optional
+        Wall seconds to wait for the run (default: generous, from duration and speed).
+
+    Returns
+    -------
+    ValidationResult
+    """
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"Expected `duration` > 0 s, got {duration!r}")
+    if not (math.isfinite(speed) and speed > 0):
+        raise ValueError(f"Expected `speed` > 0 and finite, got {speed!r}")
+    if fault is not None and fault not in FAULTS:
+        raise ValueError(f"Expected `fault` to be one of {FAULTS} or None, got {fault!r}")
+    thresholds = thresholds if thresholds is not None else Thresholds()
+    mapping = default_mapping(fd=fd)
+    outs = output_messages(mapping)
+    drive, rec, messages = drive_frames(duration, seed, profile, mapping)
+    t_first = float(messages[0].timestamp)
+    origin = t_first + (FAULT_OFFSET_STEPS * DEFAULT_OUTPUT_STEP if fault == "time-offset" else 0.0)
+    virtual = interface == "virtual"
+    if virtual and channel is None:
+        channel = f"nearcubic-validate-{uuid.uuid4().hex[:8]}"
+    bus_kwargs = {"interface": interface, "channel": channel, **(bus_options or {})}
+    if fd:
+        bus_kwargs.setdefault("fd", True)
+    if timeout is None:
+        timeout = 60.0 + 5.0 * duration / speed
+
+    out_ids = {mapping.messages[n].frame_id for n in outs.names()}
+    listener = can.Bus(
+        **bus_kwargs, can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in sorted(out_ids)]
+    )
+    collected: list[can.Message] = []
+    results: dict[str, dict] = {}
+    if virtual:
+        ctx_event, ctx_queue = threading.Event, queue.Queue
+        spawn = lambda f, a: threading.Thread(target=f, args=a, daemon=True)  # noqa: E731
+    else:
+        ctx = multiprocessing.get_context(
+            "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        )
+        ctx_event, ctx_queue = ctx.Event, ctx.Queue
+        spawn = lambda f, a: ctx.Process(target=f, args=a, daemon=True)  # noqa: E731
+    ready, player_ready, stop, go = ctx_event(), ctx_event(), ctx_event(), ctx_event()
+    done = threading.Event()
+    q = ctx_queue()
+    workers = []
+    try:
+        pipe_w = spawn(_pipeline_job, (bus_kwargs, fd, speed, origin, ready, stop, q))
+        play_w = spawn(
+            _player_job,
+            (bus_kwargs, duration, seed, profile, fd, speed, fault, player_ready, go, q),
+        )
+        workers = [pipe_w, play_w]
+        # The virtual bus queues every frame for the listener without limit: it is drained at
+        # the end, and no third thread competes for the GIL. A kernel socket's receive buffer
+        # is small, so there a thread reads along.
+        listen_t = threading.Thread(target=_listen, args=(listener, out_ids, done, collected))
+        pipe_w.start()
+        play_w.start()
+        if not virtual:
+            listen_t.start()
+        for name, ev in (("live pipeline", ready), ("player", player_ready)):
+            if not ev.wait(timeout):
+                raise TimeoutError(f"the {name} was not ready within {timeout} s")
+        go.set()
+        deadline = time.monotonic() + timeout + PIPELINE_IDLE_S
+        while "player" not in results or "pipeline" not in results:
+            _collect(q, results, deadline)
+        done.set()
+        if virtual:
+            _listen(listener, out_ids, done, collected)
+        else:
+            listen_t.join(timeout)
+    finally:
+        stop.set()
+        go.set()
+        done.set()
+        for w in workers:
+            if w.is_alive():
+                w.join(5.0)
+        listener.shutdown()
+    return _evaluate(
+        drive, rec, mapping, outs, collected, results, thresholds,
+        {"duration_s": duration, "speed": speed, "seed": seed, "profile": profile,
+         "interface": interface, "channel": channel, "fd": fd, "fault": fault,
+         "mode": "threads" if virtual else "processes", "frames_generated": len(messages)},
+    )  # fmt: skip
+
+
+def _collect(q, results: dict, deadline: float) -> None:
+    left = deadline - time.monotonic()
+    if left <= 0:
+        raise TimeoutError(f"validation run incomplete; have {sorted(results)}")
+    try:
+        kind, payload = q.get(timeout=min(left, 1.0))
+    except queue.Empty:
+        return
+    if kind == "error":
+        raise RuntimeError(payload)
+    results[kind] = payload
+
+
+def _check(checks: list, name: str, value, limit, passed: bool, detail: str) -> None:
+    checks.append(
+        {"name": name, "value": value, "limit": limit, "passed": bool(passed), "detail": detail}
+    )
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
+
+def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, config):
+    player, pipe = results["player"], results["pipeline"]
+    ps = pipe["summary"]
+    checks: list[dict] = []
+    sent = player["summary"]["sent"]
+    all_sent = sent == config["frames_generated"] and player["summary"]["errors"] == 0
+    _check(checks, "input_frames_delivered", ps["frames_in"], sent,
+           ps["frames_in"] == sent and all_sent,
+           f"generated {config['frames_generated']}, player sent {sent}, pipeline read "
+           f"{ps['frames_in']}")  # fmt: skip
+    lost_in = sum(ps["frames_lost_by_counter"].values())
+    _check(checks, "input_decode_accounting", ps["decoded"] + ps["rejected"], ps["frames_in"],
+           ps["decoded"] + ps["rejected"] == ps["frames_in"] and ps["rejected"] == 0
+           and lost_in == 0,
+           f"decoded {ps['decoded']} + rejected {ps['rejected']} "
+           f"{ps['rejected_by_reason']} of {ps['frames_in']}; "
+           f"{lost_in} lost by counter gaps")  # fmt: skip
+
+    back = decode_frames(FrameBatch.from_messages(collected, origin="read-back"), mapping)
+    rep = back.report
+    counts = {n: rep.decoded.get(n, 0) for n in outs.names()}
+    lost_out = sum(rep.frames_lost.values())
+    n_est = ps["estimates_out"]
+    _check(checks, "output_decode_accounting", rep.n_decoded, rep.read,
+           rep.read == rep.n_decoded and lost_out == 0 and rep.read == len(collected),
+           f"read back {rep.read} output frames: decoded {rep.n_decoded}, rejected "
+           f"{rep.n_rejected}, {lost_out} lost by counter gaps")  # fmt: skip
+    _check(checks, "estimates_read_back", counts, n_est,
+           all(c == n_est for c in counts.values()) and ps["publish_errors"] == 0,
+           f"pipeline published {n_est} estimates ({ps['publish_errors']} send errors); "
+           f"read back {counts}")  # fmt: skip
+
+    # Sample times of the read-back estimates.
+    n = min(counts.values()) if counts else 0
+    sensor_timed = mapping.messages[outs.attitude].sensor_time is not None
+    if sensor_timed:
+        t = back.orientations["smoother"].times[:n]
+    else:
+        runs = pipe["grid_runs"]
+        step = pipe["output_step"]
+        t = (
+            np.concatenate([t0 + step * np.arange(c) for t0, c in runs])[:n]
+            if runs
+            else np.empty(0)
+        )
+    q = back.orientations["smoother"].rotations[:n] if n else Rotation.identity(0)
+    w = back.rates["smoother"].rates[:n] if n else np.empty((0, 3))
+    a = back.accelerations["smoother"].accelerations[:n] if n else np.empty((0, 3))
+    inside = (t >= 0) & (t <= drive.duration)
+    t, q, w, a = t[inside], q[inside] if n else q, w[inside], a[inside]
+    coverage = (t[-1] - t[0]) / drive.duration if t.size > 1 else 0.0
+    _check(
+        checks,
+        "coverage",
+        coverage,
+        th.min_coverage,
+        coverage >= th.min_coverage,
+        f"estimates span {coverage:.3f} of the drive in {len(pipe['grid_runs'])} run(s)",
+    )
+
+    series: dict[str, np.ndarray] = {"t": t}
+    errors = {}
+    if t.size:
+        truth = drive.evaluate(t)
+        att_err = (truth.rotations.inv() * q).magnitude() * _DEG
+        dw = np.linalg.norm(w - truth.angular_velocity, axis=1) * _DEG
+        da = np.linalg.norm(a - truth.angular_acceleration, axis=1) * _DEG
+        errors = {
+            "attitude_deg": {"rms": _rms(att_err), "max": float(att_err.max())},
+            "rate_dps": {"rms": _rms(dw), "max": float(dw.max())},
+            "accel_dps2": {"rms": _rms(da), "max": float(da.max())},
+        }
+        series.update(attitude_error_deg=att_err, w=w * _DEG, w_true=truth.angular_velocity * _DEG,
+                      a=a * _DEG, a_true=truth.angular_acceleration * _DEG)  # fmt: skip
+        shift = _best_shift(drive, t, w, pipe["output_step"])
+        for src in ("imu", "camera"):
+            series.update(_residuals(rec, src, t, q))
+    else:
+        shift = None
+    for key, name, limit in (("attitude_deg", "attitude_rms_deg", th.attitude_rms_deg),
+                             ("rate_dps", "rate_rms_dps", th.rate_rms_dps),
+                             ("accel_dps2", "accel_rms_dps2", th.accel_rms_dps2)):  # fmt: skip
+        v = errors.get(key, {}).get("rms", math.nan)
+        _check(checks, name, v, limit, v < limit, f"RMS over {t.size} estimates vs truth")
+    tol = max(1, round(config["speed"] * ALIGNMENT_TOLERANCE_WALL_S / pipe["output_step"]))
+    _check(
+        checks,
+        "time_alignment",
+        shift,
+        tol,
+        shift is not None and abs(shift) <= tol,
+        f"truth shift (output steps, searched ±{ALIGNMENT_SEARCH_STEPS}) minimising the ω "
+        f"error; limit |shift| <= {ALIGNMENT_TOLERANCE_WALL_S * 1e3} ms × speed",
+    )
+
+    # Latency observed on the bus: receive time of each row's last output frame minus the wall
+    # time of its sample time. The rows of the final flush waited for the end of the stream.
+    latency = np.empty(0)
+    if collected and pipe["anchor"] is not None and n:
+        ts0, t0 = pipe["anchor"]
+        last = outs.names()[-1]
+        fid = mapping.messages[last].frame_id
+        rx = np.array([m.timestamp for m in collected if m.arbitration_id == fid])[:n]
+        t_all = (back.accelerations["smoother"].times[:n] if sensor_timed else
+                 np.concatenate([t0_ + pipe["output_step"] * np.arange(c)
+                                 for t0_, c in pipe["grid_runs"]])[:n])  # fmt: skip
+        latency = rx - (ts0 + (t_all - t0) / config["speed"])
+        latency = latency[: max(latency.size - pipe["flushed"], 0)]
+    series["latency_s"] = latency
+    lat_limit = pipe["window"] / config["speed"] + th.latency_margin_s
+    p95 = float(np.percentile(latency, 95)) if latency.size else math.nan
+    _check(checks, "latency_p95_s", p95, lat_limit, p95 < lat_limit,
+           f"bus-observed, wall seconds, {latency.size} estimates (final flush excluded); limit "
+           f"= (window {pipe['window']} s) / speed {config['speed']} + "
+           f"{th.latency_margin_s} s")  # fmt: skip
+
+    passed = all(c["passed"] for c in checks)
+    lat_stats = (
+        dict(
+            zip(
+                ("median", "p95", "max"),
+                np.percentile(latency, [50, 95, 100]).tolist(),
+                strict=True,
+            )
+        )
+        if latency.size
+        else {}
+    )
+    report = {
+        "passed": passed,
+        "config": config,
+        "thresholds": asdict(th),
+        "checks": checks,
+        "errors": errors,
+        "latency_s": lat_stats,
+        "player": player["summary"],
+        "pipeline": ps,
+        "readback": {"frames": rep.read, "decoded": dict(rep.decoded),
+                     "rejected": {f"{m}: {r}": k for (m, r), k in rep.rejected.items()}},
+        "input_outliers": {
+            src: {"flagged": int(series[f"res_{src}_flag"].sum()) if f"res_{src}_flag" in series
+                  else 0,
+                  "samples": int(series[f"res_{src}_flag"].size) if f"res_{src}_flag" in series
+                  else 0}
+            for src in ("imu", "camera")
+        },
+        "plots": [],
+    }  # fmt: skip
+    return ValidationResult(passed, report, series)
+
+
+def _best_shift(drive, t: np.ndarray, w: np.ndarray, step: float) -> int:
+    """Grid shift s (|s| ≤ ALIGNMENT_SEARCH_STEPS) minimising |ω(t) − ω_true(t + s·step)|."""
+    m = ALIGNMENT_SEARCH_STEPS
+    keep = (t - m * step >= 0) & (t + m * step <= drive.duration)
+    if not keep.any():
+        return 0
+    errs = []
+    for s in range(-m, m + 1):
+        wt = drive.angular_velocity(t[keep] + s * step)
+        errs.append(np.mean(np.sum((w[keep] - wt) ** 2, axis=1)))
+    return int(np.argmin(errs)) - m
+
+
+#: An input sample is flagged as an outlier when its angle to the estimate exceeds this many σ
+#: of its sensor (5σ of a 3-axis Gaussian: a clean sample exceeds it with probability < 1e-5).
+OUTLIER_SIGMAS = 5.0
+
+
+def _residuals(rec, src: str, t: np.ndarray, q: Rotation) -> dict[str, np.ndarray]:
+    """Angle between input samples and the estimate at the nearest grid time; 5σ flags."""
+    s = rec.samples[src]
+    sel = (s.times >= t[0]) & (s.times <= t[-1])
+    ts = s.times[sel]
+    k = np.clip(np.searchsorted(t, ts), 0, t.size - 1)
+    k0 = np.clip(k - 1, 0, t.size - 1)
+    k = np.where(np.abs(t[k0] - ts) < np.abs(t[k] - ts), k0, k)
+    res = (q[k].inv() * s.rotations[sel]).magnitude() * _DEG
+    sigma = {"imu": 0.2, "camera": 1.0}[src]  # the suite's σ (deg), replay.synth.SensorSuite
+    # Nearest-grid comparison adds up to half a step of motion (≤ 0.005 s × 30°/s = 0.15°).
+    flag = res > OUTLIER_SIGMAS * sigma + 0.15
+    return {f"res_{src}_t": ts, f"res_{src}_deg": res, f"res_{src}_flag": flag}
+
+
+def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    directory.mkdir(parents=True, exist_ok=True)
+    t = series["t"]
+    paths = []
+    if not t.size:
+        return paths
+
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    ax.plot(t, series["attitude_error_deg"], "k-", lw=0.8)
+    ax.set(xlabel="t (s)", ylabel="attitude error (°)", title="estimate vs truth")
+    p = directory / "attitude_error.png"
+    fig.tight_layout()
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    paths.append(p)
+
+    for key, unit, name in (
+        ("w", "°/s", "angular_velocity"),
+        ("a", "°/s²", "angular_acceleration"),
+    ):
+        fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+        for i, c in enumerate("xyz"):
+            axes[i].plot(t, series[f"{key}_true"][:, i], "r-", lw=1.2, label="truth")
+            axes[i].plot(t, series[key][:, i], "k-", lw=0.7, label="published estimate")
+            axes[i].set_ylabel(f"{key}{c} ({unit})")
+        axes[0].legend(loc="upper right", fontsize=8)
+        axes[-1].set_xlabel("t (s)")
+        fig.suptitle(name.replace("_", " ") + " (body frame)")
+        fig.tight_layout()
+        p = directory / f"{name}.png"
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        paths.append(p)
+
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for ax, src in zip(axes, ("imu", "camera"), strict=True):
+        ts, r, f = series[f"res_{src}_t"], series[f"res_{src}_deg"], series[f"res_{src}_flag"]
+        ax.semilogy(ts[~f], np.maximum(r[~f], 1e-4), ".", ms=1.5, color="0.4", label="inlier")
+        ax.semilogy(ts[f], r[f], "rx", ms=5, label=f"flagged ({int(f.sum())})")
+        ax.set_ylabel(f"{src} residual (°)")
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("t (s)")
+    fig.suptitle("input samples vs published estimate")
+    fig.tight_layout()
+    p = directory / "residuals.png"
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    paths.append(p)
+
+    lat = series["latency_s"]
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    if lat.size:
+        ax.plot(np.arange(lat.size), lat * 1e3, "k.", ms=2)
+        limit = next(c["limit"] for c in report["checks"] if c["name"] == "latency_p95_s")
+        ax.axhline(limit * 1e3, color="r", label="p95 limit")
+        ax.legend(fontsize=8)
+    ax.set(xlabel="estimate number", ylabel="latency (ms, wall)", title="publication latency")
+    fig.tight_layout()
+    p = directory / "latency.png"
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    paths.append(p)
+    return paths
