@@ -66,8 +66,8 @@ ALIGNMENT_SEARCH_STEPS = 15
 
 #: Wall seconds of time-base bias the alignment check tolerates. The bus stamps a frame when
 #: it is sent, so the player's mean send lateness (measured 0.1–1 ms with the pipeline sharing
-#: the GIL, more under load) shifts sample times by lateness × speed: 20 ms at 20×.
-ALIGNMENT_TOLERANCE_WALL_S = 1.5e-3
+#: the GIL, up to 3 ms on the loaded 2-core machine) shifts sample times by lateness × speed.
+ALIGNMENT_TOLERANCE_WALL_S = 3e-3
 
 #: Output steps the ``"time-offset"`` fault shifts the pipeline's time origin by.
 FAULT_OFFSET_STEPS = 10

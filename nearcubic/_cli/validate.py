@@ -1,0 +1,72 @@
+"""``nearcubic validate``: the end-to-end check, synthetic drive → bus → smoother → bus."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ingest import add_bus_arguments
+from replay.synth import PROFILES
+from replay.validate import FAULTS, Thresholds, validate
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "validate",
+        help="end-to-end check of the live chain against a synthetic truth",
+        description="Play a seeded synthetic drive (1 kHz IMU, 200 Hz gyro, 30 Hz camera) "
+        "onto a CAN bus, smooth it live, read the published estimates back from the bus and "
+        "compare them with the truth. Exit code 0 when every check passes, 1 when one fails, "
+        "2 on errors. Default bus: python-can virtual (player and smoother in threads); any "
+        "other interface runs them in separate processes.",
+    )
+    add_bus_arguments(parser)
+    parser.add_argument("--duration", type=float, default=15.0, help="drive seconds (15)")
+    parser.add_argument("--speed", type=float, default=20.0, help="replay speed factor (20)")
+    parser.add_argument("--seed", type=int, default=0, help="drive and sensor seed (0)")
+    parser.add_argument("--profile", choices=sorted(PROFILES), default="city")
+    parser.add_argument("--report", type=Path, help="write the JSON report here")
+    parser.add_argument("--plots", type=Path, help="write PNG plots into this directory")
+    parser.add_argument(
+        "--latency-margin",
+        type=float,
+        default=Thresholds.latency_margin_s,
+        help="allowed p95 latency beyond window/speed, seconds (default %(default)s)",
+    )
+    parser.add_argument("--fault", choices=FAULTS, help="inject a fault (must make it fail)")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    interface = args.interface or "virtual"
+    if interface == "virtual" and args.bus_context:
+        raise ValueError("Expected no --bus-context with the virtual bus")
+    options = {k: v for k in ("bitrate", "data_bitrate") if (v := getattr(args, k)) is not None}
+    thresholds = Thresholds(latency_margin_s=args.latency_margin)
+    result = validate(
+        args.duration,
+        args.speed,
+        args.seed,
+        args.profile,
+        interface=interface,
+        channel=args.channel,
+        bus_options=options,
+        fd=bool(args.fd),
+        thresholds=thresholds,
+        fault=args.fault,
+    )
+    if args.plots:
+        result.plot(args.plots)
+    if args.report:
+        result.write(args.report)
+    for c in result.report["checks"]:
+        mark = "PASS" if c["passed"] else "FAIL"
+        print(f"{mark}  {c['name']:<26} {_fmt(c['value']):>14}  limit {_fmt(c['limit'])}")
+    print(f"validation {'passed' if result.passed else 'FAILED'}")
+    return 0 if result.passed else 1
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
