@@ -107,13 +107,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    logs = list(args.logs)
-    truth = args.truth
-    if not logs:
-        log_path, bundled_truth = pipeline.bundled_recording()
-        logs = [log_path]
-        truth = truth or bundled_truth
-        print(f"no LOG given: using the bundled recording {log_path.name}")
     mapping = pipeline.message_set(args.dbc, args.mapping, fd=args.fd)
     if args.output is not None and args.output.suffix.lower() not in (".csv", ".parquet"):
         raise ValueError(
@@ -127,6 +120,13 @@ def run(args: argparse.Namespace) -> int:
                 "writing .parquet needs pyarrow, which is not installed: "
                 "pip install 'nearcubic[parquet]' (or write .csv)"
             ) from None
+    logs = list(args.logs)
+    truth = args.truth
+    if not logs:
+        log_path, bundled_truth = pipeline.bundled_recording()
+        logs = [log_path]
+        truth = truth or bundled_truth
+        print(f"no LOG given: using the bundled recording {log_path.name}")
     progress = progress_factory()
     decoded = pipeline.decode_logs(logs, mapping, progress=progress)
     print(decoded.report.format())
