@@ -1,0 +1,332 @@
+"""Worker-side tasks of :mod:`nearcubic.fleet` (no Dask here: plain picklable functions).
+
+Exact chunking. The smoother solves block k on [k·step, k·step + window] ∩ track from the
+samples inside it alone, on an absolute grid (step = window − overlap), and the estimate at
+t ∈ [k·step, (k+1)·step) uses blocks k − 1 and k only. A chunk *owns* the times
+[B_c, B_{c+1}) with B_c on the grid; it smooths the samples of
+
+    [B_c − step − max_gap − margin,  B_{c+1} − step + window + max_gap + margin]
+
+so that blocks K_c − 1 … K_{c+1} − 1 are the serial run's blocks: every sample they use is
+there, their first block starts where the serial one does (a sample at or before it, or a
+real gap of more than max_gap before the first sample), and a track end (a gap after the
+block) is seen. Everything a chunk reports — estimates, residuals, blocks, decode counts —
+is restricted to what it owns, so the pieces partition the log.
+
+Decoding is stateful (counters, "timestamp backwards"): frames from `DECODER_LEAD_IN`
+seconds before the window are decoded first and thrown away, so the decoder's state at the
+window equals the serial decoder's; only frames with timestamps in the owned range are
+counted in the chunk's decode report.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import uuid
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fusion import AttitudeSmoother, OrientationSamples, RateSamples
+from ingest import Decoder, DecodeReport, DecodeResult, Mapping
+from nearcubic import pipeline
+
+from ._fleet_read import log_time_range, problem_position, read_window, split_batch
+
+log = logging.getLogger(__name__)
+
+#: Decoder lead-in (s) before a chunk's window: the counter and timestamp checks look at the
+#: previous accepted frame of each id, so 2 s covers every id sent at ≥ 0.5 Hz.
+DECODER_LEAD_IN = 2.0
+
+#: Decoded sample times (a ``sensor_time`` signal) may differ from bus timestamps by at most
+#: this (s) for chunking to be exact; checked per chunk (an error names the offending gap).
+SENSOR_TIME_SLACK = 1.0
+
+ESTIMATE_COLUMNS = ("t", "track", "qx", "qy", "qz", "qw", "wx", "wy", "wz", "ax", "ay", "az")
+ESTIMATE_COLUMNS += ("bx", "by", "bz")
+
+
+@dataclass(frozen=True)
+class LogPlan:
+    """How one log is cut: owned ranges [bounds[c], bounds[c+1]) (first −inf, last inf)."""
+
+    name: str
+    path: str
+    t_first: float
+    t_last: float
+    range_method: str
+    bounds: tuple[float, ...]
+
+    @property
+    def n_chunks(self) -> int:
+        return len(self.bounds) - 1
+
+
+def plan_log(name: str, path: str, smoother: AttitudeSmoother, chunk_duration: float) -> LogPlan:
+    """Time range (cheap, approximate) and chunk boundaries on the smoother's block grid."""
+    t0, t1, how = log_time_range(path)
+    step = smoother.config.step
+    inner: list[float] = []
+    if math.isfinite(t0) and math.isfinite(t1) and t1 - t0 > chunk_duration:
+        per = max(1, round(chunk_duration / step))  # blocks per chunk
+        k0 = math.floor(t0 / step)
+        k = k0 + per
+        while k * step < t1:
+            inner.append(k * step)
+            k += per
+    return LogPlan(name, str(path), t0, t1, how, (-math.inf, *inner, math.inf))
+
+
+@dataclass
+class SourceStats:
+    """Residual sums of one orientation source over a chunk's owned samples."""
+
+    samples: int = 0
+    inliers: int = 0
+    outliers: int = 0
+    sum_sq: float = 0.0  # Σ residual² over inliers (rad²)
+
+    def add(self, other: SourceStats) -> None:
+        self.samples += other.samples
+        self.inliers += other.inliers
+        self.outliers += other.outliers
+        self.sum_sq += other.sum_sq
+
+
+@dataclass
+class ChunkMeta:
+    """What a chunk reports to the driver (small)."""
+
+    log: str
+    chunk: int
+    own: tuple[float, float]  # owned time range [lo, hi)
+    read_method: str
+    report: DecodeReport
+    frame_t0: float  # owned frame timestamps, min / max (nan if none)
+    frame_t1: float
+    tracks: list[tuple[float, float]]  # owned part of each track, chunk-local order
+    continues: bool  # the last owned track goes on into the next chunk
+    sources: dict[str, SourceStats] = field(default_factory=dict)
+    rows: int = 0
+    blocks: int = 0
+
+
+@dataclass
+class ChunkResult:
+    meta: ChunkMeta
+    result: object | None  # SmootherResult, None when the window had no orientation sample
+    times: np.ndarray  # owned output grid
+    local_to_own: dict[int, int] = field(default_factory=dict)  # result track → meta.tracks
+
+
+def _decode_window(plan: LogPlan, c: int, mapping: Mapping, smoother: AttitudeSmoother):
+    cfg = smoother.config
+    lo_own, hi_own = plan.bounds[c], plan.bounds[c + 1]
+    margin = cfg.overlap  # rounding of k·step; any extra data is harmless
+    d_lo = lo_own - cfg.step - cfg.max_gap - margin
+    d_hi = hi_own - cfg.step + cfg.window + cfg.max_gap + margin
+    batch, method = read_window(plan.path, d_lo - DECODER_LEAD_IN, d_hi)
+    ts = batch.timestamps
+    # problems belong to the chunk owning the frame before them
+    prev = np.searchsorted(batch.locations, [problem_position(p) for p in batch.problems]) - 1
+    p_time = np.where(prev >= 0, ts[np.maximum(prev, 0)] if ts.size else -math.inf, -math.inf)
+    own_problems = [
+        p for p, t in zip(batch.problems, p_time, strict=True) if lo_own <= t < hi_own
+    ] if batch.problems else []  # fmt: skip
+    if c == 0:  # problems before the first frame of the log
+        own_problems += [p for p, t in zip(batch.problems, p_time, strict=True) if t == -math.inf]
+        own_problems = list(dict.fromkeys(own_problems))
+    before = ts < lo_own
+    owned = (ts >= lo_own) & (ts < hi_own)
+    dec = Decoder(mapping)
+    parts = [
+        dec.decode(split_batch(batch, before)),
+        dec.decode(split_batch(batch, owned, own_problems)),
+        dec.decode(split_batch(batch, ts >= hi_own)),
+    ]
+    report = parts[1].report
+    decoded = DecodeResult.concatenate(parts)
+    frame_t = ts[owned]
+    frame_range = (float(frame_t.min()), float(frame_t.max())) if frame_t.size else (math.nan,) * 2
+    return decoded, report, method, (d_lo, d_hi), frame_range
+
+
+def _clip_samples(s, lo: float, hi: float):
+    m = (s.times >= lo) & (s.times <= hi)
+    if isinstance(s, OrientationSamples):
+        return OrientationSamples(s.times[m], s.rotations[m], s.source)
+    return RateSamples(s.times[m], s.rates[m], s.source)
+
+
+def smooth_chunk(
+    plan: LogPlan, c: int, mapping: Mapping, smoother: AttitudeSmoother, rate: float
+) -> ChunkResult:
+    """Read, decode and smooth chunk `c` of a log; keep what it owns."""
+    decoded, report, method, (d_lo, d_hi), frange = _decode_window(plan, c, mapping, smoother)
+    lo_own, hi_own = plan.bounds[c], plan.bounds[c + 1]
+    orient, rates = pipeline.smoother_inputs(decoded, mapping)
+    if plan.n_chunks > 1:
+        for s in [*orient, *rates]:
+            bad = (s.times < d_lo - DECODER_LEAD_IN - SENSOR_TIME_SLACK) | (
+                s.times > d_hi + SENSOR_TIME_SLACK
+            )
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"sample times of source {s.source!r} are more than {SENSOR_TIME_SLACK} s "
+                    f"from the bus timestamps (t = {s.times[i]} in a window of frames "
+                    f"[{d_lo}, {d_hi}]): such a log cannot be chunked; use one chunk "
+                    "(chunk_duration=inf)"
+                )
+        # lead-in samples go: the smoother's data starts where exactness needs it
+        orient = [_clip_samples(s, d_lo, d_hi) for s in orient]
+        rates = [_clip_samples(s, d_lo, d_hi) for s in rates]
+    orient = [o for o in orient if len(o)]
+    rates = [r for r in rates if len(r)]
+    meta = ChunkMeta(plan.name, c, (lo_own, hi_own), method, report, *frange, [], False)
+    if not orient:
+        return ChunkResult(meta, None, np.empty(0))
+    result = smoother.fit(orient, rates)
+    times = pipeline.output_times(result, rate)
+    times = times[(times >= lo_own) & (times < hi_own)]
+    local_to_own = {}
+    for k, (a, b) in enumerate(result.tracks):
+        if b >= lo_own and a < hi_own:
+            local_to_own[k] = len(meta.tracks)
+            meta.tracks.append((max(a, lo_own), min(b, hi_own)))
+    if result.tracks and math.isfinite(hi_own):
+        meta.continues = result.tracks[-1][1] >= hi_own and result.tracks[-1][0] < hi_own
+    for s in orient:
+        if s.source in meta.sources:
+            continue
+        t, r, flag = result.residuals(s.source)
+        own = (t >= lo_own) & (t < hi_own)
+        inl = own & np.isfinite(r) & ~flag
+        meta.sources[s.source] = SourceStats(
+            int(own.sum()), int(inl.sum()), int((own & flag).sum()), float(np.sum(r[inl] ** 2))
+        )
+    meta.rows = int(times.size)
+    meta.blocks = sum(1 for b in result.blocks if lo_own <= b.start < hi_own)
+    return ChunkResult(meta, result, times, local_to_own)
+
+
+def chunk_meta(cr: ChunkResult) -> ChunkMeta:
+    return cr.meta
+
+
+def assign_tracks(metas: list[ChunkMeta]) -> list[list[int]]:
+    """Global track index of each chunk's owned tracks (serial numbering)."""
+    out: list[list[int]] = []
+    next_id = 0
+    carry = False
+    for m in metas:
+        ids = []
+        for j in range(len(m.tracks)):
+            if j == 0 and carry:
+                ids.append(next_id - 1)
+            else:
+                ids.append(next_id)
+                next_id += 1
+        out.append(ids)
+        carry = m.continues and bool(m.tracks)
+    return out
+
+
+def _atomic_parquet(table, path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)  # atomic on POSIX: readers see the old file or the new, never half
+
+
+def part_name(chunk: int) -> str:
+    return f"chunk-{chunk:05d}.parquet"
+
+
+def write_chunk(cr: ChunkResult, track_ids: list[int], output: str) -> ChunkMeta:
+    """Write a chunk's estimates, blocks and decode counts (deterministic names, atomic)."""
+    import pyarrow as pa
+
+    meta = cr.meta
+    root = Path(output)
+    part = f"log={meta.log}"
+    name = part_name(meta.chunk)
+    cols: dict[str, np.ndarray] = {}
+    if cr.result is not None and cr.times.size:
+        table = cr.result.to_structured(cr.times)
+        local = table["track"]
+        lut = np.full(len(cr.result.tracks), -1, dtype=np.int32)
+        for k, j in cr.local_to_own.items():
+            lut[k] = track_ids[j]
+        cols = {n: table[n] for n in ESTIMATE_COLUMNS}
+        cols["track"] = lut[local]
+    else:
+        cols = {n: np.empty(0, dtype=np.int32 if n == "track" else float) for n in ESTIMATE_COLUMNS}
+    _atomic_parquet(pa.table(cols), root / "estimates" / part / name)
+    blocks = []
+    if cr.result is not None:
+        lo, hi = meta.own
+        blocks = [b for b in cr.result.blocks if lo <= b.start < hi]
+    bt = {
+        "start": np.array([b.start for b in blocks], dtype=float),
+        "end": np.array([b.end for b in blocks], dtype=float),
+        "mu": np.array([b.mu for b in blocks], dtype=float),
+        "lam": np.array([b.lam for b in blocks], dtype=float),
+        "bias_x": np.array([b.bias[0] for b in blocks], dtype=float),
+        "bias_y": np.array([b.bias[1] for b in blocks], dtype=float),
+        "bias_z": np.array([b.bias[2] for b in blocks], dtype=float),
+        "samples": np.array([np.size(b.outlier) for b in blocks], dtype=np.int64),
+        "outliers": np.array([int(np.sum(b.outlier)) for b in blocks], dtype=np.int64),
+        "iterations": np.array([b.iterations for b in blocks], dtype=np.int64),
+    }
+    _atomic_parquet(pa.table(bt), root / "blocks" / part / name)
+    rep = meta.report
+    rows = [("decoded", m, "", n) for m, n in sorted(rep.decoded.items())]
+    rows += [("rejected", m, str(r), n) for (m, r), n in sorted(rep.rejected.items())]
+    rows += [("lost", m, "counter gap", n) for m, n in sorted(rep.frames_lost.items())]
+    dt = {
+        "kind": [r[0] for r in rows],
+        "message": [r[1] for r in rows],
+        "reason": [r[2] for r in rows],
+        "count": np.array([r[3] for r in rows], dtype=np.int64),
+        "examples": [
+            json.dumps(
+                [
+                    e.location + ": " + e.detail
+                    for e in rep.examples
+                    if e.message == r[1] and str(e.reason) == r[2]
+                ]
+            )
+            for r in rows
+        ],
+    }
+    _atomic_parquet(pa.table(dt, schema=_decode_schema()), root / "decode" / part / name)
+    return meta
+
+
+def _decode_schema():
+    import pyarrow as pa
+
+    return pa.schema(
+        [("kind", pa.string()), ("message", pa.string()), ("reason", pa.string()),
+         ("count", pa.int64()), ("examples", pa.string())]
+    )  # fmt: skip
+
+
+def merge_reports(metas: list[ChunkMeta]) -> DecodeReport:
+    out = DecodeReport()
+    for m in metas:
+        out.merge(m.report)
+    return out
+
+
+def by_reason(report: DecodeReport) -> Counter:
+    return report.by_reason()
