@@ -128,8 +128,7 @@ def test_parquet_matches_csv(workdir, capsys):
     import pyarrow.parquet as pq
 
     shutil.copy(RECORDINGS / "city_30s.blf", "a.blf")
-    assert run_cli(capsys, "smooth", "a.blf", "--stop" if False else "--rate", "20",
-                   "-o", "out.parquet")[0] == 0  # fmt: skip
+    assert run_cli(capsys, "smooth", "a.blf", "--rate", "20", "-o", "out.parquet")[0] == 0
     assert run_cli(capsys, "smooth", "a.blf", "--rate", "20", "-o", "out.csv")[0] == 0
     table = pq.read_table("out.parquet")
     csv = np.loadtxt("out.csv", delimiter=",", skiprows=1)

@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
     from replay import Player
 
     if args.log is not None:
-        check_log_suffix(args.log)
+        check_log_suffix(args.log, "read")
     bus = bus_from_args(args)  # before any work: a wrong bus fails at once
     try:
         return _play(args, bus, Player)

@@ -100,14 +100,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def check_log_suffix(path: Path) -> None:
+def check_log_suffix(path: Path, verb: str = "write") -> None:
     """Raise ``ingest.LogFormatError`` unless nearcubic can read `path`'s format back."""
     from ingest import LOG_READERS, LogFormatError
 
     if path.suffix.lower() not in LOG_READERS:
         known = ", ".join(sorted(LOG_READERS))
         raise LogFormatError(
-            f"cannot write log file {str(path)!r}: suffix {path.suffix.lower()!r} is not one "
+            f"cannot {verb} log file {str(path)!r}: suffix {path.suffix.lower()!r} is not one "
             f"of {known}"
         )
 
