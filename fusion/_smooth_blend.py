@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._quat import qmul
+
 __all__ = ["blend", "quat_derivatives", "smoothstep"]
 
 
@@ -28,21 +30,14 @@ def smoothstep(u: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray, np
     return s, ds, dds
 
 
-def _qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton product of (M, 4) quaternions, scalar last."""
-    pv, pw = p[:, :3], p[:, 3:]
-    qv, qw = q[:, :3], q[:, 3:]
-    return np.concatenate([pw * qv + qw * pv + np.cross(pv, qv), pw * qw - np.sum(pv * qv, 1)[:, None]], 1)  # fmt: skip
-
-
 def _pure(v: np.ndarray) -> np.ndarray:
     return np.concatenate([v, np.zeros((v.shape[0], 1))], 1)
 
 
 def quat_derivatives(q: np.ndarray, w: np.ndarray, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """q' = ½ q·ω and q'' = ½ q·α − ¼|ω|² q from body ω and α, each (M, 4)."""
-    d1 = 0.5 * _qmul(q, _pure(w))
-    d2 = 0.5 * _qmul(q, _pure(a)) - 0.25 * np.sum(w * w, 1)[:, None] * q
+    d1 = 0.5 * qmul(q, _pure(w))
+    d2 = 0.5 * qmul(q, _pure(a)) - 0.25 * np.sum(w * w, 1)[:, None] * q
     return d1, d2
 
 
@@ -70,6 +65,6 @@ def blend(
     q1 = (p1 - q * n1) / n
     q2 = (p2 - 2 * q1 * n1 - q * n2) / n
     qc = q * np.array([-1.0, -1.0, -1.0, 1.0])
-    w = 2 * _qmul(qc, q1)[:, :3]
-    a = 2 * _qmul(qc, q2)[:, :3]
+    w = 2 * qmul(qc, q1)[:, :3]
+    a = 2 * qmul(qc, q2)[:, :3]
     return q, w, a

@@ -518,7 +518,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         rhs = np.bincount(rhs_idx_o, vals, minlength=lay.n)
         rhs_bias = None
         if gyro is not None:
-            tg, wg, _, b_g, d_g, cb_g, ag, g_meas, rhs_idx_g = gyro[:9]
+            _, wg, _, b_g, d_g, _, ag, g_meas, rhs_idx_g = gyro[:9]
             g = g_meas - correction
             turn = np.column_stack([np.zeros(g.shape[0]), g[:, 2], -g[:, 1]])
             vals = wg[:, None, None] * (
@@ -620,7 +620,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 buf.index[pos[sl]],
                 buf.source[pos[sl]],
                 t[sl],
-            )  # fmt: skip
+            )
         )
     return fits
 

@@ -62,7 +62,7 @@ logger = logging.getLogger(__name__)
 #: property of the vehicle's motion, not of the sensors: z'' ≈ α (rad²/s³) for
 #: ``penalty="acceleration"``, z''' ≈ α̇ (rad²/s⁵) for ``"jerk"``. Values measured by λ sweeps
 #: on synthetic city and highway drives (`tests/bench/accuracy_table.py --sweep`).
-AUTO_PSD = {"acceleration": 0.005, "jerk": 1.0}
+AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5}
 
 #: Default penalty; see `AUTO_PSD` and the accuracy table in the report.
 DEFAULT_PENALTY = "jerk"
@@ -642,7 +642,7 @@ class _Engine:
                         spec.i0 + int(np.searchsorted(ot, b, side="right")),
                         spec.g0 + int(np.searchsorted(gt, a, side="left")),
                         spec.g0 + int(np.searchsorted(gt, b, side="right")),
-                    )  # fmt: skip
+                    )
                 )
                 owner.append(k)
         if subs:

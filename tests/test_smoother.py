@@ -107,7 +107,7 @@ def test_outliers_flagged_and_harmless():
     rot[idx] = (ori.rotations[idx] * flips).as_quat()
     bad = OrientationSamples(ori.times, Rotation.from_quat(rot), "imu")
     res = AttitudeSmoother().fit(bad, gyro)
-    _, resid, flag = res.residuals("imu")
+    _, _, flag = res.residuals("imu")
     assert flag[idx].all()
     assert flag.sum() < 20 + 5  # a handful of false alarms at most (P ≈ 1.5e-5 each)
     tt = np.linspace(0.1, 7.9, 500)
@@ -158,7 +158,7 @@ def test_bias_recovered():
 
 def test_bad_input():
     ori, gyro = make_data(8, duration=3.0)
-    with pytest.raises(ValueError, match="unknown|noise"):
+    with pytest.raises(ValueError, match=r"unknown|noise"):
         AttitudeSmoother().fit(OrientationSamples(ori.times, ori.rotations, "lidar"))
     with pytest.raises(ValueError, match="orientation_noise"):
         AttitudeSmoother(orientation_noise={"imu": 0.0})
@@ -195,3 +195,103 @@ def test_csv_and_world_frame():
     assert lines[0].startswith("t,track,qx") and len(lines) == 12
     x = res.attitude(tt)
     assert np.allclose(res.angular_velocity(tt, "world"), x.apply(res.angular_velocity(tt)))
+
+
+def _with_outliers(ori, seed, n=20):
+    """`ori` with n samples rotated by 3°–40° about random axes; returns samples and indices."""
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(ori), n, replace=False)
+    axes = rng.normal(size=(n, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    flips = Rotation.from_rotvec(axes * rng.uniform(3 * DEG, 40 * DEG, n)[:, None])
+    rot = ori.rotations.as_quat()
+    rot[idx] = (ori.rotations[idx] * flips).as_quat()
+    return OrientationSamples(ori.times, Rotation.from_quat(rot), ori.source), idx
+
+
+def test_cauchy_loss_flags_and_ignores_outliers():
+    ori, gyro = make_data(10)
+    clean = AttitudeSmoother(robust="cauchy").fit(ori, gyro)
+    bad, idx = _with_outliers(ori, 11)
+    res = AttitudeSmoother(robust="cauchy").fit(bad, gyro)
+    _, _, flag = res.residuals("imu")
+    assert flag[idx].all()
+    assert flag.sum() < 20 + 5  # P(false alarm) ≈ 1.5e-5 per sample (χ₃ > 5)
+    tt = np.linspace(0.1, 7.9, 500)
+    diff = (res.attitude(tt).inv() * clean.attitude(tt)).magnitude()
+    # Cauchy weights of 3°+ outliers (≥ 15σ) are ≤ 1/(1 + 36) ≈ 3 %: the estimate moves by
+    # far less than the noise σ = 0.2°.
+    assert diff.max() < 0.02 * DEG
+    # Without a robust loss the same outliers visibly pull the estimate (the test can fail).
+    plain = AttitudeSmoother(robust=None).fit(bad, gyro)
+    assert (plain.attitude(tt).inv() * clean.attitude(tt)).magnitude().max() > 0.05 * DEG
+
+
+def test_outliers_counted_once_in_overlaps():
+    ori, gyro = make_data(12)
+    bad, idx = _with_outliers(ori, 13, n=40)
+    res = AttitudeSmoother().fit(bad, gyro)
+    _, _, flag = res.residuals("imu")
+    # Overlaps are 0.5 s of every 1.5 s: some outliers sit in two blocks, yet count once.
+    in_overlap = [i for i in idx if sum(b.start <= ori.times[i] <= b.end for b in res.blocks) > 1]
+    assert in_overlap
+    assert res.report["outliers"]["imu"] == int(flag.sum())
+
+
+def test_fast_motion_splits_blocks():
+    # Yaw 1.2·sin(2t): over a 2 s window the attitude leaves any geodesic by ≫ 0.25 rad.
+    t = np.arange(0.0, 8.0, 1 / 200)
+    rng = np.random.default_rng(14)
+
+    def fast(tt):
+        return Rotation.from_euler("ZYX", np.column_stack([1.2 * np.sin(2 * tt), 0 * tt, 0 * tt]))
+
+    x = fast(t) * Rotation.from_rotvec(rng.normal(0, 0.2 * DEG, (t.size, 3)))
+    res = AttitudeSmoother().fit(OrientationSamples(t, x, "imu"))
+    assert res.report["split_blocks"] > 0
+    # After splitting, every block is near its geodesic or too short (< 3·overlap) to split.
+    for b in res.blocks:
+        assert b.mu <= 0.25 or b.end - b.start < 1.5
+    tt = np.linspace(0.5, 7.5, 400)
+    err = (res.attitude(tt).inv() * fast(tt)).magnitude()
+    # Smoothing 200 Hz samples of σ = 0.2° leaves an error well below σ; 0.1° allows for the
+    # |α| = 4.8 rad/s² peaks that the penalty flattens a little.
+    assert np.sqrt(np.mean(err**2)) < 0.1 * DEG
+
+
+def test_interpolation_mode():
+    t = np.arange(0.0, 6.0, 1 / 50)
+    x = truth(t)
+    res = AttitudeSmoother(smoothing=None).fit(OrientationSamples(t, x, "imu"))
+    # Every block interpolates, so does the blend of two blocks: the curve passes through
+    # every sample (round-off of the tridiagonal solves and the quaternion blend: 1e-9 rad).
+    _, resid, flag = res.residuals("imu")
+    assert np.nanmax(resid) < 1e-9 and not flag.any()
+    assert len(res.blocks) > 2
+    # Between samples it approximates the smooth truth (cubic-spline error O(h⁴ |x''''|)).
+    tt = np.linspace(0.1, 5.9, 300)
+    assert (res.attitude(tt).inv() * truth(tt)).magnitude().max() < 1e-4
+    st = AttitudeSmoother(smoothing=None).stream(output_step=0.01)
+    rows = [st.push([OrientationSamples(t[m], x[m], "imu")]) for m in np.array_split(
+        np.arange(t.size), 12)]  # fmt: skip
+    out = np.concatenate([*rows, st.finish()])
+    ref = res.to_structured(out["t"])
+    for name in ("wx", "wy", "wz", "ax", "ay", "az"):
+        assert np.abs(out[name] - ref[name]).max() < 1e-9, name  # same blocks, same numbers
+    ori, gyro = make_data(15, duration=3.0)
+    cam = OrientationSamples(ori.times + 1e-3, ori.rotations, "camera")
+    with pytest.raises(ValueError, match="single orientation source"):
+        AttitudeSmoother(smoothing=None).fit([ori, cam])
+    with pytest.raises(ValueError, match="rates"):
+        AttitudeSmoother(smoothing=None).fit(ori, gyro)
+
+
+def test_penalty_argument():
+    with pytest.raises(ValueError, match="penalty"):
+        AttitudeSmoother(penalty="snap")
+    ori, gyro = make_data(16, duration=4.0)
+    tt = np.linspace(0.5, 3.5, 50)
+    a = AttitudeSmoother(penalty="acceleration").fit(ori, gyro).attitude(tt)
+    j = AttitudeSmoother(penalty="jerk").fit(ori, gyro).attitude(tt)
+    # Two priors, one truth: both estimates agree to within the noise level (σ = 0.2°).
+    assert (a.inv() * j).magnitude().max() < 0.1 * DEG

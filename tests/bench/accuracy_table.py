@@ -1,11 +1,12 @@
 """Accuracy of fusion.AttitudeSmoother vs tuned baselines on seeded synthetic drives.
 
-Run: python tests/bench/accuracy_table.py [--duration 60] [--seeds 2]
+Run: python tests/bench/accuracy_table.py [--duration 60] [--seeds 3] [--profiles city,highway]
 
 Scenario: replay.synth `SensorSuite.standard()` (IMU 200 Hz σ = 0.2°, gyro 200 Hz σ = 0.01
-rad/s + 0.005 rad/s bias, camera 30 Hz σ = 1° with 2 % pose flips) on city drives. Errors are
-RMS over a 100 Hz grid (first/last second excluded) vs the analytic truth. Every baseline is
-tuned against truth (grid over its parameter, best per column); ours uses smoothing="auto".
+rad/s + 0.005 rad/s bias, camera 30 Hz σ = 1° with 2 % pose flips) on city and highway drives.
+Errors are RMS over a 100 Hz grid (first/last second excluded) vs the analytic truth. Every
+baseline is tuned against truth on the same data (grid over its parameter, best per column,
+per seed); ours uses smoothing="auto" (one λ for every drive).
 """
 
 import argparse
@@ -83,50 +84,63 @@ def baselines(imu, gyro, grid, tr):
     return rows
 
 
+def run(profile, duration, seed):
+    """Errors of every method on one seeded drive: {name: (attitude, ω, α)}."""
+    drive = make_drive(duration, seed=seed, profile=profile)
+    rec = SensorSuite.standard().sample(drive, seed=100 + seed)
+    grid = np.arange(1.0, duration - 1.0, 0.01)
+    tr = drive.evaluate(grid)
+    imu, cam, gyro = rec.samples["imu"], rec.samples["camera"], rec.samples["gyro"]
+    out = {}
+    for name, (o, g, kw) in {
+        "ours: IMU": ([imu], None, {}),
+        "ours: IMU+camera": ([imu, cam], None, {}),
+        "ours: IMU+camera+gyro": ([imu, cam], gyro, {}),
+        "ours: IMU+camera+gyro, penalty=acceleration": (
+            [imu, cam], gyro, {"penalty": "acceleration"}
+        ),
+    }.items():  # fmt: skip
+        res = AttitudeSmoother(**kw).fit(o, g)
+        out[name] = errors(
+            res.attitude(grid), res.angular_velocity(grid), res.angular_acceleration(grid), tr
+        )
+    out.update(baselines(imu, gyro, grid, tr))
+    return out
+
+
+def fmt(values):
+    m, s = np.mean(values), np.std(values)
+    return "—" if np.isnan(m) else f"{m:.4g} ± {s:.2g}"
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--seeds", type=int, default=2)
-    ap.add_argument("--profile", default="city")
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--profiles", default="city,highway")
     args = ap.parse_args()
-    table = {}
-    for seed in range(args.seeds):
-        drive = make_drive(args.duration, seed=seed, profile=args.profile)
-        rec = SensorSuite.standard().sample(drive, seed=100 + seed)
-        grid = np.arange(1.0, args.duration - 1.0, 0.01)
-        tr = drive.evaluate(grid)
-        imu, cam, gyro = rec.samples["imu"], rec.samples["camera"], rec.samples["gyro"]
-        sm = AttitudeSmoother()
-        for name, (o, g) in {
-            "ours: IMU": ([imu], None),
-            "ours: IMU+camera": ([imu, cam], None),
-            "ours: IMU+camera+gyro": ([imu, cam], gyro),
-        }.items():
-            res = sm.fit(o, g)
-            table.setdefault(name, []).append(
-                errors(res.attitude(grid), res.angular_velocity(grid),
-                       res.angular_acceleration(grid), tr)
-            )  # fmt: skip
-        for name, e in baselines(imu, gyro, grid, tr).items():
-            table.setdefault(name, []).append(e)
-    rows = {k: np.mean(v, axis=0) for k, v in table.items()}
-    print(f"profile={args.profile} duration={args.duration}s seeds={args.seeds}\n")
-    print("| method | attitude RMS (deg) | ω RMS (deg/s) | α RMS (deg/s²) |")
-    print("|---|---|---|---|")
-    for k, v in rows.items():
-        print(f"| {k} | " + " | ".join("—" if np.isnan(x) else f"{x:.4g}" for x in v) + " |")
-    ours = rows["ours: IMU+camera+gyro"]
-    print("\nratios baseline / ours(IMU+camera+gyro) (>1: ours better)\n")
-    print("| baseline | attitude | ω | α |")
-    print("|---|---|---|---|")
-    for k, v in rows.items():
-        if k.startswith("ours"):
-            continue
-        print(
-            f"| {k} | "
-            + " | ".join("—" if np.isnan(x) else f"{x / o:.3g}" for x, o in zip(v, ours))
-            + " |"
-        )  # noqa: E501
+    ours_key = "ours: IMU+camera+gyro"
+    print(f"duration={args.duration}s seeds={args.seeds}; mean ± std over seeds\n")
+    for profile in args.profiles.split(","):
+        table = {}
+        for seed in range(args.seeds):
+            for name, e in run(profile, args.duration, seed).items():
+                table.setdefault(name, []).append(e)
+        table = {k: np.array(v) for k, v in table.items()}
+        print(f"### profile {profile}\n")
+        print("| method | attitude RMS (deg) | ω RMS (deg/s) | α RMS (deg/s²) |")
+        print("|---|---|---|---|")
+        for k, v in table.items():
+            print(f"| {k} | " + " | ".join(fmt(v[:, c]) for c in range(3)) + " |")
+        print(f"\nratio baseline / {ours_key} per seed, mean ± std (> 1: ours better)\n")
+        print("| baseline | attitude | ω | α |")
+        print("|---|---|---|---|")
+        ours = table[ours_key]
+        for k, v in table.items():
+            if k.startswith("ours"):
+                continue
+            print(f"| {k} | " + " | ".join(fmt(v[:, c] / ours[:, c]) for c in range(3)) + " |")
+        print()
 
 
 if __name__ == "__main__":
