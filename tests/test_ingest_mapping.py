@@ -16,9 +16,10 @@ def test_shipped_mappings_load_and_recordings_copies_match():
     for fd in (False, True):
         m = default_mapping(fd)
         assert len(m.messages) == (8 if not fd else 7)
-        assert m.noise()["imu"] == pytest.approx(0.002)
-        # 0.1 deg in the mapping → rad
-        assert m.noise()["imu_euler"] == pytest.approx(0.1 * 3.141592653589793 / 180)
+        # the shipped σ are those of replay.synth's standard sensors (0.2° IMU, 1° camera)
+        assert m.noise()["imu"] == pytest.approx(0.0035)
+        # 0.2 deg in the mapping → rad
+        assert m.noise()["imu_euler"] == pytest.approx(0.2 * 3.141592653589793 / 180)
     for name in ("nearcubic.dbc", "nearcubic_fd.dbc", "nearcubic.toml", "nearcubic_fd.toml"):
         assert (RECORDINGS / name).read_text() == (DATA / name).read_text()
     load_mapping(RECORDINGS / "nearcubic.toml")
