@@ -18,8 +18,9 @@ What each format does (`read_window`):
 * ``.asc``, ``.csv``, ``.trc`` and registered formats: stream and skip like ``.blf``.
 
 :func:`log_time_range` gives a cheap (approximate: only chunk sizes depend on it) time range:
-head and tail lines for ``.log``, the file header for ``.blf`` when it has its stop time, the
-master channels for ``.mf4``; otherwise a full streaming pass.
+head and tail lines for ``.log``, the master channels for ``.mf4``; otherwise (``.blf``: the
+header's start/stop times are not written by every logger, python-can leaves them unset) a
+full streaming pass.
 """
 
 from __future__ import annotations
@@ -252,19 +253,6 @@ def log_time_range(path: str | os.PathLike) -> tuple[float, float, str]:
                     break
                 back *= 4
         return t0, t1, "head/tail lines"
-    if suffix == ".blf":
-        import can
-
-        try:
-            reader = can.BLFReader(str(p))
-        except Exception as exc:
-            raise LogReadError(
-                f"cannot read Vector BLF file {str(p)!r}: {type(exc).__name__}: {exc}"
-            ) from exc
-        t0, t1 = reader.start_timestamp, reader.stop_timestamp
-        reader.stop()
-        if t1 > t0 > 0:
-            return float(t0), float(t1), "BLF header"
     if suffix == ".mf4":
         try:
             return (*_mf4_range(p), "MDF4 master channels")

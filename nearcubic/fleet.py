@@ -261,8 +261,14 @@ def _summarise(s: LogSummary, metas: list[tasks.ChunkMeta]) -> None:
         s.status = "failed"
         s.error = (
             f"no orientation samples to smooth: {s.report.n_decoded} frames decoded, none "
-            "of an attitude or camera-pose message (check the mapping)"
+            "of an attitude or camera-pose message"
         )
+        corrupt = [e for e in s.report.examples if e.reason == Reason.CORRUPT_RECORD]
+        if corrupt:
+            n = s.report.by_reason().get(Reason.CORRUPT_RECORD, 0)
+            s.error += f"; {n} corrupt records, first {corrupt[0].location}: {corrupt[0].detail}"
+        else:
+            s.error += " (check the mapping)"
 
 
 def _describe(exc: BaseException) -> str:
