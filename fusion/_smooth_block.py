@@ -121,8 +121,8 @@ class SolverSettings:
     """Per-block problem settings (see `fusion.AttitudeSmoother`)."""
 
     knot_spacing: float
-    lam: float
-    penalty: str  # "acceleration" or "jerk"
+    lam: dict  # λ per penalty ("acceleration", "jerk")
+    penalty: str  # "acceleration", "jerk" or "auto" (jerk in blocks with gyro samples)
     gyro_sigma: float
     robust: str | None
     robust_scale: float
@@ -349,19 +349,21 @@ class _Layout:
 
 
 def _penalty_grams(
-    layout: _Layout, h: np.ndarray, a: np.ndarray, lam: float, penalty: str
+    layout: _Layout, h: np.ndarray, a: np.ndarray, lam: np.ndarray, jerk: np.ndarray
 ) -> list[tuple[np.ndarray, int, int]]:
-    """λ ∫ |Dᵐ⁻² L_c z_c|² dt per interval: one 4×4 local matrix per block and component."""
+    """λ ∫ |Dᵐ⁻² L_c z_c|² dt per interval: one 4×4 local matrix per block and component.
+
+    `lam` (B,) and `jerk` (B,) bool choose each block's weight and penalty (m = 3 or 2).
+    """
     bg, dg, ddg = _basis(_GL_X)
     items = []
     for comp in range(3):
         ac2 = (a * a if comp else np.zeros_like(a))[:, None, None]  # (B, 1, 1)
         hb = h[:, None, None]
-        if penalty == "jerk":  # D(z'' + a² z) = z''' + a² z'
-            op = _D3[None, None, :] / hb**3 + ac2 * dg[None] / hb
-        else:  # z'' + a² z
-            op = ddg[None] / hb**2 + ac2 * bg[None]
-        local = lam * h[:, None, None] * np.einsum("g,bgr,bgq->brq", _GL_W, op, op)
+        op_jerk = _D3[None, None, :] / hb**3 + ac2 * dg[None] / hb  # D(z'' + a² z)
+        op_acc = ddg[None] / hb**2 + ac2 * bg[None]  # z'' + a² z
+        op = np.where(jerk[:, None, None], op_jerk, op_acc)
+        local = (lam * h)[:, None, None] * np.einsum("g,bgr,bgq->brq", _GL_W, op, op)
         items.append((local.reshape(-1, 16)[layout.int_blk], comp, comp))
     return items
 
@@ -450,11 +452,12 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     cb_o = lay.cstart[blk] + j_o
     rhs_idx_o = (3 * (cb_o[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
 
-    items = _penalty_grams(lay, h, a, cfg.lam, cfg.penalty)
-
     # Gyro entries.
     gpos, gblk = _segments(np.array([s.g0 for s in specs]), np.array([s.g1 for s in specs]))
     n_g = np.bincount(gblk, minlength=nb)
+    jerk = np.full(nb, cfg.penalty == "jerk") if cfg.penalty != "auto" else n_g > 0
+    lam = np.where(jerk, cfg.lam["jerk"], cfg.lam["acceleration"])
+    items = _penalty_grams(lay, h, a, lam, jerk)
     with_bias = cfg.estimate_bias and gpos.size > 0
     gyro = None
     border = d_bias = None
@@ -608,7 +611,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 float(h[b]),
                 coef[c0 : c0 + n_int[b] + 3].copy(),
                 geos[b],
-                cfg.lam,
+                float(lam[b]),
                 bias_body[b] if with_bias and n_g[b] else np.zeros(3),
                 bool(with_bias and n_g[b]),
                 float(mu[b]),

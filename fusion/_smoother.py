@@ -64,8 +64,11 @@ logger = logging.getLogger(__name__)
 #: on synthetic city and highway drives (`tests/bench/accuracy_table.py --sweep`).
 AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5}
 
-#: Default penalty; see `AUTO_PSD` and the accuracy table in the report.
-DEFAULT_PENALTY = "jerk"
+#: Default penalty: "auto" = jerk in blocks with gyro samples, acceleration in blocks without.
+#: Measured (accuracy table, city + highway, 3 seeds each): with the gyro, jerk halves the α
+#: error (4.4 vs 9.8 °/s² city) at equal attitude error; without it, jerk at the same q raises
+#: the attitude error (0.108 vs 0.085° city), so orientation-only blocks keep acceleration.
+DEFAULT_PENALTY = "auto"
 
 #: Blocks solved together as one banded system (bounded memory; any chunking gives the same
 #: numbers because blocks are independent).
@@ -121,12 +124,13 @@ class SmootherConfig:
         return self.window - self.overlap
 
     @property
-    def lam(self) -> float:
+    def lam(self) -> dict[str, float]:
+        """λ per penalty: 1/`AUTO_PSD` for "auto", else the given number for both."""
         if self.smoothing is None:
-            return 0.0
+            return dict.fromkeys(AUTO_PSD, 0.0)
         if self.smoothing == "auto":
-            return 1.0 / AUTO_PSD[self.penalty]
-        return float(self.smoothing)  # type: ignore[arg-type]
+            return {k: 1.0 / q for k, q in AUTO_PSD.items()}
+        return dict.fromkeys(AUTO_PSD, float(self.smoothing))  # type: ignore[arg-type]
 
 
 def _positive(name: str, value: object) -> float:
@@ -151,7 +155,7 @@ class AttitudeSmoother:
     smoothing : None, float or "auto"
         ``None`` interpolates (one orientation source, no gyro; Noakes' nearly cubic spline
         per block); a number is the penalty weight λ (s³·rad⁻²-scaled: residuals are weighted
-        by 1/σ²); ``"auto"`` uses λ = 1/`AUTO_ACCELERATION_PSD`.
+        by 1/σ²; its units depend on `penalty`); ``"auto"`` uses λ = 1/`AUTO_PSD`[penalty].
     orientation_noise : mapping of str to float
         Per-axis σ (rad) of each orientation source's rotation-vector noise. Default
         ``{"imu": 0.2°, "camera": 1°}``. Samples of an unlisted source are an error.
@@ -169,6 +173,10 @@ class AttitudeSmoother:
     estimate_bias : bool
         Estimate a constant gyro bias per block (blended) when orientation and gyro are both
         present (default True).
+    penalty : {"auto", "jerk", "acceleration"}
+        Roughness penalty: ∫|D Lz|² ≈ ∫|α̇|² ("jerk", prior: α Brownian) or ∫|Lz|² ≈ ∫|α|²
+        ("acceleration", prior: α white). "auto" (default, `DEFAULT_PENALTY`) uses jerk in
+        blocks with gyro samples and acceleration in blocks without.
     """
 
     def __init__(
@@ -183,7 +191,7 @@ class AttitudeSmoother:
         robust_scale: float = 2.5,
         knot_spacing: float = DEFAULT_KNOT_SPACING,
         estimate_bias: bool = True,
-        penalty: Literal["jerk", "acceleration"] = DEFAULT_PENALTY,
+        penalty: Literal["auto", "jerk", "acceleration"] = DEFAULT_PENALTY,
     ) -> None:
         window = _positive("window", window)
         overlap = _positive("overlap", overlap)
@@ -214,8 +222,10 @@ class AttitudeSmoother:
             raise ValueError(f'Expected `robust` to be "huber", "cauchy" or None, got {robust!r}')
         robust_scale = _positive("robust_scale", robust_scale)
         knot_spacing = _positive("knot_spacing", knot_spacing)
-        if penalty not in ("jerk", "acceleration"):
-            raise ValueError(f'Expected `penalty` to be "jerk" or "acceleration", got {penalty!r}')
+        if penalty not in ("auto", "jerk", "acceleration"):
+            raise ValueError(
+                f'Expected `penalty` to be "auto", "jerk" or "acceleration", got {penalty!r}'
+            )
         if knot_spacing > overlap:
             raise ValueError(f"Expected `knot_spacing` ≤ `overlap`, got {knot_spacing} > {overlap}")
         self.config = SmootherConfig(
