@@ -45,6 +45,7 @@ from .synth import SensorSuite, make_drive
 
 __all__ = [
     "FAULTS",
+    "SUITES",
     "Thresholds",
     "ValidationResult",
     "drive_frames",
@@ -148,8 +149,16 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
+#: Sensor suites `validate` can replay (`replay.synth.SensorSuite` constructors).
+SUITES = ("fast_imu", "standard")
+
+
 def drive_frames(
-    duration: float, seed: int, profile: str, mapping: Mapping | None = None
+    duration: float,
+    seed: int,
+    profile: str,
+    mapping: Mapping | None = None,
+    suite: str = "fast_imu",
 ) -> tuple[object, object, list[can.Message]]:
     """The synthetic drive, its recording (1 kHz IMU, 200 Hz gyro, 30 Hz camera) and frames.
 
@@ -170,7 +179,9 @@ def drive_frames(
             f"got {sorted(mapping.messages)}"
         )
     drive = make_drive(duration, seed=seed, profile=profile)
-    rec = SensorSuite.fast_imu().sample(drive, seed=seed)
+    if suite not in SUITES:
+        raise ValueError(f"Expected `suite` to be one of {SUITES}, got {suite!r}")
+    rec = getattr(SensorSuite, suite)().sample(drive, seed=seed)
     batches = []
     for source, message in _SENSOR_MESSAGES.items():
         s = rec.samples[source]
@@ -237,10 +248,12 @@ def _pipeline_job(bus_kwargs, mapping_fd, speed, origin, ready, stop, results) -
         results.put(("error", f"pipeline: {type(exc).__name__}: {exc}"))
 
 
-def _player_job(bus_kwargs, duration, seed, profile, mapping_fd, speed, fault, ready, go, results):
+def _player_job(bus_kwargs, duration, seed, profile, suite, mapping_fd, speed, fault, ready, go,
+                results):  # fmt: skip
     """Rebuild the drive's frames, wait for `go`, play them."""
     try:
-        _, _, messages = drive_frames(duration, seed, profile, default_mapping(fd=mapping_fd))
+        mapping = default_mapping(fd=mapping_fd)
+        _, _, messages = drive_frames(duration, seed, profile, mapping, suite)
         messages = _apply_fault(messages, fault)
         bus = can.Bus(**bus_kwargs)
         try:
@@ -288,6 +301,7 @@ def validate(
     thresholds: Thresholds | None = None,
     fault: str | None = None,
     timeout: float | None = None,
+    suite: str = "fast_imu",
 ) -> ValidationResult:
     """Run the whole chain once and check it against the truth.
 
@@ -312,6 +326,9 @@ def validate(
         One of `FAULTS`, to check that the validation catches it.
     timeout : float, optional
         Wall seconds to wait for the run (default: generous, from duration and speed).
+    suite : {"fast_imu", "standard"}
+        Sensors: 1 kHz IMU + 200 Hz gyro + 30 Hz camera (≈ 1230 frames/s), or the 200 Hz IMU
+        of the standard suite (≈ 430 frames/s; for slow, e.g. emulated, machines).
 
     Returns
     -------
@@ -326,7 +343,7 @@ def validate(
     thresholds = thresholds if thresholds is not None else Thresholds()
     mapping = default_mapping(fd=fd)
     outs = output_messages(mapping)
-    drive, rec, messages = drive_frames(duration, seed, profile, mapping)
+    drive, rec, messages = drive_frames(duration, seed, profile, mapping, suite)
     t_first = float(messages[0].timestamp)
     origin = t_first + (FAULT_OFFSET_STEPS * DEFAULT_OUTPUT_STEP if fault == "time-offset" else 0.0)
     virtual = interface == "virtual"
@@ -361,7 +378,7 @@ def validate(
         pipe_w = spawn(_pipeline_job, (bus_kwargs, fd, speed, origin, ready, stop, q))
         play_w = spawn(
             _player_job,
-            (bus_kwargs, duration, seed, profile, fd, speed, fault, player_ready, go, q),
+            (bus_kwargs, duration, seed, profile, suite, fd, speed, fault, player_ready, go, q),
         )
         workers = [pipe_w, play_w]
         # The virtual bus queues every frame for the listener without limit: it is drained at
@@ -396,7 +413,8 @@ def validate(
         drive, rec, mapping, outs, collected, results, thresholds,
         {"duration_s": duration, "speed": speed, "seed": seed, "profile": profile,
          "interface": interface, "channel": channel, "fd": fd, "fault": fault,
-         "mode": "threads" if virtual else "processes", "frames_generated": len(messages)},
+         "mode": "threads" if virtual else "processes", "frames_generated": len(messages),
+         "suite": suite},
     )  # fmt: skip
 
 

@@ -1,0 +1,35 @@
+"""``nearcubic validate``: exit codes 0/1/2, report and plots."""
+
+from __future__ import annotations
+
+import json
+
+from nearcubic.__main__ import main
+
+# Short drive, moderate speed, looser latency (see tests/test_validate.py for why).
+FAST = ["--duration", "4", "--speed", "5", "--latency-margin", "0.15"]
+
+
+def test_validate_passes_and_writes_report(tmp_path, capsys):
+    report, plots = tmp_path / "r.json", tmp_path / "plots"
+    rc = main(["validate", *FAST, "--seed", "6", "--report", str(report), "--plots", str(plots)])
+    out = capsys.readouterr().out
+    data = json.loads(report.read_text())
+    assert rc == (0 if data["passed"] else 1)
+    assert rc == 0, out
+    assert out.strip().splitlines()[-1] == "validation passed"
+    assert {c["name"] for c in data["checks"]} >= {"attitude_rms_deg", "latency_p95_s"}
+    assert len(list(plots.glob("*.png"))) == 5
+
+
+def test_validate_fault_exits_1(capsys):
+    assert main(["validate", *FAST, "--duration", "3", "--fault", "corrupt"]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL  input_decode_accounting" in out
+    assert out.strip().splitlines()[-1] == "validation FAILED"
+
+
+def test_validate_bad_interface_is_one_line_error(capsys):
+    assert main(["validate", "-i", "nosuchinterface", "--duration", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), err

@@ -1,0 +1,105 @@
+"""End-to-end validation on python-can's virtual bus: the chain passes, broken chains fail.
+
+Real components throughout: synthetic drive → encoder → Player → virtual bus → LivePipeline
+(BusReader, streaming smoother, encoder) → virtual bus → decoder → truth.
+
+Speed 5×: player and pipeline share one process (and the GIL) here, and the bus timestamps
+carry the player's send lateness × speed into the sample times; at 5× a 10 s drive plays in
+2 s and the load of this shared machine stays well inside the thresholds (at 20× the latency
+check is at its limit when other jobs run, see the bench).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from replay.live import LivePipeline
+from replay.validate import FAULTS, Thresholds, validate
+
+DURATION_S = 6.0
+SPEED = 5.0
+#: The thresholds of the tests, looser than Thresholds() for a loaded shared machine. Latency:
+#: 50 ms of processing budget is the spec's, but the block solve alone takes 20–50 ms here;
+#: 150 ms still fails a pipeline that falls behind (its latency grows by the whole backlog).
+#: Attitude/ω: a GIL stall of the player thread of 20 ms wall mislabels samples by 100 ms at 5×
+#: (bus timestamps), which lifted the attitude RMS from 0.03–0.07° to above 0.25° in one of
+#: ~10 runs under load 4; 0.5° and 5°/s still fail a chain 10 output steps off in time.
+TEST_THRESHOLDS = Thresholds(attitude_rms_deg=0.5, rate_rms_dps=5.0, latency_margin_s=0.15)
+
+
+@pytest.fixture(scope="module")
+def good():
+    return validate(DURATION_S, SPEED, seed=1, thresholds=TEST_THRESHOLDS)
+
+
+def _by_name(result):
+    return {c["name"]: c for c in result.report["checks"]}
+
+
+def test_clean_chain_passes(good):
+    failed = [c for c in good.report["checks"] if not c["passed"]]
+    assert good.passed, failed
+    checks = _by_name(good)
+    # Every frame the player sent was read, decoded and smoothed; every estimate came back.
+    assert checks["input_frames_delivered"]["value"] == good.report["config"]["frames_generated"]
+    n = good.report["pipeline"]["estimates_out"]
+    # 100 estimates/s over the drive (the first needs the first sample; ±2 for the ends).
+    assert abs(n - 100 * DURATION_S) <= 2
+    assert checks["time_alignment"]["value"] in (-1, 0, 1)
+    report = json.loads(json.dumps(good.report, default=float))
+    assert report["thresholds"]["attitude_rms_deg"] == TEST_THRESHOLDS.attitude_rms_deg
+
+
+def test_report_and_plots_are_written(good, tmp_path):
+    paths = good.plot(tmp_path / "plots")
+    good.write(tmp_path / "report.json")
+    names = sorted(p.name for p in paths)
+    assert names == sorted(
+        ["attitude_error.png", "angular_velocity.png", "angular_acceleration.png",
+         "residuals.png", "latency.png"]
+    )  # fmt: skip
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["passed"] is True
+    assert report["plots"] == [str(p) for p in paths]
+    # Camera pose flips (2 % of 30 Hz) are flagged as input outliers against the estimate.
+    cam = report["input_outliers"]["camera"]
+    assert 0 < cam["flagged"] < 0.1 * cam["samples"]
+
+
+def test_too_strict_threshold_fails(good):
+    # An attitude limit 100× below the clean chain's RMS must fail that check.
+    rms = good.report["errors"]["attitude_deg"]["rms"]
+    strict = validate(3.0, SPEED, seed=1, thresholds=Thresholds(
+        attitude_rms_deg=rms / 100, latency_margin_s=TEST_THRESHOLDS.latency_margin_s))  # fmt: skip
+    assert not strict.passed
+    assert not _by_name(strict)["attitude_rms_deg"]["passed"]
+
+
+@pytest.mark.parametrize(
+    ("fault", "must_fail"),
+    [
+        ("drop", {"input_frames_delivered", "input_decode_accounting"}),
+        ("corrupt", {"input_decode_accounting"}),
+        ("time-offset", {"time_alignment"}),
+    ],
+)
+def test_broken_chain_fails(fault, must_fail):
+    assert fault in FAULTS
+    result = validate(3.0, SPEED, seed=2, thresholds=TEST_THRESHOLDS, fault=fault)
+    assert not result.passed
+    failed = {c["name"] for c in result.report["checks"] if not c["passed"]}
+    assert must_fail <= failed, result.report["checks"]
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="`duration`"):
+        validate(0.0)
+    with pytest.raises(ValueError, match="`fault`"):
+        validate(1.0, fault="nope")
+    with pytest.raises(ValueError, match="`speed`"):
+        LivePipeline(None, speed=math.inf)
