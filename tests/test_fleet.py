@@ -238,3 +238,20 @@ def test_missing_dask_names_the_extra(monkeypatch, setup, tmp_path):
     monkeypatch.setitem(__import__("sys").modules, "distributed", None)  # import fails
     with pytest.raises(ModuleNotFoundError, match=r"nearcubic\[dask\]"):
         fleet.run_fleet([tmp_path / "x.log"], mapping=mapping, smoother=smoother, workers=1)
+
+
+def test_gaps_across_chunk_boundaries_keep_serial_tracks(logs, setup, tmp_path):
+    """Tracks split by gaps (one gap across a chunk boundary) get the serial track ids."""
+    mapping, opts, smoother = setup
+    lines = logs["long"].read_text().splitlines(keepends=True)
+    t = np.array([float(s[1 : s.index(")")]) for s in lines])
+    # gaps > max_gap (0.5 s): one inside a chunk, one over the boundary at 24 s (16 blocks)
+    keep = ~(((t > 5.0) & (t < 6.2)) | ((t > 23.5) & (t < 24.8)))
+    path = tmp_path / "gaps.log"
+    path.write_text("".join(np.array(lines, dtype=object)[keep]))
+    s = fleet.run_serial(
+        [path], mapping=mapping, smoother=smoother, output=tmp_path / "o", chunk_duration=CHUNK
+    )
+    want, run = _serial(path, mapping, opts)
+    assert len(run.result.tracks) == 3 and s.logs[0].chunks >= 4
+    _check_equal(_estimates(tmp_path / "o", s.logs[0].name), want)
