@@ -70,9 +70,10 @@ AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5}
 #: the attitude error (0.108 vs 0.085° city), so orientation-only blocks keep acceleration.
 DEFAULT_PENALTY = "auto"
 
-#: Blocks solved together as one banded system (bounded memory; any chunking gives the same
+#: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
+#: peak memory grows ~3 MB per block; any chunking gives the same
 #: numbers because blocks are independent).
-CHUNK_BLOCKS = 64
+CHUNK_BLOCKS = 8
 
 #: A block whose inlier samples lie farther than this (rad) from its geodesic is split: the
 #: linearisation error of the gyro model and the penalty is O(µ²) (MATH.md §3).
