@@ -79,8 +79,10 @@ def _require_dask():
             f"fleet processing needs Dask and pyarrow ({exc.name} is not installed): "
             f"pip install '{DASK_EXTRA}'"
         ) from None
-    import distributed
-
+    # distributed installs its own INFO-level handlers; keep them at our level (-v raises it).
+    logging.getLogger("distributed").setLevel(
+        max(logging.getLogger().getEffectiveLevel(), logging.WARNING)
+    )
     return distributed
 
 
@@ -322,8 +324,14 @@ def _client(distributed, scheduler, workers):
     n = workers if workers is not None else (os.cpu_count() or 1)
     if n < 1:
         raise ValueError(f"Expected `workers` ≥ 1, got {workers!r}")
+    # Dask's own INFO chatter (nanny/scheduler start and stop) follows our log level.
+    quiet = max(logging.getLogger().getEffectiveLevel(), logging.WARNING)
     cluster = distributed.LocalCluster(
-        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+        n_workers=n,
+        threads_per_worker=1,
+        processes=True,
+        dashboard_address=None,
+        silence_logs=quiet,
     )
     return distributed.Client(cluster), cluster, True
 

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import glob
 import math
 from pathlib import Path
 
-from .. import pipeline
+from fusion import AttitudeSmoother
+
+from .. import fleet, pipeline
 from ._common import progress_factory
 
 
@@ -103,7 +106,22 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument("--gyro-noise", type=_positive, metavar="RAD_S", help="gyro σ in rad/s")
     g.add_argument("--no-bias", action="store_true", help="do not estimate a gyro bias")
+    fleet.add_fleet_arguments(parser)
     parser.set_defaults(func=run)
+
+
+def expand_logs(patterns: list[str]) -> list[str]:
+    """Paths as given, with glob patterns (quoted on the shell) expanded in sorted order."""
+    logs: list[str] = []
+    for pattern in patterns:
+        if glob.has_magic(pattern):
+            matches = sorted(glob.glob(pattern))
+            if not matches:
+                raise FileNotFoundError(f"no log file matches {pattern!r}")
+            logs.extend(matches)
+        else:
+            logs.append(pattern)
+    return logs
 
 
 def run(args: argparse.Namespace) -> int:
@@ -120,16 +138,13 @@ def run(args: argparse.Namespace) -> int:
                 "writing .parquet needs pyarrow, which is not installed: "
                 "pip install 'nearcubic[parquet]' (or write .csv)"
             ) from None
-    logs = list(args.logs)
+    logs = expand_logs([str(p) for p in args.logs])
     truth = args.truth
     if not logs:
         log_path, bundled_truth = pipeline.bundled_recording()
         logs = [log_path]
         truth = truth or bundled_truth
         print(f"no LOG given: using the bundled recording {log_path.name}")
-    progress = progress_factory()
-    decoded = pipeline.decode_logs(logs, mapping, progress=progress)
-    print(decoded.report.format())
     robust = None if args.robust == "none" else args.robust
     options = pipeline.smoother_options(
         mapping if args.mapping is not None else None,
@@ -149,6 +164,23 @@ def run(args: argparse.Namespace) -> int:
         options["robust"] = None
     if args.no_bias:
         options["estimate_bias"] = False
+    if fleet.fleet_requested(args):
+        # Each log (or time chunk of a long one) is a Dask task; see nearcubic.fleet.
+        summary = fleet.run_fleet(
+            logs,
+            mapping=mapping,
+            smoother=AttitudeSmoother(**options),
+            scheduler=args.scheduler,
+            workers=args.workers,
+            output=args.output_dataset or "fleet_output",
+            chunk_duration=args.chunk_duration,
+            **({} if args.rate is None else {"rate": args.rate}),
+        )
+        print(summary.format())
+        return 1 if summary.failures else 0
+    progress = progress_factory()
+    decoded = pipeline.decode_logs(logs, mapping, progress=progress)
+    print(decoded.report.format())
     smoothed = pipeline.smooth(decoded, mapping, options, rate=args.rate)
     print(pipeline.format_summary(smoothed))
     if truth is not None:
