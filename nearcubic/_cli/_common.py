@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+import math
 import sys
 from collections.abc import Callable
 
@@ -16,3 +18,22 @@ def progress_factory() -> Callable[..., object]:
         return tqdm(iterable, file=sys.stderr, disable=disable, leave=False, **kwargs)
 
     return make
+
+
+def number_type(accept: Callable[[float], bool], expected: str) -> Callable[[str], float]:
+    """An argparse ``type``: a finite float that `accept` allows, else "expected {expected}"."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and accept(value)):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    return parse
+
+
+#: ``type=positive`` for lengths, rates and noise figures.
+positive = number_type(lambda v: v > 0, "a positive number")

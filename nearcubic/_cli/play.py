@@ -8,30 +8,15 @@ from pathlib import Path
 
 from ingest import add_bus_arguments, bus_from_args
 
-from ._common import progress_factory
+from ._common import number_type, progress_factory
 from .synth import add_synth_arguments, check_log_suffix, describe, synthesize
+
+_factor = number_type(lambda v: v > 0, "a positive factor or 'max'")
+_seconds = number_type(lambda v: v >= 0, "seconds >= 0")
 
 
 def _speed(text: str) -> float | None:
-    if text in ("max", "inf"):
-        return None
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive factor or 'max', got {text!r}")
-    return v
-
-
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"expected seconds >= 0, got {text!r}")
-    return v
+    return None if text in ("max", "inf") else _factor(text)
 
 
 def _loops(text: str) -> int:

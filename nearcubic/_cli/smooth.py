@@ -10,7 +10,7 @@ from pathlib import Path
 from fusion import AttitudeSmoother
 
 from .. import fleet, pipeline
-from ._common import progress_factory
+from ._common import positive, progress_factory
 
 
 def _noise(text: str) -> tuple[str, float]:
@@ -26,20 +26,10 @@ def _noise(text: str) -> tuple[str, float]:
     return source, math.radians(sigma)
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
-
-
 def _smoothing(text: str) -> float | str:
     if text in ("auto", "none"):
         return text  # "none" becomes smoothing=None in run(): None means "not given" here
-    return _positive(text)
+    return positive(text)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -74,14 +64,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--rate",
-        type=_positive,
+        type=positive,
         default=pipeline.DEFAULT_OUTPUT_RATE,
         metavar="HZ",
         help=f"output grid rate (default {pipeline.DEFAULT_OUTPUT_RATE:g} Hz)",
     )
     g = parser.add_argument_group("smoother (fusion.AttitudeSmoother)")
-    g.add_argument("--window", type=_positive, help="block length in s (default 2)")
-    g.add_argument("--overlap", type=_positive, help="block overlap in s (default 0.5)")
+    g.add_argument("--window", type=positive, help="block length in s (default 2)")
+    g.add_argument("--overlap", type=positive, help="block overlap in s (default 0.5)")
     g.add_argument(
         "--smoothing",
         type=_smoothing,
@@ -92,9 +82,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         choices=["huber", "cauchy", "none"],
         help="robust loss on orientation residuals (default huber)",
     )
-    g.add_argument("--robust-scale", type=_positive, help="its scale in σ (default 2.5)")
-    g.add_argument("--max-gap", type=_positive, help="longest bridged gap in s (default 0.5)")
-    g.add_argument("--knot-spacing", type=_positive, help="B-spline knot spacing in s")
+    g.add_argument("--robust-scale", type=positive, help="its scale in σ (default 2.5)")
+    g.add_argument("--max-gap", type=positive, help="longest bridged gap in s (default 0.5)")
+    g.add_argument("--knot-spacing", type=positive, help="B-spline knot spacing in s")
     g.add_argument(
         "--noise",
         type=_noise,
@@ -104,7 +94,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="σ of an orientation source in degrees (repeatable; default imu=0.2 camera=1, "
         "or the noise_sigma of a --mapping file)",
     )
-    g.add_argument("--gyro-noise", type=_positive, metavar="RAD_S", help="gyro σ in rad/s")
+    g.add_argument("--gyro-noise", type=positive, metavar="RAD_S", help="gyro σ in rad/s")
     g.add_argument("--no-bias", action="store_true", help="do not estimate a gyro bias")
     fleet.add_fleet_arguments(parser)
     parser.set_defaults(func=run)

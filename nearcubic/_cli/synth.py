@@ -3,26 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 from .. import pipeline
-from ._common import progress_factory
+from ._common import positive, progress_factory
 
 #: Truth CSV rate by default: 100 Hz is finer than any sensor-noise-limited error structure
 #: and keeps a 30 s truth file near 0.7 MB (17-digit columns).
 DEFAULT_TRUTH_RATE = 100.0
 SUITES = ("standard", "fast")
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        v = math.nan
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
 
 
 def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> None:
@@ -31,7 +20,7 @@ def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> Non
     from replay.synth import PROFILES
 
     g = parser.add_argument_group("synthetic drive (replay.synth)")
-    g.add_argument("--duration", type=_positive, default=30.0, help="seconds of drive (default 30)")
+    g.add_argument("--duration", type=positive, default=30.0, help="seconds of drive (default 30)")
     g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     g.add_argument(
         "--profile", choices=sorted(PROFILES), default="city", help="drive profile (city)"
@@ -92,7 +81,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--truth-rate",
-        type=_positive,
+        type=positive,
         default=DEFAULT_TRUTH_RATE,
         metavar="HZ",
         help=f"truth grid rate (default {DEFAULT_TRUTH_RATE:g} Hz)",
