@@ -43,6 +43,7 @@ __all__ = [
     "SMOOTHER_INPUT_KINDS",
     "SmoothRun",
     "bundled_recording",
+    "check_output",
     "compare_truth",
     "decode_logs",
     "encode_recording",
@@ -366,6 +367,27 @@ def _options_text(options: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in options.items()) or "defaults"
 
 
+def check_output(path: str | os.PathLike) -> str:
+    """The output's suffix (.csv or .parquet), checked before any work is done.
+
+    Raises `ValueError` for another suffix and `ModuleNotFoundError` naming the extra when
+    .parquet is asked for without pyarrow.
+    """
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise ValueError(f"Expected an output file ending in .csv or .parquet, got {str(p)!r}")
+    if suffix == ".parquet":
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise ModuleNotFoundError(
+                "writing .parquet needs pyarrow, which is not installed: "
+                "pip install 'nearcubic[parquet]' (or write .csv)"
+            ) from None
+    return suffix
+
+
 def write_table(
     run: SmoothRun, path: str | os.PathLike, progress: ProgressFactory | None = None
 ) -> int:
@@ -382,22 +404,15 @@ def write_table(
         ``.parquet`` without pyarrow installed.
     """
     p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix not in (".csv", ".parquet"):
-        raise ValueError(f"Expected an output file ending in .csv or .parquet, got {str(p)!r}")
+    suffix = check_output(p)
     t = run.times
     steps = range(0, max(1, t.size), _ROWS_PER_STEP)
     if progress is not None and t.size > _ROWS_PER_STEP:
         steps = progress(steps, desc="writing", unit="chunk")
     if suffix == ".parquet":
-        try:
-            import pyarrow as pa
-            import pyarrow.parquet as pq
-        except ImportError:
-            raise ModuleNotFoundError(
-                "writing .parquet needs pyarrow, which is not installed: "
-                "pip install 'nearcubic[parquet]' (or write .csv)"
-            ) from None
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
         tables = [run.result.to_structured(t[i : i + _ROWS_PER_STEP]) for i in steps]
         table = np.concatenate(tables) if tables else np.empty(0)
         pq.write_table(pa.table({n: table[n] for n in table.dtype.names}), p)

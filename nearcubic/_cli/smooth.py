@@ -116,18 +116,8 @@ def expand_logs(patterns: list[str]) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     mapping = pipeline.message_set(args.dbc, args.mapping, fd=args.fd)
-    if args.output is not None and args.output.suffix.lower() not in (".csv", ".parquet"):
-        raise ValueError(
-            f"expected -o/--output to end in .csv or .parquet, got {str(args.output)!r}"
-        )
-    if args.output is not None and args.output.suffix.lower() == ".parquet":
-        try:
-            import pyarrow  # noqa: F401
-        except ImportError:
-            raise ModuleNotFoundError(
-                "writing .parquet needs pyarrow, which is not installed: "
-                "pip install 'nearcubic[parquet]' (or write .csv)"
-            ) from None
+    if args.output is not None:
+        pipeline.check_output(args.output)
     logs = expand_logs([str(p) for p in args.logs])
     truth = args.truth
     if not logs:
