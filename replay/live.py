@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import logging
 import math
+import socket
+import struct
 import threading
 import time
 from collections import Counter
@@ -38,39 +40,203 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
-from ingest import BusReader, DecodeReport, Mapping, default_mapping
+from ingest import BusError, DecodeReport, Mapping, default_mapping
+from ingest._decode import Decoder
 from ingest._frames import FrameBatch
 
 from .encode import encode_batch, encode_orientations, encode_vectors
 
 __all__ = [
     "DEFAULT_BATCH_SIZE",
+    "DEFAULT_MAX_BATCH_AGE",
     "DEFAULT_OUTPUT_STEP",
+    "DEFAULT_RECEIVE_BUFFER",
     "DEFAULT_RECV_TIMEOUT",
     "LivePipeline",
     "LiveStats",
     "OutputMessages",
     "output_messages",
+    "receive_drops",
+    "set_receive_buffer",
 ]
 
 log = logging.getLogger(__name__)
 
-#: Frames per decoded batch. A batch is decoded and pushed as one numpy call; at 20× replay of
-#: a 1 kHz + 200 Hz + 30 Hz stream (≈ 25 000 frames/s) 200 frames fill in 8 ms, which keeps the
-#: batching delay far below the 50 ms latency budget while the per-batch overhead (≈ 1 ms of
-#: decode + push) stays a small fraction of it.
-DEFAULT_BATCH_SIZE = 200
+#: Frames per decoded batch at most. Decoding a batch costs ~1–4 ms however small it is (one
+#: numpy pass per message type and signal), so frames are not decoded as they come: they wait
+#: until the smoother can use them, i.e. until the newest frame completes the window of the
+#: next block (then every output it allows is published at once), or until this many are
+#: waiting (bounded memory; at 20× replay of the 1 kHz suite, ≈ 25 000 frames/s, 2000 fill in
+#: 80 ms), or until the oldest waited `DEFAULT_MAX_BATCH_AGE`.
+DEFAULT_BATCH_SIZE = 2000
 
-#: Seconds one ``recv`` waits. A timeout also closes a batch, so on a slow bus a sample waits at
-#: most this long before it reaches the smoother; it also bounds how fast a stop is noticed.
+#: Wall seconds a received frame waits at most before it is decoded: keeps the decode
+#: accounting current on a bus whose block schedule cannot be predicted (sensor-timed sources,
+#: a track closed by a gap) and bounds the work left when the block is due.
+DEFAULT_MAX_BATCH_AGE = 0.25
+
+#: Seconds one ``recv`` of the receive thread waits, and how often the pipeline checks whether
+#: the frames waiting complete a block; a frame that completes one is decoded within this.
 DEFAULT_RECV_TIMEOUT = 0.01
 
 #: Default output grid (s): 100 estimates/s, 300 frames/s of the three output messages.
 DEFAULT_OUTPUT_STEP = 0.01
 
-#: Wall seconds of one read slice: the stop event, duration and idle timeout are checked
-#: between slices (BusReader itself only knows duration and idle timeout).
+#: Bytes of kernel receive buffer asked for on socket-based buses (python-can ``socketcan``).
+#: Linux's default (``net.core.rmem_default``, 212 KiB) holds only ~250 CAN frames (each costs
+#: ~850 bytes of skb); a block solve that takes 0.5 s under emulation overflowed it at 430
+#: frames/s and the kernel dropped frames. 4 MiB holds ~5000 frames: 4 s of the 1 kHz suite.
+DEFAULT_RECEIVE_BUFFER = 4 << 20
+
+#: Wall seconds between checks of the stop event, duration and idle timeout while no frame
+#: arrives.
 _SLICE_S = 0.05
+
+#: ``getsockopt(SOL_SOCKET, SO_MEMINFO)`` (Linux ≥ 3.16) returns the socket's ``u32
+#: sk_meminfo[SK_MEMINFO_VARS]``; index 8 is ``sk_drops``, the frames the kernel dropped
+#: because the receive queue was full. python-can's ``recvmsg`` accepts only one ancillary
+#: item, so ``SO_RXQ_OVFL`` cannot be used with it; this counter needs no ancillary data.
+_SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)
+_SK_MEMINFO_DROPS = 8
+_SK_MEMINFO_VARS = 9
+#: Linux's SO_RCVBUFFORCE (needs CAP_NET_ADMIN; exceeds net.core.rmem_max).
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+
+
+def _bus_socket(bus: can.BusABC) -> socket.socket | None:
+    sock = getattr(bus, "socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def set_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
+    """Ask the kernel for an `nbytes` receive buffer on a socket-based bus.
+
+    Tries ``SO_RCVBUFFORCE`` (root: beyond ``net.core.rmem_max``), then ``SO_RCVBUF``.
+
+    Returns
+    -------
+    int or None
+        The buffer the kernel granted (``getsockopt``; Linux reports twice the usable
+        payload size), or None when the bus has no socket (e.g. python-can ``virtual``).
+    """
+    if nbytes < 1:
+        raise ValueError(f"Expected `nbytes` >= 1, got {nbytes}")
+    sock = _bus_socket(bus)
+    if sock is None:
+        return None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, nbytes)
+    except OSError:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+        except OSError as exc:
+            log.warning("Cannot set the receive buffer of %s: %r", bus.channel_info, exc)
+    granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    if granted < nbytes:
+        log.warning(
+            "Receive buffer of %s is %d bytes, asked for %d (raise net.core.rmem_max, or run "
+            "with CAP_NET_ADMIN); bursts may overflow it",
+            bus.channel_info,
+            granted,
+            nbytes,
+        )
+    return granted
+
+
+def receive_drops(bus: can.BusABC) -> int | None:
+    """Frames the kernel dropped on the bus's socket because its receive queue was full.
+
+    A running count since the socket was opened (``SO_MEMINFO``'s ``sk_drops``); None when
+    the bus has no socket or the kernel does not report it.
+    """
+    sock = _bus_socket(bus)
+    if sock is None:
+        return None
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * _SK_MEMINFO_VARS)
+    except OSError:
+        return None
+    if len(raw) < 4 * (_SK_MEMINFO_DROPS + 1):
+        return None
+    return struct.unpack_from("I", raw, 4 * _SK_MEMINFO_DROPS)[0]
+
+
+class _Receiver:
+    """A thread that drains ``bus.recv`` into a list, so frames keep being read (the socket
+    call releases the GIL) while the pipeline's thread decodes and solves a block."""
+
+    def __init__(self, bus: can.BusABC, timeout: float, batch_size: int,
+                 max_frames: int | None) -> None:  # fmt: skip
+        self.bus = bus
+        self.timeout = timeout
+        self.batch_size = batch_size
+        self.max_frames = max_frames
+        self.count = 0
+        self.error: BaseException | None = None
+        self.last_rx = time.monotonic()
+        self.max_backlog = 0
+        self.oldest = math.inf  # time.monotonic() when the oldest waiting frame was read
+        self.newest_ts = -math.inf  # bus timestamp of the newest waiting frame
+        self.cpu_s = 0.0
+        self.done = False
+        self._msgs: list[can.Message] = []
+        self._cond = threading.Condition()
+        self._halt = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="live-recv", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def halt(self) -> None:
+        """Stop reading (after the current ``recv``) and wait for the thread."""
+        self._halt.set()
+        self._thread.join()
+
+    def _loop(self) -> None:
+        recv, cond, msgs = self.bus.recv, self._cond, self._msgs
+        cpu0 = time.thread_time()
+        try:
+            while not self._halt.is_set():
+                if self.max_frames is not None and self.count >= self.max_frames:
+                    break
+                msg = recv(timeout=self.timeout)
+                if msg is None:
+                    continue
+                now = time.monotonic()
+                with cond:
+                    if not msgs:
+                        self.oldest = now
+                    msgs.append(msg)
+                    self.count += 1
+                    self.last_rx = now
+                    self.newest_ts = msg.timestamp
+                    if len(msgs) >= self.batch_size:
+                        cond.notify()
+        except Exception as exc:  # re-raised by the pipeline's thread
+            self.error = exc
+        finally:
+            self.cpu_s = time.thread_time() - cpu0
+            with cond:
+                self.done = True
+                cond.notify()
+
+    def wait(self, timeout: float) -> tuple[int, float, float]:
+        """Wait up to `timeout` s for a full batch; returns (frames waiting, monotonic time
+        the oldest was read, bus timestamp of the newest)."""
+        with self._cond:
+            if len(self._msgs) < self.batch_size and not self.done:
+                self._cond.wait(timeout)
+            n = len(self._msgs)
+            self.max_backlog = max(self.max_backlog, n)
+            return n, self.oldest, self.newest_ts
+
+    def take(self) -> list[can.Message]:
+        """All frames waiting."""
+        with self._cond:
+            taken = self._msgs[:]
+            del self._msgs[:]
+            self.oldest = math.inf
+        return taken
 
 
 @dataclass(frozen=True)
@@ -126,12 +292,27 @@ class LiveStats:
         :func:`time.time` at the first frame, the last batch of frames, the end of the run.
     busy_s : float
         Wall seconds spent decoding, smoothing and publishing (not waiting in ``recv``).
+    cpu_s, recv_cpu_s : float
+        CPU seconds (:func:`time.thread_time`) of the pipeline's thread (decode, smooth,
+        publish, end-of-run flush) and of its receive thread. Their sum per second of stream
+        is the pipeline's cost independent of what else runs; its inverse the highest speed
+        the pipeline could sustain on one free core.
     anchor : (float, float) or None
         ``(ts0, t0)``: bus timestamp and sample time of the first frame.
     speed : float
         Replay speed the time base assumes.
     smoother_report : dict
         The streaming smoother's report (late samples, outliers, tracks).
+    receive_buffer : int or None
+        Kernel receive buffer of the input socket (bytes, as ``getsockopt`` reports it); None
+        for buses without a socket.
+    kernel_drops : int or None
+        Frames the kernel dropped on the input socket during the run because its receive
+        queue was full (``SO_MEMINFO``); None when the bus cannot tell. Nonzero means frames
+        were lost before the pipeline could see them.
+    max_backlog : int
+        Most frames waiting between the receive thread and the decoder at once (a pipeline
+        that keeps up holds it near the frames of one batch interval).
     stop_reason : str
     flushed : int
         Estimates published by the end-of-run flush (the last ones); they waited for the end
@@ -151,12 +332,17 @@ class LiveStats:
     wall_start: float = math.nan
     wall_end: float = math.nan
     busy_s: float = 0.0
+    cpu_s: float = 0.0
+    recv_cpu_s: float = 0.0
     anchor: tuple[float, float] | None = None
     speed: float = 1.0
     smoother_report: dict = field(default_factory=dict)
     stop_reason: str = ""
     flushed: int = 0
     wall_last_frame: float = math.nan
+    receive_buffer: int | None = None
+    kernel_drops: int | None = None
+    max_backlog: int = 0
 
     @property
     def wall_duration_s(self) -> float:
@@ -221,6 +407,8 @@ class LiveStats:
             "active_s": self.active_s,
             "throughput_fps": self.throughput_fps,
             "busy_fraction": self.busy_fraction,
+            "cpu_s": self.cpu_s,
+            "recv_cpu_s": self.recv_cpu_s,
             "latency_s": lat,
             "speed": self.speed,
             "anchor": list(self.anchor) if self.anchor else None,
@@ -228,6 +416,9 @@ class LiveStats:
             "smoother_outliers": dict(self.smoother_report.get("outliers", {})),
             "stop_reason": self.stop_reason,
             "flushed_estimates": self.flushed,
+            "receive_buffer": self.receive_buffer,
+            "kernel_drops": self.kernel_drops,
+            "max_backlog": self.max_backlog,
         }
 
     def summary(self) -> str:
@@ -238,6 +429,7 @@ class LiveStats:
             f"{self.throughput_fps:.0f} frames/s, busy {100 * self.busy_fraction:.0f} %, "
             f"latency median {1e3 * lat['median']:.1f} ms p95 {1e3 * lat['p95']:.1f} ms "
             f"max {1e3 * lat['max']:.1f} ms"
+            + (f", {self.kernel_drops} dropped by the kernel" if self.kernel_drops else "")
         )
 
 
@@ -271,9 +463,15 @@ class LivePipeline:
     time_origin : float, optional
         Sample time given to the first frame's bus timestamp (default: that timestamp).
     batch_size : int
-        Frames per decoded batch at most.
+        Frames per decoded batch: a batch is decoded as soon as this many frames are waiting,
+        or after `recv_timeout` with fewer.
     recv_timeout : float
-        Seconds one ``recv`` waits.
+        Seconds one ``recv`` of the receive thread waits, and how often waiting frames are
+        checked (see `DEFAULT_BATCH_SIZE` for when they are decoded).
+    max_batch_age : float
+        Wall seconds a received frame waits at most before it is decoded.
+    receive_buffer : int or None
+        Kernel receive buffer (bytes) to ask for on socket-based buses (None: leave it).
     on_estimates : callable, optional
         Called with each block of published rows (structured array, fields ``t``, ``qx`` …
         ``qw``, ``wx`` … ``az``).
@@ -293,6 +491,8 @@ class LivePipeline:
         time_origin: float | None = None,
         batch_size: int = DEFAULT_BATCH_SIZE,
         recv_timeout: float = DEFAULT_RECV_TIMEOUT,
+        max_batch_age: float = DEFAULT_MAX_BATCH_AGE,
+        receive_buffer: int | None = DEFAULT_RECEIVE_BUFFER,
         on_estimates: EstimateCallback | None = None,
     ) -> None:
         if not (math.isfinite(speed) and speed > 0):
@@ -315,9 +515,23 @@ class LivePipeline:
         self.publish_bus = publish_bus if publish_bus is not None else bus
         self.speed = float(speed)
         self.time_origin = time_origin
-        self.reader = BusReader(bus, self.mapping, timeout=recv_timeout, batch_size=batch_size)
+        if not recv_timeout > 0:
+            raise ValueError(f"Expected `recv_timeout` > 0 s, got {recv_timeout!r}")
+        if batch_size < 1:
+            raise ValueError(f"Expected `batch_size` >= 1, got {batch_size!r}")
+        if not max_batch_age >= 0:
+            raise ValueError(f"Expected `max_batch_age` >= 0 s, got {max_batch_age!r}")
+        self.recv_timeout = float(recv_timeout)
+        self.max_batch_age = float(max_batch_age)
+        self.batch_size = int(batch_size)
+        self.decoder = Decoder(self.mapping)
+        self._channel = str(getattr(bus, "channel_info", "bus"))
         self.on_estimates = on_estimates
         self.stats = LiveStats(speed=self.speed)
+        if receive_buffer is not None:
+            self.stats.receive_buffer = set_receive_buffer(bus, receive_buffer)
+        # Drops are counted from here: a frame lost while the pipeline warms up is lost too.
+        self._drops0 = receive_drops(bus)
         self._stop = threading.Event()
         self._counters = dict.fromkeys(self.outputs.names(), 0)
         self._bus_stamped = {
@@ -363,35 +577,61 @@ class LivePipeline:
                 raise ValueError(f"Expected `{name}` > 0 s or None, got {v!r}")
         stats = self.stats
         start = time.monotonic()
-        last_rx = start
+        rx = _Receiver(self.bus, self.recv_timeout, self.batch_size, max_frames)
+        rx.start()
         reason = ""
-        while True:
-            if self._stop.is_set() or (stop_event is not None and stop_event.is_set()):
-                reason = "stopped"
-                break
-            now = time.monotonic()
-            if duration is not None and now - start >= duration:
-                reason = "duration"
-                break
-            if idle_timeout is not None and now - last_rx >= idle_timeout:
-                reason = "idle timeout"
-                break
-            if max_frames is not None and stats.frames_in >= max_frames:
-                reason = "max frames"
-                break
-            left = None if max_frames is None else max_frames - stats.frames_in
-            for result in self.reader.batches(max_frames=left, duration=_SLICE_S):
-                last_rx = time.monotonic()
-                stats.wall_last_frame = time.time()
-                t_work = time.perf_counter()
-                self._handle(result)
-                stats.busy_s += time.perf_counter() - t_work
+        try:
+            while True:
+                if self._stop.is_set() or (stop_event is not None and stop_event.is_set()):
+                    reason = "stopped"
+                    break
+                now = time.monotonic()
+                if duration is not None and now - start >= duration:
+                    reason = "duration"
+                    break
+                if idle_timeout is not None and now - rx.last_rx >= idle_timeout:
+                    reason = "idle timeout"
+                    break
+                if max_frames is not None and stats.frames_in >= max_frames:
+                    reason = "max frames"
+                    break
+                if rx.error is not None:
+                    raise BusError(f"receiving from {self._channel} failed: {rx.error}") from (
+                        rx.error
+                    )
+                n, oldest, newest_ts = rx.wait(min(self.recv_timeout, _SLICE_S))
+                if n and (
+                    n >= self.batch_size
+                    or stats.anchor is None
+                    or time.monotonic() - oldest >= self.max_batch_age
+                    or self._sample_time(newest_ts) >= self._next_due()
+                ):
+                    self._take(rx)
+        finally:
+            rx.halt()
+        # Frames read before the receiver stopped are still smoothed: none is dropped.
+        self._take(rx)
+        drops1 = receive_drops(self.bus)
+        if self._drops0 is not None and drops1 is not None:
+            stats.kernel_drops = (drops1 - self._drops0) % (1 << 32)
+            if stats.kernel_drops:
+                log.error(
+                    "The kernel dropped %d frames on %s: its receive queue overflowed "
+                    "(receive buffer %s bytes)",
+                    stats.kernel_drops,
+                    self._channel,
+                    stats.receive_buffer,
+                )
+        stats.max_backlog = rx.max_backlog
+        stats.recv_cpu_s += rx.cpu_s
         if flush:
             t_work = time.perf_counter()
+            cpu0 = time.thread_time()
             before = stats.estimates_out
             self._publish(self.stream.finish())
             stats.flushed = stats.estimates_out - before
             stats.busy_s += time.perf_counter() - t_work
+            stats.cpu_s += time.thread_time() - cpu0
         stats.wall_end = time.time()
         if math.isnan(stats.wall_start):
             stats.wall_start = stats.wall_end
@@ -419,12 +659,46 @@ class LivePipeline:
         return time.perf_counter() - t_start
 
     # -- work --------------------------------------------------------------------------
+    def _next_due(self) -> float:
+        """Sample time whose arrival lets the smoother solve its next block (−inf: unknown).
+
+        Block k of the current track covers ``[k·step, k·step + window]`` and is solved once
+        samples up to its end (+ arrival slack) arrived (`fusion.StreamingSmoother`). Read from
+        the stream's engine; any other smoother makes every check due (correct, slower).
+        """
+        try:
+            eng = self.stream._engine
+            if eng.track is None:
+                return -math.inf
+            cfg = eng.config
+            return eng.k * cfg.step + cfg.window + self.stream.arrival_slack
+        except AttributeError:
+            return -math.inf
+
+    def _sample_time(self, ts: float) -> float:
+        """Sample time a bus-stamped frame received at bus time `ts` gets."""
+        ts0, origin = self.stats.anchor
+        return origin + (ts - ts0) * self.speed
+
+    def _take(self, rx: _Receiver) -> None:
+        """Decode and smooth the frames the receive thread has read."""
+        msgs = rx.take()
+        if not msgs:
+            return
+        stats = self.stats
+        stats.wall_last_frame = time.time()
+        t_work = time.perf_counter()
+        cpu0 = time.thread_time()
+        if stats.frames_in == 0:
+            stats.wall_start = stats.wall_last_frame
+        batch = FrameBatch.from_messages(msgs, origin=self._channel, first_index=stats.frames_in)
+        stats.frames_in += len(msgs)
+        self._handle(self.decoder.decode(batch))
+        stats.busy_s += time.perf_counter() - t_work
+        stats.cpu_s += time.thread_time() - cpu0
+
     def _handle(self, result) -> None:
         stats = self.stats
-        n = result.report.read
-        if stats.frames_in == 0 and n:
-            stats.wall_start = time.time()
-        stats.frames_in = self.reader.frames
         stats.decode.merge(result.report)
         if stats.anchor is None:
             self._set_anchor(result)

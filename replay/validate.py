@@ -40,7 +40,14 @@ from ingest import FrameBatch, Mapping, decode_frames, default_mapping
 
 from ._player import Player
 from .encode import encode_batch, encode_orientations, encode_rates
-from .live import DEFAULT_OUTPUT_STEP, LivePipeline, output_messages
+from .live import (
+    DEFAULT_OUTPUT_STEP,
+    DEFAULT_RECEIVE_BUFFER,
+    LivePipeline,
+    output_messages,
+    receive_drops,
+    set_receive_buffer,
+)
 from .synth import SensorSuite, make_drive
 
 __all__ = [
@@ -359,6 +366,9 @@ def validate(
     listener = can.Bus(
         **bus_kwargs, can_filters=[{"can_id": i, "can_mask": 0x7FF} for i in sorted(out_ids)]
     )
+    set_receive_buffer(listener, DEFAULT_RECEIVE_BUFFER)
+    listener_drops0 = receive_drops(listener)
+    listener_drops = None
     collected: list[can.Message] = []
     results: dict[str, dict] = {}
     if virtual:
@@ -401,6 +411,9 @@ def validate(
             _listen(listener, out_ids, done, collected)
         else:
             listen_t.join(timeout)
+        drops1 = receive_drops(listener)
+        if listener_drops0 is not None and drops1 is not None:
+            listener_drops = (drops1 - listener_drops0) % (1 << 32)
     finally:
         stop.set()
         go.set()
@@ -414,7 +427,7 @@ def validate(
         {"duration_s": duration, "speed": speed, "seed": seed, "profile": profile,
          "interface": interface, "channel": channel, "fd": fd, "fault": fault,
          "mode": "threads" if virtual else "processes", "frames_generated": len(messages),
-         "suite": suite},
+         "suite": suite, "readback_kernel_drops": listener_drops},
     )  # fmt: skip
 
 
@@ -451,6 +464,15 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
            ps["frames_in"] == sent and all_sent,
            f"generated {config['frames_generated']}, player sent {sent}, pipeline read "
            f"{ps['frames_in']}")  # fmt: skip
+    # Frames the kernel dropped because a socket's receive queue was full (socketcan only;
+    # None where the bus cannot tell). Input frames lost this way also fail the delivery
+    # check; this check names the cause.
+    drops = {"pipeline": ps.get("kernel_drops"), "read-back": config["readback_kernel_drops"]}
+    known = {k: v for k, v in drops.items() if v is not None}
+    _check(checks, "kernel_receive_drops", sum(known.values()) if known else None, 0,
+           all(v == 0 for v in known.values()),
+           f"frames dropped by full socket receive queues: {drops} (None: not reported by "
+           f"this bus); pipeline receive buffer {ps.get('receive_buffer')} bytes")  # fmt: skip
     lost_in = sum(ps["frames_lost_by_counter"].values())
     _check(checks, "input_decode_accounting", ps["decoded"] + ps["rejected"], ps["frames_in"],
            ps["decoded"] + ps["rejected"] == ps["frames_in"] and ps["rejected"] == 0
