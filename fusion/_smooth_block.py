@@ -61,7 +61,7 @@ __all__ = [
 
 #: Upper bandwidth of the interleaved normal matrix: a cubic B-spline overlaps 3 neighbours on
 #: each side, 3 components per knot, so rows 3j + c and 3(j + 3) + c' are ≤ 11 apart.
-BANDWIDTH = 11
+BANDWIDTH = 14
 
 #: Gauss–Legendre nodes and weights on [0, 1], 4 points: exact for the degree-6 integrands of
 #: the penalty (products of two cubics).
@@ -90,6 +90,20 @@ BIAS_PRIOR_SIGMA = 1.0
 #: move less than `IRLS_TOLERANCE` (rad; 1e-6 rad is 3e-4 of the best sensor's σ = 0.2°).
 IRLS_MAX_ITER = 8
 IRLS_TOLERANCE = 1e-6
+
+#: ``smoothing="auto"``: λ of each block maximises the marginal likelihood (evidence) of its
+#: samples over a log₁₀ grid of ±`LAMBDA_GRID_HALF` steps of `LAMBDA_GRID_STEP` decades
+#: around the `lam` of the settings (then a parabola refines it), in the first
+#: `LAMBDA_SELECT_ITERATIONS` IRLS iterations (later ones keep it, so IRLS converges).
+LAMBDA_GRID_STEP = 0.5
+LAMBDA_GRID_HALF = 4
+LAMBDA_SELECT_ITERATIONS = 2
+#: The evidence maximiser targets the fitted curve; derivatives want more smoothing (their
+#: risk-optimal λ is larger, as for kernel bandwidths). Measured with the snap penalty
+#: (`tests/bench/accuracy_table.py`, city/highway/aggressive, seeds 0–2): the α-optimal λ is
+#: 2–5× the evidence maximiser; 2 beats the tuned Savitzky–Golay α on every run, 3 loses on
+#: highway, 1 loses on city. Attitude and ω change by < 2 % over 1–3.
+LAMBDA_DERIVATIVE_FACTOR = 2.0
 
 #: Standardised residual |r|/σ (a 3-vector norm) above which a sample is flagged as an
 #: outlier. For Gaussian noise |r|/σ is χ₃-distributed: P(χ₃ > 5) ≈ 1.5e-5.
@@ -127,6 +141,7 @@ class SolverSettings:
     robust: str | None
     robust_scale: float
     estimate_bias: bool
+    select_lambda: bool = False  # choose λ per block by the evidence (smoothing="auto")
 
 
 @dataclass
@@ -368,6 +383,34 @@ def _penalty_grams(
     return items
 
 
+def _snap_band(layout: _Layout, h: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """Σ_knots |[z‴]|² / h per component at λ = 1, as an upper band (BANDWIDTH + 1, n).
+
+    The third derivative of a cubic B-spline jumps at interior knot k by Δ⁴c/h³ (c the
+    coefficients of the 5 B-splines around the knot), so Σ_k (Δ⁴c_k)² / h⁷ is the discrete
+    ∫|z⁗|² dt ≈ ∫|ω‴|² (the ``"snap"`` prior: α' Brownian). Blocks with ``use`` False
+    get no entries.
+    """
+    d = np.array([1.0, -4.0, 6.0, -4.0, 1.0])
+    r, q = np.divmod(np.arange(25), 5)
+    keep = r <= q
+    loc = np.outer(d, d).ravel()[keep]
+    nk = np.where(use, layout.n_int - 1, 0)
+    kb = np.repeat(np.arange(layout.n_blocks), nk)
+    base = np.repeat(layout.cstart, nk) + np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
+    vals = (h[kb] ** -7.0)[:, None] * loc
+    idx, val = [], []
+    for comp in range(3):
+        row = 3 * (base[:, None] + r[keep]) + comp
+        col = 3 * (base[:, None] + q[keep]) + comp
+        idx.append(((BANDWIDTH + row - col) * layout.n + col).ravel())
+        val.append(vals.ravel())
+    size = (BANDWIDTH + 1) * layout.n
+    return np.bincount(np.concatenate(idx), np.concatenate(val), minlength=size).reshape(
+        BANDWIDTH + 1, layout.n
+    )
+
+
 def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.ndarray]:
     """Σ_r basis[:, r] coef[cb + r] for each basis (M, 4): list of (M, 3)."""
     c = coef[cb[:, None] + np.arange(4)]  # (M, 4, 3)
@@ -455,9 +498,22 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     # Gyro entries.
     gpos, gblk = _segments(np.array([s.g0 for s in specs]), np.array([s.g1 for s in specs]))
     n_g = np.bincount(gblk, minlength=nb)
-    jerk = np.full(nb, cfg.penalty == "jerk") if cfg.penalty != "auto" else n_g > 0
-    lam = np.where(jerk, cfg.lam["jerk"], cfg.lam["acceleration"])
-    items = _penalty_grams(lay, h, a, lam, jerk)
+    if cfg.penalty == "auto":
+        kind = np.where(n_g > 0, "snap", "acceleration")
+    else:
+        kind = np.full(nb, cfg.penalty)
+    jerk, snap = kind == "jerk", kind == "snap"
+    lam = np.array([cfg.lam[k] for k in kind], dtype=float)
+    # Penalty band at λ = 1 (scaled per block by its λ in `solve`).
+    pen_band = lay.add(_penalty_grams(lay, h, a, (~snap).astype(float), jerk))
+    if snap.any():
+        pen_band += _snap_band(lay, h, snap)
+    # Rank of each block's penalty (for the marginal likelihood): the null space of
+    # Dᵐ⁻² L per component is {1, t, t²} (jerk) or {1, t} (acceleration) for the along-track
+    # component and nearly so across it (a = ω/2 is small), so 3 or 2 per component; Δ⁴
+    # (snap) annihilates cubic coefficient sequences, 4 per component.
+    pen_rank = 3.0 * (n_int + 3 - np.select([snap, jerk], [4, 3], 2))
+    items = []
     with_bias = cfg.estimate_bias and gpos.size > 0
     gyro = None
     border = d_bias = None
@@ -511,10 +567,11 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             border = np.bincount(bidx, e.ravel(), minlength=3 * lay.n).reshape(lay.n, 3)
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
             gyro = (*gyro, m)
-    base = lay.add(items)
+    base = lay.add(items) if items else np.zeros_like(pen_band)
     row_blk = np.repeat(lay.coef_blk, 3)
 
-    def solve(w: np.ndarray, correction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def assemble(w: np.ndarray, correction: np.ndarray) -> tuple:
+        """The λ-independent parts: data band (12, n), rhs (n,), bias rhs (B, 3) or None."""
         goo = _interval_gram(gi_o, lay.n_int_total, u_o, w, _B_POLY, _B_POLY)
         ab = base + lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])
         vals = (w[:, None, None] * b_o[:, :, None] * f[:, None, :]).ravel()
@@ -531,17 +588,54 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             if border is not None:
                 mg = np.einsum("gck,gc->gk", gyro[9], g)
                 rhs_bias = _segsum(wg[:, None] * mg, gblk, nb)
-        chol = cholesky_banded(ab, lower=False, check_finite=False)
+        return ab, rhs, rhs_bias
+
+    def solve(system: tuple, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Coefficients (K, 3), bias (B, 3) and −2 log marginal likelihood (B,) up to a
+        λ-independent constant, at per-block weights `lam` (B,).
+
+        With Gaussian noise of the stated σ and the penalty as a (partially improper)
+        Gaussian prior of precision λ·Ω on the coefficients c (and the bias prior), the
+        evidence of the data y is, with A = HᵀWH + λΩ and b = HᵀWy::
+
+            −2 log p(y | λ) = yᵀWy − bᵀA⁻¹b + log|A| − rank(Ω)·log λ + const
+
+        log|A| = 2 Σ log diag(chol A) (+ log|Schur| of the bias border) per block.
+        """
+        ab, rhs, rhs_bias = system
+        chol = cholesky_banded(ab + pen_band * lam[row_blk], lower=False, check_finite=False)
+        logdet = 2.0 * _segsum(np.log(chol[BANDWIDTH]), row_blk, nb)
         if border is None:
             x = cho_solve_banded((chol, False), rhs, check_finite=False)
-            return x.reshape(-1, 3), np.zeros((nb, 3))
+            fit = _segsum(rhs * x, row_blk, nb)
+            nll = logdet - fit - pen_rank * np.log(lam)
+            return x.reshape(-1, 3), np.zeros((nb, 3)), nll
         sol = cho_solve_banded((chol, False), np.column_stack([rhs, border]), check_finite=False)
         x0, ainv_b = sol[:, 0], sol[:, 1:]
         schur = d_bias - _segsum(border[:, :, None] * ainv_b[:, None, :], row_blk, nb)
         rb = rhs_bias - _segsum(border * x0[:, None], row_blk, nb)
         bias = np.linalg.solve(schur, rb[:, :, None])[:, :, 0]
         x = x0 - np.einsum("nk,nk->n", ainv_b, bias[row_blk])
-        return x.reshape(-1, 3), bias
+        logdet += np.linalg.slogdet(schur)[1]
+        fit = _segsum(rhs * x, row_blk, nb) + np.einsum("bk,bk->b", rhs_bias, bias)
+        nll = logdet - fit - pen_rank * np.log(lam)
+        return x.reshape(-1, 3), bias, nll
+
+    lam_prior = lam.copy()  # grid centre: the settings' λ
+
+    def select(system: tuple, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """λ of blocks `sel` (bool, B): the evidence maximiser on a log grid around the
+        settings' λ, refined by a parabola through the best grid point and its neighbours,
+        times `LAMBDA_DERIVATIVE_FACTOR`; other blocks keep `lam`."""
+        steps = np.arange(-LAMBDA_GRID_HALF, LAMBDA_GRID_HALF + 1) * LAMBDA_GRID_STEP
+        nll = np.stack([solve(system, lam_prior * 10.0**s)[2] for s in steps])  # (S, B)
+        k = np.clip(np.argmin(nll, axis=0), 1, steps.size - 2)
+        cols = np.arange(nb)
+        f0, f1, f2 = nll[k - 1, cols], nll[k, cols], nll[k + 1, cols]
+        curv = f0 - 2 * f1 + f2
+        shift = np.where(curv > 0, 0.5 * (f0 - f2) / np.where(curv > 0, curv, 1.0), 0.0)
+        best = steps[k] + np.clip(shift, -1.0, 1.0) * LAMBDA_GRID_STEP
+        return np.where(sel, lam_prior * 10.0**best * LAMBDA_DERIVATIVE_FACTOR, lam)
 
     def chart_residual(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """|z(t_i) − f_i|/σ_i: the Cayley-chart residual, for IRLS weights (it equals the
@@ -572,7 +666,10 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     iterations = np.zeros(nb, dtype=np.intp)
     active = np.ones(nb, dtype=bool)
     for it in range(1, IRLS_MAX_ITER + 1):
-        new_coef, new_bias = solve(w_base * irls, correction)
+        system = assemble(w_base * irls, correction)
+        if cfg.select_lambda and it <= LAMBDA_SELECT_ITERATIONS:
+            lam = select(system, lam, active)
+        new_coef, new_bias, _ = solve(system, lam)
         step = np.abs(new_coef - coef).max(axis=1)
         step = np.maximum.reduceat(step, lay.cstart) if it > 1 else np.full(nb, np.inf)
         take = active[lay.coef_blk]

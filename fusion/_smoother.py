@@ -55,19 +55,20 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-#: ``smoothing="auto"``: λ = 1 / q with q the power spectral density of the white noise that
-#: drives the penalised derivative in the penalty's Bayesian reading: the smoothing spline is
-#: the posterior mean when Dᵐz is white with PSD q and the samples have their stated σ
-#: (residuals are weighted by 1/σ², so the stated σ enter λ's balance directly). q is a
-#: property of the vehicle's motion, not of the sensors: z'' ≈ α (rad²/s³) for
-#: ``penalty="acceleration"``, z''' ≈ α̇ (rad²/s⁵) for ``"jerk"``. Values measured by λ sweeps
-#: on synthetic city and highway drives (`tests/bench/accuracy_table.py --sweep`).
-AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5}
+#: λ = 1 / q with q the power spectral density of the white noise that drives the penalised
+#: derivative in the penalty's Bayesian reading: the smoothing spline is the posterior mean
+#: when the penalised derivative is white with PSD q and the samples have their stated σ
+#: (residuals are weighted by 1/σ²). q is a property of the vehicle's motion, not of the
+#: sensors: z″ ≈ α for ``penalty="acceleration"``, z‴ ≈ α̇ for ``"jerk"``, z⁗ ≈ α̈ for
+#: ``"snap"``. With ``smoothing="auto"`` these are only the centres of the per-block evidence
+#: search (`fusion._smooth_block.LAMBDA_GRID_STEP`); a number λ is used for every penalty.
+AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5, "snap": 1000.0}
 
-#: Default penalty: "auto" = jerk in blocks with gyro samples, acceleration in blocks without.
-#: Measured (accuracy table, city + highway, 3 seeds each): with the gyro, jerk halves the α
-#: error (4.4 vs 9.8 °/s² city) at equal attitude error; without it, jerk at the same q raises
-#: the attitude error (0.108 vs 0.085° city), so orientation-only blocks keep acceleration.
+#: Default penalty: "auto" = snap in blocks with gyro samples, acceleration in blocks without.
+#: Measured (accuracy table, city/highway/aggressive, 3 seeds each, λ by evidence): with the
+#: gyro, snap (prior: α' Brownian) beats jerk on α and ω (the synthetic motion, road
+#: undulations and smooth manoeuvres, is smoother than a Brownian α) and beats the per-run
+#: tuned Savitzky–Golay α; without the gyro, acceleration keeps the lowest attitude error.
 DEFAULT_PENALTY = "auto"
 
 #: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
@@ -79,10 +80,11 @@ CHUNK_BLOCKS = 8
 #: linearisation error of the gyro model and the penalty is O(µ²) (MATH.md §3).
 MU_SPLIT = 0.25
 
-#: Default knot spacing (s) of the B-spline offset field. Measured: on the standard scenario
-#: (IMU 200 Hz + camera + gyro) — NOT yet swept; 0.05 s = 10 IMU samples per interval keeps
-#: the band system small. TODO: measure 0.02–0.1 s.
-DEFAULT_KNOT_SPACING = 0.05
+#: Default knot spacing (s) of the B-spline offset field. Measured (standard scenario, snap
+#: penalty, λ by evidence): 0.05 → 0.025 s lowers the α error on aggressive drives from 11.4
+#: to 8.4 °/s² (α is piecewise linear between knots) and changes city/highway by < 7 %;
+#: 0.1 s makes the city α error 1.5× worse than 0.05 s.
+DEFAULT_KNOT_SPACING = 0.025
 
 #: Minimum orientation samples for a track to be estimated (a B-spline fit needs two
 #: distinct times; three keeps a one-off glitch from becoming a track).
@@ -155,8 +157,10 @@ class AttitudeSmoother:
         Overlap of consecutive blocks (s), 0 < overlap ≤ window / 2 (default 0.5 s).
     smoothing : None, float or "auto"
         ``None`` interpolates (one orientation source, no gyro; Noakes' nearly cubic spline
-        per block); a number is the penalty weight λ (s³·rad⁻²-scaled: residuals are weighted
-        by 1/σ²; its units depend on `penalty`); ``"auto"`` uses λ = 1/`AUTO_PSD`[penalty].
+        per block); a number is the penalty weight λ (residuals are weighted by 1/σ²; its
+        units depend on `penalty`); ``"auto"`` (default) chooses λ per block from its data:
+        the maximiser of the marginal likelihood (evidence) under the stated σ, times
+        `fusion._smooth_block.LAMBDA_DERIVATIVE_FACTOR` (see there).
     orientation_noise : mapping of str to float
         Per-axis σ (rad) of each orientation source's rotation-vector noise. Default
         ``{"imu": 0.2°, "camera": 1°}``. Samples of an unlisted source are an error.
@@ -174,10 +178,11 @@ class AttitudeSmoother:
     estimate_bias : bool
         Estimate a constant gyro bias per block (blended) when orientation and gyro are both
         present (default True).
-    penalty : {"auto", "jerk", "acceleration"}
-        Roughness penalty: ∫|D Lz|² ≈ ∫|α̇|² ("jerk", prior: α Brownian) or ∫|Lz|² ≈ ∫|α|²
-        ("acceleration", prior: α white). "auto" (default, `DEFAULT_PENALTY`) uses jerk in
-        blocks with gyro samples and acceleration in blocks without.
+    penalty : {"auto", "snap", "jerk", "acceleration"}
+        Roughness penalty: Σ_knots |[z‴]|²/h ≈ ∫|α̈|² ("snap", prior: α' Brownian),
+        ∫|D Lz|² ≈ ∫|α̇|² ("jerk", prior: α Brownian) or ∫|Lz|² ≈ ∫|α|² ("acceleration",
+        prior: α white). "auto" (default, `DEFAULT_PENALTY`) uses snap in blocks with gyro
+        samples and acceleration in blocks without.
     """
 
     def __init__(
@@ -192,7 +197,7 @@ class AttitudeSmoother:
         robust_scale: float = 2.5,
         knot_spacing: float = DEFAULT_KNOT_SPACING,
         estimate_bias: bool = True,
-        penalty: Literal["auto", "jerk", "acceleration"] = DEFAULT_PENALTY,
+        penalty: Literal["auto", "snap", "jerk", "acceleration"] = DEFAULT_PENALTY,
     ) -> None:
         window = _positive("window", window)
         overlap = _positive("overlap", overlap)
@@ -223,9 +228,10 @@ class AttitudeSmoother:
             raise ValueError(f'Expected `robust` to be "huber", "cauchy" or None, got {robust!r}')
         robust_scale = _positive("robust_scale", robust_scale)
         knot_spacing = _positive("knot_spacing", knot_spacing)
-        if penalty not in ("auto", "jerk", "acceleration"):
+        if penalty not in ("auto", "snap", "jerk", "acceleration"):
             raise ValueError(
-                f'Expected `penalty` to be "auto", "jerk" or "acceleration", got {penalty!r}'
+                f'Expected `penalty` to be "auto", "snap", "jerk" or "acceleration", got '
+                f"{penalty!r}"
             )
         if knot_spacing > overlap:
             raise ValueError(f"Expected `knot_spacing` ≤ `overlap`, got {knot_spacing} > {overlap}")
@@ -342,7 +348,7 @@ class _Engine:
         self.record_outliers = record_outliers
         self.settings = SolverSettings(
             config.knot_spacing, config.lam, config.penalty, config.gyro_noise, config.robust,
-            config.robust_scale, config.estimate_bias,
+            config.robust_scale, config.estimate_bias, config.smoothing == "auto",
         )  # fmt: skip
         self.queue: list[tuple[_Track, BlockSpec]] = []
         self.recent_ids = np.empty(0, dtype=np.int64)  # flagged ids that may recur (overlap)
