@@ -95,9 +95,11 @@ IRLS_TOLERANCE = 1e-6
 #: samples over a log₁₀ grid of ±`LAMBDA_GRID_HALF` steps of `LAMBDA_GRID_STEP` decades
 #: around the `lam` of the settings (then a parabola refines it), in the first
 #: `LAMBDA_SELECT_ITERATIONS` IRLS iterations (later ones keep it, so IRLS converges).
+#: Measured: re-selecting in iteration 2 (IRLS weights, gyro re-linearised) changes the α
+#: error by < 1e-4 relative on city/highway/aggressive seed 0, so one selection suffices.
 LAMBDA_GRID_STEP = 0.5
 LAMBDA_GRID_HALF = 4
-LAMBDA_SELECT_ITERATIONS = 2
+LAMBDA_SELECT_ITERATIONS = 1
 #: The evidence maximiser targets the fitted curve; derivatives want more smoothing (their
 #: risk-optimal λ is larger, as for kernel bandwidths). Measured with the snap penalty
 #: (`tests/bench/accuracy_table.py`, city/highway/aggressive, seeds 0–2): the α-optimal λ is

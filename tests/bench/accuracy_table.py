@@ -1,12 +1,13 @@
 """Accuracy of fusion.AttitudeSmoother vs tuned baselines on seeded synthetic drives.
 
-Run: python tests/bench/accuracy_table.py [--duration 60] [--seeds 3] [--profiles city,highway]
+Run: python tests/bench/accuracy_table.py [--duration 60] [--seeds 3]
+     [--profiles city,highway,aggressive]
 
 Scenario: replay.synth `SensorSuite.standard()` (IMU 200 Hz σ = 0.2°, gyro 200 Hz σ = 0.01
 rad/s + 0.005 rad/s bias, camera 30 Hz σ = 1° with 2 % pose flips) on city and highway drives.
 Errors are RMS over a 100 Hz grid (first/last second excluded) vs the analytic truth. Every
 baseline is tuned against truth on the same data (grid over its parameter, best per column,
-per seed); ours uses smoothing="auto" (one λ for every drive).
+per seed); ours uses smoothing="auto" (λ per block from the data's evidence, no truth).
 """
 
 import argparse
@@ -96,8 +97,9 @@ def run(profile, duration, seed):
         "ours: IMU": ([imu], None, {}),
         "ours: IMU+camera": ([imu, cam], None, {}),
         "ours: IMU+camera+gyro": ([imu, cam], gyro, {}),
-        "ours: IMU+camera+gyro, penalty=acceleration": (
-            [imu, cam], gyro, {"penalty": "acceleration"}
+        "ours: IMU+camera+gyro, penalty=jerk": ([imu, cam], gyro, {"penalty": "jerk"}),
+        "ours: IMU+camera+gyro, penalty=jerk, λ=2 fixed, knots 0.05 s (previous default)": (
+            [imu, cam], gyro, {"penalty": "jerk", "smoothing": 2.0, "knot_spacing": 0.05}
         ),
     }.items():  # fmt: skip
         res = AttitudeSmoother(**kw).fit(o, g)
@@ -117,7 +119,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--profiles", default="city,highway")
+    ap.add_argument("--profiles", default="city,highway,aggressive")
     args = ap.parse_args()
     ours_key = "ours: IMU+camera+gyro"
     print(f"duration={args.duration}s seeds={args.seeds}; mean ± std over seeds\n")
