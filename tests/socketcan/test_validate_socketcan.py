@@ -1,0 +1,108 @@
+"""End-to-end validation over a real kernel ``vcan0`` through python-can ``socketcan``.
+
+Player and live pipeline run in separate processes (``replay.validate`` with a non-virtual
+interface); this process reads the published estimates back. These tests run inside the QEMU
+VM of ``tests/vm/vmrun.py`` under TCG emulation (no KVM in CI), where the guest runs Python
+~15× slower than the host. Hence the 200 Hz standard suite (≈ 430 frames/s) at half real-time
+speed and short drives: under TCG the pipeline needs ≈ 1.2 CPU-s per stream-s (0.08 natively),
+so at 1× it falls behind in the guest (measured p95 latency 2.4–3.5 s and rising); the 1 kHz
+suite at 2× (2500 frames/s) is far beyond it. A first version without a receive thread and
+with Linux's default 212 KiB socket buffer read only 1040 of 1290 frames here: the kernel
+dropped the rest while a block was solved.
+
+The drop tests check that such losses cannot be silent: the kernel's per-socket drop counter
+(``SO_MEMINFO``) is read and accounts for every frame that was sent but not received.
+"""
+
+from __future__ import annotations
+
+import can
+
+from replay.live import DEFAULT_RECEIVE_BUFFER, LivePipeline, receive_drops, set_receive_buffer
+from replay.validate import Thresholds, drive_frames, validate
+
+#: Replay speed in the VM (see above): 0.5× leaves the emulated pipeline ~50 % headroom.
+VM_SPEED = 0.5
+
+#: Latency margin under emulation (wall seconds beyond window / speed = 4 s). One block solve
+#: plus the decode of the frames that complete it take ~50 ms natively and 0.5–0.9 s under
+#: TCG, where the guest's two vCPUs are shared by player, pipeline and read-back. A pipeline
+#: that falls behind is caught independently by `LATENCY_GROWTH_S`.
+VM_THRESHOLDS = Thresholds(latency_margin_s=1.5)
+
+#: Largest allowed growth of the peak latency from the first to the second half of the drive.
+#: Latency is a sawtooth (window down to window − block step, plus the solve) whose peak each
+#: half contains; a pipeline that keeps up has equal peaks (± the solve-time jitter of a few
+#: hundred ms under TCG), one that falls behind adds its growing backlog.
+LATENCY_GROWTH_S = 0.5
+
+#: Drive seconds of the clean run: 3 blocks of the 2 s window are solved and published while
+#: frames keep arriving, which is what overflowed the socket before; short enough for the
+#: emulated guest (≈ 50 s for the test there).
+CLEAN_DRIVE_S = 6.0
+
+#: Frames sent into an unread socket with the smallest receive buffer: far more than it holds
+#: (the kernel's minimum, ~4.6 KiB, is a handful of CAN frames).
+BURST_FRAMES = 400
+
+
+def _failed(result) -> list[dict]:
+    return [c for c in result.report["checks"] if not c["passed"]]
+
+
+def test_validation_passes_over_vcan0_in_separate_processes(vcan0):
+    result = validate(CLEAN_DRIVE_S, VM_SPEED, seed=3, interface="socketcan", channel=vcan0,
+                      thresholds=VM_THRESHOLDS, suite="standard")  # fmt: skip
+    report = result.report
+    assert report["config"]["mode"] == "processes"
+    assert result.passed, (_failed(result), report["pipeline"])
+    # Every frame the player sent was read, and the kernel reported its drop counters (0).
+    assert (
+        report["pipeline"]["frames_in"]
+        == report["player"]["sent"]
+        == len(drive_frames(CLEAN_DRIVE_S, 3, "city", suite="standard")[2])
+    )
+    assert report["pipeline"]["kernel_drops"] == 0
+    assert report["config"]["readback_kernel_drops"] == 0
+    # Linux reports twice the size asked for; root in the VM may exceed rmem_max.
+    assert report["pipeline"]["receive_buffer"] >= DEFAULT_RECEIVE_BUFFER
+    # It keeps up with real time: the latency peak does not grow along the drive.
+    lat = result.series["latency_s"]
+    first, second = lat[: lat.size // 2].max(), lat[lat.size // 2 :].max()
+    assert second - first < LATENCY_GROWTH_S, (first, second)
+
+
+def test_validation_over_vcan0_catches_dropped_frames(vcan0):
+    result = validate(2.0, 1.0, seed=4, interface="socketcan", channel=vcan0,
+                      thresholds=VM_THRESHOLDS, fault="drop", suite="standard")  # fmt: skip
+    failed = {c["name"] for c in _failed(result)}
+    assert "input_decode_accounting" in failed
+
+
+def test_kernel_drop_counter_accounts_for_every_frame(open_bus):
+    rx, tx = open_bus(), open_bus()
+    granted = set_receive_buffer(rx, 1)  # the kernel raises it to its minimum
+    assert granted is not None and granted < 16 * 1024
+    before = receive_drops(rx)
+    assert before == 0
+    for i in range(BURST_FRAMES):
+        tx.send(can.Message(arbitration_id=0x123, data=i.to_bytes(2, "big"), is_extended_id=False))
+    received = 0
+    while rx.recv(timeout=0.2) is not None:
+        received += 1
+    dropped = receive_drops(rx) - before
+    assert dropped > 0
+    assert received + dropped == BURST_FRAMES
+
+
+def test_pipeline_reports_kernel_drops(open_bus):
+    """A pipeline whose socket overflowed says so, in its stats and its log."""
+    messages = drive_frames(1.0, 5, "city", suite="standard")[2]
+    rx, tx = open_bus(), open_bus()
+    pipe = LivePipeline(rx, publish=False, receive_buffer=1)
+    for m in messages:  # sent before run() reads: the tiny buffer overflows
+        tx.send(m)
+    stats = pipe.run(idle_timeout=1.0)
+    assert stats.kernel_drops > 0
+    assert stats.frames_in + stats.kernel_drops == len(messages)
+    assert "dropped by the kernel" in stats.summary()
