@@ -14,10 +14,11 @@ from __future__ import annotations
 import json
 import math
 
+import can
 import pytest
 
-from replay.live import LivePipeline
-from replay.validate import FAULTS, Thresholds, validate
+from replay.live import LivePipeline, receive_drops, set_receive_buffer
+from replay.validate import FAULTS, Thresholds, drive_frames, validate
 
 DURATION_S = 6.0
 SPEED = 5.0
@@ -103,3 +104,38 @@ def test_bad_arguments():
         validate(1.0, fault="nope")
     with pytest.raises(ValueError, match="`speed`"):
         LivePipeline(None, speed=math.inf)
+
+
+def test_virtual_bus_has_no_socket_counters(good):
+    # The virtual bus queues in memory without limit: no kernel buffer, no drop counter; the
+    # check passes on the delivery count alone and says why.
+    check = _by_name(good)["kernel_receive_drops"]
+    assert check["passed"] and check["value"] is None
+    assert good.report["pipeline"]["kernel_drops"] is None
+    bus = can.Bus(interface="virtual", channel="nearcubic-test-nosocket")
+    try:
+        assert set_receive_buffer(bus, 1 << 20) is None
+        assert receive_drops(bus) is None
+    finally:
+        bus.shutdown()
+
+
+def test_frames_waiting_at_the_end_are_smoothed_not_dropped():
+    # All frames are on the bus before run() starts; max_frames stops the receive thread, and
+    # every frame it read is decoded even though no block boundary made them due.
+    _, _, messages = drive_frames(1.0, 7, "city", suite="standard")
+    ch = "nearcubic-test-pending"
+    tx, rx = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    try:
+        pipe = LivePipeline(rx, publish=False, max_batch_age=60.0)
+        for m in messages:
+            tx.send(m)
+        stats = pipe.run(max_frames=len(messages) // 2)
+        assert stats.stop_reason == "max frames"
+        assert stats.frames_in == stats.decode.n_decoded == len(messages) // 2
+        # (No estimates to count: the virtual bus stamps frames when sent, so these span only
+        # the few ms the sending took.)
+        assert sum(stats.used.values()) == stats.decode.n_decoded
+    finally:
+        tx.shutdown()
+        rx.shutdown()
