@@ -7,7 +7,7 @@ import json
 from nearcubic.__main__ import main
 
 # Short drive, moderate speed, looser latency (see tests/test_validate.py for why).
-FAST = ["--duration", "4", "--speed", "5", "--latency-margin", "0.15"]
+FAST = ["--duration", "4", "--speed", "2", "--latency-margin", "0.15"]
 
 
 def test_validate_passes_and_writes_report(tmp_path, capsys):

@@ -3,10 +3,11 @@
 Real components throughout: synthetic drive → encoder → Player → virtual bus → LivePipeline
 (BusReader, streaming smoother, encoder) → virtual bus → decoder → truth.
 
-Speed 5×: player and pipeline share one process (and the GIL) here, and the bus timestamps
-carry the player's send lateness × speed into the sample times; at 5× a 10 s drive plays in
-2 s and the load of this shared machine stays well inside the thresholds (at 20× the latency
-check is at its limit when other jobs run, see the bench).
+Speed 2×: player and pipeline share one process (and the GIL) here, and the bus timestamps
+carry the player's send lateness × speed into the sample times. At 5× a 100 ms stall of the
+player thread (seen under load on this shared machine) became a 0.5 s gap in stream time,
+which is `max_gap`: the track split and ~50 estimates went missing in one run of ~10. At 2× the
+same stall is a 0.2 s gap, bridged; the chain's speed limits are measured in the bench.
 """
 
 from __future__ import annotations
@@ -21,13 +22,14 @@ from replay.live import LivePipeline, receive_drops, set_receive_buffer
 from replay.validate import FAULTS, Thresholds, drive_frames, validate
 
 DURATION_S = 6.0
-SPEED = 5.0
+SPEED = 2.0
 #: The thresholds of the tests, looser than Thresholds() for a loaded shared machine. Latency:
 #: 50 ms of processing budget is the spec's, but the block solve alone takes 20–50 ms here;
 #: 150 ms still fails a pipeline that falls behind (its latency grows by the whole backlog).
-#: Attitude/ω: a GIL stall of the player thread of 20 ms wall mislabels samples by 100 ms at 5×
-#: (bus timestamps), which lifted the attitude RMS from 0.03–0.07° to above 0.25° in one of
-#: ~10 runs under load 4; 0.5° and 5°/s still fail a chain 10 output steps off in time.
+#: Attitude/ω: a GIL stall of the player thread of 20 ms wall mislabels samples by 100 ms
+#: at 5× (40 ms at 2×; bus timestamps), which lifted the attitude RMS from 0.03–0.07° to
+#: above 0.25° in one of ~10 runs under load 4 at 5×; 0.5° and 5°/s still fail a chain 10
+#: output steps off in time.
 TEST_THRESHOLDS = Thresholds(attitude_rms_deg=0.5, rate_rms_dps=5.0, latency_margin_s=0.15)
 
 
