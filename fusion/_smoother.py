@@ -885,6 +885,19 @@ class StreamingSmoother:
         self._emitted = -math.inf  # grid index of the last emitted row
 
     @property
+    def next_due(self) -> float:
+        """Sample time whose arrival lets the next block be solved (−inf before any data).
+
+        Block k of the current track covers [k·step, k·step + window]; it is solved once the
+        newest sample, less `arrival_slack`, reaches its end. A live reader can batch its
+        decoding until then.
+        """
+        eng = self._engine
+        if eng.track is None:
+            return -math.inf
+        return eng.k * self.config.step + self.config.window + self.arrival_slack
+
+    @property
     def report(self) -> dict:
         """Counts as in `SmootherResult.report` (so far)."""
         return self._engine.report

@@ -663,17 +663,9 @@ class LivePipeline:
         """Sample time whose arrival lets the smoother solve its next block (−inf: unknown).
 
         Block k of the current track covers ``[k·step, k·step + window]`` and is solved once
-        samples up to its end (+ arrival slack) arrived (`fusion.StreamingSmoother`). Read from
-        the stream's engine; any other smoother makes every check due (correct, slower).
+        samples up to its end (+ arrival slack) arrived (`fusion.StreamingSmoother.next_due`).
         """
-        try:
-            eng = self.stream._engine
-            if eng.track is None:
-                return -math.inf
-            cfg = eng.config
-            return eng.k * cfg.step + cfg.window + self.stream.arrival_slack
-        except AttributeError:
-            return -math.inf
+        return self.stream.next_due
 
     def _sample_time(self, ts: float) -> float:
         """Sample time a bus-stamped frame received at bus time `ts` gets."""

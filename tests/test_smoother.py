@@ -297,3 +297,15 @@ def test_penalty_argument():
     # Three priors, one truth: the estimates agree to within the noise level (σ = 0.2°).
     assert (a.inv() * j).magnitude().max() < 0.1 * DEG
     assert (s.inv() * j).magnitude().max() < 0.1 * DEG
+
+
+def test_next_due_tracks_the_block_grid():
+    ori, gyro = make_data(3, duration=5.0)
+    st = AttitudeSmoother(window=2.0, overlap=0.5).stream(output_step=0.01)  # step 1.5 s
+    assert st.next_due == -np.inf  # no data yet
+    # (pushed up to, next block due when samples reach): block k covers [1.5 k, 1.5 k + 2]
+    for lo, hi, due in [(0.0, 1.0, 2.0), (1.0, 2.2, 3.5), (2.2, 3.8, 5.0)]:
+        m = (ori.times >= lo) & (ori.times < hi)
+        rows = st.push([ori.select(m)], gyro.select(m))
+        assert st.next_due == pytest.approx(due)
+        assert (rows.size > 0) == (hi > 2.0)  # nothing is final before block 0 is solved
