@@ -14,11 +14,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "validate",
         help="end-to-end check of the live chain against a synthetic truth",
-        description="Play a seeded synthetic drive (1 kHz IMU, 200 Hz gyro, 30 Hz camera) "
-        "onto a CAN bus, smooth it live, read the published estimates back from the bus and "
-        "compare them with the truth. Exit code 0 when every check passes, 1 when one fails, "
-        "2 on errors. Default bus: python-can virtual (player and smoother in threads); any "
-        "other interface runs them in separate processes.",
+        description="Play a seeded synthetic drive (1 kHz IMU, 200 Hz gyro, 30 Hz camera; "
+        "or the 200 Hz standard suite with --suite standard) onto a CAN bus, smooth it live, "
+        "read the published estimates back from the bus and compare them with the truth. Exit "
+        "code 0 when every check passes, 1 when one fails, 2 on errors. Default bus: "
+        "python-can virtual (player and smoother in threads); any other interface runs them in "
+        "separate processes.",
     )
     add_bus_arguments(parser)
     parser.add_argument("--duration", type=float, default=15.0, help="drive seconds (15)")
@@ -34,6 +35,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="allowed p95 latency beyond window/speed, seconds (default %(default)s)",
     )
     parser.add_argument("--fault", choices=FAULTS, help="inject a fault (must make it fail)")
+    parser.add_argument(
+        "--suite",
+        choices=("fast_imu", "standard"),
+        default="fast_imu",
+        help="sensor suite: 1 kHz IMU (default) or the 200 Hz standard suite (slow machines)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -54,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
         fd=bool(args.fd),
         thresholds=thresholds,
         fault=args.fault,
+        suite=args.suite,
     )
     if args.plots:
         result.plot(args.plots)
