@@ -157,9 +157,20 @@ mount -t sysfs sys /newroot/sys || die "cannot mount /sys"
 mount -t devtmpfs dev /newroot/dev || die "cannot mount /dev"
 mkdir -p /newroot/dev/pts /newroot/dev/shm
 mount -t devpts devpts /newroot/dev/pts || die "cannot mount /dev/pts"
+# A working directory under /tmp or /dev/shm (say, a CI clone there) would be hidden by the
+# fresh tmpfs mounted below: bind it aside first and move it back on top afterwards.
+case "$WORK_DIR" in
+    /tmp/*|/dev/shm/*)
+        mkdir -p /stage && mount -o bind "/newroot$WORK_DIR" /stage \
+            || die "cannot keep the working directory $WORK_DIR" ;;
+esac
 # multiprocessing's semaphores live in /dev/shm.
 mount -t tmpfs -o mode=1777 shm /newroot/dev/shm || die "cannot mount /dev/shm"
 mount -t tmpfs -o mode=1777 tmp /newroot/tmp || die "cannot mount /tmp"
+if grep -q " /stage " /proc/mounts; then
+    mkdir -p "/newroot$WORK_DIR" && mount -o move /stage "/newroot$WORK_DIR" \
+        || die "cannot restore the working directory $WORK_DIR"
+fi
 
 mkdir -p "/newroot$IO_PATH" && mount -o bind /io "/newroot$IO_PATH" \
     || die "cannot bind the run directory at $IO_PATH"
@@ -782,6 +793,7 @@ def run_in_vm(
         }
     (run_dir / "guest.conf").write_text(
         f"IO_PATH={shlex.quote(str(run_dir))}\n"
+        f"WORK_DIR={shlex.quote(str(cwd))}\n"
         f"RW_MOUNTS={shlex.quote(' '.join(f'{t}={d}' for t, d in rw_tags.items()))}\n"
         f"IMAGES={shlex.quote(' '.join(f'{dev}={d}' for dev, (d, _) in image_devs.items()))}\n"
     )
