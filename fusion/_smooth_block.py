@@ -282,10 +282,13 @@ def _fit_geodesics(
     centre = q[first].copy()
     rate = np.zeros((n, 3))
     live = np.ones(n, dtype=bool)
+    ws = w * s_c
+    e = slice(None)  # entries of the live blocks (frozen blocks' sums are not needed)
     for _ in range(GEODESIC_PASSES):
-        phi = qlog(qmul(qconj(centre[blk]), q))
-        phi_mean = _segsum(w[:, None] * phi, blk, n) / wsum[:, None]
-        r = np.where((ss > 0)[:, None], _segsum((w * s_c)[:, None] * phi, blk, n), 0.0)
+        be = blk[e]
+        phi = qlog(qmul(qconj(centre)[be], q[e]))
+        phi_mean = _segsum(w[e, None] * phi, be, n) / wsum[:, None]
+        r = np.where((ss > 0)[:, None], _segsum(ws[e, None] * phi, be, n), 0.0)
         r /= ss_safe[:, None]
         intercept = phi_mean - s_mean[:, None] * r
         moved = qmul(centre, qexp(intercept))
@@ -295,6 +298,7 @@ def _fit_geodesics(
         live &= np.linalg.norm(intercept, axis=1) >= GEODESIC_TOLERANCE
         if not live.any():
             break
+        e = np.flatnonzero(live[blk])
     return centre, rate
 
 
@@ -455,9 +459,10 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     # (only in blocks that keep some live weight).
     centre, rate = _fit_geodesics(t, quat, w0, blk, t_ref)
 
-    def distances(centre: np.ndarray, rate: np.ndarray) -> np.ndarray:
-        g = qmul(centre[blk], qexp((t - t_ref[blk])[:, None] * rate[blk]))
-        return qangle(qmul(qconj(g), quat))
+    def distances(centre: np.ndarray, rate: np.ndarray, e: np.ndarray | slice = slice(None)):
+        b = blk[e]
+        g = qmul(centre[b], qexp((t[e] - t_ref[b])[:, None] * rate[b]))
+        return qangle(qmul(qconj(g), quat[e]))
 
     dist = distances(centre, rate)
     gated = dist > OUTLIER_GATE
@@ -466,9 +471,13 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         gated &= keeps_live[blk]
         redo = _segsum(gated.astype(float), blk, nb) > 0
         if redo.any():
-            c2, r2 = _fit_geodesics(t, quat, np.where(gated, 0.0, w0), blk, t_ref)
-            centre[redo], rate[redo] = c2[redo], r2[redo]
-            dist = distances(centre, rate)
+            # Refit only the blocks with gated samples (each block's fit is its own).
+            e = np.flatnonzero(redo[blk])
+            sub_blk = (np.cumsum(redo) - 1)[blk[e]]
+            w_e = np.where(gated[e], 0.0, w0[e])
+            c2, r2 = _fit_geodesics(t[e], quat[e], w_e, sub_blk, t_ref[redo])
+            centre[redo], rate[redo] = c2, r2
+            dist[e] = distances(centre, rate, e)
             gated = (dist > OUTLIER_GATE) & keeps_live[blk]
     w_base = np.where(gated, 0.0, w0)
     geos = [Geodesic(t_ref[b], Rotation.from_quat(centre[b]), rate[b]) for b in range(nb)]
@@ -572,24 +581,51 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     base = lay.add(items) if items else np.zeros_like(pen_band)
     row_blk = np.repeat(lay.coef_blk, 3)
 
-    def assemble(w: np.ndarray, correction: np.ndarray) -> tuple:
-        """The λ-independent parts: data band (12, n), rhs (n,), bias rhs (B, 3) or None."""
+    # Per-entry products that do not change between IRLS iterations.
+    bf_o = (b_o[:, :, None] * f[:, None, :]).reshape(-1, 12)  # b_r(u_i) f_i,c
+    if gyro is not None:
+        wd_g = wg[:, None] * d_g
+        wab_g = (wg * ag)[:, None] * b_g
+        if border is not None:
+            cs_g, sn_g = gyro[9][:, 1, 1], gyro[9][:, 2, 1]
+
+    def gyro_rhs(g: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Gyro terms of the rhs (n,) and bias rhs (B, 3) for targets g (G, 3) (linear in g).
+
+        Row (r, c): w (d_r g_c + a b_r τ_c) with τ = (0, g₃, −g₂); bias row: w Mᵀ g,
+        M = R₁(θ)ᵀ. The measured part is computed once, the correction part per iteration.
+        """
+        vals = wd_g[:, :, None] * g[:, None, :]
+        vals[:, :, 1] += wab_g * g[:, None, 2]
+        vals[:, :, 2] -= wab_g * g[:, None, 1]
+        rhs = np.bincount(rhs_idx_g, vals.ravel(), minlength=lay.n)
+        if border is None:
+            return rhs, None
+        mg = np.column_stack(
+            [g[:, 0], cs_g * g[:, 1] + sn_g * g[:, 2], cs_g * g[:, 2] - sn_g * g[:, 1]]
+        )
+        return rhs, _segsum(wg[:, None] * mg, gblk, nb)
+
+    if gyro is not None:
+        rhs_meas, rhs_bias_meas = gyro_rhs(g_meas)
+
+    def assemble(w: np.ndarray, correction: np.ndarray | None) -> tuple:
+        """The λ-independent parts: data band (12, n), rhs (n,), bias rhs (B, 3) or None.
+
+        `correction` (G, 3) is subtracted from the gyro targets (None: no correction yet).
+        """
         goo = _interval_gram(gi_o, lay.n_int_total, u_o, w, _B_POLY, _B_POLY)
         ab = base + lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])
-        vals = (w[:, None, None] * b_o[:, :, None] * f[:, None, :]).ravel()
-        rhs = np.bincount(rhs_idx_o, vals, minlength=lay.n)
+        rhs = np.bincount(rhs_idx_o, (w[:, None] * bf_o).ravel(), minlength=lay.n)
         rhs_bias = None
         if gyro is not None:
-            _, wg, _, b_g, d_g, _, ag, g_meas, rhs_idx_g = gyro[:9]
-            g = g_meas - correction
-            turn = np.column_stack([np.zeros(g.shape[0]), g[:, 2], -g[:, 1]])
-            vals = wg[:, None, None] * (
-                d_g[:, :, None] * g[:, None, :] + (ag[:, None] * b_g)[:, :, None] * turn[:, None]
-            )
-            rhs += np.bincount(rhs_idx_g, vals.ravel(), minlength=lay.n)
-            if border is not None:
-                mg = np.einsum("gck,gc->gk", gyro[9], g)
-                rhs_bias = _segsum(wg[:, None] * mg, gblk, nb)
+            rhs += rhs_meas
+            rhs_bias = rhs_bias_meas
+            if correction is not None:
+                rhs_c, rhs_bias_c = gyro_rhs(correction)
+                rhs -= rhs_c
+                if rhs_bias_c is not None:
+                    rhs_bias = rhs_bias - rhs_bias_c
         return ab, rhs, rhs_bias
 
     def solve(system: tuple, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -688,7 +724,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     iterations = np.zeros(nb, dtype=np.intp)
     active = np.ones(nb, dtype=bool)
     for it in range(1, IRLS_MAX_ITER + 1):
-        system = assemble(w_base * irls, correction)
+        system = assemble(w_base * irls, correction if it > 1 else None)
         if cfg.select_lambda and it <= LAMBDA_SELECT_ITERATIONS:
             lam = select(system, lam, active)
         new_coef, new_bias, _ = solve(system, lam)
