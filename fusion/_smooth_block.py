@@ -111,6 +111,10 @@ LAMBDA_DERIVATIVE_FACTOR = 2.0
 #: outlier. For Gaussian noise |r|/σ is χ₃-distributed: P(χ₃ > 5) ≈ 1.5e-5.
 OUTLIER_FLAG_SIGMA = 5.0
 
+#: `_segsum` of (E, k) arrays: up to this many columns one bincount per column beats one
+#: bincount over an (E·k) index (measured 1.3× at k = 3; 0.6× at k = 9).
+SEGSUM_COLUMNS = 3
+
 #: Third derivative of the uniform cubic B-spline basis (per unit u): constant per interval.
 _D3 = np.array([-1.0, 3.0, -3.0, 1.0])
 
@@ -254,6 +258,9 @@ def _segsum(x: np.ndarray, blk: np.ndarray, n: int) -> np.ndarray:
     """Per-block sums of x (E,) or (E, k) (empty blocks sum to 0, unlike `reduceat`)."""
     if x.ndim == 1:
         return np.bincount(blk, x, minlength=n)
+    if x.ndim == 2 and x.shape[1] <= SEGSUM_COLUMNS:
+        # Column by column: no (E·k) index array (same sums, same order: bit-identical).
+        return np.stack([np.bincount(blk, c, minlength=n) for c in x.T], axis=1)
     k = int(np.prod(x.shape[1:]))
     idx = (blk[:, None] * k + np.arange(k)).ravel()
     return np.bincount(idx, x.ravel(), minlength=n * k).reshape((n, *x.shape[1:]))
@@ -682,9 +689,24 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         return np.linalg.norm(z - f[sel], axis=1) / sigma[sel]
 
     def orientation_residual(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
-        z = _gather_z(coef, cb_o[sel], b_o[sel])
-        q = curve_from_offset(geo_o.subset(sel), t[sel], z)[0]
-        return qangle(qmul(qconj(q), data_c[sel])) / sigma[sel]
+        """d(x(t_i), sample_i)/σ_i on the manifold.
+
+        x = γ'·cay(R₁z) and the sample is γ'·cay(R₁f), so conjugating by γ'R₁ (which keeps
+        angles) leaves cay(z)⁻¹·cay(f) ∝ ((f − z)/2 − z × f/4, 1 + z·f/4): no quaternions
+        of γ, and no cancellation in f − z. Gated samples (f unset) take the general path.
+        """
+        z = _gather_z(coef, cb_o[sel], b_o[sel])[0]
+        fs = f[sel]
+        vec = 0.5 * (fs - z) - 0.25 * cross(z, fs)
+        scalar = 1.0 + 0.25 * np.einsum("ij,ij->i", z, fs)
+        angle = 2.0 * np.arctan2(np.linalg.norm(vec, axis=1), np.abs(scalar))
+        far = np.flatnonzero(gated[sel])
+        if far.size:
+            sub = sel[far]
+            zf = [z[far]]
+            q = curve_from_offset(geo_o.subset(sub), t[sub], zf)[0]
+            angle[far] = qangle(qmul(qconj(q), data_c[sub]))
+        return angle / sigma[sel]
 
     def gyro_correction(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """(ω_exact − ω_lin) of the current estimate at gyro entries, frame coordinates.
