@@ -209,7 +209,7 @@ class BlockFit:
         x = (t - self.t0) / self.h
         j = np.clip(np.floor(x).astype(np.intp), 0, k - 1)
         b, d, dd = _basis(x - j)
-        c = self.coef[j[:, None] + np.arange(4)]  # (M, 4, 3)
+        c = np.take(self.coef, j[:, None] + np.arange(4), axis=0)  # (M, 4, 3)
         out = [np.einsum("mr,mrc->mc", b, c)]
         if max_order >= 1:
             out.append(np.einsum("mr,mrc->mc", d, c) / self.h)
@@ -426,7 +426,7 @@ def _snap_band(layout: _Layout, h: np.ndarray, use: np.ndarray) -> np.ndarray:
 
 def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.ndarray]:
     """Σ_r basis[:, r] coef[cb + r] for each basis (M, 4): list of (M, 3)."""
-    c = coef[cb[:, None] + np.arange(4)]  # (M, 4, 3)
+    c = np.take(coef, cb[:, None] + np.arange(4), axis=0)  # (M, 4, 3); 2× fancy indexing
     return [np.einsum("mr,mrc->mc", b, c) for b in bases]
 
 
@@ -567,24 +567,20 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             # ∂r/∂b = M_j = R₁(θ_j)ᵀ; border row (r, c) = Σ_j w_j (∂r_j/∂coef_{r,c})ᵀ M_j.
             theta = ag * (tg - t_ref[gblk])
             cs, sn = np.cos(theta), np.sin(theta)
-            m = np.zeros((tg.size, 3, 3))
-            m[:, 0, 0] = 1.0
-            m[:, 1, 1], m[:, 1, 2], m[:, 2, 1], m[:, 2, 2] = cs, -sn, sn, cs
-            wm = wg[:, None, None] * m
-            e = np.empty((tg.size, 4, 3, 3))  # (entry, r, comp, k)
-            e[:, :, 0] = d_g[:, :, None] * wm[:, None, 0, :]
-            e[:, :, 1] = (
-                d_g[:, :, None] * wm[:, None, 1, :]
-                + (ag[:, None] * b_g)[:, :, None] * wm[:, None, 2, :]
-            )
-            e[:, :, 2] = (
-                d_g[:, :, None] * wm[:, None, 2, :]
-                - (ag[:, None] * b_g)[:, :, None] * wm[:, None, 1, :]
-            )
-            bidx = (rhs_idx_g[:, None] * 3 + np.arange(3)).ravel()
-            border = np.bincount(bidx, e.ravel(), minlength=3 * lay.n).reshape(lay.n, 3)
+            # M = [[1, 0, 0], [0, c, −s], [0, s, c]]: of the 3×3 (comp, k) entries per basis
+            # function only five are non-zero, two of them twice (up to sign).
+            wc, wsn = wg * cs, wg * sn
+            dd = d_g
+            ab_ = ag[:, None] * b_g
+            pp = dd * wc[:, None] + ab_ * wsn[:, None]
+            qq = ab_ * wc[:, None] - dd * wsn[:, None]
+            rows = 3 * (cb_g[:, None] + np.arange(4))  # (G, 4): row of component 0
+            parts = ((0, 0, dd * wg[:, None]), (1, 1, pp), (1, 2, qq), (2, 1, -qq), (2, 2, pp))
+            bidx = np.concatenate([((rows + c) * 3 + k).ravel() for c, k, _ in parts])
+            bval = np.concatenate([v.ravel() for _, _, v in parts])
+            border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
-            gyro = (*gyro, m)
+            gyro = (*gyro, cs, sn)
     base = lay.add(items) if items else np.zeros_like(pen_band)
     row_blk = np.repeat(lay.coef_blk, 3)
 
@@ -594,7 +590,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         wd_g = wg[:, None] * d_g
         wab_g = (wg * ag)[:, None] * b_g
         if border is not None:
-            cs_g, sn_g = gyro[9][:, 1, 1], gyro[9][:, 2, 1]
+            cs_g, sn_g = gyro[9], gyro[10]
 
     def gyro_rhs(g: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Gyro terms of the rhs (n,) and bias rhs (B, 3) for targets g (G, 3) (linear in g).
