@@ -39,6 +39,7 @@ weights of the robust loss.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -339,18 +340,30 @@ def _interval_gram(
     l_r r_q is a polynomial in u, so G is a fixed combination of the interval moments
     Σ w uᵖ (one bincount per power instead of 16 products per sample).
     """
-    deg = left.shape[1] + right.shape[1] - 2
-    conv = np.zeros((4, 4, deg + 1))
-    for k in range(left.shape[1]):
-        for m in range(right.shape[1]):
-            conv[:, :, k + m] += np.outer(left[:, k], right[:, m])
+    conv = _product_poly(left.tobytes(), right.tobytes(), left.shape[1], right.shape[1])
+    deg = conv.shape[1] - 1
     moments = np.empty((n_int, deg + 1))
     pw = w
     for p in range(deg + 1):
         moments[:, p] = np.bincount(gi, pw, minlength=n_int)
         if p < deg:
             pw = pw * u
-    return moments @ conv.reshape(16, deg + 1).T
+    return moments @ conv.T
+
+
+@functools.lru_cache(maxsize=8)
+def _product_poly(left: bytes, right: bytes, n_left: int, n_right: int) -> np.ndarray:
+    """Power-basis coefficients (16, deg + 1) of the products l_r r_q of `_interval_gram`
+    (cached: the same few basis pairs in every call)."""
+    lp = np.frombuffer(left).reshape(4, n_left)
+    rp = np.frombuffer(right).reshape(4, n_right)
+    conv = np.zeros((4, 4, n_left + n_right - 1))
+    for k in range(n_left):
+        for m in range(n_right):
+            conv[:, :, k + m] += np.outer(lp[:, k], rp[:, m])
+    conv = conv.reshape(16, -1)
+    conv.flags.writeable = False
+    return conv
 
 
 class _Layout:
