@@ -112,6 +112,14 @@ LAMBDA_DERIVATIVE_FACTOR = 2.0
 #: outlier. For Gaussian noise |r|/σ is χ₃-distributed: P(χ₃ > 5) ≈ 1.5e-5.
 OUTLIER_FLAG_SIGMA = 5.0
 
+#: Ridge added to the diagonal of each block's normal matrix, relative to that block's mean
+#: diagonal. A block whose samples do not pin down the penalty's null space (two attitude
+#: samples and a few gyro samples — a track cut short by lost frames) is otherwise singular, and
+#: Cholesky fails or not depending on rounding (it did in the QEMU guest, not on the host);
+#: with the ridge such coefficients shrink to the geodesic fitted to the same samples. It
+#: moves well-posed blocks by ~1e-10 relative, far below their noise.
+RIDGE_RELATIVE = 1e-10
+
 #: `_segsum` of (E, k) arrays: up to this many columns one bincount per column beats one
 #: bincount over an (E·k) index (measured 1.3× at k = 3; 0.6× at k = 9).
 SEGSUM_COLUMNS = 3
@@ -678,7 +686,11 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         log|A| = 2 Σ log diag(chol A) (+ log|Schur| of the bias border) per block.
         """
         ab, rhs, rhs_bias = system
-        chol = cholesky_banded(ab + pen_band * lam[row_blk], lower=False, check_finite=False)
+        matrix = ab + pen_band * lam[row_blk]
+        diag = matrix[BANDWIDTH]
+        mean_diag = _segsum(diag, row_blk, nb) / np.maximum(np.bincount(row_blk, minlength=nb), 1)
+        matrix[BANDWIDTH] = diag + RIDGE_RELATIVE * mean_diag[row_blk]
+        chol = cholesky_banded(matrix, lower=False, check_finite=False)
         logdet = 2.0 * _segsum(np.log(chol[BANDWIDTH]), row_blk, nb)
         if border is None:
             x = cho_solve_banded((chol, False), rhs, check_finite=False)

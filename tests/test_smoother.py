@@ -309,3 +309,28 @@ def test_next_due_tracks_the_block_grid():
         rows = st.push([ori.select(m)], gyro.select(m))
         assert st.next_due == pytest.approx(due)
         assert (rows.size > 0) == (hi > 2.0)  # nothing is final before block 0 is solved
+
+
+def test_block_too_sparse_for_the_penalty_still_solves():
+    # Two attitude samples and six gyro samples in 0.17 s (a track cut short by lost frames):
+    # the data do not pin down the penalty's null space. Found by a seeded random search of
+    # sparse tracks; Cholesky failed on it without the ridge (`RIDGE_RELATIVE`).
+    t = np.array([0.02019507, 0.09392229])
+    tg = np.array([0.01240255, 0.0290456, 0.09827495, 0.10760663, 0.16025993, 0.17070428])
+    x = Rotation.from_rotvec(
+        [[0.00321689, -0.00375507, 0.00922164], [0.00934868, 0.00410371, 0.02726824]]
+    )
+    rates = np.array(
+        [
+            [0.08378455, -0.01801717, 0.28888234],
+            [0.10957406, -0.01478373, 0.29965765],
+            [0.09286874, 0.01353493, 0.30057629],
+            [0.09029281, 0.00131972, 0.31276249],
+            [0.10352135, 0.00262, 0.28452094],
+            [0.10985822, 0.00164851, 0.3095731],
+        ]
+    )
+    res = AttitudeSmoother().fit(OrientationSamples(t, x, "imu"), RateSamples(tg, rates, "gyro"))
+    # the samples carry 0.2° (3.5 mrad) noise: the estimate stays within a few σ of them
+    assert (res.attitude(t).inv() * x).magnitude().max() < 0.02
+    assert np.isfinite(res.angular_acceleration(np.linspace(t[0], t[-1], 5))).all()
