@@ -95,9 +95,14 @@ class SphereNearlyCubicSpline:
         return float(self.offsets.max())
 
     def __call__(self, times: np.ndarray, order: int = 0) -> np.ndarray:
-        """Points (order 0), velocities (1) or covariant accelerations (2), shape (M, m + 1)."""
+        """Points (order 0), velocities (1) or covariant accelerations (2), shape (M, m + 1).
+
+        A scalar `times` gives shape (m + 1,).
+        """
         if order not in (0, 1, 2):
             raise ValueError(f"Expected `order` to be 0, 1 or 2, got {order!r}")
+        if np.ndim(times) == 0:
+            return self(np.atleast_1d(times), order)[0]
         t = check_eval_times(times, self.times[0], self.times[-1])
         geo = self.geodesic
         w = geo.omega

@@ -191,7 +191,7 @@ class NearlyCubicSpline:
 
         Parameters
         ----------
-        times : array_like, shape (M,)
+        times : float or array_like, shape (M,)
             Within [times[0], times[-1]].
         order : {0, 1, 2}
         frame : {"body", "world"}
@@ -200,6 +200,7 @@ class NearlyCubicSpline:
         Returns
         -------
         Rotation of length M, or ndarray, shape (M, 3)
+            A single Rotation, or shape (3,), for a scalar `times` (as `RotationSpline`).
         """
         if order not in (0, 1, 2):
             raise ValueError(f"Expected `order` to be 0, 1 or 2, got {order!r}")
@@ -207,9 +208,11 @@ class NearlyCubicSpline:
             raise ValueError(f'Expected `frame` to be "body" or "world", got {frame!r}')
         t = check_eval_times(times, self.times[0], self.times[-1])
         out = curve_from_offset(self.geodesic, t, self._lspline(t, order))
+        single = np.ndim(times) == 0  # as scipy: a scalar time gives a single result
         if order == 0:
-            return Rotation.from_quat(out[0])
-        return qapply(out[0], out[order]) if frame == "world" else out[order]
+            return Rotation.from_quat(out[0][0] if single else out[0])
+        value = qapply(out[0], out[order]) if frame == "world" else out[order]
+        return value[0] if single else value
 
     def energy(self, per_segment: bool = False) -> float | np.ndarray:
         """The paper's J = ∫ |∇ₜx′|² dt = ∫ |ω̇|² dt, by Gauss quadrature per interval.

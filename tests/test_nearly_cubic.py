@@ -344,3 +344,16 @@ def test_evaluation_outside_knots_is_an_error():
         spline([0.5, 1.5])
     with pytest.raises(ValueError, match="Expected `order` to be 0, 1 or 2, got 3"):
         spline([0.5], 3)
+
+
+def test_scalar_times_give_single_results_like_rotation_spline():
+    rng = np.random.default_rng(14)
+    t, x, geo = near_geodesic(rng, 5, 1.0, 0.05)
+    spline = NearlyCubicSpline(t, x, geo)
+    assert spline(0.7).single
+    assert (spline(0.7).inv() * spline([0.7])[0]).magnitude() < 1e-15
+    for order in (1, 2):
+        assert spline(0.7, order).shape == (3,)
+        np.testing.assert_array_equal(
+            spline(0.7, order, frame="world"), spline([0.7], order, frame="world")[0]
+        )

@@ -96,3 +96,11 @@ def test_bad_input():
         SphereNearlyCubicSpline(t, x, geo)
     with pytest.raises(ValueError, match=re.escape("Expected `points` to have shape (3, m + 1)")):
         SphereNearlyCubicSpline(t, x[:, :2])
+
+
+def test_scalar_time_gives_one_point():
+    rng = np.random.default_rng(5)
+    t, x, geo = near_great_circle(rng, 4, 2, 1.0, 0.05)
+    spline = SphereNearlyCubicSpline(t, x, geo)
+    for order in (0, 1, 2):
+        np.testing.assert_array_equal(spline(0.5, order), spline([0.5], order)[0])
