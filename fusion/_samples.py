@@ -11,17 +11,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ._so3 import as_times
+
 __all__ = ["OrientationSamples", "RateSamples"]
-
-
-def _as_times(times: object, name: str = "times") -> np.ndarray:
-    t = np.asarray(times, dtype=float)
-    if t.ndim != 1:
-        raise ValueError(f"Expected `{name}` to have shape (N,), got {t.shape}")
-    bad = np.flatnonzero(~np.isfinite(t))
-    if bad.size:
-        raise ValueError(f"Expected `{name}` to be finite, got {t[bad[0]]} at index {bad[0]}")
-    return t
 
 
 @dataclass(frozen=True)
@@ -43,7 +35,7 @@ class OrientationSamples:
     source: str = "imu"
 
     def __post_init__(self) -> None:
-        t = _as_times(self.times)
+        t = as_times(self.times, minimum=0, increasing=False)
         if not isinstance(self.rotations, Rotation):
             raise TypeError(
                 f"Expected `rotations` to be a scipy Rotation, got {type(self.rotations).__name__}"
@@ -82,7 +74,7 @@ class RateSamples:
     source: str = "gyro"
 
     def __post_init__(self) -> None:
-        t = _as_times(self.times)
+        t = as_times(self.times, minimum=0, increasing=False)
         w = np.asarray(self.rates, dtype=float)
         if w.shape != (t.size, 3):
             raise ValueError(f"Expected `rates` to have shape ({t.size}, 3), got {w.shape}")

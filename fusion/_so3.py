@@ -29,8 +29,10 @@ ORTHOGONALITY_TOLERANCE = 1e-6
 HALF_TURN_MARGIN = 1e-6
 
 
-def as_times(times: object, name: str = "times", minimum: int = 2) -> np.ndarray:
-    """Validate strictly increasing finite times, shape (N,), N ≥ `minimum`."""
+def as_times(
+    times: object, name: str = "times", minimum: int = 2, increasing: bool = True
+) -> np.ndarray:
+    """Validate finite times, shape (N,), N ≥ `minimum`, strictly increasing if `increasing`."""
     t = np.asarray(times, dtype=float)
     if t.ndim != 1:
         raise ValueError(f"Expected `{name}` to have shape (N,), got {t.shape}")
@@ -39,6 +41,8 @@ def as_times(times: object, name: str = "times", minimum: int = 2) -> np.ndarray
     bad = np.flatnonzero(~np.isfinite(t))
     if bad.size:
         raise ValueError(f"Expected `{name}` to be finite, got {t[bad[0]]} at index {bad[0]}")
+    if not increasing:
+        return t
     step = np.diff(t)
     bad = np.flatnonzero(step <= 0)
     if bad.size:
