@@ -15,15 +15,16 @@ _NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
 
 
 def _numbers_close(got: str, want: str, rtol: float) -> bool:
-    """Floats within ``rtol·|want| + 0.05`` (0.05 absorbs last-digit noise of small values
-    printed with 3-4 decimals), integers within ``max(2, rtol·|want|)``."""
+    """Floats within ``rtol·|want| + 0.002`` (0.002 absorbs last-digit noise of small values
+    printed with 3-4 decimals), integers within ``max(2, rtol·|want|)`` (an outlier count can
+    move by one when a borderline sample's residual changes in its last bits)."""
     g, w = float(got), float(want)
     if "." in want or "e" in want.lower():
-        return abs(g - w) <= rtol * abs(w) + 0.05
+        return abs(g - w) <= rtol * abs(w) + 0.002
     return abs(g - w) <= max(2.0, rtol * abs(w))
 
 
-def check_golden(name: str, text: str, loose_from: str | None = None, rtol: float = 0.25) -> None:
+def check_golden(name: str, text: str, loose_from: str | None = None, rtol: float = 0.01) -> None:
     """Compare `text` with ``tests/files/cli/<name>``.
 
     Lines before the first line starting with `loose_from` (after stripping) must match
@@ -76,7 +77,7 @@ def test_loose_numbers_within_tolerance(tmp_path, monkeypatch):
     monkeypatch.setattr(__import__(__name__), "GOLDEN", tmp_path)
     monkeypatch.delenv("NEARCUBIC_UPDATE_GOLDEN", raising=False)
     (tmp_path / "g.txt").write_text("count 10\nsmoother:\n  rms 1.00 n 19\n", encoding="utf-8")
-    check_golden("g.txt", "count 10\nsmoother:\n  rms 1.20 n 21\n", loose_from="smoother")
+    check_golden("g.txt", "count 10\nsmoother:\n  rms 1.01 n 21\n", loose_from="smoother")
 
 
 def test_exact_part_and_words_must_match(tmp_path, monkeypatch):
@@ -90,4 +91,4 @@ def test_exact_part_and_words_must_match(tmp_path, monkeypatch):
     with pytest.raises(AssertionError):
         check_golden("g.txt", "count 10\nsmoother:\n  RMS 1.00\n", loose_from="smoother")
     with pytest.raises(AssertionError):
-        check_golden("g.txt", "count 10\nsmoother:\n  rms 1.40\n", loose_from="smoother")
+        check_golden("g.txt", "count 10\nsmoother:\n  rms 1.02\n", loose_from="smoother")
