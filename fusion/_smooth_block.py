@@ -27,9 +27,13 @@ Parallel frame: every block is solved in its own frame, conjugated by P (x' = P�
 `fusion._spline` (`curve_from_offset`, `frame_coordinates`) then apply entry by entry through
 `_EntryGeodesic`, which holds each sample's own block geodesic.
 
-Coefficients are interleaved per knot (3 per knot), so the normal matrix is banded with 11
-super-diagonals; the bias adds a border of 3 columns per block, removed by a Schur
-complement (the border columns of different blocks never share rows, so 3 columns serve all).
+Coefficients are assembled interleaved per knot (3 per knot, `BANDWIDTH` super-diagonals).
+z₁ (along γ's axis) is coupled to neither z₂ nor z₃ by any term, so the band is split into a
+z₁ system (`BANDWIDTH_1`) and an interleaved (z₂, z₃) system (`BANDWIDTH_23`), factored
+separately (log-determinants add). The bias adds a border of 3 columns per block, removed by
+a Schur complement (the border columns of different blocks never share rows, so 3 columns
+serve all; bias component 0 borders only z₁, components 1, 2 only z₂, z₃). The λ search
+stacks its trial λ along the diagonal as well: one factorisation per system for the grid.
 
 Non-linearity: orientation residuals are exact in the Cayley chart; the gyro model is linear
 in z, and each iteration adds the exact-minus-linear rate of the current estimate to the gyro
@@ -60,9 +64,15 @@ __all__ = [
     "interpolate_block",
 ]
 
-#: Upper bandwidth of the interleaved normal matrix: a cubic B-spline overlaps 3 neighbours on
-#: each side, 3 components per knot, so rows 3j + c and 3(j + 3) + c' are ≤ 11 apart.
+#: Upper bandwidth of the interleaved assembly band: 3 components per knot, and the snap
+#: penalty's Δ⁴ couples knots ≤ 4 apart (a cubic B-spline alone: 3), so rows 3j + c and
+#: 3(j + 4) + c' are ≤ 14 apart.
 BANDWIDTH = 14
+#: Upper bandwidths of the two systems it splits into (z₁ is coupled to neither z₂ nor z₃,
+#: see `_Layout.split_index`): z₁ alone, 1 per knot (4), and (z₂, z₃) interleaved, 2 per
+#: knot (2·4 + 1 = 9). Banded Cholesky costs ~n·k²: 14²·n against 4²·n/3 + 9²·2n/3, 3.3×.
+BANDWIDTH_1 = 4
+BANDWIDTH_23 = 9
 
 #: Gauss–Legendre nodes and weights on [0, 1], 4 points: exact for the degree-6 integrands of
 #: the penalty (products of two cubics).
@@ -417,6 +427,48 @@ class _Layout:
             BANDWIDTH + 1, self.n
         )
 
+    @functools.cached_property
+    def split_index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Gather positions of the two decoupled systems in the flat interleaved band.
+
+        Every term couples z₁ (component 0) to nothing else: the orientation grams and the
+        penalties are per component (a₁ = 0), the gyro residual's cross terms a e₁ × z mix
+        only components 1 and 2, and the bias border pairs component 0 only with bias
+        component 0 (M = R₁(θ)ᵀ fixes e₁), whose prior is diagonal. So the normal matrix is
+        a permuted block diagonal: z₁ alone, upper band (BANDWIDTH_1 + 1, K), and (z₂, z₃)
+        interleaved per knot, (BANDWIDTH_23 + 1, 2K). Returns flat positions into the
+        (BANDWIDTH + 1, n) band of each and the masks of positions outside the matrix (the
+        unused top-left corner of the band storage).
+        """
+        k = self.n_coef_total
+        out = []
+        for rows, bw in ((3 * np.arange(k), BANDWIDTH_1), (self.rows_23, BANDWIDTH_23)):
+            m = rows.size
+            d = np.arange(bw + 1)[:, None]
+            j = np.arange(m)[None, :]
+            i = j - (bw - d)  # sub-system row of band entry (d, j): upper storage
+            valid = i >= 0
+            src_i = rows[np.where(valid, i, 0)]
+            src_j = rows[j]
+            flat = (BANDWIDTH + src_i - src_j) * self.n + src_j
+            out += [np.where(valid, flat, 0), ~valid]
+        return tuple(out)
+
+    @functools.cached_property
+    def rows_23(self) -> np.ndarray:
+        """Interleaved positions 3k + 1, 3k + 2 of components 1 and 2, (2K,)."""
+        return (3 * np.arange(self.n_coef_total)[:, None] + np.arange(1, 3)).ravel()
+
+    def split(self, band: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The (BANDWIDTH + 1, n) interleaved band as the z₁ and (z₂, z₃) upper bands."""
+        idx1, out1, idx23, out23 = self.split_index
+        flat = band.ravel()
+        b1 = np.take(flat, idx1)
+        b1[out1] = 0.0
+        b23 = np.take(flat, idx23)
+        b23[out23] = 0.0
+        return b1, b23
+
 
 def _penalty_grams(
     layout: _Layout, h: np.ndarray, a: np.ndarray, lam: np.ndarray, jerk: np.ndarray
@@ -624,7 +676,13 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
             gyro = (*gyro, cs, sn)
     base = lay.add(items) if items else np.zeros_like(pen_band)
-    row_blk = np.repeat(lay.coef_blk, 3)
+    # The two decoupled systems (`_Layout.split_index`): z₁ rows 3k, (z₂, z₃) rows 3k + 1, 2.
+    rows_1, rows_23 = 3 * np.arange(lay.n_coef_total), lay.rows_23
+    blk_1, blk_23 = lay.coef_blk, np.repeat(lay.coef_blk, 2)
+    pen_1, pen_23 = lay.split(pen_band)
+    n_rows = np.maximum(3 * np.bincount(lay.coef_blk, minlength=nb), 1)  # per block, all comps
+    if border is not None:
+        border_1, border_23 = border[rows_1, 0], border[rows_23, 1:]
 
     # Per-entry products that do not change between IRLS iterations.
     bf_o = (b_o[:, :, None] * f[:, None, :]).reshape(-1, 12)  # b_r(u_i) f_i,c
@@ -655,7 +713,8 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         rhs_meas, rhs_bias_meas = gyro_rhs(g_meas)
 
     def assemble(w: np.ndarray, correction: np.ndarray | None) -> tuple:
-        """The λ-independent parts: data band (12, n), rhs (n,), bias rhs (B, 3) or None.
+        """The λ-independent parts: data bands of z₁ (BANDWIDTH_1 + 1, K) and (z₂, z₃)
+        (BANDWIDTH_23 + 1, 2K), rhs (n,), bias rhs (B, 3) or None.
 
         `correction` (G, 3) is subtracted from the gyro targets (None: no correction yet).
         """
@@ -671,11 +730,11 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 rhs -= rhs_c
                 if rhs_bias_c is not None:
                     rhs_bias = rhs_bias - rhs_bias_c
-        return ab, rhs, rhs_bias
+        return (*lay.split(ab), rhs, rhs_bias)
 
     def solve(system: tuple, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Coefficients (K, 3), bias (B, 3) and −2 log marginal likelihood (B,) up to a
-        λ-independent constant, at per-block weights `lam` (B,).
+        """Coefficients (S, K, 3), biases (S, B, 3) and −2 log marginal likelihoods (S, B)
+        up to a λ-independent constant, at per-block weights `lam` (S, B): S trial λ at once.
 
         With Gaussian noise of the stated σ and the penalty as a (partially improper)
         Gaussian prior of precision λ·Ω on the coefficients c (and the bias prior), the
@@ -684,29 +743,70 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             −2 log p(y | λ) = yᵀWy − bᵀA⁻¹b + log|A| − rank(Ω)·log λ + const
 
         log|A| = 2 Σ log diag(chol A) (+ log|Schur| of the bias border) per block.
+
+        A is block diagonal in (z₁ | z₂, z₃) (`_Layout.split_index`): each part is factored
+        on its own and the log-determinants add. The bias border is block diagonal too (z₁
+        rows touch only bias component 0, z₂/z₃ rows only components 1, 2), so the Schur
+        complement is diag(s₀, S₁₂) and no cross term between the systems arises.
+
+        The S systems are independent copies of the chunk with other λ, so they are stacked
+        along the diagonal and factored in one call per part, as the blocks of a chunk are
+        (the λ search costs one call instead of S; each copy's arithmetic is its own).
         """
-        ab, rhs, rhs_bias = system
-        matrix = ab + pen_band * lam[row_blk]
-        diag = matrix[BANDWIDTH]
-        mean_diag = _segsum(diag, row_blk, nb) / np.maximum(np.bincount(row_blk, minlength=nb), 1)
-        matrix[BANDWIDTH] = diag + RIDGE_RELATIVE * mean_diag[row_blk]
-        chol = cholesky_banded(matrix, lower=False, check_finite=False)
-        logdet = 2.0 * _segsum(np.log(chol[BANDWIDTH]), row_blk, nb)
+        ab_1, ab_23, rhs, rhs_bias = system
+        n_s = lam.shape[0]
+        nbs = n_s * nb
+        lam_f = lam.ravel()  # (S·B,): copy s, block b at s·B + b
+        shift = nb * np.arange(n_s)[:, None]
+        sb_1 = (blk_1 + shift).ravel()  # stacked block ids of the rows
+        sb_23 = (blk_23 + shift).ravel()
+        m_1 = np.tile(ab_1, (1, n_s)) + np.tile(pen_1, (1, n_s)) * lam_f[sb_1]
+        m_23 = np.tile(ab_23, (1, n_s)) + np.tile(pen_23, (1, n_s)) * lam_f[sb_23]
+        d_1, d_23 = m_1[BANDWIDTH_1], m_23[BANDWIDTH_23]
+        mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / np.tile(n_rows, n_s)
+        m_1[BANDWIDTH_1] = d_1 + RIDGE_RELATIVE * mean_diag[sb_1]
+        m_23[BANDWIDTH_23] = d_23 + RIDGE_RELATIVE * mean_diag[sb_23]
+        chol_1 = cholesky_banded(m_1, lower=False, check_finite=False)
+        chol_23 = cholesky_banded(m_23, lower=False, check_finite=False)
+        logdet = 2.0 * (
+            _segsum(np.log(chol_1[BANDWIDTH_1]), sb_1, nbs)
+            + _segsum(np.log(chol_23[BANDWIDTH_23]), sb_23, nbs)
+        )
+        r_1, r_23 = np.tile(rhs[rows_1], n_s), np.tile(rhs[rows_23], n_s)
+        x = np.empty((n_s, lay.n_coef_total, 3))
+        penalty_term = np.tile(pen_rank, n_s) * np.log(lam_f)
         if border is None:
-            x = cho_solve_banded((chol, False), rhs, check_finite=False)
-            fit = _segsum(rhs * x, row_blk, nb)
-            nll = logdet - fit - pen_rank * np.log(lam)
-            return x.reshape(-1, 3), np.zeros((nb, 3)), nll
-        sol = cho_solve_banded((chol, False), np.column_stack([rhs, border]), check_finite=False)
-        x0, ainv_b = sol[:, 0], sol[:, 1:]
-        schur = d_bias - _segsum(border[:, :, None] * ainv_b[:, None, :], row_blk, nb)
-        rb = rhs_bias - _segsum(border * x0[:, None], row_blk, nb)
+            x_1 = cho_solve_banded((chol_1, False), r_1, check_finite=False)
+            x_23 = cho_solve_banded((chol_23, False), r_23, check_finite=False)
+            fit = _segsum(r_1 * x_1, sb_1, nbs) + _segsum(r_23 * x_23, sb_23, nbs)
+            nll = logdet - fit - penalty_term
+            x[:, :, 0], x[:, :, 1:] = x_1.reshape(n_s, -1), x_23.reshape(n_s, -1, 2)
+            return x, np.zeros((n_s, nb, 3)), nll.reshape(n_s, nb)
+        # The border's other entries are 0 (z₁ rows × bias 1, 2 and z₂, z₃ rows × bias 0).
+        e_1, e_23 = np.tile(border_1, n_s), np.tile(border_23, (n_s, 1))
+        s_1 = cho_solve_banded((chol_1, False), np.column_stack([r_1, e_1]), check_finite=False)
+        s_23 = cho_solve_banded((chol_23, False), np.column_stack([r_23, e_23]), check_finite=False)
+        x0_1, ainv_1 = s_1[:, 0], s_1[:, 1]
+        x0_23, ainv_23 = s_23[:, 0], s_23[:, 1:]
+        schur = np.tile(d_bias, (n_s, 1, 1))
+        schur[:, 0, 0] -= _segsum(e_1 * ainv_1, sb_1, nbs)
+        schur[:, 1:, 1:] -= _segsum(e_23[:, :, None] * ainv_23[:, None, :], sb_23, nbs)
+        rb_s = np.tile(rhs_bias, (n_s, 1))
+        rb = rb_s.copy()
+        rb[:, 0] -= _segsum(e_1 * x0_1, sb_1, nbs)
+        rb[:, 1:] -= _segsum(e_23 * x0_23[:, None], sb_23, nbs)
         bias = np.linalg.solve(schur, rb[:, :, None])[:, :, 0]
-        x = x0 - np.einsum("nk,nk->n", ainv_b, bias[row_blk])
+        x_1 = x0_1 - ainv_1 * bias[sb_1, 0]
+        x_23 = x0_23 - np.einsum("nk,nk->n", ainv_23, bias[sb_23, 1:])
         logdet += np.linalg.slogdet(schur)[1]
-        fit = _segsum(rhs * x, row_blk, nb) + np.einsum("bk,bk->b", rhs_bias, bias)
-        nll = logdet - fit - pen_rank * np.log(lam)
-        return x.reshape(-1, 3), bias, nll
+        fit = (
+            _segsum(r_1 * x_1, sb_1, nbs)
+            + _segsum(r_23 * x_23, sb_23, nbs)
+            + np.einsum("bk,bk->b", rb_s, bias)
+        )
+        nll = logdet - fit - penalty_term
+        x[:, :, 0], x[:, :, 1:] = x_1.reshape(n_s, -1), x_23.reshape(n_s, -1, 2)
+        return x, bias.reshape(n_s, nb, 3), nll.reshape(n_s, nb)
 
     lam_prior = lam.copy()  # grid centre: the settings' λ
 
@@ -715,7 +815,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         settings' λ, refined by a parabola through the best grid point and its neighbours,
         times `LAMBDA_DERIVATIVE_FACTOR`; other blocks keep `lam`."""
         steps = np.arange(-LAMBDA_GRID_HALF, LAMBDA_GRID_HALF + 1) * LAMBDA_GRID_STEP
-        nll = np.stack([solve(system, lam_prior * 10.0**s)[2] for s in steps])  # (S, B)
+        nll = solve(system, lam_prior * 10.0 ** steps[:, None])[2]  # (S, B)
         k = np.clip(np.argmin(nll, axis=0), 1, steps.size - 2)
         cols = np.arange(nb)
         f0, f1, f2 = nll[k - 1, cols], nll[k, cols], nll[k + 1, cols]
@@ -791,7 +891,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         system = assemble(w_base * irls, correction if it > 1 else None)
         if cfg.select_lambda and it <= LAMBDA_SELECT_ITERATIONS:
             lam = select(system, lam, active)
-        new_coef, new_bias, _ = solve(system, lam)
+        new_coef, new_bias, _ = (v[0] for v in solve(system, lam[None]))
         step = np.abs(new_coef - coef).max(axis=1)
         step = np.maximum.reduceat(step, lay.cstart) if it > 1 else np.full(nb, np.inf)
         take = active[lay.coef_blk]
