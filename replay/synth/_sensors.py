@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion import OrientationSamples, RateSamples
+from fusion._quat import qconj, qexp, qlog, qmul
 
 from . import _quat
 from ._truth import Trajectory
@@ -245,8 +246,8 @@ class _AttitudeModel(_Sensor):
         flipped = np.any(flips != 0.0, axis=1)
         q = q_true.copy()
         if flipped.any():  # compose only where needed: an IMU never flips
-            q[flipped] = _quat.multiply(q[flipped], _quat.exp(flips[flipped]))
-        q = _quat.multiply(q, _quat.exp(noise))
+            q[flipped] = qmul(q[flipped], qexp(flips[flipped]))
+        q = qmul(q, qexp(noise))
         # Send as a CAN encoder would: w ≥ 0, components rounded to the resolution.
         q = _quantise(_quat.canonical(q), self.quantization)
         norms = np.linalg.norm(q, axis=1)
@@ -256,7 +257,7 @@ class _AttitudeModel(_Sensor):
                 f"`quantization` {self.quantization} rounds sample {i} to the zero quaternion"
             )
         q /= norms[:, None]
-        errors = _quat.log(_quat.multiply(_quat.conjugate(q_true), q))
+        errors = qlog(qmul(qconj(q_true), q))
         gaps, keep = self._dropouts(times, trajectory.duration, r_drop)
         stamps = self._stamps(times, r_jitter)
         samples = OrientationSamples(stamps[keep], Rotation.from_quat(q[keep]), self.source)
