@@ -183,8 +183,8 @@ def smoother_options(
 
     Noise σ per orientation source (rad), lowest to highest priority: the smoother's defaults
     (IMU 0.2°, camera 1°: the synthetic sensor suite), the ``noise_sigma`` of every message
-    in `mapping` (pass a user's mapping here; the shipped mapping's figures describe no
-    particular sensor, so the CLI passes None for it), then `noise`. ``gyro_noise`` likewise
+    in `mapping` (pass a user's mapping here; the shipped mapping's figures are the same
+    defaults, so the CLI passes None for it), then `noise`. ``gyro_noise`` likewise
     from the mapping's rate message, unless given in `options`.
     """
     orient = {"imu": 0.2 * math.pi / 180, "camera": 1.0 * math.pi / 180}
