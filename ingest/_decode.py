@@ -175,8 +175,64 @@ def quaternion_norm_error(cols: np.ndarray, order: str) -> np.ndarray:
     return np.abs(np.sqrt(sq) - 1.0)
 
 
+#: Order of the checks: a frame that several entries read (several quantities of one message,
+#: one entry per multiplexer value) is rejected for the reason of the entry that got furthest.
+CHECK_ORDER: tuple[Reason, ...] = (
+    Reason.NOT_DATA_FRAME,
+    Reason.WRONG_LENGTH,
+    Reason.MUX_UNMAPPED,
+    Reason.CHECKSUM,
+    Reason.COUNTER_REPEAT,
+    Reason.COUNTER_JUMP,
+    Reason.NON_FINITE,
+    Reason.OUT_OF_RANGE,
+    Reason.QUATERNION_NORM,
+    Reason.NO_COMPANION,
+    Reason.FLAGGED_INVALID,
+    Reason.SENSOR_TIME_IMPLAUSIBLE,
+    Reason.TIMESTAMP_BACKWARDS,
+)
+_RANK = {r: k for k, r in enumerate(CHECK_ORDER)}
+_ACCEPTED = -1
+
+
+@dataclass
+class _Pass:
+    """One entry's checks over the frames of its frame id (positions align with `idx`)."""
+
+    mm: MessageMapping
+    idx: np.ndarray
+    code: np.ndarray  # -1 accepted, else rank in CHECK_ORDER
+    examples: dict[int, list[tuple[int, str]]]
+    values: dict[str, np.ndarray]
+    times: np.ndarray
+
+    @property
+    def alive(self) -> np.ndarray:
+        return self.code == _ACCEPTED
+
+
+@dataclass
+class _Tail:
+    """Last accepted companion frame of earlier batches."""
+
+    time: float
+    values: dict[str, float]
+    serial: int
+
+
+@dataclass
+class _ClockState:
+    """Sensor-time unwrap and plausibility state of one entry."""
+
+    last_raw: float | None = None
+    wraps: int = 0
+    ref_offset: float | None = None
+
+
 class Decoder:
-    """Stateful decoder: counters and timestamps carry over from one batch to the next.
+    """Stateful decoder: counters, timestamps, companion frames and sensor clocks carry over
+    from one batch to the next.
 
     Parameters
     ----------
@@ -193,11 +249,22 @@ class Decoder:
         self.mapping = mapping
         self._last_counter: dict[str, int] = {}
         self._last_time: dict[str, float] = {}
+        self._tails: dict[str, _Tail] = {}
+        self._serials: dict[str, int] = {}
+        self._used: dict[tuple[str, str], int] = {}
+        self._clocks: dict[str, _ClockState] = {}
 
     def reset(self) -> None:
-        """Forget counters and timestamps (e.g. between unrelated logs)."""
-        self._last_counter.clear()
-        self._last_time.clear()
+        """Forget counters, timestamps, companions and clocks (e.g. between unrelated logs)."""
+        for d in (
+            self._last_counter,
+            self._last_time,
+            self._tails,
+            self._serials,
+            self._used,
+            self._clocks,
+        ):
+            d.clear()
 
     def decode(self, batch: FrameBatch) -> DecodeResult:
         """Decode one batch of frames.
@@ -218,11 +285,11 @@ class Decoder:
         sk = keys[order]
         uniq, starts = np.unique(sk, return_index=True)
         ends = np.append(starts[1:], sk.size)[: starts.size]
-        seen = set()
+        groups: list[tuple[tuple[MessageMapping, ...], np.ndarray]] = []
         for key, a, b in zip(uniq.tolist(), starts.tolist(), ends.tolist(), strict=True):
             idx = order[a:b]
-            mm = self.mapping.by_key.get(key)
-            if mm is None:
+            entries = self.mapping.entries_by_key.get(key)
+            if entries is None:
                 ext = bool(key >> 31)
                 name = hex_id(key & 0x1FFFFFFF, ext)
                 report.add_rejection(
@@ -235,30 +302,77 @@ class Decoder:
                     ],
                 )
                 continue
-            seen.add(mm.name)
-            self._decode_message(mm, batch, idx, result)
+            groups.append((entries, idx))
+        passes: dict[int, _Pass] = {}
+        # Companion readers first: entries that join them need their accepted frames.
+        for joined in (False, True):
+            for entries, idx in groups:
+                for mm in entries:
+                    if bool(mm.companions) == joined:
+                        passes[id(mm)] = self._check(mm, batch, idx, passes, report)
+        for mm in self.mapping.companion_readers.values():
+            if id(mm) in passes:
+                self._remember_companions(mm, passes[id(mm)])
+        for entries, _idx in groups:
+            self._account([passes[id(mm)] for mm in entries], batch, report)
         for mm in self.mapping.messages.values():
-            if mm.name not in seen:
-                build_outputs(mm, np.empty(0), {s: np.empty(0) for s in mm.layouts}, result)
+            ps = passes.get(id(mm))
+            if ps is None:
+                empty = {s: np.empty(0) for s in (*mm.layouts, *mm.companions)}
+                build_outputs(mm, np.empty(0), empty, result)
+            else:
+                keep = ps.alive
+                build_outputs(
+                    mm, ps.times[keep], {s: v[keep] for s, v in ps.values.items()}, result
+                )
         report.check()
         return result
 
-    def _decode_message(
-        self, mm: MessageMapping, batch: FrameBatch, idx: np.ndarray, result: DecodeResult
-    ) -> None:
-        report = result.report
-        alive = np.ones(idx.size, dtype=bool)
+    # -- accounting ------------------------------------------------------------------------
+
+    @staticmethod
+    def _account(group: list[_Pass], batch: FrameBatch, report: DecodeReport) -> None:
+        """Count each frame once: decoded if any entry used it, else the furthest reason."""
+        name = group[0].mm.message_name
+        idx = group[0].idx
+        codes = np.stack([p.code for p in group]) if len(group) > 1 else group[0].code[None]
+        accepted = (codes == _ACCEPTED).any(axis=0)
+        final = np.where(accepted, _ACCEPTED, codes.max(axis=0))
+        report.decoded[name] += int(accepted.sum())
+        for rank in np.unique(final[~accepted]).tolist():
+            n = int(np.count_nonzero(final == rank))
+            examples: list[tuple[int, str]] = []
+            for p in group:
+                for pos, detail in p.examples.get(rank, []):
+                    if final[pos] == rank and len(examples) < MAX_EXAMPLES:
+                        examples.append((pos, detail))
+            examples.sort()
+            report.add_rejection(
+                name,
+                CHECK_ORDER[rank],
+                n,
+                [(batch.location(idx[pos]), detail) for pos, detail in examples],
+            )
+
+    # -- one entry's checks ------------------------------------------------------------------
+
+    def _check(
+        self,
+        mm: MessageMapping,
+        batch: FrameBatch,
+        idx: np.ndarray,
+        passes: dict[int, _Pass],
+        report: DecodeReport,
+    ) -> _Pass:
+        code = np.full(idx.size, _ACCEPTED, dtype=np.int64)
+        examples: dict[int, list[tuple[int, str]]] = {}
 
         def reject(mask: np.ndarray, reason: Reason, detail) -> None:
-            bad = np.flatnonzero(mask & alive)
+            bad = np.flatnonzero(mask & (code == _ACCEPTED))
             if bad.size:
-                report.add_rejection(
-                    mm.name,
-                    reason,
-                    bad.size,
-                    [(batch.location(idx[j]), detail(j)) for j in bad[:MAX_EXAMPLES]],
-                )
-                alive[bad] = False
+                rank = _RANK[reason]
+                code[bad] = rank
+                examples[rank] = [(int(j), detail(j)) for j in bad[:MAX_EXAMPLES]]
 
         flags = batch.is_remote[idx] | batch.is_error[idx]
         reject(
@@ -278,6 +392,14 @@ class Decoder:
         else:
             data = batch.data[idx]
 
+        if mm.mux_values is not None:
+            mux = extract_physical(data, mm.layouts[mm.multiplexer])
+            reject(
+                ~np.isin(mux, list(mm.mux_values)),
+                Reason.MUX_UNMAPPED,
+                lambda j: f"{mm.multiplexer}={int(mux[j])}, mapped: {sorted(mm.mux_values)}",
+            )
+
         if mm.checksum is not None:
             lay = mm.layouts[mm.checksum]
             got = data[:, lay.first_byte]
@@ -289,33 +411,7 @@ class Decoder:
             )
 
         if mm.counter is not None:
-            live = np.flatnonzero(alive)
-            if live.size:
-                c = extract_physical(data[live], mm.layouts[mm.counter]).astype(np.int64)
-                last = self._last_counter.get(mm.name)
-                prev = np.concatenate([[last if last is not None else -1], c[:-1]])
-                delta = (c - prev) % mm.counter_modulus
-                if last is None:
-                    delta[0] = 1  # first frame ever: nothing to compare with
-                self._last_counter[mm.name] = int(c[-1])
-                lost = int(np.sum(delta[delta > 1] - 1))
-                if lost:
-                    result.report.frames_lost[mm.name] += lost
-                rep = np.zeros(idx.size, dtype=bool)
-                rep[live] = delta == 0
-                jump = np.zeros(idx.size, dtype=bool)
-                jump[live] = delta > mm.max_counter_delta
-                pos = np.full(idx.size, -1)
-                pos[live] = np.arange(live.size)
-                reject(rep, Reason.COUNTER_REPEAT, lambda j: f"counter {int(c[pos[j]])} again")
-                reject(
-                    jump,
-                    Reason.COUNTER_JUMP,
-                    lambda j: (
-                        f"counter {int(prev[pos[j]])} -> {int(c[pos[j]])} "
-                        f"({int(delta[pos[j]]) - 1} frames lost)"
-                    ),
-                )
+            self._check_counter(mm, data, code, reject, report)
 
         values = {
             s: extract_physical(data, lay) for s, lay in mm.layouts.items() if s != mm.checksum
@@ -346,11 +442,25 @@ class Decoder:
                 lambda j: f"{what} = {err[j]:.3g} > {mm.norm_tolerance:g}",
             )
 
+        bus_t = batch.timestamps[idx]
+        if mm.companions:
+            self._join(mm, idx, bus_t, code, values, reject, passes)
+
+        for s, accepted_values in mm.valid:
+            v = values[s]
+            bad = v == 0 if accepted_values is None else ~np.isin(v, list(accepted_values))
+            want = "non-zero" if accepted_values is None else sorted(accepted_values)
+            reject(
+                bad, Reason.FLAGGED_INVALID, lambda j, s=s, v=v, w=want: f"{s}={v[j]:g}, valid: {w}"
+            )
+
         if mm.sensor_time is not None:
-            times = values[mm.sensor_time] * mm.sensor_time_scale
+            times = self._sensor_times(
+                mm, values[mm.sensor_time] * mm.sensor_time_scale, bus_t, code, reject
+            )
         else:
-            times = batch.timestamps[idx]
-        live = np.flatnonzero(alive)
+            times = bus_t
+        live = np.flatnonzero(code == _ACCEPTED)
         if live.size:
             tl = times[live]
             last_t = self._last_time.get(mm.name, -np.inf)
@@ -365,10 +475,162 @@ class Decoder:
                 lambda j: f"t={float(tl[pos[j]])!r} s after {float(prevmax[pos[j]])!r} s",
             )
             self._last_time[mm.name] = float(max(last_t, tl.max()))
+        return _Pass(mm, idx, code, examples, values, times)
 
-        keep = np.flatnonzero(alive)
-        report.decoded[mm.name] += keep.size
-        build_outputs(mm, times[keep], {s: v[keep] for s, v in values.items()}, result)
+    def _check_counter(self, mm, data, code, reject, report: DecodeReport) -> None:
+        live = np.flatnonzero(code == _ACCEPTED)
+        if not live.size:
+            return
+        n = code.size
+        c = extract_physical(data[live], mm.layouts[mm.counter]).astype(np.int64)
+        last = self._last_counter.get(mm.name)
+        prev = np.concatenate([[last if last is not None else -1], c[:-1]])
+        delta = (c - prev) % mm.counter_modulus
+        if last is None:
+            delta[0] = 1  # first frame ever: nothing to compare with
+        self._last_counter[mm.name] = int(c[-1])
+        lost = int(np.sum(delta[delta > 1] - 1))
+        if lost:
+            report.frames_lost[mm.name] += lost
+        rep = np.zeros(n, dtype=bool)
+        rep[live] = delta == 0
+        jump = np.zeros(n, dtype=bool)
+        jump[live] = delta > mm.max_counter_delta
+        pos = np.full(n, -1)
+        pos[live] = np.arange(live.size)
+        reject(rep, Reason.COUNTER_REPEAT, lambda j: f"counter {int(c[pos[j]])} again")
+        reject(
+            jump,
+            Reason.COUNTER_JUMP,
+            lambda j: (
+                f"counter {int(prev[pos[j]])} -> {int(c[pos[j]])} "
+                f"({int(delta[pos[j]]) - 1} frames lost)"
+            ),
+        )
+
+    # -- companions ----------------------------------------------------------------------------
+
+    def _companion_frames(self, msg: str, passes: dict[int, _Pass], names: list[str]):
+        """Accepted frames of companion message `msg`: tail of earlier batches, then this one.
+
+        Returns batch positions (-1 for the tail), bus times, serial numbers and values.
+        """
+        reader = self.mapping.companion_readers[msg]
+        tail = self._tails.get(msg)
+        ps = passes.get(id(reader))
+        base = self._serials.get(msg, 0)
+        pos, times, serial = [], [], []
+        vals: dict[str, list] = {s: [] for s in names}
+        if tail is not None:
+            pos.append(np.array([-1]))
+            times.append(np.array([tail.time]))
+            serial.append(np.array([tail.serial]))
+            for s in names:
+                vals[s].append(np.array([tail.values[s]]))
+        if ps is not None:
+            keep = ps.alive
+            pos.append(ps.idx[keep])
+            times.append(ps.times[keep])
+            serial.append(base + np.arange(int(keep.sum())))
+            for s in names:
+                vals[s].append(ps.values[s][keep])
+        cat = lambda parts, dt: np.concatenate(parts) if parts else np.empty(0, dt)  # noqa: E731
+        return (
+            cat(pos, np.int64),
+            cat(times, float),
+            cat(serial, np.int64),
+            {s: cat(v, float) for s, v in vals.items()},
+        )
+
+    def _join(self, mm, idx, bus_t, code, values, reject, passes) -> None:
+        """Companion signals from the latest fresh, unused companion frame before each frame."""
+        for msg in mm.companion_messages:
+            refs = [r for r, (m, _) in mm.companions.items() if m == msg]
+            names = [mm.companions[r][1] for r in refs]
+            cpos, ct, cserial, cvals = self._companion_frames(msg, passes, names)
+            live = np.flatnonzero(code == _ACCEPTED)
+            # idx and cpos are batch positions in file order (tail: -1, before everything)
+            k = np.searchsorted(cpos, idx[live], side="left") - 1
+            have = k >= 0
+            kk = np.where(have, k, 0)
+            age = np.where(have, bus_t[live] - ct[kk] if ct.size else np.inf, np.inf)
+            fresh = have & (np.abs(age) <= mm.join_max_age)
+            ser = np.where(fresh, cserial[kk] if cserial.size else -1, -1)
+            last_used = self._used.get((mm.name, msg), -1)
+            # a companion frame serves one frame: the first that picks it
+            earlier = np.maximum.accumulate(np.concatenate([[last_used], ser[:-1]]))
+            unused = fresh & (ser > earlier)
+            bad = np.zeros(code.size, dtype=bool)
+            bad[live] = ~unused
+            detail_age = np.full(code.size, np.nan)
+            detail_age[live] = np.where(have, age, np.nan)
+            used_before = np.zeros(code.size, dtype=bool)
+            used_before[live] = fresh & ~unused
+
+            def why(j, msg=msg, used_before=used_before, detail_age=detail_age):
+                if used_before[j]:
+                    return f"latest {msg} frame already used by an earlier frame"
+                if np.isnan(detail_age[j]):
+                    return f"no {msg} frame before it"
+                return f"latest {msg} frame {detail_age[j]:.3g} s old > {mm.join_max_age:g} s"
+
+            reject(bad, Reason.NO_COMPANION, why)
+            if unused.any():
+                self._used[(mm.name, msg)] = int(ser[unused].max())
+            for ref, name in zip(refs, names, strict=True):
+                v = np.full(code.size, np.nan)
+                v[live[unused]] = cvals[name][kk[unused]]
+                values[ref] = v
+
+    def _remember_companions(self, reader: MessageMapping, ps: _Pass) -> None:
+        keep = np.flatnonzero(ps.alive)
+        msg = reader.message_name
+        base = self._serials.get(msg, 0)
+        self._serials[msg] = base + keep.size
+        if keep.size:
+            j = keep[-1]
+            self._tails[msg] = _Tail(
+                float(ps.times[j]),
+                {s: float(v[j]) for s, v in ps.values.items()},
+                base + keep.size - 1,
+            )
+
+    # -- sensor time -----------------------------------------------------------------------------
+
+    def _sensor_times(self, mm, raw, bus_t, code, reject) -> np.ndarray:
+        """Unwrapped sensor times (s); implausible ones (offset to bus time) rejected."""
+        st = self._clocks.setdefault(mm.name, _ClockState())
+        times = np.array(raw, dtype=float)
+        live = np.flatnonzero(code == _ACCEPTED)
+        if not live.size:
+            return times
+        r = times[live]
+        if mm.sensor_time_wrap is not None:
+            period = mm.sensor_time_wrap
+            prev = np.concatenate([[r[0] if st.last_raw is None else st.last_raw], r[:-1]])
+            step = r - prev
+            turns = (step < -period / 2).astype(np.int64) - (step > period / 2).astype(np.int64)
+            n = st.wraps + np.cumsum(turns)
+            st.last_raw, st.wraps = float(r[-1]), int(n[-1])
+            times[live] = r + n * period
+        offset = times[live] - bus_t[live]
+        ref = st.ref_offset if st.ref_offset is not None else float(np.median(offset))
+        off = np.full(code.size, np.nan)
+        off[live] = offset
+        bad = np.zeros(code.size, dtype=bool)
+        bad[live] = np.abs(offset - ref) > mm.sensor_time_max_skew
+        reject(
+            bad,
+            Reason.SENSOR_TIME_IMPLAUSIBLE,
+            lambda j: (
+                f"sensor time {times[j]!r} s is {off[j] - ref:+.6g} s off the bus clock"
+                f" (max_skew {mm.sensor_time_max_skew:g} s)"
+            ),
+        )
+        ok = code[live] == _ACCEPTED
+        if ok.any():
+            st.ref_offset = float(np.median(offset[ok]))
+        return times
 
 
 def decode_frames(batch: FrameBatch, mapping: Mapping) -> DecodeResult:

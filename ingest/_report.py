@@ -19,12 +19,16 @@ class Reason(StrEnum):
     UNKNOWN_ID = "unknown id"  # arbitration id not in the mapping
     NOT_DATA_FRAME = "not a data frame"  # remote or error frame
     WRONG_LENGTH = "wrong length"  # payload length differs from the DBC's
+    MUX_UNMAPPED = "multiplexer value not mapped"  # no mapping entry reads this mux value
     CHECKSUM = "checksum failure"  # E2E CRC-8 mismatch
     COUNTER_REPEAT = "counter repeat"  # same counter as the previous frame of the id
     COUNTER_JUMP = "counter jump"  # counter advanced by more than max_counter_delta
     NON_FINITE = "non-finite value"  # NaN/inf in a float signal
     OUT_OF_RANGE = "out of range"  # outside the DBC's [minimum, maximum]
     QUATERNION_NORM = "quaternion norm"  # |‖q‖ - 1| (or |v|² - 1) above norm_tolerance
+    NO_COMPANION = "no companion frame"  # no fresh, unused frame of a joined message
+    FLAGGED_INVALID = "flagged invalid"  # a mapped validity/status signal says invalid
+    SENSOR_TIME_IMPLAUSIBLE = "implausible sensor time"  # offset to bus time off by > max_skew
     TIMESTAMP_BACKWARDS = "timestamp backwards"  # earlier than an accepted frame of the id
 
 

@@ -53,7 +53,8 @@ CASES = [
     ),
     (
         BASE + 'units = "rpm"\n',
-        "[messages.IMU_RATE]: `units` must be one of rad/s, deg/s for 'angular_rate', got 'rpm'",
+        "[messages.IMU_RATE]: `units` must be one of rad/s, deg/s (or a spelling in "
+        "ingest.UNIT_SPELLINGS) for 'angular_rate', got 'rpm'",
     ),
     (
         BASE + 'checksum = "CRC"\n',
@@ -82,8 +83,9 @@ CASES = [
     (
         BASE + "colour = 1\n",
         "[messages.IMU_RATE]: unknown keys ['colour'] (allowed: checksum, "
-        "counter, crc_data_id, euler_convention, extra_signals, kind, max_counter_delta, mounting, "
-        "noise_sigma, norm_tolerance, quaternion_order, sensor_time, signals, source, units)",
+        "counter, crc_data_id, euler_convention, extra_signals, join_max_age, kind, "
+        "max_counter_delta, message, mounting, multiplexer, noise_sigma, norm_tolerance, "
+        "quaternion_order, sensor_time, signals, source, units, valid)",
     ),
     (
         BASE + "mounting = { quaternion = [1, 1, 0, 0] }\n",
