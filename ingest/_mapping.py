@@ -328,6 +328,9 @@ class MessageMapping:
     join_max_age : float
     implicit : bool
         True for an entry made only to read companion frames (no samples of its own).
+    dormant_companions : dict of str to (str, str)
+        Companion signals declared but unused (a `sensor_time` under ``timestamps =
+        "receive"``): their messages are still read and counted.
     """
 
     name: str
@@ -363,6 +366,7 @@ class MessageMapping:
     sensor_time_max_skew: float = DEFAULT_MAX_SKEW
     join_max_age: float = DEFAULT_JOIN_MAX_AGE
     implicit: bool = False
+    dormant_companions: dict[str, tuple[str, str]] = field(default_factory=dict, repr=False)
 
     @property
     def key(self) -> int:
@@ -831,11 +835,15 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) ->
         raise _fail(where, "`crc_data_id` given without `checksum`")
 
     st = tbl.get("sensor_time")
+    dormant: dict[str, tuple[str, str]] = {}
     st_name, st_scale, st_wrap, st_skew = None, 1.0, None, DEFAULT_MAX_SKEW
     if st is not None:
         st_name, st_scale, st_wrap, st_skew = _sensor_time(st, sigs, where)
         if timestamps == "receive":
-            st_name = None  # declared (its frames are still read) but bus timestamps are used
+            # declared (its frames are still read and counted) but bus timestamps are used
+            if st_name in sigs.companions:
+                dormant[st_name] = sigs.companions.pop(st_name)
+            st_name = None
 
     extras = tbl.get("extra_signals", [])
     if not (isinstance(extras, list) and all(isinstance(s, str) for s in extras)):
@@ -890,6 +898,7 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) ->
         sensor_time_wrap=st_wrap,
         sensor_time_max_skew=st_skew,
         join_max_age=float(age),
+        dormant_companions=dormant,
     )
 
 
@@ -1058,7 +1067,7 @@ def _companion_readers(
     """Which entry reads each companion message: a mapped one that has the signals, else new."""
     wanted: dict[str, list[str]] = {}
     for m in parsed.values():
-        for msg, sig in m.companions.values():
+        for msg, sig in (*m.companions.values(), *m.dormant_companions.values()):
             wanted.setdefault(msg, []).append(sig)
         for other in m.companion_messages:
             user = next((e for e in parsed.values() if e.message_name == other), None)

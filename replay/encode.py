@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion import OrientationSamples, RateSamples
-from ingest._bits import insert_raw, physical_to_raw
+from ingest._bits import SignalLayout, insert_raw, physical_to_raw
 from ingest._crc import e2e_crc_rows
 from ingest._frames import FrameBatch
 from ingest._mapping import Mapping, MessageMapping
@@ -45,19 +45,20 @@ def encode_signals(
     start_counter: int = 0,
     counters: np.ndarray | None = None,
 ) -> FrameBatch:
-    """Encode physical signal values of one message into a frame batch.
+    """Encode physical signal values of one mapping entry into a frame batch.
 
     Parameters
     ----------
     mapping : Mapping
     message : str
-        Mapped DBC message name.
+        Mapping entry name (the DBC message name unless the entry says otherwise).
     times : array_like, shape (N,)
-        Bus timestamps of the frames (and sensor time, if the message has one and `values`
+        Bus timestamps of the frames (and sensor time, if the entry has one and `values`
         does not give it).
     values : dict of str to array_like, shape (N,)
-        Physical values by signal name; the counter, checksum and sensor time are filled in
-        when absent. Signals not given are zero (raw).
+        Physical values by signal name (``"MESSAGE.SIGNAL"`` for companion signals); the
+        counter, checksum, sensor time, validity signals (set valid) and multiplexer (the
+        entry's first value) are filled in when absent. Signals not given are zero (raw).
     start_counter : int
         Counter value of the first frame; it then increments modulo its range.
     counters : array_like of int, shape (N,), optional
@@ -66,14 +67,66 @@ def encode_signals(
     Returns
     -------
     FrameBatch
+        One frame per sample; an entry with companion signals gets, before each of its
+        frames, one frame of every companion message (same timestamp), as the decoder joins.
     """
     mm = _entry(mapping, message)
     t = np.asarray(times, dtype=np.float64)
-    n = t.size
-    data = np.zeros((n, max(8, mm.length)), dtype=np.uint8)
     vals = dict(values)
     if mm.sensor_time is not None and mm.sensor_time not in vals:
-        vals[mm.sensor_time] = t / mm.sensor_time_scale
+        st = t / mm.sensor_time_scale
+        if mm.sensor_time_wrap is not None:
+            st = np.mod(st, mm.sensor_time_wrap / mm.sensor_time_scale)
+        vals[mm.sensor_time] = st
+    for sig, accepted in mm.valid:
+        if sig not in vals:
+            vals[sig] = np.full(t.size, 1.0 if accepted is None else min(accepted))
+    own = {k: v for k, v in vals.items() if k not in mm.companions}
+    main = _encode_entry(mm, t, own, start_counter, counters, message)
+    if not mm.companions:
+        return main
+    parts = []
+    for msg in mm.companion_messages:
+        reader = mapping.companion_readers[msg]
+        cvals = {
+            sig: vals[ref] for ref, (m, sig) in mm.companions.items() if m == msg and ref in vals
+        }
+        parts.append(_encode_entry(reader, t, cvals, start_counter, counters, msg))
+    parts.append(main)
+    return _interleave(parts)
+
+
+def _interleave(parts: list[FrameBatch]) -> FrameBatch:
+    """Row k of every part, in part order, then row k + 1 ...: companions precede their frame."""
+    n = len(parts[0])
+    order = np.arange(n * len(parts)).reshape(len(parts), n).T.ravel()
+    width = max(b.data.shape[1] for b in parts)
+    cat = lambda attr: np.concatenate([getattr(b, attr) for b in parts])[order]  # noqa: E731
+    data = np.concatenate([np.pad(b.data, ((0, 0), (0, width - b.data.shape[1]))) for b in parts])
+    return FrameBatch(
+        timestamps=cat("timestamps"),
+        arbitration_id=cat("arbitration_id"),
+        is_extended=cat("is_extended"),
+        length=cat("length"),
+        data=data[order],
+        is_remote=cat("is_remote"),
+        is_error=cat("is_error"),
+        locations=np.arange(order.size, dtype=np.int64),
+        origin=parts[-1].origin,
+    )
+
+
+def _encode_entry(
+    mm: MessageMapping,
+    t: np.ndarray,
+    vals: dict[str, np.ndarray],
+    start_counter: int,
+    counters: np.ndarray | None,
+    label: str,
+) -> FrameBatch:
+    n = t.size
+    data = np.zeros((n, max(8, mm.length)), dtype=np.uint8)
+    vals = dict(vals)
     if mm.counter is not None and mm.counter not in vals:
         c = (
             np.asarray(counters, dtype=np.int64)
@@ -81,14 +134,12 @@ def encode_signals(
             else (start_counter + np.arange(n)) % mm.counter_modulus
         )
         vals[mm.counter] = c
+    if mm.multiplexer is not None and mm.multiplexer not in vals:
+        vals[mm.multiplexer] = np.full(n, float(min(mm.mux_values)))
     for sig in mm.message.signals:
         if sig.name not in vals or sig.name == mm.checksum:
             continue
-        lay = mm.layouts.get(sig.name)
-        if lay is None:
-            from ingest._bits import SignalLayout
-
-            lay = SignalLayout.from_cantools(sig)
+        lay = mm.layouts.get(sig.name) or SignalLayout.from_cantools(sig)
         v = np.asarray(vals[sig.name], dtype=np.float64)
         if v.shape != (n,):
             raise ValueError(f"Expected values of `{sig.name}` to have shape ({n},), got {v.shape}")
@@ -105,7 +156,7 @@ def encode_signals(
         is_remote=np.zeros(n, dtype=bool),
         is_error=np.zeros(n, dtype=bool),
         locations=np.arange(n, dtype=np.int64),
-        origin=f"<encoded {message}>",
+        origin=f"<encoded {label}>",
     )
 
 
