@@ -2,7 +2,8 @@
 
 Main entry points:
 
-* :func:`default_mapping`, :func:`load_mapping` — message set (DBC + TOML mapping).
+* :func:`default_mapping`, :func:`load_mapping` — message set (DBC + TOML mapping);
+  :func:`propose_mapping` — a mapping proposal for your own DBC (``nearcubic map``).
 * :func:`read_log`, :func:`decode_log` — log files through python-can (:data:`LOG_READERS`).
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
 * :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
@@ -21,13 +22,19 @@ from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
 from ._frames import FrameBatch, ReadProblem
 from ._logs import LOG_READERS, LogFormat, iter_log, read_log, register_log_format
 from ._mapping import (
+    DEFAULT_JOIN_MAX_AGE,
+    DEFAULT_MAX_SKEW,
     DEFAULT_NORM_TOLERANCE,
     KINDS,
+    UNIT_SPELLINGS,
     Mapping,
     MessageMapping,
     default_mapping,
+    load_dbc,
     load_mapping,
+    unit_scale,
 )
+from ._propose import SIGNAL_PATTERNS, Proposal, SignalPattern, propose_mapping
 from ._report import DecodeReport, Reason, RejectExample
 from .exceptions import BusError, IngestError, LogFormatError, LogReadError, MappingError
 
@@ -38,9 +45,13 @@ def decode_log(path: str | Path, mapping: Mapping | None = None) -> DecodeResult
 
 
 __all__ = [
+    "DEFAULT_JOIN_MAX_AGE",
+    "DEFAULT_MAX_SKEW",
     "DEFAULT_NORM_TOLERANCE",
     "KINDS",
     "LOG_READERS",
+    "SIGNAL_PATTERNS",
+    "UNIT_SPELLINGS",
     "AccelerationSamples",
     "BusError",
     "BusReader",
@@ -55,10 +66,12 @@ __all__ = [
     "Mapping",
     "MappingError",
     "MessageMapping",
+    "Proposal",
     "ReadProblem",
     "Reason",
     "RejectExample",
     "SignalLayout",
+    "SignalPattern",
     "add_bus_arguments",
     "bus_from_args",
     "crc8",
@@ -70,7 +83,10 @@ __all__ = [
     "extract_physical",
     "extract_raw",
     "iter_log",
+    "load_dbc",
     "load_mapping",
+    "propose_mapping",
     "read_log",
     "register_log_format",
+    "unit_scale",
 ]

@@ -285,36 +285,32 @@ class Decoder:
         sk = keys[order]
         uniq, starts = np.unique(sk, return_index=True)
         ends = np.append(starts[1:], sk.size)[: starts.size]
-        groups: list[tuple[tuple[MessageMapping, ...], np.ndarray]] = []
-        for key, a, b in zip(uniq.tolist(), starts.tolist(), ends.tolist(), strict=True):
-            idx = order[a:b]
-            entries = self.mapping.entries_by_key.get(key)
-            if entries is None:
-                ext = bool(key >> 31)
-                name = hex_id(key & 0x1FFFFFFF, ext)
-                report.add_rejection(
-                    name,
-                    Reason.UNKNOWN_ID,
-                    idx.size,
-                    [
-                        (batch.location(i), f"{int(batch.length[i])} bytes")
-                        for i in idx[:MAX_EXAMPLES]
-                    ],
-                )
-                continue
-            groups.append((entries, idx))
+        # (entries or None for an unknown id, frame indices), in frame-key order
+        plan: list[tuple[tuple[MessageMapping, ...] | None, np.ndarray]] = [
+            (self.mapping.entries_by_key.get(key), order[a:b])
+            for key, a, b in zip(uniq.tolist(), starts.tolist(), ends.tolist(), strict=True)
+        ]
         passes: dict[int, _Pass] = {}
         # Companion readers first: entries that join them need their accepted frames.
         for joined in (False, True):
-            for entries, idx in groups:
-                for mm in entries:
+            for entries, idx in plan:
+                for mm in entries or ():
                     if bool(mm.companions) == joined:
                         passes[id(mm)] = self._check(mm, batch, idx, passes, report)
         for mm in self.mapping.companion_readers.values():
             if id(mm) in passes:
                 self._remember_companions(mm, passes[id(mm)])
-        for entries, _idx in groups:
-            self._account([passes[id(mm)] for mm in entries], batch, report)
+        for entries, idx in plan:
+            if entries is not None:
+                self._account([passes[id(mm)] for mm in entries], batch, report)
+                continue
+            i0 = idx[0]
+            report.add_rejection(
+                hex_id(int(batch.arbitration_id[i0]), bool(batch.is_extended[i0])),
+                Reason.UNKNOWN_ID,
+                idx.size,
+                [(batch.location(i), f"{int(batch.length[i])} bytes") for i in idx[:MAX_EXAMPLES]],
+            )
         for mm in self.mapping.messages.values():
             ps = passes.get(id(mm))
             if ps is None:

@@ -11,7 +11,7 @@ import pkgutil
 from types import ModuleType
 
 #: Listing order in ``nearcubic --help``; modules not named here follow alphabetically.
-ORDER = ["smooth", "listen", "play", "synth", "validate", "tags", "demo"]
+ORDER = ["smooth", "listen", "play", "synth", "validate", "tags", "map", "demo"]
 
 
 def subcommand_modules() -> list[ModuleType]:

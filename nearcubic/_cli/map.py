@@ -1,0 +1,70 @@
+"""``nearcubic map``: propose a mapping TOML for your own DBC."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+from ingest import MappingError, propose_mapping
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "map",
+        help="propose a mapping TOML (which signals are attitude, rate, ...) for a DBC",
+        description="Read a DBC and propose a nearcubic mapping from its messages, signal "
+        "names, units and comments: quaternion, Euler-angle and angular-rate signals, rolling "
+        "counters, validity bits and timestamps. Prints what matched and what did not; check "
+        "the proposal (axes, units, mounting, noise_sigma) before use.",
+    )
+    parser.add_argument("dbc", type=Path, metavar="DBC", help="the DBC file")
+    parser.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        help="write the mapping TOML here (default: print it to stdout, summary to stderr)",
+    )
+    parser.set_defaults(func=run)
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write `text` to `path` through a temporary file beside it: fsync, then rename."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.dbc.is_file():
+        raise MappingError(f"{args.dbc}: no such DBC file")
+    try:
+        proposal = propose_mapping(args.dbc)
+    except MappingError:
+        raise
+    except Exception as exc:  # cantools raises several parse error types
+        raise MappingError(f"{args.dbc}: cannot parse DBC ({exc})") from exc
+    if args.output is not None:
+        out_dir = args.output.resolve().parent
+        dbc_ref = os.path.relpath(args.dbc.resolve(), out_dir)
+        text = proposal.toml(dbc_ref)
+        proposal.mapping(dbc_ref, args.output)  # the proposal must load as written
+        write_atomic(args.output, text)
+        print(proposal.summary())
+        print(f"wrote {args.output}: check it, then use --mapping {args.output}")
+    else:
+        dbc_ref = str(args.dbc)
+        text = proposal.toml(dbc_ref)
+        proposal.mapping(dbc_ref)
+        print(proposal.summary(), file=sys.stderr)
+        sys.stdout.write(text)
+    return 0 if proposal.entries else 1
