@@ -267,7 +267,7 @@ class Proposal:
             out.append("not matched (in messages with matches):")
             out.extend(f"  {u}" for u in self.unmatched)
         if self.quiet_messages:
-            out.append(f"{self.quiet_messages} messages without attitude or rate signals")
+            out.append(f"messages without attitude or rate signals: {self.quiet_messages}")
         return "\n".join(out)
 
     def mapping(self, dbc_ref: str, path: Path | None = None) -> Mapping:
@@ -325,9 +325,10 @@ def _classify(message: Any, sig: Any) -> _Signal:
     return _Signal(message.name, mux, sig, None, None, "")
 
 
-def _unit_of(sigs: list[_Signal]) -> str | None:
-    units = {s.sig.unit for s in sigs}
-    return units.pop() if len(units) == 1 else None
+def _unit_of(sigs: list[_Signal], dimension: str) -> str | None:
+    """The first signal's DBC unit if all signals have that unit's scale (any spelling)."""
+    scales = {unit_scale(s.sig.unit, dimension) for s in sigs}
+    return sigs[0].sig.unit if len(scales) == 1 and None not in scales else None
 
 
 def _time_entry(sig: _Signal, ref: str) -> dict | None:
@@ -369,6 +370,14 @@ def propose_mapping(dbc: str | Path) -> Proposal:
         if roles == {"timestamp"}:
             time_messages[name] = next(s for s in sigs if s.role == "timestamp")
 
+    # a single timestamp-only message that shares no name token with any other message
+    # (e.g. "ACME_TIME" beside "ACME_RATES") stamps every entry
+    lone_clock = None
+    if len(time_messages) == 1:
+        ((tname, tsig),) = time_messages.items()
+        distinct = set(tokens(tname)) - common
+        if not any(distinct & set(tokens(m.name)) for m in db.messages if m.name != tname):
+            lone_clock = (tname, tsig)
     candidates: list[_Entry] = []
     attention: list[str] = []
     for (msg, mux), sigs in classified.items():
@@ -411,7 +420,7 @@ def propose_mapping(dbc: str | Path) -> Proposal:
                 words = {t for a in "xyz" for t in tokens(by_axis[a].sig.name)}
                 # a gyro's rates beat rate-unit look-alikes (SBG's "delta angle" per second)
                 e.score = 20 + 3 * bool(words & _RATE_WORDS) - 5 * bool(words & {"delta"})
-                e.units = _unit_of([by_axis[a] for a in "xyz"])
+                e.units = _unit_of([by_axis[a] for a in "xyz"], "angular_rate")
             e.counter = counter
             axes_used = set(by_axis)
             for s in pool:
@@ -435,6 +444,10 @@ def propose_mapping(dbc: str | Path) -> Proposal:
                 )
                 if best is not None and own & (set(tokens(best[0])) - common):
                     e.sensor_time = _time_entry(best[1], f"{best[0]}.{best[1].sig.name}")
+                elif lone_clock is not None:
+                    e.sensor_time = _time_entry(
+                        lone_clock[1], f"{lone_clock[0]}.{lone_clock[1].sig.name}"
+                    )
             candidates.append(e)
             for s in pool:
                 if s.role == "checksum":
@@ -460,6 +473,11 @@ def propose_mapping(dbc: str | Path) -> Proposal:
                 break
             sig = donor.axes[a]
             axes[a] = sig
+            e.valid.extend(
+                f"{donor.message}.{v.sig.name}"
+                for v in by_message[donor.message]
+                if v.role == "validity" and v.axis == a and v.sig.length == 1
+            )
             e.notes.append(
                 f"{e.message}: {_AXIS_NAMES[a]} taken from {donor.message}.{sig.sig.name}"
             )
@@ -473,7 +491,7 @@ def propose_mapping(dbc: str | Path) -> Proposal:
             else f"{axes[a].message}.{axes[a].sig.name}"
             for a in "zyx"
         ]
-        e.units = _unit_of([axes[a] for a in "zyx"])
+        e.units = _unit_of([axes[a] for a in "zyx"], "angle")
         if e.units is None:
             e.score = -1
             attention.append(f"{e.message}: Euler angles with different units, not proposed")
@@ -493,6 +511,19 @@ def propose_mapping(dbc: str | Path) -> Proposal:
         tables.add(e.table)
     for e in entries:
         attention.extend(e.notes)
+        joined = sorted(
+            {s.split(".", 1)[0] for s in [*e.signals, *e.valid] if "." in s}
+            | (
+                {e.sensor_time["signal"].split(".", 1)[0]}
+                if e.sensor_time and "." in e.sensor_time["signal"]
+                else set()
+            )
+        )
+        if joined:
+            attention.append(
+                f"{e.message}: joins {', '.join(joined)}; their frames must arrive before each"
+                f" {e.message} frame (the cycle's last message should carry the entry)"
+            )
 
     used = {(e.message, s) for e in candidates for s in e.signals}
     used |= {(e.message, e.counter) for e in candidates if e.counter}
@@ -500,6 +531,12 @@ def propose_mapping(dbc: str | Path) -> Proposal:
     unmatched = []
     quiet = 0
     matched_messages = {e.message for e in candidates}
+    matched_messages |= {
+        s.split(".", 1)[0]
+        for e in entries
+        for s in [*e.signals, (e.sensor_time or {}).get("signal", "")]
+        if "." in s
+    }
     for name, sigs in by_message.items():
         if name not in matched_messages:
             quiet += 1

@@ -55,7 +55,11 @@ def run(args: argparse.Namespace) -> int:
         raise MappingError(f"{args.dbc}: cannot parse DBC ({exc})") from exc
     if args.output is not None:
         out_dir = args.output.resolve().parent
-        dbc_ref = os.path.relpath(args.dbc.resolve(), out_dir)
+        dbc_abs = args.dbc.resolve()
+        # relative when the DBC sits at or below the mapping's folder, else absolute
+        dbc_ref = (
+            str(dbc_abs.relative_to(out_dir)) if dbc_abs.is_relative_to(out_dir) else str(dbc_abs)
+        )
         text = proposal.toml(dbc_ref)
         proposal.mapping(dbc_ref, args.output)  # the proposal must load as written
         write_atomic(args.output, text)
