@@ -9,6 +9,7 @@ Every frame ends up either in the output or in the :class:`DecodeReport` under o
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -203,7 +204,7 @@ class _Pass:
     mm: MessageMapping
     idx: np.ndarray
     code: np.ndarray  # -1 accepted, else rank in CHECK_ORDER
-    examples: dict[int, list[tuple[int, str]]]
+    calls: list[tuple[int, np.ndarray, Callable[[int], str]]]  # (rank, positions, detail)
     values: dict[str, np.ndarray]
     times: np.ndarray
 
@@ -331,23 +332,25 @@ class Decoder:
         """Count each frame once: decoded if any entry used it, else the furthest reason."""
         name = group[0].mm.message_name
         idx = group[0].idx
-        codes = np.stack([p.code for p in group]) if len(group) > 1 else group[0].code[None]
-        accepted = (codes == _ACCEPTED).any(axis=0)
-        final = np.where(accepted, _ACCEPTED, codes.max(axis=0))
-        report.decoded[name] += int(accepted.sum())
-        for rank in np.unique(final[~accepted]).tolist():
-            n = int(np.count_nonzero(final == rank))
-            examples: list[tuple[int, str]] = []
+        if len(group) == 1:
+            final = group[0].code
+        else:
+            codes = np.stack([p.code for p in group])
+            final = np.where((codes == _ACCEPTED).any(axis=0), _ACCEPTED, codes.max(axis=0))
+        report.decoded[name] += int(np.count_nonzero(final == _ACCEPTED))
+        for rank in np.unique(final[final != _ACCEPTED]).tolist():
+            examples: list[tuple[str, str]] = []
+            taken: set[int] = set()
             for p in group:
-                for pos, detail in p.examples.get(rank, []):
-                    if final[pos] == rank and len(examples) < MAX_EXAMPLES:
-                        examples.append((pos, detail))
-            examples.sort()
+                for r, bad, detail in p.calls:
+                    if r != rank or len(examples) >= MAX_EXAMPLES:
+                        continue
+                    for j in bad[final[bad] == rank][:MAX_EXAMPLES].tolist():
+                        if j not in taken and len(examples) < MAX_EXAMPLES:
+                            taken.add(j)
+                            examples.append((batch.location(idx[j]), detail(j)))
             report.add_rejection(
-                name,
-                CHECK_ORDER[rank],
-                n,
-                [(batch.location(idx[pos]), detail) for pos, detail in examples],
+                name, CHECK_ORDER[rank], int(np.count_nonzero(final == rank)), examples
             )
 
     # -- one entry's checks ------------------------------------------------------------------
@@ -361,14 +364,14 @@ class Decoder:
         report: DecodeReport,
     ) -> _Pass:
         code = np.full(idx.size, _ACCEPTED, dtype=np.int64)
-        examples: dict[int, list[tuple[int, str]]] = {}
+        calls: list[tuple[int, np.ndarray, Callable[[int], str]]] = []
 
         def reject(mask: np.ndarray, reason: Reason, detail) -> None:
             bad = np.flatnonzero(mask & (code == _ACCEPTED))
             if bad.size:
                 rank = _RANK[reason]
                 code[bad] = rank
-                examples[rank] = [(int(j), detail(j)) for j in bad[:MAX_EXAMPLES]]
+                calls.append((rank, bad, detail))
 
         flags = batch.is_remote[idx] | batch.is_error[idx]
         reject(
@@ -390,10 +393,13 @@ class Decoder:
 
         if mm.mux_values is not None:
             mux = extract_physical(data, mm.layouts[mm.multiplexer])
+            mapped = sorted(
+                {v for e in self.mapping.entries_by_key[mm.key] for v in e.mux_values or ()}
+            )
             reject(
                 ~np.isin(mux, list(mm.mux_values)),
                 Reason.MUX_UNMAPPED,
-                lambda j: f"{mm.multiplexer}={int(mux[j])}, mapped: {sorted(mm.mux_values)}",
+                lambda j: f"{mm.multiplexer}={int(mux[j])}, mapped: {mapped}",
             )
 
         if mm.checksum is not None:
@@ -471,7 +477,7 @@ class Decoder:
                 lambda j: f"t={float(tl[pos[j]])!r} s after {float(prevmax[pos[j]])!r} s",
             )
             self._last_time[mm.name] = float(max(last_t, tl.max()))
-        return _Pass(mm, idx, code, examples, values, times)
+        return _Pass(mm, idx, code, calls, values, times)
 
     def _check_counter(self, mm, data, code, reject, report: DecodeReport) -> None:
         live = np.flatnonzero(code == _ACCEPTED)
