@@ -80,6 +80,22 @@ class FrameBatch:
         """Payload bytes carried (sum of lengths)."""
         return int(self.length.sum())
 
+    def select(self, indices: np.ndarray) -> FrameBatch:
+        """The frames at `indices` (e.g. a slice of a log fed as live batches), no problems."""
+        i = np.asarray(indices, dtype=np.int64)
+        return FrameBatch(
+            timestamps=self.timestamps[i],
+            arbitration_id=self.arbitration_id[i],
+            is_extended=self.is_extended[i],
+            length=self.length[i],
+            data=self.data[i],
+            is_remote=self.is_remote[i],
+            is_error=self.is_error[i],
+            locations=self.locations[i],
+            origin=self.origin,
+            location_kind=self.location_kind,
+        )
+
     def location(self, i: int) -> str:
         """Human-readable location of frame `i`."""
         if self.location_kind == "line":
