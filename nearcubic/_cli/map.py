@@ -53,6 +53,9 @@ def run(args: argparse.Namespace) -> int:
         raise
     except Exception as exc:  # cantools raises several parse error types
         raise MappingError(f"{args.dbc}: cannot parse DBC ({exc})") from exc
+    if not proposal.entries:  # nothing to write: say what was seen
+        print(proposal.summary(), file=sys.stderr)
+        return 1
     if args.output is not None:
         out_dir = args.output.resolve().parent
         dbc_abs = args.dbc.resolve()
@@ -71,4 +74,4 @@ def run(args: argparse.Namespace) -> int:
         proposal.mapping(dbc_ref)
         print(proposal.summary(), file=sys.stderr)
         sys.stdout.write(text)
-    return 0 if proposal.entries else 1
+    return 0
