@@ -605,6 +605,7 @@ def _multiplexing(
             )
         allowed = set(values)
     sigs.layouts[mux] = SignalLayout.from_cantools(message.get_signal_by_name(mux))
+    sigs.dbc_signals[mux] = message.get_signal_by_name(mux)
     return (mux, frozenset(allowed)) if allowed is not None else (None, None)
 
 
@@ -734,6 +735,7 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) ->
         raise _fail(where, f"`signals` must be a non-empty list of signal names, got {signals!r}")
     for s in signals:
         sigs.add(s, "signals", companion_ok=family != "auxiliary")
+    _multiplexing(message, sigs, tbl.get("multiplexer"), where)  # mux conflicts first
 
     qorder = tbl.get("quaternion_order")
     conv = tbl.get("euler_convention")
