@@ -20,7 +20,22 @@ __all__ = ["decode_frames_reference"]
 
 
 def decode_frames_reference(batch: FrameBatch, mapping: Mapping) -> DecodeResult:
-    """Decode `batch` frame by frame with cantools; same semantics as :func:`decode_frames`."""
+    """Decode `batch` frame by frame with cantools; same semantics as :func:`decode_frames`.
+
+    Covers one entry per frame id without multiplexing, companions or validity signals
+    (the shipped message sets); other mappings raise ``ValueError``.
+    """
+    unsupported = [
+        mm.name
+        for group in mapping.entries_by_key.values()
+        for mm in group
+        if len(group) > 1 or mm.companions or mm.mux_values is not None or mm.valid
+    ]
+    if unsupported:
+        raise ValueError(
+            "Expected `mapping` without multiplexed, joined or validity-gated entries,"
+            f" got {', '.join(unsupported)}"
+        )
     result = DecodeResult()
     rep = result.report
     rep.read = len(batch) + len(batch.problems)

@@ -275,3 +275,85 @@ def test_report_formatting_and_concatenate():
     assert both.report.read == 12 and len(both.rates["gyro"]) == 8
     both.report.check()
     assert isinstance(both.rates["gyro"], RateSamples)
+
+
+# --- sensor time of the shipped classic set ---------------------------------------------------
+
+#: Start 0.5 s before the IMU clock's 2^32 µs wrap (71.6 min), so every drive crosses it.
+WRAP_T0 = 2**32 * 1e-6 - 0.5
+
+
+def _sensor_timed_stream(mapping, n=200, seed=3):
+    """IMU_QUAT + IMU_RATE (with their time frames) at 100 Hz; bus clock = sample time +
+    a growing player lateness of up to 50 ms (a loaded host), frames still in order."""
+    t = WRAP_T0 + 0.01 * np.arange(n)
+    rot = Rotation.from_rotvec(np.outer(np.linspace(0, 2, n), [0.1, 0.2, 1.0]))
+    w = np.tile([0.1, -0.2, 0.3], (n, 1))
+    batch = merge_batches(
+        [
+            encode_orientations(OrientationSamples(t, rot, "imu"), mapping, "IMU_QUAT"),
+            encode_vectors(t + 0.002, w, mapping, "IMU_RATE"),
+        ]
+    )
+    rng = np.random.default_rng(seed)
+    lateness = np.maximum.accumulate(rng.uniform(0, 0.05, len(batch)))
+    batch.timestamps[:] = batch.timestamps + lateness
+    return batch, t, rot
+
+
+def test_shipped_sensor_time_survives_lateness_and_wrap():
+    mapping = default_mapping(timestamps="sensor")
+    assert mapping.messages["IMU_QUAT"].sensor_time == "IMU_QUAT_TIME.T"
+    assert mapping.messages["IMU_QUAT"].sensor_time_wrap == pytest.approx(2**32 * 1e-6)
+    batch, t, rot = _sensor_timed_stream(mapping)
+    assert len(batch) == 4 * 200  # each sample frame follows its time frame
+    res = decode_frames(batch, mapping)
+    assert res.report.n_rejected == 0
+    assert res.report.decoded["IMU_QUAT_TIME"] == 200 == res.report.decoded["IMU_QUAT"]
+    # microsecond ticks: sample times within half a microsecond, lateness gone, wrap undone
+    assert np.abs(res.orientations["imu"].times - t).max() <= 5e-7
+    assert np.abs(res.rates["gyro"].times - (t + 0.002)).max() <= 5e-7
+    assert (res.orientations["imu"].rotations.inv() * rot).magnitude().max() < 1.2e-4
+    # live batches of 7 frames give the same samples
+    dec = Decoder(mapping)
+    parts = [
+        dec.decode(batch.select(np.arange(i, min(i + 7, len(batch)))))
+        for i in range(0, len(batch), 7)
+    ]
+    joined = DecodeResult.concatenate(parts)
+    assert joined.report.decoded == res.report.decoded and joined.report.n_rejected == 0
+    assert np.array_equal(joined.orientations["imu"].times, res.orientations["imu"].times)
+
+
+def test_receive_time_default_reads_time_frames_and_sends_none():
+    receive = default_mapping()
+    assert receive.timestamps == "receive" and receive.messages["IMU_QUAT"].sensor_time is None
+    batch, t, _ = _sensor_timed_stream(default_mapping(timestamps="sensor"))
+    res = decode_frames(batch, receive)
+    assert res.report.n_rejected == 0 and res.report.decoded["IMU_QUAT_TIME"] == 200
+    quat = batch.arbitration_id == receive.messages["IMU_QUAT"].frame_id
+    assert np.array_equal(res.orientations["imu"].times, batch.timestamps[quat])
+    # the encoder under receive time sends the sample frames only (old recordings unchanged)
+    plain = encode_orientations(
+        OrientationSamples(t, Rotation.identity(t.size), "imu"), receive, "IMU_QUAT"
+    )
+    assert set(plain.arbitration_id.tolist()) == {0x100}
+
+
+def test_sensor_time_backwards_and_implausible_rejected_alone():
+    mapping = default_mapping(timestamps="sensor")
+    n = 50
+    t = 100.0 + 0.01 * np.arange(n)
+    st = t.copy()
+    st[10] = t[10] + 300.0  # garbage: 300 s ahead of the bus clock
+    st[20] = t[20] - 0.5  # half a second back: not a wrap (< 2147 s), a step backwards
+    batch = encode_vectors(
+        t, np.zeros((n, 3)), mapping, "IMU_RATE", extra={"IMU_RATE_TIME.T": st * 1e6}
+    )
+    res = decode_frames(batch, mapping)
+    assert res.report.rejected == {
+        ("IMU_RATE", Reason.SENSOR_TIME_IMPLAUSIBLE): 1,
+        ("IMU_RATE", Reason.TIMESTAMP_BACKWARDS): 1,
+    }
+    # µs ticks: within half a microsecond
+    np.testing.assert_allclose(res.rates["gyro"].times, np.delete(t, [10, 20]), rtol=0, atol=5e-7)
