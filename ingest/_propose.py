@@ -1,15 +1,18 @@
 """DBC → mapping proposal: find attitude, rate, counter, validity and timestamp signals.
 
 Signals are classified by a registry of :class:`SignalPattern` (name tokens, unit dimension,
-layout), tried in order, first match wins; no per-vendor code. Signal names are split into
-lower-case tokens (``"SBG_EKF_EULER_ROLL"`` → sbg, ekf, euler, roll; ``"GyroRateX"`` → gyro,
-rate, x) and units are read with :data:`ingest.UNIT_SPELLINGS`. Matched signals are then
-grouped per message (per multiplexer value for multiplexed messages) into mapping entries:
-a quaternion (4 components, or the vector part), Euler angles (roll, pitch and yaw/heading —
-completed from another message when one message carries only some), or a rate vector; plus
-the message's counter, the validity bits of the axes used, and a timestamp of the same or a
-timestamp-only message. The best candidate of each kind is proposed, the others are written
-as commented-out alternatives, and everything that matched nothing is listed.
+layout), tried in order, first match wins; no per-vendor code. A signal whose name matches no
+pattern is tried again with the words of its DBC comment (``CM_ SG_``) added. Names are split
+into lower-case tokens (``"SBG_EKF_EULER_ROLL"`` → sbg, ekf, euler, roll; ``"GyroRateX"`` →
+gyro, rate, x) and units are read with :data:`ingest.UNIT_SPELLINGS`.
+
+Matched signals are grouped per message (per multiplexer value for multiplexed messages) into
+mapping entries: a quaternion (4 components, or the vector part), Euler angles (roll, pitch
+and yaw/heading, the missing one taken from another message when a message carries two), or
+a rate vector; plus the message's counter, the validity bits of the axes used, and a
+timestamp of the same or of a timestamp-only message. The best candidate of each kind is
+proposed, the others are written as commented-out alternatives, and what matched nothing is
+listed.
 """
 
 from __future__ import annotations
@@ -314,14 +317,18 @@ def _classify(message: Any, sig: Any) -> _Signal:
     mux = sig.multiplexer_ids[0] if sig.multiplexer_ids else None
     if sig.is_multiplexer:
         return _Signal(message.name, None, sig, "multiplexer", None, "multiplexer")
-    for pat in SIGNAL_PATTERNS:
-        if pat.matches(sig, toks):
-            axis = None
-            if pat.role == "quaternion":
-                axis = _quaternion_component(toks)
-            else:
-                axis = next((AXIS_TOKENS[t] for t in toks if t in AXIS_TOKENS), None)
-            return _Signal(message.name, mux, sig, pat.role, axis, pat.note)
+    # the name first; a cryptic name ("B7") may be explained by its DBC comment
+    comment = tokens(sig.comment) if isinstance(sig.comment, str) else []
+    for words, note in ((toks, ""), (toks + comment, " (from its comment)")):
+        for pat in SIGNAL_PATTERNS:
+            if pat.matches(sig, words):
+                if pat.role == "quaternion":
+                    axis = _quaternion_component(words)
+                else:
+                    axis = next((AXIS_TOKENS[t] for t in toks if t in AXIS_TOKENS), None)
+                return _Signal(message.name, mux, sig, pat.role, axis, pat.note + note)
+        if not comment:
+            break
     return _Signal(message.name, mux, sig, None, None, "")
 
 
@@ -511,6 +518,11 @@ def propose_mapping(dbc: str | Path) -> Proposal:
         tables.add(e.table)
     for e in entries:
         attention.extend(e.notes)
+        attention.extend(
+            f"{e.message}.{c.sig.name}: {c.note}"
+            for c in by_message[e.message]
+            if c.note.endswith("(from its comment)") and c.sig.name in (*e.signals, *e.valid)
+        )
         joined = sorted(
             {s.split(".", 1)[0] for s in [*e.signals, *e.valid] if "." in s}
             | (

@@ -93,6 +93,7 @@ def _frames(t, ypr, rates, *, faults=()):
             "ACME_RATES": {
                 "Counter": k % 16,
                 "Valid_Rates": 1,
+                "B7": 1,
                 "RollRate": rates[k, 0],
                 "PitchRate": rates[k, 1],
                 "YawRate": rates[k, 2],

@@ -180,6 +180,7 @@ def test_units_taken_from_the_dbc(tmp_path):
                 {
                     "Counter": k % 16,
                     "Valid_Rates": 1,
+                    "B7": 1,
                     "RollRate": 90.0,
                     "PitchRate": -45.0,
                     "YawRate": 1.5,
