@@ -707,7 +707,9 @@ def _sensor_time(st: Any, sigs: _Signals, where: str) -> tuple:
     return name, scale, period, float(skew)
 
 
-def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) -> MessageMapping:
+def _parse_message(
+    name: str, tbl: Any, db: Any, where: str, timestamps: str, own_dbc: bool = False
+) -> MessageMapping:
     if not isinstance(tbl, dict):
         raise _fail(where, f"must be a table, got {tbl!r}")
     unknown = set(tbl) - _MSG_KEYS
@@ -722,7 +724,14 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) ->
         message = db.get_message_by_name(msg_name)
     except KeyError:
         names = ", ".join(m.name for m in db.messages)
-        raise _fail(where, f"no message {msg_name!r} in the DBC (messages: {names})") from None
+        hint = (
+            "; for your own DBC, propose a mapping with `nearcubic map DBC -o mapping.toml`"
+            if own_dbc
+            else ""
+        )
+        raise _fail(
+            where, f"no message {msg_name!r} in the DBC (messages: {names}){hint}"
+        ) from None
     kind = tbl.get("kind")
     if kind not in KINDS:
         raise _fail(where, f"`kind` must be one of {', '.join(KINDS)}; got {kind!r}")
@@ -1015,6 +1024,7 @@ def mapping_from_dict(
             raise _fail(where, f"`timestamps` must be 'sensor' or 'receive', got {timestamps!r}")
     elif timestamps not in _TIMESTAMPS:
         raise ValueError(f"Expected `timestamps` to be 'sensor' or 'receive', got {timestamps!r}")
+    own_dbc = dbc is not None  # a DBC given for this mapping file (``--dbc``)
     if dbc is None:
         dbc = doc.get("dbc")
         if not isinstance(dbc, str):
@@ -1037,7 +1047,7 @@ def mapping_from_dict(
     parsed: dict[str, MessageMapping] = {}
     seen_sources: dict[tuple[str, str], str] = {}
     for name, tbl in msgs.items():
-        m = _parse_message(name, tbl, db, f"{where} [messages.{name}]", timestamps)
+        m = _parse_message(name, tbl, db, f"{where} [messages.{name}]", timestamps, own_dbc)
         if m.family != "auxiliary":
             prev = seen_sources.get((m.family, m.source))
             if prev:

@@ -142,3 +142,23 @@ def test_top_level_errors(tmp_path):
     with pytest.raises(MappingError, match="cannot read mapping file"):
         load_mapping(tmp_path / "absent.toml")
     assert issubclass(MappingError, ValueError)
+
+
+def test_shipped_mapping_on_a_foreign_dbc_points_to_nearcubic_map():
+    dbc = Path(__file__).parent / "files" / "dbc" / "acme_ins.dbc"
+    with pytest.raises(MappingError) as e:
+        load_mapping(DATA / "nearcubic.toml", dbc=dbc)
+    assert str(e.value) == (
+        f"{DATA / 'nearcubic.toml'} [messages.IMU_QUAT]: no message 'IMU_QUAT' in the DBC "
+        "(messages: ACME_PITCH_ROLL, ACME_HEADING, ACME_RATES, ACME_TIME, ACME_TEMPERATURE); "
+        "for your own DBC, propose a mapping with `nearcubic map DBC -o mapping.toml`"
+    )
+
+
+def test_timestamps_option_validated(tmp_path):
+    p = _mapping_file(tmp_path, 'timestamps = "gps"\n' + BASE)
+    with pytest.raises(MappingError) as e:
+        load_mapping(p)
+    assert str(e.value) == f"{p}: `timestamps` must be 'sensor' or 'receive', got 'gps'"
+    with pytest.raises(ValueError, match="Expected `timestamps` to be 'sensor' or 'receive'"):
+        default_mapping(timestamps="bus")
