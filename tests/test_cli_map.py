@@ -98,3 +98,33 @@ def test_map_nothing_found_exits_1(tmp_path, capsys):
     assert out == ""
     assert code == 1
     assert "nothing: no attitude or angular-rate signals recognised" in err
+
+
+def test_own_dbc_in_a_minute_map_then_smooth(tmp_path, capsys, monkeypatch):
+    """`nearcubic map` → `nearcubic smooth --mapping`: a split-heading, sensor-timed IMU."""
+    import test_ingest_join as acme
+
+    monkeypatch.setattr(acme, "N", 400)
+    t = acme.T0 + 0.01 * np.arange(acme.N)  # crosses the sensor clock's 2^32 µs wrap
+    yaw = np.round((10.0 * (t - acme.T0) + 180.0) % 360.0 - 180.0, 2)  # 10 °/s, wrapping
+    ypr = np.column_stack([yaw, np.zeros_like(t), np.zeros_like(t)])
+    rates = np.column_stack([np.zeros_like(t), np.zeros_like(t), np.full_like(t, 10.0)])
+    log = tmp_path / "drive.log"
+    with can.Logger(str(log)) as writer:
+        for msg in acme._frames(t, ypr, rates).to_messages():
+            writer.on_message_received(msg)
+    mapping = tmp_path / "acme.toml"
+    code, _, err = run_cli(capsys, "map", str(DBC_DIR / "acme_ins.dbc"), "-o", str(mapping))
+    assert code == 0, err
+    out_csv = tmp_path / "out.csv"
+    code, out, err = run_cli(
+        capsys, "smooth", str(log), "--mapping", str(mapping), "-o", str(out_csv)
+    )
+    assert code == 0, err
+    assert "read 1600 frames: decoded 1600, rejected 0" in out
+    rows = np.genfromtxt(out_csv, delimiter=",", names=True)
+    # stamped with the sensor clock (unwrapped), not the bus clock 1000 s later
+    assert abs(rows["t"][0] - t[0]) < 0.02 and abs(rows["t"][-1] - t[-1]) < 0.02
+    # the smoothed yaw rate is the 10 °/s the sensor reported (tolerance: edge effects of
+    # the spline over 4 s of noise-free data are far below 0.1 °/s)
+    assert np.abs(np.rad2deg(rows["wz"]) - 10.0).max() < 0.1
