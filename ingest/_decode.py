@@ -194,6 +194,10 @@ CHECK_ORDER: tuple[Reason, ...] = (
     Reason.TIMESTAMP_BACKWARDS,
 )
 _RANK = {r: k for k, r in enumerate(CHECK_ORDER)}
+
+#: Offsets (sensor − bus time) of the latest frames kept to judge the next batch's: an odd
+#: number large enough that a burst of a few garbage stamps stays a minority.
+CLOCK_MEMORY = 15
 _ACCEPTED = -1
 
 
@@ -228,7 +232,7 @@ class _ClockState:
 
     last_raw: float | None = None
     wraps: int = 0
-    ref_offset: float | None = None
+    recent: np.ndarray = field(default_factory=lambda: np.empty(0))
 
 
 class Decoder:
@@ -616,7 +620,11 @@ class Decoder:
             st.last_raw, st.wraps = float(r[-1]), int(n[-1])
             times[live] = r + n * period
         offset = times[live] - bus_t[live]
-        ref = st.ref_offset if st.ref_offset is not None else float(np.median(offset))
+        # reference: median offset of this batch's frames and the last few before it, so a
+        # lone garbage stamp cannot move it and a wrong start heals within a few frames
+        pool = np.concatenate([st.recent, offset])
+        ref = float(np.median(pool))
+        st.recent = pool[-CLOCK_MEMORY:]
         off = np.full(code.size, np.nan)
         off[live] = offset
         bad = np.zeros(code.size, dtype=bool)
@@ -629,9 +637,6 @@ class Decoder:
                 f" (max_skew {mm.sensor_time_max_skew:g} s)"
             ),
         )
-        ok = code[live] == _ACCEPTED
-        if ok.any():
-            st.ref_offset = float(np.median(offset[ok]))
         return times
 
 

@@ -45,7 +45,7 @@ Additions (version 1, all optional; older files mean what they meant before)::
     #                                   # a sample is used only when every listed signal is
     #                                   # non-zero (string) or one of `values` (table)
     sensor_time = { signal = "SBG_ECAN_MSG_EKF_INFO.SBG_EFK_TIME_STAMP", units = "us",
-                    wrap = true, max_skew = 1.0 }
+                    wrap = true, max_skew = 10.0 }
     join_max_age = 0.1                  # seconds, for "MESSAGE.SIGNAL" companion signals
 
 Any signal name (in `signals`, `valid`, `sensor_time`) may be ``"MESSAGE.SIGNAL"``: a signal
@@ -62,7 +62,7 @@ counts modulo ``M = 2**length × scale`` seconds; a step back by more than ``M/2
 (+M), a step forward by more than ``M/2`` an unwrap of a late frame (-M). A sensor time whose
 offset from the bus timestamp differs from the reference offset by more than `max_skew`
 seconds (default :data:`DEFAULT_MAX_SKEW`) is rejected as "implausible sensor time"; the
-reference is the median offset of the first batch's frames, then of each batch's accepted ones.
+reference is the median offset over the batch's frames and the 15 frames before them.
 
 Kinds: ``attitude``, ``camera_pose``, ``smoother_attitude`` (→ OrientationSamples),
 ``angular_rate``, ``smoother_rate`` (→ RateSamples), ``smoother_acceleration``
@@ -120,9 +120,10 @@ DEFAULT_NORM_TOLERANCE = 1e-3
 DEFAULT_JOIN_MAX_AGE = 0.1
 
 #: Largest accepted change (seconds) of the offset sensor time − bus time against the
-#: reference offset. Bus latency and a loaded player's lateness stay far below 1 s, while a
-#: corrupted or garbage timestamp is off by far more; a 100 ppm clock drifts 1 s in 2.8 h.
-DEFAULT_MAX_SKEW = 1.0
+#: reference offset. Bus latency stays in milliseconds and even an overloaded player's
+#: lateness in seconds, while a corrupted or garbage timestamp is off by far more; a 100 ppm
+#: clock drifts 10 s only after 28 h (and the reference follows it from batch to batch).
+DEFAULT_MAX_SKEW = 10.0
 
 #: kind → (output family, default source)
 KINDS: dict[str, tuple[str, str]] = {

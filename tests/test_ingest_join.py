@@ -174,7 +174,7 @@ def test_invalid_lost_and_implausible_frames_rejected_alone(tmp_path):
         "ACME_HEADING.Valid_Heading=0, valid: non-zero",
     ]
     assert details[("ACME_RATES", Reason.SENSOR_TIME_IMPLAUSIBLE)].endswith(
-        "s is +500 s off the bus clock (max_skew 1 s)"
+        "s is +500 s off the bus clock (max_skew 10 s)"
     )
     keep = np.setdiff1d(np.arange(N), [5, 7, 10, 20])
     np.testing.assert_allclose(res.orientations["imu"].times, t[keep], rtol=0, atol=1e-9)
