@@ -61,6 +61,10 @@ class DecodeResult:
     extras : dict of str to dict of str to ndarray
         By message name: ``"times"`` and every extra signal's physical values, shape (N,).
     report : DecodeReport
+    receive_times : dict of str to ndarray
+        By mapping entry name: bus (receive) timestamps of the entry's samples, shape (N,),
+        aligned with its samples; with a `sensor_time` the difference is the transport's
+        lateness (sensor clock offset included).
     """
 
     orientations: dict[str, OrientationSamples] = field(default_factory=dict)
@@ -68,6 +72,7 @@ class DecodeResult:
     accelerations: dict[str, AccelerationSamples] = field(default_factory=dict)
     extras: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     report: DecodeReport = field(default_factory=DecodeReport)
+    receive_times: dict[str, np.ndarray] = field(default_factory=dict)
 
     @staticmethod
     def concatenate(results: list[DecodeResult]) -> DecodeResult:
@@ -89,6 +94,10 @@ class DecodeResult:
                 else:
                     a = np.concatenate([p.accelerations for p in parts])
                     getattr(out, attr)[k] = AccelerationSamples(t, a, k)
+        for name in dict.fromkeys(k for r in results for k in r.receive_times):
+            out.receive_times[name] = np.concatenate(
+                [r.receive_times[name] for r in results if name in r.receive_times]
+            )
         for name in dict.fromkeys(k for r in results for k in r.extras):
             parts = [r.extras[name] for r in results if name in r.extras]
             out.extras[name] = {s: np.concatenate([p[s] for p in parts]) for s in parts[0]}
@@ -321,8 +330,10 @@ class Decoder:
             if ps is None:
                 empty = {s: np.empty(0) for s in (*mm.layouts, *mm.companions)}
                 build_outputs(mm, np.empty(0), empty, result)
+                result.receive_times[mm.name] = np.empty(0)
             else:
                 keep = ps.alive
+                result.receive_times[mm.name] = batch.timestamps[ps.idx[keep]]
                 build_outputs(
                     mm, ps.times[keep], {s: v[keep] for s, v in ps.values.items()}, result
                 )

@@ -41,6 +41,7 @@ Additions (version 1, all optional; older files mean what they meant before)::
     #                                   # its signals are defined for, from the DBC)
     signals = ["Gyro_Rate_Roll", "Gyro_Rate_Pitch", "Gyro_Rate_Yaw"]
     units = "degrees/s"                 # any spelling in UNIT_SPELLINGS; omitted: the DBC's
+    #                                   # unit (an unknown or missing one is an error)
     valid = ["Validity_Gyro_Rate_Roll", { signal = "INS_Status", values = [2, 3] }]
     #                                   # a sample is used only when every listed signal is
     #                                   # non-zero (string) or one of `values` (table)
@@ -51,11 +52,12 @@ Additions (version 1, all optional; older files mean what they meant before)::
 Any signal name (in `signals`, `valid`, `sensor_time`) may be ``"MESSAGE.SIGNAL"``: a signal
 of another DBC message (a *companion*), e.g. heading in one message and pitch/roll in another,
 or a timestamp message. Join rule: a frame of the entry's message takes the values of the
-latest accepted companion frame received at or before it, no older than `join_max_age`
-seconds; each companion frame serves at most one frame of each entry (a frame that finds no
-fresh, unused companion frame is rejected as "no companion frame"). Companion frames are
-checked as the entry mapping that message declares (if any), else for length, multiplexer
-value, finiteness and DBC range, and counted as decoded under their message name.
+latest accepted companion frame received before it (stream order), no older than
+`join_max_age` seconds; each companion frame serves at most one frame of each entry (a frame
+that finds no fresh, unused companion frame is rejected as "no companion frame"). Companion
+frames are checked as the entry mapping that message declares (if any; it must list the
+joined signals), else for length, finiteness and DBC range, and counted as decoded under
+their message name. Companion signals must not be multiplexed; joins do not chain.
 
 Sensor time wrap-around (`wrap = true`, unsigned integer signals with offset 0): the clock
 counts modulo ``M = 2**length × scale`` seconds; a step back by more than ``M/2`` is a wrap

@@ -314,6 +314,9 @@ def test_shipped_sensor_time_survives_lateness_and_wrap():
     assert np.abs(res.orientations["imu"].times - t).max() <= 5e-7
     assert np.abs(res.rates["gyro"].times - (t + 0.002)).max() <= 5e-7
     assert (res.orientations["imu"].rotations.inv() * rot).magnitude().max() < 1.2e-4
+    # the receive times of the samples give the player's lateness back (0 to 50 ms)
+    lateness = res.receive_times["IMU_QUAT"] - res.orientations["imu"].times
+    assert 0 <= lateness.min() and lateness.max() <= 0.05 + 5e-7
     # live batches of 7 frames give the same samples
     dec = Decoder(mapping)
     parts = [
@@ -323,6 +326,7 @@ def test_shipped_sensor_time_survives_lateness_and_wrap():
     joined = DecodeResult.concatenate(parts)
     assert joined.report.decoded == res.report.decoded and joined.report.n_rejected == 0
     assert np.array_equal(joined.orientations["imu"].times, res.orientations["imu"].times)
+    assert np.array_equal(joined.receive_times["IMU_QUAT"], res.receive_times["IMU_QUAT"])
 
 
 def test_receive_time_default_reads_time_frames_and_sends_none():
