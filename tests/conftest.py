@@ -15,3 +15,10 @@ def shared_dir() -> Path:
     if not path.is_dir():
         pytest.skip(f"external data not available: {path} does not exist")
     return path
+
+
+@pytest.fixture(name="shared")
+def shared_fixture() -> Path:
+    """:func:`shared_dir` as a fixture (``from conftest import`` is ambiguous: there is a
+    second conftest module under tests/socketcan/)."""
+    return shared_dir()

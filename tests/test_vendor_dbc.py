@@ -7,7 +7,6 @@ import can
 import cantools
 import numpy as np
 import pytest
-from conftest import shared_dir
 from scipy.spatial.transform import Rotation
 
 from ingest import FrameBatch, Reason, decode_frames, load_dbc, propose_mapping
@@ -15,8 +14,8 @@ from ingest import FrameBatch, Reason, decode_frames, load_dbc, propose_mapping
 pytestmark = pytest.mark.external_data
 
 
-def _dbc(name: str):
-    path = shared_dir() / "peer_vendor_dbc" / name
+def _dbc(shared, name: str):
+    path = shared / "peer_vendor_dbc" / name
     if not path.is_file():
         pytest.skip(f"external data not available: {path}")
     return path
@@ -37,8 +36,8 @@ def _frame(msg, t, values):
     )
 
 
-def test_race_technology(tmp_path):
-    prop = propose_mapping(_dbc("racetech_vehicle.dbc"))
+def test_race_technology(tmp_path, shared):
+    prop = propose_mapping(_dbc(shared, "racetech_vehicle.dbc"))
     att, rate = prop.entries
     assert (att.kind, att.message, att.signals) == (
         "attitude",
@@ -99,8 +98,8 @@ def test_race_technology(tmp_path):
     np.testing.assert_allclose(res.rates["gyro"].rates, np.deg2rad([[1.5, -2.0, 45.0]] * 20))
 
 
-def test_sbg_excerpt(tmp_path):
-    prop = propose_mapping(_dbc("sbg_ecan.dbc"))
+def test_sbg_excerpt(tmp_path, shared):
+    prop = propose_mapping(_dbc(shared, "sbg_ecan.dbc"))
     att, rate = prop.entries
     assert (att.message, att.signals, att.quaternion_order) == (
         "SBG_ECAN_MSG_EKF_QUAT",
@@ -144,8 +143,8 @@ def test_sbg_excerpt(tmp_path):
     np.testing.assert_allclose(res.rates["gyro"].rates, [[0.1, 0.2, -0.3]] * 30)
 
 
-def test_made_up_multiplexed_variant(tmp_path):
-    prop = propose_mapping(_dbc("mux_MODIFIED.dbc"))
+def test_made_up_multiplexed_variant(tmp_path, shared):
+    prop = propose_mapping(_dbc(shared, "mux_MODIFIED.dbc"))
     att, rate = prop.entries
     assert (att.message, att.mux, rate.message, rate.mux) == (
         "RT_SB_INS_MUX",
