@@ -9,6 +9,7 @@ Every frame ends up either in the output or in the :class:`DecodeReport` under o
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -65,6 +66,9 @@ class DecodeResult:
         By mapping entry name: bus (receive) timestamps of the entry's samples, shape (N,),
         aligned with its samples; with a `sensor_time` the difference is the transport's
         lateness (sensor clock offset included).
+    entry_rejected : Counter
+        ``(entry name, Reason)`` → frames that an entry could not use although another entry
+        reading the same frame id did (so the frame counts as decoded in `report`).
     """
 
     orientations: dict[str, OrientationSamples] = field(default_factory=dict)
@@ -73,6 +77,7 @@ class DecodeResult:
     extras: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     report: DecodeReport = field(default_factory=DecodeReport)
     receive_times: dict[str, np.ndarray] = field(default_factory=dict)
+    entry_rejected: Counter = field(default_factory=Counter)
 
     @staticmethod
     def concatenate(results: list[DecodeResult]) -> DecodeResult:
@@ -80,6 +85,7 @@ class DecodeResult:
         out = DecodeResult()
         for r in results:
             out.report.merge(r.report)
+            out.entry_rejected.update(r.entry_rejected)
         for attr in ("orientations", "rates", "accelerations"):
             keys = dict.fromkeys(k for r in results for k in getattr(r, attr))
             for k in keys:
@@ -316,7 +322,7 @@ class Decoder:
                 self._remember_companions(mm, passes[id(mm)])
         for entries, idx in plan:
             if entries is not None:
-                self._account([passes[id(mm)] for mm in entries], batch, report)
+                self._account([passes[id(mm)] for mm in entries], batch, result)
                 continue
             i0 = idx[0]
             report.add_rejection(
@@ -343,15 +349,23 @@ class Decoder:
     # -- accounting ------------------------------------------------------------------------
 
     @staticmethod
-    def _account(group: list[_Pass], batch: FrameBatch, report: DecodeReport) -> None:
+    def _account(group: list[_Pass], batch: FrameBatch, result: DecodeResult) -> None:
         """Count each frame once: decoded if any entry used it, else the furthest reason."""
+        report = result.report
         name = group[0].mm.message_name
         idx = group[0].idx
         if len(group) == 1:
             final = group[0].code
         else:
             codes = np.stack([p.code for p in group])
-            final = np.where((codes == _ACCEPTED).any(axis=0), _ACCEPTED, codes.max(axis=0))
+            used = (codes == _ACCEPTED).any(axis=0)
+            final = np.where(used, _ACCEPTED, codes.max(axis=0))
+            for p in group:
+                # another multiplexer value is not a loss: the frame is not this entry's
+                lost = used & (p.code != _ACCEPTED) & (p.code != _RANK[Reason.MUX_UNMAPPED])
+                partial = p.code[lost]
+                for rank, n in zip(*np.unique(partial, return_counts=True), strict=True):
+                    result.entry_rejected[(p.mm.name, CHECK_ORDER[int(rank)])] += int(n)
         report.decoded[name] += int(np.count_nonzero(final == _ACCEPTED))
         for rank in np.unique(final[final != _ACCEPTED]).tolist():
             examples: list[tuple[str, str]] = []

@@ -96,6 +96,7 @@ def test_each_entry_reads_only_its_multiplexer_value(tmp_path):
     assert rep.read == 103
     assert rep.decoded["ACME_PAGED"] == 100
     assert rep.rejected[("ACME_PAGED", Reason.MUX_UNMAPPED)] == 3
+    assert not res.entry_rejected  # the other page's frames are not losses of an entry
     ex = next(e for e in rep.examples if e.reason == Reason.MUX_UNMAPPED)
     assert ex.detail == "Page=7, mapped: [0, 1]"
     got = res.orientations["imu"].rotations
@@ -255,3 +256,34 @@ def test_unit_of_the_wrong_dimension_is_not_accepted():
     assert unit_scale("furlong", "angle") is None
     # every registry entry is already in its lookup form (lower case, no spaces)
     assert all(k == k.lower().replace(" ", "") for k in UNIT_SPELLINGS)
+
+
+def test_several_quantities_from_one_message_count_each_frame_once(tmp_path):
+    """Two entries read IMU_QUAT: a frame is decoded if either used it, rejected once else."""
+    from ingest import default_mapping
+    from replay.encode import encode_signals
+
+    shipped = default_mapping()
+    body = (
+        '[messages.IMU_QUAT]\nkind = "attitude"\nsignals = ["QX", "QY", "QZ"]\n'
+        'quaternion_order = "xyz"\n'
+        '[messages.QUAT_COUNTER]\nkind = "auxiliary"\nmessage = "IMU_QUAT"\nsignals = ["CNT"]\n'
+    )
+    mapping = load_mapping(_mapping(tmp_path, body, dbc=shipped.dbc_path))
+    n = 20
+    qx = np.zeros(n)
+    qx[[3, 4]] = 0.9  # with qy = 0.9 below: |v|² = 1.62 > 1, not a quaternion
+    qy = np.where(qx > 0, 0.9, 0.0)
+    batch = encode_signals(
+        mapping, "IMU_QUAT", 0.01 * np.arange(n), {"QX": qx, "QY": qy, "QZ": np.zeros(n)}
+    )
+    batch.length[7] = 5  # both entries reject it
+    res = decode_frames(batch, mapping)
+    rep = res.report
+    assert rep.read == n == rep.n_decoded + rep.n_rejected
+    assert rep.decoded == {"IMU_QUAT": n - 1}  # frames 3 and 4 still gave a counter value
+    assert rep.rejected == {("IMU_QUAT", Reason.WRONG_LENGTH): 1}
+    assert len(res.orientations["imu"]) == n - 3
+    # the attitude entry's own losses are not silent
+    assert res.entry_rejected == {("IMU_QUAT", Reason.QUATERNION_NORM): 2}
+    assert res.extras["QUAT_COUNTER"]["CNT"].size == n - 1
