@@ -239,6 +239,7 @@ class _Tail:
     time: float
     values: dict[str, float]
     serial: int
+    position: int  # in the stream of all frames decoded by this Decoder
 
 
 @dataclass
@@ -273,6 +274,8 @@ class Decoder:
         self._serials: dict[str, int] = {}
         self._used: dict[tuple[str, str], int] = {}
         self._clocks: dict[str, _ClockState] = {}
+        self._last_position: dict[str, int] = {}
+        self._seen = 0  # frames of earlier batches: stream position of this batch's first
 
     def reset(self) -> None:
         """Forget counters, timestamps, companions and clocks (e.g. between unrelated logs)."""
@@ -283,8 +286,10 @@ class Decoder:
             self._serials,
             self._used,
             self._clocks,
+            self._last_position,
         ):
             d.clear()
+        self._seen = 0
 
     def decode(self, batch: FrameBatch) -> DecodeResult:
         """Decode one batch of frames.
@@ -343,6 +348,7 @@ class Decoder:
                 build_outputs(
                     mm, ps.times[keep], {s: v[keep] for s, v in ps.values.items()}, result
                 )
+        self._seen += len(batch)
         report.check()
         return result
 
@@ -544,7 +550,8 @@ class Decoder:
     def _companion_frames(self, msg: str, passes: dict[int, _Pass], names: list[str]):
         """Accepted frames of companion message `msg`: tail of earlier batches, then this one.
 
-        Returns batch positions (-1 for the tail), bus times, serial numbers and values.
+        Returns stream positions (frames decoded before this batch + batch index), bus times,
+        serial numbers and the values of `names`.
         """
         reader = self.mapping.companion_readers[msg]
         tail = self._tails.get(msg)
@@ -553,14 +560,14 @@ class Decoder:
         pos, times, serial = [], [], []
         vals: dict[str, list] = {s: [] for s in names}
         if tail is not None:
-            pos.append(np.array([-1]))
+            pos.append(np.array([tail.position]))
             times.append(np.array([tail.time]))
             serial.append(np.array([tail.serial]))
             for s in names:
                 vals[s].append(np.array([tail.values[s]]))
         if ps is not None:
             keep = ps.alive
-            pos.append(ps.idx[keep])
+            pos.append(self._seen + ps.idx[keep])
             times.append(ps.times[keep])
             serial.append(base + np.arange(int(keep.sum())))
             for s in names:
@@ -574,43 +581,72 @@ class Decoder:
         )
 
     def _join(self, mm, idx, bus_t, code, values, reject, passes) -> None:
-        """Companion signals from the latest fresh, unused companion frame before each frame."""
+        """Companion signals from the latest fresh, unused companion frame of this cycle.
+
+        The companion frame must come after the previous frame of this frame id (any status:
+        a frame of an earlier cycle never pairs), be at most `join_max_age` older, not have
+        served an earlier frame, and, with `join_counter`, carry the same counter value.
+        """
+        position = self._seen + idx  # stream positions of this frame id's frames
+        previous = np.concatenate([[self._last_position.get(mm.name, -1)], position[:-1]])
+        if idx.size:
+            self._last_position[mm.name] = int(position[-1])
         for msg in mm.companion_messages:
             refs = [r for r, (m, _) in mm.companions.items() if m == msg]
             names = [mm.companions[r][1] for r in refs]
+            reader = self.mapping.companion_readers[msg]
+            if mm.join_counter:
+                names.append(reader.counter)
             cpos, ct, cserial, cvals = self._companion_frames(msg, passes, names)
             live = np.flatnonzero(code == _ACCEPTED)
-            # idx and cpos are batch positions in file order (tail: -1, before everything)
-            k = np.searchsorted(cpos, idx[live], side="left") - 1
+            n = code.size
+            k = np.searchsorted(cpos, position[live], side="left") - 1
             have = k >= 0
             kk = np.where(have, k, 0)
+            cp = cpos[kk] if cpos.size else np.full(live.size, -1)
+            this_cycle = have & (cp > previous[live])
             age = np.where(have, bus_t[live] - ct[kk] if ct.size else np.inf, np.inf)
-            fresh = have & (np.abs(age) <= mm.join_max_age)
+            fresh = this_cycle & (np.abs(age) <= mm.join_max_age)
             ser = np.where(fresh, cserial[kk] if cserial.size else -1, -1)
             last_used = self._used.get((mm.name, msg), -1)
             # a companion frame serves one frame: the first that picks it
             earlier = np.maximum.accumulate(np.concatenate([[last_used], ser[:-1]]))
             unused = fresh & (ser > earlier)
-            bad = np.zeros(code.size, dtype=bool)
-            bad[live] = ~unused
-            detail_age = np.full(code.size, np.nan)
-            detail_age[live] = np.where(have, age, np.nan)
-            used_before = np.zeros(code.size, dtype=bool)
-            used_before[live] = fresh & ~unused
+            ok = unused.copy()
+            theirs = mine = None
+            if mm.join_counter:
+                theirs = cvals[reader.counter][kk] if cpos.size else np.zeros(live.size)
+                mine = values[mm.counter][live]
+                ok &= theirs == mine
+            why_code = np.zeros(n, dtype=np.int64)  # detail of each rejected frame
+            why_code[live] = np.select(
+                [~have, ~this_cycle, ~(np.abs(age) <= mm.join_max_age), ~unused, ~ok],
+                [1, 2, 3, 4, 5],
+                0,
+            )
+            lived = np.full(n, -1)
+            lived[live] = np.arange(live.size)
 
-            def why(j, msg=msg, used_before=used_before, detail_age=detail_age):
-                if used_before[j]:
-                    return f"latest {msg} frame already used by an earlier frame"
-                if np.isnan(detail_age[j]):
+            def why(j, msg=msg, why_code=why_code, lived=lived, age=age, t=theirs, m=mine):
+                c, i = why_code[j], lived[j]
+                if c == 1:
                     return f"no {msg} frame before it"
-                return f"latest {msg} frame {detail_age[j]:.3g} s old > {mm.join_max_age:g} s"
+                if c == 2:
+                    return f"no {msg} frame since the previous {mm.message_name} frame"
+                if c == 3:
+                    return f"latest {msg} frame {age[i]:.3g} s old > {mm.join_max_age:g} s"
+                if c == 4:
+                    return f"latest {msg} frame already used by an earlier frame"
+                return f"latest {msg} frame has counter {int(t[i])}, this frame {int(m[i])}"
 
+            bad = np.zeros(n, dtype=bool)
+            bad[live] = ~ok
             reject(bad, Reason.NO_COMPANION, why)
-            if unused.any():
-                self._used[(mm.name, msg)] = int(ser[unused].max())
-            for ref, name in zip(refs, names, strict=True):
-                v = np.full(code.size, np.nan)
-                v[live[unused]] = cvals[name][kk[unused]]
+            if ok.any():
+                self._used[(mm.name, msg)] = int(ser[ok].max())
+            for ref, name in zip(refs, names, strict=False):
+                v = np.full(n, np.nan)
+                v[live[ok]] = cvals[name][kk[ok]]
                 values[ref] = v
 
     def _remember_companions(self, reader: MessageMapping, ps: _Pass) -> None:
@@ -624,6 +660,7 @@ class Decoder:
                 float(ps.times[j]),
                 {s: float(v[j]) for s, v in ps.values.items()},
                 base + keep.size - 1,
+                self._seen + int(ps.idx[j]),
             )
 
     # -- sensor time -----------------------------------------------------------------------------

@@ -47,14 +47,17 @@ Additions (version 1, all optional; older files mean what they meant before)::
     #                                   # non-zero (string) or one of `values` (table)
     sensor_time = { signal = "SBG_ECAN_MSG_EKF_INFO.SBG_EFK_TIME_STAMP", units = "us",
                     wrap = true, max_skew = 10.0 }
-    join_max_age = 0.1                  # seconds, for "MESSAGE.SIGNAL" companion signals
+    join_max_age = 0.01                 # seconds, for "MESSAGE.SIGNAL" companion signals
+    join_counter = true                 # companions must carry this entry's counter value
 
 Any signal name (in `signals`, `valid`, `sensor_time`) may be ``"MESSAGE.SIGNAL"``: a signal
 of another DBC message (a *companion*), e.g. heading in one message and pitch/roll in another,
 or a timestamp message. Join rule: a frame of the entry's message takes the values of the
-latest accepted companion frame received before it (stream order), no older than
-`join_max_age` seconds; each companion frame serves at most one frame of each entry (a frame
-that finds no fresh, unused companion frame is rejected as "no companion frame"). Companion
+latest accepted companion frame received before it (stream order) and after the previous
+frame of the entry's message (its own cycle), no older than `join_max_age` seconds, not used
+by an earlier frame of the entry (each companion frame serves one), and with `join_counter`
+carrying the same counter value; a frame without such a companion frame is rejected as
+"no companion frame". Companion
 frames are checked as the entry mapping that message declares (if any; it must list the
 joined signals), else for length, finiteness and DBC range, and counted as decoded under
 their message name. Companion signals must not be multiplexed; joins do not chain.
@@ -116,10 +119,11 @@ log = logging.getLogger(__name__)
 DEFAULT_NORM_TOLERANCE = 1e-3
 
 #: Oldest companion frame (seconds before the entry's frame) a join accepts. Vendors send a
-#: cycle's messages back to back (microseconds apart); 0.1 s also covers a loaded host's
-#: receive jitter, and a stale frame of an earlier cycle is excluded anyway because each
-#: companion frame serves one frame only.
-DEFAULT_JOIN_MAX_AGE = 0.1
+#: cycle's messages back to back (microseconds apart on a logger's clock); 20 ms also covers
+#: a loaded host's receive jitter. Frames of an earlier cycle are excluded by the cycle rule
+#: (a companion must follow the previous frame of the entry's message) and by use (each serves
+#: one frame); the age limit only matters when that previous frame was lost as well.
+DEFAULT_JOIN_MAX_AGE = 0.02
 
 #: Largest accepted change (seconds) of the offset sensor time − bus time against the
 #: reference offset. Bus latency stays in milliseconds and even an overloaded player's
@@ -243,6 +247,7 @@ _MSG_KEYS = {
     "norm_tolerance",
     "valid",
     "join_max_age",
+    "join_counter",
 }
 _SENSOR_TIME_KEYS = {"signal", "units", "wrap", "max_skew"}
 
@@ -329,6 +334,8 @@ class MessageMapping:
         Wrap period of the sensor time in seconds (None: no wrap-around).
     sensor_time_max_skew : float
     join_max_age : float
+    join_counter : bool
+        Companion frames must carry this entry's counter value (in their reader's counter).
     implicit : bool
         True for an entry made only to read companion frames (no samples of its own).
     dormant_companions : dict of str to (str, str)
@@ -368,6 +375,7 @@ class MessageMapping:
     sensor_time_wrap: float | None = None
     sensor_time_max_skew: float = DEFAULT_MAX_SKEW
     join_max_age: float = DEFAULT_JOIN_MAX_AGE
+    join_counter: bool = False
     implicit: bool = False
     dormant_companions: dict[str, tuple[str, str]] = field(default_factory=dict, repr=False)
 
@@ -873,6 +881,12 @@ def _parse_message(
     if not (_is_num(age) and age >= 0):
         raise _fail(where, f"`join_max_age` must be a non-negative number of seconds, got {age!r}")
 
+    join_counter = tbl.get("join_counter", False)
+    if not isinstance(join_counter, bool):
+        raise _fail(where, f"`join_counter` must be true or false, got {join_counter!r}")
+    if join_counter and counter is None:
+        raise _fail(where, "`join_counter` needs this entry's `counter`")
+
     tol = tbl.get("norm_tolerance", DEFAULT_NORM_TOLERANCE)
     if not (_is_num(tol) and 0 < tol < 1):
         raise _fail(where, f"`norm_tolerance` must be a number in (0, 1), got {tol!r}")
@@ -912,6 +926,7 @@ def _parse_message(
         sensor_time_wrap=st_wrap,
         sensor_time_max_skew=st_skew,
         join_max_age=float(age),
+        join_counter=join_counter,
         dormant_companions=dormant,
     )
 
@@ -1107,6 +1122,13 @@ def _companion_readers(
             )
         else:
             readers[msg] = _implicit_reader(db, msg, names)
+    for m in parsed.values():
+        for msg in m.companion_messages if m.join_counter else ():
+            if readers[msg].counter is None:
+                raise _fail(
+                    f"{where} [messages.{m.name}]",
+                    f"`join_counter` needs a [messages] entry for {msg} with its `counter`",
+                )
     return readers
 
 

@@ -166,7 +166,7 @@ def test_invalid_lost_and_implausible_frames_rejected_alone(tmp_path):
     }
     details = {(e.message, e.reason): e.detail for e in rep.examples}
     assert details[("ACME_PITCH_ROLL", Reason.NO_COMPANION)] == (
-        "latest ACME_HEADING frame already used by an earlier frame"
+        "no ACME_HEADING frame since the previous ACME_PITCH_ROLL frame"
     )
     flagged = [e.detail for e in rep.examples if e.reason == Reason.FLAGGED_INVALID]
     assert flagged == [
@@ -264,3 +264,55 @@ def test_join_mapping_errors(tmp_path, old, new, message):
     with pytest.raises(MappingError) as e:
         load_mapping(p)
     assert str(e.value) == f"{p} {message}"
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_lost_frames_never_mix_cycles(tmp_path, seed):
+    """Drop 15 % of all frames at random: every sample that survives carries its own cycle's
+    heading, pitch/roll and sensor time (yaw, pitch and roll change every cycle)."""
+    mapping = _mapping(tmp_path)
+    n = 400
+    t = T0 + 0.01 * np.arange(n)
+    k = np.arange(n)
+    ypr = np.column_stack([(k * 0.37) % 340 - 170, (k * 0.11) % 80 - 40, (k * 0.23) % 300 - 150])
+    ypr = np.round(ypr, 2)
+    rates = np.column_stack([k * 0.01, -k * 0.02, k * 0.03]) % 250
+    rates = np.round(rates, 2)
+    full = _frames(t, ypr, rates)
+    rng = np.random.default_rng(seed)
+    keep = np.flatnonzero(rng.random(len(full)) >= 0.15)
+    batch = full.select(keep)
+    res = decode_frames(batch, mapping)
+    rep = res.report
+    assert rep.read == len(batch) == rep.n_decoded + rep.n_rejected
+    att = res.orientations["imu"]
+    assert len(att) > n // 3  # enough survived for the check to mean something
+    cycle = np.rint((att.times - T0) / 0.01).astype(int)
+    np.testing.assert_allclose(att.times, t[cycle], rtol=0, atol=1e-9)  # times are cycle times
+    want = _truth_rotation(ypr[cycle])
+    assert np.max((att.rotations * want.inv()).magnitude()) < 1e-9
+    gyro = res.rates["gyro"]
+    cycle = np.rint((gyro.times - T0) / 0.01).astype(int)
+    np.testing.assert_allclose(gyro.rates, np.deg2rad(rates[cycle]), atol=1e-12)
+
+
+def test_join_counter_keeps_time_frames_with_their_samples():
+    """Shipped set: a time frame with another counter than its sample frame is not joined."""
+    from fusion import OrientationSamples
+    from ingest import default_mapping
+    from replay.encode import encode_orientations, encode_signals, merge_batches
+
+    sensor, receive = default_mapping(timestamps="sensor"), default_mapping()
+    assert sensor.messages["IMU_QUAT"].join_counter
+    n = 20
+    t = 50.0 + 0.01 * np.arange(n)
+    quat = encode_orientations(
+        OrientationSamples(t, Rotation.identity(n), "imu"), receive, "IMU_QUAT"
+    )
+    time_frames = encode_signals(
+        sensor, "IMU_QUAT_TIME", t - 1e-4, {"T": t * 1e6}, counters=(np.arange(n) + 1) % 16
+    )
+    res = decode_frames(merge_batches([time_frames, quat]), sensor)
+    assert res.report.rejected == {("IMU_QUAT", Reason.NO_COMPANION): n}
+    ex = next(e for e in res.report.examples if e.reason == Reason.NO_COMPANION)
+    assert ex.detail == "latest IMU_QUAT_TIME frame has counter 1, this frame 0"

@@ -84,7 +84,7 @@ CASES = [
     (
         BASE + "colour = 1\n",
         "[messages.IMU_RATE]: unknown keys ['colour'] (allowed: checksum, "
-        "counter, crc_data_id, euler_convention, extra_signals, join_max_age, kind, "
+        "counter, crc_data_id, euler_convention, extra_signals, join_counter, join_max_age, kind, "
         "max_counter_delta, message, mounting, multiplexer, noise_sigma, norm_tolerance, "
         "quaternion_order, sensor_time, signals, source, units, valid)",
     ),
