@@ -481,11 +481,12 @@ def _rotation_from(spec: Any, where: str) -> Rotation:
         if not (isinstance(e, list) and len(e) == 3 and all(_is_num(x) for x in e)):
             raise _fail(where, f"`euler` must be 3 numbers, got {e!r}")
         units = spec.get("units", "rad")
-        if units not in ("rad", "deg"):
-            raise _fail(where, f"`units` must be 'rad' or 'deg', got {units!r}")
+        scale = unit_scale(units, "angle") if isinstance(units, str) else None
+        if scale is None:
+            raise _fail(where, f"`units` must be 'rad' or 'deg' (or a spelling), got {units!r}")
         conv = spec.get("convention", "xyz")
         _check_convention(conv, where)
-        return Rotation.from_euler(conv, e, degrees=units == "deg")
+        return Rotation.from_euler(conv, np.asarray(e, dtype=float) * scale)
     raise _fail(where, f"needs `quaternion` or `euler`, got keys {sorted(spec)}")
 
 

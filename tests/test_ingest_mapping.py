@@ -162,3 +162,20 @@ def test_timestamps_option_validated(tmp_path):
     assert str(e.value) == f"{p}: `timestamps` must be 'sensor' or 'receive', got 'gps'"
     with pytest.raises(ValueError, match="Expected `timestamps` to be 'sensor' or 'receive'"):
         default_mapping(timestamps="bus")
+
+
+def test_mounting_euler_units_accept_spellings(tmp_path):
+    for units in ("deg", "degrees", "°"):
+        p = _mapping_file(
+            tmp_path,
+            BASE + f'mounting = {{ euler = [0, 0, 90], convention = "xyz", units = "{units}" }}\n',
+        )
+        m = load_mapping(p).messages["IMU_RATE"].mounting
+        assert abs(m.magnitude() - 3.141592653589793 / 2) < 1e-12
+    p = _mapping_file(tmp_path, BASE + 'mounting = { euler = [0, 0, 90], units = "grad" }\n')
+    with pytest.raises(MappingError) as e:
+        load_mapping(p)
+    assert str(e.value) == (
+        f"{p} [messages.IMU_RATE] `mounting`: `units` must be 'rad' or 'deg' (or a spelling),"
+        " got 'grad'"
+    )
