@@ -422,15 +422,27 @@ class LiveStats:
         }
 
     def summary(self) -> str:
+        """One line; figures that need data the run did not have (a rate needs two batches
+        of frames, a latency an estimate) are left out rather than printed as NaN."""
         lat = self.latency_percentiles()
-        return (
+        parts = [
             f"{self.frames_in} frames in ({self.decode.n_decoded} decoded, "
-            f"{self.decode.n_rejected} rejected), {self.estimates_out} estimates out, "
-            f"{self.throughput_fps:.0f} frames/s, busy {100 * self.busy_fraction:.0f} %, "
-            f"latency median {1e3 * lat['median']:.1f} ms p95 {1e3 * lat['p95']:.1f} ms "
-            f"max {1e3 * lat['max']:.1f} ms"
-            + (f", {self.kernel_drops} dropped by the kernel" if self.kernel_drops else "")
-        )
+            f"{self.decode.n_rejected} rejected), {self.estimates_out} estimates out"
+        ]
+        if math.isfinite(self.throughput_fps):
+            parts.append(f"{self.throughput_fps:.0f} frames/s")
+        if math.isfinite(self.busy_fraction):
+            parts.append(f"busy {100 * self.busy_fraction:.0f} %")
+        if math.isfinite(lat["median"]):
+            parts.append(
+                f"latency median {1e3 * lat['median']:.1f} ms p95 {1e3 * lat['p95']:.1f} ms "
+                f"max {1e3 * lat['max']:.1f} ms"
+            )
+        if self.kernel_drops:
+            parts.append(f"{self.kernel_drops} dropped by the kernel")
+        if self.stop_reason:
+            parts.append(f"stopped: {self.stop_reason}")
+        return ", ".join(parts)
 
 
 #: ``on_estimates(rows)``: called with every block of newly published rows (`OUTPUT_DTYPE`).
@@ -533,6 +545,7 @@ class LivePipeline:
         # Drops are counted from here: a frame lost while the pipeline warms up is lost too.
         self._drops0 = receive_drops(bus)
         self._stop = threading.Event()
+        self._stop_reason = "stopped"
         self._counters = dict.fromkeys(self.outputs.names(), 0)
         self._bus_stamped = {
             mm.source: mm.sensor_time is None for mm in self.mapping.messages.values()
@@ -543,8 +556,10 @@ class LivePipeline:
         self._pub: list[np.ndarray] = []
 
     # -- control -----------------------------------------------------------------------
-    def stop(self) -> None:
-        """Ask :meth:`run` to end after the current batch (thread-safe)."""
+    def stop(self, reason: str = "stopped") -> None:
+        """Ask :meth:`run` to end after the current batch (thread-safe; signal-handler safe:
+        it only sets an event). `reason` becomes :attr:`LiveStats.stop_reason`."""
+        self._stop_reason = str(reason)
         self._stop.set()
 
     def run(
@@ -583,7 +598,7 @@ class LivePipeline:
         try:
             while True:
                 if self._stop.is_set() or (stop_event is not None and stop_event.is_set()):
-                    reason = "stopped"
+                    reason = self._stop_reason
                     break
                 now = time.monotonic()
                 if duration is not None and now - start >= duration:

@@ -142,3 +142,15 @@ def test_socketcan_suite_passes_over_real_vcan0(tmp_path):
     assert int(suite.get("tests")) == len(expected)
     assert int(suite.get("skipped")) == int(suite.get("failures")) == 0
     assert int(suite.get("errors")) == 0
+
+
+def test_vm_cache_lives_in_the_user_cache_dir_not_the_checkout(monkeypatch, tmp_path):
+    monkeypatch.delenv(vmrun.CACHE_DIR_ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert vmrun.default_cache_dir() == (tmp_path / "xdg" / "nearcubic" / "vm").resolve()
+    # The XDG spec: a relative XDG_CACHE_HOME is invalid and ignored (~/.cache instead).
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/dir")
+    assert vmrun.default_cache_dir() == (Path.home() / ".cache" / "nearcubic" / "vm").resolve()
+    assert REPO not in vmrun.default_cache_dir().parents
+    monkeypatch.setenv(vmrun.CACHE_DIR_ENV, str(tmp_path / "explicit"))
+    assert vmrun.default_cache_dir() == (tmp_path / "explicit").resolve()

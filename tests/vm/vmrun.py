@@ -19,9 +19,13 @@ is booted under QEMU (TCG, no KVM, no network) and CMD runs inside it:
 * ``--rw DIR`` shares host directory DIR read-write at the same path, to get files out.
 
 The kernel (Debian's current ``linux-image-amd64``), its modules and a busybox initramfs are
-prepared once in a cache directory (default ``.vm/`` in the repository, override with
-``NEARCUBIC_VM_DIR`` or ``--cache-dir``). Missing Debian packages (``qemu-system-x86``,
-``busybox-static``, ``kmod``) are installed with ``apt-get`` when running as root.
+prepared once in a cache directory outside the checkout: ``$XDG_CACHE_HOME/nearcubic/vm``
+(default ``~/.cache/nearcubic/vm``; override with ``NEARCUBIC_VM_DIR`` or ``--cache-dir``).
+Only what a boot needs is kept there: the kernel image, the initramfs (the few modules the
+guest loads), and one read-only ext4 snapshot per imaged directory (the running Python's
+prefix), replaced when that tree changes; the downloaded ``.deb`` is deleted once unpacked.
+Missing Debian packages (``qemu-system-x86``, ``busybox-static``, ``kmod``, ``e2fsprogs``)
+are installed with ``apt-get`` when running as root.
 
 Exit codes besides CMD's own: 124 when the hard time limit (``--timeout``, default 20 min,
 env ``NEARCUBIC_VM_TIMEOUT``) killed the VM, 125 when the VM could not be prepared or started
@@ -518,7 +522,21 @@ def _build_initramfs(unpacked: Path, busybox: Path) -> tuple[bytes, Path, str]:
 
 
 def default_cache_dir() -> Path:
-    return Path(os.environ.get(CACHE_DIR_ENV) or REPO_ROOT / ".vm").resolve()
+    """``$NEARCUBIC_VM_DIR``, else ``$XDG_CACHE_HOME/nearcubic/vm`` (XDG base directory spec:
+    ``~/.cache`` when unset or not absolute); never inside the checkout."""
+    explicit = os.environ.get(CACHE_DIR_ENV)
+    if explicit:
+        return Path(explicit).resolve()
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    return (base / "nearcubic" / "vm").resolve()
+
+
+def _note_legacy_cache(cache_dir: Path) -> None:
+    """Earlier versions cached in ``.vm/`` of the checkout (GBs); say it can go."""
+    legacy = REPO_ROOT / ".vm"
+    if legacy.is_dir() and legacy.resolve() != cache_dir:
+        log(f"note: {legacy} is an old VM cache, no longer used; delete it with rm -rf {legacy}")
 
 
 @contextlib.contextmanager
@@ -579,6 +597,8 @@ def prepare(cache_dir: Path, rebuild: bool = False) -> dict:
             shutil.copyfile(vmlinuz_src, vmlinuz)
         initramfs_path = cache_dir / "initramfs.cpio"
         initramfs_path.write_bytes(initramfs)
+        # The boot needs only vmlinuz and the initramfs: the .deb (~100 MB) goes.
+        shutil.rmtree(debdir, ignore_errors=True)
         record = {
             "builder": _builder_digest(),
             "kernel_package": package,
@@ -952,6 +972,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
     cache_dir = (args.cache_dir or default_cache_dir()).resolve()
+    _note_legacy_cache(cache_dir)
 
     try:
         if args.prepare_only or args.rebuild:
