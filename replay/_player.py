@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import array
 import copy
+import dataclasses
 import logging
 import math
 import os
@@ -122,6 +123,20 @@ class PlaybackStats:
         True when :meth:`Player.stop` ended the playback before the frames ran out.
     lateness_ms : numpy.ndarray, shape (count,)
         Per-frame lateness in ms (empty when playing as fast as possible).
+    read : int
+        Frames taken from the source (loop copies included): ``read == count +
+        sum(skipped.values())``, every frame is either attempted or skipped with a reason.
+    skipped : dict of str to int
+        Frames not sent, by reason (:data:`SKIP_BEFORE_START`, :data:`SKIP_AFTER_STOP`,
+        :data:`SKIP_STOPPED`, :data:`SKIP_NON_FINITE`).
+    out_of_order : int
+        Attempted frames stamped earlier than the frame before them: their target time had
+        passed, so they were sent at once (counted in the lateness like any other).
+    unreadable : int
+        Records of a log file the reader could not turn into a frame (a corrupt line, a
+        non-UTF-8 byte in a text log): skipped, counted, never sent.
+    unreadable_examples : tuple of str
+        ``"file:line: detail"`` of the first few of them.
     """
 
     count: int
@@ -136,6 +151,28 @@ class PlaybackStats:
     achieved_speed: float
     stopped_early: bool
     lateness_ms: np.ndarray = field(repr=False)
+    read: int = 0
+    skipped: dict[str, int] = field(default_factory=dict)
+    out_of_order: int = 0
+    unreadable: int = 0
+    unreadable_examples: tuple[str, ...] = ()
+
+    def accounting(self) -> str:
+        """Where every frame went: read = sent + send errors + skipped (by reason)."""
+        parts = [f"read {self.read} frames: sent {self.sent}, {self.errors} send errors"]
+        for reason, n in sorted(self.skipped.items()):
+            parts.append(f"skipped {n} ({reason})")
+        text = ", ".join(parts)
+        if self.out_of_order:
+            text += (
+                f"; {self.out_of_order} of them stamped earlier than the frame before "
+                "(out of order: sent at once, not at their time)"
+            )
+        if self.unreadable:
+            text += f"; {self.unreadable} unreadable log records skipped"
+            if self.unreadable_examples:
+                text += f" (first: {self.unreadable_examples[0]})"
+        return text
 
     def summary(self) -> str:
         """One human-readable line (for logs and the CLI)."""
@@ -149,7 +186,31 @@ class PlaybackStats:
             text += f"; first error: {self.first_error}"
         if self.stopped_early:
             text += "; stopped early"
+        if self.skipped or self.out_of_order or self.unreadable:
+            text += "; " + self.accounting()
         return text
+
+
+#: Reasons in :attr:`PlaybackStats.skipped`.
+SKIP_BEFORE_START: Final[str] = "before --start"
+SKIP_AFTER_STOP: Final[str] = "after --stop: reading ended there"
+SKIP_STOPPED: Final[str] = "playback stopped"
+SKIP_NON_FINITE: Final[str] = "non-finite timestamp"
+#: Unreadable records kept as examples in :attr:`PlaybackStats.unreadable_examples`.
+MAX_UNREADABLE_EXAMPLES: Final[int] = 5
+
+
+class _Tally:
+    """What the frame source did with every frame (filled while the player iterates)."""
+
+    def __init__(self) -> None:
+        self.yielded = 0
+        self.skipped: dict[str, int] = {}
+        self.out_of_order = 0
+        self.problems: list = []  # ingest.ReadProblem of unreadable records
+
+    def skip(self, reason: str) -> None:
+        self.skipped[reason] = self.skipped.get(reason, 0) + 1
 
 
 def _check_window(start: float | None, stop: float | None) -> tuple[float, float]:
@@ -169,22 +230,42 @@ def _check_loops(loops: int | None) -> None:
         raise ValueError(f"Expected `loops` to be an int >= 1 or None (forever), got {loops!r}")
 
 
-def _checked(messages: Iterable[can.Message]) -> Iterator[can.Message]:
+def _checked(messages: Iterable[can.Message], tally: _Tally | None) -> Iterator[can.Message]:
     for i, msg in enumerate(messages):
         if not isinstance(msg, can.Message):
             raise TypeError(f"Expected frame {i} to be a can.Message, got {type(msg).__name__}")
         if not math.isfinite(msg.timestamp):
-            raise ValueError(f"Expected frame {i} to have a finite timestamp, got {msg.timestamp}")
+            if tally is None:
+                raise ValueError(
+                    f"Expected frame {i} to have a finite timestamp, got {msg.timestamp}"
+                )
+            tally.skip(SKIP_NON_FINITE)
+            continue
         yield msg
 
 
-def _open_source(source: Source) -> Generator[can.Message, None, None]:
+def _read_log(path: pathlib.Path, tally: _Tally | None) -> Iterator[can.Message]:
+    """Frames of a log file: through :func:`ingest.iter_log` (the reader `smooth` uses, which
+    counts and skips unreadable records) for the formats it knows, else python-can's."""
+    from ingest import LOG_READERS, iter_log
+
+    if path.suffix.lower() in LOG_READERS:
+        problems = tally.problems if tally is not None else []
+        for msg, _location in iter_log(path, problems):
+            yield msg
+        if problems and tally is None:
+            _log.warning("%d unreadable records in %s; first: %s", len(problems), path, problems[0])
+        return
+    # LogReader is a context manager; closing the generator closes the file.
+    with can.LogReader(path) as reader:
+        yield from reader
+
+
+def _open_source(source: Source, tally: _Tally | None = None) -> Generator[can.Message, None, None]:
     if isinstance(source, str | os.PathLike):
-        # LogReader is a context manager; closing the generator closes the file.
-        with can.LogReader(source) as reader:
-            yield from _checked(reader)
+        yield from _checked(_read_log(pathlib.Path(source), tally), tally)
     else:
-        yield from _checked(source)
+        yield from _checked(source, tally)
 
 
 def _default_loop_gap(timestamps: np.ndarray) -> float:
@@ -254,21 +335,39 @@ def iter_frames(
 
 
 def _iter_frames(
-    source: Source, lo: float, hi: float, loops: int | None, loop_gap: float | None
+    source: Source,
+    lo: float,
+    hi: float,
+    loops: int | None,
+    loop_gap: float | None,
+    tally: _Tally | None = None,
 ) -> Generator[can.Message, None, None]:
     keep = loops != 1
     window: list[can.Message] = []
     t_first: float | None = None
-    frames = _open_source(source)
+    t_prev = -math.inf
+    frames = _open_source(source, tally)
+    # Without a start offset every frame is in the window, including frames stamped before
+    # the first one (an out-of-order log): they are sent, late, and counted as out of order.
+    skip_early = lo > 0.0
     try:
         for msg in frames:
             if t_first is None:
                 t_first = msg.timestamp
             rel = msg.timestamp - t_first
-            if rel < lo:
+            if skip_early and rel < lo:
+                if tally is not None:
+                    tally.skip(SKIP_BEFORE_START)
                 continue
             if rel > hi:
+                if tally is not None:
+                    tally.skip(SKIP_AFTER_STOP)
                 break
+            if tally is not None:
+                tally.yielded += 1
+                if msg.timestamp < t_prev:
+                    tally.out_of_order += 1
+            t_prev = msg.timestamp
             if keep:
                 window.append(msg)
             yield msg
@@ -282,11 +381,16 @@ def _iter_frames(
     stamps = np.fromiter((m.timestamp for m in window), dtype=float, count=len(window))
     gap = _default_loop_gap(stamps) if loop_gap is None else float(loop_gap)
     period = float(stamps.max() - stamps[0]) + gap
+    window_out_of_order = int(np.count_nonzero(np.diff(stamps) < 0))
     k = 1
     while loops is None or k < loops:
         offset = k * period
         for msg in window:
+            if tally is not None:
+                tally.yielded += 1
             yield _shifted(msg, offset)
+        if tally is not None:
+            tally.out_of_order += window_out_of_order
         k += 1
 
 
@@ -434,13 +538,24 @@ class Player:
         can.CanError
             Only with ``on_error="raise"``.
         """
-        frames = iter_frames(source, start=start, stop=stop, loops=loops, loop_gap=loop_gap)
+        iter_frames(source, start=start, stop=stop, loops=loops, loop_gap=loop_gap)  # checks
+        lo, hi = _check_window(start, stop)
+        tally = _Tally()
+        frames = _iter_frames(source, lo, hi, loops, loop_gap, tally)
         try:
-            return self._run(frames)
+            stats = self._run(frames, tally)
         finally:
             frames.close()
+        return dataclasses.replace(
+            stats,
+            read=tally.yielded + sum(tally.skipped.values()),
+            skipped=dict(tally.skipped),
+            out_of_order=tally.out_of_order,
+            unreadable=len(tally.problems),
+            unreadable_examples=tuple(str(p) for p in tally.problems[:MAX_UNREADABLE_EXAMPLES]),
+        )
 
-    def _run(self, frames: Iterator[can.Message]) -> PlaybackStats:
+    def _run(self, frames: Iterator[can.Message], tally: _Tally) -> PlaybackStats:
         # Everything used per frame is bound to a local: this loop runs at up to tens of kHz.
         clock = time.perf_counter
         wall_clock = time.time
@@ -470,6 +585,8 @@ class Player:
         for msg in frames:
             if is_set():
                 stopped = True
+                tally.skip(SKIP_STOPPED)  # the frame in hand: taken, not attempted
+                tally.yielded -= 1
                 break
             if count == 0:
                 t0_log = msg.timestamp
@@ -481,6 +598,8 @@ class Player:
                 remaining = target - clock()
                 if remaining > margin and wait(remaining - margin):
                     stopped = True
+                    tally.skip(SKIP_STOPPED)
+                    tally.yielded -= 1
                     break
                 # Final stretch: spin on the clock. Yield the GIL and CPU (sleep(0)) so
                 # receiver threads and the thread that may call stop() keep running, but

@@ -68,8 +68,14 @@ def test_play_log_window_and_loops(workdir, capsys):
         )  # fmt: skip
         received = _drain(rx)
     assert code == 0, err
-    n = int(re.search(r"sent (\d+) of \1 frames, 0 send errors", out).group(1))
+    m = re.search(
+        r"read (\d+) frames: sent (\d+), 0 send errors, skipped (\d+) \(after --stop: "
+        r"reading ended there\), skipped (\d+) \(before --start\)",
+        out,
+    )
+    read, n, after, before = map(int, m.groups())
     assert n == len(received)
+    assert after == 1 and before > 0 and read == n + after + before  # every frame accounted
     assert 2 * 80 <= n <= 2 * 90  # 0.2 s window at 430 frames/s (window edges ±1 frame each)
     assert "lateness" not in out  # as fast as possible: no schedule, no lateness
 

@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
+import threading
 import time
 
 import numpy as np
 
 from ingest import add_bus_arguments, bus_from_args, default_mapping, load_mapping
-from replay.live import DEFAULT_OUTPUT_STEP, LivePipeline
+from replay.live import DEFAULT_OUTPUT_STEP, LivePipeline, LiveStats
+
+from ._live_view import ViewState, render_view, run_curses, run_plain
 
 #: Seconds between two printed estimates: a terminal cannot show 100 rows/s usefully.
 PRINT_INTERVAL_S = 0.5
@@ -24,7 +28,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "with the streaming nearly cubic smoother and publish attitude, angular velocity and "
         "angular acceleration as the output messages of the message set (SMO_QUAT, SMO_RATE, "
         "SMO_ACC with counters and CRCs). Prints an estimate every "
-        f"{PRINT_INTERVAL_S} s and a summary at the end.",
+        f"{PRINT_INTERVAL_S} s and a summary at the end. SIGINT (Ctrl-C) or SIGTERM stop it "
+        "cleanly: the last window is published and the report printed, exit code 128 + the "
+        "signal number (130, 143); exit code 1 when no frame arrived.",
     )
     add_bus_arguments(parser)
     parser.add_argument("--mapping", help="mapping TOML (default: the shipped message set)")
@@ -51,6 +57,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help=f"estimate spacing in seconds (default {DEFAULT_OUTPUT_STEP})",
     )
     parser.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
+    parser.add_argument(
+        "--view",
+        action="store_true",
+        help="full-screen live view (like can.viewer): attitude, ω, α and their σ, sample "
+        "rates per source, decode rejects; plain text blocks when stdout is not a terminal",
+    )
     parser.set_defaults(func=run)
 
 
@@ -68,38 +80,150 @@ def format_row(row: np.void) -> str:
     )
 
 
+#: Exit codes after a stop by signal: 128 + the signal number (the shell's and python-can's
+#: convention; SIGINT 130, SIGTERM 143), reached after the last window was published and the
+#: report printed.
+SIGNAL_EXIT_BASE = 128
+#: Exit code when no frame at all arrived: there was nothing to smooth.
+EXIT_NO_FRAMES = 1
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _SignalStop:
+    """While active, SIGINT and SIGTERM ask the pipeline to stop (flush, publish, report)
+    instead of killing the process; a second one of either acts as it normally would."""
+
+    def __init__(self, stop: threading.Event) -> None:
+        self.stop = stop
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def _handle(self, signum, _frame) -> None:
+        self.signum = signum
+        self.stop.set()
+        for sig in _STOP_SIGNALS:  # a second signal: the default (SIGINT: KeyboardInterrupt)
+            signal.signal(sig, self._previous.get(sig, signal.SIG_DFL))
+
+    def __enter__(self) -> _SignalStop:
+        if threading.current_thread() is threading.main_thread():
+            for sig in _STOP_SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name if self.signum is not None else ""
+
+
+def _is_virtual(bus) -> bool:
+    from can.interfaces.virtual import VirtualBus
+
+    return isinstance(bus, VirtualBus)
+
+
+def _no_frames_message(bus, args: argparse.Namespace) -> str:
+    channel = getattr(bus, "channel_info", None) or args.channel
+    text = f"no CAN frame arrived on {channel}"
+    if _is_virtual(bus):
+        text += (
+            ": python-can's virtual bus exists only inside one process, so frames sent by "
+            "another program (e.g. `nearcubic play` in another terminal) never reach it; use "
+            "a kernel bus (-i socketcan -c vcan0), or `nearcubic validate`, which plays and "
+            "listens in one process"
+        )
+    return text
+
+
 def run(args: argparse.Namespace) -> int:
     for name in ("duration", "idle_timeout"):
         v = getattr(args, name)
         if v is not None and not v > 0:
             raise ValueError(f"Expected --{name.replace('_', '-')} > 0 s, got {v}")
-    mapping = load_mapping(args.mapping) if args.mapping else default_mapping(fd=bool(args.fd))
-    bus = bus_from_args(args)
+    stop = threading.Event()
+    with _SignalStop(stop) as signals:
+        mapping = load_mapping(args.mapping) if args.mapping else default_mapping(fd=bool(args.fd))
+        bus = bus_from_args(args)
+        try:
+            stats = _listen(args, bus, mapping, stop, signals)
+        finally:
+            bus.shutdown()
+    print(stats.summary())
+    print(stats.decode.format())
+    if signals.signum is not None:
+        print(f"stopped by {signals.name}: the last window was published", file=sys.stderr)
+        return SIGNAL_EXIT_BASE + signals.signum
+    if stats.frames_in == 0:
+        print(f"warning: {_no_frames_message(bus, args)}", file=sys.stderr)
+        return EXIT_NO_FRAMES
+    return 0
+
+
+def _listen(args, bus, mapping, stop: threading.Event, signals: _SignalStop) -> LiveStats:
     next_print = [0.0]
+    view = ViewState(str(getattr(bus, "channel_info", args.channel))) if args.view else None
 
     def show(rows: np.ndarray) -> None:
+        if view is not None:
+            view.update(rows)
+            return
         now = time.monotonic()
         if args.quiet or now < next_print[0]:
             return
         next_print[0] = now + PRINT_INTERVAL_S
         print(format_row(rows[-1]), flush=True)
 
-    try:
-        pipe = LivePipeline(
-            bus,
-            mapping,
-            publish=args.publish,
-            speed=args.speed,
-            output_step=args.output_step,
-            on_estimates=show,
-        )
+    pipe = LivePipeline(
+        bus,
+        mapping,
+        publish=args.publish,
+        speed=args.speed,
+        output_step=args.output_step,
+        on_estimates=show,
+    )
+
+    def work() -> LiveStats:
+        stats = pipe.run(duration=args.duration, idle_timeout=args.idle_timeout, stop_event=stop)
+        if signals.signum is not None:
+            stats.stop_reason = signals.name
+        return stats
+
+    if view is None:
+        return work()
+    if _is_virtual(bus):
+        view.note = "virtual bus: only this process's senders reach it"
+    return _run_with_view(work, pipe, view, stop)
+
+
+def _run_with_view(work, pipe: LivePipeline, view: ViewState, stop: threading.Event):
+    """The pipeline in a worker thread, the view in this (the main) thread, which keeps
+    receiving the signals; the view ends when the pipeline does."""
+    done = threading.Event()
+    result: dict = {}
+
+    def target() -> None:
         try:
-            stats = pipe.run(duration=args.duration, idle_timeout=args.idle_timeout)
-        except KeyboardInterrupt:
-            stats = pipe.stats
-            print("interrupted", file=sys.stderr)
+            result["stats"] = work()
+        except BaseException as exc:  # re-raised below, in the main thread
+            result["error"] = exc
+        finally:
+            done.set()
+
+    worker = threading.Thread(target=target, name="listen-pipeline", daemon=True)
+    worker.start()
+    try:
+        if sys.stdout.isatty():
+            run_curses(view, pipe.stats, done, on_quit=lambda: pipe.stop("quit"))
+        else:
+            run_plain(view, pipe.stats, done, sys.stdout)
     finally:
-        bus.shutdown()
-    print(stats.summary())
-    print(stats.decode.format())
-    return 0
+        if not done.is_set():  # the view failed (e.g. a curses error): stop the pipeline too
+            stop.set()
+        worker.join()
+    if "error" in result:
+        raise result["error"]
+    print("\n".join(render_view(view.snapshot(pipe.stats))))
+    return result["stats"]

@@ -92,7 +92,7 @@ def _play(args: argparse.Namespace, bus, Player) -> int:
         )
     finally:
         bar.close()
-    print(f"sent {stats.sent} of {stats.count} frames, {stats.errors} send errors")
+    print(stats.accounting())
     if math.isfinite(stats.lateness_median_ms):
         print(
             f"lateness median {stats.lateness_median_ms:.3f} ms, p95 "
