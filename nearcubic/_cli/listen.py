@@ -154,7 +154,11 @@ def run(args: argparse.Namespace) -> int:
     print(stats.summary())
     print(stats.decode.format())
     if signals.signum is not None:
-        print(f"stopped by {signals.name}: the last window was published", file=sys.stderr)
+        print(
+            f"stopped by {signals.name}: the last window was published "
+            f"({stats.flushed} estimates at the stop)",
+            file=sys.stderr,
+        )
         return SIGNAL_EXIT_BASE + signals.signum
     if stats.frames_in == 0:
         print(f"warning: {_no_frames_message(bus, args)}", file=sys.stderr)
