@@ -429,38 +429,11 @@ def write_table(
     return int(t.size)
 
 
-def plot_run(run: SmoothRun, path: str | os.PathLike) -> None:
-    """PNG: Euler angles of samples and estimate, body ω (with gyro) and body α."""
-    import matplotlib
+def plot_run(run: SmoothRun, path: str | os.PathLike, truth=None) -> None:
+    """Figure of the run (and a truth CSV), saved atomically: see :mod:`nearcubic.plot`."""
+    from .plot import plot_run as _plot_run
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    res, t = run.result, run.times
-    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
-    est = np.degrees(res.attitude(t).as_euler("ZYX")) if t.size else np.empty((0, 3))
-    for s in run.orientations:
-        e = np.degrees(s.rotations.as_euler("ZYX"))
-        for k, name in enumerate(("yaw", "pitch", "roll")):
-            axes[0].plot(s.times, e[:, k], ".", ms=1.5, alpha=0.4, label=f"{s.source} {name}")
-    for k, name in enumerate(("yaw", "pitch", "roll")):
-        axes[0].plot(t, est[:, k], "-", lw=1.0, label=f"smoothed {name}")
-    axes[0].set_ylabel("angle (°), ZYX")
-    axes[0].legend(fontsize=6, ncol=3, loc="upper right")
-    for r in run.rates:
-        axes[1].plot(r.times, r.rates, ".", ms=1.0, alpha=0.3)
-    if t.size:
-        axes[1].plot(t, res.angular_velocity(t), "-", lw=1.0)
-        axes[2].plot(t, res.angular_acceleration(t), "-", lw=1.0)
-    axes[1].set_ylabel("ω body (rad/s)")
-    axes[2].set_ylabel("α body (rad/s²)")
-    axes[2].set_xlabel("t (s)")
-    for a, b in res.tracks:
-        for ax in axes:
-            ax.axvspan(a, b, color="0.9", zorder=-1)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _plot_run(run, path, truth)
 
 
 # --- samples → frames (synth, tags) -------------------------------------------------------

@@ -169,6 +169,6 @@ def run(args: argparse.Namespace) -> int:
         rows = pipeline.write_table(smoothed, args.output, progress=progress)
         print(f"wrote {rows} rows to {args.output}")
     if args.plot is not None:
-        pipeline.plot_run(smoothed, args.plot)
+        pipeline.plot_run(smoothed, args.plot, truth)
         print(f"plot written to {args.plot}")
     return 0

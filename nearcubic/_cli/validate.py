@@ -64,7 +64,9 @@ def run(args: argparse.Namespace) -> int:
         suite=args.suite,
     )
     if args.plots:
-        result.plot(args.plots)
+        from nearcubic.plot import plot_validation
+
+        plot_validation(result, args.plots)
     if args.report:
         result.write(args.report)
     for c in result.report["checks"]:
