@@ -60,10 +60,11 @@ def format_table(table: dict[str, np.ndarray]) -> str:
 
 
 def plot(path: Path) -> None:
-    import matplotlib
+    """The curves and |ω̇| of Example 6.1, saved atomically (`nearcubic.plot.save_figure`)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from nearcubic.plot import save_figure
 
     ex = example_6_1()
     geodesic = Geodesic(ex.t_ref, ex.start, ex.rate)
@@ -71,7 +72,8 @@ def plot(path: Path) -> None:
     chart = CayleyChartSpline(ex.times, ex.rotations, base=ex.start)
     t = np.linspace(ex.times[0], ex.times[-1], 400)
     ref = np.array([0.0, 1.0, 0.0])  # the paper's reference point p_r
-    fig = plt.figure(figsize=(10, 4.5))
+    fig = Figure(figsize=(10, 4.5))
+    FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     for curve, label, style in [
         (geodesic(t), "geodesic γ", "r-"),
@@ -92,8 +94,7 @@ def plot(path: Path) -> None:
     ax2.set_title("angular acceleration")
     ax2.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, dpi=110)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -21,9 +21,12 @@ is booted under QEMU (TCG, no KVM, no network) and CMD runs inside it:
 The kernel (Debian's current ``linux-image-amd64``), its modules and a busybox initramfs are
 prepared once in a cache directory outside the checkout: ``$XDG_CACHE_HOME/nearcubic/vm``
 (default ``~/.cache/nearcubic/vm``; override with ``NEARCUBIC_VM_DIR`` or ``--cache-dir``).
-Only what a boot needs is kept there: the kernel image, the initramfs (the few modules the
-guest loads), and one read-only ext4 snapshot per imaged directory (the running Python's
-prefix), replaced when that tree changes; the downloaded ``.deb`` is deleted once unpacked.
+Only what a boot needs is kept there: the kernel image and the initramfs (the few modules the
+guest loads; 14 MB together), and one read-only ext4 snapshot per imaged directory (the
+running Python's prefix, as large as that installation), replaced when that tree changes;
+the downloaded ``.deb`` is deleted once unpacked. ``--no-image`` (env
+``NEARCUBIC_VM_NO_IMAGE=1``) skips the snapshot at the price of slower imports over 9p;
+``--clean`` deletes the cache.
 Missing Debian packages (``qemu-system-x86``, ``busybox-static``, ``kmod``, ``e2fsprogs``)
 are installed with ``apt-get`` when running as root.
 
@@ -62,6 +65,7 @@ TIMEOUT_ENV = "NEARCUBIC_VM_TIMEOUT"
 MEMORY_ENV = "NEARCUBIC_VM_MEMORY_MIB"
 FORCE_VM_ENV = "NEARCUBIC_VM_FORCE"
 NO_APT_ENV = "NEARCUBIC_VM_NO_APT"
+NO_IMAGE_ENV = "NEARCUBIC_VM_NO_IMAGE"
 IN_VM_ENV = "NEARCUBIC_IN_VM"
 
 # A hung guest must not eat CI's 90 minutes; a full socketcan suite takes a few minutes.
@@ -957,7 +961,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="give the guest DIR as a fast read-only ext4 snapshot instead of over 9p "
         "(repeatable; default: this Python's prefix)",
     )
-    parser.add_argument("--no-image", action="store_true", help="read everything over 9p")
+    parser.add_argument(
+        "--no-image",
+        action="store_true",
+        default=bool(os.environ.get(NO_IMAGE_ENV)),
+        help="read everything over 9p: no snapshot of the Python installation in the cache "
+        f"(as large as that installation), slower imports (env {NO_IMAGE_ENV}=1)",
+    )
+    parser.add_argument("--clean", action="store_true", help="delete the cache directory and exit")
     parser.add_argument(
         "--force-vm",
         action="store_true",
@@ -973,6 +984,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
     cache_dir = (args.cache_dir or default_cache_dir()).resolve()
     _note_legacy_cache(cache_dir)
+    if args.clean:
+        with _locked(cache_dir):
+            for entry in cache_dir.iterdir():
+                if entry.name != ".lock":
+                    shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+        log(f"deleted the VM cache in {cache_dir}")
+        return 0
 
     try:
         if args.prepare_only or args.rebuild:
