@@ -26,6 +26,7 @@ import logging
 import math
 import os
 import pathlib
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Generator, Iterable, Iterator
@@ -705,8 +706,9 @@ def write_log(
     ------
     ValueError
         For an infinite ``loops``, or a frame the format cannot store (CAN FD in .csv, .trc,
-        .db; remote or error frames in .trc), naming the frame. Frames before it are already
-        in the (closed) file.
+        .db; remote or error frames in .trc), naming the frame. The file is written
+        atomically (temporary file, fsync, rename), so on any error the previous file at
+        `path` is untouched and nothing partial is left.
     """
     if loops is None:
         raise ValueError("Expected `loops` to be a finite int >= 1 when writing a log, got None")
@@ -719,8 +721,16 @@ def write_log(
     t0_log = rel = 0.0
     clock = time.perf_counter
     next_progress = clock() + progress_interval
+    # Atomic: python-can writes a temporary file beside the target (same suffixes, so the
+    # same writer), which is fsynced and renamed over it only when complete. A failure or
+    # Ctrl-C leaves the previous file as it was and no partial one.
+    tail = "".join(out_path.suffixes[-2:]) if suffix != out_path.suffix.lower() else out_path.suffix
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.name}.", suffix=tail)
+    os.close(fd)
+    tmp = pathlib.Path(tmp_name)
     try:
-        with can.Logger(out_path) as writer:
+        with can.Logger(tmp) as writer:
             for msg in frames:
                 if no_fd and msg.is_fd:
                     raise ValueError(
@@ -742,6 +752,15 @@ def write_log(
                 if progress is not None and clock() >= next_progress:
                     progress(count, rel)
                     next_progress = clock() + progress_interval
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a log is an ordinary file
+        os.replace(tmp, out_path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     finally:
         frames.close()
     if progress is not None and count:

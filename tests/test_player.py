@@ -421,3 +421,19 @@ def test_argument_errors():
             Player(bus, timestamps="bogus")  # type: ignore[arg-type]
     finally:
         bus.shutdown()
+
+
+def test_write_log_is_atomic_on_error(tmp_path):
+    target = tmp_path / "out.csv"
+    target.write_text("previous good log\n")
+    frames = [
+        can.Message(timestamp=0.0, arbitration_id=1, data=b"\x01"),
+        can.Message(timestamp=0.1, arbitration_id=2, data=bytes(12), is_fd=True),
+    ]
+    with pytest.raises(ValueError, match="is CAN FD"):
+        write_log(frames, target)
+    assert target.read_text() == "previous good log\n"  # untouched
+    assert [p.name for p in tmp_path.iterdir()] == ["out.csv"]  # no partial file left
+    assert write_log(frames[:1], target) == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["out.csv"]
+    assert len(list(can.LogReader(target))) == 1

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -133,6 +135,18 @@ def write_samples_csv(path: Path, tags) -> None:
         ]
     )
     fmt = ["%.9f"] + ["%.12g"] * 4 + ["%d", "%d"] + ["%.6g"] * 2 + ["%d", "%.6g"]
-    with path.open("w", encoding="ascii", newline="") as f:
-        f.write(",".join(SAMPLE_COLUMNS) + "\n")
-        np.savetxt(f, table, fmt=fmt, delimiter=",")
+    # Atomic: a temporary file beside the target, fsynced, renamed over it when complete.
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="ascii", newline="") as f:
+            f.write(",".join(SAMPLE_COLUMNS) + "\n")
+            np.savetxt(f, table, fmt=fmt, delimiter=",")
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
