@@ -43,6 +43,7 @@ __all__ = [
     "plot_validation",
     "read_table",
     "save_figure",
+    "sigma_columns",
     "trace_from_run",
     "validation_figures",
 ]
@@ -53,16 +54,13 @@ COLUMN_ALIASES: dict[str, tuple[str, ...]] = {
     "t": ("t", "time", "timestamp"),
     "track": ("track", "track_id"),
     **{f"q{c}": (f"q{c}", f"quat_{c}", f"q_{c}", f"quaternion_{c}") for c in "xyzw"},
-    **{
-        f"w{c}": (f"w{c}", f"omega_{c}", f"omega_body_{c}", f"w_{c}", f"rate_{c}", f"gyro_{c}")
-        for c in "xyz"
-    },
+    **{f"w{c}": (f"w{c}", f"omega_{c}", f"omega_body_{c}", f"w_{c}") for c in "xyz"},
     **{f"a{c}": (f"a{c}", f"alpha_{c}", f"alpha_body_{c}", f"a_{c}") for c in "xyz"},
     "roll": ("roll", "phi"),
     "pitch": ("pitch", "theta"),
     "yaw": ("yaw", "psi", "heading"),
     # attitude σ per body axis (small-angle rotation vector)
-    **{f"r{c}": (f"r{c}", f"att_{c}", f"attitude_{c}", f"rot_{c}") for c in "xyz"},
+    **{f"r{c}": (f"r{c}", f"att_{c}", f"att{c}", f"attitude_{c}", f"rot_{c}") for c in "xyz"},
 }
 
 #: Column-name unit suffix → factor to the canonical unit.
@@ -84,7 +82,7 @@ UNIT_SUFFIXES: dict[str, float] = {
     "_deg_s2": math.pi / 180,
 }
 #: Prefixes and suffixes that make a column the 1σ of a quantity.
-SIGMA_PREFIXES = ("sigma_", "sig_", "std_")
+SIGMA_PREFIXES = ("sigma_", "sig_", "std_", "s_")
 SIGMA_SUFFIXES = ("_sigma", "_std", "_1sigma")
 
 #: A camera gap is drawn where consecutive camera samples are further apart than this many
@@ -190,6 +188,35 @@ def _column_key(name: str) -> tuple[str, bool, float] | None:
     return None if key is None else (key, sigma, scale)
 
 
+_SIGMA_KEYS = {
+    "attitude": ({f"r{c}" for c in _AXES}, {f"q{c}" for c in _AXES}),  # σ of qx… = attitude σ
+    "omega": ({f"w{c}" for c in _AXES}, set()),
+    "alpha": ({f"a{c}" for c in _AXES}, set()),
+}
+
+
+def sigma_columns(names: Sequence[str]) -> dict[str, tuple[list[str], list[float]]]:
+    """The σ columns among `names`, per quantity (``"attitude"``, ``"omega"``, ``"alpha"``):
+    ``(column names in x, y, z order, factors to SI)``; a quantity is left out unless all
+    three axes are present. Any spelling :func:`read_table` accepts is recognised
+    (``sigma_wx``, ``sigma_omega_x_dps``, ``sigma_att_x_deg``, ``s_att_x`` …)."""
+    out: dict[str, tuple[list[str], list[float]]] = {}
+    for what, (keys, alt) in _SIGMA_KEYS.items():
+        found: dict[str, tuple[str, float]] = {}
+        for n in names:
+            key = _column_key(n)
+            if key is None or not key[1]:
+                continue
+            k = key[0]
+            if k in alt:
+                k = "r" + k[1]
+            if k in keys:
+                found.setdefault(k[1], (n, key[2]))
+        if len(found) == 3:
+            out[what] = ([found[c][0] for c in _AXES], [found[c][1] for c in _AXES])
+    return out
+
+
 def _is_number(text: str) -> bool:
     try:
         float(text)
@@ -275,7 +302,7 @@ def read_table(path: str | os.PathLike) -> Trace:
         )
     sigma_att = vec([f"r{c}" for c in _AXES], sigma=True)
     if sigma_att is None:
-        sigma_att = vec(["roll", "pitch", "yaw"], sigma=True)
+        sigma_att = vec([f"q{c}" for c in _AXES], sigma=True)
     track = cols.get(("track", False))
     return Trace(
         times=t,
@@ -317,6 +344,7 @@ def trace_from_run(run) -> Trace:
         return None
 
     q = np.column_stack([tab[f"q{c}"] for c in "xyzw"])
+    sigmas = sigma_columns(names)
     outliers = {}
     gaps: list[tuple[float, float]] = []
     for s in run.orientations:
@@ -330,9 +358,9 @@ def trace_from_run(run) -> Trace:
         rotations=Rotation.from_quat(q) if t.size else Rotation.identity(0),
         omega=maybe(["wx", "wy", "wz"]),
         alpha=maybe(["ax", "ay", "az"]),
-        sigma_attitude=_first(tab, names, "attitude"),
-        sigma_omega=_first(tab, names, "omega"),
-        sigma_alpha=_first(tab, names, "alpha"),
+        sigma_attitude=_sigma(tab, sigmas, "attitude"),
+        sigma_omega=_sigma(tab, sigmas, "omega"),
+        sigma_alpha=_sigma(tab, sigmas, "alpha"),
         track=np.asarray(tab["track"]) if "track" in names else None,
         camera_gaps=gaps,
         outliers=outliers,
@@ -340,18 +368,11 @@ def trace_from_run(run) -> Trace:
     )
 
 
-def _first(tab: np.ndarray, names: Sequence[str], what: str) -> np.ndarray | None:
-    """σ columns of the smoother's table, whatever alias spelling it uses."""
-    want = {"attitude": "r", "omega": "w", "alpha": "a"}[what]
-    found: dict[str, str] = {}
-    for n in names:
-        key = _column_key(n)
-        if key is not None and key[1] and key[0] in {f"{want}{c}" for c in _AXES}:
-            found.setdefault(key[0], n)
-    if len(found) == 3:
-        return np.column_stack([tab[found[f"{want}{c}"]] * _column_key(found[f"{want}{c}"])[2]
-                                for c in _AXES])  # fmt: skip
-    return None
+def _sigma(tab: np.ndarray, sigmas: Mapping, what: str) -> np.ndarray | None:
+    if what not in sigmas:
+        return None
+    cols, scales = sigmas[what]
+    return np.column_stack([tab[c] * k for c, k in zip(cols, scales, strict=True)])
 
 
 def _sorted_quats(samples, times: np.ndarray) -> np.ndarray:

@@ -116,7 +116,7 @@ def test_view_state_measures_rates_and_converts_units():
     from nearcubic._cli._live_view import ViewState
     from replay import live
 
-    clock = iter([0.0, 1.0, 3.0]).__next__  # construction, first and second snapshot
+    clock = iter([0.0, 1.0, 3.0, 4.0]).__next__  # construction, then one per snapshot
     state = ViewState("ch", clock=clock)
     stats = live.LiveStats()
     first = state.snapshot(stats)
@@ -135,6 +135,13 @@ def test_view_state_measures_rates_and_converts_units():
     np.testing.assert_allclose(m.omega_dps, (0.0, 0.0, np.degrees(0.5)))
     np.testing.assert_allclose(m.alpha_dps2, (-np.degrees(1.0), 0.0, 0.0))
     assert m.sigma_omega_dps is None  # the rows carry no σ columns (yet)
+    # Rows with σ fields (as the smoother is gaining them): shown in degrees.
+    with_sigma = np.zeros(
+        1, dtype=[(n, "f8") for n in [*names, "sigma_wx", "sigma_wy", "sigma_wz"]]
+    )
+    with_sigma["qw"], with_sigma["sigma_wy"] = 1.0, 0.01
+    state.update(with_sigma)
+    np.testing.assert_allclose(state.snapshot(stats).sigma_omega_dps, (0, np.degrees(0.01), 0))
 
 
 def test_listen_view_falls_back_to_text_when_not_a_tty(capsys):

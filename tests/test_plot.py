@@ -236,3 +236,30 @@ def test_validation_figures_have_units_truth_and_error(tmp_path):
     paths = plot.plot_validation(result, tmp_path / "plots")
     assert sorted(p.name for p in paths) == sorted(f"{n}.png" for n in figs)
     assert all(p.read_bytes().startswith(PNG_MAGIC) for p in paths)
+
+
+def test_reads_the_unit_labelled_schema_with_sigma(tmp_path):
+    """The header of the documented output schema (nearcubic.schema on the h7 branch):
+    t_s, quaternion scalar last, °/s and °/s², σ columns in degrees."""
+    t = np.arange(0.0, 2.0, 0.01)
+    rot = Rotation.from_rotvec(np.outer(t, [0.0, 0.0, 0.4]))
+    w_dps = np.tile([0.0, 0.0, np.degrees(0.4)], (t.size, 1))
+    header = ["t_s", "track", "qx", "qy", "qz", "qw", "roll_deg", "pitch_deg", "yaw_deg"]
+    header += [f"omega_body_{c}_dps" for c in "xyz"] + [f"alpha_body_{c}_dps2" for c in "xyz"]
+    header += [f"gyro_bias_{c}_dps" for c in "xyz"] + [f"sigma_att_{c}_deg" for c in "xyz"]
+    header += [f"sigma_omega_{c}_dps" for c in "xyz"]
+    cols = [t, 0 * t, *rot.as_quat().T, *np.degrees(rot.as_euler("ZYX")[:, ::-1]).T, *w_dps.T]
+    cols += [*np.zeros((6, t.size)), *np.full((3, t.size), 0.05), *np.full((3, t.size), 0.2)]
+    _write_csv(tmp_path / "schema.csv", header, cols)
+    tr = plot.read_table(tmp_path / "schema.csv")
+    np.testing.assert_allclose(tr.omega[:, 2], 0.4, rtol=1e-9)
+    np.testing.assert_allclose(tr.sigma_attitude, math.radians(0.05), rtol=1e-9)
+    np.testing.assert_allclose(tr.sigma_omega, math.radians(0.2), rtol=1e-9)
+    assert tr.sigma_alpha is None
+    fig = plot.estimate_figure(tr)
+    legends = plot.legend_texts(fig)
+    assert "yaw ±1σ" in legends["yaw (°)\nunwrapped"] and "ωz ±1σ" in legends["ω body (°/s)"]
+    assert any(s.startswith("±1σ: no σ of α") for s in legends["α body (°/s²)"])
+    assert plot.sigma_columns(["sigma_wx", "sigma_wy", "sigma_wz", "sigma_qx"]) == {
+        "omega": (["sigma_wx", "sigma_wy", "sigma_wz"], [1.0, 1.0, 1.0])
+    }

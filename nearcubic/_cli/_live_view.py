@@ -20,21 +20,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nearcubic.plot import sigma_columns
+
 #: Wall seconds between two redraws (and the interval sample rates are measured over).
 REFRESH_S = 0.5
 #: Wall seconds between two text blocks when stdout is not a terminal (a log, a pipe).
 PLAIN_REFRESH_S = 2.0
 #: Rejection reasons listed at most (the rest are summed in one line).
 MAX_REASONS = 6
-
-#: Names σ columns may have in the estimate rows, per displayed quantity (first found wins).
-#: Today's streaming rows carry none; the smoother is gaining 1σ outputs, and whichever of
-#: these spellings it uses is picked up without a change here.
-SIGMA_FIELDS: dict[str, tuple[tuple[str, ...], ...]] = {
-    "attitude": (("sigma_roll", "sigma_pitch", "sigma_yaw"), ("sigma_rx", "sigma_ry", "sigma_rz")),
-    "omega": (("sigma_wx", "sigma_wy", "sigma_wz"), ("wx_sigma", "wy_sigma", "wz_sigma")),
-    "alpha": (("sigma_ax", "sigma_ay", "sigma_az"), ("ax_sigma", "ay_sigma", "az_sigma")),
-}
 
 
 @dataclass(frozen=True)
@@ -191,15 +184,19 @@ class ViewState:
                 "omega_dps": _triple(row, ("wx", "wy", "wz"), math.degrees(1.0)),
                 "alpha_dps2": _triple(row, ("ax", "ay", "az"), math.degrees(1.0)),
             }
+            # Today's streaming rows carry no σ; whichever spelling the smoother's σ fields
+            # get, `sigma_columns` (the plot module's column table) finds them.
+            sigmas = sigma_columns(names)
             for key, target in (
                 ("attitude", "sigma_attitude_deg"),
                 ("omega", "sigma_omega_dps"),
                 ("alpha", "sigma_alpha_dps2"),
             ):
-                for fields in SIGMA_FIELDS[key]:
-                    if all(f in names for f in fields):
-                        values[target] = _triple(row, fields, math.degrees(1.0))
-                        break
+                if key in sigmas:
+                    cols, scales = sigmas[key]
+                    values[target] = tuple(
+                        math.degrees(k * float(row[c])) for c, k in zip(cols, scales, strict=True)
+                    )
         lat = stats.latency_percentiles()["p95"]
         return ViewModel(
             channel=self.channel,
