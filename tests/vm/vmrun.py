@@ -983,6 +983,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
     cache_dir = (args.cache_dir or default_cache_dir()).resolve()
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        if args.cache_dir is not None or os.environ.get(CACHE_DIR_ENV):
+            log(f"VM unavailable: cannot create the cache directory {cache_dir}: {exc}")
+            return EXIT_VM_FAILURE
+        # A home without a writable cache (some CI users): the temporary directory instead.
+        fallback = Path(tempfile.gettempdir()) / f"nearcubic-vm-{os.getuid()}"
+        log(f"cannot create {cache_dir} ({exc.strerror}); using {fallback}")
+        cache_dir = fallback.resolve()
     _note_legacy_cache(cache_dir)
     if args.clean:
         with _locked(cache_dir):
