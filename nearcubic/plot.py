@@ -364,7 +364,6 @@ def trace_from_run(run) -> Trace:
         track=np.asarray(tab["track"]) if "track" in names else None,
         camera_gaps=gaps,
         outliers=outliers,
-        source="smooth",
     )
 
 
@@ -465,20 +464,6 @@ def estimate_figure(est: Trace, truth: Trace | None = None, title: str | None = 
         ax["alpha"].plot([], [], " ", label=f"no α in {est.source or 'the data'}")
     ax["alpha"].set_ylabel("α body (°/s²)")
 
-    for n_src, (src, (ts, rots)) in enumerate(sorted(est.outliers.items())):
-        if not ts.size or est.times.size < 2:
-            continue
-        # Place each flagged sample at the estimate's unwrapped angle plus its wrapped
-        # difference, so it shows where it lies relative to the curve.
-        e = rots.as_euler("ZYX")[:, ::-1] * _DEG
-        base = _interp_rows(est.times, euler, ts)
-        shown = base + (e - base + 180.0) % 360.0 - 180.0
-        marker = ("x", "+", "1")[n_src % 3]
-        for key, cols in (("tilt", (0, 1)), ("attitude", (2,))):
-            for n_col, i in enumerate(cols):
-                label = f"{src} outliers ({ts.size})" if n_col == 0 else None
-                ax[key].plot(ts, shown[:, i], marker, color="red", ms=5, label=label)
-
     if truth is not None:
         t_euler = truth.euler_deg()
         if est.times.size and truth.times.size:
@@ -519,6 +504,26 @@ def estimate_figure(est: Trace, truth: Trace | None = None, title: str | None = 
         else:
             axw.plot([], [], " ", label="no ω in the estimate or the truth")
         axw.set_ylabel("ω error (°/s)")
+
+    limits = {key: ax[key].get_ylim() for key in ("tilt", "attitude")}
+    for n_src, (src, (ts, rots)) in enumerate(sorted(est.outliers.items())):
+        if not ts.size or est.times.size < 2:
+            continue
+        # Place each flagged sample at the estimate's unwrapped angle plus its wrapped
+        # difference, so it shows where it lies relative to the curve.
+        e = rots.as_euler("ZYX")[:, ::-1] * _DEG
+        base = _interp_rows(est.times, euler, ts)
+        shown = base + (e - base + 180.0) % 360.0 - 180.0
+        marker = ("x", "+", "1")[n_src % 3]
+        for key, cols in (("tilt", (0, 1)), ("attitude", (2,))):
+            for n_col, i in enumerate(cols):
+                # A pose flip is tens of degrees off: keep the axis scaled to the estimate
+                # and the truth, and pin such samples to its edge.
+                lo, hi = limits[key]
+                label = f"{src} outliers ({ts.size}; beyond the axis: at its edge)"
+                ax[key].plot(ts, np.clip(shown[:, i], lo, hi), marker, color="red", ms=5,
+                             clip_on=False, label=label if n_col == 0 else None)  # fmt: skip
+                ax[key].set_ylim(lo, hi)
 
     # Shading: gaps between stretches of estimates, camera gaps.
     for axis in axes:
@@ -566,7 +571,7 @@ def plot_run(run, path: str | os.PathLike, truth: str | os.PathLike | Trace | No
     atomically to `path`."""
     if truth is not None and not isinstance(truth, Trace):
         truth = read_table(truth)
-    return save_figure(estimate_figure(trace_from_run(run), truth), path)
+    return save_figure(estimate_figure(trace_from_run(run), truth, "nearcubic smooth"), path)
 
 
 def plot_files(

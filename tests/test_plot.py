@@ -81,7 +81,8 @@ def test_run_figure_marks_outliers_and_camera_gaps(bundled_run):
     fig = plot.estimate_figure(trace)
     legend = plot.legend_texts(fig)["yaw (°)\nunwrapped"]
     n = trace.outliers["camera"][0].size
-    assert f"camera outliers ({n})" in legend and "camera gap" in legend
+    assert f"camera outliers ({n}; beyond the axis: at its edge)" in legend
+    assert "camera gap" in legend
     t = np.concatenate([np.arange(0, 10, 1 / 30), np.arange(12, 20, 1 / 30)])
     gaps = plot.camera_gaps(t)
     assert len(gaps) == 1 and gaps[0][0] == pytest.approx(10 - 1 / 30) and gaps[0][1] == 12.0
