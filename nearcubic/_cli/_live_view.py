@@ -58,12 +58,6 @@ class ViewModel:
     note: str = ""
 
 
-def _vec(values: tuple[float, float, float] | None, fmt: str) -> str:
-    if values is None:
-        return "—"
-    return "  ".join(format(v, fmt) for v in values)
-
-
 def render_view(model: ViewModel, width: int = 80) -> list[str]:
     """The view as lines of text, none longer than `width` (cut, not wrapped).
 
@@ -84,15 +78,14 @@ def render_view(model: ViewModel, width: int = 80) -> list[str]:
     ]
     when = "no estimate yet" if model.t is None else f"estimate at t = {model.t:.3f} s"
     lines.append(when)
-    lines.append(f"{'':18}{'x / roll':>10}{'y / pitch':>11}{'z / yaw':>10}{'':4}1σ")
+    lines.append(f"{'':18}{'x / roll':>10}{'y / pitch':>10}{'z / yaw':>10}{'':4}1σ")
     rows = (
         ("attitude (°)", model.attitude_deg, model.sigma_attitude_deg, "10.3f", ".3f"),
         ("ω body (°/s)", model.omega_dps, model.sigma_omega_dps, "10.3f", ".3f"),
         ("α body (°/s²)", model.alpha_dps2, model.sigma_alpha_dps2, "10.2f", ".2f"),
     )
     for label, vals, sig, fmt, sfmt in rows:
-        values = "" if vals is None else "".join(format(v, fmt) for v in vals)
-        values = values if vals is not None else f"{'—':>10}{'—':>11}{'—':>10}"
+        values = f"{'—':>10}" * 3 if vals is None else "".join(format(v, fmt) for v in vals)
         sigma = "n/a" if sig is None else " ".join(format(v, sfmt) for v in sig)
         lines.append(f"{label:<17} {values}    {sigma}")
     lines.append(rule)
