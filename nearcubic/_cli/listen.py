@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import threading
 import time
@@ -15,6 +14,7 @@ from ingest import add_bus_arguments, bus_from_args, default_mapping, load_mappi
 from replay.live import DEFAULT_OUTPUT_STEP, LivePipeline, LiveStats
 
 from ._live_view import ViewState, render_view, run_curses, run_plain
+from ._signals import SignalStop
 
 #: Seconds between two printed estimates: a terminal cannot show 100 rows/s usefully.
 PRINT_INTERVAL_S = 0.5
@@ -80,43 +80,8 @@ def format_row(row: np.void) -> str:
     )
 
 
-#: Exit codes after a stop by signal: 128 + the signal number (the shell's and python-can's
-#: convention; SIGINT 130, SIGTERM 143), reached after the last window was published and the
-#: report printed.
-SIGNAL_EXIT_BASE = 128
 #: Exit code when no frame at all arrived: there was nothing to smooth.
 EXIT_NO_FRAMES = 1
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-class _SignalStop:
-    """While active, SIGINT and SIGTERM ask the pipeline to stop (flush, publish, report)
-    instead of killing the process; a second one of either acts as it normally would."""
-
-    def __init__(self, stop: threading.Event) -> None:
-        self.stop = stop
-        self.signum: int | None = None
-        self._previous: dict[int, object] = {}
-
-    def _handle(self, signum, _frame) -> None:
-        self.signum = signum
-        self.stop.set()
-        for sig in _STOP_SIGNALS:  # a second signal: the default (SIGINT: KeyboardInterrupt)
-            signal.signal(sig, self._previous.get(sig, signal.SIG_DFL))
-
-    def __enter__(self) -> _SignalStop:
-        if threading.current_thread() is threading.main_thread():
-            for sig in _STOP_SIGNALS:
-                self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
-
-    @property
-    def name(self) -> str:
-        return signal.Signals(self.signum).name if self.signum is not None else ""
 
 
 def _is_virtual(bus) -> bool:
@@ -144,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         if v is not None and not v > 0:
             raise ValueError(f"Expected --{name.replace('_', '-')} > 0 s, got {v}")
     stop = threading.Event()
-    with _SignalStop(stop) as signals:
+    with SignalStop(stop.set) as signals:
         mapping = load_mapping(args.mapping) if args.mapping else default_mapping(fd=bool(args.fd))
         bus = bus_from_args(args)
         try:
@@ -159,14 +124,14 @@ def run(args: argparse.Namespace) -> int:
             f"({stats.flushed} estimates at the stop)",
             file=sys.stderr,
         )
-        return SIGNAL_EXIT_BASE + signals.signum
+        return signals.exit_code
     if stats.frames_in == 0:
         print(f"warning: {_no_frames_message(bus, args)}", file=sys.stderr)
         return EXIT_NO_FRAMES
     return 0
 
 
-def _listen(args, bus, mapping, stop: threading.Event, signals: _SignalStop) -> LiveStats:
+def _listen(args, bus, mapping, stop: threading.Event, signals: SignalStop) -> LiveStats:
     next_print = [0.0]
     view = ViewState(str(getattr(bus, "channel_info", args.channel))) if args.view else None
 

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 from ingest import add_bus_arguments, bus_from_args
 
 from ._common import number_type, progress_factory
+from ._signals import SignalStop
 from .synth import add_synth_arguments, check_log_suffix, describe, synthesize
 
 _factor = number_type(lambda v: v > 0, "a positive factor or 'max'")
@@ -64,12 +66,16 @@ def run(args: argparse.Namespace) -> int:
         check_log_suffix(args.log, "read")
     bus = bus_from_args(args)  # before any work: a wrong bus fails at once
     try:
-        return _play(args, bus, Player)
+        player = Player(bus, speed=args.speed)
+        # SIGINT/SIGTERM stop the player (also one not started yet); the report still
+        # accounts for every frame.
+        with SignalStop(player.stop) as signals:
+            return _play(args, player, signals)
     finally:
         bus.shutdown()
 
 
-def _play(args: argparse.Namespace, bus, Player) -> int:
+def _play(args: argparse.Namespace, player, signals: SignalStop) -> int:
     if args.log is not None:
         if not args.log.is_file():
             raise FileNotFoundError(f"cannot open log file {str(args.log)!r}: no such file")
@@ -86,10 +92,9 @@ def _play(args: argparse.Namespace, bus, Player) -> int:
     def advance(done: int, _log_seconds: float) -> None:
         bar.update(done - bar.n)
 
+    player.progress = advance
     try:
-        stats = Player(bus, speed=args.speed, progress=advance).play(
-            source, start=args.start, stop=args.stop, loops=args.loop or None
-        )
+        stats = player.play(source, start=args.start, stop=args.stop, loops=args.loop or None)
     finally:
         bar.close()
     print(stats.accounting())
@@ -104,4 +109,7 @@ def _play(args: argparse.Namespace, bus, Player) -> int:
     )
     if stats.first_error is not None:
         print(f"first send error: {stats.first_error}")
+    if signals.exit_code is not None:
+        print(f"stopped by {signals.name}", file=sys.stderr)
+        return signals.exit_code
     return 0 if stats.errors == 0 else 1

@@ -83,3 +83,43 @@ def test_player_accounting_adds_up_with_window_and_stop():
     assert stats.skipped["before --start"] > 0
     assert stats.skipped["after --stop: reading ended there"] == 1
     assert stats.sent == stats.count > 0
+
+
+def test_sigterm_stops_play_with_every_frame_accounted():
+    """A real `nearcubic play` subprocess, a real SIGTERM: rc 143 and the full accounting."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=str(repo), PYTHONUNBUFFERED="1")
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        env.pop(var, None)
+    argv = ["play", "--synth", "--duration", "60", "-i", "virtual", "-c", "robust-play-sig"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nearcubic", *argv],
+        cwd=repo,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        first = proc.stdout.readline()  # "playing …": the drive is built, playback starts
+        assert first.startswith("playing"), first
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143, (out, err)
+    assert "stopped by SIGTERM" in err
+    m = re.search(
+        r"read (\d+) frames: sent (\d+), 0 send errors, skipped (\d+) \(playback stopped\)", out
+    )
+    assert m, out
+    read, sent, skipped = map(int, m.groups())
+    assert read == sent + skipped and skipped == 1  # the frame in hand when the stop came
