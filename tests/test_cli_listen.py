@@ -170,3 +170,47 @@ def test_listen_view_falls_back_to_text_when_not_a_tty(capsys):
         assert re.search(rf"^{source}\s+\d+\s+", final, re.M), final
     assert "estimate at t = " in final and "attitude (°)" in final
     assert "virtual bus: only this process's senders reach it" in final
+
+
+def test_listen_view_draws_with_curses_on_a_terminal():
+    """A real pseudo-terminal: the curses view draws the panel and exits cleanly."""
+    import fcntl
+    import os
+    import pty
+    import struct
+    import subprocess
+    import sys
+    import termios
+    from pathlib import Path
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=str(repo), TERM="xterm")
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        env.pop(var, None)
+    argv = ["listen", "-i", "virtual", "-c", "view-tty", "--duration", "1.5", "--view"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nearcubic", *argv],
+        stdin=slave,
+        stdout=slave,
+        stderr=slave,
+        env=env,
+        cwd=repo,
+    )
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # EIO: the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    assert proc.wait(timeout=120) == 1  # nothing arrived on the silent bus
+    screen = b"".join(chunks).decode("utf-8", "replace")
+    assert "\x1b[" in screen  # curses drew with terminal escapes
+    assert "attitude (°)" in screen and "nearcubic listen — " in screen
+    assert "no CAN frame arrived" in screen
