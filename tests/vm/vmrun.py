@@ -19,9 +19,16 @@ is booted under QEMU (TCG, no KVM, no network) and CMD runs inside it:
 * ``--rw DIR`` shares host directory DIR read-write at the same path, to get files out.
 
 The kernel (Debian's current ``linux-image-amd64``), its modules and a busybox initramfs are
-prepared once in a cache directory (default ``.vm/`` in the repository, override with
-``NEARCUBIC_VM_DIR`` or ``--cache-dir``). Missing Debian packages (``qemu-system-x86``,
-``busybox-static``, ``kmod``) are installed with ``apt-get`` when running as root.
+prepared once in a cache directory outside the checkout: ``$XDG_CACHE_HOME/nearcubic/vm``
+(default ``~/.cache/nearcubic/vm``; override with ``NEARCUBIC_VM_DIR`` or ``--cache-dir``).
+Only what a boot needs is kept there: the kernel image and the initramfs (the few modules the
+guest loads; 14 MB together), and one read-only ext4 snapshot per imaged directory (the
+running Python's prefix, as large as that installation), replaced when that tree changes;
+the downloaded ``.deb`` is deleted once unpacked. ``--no-image`` (env
+``NEARCUBIC_VM_NO_IMAGE=1``) skips the snapshot at the price of slower imports over 9p;
+``--clean`` deletes the cache.
+Missing Debian packages (``qemu-system-x86``, ``busybox-static``, ``kmod``, ``e2fsprogs``)
+are installed with ``apt-get`` when running as root.
 
 Exit codes besides CMD's own: 124 when the hard time limit (``--timeout``, default 20 min,
 env ``NEARCUBIC_VM_TIMEOUT``) killed the VM, 125 when the VM could not be prepared or started
@@ -58,6 +65,7 @@ TIMEOUT_ENV = "NEARCUBIC_VM_TIMEOUT"
 MEMORY_ENV = "NEARCUBIC_VM_MEMORY_MIB"
 FORCE_VM_ENV = "NEARCUBIC_VM_FORCE"
 NO_APT_ENV = "NEARCUBIC_VM_NO_APT"
+NO_IMAGE_ENV = "NEARCUBIC_VM_NO_IMAGE"
 IN_VM_ENV = "NEARCUBIC_IN_VM"
 
 # A hung guest must not eat CI's 90 minutes; a full socketcan suite takes a few minutes.
@@ -518,7 +526,21 @@ def _build_initramfs(unpacked: Path, busybox: Path) -> tuple[bytes, Path, str]:
 
 
 def default_cache_dir() -> Path:
-    return Path(os.environ.get(CACHE_DIR_ENV) or REPO_ROOT / ".vm").resolve()
+    """``$NEARCUBIC_VM_DIR``, else ``$XDG_CACHE_HOME/nearcubic/vm`` (XDG base directory spec:
+    ``~/.cache`` when unset or not absolute); never inside the checkout."""
+    explicit = os.environ.get(CACHE_DIR_ENV)
+    if explicit:
+        return Path(explicit).resolve()
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    return (base / "nearcubic" / "vm").resolve()
+
+
+def _note_legacy_cache(cache_dir: Path) -> None:
+    """Earlier versions cached in ``.vm/`` of the checkout (GBs); say it can go."""
+    legacy = REPO_ROOT / ".vm"
+    if legacy.is_dir() and legacy.resolve() != cache_dir:
+        log(f"note: {legacy} is an old VM cache, no longer used; delete it with rm -rf {legacy}")
 
 
 @contextlib.contextmanager
@@ -579,6 +601,8 @@ def prepare(cache_dir: Path, rebuild: bool = False) -> dict:
             shutil.copyfile(vmlinuz_src, vmlinuz)
         initramfs_path = cache_dir / "initramfs.cpio"
         initramfs_path.write_bytes(initramfs)
+        # The boot needs only vmlinuz and the initramfs: the .deb (~100 MB) goes.
+        shutil.rmtree(debdir, ignore_errors=True)
         record = {
             "builder": _builder_digest(),
             "kernel_package": package,
@@ -937,7 +961,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="give the guest DIR as a fast read-only ext4 snapshot instead of over 9p "
         "(repeatable; default: this Python's prefix)",
     )
-    parser.add_argument("--no-image", action="store_true", help="read everything over 9p")
+    parser.add_argument(
+        "--no-image",
+        action="store_true",
+        default=bool(os.environ.get(NO_IMAGE_ENV)),
+        help="read everything over 9p: no snapshot of the Python installation in the cache "
+        f"(as large as that installation), slower imports (env {NO_IMAGE_ENV}=1)",
+    )
+    parser.add_argument("--clean", action="store_true", help="delete the cache directory and exit")
     parser.add_argument(
         "--force-vm",
         action="store_true",
@@ -952,6 +983,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
     cache_dir = (args.cache_dir or default_cache_dir()).resolve()
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        if args.cache_dir is not None or os.environ.get(CACHE_DIR_ENV):
+            log(f"VM unavailable: cannot create the cache directory {cache_dir}: {exc}")
+            return EXIT_VM_FAILURE
+        # A home without a writable cache (some CI users): the temporary directory instead.
+        fallback = Path(tempfile.gettempdir()) / f"nearcubic-vm-{os.getuid()}"
+        log(f"cannot create {cache_dir} ({exc.strerror}); using {fallback}")
+        cache_dir = fallback.resolve()
+    _note_legacy_cache(cache_dir)
+    if args.clean:
+        with _locked(cache_dir):
+            for entry in cache_dir.iterdir():
+                if entry.name != ".lock":
+                    shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+        log(f"deleted the VM cache in {cache_dir}")
+        return 0
 
     try:
         if args.prepare_only or args.rebuild:
