@@ -1,0 +1,964 @@
+"""Track-level slow states: attitude, gyro bias and drifting-source offsets over one track.
+
+An error-state factor graph on a coarse node grid τ₀ < τ₁ < … < τ_{K−1} (spacing
+`DEFAULT_NODE_SPACING`), solved by Gauss–Newton as a block-tridiagonal linear least-squares
+problem; the maths is written out in ``docs/track.md``. Per node k the state is
+
+- the attitude R_k, perturbed in the world frame: R_k = exp(x_k) R̂_k (x_k ∈ R³),
+- the body-frame gyro bias b_k ∈ R³ (rad/s),
+- for each drifting source d an offset δ_{d,k} ∈ R³, a world-frame rotation vector:
+  R_meas = exp(δ) R_true exp(n), so δ_z is the heading error and δ_x, δ_y the tilt error.
+
+Factors: gyro preintegration between consecutive nodes (bias = mean of the two node biases),
+bias random walk, per-source offset processes (heading random walk, tilt first-order
+Gauss–Markov), priors at the first node, and every orientation sample through the attitude
+at its time (the reference attitude propagated by the gyro from the node before it, the error
+state interpolated linearly between the nodes). Orientation samples are gated relative to the
+model (χ²(3) on the residual normalised by its predicted covariance). The solve returns the
+marginal covariance of every node (selected inversion), so σ is available at any time.
+
+Units at the API: physical units in `DriftModel` (deg, deg/√min, s), SI in `SourceModel` and
+`GyroModel` (rad, rad/s, rad/s/√s).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import gammaincinv
+
+from .._quat import qconj, qexp, qlog, qmul
+from ._track_kernels import (
+    accumulate,
+    normalised_squared,
+    orientation_residuals,
+    preintegrate,
+    quat_chain,
+    solve_block_tridiagonal,
+)
+
+__all__ = [
+    "DEFAULT_GYRO_MODEL",
+    "DEFAULT_MAX_ITERATIONS",
+    "DEFAULT_NODE_SPACING",
+    "DEFAULT_SOURCE_MODELS",
+    "GATE_PROBABILITY",
+    "GATE_THRESHOLD",
+    "HUBER_THRESHOLD",
+    "MAX_BRIDGE_SIGMA",
+    "MAX_GYRO_GAP",
+    "DriftModel",
+    "GyroGapError",
+    "GyroModel",
+    "SourceModel",
+    "TrackSolution",
+    "UnobservableHeadingWarning",
+    "gyro_gaps",
+    "solve_track",
+]
+
+logger = logging.getLogger(__name__)
+
+_DEG = math.pi / 180.0
+
+#: Node spacing (s). Measured (tests/bench/bench_track.py --spacing, drifting IMU 200 Hz +
+#: camera 30 Hz): 0.02, 0.05 and 0.1 s give the same attitude error within 2 % (the slow
+#: states are slow; the attitude between nodes comes from the gyro at full rate), while the
+#: cost of the node recursion scales with 1/spacing. 0.05 s keeps the first-order bias
+#: Jacobian and the linear interpolation of the error state exact to well below the noise.
+DEFAULT_NODE_SPACING = 0.05
+
+#: Longest gap (s) between gyro samples (or between the track's ends and the first/last gyro
+#: sample) that the gyro bridges. A longer gap leaves nodes without a motion model: the track
+#: must end there (`GyroGapError`), the engine decides where.
+MAX_GYRO_GAP = 0.1
+
+#: Default bridge limit (rad): an all-source gap is bridged by the gyro while the attitude
+#: σ added by bridging (any world axis) stays below this. Beyond it the engine ends the track.
+MAX_BRIDGE_SIGMA = 2.0 * _DEG
+
+#: Tail probability of the outlier gate: a good sample is rejected with this probability.
+GATE_PROBABILITY = 1e-4
+
+#: χ²(3) quantile at 1 − `GATE_PROBABILITY` (≈ 21.1, a 4.6σ radius): normalised squared
+#: residuals above it are outliers (weight 0) in the gate phase.
+GATE_THRESHOLD = float(2.0 * gammaincinv(1.5, 1.0 - GATE_PROBABILITY))
+
+#: Huber threshold on the normalised residual norm (σ units) during the warm-up iterations,
+#: before the gate: bounds the pull of gross outliers (tag flips) on the first linearisations
+#: without discarding samples the initial guess merely fits badly.
+HUBER_THRESHOLD = 3.0
+
+#: Gauss–Newton iterations at most; typical convergence is 3–5 (warm-up + gate).
+DEFAULT_MAX_ITERATIONS = 8
+
+#: Warm-up (Huber) iterations at most before the hard gate takes over.
+HUBER_ITERATIONS = 2
+
+#: Convergence: largest attitude correction (rad) of an iteration, with an unchanged mask
+#: (1e-5 rad = 0.0006°, two orders below the smallest σ of interest).
+STEP_TOLERANCE = 1e-5
+
+#: The warm-up ends early once an iteration moves the attitude less than this (rad).
+HUBER_SWITCH_STEP = 1e-4
+
+
+class UnobservableHeadingWarning(UserWarning):
+    """A drifting source's heading offset has no absolute reference in the track."""
+
+
+class GyroGapError(ValueError):
+    """The gyro has a gap longer than the bridge limit inside the track (see `gyro_gaps`)."""
+
+
+def _positive(name: str, value: object) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise TypeError(f"Expected `{name}` to be a number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"Expected `{name}` to be positive and finite, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class DriftModel:
+    """Slowly varying rotation offset of a drifting source (AHRS/INS attitude output).
+
+    Parameters
+    ----------
+    heading_random_walk_deg_per_sqrt_min : float
+        Heading offset random walk (deg/√min): the offset's heading component changes by
+        N(0, q²·Δt) over Δt minutes.
+    heading_initial_deg : float
+        1σ prior on the heading offset at the track start (deg).
+    tilt_sigma_deg : float
+        Stationary 1σ of the roll/pitch offset (deg), a first-order Gauss–Markov process.
+    tilt_time_constant_s : float
+        Its correlation time (s).
+    """
+
+    heading_random_walk_deg_per_sqrt_min: float
+    heading_initial_deg: float
+    tilt_sigma_deg: float
+    tilt_time_constant_s: float
+
+    def __post_init__(self) -> None:
+        for name in (
+            "heading_random_walk_deg_per_sqrt_min",
+            "heading_initial_deg",
+            "tilt_sigma_deg",
+            "tilt_time_constant_s",
+        ):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+
+    @property
+    def heading_psd(self) -> float:
+        """Heading random-walk variance rate (rad²/s)."""
+        return (self.heading_random_walk_deg_per_sqrt_min * _DEG) ** 2 / 60.0
+
+    @property
+    def heading_initial(self) -> float:
+        """Heading prior σ (rad)."""
+        return self.heading_initial_deg * _DEG
+
+    @property
+    def tilt_sigma(self) -> float:
+        """Tilt stationary σ (rad)."""
+        return self.tilt_sigma_deg * _DEG
+
+
+@dataclass(frozen=True)
+class SourceModel:
+    """Error model of one orientation source.
+
+    Parameters
+    ----------
+    sigma : float
+        White noise σ per axis (rad) of the source's rotation-vector error.
+    drift : DriftModel or None
+        ``None`` for an absolute source (e.g. an AprilTag camera); a `DriftModel` for a source
+        whose output carries a slowly varying offset (AHRS/INS attitude).
+    """
+
+    sigma: float
+    drift: DriftModel | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sigma", _positive("sigma", self.sigma))
+        if self.drift is not None and not isinstance(self.drift, DriftModel):
+            raise TypeError(f"Expected `drift` to be a DriftModel or None, got {self.drift!r}")
+
+
+@dataclass(frozen=True)
+class GyroModel:
+    """Error model of the gyro.
+
+    Parameters
+    ----------
+    noise : float
+        White noise σ per axis (rad/s) of one sample (as `AttitudeSmoother`'s ``gyro_noise``).
+        The sample is held until the next one, so the angle noise over a hold h has variance
+        σ²·h² and the process has the white-noise density σ²·h (rad²/s).
+    bias_random_walk : float
+        Bias random walk (rad/s/√s): b changes by N(0, q²·Δt) over Δt seconds.
+    bias_initial : float
+        1σ prior on the bias at the track start (rad/s).
+    """
+
+    noise: float
+    bias_random_walk: float
+    bias_initial: float
+
+    def __post_init__(self) -> None:
+        for name in ("noise", "bias_random_walk", "bias_initial"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+
+
+#: Default source models per source kind (the one place these numbers live).
+#:
+#: camera: absolute, 1° per axis (AprilTag pose at a few metres; `AttitudeSmoother`'s default).
+#: imu: 0.1° white (the datasheet "resolution/noise" line of automotive/industrial AHRS such as
+#: Xsens MTi-3, VectorNav VN-100, Bosch BNO055) plus a drift model: heading random walk
+#: 0.5°/√min (the order of the in-run heading drift of a MEMS AHRS without a trustworthy
+#: magnetometer, ~0.5°/min, which over camera gaps of seconds to a minute is covered by a
+#: random walk of that size), 10° initial heading (magnetic heading near steel and motors is
+#: off by degrees to tens of degrees; datasheets quote 1–2° only in a clean field),
+#: tilt 2° stationary σ (datasheet dynamic roll/pitch accuracy 0.5–1°, several degrees in
+#: sustained vehicle turns where accelerometer levelling takes centripetal acceleration for
+#: gravity) with a 3 s time constant (the AHRS filter's levelling time constant, seconds).
+DEFAULT_SOURCE_MODELS: dict[str, SourceModel] = {
+    "camera": SourceModel(sigma=1.0 * _DEG, drift=None),
+    "imu": SourceModel(
+        sigma=0.1 * _DEG,
+        drift=DriftModel(
+            heading_random_walk_deg_per_sqrt_min=0.5,
+            heading_initial_deg=10.0,
+            tilt_sigma_deg=2.0,
+            tilt_time_constant_s=3.0,
+        ),
+    ),
+}
+
+#: Default gyro model: 0.01 rad/s per sample (`AttitudeSmoother`'s default), bias random walk
+#: 2e-4 rad/s/√s (a MEMS gyro's bias wanders by ~0.1°/s over minutes: 2e-4·√100 s ≈ 0.11°/s),
+#: initial bias 0.02 rad/s ≈ 1.1°/s (consumer/automotive MEMS turn-on bias, ±1–3°/s).
+DEFAULT_GYRO_MODEL = GyroModel(noise=0.01, bias_random_walk=2e-4, bias_initial=0.02)
+
+
+# --------------------------------------------------------------------------------------
+# small SO(3) helpers
+
+
+def _hat(v: np.ndarray) -> np.ndarray:
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack(
+        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2
+    )
+
+
+def right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """J_r(φ) = I − (1 − cos θ)/θ² φ^ + (θ − sin θ)/θ³ φ^², (M, 3) → (M, 3, 3).
+
+    exp(φ + dφ) ≈ exp(φ) exp(J_r(φ) dφ).
+    """
+    theta2 = np.einsum("...i,...i->...", phi, phi)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-4
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    h = _hat(phi)
+    return np.eye(3) - a[..., None, None] * h + b[..., None, None] * (h @ h)
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (M, 3, 3) of unit quaternions (M, 4), scalar last."""
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# input validation and the node grid
+
+
+def gyro_gaps(
+    gyro_times: np.ndarray, start: float, end: float, max_gap: float = MAX_GYRO_GAP
+) -> np.ndarray:
+    """Stretches of [start, end] the gyro does not cover within `max_gap`, shape (J, 2).
+
+    A gap is two consecutive gyro samples more than `max_gap` apart (overlapping the span),
+    or a span end more than `max_gap` from the nearest gyro sample inside the span.
+    """
+    g = np.asarray(gyro_times, dtype=float)
+    if g.size == 0:
+        return np.array([[start, end]])
+    edges = np.concatenate([[min(start, g[0])], g, [max(end, g[-1])]])
+    lo, hi = edges[:-1], edges[1:]
+    # the virtual end points only count when they lie outside the sampled range
+    long = hi - lo > max_gap
+    long &= (hi > start) & (lo < end)
+    out = np.stack([np.maximum(lo[long], start), np.minimum(hi[long], end)], axis=1)
+    return out[out[:, 1] > out[:, 0]]
+
+
+def _node_grid(start: float, end: float, spacing: float) -> np.ndarray:
+    """Nodes start + k·spacing; the last interval is stretched to end exactly at `end`."""
+    intervals = max(1, round((end - start) / spacing))
+    tau = start + spacing * np.arange(intervals + 1)
+    tau[-1] = end
+    return tau
+
+
+def _as_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape, strict=False)
+    ):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"Expected `{name}` to have shape {want}, got {a.shape}")
+    bad = np.flatnonzero(~np.isfinite(a).reshape(len(a), -1).all(axis=1))
+    if bad.size:
+        raise ValueError(f"Expected `{name}` to be finite, got NaN/inf at index {bad[0]}")
+    return a
+
+
+def _sorted(name: str, t: np.ndarray, strict: bool) -> None:
+    step = np.diff(t)
+    bad = np.flatnonzero(step <= 0 if strict else step < 0)
+    if bad.size:
+        i = bad[0] + 1
+        how = "strictly increasing" if strict else "sorted"
+        raise ValueError(f"Expected `{name}` to be {how}, got {t[i]} after {t[i - 1]} at index {i}")
+
+
+# --------------------------------------------------------------------------------------
+# the problem
+
+
+@dataclass
+class _Gyro:
+    """Gyro segments: the gyro held piecewise constant, split at every node time."""
+
+    start: np.ndarray  # (S,) segment start times
+    length: np.ndarray  # (S,)
+    rate: np.ndarray  # (S, 3) raw gyro rate of the segment
+    interval: np.ndarray  # (S,) node interval of the segment
+    noise_var: np.ndarray  # (K-1,) per-axis variance of the preintegrated angle noise
+
+
+def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) -> _Gyro:
+    inside = g[(g > tau[0]) & (g < tau[-1])]
+    bp = np.union1d(tau, inside)
+    start, length = bp[:-1], np.diff(bp)
+    j = np.clip(np.searchsorted(g, start, side="right") - 1, 0, g.size - 1)
+    hold = np.diff(g)
+    typical = float(np.median(hold)) if hold.size else float(length.max())
+    hold = np.append(hold, typical)[j]
+    interval = np.clip(np.searchsorted(tau, start, side="right") - 1, 0, tau.size - 2)
+    # Held sample: angle noise over a segment of length l of a hold h is l·n, var σ²·l·h
+    # summed as a white process (density σ²·h), see GyroModel.
+    noise_var = sigma**2 * np.bincount(interval, length * hold, minlength=tau.size - 1)
+    return _Gyro(start, length, w[j], interval.astype(np.int64), noise_var)
+
+
+@dataclass
+class _Orientation:
+    """Orientation samples located on the node grid (fixed over the iterations)."""
+
+    quat: np.ndarray  # (N, 4) measured
+    source: np.ndarray  # (N,) int, index into `sources`
+    drift: np.ndarray  # (N,) int, index of the drifting source's offset, D for absolute
+    segment: np.ndarray  # (N,) gyro segment containing the sample
+    interval: np.ndarray  # (N,)
+    frac: np.ndarray  # (N,) w = (t − τ_k)/Δ_k
+    into: np.ndarray  # (N,) t − segment start
+    var: np.ndarray  # (N,) white σ² plus the gyro's within-interval bridge variance
+
+
+@dataclass
+class _State:
+    quat: np.ndarray  # (K, 4) node attitudes R̂_k
+    bias: np.ndarray  # (K, 3)
+    offset: np.ndarray  # (D + 1, K, 3); the last row stays zero (absolute sources)
+
+
+def _preintegrate(gy: _Gyro, state: _State, n_nodes: int):
+    """Segment-start partial products and per-interval ΔR_k with the interval's bias."""
+    bias_int = 0.5 * (state.bias[:-1] + state.bias[1:])  # interval bias: mean of the nodes
+    before, dR = preintegrate(gy.rate, gy.length, gy.interval, bias_int, n_nodes - 1)
+    return before, dR, bias_int
+
+
+@dataclass
+class _Problem:
+    tau: np.ndarray
+    gyro: _Gyro
+    orient: _Orientation
+    sources: list[SourceModel]
+    drifting: list[int]  # source index of each offset block
+    gyro_model: GyroModel
+    prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, offset, info, grad)
+    present: list[int] = field(default_factory=list)  # sources with samples
+
+    @property
+    def n(self) -> int:
+        return 6 + 3 * len(self.drifting)
+
+    def reference(self, state: _State, before: np.ndarray, dR: np.ndarray, bias_int):
+        """Gyro residuals r_k (K-1, 3) and the orientation residuals e_i (N, 3).
+
+        r_k = log(ΔR_kᵀ R̂_kᵀ R̂_{k+1}) (body frame at τ_{k+1});
+        e_i = log(exp(−δ̂(t_i)) R_meas,i R̂(t_i)ᵀ) (world frame), with the reference
+        R̂(t_i) = R̂_k P(t_i) exp(w_i r_k), P the partial gyro product from τ_k to t_i.
+        """
+        q = state.quat
+        r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
+        o, gy = self.orient, self.gyro
+        e, _ = orientation_residuals(
+            q, before, gy.rate, gy.interval, bias_int, r, state.offset,
+            o.quat, o.segment, o.frac, o.into, o.drift,
+        )  # fmt: skip
+        return r, e
+
+    def assemble(self, state, dR, r, e, weight):
+        """Normal equations: diagonal (K, n, n), upper (K-1, n, n), gradient (K, n)."""
+        K, n, m = self.tau.size, self.n, self.tau.size - 1
+        dt = np.diff(self.tau)
+        H = np.zeros((m, 2 * n, 2 * n))
+        g = np.zeros((m, 2 * n))
+        # gyro: r ≈ r0 + M (x_{k+1} − x_k) − J_b (db_k + db_{k+1})/2, M = R̂_{k+1}ᵀ
+        gm = self.gyro_model
+        mt = _quat_matrix(state.quat[1:]).transpose(0, 2, 1)
+        jb = -dt[:, None, None] * right_jacobian(qlog(dR))
+        jac = np.zeros((m, 3, 2 * n))
+        jac[:, :, 0:3] = -mt
+        jac[:, :, n : n + 3] = mt
+        jac[:, :, 3:6] = -0.5 * jb
+        jac[:, :, n + 3 : n + 6] = -0.5 * jb
+        info = 1.0 / self.gyro.noise_var
+        H += np.einsum("kai,kaj,k->kij", jac, jac, info)
+        g += np.einsum("kai,ka,k->ki", jac, r, info)
+        # bias random walk
+        diff = state.bias[1:] - state.bias[:-1]
+        info = 1.0 / (gm.bias_random_walk**2 * dt)
+        for a in range(3):
+            i0, i1 = 3 + a, n + 3 + a
+            H[:, i0, i0] += info
+            H[:, i1, i1] += info
+            H[:, i0, i1] -= info
+            H[:, i1, i0] -= info
+            g[:, i0] -= info * diff[:, a]
+            g[:, i1] += info * diff[:, a]
+        # offset processes: heading random walk, tilt Gauss–Markov
+        for d, s in enumerate(self.drifting):
+            model = self.sources[s].drift
+            off = state.offset[d]
+            decay = np.exp(-dt / model.tilt_time_constant_s)
+            for a in range(3):
+                if a == 2:
+                    c, var = np.ones(m), model.heading_psd * dt
+                else:
+                    c, var = (
+                        decay,
+                        model.tilt_sigma**2 * -np.expm1(-2 * dt / model.tilt_time_constant_s),
+                    )
+                res = off[1:, a] - c * off[:-1, a]
+                i0, i1 = 6 + 3 * d + a, n + 6 + 3 * d + a
+                H[:, i0, i0] += c * c / var
+                H[:, i1, i1] += 1 / var
+                H[:, i0, i1] -= c / var
+                H[:, i1, i0] -= c / var
+                g[:, i0] -= c * res / var
+                g[:, i1] += res / var
+        # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + J_r(δ̂) dδ per source
+        o = self.orient
+        sums, v0, v1 = accumulate(
+            e, weight / o.var, o.frac, o.interval, o.source, m, len(self.sources)
+        )
+        for src in self.present:
+            emat, cols = self._local_jacobian(state, src)
+            ete = emat.transpose(0, 2, 1) @ emat
+            i0 = cols
+            i1 = cols + n
+            s00, s01, s11 = (sums[:, src, a, None, None] for a in range(3))
+            H[:, i0[:, None], i0[None, :]] += s00 * ete
+            H[:, i0[:, None], i1[None, :]] += s01 * ete
+            H[:, i1[:, None], i0[None, :]] += s01 * ete
+            H[:, i1[:, None], i1[None, :]] += s11 * ete
+            g[:, i0] -= (emat.transpose(0, 2, 1) @ v0[:, src, :, None])[..., 0]
+            g[:, i1] -= (emat.transpose(0, 2, 1) @ v1[:, src, :, None])[..., 0]
+        diag = np.zeros((K, n, n))
+        diag[:-1] += H[:, :n, :n]
+        diag[1:] += H[:, n:, n:]
+        grad = np.zeros((K, n))
+        grad[:-1] += g[:, :n]
+        grad[1:] += g[:, n:]
+        upper = H[:, :n, n:].copy()
+        # priors at the first node
+        gm = self.gyro_model
+        if self.prior is None:
+            for a in range(3):
+                diag[0, 3 + a, 3 + a] += 1 / gm.bias_initial**2
+                grad[0, 3 + a] += state.bias[0, a] / gm.bias_initial**2
+            for d, s in enumerate(self.drifting):
+                model = self.sources[s].drift
+                for a in range(3):
+                    var = model.heading_initial**2 if a == 2 else model.tilt_sigma**2
+                    diag[0, 6 + 3 * d + a, 6 + 3 * d + a] += 1 / var
+                    grad[0, 6 + 3 * d + a] += state.offset[d, 0, a] / var
+        else:
+            pq, pb, poff, pinfo, pgrad = self.prior
+            dz = np.concatenate(
+                [qlog(qmul(state.quat[0], qconj(pq))), state.bias[0] - pb]
+                + [state.offset[d, 0] - poff[d] for d in range(len(self.drifting))]
+            )
+            diag[0] += pinfo
+            grad[0] += pinfo @ dz - pgrad
+        return diag, upper, grad
+
+    def _local_jacobian(self, state: _State, s: int):
+        """E = [I, J_r(δ̂)] per interval (K-1, 3, c) and the node-local columns of (x, δ_s)."""
+        m = self.tau.size - 1
+        if s not in self.drifting:
+            return np.broadcast_to(np.eye(3), (m, 3, 3)), np.arange(3)
+        d = self.drifting.index(s)
+        mid = 0.5 * (state.offset[d, :-1] + state.offset[d, 1:])
+        emat = np.concatenate([np.broadcast_to(np.eye(3), (m, 3, 3)), right_jacobian(mid)], axis=2)
+        return emat, np.r_[0:3, 6 + 3 * d : 9 + 3 * d]
+
+    def normalised_squared(self, state, e, cov, cov_next) -> np.ndarray:
+        """d²_i (N,): e_i normalised per axis by its predicted variance σ² + Var(u(t_i))."""
+        o = self.orient
+        m = self.tau.size - 1
+        parts = np.zeros((3, m, len(self.sources), 3))
+        for src in self.present:
+            emat, cols = self._local_jacobian(state, src)
+            for p, c in enumerate((cov[:-1], cov[1:], cov_next)):
+                c = c[:, cols[:, None], cols[None, :]]
+                parts[p, :, src] = np.einsum("kai,kaj->ka", emat @ c, emat)
+        return normalised_squared(e, o.var, o.frac, o.interval, o.source, *parts)
+
+
+# --------------------------------------------------------------------------------------
+# the result
+
+
+@dataclass(frozen=True)
+class TrackSolution:
+    """Solved slow states of one track; every method refuses times outside the track.
+
+    Attributes
+    ----------
+    node_times : (K,) node times τ_k (first and last orientation sample at the ends).
+    node_quat : (K, 4) node attitudes, scalar last.
+    node_bias : (K, 3) body-frame gyro bias (rad/s).
+    node_offset : (D, K, 3) offsets of the drifting sources, in `drifting` order (rad).
+    node_cov : (K, n, n) marginal covariance of the node state [x, b, δ₁, …] (world-frame
+        attitude error x, rad; bias, rad/s; offsets, rad).
+    node_cov_next : (K-1, n, n) covariance between consecutive nodes.
+    drifting : source indices of the offset blocks.
+    inlier : (N,) bool, orientation samples that passed the gate.
+    normalised_residual : (N,) Mahalanobis norm of each sample's residual (σ units) under
+        its predicted covariance (sample σ² + marginal variance of the state at t_i).
+    iterations : Gauss–Newton iterations run.
+    bridge_sigma_exceeded : (J, 2) time intervals inside all-source gaps where the attitude
+        σ added by gyro bridging exceeds `max_bridge_sigma` on some world axis.
+    unobservable_heading : source indices whose heading offset had no absolute reference.
+    """
+
+    node_times: np.ndarray
+    node_quat: np.ndarray
+    node_bias: np.ndarray
+    node_offset: np.ndarray
+    node_cov: np.ndarray
+    node_cov_next: np.ndarray
+    drifting: tuple[int, ...]
+    inlier: np.ndarray
+    normalised_residual: np.ndarray
+    iterations: int
+    bridge_sigma_exceeded: np.ndarray
+    unobservable_heading: tuple[int, ...]
+    _gyro: _Gyro = field(repr=False)
+    _before: np.ndarray = field(repr=False)
+    _gyro_residual: np.ndarray = field(repr=False)
+    _bias_interval: np.ndarray = field(repr=False)
+
+    @property
+    def start(self) -> float:
+        return float(self.node_times[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.node_times[-1])
+
+    def _locate(self, t: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if t.ndim != 1:
+            raise ValueError(f"Expected `t` to have shape (M,), got {t.shape}")
+        bad = np.flatnonzero(~((t >= self.start) & (t <= self.end)))
+        if bad.size:
+            i = bad[0]
+            raise ValueError(
+                f"Expected `t` inside the track [{self.start}, {self.end}], got {t[i]} at "
+                f"index {i} (no extrapolation)"
+            )
+        k = np.clip(
+            np.searchsorted(self.node_times, t, side="right") - 1, 0, self.node_times.size - 2
+        )
+        w = (t - self.node_times[k]) / (self.node_times[k + 1] - self.node_times[k])
+        return t, k, w
+
+    def attitude(self, t: object) -> np.ndarray:
+        """Attitude quaternions (M, 4) at times `t` (M,): gyro-propagated from the node before."""
+        t, k, w = self._locate(t)
+        gy = self._gyro
+        seg = np.clip(np.searchsorted(gy.start, t, side="right") - 1, 0, gy.start.size - 1)
+        part = qmul(
+            self._before[seg],
+            qexp(
+                (gy.rate[seg] - self._bias_interval[gy.interval[seg]])
+                * (t - gy.start[seg])[:, None]
+            ),
+        )
+        q = qmul(qmul(self.node_quat[k], part), qexp(w[:, None] * self._gyro_residual[k]))
+        return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+    def _interp_cov(self, k, w, cols) -> np.ndarray:
+        a = self.node_cov[k][:, cols[:, None], cols[None, :]]
+        b = self.node_cov[k + 1][:, cols[:, None], cols[None, :]]
+        c = self.node_cov_next[k][:, cols[:, None], cols[None, :]]
+        w = w[:, None, None]
+        return (1 - w) ** 2 * a + w**2 * b + w * (1 - w) * (c + c.transpose(0, 2, 1))
+
+    def attitude_covariance(self, t: object, frame: str = "world") -> np.ndarray:
+        """Attitude error covariance (M, 3, 3) at `t`, world frame (x = exp(e) x̂) or body."""
+        t, k, w = self._locate(t)
+        cov = self._interp_cov(k, w, np.arange(3))
+        bridge = self._gyro.noise_var[k] * w * (1 - w)  # gyro noise between the nodes
+        cov = cov + bridge[:, None, None] * np.eye(3)
+        if frame == "world":
+            return cov
+        if frame != "body":
+            raise ValueError(f'Expected `frame` to be "world" or "body", got {frame!r}')
+        r = _quat_matrix(self.attitude(t))
+        return r.transpose(0, 2, 1) @ cov @ r
+
+    def attitude_sigma(self, t: object, frame: str = "world") -> np.ndarray:
+        """1σ (M, 3) of the attitude error per axis (rad), world frame by default."""
+        return np.sqrt(np.diagonal(self.attitude_covariance(t, frame), axis1=1, axis2=2))
+
+    def bias(self, t: object) -> np.ndarray:
+        """Gyro bias (M, 3), body frame, rad/s, linear between nodes."""
+        _, k, w = self._locate(t)
+        return self.node_bias[k] * (1 - w[:, None]) + self.node_bias[k + 1] * w[:, None]
+
+    def bias_sigma(self, t: object) -> np.ndarray:
+        """1σ (M, 3) of the gyro bias (rad/s)."""
+        _, k, w = self._locate(t)
+        return np.sqrt(np.diagonal(self._interp_cov(k, w, np.arange(3, 6)), axis1=1, axis2=2))
+
+    def _drift_index(self, source: int) -> int:
+        if source not in self.drifting:
+            raise ValueError(
+                f"Expected `source` to be a drifting source {list(self.drifting)}, got {source}"
+            )
+        return self.drifting.index(source)
+
+    def offset(self, source: int, t: object) -> np.ndarray:
+        """Offset δ (M, 3) of drifting source `source` (world-frame rotation vector, rad)."""
+        d = self._drift_index(source)
+        _, k, w = self._locate(t)
+        off = self.node_offset[d]
+        return off[k] * (1 - w[:, None]) + off[k + 1] * w[:, None]
+
+    def offset_sigma(self, source: int, t: object) -> np.ndarray:
+        """1σ (M, 3) of the offset of drifting source `source` (rad)."""
+        d = self._drift_index(source)
+        _, k, w = self._locate(t)
+        cols = np.arange(6 + 3 * d, 9 + 3 * d)
+        return np.sqrt(np.diagonal(self._interp_cov(k, w, cols), axis1=1, axis2=2))
+
+    def correct_orientation(self, t: object, quats: np.ndarray, source: int) -> np.ndarray:
+        """exp(−δ̂(t)) R_meas (M, 4): a drifting source's samples with the offset removed."""
+        q = np.asarray(quats, dtype=float)
+        return qmul(qexp(-self.offset(source, t)), q)
+
+    def correct_gyro(self, t: object, rates: np.ndarray) -> np.ndarray:
+        """ω − b̂(t) (M, 3)."""
+        return np.asarray(rates, dtype=float) - self.bias(t)
+
+
+# --------------------------------------------------------------------------------------
+# the solve
+
+
+def _initial_state(problem: _Problem, t_or: np.ndarray, n_drift: int) -> _State:
+    """Node attitudes from the nearest orientation sample (the densest source preferred),
+    gyro-propagated from the previous node where no sample is within half a spacing."""
+    tau = problem.tau
+    o = problem.orient
+    K = tau.size
+    counts = np.bincount(o.source, minlength=len(problem.sources))
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (K, 1))
+    have = np.zeros(K, dtype=bool)
+    half = 0.5 * np.diff(tau).min()
+    for s in np.argsort(-counts, kind="stable"):
+        if counts[s] == 0:
+            continue
+        sel = np.flatnonzero(o.source == s)
+        ts = t_or[sel]
+        j = np.clip(np.searchsorted(ts, tau), 1, ts.size - 1) if ts.size > 1 else np.zeros(K, int)
+        if ts.size > 1:
+            j = np.where(np.abs(ts[j - 1] - tau) < np.abs(ts[j] - tau), j - 1, j)
+        near = (np.abs(ts[j] - tau) <= half) & ~have
+        quat[near] = o.quat[sel[j[near]]]
+        have |= near
+    state = _State(quat, np.zeros((K, 3)), np.zeros((n_drift + 1, K, 3)))
+    if not have.all():
+        _, dR, _ = _preintegrate(problem.gyro, state, K)
+        # chain: node k = anchor ⊗ ΔR ⋯ from the last node with a sample
+        reset = np.where(have[:-1], np.arange(K - 1), -1)
+        _, after = quat_chain(quat, dR, reset)
+        fill = np.flatnonzero(~have)
+        quat[fill] = after[fill - 1]
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    return state
+
+
+def _bridge_exceeded(sol_tau, t_or, cov, cov_next, noise_var, limit) -> np.ndarray:
+    """Intervals inside all-source gaps where bridging adds more than `limit` of σ."""
+    gaps = np.flatnonzero(np.diff(t_or) > np.diff(sol_tau).max())
+    out = []
+    for i in gaps:  # one iteration per gap, not per sample
+        a, b = t_or[i], t_or[i + 1]
+        kk = np.flatnonzero((sol_tau > a) & (sol_tau < b))
+        if kk.size == 0:
+            continue
+        ka = max(kk[0] - 1, 0)
+        kb = min(kk[-1] + 1, sol_tau.size - 1)
+        ref = np.minimum(np.diagonal(cov[ka, :3, :3]), np.diagonal(cov[kb, :3, :3]))
+        var = np.diagonal(cov[kk][:, :3, :3], axis1=1, axis2=2)
+        added = np.sqrt(np.maximum(var - ref, 0.0)).max(axis=1)
+        over = kk[added > limit]
+        if over.size:
+            out.append([sol_tau[over[0]], sol_tau[over[-1]]])
+    return np.array(out, dtype=float).reshape(-1, 2)
+
+
+def solve_track(
+    gyro_times: np.ndarray,
+    gyro_rates: np.ndarray,
+    orientation_times: np.ndarray,
+    orientation_quats: np.ndarray,
+    orientation_source: np.ndarray,
+    sources: Sequence[SourceModel],
+    gyro: GyroModel = DEFAULT_GYRO_MODEL,
+    *,
+    node_spacing: float = DEFAULT_NODE_SPACING,
+    robust: str | None = "gate",
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    max_gyro_gap: float = MAX_GYRO_GAP,
+    max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
+    source_names: Sequence[str] | None = None,
+    _prior: tuple | None = None,
+) -> TrackSolution:
+    """Solve the slow states (attitude, gyro bias, drifting-source offsets) of one track.
+
+    Parameters
+    ----------
+    gyro_times : (G,) sorted, strictly increasing (s).
+    gyro_rates : (G, 3) body-frame angular rate (rad/s).
+    orientation_times : (N,) sorted (s), N ≥ 2, first < last; the track is their span.
+    orientation_quats : (N, 4) measured attitude (body → world), scalar last.
+    orientation_source : (N,) int index into `sources`.
+    sources : sequence of SourceModel.
+    gyro : GyroModel.
+    node_spacing : node spacing (s), default `DEFAULT_NODE_SPACING`.
+    robust : ``"gate"`` (default: `HUBER_ITERATIONS` Huber warm-up iterations, then the hard
+        χ²(3) gate at `GATE_THRESHOLD` relative to the model, iterated to a fixed mask) or
+        ``None`` (plain least squares, every sample an inlier).
+    max_iterations : Gauss–Newton iterations at most.
+    max_gyro_gap : longest gyro gap bridged (s), see `gyro_gaps`; longer raises GyroGapError.
+    max_bridge_sigma : bridge limit (rad) reported in `TrackSolution.bridge_sigma_exceeded`.
+    source_names : names of the sources for messages (default "source <i>").
+
+    Returns
+    -------
+    TrackSolution
+
+    Warns
+    -----
+    UnobservableHeadingWarning
+        Once, naming the drifting sources, when no absolute source has a sample in the track.
+    """
+    spacing = _positive("node_spacing", node_spacing)
+    max_bridge_sigma = _positive("max_bridge_sigma", max_bridge_sigma)
+    max_gyro_gap = _positive("max_gyro_gap", max_gyro_gap)
+    if robust not in ("gate", None):
+        raise ValueError(f'Expected `robust` to be "gate" or None, got {robust!r}')
+    sources = list(sources)
+    for i, s in enumerate(sources):
+        if not isinstance(s, SourceModel):
+            raise TypeError(f"Expected `sources[{i}]` to be a SourceModel, got {s!r}")
+    if not isinstance(gyro, GyroModel):
+        raise TypeError(f"Expected `gyro` to be a GyroModel, got {gyro!r}")
+    names = (
+        list(source_names)
+        if source_names is not None
+        else [f"source {i}" for i in range(len(sources))]
+    )
+    g = _as_array("gyro_times", gyro_times, (None,))
+    w = _as_array("gyro_rates", gyro_rates, (g.size, 3))
+    _sorted("gyro_times", g, strict=True)
+    t_or = _as_array("orientation_times", orientation_times, (None,))
+    q_or = _as_array("orientation_quats", orientation_quats, (t_or.size, 4))
+    src = np.asarray(orientation_source)
+    if src.shape != t_or.shape or not np.issubdtype(src.dtype, np.integer):
+        raise ValueError(
+            f"Expected `orientation_source` to be integers of shape {t_or.shape}, got "
+            f"{src.dtype} {src.shape}"
+        )
+    bad = np.flatnonzero((src < 0) | (src >= len(sources)))
+    if bad.size:
+        raise ValueError(
+            f"Expected `orientation_source` in [0, {len(sources)}), got {src[bad[0]]} at index "
+            f"{bad[0]}"
+        )
+    _sorted("orientation_times", t_or, strict=False)
+    if t_or.size < 2 or t_or[-1] <= t_or[0]:
+        raise ValueError("Expected at least two orientation samples at distinct times in the track")
+    norm = np.linalg.norm(q_or, axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1) > 1e-6)
+    if bad.size:
+        raise ValueError(
+            f"Expected `orientation_quats` to be unit quaternions, got norm {norm[bad[0]]:.9g} at "
+            f"index {bad[0]}"
+        )
+    start, end = float(t_or[0]), float(t_or[-1])
+    gaps = gyro_gaps(g, start, end, max_gyro_gap)
+    if gaps.size:
+        raise GyroGapError(
+            f"Expected the gyro to cover the track [{start}, {end}] with gaps ≤ {max_gyro_gap} s, "
+            f"got {len(gaps)} gap(s), the first from {gaps[0, 0]} to {gaps[0, 1]}"
+        )
+
+    drifting = [i for i, s in enumerate(sources) if s.drift is not None]
+    absolute_present = any(sources[s].drift is None for s in np.unique(src))
+    unobservable = tuple(d for d in drifting if not absolute_present and np.any(src == d))
+    if unobservable and _prior is None:
+        warnings.warn(
+            UnobservableHeadingWarning(
+                "Heading offset of drifting source(s) "
+                + ", ".join(repr(names[d]) for d in unobservable)
+                + " is unobservable: no absolute source in the track; its σ is the prior's"
+            ),
+            stacklevel=2,
+        )
+
+    tau = _node_grid(start, end, spacing)
+    gy = _gyro_segments(tau, g, w, gyro.noise)
+    seg = np.clip(np.searchsorted(gy.start, t_or, side="right") - 1, 0, gy.start.size - 1)
+    k = gy.interval[seg]
+    frac = (t_or - tau[k]) / (tau[k + 1] - tau[k])
+    sigma = np.array([s.sigma for s in sources])[src]
+    drift_of = np.full(len(sources), len(drifting))
+    drift_of[drifting] = np.arange(len(drifting))
+    orient = _Orientation(
+        quat=q_or / norm[:, None],
+        source=src.astype(np.int64),
+        drift=drift_of[src],
+        segment=seg,
+        interval=k,
+        frac=frac,
+        into=t_or - gy.start[seg],
+        var=sigma**2 + gy.noise_var[k] * frac * (1 - frac),
+    )
+    problem = _Problem(
+        tau, gy, orient, sources, drifting, gyro, _prior, [int(v) for v in np.unique(src)]
+    )
+    state = _initial_state(problem, t_or, len(drifting))
+    if _prior is not None:
+        state.quat[0] = _prior[0]
+        state.bias[0] = _prior[1]
+        state.offset[: len(drifting), 0] = _prior[2]
+    return _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or)
+
+
+def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or):
+    N = problem.orient.quat.shape[0]
+    D = len(problem.drifting)
+    weight = np.ones(N)
+    inlier = np.ones(N, dtype=bool)
+    phase = "huber" if robust == "gate" else "plain"
+    it = 0
+    before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
+    r, e = problem.reference(state, before, dR, bias_int)
+    while True:
+        it += 1
+        diag, upper, grad = problem.assemble(state, dR, r, e, weight)
+        status, dz, cov, cov_next, _, _ = solve_block_tridiagonal(diag, upper, -grad, True)
+        if status >= 0:
+            raise np.linalg.LinAlgError(
+                f"Track system not positive definite at node {status} (t = {problem.tau[status]})"
+            )
+        state.quat = qmul(qexp(dz[:, :3]), state.quat)
+        state.quat /= np.linalg.norm(state.quat, axis=1, keepdims=True)
+        state.bias = state.bias + dz[:, 3:6]
+        state.offset[:D] += dz[:, 6:].reshape(-1, D, 3).transpose(1, 0, 2)
+        step = float(np.abs(dz[:, :3]).max())
+        logger.debug("iteration %d (%s): step %.3g rad", it, phase, step)
+        # residuals at the updated state (also the next linearisation), normalised by the
+        # predicted covariance of this solve
+        before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
+        r, e = problem.reference(state, before, dR, bias_int)
+        d2 = problem.normalised_squared(state, e, cov, cov_next)
+        converged = False
+        if phase == "plain":
+            converged = step < STEP_TOLERANCE
+        elif phase == "huber":
+            weight = np.minimum(1.0, HUBER_THRESHOLD / np.maximum(np.sqrt(d2), 1e-300))
+            if it >= HUBER_ITERATIONS or step < HUBER_SWITCH_STEP:
+                phase = "gate"
+                inlier = d2 <= GATE_THRESHOLD
+                weight = inlier.astype(float)
+        else:
+            new = d2 <= GATE_THRESHOLD
+            converged = np.array_equal(new, inlier) and step < STEP_TOLERANCE
+            inlier = new
+            weight = inlier.astype(float)
+        if converged or it >= max_iterations:
+            break
+    gy = problem.gyro
+    exceeded = _bridge_exceeded(problem.tau, t_or, cov, cov_next, gy.noise_var, max_bridge_sigma)
+    return TrackSolution(
+        node_times=problem.tau,
+        node_quat=state.quat,
+        node_bias=state.bias,
+        node_offset=state.offset[:D].copy(),
+        node_cov=cov,
+        node_cov_next=cov_next,
+        drifting=tuple(problem.drifting),
+        inlier=inlier,
+        normalised_residual=np.sqrt(d2),
+        iterations=it,
+        bridge_sigma_exceeded=exceeded,
+        unobservable_heading=unobservable,
+        _gyro=gy,
+        _before=before,
+        _gyro_residual=r,
+        _bias_interval=bias_int,
+    )

@@ -1,0 +1,359 @@
+"""Compiled kernels of the track-level slow-state solve (`fusion.smoother._track`).
+
+Sequential recursions only; everything vectorisable stays numpy in `_track`. The dense
+oracle in ``tests/track_oracle.py`` checks these against `numpy.linalg` on small problems.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "accumulate",
+    "normalised_squared",
+    "orientation_residuals",
+    "preintegrate",
+    "quat_chain",
+    "solve_block_tridiagonal",
+]
+
+
+@njit(cache=True)
+def _cholesky(a: np.ndarray, lower: np.ndarray) -> bool:
+    """Lower Cholesky factor of the small SPD matrix `a` into `lower`; False if not SPD."""
+    n = a.shape[0]
+    for j in range(n):
+        s = a[j, j]
+        for m in range(j):
+            s -= lower[j, m] * lower[j, m]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        lower[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for m in range(j):
+                s -= lower[i, m] * lower[j, m]
+            lower[i, j] = s / d
+        for i in range(j):
+            lower[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _cho_solve(lower: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(L Lᵀ)⁻¹ b for b (n, m)."""
+    n, m = b.shape
+    x = b.copy()
+    for c in range(m):
+        for i in range(n):
+            s = x[i, c]
+            for j in range(i):
+                s -= lower[i, j] * x[j, c]
+            x[i, c] = s / lower[i, i]
+        for i in range(n - 1, -1, -1):
+            s = x[i, c]
+            for j in range(i + 1, n):
+                s -= lower[j, i] * x[j, c]
+            x[i, c] = s / lower[i, i]
+    return x
+
+
+@njit(cache=True, inline="always")
+def _tn(a, b, out):
+    """out = aᵀ b."""
+    n = a.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for m in range(n):
+                acc += a[m, i] * b[m, j]
+            out[i, j] = acc
+
+
+@njit(cache=True, inline="always")
+def _nn(a, b, out):
+    """out = a b."""
+    n = a.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for m in range(n):
+                acc += a[i, m] * b[m, j]
+            out[i, j] = acc
+
+
+@njit(cache=True, inline="always")
+def _nt_add(a, b, out):
+    """out ← out + a bᵀ."""
+    n = a.shape[0]
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for m in range(n):
+                acc += a[i, m] * b[j, m]
+            out[i, j] += acc
+
+
+@njit(cache=True)
+def solve_block_tridiagonal(diag, upper, rhs, want_cov):
+    """Solve the SPD block-tridiagonal system and its selected inverse (RTS / Takahashi form).
+
+    Parameters
+    ----------
+    diag : (K, n, n) diagonal blocks A[k, k].
+    upper : (K-1, n, n) off-diagonal blocks A[k, k+1] (A[k+1, k] = upper[k]ᵀ).
+    rhs : (K, n).
+    want_cov : also return the diagonal and first off-diagonal blocks of A⁻¹.
+
+    Returns
+    -------
+    status : -1 on success, else the index of the first block whose pivot is not SPD.
+    x : (K, n) solution.
+    cov : (K, n, n) Σ[k, k] (zeros unless `want_cov`).
+    cov_next : (K-1, n, n) Σ[k, k+1].
+    pivot, pivot_rhs : (n, n), (n,) the last Schur pivot S[K-1] and its reduced right-hand
+        side: the information form of the last node once all earlier ones are eliminated.
+
+    Block LDLᵀ: S₀ = A₀₀, Gₖ = Sₖ⁻¹ A[k, k+1], Sₖ₊₁ = A[k+1, k+1] − A[k, k+1]ᵀ Gₖ;
+    yₖ₊₁ = bₖ₊₁ − Gₖᵀ yₖ; x_last = S⁻¹ y; xₖ = Sₖ⁻¹ yₖ − Gₖ xₖ₊₁.
+    Selected inverse: Σ_last = S_last⁻¹, Σ[k, k+1] = −Gₖ Σ[k+1, k+1],
+    Σ[k, k] = Sₖ⁻¹ − Σ[k, k+1] Gₖᵀ.
+    """
+    K, n = rhs.shape
+    factors = np.zeros((K, n, n))
+    tmp = np.empty((n, n))
+    gains = np.zeros((max(K - 1, 0), n, n))
+    y = rhs.copy()
+    s = diag[0].copy()
+    status = -1
+    for k in range(K):
+        if k > 0:
+            _tn(upper[k - 1], gains[k - 1], tmp)
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    s[i, j] = diag[k, i, j] - tmp[i, j]
+                    acc += gains[k - 1, j, i] * y[k - 1, j]
+                y[k, i] -= acc
+        if not _cholesky(s, factors[k]):
+            status = k
+            break
+        if k < K - 1:
+            gains[k] = _cho_solve(factors[k], upper[k])
+    x = np.zeros((K, n))
+    cov = np.zeros((K, n, n))
+    cov_next = np.zeros((max(K - 1, 0), n, n))
+    pivot = s.copy()
+    pivot_rhs = y[K - 1].copy()
+    if status >= 0:
+        return status, x, cov, cov_next, pivot, pivot_rhs
+    x[K - 1] = _cho_solve(factors[K - 1], y[K - 1 : K].T.copy())[:, 0]
+    for k in range(K - 2, -1, -1):
+        z = _cho_solve(factors[k], y[k : k + 1].T.copy())[:, 0]
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += gains[k, i, j] * x[k + 1, j]
+            x[k, i] = z[i] - acc
+    if want_cov:
+        eye = np.eye(n)
+        cov[K - 1] = _cho_solve(factors[K - 1], eye)
+        for k in range(K - 2, -1, -1):
+            _nn(gains[k], cov[k + 1], tmp)
+            for i in range(n):
+                for j in range(n):
+                    cov_next[k, i, j] = -tmp[i, j]
+            c = _cho_solve(factors[k], eye)
+            _nt_add(tmp, gains[k], c)  # c ← S⁻¹ + (G Σ) Gᵀ, symmetrised below
+            for i in range(n):
+                for j in range(i + 1):
+                    v = 0.5 * (c[i, j] + c[j, i])
+                    cov[k, i, j] = v
+                    cov[k, j, i] = v
+    return status, x, cov, cov_next, pivot, pivot_rhs
+
+
+@njit(cache=True)
+def quat_chain(start, increments, reset):
+    """Running products q ← q ⊗ incᵢ (scalar-last), restarting at `start[j]` where reset ≥ 0.
+
+    Parameters
+    ----------
+    start : (J, 4) quaternions to restart from.
+    increments : (M, 4).
+    reset : (M,) int, index into `start` to restart from *before* step i, or -1.
+
+    Returns
+    -------
+    (M, 4) the product *before* each increment is applied, and (M, 4) after.
+    """
+    m = increments.shape[0]
+    before = np.empty((m, 4))
+    after = np.empty((m, 4))
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    for i in range(m):
+        if reset[i] >= 0:
+            q = start[reset[i]].copy()
+        before[i] = q
+        px, py, pz, pw = q[0], q[1], q[2], q[3]
+        qx, qy, qz, qw = increments[i, 0], increments[i, 1], increments[i, 2], increments[i, 3]
+        q = np.array(
+            [
+                pw * qx + px * qw + py * qz - pz * qy,
+                pw * qy - px * qz + py * qw + pz * qx,
+                pw * qz + px * qy - py * qx + pz * qw,
+                pw * qw - px * qx - py * qy - pz * qz,
+            ]
+        )
+        after[i] = q
+    return before, after
+
+
+@njit(cache=True, inline="always")
+def _qm(ax, ay, az, aw, bx, by, bz, bw):
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+@njit(cache=True, inline="always")
+def _qe(vx, vy, vz):
+    """Quaternion of the rotation vector v."""
+    a2 = vx * vx + vy * vy + vz * vz
+    a = np.sqrt(a2)
+    if a < 1e-4:
+        k = 0.5 - a2 / 48.0
+        c = 1.0 - a2 / 8.0
+    else:
+        k = np.sin(0.5 * a) / a
+        c = np.cos(0.5 * a)
+    return k * vx, k * vy, k * vz, c
+
+
+@njit(cache=True, inline="always")
+def _ql(x, y, z, w):
+    """Rotation vector of a unit quaternion, angle in [0, π]."""
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = np.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        r = 2.0 / w
+    else:
+        r = 2.0 * np.arctan2(s, w) / s
+    return r * x, r * y, r * z
+
+
+@njit(cache=True)
+def preintegrate(rate, length, interval, bias_int, n_intervals):
+    """Bias-corrected gyro products per interval (segments sorted by time, held rates).
+
+    Returns the product *before* each segment (S, 4), restarting at identity at each
+    interval's first segment, and ΔR per interval (K-1, 4).
+    """
+    m = rate.shape[0]
+    before = np.empty((m, 4))
+    dR = np.empty((n_intervals, 4))
+    qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
+    prev = -1
+    for i in range(m):
+        k = interval[i]
+        if k != prev:
+            if prev >= 0:
+                dR[prev, 0], dR[prev, 1], dR[prev, 2], dR[prev, 3] = qx, qy, qz, qw
+            qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
+            prev = k
+        before[i, 0], before[i, 1], before[i, 2], before[i, 3] = qx, qy, qz, qw
+        h = length[i]
+        ex, ey, ez, ew = _qe(
+            (rate[i, 0] - bias_int[k, 0]) * h,
+            (rate[i, 1] - bias_int[k, 1]) * h,
+            (rate[i, 2] - bias_int[k, 2]) * h,
+        )
+        qx, qy, qz, qw = _qm(qx, qy, qz, qw, ex, ey, ez, ew)
+    if prev >= 0:
+        dR[prev, 0], dR[prev, 1], dR[prev, 2], dR[prev, 3] = qx, qy, qz, qw
+    return before, dR
+
+
+@njit(cache=True)
+def orientation_residuals(
+    node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset,
+    meas, seg, frac, into, drift,
+):  # fmt: skip
+    """e_i = log(exp(−δ̂(t_i)) R_meas,i R̂(t_i)ᵀ) and R̂(t_i) (see `_track._Problem.reference`).
+
+    R̂(t_i) = R̂_k ⊗ P(t_i) ⊗ exp(w_i r_k), P(t_i) the partial product to t_i.
+    """
+    n = meas.shape[0]
+    e = np.empty((n, 3))
+    ref = np.empty((n, 4))
+    for i in range(n):
+        s = seg[i]
+        k = seg_interval[s]
+        h = into[i]
+        w = frac[i]
+        ex, ey, ez, ew = _qe(
+            (seg_rate[s, 0] - bias_int[k, 0]) * h,
+            (seg_rate[s, 1] - bias_int[k, 1]) * h,
+            (seg_rate[s, 2] - bias_int[k, 2]) * h,
+        )
+        px, py, pz, pw = _qm(before[s, 0], before[s, 1], before[s, 2], before[s, 3], ex, ey, ez, ew)
+        px, py, pz, pw = _qm(node_q[k, 0], node_q[k, 1], node_q[k, 2], node_q[k, 3], px, py, pz, pw)
+        cx, cy, cz, cw = _qe(w * gyro_res[k, 0], w * gyro_res[k, 1], w * gyro_res[k, 2])
+        px, py, pz, pw = _qm(px, py, pz, pw, cx, cy, cz, cw)
+        ref[i, 0], ref[i, 1], ref[i, 2], ref[i, 3] = px, py, pz, pw
+        # R_meas R̂ᵀ
+        mx, my, mz, mw = _qm(meas[i, 0], meas[i, 1], meas[i, 2], meas[i, 3], -px, -py, -pz, pw)
+        d = drift[i]
+        ox = (1.0 - w) * offset[d, k, 0] + w * offset[d, k + 1, 0]
+        oy = (1.0 - w) * offset[d, k, 1] + w * offset[d, k + 1, 1]
+        oz = (1.0 - w) * offset[d, k, 2] + w * offset[d, k + 1, 2]
+        if ox != 0.0 or oy != 0.0 or oz != 0.0:
+            dx, dy, dz, dw = _qe(-ox, -oy, -oz)
+            mx, my, mz, mw = _qm(dx, dy, dz, dw, mx, my, mz, mw)
+        e[i, 0], e[i, 1], e[i, 2] = _ql(mx, my, mz, mw)
+    return e, ref
+
+
+@njit(cache=True)
+def accumulate(e, c, frac, interval, slot, n_intervals, n_slots):
+    """Per (interval, slot) sums Σc(1−w)², Σc w(1−w), Σc w² (m, S, 3) and Σc(1−w)e, Σc w e."""
+    s = np.zeros((n_intervals, n_slots, 3))
+    v0 = np.zeros((n_intervals, n_slots, 3))
+    v1 = np.zeros((n_intervals, n_slots, 3))
+    for i in range(e.shape[0]):
+        k = interval[i]
+        j = slot[i]
+        w = frac[i]
+        ci = c[i]
+        u = 1.0 - w
+        s[k, j, 0] += ci * u * u
+        s[k, j, 1] += ci * u * w
+        s[k, j, 2] += ci * w * w
+        for a in range(3):
+            v0[k, j, a] += ci * u * e[i, a]
+            v1[k, j, a] += ci * w * e[i, a]
+    return s, v0, v1
+
+
+@njit(cache=True)
+def normalised_squared(e, var, frac, interval, slot, da, db, dc):
+    """d²_i = Σ_a e_a² / (σ_i² + (1−w)² A_a + w² B_a + 2w(1−w) C_a), per-axis predicted var."""
+    n = e.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        k = interval[i]
+        j = slot[i]
+        w = frac[i]
+        u = 1.0 - w
+        acc = 0.0
+        for a in range(3):
+            p = var[i] + u * u * da[k, j, a] + w * w * db[k, j, a] + 2.0 * u * w * dc[k, j, a]
+            acc += e[i, a] * e[i, a] / p
+        out[i] = acc
+    return out
