@@ -183,3 +183,124 @@ def make_drive(
 def attitude_error(q_est: np.ndarray, q_true: np.ndarray) -> np.ndarray:
     """World-frame error vectors log(R_true R̂ᵀ), (M, 3)."""
     return qlog(qmul(q_true, qconj(q_est)))
+
+
+# --------------------------------------------------------------------------------------
+# dense oracle of the linearised objective
+
+
+def _rot(q):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(q)
+
+
+def _jr(phi: np.ndarray) -> np.ndarray:
+    """Right Jacobian of SO(3) from its series Σ (−φ^)ⁿ/(n+1)! (independent of the closed form)."""
+    h = np.array([[0, -phi[2], phi[1]], [phi[2], 0, -phi[0]], [-phi[1], phi[0], 0]])
+    out, term = np.eye(3), np.eye(3)
+    for n in range(1, 30):
+        term = term @ (-h) / (n + 1)
+        out = out + term
+    return out
+
+
+def dense_system(problem, state, weight):
+    """Whitened Jacobian J (rows, cols) and residual r0 of the linearised track objective.
+
+    Built factor by factor, one literal row block per factor, with scipy rotations: the
+    minimiser of |r0 + J dz|² is the Gauss–Newton step, (JᵀJ)⁻¹ its covariance.
+    State layout per node: [x (3), b (3), δ_d (3) per drifting source].
+    """
+    from scipy.spatial.transform import Rotation
+
+    tau, gy, o = problem.tau, problem.gyro, problem.orient
+    K, n = tau.size, problem.n
+    dt = np.diff(tau)
+    rows, res = [], []
+
+    def block(k_cols):
+        return np.zeros((3, K * n)), k_cols
+
+    bias_int = 0.5 * (state.bias[:-1] + state.bias[1:])
+    # preintegration per interval, literally: product of held-rate rotations
+    dR, starts = [], {}
+    for k in range(K - 1):
+        seg = np.flatnonzero(gy.interval == k)
+        acc = Rotation.identity()
+        for s in seg:
+            starts[s] = acc
+            acc = acc * Rotation.from_rotvec((gy.rate[s] - bias_int[k]) * gy.length[s])
+        dR.append(acc)
+        # noise: held sample of hold h, segment l: σ² Σ l·h (GyroModel); use problem's value
+    R = _rot(state.quat)
+    for k in range(K - 1):
+        r = (dR[k].inv() * R[k].inv() * R[k + 1]).as_rotvec()
+        m = R[k + 1].as_matrix().T
+        jb = -dt[k] * _jr(dR[k].as_rotvec())
+        j = np.zeros((3, K * n))
+        j[:, k * n : k * n + 3] = -m
+        j[:, (k + 1) * n : (k + 1) * n + 3] = m
+        j[:, k * n + 3 : k * n + 6] = -0.5 * jb
+        j[:, (k + 1) * n + 3 : (k + 1) * n + 6] = -0.5 * jb
+        wgt = 1 / math.sqrt(gy.noise_var[k])
+        rows.append(j * wgt)
+        res.append(r * wgt)
+    gm = problem.gyro_model
+    for k in range(K - 1):
+        j = np.zeros((3, K * n))
+        j[:, k * n + 3 : k * n + 6] = -np.eye(3)
+        j[:, (k + 1) * n + 3 : (k + 1) * n + 6] = np.eye(3)
+        wgt = 1 / (gm.bias_random_walk * math.sqrt(dt[k]))
+        rows.append(j * wgt)
+        res.append((state.bias[k + 1] - state.bias[k]) * wgt)
+    for d, s in enumerate(problem.drifting):
+        model = problem.sources[s].drift
+        for k in range(K - 1):
+            a = math.exp(-dt[k] / model.tilt_time_constant_s)
+            for ax in range(3):
+                c = 1.0 if ax == 2 else a
+                sd = (
+                    math.sqrt(model.heading_psd * dt[k])
+                    if ax == 2
+                    else model.tilt_sigma * math.sqrt(1 - a * a)
+                )
+                j = np.zeros((1, K * n))
+                j[0, k * n + 6 + 3 * d + ax] = -c / sd
+                j[0, (k + 1) * n + 6 + 3 * d + ax] = 1 / sd
+                rows.append(j)
+                res.append(np.array([state.offset[d, k + 1, ax] - c * state.offset[d, k, ax]]) / sd)
+        for ax in range(3):
+            sd = model.heading_initial if ax == 2 else model.tilt_sigma
+            j = np.zeros((1, K * n))
+            j[0, 6 + 3 * d + ax] = 1 / sd
+            rows.append(j)
+            res.append(np.array([state.offset[d, 0, ax]]) / sd)
+    j = np.zeros((3, K * n))
+    j[:, 3:6] = np.eye(3) / gm.bias_initial
+    rows.append(j)
+    res.append(state.bias[0] / gm.bias_initial)
+    # orientation samples
+    ref_all = []
+    for i in range(o.quat.shape[0]):
+        s, k, w = o.segment[i], o.interval[i], o.frac[i]
+        r_k = (dR[k].inv() * R[k].inv() * R[k + 1]).as_rotvec()
+        part = starts[s] * Rotation.from_rotvec((gy.rate[s] - bias_int[k]) * o.into[i])
+        ref = R[k] * part * Rotation.from_rotvec(w * r_k)
+        ref_all.append(ref.as_quat())
+        src = o.source[i]
+        j = np.zeros((3, K * n))
+        j[:, k * n : k * n + 3] = -(1 - w) * np.eye(3)
+        j[:, (k + 1) * n : (k + 1) * n + 3] = -w * np.eye(3)
+        off = np.zeros(3)
+        if src in problem.drifting:
+            d = problem.drifting.index(src)
+            off = (1 - w) * state.offset[d, k] + w * state.offset[d, k + 1]
+            # the offset enters with Jacobian I (fusion.smoother._track._local_jacobian)
+            j[:, k * n + 6 + 3 * d : k * n + 9 + 3 * d] = -(1 - w) * np.eye(3)
+            j[:, (k + 1) * n + 6 + 3 * d : (k + 1) * n + 9 + 3 * d] = -w * np.eye(3)
+        e = (Rotation.from_rotvec(-off) * _rot(o.quat[i]) * ref.inv()).as_rotvec()
+        wgt = math.sqrt(weight[i] / o.var[i])
+        rows.append(j * wgt)
+        res.append(e * wgt)
+    return np.vstack(rows), np.concatenate(res), np.array(ref_all)

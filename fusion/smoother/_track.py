@@ -484,7 +484,7 @@ class _Problem:
                 H[:, i1, i0] -= c / var
                 g[:, i0] -= c * res / var
                 g[:, i1] += res / var
-        # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + J_r(δ̂) dδ per source
+        # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + dδ_s (see _local_jacobian)
         o = self.orient
         sums, v0, v1 = accumulate(
             e, weight / o.var, o.frac, o.interval, o.source, m, len(self.sources)
@@ -531,13 +531,20 @@ class _Problem:
         return diag, upper, grad
 
     def _local_jacobian(self, state: _State, s: int):
-        """E = [I, J_r(δ̂)] per interval (K-1, 3, c) and the node-local columns of (x, δ_s)."""
+        """E per interval (K-1, 3, c) and the node-local columns of (x, δ_s): e ≈ E (x, dδ).
+
+        E = [I, I] for a drifting source, not [I, J_r(δ̂)]: with the exact Jacobian,
+        Gauss–Newton reads the curvature of the heading null manifold (a world heading turn
+        rotates the tilt offsets, which the isotropic tilt prior does not penalise) as
+        information — measured on an IMU-only track: heading σ 2.7° instead of the prior's
+        10°. The residual itself is exact, so the fixed point moves by O(|δ̂|·|e|/2) only
+        (~0.005° at a 3° offset and 0.1° noise).
+        """
         m = self.tau.size - 1
         if s not in self.drifting:
             return np.broadcast_to(np.eye(3), (m, 3, 3)), np.arange(3)
         d = self.drifting.index(s)
-        mid = 0.5 * (state.offset[d, :-1] + state.offset[d, 1:])
-        emat = np.concatenate([np.broadcast_to(np.eye(3), (m, 3, 3)), right_jacobian(mid)], axis=2)
+        emat = np.broadcast_to(np.hstack([np.eye(3), np.eye(3)]), (m, 3, 6))
         return emat, np.r_[0:3, 6 + 3 * d : 9 + 3 * d]
 
     def normalised_squared(self, state, e, cov, cov_next) -> np.ndarray:
@@ -775,6 +782,7 @@ def solve_track(
     max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
     source_names: Sequence[str] | None = None,
     _prior: tuple | None = None,
+    _build_only: bool = False,
 ) -> TrackSolution:
     """Solve the slow states (attitude, gyro bias, drifting-source offsets) of one track.
 
@@ -887,14 +895,15 @@ def solve_track(
         into=t_or - gy.start[seg],
         var=sigma**2 + gy.noise_var[k] * frac * (1 - frac),
     )
-    problem = _Problem(
-        tau, gy, orient, sources, drifting, gyro, _prior, [int(v) for v in np.unique(src)]
-    )
+    present = [int(v) for v in np.unique(src)]
+    problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present)
     state = _initial_state(problem, t_or, len(drifting))
     if _prior is not None:
         state.quat[0] = _prior[0]
         state.bias[0] = _prior[1]
         state.offset[: len(drifting), 0] = _prior[2]
+    if _build_only:
+        return problem, state  # type: ignore[return-value]
     return _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or)
 
 
