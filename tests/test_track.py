@@ -338,3 +338,54 @@ def test_defaults_are_consistent():
     x = T.GATE_THRESHOLD
     cdf = math.erf(math.sqrt(x / 2)) - math.sqrt(2 * x / math.pi) * math.exp(-x / 2)
     assert abs((1 - cdf) - T.GATE_PROBABILITY) < 1e-10
+
+
+# --------------------------------------------------------------------------------------
+# 6. fixed lag
+
+
+def _stream(drive, t, q, s, solver, chunk=1.0):
+    sizes = []
+    for c in np.arange(0.0, drive.truth.duration, chunk):
+        g = (drive.gyro_times >= c) & (drive.gyro_times < c + chunk)
+        o = (t >= c) & (t < c + chunk)
+        solver.push(drive.gyro_times[g], drive.gyro_rates[g], t[o], q[o], s[o])
+        sol = solver.solution()
+        sizes.append(solver.buffered)
+    return sol, sizes
+
+
+def test_fixed_lag_equals_batch_when_the_lag_covers_the_track():
+    """Nothing is marginalised, so the last window solve is the batch solve on the same
+    data: equal to rounding (1e-12; the inputs are the same arrays rebuilt by concatenation)."""
+    drive = make_drive(7, 20.0)
+    t, q, s = drive.merged()
+    batch = solve_track(drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES)
+    sol, _ = _stream(drive, t, q, s, T.FixedLagTrackSolver(SOURCES, lag=100.0))
+    tt = np.linspace(t[0], t[-1], 777)
+    assert np.abs(attitude_error(sol.attitude(tt), batch.attitude(tt))).max() < 1e-12
+    np.testing.assert_allclose(sol.attitude_sigma(tt), batch.attitude_sigma(tt), rtol=1e-10)
+    np.testing.assert_allclose(sol.bias(tt), batch.bias(tt), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(sol.inlier, batch.inlier)
+
+
+def test_fixed_lag_window_equals_batch_with_bounded_memory():
+    """A 4 s lag on a 20 s track: marginalisation is exact for a linear problem, so the window
+    equals the batch solution on all the data up to the linearisation of the eliminated
+    factors (kept at their estimate when eliminated). Measured 8e-6 rad attitude, 3e-5
+    relative σ: tolerances 5e-5 rad (≈ σ/30) and 1e-3 relative. Memory: the buffers hold
+    the lag + one push (5 s at 200 + 200 + 30 Hz ≈ 2100 samples) however long the stream."""
+    drive = make_drive(7, 20.0, flip_fraction=0.0)
+    t, q, s = drive.merged()
+    batch = solve_track(drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES, robust=None)
+    solver = T.FixedLagTrackSolver(SOURCES, lag=4.0, robust=None)
+    sol, sizes = _stream(drive, t, q, s, solver)
+    assert solver.marginalised_nodes > 250 and sol.start > 14.0
+    tt = np.linspace(sol.start, sol.end, 500)
+    assert np.abs(attitude_error(sol.attitude(tt), batch.attitude(tt))).max() < 5e-5
+    np.testing.assert_allclose(sol.attitude_sigma(tt), batch.attitude_sigma(tt), rtol=1e-3)
+    np.testing.assert_allclose(sol.offset(1, tt), batch.offset(1, tt), rtol=0, atol=5e-5)
+    assert max(sizes[6:]) < 2200
+    assert max(sizes[6:]) - min(sizes[6:]) < 200  # flat, not growing
+    with pytest.raises(ValueError, match=r"Expected `gyro_times` after the last pushed"):
+        solver.push(drive.gyro_times[:2], drive.gyro_rates[:2])

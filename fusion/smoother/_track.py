@@ -44,6 +44,7 @@ from ._track_kernels import (
 
 __all__ = [
     "DEFAULT_GYRO_MODEL",
+    "DEFAULT_LAG",
     "DEFAULT_MAX_ITERATIONS",
     "DEFAULT_NODE_SPACING",
     "DEFAULT_SOURCE_MODELS",
@@ -53,6 +54,7 @@ __all__ = [
     "MAX_BRIDGE_SIGMA",
     "MAX_GYRO_GAP",
     "DriftModel",
+    "FixedLagTrackSolver",
     "GyroGapError",
     "GyroModel",
     "SourceModel",
@@ -434,8 +436,13 @@ class _Problem:
         )  # fmt: skip
         return r, e
 
-    def assemble(self, state, dR, r, e, weight):
-        """Normal equations: diagonal (K, n, n), upper (K-1, n, n), gradient (K, n)."""
+    def assemble(self, state, dR, r, e, weight, upto: int | None = None):
+        """Normal equations: diagonal (K, n, n), upper (K-1, n, n), gradient (K, n).
+
+        With `upto` = j, only the factors of intervals < j and the first-node priors, over
+        nodes 0…j (the part that marginalising nodes 0…j−1 eliminates, see
+        `FixedLagTrackSolver`).
+        """
         K, n, m = self.tau.size, self.n, self.tau.size - 1
         dt = np.diff(self.tau)
         H = np.zeros((m, 2 * n, 2 * n))
@@ -501,6 +508,8 @@ class _Problem:
             H[:, i1[:, None], i1[None, :]] += s11 * ete
             g[:, i0] -= (emat.transpose(0, 2, 1) @ v0[:, src, :, None])[..., 0]
             g[:, i1] -= (emat.transpose(0, 2, 1) @ v1[:, src, :, None])[..., 0]
+        if upto is not None:
+            H, g, K = H[:upto], g[:upto], upto + 1
         diag = np.zeros((K, n, n))
         diag[:-1] += H[:, :n, :n]
         diag[1:] += H[:, n:, n:]
@@ -713,9 +722,12 @@ class TrackSolution:
 # the solve
 
 
-def _initial_state(problem: _Problem, t_or: np.ndarray, n_drift: int) -> _State:
+def _initial_state(
+    problem: _Problem, t_or: np.ndarray, n_drift: int, anchor: np.ndarray | None = None
+) -> _State:
     """Node attitudes from the nearest orientation sample (the densest source preferred),
-    gyro-propagated from the previous node where no sample is within half a spacing."""
+    gyro-propagated from the previous node where no sample is within half a spacing;
+    `anchor` fixes the first node (the fixed-lag prior's mean)."""
     tau = problem.tau
     o = problem.orient
     K = tau.size
@@ -723,6 +735,9 @@ def _initial_state(problem: _Problem, t_or: np.ndarray, n_drift: int) -> _State:
     quat = np.tile([0.0, 0.0, 0.0, 1.0], (K, 1))
     have = np.zeros(K, dtype=bool)
     half = 0.5 * np.diff(tau).min()
+    if anchor is not None:
+        quat[0] = anchor
+        have[0] = True
     for s in np.argsort(-counts, kind="stable"):
         if counts[s] == 0:
             continue
@@ -783,6 +798,7 @@ def solve_track(
     source_names: Sequence[str] | None = None,
     _prior: tuple | None = None,
     _build_only: bool = False,
+    _start: float | None = None,
 ) -> TrackSolution:
     """Solve the slow states (attitude, gyro bias, drifting-source offsets) of one track.
 
@@ -857,6 +873,8 @@ def solve_track(
             f"index {bad[0]}"
         )
     start, end = float(t_or[0]), float(t_or[-1])
+    if _start is not None:
+        start = float(_start)
     gaps = gyro_gaps(g, start, end, max_gyro_gap)
     if gaps.size:
         raise GyroGapError(
@@ -897,11 +915,10 @@ def solve_track(
     )
     present = [int(v) for v in np.unique(src)]
     problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present)
-    state = _initial_state(problem, t_or, len(drifting))
+    state = _initial_state(problem, t_or, len(drifting), None if _prior is None else _prior[0])
     if _prior is not None:
-        state.quat[0] = _prior[0]
-        state.bias[0] = _prior[1]
-        state.offset[: len(drifting), 0] = _prior[2]
+        state.bias[:] = _prior[1]
+        state.offset[: len(drifting)] = _prior[2][:, None, :]
     if _build_only:
         return problem, state  # type: ignore[return-value]
     return _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or)
@@ -971,3 +988,167 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
         _gyro_residual=r,
         _bias_interval=bias_int,
     )
+
+
+#: Default lag of `FixedLagTrackSolver` (s): nodes older than this behind the newest
+#: orientation sample are marginalised. 30 s covers camera gaps of several seconds with the
+#: camera segments on both sides (the offsets are smoothed across a gap only within the lag).
+DEFAULT_LAG = 30.0
+
+
+class FixedLagTrackSolver:
+    """Streaming (fixed-lag) version of `solve_track` with bounded memory.
+
+    Samples are pushed in time order; `solution` solves the window [τ_m, newest orientation
+    sample] with a Gaussian prior on its first node τ_m that carries everything before it,
+    then marginalises the nodes older than `lag` behind the newest sample: the factors on
+    the intervals before the new first node are eliminated by the forward block recursion
+    (the Schur complement of the window's normal equations at the converged estimate), which
+    becomes the new prior, and the samples before it are dropped. The node grid is absolute
+    (first orientation sample + k·spacing), so the window's nodes are the batch's nodes.
+
+    With `lag` ≥ the track, nothing is marginalised and `solution` is `solve_track` on the
+    same data (identical numbers). With a shorter lag the window equals the batch solution
+    on the data so far up to the linearisation of the marginalised factors (they keep the
+    linearisation point they had when eliminated) and the frozen outlier decisions there.
+
+    Parameters
+    ----------
+    sources, gyro, node_spacing, robust, max_iterations, max_gyro_gap, max_bridge_sigma,
+    source_names : as `solve_track`.
+    lag : float
+        Window length kept behind the newest orientation sample (s), default `DEFAULT_LAG`.
+    """
+
+    def __init__(
+        self,
+        sources: Sequence[SourceModel],
+        gyro: GyroModel = DEFAULT_GYRO_MODEL,
+        *,
+        lag: float = DEFAULT_LAG,
+        node_spacing: float = DEFAULT_NODE_SPACING,
+        robust: str | None = "gate",
+        max_iterations: int = DEFAULT_MAX_ITERATIONS,
+        max_gyro_gap: float = MAX_GYRO_GAP,
+        max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
+        source_names: Sequence[str] | None = None,
+    ) -> None:
+        self.lag = _positive("lag", lag)
+        self.spacing = _positive("node_spacing", node_spacing)
+        self.sources = list(sources)
+        self.gyro = gyro
+        self._kw = dict(
+            node_spacing=self.spacing, robust=robust, max_iterations=max_iterations,
+            max_gyro_gap=max_gyro_gap, max_bridge_sigma=max_bridge_sigma,
+            source_names=source_names,
+        )  # fmt: skip
+        self._g = np.empty(0)
+        self._w = np.empty((0, 3))
+        self._t = np.empty(0)
+        self._q = np.empty((0, 4))
+        self._s = np.empty(0, dtype=np.int64)
+        self._start: float | None = None  # time of the window's first node
+        self._prior: tuple | None = None
+        self._warned = False
+        self.marginalised_nodes = 0
+
+    @property
+    def buffered(self) -> int:
+        """Samples held (gyro + orientation): bounded by (lag + push size) × rates."""
+        return self._g.size + self._t.size
+
+    def push(
+        self,
+        gyro_times: np.ndarray | None = None,
+        gyro_rates: np.ndarray | None = None,
+        orientation_times: np.ndarray | None = None,
+        orientation_quats: np.ndarray | None = None,
+        orientation_source: np.ndarray | None = None,
+    ) -> None:
+        """Append samples (each stream after everything pushed before, in time order)."""
+        if gyro_times is not None:
+            g = _as_array("gyro_times", gyro_times, (None,))
+            w = _as_array("gyro_rates", gyro_rates, (g.size, 3))
+            if g.size and self._g.size and g[0] <= self._g[-1]:
+                raise ValueError(
+                    f"Expected `gyro_times` after the last pushed {self._g[-1]}, got {g[0]}"
+                )
+            self._g = np.concatenate([self._g, g])
+            self._w = np.concatenate([self._w, w])
+        if orientation_times is not None:
+            t = _as_array("orientation_times", orientation_times, (None,))
+            q = _as_array("orientation_quats", orientation_quats, (t.size, 4))
+            s = np.asarray(orientation_source)
+            if t.size and self._t.size and t[0] < self._t[-1]:
+                raise ValueError(
+                    f"Expected `orientation_times` after the last pushed {self._t[-1]}, got {t[0]}"
+                )
+            self._t = np.concatenate([self._t, t])
+            self._q = np.concatenate([self._q, q])
+            self._s = np.concatenate([self._s, s.astype(np.int64)])
+
+    def solution(self) -> TrackSolution:
+        """Solve the current window, then marginalise what falls out of the lag."""
+        if self._t.size < 2 or self._t[-1] <= (
+            self._start if self._start is not None else self._t[0]
+        ):
+            raise ValueError("Expected at least two orientation samples at distinct times")
+        if self._start is None:
+            self._start = float(self._t[0])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UnobservableHeadingWarning)
+            problem, state = solve_track(
+                self._g, self._w, self._t, self._q, self._s, self.sources, self.gyro,
+                **self._kw, _prior=self._prior, _build_only=True, _start=self._start,
+            )  # fmt: skip
+        drifting = problem.drifting
+        absolute_seen = self._prior is not None and getattr(self, "_absolute_seen", False)
+        absolute_seen |= any(self.sources[s].drift is None for s in problem.present)
+        self._absolute_seen = absolute_seen
+        unobservable = () if absolute_seen else tuple(d for d in drifting if d in problem.present)
+        if unobservable and not self._warned:
+            for w in caught:
+                warnings.warn(w.message, stacklevel=2)
+            if not caught:
+                warnings.warn(
+                    UnobservableHeadingWarning(f"Heading offset of {unobservable} unobservable"),
+                    stacklevel=2,
+                )
+            self._warned = True
+        kw = self._kw
+        sol = _iterate(
+            problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
+            unobservable, self._t,
+        )  # fmt: skip
+        self._marginalise(problem, state, sol)
+        return sol
+
+    def _marginalise(self, problem: _Problem, state: _State, sol: TrackSolution) -> None:
+        tau = problem.tau
+        keep_from = float(self._t[-1]) - self.lag
+        j = int(np.searchsorted(tau, keep_from, side="right")) - 1
+        j = min(j, tau.size - 3)  # keep at least two intervals in the window
+        if j < 1:
+            return
+        weight = sol.inlier.astype(float)
+        before, dR, bias_int = _preintegrate(problem.gyro, state, tau.size)
+        r, e = problem.reference(state, before, dR, bias_int)
+        diag, upper, grad = problem.assemble(state, dR, r, e, weight, upto=j)
+        status, _, _, _, pivot, pivot_rhs = solve_block_tridiagonal(diag, upper, -grad, False)
+        if status >= 0:
+            raise np.linalg.LinAlgError(f"Marginalisation failed at node {status}")
+        D = len(problem.drifting)
+        self._prior = (
+            state.quat[j].copy(),
+            state.bias[j].copy(),
+            state.offset[:D, j].copy(),
+            0.5 * (pivot + pivot.T),
+            pivot_rhs.copy(),
+        )
+        self._start = float(tau[j])
+        self.marginalised_nodes += j
+        # keep the gyro sample holding at the new start, and the orientation samples after it
+        g0 = max(int(np.searchsorted(self._g, self._start, side="right")) - 1, 0)
+        self._g, self._w = self._g[g0:], self._w[g0:]
+        o0 = int(np.searchsorted(self._t, self._start, side="left"))
+        self._t, self._q, self._s = self._t[o0:], self._q[o0:], self._s[o0:]
