@@ -35,6 +35,7 @@ from scipy.special import gammaincinv
 from .._quat import qconj, qexp, qlog, qmul
 from ._track_kernels import (
     accumulate,
+    assemble_intervals,
     normalised_squared,
     orientation_residuals,
     preintegrate,
@@ -443,80 +444,38 @@ class _Problem:
         nodes 0…j (the part that marginalising nodes 0…j−1 eliminates, see
         `FixedLagTrackSolver`).
         """
-        K, n, m = self.tau.size, self.n, self.tau.size - 1
+        n, m = self.n, self.tau.size - 1
+        upto = m if upto is None else upto
         dt = np.diff(self.tau)
-        H = np.zeros((m, 2 * n, 2 * n))
-        g = np.zeros((m, 2 * n))
-        # gyro: r ≈ r0 + M (x_{k+1} − x_k) − J_b (db_k + db_{k+1})/2, M = R̂_{k+1}ᵀ
         gm = self.gyro_model
+        # gyro: r ≈ r0 + M (x_{k+1} − x_k) − J_b (db_k + db_{k+1})/2, M = R̂_{k+1}ᵀ,
+        # J_b = −Δ_k J_r(log ΔR_k) (exact for a constant rate over the interval)
         mt = _quat_matrix(state.quat[1:]).transpose(0, 2, 1)
         jb = -dt[:, None, None] * right_jacobian(qlog(dR))
-        jac = np.zeros((m, 3, 2 * n))
-        jac[:, :, 0:3] = -mt
-        jac[:, :, n : n + 3] = mt
-        jac[:, :, 3:6] = -0.5 * jb
-        jac[:, :, n + 3 : n + 6] = -0.5 * jb
-        info = 1.0 / self.gyro.noise_var
-        H += np.einsum("kai,kaj,k->kij", jac, jac, info)
-        g += np.einsum("kai,ka,k->ki", jac, r, info)
-        # bias random walk
-        diff = state.bias[1:] - state.bias[:-1]
-        info = 1.0 / (gm.bias_random_walk**2 * dt)
-        for a in range(3):
-            i0, i1 = 3 + a, n + 3 + a
-            H[:, i0, i0] += info
-            H[:, i1, i1] += info
-            H[:, i0, i1] -= info
-            H[:, i1, i0] -= info
-            g[:, i0] -= info * diff[:, a]
-            g[:, i1] += info * diff[:, a]
-        # offset processes: heading random walk, tilt Gauss–Markov
-        for d, s in enumerate(self.drifting):
-            model = self.sources[s].drift
-            off = state.offset[d]
-            decay = np.exp(-dt / model.tilt_time_constant_s)
-            for a in range(3):
-                if a == 2:
-                    c, var = np.ones(m), model.heading_psd * dt
-                else:
-                    c, var = (
-                        decay,
-                        model.tilt_sigma**2 * -np.expm1(-2 * dt / model.tilt_time_constant_s),
-                    )
-                res = off[1:, a] - c * off[:-1, a]
-                i0, i1 = 6 + 3 * d + a, n + 6 + 3 * d + a
-                H[:, i0, i0] += c * c / var
-                H[:, i1, i1] += 1 / var
-                H[:, i0, i1] -= c / var
-                H[:, i1, i0] -= c / var
-                g[:, i0] -= c * res / var
-                g[:, i1] += res / var
+        # offset processes per drifting source: δ_{k+1} − c δ_k ~ N(0, var)
+        D = len(self.drifting)
+        coef = np.ones((D, m, 3))
+        info = np.empty((D, m, 3))
+        for d, src in enumerate(self.drifting):
+            model = self.sources[src].drift
+            coef[d, :, :2] = np.exp(-dt / model.tilt_time_constant_s)[:, None]
+            tilt = model.tilt_sigma**2 * -np.expm1(-2 * dt / model.tilt_time_constant_s)
+            info[d, :, :2] = 1.0 / tilt[:, None]
+            info[d, :, 2] = 1.0 / (model.heading_psd * dt)
+        off = state.offset[:D]
+        res = off[:, 1:] - coef * off[:, :-1]
         # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + dδ_s (see _local_jacobian)
         o = self.orient
         sums, v0, v1 = accumulate(
             e, weight / o.var, o.frac, o.interval, o.source, m, len(self.sources)
         )
-        for src in self.present:
-            emat, cols = self._local_jacobian(state, src)
-            ete = emat.transpose(0, 2, 1) @ emat
-            i0 = cols
-            i1 = cols + n
-            s00, s01, s11 = (sums[:, src, a, None, None] for a in range(3))
-            H[:, i0[:, None], i0[None, :]] += s00 * ete
-            H[:, i0[:, None], i1[None, :]] += s01 * ete
-            H[:, i1[:, None], i0[None, :]] += s01 * ete
-            H[:, i1[:, None], i1[None, :]] += s11 * ete
-            g[:, i0] -= (emat.transpose(0, 2, 1) @ v0[:, src, :, None])[..., 0]
-            g[:, i1] -= (emat.transpose(0, 2, 1) @ v1[:, src, :, None])[..., 0]
-        if upto is not None:
-            H, g, K = H[:upto], g[:upto], upto + 1
-        diag = np.zeros((K, n, n))
-        diag[:-1] += H[:, :n, :n]
-        diag[1:] += H[:, n:, n:]
-        grad = np.zeros((K, n))
-        grad[:-1] += g[:, :n]
-        grad[1:] += g[:, n:]
-        upper = H[:, :n, n:].copy()
+        source_drift = np.full(len(self.sources), -1, dtype=np.int64)
+        source_drift[self.drifting] = np.arange(D)
+        diag, upper, grad = assemble_intervals(
+            n, upto, mt, jb, r, 1.0 / self.gyro.noise_var,
+            state.bias[1:] - state.bias[:-1], 1.0 / (gm.bias_random_walk**2 * dt),
+            coef, res, info, sums, v0, v1, source_drift,
+        )  # fmt: skip
         # priors at the first node
         gm = self.gyro_model
         if self.prior is None:

@@ -9,8 +9,13 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+#: Below this rotation angle (rad) exp and log use their Taylor series (relative error
+#: < 5e-12): most increments and residuals are that small and sin/cos/atan cost 5× more.
+SERIES_ANGLE = 0.05
+
 __all__ = [
     "accumulate",
+    "assemble_intervals",
     "normalised_squared",
     "orientation_residuals",
     "preintegrate",
@@ -42,10 +47,9 @@ def _cholesky(a: np.ndarray, lower: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def _cho_solve(lower: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(L Lᵀ)⁻¹ b for b (n, m)."""
-    n, m = b.shape
-    x = b.copy()
+def _cho_solve(lower: np.ndarray, x: np.ndarray) -> None:
+    """x ← (L Lᵀ)⁻¹ x in place, x (n, m)."""
+    n, m = x.shape
     for c in range(m):
         for i in range(n):
             s = x[i, c]
@@ -57,7 +61,22 @@ def _cho_solve(lower: np.ndarray, b: np.ndarray) -> np.ndarray:
             for j in range(i + 1, n):
                 s -= lower[j, i] * x[j, c]
             x[i, c] = s / lower[i, i]
-    return x
+
+
+@njit(cache=True)
+def _cho_solve_vec(lower: np.ndarray, x: np.ndarray) -> None:
+    """x ← (L Lᵀ)⁻¹ x in place, x (n,)."""
+    n = x.shape[0]
+    for i in range(n):
+        s = x[i]
+        for j in range(i):
+            s -= lower[i, j] * x[j]
+        x[i] = s / lower[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for j in range(i + 1, n):
+            s -= lower[j, i] * x[j]
+        x[i] = s / lower[i, i]
 
 
 @njit(cache=True, inline="always")
@@ -141,7 +160,8 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
             status = k
             break
         if k < K - 1:
-            gains[k] = _cho_solve(factors[k], upper[k])
+            gains[k] = upper[k]
+            _cho_solve(factors[k], gains[k])
     x = np.zeros((K, n))
     cov = np.zeros((K, n, n))
     cov_next = np.zeros((max(K - 1, 0), n, n))
@@ -149,25 +169,28 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
     pivot_rhs = y[K - 1].copy()
     if status >= 0:
         return status, x, cov, cov_next, pivot, pivot_rhs
-    x[K - 1] = _cho_solve(factors[K - 1], y[K - 1 : K].T.copy())[:, 0]
-    for k in range(K - 2, -1, -1):
-        z = _cho_solve(factors[k], y[k : k + 1].T.copy())[:, 0]
-        for i in range(n):
-            acc = 0.0
-            for j in range(n):
-                acc += gains[k, i, j] * x[k + 1, j]
-            x[k, i] = z[i] - acc
+    for k in range(K - 1, -1, -1):
+        x[k] = y[k]
+        _cho_solve_vec(factors[k], x[k])
+        if k < K - 1:
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += gains[k, i, j] * x[k + 1, j]
+                x[k, i] -= acc
     if want_cov:
         eye = np.eye(n)
-        cov[K - 1] = _cho_solve(factors[K - 1], eye)
+        c = np.empty((n, n))
+        cov[K - 1] = eye
+        _cho_solve(factors[K - 1], cov[K - 1])
         for k in range(K - 2, -1, -1):
             _nn(gains[k], cov[k + 1], tmp)
+            c[:, :] = eye
+            _cho_solve(factors[k], c)
+            _nt_add(tmp, gains[k], c)  # c ← S⁻¹ + (G Σ) Gᵀ, symmetrised below
             for i in range(n):
                 for j in range(n):
                     cov_next[k, i, j] = -tmp[i, j]
-            c = _cho_solve(factors[k], eye)
-            _nt_add(tmp, gains[k], c)  # c ← S⁻¹ + (G Σ) Gᵀ, symmetrised below
-            for i in range(n):
                 for j in range(i + 1):
                     v = 0.5 * (c[i, j] + c[j, i])
                     cov[k, i, j] = v
@@ -225,11 +248,12 @@ def _qm(ax, ay, az, aw, bx, by, bz, bw):
 def _qe(vx, vy, vz):
     """Quaternion of the rotation vector v."""
     a2 = vx * vx + vy * vy + vz * vz
-    a = np.sqrt(a2)
-    if a < 1e-4:
-        k = 0.5 - a2 / 48.0
-        c = 1.0 - a2 / 8.0
+    if a2 < SERIES_ANGLE**2:
+        # sin(a/2)/a and cos(a/2) to a⁴; the next terms are < 4e-13 at SERIES_ANGLE
+        k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
+        c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
     else:
+        a = np.sqrt(a2)
         k = np.sin(0.5 * a) / a
         c = np.cos(0.5 * a)
     return k * vx, k * vy, k * vz, c
@@ -240,10 +264,13 @@ def _ql(x, y, z, w):
     """Rotation vector of a unit quaternion, angle in [0, π]."""
     if w < 0.0:
         x, y, z, w = -x, -y, -z, -w
-    s = np.sqrt(x * x + y * y + z * z)
-    if s < 1e-12:
-        r = 2.0 / w
+    s2 = x * x + y * y + z * z
+    if s2 < (SERIES_ANGLE * w) ** 2:
+        # 2 atan(u)/s with u = s/w: (2/w)(1 − u²/3 + u⁴/5 − u⁶/7); next term u⁸/9 < 5e-12
+        u2 = s2 / (w * w)
+        r = (2.0 / w) * (1.0 - u2 / 3.0 + u2 * u2 / 5.0 - u2 * u2 * u2 / 7.0)
     else:
+        s = np.sqrt(s2)
         r = 2.0 * np.arctan2(s, w) / s
     return r * x, r * y, r * z
 
@@ -357,3 +384,103 @@ def normalised_squared(e, var, frac, interval, slot, da, db, dc):
             acc += e[i, a] * e[i, a] / p
         out[i] = acc
     return out
+
+
+@njit(cache=True)
+def assemble_intervals(
+    n, upto, mt, jb, gyro_res, gyro_info, bias_diff, bias_info,
+    off_coef, off_res, off_info, sums, v0, v1, source_drift,
+):  # fmt: skip
+    """Node-level normal equations of the interval factors (see `_track._Problem.assemble`).
+
+    Per interval k (only k < `upto`), in the local layout [node k | node k+1] of 2n columns
+    (node: x 0:3, b 3:6, δ_d 6+3d:9+3d):
+    gyro r ≈ r0 + M(x_{k+1} − x_k) − ½J_b(db_k + db_{k+1}) with weight `gyro_info`;
+    bias random walk; offset processes δ_{k+1,a} − c δ_{k,a}; orientation sums with
+    E = [I, I] (x and the source's δ) or [I] for absolute sources (`source_drift` < 0).
+    Returns diag (upto+1, n, n), upper (upto, n, n), grad (upto+1, n) — without priors.
+    """
+    m = upto
+    n_drift = off_coef.shape[0]
+    n_src = sums.shape[1]
+    diag = np.zeros((m + 1, n, n))
+    upper = np.zeros((m, n, n))
+    grad = np.zeros((m + 1, n))
+    h = np.zeros((2 * n, 2 * n))
+    g = np.zeros(2 * n)
+    jac = np.zeros((3, 2 * n))
+    for k in range(m):
+        h[:, :] = 0.0
+        g[:] = 0.0
+        # gyro
+        jac[:, :] = 0.0
+        for a in range(3):
+            for b in range(3):
+                jac[a, b] = -mt[k, a, b]
+                jac[a, n + b] = mt[k, a, b]
+                jac[a, 3 + b] = -0.5 * jb[k, a, b]
+                jac[a, n + 3 + b] = -0.5 * jb[k, a, b]
+        cols = (0, 1, 2, 3, 4, 5, n, n + 1, n + 2, n + 3, n + 4, n + 5)
+        w = gyro_info[k]
+        for ii in range(12):
+            i = cols[ii]
+            acc = 0.0
+            for a in range(3):
+                acc += jac[a, i] * gyro_res[k, a]
+            g[i] += w * acc
+            for jj in range(12):
+                j = cols[jj]
+                acc = 0.0
+                for a in range(3):
+                    acc += jac[a, i] * jac[a, j]
+                h[i, j] += w * acc
+        # bias random walk
+        w = bias_info[k]
+        for a in range(3):
+            i0, i1 = 3 + a, n + 3 + a
+            h[i0, i0] += w
+            h[i1, i1] += w
+            h[i0, i1] -= w
+            h[i1, i0] -= w
+            g[i0] -= w * bias_diff[k, a]
+            g[i1] += w * bias_diff[k, a]
+        # offset processes
+        for d in range(n_drift):
+            for a in range(3):
+                i0, i1 = 6 + 3 * d + a, n + 6 + 3 * d + a
+                c = off_coef[d, k, a]
+                w = off_info[d, k, a]
+                r = off_res[d, k, a]
+                h[i0, i0] += c * c * w
+                h[i1, i1] += w
+                h[i0, i1] -= c * w
+                h[i1, i0] -= c * w
+                g[i0] -= c * r * w
+                g[i1] += r * w
+        # orientation samples: Hessian [[s00, s01], [s01, s11]] ⊗ EᵀE, gradient −[Eᵀv0, Eᵀv1]
+        for s in range(n_src):
+            d = source_drift[s]
+            s00, s01, s11 = sums[k, s, 0], sums[k, s, 1], sums[k, s, 2]
+            if s00 == 0.0 and s11 == 0.0:
+                continue
+            nb = 1 if d < 0 else 2
+            for p in range(nb):
+                for q in range(nb):
+                    bp = 0 if p == 0 else 6 + 3 * d
+                    bq = 0 if q == 0 else 6 + 3 * d
+                    for a in range(3):
+                        h[bp + a, bq + a] += s00
+                        h[bp + a, n + bq + a] += s01
+                        h[n + bp + a, bq + a] += s01
+                        h[n + bp + a, n + bq + a] += s11
+                for a in range(3):
+                    g[bp + a] -= v0[k, s, a]
+                    g[n + bp + a] -= v1[k, s, a]
+        for i in range(n):
+            grad[k, i] += g[i]
+            grad[k + 1, i] += g[n + i]
+            for j in range(n):
+                diag[k, i, j] += h[i, j]
+                diag[k + 1, i, j] += h[n + i, n + j]
+                upper[k, i, j] = h[i, n + j]
+    return diag, upper, grad
