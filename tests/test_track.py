@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from track_oracle import DEG, attitude_error, body_rate, dense_system, make_drive
 
+from fusion._quat import qexp
 from fusion.smoother import _track as T
 from fusion.smoother._track import (
     DEFAULT_GYRO_MODEL,
@@ -62,6 +63,7 @@ def test_banded_solve_equals_dense_least_squares(spacing):
     rng = np.random.default_rng(0)
     state.offset[0] = rng.normal(0, 0.05, state.offset[0].shape)
     state.bias = rng.normal(0, 0.01, state.bias.shape)
+    state.heading_ref[0] = 0.7  # an AHRS heading reference far from zero (rad)
     weight = rng.uniform(0.2, 1.0, t.size)
     before, dR, bias_int = T._preintegrate(problem.gyro, state, problem.tau.size)
     r, e = problem.reference(state, before, dR, bias_int)
@@ -136,6 +138,22 @@ def test_drifting_imu_is_corrected_by_the_intermittent_camera(seed):
     good_cam = (s == 0) & ~flip
     assert (~sol.inlier[good_cam]).mean() < 0.01
     assert (~sol.inlier[s == 1]).mean() < 0.01
+
+
+def test_large_heading_offset_of_an_ahrs_without_magnetometer():
+    """A 120° heading offset (heading from the power-on direction): moved into the exact
+    heading reference in the warm-up, so GN converges as fast as for a small offset and no
+    IMU sample is gated. The recovered offset rotation matches the truth to ~0.1°."""
+    drive = make_drive(1, 30.0, heading0_deg=120.0)
+    imu = SourceModel(0.1 * DEG, DriftModel(0.5, 180.0, 2.0, 3.0))
+    sol, (t, _, s) = solve(drive, sources=[SOURCES[0], imu])
+    assert sol.iterations <= 5
+    assert sol.inlier[s == 1].all()
+    inside = (drive.imu_times >= t[0]) & (drive.imu_times <= t[-1])
+    ti = drive.imu_times[inside]
+    assert rms_deg(attitude_error(sol.attitude(ti), drive.truth.attitude(ti))) < 0.3
+    off = attitude_error(qexp(sol.offset(1, ti)), qexp(drive.imu_offset[inside]))
+    assert rms_deg(off) < 0.3
 
 
 def test_corrected_inputs():

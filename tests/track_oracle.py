@@ -275,7 +275,9 @@ def dense_system(problem, state, weight):
             j = np.zeros((1, K * n))
             j[0, 6 + 3 * d + ax] = 1 / sd
             rows.append(j)
-            res.append(np.array([state.offset[d, 0, ax]]) / sd)
+            # the prior is on the whole offset: heading reference ψ_d plus δ_z
+            total = state.offset[d, 0, ax] + (state.heading_ref[d] if ax == 2 else 0.0)
+            res.append(np.array([total]) / sd)
     j = np.zeros((3, K * n))
     j[:, 3:6] = np.eye(3) / gm.bias_initial
     rows.append(j)
@@ -293,13 +295,16 @@ def dense_system(problem, state, weight):
         j[:, k * n : k * n + 3] = -(1 - w) * np.eye(3)
         j[:, (k + 1) * n : (k + 1) * n + 3] = -w * np.eye(3)
         off = np.zeros(3)
+        psi = 0.0
         if src in problem.drifting:
             d = problem.drifting.index(src)
             off = (1 - w) * state.offset[d, k] + w * state.offset[d, k + 1]
+            psi = state.heading_ref[d]
             # the offset enters with Jacobian I (fusion.smoother._track._local_jacobian)
             j[:, k * n + 6 + 3 * d : k * n + 9 + 3 * d] = -(1 - w) * np.eye(3)
             j[:, (k + 1) * n + 6 + 3 * d : (k + 1) * n + 9 + 3 * d] = -w * np.eye(3)
-        e = (Rotation.from_rotvec(-off) * _rot(o.quat[i]) * ref.inv()).as_rotvec()
+        rz = Rotation.from_rotvec([0.0, 0.0, -psi])
+        e = (Rotation.from_rotvec(-off) * rz * _rot(o.quat[i]) * ref.inv()).as_rotvec()
         wgt = math.sqrt(weight[i] / o.var[i])
         rows.append(j * wgt)
         res.append(e * wgt)

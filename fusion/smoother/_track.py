@@ -103,6 +103,10 @@ DEFAULT_MAX_ITERATIONS = 8
 #: Warm-up (Huber) iterations at most before the hard gate takes over.
 HUBER_ITERATIONS = 2
 
+#: A drifting source's mean heading offset above this (rad) is moved into its exact
+#: heading reference during the warm-up (see `_recentre_heading`).
+HEADING_RECENTRE = 1.0 * _DEG
+
 #: Convergence: largest attitude correction (rad) of an iteration, with an unchanged mask
 #: (1e-5 rad = 0.0006°, two orders below the smallest σ of interest).
 STEP_TOLERANCE = 1e-5
@@ -397,6 +401,7 @@ class _State:
     quat: np.ndarray  # (K, 4) node attitudes R̂_k
     bias: np.ndarray  # (K, 3)
     offset: np.ndarray  # (D + 1, K, 3); the last row stays zero (absolute sources)
+    heading_ref: np.ndarray  # (D + 1,) ψ_d, R_meas = Rz(ψ_d) exp(δ) R_true; last row 0
 
 
 def _preintegrate(gy: _Gyro, state: _State, n_nodes: int):
@@ -414,7 +419,7 @@ class _Problem:
     sources: list[SourceModel]
     drifting: list[int]  # source index of each offset block
     gyro_model: GyroModel
-    prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, offset, info, grad)
+    prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, δ, info, grad, ψ)
     present: list[int] = field(default_factory=list)  # sources with samples
 
     @property
@@ -432,7 +437,7 @@ class _Problem:
         r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
         o, gy = self.orient, self.gyro
         e, _ = orientation_residuals(
-            q, before, gy.rate, gy.interval, bias_int, r, state.offset,
+            q, before, gy.rate, gy.interval, bias_int, r, state.offset, state.heading_ref,
             o.quat, o.segment, o.frac, o.into, o.drift,
         )  # fmt: skip
         return r, e
@@ -486,10 +491,12 @@ class _Problem:
                 model = self.sources[s].drift
                 for a in range(3):
                     var = model.heading_initial**2 if a == 2 else model.tilt_sigma**2
+                    # the prior is on the whole heading offset ψ_d + δ_z
+                    total = state.offset[d, 0, a] + (state.heading_ref[d] if a == 2 else 0.0)
                     diag[0, 6 + 3 * d + a, 6 + 3 * d + a] += 1 / var
-                    grad[0, 6 + 3 * d + a] += state.offset[d, 0, a] / var
+                    grad[0, 6 + 3 * d + a] += total / var
         else:
-            pq, pb, poff, pinfo, pgrad = self.prior
+            pq, pb, poff, pinfo, pgrad, _ = self.prior
             dz = np.concatenate(
                 [qlog(qmul(state.quat[0], qconj(pq))), state.bias[0] - pb]
                 + [state.offset[d, 0] - poff[d] for d in range(len(self.drifting))]
@@ -541,7 +548,8 @@ class TrackSolution:
     node_times : (K,) node times τ_k (first and last orientation sample at the ends).
     node_quat : (K, 4) node attitudes, scalar last.
     node_bias : (K, 3) body-frame gyro bias (rad/s).
-    node_offset : (D, K, 3) offsets of the drifting sources, in `drifting` order (rad).
+    node_offset : (D, K, 3) offsets of the drifting sources (world-frame rotation vectors,
+        R_meas = exp(offset) R_true), in `drifting` order (rad).
     node_cov : (K, n, n) marginal covariance of the node state [x, b, δ₁, …] (world-frame
         attitude error x, rad; bias, rad/s; offsets, rad).
     node_cov_next : (K-1, n, n) covariance between consecutive nodes.
@@ -568,6 +576,8 @@ class TrackSolution:
     bridge_sigma_exceeded: np.ndarray
     unobservable_heading: tuple[int, ...]
     _gyro: _Gyro = field(repr=False)
+    _delta: np.ndarray = field(repr=False)  # (D, K, 3) offsets less the heading reference
+    _heading_ref: np.ndarray = field(repr=False)  # (D,)
     _before: np.ndarray = field(repr=False)
     _gyro_residual: np.ndarray = field(repr=False)
     _bias_interval: np.ndarray = field(repr=False)
@@ -654,11 +664,13 @@ class TrackSolution:
         return self.drifting.index(source)
 
     def offset(self, source: int, t: object) -> np.ndarray:
-        """Offset δ (M, 3) of drifting source `source` (world-frame rotation vector, rad)."""
+        """Offset (M, 3) of drifting source `source`: the world-frame rotation vector of
+        Rz(ψ) exp(δ(t)), R_meas = offset · R_true (rad)."""
         d = self._drift_index(source)
         _, k, w = self._locate(t)
-        off = self.node_offset[d]
-        return off[k] * (1 - w[:, None]) + off[k + 1] * w[:, None]
+        off = self._delta[d]
+        small = off[k] * (1 - w[:, None]) + off[k + 1] * w[:, None]
+        return _total_offset(small[None], self._heading_ref[d : d + 1])[0]
 
     def offset_sigma(self, source: int, t: object) -> np.ndarray:
         """1σ (M, 3) of the offset of drifting source `source` (rad)."""
@@ -668,7 +680,7 @@ class TrackSolution:
         return np.sqrt(np.diagonal(self._interp_cov(k, w, cols), axis1=1, axis2=2))
 
     def correct_orientation(self, t: object, quats: np.ndarray, source: int) -> np.ndarray:
-        """exp(−δ̂(t)) R_meas (M, 4): a drifting source's samples with the offset removed."""
+        """offset(t)⁻¹ R_meas (M, 4): a drifting source's samples with the offset removed."""
         q = np.asarray(quats, dtype=float)
         return qmul(qexp(-self.offset(source, t)), q)
 
@@ -708,7 +720,7 @@ def _initial_state(
         near = (np.abs(ts[j] - tau) <= half) & ~have
         quat[near] = o.quat[sel[j[near]]]
         have |= near
-    state = _State(quat, np.zeros((K, 3)), np.zeros((n_drift + 1, K, 3)))
+    state = _State(quat, np.zeros((K, 3)), np.zeros((n_drift + 1, K, 3)), np.zeros(n_drift + 1))
     if not have.all():
         _, dR, _ = _preintegrate(problem.gyro, state, K)
         # chain: node k = anchor ⊗ ΔR ⋯ from the last node with a sample
@@ -878,9 +890,37 @@ def solve_track(
     if _prior is not None:
         state.bias[:] = _prior[1]
         state.offset[: len(drifting)] = _prior[2][:, None, :]
+        state.heading_ref[: len(drifting)] = _prior[5]
     if _build_only:
         return problem, state  # type: ignore[return-value]
     return _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or)
+
+
+def _total_offset(delta: np.ndarray, heading_ref: np.ndarray) -> np.ndarray:
+    """Whole offsets log(Rz(ψ_d) exp(δ)) (D, M, 3) from the small parts δ (D, M, 3)."""
+    out = np.empty_like(delta)
+    for d in range(delta.shape[0]):
+        rz = np.array([0.0, 0.0, math.sin(0.5 * heading_ref[d]), math.cos(0.5 * heading_ref[d])])
+        out[d] = qlog(qmul(rz, qexp(delta[d])))
+    return out
+
+
+def _recentre_heading(problem: _Problem, state: _State) -> None:
+    """Move each drifting source's mean heading offset into its exact reference ψ_d.
+
+    An AHRS without magnetometer reports heading from its power-on direction: offsets of
+    tens of degrees or more. Kept in δ they would make the Jacobian I (see
+    `_Problem._local_jacobian`) a poor one and GN slow (a 90° offset left 3 % of the IMU
+    samples gated after 8 iterations); as an exact rotation Rz(ψ_d) they cost nothing and δ
+    stays a few degrees. Done in the warm-up only, so the fixed point has a fixed ψ_d.
+    """
+    if problem.prior is not None:
+        return  # the fixed-lag prior is expressed relative to the inherited ψ_d
+    for d in range(len(problem.drifting)):
+        c = float(state.offset[d, :, 2].mean())
+        if abs(c) > HEADING_RECENTRE:
+            state.heading_ref[d] += c
+            state.offset[d, :, 2] -= c
 
 
 def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or):
@@ -905,6 +945,8 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
         state.bias = state.bias + dz[:, 3:6]
         state.offset[:D] += dz[:, 6:].reshape(-1, D, 3).transpose(1, 0, 2)
         step = float(np.abs(dz[:, :3]).max())
+        if phase == "huber" or (phase == "plain" and it <= HUBER_ITERATIONS):
+            _recentre_heading(problem, state)
         logger.debug("iteration %d (%s): step %.3g rad", it, phase, step)
         # residuals at the updated state (also the next linearisation), normalised by the
         # predicted covariance of this solve
@@ -933,7 +975,9 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
         node_times=problem.tau,
         node_quat=state.quat,
         node_bias=state.bias,
-        node_offset=state.offset[:D].copy(),
+        node_offset=_total_offset(state.offset[:D], state.heading_ref[:D]),
+        _delta=state.offset[:D].copy(),
+        _heading_ref=state.heading_ref[:D].copy(),
         node_cov=cov,
         node_cov_next=cov_next,
         drifting=tuple(problem.drifting),
@@ -1103,6 +1147,7 @@ class FixedLagTrackSolver:
             state.offset[:D, j].copy(),
             0.5 * (pivot + pivot.T),
             pivot_rhs.copy(),
+            state.heading_ref[:D].copy(),
         )
         self._start = float(tau[j])
         self.marginalised_nodes += j

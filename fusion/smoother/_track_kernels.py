@@ -309,12 +309,14 @@ def preintegrate(rate, length, interval, bias_int, n_intervals):
 
 @njit(cache=True)
 def orientation_residuals(
-    node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset,
+    node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
     meas, seg, frac, into, drift,
 ):  # fmt: skip
-    """e_i = log(exp(−δ̂(t_i)) R_meas,i R̂(t_i)ᵀ) and R̂(t_i) (see `_track._Problem.reference`).
+    """e_i = log(exp(−δ̂(t_i)) Rz(−ψ_d) R_meas,i R̂(t_i)ᵀ) and R̂(t_i).
 
-    R̂(t_i) = R̂_k ⊗ P(t_i) ⊗ exp(w_i r_k), P(t_i) the partial product to t_i.
+    R̂(t_i) = R̂_k ⊗ P(t_i) ⊗ exp(w_i r_k), P(t_i) the partial product to t_i; ψ_d the
+    drifting source's heading reference (`heading_ref`, 0 for absolute sources).
+    See `_track._Problem.reference`.
     """
     n = meas.shape[0]
     e = np.empty((n, 3))
@@ -337,6 +339,10 @@ def orientation_residuals(
         # R_meas R̂ᵀ
         mx, my, mz, mw = _qm(meas[i, 0], meas[i, 1], meas[i, 2], meas[i, 3], -px, -py, -pz, pw)
         d = drift[i]
+        psi = heading_ref[d]
+        if psi != 0.0:
+            hz, hw = -np.sin(0.5 * psi), np.cos(0.5 * psi)
+            mx, my, mz, mw = _qm(0.0, 0.0, hz, hw, mx, my, mz, mw)
         ox = (1.0 - w) * offset[d, k, 0] + w * offset[d, k + 1, 0]
         oy = (1.0 - w) * offset[d, k, 1] + w * offset[d, k + 1, 1]
         oz = (1.0 - w) * offset[d, k, 2] + w * offset[d, k + 1, 2]
