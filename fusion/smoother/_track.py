@@ -732,24 +732,34 @@ def _initial_state(
     return state
 
 
-def _bridge_exceeded(sol_tau, t_or, cov, cov_next, noise_var, limit) -> np.ndarray:
-    """Intervals inside all-source gaps where bridging adds more than `limit` of σ."""
-    gaps = np.flatnonzero(np.diff(t_or) > np.diff(sol_tau).max())
-    out = []
-    for i in gaps:  # one iteration per gap, not per sample
-        a, b = t_or[i], t_or[i + 1]
-        kk = np.flatnonzero((sol_tau > a) & (sol_tau < b))
-        if kk.size == 0:
-            continue
-        ka = max(kk[0] - 1, 0)
-        kb = min(kk[-1] + 1, sol_tau.size - 1)
-        ref = np.minimum(np.diagonal(cov[ka, :3, :3]), np.diagonal(cov[kb, :3, :3]))
-        var = np.diagonal(cov[kk][:, :3, :3], axis1=1, axis2=2)
-        added = np.sqrt(np.maximum(var - ref, 0.0)).max(axis=1)
-        over = kk[added > limit]
-        if over.size:
-            out.append([sol_tau[over[0]], sol_tau[over[-1]]])
-    return np.array(out, dtype=float).reshape(-1, 2)
+def _bridge_exceeded(tau: np.ndarray, interval: np.ndarray, cov: np.ndarray, limit: float):
+    """Stretches (J, 2) inside all-source gaps where bridging adds more than `limit` of σ.
+
+    A node is bridged when neither adjacent interval holds an orientation sample; a run of
+    bridged nodes is one gap, its reference variance the smaller of the two nodes bounding
+    it (per axis). Vectorised over nodes (sparse sources make many short gaps).
+    """
+    K = tau.size
+    count = np.bincount(interval, minlength=K - 1)
+    has = np.zeros(K, dtype=bool)
+    has[:-1] |= count > 0
+    has[1:] |= count > 0
+    bridged = ~has
+    if not bridged.any():
+        return np.zeros((0, 2))
+    edges = np.diff(np.r_[0, bridged.astype(np.int8), 0])
+    first, last = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    var = np.diagonal(cov[:, :3, :3], axis1=1, axis2=2)  # (K, 3)
+    ref = np.minimum(var[np.maximum(first - 1, 0)], var[np.minimum(last + 1, K - 1)])
+    run = np.cumsum(edges[:-1] == 1) - 1  # run index of each node (valid where bridged)
+    nodes = np.flatnonzero(bridged)
+    added = np.sqrt(np.maximum(var[nodes] - ref[run[nodes]], 0.0)).max(axis=1)
+    over = nodes[added > limit]
+    if over.size == 0:
+        return np.zeros((0, 2))
+    _, start = np.unique(run[over], return_index=True)
+    stop = np.r_[start[1:], over.size] - 1
+    return np.column_stack([tau[over[start]], tau[over[stop]]])
 
 
 def solve_track(
@@ -970,7 +980,7 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
         if converged or it >= max_iterations:
             break
     gy = problem.gyro
-    exceeded = _bridge_exceeded(problem.tau, t_or, cov, cov_next, gy.noise_var, max_bridge_sigma)
+    exceeded = _bridge_exceeded(problem.tau, problem.orient.interval, cov, max_bridge_sigma)
     return TrackSolution(
         node_times=problem.tau,
         node_quat=state.quat,
