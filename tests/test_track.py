@@ -140,6 +140,33 @@ def test_drifting_imu_is_corrected_by_the_intermittent_camera(seed):
     assert (~sol.inlier[s == 1]).mean() < 0.01
 
 
+def test_gate_widens_for_a_source_whose_sigma_is_stated_too_small(caplog):
+    """IMU white noise 0.1°, stated 0.05°: with the model's gate alone ~15 % of the good IMU
+    samples would fail χ²(3) at p = 1e-4 (d² ≈ 4·χ²(3)); the gate widens by the observed
+    median scale (≈ 2×, logged) and keeps them, while flips (10–40°, 1° camera) still fail."""
+    drive = make_drive(0, 30.0)
+    imu = SourceModel(0.05 * DEG, SOURCES[1].drift)
+    with caplog.at_level("WARNING", logger="fusion.smoother._track"):
+        sol, (t, _, s) = solve(drive, sources=[SOURCES[0], imu])
+    assert "Orientation residuals of 'imu' are" in caplog.text
+    assert 1.6 < sol.gate_scale[1] < 2.4 and sol.gate_scale[0] < 1.2
+    assert (~sol.inlier[s == 1]).mean() < 0.01
+    flip = np.zeros(t.size, bool)
+    flip[np.flatnonzero(s == 0)] = drive.cam_flip
+    assert flip.sum() > 5 and not sol.inlier[flip].any()
+
+
+def test_absolute_sources_only_and_no_gyro():
+    drive = make_drive(1, 20.0)
+    t, q, s = drive.merged(imu=False)
+    sol = solve_track(drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES[:1])
+    assert sol.drifting == () and sol.node_offset.shape == (0, sol.node_times.size, 3)
+    err = attitude_error(sol.attitude(t), drive.truth.attitude(t))
+    assert rms_deg(err) < 0.3  # camera only, gaps bridged by the gyro
+    with pytest.raises(GyroGapError, match=r"got 1 gap\(s\), the first from"):
+        solve_track(np.empty(0), np.empty((0, 3)), t, q, s, SOURCES[:1])
+
+
 def test_large_heading_offset_of_an_ahrs_without_magnetometer():
     """A 120° heading offset (heading from the power-on direction): moved into the exact
     heading reference in the warm-up, so GN converges as fast as for a small offset and no

@@ -92,6 +92,13 @@ GATE_PROBABILITY = 1e-4
 #: residuals above it are outliers (weight 0) in the gate phase.
 GATE_THRESHOLD = float(2.0 * gammaincinv(1.5, 1.0 - GATE_PROBABILITY))
 
+#: Median of χ²(3) (≈ 2.366): the gate's reference for the observed residual scale.
+CHI2_3_MEDIAN = float(2.0 * gammaincinv(1.5, 0.5))
+
+#: A source whose median squared normalised residual exceeds this multiple of the χ²(3)
+#: median (its residuals are > √2 × its stated σ) is logged as a warning.
+GATE_SCALE_WARN = 2.0
+
 #: Huber threshold on the normalised residual norm (σ units) during the warm-up iterations,
 #: before the gate: bounds the pull of gross outliers (tag flips) on the first linearisations
 #: without discarding samples the initial guess merely fits badly.
@@ -337,7 +344,7 @@ def _as_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.nda
     ):
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"Expected `{name}` to have shape {want}, got {a.shape}")
-    bad = np.flatnonzero(~np.isfinite(a).reshape(len(a), -1).all(axis=1))
+    bad = np.flatnonzero(~np.isfinite(a).all(axis=tuple(range(1, a.ndim))))
     if bad.size:
         raise ValueError(f"Expected `{name}` to be finite, got NaN/inf at index {bad[0]}")
     return a
@@ -421,6 +428,7 @@ class _Problem:
     gyro_model: GyroModel
     prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, δ, info, grad, ψ)
     present: list[int] = field(default_factory=list)  # sources with samples
+    names: list[str] = field(default_factory=list)  # source names for messages
 
     @property
     def n(self) -> int:
@@ -558,6 +566,8 @@ class TrackSolution:
     normalised_residual : (N,) Mahalanobis norm of each sample's residual (σ units) under
         its predicted covariance (sample σ² + marginal variance of the state at t_i).
     iterations : Gauss–Newton iterations run.
+    gate_scale : (S,) per source, the factor (≥ 1) its gate radius was widened by because its
+        median residual exceeded the stated σ (1 = the model's gate; see `_gate`).
     bridge_sigma_exceeded : (J, 2) time intervals inside all-source gaps where the attitude
         σ added by gyro bridging exceeds `max_bridge_sigma` on some world axis.
     unobservable_heading : source indices whose heading offset had no absolute reference.
@@ -573,6 +583,7 @@ class TrackSolution:
     inlier: np.ndarray
     normalised_residual: np.ndarray
     iterations: int
+    gate_scale: np.ndarray
     bridge_sigma_exceeded: np.ndarray
     unobservable_heading: tuple[int, ...]
     _gyro: _Gyro = field(repr=False)
@@ -895,7 +906,7 @@ def solve_track(
         var=sigma**2 + gy.noise_var[k] * frac * (1 - frac),
     )
     present = [int(v) for v in np.unique(src)]
-    problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present)
+    problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present, names)
     state = _initial_state(problem, t_or, len(drifting), None if _prior is None else _prior[0])
     if _prior is not None:
         state.bias[:] = _prior[1]
@@ -904,6 +915,28 @@ def solve_track(
     if _build_only:
         return problem, state  # type: ignore[return-value]
     return _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or)
+
+
+def _solve(diag, upper, rhs, want_cov: bool):
+    """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½.
+
+    The unknowns span many orders of magnitude of information (at 1 kHz the gyro factor
+    gives ~1e11 rad⁻², a tilt prior ~1e4; a bias prior of 1e-9 rad/s, used to switch the bias
+    off, 1e18): unscaled, rounding in the Schur complements can push a pivot below zero
+    although A is positive definite. The scaling costs O(K n²) and returns the same
+    solution, inverse blocks and last pivot in the original variables.
+    """
+    scale = 1.0 / np.sqrt(np.diagonal(diag, axis1=1, axis2=2))  # (K, n)
+    d_s = diag * scale[:, :, None] * scale[:, None, :]
+    u_s = upper * scale[:-1, :, None] * scale[1:, None, :]
+    status, x, cov, cov_next, pivot, pivot_rhs = solve_block_tridiagonal(
+        d_s, u_s, rhs * scale, want_cov
+    )
+    last = scale[-1]
+    x = x * scale
+    cov = cov * scale[:, :, None] * scale[:, None, :]
+    cov_next = cov_next * scale[:-1, :, None] * scale[1:, None, :]
+    return status, x, cov, cov_next, pivot / np.outer(last, last), pivot_rhs / last
 
 
 def _total_offset(delta: np.ndarray, heading_ref: np.ndarray) -> np.ndarray:
@@ -933,8 +966,26 @@ def _recentre_heading(problem: _Problem, state: _State) -> None:
             state.offset[d, :, 2] -= c
 
 
+def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inlier mask (N,) and per-source variance scale (S,) of the χ²(3) gate.
+
+    The threshold is `GATE_THRESHOLD` × max(1, median(d²) / median of χ²(3)) per source: with
+    the stated σ right the median term is ≈ 1 and the gate is the model's; a σ stated too
+    small (e.g. a datasheet figure for another unit) would otherwise reject good samples
+    wholesale (σ half the truth: 15 % at p = 1e-4). The median ignores up to half outliers.
+    """
+    src = problem.orient.source
+    scale = np.ones(len(problem.sources))
+    for s in problem.present:
+        sel = d2[src == s]
+        scale[s] = max(1.0, float(np.median(sel)) / CHI2_3_MEDIAN)
+    return d2 <= GATE_THRESHOLD * scale[src], scale
+
+
 def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or):
     N = problem.orient.quat.shape[0]
+    names = problem.names
+    gate_scale = np.ones(len(problem.sources))
     D = len(problem.drifting)
     weight = np.ones(N)
     inlier = np.ones(N, dtype=bool)
@@ -945,7 +996,7 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
     while True:
         it += 1
         diag, upper, grad = problem.assemble(state, dR, r, e, weight)
-        status, dz, cov, cov_next, _, _ = solve_block_tridiagonal(diag, upper, -grad, True)
+        status, dz, cov, cov_next, _, _ = _solve(diag, upper, -grad, True)
         if status >= 0:
             raise np.linalg.LinAlgError(
                 f"Track system not positive definite at node {status} (t = {problem.tau[status]})"
@@ -953,7 +1004,7 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
         state.quat = qmul(qexp(dz[:, :3]), state.quat)
         state.quat /= np.linalg.norm(state.quat, axis=1, keepdims=True)
         state.bias = state.bias + dz[:, 3:6]
-        state.offset[:D] += dz[:, 6:].reshape(-1, D, 3).transpose(1, 0, 2)
+        state.offset[:D] += dz[:, 6:].reshape(dz.shape[0], D, 3).transpose(1, 0, 2)
         step = float(np.abs(dz[:, :3]).max())
         if phase == "huber" or (phase == "plain" and it <= HUBER_ITERATIONS):
             _recentre_heading(problem, state)
@@ -970,15 +1021,22 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
             weight = np.minimum(1.0, HUBER_THRESHOLD / np.maximum(np.sqrt(d2), 1e-300))
             if it >= HUBER_ITERATIONS or step < HUBER_SWITCH_STEP:
                 phase = "gate"
-                inlier = d2 <= GATE_THRESHOLD
+                inlier, gate_scale = _gate(problem, d2)
                 weight = inlier.astype(float)
         else:
-            new = d2 <= GATE_THRESHOLD
+            new, gate_scale = _gate(problem, d2)
             converged = np.array_equal(new, inlier) and step < STEP_TOLERANCE
             inlier = new
             weight = inlier.astype(float)
         if converged or it >= max_iterations:
             break
+    if robust == "gate":
+        for src, sc in enumerate(gate_scale):
+            if sc > GATE_SCALE_WARN:
+                logger.warning(
+                    "Orientation residuals of %r are %.2f× its stated σ (median); its gate "
+                    "was widened by that factor", names[src], math.sqrt(sc),
+                )  # fmt: skip
     gy = problem.gyro
     exceeded = _bridge_exceeded(problem.tau, problem.orient.interval, cov, max_bridge_sigma)
     return TrackSolution(
@@ -994,6 +1052,7 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
         inlier=inlier,
         normalised_residual=np.sqrt(d2),
         iterations=it,
+        gate_scale=np.sqrt(gate_scale),
         bridge_sigma_exceeded=exceeded,
         unobservable_heading=unobservable,
         _gyro=gy,
@@ -1147,7 +1206,7 @@ class FixedLagTrackSolver:
         before, dR, bias_int = _preintegrate(problem.gyro, state, tau.size)
         r, e = problem.reference(state, before, dR, bias_int)
         diag, upper, grad = problem.assemble(state, dR, r, e, weight, upto=j)
-        status, _, _, _, pivot, pivot_rhs = solve_block_tridiagonal(diag, upper, -grad, False)
+        status, _, _, _, pivot, pivot_rhs = _solve(diag, upper, -grad, False)
         if status >= 0:
             raise np.linalg.LinAlgError(f"Marginalisation failed at node {status}")
         D = len(problem.drifting)
