@@ -7,7 +7,8 @@ problem; the maths is written out in ``docs/track.md``. Per node k the state is
 - the attitude R_k, perturbed in the world frame: R_k = exp(x_k) R̂_k (x_k ∈ R³),
 - the body-frame gyro bias b_k ∈ R³ (rad/s),
 - for each drifting source d an offset δ_{d,k} ∈ R³, a world-frame rotation vector:
-  R_meas = exp(δ) R_true exp(n), so δ_z is the heading error and δ_x, δ_y the tilt error.
+  R_meas = Rz(ψ_d) exp(δ) R_true exp(n), so δ_z is the heading error (beyond a constant
+  heading reference ψ_d, see `_recentre_heading`) and δ_x, δ_y the tilt error.
 
 Factors: gyro preintegration between consecutive nodes (bias = mean of the two node biases),
 bias random walk, per-source offset processes (heading random walk, tilt first-order
@@ -438,7 +439,7 @@ class _Problem:
         """Gyro residuals r_k (K-1, 3) and the orientation residuals e_i (N, 3).
 
         r_k = log(ΔR_kᵀ R̂_kᵀ R̂_{k+1}) (body frame at τ_{k+1});
-        e_i = log(exp(−δ̂(t_i)) R_meas,i R̂(t_i)ᵀ) (world frame), with the reference
+        e_i = log(exp(−δ̂(t_i)) Rz(−ψ) R_meas,i R̂(t_i)ᵀ) (world frame), with the reference
         R̂(t_i) = R̂_k P(t_i) exp(w_i r_k), P the partial gyro product from τ_k to t_i.
         """
         q = state.quat
