@@ -38,21 +38,26 @@ SOURCES = [DEFAULT_SOURCE_MODELS["camera"], DEFAULT_SOURCE_MODELS["imu"]]
 
 
 def best_of(n, fn):
-    el, out = np.inf, None
+    """Best wall time and best CPU time (process_time: less sensitive to a shared machine)."""
+    el, cpu, out = np.inf, np.inf, None
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
         el = min(el, time.perf_counter() - t0)
-    return el, out
+        cpu = min(cpu, time.process_time() - c0)
+    return el, cpu, out
 
 
 def throughput(durations):
-    print("duration  samples   track [samples/s]  iters  smoother [samples/s]  ratio")
+    print(
+        "duration  samples   track [samples/s] wall / cpu   iters  "
+        "smoother [samples/s] wall / cpu   ratio (cpu)"
+    )
     for dur in durations:
         d = make_drive(0, dur, gyro_rate=1000.0, imu_rate=1000.0)
         t, q, s = d.merged()
         n = t.size + d.gyro_times.size
-        el, sol = best_of(
+        el, cpu, sol = best_of(
             2, lambda d=d, t=t, q=q, s=s: solve_track(d.gyro_times, d.gyro_rates, t, q, s, SOURCES)
         )
         sm = AttitudeSmoother(orientation_noise={"imu": 0.1 * DEG, "camera": 1.0 * DEG})
@@ -63,10 +68,11 @@ def throughput(durations):
         rates = RateSamples(d.gyro_times, d.gyro_rates, "gyro")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            base, _ = best_of(1, lambda o=orient, r=rates, sm=sm: sm.fit(o, r))
+            base, base_cpu, _ = best_of(1, lambda o=orient, r=rates, sm=sm: sm.fit(o, r))
         print(
-            f"{dur:8.0f}  {n:8d}  {n / el:17.3g}  {sol.iterations:5d}  {n / base:20.3g}  "
-            f"{base / el:5.1f}" + ("" if n / el >= TARGET else "   (below target)")
+            f"{dur:8.0f}  {n:8d}  {n / el:13.3g} / {n / cpu:8.3g}  {sol.iterations:5d}  "
+            f"{n / base:16.3g} / {n / base_cpu:8.3g}  {base_cpu / cpu:11.1f}"
+            + ("" if n / cpu >= TARGET else "   (below target)")
         )
 
 
