@@ -434,3 +434,20 @@ def test_fixed_lag_window_equals_batch_with_bounded_memory():
     assert max(sizes[6:]) - min(sizes[6:]) < 200  # flat, not growing
     with pytest.raises(ValueError, match=r"Expected `gyro_times` after the last pushed"):
         solver.push(drive.gyro_times[:2], drive.gyro_rates[:2])
+
+
+def test_covariance_frames_and_offset_sigma():
+    drive = make_drive(3, 10.0)
+    sol, (t, _, _) = solve(drive)
+    tt = np.linspace(t[0], t[-1], 50)
+    world = sol.attitude_covariance(tt)
+    body = sol.attitude_covariance(tt, frame="body")
+    # a rotation of the error frame: same trace and eigenvalues, different axes
+    np.testing.assert_allclose(np.trace(body, axis1=1, axis2=2), np.trace(world, axis1=1, axis2=2))
+    np.testing.assert_allclose(np.linalg.eigvalsh(body), np.linalg.eigvalsh(world), rtol=1e-9)
+    assert np.abs(body - world).max() > 1e-3 * np.abs(world).max()
+    with pytest.raises(ValueError, match=r'Expected `frame` to be "world" or "body", got \'x\''):
+        sol.attitude_covariance(tt, frame="x")
+    # with the camera in the track the offset is pinned far below its priors (10°, 2°)
+    sig = sol.offset_sigma(1, tt)
+    assert np.all(sig < 0.5 * DEG)
