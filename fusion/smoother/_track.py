@@ -1031,6 +1031,11 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
             weight = inlier.astype(float)
         if converged or it >= max_iterations:
             break
+    if not converged and step > 100 * STEP_TOLERANCE:
+        logger.warning(
+            "Track solve on [%.3f, %.3f] stopped after %d iterations with a last attitude "
+            "step of %.3g rad (not converged)", problem.tau[0], problem.tau[-1], it, step,
+        )  # fmt: skip
     if robust == "gate":
         for src, sc in enumerate(gate_scale):
             if sc > GATE_SCALE_WARN:
