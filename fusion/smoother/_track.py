@@ -980,7 +980,14 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for s in problem.present:
         sel = d2[src == s]
         scale[s] = max(1.0, float(np.median(sel)) / CHI2_3_MEDIAN)
-    return d2 <= GATE_THRESHOLD * scale[src], scale
+    mask = d2 <= GATE_THRESHOLD * scale[src]
+    if not mask.any():
+        # nothing would anchor the attitude: say so rather than fail in the factorisation
+        raise ValueError(
+            f"Every orientation sample of the track [{problem.tau[0]}, {problem.tau[-1]}] "
+            f"failed the outlier gate (smallest normalised residual {np.sqrt(d2.min()):.3g}σ)"
+        )
+    return mask, scale
 
 
 def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or):
