@@ -211,8 +211,7 @@ class Decoder:
         result = DecodeResult()
         report = result.report
         report.read = len(batch) + len(batch.problems)
-        for p in batch.problems:
-            report.add_rejection(CORRUPT_SOURCE, Reason.CORRUPT_RECORD, 1, [(p.location, p.detail)])
+        report.add_read_problems(batch.problems, batch.warnings)
         keys = frame_key(batch.arbitration_id, batch.is_extended)
         order = np.argsort(keys, kind="stable")  # stable: each id's frames stay in order
         sk = keys[order]

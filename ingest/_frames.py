@@ -26,11 +26,16 @@ class ReadProblem:
         ``"file:line"`` for line-based formats, ``"file@frame N"`` for binary formats.
     detail : str
         What went wrong, with the offending text where there is one.
+    reason : str
+        The :class:`ingest.Reason` value it is counted under (``"corrupt record"``,
+        ``"non-data record"``, ``"record too long"``, ``"non-finite timestamp"``,
+        ``"implausible timestamp"``).
     """
 
     origin: str
     location: str
     detail: str
+    reason: str = "corrupt record"
 
     def __str__(self) -> str:
         return f"{self.location}: {self.detail}"
@@ -58,6 +63,9 @@ class FrameBatch:
         ``"line"`` or ``"frame"``.
     problems : tuple of ReadProblem
         Records that could not be read; they count as read and rejected.
+    warnings : tuple of (str, int)
+        Warnings python-can's readers logged while reading (first text, count per kind);
+        reported, not printed.
     """
 
     timestamps: np.ndarray
@@ -71,6 +79,7 @@ class FrameBatch:
     origin: str = "<frames>"
     location_kind: str = "frame"
     problems: tuple[ReadProblem, ...] = field(default=())
+    warnings: tuple[tuple[str, int], ...] = field(default=())
 
     def __len__(self) -> int:
         return self.timestamps.size

@@ -1,42 +1,73 @@
-"""Reading CAN log files through python-can, tolerant of corrupt records.
+"""Reading CAN log files into arrays, every record accounted for.
 
 Formats are looked up in :data:`LOG_READERS` (suffix → :class:`LogFormat`), never by
-if/elif. Every reader is python-can's own; what this module adds is accounting:
+if/elif; a compression suffix from :data:`LOG_COMPRESSIONS` (``.gz``) may follow the format's
+(``drive.asc.gz``), as python-can's ``LogReader`` allows.
 
-* Text formats (.asc, .log, .csv, .trc) are fed to the python-can reader line by line through
-  a counting iterator, so each frame gets its line number. python-can's readers stop at the
-  first exception (bad hex, missing fields); here the bad line is recorded as a
-  :class:`ReadProblem` (``file:line``) and a fresh reader resumes on the next line, after
-  re-reading the file's header lines so its state (number base, columns) is the same.
-  Lines that look like records but that python-can skips silently (the TRC reader logs and
-  drops unparseable lines; the ASC reader ignores lines its regex does not match) are counted
-  too. For candump .log files a strict pattern check first catches what python-can would
-  misread silently (odd hex digit counts, a malformed timestamp).
-* Binary formats (.blf, .mf4) cannot resynchronise after a broken block: an exception stops
-  reading and is recorded with the frame index reached; a BLF file shorter than its header
-  says is reported as truncated (python-can drops the partial tail silently).
+* Text formats (.asc, .log, .csv, .trc) are parsed block-wise by compiled kernels with the
+  exact semantics of python-can's readers (:mod:`ingest._log_text`, :mod:`ingest._log_formats`):
+  each line is a frame, a blank/header/comment line, or a :class:`ReadProblem` with its
+  ``file:line`` and reason — ``corrupt record``, ``non-data record`` (real tool output that is
+  not a CAN frame), ``record too long`` (longer than ``MAX_RECORD_BYTES``).
+* Binary formats (.blf, .mf4) are read by python-can's readers. They cannot resynchronise
+  after a broken block: an exception stops reading and is recorded with the frame index
+  reached; a BLF file shorter than its header says is reported as truncated.
+* Frame times, all formats: a NaN/±inf timestamp is a ``non-finite timestamp`` problem; a
+  timestamp farther than :data:`MAX_TIMESTAMP_JUMP` from the median of the
+  :data:`TIMESTAMP_WINDOW` frames either side (in file order) is an ``implausible timestamp``
+  problem. A single wild time (1e300 mid-log, a first frame at 0 before Unix times) is
+  rejected alone instead of making every later frame "backwards"; a genuine step of the
+  clock (many frames at the new time) is not, since the median follows it.
 
-A missing or unopenable file, or an unknown suffix, raises one exception
-(:class:`LogReadError`, :class:`LogFormatError`).
+python-can's reader warnings are collected into ``FrameBatch.warnings`` (then into the
+report) instead of reaching stderr. A missing or unopenable file, or an unknown suffix,
+raises one exception (:class:`LogReadError`, :class:`LogFormatError`).
 """
 
 from __future__ import annotations
 
+import gzip
 import logging
 import os
-import re
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
+import numpy as np
 
-from ._frames import FrameBatch, ReadProblem
+from . import _log_kernels as K
+from ._frames import CLASSIC_WIDTH, FD_WIDTH, FrameBatch, ReadProblem
+from ._log_formats import AscParser, CandumpParser, CsvParser, TextParser, TrcParser
+from ._log_text import LineCounts, capture_python_can_warnings, parse_text, summarise_warnings
+from ._report import Reason
 from .exceptions import LogFormatError, LogReadError
 
-__all__ = ["LOG_READERS", "LogFormat", "iter_log", "read_log", "register_log_format"]
+__all__ = [
+    "LOG_COMPRESSIONS",
+    "LOG_READERS",
+    "MAX_TIMESTAMP_JUMP",
+    "TIMESTAMP_WINDOW",
+    "LogFormat",
+    "LogTable",
+    "iter_log",
+    "log_format",
+    "read_log",
+    "read_log_table",
+    "register_log_format",
+]
 
 log = logging.getLogger(__name__)
+
+#: A frame time farther than this (s) from the median time of its neighbours is implausible.
+#: Five minutes: far beyond any logger's reordering of buffered frames, far below the clock
+#: errors seen in the wild (1e300, 1e30, 0 among Unix times) that would otherwise reject the
+#: rest of the log as "timestamp backwards".
+MAX_TIMESTAMP_JUMP = 300.0
+
+#: Neighbours each side (file order) whose median time a frame's time is compared with. A
+#: run of up to this many wild times is rejected; a longer run is a step of the clock.
+TIMESTAMP_WINDOW = 8
 
 
 @dataclass(frozen=True)
@@ -47,92 +78,33 @@ class LogFormat:
     ----------
     name : str
     reader : type
-        python-can ``MessageReader`` class.
+        python-can ``MessageReader`` class: the reader itself (binary formats) or the
+        reference whose semantics the fast parser has (text formats).
     text : bool
-        Line-based (resumable after a bad line) or binary.
-    is_record : callable(str) -> bool, optional
-        Text formats: whether a line should yield a frame; such lines that yield nothing are
-        counted as corrupt records.
-    validate : callable(str) -> str or None, optional
-        Text formats: return a problem description for a record line python-can would misread
-        silently, else None. Invalid lines are not given to python-can.
-    resume_prefix : callable(list of str) -> list of str, optional
-        Text formats: from the header lines (lines before the first record), the lines a new
-        reader must see first to resume in the same state.
+        Line-based or binary.
+    parser : callable() -> TextParser, optional
+        Text formats: a fresh line parser per file (see :mod:`ingest._log_formats`).
     """
 
     name: str
     reader: type
     text: bool
-    is_record: Callable[[str], bool] | None = None
-    validate: Callable[[str], str | None] | None = None
-    resume_prefix: Callable[[list[str]], list[str]] | None = None
-
-
-# --- candump -L (.log) -------------------------------------------------------------------
-_CANDUMP = re.compile(
-    r"^\(\d+(?:\.\d+)?\)\s+\S+\s+(?:[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
-    r"(?:R\d*|#[0-9A-Fa-f](?:[0-9A-Fa-f]{2})*|(?:[0-9A-Fa-f]{2})*)(?:\s+[RrTt])?$"
-)
-
-
-def _candump_validate(line: str) -> str | None:
-    if _CANDUMP.match(line.strip()):
-        return None
-    return "not a candump -L record '(<seconds>) <channel> <3 or 8 hex id>#<hex byte pairs>'"
-
-
-# --- Vector ASC ----------------------------------------------------------------------------
-_ASC_RECORD = re.compile(r"^\s*\d\S*\s+(?:\d+|CANFD)\s+(?P<third>\S+)")
-_ASC_HEADER = re.compile(r"^\s*(date\s|base\s|//|(no\s+)?internal\s+events\s+logged)", re.I)
-_ASC_TRIGGER = re.compile(r"^\s*begin\s+triggerblock", re.I)
-
-
-def _asc_is_record(line: str) -> bool:
-    m = _ASC_RECORD.match(line)
-    # "1.0 1 Statistic: ..." / "Status:" lines are bus statistics, not frames
-    return bool(m) and not m.group("third").endswith(":")
-
-
-def _asc_prefix(header: list[str]) -> list[str]:
-    keep = [h for h in header if _ASC_HEADER.match(h) and "internal" not in h.lower()]
-    # python-can's header scan consumes the first line that is not a header line; an
-    # "internal events logged" line ends the scan without eating a record.
-    keep.append("internal events logged\n")
-    keep.extend(h for h in header if _ASC_TRIGGER.match(h))
-    return keep
-
-
-# --- CSV (python-can's own) ----------------------------------------------------------------
-def _csv_prefix(header: list[str]) -> list[str]:
-    return header[:1]
-
-
-# --- PEAK TRC ------------------------------------------------------------------------------
-def _trc_is_record(line: str) -> bool:
-    s = line.strip()
-    return bool(s) and not s.startswith(";")
-
-
-def _trc_prefix(header: list[str]) -> list[str]:
-    return [h for h in header if h.strip().startswith(";")]
-
-
-def _nonempty(line: str) -> bool:
-    return bool(line.strip())
+    parser: Callable[[], TextParser] | None = None
 
 
 #: Registered log formats by lower-case suffix (``".asc"``). Add with :func:`register_log_format`.
 LOG_READERS: dict[str, LogFormat] = {
-    ".asc": LogFormat("Vector ASC", can.ASCReader, True, _asc_is_record, None, _asc_prefix),
-    ".log": LogFormat(
-        "candump -L", can.CanutilsLogReader, True, _nonempty, _candump_validate, list
-    ),
-    ".csv": LogFormat("python-can CSV", can.CSVReader, True, _nonempty, None, _csv_prefix),
-    ".trc": LogFormat("PEAK TRC", can.TRCReader, True, _trc_is_record, None, _trc_prefix),
+    ".asc": LogFormat("Vector ASC", can.ASCReader, True, AscParser),
+    ".log": LogFormat("candump -L", can.CanutilsLogReader, True, CandumpParser),
+    ".csv": LogFormat("python-can CSV", can.CSVReader, True, CsvParser),
+    ".trc": LogFormat("PEAK TRC", can.TRCReader, True, TrcParser),
     ".blf": LogFormat("Vector BLF", can.BLFReader, False),
     ".mf4": LogFormat("ASAM MDF4", can.MF4Reader, False),
 }
+
+#: Compression suffixes a log's name may end with (after the format's suffix): opener(path)
+#: returning a binary file object.
+LOG_COMPRESSIONS: dict[str, Callable[[str], object]] = {".gz": lambda p: gzip.open(p, "rb")}
 
 
 def register_log_format(suffix: str, fmt: LogFormat) -> None:
@@ -142,93 +114,272 @@ def register_log_format(suffix: str, fmt: LogFormat) -> None:
     LOG_READERS[suffix.lower()] = fmt
 
 
-class _Lines:
-    """Line iterator handed to a python-can reader as its "file": counts and classifies."""
-
-    def __init__(self, f, fmt: LogFormat, origin: str, problems: list[ReadProblem]) -> None:
-        self._f = f
-        self._fmt = fmt
-        self._origin = origin
-        self._problems = problems
-        self._prefix: list[str] = []
-        self.lineno = 0
-        self.pending: list[int] = []  # record lines pulled since the last yielded frame
-        self.header: list[str] = []  # lines before the first record
-        self.seen_record = False
-        self.closed = False
-
-    def feed_prefix(self, lines: list[str]) -> None:
-        self._prefix = list(lines)
-
-    def __iter__(self) -> _Lines:
-        return self
-
-    def __next__(self) -> str:
-        if self._prefix:
-            return self._prefix.pop(0)
-        while True:
-            line = next(self._f)
-            self.lineno += 1
-            if self._fmt.is_record(line) and not (
-                self.lineno == 1 and self._fmt.reader is can.CSVReader
-            ):
-                self.seen_record = True
-                if self._fmt.validate is not None:
-                    bad = self._fmt.validate(line)
-                    if bad is not None:
-                        self.problem(self.lineno, f"{bad}: {line.strip()!r}")
-                        continue
-                self.pending.append(self.lineno)
-            elif not self.seen_record:
-                self.header.append(line)
-            return line
-
-    def problem(self, lineno: int, detail: str) -> None:
-        self._problems.append(ReadProblem(self._origin, f"{self._origin}:{lineno}", detail))
-
-    def flush_skipped(self, keep: int | None = None) -> None:
-        for n in self.pending:
-            if n != keep:
-                self.problem(n, f"record skipped by python-can's {self._fmt.reader.__name__}")
-        self.pending.clear()
-
-    def close(self) -> None:  # python-can readers close their file when done
-        self.closed = True
-
-
-def _iter_text(
-    path: Path, fmt: LogFormat, problems: list[ReadProblem]
-) -> Iterator[tuple[can.Message, int]]:
-    origin = str(path)
+def _resolve(path: Path) -> tuple[LogFormat, Callable[[str], object] | None]:
+    suffixes = [s.lower() for s in path.suffixes]
+    opener = None
+    suffix = path.suffix.lower()
+    if suffix in LOG_COMPRESSIONS and len(suffixes) >= 2:
+        opener = LOG_COMPRESSIONS[suffix]
+        suffix = suffixes[-2]
     try:
-        f = path.open("r", encoding="utf-8", errors="replace", newline=None)
+        return LOG_READERS[suffix], opener
+    except KeyError:
+        known = ", ".join(sorted(LOG_READERS))
+        raise LogFormatError(
+            f"no reader for log file {str(path)!r}: suffix {path.suffix.lower()!r} is not one"
+            f" of {known}"
+            + (f" (optionally followed by {', '.join(sorted(LOG_COMPRESSIONS))})" if opener else "")
+        ) from None
+
+
+def log_format(path: str | os.PathLike) -> LogFormat:
+    """The :class:`LogFormat` reading `path` (a ``.gz`` after the format's suffix allowed).
+
+    Raises
+    ------
+    LogFormatError
+        Unknown suffix.
+    """
+    return _resolve(Path(path))[0]
+
+
+@dataclass
+class LogTable:
+    """Frames of a log as arrays, with every flag python-can's messages carry.
+
+    Attributes
+    ----------
+    timestamps : ndarray of float64, shape (N,)
+    arbitration_id, dlc, length : ndarray of int64, shape (N,)
+    flags : ndarray of int64, shape (N,)
+        Bits ``ingest._log_kernels.F_EXT`` (extended id), ``F_REMOTE``, ``F_ERROR``, ``F_FD``,
+        ``F_BRS``, ``F_ESI``, ``F_RX``.
+    data : ndarray of uint8, shape (N, 64)
+    locations : ndarray of int64, shape (N,)
+        Line numbers (text) or frame indices (binary).
+    problems : list of ReadProblem
+    warnings : tuple of (str, int)
+    counts : LineCounts or None
+        Text formats: how every line was classified.
+    """
+
+    timestamps: np.ndarray
+    arbitration_id: np.ndarray
+    flags: np.ndarray
+    dlc: np.ndarray
+    length: np.ndarray
+    data: np.ndarray
+    locations: np.ndarray
+    origin: str
+    location_kind: str
+    problems: list = field(default_factory=list)
+    warnings: tuple = ()
+    counts: LineCounts | None = None
+
+    def __len__(self) -> int:
+        return self.timestamps.size
+
+    def to_batch(self) -> FrameBatch:
+        n = len(self)
+        width = FD_WIDTH if n and int(self.length.max()) > CLASSIC_WIDTH else CLASSIC_WIDTH
+        f = self.flags
+        return FrameBatch(
+            timestamps=self.timestamps,
+            arbitration_id=self.arbitration_id,
+            is_extended=(f & K.F_EXT) != 0,
+            length=self.length,
+            data=np.ascontiguousarray(self.data[:, :width]),
+            is_remote=(f & K.F_REMOTE) != 0,
+            is_error=(f & K.F_ERROR) != 0,
+            locations=self.locations,
+            origin=self.origin,
+            location_kind=self.location_kind,
+            problems=tuple(self.problems),
+            warnings=self.warnings,
+        )
+
+    def to_messages(self) -> list[can.Message]:
+        """The frames as python-can messages (channel not kept)."""
+        return [_message(self, i) for i in range(len(self))]
+
+
+def _message(t, i: int) -> can.Message:
+    f = int(t.flags[i])
+    n = int(t.length[i])
+    remote = bool(f & K.F_REMOTE)
+    return can.Message(
+        timestamp=float(t.timestamps[i]),
+        arbitration_id=int(t.arbitration_id[i]),
+        is_extended_id=bool(f & K.F_EXT),
+        is_remote_frame=remote,
+        is_error_frame=bool(f & K.F_ERROR),
+        is_fd=bool(f & K.F_FD),
+        bitrate_switch=bool(f & K.F_BRS),
+        error_state_indicator=bool(f & K.F_ESI),
+        is_rx=bool(f & K.F_RX),
+        dlc=int(t.dlc[i]),
+        data=None if remote and n == 0 else t.data[i, :n].tobytes(),
+        check=False,
+    )
+
+
+# --- timestamp checks ------------------------------------------------------------------------
+def _location(origin: str, kind: str, loc: int) -> str:
+    return f"{origin}:{loc}" if kind == "line" else f"{origin}@frame {loc}"
+
+
+def implausible_times(
+    t: np.ndarray,
+    lo: int = 0,
+    hi: int | None = None,
+    half: int = TIMESTAMP_WINDOW,
+    limit: float = MAX_TIMESTAMP_JUMP,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions in ``[lo, hi)`` whose time is farther than `limit` from its window median.
+
+    The window of position i is ``t[i - half : i + half + 1]`` clipped to `t`. Only
+    positions within `half` of a step larger than ``limit / (2 half)`` can fail (the window's
+    range exceeds `limit` only then), so a regular log costs one ``diff``.
+
+    Returns
+    -------
+    bad : ndarray of int64
+    median : ndarray of float64
+        The window medians of `bad`.
+    """
+    hi = t.size if hi is None else hi
+    if t.size < 2 or hi <= lo:
+        return np.zeros(0, np.int64), np.zeros(0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        step = np.abs(np.diff(t))
+    big = np.flatnonzero(step > limit / (2 * half))
+    if big.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0)
+    cand = np.unique((big[:, None] + np.arange(-half + 1, half + 1)).ravel())
+    cand = cand[(cand >= lo) & (cand < hi)]
+    if cand.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0)
+    pad = np.concatenate([np.full(half, np.nan), t, np.full(half, np.nan)])
+    med = np.nanmedian(pad[cand[:, None] + np.arange(2 * half + 1)], axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = np.abs(t[cand] - med) > limit
+    return cand[bad], med[bad]
+
+
+class _TimeCheck:
+    """Streaming timestamp checks over consecutive parts of one log (see module docstring)."""
+
+    def __init__(self, origin: str, kind: str) -> None:
+        self.origin = origin
+        self.kind = kind
+        self.context = np.zeros(0)  # times of the last decided frames (left windows)
+        self.pending: dict | None = None  # undecided frames (right windows not complete)
+
+    @staticmethod
+    def _take(part: dict, idx) -> dict:
+        return {k: v[idx] for k, v in part.items()}
+
+    def push(self, part: dict, final: bool = False) -> tuple[dict, list[ReadProblem]]:
+        problems: list[ReadProblem] = []
+        ts = part["ts"]
+        bad = ~np.isfinite(ts)
+        if bad.any():
+            for i in np.flatnonzero(bad).tolist():
+                problems.append(
+                    ReadProblem(
+                        self.origin,
+                        _location(self.origin, self.kind, int(part["loc"][i])),
+                        f"t={float(ts[i])!r}",
+                        Reason.NON_FINITE_TIMESTAMP,
+                    )
+                )
+            part = self._take(part, ~bad)
+        if self.pending is not None:
+            part = {k: np.concatenate([self.pending[k], part[k]]) for k in part}
+        n = part["ts"].size
+        stop = n if final else max(0, n - TIMESTAMP_WINDOW)
+        c = self.context.size
+        t_all = np.concatenate([self.context, part["ts"]])
+        wild, med = implausible_times(t_all, c, c + stop)
+        keep = np.ones(stop, dtype=bool)
+        for j, m in zip((wild - c).tolist(), med.tolist(), strict=True):
+            keep[j] = False
+            t = float(part["ts"][j])
+            problems.append(
+                ReadProblem(
+                    self.origin,
+                    _location(self.origin, self.kind, int(part["loc"][j])),
+                    f"t={t!r} s is {abs(t - m):.3g} s from the median {m!r} s of its"
+                    f" {TIMESTAMP_WINDOW} neighbours each side"
+                    f" (MAX_TIMESTAMP_JUMP = {MAX_TIMESTAMP_JUMP:g} s)",
+                    Reason.IMPLAUSIBLE_TIMESTAMP,
+                )
+            )
+        decided = self._take(part, slice(0, stop))
+        self.pending = self._take(part, slice(stop, n))
+        self.context = t_all[: c + stop][-TIMESTAMP_WINDOW:]
+        return self._take(decided, keep), problems
+
+
+# --- text formats ----------------------------------------------------------------------------
+_FIELDS = ("ts", "ident", "flags", "dlc", "length", "data", "loc")
+
+
+def _open_binary(path: Path, opener):
+    try:
+        return opener(str(path)) if opener is not None else path.open("rb")
     except OSError as exc:
-        raise LogReadError(f"cannot open log file {origin!r}: {exc.strerror or exc}") from exc
+        raise LogReadError(f"cannot open log file {str(path)!r}: {exc.strerror or exc}") from exc
+
+
+def _text_parts(
+    path: Path, fmt: LogFormat, opener, counts: LineCounts, sink: list[ReadProblem]
+) -> Iterator[dict]:
+    origin = str(path)
+    check = _TimeCheck(origin, "line")
+    f = _open_binary(path, opener)
     with f:
-        lines = _Lines(f, fmt, origin, problems)
-        while True:
-            reader = fmt.reader(lines)
-            try:
-                for msg in reader:
-                    lines.flush_skipped(keep=lines.lineno)
-                    yield msg, lines.lineno
-                lines.flush_skipped()
-                return
-            except Exception as exc:  # python-can raises ValueError, IndexError, ... per line
-                bad = lines.lineno
-                if bad in lines.pending:
-                    lines.pending.remove(bad)
-                lines.flush_skipped()
-                lines.problem(bad, f"cannot parse {fmt.name} record ({type(exc).__name__}: {exc})")
-                lines.feed_prefix(fmt.resume_prefix(lines.header))
+        parser = fmt.parser()
+        try:
+            for blk in parse_text(f, parser, counts):
+                for line, reason, detail in blk.problems:
+                    sink.append(ReadProblem(origin, f"{origin}:{line}", detail, reason))
+                part = dict(
+                    zip(
+                        _FIELDS,
+                        (blk.ts, blk.ident, blk.flags, blk.dlc, blk.length, blk.data, blk.lines),
+                        strict=True,
+                    )
+                )
+                kept, probs = check.push(part)
+                sink.extend(probs)
+                if kept["ts"].size:
+                    yield kept
+        except (OSError, EOFError, gzip.BadGzipFile) as exc:  # unreadable mid-file (bad .gz)
+            sink.append(
+                ReadProblem(
+                    origin,
+                    f"{origin}:{counts.lines + 1}",
+                    f"reading stopped: {type(exc).__name__}: {exc}",
+                )
+            )
+        empty = {k: np.zeros((0, K.MAX_PAYLOAD) if k == "data" else 0, np.int64) for k in _FIELDS}
+        empty["ts"] = np.zeros(0)
+        empty["data"] = np.zeros((0, K.MAX_PAYLOAD), np.uint8)
+        kept, probs = check.push(empty, final=True)
+        sink.extend(probs)
+        if kept["ts"].size:
+            yield kept
 
 
-def _iter_binary(
-    path: Path, fmt: LogFormat, problems: list[ReadProblem]
+# --- binary formats --------------------------------------------------------------------------
+def _binary_messages(
+    path: Path, fmt: LogFormat, opener, sink: list[ReadProblem]
 ) -> Iterator[tuple[can.Message, int]]:
     origin = str(path)
     try:
-        reader = fmt.reader(str(path))
+        src = opener(str(path)) if opener is not None else str(path)
+        reader = fmt.reader(src)
     except OSError as exc:
         raise LogReadError(f"cannot open log file {origin!r}: {exc.strerror or exc}") from exc
     except Exception as exc:
@@ -241,7 +392,7 @@ def _iter_binary(
             yield msg, k
             k += 1
     except Exception as exc:  # broken block: binary formats cannot resynchronise
-        problems.append(
+        sink.append(
             ReadProblem(
                 origin, f"{origin}@frame {k}", f"reading stopped: {type(exc).__name__}: {exc}"
             )
@@ -249,10 +400,10 @@ def _iter_binary(
     finally:
         reader.stop()
     declared = getattr(reader, "file_size", None)  # BLF header: total file size
-    if fmt.reader is can.BLFReader and declared:
+    if fmt.reader is can.BLFReader and declared and opener is None:
         actual = os.path.getsize(path)
         if actual < declared:
-            problems.append(
+            sink.append(
                 ReadProblem(
                     origin,
                     f"{origin}@byte {actual}",
@@ -262,24 +413,141 @@ def _iter_binary(
             )
 
 
-def _format_for(path: Path) -> LogFormat:
-    suffix = path.suffix.lower()
-    try:
-        return LOG_READERS[suffix]
-    except KeyError:
-        known = ", ".join(sorted(LOG_READERS))
-        raise LogFormatError(
-            f"no reader for log file {str(path)!r}: suffix {suffix!r} is not one of {known}"
-        ) from None
+def _messages_part(pairs: list[tuple[can.Message, int]]) -> dict:
+    n = len(pairs)
+    part = {
+        "ts": np.fromiter((m.timestamp for m, _ in pairs), np.float64, n),
+        "ident": np.fromiter((m.arbitration_id for m, _ in pairs), np.int64, n),
+        "flags": np.fromiter(
+            (
+                (K.F_EXT if m.is_extended_id else 0)
+                | (K.F_REMOTE if m.is_remote_frame else 0)
+                | (K.F_ERROR if m.is_error_frame else 0)
+                | (K.F_FD if m.is_fd else 0)
+                | (K.F_BRS if m.bitrate_switch else 0)
+                | (K.F_ESI if m.error_state_indicator else 0)
+                | (K.F_RX if m.is_rx else 0)
+                for m, _ in pairs
+            ),
+            np.int64,
+            n,
+        ),
+        "dlc": np.fromiter((m.dlc for m, _ in pairs), np.int64, n),
+        "loc": np.fromiter((k for _, k in pairs), np.int64, n),
+    }
+    payloads = [bytes(m.data or b"")[: K.MAX_PAYLOAD] for m, _ in pairs]
+    part["length"] = np.fromiter((len(p) for p in payloads), np.int64, n)
+    buf = b"".join(p.ljust(K.MAX_PAYLOAD, b"\0") for p in payloads)
+    part["data"] = np.frombuffer(buf, np.uint8).reshape(n, K.MAX_PAYLOAD).copy()
+    return part
+
+
+def _binary_parts(path: Path, fmt: LogFormat, opener, sink: list[ReadProblem]) -> Iterator[dict]:
+    check = _TimeCheck(str(path), "frame")
+    chunk: list = []
+    for pair in _binary_messages(path, fmt, opener, sink):
+        chunk.append(pair)
+        if len(chunk) >= 65536:
+            kept, probs = check.push(_messages_part(chunk))
+            sink.extend(probs)
+            chunk = []
+            yield kept
+    kept, probs = check.push(_messages_part(chunk), final=True)
+    sink.extend(probs)
+    yield kept
+
+
+# --- public API ------------------------------------------------------------------------------
+def _parts(path: Path, sink: list[ReadProblem], counts: LineCounts) -> Iterator[dict]:
+    fmt, opener = _resolve(path)
+    if not path.is_file():
+        raise LogReadError(f"cannot open log file {str(path)!r}: no such file")
+    if fmt.text and fmt.parser is not None:
+        return _text_parts(path, fmt, opener, counts, sink)
+    return _binary_parts(path, fmt, opener, sink)
+
+
+def read_log_table(path: str | os.PathLike) -> LogTable:
+    """Read a whole log into a :class:`LogTable` (every flag, line counts for text logs).
+
+    Raises
+    ------
+    LogFormatError, LogReadError
+        As :func:`read_log`.
+    """
+    p = Path(path)
+    fmt, _ = _resolve(p)
+    problems: list[ReadProblem] = []
+    counts = LineCounts()
+    with capture_python_can_warnings() as records:
+        parts = list(_parts(p, problems, counts))
+    cat = {
+        k: np.concatenate([q[k] for q in parts])
+        if parts
+        else (np.zeros((0, K.MAX_PAYLOAD), np.uint8) if k == "data" else np.zeros(0, np.int64))
+        for k in _FIELDS
+    }
+    if not parts:
+        cat["ts"] = np.zeros(0)
+    problems.sort(key=lambda q: _problem_order(q))
+    return LogTable(
+        timestamps=cat["ts"].astype(np.float64, copy=False),
+        arbitration_id=cat["ident"],
+        flags=cat["flags"],
+        dlc=cat["dlc"],
+        length=cat["length"],
+        data=cat["data"],
+        locations=cat["loc"],
+        origin=str(p),
+        location_kind="line" if fmt.text else "frame",
+        problems=problems,
+        warnings=summarise_warnings(records),
+        counts=counts if fmt.text else None,
+    )
+
+
+def _problem_order(p: ReadProblem) -> float:
+    tail = p.location.rsplit(":", 1)[-1] if "@" not in p.location else ""
+    if tail.isdigit():
+        return float(tail)
+    if "@frame " in p.location:
+        return float(p.location.rsplit(" ", 1)[-1])
+    return float("inf")
+
+
+def read_log(path: str | os.PathLike) -> FrameBatch:
+    """Read a whole log file into a :class:`FrameBatch` (with its read problems).
+
+    Parameters
+    ----------
+    path : str or PathLike
+        ``.asc``, ``.blf``, ``.log``, ``.csv``, ``.trc``, ``.mf4`` (see :data:`LOG_READERS`),
+        optionally compressed (``.asc.gz``, see :data:`LOG_COMPRESSIONS`).
+
+    Returns
+    -------
+    FrameBatch
+        Locations are line numbers for text formats, frame indices for binary ones;
+        ``problems`` holds every rejected record with its reason, ``warnings`` python-can's.
+
+    Raises
+    ------
+    LogFormatError
+        Unknown suffix.
+    LogReadError
+        Missing or unreadable file.
+    """
+    return read_log_table(path).to_batch()
 
 
 def iter_log(
     path: str | os.PathLike, problems: list[ReadProblem] | None = None
 ) -> Iterator[tuple[can.Message, int]]:
-    """Yield ``(message, location)`` for every frame of a log file.
+    """Yield ``(message, location)`` for every frame of a log file, streaming block-wise.
 
     `location` is the 1-based line number (text formats) or the frame index (binary).
-    Corrupt records are appended to `problems` (a list you pass) instead of raising.
+    Read problems are appended to `problems` (a list you pass) as they are met, with the
+    same accounting as :func:`read_log`.
 
     Raises
     ------
@@ -289,37 +557,24 @@ def iter_log(
         Missing or unreadable file.
     """
     p = Path(path)
-    fmt = _format_for(p)
-    if not p.is_file():
-        raise LogReadError(f"cannot open log file {str(p)!r}: no such file")
     sink = problems if problems is not None else []
-    if fmt.text:
-        yield from _iter_text(p, fmt, sink)
-    else:
-        yield from _iter_binary(p, fmt, sink)
+    with capture_python_can_warnings():
+        parts = _parts(p, sink, LineCounts())
+    while True:
+        with capture_python_can_warnings():
+            part = next(parts, None)
+        if part is None:
+            return
+        view = _PartView(part)
+        for i in range(part["ts"].size):
+            yield _message(view, i), int(part["loc"][i])
 
 
-def read_log(path: str | os.PathLike) -> FrameBatch:
-    """Read a whole log file into a :class:`FrameBatch` (with its corrupt records).
-
-    Parameters
-    ----------
-    path : str or PathLike
-        ``.asc``, ``.blf``, ``.log``, ``.csv``, ``.trc``, ``.mf4`` (see :data:`LOG_READERS`).
-
-    Returns
-    -------
-    FrameBatch
-        Locations are line numbers for text formats, frame indices for binary ones.
-    """
-    p = Path(path)
-    problems: list[ReadProblem] = []
-    pairs = list(iter_log(p, problems))
-    fmt = LOG_READERS[p.suffix.lower()]
-    return FrameBatch.from_messages(
-        (m for m, _ in pairs),
-        origin=str(p),
-        locations=[loc for _, loc in pairs],
-        location_kind="line" if fmt.text else "frame",
-        problems=problems,
-    )
+class _PartView:
+    def __init__(self, part: dict) -> None:
+        self.timestamps = part["ts"]
+        self.arbitration_id = part["ident"]
+        self.flags = part["flags"]
+        self.dlc = part["dlc"]
+        self.length = part["length"]
+        self.data = part["data"]

@@ -6,16 +6,54 @@ from collections import Counter
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-__all__ = ["MAX_EXAMPLES", "DecodeReport", "Reason", "RejectExample"]
+__all__ = [
+    "LOG_SOURCE",
+    "MAX_DETAIL_CHARS",
+    "MAX_EXAMPLES",
+    "MAX_QUOTED_CHARS",
+    "DecodeReport",
+    "Reason",
+    "RejectExample",
+    "quote",
+]
 
 #: Examples kept per (message, reason): enough to find the spot in a log, few enough to print.
 MAX_EXAMPLES = 3
 
+#: Characters of a log line quoted in a report (a 10 MB garbage line is not printed whole).
+MAX_QUOTED_CHARS = 80
+
+#: Characters kept of one example's detail (a quoted line plus what was wrong with it).
+MAX_DETAIL_CHARS = 240
+
+#: Message name under which the log reader's rejections (lines, not frames of an id) count.
+LOG_SOURCE = "(log)"
+
+
+def quote(text: str, limit: int = MAX_QUOTED_CHARS) -> str:
+    """``repr`` of `text`, cut to `limit` characters with the full length said."""
+    if len(text) <= limit:
+        return repr(text)
+    return f"{text[:limit]!r}… ({len(text)} chars)"
+
+
+def _truncate(detail: str) -> str:
+    if len(detail) <= MAX_DETAIL_CHARS:
+        return detail
+    return f"{detail[: MAX_DETAIL_CHARS - 1]}…"
+
 
 class Reason(StrEnum):
-    """Why a frame was rejected. Checks run in this order; the first failure counts."""
+    """Why a frame was rejected. Checks run in this order; the first failure counts.
+
+    The first five are the log reader's (counted under :data:`LOG_SOURCE`, ``"(log)"``).
+    """
 
     CORRUPT_RECORD = "corrupt record"  # the log reader could not parse the line/block
+    NON_DATA_RECORD = "non-data record"  # a real tool's record that is no CAN frame
+    RECORD_TOO_LONG = "record too long"  # a line longer than the reader's record cap
+    NON_FINITE_TIMESTAMP = "non-finite timestamp"  # NaN or ±inf frame time
+    IMPLAUSIBLE_TIMESTAMP = "implausible timestamp"  # far from its neighbours' median time
     UNKNOWN_ID = "unknown id"  # arbitration id not in the mapping
     NOT_DATA_FRAME = "not a data frame"  # remote or error frame
     WRONG_LENGTH = "wrong length"  # payload length differs from the DBC's
@@ -59,6 +97,9 @@ class DecodeReport:
         Frames missing by counter gaps, by message (a jump of k means k - 1 lost).
     examples : list of RejectExample
         The first :data:`MAX_EXAMPLES` per (message, reason).
+    reader_warnings : Counter
+        Warnings python-can's log readers logged (text of the first of a kind → count); they
+        are reported here instead of on stderr.
 
     The invariant ``read == n_decoded + n_rejected`` holds after every update (see :meth:`check`).
     """
@@ -68,6 +109,7 @@ class DecodeReport:
     rejected: Counter = field(default_factory=Counter)
     frames_lost: Counter = field(default_factory=Counter)
     examples: list[RejectExample] = field(default_factory=list)
+    reader_warnings: Counter = field(default_factory=Counter)
 
     @property
     def n_decoded(self) -> int:
@@ -91,7 +133,30 @@ class DecodeReport:
         self.rejected[(message, reason)] += n
         have = sum(1 for e in self.examples if e.message == message and e.reason == reason)
         for location, detail in list(examples)[: max(0, MAX_EXAMPLES - have)]:
-            self.examples.append(RejectExample(message, reason, location, detail))
+            self.examples.append(RejectExample(message, reason, location, _truncate(detail)))
+
+    def add_read_problems(self, problems=(), warnings=()) -> None:
+        """Count a log reader's problems (each under its own ``reason``) and warnings.
+
+        Parameters
+        ----------
+        problems : sequence of ReadProblem
+            Counted as rejections of :data:`LOG_SOURCE`; ``read`` is not changed.
+        warnings : sequence of (str, int)
+            python-can reader warnings (text, count), added to :attr:`reader_warnings`.
+        """
+        by_reason: dict[Reason, list] = {}
+        for p in problems:
+            by_reason.setdefault(Reason(getattr(p, "reason", Reason.CORRUPT_RECORD)), []).append(p)
+        for reason, group in by_reason.items():
+            self.add_rejection(
+                LOG_SOURCE,
+                reason,
+                len(group),
+                [(p.location, p.detail) for p in group[:MAX_EXAMPLES]],
+            )
+        for text, n in warnings:
+            self.reader_warnings[_truncate(text)] += n
 
     def merge(self, other: DecodeReport) -> None:
         """Add the counts of `other` (e.g. the next batch of a live bus) into this report."""
@@ -99,6 +164,7 @@ class DecodeReport:
         self.decoded.update(other.decoded)
         self.rejected.update(other.rejected)
         self.frames_lost.update(other.frames_lost)
+        self.reader_warnings.update(other.reader_warnings)
         for e in other.examples:
             have = sum(1 for x in self.examples if x.message == e.message and x.reason == e.reason)
             if have < MAX_EXAMPLES:
@@ -127,6 +193,11 @@ class DecodeReport:
         if self.examples:
             lines.append("  examples:")
             lines.extend(f"    {e}" for e in self.examples)
+        if self.reader_warnings:
+            n = sum(self.reader_warnings.values())
+            lines.append(f"  python-can reader warnings: {n}")
+            for text, k in list(self.reader_warnings.most_common())[:MAX_EXAMPLES]:
+                lines.append(f"    {k} x {text}")
         return "\n".join(lines)
 
     __str__ = format
