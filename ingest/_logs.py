@@ -237,7 +237,8 @@ def implausible_times(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Positions in ``[lo, hi)`` whose time is farther than `limit` from its window median.
 
-    The window of position i is ``t[i - half : i + half + 1]`` clipped to `t`. Only
+    The window of position i is ``t[i - half : i + half + 1]`` clipped to `t`; a position is
+    only rejected when a strict majority of its window lies within `limit` of the median. Only
     positions within `half` of a step larger than ``limit / (2 half)`` can fail (the window's
     range exceeds `limit` only then), so a regular log costs one ``diff``.
 
@@ -260,9 +261,13 @@ def implausible_times(
     if cand.size == 0:
         return np.zeros(0, np.int64), np.zeros(0)
     pad = np.concatenate([np.full(half, np.nan), t, np.full(half, np.nan)])
-    med = np.nanmedian(pad[cand[:, None] + np.arange(2 * half + 1)], axis=1)
+    win = pad[cand[:, None] + np.arange(2 * half + 1)]
+    med = np.nanmedian(win, axis=1)
     with np.errstate(invalid="ignore", over="ignore"):
-        bad = np.abs(t[cand] - med) > limit
+        # a strict majority of the window agrees with its median: otherwise (two frames
+        # 10 min apart, two equal clusters) there is no telling which time is wrong
+        agree = np.sum(np.abs(win - med[:, None]) <= limit, axis=1)
+        bad = (np.abs(t[cand] - med) > limit) & (2 * agree > np.sum(~np.isnan(win), axis=1))
     return cand[bad], med[bad]
 
 

@@ -105,7 +105,8 @@ def test_random_text_logs_never_raise(tmp_path, lines, suffix):
     batch = read_log(path)
     res = decode_frames(batch, MAPPINGS[False])
     res.report.check()
-    assert res.report.rejected[("(log)", Reason.CORRUPT_RECORD)] == len(batch.problems)
+    log_rejected = sum(n for (name, _), n in res.report.rejected.items() if name == "(log)")
+    assert log_rejected == len(batch.problems)
     if suffix == ".log":  # every non-empty candump line is a frame or a corrupt record
         assert res.report.read == sum(1 for s in lines if s.strip())
 

@@ -120,13 +120,17 @@ def test_asc_fixture_exact_report():
     path = FILES / "corrupt.asc"
     r = decode_log(path).report
     r.check()
-    assert (r.read, r.n_decoded, r.n_rejected) == (11, 4, 7)
+    # 9 frames, 2 corrupt lines and 1 bus-statistics line (a non-data record, its own reason)
+    assert (r.read, r.n_decoded, r.n_rejected) == (12, 4, 8)
     p = str(path)
     assert sorted(str(e) for e in r.examples) == sorted(
         [
             f"{p}:9: (log): corrupt record: cannot parse Vector ASC record "
-            "(ValueError: invalid literal for int() with base 16: 'G0')",
-            f"{p}:10: (log): corrupt record: record skipped by python-can's ASCReader",
+            "(ValueError: invalid literal for int() with base 16: 'G0'): "
+            "'0.030000 1  101             Rx   d 8 E6 02 E8 03 30 F8 B8 G0'",
+            f"{p}:10: (log): corrupt record: not a Vector ASC record: '0.040000 1  1'",
+            f"{p}:15: (log): non-data record: bus statistics: "
+            "'0.090000 1  Statistic: D 0 R 0 XD 0 XR 0 E 0 O 0 B 0.00%'",
             f"{p}:11: IMU_RATE: wrong length: 3 bytes, DBC says 8",
             f"{p}:12: IMU_RATE: checksum failure: CRC 0x00, expected 0x35",
             f"{p}:13: IMU_RATE: counter jump: counter 1 -> 5 (3 frames lost)",
