@@ -19,7 +19,7 @@ from __future__ import annotations
 import io
 import math
 import re
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 
 import can
 
@@ -47,9 +47,7 @@ def _python_can(reader: type, text: str):
 
 
 def _arrays(arr):
-    return (arr["status"], arr["ts"], arr["ident"], arr["flags"], arr["dlc"], arr["length"]) + (
-        arr["data"],
-    )
+    return tuple(arr[k] for k in ("status", "ts", "ident", "flags", "dlc", "length", "data"))
 
 
 class TextParser:
@@ -231,7 +229,7 @@ class TrcParser(TextParser):
     def read_header(self, first_block: bytes) -> None:
         # python-can's TRCReader._extract_header: the leading ';' lines
         keep = []
-        for raw in first_block.decode("utf-8", errors="replace").splitlines():
+        for raw in first_block[:65536].decode("utf-8", errors="replace").splitlines():
             line = raw.strip()
             if not line.startswith(";"):
                 break
@@ -246,8 +244,7 @@ class TrcParser(TextParser):
                 if len(parts) > 1:
                     try:
                         self.start_time = (
-                            datetime(1899, 12, 30, tzinfo=timezone.utc)
-                            + timedelta(days=float(parts[1]))
+                            datetime(1899, 12, 30, tzinfo=UTC) + timedelta(days=float(parts[1]))
                         ).timestamp()
                     except (ValueError, OverflowError):
                         self.version = -1  # python-can fails on it: every line goes to it

@@ -37,10 +37,14 @@ _LEN2DLC = np.array(
 )
 
 
+# ASCII whitespace as Python's str.split sees it
+_WS = np.zeros(256, dtype=np.bool_)
+_WS[[9, 10, 11, 12, 13, 28, 29, 30, 31, 32]] = True
+
+
 @njit(cache=True, inline="always")
 def _is_ws(c):
-    # ASCII whitespace as Python's str.split sees it
-    return c == 32 or (9 <= c <= 13) or (28 <= c <= 31)
+    return _WS[c]
 
 
 @njit(cache=True, inline="always")
@@ -278,7 +282,7 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
             # CANFD <ch> <dir> <id> [name] <brs> <esi> <dlc> <len> <data>
             s2 = _skip_ws(buf, e1, b)
             e2 = _tok_end(buf, s2, b)
-            ch, ok = _int_base(buf, s2, e2, 10)
+            _, ok = _int_base(buf, s2, e2, 10)
             if not ok:
                 continue
             s3 = _skip_ws(buf, e2, b)
@@ -360,7 +364,7 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
             status[r] = FRAME
             continue
         # classic: <ch> <id>[x] <dir> <d> <dlc> <bytes>
-        ch, ok = _int_base(buf, s1, e1, 10)
+        _, ok = _int_base(buf, s1, e1, 10)
         if not ok:
             continue
         s2 = _skip_ws(buf, e1, b)

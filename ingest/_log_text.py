@@ -47,7 +47,9 @@ BLOCK_BYTES = 1 << 21
 MAX_RECORD_BYTES = 1 << 14
 
 # --- python-can warnings ---------------------------------------------------------------------
-_SINK: contextvars.ContextVar[list | None] = contextvars.ContextVar("_can_warning_sink", default=None)
+_SINK: contextvars.ContextVar[list | None] = contextvars.ContextVar(
+    "_can_warning_sink", default=None
+)
 _CAN_LOGGERS = ("can.io.asc", "can.io.trc", "can.io.canutils", "can.io.csv", "can.io.blf")
 _CAN_LOGGERS += ("can.io.mf4", "can.io.generic", "can.io.player")
 
@@ -126,7 +128,7 @@ class ParsedBlock:
     flags: np.ndarray
     dlc: np.ndarray
     length: np.ndarray
-    data: np.ndarray  # (n, 64) uint8
+    data: np.ndarray  # (n, W) uint8, W = 8 or the widest payload of the block (≤ 64)
     lines: np.ndarray  # 1-based line numbers
     problems: list = field(default_factory=list)  # (line, reason, detail)
 
@@ -268,7 +270,8 @@ def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: i
     for r in too_long.tolist():
         status[r] = -1
         head = body[starts[r] : starts[r] + MAX_QUOTED_CHARS]
-        problems.append((first + r, Reason.RECORD_TOO_LONG, _too_long(int(ends[r] - starts[r]), head)))
+        detail = _too_long(int(ends[r] - starts[r]), head)
+        problems.append((first + r, Reason.RECORD_TOO_LONG, detail))
     n_header = 0
     for r in np.flatnonzero(status == K.SLOW).tolist():
         text = body[starts[r] : ends[r]].decode("utf-8", errors="replace")
@@ -305,6 +308,9 @@ def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: i
             problems.append((first + r, reason, detail))
     problems.sort(key=lambda p: p[0])
     keep = np.flatnonzero(status == K.FRAME)
+    length = arr["length"][keep]
+    # payload columns actually used (8 for classic CAN): later copies move only those
+    width = max(8, int(length.max())) if keep.size else 8
     counts.lines += n
     counts.frames += keep.size
     counts.header += n_header
@@ -316,8 +322,8 @@ def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: i
         arr["ident"][keep],
         arr["flags"][keep],
         arr["dlc"][keep],
-        arr["length"][keep],
-        arr["data"][keep],
+        length,
+        arr["data"][keep, :width],
         keep.astype(np.int64) + first,
         problems,
     )

@@ -154,7 +154,8 @@ class LogTable:
     flags : ndarray of int64, shape (N,)
         Bits ``ingest._log_kernels.F_EXT`` (extended id), ``F_REMOTE``, ``F_ERROR``, ``F_FD``,
         ``F_BRS``, ``F_ESI``, ``F_RX``.
-    data : ndarray of uint8, shape (N, 64)
+    data : ndarray of uint8, shape (N, W)
+        W = 8 (classic CAN only) or 64.
     locations : ndarray of int64, shape (N,)
         Line numbers (text) or frame indices (binary).
     problems : list of ReadProblem
@@ -182,13 +183,17 @@ class LogTable:
     def to_batch(self) -> FrameBatch:
         n = len(self)
         width = FD_WIDTH if n and int(self.length.max()) > CLASSIC_WIDTH else CLASSIC_WIDTH
+        data = self.data[:, :width]
+        if data.shape[1] < width:
+            data = np.zeros((n, width), np.uint8)
+            data[:, : self.data.shape[1]] = self.data
         f = self.flags
         return FrameBatch(
             timestamps=self.timestamps,
             arbitration_id=self.arbitration_id,
             is_extended=(f & K.F_EXT) != 0,
             length=self.length,
-            data=np.ascontiguousarray(self.data[:, :width]),
+            data=np.ascontiguousarray(data),
             is_remote=(f & K.F_REMOTE) != 0,
             is_error=(f & K.F_ERROR) != 0,
             locations=self.locations,
@@ -271,59 +276,99 @@ def implausible_times(
     return cand[bad], med[bad]
 
 
+def _concat_parts(parts: list[dict]) -> dict:
+    """One part from consecutive parts (payload columns: 8, or 64 if any frame is CAN FD)."""
+    if not parts:
+        out = {k: np.zeros(0, np.int64) for k in _FIELDS}
+        out["ts"] = np.zeros(0)
+        out["data"] = np.zeros((0, CLASSIC_WIDTH), np.uint8)
+        return out
+    if len(parts) == 1 and parts[0]["data"].shape[1] in (CLASSIC_WIDTH, FD_WIDTH):
+        return parts[0]
+    width = max(q["data"].shape[1] for q in parts)
+    width = CLASSIC_WIDTH if width <= CLASSIC_WIDTH else FD_WIDTH
+    out = {k: np.concatenate([q[k] for q in parts]) for k in _FIELDS if k != "data"}
+    data = np.zeros((out["ts"].size, width), np.uint8)
+    i = 0
+    for q in parts:
+        d = q["data"]
+        data[i : i + d.shape[0], : d.shape[1]] = d
+        i += d.shape[0]
+    out["data"] = data
+    return out
+
+
+def _take(part: dict, idx) -> dict:
+    return {k: v[idx] for k, v in part.items()}
+
+
+def _drop_non_finite(part: dict, origin: str, kind: str, sink: list[ReadProblem]) -> dict:
+    ts = part["ts"]
+    bad = ~np.isfinite(ts)
+    if not bad.any():
+        return part
+    for i in np.flatnonzero(bad).tolist():
+        loc = _location(origin, kind, int(part["loc"][i]))
+        sink.append(ReadProblem(origin, loc, f"t={float(ts[i])!r}", Reason.NON_FINITE_TIMESTAMP))
+    return _take(part, ~bad)
+
+
+def _implausible_problems(part: dict, pos, med, origin: str, kind: str) -> list[ReadProblem]:
+    out = []
+    for j, m in zip(pos.tolist(), med.tolist(), strict=True):
+        t = float(part["ts"][j])
+        out.append(
+            ReadProblem(
+                origin,
+                _location(origin, kind, int(part["loc"][j])),
+                f"t={t!r} s is {abs(t - m):.3g} s from the median {m!r} s of its"
+                f" {TIMESTAMP_WINDOW} neighbours each side"
+                f" (MAX_TIMESTAMP_JUMP = {MAX_TIMESTAMP_JUMP:g} s)",
+                Reason.IMPLAUSIBLE_TIMESTAMP,
+            )
+        )
+    return out
+
+
+def _drop_implausible(part: dict, origin: str, kind: str, sink: list[ReadProblem]) -> dict:
+    """Whole-log timestamp check (the streaming :class:`_TimeCheck` decides the same)."""
+    pos, med = implausible_times(part["ts"])
+    if pos.size == 0:
+        return part
+    sink.extend(_implausible_problems(part, pos, med, origin, kind))
+    keep = np.ones(part["ts"].size, dtype=bool)
+    keep[pos] = False
+    return _take(part, keep)
+
+
 class _TimeCheck:
-    """Streaming timestamp checks over consecutive parts of one log (see module docstring)."""
+    """Streaming :func:`implausible_times` over consecutive parts of one log.
+
+    The last :data:`TIMESTAMP_WINDOW` frames of a part wait for the next part (their right
+    windows); the times of the last decided frames are kept for the left windows.
+    """
 
     def __init__(self, origin: str, kind: str) -> None:
         self.origin = origin
         self.kind = kind
-        self.context = np.zeros(0)  # times of the last decided frames (left windows)
-        self.pending: dict | None = None  # undecided frames (right windows not complete)
+        self.context = np.zeros(0)
+        self.pending: dict | None = None
 
-    @staticmethod
-    def _take(part: dict, idx) -> dict:
-        return {k: v[idx] for k, v in part.items()}
-
-    def push(self, part: dict, final: bool = False) -> tuple[dict, list[ReadProblem]]:
-        problems: list[ReadProblem] = []
-        ts = part["ts"]
-        bad = ~np.isfinite(ts)
-        if bad.any():
-            for i in np.flatnonzero(bad).tolist():
-                problems.append(
-                    ReadProblem(
-                        self.origin,
-                        _location(self.origin, self.kind, int(part["loc"][i])),
-                        f"t={float(ts[i])!r}",
-                        Reason.NON_FINITE_TIMESTAMP,
-                    )
-                )
-            part = self._take(part, ~bad)
-        if self.pending is not None:
-            part = {k: np.concatenate([self.pending[k], part[k]]) for k in part}
+    def push(self, part: dict | None, final: bool = False) -> tuple[dict, list[ReadProblem]]:
+        parts = [q for q in (self.pending, part) if q is not None]
+        part = _concat_parts(parts)
         n = part["ts"].size
         stop = n if final else max(0, n - TIMESTAMP_WINDOW)
         c = self.context.size
         t_all = np.concatenate([self.context, part["ts"]])
-        wild, med = implausible_times(t_all, c, c + stop)
+        pos, med = implausible_times(t_all, c, c + stop)
+        problems = _implausible_problems(part, pos - c, med, self.origin, self.kind)
         keep = np.ones(stop, dtype=bool)
-        for j, m in zip((wild - c).tolist(), med.tolist(), strict=True):
-            keep[j] = False
-            t = float(part["ts"][j])
-            problems.append(
-                ReadProblem(
-                    self.origin,
-                    _location(self.origin, self.kind, int(part["loc"][j])),
-                    f"t={t!r} s is {abs(t - m):.3g} s from the median {m!r} s of its"
-                    f" {TIMESTAMP_WINDOW} neighbours each side"
-                    f" (MAX_TIMESTAMP_JUMP = {MAX_TIMESTAMP_JUMP:g} s)",
-                    Reason.IMPLAUSIBLE_TIMESTAMP,
-                )
-            )
-        decided = self._take(part, slice(0, stop))
-        self.pending = self._take(part, slice(stop, n))
+        keep[pos - c] = False
+        decided = _take(part, slice(0, stop))
+        self.pending = _take(part, slice(stop, n))
         self.context = t_all[: c + stop][-TIMESTAMP_WINDOW:]
-        return self._take(decided, keep), problems
+        return (decided if keep.all() else _take(decided, keep)), problems
 
 
 # --- text formats ----------------------------------------------------------------------------
@@ -341,7 +386,6 @@ def _text_parts(
     path: Path, fmt: LogFormat, opener, counts: LineCounts, sink: list[ReadProblem]
 ) -> Iterator[dict]:
     origin = str(path)
-    check = _TimeCheck(origin, "line")
     f = _open_binary(path, opener)
     with f:
         parser = fmt.parser()
@@ -356,10 +400,9 @@ def _text_parts(
                         strict=True,
                     )
                 )
-                kept, probs = check.push(part)
-                sink.extend(probs)
-                if kept["ts"].size:
-                    yield kept
+                part = _drop_non_finite(part, origin, "line", sink)
+                if part["ts"].size:
+                    yield part
         except (OSError, EOFError, gzip.BadGzipFile) as exc:  # unreadable mid-file (bad .gz)
             sink.append(
                 ReadProblem(
@@ -368,13 +411,6 @@ def _text_parts(
                     f"reading stopped: {type(exc).__name__}: {exc}",
                 )
             )
-        empty = {k: np.zeros((0, K.MAX_PAYLOAD) if k == "data" else 0, np.int64) for k in _FIELDS}
-        empty["ts"] = np.zeros(0)
-        empty["data"] = np.zeros((0, K.MAX_PAYLOAD), np.uint8)
-        kept, probs = check.push(empty, final=True)
-        sink.extend(probs)
-        if kept["ts"].size:
-            yield kept
 
 
 # --- binary formats --------------------------------------------------------------------------
@@ -448,18 +484,14 @@ def _messages_part(pairs: list[tuple[can.Message, int]]) -> dict:
 
 
 def _binary_parts(path: Path, fmt: LogFormat, opener, sink: list[ReadProblem]) -> Iterator[dict]:
-    check = _TimeCheck(str(path), "frame")
     chunk: list = []
     for pair in _binary_messages(path, fmt, opener, sink):
         chunk.append(pair)
         if len(chunk) >= 65536:
-            kept, probs = check.push(_messages_part(chunk))
-            sink.extend(probs)
+            yield _drop_non_finite(_messages_part(chunk), str(path), "frame", sink)
             chunk = []
-            yield kept
-    kept, probs = check.push(_messages_part(chunk), final=True)
-    sink.extend(probs)
-    yield kept
+    if chunk:
+        yield _drop_non_finite(_messages_part(chunk), str(path), "frame", sink)
 
 
 # --- public API ------------------------------------------------------------------------------
@@ -486,14 +518,9 @@ def read_log_table(path: str | os.PathLike) -> LogTable:
     counts = LineCounts()
     with capture_python_can_warnings() as records:
         parts = list(_parts(p, problems, counts))
-    cat = {
-        k: np.concatenate([q[k] for q in parts])
-        if parts
-        else (np.zeros((0, K.MAX_PAYLOAD), np.uint8) if k == "data" else np.zeros(0, np.int64))
-        for k in _FIELDS
-    }
-    if not parts:
-        cat["ts"] = np.zeros(0)
+    kind = "line" if fmt.text else "frame"
+    cat = _drop_implausible(_concat_parts(parts), str(p), kind, problems)
+    del parts
     problems.sort(key=lambda q: _problem_order(q))
     return LogTable(
         timestamps=cat["ts"].astype(np.float64, copy=False),
@@ -504,7 +531,7 @@ def read_log_table(path: str | os.PathLike) -> LogTable:
         data=cat["data"],
         locations=cat["loc"],
         origin=str(p),
-        location_kind="line" if fmt.text else "frame",
+        location_kind=kind,
         problems=problems,
         warnings=summarise_warnings(records),
         counts=counts if fmt.text else None,
@@ -562,17 +589,21 @@ def iter_log(
         Missing or unreadable file.
     """
     p = Path(path)
+    fmt, _ = _resolve(p)
     sink = problems if problems is not None else []
+    check = _TimeCheck(str(p), "line" if fmt.text else "frame")
     with capture_python_can_warnings():
         parts = _parts(p, sink, LineCounts())
     while True:
         with capture_python_can_warnings():
-            part = next(parts, None)
-        if part is None:
-            return
+            raw = next(parts, None)
+        part, probs = check.push(raw, final=raw is None)
+        sink.extend(probs)
         view = _PartView(part)
         for i in range(part["ts"].size):
             yield _message(view, i), int(part["loc"][i])
+        if raw is None:
+            return
 
 
 class _PartView:

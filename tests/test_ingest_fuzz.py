@@ -11,7 +11,6 @@ from ingest import (
     Decoder,
     FrameBatch,
     IngestError,
-    Reason,
     decode_frames,
     default_mapping,
     read_log,
