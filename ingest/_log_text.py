@@ -202,20 +202,17 @@ def _blocks(f, block_bytes: int, max_record: int):
         yield ("block", carry, lineno)
 
 
-def _too_long(nbytes: int, head: bytes) -> str:
+def _too_long(nbytes: int, head: bytes, limit: int) -> str:
     text = head.decode("utf-8", errors="replace")
-    return (
-        f"line of {nbytes} bytes is longer than MAX_RECORD_BYTES = {MAX_RECORD_BYTES}:"
-        f" {quote(text)}"
-    )
+    return f"line of {nbytes} bytes is longer than MAX_RECORD_BYTES = {limit}: {quote(text)}…"
 
 
 def parse_text(
     f,
     fmt,
     counts: LineCounts | None = None,
-    block_bytes: int = BLOCK_BYTES,
-    max_record: int = MAX_RECORD_BYTES,
+    block_bytes: int | None = None,
+    max_record: int | None = None,
 ) -> Iterator[ParsedBlock]:
     """Parse an open binary file `f` in blocks with the text format `fmt`.
 
@@ -226,6 +223,8 @@ def parse_text(
         A fresh parser (it keeps header state: number base, TRC columns, ...).
     counts : LineCounts, optional
         Filled with the classification of every line.
+    block_bytes, max_record : int, optional
+        Default :data:`BLOCK_BYTES`, :data:`MAX_RECORD_BYTES` (looked up at call time).
 
     Yields
     ------
@@ -233,6 +232,8 @@ def parse_text(
         One per block, frames in line order; problems as ``(line, Reason, detail)``.
     """
     counts = counts if counts is not None else LineCounts()
+    block_bytes = BLOCK_BYTES if block_bytes is None else block_bytes
+    max_record = MAX_RECORD_BYTES if max_record is None else max_record
     for item in _blocks(f, block_bytes, max_record):
         if item[0] == "long":
             _, lineno, nbytes, head = item
@@ -242,7 +243,7 @@ def parse_text(
                 *(np.zeros(0, dt) for dt in (np.float64, np.int64, np.int64, np.int64, np.int64)),
                 np.zeros((0, K.MAX_PAYLOAD), np.uint8),
                 np.zeros(0, np.int64),
-                [(lineno, Reason.RECORD_TOO_LONG, _too_long(nbytes, head))],
+                [(lineno, Reason.RECORD_TOO_LONG, _too_long(nbytes, head, max_record))],
             )
             continue
         _, body, first = item
@@ -270,7 +271,7 @@ def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: i
     for r in too_long.tolist():
         status[r] = -1
         head = body[starts[r] : starts[r] + MAX_QUOTED_CHARS]
-        detail = _too_long(int(ends[r] - starts[r]), head)
+        detail = _too_long(int(ends[r] - starts[r]), head, max_record)
         problems.append((first + r, Reason.RECORD_TOO_LONG, detail))
     n_header = 0
     for r in np.flatnonzero(status == K.SLOW).tolist():
