@@ -112,6 +112,8 @@ class LineCounts:
     blank: int = 0
     header: int = 0
     problems: Counter = field(default_factory=Counter)  # by Reason
+    #: lines the compiled kernel left to the Python classifier (headers, events, odd lines)
+    slow: int = 0
 
     def check(self) -> None:
         total = self.frames + self.blank + self.header + sum(self.problems.values())
@@ -274,7 +276,9 @@ def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: i
         detail = _too_long(int(ends[r] - starts[r]), head, max_record)
         problems.append((first + r, Reason.RECORD_TOO_LONG, detail))
     n_header = 0
-    for r in np.flatnonzero(status == K.SLOW).tolist():
+    slow = np.flatnonzero(status == K.SLOW)
+    counts.slow += slow.size
+    for r in slow.tolist():
         text = body[starts[r] : ends[r]].decode("utf-8", errors="replace")
         kind, value = fmt.slow(text, first + r)
         if kind == FRAME:
