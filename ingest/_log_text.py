@@ -42,6 +42,10 @@ __all__ = [
 #: that the per-line arrays (64 payload bytes per line) stay a few tens of MB.
 BLOCK_BYTES = 1 << 21
 
+#: Bytes at the start of a file a format's header is read from (python-can reads the header
+#: lines before any record; headers are a few dozen lines).
+HEADER_PEEK_BYTES = 1 << 16
+
 #: Longest line read as a record (bytes). The longest real record (a CAN FD .asc line with
 #: 64 bytes and bus statistics) is under 600 bytes; a longer line is counted and skipped.
 MAX_RECORD_BYTES = 1 << 14
@@ -159,6 +163,21 @@ def _message_flags(msg) -> int:
     return f
 
 
+class _Prefixed:
+    """A binary reader returning `head` first, then the rest of `f`."""
+
+    def __init__(self, head: bytes, f) -> None:
+        self._head = memoryview(head)
+        self._f = f
+
+    def read(self, n: int) -> bytes:
+        if self._head.nbytes:
+            out = bytes(self._head[:n])
+            self._head = self._head[n:]
+            return out
+        return self._f.read(n)
+
+
 def _blocks(f, block_bytes: int, max_record: int):
     """Yield ``("block", bytes, first_line)`` and ``("long", line, nbytes, head)`` in order.
 
@@ -236,7 +255,9 @@ def parse_text(
     counts = counts if counts is not None else LineCounts()
     block_bytes = BLOCK_BYTES if block_bytes is None else block_bytes
     max_record = MAX_RECORD_BYTES if max_record is None else max_record
-    for item in _blocks(f, block_bytes, max_record):
+    head = f.read(HEADER_PEEK_BYTES)
+    fmt.read_header(head)  # header state is known before any line is parsed
+    for item in _blocks(_Prefixed(head, f), block_bytes, max_record):
         if item[0] == "long":
             _, lineno, nbytes, head = item
             counts.lines += 1
@@ -262,8 +283,6 @@ def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: i
     starts[1:] = nl[:-1] + 1
     ends = nl.astype(np.int64)
     n = nl.size
-    if first == 1:
-        fmt.read_header(body)
     arr = _empty_arrays(n)
     high = bool(np.any(buf >= 128))
     fmt.kernel(buf, starts, ends, high, arr)

@@ -31,10 +31,17 @@ LOG_SOURCE = "(log)"
 
 
 def quote(text: str, limit: int = MAX_QUOTED_CHARS) -> str:
-    """``repr`` of `text`, cut to `limit` characters with the full length said."""
-    if len(text) <= limit:
-        return repr(text)
-    return f"{text[:limit]!r}… ({len(text)} chars)"
+    """``repr`` of `text`, cut to about `limit` characters with the full length said.
+
+    The cut is on the ``repr`` (a NUL byte takes four characters there).
+    """
+    r = repr(text)
+    if len(r) <= limit + 2:
+        return r
+    cut = text[:limit]
+    while len(repr(cut)) > limit + 2 and len(cut) > 1:
+        cut = cut[: max(1, len(cut) * (limit + 2) // len(repr(cut)) - 1)]
+    return f"{cut!r}… ({len(text)} chars)"
 
 
 def _truncate(detail: str) -> str:
