@@ -11,6 +11,7 @@ from ingest import (
     Decoder,
     FrameBatch,
     IngestError,
+    Reason,
     decode_frames,
     default_mapping,
     read_log,
@@ -122,3 +123,101 @@ def test_random_binary_logs_raise_only_documented(tmp_path, blob, suffix):
     except IngestError:
         return
     decode_frames(batch, MAPPINGS[False]).report.check()
+
+
+# --- fast text readers vs python-can, one mutated line at a time ---------------------------
+_HEADERS = {
+    ".log": "",
+    ".asc": "date Mon Jan 01 00:00:00.000 am 2024\nbase hex  timestamps absolute\n"
+    "internal events logged\nBegin Triggerblock Mon Jan 01 00:00:00.000 am 2024\n",
+    ".csv": "timestamp,arbitration_id,extended,remote,error,dlc,data\n",
+    ".trc": ";$FILEVERSION=2.1\n;$STARTTIME=45000.5\n;$COLUMNS=N,O,T,B,I,d,R,L,D\n",
+    ".trc11": ";$FILEVERSION=1.1\n;$STARTTIME=45000.5\n",
+}
+_SEEDS = {
+    ".log": ["(1.500000) vcan0 123#DEADBEEF", "(1.5) can1 12345678##1AABBCCDDEEFF0011 R"],
+    ".asc": [
+        "   0.010000 1  101             Rx   d 8 5C 00 E8 03 30 F8 B8 0B  Length = 1",
+        "   2.000000 CANFD   1 Rx      300  Name  1 0 9 12 1 2 3 4 5 6 7 8 9 A B C 102203",
+    ],
+    ".csv": ["1.5,0x123,0,0,0,4,3q2+7w==", "1700000000.25,0x1abcdef,1,0,0,8,AAECAwQFBgc="],
+    ".trc": ["      1      2501.000 DT 2      00C8 Tx -  8    09 08 07 06 05 04 03 02"],
+    ".trc11": ["     1)     17535.4  Tx     00000100  8  00 11 22 33 44 55 66 77"],
+}
+_ALPHABET = "0123456789ABCDEFabcdefxXrRT #.,=()-+/;\t"
+
+
+def _mutate(line: str, edits) -> str:
+    s = list(line)
+    for pos, op, ch in edits:
+        i = int(pos * len(s)) if s else 0
+        if op == 0 and s:
+            s[min(i, len(s) - 1)] = ch
+        elif op == 1:
+            s.insert(i, ch)
+        elif s:
+            del s[min(i, len(s) - 1)]
+    return "".join(s)
+
+
+def _key(m):
+    return (
+        m.timestamp,
+        m.arbitration_id,
+        m.is_extended_id,
+        m.is_remote_frame,
+        m.is_error_frame,
+        m.is_fd,
+        m.bitrate_switch,
+        m.error_state_indicator,
+        m.is_rx,
+        m.dlc,
+        bytes(m.data or b""),
+    )
+
+
+@settings(
+    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    st.sampled_from(sorted(_SEEDS)),
+    st.integers(0, 1),
+    st.lists(st.tuples(st.floats(0, 1), st.integers(0, 2), st.sampled_from(_ALPHABET)), max_size=3),
+)
+def test_fast_readers_read_each_line_as_python_can(tmp_path, kind, which, edits):
+    """The compiled kernels accept a line only as python-can reads it; anything else is
+    decided by python-can itself (or counted as a problem)."""
+    from ingest._log_formats import CANDUMP_PATTERN
+    from ingest._logs import LOG_READERS, read_log_table
+
+    seeds = _SEEDS[kind]
+    line = _mutate(seeds[which % len(seeds)], edits)
+    suffix = ".trc" if kind.startswith(".trc") else kind
+    path = tmp_path / f"one{suffix}"
+    path.write_text(_HEADERS[kind] + line + "\n")
+    table = read_log_table(path)  # never raises
+    table.counts.check()
+    try:
+        with path.open() as f:
+            want = [_key(m) for m in LOG_READERS[suffix].reader(f)]
+        raised = False
+    except Exception:
+        want, raised = [], True
+    got = [_key(m) for m in table.to_messages()]
+    if suffix == ".trc" and line.strip().startswith(";"):
+        # a comment; python-can parses the last header line as a record when the file has
+        # no other line (its header scan returns it): a comment stays a comment here
+        assert got == [] and table.problems == []
+    elif raised:
+        assert got == [] and table.problems
+    elif suffix == ".log" and want and not CANDUMP_PATTERN.match(line.strip()):
+        # deliberate: python-can misreads e.g. odd hex digit counts; counted as corrupt
+        assert got == [] and table.problems[0].reason == Reason.CORRUPT_RECORD
+    elif want and not np.isfinite(want[0][0]):
+        assert got == [] and table.problems[0].reason == Reason.NON_FINITE_TIMESTAMP
+    else:
+        assert got == want
+        # the one line is a frame, or exactly one of: problem, header/comment line, blank
+        c = table.counts
+        other = len(table.problems) + c.header - _HEADERS[kind].count("\n") + c.blank
+        assert other == (0 if want else 1)
