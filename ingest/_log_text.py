@@ -179,13 +179,12 @@ class _Prefixed:
 
 
 def _blocks(f, block_bytes: int, max_record: int):
-    """Yield ``("block", bytes, first_line)`` and ``("long", line, nbytes, head)`` in order.
+    """Yield ``("block", bytes)`` and ``("long", nbytes, head)`` in file order.
 
     Blocks end at a newline (except the file's last line). A line longer than `max_record`
     never sits in memory whole: it is skipped as it streams past.
     """
     carry = b""
-    lineno = 1
     skipping = False
     skipped = 0
     head = b""
@@ -199,8 +198,7 @@ def _blocks(f, block_bytes: int, max_record: int):
                 skipped += len(chunk)
                 continue
             skipped += pos
-            yield ("long", lineno, skipped, head)
-            lineno += 1
+            yield ("long", skipped, head)
             skipping = False
             chunk = chunk[pos + 1 :]
             carry = b""
@@ -213,14 +211,13 @@ def _blocks(f, block_bytes: int, max_record: int):
                 carry = data
             continue
         body, carry = data[: last + 1], data[last + 1 :]
-        yield ("block", body, lineno)
-        lineno += body.count(b"\n")
+        yield ("block", body)
         if len(carry) > max_record:
             skipping, skipped, head, carry = True, len(carry), carry[:MAX_QUOTED_CHARS], b""
     if skipping:
-        yield ("long", lineno, skipped, head)
+        yield ("long", skipped, head)
     elif carry:
-        yield ("block", carry, lineno)
+        yield ("block", carry)
 
 
 def _too_long(nbytes: int, head: bytes, limit: int) -> str:
@@ -257,23 +254,28 @@ def parse_text(
     max_record = MAX_RECORD_BYTES if max_record is None else max_record
     head = f.read(HEADER_PEEK_BYTES)
     fmt.read_header(head)  # header state is known before any line is parsed
+    lineno = 1  # of the next line
     for item in _blocks(_Prefixed(head, f), block_bytes, max_record):
         if item[0] == "long":
-            _, lineno, nbytes, head = item
+            _, nbytes, head = item
+            lineno += 1
             counts.lines += 1
             counts.problems[Reason.RECORD_TOO_LONG] += 1
             yield ParsedBlock(
                 *(np.zeros(0, dt) for dt in (np.float64, np.int64, np.int64, np.int64, np.int64)),
                 np.zeros((0, K.MAX_PAYLOAD), np.uint8),
                 np.zeros(0, np.int64),
-                [(lineno, Reason.RECORD_TOO_LONG, _too_long(nbytes, head, max_record))],
+                [(lineno - 1, Reason.RECORD_TOO_LONG, _too_long(nbytes, head, max_record))],
             )
             continue
-        _, body, first = item
-        yield _parse_block(body, first, fmt, counts, max_record)
+        blk, n_lines = _parse_block(item[1], lineno, fmt, counts, max_record)
+        lineno += n_lines
+        yield blk
 
 
-def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: int) -> ParsedBlock:
+def _parse_block(
+    body: bytes, first: int, fmt, counts: LineCounts, max_record: int
+) -> tuple[ParsedBlock, int]:
     buf = np.frombuffer(body, dtype=np.uint8)
     nl = np.flatnonzero(buf == 10)
     if nl.size == 0 or nl[-1] != buf.size - 1:
@@ -341,7 +343,7 @@ def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: i
     counts.blank += int(np.count_nonzero(status == K.BLANK)) - n_header
     for _, reason, _ in problems:
         counts.problems[reason] += 1
-    return ParsedBlock(
+    blk = ParsedBlock(
         arr["ts"][keep],
         arr["ident"][keep],
         arr["flags"][keep],
@@ -351,3 +353,4 @@ def _parse_block(body: bytes, first: int, fmt, counts: LineCounts, max_record: i
         keep.astype(np.int64) + first,
         problems,
     )
+    return blk, n
