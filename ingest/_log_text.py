@@ -147,7 +147,8 @@ def _empty_arrays(n: int) -> dict[str, np.ndarray]:
         "flags": np.zeros(n, dtype=np.int64),
         "dlc": np.zeros(n, dtype=np.int64),
         "length": np.zeros(n, dtype=np.int64),
-        "data": np.zeros((n, K.MAX_PAYLOAD), dtype=np.uint8),
+        # not zeroed: only bytes below each frame's length are kept (see _parse_block)
+        "data": np.empty((n, K.MAX_PAYLOAD), dtype=np.uint8),
     }
 
 
@@ -210,7 +211,7 @@ def _blocks(f, block_bytes: int, max_record: int):
             else:
                 carry = data
             continue
-        body, carry = data[: last + 1], data[last + 1 :]
+        body, carry = memoryview(data)[: last + 1], data[last + 1 :]  # no copy of the body
         yield ("block", body)
         if len(carry) > max_record:
             skipping, skipped, head, carry = True, len(carry), carry[:MAX_QUOTED_CHARS], b""
@@ -274,7 +275,7 @@ def parse_text(
 
 
 def _parse_block(
-    body: bytes, first: int, fmt, counts: LineCounts, max_record: int
+    body, first: int, fmt, counts: LineCounts, max_record: int
 ) -> tuple[ParsedBlock, int]:
     buf = np.frombuffer(body, dtype=np.uint8)
     nl = np.flatnonzero(buf == 10)
@@ -293,14 +294,14 @@ def _parse_block(
     too_long = np.flatnonzero(ends - starts > max_record)
     for r in too_long.tolist():
         status[r] = -1
-        head = body[starts[r] : starts[r] + MAX_QUOTED_CHARS]
+        head = bytes(body[starts[r] : starts[r] + MAX_QUOTED_CHARS])
         detail = _too_long(int(ends[r] - starts[r]), head, max_record)
         problems.append((first + r, Reason.RECORD_TOO_LONG, detail))
     n_header = 0
     slow = np.flatnonzero(status == K.SLOW)
     counts.slow += slow.size
     for r in slow.tolist():
-        text = body[starts[r] : ends[r]].decode("utf-8", errors="replace")
+        text = bytes(body[starts[r] : ends[r]]).decode("utf-8", errors="replace")
         kind, value = fmt.slow(text, first + r)
         if kind == FRAME:
             msg = value
@@ -337,6 +338,8 @@ def _parse_block(
     length = arr["length"][keep]
     # payload columns actually used (8 for classic CAN): later copies move only those
     width = max(8, int(length.max())) if keep.size else 8
+    data = arr["data"][keep, :width]
+    data[np.arange(width)[None, :] >= length[:, None]] = 0  # zero padding
     counts.lines += n
     counts.frames += keep.size
     counts.header += n_header
@@ -349,7 +352,7 @@ def _parse_block(
         arr["flags"][keep],
         arr["dlc"][keep],
         length,
-        arr["data"][keep, :width],
+        data,
         keep.astype(np.int64) + first,
         problems,
     )
