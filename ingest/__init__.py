@@ -3,7 +3,10 @@
 Main entry points:
 
 * :func:`default_mapping`, :func:`load_mapping` — message set (DBC + TOML mapping).
-* :func:`read_log`, :func:`decode_log` — log files through python-can (:data:`LOG_READERS`).
+* :func:`read_log`, :func:`decode_log` — log files (:data:`LOG_READERS`, ``.gz`` too): fast
+  compiled readers for the text formats with python-can's semantics, python-can's for BLF/MF4;
+  :func:`read_log_table` gives every flag and the line accounting, :func:`log_format` the
+  format of a path.
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
 * :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
 * :mod:`ingest.apriltag` — AprilTag camera poses from images and video (imports OpenCV, so it
@@ -19,7 +22,19 @@ from ._bus import BusReader, add_bus_arguments, bus_from_args
 from ._crc import crc8, e2e_crc, e2e_crc_rows
 from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
 from ._frames import FrameBatch, ReadProblem
-from ._logs import LOG_READERS, LogFormat, iter_log, read_log, register_log_format
+from ._logs import (
+    LOG_COMPRESSIONS,
+    LOG_READERS,
+    MAX_TIMESTAMP_JUMP,
+    TIMESTAMP_WINDOW,
+    LogFormat,
+    LogTable,
+    iter_log,
+    log_format,
+    read_log,
+    read_log_table,
+    register_log_format,
+)
 from ._mapping import (
     DEFAULT_NORM_TOLERANCE,
     KINDS,
@@ -40,7 +55,10 @@ def decode_log(path: str | Path, mapping: Mapping | None = None) -> DecodeResult
 __all__ = [
     "DEFAULT_NORM_TOLERANCE",
     "KINDS",
+    "LOG_COMPRESSIONS",
     "LOG_READERS",
+    "MAX_TIMESTAMP_JUMP",
+    "TIMESTAMP_WINDOW",
     "AccelerationSamples",
     "BusError",
     "BusReader",
@@ -52,6 +70,7 @@ __all__ = [
     "LogFormat",
     "LogFormatError",
     "LogReadError",
+    "LogTable",
     "Mapping",
     "MappingError",
     "MessageMapping",
@@ -71,6 +90,8 @@ __all__ = [
     "extract_raw",
     "iter_log",
     "load_mapping",
+    "log_format",
     "read_log",
+    "read_log_table",
     "register_log_format",
 ]
