@@ -125,10 +125,9 @@ def _resolve(path: Path) -> tuple[LogFormat, Callable[[str], object] | None]:
         return LOG_READERS[suffix], opener
     except KeyError:
         known = ", ".join(sorted(LOG_READERS))
+        then = f" (optionally followed by {', '.join(sorted(LOG_COMPRESSIONS))})" if opener else ""
         raise LogFormatError(
-            f"no reader for log file {str(path)!r}: suffix {path.suffix.lower()!r} is not one"
-            f" of {known}"
-            + (f" (optionally followed by {', '.join(sorted(LOG_COMPRESSIONS))})" if opener else "")
+            f"no reader for log file {str(path)!r}: suffix {suffix!r} is not one of {known}{then}"
         ) from None
 
 

@@ -198,3 +198,28 @@ def test_unknown_suffix_and_missing_file(tmp_path):
 def test_suffix_is_case_insensitive(tmp_path):
     shutil.copy(FILES / "corrupt.log", tmp_path / "UPPER.LOG")
     assert len(read_log(tmp_path / "UPPER.LOG")) == 11
+
+
+def test_gz_logs_read_like_the_plain_file(tmp_path):
+    import gzip
+
+    plain = FILES / "corrupt.log"
+    gz = tmp_path / "corrupt.log.gz"
+    gz.write_bytes(gzip.compress(plain.read_bytes()))
+    a, b = read_log(plain), read_log(gz)
+    assert a.locations.tolist() == b.locations.tolist()
+    assert np.array_equal(a.data, b.data)
+    assert [p.location.replace(str(plain), "X") for p in a.problems] == [
+        p.location.replace(str(gz), "X") for p in b.problems
+    ]
+    # a broken .gz: what was readable is kept, the break is a counted problem
+    cut = tmp_path / "cut.log.gz"
+    cut.write_bytes(gz.read_bytes()[:-12])
+    got = read_log(cut)
+    assert got.problems[-1].detail.startswith("reading stopped: EOFError")
+    with pytest.raises(LogFormatError) as e:
+        read_log(tmp_path / "x.pcap.gz")
+    assert str(e.value) == (
+        f"no reader for log file '{tmp_path / 'x.pcap.gz'}': suffix '.pcap' is not one of "
+        ".asc, .blf, .csv, .log, .mf4, .trc (optionally followed by .gz)"
+    )
