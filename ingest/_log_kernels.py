@@ -429,6 +429,7 @@ for _i, _c in enumerate(b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz01
 @njit(cache=True)
 def parse_csv(buf, starts, ends, high, b64, status, ts, ident, flags, dlc, length, data):
     """python-can CSV: ``<t>,<hex id>,<ext>,<remote>,<error>,<dlc>,<base64>``."""
+    commas = np.empty(6, dtype=np.int64)
     for r in range(starts.size):
         a = starts[r]
         b = ends[r]
@@ -441,7 +442,6 @@ def parse_csv(buf, starts, ends, high, b64, status, ts, ident, flags, dlc, lengt
             status[r] = BLANK
             continue
         status[r] = SLOW
-        commas = np.empty(6, dtype=np.int64)
         nc = 0
         for k in range(a, b):
             if buf[k] == 44:
