@@ -3,7 +3,9 @@
 Run: ``python tests/bench/bench_decode.py [--frames 1000000] [--baseline-frames 100000]``
 
 Prints, side by side in one process:
-* reading a candump .log and a .blf written by python-can (python-can reader → FrameBatch),
+* reading a candump .log, a .blf and a .asc written by python-can into a FrameBatch (compiled
+  text readers; python-can's reader for .blf) — see tests/bench/bench_read.py for the reading
+  benchmark against python-can's bare readers,
 * decoding the same frames with :func:`ingest.decode_frames` (numpy fast path) and with the
   per-frame cantools reference (baseline; timed on a subset and scaled per frame).
 """
@@ -76,7 +78,7 @@ def main() -> None:
     sub_mb = sub.nbytes_payload / 1e6
     print(f"cantools{len(sub):>9} {t_ref:8.3f} {len(sub) / t_ref:12.0f} {sub_mb / t_ref:8.2f}")
     print(f"speed-up fast / per-frame cantools: {per_ref / per_fast:.1f}x")
-    # Reading: python-can readers (per-message Python) into a FrameBatch.
+    # Reading into a FrameBatch (first read of a text format loads the compiled kernels).
     rb = make_batch(a.read_frames, a.fd)[1]
     msgs = rb.to_messages()
     with tempfile.TemporaryDirectory() as d:
