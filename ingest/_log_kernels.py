@@ -128,6 +128,40 @@ def _int_base(buf, i, end, base):
     return v, True
 
 
+@njit(cache=True, inline="always")
+def _zero_pad(data, r, n):
+    # rows are scratch (not zeroed): classic width padded here, wider blocks by the caller
+    for j in range(n, 8):
+        data[r, j] = 0
+
+
+@njit(cache=True)
+def split_lines(buf, n):
+    """Line starts and ends (exclusive of the newline) of `buf` holding `n` newlines, and
+    whether any byte is ≥ 0x80. The last line may lack its newline.
+    """
+    high = False
+    last_open = buf.size > 0 and buf[buf.size - 1] != 10
+    m = n + 1 if last_open else n
+    starts = np.empty(m, dtype=np.int64)
+    ends = np.empty(m, dtype=np.int64)
+    r = 0
+    a = 0
+    for k in range(buf.size):
+        c = buf[k]
+        if c == 10:
+            starts[r] = a
+            ends[r] = k
+            r += 1
+            a = k + 1
+        elif c >= 128:
+            high = True
+    if last_open:
+        starts[r] = a
+        ends[r] = buf.size
+    return starts, ends, high
+
+
 @njit(cache=True)
 def _line_has_high(buf, a, b):
     for k in range(a, b):
@@ -233,6 +267,7 @@ def parse_candump(buf, starts, ends, high, status, ts, ident, flags, dlc, length
         flags[r] = f
         dlc[r] = nhex // 2
         length[r] = nhex // 2
+        _zero_pad(data, r, length[r])
         status[r] = FRAME
 
 
@@ -361,6 +396,7 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
             flags[r] = f
             dlc[r] = n
             length[r] = n
+            _zero_pad(data, r, length[r])
             status[r] = FRAME
             continue
         # classic: <ch> <id>[x] <dir> <d> <dlc> <bytes>
@@ -418,6 +454,7 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
         flags[r] = f
         dlc[r] = n_dlc
         length[r] = got
+        _zero_pad(data, r, length[r])
         status[r] = FRAME
 
 
@@ -514,6 +551,7 @@ def parse_csv(buf, starts, ends, high, b64, status, ts, ident, flags, dlc, lengt
         flags[r] = f
         dlc[r] = code
         length[r] = out
+        _zero_pad(data, r, length[r])
         status[r] = FRAME
 
 
@@ -632,6 +670,7 @@ def parse_trc(
             flags[r] = f
             dlc[r] = code
             length[r] = got
+            _zero_pad(data, r, length[r])
             status[r] = FRAME
             continue
         # 1.x: fixed columns
@@ -693,4 +732,5 @@ def parse_trc(
         flags[r] = f
         dlc[r] = code
         length[r] = code
+        _zero_pad(data, r, length[r])
         status[r] = FRAME

@@ -278,16 +278,9 @@ def _parse_block(
     body, first: int, fmt, counts: LineCounts, max_record: int
 ) -> tuple[ParsedBlock, int]:
     buf = np.frombuffer(body, dtype=np.uint8)
-    nl = np.flatnonzero(buf == 10)
-    if nl.size == 0 or nl[-1] != buf.size - 1:
-        nl = np.append(nl, buf.size)  # last line of the file without a newline
-    starts = np.empty(nl.size, dtype=np.int64)
-    starts[0] = 0
-    starts[1:] = nl[:-1] + 1
-    ends = nl.astype(np.int64)
-    n = nl.size
+    starts, ends, high = K.split_lines(buf, int(np.count_nonzero(buf == 10)))
+    n = starts.size
     arr = _empty_arrays(n)
-    high = bool(np.any(buf >= 128))
     fmt.kernel(buf, starts, ends, high, arr)
     status = arr["status"]
     problems: list = []
@@ -323,6 +316,7 @@ def _parse_block(
                 )
                 continue
             arr["length"][r] = len(payload)
+            arr["data"][r] = 0
             arr["data"][r, : len(payload)] = np.frombuffer(payload, dtype=np.uint8)
         elif kind == BLANK:
             status[r] = K.BLANK
@@ -339,7 +333,8 @@ def _parse_block(
     # payload columns actually used (8 for classic CAN): later copies move only those
     width = max(8, int(length.max())) if keep.size else 8
     data = arr["data"][keep, :width]
-    data[np.arange(width)[None, :] >= length[:, None]] = 0  # zero padding
+    if width > 8:  # the kernels zero-pad to 8 bytes; an FD block pads here
+        data[np.arange(width)[None, :] >= length[:, None]] = 0
     counts.lines += n
     counts.frames += keep.size
     counts.header += n_header

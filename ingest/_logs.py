@@ -593,16 +593,19 @@ def iter_log(
     check = _TimeCheck(str(p), "line" if fmt.text else "frame")
     with capture_python_can_warnings():
         parts = _parts(p, sink, LineCounts())
-    while True:
-        with capture_python_can_warnings():
-            raw = next(parts, None)
-        part, probs = check.push(raw, final=raw is None)
-        sink.extend(probs)
-        view = _PartView(part)
-        for i in range(part["ts"].size):
-            yield _message(view, i), int(part["loc"][i])
-        if raw is None:
-            return
+    try:
+        while True:
+            with capture_python_can_warnings():
+                raw = next(parts, None)
+            part, probs = check.push(raw, final=raw is None)
+            sink.extend(probs)
+            view = _PartView(part)
+            for i in range(part["ts"].size):
+                yield _message(view, i), int(part["loc"][i])
+            if raw is None:
+                return
+    finally:
+        parts.close()  # the file is closed when the caller stops early too
 
 
 class _PartView:
