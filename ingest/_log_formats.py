@@ -142,6 +142,7 @@ class AscParser(TextParser):
 
     def __init__(self) -> None:
         self.base = "hex"
+        self.base_text = "hex"  # as written: python-can refuses "HEX" (the whole file)
 
     def read_header(self, first_block: bytes) -> None:
         # python-can's header scan: date / base / comment lines, up to the first other line
@@ -151,7 +152,7 @@ class AscParser(TextParser):
                 continue
             m = re.match(r"base\s+(?P<base>hex|dec)", line, re.IGNORECASE)
             if m:
-                self.base = m.group("base")
+                self.base = self.base_text = m.group("base")
                 continue
             if re.match(r"//.*", line):
                 continue
@@ -172,7 +173,7 @@ class AscParser(TextParser):
         if _ASC_HEADER_LINE.match(s):
             return HEADER, None
         if _ASC_MESSAGE.match(s):
-            out = self._by_python_can(f"base {self.base}\ninternal events logged\n{s}\n", s)
+            out = self._by_python_can(f"base {self.base_text}\ninternal events logged\n{s}\n", s)
             if out is not None:
                 return out
             return PROBLEM, (

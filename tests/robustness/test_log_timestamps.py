@@ -161,3 +161,27 @@ def test_streaming_matches_whole_log(tmp_path, monkeypatch):
     assert [m.timestamp for m, _ in streamed] == whole.timestamps.tolist()
     assert sorted(p.location for p in problems) == sorted(p.location for p in whole.problems)
     assert {p.reason for p in whole.problems} == {Reason.IMPLAUSIBLE_TIMESTAMP}
+
+
+@pytest.mark.parametrize(
+    ("suffix", "text"),
+    [
+        (".log", "(0.01) vcan0 101#00\n(nan) vcan0 101#01\n(0.03) vcan0 101#02\n"),
+        (".log", "(0.01) vcan0 101#00\n(inf) vcan0 101#01\n(0.03) vcan0 101#02\n"),
+        (
+            ".trc",
+            ";$FILEVERSION=2.1\n;$STARTTIME=45000.5\n;$COLUMNS=N,O,T,B,I,d,R,L,D\n"
+            "      1        10.000 DT 1      0101 Rx -  1    00\n"
+            "      2           nan DT 1      0101 Rx -  1    01\n"
+            "      3        30.000 DT 1      0101 Rx -  1    02\n",
+        ),
+    ],
+)
+def test_non_finite_time_in_hand_written_lines(tmp_path, suffix, text):
+    path = tmp_path / f"d{suffix}"
+    path.write_text(text)
+    batch = read_log(path)
+    assert len(batch) == 2
+    [p] = batch.problems
+    assert p.reason == Reason.NON_FINITE_TIMESTAMP
+    assert p.location == f"{path}:{text.count(chr(10)) - 1}"
