@@ -245,13 +245,28 @@ def parse_candump(buf, starts, ends, high, status, ts, ident, flags, dlc, length
             if fl & 2:
                 f |= F_ESI
             p += 2
+        if cid & 0x20000000 and cid & 0x80:
+            continue  # error frame
+        if p < e3 and buf[p] == 82 and not f & F_FD:
+            # remote frame 'R[<decimal dlc>]' (the pattern python-can is given allows no more)
+            code = 0
+            if p + 1 < e3:
+                code, ok = _int_base(buf, p + 1, e3, 10)
+                if not ok:
+                    continue
+            ts[r] = t
+            ident[r] = cid & 0x1FFFFFFF
+            flags[r] = f | F_REMOTE
+            dlc[r] = code
+            length[r] = 0
+            _zero_pad(data, r, 0)
+            status[r] = FRAME
+            continue
         nhex = e3 - p
         if nhex % 2 or nhex // 2 > MAX_PAYLOAD:
             continue
         if p < e3 and (buf[p] | 32) == 114:
-            continue  # remote frame
-        if cid & 0x20000000 and cid & 0x80:
-            continue  # error frame
+            continue  # 'r', or remote with FD flags: python-can decides
         bad = False
         for j in range(nhex // 2):
             hi = _hexval(buf[p + 2 * j])
@@ -423,10 +438,29 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
             f |= F_RX
         s4 = _skip_ws(buf, e3, b)
         e4 = _tok_end(buf, s4, b)
-        if e4 == s4 or (buf[s4] | 32) == 114:
-            continue  # remote frame
+        if e4 == s4:
+            continue
         s5 = _skip_ws(buf, e4, b)
         e5 = _tok_end(buf, s5, b)
+        if (buf[s4] | 32) == 114:
+            # remote frame: an optional DLC token, read in `base` when it is all digits
+            code = 0
+            alldig = e5 > s5
+            for k in range(s5, e5):
+                if not (48 <= buf[k] <= 57):
+                    alldig = False
+            if alldig:
+                code, ok = _int_base(buf, s5, e5, base)
+                if not ok:
+                    continue
+            ts[r] = t
+            ident[r] = cid
+            flags[r] = f | F_REMOTE
+            dlc[r] = code
+            length[r] = 0
+            _zero_pad(data, r, 0)
+            status[r] = FRAME
+            continue
         code, ok = _int_base(buf, s5, e5, base)
         if not ok:
             continue
