@@ -37,6 +37,8 @@ _LEN2DLC = np.array(
 )
 
 
+_ERRORFRAME = np.frombuffer(b"ErrorFrame", dtype=np.uint8).copy()
+
 # ASCII whitespace as Python's str.split sees it
 _WS = np.zeros(256, dtype=np.bool_)
 _WS[[9, 10, 11, 12, 13, 28, 29, 30, 31, 32]] = True
@@ -245,8 +247,31 @@ def parse_candump(buf, starts, ends, high, status, ts, ident, flags, dlc, length
             if fl & 2:
                 f |= F_ESI
             p += 2
+        nhex = e3 - p
         if cid & 0x20000000 and cid & 0x80:
-            continue  # error frame
+            # error frame: python-can keeps only the time (Message defaults: extended, rx)
+            # the data must still be what the record pattern allows: hex pairs or R<digits>
+            okdata = True
+            if p < e3 and buf[p] == 82 and not f & F_FD:
+                for k in range(p + 1, e3):
+                    if not (48 <= buf[k] <= 57):
+                        okdata = False
+            elif nhex % 2:
+                okdata = False
+            else:
+                for k in range(p, e3):
+                    if _hexval(buf[k]) < 0:
+                        okdata = False
+            if not okdata:
+                continue
+            ts[r] = t
+            ident[r] = 0
+            flags[r] = F_ERROR | F_EXT | F_RX
+            dlc[r] = 0
+            length[r] = 0
+            _zero_pad(data, r, 0)
+            status[r] = FRAME
+            continue
         if p < e3 and buf[p] == 82 and not f & F_FD:
             # remote frame 'R[<decimal dlc>]' (the pattern python-can is given allows no more)
             code = 0
@@ -422,6 +447,20 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
         e2 = _tok_end(buf, s2, b)
         if e2 == s2:
             continue
+        if e2 - s2 == 10:
+            word = True
+            for k in range(10):
+                if buf[s2 + k] != _ERRORFRAME[k]:
+                    word = False
+            if word:  # "<t> <ch> ErrorFrame …": python-can keeps time and channel
+                ts[r] = t
+                ident[r] = 0
+                flags[r] = F_ERROR | F_EXT | F_RX
+                dlc[r] = 0
+                length[r] = 0
+                _zero_pad(data, r, 0)
+                status[r] = FRAME
+                continue
         f = 0
         idend = e2
         if (buf[e2 - 1] | 32) == 120:

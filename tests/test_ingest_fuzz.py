@@ -139,11 +139,13 @@ _SEEDS = {
         "(1.500000) vcan0 123#DEADBEEF",
         "(1.5) can1 12345678##1AABBCCDDEEFF0011 R",
         "(2.25) vcan0 7FF#R8 T",
+        "(3.0) vcan0 20000080#0000000000000008",
     ],
     ".asc": [
         "   0.010000 1  101             Rx   d 8 5C 00 E8 03 30 F8 B8 0B  Length = 1",
         "   2.000000 CANFD   1 Rx      300  Name  1 0 9 12 1 2 3 4 5 6 7 8 9 A B C 102203",
         "   2.510001 2  100x            Tx   r 8  Length = 1704000 BitCount = 145",
+        "   2.501010 1 ErrorFrame ECC: 10100010",
     ],
     ".csv": ["1.5,0x123,0,0,0,4,3q2+7w==", "1700000000.25,0x1abcdef,1,0,0,8,AAECAwQFBgc="],
     ".trc": ["      1      2501.000 DT 2      00C8 Tx -  8    09 08 07 06 05 04 03 02"],
@@ -186,7 +188,7 @@ def _key(m):
 )
 @given(
     st.sampled_from(sorted(_SEEDS)),
-    st.integers(0, 2),
+    st.integers(0, 3),
     st.lists(st.tuples(st.floats(0, 1), st.integers(0, 2), st.sampled_from(_ALPHABET)), max_size=3),
 )
 def test_fast_readers_read_each_line_as_python_can(tmp_path, kind, which, edits):
