@@ -22,6 +22,7 @@ import re
 from datetime import UTC, datetime, timedelta
 
 import can
+import numpy as np
 
 from . import _log_kernels as K
 from ._log_text import BLANK, FRAME, HEADER, PROBLEM
@@ -260,9 +261,8 @@ class TrcParser(TextParser):
         if self.version == 200 and not self.columns:
             self.version = -1  # python-can refuses such a file: every line is reported
 
-    def layout(self):
-        import numpy as np
-
+    def layout(self) -> np.ndarray:
+        """Column positions for the kernel (see ``_log_kernels.parse_trc``)."""
         c = self.columns
         cols = [c.get(k, -1) for k in ("O", "T", "B", "I", "d", "L", "l", "D")]
         return np.array([self.version, *cols, self.num_columns + 1], dtype=np.int64)
