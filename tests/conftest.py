@@ -18,7 +18,7 @@ def shared_dir() -> Path:
     IMU recordings); a user's checkout has no ../shared, CI has. ``NEARCUBIC_SHARED_DIR``
     points elsewhere (a git worktree one level deeper than the checkout).
     """
-    path = Path(os.environ.get("NEARCUBIC_SHARED_DIR", REPO_ROOT.parent / "shared"))
+    path = Path(os.environ.get("NEARCUBIC_SHARED_DIR") or REPO_ROOT.parent / "shared")
     if not path.is_dir():
         pytest.skip(f"external data not available: {path} does not exist")
     return path
