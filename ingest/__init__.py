@@ -36,7 +36,15 @@ from ._mapping import (
 )
 from ._propose import SIGNAL_PATTERNS, Proposal, SignalPattern, propose_mapping
 from ._report import DecodeReport, Reason, RejectExample
-from .exceptions import BusError, IngestError, LogFormatError, LogReadError, MappingError
+from .exceptions import (
+    AprilTagConfigError,
+    AprilTagConfigTypeError,
+    BusError,
+    IngestError,
+    LogFormatError,
+    LogReadError,
+    MappingError,
+)
 
 
 def decode_log(path: str | Path, mapping: Mapping | None = None) -> DecodeResult:
@@ -53,6 +61,8 @@ __all__ = [
     "SIGNAL_PATTERNS",
     "UNIT_SPELLINGS",
     "AccelerationSamples",
+    "AprilTagConfigError",
+    "AprilTagConfigTypeError",
     "BusError",
     "BusReader",
     "DecodeReport",
