@@ -35,7 +35,7 @@ def make_detector(corner_refinement: str = "subpix") -> cv2.aruco.ArucoDetector:
     ----------
     corner_refinement : {"subpix", "apriltag", "contour", "none"}
         OpenCV corner refinement (`cv2.aruco.CORNER_REFINE_*`, looked up by name).
-        ``"subpix"`` measured best on rendered tags here (see tests/apriltag/test_pose.py).
+        ``"subpix"`` measured best on rendered tags here (see tests/apriltag/test_apriltag_pose.py).
     """
     if corner_refinement not in _REFINEMENTS:
         raise ValueError(
