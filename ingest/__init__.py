@@ -39,6 +39,8 @@ from ._report import DecodeReport, Reason, RejectExample
 from .exceptions import (
     AprilTagConfigError,
     AprilTagConfigTypeError,
+    AprilTagFileNotFoundError,
+    AprilTagReadError,
     BusError,
     IngestError,
     LogFormatError,
@@ -63,6 +65,8 @@ __all__ = [
     "AccelerationSamples",
     "AprilTagConfigError",
     "AprilTagConfigTypeError",
+    "AprilTagFileNotFoundError",
+    "AprilTagReadError",
     "BusError",
     "BusReader",
     "DecodeReport",

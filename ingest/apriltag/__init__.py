@@ -16,10 +16,17 @@ Modules (private; everything public is re-exported here):
   image folders, globs and video files with their frame times, fed to `attitudes_from_frames`.
 
 Configuration problems raise `AprilTagConfigError` (a ``ValueError``) or, for a value of the
-wrong type, `AprilTagConfigTypeError` (also a ``TypeError``); see :mod:`ingest.exceptions`.
+wrong type, `AprilTagConfigTypeError` (also a ``TypeError``); unreadable images, video or
+times sidecars raise `AprilTagReadError` (a ``ValueError``) or, when missing,
+`AprilTagFileNotFoundError` (also a ``FileNotFoundError``). See :mod:`ingest.exceptions`.
 """
 
-from ..exceptions import AprilTagConfigError, AprilTagConfigTypeError
+from ..exceptions import (
+    AprilTagConfigError,
+    AprilTagConfigTypeError,
+    AprilTagFileNotFoundError,
+    AprilTagReadError,
+)
 from ._config import AprilTagConfig, TagPlacement, tag_corners
 from ._detection import DetectionReport, make_detector
 from ._pose import (
@@ -38,6 +45,8 @@ __all__ = [
     "AprilTagConfig",
     "AprilTagConfigError",
     "AprilTagConfigTypeError",
+    "AprilTagFileNotFoundError",
+    "AprilTagReadError",
     "DetectionReport",
     "TagAttitudes",
     "TagPlacement",

@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..exceptions import AprilTagFileNotFoundError, AprilTagReadError
 from ._config import AprilTagConfig
 from ._pose import TagAttitudes, attitudes_from_frames
 
@@ -32,10 +33,12 @@ def read_times_sidecar(path: str | Path) -> np.ndarray:
     ndarray, shape (F,)
     """
     path = Path(path)
+    if not path.is_file():
+        raise AprilTagFileNotFoundError(f"Times sidecar {path} does not exist")
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
         if reader.fieldnames is None or "time" not in reader.fieldnames:
-            raise ValueError(
+            raise AprilTagReadError(
                 f"Expected a `time` column in times sidecar {path}, got columns {reader.fieldnames}"
             )
         out = []
@@ -43,7 +46,7 @@ def read_times_sidecar(path: str | Path) -> np.ndarray:
             try:
                 out.append(float(row["time"]))
             except (TypeError, ValueError) as exc:
-                raise ValueError(
+                raise AprilTagReadError(
                     f"Expected a number in column `time` of {path} line {row_no}, "
                     f"got {row['time']!r}"
                 ) from exc
@@ -63,7 +66,7 @@ def _image_paths(source: str | Path | Sequence[str | Path]) -> list[Path]:
         paths = [Path(q) for q in source]
         where = "the given list"
     if not paths:
-        raise FileNotFoundError(f"No images ({', '.join(IMAGE_SUFFIXES)}) found in {where}")
+        raise AprilTagFileNotFoundError(f"No images ({', '.join(IMAGE_SUFFIXES)}) found in {where}")
     return paths
 
 
@@ -129,7 +132,9 @@ def attitudes_from_images(
         for p in paths:
             img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
             if img is None:
-                raise ValueError(f"Could not read image {p} (missing, corrupt or unsupported)")
+                raise AprilTagReadError(
+                    f"Could not read image {p} (missing, corrupt or unsupported)"
+                )
             yield img
 
     return attitudes_from_frames(frames(), t, config, **kwargs)
@@ -152,14 +157,14 @@ def attitudes_from_video(
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"Video file {path} does not exist")
+        raise AprilTagFileNotFoundError(f"Video file {path} does not exist")
     if sidecar is None and fps is None:
         default = path.with_name(path.name + ".times.csv")
         if default.exists():
             sidecar = default
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise ValueError(f"cv2.VideoCapture could not open {path}")
+        raise AprilTagReadError(f"cv2.VideoCapture could not open {path}")
     try:
         frames: list[np.ndarray] = []
         while True:
@@ -170,10 +175,10 @@ def attitudes_from_video(
         if sidecar is None and fps is None:
             fps = float(cap.get(cv2.CAP_PROP_FPS))
             if not fps > 0:
-                raise ValueError(f"{path} reports no frame rate; give `fps` or `sidecar`")
+                raise AprilTagReadError(f"{path} reports no frame rate; give `fps` or `sidecar`")
     finally:
         cap.release()
     if not frames:
-        raise ValueError(f"No frames could be decoded from {path}")
+        raise AprilTagReadError(f"No frames could be decoded from {path}")
     t = _frame_times(len(frames), None, sidecar, fps, t0, f"video {path}")
     return attitudes_from_frames(frames, t, config, **kwargs)

@@ -16,8 +16,11 @@ import pytest
 from apriltag_helpers import FILES, angle_deg, single_tag_dict, view
 from scipy.spatial.transform import Rotation
 
+from ingest import IngestError
 from ingest.apriltag import (
     AprilTagConfig,
+    AprilTagFileNotFoundError,
+    AprilTagReadError,
     attitudes_from_frames,
     attitudes_from_images,
     attitudes_from_video,
@@ -115,7 +118,38 @@ def test_frame_times_are_checked(tmp_path: Path) -> None:
         attitudes_from_images(tmp_path / "s", cfg)
     with pytest.raises(ValueError, match=re.escape("Expected 2 frame times for 2 images")):
         attitudes_from_images(tmp_path / "s", cfg, times=[0.0])
-    with pytest.raises(FileNotFoundError, match="No images"):
+    with pytest.raises(FileNotFoundError, match="No images") as info:
         attitudes_from_images(tmp_path / "nothing-*.png", cfg)
+    assert isinstance(info.value, AprilTagFileNotFoundError)  # in the ingest tree too
     res = attitudes_from_images(tmp_path / "s", cfg, fps=5.0, t0=10.0)
     assert len(res) == 0 and res.report.frames_without_tag == 2
+
+
+def test_unreadable_inputs_raise_read_errors(tmp_path: Path) -> None:
+    # What the readers read (images, video, sidecars) fails with the ingest tree's read errors,
+    # which keep ValueError / FileNotFoundError as bases (ingest.exceptions).
+    cfg = AprilTagConfig.from_dict(single_tag_dict())
+    blank = np.full((480, 640), 128, np.uint8)
+    write_image_sequence(tmp_path / "s", np.stack([blank, blank]), [0.0, 0.1])
+    sidecar = tmp_path / "s" / "times.csv"
+    sidecar.write_text("frame,t\n0,0.0\n1,0.1\n")
+    with pytest.raises(AprilTagReadError, match=re.escape("Expected a `time` column in times")):
+        attitudes_from_images(tmp_path / "s", cfg)
+    sidecar.write_text("time\n0.0\nsoon\n")
+    with pytest.raises(ValueError, match=re.escape("column `time` of")) as info:
+        attitudes_from_images(tmp_path / "s", cfg)
+    assert isinstance(info.value, AprilTagReadError) and isinstance(info.value, IngestError)
+    with pytest.raises(AprilTagFileNotFoundError, match=r"sidecar .*gone\.csv does not exist"):
+        attitudes_from_images(tmp_path / "s", cfg, sidecar=tmp_path / "gone.csv")
+    bad = tmp_path / "bad" / "0.png"
+    bad.parent.mkdir()
+    bad.write_bytes(b"not a png")
+    with pytest.raises(AprilTagReadError, match=re.escape(f"Could not read image {bad}")):
+        attitudes_from_images(bad.parent, cfg, fps=10.0)
+    with pytest.raises(FileNotFoundError, match=r"Video file .*none\.avi does not exist") as info:
+        attitudes_from_video(tmp_path / "none.avi", cfg, fps=10.0)
+    assert isinstance(info.value, AprilTagFileNotFoundError)
+    junk = tmp_path / "junk.avi"
+    junk.write_bytes(b"\0" * 1000)
+    with pytest.raises(AprilTagReadError, match=re.escape(str(junk))):
+        attitudes_from_video(junk, cfg, fps=10.0)
