@@ -274,7 +274,14 @@ class AprilTagConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> AprilTagConfig:
-        """Read and validate a TOML file (layout in the module docstring)."""
+        """Read and validate a TOML file (layout in the module docstring).
+
+        Raises
+        ------
+        AprilTagConfigError
+            Invalid TOML, or a missing, unknown or bad key (`AprilTagConfigTypeError` when a
+            value has the wrong type); the message names the key and the value.
+        """
         path = Path(path)
         with path.open("rb") as f:
             try:
@@ -285,7 +292,13 @@ class AprilTagConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> AprilTagConfig:
-        """Validate a parsed TOML document; errors name the offending key and value."""
+        """Validate a parsed TOML document; errors name the offending key and value.
+
+        Raises
+        ------
+        AprilTagConfigError
+            A missing, unknown or bad key (`AprilTagConfigTypeError`: wrong type).
+        """
         _reject_unknown(data, {"camera", "extrinsics", "tags"}, "<root>")
         cam = _table(data, "camera")
         _reject_unknown(cam, {"fx", "fy", "cx", "cy", "distortion", "width", "height"}, "camera")

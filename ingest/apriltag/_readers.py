@@ -31,6 +31,13 @@ def read_times_sidecar(path: str | Path) -> np.ndarray:
     Returns
     -------
     ndarray, shape (F,)
+
+    Raises
+    ------
+    AprilTagFileNotFoundError
+        `path` does not exist.
+    AprilTagReadError
+        No ``time`` column, or a value in it that is not a number (names the line).
     """
     path = Path(path)
     if not path.is_file():
@@ -115,6 +122,13 @@ def attitudes_from_images(
         Added to every frame time (camera clock → bus clock), seconds.
     **kwargs
         Passed to `attitudes_from_frames`.
+
+    Raises
+    ------
+    AprilTagFileNotFoundError
+        No image matches `source`, or the times sidecar does not exist.
+    AprilTagReadError
+        An image OpenCV cannot decode, or a malformed times sidecar.
     """
     paths = _image_paths(source)
     if times is None and sidecar is None and fps is None:
@@ -154,6 +168,14 @@ def attitudes_from_video(
     Frame times come from `sidecar` (CSV, ``time`` column) or, failing that, from
     ``index / fps`` with `fps` given or read from the container (``CAP_PROP_FPS``). A sidecar
     named ``<video>.times.csv`` is used when present and neither is given.
+
+    Raises
+    ------
+    AprilTagFileNotFoundError
+        The video or the times sidecar does not exist.
+    AprilTagReadError
+        OpenCV cannot open the video or decode any frame, the container reports no frame rate
+        (and none is given), or the times sidecar is malformed.
     """
     path = Path(path)
     if not path.is_file():
