@@ -51,7 +51,17 @@ from ._mapping import (
 )
 from ._propose import SIGNAL_PATTERNS, Proposal, SignalPattern, propose_mapping
 from ._report import DecodeReport, Reason, RejectExample
-from .exceptions import BusError, IngestError, LogFormatError, LogReadError, MappingError
+from .exceptions import (
+    AprilTagConfigError,
+    AprilTagConfigTypeError,
+    AprilTagFileNotFoundError,
+    AprilTagReadError,
+    BusError,
+    IngestError,
+    LogFormatError,
+    LogReadError,
+    MappingError,
+)
 
 
 def decode_log(path: str | Path, mapping: Mapping | None = None) -> DecodeResult:
@@ -71,6 +81,10 @@ __all__ = [
     "MAX_TIMESTAMP_JUMP",
     "TIMESTAMP_WINDOW",
     "AccelerationSamples",
+    "AprilTagConfigError",
+    "AprilTagConfigTypeError",
+    "AprilTagFileNotFoundError",
+    "AprilTagReadError",
     "BusError",
     "BusReader",
     "DecodeReport",
