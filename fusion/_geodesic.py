@@ -5,20 +5,25 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import _kernels
 from ._quat import qangle, qconj, qexp, qlog, qmul
 from ._so3 import as_rotation, as_times
 
 __all__ = ["Geodesic", "SphereGeodesic", "parallel_frame"]
 
-#: `Geodesic.fit` re-centres until the chart intercept (rad) is below this; each pass costs
-#: O(N) and gains about a factor 10. γ is only the linearisation point (the spline through
-#: the data is exact for any γ), so 1e-10 rad is far below anything that matters.
+#: `Geodesic.fit` iterates Gauss–Newton until the step (rad: |δc| and |δr|·max|t − t_ref|)
+#: is below this. γ is only the linearisation point (the spline through the data is exact
+#: for any γ), so 1e-10 rad is far below anything that matters.
 FIT_TOLERANCE = 1e-10
 FIT_MAX_PASSES = 20
-#: The re-centring passes run on at most this many evenly spaced samples; only the last pass
-#: uses all of them. The centre then differs from the all-sample fixed point by a second-order
-#: amount (≪ 1e-10 rad on the benchmarks), and a fit of 10⁶ samples costs ~2 passes, not ~7.
+#: The Gauss–Newton passes run on at most this many evenly spaced samples; then passes on all
+#: of them polish the result (usually one). The subsample only has to keep every residual
+#: well inside a half-turn, which the unwrapped initial rate guarantees.
 FIT_SUBSAMPLE = 4096
+#: Below this θ = ω|s| the left-Jacobian weights (1 − cos θ)/θ² and (θ − sin θ)/θ³ use their
+#: Taylor series (4 terms: truncation θ⁸/10! < 1e-14 relative at 0.1) instead of the
+#: cancelling closed forms (relative error ≈ 1e-16/θ³ there).
+JACOBIAN_SERIES_THRESHOLD = 0.1
 
 
 def parallel_frame(axis: np.ndarray) -> np.ndarray:
@@ -84,50 +89,118 @@ class Geodesic:
     def fit(
         cls, times: np.ndarray, rotations: Rotation | np.ndarray, t_ref: float | None = None
     ) -> Geodesic:
-        """Least-squares geodesic through samples.
+        """Least-squares geodesic through samples, any total turn.
 
-        Method: take the sample nearest `t_ref` (default: the mean time) as chart centre C,
-        write every sample in the exponential chart at C, φ_i = log(C⁻¹ x_i), and fit the line
-        φ_i ≈ c + (t_i − t_ref)·r by linear least squares; then move the centre to C·exp(c) and
-        repeat until the intercept c vanishes. At the fixed point γ(t) = C·exp((t − t_ref) r)
-        minimises Σ |log(C⁻¹x_i) − (t_i − t_ref) r|², a first-order stand-in for Σ d(x_i,
-        γ(t_i))² that is exact for data on a geodesic. The re-centring passes use at most
-        `FIT_SUBSAMPLE` evenly spaced samples, then one line fit uses all: cost O(N).
-        Requires the window's samples to lie within a half-turn of the centre.
+        Method: an initial rate r₀ is the least-squares slope of the accumulated consecutive
+        relative rotations Σ log(x_{j}⁻¹ x_{j+1}) against time: each step is small even when
+        the data turn many times, so the sum unwraps the motion (exact on a geodesic, where
+        every step is h·r). The centre starts at C₀ = x_k·exp(−s_k r₀), k the sample nearest
+        `t_ref` (default: the mean time). Then Gauss–Newton on the residuals in the moving
+        chart at γ(t_i), w_i = log(C⁻¹ x_i exp(−s_i r)) (= Ad·log(γ(t_i)⁻¹ x_i), same norm),
+        linearised through the left Jacobian of exp: γ ← C·exp(δc)·exp(s (r + δr)). The
+        fixed point minimises Σ d(x_i, γ(t_i))² to first order in the residuals and is
+        exact for data on a geodesic of any length. Passes run on at most `FIT_SUBSAMPLE`
+        evenly spaced samples, then on all of them: cost O(N) (compiled kernels).
 
         Parameters
         ----------
         times : array_like, shape (N,)
         rotations : Rotation of length N, or ndarray (N, 3, 3)
         t_ref : float, optional
+
+        Notes
+        -----
+        Consecutive samples must be less than a half-turn apart (as for any interpolation of
+        rotations, scipy's `RotationSpline` included): the steps are taken as the shortest.
         """
         t = as_times(times, minimum=1)
         rot = as_rotation(rotations, t.size)
         t_ref = float(np.mean(t)) if t_ref is None else float(t_ref)
+        if not np.isfinite(t_ref):
+            raise ValueError(f"Expected `t_ref` to be finite, got {t_ref}")
         s = t - t_ref
-        quat = rot.as_quat()
-        centre = quat[int(np.argmin(np.abs(s)))]
+        quat = np.ascontiguousarray(rot.as_quat())
+        rate = _kernels.accumulated_rate(t, quat)
+        k = int(np.argmin(np.abs(s)))
+        centre = qmul(quat[k], qexp(-s[k] * rate))
         sub = np.unique(np.linspace(0, t.size - 1, min(t.size, FIT_SUBSAMPLE)).astype(int))
-        for _ in range(FIT_MAX_PASSES):
-            centre, rate, intercept = _recentre(centre, quat[sub], s[sub])
-            if np.linalg.norm(intercept) < FIT_TOLERANCE:
-                break
-        if sub.size < t.size:
-            centre, rate, _ = _recentre(centre, quat, s)
+        subsets = [(s[sub], np.ascontiguousarray(quat[sub]))] if sub.size < t.size else []
+        span = float(np.abs(s).max())
+        for s_k, quat_k in [*subsets, (s, quat)]:
+            for _ in range(FIT_MAX_PASSES):
+                sums = _kernels.geodesic_normal_sums(
+                    s_k, quat_k, centre, rate, JACOBIAN_SERIES_THRESHOLD
+                )
+                step_c, step_r = _gauss_newton_step(s_k.size, rate, *sums)
+                centre = qmul(centre, qexp(step_c))
+                rate = rate + step_r
+                if max(np.linalg.norm(step_c), np.linalg.norm(step_r) * span) < FIT_TOLERANCE:
+                    break
         return cls(t_ref, Rotation.from_quat(centre), rate)
 
 
-def _recentre(
-    centre: np.ndarray, quat: np.ndarray, s: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One pass of `Geodesic.fit`: line fit φ ≈ c + s r in the chart at `centre`, move it."""
-    phi = qlog(qmul(qconj(centre), quat))
-    s_c = s - s.mean()
-    ss = float(s_c @ s_c)
-    phi_mean = phi.mean(axis=0)
-    rate = (s_c @ (phi - phi_mean)) / ss if ss > 0 else np.zeros(3)
-    intercept = phi_mean - s.mean() * rate
-    return qmul(centre, qexp(intercept)), rate, intercept
+def _jacobian_weights(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(1 − cos θ)/θ² and (θ − sin θ)/θ³ of the left Jacobian of exp, stable at θ → 0."""
+    t2 = theta * theta
+    small = theta < JACOBIAN_SERIES_THRESHOLD
+    safe = np.where(small, 1.0, theta)
+    p = np.where(small, 0.5 - t2 / 24 + t2**2 / 720 - t2**3 / 40320, (1 - np.cos(safe)) / safe**2)
+    q = np.where(
+        small, 1 / 6 - t2 / 120 + t2**2 / 5040 - t2**3 / 362880, (safe - np.sin(safe)) / safe**3
+    )
+    return p, q
+
+
+def _normal_sums(
+    s: np.ndarray, quat: np.ndarray, centre: np.ndarray, rate: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy reference of `_kernels.geodesic_normal_sums` (the sums of one Gauss–Newton step).
+
+    With γ(t) = C exp(s r), the step γ ← C exp(δc) exp(s (r + δr)) changes the residual
+    w_i = log(C⁻¹ x_i exp(−s_i r)) by −(δc + B_i δr) to first order, B_i = s_i J_l(s_i r) =
+    s_i I + β_i K + γ_i K² with K = hat(r), θ_i = ω|s_i|, β_i = s_i² (1 − cos θ_i)/θ_i² and
+    γ_i = s_i³ (θ_i − sin θ_i)/θ_i³. The normal equations need only the returned sums.
+    """
+    omega = float(np.linalg.norm(rate))
+    w = qlog(qmul(qmul(qconj(centre), quat), qexp(-s[:, None] * rate)))
+    p, q = _jacobian_weights(np.abs(s) * omega)
+    beta, gamma = s * s * p, s**3 * q
+    scalars = np.array(
+        [
+            s.sum(),
+            beta.sum(),
+            gamma.sum(),
+            (s * s).sum(),
+            (2 * s * gamma - beta**2 - omega**2 * gamma**2).sum(),
+        ]
+    )
+    vectors = np.stack([w.sum(axis=0), s @ w, beta @ w, gamma @ w])
+    return scalars, vectors
+
+
+def _hat(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _gauss_newton_step(
+    n: int, rate: np.ndarray, scalars: np.ndarray, vectors: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(δc, δr) minimising Σ |w_i − δc − B_i δr|² from the sums of `_normal_sums`.
+
+    Σ B_i = (Σs) I + (Σβ) K + (Σγ) K² and, as Kᵀ = −K and K⁴ = −ω² K²,
+    Σ B_iᵀ B_i = (Σs²) I + Σ(2sγ − β² − ω²γ²) K². A least-squares solve (not `solve`) keeps
+    the rate at zero when it is not determined (one sample, or one distinct time).
+    """
+    s_sum, beta_sum, gamma_sum, ss_sum, quad_sum = scalars
+    w_sum, sw_sum, betaw_sum, gammaw_sum = vectors
+    k = _hat(rate)
+    k2 = k @ k
+    eye = np.eye(3)
+    cross_block = s_sum * eye + beta_sum * k + gamma_sum * k2
+    normal = np.block([[n * eye, cross_block], [cross_block.T, ss_sum * eye + quad_sum * k2]])
+    rhs = np.concatenate([w_sum, sw_sum - k @ betaw_sum + k2 @ gammaw_sum])
+    step = np.linalg.lstsq(normal, rhs, rcond=None)[0]
+    return step[:3], step[3:]
 
 
 class SphereGeodesic:

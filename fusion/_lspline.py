@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solveh_banded
 
+from . import _kernels
 from ._exceptions import ConjugateIntervalError
 
 __all__ = ["SERIES_THRESHOLD", "NaturalLSpline"]
@@ -120,6 +121,9 @@ class NaturalLSpline:
         Values f_i of each component at the knots.
     a : ndarray, shape (C,)
         L = D² + a² per component, a ≥ 0; a = 0 gives the natural cubic spline.
+    compiled : bool, default True
+        Solve with the compiled Thomas kernel (`_kernels.lspline_moments`); False uses the
+        numpy/LAPACK reference (the tests' oracle).
 
     Raises
     ------
@@ -127,7 +131,9 @@ class NaturalLSpline:
         If some interval has a·h ≥ π: there the tridiagonal system is singular (MATH §2).
     """
 
-    def __init__(self, knots: np.ndarray, values: np.ndarray, a: np.ndarray) -> None:
+    def __init__(
+        self, knots: np.ndarray, values: np.ndarray, a: np.ndarray, compiled: bool = True
+    ) -> None:
         self.knots = knots
         self.values = values
         self.a = np.asarray(a, dtype=float)
@@ -149,7 +155,13 @@ class NaturalLSpline:
             return  # no interior knot: m_0 = m_n = 0 determine everything
         for a_value in np.unique(self.a):
             cols = np.flatnonzero(self.a == a_value)
-            self.m[1:-1, cols] = self._solve(h, values[:, cols], float(a_value))
+            if compiled:
+                self.m[:, cols] = _kernels.lspline_moments(
+                    knots, np.ascontiguousarray(values[:, cols]), float(a_value),
+                    _ALPHA, _BETA, SERIES_THRESHOLD,
+                )  # fmt: skip
+            else:  # the numpy reference (LAPACK's banded Cholesky)
+                self.m[1:-1, cols] = self._solve(h, values[:, cols], float(a_value))
 
     @staticmethod
     def _solve(h: np.ndarray, f: np.ndarray, a: float) -> np.ndarray:

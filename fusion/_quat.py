@@ -8,7 +8,23 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cross", "matvec", "qangle", "qapply", "qapply_inv", "qconj", "qexp", "qlog", "qmul"]
+__all__ = [
+    "QLOG_SMALL",
+    "cross",
+    "matvec",
+    "qangle",
+    "qapply",
+    "qapply_inv",
+    "qconj",
+    "qexp",
+    "qlog",
+    "qmul",
+]
+
+
+#: Below this |q_xyz| the ratio angle/|q_xyz| of `qlog` is replaced by its limit 2/q_w: the
+#: relative error of the limit is ~|q_xyz|²/3 ≈ 3e-25, far below rounding.
+QLOG_SMALL = 1e-12
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -55,9 +71,13 @@ def qlog(q: np.ndarray) -> np.ndarray:
     """Rotation vector (M, 3) of unit quaternions q (M, 4), angle in [0, π]."""
     q = q * np.where(q[..., 3:] < 0, -1.0, 1.0)
     s = np.linalg.norm(q[..., :3], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(s, q[..., 3:])
-    # angle / s → 2 / w as s → 0 (w ≈ 1): use 2/w·(angle/2)/tan… simply guard the ratio.
-    ratio = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0 / q[..., 3:])
+    w = q[..., 3:]
+    angle = 2.0 * np.arctan2(s, w)
+    # angle / s → 2 / w as s → 0 (then w ≈ 1). Each branch is computed only where it is used:
+    # a half-turn has w = 0, and evaluating 2 / w there would warn (divide by zero).
+    small = s <= QLOG_SMALL
+    ratio = np.divide(angle, s, out=np.empty_like(s), where=~small)
+    np.divide(2.0, w, out=ratio, where=small)
     return ratio * q[..., :3]
 
 

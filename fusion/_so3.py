@@ -9,6 +9,7 @@ from ._exceptions import FarFromGeodesicError
 
 __all__ = [
     "HALF_TURN_MARGIN",
+    "MIN_QUATERNION_NORM",
     "ORTHOGONALITY_TOLERANCE",
     "as_rotation",
     "as_times",
@@ -16,6 +17,8 @@ __all__ = [
     "cayley_inverse",
     "cayley_inverse_quat",
     "cayley_quat",
+    "half_turn_error",
+    "rotation_from_quat",
     "rotation_angle",
 ]
 
@@ -63,11 +66,26 @@ def as_rotation(rotations: object, n: int | None = None, name: str = "rotations"
     if isinstance(rotations, Rotation):
         if rotations.single:
             raise ValueError(f"Expected `{name}` to be a stack of rotations, got a single one")
+        shape = tuple(getattr(rotations, "shape", (len(rotations),)))
+        if len(shape) != 1:
+            raise ValueError(
+                f"Expected `{name}` to be a 1-D stack of rotations, shape (N,), got a Rotation "
+                f"of shape {shape}"
+            )
         rot = rotations
     else:
-        mats = np.asarray(rotations, dtype=float)
+        try:
+            mats = np.asarray(rotations, dtype=float)
+        except (TypeError, ValueError) as error:
+            raise ValueError(
+                f"Expected `{name}` to be a Rotation or an (N, 3, 3) array of rotation "
+                f"matrices, got {type(rotations).__name__}: {error}"
+            ) from None
         if mats.ndim != 3 or mats.shape[1:] != (3, 3):
-            raise ValueError(f"Expected `{name}` to have shape (N, 3, 3), got {mats.shape}")
+            raise ValueError(
+                f"Expected `{name}` to be a Rotation or an (N, 3, 3) array of rotation "
+                f"matrices, got shape {mats.shape}"
+            )
         bad = np.flatnonzero(~np.isfinite(mats).all(axis=(1, 2)))
         if bad.size:
             raise ValueError(f"Expected `{name}` to be finite, got NaN/inf at index {bad[0]}")
@@ -90,6 +108,42 @@ def as_rotation(rotations: object, n: int | None = None, name: str = "rotations"
     if n is not None and len(rot) != n:
         raise ValueError(f"Expected `{name}` to have length {n} (as `times`), got {len(rot)}")
     return rot
+
+
+#: A quaternion with norm below this cannot be normalised meaningfully (scipy: "Found zero
+#: norm quaternions"); real ones have norm ≈ 1, float32-decoded ones to ~1e-7.
+MIN_QUATERNION_NORM = 1e-6
+
+
+def rotation_from_quat(quat: object, name: str = "quaternions") -> Rotation:
+    """`Rotation.from_quat` (scalar last) with errors naming `name` and the first bad index.
+
+    Parameters
+    ----------
+    quat : array_like, shape (N, 4) or (4,)
+
+    Raises
+    ------
+    ValueError
+        Wrong shape, a non-finite entry, or a norm below `MIN_QUATERNION_NORM` (index named).
+    """
+    q = np.asarray(quat, dtype=float)
+    if q.ndim not in (1, 2) or q.shape[-1] != 4:
+        raise ValueError(f"Expected `{name}` to have shape (N, 4) or (4,), got {q.shape}")
+    rows = q.reshape(-1, 4)
+    bad = np.flatnonzero(~np.isfinite(rows).all(axis=1))
+    if bad.size:
+        raise ValueError(
+            f"Expected `{name}` to be finite, got {rows[bad[0]].tolist()} at index {bad[0]}"
+        )
+    norm = np.linalg.norm(rows, axis=1)
+    bad = np.flatnonzero(norm < MIN_QUATERNION_NORM)
+    if bad.size:
+        raise ValueError(
+            f"Expected `{name}` to be non-zero quaternions, got norm {norm[bad[0]]:.3g} "
+            f"< {MIN_QUATERNION_NORM:g} at index {bad[0]}"
+        )
+    return Rotation.from_quat(q)
 
 
 def cayley_quat(v: np.ndarray) -> np.ndarray:
@@ -118,11 +172,18 @@ def cayley_inverse_quat(
     if bad.size:
         i = bad[0]
         angle = 2.0 * np.arctan2(np.linalg.norm(q[i, :3]), abs(q[i, 3]))
-        raise FarFromGeodesicError(
-            f"Expected every sample of `{name}` to be less than a half-turn (π) from "
-            f"{relative_to}, got {np.degrees(angle):.4f}° at index {i}"
-        )
+        raise half_turn_error(angle, i, name, relative_to)
     return 2.0 * q[:, :3] / q[:, 3:]
+
+
+def half_turn_error(
+    angle: float, index: int, name: str = "rotations", relative_to: str = "the geodesic"
+) -> FarFromGeodesicError:
+    """The `FarFromGeodesicError` for a sample `angle` rad (≈ π) from `relative_to`."""
+    return FarFromGeodesicError(
+        f"Expected every sample of `{name}` to be less than a half-turn (π) from "
+        f"{relative_to}, got {np.degrees(angle):.4f}° at index {index}"
+    )
 
 
 def cayley_inverse(

@@ -8,14 +8,30 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import _kernels
 from ._exceptions import PoorApproximationWarning
 from ._geodesic import Geodesic
-from ._lspline import NaturalLSpline
+from ._lspline import _PHI, _PHI_V, SERIES_THRESHOLD, NaturalLSpline
 from ._quadrature import segment_energy
 from ._quat import cross, matvec, qangle, qapply, qapply_inv, qconj, qmul
-from ._so3 import as_rotation, as_times, cayley_inverse_quat, cayley_quat
+from ._so3 import (
+    HALF_TURN_MARGIN,
+    as_rotation,
+    as_times,
+    cayley_inverse_quat,
+    cayley_quat,
+    half_turn_error,
+)
 
-__all__ = ["POOR_APPROXIMATION_MU", "NearlyCubicSpline", "check_eval_times"]
+__all__ = [
+    "POOR_APPROXIMATION_MU",
+    "NearlyCubicSpline",
+    "check_eval_times",
+    "check_order",
+    "curve_from_offset",
+    "frame_coordinates",
+    "offset_coordinates_numpy",
+]
 
 #: µ_γ(D) (rad) past which we warn. The spline solves the problem linearised about γ: it
 #: satisfies the Riemannian cubic equation up to O(µ²) while the accelerations it models are
@@ -36,6 +52,26 @@ def check_eval_times(times: object, t0: float, t1: float) -> np.ndarray:
             f"Expected `times` within the knots [{t0}, {t1}], got {t[bad[0]]} at index {bad[0]}"
         )
     return t
+
+
+def check_order(order: object) -> int:
+    """`order` as an int in {0, 1, 2}: `TypeError` if not an integer (1.0, True)."""
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
+        raise TypeError(
+            f"Expected `order` to be an int (0, 1 or 2), got {order!r} of type "
+            f"{type(order).__name__}"
+        )
+    if order not in (0, 1, 2):
+        raise ValueError(f"Expected `order` to be 0, 1 or 2, got {order!r}")
+    return int(order)
+
+
+def offset_coordinates_numpy(
+    geodesic: Geodesic, t: np.ndarray, quat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy reference of `_kernels.offset_coordinates`: d(x_i, γ(t_i)) (N,), z (N, 3)."""
+    relative = qmul(qconj(geodesic.quat(t)), quat)
+    return qangle(relative), frame_coordinates(geodesic, t, cayley_inverse_quat(relative))
 
 
 def _rotate_normal_plane(z: list[np.ndarray], a: float, theta: np.ndarray) -> list[np.ndarray]:
@@ -157,9 +193,17 @@ class NearlyCubicSpline:
         self.times = t
         self.rotations = rot
         self.geodesic = geodesic
-        relative = qmul(qconj(geodesic.quat(t)), rot.as_quat())
-        self.offsets = qangle(relative)
-        v = cayley_inverse_quat(relative)
+        self.offsets, f, bad = _kernels.offset_coordinates(
+            t,
+            np.ascontiguousarray(rot.as_quat()),
+            geodesic.t_ref,
+            geodesic._start_quat,
+            geodesic.rate,
+            geodesic.frame,
+            HALF_TURN_MARGIN,
+        )
+        if bad >= 0:
+            raise half_turn_error(self.offsets[bad], bad)
         mu = float(self.offsets.max())
         if mu > POOR_APPROXIMATION_MU:
             warnings.warn(
@@ -171,7 +215,6 @@ class NearlyCubicSpline:
             )
         # Normal-plane rotation rate of the parallel frame (Lemma 6.1): a = ω/2.
         self._a = 0.5 * geodesic.omega
-        f = frame_coordinates(geodesic, t, v)
         self._lspline = NaturalLSpline(t, f, np.array([0.0, self._a, self._a]))
 
     def distance_to_geodesic(self) -> float:
@@ -202,17 +245,33 @@ class NearlyCubicSpline:
         Rotation of length M, or ndarray, shape (M, 3)
             A single Rotation, or shape (3,), for a scalar `times` (as `RotationSpline`).
         """
-        if order not in (0, 1, 2):
-            raise ValueError(f"Expected `order` to be 0, 1 or 2, got {order!r}")
+        order = check_order(order)
         if frame not in ("body", "world"):
             raise ValueError(f'Expected `frame` to be "body" or "world", got {frame!r}')
-        t = check_eval_times(times, self.times[0], self.times[-1])
-        out = curve_from_offset(self.geodesic, t, self._lspline(t, order))
+        t = np.ascontiguousarray(check_eval_times(times, self.times[0], self.times[-1]))
+        geodesic = self.geodesic
+        value = _kernels.evaluate_nearly_cubic(
+            t, self.times, self._lspline.values, self._lspline.m, self._a, geodesic.t_ref,
+            geodesic._start_quat, geodesic.rate, geodesic.frame, order, frame == "world",
+            _PHI, _PHI_V, SERIES_THRESHOLD,
+        )  # fmt: skip
         single = np.ndim(times) == 0  # as scipy: a scalar time gives a single result
         if order == 0:
-            return Rotation.from_quat(out[0][0] if single else out[0])
-        value = qapply(out[0], out[order]) if frame == "world" else out[order]
+            return Rotation.from_quat(value[0] if single else value)
         return value[0] if single else value
+
+    def _evaluate_numpy(
+        self, times: np.ndarray, order: int = 0, frame: Literal["body", "world"] = "body"
+    ) -> np.ndarray:
+        """Numpy reference of `__call__` (the oracle of the compiled kernel in the tests).
+
+        Returns quaternions (M, 4) for order 0, else (M, 3).
+        """
+        t = check_eval_times(times, self.times[0], self.times[-1])
+        out = curve_from_offset(self.geodesic, t, self._lspline(t, order))
+        if order == 0:
+            return out[0]
+        return qapply(out[0], out[order]) if frame == "world" else out[order]
 
     def energy(self, per_segment: bool = False) -> float | np.ndarray:
         """The paper's J = ∫ |∇ₜx′|² dt = ∫ |ω̇|² dt, by Gauss quadrature per interval.

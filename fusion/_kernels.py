@@ -1,0 +1,402 @@
+"""Compiled (numba) per-sample and per-point kernels of the SO(3) nearly cubic spline.
+
+Each kernel fuses what the numpy implementation does in ~10–30 array passes into one loop,
+without temporaries. The numpy code stays as the reference: ``tests/test_kernels.py``
+asserts kernel == numpy to 1e-12 on random splines, in the Taylor branch and at knots.
+
+Quaternions are scalar last (scipy's order). Everything here is private and takes plain
+arrays; validation happens in the callers. ``cache=True`` stores the machine code next to
+this module (``__pycache__``) or, when that folder is not writable (a read-only install),
+in numba's user-wide cache (``NUMBA_CACHE_DIR`` if set, else ``~/.cache/numba``): only the
+first call on a machine compiles.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ._quat import QLOG_SMALL
+
+__all__ = [
+    "accumulated_rate",
+    "evaluate_nearly_cubic",
+    "geodesic_normal_sums",
+    "lspline_moments",
+    "offset_coordinates",
+]
+
+
+@njit(cache=True)
+def _qmul(px, py, pz, pw, qx, qy, qz, qw):
+    return (
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+        pw * qw - px * qx - py * qy - pz * qz,
+    )
+
+
+@njit(cache=True)
+def _qlog(x, y, z, w):
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    s = math.sqrt(x * x + y * y + z * z)
+    ratio = 2.0 * math.atan2(s, w) / s if s > QLOG_SMALL else 2.0 / w
+    return ratio * x, ratio * y, ratio * z
+
+
+@njit(cache=True)
+def accumulated_rate(t, quat):
+    """Least-squares slope of the accumulated body increments Σ log(x_{j}⁻¹ x_{j+1}) vs t, (3,).
+
+    Consecutive relative rotations are small even when the total turn is many half-turns, so
+    their running sum unwraps the motion; on a geodesic every increment is exactly h·r.
+    """
+    n = t.size
+    out = np.zeros(3)
+    if n < 2:
+        return out
+    t_mean = 0.0
+    for i in range(n):
+        t_mean += t[i]
+    t_mean /= n
+    cx = cy = cz = 0.0
+    sx = sy = sz = 0.0
+    stt = 0.0
+    for i in range(n):
+        if i > 0:
+            dx, dy, dz = _qlog(
+                *_qmul(
+                    -quat[i - 1, 0], -quat[i - 1, 1], -quat[i - 1, 2], quat[i - 1, 3],
+                    quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
+                )
+            )  # fmt: skip
+            cx += dx
+            cy += dy
+            cz += dz
+        d = t[i] - t_mean
+        sx += d * cx
+        sy += d * cy
+        sz += d * cz
+        stt += d * d
+    if stt > 0.0:
+        out[0], out[1], out[2] = sx / stt, sy / stt, sz / stt
+    return out
+
+
+@njit(cache=True)
+def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
+    """Sums of one Gauss–Newton step of `Geodesic.fit` (see `_geodesic._normal_sums`).
+
+    Returns (scalars (5,), vectors (4, 3)): Σs, Σβ, Σγ, Σs², Σ(2sγ − β² − ω²γ²) and Σw, Σsw,
+    Σβw, Σγw, with w_i = log(C⁻¹ x_i exp(−s_i r)) and β, γ the left-Jacobian weights.
+    """
+    omega = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)
+    cx, cy, cz, cw = -centre[0], -centre[1], -centre[2], centre[3]
+    scal = np.zeros(5)
+    vec = np.zeros((4, 3))
+    for i in range(s.size):
+        si = s[i]
+        theta = abs(si) * omega
+        half = 0.5 * si * omega
+        sh = math.sin(half) / omega if omega > 0.0 else 0.5 * si
+        # exp(−s r) = (−sin(ωs/2) r/ω, cos(ωs/2))
+        ex, ey, ez, ew = -sh * rate[0], -sh * rate[1], -sh * rate[2], math.cos(half)
+        y = _qmul(cx, cy, cz, cw, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
+        wx, wy, wz = _qlog(*_qmul(y[0], y[1], y[2], y[3], ex, ey, ez, ew))
+        if theta < series_threshold:
+            t2 = theta * theta
+            p = 0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2 * t2 * t2 / 40320.0
+            q = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2 * t2 * t2 / 362880.0
+        else:
+            p = (1.0 - math.cos(theta)) / (theta * theta)
+            q = (theta - math.sin(theta)) / (theta * theta * theta)
+        beta = si * si * p
+        gamma = si * si * si * q
+        scal[0] += si
+        scal[1] += beta
+        scal[2] += gamma
+        scal[3] += si * si
+        scal[4] += 2.0 * si * gamma - beta * beta - omega * omega * gamma * gamma
+        for k, c in enumerate((1.0, si, beta, gamma)):
+            vec[k, 0] += c * wx
+            vec[k, 1] += c * wy
+            vec[k, 2] += c * wz
+    return scal, vec
+
+
+@njit(cache=True)
+def offset_coordinates(t, quat, t_ref, start, rate, frame, half_turn_margin):
+    """Distances d(x_i, γ(t_i)), frame coordinates z_i of V_i = cay⁻¹(γ(t_i)⁻¹ x_i), bad index.
+
+    Fuses `Geodesic.quat`, `qmul`, `qangle`, `cayley_inverse_quat` and `frame_coordinates`.
+    The last output is the first index with |q_w| < `half_turn_margin` (−1 if none); its
+    outputs are left unset and the caller raises.
+    """
+    n = t.size
+    omega = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)
+    offsets = np.empty(n)
+    z = np.empty((n, 3))
+    bad = -1
+    for i in range(n):
+        si = t[i] - t_ref
+        half = 0.5 * si * omega
+        sh = math.sin(half) / omega if omega > 0.0 else 0.5 * si
+        ch = math.cos(half)
+        g = _qmul(start[0], start[1], start[2], start[3], sh * rate[0], sh * rate[1],
+                  sh * rate[2], ch)  # fmt: skip
+        rx, ry, rz, rw = _qmul(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
+                               quat[i, 3])  # fmt: skip
+        norm_xyz = math.sqrt(rx * rx + ry * ry + rz * rz)
+        offsets[i] = 2.0 * math.atan2(norm_xyz, abs(rw))
+        if abs(rw) < half_turn_margin:
+            if bad < 0:
+                bad = i
+            continue
+        k = 2.0 / rw
+        vx, vy, vz = k * rx, k * ry, k * rz
+        # Pᵀ V, then turn the normal plane by θ = ω s / 2
+        w0 = frame[0, 0] * vx + frame[1, 0] * vy + frame[2, 0] * vz
+        w1 = frame[0, 1] * vx + frame[1, 1] * vy + frame[2, 1] * vz
+        w2 = frame[0, 2] * vx + frame[1, 2] * vy + frame[2, 2] * vz
+        c, sn = math.cos(half), math.sin(half)
+        z[i, 0] = w0
+        z[i, 1] = c * w1 - sn * w2
+        z[i, 2] = sn * w1 + c * w2
+    return offsets, z, bad
+
+
+@njit(cache=True)
+def _series(coeffs, x2):
+    out = 0.0
+    for k in range(coeffs.size - 1, -1, -1):
+        out = out * x2 + coeffs[k]
+    return out
+
+
+@njit(cache=True)
+def _alpha_beta(h, a, alpha_coeffs, beta_coeffs, series_threshold):
+    x = a * h
+    if x < series_threshold:
+        x2 = x * x
+        return h * _series(alpha_coeffs, x2), h * _series(beta_coeffs, x2)
+    s, c = math.sin(x), math.cos(x)
+    d = 2.0 * x * s
+    return h * (x * c / s - 1.0) / d, h * (x / s - c) / d
+
+
+@njit(cache=True)
+def lspline_moments(knots, f, a, alpha_coeffs, beta_coeffs, series_threshold):
+    """m = Lz at the knots (n + 1, C) of the natural L-splines of the columns of f, one `a`.
+
+    The symmetric tridiagonal C¹ system (see `NaturalLSpline._solve`) is positive definite
+    and diagonally dominant for a·h < π (β − |α| > 0), so elimination without pivoting
+    (Thomas) is stable; one factorisation serves every column.
+    """
+    n = knots.size - 1
+    cols = f.shape[1]
+    m = np.zeros((n + 1, cols))
+    if n < 2:
+        return m
+    interior = n - 1
+    diag = np.empty(interior)
+    upper = np.empty(interior)  # upper[j] couples unknown j and j + 1
+    rhs = np.empty((interior, cols))
+    h_prev = knots[1] - knots[0]
+    _, be_prev = _alpha_beta(h_prev, a, alpha_coeffs, beta_coeffs, series_threshold)
+    x_prev = a * h_prev
+    c_prev = math.cos(x_prev)
+    k_prev = (x_prev / math.sin(x_prev) if x_prev > 0.0 else 1.0) / h_prev
+    for j in range(interior):
+        h = knots[j + 2] - knots[j + 1]
+        al, be = _alpha_beta(h, a, alpha_coeffs, beta_coeffs, series_threshold)
+        x = a * h
+        c = math.cos(x)
+        k = (x / math.sin(x) if x > 0.0 else 1.0) / h
+        diag[j] = be_prev + be
+        upper[j] = -al
+        for col in range(cols):
+            rhs[j, col] = k * (f[j + 2, col] - c * f[j + 1, col]) - k_prev * (
+                c_prev * f[j + 1, col] - f[j, col]
+            )
+        c_prev, k_prev, be_prev = c, k, be
+    # forward elimination
+    for j in range(1, interior):
+        w = upper[j - 1] / diag[j - 1]
+        diag[j] -= w * upper[j - 1]
+        for col in range(cols):
+            rhs[j, col] -= w * rhs[j - 1, col]
+    for col in range(cols):
+        m[interior, col] = rhs[interior - 1, col] / diag[interior - 1]
+    for j in range(interior - 2, -1, -1):
+        for col in range(cols):
+            m[j + 1, col] = (rhs[j, col] - upper[j] * m[j + 2, col]) / diag[j]
+    return m
+
+
+@njit(cache=True)
+def _poly_series(coeffs, x2, v):
+    """Σ_k x^{2k} p_k(v), row k of `coeffs` holding p_k (low degree first)."""
+    out = 0.0
+    for k in range(coeffs.shape[0] - 1, -1, -1):
+        q = 0.0
+        for j in range(coeffs.shape[1] - 1, -1, -1):
+            q = q * v + coeffs[k, j]
+        out = out * x2 + q
+    return out
+
+
+@njit(cache=True)
+def _cubic_basis(h, v, order):
+    """S, G (natural cubic) and their `order`-th u-derivative at v."""
+    if order == 0:
+        return v, h * h * (v * v * v - v) / 6.0
+    if order == 1:
+        return 1.0 / h, h * (3.0 * v * v - 1.0) / 6.0
+    return 0.0, v
+
+
+@njit(cache=True)
+def evaluate_nearly_cubic(
+    times, knots, values, moments, a, t_ref, start, rate, frame, order, world,
+    phi, phi_v, series_threshold,
+):  # fmt: skip
+    """x(t) (order 0, quaternions (M, 4)) or ω / ω̇ (orders 1, 2, (M, 3)) of the spline.
+
+    One pass per point fuses: the interval search, the L-spline basis of component 0 (cubic)
+    and components 1, 2 (L = D² + a², Taylor series or closed form per interval), the turn of
+    the normal plane by θ = a (t − t_ref) (`_rotate_normal_plane`), V = P y, the Cayley map,
+    the product with γ(t) (`curve_from_offset`) and, for ``world``, the rotation by x(t).
+    `moments` are m = Lz at the knots (n + 1, 3); `phi`, `phi_v` the Taylor tables of Φ, Φ_v.
+    """
+    n = knots.size - 1
+    m_out = times.size
+    out = np.empty((m_out, 4 if order == 0 else 3))
+    omega = 2.0 * a
+    z = np.empty((3, 3))  # z[k, c]: k-th derivative of component c
+    vk = np.empty((3, 3))  # V and its derivatives
+    bs = np.empty((3, 2))  # S, G basis and derivatives: left end (argument w), right end (v)
+    bg = np.empty((3, 2))
+    for p in range(m_out):
+        t = times[p]
+        # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`
+        lo, hi = 0, n + 1
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if knots[mid] <= t:
+                lo = mid + 1
+            else:
+                hi = mid
+        i = min(max(lo - 1, 0), n - 1)
+        h = knots[i + 1] - knots[i]
+        v = (t - knots[i]) / h
+        w = 1.0 - v
+        for k in range(order + 1):
+            sign = -1.0 if k % 2 else 1.0
+            s_r, g_r = _cubic_basis(h, v, k)
+            s_l, g_l = _cubic_basis(h, w, k)
+            z[k, 0] = (sign * (values[i, 0] * s_l + moments[i, 0] * g_l) + values[i + 1, 0] * s_r
+                       + moments[i + 1, 0] * g_r)  # fmt: skip
+        if a == 0.0:
+            for k in range(order + 1):
+                sign = -1.0 if k % 2 else 1.0
+                s_r, g_r = _cubic_basis(h, v, k)
+                s_l, g_l = _cubic_basis(h, w, k)
+                for c in (1, 2):
+                    z[k, c] = (sign * (values[i, c] * s_l + moments[i, c] * g_l)
+                               + values[i + 1, c] * s_r + moments[i + 1, c] * g_r)  # fmt: skip
+        else:
+            x = a * h
+            sx, cx = math.sin(x), math.cos(x)
+            inv_sin = 1.0 / sx
+            sv, cv = math.sin(x * v), math.cos(x * v)
+            sw, cw = math.sin(x * w), math.cos(x * w)
+            bs[0, 0], bs[0, 1] = sw * inv_sin, sv * inv_sin
+            if x < series_threshold:
+                x2 = x * x
+                g_l = _poly_series(phi, x2, w)
+                g_r = _poly_series(phi, x2, v)
+                gv_l = _poly_series(phi_v, x2, w)
+                gv_r = _poly_series(phi_v, x2, v)
+            else:
+                den = 2.0 * x * sx * sx
+                g_l = (cx * sw - w * sx * cw) / den
+                g_r = (cx * sv - v * sx * cv) / den
+                gv_l = ((x * cx - sx) * cw + w * x * sx * sw) / den
+                gv_r = ((x * cx - sx) * cv + v * x * sx * sv) / den
+            bg[0, 0], bg[0, 1] = h * h * g_l, h * h * g_r
+            bs[1, 0], bs[1, 1] = cw * (a * inv_sin), cv * (a * inv_sin)
+            bg[1, 0], bg[1, 1] = h * gv_l, h * gv_r
+            a2 = a * a
+            for e in range(2):
+                bs[2, e] = -a2 * bs[0, e]
+                bg[2, e] = -a2 * bg[0, e] + bs[0, e]
+            for k in range(order + 1):
+                sign = -1.0 if k % 2 else 1.0
+                for c in (1, 2):
+                    left = values[i, c] * bs[k, 0] + moments[i, c] * bg[k, 0]
+                    right = values[i + 1, c] * bs[k, 1] + moments[i + 1, c] * bg[k, 1]
+                    z[k, c] = sign * left + right
+        # y = R₁(θ) z with derivatives: y₂ + i y₃ = e^{−iθ} (D − i a)^k ζ
+        theta = a * (t - t_ref)
+        ct, st = math.cos(theta), math.sin(theta)
+        for k in range(order + 1):
+            re, im = z[k, 1], z[k, 2]
+            if k >= 1:  # − i a ζ^{(k−1)}·k  (k = 1: −i a ζ; k = 2: −2 i a ζ' − a² ζ)
+                re += k * a * z[k - 1, 2]
+                im -= k * a * z[k - 1, 1]
+            if k == 2:
+                re -= a * a * z[0, 1]
+                im -= a * a * z[0, 2]
+            y0, y1, y2 = z[k, 0], ct * re + st * im, ct * im - st * re
+            for r in range(3):
+                vk[k, r] = frame[r, 0] * y0 + frame[r, 1] * y1 + frame[r, 2] * y2
+        v0x, v0y, v0z = vk[0, 0], vk[0, 1], vk[0, 2]
+        den = 1.0 + 0.25 * (v0x * v0x + v0y * v0y + v0z * v0z)
+        inv = 1.0 / math.sqrt(den)
+        qx, qy, qz, qw = 0.5 * v0x * inv, 0.5 * v0y * inv, 0.5 * v0z * inv, inv
+        if order == 0 or world:
+            sh = st / omega if omega > 0.0 else 0.0  # γ(t) = start ⊗ (sin θ r/ω, cos θ)
+            gx, gy, gz, gw = _qmul(start[0], start[1], start[2], start[3], sh * rate[0],
+                                   sh * rate[1], sh * rate[2], ct)  # fmt: skip
+            xx, xy, xz, xw = _qmul(gx, gy, gz, gw, qx, qy, qz, qw)
+            if order == 0:
+                out[p, 0], out[p, 1], out[p, 2], out[p, 3] = xx, xy, xz, xw
+                continue
+        # body rate of cay(V): (V' − ½ V × V') / (1 + |V|²/4)
+        v1x, v1y, v1z = vk[1, 0], vk[1, 1], vk[1, 2]
+        nx = v1x - 0.5 * (v0y * v1z - v0z * v1y)
+        ny = v1y - 0.5 * (v0z * v1x - v0x * v1z)
+        nz = v1z - 0.5 * (v0x * v1y - v0y * v1x)
+        rqx, rqy, rqz = nx / den, ny / den, nz / den
+        # carried = Qᵀ (ω n) = q̄ r q
+        ux, uy, uz = -qx, -qy, -qz
+        tx = 2.0 * (uy * rate[2] - uz * rate[1])
+        ty = 2.0 * (uz * rate[0] - ux * rate[2])
+        tz = 2.0 * (ux * rate[1] - uy * rate[0])
+        kx = rate[0] + qw * tx + (uy * tz - uz * ty)
+        ky = rate[1] + qw * ty + (uz * tx - ux * tz)
+        kz = rate[2] + qw * tz + (ux * ty - uy * tx)
+        if order == 1:
+            ox, oy, oz = kx + rqx, ky + rqy, kz + rqz
+        else:
+            v2x, v2y, v2z = vk[2, 0], vk[2, 1], vk[2, 2]
+            dnx = v2x - 0.5 * (v0y * v2z - v0z * v2y)
+            dny = v2y - 0.5 * (v0z * v2x - v0x * v2z)
+            dnz = v2z - 0.5 * (v0x * v2y - v0y * v2x)
+            dden = 0.5 * (v0x * v1x + v0y * v1y + v0z * v1z)
+            f2 = dden / (den * den)
+            ox = (ky * rqz - kz * rqy) + dnx / den - nx * f2
+            oy = (kz * rqx - kx * rqz) + dny / den - ny * f2
+            oz = (kx * rqy - ky * rqx) + dnz / den - nz * f2
+        if world:  # x v x̄
+            tx = 2.0 * (xy * oz - xz * oy)
+            ty = 2.0 * (xz * ox - xx * oz)
+            tz = 2.0 * (xx * oy - xy * ox)
+            ox, oy, oz = (ox + xw * tx + (xy * tz - xz * ty), oy + xw * ty + (xz * tx - xx * tz),
+                          oz + xw * tz + (xx * ty - xy * tx))  # fmt: skip
+        out[p, 0], out[p, 1], out[p, 2] = ox, oy, oz
+    return out
