@@ -68,12 +68,11 @@ def accumulated_rate(t, quat):
     stt = 0.0
     for i in range(n):
         if i > 0:
-            dx, dy, dz = _qlog(
-                *_qmul(
-                    -quat[i - 1, 0], -quat[i - 1, 1], -quat[i - 1, 2], quat[i - 1, 3],
-                    quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
-                )
+            rx, ry, rz, rw = _qmul(
+                -quat[i - 1, 0], -quat[i - 1, 1], -quat[i - 1, 2], quat[i - 1, 3],
+                quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
             )  # fmt: skip
+            dx, dy, dz = _qlog(rx, ry, rz, rw)
             cx += dx
             cy += dy
             cz += dz
@@ -96,8 +95,8 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
     """
     omega = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)
     cx, cy, cz, cw = -centre[0], -centre[1], -centre[2], centre[3]
-    scal = np.zeros(5)
-    vec = np.zeros((4, 3))
+    s_sum = beta_sum = gamma_sum = ss_sum = quad_sum = 0.0
+    w0 = w1 = w2 = sw0 = sw1 = sw2 = bw0 = bw1 = bw2 = gw0 = gw1 = gw2 = 0.0
     for i in range(s.size):
         si = s[i]
         theta = abs(si) * omega
@@ -106,7 +105,8 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
         # exp(−s r) = (−sin(ωs/2) r/ω, cos(ωs/2))
         ex, ey, ez, ew = -sh * rate[0], -sh * rate[1], -sh * rate[2], math.cos(half)
         y = _qmul(cx, cy, cz, cw, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
-        wx, wy, wz = _qlog(*_qmul(y[0], y[1], y[2], y[3], ex, ey, ez, ew))
+        yx, yy, yz, yw = _qmul(y[0], y[1], y[2], y[3], ex, ey, ez, ew)
+        wx, wy, wz = _qlog(yx, yy, yz, yw)
         if theta < series_threshold:
             t2 = theta * theta
             p = 0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2 * t2 * t2 / 40320.0
@@ -116,16 +116,26 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
             q = (theta - math.sin(theta)) / (theta * theta * theta)
         beta = si * si * p
         gamma = si * si * si * q
-        scal[0] += si
-        scal[1] += beta
-        scal[2] += gamma
-        scal[3] += si * si
-        scal[4] += 2.0 * si * gamma - beta * beta - omega * omega * gamma * gamma
-        for k, c in enumerate((1.0, si, beta, gamma)):
-            vec[k, 0] += c * wx
-            vec[k, 1] += c * wy
-            vec[k, 2] += c * wz
-    return scal, vec
+        s_sum += si
+        beta_sum += beta
+        gamma_sum += gamma
+        ss_sum += si * si
+        quad_sum += 2.0 * si * gamma - beta * beta - omega * omega * gamma * gamma
+        w0 += wx
+        w1 += wy
+        w2 += wz
+        sw0 += si * wx
+        sw1 += si * wy
+        sw2 += si * wz
+        bw0 += beta * wx
+        bw1 += beta * wy
+        bw2 += beta * wz
+        gw0 += gamma * wx
+        gw1 += gamma * wy
+        gw2 += gamma * wz
+    scalars = np.array([s_sum, beta_sum, gamma_sum, ss_sum, quad_sum])
+    vectors = np.array([[w0, w1, w2], [sw0, sw1, sw2], [bw0, bw1, bw2], [gw0, gw1, gw2]])
+    return scalars, vectors
 
 
 @njit(cache=True)
@@ -144,10 +154,10 @@ def offset_coordinates(t, quat, t_ref, start, rate, frame, half_turn_margin):
     for i in range(n):
         si = t[i] - t_ref
         half = 0.5 * si * omega
-        sh = math.sin(half) / omega if omega > 0.0 else 0.5 * si
-        ch = math.cos(half)
+        sn, c = math.sin(half), math.cos(half)
+        sh = sn / omega if omega > 0.0 else 0.5 * si
         g = _qmul(start[0], start[1], start[2], start[3], sh * rate[0], sh * rate[1],
-                  sh * rate[2], ch)  # fmt: skip
+                  sh * rate[2], c)  # fmt: skip
         rx, ry, rz, rw = _qmul(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
                                quat[i, 3])  # fmt: skip
         norm_xyz = math.sqrt(rx * rx + ry * ry + rz * rz)
@@ -162,7 +172,6 @@ def offset_coordinates(t, quat, t_ref, start, rate, frame, half_turn_margin):
         w0 = frame[0, 0] * vx + frame[1, 0] * vy + frame[2, 0] * vz
         w1 = frame[0, 1] * vx + frame[1, 1] * vy + frame[2, 1] * vz
         w2 = frame[0, 2] * vx + frame[1, 2] * vy + frame[2, 2] * vz
-        c, sn = math.cos(half), math.sin(half)
         z[i, 0] = w0
         z[i, 1] = c * w1 - sn * w2
         z[i, 2] = sn * w1 + c * w2
@@ -178,14 +187,18 @@ def _series(coeffs, x2):
 
 
 @njit(cache=True)
-def _alpha_beta(h, a, alpha_coeffs, beta_coeffs, series_threshold):
+def _interval_coefficients(h, a, alpha_coeffs, beta_coeffs, series_threshold):
+    """α(h), β(h), cos(a h) and a / sin(a h) of one interval (see `_lspline._alpha_beta`)."""
+    if a == 0.0:  # the natural cubic spline
+        return -h / 6.0, h / 3.0, 1.0, 1.0 / h
     x = a * h
+    s, c = math.sin(x), math.cos(x)
+    k = x / s / h
     if x < series_threshold:
         x2 = x * x
-        return h * _series(alpha_coeffs, x2), h * _series(beta_coeffs, x2)
-    s, c = math.sin(x), math.cos(x)
+        return h * _series(alpha_coeffs, x2), h * _series(beta_coeffs, x2), c, k
     d = 2.0 * x * s
-    return h * (x * c / s - 1.0) / d, h * (x / s - c) / d
+    return h * (x * c / s - 1.0) / d, h * (x / s - c) / d, c, k
 
 
 @njit(cache=True)
@@ -194,7 +207,8 @@ def lspline_moments(knots, f, a, alpha_coeffs, beta_coeffs, series_threshold):
 
     The symmetric tridiagonal C¹ system (see `NaturalLSpline._solve`) is positive definite
     and diagonally dominant for a·h < π (β − |α| > 0), so elimination without pivoting
-    (Thomas) is stable; one factorisation serves every column.
+    (Thomas) is stable; one factorisation serves every column. The system is assembled and
+    eliminated in the same forward sweep.
     """
     n = knots.size - 1
     cols = f.shape[1]
@@ -202,51 +216,71 @@ def lspline_moments(knots, f, a, alpha_coeffs, beta_coeffs, series_threshold):
     if n < 2:
         return m
     interior = n - 1
-    diag = np.empty(interior)
+    diag = np.empty(interior)  # after elimination
     upper = np.empty(interior)  # upper[j] couples unknown j and j + 1
-    rhs = np.empty((interior, cols))
-    h_prev = knots[1] - knots[0]
-    _, be_prev = _alpha_beta(h_prev, a, alpha_coeffs, beta_coeffs, series_threshold)
-    x_prev = a * h_prev
-    c_prev = math.cos(x_prev)
-    k_prev = (x_prev / math.sin(x_prev) if x_prev > 0.0 else 1.0) / h_prev
+    rhs = np.empty((interior, cols))  # after elimination
+    _, be_prev, c_prev, k_prev = _interval_coefficients(
+        knots[1] - knots[0], a, alpha_coeffs, beta_coeffs, series_threshold
+    )
     for j in range(interior):
-        h = knots[j + 2] - knots[j + 1]
-        al, be = _alpha_beta(h, a, alpha_coeffs, beta_coeffs, series_threshold)
-        x = a * h
-        c = math.cos(x)
-        k = (x / math.sin(x) if x > 0.0 else 1.0) / h
-        diag[j] = be_prev + be
+        al, be, c, k = _interval_coefficients(
+            knots[j + 2] - knots[j + 1], a, alpha_coeffs, beta_coeffs, series_threshold
+        )
+        d = be_prev + be
+        w = upper[j - 1] / diag[j - 1] if j > 0 else 0.0
+        d -= w * upper[j - 1] if j > 0 else 0.0
+        diag[j] = d
         upper[j] = -al
         for col in range(cols):
-            rhs[j, col] = k * (f[j + 2, col] - c * f[j + 1, col]) - k_prev * (
+            r = k * (f[j + 2, col] - c * f[j + 1, col]) - k_prev * (
                 c_prev * f[j + 1, col] - f[j, col]
             )
+            if j > 0:
+                r -= w * rhs[j - 1, col]
+            rhs[j, col] = r
         c_prev, k_prev, be_prev = c, k, be
-    # forward elimination
-    for j in range(1, interior):
-        w = upper[j - 1] / diag[j - 1]
-        diag[j] -= w * upper[j - 1]
-        for col in range(cols):
-            rhs[j, col] -= w * rhs[j - 1, col]
     for col in range(cols):
         m[interior, col] = rhs[interior - 1, col] / diag[interior - 1]
     for j in range(interior - 2, -1, -1):
+        inv = 1.0 / diag[j]
         for col in range(cols):
-            m[j + 1, col] = (rhs[j, col] - upper[j] * m[j + 2, col]) / diag[j]
+            m[j + 1, col] = (rhs[j, col] - upper[j] * m[j + 2, col]) * inv
     return m
 
 
 @njit(cache=True)
-def _poly_series(coeffs, x2, v):
-    """Σ_k x^{2k} p_k(v), row k of `coeffs` holding p_k (low degree first)."""
+def _series_terms(x, term_limits):
+    """Taylor terms needed at x: the first K with x ≤ term_limits[K − 1] (≥ 1)."""
+    k = 1
+    while k < term_limits.size and x > term_limits[k - 1]:
+        k += 1
+    return k
+
+
+@njit(cache=True)
+def _parity_series(coeffs, x2, v, terms, odd):
+    """Σ_{k<terms} x^{2k} p_k(v), p_k = v^odd Σ_j coeffs[k, j] v^{2j} (degree k + 1 in v²)."""
+    w = v * v
     out = 0.0
-    for k in range(coeffs.shape[0] - 1, -1, -1):
+    for k in range(terms - 1, -1, -1):
         q = 0.0
-        for j in range(coeffs.shape[1] - 1, -1, -1):
-            q = q * v + coeffs[k, j]
+        for j in range(k + 1, -1, -1):
+            q = q * w + coeffs[k, j]
         out = out * x2 + q
-    return out
+    return out * v if odd else out
+
+
+@njit(cache=True)
+def _small_sincos(y):
+    """sin y, cos y for |y| ≤ 0.1 by their Taylor series to y¹¹ / y¹²: the first neglected
+    terms are below 2e-23 relative, so this matches libm to rounding at a fraction of the cost.
+    """
+    y2 = y * y
+    sin = y * (1.0 - y2 / 6.0 * (1.0 - y2 / 20.0 * (1.0 - y2 / 42.0 * (1.0 - y2 / 72.0 * (
+        1.0 - y2 / 110.0)))))  # fmt: skip
+    cos = 1.0 - y2 / 2.0 * (1.0 - y2 / 12.0 * (1.0 - y2 / 30.0 * (1.0 - y2 / 56.0 * (
+        1.0 - y2 / 90.0 * (1.0 - y2 / 132.0)))))  # fmt: skip
+    return sin, cos
 
 
 @njit(cache=True)
@@ -262,7 +296,7 @@ def _cubic_basis(h, v, order):
 @njit(cache=True)
 def evaluate_nearly_cubic(
     times, knots, values, moments, a, t_ref, start, rate, frame, order, world,
-    phi, phi_v, series_threshold,
+    phi_odd, phi_v_even, term_limits, series_threshold,
 ):  # fmt: skip
     """x(t) (order 0, quaternions (M, 4)) or ω / ω̇ (orders 1, 2, (M, 3)) of the spline.
 
@@ -270,7 +304,9 @@ def evaluate_nearly_cubic(
     and components 1, 2 (L = D² + a², Taylor series or closed form per interval), the turn of
     the normal plane by θ = a (t − t_ref) (`_rotate_normal_plane`), V = P y, the Cayley map,
     the product with γ(t) (`curve_from_offset`) and, for ``world``, the rotation by x(t).
-    `moments` are m = Lz at the knots (n + 1, 3); `phi`, `phi_v` the Taylor tables of Φ, Φ_v.
+    `moments` are m = Lz at the knots (n + 1, 3); `phi_odd`, `phi_v_even` the Taylor tables
+    of Φ (odd in v) and Φ_v (even) in powers of v², `term_limits` the largest x at which
+    1, 2, … terms reach 1e-17 (see `_lspline._terms_needed`).
     """
     n = knots.size - 1
     m_out = times.size
@@ -280,17 +316,26 @@ def evaluate_nearly_cubic(
     vk = np.empty((3, 3))  # V and its derivatives
     bs = np.empty((3, 2))  # S, G basis and derivatives: left end (argument w), right end (v)
     bg = np.empty((3, 2))
+    last = -1
+    i = 0
+    sx = cx = inv_sin = s_theta_i = c_theta_i = gv_l = gv_r = 0.0
+    terms = 1
     for p in range(m_out):
         t = times[p]
-        # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`
-        lo, hi = 0, n + 1
-        while lo < hi:
-            mid = (lo + hi) >> 1
-            if knots[mid] <= t:
-                lo = mid + 1
+        # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`:
+        # sorted times mostly stay in the previous interval or move to the next one
+        if not (knots[i] <= t < knots[i + 1]):
+            if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
+                i += 1
             else:
-                hi = mid
-        i = min(max(lo - 1, 0), n - 1)
+                lo, hi = 0, n + 1
+                while lo < hi:
+                    mid = (lo + hi) >> 1
+                    if knots[mid] <= t:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                i = min(max(lo - 1, 0), n - 1)
         h = knots[i + 1] - knots[i]
         v = (t - knots[i]) / h
         w = 1.0 - v
@@ -301,6 +346,7 @@ def evaluate_nearly_cubic(
             z[k, 0] = (sign * (values[i, 0] * s_l + moments[i, 0] * g_l) + values[i + 1, 0] * s_r
                        + moments[i + 1, 0] * g_r)  # fmt: skip
         if a == 0.0:
+            st, ct = 0.0, 1.0
             for k in range(order + 1):
                 sign = -1.0 if k % 2 else 1.0
                 s_r, g_r = _cubic_basis(h, v, k)
@@ -310,39 +356,57 @@ def evaluate_nearly_cubic(
                                + values[i + 1, c] * s_r + moments[i + 1, c] * g_r)  # fmt: skip
         else:
             x = a * h
-            sx, cx = math.sin(x), math.cos(x)
-            inv_sin = 1.0 / sx
-            sv, cv = math.sin(x * v), math.cos(x * v)
-            sw, cw = math.sin(x * w), math.cos(x * w)
+            if i != last:  # sorted times stay in one interval for many points
+                last = i
+                sx, cx = math.sin(x), math.cos(x)
+                inv_sin = 1.0 / sx
+                terms = _series_terms(x, term_limits)
+                theta_i = a * (knots[i] - t_ref)
+                s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+            xv = a * (t - knots[i])
+            if x < series_threshold:
+                sv, cv = _small_sincos(xv)
+            else:
+                sv, cv = math.sin(xv), math.cos(xv)
+            # θ = θ_i + x v: the turn of the normal plane and of γ without new libm calls
+            # (θ_i and θ both carry the rounding of a·(t − t_ref), ~ulp(θ), as numpy's θ)
+            st = s_theta_i * cv + c_theta_i * sv
+            ct = c_theta_i * cv - s_theta_i * sv
+            # sin, cos of x(1 − v) by the difference formulas: absolute error ~1e-16·x, i.e.
+            # ~1e-16 in S = sin(x w)/sin x and its derivatives (relative to 1/h), as numpy's
+            sw, cw = sx * cv - cx * sv, cx * cv + sx * sv
             bs[0, 0], bs[0, 1] = sw * inv_sin, sv * inv_sin
+            # derivatives only as far as `order` needs (order 0 is the common, cheapest case)
             if x < series_threshold:
                 x2 = x * x
-                g_l = _poly_series(phi, x2, w)
-                g_r = _poly_series(phi, x2, v)
-                gv_l = _poly_series(phi_v, x2, w)
-                gv_r = _poly_series(phi_v, x2, v)
+                g_l = _parity_series(phi_odd, x2, w, terms, True)
+                g_r = _parity_series(phi_odd, x2, v, terms, True)
+                if order >= 1:
+                    gv_l = _parity_series(phi_v_even, x2, w, terms, False)
+                    gv_r = _parity_series(phi_v_even, x2, v, terms, False)
             else:
                 den = 2.0 * x * sx * sx
                 g_l = (cx * sw - w * sx * cw) / den
                 g_r = (cx * sv - v * sx * cv) / den
-                gv_l = ((x * cx - sx) * cw + w * x * sx * sw) / den
-                gv_r = ((x * cx - sx) * cv + v * x * sx * sv) / den
+                if order >= 1:
+                    gv_l = ((x * cx - sx) * cw + w * x * sx * sw) / den
+                    gv_r = ((x * cx - sx) * cv + v * x * sx * sv) / den
             bg[0, 0], bg[0, 1] = h * h * g_l, h * h * g_r
-            bs[1, 0], bs[1, 1] = cw * (a * inv_sin), cv * (a * inv_sin)
-            bg[1, 0], bg[1, 1] = h * gv_l, h * gv_r
-            a2 = a * a
-            for e in range(2):
-                bs[2, e] = -a2 * bs[0, e]
-                bg[2, e] = -a2 * bg[0, e] + bs[0, e]
+            if order >= 1:
+                bs[1, 0], bs[1, 1] = cw * (a * inv_sin), cv * (a * inv_sin)
+                bg[1, 0], bg[1, 1] = h * gv_l, h * gv_r
+            if order >= 2:
+                a2 = a * a
+                for e in range(2):
+                    bs[2, e] = -a2 * bs[0, e]
+                    bg[2, e] = -a2 * bg[0, e] + bs[0, e]
             for k in range(order + 1):
                 sign = -1.0 if k % 2 else 1.0
                 for c in (1, 2):
                     left = values[i, c] * bs[k, 0] + moments[i, c] * bg[k, 0]
                     right = values[i + 1, c] * bs[k, 1] + moments[i + 1, c] * bg[k, 1]
                     z[k, c] = sign * left + right
-        # y = R₁(θ) z with derivatives: y₂ + i y₃ = e^{−iθ} (D − i a)^k ζ
-        theta = a * (t - t_ref)
-        ct, st = math.cos(theta), math.sin(theta)
+        # y = R₁(θ) z with derivatives: y₂ + i y₃ = e^{−iθ} (D − i a)^k ζ (θ = 0 when a = 0)
         for k in range(order + 1):
             re, im = z[k, 1], z[k, 2]
             if k >= 1:  # − i a ζ^{(k−1)}·k  (k = 1: −i a ζ; k = 2: −2 i a ζ' − a² ζ)

@@ -49,6 +49,11 @@ _PHI = np.array(
 )  # fmt: skip
 # ∂Φ/∂v, term by term.
 _PHI_V = (_PHI[:, 1:] * np.arange(1, _PHI.shape[1])).copy()
+# The same tables in powers of v² (Φ is odd in v, ∂Φ/∂v even), for the compiled kernel.
+_PHI_ODD = np.ascontiguousarray(_PHI[:, 1::2])
+_PHI_V_EVEN = np.ascontiguousarray(_PHI_V[:, 0::2])
+# Largest x at which K = 1, 2, … terms suffice in `_terms_needed`: x ≤ π·10^(−17 / 2K).
+_TERM_LIMITS = np.pi * 10.0 ** (-17.0 / (2.0 * np.arange(1, _PHI.shape[0] + 1)))
 # α(h) / h = (x cot x − 1) / (2 x sin x) and β(h) / h = (x / sin x − cos x) / (2 x sin x).
 _ALPHA = np.array([-1 / 6, -7 / 180, -31 / 5040, -127 / 151200, -73 / 684288,
                    -1414477 / 108972864000])  # fmt: skip

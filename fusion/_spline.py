@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from . import _kernels
 from ._exceptions import PoorApproximationWarning
 from ._geodesic import Geodesic
-from ._lspline import _PHI, _PHI_V, SERIES_THRESHOLD, NaturalLSpline
+from ._lspline import _PHI_ODD, _PHI_V_EVEN, _TERM_LIMITS, SERIES_THRESHOLD, NaturalLSpline
 from ._quadrature import segment_energy
 from ._quat import cross, matvec, qangle, qapply, qapply_inv, qconj, qmul
 from ._so3 import (
@@ -253,7 +253,7 @@ class NearlyCubicSpline:
         value = _kernels.evaluate_nearly_cubic(
             t, self.times, self._lspline.values, self._lspline.m, self._a, geodesic.t_ref,
             geodesic._start_quat, geodesic.rate, geodesic.frame, order, frame == "world",
-            _PHI, _PHI_V, SERIES_THRESHOLD,
+            _PHI_ODD, _PHI_V_EVEN, _TERM_LIMITS, SERIES_THRESHOLD,
         )  # fmt: skip
         single = np.ndim(times) == 0  # as scipy: a scalar time gives a single result
         if order == 0:
