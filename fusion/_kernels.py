@@ -276,20 +276,21 @@ def _small_sincos(y):
     terms are below 2e-23 relative, so this matches libm to rounding at a fraction of the cost.
     """
     y2 = y * y
-    sin = y * (1.0 - y2 / 6.0 * (1.0 - y2 / 20.0 * (1.0 - y2 / 42.0 * (1.0 - y2 / 72.0 * (
-        1.0 - y2 / 110.0)))))  # fmt: skip
-    cos = 1.0 - y2 / 2.0 * (1.0 - y2 / 12.0 * (1.0 - y2 / 30.0 * (1.0 - y2 / 56.0 * (
-        1.0 - y2 / 90.0 * (1.0 - y2 / 132.0)))))  # fmt: skip
+    # products with reciprocals, not divisions: LLVM keeps x / 6.0 as a (slow) division
+    sin = y * (1.0 - y2 * (1 / 6) * (1.0 - y2 * (1 / 20) * (1.0 - y2 * (1 / 42) * (
+        1.0 - y2 * (1 / 72) * (1.0 - y2 * (1 / 110))))))  # fmt: skip
+    cos = 1.0 - y2 * 0.5 * (1.0 - y2 * (1 / 12) * (1.0 - y2 * (1 / 30) * (1.0 - y2 * (1 / 56) * (
+        1.0 - y2 * (1 / 90) * (1.0 - y2 * (1 / 132))))))  # fmt: skip
     return sin, cos
 
 
 @njit(cache=True)
-def _cubic_basis(h, v, order):
+def _cubic_basis(h, inv_h, v, order):
     """S, G (natural cubic) and their `order`-th u-derivative at v."""
     if order == 0:
-        return v, h * h * (v * v * v - v) / 6.0
+        return v, h * h * (v * v * v - v) * (1 / 6)
     if order == 1:
-        return 1.0 / h, h * (3.0 * v * v - 1.0) / 6.0
+        return inv_h, h * (3.0 * v * v - 1.0) * (1 / 6)
     return 0.0, v
 
 
@@ -316,8 +317,10 @@ def evaluate_nearly_cubic(
     vk = np.empty((3, 3))  # V and its derivatives
     bs = np.empty((3, 2))  # S, G basis and derivatives: left end (argument w), right end (v)
     bg = np.empty((3, 2))
-    last = -1
+    last = last_h = -1
     i = 0
+    h = inv_h = inv_den_closed = 1.0
+    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
     sx = cx = inv_sin = s_theta_i = c_theta_i = gv_l = gv_r = 0.0
     terms = 1
     for p in range(m_out):
@@ -336,21 +339,24 @@ def evaluate_nearly_cubic(
                     else:
                         hi = mid
                 i = min(max(lo - 1, 0), n - 1)
-        h = knots[i + 1] - knots[i]
-        v = (t - knots[i]) / h
+        if i != last_h:
+            last_h = i
+            h = knots[i + 1] - knots[i]
+            inv_h = 1.0 / h
+        v = (t - knots[i]) * inv_h
         w = 1.0 - v
         for k in range(order + 1):
             sign = -1.0 if k % 2 else 1.0
-            s_r, g_r = _cubic_basis(h, v, k)
-            s_l, g_l = _cubic_basis(h, w, k)
+            s_r, g_r = _cubic_basis(h, inv_h, v, k)
+            s_l, g_l = _cubic_basis(h, inv_h, w, k)
             z[k, 0] = (sign * (values[i, 0] * s_l + moments[i, 0] * g_l) + values[i + 1, 0] * s_r
                        + moments[i + 1, 0] * g_r)  # fmt: skip
         if a == 0.0:
             st, ct = 0.0, 1.0
             for k in range(order + 1):
                 sign = -1.0 if k % 2 else 1.0
-                s_r, g_r = _cubic_basis(h, v, k)
-                s_l, g_l = _cubic_basis(h, w, k)
+                s_r, g_r = _cubic_basis(h, inv_h, v, k)
+                s_l, g_l = _cubic_basis(h, inv_h, w, k)
                 for c in (1, 2):
                     z[k, c] = (sign * (values[i, c] * s_l + moments[i, c] * g_l)
                                + values[i + 1, c] * s_r + moments[i + 1, c] * g_r)  # fmt: skip
@@ -360,6 +366,7 @@ def evaluate_nearly_cubic(
                 last = i
                 sx, cx = math.sin(x), math.cos(x)
                 inv_sin = 1.0 / sx
+                inv_den_closed = 1.0 / (2.0 * x * sx * sx)
                 terms = _series_terms(x, term_limits)
                 theta_i = a * (knots[i] - t_ref)
                 s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
@@ -385,12 +392,11 @@ def evaluate_nearly_cubic(
                     gv_l = _parity_series(phi_v_even, x2, w, terms, False)
                     gv_r = _parity_series(phi_v_even, x2, v, terms, False)
             else:
-                den = 2.0 * x * sx * sx
-                g_l = (cx * sw - w * sx * cw) / den
-                g_r = (cx * sv - v * sx * cv) / den
+                g_l = (cx * sw - w * sx * cw) * inv_den_closed
+                g_r = (cx * sv - v * sx * cv) * inv_den_closed
                 if order >= 1:
-                    gv_l = ((x * cx - sx) * cw + w * x * sx * sw) / den
-                    gv_r = ((x * cx - sx) * cv + v * x * sx * sv) / den
+                    gv_l = ((x * cx - sx) * cw + w * x * sx * sw) * inv_den_closed
+                    gv_r = ((x * cx - sx) * cv + v * x * sx * sv) * inv_den_closed
             bg[0, 0], bg[0, 1] = h * h * g_l, h * h * g_r
             if order >= 1:
                 bs[1, 0], bs[1, 1] = cw * (a * inv_sin), cv * (a * inv_sin)
@@ -423,7 +429,7 @@ def evaluate_nearly_cubic(
         inv = 1.0 / math.sqrt(den)
         qx, qy, qz, qw = 0.5 * v0x * inv, 0.5 * v0y * inv, 0.5 * v0z * inv, inv
         if order == 0 or world:
-            sh = st / omega if omega > 0.0 else 0.0  # γ(t) = start ⊗ (sin θ r/ω, cos θ)
+            sh = st * inv_omega  # γ(t) = start ⊗ (sin θ r/ω, cos θ)
             gx, gy, gz, gw = _qmul(start[0], start[1], start[2], start[3], sh * rate[0],
                                    sh * rate[1], sh * rate[2], ct)  # fmt: skip
             xx, xy, xz, xw = _qmul(gx, gy, gz, gw, qx, qy, qz, qw)
@@ -435,7 +441,8 @@ def evaluate_nearly_cubic(
         nx = v1x - 0.5 * (v0y * v1z - v0z * v1y)
         ny = v1y - 0.5 * (v0z * v1x - v0x * v1z)
         nz = v1z - 0.5 * (v0x * v1y - v0y * v1x)
-        rqx, rqy, rqz = nx / den, ny / den, nz / den
+        inv_den = inv * inv
+        rqx, rqy, rqz = nx * inv_den, ny * inv_den, nz * inv_den
         # carried = Qᵀ (ω n) = q̄ r q
         ux, uy, uz = -qx, -qy, -qz
         tx = 2.0 * (uy * rate[2] - uz * rate[1])
@@ -452,10 +459,10 @@ def evaluate_nearly_cubic(
             dny = v2y - 0.5 * (v0z * v2x - v0x * v2z)
             dnz = v2z - 0.5 * (v0x * v2y - v0y * v2x)
             dden = 0.5 * (v0x * v1x + v0y * v1y + v0z * v1z)
-            f2 = dden / (den * den)
-            ox = (ky * rqz - kz * rqy) + dnx / den - nx * f2
-            oy = (kz * rqx - kx * rqz) + dny / den - ny * f2
-            oz = (kx * rqy - ky * rqx) + dnz / den - nz * f2
+            f2 = dden * inv_den * inv_den
+            ox = (ky * rqz - kz * rqy) + dnx * inv_den - nx * f2
+            oy = (kz * rqx - kx * rqz) + dny * inv_den - ny * f2
+            oz = (kx * rqy - ky * rqx) + dnz * inv_den - nz * f2
         if world:  # x v x̄
             tx = 2.0 * (xy * oz - xz * oy)
             ty = 2.0 * (xz * ox - xx * oz)
