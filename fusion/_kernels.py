@@ -39,12 +39,24 @@ def _qmul(px, py, pz, pw, qx, qy, qz, qw):
     )
 
 
+#: Below this |q_xyz| / q_w, `_qlog` replaces atan2 by its series (to r⁸: the first neglected
+#: term r¹⁰/11 < 1e-21 relative), the common case of small steps and residuals.
+QLOG_SERIES = 0.01
+
+
 @njit(cache=True)
 def _qlog(x, y, z, w):
+    """Rotation vector of a unit quaternion, as `qlog` (angle/|q_xyz| → 2/q_w near 0)."""
     if w < 0.0:
         x, y, z, w = -x, -y, -z, -w
     s = math.sqrt(x * x + y * y + z * z)
-    ratio = 2.0 * math.atan2(s, w) / s if s > QLOG_SMALL else 2.0 / w
+    if s < QLOG_SERIES * w:  # 2 atan(r)/s with r = s/w: (2/w)(1 − r²/3 + r⁴/5 − r⁶/7 + r⁸/9)
+        r2 = (s / w) ** 2
+        ratio = (2.0 / w) * (1.0 - r2 * ((1 / 3) - r2 * ((1 / 5) - r2 * ((1 / 7) - r2 * (1 / 9)))))
+    elif s > QLOG_SMALL:
+        ratio = 2.0 * math.atan2(s, w) / s
+    else:
+        ratio = 2.0 / w
     return ratio * x, ratio * y, ratio * z
 
 
@@ -94,6 +106,7 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
     Σβw, Σγw, with w_i = log(C⁻¹ x_i exp(−s_i r)) and β, γ the left-Jacobian weights.
     """
     omega = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)
+    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
     cx, cy, cz, cw = -centre[0], -centre[1], -centre[2], centre[3]
     s_sum = beta_sum = gamma_sum = ss_sum = quad_sum = 0.0
     w0 = w1 = w2 = sw0 = sw1 = sw2 = bw0 = bw1 = bw2 = gw0 = gw1 = gw2 = 0.0
@@ -101,19 +114,22 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
         si = s[i]
         theta = abs(si) * omega
         half = 0.5 * si * omega
-        sh = math.sin(half) / omega if omega > 0.0 else 0.5 * si
+        sin_half, cos_half = math.sin(half), math.cos(half)
+        sh = sin_half * inv_omega if omega > 0.0 else 0.5 * si
         # exp(−s r) = (−sin(ωs/2) r/ω, cos(ωs/2))
-        ex, ey, ez, ew = -sh * rate[0], -sh * rate[1], -sh * rate[2], math.cos(half)
+        ex, ey, ez, ew = -sh * rate[0], -sh * rate[1], -sh * rate[2], cos_half
         y = _qmul(cx, cy, cz, cw, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
         yx, yy, yz, yw = _qmul(y[0], y[1], y[2], y[3], ex, ey, ez, ew)
         wx, wy, wz = _qlog(yx, yy, yz, yw)
         if theta < series_threshold:
             t2 = theta * theta
-            p = 0.5 - t2 / 24.0 + t2 * t2 / 720.0 - t2 * t2 * t2 / 40320.0
-            q = 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0 - t2 * t2 * t2 / 362880.0
-        else:
-            p = (1.0 - math.cos(theta)) / (theta * theta)
-            q = (theta - math.sin(theta)) / (theta * theta * theta)
+            p = 0.5 - t2 * ((1 / 24) - t2 * ((1 / 720) - t2 * (1 / 40320)))
+            q = (1 / 6) - t2 * ((1 / 120) - t2 * ((1 / 5040) - t2 * (1 / 362880)))
+        else:  # 1 − cos θ = 2 sin²(θ/2), sin θ = 2 sin(θ/2) cos(θ/2): no new libm calls
+            inv_t2 = 1.0 / (theta * theta)
+            p = 2.0 * sin_half * sin_half * inv_t2
+            sin_abs_half = sin_half if half >= 0.0 else -sin_half  # sin(θ/2), θ = 2|half|
+            q = (theta - 2.0 * sin_abs_half * cos_half) * inv_t2 / theta
         beta = si * si * p
         gamma = si * si * si * q
         s_sum += si
@@ -140,17 +156,20 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
 
 @njit(cache=True)
 def offset_coordinates(t, quat, t_ref, start, rate, frame, half_turn_margin):
-    """Distances d(x_i, γ(t_i)), frame coordinates z_i of V_i = cay⁻¹(γ(t_i)⁻¹ x_i), bad index.
+    """tan(d_i/2) of the distances d_i = d(x_i, γ(t_i)), frame coordinates z_i of
+    V_i = cay⁻¹(γ(t_i)⁻¹ x_i), the first bad index and its angle.
 
     Fuses `Geodesic.quat`, `qmul`, `qangle`, `cayley_inverse_quat` and `frame_coordinates`.
-    The last output is the first index with |q_w| < `half_turn_margin` (−1 if none); its
-    outputs are left unset and the caller raises.
+    tan(d/2) = |q_xyz|/|q_w| is monotone in d, so µ = 2 atan(max) costs no atan2 per sample.
+    A sample with |q_w| < `half_turn_margin` sets the bad index (the first, −1 if none) and
+    its angle d; its outputs are left unset (tan = inf) and the caller raises.
     """
     n = t.size
     omega = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)
-    offsets = np.empty(n)
+    tan_half = np.empty(n)
     z = np.empty((n, 3))
     bad = -1
+    bad_angle = 0.0
     for i in range(n):
         si = t[i] - t_ref
         half = 0.5 * si * omega
@@ -161,11 +180,13 @@ def offset_coordinates(t, quat, t_ref, start, rate, frame, half_turn_margin):
         rx, ry, rz, rw = _qmul(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
                                quat[i, 3])  # fmt: skip
         norm_xyz = math.sqrt(rx * rx + ry * ry + rz * rz)
-        offsets[i] = 2.0 * math.atan2(norm_xyz, abs(rw))
         if abs(rw) < half_turn_margin:
             if bad < 0:
                 bad = i
+                bad_angle = 2.0 * math.atan2(norm_xyz, abs(rw))
+            tan_half[i] = math.inf
             continue
+        tan_half[i] = norm_xyz / abs(rw)
         k = 2.0 / rw
         vx, vy, vz = k * rx, k * ry, k * rz
         # Pᵀ V, then turn the normal plane by θ = ω s / 2
@@ -175,7 +196,7 @@ def offset_coordinates(t, quat, t_ref, start, rate, frame, half_turn_margin):
         z[i, 0] = w0
         z[i, 1] = c * w1 - sn * w2
         z[i, 2] = sn * w1 + c * w2
-    return offsets, z, bad
+    return tan_half, z, bad, bad_angle
 
 
 @njit(cache=True)
@@ -190,15 +211,16 @@ def _series(coeffs, x2):
 def _interval_coefficients(h, a, alpha_coeffs, beta_coeffs, series_threshold):
     """α(h), β(h), cos(a h) and a / sin(a h) of one interval (see `_lspline._alpha_beta`)."""
     if a == 0.0:  # the natural cubic spline
-        return -h / 6.0, h / 3.0, 1.0, 1.0 / h
+        return h * (-1 / 6), h * (1 / 3), 1.0, 1.0 / h
     x = a * h
-    s, c = math.sin(x), math.cos(x)
-    k = x / s / h
     if x < series_threshold:
+        s, c = _small_sincos(x)
         x2 = x * x
-        return h * _series(alpha_coeffs, x2), h * _series(beta_coeffs, x2), c, k
-    d = 2.0 * x * s
-    return h * (x * c / s - 1.0) / d, h * (x / s - c) / d, c, k
+        return h * _series(alpha_coeffs, x2), h * _series(beta_coeffs, x2), c, a / s
+    s, c = math.sin(x), math.cos(x)
+    x_over_s = x / s
+    inv_d = 1.0 / (2.0 * x * s)
+    return h * (x_over_s * c - 1.0) * inv_d, h * (x_over_s - c) * inv_d, c, a / s
 
 
 @njit(cache=True)
@@ -219,6 +241,7 @@ def lspline_moments(knots, f, a, alpha_coeffs, beta_coeffs, series_threshold):
     diag = np.empty(interior)  # after elimination
     upper = np.empty(interior)  # upper[j] couples unknown j and j + 1
     rhs = np.empty((interior, cols))  # after elimination
+    inv_prev = 1.0
     _, be_prev, c_prev, k_prev = _interval_coefficients(
         knots[1] - knots[0], a, alpha_coeffs, beta_coeffs, series_threshold
     )
@@ -227,9 +250,10 @@ def lspline_moments(knots, f, a, alpha_coeffs, beta_coeffs, series_threshold):
             knots[j + 2] - knots[j + 1], a, alpha_coeffs, beta_coeffs, series_threshold
         )
         d = be_prev + be
-        w = upper[j - 1] / diag[j - 1] if j > 0 else 0.0
+        w = upper[j - 1] * inv_prev if j > 0 else 0.0
         d -= w * upper[j - 1] if j > 0 else 0.0
         diag[j] = d
+        inv_prev = 1.0 / d
         upper[j] = -al
         for col in range(cols):
             r = k * (f[j + 2, col] - c * f[j + 1, col]) - k_prev * (

@@ -193,7 +193,7 @@ class NearlyCubicSpline:
         self.times = t
         self.rotations = rot
         self.geodesic = geodesic
-        self.offsets, f, bad = _kernels.offset_coordinates(
+        self._tan_half_offsets, f, bad, bad_angle = _kernels.offset_coordinates(
             t,
             np.ascontiguousarray(rot.as_quat()),
             geodesic.t_ref,
@@ -203,8 +203,9 @@ class NearlyCubicSpline:
             HALF_TURN_MARGIN,
         )
         if bad >= 0:
-            raise half_turn_error(self.offsets[bad], bad)
-        mu = float(self.offsets.max())
+            raise half_turn_error(bad_angle, bad)
+        self._offsets: np.ndarray | None = None
+        mu = self.distance_to_geodesic()
         if mu > POOR_APPROXIMATION_MU:
             warnings.warn(
                 f"Samples lie up to µ = {mu:.3g} rad from the geodesic (> "
@@ -217,9 +218,16 @@ class NearlyCubicSpline:
         self._a = 0.5 * geodesic.omega
         self._lspline = NaturalLSpline(t, f, np.array([0.0, self._a, self._a]))
 
+    @property
+    def offsets(self) -> np.ndarray:
+        """d(x_i, γ(t_i)) (rad) of each sample, shape (N,)."""
+        if self._offsets is None:
+            self._offsets = 2.0 * np.arctan(self._tan_half_offsets)
+        return self._offsets
+
     def distance_to_geodesic(self) -> float:
         """µ_γ(D) = max_i d(x_i, γ(t_i)) in radians (the paper's Section 2)."""
-        return float(self.offsets.max())
+        return 2.0 * float(np.arctan(self._tan_half_offsets.max()))
 
     def offset_field(self, times: np.ndarray, max_order: int = 0) -> list[np.ndarray]:
         """V(t) = γ(t)ᵀ Y(t) as vectors and its derivatives, each (M, 3) (left-reduced)."""

@@ -129,12 +129,13 @@ def test_offset_coordinates_kernel_equals_numpy():
     spline = random_spline(11, 50, 2.0, 0.1, "random")
     geo = spline.geodesic
     quat = np.ascontiguousarray(spline.rotations.as_quat())
-    offsets, z, bad = _kernels.offset_coordinates(
+    tan_half, z, bad, _ = _kernels.offset_coordinates(
         spline.times, quat, geo.t_ref, geo._start_quat, geo.rate, geo.frame, 1e-6
     )
     ref_offsets, ref_z = offset_coordinates_numpy(geo, spline.times, quat)
     assert bad == -1
-    assert_close(offsets, ref_offsets)
+    assert_close(2 * np.arctan(tan_half), ref_offsets)
+    assert_close(spline.offsets, ref_offsets)
     assert_close(z, ref_z)
 
 

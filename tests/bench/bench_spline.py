@@ -98,7 +98,7 @@ def speed_table(max_n: int, repeat: int) -> None:
             given = best(lambda t=t, x=x, g=geo: NearlyCubicSpline(t, x, g), repeat)
             base = best(euclid, repeat)
             if n <= 100_000:
-                rs = best(lambda t=t, x=x: RotationSpline(t, x), 1 if n == 100_000 else repeat)
+                rs = best(lambda t=t, x=x: RotationSpline(t, x), repeat)
                 rs_cells = f"{rs:.4f} | {rs / ours:.1f}×"
             else:
                 rs_cells = "– | –"
