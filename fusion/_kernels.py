@@ -22,9 +22,11 @@ from ._quat import QLOG_SMALL
 
 __all__ = [
     "accumulated_rate",
+    "evaluate_attitude",
     "evaluate_nearly_cubic",
     "geodesic_normal_sums",
     "lspline_moments",
+    "nearly_cubic_moments",
     "offset_coordinates",
 ]
 
@@ -273,6 +275,66 @@ def lspline_moments(knots, f, a, alpha_coeffs, beta_coeffs, series_threshold):
 
 
 @njit(cache=True)
+def nearly_cubic_moments(knots, f, a, alpha_coeffs, beta_coeffs, series_threshold):
+    """`lspline_moments` for the nearly cubic spline's three columns in one sweep.
+
+    Column 0 has a = 0 (the cubic along γ), columns 1, 2 share `a` (across it): two
+    tridiagonal systems, assembled and eliminated together so that their dependency chains
+    (one division per row each) overlap. Same arithmetic as `lspline_moments` per system.
+    """
+    n = knots.size - 1
+    m = np.zeros((n + 1, 3))
+    if n < 2:
+        return m
+    interior = n - 1
+    inv_d0 = np.empty(interior)  # 1 / eliminated diagonal, cubic system
+    inv_d1 = np.empty(interior)  # ... L system
+    up0 = np.empty(interior)
+    up1 = np.empty(interior)
+    rhs = np.empty((interior, 3))
+    h = knots[1] - knots[0]
+    _, be0_prev, _, k0_prev = _interval_coefficients(h, 0.0, alpha_coeffs, beta_coeffs,
+                                                    series_threshold)  # fmt: skip
+    _, be1_prev, c1_prev, k1_prev = _interval_coefficients(h, a, alpha_coeffs, beta_coeffs,
+                                                          series_threshold)  # fmt: skip
+    for j in range(interior):
+        h = knots[j + 2] - knots[j + 1]
+        al0, be0, _, k0 = _interval_coefficients(h, 0.0, alpha_coeffs, beta_coeffs,
+                                                 series_threshold)  # fmt: skip
+        al1, be1, c1, k1 = _interval_coefficients(h, a, alpha_coeffs, beta_coeffs,
+                                                  series_threshold)  # fmt: skip
+        r0 = k0 * (f[j + 2, 0] - f[j + 1, 0]) - k0_prev * (f[j + 1, 0] - f[j, 0])
+        r1 = k1 * (f[j + 2, 1] - c1 * f[j + 1, 1]) - k1_prev * (c1_prev * f[j + 1, 1] - f[j, 1])
+        r2 = k1 * (f[j + 2, 2] - c1 * f[j + 1, 2]) - k1_prev * (c1_prev * f[j + 1, 2] - f[j, 2])
+        d0 = be0_prev + be0
+        d1 = be1_prev + be1
+        if j > 0:
+            w0 = up0[j - 1] * inv_d0[j - 1]
+            w1 = up1[j - 1] * inv_d1[j - 1]
+            d0 -= w0 * up0[j - 1]
+            d1 -= w1 * up1[j - 1]
+            r0 -= w0 * rhs[j - 1, 0]
+            r1 -= w1 * rhs[j - 1, 1]
+            r2 -= w1 * rhs[j - 1, 2]
+        inv_d0[j] = 1.0 / d0
+        inv_d1[j] = 1.0 / d1
+        up0[j] = -al0
+        up1[j] = -al1
+        rhs[j, 0], rhs[j, 1], rhs[j, 2] = r0, r1, r2
+        be0_prev, k0_prev = be0, k0
+        be1_prev, c1_prev, k1_prev = be1, c1, k1
+    last = interior - 1
+    m[interior, 0] = rhs[last, 0] * inv_d0[last]
+    m[interior, 1] = rhs[last, 1] * inv_d1[last]
+    m[interior, 2] = rhs[last, 2] * inv_d1[last]
+    for j in range(interior - 2, -1, -1):
+        m[j + 1, 0] = (rhs[j, 0] - up0[j] * m[j + 2, 0]) * inv_d0[j]
+        m[j + 1, 1] = (rhs[j, 1] - up1[j] * m[j + 2, 1]) * inv_d1[j]
+        m[j + 1, 2] = (rhs[j, 2] - up1[j] * m[j + 2, 2]) * inv_d1[j]
+    return m
+
+
+@njit(cache=True)
 def _series_terms(x, term_limits):
     """Taylor terms needed at x: the first K with x ≤ term_limits[K − 1] (≥ 1)."""
     k = 1
@@ -316,6 +378,108 @@ def _cubic_basis(h, inv_h, v, order):
     if order == 1:
         return inv_h, h * (3.0 * v * v - 1.0) * (1 / 6)
     return 0.0, v
+
+
+@njit(cache=True)
+def evaluate_attitude(
+    times, knots, values, moments, a, t_ref, start, rate, frame, phi_odd, term_limits,
+    series_threshold,
+):  # fmt: skip
+    """x(t) as quaternions (M, 4): `evaluate_nearly_cubic` for order 0, in scalar code.
+
+    The common case gets its own loop without the derivative bookkeeping: everything that
+    depends only on the interval (knot values, moments, sin/cos of a·h and of θ_i) is loaded
+    once per interval, and γ(t) = cos θ·start + sin θ·(start ⊗ r̂) is linear in (cos θ, sin θ).
+    """
+    n = knots.size - 1
+    out = np.empty((times.size, 4))
+    omega = 2.0 * a
+    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
+    # start ⊗ (r̂, 0)
+    ux, uy, uz, uw = _qmul(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
+                           rate[1] * inv_omega, rate[2] * inv_omega, 0.0)  # fmt: skip
+    i, last = 0, -1
+    h = inv_h = h2 = x = sx = cx = inv_sin = inv_den = s_theta_i = c_theta_i = 0.0
+    fa0 = fa1 = fa2 = fb0 = fb1 = fb2 = ma0 = ma1 = ma2 = mb0 = mb1 = mb2 = 0.0
+    terms = 1
+    small = True
+    for p in range(times.size):
+        t = times[p]
+        if not (knots[i] <= t < knots[i + 1]):  # as `evaluate_nearly_cubic`
+            if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
+                i += 1
+            else:
+                lo, hi = 0, n + 1
+                while lo < hi:
+                    mid = (lo + hi) >> 1
+                    if knots[mid] <= t:
+                        lo = mid + 1
+                    else:
+                        hi = mid
+                i = min(max(lo - 1, 0), n - 1)
+        if i != last:
+            last = i
+            h = knots[i + 1] - knots[i]
+            inv_h = 1.0 / h
+            h2 = h * h
+            fa0, fa1, fa2 = values[i, 0], values[i, 1], values[i, 2]
+            fb0, fb1, fb2 = values[i + 1, 0], values[i + 1, 1], values[i + 1, 2]
+            ma0, ma1, ma2 = moments[i, 0], moments[i, 1], moments[i, 2]
+            mb0, mb1, mb2 = moments[i + 1, 0], moments[i + 1, 1], moments[i + 1, 2]
+            if a > 0.0:
+                x = a * h
+                sx, cx = math.sin(x), math.cos(x)
+                inv_sin = 1.0 / sx
+                inv_den = 1.0 / (2.0 * x * sx * sx)
+                small = x < series_threshold
+                terms = _series_terms(x, term_limits)
+                theta_i = a * (knots[i] - t_ref)
+                s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+        v = (t - knots[i]) * inv_h
+        w = 1.0 - v
+        g_l = h2 * (w * w * w - w) * (1 / 6)
+        g_r = h2 * (v * v * v - v) * (1 / 6)
+        z0 = fa0 * w + ma0 * g_l + fb0 * v + mb0 * g_r
+        if a > 0.0:
+            xv = a * (t - knots[i])
+            if small:
+                sv, cv = _small_sincos(xv)
+            else:
+                sv, cv = math.sin(xv), math.cos(xv)
+            sw = sx * cv - cx * sv
+            s_l, s_r = sw * inv_sin, sv * inv_sin
+            if small:
+                x2 = x * x
+                g_l = h2 * _parity_series(phi_odd, x2, w, terms, True)
+                g_r = h2 * _parity_series(phi_odd, x2, v, terms, True)
+            else:
+                cw = cx * cv + sx * sv
+                g_l = h2 * (cx * sw - w * sx * cw) * inv_den
+                g_r = h2 * (cx * sv - v * sx * cv) * inv_den
+            st = s_theta_i * cv + c_theta_i * sv
+            ct = c_theta_i * cv - s_theta_i * sv
+        else:
+            s_l, s_r = w, v
+            st, ct = 0.0, 1.0
+        z1 = fa1 * s_l + ma1 * g_l + fb1 * s_r + mb1 * g_r
+        z2 = fa2 * s_l + ma2 * g_l + fb2 * s_r + mb2 * g_r
+        y1 = ct * z1 + st * z2
+        y2 = ct * z2 - st * z1
+        vx = frame[0, 0] * z0 + frame[0, 1] * y1 + frame[0, 2] * y2
+        vy = frame[1, 0] * z0 + frame[1, 1] * y1 + frame[1, 2] * y2
+        vz = frame[2, 0] * z0 + frame[2, 1] * y1 + frame[2, 2] * y2
+        inv = 1.0 / math.sqrt(1.0 + 0.25 * (vx * vx + vy * vy + vz * vz))
+        gx = ct * start[0] + st * ux
+        gy = ct * start[1] + st * uy
+        gz = ct * start[2] + st * uz
+        gw = ct * start[3] + st * uw
+        # γ ⊗ cay(V) = (γ + γ ⊗ (V/2, 0)) / √(1 + |V|²/4)
+        px, py, pz, pw = _qmul(gx, gy, gz, gw, 0.5 * vx, 0.5 * vy, 0.5 * vz, 0.0)
+        out[p, 0] = (gx + px) * inv
+        out[p, 1] = (gy + py) * inv
+        out[p, 2] = (gz + pz) * inv
+        out[p, 3] = (gw + pw) * inv
+    return out
 
 
 @njit(cache=True)

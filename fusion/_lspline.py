@@ -158,6 +158,13 @@ class NaturalLSpline:
         n = h.size
         if n < 2:
             return  # no interior knot: m_0 = m_n = 0 determine everything
+        if compiled and self.a.shape == (3,) and self.a[0] == 0.0 and self.a[1] == self.a[2]:
+            # the nearly cubic spline's layout: both systems in one compiled sweep
+            self.m = _kernels.nearly_cubic_moments(
+                knots, np.ascontiguousarray(values), float(self.a[1]),
+                _ALPHA, _BETA, SERIES_THRESHOLD,
+            )  # fmt: skip
+            return
         for a_value in np.unique(self.a):
             cols = np.flatnonzero(self.a == a_value)
             if compiled:

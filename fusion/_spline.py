@@ -46,6 +46,9 @@ def check_eval_times(times: object, t0: float, t1: float) -> np.ndarray:
     t = np.atleast_1d(np.asarray(times, dtype=float))
     if t.ndim != 1:
         raise ValueError(f"Expected `times` to have shape (M,), got {t.shape}")
+    # two reductions on the good path (NaN propagates through min/max and fails both tests)
+    if t.size and t.min() >= t0 and t.max() <= t1:
+        return t
     bad = np.flatnonzero(~np.isfinite(t) | (t < t0) | (t > t1))
     if bad.size:
         raise ValueError(
@@ -258,15 +261,20 @@ class NearlyCubicSpline:
             raise ValueError(f'Expected `frame` to be "body" or "world", got {frame!r}')
         t = np.ascontiguousarray(check_eval_times(times, self.times[0], self.times[-1]))
         geodesic = self.geodesic
+        if order == 0:
+            quat = _kernels.evaluate_attitude(
+                t, self.times, self._lspline.values, self._lspline.m, self._a, geodesic.t_ref,
+                geodesic._start_quat, geodesic.rate, geodesic.frame, _PHI_ODD, _TERM_LIMITS,
+                SERIES_THRESHOLD,
+            )  # fmt: skip
+            return Rotation.from_quat(quat[0] if np.ndim(times) == 0 else quat)
         value = _kernels.evaluate_nearly_cubic(
             t, self.times, self._lspline.values, self._lspline.m, self._a, geodesic.t_ref,
             geodesic._start_quat, geodesic.rate, geodesic.frame, order, frame == "world",
             _PHI_ODD, _PHI_V_EVEN, _TERM_LIMITS, SERIES_THRESHOLD,
         )  # fmt: skip
-        single = np.ndim(times) == 0  # as scipy: a scalar time gives a single result
-        if order == 0:
-            return Rotation.from_quat(value[0] if single else value)
-        return value[0] if single else value
+        # as scipy: a scalar time gives a single result
+        return value[0] if np.ndim(times) == 0 else value
 
     def _evaluate_numpy(
         self, times: np.ndarray, order: int = 0, frame: Literal["body", "world"] = "body"

@@ -116,13 +116,26 @@ def test_evaluation_at_knots_from_sorted_and_reversed_times():
 
 
 @pytest.mark.parametrize("a", [0.0, 1e-7, 0.03, 0.5, 1.4])
-def test_lspline_moments_kernel_equals_lapack(a):
+@pytest.mark.parametrize("layout", ["one a", "nearly cubic"])
+def test_lspline_moments_kernel_equals_lapack(a, layout):
     rng = np.random.default_rng(7)
     knots = np.cumsum(rng.uniform(0.2, 2.0, 40))  # a·h from 0 up to 2.8 < π
-    values = rng.normal(size=(40, 2))
-    compiled = NaturalLSpline(knots, values, np.array([a, a]), compiled=True)
-    reference = NaturalLSpline(knots, values, np.array([a, a]), compiled=False)
+    # "nearly cubic": columns (0, a, a), solved by the fused two-system sweep
+    a_cols = np.array([a, a]) if layout == "one a" else np.array([0.0, a, a])
+    values = rng.normal(size=(40, a_cols.size))
+    compiled = NaturalLSpline(knots, values, a_cols, compiled=True)
+    reference = NaturalLSpline(knots, values, a_cols, compiled=False)
     assert_close(compiled.m, reference.m)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_lspline_moments_kernels_on_the_smallest_systems(n):
+    knots = np.linspace(0.0, 1.0, n + 1)
+    values = np.random.default_rng(n).normal(size=(n + 1, 3))
+    for a_cols in ([0.0, 0.7, 0.7], [0.7, 0.7, 0.7]):
+        compiled = NaturalLSpline(knots, values, np.array(a_cols), compiled=True)
+        reference = NaturalLSpline(knots, values, np.array(a_cols), compiled=False)
+        assert_close(compiled.m, reference.m)
 
 
 def test_offset_coordinates_kernel_equals_numpy():

@@ -14,8 +14,12 @@ data sets.
 
 from __future__ import annotations
 
-import argparse
 import os
+
+# One BLAS thread, so that CPU time (the default clock) is the work of one core on both sides.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
 import subprocess
 import sys
 import tempfile
@@ -63,12 +67,19 @@ def multi_turn_drive(
     return t, geo(t) * Rotation.from_rotvec(wobble + 1e-4 * rng.normal(size=(n, 3)))
 
 
+#: The clock of every timing: this process's CPU time by default, so that other jobs on a
+#: shared machine (which deschedule us) do not land in one side of a ratio and not the other;
+#: ``--clock wall`` for an idle machine. Every timed call here is single-threaded.
+CLOCK = {"cpu": time.process_time, "wall": time.perf_counter}
+clock = CLOCK["cpu"]
+
+
 def best(fn, repeat: int) -> float:
     times = []
     for _ in range(repeat):
-        start = time.perf_counter()
+        start = clock()
         fn()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return min(times)
 
 
@@ -210,7 +221,11 @@ def main() -> None:
     parser.add_argument("--sets", type=int, default=200)
     parser.add_argument("--points", type=int, default=1_000_000, help="evaluation points")
     parser.add_argument("--skip-compile", action="store_true", help="no compile-time table")
+    parser.add_argument("--clock", choices=sorted(CLOCK), default="cpu")
     args = parser.parse_args()
+    global clock
+    clock = CLOCK[args.clock]
+    print(f"clock: {args.clock} time, best of {args.repeat}")
     if not args.skip_compile:
         compile_table()
     speed_table(args.max_n, args.repeat)
