@@ -120,6 +120,8 @@ class Geodesic:
             raise ValueError(f"Expected `t_ref` to be finite, got {t_ref}")
         s = t - t_ref
         quat = np.ascontiguousarray(rot.as_quat())
+        if t.size == 1:  # no rate to fit: the constant geodesic through the sample
+            return cls(t_ref, Rotation.from_quat(quat[0]), np.zeros(3))
         rate = _kernels.accumulated_rate(t, quat)
         k = int(np.argmin(np.abs(s)))
         centre = qmul(quat[k], qexp(-s[k] * rate))
@@ -198,19 +200,26 @@ def _gauss_newton_step(
     """(δc, δr) minimising Σ |w_i − δc − B_i δr|² from the sums of `_normal_sums`.
 
     Σ B_i = (Σs) I + (Σβ) K + (Σγ) K² and, as Kᵀ = −K and K⁴ = −ω² K²,
-    Σ B_iᵀ B_i = (Σs²) I + Σ(2sγ − β² − ω²γ²) K². A least-squares solve (not `solve`) keeps
-    the rate at zero when it is not determined (one sample, or one distinct time).
+    Σ B_iᵀ B_i = (Σs²) I + Σ(2sγ − β² − ω²γ²) K². Nonsingular for two or more distinct
+    times (`Geodesic.fit` treats one sample apart).
     """
     s_sum, beta_sum, gamma_sum, ss_sum, quad_sum = scalars
     w_sum, sw_sum, betaw_sum, gammaw_sum = vectors
     k = _hat(rate)
     k2 = k @ k
-    eye = np.eye(3)
-    cross_block = s_sum * eye + beta_sum * k + gamma_sum * k2
-    normal = np.block([[n * eye, cross_block], [cross_block.T, ss_sum * eye + quad_sum * k2]])
-    rhs = np.concatenate([w_sum, sw_sum - k @ betaw_sum + k2 @ gammaw_sum])
-    step = np.linalg.lstsq(normal, rhs, rcond=None)[0]
+    normal = np.zeros((6, 6))
+    normal[:3, :3] = n * _EYE
+    normal[:3, 3:] = s_sum * _EYE + beta_sum * k + gamma_sum * k2
+    normal[3:, :3] = normal[:3, 3:].T
+    normal[3:, 3:] = ss_sum * _EYE + quad_sum * k2
+    rhs = np.empty(6)
+    rhs[:3] = w_sum
+    rhs[3:] = sw_sum - k @ betaw_sum + k2 @ gammaw_sum
+    step = np.linalg.solve(normal, rhs)
     return step[:3], step[3:]
+
+
+_EYE = np.eye(3)
 
 
 class SphereGeodesic:

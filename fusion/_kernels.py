@@ -26,6 +26,7 @@ __all__ = [
     "evaluate_nearly_cubic",
     "geodesic_normal_sums",
     "lspline_moments",
+    "nearly_cubic_fit",
     "nearly_cubic_moments",
     "offset_coordinates",
 ]
@@ -157,6 +158,34 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
 
 
 @njit(cache=True)
+def _offset_into(i, t, quat, t_ref, start, rate, omega, inv_omega, frame, margin, tan_half, z):
+    """Row i of `offset_coordinates` into tan_half[i], z[i]; −1, or the angle of a half-turn."""
+    si = t[i] - t_ref
+    half = 0.5 * si * omega
+    sn, c = math.sin(half), math.cos(half)
+    sh = sn * inv_omega if omega > 0.0 else 0.5 * si
+    g = _qmul(start[0], start[1], start[2], start[3], sh * rate[0], sh * rate[1],
+              sh * rate[2], c)  # fmt: skip
+    rx, ry, rz, rw = _qmul(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
+                           quat[i, 3])  # fmt: skip
+    norm_xyz = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if abs(rw) < margin:
+        tan_half[i] = math.inf
+        return 2.0 * math.atan2(norm_xyz, abs(rw))
+    tan_half[i] = norm_xyz / abs(rw)
+    k = 2.0 / rw
+    vx, vy, vz = k * rx, k * ry, k * rz
+    # Pᵀ V, then turn the normal plane by θ = ω s / 2
+    w0 = frame[0, 0] * vx + frame[1, 0] * vy + frame[2, 0] * vz
+    w1 = frame[0, 1] * vx + frame[1, 1] * vy + frame[2, 1] * vz
+    w2 = frame[0, 2] * vx + frame[1, 2] * vy + frame[2, 2] * vz
+    z[i, 0] = w0
+    z[i, 1] = c * w1 - sn * w2
+    z[i, 2] = sn * w1 + c * w2
+    return -1.0
+
+
+@njit(cache=True)
 def offset_coordinates(t, quat, t_ref, start, rate, frame, half_turn_margin):
     """tan(d_i/2) of the distances d_i = d(x_i, γ(t_i)), frame coordinates z_i of
     V_i = cay⁻¹(γ(t_i)⁻¹ x_i), the first bad index and its angle.
@@ -168,37 +197,96 @@ def offset_coordinates(t, quat, t_ref, start, rate, frame, half_turn_margin):
     """
     n = t.size
     omega = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)
+    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
     tan_half = np.empty(n)
     z = np.empty((n, 3))
     bad = -1
     bad_angle = 0.0
     for i in range(n):
-        si = t[i] - t_ref
-        half = 0.5 * si * omega
-        sn, c = math.sin(half), math.cos(half)
-        sh = sn / omega if omega > 0.0 else 0.5 * si
-        g = _qmul(start[0], start[1], start[2], start[3], sh * rate[0], sh * rate[1],
-                  sh * rate[2], c)  # fmt: skip
-        rx, ry, rz, rw = _qmul(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
-                               quat[i, 3])  # fmt: skip
-        norm_xyz = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if abs(rw) < half_turn_margin:
-            if bad < 0:
-                bad = i
-                bad_angle = 2.0 * math.atan2(norm_xyz, abs(rw))
-            tan_half[i] = math.inf
-            continue
-        tan_half[i] = norm_xyz / abs(rw)
-        k = 2.0 / rw
-        vx, vy, vz = k * rx, k * ry, k * rz
-        # Pᵀ V, then turn the normal plane by θ = ω s / 2
-        w0 = frame[0, 0] * vx + frame[1, 0] * vy + frame[2, 0] * vz
-        w1 = frame[0, 1] * vx + frame[1, 1] * vy + frame[2, 1] * vz
-        w2 = frame[0, 2] * vx + frame[1, 2] * vy + frame[2, 2] * vz
-        z[i, 0] = w0
-        z[i, 1] = c * w1 - sn * w2
-        z[i, 2] = sn * w1 + c * w2
+        angle = _offset_into(i, t, quat, t_ref, start, rate, omega, inv_omega, frame,
+                             half_turn_margin, tan_half, z)  # fmt: skip
+        if angle >= 0.0 and bad < 0:
+            bad, bad_angle = i, angle
     return tan_half, z, bad, bad_angle
+
+
+@njit(cache=True)
+def nearly_cubic_fit(
+    t, quat, t_ref, start, rate, frame, half_turn_margin, a, alpha_coeffs, beta_coeffs,
+    series_threshold,
+):  # fmt: skip
+    """`offset_coordinates` and `nearly_cubic_moments` (a = ω/2 given) in one forward sweep.
+
+    Row j + 2 of the offsets is computed just before the elimination step that needs it, so
+    the per-sample work (sin, cos, quaternion products: throughput-bound) overlaps the
+    elimination's chain of divisions (latency-bound). Stops at the first half-turn sample
+    and returns its index (−1 if none) and angle; the other outputs are then incomplete.
+    Returns tan_half (N,), z (N, 3), moments (N, 3), bad, bad_angle.
+    """
+    n_pts = t.size
+    omega = math.sqrt(rate[0] ** 2 + rate[1] ** 2 + rate[2] ** 2)
+    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
+    tan_half = np.empty(n_pts)
+    f = np.empty((n_pts, 3))
+    m = np.zeros((n_pts, 3))
+    for i in range(min(2, n_pts)):
+        angle = _offset_into(i, t, quat, t_ref, start, rate, omega, inv_omega, frame,
+                             half_turn_margin, tan_half, f)  # fmt: skip
+        if angle >= 0.0:
+            return tan_half, f, m, i, angle
+    n = n_pts - 1
+    if n < 2:
+        return tan_half, f, m, -1, 0.0
+    interior = n - 1
+    inv_d0 = np.empty(interior)
+    inv_d1 = np.empty(interior)
+    up0 = np.empty(interior)
+    up1 = np.empty(interior)
+    rhs = np.empty((interior, 3))
+    h = t[1] - t[0]
+    _, be0_prev, _, k0_prev = _interval_coefficients(h, 0.0, alpha_coeffs, beta_coeffs,
+                                                    series_threshold)  # fmt: skip
+    _, be1_prev, c1_prev, k1_prev = _interval_coefficients(h, a, alpha_coeffs, beta_coeffs,
+                                                          series_threshold)  # fmt: skip
+    for j in range(interior):
+        angle = _offset_into(j + 2, t, quat, t_ref, start, rate, omega, inv_omega, frame,
+                             half_turn_margin, tan_half, f)  # fmt: skip
+        if angle >= 0.0:
+            return tan_half, f, m, j + 2, angle
+        h = t[j + 2] - t[j + 1]
+        al0, be0, _, k0 = _interval_coefficients(h, 0.0, alpha_coeffs, beta_coeffs,
+                                                 series_threshold)  # fmt: skip
+        al1, be1, c1, k1 = _interval_coefficients(h, a, alpha_coeffs, beta_coeffs,
+                                                  series_threshold)  # fmt: skip
+        r0 = k0 * (f[j + 2, 0] - f[j + 1, 0]) - k0_prev * (f[j + 1, 0] - f[j, 0])
+        r1 = k1 * (f[j + 2, 1] - c1 * f[j + 1, 1]) - k1_prev * (c1_prev * f[j + 1, 1] - f[j, 1])
+        r2 = k1 * (f[j + 2, 2] - c1 * f[j + 1, 2]) - k1_prev * (c1_prev * f[j + 1, 2] - f[j, 2])
+        d0 = be0_prev + be0
+        d1 = be1_prev + be1
+        if j > 0:
+            w0 = up0[j - 1] * inv_d0[j - 1]
+            w1 = up1[j - 1] * inv_d1[j - 1]
+            d0 -= w0 * up0[j - 1]
+            d1 -= w1 * up1[j - 1]
+            r0 -= w0 * rhs[j - 1, 0]
+            r1 -= w1 * rhs[j - 1, 1]
+            r2 -= w1 * rhs[j - 1, 2]
+        inv_d0[j] = 1.0 / d0
+        inv_d1[j] = 1.0 / d1
+        up0[j] = -al0
+        up1[j] = -al1
+        rhs[j, 0], rhs[j, 1], rhs[j, 2] = r0, r1, r2
+        be0_prev, k0_prev = be0, k0
+        be1_prev, c1_prev, k1_prev = be1, c1, k1
+    last = interior - 1
+    m[interior, 0] = rhs[last, 0] * inv_d0[last]
+    m[interior, 1] = rhs[last, 1] * inv_d1[last]
+    m[interior, 2] = rhs[last, 2] * inv_d1[last]
+    for j in range(interior - 2, -1, -1):
+        m[j + 1, 0] = (rhs[j, 0] - up0[j] * m[j + 2, 0]) * inv_d0[j]
+        m[j + 1, 1] = (rhs[j, 1] - up1[j] * m[j + 2, 1]) * inv_d1[j]
+        m[j + 1, 2] = (rhs[j, 2] - up1[j] * m[j + 2, 2]) * inv_d1[j]
+    return tan_half, f, m, -1, 0.0
 
 
 @njit(cache=True)

@@ -22,7 +22,7 @@ from scipy.linalg import solveh_banded
 from . import _kernels
 from ._exceptions import ConjugateIntervalError
 
-__all__ = ["SERIES_THRESHOLD", "NaturalLSpline"]
+__all__ = ["SERIES_THRESHOLD", "NaturalLSpline", "conjugacy_error"]
 
 #: Below this x = a·h the closed forms cancel (relative error ≈ 2e-16 / x²) and we use the
 #: Taylor series in x² instead. The series converge for |x| < π; with six terms their
@@ -115,6 +115,24 @@ def _alpha_beta(h: np.ndarray, a: float) -> tuple[np.ndarray, np.ndarray]:
     return alpha, beta
 
 
+def conjugacy_error(
+    knots: np.ndarray, a_max: float, h: np.ndarray | None = None
+) -> ConjugateIntervalError | None:
+    """The error for the first interval with a·h ≥ π (the system is singular there), or None."""
+    if a_max <= 0:
+        return None
+    h = np.diff(knots) if h is None else h
+    bad = np.flatnonzero(a_max * h >= np.pi)
+    if not bad.size:
+        return None
+    i = bad[0]
+    return ConjugateIntervalError(
+        f"Expected every interval of `times` to satisfy a·h < π (a = {a_max:.6g}), "
+        f"got a·h = {a_max * h[i]:.6g} on [{knots[i]}, {knots[i + 1]}] at index {i}: "
+        "the interval reaches the conjugacy limit; sample more densely"
+    )
+
+
 class NaturalLSpline:
     """Natural L-spline interpolation of several scalar components at once.
 
@@ -129,6 +147,8 @@ class NaturalLSpline:
     compiled : bool, default True
         Solve with the compiled Thomas kernel (`_kernels.lspline_moments`); False uses the
         numpy/LAPACK reference (the tests' oracle).
+    moments : ndarray, shape (n + 1, C), optional
+        m = Lz at the knots when the caller has solved for them already.
 
     Raises
     ------
@@ -137,23 +157,24 @@ class NaturalLSpline:
     """
 
     def __init__(
-        self, knots: np.ndarray, values: np.ndarray, a: np.ndarray, compiled: bool = True
+        self,
+        knots: np.ndarray,
+        values: np.ndarray,
+        a: np.ndarray,
+        compiled: bool = True,
+        moments: np.ndarray | None = None,
     ) -> None:
         self.knots = knots
         self.values = values
         self.a = np.asarray(a, dtype=float)
         h = np.diff(knots)
         self.h = h
-        a_max = float(self.a.max(initial=0.0))
-        if a_max > 0:
-            bad = np.flatnonzero(a_max * h >= np.pi)
-            if bad.size:
-                i = bad[0]
-                raise ConjugateIntervalError(
-                    f"Expected every interval of `times` to satisfy a·h < π (a = {a_max:.6g}), "
-                    f"got a·h = {a_max * h[i]:.6g} on [{knots[i]}, {knots[i + 1]}] at index {i}: "
-                    "the interval reaches the conjugacy limit; sample more densely"
-                )
+        error = conjugacy_error(knots, float(self.a.max(initial=0.0)), h)
+        if error is not None:
+            raise error
+        if moments is not None:  # solved by the caller (`_kernels.nearly_cubic_fit`)
+            self.m = moments
+            return
         self.m = np.zeros_like(values)
         n = h.size
         if n < 2:

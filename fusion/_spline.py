@@ -11,7 +11,16 @@ from scipy.spatial.transform import Rotation
 from . import _kernels
 from ._exceptions import PoorApproximationWarning
 from ._geodesic import Geodesic
-from ._lspline import _PHI_ODD, _PHI_V_EVEN, _TERM_LIMITS, SERIES_THRESHOLD, NaturalLSpline
+from ._lspline import (
+    _ALPHA,
+    _BETA,
+    _PHI_ODD,
+    _PHI_V_EVEN,
+    _TERM_LIMITS,
+    SERIES_THRESHOLD,
+    NaturalLSpline,
+    conjugacy_error,
+)
 from ._quadrature import segment_energy
 from ._quat import cross, matvec, qangle, qapply, qapply_inv, qconj, qmul
 from ._so3 import (
@@ -196,18 +205,23 @@ class NearlyCubicSpline:
         self.times = t
         self.rotations = rot
         self.geodesic = geodesic
-        self._tan_half_offsets, f, bad, bad_angle = _kernels.offset_coordinates(
-            t,
-            np.ascontiguousarray(rot.as_quat()),
-            geodesic.t_ref,
-            geodesic._start_quat,
-            geodesic.rate,
-            geodesic.frame,
-            HALF_TURN_MARGIN,
-        )
+        # Normal-plane rotation rate of the parallel frame (Lemma 6.1): a = ω/2.
+        self._a = 0.5 * geodesic.omega
+        self._offsets: np.ndarray | None = None
+        quat = np.ascontiguousarray(rot.as_quat())
+        frame = (geodesic.t_ref, geodesic._start_quat, geodesic.rate, geodesic.frame)
+        conjugacy = conjugacy_error(t, self._a)
+        if conjugacy is None:  # offsets and both tridiagonal solves in one compiled sweep
+            self._tan_half_offsets, f, moments, bad, bad_angle = _kernels.nearly_cubic_fit(
+                t, quat, *frame, HALF_TURN_MARGIN, self._a, _ALPHA, _BETA, SERIES_THRESHOLD
+            )
+        else:  # errors in the order of the checks: half-turn, warning, then conjugacy
+            self._tan_half_offsets, f, bad, bad_angle = _kernels.offset_coordinates(
+                t, quat, *frame, HALF_TURN_MARGIN
+            )
+            moments = None
         if bad >= 0:
             raise half_turn_error(bad_angle, bad)
-        self._offsets: np.ndarray | None = None
         mu = self.distance_to_geodesic()
         if mu > POOR_APPROXIMATION_MU:
             warnings.warn(
@@ -217,9 +231,9 @@ class NearlyCubicSpline:
                 PoorApproximationWarning,
                 stacklevel=2,
             )
-        # Normal-plane rotation rate of the parallel frame (Lemma 6.1): a = ω/2.
-        self._a = 0.5 * geodesic.omega
-        self._lspline = NaturalLSpline(t, f, np.array([0.0, self._a, self._a]))
+        if conjugacy is not None:
+            raise conjugacy
+        self._lspline = NaturalLSpline(t, f, np.array([0.0, self._a, self._a]), moments=moments)
 
     @property
     def offsets(self) -> np.ndarray:

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from fusion import Geodesic, NearlyCubicSpline, _kernels
 from fusion._geodesic import JACOBIAN_SERIES_THRESHOLD, _normal_sums
-from fusion._lspline import SERIES_THRESHOLD, NaturalLSpline
+from fusion._lspline import _ALPHA, _BETA, SERIES_THRESHOLD, NaturalLSpline
 from fusion._quat import qconj, qlog, qmul
 from fusion._spline import offset_coordinates_numpy
 
@@ -187,3 +187,28 @@ def test_kernels_are_cached():
     for name in _kernels.__all__:
         kernel = getattr(_kernels, name)
         assert kernel._cache.__class__.__name__ != "NullCache", name
+
+
+@pytest.mark.parametrize(("n", "omega", "offset", "spacing"), CASES)
+def test_fused_fit_kernel_equals_numpy_offsets_and_lapack(n, omega, offset, spacing):
+    spline = random_spline(n, n, omega, offset, spacing)
+    quat = np.ascontiguousarray(spline.rotations.as_quat())
+    ref_offsets, ref_f = offset_coordinates_numpy(spline.geodesic, spline.times, quat)
+    reference = NaturalLSpline(spline.times, ref_f, spline._lspline.a, compiled=False)
+    assert_close(spline.offsets, ref_offsets)
+    assert_close(spline._lspline.values, ref_f)
+    assert_close(spline._lspline.m, reference.m)
+
+
+def test_fused_fit_kernel_reports_the_first_half_turn():
+    t = np.linspace(0.0, 1.0, 6)
+    x = Rotation.from_rotvec(np.zeros((6, 3)))
+    flipped = x.as_quat()
+    flipped[[3, 5]] = [1.0, 0.0, 0.0, 0.0]  # half-turns about x at indices 3 and 5
+    geo = Geodesic(0.5, Rotation.identity(), np.zeros(3))
+    tan_half, _, _, bad, angle = _kernels.nearly_cubic_fit(
+        t, flipped, geo.t_ref, geo._start_quat, geo.rate, geo.frame, 1e-6, 0.0,
+        _ALPHA, _BETA, SERIES_THRESHOLD,
+    )  # fmt: skip
+    assert (bad, angle) == (3, np.pi)
+    assert np.isinf(tan_half[3])
