@@ -101,6 +101,12 @@ def accumulated_rate(t, quat):
     return out
 
 
+#: `geodesic_normal_sums` re-evaluates sin, cos of ωs/2 with libm every this many samples and
+#: steps between by angle addition: the drift stays below ~32 ulp (7e-15), far inside what a
+#: linearisation point needs (any γ gives the exact interpolant; the fit is to 1e-10 rad).
+RECURRENCE_ANCHOR = 16
+
+
 @njit(cache=True)
 def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
     """Sums of one Gauss–Newton step of `Geodesic.fit` (see `_geodesic._normal_sums`).
@@ -113,11 +119,19 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
     cx, cy, cz, cw = -centre[0], -centre[1], -centre[2], centre[3]
     s_sum = beta_sum = gamma_sum = ss_sum = quad_sum = 0.0
     w0 = w1 = w2 = sw0 = sw1 = sw2 = bw0 = bw1 = bw2 = gw0 = gw1 = gw2 = 0.0
+    half_prev = sin_half = 0.0
+    cos_half = 1.0
     for i in range(s.size):
         si = s[i]
         theta = abs(si) * omega
         half = 0.5 * si * omega
-        sin_half, cos_half = math.sin(half), math.cos(half)
+        step = half - half_prev
+        if i % RECURRENCE_ANCHOR == 0 or abs(step) > 0.1:
+            sin_half, cos_half = math.sin(half), math.cos(half)
+        else:  # angle addition with a cheap small-angle sin/cos: ≤ 2 ulp per step
+            ds, dc = _small_sincos(step)
+            sin_half, cos_half = sin_half * dc + cos_half * ds, cos_half * dc - sin_half * ds
+        half_prev = half
         sh = sin_half * inv_omega if omega > 0.0 else 0.5 * si
         # exp(−s r) = (−sin(ωs/2) r/ω, cos(ωs/2))
         ex, ey, ez, ew = -sh * rate[0], -sh * rate[1], -sh * rate[2], cos_half
