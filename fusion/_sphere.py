@@ -11,7 +11,7 @@ from ._geodesic import SphereGeodesic
 from ._lspline import NaturalLSpline
 from ._quadrature import segment_energy
 from ._so3 import as_times
-from ._spline import POOR_APPROXIMATION_MU, check_eval_times
+from ._spline import POOR_APPROXIMATION_MU, check_eval_times, check_order
 
 __all__ = ["SphereNearlyCubicSpline", "UNIT_NORM_TOLERANCE"]
 
@@ -99,8 +99,7 @@ class SphereNearlyCubicSpline:
 
         A scalar `times` gives shape (m + 1,).
         """
-        if order not in (0, 1, 2):
-            raise ValueError(f"Expected `order` to be 0, 1 or 2, got {order!r}")
+        order = check_order(order)
         if np.ndim(times) == 0:
             return self(np.atleast_1d(times), order)[0]
         t = check_eval_times(times, self.times[0], self.times[-1])

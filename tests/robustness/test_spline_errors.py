@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fusion import Geodesic, NearlyCubicSpline
+from fusion import Geodesic, NearlyCubicSpline, SphereNearlyCubicSpline
 from fusion._quat import qlog
 from fusion._so3 import as_rotation, rotation_from_quat
 
@@ -44,6 +44,15 @@ def test_non_integer_order_is_a_type_error(spline, order):
     )
     with pytest.raises(TypeError, match=re.escape(message)):
         spline(5, order)
+
+
+def test_non_integer_order_is_a_type_error_on_the_sphere_too():
+    t = np.linspace(0.0, 1.0, 5)
+    points = np.column_stack([np.cos(t), np.sin(t), np.zeros_like(t)])
+    sphere = SphereNearlyCubicSpline(t, points)
+    message = "Expected `order` to be an int (0, 1 or 2), got 1.0 of type float"
+    with pytest.raises(TypeError, match=re.escape(message)):
+        sphere(0.5, 1.0)
 
 
 def test_numpy_integer_order_is_accepted(spline):
