@@ -100,7 +100,8 @@ class Geodesic:
         linearised through the left Jacobian of exp: γ ← C·exp(δc)·exp(s (r + δr)). The
         fixed point minimises Σ d(x_i, γ(t_i))² to first order in the residuals and is
         exact for data on a geodesic of any length. Passes run on at most `FIT_SUBSAMPLE`
-        evenly spaced samples, then on all of them: cost O(N) (compiled kernels).
+        evenly spaced samples until the step is below `FIT_TOLERANCE`, then one pass uses
+        all of them: cost O(N) (compiled kernels, `fusion._kernels`).
 
         Parameters
         ----------

@@ -173,6 +173,12 @@ class NearlyCubicSpline:
 
     Notes
     -----
+    The fitted geodesic is unwrapped (`Geodesic.fit`), so data turning many times about a
+    steady axis are near it: validity is about µ, the distance to γ, not the angle turned.
+
+    Fitting and evaluation run in compiled kernels (`fusion._kernels`, numba, cached on
+    disk); the numpy implementation (`_evaluate_numpy`) is their test oracle.
+
     Frame convention, as scipy's `RotationSpline`: angular rate and acceleration are in the
     **body** frame by default, ω_body with x' = x·hat(ω_body); ``frame="world"`` gives
     ω_world = x·ω_body (x' = hat(ω_world)·x) and d/dt ω_world = x·ω̇_body.
