@@ -116,17 +116,22 @@ class Geodesic:
         """
         t = as_times(times, minimum=1)
         rot = as_rotation(rotations, t.size)
+        return cls._fit_quat(t, np.ascontiguousarray(rot.as_quat()), t_ref)
+
+    @classmethod
+    def _fit_quat(cls, t: np.ndarray, quat: np.ndarray, t_ref: float | None = None) -> Geodesic:
+        """`fit` on validated times (N,) and C-contiguous unit quaternions (N, 4)."""
         t_ref = float(np.mean(t)) if t_ref is None else float(t_ref)
         if not np.isfinite(t_ref):
             raise ValueError(f"Expected `t_ref` to be finite, got {t_ref}")
         s = t - t_ref
-        quat = np.ascontiguousarray(rot.as_quat())
         if t.size == 1:  # no rate to fit: the constant geodesic through the sample
             return cls(t_ref, Rotation.from_quat(quat[0]), np.zeros(3))
         rate = _kernels.accumulated_rate(t, quat)
         k = int(np.argmin(np.abs(s)))
         centre = qmul(quat[k], qexp(-s[k] * rate))
-        sub = np.unique(np.linspace(0, t.size - 1, min(t.size, FIT_SUBSAMPLE)).astype(int))
+        # evenly spaced indices, distinct as long as there are more samples than FIT_SUBSAMPLE
+        sub = np.linspace(0, t.size - 1, min(t.size, FIT_SUBSAMPLE)).astype(int)
         s_sub, quat_sub = s[sub], np.ascontiguousarray(quat[sub])
         span = float(np.abs(s).max())
         for _ in range(FIT_MAX_PASSES):

@@ -304,11 +304,16 @@ def nearly_cubic_fit(
 
 
 @njit(cache=True)
-def _series(coeffs, x2):
+def _series(coeffs, x2, terms):
+    """Σ_{k<terms} coeffs[k] x2^k by Horner's rule."""
     out = 0.0
-    for k in range(coeffs.size - 1, -1, -1):
+    for k in range(terms - 1, -1, -1):
         out = out * x2 + coeffs[k]
     return out
+
+
+#: Largest x at which K = 1, 2, … Taylor terms in x² reach 1e-17 (`_lspline._TERM_LIMITS`).
+SERIES_TERM_LIMITS = tuple(float(np.pi * 10.0 ** (-17.0 / (2.0 * k))) for k in range(1, 7))
 
 
 @njit(cache=True)
@@ -320,7 +325,12 @@ def _interval_coefficients(h, a, alpha_coeffs, beta_coeffs, series_threshold):
     if x < series_threshold:
         s, c = _small_sincos(x)
         x2 = x * x
-        return h * _series(alpha_coeffs, x2), h * _series(beta_coeffs, x2), c, a / s
+        # only the terms that reach 1e-17 at this x (the tables' tails decay like π^−2k)
+        terms = 1
+        while terms < alpha_coeffs.size and x > SERIES_TERM_LIMITS[terms - 1]:
+            terms += 1
+        alpha = _series(alpha_coeffs, x2, terms)
+        return h * alpha, h * _series(beta_coeffs, x2, terms), c, a / s
     s, c = math.sin(x), math.cos(x)
     x_over_s = x / s
     inv_d = 1.0 / (2.0 * x * s)

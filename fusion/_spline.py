@@ -206,15 +206,15 @@ class NearlyCubicSpline:
     ) -> None:
         t = as_times(times)
         rot = as_rotation(rotations, t.size)
+        quat = np.ascontiguousarray(rot.as_quat())
         if geodesic is None:
-            geodesic = Geodesic.fit(t, rot)
+            geodesic = Geodesic._fit_quat(t, quat)
         self.times = t
         self.rotations = rot
         self.geodesic = geodesic
         # Normal-plane rotation rate of the parallel frame (Lemma 6.1): a = ω/2.
         self._a = 0.5 * geodesic.omega
         self._offsets: np.ndarray | None = None
-        quat = np.ascontiguousarray(rot.as_quat())
         frame = (geodesic.t_ref, geodesic._start_quat, geodesic.rate, geodesic.frame)
         conjugacy = conjugacy_error(t, self._a)
         if conjugacy is None:  # offsets and both tridiagonal solves in one compiled sweep
