@@ -23,7 +23,7 @@ from ._quat import QLOG_SMALL
 __all__ = [
     "accumulated_rate",
     "evaluate_attitude",
-    "evaluate_nearly_cubic",
+    "evaluate_rates",
     "geodesic_normal_sums",
     "lspline_moments",
     "nearly_cubic_fit",
@@ -483,25 +483,20 @@ def _small_sincos(y):
 
 
 @njit(cache=True)
-def _cubic_basis(h, inv_h, v, order):
-    """S, G (natural cubic) and their `order`-th u-derivative at v."""
-    if order == 0:
-        return v, h * h * (v * v * v - v) * (1 / 6)
-    if order == 1:
-        return inv_h, h * (3.0 * v * v - 1.0) * (1 / 6)
-    return 0.0, v
-
-
-@njit(cache=True)
 def evaluate_attitude(
     times, knots, values, moments, a, t_ref, start, rate, frame, phi_odd, term_limits,
     series_threshold,
 ):  # fmt: skip
-    """x(t) as quaternions (M, 4): `evaluate_nearly_cubic` for order 0, in scalar code.
+    """x(t) = γ(t)·cay(V(t)) as quaternions (M, 4), one pass per point.
 
-    The common case gets its own loop without the derivative bookkeeping: everything that
-    depends only on the interval (knot values, moments, sin/cos of a·h and of θ_i) is loaded
-    once per interval, and γ(t) = cos θ·start + sin θ·(start ⊗ r̂) is linear in (cos θ, sin θ).
+    Fuses the interval search, the L-spline basis of component 0 (cubic) and components 1, 2
+    (L = D² + a², Taylor series or closed form per interval), the turn of the normal plane
+    by θ = a (t − t_ref) (`_spline._rotate_normal_plane`), V = P y, the Cayley map and the
+    product with γ(t) (`_spline.curve_from_offset`). Everything that depends only on the
+    interval (knot values, moments, sin/cos of a·h and of θ_i) is loaded once per interval,
+    and γ(t) = cos θ·start + sin θ·(start ⊗ r̂) is linear in (cos θ, sin θ). `moments` are
+    m = Lz at the knots (n + 1, 3); `phi_odd` the Taylor table of Φ (odd in v) in powers of
+    v², `term_limits` the largest x at which 1, 2, … terms reach 1e-17.
     """
     n = knots.size - 1
     out = np.empty((times.size, 4))
@@ -517,7 +512,9 @@ def evaluate_attitude(
     small = True
     for p in range(times.size):
         t = times[p]
-        if not (knots[i] <= t < knots[i + 1]):  # as `evaluate_nearly_cubic`
+        # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`:
+        # sorted times mostly stay in the previous interval or move to the next one
+        if not (knots[i] <= t < knots[i + 1]):
             if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
                 i += 1
             else:
@@ -595,35 +592,41 @@ def evaluate_attitude(
 
 
 @njit(cache=True)
-def evaluate_nearly_cubic(
+def _frame_vector(frame, z0, re, im, ct, st):
+    """V = P y with y = (z0, R(−θ)(re, im)): the normal-plane turn and the frame in one."""
+    y1 = ct * re + st * im
+    y2 = ct * im - st * re
+    return (
+        frame[0, 0] * z0 + frame[0, 1] * y1 + frame[0, 2] * y2,
+        frame[1, 0] * z0 + frame[1, 1] * y1 + frame[1, 2] * y2,
+        frame[2, 0] * z0 + frame[2, 1] * y1 + frame[2, 2] * y2,
+    )
+
+
+@njit(cache=True)
+def evaluate_rates(
     times, knots, values, moments, a, t_ref, start, rate, frame, order, world,
     phi_odd, phi_v_even, term_limits, series_threshold,
 ):  # fmt: skip
-    """x(t) (order 0, quaternions (M, 4)) or ω / ω̇ (orders 1, 2, (M, 3)) of the spline.
+    """Body (or, with `world`, world) rate (order 1) or acceleration (2), shape (M, 3).
 
-    One pass per point fuses: the interval search, the L-spline basis of component 0 (cubic)
-    and components 1, 2 (L = D² + a², Taylor series or closed form per interval), the turn of
-    the normal plane by θ = a (t − t_ref) (`_rotate_normal_plane`), V = P y, the Cayley map,
-    the product with γ(t) (`curve_from_offset`) and, for ``world``, the rotation by x(t).
-    `moments` are m = Lz at the knots (n + 1, 3); `phi_odd`, `phi_v_even` the Taylor tables
-    of Φ (odd in v) and Φ_v (even) in powers of v², `term_limits` the largest x at which
-    1, 2, … terms reach 1e-17 (see `_lspline._terms_needed`).
+    As `evaluate_attitude`, plus the derivatives of z (z'' from L z = m: z'' = −a² z +
+    m_l S_l + m_r S_r, as L S = 0 and L G = S), of the normal-plane turn, and the Cayley
+    map's body rate (V' − ½ V × V')/(1 + |V|²/4) with the carried rate q̄ r q
+    (`_spline.curve_from_offset`). `phi_v_even` is the Taylor table of ∂Φ/∂v in v².
     """
     n = knots.size - 1
-    m_out = times.size
-    out = np.empty((m_out, 4 if order == 0 else 3))
+    out = np.empty((times.size, 3))
     omega = 2.0 * a
-    z = np.empty((3, 3))  # z[k, c]: k-th derivative of component c
-    vk = np.empty((3, 3))  # V and its derivatives
-    bs = np.empty((3, 2))  # S, G basis and derivatives: left end (argument w), right end (v)
-    bg = np.empty((3, 2))
-    last = last_h = -1
-    i = 0
-    h = inv_h = inv_den_closed = 1.0
     inv_omega = 1.0 / omega if omega > 0.0 else 0.0
-    sx = cx = inv_sin = s_theta_i = c_theta_i = gv_l = gv_r = 0.0
+    ux, uy, uz, uw = _qmul(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
+                           rate[1] * inv_omega, rate[2] * inv_omega, 0.0)  # fmt: skip
+    i, last = 0, -1
+    h = inv_h = h2 = x = sx = cx = inv_sin = inv_den_c = s_theta_i = c_theta_i = 0.0
+    fa0 = fa1 = fa2 = fb0 = fb1 = fb2 = ma0 = ma1 = ma2 = mb0 = mb1 = mb2 = 0.0
     terms = 1
-    for p in range(m_out):
+    small = True
+    for p in range(times.size):
         t = times[p]
         # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`:
         # sorted times mostly stay in the previous interval or move to the next one
@@ -639,122 +642,93 @@ def evaluate_nearly_cubic(
                     else:
                         hi = mid
                 i = min(max(lo - 1, 0), n - 1)
-        if i != last_h:
-            last_h = i
+        if i != last:
+            last = i
             h = knots[i + 1] - knots[i]
             inv_h = 1.0 / h
-        v = (t - knots[i]) * inv_h
-        w = 1.0 - v
-        for k in range(order + 1):
-            sign = -1.0 if k % 2 else 1.0
-            s_r, g_r = _cubic_basis(h, inv_h, v, k)
-            s_l, g_l = _cubic_basis(h, inv_h, w, k)
-            z[k, 0] = (sign * (values[i, 0] * s_l + moments[i, 0] * g_l) + values[i + 1, 0] * s_r
-                       + moments[i + 1, 0] * g_r)  # fmt: skip
-        if a == 0.0:
-            st, ct = 0.0, 1.0
-            for k in range(order + 1):
-                sign = -1.0 if k % 2 else 1.0
-                s_r, g_r = _cubic_basis(h, inv_h, v, k)
-                s_l, g_l = _cubic_basis(h, inv_h, w, k)
-                for c in (1, 2):
-                    z[k, c] = (sign * (values[i, c] * s_l + moments[i, c] * g_l)
-                               + values[i + 1, c] * s_r + moments[i + 1, c] * g_r)  # fmt: skip
-        else:
-            x = a * h
-            if i != last:  # sorted times stay in one interval for many points
-                last = i
+            h2 = h * h
+            fa0, fa1, fa2 = values[i, 0], values[i, 1], values[i, 2]
+            fb0, fb1, fb2 = values[i + 1, 0], values[i + 1, 1], values[i + 1, 2]
+            ma0, ma1, ma2 = moments[i, 0], moments[i, 1], moments[i, 2]
+            mb0, mb1, mb2 = moments[i + 1, 0], moments[i + 1, 1], moments[i + 1, 2]
+            if a > 0.0:
+                x = a * h
                 sx, cx = math.sin(x), math.cos(x)
                 inv_sin = 1.0 / sx
-                inv_den_closed = 1.0 / (2.0 * x * sx * sx)
+                inv_den_c = 1.0 / (2.0 * x * sx * sx)
+                small = x < series_threshold
                 terms = _series_terms(x, term_limits)
                 theta_i = a * (knots[i] - t_ref)
                 s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+        v = (t - knots[i]) * inv_h
+        w = 1.0 - v
+        # the cubic basis (component 0, and all three when a = 0)
+        cg_l = h2 * (w * w * w - w) * (1 / 6)
+        cg_r = h2 * (v * v * v - v) * (1 / 6)
+        cd_l = h * (3.0 * w * w - 1.0) * (1 / 6)
+        cd_r = h * (3.0 * v * v - 1.0) * (1 / 6)
+        z0 = fa0 * w + ma0 * cg_l + fb0 * v + mb0 * cg_r
+        d0 = (fb0 - fa0) * inv_h - ma0 * cd_l + mb0 * cd_r
+        e0 = ma0 * w + mb0 * v
+        if a > 0.0:
             xv = a * (t - knots[i])
-            if x < series_threshold:
+            if small:
                 sv, cv = _small_sincos(xv)
             else:
                 sv, cv = math.sin(xv), math.cos(xv)
-            # θ = θ_i + x v: the turn of the normal plane and of γ without new libm calls
-            # (θ_i and θ both carry the rounding of a·(t − t_ref), ~ulp(θ), as numpy's θ)
+            sw = sx * cv - cx * sv
+            cw = cx * cv + sx * sv
+            s_l, s_r = sw * inv_sin, sv * inv_sin
+            sd_l, sd_r = cw * (a * inv_sin), cv * (a * inv_sin)
+            if small:
+                x2 = x * x
+                g_l = h2 * _parity_series(phi_odd, x2, w, terms, True)
+                g_r = h2 * _parity_series(phi_odd, x2, v, terms, True)
+                gd_l = h * _parity_series(phi_v_even, x2, w, terms, False)
+                gd_r = h * _parity_series(phi_v_even, x2, v, terms, False)
+            else:
+                g_l = h2 * (cx * sw - w * sx * cw) * inv_den_c
+                g_r = h2 * (cx * sv - v * sx * cv) * inv_den_c
+                gd_l = h * ((x * cx - sx) * cw + w * x * sx * sw) * inv_den_c
+                gd_r = h * ((x * cx - sx) * cv + v * x * sx * sv) * inv_den_c
             st = s_theta_i * cv + c_theta_i * sv
             ct = c_theta_i * cv - s_theta_i * sv
-            # sin, cos of x(1 − v) by the difference formulas: absolute error ~1e-16·x, i.e.
-            # ~1e-16 in S = sin(x w)/sin x and its derivatives (relative to 1/h), as numpy's
-            sw, cw = sx * cv - cx * sv, cx * cv + sx * sv
-            bs[0, 0], bs[0, 1] = sw * inv_sin, sv * inv_sin
-            # derivatives only as far as `order` needs (order 0 is the common, cheapest case)
-            if x < series_threshold:
-                x2 = x * x
-                g_l = _parity_series(phi_odd, x2, w, terms, True)
-                g_r = _parity_series(phi_odd, x2, v, terms, True)
-                if order >= 1:
-                    gv_l = _parity_series(phi_v_even, x2, w, terms, False)
-                    gv_r = _parity_series(phi_v_even, x2, v, terms, False)
-            else:
-                g_l = (cx * sw - w * sx * cw) * inv_den_closed
-                g_r = (cx * sv - v * sx * cv) * inv_den_closed
-                if order >= 1:
-                    gv_l = ((x * cx - sx) * cw + w * x * sx * sw) * inv_den_closed
-                    gv_r = ((x * cx - sx) * cv + v * x * sx * sv) * inv_den_closed
-            bg[0, 0], bg[0, 1] = h * h * g_l, h * h * g_r
-            if order >= 1:
-                bs[1, 0], bs[1, 1] = cw * (a * inv_sin), cv * (a * inv_sin)
-                bg[1, 0], bg[1, 1] = h * gv_l, h * gv_r
-            if order >= 2:
-                a2 = a * a
-                for e in range(2):
-                    bs[2, e] = -a2 * bs[0, e]
-                    bg[2, e] = -a2 * bg[0, e] + bs[0, e]
-            for k in range(order + 1):
-                sign = -1.0 if k % 2 else 1.0
-                for c in (1, 2):
-                    left = values[i, c] * bs[k, 0] + moments[i, c] * bg[k, 0]
-                    right = values[i + 1, c] * bs[k, 1] + moments[i + 1, c] * bg[k, 1]
-                    z[k, c] = sign * left + right
-        # y = R₁(θ) z with derivatives: y₂ + i y₃ = e^{−iθ} (D − i a)^k ζ (θ = 0 when a = 0)
-        for k in range(order + 1):
-            re, im = z[k, 1], z[k, 2]
-            if k >= 1:  # − i a ζ^{(k−1)}·k  (k = 1: −i a ζ; k = 2: −2 i a ζ' − a² ζ)
-                re += k * a * z[k - 1, 2]
-                im -= k * a * z[k - 1, 1]
-            if k == 2:
-                re -= a * a * z[0, 1]
-                im -= a * a * z[0, 2]
-            y0, y1, y2 = z[k, 0], ct * re + st * im, ct * im - st * re
-            for r in range(3):
-                vk[k, r] = frame[r, 0] * y0 + frame[r, 1] * y1 + frame[r, 2] * y2
-        v0x, v0y, v0z = vk[0, 0], vk[0, 1], vk[0, 2]
+        else:
+            s_l, s_r, sd_l, sd_r = w, v, inv_h, inv_h
+            g_l, g_r, gd_l, gd_r = cg_l, cg_r, cd_l, cd_r
+            st, ct = 0.0, 1.0
+        z1 = fa1 * s_l + ma1 * g_l + fb1 * s_r + mb1 * g_r
+        z2 = fa2 * s_l + ma2 * g_l + fb2 * s_r + mb2 * g_r
+        d1 = -(fa1 * sd_l + ma1 * gd_l) + fb1 * sd_r + mb1 * gd_r
+        d2 = -(fa2 * sd_l + ma2 * gd_l) + fb2 * sd_r + mb2 * gd_r
+        a2 = a * a
+        # y and derivatives: y₂ + i y₃ = e^{−iθ} (D − i a)^k ζ, ζ = z₁ + i z₂
+        v0x, v0y, v0z = _frame_vector(frame, z0, z1, z2, ct, st)
+        v1x, v1y, v1z = _frame_vector(frame, d0, d1 + a * z2, d2 - a * z1, ct, st)
         den = 1.0 + 0.25 * (v0x * v0x + v0y * v0y + v0z * v0z)
         inv = 1.0 / math.sqrt(den)
         qx, qy, qz, qw = 0.5 * v0x * inv, 0.5 * v0y * inv, 0.5 * v0z * inv, inv
-        if order == 0 or world:
-            sh = st * inv_omega  # γ(t) = start ⊗ (sin θ r/ω, cos θ)
-            gx, gy, gz, gw = _qmul(start[0], start[1], start[2], start[3], sh * rate[0],
-                                   sh * rate[1], sh * rate[2], ct)  # fmt: skip
-            xx, xy, xz, xw = _qmul(gx, gy, gz, gw, qx, qy, qz, qw)
-            if order == 0:
-                out[p, 0], out[p, 1], out[p, 2], out[p, 3] = xx, xy, xz, xw
-                continue
-        # body rate of cay(V): (V' − ½ V × V') / (1 + |V|²/4)
-        v1x, v1y, v1z = vk[1, 0], vk[1, 1], vk[1, 2]
         nx = v1x - 0.5 * (v0y * v1z - v0z * v1y)
         ny = v1y - 0.5 * (v0z * v1x - v0x * v1z)
         nz = v1z - 0.5 * (v0x * v1y - v0y * v1x)
         inv_den = inv * inv
         rqx, rqy, rqz = nx * inv_den, ny * inv_den, nz * inv_den
         # carried = Qᵀ (ω n) = q̄ r q
-        ux, uy, uz = -qx, -qy, -qz
-        tx = 2.0 * (uy * rate[2] - uz * rate[1])
-        ty = 2.0 * (uz * rate[0] - ux * rate[2])
-        tz = 2.0 * (ux * rate[1] - uy * rate[0])
-        kx = rate[0] + qw * tx + (uy * tz - uz * ty)
-        ky = rate[1] + qw * ty + (uz * tx - ux * tz)
-        kz = rate[2] + qw * tz + (ux * ty - uy * tx)
+        px, py, pz = -qx, -qy, -qz
+        tx = 2.0 * (py * rate[2] - pz * rate[1])
+        ty = 2.0 * (pz * rate[0] - px * rate[2])
+        tz = 2.0 * (px * rate[1] - py * rate[0])
+        kx = rate[0] + qw * tx + (py * tz - pz * ty)
+        ky = rate[1] + qw * ty + (pz * tx - px * tz)
+        kz = rate[2] + qw * tz + (px * ty - py * tx)
         if order == 1:
             ox, oy, oz = kx + rqx, ky + rqy, kz + rqz
         else:
-            v2x, v2y, v2z = vk[2, 0], vk[2, 1], vk[2, 2]
+            e1 = -a2 * z1 + ma1 * s_l + mb1 * s_r  # z'' = −a² z + m_l S_l + m_r S_r
+            e2 = -a2 * z2 + ma2 * s_l + mb2 * s_r
+            v2x, v2y, v2z = _frame_vector(
+                frame, e0, e1 + 2.0 * a * d2 - a2 * z1, e2 - 2.0 * a * d1 - a2 * z2, ct, st
+            )
             dnx = v2x - 0.5 * (v0y * v2z - v0z * v2y)
             dny = v2y - 0.5 * (v0z * v2x - v0x * v2z)
             dnz = v2z - 0.5 * (v0x * v2y - v0y * v2x)
@@ -763,7 +737,12 @@ def evaluate_nearly_cubic(
             ox = (ky * rqz - kz * rqy) + dnx * inv_den - nx * f2
             oy = (kz * rqx - kx * rqz) + dny * inv_den - ny * f2
             oz = (kx * rqy - ky * rqx) + dnz * inv_den - nz * f2
-        if world:  # x v x̄
+        if world:  # x v x̄, x = γ ⊗ cay(V), γ = cos θ·start + sin θ·(start ⊗ r̂)
+            gx = ct * start[0] + st * ux
+            gy = ct * start[1] + st * uy
+            gz = ct * start[2] + st * uz
+            gw = ct * start[3] + st * uw
+            xx, xy, xz, xw = _qmul(gx, gy, gz, gw, qx, qy, qz, qw)
             tx = 2.0 * (xy * oz - xz * oy)
             ty = 2.0 * (xz * ox - xx * oz)
             tz = 2.0 * (xx * oy - xy * ox)

@@ -288,7 +288,7 @@ class NearlyCubicSpline:
                 SERIES_THRESHOLD,
             )  # fmt: skip
             return Rotation.from_quat(quat[0] if np.ndim(times) == 0 else quat)
-        value = _kernels.evaluate_nearly_cubic(
+        value = _kernels.evaluate_rates(
             t, self.times, self._lspline.values, self._lspline.m, self._a, geodesic.t_ref,
             geodesic._start_quat, geodesic.rate, geodesic.frame, order, frame == "world",
             _PHI_ODD, _PHI_V_EVEN, _TERM_LIMITS, SERIES_THRESHOLD,

@@ -93,7 +93,12 @@ def test_kernels_cache_in_the_user_cache_when_the_package_is_read_only(tmp_path)
         make_writable(package)
     # the kernels a fit and evaluation use (others, e.g. the test oracles' helpers, stay idle)
     kernels = {name for name, counts in runs[0].items() if counts != (0, 0)}
-    assert {"accumulated_rate", "nearly_cubic_fit", "evaluate_attitude"} <= kernels
+    assert {
+        "accumulated_rate",
+        "nearly_cubic_fit",
+        "evaluate_attitude",
+        "evaluate_rates",
+    } <= kernels
     assert all(runs[0][k] == (0, 1) for k in kernels), runs[0]  # compiled once each
     assert all(runs[1][k] == (1, 0) for k in kernels), runs[1]  # loaded, not compiled
     assert list((home / ".cache" / "numba").rglob("*.nbi"))
