@@ -19,9 +19,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solveh_banded
 
+from . import _kernels
 from ._exceptions import ConjugateIntervalError
 
-__all__ = ["SERIES_THRESHOLD", "NaturalLSpline"]
+__all__ = ["SERIES_THRESHOLD", "NaturalLSpline", "conjugacy_error"]
 
 #: Below this x = a·h the closed forms cancel (relative error ≈ 2e-16 / x²) and we use the
 #: Taylor series in x² instead. The series converge for |x| < π; with six terms their
@@ -48,6 +49,11 @@ _PHI = np.array(
 )  # fmt: skip
 # ∂Φ/∂v, term by term.
 _PHI_V = (_PHI[:, 1:] * np.arange(1, _PHI.shape[1])).copy()
+# The same tables in powers of v² (Φ is odd in v, ∂Φ/∂v even), for the compiled kernel.
+_PHI_ODD = np.ascontiguousarray(_PHI[:, 1::2])
+_PHI_V_EVEN = np.ascontiguousarray(_PHI_V[:, 0::2])
+# Largest x at which K = 1, 2, … terms suffice in `_terms_needed`: x ≤ π·10^(−17 / 2K).
+_TERM_LIMITS = np.pi * 10.0 ** (-17.0 / (2.0 * np.arange(1, _PHI.shape[0] + 1)))
 # α(h) / h = (x cot x − 1) / (2 x sin x) and β(h) / h = (x / sin x − cos x) / (2 x sin x).
 _ALPHA = np.array([-1 / 6, -7 / 180, -31 / 5040, -127 / 151200, -73 / 684288,
                    -1414477 / 108972864000])  # fmt: skip
@@ -109,6 +115,24 @@ def _alpha_beta(h: np.ndarray, a: float) -> tuple[np.ndarray, np.ndarray]:
     return alpha, beta
 
 
+def conjugacy_error(
+    knots: np.ndarray, a_max: float, h: np.ndarray | None = None
+) -> ConjugateIntervalError | None:
+    """The error for the first interval with a·h ≥ π (the system is singular there), or None."""
+    if a_max <= 0:
+        return None
+    h = np.diff(knots) if h is None else h
+    bad = np.flatnonzero(a_max * h >= np.pi)
+    if not bad.size:
+        return None
+    i = bad[0]
+    return ConjugateIntervalError(
+        f"Expected every interval of `times` to satisfy a·h < π (a = {a_max:.6g}), "
+        f"got a·h = {a_max * h[i]:.6g} on [{knots[i]}, {knots[i + 1]}] at index {i}: "
+        "the interval reaches the conjugacy limit; sample more densely"
+    )
+
+
 class NaturalLSpline:
     """Natural L-spline interpolation of several scalar components at once.
 
@@ -120,6 +144,11 @@ class NaturalLSpline:
         Values f_i of each component at the knots.
     a : ndarray, shape (C,)
         L = D² + a² per component, a ≥ 0; a = 0 gives the natural cubic spline.
+    compiled : bool, default True
+        Solve with the compiled Thomas kernel (`_kernels.lspline_moments`); False uses the
+        numpy/LAPACK reference (the tests' oracle).
+    moments : ndarray, shape (n + 1, C), optional
+        m = Lz at the knots when the caller has solved for them already.
 
     Raises
     ------
@@ -127,29 +156,45 @@ class NaturalLSpline:
         If some interval has a·h ≥ π: there the tridiagonal system is singular (MATH §2).
     """
 
-    def __init__(self, knots: np.ndarray, values: np.ndarray, a: np.ndarray) -> None:
+    def __init__(
+        self,
+        knots: np.ndarray,
+        values: np.ndarray,
+        a: np.ndarray,
+        compiled: bool = True,
+        moments: np.ndarray | None = None,
+    ) -> None:
         self.knots = knots
         self.values = values
         self.a = np.asarray(a, dtype=float)
         h = np.diff(knots)
         self.h = h
-        a_max = float(self.a.max(initial=0.0))
-        if a_max > 0:
-            bad = np.flatnonzero(a_max * h >= np.pi)
-            if bad.size:
-                i = bad[0]
-                raise ConjugateIntervalError(
-                    f"Expected every interval of `times` to satisfy a·h < π (a = {a_max:.6g}), "
-                    f"got a·h = {a_max * h[i]:.6g} on [{knots[i]}, {knots[i + 1]}] at index {i}: "
-                    "the interval reaches the conjugacy limit; sample more densely"
-                )
+        error = conjugacy_error(knots, float(self.a.max(initial=0.0)), h)
+        if error is not None:
+            raise error
+        if moments is not None:  # solved by the caller (`_kernels.nearly_cubic_fit`)
+            self.m = moments
+            return
         self.m = np.zeros_like(values)
         n = h.size
         if n < 2:
             return  # no interior knot: m_0 = m_n = 0 determine everything
+        if compiled and self.a.shape == (3,) and self.a[0] == 0.0 and self.a[1] == self.a[2]:
+            # the nearly cubic spline's layout: both systems in one compiled sweep
+            self.m = _kernels.nearly_cubic_moments(
+                knots, np.ascontiguousarray(values), float(self.a[1]),
+                _ALPHA, _BETA, SERIES_THRESHOLD,
+            )  # fmt: skip
+            return
         for a_value in np.unique(self.a):
             cols = np.flatnonzero(self.a == a_value)
-            self.m[1:-1, cols] = self._solve(h, values[:, cols], float(a_value))
+            if compiled:
+                self.m[:, cols] = _kernels.lspline_moments(
+                    knots, np.ascontiguousarray(values[:, cols]), float(a_value),
+                    _ALPHA, _BETA, SERIES_THRESHOLD,
+                )  # fmt: skip
+            else:  # the numpy reference (LAPACK's banded Cholesky)
+                self.m[1:-1, cols] = self._solve(h, values[:, cols], float(a_value))
 
     @staticmethod
     def _solve(h: np.ndarray, f: np.ndarray, a: float) -> np.ndarray:
