@@ -11,19 +11,26 @@ NearlyCubicSpline, SphereNearlyCubicSpline
 OrientationSamples, RateSamples
     Vectorised sample containers.
 AttitudeSmoother, StreamingSmoother, SmootherResult, OutsideTracksError
-    The windowed smoother of noisy multi-sensor streams, batch and streaming.
+    The windowed smoother of noisy multi-sensor streams, batch and streaming
+    (`fusion.smoother`); OUTPUT_DTYPE: the columns of its output table.
 ConjugateIntervalError, FarFromGeodesicError, PoorApproximationWarning
     Errors (both `ValueError`) and the warning for data far from the geodesic.
 """
 
-from ._exceptions import ConjugateIntervalError, FarFromGeodesicError, PoorApproximationWarning
+from ._exceptions import (
+    ConjugateIntervalError,
+    FarFromGeodesicError,
+    OutsideTracksError,
+    PoorApproximationWarning,
+)
 from ._geodesic import Geodesic, SphereGeodesic
 from ._samples import OrientationSamples, RateSamples
-from ._smoother import AttitudeSmoother, OutsideTracksError, SmootherResult, StreamingSmoother
 from ._sphere import SphereNearlyCubicSpline
 from ._spline import NearlyCubicSpline
+from .smoother import OUTPUT_DTYPE, AttitudeSmoother, SmootherResult, StreamingSmoother
 
 __all__ = [
+    "OUTPUT_DTYPE",
     "AttitudeSmoother",
     "OutsideTracksError",
     "SmootherResult",

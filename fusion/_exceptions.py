@@ -4,14 +4,20 @@
 
     ValueError
      ├── ConjugateIntervalError   an interval reaches the conjugacy limit a·h ≥ π
-     └── FarFromGeodesicError     a sample is a half-turn (SO(3)) or a quarter-turn (Sᵐ) from γ
+     ├── FarFromGeodesicError     a sample is a half-turn (SO(3)) or a quarter-turn (Sᵐ) from γ
+     └── OutsideTracksError       an estimate was asked for in a gap or outside the data
     UserWarning
      └── PoorApproximationWarning µ_γ(D) is so large that the linearisation is poor
 
-Both errors are `ValueError`s, so ``except ValueError`` catches every bad-input case.
+All errors are `ValueError`s, so ``except ValueError`` catches every bad-input case.
 """
 
-__all__ = ["ConjugateIntervalError", "FarFromGeodesicError", "PoorApproximationWarning"]
+__all__ = [
+    "ConjugateIntervalError",
+    "FarFromGeodesicError",
+    "OutsideTracksError",
+    "PoorApproximationWarning",
+]
 
 
 class ConjugateIntervalError(ValueError):
@@ -20,6 +26,10 @@ class ConjugateIntervalError(ValueError):
 
 class FarFromGeodesicError(ValueError):
     """A sample is outside the domain of the quasi-exponential's inverse around γ."""
+
+
+class OutsideTracksError(ValueError):
+    """An estimate was requested where there is none: in a gap, or outside the data."""
 
 
 class PoorApproximationWarning(UserWarning):

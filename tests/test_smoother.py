@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fusion import OrientationSamples, RateSamples
-from fusion._smoother import AttitudeSmoother, OutsideTracksError
+from fusion import AttitudeSmoother, OrientationSamples, OutsideTracksError, RateSamples
 
 DEG = np.pi / 180
 

@@ -15,7 +15,7 @@ import tracemalloc
 
 import numpy as np
 
-from fusion._smoother import AttitudeSmoother
+from fusion import AttitudeSmoother
 from replay.synth import AttitudeSensor, CameraSensor, GyroSensor, SensorSuite, make_drive
 
 TARGET = 1e6  # samples/s per core

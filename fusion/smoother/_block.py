@@ -50,9 +50,9 @@ import numpy as np
 from scipy.linalg import cho_solve_banded, cholesky_banded
 from scipy.spatial.transform import Rotation
 
-from ._geodesic import Geodesic
-from ._quat import cross, qangle, qapply_inv, qconj, qexp, qmul
-from ._spline import NearlyCubicSpline, curve_from_offset, frame_coordinates
+from .._geodesic import Geodesic
+from .._quat import cross, qangle, qapply_inv, qconj, qexp, qmul
+from .._spline import NearlyCubicSpline, curve_from_offset, frame_coordinates
 
 __all__ = [
     "BlockFit",

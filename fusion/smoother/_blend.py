@@ -14,11 +14,14 @@ body rate and acceleration follow from q', q'' exactly: ω = 2 vec(q̄ q'), α =
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-from ._quat import qmul
+from .._quat import qmul
+from ._block import BlockFit
 
-__all__ = ["blend", "quat_derivatives", "smoothstep"]
+__all__ = ["blend", "evaluate_track", "quat_derivatives", "smoothstep"]
 
 
 def smoothstep(u: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -68,3 +71,34 @@ def blend(
     w = 2 * qmul(qc, q1)[:, :3]
     a = 2 * qmul(qc, q2)[:, :3]
     return q, w, a
+
+
+def evaluate_track(
+    blocks: Sequence[BlockFit], t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Quaternions, body ω, body α (each (M, ·)) and bias (M, 3) of one track at times `t`.
+
+    Block i alone on [hi_{i−1}, lo_{i+1}]; blocks i−1 and i blended on [lo_i, hi_{i−1}].
+    """
+    lo = np.array([b.start for b in blocks])
+    hi = np.array([b.end for b in blocks])
+    idx = np.clip(np.searchsorted(lo, t, side="right") - 1, 0, len(blocks) - 1)
+    blending = np.zeros(t.size, dtype=bool)
+    blending[idx > 0] = t[idx > 0] < hi[idx[idx > 0] - 1]
+    q = np.empty((t.size, 4))
+    w = np.empty((t.size, 3))
+    a = np.empty((t.size, 3))
+    bias = np.empty((t.size, 3))
+    for i in np.unique(idx):
+        sel = np.flatnonzero((idx == i) & ~blending)
+        if sel.size:
+            q[sel], w[sel], a[sel] = blocks[i].evaluate(t[sel])
+            bias[sel] = blocks[i].bias
+        sel = np.flatnonzero((idx == i) & blending)
+        if sel.size:
+            ts = t[sel]
+            length = hi[i - 1] - lo[i]
+            s = smoothstep((ts - lo[i]) / length, length)
+            q[sel], w[sel], a[sel] = blend(blocks[i - 1].evaluate(ts), blocks[i].evaluate(ts), s)
+            bias[sel] = (1 - s[0])[:, None] * blocks[i - 1].bias + s[0][:, None] * blocks[i].bias
+    return q, w, a, bias

@@ -1,0 +1,44 @@
+"""The attitude smoother of noisy multi-sensor streams, batch and streaming.
+
+One concept per module:
+
+``_config``
+    Defaults and the validated `SmootherConfig`.
+``_inputs``
+    Input normalisation, sorting and duplicate merging.
+``_block``
+    The block problem: penalised nearly cubic smoothing with gyro and bias, many blocks at
+    once as one banded system.
+``_blend``
+    C² blending of consecutive blocks on the manifold; evaluation of a track's blocks.
+``_engine``
+    The incremental engine: tracks, the absolute block grid, chunks, block splitting.
+``_result``
+    `SmootherResult` and the output table `OUTPUT_DTYPE`.
+``_streaming``
+    `StreamingSmoother`.
+``_smoother``
+    `AttitudeSmoother`, the public front.
+
+See ``docs/smoother.md`` for the maths.
+"""
+
+from .._exceptions import OutsideTracksError
+from ._config import AUTO_PSD, DEFAULT_KNOT_SPACING, DEFAULT_PENALTY, SmootherConfig
+from ._engine import MU_SPLIT
+from ._result import OUTPUT_DTYPE, SmootherResult
+from ._smoother import AttitudeSmoother
+from ._streaming import StreamingSmoother
+
+__all__ = [
+    "AUTO_PSD",
+    "DEFAULT_KNOT_SPACING",
+    "DEFAULT_PENALTY",
+    "MU_SPLIT",
+    "OUTPUT_DTYPE",
+    "AttitudeSmoother",
+    "OutsideTracksError",
+    "SmootherConfig",
+    "SmootherResult",
+    "StreamingSmoother",
+]

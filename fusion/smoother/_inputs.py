@@ -1,0 +1,65 @@
+"""Input containers of the smoother: normalisation, sorting and duplicate merging."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .._samples import OrientationSamples, RateSamples
+
+__all__ = ["normalise_inputs", "sort_merge"]
+
+
+def normalise_inputs(
+    orientations: object, rates: object, require_orientation: bool
+) -> tuple[list[OrientationSamples], list[RateSamples]]:
+    if isinstance(orientations, OrientationSamples):
+        orientations = [orientations]
+    if orientations is None:
+        orientations = []
+    orientations = list(orientations)  # type: ignore[call-overload]
+    for i, o in enumerate(orientations):
+        if not isinstance(o, OrientationSamples):
+            raise TypeError(
+                f"Expected `orientations[{i}]` to be OrientationSamples, got {type(o).__name__}"
+            )
+    if require_orientation and not any(len(o) for o in orientations):
+        raise ValueError("Expected at least one orientation sample in `orientations`, got none")
+    if rates is None:
+        rates = []
+    elif isinstance(rates, RateSamples):
+        rates = [rates]
+    rates = list(rates)  # type: ignore[call-overload]
+    for i, r in enumerate(rates):
+        if not isinstance(r, RateSamples):
+            raise TypeError(f"Expected `rates[{i}]` to be RateSamples, got {type(r).__name__}")
+    return orientations, rates
+
+
+def sort_merge(
+    t: np.ndarray, values: np.ndarray, key: np.ndarray, ids: np.ndarray, quaternion: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sort by (t, key); merge entries with equal t and key (mean; quaternions sign-aligned).
+
+    Returns t, values, key, ids (the first id of each merged group) and, per key, the number
+    of samples merged away (an array indexed by key).
+    """
+    order = np.lexsort((key, t))
+    t, values, key, ids = t[order], values[order], key[order], ids[order]
+    n_keys = int(key.max(initial=-1)) + 1
+    if t.size < 2:
+        return t, values, key, ids, np.zeros(n_keys, dtype=np.int64)
+    new = np.concatenate([[True], (np.diff(t) != 0) | (np.diff(key) != 0)])
+    dup = np.bincount(key[~new], minlength=n_keys)
+    if not dup.any():
+        return t, values, key, ids, dup
+    group = np.cumsum(new) - 1
+    first = np.flatnonzero(new)
+    if quaternion:
+        ref = values[first][group]
+        values = values * np.where(np.sum(values * ref, 1) < 0, -1.0, 1.0)[:, None]
+    sums = np.zeros((first.size, values.shape[1]))
+    np.add.at(sums, group, values)
+    merged = sums / np.bincount(group)[:, None]
+    if quaternion:
+        merged /= np.linalg.norm(merged, axis=1, keepdims=True)
+    return t[first], merged, key[first], ids[first], dup

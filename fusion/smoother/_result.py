@@ -1,0 +1,180 @@
+"""`SmootherResult`: the smoothed recording, evaluated on demand; the output table."""
+
+from __future__ import annotations
+
+import io
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .._exceptions import OutsideTracksError
+from .._samples import OrientationSamples
+from ._blend import evaluate_track
+from ._config import SmootherConfig
+from ._inputs import sort_merge
+
+if TYPE_CHECKING:
+    from ._engine import Engine
+
+__all__ = ["OUTPUT_DTYPE", "SmootherResult", "table"]
+
+#: Output table columns of `SmootherResult.to_structured` and `StreamingSmoother`.
+OUTPUT_DTYPE = np.dtype(
+    [("t", "f8"), ("track", "i4")]
+    + [(f"q{c}", "f8") for c in "xyzw"]
+    + [(f"w{c}", "f8") for c in "xyz"]
+    + [(f"a{c}", "f8") for c in "xyz"]
+    + [(f"b{c}", "f8") for c in "xyz"]
+)
+
+
+def table(
+    t: np.ndarray, track: np.ndarray, q: np.ndarray, w: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> np.ndarray:
+    out = np.empty(t.size, dtype=OUTPUT_DTYPE)
+    out["t"], out["track"] = t, track
+    for i, c in enumerate("xyzw"):
+        out[f"q{c}"] = q[:, i]
+    for i, c in enumerate("xyz"):
+        out[f"w{c}"], out[f"a{c}"], out[f"b{c}"] = w[:, i], a[:, i], b[:, i]
+    return out
+
+
+class SmootherResult:
+    """The smoothed recording: attitude, ω and α inside tracks, residuals and diagnostics.
+
+    Attributes
+    ----------
+    tracks : list of (float, float)
+        Time ranges [t0, t1] with estimates; between them are gaps.
+    blocks : list of BlockFit
+        Per-block diagnostics, time order: ``start``, ``end``, ``geodesic``, ``mu`` (rad),
+        ``lam``, ``bias`` (rad/s, body), ``outlier`` (flags of its samples), ``iterations``.
+    report : dict
+        Counts: ``unsorted`` and ``duplicates`` (per source), ``late``, ``outliers`` (per
+        source), ``gyro_outside_tracks``, ``skipped_tracks``, ``split_blocks``.
+    """
+
+    def __init__(
+        self, config: SmootherConfig, engine: Engine, orientations: list[OrientationSamples]
+    ) -> None:
+        self.config = config
+        self._tracks = [tr for tr in engine.tracks if tr.blocks]
+        self.tracks = [(tr.blocks[0].start, tr.t1) for tr in self._tracks]
+        self.blocks = [b for tr in self._tracks for b in tr.blocks]
+        self.report = engine.report
+        self._t0 = np.array([tr[0] for tr in self.tracks])
+        self._t1 = np.array([tr[1] for tr in self.tracks])
+        outlier_ids = (
+            np.unique(np.concatenate(engine.outlier_ids)) if engine.outlier_ids else np.empty(0)
+        )
+        self._samples: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        offset = 0
+        per_source: dict[str, list] = {}
+        for o in orientations:
+            ids = offset + np.arange(len(o), dtype=np.int64)
+            offset += len(o)
+            per_source.setdefault(o.source, []).append((o.times, o.rotations.as_quat(), ids))
+        for source, parts in per_source.items():
+            t = np.concatenate([p[0] for p in parts])
+            q = np.concatenate([p[1] for p in parts])
+            ids = np.concatenate([p[2] for p in parts])
+            t, q, _, ids, _ = sort_merge(t, q, np.zeros(t.size, np.int64), ids, True)
+            self._samples[source] = (t, q, np.isin(ids, outlier_ids))
+
+    def _locate(self, t: object) -> tuple[np.ndarray, np.ndarray]:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if t.ndim != 1:
+            raise ValueError(f"Expected `t` to have shape (M,), got {t.shape}")
+        bad = np.flatnonzero(~np.isfinite(t))
+        if bad.size:
+            raise ValueError(f"Expected `t` to be finite, got {t[bad[0]]} at index {bad[0]}")
+        k = np.searchsorted(self._t0, t, side="right") - 1
+        inside = (k >= 0) & (t <= self._t1[np.maximum(k, 0)]) if self.tracks else k < -1
+        if not inside.all():
+            i = int(np.flatnonzero(~inside)[0])
+            raise OutsideTracksError(
+                f"Expected `t` inside a track {self._describe()}, got {t[i]} at index {i}: "
+                "nothing is estimated in gaps or outside the data"
+            )
+        return t, k
+
+    def _describe(self) -> str:
+        shown = ", ".join(f"[{a:.6g}, {b:.6g}]" for a, b in self.tracks[:4])
+        return f"({shown}{', …' if len(self.tracks) > 4 else ''})"
+
+    def _evaluate(self, t: object) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+        t, k = self._locate(t)
+        q = np.empty((t.size, 4))
+        w = np.empty((t.size, 3))
+        a = np.empty((t.size, 3))
+        b = np.empty((t.size, 3))
+        for i in np.unique(k):
+            sel = np.flatnonzero(k == i)
+            q[sel], w[sel], a[sel], b[sel] = evaluate_track(self._tracks[i].blocks, t[sel])
+        return t, k, (q, w, a, b)
+
+    def attitude(self, t: object) -> Rotation:
+        """Vehicle-to-world attitude at times `t` (M,), a Rotation of length M."""
+        return Rotation.from_quat(self._evaluate(t)[2][0])
+
+    def angular_velocity(self, t: object, frame: Literal["body", "world"] = "body") -> np.ndarray:
+        """ω (M, 3) rad/s: body (x' = x·hat(ω)) or world (ω_world = x·ω_body) frame."""
+        return self._rate(t, 1, frame)
+
+    def angular_acceleration(
+        self, t: object, frame: Literal["body", "world"] = "body"
+    ) -> np.ndarray:
+        """dω/dt (M, 3) rad/s² in the body or world frame (α_world = x·α_body)."""
+        return self._rate(t, 2, frame)
+
+    def gyro_bias(self, t: object) -> np.ndarray:
+        """Estimated gyro bias (M, 3) rad/s (body), blended like the attitude; 0 if none."""
+        return self._evaluate(t)[2][3]
+
+    def _rate(self, t: object, order: int, frame: str) -> np.ndarray:
+        if frame not in ("body", "world"):
+            raise ValueError(f'Expected `frame` to be "body" or "world", got {frame!r}')
+        q, w, a, _ = self._evaluate(t)[2]
+        out = w if order == 1 else a
+        return Rotation.from_quat(q).apply(out) if frame == "world" else out
+
+    def residuals(self, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-sample residuals of one orientation source (sorted, duplicates merged).
+
+        Returns
+        -------
+        times : ndarray (N,)
+        residual : ndarray (N,)
+            Angle (rad) between each sample and the estimate; NaN outside tracks.
+        outlier : ndarray of bool (N,)
+            Flagged by the robust fit (or gated as gross outliers).
+        """
+        if source not in self._samples:
+            raise ValueError(
+                f"Expected `source` to be one of {sorted(self._samples)}, got {source!r}"
+            )
+        t, q, flag = self._samples[source]
+        res = np.full(t.size, np.nan)
+        k = np.searchsorted(self._t0, t, side="right") - 1
+        inside = (k >= 0) & (t <= self._t1[np.maximum(k, 0)]) if self.tracks else k < -1
+        if inside.any():
+            est = self.attitude(t[inside])
+            rel = est.inv() * Rotation.from_quat(q[inside])
+            res[inside] = rel.magnitude()
+        return t, res, flag
+
+    def to_structured(self, t: object) -> np.ndarray:
+        """Table at times `t`: fields of `OUTPUT_DTYPE` (t, track, quaternion xyzw, body ω,
+        body α, gyro bias)."""
+        t, k, (q, w, a, b) = self._evaluate(t)
+        return table(t, k, q, w, a, b)
+
+    def to_csv(self, buffer: io.TextIOBase, t: object) -> None:
+        """Write `to_structured(t)` as CSV (header + one row per time) to a text buffer."""
+        table = self.to_structured(t)
+        buffer.write(",".join(table.dtype.names) + "\n")
+        cols = [table[n] for n in table.dtype.names]
+        fmt = ["%.9f", "%d"] + ["%.12g"] * (len(cols) - 2)
+        np.savetxt(buffer, np.column_stack(cols), fmt=fmt, delimiter=",")

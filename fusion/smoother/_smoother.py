@@ -1,0 +1,141 @@
+"""`AttitudeSmoother`: the public front of the smoother (settings, ``fit``, ``stream``)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Literal
+
+from .._samples import OrientationSamples, RateSamples
+from ._config import DEFAULT_KNOT_SPACING, DEFAULT_PENALTY, SmootherConfig, positive
+from ._engine import Engine
+from ._inputs import normalise_inputs
+from ._result import SmootherResult
+from ._streaming import StreamingSmoother
+
+__all__ = ["AttitudeSmoother"]
+
+_DEG = math.pi / 180.0
+
+
+class AttitudeSmoother:
+    """Smooth attitude, angular velocity and acceleration from several sources (batch).
+
+    Parameters
+    ----------
+    window : float
+        Block length in seconds (default 2 s).
+    overlap : float
+        Overlap of consecutive blocks (s), 0 < overlap ≤ window / 2 (default 0.5 s).
+    smoothing : None, float or "auto"
+        ``None`` interpolates (one orientation source, no gyro; Noakes' nearly cubic spline
+        per block); a number is the penalty weight λ (residuals are weighted by 1/σ²; its
+        units depend on `penalty`); ``"auto"`` (default) chooses λ per block from its data:
+        the maximiser of the marginal likelihood (evidence) under the stated σ, times
+        `fusion.smoother._block.LAMBDA_DERIVATIVE_FACTOR` (see there).
+    orientation_noise : mapping of str to float
+        Per-axis σ (rad) of each orientation source's rotation-vector noise. Default
+        ``{"imu": 0.2°, "camera": 1°}``. Samples of an unlisted source are an error.
+    gyro_noise : float
+        Per-axis σ (rad/s) of the gyro (default 0.01).
+    max_gap : float
+        Longest gap (s) between orientation samples that is bridged (default 0.5 s); longer
+        gaps split the output into tracks.
+    robust : {"huber", "cauchy", None}
+        Robust loss on the orientation residuals (IRLS), default ``"huber"``.
+    robust_scale : float
+        Its scale in σ units of the residual norm (default 2.5).
+    knot_spacing : float
+        B-spline knot spacing (s), default `DEFAULT_KNOT_SPACING`.
+    estimate_bias : bool
+        Estimate a constant gyro bias per block (blended) when orientation and gyro are both
+        present (default True).
+    penalty : {"auto", "snap", "jerk", "acceleration"}
+        Roughness penalty: Σ_knots |[z‴]|²/h ≈ ∫|α̈|² ("snap", prior: α' Brownian),
+        ∫|D Lz|² ≈ ∫|α̇|² ("jerk", prior: α Brownian) or ∫|Lz|² ≈ ∫|α|² ("acceleration",
+        prior: α white). "auto" (default, `DEFAULT_PENALTY`) uses snap in blocks with gyro
+        samples and acceleration in blocks without.
+    """
+
+    def __init__(
+        self,
+        window: float = 2.0,
+        overlap: float = 0.5,
+        smoothing: float | Literal["auto"] | None = "auto",
+        orientation_noise: Mapping[str, float] | None = None,
+        gyro_noise: float = 0.01,
+        max_gap: float = 0.5,
+        robust: Literal["huber", "cauchy"] | None = "huber",
+        robust_scale: float = 2.5,
+        knot_spacing: float = DEFAULT_KNOT_SPACING,
+        estimate_bias: bool = True,
+        penalty: Literal["auto", "snap", "jerk", "acceleration"] = DEFAULT_PENALTY,
+    ) -> None:
+        window = positive("window", window)
+        overlap = positive("overlap", overlap)
+        if window < 2 * overlap:
+            raise ValueError(
+                f"Expected `overlap` ≤ `window` / 2 so that blends do not collide, got "
+                f"overlap = {overlap} with window = {window}"
+            )
+        if smoothing is not None and smoothing != "auto":
+            if isinstance(smoothing, str):
+                raise ValueError(
+                    f'Expected `smoothing` to be None, a number or "auto", got {smoothing!r}'
+                )
+            smoothing = positive("smoothing", smoothing)
+        if orientation_noise is None:
+            orientation_noise = {"imu": 0.2 * _DEG, "camera": 1.0 * _DEG}
+        if not isinstance(orientation_noise, Mapping) or not orientation_noise:
+            raise ValueError(
+                "Expected `orientation_noise` to be a non-empty mapping of source name to σ "
+                f"(rad), got {orientation_noise!r}"
+            )
+        noise = {
+            str(k): positive(f"orientation_noise[{k!r}]", v) for k, v in orientation_noise.items()
+        }
+        gyro_noise = positive("gyro_noise", gyro_noise)
+        max_gap = positive("max_gap", max_gap)
+        if robust not in ("huber", "cauchy", None):
+            raise ValueError(f'Expected `robust` to be "huber", "cauchy" or None, got {robust!r}')
+        robust_scale = positive("robust_scale", robust_scale)
+        knot_spacing = positive("knot_spacing", knot_spacing)
+        if penalty not in ("auto", "snap", "jerk", "acceleration"):
+            raise ValueError(
+                f'Expected `penalty` to be "auto", "snap", "jerk" or "acceleration", got '
+                f"{penalty!r}"
+            )
+        if knot_spacing > overlap:
+            raise ValueError(f"Expected `knot_spacing` ≤ `overlap`, got {knot_spacing} > {overlap}")
+        self.config = SmootherConfig(
+            window, overlap, smoothing, noise, gyro_noise, max_gap, robust, robust_scale,
+            knot_spacing, bool(estimate_bias), penalty,
+        )  # fmt: skip
+
+    def fit(
+        self,
+        orientations: OrientationSamples | Sequence[OrientationSamples],
+        rates: RateSamples | Sequence[RateSamples] | None = None,
+    ) -> SmootherResult:
+        """Smooth a whole recording.
+
+        Parameters
+        ----------
+        orientations : OrientationSamples or sequence of them
+            One container per source (vehicle frame, seconds).
+        rates : RateSamples or sequence of them, optional
+            Gyro samples (body frame, rad/s).
+
+        Returns
+        -------
+        SmootherResult
+        """
+        orientations, rates = normalise_inputs(orientations, rates, require_orientation=True)
+        engine = Engine(self.config, record_outliers=True)
+        engine.push(orientations, rates)
+        engine.finish()
+        return SmootherResult(self.config, engine, orientations)
+
+    def stream(self, output_step: float = 0.01, arrival_slack: float = 0.0) -> StreamingSmoother:
+        """A `StreamingSmoother` with this configuration."""
+        return StreamingSmoother(self, output_step, arrival_slack)

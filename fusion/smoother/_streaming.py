@@ -1,0 +1,118 @@
+"""`StreamingSmoother`: push samples as they arrive, receive final rows on a fixed grid."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .._samples import OrientationSamples, RateSamples
+from ._blend import evaluate_track
+from ._config import positive
+from ._engine import Engine
+from ._inputs import normalise_inputs
+from ._result import OUTPUT_DTYPE, table
+
+if TYPE_CHECKING:
+    from ._smoother import AttitudeSmoother
+
+__all__ = ["StreamingSmoother"]
+
+
+class StreamingSmoother:
+    """Push samples as they arrive; receive final estimates on a fixed output grid.
+
+    Estimates on the grid ``m·output_step`` become final once the block after theirs is
+    solved, i.e. about one `window` after their time (latency ≤ window + arrival_slack).
+    Memory is bounded by one window of samples and two blocks. The numbers equal
+    `AttitudeSmoother.fit` on the same data evaluated on the same grid.
+
+    Parameters
+    ----------
+    smoother : AttitudeSmoother
+        The configuration.
+    output_step : float
+        Output grid spacing (s).
+    arrival_slack : float
+        How long (s) after a block's end to wait for late samples of slower sources before
+        solving it. Samples older than the solved frontier are excluded and counted in
+        ``report["late"]``.
+    """
+
+    def __init__(
+        self, smoother: AttitudeSmoother, output_step: float = 0.01, arrival_slack: float = 0.0
+    ) -> None:
+        self.config = smoother.config
+        self.output_step = positive("output_step", output_step)
+        slack = float(arrival_slack)
+        if not math.isfinite(slack) or slack < 0:
+            raise ValueError(f"Expected `arrival_slack` ≥ 0 and finite, got {arrival_slack!r}")
+        self.arrival_slack = slack
+        self._engine = Engine(self.config, record_outliers=False)
+        self._emitted = -math.inf  # grid index of the last emitted row
+
+    @property
+    def next_due(self) -> float:
+        """Sample time whose arrival lets the next block be solved (−inf before any data).
+
+        Block k of the current track covers [k·step, k·step + window]; it is solved once the
+        newest sample, less `arrival_slack`, reaches its end. A live reader can batch its
+        decoding until then.
+        """
+        eng = self._engine
+        if eng.track is None:
+            return -math.inf
+        return eng.k * self.config.step + self.config.window + self.arrival_slack
+
+    @property
+    def report(self) -> dict:
+        """Counts as in `SmootherResult.report` (so far)."""
+        return self._engine.report
+
+    def push(
+        self,
+        orientations: OrientationSamples | Sequence[OrientationSamples] = (),
+        rates: RateSamples | Sequence[RateSamples] | None = None,
+    ) -> np.ndarray:
+        """Add samples; return the newly final rows (structured, `OUTPUT_DTYPE`)."""
+        orientations, rates = normalise_inputs(orientations, rates, require_orientation=False)
+        eng = self._engine
+        eng.push(orientations, rates)
+        eng.watermark = eng.newest - self.arrival_slack
+        eng.process()
+        return self._emit()
+
+    def finish(self) -> np.ndarray:
+        """End of stream: solve the remaining blocks, return the last rows."""
+        self._engine.finish()
+        return self._emit()
+
+    def _emit(self) -> np.ndarray:
+        eng = self._engine
+        rows = []
+        for tr in list(eng.tracks):
+            closed = not math.isnan(tr.t1)
+            if tr.blocks:
+                t_lo = tr.blocks[0].start
+                if closed:
+                    t_hi = tr.t1
+                    m1 = math.floor(t_hi / self.output_step + 1e-9)
+                else:
+                    t_hi = eng.finished_until
+                    m1 = math.ceil(t_hi / self.output_step - 1e-9) - 1
+                m0 = max(math.ceil(t_lo / self.output_step - 1e-9), self._emitted + 1)
+                if m1 >= m0:
+                    t = np.arange(m0, m1 + 1) * self.output_step
+                    t = t[(t >= t_lo) & (t < t_hi) | (closed & (t <= t_hi))]
+                    if t.size:
+                        q, w, a, b = evaluate_track(tr.blocks, t)
+                        rows.append(table(t, np.full(t.size, tr.index), q, w, a, b))
+                    self._emitted = m1
+                if not closed:
+                    # Later rows (t ≥ t_hi) only need blocks reaching t_hi: bounded memory.
+                    del tr.blocks[: sum(1 for b in tr.blocks if b.end < t_hi)]
+            if closed:
+                eng.tracks.remove(tr)
+        return np.concatenate(rows) if rows else np.empty(0, dtype=OUTPUT_DTYPE)
