@@ -7,6 +7,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 __all__ = [
+    "CHUNK_BLOCKS",
+    "MEMORY_LIMIT_BYTES",
+    "check_memory",
     "AUTO_PSD",
     "DEFAULT_KNOT_SPACING",
     "DEFAULT_PENALTY",
@@ -31,20 +34,28 @@ AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5, "snap": 1000.0}
 #: tuned Savitzky–Golay α; without the gyro, acceleration keeps the lowest attitude error.
 DEFAULT_PENALTY = "auto"
 
-#: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
-#: peak memory grows ~3 MB per block; any chunking gives the same
-#: numbers because blocks are independent).
-CHUNK_BLOCKS = 8
-
-#: A block whose inlier samples lie farther than this (rad) from its geodesic is split: the
-#: linearisation error of the gyro model and the penalty is O(µ²) (MATH.md §3).
-MU_SPLIT = 0.25
-
 #: Default knot spacing (s) of the B-spline offset field. Measured (standard scenario, snap
 #: penalty, λ by evidence): 0.05 → 0.025 s lowers the α error on aggressive drives from 11.4
 #: to 8.4 °/s² (α is piecewise linear between knots) and changes city/highway by < 7 %;
 #: 0.1 s makes the city α error 1.5× worse than 0.05 s.
 DEFAULT_KNOT_SPACING = 0.025
+
+#: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
+#: peak memory grows ~3 MB per block; any chunking gives the same
+#: numbers because blocks are independent).
+CHUNK_BLOCKS = 8
+
+#: Working memory of a chunk solve per B-spline coefficient (3 per knot) of the chunk, bytes:
+#: the interleaved and split bands, the stacked λ-grid factorisations and their copies.
+#: Measured with tracemalloc (200 Hz, 2 s blocks): 3.2e3 B at 1 ms knots, 3.4e3 at 2.5 ms,
+#: more per coefficient at coarse knots where the samples dominate; rounded up.
+CHUNK_BYTES_PER_COEFFICIENT = 3.5e3
+#: Stored per coefficient of a solved block (float64), bytes.
+STORED_BYTES_PER_COEFFICIENT = 8.0
+
+#: Largest allocation the smoother plans for (bytes) before refusing the settings with a
+#: clear error instead of being killed by the OS (issue 10: ``knot_spacing=1e-6``).
+MEMORY_LIMIT_BYTES = 2 * 2**30
 
 #: Minimum orientation samples for a track to be estimated (a B-spline fit needs two
 #: distinct times; three keeps a one-off glitch from becoming a track).
@@ -89,3 +100,33 @@ def positive(name: str, value: object) -> float:
     if not math.isfinite(v) or v <= 0:
         raise ValueError(f"Expected `{name}` to be positive and finite, got {value!r}")
     return v
+
+
+def check_memory(
+    window: float, overlap: float, max_gap: float, knot_spacing: float, span: float = 0.0
+) -> None:
+    """Refuse settings whose planned allocation exceeds `MEMORY_LIMIT_BYTES` (`ValueError`).
+
+    A chunk holds `CHUNK_BLOCKS` blocks of `window` seconds (one of them may be merged over a
+    gap of up to `max_gap`, see `fusion.smoother._engine.Engine`), 3 coefficients per knot;
+    a batch fit over `span` seconds stores every block's coefficients (span / step blocks).
+    """
+    step = window - overlap
+    longest = window + max_gap + overlap + step  # a block merged over a gap
+    per_chunk = 3.0 * ((CHUNK_BLOCKS - 1) * window + longest) / knot_spacing
+    need = CHUNK_BYTES_PER_COEFFICIENT * per_chunk
+    what = f"per chunk of {CHUNK_BLOCKS} blocks of {window} s"
+    budget = CHUNK_BYTES_PER_COEFFICIENT * 3.0 * ((CHUNK_BLOCKS - 1) * window + longest)
+    if span > 0:
+        stored_per_s = STORED_BYTES_PER_COEFFICIENT * 3.0 * (window / step)
+        if stored_per_s * span / knot_spacing > need:
+            need = stored_per_s * span / knot_spacing
+            what = f"to store the blocks of {span:.6g} s of data"
+            budget = stored_per_s * span
+    if need > MEMORY_LIMIT_BYTES:
+        raise ValueError(
+            f"Expected `knot_spacing` coarse enough for the memory limit, got {knot_spacing!r} "
+            f"s: it needs about {need / 2**30:.3g} GiB {what} (limit "
+            f"{MEMORY_LIMIT_BYTES / 2**30:.3g} GiB); use knot_spacing ≥ "
+            f"{budget / MEMORY_LIMIT_BYTES:.3g} s"
+        )

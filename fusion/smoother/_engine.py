@@ -39,17 +39,12 @@ from ._block import (
     fit_blocks,
     interpolate_block,
 )
-from ._config import SmootherConfig
+from ._config import CHUNK_BLOCKS, SmootherConfig
 from ._inputs import sort_merge
 
 __all__ = ["CHUNK_BLOCKS", "MU_SPLIT", "Engine", "Track"]
 
 logger = logging.getLogger(__name__)
-
-#: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
-#: peak memory grows ~3 MB per block; any chunking gives the same
-#: numbers because blocks are independent).
-CHUNK_BLOCKS = 8
 
 #: A block whose inlier samples lie farther than this (rad) from its geodesic is split: the
 #: linearisation error of the gyro model and the penalty is O(µ²) (MATH.md §3).
@@ -60,7 +55,7 @@ MU_SPLIT = 0.25
 class Track:
     """A track: blocks in time order with their clipped ranges [lo, hi]."""
 
-    index: int
+    index: int  # position among the estimated tracks; −1 until its first block is solved
     t0: float
     t1: float = math.nan
     blocks: list[BlockFit] = field(default_factory=list)
@@ -104,7 +99,7 @@ class Engine:
         self.k = 0  # next block of the current track
         self.last_orient = -math.inf  # latest orientation time of the current track
         self.tracks: list[Track] = []
-        self.n_tracks = 0
+        self.n_tracks = 0  # tracks with estimates so far (skipped tracks get no number)
         self.finished_until = -math.inf  # outputs at t < this (or ≤ for a closed track) final
         self.report = {
             "unsorted": {},
@@ -114,6 +109,8 @@ class Engine:
             "gyro_outside_tracks": 0,
             "skipped_tracks": [],
             "split_blocks": 0,
+            "bridged_gaps": 0,
+            "unsplit_blocks": 0,
         }
         self.outlier_ids: list[np.ndarray] = []
         self.interpolate = config.smoothing is None
@@ -217,25 +214,22 @@ class Engine:
 
     def _process(self) -> None:
         cfg = self.config
-        step, window = cfg.step, cfg.window
+        step = cfg.step
         while True:
             ot = self.ot
             if self.track is None:
                 if self.o_start >= ot.size or ot[self.o_start] > self.watermark:
                     return
                 t0 = float(ot[self.o_start])
-                self.track = Track(self.n_tracks, t0)
-                self.n_tracks += 1
+                self.track = Track(-1, t0)  # numbered when it gets its first block
                 self.tracks.append(self.track)
                 self.k = math.floor(t0 / step)
                 self.finished_until = t0
             track = self.track
             lo = max(track.t0, self.k * step)
-            e = self.k * step + window
             # Samples of this track from the live start: find the first gap.
             i0 = self.o_start
-            i_e = int(np.searchsorted(ot, e, side="right"))
-            seg = ot[i0 : min(i_e + 1, ot.size)]
+            last_k, e, i_e, seg = self._bridged_end(i0)
             gaps = np.flatnonzero(np.diff(seg) > cfg.max_gap)
             closed = False
             if gaps.size:
@@ -257,13 +251,45 @@ class Engine:
                 hi = e
             if closed and hi - lo < 0 and (track.blocks or track.queued):
                 hi = lo
+            if last_k > self.k:
+                self.report["bridged_gaps"] += 1
             self._solve(track, lo, hi)
             if closed:
                 self._close_track(track, hi)
             else:
-                self.k += 1
+                self.k = last_k + 1
                 self.finished_until = self.k * step
                 self._advance(self.k * step)
+
+    def _bridged_end(self, i0: int) -> tuple[int, float, int, np.ndarray]:
+        """End of the block starting at grid index `k`, merged over orientation gaps.
+
+        A gap in the orientation samples longer than the blend `overlap` (but within
+        `max_gap`, so inside the track) would leave a block, or a blend, with no orientation
+        sample: its spline would only be an extrapolation. Instead the blocks from k up to
+        the first one with `overlap` of data after the gap are solved as one block, which has
+        orientation samples on both sides of the gap: the gyro (with the block's bias) carries
+        the attitude through it, pinned at both ends; without a gyro the penalty interpolates
+        between the two sides. The merged block still ends on the grid (at j·step + window),
+        so its neighbours blend with it as usual.
+
+        Returns the last grid index j merged, the end e = j·step + window, the index of the
+        first sample after e and the samples from `i0` up to and including that one.
+        """
+        cfg = self.config
+        ot = self.ot
+        j = self.k
+        while True:
+            e = j * cfg.step + cfg.window
+            i_e = int(np.searchsorted(ot, e, side="right"))
+            seg = ot[i0 : min(i_e + 1, ot.size)]
+            d = np.diff(seg)
+            ends = np.flatnonzero(d > cfg.max_gap)
+            bridge = np.flatnonzero((d > cfg.overlap) & (seg[1:] + cfg.overlap > e))
+            if not bridge.size or (ends.size and ends[0] <= bridge[0]):
+                return j, e, i_e, seg
+            after = float(seg[bridge[0] + 1])  # first sample after the gap
+            j = max(j + 1, math.ceil((after + cfg.overlap - cfg.window) / cfg.step - 1e-9))
 
     def _advance(self, t_keep: float) -> None:
         """Drop buffered samples before `t_keep` (the next block's start)."""
@@ -337,6 +363,11 @@ class Engine:
             results = self._solve_chunk(buf, specs)
         for (track, _), fits in zip(self.queue, results, strict=True):
             track.queued -= 1
+            if track.index < 0 and fits:
+                # Number tracks as `SmootherResult.tracks` does: estimated tracks only, so
+                # streaming and batch ids agree after a skipped track.
+                track.index = self.n_tracks
+                self.n_tracks += 1
             for fit in fits:
                 track.blocks.append(fit)
                 self._count_outliers(fit)
@@ -358,6 +389,15 @@ class Engine:
         if self.record_outliers:
             self.outlier_ids.append(ids)
 
+    def _covered(self, buf: SampleBuffers, spec: BlockSpec) -> bool:
+        """Whether orientation samples cover [start, end] with no stretch longer than the
+        blend `overlap` (the condition every block of the grid meets, see `_bridged_end`)."""
+        t = buf.t[spec.i0 : spec.i1]
+        if np.unique(t).size < 2:
+            return False
+        edges = np.concatenate([[spec.start], t, [spec.end]])
+        return bool(np.diff(edges).max() <= self.config.overlap)
+
     def _solve_chunk(self, buf: SampleBuffers, specs: list[BlockSpec]) -> list[list[BlockFit]]:
         """Fit blocks at once; split the ones too far from their geodesic (recursively)."""
         cfg = self.config
@@ -370,29 +410,32 @@ class Engine:
             too_far = fit.mu > MU_SPLIT or gated
             if not too_far:
                 continue
-            if length < 3 * cfg.overlap:
-                logger.warning(
-                    "Block [%.3f, %.3f] is µ = %.3g rad from its geodesic but too short to "
-                    "split further", spec.start, spec.end, fit.mu,
+            halves = []
+            if length >= 3 * cfg.overlap:
+                mid_a = spec.start + 0.5 * (length + cfg.overlap)
+                mid_b = spec.start + 0.5 * (length - cfg.overlap)
+                ot = buf.t[spec.i0 : spec.i1]
+                gt = buf.gyro_t[spec.g0 : spec.g1]
+                for a, b in ((spec.start, mid_a), (mid_b, spec.end)):
+                    i0 = spec.i0 + int(np.searchsorted(ot, a, side="left"))
+                    i1 = spec.i0 + int(np.searchsorted(ot, b, side="right"))
+                    g0 = spec.g0 + int(np.searchsorted(gt, a, side="left"))
+                    g1 = spec.g0 + int(np.searchsorted(gt, b, side="right"))
+                    halves.append(BlockSpec(a, b, i0, i1, g0, g1))
+            if not halves or not all(self._covered(buf, h) for h in halves):
+                # Too short, or a half would have a stretch without orientation samples (a
+                # gyro-bridged block): keep the block, count it, warn once.
+                self.report["unsplit_blocks"] += 1
+                log = logger.warning if self.report["unsplit_blocks"] == 1 else logger.debug
+                log(
+                    "Block [%.3f, %.3f] is µ = %.3g rad from its geodesic but cannot be split "
+                    "further (counted in report['unsplit_blocks']; further ones are logged at "
+                    "debug level)", spec.start, spec.end, fit.mu,
                 )  # fmt: skip
                 continue
             self.report["split_blocks"] += 1
-            mid_a = spec.start + 0.5 * (length + cfg.overlap)
-            mid_b = spec.start + 0.5 * (length - cfg.overlap)
-            for a, b in ((spec.start, mid_a), (mid_b, spec.end)):
-                ot = buf.t[spec.i0 : spec.i1]
-                gt = buf.gyro_t[spec.g0 : spec.g1]
-                subs.append(
-                    BlockSpec(
-                        a,
-                        b,
-                        spec.i0 + int(np.searchsorted(ot, a, side="left")),
-                        spec.i0 + int(np.searchsorted(ot, b, side="right")),
-                        spec.g0 + int(np.searchsorted(gt, a, side="left")),
-                        spec.g0 + int(np.searchsorted(gt, b, side="right")),
-                    )
-                )
-                owner.append(k)
+            subs += halves
+            owner += [k, k]
         if subs:
             for k in set(owner):
                 out[k] = []

@@ -7,7 +7,13 @@ from collections.abc import Mapping, Sequence
 from typing import Literal
 
 from .._samples import OrientationSamples, RateSamples
-from ._config import DEFAULT_KNOT_SPACING, DEFAULT_PENALTY, SmootherConfig, positive
+from ._config import (
+    DEFAULT_KNOT_SPACING,
+    DEFAULT_PENALTY,
+    SmootherConfig,
+    check_memory,
+    positive,
+)
 from ._engine import Engine
 from ._inputs import normalise_inputs
 from ._result import SmootherResult
@@ -107,6 +113,7 @@ class AttitudeSmoother:
             )
         if knot_spacing > overlap:
             raise ValueError(f"Expected `knot_spacing` ≤ `overlap`, got {knot_spacing} > {overlap}")
+        check_memory(window, overlap, max_gap, knot_spacing)
         self.config = SmootherConfig(
             window, overlap, smoothing, noise, gyro_noise, max_gap, robust, robust_scale,
             knot_spacing, bool(estimate_bias), penalty,
@@ -131,6 +138,10 @@ class AttitudeSmoother:
         SmootherResult
         """
         orientations, rates = normalise_inputs(orientations, rates, require_orientation=True)
+        cfg = self.config
+        times = [o.times for o in orientations if len(o)]
+        span = max(float(t.max()) for t in times) - min(float(t.min()) for t in times)
+        check_memory(cfg.window, cfg.overlap, cfg.max_gap, cfg.knot_spacing, span)
         engine = Engine(self.config, record_outliers=True)
         engine.push(orientations, rates)
         engine.finish()
