@@ -5,7 +5,8 @@ Algorithm (one code path for batch and streaming; batch is the streaming engine 
 
 1. Samples of each source are sorted, duplicate timestamps merged (quaternion mean, rates
    mean) and counted. Orientation sources are merged into one time-ordered stream.
-2. Tracks: consecutive orientation samples more than `max_gap` apart end a track; nothing is
+2. Tracks: consecutive orientation samples more than `max_gap` apart end a track, and so does
+   a gap longer than the blend overlap that the gyro cannot bridge (`Engine._breaks`); nothing is
    estimated between tracks.
 3. Blocks on a fixed absolute grid: block k covers [k·step, k·step + window] (step = window −
    overlap), clipped to its track. Block k of a track [T0, T1] is used for
@@ -42,13 +43,34 @@ from ._block import (
 from ._config import CHUNK_BLOCKS, SmootherConfig
 from ._inputs import sort_merge
 
-__all__ = ["CHUNK_BLOCKS", "MU_SPLIT", "Engine", "Track"]
+__all__ = [
+    "BRIDGE_MAX_DEVIATION",
+    "BRIDGE_MAX_GYRO_GAP",
+    "BRIDGE_MAX_TURN",
+    "CHUNK_BLOCKS",
+    "MU_SPLIT",
+    "Engine",
+    "Track",
+]
 
 logger = logging.getLogger(__name__)
 
 #: A block whose inlier samples lie farther than this (rad) from its geodesic is split: the
 #: linearisation error of the gyro model and the penalty is O(µ²) (MATH.md §3).
 MU_SPLIT = 0.25
+
+#: Longest hole (s) in the gyro inside an orientation gap that the gyro still bridges (at 100
+#: Hz and more a hole of 0.1 s is ≥ 10 lost samples: the gyro is not there).
+BRIDGE_MAX_GYRO_GAP = 0.1
+#: Largest deviation (rad) of the gyro-integrated motion inside a bridged gap from a constant
+#: rate (|∫(ω − ω̄) dt|, small-angle): the merged block is linearised around one geodesic, and
+#: its Cayley chart distorts by |V|²/4 ≈ 6 % at 0.5 rad. Faster, non-geodesic motion in a gap
+#: (a handheld sweep) ends the track instead of being bridged through a broken chart.
+BRIDGE_MAX_DEVIATION = 0.5
+#: Largest turn (rad) across a bridged gap: the merged block's geodesic is fitted to the
+#: orientation samples on both sides, which cannot tell a turn θ from θ − 2π (nor resolve a
+#: turn near π); 1 rad (57°) keeps the fit unambiguous with a wide margin.
+BRIDGE_MAX_TURN = 1.0
 
 
 @dataclass
@@ -230,7 +252,7 @@ class Engine:
             # Samples of this track from the live start: find the first gap.
             i0 = self.o_start
             last_k, e, i_e, seg = self._bridged_end(i0)
-            gaps = np.flatnonzero(np.diff(seg) > cfg.max_gap)
+            gaps = np.flatnonzero(self._breaks(seg))
             closed = False
             if gaps.size:
                 t1 = float(seg[gaps[0]])
@@ -261,6 +283,45 @@ class Engine:
                 self.finished_until = self.k * step
                 self._advance(self.k * step)
 
+    def _breaks(self, seg: np.ndarray) -> np.ndarray:
+        """Which gaps between consecutive orientation times `seg` (N,) end the track, (N − 1,).
+
+        Longer than `max_gap`; or longer than the blend `overlap` (a block would lack
+        orientation samples, see `_bridged_end`) and not bridgeable by the gyro: the gyro must
+        cover the gap with no hole longer than `BRIDGE_MAX_GYRO_GAP`, and the motion in the
+        gap must stay within `BRIDGE_MAX_DEVIATION` of a constant rate and turn by at most
+        `BRIDGE_MAX_TURN` (the merged block is solved around one geodesic fitted to both
+        sides). No gyro, no bridge check: the penalty interpolates
+        between the two sides, as `max_gap` asks.
+        """
+        cfg = self.config
+        d = np.diff(seg)
+        out = d > cfg.max_gap
+        cand = np.flatnonzero((d > cfg.overlap) & ~out)
+        if not cand.size or self.gt.size == 0:
+            return out
+        for i in cand:
+            out[i] = not self._bridgeable(float(seg[i]), float(seg[i + 1]))
+        return out
+
+    def _bridgeable(self, ta: float, tb: float) -> bool:
+        """Whether the gyro can carry the attitude from `ta` to `tb` (see `_breaks`)."""
+        lo = int(np.searchsorted(self.gt, ta, side="left"))
+        hi = int(np.searchsorted(self.gt, tb, side="right"))
+        tg = self.gt[lo:hi]
+        if tg.size < 2:
+            return False
+        if np.diff(np.concatenate([[ta], tg, [tb]])).max() > BRIDGE_MAX_GYRO_GAP:
+            return False
+        w = self.gw[lo:hi]
+        dt = np.diff(tg)
+        wm = 0.5 * (w[1:] + w[:-1])  # trapezoid
+        mean = (wm * dt[:, None]).sum(0) / max(tg[-1] - tg[0], 1e-300)
+        if np.linalg.norm(mean) * (tb - ta) > BRIDGE_MAX_TURN:
+            return False
+        drift = np.cumsum((wm - mean) * dt[:, None], axis=0)  # small-angle deviation from γ
+        return bool(np.linalg.norm(drift, axis=1).max() <= BRIDGE_MAX_DEVIATION)
+
     def _bridged_end(self, i0: int) -> tuple[int, float, int, np.ndarray]:
         """End of the block starting at grid index `k`, merged over orientation gaps.
 
@@ -284,7 +345,7 @@ class Engine:
             i_e = int(np.searchsorted(ot, e, side="right"))
             seg = ot[i0 : min(i_e + 1, ot.size)]
             d = np.diff(seg)
-            ends = np.flatnonzero(d > cfg.max_gap)
+            ends = np.flatnonzero(self._breaks(seg))
             bridge = np.flatnonzero((d > cfg.overlap) & (seg[1:] + cfg.overlap > e))
             if not bridge.size or (ends.size and ends[0] <= bridge[0]):
                 return j, e, i_e, seg
