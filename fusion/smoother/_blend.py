@@ -21,7 +21,7 @@ import numpy as np
 from .._quat import qmul
 from ._block import BlockFit
 
-__all__ = ["blend", "evaluate_track", "quat_derivatives", "smoothstep"]
+__all__ = ["blend", "evaluate_track", "quat_derivatives", "smoothstep", "track_sigma"]
 
 
 def smoothstep(u: np.ndarray, length: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -102,3 +102,32 @@ def evaluate_track(
             q[sel], w[sel], a[sel] = blend(blocks[i - 1].evaluate(ts), blocks[i].evaluate(ts), s)
             bias[sel] = (1 - s[0])[:, None] * blocks[i - 1].bias + s[0][:, None] * blocks[i].bias
     return q, w, a, bias
+
+
+def track_sigma(blocks: Sequence[BlockFit], t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """1σ of the attitude (M, 3, rad) and body ω (M, 3, rad/s) of one track at `t` (M,).
+
+    Each block's posterior σ (`BlockFit.sigma`); in a blend the σ's are blended with the same
+    weight s as the estimates, (1 − s)·σ_a + s·σ_b: the σ of a weighted mean of two fully
+    correlated estimates, an upper bound for the partly correlated ones of overlapping blocks.
+    """
+    lo = np.array([b.start for b in blocks])
+    hi = np.array([b.end for b in blocks])
+    idx = np.clip(np.searchsorted(lo, t, side="right") - 1, 0, len(blocks) - 1)
+    blending = np.zeros(t.size, dtype=bool)
+    blending[idx > 0] = t[idx > 0] < hi[idx[idx > 0] - 1]
+    sig_r = np.empty((t.size, 3))
+    sig_w = np.empty((t.size, 3))
+    for i in np.unique(idx):
+        sel = np.flatnonzero((idx == i) & ~blending)
+        if sel.size:
+            sig_r[sel], sig_w[sel] = blocks[i].sigma(t[sel])
+        sel = np.flatnonzero((idx == i) & blending)
+        if sel.size:
+            ts = t[sel]
+            length = hi[i - 1] - lo[i]
+            s = smoothstep((ts - lo[i]) / length, length)[0][:, None]
+            ra, wa = blocks[i - 1].sigma(ts)
+            rb, wb = blocks[i].sigma(ts)
+            sig_r[sel], sig_w[sel] = (1 - s) * ra + s * rb, (1 - s) * wa + s * wb
+    return sig_r, sig_w

@@ -51,8 +51,9 @@ from scipy.linalg import cho_solve_banded, cholesky_banded
 from scipy.spatial.transform import Rotation
 
 from .._geodesic import Geodesic
-from .._quat import cross, qangle, qapply_inv, qconj, qexp, qmul
+from .._quat import cross, qangle, qapply_inv, qconj, qexp, qlog, qmul
 from .._spline import NearlyCubicSpline, curve_from_offset, frame_coordinates
+from ._posterior import selected_inverse
 
 __all__ = [
     "BlockFit",
@@ -133,6 +134,11 @@ RIDGE_RELATIVE = 1e-10
 #: `_segsum` of (E, k) arrays: up to this many columns one bincount per column beats one
 #: bincount over an (E·k) index (measured 1.3× at k = 3; 0.6× at k = 9).
 SEGSUM_COLUMNS = 3
+
+#: Step (rad in z, rad/s in z′) of the forward differences that carry the posterior
+#: covariance of (z, z′) to the attitude and ω (`BlockFit.sigma`): z is O(0.1), so 1e-7 keeps
+#: the truncation error (~1e-8 relative) and the cancellation error (~1e-9) both negligible.
+SIGMA_JACOBIAN_STEP = 1e-7
 
 #: Third derivative of the uniform cubic B-spline basis (per unit u): constant per interval.
 _D3 = np.array([-1.0, 3.0, -3.0, 1.0])
@@ -216,6 +222,8 @@ class BlockFit:
     n_orientation: int
     n_gyro: int
     iterations: int
+    #: (K + 1, 6, 6) posterior covariance of (z, z') at the knots (`_knot_covariance`)
+    knot_cov: np.ndarray = field(repr=False)
     outlier: np.ndarray = field(repr=False)  # (N,) bool, flagged samples
     gated: np.ndarray = field(repr=False)  # (N,) bool, beyond OUTLIER_GATE (weight 0)
     index: np.ndarray = field(repr=False)  # (N,) sample ids
@@ -240,6 +248,33 @@ class BlockFit:
         """Quaternions (M, 4), body ω (M, 3) and body α (M, 3) at `t` (M,)."""
         q, w, a = curve_from_offset(self.geodesic, t, self.z(t, 2))
         return q, w, a
+
+    def sigma(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior 1σ of the attitude (M, 3, rad, body-frame rotation vector of the error)
+        and of body ω (M, 3, rad/s) at `t` (M,).
+
+        The (z, z′) covariance is interpolated linearly between the knots and carried to the
+        attitude and ω by the Jacobian of `curve_from_offset` (forward differences of step
+        `SIGMA_JACOBIAN_STEP`; the map is smooth, the step's error is O(step · |V|)).
+        """
+        k = self.knot_cov.shape[0] - 1
+        x = np.clip((t - self.t0) / self.h, 0.0, k)
+        j = np.minimum(np.floor(x).astype(np.intp), k - 1)
+        f = (x - j)[:, None, None]
+        cov = (1 - f) * self.knot_cov[j] + f * self.knot_cov[j + 1]
+        z, z1 = self.z(t, 1)
+        q0, w0 = curve_from_offset(self.geodesic, t, [z, z1])
+        jac = np.empty((t.size, 6, 6))
+        eps = SIGMA_JACOBIAN_STEP
+        for i in range(6):
+            dz, dz1 = z.copy(), z1.copy()
+            (dz if i < 3 else dz1)[:, i % 3] += eps
+            q, w = curve_from_offset(self.geodesic, t, [dz, dz1])
+            jac[:, :3, i] = qlog(qmul(qconj(q0), q)) / eps
+            jac[:, 3:, i] = (w - w0) / eps
+        out = np.einsum("nij,njk,nik->ni", jac, cov, jac)
+        sd = np.sqrt(np.maximum(out, 0.0))
+        return sd[:, :3], sd[:, 3:]
 
 
 class _EntryGeodesic:
@@ -518,6 +553,59 @@ def _snap_band(layout: _Layout, h: np.ndarray, use: np.ndarray) -> np.ndarray:
     )
 
 
+def _band_get(z: np.ndarray, p: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Entries Z[i, j] of a symmetric matrix in upper band storage (p + 1, n), |i − j| ≤ p."""
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    return z[p + lo - hi, hi]
+
+
+def _knot_covariance(factors: dict, lay: _Layout, n_int: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Posterior covariance of (z, z′) at every knot of the chunk, (Σ_b (K_b + 1), 6, 6).
+
+    The coefficients' covariance is A⁻¹ (the selected inverse of the final factors,
+    `fusion.smoother._posterior`), plus, with the bias border, the Schur term
+    (A⁻¹E) S⁻¹ (A⁻¹E)ᵀ of the bias's own uncertainty. z₁ and (z₂, z₃) are uncorrelated (the
+    systems decouple). At knot m of a block, z = Σ_r b_r(u) c_{j+r} and z′ = Σ_r d_r(u) c_{j+r}/h
+    with j = min(m, K − 1), u = m − j.
+    """
+    z1 = selected_inverse(factors["chol_1"])
+    z23 = selected_inverse(factors["chol_23"])
+    nk = n_int + 1
+    kb = np.repeat(np.arange(n_int.size), nk)
+    m = np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
+    j = np.minimum(m, n_int[kb] - 1)
+    u = (m - j).astype(float)
+    b, d, _ = _basis(u)
+    d = d / h[kb][:, None]
+    g = lay.cstart[kb] + j  # first coefficient of the interval
+    r = np.arange(4)
+    ci, cj = (g[:, None] + r)[:, :, None], (g[:, None] + r)[:, None, :]  # (N, 4, 1), (N, 1, 4)
+    c0 = _band_get(z1, BANDWIDTH_1, ci, cj)  # (N, 4, 4)
+    rows = (2 * (g[:, None] + r)[:, :, None] + np.arange(2)).reshape(-1, 8)  # (N, 8): (r, c)
+    c23 = _band_get(z23, BANDWIDTH_23, rows[:, :, None], rows[:, None, :])  # (N, 8, 8)
+    schur = factors.get("schur")
+    if schur is not None:
+        blk = lay.coef_blk[g]
+        e1 = factors["ainv_1"][g[:, None] + r]  # (N, 4)
+        c0 = c0 + e1[:, :, None] * e1[:, None, :] / schur[blk, 0, 0][:, None, None]
+        e23 = factors["ainv_23"][rows]  # (N, 8, 2)
+        s_inv = np.linalg.inv(schur[blk][:, 1:, 1:])  # (N, 2, 2)
+        c23 = c23 + np.einsum("nik,nkl,njl->nij", e23, s_inv, e23)
+    t0 = np.stack([b, d], axis=1)  # (N, 2, 4): rows z, z′ of one component
+    y0 = np.einsum("nar,nrs,nbs->nab", t0, c0, t0)  # (N, 2, 2)
+    # (z₂, z₃, z₂′, z₃′) from the 8 (r, c) coefficients.
+    t23 = np.zeros((u.size, 4, 8))
+    for c in range(2):
+        t23[:, c, c::2] = b
+        t23[:, 2 + c, c::2] = d
+    y23 = np.einsum("nar,nrs,nbs->nab", t23, c23, t23)  # (N, 4, 4)
+    out = np.zeros((u.size, 6, 6))
+    i0, i23 = np.array([0, 3]), np.array([1, 2, 4, 5])
+    out[:, i0[:, None], i0[None, :]] = y0
+    out[:, i23[:, None], i23[None, :]] = y23
+    return out
+
+
 def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.ndarray]:
     """Σ_r basis[:, r] coef[cb + r] for each basis (M, 4): list of (M, 3)."""
     c = np.take(coef, cb[:, None] + np.arange(4), axis=0)  # (M, 4, 3); 2× fancy indexing
@@ -732,6 +820,8 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                     rhs_bias = rhs_bias - rhs_bias_c
         return (*lay.split(ab), rhs, rhs_bias)
 
+    factors: dict = {}  # the last solve's factors (S = 1), for the posterior covariance
+
     def solve(system: tuple, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Coefficients (S, K, 3), biases (S, B, 3) and −2 log marginal likelihoods (S, B)
         up to a λ-independent constant, at per-block weights `lam` (S, B): S trial λ at once.
@@ -781,6 +871,8 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             fit = _segsum(r_1 * x_1, sb_1, nbs) + _segsum(r_23 * x_23, sb_23, nbs)
             nll = logdet - fit - penalty_term
             x[:, :, 0], x[:, :, 1:] = x_1.reshape(n_s, -1), x_23.reshape(n_s, -1, 2)
+            if n_s == 1:
+                factors.update(chol_1=chol_1, chol_23=chol_23, schur=None)
             return x, np.zeros((n_s, nb, 3)), nll.reshape(n_s, nb)
         # The border's other entries are 0 (z₁ rows × bias 1, 2 and z₂, z₃ rows × bias 0).
         e_1, e_23 = np.tile(border_1, n_s), np.tile(border_23, (n_s, 1))
@@ -806,6 +898,10 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         )
         nll = logdet - fit - penalty_term
         x[:, :, 0], x[:, :, 1:] = x_1.reshape(n_s, -1), x_23.reshape(n_s, -1, 2)
+        if n_s == 1:
+            factors.update(
+                chol_1=chol_1, chol_23=chol_23, schur=schur, ainv_1=ainv_1, ainv_23=ainv_23
+            )
         return x, bias.reshape(n_s, nb, 3), nll.reshape(n_s, nb)
 
     lam_prior = lam.copy()  # grid centre: the settings' λ
@@ -910,6 +1006,12 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             sel = np.flatnonzero(active[gblk])
             correction[sel] = gyro_correction(coef, sel)
 
+    if (iterations < iterations.max()).any():
+        # Blocks that froze early were last solved with the system they still have; the
+        # factors of the last solve are the other blocks'. One more solve gives every block
+        # its own (same coefficients; only the factors are kept).
+        solve(system, lam[None])
+    knot_cov = _knot_covariance(factors, lay, n_int, h)
     resid = orientation_residual(coef, np.arange(t.size))
     outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
     # µ over the samples kept as data: a flagged outlier says nothing about the geodesic.
@@ -937,6 +1039,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 int(n_o[b]),
                 int(n_g[b]),
                 int(iterations[b]),
+                knot_cov[lay.cstart[b] - 2 * b : lay.cstart[b] - 2 * b + n_int[b] + 1],
                 outlier[sl],
                 gated[sl],
                 buf.index[pos[sl]],
@@ -988,6 +1091,11 @@ class InterpolatedBlock:
     @property
     def outlier(self) -> np.ndarray:
         return np.zeros(self.index.size, dtype=bool)
+
+    def sigma(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """NaN (M, 3) twice: interpolation has no noise model, hence no σ."""
+        nan = np.full((t.size, 3), np.nan)
+        return nan, nan.copy()
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Quaternions (M, 4), body ω (M, 3) and body α (M, 3) at `t` (M,)."""

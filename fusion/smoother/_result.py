@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from .._exceptions import OutsideTracksError
 from .._samples import OrientationSamples
-from ._blend import evaluate_track
+from ._blend import evaluate_track, track_sigma
 from ._config import SmootherConfig
 from ._inputs import sort_merge
 
@@ -19,25 +19,39 @@ if TYPE_CHECKING:
 
 __all__ = ["OUTPUT_DTYPE", "SmootherResult", "table"]
 
-#: Output table columns of `SmootherResult.to_structured` and `StreamingSmoother`.
+#: Output table columns of `SmootherResult.to_structured` and `StreamingSmoother`: time (s),
+#: track id, attitude quaternion (x, y, z, w), body ω (rad/s), body α (rad/s²), gyro bias
+#: (rad/s), then the 1σ of the attitude error (rad, body-frame rotation vector, per axis) and
+#: of body ω (rad/s, per axis) from the solved system (`SmootherResult.sigma`).
 OUTPUT_DTYPE = np.dtype(
     [("t", "f8"), ("track", "i4")]
     + [(f"q{c}", "f8") for c in "xyzw"]
     + [(f"w{c}", "f8") for c in "xyz"]
     + [(f"a{c}", "f8") for c in "xyz"]
     + [(f"b{c}", "f8") for c in "xyz"]
+    + [(f"sig_r{c}", "f8") for c in "xyz"]
+    + [(f"sig_w{c}", "f8") for c in "xyz"]
 )
 
 
 def table(
-    t: np.ndarray, track: np.ndarray, q: np.ndarray, w: np.ndarray, a: np.ndarray, b: np.ndarray
+    t: np.ndarray,
+    track: np.ndarray,
+    q: np.ndarray,
+    w: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    sig_r: np.ndarray,
+    sig_w: np.ndarray,
 ) -> np.ndarray:
+    """Rows of `OUTPUT_DTYPE` from the columns (each (M,) or (M, k))."""
     out = np.empty(t.size, dtype=OUTPUT_DTYPE)
     out["t"], out["track"] = t, track
     for i, c in enumerate("xyzw"):
         out[f"q{c}"] = q[:, i]
     for i, c in enumerate("xyz"):
         out[f"w{c}"], out[f"a{c}"], out[f"b{c}"] = w[:, i], a[:, i], b[:, i]
+        out[f"sig_r{c}"], out[f"sig_w{c}"] = sig_r[:, i], sig_w[:, i]
     return out
 
 
@@ -165,11 +179,30 @@ class SmootherResult:
             res[inside] = rel.magnitude()
         return t, res, flag
 
+    def sigma(self, t: object) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior 1σ at times `t` (M,): attitude (M, 3) and body ω (M, 3).
+
+        Attitude: rad, per axis of the body-frame rotation vector of the error
+        (x_true = x̂·exp(e)); ω: rad/s, body frame. From the block systems' posterior (the
+        stated σ's as the noise model, the penalty with its λ as the prior, the bias
+        included): the covariance of the B-spline coefficients is the selected inverse of the
+        banded factor, carried through the basis to the estimates. NaN with
+        ``smoothing=None`` (interpolation has no noise model).
+        """
+        t, k = self._locate(t)
+        sig_r = np.empty((t.size, 3))
+        sig_w = np.empty((t.size, 3))
+        for i in np.unique(k):
+            sel = np.flatnonzero(k == i)
+            sig_r[sel], sig_w[sel] = track_sigma(self._tracks[i].blocks, t[sel])
+        return sig_r, sig_w
+
     def to_structured(self, t: object) -> np.ndarray:
         """Table at times `t`: fields of `OUTPUT_DTYPE` (t, track, quaternion xyzw, body ω,
-        body α, gyro bias)."""
+        body α, gyro bias, 1σ of attitude and ω)."""
         t, k, (q, w, a, b) = self._evaluate(t)
-        return table(t, k, q, w, a, b)
+        sig_r, sig_w = self.sigma(t)
+        return table(t, k, q, w, a, b, sig_r, sig_w)
 
     def to_csv(self, buffer: io.TextIOBase, t: object) -> None:
         """Write `to_structured(t)` as CSV (header + one row per time) to a text buffer."""

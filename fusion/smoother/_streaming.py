@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._samples import OrientationSamples, RateSamples
-from ._blend import evaluate_track
+from ._blend import evaluate_track, track_sigma
 from ._config import positive
 from ._engine import Engine
 from ._inputs import normalise_inputs
@@ -108,7 +108,8 @@ class StreamingSmoother:
                     t = t[(t >= t_lo) & (t < t_hi) | (closed & (t <= t_hi))]
                     if t.size:
                         q, w, a, b = evaluate_track(tr.blocks, t)
-                        rows.append(table(t, np.full(t.size, tr.index), q, w, a, b))
+                        sig_r, sig_w = track_sigma(tr.blocks, t)
+                        rows.append(table(t, np.full(t.size, tr.index), q, w, a, b, sig_r, sig_w))
                     self._emitted = m1
                 if not closed:
                     # Later rows (t ≥ t_hi) only need blocks reaching t_hi: bounded memory.
