@@ -19,6 +19,11 @@ One concept per module:
     `StreamingSmoother`.
 ``_smoother``
     `AttitudeSmoother`, the public front.
+``_posterior``
+    Selected inversion of banded Cholesky factors (posterior covariance of the blocks).
+``_track``, ``_track_kernels``
+    Track-level slow states (attitude, random-walk gyro bias, drifting-source offsets): source
+    and gyro error models, `solve_track` (helper h1's module).
 
 See ``docs/smoother.md`` for the maths.
 """
@@ -29,16 +34,34 @@ from ._engine import MU_SPLIT
 from ._result import OUTPUT_DTYPE, SmootherResult
 from ._smoother import AttitudeSmoother
 from ._streaming import StreamingSmoother
+from ._track import (
+    DEFAULT_GYRO_MODEL,
+    DEFAULT_SOURCE_MODELS,
+    DriftModel,
+    GyroModel,
+    SourceModel,
+    TrackSolution,
+    UnobservableHeadingWarning,
+    solve_track,
+)
 
 __all__ = [
     "AUTO_PSD",
+    "DEFAULT_GYRO_MODEL",
+    "DEFAULT_SOURCE_MODELS",
     "DEFAULT_KNOT_SPACING",
     "DEFAULT_PENALTY",
     "MU_SPLIT",
     "OUTPUT_DTYPE",
     "AttitudeSmoother",
+    "DriftModel",
+    "GyroModel",
     "OutsideTracksError",
     "SmootherConfig",
     "SmootherResult",
+    "SourceModel",
     "StreamingSmoother",
+    "TrackSolution",
+    "UnobservableHeadingWarning",
+    "solve_track",
 ]
