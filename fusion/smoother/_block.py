@@ -180,13 +180,13 @@ class SampleBuffers:
     """Time-sorted samples a chunk of blocks indexes into (orientation sources merged).
 
     t, quat, index, source : orientation times (N,), quaternions (N, 4), sample ids (N,) and
-    source index (N,); source_sigma (S,) : σ (rad) per source. gyro_t, gyro_w : gyro times (G,)
+    source index (N,); sigma (N,) : σ (rad) per sample. gyro_t, gyro_w : gyro times (G,)
     and body rates (G, 3).
     """
 
     t: np.ndarray
     quat: np.ndarray
-    source_sigma: np.ndarray
+    sigma: np.ndarray
     index: np.ndarray
     source: np.ndarray
     gyro_t: np.ndarray
@@ -640,7 +640,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     pos, blk = _segments(np.array([s.i0 for s in specs]), np.array([s.i1 for s in specs]))
     t = buf.t[pos]
     quat = buf.quat[pos]
-    sigma = buf.source_sigma[buf.source[pos]]
+    sigma = buf.sigma[pos]
     w0 = 1.0 / sigma**2
     n_o = np.bincount(blk, minlength=nb)
 

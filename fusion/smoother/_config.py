@@ -77,6 +77,12 @@ class SmootherConfig:
     knot_spacing: float
     estimate_bias: bool
     penalty: str
+    #: Error model per orientation source (its ``sigma`` equals `orientation_noise`).
+    source_models: Mapping = None  # type: ignore[assignment]
+    #: The gyro's error model (``noise`` equals `gyro_noise`).
+    gyro_model: object = None
+    #: Solve the track-level slow states and correct the block inputs (with a gyro).
+    track_level: bool = True
 
     @property
     def step(self) -> float:

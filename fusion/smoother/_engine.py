@@ -42,6 +42,7 @@ from ._block import (
 )
 from ._config import CHUNK_BLOCKS, SmootherConfig
 from ._inputs import sort_merge
+from ._prepass import BRIDGE_SOURCE, Prepared
 
 __all__ = [
     "BRIDGE_MAX_DEVIATION",
@@ -91,22 +92,32 @@ class Engine:
     rates. A live offset into the buffers avoids O(n²) copying in batch mode.
     """
 
-    def __init__(self, config: SmootherConfig, record_outliers: bool) -> None:
+    def __init__(
+        self, config: SmootherConfig, record_outliers: bool, prepared: bool = False
+    ) -> None:
         self.config = config
         self.record_outliers = record_outliers
+        # With the track-level pass the gyro arrives bias-corrected: no per-block bias.
         self.settings = SolverSettings(
             config.knot_spacing, config.lam, config.penalty, config.gyro_noise, config.robust,
-            config.robust_scale, config.estimate_bias, config.smoothing == "auto",
+            config.robust_scale, config.estimate_bias and not prepared,
+            config.smoothing == "auto",
         )  # fmt: skip
+        self.forced_breaks = np.empty((0, 2))  # gaps the track must end at (bridge σ limit)
+        self.pre_gated = np.empty(0, dtype=np.int64)  # ids gated by the track-level pass
         self.queue: list[tuple[Track, BlockSpec]] = []
         self.recent_ids = np.empty(0, dtype=np.int64)  # flagged ids that may recur (overlap)
         self.recent_t = np.empty(0)
         self.seen_sources: set[str] = set()
         self.sources = list(config.orientation_noise)
         self.sigma = np.array([config.orientation_noise[s] for s in self.sources])
+        if prepared:
+            self.sources.append(BRIDGE_SOURCE)
+            self.sigma = np.append(self.sigma, np.nan)  # bridge samples carry their own σ
         self.ot = np.empty(0)
         self.oq = np.empty((0, 4))
         self.okey = np.empty(0, dtype=np.int64)  # source index
+        self.osig = np.empty(0)  # per-sample σ (rad)
         self.oid = np.empty(0, dtype=np.int64)
         self.gt = np.empty(0)
         self.gw = np.empty((0, 3))
@@ -138,7 +149,14 @@ class Engine:
         self.interpolate = config.smoothing is None
 
     # -- input ---------------------------------------------------------------------------
-    def push(self, orientations: list[OrientationSamples], rates: list[RateSamples]) -> None:
+    def push(
+        self,
+        orientations: list[OrientationSamples],
+        rates: list[RateSamples],
+        sigmas: list[np.ndarray | None] | None = None,
+    ) -> None:
+        """Add samples; `sigmas` optionally gives per-sample σ (rad) per container (default:
+        the source's σ from `orientation_noise`)."""
         if self.interpolate and any(len(r) for r in rates):
             raise ValueError(
                 "Expected no gyro `rates` with smoothing=None (interpolation uses orientation "
@@ -153,9 +171,11 @@ class Engine:
                     f"{sorted(sources)}; pass a smoothing λ or 'auto' to fuse them"
                 )
             self.seen_sources = sources
-        ts, qs, keys = [], [], []
-        for o in orientations:
-            if o.source not in self.config.orientation_noise:
+        ts, qs, keys, sig = [], [], [], []
+        if sigmas is None:
+            sigmas = [None] * len(orientations)
+        for o, o_sigma in zip(orientations, sigmas, strict=True):
+            if o.source not in self.sources:
                 raise ValueError(
                     f"Expected every orientation source to have a noise in "
                     f"`orientation_noise` (known: {sorted(self.config.orientation_noise)}), "
@@ -165,25 +185,30 @@ class Engine:
                 continue
             ts.append(o.times)
             qs.append(o.rotations.as_quat())
-            keys.append(np.full(len(o), self.sources.index(o.source), dtype=np.int64))
+            key = self.sources.index(o.source)
+            keys.append(np.full(len(o), key, dtype=np.int64))
+            sig.append(np.full(len(o), self.sigma[key]) if o_sigma is None else o_sigma)
             self._count("unsorted", o.source, int(np.count_nonzero(np.diff(o.times) < 0)))
         if ts:
             t, q, key = np.concatenate(ts), np.concatenate(qs), np.concatenate(keys)
+            s_new = np.concatenate(sig)
             late = t < self.solved_until
             self._late(late, "orientation")
-            t, q, key = t[~late], q[~late], key[~late]
+            t, q, key, s_new = t[~late], q[~late], key[~late], s_new[~late]
             ids = self.next_id + np.arange(t.size, dtype=np.int64)
             self.next_id += t.size
-            t_all, q_all, k_all, id_all, dup = sort_merge(
+            t_all, q_all, k_all, id_all, dup, s_all = sort_merge(
                 np.concatenate([self.ot[self.o_start :], t]),
                 np.concatenate([self.oq[self.o_start :], q]),
                 np.concatenate([self.okey[self.o_start :], key]),
                 np.concatenate([self.oid[self.o_start :], ids]),
                 quaternion=True,
+                aux=np.concatenate([self.osig[self.o_start :], s_new]),
             )
             for i in np.flatnonzero(dup):
                 self._count("duplicates", self.sources[i], int(dup[i]))
             self.ot, self.oq, self.okey, self.oid = t_all, q_all, k_all, id_all
+            self.osig = s_all
             self.o_start = 0
             self.newest = max(self.newest, float(t.max(initial=-math.inf)))
         gts, gws = [], []
@@ -209,6 +234,30 @@ class Engine:
             self.g_start = 0
             self.newest = max(self.newest, float(t.max(initial=-math.inf)))
         self.watermark = self.newest
+
+    def push_prepared(self, prepared: Prepared) -> None:
+        """Push the track-level pass's corrected inputs (`fusion.smoother._prepass`)."""
+        self.forced_breaks = prepared.breaks
+        offset = self.next_id
+        gated_ids = []
+        for o, g in zip(prepared.orientations, prepared.gated, strict=True):
+            gated_ids.append(offset + np.flatnonzero(g))
+            self.report["outliers"][o.source] += int(np.count_nonzero(g))
+            offset += len(o)
+        self.pre_gated = np.concatenate(gated_ids) if gated_ids else self.pre_gated
+        if self.record_outliers and self.pre_gated.size:
+            self.outlier_ids.append(self.pre_gated)
+        orientations, sigmas = list(prepared.orientations), list(prepared.sigmas)
+        if prepared.bridge is not None:
+            orientations.append(prepared.bridge)
+            sigmas.append(prepared.bridge_sigma)
+        self.report["track_level"] = {
+            "spans": len(prepared.spans),
+            "bridge_samples": len(prepared.bridge) if prepared.bridge is not None else 0,
+            "bridge_limit_breaks": int(prepared.breaks.shape[0]),
+            "uncorrected_gyro": prepared.uncorrected_gyro,
+        }
+        self.push(orientations, prepared.rates, sigmas)
 
     def _count(self, what: str, source: str, n: int) -> None:
         if n:
@@ -297,6 +346,10 @@ class Engine:
         cfg = self.config
         d = np.diff(seg)
         out = d > cfg.max_gap
+        fb = self.forced_breaks
+        if fb.size:
+            a, b = seg[:-1, None], seg[1:, None]
+            out |= ((fb[None, :, 0] < b) & (fb[None, :, 1] > a)).any(axis=1)
         cand = np.flatnonzero((d > cfg.overlap) & ~out)
         if not cand.size or self.gt.size == 0:
             return out
@@ -367,6 +420,7 @@ class Engine:
             self.oq = self.oq[self.o_start :].copy()
             self.okey = self.okey[self.o_start :].copy()
             self.oid = self.oid[self.o_start :].copy()
+            self.osig = self.osig[self.o_start :].copy()
             self.o_start = 0
         if self.g_start > 4096 and self.g_start > self.gt.size // 2:
             self.gt = self.gt[self.g_start :].copy()
@@ -410,7 +464,7 @@ class Engine:
             self._flush()
 
     def _buffers(self) -> SampleBuffers:
-        return SampleBuffers(self.ot, self.oq, self.sigma, self.oid, self.okey, self.gt, self.gw)
+        return SampleBuffers(self.ot, self.oq, self.osig, self.oid, self.okey, self.gt, self.gw)
 
     def _flush(self) -> None:
         """Solve the queued blocks (one chunk) and append them to their tracks in order."""
@@ -438,15 +492,18 @@ class Engine:
         """Count each flagged sample once, although overlapping blocks may both flag it."""
         keep = self.recent_t >= fit.start  # older flags cannot recur: blocks come in order
         self.recent_ids, self.recent_t = self.recent_ids[keep], self.recent_t[keep]
-        ids = fit.index[fit.outlier]
+        flagged = fit.outlier
+        if self.pre_gated.size:
+            flagged = flagged & ~np.isin(fit.index, self.pre_gated)  # counted by the pass
+        ids = fit.index[flagged]
         if not ids.size:
             return
         new = ~np.isin(ids, self.recent_ids)
-        src = fit.source[fit.outlier][new]
+        src = fit.source[flagged][new]
         for s, c in zip(*np.unique(src, return_counts=True), strict=True):
             self.report["outliers"][self.sources[s]] += int(c)
         self.recent_ids = np.concatenate([self.recent_ids, ids])
-        self.recent_t = np.concatenate([self.recent_t, fit.sample_t[fit.outlier]])
+        self.recent_t = np.concatenate([self.recent_t, fit.sample_t[flagged]])
         if self.record_outliers:
             self.outlier_ids.append(ids)
 

@@ -36,22 +36,30 @@ def normalise_inputs(
 
 
 def sort_merge(
-    t: np.ndarray, values: np.ndarray, key: np.ndarray, ids: np.ndarray, quaternion: bool
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    t: np.ndarray,
+    values: np.ndarray,
+    key: np.ndarray,
+    ids: np.ndarray,
+    quaternion: bool,
+    aux: np.ndarray | None = None,
+) -> tuple[np.ndarray, ...]:
     """Sort by (t, key); merge entries with equal t and key (mean; quaternions sign-aligned).
 
     Returns t, values, key, ids (the first id of each merged group) and, per key, the number
-    of samples merged away (an array indexed by key).
+    of samples merged away (an array indexed by key); with `aux` (N,) (e.g. per-sample σ) also
+    its sorted, group-averaged values last.
     """
     order = np.lexsort((key, t))
     t, values, key, ids = t[order], values[order], key[order], ids[order]
+    aux = None if aux is None else aux[order]
+    tail = () if aux is None else (aux,)
     n_keys = int(key.max(initial=-1)) + 1
     if t.size < 2:
-        return t, values, key, ids, np.zeros(n_keys, dtype=np.int64)
+        return (t, values, key, ids, np.zeros(n_keys, dtype=np.int64), *tail)
     new = np.concatenate([[True], (np.diff(t) != 0) | (np.diff(key) != 0)])
     dup = np.bincount(key[~new], minlength=n_keys)
     if not dup.any():
-        return t, values, key, ids, dup
+        return (t, values, key, ids, dup, *tail)
     group = np.cumsum(new) - 1
     first = np.flatnonzero(new)
     if quaternion:
@@ -59,7 +67,10 @@ def sort_merge(
         values = values * np.where(np.sum(values * ref, 1) < 0, -1.0, 1.0)[:, None]
     sums = np.zeros((first.size, values.shape[1]))
     np.add.at(sums, group, values)
-    merged = sums / np.bincount(group)[:, None]
+    counts = np.bincount(group)
+    merged = sums / counts[:, None]
     if quaternion:
         merged /= np.linalg.norm(merged, axis=1, keepdims=True)
-    return t[first], merged, key[first], ids[first], dup
+    if aux is not None:
+        tail = (np.bincount(group, aux) / counts,)
+    return (t[first], merged, key[first], ids[first], dup, *tail)

@@ -16,6 +16,7 @@ from ._inputs import sort_merge
 
 if TYPE_CHECKING:
     from ._engine import Engine
+    from ._prepass import Prepared, TrackSpan
 
 __all__ = ["OUTPUT_DTYPE", "SmootherResult", "table"]
 
@@ -67,13 +68,23 @@ class SmootherResult:
         ``lam``, ``bias`` (rad/s, body), ``outlier`` (flags of its samples), ``iterations``.
     report : dict
         Counts: ``unsorted`` and ``duplicates`` (per source), ``late``, ``outliers`` (per
-        source), ``gyro_outside_tracks``, ``skipped_tracks``, ``split_blocks``.
+        source), ``gyro_outside_tracks``, ``skipped_tracks``, ``split_blocks``,
+        ``unsplit_blocks``, ``bridged_gaps`` and, with the track-level pass, ``track_level``
+        (``spans``, ``bridge_samples``, ``bridge_limit_breaks``, ``uncorrected_gyro``).
+    slow_states : list of TrackSpan
+        The track-level solutions (``start``, ``end``, ``solution``: a `TrackSolution` with
+        bias, offsets, inlier flags and marginal σ's); empty without the track-level pass.
     """
 
     def __init__(
-        self, config: SmootherConfig, engine: Engine, orientations: list[OrientationSamples]
+        self,
+        config: SmootherConfig,
+        engine: Engine,
+        orientations: list[OrientationSamples],
+        prepared: Prepared | None = None,
     ) -> None:
         self.config = config
+        self.slow_states: list[TrackSpan] = list(prepared.spans) if prepared is not None else []
         self._tracks = [tr for tr in engine.tracks if tr.blocks]
         self.tracks = [(tr.blocks[0].start, tr.t1) for tr in self._tracks]
         self.blocks = [b for tr in self._tracks for b in tr.blocks]
@@ -127,7 +138,16 @@ class SmootherResult:
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             q[sel], w[sel], a[sel], b[sel] = evaluate_track(self._tracks[i].blocks, t[sel])
+        for span, sel in self._spans(t):
+            b[sel] += span.solution.bias(t[sel])  # the blocks saw the corrected gyro
         return t, k, (q, w, a, b)
+
+    def _spans(self, t: np.ndarray):
+        """(span, indices of `t` inside it) for the track-level spans that contain some t."""
+        for span in self.slow_states:
+            sel = np.flatnonzero((t >= span.start) & (t <= span.end))
+            if sel.size:
+                yield span, sel
 
     def attitude(self, t: object) -> Rotation:
         """Vehicle-to-world attitude at times `t` (M,), a Rotation of length M."""
@@ -186,8 +206,10 @@ class SmootherResult:
         (x_true = x̂·exp(e)); ω: rad/s, body frame. From the block systems' posterior (the
         stated σ's as the noise model, the penalty with its λ as the prior, the bias
         included): the covariance of the B-spline coefficients is the selected inverse of the
-        banded factor, carried through the basis to the estimates. NaN with
-        ``smoothing=None`` (interpolation has no noise model).
+        banded factor, carried through the basis to the estimates. With the track-level pass
+        the attitude σ is the track-level marginal (selected inversion of its
+        block-tridiagonal system, gyro bridging included) and the bias σ is added to ω's.
+        NaN with ``smoothing=None`` (interpolation has no noise model).
         """
         t, k = self._locate(t)
         sig_r = np.empty((t.size, 3))
@@ -195,6 +217,12 @@ class SmootherResult:
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             sig_r[sel], sig_w[sel] = track_sigma(self._tracks[i].blocks, t[sel])
+        for span, sel in self._spans(t):
+            # Attitude: the track-level marginal (it carries the slow states' uncertainty the
+            # blocks took as known); ω: the blocks' σ with the bias estimate's σ added.
+            sol = span.solution
+            sig_r[sel] = sol.attitude_sigma(t[sel], frame="body")
+            sig_w[sel] = np.hypot(sig_w[sel], sol.bias_sigma(t[sel]))
         return sig_r, sig_w
 
     def to_structured(self, t: object) -> np.ndarray:

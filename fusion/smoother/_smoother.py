@@ -16,12 +16,18 @@ from ._config import (
 )
 from ._engine import Engine
 from ._inputs import normalise_inputs
+from ._prepass import BRIDGE_MIN_GAP, prepare
 from ._result import SmootherResult
 from ._streaming import StreamingSmoother
+from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, GyroModel, SourceModel
 
 __all__ = ["AttitudeSmoother"]
 
 _DEG = math.pi / 180.0
+
+#: ``estimate_bias=False`` with the track-level model: bias prior and walk (rad/s, rad/s/√s)
+#: so small that the bias stays 0 (the model needs positive values).
+NO_BIAS_SIGMA = 1e-9
 
 
 class AttitudeSmoother:
@@ -54,13 +60,30 @@ class AttitudeSmoother:
     knot_spacing : float
         B-spline knot spacing (s), default `DEFAULT_KNOT_SPACING`.
     estimate_bias : bool
-        Estimate a constant gyro bias per block (blended) when orientation and gyro are both
-        present (default True).
+        Estimate the gyro bias when orientation and gyro are both present (default True): a
+        random walk over the track with `track_level`, else a constant per block (blended).
     penalty : {"auto", "snap", "jerk", "acceleration"}
         Roughness penalty: Σ_knots |[z‴]|²/h ≈ ∫|α̈|² ("snap", prior: α' Brownian),
         ∫|D Lz|² ≈ ∫|α̇|² ("jerk", prior: α Brownian) or ∫|Lz|² ≈ ∫|α|² ("acceleration",
         prior: α white). "auto" (default, `DEFAULT_PENALTY`) uses snap in blocks with gyro
         samples and acceleration in blocks without.
+    sources : mapping of str to SourceModel, optional
+        Error model per source: absolute (``drift=None``, e.g. AprilTag camera) or drifting
+        (a `DriftModel`: heading random walk, tilt Gauss–Markov, physical units). Default per
+        source name from `DEFAULT_SOURCE_MODELS` ("imu" drifting, "camera" absolute; other
+        names absolute), with the white σ from `orientation_noise`. A model given here sets
+        its source's σ (and `orientation_noise` may then omit it).
+    gyro_bias_random_walk : float
+        Bias random walk (rad/s/√s) of the track-level model (default
+        `DEFAULT_GYRO_MODEL.bias_random_walk`).
+    gyro_bias_initial : float
+        1σ prior (rad/s) of the bias at a track's start (default
+        `DEFAULT_GYRO_MODEL.bias_initial`).
+    track_level : bool
+        With a gyro (and ``smoothing`` not None): solve the track-level slow states (gyro bias
+        random walk, drifting-source offsets, model-relative outlier gate, gyro bridging of
+        all-source gaps) over each track, and run the blocks on the corrected inputs
+        (`fusion.smoother._prepass`; default True). False: blocks alone, as before.
     """
 
     def __init__(
@@ -76,6 +99,10 @@ class AttitudeSmoother:
         knot_spacing: float = DEFAULT_KNOT_SPACING,
         estimate_bias: bool = True,
         penalty: Literal["auto", "snap", "jerk", "acceleration"] = DEFAULT_PENALTY,
+        sources: Mapping[str, SourceModel] | None = None,
+        gyro_bias_random_walk: float = DEFAULT_GYRO_MODEL.bias_random_walk,
+        gyro_bias_initial: float = DEFAULT_GYRO_MODEL.bias_initial,
+        track_level: bool = True,
     ) -> None:
         window = positive("window", window)
         overlap = positive("overlap", overlap)
@@ -90,9 +117,14 @@ class AttitudeSmoother:
                     f'Expected `smoothing` to be None, a number or "auto", got {smoothing!r}'
                 )
             smoothing = positive("smoothing", smoothing)
+        if sources is not None and not isinstance(sources, Mapping):
+            raise TypeError(
+                f"Expected `sources` to be a mapping of source name to SourceModel, got "
+                f"{type(sources).__name__}"
+            )
         if orientation_noise is None:
-            orientation_noise = {"imu": 0.2 * _DEG, "camera": 1.0 * _DEG}
-        if not isinstance(orientation_noise, Mapping) or not orientation_noise:
+            orientation_noise = {} if sources else {"imu": 0.2 * _DEG, "camera": 1.0 * _DEG}
+        if not isinstance(orientation_noise, Mapping) or not (orientation_noise or sources):
             raise ValueError(
                 "Expected `orientation_noise` to be a non-empty mapping of source name to σ "
                 f"(rad), got {orientation_noise!r}"
@@ -100,6 +132,17 @@ class AttitudeSmoother:
         noise = {
             str(k): positive(f"orientation_noise[{k!r}]", v) for k, v in orientation_noise.items()
         }
+        models = {}
+        for name, sigma in noise.items():
+            default = DEFAULT_SOURCE_MODELS.get(name)
+            models[name] = SourceModel(sigma, default.drift if default is not None else None)
+        for name, model in (sources or {}).items():
+            if not isinstance(model, SourceModel):
+                raise TypeError(f"Expected `sources[{name!r}]` to be a SourceModel, got {model!r}")
+            models[str(name)] = model
+            noise[str(name)] = model.sigma
+        gyro_bias_random_walk = positive("gyro_bias_random_walk", gyro_bias_random_walk)
+        gyro_bias_initial = positive("gyro_bias_initial", gyro_bias_initial)
         gyro_noise = positive("gyro_noise", gyro_noise)
         max_gap = positive("max_gap", max_gap)
         if robust not in ("huber", "cauchy", None):
@@ -114,9 +157,10 @@ class AttitudeSmoother:
         if knot_spacing > overlap:
             raise ValueError(f"Expected `knot_spacing` ≤ `overlap`, got {knot_spacing} > {overlap}")
         check_memory(window, overlap, max_gap, knot_spacing)
+        gyro_model = GyroModel(gyro_noise, gyro_bias_random_walk, gyro_bias_initial)
         self.config = SmootherConfig(
             window, overlap, smoothing, noise, gyro_noise, max_gap, robust, robust_scale,
-            knot_spacing, bool(estimate_bias), penalty,
+            knot_spacing, bool(estimate_bias), penalty, models, gyro_model, bool(track_level),
         )  # fmt: skip
 
     def fit(
@@ -142,11 +186,37 @@ class AttitudeSmoother:
         times = [o.times for o in orientations if len(o)]
         span = max(float(t.max()) for t in times) - min(float(t.min()) for t in times)
         check_memory(cfg.window, cfg.overlap, cfg.max_gap, cfg.knot_spacing, span)
-        engine = Engine(self.config, record_outliers=True)
-        engine.push(orientations, rates)
+        prepared = None
+        if cfg.track_level and cfg.smoothing is not None and any(len(r) for r in rates):
+            _check_sources(cfg, orientations)
+            prepared = prepare(
+                orientations, rates, cfg.source_models, _gyro_model(cfg), cfg.max_gap,
+                min(BRIDGE_MIN_GAP, 0.5 * cfg.overlap),
+            )  # fmt: skip
+        engine = Engine(self.config, record_outliers=True, prepared=prepared is not None)
+        if prepared is None:
+            engine.push(orientations, rates)
+        else:
+            engine.push_prepared(prepared)
         engine.finish()
-        return SmootherResult(self.config, engine, orientations)
+        return SmootherResult(self.config, engine, orientations, prepared)
 
     def stream(self, output_step: float = 0.01, arrival_slack: float = 0.0) -> StreamingSmoother:
         """A `StreamingSmoother` with this configuration."""
         return StreamingSmoother(self, output_step, arrival_slack)
+
+
+def _gyro_model(cfg: SmootherConfig) -> GyroModel:
+    """The configured gyro model; without bias estimation a bias pinned to ~0."""
+    if cfg.estimate_bias:
+        return cfg.gyro_model  # type: ignore[return-value]
+    return GyroModel(cfg.gyro_noise, NO_BIAS_SIGMA, NO_BIAS_SIGMA)
+
+
+def _check_sources(cfg: SmootherConfig, orientations: list[OrientationSamples]) -> None:
+    for o in orientations:
+        if o.source not in cfg.orientation_noise:
+            raise ValueError(
+                f"Expected every orientation source to have a noise in `orientation_noise` "
+                f"(known: {sorted(cfg.orientation_noise)}), got source {o.source!r}"
+            )

@@ -1,0 +1,243 @@
+"""Track-level pass: solve the slow states per track, then correct the block solves' inputs.
+
+For each track (orientation samples at most `max_gap` apart) covered by the gyro, the
+track-level model (`fusion.smoother._track.solve_track`: attitude at nodes, random-walk gyro
+bias, drifting-source offsets, a model-relative outlier gate) is solved over the whole track
+(batch) or over a fixed-lag window (streaming). Its solution corrects the inputs of the nearly
+cubic block solves, which then carry the motion at full rate:
+
+- samples of a drifting source are de-drifted, exp(−δ̂_s(t))·R;
+- the gyro has the bias estimate removed, ω − b̂(t) (the blocks estimate no bias of their
+  own: the random walk over the track replaces the per-block constant);
+- samples the track-level gate rejects keep their place but get σ = `GATED_SIGMA` (no weight)
+  and are reported as outliers (the block's fixed gate only guards its chart);
+- all-source gaps longer than `BRIDGE_MIN_GAP` get pseudo-samples of the gyro-bridged attitude
+  `TrackSolution.attitude` at `BRIDGE_RATE`, σ from `TrackSolution.attitude_sigma`; where the
+  bridge σ exceeds the limit (`TrackSolution.bridge_sigma_exceeded`) there are none, and the
+  engine ends the track at that gap.
+
+Samples outside every solved span pass through unchanged (counted).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .._samples import OrientationSamples, RateSamples
+from ._inputs import sort_merge
+from ._track import (
+    MAX_GYRO_GAP,
+    GyroModel,
+    SourceModel,
+    TrackSolution,
+    gyro_gaps,
+    solve_track,
+)
+
+__all__ = [
+    "BRIDGE_MIN_GAP",
+    "BRIDGE_RATE",
+    "BRIDGE_SOURCE",
+    "GATED_SIGMA",
+    "Prepared",
+    "TrackSpan",
+    "prepare",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Name of the pseudo-source of gyro-bridged samples inside all-source gaps.
+BRIDGE_SOURCE = "gyro bridge"
+#: Rate (Hz) of the bridge pseudo-samples: a few per knot interval of the block (0.025 s
+#: default) would only repeat the gyro the blocks already have; 20 Hz pins the chart.
+BRIDGE_RATE = 20.0
+#: All-source gaps longer than this (s) are filled with bridge samples (shorter ones are
+#: covered by the blocks' own samples and the gyro: no block is ever without data).
+BRIDGE_MIN_GAP = 0.2
+#: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
+GATED_SIGMA = 1e3
+
+
+@dataclass
+class TrackSpan:
+    """A solved span [start, end] of a track and its slow-state solution."""
+
+    start: float
+    end: float
+    solution: TrackSolution = field(repr=False)
+
+
+@dataclass
+class Prepared:
+    """Corrected inputs of the block solves (see the module docstring).
+
+    orientations, sigmas : corrected containers in the input order (same lengths) and their
+        per-sample σ; bridge, bridge_sigma : the pseudo-samples (or None) and their σ;
+        gated : per input container, the samples rejected by the track-level gate;
+        rates : corrected gyro (one container); spans : solved spans in time order;
+        breaks : (J, 2) gaps beyond the bridge σ limit (the engine ends the track there);
+        uncorrected_gyro : gyro samples outside every solved span.
+    """
+
+    orientations: list[OrientationSamples]
+    sigmas: list[np.ndarray]
+    gated: list[np.ndarray]
+    bridge: OrientationSamples | None
+    bridge_sigma: np.ndarray
+    rates: list[RateSamples]
+    spans: list[TrackSpan]
+    breaks: np.ndarray
+    uncorrected_gyro: int
+
+
+def prepare(
+    orientations: Sequence[OrientationSamples],
+    rates: Sequence[RateSamples],
+    models: Mapping[str, SourceModel],
+    gyro: GyroModel,
+    max_gap: float,
+    min_bridge_gap: float = BRIDGE_MIN_GAP,
+) -> Prepared:
+    """Solve the track-level model on every gyro-covered track and correct the inputs.
+
+    Parameters
+    ----------
+    orientations : sequence of OrientationSamples
+        Per source (names keys of `models`).
+    rates : sequence of RateSamples
+        The gyro (merged, duplicates averaged).
+    models : mapping of str to SourceModel
+    gyro : GyroModel
+    max_gap : float
+        Track definition, as `AttitudeSmoother`'s `max_gap` (s).
+    min_bridge_gap : float
+        All-source gaps longer than this get bridge samples.
+    """
+    names = list(models)
+    model_list = [models[n] for n in names]
+    # Merged orientation stream: time, quaternion, source index, (container, position).
+    parts = [(o.times, o.rotations.as_quat(), i) for i, o in enumerate(orientations) if len(o)]
+    t = np.concatenate([p[0] for p in parts])
+    q = np.concatenate([p[1] for p in parts])
+    cont = np.concatenate([np.full(p[0].size, p[2]) for p in parts])
+    pos = np.concatenate([np.arange(p[0].size) for p in parts])
+    src = np.array([names.index(orientations[c].source) for c in cont], dtype=np.int64)
+    order = np.argsort(t, kind="stable")
+    t, q, cont, pos, src = t[order], q[order], cont[order], pos[order], src[order]
+    # Gyro: one sorted stream with distinct times (the track model needs them increasing).
+    gts = [r.times for r in rates if len(r)]
+    if gts:
+        gt = np.concatenate(gts)
+        gw = np.concatenate([r.rates for r in rates if len(r)])
+        gt, gw, _, _, _ = sort_merge(
+            gt, gw, np.zeros(gt.size, np.int64), np.zeros(gt.size, np.int64), False
+        )
+    else:
+        gt, gw = np.empty(0), np.empty((0, 3))
+
+    q_out = [o.rotations.as_quat() for o in orientations]
+    sig_out = [np.full(len(o), models[o.source].sigma) for o in orientations]
+    gated = [np.zeros(len(o), dtype=bool) for o in orientations]
+    w_out = gw.copy()
+    corrected_g = np.zeros(gt.size, dtype=bool)
+    spans: list[TrackSpan] = []
+    bridge_t, bridge_q, bridge_s, breaks = [], [], [], []
+
+    cuts = np.flatnonzero(np.diff(t) > max_gap) + 1
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True):
+        for a, b in _covered_spans(t, lo, hi, gt):
+            sl = slice(a, b)
+            ts = t[sl]
+            if ts.size < 2 or ts[-1] <= ts[0]:
+                continue
+            g0 = int(np.searchsorted(gt, ts[0] - MAX_GYRO_GAP, side="left"))
+            g1 = int(np.searchsorted(gt, ts[-1] + MAX_GYRO_GAP, side="right"))
+            try:
+                sol = solve_track(
+                    gt[g0:g1], gw[g0:g1], ts, q[sl], src[sl], model_list, gyro,
+                    source_names=names,
+                )  # fmt: skip
+            except ValueError as exc:  # degenerate data the model refuses: leave as is
+                logger.warning(
+                    "Track-level model not solved on [%.3f, %.3f] (%s): its samples are "
+                    "smoothed without it", ts[0], ts[-1], exc,
+                )  # fmt: skip
+                continue
+            spans.append(TrackSpan(float(ts[0]), float(ts[-1]), sol))
+            # Orientation: de-drift drifting sources; gate.
+            qs = q[sl].copy()
+            for s in sol.drifting:
+                m = src[sl] == s
+                if m.any():
+                    qs[m] = sol.correct_orientation(ts[m], qs[m], s)
+            for c in np.unique(cont[sl]):
+                m = cont[sl] == c
+                q_out[c][pos[sl][m]] = qs[m]
+                bad = ~sol.inlier[m]
+                gated[c][pos[sl][m][bad]] = True
+                sig_out[c][pos[sl][m][bad]] = GATED_SIGMA
+            # Gyro inside the span: bias removed.
+            i0 = int(np.searchsorted(gt, ts[0], side="left"))
+            i1 = int(np.searchsorted(gt, ts[-1], side="right"))
+            w_out[i0:i1] = sol.correct_gyro(gt[i0:i1], gw[i0:i1])
+            corrected_g[i0:i1] = True
+            # Bridge samples in all-source gaps (not where the bridge σ limit is exceeded).
+            d = np.diff(ts)
+            for k in np.flatnonzero(d > min_bridge_gap):
+                ta, tb = float(ts[k]), float(ts[k + 1])
+                over = sol.bridge_sigma_exceeded
+                if over.size and np.any((over[:, 0] < tb) & (over[:, 1] > ta)):
+                    breaks.append((ta, tb))
+                    continue
+                n = max(math.ceil((tb - ta) * BRIDGE_RATE) - 1, 1)
+                tp = ta + (tb - ta) * np.arange(1, n + 1) / (n + 1)
+                bridge_t.append(tp)
+                bridge_q.append(sol.attitude(tp))
+                bridge_s.append(sol.attitude_sigma(tp, frame="body").max(axis=1))
+
+    out = [
+        OrientationSamples(o.times, Rotation.from_quat(qq), o.source) if len(o) else o
+        for o, qq in zip(orientations, q_out, strict=True)
+    ]
+    bridge = None
+    bridge_sigma = np.empty(0)
+    if bridge_t:
+        bt = np.concatenate(bridge_t)
+        bridge = OrientationSamples(bt, Rotation.from_quat(np.concatenate(bridge_q)), BRIDGE_SOURCE)
+        bridge_sigma = np.concatenate(bridge_s)
+    rates_out = [RateSamples(gt, w_out, "gyro")] if gt.size else []
+    return Prepared(
+        out,
+        sig_out,
+        gated,
+        bridge,
+        bridge_sigma,
+        rates_out,
+        spans,
+        np.array(breaks, dtype=float).reshape(-1, 2),
+        int(np.count_nonzero(~corrected_g)),
+    )
+
+
+def _covered_spans(t: np.ndarray, lo: int, hi: int, gt: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [a, b) of t[lo:hi] between the gyro's gaps (`gyro_gaps`)."""
+    if gt.size == 0 or hi - lo < 2:
+        return []
+    gaps = gyro_gaps(gt, float(t[lo]), float(t[hi - 1]), MAX_GYRO_GAP)
+    if not gaps.size:
+        return [(lo, hi)]
+    out, a = [], lo
+    for g_lo, g_hi in gaps:
+        b = lo + int(np.searchsorted(t[lo:hi], g_lo, side="right"))
+        if b > a:
+            out.append((a, b))
+        a = max(a, lo + int(np.searchsorted(t[lo:hi], g_hi, side="left")))
+    if hi > a:
+        out.append((a, hi))
+    return out
