@@ -33,6 +33,7 @@ from .._samples import OrientationSamples, RateSamples
 from ._inputs import sort_merge
 from ._track import (
     MAX_GYRO_GAP,
+    DriftModel,
     GyroModel,
     SourceModel,
     TrackSolution,
@@ -60,6 +61,9 @@ BRIDGE_RATE = 20.0
 #: All-source gaps longer than this (s) are filled with bridge samples (shorter ones are
 #: covered by the blocks' own samples and the gyro: no block is ever without data).
 BRIDGE_MIN_GAP = 0.2
+_NO_DRIFT_PLACEHOLDER = "(no drifting source)"
+_PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
+
 #: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
 GATED_SIGMA = 1e3
 
@@ -103,6 +107,7 @@ def prepare(
     gyro: GyroModel,
     max_gap: float,
     min_bridge_gap: float = BRIDGE_MIN_GAP,
+    robust: str | None = "gate",
 ) -> Prepared:
     """Solve the track-level model on every gyro-covered track and correct the inputs.
 
@@ -118,9 +123,16 @@ def prepare(
         Track definition, as `AttitudeSmoother`'s `max_gap` (s).
     min_bridge_gap : float
         All-source gaps longer than this get bridge samples.
+    robust : {"gate", None}
+        The track-level outlier gate (None: every sample is an inlier).
     """
     names = list(models)
     model_list = [models[n] for n in names]
+    if all(m.drift is None for m in model_list):
+        # `solve_track` needs one drifting source in its list (no samples: its offset keeps
+        # its prior and touches nothing; reported to h1, see docs/notes/h3-smoother.md).
+        names.append(_NO_DRIFT_PLACEHOLDER)
+        model_list.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
     # Merged orientation stream: time, quaternion, source index, (container, position).
     parts = [(o.times, o.rotations.as_quat(), i) for i, o in enumerate(orientations) if len(o)]
     t = np.concatenate([p[0] for p in parts])
@@ -128,8 +140,13 @@ def prepare(
     cont = np.concatenate([np.full(p[0].size, p[2]) for p in parts])
     pos = np.concatenate([np.arange(p[0].size) for p in parts])
     src = np.array([names.index(orientations[c].source) for c in cont], dtype=np.int64)
-    order = np.argsort(t, kind="stable")
+    order = np.lexsort((src, t))
     t, q, cont, pos, src = t[order], q[order], cont[order], pos[order], src[order]
+    # Duplicates (equal time and source) are one sample to the model, as to the engine
+    # (`sort_merge`): solve on the merged stream, map the corrections back to every copy.
+    new = np.concatenate([[True], (np.diff(t) != 0) | (np.diff(src) != 0)]) if t.size else t
+    group = np.cumsum(new) - 1  # merged sample of each entry
+    tu, qu, su, _, _ = sort_merge(t, q, src, np.zeros(t.size, np.int64), True)
     # Gyro: one sorted stream with distinct times (the track model needs them increasing).
     gts = [r.times for r in rates if len(r)]
     if gts:
@@ -149,19 +166,18 @@ def prepare(
     spans: list[TrackSpan] = []
     bridge_t, bridge_q, bridge_s, breaks = [], [], [], []
 
-    cuts = np.flatnonzero(np.diff(t) > max_gap) + 1
-    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, t.size], strict=True):
-        for a, b in _covered_spans(t, lo, hi, gt):
-            sl = slice(a, b)
-            ts = t[sl]
+    cuts = np.flatnonzero(np.diff(tu) > max_gap) + 1
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, tu.size], strict=True):
+        for a, b in _covered_spans(tu, lo, hi, gt):
+            ts = tu[a:b]
             if ts.size < 2 or ts[-1] <= ts[0]:
                 continue
             g0 = int(np.searchsorted(gt, ts[0] - MAX_GYRO_GAP, side="left"))
             g1 = int(np.searchsorted(gt, ts[-1] + MAX_GYRO_GAP, side="right"))
             try:
                 sol = solve_track(
-                    gt[g0:g1], gw[g0:g1], ts, q[sl], src[sl], model_list, gyro,
-                    source_names=names,
+                    gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b], model_list, gyro,
+                    robust=robust, source_names=names,
                 )  # fmt: skip
             except ValueError as exc:  # degenerate data the model refuses: leave as is
                 logger.warning(
@@ -170,16 +186,20 @@ def prepare(
                 )  # fmt: skip
                 continue
             spans.append(TrackSpan(float(ts[0]), float(ts[-1]), sol))
-            # Orientation: de-drift drifting sources; gate.
-            qs = q[sl].copy()
+            # Every entry of the merged samples a … b − 1: de-drift drifting sources; gate.
+            e0 = int(np.searchsorted(group, a, side="left"))
+            e1 = int(np.searchsorted(group, b, side="left"))
+            sl = slice(e0, e1)
+            te, qs, se = t[sl], q[sl].copy(), src[sl]
+            inlier = sol.inlier[group[sl] - a]
             for s in sol.drifting:
-                m = src[sl] == s
+                m = se == s
                 if m.any():
-                    qs[m] = sol.correct_orientation(ts[m], qs[m], s)
+                    qs[m] = sol.correct_orientation(te[m], qs[m], s)
             for c in np.unique(cont[sl]):
                 m = cont[sl] == c
                 q_out[c][pos[sl][m]] = qs[m]
-                bad = ~sol.inlier[m]
+                bad = ~inlier[m]
                 gated[c][pos[sl][m][bad]] = True
                 sig_out[c][pos[sl][m][bad]] = GATED_SIGMA
             # Gyro inside the span: bias removed.

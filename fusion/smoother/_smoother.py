@@ -191,7 +191,7 @@ class AttitudeSmoother:
             _check_sources(cfg, orientations)
             prepared = prepare(
                 orientations, rates, cfg.source_models, _gyro_model(cfg), cfg.max_gap,
-                min(BRIDGE_MIN_GAP, 0.5 * cfg.overlap),
+                min(BRIDGE_MIN_GAP, 0.5 * cfg.overlap), "gate" if cfg.robust else None,
             )  # fmt: skip
         engine = Engine(self.config, record_outliers=True, prepared=prepared is not None)
         if prepared is None:
