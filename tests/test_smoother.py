@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fusion import AttitudeSmoother, OrientationSamples, OutsideTracksError, RateSamples
+from fusion.smoother import SourceModel
 
 DEG = np.pi / 180
 
@@ -70,28 +71,64 @@ def test_c2_at_block_joins():
         assert np.abs(a_l - a_r).max() < 1e-5
 
 
-def test_streaming_equals_batch():
-    ori, gyro = make_data(2, duration=9.0)
-    sm = AttitudeSmoother()
-    res = sm.fit(ori, gyro)
-    st = sm.stream(output_step=0.01)
+def _stream(sm, ori, gyro, duration, push=0.25, **kw):
+    st = sm.stream(output_step=0.01, **kw)
     rows = []
-    for lo in np.arange(0.0, 9.0, 0.25):
-        m = (ori.times >= lo) & (ori.times < lo + 0.25)
+    for lo in np.arange(0.0, duration, push):
+        m = (ori.times >= lo) & (ori.times < lo + push)
         rows.append(st.push([ori.select(m)], gyro.select(m)))
     rows.append(st.finish())
-    out = np.concatenate(rows)
+    return st, np.concatenate(rows)
+
+
+def _assert_rows_equal(out, res, tol=1e-9):
     assert np.all(np.diff(out["t"]) > 0)
     ref = res.to_structured(out["t"])
     for name in out.dtype.names:
         # Same blocks, same samples, same arithmetic: equal up to the sign of q and round-off.
         if name.startswith("q"):
             continue
-        assert np.abs(out[name] - ref[name]).max() < 1e-9, name
+        assert np.abs(out[name] - ref[name]).max() < tol, name
     qa = Rotation.from_quat(np.column_stack([out[f"q{c}"] for c in "xyzw"]))
     qb = res.attitude(out["t"])
-    assert (qa.inv() * qb).magnitude().max() < 1e-9
+    assert (qa.inv() * qb).magnitude().max() < tol
+
+
+def test_streaming_equals_batch():
+    # Without a lag the stream runs the blocks alone: it equals the batch fit without the
+    # track-level model.
+    ori, gyro = make_data(2, duration=9.0)
+    sm = AttitudeSmoother(track_level=False)
+    res = sm.fit(ori, gyro)
+    _, out = _stream(sm, ori, gyro, 9.0)
+    _assert_rows_equal(out, res)
     assert out["t"][0] <= 0.01 and out["t"][-1] >= 8.98
+
+
+def test_fixed_lag_streaming_equals_batch_when_the_lag_covers_the_track():
+    ori, gyro = make_data(2, duration=9.0)
+    sm = AttitudeSmoother(sources={"imu": SourceModel(0.2 * DEG)})
+    res = sm.fit(ori, gyro)
+    assert res.slow_states  # the track-level model ran
+    st, out = _stream(sm, ori, gyro, 9.0, lag=10.0)
+    _assert_rows_equal(out, res)
+    assert st.latency == pytest.approx(12.0)
+    assert out["t"][0] <= 0.01 and out["t"][-1] >= 8.98
+
+
+def test_fixed_lag_streaming_with_a_short_lag_stays_close_to_batch():
+    # A 3 s lag on a 20 s track: released stretches are corrected by windows of 6 s; the slow
+    # states (bias, here) differ from the whole-track solution by their own uncertainty only.
+    ori, gyro = make_data(5, duration=20.0, gyro_bias=np.array([0.01, -0.01, 0.005]))
+    sm = AttitudeSmoother(sources={"imu": SourceModel(0.2 * DEG)})
+    res = sm.fit(ori, gyro)
+    _, out = _stream(sm, ori, gyro, 20.0, lag=3.0)
+    ref = res.to_structured(out["t"])
+    qa = Rotation.from_quat(np.column_stack([out[f"q{c}"] for c in "xyzw"]))
+    # Attitude noise σ 0.2° at 200 Hz: both estimates are within ~0.02° of the truth.
+    assert (qa.inv() * res.attitude(out["t"])).magnitude().max() < 0.05 * DEG
+    for c in "xyz":
+        assert np.abs(out[f"b{c}"] - ref[f"b{c}"]).max() < 3e-3  # bias σ ≈ 1e-3 rad/s
 
 
 def test_outliers_flagged_and_harmless():
@@ -144,7 +181,9 @@ def test_unsorted_and_duplicates():
 
 def test_bias_recovered():
     ori, gyro = make_data(7, duration=8.0, gyro_bias=np.array([0.005, -0.005, 0.005]))
-    res = AttitudeSmoother().fit(ori, gyro)
+    # The synthetic "imu" here has no drift: declared absolute, the bias is identified against
+    # its attitude's slope (a drifting source's tilt offset could absorb part of it).
+    res = AttitudeSmoother(sources={"imu": SourceModel(0.2 * DEG)}).fit(ori, gyro)
     b = res.gyro_bias(np.linspace(0.5, 7.5, 50))
     # The bias is identified against the attitude's slope: per 2 s block of 400 samples at
     # σ = 0.2° its precision is σ·sqrt(12 / (N T²)) ≈ 3e-4 rad/s, so 2e-3 is ~6σ per block;

@@ -62,7 +62,7 @@ def buffers(seed, t0, t1, gyro=True, bias=(0.01, -0.02, 0.015)):
     tg = np.arange(t0, t1 + 1e-9, 1 / 150) if gyro else np.empty(0)
     wg = body_rate(tg) + np.asarray(bias) + rng.normal(0, GYRO_SIGMA, (tg.size, 3))
     buf = SampleBuffers(
-        to, x.as_quat(), SIGMA, np.arange(to.size), src, tg, wg.reshape(-1, 3) if gyro else wg
+        to, x.as_quat(), SIGMA[src], np.arange(to.size), src, tg, wg.reshape(-1, 3) if gyro else wg
     )
     return buf
 
@@ -121,7 +121,7 @@ def dense_problem(fit, buf, spec, cfg, gyro_target_shift=None):
     qr *= np.sign(qr[:, 3:])
     v = 2.0 * qr[:, :3] / qr[:, 3:]
     f = rx(a * (t - geo.t_ref)).apply(v @ P)  # rows: (Pᵀ v)ᵀ = vᵀ P
-    sw = 1.0 / buf.source_sigma[buf.source[sl]]
+    sw = 1.0 / buf.sigma[sl]
     basis = spline(t)
     for c in range(3):
         rows.append(sw[:, None] * kron_rows(basis, c))

@@ -236,28 +236,45 @@ class Engine:
         self.watermark = self.newest
 
     def push_prepared(self, prepared: Prepared) -> None:
-        """Push the track-level pass's corrected inputs (`fusion.smoother._prepass`)."""
-        self.forced_breaks = prepared.breaks
-        offset = self.next_id
-        gated_ids = []
-        for o, g in zip(prepared.orientations, prepared.gated, strict=True):
-            gated_ids.append(offset + np.flatnonzero(g))
-            self.report["outliers"][o.source] += int(np.count_nonzero(g))
-            offset += len(o)
-        self.pre_gated = np.concatenate(gated_ids) if gated_ids else self.pre_gated
-        if self.record_outliers and self.pre_gated.size:
-            self.outlier_ids.append(self.pre_gated)
+        """Push the batch track-level pass's corrected inputs (`fusion.smoother._prepass`)."""
         orientations, sigmas = list(prepared.orientations), list(prepared.sigmas)
+        gated = list(prepared.gated)
         if prepared.bridge is not None:
             orientations.append(prepared.bridge)
             sigmas.append(prepared.bridge_sigma)
+            gated.append(np.zeros(len(prepared.bridge), dtype=bool))
         self.report["track_level"] = {
             "spans": len(prepared.spans),
             "bridge_samples": len(prepared.bridge) if prepared.bridge is not None else 0,
             "bridge_limit_breaks": int(prepared.breaks.shape[0]),
             "uncorrected_gyro": prepared.uncorrected_gyro,
         }
-        self.push(orientations, prepared.rates, sigmas)
+        self.push_corrected(orientations, sigmas, gated, prepared.rates, prepared.breaks)
+
+    def push_corrected(
+        self,
+        orientations: list[OrientationSamples],
+        sigmas: list[np.ndarray],
+        gated: list[np.ndarray],
+        rates: list[RateSamples],
+        breaks: np.ndarray | None = None,
+    ) -> None:
+        """Push track-level-corrected samples: per-sample σ, the gate's flags (counted as
+        outliers here, not again by the blocks) and gaps the track must end at."""
+        if breaks is not None and breaks.size:
+            self.forced_breaks = np.concatenate([self.forced_breaks, breaks])
+        offset = self.next_id
+        ids = []
+        for o, g in zip(orientations, gated, strict=True):
+            ids.append(offset + np.flatnonzero(g))
+            self.report["outliers"][o.source] += int(np.count_nonzero(g))
+            offset += len(o)
+        new = np.concatenate(ids) if ids else np.empty(0, dtype=np.int64)
+        if new.size:
+            self.pre_gated = np.concatenate([self.pre_gated, new])
+            if self.record_outliers:
+                self.outlier_ids.append(new)
+        self.push(orientations, rates, sigmas)
 
     def _count(self, what: str, source: str, n: int) -> None:
         if n:
@@ -421,6 +438,8 @@ class Engine:
             self.okey = self.okey[self.o_start :].copy()
             self.oid = self.oid[self.o_start :].copy()
             self.osig = self.osig[self.o_start :].copy()
+            if self.pre_gated.size and self.oid.size:
+                self.pre_gated = self.pre_gated[self.pre_gated >= self.oid.min()]
             self.o_start = 0
         if self.g_start > 4096 and self.g_start > self.gt.size // 2:
             self.gt = self.gt[self.g_start :].copy()

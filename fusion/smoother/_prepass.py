@@ -30,6 +30,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .._samples import OrientationSamples, RateSamples
+from ._config import SmootherConfig
 from ._inputs import sort_merge
 from ._track import (
     MAX_GYRO_GAP,
@@ -48,6 +49,9 @@ __all__ = [
     "GATED_SIGMA",
     "Prepared",
     "TrackSpan",
+    "bridge_samples",
+    "gyro_model_for",
+    "model_list",
     "prepare",
 ]
 
@@ -61,6 +65,10 @@ BRIDGE_RATE = 20.0
 #: All-source gaps longer than this (s) are filled with bridge samples (shorter ones are
 #: covered by the blocks' own samples and the gyro: no block is ever without data).
 BRIDGE_MIN_GAP = 0.2
+#: ``estimate_bias=False`` with the track-level model: bias prior and walk (rad/s, rad/s/√s)
+#: so small that the bias stays 0 (the model needs positive values).
+NO_BIAS_SIGMA = 1e-9
+
 _NO_DRIFT_PLACEHOLDER = "(no drifting source)"
 _PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
 
@@ -126,13 +134,7 @@ def prepare(
     robust : {"gate", None}
         The track-level outlier gate (None: every sample is an inlier).
     """
-    names = list(models)
-    model_list = [models[n] for n in names]
-    if all(m.drift is None for m in model_list):
-        # `solve_track` needs one drifting source in its list (no samples: its offset keeps
-        # its prior and touches nothing; reported to h1, see docs/notes/h3-smoother.md).
-        names.append(_NO_DRIFT_PLACEHOLDER)
-        model_list.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
+    names, model_list_ = model_list(models)
     # Merged orientation stream: time, quaternion, source index, (container, position).
     parts = [(o.times, o.rotations.as_quat(), i) for i, o in enumerate(orientations) if len(o)]
     t = np.concatenate([p[0] for p in parts])
@@ -176,7 +178,7 @@ def prepare(
             g1 = int(np.searchsorted(gt, ts[-1] + MAX_GYRO_GAP, side="right"))
             try:
                 sol = solve_track(
-                    gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b], model_list, gyro,
+                    gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b], model_list_, gyro,
                     robust=robust, source_names=names,
                 )  # fmt: skip
             except ValueError as exc:  # degenerate data the model refuses: leave as is
@@ -207,19 +209,12 @@ def prepare(
             i1 = int(np.searchsorted(gt, ts[-1], side="right"))
             w_out[i0:i1] = sol.correct_gyro(gt[i0:i1], gw[i0:i1])
             corrected_g[i0:i1] = True
-            # Bridge samples in all-source gaps (not where the bridge σ limit is exceeded).
-            d = np.diff(ts)
-            for k in np.flatnonzero(d > min_bridge_gap):
-                ta, tb = float(ts[k]), float(ts[k + 1])
-                over = sol.bridge_sigma_exceeded
-                if over.size and np.any((over[:, 0] < tb) & (over[:, 1] > ta)):
-                    breaks.append((ta, tb))
-                    continue
-                n = max(math.ceil((tb - ta) * BRIDGE_RATE) - 1, 1)
-                tp = ta + (tb - ta) * np.arange(1, n + 1) / (n + 1)
+            tp, qp, sp, br = bridge_samples(sol, ts, min_bridge_gap)
+            if tp.size:
                 bridge_t.append(tp)
-                bridge_q.append(sol.attitude(tp))
-                bridge_s.append(sol.attitude_sigma(tp, frame="body").max(axis=1))
+                bridge_q.append(qp)
+                bridge_s.append(sp)
+            breaks += br
 
     out = [
         OrientationSamples(o.times, Rotation.from_quat(qq), o.source) if len(o) else o
@@ -245,6 +240,27 @@ def prepare(
     )
 
 
+def gyro_model_for(config: SmootherConfig) -> GyroModel:
+    """The configured gyro model; with ``estimate_bias=False`` a bias pinned to ~0."""
+    if config.estimate_bias:
+        return config.gyro_model  # type: ignore[return-value]
+    return GyroModel(config.gyro_noise, NO_BIAS_SIGMA, NO_BIAS_SIGMA)
+
+
+def model_list(models: Mapping[str, SourceModel]) -> tuple[list[str], list[SourceModel]]:
+    """Source names and models in the order `solve_track` indexes them.
+
+    `solve_track` needs one drifting source in its list: without one a placeholder without
+    samples is added (its offset keeps its prior and touches nothing; reported to h1).
+    """
+    names = list(models)
+    out = [models[n] for n in names]
+    if all(m.drift is None for m in out):
+        names.append(_NO_DRIFT_PLACEHOLDER)
+        out.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
+    return names, out
+
+
 def _covered_spans(t: np.ndarray, lo: int, hi: int, gt: np.ndarray) -> list[tuple[int, int]]:
     """Index ranges [a, b) of t[lo:hi] between the gyro's gaps (`gyro_gaps`)."""
     if gt.size == 0 or hi - lo < 2:
@@ -261,3 +277,36 @@ def _covered_spans(t: np.ndarray, lo: int, hi: int, gt: np.ndarray) -> list[tupl
     if hi > a:
         out.append((a, hi))
     return out
+
+
+def bridge_samples(
+    sol: TrackSolution,
+    ts: np.ndarray,
+    min_gap: float,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float, float]]]:
+    """Pseudo-samples in the all-source gaps of `ts` (sorted orientation times) longer than
+    `min_gap`: times (P,) on a grid of `BRIDGE_RATE` over each whole gap, restricted to
+    (lo, hi], attitudes (P, 4) and σ (P,) from `sol`; and the gaps (ta, tb) beyond the bridge
+    σ limit, which get none (the track must end there)."""
+    out_t, out_q, out_s, breaks = [], [], [], []
+    over = sol.bridge_sigma_exceeded
+    d = np.diff(ts)
+    for k in np.flatnonzero(d > min_gap):
+        ta, tb = float(ts[k]), float(ts[k + 1])
+        if tb <= lo or ta >= hi:
+            continue
+        if over.size and np.any((over[:, 0] < tb) & (over[:, 1] > ta)):
+            breaks.append((ta, tb))
+            continue
+        n = max(math.ceil((tb - ta) * BRIDGE_RATE) - 1, 1)
+        tp = ta + (tb - ta) * np.arange(1, n + 1) / (n + 1)
+        tp = tp[(tp > lo) & (tp <= hi)]
+        if tp.size:
+            out_t.append(tp)
+            out_q.append(sol.attitude(tp))
+            out_s.append(sol.attitude_sigma(tp, frame="body").max(axis=1))
+    if not out_t:
+        return np.empty(0), np.empty((0, 4)), np.empty(0), breaks
+    return np.concatenate(out_t), np.concatenate(out_q), np.concatenate(out_s), breaks

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -18,7 +19,7 @@ if TYPE_CHECKING:
     from ._engine import Engine
     from ._prepass import Prepared, TrackSpan
 
-__all__ = ["OUTPUT_DTYPE", "SmootherResult", "table"]
+__all__ = ["OUTPUT_DTYPE", "SmootherResult", "add_slow_bias", "slow_sigma", "table"]
 
 #: Output table columns of `SmootherResult.to_structured` and `StreamingSmoother`: time (s),
 #: track id, attitude quaternion (x, y, z, w), body ω (rad/s), body α (rad/s²), gyro bias
@@ -54,6 +55,33 @@ def table(
         out[f"w{c}"], out[f"a{c}"], out[f"b{c}"] = w[:, i], a[:, i], b[:, i]
         out[f"sig_r{c}"], out[f"sig_w{c}"] = sig_r[:, i], sig_w[:, i]
     return out
+
+
+def _span_members(spans: Sequence[TrackSpan], t: np.ndarray):
+    """(span, indices of `t` in it): each t in the first span containing it."""
+    free = np.ones(t.size, dtype=bool)
+    for span in spans:
+        sel = np.flatnonzero(free & (t >= span.start) & (t <= span.end))
+        if sel.size:
+            free[sel] = False
+            yield span, sel
+
+
+def add_slow_bias(spans: Sequence[TrackSpan], t: np.ndarray, b: np.ndarray) -> None:
+    """Add the track-level bias to `b` (M, 3) in place (the blocks saw the corrected gyro)."""
+    for span, sel in _span_members(spans, t):
+        b[sel] += span.solution.bias(t[sel])
+
+
+def slow_sigma(
+    spans: Sequence[TrackSpan], t: np.ndarray, sig_r: np.ndarray, sig_w: np.ndarray
+) -> None:
+    """Track-level σ in place: the attitude's is the track-level marginal (it carries the
+    slow states' uncertainty the blocks took as known); ω's gets the bias σ added."""
+    for span, sel in _span_members(spans, t):
+        sol = span.solution
+        sig_r[sel] = sol.attitude_sigma(t[sel], frame="body")
+        sig_w[sel] = np.hypot(sig_w[sel], sol.bias_sigma(t[sel]))
 
 
 class SmootherResult:
@@ -138,16 +166,8 @@ class SmootherResult:
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             q[sel], w[sel], a[sel], b[sel] = evaluate_track(self._tracks[i].blocks, t[sel])
-        for span, sel in self._spans(t):
-            b[sel] += span.solution.bias(t[sel])  # the blocks saw the corrected gyro
+        add_slow_bias(self.slow_states, t, b)
         return t, k, (q, w, a, b)
-
-    def _spans(self, t: np.ndarray):
-        """(span, indices of `t` inside it) for the track-level spans that contain some t."""
-        for span in self.slow_states:
-            sel = np.flatnonzero((t >= span.start) & (t <= span.end))
-            if sel.size:
-                yield span, sel
 
     def attitude(self, t: object) -> Rotation:
         """Vehicle-to-world attitude at times `t` (M,), a Rotation of length M."""
@@ -217,12 +237,7 @@ class SmootherResult:
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             sig_r[sel], sig_w[sel] = track_sigma(self._tracks[i].blocks, t[sel])
-        for span, sel in self._spans(t):
-            # Attitude: the track-level marginal (it carries the slow states' uncertainty the
-            # blocks took as known); ω: the blocks' σ with the bias estimate's σ added.
-            sol = span.solution
-            sig_r[sel] = sol.attitude_sigma(t[sel], frame="body")
-            sig_w[sel] = np.hypot(sig_w[sel], sol.bias_sigma(t[sel]))
+        slow_sigma(self.slow_states, t, sig_r, sig_w)
         return sig_r, sig_w
 
     def to_structured(self, t: object) -> np.ndarray:

@@ -16,7 +16,7 @@ from ._config import (
 )
 from ._engine import Engine
 from ._inputs import normalise_inputs
-from ._prepass import BRIDGE_MIN_GAP, prepare
+from ._prepass import BRIDGE_MIN_GAP, gyro_model_for, prepare
 from ._result import SmootherResult
 from ._streaming import StreamingSmoother
 from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, GyroModel, SourceModel
@@ -24,10 +24,6 @@ from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, GyroModel, Source
 __all__ = ["AttitudeSmoother"]
 
 _DEG = math.pi / 180.0
-
-#: ``estimate_bias=False`` with the track-level model: bias prior and walk (rad/s, rad/s/√s)
-#: so small that the bias stays 0 (the model needs positive values).
-NO_BIAS_SIGMA = 1e-9
 
 
 class AttitudeSmoother:
@@ -190,7 +186,7 @@ class AttitudeSmoother:
         if cfg.track_level and cfg.smoothing is not None and any(len(r) for r in rates):
             _check_sources(cfg, orientations)
             prepared = prepare(
-                orientations, rates, cfg.source_models, _gyro_model(cfg), cfg.max_gap,
+                orientations, rates, cfg.source_models, gyro_model_for(cfg), cfg.max_gap,
                 min(BRIDGE_MIN_GAP, 0.5 * cfg.overlap), "gate" if cfg.robust else None,
             )  # fmt: skip
         engine = Engine(self.config, record_outliers=True, prepared=prepared is not None)
@@ -201,16 +197,12 @@ class AttitudeSmoother:
         engine.finish()
         return SmootherResult(self.config, engine, orientations, prepared)
 
-    def stream(self, output_step: float = 0.01, arrival_slack: float = 0.0) -> StreamingSmoother:
-        """A `StreamingSmoother` with this configuration."""
-        return StreamingSmoother(self, output_step, arrival_slack)
-
-
-def _gyro_model(cfg: SmootherConfig) -> GyroModel:
-    """The configured gyro model; without bias estimation a bias pinned to ~0."""
-    if cfg.estimate_bias:
-        return cfg.gyro_model  # type: ignore[return-value]
-    return GyroModel(cfg.gyro_noise, NO_BIAS_SIGMA, NO_BIAS_SIGMA)
+    def stream(
+        self, output_step: float = 0.01, arrival_slack: float = 0.0, lag: float | None = None
+    ) -> StreamingSmoother:
+        """A `StreamingSmoother` with this configuration (`lag`: fixed lag of the
+        track-level model, see there)."""
+        return StreamingSmoother(self, output_step, arrival_slack, lag)
 
 
 def _check_sources(cfg: SmootherConfig, orientations: list[OrientationSamples]) -> None:

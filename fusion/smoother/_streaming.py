@@ -12,11 +12,14 @@ from .._samples import OrientationSamples, RateSamples
 from ._blend import evaluate_track, track_sigma
 from ._config import positive
 from ._engine import Engine
+from ._fixed_lag import FixedLagFront
 from ._inputs import normalise_inputs
-from ._result import OUTPUT_DTYPE, table
+from ._prepass import TrackSpan, gyro_model_for
+from ._result import OUTPUT_DTYPE, add_slow_bias, slow_sigma, table
 
 if TYPE_CHECKING:
     from ._smoother import AttitudeSmoother
+
 
 __all__ = ["StreamingSmoother"]
 
@@ -25,9 +28,16 @@ class StreamingSmoother:
     """Push samples as they arrive; receive final estimates on a fixed output grid.
 
     Estimates on the grid ``m·output_step`` become final once the block after theirs is
-    solved, i.e. about one `window` after their time (latency ≤ window + arrival_slack).
-    Memory is bounded by one window of samples and two blocks. The numbers equal
-    `AttitudeSmoother.fit` on the same data evaluated on the same grid.
+    solved, i.e. about one `window` after their time (latency ≤ window + arrival_slack, plus
+    `lag` with the track-level model). Memory is bounded by one window of samples and two
+    blocks (plus 2·lag of samples for the track-level model).
+
+    Without `lag` the numbers equal ``AttitudeSmoother(..., track_level=False).fit`` on the
+    same data evaluated on the same grid (per-block bias, no track-level model). With `lag`
+    the track-level model runs fixed-lag (`fusion.smoother._fixed_lag`): samples are released
+    to the blocks `lag` seconds behind the newest orientation sample, corrected by a
+    track-level solution over the last 2·lag; when `lag` covers a track the numbers equal
+    `AttitudeSmoother.fit`.
 
     Parameters
     ----------
@@ -39,10 +49,17 @@ class StreamingSmoother:
         How long (s) after a block's end to wait for late samples of slower sources before
         solving it. Samples older than the solved frontier are excluded and counted in
         ``report["late"]``.
+    lag : float, optional
+        Fixed lag (s) of the track-level model (needs ``track_level`` and a gyro); None
+        (default): no track-level model in streaming.
     """
 
     def __init__(
-        self, smoother: AttitudeSmoother, output_step: float = 0.01, arrival_slack: float = 0.0
+        self,
+        smoother: AttitudeSmoother,
+        output_step: float = 0.01,
+        arrival_slack: float = 0.0,
+        lag: float | None = None,
     ) -> None:
         self.config = smoother.config
         self.output_step = positive("output_step", output_step)
@@ -50,8 +67,27 @@ class StreamingSmoother:
         if not math.isfinite(slack) or slack < 0:
             raise ValueError(f"Expected `arrival_slack` ≥ 0 and finite, got {arrival_slack!r}")
         self.arrival_slack = slack
-        self._engine = Engine(self.config, record_outliers=False)
+        self._front: FixedLagFront | None = None
+        self._spans: list[TrackSpan] = []
+        if lag is not None:
+            lag = positive("lag", lag)
+            if not self.config.track_level or self.config.smoothing is None:
+                raise ValueError(
+                    "Expected `lag` only with track_level=True and a smoothing λ or 'auto' "
+                    f"(the track-level model runs fixed-lag), got lag = {lag}"
+                )
+            self._front = FixedLagFront(
+                self.config, gyro_model_for(self.config), lag, self._release, slack
+            )
+        self.lag = lag
+        self._engine = Engine(self.config, record_outliers=False, prepared=lag is not None)
         self._emitted = -math.inf  # grid index of the last emitted row
+
+    @property
+    def latency(self) -> float:
+        """Upper bound (s) of an emitted row's lag behind the newest sample: window +
+        arrival_slack (+ lag with the track-level model)."""
+        return self.config.window + self.arrival_slack + (self.lag or 0.0)
 
     @property
     def next_due(self) -> float:
@@ -79,15 +115,38 @@ class StreamingSmoother:
         """Add samples; return the newly final rows (structured, `OUTPUT_DTYPE`)."""
         orientations, rates = normalise_inputs(orientations, rates, require_orientation=False)
         eng = self._engine
-        eng.push(orientations, rates)
-        eng.watermark = eng.newest - self.arrival_slack
+        if self._front is None:
+            eng.push(orientations, rates)
+            eng.watermark = eng.newest - self.arrival_slack
+        else:
+            self._check_sources(orientations)
+            self._front.push(orientations, rates)
+            self._front.advance(final=False)
+            newest = max(self._front.newest, eng.newest)
+            eng.watermark = min(newest - self.arrival_slack, self._front.held_from)
         eng.process()
         return self._emit()
 
     def finish(self) -> np.ndarray:
         """End of stream: solve the remaining blocks, return the last rows."""
+        if self._front is not None:
+            self._front.advance(final=True)
         self._engine.finish()
         return self._emit()
+
+    def _check_sources(self, orientations: list[OrientationSamples]) -> None:
+        for o in orientations:
+            if o.source not in self.config.orientation_noise:
+                raise ValueError(
+                    f"Expected every orientation source to have a noise in "
+                    f"`orientation_noise` (known: {sorted(self.config.orientation_noise)}), "
+                    f"got source {o.source!r}"
+                )
+
+    def _release(self, orientations, sigmas, gated, rates, spans=(), breaks=None) -> None:
+        """Corrected samples from the fixed-lag front into the engine."""
+        self._spans.extend(spans)
+        self._engine.push_corrected(orientations, sigmas, gated, rates, breaks)
 
     def _emit(self) -> np.ndarray:
         eng = self._engine
@@ -109,6 +168,9 @@ class StreamingSmoother:
                     if t.size:
                         q, w, a, b = evaluate_track(tr.blocks, t)
                         sig_r, sig_w = track_sigma(tr.blocks, t)
+                        if self._spans:
+                            add_slow_bias(self._spans, t, b)
+                            slow_sigma(self._spans, t, sig_r, sig_w)
                         rows.append(table(t, np.full(t.size, tr.index), q, w, a, b, sig_r, sig_w))
                     self._emitted = m1
                 if not closed:
@@ -116,4 +178,8 @@ class StreamingSmoother:
                     del tr.blocks[: sum(1 for b in tr.blocks if b.end < t_hi)]
             if closed:
                 eng.tracks.remove(tr)
+        if self._spans and math.isfinite(self._emitted):
+            # Spans entirely before the emitted rows are no longer needed: bounded memory.
+            done = self._emitted * self.output_step
+            self._spans = [sp for sp in self._spans if sp.end >= done]
         return np.concatenate(rows) if rows else np.empty(0, dtype=OUTPUT_DTYPE)

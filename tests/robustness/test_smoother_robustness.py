@@ -28,8 +28,8 @@ def camera_with_gap(seed=0, duration=12.0, gap=(4.0, 8.0), sigma=0.0175):
     return OrientationSamples(tc, x, "camera"), RateSamples(tg, w, "gyro")
 
 
-def stream_all(sm, ori, gyro, duration, push=0.25):
-    st = sm.stream(output_step=0.01)
+def stream_all(sm, ori, gyro, duration, push=0.25, lag=None):
+    st = sm.stream(output_step=0.01, lag=lag)
     rows = []
     for lo in np.arange(0.0, duration, push):
         o = ori.select((ori.times >= lo) & (ori.times < lo + push))
@@ -62,13 +62,31 @@ def test_gyro_bridges_a_camera_gap_inside_a_track():
     # ω in the gap is the gyro's, bias-corrected: within a few gyro σ of the truth.
     werr = np.abs(res.angular_velocity(t[gap]) - body_rate(t[gap]))
     assert werr.max() < 0.02
-    assert res.report["bridged_gaps"] == 1
+    # Bridged by the track-level model's gyro-integrated pseudo-samples.
+    assert res.report["track_level"]["bridge_samples"] > 50
+    # σ inside the gap grows (gyro bridging) but stays far below the bridge limit.
+    sig = res.sigma(t)[0].max(axis=1)
+    assert sig[gap].max() > sig[~gap].min() and sig[gap].max() < 2 * DEG
+
+
+def test_blocks_alone_bridge_a_gap_by_merging_blocks():
+    # Without the track-level model the blocks over the gap are merged into one (pinned by the
+    # camera on both sides, the gyro with the block's bias inside).
+    ori, gyro = camera_with_gap()
+    sm = AttitudeSmoother(
+        orientation_noise={"camera": 0.0175}, gyro_noise=0.01, max_gap=5.0, track_level=False
+    )
+    res = sm.fit(ori, gyro)
+    assert res.report["bridged_gaps"] == 1 and len(res.tracks) == 1
+    t = np.arange(0.05, 11.9, 0.01)
+    err = (res.attitude(t).inv() * truth(t)).magnitude()
+    assert err.max() < 1.0 * DEG  # as above
 
 
 def test_bridged_streaming_equals_batch():
     ori, gyro = camera_with_gap(1)
     sm = AttitudeSmoother(orientation_noise={"camera": 0.0175}, gyro_noise=0.01, max_gap=5.0)
-    rows = stream_all(sm, ori, gyro, 12.0)
+    rows = stream_all(sm, ori, gyro, 12.0, lag=12.0)
     batch = sm.fit(ori, gyro).to_structured(rows["t"])
     assert rows.size > 1000
     for c in ("qx", "qy", "qz", "qw", "wx", "wy", "wz", "ax", "ay", "az", "track"):
