@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -38,6 +39,7 @@ from ._track import (
     GyroModel,
     SourceModel,
     TrackSolution,
+    UnobservableHeadingWarning,
     gyro_gaps,
     solve_track,
 )
@@ -167,6 +169,8 @@ def prepare(
     corrected_g = np.zeros(gt.size, dtype=bool)
     spans: list[TrackSpan] = []
     bridge_t, bridge_q, bridge_s, breaks = [], [], [], []
+    unobservable: set[str] = set()
+    n_unobservable = 0
 
     cuts = np.flatnonzero(np.diff(tu) > max_gap) + 1
     for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, tu.size], strict=True):
@@ -177,10 +181,18 @@ def prepare(
             g0 = int(np.searchsorted(gt, ts[0] - MAX_GYRO_GAP, side="left"))
             g1 = int(np.searchsorted(gt, ts[-1] + MAX_GYRO_GAP, side="right"))
             try:
-                sol = solve_track(
-                    gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b], model_list_, gyro,
-                    robust=robust, source_names=names,
-                )  # fmt: skip
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always", UnobservableHeadingWarning)
+                    sol = solve_track(
+                        gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b], model_list_, gyro,
+                        robust=robust, source_names=names,
+                    )  # fmt: skip
+                for w in caught:
+                    if issubclass(w.category, UnobservableHeadingWarning):
+                        unobservable.update(names[d] for d in sol.unobservable_heading)
+                        n_unobservable += 1
+                    else:
+                        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
             except ValueError as exc:  # degenerate data the model refuses: leave as is
                 logger.warning(
                     "Track-level model not solved on [%.3f, %.3f] (%s): its samples are "
@@ -216,6 +228,17 @@ def prepare(
                 bridge_s.append(sp)
             breaks += br
 
+    if unobservable:
+        # Once per fit, however many tracks (the model warns per solve).
+        warnings.warn(
+            UnobservableHeadingWarning(
+                "Heading offset of drifting source(s) "
+                + ", ".join(repr(n) for n in sorted(unobservable))
+                + f" is unobservable in {n_unobservable} track(s): no absolute source there; "
+                "the heading is the source's own and its σ (result.sigma) is the prior's"
+            ),
+            stacklevel=3,
+        )
     out = [
         OrientationSamples(o.times, Rotation.from_quat(qq), o.source) if len(o) else o
         for o, qq in zip(orientations, q_out, strict=True)
