@@ -222,8 +222,9 @@ class BlockFit:
     n_orientation: int
     n_gyro: int
     iterations: int
-    #: (K + 1, 6, 6) posterior covariance of (z, z') at the knots (`_knot_covariance`)
-    knot_cov: np.ndarray = field(repr=False)
+    #: (K + 1, 6) posterior 1σ of the attitude (3, rad) and ω (3, rad/s) at the knots
+    #: (`set_knot_sigma`, from `_knot_covariance`)
+    knot_sigma: np.ndarray = field(repr=False)
     outlier: np.ndarray = field(repr=False)  # (N,) bool, flagged samples
     gated: np.ndarray = field(repr=False)  # (N,) bool, beyond OUTLIER_GATE (weight 0)
     index: np.ndarray = field(repr=False)  # (N,) sample ids
@@ -251,17 +252,23 @@ class BlockFit:
 
     def sigma(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Posterior 1σ of the attitude (M, 3, rad, body-frame rotation vector of the error)
-        and of body ω (M, 3, rad/s) at `t` (M,).
-
-        The (z, z′) covariance is interpolated linearly between the knots and carried to the
-        attitude and ω by the Jacobian of `curve_from_offset` (forward differences of step
-        `SIGMA_JACOBIAN_STEP`; the map is smooth, the step's error is O(step · |V|)).
-        """
-        k = self.knot_cov.shape[0] - 1
+        and of body ω (M, 3, rad/s) at `t` (M,): `knot_sigma` interpolated linearly (σ
+        varies on the scale of the block, far slower than the knot spacing)."""
+        k = self.knot_sigma.shape[0] - 1
         x = np.clip((t - self.t0) / self.h, 0.0, k)
         j = np.minimum(np.floor(x).astype(np.intp), k - 1)
-        f = (x - j)[:, None, None]
-        cov = (1 - f) * self.knot_cov[j] + f * self.knot_cov[j + 1]
+        f = (x - j)[:, None]
+        sd = (1 - f) * self.knot_sigma[j] + f * self.knot_sigma[j + 1]
+        return sd[:, :3], sd[:, 3:]
+
+    def set_knot_sigma(self, knot_cov: np.ndarray) -> None:
+        """`knot_sigma` from the (K + 1, 6, 6) covariance of (z, z′) at the knots.
+
+        Carried to the attitude and ω by the Jacobian of `curve_from_offset` (forward
+        differences of step `SIGMA_JACOBIAN_STEP`; the map is smooth, the step's error is
+        O(step · |V|)).
+        """
+        t = self.t0 + self.h * np.arange(knot_cov.shape[0])
         z, z1 = self.z(t, 1)
         q0, w0 = curve_from_offset(self.geodesic, t, [z, z1])
         jac = np.empty((t.size, 6, 6))
@@ -272,9 +279,8 @@ class BlockFit:
             q, w = curve_from_offset(self.geodesic, t, [dz, dz1])
             jac[:, :3, i] = qlog(qmul(qconj(q0), q)) / eps
             jac[:, 3:, i] = (w - w0) / eps
-        out = np.einsum("nij,njk,nik->ni", jac, cov, jac)
-        sd = np.sqrt(np.maximum(out, 0.0))
-        return sd[:, :3], sd[:, 3:]
+        var = np.einsum("nij,njk,nik->ni", jac, knot_cov, jac)
+        self.knot_sigma = np.sqrt(np.maximum(var, 0.0))
 
 
 class _EntryGeodesic:
@@ -1039,7 +1045,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 int(n_o[b]),
                 int(n_g[b]),
                 int(iterations[b]),
-                knot_cov[lay.cstart[b] - 2 * b : lay.cstart[b] - 2 * b + n_int[b] + 1],
+                np.empty((0, 6)),  # set below
                 outlier[sl],
                 gated[sl],
                 buf.index[pos[sl]],
@@ -1047,6 +1053,9 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 t[sl],
             )
         )
+    for b, fit in enumerate(fits):
+        k0 = lay.cstart[b] - 2 * b  # the chunk's knot arrays hold K_b + 1 entries per block
+        fit.set_knot_sigma(knot_cov[k0 : k0 + n_int[b] + 1])
     return fits
 
 

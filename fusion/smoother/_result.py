@@ -10,6 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .._exceptions import OutsideTracksError
+from .._quat import qconj, qlog, qmul
 from .._samples import OrientationSamples
 from ._blend import evaluate_track, track_sigma
 from ._config import SmootherConfig
@@ -57,6 +58,11 @@ def table(
     return out
 
 
+#: Block estimate vs track-level attitude: beyond this many of the latter's σ (norm over the
+#: axes; χ₃ > 5 has probability 1.5e-5) the two disagree, and σ shows it (`slow_sigma`).
+DISAGREEMENT_SIGMA = 5.0
+
+
 def _span_members(spans: Sequence[TrackSpan], t: np.ndarray):
     """(span, indices of `t` in it): each t in the first span containing it."""
     free = np.ones(t.size, dtype=bool)
@@ -74,14 +80,33 @@ def add_slow_bias(spans: Sequence[TrackSpan], t: np.ndarray, b: np.ndarray) -> N
 
 
 def slow_sigma(
-    spans: Sequence[TrackSpan], t: np.ndarray, sig_r: np.ndarray, sig_w: np.ndarray
+    spans: Sequence[TrackSpan],
+    t: np.ndarray,
+    sig_r: np.ndarray,
+    sig_w: np.ndarray,
+    q: np.ndarray | None = None,
 ) -> None:
     """Track-level σ in place: the attitude's is the track-level marginal (it carries the
-    slow states' uncertainty the blocks took as known); ω's gets the bias σ added."""
+    slow states' uncertainty the blocks took as known); ω's gets the bias σ added.
+
+    With the block estimate `q` (M, 4): where it disagrees with the track-level attitude by
+    more than `DISAGREEMENT_SIGMA` of the latter's σ (the blocks' chart failed: motion far
+    too fast for a block, see `fusion.smoother._engine.MU_SPLIT`), the attitude σ is raised
+    to the disagreement per axis: such an estimate is flagged, not trusted.
+    """
     for span, sel in _span_members(spans, t):
         sol = span.solution
-        sig_r[sel] = sol.attitude_sigma(t[sel], frame="body")
-        sig_w[sel] = np.hypot(sig_w[sel], sol.bias_sigma(t[sel]))
+        ts = t[sel]
+        sig_r[sel] = sol.attitude_sigma(ts, frame="body")
+        sig_w[sel] = np.hypot(sig_w[sel], sol.bias_sigma(ts))
+        if q is not None:
+            d = np.abs(qlog(qmul(qconj(q[sel]), sol.attitude(ts))))
+            bad = np.linalg.norm(d, axis=1) > DISAGREEMENT_SIGMA * np.linalg.norm(
+                sig_r[sel], axis=1
+            )
+            if bad.any():
+                rows = sel[bad]
+                sig_r[rows] = np.maximum(sig_r[rows], d[bad])
 
 
 class SmootherResult:
@@ -228,23 +253,28 @@ class SmootherResult:
         included): the covariance of the B-spline coefficients is the selected inverse of the
         banded factor, carried through the basis to the estimates. With the track-level pass
         the attitude σ is the track-level marginal (selected inversion of its
-        block-tridiagonal system, gyro bridging included) and the bias σ is added to ω's.
+        block-tridiagonal system, gyro bridging included), raised to the disagreement where
+        the blocks and the track-level attitude disagree beyond `DISAGREEMENT_SIGMA` (a
+        quality flag: too fast a motion for the blocks), and the bias σ is added to ω's.
         NaN with ``smoothing=None`` (interpolation has no noise model).
         """
-        t, k = self._locate(t)
+        t, k, (q, *_) = self._evaluate(t)
+        return self._sigma(t, k, q)
+
+    def _sigma(self, t: np.ndarray, k: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
         sig_r = np.empty((t.size, 3))
         sig_w = np.empty((t.size, 3))
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             sig_r[sel], sig_w[sel] = track_sigma(self._tracks[i].blocks, t[sel])
-        slow_sigma(self.slow_states, t, sig_r, sig_w)
+        slow_sigma(self.slow_states, t, sig_r, sig_w, q)
         return sig_r, sig_w
 
     def to_structured(self, t: object) -> np.ndarray:
         """Table at times `t`: fields of `OUTPUT_DTYPE` (t, track, quaternion xyzw, body ω,
         body α, gyro bias, 1σ of attitude and ω)."""
         t, k, (q, w, a, b) = self._evaluate(t)
-        sig_r, sig_w = self.sigma(t)
+        sig_r, sig_w = self._sigma(t, k, q)
         return table(t, k, q, w, a, b, sig_r, sig_w)
 
     def to_csv(self, buffer: io.TextIOBase, t: object) -> None:

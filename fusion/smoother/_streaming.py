@@ -170,7 +170,7 @@ class StreamingSmoother:
                         sig_r, sig_w = track_sigma(tr.blocks, t)
                         if self._spans:
                             add_slow_bias(self._spans, t, b)
-                            slow_sigma(self._spans, t, sig_r, sig_w)
+                            slow_sigma(self._spans, t, sig_r, sig_w, q)
                         rows.append(table(t, np.full(t.size, tr.index), q, w, a, b, sig_r, sig_w))
                     self._emitted = m1
                 if not closed:
