@@ -183,10 +183,20 @@ def prepare(
             try:
                 with warnings.catch_warnings(record=True) as caught:
                     warnings.simplefilter("always", UnobservableHeadingWarning)
-                    sol = solve_track(
-                        gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b], model_list_, gyro,
-                        robust=robust, source_names=names,
-                    )  # fmt: skip
+                    args = (gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b], model_list_, gyro)
+                    try:
+                        sol = solve_track(*args, robust=robust, source_names=names)
+                    except ValueError as exc:
+                        if robust is None:
+                            raise
+                        # The gated system can lose definiteness when a stretch's samples
+                        # are all rejected (fast motion): solve it without the gate (the
+                        # blocks' robust loss still guards them).
+                        logger.warning(
+                            "Track-level model on [%.3f, %.3f] failed with its outlier gate "
+                            "(%s); solved without it", ts[0], ts[-1], exc,
+                        )  # fmt: skip
+                        sol = solve_track(*args, robust=None, source_names=names)
                 for w in caught:
                     if issubclass(w.category, UnobservableHeadingWarning):
                         unobservable.update(names[d] for d in sol.unobservable_heading)

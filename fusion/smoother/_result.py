@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from ._engine import Engine
     from ._prepass import Prepared, TrackSpan
 
-__all__ = ["OUTPUT_DTYPE", "SmootherResult", "add_slow_bias", "slow_sigma", "table"]
+__all__ = ["OUTPUT_DTYPE", "SmootherResult", "apply_slow_states", "slow_sigma", "table"]
 
 #: Output table columns of `SmootherResult.to_structured` and `StreamingSmoother`: time (s),
 #: track id, attitude quaternion (x, y, z, w), body ω (rad/s), body α (rad/s²), gyro bias
@@ -59,8 +59,12 @@ def table(
 
 
 #: Block estimate vs track-level attitude: beyond this many of the latter's σ (norm over the
-#: axes; χ₃ > 5 has probability 1.5e-5) the two disagree, and σ shows it (`slow_sigma`).
+#: axes; for a consistent pair χ₃ > 5 has probability 1.5e-5) the blocks failed and the
+#: track-level estimate is used (`apply_slow_states`).
 DISAGREEMENT_SIGMA = 5.0
+#: Half-width (s) of the difference quotient of the track-level attitude that gives ω in the
+#: fallback rows: the attitude is gyro-propagated, so this is the corrected gyro sample's rate.
+FALLBACK_RATE_STEP = 1e-3
 
 
 def _span_members(spans: Sequence[TrackSpan], t: np.ndarray):
@@ -73,10 +77,50 @@ def _span_members(spans: Sequence[TrackSpan], t: np.ndarray):
             yield span, sel
 
 
-def add_slow_bias(spans: Sequence[TrackSpan], t: np.ndarray, b: np.ndarray) -> None:
-    """Add the track-level bias to `b` (M, 3) in place (the blocks saw the corrected gyro)."""
+def apply_slow_states(
+    spans: Sequence[TrackSpan],
+    t: np.ndarray,
+    q: np.ndarray,
+    w: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+) -> np.ndarray:
+    """Combine the block estimates at `t` (M,) with the track-level solution, in place.
+
+    The bias estimate is added to `b` (the blocks saw the corrected gyro). Where the block
+    attitude disagrees with the track-level attitude by more than `DISAGREEMENT_SIGMA` of the
+    latter's σ, the blocks failed (motion far too fast for a block's geodesic chart, e.g.
+    handheld sweeps of hundreds of °/s, see `fusion.smoother._engine.MU_SPLIT`): there the
+    gyro carries the estimate, the track-level attitude and its body rate (the
+    bias-corrected gyro) are used, and α, which the gyro does not give, is NaN.
+
+    Returns
+    -------
+    ndarray (M, 4)
+        Per row: 1 if it fell back to the track-level estimate, and the disagreement of the
+        two estimates per body axis (rad; 0 elsewhere), which `slow_sigma` takes as a floor
+        of the attitude σ: when two estimates disagree, neither is trusted beyond that.
+    """
+    fallback = np.zeros((t.size, 4))  # flag, |disagreement| per axis (rad)
     for span, sel in _span_members(spans, t):
-        b[sel] += span.solution.bias(t[sel])
+        sol = span.solution
+        ts = t[sel]
+        b[sel] += sol.bias(ts)
+        qt = sol.attitude(ts)
+        d = qlog(qmul(qconj(q[sel]), qt))
+        limit = DISAGREEMENT_SIGMA * np.linalg.norm(sol.attitude_sigma(ts, frame="body"), axis=1)
+        bad = np.linalg.norm(d, axis=1) > limit
+        if bad.any():
+            rows, tb = sel[bad], ts[bad]
+            lo = np.maximum(tb - FALLBACK_RATE_STEP, span.start)
+            hi = np.minimum(tb + FALLBACK_RATE_STEP, span.end)
+            q[rows] = qt[bad]
+            rel = qmul(qconj(sol.attitude(lo)), sol.attitude(hi))
+            w[rows] = qlog(rel) / (hi - lo)[:, None]
+            a[rows] = np.nan
+            fallback[rows, 0] = 1.0
+            fallback[rows, 1:] = np.abs(d[bad])
+    return fallback
 
 
 def slow_sigma(
@@ -84,29 +128,20 @@ def slow_sigma(
     t: np.ndarray,
     sig_r: np.ndarray,
     sig_w: np.ndarray,
-    q: np.ndarray | None = None,
+    fallback: np.ndarray,
+    gyro_noise: float,
 ) -> None:
     """Track-level σ in place: the attitude's is the track-level marginal (it carries the
-    slow states' uncertainty the blocks took as known); ω's gets the bias σ added.
-
-    With the block estimate `q` (M, 4): where it disagrees with the track-level attitude by
-    more than `DISAGREEMENT_SIGMA` of the latter's σ (the blocks' chart failed: motion far
-    too fast for a block, see `fusion.smoother._engine.MU_SPLIT`), the attitude σ is raised
-    to the disagreement per axis: such an estimate is flagged, not trusted.
-    """
+    slow states' uncertainty the blocks took as known), at least the blocks' disagreement
+    with it in the `fallback` rows (`apply_slow_states`); ω's gets the bias σ added, and in
+    the fallback rows (a bias-corrected gyro sample) it is the gyro noise and bias σ."""
     for span, sel in _span_members(spans, t):
         sol = span.solution
         ts = t[sel]
-        sig_r[sel] = sol.attitude_sigma(ts, frame="body")
-        sig_w[sel] = np.hypot(sig_w[sel], sol.bias_sigma(ts))
-        if q is not None:
-            d = np.abs(qlog(qmul(qconj(q[sel]), sol.attitude(ts))))
-            bad = np.linalg.norm(d, axis=1) > DISAGREEMENT_SIGMA * np.linalg.norm(
-                sig_r[sel], axis=1
-            )
-            if bad.any():
-                rows = sel[bad]
-                sig_r[rows] = np.maximum(sig_r[rows], d[bad])
+        fb = fallback[sel]
+        sig_r[sel] = np.maximum(sol.attitude_sigma(ts, frame="body"), fb[:, 1:])
+        base = np.where(fb[:, :1] > 0, gyro_noise, sig_w[sel])
+        sig_w[sel] = np.hypot(base, sol.bias_sigma(ts))
 
 
 class SmootherResult:
@@ -191,8 +226,8 @@ class SmootherResult:
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             q[sel], w[sel], a[sel], b[sel] = evaluate_track(self._tracks[i].blocks, t[sel])
-        add_slow_bias(self.slow_states, t, b)
-        return t, k, (q, w, a, b)
+        fallback = apply_slow_states(self.slow_states, t, q, w, a, b)
+        return t, k, (q, w, a, b, fallback)
 
     def attitude(self, t: object) -> Rotation:
         """Vehicle-to-world attitude at times `t` (M,), a Rotation of length M."""
@@ -215,7 +250,7 @@ class SmootherResult:
     def _rate(self, t: object, order: int, frame: str) -> np.ndarray:
         if frame not in ("body", "world"):
             raise ValueError(f'Expected `frame` to be "body" or "world", got {frame!r}')
-        q, w, a, _ = self._evaluate(t)[2]
+        q, w, a, *_ = self._evaluate(t)[2]
         out = w if order == 1 else a
         return Rotation.from_quat(q).apply(out) if frame == "world" else out
 
@@ -253,28 +288,28 @@ class SmootherResult:
         included): the covariance of the B-spline coefficients is the selected inverse of the
         banded factor, carried through the basis to the estimates. With the track-level pass
         the attitude σ is the track-level marginal (selected inversion of its
-        block-tridiagonal system, gyro bridging included), raised to the disagreement where
-        the blocks and the track-level attitude disagree beyond `DISAGREEMENT_SIGMA` (a
-        quality flag: too fast a motion for the blocks), and the bias σ is added to ω's.
+        block-tridiagonal system, gyro bridging included) and the bias σ is added to ω's.
+        Where the blocks failed (`apply_slow_states`: the track-level estimate is used, α is
+        NaN) ω's σ is the gyro's noise and bias σ.
         NaN with ``smoothing=None`` (interpolation has no noise model).
         """
-        t, k, (q, *_) = self._evaluate(t)
-        return self._sigma(t, k, q)
+        t, k, (*_, fallback) = self._evaluate(t)
+        return self._sigma(t, k, fallback)
 
-    def _sigma(self, t: np.ndarray, k: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _sigma(self, t: np.ndarray, k: np.ndarray, fallback: np.ndarray) -> tuple[np.ndarray, ...]:
         sig_r = np.empty((t.size, 3))
         sig_w = np.empty((t.size, 3))
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             sig_r[sel], sig_w[sel] = track_sigma(self._tracks[i].blocks, t[sel])
-        slow_sigma(self.slow_states, t, sig_r, sig_w, q)
+        slow_sigma(self.slow_states, t, sig_r, sig_w, fallback, self.config.gyro_noise)
         return sig_r, sig_w
 
     def to_structured(self, t: object) -> np.ndarray:
         """Table at times `t`: fields of `OUTPUT_DTYPE` (t, track, quaternion xyzw, body ω,
         body α, gyro bias, 1σ of attitude and ω)."""
-        t, k, (q, w, a, b) = self._evaluate(t)
-        sig_r, sig_w = self._sigma(t, k, q)
+        t, k, (q, w, a, b, fallback) = self._evaluate(t)
+        sig_r, sig_w = self._sigma(t, k, fallback)
         return table(t, k, q, w, a, b, sig_r, sig_w)
 
     def to_csv(self, buffer: io.TextIOBase, t: object) -> None:

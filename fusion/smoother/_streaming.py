@@ -15,7 +15,7 @@ from ._engine import Engine
 from ._fixed_lag import FixedLagFront
 from ._inputs import normalise_inputs
 from ._prepass import TrackSpan, gyro_model_for
-from ._result import OUTPUT_DTYPE, add_slow_bias, slow_sigma, table
+from ._result import OUTPUT_DTYPE, apply_slow_states, slow_sigma, table
 
 if TYPE_CHECKING:
     from ._smoother import AttitudeSmoother
@@ -169,8 +169,8 @@ class StreamingSmoother:
                         q, w, a, b = evaluate_track(tr.blocks, t)
                         sig_r, sig_w = track_sigma(tr.blocks, t)
                         if self._spans:
-                            add_slow_bias(self._spans, t, b)
-                            slow_sigma(self._spans, t, sig_r, sig_w, q)
+                            fb = apply_slow_states(self._spans, t, q, w, a, b)
+                            slow_sigma(self._spans, t, sig_r, sig_w, fb, self.config.gyro_noise)
                         rows.append(table(t, np.full(t.size, tr.index), q, w, a, b, sig_r, sig_w))
                     self._emitted = m1
                 if not closed:
