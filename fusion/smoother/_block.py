@@ -123,6 +123,11 @@ LAMBDA_DERIVATIVE_FACTOR = 2.0
 #: outlier. For Gaussian noise |r|/σ is χ₃-distributed: P(χ₃ > 5) ≈ 1.5e-5.
 OUTLIER_FLAG_SIGMA = 5.0
 
+#: A block flagging more than this fraction of its orientation samples as outliers failed:
+#: its attitude σ is raised to the RMS angle of its residuals (`fit_blocks`). Gaussian noise
+#: flags 1.5e-5, tag flips a few %.
+FAILED_BLOCK_FRACTION = 0.2
+
 #: Ridge added to the diagonal of each block's normal matrix, relative to that block's mean
 #: diagonal. A block whose samples do not pin down the penalty's null space (two attitude
 #: samples and a few gyro samples — a track cut short by lost frames) is otherwise singular, and
@@ -1053,9 +1058,16 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 t[sl],
             )
         )
+    # A block that flags a large part of its own samples failed (its chart does not fit the
+    # motion): its σ is at least the RMS angle of its residuals (a per-sample quality flag).
+    n_flag = np.bincount(blk, outlier, minlength=nb)
+    angle2 = np.bincount(blk, (resid * sigma) ** 2, minlength=nb)
     for b, fit in enumerate(fits):
         k0 = lay.cstart[b] - 2 * b  # the chunk's knot arrays hold K_b + 1 entries per block
         fit.set_knot_sigma(knot_cov[k0 : k0 + n_int[b] + 1])
+        if n_o[b] and n_flag[b] > FAILED_BLOCK_FRACTION * n_o[b]:
+            floor = np.sqrt(angle2[b] / n_o[b] / 3.0)  # per axis
+            fit.knot_sigma[:, :3] = np.maximum(fit.knot_sigma[:, :3], floor)
     return fits
 
 

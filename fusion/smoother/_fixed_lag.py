@@ -30,6 +30,7 @@ from ._prepass import (
     GATED_SIGMA,
     TrackSpan,
     bridge_samples,
+    implausible,
     model_list,
 )
 from ._track import MAX_GYRO_GAP, FixedLagTrackSolver, GyroModel
@@ -208,6 +209,11 @@ class FixedLagFront:
                 "Track-level model not solved up to %.3f (%s): released without it", end, exc
             )
             sol = None
+        if sol is not None:
+            problem = implausible(sol, self.gyro)
+            if problem:
+                logger.warning("Track-level solution up to %.3f rejected (%s)", end, problem)
+                sol = None
         self.last_solve = target
         self._release_corrected(sol, target, closed, end)
 

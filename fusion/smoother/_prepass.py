@@ -53,6 +53,7 @@ __all__ = [
     "TrackSpan",
     "bridge_samples",
     "gyro_model_for",
+    "implausible",
     "model_list",
     "prepare",
 ]
@@ -73,6 +74,12 @@ NO_BIAS_SIGMA = 1e-9
 
 _NO_DRIFT_PLACEHOLDER = "(no drifting source)"
 _PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
+
+#: A track-level solution that keeps fewer inliers than this, or needs a bias beyond this
+#: many prior σ's, is rejected (`implausible`): the gate's false-alarm rate is 1e-4 and a
+#: MEMS bias beyond 10σ of a datasheet prior is not a bias but a failed fit.
+MIN_INLIER_FRACTION = 0.5
+MAX_BIAS_PRIOR_SIGMAS = 10.0
 
 #: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
 GATED_SIGMA = 1e3
@@ -209,6 +216,13 @@ def prepare(
                     "smoothed without it", ts[0], ts[-1], exc,
                 )  # fmt: skip
                 continue
+            problem = implausible(sol, gyro)
+            if problem:
+                logger.warning(
+                    "Track-level solution on [%.3f, %.3f] rejected (%s): its samples are "
+                    "smoothed without it", ts[0], ts[-1], problem,
+                )  # fmt: skip
+                continue
             spans.append(TrackSpan(float(ts[0]), float(ts[-1]), sol))
             # Every entry of the merged samples a … b − 1: de-drift drifting sources; gate.
             e0 = int(np.searchsorted(group, a, side="left"))
@@ -271,6 +285,22 @@ def prepare(
         np.array(breaks, dtype=float).reshape(-1, 2),
         int(np.count_nonzero(~corrected_g)),
     )
+
+
+def implausible(sol: TrackSolution, gyro: GyroModel) -> str:
+    """Why a track-level solution is not to be used ('' if it is): Gauss–Newton can settle
+    in a wrong minimum on data far from its model (handheld motion beyond the gyro's
+    bandwidth); it then rejects most samples or needs a bias far outside its prior."""
+    inlier = float(sol.inlier.mean()) if sol.inlier.size else 0.0
+    if inlier < MIN_INLIER_FRACTION:
+        return f"only {inlier:.0%} of the orientation samples are inliers"
+    bias = float(np.abs(sol.node_bias).max())
+    if bias > MAX_BIAS_PRIOR_SIGMAS * gyro.bias_initial:
+        return (
+            f"bias {bias:.3g} rad/s is {bias / gyro.bias_initial:.0f}× the prior σ "
+            f"{gyro.bias_initial:.3g} rad/s"
+        )
+    return ""
 
 
 def gyro_model_for(config: SmootherConfig) -> GyroModel:
