@@ -83,6 +83,8 @@ class SmootherConfig:
     gyro_model: object = None
     #: Solve the track-level slow states and correct the block inputs (with a gyro).
     track_level: bool = True
+    #: Sources whose model the user declared (`sources=`); the others are defaults.
+    declared_sources: frozenset = frozenset()
 
     @property
     def step(self) -> float:

@@ -81,6 +81,12 @@ _PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
 MIN_INLIER_FRACTION = 0.5
 MAX_BIAS_PRIOR_SIGMAS = 10.0
 
+#: A default-drifting source is taken as absolute in a span where the median of its
+#: normalised residuals against an absolute-source solution stays below this (χ₃ median
+#: 1.54; a drift of 2 σ already doubles it): measured on the bundled clean recording 1.6,
+#: on the drifting generator's AHRS > 10.
+CONSISTENT_MEDIAN_RESIDUAL = 2.5
+
 #: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
 GATED_SIGMA = 1e3
 
@@ -125,6 +131,7 @@ def prepare(
     max_gap: float,
     min_bridge_gap: float = BRIDGE_MIN_GAP,
     robust: str | None = "gate",
+    declared: frozenset = frozenset(),
 ) -> Prepared:
     """Solve the track-level model on every gyro-covered track and correct the inputs.
 
@@ -142,6 +149,9 @@ def prepare(
         All-source gaps longer than this get bridge samples.
     robust : {"gate", None}
         The track-level outlier gate (None: every sample is an inlier).
+    declared : set of str
+        Sources whose model the user gave: used as given. The others' drift models are
+        defaults, tested per span against an absolute source (`CONSISTENT_MEDIAN_RESIDUAL`).
     """
     names, model_list_ = model_list(models)
     # Merged orientation stream: time, quaternion, source index, (container, position).
@@ -187,29 +197,31 @@ def prepare(
                 continue
             g0 = int(np.searchsorted(gt, ts[0] - MAX_GYRO_GAP, side="left"))
             g1 = int(np.searchsorted(gt, ts[-1] + MAX_GYRO_GAP, side="right"))
+            args = (gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b])
             try:
-                with warnings.catch_warnings(record=True) as caught:
-                    warnings.simplefilter("always", UnobservableHeadingWarning)
-                    args = (gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b], model_list_, gyro)
-                    try:
-                        sol = solve_track(*args, robust=robust, source_names=names)
-                    except ValueError as exc:
-                        if robust is None:
-                            raise
-                        # The gated system can lose definiteness when a stretch's samples
-                        # are all rejected (fast motion): solve it without the gate (the
-                        # blocks' robust loss still guards them).
-                        logger.warning(
-                            "Track-level model on [%.3f, %.3f] failed with its outlier gate "
-                            "(%s); solved without it", ts[0], ts[-1], exc,
-                        )  # fmt: skip
-                        sol = solve_track(*args, robust=None, source_names=names)
-                for w in caught:
-                    if issubclass(w.category, UnobservableHeadingWarning):
+                sol = None
+                testable = _testable(su[a:b], model_list_, names, declared)
+                if testable:
+                    # Default-drifting sources next to an absolute one: if they agree with it
+                    # as plain white-noise sources, they do not drift here (a clean AHRS):
+                    # keep that solution, their absolute information is not given away.
+                    trial = [
+                        SourceModel(m.sigma) if k in testable else m
+                        for k, m in enumerate(model_list_)
+                    ]
+                    trial_names = list(names)
+                    if all(m.drift is None for m in trial):  # see `model_list`
+                        trial.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
+                        trial_names.append(_NO_DRIFT_PLACEHOLDER)
+                    sol = _solve(args, trial, gyro, robust, trial_names, None)
+                    if not _consistent(sol, su[a:b], testable):
+                        sol = None
+                if sol is None:
+                    caught: list = []
+                    sol = _solve(args, model_list_, gyro, robust, names, caught)
+                    if caught:
                         unobservable.update(names[d] for d in sol.unobservable_heading)
                         n_unobservable += 1
-                    else:
-                        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
             except ValueError as exc:  # degenerate data the model refuses: leave as is
                 logger.warning(
                     "Track-level model not solved on [%.3f, %.3f] (%s): its samples are "
@@ -285,6 +297,50 @@ def prepare(
         np.array(breaks, dtype=float).reshape(-1, 2),
         int(np.count_nonzero(~corrected_g)),
     )
+
+
+def _solve(args, models, gyro, robust, names, unobservable_caught):
+    """`solve_track`, retried without the gate if the gated system loses definiteness (a
+    stretch whose samples are all rejected, fast motion; the blocks' robust loss still guards
+    them). Unobservable-heading warnings go to `unobservable_caught` (None: dropped)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UnobservableHeadingWarning)
+        try:
+            sol = solve_track(*args, models, gyro, robust=robust, source_names=names)
+        except ValueError as exc:
+            if robust is None:
+                raise
+            logger.warning(
+                "Track-level model on [%.3f, %.3f] failed with its outlier gate (%s); solved "
+                "without it", args[2][0], args[2][-1], exc,
+            )  # fmt: skip
+            sol = solve_track(*args, models, gyro, robust=None, source_names=names)
+    for w in caught:
+        if issubclass(w.category, UnobservableHeadingWarning):
+            if unobservable_caught is not None:
+                unobservable_caught.append(w)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return sol
+
+
+def _testable(src: np.ndarray, models: list[SourceModel], names: list[str], declared) -> list:
+    """Default-drifting sources (not declared by the user) with samples in a span that also
+    has an absolute source: their drift can be tested against it."""
+    present = set(np.unique(src).tolist())
+    if not any(models[k].drift is None for k in present):
+        return []
+    return [k for k in present if models[k].drift is not None and names[k] not in declared]
+
+
+def _consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
+    """Whether every tested source's samples fit the absolute-source solution as white noise:
+    median normalised residual below `CONSISTENT_MEDIAN_RESIDUAL` (χ₃'s median is 1.54)."""
+    for k in testable:
+        r = sol.normalised_residual[src == k]
+        if not r.size or float(np.median(r)) > CONSISTENT_MEDIAN_RESIDUAL:
+            return False
+    return True
 
 
 def implausible(sol: TrackSolution, gyro: GyroModel) -> str:

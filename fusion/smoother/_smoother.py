@@ -157,6 +157,7 @@ class AttitudeSmoother:
         self.config = SmootherConfig(
             window, overlap, smoothing, noise, gyro_noise, max_gap, robust, robust_scale,
             knot_spacing, bool(estimate_bias), penalty, models, gyro_model, bool(track_level),
+            frozenset(str(k) for k in (sources or {})),
         )  # fmt: skip
 
     def fit(
@@ -188,6 +189,7 @@ class AttitudeSmoother:
             prepared = prepare(
                 orientations, rates, cfg.source_models, gyro_model_for(cfg), cfg.max_gap,
                 min(BRIDGE_MIN_GAP, 0.5 * cfg.overlap), "gate" if cfg.robust else None,
+                cfg.declared_sources,
             )  # fmt: skip
         engine = Engine(self.config, record_outliers=True, prepared=prepared is not None)
         if prepared is None:
