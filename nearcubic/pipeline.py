@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples, SmootherResult
+from fusion.smoother import CSV_COLUMNS
 from ingest import (
     DecodeResult,
     FrameBatch,
@@ -415,7 +416,7 @@ def write_table(
 
         tables = [run.result.to_structured(t[i : i + _ROWS_PER_STEP]) for i in steps]
         table = np.concatenate(tables) if tables else np.empty(0)
-        pq.write_table(pa.table({n: table[n] for n in table.dtype.names}), p)
+        pq.write_table(pa.table({n: table[n] for n in CSV_COLUMNS}), p)  # as the CSV
         return int(table.size)
     with p.open("w", encoding="ascii", newline="") as f:
         for i in steps:

@@ -31,7 +31,7 @@ See ``docs/smoother.md`` for the maths.
 from .._exceptions import OutsideTracksError
 from ._config import AUTO_PSD, DEFAULT_KNOT_SPACING, DEFAULT_PENALTY, SmootherConfig
 from ._engine import MU_SPLIT
-from ._result import OUTPUT_DTYPE, SmootherResult
+from ._result import CSV_COLUMNS, OUTPUT_DTYPE, SmootherResult
 from ._smoother import AttitudeSmoother
 from ._streaming import StreamingSmoother
 from ._track import (
@@ -47,6 +47,7 @@ from ._track import (
 
 __all__ = [
     "AUTO_PSD",
+    "CSV_COLUMNS",
     "DEFAULT_GYRO_MODEL",
     "DEFAULT_SOURCE_MODELS",
     "DEFAULT_KNOT_SPACING",

@@ -107,7 +107,7 @@ class Prepared:
     orientations, sigmas : corrected containers in the input order (same lengths) and their
         per-sample σ; bridge, bridge_sigma : the pseudo-samples (or None) and their σ;
         gated : per input container, the samples rejected by the track-level gate;
-        rates : corrected gyro (one container); spans : solved spans in time order;
+        rates : corrected gyro containers (input order and lengths); spans : solved spans;
         breaks : (J, 2) gaps beyond the bridge σ limit (the engine ends the track there);
         uncorrected_gyro : gyro samples outside every solved span.
     """
@@ -182,8 +182,6 @@ def prepare(
     q_out = [o.rotations.as_quat() for o in orientations]
     sig_out = [np.full(len(o), models[o.source].sigma) for o in orientations]
     gated = [np.zeros(len(o), dtype=bool) for o in orientations]
-    w_out = gw.copy()
-    corrected_g = np.zeros(gt.size, dtype=bool)
     spans: list[TrackSpan] = []
     bridge_t, bridge_q, bridge_s, breaks = [], [], [], []
     unobservable: set[str] = set()
@@ -252,11 +250,6 @@ def prepare(
                 bad = ~inlier[m]
                 gated[c][pos[sl][m][bad]] = True
                 sig_out[c][pos[sl][m][bad]] = GATED_SIGMA
-            # Gyro inside the span: bias removed.
-            i0 = int(np.searchsorted(gt, ts[0], side="left"))
-            i1 = int(np.searchsorted(gt, ts[-1], side="right"))
-            w_out[i0:i1] = sol.correct_gyro(gt[i0:i1], gw[i0:i1])
-            corrected_g[i0:i1] = True
             tp, qp, sp, br = bridge_samples(sol, ts, min_bridge_gap)
             if tp.size:
                 bridge_t.append(tp)
@@ -285,7 +278,22 @@ def prepare(
         bt = np.concatenate(bridge_t)
         bridge = OrientationSamples(bt, Rotation.from_quat(np.concatenate(bridge_q)), BRIDGE_SOURCE)
         bridge_sigma = np.concatenate(bridge_s)
-    rates_out = [RateSamples(gt, w_out, "gyro")] if gt.size else []
+    # Gyro: the bias removed inside the spans, every container kept as it came (order and
+    # duplicates too: the engine counts them as without the pass).
+    rates_out, uncorrected = [], 0
+    for r in rates:
+        if not len(r):
+            rates_out.append(r)
+            continue
+        w = r.rates.copy()
+        done = np.zeros(len(r), dtype=bool)
+        for span in spans:
+            m = ~done & (r.times >= span.start) & (r.times <= span.end)
+            if m.any():
+                w[m] = span.solution.correct_gyro(r.times[m], w[m])
+                done |= m
+        uncorrected += int(np.count_nonzero(~done))
+        rates_out.append(RateSamples(r.times, w, r.source))
     return Prepared(
         out,
         sig_out,
@@ -295,7 +303,7 @@ def prepare(
         rates_out,
         spans,
         np.array(breaks, dtype=float).reshape(-1, 2),
-        int(np.count_nonzero(~corrected_g)),
+        uncorrected,
     )
 
 

@@ -20,7 +20,14 @@ if TYPE_CHECKING:
     from ._engine import Engine
     from ._prepass import Prepared, TrackSpan
 
-__all__ = ["OUTPUT_DTYPE", "SmootherResult", "apply_slow_states", "slow_sigma", "table"]
+__all__ = [
+    "CSV_COLUMNS",
+    "OUTPUT_DTYPE",
+    "SmootherResult",
+    "apply_slow_states",
+    "slow_sigma",
+    "table",
+]
 
 #: Output table columns of `SmootherResult.to_structured` and `StreamingSmoother`: time (s),
 #: track id, attitude quaternion (x, y, z, w), body ω (rad/s), body α (rad/s²), gyro bias
@@ -57,6 +64,9 @@ def table(
         out[f"sig_r{c}"], out[f"sig_w{c}"] = sig_r[:, i], sig_w[:, i]
     return out
 
+
+#: Default columns of `SmootherResult.to_csv`: every field before the σ's.
+CSV_COLUMNS = tuple(n for n in OUTPUT_DTYPE.names if not n.startswith("sig_"))
 
 #: Block estimate vs track-level attitude: beyond this many of the latter's σ (norm over the
 #: axes; for a consistent pair χ₃ > 5 has probability 1.5e-5) the blocks failed and the
@@ -312,10 +322,23 @@ class SmootherResult:
         sig_r, sig_w = self._sigma(t, k, fallback)
         return table(t, k, q, w, a, b, sig_r, sig_w)
 
-    def to_csv(self, buffer: io.TextIOBase, t: object) -> None:
-        """Write `to_structured(t)` as CSV (header + one row per time) to a text buffer."""
+    def to_csv(
+        self, buffer: io.TextIOBase, t: object, columns: Sequence[str] | None = None
+    ) -> None:
+        """Write `to_structured(t)` as CSV (header + one row per time) to a text buffer.
+
+        `columns`: fields of `OUTPUT_DTYPE` to write, default `CSV_COLUMNS` (the columns before
+        the σ's were added, so existing readers see the same file; pass
+        ``OUTPUT_DTYPE.names`` for all).
+        """
         table = self.to_structured(t)
-        buffer.write(",".join(table.dtype.names) + "\n")
-        cols = [table[n] for n in table.dtype.names]
-        fmt = ["%.9f", "%d"] + ["%.12g"] * (len(cols) - 2)
+        names = list(CSV_COLUMNS if columns is None else columns)
+        unknown = [n for n in names if n not in table.dtype.names]
+        if unknown:
+            raise ValueError(
+                f"Expected `columns` among {list(table.dtype.names)}, got {unknown[0]!r}"
+            )
+        buffer.write(",".join(names) + "\n")
+        cols = [table[n] for n in names]
+        fmt = ["%.9f" if n == "t" else "%d" if n == "track" else "%.12g" for n in names]
         np.savetxt(buffer, np.column_stack(cols), fmt=fmt, delimiter=",")
