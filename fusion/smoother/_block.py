@@ -274,16 +274,20 @@ class BlockFit:
         O(step · |V|)).
         """
         t = self.t0 + self.h * np.arange(knot_cov.shape[0])
+        n = t.size
         z, z1 = self.z(t, 1)
-        q0, w0 = curve_from_offset(self.geodesic, t, [z, z1])
-        jac = np.empty((t.size, 6, 6))
+        # The estimate and its 6 perturbations in one call (7 stacked copies of the knots).
+        zz = np.tile(np.concatenate([z, z1], axis=1), (7, 1))
         eps = SIGMA_JACOBIAN_STEP
         for i in range(6):
-            dz, dz1 = z.copy(), z1.copy()
-            (dz if i < 3 else dz1)[:, i % 3] += eps
-            q, w = curve_from_offset(self.geodesic, t, [dz, dz1])
-            jac[:, :3, i] = qlog(qmul(qconj(q0), q)) / eps
-            jac[:, 3:, i] = (w - w0) / eps
+            zz[(i + 1) * n : (i + 2) * n, i] += eps
+        q, w = curve_from_offset(self.geodesic, np.tile(t, 7), [zz[:, :3], zz[:, 3:]])
+        q0, w0 = q[:n], w[:n]
+        jac = np.empty((n, 6, 6))
+        for i in range(6):
+            sl = slice((i + 1) * n, (i + 2) * n)
+            jac[:, :3, i] = qlog(qmul(qconj(q0), q[sl])) / eps
+            jac[:, 3:, i] = (w[sl] - w0) / eps
         var = np.einsum("nij,njk,nik->ni", jac, knot_cov, jac)
         self.knot_sigma = np.sqrt(np.maximum(var, 0.0))
 
