@@ -112,7 +112,7 @@ def test_fixed_lag_streaming_equals_batch_when_the_lag_covers_the_track():
     assert res.slow_states  # the track-level model ran
     st, out = _stream(sm, ori, gyro, 9.0, lag=10.0)
     _assert_rows_equal(out, res)
-    assert st.latency == pytest.approx(12.0)
+    assert st.latency == pytest.approx(2.0 + 10.0 * 1.25)
     assert out["t"][0] <= 0.01 and out["t"][-1] >= 8.98
 
 

@@ -12,7 +12,7 @@ from .._samples import OrientationSamples, RateSamples
 from ._blend import evaluate_track, track_sigma
 from ._config import positive
 from ._engine import Engine
-from ._fixed_lag import FixedLagFront
+from ._fixed_lag import RELEASE_FRACTION, FixedLagFront
 from ._inputs import normalise_inputs
 from ._prepass import TrackSpan, gyro_model_for
 from ._result import OUTPUT_DTYPE, apply_slow_states, slow_sigma, table
@@ -85,9 +85,11 @@ class StreamingSmoother:
 
     @property
     def latency(self) -> float:
-        """Upper bound (s) of an emitted row's lag behind the newest sample: window +
-        arrival_slack (+ lag with the track-level model)."""
-        return self.config.window + self.arrival_slack + (self.lag or 0.0)
+        """Upper bound (s) of an emitted row's lag behind the newest sample (plus one push):
+        window + arrival_slack, with the track-level model + lag·(1 + 1/RELEASE_FRACTION)
+        (samples are released in steps of lag / RELEASE_FRACTION)."""
+        extra = 0.0 if self.lag is None else self.lag * (1.0 + 1.0 / RELEASE_FRACTION)
+        return self.config.window + self.arrival_slack + extra
 
     @property
     def next_due(self) -> float:
