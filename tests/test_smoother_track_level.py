@@ -169,3 +169,45 @@ def test_sources_override_the_default_models():
     good = AttitudeSmoother(orientation_noise=NOISE).fit(ori, gyro)
     e_good, _ = errors(good, d, t)
     assert np.sqrt((e_good**2).mean()) < np.sqrt((e**2).mean()) / 3
+
+
+@pytest.mark.parametrize("heading0_deg", [4.0, 1e-3], ids=["drifting", "clean"])
+def test_fixed_lag_stream_equals_batch_with_default_models(heading0_deg):
+    # Default models (imu drifting by default, camera absolute): the drift test of the batch
+    # pass (a default-drifting source that agrees with the camera is taken as absolute) is made
+    # by the stream too, on the same data when the lag covers the track.
+    kw = (
+        {}
+        if heading0_deg > 1
+        else dict(
+            heading_drift_deg_per_min=0.0,
+            heading_walk_deg_per_sqrt_min=1e-4,
+            tilt_sigma_deg=1e-3,
+            turn_tilt_deg_per_rad_s=0.0,
+        )
+    )
+    d = make_drive(7, duration=8.0, heading0_deg=heading0_deg, **kw)
+    ori, gyro = inputs(d)
+    sm = AttitudeSmoother(orientation_noise=NOISE)
+    res = sm.fit(ori, gyro)
+    st = sm.stream(output_step=0.01, lag=10.0)
+    rows = []
+    for lo in np.arange(0.0, 8.0, 0.5):
+        rows.append(
+            st.push(
+                [o.select((o.times >= lo) & (o.times < lo + 0.5)) for o in ori],
+                gyro.select((gyro.times >= lo) & (gyro.times < lo + 0.5)),
+            )
+        )
+    rows.append(st.finish())
+    out = np.concatenate(rows)
+    ref = res.to_structured(out["t"])
+    assert out.size > 700
+    for name in ("wx", "wy", "wz", "bx", "by", "bz", "sig_rx", "sig_wz"):
+        # Same inputs to the same solves: equal to round-off.
+        assert np.abs(out[name] - ref[name]).max() < 1e-9, name
+    q = Rotation.from_quat(np.column_stack([out[f"q{c}"] for c in "xyzw"]))
+    assert (q.inv() * res.attitude(out["t"])).magnitude().max() < 1e-9
+    imu = list(sm.config.source_models).index("imu")
+    drifting = res.slow_states[0].solution.drifting
+    assert (imu in drifting) == (heading0_deg > 1)  # the drift test decided as expected

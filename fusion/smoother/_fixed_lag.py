@@ -28,12 +28,16 @@ from ._prepass import (
     BRIDGE_MIN_GAP,
     BRIDGE_SOURCE,
     GATED_SIGMA,
+    NO_DRIFT_PLACEHOLDER,
+    PLACEHOLDER_DRIFT,
     TrackSpan,
     bridge_samples,
+    consistent,
     implausible,
     model_list,
+    testable_sources,
 )
-from ._track import MAX_GYRO_GAP, FixedLagTrackSolver, GyroModel
+from ._track import MAX_GYRO_GAP, FixedLagTrackSolver, GyroModel, SourceModel
 
 __all__ = ["RELEASE_FRACTION", "FixedLagFront"]
 
@@ -85,6 +89,8 @@ class FixedLagFront:
         self.gw = np.empty((0, 3))
         self.newest = -math.inf
         self.solver: FixedLagTrackSolver | None = None
+        self.in_track = False
+        self.declared = config.declared_sources
         self.track_start = math.nan
         self.pushed_o = 0  # held samples already given to the solver (prefix of ot)
         self.n_pushed = 0  # samples given to the solver in this track, in total
@@ -147,7 +153,7 @@ class FixedLagFront:
         """Release everything the data so far allow (all of it if `final`)."""
         cfg = self.config
         while self.ot.size:
-            if self.solver is None:
+            if not self.in_track:
                 self._start_track()
             gaps = np.flatnonzero(np.diff(self.ot) > cfg.max_gap)
             if gaps.size:
@@ -169,10 +175,8 @@ class FixedLagFront:
 
     def _start_track(self) -> None:
         self.track_start = float(self.ot[0])
-        self.solver = FixedLagTrackSolver(
-            self.models, self.gyro, lag=2.0 * self.lag, robust=self.robust,
-            source_names=self.names,
-        )  # fmt: skip
+        self.in_track = True
+        self.solver = None  # created at the first solve (`_first_solution`)
         self.pushed_o = 0
         self.n_pushed = 0
         self.window = []
@@ -183,32 +187,69 @@ class FixedLagFront:
             self.release([], [], [], [RateSamples(self.gt[:k], self.gw[:k], "gyro")])
             self.gt, self.gw = self.gt[k:], self.gw[k:]
 
-    def _solve_and_release(self, end: float, target: float, closed: bool) -> None:
-        solver = self.solver
-        assert solver is not None
-        # Give the solver the track's samples up to `end` and the gyro up to end + margin.
-        n_track = int(np.searchsorted(self.ot, end, side="right"))
-        new = slice(self.pushed_o, n_track)
-        if new.stop > new.start:
+    def _new_solver(self, models, names) -> FixedLagTrackSolver:
+        return FixedLagTrackSolver(
+            models, self.gyro, lag=2.0 * self.lag, robust=self.robust, source_names=names
+        )
+
+    def _feed(self, solver: FixedLagTrackSolver, o_from: int, o_to: int, g_after: float, g_hi: int):
+        """Push held orientation samples [o_from, o_to) and gyro after `g_after` up to g_hi."""
+        if o_to > o_from:
             solver.push(
-                orientation_times=self.ot[new], orientation_quats=self.oq[new],
-                orientation_source=self.os[new],
+                orientation_times=self.ot[o_from:o_to], orientation_quats=self.oq[o_from:o_to],
+                orientation_source=self.os[o_from:o_to],
             )  # fmt: skip
-            self.window.append((self.ot[new].copy(), self.n_pushed))
-            self.n_pushed += new.stop - new.start
-            self.pushed_o = n_track
-        g_hi = int(np.searchsorted(self.gt, end + MAX_GYRO_GAP, side="right"))
-        g_lo = int(np.searchsorted(self.gt, self.pushed_g_until, side="right"))
+        g_lo = int(np.searchsorted(self.gt, g_after, side="right"))
         if g_hi > g_lo:
             solver.push(gyro_times=self.gt[g_lo:g_hi], gyro_rates=self.gw[g_lo:g_hi])
-            self.pushed_g_until = float(self.gt[g_hi - 1])
+
+    def _first_solution(self, n_track: int, g_hi: int):
+        """The track's first solve: like the batch pass, default-drifting sources that agree
+        with an absolute source as white noise are taken as absolute for this track."""
+        testable = testable_sources(self.os[:n_track], self.models, self.names, self.declared)
+        if testable:
+            trial = [
+                SourceModel(m.sigma) if k in testable else m for k, m in enumerate(self.models)
+            ]
+            names = list(self.names)
+            if all(m.drift is None for m in trial):
+                trial.append(SourceModel(1.0, PLACEHOLDER_DRIFT))
+                names.append(NO_DRIFT_PLACEHOLDER)
+            solver = self._new_solver(trial, names)
+            self._feed(solver, 0, n_track, self.track_start - MAX_GYRO_GAP, g_hi)
+            try:
+                sol = solver.solution()
+            except ValueError:
+                sol = None
+            if sol is not None and consistent(sol, self.os[:n_track], testable):
+                self.solver = solver
+                return sol
+        self.solver = self._new_solver(self.models, self.names)
+        self._feed(self.solver, 0, n_track, self.track_start - MAX_GYRO_GAP, g_hi)
+        return self.solver.solution()
+
+    def _solve_and_release(self, end: float, target: float, closed: bool) -> None:
+        # Give the solver the track's samples up to `end` and the gyro up to end + margin.
+        n_track = int(np.searchsorted(self.ot, end, side="right"))
+        g_hi = int(np.searchsorted(self.gt, end + MAX_GYRO_GAP, side="right"))
+        first = self.solver is None
+        if n_track > self.pushed_o:
+            self.window.append((self.ot[self.pushed_o : n_track].copy(), self.n_pushed))
+            self.n_pushed += n_track - self.pushed_o
         try:
-            sol = solver.solution()
+            if first:
+                sol = self._first_solution(n_track, g_hi)
+            else:
+                self._feed(self.solver, self.pushed_o, n_track, self.pushed_g_until, g_hi)
+                sol = self.solver.solution()
         except ValueError as exc:
             logger.warning(
                 "Track-level model not solved up to %.3f (%s): released without it", end, exc
             )
             sol = None
+        self.pushed_o = n_track
+        if g_hi:
+            self.pushed_g_until = max(self.pushed_g_until, float(self.gt[g_hi - 1]))
         if sol is not None:
             problem = implausible(sol, self.gyro)
             if problem:
@@ -270,6 +311,7 @@ class FixedLagFront:
         self._trim_window(sol)
         if closed:
             self.solver = None
+            self.in_track = False
 
     def _solver_index(self, t: np.ndarray) -> np.ndarray:
         """Solver index of held samples given to the solver (the first len(t) held ones)."""

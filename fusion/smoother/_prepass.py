@@ -72,8 +72,8 @@ BRIDGE_MIN_GAP = 0.2
 #: so small that the bias stays 0 (the model needs positive values).
 NO_BIAS_SIGMA = 1e-9
 
-_NO_DRIFT_PLACEHOLDER = "(no drifting source)"
-_PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
+NO_DRIFT_PLACEHOLDER = "(no drifting source)"
+PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
 
 #: A track-level solution that keeps fewer inliers than this, or needs a bias beyond this
 #: many prior σ's, is rejected (`implausible`): the gate's false-alarm rate is 1e-4 and a
@@ -198,7 +198,7 @@ def prepare(
             args = (gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b])
             try:
                 sol = None
-                testable = _testable(su[a:b], model_list_, names, declared)
+                testable = testable_sources(su[a:b], model_list_, names, declared)
                 if testable:
                     # Default-drifting sources next to an absolute one: if they agree with it
                     # as plain white-noise sources, they do not drift here (a clean AHRS):
@@ -209,10 +209,10 @@ def prepare(
                     ]
                     trial_names = list(names)
                     if all(m.drift is None for m in trial):  # see `model_list`
-                        trial.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
-                        trial_names.append(_NO_DRIFT_PLACEHOLDER)
+                        trial.append(SourceModel(1.0, PLACEHOLDER_DRIFT))
+                        trial_names.append(NO_DRIFT_PLACEHOLDER)
                     sol = _solve(args, trial, gyro, robust, trial_names, None)
-                    if not _consistent(sol, su[a:b], testable):
+                    if not consistent(sol, su[a:b], testable):
                         sol = None
                 if sol is None:
                     caught: list = []
@@ -332,7 +332,9 @@ def _solve(args, models, gyro, robust, names, unobservable_caught):
     return sol
 
 
-def _testable(src: np.ndarray, models: list[SourceModel], names: list[str], declared) -> list:
+def testable_sources(
+    src: np.ndarray, models: list[SourceModel], names: list[str], declared
+) -> list:
     """Default-drifting sources (not declared by the user) with samples in a span that also
     has an absolute source: their drift can be tested against it."""
     present = set(np.unique(src).tolist())
@@ -341,7 +343,7 @@ def _testable(src: np.ndarray, models: list[SourceModel], names: list[str], decl
     return [k for k in present if models[k].drift is not None and names[k] not in declared]
 
 
-def _consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
+def consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
     """Whether every tested source's samples fit the absolute-source solution as white noise:
     median normalised residual below `CONSISTENT_MEDIAN_RESIDUAL` (χ₃'s median is 1.54)."""
     for k in testable:
@@ -383,8 +385,8 @@ def model_list(models: Mapping[str, SourceModel]) -> tuple[list[str], list[Sourc
     names = list(models)
     out = [models[n] for n in names]
     if all(m.drift is None for m in out):
-        names.append(_NO_DRIFT_PLACEHOLDER)
-        out.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
+        names.append(NO_DRIFT_PLACEHOLDER)
+        out.append(SourceModel(1.0, PLACEHOLDER_DRIFT))
     return names, out
 
 
