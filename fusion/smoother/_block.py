@@ -568,6 +568,41 @@ def _snap_band(layout: _Layout, h: np.ndarray, use: np.ndarray) -> np.ndarray:
     )
 
 
+@dataclass
+class _GyroEntries:
+    """The chunk's gyro entries (a sample in two overlapping blocks is two entries), (G, ·).
+
+    times, weight : t_j and 1/σ_g²; geodesic : each entry's block geodesic (`_EntryGeodesic`);
+    basis, dbasis : B-spline weights b_r(u_j) and derivatives d_r(u_j)/h (G, 4); coef0 : first
+    coefficient of the entry's interval; a : the block's normal-plane turn rate ω/2;
+    target : measured rates in frame coordinates minus ω e₁ (G, 3); rhs_index : flat rhs
+    positions of the (r, c) rows; cos_theta, sin_theta : R₁(θ_j) of the bias border.
+    """
+
+    times: np.ndarray
+    weight: np.ndarray
+    geodesic: _EntryGeodesic
+    basis: np.ndarray
+    dbasis: np.ndarray
+    coef0: np.ndarray
+    a: np.ndarray
+    target: np.ndarray
+    rhs_index: np.ndarray
+    cos_theta: np.ndarray | None = None
+    sin_theta: np.ndarray | None = None
+
+
+@dataclass
+class _System:
+    """The λ-independent normal equations of a chunk: data bands of z₁ (BANDWIDTH_1 + 1, K)
+    and of (z₂, z₃) (BANDWIDTH_23 + 1, 2K), the rhs (n,) and the bias rhs (B, 3) or None."""
+
+    band_1: np.ndarray
+    band_23: np.ndarray
+    rhs: np.ndarray
+    rhs_bias: np.ndarray | None
+
+
 def _band_get(z: np.ndarray, p: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """Entries Z[i, j] of a symmetric matrix in upper band storage (p + 1, n), |i − j| ≤ p."""
     lo, hi = np.minimum(i, j), np.maximum(i, j)
@@ -759,7 +794,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         cross_t = cross_g.reshape(-1, 4, 4).transpose(0, 2, 1).reshape(-1, 16)
         items += [(gdd, 0, 0), (diag, 1, 1), (diag, 2, 2), (cross_g, 1, 2), (cross_t, 2, 1)]
         rhs_idx_g = (3 * (cb_g[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
-        gyro = (tg, wg, geo_g, b_g, d_g, cb_g, ag, g_meas, rhs_idx_g)
+        gyro = _GyroEntries(tg, wg, geo_g, b_g, d_g, cb_g, ag, g_meas, rhs_idx_g)
         if with_bias:
             # ∂r/∂b = M_j = R₁(θ_j)ᵀ; border row (r, c) = Σ_j w_j (∂r_j/∂coef_{r,c})ᵀ M_j.
             theta = ag * (tg - t_ref[gblk])
@@ -777,7 +812,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             bval = np.concatenate([v.ravel() for _, _, v in parts])
             border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
-            gyro = (*gyro, cs, sn)
+            gyro.cos_theta, gyro.sin_theta = cs, sn
     base = lay.add(items) if items else np.zeros_like(pen_band)
     # The two decoupled systems (`_Layout.split_index`): z₁ rows 3k, (z₂, z₃) rows 3k + 1, 2.
     rows_1, rows_23 = 3 * np.arange(lay.n_coef_total), lay.rows_23
@@ -793,7 +828,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         wd_g = wg[:, None] * d_g
         wab_g = (wg * ag)[:, None] * b_g
         if border is not None:
-            cs_g, sn_g = gyro[9], gyro[10]
+            cs_g, sn_g = gyro.cos_theta, gyro.sin_theta
 
     def gyro_rhs(g: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Gyro terms of the rhs (n,) and bias rhs (B, 3) for targets g (G, 3) (linear in g).
@@ -833,11 +868,11 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 rhs -= rhs_c
                 if rhs_bias_c is not None:
                     rhs_bias = rhs_bias - rhs_bias_c
-        return (*lay.split(ab), rhs, rhs_bias)
+        return _System(*lay.split(ab), rhs, rhs_bias)
 
     factors: dict = {}  # the last solve's factors (S = 1), for the posterior covariance
 
-    def solve(system: tuple, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve(system: _System, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Coefficients (S, K, 3), biases (S, B, 3) and −2 log marginal likelihoods (S, B)
         up to a λ-independent constant, at per-block weights `lam` (S, B): S trial λ at once.
 
@@ -858,7 +893,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         along the diagonal and factored in one call per part, as the blocks of a chunk are
         (the λ search costs one call instead of S; each copy's arithmetic is its own).
         """
-        ab_1, ab_23, rhs, rhs_bias = system
+        ab_1, ab_23, rhs, rhs_bias = system.band_1, system.band_23, system.rhs, system.rhs_bias
         n_s = lam.shape[0]
         nbs = n_s * nb
         lam_f = lam.ravel()  # (S·B,): copy s, block b at s·B + b
@@ -921,7 +956,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
 
     lam_prior = lam.copy()  # grid centre: the settings' λ
 
-    def select(system: tuple, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    def select(system: _System, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """λ of blocks `sel` (bool, B): the evidence maximiser on a log grid around the
         settings' λ, refined by a parabola through the best grid point and its neighbours,
         times `LAMBDA_DERIVATIVE_FACTOR`; other blocks keep `lam`."""
@@ -975,7 +1010,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         Both are O(|z|²): no trigonometry, and no cancellation against ω e₁ (the results
         agree with the general formula to 1e-17 rad/s).
         """
-        _, _, geo_g, b_g, d_g, cb_g, ag = gyro[:7]
+        geo_g, b_g, d_g, cb_g, ag = gyro.geodesic, gyro.basis, gyro.dbasis, gyro.coef0, gyro.a
         z, z1 = _gather_z(coef, cb_g[sel], b_g[sel], d_g[sel])
         p, q, r = z[:, 0], z[:, 1], z[:, 2]
         a_s = ag[sel]
