@@ -81,11 +81,12 @@ PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
 MIN_INLIER_FRACTION = 0.5
 MAX_BIAS_PRIOR_SIGMAS = 10.0
 
-#: A default-drifting source is taken as absolute in a span where the median of its
-#: normalised residuals against an absolute-source solution stays below this (χ₃ median
-#: 1.54; a drift of 2 σ already doubles it): measured on the bundled clean recording 1.6,
-#: on the drifting generator's AHRS > 10.
-CONSISTENT_MEDIAN_RESIDUAL = 2.5
+#: A default-drifting source is taken as absolute in a span where every source's inliers fit
+#: the all-absolute solution with a mean squared normalised residual at most this (χ²₃ has
+#: mean 3; a systematic offset of one σ adds 1). Measured (replay.synth city, seed 0, 60 s):
+#: standard suite imu 2.94, camera 2.97; drifting_mild camera 5.01 (imu 2.92: the dense
+#: AHRS pulls the solution onto itself); drifting_severe camera 12.5.
+CONSISTENT_CHI2 = 3.6
 
 #: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
 GATED_SIGMA = 1e3
@@ -151,7 +152,7 @@ def prepare(
         The track-level outlier gate (None: every sample is an inlier).
     declared : set of str
         Sources whose model the user gave: used as given. The others' drift models are
-        defaults, tested per span against an absolute source (`CONSISTENT_MEDIAN_RESIDUAL`).
+        defaults, tested per span against an absolute source (`CONSISTENT_CHI2`).
     """
     names, model_list_ = model_list(models)
     # Merged orientation stream: time, quaternion, source index, (container, position).
@@ -344,11 +345,16 @@ def testable_sources(
 
 
 def consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
-    """Whether every tested source's samples fit the absolute-source solution as white noise:
-    median normalised residual below `CONSISTENT_MEDIAN_RESIDUAL` (χ₃'s median is 1.54)."""
-    for k in testable:
-        r = sol.normalised_residual[src == k]
-        if not r.size or float(np.median(r)) > CONSISTENT_MEDIAN_RESIDUAL:
+    """Whether every source's inlier samples fit the all-absolute solution as white noise:
+    mean squared normalised residual at most `CONSISTENT_CHI2` (χ²₃ has mean 3).
+
+    Every source, not only the tested ones: a dense drifting AHRS pulls the all-absolute
+    solution onto itself, and then it is the sparser camera that disagrees. Inliers only:
+    gated tag flips say nothing about drift."""
+    del testable  # all present sources are checked
+    for k in np.unique(src):
+        m = (src == k) & sol.inlier
+        if not m.any() or float(np.mean(sol.normalised_residual[m] ** 2)) > CONSISTENT_CHI2:
             return False
     return True
 
