@@ -7,7 +7,8 @@ problem; the maths is written out in ``docs/track.md``. Per node k the state is
 - the attitude R_k, perturbed in the world frame: R_k = exp(x_k) R̂_k (x_k ∈ R³),
 - the body-frame gyro bias b_k ∈ R³ (rad/s),
 - for each drifting source d an offset δ_{d,k} ∈ R³, a world-frame rotation vector:
-  R_meas = exp(δ) R_true exp(n), so δ_z is the heading error and δ_x, δ_y the tilt error.
+  R_meas = Rz(ψ_d) exp(δ) R_true exp(n), so δ_z is the heading error (beyond a constant
+  heading reference ψ_d, see `_recentre_heading`) and δ_x, δ_y the tilt error.
 
 Factors: gyro preintegration between consecutive nodes (bias = mean of the two node biases),
 bias random walk, per-source offset processes (heading random walk, tilt first-order
@@ -35,6 +36,7 @@ from scipy.special import gammaincinv
 from .._quat import qconj, qexp, qlog, qmul
 from ._track_kernels import (
     accumulate,
+    assemble_intervals,
     normalised_squared,
     orientation_residuals,
     preintegrate,
@@ -91,6 +93,13 @@ GATE_PROBABILITY = 1e-4
 #: residuals above it are outliers (weight 0) in the gate phase.
 GATE_THRESHOLD = float(2.0 * gammaincinv(1.5, 1.0 - GATE_PROBABILITY))
 
+#: Median of χ²(3) (≈ 2.366): the gate's reference for the observed residual scale.
+CHI2_3_MEDIAN = float(2.0 * gammaincinv(1.5, 0.5))
+
+#: A source whose median squared normalised residual exceeds this multiple of the χ²(3)
+#: median (its residuals are > √2 × its stated σ) is logged as a warning.
+GATE_SCALE_WARN = 2.0
+
 #: Huber threshold on the normalised residual norm (σ units) during the warm-up iterations,
 #: before the gate: bounds the pull of gross outliers (tag flips) on the first linearisations
 #: without discarding samples the initial guess merely fits badly.
@@ -101,6 +110,10 @@ DEFAULT_MAX_ITERATIONS = 8
 
 #: Warm-up (Huber) iterations at most before the hard gate takes over.
 HUBER_ITERATIONS = 2
+
+#: A drifting source's mean heading offset above this (rad) is moved into its exact
+#: heading reference during the warm-up (see `_recentre_heading`).
+HEADING_RECENTRE = 1.0 * _DEG
 
 #: Convergence: largest attitude correction (rad) of an iteration, with an unchanged mask
 #: (1e-5 rad = 0.0006°, two orders below the smallest σ of interest).
@@ -332,7 +345,7 @@ def _as_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.nda
     ):
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"Expected `{name}` to have shape {want}, got {a.shape}")
-    bad = np.flatnonzero(~np.isfinite(a).reshape(len(a), -1).all(axis=1))
+    bad = np.flatnonzero(~np.isfinite(a).all(axis=tuple(range(1, a.ndim))))
     if bad.size:
         raise ValueError(f"Expected `{name}` to be finite, got NaN/inf at index {bad[0]}")
     return a
@@ -396,6 +409,7 @@ class _State:
     quat: np.ndarray  # (K, 4) node attitudes R̂_k
     bias: np.ndarray  # (K, 3)
     offset: np.ndarray  # (D + 1, K, 3); the last row stays zero (absolute sources)
+    heading_ref: np.ndarray  # (D + 1,) ψ_d, R_meas = Rz(ψ_d) exp(δ) R_true; last row 0
 
 
 def _preintegrate(gy: _Gyro, state: _State, n_nodes: int):
@@ -413,8 +427,9 @@ class _Problem:
     sources: list[SourceModel]
     drifting: list[int]  # source index of each offset block
     gyro_model: GyroModel
-    prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, offset, info, grad)
+    prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, δ, info, grad, ψ)
     present: list[int] = field(default_factory=list)  # sources with samples
+    names: list[str] = field(default_factory=list)  # source names for messages
 
     @property
     def n(self) -> int:
@@ -424,14 +439,14 @@ class _Problem:
         """Gyro residuals r_k (K-1, 3) and the orientation residuals e_i (N, 3).
 
         r_k = log(ΔR_kᵀ R̂_kᵀ R̂_{k+1}) (body frame at τ_{k+1});
-        e_i = log(exp(−δ̂(t_i)) R_meas,i R̂(t_i)ᵀ) (world frame), with the reference
+        e_i = log(exp(−δ̂(t_i)) Rz(−ψ) R_meas,i R̂(t_i)ᵀ) (world frame), with the reference
         R̂(t_i) = R̂_k P(t_i) exp(w_i r_k), P the partial gyro product from τ_k to t_i.
         """
         q = state.quat
         r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
         o, gy = self.orient, self.gyro
         e, _ = orientation_residuals(
-            q, before, gy.rate, gy.interval, bias_int, r, state.offset,
+            q, before, gy.rate, gy.interval, bias_int, r, state.offset, state.heading_ref,
             o.quat, o.segment, o.frac, o.into, o.drift,
         )  # fmt: skip
         return r, e
@@ -443,80 +458,38 @@ class _Problem:
         nodes 0…j (the part that marginalising nodes 0…j−1 eliminates, see
         `FixedLagTrackSolver`).
         """
-        K, n, m = self.tau.size, self.n, self.tau.size - 1
+        n, m = self.n, self.tau.size - 1
+        upto = m if upto is None else upto
         dt = np.diff(self.tau)
-        H = np.zeros((m, 2 * n, 2 * n))
-        g = np.zeros((m, 2 * n))
-        # gyro: r ≈ r0 + M (x_{k+1} − x_k) − J_b (db_k + db_{k+1})/2, M = R̂_{k+1}ᵀ
         gm = self.gyro_model
+        # gyro: r ≈ r0 + M (x_{k+1} − x_k) − J_b (db_k + db_{k+1})/2, M = R̂_{k+1}ᵀ,
+        # J_b = −Δ_k J_r(log ΔR_k) (exact for a constant rate over the interval)
         mt = _quat_matrix(state.quat[1:]).transpose(0, 2, 1)
         jb = -dt[:, None, None] * right_jacobian(qlog(dR))
-        jac = np.zeros((m, 3, 2 * n))
-        jac[:, :, 0:3] = -mt
-        jac[:, :, n : n + 3] = mt
-        jac[:, :, 3:6] = -0.5 * jb
-        jac[:, :, n + 3 : n + 6] = -0.5 * jb
-        info = 1.0 / self.gyro.noise_var
-        H += np.einsum("kai,kaj,k->kij", jac, jac, info)
-        g += np.einsum("kai,ka,k->ki", jac, r, info)
-        # bias random walk
-        diff = state.bias[1:] - state.bias[:-1]
-        info = 1.0 / (gm.bias_random_walk**2 * dt)
-        for a in range(3):
-            i0, i1 = 3 + a, n + 3 + a
-            H[:, i0, i0] += info
-            H[:, i1, i1] += info
-            H[:, i0, i1] -= info
-            H[:, i1, i0] -= info
-            g[:, i0] -= info * diff[:, a]
-            g[:, i1] += info * diff[:, a]
-        # offset processes: heading random walk, tilt Gauss–Markov
-        for d, s in enumerate(self.drifting):
-            model = self.sources[s].drift
-            off = state.offset[d]
-            decay = np.exp(-dt / model.tilt_time_constant_s)
-            for a in range(3):
-                if a == 2:
-                    c, var = np.ones(m), model.heading_psd * dt
-                else:
-                    c, var = (
-                        decay,
-                        model.tilt_sigma**2 * -np.expm1(-2 * dt / model.tilt_time_constant_s),
-                    )
-                res = off[1:, a] - c * off[:-1, a]
-                i0, i1 = 6 + 3 * d + a, n + 6 + 3 * d + a
-                H[:, i0, i0] += c * c / var
-                H[:, i1, i1] += 1 / var
-                H[:, i0, i1] -= c / var
-                H[:, i1, i0] -= c / var
-                g[:, i0] -= c * res / var
-                g[:, i1] += res / var
+        # offset processes per drifting source: δ_{k+1} − c δ_k ~ N(0, var)
+        D = len(self.drifting)
+        coef = np.ones((D, m, 3))
+        info = np.empty((D, m, 3))
+        for d, src in enumerate(self.drifting):
+            model = self.sources[src].drift
+            coef[d, :, :2] = np.exp(-dt / model.tilt_time_constant_s)[:, None]
+            tilt = model.tilt_sigma**2 * -np.expm1(-2 * dt / model.tilt_time_constant_s)
+            info[d, :, :2] = 1.0 / tilt[:, None]
+            info[d, :, 2] = 1.0 / (model.heading_psd * dt)
+        off = state.offset[:D]
+        res = off[:, 1:] - coef * off[:, :-1]
         # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + dδ_s (see _local_jacobian)
         o = self.orient
         sums, v0, v1 = accumulate(
             e, weight / o.var, o.frac, o.interval, o.source, m, len(self.sources)
         )
-        for src in self.present:
-            emat, cols = self._local_jacobian(state, src)
-            ete = emat.transpose(0, 2, 1) @ emat
-            i0 = cols
-            i1 = cols + n
-            s00, s01, s11 = (sums[:, src, a, None, None] for a in range(3))
-            H[:, i0[:, None], i0[None, :]] += s00 * ete
-            H[:, i0[:, None], i1[None, :]] += s01 * ete
-            H[:, i1[:, None], i0[None, :]] += s01 * ete
-            H[:, i1[:, None], i1[None, :]] += s11 * ete
-            g[:, i0] -= (emat.transpose(0, 2, 1) @ v0[:, src, :, None])[..., 0]
-            g[:, i1] -= (emat.transpose(0, 2, 1) @ v1[:, src, :, None])[..., 0]
-        if upto is not None:
-            H, g, K = H[:upto], g[:upto], upto + 1
-        diag = np.zeros((K, n, n))
-        diag[:-1] += H[:, :n, :n]
-        diag[1:] += H[:, n:, n:]
-        grad = np.zeros((K, n))
-        grad[:-1] += g[:, :n]
-        grad[1:] += g[:, n:]
-        upper = H[:, :n, n:].copy()
+        source_drift = np.full(len(self.sources), -1, dtype=np.int64)
+        source_drift[self.drifting] = np.arange(D)
+        diag, upper, grad = assemble_intervals(
+            n, upto, mt, jb, r, 1.0 / self.gyro.noise_var,
+            state.bias[1:] - state.bias[:-1], 1.0 / (gm.bias_random_walk**2 * dt),
+            coef, res, info, sums, v0, v1, source_drift,
+        )  # fmt: skip
         # priors at the first node
         gm = self.gyro_model
         if self.prior is None:
@@ -527,10 +500,12 @@ class _Problem:
                 model = self.sources[s].drift
                 for a in range(3):
                     var = model.heading_initial**2 if a == 2 else model.tilt_sigma**2
+                    # the prior is on the whole heading offset ψ_d + δ_z
+                    total = state.offset[d, 0, a] + (state.heading_ref[d] if a == 2 else 0.0)
                     diag[0, 6 + 3 * d + a, 6 + 3 * d + a] += 1 / var
-                    grad[0, 6 + 3 * d + a] += state.offset[d, 0, a] / var
+                    grad[0, 6 + 3 * d + a] += total / var
         else:
-            pq, pb, poff, pinfo, pgrad = self.prior
+            pq, pb, poff, pinfo, pgrad, _ = self.prior
             dz = np.concatenate(
                 [qlog(qmul(state.quat[0], qconj(pq))), state.bias[0] - pb]
                 + [state.offset[d, 0] - poff[d] for d in range(len(self.drifting))]
@@ -582,7 +557,8 @@ class TrackSolution:
     node_times : (K,) node times τ_k (first and last orientation sample at the ends).
     node_quat : (K, 4) node attitudes, scalar last.
     node_bias : (K, 3) body-frame gyro bias (rad/s).
-    node_offset : (D, K, 3) offsets of the drifting sources, in `drifting` order (rad).
+    node_offset : (D, K, 3) offsets of the drifting sources (world-frame rotation vectors,
+        R_meas = exp(offset) R_true), in `drifting` order (rad).
     node_cov : (K, n, n) marginal covariance of the node state [x, b, δ₁, …] (world-frame
         attitude error x, rad; bias, rad/s; offsets, rad).
     node_cov_next : (K-1, n, n) covariance between consecutive nodes.
@@ -591,6 +567,8 @@ class TrackSolution:
     normalised_residual : (N,) Mahalanobis norm of each sample's residual (σ units) under
         its predicted covariance (sample σ² + marginal variance of the state at t_i).
     iterations : Gauss–Newton iterations run.
+    gate_scale : (S,) per source, the factor (≥ 1) its gate radius was widened by because its
+        median residual exceeded the stated σ (1 = the model's gate; see `_gate`).
     bridge_sigma_exceeded : (J, 2) time intervals inside all-source gaps where the attitude
         σ added by gyro bridging exceeds `max_bridge_sigma` on some world axis.
     unobservable_heading : source indices whose heading offset had no absolute reference.
@@ -606,9 +584,12 @@ class TrackSolution:
     inlier: np.ndarray
     normalised_residual: np.ndarray
     iterations: int
+    gate_scale: np.ndarray
     bridge_sigma_exceeded: np.ndarray
     unobservable_heading: tuple[int, ...]
     _gyro: _Gyro = field(repr=False)
+    _delta: np.ndarray = field(repr=False)  # (D, K, 3) offsets less the heading reference
+    _heading_ref: np.ndarray = field(repr=False)  # (D,)
     _before: np.ndarray = field(repr=False)
     _gyro_residual: np.ndarray = field(repr=False)
     _bias_interval: np.ndarray = field(repr=False)
@@ -695,11 +676,13 @@ class TrackSolution:
         return self.drifting.index(source)
 
     def offset(self, source: int, t: object) -> np.ndarray:
-        """Offset δ (M, 3) of drifting source `source` (world-frame rotation vector, rad)."""
+        """Offset (M, 3) of drifting source `source`: the world-frame rotation vector of
+        Rz(ψ) exp(δ(t)), R_meas = offset · R_true (rad)."""
         d = self._drift_index(source)
         _, k, w = self._locate(t)
-        off = self.node_offset[d]
-        return off[k] * (1 - w[:, None]) + off[k + 1] * w[:, None]
+        off = self._delta[d]
+        small = off[k] * (1 - w[:, None]) + off[k + 1] * w[:, None]
+        return _total_offset(small[None], self._heading_ref[d : d + 1])[0]
 
     def offset_sigma(self, source: int, t: object) -> np.ndarray:
         """1σ (M, 3) of the offset of drifting source `source` (rad)."""
@@ -709,7 +692,7 @@ class TrackSolution:
         return np.sqrt(np.diagonal(self._interp_cov(k, w, cols), axis1=1, axis2=2))
 
     def correct_orientation(self, t: object, quats: np.ndarray, source: int) -> np.ndarray:
-        """exp(−δ̂(t)) R_meas (M, 4): a drifting source's samples with the offset removed."""
+        """offset(t)⁻¹ R_meas (M, 4): a drifting source's samples with the offset removed."""
         q = np.asarray(quats, dtype=float)
         return qmul(qexp(-self.offset(source, t)), q)
 
@@ -749,7 +732,7 @@ def _initial_state(
         near = (np.abs(ts[j] - tau) <= half) & ~have
         quat[near] = o.quat[sel[j[near]]]
         have |= near
-    state = _State(quat, np.zeros((K, 3)), np.zeros((n_drift + 1, K, 3)))
+    state = _State(quat, np.zeros((K, 3)), np.zeros((n_drift + 1, K, 3)), np.zeros(n_drift + 1))
     if not have.all():
         _, dR, _ = _preintegrate(problem.gyro, state, K)
         # chain: node k = anchor ⊗ ΔR ⋯ from the last node with a sample
@@ -761,24 +744,34 @@ def _initial_state(
     return state
 
 
-def _bridge_exceeded(sol_tau, t_or, cov, cov_next, noise_var, limit) -> np.ndarray:
-    """Intervals inside all-source gaps where bridging adds more than `limit` of σ."""
-    gaps = np.flatnonzero(np.diff(t_or) > np.diff(sol_tau).max())
-    out = []
-    for i in gaps:  # one iteration per gap, not per sample
-        a, b = t_or[i], t_or[i + 1]
-        kk = np.flatnonzero((sol_tau > a) & (sol_tau < b))
-        if kk.size == 0:
-            continue
-        ka = max(kk[0] - 1, 0)
-        kb = min(kk[-1] + 1, sol_tau.size - 1)
-        ref = np.minimum(np.diagonal(cov[ka, :3, :3]), np.diagonal(cov[kb, :3, :3]))
-        var = np.diagonal(cov[kk][:, :3, :3], axis1=1, axis2=2)
-        added = np.sqrt(np.maximum(var - ref, 0.0)).max(axis=1)
-        over = kk[added > limit]
-        if over.size:
-            out.append([sol_tau[over[0]], sol_tau[over[-1]]])
-    return np.array(out, dtype=float).reshape(-1, 2)
+def _bridge_exceeded(tau: np.ndarray, interval: np.ndarray, cov: np.ndarray, limit: float):
+    """Stretches (J, 2) inside all-source gaps where bridging adds more than `limit` of σ.
+
+    A node is bridged when neither adjacent interval holds an orientation sample; a run of
+    bridged nodes is one gap, its reference variance the smaller of the two nodes bounding
+    it (per axis). Vectorised over nodes (sparse sources make many short gaps).
+    """
+    K = tau.size
+    count = np.bincount(interval, minlength=K - 1)
+    has = np.zeros(K, dtype=bool)
+    has[:-1] |= count > 0
+    has[1:] |= count > 0
+    bridged = ~has
+    if not bridged.any():
+        return np.zeros((0, 2))
+    edges = np.diff(np.r_[0, bridged.astype(np.int8), 0])
+    first, last = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    var = np.diagonal(cov[:, :3, :3], axis1=1, axis2=2)  # (K, 3)
+    ref = np.minimum(var[np.maximum(first - 1, 0)], var[np.minimum(last + 1, K - 1)])
+    run = np.cumsum(edges[:-1] == 1) - 1  # run index of each node (valid where bridged)
+    nodes = np.flatnonzero(bridged)
+    added = np.sqrt(np.maximum(var[nodes] - ref[run[nodes]], 0.0)).max(axis=1)
+    over = nodes[added > limit]
+    if over.size == 0:
+        return np.zeros((0, 2))
+    _, start = np.unique(run[over], return_index=True)
+    stop = np.r_[start[1:], over.size] - 1
+    return np.column_stack([tau[over[start]], tau[over[stop]]])
 
 
 def solve_track(
@@ -914,18 +907,93 @@ def solve_track(
         var=sigma**2 + gy.noise_var[k] * frac * (1 - frac),
     )
     present = [int(v) for v in np.unique(src)]
-    problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present)
+    problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present, names)
     state = _initial_state(problem, t_or, len(drifting), None if _prior is None else _prior[0])
     if _prior is not None:
         state.bias[:] = _prior[1]
         state.offset[: len(drifting)] = _prior[2][:, None, :]
+        state.heading_ref[: len(drifting)] = _prior[5]
     if _build_only:
         return problem, state  # type: ignore[return-value]
     return _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or)
 
 
+def _solve(diag, upper, rhs, want_cov: bool):
+    """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½.
+
+    The unknowns span many orders of magnitude of information (at 1 kHz the gyro factor
+    gives ~1e11 rad⁻², a tilt prior ~1e4; a bias prior of 1e-9 rad/s, used to switch the bias
+    off, 1e18): unscaled, rounding in the Schur complements can push a pivot below zero
+    although A is positive definite. The scaling costs O(K n²) and returns the same
+    solution, inverse blocks and last pivot in the original variables.
+    """
+    scale = 1.0 / np.sqrt(np.diagonal(diag, axis1=1, axis2=2))  # (K, n)
+    d_s = diag * scale[:, :, None] * scale[:, None, :]
+    u_s = upper * scale[:-1, :, None] * scale[1:, None, :]
+    status, x, cov, cov_next, pivot, pivot_rhs = solve_block_tridiagonal(
+        d_s, u_s, rhs * scale, want_cov
+    )
+    last = scale[-1]
+    x = x * scale
+    cov = cov * scale[:, :, None] * scale[:, None, :]
+    cov_next = cov_next * scale[:-1, :, None] * scale[1:, None, :]
+    return status, x, cov, cov_next, pivot / np.outer(last, last), pivot_rhs / last
+
+
+def _total_offset(delta: np.ndarray, heading_ref: np.ndarray) -> np.ndarray:
+    """Whole offsets log(Rz(ψ_d) exp(δ)) (D, M, 3) from the small parts δ (D, M, 3)."""
+    out = np.empty_like(delta)
+    for d in range(delta.shape[0]):
+        rz = np.array([0.0, 0.0, math.sin(0.5 * heading_ref[d]), math.cos(0.5 * heading_ref[d])])
+        out[d] = qlog(qmul(rz, qexp(delta[d])))
+    return out
+
+
+def _recentre_heading(problem: _Problem, state: _State) -> None:
+    """Move each drifting source's mean heading offset into its exact reference ψ_d.
+
+    An AHRS without magnetometer reports heading from its power-on direction: offsets of
+    tens of degrees or more. Kept in δ they would make the Jacobian I (see
+    `_Problem._local_jacobian`) a poor one and GN slow (a 90° offset left 3 % of the IMU
+    samples gated after 8 iterations); as an exact rotation Rz(ψ_d) they cost nothing and δ
+    stays a few degrees. Done in the warm-up only, so the fixed point has a fixed ψ_d.
+    """
+    if problem.prior is not None:
+        return  # the fixed-lag prior is expressed relative to the inherited ψ_d
+    for d in range(len(problem.drifting)):
+        c = float(state.offset[d, :, 2].mean())
+        if abs(c) > HEADING_RECENTRE:
+            state.heading_ref[d] += c
+            state.offset[d, :, 2] -= c
+
+
+def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inlier mask (N,) and per-source variance scale (S,) of the χ²(3) gate.
+
+    The threshold is `GATE_THRESHOLD` × max(1, median(d²) / median of χ²(3)) per source: with
+    the stated σ right the median term is ≈ 1 and the gate is the model's; a σ stated too
+    small (e.g. a datasheet figure for another unit) would otherwise reject good samples
+    wholesale (σ half the truth: 15 % at p = 1e-4). The median ignores up to half outliers.
+    """
+    src = problem.orient.source
+    scale = np.ones(len(problem.sources))
+    for s in problem.present:
+        sel = d2[src == s]
+        scale[s] = max(1.0, float(np.median(sel)) / CHI2_3_MEDIAN)
+    mask = d2 <= GATE_THRESHOLD * scale[src]
+    if not mask.any():
+        # nothing would anchor the attitude: say so rather than fail in the factorisation
+        raise ValueError(
+            f"Every orientation sample of the track [{problem.tau[0]}, {problem.tau[-1]}] "
+            f"failed the outlier gate (smallest normalised residual {np.sqrt(d2.min()):.3g}σ)"
+        )
+    return mask, scale
+
+
 def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or):
     N = problem.orient.quat.shape[0]
+    names = problem.names
+    gate_scale = np.ones(len(problem.sources))
     D = len(problem.drifting)
     weight = np.ones(N)
     inlier = np.ones(N, dtype=bool)
@@ -936,7 +1004,7 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
     while True:
         it += 1
         diag, upper, grad = problem.assemble(state, dR, r, e, weight)
-        status, dz, cov, cov_next, _, _ = solve_block_tridiagonal(diag, upper, -grad, True)
+        status, dz, cov, cov_next, _, _ = _solve(diag, upper, -grad, True)
         if status >= 0:
             raise np.linalg.LinAlgError(
                 f"Track system not positive definite at node {status} (t = {problem.tau[status]})"
@@ -944,8 +1012,10 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
         state.quat = qmul(qexp(dz[:, :3]), state.quat)
         state.quat /= np.linalg.norm(state.quat, axis=1, keepdims=True)
         state.bias = state.bias + dz[:, 3:6]
-        state.offset[:D] += dz[:, 6:].reshape(-1, D, 3).transpose(1, 0, 2)
+        state.offset[:D] += dz[:, 6:].reshape(dz.shape[0], D, 3).transpose(1, 0, 2)
         step = float(np.abs(dz[:, :3]).max())
+        if phase == "huber" or (phase == "plain" and it <= HUBER_ITERATIONS):
+            _recentre_heading(problem, state)
         logger.debug("iteration %d (%s): step %.3g rad", it, phase, step)
         # residuals at the updated state (also the next linearisation), normalised by the
         # predicted covariance of this solve
@@ -959,28 +1029,43 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
             weight = np.minimum(1.0, HUBER_THRESHOLD / np.maximum(np.sqrt(d2), 1e-300))
             if it >= HUBER_ITERATIONS or step < HUBER_SWITCH_STEP:
                 phase = "gate"
-                inlier = d2 <= GATE_THRESHOLD
+                inlier, gate_scale = _gate(problem, d2)
                 weight = inlier.astype(float)
         else:
-            new = d2 <= GATE_THRESHOLD
+            new, gate_scale = _gate(problem, d2)
             converged = np.array_equal(new, inlier) and step < STEP_TOLERANCE
             inlier = new
             weight = inlier.astype(float)
         if converged or it >= max_iterations:
             break
+    if not converged and step > 100 * STEP_TOLERANCE:
+        logger.warning(
+            "Track solve on [%.3f, %.3f] stopped after %d iterations with a last attitude "
+            "step of %.3g rad (not converged)", problem.tau[0], problem.tau[-1], it, step,
+        )  # fmt: skip
+    if robust == "gate":
+        for src, sc in enumerate(gate_scale):
+            if sc > GATE_SCALE_WARN:
+                logger.warning(
+                    "Orientation residuals of %r are %.2f× its stated σ (median); its gate "
+                    "was widened by that factor", names[src], math.sqrt(sc),
+                )  # fmt: skip
     gy = problem.gyro
-    exceeded = _bridge_exceeded(problem.tau, t_or, cov, cov_next, gy.noise_var, max_bridge_sigma)
+    exceeded = _bridge_exceeded(problem.tau, problem.orient.interval, cov, max_bridge_sigma)
     return TrackSolution(
         node_times=problem.tau,
         node_quat=state.quat,
         node_bias=state.bias,
-        node_offset=state.offset[:D].copy(),
+        node_offset=_total_offset(state.offset[:D], state.heading_ref[:D]),
+        _delta=state.offset[:D].copy(),
+        _heading_ref=state.heading_ref[:D].copy(),
         node_cov=cov,
         node_cov_next=cov_next,
         drifting=tuple(problem.drifting),
         inlier=inlier,
         normalised_residual=np.sqrt(d2),
         iterations=it,
+        gate_scale=np.sqrt(gate_scale),
         bridge_sigma_exceeded=exceeded,
         unobservable_heading=unobservable,
         _gyro=gy,
@@ -1134,7 +1219,7 @@ class FixedLagTrackSolver:
         before, dR, bias_int = _preintegrate(problem.gyro, state, tau.size)
         r, e = problem.reference(state, before, dR, bias_int)
         diag, upper, grad = problem.assemble(state, dR, r, e, weight, upto=j)
-        status, _, _, _, pivot, pivot_rhs = solve_block_tridiagonal(diag, upper, -grad, False)
+        status, _, _, _, pivot, pivot_rhs = _solve(diag, upper, -grad, False)
         if status >= 0:
             raise np.linalg.LinAlgError(f"Marginalisation failed at node {status}")
         D = len(problem.drifting)
@@ -1144,6 +1229,7 @@ class FixedLagTrackSolver:
             state.offset[:D, j].copy(),
             0.5 * (pivot + pivot.T),
             pivot_rhs.copy(),
+            state.heading_ref[:D].copy(),
         )
         self._start = float(tau[j])
         self.marginalised_nodes += j
