@@ -28,8 +28,6 @@ from ._prepass import (
     BRIDGE_MIN_GAP,
     BRIDGE_SOURCE,
     GATED_SIGMA,
-    NO_DRIFT_PLACEHOLDER,
-    PLACEHOLDER_DRIFT,
     TrackSpan,
     bridge_samples,
     consistent,
@@ -211,11 +209,7 @@ class FixedLagFront:
             trial = [
                 SourceModel(m.sigma) if k in testable else m for k, m in enumerate(self.models)
             ]
-            names = list(self.names)
-            if all(m.drift is None for m in trial):
-                trial.append(SourceModel(1.0, PLACEHOLDER_DRIFT))
-                names.append(NO_DRIFT_PLACEHOLDER)
-            solver = self._new_solver(trial, names)
+            solver = self._new_solver(trial, self.names)
             self._feed(solver, 0, n_track, self.track_start - MAX_GYRO_GAP, g_hi)
             try:
                 sol = solver.solution()

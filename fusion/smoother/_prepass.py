@@ -35,7 +35,6 @@ from ._config import SmootherConfig
 from ._inputs import sort_merge
 from ._track import (
     MAX_GYRO_GAP,
-    DriftModel,
     GyroModel,
     SourceModel,
     TrackSolution,
@@ -71,9 +70,6 @@ BRIDGE_MIN_GAP = 0.2
 #: ``estimate_bias=False`` with the track-level model: bias prior and walk (rad/s, rad/s/√s)
 #: so small that the bias stays 0 (the model needs positive values).
 NO_BIAS_SIGMA = 1e-9
-
-NO_DRIFT_PLACEHOLDER = "(no drifting source)"
-PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
 
 #: A track-level solution that keeps fewer inliers than this, or needs a bias beyond this
 #: many prior σ's, is rejected (`implausible`): the gate's false-alarm rate is 1e-4 and a
@@ -208,11 +204,7 @@ def prepare(
                         SourceModel(m.sigma) if k in testable else m
                         for k, m in enumerate(model_list_)
                     ]
-                    trial_names = list(names)
-                    if all(m.drift is None for m in trial):  # see `model_list`
-                        trial.append(SourceModel(1.0, PLACEHOLDER_DRIFT))
-                        trial_names.append(NO_DRIFT_PLACEHOLDER)
-                    sol = _solve(args, trial, gyro, robust, trial_names, None)
+                    sol = _solve(args, trial, gyro, robust, names, None)
                     if not consistent(sol, su[a:b], testable):
                         sol = None
                 if sol is None:
@@ -383,17 +375,9 @@ def gyro_model_for(config: SmootherConfig) -> GyroModel:
 
 
 def model_list(models: Mapping[str, SourceModel]) -> tuple[list[str], list[SourceModel]]:
-    """Source names and models in the order `solve_track` indexes them.
-
-    `solve_track` needs one drifting source in its list: without one a placeholder without
-    samples is added (its offset keeps its prior and touches nothing; reported to h1).
-    """
+    """Source names and models in the order `solve_track` indexes them."""
     names = list(models)
-    out = [models[n] for n in names]
-    if all(m.drift is None for m in out):
-        names.append(NO_DRIFT_PLACEHOLDER)
-        out.append(SourceModel(1.0, PLACEHOLDER_DRIFT))
-    return names, out
+    return names, [models[n] for n in names]
 
 
 def _covered_spans(t: np.ndarray, lo: int, hi: int, gt: np.ndarray) -> list[tuple[int, int]]:
