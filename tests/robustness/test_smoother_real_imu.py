@@ -9,7 +9,6 @@ estimate must be right or flagged by its σ.
 
 import numpy as np
 import pytest
-from conftest import shared_dir
 from scipy.spatial.transform import Rotation
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
@@ -32,10 +31,10 @@ TRIALS = [
 DURATION = 60.0
 
 
-def load(name):
+def load(shared, name):
     from scipy.io import loadmat
 
-    m = loadmat(shared_dir() / "real_imu" / f"{name}.mat")
+    m = loadmat(shared / "real_imu" / f"{name}.mat")
     fs = float(m["sampling_rate"][0, 0])
     t = np.arange(m["imu_gyr"].shape[0]) / fs
     keep = t < DURATION
@@ -65,8 +64,8 @@ def user_sources(t, gyro, q_opt, seed=0):
     [{}, {"max_gap": 10.0}],
     ids=["defaults", "max_gap=10"],
 )
-def test_real_imu_right_or_flagged(name, settings):
-    t, gyro, q_opt = load(name)
+def test_real_imu_right_or_flagged(name, settings, shared):
+    t, gyro, q_opt = load(shared, name)
     cam, rates, seen = user_sources(t, gyro, q_opt)
     res = AttitudeSmoother(**settings).fit(cam, rates)
     tt = t[seen]
@@ -92,9 +91,9 @@ def test_real_imu_right_or_flagged(name, settings):
     assert unflagged.mean() <= limit, (bad.mean(), unflagged.mean())
 
 
-def test_real_imu_drifting_source_sigma_10_deg_gives_physical_rates():
+def test_real_imu_drifting_source_sigma_10_deg_gives_physical_rates(shared):
     # Issue 10 item 12: a drifting source given σ 10° returned ω of 2e17 °/s.
-    t, gyro, q_opt = load("21_undisturbed_fast_combined")
+    t, gyro, q_opt = load(shared, "21_undisturbed_fast_combined")
     cam, rates, seen = user_sources(t, gyro, q_opt)
     ts = t[seen][::3]
     drift = Rotation.from_rotvec(np.outer(np.linspace(0.0, 0.3, ts.size), [0.0, 0.0, 1.0]))
