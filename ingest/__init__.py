@@ -1,4 +1,4 @@
-"""CAN/DBC decoding, log and bus readers: bytes → sample containers.
+"""The CAN codec both ways, logs and buses: bytes ↔ sample containers.
 
 Main entry points:
 
@@ -9,6 +9,10 @@ Main entry points:
   :func:`read_log_table` gives every flag and the line accounting, :func:`log_format` the
   format of a path.
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
+* :func:`encode_orientations`, :func:`encode_vectors`, :func:`encode_rates`,
+  :func:`encode_signals` — the inverse: samples → frames of the same message set (counters,
+  E2E CRC, the sensor frame of the mounting); :func:`merge_batches` interleaves the batches of
+  several messages by time, as on one bus.
 * :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
 * :mod:`ingest.apriltag` — AprilTag camera poses from images and video (imports OpenCV, so it
   is a submodule you import explicitly: ``from ingest import apriltag``).
@@ -22,6 +26,13 @@ from ._bits import SignalLayout, extract_physical, extract_raw
 from ._bus import BusReader, add_bus_arguments, bus_from_args
 from ._crc import crc8, e2e_crc, e2e_crc_rows
 from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
+from ._encode import (
+    encode_orientations,
+    encode_rates,
+    encode_signals,
+    encode_vectors,
+    merge_batches,
+)
 from ._frames import FrameBatch, ReadProblem
 from ._logs import (
     LOG_COMPRESSIONS,
@@ -111,6 +122,10 @@ __all__ = [
     "decode_frames",
     "decode_log",
     "default_mapping",
+    "encode_orientations",
+    "encode_rates",
+    "encode_signals",
+    "encode_vectors",
     "e2e_crc",
     "e2e_crc_rows",
     "extract_physical",
@@ -118,6 +133,7 @@ __all__ = [
     "iter_log",
     "load_dbc",
     "load_mapping",
+    "merge_batches",
     "propose_mapping",
     "log_format",
     "read_log",

@@ -456,7 +456,7 @@ def encode_recording(
     samples: Iterable[OrientationSamples | RateSamples], mapping: Mapping
 ) -> FrameBatch:
     """Encode sample containers into one bus-ordered batch (message chosen by ``source``)."""
-    from replay import encode
+    import ingest as encode
 
     batches = []
     for s in samples:
@@ -481,7 +481,7 @@ def encode_tag_attitudes(tags: object, mapping: Mapping) -> FrameBatch:
     branches fit equally well), which fits the shipped signal's [0, 1.3107] range; the
     ratio itself is unbounded.
     """
-    from replay import encode
+    import ingest as encode
 
     samples = tags.samples  # type: ignore[attr-defined]
     name = _message_for(mapping, samples.source, "orientation")

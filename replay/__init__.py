@@ -1,7 +1,6 @@
 """Samples → bytes, and checks of the whole chain.
 
 * :mod:`replay.synth` — synthetic near-geodesic drives with exact truth, and sensor models.
-* :mod:`replay.encode` — sample containers → CAN frames of the shipped message set.
 * :class:`Player`, :func:`play`, :func:`iter_frames`, :func:`write_log` — frames onto a
   python-can bus with the original timing, or into any python-can log format.
 * :mod:`replay.render_tags` — rendered AprilTag images and video through known poses.

@@ -40,11 +40,17 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
-from ingest import BusError, DecodeReport, Mapping, default_mapping
-from ingest._decode import Decoder
-from ingest._frames import FrameBatch
-
-from .encode import encode_batch, encode_orientations, encode_vectors
+from ingest import (
+    BusError,
+    Decoder,
+    DecodeReport,
+    FrameBatch,
+    Mapping,
+    default_mapping,
+    encode_orientations,
+    encode_vectors,
+)
+from ingest import merge_batches as encode_batch
 
 __all__ = [
     "DEFAULT_BATCH_SIZE",

@@ -36,10 +36,17 @@ import can
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ingest import FrameBatch, Mapping, decode_frames, default_mapping
+from ingest import (
+    FrameBatch,
+    Mapping,
+    decode_frames,
+    default_mapping,
+    encode_orientations,
+    encode_rates,
+)
+from ingest import merge_batches as encode_batch
 
 from ._player import Player
-from .encode import encode_batch, encode_orientations, encode_rates
 from .live import (
     DEFAULT_OUTPUT_STEP,
     DEFAULT_RECEIVE_BUFFER,

@@ -21,8 +21,10 @@ from ingest import (
     bus_from_args,
     decode_frames,
     default_mapping,
+    encode_orientations,
+    encode_vectors,
+    merge_batches,
 )
-from replay.encode import encode_orientations, encode_vectors, merge_batches
 
 
 def _channel() -> str:

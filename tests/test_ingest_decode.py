@@ -22,11 +22,14 @@ from ingest import (
     default_mapping,
     e2e_crc,
     e2e_crc_rows,
+    encode_orientations,
+    encode_signals,
+    encode_vectors,
     extract_physical,
     load_mapping,
+    merge_batches,
 )
 from ingest._reference import decode_frames_reference
-from replay.encode import encode_orientations, encode_signals, encode_vectors, merge_batches
 
 FILES = Path(__file__).parent / "files" / "ingest"
 BITFIELDS = cantools.database.load_file(str(FILES / "bitfields.dbc"))

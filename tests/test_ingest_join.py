@@ -299,8 +299,7 @@ def test_lost_frames_never_mix_cycles(tmp_path, seed):
 def test_join_counter_keeps_time_frames_with_their_samples():
     """Shipped set: a time frame with another counter than its sample frame is not joined."""
     from fusion import OrientationSamples
-    from ingest import default_mapping
-    from replay.encode import encode_orientations, encode_signals, merge_batches
+    from ingest import default_mapping, encode_orientations, encode_signals, merge_batches
 
     sensor, receive = default_mapping(timestamps="sensor"), default_mapping()
     assert sensor.messages["IMU_QUAT"].join_counter

@@ -19,9 +19,11 @@ from ingest import (
     decode_frames,
     decode_log,
     default_mapping,
+    encode_orientations,
+    encode_vectors,
+    merge_batches,
     read_log,
 )
-from replay.encode import encode_orientations, encode_vectors, merge_batches
 
 FILES = Path(__file__).parent / "files" / "ingest"
 CANDUMP_MSG = "not a candump -L record '(<seconds>) <channel> <3 or 8 hex id>#<hex byte pairs>'"

@@ -260,8 +260,7 @@ def test_unit_of_the_wrong_dimension_is_not_accepted():
 
 def test_several_quantities_from_one_message_count_each_frame_once(tmp_path):
     """Two entries read IMU_QUAT: a frame is decoded if either used it, rejected once else."""
-    from ingest import default_mapping
-    from replay.encode import encode_signals
+    from ingest import default_mapping, encode_signals
 
     shipped = default_mapping()
     body = (

@@ -25,9 +25,15 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from fusion import OrientationSamples
-from ingest import decode_frames, default_mapping, read_log
+from ingest import (
+    decode_frames,
+    default_mapping,
+    encode_orientations,
+    encode_vectors,
+    merge_batches,
+    read_log,
+)
 from ingest._reference import decode_frames_reference
-from replay.encode import encode_orientations, encode_vectors, merge_batches
 
 
 def make_batch(n_frames: int, fd: bool):

@@ -30,8 +30,14 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from fusion import OrientationSamples
-from ingest import decode_log, default_mapping, read_log
-from replay.encode import encode_orientations, encode_vectors, merge_batches
+from ingest import (
+    decode_log,
+    default_mapping,
+    encode_orientations,
+    encode_vectors,
+    merge_batches,
+    read_log,
+)
 
 
 def make_batch(n_frames: int):

@@ -14,9 +14,17 @@ from scipy.spatial.transform import Rotation
 
 import ingest._log_text as log_text
 from fusion import OrientationSamples
-from ingest import Reason, decode_log, default_mapping, iter_log, read_log
+from ingest import (
+    Reason,
+    decode_log,
+    default_mapping,
+    encode_orientations,
+    encode_vectors,
+    iter_log,
+    merge_batches,
+    read_log,
+)
 from ingest._logs import MAX_TIMESTAMP_JUMP, TIMESTAMP_WINDOW, implausible_times
-from replay.encode import encode_orientations, encode_vectors, merge_batches
 
 
 def _messages(n=60, t0=1.0):

@@ -1,4 +1,4 @@
-"""Samples → CAN frames: the inverse of :mod:`ingest`'s decoder.
+"""Samples → CAN frames: the inverse of :class:`ingest.Decoder`, over the same mapping.
 
 Builds payload arrays with numpy (bit insertion, counters, vectorised E2E CRC) and only then
 makes one :class:`can.Message` per row. Every quantity is expressed in the sensor frame of the
@@ -13,18 +13,18 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion import OrientationSamples, RateSamples
-from ingest._bits import SignalLayout, insert_raw, physical_to_raw
-from ingest._crc import e2e_crc_rows
-from ingest._frames import FrameBatch
-from ingest._mapping import Mapping, MessageMapping
+
+from ._bits import SignalLayout, insert_raw, physical_to_raw
+from ._crc import e2e_crc_rows
+from ._frames import FrameBatch
+from ._mapping import Mapping, MessageMapping
 
 __all__ = [
-    "encode_batch",
-    "encode_messages",
     "encode_orientations",
     "encode_rates",
     "encode_signals",
     "encode_vectors",
+    "merge_batches",
 ]
 
 
@@ -237,13 +237,3 @@ def merge_batches(batches: list[FrameBatch]) -> FrameBatch:
         locations=np.arange(ts.size, dtype=np.int64),
         origin="<encoded>",
     )
-
-
-def encode_batch(batches: list[FrameBatch]) -> FrameBatch:
-    """Alias of :func:`merge_batches`: one bus-ordered batch from several messages."""
-    return merge_batches(batches)
-
-
-def encode_messages(batch: FrameBatch) -> list:
-    """The batch as a list of :class:`can.Message` (FD for payloads over 8 bytes)."""
-    return batch.to_messages()
