@@ -35,8 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ingest import FrameBatch, LogReadError, ReadProblem, iter_log, read_log
-from ingest._logs import LOG_READERS
+from ingest import LOG_READERS, FrameBatch, LogReadError, ReadProblem, iter_log, read_log
 
 __all__ = ["STREAM_STOP_SLACK", "log_time_range", "problem_position", "read_window"]
 

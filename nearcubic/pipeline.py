@@ -149,7 +149,7 @@ def decode_logs(
     """
     if not paths:
         raise ValueError("Expected at least one log file in `paths`, got none")
-    from ingest._logs import LOG_READERS
+    from ingest import LOG_READERS
 
     for p in paths:  # check every suffix first: fail before minutes of reading
         suffix = Path(p).suffix.lower()

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from fusion import Geodesic, NearlyCubicSpline
-from fusion._paper_examples import (
+from fusion.baselines import CayleyChartSpline
+from fusion.paper_examples import (
     EXAMPLE_6_1_J_CHART_SEGMENTS_PRINTED,
     EXAMPLE_6_1_J_NEARLY_CUBIC_SEGMENTS_PRINTED,
     example_6_1,
 )
-from fusion.baselines import CayleyChartSpline
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion import OrientationSamples, RateSamples
-from fusion._quat import qconj, qexp, qlog, qmul
+from fusion.quaternion import qconj, qexp, qlog, qmul
 
 from . import _quat
 from ._truth import Trajectory
