@@ -7,7 +7,8 @@ Main entry points:
 * :func:`read_log`, :func:`decode_log` — log files (:data:`LOG_READERS`, ``.gz`` too): fast
   compiled readers for the text formats with python-can's semantics, python-can's for BLF/MF4;
   :func:`read_log_table` gives every flag and the line accounting, :func:`log_format` the
-  format of a path.
+  format of a path; :func:`write_log` writes frames in any format of :data:`LOG_WRITERS`
+  (python-can's writers, atomically), each format's reader and writer in one :class:`LogFormat`.
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
 * :func:`encode_orientations`, :func:`encode_vectors`, :func:`encode_rates`,
   :func:`encode_signals` — the inverse: samples → frames of the same message set (counters,
@@ -37,6 +38,7 @@ from ._frames import FrameBatch, ReadProblem
 from ._logs import (
     LOG_COMPRESSIONS,
     LOG_READERS,
+    LOG_WRITERS,
     MAX_TIMESTAMP_JUMP,
     TIMESTAMP_WINDOW,
     LogFormat,
@@ -46,6 +48,7 @@ from ._logs import (
     read_log,
     read_log_table,
     register_log_format,
+    write_log,
 )
 from ._mapping import (
     DEFAULT_JOIN_MAX_AGE,
@@ -87,6 +90,7 @@ __all__ = [
     "KINDS",
     "LOG_COMPRESSIONS",
     "LOG_READERS",
+    "LOG_WRITERS",
     "SIGNAL_PATTERNS",
     "UNIT_SPELLINGS",
     "MAX_TIMESTAMP_JUMP",
@@ -140,4 +144,5 @@ __all__ = [
     "read_log_table",
     "register_log_format",
     "unit_scale",
+    "write_log",
 ]

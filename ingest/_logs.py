@@ -1,8 +1,11 @@
-"""Reading CAN log files into arrays, every record accounted for.
+"""Reading CAN log files into arrays, every record accounted for, and writing them.
 
 Formats are looked up in :data:`LOG_READERS` (suffix → :class:`LogFormat`), never by
 if/elif; a compression suffix from :data:`LOG_COMPRESSIONS` (``.gz``) may follow the format's
-(``drive.asc.gz``), as python-can's ``LogReader`` allows.
+(``drive.asc.gz``), as python-can's ``LogReader`` allows. A :class:`LogFormat` holds a
+format's reader and its writer together, as python-can's ``can/io/<format>.py`` does;
+:data:`LOG_WRITERS` is the same registry for writing (the readable formats plus python-can's
+write-only ``.db`` and ``.txt``), used by :func:`write_log`.
 
 * Text formats (.asc, .log, .csv, .trc) are parsed block-wise by compiled kernels with the
   exact semantics of python-can's readers (:mod:`ingest._log_text`, :mod:`ingest._log_formats`):
@@ -12,6 +15,10 @@ if/elif; a compression suffix from :data:`LOG_COMPRESSIONS` (``.gz``) may follow
 * Binary formats (.blf, .mf4) are read by python-can's readers. They cannot resynchronise
   after a broken block: an exception stops reading and is recorded with the frame index
   reached; a BLF file shorter than its header says is reported as truncated.
+* Writing (:func:`write_log`) goes through python-can's writers (:class:`can.Logger`), into a
+  temporary file beside the target that is fsynced and renamed over it only when complete. A
+  frame the format cannot store (CAN FD where :attr:`LogFormat.writes_fd` is false, remote or
+  error frames where :attr:`LogFormat.writes_remote_error` is) raises instead of being lost.
 * Frame times, all formats: a NaN/±inf timestamp is a ``non-finite timestamp`` problem; a
   timestamp farther than :data:`MAX_TIMESTAMP_JUMP` from the median of the
   :data:`TIMESTAMP_WINDOW` frames either side (in file order) is an ``implausible timestamp``
@@ -29,7 +36,8 @@ from __future__ import annotations
 import gzip
 import logging
 import os
-from collections.abc import Callable, Iterator
+import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,6 +54,7 @@ from .exceptions import LogFormatError, LogReadError
 __all__ = [
     "LOG_COMPRESSIONS",
     "LOG_READERS",
+    "LOG_WRITERS",
     "MAX_TIMESTAMP_JUMP",
     "TIMESTAMP_WINDOW",
     "LogFormat",
@@ -55,6 +64,7 @@ __all__ = [
     "read_log",
     "read_log_table",
     "register_log_format",
+    "write_log",
 ]
 
 log = logging.getLogger(__name__)
@@ -77,29 +87,63 @@ class LogFormat:
     Attributes
     ----------
     name : str
-    reader : type
+    reader : type or None
         python-can ``MessageReader`` class: the reader itself (binary formats) or the
-        reference whose semantics the fast parser has (text formats).
+        reference whose semantics the fast parser has (text formats). None for a format
+        that is only written (it is then in :data:`LOG_WRITERS` only).
     text : bool
         Line-based or binary.
     parser : callable() -> TextParser, optional
         Text formats: a fresh line parser per file (see :mod:`ingest._log_formats`).
+    writer : type, optional
+        python-can ``MessageWriter`` class that :class:`can.Logger` picks for the suffix;
+        None: the format is not written.
+    writes_fd : bool
+        Whether the writer stores CAN FD frames. False for CSV and SQLite (no FD column: the
+        frame would come back classic with >8 data bytes) and TRC (the writer drops FD frames
+        with a warning); :func:`write_log` refuses such a frame instead of losing it.
+    writes_remote_error : bool
+        Whether the writer stores remote and error frames (the TRC writer drops them).
     """
 
     name: str
-    reader: type
+    reader: type | None
     text: bool
     parser: Callable[[], TextParser] | None = None
+    writer: type | None = None
+    writes_fd: bool = True
+    writes_remote_error: bool = True
 
 
 #: Registered log formats by lower-case suffix (``".asc"``). Add with :func:`register_log_format`.
 LOG_READERS: dict[str, LogFormat] = {
-    ".asc": LogFormat("Vector ASC", can.ASCReader, True, AscParser),
-    ".log": LogFormat("candump -L", can.CanutilsLogReader, True, CandumpParser),
-    ".csv": LogFormat("python-can CSV", can.CSVReader, True, CsvParser),
-    ".trc": LogFormat("PEAK TRC", can.TRCReader, True, TrcParser),
-    ".blf": LogFormat("Vector BLF", can.BLFReader, False),
-    ".mf4": LogFormat("ASAM MDF4", can.MF4Reader, False),
+    ".asc": LogFormat("Vector ASC", can.ASCReader, True, AscParser, can.ASCWriter),
+    ".log": LogFormat(
+        "candump -L", can.CanutilsLogReader, True, CandumpParser, can.CanutilsLogWriter
+    ),
+    ".csv": LogFormat(
+        "python-can CSV", can.CSVReader, True, CsvParser, can.CSVWriter, writes_fd=False
+    ),
+    ".trc": LogFormat(
+        "PEAK TRC",
+        can.TRCReader,
+        True,
+        TrcParser,
+        can.TRCWriter,
+        writes_fd=False,
+        writes_remote_error=False,
+    ),
+    ".blf": LogFormat("Vector BLF", can.BLFReader, False, writer=can.BLFWriter),
+    ".mf4": LogFormat("ASAM MDF4", can.MF4Reader, False, writer=can.MF4Writer),
+}
+
+#: Log formats :func:`write_log` writes, by lower-case suffix: the same :class:`LogFormat`
+#: entries as :data:`LOG_READERS` (reader and writer of a format together) plus python-can's
+#: write-only formats. Add with :func:`register_log_format`.
+LOG_WRITERS: dict[str, LogFormat] = {
+    **LOG_READERS,
+    ".db": LogFormat("SQLite", None, False, writer=can.SqliteWriter, writes_fd=False),
+    ".txt": LogFormat("python-can printer", None, True, writer=can.Printer),
 }
 
 #: Compression suffixes a log's name may end with (after the format's suffix): opener(path)
@@ -108,10 +152,15 @@ LOG_COMPRESSIONS: dict[str, Callable[[str], object]] = {".gz": lambda p: gzip.op
 
 
 def register_log_format(suffix: str, fmt: LogFormat) -> None:
-    """Register (or replace) the reader for `suffix` (e.g. ``".asc"``)."""
+    """Register (or replace) the format of `suffix` (e.g. ``".asc"``): in :data:`LOG_READERS`
+    if it has a reader, in :data:`LOG_WRITERS` if it has a writer."""
     if not suffix.startswith("."):
         raise ValueError(f"Expected `suffix` to start with '.', got {suffix!r}")
-    LOG_READERS[suffix.lower()] = fmt
+    for registry, side in ((LOG_READERS, fmt.reader), (LOG_WRITERS, fmt.writer)):
+        if side is not None:
+            registry[suffix.lower()] = fmt
+        else:
+            registry.pop(suffix.lower(), None)
 
 
 def _resolve(path: Path) -> tuple[LogFormat, Callable[[str], object] | None]:
@@ -616,3 +665,97 @@ class _PartView:
         self.dlc = part["dlc"]
         self.length = part["length"]
         self.data = part["data"]
+
+
+def _writer_format(path: Path) -> tuple[str, LogFormat]:
+    """The suffix and :class:`LogFormat` writing `path` (a ``.gz`` after it allowed)."""
+    suffixes = [x.lower() for x in path.suffixes]
+    suffix = suffixes[-1] if suffixes else ""
+    if suffix in LOG_COMPRESSIONS and len(suffixes) >= 2:
+        suffix = suffixes[-2]
+    try:
+        return suffix, LOG_WRITERS[suffix]
+    except KeyError:
+        known = ", ".join(sorted(LOG_WRITERS))
+        raise LogFormatError(
+            f"no writer for log file {str(path)!r}: suffix {suffix!r} is not one of {known}"
+        ) from None
+
+
+def _storable(msgs: Iterable[can.Message], suffix: str, fmt: LogFormat, path: Path):
+    """`msgs`, raising ``ValueError`` at the first frame the format cannot store."""
+    for count, msg in enumerate(msgs):
+        if not fmt.writes_fd and msg.is_fd:
+            raise ValueError(
+                f"Frame {count} (id 0x{msg.arbitration_id:X}) is CAN FD, which the "
+                f"{suffix!r} format cannot store; use .blf, .asc, .log or .mf4 "
+                f"(path {str(path)!r})"
+            )
+        if not fmt.writes_remote_error and (msg.is_remote_frame or msg.is_error_frame):
+            kind = "a remote" if msg.is_remote_frame else "an error"
+            raise ValueError(
+                f"Frame {count} (id 0x{msg.arbitration_id:X}) is {kind} frame, which "
+                f"the {suffix!r} format cannot store (path {str(path)!r})"
+            )
+        yield msg
+
+
+def write_log(messages: FrameBatch | Iterable[can.Message], path: str | os.PathLike) -> int:
+    """Write frames to a log file in the format of its suffix (:data:`LOG_WRITERS`), atomically.
+
+    Parameters
+    ----------
+    messages : FrameBatch or iterable of can.Message
+        Frames in the order to write, with their timestamps (a batch via
+        :meth:`FrameBatch.to_messages`). An iterator is consumed lazily, one frame at a time.
+    path : str or os.PathLike
+        Output file; .asc .blf .log .csv .trc .mf4 .db .txt, optionally + .gz (not for .blf
+        and .db). Resolution of the stored timestamps: 1 ns for .blf, float64 for .csv, .mf4
+        and .db, 1 µs for .asc, .log and .trc (.asc stores times relative to the first frame;
+        python-can reads them back relative by default). Parent folders are created.
+
+    Returns
+    -------
+    int
+        Number of frames written.
+
+    Raises
+    ------
+    LogFormatError
+        Unknown suffix.
+    ValueError
+        A frame the format cannot store (CAN FD in .csv, .trc, .db; remote or error frames in
+        .trc), naming the frame. The file is written atomically (temporary file beside it,
+        fsync, rename), so on any error the previous file at `path` is untouched and nothing
+        partial is left.
+    """
+    out_path = Path(path)
+    suffix, fmt = _writer_format(out_path)
+    msgs = messages.to_messages() if isinstance(messages, FrameBatch) else messages
+    # Atomic: python-can writes a temporary file beside the target (same suffixes, so the
+    # same writer), which is fsynced and renamed over it only when complete. A failure or
+    # Ctrl-C leaves the previous file as it was and no partial one.
+    tail = "".join(out_path.suffixes[-2:]) if suffix != out_path.suffix.lower() else out_path.suffix
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    # No other dots in the name: python-can's .gz writer wants exactly two suffixes.
+    stem = out_path.name[: len(out_path.name) - len(tail)].replace(".", "_")
+    fd, tmp_name = tempfile.mkstemp(dir=out_path.parent, prefix=f".{stem}-", suffix=tail)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    count = 0
+    try:
+        with can.Logger(tmp) as writer:
+            for msg in _storable(msgs, suffix, fmt, out_path):
+                writer.on_message_received(msg)
+                count += 1
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a log is an ordinary file
+        os.replace(tmp, out_path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    log.debug("Wrote %d frames to %s", count, out_path)
+    return count

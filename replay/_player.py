@@ -26,7 +26,6 @@ import logging
 import math
 import os
 import pathlib
-import tempfile
 import threading
 import time
 from collections.abc import Callable, Generator, Iterable, Iterator
@@ -84,13 +83,6 @@ TimestampMode = Literal["log", "wall"]
 #: ``progress(frames_done, log_seconds_done)``: frames handed to the bus (or the log writer) so
 #: far, and the log time of the latest one relative to the first frame played.
 ProgressCallback = Callable[[int, float], None]
-
-# Log formats whose python-can writers cannot store a CAN FD frame: CSV and SQLite have no FD
-# column (the frame would come back as a classic frame with >8 data bytes), the TRC writer
-# drops FD frames with a warning. We refuse instead of losing data.
-_SUFFIXES_WITHOUT_FD: Final[frozenset[str]] = frozenset({".csv", ".trc", ".db"})
-# The TRC writer also drops remote and error frames.
-_SUFFIXES_WITHOUT_REMOTE_OR_ERROR: Final[frozenset[str]] = frozenset({".trc"})
 
 Source = str | os.PathLike[str] | Iterable[can.Message]
 
@@ -662,13 +654,6 @@ def play(
     )
 
 
-def _format_suffix(path: pathlib.Path) -> str:
-    suffixes = [s.lower() for s in path.suffixes]
-    if len(suffixes) >= 2 and suffixes[-1] == ".gz":
-        return suffixes[-2]
-    return suffixes[-1] if suffixes else ""
-
-
 def write_log(
     source: Source,
     path: str | os.PathLike[str],
@@ -682,18 +667,20 @@ def write_log(
 ) -> int:
     """Write frames to a log file in any format python-can writes, keeping their timestamps.
 
-    The timestamps are the log timestamps from :func:`iter_frames` (loop offsets included);
-    there is no speed factor: a log is a record of times, not of a playback.
+    :func:`iter_frames` (window, loops) into :func:`ingest.write_log` (the format's writer,
+    atomic). The timestamps are the log timestamps from :func:`iter_frames` (loop offsets
+    included); there is no speed factor: a log is a record of times, not of a playback.
 
     Parameters
     ----------
     source, start, stop, loops, loop_gap
         As for :func:`iter_frames`; ``loops`` must be finite.
     path : str or os.PathLike
-        Output file; :class:`can.Logger` picks the writer by suffix (.asc .blf .log .csv .trc
-        .mf4 .db .txt, optionally + .gz). Resolution of the stored timestamps: 1 ns for .blf,
-        float64 for .csv, .mf4 and .db, 1 µs for .asc, .log and .trc (.asc stores times
-        relative to the first frame; python-can reads them back relative by default).
+        Output file, as for :func:`ingest.write_log`: the writer of its suffix in
+        :data:`ingest.LOG_WRITERS` (.asc .blf .log .csv .trc .mf4 .db .txt, optionally +
+        .gz). Resolution of the stored timestamps: 1 ns for .blf, float64 for .csv, .mf4
+        and .db, 1 µs for .asc, .log and .trc (.asc stores times relative to the first
+        frame; python-can reads them back relative by default).
     progress, progress_interval
         As for :class:`Player`.
 
@@ -704,66 +691,42 @@ def write_log(
 
     Raises
     ------
+    ingest.LogFormatError
+        Unknown suffix.
     ValueError
         For an infinite ``loops``, or a frame the format cannot store (CAN FD in .csv, .trc,
         .db; remote or error frames in .trc), naming the frame. The file is written
         atomically (temporary file, fsync, rename), so on any error the previous file at
         `path` is untouched and nothing partial is left.
     """
+    from ingest import write_log as write_frames
+
     if loops is None:
         raise ValueError("Expected `loops` to be a finite int >= 1 when writing a log, got None")
-    out_path = pathlib.Path(path)
-    suffix = _format_suffix(out_path)
-    no_fd = suffix in _SUFFIXES_WITHOUT_FD
-    no_special = suffix in _SUFFIXES_WITHOUT_REMOTE_OR_ERROR
     frames = iter_frames(source, start=start, stop=stop, loops=loops, loop_gap=loop_gap)
     count = 0
     t0_log = rel = 0.0
     clock = time.perf_counter
     next_progress = clock() + progress_interval
-    # Atomic: python-can writes a temporary file beside the target (same suffixes, so the
-    # same writer), which is fsynced and renamed over it only when complete. A failure or
-    # Ctrl-C leaves the previous file as it was and no partial one.
-    tail = "".join(out_path.suffixes[-2:]) if suffix != out_path.suffix.lower() else out_path.suffix
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=out_path.parent, prefix=f".{out_path.name}.", suffix=tail)
-    os.close(fd)
-    tmp = pathlib.Path(tmp_name)
+
+    def counted() -> Iterator[can.Message]:
+        nonlocal count, t0_log, rel, next_progress
+        for msg in frames:
+            if count == 0:
+                t0_log = msg.timestamp
+            rel = msg.timestamp - t0_log
+            yield msg
+            # Resumed: the writer has stored `msg`.
+            count += 1
+            if progress is not None and clock() >= next_progress:
+                progress(count, rel)
+                next_progress = clock() + progress_interval
+
     try:
-        with can.Logger(tmp) as writer:
-            for msg in frames:
-                if no_fd and msg.is_fd:
-                    raise ValueError(
-                        f"Frame {count} (id 0x{msg.arbitration_id:X}) is CAN FD, which the "
-                        f"{suffix!r} format cannot store; use .blf, .asc, .log or .mf4 "
-                        f"(path {str(out_path)!r})"
-                    )
-                if no_special and (msg.is_remote_frame or msg.is_error_frame):
-                    kind = "a remote" if msg.is_remote_frame else "an error"
-                    raise ValueError(
-                        f"Frame {count} (id 0x{msg.arbitration_id:X}) is {kind} frame, which "
-                        f"the {suffix!r} format cannot store (path {str(out_path)!r})"
-                    )
-                if count == 0:
-                    t0_log = msg.timestamp
-                rel = msg.timestamp - t0_log
-                writer.on_message_received(msg)
-                count += 1
-                if progress is not None and clock() >= next_progress:
-                    progress(count, rel)
-                    next_progress = clock() + progress_interval
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a log is an ordinary file
-        os.replace(tmp, out_path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        written = write_frames(counted(), path)
     finally:
         frames.close()
-    if progress is not None and count:
-        progress(count, rel)
-    _log.info("Wrote %d frames (%.3f s of log) to %s", count, rel, out_path)
-    return count
+    if progress is not None and written:
+        progress(written, rel)
+    _log.info("Wrote %d frames (%.3f s of log) to %s", written, rel, path)
+    return written
