@@ -10,18 +10,16 @@ remapping the ideal image. Blur (optics) then Gaussian noise (sensor) are added 
 Frames and conventions are those of `ingest.apriltag` (OpenCV camera frame, tag frame x right,
 y up, z out of the printed face; pixel centres at integer coordinates).
 
-Command line (writes the demo clip in ``recordings/apriltag/``)::
+The demo clip in ``recordings/apriltag/`` is :func:`render_demo_clip`; its command line is
+``nearcubic render-tags`` (:mod:`nearcubic._cli.render_tags`)::
 
-    python -m replay.render_tags --out recordings/apriltag --seconds 2 --fps 15
+    python -m nearcubic render-tags --out recordings/apriltag --seconds 4 --fps 15
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
-import sys
-from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
@@ -34,6 +32,7 @@ __all__ = [
     "camera_poses",
     "demo_config",
     "demo_drive",
+    "render_demo_clip",
     "render_frame",
     "render_frames",
     "write_image_sequence",
@@ -363,35 +362,36 @@ def demo_drive(times: np.ndarray) -> tuple[Rotation, np.ndarray]:
     return rot, pos
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Render the demo clip: video, config, truth and the command that made them."""
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, default=Path("recordings/apriltag"))
-    ap.add_argument("--seconds", type=float, default=2.0)
-    ap.add_argument("--fps", type=float, default=15.0)
-    ap.add_argument("--width", type=int, default=640)
-    ap.add_argument("--height", type=int, default=480)
-    ap.add_argument("--noise", type=float, default=1.5, help="sensor noise, grey levels")
-    ap.add_argument("--blur", type=float, default=0.6, help="optical blur σ, pixels")
-    ap.add_argument("--quality", type=int, default=85, help="MJPG quality 0–100")
-    ap.add_argument("--seed", type=int, default=0)
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = ap.parse_args(argv)
-    config = demo_config(args.width, args.height)
-    times = np.arange(round(args.seconds * args.fps)) / args.fps
+def render_demo_clip(
+    out: str | Path,
+    *,
+    seconds: float = 2.0,
+    fps: float = 15.0,
+    width: int = 640,
+    height: int = 480,
+    noise: float = 1.5,
+    blur: float = 0.6,
+    quality: int = 85,
+    seed: int = 0,
+) -> tuple[Path, int]:
+    """Render the demo clip into folder `out`: ``tags.avi``, ``camera.toml``, ``truth.csv``.
+
+    The camera of :func:`demo_config` (`width` × `height` px) rides :func:`demo_drive` for
+    `seconds` at `fps`; `noise` is the sensor noise σ (grey levels), `blur` the optical blur
+    σ (px), `quality` the MJPG quality (0–100), `seed` the noise generator's seed.
+
+    Returns
+    -------
+    (Path, int)
+        The video's path and its number of frames.
+    """
+    out = Path(out)
+    config = demo_config(width, height)
+    times = np.arange(round(seconds * fps)) / fps
     rot, pos = demo_drive(times)
-    frames = render_frames(
-        config, rot, pos, seed=args.seed, noise_sigma=args.noise, blur_sigma=args.blur
-    )
-    args.out.mkdir(parents=True, exist_ok=True)
-    video = write_video(args.out / "tags.avi", frames, args.fps, quality=args.quality, times=times)
-    (args.out / "camera.toml").write_text(config.to_toml())
-    write_truth(args.out / "truth.csv", times, rot, pos)
-    cmd = "python -m replay.render_tags " + " ".join(argv)
-    (args.out / "COMMAND.txt").write_text(f"{cmd.strip()}\n# resolved arguments: {vars(args)}\n")
-    print(f"wrote {video} ({video.stat().st_size} bytes, {len(frames)} frames)")  # CLI output
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    frames = render_frames(config, rot, pos, seed=seed, noise_sigma=noise, blur_sigma=blur)
+    out.mkdir(parents=True, exist_ok=True)
+    video = write_video(out / "tags.avi", frames, fps, quality=quality, times=times)
+    (out / "camera.toml").write_text(config.to_toml())
+    write_truth(out / "truth.csv", times, rot, pos)
+    return video, len(frames)
