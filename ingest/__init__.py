@@ -1,4 +1,4 @@
-"""CAN/DBC decoding, log and bus readers: bytes → sample containers.
+"""The CAN codec both ways, logs and buses: bytes ↔ sample containers.
 
 Main entry points:
 
@@ -7,8 +7,13 @@ Main entry points:
 * :func:`read_log`, :func:`decode_log` — log files (:data:`LOG_READERS`, ``.gz`` too): fast
   compiled readers for the text formats with python-can's semantics, python-can's for BLF/MF4;
   :func:`read_log_table` gives every flag and the line accounting, :func:`log_format` the
-  format of a path.
+  format of a path; :func:`write_log` writes frames in any format of :data:`LOG_WRITERS`
+  (python-can's writers, atomically), each format's reader and writer in one :class:`LogFormat`.
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
+* :func:`encode_orientations`, :func:`encode_vectors`, :func:`encode_rates`,
+  :func:`encode_signals` — the inverse: samples → frames of the same message set (counters,
+  E2E CRC, the sensor frame of the mounting); :func:`merge_batches` interleaves the batches of
+  several messages by time, as on one bus.
 * :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
 * :mod:`ingest.apriltag` — AprilTag camera poses from images and video (imports OpenCV, so it
   is a submodule you import explicitly: ``from ingest import apriltag``).
@@ -22,10 +27,18 @@ from ._bits import SignalLayout, extract_physical, extract_raw
 from ._bus import BusReader, add_bus_arguments, bus_from_args
 from ._crc import crc8, e2e_crc, e2e_crc_rows
 from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
+from ._encode import (
+    encode_orientations,
+    encode_rates,
+    encode_signals,
+    encode_vectors,
+    merge_batches,
+)
 from ._frames import FrameBatch, ReadProblem
 from ._logs import (
     LOG_COMPRESSIONS,
     LOG_READERS,
+    LOG_WRITERS,
     MAX_TIMESTAMP_JUMP,
     TIMESTAMP_WINDOW,
     LogFormat,
@@ -35,6 +48,7 @@ from ._logs import (
     read_log,
     read_log_table,
     register_log_format,
+    write_log,
 )
 from ._mapping import (
     DEFAULT_JOIN_MAX_AGE,
@@ -76,6 +90,7 @@ __all__ = [
     "KINDS",
     "LOG_COMPRESSIONS",
     "LOG_READERS",
+    "LOG_WRITERS",
     "SIGNAL_PATTERNS",
     "UNIT_SPELLINGS",
     "MAX_TIMESTAMP_JUMP",
@@ -111,6 +126,10 @@ __all__ = [
     "decode_frames",
     "decode_log",
     "default_mapping",
+    "encode_orientations",
+    "encode_rates",
+    "encode_signals",
+    "encode_vectors",
     "e2e_crc",
     "e2e_crc_rows",
     "extract_physical",
@@ -118,10 +137,12 @@ __all__ = [
     "iter_log",
     "load_dbc",
     "load_mapping",
+    "merge_batches",
     "propose_mapping",
     "log_format",
     "read_log",
     "read_log_table",
     "register_log_format",
     "unit_scale",
+    "write_log",
 ]
