@@ -60,9 +60,11 @@ def test_run_figure_has_every_panel_legend_unit_and_truth(bundled_run):
     assert {"roll", "pitch", "truth"} <= set(legends["roll, pitch (°)\nZYX"])
     assert {"ωx", "ωy", "ωz", "truth"} <= set(legends["ω body (°/s)"])
     assert {"αx", "αy", "αz", "truth"} <= set(legends["α body (°/s²)"])
-    # Today's smoother rows carry no σ: no band, and the legend says so.
-    assert not any(isinstance(c, PolyCollection) for c in _axis(fig, "ω body").collections)
-    assert any(t.startswith("±1σ: no σ of ω") for t in legends["ω body (°/s)"])
+    # The smoother's rows carry σ (attitude and ω): a ±1σ band per axis, named in the legend.
+    bands = [c for c in _axis(fig, "ω body").collections if isinstance(c, PolyCollection)]
+    assert len(bands) == 3
+    assert {"ωx ±1σ", "ωy ±1σ", "ωz ±1σ"} <= set(legends["ω body (°/s)"])
+    assert not any(t.startswith("±1σ: no σ") for t in legends["ω body (°/s)"])
     # The error trace is the real error: its RMS agrees with the truth comparison of
     # `smooth` (README: 0.029° on this drive), well below the IMU's 0.2° noise.
     rms_text = next(t for t in legends["attitude error (°)"] if t.startswith("RMS"))
