@@ -6,7 +6,10 @@ Main entry points:
   :func:`propose_mapping` — a mapping proposal for your own DBC (``nearcubic map``).
 * :func:`read_log`, :func:`decode_log` — log files through python-can (:data:`LOG_READERS`).
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
-* :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
+* :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses;
+  :func:`set_receive_buffer`, :func:`receive_drops` — kernel receive buffer and drop counter
+  of socket-based buses; :class:`LoopbackBus` — a test/bench link between two processes
+  over 127.0.0.1.
 * :mod:`ingest.apriltag` — AprilTag camera poses from images and video (imports OpenCV, so it
   is a submodule you import explicitly: ``from ingest import apriltag``).
 """
@@ -16,11 +19,19 @@ from __future__ import annotations
 from pathlib import Path
 
 from ._bits import SignalLayout, extract_physical, extract_raw
-from ._bus import BusReader, add_bus_arguments, bus_from_args
+from ._bus import (
+    DEFAULT_RECEIVE_BUFFER,
+    BusReader,
+    add_bus_arguments,
+    bus_from_args,
+    receive_drops,
+    set_receive_buffer,
+)
 from ._crc import crc8, e2e_crc, e2e_crc_rows
 from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
 from ._frames import FrameBatch, ReadProblem
 from ._logs import LOG_READERS, LogFormat, iter_log, read_log, register_log_format
+from ._loopback import LOOPBACK_HOST, LoopbackBus, LoopbackListener
 from ._mapping import (
     DEFAULT_JOIN_MAX_AGE,
     DEFAULT_MAX_SKEW,
@@ -48,8 +59,10 @@ __all__ = [
     "DEFAULT_JOIN_MAX_AGE",
     "DEFAULT_MAX_SKEW",
     "DEFAULT_NORM_TOLERANCE",
+    "DEFAULT_RECEIVE_BUFFER",
     "KINDS",
     "LOG_READERS",
+    "LOOPBACK_HOST",
     "SIGNAL_PATTERNS",
     "UNIT_SPELLINGS",
     "AccelerationSamples",
@@ -63,6 +76,8 @@ __all__ = [
     "LogFormat",
     "LogFormatError",
     "LogReadError",
+    "LoopbackBus",
+    "LoopbackListener",
     "Mapping",
     "MappingError",
     "MessageMapping",
@@ -87,6 +102,8 @@ __all__ = [
     "load_mapping",
     "propose_mapping",
     "read_log",
+    "receive_drops",
     "register_log_format",
+    "set_receive_buffer",
     "unit_scale",
 ]

@@ -4,12 +4,18 @@ The bus is created by :func:`can.Bus`, so python-can's configuration resolution 
 explicit arguments first, then environment (``CAN_INTERFACE``, ``CAN_CHANNEL``, ...), then
 config files (``can.rc``/``~/.canrc``, section chosen by ``--bus-context``). Sample times are
 the bus's receive timestamps (unless a mapping uses a sensor timestamp signal).
+
+Socket-based buses (python-can ``socketcan``, :class:`ingest.LoopbackBus`): the kernel receive
+buffer is sized with :func:`set_receive_buffer` and the frames the kernel dropped because it
+overflowed are read with :func:`receive_drops`; both return None for buses without a socket.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import socket
+import struct
 import time
 from collections.abc import Iterator
 
@@ -21,13 +27,95 @@ from ._mapping import Mapping
 from ._report import DecodeReport
 from .exceptions import BusError
 
-__all__ = ["BusReader", "add_bus_arguments", "bus_from_args"]
+__all__ = [
+    "DEFAULT_RECEIVE_BUFFER",
+    "BusReader",
+    "add_bus_arguments",
+    "bus_from_args",
+    "receive_drops",
+    "set_receive_buffer",
+]
 
 log = logging.getLogger(__name__)
 
 #: Frames per decoded batch by default: large enough for numpy to pay off, small enough that
 #: a batch at 1 kHz arrives every second.
 DEFAULT_BATCH_SIZE = 1000
+
+
+#: Bytes of kernel receive buffer asked for on socket-based buses (python-can ``socketcan``).
+#: Linux's default (``net.core.rmem_default``, 212 KiB) holds only ~250 CAN frames (each costs
+#: ~850 bytes of skb); a block solve that takes 0.5 s under emulation overflowed it at 430
+#: frames/s and the kernel dropped frames. 4 MiB holds ~5000 frames: 4 s of the 1 kHz suite.
+DEFAULT_RECEIVE_BUFFER = 4 << 20
+
+#: ``getsockopt(SOL_SOCKET, SO_MEMINFO)`` (Linux ≥ 3.16) returns the socket's ``u32
+#: sk_meminfo[SK_MEMINFO_VARS]``; index 8 is ``sk_drops``, the frames the kernel dropped
+#: because the receive queue was full. python-can's ``recvmsg`` accepts only one ancillary
+#: item, so ``SO_RXQ_OVFL`` cannot be used with it; this counter needs no ancillary data.
+_SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)
+_SK_MEMINFO_DROPS = 8
+_SK_MEMINFO_VARS = 9
+#: Linux's SO_RCVBUFFORCE (needs CAP_NET_ADMIN; exceeds net.core.rmem_max).
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+
+
+def _bus_socket(bus: can.BusABC) -> socket.socket | None:
+    sock = getattr(bus, "socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def set_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
+    """Ask the kernel for an `nbytes` receive buffer on a socket-based bus.
+
+    Tries ``SO_RCVBUFFORCE`` (root: beyond ``net.core.rmem_max``), then ``SO_RCVBUF``.
+
+    Returns
+    -------
+    int or None
+        The buffer the kernel granted (``getsockopt``; Linux reports twice the usable
+        payload size), or None when the bus has no socket (e.g. python-can ``virtual``).
+    """
+    if nbytes < 1:
+        raise ValueError(f"Expected `nbytes` >= 1, got {nbytes}")
+    sock = _bus_socket(bus)
+    if sock is None:
+        return None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, nbytes)
+    except OSError:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+        except OSError as exc:
+            log.warning("Cannot set the receive buffer of %s: %r", bus.channel_info, exc)
+    granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    if granted < nbytes:
+        log.warning(
+            "Receive buffer of %s is %d bytes, asked for %d (raise net.core.rmem_max, or run "
+            "with CAP_NET_ADMIN); bursts may overflow it",
+            bus.channel_info,
+            granted,
+            nbytes,
+        )
+    return granted
+
+
+def receive_drops(bus: can.BusABC) -> int | None:
+    """Frames the kernel dropped on the bus's socket because its receive queue was full.
+
+    A running count since the socket was opened (``SO_MEMINFO``'s ``sk_drops``); None when
+    the bus has no socket or the kernel does not report it.
+    """
+    sock = _bus_socket(bus)
+    if sock is None:
+        return None
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * _SK_MEMINFO_VARS)
+    except OSError:
+        return None
+    if len(raw) < 4 * (_SK_MEMINFO_DROPS + 1):
+        return None
+    return struct.unpack_from("I", raw, 4 * _SK_MEMINFO_DROPS)[0]
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

@@ -27,8 +27,6 @@ from __future__ import annotations
 
 import logging
 import math
-import socket
-import struct
 import threading
 import time
 from collections import Counter
@@ -40,9 +38,17 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
-from ingest import BusError, DecodeReport, Mapping, default_mapping
-from ingest._decode import Decoder
-from ingest._frames import FrameBatch
+from ingest import (
+    DEFAULT_RECEIVE_BUFFER,
+    BusError,
+    Decoder,
+    DecodeReport,
+    FrameBatch,
+    Mapping,
+    default_mapping,
+    receive_drops,
+    set_receive_buffer,
+)
 
 from .encode import encode_batch, encode_orientations, encode_vectors
 
@@ -82,83 +88,9 @@ DEFAULT_RECV_TIMEOUT = 0.01
 #: Default output grid (s): 100 estimates/s, 300 frames/s of the three output messages.
 DEFAULT_OUTPUT_STEP = 0.01
 
-#: Bytes of kernel receive buffer asked for on socket-based buses (python-can ``socketcan``).
-#: Linux's default (``net.core.rmem_default``, 212 KiB) holds only ~250 CAN frames (each costs
-#: ~850 bytes of skb); a block solve that takes 0.5 s under emulation overflowed it at 430
-#: frames/s and the kernel dropped frames. 4 MiB holds ~5000 frames: 4 s of the 1 kHz suite.
-DEFAULT_RECEIVE_BUFFER = 4 << 20
-
 #: Wall seconds between checks of the stop event, duration and idle timeout while no frame
 #: arrives.
 _SLICE_S = 0.05
-
-#: ``getsockopt(SOL_SOCKET, SO_MEMINFO)`` (Linux ≥ 3.16) returns the socket's ``u32
-#: sk_meminfo[SK_MEMINFO_VARS]``; index 8 is ``sk_drops``, the frames the kernel dropped
-#: because the receive queue was full. python-can's ``recvmsg`` accepts only one ancillary
-#: item, so ``SO_RXQ_OVFL`` cannot be used with it; this counter needs no ancillary data.
-_SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)
-_SK_MEMINFO_DROPS = 8
-_SK_MEMINFO_VARS = 9
-#: Linux's SO_RCVBUFFORCE (needs CAP_NET_ADMIN; exceeds net.core.rmem_max).
-_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
-
-
-def _bus_socket(bus: can.BusABC) -> socket.socket | None:
-    sock = getattr(bus, "socket", None)
-    return sock if isinstance(sock, socket.socket) else None
-
-
-def set_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
-    """Ask the kernel for an `nbytes` receive buffer on a socket-based bus.
-
-    Tries ``SO_RCVBUFFORCE`` (root: beyond ``net.core.rmem_max``), then ``SO_RCVBUF``.
-
-    Returns
-    -------
-    int or None
-        The buffer the kernel granted (``getsockopt``; Linux reports twice the usable
-        payload size), or None when the bus has no socket (e.g. python-can ``virtual``).
-    """
-    if nbytes < 1:
-        raise ValueError(f"Expected `nbytes` >= 1, got {nbytes}")
-    sock = _bus_socket(bus)
-    if sock is None:
-        return None
-    try:
-        sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, nbytes)
-    except OSError:
-        try:
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
-        except OSError as exc:
-            log.warning("Cannot set the receive buffer of %s: %r", bus.channel_info, exc)
-    granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
-    if granted < nbytes:
-        log.warning(
-            "Receive buffer of %s is %d bytes, asked for %d (raise net.core.rmem_max, or run "
-            "with CAP_NET_ADMIN); bursts may overflow it",
-            bus.channel_info,
-            granted,
-            nbytes,
-        )
-    return granted
-
-
-def receive_drops(bus: can.BusABC) -> int | None:
-    """Frames the kernel dropped on the bus's socket because its receive queue was full.
-
-    A running count since the socket was opened (``SO_MEMINFO``'s ``sk_drops``); None when
-    the bus has no socket or the kernel does not report it.
-    """
-    sock = _bus_socket(bus)
-    if sock is None:
-        return None
-    try:
-        raw = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * _SK_MEMINFO_VARS)
-    except OSError:
-        return None
-    if len(raw) < 4 * (_SK_MEMINFO_DROPS + 1):
-        return None
-    return struct.unpack_from("I", raw, 4 * _SK_MEMINFO_DROPS)[0]
 
 
 class _Receiver:
