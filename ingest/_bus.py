@@ -104,10 +104,12 @@ def receive_drops(bus: can.BusABC) -> int | None:
     """Frames the kernel dropped on the bus's socket because its receive queue was full.
 
     A running count since the socket was opened (``SO_MEMINFO``'s ``sk_drops``); None when
-    the bus has no socket or the kernel does not report it.
+    the bus has no socket, the kernel does not report it, or the socket is a stream
+    (:class:`ingest.LoopbackBus`'s TCP: its ``sk_drops`` counts segments TCP sends again, no
+    frame is lost).
     """
     sock = _bus_socket(bus)
-    if sock is None:
+    if sock is None or sock.type == socket.SOCK_STREAM:
         return None
     try:
         raw = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * _SK_MEMINFO_VARS)

@@ -119,8 +119,8 @@ class LoopbackBus(can.BusABC):
     Attributes
     ----------
     socket : socket.socket
-        The link's socket: :func:`ingest.set_receive_buffer` and :func:`ingest.receive_drops`
-        apply to it.
+        The link's socket: :func:`ingest.set_receive_buffer` applies to it;
+        :func:`ingest.receive_drops` returns None (TCP drops no frame).
     peer_closed : bool
         The other side closed the link; :meth:`recv` then returns None after its timeout.
     """

@@ -114,10 +114,9 @@ def test_both_directions_and_socket_helpers():
             for m in first:
                 bus.send(m)
             echoed = [bus.recv(timeout=PATIENCE_S) for _ in range(n)]
-            # The counter is readable; on TCP it counts segments the sender retransmits, not
-            # lost frames (those are checked frame by frame below).
-            drops = receive_drops(bus)
-            assert isinstance(drops, int) and drops >= 0
+            # TCP loses no frame (checked frame by frame below); its sk_drops counts segments
+            # sent again, so the kernel drop counter does not apply to this bus.
+            assert receive_drops(bus) is None
         finally:
             bus.shutdown()
         child.join(PATIENCE_S)
