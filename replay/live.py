@@ -81,11 +81,8 @@ DEFAULT_BATCH_SIZE = 2000
 #: a track closed by a gap) and bounds the work left when the block is due.
 DEFAULT_MAX_BATCH_AGE = 0.25
 
-#: Seconds one ``recv`` of the receive thread waits, and how often the pipeline checks the
-#: frames waiting while it cannot tell which bus time completes the next block (before the
-#: time base is anchored, or without a track). Once it can, the receive thread wakes the
-#: pipeline with the frame that completes the block, and the pipeline checks only every
-#: `_SLICE_S` otherwise.
+#: Seconds one ``recv`` of the receive thread waits, and how often the pipeline checks whether
+#: the frames waiting complete a block; a frame that completes one is decoded within this.
 DEFAULT_RECV_TIMEOUT = 0.01
 
 #: Default output grid (s): 100 estimates/s, 300 frames/s of the three output messages.
@@ -112,8 +109,6 @@ class _Receiver:
         self.max_backlog = 0
         self.oldest = math.inf  # time.monotonic() when the oldest waiting frame was read
         self.newest_ts = -math.inf  # bus timestamp of the newest waiting frame
-        self.due_ts = math.inf  # a frame stamped at or after this wakes the pipeline
-        self._wake = False
         self.cpu_s = 0.0
         self.done = False
         self._msgs: list[can.Message] = []
@@ -147,8 +142,7 @@ class _Receiver:
                     self.count += 1
                     self.last_rx = now
                     self.newest_ts = msg.timestamp
-                    if len(msgs) >= self.batch_size or msg.timestamp >= self.due_ts:
-                        self._wake = True
+                    if len(msgs) >= self.batch_size:
                         cond.notify()
         except Exception as exc:  # re-raised by the pipeline's thread
             self.error = exc
@@ -162,19 +156,11 @@ class _Receiver:
         """Wait up to `timeout` s for a full batch; returns (frames waiting, monotonic time
         the oldest was read, bus timestamp of the newest)."""
         with self._cond:
-            if len(self._msgs) < self.batch_size and not self.done and not self._wake:
+            if len(self._msgs) < self.batch_size and not self.done:
                 self._cond.wait(timeout)
-            self._wake = False
             n = len(self._msgs)
             self.max_backlog = max(self.max_backlog, n)
             return n, self.oldest, self.newest_ts
-
-    def set_due(self, due_ts: float) -> None:
-        """Wake the pipeline when a frame stamped `due_ts` or later arrives (inf: never)."""
-        with self._cond:
-            self.due_ts = due_ts
-            if self._msgs and self.newest_ts >= due_ts:
-                self._wake = True
 
     def take(self) -> list[can.Message]:
         """All frames waiting."""
@@ -560,10 +546,7 @@ class LivePipeline:
                     raise BusError(f"receiving from {self._channel} failed: {rx.error}") from (
                         rx.error
                     )
-                woken = math.isfinite(rx.due_ts)
-                n, oldest, newest_ts = rx.wait(
-                    _SLICE_S if woken else min(self.recv_timeout, _SLICE_S)
-                )
+                n, oldest, newest_ts = rx.wait(min(self.recv_timeout, _SLICE_S))
                 if n and (
                     n >= self.batch_size
                     or stats.anchor is None
@@ -571,7 +554,6 @@ class LivePipeline:
                     or self._sample_time(newest_ts) >= self._next_due()
                 ):
                     self._take(rx)
-                    rx.set_due(self._due_bus_time())
         finally:
             rx.halt()
         # Frames read before the receiver stopped are still smoothed: none is dropped.
@@ -631,14 +613,6 @@ class LivePipeline:
         samples up to its end (+ arrival slack) arrived (`fusion.StreamingSmoother.next_due`).
         """
         return self.stream.next_due
-
-    def _due_bus_time(self) -> float:
-        """Bus timestamp of a frame that completes the next block (inf: not known)."""
-        due = self._next_due()
-        if self.stats.anchor is None or not math.isfinite(due):
-            return math.inf
-        ts0, origin = self.stats.anchor
-        return ts0 + (due - origin) / self.speed
 
     def _sample_time(self, ts: float) -> float:
         """Sample time a bus-stamped frame received at bus time `ts` gets."""

@@ -2,7 +2,8 @@
 decode-only baseline in the same run (1 kHz IMU + 200 Hz gyro + 30 Hz camera, city drive,
 ≈ 1230 frames/s).
 
-Run: PYTHONPATH=$PWD python tests/bench/bench_live.py [--duration 10] [--speeds 1 20 40] [--repeat 1]
+Run: PYTHONPATH=$PWD python tests/bench/bench_live.py [--duration 10] [--speeds 1 20 40]
+     [--repeat 1]
 
 The player runs in a child process (as a vehicle's bus is fed from outside) and sends over
 :class:`ingest.LoopbackBus`, a python-can link over TCP on 127.0.0.1 (python-can's ``virtual``
@@ -136,7 +137,8 @@ def main():
             print(f"       pipeline/baseline CPU {f['cost'] / b['cost']:.2f}; pipeline: receive "
                   f"thread {1e3 * s.recv_cpu_s / args.duration:.1f} ms/stream-s, max backlog "
                   f"{s.max_backlog} frames, {s.estimates_out} estimates, {pf['frames_back']} "
-                  f"frames back at the player of {s.frames_out} sent")  # fmt: skip
+                  f"frames back at the player of {s.frames_out} sent, "
+                  f"{s.smoother_report.get('late', 0)} samples late for their block")  # fmt: skip
             print(f"       latency (stream s → ms) median {ls[0]:.0f} p95 {ls[1]:.0f} max "
                   f"{ls[2]:.0f} vs window + 50 ms = {lim:.0f}: "
                   f"{'ok' if ls[1] < lim else 'EXCEEDED'}; wall delay beyond window median "
