@@ -146,31 +146,28 @@ class LoopbackBus(can.BusABC):
         super().__init__(channel=port, **kwargs)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.send_many([msg], timeout)
+        self._write(_pack(msg, time.time()), timeout)
 
     def send_many(self, msgs: list[can.Message], timeout: float | None = None) -> None:
         """Send `msgs` in one socket write (each stamped now, as it goes on the link)."""
         now = time.time()
-        parts = []
-        for m in msgs:
-            n = len(m.data)
-            if n > 64:
-                raise ValueError(f"Expected at most 64 data bytes, got {n} in {m}")
-            flags = 0
-            for attr, bit in _FLAGS.items():
-                if getattr(m, attr):
-                    flags |= bit
-            dlc = m.dlc if m.is_remote_frame else n
-            parts.append(_RECORD.pack(now, m.arbitration_id, flags, dlc, bytes(m.data)))
+        self._write(b"".join([_pack(m, now) for m in msgs]), timeout)
+
+    def _write(self, data: bytes, timeout: float | None) -> None:
+        sock = self.socket
         try:
-            self.socket.settimeout(timeout)
-            self.socket.sendall(b"".join(parts))
+            if timeout is None:  # python-can's default: block until sent
+                sock.sendall(data)
+            else:
+                sock.settimeout(timeout)
+                try:
+                    sock.sendall(data)
+                finally:
+                    sock.settimeout(None)
         except TimeoutError as exc:
             raise can.CanOperationError(f"{self.channel_info}: send timed out") from exc
         except OSError as exc:
             raise can.CanOperationError(f"{self.channel_info}: send failed: {exc}") from exc
-        finally:
-            self.socket.settimeout(None)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if not self._queue:
@@ -211,6 +208,19 @@ class LoopbackBus(can.BusABC):
         except OSError:
             pass
         self.socket.close()
+
+
+def _pack(m: can.Message, now: float) -> bytes:
+    """The link record of `m`, stamped `now`."""
+    n = len(m.data)
+    if n > 64:
+        raise ValueError(f"Expected at most 64 data bytes, got {n} in {m}")
+    flags = 0
+    for attr, bit in _FLAGS.items():
+        if getattr(m, attr):
+            flags |= bit
+    dlc = m.dlc if m.is_remote_frame else n
+    return _RECORD.pack(now, m.arbitration_id, flags, dlc, bytes(m.data))
 
 
 def _messages(buf: bytes, channel: str) -> list[can.Message]:

@@ -132,3 +132,19 @@ def test_binds_loopback_only_and_errors_are_precise():
             listener.accept(timeout=0.01)
     with pytest.raises(ValueError, match="Expected `port` in \\[0, 65535\\], got 70000"):
         LoopbackListener(70000)
+
+
+def test_oversized_frame_is_refused_and_nothing_is_sent():
+    with LoopbackListener() as listener:
+        a = LoopbackBus(listener.port)  # the kernel queues the connection until accepted
+        b = listener.accept(timeout=PATIENCE_S)
+        try:
+            big = can.Message(arbitration_id=1, data=bytes(65), is_fd=True, check=False)
+            with pytest.raises(ValueError, match="Expected at most 64 data bytes, got 65"):
+                a.send_many([can.Message(arbitration_id=2, data=b"\x01"), big])
+            a.send(can.Message(arbitration_id=3, data=b"\x02"))
+            got = b.recv(timeout=PATIENCE_S)
+            assert (got.arbitration_id, bytes(got.data)) == (3, b"\x02")  # the batch sent none
+        finally:
+            a.shutdown()
+            b.shutdown()
