@@ -14,7 +14,10 @@ Main entry points:
   :func:`encode_signals` — the inverse: samples → frames of the same message set (counters,
   E2E CRC, the sensor frame of the mounting); :func:`merge_batches` interleaves the batches of
   several messages by time, as on one bus.
-* :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
+* :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses;
+  :func:`set_receive_buffer`, :func:`receive_drops` — kernel receive buffer and drop counter
+  of socket-based buses; :class:`LoopbackBus` — a test/bench link between two processes
+  over 127.0.0.1.
 * :mod:`ingest.apriltag` — AprilTag camera poses from images and video (imports OpenCV, so it
   is a submodule you import explicitly: ``from ingest import apriltag``).
 """
@@ -24,7 +27,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from ._bits import SignalLayout, extract_physical, extract_raw
-from ._bus import BusReader, add_bus_arguments, bus_from_args
+from ._bus import (
+    DEFAULT_RECEIVE_BUFFER,
+    BusReader,
+    add_bus_arguments,
+    bus_from_args,
+    receive_drops,
+    set_receive_buffer,
+)
 from ._crc import crc8, e2e_crc, e2e_crc_rows
 from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
 from ._encode import (
@@ -50,6 +60,7 @@ from ._logs import (
     register_log_format,
     write_log,
 )
+from ._loopback import LOOPBACK_HOST, LoopbackBus, LoopbackListener
 from ._mapping import (
     DEFAULT_JOIN_MAX_AGE,
     DEFAULT_MAX_SKEW,
@@ -87,10 +98,12 @@ __all__ = [
     "DEFAULT_JOIN_MAX_AGE",
     "DEFAULT_MAX_SKEW",
     "DEFAULT_NORM_TOLERANCE",
+    "DEFAULT_RECEIVE_BUFFER",
     "KINDS",
     "LOG_COMPRESSIONS",
     "LOG_READERS",
     "LOG_WRITERS",
+    "LOOPBACK_HOST",
     "SIGNAL_PATTERNS",
     "UNIT_SPELLINGS",
     "MAX_TIMESTAMP_JUMP",
@@ -111,6 +124,8 @@ __all__ = [
     "LogFormatError",
     "LogReadError",
     "LogTable",
+    "LoopbackBus",
+    "LoopbackListener",
     "Mapping",
     "MappingError",
     "MessageMapping",
@@ -142,7 +157,9 @@ __all__ = [
     "log_format",
     "read_log",
     "read_log_table",
+    "receive_drops",
     "register_log_format",
+    "set_receive_buffer",
     "unit_scale",
     "write_log",
 ]
