@@ -478,6 +478,7 @@ class LivePipeline:
         # Drops are counted from here: a frame lost while the pipeline warms up is lost too.
         self._drops0 = receive_drops(bus)
         self._stop = threading.Event()
+        self._warned_unpublishable = False
         self._stop_reason = "stopped"
         self._counters = dict.fromkeys(self.outputs.names(), 0)
         self._bus_stamped = {
@@ -726,10 +727,27 @@ class LivePipeline:
         for name, prefix in ((out.rate, "w"), (out.acceleration, "a")):
             if name:
                 v = np.column_stack([rows[f"{prefix}{c}"] for c in "xyz"])
-                batches.append(self._encode(name, (t, v)))
+                # α is NaN where the smoother could only give the track-level estimate, and
+                # a value beyond the DBC signal's range cannot be encoded: those rows of this
+                # message are not sent (counted as publish errors), the others are.
+                ok = np.isfinite(v).all(axis=1)
+                batch = None
+                if ok.any():
+                    try:
+                        batch = self._encode(name, (t[ok], v[ok]))
+                    except ValueError as exc:
+                        self._unpublishable(name, exc)
+                        ok[:] = False
+                if not ok.all():
+                    self.stats.publish_errors += int(np.count_nonzero(~ok))
+                    self._unpublishable(name, "non-finite values")
+                if batch is not None:
+                    batches.append(batch)
+        if not batches:
+            return np.full(t.size, time.time())
         messages = encode_batch(batches).to_messages()
-        per_row = len(batches)
-        done = np.empty(t.size)
+        done = np.full(t.size, np.nan)
+        row_of = np.searchsorted(t, [m.timestamp for m in messages])
         send = self.publish_bus.send
         stats = self.stats
         for i, msg in enumerate(messages):
@@ -741,9 +759,14 @@ class LivePipeline:
                     log.warning("Publishing an estimate frame failed: %r", exc)
             else:
                 stats.frames_out += 1
-            if i % per_row == per_row - 1:
-                done[i // per_row] = time.time()
-        return done
+            done[min(row_of[i], t.size - 1)] = time.time()  # the row's last frame is out
+        # A row none of whose frames could be sent counts as out when its neighbours are.
+        return _fill_forward(done)
+
+    def _unpublishable(self, name: str, why: object) -> None:
+        if not self._warned_unpublishable:
+            self._warned_unpublishable = True
+            log.warning("Estimates of %s could not be encoded and were not sent: %s", name, why)
 
     def _encode(self, name: str, data) -> FrameBatch:
         n = len(data) if isinstance(data, OrientationSamples) else data[0].size
@@ -753,3 +776,13 @@ class LivePipeline:
         if isinstance(data, OrientationSamples):
             return encode_orientations(data, self.mapping, name, start_counter=start)
         return encode_vectors(data[0], data[1], self.mapping, name, start_counter=start)
+
+
+def _fill_forward(done: np.ndarray) -> np.ndarray:
+    """NaN entries take the next finite value (or the last one at the end)."""
+    if not np.isnan(done).any():
+        return done
+    idx = np.where(np.isnan(done), done.size, np.arange(done.size))
+    nxt = np.minimum.accumulate(idx[::-1])[::-1]
+    last = done[np.isfinite(done)][-1] if np.isfinite(done).any() else time.time()
+    return np.where(nxt < done.size, done[np.minimum(nxt, done.size - 1)], last)
