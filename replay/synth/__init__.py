@@ -4,8 +4,10 @@
   and world frames) from closed-form Euler-angle derivatives; built from smooth `Signal` s.
 * `make_drive` — seeded random drives (``"city"``, ``"highway"``, ``"aggressive"``,
   ``"static"``; see `PROFILES`, `DriveProfile`).
-* `AttitudeSensor`, `GyroSensor`, `CameraSensor`, `SensorSuite` — seeded sensor models that
-  return `fusion.OrientationSamples` / `fusion.RateSamples` and the injected truth.
+* `AttitudeSensor`, `AhrsSensor`, `GyroSensor`, `CameraSensor`, `SensorSuite` — seeded sensor
+  models that return `fusion.OrientationSamples` / `fusion.RateSamples` and the injected truth
+  (`AhrsTruth` holds a drifting AHRS's heading, tilt and offset states). `SUITES` names the
+  suites: ``standard``, ``fast_imu``, ``drifting_mild``, ``drifting_severe``.
 * `truth_table`, `write_truth_csv`, `read_truth_csv` — truth as a table / CSV file.
 
 Examples
@@ -21,6 +23,9 @@ Examples
 from ._io import TRUTH_COLUMNS, read_truth_csv, truth_from_table, truth_table, write_truth_csv
 from ._scenarios import PROFILES, DriveProfile, make_drive
 from ._sensors import (
+    SUITES,
+    AhrsSensor,
+    AhrsTruth,
     AttitudeSensor,
     CameraSensor,
     GyroSensor,
@@ -34,7 +39,10 @@ from ._truth import Trajectory, TruthSamples
 
 __all__ = [
     "PROFILES",
+    "SUITES",
     "TRUTH_COLUMNS",
+    "AhrsSensor",
+    "AhrsTruth",
     "AttitudeSensor",
     "CameraSensor",
     "Constant",

@@ -14,6 +14,18 @@ Noise conventions
   error angle ``|n|`` is σ times a chi(3) variable (mean 1.596 σ).
 * Gyro: ``ω_meas = ω_true + b(t) + n``, ``n ~ N(0, σ² I₃)`` per sample, bias ``b`` constant
   plus a random walk of density ``σ_b`` rad/s/√s.
+* AHRS drift (`AhrsSensor`): ``R_meas = Rz(ψ+δψ) Ry(θ+δθ) Rx(φ+δφ) · Exp(m) · Exp(n)``. The
+  heading error ``δψ(t) = δψ₀ + r t + W(t)`` is an initial offset, a constant drift rate and a
+  random walk ``W`` of density ``σ_ψ`` rad/√s. The tilt errors follow the accelerometer's
+  levelling mistake: it takes the specific force ``(a_lon, a_lat, g)`` for gravity, so its
+  steady-state roll error is ``k atan(a_lat/g)`` and its pitch error ``−k atan(a_lon/g)``
+  (ISO 8855 signs, ``a_lat = v ψ'``, ``a_lon = v'``), reached through a first-order filter of
+  time constant τ (``ė = (e_ss − e)/τ``, discretised exactly for inputs held over a sample).
+  ``m`` is a constant mounting misalignment (body rotation vector) and ``n`` the white noise.
+* Camera visibility: an alternating renewal process of in-view and out-of-view segments with
+  gamma-distributed durations (stated means, shape `visibility_shape`); samples out of view
+  are not emitted (`OrientationTruth.hidden`). In the long run the camera is in view
+  ``mean_visible / (mean_visible + mean_hidden)`` of the time.
 * Camera flips model the IPPE two-fold ambiguity of a planar tag pose: the tag's tilt is
   reflected about the line of sight, i.e. the pose is rotated by 20°–60° about an axis
   perpendicular to the optical axis. In the vehicle attitude that is a body-frame rotation
@@ -22,9 +34,11 @@ Noise conventions
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from fusion import OrientationSamples, RateSamples
@@ -34,6 +48,9 @@ from . import _quat
 from ._truth import Trajectory
 
 __all__ = [
+    "SUITES",
+    "AhrsSensor",
+    "AhrsTruth",
     "AttitudeSensor",
     "CameraSensor",
     "GyroSensor",
@@ -44,6 +61,8 @@ __all__ = [
 ]
 
 _DEG = np.pi / 180.0
+#: Standard gravity (m/s²): the accelerometer levelling reference of `AhrsSensor`.
+GRAVITY = 9.80665
 
 
 def _rng(seed: int | np.random.Generator | np.random.SeedSequence) -> np.random.Generator:
@@ -80,6 +99,9 @@ class OrientationTruth:
         The flip rotation vector (rad), zero where not flipped.
     gaps : ndarray, shape (K, 2)
         Dropout intervals ``[start, end)`` in true time (s).
+    hidden : ndarray, shape (J, 2)
+        Out-of-view intervals ``[start, end)`` in true time (s) starting inside the drive (the
+        last may end past it); empty for a sensor that always sees (see `CameraSensor`).
     """
 
     true_times: np.ndarray
@@ -89,9 +111,43 @@ class OrientationTruth:
     flipped: np.ndarray = field(repr=False)
     flip_rotvecs: np.ndarray = field(repr=False)
     gaps: np.ndarray = field(repr=False)
+    hidden: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
 
     def __len__(self) -> int:
         return self.true_times.size
+
+
+@dataclass(frozen=True, eq=False, kw_only=True)
+class AhrsTruth(OrientationTruth):
+    """What an `AhrsSensor` injected: the `OrientationTruth` plus its slow error states.
+
+    Attributes
+    ----------
+    heading_error : ndarray, shape (N,)
+        ``δψ`` (rad) added to the yaw: initial offset + drift rate · t + random walk.
+    heading_random_walk : ndarray, shape (N,)
+        The random-walk part ``W(t)`` of `heading_error` alone (rad).
+    tilt_error : ndarray, shape (N, 2)
+        ``(δφ, δθ)`` (rad) added to roll and pitch by the filtered levelling error.
+    tilt_drive : ndarray, shape (N, 2)
+        The filter's input: steady-state ``(k atan(a_lat/g), −k atan(a_lon/g))`` (rad).
+    misalignment : ndarray, shape (3,)
+        Mounting misalignment ``m``, a body rotation vector (rad).
+    offsets : ndarray, shape (N, 3)
+        The whole slow error as a body rotation vector ``log(R_true⁻¹ R_drifted)`` (rad), i.e.
+        `errors` without the white noise: what a drifting-source model should estimate.
+    offsets_world : ndarray, shape (N, 3)
+        The same error in the world frame, ``log(R_drifted R_true⁻¹)`` (rad); its z component is
+        ≈ `heading_error`.
+    """
+
+    heading_error: np.ndarray = field(repr=False)
+    heading_random_walk: np.ndarray = field(repr=False)
+    tilt_error: np.ndarray = field(repr=False)
+    tilt_drive: np.ndarray = field(repr=False)
+    misalignment: np.ndarray = field(repr=False)
+    offsets: np.ndarray = field(repr=False)
+    offsets_world: np.ndarray = field(repr=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,15 +238,21 @@ class _Sensor:
         starts = np.sort(rng.uniform(0.0, duration, n_gaps))
         lengths = rng.exponential(self.dropout_length, n_gaps)
         gaps = np.column_stack((starts, starts + lengths))
-        # Count open gaps at each sample with a difference array: O(N + K), no per-gap pass.
-        opened = np.zeros(times.size + 1)
-        np.add.at(opened, np.searchsorted(times, gaps[:, 0], side="left"), 1.0)
-        np.add.at(opened, np.searchsorted(times, gaps[:, 1], side="left"), -1.0)
-        return gaps, np.cumsum(opened[:-1]) < 0.5
+        return gaps, ~_inside(times, gaps)
 
     def _stamps(self, times: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         jitter = rng.normal(0.0, self.jitter_std, times.size) if self.jitter_std > 0 else 0.0
         return times + self.latency + jitter
+
+
+def _inside(times: np.ndarray, intervals: np.ndarray) -> np.ndarray:
+    """Mask (N,) of sorted `times` inside any of the (possibly overlapping) ``[start, end)``."""
+    # Count open intervals at each sample with a difference array: O(N + K), no per-interval
+    # pass over the samples.
+    opened = np.zeros(times.size + 1)
+    np.add.at(opened, np.searchsorted(times, intervals[:, 0], side="left"), 1.0)
+    np.add.at(opened, np.searchsorted(times, intervals[:, 1], side="left"), -1.0)
+    return np.cumsum(opened[:-1]) >= 0.5
 
 
 def _quantise(values: np.ndarray, resolution: float) -> np.ndarray:
@@ -217,6 +279,17 @@ class _AttitudeModel(_Sensor):
     def _flips(self, n: int, rng: np.random.Generator) -> np.ndarray:
         return np.zeros((n, 3))
 
+    def _systematic(
+        self, trajectory: Trajectory, times: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]] | None:
+        """Slowly varying error, or None: drifted quaternions (N, 4), their truth per sample
+        (arrays of first dimension N) and constants (`AhrsTruth` fields)."""
+        return None
+
+    def _hidden(self, duration: float, rng: np.random.Generator) -> np.ndarray:
+        """Out-of-view intervals (J, 2); none for a sensor that always sees."""
+        return np.zeros((0, 2))
+
     def sample(
         self, trajectory: Trajectory, rng: int | np.random.Generator = 0
     ) -> tuple[OrientationSamples, OrientationTruth]:
@@ -238,13 +311,18 @@ class _AttitudeModel(_Sensor):
         """
         _check_trajectory(trajectory)
         # One independent stream per stage: toggling dropouts or jitter keeps the noise.
-        r_grid, r_noise, r_flip, r_drop, r_jitter = _rng(rng).spawn(5)
+        gen = _rng(rng)
+        r_grid, r_noise, r_flip, r_drop, r_jitter = gen.spawn(5)
+        # Streams of the drift and visibility models are spawned after (children 5 and 6), so
+        # the five above, and hence sensors without these models, are unchanged by them.
+        r_drift, r_visible = gen.spawn(2)
         times = self._grid(trajectory.duration, r_grid)
         q_true = trajectory.quaternions(times)
         noise = r_noise.normal(0.0, self.noise_std, (times.size, 3))
         flips = self._flips(times.size, r_flip)
         flipped = np.any(flips != 0.0, axis=1)
-        q = q_true.copy()
+        systematic = self._systematic(trajectory, times, r_drift)
+        q = q_true.copy() if systematic is None else systematic[0]
         if flipped.any():  # compose only where needed: an IMU never flips
             q[flipped] = qmul(q[flipped], qexp(flips[flipped]))
         q = qmul(q, qexp(noise))
@@ -259,18 +337,26 @@ class _AttitudeModel(_Sensor):
         q /= norms[:, None]
         errors = qlog(qmul(qconj(q_true), q))
         gaps, keep = self._dropouts(times, trajectory.duration, r_drop)
+        hidden = self._hidden(trajectory.duration, r_visible)
+        if hidden.size:
+            keep &= ~_inside(times, hidden)
         stamps = self._stamps(times, r_jitter)
         samples = OrientationSamples(stamps[keep], Rotation.from_quat(q[keep]), self.source)
-        truth = OrientationTruth(
-            true_times=times[keep],
-            rotations=Rotation.from_quat(q_true[keep]),
-            noise=noise[keep],
-            errors=errors[keep],
-            flipped=flipped[keep],
-            flip_rotvecs=flips[keep],
-            gaps=gaps,
-        )
-        return samples, truth
+        common = {
+            "true_times": times[keep],
+            "rotations": Rotation.from_quat(q_true[keep]),
+            "noise": noise[keep],
+            "errors": errors[keep],
+            "flipped": flipped[keep],
+            "flip_rotvecs": flips[keep],
+            "gaps": gaps,
+            "hidden": hidden,
+        }
+        if systematic is None:
+            return samples, OrientationTruth(**common)
+        _, per_sample, constants = systematic
+        per_sample = {k: v[keep] for k, v in per_sample.items()}
+        return samples, AhrsTruth(**common, **per_sample, **constants)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -294,6 +380,104 @@ class AttitudeSensor(_AttitudeModel):
 
 
 @dataclass(frozen=True, kw_only=True)
+class AhrsSensor(AttitudeSensor):
+    """Drifting AHRS/INS attitude output: heading drift, acceleration-induced tilt, misalignment.
+
+    The error model is in the module docstring (``R_meas = Rz(ψ+δψ) Ry(θ+δθ) Rx(φ+δφ) Exp(m)
+    Exp(n)``); its truth, sample by sample, is an `AhrsTruth`. With every drift parameter 0
+    it is an `AttitudeSensor` (different random streams, so not the same noise draws).
+
+    Parameters
+    ----------
+    heading_offset : float
+        Magnitude (rad) of the initial heading error ``δψ₀``; the sign is drawn (± equally).
+    heading_drift_rate : float
+        Magnitude (rad/s) of the constant heading drift rate ``r``; sign drawn independently.
+    heading_random_walk : float
+        Density ``σ_ψ`` (rad/√s) of the heading random walk: ``Var W(t) = σ_ψ² t``.
+    tilt_gain : float
+        Fraction ``k`` (dimensionless, 0–1) of the horizontal specific force that the levelling
+        mistakes for gravity: 1 is a pure accelerometer levelling, 0 a perfect one.
+    tilt_time_constant : float
+        Time constant τ (s) of the first-order levelling filter; 0 follows the acceleration
+        without lag.
+    mounting_misalignment : (3,) float
+        Constant body rotation vector ``m`` (rad) between the sensor and the vehicle frame.
+    rate, noise_std, quantization, source, dropout_rate, dropout_length, jitter_std, latency, phase
+        As for `AttitudeSensor` (`noise_std` is the white part, per axis, rad).
+    """
+
+    heading_offset: float = 0.0
+    heading_drift_rate: float = 0.0
+    heading_random_walk: float = 0.0
+    tilt_gain: float = 0.0
+    tilt_time_constant: float = 0.0
+    mounting_misalignment: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in (
+            "heading_offset",
+            "heading_drift_rate",
+            "heading_random_walk",
+            "tilt_gain",
+            "tilt_time_constant",
+        ):
+            _check_nonneg(name, getattr(self, name))
+        m = np.asarray(self.mounting_misalignment, dtype=float)
+        if m.shape != (3,) or not np.isfinite(m).all():
+            raise ValueError(
+                "Expected `mounting_misalignment` to be a finite 3-vector (rad), got "
+                f"{self.mounting_misalignment}"
+            )
+
+    def _systematic(
+        self, trajectory: Trajectory, times: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
+        r_sign, r_walk = rng.spawn(2)
+        sign_offset, sign_rate = r_sign.choice([-1.0, 1.0], 2)
+        steps = r_walk.normal(0.0, self.heading_random_walk / np.sqrt(self.rate), times.size)
+        if times.size:
+            steps[0] = 0.0  # the walk starts at 0 on the first sample
+        walk = np.cumsum(steps)
+        heading = (
+            sign_offset * self.heading_offset + sign_rate * self.heading_drift_rate * times + walk
+        )
+        acc = trajectory.planar_acceleration(times)  # (a_lon, a_lat), m/s²
+        drive = self.tilt_gain * np.column_stack(
+            (np.arctan(acc[:, 1] / GRAVITY), -np.arctan(acc[:, 0] / GRAVITY))
+        )
+        tilt = _first_order(drive, self.tilt_time_constant, 1.0 / self.rate)
+        e = trajectory.euler(times)[0]  # (N, 3): yaw, pitch, roll
+        q = _quat.from_euler_zyx(e[:, 0] + heading, e[:, 1] + tilt[:, 1], e[:, 2] + tilt[:, 0])
+        m = np.asarray(self.mounting_misalignment, dtype=float)
+        if np.any(m != 0.0):
+            q = qmul(q, qexp(np.broadcast_to(m, (times.size, 3))))
+        q_true = trajectory.quaternions(times)
+        per_sample = {
+            "heading_error": heading,
+            "heading_random_walk": walk,
+            "tilt_error": tilt,
+            "tilt_drive": drive,
+            "offsets": qlog(qmul(qconj(q_true), q)),
+            "offsets_world": qlog(qmul(q, qconj(q_true))),
+        }
+        return q, per_sample, {"misalignment": m.copy()}
+
+
+def _first_order(drive: np.ndarray, time_constant: float, dt: float) -> np.ndarray:
+    """Response (N, k) of ``ė = (u − e)/τ`` to `drive` u (N, k) held over each step `dt`.
+
+    Exact for piecewise-constant input: ``e_i = a e_{i−1} + (1 − a) u_i`` with
+    ``a = exp(−dt/τ)``, started in steady state (``e_0 = u_0``). τ = 0 returns `u`.
+    """
+    if time_constant == 0.0 or drive.shape[0] == 0:
+        return drive.copy()
+    a = np.exp(-dt / time_constant)
+    return lfilter([1.0 - a], [1.0, -a], drive, axis=0, zi=a * drive[:1])[0]
+
+
+@dataclass(frozen=True, kw_only=True)
 class CameraSensor(_AttitudeModel):
     """AprilTag camera attitude with pose flips.
 
@@ -310,6 +494,16 @@ class CameraSensor(_AttitudeModel):
     optical_axis : (3,) array_like
         Camera optical axis in the vehicle frame (default forward, x). Flip axes are drawn
         uniformly in the plane perpendicular to it (the image plane).
+    mean_visible : float
+        Mean duration (s) of an in-view segment (default ∞: tags always in view).
+    mean_hidden : float
+        Mean duration (s) of an out-of-view segment (default 0: never hidden). The long-run
+        in-view fraction is ``mean_visible / (mean_visible + mean_hidden)``.
+    visibility_shape : float
+        Shape ``k`` of the gamma distribution of both segment durations (default 4: coefficient
+        of variation ``1/√k`` = 0.5, segments of "several seconds" rather than the many short
+        ones of an exponential, k = 1). The first segment is in view with the long-run
+        probability and has a full (not residual) duration.
     quantization, source, dropout_rate, dropout_length, jitter_std, latency, phase
         As for `AttitudeSensor`.
     """
@@ -320,9 +514,22 @@ class CameraSensor(_AttitudeModel):
     flip_probability: float = 0.02
     flip_angle: tuple[float, float] = (20 * _DEG, 60 * _DEG)
     optical_axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    mean_visible: float = np.inf
+    mean_hidden: float = 0.0
+    visibility_shape: float = 4.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not (self.mean_visible > 0.0):  # ∞ allowed: always in view
+            raise ValueError(f"Expected `mean_visible` > 0 (s), got {self.mean_visible}")
+        _check_nonneg("mean_hidden", self.mean_hidden)
+        if np.isinf(self.mean_visible) and self.mean_hidden > 0.0:
+            raise ValueError(
+                "Expected a finite `mean_visible` with `mean_hidden` > 0, got "
+                f"mean_visible = {self.mean_visible}"
+            )
+        if not (np.isfinite(self.visibility_shape) and self.visibility_shape > 0.0):
+            raise ValueError(f"Expected `visibility_shape` > 0, got {self.visibility_shape}")
         if not 0.0 <= self.flip_probability <= 1.0:
             raise ValueError(f"Expected `flip_probability` in [0, 1], got {self.flip_probability}")
         lo, hi = self.flip_angle
@@ -347,6 +554,26 @@ class CameraSensor(_AttitudeModel):
         angle = rng.uniform(self.flip_angle[0], self.flip_angle[1], n)
         vec = np.cos(direction)[:, None] * e1 + np.sin(direction)[:, None] * e2
         return np.where(is_flip[:, None], vec * angle[:, None], 0.0)
+
+    def _hidden(self, duration: float, rng: np.random.Generator) -> np.ndarray:
+        if self.mean_hidden == 0.0:
+            return np.zeros((0, 2))
+        k, mv, mh = self.visibility_shape, self.mean_visible, self.mean_hidden
+        starts_visible = rng.random() < mv / (mv + mh)
+        # Draw segment pairs in batches until they cover the drive (one batch nearly always).
+        n = int(np.ceil(duration / (mv + mh))) + 8
+        ends = np.zeros(0)
+        t0 = 0.0
+        while t0 <= duration:
+            first = rng.gamma(k, (mv if starts_visible else mh) / k, n)
+            second = rng.gamma(k, (mh if starts_visible else mv) / k, n)
+            lengths = np.column_stack((first, second)).ravel()
+            ends = np.concatenate((ends, t0 + np.cumsum(lengths)))
+            t0 = ends[-1]
+        edges = np.concatenate(([0.0], ends))
+        # Segment j spans [edges[j], edges[j+1]); hidden ones are the odd (or even) ones.
+        hidden = np.column_stack((edges[:-1], edges[1:]))[(1 if starts_visible else 0) :: 2]
+        return hidden[hidden[:, 0] <= duration]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -434,7 +661,7 @@ class GyroSensor(_Sensor):
         return samples, truth
 
 
-Sensor = AttitudeSensor | CameraSensor | GyroSensor
+Sensor = AttitudeSensor | CameraSensor | GyroSensor  # AhrsSensor is an AttitudeSensor
 
 
 @dataclass(frozen=True, eq=False)
@@ -484,7 +711,7 @@ class SensorSuite:
         if dup:
             raise ValueError(f"Expected distinct sensor `source` names, got duplicates {dup}")
         for s in self.sensors:
-            if not isinstance(s, AttitudeSensor | CameraSensor | GyroSensor):
+            if not isinstance(s, AttitudeSensor | CameraSensor | GyroSensor):  # incl. AhrsSensor
                 raise TypeError(f"Expected sensors, got {type(s).__name__}")
 
     @classmethod
@@ -500,6 +727,65 @@ class SensorSuite:
     def fast_imu(cls) -> SensorSuite:
         """1 kHz IMU attitude (σ = 0.2°) + 200 Hz gyro + 30 Hz camera, otherwise as `standard`."""
         return cls((AttitudeSensor(rate=1000.0), GyroSensor(), CameraSensor()))
+
+    @classmethod
+    def drifting_mild(cls) -> SensorSuite:
+        """A good automotive AHRS, a MEMS gyro and a camera that sees tags 60 % of the time.
+
+        * IMU attitude (`AhrsSensor`) 200 Hz, white σ = 0.1°/axis; heading: initial offset
+          1°, drift 0.5°/min, random walk 0.2°/√min; tilt: 20 % of the horizontal specific
+          force read as gravity through a τ = 5 s filter (≈ 0.5° roll in a 0.3 g turn held
+          for a few seconds); mounting misalignment (0.3°, −0.2°, 0.4°).
+        * Gyro 200 Hz, σ = 0.01 rad/s, bias 0.005 rad/s per axis (random signs) plus a random
+          walk of 1·10⁻⁴ rad/s/√s (≈ 0.05°/s of wander per minute).
+        * Camera 30 Hz, σ = 1°, 2 % pose flips, in view in segments of mean 6 s, out of view
+          for mean 4 s (60 % in view).
+        """
+        return cls(
+            (
+                AhrsSensor(
+                    noise_std=0.1 * _DEG,
+                    heading_offset=1.0 * _DEG,
+                    heading_drift_rate=0.5 * _DEG / 60.0,
+                    heading_random_walk=0.2 * _DEG / np.sqrt(60.0),
+                    tilt_gain=0.2,
+                    tilt_time_constant=5.0,
+                    mounting_misalignment=(0.3 * _DEG, -0.2 * _DEG, 0.4 * _DEG),
+                ),
+                GyroSensor(bias_random_walk=1e-4),
+                CameraSensor(mean_visible=6.0, mean_hidden=4.0),
+            )
+        )
+
+    @classmethod
+    def drifting_severe(cls) -> SensorSuite:
+        """A poor AHRS (no magnetometer, strong accelerometer coupling), a wandering gyro bias
+        and a camera out of view for longer stretches.
+
+        * IMU attitude (`AhrsSensor`) 200 Hz, white σ = 0.1°/axis; heading: initial offset
+          3°, drift 1.5°/min, random walk 0.6°/√min; tilt: 50 % of the horizontal specific
+          force read as gravity through a τ = 3 s filter (several degrees of roll in turns:
+          ≈ 8° at a steady 0.3 g); mounting misalignment (1°, −0.5°, 1.5°).
+        * Gyro 200 Hz, σ = 0.01 rad/s, bias 0.005 rad/s per axis (random signs) plus a random
+          walk of 3·10⁻⁴ rad/s/√s.
+        * Camera 30 Hz, σ = 1°, 2 % pose flips, in view in segments of mean 9 s, out of view
+          for mean 6 s (60 % in view, gaps 1.5× as long as in `drifting_mild`).
+        """
+        return cls(
+            (
+                AhrsSensor(
+                    noise_std=0.1 * _DEG,
+                    heading_offset=3.0 * _DEG,
+                    heading_drift_rate=1.5 * _DEG / 60.0,
+                    heading_random_walk=0.6 * _DEG / np.sqrt(60.0),
+                    tilt_gain=0.5,
+                    tilt_time_constant=3.0,
+                    mounting_misalignment=(1.0 * _DEG, -0.5 * _DEG, 1.5 * _DEG),
+                ),
+                GyroSensor(bias_random_walk=3e-4),
+                CameraSensor(mean_visible=9.0, mean_hidden=6.0),
+            )
+        )
 
     def sample(
         self, trajectory: Trajectory, seed: int | np.random.SeedSequence = 0
@@ -517,3 +803,12 @@ class SensorSuite:
                 trajectory, np.random.default_rng(child)
             )
         return SyntheticRecording(trajectory, samples, truths)
+
+
+#: The named sensor suites: the one source of suite names (CLI ``--suite``, benchmarks).
+SUITES: dict[str, Callable[[], SensorSuite]] = {
+    "standard": SensorSuite.standard,
+    "fast_imu": SensorSuite.fast_imu,
+    "drifting_mild": SensorSuite.drifting_mild,
+    "drifting_severe": SensorSuite.drifting_severe,
+}

@@ -206,6 +206,23 @@ class Trajectory:
         frame = _check_frame(frame)
         return self._chunked(t, 3, lambda tc: _alpha(self._euler(tc, 2), frame))
 
+    def planar_acceleration(self, t: object) -> np.ndarray:
+        """Longitudinal and lateral acceleration of the vehicle (M, 2) in m/s².
+
+        ``a_lon = v'`` (forward speed rate) and ``a_lat = v ψ'`` (centripetal, positive to the
+        left, ISO 8855) from the `speed` and `yaw` signals in closed form. This is the
+        horizontal specific force an accelerometer sees on top of gravity; a drive without a
+        speed signal has both zero.
+        """
+
+        def fn(tc: np.ndarray) -> np.ndarray:
+            cache: dict[int, np.ndarray] = {}
+            v = self.speed._eval(tc, 1, cache)
+            dpsi = self.yaw._eval(tc, 1, cache)[1]
+            return np.column_stack((v[1], v[0] * dpsi))
+
+        return self._chunked(t, 2, fn)
+
     def evaluate(self, t: object) -> TruthSamples:
         """Attitude, body ω and body α at `t` from one evaluation of the Euler signals."""
         t = self._times(t)
