@@ -75,3 +75,34 @@ def test_error_fd_in_csv(workdir, capsys):
     code, _, err = run_cli(capsys, "synth", "-o", "d.csv", "--fd", "--duration", "1")
     assert code == 2 and err.count("\n") == 1
     check_golden("error_synth_fd_csv.txt", err)
+
+
+def test_standard_suite_rebuilds_the_bundled_recording(workdir, capsys):
+    # The command of recordings/README.md: the standard suite (and the drive) must not change
+    # when sensor models are added, or every bundled recording and golden would drift.
+    code, _, err = run_cli(
+        capsys, "synth", "-o", "city_30s.log", "--duration", "30", "--seed", "0",
+        "--profile", "city", "--suite", "standard",
+    )  # fmt: skip
+    assert code == 0, err
+    assert Path("city_30s.log").read_bytes() == (ROOT / "recordings" / "city_30s.log").read_bytes()
+
+
+@pytest.mark.parametrize("suite", ["drifting_mild", "drifting_severe", "fast_imu"])
+def test_every_registered_suite(workdir, capsys, suite):
+    code, out, err = run_cli(
+        capsys, "synth", "-o", "d.blf", "--suite", suite, "--duration", "12", "--seed", "4"
+    )
+    assert code == 0, err
+    assert f"{suite} suite (imu " in out
+    decoded = pipeline.decode_logs(["d.blf"], pipeline.message_set())
+    assert decoded.report.n_rejected == 0
+    cam = decoded.orientations["camera"]
+    if suite.startswith("drifting"):
+        # In view ~60 % in segments of seconds: over 12 s fewer samples than 30 Hz·12 s
+        # (P(no hidden segment in 12 s) is tiny) and at least one gap of a second or more
+        # (it may be at the start or the end of the drive).
+        gaps = np.diff(np.concatenate(([0.0], cam.times, [12.0])))
+        assert len(cam) < 0.97 * 360 and gaps.max() > 1.0
+    else:
+        assert len(cam) == 360

@@ -11,13 +11,14 @@ from ._common import positive, progress_factory
 #: Truth CSV rate by default: 100 Hz is finer than any sensor-noise-limited error structure
 #: and keeps a 30 s truth file near 0.7 MB (17-digit columns).
 DEFAULT_TRUTH_RATE = 100.0
-SUITES = ("standard", "fast")
+#: Short CLI spellings of `replay.synth.SUITES` names (``fast`` predates the registry).
+SUITE_ALIASES = {"fast": "fast_imu"}
 
 
 def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> None:
     """``--duration --seed --profile --suite [--fd]`` (shared with ``nearcubic play``, whose
     bus ``--fd`` also selects the CAN FD message set)."""
-    from replay.synth import PROFILES
+    from replay.synth import PROFILES, SUITES
 
     g = parser.add_argument_group("synthetic drive (replay.synth)")
     g.add_argument("--duration", type=positive, default=30.0, help="seconds of drive (default 30)")
@@ -27,9 +28,11 @@ def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> Non
     )
     g.add_argument(
         "--suite",
-        choices=SUITES,
+        choices=[*SUITES, *SUITE_ALIASES],
         default="standard",
-        help="sensors: standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz) or fast (IMU 1 kHz)",
+        help="sensors: standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz), fast_imu (alias "
+        "fast: IMU 1 kHz), drifting_mild / drifting_severe (drifting AHRS attitude, wandering "
+        "gyro bias, camera in view 60 %% of the time); see replay.synth.SensorSuite",
     )
     if fd:
         g.add_argument("--fd", action="store_true", help="encode with the shipped CAN FD DBC")
@@ -39,11 +42,11 @@ def synthesize(args: argparse.Namespace):
     """(trajectory, recording, frame batch) for the synth arguments in `args`."""
     import numpy as np
 
-    from replay.synth import SensorSuite, make_drive
+    from replay.synth import SUITES, make_drive
 
     drive_seq, sensor_seq = np.random.SeedSequence(args.seed).spawn(2)
     drive = make_drive(args.duration, np.random.default_rng(drive_seq), args.profile)
-    suite = SensorSuite.standard() if args.suite == "standard" else SensorSuite.fast_imu()
+    suite = SUITES[SUITE_ALIASES.get(args.suite, args.suite)]()
     rec = suite.sample(drive, sensor_seq)
     mapping = pipeline.message_set(fd=bool(args.fd))
     batch = pipeline.encode_recording(rec.samples.values(), mapping)
