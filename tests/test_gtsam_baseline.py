@@ -84,5 +84,18 @@ def test_camera_prior_is_robust_and_imu_sigma_weighs_the_imu(noiseless):
     err_tight = np.degrees((truth.inv() * tight.rotations).magnitude())
     err_loose = np.degrees((truth.inv() * loose.rotations).magnitude())
     assert abs(np.median(err_tight) - 2.0) < 0.05  # follows the IMU's 2° heading offset
-    # Loose IMU: the camera (flip down-weighted by Huber) fixes the heading to within 0.1°.
-    assert np.median(err_loose) < 0.1 and err_loose.max() < 0.5
+    # Loose IMU: the camera fixes the heading. The flip keeps a bounded Huber pull (k σ per
+    # sample instead of 40°), seen as ≈ 0.005° over the whole drive; a Gaussian camera prior
+    # would be pulled by 40°/180 samples ≈ 0.2°. Bounds 0.02° / 0.05°.
+    assert np.median(err_loose) < 0.02 and err_loose.max() < 0.05
+    # With offset states the tight IMU keeps its shape while the camera fixes the offset.
+    offset = graph.solve(
+        imu_sigma=np.radians(0.01), bias_random_walk=1e-6, camera_sigma=0.01,
+        imu_offset_random_walk=np.radians(0.1),
+    )  # fmt: skip
+    err_offset = np.degrees((truth.inv() * offset.rotations).magnitude())
+    assert np.median(err_offset) < 0.02 and err_offset.max() < 0.05
+    # σ_imu = ∞ leaves the IMU out: camera + gyro alone, also unaffected by the offset.
+    no_imu = graph.solve(imu_sigma=np.inf, bias_random_walk=1e-6, camera_sigma=0.01)
+    err_no_imu = np.degrees((truth.inv() * no_imu.rotations).magnitude())
+    assert np.median(err_no_imu) < 0.02 and err_no_imu.max() < 0.05

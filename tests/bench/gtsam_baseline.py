@@ -14,6 +14,11 @@ The graph
   ``R_key ≈ R_s Exp(ω(t_s) (t_key − t_s))`` (|t_key − t_s| ≤ half a key step). The IMU
   attitude is a Gaussian ``PriorFactorRot3`` with σ `imu_sigma` (tuned against truth by the
   table), the camera a robust Huber prior with σ `camera_sigma` (its datasheet value).
+* Optionally (``imu_offset_random_walk``) the IMU gets a drifting-source model: offset keys
+  ``P(j)`` (``Rot3``, world frame, one per `bias_interval`) joined by a random walk
+  ``BetweenFactorRot3(P(j), P(j+1), I, σ_p √Δ)``, and the IMU factors become
+  ``BetweenFactorRot3(P(j), X(k), R_imu)``, i.e. ``R_imu ≈ P(j)⁻¹ X(k)`` (``Rz(δψ) R`` for a
+  heading error); a loose prior fixes ``P(0)``'s gauge where no camera sees.
 * Solved in one batch by Levenberg–Marquardt from the IMU attitude (Slerp) and zero bias.
 
 Outputs: the attitude by Slerp between keys; ω as the bias-corrected gyro ``ω_g − b(t)``
@@ -29,7 +34,7 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, X
+from gtsam.symbol_shorthand import B, P, X
 from scipy.interpolate import make_smoothing_spline
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -40,6 +45,8 @@ __all__ = ["GtsamAttitudeSmoother", "GtsamSolution"]
 #: σ (rad/s) of the prior on the first bias key: a MEMS gyro bias is far below 0.1 rad/s, so
 #: this only fixes the gauge of a graph whose bias is otherwise observed from the attitude.
 BIAS_PRIOR_SIGMA = 0.1
+#: σ (rad) of the prior on the first IMU offset key (gauge only, like `BIAS_PRIOR_SIGMA`).
+OFFSET_PRIOR_SIGMA = 1.0
 #: Huber threshold in σ units (the usual 95 %-efficiency constant).
 HUBER_K = 1.345
 
@@ -186,15 +193,43 @@ class GtsamAttitudeSmoother:
         bias_random_walk: float,
         camera_sigma: float = np.radians(1.0),
         huber_k: float = HUBER_K,
+        imu_offset_random_walk: float | None = None,
         max_iterations: int = 30,
     ) -> GtsamSolution:
-        """Solve with IMU prior σ `imu_sigma` (rad) and bias random walk (rad/s/√s)."""
+        """Solve with IMU σ `imu_sigma` (rad; ∞ leaves the IMU out) and bias random walk
+        (rad/s/√s); with `imu_offset_random_walk` (rad/√s) the IMU has offset states."""
         start = time.perf_counter()
         graph = gtsam.NonlinearFactorGraph(self.gyro_factors)
-        imu_noise = gtsam.noiseModel.Isotropic.Sigma(3, imu_sigma)
-        keys, mats = self.priors["imu"]
-        for k, m in zip(keys.tolist(), mats, strict=True):
-            graph.add(gtsam.PriorFactorRot3(X(k), gtsam.Rot3(m), imu_noise))
+        initial = self.initial
+        if np.isfinite(imu_sigma):
+            imu_noise = gtsam.noiseModel.Isotropic.Sigma(3, imu_sigma)
+            keys, mats = self.priors["imu"]
+            if imu_offset_random_walk is None:
+                for k, m in zip(keys.tolist(), mats, strict=True):
+                    graph.add(gtsam.PriorFactorRot3(X(k), gtsam.Rot3(m), imu_noise))
+            else:
+                initial = gtsam.Values(self.initial)
+                n_off = self.bias_times.size
+                for j in range(n_off):
+                    initial.insert(P(j), gtsam.Rot3())
+                graph.add(
+                    gtsam.PriorFactorRot3(
+                        P(0), gtsam.Rot3(), gtsam.noiseModel.Isotropic.Sigma(3, OFFSET_PRIOR_SIGMA)
+                    )
+                )
+                off_noise = gtsam.noiseModel.Isotropic.Sigma(
+                    3, imu_offset_random_walk * np.sqrt(self.bias_interval)
+                )
+                for j in range(n_off - 1):
+                    graph.add(gtsam.BetweenFactorRot3(P(j), P(j + 1), gtsam.Rot3(), off_noise))
+                # gtsam's BetweenFactor(a, b, z) asks a⁻¹ b ≈ z: P⁻¹ X ≈ R_imu, so P⁻¹ is the
+                # IMU's world-frame offset, R_imu ≈ P⁻¹ X (a random walk either way).
+                for k, m in zip(keys.tolist(), mats, strict=True):
+                    graph.add(
+                        gtsam.BetweenFactorRot3(
+                            P(int(self.bias_index[k])), X(k), gtsam.Rot3(m), imu_noise
+                        )
+                    )
         if self.priors["camera"] is not None:
             cam_noise = gtsam.noiseModel.Robust.Create(
                 gtsam.noiseModel.mEstimator.Huber.Create(huber_k),
@@ -215,7 +250,7 @@ class GtsamAttitudeSmoother:
             graph.add(gtsam.BetweenFactorVector(B(j), B(j + 1), np.zeros(3), rw_noise))
         lm = gtsam.LevenbergMarquardtParams()
         lm.setMaxIterations(max_iterations)
-        result = gtsam.LevenbergMarquardtOptimizer(graph, self.initial, lm).optimize()
+        result = gtsam.LevenbergMarquardtOptimizer(graph, initial, lm).optimize()
         mats = np.array([result.atRot3(X(k)).matrix() for k in range(self.key_times.size)])
         biases = np.array([result.atVector(B(j)) for j in range(self.bias_times.size)])
         return GtsamSolution(
