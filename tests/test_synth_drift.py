@@ -138,6 +138,33 @@ def test_heading_drift_offset_rate_and_random_walk_density():
     assert len(signs) == 4  # P(a sign pattern missing in 12 draws) < 4·(3/4)¹² ≈ 0.13 → seeded
 
 
+def test_heading_disturbance_is_gauss_markov_with_the_stated_sigma_and_time():
+    drive = make_drive(3000.0, seed=30, profile="static")
+    sigma, tau = 1.0 * DEG, 10.0
+    sensor = AhrsSensor(
+        noise_std=0.0, heading_disturbance_std=sigma, heading_disturbance_time=tau, rate=20.0
+    )
+    _, truth = sensor.sample(drive, 31)
+    g = truth.heading_disturbance
+    np.testing.assert_allclose(truth.heading_error, g, atol=1e-15)  # the only heading term
+    # A Gauss–Markov sample variance over D = 3000 s has relative std ≈ √(2T/D) ≈ 0.08;
+    # accept 5 std.
+    assert abs(np.var(g) / sigma**2 - 1.0) < 0.41
+    # Lag-τ autocorrelation exp(−1) ≈ 0.368 (std of the estimate ≈ √(2T/D) ≈ 0.08; 5 std).
+    lag = int(tau * sensor.rate)
+    rho = np.corrcoef(g[:-lag], g[lag:])[0, 1]
+    assert abs(rho - np.exp(-1.0)) < 0.4
+    # Exactly: the one-step regression coefficient is a = exp(−dt/T) (many samples: the
+    # least-squares slope has std √((1 − a²)/n) ≈ 5e-4; 5 std).
+    a = np.exp(-1.0 / (sensor.rate * tau))
+    slope = np.dot(g[:-1], g[1:]) / np.dot(g[:-1], g[:-1])
+    assert abs(slope - a) < 5 * np.sqrt((1 - a * a) / g.size)
+    # And the innovations x_i − a x_{i−1} are white with σ √(1 − a²): χ² bound.
+    _chi2_bound(g[1:] - a * g[:-1], sigma * np.sqrt(1 - a * a))
+    with pytest.raises(ValueError, match=r"Expected `heading_disturbance_time` > 0 \(s\), got 0"):
+        AhrsSensor(heading_disturbance_time=0)
+
+
 def test_tilt_error_follows_the_specific_force_through_the_filter():
     drive = _turning_drive()
     tau, gain = 4.0, 0.5

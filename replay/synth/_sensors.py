@@ -15,12 +15,15 @@ Noise conventions
 * Gyro: ``ω_meas = ω_true + b(t) + n``, ``n ~ N(0, σ² I₃)`` per sample, bias ``b`` constant
   plus a random walk of density ``σ_b`` rad/s/√s.
 * AHRS drift (`AhrsSensor`): ``R_meas = Rz(ψ+δψ) Ry(θ+δθ) Rx(φ+δφ) · Exp(m) · Exp(n)``. The
-  heading error ``δψ(t) = δψ₀ + r t + W(t)`` is an initial offset, a constant drift rate and a
-  random walk ``W`` of density ``σ_ψ`` rad/√s. The tilt errors follow the accelerometer's
-  levelling mistake: it takes the specific force ``(a_lon, a_lat, g)`` for gravity, so its
-  steady-state roll error is ``k atan(a_lat/g)`` and its pitch error ``−k atan(a_lon/g)``
-  (ISO 8855 signs, ``a_lat = v ψ'``, ``a_lon = v'``), reached through a first-order filter of
-  time constant τ (``ė = (e_ss − e)/τ``, discretised exactly for inputs held over a sample).
+  heading error ``δψ(t) = δψ₀ + r t + W(t) + G(t)`` is an initial offset, a constant drift
+  rate, a random walk ``W`` of density ``σ_ψ`` rad/√s and a first-order Gauss–Markov
+  disturbance ``G`` (stationary σ_G, correlation time T: magnetic disturbances near steel),
+  ``E[G(t) G(t+τ)] = σ_G² exp(−|τ|/T)``, drawn exactly as an AR(1) on the sample grid. The
+  tilt errors follow the accelerometer's levelling mistake: it takes the specific force
+  ``(a_lon, a_lat, g)`` for gravity, so its steady-state roll error is ``k atan(a_lat/g)`` and
+  its pitch error ``−k atan(a_lon/g)`` (ISO 8855 signs, ``a_lat = v ψ'``, ``a_lon = v'``),
+  reached through a first-order filter of time constant τ (``ė = (e_ss − e)/τ``, discretised
+  exactly for inputs held over a sample).
   ``m`` is a constant mounting misalignment (body rotation vector) and ``n`` the white noise.
 * Camera visibility: an alternating renewal process of in-view and out-of-view segments with
   gamma-distributed durations (stated means, shape `visibility_shape`); samples out of view
@@ -127,6 +130,8 @@ class AhrsTruth(OrientationTruth):
         ``δψ`` (rad) added to the yaw: initial offset + drift rate · t + random walk.
     heading_random_walk : ndarray, shape (N,)
         The random-walk part ``W(t)`` of `heading_error` alone (rad).
+    heading_disturbance : ndarray, shape (N,)
+        The Gauss–Markov part ``G(t)`` of `heading_error` alone (rad).
     tilt_error : ndarray, shape (N, 2)
         ``(δφ, δθ)`` (rad) added to roll and pitch by the filtered levelling error.
     tilt_drive : ndarray, shape (N, 2)
@@ -143,6 +148,7 @@ class AhrsTruth(OrientationTruth):
 
     heading_error: np.ndarray = field(repr=False)
     heading_random_walk: np.ndarray = field(repr=False)
+    heading_disturbance: np.ndarray = field(repr=False)
     tilt_error: np.ndarray = field(repr=False)
     tilt_drive: np.ndarray = field(repr=False)
     misalignment: np.ndarray = field(repr=False)
@@ -395,6 +401,10 @@ class AhrsSensor(AttitudeSensor):
         Magnitude (rad/s) of the constant heading drift rate ``r``; sign drawn independently.
     heading_random_walk : float
         Density ``σ_ψ`` (rad/√s) of the heading random walk: ``Var W(t) = σ_ψ² t``.
+    heading_disturbance_std : float
+        Stationary σ_G (rad) of the Gauss–Markov heading disturbance (0 = none).
+    heading_disturbance_time : float
+        Its correlation time T (s, > 0).
     tilt_gain : float
         Fraction ``k`` (dimensionless, 0–1) of the horizontal specific force that the levelling
         mistakes for gravity: 1 is a pure accelerometer levelling, 0 a perfect one.
@@ -410,6 +420,8 @@ class AhrsSensor(AttitudeSensor):
     heading_offset: float = 0.0
     heading_drift_rate: float = 0.0
     heading_random_walk: float = 0.0
+    heading_disturbance_std: float = 0.0
+    heading_disturbance_time: float = 30.0
     tilt_gain: float = 0.0
     tilt_time_constant: float = 0.0
     mounting_misalignment: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -420,10 +432,16 @@ class AhrsSensor(AttitudeSensor):
             "heading_offset",
             "heading_drift_rate",
             "heading_random_walk",
+            "heading_disturbance_std",
             "tilt_gain",
             "tilt_time_constant",
         ):
             _check_nonneg(name, getattr(self, name))
+        t_gm = float(self.heading_disturbance_time)
+        if not (np.isfinite(t_gm) and t_gm > 0):
+            raise ValueError(
+                f"Expected `heading_disturbance_time` > 0 (s), got {self.heading_disturbance_time}"
+            )
         m = np.asarray(self.mounting_misalignment, dtype=float)
         if m.shape != (3,) or not np.isfinite(m).all():
             raise ValueError(
@@ -434,14 +452,20 @@ class AhrsSensor(AttitudeSensor):
     def _systematic(
         self, trajectory: Trajectory, times: np.ndarray, rng: np.random.Generator
     ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
-        r_sign, r_walk = rng.spawn(2)
+        r_sign, r_walk, r_gm = rng.spawn(3)
         sign_offset, sign_rate = r_sign.choice([-1.0, 1.0], 2)
         steps = r_walk.normal(0.0, self.heading_random_walk / np.sqrt(self.rate), times.size)
         if times.size:
             steps[0] = 0.0  # the walk starts at 0 on the first sample
         walk = np.cumsum(steps)
+        disturbance = _gauss_markov(
+            r_gm, times.size, self.heading_disturbance_std, self.heading_disturbance_time, self.rate
+        )
         heading = (
-            sign_offset * self.heading_offset + sign_rate * self.heading_drift_rate * times + walk
+            sign_offset * self.heading_offset
+            + sign_rate * self.heading_drift_rate * times
+            + walk
+            + disturbance
         )
         acc = trajectory.planar_acceleration(times)  # (a_lon, a_lat), m/s²
         drive = self.tilt_gain * np.column_stack(
@@ -457,12 +481,27 @@ class AhrsSensor(AttitudeSensor):
         per_sample = {
             "heading_error": heading,
             "heading_random_walk": walk,
+            "heading_disturbance": disturbance,
             "tilt_error": tilt,
             "tilt_drive": drive,
             "offsets": qlog(qmul(qconj(q_true), q)),
             "offsets_world": qlog(qmul(q, qconj(q_true))),
         }
         return q, per_sample, {"misalignment": m.copy()}
+
+
+def _gauss_markov(
+    rng: np.random.Generator, n: int, std: float, time_constant: float, rate: float
+) -> np.ndarray:
+    """Stationary first-order Gauss–Markov samples (n,) at `rate`: exact AR(1),
+    ``x_i = a x_{i−1} + √(1 − a²) σ w_i``, ``a = exp(−1/(rate T))``, ``x_0 ~ N(0, σ²)``."""
+    w = rng.standard_normal(n)
+    if std == 0.0 or n == 0:
+        return np.zeros(n)
+    a = np.exp(-1.0 / (rate * time_constant))
+    drive = std * np.sqrt(1.0 - a * a) * w
+    drive[0] = std * w[0]  # start in the stationary distribution
+    return lfilter([1.0], [1.0, -a], drive)
 
 
 def _first_order(drive: np.ndarray, time_constant: float, dt: float) -> np.ndarray:
@@ -763,9 +802,11 @@ class SensorSuite:
         and a camera out of view for longer stretches.
 
         * IMU attitude (`AhrsSensor`) 200 Hz, white σ = 0.1°/axis; heading: initial offset
-          3°, drift 1.5°/min, random walk 0.6°/√min; tilt: 50 % of the horizontal specific
-          force read as gravity through a τ = 3 s filter (several degrees of roll in turns:
-          ≈ 8° at a steady 0.3 g); mounting misalignment (1°, −0.5°, 1.5°).
+          3°, drift 1.5°/min, random walk 0.6°/√min, a Gauss–Markov disturbance of σ 0.5°
+          and correlation time 20 s (steel and motors near the magnetometer); tilt: 50 % of
+          the horizontal specific force read as gravity through a τ = 3 s filter (several
+          degrees of roll in turns: ≈ 8° at a steady 0.3 g); mounting misalignment (1°, −0.5°,
+          1.5°).
         * Gyro 200 Hz, σ = 0.01 rad/s, bias 0.005 rad/s per axis (random signs) plus a random
           walk of 3·10⁻⁴ rad/s/√s.
         * Camera 30 Hz, σ = 1°, 2 % pose flips, in view in segments of mean 9 s, out of view
@@ -778,6 +819,8 @@ class SensorSuite:
                     heading_offset=3.0 * _DEG,
                     heading_drift_rate=1.5 * _DEG / 60.0,
                     heading_random_walk=0.6 * _DEG / np.sqrt(60.0),
+                    heading_disturbance_std=0.5 * _DEG,
+                    heading_disturbance_time=20.0,
                     tilt_gain=0.5,
                     tilt_time_constant=3.0,
                     mounting_misalignment=(1.0 * _DEG, -0.5 * _DEG, 1.5 * _DEG),
