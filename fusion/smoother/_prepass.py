@@ -1,0 +1,439 @@
+"""Track-level pass: solve the slow states per track, then correct the block solves' inputs.
+
+For each track (orientation samples at most `max_gap` apart) covered by the gyro, the
+track-level model (`fusion.smoother._track.solve_track`: attitude at nodes, random-walk gyro
+bias, drifting-source offsets, a model-relative outlier gate) is solved over the whole track
+(batch) or over a fixed-lag window (streaming). Its solution corrects the inputs of the nearly
+cubic block solves, which then carry the motion at full rate:
+
+- samples of a drifting source are de-drifted, exp(−δ̂_s(t))·R;
+- the gyro has the bias estimate removed, ω − b̂(t) (the blocks estimate no bias of their
+  own: the random walk over the track replaces the per-block constant);
+- samples the track-level gate rejects keep their place but get σ = `GATED_SIGMA` (no weight)
+  and are reported as outliers (the block's fixed gate only guards its chart);
+- all-source gaps longer than `BRIDGE_MIN_GAP` get pseudo-samples of the gyro-bridged attitude
+  `TrackSolution.attitude` at `BRIDGE_RATE`, σ from `TrackSolution.attitude_sigma`; where the
+  bridge σ exceeds the limit (`TrackSolution.bridge_sigma_exceeded`) there are none, and the
+  engine ends the track at that gap.
+
+Samples outside every solved span pass through unchanged (counted).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .._samples import OrientationSamples, RateSamples
+from ._config import SmootherConfig
+from ._inputs import sort_merge
+from ._track import (
+    MAX_GYRO_GAP,
+    DriftModel,
+    GyroModel,
+    SourceModel,
+    TrackSolution,
+    UnobservableHeadingWarning,
+    gyro_gaps,
+    solve_track,
+)
+
+__all__ = [
+    "BRIDGE_MIN_GAP",
+    "BRIDGE_RATE",
+    "BRIDGE_SOURCE",
+    "GATED_SIGMA",
+    "Prepared",
+    "TrackSpan",
+    "bridge_samples",
+    "gyro_model_for",
+    "implausible",
+    "model_list",
+    "prepare",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Name of the pseudo-source of gyro-bridged samples inside all-source gaps.
+BRIDGE_SOURCE = "gyro bridge"
+#: Rate (Hz) of the bridge pseudo-samples: a few per knot interval of the block (0.025 s
+#: default) would only repeat the gyro the blocks already have; 20 Hz pins the chart.
+BRIDGE_RATE = 20.0
+#: All-source gaps longer than this (s) are filled with bridge samples (shorter ones are
+#: covered by the blocks' own samples and the gyro: no block is ever without data).
+BRIDGE_MIN_GAP = 0.2
+#: ``estimate_bias=False`` with the track-level model: bias prior and walk (rad/s, rad/s/√s)
+#: so small that the bias stays 0 (the model needs positive values).
+NO_BIAS_SIGMA = 1e-9
+
+_NO_DRIFT_PLACEHOLDER = "(no drifting source)"
+_PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
+
+#: A track-level solution that keeps fewer inliers than this, or needs a bias beyond this
+#: many prior σ's, is rejected (`implausible`): the gate's false-alarm rate is 1e-4 and a
+#: MEMS bias beyond 10σ of a datasheet prior is not a bias but a failed fit.
+MIN_INLIER_FRACTION = 0.5
+MAX_BIAS_PRIOR_SIGMAS = 10.0
+
+#: A default-drifting source is taken as absolute in a span where the median of its
+#: normalised residuals against an absolute-source solution stays below this (χ₃ median
+#: 1.54; a drift of 2 σ already doubles it): measured on the bundled clean recording 1.6,
+#: on the drifting generator's AHRS > 10.
+CONSISTENT_MEDIAN_RESIDUAL = 2.5
+
+#: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
+GATED_SIGMA = 1e3
+
+
+@dataclass
+class TrackSpan:
+    """A solved span [start, end] of a track and its slow-state solution."""
+
+    start: float
+    end: float
+    solution: TrackSolution = field(repr=False)
+
+
+@dataclass
+class Prepared:
+    """Corrected inputs of the block solves (see the module docstring).
+
+    orientations, sigmas : corrected containers in the input order (same lengths) and their
+        per-sample σ; bridge, bridge_sigma : the pseudo-samples (or None) and their σ;
+        gated : per input container, the samples rejected by the track-level gate;
+        rates : corrected gyro containers (input order and lengths); spans : solved spans;
+        breaks : (J, 2) gaps beyond the bridge σ limit (the engine ends the track there);
+        uncorrected_gyro : gyro samples outside every solved span.
+    """
+
+    orientations: list[OrientationSamples]
+    sigmas: list[np.ndarray]
+    gated: list[np.ndarray]
+    bridge: OrientationSamples | None
+    bridge_sigma: np.ndarray
+    rates: list[RateSamples]
+    spans: list[TrackSpan]
+    breaks: np.ndarray
+    uncorrected_gyro: int
+
+
+def prepare(
+    orientations: Sequence[OrientationSamples],
+    rates: Sequence[RateSamples],
+    models: Mapping[str, SourceModel],
+    gyro: GyroModel,
+    max_gap: float,
+    min_bridge_gap: float = BRIDGE_MIN_GAP,
+    robust: str | None = "gate",
+    declared: frozenset = frozenset(),
+) -> Prepared:
+    """Solve the track-level model on every gyro-covered track and correct the inputs.
+
+    Parameters
+    ----------
+    orientations : sequence of OrientationSamples
+        Per source (names keys of `models`).
+    rates : sequence of RateSamples
+        The gyro (merged, duplicates averaged).
+    models : mapping of str to SourceModel
+    gyro : GyroModel
+    max_gap : float
+        Track definition, as `AttitudeSmoother`'s `max_gap` (s).
+    min_bridge_gap : float
+        All-source gaps longer than this get bridge samples.
+    robust : {"gate", None}
+        The track-level outlier gate (None: every sample is an inlier).
+    declared : set of str
+        Sources whose model the user gave: used as given. The others' drift models are
+        defaults, tested per span against an absolute source (`CONSISTENT_MEDIAN_RESIDUAL`).
+    """
+    names, model_list_ = model_list(models)
+    # Merged orientation stream: time, quaternion, source index, (container, position).
+    parts = [(o.times, o.rotations.as_quat(), i) for i, o in enumerate(orientations) if len(o)]
+    t = np.concatenate([p[0] for p in parts])
+    q = np.concatenate([p[1] for p in parts])
+    cont = np.concatenate([np.full(p[0].size, p[2]) for p in parts])
+    pos = np.concatenate([np.arange(p[0].size) for p in parts])
+    src = np.array([names.index(orientations[c].source) for c in cont], dtype=np.int64)
+    order = np.lexsort((src, t))
+    t, q, cont, pos, src = t[order], q[order], cont[order], pos[order], src[order]
+    # Duplicates (equal time and source) are one sample to the model, as to the engine
+    # (`sort_merge`): solve on the merged stream, map the corrections back to every copy.
+    new = np.concatenate([[True], (np.diff(t) != 0) | (np.diff(src) != 0)]) if t.size else t
+    group = np.cumsum(new) - 1  # merged sample of each entry
+    tu, qu, su, _, _ = sort_merge(t, q, src, np.zeros(t.size, np.int64), True)
+    # Gyro: one sorted stream with distinct times (the track model needs them increasing).
+    gts = [r.times for r in rates if len(r)]
+    if gts:
+        gt = np.concatenate(gts)
+        gw = np.concatenate([r.rates for r in rates if len(r)])
+        gt, gw, _, _, _ = sort_merge(
+            gt, gw, np.zeros(gt.size, np.int64), np.zeros(gt.size, np.int64), False
+        )
+    else:
+        gt, gw = np.empty(0), np.empty((0, 3))
+
+    q_out = [o.rotations.as_quat() for o in orientations]
+    sig_out = [np.full(len(o), models[o.source].sigma) for o in orientations]
+    gated = [np.zeros(len(o), dtype=bool) for o in orientations]
+    spans: list[TrackSpan] = []
+    bridge_t, bridge_q, bridge_s, breaks = [], [], [], []
+    unobservable: set[str] = set()
+    n_unobservable = 0
+
+    cuts = np.flatnonzero(np.diff(tu) > max_gap) + 1
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, tu.size], strict=True):
+        for a, b in _covered_spans(tu, lo, hi, gt):
+            ts = tu[a:b]
+            if ts.size < 2 or ts[-1] <= ts[0]:
+                continue
+            g0 = int(np.searchsorted(gt, ts[0] - MAX_GYRO_GAP, side="left"))
+            g1 = int(np.searchsorted(gt, ts[-1] + MAX_GYRO_GAP, side="right"))
+            args = (gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b])
+            try:
+                sol = None
+                testable = _testable(su[a:b], model_list_, names, declared)
+                if testable:
+                    # Default-drifting sources next to an absolute one: if they agree with it
+                    # as plain white-noise sources, they do not drift here (a clean AHRS):
+                    # keep that solution, their absolute information is not given away.
+                    trial = [
+                        SourceModel(m.sigma) if k in testable else m
+                        for k, m in enumerate(model_list_)
+                    ]
+                    trial_names = list(names)
+                    if all(m.drift is None for m in trial):  # see `model_list`
+                        trial.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
+                        trial_names.append(_NO_DRIFT_PLACEHOLDER)
+                    sol = _solve(args, trial, gyro, robust, trial_names, None)
+                    if not _consistent(sol, su[a:b], testable):
+                        sol = None
+                if sol is None:
+                    caught: list = []
+                    sol = _solve(args, model_list_, gyro, robust, names, caught)
+                    if caught:
+                        unobservable.update(names[d] for d in sol.unobservable_heading)
+                        n_unobservable += 1
+            except ValueError as exc:  # degenerate data the model refuses: leave as is
+                logger.warning(
+                    "Track-level model not solved on [%.3f, %.3f] (%s): its samples are "
+                    "smoothed without it", ts[0], ts[-1], exc,
+                )  # fmt: skip
+                continue
+            problem = implausible(sol, gyro)
+            if problem:
+                logger.warning(
+                    "Track-level solution on [%.3f, %.3f] rejected (%s): its samples are "
+                    "smoothed without it", ts[0], ts[-1], problem,
+                )  # fmt: skip
+                continue
+            spans.append(TrackSpan(float(ts[0]), float(ts[-1]), sol))
+            # Every entry of the merged samples a … b − 1: de-drift drifting sources; gate.
+            e0 = int(np.searchsorted(group, a, side="left"))
+            e1 = int(np.searchsorted(group, b, side="left"))
+            sl = slice(e0, e1)
+            te, qs, se = t[sl], q[sl].copy(), src[sl]
+            inlier = sol.inlier[group[sl] - a]
+            for s in sol.drifting:
+                m = se == s
+                if m.any():
+                    qs[m] = sol.correct_orientation(te[m], qs[m], s)
+            for c in np.unique(cont[sl]):
+                m = cont[sl] == c
+                q_out[c][pos[sl][m]] = qs[m]
+                bad = ~inlier[m]
+                gated[c][pos[sl][m][bad]] = True
+                sig_out[c][pos[sl][m][bad]] = GATED_SIGMA
+            tp, qp, sp, br = bridge_samples(sol, ts, min_bridge_gap)
+            if tp.size:
+                bridge_t.append(tp)
+                bridge_q.append(qp)
+                bridge_s.append(sp)
+            breaks += br
+
+    if unobservable:
+        # Once per fit, however many tracks (the model warns per solve).
+        warnings.warn(
+            UnobservableHeadingWarning(
+                "Heading offset of drifting source(s) "
+                + ", ".join(repr(n) for n in sorted(unobservable))
+                + f" is unobservable in {n_unobservable} track(s): no absolute source there; "
+                "the heading is the source's own and its σ (result.sigma) is the prior's"
+            ),
+            stacklevel=3,
+        )
+    out = [
+        OrientationSamples(o.times, Rotation.from_quat(qq), o.source) if len(o) else o
+        for o, qq in zip(orientations, q_out, strict=True)
+    ]
+    bridge = None
+    bridge_sigma = np.empty(0)
+    if bridge_t:
+        bt = np.concatenate(bridge_t)
+        bridge = OrientationSamples(bt, Rotation.from_quat(np.concatenate(bridge_q)), BRIDGE_SOURCE)
+        bridge_sigma = np.concatenate(bridge_s)
+    # Gyro: the bias removed inside the spans, every container kept as it came (order and
+    # duplicates too: the engine counts them as without the pass).
+    rates_out, uncorrected = [], 0
+    for r in rates:
+        if not len(r):
+            rates_out.append(r)
+            continue
+        w = r.rates.copy()
+        done = np.zeros(len(r), dtype=bool)
+        for span in spans:
+            m = ~done & (r.times >= span.start) & (r.times <= span.end)
+            if m.any():
+                w[m] = span.solution.correct_gyro(r.times[m], w[m])
+                done |= m
+        uncorrected += int(np.count_nonzero(~done))
+        rates_out.append(RateSamples(r.times, w, r.source))
+    return Prepared(
+        out,
+        sig_out,
+        gated,
+        bridge,
+        bridge_sigma,
+        rates_out,
+        spans,
+        np.array(breaks, dtype=float).reshape(-1, 2),
+        uncorrected,
+    )
+
+
+def _solve(args, models, gyro, robust, names, unobservable_caught):
+    """`solve_track`, retried without the gate if the gated system loses definiteness (a
+    stretch whose samples are all rejected, fast motion; the blocks' robust loss still guards
+    them). Unobservable-heading warnings go to `unobservable_caught` (None: dropped)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UnobservableHeadingWarning)
+        try:
+            sol = solve_track(*args, models, gyro, robust=robust, source_names=names)
+        except ValueError as exc:
+            if robust is None:
+                raise
+            logger.warning(
+                "Track-level model on [%.3f, %.3f] failed with its outlier gate (%s); solved "
+                "without it", args[2][0], args[2][-1], exc,
+            )  # fmt: skip
+            sol = solve_track(*args, models, gyro, robust=None, source_names=names)
+    for w in caught:
+        if issubclass(w.category, UnobservableHeadingWarning):
+            if unobservable_caught is not None:
+                unobservable_caught.append(w)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return sol
+
+
+def _testable(src: np.ndarray, models: list[SourceModel], names: list[str], declared) -> list:
+    """Default-drifting sources (not declared by the user) with samples in a span that also
+    has an absolute source: their drift can be tested against it."""
+    present = set(np.unique(src).tolist())
+    if not any(models[k].drift is None for k in present):
+        return []
+    return [k for k in present if models[k].drift is not None and names[k] not in declared]
+
+
+def _consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
+    """Whether every tested source's samples fit the absolute-source solution as white noise:
+    median normalised residual below `CONSISTENT_MEDIAN_RESIDUAL` (χ₃'s median is 1.54)."""
+    for k in testable:
+        r = sol.normalised_residual[src == k]
+        if not r.size or float(np.median(r)) > CONSISTENT_MEDIAN_RESIDUAL:
+            return False
+    return True
+
+
+def implausible(sol: TrackSolution, gyro: GyroModel) -> str:
+    """Why a track-level solution is not to be used ('' if it is): Gauss–Newton can settle
+    in a wrong minimum on data far from its model (handheld motion beyond the gyro's
+    bandwidth); it then rejects most samples or needs a bias far outside its prior."""
+    inlier = float(sol.inlier.mean()) if sol.inlier.size else 0.0
+    if inlier < MIN_INLIER_FRACTION:
+        return f"only {inlier:.0%} of the orientation samples are inliers"
+    bias = float(np.abs(sol.node_bias).max())
+    if bias > MAX_BIAS_PRIOR_SIGMAS * gyro.bias_initial:
+        return (
+            f"bias {bias:.3g} rad/s is {bias / gyro.bias_initial:.0f}× the prior σ "
+            f"{gyro.bias_initial:.3g} rad/s"
+        )
+    return ""
+
+
+def gyro_model_for(config: SmootherConfig) -> GyroModel:
+    """The configured gyro model; with ``estimate_bias=False`` a bias pinned to ~0."""
+    if config.estimate_bias:
+        return config.gyro_model  # type: ignore[return-value]
+    return GyroModel(config.gyro_noise, NO_BIAS_SIGMA, NO_BIAS_SIGMA)
+
+
+def model_list(models: Mapping[str, SourceModel]) -> tuple[list[str], list[SourceModel]]:
+    """Source names and models in the order `solve_track` indexes them.
+
+    `solve_track` needs one drifting source in its list: without one a placeholder without
+    samples is added (its offset keeps its prior and touches nothing; reported to h1).
+    """
+    names = list(models)
+    out = [models[n] for n in names]
+    if all(m.drift is None for m in out):
+        names.append(_NO_DRIFT_PLACEHOLDER)
+        out.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
+    return names, out
+
+
+def _covered_spans(t: np.ndarray, lo: int, hi: int, gt: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [a, b) of t[lo:hi] between the gyro's gaps (`gyro_gaps`)."""
+    if gt.size == 0 or hi - lo < 2:
+        return []
+    gaps = gyro_gaps(gt, float(t[lo]), float(t[hi - 1]), MAX_GYRO_GAP)
+    if not gaps.size:
+        return [(lo, hi)]
+    out, a = [], lo
+    for g_lo, g_hi in gaps:
+        b = lo + int(np.searchsorted(t[lo:hi], g_lo, side="right"))
+        if b > a:
+            out.append((a, b))
+        a = max(a, lo + int(np.searchsorted(t[lo:hi], g_hi, side="left")))
+    if hi > a:
+        out.append((a, hi))
+    return out
+
+
+def bridge_samples(
+    sol: TrackSolution,
+    ts: np.ndarray,
+    min_gap: float,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float, float]]]:
+    """Pseudo-samples in the all-source gaps of `ts` (sorted orientation times) longer than
+    `min_gap`: times (P,) on a grid of `BRIDGE_RATE` over each whole gap, restricted to
+    (lo, hi], attitudes (P, 4) and σ (P,) from `sol`; and the gaps (ta, tb) beyond the bridge
+    σ limit, which get none (the track must end there)."""
+    out_t, out_q, out_s, breaks = [], [], [], []
+    over = sol.bridge_sigma_exceeded
+    d = np.diff(ts)
+    for k in np.flatnonzero(d > min_gap):
+        ta, tb = float(ts[k]), float(ts[k + 1])
+        if tb <= lo or ta >= hi:
+            continue
+        if over.size and np.any((over[:, 0] < tb) & (over[:, 1] > ta)):
+            breaks.append((ta, tb))
+            continue
+        n = max(math.ceil((tb - ta) * BRIDGE_RATE) - 1, 1)
+        tp = ta + (tb - ta) * np.arange(1, n + 1) / (n + 1)
+        tp = tp[(tp > lo) & (tp <= hi)]
+        if tp.size:
+            out_t.append(tp)
+            out_q.append(sol.attitude(tp))
+            out_s.append(sol.attitude_sigma(tp, frame="body").max(axis=1))
+    if not out_t:
+        return np.empty(0), np.empty((0, 4)), np.empty(0), breaks
+    return np.concatenate(out_t), np.concatenate(out_q), np.concatenate(out_s), breaks
