@@ -324,11 +324,18 @@ def ours(rec, suite, grid, tr) -> tuple[dict[str, list[Tuned]], AttitudeSmoother
     }.items():
         res = smoother.fit(o, g)
         cols = [Tuned() for _ in COLUMNS]
-        cols[0].offer(att_err(res.attitude(grid), tr), "defaults", False)
-        cols[1].offer(vec_err(res.angular_velocity(grid), tr.angular_velocity), "defaults", False)
-        cols[2].offer(
-            vec_err(res.angular_acceleration(grid), tr.angular_acceleration), "defaults", False
+        angle = (tr.rotations.inv() * res.attitude(grid)).magnitude()
+        errs = (
+            angle[:, None],
+            res.angular_velocity(grid) - tr.angular_velocity,
+            res.angular_acceleration(grid) - tr.angular_acceleration,
         )
+        for col, e in zip(cols, errs, strict=True):
+            bad = ~np.isfinite(e).all(axis=1)
+            # A NaN estimate is not an error of 0: report the RMS over the finite part and
+            # say how much of the grid it leaves out (none is expected inside one track).
+            note = f"NaN on {bad.mean():.1%} of the grid" if bad.any() else "defaults"
+            col.offer(rms(e[~bad]) * DEG, note, False)
         rows[name] = cols
     return rows, smoother
 
@@ -409,7 +416,7 @@ def table(profile: str, results: list[dict[str, list[Tuned]]], edges: list[str])
             ]
             if any(r[name][c].edge for r in results):
                 edges.append(f"{profile} / {name} / {col}: {'; '.join(flagged)}")
-            if chosen[0] not in ("defaults",):
+            if any(s != "defaults" for s in chosen):
                 settings.append(f"{col}: " + "; ".join(flagged))
         cells = " | ".join(fmt(vals[:, c]) for c in range(3))
         print(f"| {name} | {cells} | {' — '.join(settings) or '—'} |")
