@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from track_oracle import DEG, attitude_error, body_rate, dense_system, make_drive
 
+from fusion._quat import qexp
 from fusion.smoother import _track as T
 from fusion.smoother._track import (
     DEFAULT_GYRO_MODEL,
@@ -62,6 +63,7 @@ def test_banded_solve_equals_dense_least_squares(spacing):
     rng = np.random.default_rng(0)
     state.offset[0] = rng.normal(0, 0.05, state.offset[0].shape)
     state.bias = rng.normal(0, 0.01, state.bias.shape)
+    state.heading_ref[0] = 0.7  # an AHRS heading reference far from zero (rad)
     weight = rng.uniform(0.2, 1.0, t.size)
     before, dR, bias_int = T._preintegrate(problem.gyro, state, problem.tau.size)
     r, e = problem.reference(state, before, dR, bias_int)
@@ -136,6 +138,49 @@ def test_drifting_imu_is_corrected_by_the_intermittent_camera(seed):
     good_cam = (s == 0) & ~flip
     assert (~sol.inlier[good_cam]).mean() < 0.01
     assert (~sol.inlier[s == 1]).mean() < 0.01
+
+
+def test_gate_widens_for_a_source_whose_sigma_is_stated_too_small(caplog):
+    """IMU white noise 0.1°, stated 0.05°: with the model's gate alone ~15 % of the good IMU
+    samples would fail χ²(3) at p = 1e-4 (d² ≈ 4·χ²(3)); the gate widens by the observed
+    median scale (≈ 2×, logged) and keeps them, while flips (10–40°, 1° camera) still fail."""
+    drive = make_drive(0, 30.0)
+    imu = SourceModel(0.05 * DEG, SOURCES[1].drift)
+    with caplog.at_level("WARNING", logger="fusion.smoother._track"):
+        sol, (t, _, s) = solve(drive, sources=[SOURCES[0], imu])
+    assert "Orientation residuals of 'imu' are" in caplog.text
+    assert 1.6 < sol.gate_scale[1] < 2.4 and sol.gate_scale[0] < 1.2
+    assert (~sol.inlier[s == 1]).mean() < 0.01
+    flip = np.zeros(t.size, bool)
+    flip[np.flatnonzero(s == 0)] = drive.cam_flip
+    assert flip.sum() > 5 and not sol.inlier[flip].any()
+
+
+def test_absolute_sources_only_and_no_gyro():
+    drive = make_drive(1, 20.0)
+    t, q, s = drive.merged(imu=False)
+    sol = solve_track(drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES[:1])
+    assert sol.drifting == () and sol.node_offset.shape == (0, sol.node_times.size, 3)
+    err = attitude_error(sol.attitude(t), drive.truth.attitude(t))
+    assert rms_deg(err) < 0.3  # camera only, gaps bridged by the gyro
+    with pytest.raises(GyroGapError, match=r"got 1 gap\(s\), the first from"):
+        solve_track(np.empty(0), np.empty((0, 3)), t, q, s, SOURCES[:1])
+
+
+def test_large_heading_offset_of_an_ahrs_without_magnetometer():
+    """A 120° heading offset (heading from the power-on direction): moved into the exact
+    heading reference in the warm-up, so GN converges as fast as for a small offset and no
+    IMU sample is gated. The recovered offset rotation matches the truth to ~0.1°."""
+    drive = make_drive(1, 30.0, heading0_deg=120.0)
+    imu = SourceModel(0.1 * DEG, DriftModel(0.5, 180.0, 2.0, 3.0))
+    sol, (t, _, s) = solve(drive, sources=[SOURCES[0], imu])
+    assert sol.iterations <= 5
+    assert sol.inlier[s == 1].all()
+    inside = (drive.imu_times >= t[0]) & (drive.imu_times <= t[-1])
+    ti = drive.imu_times[inside]
+    assert rms_deg(attitude_error(sol.attitude(ti), drive.truth.attitude(ti))) < 0.3
+    off = attitude_error(qexp(sol.offset(1, ti)), qexp(drive.imu_offset[inside]))
+    assert rms_deg(off) < 0.3
 
 
 def test_corrected_inputs():
@@ -389,3 +434,20 @@ def test_fixed_lag_window_equals_batch_with_bounded_memory():
     assert max(sizes[6:]) - min(sizes[6:]) < 200  # flat, not growing
     with pytest.raises(ValueError, match=r"Expected `gyro_times` after the last pushed"):
         solver.push(drive.gyro_times[:2], drive.gyro_rates[:2])
+
+
+def test_covariance_frames_and_offset_sigma():
+    drive = make_drive(3, 10.0)
+    sol, (t, _, _) = solve(drive)
+    tt = np.linspace(t[0], t[-1], 50)
+    world = sol.attitude_covariance(tt)
+    body = sol.attitude_covariance(tt, frame="body")
+    # a rotation of the error frame: same trace and eigenvalues, different axes
+    np.testing.assert_allclose(np.trace(body, axis1=1, axis2=2), np.trace(world, axis1=1, axis2=2))
+    np.testing.assert_allclose(np.linalg.eigvalsh(body), np.linalg.eigvalsh(world), rtol=1e-9)
+    assert np.abs(body - world).max() > 1e-3 * np.abs(world).max()
+    with pytest.raises(ValueError, match=r'Expected `frame` to be "world" or "body", got \'x\''):
+        sol.attitude_covariance(tt, frame="x")
+    # with the camera in the track the offset is pinned far below its priors (10°, 2°)
+    sig = sol.offset_sigma(1, tt)
+    assert np.all(sig < 0.5 * DEG)

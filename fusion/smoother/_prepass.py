@@ -35,7 +35,6 @@ from ._config import SmootherConfig
 from ._inputs import sort_merge
 from ._track import (
     MAX_GYRO_GAP,
-    DriftModel,
     GyroModel,
     SourceModel,
     TrackSolution,
@@ -72,20 +71,18 @@ BRIDGE_MIN_GAP = 0.2
 #: so small that the bias stays 0 (the model needs positive values).
 NO_BIAS_SIGMA = 1e-9
 
-_NO_DRIFT_PLACEHOLDER = "(no drifting source)"
-_PLACEHOLDER_DRIFT = DriftModel(1.0, 1.0, 1.0, 1.0)
-
 #: A track-level solution that keeps fewer inliers than this, or needs a bias beyond this
 #: many prior σ's, is rejected (`implausible`): the gate's false-alarm rate is 1e-4 and a
 #: MEMS bias beyond 10σ of a datasheet prior is not a bias but a failed fit.
 MIN_INLIER_FRACTION = 0.5
 MAX_BIAS_PRIOR_SIGMAS = 10.0
 
-#: A default-drifting source is taken as absolute in a span where the median of its
-#: normalised residuals against an absolute-source solution stays below this (χ₃ median
-#: 1.54; a drift of 2 σ already doubles it): measured on the bundled clean recording 1.6,
-#: on the drifting generator's AHRS > 10.
-CONSISTENT_MEDIAN_RESIDUAL = 2.5
+#: A default-drifting source is taken as absolute in a span where every source's inliers fit
+#: the all-absolute solution with a mean squared normalised residual at most this (χ²₃ has
+#: mean 3; a systematic offset of one σ adds 1). Measured (replay.synth city, seed 0, 60 s):
+#: standard suite imu 2.94, camera 2.97; drifting_mild camera 5.01 (imu 2.92: the dense
+#: AHRS pulls the solution onto itself); drifting_severe camera 12.5.
+CONSISTENT_CHI2 = 3.6
 
 #: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
 GATED_SIGMA = 1e3
@@ -151,7 +148,7 @@ def prepare(
         The track-level outlier gate (None: every sample is an inlier).
     declared : set of str
         Sources whose model the user gave: used as given. The others' drift models are
-        defaults, tested per span against an absolute source (`CONSISTENT_MEDIAN_RESIDUAL`).
+        defaults, tested per span against an absolute source (`CONSISTENT_CHI2`).
     """
     names, model_list_ = model_list(models)
     # Merged orientation stream: time, quaternion, source index, (container, position).
@@ -198,7 +195,7 @@ def prepare(
             args = (gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b])
             try:
                 sol = None
-                testable = _testable(su[a:b], model_list_, names, declared)
+                testable = testable_sources(su[a:b], model_list_, names, declared)
                 if testable:
                     # Default-drifting sources next to an absolute one: if they agree with it
                     # as plain white-noise sources, they do not drift here (a clean AHRS):
@@ -207,12 +204,8 @@ def prepare(
                         SourceModel(m.sigma) if k in testable else m
                         for k, m in enumerate(model_list_)
                     ]
-                    trial_names = list(names)
-                    if all(m.drift is None for m in trial):  # see `model_list`
-                        trial.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
-                        trial_names.append(_NO_DRIFT_PLACEHOLDER)
-                    sol = _solve(args, trial, gyro, robust, trial_names, None)
-                    if not _consistent(sol, su[a:b], testable):
+                    sol = _solve(args, trial, gyro, robust, names, None)
+                    if not consistent(sol, su[a:b], testable):
                         sol = None
                 if sol is None:
                     caught: list = []
@@ -332,7 +325,9 @@ def _solve(args, models, gyro, robust, names, unobservable_caught):
     return sol
 
 
-def _testable(src: np.ndarray, models: list[SourceModel], names: list[str], declared) -> list:
+def testable_sources(
+    src: np.ndarray, models: list[SourceModel], names: list[str], declared
+) -> list:
     """Default-drifting sources (not declared by the user) with samples in a span that also
     has an absolute source: their drift can be tested against it."""
     present = set(np.unique(src).tolist())
@@ -341,12 +336,17 @@ def _testable(src: np.ndarray, models: list[SourceModel], names: list[str], decl
     return [k for k in present if models[k].drift is not None and names[k] not in declared]
 
 
-def _consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
-    """Whether every tested source's samples fit the absolute-source solution as white noise:
-    median normalised residual below `CONSISTENT_MEDIAN_RESIDUAL` (χ₃'s median is 1.54)."""
-    for k in testable:
-        r = sol.normalised_residual[src == k]
-        if not r.size or float(np.median(r)) > CONSISTENT_MEDIAN_RESIDUAL:
+def consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
+    """Whether every source's inlier samples fit the all-absolute solution as white noise:
+    mean squared normalised residual at most `CONSISTENT_CHI2` (χ²₃ has mean 3).
+
+    Every source, not only the tested ones: a dense drifting AHRS pulls the all-absolute
+    solution onto itself, and then it is the sparser camera that disagrees. Inliers only:
+    gated tag flips say nothing about drift."""
+    del testable  # all present sources are checked
+    for k in np.unique(src):
+        m = (src == k) & sol.inlier
+        if not m.any() or float(np.mean(sol.normalised_residual[m] ** 2)) > CONSISTENT_CHI2:
             return False
     return True
 
@@ -375,17 +375,9 @@ def gyro_model_for(config: SmootherConfig) -> GyroModel:
 
 
 def model_list(models: Mapping[str, SourceModel]) -> tuple[list[str], list[SourceModel]]:
-    """Source names and models in the order `solve_track` indexes them.
-
-    `solve_track` needs one drifting source in its list: without one a placeholder without
-    samples is added (its offset keeps its prior and touches nothing; reported to h1).
-    """
+    """Source names and models in the order `solve_track` indexes them."""
     names = list(models)
-    out = [models[n] for n in names]
-    if all(m.drift is None for m in out):
-        names.append(_NO_DRIFT_PLACEHOLDER)
-        out.append(SourceModel(1.0, _PLACEHOLDER_DRIFT))
-    return names, out
+    return names, [models[n] for n in names]
 
 
 def _covered_spans(t: np.ndarray, lo: int, hi: int, gt: np.ndarray) -> list[tuple[int, int]]:
