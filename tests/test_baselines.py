@@ -12,6 +12,7 @@ import pytest
 from scipy.integrate import simpson
 from scipy.spatial.transform import Rotation, RotationSpline
 
+from fusion import paper_examples as pe
 from fusion.baselines import (
     CayleyChartSpline,
     NormalisedEuclideanSplineS2,
@@ -20,36 +21,19 @@ from fusion.baselines import (
 )
 
 # --------------------------------------------------------------------------- paper data
-# Own copy of the paper's constants (fusion/_paper_examples.py is being written elsewhere).
-
-#: Example 6.1 sample times and the five printed (6-digit) matrices.
-EX61_TIMES = np.array([0.0, 0.206811, 0.43208, 0.89426, 2.0])
-EX61_MATRICES = np.array(
-    [
-        [[0.996136, -0.0725445, 0.0494948], [0.0701445, 0.996351, 0.0486186],
-         [-0.0528412, -0.0449589, 0.99759]],
-        [[0.999253, -0.0184091, -0.0339881], [0.00628044, 0.944945, -0.32717],
-         [0.0381398, 0.326712, 0.944354]],
-        [[0.996511, -0.0803521, -0.0225835], [0.0365764, 0.663613, -0.747181],
-         [0.0750243, 0.743748, 0.664236]],
-        [[0.998571, 0.0501545, -0.0184616], [-0.0158622, -0.0517393, -0.998535],
-         [-0.0510362, 0.9974, -0.0508698]],
-        [[0.998105, 0.0308313, -0.0532549], [0.0531121, -0.868682, 0.492515],
-         [-0.0310767, -0.49441, -0.868673]],
-    ]
-)  # fmt: skip
+# The paper's printed constants, from their one home (fusion.paper_examples).
+EX61_TIMES = pe.EXAMPLE_6_1_TIMES
+EX61_MATRICES = pe.EXAMPLE_6_1_MATRICES_PRINTED
 #: The paper's chart-based table J(x_ch|I) for I = [t0,t1], ..., [t3,t4], and its total.
-EX61_CHART_ENERGY = np.array([2.05117, 4.03758, 23.5679, 314.007])
-EX61_CHART_TOTAL = 343.664
+EX61_CHART_ENERGY = pe.EXAMPLE_6_1_J_CHART_SEGMENTS_PRINTED
+EX61_CHART_TOTAL = pe.EXAMPLE_6_1_J_CHART_PRINTED
 
 #: Example 1.1: γ(t) = (cos t, sin t, 0), t = 0, π/6, 2π/3.
-EX11_TIMES = np.array([0.0, np.pi / 6, 2 * np.pi / 3])
-EX11_POINTS = np.array(
-    [[1.0, 0.0, 0.0], [0.85529, 0.486954, 0.177074], [-0.5, np.sqrt(3) / 2, 0.0]]
-)  # fmt: skip
-EX11_J_CHART = 3.72049
+EX11_TIMES = pe.EXAMPLE_1_1_TIMES
+EX11_POINTS = pe.EXAMPLE_1_1_POINTS_PRINTED
+EX11_J_CHART = pe.EXAMPLE_1_1_J_CHART_PRINTED
 #: Printed J(x_norm); it does not reproduce from the paper's own description (see below).
-EX11_J_NORM_PRINTED = 0.644315
+EX11_J_NORM_PRINTED = pe.EXAMPLE_1_1_J_NORMALISED_PRINTED
 
 
 def nearest_rotation(m: np.ndarray) -> np.ndarray:
