@@ -14,8 +14,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._atomic import atomic_path, atomic_write
 from ._bits import SignalLayout, extract_physical, extract_raw
-from ._bus import BusReader, add_bus_arguments, bus_from_args
+from ._bus import BusReader, add_bus_arguments, bus_from_args, make_bus
 from ._crc import crc8, e2e_crc, e2e_crc_rows
 from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
 from ._frames import FrameBatch, ReadProblem
@@ -60,6 +61,8 @@ __all__ = [
     "RejectExample",
     "SignalLayout",
     "add_bus_arguments",
+    "atomic_path",
+    "atomic_write",
     "bus_from_args",
     "crc8",
     "decode_frames",
@@ -71,6 +74,7 @@ __all__ = [
     "extract_raw",
     "iter_log",
     "load_mapping",
+    "make_bus",
     "read_log",
     "register_log_format",
 ]

@@ -21,7 +21,7 @@ from ._mapping import Mapping
 from ._report import DecodeReport
 from .exceptions import BusError
 
-__all__ = ["BusReader", "add_bus_arguments", "bus_from_args"]
+__all__ = ["BusReader", "add_bus_arguments", "bus_from_args", "make_bus"]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,44 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--fd", action="store_true", default=None, help="open the bus in CAN FD mode")
     g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bitrate in bit/s")
     g.add_argument("--bus-context", help="section of the python-can config file to use")
+
+
+def make_bus(
+    interface: str | None = None,
+    channel: str | int | None = None,
+    bitrate: int | None = None,
+    *,
+    fd: bool | None = None,
+    data_bitrate: int | None = None,
+    config_context: str | None = None,
+    **options: object,
+) -> can.BusABC:
+    """Open a python-can bus; arguments left None come from python-can's configuration.
+
+    Parameters
+    ----------
+    interface, channel, bitrate, fd, data_bitrate : optional
+        As :class:`can.Bus`.
+    config_context : str, optional
+        Section of the python-can config file.
+    **options
+        Further :class:`can.Bus` keyword arguments (``timing``, ``can_filters``, …).
+
+    Raises
+    ------
+    BusError
+        When python-can cannot create the bus (names interface and channel).
+    """
+    kwargs = {"interface": interface, "channel": channel, "bitrate": bitrate, "fd": fd,
+              "data_bitrate": data_bitrate, **options}  # fmt: skip
+    kwargs = {k: v for k, v in kwargs.items() if v is not None}
+    try:
+        return can.Bus(config_context=config_context, **kwargs)
+    except (can.CanError, ValueError, ImportError, OSError, NotImplementedError) as exc:
+        raise BusError(
+            f"cannot open CAN bus (interface={kwargs.get('interface')!r}, "
+            f"channel={kwargs.get('channel')!r}): {type(exc).__name__}: {exc}"
+        ) from exc
 
 
 def bus_from_args(args: argparse.Namespace) -> can.BusABC:

@@ -6,33 +6,79 @@ import argparse
 import logging
 import os
 import sys
+import traceback
 from collections.abc import Sequence
 
 from . import __version__
 from ._cli import subcommand_modules
+from ._cli._common import OneLineErrorParser, add_common_arguments
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every subcommand registered by its module."""
-    parser = argparse.ArgumentParser(
+    """The top-level parser with every subcommand registered by its module.
+
+    ``-v``, ``-q`` and ``--debug`` are accepted before or after the subcommand (as in
+    ``can.logger -v``); argparse errors are one ``error:`` line with a hint (exit 2).
+    """
+    parser = OneLineErrorParser(
         prog="nearcubic",
         description="Smooth vehicle attitude, angular velocity and angular acceleration "
         "from CAN-bus orientation samples with nearly cubic splines in SO(3).",
     )
     parser.add_argument("--version", action="version", version=f"nearcubic {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    add_common_arguments(parser, top_level=True)
+    subparsers = parser.add_subparsers(
+        dest="command", metavar="COMMAND", required=True, parser_class=OneLineErrorParser
+    )
     for module in subcommand_modules():
         module.add_subparser(subparsers)
+    for sub in subparsers.choices.values():
+        add_common_arguments(sub, top_level=False)
     return parser
+
+
+#: Exception types that mean "a lookup or computation failed inside the code", not "your
+#: input is wrong in this way": the one-line message adds the type and where it happened.
+_INTERNAL_ERRORS = (KeyError, IndexError, ZeroDivisionError, AttributeError, TypeError)
+
+
+def describe_error(exc: BaseException) -> str:
+    """The one-line message of an error (without the ``error: `` prefix).
+
+    Precise library errors (``ValueError``, ``ingest.IngestError``, ``OSError`` …) are their
+    own message. A bare ``KeyError('CRC')`` or ``ZeroDivisionError`` says nothing by itself:
+    it gets its type, the innermost source line of this project that raised it and a hint.
+    """
+    text = str(exc)
+    if not isinstance(exc, _INTERNAL_ERRORS):
+        return text or type(exc).__name__
+    where = ""
+    frames = traceback.extract_tb(exc.__traceback__)
+    ours = [f for f in frames if "site-packages" not in f.filename] or frames
+    if ours:
+        f = ours[-1]
+        where = f" in {f.name}() at {os.path.relpath(f.filename)}:{f.lineno}"
+    what = {
+        KeyError: f"missing key {text}",
+        ZeroDivisionError: text,
+    }.get(type(exc), text)
+    return (
+        f"{type(exc).__name__}: {what}{where} (an unexpected failure: rerun with --debug for "
+        "the traceback and report it)"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (0 ok, 1 check failed, 2 error)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    level = logging.WARNING - 10 * min(args.verbose, 2)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version (0) or a usage error (2, already printed)
+        return int(exc.code or 0)
+    if args.quiet:
+        level = logging.ERROR
+    else:
+        level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
@@ -46,7 +92,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # the CLI's single place that turns errors into one line
         if args.debug:
             raise
-        print(f"error: {exc}", file=sys.stderr)
+        message = " ".join(describe_error(exc).split())  # one line, whatever the message
+        print(f"error: {message}", file=sys.stderr)
         return 2
 
 

@@ -13,7 +13,6 @@ Thin glue over :mod:`ingest` (decoding), :mod:`fusion` (the smoother) and :mod:`
 
 from __future__ import annotations
 
-import io
 import logging
 import math
 import os
@@ -27,14 +26,18 @@ import numpy as np
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples, SmootherResult
 from ingest import (
+    LOG_READERS,
     DecodeResult,
     FrameBatch,
     Mapping,
+    atomic_write,
     decode_frames,
     default_mapping,
     load_mapping,
     read_log,
 )
+
+from . import schema
 
 __all__ = [
     "BUNDLED_RECORDING",
@@ -149,8 +152,6 @@ def decode_logs(
     """
     if not paths:
         raise ValueError("Expected at least one log file in `paths`, got none")
-    from ingest._logs import LOG_READERS
-
     for p in paths:  # check every suffix first: fail before minutes of reading
         suffix = Path(p).suffix.lower()
         if suffix not in LOG_READERS:
@@ -323,22 +324,21 @@ def format_summary(run: SmoothRun) -> str:
         mean = bias.mean(axis=0)
         lines.append(
             "  gyro bias (mean over output grid): "
-            + ", ".join(f"{c} {v * 1e3:+.3f}" for c, v in zip("xyz", mean, strict=True))
-            + " mrad/s"
+            + ", ".join(f"{c} {math.degrees(v):+.4f}" for c, v in zip("xyz", mean, strict=True))
+            + " °/s"
         )
     lines.append(f"  output grid: {run.times.size} rows")
     return "\n".join(lines)
 
 
 def compare_truth(run: SmoothRun, truth_csv: str | os.PathLike) -> str:
-    """Errors of the estimate against a truth CSV (``replay.synth.write_truth_csv`` columns).
+    """Errors of the estimate against a truth CSV (any layout :func:`schema.read_truth` reads).
 
-    Compared at the truth times inside the tracks: attitude angle error (degrees, RMS and
-    max), body ω and body α error norms (RMS). Returns the lines to print.
+    Compared at the truth times inside the tracks: attitude angle error (°, RMS and max),
+    body ω error norm (°/s, RMS) and body α error norm (°/s², RMS) when the truth has them.
+    Returns the line to print.
     """
-    from replay.synth import read_truth_csv
-
-    truth = read_truth_csv(truth_csv)
+    truth = schema.read_truth(truth_csv)
     t = truth.times
     inside = np.zeros(t.size, dtype=bool)
     for a, b in run.result.tracks:
@@ -347,13 +347,17 @@ def compare_truth(run: SmoothRun, truth_csv: str | os.PathLike) -> str:
         raise ValueError(f"no truth time of {str(truth_csv)!r} lies inside a smoothed track")
     ti = t[inside]
     err = (run.result.attitude(ti).inv() * truth.rotations[inside]).magnitude()
-    dw = run.result.angular_velocity(ti) - truth.angular_velocity[inside]
-    da = run.result.angular_acceleration(ti) - truth.angular_acceleration[inside]
-    rms = lambda v: math.sqrt(np.mean(np.sum(v**2, axis=-1)))  # noqa: E731
+    rms = lambda v: math.degrees(math.sqrt(np.mean(np.sum(v**2, axis=-1))))  # noqa: E731
+    parts = [f"attitude RMS {rms(err[:, None]):.4f}° max {math.degrees(err.max()):.4f}°"]
+    if truth.angular_velocity is not None:
+        dw = run.result.angular_velocity(ti) - truth.angular_velocity[inside]
+        parts.append(f"ω RMS {rms(dw):.4f}°/s")
+    if truth.angular_acceleration is not None:
+        da = run.result.angular_acceleration(ti) - truth.angular_acceleration[inside]
+        parts.append(f"α RMS {rms(da):.3f}°/s²")
     return (
         f"against truth ({int(inside.sum())} of {t.size} truth times inside tracks): "
-        f"attitude RMS {math.degrees(rms(err[:, None])):.4f}° max "
-        f"{math.degrees(err.max()):.4f}°, ω RMS {rms(dw):.4f} rad/s, α RMS {rms(da):.3f} rad/s²"
+        + ", ".join(parts)
     )
 
 
@@ -389,12 +393,18 @@ def check_output(path: str | os.PathLike) -> str:
 
 
 def write_table(
-    run: SmoothRun, path: str | os.PathLike, progress: ProgressFactory | None = None
+    run: SmoothRun,
+    path: str | os.PathLike,
+    progress: ProgressFactory | None = None,
+    euler: bool = False,
 ) -> int:
-    """Write the output grid to ``.csv`` or ``.parquet`` (needs pyarrow); returns rows.
+    """Write the output grid to ``.csv`` or ``.parquet`` (needs pyarrow), atomically; rows.
 
-    Columns: ``t, track, qx, qy, qz, qw, wx, wy, wz, ax, ay, az, bx, by, bz`` (quaternion
-    vehicle→world scalar last, body ω rad/s, body α rad/s², gyro bias rad/s).
+    Columns and units: :mod:`nearcubic.schema` (``t_s, track, qx, qy, qz, qw`` — vehicle →
+    world, scalar last — then body ω in °/s, body α in °/s², gyro bias in °/s, and the σ
+    columns the smoother provides; ``roll_deg, pitch_deg, yaw_deg`` when `euler`). The file
+    appears complete or not at all: a temporary file beside `path` is renamed over it (see
+    :func:`ingest.atomic_write`); on an error or Ctrl-C a previous file stays as it was.
 
     Raises
     ------
@@ -413,24 +423,29 @@ def write_table(
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        tables = [run.result.to_structured(t[i : i + _ROWS_PER_STEP]) for i in steps]
-        table = np.concatenate(tables) if tables else np.empty(0)
-        pq.write_table(pa.table({n: table[n] for n in table.dtype.names}), p)
-        return int(table.size)
-    with p.open("w", encoding="ascii", newline="") as f:
+        parts = [schema.to_table(run.result.to_structured(t[i : i + _ROWS_PER_STEP]), euler)
+                 for i in steps]  # fmt: skip
+        cols = {n: np.concatenate([c[n] for c in parts]) for n in parts[0]}
+        with atomic_write(p, "wb") as f:
+            pq.write_table(pa.table(cols), f)
+        return int(t.size)
+    with atomic_write(p, "w", encoding="ascii", newline="") as f:
         for i in steps:
-            chunk = t[i : i + _ROWS_PER_STEP]
-            buf = io.StringIO()
-            run.result.to_csv(buf, chunk)
-            text = buf.getvalue()
-            if i:  # header once
-                text = text.split("\n", 1)[1]
-            f.write(text)
+            cols = schema.to_table(run.result.to_structured(t[i : i + _ROWS_PER_STEP]), euler)
+            if i == 0:
+                f.write(",".join(cols) + "\n")
+            fmt = [_CSV_FORMATS.get(n, "%.12g") for n in cols]
+            np.savetxt(f, np.column_stack(list(cols.values())), fmt=fmt, delimiter=",")
     return int(t.size)
 
 
+#: CSV number formats: ns-resolution times, integer tracks; 12 significant digits elsewhere
+#: (1e-12 relative: far below any sensor's resolution).
+_CSV_FORMATS = {"t_s": "%.9f", "track": "%d"}
+
+
 def plot_run(run: SmoothRun, path: str | os.PathLike) -> None:
-    """PNG: Euler angles of samples and estimate, body ω (with gyro) and body α."""
+    """PNG: Euler angles of samples and estimate, body ω (with gyro) and body α (atomic)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -448,19 +463,22 @@ def plot_run(run: SmoothRun, path: str | os.PathLike) -> None:
     axes[0].set_ylabel("angle (°), ZYX")
     axes[0].legend(fontsize=6, ncol=3, loc="upper right")
     for r in run.rates:
-        axes[1].plot(r.times, r.rates, ".", ms=1.0, alpha=0.3)
+        axes[1].plot(r.times, np.degrees(r.rates), ".", ms=1.0, alpha=0.3)
     if t.size:
-        axes[1].plot(t, res.angular_velocity(t), "-", lw=1.0)
-        axes[2].plot(t, res.angular_acceleration(t), "-", lw=1.0)
-    axes[1].set_ylabel("ω body (rad/s)")
-    axes[2].set_ylabel("α body (rad/s²)")
+        axes[1].plot(t, np.degrees(res.angular_velocity(t)), "-", lw=1.0)
+        axes[2].plot(t, np.degrees(res.angular_acceleration(t)), "-", lw=1.0)
+    axes[1].set_ylabel("ω body (°/s)")
+    axes[2].set_ylabel("α body (°/s²)")
     axes[2].set_xlabel("t (s)")
     for a, b in res.tracks:
         for ax in axes:
             ax.axvspan(a, b, color="0.9", zorder=-1)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        with atomic_write(path, "wb") as f:
+            fig.savefig(f, dpi=100, format="png")
+    finally:
+        plt.close(fig)
 
 
 # --- samples → frames (synth, tags) -------------------------------------------------------

@@ -6,13 +6,45 @@ import argparse
 import math
 import sys
 from collections.abc import Callable
+from typing import NoReturn
 
 
-def progress_factory() -> Callable[..., object]:
-    """``tqdm`` bound to stderr, disabled when stderr is not a terminal (pipes, CI, tests)."""
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An `argparse.ArgumentParser` whose usage errors are one ``error:`` line and a hint.
+
+    argparse prints the whole usage block (11 lines for ``smooth``) before the message; a
+    user reads the message, so it comes alone, naming the command, with where to look.
+    """
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"error: {self.prog}: {message} (see '{self.prog} --help')\n")
+
+
+def add_common_arguments(parser: argparse.ArgumentParser, top_level: bool) -> None:
+    """``-v``, ``-q``, ``--debug``: on the top-level parser and again on every subcommand.
+
+    On the subcommands their default is ``SUPPRESS``, so ``nearcubic -v smooth`` and
+    ``nearcubic smooth -v`` both work and one does not reset the other.
+    """
+    options = (
+        (("-v", "--verbose"), {"action": "count", "help": "more log output (repeat: more)"}, 0),
+        (("-q", "--quiet"), {"action": "store_true", "help": "no progress bar"}, False),
+        (("--debug",), {"action": "store_true", "help": "show tracebacks on errors"}, False),
+    )
+    g = parser if top_level else parser.add_argument_group("general")
+    for flags, kwargs, default in options:
+        # a subcommand that defines one itself (listen's -q) keeps its own
+        flags = tuple(f for f in flags if f not in parser._option_string_actions)
+        if flags:
+            g.add_argument(*flags, default=default if top_level else argparse.SUPPRESS, **kwargs)
+
+
+def progress_factory(quiet: bool = False) -> Callable[..., object]:
+    """``tqdm`` bound to stderr, disabled when stderr is not a terminal (pipes, CI, tests)
+    or when `quiet` (``-q``)."""
     from tqdm import tqdm
 
-    disable = not sys.stderr.isatty()
+    disable = quiet or not sys.stderr.isatty()
 
     def make(iterable=None, **kwargs):
         return tqdm(iterable, file=sys.stderr, disable=disable, leave=False, **kwargs)

@@ -47,20 +47,33 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         nargs="*",
         type=Path,
         metavar="LOG",
-        help="log files (.log .asc .blf .csv .trc .mf4), decoded in order as one recording",
+        help="log files (.log .asc .blf .csv .trc .mf4) or quoted glob patterns; each log is "
+        "one drive, smoothed on its own (with several, -o/--plot files get the log's name: "
+        "out.csv → out_<log>.csv; --output-dataset writes one Parquet dataset partitioned "
+        "by log)",
     )
     parser.add_argument("--dbc", type=Path, help="DBC file (default: the shipped one)")
     parser.add_argument("--mapping", type=Path, help="TOML mapping of DBC messages to sources")
     parser.add_argument("--fd", action="store_true", help="use the shipped CAN FD message set")
     parser.add_argument(
-        "-o", "--output", type=Path, help="write the estimate to .csv or .parquet (pyarrow)"
+        "-o",
+        "--output",
+        type=Path,
+        help="write the estimate to .csv or .parquet (pyarrow); columns and units: "
+        "nearcubic.schema (t_s, track, qx..qw scalar last, omega_body_*_dps, …)",
+    )
+    parser.add_argument(
+        "--euler",
+        action="store_true",
+        help="add roll_deg, pitch_deg, yaw_deg columns (ZYX intrinsic, vehicle→world)",
     )
     parser.add_argument("--plot", type=Path, help="write a PNG of samples and estimate")
     parser.add_argument(
         "--truth",
         type=Path,
-        help="truth CSV (as written by `nearcubic synth --truth`) to compare with; the "
-        "bundled recording's truth is used when no LOG is given",
+        help="truth CSV to compare with: the output schema's columns (t_s, qx..qw or "
+        "roll_deg, pitch_deg, yaw_deg), or `nearcubic synth --truth` files; the bundled "
+        "recording's truth is used when no LOG is given",
     )
     parser.add_argument(
         "--rate",
@@ -114,8 +127,33 @@ def expand_logs(patterns: list[str]) -> list[str]:
     return logs
 
 
+def _check_noise_sources(noise: list[tuple[str, float]], mapping) -> None:
+    """Every ``--noise SOURCE=…`` names an orientation source of the message set."""
+    known = sorted(
+        {
+            mm.source
+            for mm in mapping.messages.values()
+            if mm.family == "orientation" and mm.kind in pipeline.SMOOTHER_INPUT_KINDS
+        }
+    )
+    for source, _ in noise:
+        if source not in known:
+            raise ValueError(
+                f"--noise {source}=…: unknown source {source!r}; the message set's orientation "
+                f"sources are {', '.join(known)}"
+            )
+
+
+def _per_log_path(path: Path | None, name: str, several: bool) -> Path | None:
+    """`path` for one log; with several logs ``<stem>_<log name><suffix>`` beside it."""
+    if path is None or not several:
+        return path
+    return path.with_name(f"{path.stem}_{name}{path.suffix}")
+
+
 def run(args: argparse.Namespace) -> int:
     mapping = pipeline.message_set(args.dbc, args.mapping, fd=args.fd)
+    _check_noise_sources(args.noise, mapping)
     if args.output is not None:
         pipeline.check_output(args.output)
     logs = expand_logs([str(p) for p in args.logs])
@@ -144,31 +182,52 @@ def run(args: argparse.Namespace) -> int:
         options["robust"] = None
     if args.no_bias:
         options["estimate_bias"] = False
-    if fleet.fleet_requested(args):
-        # Each log (or time chunk of a long one) is a Dask task; see nearcubic.fleet.
-        summary = fleet.run_fleet(
-            logs,
+    quiet = bool(getattr(args, "quiet", False))
+    if fleet.fleet_requested(args) or args.output_dataset is not None:
+        # Each log (or time chunk of a long one) is a task, on Dask with --workers or
+        # --scheduler, else in this process, one log after another; see nearcubic.fleet.
+        common = dict(
             mapping=mapping,
             smoother=AttitudeSmoother(**options),
-            scheduler=args.scheduler,
-            workers=args.workers,
             output=args.output_dataset or "fleet_output",
             chunk_duration=args.chunk_duration,
-            **({} if args.rate is None else {"rate": args.rate}),
+            rate=args.rate,
         )
+        if fleet.fleet_requested(args):
+            summary = fleet.run_fleet(
+                logs, scheduler=args.scheduler, workers=args.workers, progress=not quiet,
+                **common,
+            )  # fmt: skip
+        else:
+            summary = fleet.run_serial(logs, **common)
         print(summary.format())
         return 1 if summary.failures else 0
-    progress = progress_factory()
-    decoded = pipeline.decode_logs(logs, mapping, progress=progress)
-    print(decoded.report.format())
-    smoothed = pipeline.smooth(decoded, mapping, options, rate=args.rate)
-    print(pipeline.format_summary(smoothed))
-    if truth is not None:
-        print(pipeline.compare_truth(smoothed, truth))
-    if args.output is not None:
-        rows = pipeline.write_table(smoothed, args.output, progress=progress)
-        print(f"wrote {rows} rows to {args.output}")
-    if args.plot is not None:
-        pipeline.plot_run(smoothed, args.plot)
-        print(f"plot written to {args.plot}")
+    # Several logs are several drives: each is decoded, smoothed and written on its own.
+    progress = progress_factory(quiet)
+    several = len(logs) > 1
+    names = fleet.log_names(logs) if several else [Path(logs[0]).name]
+    for path, name in zip(logs, names, strict=True):
+        if several:
+            print(f"== {path}")
+        stages = progress(total=3, desc=f"{name}: decoding", unit="stage")
+        decoded = pipeline.decode_logs([path], mapping)
+        print(decoded.report.format())
+        stages.update(1)
+        stages.set_description(f"{name}: smoothing")
+        smoothed = pipeline.smooth(decoded, mapping, options, rate=args.rate)
+        stages.update(1)
+        print(pipeline.format_summary(smoothed))
+        if truth is not None:
+            print(pipeline.compare_truth(smoothed, truth))
+        stages.set_description(f"{name}: writing")
+        output = _per_log_path(args.output, name, several)
+        if output is not None:
+            rows = pipeline.write_table(smoothed, output, progress=progress, euler=args.euler)
+            print(f"wrote {rows} rows to {output}")
+        plot = _per_log_path(args.plot, name, several)
+        if plot is not None:
+            pipeline.plot_run(smoothed, plot)
+            print(f"plot written to {plot}")
+        stages.update(1)
+        stages.close()
     return 0

@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ingest import add_bus_arguments
 from replay.synth import PROFILES
 from replay.validate import FAULTS, Thresholds, validate
+
+from ._bus import add_bus_arguments, bus_options
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -45,10 +46,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    interface = args.interface or "virtual"
+    options = bus_options(args)
+    interface = options.pop("interface", None) or "virtual"
+    channel = options.pop("channel", None)
+    fd = bool(options.pop("fd", False))
     if interface == "virtual" and args.bus_context:
         raise ValueError("Expected no --bus-context with the virtual bus")
-    options = {k: v for k in ("bitrate", "data_bitrate") if (v := getattr(args, k)) is not None}
     thresholds = Thresholds(latency_margin_s=args.latency_margin)
     result = validate(
         args.duration,
@@ -56,9 +59,9 @@ def run(args: argparse.Namespace) -> int:
         args.seed,
         args.profile,
         interface=interface,
-        channel=args.channel,
+        channel=channel,
         bus_options=options,
-        fd=bool(args.fd),
+        fd=fd,
         thresholds=thresholds,
         fault=args.fault,
         suite=args.suite,
@@ -69,7 +72,10 @@ def run(args: argparse.Namespace) -> int:
         result.write(args.report)
     for c in result.report["checks"]:
         mark = "PASS" if c["passed"] else "FAIL"
-        print(f"{mark}  {c['name']:<26} {_fmt(c['value']):>14}  limit {_fmt(c['limit'])}")
+        line = f"{mark}  {c['name']:<26} {_fmt(c['value']):>14}  limit {_fmt(c['limit'])}"
+        if not c["passed"]:  # the reason on the line itself, not only in the JSON
+            line += f"  ({c['detail']})"
+        print(line)
     print(f"validation {'passed' if result.passed else 'FAILED'}")
     return 0 if result.passed else 1
 
