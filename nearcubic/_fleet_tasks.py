@@ -24,8 +24,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import uuid
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
-from ingest import Decoder, DecodeReport, DecodeResult, Mapping
-from nearcubic import pipeline
+from ingest import Decoder, DecodeReport, DecodeResult, Mapping, atomic_write
+from nearcubic import pipeline, schema
 
 from ._fleet_read import log_time_range, problem_position, read_window, split_batch
 
@@ -47,9 +45,6 @@ DECODER_LEAD_IN = 2.0
 #: Decoded sample times (a ``sensor_time`` signal) may differ from bus timestamps by at most
 #: this (s) for chunking to be exact; checked per chunk (an error names the offending gap).
 SENSOR_TIME_SLACK = 1.0
-
-ESTIMATE_COLUMNS = ("t", "track", "qx", "qy", "qz", "qw", "wx", "wy", "wz", "ax", "ay", "az")
-ESTIMATE_COLUMNS += ("bx", "by", "bz")
 
 
 @dataclass(frozen=True)
@@ -238,13 +233,15 @@ def assign_tracks(metas: list[ChunkMeta]) -> list[list[int]]:
     return out
 
 
-def _atomic_parquet(table, path: Path) -> None:
+def atomic_parquet(table, path: Path) -> None:
+    """Write a pyarrow table with :func:`ingest.atomic_write` (hidden temporary, fsync,
+    rename): readers see the old file or the new one, never half; a retried task rewrites
+    the same name."""
     import pyarrow.parquet as pq
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)  # atomic on POSIX: readers see the old file or the new, never half
+    with atomic_write(path, "wb") as f:
+        pq.write_table(table, f)
 
 
 def part_name(chunk: int) -> str:
@@ -266,11 +263,15 @@ def write_chunk(cr: ChunkResult, track_ids: list[int], output: str) -> ChunkMeta
         lut = np.full(len(cr.result.tracks), -1, dtype=np.int32)
         for k, j in cr.local_to_own.items():
             lut[k] = track_ids[j]
-        cols = {n: table[n] for n in ESTIMATE_COLUMNS}
+        cols = schema.to_table(table)  # nearcubic.schema: the names and units of -o files
         cols["track"] = lut[local]
     else:
-        cols = {n: np.empty(0, dtype=np.int32 if n == "track" else float) for n in ESTIMATE_COLUMNS}
-    _atomic_parquet(pa.table(cols), root / "estimates" / part / name)
+        fields = cr.result.to_structured([]).dtype.names if cr.result is not None else None
+        cols = {
+            n: np.empty(0, dtype=np.int32 if n == "track" else float)
+            for n in schema.column_names(fields)
+        }
+    atomic_parquet(pa.table(cols), root / "estimates" / part / name)
     blocks = []
     if cr.result is not None:
         lo, hi = meta.own
@@ -287,7 +288,7 @@ def write_chunk(cr: ChunkResult, track_ids: list[int], output: str) -> ChunkMeta
         "outliers": np.array([int(np.sum(b.outlier)) for b in blocks], dtype=np.int64),
         "iterations": np.array([b.iterations for b in blocks], dtype=np.int64),
     }
-    _atomic_parquet(pa.table(bt), root / "blocks" / part / name)
+    atomic_parquet(pa.table(bt), root / "blocks" / part / name)
     rep = meta.report
     rows = [("decoded", m, "", n) for m, n in sorted(rep.decoded.items())]
     rows += [("rejected", m, str(r), n) for (m, r), n in sorted(rep.rejected.items())]
@@ -308,7 +309,7 @@ def write_chunk(cr: ChunkResult, track_ids: list[int], output: str) -> ChunkMeta
             for r in rows
         ],
     }
-    _atomic_parquet(pa.table(dt, schema=_decode_schema()), root / "decode" / part / name)
+    atomic_parquet(pa.table(dt, schema=_decode_schema()), root / "decode" / part / name)
     return meta
 
 

@@ -14,7 +14,7 @@ Work units
 
 Output (one Parquet dataset, hive-partitioned by log)::
 
-    OUTPUT/estimates/log=<name>/chunk-00000.parquet  t, track, q{x,y,z,w}, w*, a*, b*
+    OUTPUT/estimates/log=<name>/chunk-00000.parquet  columns of nearcubic.schema (t_s, …)
     OUTPUT/blocks/log=<name>/chunk-00000.parquet     per-block diagnostics
     OUTPUT/decode/log=<name>/chunk-00000.parquet     decode counts (kind, message, reason)
     OUTPUT/summary.parquet                           one row per log (status, error, ...)
@@ -68,6 +68,16 @@ DASK_EXTRA = "nearcubic[dask]"
 #: about 1.5 s here: long enough that the padding (≈ 2 windows) and task overhead are a few
 #: per cent, short enough to spread one hour over many workers.
 DEFAULT_CHUNK_DURATION = 300.0
+
+
+def _require_pyarrow() -> None:
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        raise ModuleNotFoundError(
+            "writing a Parquet dataset needs pyarrow, which is not installed: "
+            f"pip install '{DASK_EXTRA}' (or 'nearcubic[parquet]')"
+        ) from None
 
 
 def _require_dask():
@@ -234,16 +244,29 @@ def _clear_partition(output: Path, name: str) -> None:
 
 
 def _clear_temporaries(output: Path) -> None:
-    for p in output.glob("*/log=*/.*.tmp-*"):
+    for p in [*output.glob("*/log=*/.*.tmp-*"), *output.glob(".summary.parquet.tmp-*")]:
         p.unlink(missing_ok=True)
+
+
+#: Status of a log in ``summary.parquet`` while its run is in progress: a run killed part-way
+#: leaves these rows, never an "ok" row whose partition was already removed.
+PENDING = "pending"
 
 
 def _write_summary(summary: FleetSummary) -> None:
     import pyarrow as pa
 
-    from ._fleet_tasks import _atomic_parquet
+    tasks.atomic_parquet(pa.table(summary.table()), summary.output / "summary.parquet")
 
-    _atomic_parquet(pa.table(summary.table()), summary.output / "summary.parquet")
+
+def _mark_pending(out: Path, summaries: list[LogSummary]) -> None:
+    """Before any partition is cleared: the summary says these logs are being redone."""
+    out.mkdir(parents=True, exist_ok=True)
+    pending = [
+        LogSummary(s.name, s.path, status=PENDING, error="run started, not finished")
+        for s in summaries
+    ]
+    _write_summary(FleetSummary(pending, out))
 
 
 def _summarise(s: LogSummary, metas: list[tasks.ChunkMeta]) -> None:
@@ -288,11 +311,14 @@ def run_serial(
     chunk_duration: float = DEFAULT_CHUNK_DURATION,
 ) -> FleetSummary:
     """The fleet computation in this process, one chunk after another (same outputs)."""
-    _require_dask()  # pyarrow
+    _require_pyarrow()
+    if not logs:
+        raise ValueError("Expected at least one log file in `logs`, got none")
     start = time.perf_counter()
     out = Path(output)
     names = log_names(logs)
     summaries = [LogSummary(n, str(p)) for n, p in zip(names, logs, strict=True)]
+    _mark_pending(out, summaries)
     for s in summaries:
         _clear_partition(out, s.name)
         try:
@@ -393,6 +419,7 @@ def run_fleet(
     out.mkdir(parents=True, exist_ok=True)
     names = log_names(logs)
     summaries = {n: LogSummary(n, str(p)) for n, p in zip(names, logs, strict=True)}
+    _mark_pending(out, list(summaries.values()))
     for n in names:
         _clear_partition(out, n)
     client, cluster, own = _client(distributed, scheduler, workers)

@@ -423,11 +423,19 @@ def write_table(
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        parts = [schema.to_table(run.result.to_structured(t[i : i + _ROWS_PER_STEP]), euler)
-                 for i in steps]  # fmt: skip
-        cols = {n: np.concatenate([c[n] for c in parts]) for n in parts[0]}
         with atomic_write(p, "wb") as f:
-            pq.write_table(pa.table(cols), f)
+            writer = None
+            try:
+                for i in steps:  # one row group per step: bounded memory for long drives
+                    cols = schema.to_table(run.result.to_structured(t[i : i + _ROWS_PER_STEP]),
+                                           euler)  # fmt: skip
+                    table = pa.table(cols)
+                    if writer is None:
+                        writer = pq.ParquetWriter(f, table.schema)
+                    writer.write_table(table)
+            finally:
+                if writer is not None:
+                    writer.close()
         return int(t.size)
     with atomic_write(p, "w", encoding="ascii", newline="") as f:
         for i in steps:

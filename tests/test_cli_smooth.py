@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from test_cli_golden import check_error, check_golden, run_cli
 
 from ingest import LogReadError
-from nearcubic import pipeline
+from nearcubic import pipeline, schema
 from replay.synth import read_truth_csv
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -56,7 +56,14 @@ def test_smooth_bundled_golden_and_accuracy(workdir, capsys):
     read, decoded, rejected = map(int, m.groups())
     assert read == decoded + rejected == 12900
     header = (workdir / "out.csv").read_text().split("\n", 1)[0]
-    assert header == "t,track,qx,qy,qz,qw,wx,wy,wz,ax,ay,az,bx,by,bz"
+    assert header.split(",") == schema.column_names(
+        pipeline.smooth(
+            pipeline.decode_logs([pipeline.bundled_recording()[0]], pipeline.message_set()),
+            pipeline.message_set(),
+            pipeline.smoother_options(),
+        ).result.to_structured([1.0]).dtype.names
+    )
+    assert header.startswith("t_s,track,qx,qy,qz,qw,omega_body_x_dps,")
     table = np.loadtxt(workdir / "out.csv", delimiter=",", skiprows=1)
     truth = read_truth_csv(RECORDINGS / pipeline.BUNDLED_TRUTH)
     # Both on the 100 Hz grid k/100: match rows by grid index.
@@ -94,18 +101,21 @@ def test_formats_decode_like_the_log(suffix):
         assert np.array_equal(other.orientations[src].rotations.as_quat(), o.rotations.as_quat())
 
 
-def test_two_logs_and_options(workdir, capsys):
-    """Several logs are one recording: counts add up; smoother options reach the smoother."""
+def test_two_logs_are_two_drives_and_options(workdir, capsys):
+    """Several logs are several drives: each decoded and smoothed on its own (issue 10 item 2:
+    the same drive given twice must not be merged into duplicates); options reach the
+    smoother."""
     shutil.copy(RECORDINGS / "city_30s.blf", "a.blf")
+    shutil.copy(RECORDINGS / "city_30s.log", "b.log")
     code, out, err = run_cli(
-        capsys, "smooth", "a.blf", "a.blf", "--window", "3", "--overlap", "1",
+        capsys, "smooth", "a.blf", "b.log", "--window", "3", "--overlap", "1",
         "--noise", "camera=2", "--robust", "cauchy", "--rate", "10",
     )  # fmt: skip
     assert code == 0, err
-    assert "read 25800 frames: decoded 25800, rejected 0" in out
-    assert "window=3.0, overlap=1.0, robust=cauchy; σ camera 2°, imu 0.2°" in out
-    # the second copy repeats every timestamp: merged by the smoother as duplicates
-    assert re.search(r"duplicates: camera 900, gyro 6000, imu 6000", out), out
+    assert out.count("read 12900 frames: decoded 12900, rejected 0") == 2, out
+    assert "read 25800" not in out
+    assert out.count("window=3.0, overlap=1.0, robust=cauchy; σ camera 2°, imu 0.2°") == 2
+    assert "duplicates" not in out, out
 
 
 def test_corrupt_log_every_frame_accounted(workdir, capsys):
@@ -132,7 +142,8 @@ def test_parquet_matches_csv(workdir, capsys):
     assert run_cli(capsys, "smooth", "a.blf", "--rate", "20", "-o", "out.csv")[0] == 0
     table = pq.read_table("out.parquet")
     csv = np.loadtxt("out.csv", delimiter=",", skiprows=1)
-    assert table.column_names == "t,track,qx,qy,qz,qw,wx,wy,wz,ax,ay,az,bx,by,bz".split(",")
+    assert table.column_names == Path("out.csv").read_text().split("\n", 1)[0].split(",")
+    assert table.column_names[:6] == ["t_s", "track", "qx", "qy", "qz", "qw"]
     got = np.column_stack([table[c].to_numpy() for c in table.column_names])
     np.testing.assert_allclose(got, csv, rtol=1e-9, atol=1e-11)  # CSV keeps 12 digits
 

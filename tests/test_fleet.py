@@ -22,13 +22,14 @@ pa_ds = pytest.importorskip("pyarrow.dataset")
 
 from fusion import AttitudeSmoother  # noqa: E402
 from ingest import Reason, decode_log, default_mapping, read_log  # noqa: E402
-from nearcubic import fleet, pipeline  # noqa: E402
+from nearcubic import fleet, pipeline, schema  # noqa: E402
 from nearcubic._fleet_read import read_window  # noqa: E402
 from replay import write_log  # noqa: E402
 from replay.synth import SensorSuite, make_drive  # noqa: E402
 
 FILES = Path(__file__).parent / "files" / "fleet"
-COLUMNS = ("t", "qx", "qy", "qz", "qw", "wx", "wy", "wz", "ax", "ay", "az", "bx", "by", "bz")
+#: The value columns of the estimates (nearcubic.schema names), compared with a serial run.
+COLUMNS = tuple(c for c in schema.column_names() if c != "track")
 #: Chunked vs serial: the blocks are solved from identical samples by identical code, so the
 #: numbers agree to rounding; 1e-9 is the bound the design promises (measured: 0 exactly).
 TOL = 1e-9
@@ -89,13 +90,14 @@ def _serial(path: Path, mapping, opts) -> tuple[np.ndarray, pipeline.SmoothRun]:
 
 def _estimates(output: Path, name: str) -> np.ndarray:
     t = pa_ds.dataset(output / "estimates", partitioning="hive").to_table()
-    t = t.filter(pa_ds.field("log") == name).sort_by("t")
+    t = t.filter(pa_ds.field("log") == name).sort_by("t_s")
     return {c: t[c].to_numpy() for c in (*COLUMNS, "track")}
 
 
 def _check_equal(got, want) -> None:
-    assert got["t"].size == want.size
-    assert np.unique(got["t"]).size == got["t"].size  # no duplicates
+    want = schema.to_table(want)  # serial structured rows → the dataset's columns
+    assert got["t_s"].size == want["t_s"].size
+    assert np.unique(got["t_s"]).size == got["t_s"].size  # no duplicates
     for c in COLUMNS:
         np.testing.assert_allclose(got[c], want[c], rtol=0, atol=TOL, err_msg=c)
     np.testing.assert_array_equal(got["track"], want["track"])
