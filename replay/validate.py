@@ -36,7 +36,7 @@ import can
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ingest import FrameBatch, Mapping, decode_frames, default_mapping
+from ingest import FrameBatch, Mapping, atomic_write, decode_frames, default_mapping
 
 from ._player import Player
 from .encode import encode_batch, encode_orientations, encode_rates
@@ -52,6 +52,9 @@ from .synth import SensorSuite, make_drive
 
 __all__ = [
     "FAULTS",
+    "HOST_LATENESS_LIMIT_S",
+    "TIMING_CHECKS",
+    "VERDICTS",
     "SUITES",
     "Thresholds",
     "ValidationResult",
@@ -76,6 +79,25 @@ ALIGNMENT_SEARCH_STEPS = 15
 #: it is sent, so the player's mean send lateness (measured 0.1–1 ms with the pipeline sharing
 #: the GIL, up to 3 ms on the loaded 2-core machine) shifts sample times by lateness × speed.
 ALIGNMENT_TOLERANCE_WALL_S = 3e-3
+
+#: Player send lateness (p95, wall seconds) above which the host, not the software, is blamed
+#: for failures of the checks that depend on wall-clock timing (see `TIMING_CHECKS`):
+#: "host overloaded: lateness p95 X ms" becomes the verdict. With bus-stamped samples a
+#: lateness δ mislabels a sample by δ × speed of drive time, an attitude error of ≈ |ω| δ
+#: speed: 0.5 ms × 20 × 30°/s = 0.3°, the attitude limit; with sensor-stamped samples
+#: only the latency check depends on it, and 5 ms is a tenth of its default margin.
+HOST_LATENESS_LIMIT_S = {"bus": 5e-4, "sensor": 5e-3}
+
+#: Checks whose outcome depends on wall-clock timing; "sensor" sample times make the accuracy
+#: checks independent of it (the frames carry the sensor's own time).
+TIMING_CHECKS = {
+    "bus": ("coverage", "attitude_rms_deg", "rate_rms_dps", "accel_rms_dps2", "time_alignment",
+            "latency_p95_s"),
+    "sensor": ("latency_p95_s",),
+}  # fmt: skip
+
+#: Verdicts of a validation run (``report["verdict"]``) and the CLI's exit codes for them.
+VERDICTS = {"passed": 0, "failed": 1, "host overloaded": 3}
 
 #: Output steps the ``"time-offset"`` fault shifts the pipeline's time origin by.
 FAULT_OFFSET_STEPS = 10
@@ -135,9 +157,28 @@ class ValidationResult:
     report: dict
     series: dict = field(default_factory=dict, repr=False)
 
+    @property
+    def verdict(self) -> str:
+        """``"passed"``, ``"failed"`` or ``"host overloaded"`` (a key of `VERDICTS`)."""
+        return self.report["verdict"]
+
+    @property
+    def verdict_text(self) -> str:
+        """One line: the verdict and, when the host is blamed, its measured lateness."""
+        if self.verdict != "host overloaded":
+            return f"validation {'passed' if self.passed else 'FAILED'}"
+        host = self.report["host"]
+        return (
+            f"validation INCONCLUSIVE: host overloaded: lateness p95 "
+            f"{host['lateness_p95_ms']:.3g} ms (limit {host['limit_ms']:.3g} ms); "
+            f"timing-dependent checks {', '.join(host['blamed'])} not counted"
+        )
+
     def write(self, path: str | Path) -> None:
-        """Write the report as JSON."""
-        Path(path).write_text(json.dumps(self.report, indent=2, default=_json_default) + "\n")
+        """Write the report as JSON (atomically: a previous report stays until it is whole)."""
+        text = json.dumps(self.report, indent=2, default=_json_default) + "\n"
+        with atomic_write(path, "w", encoding="utf-8") as f:
+            f.write(text)
 
     def plot(self, directory: str | Path) -> list[Path]:
         """Write the PNG plots into `directory` (created); returns their paths."""
@@ -427,8 +468,15 @@ def validate(
         {"duration_s": duration, "speed": speed, "seed": seed, "profile": profile,
          "interface": interface, "channel": channel, "fd": fd, "fault": fault,
          "mode": "threads" if virtual else "processes", "frames_generated": len(messages),
-         "suite": suite, "readback_kernel_drops": listener_drops},
+         "suite": suite, "readback_kernel_drops": listener_drops,
+         "sample_times": _sample_times(mapping)},
     )  # fmt: skip
+
+
+def _sample_times(mapping: Mapping) -> str:
+    """``"sensor"`` when every input message carries the sensor's own time, else ``"bus"``."""
+    stamped = [mapping.messages[m].sensor_time is not None for m in _SENSOR_MESSAGES.values()]
+    return "sensor" if all(stamped) else "bus"
 
 
 def _collect(q, results: dict, deadline: float) -> None:
@@ -579,7 +627,21 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
            f"= (window {pipe['window']} s) / speed {config['speed']} + "
            f"{th.latency_margin_s} s")  # fmt: skip
 
-    passed = all(c["passed"] for c in checks)
+    # Who is to blame: the player's own send lateness measures how late this host ran it.
+    timing = "sensor" if config.get("sample_times") == "sensor" else "bus"
+    lateness_p95 = player["summary"].get("lateness_p95_ms", math.nan)
+    limit_ms = HOST_LATENESS_LIMIT_S[timing] * 1e3
+    overloaded = bool(lateness_p95 > limit_ms)
+    failed = [c["name"] for c in checks if not c["passed"]]
+    blamed = [n for n in failed if n in TIMING_CHECKS[timing]] if overloaded else []
+    for c in checks:
+        c["host_overloaded"] = c["name"] in blamed
+    passed = not failed
+    verdict = "passed" if passed else "failed"
+    if failed and overloaded and len(blamed) == len(failed):
+        verdict = "host overloaded"
+    host = {"lateness_p95_ms": lateness_p95, "limit_ms": limit_ms, "sample_times": timing,
+            "overloaded": overloaded, "blamed": blamed}  # fmt: skip
     lat_stats = (
         dict(
             zip(
@@ -593,6 +655,8 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     )
     report = {
         "passed": passed,
+        "verdict": verdict,
+        "host": host,
         "config": config,
         "thresholds": asdict(th),
         "checks": checks,
@@ -647,6 +711,16 @@ def _residuals(rec, src: str, t: np.ndarray, q: Rotation) -> dict[str, np.ndarra
     return {f"res_{src}_t": ts, f"res_{src}_deg": res, f"res_{src}_flag": flag}
 
 
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_write(path, "wb") as f:
+            fig.savefig(f, dpi=100, format="png")
+    finally:
+        plt.close(fig)
+
+
 def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
     import matplotlib
 
@@ -664,8 +738,7 @@ def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
     ax.set(xlabel="t (s)", ylabel="attitude error (°)", title="estimate vs truth")
     p = directory / "attitude_error.png"
     fig.tight_layout()
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
+    _save(fig, p)
     paths.append(p)
 
     for key, unit, name in (
@@ -682,8 +755,7 @@ def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
         fig.suptitle(name.replace("_", " ") + " (body frame)")
         fig.tight_layout()
         p = directory / f"{name}.png"
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
+        _save(fig, p)
         paths.append(p)
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
@@ -697,8 +769,7 @@ def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
     fig.suptitle("input samples vs published estimate")
     fig.tight_layout()
     p = directory / "residuals.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
+    _save(fig, p)
     paths.append(p)
 
     lat = series["latency_s"]
@@ -711,7 +782,6 @@ def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
     ax.set(xlabel="estimate number", ylabel="latency (ms, wall)", title="publication latency")
     fig.tight_layout()
     p = directory / "latency.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
+    _save(fig, p)
     paths.append(p)
     return paths

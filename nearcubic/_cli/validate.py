@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from replay.synth import PROFILES
-from replay.validate import FAULTS, Thresholds, validate
+from replay.validate import FAULTS, VERDICTS, Thresholds, validate
 
 from ._bus import add_bus_arguments, bus_options
 
@@ -18,7 +18,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Play a seeded synthetic drive (1 kHz IMU, 200 Hz gyro, 30 Hz camera; "
         "or the 200 Hz standard suite with --suite standard) onto a CAN bus, smooth it live, "
         "read the published estimates back from the bus and compare them with the truth. Exit "
-        "code 0 when every check passes, 1 when one fails, 2 on errors. Default bus: "
+        "code 0 when every check passes, 1 when one fails, 2 on errors, 3 when only checks "
+        "that depend on wall-clock timing failed while the player measured this host running "
+        "it late ('host overloaded: lateness p95 X ms': not a verdict on the software). "
+        "Default bus: "
         "python-can virtual (player and smoother in threads); any other interface runs them in "
         "separate processes.",
     )
@@ -71,13 +74,13 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         result.write(args.report)
     for c in result.report["checks"]:
-        mark = "PASS" if c["passed"] else "FAIL"
+        mark = "PASS" if c["passed"] else ("HOST" if c.get("host_overloaded") else "FAIL")
         line = f"{mark}  {c['name']:<26} {_fmt(c['value']):>14}  limit {_fmt(c['limit'])}"
         if not c["passed"]:  # the reason on the line itself, not only in the JSON
             line += f"  ({c['detail']})"
         print(line)
-    print(f"validation {'passed' if result.passed else 'FAILED'}")
-    return 0 if result.passed else 1
+    print(result.verdict_text)
+    return VERDICTS[result.verdict]
 
 
 def _fmt(v) -> str:
