@@ -8,6 +8,7 @@ import os
 import sys
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
 
 from . import __version__
 from ._cli import subcommand_modules
@@ -54,10 +55,13 @@ def describe_error(exc: BaseException) -> str:
         return text or type(exc).__name__
     where = ""
     frames = traceback.extract_tb(exc.__traceback__)
-    ours = [f for f in frames if "site-packages" not in f.filename] or frames
+    root = Path(__file__).resolve().parents[1]  # holds fusion/, ingest/, replay/, nearcubic/
+    ours = [f for f in frames if Path(f.filename).resolve().is_relative_to(root)] or frames
     if ours:
         f = ours[-1]
-        where = f" in {f.name}() at {os.path.relpath(f.filename)}:{f.lineno}"
+        path = Path(f.filename).resolve()
+        shown = path.relative_to(root) if path.is_relative_to(root) else path
+        where = f" in {f.name}() at {shown}:{f.lineno}"
     what = {
         KeyError: f"missing key {text}",
         ZeroDivisionError: text,

@@ -80,13 +80,16 @@ ALIGNMENT_SEARCH_STEPS = 15
 #: the GIL, up to 3 ms on the loaded 2-core machine) shifts sample times by lateness × speed.
 ALIGNMENT_TOLERANCE_WALL_S = 3e-3
 
-#: Player send lateness (p95, wall seconds) above which the host, not the software, is blamed
-#: for failures of the checks that depend on wall-clock timing (see `TIMING_CHECKS`):
-#: "host overloaded: lateness p95 X ms" becomes the verdict. With bus-stamped samples a
-#: lateness δ mislabels a sample by δ × speed of drive time, an attitude error of ≈ |ω| δ
-#: speed: 0.5 ms × 20 × 30°/s = 0.3°, the attitude limit; with sensor-stamped samples
-#: only the latency check depends on it, and 5 ms is a tenth of its default margin.
-HOST_LATENESS_LIMIT_S = {"bus": 5e-4, "sensor": 5e-3}
+#: Player send lateness (p95) above which the host, not the software, is blamed for failures
+#: of the checks that depend on wall-clock timing (see `TIMING_CHECKS`): "host overloaded:
+#: lateness p95 X ms" becomes the verdict. With bus-stamped samples a lateness δ (wall)
+#: mislabels a sample by δ × speed of drive time, an attitude error of ≈ |ω| δ speed: the
+#: limit is 10 ms of *drive* time (0.3° at 30°/s, the attitude limit), i.e. 10 ms / speed of
+#: wall time. With sensor-stamped samples only the latency check depends on it: 5 ms of wall
+#: time, a tenth of the default latency margin.
+HOST_LATENESS_LIMIT_S = {"bus": 0.01, "sensor": 5e-3}
+#: Whether the limit above is in drive seconds (divided by the speed) or wall seconds.
+_LIMIT_IN_DRIVE_TIME = {"bus": True, "sensor": False}
 
 #: Checks whose outcome depends on wall-clock timing; "sensor" sample times make the accuracy
 #: checks independent of it (the frames carry the sensor's own time).
@@ -631,6 +634,8 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     timing = "sensor" if config.get("sample_times") == "sensor" else "bus"
     lateness_p95 = player["summary"].get("lateness_p95_ms", math.nan)
     limit_ms = HOST_LATENESS_LIMIT_S[timing] * 1e3
+    if _LIMIT_IN_DRIVE_TIME[timing]:
+        limit_ms /= config["speed"]
     overloaded = bool(lateness_p95 > limit_ms)
     failed = [c["name"] for c in checks if not c["passed"]]
     blamed = [n for n in failed if n in TIMING_CHECKS[timing]] if overloaded else []
