@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -170,22 +171,22 @@ def to_table(rows: np.ndarray, euler: bool = False) -> dict[str, np.ndarray]:
         A field of `rows` that no column maps (the schema must name every output field).
     """
     fields = rows.dtype.names
-    used = {"t", "track"}
-    out: dict[str, np.ndarray] = {}
-    for name in column_names(fields, euler):
-        col = _BY_NAME[name]
-        if name in EULER_COLUMNS:
-            continue
-        src = _present(col, fields)
-        used.add(src)
-        v = rows[src]
-        out[name] = v * col.scale if col.scale != 1.0 else np.array(v)
-    unmapped = [f for f in fields if f not in used]
-    if unmapped:
+    names = [n for n in column_names(fields, euler) if n not in EULER_COLUMNS]
+    sources = {n: _present(_BY_NAME[n], fields) for n in names}
+    unmapped = [f for f in fields if f not in sources.values()]
+    missing = [n for n, src in sources.items() if src is None]
+    if unmapped or missing:
         raise ValueError(
-            f"Expected every smoother output field to have a column in nearcubic.schema, "
-            f"got unmapped {unmapped}"
+            "Expected the smoother's output fields to match nearcubic.schema, got "
+            + "; ".join(
+                ([f"unmapped {unmapped}"] if unmapped else [])
+                + ([f"no field for the columns {missing}"] if missing else [])
+            )
         )
+    out: dict[str, np.ndarray] = {}
+    for name, src in sources.items():
+        col = _BY_NAME[name]
+        out[name] = rows[src] * col.scale if col.scale != 1.0 else np.array(rows[src])
     if euler:
         q = np.column_stack([rows[f"q{c}"] for c in "xyzw"])
         ypr = Rotation.from_quat(q).as_euler(EULER_SEQUENCE) * _DEG if len(q) else np.empty((0, 3))
@@ -296,7 +297,9 @@ def read_truth(path: str | os.PathLike) -> TruthTable:
         )
     layout, (tcol, qcols, ecols, wcols, wscale, acols, ascale) = found[0]
     try:
-        data = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2, dtype=float)
+        with warnings.catch_warnings():  # an empty file is reported below, not warned about
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(p, delimiter=",", skiprows=1, ndmin=2, dtype=float)
     except ValueError as exc:
         raise ValueError(f"cannot read truth file {p!r}: {exc}") from None
     if data.shape[0] == 0:
