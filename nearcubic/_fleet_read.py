@@ -38,7 +38,13 @@ import numpy as np
 from ingest import FrameBatch, LogReadError, ReadProblem, iter_log, read_log
 from ingest._logs import LOG_READERS
 
-__all__ = ["STREAM_STOP_SLACK", "log_time_range", "problem_position", "read_window"]
+__all__ = [
+    "STREAM_STOP_SLACK",
+    "log_time_range",
+    "problem_position",
+    "read_window",
+    "scan_timestamps",
+]
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +56,7 @@ STREAM_STOP_SLACK = 1.0
 _COUNT_BLOCK = 1 << 24
 
 _CANDUMP_TS = re.compile(rb"^\s*\((\d+(?:\.\d+)?)\)")
+_CANDUMP_TS_ALL = re.compile(rb"^[ \t]*\((\d+(?:\.\d+)?)\)", re.MULTILINE)
 _LOCATION_INDEX = re.compile(r"(?::|@frame |@byte )(\d+)$")
 
 
@@ -283,3 +290,70 @@ def _mf4_range(p: Path) -> tuple[float, float]:
     if not t0 <= t1:
         raise ValueError("no timestamps")
     return t0, t1
+
+
+def _candump_timestamps(p: Path) -> np.ndarray:
+    """Every record's timestamp, in file order (regex over blocks: no frame decoding)."""
+    parts = []
+    tail = b""
+    with p.open("rb") as f:
+        while True:
+            block = f.read(_COUNT_BLOCK)
+            if not block:
+                break
+            block = tail + block
+            cut = block.rfind(b"\n") + 1  # the last partial line waits for the next block
+            block, tail = block[:cut], block[cut:]
+            found = _CANDUMP_TS_ALL.findall(block)
+            if found:
+                parts.append(np.array(found, dtype=float))
+    if tail:
+        found = _CANDUMP_TS_ALL.findall(tail)
+        if found:
+            parts.append(np.array(found, dtype=float))
+    return np.concatenate(parts) if parts else np.empty(0)
+
+
+def scan_timestamps(path: str | os.PathLike) -> tuple[np.ndarray, str]:
+    """Every frame timestamp of a log in file order (for chunk planning), and how.
+
+    ``.log``: a regex pass over the text (no decoding); ``.mf4``: the master channels
+    (python-can's reader merges them in time order, so they are returned sorted); others:
+    a streaming pass of the python-can reader.
+
+    Raises
+    ------
+    ingest.LogFormatError, ingest.LogReadError
+        Unknown suffix, missing or unreadable file.
+    """
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in LOG_READERS:
+        read_log(p)  # raises LogFormatError naming the known suffixes
+    if not p.is_file():
+        raise LogReadError(f"cannot open log file {str(p)!r}: no such file")
+    if suffix == ".log":
+        return _candump_timestamps(p), "timestamp scan"
+    if suffix == ".mf4":
+        try:
+            return np.sort(_mf4_times(p)), "MDF4 master channels"
+        except Exception as exc:  # asammdf raises many types on a broken file
+            log.debug("MDF4 times of %s from master channels failed (%s); streaming", p, exc)
+    t = np.fromiter((msg.timestamp for msg, _ in iter_log(p, [])), dtype=float)
+    return t, "full pass"
+
+
+def _mf4_times(p: Path) -> np.ndarray:
+    from asammdf import MDF
+
+    mdf = MDF(str(p))
+    try:
+        base = mdf.header.start_time.timestamp()
+        parts = [
+            np.asarray(mdf.get_master(i), dtype=float) + base
+            for i, g in enumerate(mdf.groups)
+            if g.channel_group.cycles_nr
+        ]
+    finally:
+        mdf.close()
+    return np.concatenate(parts) if parts else np.empty(0)

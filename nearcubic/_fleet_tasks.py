@@ -34,7 +34,14 @@ from fusion import AttitudeSmoother, OrientationSamples, RateSamples
 from ingest import Decoder, DecodeReport, DecodeResult, Mapping, atomic_write
 from nearcubic import pipeline, schema
 
-from ._fleet_read import log_time_range, problem_position, read_window, split_batch
+from ._fleet_read import (
+    STREAM_STOP_SLACK,
+    log_time_range,
+    problem_position,
+    read_window,
+    scan_timestamps,
+    split_batch,
+)
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +56,10 @@ SENSOR_TIME_SLACK = 1.0
 
 @dataclass(frozen=True)
 class LogPlan:
-    """How one log is cut: owned ranges [bounds[c], bounds[c+1]) (first −inf, last inf)."""
+    """How one log is cut: owned ranges [bounds[c], bounds[c+1]) (first −inf, last inf).
+
+    `why_whole` says why a log longer than a chunk is one chunk (``""`` otherwise).
+    """
 
     name: str
     path: str
@@ -57,25 +67,59 @@ class LogPlan:
     t_last: float
     range_method: str
     bounds: tuple[float, ...]
+    why_whole: str = ""
 
     @property
     def n_chunks(self) -> int:
         return len(self.bounds) - 1
 
 
+def chunk_bounds(
+    times: np.ndarray, step: float, chunk_duration: float, max_disorder: float
+) -> tuple[tuple[float, ...], str]:
+    """Chunk boundaries on the block grid where frames are, and why there is one chunk.
+
+    Boundaries are multiples of ``per · step`` (``per`` blocks per chunk) at which a frame
+    exists: chunks hold data, however the timestamps spread (a first frame at 0 s and the
+    rest at Unix time gives two chunks, not 10⁷; a last frame at 1e30 s one more), so the
+    number of chunks never exceeds the number of frames. Frames out of order by more than
+    `max_disorder` (s) cannot be cut exactly: then the log is one chunk, as serial.
+    """
+    whole = (-math.inf, math.inf)
+    finite = times[np.isfinite(times)]
+    if finite.size < 2 or not math.isfinite(chunk_duration):
+        return whole, ""
+    if finite.max() - finite.min() <= chunk_duration:  # short: one chunk, whatever the order
+        return whole, ""
+    back = np.maximum.accumulate(finite)[:-1] - finite[1:]
+    worst = float(back.max())
+    if worst > max_disorder:
+        i = int(np.argmax(back)) + 1
+        return whole, (
+            f"timestamps out of order by {worst:.6g} s (frame {i}: {finite[i]} after "
+            f"{np.maximum.accumulate(finite)[i - 1]}): cannot be cut exactly, one chunk"
+        )
+    length = max(1, round(chunk_duration / step)) * step
+    index = np.unique(np.floor(finite / length))
+    inner = tuple(float(k * length) for k in index[1:])
+    return (-math.inf, *inner, math.inf), ""
+
+
 def plan_log(name: str, path: str, smoother: AttitudeSmoother, chunk_duration: float) -> LogPlan:
-    """Time range (cheap, approximate) and chunk boundaries on the smoother's block grid."""
-    t0, t1, how = log_time_range(path)
-    step = smoother.config.step
-    inner: list[float] = []
-    if math.isfinite(t0) and math.isfinite(t1) and t1 - t0 > chunk_duration:
-        per = max(1, round(chunk_duration / step))  # blocks per chunk
-        k0 = math.floor(t0 / step)
-        k = k0 + per
-        while k * step < t1:
-            inner.append(k * step)
-            k += per
-    return LogPlan(name, str(path), t0, t1, how, (-math.inf, *inner, math.inf))
+    """Timestamps (one cheap pass) and chunk boundaries on the smoother's block grid."""
+    if not math.isfinite(chunk_duration):
+        t0, t1, how = log_time_range(path)
+        return LogPlan(name, str(path), t0, t1, how, (-math.inf, math.inf))
+    times, how = scan_timestamps(path)
+    # candump windows are found by bisection (needs order); streaming readers read on
+    # STREAM_STOP_SLACK past a window's end, which tolerates that much disorder.
+    disorder = 0.0 if Path(path).suffix.lower() == ".log" else STREAM_STOP_SLACK / 2
+    bounds, why = chunk_bounds(times, smoother.config.step, chunk_duration, disorder)
+    if why:
+        log.warning("log %s: %s", path, why)
+    finite = times[np.isfinite(times)]
+    t0, t1 = (float(finite.min()), float(finite.max())) if finite.size else (math.nan, math.nan)
+    return LogPlan(name, str(path), t0, t1, how, bounds, why)
 
 
 @dataclass

@@ -32,12 +32,15 @@ Failures
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import math
 import os
 import re
 import shutil
+import sys
 import time
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +66,16 @@ log = logging.getLogger(__name__)
 
 #: The pip extra that brings Dask and pyarrow.
 DASK_EXTRA = "nearcubic[dask]"
+
+#: Retry policy. A task that raises is run again `TASK_RETRIES` more times (dask's
+#: ``retries=``: a transient read error of a shared file system; a bad log fails the same way
+#: again and fails alone). A task whose worker died (killed, OOM) is rescheduled on another or
+#: restarted worker by the scheduler up to `WORKER_LOSS_RETRIES` times (dask's
+#: ``distributed.scheduler.allowed-failures``, set on the LocalCluster this module starts;
+#: a scheduler given by address keeps its own setting). Inputs (mapping, smoother) are tasks,
+#: not scattered data, so the scheduler recomputes them when every worker holding them died.
+TASK_RETRIES = 1
+WORKER_LOSS_RETRIES = 3
 
 #: Owned seconds per chunk of a long log. 300 s of 200 Hz IMU + camera + gyro smooths in
 #: about 1.5 s here: long enough that the padding (≈ 2 windows) and task overhead are a few
@@ -352,13 +365,16 @@ def _client(distributed, scheduler, workers):
         raise ValueError(f"Expected `workers` ≥ 1, got {workers!r}")
     # Dask's own INFO chatter (nanny/scheduler start and stop) follows our log level.
     quiet = max(logging.getLogger().getEffectiveLevel(), logging.WARNING)
-    cluster = distributed.LocalCluster(
-        n_workers=n,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-        silence_logs=quiet,
-    )
+    import dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSS_RETRIES}):
+        cluster = distributed.LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=quiet,
+        )
     return distributed.Client(cluster), cluster, True
 
 
@@ -373,6 +389,7 @@ def run_fleet(
     progress: bool = True,
     rate: float = DEFAULT_OUTPUT_RATE,
     chunk_duration: float = DEFAULT_CHUNK_DURATION,
+    timeout: float | None = None,
 ) -> FleetSummary:
     """Smooth many logs (or long ones in chunks) on a Dask cluster into a Parquet dataset.
 
@@ -398,6 +415,9 @@ def run_fleet(
         Output grid (Hz), as :func:`nearcubic.pipeline.output_times`.
     chunk_duration : float
         Owned seconds per chunk (rounded to whole blocks); ``inf``: one task per log.
+    timeout : float, optional
+        Seconds to wait for the next task to finish (dask's ``as_completed(timeout=)``);
+        ``TimeoutError`` past it. Default: no limit.
 
     Returns
     -------
@@ -428,15 +448,19 @@ def run_fleet(
         if progress:
             from tqdm.auto import tqdm
 
-            bar = tqdm(total=len(names), desc="fleet", unit="chunk")
-        m_f, s_f = client.scatter([mapping, smoother], broadcast=True, hash=False)
+            bar = tqdm(total=len(names), desc="fleet", unit="chunk", disable=not _tty())
+        run_id = uuid.uuid4().hex[:8]
+        # tasks, not scattered data: recomputed if every worker holding them dies
+        m_f = client.submit(_identity, mapping, key=f"mapping-{run_id}", pure=False)
+        s_f = client.submit(_identity, smoother, key=f"smoother-{run_id}", pure=False)
+        submit = functools.partial(client.submit, retries=TASK_RETRIES)
         plan_futs = {
-            client.submit(
-                tasks.plan_log, n, summaries[n].path, s_f, chunk_duration, key=f"plan-{n}"
+            submit(
+                tasks.plan_log, n, summaries[n].path, s_f, chunk_duration, key=f"plan-{n}-{run_id}"
             ): n
             for n in names
         }
-        ac = distributed.as_completed(list(plan_futs))
+        ac = distributed.as_completed(list(plan_futs), timeout=timeout)
         pending: dict[str, list] = {}  # log → write futures
         kind: dict = dict.fromkeys(plan_futs, "plan")
         owner: dict = dict(plan_futs)
@@ -456,18 +480,18 @@ def run_fleet(
             if kind[fut] == "plan":
                 plan = fut.result()
                 chunks = [
-                    client.submit(
-                        tasks.smooth_chunk, plan, c, m_f, s_f, rate, key=f"smooth-{n}-{c}"
+                    submit(
+                        tasks.smooth_chunk, plan, c, m_f, s_f, rate, key=f"smooth-{n}-{c}-{run_id}"
                     )
                     for c in range(plan.n_chunks)
                 ]
                 metas = [
-                    client.submit(tasks.chunk_meta, f, key=f"meta-{n}-{c}")
+                    submit(tasks.chunk_meta, f, key=f"meta-{n}-{c}-{run_id}")
                     for c, f in enumerate(chunks)
                 ]
-                ids = client.submit(tasks.assign_tracks, metas, key=f"tracks-{n}")
+                ids = submit(tasks.assign_tracks, metas, key=f"tracks-{n}-{run_id}")
                 writes = [
-                    client.submit(_write_indexed, f, ids, c, str(out), key=f"write-{n}-{c}")
+                    submit(_write_indexed, f, ids, c, str(out), key=f"write-{n}-{c}-{run_id}")
                     for c, f in enumerate(chunks)
                 ]
                 pending[n] = writes
@@ -499,6 +523,14 @@ def run_fleet(
     for s in summary.failures:
         log.error("log %s failed: %s", s.path, s.error)
     return summary
+
+
+def _identity(x):
+    return x
+
+
+def _tty() -> bool:
+    return sys.stderr.isatty()
 
 
 def _write_indexed(cr: tasks.ChunkResult, ids: list[list[int]], c: int, output: str):
