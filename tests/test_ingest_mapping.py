@@ -15,7 +15,7 @@ RECORDINGS = Path(__file__).parents[1] / "recordings"
 def test_shipped_mappings_load_and_recordings_copies_match():
     for fd in (False, True):
         m = default_mapping(fd)
-        assert len(m.messages) == (8 if not fd else 7)
+        assert len(m.messages) == (10 if not fd else 7)  # classic: + 2 sensor-time messages
         # the shipped σ are those of replay.synth's standard sensors (0.2° IMU, 1° camera)
         assert m.noise()["imu"] == pytest.approx(0.0035)
         # 0.2 deg in the mapping → rad
@@ -43,7 +43,8 @@ CASES = [
     (
         BASE.replace("IMU_RATE", "NOPE"),
         "[messages.NOPE]: no message 'NOPE' in the DBC (messages: "
-        "IMU_QUAT, IMU_RATE, IMU_EULER, CAM_POSE, CAM_POSE_INFO, SMO_QUAT, SMO_RATE, SMO_ACC)",
+        "IMU_QUAT, IMU_RATE, IMU_EULER, IMU_QUAT_TIME, IMU_RATE_TIME, CAM_POSE, CAM_POSE_INFO, "
+        "SMO_QUAT, SMO_RATE, SMO_ACC)",
     ),
     (
         BASE.replace("angular_rate", "speed"),
@@ -53,7 +54,8 @@ CASES = [
     ),
     (
         BASE + 'units = "rpm"\n',
-        "[messages.IMU_RATE]: `units` must be one of rad/s, deg/s for 'angular_rate', got 'rpm'",
+        "[messages.IMU_RATE]: `units` must be one of rad/s, deg/s (or a spelling in "
+        "ingest.UNIT_SPELLINGS) for 'angular_rate', got 'rpm'",
     ),
     (
         BASE + 'checksum = "CRC"\n',
@@ -82,8 +84,9 @@ CASES = [
     (
         BASE + "colour = 1\n",
         "[messages.IMU_RATE]: unknown keys ['colour'] (allowed: checksum, "
-        "counter, crc_data_id, euler_convention, extra_signals, kind, max_counter_delta, mounting, "
-        "noise_sigma, norm_tolerance, quaternion_order, sensor_time, signals, source, units)",
+        "counter, crc_data_id, euler_convention, extra_signals, join_max_age, kind, "
+        "max_counter_delta, message, mounting, multiplexer, noise_sigma, norm_tolerance, "
+        "quaternion_order, sensor_time, signals, source, units, valid)",
     ),
     (
         BASE + "mounting = { quaternion = [1, 1, 0, 0] }\n",
