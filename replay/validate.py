@@ -56,6 +56,7 @@ __all__ = [
     "TIMING_CHECKS",
     "VERDICTS",
     "SUITES",
+    "TIMESTAMPS",
     "Thresholds",
     "ValidationResult",
     "drive_frames",
@@ -98,6 +99,9 @@ TIMING_CHECKS = {
             "latency_p95_s"),
     "sensor": ("latency_p95_s",),
 }  # fmt: skip
+
+#: Sample time stamping of the validation frames (`validate`'s ``timestamps``).
+TIMESTAMPS = ("sensor", "receive")
 
 #: Verdicts of a validation run (``report["verdict"]``) and the CLI's exit codes for them.
 VERDICTS = {"passed": 0, "failed": 1, "host overloaded": 3}
@@ -210,10 +214,14 @@ def drive_frames(
     profile: str,
     mapping: Mapping | None = None,
     suite: str = "fast_imu",
+    sensor_clock_offset: float = 0.0,
 ) -> tuple[object, object, list[can.Message]]:
     """The synthetic drive, its recording (1 kHz IMU, 200 Hz gyro, 30 Hz camera) and frames.
 
     Deterministic in (`duration`, `seed`, `profile`): a player process rebuilds the same frames.
+    With a sensor-time mapping (``default_mapping(timestamps="sensor")``) the IMU and gyro
+    frames carry the sensor's clock, which `sensor_clock_offset` (s) shifts against the
+    truth (the ``"time-offset"`` fault); bus timestamps stay the drive's.
 
     Returns
     -------
@@ -236,9 +244,27 @@ def drive_frames(
     batches = []
     for source, message in _SENSOR_MESSAGES.items():
         s = rec.samples[source]
+        if sensor_clock_offset:
+            s = _shifted(s, sensor_clock_offset)
         enc = encode_rates if source == "gyro" else encode_orientations
         batches.append(enc(s, mapping, message))
-    return drive, rec, encode_batch(batches).to_messages()
+    messages = encode_batch(batches).to_messages()
+    if sensor_clock_offset:  # the frames go out at the true times; only their clocks are off
+        for m in messages:
+            m.timestamp -= sensor_clock_offset
+    return drive, rec, messages
+
+
+def _shifted(samples, offset: float):
+    from fusion import OrientationSamples, RateSamples
+
+    if isinstance(samples, OrientationSamples):
+        return OrientationSamples(samples.times + offset, samples.rotations, samples.source)
+    return RateSamples(samples.times + offset, samples.rates, samples.source)
+
+
+def _fault_offset(fault: str | None) -> float:
+    return FAULT_OFFSET_STEPS * DEFAULT_OUTPUT_STEP if fault == "time-offset" else 0.0
 
 
 def _apply_fault(messages: list[can.Message], fault: str | None) -> list[can.Message]:
@@ -266,13 +292,16 @@ def _apply_fault(messages: list[can.Message], fault: str | None) -> list[can.Mes
 PIPELINE_IDLE_S = 3.0
 
 
-def _pipeline_job(bus_kwargs, mapping_fd, speed, origin, ready, stop, results) -> None:
+def _pipeline_job(bus_kwargs, mapping_fd, timestamps, speed, origin, ready, stop, results) -> None:
     """Run a LivePipeline until the bus is idle or `stop`; put its statistics into `results`."""
     try:
         bus = can.Bus(**bus_kwargs)
         try:
             pipe = LivePipeline(
-                bus, default_mapping(fd=mapping_fd), speed=speed, time_origin=origin
+                bus,
+                default_mapping(fd=mapping_fd, timestamps=timestamps),
+                speed=speed,
+                time_origin=origin,
             )
             pipe.warm_up()
             ready.set()
@@ -299,12 +328,14 @@ def _pipeline_job(bus_kwargs, mapping_fd, speed, origin, ready, stop, results) -
         results.put(("error", f"pipeline: {type(exc).__name__}: {exc}"))
 
 
-def _player_job(bus_kwargs, duration, seed, profile, suite, mapping_fd, speed, fault, ready, go,
-                results):  # fmt: skip
+def _player_job(bus_kwargs, duration, seed, profile, suite, mapping_fd, timestamps, speed,
+                fault, ready, go, results):  # fmt: skip
     """Rebuild the drive's frames, wait for `go`, play them."""
     try:
-        mapping = default_mapping(fd=mapping_fd)
-        _, _, messages = drive_frames(duration, seed, profile, mapping, suite)
+        mapping = default_mapping(fd=mapping_fd, timestamps=timestamps)
+        _, _, messages = drive_frames(
+            duration, seed, profile, mapping, suite, sensor_clock_offset=_fault_offset(fault)
+        )
         messages = _apply_fault(messages, fault)
         bus = can.Bus(**bus_kwargs)
         try:
@@ -353,6 +384,7 @@ def validate(
     fault: str | None = None,
     timeout: float | None = None,
     suite: str = "fast_imu",
+    timestamps: str = "sensor",
 ) -> ValidationResult:
     """Run the whole chain once and check it against the truth.
 
@@ -380,6 +412,12 @@ def validate(
     suite : {"fast_imu", "standard"}
         Sensors: 1 kHz IMU + 200 Hz gyro + 30 Hz camera (≈ 1230 frames/s), or the 200 Hz IMU
         of the standard suite (≈ 430 frames/s; for slow, e.g. emulated, machines).
+    timestamps : {"sensor", "receive"}
+        ``"sensor"`` (default): IMU and gyro frames carry the sensor's own clock (the shipped
+        ``IMU_*_TIME`` companion messages, twice the IMU frames), so player lateness on a
+        busy host cannot mislabel the samples — the check measures the software, not the
+        host. ``"receive"``: samples take the bus timestamps (× `speed`), as logs recorded
+        without sensor time; lateness then shifts them.
 
     Returns
     -------
@@ -392,11 +430,13 @@ def validate(
     if fault is not None and fault not in FAULTS:
         raise ValueError(f"Expected `fault` to be one of {FAULTS} or None, got {fault!r}")
     thresholds = thresholds if thresholds is not None else Thresholds()
-    mapping = default_mapping(fd=fd)
+    if timestamps not in TIMESTAMPS:
+        raise ValueError(f"Expected `timestamps` to be one of {TIMESTAMPS}, got {timestamps!r}")
+    mapping = default_mapping(fd=fd, timestamps=timestamps)
     outs = output_messages(mapping)
     drive, rec, messages = drive_frames(duration, seed, profile, mapping, suite)
     t_first = float(messages[0].timestamp)
-    origin = t_first + (FAULT_OFFSET_STEPS * DEFAULT_OUTPUT_STEP if fault == "time-offset" else 0.0)
+    origin = t_first + _fault_offset(fault)  # bus-stamped sources: the pipeline's time base
     virtual = interface == "virtual"
     if virtual and channel is None:
         channel = f"nearcubic-validate-{uuid.uuid4().hex[:8]}"
@@ -429,11 +469,12 @@ def validate(
     q = ctx_queue()
     workers = []
     try:
-        pipe_w = spawn(_pipeline_job, (bus_kwargs, fd, speed, origin, ready, stop, q))
+        pipe_w = spawn(_pipeline_job, (bus_kwargs, fd, timestamps, speed, origin, ready, stop, q))
         play_w = spawn(
             _player_job,
-            (bus_kwargs, duration, seed, profile, suite, fd, speed, fault, player_ready, go, q),
-        )
+            (bus_kwargs, duration, seed, profile, suite, fd, timestamps, speed, fault,
+             player_ready, go, q),
+        )  # fmt: skip
         workers = [pipe_w, play_w]
         # The virtual bus queues every frame for the listener without limit: it is drained at
         # the end, and no third thread competes for the GIL. A kernel socket's receive buffer
@@ -471,6 +512,7 @@ def validate(
         {"duration_s": duration, "speed": speed, "seed": seed, "profile": profile,
          "interface": interface, "channel": channel, "fd": fd, "fault": fault,
          "mode": "threads" if virtual else "processes", "frames_generated": len(messages),
+         "timestamps": timestamps,
          "suite": suite, "readback_kernel_drops": listener_drops,
          "sample_times": _sample_times(mapping)},
     )  # fmt: skip
@@ -478,7 +520,10 @@ def validate(
 
 def _sample_times(mapping: Mapping) -> str:
     """``"sensor"`` when every input message carries the sensor's own time, else ``"bus"``."""
-    stamped = [mapping.messages[m].sensor_time is not None for m in _SENSOR_MESSAGES.values()]
+    # the IMU and the gyro carry the fit (σ 0.2° at 1 kHz); the 30 Hz camera (σ 1°) stays
+    # bus-stamped in the shipped set and moves the estimate far less
+    stamped = [mapping.messages[_SENSOR_MESSAGES[s]].sensor_time is not None
+               for s in ("imu", "gyro")]  # fmt: skip
     return "sensor" if all(stamped) else "bus"
 
 

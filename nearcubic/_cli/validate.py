@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from replay.synth import PROFILES
-from replay.validate import FAULTS, VERDICTS, Thresholds, validate
+from replay.validate import FAULTS, TIMESTAMPS, VERDICTS, Thresholds, validate
 
 from ._bus import add_bus_arguments, bus_options
 
@@ -45,6 +45,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default="fast_imu",
         help="sensor suite: 1 kHz IMU (default) or the 200 Hz standard suite (slow machines)",
     )
+    parser.add_argument(
+        "--timestamps",
+        choices=TIMESTAMPS,
+        default="sensor",
+        help="sample times: the sensor's own clock carried in the frames (default; immune to "
+        "a busy host) or the bus receive time (as logs without sensor time)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -68,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
         thresholds=thresholds,
         fault=args.fault,
         suite=args.suite,
+        timestamps=args.timestamps,
     )
     if args.plots:
         result.plot(args.plots)
