@@ -21,6 +21,7 @@ angular-velocity error must be 0 grid steps.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -60,6 +61,8 @@ __all__ = [
     "Thresholds",
     "ValidationResult",
     "drive_frames",
+    "judge",
+    "replay_mapping",
     "validate",
 ]
 
@@ -255,6 +258,44 @@ def drive_frames(
     return drive, rec, messages
 
 
+#: Seconds of sensor-clock skew against the bus clock a replay allows beyond the drive's
+#: length: at `speed` × real time the sensor clock runs `speed` times the bus clock, so the
+#: offset drifts by up to the drive's duration; the decoder's default (1 s, for a live
+#: bus) would reject sensor times whenever a busy host delays a batch.
+REPLAY_SKEW_SLACK_S = 10.0
+
+
+def replay_mapping(fd: bool, timestamps: str, duration: float) -> Mapping:
+    """The shipped message set for a replay of `duration` s: sensor-time skew and companion
+    join age widened to the drive's length (+ `REPLAY_SKEW_SLACK_S`).
+
+    A busy host can stall the player between a companion frame and its frame for longer
+    than the live default (0.1 s); the join stays exact (each companion frame serves one
+    frame, the latest unused one before it), and a lost companion is still rejected.
+    """
+    m = default_mapping(fd=fd, timestamps=timestamps)
+    skew = duration + REPLAY_SKEW_SLACK_S
+    entries = [*m.messages.values(), *m.companion_readers.values()]
+    entries += [e for es in m.entries_by_key.values() for e in es]
+    new = {
+        id(e): dataclasses.replace(
+            e,
+            sensor_time_max_skew=max(skew, e.sensor_time_max_skew),
+            join_max_age=max(skew, e.join_max_age),
+        )
+        for e in entries
+        if e.sensor_time is not None or e.companions
+    }
+    sub = lambda e: new.get(id(e), e)  # noqa: E731
+    return dataclasses.replace(
+        m,
+        messages={k: sub(v) for k, v in m.messages.items()},
+        by_key={k: sub(v) for k, v in m.by_key.items()},
+        entries_by_key={k: tuple(sub(e) for e in v) for k, v in m.entries_by_key.items()},
+        companion_readers={k: sub(v) for k, v in m.companion_readers.items()},
+    )
+
+
 def _shifted(samples, offset: float):
     from fusion import OrientationSamples, RateSamples
 
@@ -292,14 +333,15 @@ def _apply_fault(messages: list[can.Message], fault: str | None) -> list[can.Mes
 PIPELINE_IDLE_S = 3.0
 
 
-def _pipeline_job(bus_kwargs, mapping_fd, timestamps, speed, origin, ready, stop, results) -> None:
+def _pipeline_job(bus_kwargs, mapping_fd, timestamps, duration, speed, origin, ready, stop,
+                  results) -> None:  # fmt: skip
     """Run a LivePipeline until the bus is idle or `stop`; put its statistics into `results`."""
     try:
         bus = can.Bus(**bus_kwargs)
         try:
             pipe = LivePipeline(
                 bus,
-                default_mapping(fd=mapping_fd, timestamps=timestamps),
+                replay_mapping(mapping_fd, timestamps, duration),
                 speed=speed,
                 time_origin=origin,
             )
@@ -332,7 +374,7 @@ def _player_job(bus_kwargs, duration, seed, profile, suite, mapping_fd, timestam
                 fault, ready, go, results):  # fmt: skip
     """Rebuild the drive's frames, wait for `go`, play them."""
     try:
-        mapping = default_mapping(fd=mapping_fd, timestamps=timestamps)
+        mapping = replay_mapping(mapping_fd, timestamps, duration)
         _, _, messages = drive_frames(
             duration, seed, profile, mapping, suite, sensor_clock_offset=_fault_offset(fault)
         )
@@ -432,7 +474,7 @@ def validate(
     thresholds = thresholds if thresholds is not None else Thresholds()
     if timestamps not in TIMESTAMPS:
         raise ValueError(f"Expected `timestamps` to be one of {TIMESTAMPS}, got {timestamps!r}")
-    mapping = default_mapping(fd=fd, timestamps=timestamps)
+    mapping = replay_mapping(fd, timestamps, duration)
     outs = output_messages(mapping)
     drive, rec, messages = drive_frames(duration, seed, profile, mapping, suite)
     t_first = float(messages[0].timestamp)
@@ -469,7 +511,9 @@ def validate(
     q = ctx_queue()
     workers = []
     try:
-        pipe_w = spawn(_pipeline_job, (bus_kwargs, fd, timestamps, speed, origin, ready, stop, q))
+        pipe_w = spawn(
+            _pipeline_job, (bus_kwargs, fd, timestamps, duration, speed, origin, ready, stop, q)
+        )
         play_w = spawn(
             _player_job,
             (bus_kwargs, duration, seed, profile, suite, fd, timestamps, speed, fault,
@@ -675,23 +719,9 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
            f"= (window {pipe['window']} s) / speed {config['speed']} + "
            f"{th.latency_margin_s} s")  # fmt: skip
 
-    # Who is to blame: the player's own send lateness measures how late this host ran it.
-    timing = "sensor" if config.get("sample_times") == "sensor" else "bus"
-    lateness_p95 = player["summary"].get("lateness_p95_ms", math.nan)
-    limit_ms = HOST_LATENESS_LIMIT_S[timing] * 1e3
-    if _LIMIT_IN_DRIVE_TIME[timing]:
-        limit_ms /= config["speed"]
-    overloaded = bool(lateness_p95 > limit_ms)
-    failed = [c["name"] for c in checks if not c["passed"]]
-    blamed = [n for n in failed if n in TIMING_CHECKS[timing]] if overloaded else []
-    for c in checks:
-        c["host_overloaded"] = c["name"] in blamed
-    passed = not failed
-    verdict = "passed" if passed else "failed"
-    if failed and overloaded and len(blamed) == len(failed):
-        verdict = "host overloaded"
-    host = {"lateness_p95_ms": lateness_p95, "limit_ms": limit_ms, "sample_times": timing,
-            "overloaded": overloaded, "blamed": blamed}  # fmt: skip
+    lateness = player["summary"].get("lateness_p95_ms", math.nan)
+    verdict, host = judge(checks, config.get("sample_times", "bus"), lateness, config["speed"])
+    passed = verdict == "passed"
     lat_stats = (
         dict(
             zip(
@@ -726,6 +756,40 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
         "plots": [],
     }  # fmt: skip
     return ValidationResult(passed, report, series)
+
+
+def judge(
+    checks: list[dict], sample_times: str, lateness_p95_ms: float, speed: float
+) -> tuple[str, dict]:
+    """The verdict of a run from its checks and the player's measured send lateness.
+
+    ``"passed"`` when every check passed; ``"host overloaded"`` when the only failed checks
+    are ones that depend on wall-clock timing (`TIMING_CHECKS` of `sample_times`) and the
+    player ran later than `HOST_LATENESS_LIMIT_S` (p95): the host, not the software, is then
+    what was measured; else ``"failed"``. Marks each check's ``host_overloaded``.
+
+    Returns
+    -------
+    verdict : str
+        A key of `VERDICTS`.
+    host : dict
+        ``lateness_p95_ms``, ``limit_ms``, ``sample_times``, ``overloaded``, ``blamed``.
+    """
+    timing = "sensor" if sample_times == "sensor" else "bus"
+    limit_ms = HOST_LATENESS_LIMIT_S[timing] * 1e3
+    if _LIMIT_IN_DRIVE_TIME[timing]:
+        limit_ms /= speed
+    overloaded = bool(lateness_p95_ms > limit_ms)
+    failed = [c["name"] for c in checks if not c["passed"]]
+    blamed = [n for n in failed if n in TIMING_CHECKS[timing]] if overloaded else []
+    for c in checks:
+        c["host_overloaded"] = c["name"] in blamed
+    verdict = "passed" if not failed else "failed"
+    if failed and len(blamed) == len(failed):
+        verdict = "host overloaded"
+    host = {"lateness_p95_ms": lateness_p95_ms, "limit_ms": limit_ms, "sample_times": timing,
+            "overloaded": overloaded, "blamed": blamed}  # fmt: skip
+    return verdict, host
 
 
 def _best_shift(drive, t: np.ndarray, w: np.ndarray, step: float) -> int:

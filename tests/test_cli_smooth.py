@@ -61,7 +61,9 @@ def test_smooth_bundled_golden_and_accuracy(workdir, capsys):
             pipeline.decode_logs([pipeline.bundled_recording()[0]], pipeline.message_set()),
             pipeline.message_set(),
             pipeline.smoother_options(),
-        ).result.to_structured([1.0]).dtype.names
+        )
+        .result.to_structured([1.0])
+        .dtype.names
     )
     assert header.startswith("t_s,track,qx,qy,qz,qw,omega_body_x_dps,")
     table = np.loadtxt(workdir / "out.csv", delimiter=",", skiprows=1)

@@ -33,3 +33,15 @@ def test_validate_bad_interface_is_one_line_error(capsys):
     assert main(["validate", "-i", "nosuchinterface", "--duration", "1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: "), err
+
+
+def test_validate_fault_drop_prints_the_reason_on_the_fail_line(capsys):
+    assert main(["validate", *FAST, "--duration", "3", "--fault", "drop"]) == 1
+    out = capsys.readouterr().out
+    line = next(s for s in out.splitlines() if "input_frames_delivered" in s)
+    # the player left out every 50th frame: generated > sent = read, said on the line itself
+    assert line.startswith("FAIL  input_frames_delivered")
+    assert "(generated " in line and ", player sent " in line and ", pipeline read " in line
+    gen = int(line.split("(generated ")[1].split(",")[0])
+    sent = int(line.split("player sent ")[1].split(",")[0])
+    assert sent == gen - gen // 50

@@ -1,0 +1,78 @@
+"""Attack: `nearcubic validate` on a busy host (issue 10 item 9).
+
+The verdict separates the software from the host: frames carry the sensor's own clock, so
+player lateness cannot mislabel samples; when only timing-dependent checks fail while the
+player measured its own lateness above the limit, the verdict is "host overloaded" (exit 3),
+never a false attitude failure. The verdict logic is tested on check lists (no timing), the
+chain itself with a sensor-clock fault that must fail whatever the load.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from replay.validate import (
+    HOST_LATENESS_LIMIT_S,
+    TIMING_CHECKS,
+    VERDICTS,
+    Thresholds,
+    judge,
+    validate,
+)
+
+
+def _checks(failed: set[str]) -> list[dict]:
+    names = ["input_frames_delivered", "input_decode_accounting", "coverage",
+             "attitude_rms_deg", "rate_rms_dps", "accel_rms_dps2", "time_alignment",
+             "latency_p95_s"]  # fmt: skip
+    return [{"name": n, "passed": n not in failed, "value": 0, "limit": 0, "detail": ""}
+            for n in names]  # fmt: skip
+
+
+def test_late_host_with_bus_times_is_blamed_for_an_attitude_failure():
+    checks = _checks({"attitude_rms_deg", "latency_p95_s"})
+    limit_ms = HOST_LATENESS_LIMIT_S["bus"] * 1e3 / 20
+    verdict, host = judge(checks, "bus", lateness_p95_ms=limit_ms * 10, speed=20.0)
+    assert verdict == "host overloaded" and VERDICTS[verdict] == 3
+    assert host["blamed"] == ["attitude_rms_deg", "latency_p95_s"]
+    assert math.isclose(host["limit_ms"], limit_ms)
+    assert [c["name"] for c in checks if c["host_overloaded"]] == host["blamed"]
+
+
+def test_sensor_times_do_not_excuse_an_attitude_failure():
+    """With the sensor's clock in the frames lateness cannot move samples: an attitude
+    failure is the software's, however late the player ran."""
+    verdict, host = judge(_checks({"attitude_rms_deg", "latency_p95_s"}), "sensor", 1e3, 20.0)
+    assert verdict == "failed" and host["blamed"] == ["latency_p95_s"]
+    assert TIMING_CHECKS["sensor"] == ("latency_p95_s",)
+
+
+def test_lost_frames_are_never_the_hosts_fault():
+    verdict, _ = judge(_checks({"input_frames_delivered", "latency_p95_s"}), "bus", 1e3, 20.0)
+    assert verdict == "failed"
+
+
+def test_on_time_host_fails_plainly_and_passes_plainly():
+    assert judge(_checks({"latency_p95_s"}), "sensor", 0.01, 20.0)[0] == "failed"
+    assert judge(_checks(set()), "sensor", 1e3, 20.0)[0] == "passed"
+    assert judge(_checks(set()), "bus", math.nan, 20.0)[0] == "passed"
+
+
+@pytest.fixture(scope="module")
+def clock_fault():
+    # 3 s at 2x; only the deterministic checks are asserted (no latency, no RMS limits)
+    return validate(3.0, 2.0, seed=3, fault="time-offset",
+                    thresholds=Thresholds(latency_margin_s=10.0))  # fmt: skip
+
+
+def test_sensor_clock_offset_is_caught_as_a_time_error(clock_fault):
+    """The IMU clock 10 output steps off: the estimates come out 10 steps late, found by
+    the alignment search; the decoder also rejects the stamps as implausible against the
+    bus (counted). Neither depends on how busy the host is."""
+    checks = {c["name"]: c for c in clock_fault.report["checks"]}
+    assert clock_fault.report["config"]["timestamps"] == "sensor"
+    assert clock_fault.report["host"]["sample_times"] == "sensor"
+    assert abs(checks["time_alignment"]["value"]) >= 8, checks["time_alignment"]
+    assert clock_fault.verdict == "failed" and VERDICTS[clock_fault.verdict] == 1
