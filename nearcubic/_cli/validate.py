@@ -6,9 +6,17 @@ import argparse
 from pathlib import Path
 
 from replay.synth import PROFILES
-from replay.validate import FAULTS, TIMESTAMPS, VERDICTS, Thresholds, validate
+from replay.validate import (
+    DEFAULT_SPEED,
+    FAULTS,
+    TIMESTAMPS,
+    VERDICTS,
+    Thresholds,
+    validate,
+)
 
 from ._bus import add_bus_arguments, bus_options
+from ._common import positive
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -26,8 +34,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "separate processes.",
     )
     add_bus_arguments(parser)
-    parser.add_argument("--duration", type=float, default=15.0, help="drive seconds (15)")
-    parser.add_argument("--speed", type=float, default=20.0, help="replay speed factor (20)")
+    parser.add_argument("--duration", type=positive, default=15.0, help="drive seconds (15)")
+    parser.add_argument(
+        "--speed",
+        type=positive,
+        default=DEFAULT_SPEED,
+        help=f"replay speed factor (default {DEFAULT_SPEED:g}; higher needs an idle host)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="drive and sensor seed (0)")
     parser.add_argument("--profile", choices=sorted(PROFILES), default="city")
     parser.add_argument("--report", type=Path, help="write the JSON report here")
