@@ -116,11 +116,11 @@ COLUMNS: tuple[Column, ...] = (
            ("a{c}",), _DEG),
     *_axes("gyro_bias_{c}_dps", "°/s", "body", "estimated gyro bias, body {c}", ("b{c}",), _DEG),
     *_axes("sigma_att_{c}_deg", "°", "body", "1σ attitude error about body {c}",
-           ("sigma_att_{c}", "sigma_att{c}", "sigma_q{c}", "s_att_{c}"), _DEG, True),
+           ("sig_r{c}", "sigma_att_{c}"), _DEG, True),
     *_axes("sigma_omega_{c}_dps", "°/s", "body", "1σ of omega_body_{c}",
-           ("sigma_omega_{c}", "sigma_w{c}", "sigma_w_{c}", "s_w{c}"), _DEG, True),
+           ("sig_w{c}", "sigma_omega_{c}"), _DEG, True),
     *_axes("sigma_alpha_{c}_dps2", "°/s²", "body", "1σ of alpha_body_{c}",
-           ("sigma_alpha_{c}", "sigma_a{c}", "sigma_a_{c}", "s_a{c}"), _DEG, True),
+           ("sig_a{c}", "sigma_alpha_{c}"), _DEG, True),
 )  # fmt: skip
 
 #: The optional Euler-angle columns.

@@ -149,3 +149,20 @@ def test_bad_truth_files_name_the_problem(tmp_path, text, match):
     p.write_text(text)
     with pytest.raises(ValueError, match=match):
         schema.read_truth(p)
+
+
+def test_sigma_fields_of_the_smoother_map_to_sigma_columns():
+    """The smoother's 1σ fields (``sig_r*``: attitude, body axes, rad; ``sig_w*``: ω, rad/s;
+    fusion issue) become ``sigma_att_*_deg`` and ``sigma_omega_*_dps``."""
+    base = [("t", "f8"), ("track", "i4")] + [(f"q{c}", "f8") for c in "xyzw"]
+    base += [(f"{k}{c}", "f8") for k in ("w", "a", "b", "sig_r", "sig_w") for c in "xyz"]
+    rows = np.zeros(3, dtype=base)
+    rows["qw"] = 1.0
+    rows["sig_rx"] = math.radians(0.5)
+    rows["sig_wz"] = math.radians(2.0)
+    cols = schema.to_table(rows)
+    assert list(cols)[-6:] == [f"sigma_att_{c}_deg" for c in "xyz"] + [
+        f"sigma_omega_{c}_dps" for c in "xyz"
+    ]
+    np.testing.assert_allclose(cols["sigma_att_x_deg"], 0.5)
+    np.testing.assert_allclose(cols["sigma_omega_z_dps"], 2.0)
