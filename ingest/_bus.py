@@ -36,7 +36,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("CAN bus (python-can; unset options come from can.rc/env)")
     g.add_argument("--interface", "-i", help="python-can interface, e.g. socketcan, virtual, pcan")
     g.add_argument("--channel", "-c", help="channel, e.g. can0, vcan0, PCAN_USBBUS1")
-    g.add_argument("--bitrate", type=int, help="nominal bitrate in bit/s")
+    g.add_argument("--bitrate", "-b", type=int, help="nominal bitrate in bit/s (as can.logger -b)")
     g.add_argument("--fd", action="store_true", default=None, help="open the bus in CAN FD mode")
     g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bitrate in bit/s")
     g.add_argument("--bus-context", help="section of the python-can config file to use")

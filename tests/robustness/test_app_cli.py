@@ -292,3 +292,9 @@ def test_no_progress_bar_when_not_a_terminal(workdir):
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )  # fmt: skip
     assert proc.returncode == 0 and proc.stderr == ""
+
+
+@pytest.mark.parametrize("command", [["listen"], ["play", "x.log"]])
+def test_dash_b_is_the_bitrate_everywhere(command):
+    args = build_parser().parse_args([*command, "-i", "virtual", "-c", "c0", "-b", "500000"])
+    assert (args.interface, args.channel, args.bitrate) == ("virtual", "c0", 500000)
