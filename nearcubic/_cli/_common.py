@@ -69,3 +69,16 @@ def number_type(accept: Callable[[float], bool], expected: str) -> Callable[[str
 
 #: ``type=positive`` for lengths, rates and noise figures.
 positive = number_type(lambda v: v > 0, "a positive number")
+
+
+#: Bounds of a noise σ the CLI accepts: the smoother weighs by 1/σ², which must be a finite,
+#: normal float (σ² underflows to 0 below ~1e-154); 1e-150 … 1e150 keeps both σ² and 1/σ²
+#: normal whatever the unit, far outside any physical sensor.
+SIGMA_BOUNDS = (1e-150, 1e150)
+
+#: ``type=sigma`` for noise figures: positive, with σ² and 1/σ² finite (see `SIGMA_BOUNDS`).
+sigma = number_type(
+    lambda v: SIGMA_BOUNDS[0] <= v <= SIGMA_BOUNDS[1],
+    f"a noise σ between {SIGMA_BOUNDS[0]:g} and {SIGMA_BOUNDS[1]:g} (the smoother weighs by "
+    "1/σ²)",
+)

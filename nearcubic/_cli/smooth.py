@@ -10,20 +10,26 @@ from pathlib import Path
 from fusion import AttitudeSmoother
 
 from .. import fleet, pipeline
-from ._common import positive, progress_factory
+from ._common import SIGMA_BOUNDS, positive, progress_factory, sigma
 
 
 def _noise(text: str) -> tuple[str, float]:
     source, sep, value = text.partition("=")
     try:
-        sigma = float(value)
+        degrees = float(value)
     except ValueError:
-        sigma = math.nan
-    if not sep or not source or not (math.isfinite(sigma) and sigma > 0):
+        degrees = math.nan
+    if not sep or not source or not (math.isfinite(degrees) and degrees > 0):
         raise argparse.ArgumentTypeError(
             f"expected SOURCE=DEGREES with a positive number, e.g. imu=0.2, got {text!r}"
         )
-    return source, math.radians(sigma)
+    lo, hi = SIGMA_BOUNDS
+    if not lo <= degrees <= hi:
+        raise argparse.ArgumentTypeError(
+            f"expected a σ between {lo:g} and {hi:g} degrees (the smoother weighs by 1/σ²), "
+            f"got {text!r}"
+        )
+    return source, math.radians(degrees)
 
 
 def _smoothing(text: str) -> float | str:
@@ -107,7 +113,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="σ of an orientation source in degrees (repeatable; default imu=0.2 camera=1, "
         "or the noise_sigma of a --mapping file)",
     )
-    g.add_argument("--gyro-noise", type=positive, metavar="RAD_S", help="gyro σ in rad/s")
+    g.add_argument("--gyro-noise", type=sigma, metavar="RAD_S", help="gyro σ in rad/s")
     g.add_argument("--no-bias", action="store_true", help="do not estimate a gyro bias")
     fleet.add_fleet_arguments(parser)
     parser.set_defaults(func=run)

@@ -298,3 +298,21 @@ def test_no_progress_bar_when_not_a_terminal(workdir):
 def test_dash_b_is_the_bitrate_everywhere(command):
     args = build_parser().parse_args([*command, "-i", "virtual", "-c", "c0", "-b", "500000"])
     assert (args.interface, args.channel, args.bitrate) == ("virtual", "c0", 500000)
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (["smooth", "--gyro-noise", "1e-300"],
+         "error: nearcubic smooth: argument --gyro-noise: expected a noise σ between 1e-150 and "
+         "1e+150 (the smoother weighs by 1/σ²), got '1e-300' (see 'nearcubic smooth --help')"),
+        (["smooth", "--noise", "imu=1e-300"],
+         "error: nearcubic smooth: argument --noise: expected a σ between 1e-150 and 1e+150 "
+         "degrees (the smoother weighs by 1/σ²), got 'imu=1e-300' "
+         "(see 'nearcubic smooth --help')"),
+    ],
+)  # fmt: skip
+def test_degenerate_sigma_is_refused_naming_the_option(capsys, argv, line):
+    """1e-300 made the smoother divide by σ² = 0 (`error: float division by zero`)."""
+    code, _, err = _run(capsys, *argv)
+    assert code == 2 and err == line + "\n"
