@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from nearcubic.__main__ import build_parser, describe_error, main
+from nearcubic._cli import subcommand_modules
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -49,8 +50,8 @@ def workdir(tmp_path, monkeypatch):
          "'drop', 'corrupt', 'time-offset') (see 'nearcubic validate --help')"),
         (["frobnicate"],
          "error: nearcubic: argument COMMAND: invalid choice: 'frobnicate' (choose from "
-         "'smooth', 'listen', 'play', 'synth', 'validate', 'tags', 'demo') "
-         "(see 'nearcubic --help')"),
+         + ", ".join(repr(m.__name__.rsplit(".", 1)[1]) for m in subcommand_modules())
+         + ") (see 'nearcubic --help')"),
         ([], "error: nearcubic: the following arguments are required: COMMAND "
              "(see 'nearcubic --help')"),
         (["smooth", "--workers", "0"],
