@@ -31,7 +31,6 @@ Failures
 
 from __future__ import annotations
 
-import argparse
 import functools
 import logging
 import math
@@ -56,8 +55,6 @@ __all__ = [
     "DEFAULT_CHUNK_DURATION",
     "FleetSummary",
     "LogSummary",
-    "add_fleet_arguments",
-    "fleet_requested",
     "run_fleet",
     "run_serial",
 ]
@@ -188,7 +185,7 @@ class FleetSummary:
         for r in Reason:
             cols[f"rejected_{r.name.lower()}"] = []
         for src in sources:
-            for what in ("samples", "outliers", "rms_rad"):
+            for what in ("samples", "outliers", "rms_deg"):
                 cols[f"{src}_{what}"] = []
         for s in self.logs:
             rep = s.report
@@ -206,7 +203,7 @@ class FleetSummary:
                 st = s.sources.get(src)
                 cols[f"{src}_samples"].append(st.samples if st else 0)
                 cols[f"{src}_outliers"].append(st.outliers if st else 0)
-                cols[f"{src}_rms_rad"].append(s.rms(src) if st else math.nan)
+                cols[f"{src}_rms_deg"].append(math.degrees(s.rms(src)) if st else math.nan)
         return cols
 
     def format(self) -> str:
@@ -535,53 +532,3 @@ def _tty() -> bool:
 
 def _write_indexed(cr: tasks.ChunkResult, ids: list[list[int]], c: int, output: str):
     return tasks.write_chunk(cr, ids[c], output)
-
-
-# --- CLI ----------------------------------------------------------------------------------
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {v}")
-    return v
-
-
-def _positive_seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text}")
-    return v
-
-
-def add_fleet_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--scheduler``, ``--workers``, ``--output-dataset``, ``--chunk-duration``."""
-    g = parser.add_argument_group(f"fleet (Dask; needs {DASK_EXTRA})")
-    g.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="run on the Dask scheduler at ADDRESS (e.g. tcp://host:8786); logs must be at "
-        "the same paths on every worker",
-    )
-    g.add_argument(
-        "--workers", metavar="N", type=_positive_int,
-        help="run on a local Dask cluster of N worker processes",
-    )  # fmt: skip
-    g.add_argument(
-        "--output-dataset", metavar="DIR", type=Path, default=None,
-        help="Parquet dataset folder (estimates/, blocks/, decode/ partitioned by log, "
-        "summary.parquet); default fleet_output",
-    )  # fmt: skip
-    g.add_argument(
-        "--chunk-duration", metavar="S", type=_positive_seconds, default=DEFAULT_CHUNK_DURATION,
-        help=f"split logs longer than S seconds into chunks (default {DEFAULT_CHUNK_DURATION:g})",
-    )  # fmt: skip
-
-
-def fleet_requested(args: argparse.Namespace) -> bool:
-    """Whether the parsed arguments ask for a fleet run (``--scheduler`` or ``--workers``)."""
-    return getattr(args, "scheduler", None) is not None or getattr(args, "workers", None)

@@ -227,10 +227,12 @@ def test_cli_arguments():
     import argparse
 
     p = argparse.ArgumentParser()
-    fleet.add_fleet_arguments(p)
+    from nearcubic._cli._fleet import add_fleet_arguments, fleet_requested
+
+    add_fleet_arguments(p)
     a = p.parse_args(["--workers", "3", "--output-dataset", "d", "--chunk-duration", "60"])
-    assert fleet.fleet_requested(a) and a.workers == 3 and a.output_dataset == Path("d")
-    assert not fleet.fleet_requested(p.parse_args([]))
+    assert fleet_requested(a) and a.workers == 3 and a.output_dataset == Path("d")
+    assert not fleet_requested(p.parse_args([]))
     with pytest.raises(SystemExit):
         p.parse_args(["--workers", "0"])
 

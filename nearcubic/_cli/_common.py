@@ -79,6 +79,5 @@ SIGMA_BOUNDS = (1e-150, 1e150)
 #: ``type=sigma`` for noise figures: positive, with σ² and 1/σ² finite (see `SIGMA_BOUNDS`).
 sigma = number_type(
     lambda v: SIGMA_BOUNDS[0] <= v <= SIGMA_BOUNDS[1],
-    f"a noise σ between {SIGMA_BOUNDS[0]:g} and {SIGMA_BOUNDS[1]:g} (the smoother weighs by "
-    "1/σ²)",
+    f"a noise σ between {SIGMA_BOUNDS[0]:g} and {SIGMA_BOUNDS[1]:g} (the smoother weighs by 1/σ²)",
 )

@@ -11,6 +11,7 @@ from fusion import AttitudeSmoother
 
 from .. import fleet, pipeline
 from ._common import SIGMA_BOUNDS, positive, progress_factory, sigma
+from ._fleet import add_fleet_arguments, fleet_requested
 
 
 def _noise(text: str) -> tuple[str, float]:
@@ -115,7 +116,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument("--gyro-noise", type=sigma, metavar="RAD_S", help="gyro σ in rad/s")
     g.add_argument("--no-bias", action="store_true", help="do not estimate a gyro bias")
-    fleet.add_fleet_arguments(parser)
+    add_fleet_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -189,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
     if args.no_bias:
         options["estimate_bias"] = False
     quiet = bool(getattr(args, "quiet", False))
-    if fleet.fleet_requested(args) or args.output_dataset is not None:
+    if fleet_requested(args) or args.output_dataset is not None:
         # Each log (or time chunk of a long one) is a task, on Dask with --workers or
         # --scheduler, else in this process, one log after another; see nearcubic.fleet.
         common = dict(
@@ -199,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
             chunk_duration=args.chunk_duration,
             rate=args.rate,
         )
-        if fleet.fleet_requested(args):
+        if fleet_requested(args):
             summary = fleet.run_fleet(
                 logs, scheduler=args.scheduler, workers=args.workers, progress=not quiet,
                 **common,
