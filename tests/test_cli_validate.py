@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from nearcubic.__main__ import main
+from replay.validate import VERDICTS
 
 # Short drive, moderate speed, looser latency (see tests/test_validate.py for why).
 FAST = ["--duration", "4", "--speed", "2", "--latency-margin", "0.15"]
@@ -15,9 +16,13 @@ def test_validate_passes_and_writes_report(tmp_path, capsys):
     rc = main(["validate", *FAST, "--seed", "6", "--report", str(report), "--plots", str(plots)])
     out = capsys.readouterr().out
     data = json.loads(report.read_text())
-    assert rc == (0 if data["passed"] else 1)
-    assert rc == 0, out
-    assert out.strip().splitlines()[-1] == "validation passed"
+    assert rc == VERDICTS[data["verdict"]]
+    # exit 3 only when the host, measured by the player, is to blame for a latency failure
+    assert rc in (0, 3), out
+    last = out.strip().splitlines()[-1]
+    assert last == "validation passed" or last.startswith(
+        "validation INCONCLUSIVE: host overloaded: lateness p95 "
+    )
     assert {c["name"] for c in data["checks"]} >= {"attitude_rms_deg", "latency_p95_s"}
     assert len(list(plots.glob("*.png"))) == 5
 

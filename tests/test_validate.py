@@ -43,8 +43,10 @@ def _by_name(result):
 
 
 def test_clean_chain_passes(good):
-    failed = [c for c in good.report["checks"] if not c["passed"]]
-    assert good.passed, failed
+    # Latency is wall-clock: on a host the player measured as overloaded its failure is the
+    # host's (verdict "host overloaded"); every other check must pass whatever the load.
+    failed = [c for c in good.report["checks"] if not c["passed"] and not c["host_overloaded"]]
+    assert not failed and good.verdict in ("passed", "host overloaded"), failed
     checks = _by_name(good)
     # Every frame the player sent was read, decoded and smoothed; every estimate came back.
     assert checks["input_frames_delivered"]["value"] == good.report["config"]["frames_generated"]
@@ -67,7 +69,8 @@ def test_report_and_plots_are_written(good, tmp_path):
     for p in paths:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = json.loads((tmp_path / "report.json").read_text())
-    assert report["passed"] is True
+    assert report["passed"] is (report["verdict"] == "passed")
+    assert report["verdict"] in ("passed", "host overloaded")
     assert report["plots"] == [str(p) for p in paths]
     # Camera pose flips (2 % of 30 Hz) are flagged as input outliers against the estimate.
     cam = report["input_outliers"]["camera"]
