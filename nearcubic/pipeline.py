@@ -46,6 +46,7 @@ __all__ = [
     "SMOOTHER_INPUT_KINDS",
     "SmoothRun",
     "bundled_recording",
+    "check_log_suffix",
     "check_output",
     "compare_truth",
     "decode_logs",
@@ -153,9 +154,7 @@ def decode_logs(
     if not paths:
         raise ValueError("Expected at least one log file in `paths`, got none")
     for p in paths:  # check every suffix first: fail before minutes of reading
-        suffix = Path(p).suffix.lower()
-        if suffix not in LOG_READERS:
-            read_log(p)  # raises LogFormatError with the list of known suffixes
+        check_log_suffix(p)
     it: Iterable = paths
     if progress is not None and len(paths) > 1:
         it = progress(paths, desc="decoding", unit="log")
@@ -369,6 +368,12 @@ def _rate_hz(t: np.ndarray) -> str:
 
 def _options_text(options: dict) -> str:
     return ", ".join(f"{k}={v}" for k, v in options.items()) or "defaults"
+
+
+def check_log_suffix(path: str | os.PathLike) -> None:
+    """Raise `ingest.LogFormatError` (naming the known suffixes) for an unreadable suffix."""
+    if Path(path).suffix.lower() not in LOG_READERS:
+        read_log(path)  # raises LogFormatError with the list of known suffixes
 
 
 def check_output(path: str | os.PathLike) -> str:

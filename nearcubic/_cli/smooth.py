@@ -209,14 +209,38 @@ def run(args: argparse.Namespace) -> int:
             summary = fleet.run_serial(logs, **common)
         print(summary.format())
         return 1 if summary.failures else 0
-    # Several logs are several drives: each is decoded, smoothed and written on its own.
+    # Several logs are several drives: each is decoded, smoothed and written on its own; a
+    # log that fails is reported and the others go on (as the fleet path), exit code 1.
     progress = progress_factory(quiet)
     several = len(logs) > 1
     names = fleet.log_names(logs) if several else [Path(logs[0]).name]
+    if several:
+        for path in logs:  # every suffix before minutes of work (as decode_logs does)
+            pipeline.check_log_suffix(path)
+    failed: list[str] = []
     for path, name in zip(logs, names, strict=True):
-        if several:
-            print(f"== {path}")
-        stages = progress(total=3, desc=f"{name}: decoding", unit="stage")
+        if not several:
+            _smooth_one(args, path, name, mapping, options, truth, progress, several)
+            continue
+        print(f"== {path}")
+        try:
+            _smooth_one(args, path, name, mapping, options, truth, progress, several)
+        except Exception as exc:  # this drive fails alone; KeyboardInterrupt still stops all
+            if getattr(args, "debug", False):
+                raise
+            message = " ".join(str(exc).split()) or type(exc).__name__
+            print(f"FAILED {path}: {message}")
+            failed.append(str(path))
+    if failed:
+        print(f"{len(failed)} of {len(logs)} logs failed: {', '.join(failed)}")
+        return 1
+    return 0
+
+
+def _smooth_one(args, path, name, mapping, options, truth, progress, several) -> None:
+    """Decode, smooth, compare and write one drive."""
+    stages = progress(total=3, desc=f"{name}: decoding", unit="stage")
+    try:
         decoded = pipeline.decode_logs([path], mapping)
         print(decoded.report.format())
         stages.update(1)
@@ -236,5 +260,5 @@ def run(args: argparse.Namespace) -> int:
             pipeline.plot_run(smoothed, plot)
             print(f"plot written to {plot}")
         stages.update(1)
+    finally:
         stages.close()
-    return 0

@@ -317,3 +317,15 @@ def test_degenerate_sigma_is_refused_naming_the_option(capsys, argv, line):
     """1e-300 made the smoother divide by σ² = 0 (`error: float division by zero`)."""
     code, _, err = _run(capsys, *argv)
     assert code == 2 and err == line + "\n"
+
+
+def test_one_bad_drive_of_several_fails_alone(two_drives, workdir, capsys):
+    (workdir / "empty.blf").write_bytes(b"")  # not a BLF file: its read fails
+    code, out, err = _run(
+        capsys, "smooth", str(two_drives / "drive1.blf"), "empty.blf",
+        str(two_drives / "drive2.blf"), "-o", "x.csv",
+    )  # fmt: skip
+    assert code == 1 and err == "", err
+    assert out.count("FAILED empty.blf: ") == 1 and "1 of 3 logs failed: empty.blf" in out
+    assert (workdir / "x_drive1.blf.csv").is_file() and (workdir / "x_drive2.blf.csv").is_file()
+    assert not (workdir / "x_empty.blf.csv").exists()
