@@ -26,6 +26,7 @@ import json
 import logging
 import math
 import multiprocessing
+import os
 import queue
 import threading
 import time
@@ -55,6 +56,7 @@ __all__ = [
     "DEFAULT_SPEED",
     "FAULTS",
     "HOST_LATENESS_LIMIT_S",
+    "OTHER_CPU_LIMIT",
     "TIMING_CHECKS",
     "VERDICTS",
     "SUITES",
@@ -95,6 +97,10 @@ ALIGNMENT_TOLERANCE_WALL_S = 3e-3
 HOST_LATENESS_LIMIT_S = {"bus": 0.01, "sensor": 5e-3}
 #: Whether the limit above is in drive seconds (divided by the speed) or wall seconds.
 _LIMIT_IN_DRIVE_TIME = {"bus": True, "sensor": False}
+
+#: Share of the host's CPU capacity other processes must have used during the run for a late
+#: player to be blamed on the host: one other CPU-bound job on a 2-core machine uses 0.5.
+OTHER_CPU_LIMIT = 0.2
 
 #: Checks whose outcome depends on wall-clock timing; "sensor" sample times make the accuracy
 #: checks independent of it (the frames carry the sensor's own time).
@@ -192,7 +198,8 @@ class ValidationResult:
         host = self.report["host"]
         return (
             f"validation INCONCLUSIVE: host overloaded: lateness p95 "
-            f"{host['lateness_p95_ms']:.3g} ms (limit {host['limit_ms']:.3g} ms); "
+            f"{host['lateness_p95_ms']:.3g} ms (limit {host['limit_ms']:.3g} ms), other "
+            f"processes used {_share(host['other_cpu_share'])} of the CPU; "
             f"timing-dependent checks {', '.join(host['blamed'])} not counted"
         )
 
@@ -207,6 +214,10 @@ class ValidationResult:
         paths = _plot(self.series, Path(directory), self.report)
         self.report["plots"] = [str(p) for p in paths]
         return paths
+
+
+def _share(x: float | None) -> str:
+    return "an unknown share" if x is None else f"{100 * x:.0f} %"
 
 
 def _json_default(o):
@@ -519,6 +530,7 @@ def validate(
         ctx_event, ctx_queue = ctx.Event, ctx.Queue
         spawn = lambda f, a: ctx.Process(target=f, args=a, daemon=True)  # noqa: E731
     ready, player_ready, stop, go = ctx_event(), ctx_event(), ctx_event(), ctx_event()
+    cpu0 = _cpu_sample()
     done = threading.Event()
     q = ctx_queue()
     workers = []
@@ -563,15 +575,46 @@ def validate(
             if w.is_alive():
                 w.join(5.0)
         listener.shutdown()
+    other_cpu = _other_cpu_share(cpu0, _cpu_sample())
     return _evaluate(
         drive, rec, mapping, outs, collected, results, thresholds,
         {"duration_s": duration, "speed": speed, "seed": seed, "profile": profile,
          "interface": interface, "channel": channel, "fd": fd, "fault": fault,
          "mode": "threads" if virtual else "processes", "frames_generated": len(messages),
-         "timestamps": timestamps,
+         "timestamps": timestamps, "other_cpu_share": other_cpu,
          "suite": suite, "readback_kernel_drops": listener_drops,
          "sample_times": _sample_times(mapping)},
     )  # fmt: skip
+
+
+def _cpu_sample() -> tuple[float, float, float] | None:
+    """(wall s, busy CPU s of the whole host, CPU s of this process and its waited children);
+    None where the host's CPU time is not readable (/proc/stat is Linux's)."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if not fields or fields[0] != "cpu":
+        return None
+    # user nice system idle iowait irq softirq steal: busy = all but idle and iowait
+    ticks = [int(v) for v in fields[1:9]]
+    busy = (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")
+    t = os.times()
+    return time.monotonic(), busy, t.user + t.system + t.children_user + t.children_system
+
+
+def _other_cpu_share(a, b) -> float | None:
+    """Share of the host's CPU capacity other processes used between two `_cpu_sample`s."""
+    if a is None or b is None or b[0] - a[0] < _MIN_CPU_INTERVAL_S:
+        return None
+    others = max(0.0, (b[1] - a[1]) - (b[2] - a[2]))
+    return min(1.0, others / ((b[0] - a[0]) * (os.cpu_count() or 1)))
+
+
+#: Shortest interval (s) the CPU share is computed over: /proc/stat counts in clock ticks
+#: (10 ms), so shorter intervals are mostly rounding.
+_MIN_CPU_INTERVAL_S = 1.0
 
 
 def _sample_times(mapping: Mapping) -> str:
@@ -732,7 +775,8 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
            f"{th.latency_margin_s} s")  # fmt: skip
 
     lateness = player["summary"].get("lateness_p95_ms", math.nan)
-    verdict, host = judge(checks, config.get("sample_times", "bus"), lateness, config["speed"])
+    verdict, host = judge(checks, config.get("sample_times", "bus"), lateness, config["speed"],
+                          config.get("other_cpu_share"))  # fmt: skip
     passed = verdict == "passed"
     lat_stats = (
         dict(
@@ -771,14 +815,21 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
 
 
 def judge(
-    checks: list[dict], sample_times: str, lateness_p95_ms: float, speed: float
+    checks: list[dict],
+    sample_times: str,
+    lateness_p95_ms: float,
+    speed: float,
+    other_cpu_share: float | None = None,
 ) -> tuple[str, dict]:
     """The verdict of a run from its checks and the player's measured send lateness.
 
     ``"passed"`` when every check passed; ``"host overloaded"`` when the only failed checks
     are ones that depend on wall-clock timing (`TIMING_CHECKS` of `sample_times`) and the
-    player ran later than `HOST_LATENESS_LIMIT_S` (p95): the host, not the software, is then
-    what was measured; else ``"failed"``. Marks each check's ``host_overloaded``.
+    player ran later than `HOST_LATENESS_LIMIT_S` (p95) while other processes used more than
+    `OTHER_CPU_LIMIT` of the host's CPU (`other_cpu_share`; None where unmeasurable: the
+    lateness decides alone): the host, not the software, is then what was measured. A
+    pipeline that hogs the CPU on an idle host makes the player late too, but other processes
+    do not use the CPU then: that stays "failed". Marks each check's ``host_overloaded``.
 
     Returns
     -------
@@ -791,7 +842,8 @@ def judge(
     limit_ms = HOST_LATENESS_LIMIT_S[timing] * 1e3
     if _LIMIT_IN_DRIVE_TIME[timing]:
         limit_ms /= speed
-    overloaded = bool(lateness_p95_ms > limit_ms)
+    busy = other_cpu_share is None or other_cpu_share > OTHER_CPU_LIMIT
+    overloaded = bool(lateness_p95_ms > limit_ms) and busy
     failed = [c["name"] for c in checks if not c["passed"]]
     blamed = [n for n in failed if n in TIMING_CHECKS[timing]] if overloaded else []
     for c in checks:
@@ -800,6 +852,7 @@ def judge(
     if failed and len(blamed) == len(failed):
         verdict = "host overloaded"
     host = {"lateness_p95_ms": lateness_p95_ms, "limit_ms": limit_ms, "sample_times": timing,
+            "other_cpu_share": other_cpu_share, "other_cpu_limit": OTHER_CPU_LIMIT,
             "overloaded": overloaded, "blamed": blamed}  # fmt: skip
     return verdict, host
 

@@ -10,6 +10,7 @@ chain itself with a sensor-clock fault that must fail whatever the load.
 from __future__ import annotations
 
 import math
+import os
 
 import pytest
 
@@ -76,3 +77,26 @@ def test_sensor_clock_offset_is_caught_as_a_time_error(clock_fault):
     assert clock_fault.report["host"]["sample_times"] == "sensor"
     assert abs(checks["time_alignment"]["value"]) >= 8, checks["time_alignment"]
     assert clock_fault.verdict == "failed" and VERDICTS[clock_fault.verdict] == 1
+
+
+def test_late_player_on_an_idle_host_is_the_softwares_fault():
+    """A pipeline that hogs the GIL makes the player late too; other processes then use no
+    CPU, so the late latency stays a failure of the software."""
+    checks = _checks({"latency_p95_s"})
+    assert judge(checks, "sensor", 50.0, 2.0, other_cpu_share=0.01)[0] == "failed"
+    verdict, host = judge(_checks({"latency_p95_s"}), "sensor", 50.0, 2.0, other_cpu_share=0.5)
+    assert verdict == "host overloaded" and host["other_cpu_share"] == 0.5
+
+
+def test_other_cpu_share_is_measured_from_the_host():
+    from replay import validate as v
+
+    a = v._cpu_sample()
+    if a is None:
+        pytest.skip("no /proc/stat on this system: the share is not measured here")
+    assert v._other_cpu_share(a, v._cpu_sample()) is None  # too short to tell
+    # 10 s of wall on this host's cores; the host busy 6 CPU·s more, this process 1 more
+    wall, busy, own = a
+    n = os.cpu_count() or 1
+    share = v._other_cpu_share(a, (wall + 10.0, busy + 6.0, own + 1.0))
+    assert math.isclose(share, min(1.0, 5.0 / (10.0 * n)))
