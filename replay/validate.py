@@ -103,11 +103,14 @@ _LIMIT_IN_DRIVE_TIME = {"bus": True, "sensor": False}
 OTHER_CPU_LIMIT = 0.2
 
 #: Checks whose outcome depends on wall-clock timing; "sensor" sample times make the accuracy
-#: checks independent of it (the frames carry the sensor's own time).
+#: checks independent of it (the frames carry the sensor's own time). Coverage stays timing-
+#: dependent: the 30 Hz camera of the shipped set has no sensor time, and a stall of the
+#: player of a good part of a second moves its bus-stamped samples ahead of the IMU's, so
+#: the streaming smoother solves early and excludes the IMU samples as late (a gap).
 TIMING_CHECKS = {
     "bus": ("coverage", "attitude_rms_deg", "rate_rms_dps", "accel_rms_dps2", "time_alignment",
             "latency_p95_s"),
-    "sensor": ("latency_p95_s",),
+    "sensor": ("coverage", "latency_p95_s"),
 }  # fmt: skip
 
 #: Default replay speed: 2× real time passes the accuracy checks on a 2-core machine with

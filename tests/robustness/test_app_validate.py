@@ -47,7 +47,7 @@ def test_sensor_times_do_not_excuse_an_attitude_failure():
     failure is the software's, however late the player ran."""
     verdict, host = judge(_checks({"attitude_rms_deg", "latency_p95_s"}), "sensor", 1e3, 20.0)
     assert verdict == "failed" and host["blamed"] == ["latency_p95_s"]
-    assert TIMING_CHECKS["sensor"] == ("latency_p95_s",)
+    assert "attitude_rms_deg" not in TIMING_CHECKS["sensor"]
 
 
 def test_lost_frames_are_never_the_hosts_fault():
