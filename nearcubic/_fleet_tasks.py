@@ -31,8 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
-from ingest import Decoder, DecodeReport, DecodeResult, Mapping, atomic_write
-from nearcubic import pipeline, schema
+from ingest import Decoder, DecodeReport, DecodeResult, Mapping, atomic_write, schema
+from nearcubic import pipeline
 
 from ._fleet_read import (
     STREAM_STOP_SLACK,

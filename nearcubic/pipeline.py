@@ -35,9 +35,8 @@ from ingest import (
     default_mapping,
     load_mapping,
     read_log,
+    schema,
 )
-
-from . import schema
 
 __all__ = [
     "BUNDLED_RECORDING",
