@@ -9,6 +9,7 @@ Every frame ends up either in the output or in the :class:`DecodeReport` under o
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -61,6 +62,13 @@ class DecodeResult:
     extras : dict of str to dict of str to ndarray
         By message name: ``"times"`` and every extra signal's physical values, shape (N,).
     report : DecodeReport
+    receive_times : dict of str to ndarray
+        By mapping entry name: bus (receive) timestamps of the entry's samples, shape (N,),
+        aligned with its samples; with a `sensor_time` the difference is the transport's
+        lateness (sensor clock offset included).
+    entry_rejected : Counter
+        ``(entry name, Reason)`` → frames that an entry could not use although another entry
+        reading the same frame id did (so the frame counts as decoded in `report`).
     """
 
     orientations: dict[str, OrientationSamples] = field(default_factory=dict)
@@ -68,6 +76,8 @@ class DecodeResult:
     accelerations: dict[str, AccelerationSamples] = field(default_factory=dict)
     extras: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     report: DecodeReport = field(default_factory=DecodeReport)
+    receive_times: dict[str, np.ndarray] = field(default_factory=dict)
+    entry_rejected: Counter = field(default_factory=Counter)
 
     @staticmethod
     def concatenate(results: list[DecodeResult]) -> DecodeResult:
@@ -75,6 +85,7 @@ class DecodeResult:
         out = DecodeResult()
         for r in results:
             out.report.merge(r.report)
+            out.entry_rejected.update(r.entry_rejected)
         for attr in ("orientations", "rates", "accelerations"):
             keys = dict.fromkeys(k for r in results for k in getattr(r, attr))
             for k in keys:
@@ -89,6 +100,10 @@ class DecodeResult:
                 else:
                     a = np.concatenate([p.accelerations for p in parts])
                     getattr(out, attr)[k] = AccelerationSamples(t, a, k)
+        for name in dict.fromkeys(k for r in results for k in r.receive_times):
+            out.receive_times[name] = np.concatenate(
+                [r.receive_times[name] for r in results if name in r.receive_times]
+            )
         for name in dict.fromkeys(k for r in results for k in r.extras):
             parts = [r.extras[name] for r in results if name in r.extras]
             out.extras[name] = {s: np.concatenate([p[s] for p in parts]) for s in parts[0]}
@@ -194,6 +209,10 @@ CHECK_ORDER: tuple[Reason, ...] = (
     Reason.TIMESTAMP_BACKWARDS,
 )
 _RANK = {r: k for k, r in enumerate(CHECK_ORDER)}
+
+#: Offsets (sensor − bus time) of the latest frames kept to judge the next batch's: an odd
+#: number large enough that a burst of a few garbage stamps stays a minority.
+CLOCK_MEMORY = 15
 _ACCEPTED = -1
 
 
@@ -220,6 +239,7 @@ class _Tail:
     time: float
     values: dict[str, float]
     serial: int
+    position: int  # in the stream of all frames decoded by this Decoder
 
 
 @dataclass
@@ -228,7 +248,7 @@ class _ClockState:
 
     last_raw: float | None = None
     wraps: int = 0
-    ref_offset: float | None = None
+    recent: np.ndarray = field(default_factory=lambda: np.empty(0))
 
 
 class Decoder:
@@ -254,6 +274,8 @@ class Decoder:
         self._serials: dict[str, int] = {}
         self._used: dict[tuple[str, str], int] = {}
         self._clocks: dict[str, _ClockState] = {}
+        self._last_position: dict[str, int] = {}
+        self._seen = 0  # frames of earlier batches: stream position of this batch's first
 
     def reset(self) -> None:
         """Forget counters, timestamps, companions and clocks (e.g. between unrelated logs)."""
@@ -264,8 +286,10 @@ class Decoder:
             self._serials,
             self._used,
             self._clocks,
+            self._last_position,
         ):
             d.clear()
+        self._seen = 0
 
     def decode(self, batch: FrameBatch) -> DecodeResult:
         """Decode one batch of frames.
@@ -303,7 +327,7 @@ class Decoder:
                 self._remember_companions(mm, passes[id(mm)])
         for entries, idx in plan:
             if entries is not None:
-                self._account([passes[id(mm)] for mm in entries], batch, report)
+                self._account([passes[id(mm)] for mm in entries], batch, result)
                 continue
             i0 = idx[0]
             report.add_rejection(
@@ -317,26 +341,37 @@ class Decoder:
             if ps is None:
                 empty = {s: np.empty(0) for s in (*mm.layouts, *mm.companions)}
                 build_outputs(mm, np.empty(0), empty, result)
+                result.receive_times[mm.name] = np.empty(0)
             else:
                 keep = ps.alive
+                result.receive_times[mm.name] = batch.timestamps[ps.idx[keep]]
                 build_outputs(
                     mm, ps.times[keep], {s: v[keep] for s, v in ps.values.items()}, result
                 )
+        self._seen += len(batch)
         report.check()
         return result
 
     # -- accounting ------------------------------------------------------------------------
 
     @staticmethod
-    def _account(group: list[_Pass], batch: FrameBatch, report: DecodeReport) -> None:
+    def _account(group: list[_Pass], batch: FrameBatch, result: DecodeResult) -> None:
         """Count each frame once: decoded if any entry used it, else the furthest reason."""
+        report = result.report
         name = group[0].mm.message_name
         idx = group[0].idx
         if len(group) == 1:
             final = group[0].code
         else:
             codes = np.stack([p.code for p in group])
-            final = np.where((codes == _ACCEPTED).any(axis=0), _ACCEPTED, codes.max(axis=0))
+            used = (codes == _ACCEPTED).any(axis=0)
+            final = np.where(used, _ACCEPTED, codes.max(axis=0))
+            for p in group:
+                # another multiplexer value is not a loss: the frame is not this entry's
+                lost = used & (p.code != _ACCEPTED) & (p.code != _RANK[Reason.MUX_UNMAPPED])
+                partial = p.code[lost]
+                for rank, n in zip(*np.unique(partial, return_counts=True), strict=True):
+                    result.entry_rejected[(p.mm.name, CHECK_ORDER[int(rank)])] += int(n)
         report.decoded[name] += int(np.count_nonzero(final == _ACCEPTED))
         for rank in np.unique(final[final != _ACCEPTED]).tolist():
             examples: list[tuple[str, str]] = []
@@ -515,7 +550,8 @@ class Decoder:
     def _companion_frames(self, msg: str, passes: dict[int, _Pass], names: list[str]):
         """Accepted frames of companion message `msg`: tail of earlier batches, then this one.
 
-        Returns batch positions (-1 for the tail), bus times, serial numbers and values.
+        Returns stream positions (frames decoded before this batch + batch index), bus times,
+        serial numbers and the values of `names`.
         """
         reader = self.mapping.companion_readers[msg]
         tail = self._tails.get(msg)
@@ -524,14 +560,14 @@ class Decoder:
         pos, times, serial = [], [], []
         vals: dict[str, list] = {s: [] for s in names}
         if tail is not None:
-            pos.append(np.array([-1]))
+            pos.append(np.array([tail.position]))
             times.append(np.array([tail.time]))
             serial.append(np.array([tail.serial]))
             for s in names:
                 vals[s].append(np.array([tail.values[s]]))
         if ps is not None:
             keep = ps.alive
-            pos.append(ps.idx[keep])
+            pos.append(self._seen + ps.idx[keep])
             times.append(ps.times[keep])
             serial.append(base + np.arange(int(keep.sum())))
             for s in names:
@@ -545,43 +581,72 @@ class Decoder:
         )
 
     def _join(self, mm, idx, bus_t, code, values, reject, passes) -> None:
-        """Companion signals from the latest fresh, unused companion frame before each frame."""
+        """Companion signals from the latest fresh, unused companion frame of this cycle.
+
+        The companion frame must come after the previous frame of this frame id (any status:
+        a frame of an earlier cycle never pairs), be at most `join_max_age` older, not have
+        served an earlier frame, and, with `join_counter`, carry the same counter value.
+        """
+        position = self._seen + idx  # stream positions of this frame id's frames
+        previous = np.concatenate([[self._last_position.get(mm.name, -1)], position[:-1]])
+        if idx.size:
+            self._last_position[mm.name] = int(position[-1])
         for msg in mm.companion_messages:
             refs = [r for r, (m, _) in mm.companions.items() if m == msg]
             names = [mm.companions[r][1] for r in refs]
+            reader = self.mapping.companion_readers[msg]
+            if mm.join_counter:
+                names.append(reader.counter)
             cpos, ct, cserial, cvals = self._companion_frames(msg, passes, names)
             live = np.flatnonzero(code == _ACCEPTED)
-            # idx and cpos are batch positions in file order (tail: -1, before everything)
-            k = np.searchsorted(cpos, idx[live], side="left") - 1
+            n = code.size
+            k = np.searchsorted(cpos, position[live], side="left") - 1
             have = k >= 0
             kk = np.where(have, k, 0)
+            cp = cpos[kk] if cpos.size else np.full(live.size, -1)
+            this_cycle = have & (cp > previous[live])
             age = np.where(have, bus_t[live] - ct[kk] if ct.size else np.inf, np.inf)
-            fresh = have & (np.abs(age) <= mm.join_max_age)
+            fresh = this_cycle & (np.abs(age) <= mm.join_max_age)
             ser = np.where(fresh, cserial[kk] if cserial.size else -1, -1)
             last_used = self._used.get((mm.name, msg), -1)
             # a companion frame serves one frame: the first that picks it
             earlier = np.maximum.accumulate(np.concatenate([[last_used], ser[:-1]]))
             unused = fresh & (ser > earlier)
-            bad = np.zeros(code.size, dtype=bool)
-            bad[live] = ~unused
-            detail_age = np.full(code.size, np.nan)
-            detail_age[live] = np.where(have, age, np.nan)
-            used_before = np.zeros(code.size, dtype=bool)
-            used_before[live] = fresh & ~unused
+            ok = unused.copy()
+            theirs = mine = None
+            if mm.join_counter:
+                theirs = cvals[reader.counter][kk] if cpos.size else np.zeros(live.size)
+                mine = values[mm.counter][live]
+                ok &= theirs == mine
+            why_code = np.zeros(n, dtype=np.int64)  # detail of each rejected frame
+            why_code[live] = np.select(
+                [~have, ~this_cycle, ~(np.abs(age) <= mm.join_max_age), ~unused, ~ok],
+                [1, 2, 3, 4, 5],
+                0,
+            )
+            lived = np.full(n, -1)
+            lived[live] = np.arange(live.size)
 
-            def why(j, msg=msg, used_before=used_before, detail_age=detail_age):
-                if used_before[j]:
-                    return f"latest {msg} frame already used by an earlier frame"
-                if np.isnan(detail_age[j]):
+            def why(j, msg=msg, why_code=why_code, lived=lived, age=age, t=theirs, m=mine):
+                c, i = why_code[j], lived[j]
+                if c == 1:
                     return f"no {msg} frame before it"
-                return f"latest {msg} frame {detail_age[j]:.3g} s old > {mm.join_max_age:g} s"
+                if c == 2:
+                    return f"no {msg} frame since the previous {mm.message_name} frame"
+                if c == 3:
+                    return f"latest {msg} frame {age[i]:.3g} s old > {mm.join_max_age:g} s"
+                if c == 4:
+                    return f"latest {msg} frame already used by an earlier frame"
+                return f"latest {msg} frame has counter {int(t[i])}, this frame {int(m[i])}"
 
+            bad = np.zeros(n, dtype=bool)
+            bad[live] = ~ok
             reject(bad, Reason.NO_COMPANION, why)
-            if unused.any():
-                self._used[(mm.name, msg)] = int(ser[unused].max())
-            for ref, name in zip(refs, names, strict=True):
-                v = np.full(code.size, np.nan)
-                v[live[unused]] = cvals[name][kk[unused]]
+            if ok.any():
+                self._used[(mm.name, msg)] = int(ser[ok].max())
+            for ref, name in zip(refs, names, strict=False):
+                v = np.full(n, np.nan)
+                v[live[ok]] = cvals[name][kk[ok]]
                 values[ref] = v
 
     def _remember_companions(self, reader: MessageMapping, ps: _Pass) -> None:
@@ -595,6 +660,7 @@ class Decoder:
                 float(ps.times[j]),
                 {s: float(v[j]) for s, v in ps.values.items()},
                 base + keep.size - 1,
+                self._seen + int(ps.idx[j]),
             )
 
     # -- sensor time -----------------------------------------------------------------------------
@@ -616,7 +682,11 @@ class Decoder:
             st.last_raw, st.wraps = float(r[-1]), int(n[-1])
             times[live] = r + n * period
         offset = times[live] - bus_t[live]
-        ref = st.ref_offset if st.ref_offset is not None else float(np.median(offset))
+        # reference: median offset of this batch's frames and the last few before it, so a
+        # lone garbage stamp cannot move it and a wrong start heals within a few frames
+        pool = np.concatenate([st.recent, offset])
+        ref = float(np.median(pool))
+        st.recent = pool[-CLOCK_MEMORY:]
         off = np.full(code.size, np.nan)
         off[live] = offset
         bad = np.zeros(code.size, dtype=bool)
@@ -629,9 +699,6 @@ class Decoder:
                 f" (max_skew {mm.sensor_time_max_skew:g} s)"
             ),
         )
-        ok = code[live] == _ACCEPTED
-        if ok.any():
-            st.ref_offset = float(np.median(offset[ok]))
         return times
 
 

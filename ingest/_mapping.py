@@ -41,28 +41,33 @@ Additions (version 1, all optional; older files mean what they meant before)::
     #                                   # its signals are defined for, from the DBC)
     signals = ["Gyro_Rate_Roll", "Gyro_Rate_Pitch", "Gyro_Rate_Yaw"]
     units = "degrees/s"                 # any spelling in UNIT_SPELLINGS; omitted: the DBC's
+    #                                   # unit (an unknown or missing one is an error)
     valid = ["Validity_Gyro_Rate_Roll", { signal = "INS_Status", values = [2, 3] }]
     #                                   # a sample is used only when every listed signal is
     #                                   # non-zero (string) or one of `values` (table)
     sensor_time = { signal = "SBG_ECAN_MSG_EKF_INFO.SBG_EFK_TIME_STAMP", units = "us",
-                    wrap = true, max_skew = 1.0 }
-    join_max_age = 0.1                  # seconds, for "MESSAGE.SIGNAL" companion signals
+                    wrap = true, max_skew = 10.0 }
+    join_max_age = 0.01                 # seconds, for "MESSAGE.SIGNAL" companion signals
+    join_counter = true                 # companions must carry this entry's counter value
 
 Any signal name (in `signals`, `valid`, `sensor_time`) may be ``"MESSAGE.SIGNAL"``: a signal
 of another DBC message (a *companion*), e.g. heading in one message and pitch/roll in another,
 or a timestamp message. Join rule: a frame of the entry's message takes the values of the
-latest accepted companion frame received at or before it, no older than `join_max_age`
-seconds; each companion frame serves at most one frame of each entry (a frame that finds no
-fresh, unused companion frame is rejected as "no companion frame"). Companion frames are
-checked as the entry mapping that message declares (if any), else for length, multiplexer
-value, finiteness and DBC range, and counted as decoded under their message name.
+latest accepted companion frame received before it (stream order) and after the previous
+frame of the entry's message (its own cycle), no older than `join_max_age` seconds, not used
+by an earlier frame of the entry (each companion frame serves one), and with `join_counter`
+carrying the same counter value; a frame without such a companion frame is rejected as
+"no companion frame". Companion
+frames are checked as the entry mapping that message declares (if any; it must list the
+joined signals), else for length, finiteness and DBC range, and counted as decoded under
+their message name. Companion signals must not be multiplexed; joins do not chain.
 
 Sensor time wrap-around (`wrap = true`, unsigned integer signals with offset 0): the clock
 counts modulo ``M = 2**length × scale`` seconds; a step back by more than ``M/2`` is a wrap
 (+M), a step forward by more than ``M/2`` an unwrap of a late frame (-M). A sensor time whose
 offset from the bus timestamp differs from the reference offset by more than `max_skew`
 seconds (default :data:`DEFAULT_MAX_SKEW`) is rejected as "implausible sensor time"; the
-reference is the median offset of the first batch's frames, then of each batch's accepted ones.
+reference is the median offset over the batch's frames and the 15 frames before them.
 
 Kinds: ``attitude``, ``camera_pose``, ``smoother_attitude`` (→ OrientationSamples),
 ``angular_rate``, ``smoother_rate`` (→ RateSamples), ``smoother_acceleration``
@@ -114,15 +119,17 @@ log = logging.getLogger(__name__)
 DEFAULT_NORM_TOLERANCE = 1e-3
 
 #: Oldest companion frame (seconds before the entry's frame) a join accepts. Vendors send a
-#: cycle's messages back to back (microseconds apart); 0.1 s also covers a loaded host's
-#: receive jitter, and a stale frame of an earlier cycle is excluded anyway because each
-#: companion frame serves one frame only.
-DEFAULT_JOIN_MAX_AGE = 0.1
+#: cycle's messages back to back (microseconds apart on a logger's clock); 20 ms also covers
+#: a loaded host's receive jitter. Frames of an earlier cycle are excluded by the cycle rule
+#: (a companion must follow the previous frame of the entry's message) and by use (each serves
+#: one frame); the age limit only matters when that previous frame was lost as well.
+DEFAULT_JOIN_MAX_AGE = 0.02
 
 #: Largest accepted change (seconds) of the offset sensor time − bus time against the
-#: reference offset. Bus latency and a loaded player's lateness stay far below 1 s, while a
-#: corrupted or garbage timestamp is off by far more; a 100 ppm clock drifts 1 s in 2.8 h.
-DEFAULT_MAX_SKEW = 1.0
+#: reference offset. Bus latency stays in milliseconds and even an overloaded player's
+#: lateness in seconds, while a corrupted or garbage timestamp is off by far more; a 100 ppm
+#: clock drifts 10 s only after 28 h (and the reference follows it from batch to batch).
+DEFAULT_MAX_SKEW = 10.0
 
 #: kind → (output family, default source)
 KINDS: dict[str, tuple[str, str]] = {
@@ -240,6 +247,7 @@ _MSG_KEYS = {
     "norm_tolerance",
     "valid",
     "join_max_age",
+    "join_counter",
 }
 _SENSOR_TIME_KEYS = {"signal", "units", "wrap", "max_skew"}
 
@@ -326,6 +334,8 @@ class MessageMapping:
         Wrap period of the sensor time in seconds (None: no wrap-around).
     sensor_time_max_skew : float
     join_max_age : float
+    join_counter : bool
+        Companion frames must carry this entry's counter value (in their reader's counter).
     implicit : bool
         True for an entry made only to read companion frames (no samples of its own).
     dormant_companions : dict of str to (str, str)
@@ -365,6 +375,7 @@ class MessageMapping:
     sensor_time_wrap: float | None = None
     sensor_time_max_skew: float = DEFAULT_MAX_SKEW
     join_max_age: float = DEFAULT_JOIN_MAX_AGE
+    join_counter: bool = False
     implicit: bool = False
     dormant_companions: dict[str, tuple[str, str]] = field(default_factory=dict, repr=False)
 
@@ -470,11 +481,12 @@ def _rotation_from(spec: Any, where: str) -> Rotation:
         if not (isinstance(e, list) and len(e) == 3 and all(_is_num(x) for x in e)):
             raise _fail(where, f"`euler` must be 3 numbers, got {e!r}")
         units = spec.get("units", "rad")
-        if units not in ("rad", "deg"):
-            raise _fail(where, f"`units` must be 'rad' or 'deg', got {units!r}")
+        scale = unit_scale(units, "angle") if isinstance(units, str) else None
+        if scale is None:
+            raise _fail(where, f"`units` must be 'rad' or 'deg' (or a spelling), got {units!r}")
         conv = spec.get("convention", "xyz")
         _check_convention(conv, where)
-        return Rotation.from_euler(conv, e, degrees=units == "deg")
+        return Rotation.from_euler(conv, np.asarray(e, dtype=float) * scale)
     raise _fail(where, f"needs `quaternion` or `euler`, got keys {sorted(spec)}")
 
 
@@ -605,6 +617,7 @@ def _multiplexing(
             )
         allowed = set(values)
     sigs.layouts[mux] = SignalLayout.from_cantools(message.get_signal_by_name(mux))
+    sigs.dbc_signals[mux] = message.get_signal_by_name(mux)
     return (mux, frozenset(allowed)) if allowed is not None else (None, None)
 
 
@@ -706,7 +719,9 @@ def _sensor_time(st: Any, sigs: _Signals, where: str) -> tuple:
     return name, scale, period, float(skew)
 
 
-def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) -> MessageMapping:
+def _parse_message(
+    name: str, tbl: Any, db: Any, where: str, timestamps: str, own_dbc: bool = False
+) -> MessageMapping:
     if not isinstance(tbl, dict):
         raise _fail(where, f"must be a table, got {tbl!r}")
     unknown = set(tbl) - _MSG_KEYS
@@ -721,7 +736,14 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) ->
         message = db.get_message_by_name(msg_name)
     except KeyError:
         names = ", ".join(m.name for m in db.messages)
-        raise _fail(where, f"no message {msg_name!r} in the DBC (messages: {names})") from None
+        hint = (
+            "; for your own DBC, propose a mapping with `nearcubic map DBC -o mapping.toml`"
+            if own_dbc
+            else ""
+        )
+        raise _fail(
+            where, f"no message {msg_name!r} in the DBC (messages: {names}){hint}"
+        ) from None
     kind = tbl.get("kind")
     if kind not in KINDS:
         raise _fail(where, f"`kind` must be one of {', '.join(KINDS)}; got {kind!r}")
@@ -734,6 +756,7 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) ->
         raise _fail(where, f"`signals` must be a non-empty list of signal names, got {signals!r}")
     for s in signals:
         sigs.add(s, "signals", companion_ok=family != "auxiliary")
+    _multiplexing(message, sigs, tbl.get("multiplexer"), where)  # mux conflicts first
 
     qorder = tbl.get("quaternion_order")
     conv = tbl.get("euler_convention")
@@ -859,6 +882,12 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) ->
     if not (_is_num(age) and age >= 0):
         raise _fail(where, f"`join_max_age` must be a non-negative number of seconds, got {age!r}")
 
+    join_counter = tbl.get("join_counter", False)
+    if not isinstance(join_counter, bool):
+        raise _fail(where, f"`join_counter` must be true or false, got {join_counter!r}")
+    if join_counter and counter is None:
+        raise _fail(where, "`join_counter` needs this entry's `counter`")
+
     tol = tbl.get("norm_tolerance", DEFAULT_NORM_TOLERANCE)
     if not (_is_num(tol) and 0 < tol < 1):
         raise _fail(where, f"`norm_tolerance` must be a number in (0, 1), got {tol!r}")
@@ -898,6 +927,7 @@ def _parse_message(name: str, tbl: Any, db: Any, where: str, timestamps: str) ->
         sensor_time_wrap=st_wrap,
         sensor_time_max_skew=st_skew,
         join_max_age=float(age),
+        join_counter=join_counter,
         dormant_companions=dormant,
     )
 
@@ -1013,6 +1043,7 @@ def mapping_from_dict(
             raise _fail(where, f"`timestamps` must be 'sensor' or 'receive', got {timestamps!r}")
     elif timestamps not in _TIMESTAMPS:
         raise ValueError(f"Expected `timestamps` to be 'sensor' or 'receive', got {timestamps!r}")
+    own_dbc = dbc is not None  # a DBC given for this mapping file (``--dbc``)
     if dbc is None:
         dbc = doc.get("dbc")
         if not isinstance(dbc, str):
@@ -1035,7 +1066,7 @@ def mapping_from_dict(
     parsed: dict[str, MessageMapping] = {}
     seen_sources: dict[tuple[str, str], str] = {}
     for name, tbl in msgs.items():
-        m = _parse_message(name, tbl, db, f"{where} [messages.{name}]", timestamps)
+        m = _parse_message(name, tbl, db, f"{where} [messages.{name}]", timestamps, own_dbc)
         if m.family != "auxiliary":
             prev = seen_sources.get((m.family, m.source))
             if prev:
@@ -1092,6 +1123,13 @@ def _companion_readers(
             )
         else:
             readers[msg] = _implicit_reader(db, msg, names)
+    for m in parsed.values():
+        for msg in m.companion_messages if m.join_counter else ():
+            if readers[msg].counter is None:
+                raise _fail(
+                    f"{where} [messages.{m.name}]",
+                    f"`join_counter` needs a [messages] entry for {msg} with its `counter`",
+                )
     return readers
 
 

@@ -257,7 +257,7 @@ def _smooth_one(args, path, name, mapping, options, truth, progress, several) ->
             print(f"wrote {rows} rows to {output}")
         plot = _per_log_path(args.plot, name, several)
         if plot is not None:
-            pipeline.plot_run(smoothed, plot)
+            pipeline.plot_run(smoothed, plot, truth)
             print(f"plot written to {plot}")
         stages.update(1)
     finally:

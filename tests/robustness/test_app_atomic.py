@@ -28,7 +28,7 @@ OLD = b"previous good content\n"
 
 
 def _leftovers(folder: Path) -> list[str]:
-    return sorted(p.name for p in folder.iterdir() if ".tmp-" in p.name)
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))  # temporaries
 
 
 @pytest.mark.parametrize(
