@@ -88,30 +88,36 @@ ALIGNMENT_SEARCH_STEPS = 15
 ALIGNMENT_TOLERANCE_WALL_S = 3e-3
 
 #: Player send lateness (p95) above which the host, not the software, is blamed for failures
-#: of the checks that depend on wall-clock timing (see `TIMING_CHECKS`): "host overloaded:
-#: lateness p95 X ms" becomes the verdict. With bus-stamped samples a lateness δ (wall)
-#: mislabels a sample by δ × speed of drive time, an attitude error of ≈ |ω| δ speed: the
-#: limit is 10 ms of *drive* time (0.3° at 30°/s, the attitude limit), i.e. 10 ms / speed of
-#: wall time. With sensor-stamped samples only the latency check depends on it: 5 ms of wall
-#: time, a tenth of the default latency margin.
-HOST_LATENESS_LIMIT_S = {"bus": 0.01, "sensor": 5e-3}
+#: of the checks that depend on wall-clock timing (see `TIMING_CHECKS`), by how the samples
+#: are stamped (`_sample_times`):
+#:
+#: * ``"bus"``: a lateness δ (wall) mislabels a sample by δ × speed of drive time, an attitude
+#:   error of ≈ |ω| δ speed: 10 ms of *drive* time (0.3° at 30°/s, the attitude limit).
+#: * ``"mixed"`` (the shipped set: IMU and gyro carry their clock, the 30 Hz camera does not):
+#:   only the camera's samples move; 30 ms of drive time moves them by ≈ 1° at 30°/s, their
+#:   σ, beyond which they contradict the IMU more than their noise.
+#: * ``"sensor"`` (every input stamped): only the latency check depends on the host; 5 ms of
+#:   wall time, a tenth of the latency margin's scale.
+HOST_LATENESS_LIMIT_S = {"bus": 0.01, "mixed": 0.03, "sensor": 5e-3}
 #: Whether the limit above is in drive seconds (divided by the speed) or wall seconds.
-_LIMIT_IN_DRIVE_TIME = {"bus": True, "sensor": False}
+_LIMIT_IN_DRIVE_TIME = {"bus": True, "mixed": True, "sensor": False}
 
 #: Share of the host's CPU capacity other processes must have used during the run for a late
 #: player to be blamed on the host: one other CPU-bound job on a 2-core machine uses 0.5.
 OTHER_CPU_LIMIT = 0.2
 
-#: Checks whose outcome depends on wall-clock timing; "sensor" sample times make the accuracy
-#: checks independent of it (the frames carry the sensor's own time). Coverage stays timing-
-#: dependent: the 30 Hz camera of the shipped set has no sensor time, and a stall of the
-#: player of a good part of a second moves its bus-stamped samples ahead of the IMU's, so
-#: the streaming smoother solves early and excludes the IMU samples as late (a gap).
+#: Checks whose outcome depends on wall-clock timing, by sample stamping. Bus stamps: a late
+#: player moves every sample, so accuracy, alignment and coverage depend on it. Mixed: the
+#: camera's samples move ahead of the IMU's, the streaming smoother solves early and drops
+#: IMU samples as late (gaps: coverage and accuracy), but the gyro-dominated time alignment
+#: cannot shift (a clock fault is always caught). Every input stamped: only the latency.
+_STREAM_TIMING = ("coverage", "attitude_rms_deg", "rate_rms_dps", "accel_rms_dps2",
+                  "latency_p95_s")  # fmt: skip
 TIMING_CHECKS = {
-    "bus": ("coverage", "attitude_rms_deg", "rate_rms_dps", "accel_rms_dps2", "time_alignment",
-            "latency_p95_s"),
-    "sensor": ("coverage", "latency_p95_s"),
-}  # fmt: skip
+    "bus": (*_STREAM_TIMING, "time_alignment"),
+    "mixed": _STREAM_TIMING,
+    "sensor": ("latency_p95_s",),
+}
 
 #: Default replay speed: 2× real time passes the accuracy checks on a 2-core machine with
 #: other CPU-bound work (measured at load average 7: attitude 0.019°); at 5× the player (in
@@ -621,12 +627,12 @@ _MIN_CPU_INTERVAL_S = 1.0
 
 
 def _sample_times(mapping: Mapping) -> str:
-    """``"sensor"`` when every input message carries the sensor's own time, else ``"bus"``."""
-    # the IMU and the gyro carry the fit (σ 0.2° at 1 kHz); the 30 Hz camera (σ 1°) stays
-    # bus-stamped in the shipped set and moves the estimate far less
-    stamped = [mapping.messages[_SENSOR_MESSAGES[s]].sensor_time is not None
-               for s in ("imu", "gyro")]  # fmt: skip
-    return "sensor" if all(stamped) else "bus"
+    """``"sensor"``: every input message carries the sensor's own time; ``"mixed"``: the IMU
+    and the gyro do (the shipped classic set: the camera has no time signal); else ``"bus"``."""
+    stamped = {s: mapping.messages[m].sensor_time is not None for s, m in _SENSOR_MESSAGES.items()}
+    if all(stamped.values()):
+        return "sensor"
+    return "mixed" if stamped["imu"] and stamped["gyro"] else "bus"
 
 
 def _collect(q, results: dict, deadline: float) -> None:
@@ -841,7 +847,7 @@ def judge(
     host : dict
         ``lateness_p95_ms``, ``limit_ms``, ``sample_times``, ``overloaded``, ``blamed``.
     """
-    timing = "sensor" if sample_times == "sensor" else "bus"
+    timing = sample_times if sample_times in TIMING_CHECKS else "bus"
     limit_ms = HOST_LATENESS_LIMIT_S[timing] * 1e3
     if _LIMIT_IN_DRIVE_TIME[timing]:
         limit_ms /= speed

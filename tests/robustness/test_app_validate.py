@@ -50,6 +50,15 @@ def test_sensor_times_do_not_excuse_an_attitude_failure():
     assert "attitude_rms_deg" not in TIMING_CHECKS["sensor"]
 
 
+def test_mixed_stamps_excuse_stream_checks_not_the_alignment():
+    limit_ms = HOST_LATENESS_LIMIT_S["mixed"] * 1e3 / 2.0
+    verdict, host = judge(_checks({"coverage", "attitude_rms_deg"}), "mixed", 2 * limit_ms, 2.0,
+                          other_cpu_share=0.6)  # fmt: skip
+    assert verdict == "host overloaded" and math.isclose(host["limit_ms"], limit_ms)
+    verdict, _ = judge(_checks({"time_alignment"}), "mixed", 1e4, 2.0, other_cpu_share=0.9)
+    assert verdict == "failed"
+
+
 def test_lost_frames_are_never_the_hosts_fault():
     verdict, _ = judge(_checks({"input_frames_delivered", "latency_p95_s"}), "bus", 1e3, 20.0)
     assert verdict == "failed"
@@ -74,7 +83,9 @@ def test_sensor_clock_offset_is_caught_as_a_time_error(clock_fault):
     bus (counted). Neither depends on how busy the host is."""
     checks = {c["name"]: c for c in clock_fault.report["checks"]}
     assert clock_fault.report["config"]["timestamps"] == "sensor"
-    assert clock_fault.report["host"]["sample_times"] == "sensor"
+    # the shipped classic set stamps IMU and gyro, not the camera
+    assert clock_fault.report["host"]["sample_times"] == "mixed"
+    assert "time_alignment" not in TIMING_CHECKS["mixed"]  # never excused as the host's
     assert abs(checks["time_alignment"]["value"]) >= 8, checks["time_alignment"]
     assert clock_fault.verdict == "failed" and VERDICTS[clock_fault.verdict] == 1
 
