@@ -717,14 +717,16 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     a = back.accelerations["smoother"].accelerations[:n] if n else np.empty((0, 3))
     inside = (t >= 0) & (t <= drive.duration)
     t, q, w, a = t[inside], q[inside] if n else q, w[inside], a[inside]
-    coverage = (t[-1] - t[0]) / drive.duration if t.size > 1 else 0.0
+    # estimates × grid step: holes inside the drive count (a span would hide them)
+    coverage = min(1.0, t.size * pipe["output_step"] / drive.duration)
     _check(
         checks,
         "coverage",
         coverage,
         th.min_coverage,
         coverage >= th.min_coverage,
-        f"estimates span {coverage:.3f} of the drive in {len(pipe['grid_runs'])} run(s)",
+        f"{t.size} estimates cover {coverage:.3f} of the drive ({len(pipe['grid_runs'])} "
+        "run(s) of the output grid)",
     )
 
     series: dict[str, np.ndarray] = {"t": t}

@@ -124,7 +124,7 @@ def test_own_dbc_in_a_minute_map_then_smooth(tmp_path, capsys, monkeypatch):
     assert "read 1600 frames: decoded 1600, rejected 0" in out
     rows = np.genfromtxt(out_csv, delimiter=",", names=True)
     # stamped with the sensor clock (unwrapped), not the bus clock 1000 s later
-    assert abs(rows["t"][0] - t[0]) < 0.02 and abs(rows["t"][-1] - t[-1]) < 0.02
+    assert abs(rows["t_s"][0] - t[0]) < 0.02 and abs(rows["t_s"][-1] - t[-1]) < 0.02
     # the smoothed yaw rate is the 10 °/s the sensor reported (tolerance: edge effects of
     # the spline over 4 s of noise-free data are far below 0.1 °/s)
-    assert np.abs(np.rad2deg(rows["wz"]) - 10.0).max() < 0.1
+    assert np.abs(rows["omega_body_z_dps"] - 10.0).max() < 0.1  # nearcubic.schema: °/s
