@@ -8,14 +8,39 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import _kernels
 from ._exceptions import PoorApproximationWarning
 from ._geodesic import Geodesic
-from ._lspline import NaturalLSpline
+from ._lspline import (
+    _ALPHA,
+    _BETA,
+    _PHI_ODD,
+    _PHI_V_EVEN,
+    _TERM_LIMITS,
+    SERIES_THRESHOLD,
+    NaturalLSpline,
+    conjugacy_error,
+)
 from ._quadrature import segment_energy
 from ._quat import cross, matvec, qangle, qapply, qapply_inv, qconj, qmul
-from ._so3 import as_rotation, as_times, cayley_inverse_quat, cayley_quat
+from ._so3 import (
+    HALF_TURN_MARGIN,
+    as_rotation,
+    as_times,
+    cayley_inverse_quat,
+    cayley_quat,
+    half_turn_error,
+)
 
-__all__ = ["POOR_APPROXIMATION_MU", "NearlyCubicSpline", "check_eval_times"]
+__all__ = [
+    "POOR_APPROXIMATION_MU",
+    "NearlyCubicSpline",
+    "check_eval_times",
+    "check_order",
+    "curve_from_offset",
+    "frame_coordinates",
+    "offset_coordinates_numpy",
+]
 
 #: µ_γ(D) (rad) past which we warn. The spline solves the problem linearised about γ: it
 #: satisfies the Riemannian cubic equation up to O(µ²) while the accelerations it models are
@@ -30,12 +55,35 @@ def check_eval_times(times: object, t0: float, t1: float) -> np.ndarray:
     t = np.atleast_1d(np.asarray(times, dtype=float))
     if t.ndim != 1:
         raise ValueError(f"Expected `times` to have shape (M,), got {t.shape}")
+    # two reductions on the good path (NaN propagates through min/max and fails both tests)
+    if t.size and t.min() >= t0 and t.max() <= t1:
+        return t
     bad = np.flatnonzero(~np.isfinite(t) | (t < t0) | (t > t1))
     if bad.size:
         raise ValueError(
             f"Expected `times` within the knots [{t0}, {t1}], got {t[bad[0]]} at index {bad[0]}"
         )
     return t
+
+
+def check_order(order: object) -> int:
+    """`order` as an int in {0, 1, 2}: `TypeError` if not an integer (1.0, True)."""
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
+        raise TypeError(
+            f"Expected `order` to be an int (0, 1 or 2), got {order!r} of type "
+            f"{type(order).__name__}"
+        )
+    if order not in (0, 1, 2):
+        raise ValueError(f"Expected `order` to be 0, 1 or 2, got {order!r}")
+    return int(order)
+
+
+def offset_coordinates_numpy(
+    geodesic: Geodesic, t: np.ndarray, quat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy reference of `_kernels.offset_coordinates`: d(x_i, γ(t_i)) (N,), z (N, 3)."""
+    relative = qmul(qconj(geodesic.quat(t)), quat)
+    return qangle(relative), frame_coordinates(geodesic, t, cayley_inverse_quat(relative))
 
 
 def _rotate_normal_plane(z: list[np.ndarray], a: float, theta: np.ndarray) -> list[np.ndarray]:
@@ -125,6 +173,12 @@ class NearlyCubicSpline:
 
     Notes
     -----
+    The fitted geodesic is unwrapped (`Geodesic.fit`), so data turning many times about a
+    steady axis are near it: validity is about µ, the distance to γ, not the angle turned.
+
+    Fitting and evaluation run in compiled kernels (`fusion._kernels`, numba, cached on
+    disk); the numpy implementation (`_evaluate_numpy`) is their test oracle.
+
     Frame convention, as scipy's `RotationSpline`: angular rate and acceleration are in the
     **body** frame by default, ω_body with x' = x·hat(ω_body); ``frame="world"`` gives
     ω_world = x·ω_body (x' = hat(ω_world)·x) and d/dt ω_world = x·ω̇_body.
@@ -152,15 +206,29 @@ class NearlyCubicSpline:
     ) -> None:
         t = as_times(times)
         rot = as_rotation(rotations, t.size)
+        quat = np.ascontiguousarray(rot.as_quat())
         if geodesic is None:
-            geodesic = Geodesic.fit(t, rot)
+            geodesic = Geodesic._fit_quat(t, quat)
         self.times = t
         self.rotations = rot
         self.geodesic = geodesic
-        relative = qmul(qconj(geodesic.quat(t)), rot.as_quat())
-        self.offsets = qangle(relative)
-        v = cayley_inverse_quat(relative)
-        mu = float(self.offsets.max())
+        # Normal-plane rotation rate of the parallel frame (Lemma 6.1): a = ω/2.
+        self._a = 0.5 * geodesic.omega
+        self._offsets: np.ndarray | None = None
+        frame = (geodesic.t_ref, geodesic._start_quat, geodesic.rate, geodesic.frame)
+        conjugacy = conjugacy_error(t, self._a)
+        if conjugacy is None:  # offsets and both tridiagonal solves in one compiled sweep
+            self._tan_half_offsets, f, moments, bad, bad_angle = _kernels.nearly_cubic_fit(
+                t, quat, *frame, HALF_TURN_MARGIN, self._a, _ALPHA, _BETA, SERIES_THRESHOLD
+            )
+        else:  # errors in the order of the checks: half-turn, warning, then conjugacy
+            self._tan_half_offsets, f, bad, bad_angle = _kernels.offset_coordinates(
+                t, quat, *frame, HALF_TURN_MARGIN
+            )
+            moments = None
+        if bad >= 0:
+            raise half_turn_error(bad_angle, bad)
+        mu = self.distance_to_geodesic()
         if mu > POOR_APPROXIMATION_MU:
             warnings.warn(
                 f"Samples lie up to µ = {mu:.3g} rad from the geodesic (> "
@@ -169,14 +237,20 @@ class NearlyCubicSpline:
                 PoorApproximationWarning,
                 stacklevel=2,
             )
-        # Normal-plane rotation rate of the parallel frame (Lemma 6.1): a = ω/2.
-        self._a = 0.5 * geodesic.omega
-        f = frame_coordinates(geodesic, t, v)
-        self._lspline = NaturalLSpline(t, f, np.array([0.0, self._a, self._a]))
+        if conjugacy is not None:
+            raise conjugacy
+        self._lspline = NaturalLSpline(t, f, np.array([0.0, self._a, self._a]), moments=moments)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """d(x_i, γ(t_i)) (rad) of each sample, shape (N,)."""
+        if self._offsets is None:
+            self._offsets = 2.0 * np.arctan(self._tan_half_offsets)
+        return self._offsets
 
     def distance_to_geodesic(self) -> float:
         """µ_γ(D) = max_i d(x_i, γ(t_i)) in radians (the paper's Section 2)."""
-        return float(self.offsets.max())
+        return 2.0 * float(np.arctan(self._tan_half_offsets.max()))
 
     def offset_field(self, times: np.ndarray, max_order: int = 0) -> list[np.ndarray]:
         """V(t) = γ(t)ᵀ Y(t) as vectors and its derivatives, each (M, 3) (left-reduced)."""
@@ -202,17 +276,38 @@ class NearlyCubicSpline:
         Rotation of length M, or ndarray, shape (M, 3)
             A single Rotation, or shape (3,), for a scalar `times` (as `RotationSpline`).
         """
-        if order not in (0, 1, 2):
-            raise ValueError(f"Expected `order` to be 0, 1 or 2, got {order!r}")
+        order = check_order(order)
         if frame not in ("body", "world"):
             raise ValueError(f'Expected `frame` to be "body" or "world", got {frame!r}')
+        t = np.ascontiguousarray(check_eval_times(times, self.times[0], self.times[-1]))
+        geodesic = self.geodesic
+        if order == 0:
+            quat = _kernels.evaluate_attitude(
+                t, self.times, self._lspline.values, self._lspline.m, self._a, geodesic.t_ref,
+                geodesic._start_quat, geodesic.rate, geodesic.frame, _PHI_ODD, _TERM_LIMITS,
+                SERIES_THRESHOLD,
+            )  # fmt: skip
+            return Rotation.from_quat(quat[0] if np.ndim(times) == 0 else quat)
+        value = _kernels.evaluate_rates(
+            t, self.times, self._lspline.values, self._lspline.m, self._a, geodesic.t_ref,
+            geodesic._start_quat, geodesic.rate, geodesic.frame, order, frame == "world",
+            _PHI_ODD, _PHI_V_EVEN, _TERM_LIMITS, SERIES_THRESHOLD,
+        )  # fmt: skip
+        # as scipy: a scalar time gives a single result
+        return value[0] if np.ndim(times) == 0 else value
+
+    def _evaluate_numpy(
+        self, times: np.ndarray, order: int = 0, frame: Literal["body", "world"] = "body"
+    ) -> np.ndarray:
+        """Numpy reference of `__call__` (the oracle of the compiled kernel in the tests).
+
+        Returns quaternions (M, 4) for order 0, else (M, 3).
+        """
         t = check_eval_times(times, self.times[0], self.times[-1])
         out = curve_from_offset(self.geodesic, t, self._lspline(t, order))
-        single = np.ndim(times) == 0  # as scipy: a scalar time gives a single result
         if order == 0:
-            return Rotation.from_quat(out[0][0] if single else out[0])
-        value = qapply(out[0], out[order]) if frame == "world" else out[order]
-        return value[0] if single else value
+            return out[0]
+        return qapply(out[0], out[order]) if frame == "world" else out[order]
 
     def energy(self, per_segment: bool = False) -> float | np.ndarray:
         """The paper's J = ∫ |∇ₜx′|² dt = ∫ |ω̇|² dt, by Gauss quadrature per interval.

@@ -4,7 +4,10 @@ Main entry points:
 
 * :func:`default_mapping`, :func:`load_mapping` — message set (DBC + TOML mapping);
   :func:`propose_mapping` — a mapping proposal for your own DBC (``nearcubic map``).
-* :func:`read_log`, :func:`decode_log` — log files through python-can (:data:`LOG_READERS`).
+* :func:`read_log`, :func:`decode_log` — log files (:data:`LOG_READERS`, ``.gz`` too): fast
+  compiled readers for the text formats with python-can's semantics, python-can's for BLF/MF4;
+  :func:`read_log_table` gives every flag and the line accounting, :func:`log_format` the
+  format of a path.
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
 * :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses.
 * :mod:`ingest.apriltag` — AprilTag camera poses from images and video (imports OpenCV, so it
@@ -21,7 +24,19 @@ from ._bus import BusReader, add_bus_arguments, bus_from_args, make_bus
 from ._crc import crc8, e2e_crc, e2e_crc_rows
 from ._decode import AccelerationSamples, Decoder, DecodeResult, decode_frames
 from ._frames import FrameBatch, ReadProblem
-from ._logs import LOG_READERS, LogFormat, iter_log, read_log, register_log_format
+from ._logs import (
+    LOG_COMPRESSIONS,
+    LOG_READERS,
+    MAX_TIMESTAMP_JUMP,
+    TIMESTAMP_WINDOW,
+    LogFormat,
+    LogTable,
+    iter_log,
+    log_format,
+    read_log,
+    read_log_table,
+    register_log_format,
+)
 from ._mapping import (
     DEFAULT_JOIN_MAX_AGE,
     DEFAULT_MAX_SKEW,
@@ -37,7 +52,17 @@ from ._mapping import (
 )
 from ._propose import SIGNAL_PATTERNS, Proposal, SignalPattern, propose_mapping
 from ._report import DecodeReport, Reason, RejectExample
-from .exceptions import BusError, IngestError, LogFormatError, LogReadError, MappingError
+from .exceptions import (
+    AprilTagConfigError,
+    AprilTagConfigTypeError,
+    AprilTagFileNotFoundError,
+    AprilTagReadError,
+    BusError,
+    IngestError,
+    LogFormatError,
+    LogReadError,
+    MappingError,
+)
 
 
 def decode_log(path: str | Path, mapping: Mapping | None = None) -> DecodeResult:
@@ -50,10 +75,17 @@ __all__ = [
     "DEFAULT_MAX_SKEW",
     "DEFAULT_NORM_TOLERANCE",
     "KINDS",
+    "LOG_COMPRESSIONS",
     "LOG_READERS",
     "SIGNAL_PATTERNS",
     "UNIT_SPELLINGS",
+    "MAX_TIMESTAMP_JUMP",
+    "TIMESTAMP_WINDOW",
     "AccelerationSamples",
+    "AprilTagConfigError",
+    "AprilTagConfigTypeError",
+    "AprilTagFileNotFoundError",
+    "AprilTagReadError",
     "BusError",
     "BusReader",
     "DecodeReport",
@@ -64,6 +96,7 @@ __all__ = [
     "LogFormat",
     "LogFormatError",
     "LogReadError",
+    "LogTable",
     "Mapping",
     "MappingError",
     "MessageMapping",
@@ -90,7 +123,9 @@ __all__ = [
     "load_mapping",
     "make_bus",
     "propose_mapping",
+    "log_format",
     "read_log",
+    "read_log_table",
     "register_log_format",
     "unit_scale",
 ]

@@ -120,13 +120,17 @@ def test_asc_fixture_exact_report():
     path = FILES / "corrupt.asc"
     r = decode_log(path).report
     r.check()
-    assert (r.read, r.n_decoded, r.n_rejected) == (11, 4, 7)
+    # 9 frames, 2 corrupt lines and 1 bus-statistics line (a non-data record, its own reason)
+    assert (r.read, r.n_decoded, r.n_rejected) == (12, 4, 8)
     p = str(path)
     assert sorted(str(e) for e in r.examples) == sorted(
         [
             f"{p}:9: (log): corrupt record: cannot parse Vector ASC record "
-            "(ValueError: invalid literal for int() with base 16: 'G0')",
-            f"{p}:10: (log): corrupt record: record skipped by python-can's ASCReader",
+            "(ValueError: invalid literal for int() with base 16: 'G0'): "
+            "'0.030000 1  101             Rx   d 8 E6 02 E8 03 30 F8 B8 G0'",
+            f"{p}:10: (log): corrupt record: not a Vector ASC record: '0.040000 1  1'",
+            f"{p}:15: (log): non-data record: bus statistics: "
+            "'0.090000 1  Statistic: D 0 R 0 XD 0 XR 0 E 0 O 0 B 0.00%'",
             f"{p}:11: IMU_RATE: wrong length: 3 bytes, DBC says 8",
             f"{p}:12: IMU_RATE: checksum failure: CRC 0x00, expected 0x35",
             f"{p}:13: IMU_RATE: counter jump: counter 1 -> 5 (3 frames lost)",
@@ -194,3 +198,28 @@ def test_unknown_suffix_and_missing_file(tmp_path):
 def test_suffix_is_case_insensitive(tmp_path):
     shutil.copy(FILES / "corrupt.log", tmp_path / "UPPER.LOG")
     assert len(read_log(tmp_path / "UPPER.LOG")) == 11
+
+
+def test_gz_logs_read_like_the_plain_file(tmp_path):
+    import gzip
+
+    plain = FILES / "corrupt.log"
+    gz = tmp_path / "corrupt.log.gz"
+    gz.write_bytes(gzip.compress(plain.read_bytes()))
+    a, b = read_log(plain), read_log(gz)
+    assert a.locations.tolist() == b.locations.tolist()
+    assert np.array_equal(a.data, b.data)
+    assert [p.location.replace(str(plain), "X") for p in a.problems] == [
+        p.location.replace(str(gz), "X") for p in b.problems
+    ]
+    # a broken .gz: what was readable is kept, the break is a counted problem
+    cut = tmp_path / "cut.log.gz"
+    cut.write_bytes(gz.read_bytes()[:-12])
+    got = read_log(cut)
+    assert got.problems[-1].detail.startswith("reading stopped: EOFError")
+    with pytest.raises(LogFormatError) as e:
+        read_log(tmp_path / "x.pcap.gz")
+    assert str(e.value) == (
+        f"no reader for log file '{tmp_path / 'x.pcap.gz'}': suffix '.pcap' is not one of "
+        ".asc, .blf, .csv, .log, .mf4, .trc (optionally followed by .gz)"
+    )

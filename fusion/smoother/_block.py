@@ -50,9 +50,10 @@ import numpy as np
 from scipy.linalg import cho_solve_banded, cholesky_banded
 from scipy.spatial.transform import Rotation
 
-from ._geodesic import Geodesic
-from ._quat import cross, qangle, qapply_inv, qconj, qexp, qmul
-from ._spline import NearlyCubicSpline, curve_from_offset, frame_coordinates
+from .._geodesic import Geodesic
+from .._quat import cross, qangle, qapply_inv, qconj, qexp, qlog, qmul
+from .._spline import NearlyCubicSpline, curve_from_offset, frame_coordinates
+from ._posterior import selected_inverse
 
 __all__ = [
     "BlockFit",
@@ -122,6 +123,11 @@ LAMBDA_DERIVATIVE_FACTOR = 2.0
 #: outlier. For Gaussian noise |r|/σ is χ₃-distributed: P(χ₃ > 5) ≈ 1.5e-5.
 OUTLIER_FLAG_SIGMA = 5.0
 
+#: A block flagging more than this fraction of its orientation samples as outliers failed:
+#: its attitude σ is raised to the RMS angle of its residuals (`fit_blocks`). Gaussian noise
+#: flags 1.5e-5, tag flips a few %.
+FAILED_BLOCK_FRACTION = 0.2
+
 #: Ridge added to the diagonal of each block's normal matrix, relative to that block's mean
 #: diagonal. A block whose samples do not pin down the penalty's null space (two attitude
 #: samples and a few gyro samples — a track cut short by lost frames) is otherwise singular, and
@@ -133,6 +139,11 @@ RIDGE_RELATIVE = 1e-10
 #: `_segsum` of (E, k) arrays: up to this many columns one bincount per column beats one
 #: bincount over an (E·k) index (measured 1.3× at k = 3; 0.6× at k = 9).
 SEGSUM_COLUMNS = 3
+
+#: Step (rad in z, rad/s in z′) of the forward differences that carry the posterior
+#: covariance of (z, z′) to the attitude and ω (`BlockFit.sigma`): z is O(0.1), so 1e-7 keeps
+#: the truncation error (~1e-8 relative) and the cancellation error (~1e-9) both negligible.
+SIGMA_JACOBIAN_STEP = 1e-7
 
 #: Third derivative of the uniform cubic B-spline basis (per unit u): constant per interval.
 _D3 = np.array([-1.0, 3.0, -3.0, 1.0])
@@ -174,13 +185,13 @@ class SampleBuffers:
     """Time-sorted samples a chunk of blocks indexes into (orientation sources merged).
 
     t, quat, index, source : orientation times (N,), quaternions (N, 4), sample ids (N,) and
-    source index (N,); source_sigma (S,) : σ (rad) per source. gyro_t, gyro_w : gyro times (G,)
+    source index (N,); sigma (N,) : σ (rad) per sample. gyro_t, gyro_w : gyro times (G,)
     and body rates (G, 3).
     """
 
     t: np.ndarray
     quat: np.ndarray
-    source_sigma: np.ndarray
+    sigma: np.ndarray
     index: np.ndarray
     source: np.ndarray
     gyro_t: np.ndarray
@@ -216,6 +227,9 @@ class BlockFit:
     n_orientation: int
     n_gyro: int
     iterations: int
+    #: (K + 1, 6) posterior 1σ of the attitude (3, rad) and ω (3, rad/s) at the knots
+    #: (`set_knot_sigma`, from `_knot_covariance`)
+    knot_sigma: np.ndarray = field(repr=False)
     outlier: np.ndarray = field(repr=False)  # (N,) bool, flagged samples
     gated: np.ndarray = field(repr=False)  # (N,) bool, beyond OUTLIER_GATE (weight 0)
     index: np.ndarray = field(repr=False)  # (N,) sample ids
@@ -240,6 +254,42 @@ class BlockFit:
         """Quaternions (M, 4), body ω (M, 3) and body α (M, 3) at `t` (M,)."""
         q, w, a = curve_from_offset(self.geodesic, t, self.z(t, 2))
         return q, w, a
+
+    def sigma(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior 1σ of the attitude (M, 3, rad, body-frame rotation vector of the error)
+        and of body ω (M, 3, rad/s) at `t` (M,): `knot_sigma` interpolated linearly (σ
+        varies on the scale of the block, far slower than the knot spacing)."""
+        k = self.knot_sigma.shape[0] - 1
+        x = np.clip((t - self.t0) / self.h, 0.0, k)
+        j = np.minimum(np.floor(x).astype(np.intp), k - 1)
+        f = (x - j)[:, None]
+        sd = (1 - f) * self.knot_sigma[j] + f * self.knot_sigma[j + 1]
+        return sd[:, :3], sd[:, 3:]
+
+    def set_knot_sigma(self, knot_cov: np.ndarray) -> None:
+        """`knot_sigma` from the (K + 1, 6, 6) covariance of (z, z′) at the knots.
+
+        Carried to the attitude and ω by the Jacobian of `curve_from_offset` (forward
+        differences of step `SIGMA_JACOBIAN_STEP`; the map is smooth, the step's error is
+        O(step · |V|)).
+        """
+        t = self.t0 + self.h * np.arange(knot_cov.shape[0])
+        n = t.size
+        z, z1 = self.z(t, 1)
+        # The estimate and its 6 perturbations in one call (7 stacked copies of the knots).
+        zz = np.tile(np.concatenate([z, z1], axis=1), (7, 1))
+        eps = SIGMA_JACOBIAN_STEP
+        for i in range(6):
+            zz[(i + 1) * n : (i + 2) * n, i] += eps
+        q, w = curve_from_offset(self.geodesic, np.tile(t, 7), [zz[:, :3], zz[:, 3:]])
+        q0, w0 = q[:n], w[:n]
+        jac = np.empty((n, 6, 6))
+        for i in range(6):
+            sl = slice((i + 1) * n, (i + 2) * n)
+            jac[:, :3, i] = qlog(qmul(qconj(q0), q[sl])) / eps
+            jac[:, 3:, i] = (w[sl] - w0) / eps
+        var = np.einsum("nij,njk,nik->ni", jac, knot_cov, jac)
+        self.knot_sigma = np.sqrt(np.maximum(var, 0.0))
 
 
 class _EntryGeodesic:
@@ -518,6 +568,94 @@ def _snap_band(layout: _Layout, h: np.ndarray, use: np.ndarray) -> np.ndarray:
     )
 
 
+@dataclass
+class _GyroEntries:
+    """The chunk's gyro entries (a sample in two overlapping blocks is two entries), (G, ·).
+
+    times, weight : t_j and 1/σ_g²; geodesic : each entry's block geodesic (`_EntryGeodesic`);
+    basis, dbasis : B-spline weights b_r(u_j) and derivatives d_r(u_j)/h (G, 4); coef0 : first
+    coefficient of the entry's interval; a : the block's normal-plane turn rate ω/2;
+    target : measured rates in frame coordinates minus ω e₁ (G, 3); rhs_index : flat rhs
+    positions of the (r, c) rows; cos_theta, sin_theta : R₁(θ_j) of the bias border.
+    """
+
+    times: np.ndarray
+    weight: np.ndarray
+    geodesic: _EntryGeodesic
+    basis: np.ndarray
+    dbasis: np.ndarray
+    coef0: np.ndarray
+    a: np.ndarray
+    target: np.ndarray
+    rhs_index: np.ndarray
+    cos_theta: np.ndarray | None = None
+    sin_theta: np.ndarray | None = None
+
+
+@dataclass
+class _System:
+    """The λ-independent normal equations of a chunk: data bands of z₁ (BANDWIDTH_1 + 1, K)
+    and of (z₂, z₃) (BANDWIDTH_23 + 1, 2K), the rhs (n,) and the bias rhs (B, 3) or None."""
+
+    band_1: np.ndarray
+    band_23: np.ndarray
+    rhs: np.ndarray
+    rhs_bias: np.ndarray | None
+
+
+def _band_get(z: np.ndarray, p: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """Entries Z[i, j] of a symmetric matrix in upper band storage (p + 1, n), |i − j| ≤ p."""
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    return z[p + lo - hi, hi]
+
+
+def _knot_covariance(factors: dict, lay: _Layout, n_int: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Posterior covariance of (z, z′) at every knot of the chunk, (Σ_b (K_b + 1), 6, 6).
+
+    The coefficients' covariance is A⁻¹ (the selected inverse of the final factors,
+    `fusion.smoother._posterior`), plus, with the bias border, the Schur term
+    (A⁻¹E) S⁻¹ (A⁻¹E)ᵀ of the bias's own uncertainty. z₁ and (z₂, z₃) are uncorrelated (the
+    systems decouple). At knot m of a block, z = Σ_r b_r(u) c_{j+r} and z′ = Σ_r d_r(u) c_{j+r}/h
+    with j = min(m, K − 1), u = m − j.
+    """
+    z1 = selected_inverse(factors["chol_1"])
+    z23 = selected_inverse(factors["chol_23"])
+    nk = n_int + 1
+    kb = np.repeat(np.arange(n_int.size), nk)
+    m = np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
+    j = np.minimum(m, n_int[kb] - 1)
+    u = (m - j).astype(float)
+    b, d, _ = _basis(u)
+    d = d / h[kb][:, None]
+    g = lay.cstart[kb] + j  # first coefficient of the interval
+    r = np.arange(4)
+    ci, cj = (g[:, None] + r)[:, :, None], (g[:, None] + r)[:, None, :]  # (N, 4, 1), (N, 1, 4)
+    c0 = _band_get(z1, BANDWIDTH_1, ci, cj)  # (N, 4, 4)
+    rows = (2 * (g[:, None] + r)[:, :, None] + np.arange(2)).reshape(-1, 8)  # (N, 8): (r, c)
+    c23 = _band_get(z23, BANDWIDTH_23, rows[:, :, None], rows[:, None, :])  # (N, 8, 8)
+    schur = factors.get("schur")
+    if schur is not None:
+        blk = lay.coef_blk[g]
+        e1 = factors["ainv_1"][g[:, None] + r]  # (N, 4)
+        c0 = c0 + e1[:, :, None] * e1[:, None, :] / schur[blk, 0, 0][:, None, None]
+        e23 = factors["ainv_23"][rows]  # (N, 8, 2)
+        s_inv = np.linalg.inv(schur[blk][:, 1:, 1:])  # (N, 2, 2)
+        c23 = c23 + np.einsum("nik,nkl,njl->nij", e23, s_inv, e23)
+    t0 = np.stack([b, d], axis=1)  # (N, 2, 4): rows z, z′ of one component
+    y0 = np.einsum("nar,nrs,nbs->nab", t0, c0, t0)  # (N, 2, 2)
+    # (z₂, z₃, z₂′, z₃′) from the 8 (r, c) coefficients.
+    t23 = np.zeros((u.size, 4, 8))
+    for c in range(2):
+        t23[:, c, c::2] = b
+        t23[:, 2 + c, c::2] = d
+    y23 = np.einsum("nar,nrs,nbs->nab", t23, c23, t23)  # (N, 4, 4)
+    out = np.zeros((u.size, 6, 6))
+    i0, i23 = np.array([0, 3]), np.array([1, 2, 4, 5])
+    out[:, i0[:, None], i0[None, :]] = y0
+    out[:, i23[:, None], i23[None, :]] = y23
+    return out
+
+
 def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.ndarray]:
     """Σ_r basis[:, r] coef[cb + r] for each basis (M, 4): list of (M, 3)."""
     c = np.take(coef, cb[:, None] + np.arange(4), axis=0)  # (M, 4, 3); 2× fancy indexing
@@ -552,7 +690,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     pos, blk = _segments(np.array([s.i0 for s in specs]), np.array([s.i1 for s in specs]))
     t = buf.t[pos]
     quat = buf.quat[pos]
-    sigma = buf.source_sigma[buf.source[pos]]
+    sigma = buf.sigma[pos]
     w0 = 1.0 / sigma**2
     n_o = np.bincount(blk, minlength=nb)
 
@@ -656,7 +794,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         cross_t = cross_g.reshape(-1, 4, 4).transpose(0, 2, 1).reshape(-1, 16)
         items += [(gdd, 0, 0), (diag, 1, 1), (diag, 2, 2), (cross_g, 1, 2), (cross_t, 2, 1)]
         rhs_idx_g = (3 * (cb_g[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
-        gyro = (tg, wg, geo_g, b_g, d_g, cb_g, ag, g_meas, rhs_idx_g)
+        gyro = _GyroEntries(tg, wg, geo_g, b_g, d_g, cb_g, ag, g_meas, rhs_idx_g)
         if with_bias:
             # ∂r/∂b = M_j = R₁(θ_j)ᵀ; border row (r, c) = Σ_j w_j (∂r_j/∂coef_{r,c})ᵀ M_j.
             theta = ag * (tg - t_ref[gblk])
@@ -674,7 +812,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             bval = np.concatenate([v.ravel() for _, _, v in parts])
             border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
-            gyro = (*gyro, cs, sn)
+            gyro.cos_theta, gyro.sin_theta = cs, sn
     base = lay.add(items) if items else np.zeros_like(pen_band)
     # The two decoupled systems (`_Layout.split_index`): z₁ rows 3k, (z₂, z₃) rows 3k + 1, 2.
     rows_1, rows_23 = 3 * np.arange(lay.n_coef_total), lay.rows_23
@@ -690,7 +828,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         wd_g = wg[:, None] * d_g
         wab_g = (wg * ag)[:, None] * b_g
         if border is not None:
-            cs_g, sn_g = gyro[9], gyro[10]
+            cs_g, sn_g = gyro.cos_theta, gyro.sin_theta
 
     def gyro_rhs(g: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Gyro terms of the rhs (n,) and bias rhs (B, 3) for targets g (G, 3) (linear in g).
@@ -730,9 +868,11 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 rhs -= rhs_c
                 if rhs_bias_c is not None:
                     rhs_bias = rhs_bias - rhs_bias_c
-        return (*lay.split(ab), rhs, rhs_bias)
+        return _System(*lay.split(ab), rhs, rhs_bias)
 
-    def solve(system: tuple, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    factors: dict = {}  # the last solve's factors (S = 1), for the posterior covariance
+
+    def solve(system: _System, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Coefficients (S, K, 3), biases (S, B, 3) and −2 log marginal likelihoods (S, B)
         up to a λ-independent constant, at per-block weights `lam` (S, B): S trial λ at once.
 
@@ -753,7 +893,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         along the diagonal and factored in one call per part, as the blocks of a chunk are
         (the λ search costs one call instead of S; each copy's arithmetic is its own).
         """
-        ab_1, ab_23, rhs, rhs_bias = system
+        ab_1, ab_23, rhs, rhs_bias = system.band_1, system.band_23, system.rhs, system.rhs_bias
         n_s = lam.shape[0]
         nbs = n_s * nb
         lam_f = lam.ravel()  # (S·B,): copy s, block b at s·B + b
@@ -781,6 +921,8 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             fit = _segsum(r_1 * x_1, sb_1, nbs) + _segsum(r_23 * x_23, sb_23, nbs)
             nll = logdet - fit - penalty_term
             x[:, :, 0], x[:, :, 1:] = x_1.reshape(n_s, -1), x_23.reshape(n_s, -1, 2)
+            if n_s == 1:
+                factors.update(chol_1=chol_1, chol_23=chol_23, schur=None)
             return x, np.zeros((n_s, nb, 3)), nll.reshape(n_s, nb)
         # The border's other entries are 0 (z₁ rows × bias 1, 2 and z₂, z₃ rows × bias 0).
         e_1, e_23 = np.tile(border_1, n_s), np.tile(border_23, (n_s, 1))
@@ -806,11 +948,15 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         )
         nll = logdet - fit - penalty_term
         x[:, :, 0], x[:, :, 1:] = x_1.reshape(n_s, -1), x_23.reshape(n_s, -1, 2)
+        if n_s == 1:
+            factors.update(
+                chol_1=chol_1, chol_23=chol_23, schur=schur, ainv_1=ainv_1, ainv_23=ainv_23
+            )
         return x, bias.reshape(n_s, nb, 3), nll.reshape(n_s, nb)
 
     lam_prior = lam.copy()  # grid centre: the settings' λ
 
-    def select(system: tuple, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    def select(system: _System, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """λ of blocks `sel` (bool, B): the evidence maximiser on a log grid around the
         settings' λ, refined by a parabola through the best grid point and its neighbours,
         times `LAMBDA_DERIVATIVE_FACTOR`; other blocks keep `lam`."""
@@ -864,7 +1010,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         Both are O(|z|²): no trigonometry, and no cancellation against ω e₁ (the results
         agree with the general formula to 1e-17 rad/s).
         """
-        _, _, geo_g, b_g, d_g, cb_g, ag = gyro[:7]
+        geo_g, b_g, d_g, cb_g, ag = gyro.geodesic, gyro.basis, gyro.dbasis, gyro.coef0, gyro.a
         z, z1 = _gather_z(coef, cb_g[sel], b_g[sel], d_g[sel])
         p, q, r = z[:, 0], z[:, 1], z[:, 2]
         a_s = ag[sel]
@@ -910,6 +1056,12 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             sel = np.flatnonzero(active[gblk])
             correction[sel] = gyro_correction(coef, sel)
 
+    if (iterations < iterations.max()).any():
+        # Blocks that froze early were last solved with the system they still have; the
+        # factors of the last solve are the other blocks'. One more solve gives every block
+        # its own (same coefficients; only the factors are kept).
+        solve(system, lam[None])
+    knot_cov = _knot_covariance(factors, lay, n_int, h)
     resid = orientation_residual(coef, np.arange(t.size))
     outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
     # µ over the samples kept as data: a flagged outlier says nothing about the geodesic.
@@ -937,6 +1089,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 int(n_o[b]),
                 int(n_g[b]),
                 int(iterations[b]),
+                np.empty((0, 6)),  # set below
                 outlier[sl],
                 gated[sl],
                 buf.index[pos[sl]],
@@ -944,6 +1097,16 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 t[sl],
             )
         )
+    # A block that flags a large part of its own samples failed (its chart does not fit the
+    # motion): its σ is at least the RMS angle of its residuals (a per-sample quality flag).
+    n_flag = np.bincount(blk, outlier, minlength=nb)
+    angle2 = np.bincount(blk, (resid * sigma) ** 2, minlength=nb)
+    for b, fit in enumerate(fits):
+        k0 = lay.cstart[b] - 2 * b  # the chunk's knot arrays hold K_b + 1 entries per block
+        fit.set_knot_sigma(knot_cov[k0 : k0 + n_int[b] + 1])
+        if n_o[b] and n_flag[b] > FAILED_BLOCK_FRACTION * n_o[b]:
+            floor = np.sqrt(angle2[b] / n_o[b] / 3.0)  # per axis
+            fit.knot_sigma[:, :3] = np.maximum(fit.knot_sigma[:, :3], floor)
     return fits
 
 
@@ -988,6 +1151,11 @@ class InterpolatedBlock:
     @property
     def outlier(self) -> np.ndarray:
         return np.zeros(self.index.size, dtype=bool)
+
+    def sigma(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """NaN (M, 3) twice: interpolation has no noise model, hence no σ."""
+        nan = np.full((t.size, 3), np.nan)
+        return nan, nan.copy()
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Quaternions (M, 4), body ω (M, 3) and body α (M, 3) at `t` (M,)."""

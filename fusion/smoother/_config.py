@@ -1,0 +1,140 @@
+"""Settings of the attitude smoother: defaults, validated configuration."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+__all__ = [
+    "CHUNK_BLOCKS",
+    "MEMORY_LIMIT_BYTES",
+    "check_memory",
+    "AUTO_PSD",
+    "DEFAULT_KNOT_SPACING",
+    "DEFAULT_PENALTY",
+    "MIN_TRACK_SAMPLES",
+    "SmootherConfig",
+    "positive",
+]
+
+#: λ = 1 / q with q the power spectral density of the white noise that drives the penalised
+#: derivative in the penalty's Bayesian reading: the smoothing spline is the posterior mean
+#: when the penalised derivative is white with PSD q and the samples have their stated σ
+#: (residuals are weighted by 1/σ²). q is a property of the vehicle's motion, not of the
+#: sensors: z″ ≈ α for ``penalty="acceleration"``, z‴ ≈ α̇ for ``"jerk"``, z⁗ ≈ α̈ for
+#: ``"snap"``. With ``smoothing="auto"`` these are only the centres of the per-block evidence
+#: search (`fusion.smoother._block.LAMBDA_GRID_STEP`); a number λ is used for every penalty.
+AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5, "snap": 1000.0}
+
+#: Default penalty: "auto" = snap in blocks with gyro samples, acceleration in blocks without.
+#: Measured (accuracy table, city/highway/aggressive, 3 seeds each, λ by evidence): with the
+#: gyro, snap (prior: α' Brownian) beats jerk on α and ω (the synthetic motion, road
+#: undulations and smooth manoeuvres, is smoother than a Brownian α) and beats the per-run
+#: tuned Savitzky–Golay α; without the gyro, acceleration keeps the lowest attitude error.
+DEFAULT_PENALTY = "auto"
+
+#: Default knot spacing (s) of the B-spline offset field. Measured (standard scenario, snap
+#: penalty, λ by evidence): 0.05 → 0.025 s lowers the α error on aggressive drives from 11.4
+#: to 8.4 °/s² (α is piecewise linear between knots) and changes city/highway by < 7 %;
+#: 0.1 s makes the city α error 1.5× worse than 0.05 s.
+DEFAULT_KNOT_SPACING = 0.025
+
+#: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
+#: peak memory grows ~3 MB per block; any chunking gives the same
+#: numbers because blocks are independent).
+CHUNK_BLOCKS = 8
+
+#: Working memory of a chunk solve per B-spline coefficient (3 per knot) of the chunk, bytes:
+#: the interleaved and split bands, the stacked λ-grid factorisations and their copies.
+#: Measured with tracemalloc (200 Hz, 2 s blocks): 3.2e3 B at 1 ms knots, 3.4e3 at 2.5 ms,
+#: more per coefficient at coarse knots where the samples dominate; rounded up.
+CHUNK_BYTES_PER_COEFFICIENT = 3.5e3
+#: Stored per coefficient of a solved block (float64), bytes.
+STORED_BYTES_PER_COEFFICIENT = 8.0
+
+#: Largest allocation the smoother plans for (bytes) before refusing the settings with a
+#: clear error instead of being killed by the OS (issue 10: ``knot_spacing=1e-6``).
+MEMORY_LIMIT_BYTES = 2 * 2**30
+
+#: Minimum orientation samples for a track to be estimated (a B-spline fit needs two
+#: distinct times; three keeps a one-off glitch from becoming a track).
+MIN_TRACK_SAMPLES = 3
+
+
+@dataclass(frozen=True)
+class SmootherConfig:
+    """Validated settings of `AttitudeSmoother` (see there)."""
+
+    window: float
+    overlap: float
+    smoothing: float | str | None
+    orientation_noise: Mapping[str, float]
+    gyro_noise: float
+    max_gap: float
+    robust: str | None
+    robust_scale: float
+    knot_spacing: float
+    estimate_bias: bool
+    penalty: str
+    #: Error model per orientation source (its ``sigma`` equals `orientation_noise`).
+    source_models: Mapping = None  # type: ignore[assignment]
+    #: The gyro's error model (``noise`` equals `gyro_noise`).
+    gyro_model: object = None
+    #: Solve the track-level slow states and correct the block inputs (with a gyro).
+    track_level: bool = True
+    #: Sources whose model the user declared (`sources=`); the others are defaults.
+    declared_sources: frozenset = frozenset()
+
+    @property
+    def step(self) -> float:
+        return self.window - self.overlap
+
+    @property
+    def lam(self) -> dict[str, float]:
+        """λ per penalty: 1/`AUTO_PSD` for "auto", else the given number for both."""
+        if self.smoothing is None:
+            return dict.fromkeys(AUTO_PSD, 0.0)
+        if self.smoothing == "auto":
+            return {k: 1.0 / q for k, q in AUTO_PSD.items()}
+        return dict.fromkeys(AUTO_PSD, float(self.smoothing))  # type: ignore[arg-type]
+
+
+def positive(name: str, value: object) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise TypeError(f"Expected `{name}` to be a number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"Expected `{name}` to be positive and finite, got {value!r}")
+    return v
+
+
+def check_memory(
+    window: float, overlap: float, max_gap: float, knot_spacing: float, span: float = 0.0
+) -> None:
+    """Refuse settings whose planned allocation exceeds `MEMORY_LIMIT_BYTES` (`ValueError`).
+
+    A chunk holds `CHUNK_BLOCKS` blocks of `window` seconds (one of them may be merged over a
+    gap of up to `max_gap`, see `fusion.smoother._engine.Engine`), 3 coefficients per knot;
+    a batch fit over `span` seconds stores every block's coefficients (span / step blocks).
+    """
+    step = window - overlap
+    longest = window + max_gap + overlap + step  # a block merged over a gap
+    per_chunk = 3.0 * ((CHUNK_BLOCKS - 1) * window + longest) / knot_spacing
+    need = CHUNK_BYTES_PER_COEFFICIENT * per_chunk
+    what = f"per chunk of {CHUNK_BLOCKS} blocks of {window} s"
+    budget = CHUNK_BYTES_PER_COEFFICIENT * 3.0 * ((CHUNK_BLOCKS - 1) * window + longest)
+    if span > 0:
+        stored_per_s = STORED_BYTES_PER_COEFFICIENT * 3.0 * (window / step)
+        if stored_per_s * span / knot_spacing > need:
+            need = stored_per_s * span / knot_spacing
+            what = f"to store the blocks of {span:.6g} s of data"
+            budget = stored_per_s * span
+    if need > MEMORY_LIMIT_BYTES:
+        raise ValueError(
+            f"Expected `knot_spacing` coarse enough for the memory limit, got {knot_spacing!r} "
+            f"s: it needs about {need / 2**30:.3g} GiB {what} (limit "
+            f"{MEMORY_LIMIT_BYTES / 2**30:.3g} GiB); use knot_spacing ≥ "
+            f"{budget / MEMORY_LIMIT_BYTES:.3g} s"
+        )

@@ -1,0 +1,1240 @@
+"""Track-level slow states: attitude, gyro bias and drifting-source offsets over one track.
+
+An error-state factor graph on a coarse node grid τ₀ < τ₁ < … < τ_{K−1} (spacing
+`DEFAULT_NODE_SPACING`), solved by Gauss–Newton as a block-tridiagonal linear least-squares
+problem; the maths is written out in ``docs/track.md``. Per node k the state is
+
+- the attitude R_k, perturbed in the world frame: R_k = exp(x_k) R̂_k (x_k ∈ R³),
+- the body-frame gyro bias b_k ∈ R³ (rad/s),
+- for each drifting source d an offset δ_{d,k} ∈ R³, a world-frame rotation vector:
+  R_meas = Rz(ψ_d) exp(δ) R_true exp(n), so δ_z is the heading error (beyond a constant
+  heading reference ψ_d, see `_recentre_heading`) and δ_x, δ_y the tilt error.
+
+Factors: gyro preintegration between consecutive nodes (bias = mean of the two node biases),
+bias random walk, per-source offset processes (heading random walk, tilt first-order
+Gauss–Markov), priors at the first node, and every orientation sample through the attitude
+at its time (the reference attitude propagated by the gyro from the node before it, the error
+state interpolated linearly between the nodes). Orientation samples are gated relative to the
+model (χ²(3) on the residual normalised by its predicted covariance). The solve returns the
+marginal covariance of every node (selected inversion), so σ is available at any time.
+
+Units at the API: physical units in `DriftModel` (deg, deg/√min, s), SI in `SourceModel` and
+`GyroModel` (rad, rad/s, rad/s/√s).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import gammaincinv
+
+from .._quat import qconj, qexp, qlog, qmul
+from ._track_kernels import (
+    accumulate,
+    assemble_intervals,
+    normalised_squared,
+    orientation_residuals,
+    preintegrate,
+    quat_chain,
+    solve_block_tridiagonal,
+)
+
+__all__ = [
+    "DEFAULT_GYRO_MODEL",
+    "DEFAULT_LAG",
+    "DEFAULT_MAX_ITERATIONS",
+    "DEFAULT_NODE_SPACING",
+    "DEFAULT_SOURCE_MODELS",
+    "GATE_PROBABILITY",
+    "GATE_THRESHOLD",
+    "HUBER_THRESHOLD",
+    "MAX_BRIDGE_SIGMA",
+    "MAX_GYRO_GAP",
+    "DriftModel",
+    "FixedLagTrackSolver",
+    "GyroGapError",
+    "GyroModel",
+    "SourceModel",
+    "TrackSolution",
+    "UnobservableHeadingWarning",
+    "gyro_gaps",
+    "solve_track",
+]
+
+logger = logging.getLogger(__name__)
+
+_DEG = math.pi / 180.0
+
+#: Node spacing (s). Measured (tests/bench/bench_track.py --spacing, drifting IMU 200 Hz +
+#: camera 30 Hz): 0.02, 0.05 and 0.1 s give the same attitude error within 2 % (the slow
+#: states are slow; the attitude between nodes comes from the gyro at full rate), while the
+#: cost of the node recursion scales with 1/spacing. 0.05 s keeps the first-order bias
+#: Jacobian and the linear interpolation of the error state exact to well below the noise.
+DEFAULT_NODE_SPACING = 0.05
+
+#: Longest gap (s) between gyro samples (or between the track's ends and the first/last gyro
+#: sample) that the gyro bridges. A longer gap leaves nodes without a motion model: the track
+#: must end there (`GyroGapError`), the engine decides where.
+MAX_GYRO_GAP = 0.1
+
+#: Default bridge limit (rad): an all-source gap is bridged by the gyro while the attitude
+#: σ added by bridging (any world axis) stays below this. Beyond it the engine ends the track.
+MAX_BRIDGE_SIGMA = 2.0 * _DEG
+
+#: Tail probability of the outlier gate: a good sample is rejected with this probability.
+GATE_PROBABILITY = 1e-4
+
+#: χ²(3) quantile at 1 − `GATE_PROBABILITY` (≈ 21.1, a 4.6σ radius): normalised squared
+#: residuals above it are outliers (weight 0) in the gate phase.
+GATE_THRESHOLD = float(2.0 * gammaincinv(1.5, 1.0 - GATE_PROBABILITY))
+
+#: Median of χ²(3) (≈ 2.366): the gate's reference for the observed residual scale.
+CHI2_3_MEDIAN = float(2.0 * gammaincinv(1.5, 0.5))
+
+#: A source whose median squared normalised residual exceeds this multiple of the χ²(3)
+#: median (its residuals are > √2 × its stated σ) is logged as a warning.
+GATE_SCALE_WARN = 2.0
+
+#: Huber threshold on the normalised residual norm (σ units) during the warm-up iterations,
+#: before the gate: bounds the pull of gross outliers (tag flips) on the first linearisations
+#: without discarding samples the initial guess merely fits badly.
+HUBER_THRESHOLD = 3.0
+
+#: Gauss–Newton iterations at most; typical convergence is 3–5 (warm-up + gate).
+DEFAULT_MAX_ITERATIONS = 8
+
+#: Warm-up (Huber) iterations at most before the hard gate takes over.
+HUBER_ITERATIONS = 2
+
+#: A drifting source's mean heading offset above this (rad) is moved into its exact
+#: heading reference during the warm-up (see `_recentre_heading`).
+HEADING_RECENTRE = 1.0 * _DEG
+
+#: Convergence: largest attitude correction (rad) of an iteration, with an unchanged mask
+#: (1e-5 rad = 0.0006°, two orders below the smallest σ of interest).
+STEP_TOLERANCE = 1e-5
+
+#: The warm-up ends early once an iteration moves the attitude less than this (rad).
+HUBER_SWITCH_STEP = 1e-4
+
+
+class UnobservableHeadingWarning(UserWarning):
+    """A drifting source's heading offset has no absolute reference in the track."""
+
+
+class GyroGapError(ValueError):
+    """The gyro has a gap longer than the bridge limit inside the track (see `gyro_gaps`)."""
+
+
+def _positive(name: str, value: object) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise TypeError(f"Expected `{name}` to be a number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"Expected `{name}` to be positive and finite, got {value!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class DriftModel:
+    """Slowly varying rotation offset of a drifting source (AHRS/INS attitude output).
+
+    Parameters
+    ----------
+    heading_random_walk_deg_per_sqrt_min : float
+        Heading offset random walk (deg/√min): the offset's heading component changes by
+        N(0, q²·Δt) over Δt minutes.
+    heading_initial_deg : float
+        1σ prior on the heading offset at the track start (deg).
+    tilt_sigma_deg : float
+        Stationary 1σ of the roll/pitch offset (deg), a first-order Gauss–Markov process.
+    tilt_time_constant_s : float
+        Its correlation time (s).
+    """
+
+    heading_random_walk_deg_per_sqrt_min: float
+    heading_initial_deg: float
+    tilt_sigma_deg: float
+    tilt_time_constant_s: float
+
+    def __post_init__(self) -> None:
+        for name in (
+            "heading_random_walk_deg_per_sqrt_min",
+            "heading_initial_deg",
+            "tilt_sigma_deg",
+            "tilt_time_constant_s",
+        ):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+
+    @property
+    def heading_psd(self) -> float:
+        """Heading random-walk variance rate (rad²/s)."""
+        return (self.heading_random_walk_deg_per_sqrt_min * _DEG) ** 2 / 60.0
+
+    @property
+    def heading_initial(self) -> float:
+        """Heading prior σ (rad)."""
+        return self.heading_initial_deg * _DEG
+
+    @property
+    def tilt_sigma(self) -> float:
+        """Tilt stationary σ (rad)."""
+        return self.tilt_sigma_deg * _DEG
+
+
+@dataclass(frozen=True)
+class SourceModel:
+    """Error model of one orientation source.
+
+    Parameters
+    ----------
+    sigma : float
+        White noise σ per axis (rad) of the source's rotation-vector error.
+    drift : DriftModel or None
+        ``None`` for an absolute source (e.g. an AprilTag camera); a `DriftModel` for a source
+        whose output carries a slowly varying offset (AHRS/INS attitude).
+    """
+
+    sigma: float
+    drift: DriftModel | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "sigma", _positive("sigma", self.sigma))
+        if self.drift is not None and not isinstance(self.drift, DriftModel):
+            raise TypeError(f"Expected `drift` to be a DriftModel or None, got {self.drift!r}")
+
+
+@dataclass(frozen=True)
+class GyroModel:
+    """Error model of the gyro.
+
+    Parameters
+    ----------
+    noise : float
+        White noise σ per axis (rad/s) of one sample (as `AttitudeSmoother`'s ``gyro_noise``).
+        The sample is held until the next one, so the angle noise over a hold h has variance
+        σ²·h² and the process has the white-noise density σ²·h (rad²/s).
+    bias_random_walk : float
+        Bias random walk (rad/s/√s): b changes by N(0, q²·Δt) over Δt seconds.
+    bias_initial : float
+        1σ prior on the bias at the track start (rad/s).
+    """
+
+    noise: float
+    bias_random_walk: float
+    bias_initial: float
+
+    def __post_init__(self) -> None:
+        for name in ("noise", "bias_random_walk", "bias_initial"):
+            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+
+
+#: Default source models per source kind (the one place these numbers live).
+#:
+#: camera: absolute, 1° per axis (AprilTag pose at a few metres; `AttitudeSmoother`'s default).
+#: imu: 0.1° white (the datasheet "resolution/noise" line of automotive/industrial AHRS such as
+#: Xsens MTi-3, VectorNav VN-100, Bosch BNO055) plus a drift model: heading random walk
+#: 0.5°/√min (the order of the in-run heading drift of a MEMS AHRS without a trustworthy
+#: magnetometer, ~0.5°/min, which over camera gaps of seconds to a minute is covered by a
+#: random walk of that size), 10° initial heading (magnetic heading near steel and motors is
+#: off by degrees to tens of degrees; datasheets quote 1–2° only in a clean field),
+#: tilt 2° stationary σ (datasheet dynamic roll/pitch accuracy 0.5–1°, several degrees in
+#: sustained vehicle turns where accelerometer levelling takes centripetal acceleration for
+#: gravity) with a 3 s time constant (the AHRS filter's levelling time constant, seconds).
+DEFAULT_SOURCE_MODELS: dict[str, SourceModel] = {
+    "camera": SourceModel(sigma=1.0 * _DEG, drift=None),
+    "imu": SourceModel(
+        sigma=0.1 * _DEG,
+        drift=DriftModel(
+            heading_random_walk_deg_per_sqrt_min=0.5,
+            heading_initial_deg=10.0,
+            tilt_sigma_deg=2.0,
+            tilt_time_constant_s=3.0,
+        ),
+    ),
+}
+
+#: Default gyro model: 0.01 rad/s per sample (`AttitudeSmoother`'s default), bias random walk
+#: 2e-4 rad/s/√s (a MEMS gyro's bias wanders by ~0.1°/s over minutes: 2e-4·√100 s ≈ 0.11°/s),
+#: initial bias 0.02 rad/s ≈ 1.1°/s (consumer/automotive MEMS turn-on bias, ±1–3°/s).
+DEFAULT_GYRO_MODEL = GyroModel(noise=0.01, bias_random_walk=2e-4, bias_initial=0.02)
+
+
+# --------------------------------------------------------------------------------------
+# small SO(3) helpers
+
+
+def _hat(v: np.ndarray) -> np.ndarray:
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack(
+        [np.stack([z, -w, y], -1), np.stack([w, z, -x], -1), np.stack([-y, x, z], -1)], -2
+    )
+
+
+def right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """J_r(φ) = I − (1 − cos θ)/θ² φ^ + (θ − sin θ)/θ³ φ^², (M, 3) → (M, 3, 3).
+
+    exp(φ + dφ) ≈ exp(φ) exp(J_r(φ) dφ).
+    """
+    theta2 = np.einsum("...i,...i->...", phi, phi)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-4
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / safe**3)
+    h = _hat(phi)
+    return np.eye(3) - a[..., None, None] * h + b[..., None, None] * (h @ h)
+
+
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (M, 3, 3) of unit quaternions (M, 4), scalar last."""
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# input validation and the node grid
+
+
+def gyro_gaps(
+    gyro_times: np.ndarray, start: float, end: float, max_gap: float = MAX_GYRO_GAP
+) -> np.ndarray:
+    """Stretches of [start, end] the gyro does not cover within `max_gap`, shape (J, 2).
+
+    A gap is two consecutive gyro samples more than `max_gap` apart (overlapping the span),
+    or a span end more than `max_gap` from the nearest gyro sample inside the span.
+    """
+    g = np.asarray(gyro_times, dtype=float)
+    if g.size == 0:
+        return np.array([[start, end]])
+    edges = np.concatenate([[min(start, g[0])], g, [max(end, g[-1])]])
+    lo, hi = edges[:-1], edges[1:]
+    # the virtual end points only count when they lie outside the sampled range
+    long = hi - lo > max_gap
+    long &= (hi > start) & (lo < end)
+    out = np.stack([np.maximum(lo[long], start), np.minimum(hi[long], end)], axis=1)
+    return out[out[:, 1] > out[:, 0]]
+
+
+def _node_grid(start: float, end: float, spacing: float) -> np.ndarray:
+    """Nodes start + k·spacing; the last interval is stretched to end exactly at `end`."""
+    intervals = max(1, round((end - start) / spacing))
+    tau = start + spacing * np.arange(intervals + 1)
+    tau[-1] = end
+    return tau
+
+
+def _as_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape, strict=False)
+    ):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"Expected `{name}` to have shape {want}, got {a.shape}")
+    bad = np.flatnonzero(~np.isfinite(a).all(axis=tuple(range(1, a.ndim))))
+    if bad.size:
+        raise ValueError(f"Expected `{name}` to be finite, got NaN/inf at index {bad[0]}")
+    return a
+
+
+def _sorted(name: str, t: np.ndarray, strict: bool) -> None:
+    step = np.diff(t)
+    bad = np.flatnonzero(step <= 0 if strict else step < 0)
+    if bad.size:
+        i = bad[0] + 1
+        how = "strictly increasing" if strict else "sorted"
+        raise ValueError(f"Expected `{name}` to be {how}, got {t[i]} after {t[i - 1]} at index {i}")
+
+
+# --------------------------------------------------------------------------------------
+# the problem
+
+
+@dataclass
+class _Gyro:
+    """Gyro segments: the gyro held piecewise constant, split at every node time."""
+
+    start: np.ndarray  # (S,) segment start times
+    length: np.ndarray  # (S,)
+    rate: np.ndarray  # (S, 3) raw gyro rate of the segment
+    interval: np.ndarray  # (S,) node interval of the segment
+    noise_var: np.ndarray  # (K-1,) per-axis variance of the preintegrated angle noise
+
+
+def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) -> _Gyro:
+    inside = g[(g > tau[0]) & (g < tau[-1])]
+    bp = np.union1d(tau, inside)
+    start, length = bp[:-1], np.diff(bp)
+    j = np.clip(np.searchsorted(g, start, side="right") - 1, 0, g.size - 1)
+    hold = np.diff(g)
+    typical = float(np.median(hold)) if hold.size else float(length.max())
+    hold = np.append(hold, typical)[j]
+    interval = np.clip(np.searchsorted(tau, start, side="right") - 1, 0, tau.size - 2)
+    # Held sample: angle noise over a segment of length l of a hold h is l·n, var σ²·l·h
+    # summed as a white process (density σ²·h), see GyroModel.
+    noise_var = sigma**2 * np.bincount(interval, length * hold, minlength=tau.size - 1)
+    return _Gyro(start, length, w[j], interval.astype(np.int64), noise_var)
+
+
+@dataclass
+class _Orientation:
+    """Orientation samples located on the node grid (fixed over the iterations)."""
+
+    quat: np.ndarray  # (N, 4) measured
+    source: np.ndarray  # (N,) int, index into `sources`
+    drift: np.ndarray  # (N,) int, index of the drifting source's offset, D for absolute
+    segment: np.ndarray  # (N,) gyro segment containing the sample
+    interval: np.ndarray  # (N,)
+    frac: np.ndarray  # (N,) w = (t − τ_k)/Δ_k
+    into: np.ndarray  # (N,) t − segment start
+    var: np.ndarray  # (N,) white σ² plus the gyro's within-interval bridge variance
+
+
+@dataclass
+class _State:
+    quat: np.ndarray  # (K, 4) node attitudes R̂_k
+    bias: np.ndarray  # (K, 3)
+    offset: np.ndarray  # (D + 1, K, 3); the last row stays zero (absolute sources)
+    heading_ref: np.ndarray  # (D + 1,) ψ_d, R_meas = Rz(ψ_d) exp(δ) R_true; last row 0
+
+
+def _preintegrate(gy: _Gyro, state: _State, n_nodes: int):
+    """Segment-start partial products and per-interval ΔR_k with the interval's bias."""
+    bias_int = 0.5 * (state.bias[:-1] + state.bias[1:])  # interval bias: mean of the nodes
+    before, dR = preintegrate(gy.rate, gy.length, gy.interval, bias_int, n_nodes - 1)
+    return before, dR, bias_int
+
+
+@dataclass
+class _Problem:
+    tau: np.ndarray
+    gyro: _Gyro
+    orient: _Orientation
+    sources: list[SourceModel]
+    drifting: list[int]  # source index of each offset block
+    gyro_model: GyroModel
+    prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, δ, info, grad, ψ)
+    present: list[int] = field(default_factory=list)  # sources with samples
+    names: list[str] = field(default_factory=list)  # source names for messages
+
+    @property
+    def n(self) -> int:
+        return 6 + 3 * len(self.drifting)
+
+    def reference(self, state: _State, before: np.ndarray, dR: np.ndarray, bias_int):
+        """Gyro residuals r_k (K-1, 3) and the orientation residuals e_i (N, 3).
+
+        r_k = log(ΔR_kᵀ R̂_kᵀ R̂_{k+1}) (body frame at τ_{k+1});
+        e_i = log(exp(−δ̂(t_i)) Rz(−ψ) R_meas,i R̂(t_i)ᵀ) (world frame), with the reference
+        R̂(t_i) = R̂_k P(t_i) exp(w_i r_k), P the partial gyro product from τ_k to t_i.
+        """
+        q = state.quat
+        r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
+        o, gy = self.orient, self.gyro
+        e, _ = orientation_residuals(
+            q, before, gy.rate, gy.interval, bias_int, r, state.offset, state.heading_ref,
+            o.quat, o.segment, o.frac, o.into, o.drift,
+        )  # fmt: skip
+        return r, e
+
+    def assemble(self, state, dR, r, e, weight, upto: int | None = None):
+        """Normal equations: diagonal (K, n, n), upper (K-1, n, n), gradient (K, n).
+
+        With `upto` = j, only the factors of intervals < j and the first-node priors, over
+        nodes 0…j (the part that marginalising nodes 0…j−1 eliminates, see
+        `FixedLagTrackSolver`).
+        """
+        n, m = self.n, self.tau.size - 1
+        upto = m if upto is None else upto
+        dt = np.diff(self.tau)
+        gm = self.gyro_model
+        # gyro: r ≈ r0 + M (x_{k+1} − x_k) − J_b (db_k + db_{k+1})/2, M = R̂_{k+1}ᵀ,
+        # J_b = −Δ_k J_r(log ΔR_k) (exact for a constant rate over the interval)
+        mt = _quat_matrix(state.quat[1:]).transpose(0, 2, 1)
+        jb = -dt[:, None, None] * right_jacobian(qlog(dR))
+        # offset processes per drifting source: δ_{k+1} − c δ_k ~ N(0, var)
+        D = len(self.drifting)
+        coef = np.ones((D, m, 3))
+        info = np.empty((D, m, 3))
+        for d, src in enumerate(self.drifting):
+            model = self.sources[src].drift
+            coef[d, :, :2] = np.exp(-dt / model.tilt_time_constant_s)[:, None]
+            tilt = model.tilt_sigma**2 * -np.expm1(-2 * dt / model.tilt_time_constant_s)
+            info[d, :, :2] = 1.0 / tilt[:, None]
+            info[d, :, 2] = 1.0 / (model.heading_psd * dt)
+        off = state.offset[:D]
+        res = off[:, 1:] - coef * off[:, :-1]
+        # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + dδ_s (see _local_jacobian)
+        o = self.orient
+        sums, v0, v1 = accumulate(
+            e, weight / o.var, o.frac, o.interval, o.source, m, len(self.sources)
+        )
+        source_drift = np.full(len(self.sources), -1, dtype=np.int64)
+        source_drift[self.drifting] = np.arange(D)
+        diag, upper, grad = assemble_intervals(
+            n, upto, mt, jb, r, 1.0 / self.gyro.noise_var,
+            state.bias[1:] - state.bias[:-1], 1.0 / (gm.bias_random_walk**2 * dt),
+            coef, res, info, sums, v0, v1, source_drift,
+        )  # fmt: skip
+        # priors at the first node
+        gm = self.gyro_model
+        if self.prior is None:
+            for a in range(3):
+                diag[0, 3 + a, 3 + a] += 1 / gm.bias_initial**2
+                grad[0, 3 + a] += state.bias[0, a] / gm.bias_initial**2
+            for d, s in enumerate(self.drifting):
+                model = self.sources[s].drift
+                for a in range(3):
+                    var = model.heading_initial**2 if a == 2 else model.tilt_sigma**2
+                    # the prior is on the whole heading offset ψ_d + δ_z
+                    total = state.offset[d, 0, a] + (state.heading_ref[d] if a == 2 else 0.0)
+                    diag[0, 6 + 3 * d + a, 6 + 3 * d + a] += 1 / var
+                    grad[0, 6 + 3 * d + a] += total / var
+        else:
+            pq, pb, poff, pinfo, pgrad, _ = self.prior
+            dz = np.concatenate(
+                [qlog(qmul(state.quat[0], qconj(pq))), state.bias[0] - pb]
+                + [state.offset[d, 0] - poff[d] for d in range(len(self.drifting))]
+            )
+            diag[0] += pinfo
+            grad[0] += pinfo @ dz - pgrad
+        return diag, upper, grad
+
+    def _local_jacobian(self, state: _State, s: int):
+        """E per interval (K-1, 3, c) and the node-local columns of (x, δ_s): e ≈ E (x, dδ).
+
+        E = [I, I] for a drifting source, not [I, J_r(δ̂)]: with the exact Jacobian,
+        Gauss–Newton reads the curvature of the heading null manifold (a world heading turn
+        rotates the tilt offsets, which the isotropic tilt prior does not penalise) as
+        information — measured on an IMU-only track: heading σ 2.7° instead of the prior's
+        10°. The residual itself is exact, so the fixed point moves by O(|δ̂|·|e|/2) only
+        (~0.005° at a 3° offset and 0.1° noise).
+        """
+        m = self.tau.size - 1
+        if s not in self.drifting:
+            return np.broadcast_to(np.eye(3), (m, 3, 3)), np.arange(3)
+        d = self.drifting.index(s)
+        emat = np.broadcast_to(np.hstack([np.eye(3), np.eye(3)]), (m, 3, 6))
+        return emat, np.r_[0:3, 6 + 3 * d : 9 + 3 * d]
+
+    def normalised_squared(self, state, e, cov, cov_next) -> np.ndarray:
+        """d²_i (N,): e_i normalised per axis by its predicted variance σ² + Var(u(t_i))."""
+        o = self.orient
+        m = self.tau.size - 1
+        parts = np.zeros((3, m, len(self.sources), 3))
+        for src in self.present:
+            emat, cols = self._local_jacobian(state, src)
+            for p, c in enumerate((cov[:-1], cov[1:], cov_next)):
+                c = c[:, cols[:, None], cols[None, :]]
+                parts[p, :, src] = np.einsum("kai,kaj->ka", emat @ c, emat)
+        return normalised_squared(e, o.var, o.frac, o.interval, o.source, *parts)
+
+
+# --------------------------------------------------------------------------------------
+# the result
+
+
+@dataclass(frozen=True)
+class TrackSolution:
+    """Solved slow states of one track; every method refuses times outside the track.
+
+    Attributes
+    ----------
+    node_times : (K,) node times τ_k (first and last orientation sample at the ends).
+    node_quat : (K, 4) node attitudes, scalar last.
+    node_bias : (K, 3) body-frame gyro bias (rad/s).
+    node_offset : (D, K, 3) offsets of the drifting sources (world-frame rotation vectors,
+        R_meas = exp(offset) R_true), in `drifting` order (rad).
+    node_cov : (K, n, n) marginal covariance of the node state [x, b, δ₁, …] (world-frame
+        attitude error x, rad; bias, rad/s; offsets, rad).
+    node_cov_next : (K-1, n, n) covariance between consecutive nodes.
+    drifting : source indices of the offset blocks.
+    inlier : (N,) bool, orientation samples that passed the gate.
+    normalised_residual : (N,) Mahalanobis norm of each sample's residual (σ units) under
+        its predicted covariance (sample σ² + marginal variance of the state at t_i).
+    iterations : Gauss–Newton iterations run.
+    gate_scale : (S,) per source, the factor (≥ 1) its gate radius was widened by because its
+        median residual exceeded the stated σ (1 = the model's gate; see `_gate`).
+    bridge_sigma_exceeded : (J, 2) time intervals inside all-source gaps where the attitude
+        σ added by gyro bridging exceeds `max_bridge_sigma` on some world axis.
+    unobservable_heading : source indices whose heading offset had no absolute reference.
+    """
+
+    node_times: np.ndarray
+    node_quat: np.ndarray
+    node_bias: np.ndarray
+    node_offset: np.ndarray
+    node_cov: np.ndarray
+    node_cov_next: np.ndarray
+    drifting: tuple[int, ...]
+    inlier: np.ndarray
+    normalised_residual: np.ndarray
+    iterations: int
+    gate_scale: np.ndarray
+    bridge_sigma_exceeded: np.ndarray
+    unobservable_heading: tuple[int, ...]
+    _gyro: _Gyro = field(repr=False)
+    _delta: np.ndarray = field(repr=False)  # (D, K, 3) offsets less the heading reference
+    _heading_ref: np.ndarray = field(repr=False)  # (D,)
+    _before: np.ndarray = field(repr=False)
+    _gyro_residual: np.ndarray = field(repr=False)
+    _bias_interval: np.ndarray = field(repr=False)
+
+    @property
+    def start(self) -> float:
+        return float(self.node_times[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.node_times[-1])
+
+    def _locate(self, t: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        if t.ndim != 1:
+            raise ValueError(f"Expected `t` to have shape (M,), got {t.shape}")
+        bad = np.flatnonzero(~((t >= self.start) & (t <= self.end)))
+        if bad.size:
+            i = bad[0]
+            raise ValueError(
+                f"Expected `t` inside the track [{self.start}, {self.end}], got {t[i]} at "
+                f"index {i} (no extrapolation)"
+            )
+        k = np.clip(
+            np.searchsorted(self.node_times, t, side="right") - 1, 0, self.node_times.size - 2
+        )
+        w = (t - self.node_times[k]) / (self.node_times[k + 1] - self.node_times[k])
+        return t, k, w
+
+    def attitude(self, t: object) -> np.ndarray:
+        """Attitude quaternions (M, 4) at times `t` (M,): gyro-propagated from the node before."""
+        t, k, w = self._locate(t)
+        gy = self._gyro
+        seg = np.clip(np.searchsorted(gy.start, t, side="right") - 1, 0, gy.start.size - 1)
+        part = qmul(
+            self._before[seg],
+            qexp(
+                (gy.rate[seg] - self._bias_interval[gy.interval[seg]])
+                * (t - gy.start[seg])[:, None]
+            ),
+        )
+        q = qmul(qmul(self.node_quat[k], part), qexp(w[:, None] * self._gyro_residual[k]))
+        return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+    def _interp_cov(self, k, w, cols) -> np.ndarray:
+        a = self.node_cov[k][:, cols[:, None], cols[None, :]]
+        b = self.node_cov[k + 1][:, cols[:, None], cols[None, :]]
+        c = self.node_cov_next[k][:, cols[:, None], cols[None, :]]
+        w = w[:, None, None]
+        return (1 - w) ** 2 * a + w**2 * b + w * (1 - w) * (c + c.transpose(0, 2, 1))
+
+    def attitude_covariance(self, t: object, frame: str = "world") -> np.ndarray:
+        """Attitude error covariance (M, 3, 3) at `t`, world frame (x = exp(e) x̂) or body."""
+        t, k, w = self._locate(t)
+        cov = self._interp_cov(k, w, np.arange(3))
+        bridge = self._gyro.noise_var[k] * w * (1 - w)  # gyro noise between the nodes
+        cov = cov + bridge[:, None, None] * np.eye(3)
+        if frame == "world":
+            return cov
+        if frame != "body":
+            raise ValueError(f'Expected `frame` to be "world" or "body", got {frame!r}')
+        r = _quat_matrix(self.attitude(t))
+        return r.transpose(0, 2, 1) @ cov @ r
+
+    def attitude_sigma(self, t: object, frame: str = "world") -> np.ndarray:
+        """1σ (M, 3) of the attitude error per axis (rad), world frame by default."""
+        return np.sqrt(np.diagonal(self.attitude_covariance(t, frame), axis1=1, axis2=2))
+
+    def bias(self, t: object) -> np.ndarray:
+        """Gyro bias (M, 3), body frame, rad/s, linear between nodes."""
+        _, k, w = self._locate(t)
+        return self.node_bias[k] * (1 - w[:, None]) + self.node_bias[k + 1] * w[:, None]
+
+    def bias_sigma(self, t: object) -> np.ndarray:
+        """1σ (M, 3) of the gyro bias (rad/s)."""
+        _, k, w = self._locate(t)
+        return np.sqrt(np.diagonal(self._interp_cov(k, w, np.arange(3, 6)), axis1=1, axis2=2))
+
+    def _drift_index(self, source: int) -> int:
+        if source not in self.drifting:
+            raise ValueError(
+                f"Expected `source` to be a drifting source {list(self.drifting)}, got {source}"
+            )
+        return self.drifting.index(source)
+
+    def offset(self, source: int, t: object) -> np.ndarray:
+        """Offset (M, 3) of drifting source `source`: the world-frame rotation vector of
+        Rz(ψ) exp(δ(t)), R_meas = offset · R_true (rad)."""
+        d = self._drift_index(source)
+        _, k, w = self._locate(t)
+        off = self._delta[d]
+        small = off[k] * (1 - w[:, None]) + off[k + 1] * w[:, None]
+        return _total_offset(small[None], self._heading_ref[d : d + 1])[0]
+
+    def offset_sigma(self, source: int, t: object) -> np.ndarray:
+        """1σ (M, 3) of the offset of drifting source `source` (rad)."""
+        d = self._drift_index(source)
+        _, k, w = self._locate(t)
+        cols = np.arange(6 + 3 * d, 9 + 3 * d)
+        return np.sqrt(np.diagonal(self._interp_cov(k, w, cols), axis1=1, axis2=2))
+
+    def correct_orientation(self, t: object, quats: np.ndarray, source: int) -> np.ndarray:
+        """offset(t)⁻¹ R_meas (M, 4): a drifting source's samples with the offset removed."""
+        q = np.asarray(quats, dtype=float)
+        return qmul(qexp(-self.offset(source, t)), q)
+
+    def correct_gyro(self, t: object, rates: np.ndarray) -> np.ndarray:
+        """ω − b̂(t) (M, 3)."""
+        return np.asarray(rates, dtype=float) - self.bias(t)
+
+
+# --------------------------------------------------------------------------------------
+# the solve
+
+
+def _initial_state(
+    problem: _Problem, t_or: np.ndarray, n_drift: int, anchor: np.ndarray | None = None
+) -> _State:
+    """Node attitudes from the nearest orientation sample (the densest source preferred),
+    gyro-propagated from the previous node where no sample is within half a spacing;
+    `anchor` fixes the first node (the fixed-lag prior's mean)."""
+    tau = problem.tau
+    o = problem.orient
+    K = tau.size
+    counts = np.bincount(o.source, minlength=len(problem.sources))
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (K, 1))
+    have = np.zeros(K, dtype=bool)
+    half = 0.5 * np.diff(tau).min()
+    if anchor is not None:
+        quat[0] = anchor
+        have[0] = True
+    for s in np.argsort(-counts, kind="stable"):
+        if counts[s] == 0:
+            continue
+        sel = np.flatnonzero(o.source == s)
+        ts = t_or[sel]
+        j = np.clip(np.searchsorted(ts, tau), 1, ts.size - 1) if ts.size > 1 else np.zeros(K, int)
+        if ts.size > 1:
+            j = np.where(np.abs(ts[j - 1] - tau) < np.abs(ts[j] - tau), j - 1, j)
+        near = (np.abs(ts[j] - tau) <= half) & ~have
+        quat[near] = o.quat[sel[j[near]]]
+        have |= near
+    state = _State(quat, np.zeros((K, 3)), np.zeros((n_drift + 1, K, 3)), np.zeros(n_drift + 1))
+    if not have.all():
+        _, dR, _ = _preintegrate(problem.gyro, state, K)
+        # chain: node k = anchor ⊗ ΔR ⋯ from the last node with a sample
+        reset = np.where(have[:-1], np.arange(K - 1), -1)
+        _, after = quat_chain(quat, dR, reset)
+        fill = np.flatnonzero(~have)
+        quat[fill] = after[fill - 1]
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    return state
+
+
+def _bridge_exceeded(tau: np.ndarray, interval: np.ndarray, cov: np.ndarray, limit: float):
+    """Stretches (J, 2) inside all-source gaps where bridging adds more than `limit` of σ.
+
+    A node is bridged when neither adjacent interval holds an orientation sample; a run of
+    bridged nodes is one gap, its reference variance the smaller of the two nodes bounding
+    it (per axis). Vectorised over nodes (sparse sources make many short gaps).
+    """
+    K = tau.size
+    count = np.bincount(interval, minlength=K - 1)
+    has = np.zeros(K, dtype=bool)
+    has[:-1] |= count > 0
+    has[1:] |= count > 0
+    bridged = ~has
+    if not bridged.any():
+        return np.zeros((0, 2))
+    edges = np.diff(np.r_[0, bridged.astype(np.int8), 0])
+    first, last = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    var = np.diagonal(cov[:, :3, :3], axis1=1, axis2=2)  # (K, 3)
+    ref = np.minimum(var[np.maximum(first - 1, 0)], var[np.minimum(last + 1, K - 1)])
+    run = np.cumsum(edges[:-1] == 1) - 1  # run index of each node (valid where bridged)
+    nodes = np.flatnonzero(bridged)
+    added = np.sqrt(np.maximum(var[nodes] - ref[run[nodes]], 0.0)).max(axis=1)
+    over = nodes[added > limit]
+    if over.size == 0:
+        return np.zeros((0, 2))
+    _, start = np.unique(run[over], return_index=True)
+    stop = np.r_[start[1:], over.size] - 1
+    return np.column_stack([tau[over[start]], tau[over[stop]]])
+
+
+def solve_track(
+    gyro_times: np.ndarray,
+    gyro_rates: np.ndarray,
+    orientation_times: np.ndarray,
+    orientation_quats: np.ndarray,
+    orientation_source: np.ndarray,
+    sources: Sequence[SourceModel],
+    gyro: GyroModel = DEFAULT_GYRO_MODEL,
+    *,
+    node_spacing: float = DEFAULT_NODE_SPACING,
+    robust: str | None = "gate",
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    max_gyro_gap: float = MAX_GYRO_GAP,
+    max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
+    source_names: Sequence[str] | None = None,
+    _prior: tuple | None = None,
+    _build_only: bool = False,
+    _start: float | None = None,
+) -> TrackSolution:
+    """Solve the slow states (attitude, gyro bias, drifting-source offsets) of one track.
+
+    Parameters
+    ----------
+    gyro_times : (G,) sorted, strictly increasing (s).
+    gyro_rates : (G, 3) body-frame angular rate (rad/s).
+    orientation_times : (N,) sorted (s), N ≥ 2, first < last; the track is their span.
+    orientation_quats : (N, 4) measured attitude (body → world), scalar last.
+    orientation_source : (N,) int index into `sources`.
+    sources : sequence of SourceModel.
+    gyro : GyroModel.
+    node_spacing : node spacing (s), default `DEFAULT_NODE_SPACING`.
+    robust : ``"gate"`` (default: `HUBER_ITERATIONS` Huber warm-up iterations, then the hard
+        χ²(3) gate at `GATE_THRESHOLD` relative to the model, iterated to a fixed mask) or
+        ``None`` (plain least squares, every sample an inlier).
+    max_iterations : Gauss–Newton iterations at most.
+    max_gyro_gap : longest gyro gap bridged (s), see `gyro_gaps`; longer raises GyroGapError.
+    max_bridge_sigma : bridge limit (rad) reported in `TrackSolution.bridge_sigma_exceeded`.
+    source_names : names of the sources for messages (default "source <i>").
+
+    Returns
+    -------
+    TrackSolution
+
+    Warns
+    -----
+    UnobservableHeadingWarning
+        Once, naming the drifting sources, when no absolute source has a sample in the track.
+    """
+    spacing = _positive("node_spacing", node_spacing)
+    max_bridge_sigma = _positive("max_bridge_sigma", max_bridge_sigma)
+    max_gyro_gap = _positive("max_gyro_gap", max_gyro_gap)
+    if robust not in ("gate", None):
+        raise ValueError(f'Expected `robust` to be "gate" or None, got {robust!r}')
+    sources = list(sources)
+    for i, s in enumerate(sources):
+        if not isinstance(s, SourceModel):
+            raise TypeError(f"Expected `sources[{i}]` to be a SourceModel, got {s!r}")
+    if not isinstance(gyro, GyroModel):
+        raise TypeError(f"Expected `gyro` to be a GyroModel, got {gyro!r}")
+    names = (
+        list(source_names)
+        if source_names is not None
+        else [f"source {i}" for i in range(len(sources))]
+    )
+    g = _as_array("gyro_times", gyro_times, (None,))
+    w = _as_array("gyro_rates", gyro_rates, (g.size, 3))
+    _sorted("gyro_times", g, strict=True)
+    t_or = _as_array("orientation_times", orientation_times, (None,))
+    q_or = _as_array("orientation_quats", orientation_quats, (t_or.size, 4))
+    src = np.asarray(orientation_source)
+    if src.shape != t_or.shape or not np.issubdtype(src.dtype, np.integer):
+        raise ValueError(
+            f"Expected `orientation_source` to be integers of shape {t_or.shape}, got "
+            f"{src.dtype} {src.shape}"
+        )
+    bad = np.flatnonzero((src < 0) | (src >= len(sources)))
+    if bad.size:
+        raise ValueError(
+            f"Expected `orientation_source` in [0, {len(sources)}), got {src[bad[0]]} at index "
+            f"{bad[0]}"
+        )
+    _sorted("orientation_times", t_or, strict=False)
+    if t_or.size < 2 or t_or[-1] <= t_or[0]:
+        raise ValueError("Expected at least two orientation samples at distinct times in the track")
+    norm = np.linalg.norm(q_or, axis=1)
+    bad = np.flatnonzero(np.abs(norm - 1) > 1e-6)
+    if bad.size:
+        raise ValueError(
+            f"Expected `orientation_quats` to be unit quaternions, got norm {norm[bad[0]]:.9g} at "
+            f"index {bad[0]}"
+        )
+    start, end = float(t_or[0]), float(t_or[-1])
+    if _start is not None:
+        start = float(_start)
+    gaps = gyro_gaps(g, start, end, max_gyro_gap)
+    if gaps.size:
+        raise GyroGapError(
+            f"Expected the gyro to cover the track [{start}, {end}] with gaps ≤ {max_gyro_gap} s, "
+            f"got {len(gaps)} gap(s), the first from {gaps[0, 0]} to {gaps[0, 1]}"
+        )
+
+    drifting = [i for i, s in enumerate(sources) if s.drift is not None]
+    absolute_present = any(sources[s].drift is None for s in np.unique(src))
+    unobservable = tuple(d for d in drifting if not absolute_present and np.any(src == d))
+    if unobservable and _prior is None:
+        warnings.warn(
+            UnobservableHeadingWarning(
+                "Heading offset of drifting source(s) "
+                + ", ".join(repr(names[d]) for d in unobservable)
+                + " is unobservable: no absolute source in the track; its σ is the prior's"
+            ),
+            stacklevel=2,
+        )
+
+    tau = _node_grid(start, end, spacing)
+    gy = _gyro_segments(tau, g, w, gyro.noise)
+    seg = np.clip(np.searchsorted(gy.start, t_or, side="right") - 1, 0, gy.start.size - 1)
+    k = gy.interval[seg]
+    frac = (t_or - tau[k]) / (tau[k + 1] - tau[k])
+    sigma = np.array([s.sigma for s in sources])[src]
+    drift_of = np.full(len(sources), len(drifting))
+    drift_of[drifting] = np.arange(len(drifting))
+    orient = _Orientation(
+        quat=q_or / norm[:, None],
+        source=src.astype(np.int64),
+        drift=drift_of[src],
+        segment=seg,
+        interval=k,
+        frac=frac,
+        into=t_or - gy.start[seg],
+        var=sigma**2 + gy.noise_var[k] * frac * (1 - frac),
+    )
+    present = [int(v) for v in np.unique(src)]
+    problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present, names)
+    state = _initial_state(problem, t_or, len(drifting), None if _prior is None else _prior[0])
+    if _prior is not None:
+        state.bias[:] = _prior[1]
+        state.offset[: len(drifting)] = _prior[2][:, None, :]
+        state.heading_ref[: len(drifting)] = _prior[5]
+    if _build_only:
+        return problem, state  # type: ignore[return-value]
+    return _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or)
+
+
+def _solve(diag, upper, rhs, want_cov: bool):
+    """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½.
+
+    The unknowns span many orders of magnitude of information (at 1 kHz the gyro factor
+    gives ~1e11 rad⁻², a tilt prior ~1e4; a bias prior of 1e-9 rad/s, used to switch the bias
+    off, 1e18): unscaled, rounding in the Schur complements can push a pivot below zero
+    although A is positive definite. The scaling costs O(K n²) and returns the same
+    solution, inverse blocks and last pivot in the original variables.
+    """
+    scale = 1.0 / np.sqrt(np.diagonal(diag, axis1=1, axis2=2))  # (K, n)
+    d_s = diag * scale[:, :, None] * scale[:, None, :]
+    u_s = upper * scale[:-1, :, None] * scale[1:, None, :]
+    status, x, cov, cov_next, pivot, pivot_rhs = solve_block_tridiagonal(
+        d_s, u_s, rhs * scale, want_cov
+    )
+    last = scale[-1]
+    x = x * scale
+    cov = cov * scale[:, :, None] * scale[:, None, :]
+    cov_next = cov_next * scale[:-1, :, None] * scale[1:, None, :]
+    return status, x, cov, cov_next, pivot / np.outer(last, last), pivot_rhs / last
+
+
+def _total_offset(delta: np.ndarray, heading_ref: np.ndarray) -> np.ndarray:
+    """Whole offsets log(Rz(ψ_d) exp(δ)) (D, M, 3) from the small parts δ (D, M, 3)."""
+    out = np.empty_like(delta)
+    for d in range(delta.shape[0]):
+        rz = np.array([0.0, 0.0, math.sin(0.5 * heading_ref[d]), math.cos(0.5 * heading_ref[d])])
+        out[d] = qlog(qmul(rz, qexp(delta[d])))
+    return out
+
+
+def _recentre_heading(problem: _Problem, state: _State) -> None:
+    """Move each drifting source's mean heading offset into its exact reference ψ_d.
+
+    An AHRS without magnetometer reports heading from its power-on direction: offsets of
+    tens of degrees or more. Kept in δ they would make the Jacobian I (see
+    `_Problem._local_jacobian`) a poor one and GN slow (a 90° offset left 3 % of the IMU
+    samples gated after 8 iterations); as an exact rotation Rz(ψ_d) they cost nothing and δ
+    stays a few degrees. Done in the warm-up only, so the fixed point has a fixed ψ_d.
+    """
+    if problem.prior is not None:
+        return  # the fixed-lag prior is expressed relative to the inherited ψ_d
+    for d in range(len(problem.drifting)):
+        c = float(state.offset[d, :, 2].mean())
+        if abs(c) > HEADING_RECENTRE:
+            state.heading_ref[d] += c
+            state.offset[d, :, 2] -= c
+
+
+def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inlier mask (N,) and per-source variance scale (S,) of the χ²(3) gate.
+
+    The threshold is `GATE_THRESHOLD` × max(1, median(d²) / median of χ²(3)) per source: with
+    the stated σ right the median term is ≈ 1 and the gate is the model's; a σ stated too
+    small (e.g. a datasheet figure for another unit) would otherwise reject good samples
+    wholesale (σ half the truth: 15 % at p = 1e-4). The median ignores up to half outliers.
+    """
+    src = problem.orient.source
+    scale = np.ones(len(problem.sources))
+    for s in problem.present:
+        sel = d2[src == s]
+        scale[s] = max(1.0, float(np.median(sel)) / CHI2_3_MEDIAN)
+    mask = d2 <= GATE_THRESHOLD * scale[src]
+    if not mask.any():
+        # nothing would anchor the attitude: say so rather than fail in the factorisation
+        raise ValueError(
+            f"Every orientation sample of the track [{problem.tau[0]}, {problem.tau[-1]}] "
+            f"failed the outlier gate (smallest normalised residual {np.sqrt(d2.min()):.3g}σ)"
+        )
+    return mask, scale
+
+
+def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or):
+    N = problem.orient.quat.shape[0]
+    names = problem.names
+    gate_scale = np.ones(len(problem.sources))
+    D = len(problem.drifting)
+    weight = np.ones(N)
+    inlier = np.ones(N, dtype=bool)
+    phase = "huber" if robust == "gate" else "plain"
+    it = 0
+    before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
+    r, e = problem.reference(state, before, dR, bias_int)
+    while True:
+        it += 1
+        diag, upper, grad = problem.assemble(state, dR, r, e, weight)
+        status, dz, cov, cov_next, _, _ = _solve(diag, upper, -grad, True)
+        if status >= 0:
+            raise np.linalg.LinAlgError(
+                f"Track system not positive definite at node {status} (t = {problem.tau[status]})"
+            )
+        state.quat = qmul(qexp(dz[:, :3]), state.quat)
+        state.quat /= np.linalg.norm(state.quat, axis=1, keepdims=True)
+        state.bias = state.bias + dz[:, 3:6]
+        state.offset[:D] += dz[:, 6:].reshape(dz.shape[0], D, 3).transpose(1, 0, 2)
+        step = float(np.abs(dz[:, :3]).max())
+        if phase == "huber" or (phase == "plain" and it <= HUBER_ITERATIONS):
+            _recentre_heading(problem, state)
+        logger.debug("iteration %d (%s): step %.3g rad", it, phase, step)
+        # residuals at the updated state (also the next linearisation), normalised by the
+        # predicted covariance of this solve
+        before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
+        r, e = problem.reference(state, before, dR, bias_int)
+        d2 = problem.normalised_squared(state, e, cov, cov_next)
+        converged = False
+        if phase == "plain":
+            converged = step < STEP_TOLERANCE
+        elif phase == "huber":
+            weight = np.minimum(1.0, HUBER_THRESHOLD / np.maximum(np.sqrt(d2), 1e-300))
+            if it >= HUBER_ITERATIONS or step < HUBER_SWITCH_STEP:
+                phase = "gate"
+                inlier, gate_scale = _gate(problem, d2)
+                weight = inlier.astype(float)
+        else:
+            new, gate_scale = _gate(problem, d2)
+            converged = np.array_equal(new, inlier) and step < STEP_TOLERANCE
+            inlier = new
+            weight = inlier.astype(float)
+        if converged or it >= max_iterations:
+            break
+    if not converged and step > 100 * STEP_TOLERANCE:
+        logger.warning(
+            "Track solve on [%.3f, %.3f] stopped after %d iterations with a last attitude "
+            "step of %.3g rad (not converged)", problem.tau[0], problem.tau[-1], it, step,
+        )  # fmt: skip
+    if robust == "gate":
+        for src, sc in enumerate(gate_scale):
+            if sc > GATE_SCALE_WARN:
+                logger.warning(
+                    "Orientation residuals of %r are %.2f× its stated σ (median); its gate "
+                    "was widened by that factor", names[src], math.sqrt(sc),
+                )  # fmt: skip
+    gy = problem.gyro
+    exceeded = _bridge_exceeded(problem.tau, problem.orient.interval, cov, max_bridge_sigma)
+    return TrackSolution(
+        node_times=problem.tau,
+        node_quat=state.quat,
+        node_bias=state.bias,
+        node_offset=_total_offset(state.offset[:D], state.heading_ref[:D]),
+        _delta=state.offset[:D].copy(),
+        _heading_ref=state.heading_ref[:D].copy(),
+        node_cov=cov,
+        node_cov_next=cov_next,
+        drifting=tuple(problem.drifting),
+        inlier=inlier,
+        normalised_residual=np.sqrt(d2),
+        iterations=it,
+        gate_scale=np.sqrt(gate_scale),
+        bridge_sigma_exceeded=exceeded,
+        unobservable_heading=unobservable,
+        _gyro=gy,
+        _before=before,
+        _gyro_residual=r,
+        _bias_interval=bias_int,
+    )
+
+
+#: Default lag of `FixedLagTrackSolver` (s): nodes older than this behind the newest
+#: orientation sample are marginalised. 30 s covers camera gaps of several seconds with the
+#: camera segments on both sides (the offsets are smoothed across a gap only within the lag).
+DEFAULT_LAG = 30.0
+
+
+class FixedLagTrackSolver:
+    """Streaming (fixed-lag) version of `solve_track` with bounded memory.
+
+    Samples are pushed in time order; `solution` solves the window [τ_m, newest orientation
+    sample] with a Gaussian prior on its first node τ_m that carries everything before it,
+    then marginalises the nodes older than `lag` behind the newest sample: the factors on
+    the intervals before the new first node are eliminated by the forward block recursion
+    (the Schur complement of the window's normal equations at the converged estimate), which
+    becomes the new prior, and the samples before it are dropped. The node grid is absolute
+    (first orientation sample + k·spacing), so the window's nodes are the batch's nodes.
+
+    With `lag` ≥ the track, nothing is marginalised and `solution` is `solve_track` on the
+    same data (identical numbers). With a shorter lag the window equals the batch solution
+    on the data so far up to the linearisation of the marginalised factors (they keep the
+    linearisation point they had when eliminated) and the frozen outlier decisions there.
+
+    Parameters
+    ----------
+    sources, gyro, node_spacing, robust, max_iterations, max_gyro_gap, max_bridge_sigma,
+    source_names : as `solve_track`.
+    lag : float
+        Window length kept behind the newest orientation sample (s), default `DEFAULT_LAG`.
+    """
+
+    def __init__(
+        self,
+        sources: Sequence[SourceModel],
+        gyro: GyroModel = DEFAULT_GYRO_MODEL,
+        *,
+        lag: float = DEFAULT_LAG,
+        node_spacing: float = DEFAULT_NODE_SPACING,
+        robust: str | None = "gate",
+        max_iterations: int = DEFAULT_MAX_ITERATIONS,
+        max_gyro_gap: float = MAX_GYRO_GAP,
+        max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
+        source_names: Sequence[str] | None = None,
+    ) -> None:
+        self.lag = _positive("lag", lag)
+        self.spacing = _positive("node_spacing", node_spacing)
+        self.sources = list(sources)
+        self.gyro = gyro
+        self._kw = dict(
+            node_spacing=self.spacing, robust=robust, max_iterations=max_iterations,
+            max_gyro_gap=max_gyro_gap, max_bridge_sigma=max_bridge_sigma,
+            source_names=source_names,
+        )  # fmt: skip
+        self._g = np.empty(0)
+        self._w = np.empty((0, 3))
+        self._t = np.empty(0)
+        self._q = np.empty((0, 4))
+        self._s = np.empty(0, dtype=np.int64)
+        self._start: float | None = None  # time of the window's first node
+        self._prior: tuple | None = None
+        self._warned = False
+        self.marginalised_nodes = 0
+
+    @property
+    def buffered(self) -> int:
+        """Samples held (gyro + orientation): bounded by (lag + push size) × rates."""
+        return self._g.size + self._t.size
+
+    def push(
+        self,
+        gyro_times: np.ndarray | None = None,
+        gyro_rates: np.ndarray | None = None,
+        orientation_times: np.ndarray | None = None,
+        orientation_quats: np.ndarray | None = None,
+        orientation_source: np.ndarray | None = None,
+    ) -> None:
+        """Append samples (each stream after everything pushed before, in time order)."""
+        if gyro_times is not None:
+            g = _as_array("gyro_times", gyro_times, (None,))
+            w = _as_array("gyro_rates", gyro_rates, (g.size, 3))
+            if g.size and self._g.size and g[0] <= self._g[-1]:
+                raise ValueError(
+                    f"Expected `gyro_times` after the last pushed {self._g[-1]}, got {g[0]}"
+                )
+            self._g = np.concatenate([self._g, g])
+            self._w = np.concatenate([self._w, w])
+        if orientation_times is not None:
+            t = _as_array("orientation_times", orientation_times, (None,))
+            q = _as_array("orientation_quats", orientation_quats, (t.size, 4))
+            s = np.asarray(orientation_source)
+            if t.size and self._t.size and t[0] < self._t[-1]:
+                raise ValueError(
+                    f"Expected `orientation_times` after the last pushed {self._t[-1]}, got {t[0]}"
+                )
+            self._t = np.concatenate([self._t, t])
+            self._q = np.concatenate([self._q, q])
+            self._s = np.concatenate([self._s, s.astype(np.int64)])
+
+    def solution(self) -> TrackSolution:
+        """Solve the current window, then marginalise what falls out of the lag."""
+        if self._t.size < 2 or self._t[-1] <= (
+            self._start if self._start is not None else self._t[0]
+        ):
+            raise ValueError("Expected at least two orientation samples at distinct times")
+        if self._start is None:
+            self._start = float(self._t[0])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UnobservableHeadingWarning)
+            problem, state = solve_track(
+                self._g, self._w, self._t, self._q, self._s, self.sources, self.gyro,
+                **self._kw, _prior=self._prior, _build_only=True, _start=self._start,
+            )  # fmt: skip
+        drifting = problem.drifting
+        absolute_seen = self._prior is not None and getattr(self, "_absolute_seen", False)
+        absolute_seen |= any(self.sources[s].drift is None for s in problem.present)
+        self._absolute_seen = absolute_seen
+        unobservable = () if absolute_seen else tuple(d for d in drifting if d in problem.present)
+        if unobservable and not self._warned:
+            for w in caught:
+                warnings.warn(w.message, stacklevel=2)
+            if not caught:
+                warnings.warn(
+                    UnobservableHeadingWarning(f"Heading offset of {unobservable} unobservable"),
+                    stacklevel=2,
+                )
+            self._warned = True
+        kw = self._kw
+        sol = _iterate(
+            problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
+            unobservable, self._t,
+        )  # fmt: skip
+        self._marginalise(problem, state, sol)
+        return sol
+
+    def _marginalise(self, problem: _Problem, state: _State, sol: TrackSolution) -> None:
+        tau = problem.tau
+        keep_from = float(self._t[-1]) - self.lag
+        j = int(np.searchsorted(tau, keep_from, side="right")) - 1
+        j = min(j, tau.size - 3)  # keep at least two intervals in the window
+        if j < 1:
+            return
+        weight = sol.inlier.astype(float)
+        before, dR, bias_int = _preintegrate(problem.gyro, state, tau.size)
+        r, e = problem.reference(state, before, dR, bias_int)
+        diag, upper, grad = problem.assemble(state, dR, r, e, weight, upto=j)
+        status, _, _, _, pivot, pivot_rhs = _solve(diag, upper, -grad, False)
+        if status >= 0:
+            raise np.linalg.LinAlgError(f"Marginalisation failed at node {status}")
+        D = len(problem.drifting)
+        self._prior = (
+            state.quat[j].copy(),
+            state.bias[j].copy(),
+            state.offset[:D, j].copy(),
+            0.5 * (pivot + pivot.T),
+            pivot_rhs.copy(),
+            state.heading_ref[:D].copy(),
+        )
+        self._start = float(tau[j])
+        self.marginalised_nodes += j
+        # keep the gyro sample holding at the new start, and the orientation samples after it
+        g0 = max(int(np.searchsorted(self._g, self._start, side="right")) - 1, 0)
+        self._g, self._w = self._g[g0:], self._w[g0:]
+        o0 = int(np.searchsorted(self._t, self._start, side="left"))
+        self._t, self._q, self._s = self._t[o0:], self._q[o0:], self._s[o0:]
