@@ -54,6 +54,13 @@ DECODER_LEAD_IN = 2.0
 SENSOR_TIME_SLACK = 1.0
 
 
+#: Why a log is one chunk with a track-level smoother (see `plan_log`).
+TRACK_LEVEL_WHOLE = (
+    "the smoother's track-level pass couples the whole track (track_level=True): one chunk "
+    "per log, exact; AttitudeSmoother(track_level=False) is block-local and can be chunked"
+)
+
+
 @dataclass(frozen=True)
 class LogPlan:
     """How one log is cut: owned ranges [bounds[c], bounds[c+1]) (first −inf, last inf).
@@ -106,7 +113,15 @@ def chunk_bounds(
 
 
 def plan_log(name: str, path: str, smoother: AttitudeSmoother, chunk_duration: float) -> LogPlan:
-    """Timestamps (one cheap pass) and chunk boundaries on the smoother's block grid."""
+    """Timestamps (one cheap pass) and chunk boundaries on the smoother's block grid.
+
+    A smoother with its track-level pass (``track_level=True``, the default) couples every
+    block of a track: its result is not block-local, so a log is one chunk (logs still run
+    in parallel); chunks need ``AttitudeSmoother(track_level=False)``.
+    """
+    if getattr(smoother.config, "track_level", False) and math.isfinite(chunk_duration):
+        t0, t1, how = log_time_range(path)
+        return LogPlan(name, str(path), t0, t1, how, (-math.inf, math.inf), TRACK_LEVEL_WHOLE)
     if not math.isfinite(chunk_duration):
         t0, t1, how = log_time_range(path)
         return LogPlan(name, str(path), t0, t1, how, (-math.inf, math.inf))

@@ -79,7 +79,9 @@ def client():
 @pytest.fixture(scope="module")
 def setup():
     mapping = default_mapping()
-    opts = pipeline.smoother_options()
+    # block-local smoother: chunks are exact (the default track-level pass makes a log one
+    # chunk: test_track_level_smoother_is_one_chunk_per_log)
+    opts = {**pipeline.smoother_options(), "track_level": False}
     return mapping, opts, AttitudeSmoother(**opts)
 
 
@@ -258,4 +260,16 @@ def test_gaps_across_chunk_boundaries_keep_serial_tracks(logs, setup, tmp_path):
     )
     want, run = _serial(path, mapping, opts)
     assert len(run.result.tracks) == 3 and s.logs[0].chunks >= 4
+    _check_equal(_estimates(tmp_path / "o", s.logs[0].name), want)
+
+
+def test_track_level_smoother_is_one_chunk_per_log(logs, tmp_path):
+    """The default smoother couples a whole track: one chunk per log, equal to serial."""
+    mapping, opts = default_mapping(), pipeline.smoother_options()
+    s = fleet.run_serial(
+        [logs["long"]], mapping=mapping, smoother=AttitudeSmoother(**opts),
+        output=tmp_path / "o", chunk_duration=CHUNK,
+    )  # fmt: skip
+    assert s.ok and s.logs[0].chunks == 1
+    want, _ = _serial(logs["long"], mapping, opts)
     _check_equal(_estimates(tmp_path / "o", s.logs[0].name), want)

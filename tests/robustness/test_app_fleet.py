@@ -81,8 +81,17 @@ def hostile(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def setup():
+    """The default (track-level) smoother: one exact chunk per log."""
     mapping = default_mapping()
     opts = pipeline.smoother_options()
+    return mapping, opts, AttitudeSmoother(**opts)
+
+
+@pytest.fixture(scope="module")
+def local_setup():
+    """A block-local smoother (track_level=False): logs are cut into chunks."""
+    mapping = default_mapping()
+    opts = {**pipeline.smoother_options(), "track_level": False}
     return mapping, opts, AttitudeSmoother(**opts)
 
 
@@ -144,12 +153,12 @@ def test_hostile_timestamps_chunked_equal_serial(hostile, client, setup, tmp_pat
     for p in (hostile[which], hostile["good"]):
         _check_equal_to_serial(s, out, p, mapping, opts)
     bad = next(x for x in s.logs if x.path == str(hostile[which]))
-    # chunks only where frames are: a handful, not (1e30 − 0) / 6 s
-    assert bad.chunks <= math.ceil(30.0 / CHUNK) + 2
+    assert bad.chunks == 1  # the track-level smoother: one exact chunk
 
 
-def test_plans_of_hostile_logs(hostile, setup):
-    _, _, smoother = setup
+def test_plans_of_hostile_logs(hostile, local_setup):
+    """Chunks only where frames are: a handful, not (1e30 − 0) / 6 s."""
+    _, _, smoother = local_setup
     for which in ("last_1e30", "unix"):
         plan = _fleet_tasks.plan_log(which, str(hostile[which]), smoother, CHUNK)
         assert 2 <= plan.n_chunks <= 8 and plan.why_whole == ""
@@ -191,8 +200,8 @@ def _kill_after_writes(out: Path, victims: list[int], client, done: threading.Ev
 
 
 @pytest.mark.parametrize("n_workers", [1, 2], ids=["only-worker", "both-one-after-the-other"])
-def test_killed_workers_are_replaced_and_tasks_retried(hostile, setup, tmp_path, n_workers):
-    mapping, opts, smoother = setup
+def test_killed_workers_are_replaced_and_tasks_retried(hostile, local_setup, tmp_path, n_workers):
+    mapping, opts, smoother = local_setup
     cluster, client = _cluster(n_workers)
     try:
         victims = sorted(client.run(os.getpid).values())
