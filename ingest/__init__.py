@@ -26,12 +26,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._atomic import atomic_path, atomic_write
 from ._bits import SignalLayout, extract_physical, extract_raw
 from ._bus import (
     DEFAULT_RECEIVE_BUFFER,
     BusReader,
     add_bus_arguments,
     bus_from_args,
+    make_bus,
     receive_drops,
     set_receive_buffer,
 )
@@ -136,6 +138,8 @@ __all__ = [
     "SignalLayout",
     "SignalPattern",
     "add_bus_arguments",
+    "atomic_path",
+    "atomic_write",
     "bus_from_args",
     "crc8",
     "decode_frames",
@@ -153,6 +157,7 @@ __all__ = [
     "load_dbc",
     "load_mapping",
     "merge_batches",
+    "make_bus",
     "propose_mapping",
     "log_format",
     "read_log",

@@ -24,19 +24,23 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import uuid
-from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
-from ingest import Decoder, DecodeReport, DecodeResult, Mapping
+from ingest import Decoder, DecodeReport, DecodeResult, Mapping, atomic_write, schema
 from nearcubic import pipeline
 
-from ._fleet_read import log_time_range, problem_position, read_window, split_batch
+from ._fleet_read import (
+    STREAM_STOP_SLACK,
+    log_time_range,
+    problem_position,
+    read_window,
+    scan_timestamps,
+    split_batch,
+)
 
 log = logging.getLogger(__name__)
 
@@ -48,13 +52,20 @@ DECODER_LEAD_IN = 2.0
 #: this (s) for chunking to be exact; checked per chunk (an error names the offending gap).
 SENSOR_TIME_SLACK = 1.0
 
-ESTIMATE_COLUMNS = ("t", "track", "qx", "qy", "qz", "qw", "wx", "wy", "wz", "ax", "ay", "az")
-ESTIMATE_COLUMNS += ("bx", "by", "bz")
+
+#: Why a log is one chunk with a track-level smoother (see `plan_log`).
+TRACK_LEVEL_WHOLE = (
+    "the smoother's track-level pass couples the whole track (track_level=True): one chunk "
+    "per log, exact; AttitudeSmoother(track_level=False) is block-local and can be chunked"
+)
 
 
 @dataclass(frozen=True)
 class LogPlan:
-    """How one log is cut: owned ranges [bounds[c], bounds[c+1]) (first −inf, last inf)."""
+    """How one log is cut: owned ranges [bounds[c], bounds[c+1]) (first −inf, last inf).
+
+    `why_whole` says why a log longer than a chunk is one chunk (``""`` otherwise).
+    """
 
     name: str
     path: str
@@ -62,25 +73,67 @@ class LogPlan:
     t_last: float
     range_method: str
     bounds: tuple[float, ...]
+    why_whole: str = ""
 
     @property
     def n_chunks(self) -> int:
         return len(self.bounds) - 1
 
 
+def chunk_bounds(
+    times: np.ndarray, step: float, chunk_duration: float, max_disorder: float
+) -> tuple[tuple[float, ...], str]:
+    """Chunk boundaries on the block grid where frames are, and why there is one chunk.
+
+    Boundaries are multiples of ``per · step`` (``per`` blocks per chunk) at which a frame
+    exists: chunks hold data, however the timestamps spread (a first frame at 0 s and the
+    rest at Unix time gives two chunks, not 10⁷; a last frame at 1e30 s one more), so the
+    number of chunks never exceeds the number of frames. Frames out of order by more than
+    `max_disorder` (s) cannot be cut exactly: then the log is one chunk, as serial.
+    """
+    whole = (-math.inf, math.inf)
+    finite = times[np.isfinite(times)]
+    if finite.size < 2 or not math.isfinite(chunk_duration):
+        return whole, ""
+    if finite.max() - finite.min() <= chunk_duration:  # short: one chunk, whatever the order
+        return whole, ""
+    back = np.maximum.accumulate(finite)[:-1] - finite[1:]
+    worst = float(back.max())
+    if worst > max_disorder:
+        i = int(np.argmax(back)) + 1
+        return whole, (
+            f"timestamps out of order by {worst:.6g} s (frame {i}: {finite[i]} after "
+            f"{np.maximum.accumulate(finite)[i - 1]}): cannot be cut exactly, one chunk"
+        )
+    length = max(1, round(chunk_duration / step)) * step
+    index = np.unique(np.floor(finite / length))
+    inner = tuple(float(k * length) for k in index[1:])
+    return (-math.inf, *inner, math.inf), ""
+
+
 def plan_log(name: str, path: str, smoother: AttitudeSmoother, chunk_duration: float) -> LogPlan:
-    """Time range (cheap, approximate) and chunk boundaries on the smoother's block grid."""
-    t0, t1, how = log_time_range(path)
-    step = smoother.config.step
-    inner: list[float] = []
-    if math.isfinite(t0) and math.isfinite(t1) and t1 - t0 > chunk_duration:
-        per = max(1, round(chunk_duration / step))  # blocks per chunk
-        k0 = math.floor(t0 / step)
-        k = k0 + per
-        while k * step < t1:
-            inner.append(k * step)
-            k += per
-    return LogPlan(name, str(path), t0, t1, how, (-math.inf, *inner, math.inf))
+    """Timestamps (one cheap pass) and chunk boundaries on the smoother's block grid.
+
+    A smoother with its track-level pass (``track_level=True``, the default) couples every
+    block of a track: its result is not block-local, so a log is one chunk (logs still run
+    in parallel); chunks need ``AttitudeSmoother(track_level=False)``.
+    """
+    if getattr(smoother.config, "track_level", False) and math.isfinite(chunk_duration):
+        t0, t1, how = log_time_range(path)
+        return LogPlan(name, str(path), t0, t1, how, (-math.inf, math.inf), TRACK_LEVEL_WHOLE)
+    if not math.isfinite(chunk_duration):
+        t0, t1, how = log_time_range(path)
+        return LogPlan(name, str(path), t0, t1, how, (-math.inf, math.inf))
+    times, how = scan_timestamps(path)
+    # candump windows are found by bisection (needs order); streaming readers read on
+    # STREAM_STOP_SLACK past a window's end, which tolerates that much disorder.
+    disorder = 0.0 if Path(path).suffix.lower() == ".log" else STREAM_STOP_SLACK / 2
+    bounds, why = chunk_bounds(times, smoother.config.step, chunk_duration, disorder)
+    if why:
+        log.warning("log %s: %s", path, why)
+    finite = times[np.isfinite(times)]
+    t0, t1 = (float(finite.min()), float(finite.max())) if finite.size else (math.nan, math.nan)
+    return LogPlan(name, str(path), t0, t1, how, bounds, why)
 
 
 @dataclass
@@ -238,13 +291,15 @@ def assign_tracks(metas: list[ChunkMeta]) -> list[list[int]]:
     return out
 
 
-def _atomic_parquet(table, path: Path) -> None:
+def atomic_parquet(table, path: Path) -> None:
+    """Write a pyarrow table with :func:`ingest.atomic_write` (hidden temporary, fsync,
+    rename): readers see the old file or the new one, never half; a retried task rewrites
+    the same name."""
     import pyarrow.parquet as pq
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)  # atomic on POSIX: readers see the old file or the new, never half
+    with atomic_write(path, "wb") as f:
+        pq.write_table(table, f)
 
 
 def part_name(chunk: int) -> str:
@@ -266,11 +321,15 @@ def write_chunk(cr: ChunkResult, track_ids: list[int], output: str) -> ChunkMeta
         lut = np.full(len(cr.result.tracks), -1, dtype=np.int32)
         for k, j in cr.local_to_own.items():
             lut[k] = track_ids[j]
-        cols = {n: table[n] for n in ESTIMATE_COLUMNS}
+        cols = schema.to_table(table)  # nearcubic.schema: the names and units of -o files
         cols["track"] = lut[local]
     else:
-        cols = {n: np.empty(0, dtype=np.int32 if n == "track" else float) for n in ESTIMATE_COLUMNS}
-    _atomic_parquet(pa.table(cols), root / "estimates" / part / name)
+        fields = cr.result.to_structured([]).dtype.names if cr.result is not None else None
+        cols = {
+            n: np.empty(0, dtype=np.int32 if n == "track" else float)
+            for n in schema.column_names(fields)
+        }
+    atomic_parquet(pa.table(cols), root / "estimates" / part / name)
     blocks = []
     if cr.result is not None:
         lo, hi = meta.own
@@ -287,7 +346,7 @@ def write_chunk(cr: ChunkResult, track_ids: list[int], output: str) -> ChunkMeta
         "outliers": np.array([int(np.sum(b.outlier)) for b in blocks], dtype=np.int64),
         "iterations": np.array([b.iterations for b in blocks], dtype=np.int64),
     }
-    _atomic_parquet(pa.table(bt), root / "blocks" / part / name)
+    atomic_parquet(pa.table(bt), root / "blocks" / part / name)
     rep = meta.report
     rows = [("decoded", m, "", n) for m, n in sorted(rep.decoded.items())]
     rows += [("rejected", m, str(r), n) for (m, r), n in sorted(rep.rejected.items())]
@@ -308,7 +367,7 @@ def write_chunk(cr: ChunkResult, track_ids: list[int], output: str) -> ChunkMeta
             for r in rows
         ],
     }
-    _atomic_parquet(pa.table(dt, schema=_decode_schema()), root / "decode" / part / name)
+    atomic_parquet(pa.table(dt, schema=_decode_schema()), root / "decode" / part / name)
     return meta
 
 
@@ -326,7 +385,3 @@ def merge_reports(metas: list[ChunkMeta]) -> DecodeReport:
     for m in metas:
         out.merge(m.report)
     return out
-
-
-def by_reason(report: DecodeReport) -> Counter:
-    return report.by_reason()

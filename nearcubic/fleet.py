@@ -14,7 +14,7 @@ Work units
 
 Output (one Parquet dataset, hive-partitioned by log)::
 
-    OUTPUT/estimates/log=<name>/chunk-00000.parquet  t, track, q{x,y,z,w}, w*, a*, b*
+    OUTPUT/estimates/log=<name>/chunk-00000.parquet  columns of nearcubic.schema (t_s, …)
     OUTPUT/blocks/log=<name>/chunk-00000.parquet     per-block diagnostics
     OUTPUT/decode/log=<name>/chunk-00000.parquet     decode counts (kind, message, reason)
     OUTPUT/summary.parquet                           one row per log (status, error, ...)
@@ -31,13 +31,15 @@ Failures
 
 from __future__ import annotations
 
-import argparse
+import functools
 import logging
 import math
 import os
 import re
 import shutil
+import sys
 import time
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,8 +55,6 @@ __all__ = [
     "DEFAULT_CHUNK_DURATION",
     "FleetSummary",
     "LogSummary",
-    "add_fleet_arguments",
-    "fleet_requested",
     "run_fleet",
     "run_serial",
 ]
@@ -64,10 +64,30 @@ log = logging.getLogger(__name__)
 #: The pip extra that brings Dask and pyarrow.
 DASK_EXTRA = "nearcubic[dask]"
 
+#: Retry policy. A task that raises is run again `TASK_RETRIES` more times (dask's
+#: ``retries=``: a transient read error of a shared file system; a bad log fails the same way
+#: again and fails alone). A task whose worker died (killed, OOM) is rescheduled on another or
+#: restarted worker by the scheduler up to `WORKER_LOSS_RETRIES` times (dask's
+#: ``distributed.scheduler.allowed-failures``, set on the LocalCluster this module starts;
+#: a scheduler given by address keeps its own setting). Inputs (mapping, smoother) are tasks,
+#: not scattered data, so the scheduler recomputes them when every worker holding them died.
+TASK_RETRIES = 1
+WORKER_LOSS_RETRIES = 3
+
 #: Owned seconds per chunk of a long log. 300 s of 200 Hz IMU + camera + gyro smooths in
 #: about 1.5 s here: long enough that the padding (≈ 2 windows) and task overhead are a few
 #: per cent, short enough to spread one hour over many workers.
 DEFAULT_CHUNK_DURATION = 300.0
+
+
+def _require_pyarrow() -> None:
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        raise ModuleNotFoundError(
+            "writing a Parquet dataset needs pyarrow, which is not installed: "
+            f"pip install '{DASK_EXTRA}' (or 'nearcubic[parquet]')"
+        ) from None
 
 
 def _require_dask():
@@ -165,7 +185,7 @@ class FleetSummary:
         for r in Reason:
             cols[f"rejected_{r.name.lower()}"] = []
         for src in sources:
-            for what in ("samples", "outliers", "rms_rad"):
+            for what in ("samples", "outliers", "rms_deg"):
                 cols[f"{src}_{what}"] = []
         for s in self.logs:
             rep = s.report
@@ -183,7 +203,7 @@ class FleetSummary:
                 st = s.sources.get(src)
                 cols[f"{src}_samples"].append(st.samples if st else 0)
                 cols[f"{src}_outliers"].append(st.outliers if st else 0)
-                cols[f"{src}_rms_rad"].append(s.rms(src) if st else math.nan)
+                cols[f"{src}_rms_deg"].append(math.degrees(s.rms(src)) if st else math.nan)
         return cols
 
     def format(self) -> str:
@@ -234,16 +254,29 @@ def _clear_partition(output: Path, name: str) -> None:
 
 
 def _clear_temporaries(output: Path) -> None:
-    for p in output.glob("*/log=*/.*.tmp-*"):
+    for p in [*output.glob("*/log=*/.*.tmp-*"), *output.glob(".summary.parquet.tmp-*")]:
         p.unlink(missing_ok=True)
+
+
+#: Status of a log in ``summary.parquet`` while its run is in progress: a run killed part-way
+#: leaves these rows, never an "ok" row whose partition was already removed.
+PENDING = "pending"
 
 
 def _write_summary(summary: FleetSummary) -> None:
     import pyarrow as pa
 
-    from ._fleet_tasks import _atomic_parquet
+    tasks.atomic_parquet(pa.table(summary.table()), summary.output / "summary.parquet")
 
-    _atomic_parquet(pa.table(summary.table()), summary.output / "summary.parquet")
+
+def _mark_pending(out: Path, summaries: list[LogSummary]) -> None:
+    """Before any partition is cleared: the summary says these logs are being redone."""
+    out.mkdir(parents=True, exist_ok=True)
+    pending = [
+        LogSummary(s.name, s.path, status=PENDING, error="run started, not finished")
+        for s in summaries
+    ]
+    _write_summary(FleetSummary(pending, out))
 
 
 def _summarise(s: LogSummary, metas: list[tasks.ChunkMeta]) -> None:
@@ -288,11 +321,14 @@ def run_serial(
     chunk_duration: float = DEFAULT_CHUNK_DURATION,
 ) -> FleetSummary:
     """The fleet computation in this process, one chunk after another (same outputs)."""
-    _require_dask()  # pyarrow
+    _require_pyarrow()
+    if not logs:
+        raise ValueError("Expected at least one log file in `logs`, got none")
     start = time.perf_counter()
     out = Path(output)
     names = log_names(logs)
     summaries = [LogSummary(n, str(p)) for n, p in zip(names, logs, strict=True)]
+    _mark_pending(out, summaries)
     for s in summaries:
         _clear_partition(out, s.name)
         try:
@@ -326,13 +362,16 @@ def _client(distributed, scheduler, workers):
         raise ValueError(f"Expected `workers` ≥ 1, got {workers!r}")
     # Dask's own INFO chatter (nanny/scheduler start and stop) follows our log level.
     quiet = max(logging.getLogger().getEffectiveLevel(), logging.WARNING)
-    cluster = distributed.LocalCluster(
-        n_workers=n,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=None,
-        silence_logs=quiet,
-    )
+    import dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": WORKER_LOSS_RETRIES}):
+        cluster = distributed.LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            silence_logs=quiet,
+        )
     return distributed.Client(cluster), cluster, True
 
 
@@ -347,6 +386,7 @@ def run_fleet(
     progress: bool = True,
     rate: float = DEFAULT_OUTPUT_RATE,
     chunk_duration: float = DEFAULT_CHUNK_DURATION,
+    timeout: float | None = None,
 ) -> FleetSummary:
     """Smooth many logs (or long ones in chunks) on a Dask cluster into a Parquet dataset.
 
@@ -372,6 +412,9 @@ def run_fleet(
         Output grid (Hz), as :func:`nearcubic.pipeline.output_times`.
     chunk_duration : float
         Owned seconds per chunk (rounded to whole blocks); ``inf``: one task per log.
+    timeout : float, optional
+        Seconds to wait for the next task to finish (dask's ``as_completed(timeout=)``);
+        ``TimeoutError`` past it. Default: no limit.
 
     Returns
     -------
@@ -393,6 +436,7 @@ def run_fleet(
     out.mkdir(parents=True, exist_ok=True)
     names = log_names(logs)
     summaries = {n: LogSummary(n, str(p)) for n, p in zip(names, logs, strict=True)}
+    _mark_pending(out, list(summaries.values()))
     for n in names:
         _clear_partition(out, n)
     client, cluster, own = _client(distributed, scheduler, workers)
@@ -401,15 +445,19 @@ def run_fleet(
         if progress:
             from tqdm.auto import tqdm
 
-            bar = tqdm(total=len(names), desc="fleet", unit="chunk")
-        m_f, s_f = client.scatter([mapping, smoother], broadcast=True, hash=False)
+            bar = tqdm(total=len(names), desc="fleet", unit="chunk", disable=not _tty())
+        run_id = uuid.uuid4().hex[:8]
+        # tasks, not scattered data: recomputed if every worker holding them dies
+        m_f = client.submit(_identity, mapping, key=f"mapping-{run_id}", pure=False)
+        s_f = client.submit(_identity, smoother, key=f"smoother-{run_id}", pure=False)
+        submit = functools.partial(client.submit, retries=TASK_RETRIES)
         plan_futs = {
-            client.submit(
-                tasks.plan_log, n, summaries[n].path, s_f, chunk_duration, key=f"plan-{n}"
+            submit(
+                tasks.plan_log, n, summaries[n].path, s_f, chunk_duration, key=f"plan-{n}-{run_id}"
             ): n
             for n in names
         }
-        ac = distributed.as_completed(list(plan_futs))
+        ac = distributed.as_completed(list(plan_futs), timeout=timeout)
         pending: dict[str, list] = {}  # log → write futures
         kind: dict = dict.fromkeys(plan_futs, "plan")
         owner: dict = dict(plan_futs)
@@ -429,18 +477,18 @@ def run_fleet(
             if kind[fut] == "plan":
                 plan = fut.result()
                 chunks = [
-                    client.submit(
-                        tasks.smooth_chunk, plan, c, m_f, s_f, rate, key=f"smooth-{n}-{c}"
+                    submit(
+                        tasks.smooth_chunk, plan, c, m_f, s_f, rate, key=f"smooth-{n}-{c}-{run_id}"
                     )
                     for c in range(plan.n_chunks)
                 ]
                 metas = [
-                    client.submit(tasks.chunk_meta, f, key=f"meta-{n}-{c}")
+                    submit(tasks.chunk_meta, f, key=f"meta-{n}-{c}-{run_id}")
                     for c, f in enumerate(chunks)
                 ]
-                ids = client.submit(tasks.assign_tracks, metas, key=f"tracks-{n}")
+                ids = submit(tasks.assign_tracks, metas, key=f"tracks-{n}-{run_id}")
                 writes = [
-                    client.submit(_write_indexed, f, ids, c, str(out), key=f"write-{n}-{c}")
+                    submit(_write_indexed, f, ids, c, str(out), key=f"write-{n}-{c}-{run_id}")
                     for c, f in enumerate(chunks)
                 ]
                 pending[n] = writes
@@ -474,55 +522,13 @@ def run_fleet(
     return summary
 
 
+def _identity(x):
+    return x
+
+
+def _tty() -> bool:
+    return sys.stderr.isatty()
+
+
 def _write_indexed(cr: tasks.ChunkResult, ids: list[list[int]], c: int, output: str):
     return tasks.write_chunk(cr, ids[c], output)
-
-
-# --- CLI ----------------------------------------------------------------------------------
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {v}")
-    return v
-
-
-def _positive_seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text}")
-    return v
-
-
-def add_fleet_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--scheduler``, ``--workers``, ``--output-dataset``, ``--chunk-duration``."""
-    g = parser.add_argument_group(f"fleet (Dask; needs {DASK_EXTRA})")
-    g.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="run on the Dask scheduler at ADDRESS (e.g. tcp://host:8786); logs must be at "
-        "the same paths on every worker",
-    )
-    g.add_argument(
-        "--workers", metavar="N", type=_positive_int,
-        help="run on a local Dask cluster of N worker processes",
-    )  # fmt: skip
-    g.add_argument(
-        "--output-dataset", metavar="DIR", type=Path, default=None,
-        help="Parquet dataset folder (estimates/, blocks/, decode/ partitioned by log, "
-        "summary.parquet); default fleet_output",
-    )  # fmt: skip
-    g.add_argument(
-        "--chunk-duration", metavar="S", type=_positive_seconds, default=DEFAULT_CHUNK_DURATION,
-        help=f"split logs longer than S seconds into chunks (default {DEFAULT_CHUNK_DURATION:g})",
-    )  # fmt: skip
-
-
-def fleet_requested(args: argparse.Namespace) -> bool:
-    """Whether the parsed arguments ask for a fleet run (``--scheduler`` or ``--workers``)."""
-    return getattr(args, "scheduler", None) is not None or getattr(args, "workers", None)

@@ -240,9 +240,14 @@ def _checked(messages: Iterable[can.Message], tally: _Tally | None) -> Iterator[
 def _read_log(path: pathlib.Path, tally: _Tally | None) -> Iterator[can.Message]:
     """Frames of a log file: through :func:`ingest.iter_log` (the reader `smooth` uses, which
     counts and skips unreadable records) for the formats it knows, else python-can's."""
-    from ingest import LOG_READERS, iter_log
+    from ingest import LogFormatError, iter_log, log_format
 
-    if path.suffix.lower() in LOG_READERS:
+    try:
+        log_format(path)  # `.asc.gz` and friends too
+        known = True
+    except LogFormatError:
+        known = False
+    if known:
         problems = tally.problems if tally is not None else []
         for msg, _location in iter_log(path, problems):
             yield msg

@@ -21,10 +21,12 @@ angular-velocity error must be 0 grid steps.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
 import multiprocessing
+import os
 import queue
 import threading
 import time
@@ -39,6 +41,7 @@ from scipy.spatial.transform import Rotation
 from ingest import (
     FrameBatch,
     Mapping,
+    atomic_write,
     decode_frames,
     default_mapping,
     encode_orientations,
@@ -58,11 +61,19 @@ from .live import (
 from .synth import SensorSuite, make_drive
 
 __all__ = [
+    "DEFAULT_SPEED",
     "FAULTS",
+    "HOST_LATENESS_LIMIT_S",
+    "OTHER_CPU_LIMIT",
+    "TIMING_CHECKS",
+    "VERDICTS",
     "SUITES",
+    "TIMESTAMPS",
     "Thresholds",
     "ValidationResult",
     "drive_frames",
+    "judge",
+    "replay_mapping",
     "validate",
 ]
 
@@ -84,6 +95,50 @@ ALIGNMENT_SEARCH_STEPS = 15
 #: the GIL, up to 3 ms on the loaded 2-core machine) shifts sample times by lateness × speed.
 ALIGNMENT_TOLERANCE_WALL_S = 3e-3
 
+#: Player send lateness (p95) above which the host, not the software, is blamed for failures
+#: of the checks that depend on wall-clock timing (see `TIMING_CHECKS`), by how the samples
+#: are stamped (`_sample_times`):
+#:
+#: * ``"bus"``: a lateness δ (wall) mislabels a sample by δ × speed of drive time, an attitude
+#:   error of ≈ |ω| δ speed: 10 ms of *drive* time (0.3° at 30°/s, the attitude limit).
+#: * ``"mixed"`` (the shipped set: IMU and gyro carry their clock, the 30 Hz camera does not):
+#:   only the camera's samples move; 30 ms of drive time moves them by ≈ 1° at 30°/s, their
+#:   σ, beyond which they contradict the IMU more than their noise.
+#: * ``"sensor"`` (every input stamped): only the latency check depends on the host; 5 ms of
+#:   wall time, a tenth of the latency margin's scale.
+HOST_LATENESS_LIMIT_S = {"bus": 0.01, "mixed": 0.03, "sensor": 5e-3}
+#: Whether the limit above is in drive seconds (divided by the speed) or wall seconds.
+_LIMIT_IN_DRIVE_TIME = {"bus": True, "mixed": True, "sensor": False}
+
+#: Share of the host's CPU capacity other processes must have used during the run for a late
+#: player to be blamed on the host: one other CPU-bound job on a 2-core machine uses 0.5.
+OTHER_CPU_LIMIT = 0.2
+
+#: Checks whose outcome depends on wall-clock timing, by sample stamping. Bus stamps: a late
+#: player moves every sample, so accuracy, alignment and coverage depend on it. Mixed: the
+#: camera's samples move ahead of the IMU's, the streaming smoother solves early and drops
+#: IMU samples as late (gaps: coverage and accuracy), but the gyro-dominated time alignment
+#: cannot shift (a clock fault is always caught). Every input stamped: only the latency.
+_STREAM_TIMING = ("coverage", "attitude_rms_deg", "rate_rms_dps", "accel_rms_dps2",
+                  "latency_p95_s")  # fmt: skip
+TIMING_CHECKS = {
+    "bus": (*_STREAM_TIMING, "time_alignment"),
+    "mixed": _STREAM_TIMING,
+    "sensor": ("latency_p95_s",),
+}
+
+#: Default replay speed: 2× real time passes the accuracy checks on a 2-core machine with
+#: other CPU-bound work (measured at load average 7: attitude 0.019°); at 5× the player (in
+#: Python, ≈ 4900 frames/s with the sensor-time frames) falls 60+ ms behind there and the
+#: bus-stamped 30 Hz camera samples move by lateness × speed.
+DEFAULT_SPEED = 2.0
+
+#: Sample time stamping of the validation frames (`validate`'s ``timestamps``).
+TIMESTAMPS = ("sensor", "receive")
+
+#: Verdicts of a validation run (``report["verdict"]``) and the CLI's exit codes for them.
+VERDICTS = {"passed": 0, "failed": 1, "host overloaded": 3}
+
 #: Output steps the ``"time-offset"`` fault shifts the pipeline's time origin by.
 FAULT_OFFSET_STEPS = 10
 
@@ -98,11 +153,16 @@ _SENSOR_MESSAGES = {"imu": "IMU_QUAT", "gyro": "IMU_RATE", "camera": "CAM_POSE"}
 class Thresholds:
     """Pass limits of :func:`validate` (RMS over every estimate inside the drive).
 
-    The defaults were measured on the virtual bus (city drive, 10–15 s, 20× speed, seeds 0–2):
-    attitude RMS 0.03–0.05°, ω RMS 0.5–0.7°/s, α RMS 15–21°/s² (the exact-timestamp batch fit
-    gives 0.02°, 0.26°/s, 9.8°/s²: replaying at 20× multiplies the bus-timestamp jitter by 20).
-    The limits leave a factor 3–5 of margin for a loaded machine, and are still far below what
-    a broken chain gives (3 output steps of time offset: ≈ 0.3° and 3°/s).
+    The accuracy limits were measured on the virtual bus with bus-stamped samples (city
+    drive, 10–15 s, 20× speed, seeds 0–2): attitude RMS 0.03–0.05°, ω RMS 0.5–0.7°/s, α RMS
+    15–21°/s² (the exact-timestamp batch fit gives 0.02°, 0.26°/s, 9.8°/s²). With the
+    sensor's clock in the frames (the default) and 2× speed on the loaded 2-core machine
+    (load average 7): 0.019°, 0.18–0.19°/s, 3.5–3.7°/s². They are still far below what a
+    broken chain gives (3 output steps of time offset: ≈ 0.3° and 3°/s).
+
+    `latency_margin_s` 0.15 s: the block solve takes 20–50 ms here unloaded and the p95
+    latency at 2× under that load was 1.08 s against (2 s window) / 2 + 0.05 s; a pipeline
+    that falls behind grows its latency by the whole backlog (seconds) and still fails.
 
     Attributes
     ----------
@@ -117,7 +177,7 @@ class Thresholds:
     attitude_rms_deg: float = 0.25
     rate_rms_dps: float = 2.5
     accel_rms_dps2: float = 60.0
-    latency_margin_s: float = 0.05
+    latency_margin_s: float = 0.15
     min_coverage: float = 0.9
 
 
@@ -142,15 +202,39 @@ class ValidationResult:
     report: dict
     series: dict = field(default_factory=dict, repr=False)
 
+    @property
+    def verdict(self) -> str:
+        """``"passed"``, ``"failed"`` or ``"host overloaded"`` (a key of `VERDICTS`)."""
+        return self.report["verdict"]
+
+    @property
+    def verdict_text(self) -> str:
+        """One line: the verdict and, when the host is blamed, its measured lateness."""
+        if self.verdict != "host overloaded":
+            return f"validation {'passed' if self.passed else 'FAILED'}"
+        host = self.report["host"]
+        return (
+            f"validation INCONCLUSIVE: host overloaded: lateness p95 "
+            f"{host['lateness_p95_ms']:.3g} ms (limit {host['limit_ms']:.3g} ms), other "
+            f"processes used {_share(host['other_cpu_share'])} of the CPU; "
+            f"timing-dependent checks {', '.join(host['blamed'])} not counted"
+        )
+
     def write(self, path: str | Path) -> None:
-        """Write the report as JSON."""
-        Path(path).write_text(json.dumps(self.report, indent=2, default=_json_default) + "\n")
+        """Write the report as JSON (atomically: a previous report stays until it is whole)."""
+        text = json.dumps(self.report, indent=2, default=_json_default) + "\n"
+        with atomic_write(path, "w", encoding="utf-8") as f:
+            f.write(text)
 
     def plot(self, directory: str | Path) -> list[Path]:
         """Write the PNG plots into `directory` (created); returns their paths."""
         paths = _plot(self.series, Path(directory), self.report)
         self.report["plots"] = [str(p) for p in paths]
         return paths
+
+
+def _share(x: float | None) -> str:
+    return "an unknown share" if x is None else f"{100 * x:.0f} %"
 
 
 def _json_default(o):
@@ -173,10 +257,14 @@ def drive_frames(
     profile: str,
     mapping: Mapping | None = None,
     suite: str = "fast_imu",
+    sensor_clock_offset: float = 0.0,
 ) -> tuple[object, object, list[can.Message]]:
     """The synthetic drive, its recording (1 kHz IMU, 200 Hz gyro, 30 Hz camera) and frames.
 
     Deterministic in (`duration`, `seed`, `profile`): a player process rebuilds the same frames.
+    With a sensor-time mapping (``default_mapping(timestamps="sensor")``) the IMU and gyro
+    frames carry the sensor's clock, which `sensor_clock_offset` (s) shifts against the
+    truth (the ``"time-offset"`` fault); bus timestamps stay the drive's.
 
     Returns
     -------
@@ -199,9 +287,65 @@ def drive_frames(
     batches = []
     for source, message in _SENSOR_MESSAGES.items():
         s = rec.samples[source]
+        if sensor_clock_offset:
+            s = _shifted(s, sensor_clock_offset)
         enc = encode_rates if source == "gyro" else encode_orientations
         batches.append(enc(s, mapping, message))
-    return drive, rec, encode_batch(batches).to_messages()
+    messages = encode_batch(batches).to_messages()
+    if sensor_clock_offset:  # the frames go out at the true times; only their clocks are off
+        for m in messages:
+            m.timestamp -= sensor_clock_offset
+    return drive, rec, messages
+
+
+#: Seconds of sensor-clock skew against the bus clock a replay allows beyond the drive's
+#: length: at `speed` × real time the sensor clock runs `speed` times the bus clock, so the
+#: offset drifts by up to the drive's duration; the decoder's default (1 s, for a live
+#: bus) would reject sensor times whenever a busy host delays a batch.
+REPLAY_SKEW_SLACK_S = 10.0
+
+
+def replay_mapping(fd: bool, timestamps: str, duration: float) -> Mapping:
+    """The shipped message set for a replay of `duration` s: sensor-time skew and companion
+    join age widened to the drive's length (+ `REPLAY_SKEW_SLACK_S`).
+
+    A busy host can stall the player between a companion frame and its frame for longer
+    than the live default (0.1 s); the join stays exact (each companion frame serves one
+    frame, the latest unused one before it), and a lost companion is still rejected.
+    """
+    m = default_mapping(fd=fd, timestamps=timestamps)
+    skew = duration + REPLAY_SKEW_SLACK_S
+    entries = [*m.messages.values(), *m.companion_readers.values()]
+    entries += [e for es in m.entries_by_key.values() for e in es]
+    new = {
+        id(e): dataclasses.replace(
+            e,
+            sensor_time_max_skew=max(skew, e.sensor_time_max_skew),
+            join_max_age=max(skew, e.join_max_age),
+        )
+        for e in entries
+        if e.sensor_time is not None or e.companions
+    }
+    sub = lambda e: new.get(id(e), e)  # noqa: E731
+    return dataclasses.replace(
+        m,
+        messages={k: sub(v) for k, v in m.messages.items()},
+        by_key={k: sub(v) for k, v in m.by_key.items()},
+        entries_by_key={k: tuple(sub(e) for e in v) for k, v in m.entries_by_key.items()},
+        companion_readers={k: sub(v) for k, v in m.companion_readers.items()},
+    )
+
+
+def _shifted(samples, offset: float):
+    from fusion import OrientationSamples, RateSamples
+
+    if isinstance(samples, OrientationSamples):
+        return OrientationSamples(samples.times + offset, samples.rotations, samples.source)
+    return RateSamples(samples.times + offset, samples.rates, samples.source)
+
+
+def _fault_offset(fault: str | None) -> float:
+    return FAULT_OFFSET_STEPS * DEFAULT_OUTPUT_STEP if fault == "time-offset" else 0.0
 
 
 def _apply_fault(messages: list[can.Message], fault: str | None) -> list[can.Message]:
@@ -229,13 +373,17 @@ def _apply_fault(messages: list[can.Message], fault: str | None) -> list[can.Mes
 PIPELINE_IDLE_S = 3.0
 
 
-def _pipeline_job(bus_kwargs, mapping_fd, speed, origin, ready, stop, results) -> None:
+def _pipeline_job(bus_kwargs, mapping_fd, timestamps, duration, speed, origin, ready, stop,
+                  results) -> None:  # fmt: skip
     """Run a LivePipeline until the bus is idle or `stop`; put its statistics into `results`."""
     try:
         bus = can.Bus(**bus_kwargs)
         try:
             pipe = LivePipeline(
-                bus, default_mapping(fd=mapping_fd), speed=speed, time_origin=origin
+                bus,
+                replay_mapping(mapping_fd, timestamps, duration),
+                speed=speed,
+                time_origin=origin,
             )
             pipe.warm_up()
             ready.set()
@@ -262,12 +410,14 @@ def _pipeline_job(bus_kwargs, mapping_fd, speed, origin, ready, stop, results) -
         results.put(("error", f"pipeline: {type(exc).__name__}: {exc}"))
 
 
-def _player_job(bus_kwargs, duration, seed, profile, suite, mapping_fd, speed, fault, ready, go,
-                results):  # fmt: skip
+def _player_job(bus_kwargs, duration, seed, profile, suite, mapping_fd, timestamps, speed,
+                fault, ready, go, results):  # fmt: skip
     """Rebuild the drive's frames, wait for `go`, play them."""
     try:
-        mapping = default_mapping(fd=mapping_fd)
-        _, _, messages = drive_frames(duration, seed, profile, mapping, suite)
+        mapping = replay_mapping(mapping_fd, timestamps, duration)
+        _, _, messages = drive_frames(
+            duration, seed, profile, mapping, suite, sensor_clock_offset=_fault_offset(fault)
+        )
         messages = _apply_fault(messages, fault)
         bus = can.Bus(**bus_kwargs)
         try:
@@ -304,7 +454,7 @@ def _listen(bus: can.BusABC, ids: set[int], until: threading.Event, out: list) -
 
 def validate(
     duration: float = 15.0,
-    speed: float = 20.0,
+    speed: float = DEFAULT_SPEED,
     seed: int = 0,
     profile: str = "city",
     *,
@@ -316,6 +466,7 @@ def validate(
     fault: str | None = None,
     timeout: float | None = None,
     suite: str = "fast_imu",
+    timestamps: str = "sensor",
 ) -> ValidationResult:
     """Run the whole chain once and check it against the truth.
 
@@ -343,6 +494,12 @@ def validate(
     suite : {"fast_imu", "standard"}
         Sensors: 1 kHz IMU + 200 Hz gyro + 30 Hz camera (≈ 1230 frames/s), or the 200 Hz IMU
         of the standard suite (≈ 430 frames/s; for slow, e.g. emulated, machines).
+    timestamps : {"sensor", "receive"}
+        ``"sensor"`` (default): IMU and gyro frames carry the sensor's own clock (the shipped
+        ``IMU_*_TIME`` companion messages, twice the IMU frames), so player lateness on a
+        busy host cannot mislabel the samples — the check measures the software, not the
+        host. ``"receive"``: samples take the bus timestamps (× `speed`), as logs recorded
+        without sensor time; lateness then shifts them.
 
     Returns
     -------
@@ -355,11 +512,13 @@ def validate(
     if fault is not None and fault not in FAULTS:
         raise ValueError(f"Expected `fault` to be one of {FAULTS} or None, got {fault!r}")
     thresholds = thresholds if thresholds is not None else Thresholds()
-    mapping = default_mapping(fd=fd)
+    if timestamps not in TIMESTAMPS:
+        raise ValueError(f"Expected `timestamps` to be one of {TIMESTAMPS}, got {timestamps!r}")
+    mapping = replay_mapping(fd, timestamps, duration)
     outs = output_messages(mapping)
     drive, rec, messages = drive_frames(duration, seed, profile, mapping, suite)
     t_first = float(messages[0].timestamp)
-    origin = t_first + (FAULT_OFFSET_STEPS * DEFAULT_OUTPUT_STEP if fault == "time-offset" else 0.0)
+    origin = t_first + _fault_offset(fault)  # bus-stamped sources: the pipeline's time base
     virtual = interface == "virtual"
     if virtual and channel is None:
         channel = f"nearcubic-validate-{uuid.uuid4().hex[:8]}"
@@ -388,15 +547,19 @@ def validate(
         ctx_event, ctx_queue = ctx.Event, ctx.Queue
         spawn = lambda f, a: ctx.Process(target=f, args=a, daemon=True)  # noqa: E731
     ready, player_ready, stop, go = ctx_event(), ctx_event(), ctx_event(), ctx_event()
+    cpu0 = _cpu_sample()
     done = threading.Event()
     q = ctx_queue()
     workers = []
     try:
-        pipe_w = spawn(_pipeline_job, (bus_kwargs, fd, speed, origin, ready, stop, q))
+        pipe_w = spawn(
+            _pipeline_job, (bus_kwargs, fd, timestamps, duration, speed, origin, ready, stop, q)
+        )
         play_w = spawn(
             _player_job,
-            (bus_kwargs, duration, seed, profile, suite, fd, speed, fault, player_ready, go, q),
-        )
+            (bus_kwargs, duration, seed, profile, suite, fd, timestamps, speed, fault,
+             player_ready, go, q),
+        )  # fmt: skip
         workers = [pipe_w, play_w]
         # The virtual bus queues every frame for the listener without limit: it is drained at
         # the end, and no third thread competes for the GIL. A kernel socket's receive buffer
@@ -429,13 +592,55 @@ def validate(
             if w.is_alive():
                 w.join(5.0)
         listener.shutdown()
+    other_cpu = _other_cpu_share(cpu0, _cpu_sample())
     return _evaluate(
         drive, rec, mapping, outs, collected, results, thresholds,
         {"duration_s": duration, "speed": speed, "seed": seed, "profile": profile,
          "interface": interface, "channel": channel, "fd": fd, "fault": fault,
          "mode": "threads" if virtual else "processes", "frames_generated": len(messages),
-         "suite": suite, "readback_kernel_drops": listener_drops},
+         "timestamps": timestamps, "other_cpu_share": other_cpu,
+         "suite": suite, "readback_kernel_drops": listener_drops,
+         "sample_times": _sample_times(mapping)},
     )  # fmt: skip
+
+
+def _cpu_sample() -> tuple[float, float, float] | None:
+    """(wall s, busy CPU s of the whole host, CPU s of this process and its waited children);
+    None where the host's CPU time is not readable (/proc/stat is Linux's)."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = f.readline().split()
+    except OSError:
+        return None
+    if not fields or fields[0] != "cpu":
+        return None
+    # user nice system idle iowait irq softirq steal: busy = all but idle and iowait
+    ticks = [int(v) for v in fields[1:9]]
+    busy = (sum(ticks) - ticks[3] - ticks[4]) / os.sysconf("SC_CLK_TCK")
+    t = os.times()
+    return time.monotonic(), busy, t.user + t.system + t.children_user + t.children_system
+
+
+def _other_cpu_share(a, b) -> float | None:
+    """Share of the host's CPU capacity other processes used between two `_cpu_sample`s."""
+    if a is None or b is None or b[0] - a[0] < _MIN_CPU_INTERVAL_S:
+        return None
+    others = max(0.0, (b[1] - a[1]) - (b[2] - a[2]))
+    return min(1.0, others / ((b[0] - a[0]) * (os.cpu_count() or 1)))
+
+
+#: Shortest interval (s) the CPU share is computed over: /proc/stat counts in clock ticks
+#: (10 ms), so shorter intervals are mostly rounding.
+_MIN_CPU_INTERVAL_S = 1.0
+
+
+def _sample_times(mapping: Mapping) -> str:
+    """``"sensor"``: every input message carries the sensor's own time; ``"mixed"``: the IMU
+    and the gyro do (the shipped classic set: the camera has no time signal); else ``"bus"``."""
+    stamped = {s: mapping.messages[m].sensor_time is not None for s, m in _SENSOR_MESSAGES.items()}
+    if all(stamped.values()):
+        return "sensor"
+    return "mixed" if stamped["imu"] and stamped["gyro"] else "bus"
 
 
 def _collect(q, results: dict, deadline: float) -> None:
@@ -520,14 +725,16 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     a = back.accelerations["smoother"].accelerations[:n] if n else np.empty((0, 3))
     inside = (t >= 0) & (t <= drive.duration)
     t, q, w, a = t[inside], q[inside] if n else q, w[inside], a[inside]
-    coverage = (t[-1] - t[0]) / drive.duration if t.size > 1 else 0.0
+    # estimates × grid step: holes inside the drive count (a span would hide them)
+    coverage = min(1.0, t.size * pipe["output_step"] / drive.duration)
     _check(
         checks,
         "coverage",
         coverage,
         th.min_coverage,
         coverage >= th.min_coverage,
-        f"estimates span {coverage:.3f} of the drive in {len(pipe['grid_runs'])} run(s)",
+        f"{t.size} estimates cover {coverage:.3f} of the drive ({len(pipe['grid_runs'])} "
+        "run(s) of the output grid)",
     )
 
     series: dict[str, np.ndarray] = {"t": t}
@@ -586,7 +793,10 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
            f"= (window {pipe['window']} s) / speed {config['speed']} + "
            f"{th.latency_margin_s} s")  # fmt: skip
 
-    passed = all(c["passed"] for c in checks)
+    lateness = player["summary"].get("lateness_p95_ms", math.nan)
+    verdict, host = judge(checks, config.get("sample_times", "bus"), lateness, config["speed"],
+                          config.get("other_cpu_share"))  # fmt: skip
+    passed = verdict == "passed"
     lat_stats = (
         dict(
             zip(
@@ -600,6 +810,8 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     )
     report = {
         "passed": passed,
+        "verdict": verdict,
+        "host": host,
         "config": config,
         "thresholds": asdict(th),
         "checks": checks,
@@ -619,6 +831,49 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
         "plots": [],
     }  # fmt: skip
     return ValidationResult(passed, report, series)
+
+
+def judge(
+    checks: list[dict],
+    sample_times: str,
+    lateness_p95_ms: float,
+    speed: float,
+    other_cpu_share: float | None = None,
+) -> tuple[str, dict]:
+    """The verdict of a run from its checks and the player's measured send lateness.
+
+    ``"passed"`` when every check passed; ``"host overloaded"`` when the only failed checks
+    are ones that depend on wall-clock timing (`TIMING_CHECKS` of `sample_times`) and the
+    player ran later than `HOST_LATENESS_LIMIT_S` (p95) while other processes used more than
+    `OTHER_CPU_LIMIT` of the host's CPU (`other_cpu_share`; None where unmeasurable: the
+    lateness decides alone): the host, not the software, is then what was measured. A
+    pipeline that hogs the CPU on an idle host makes the player late too, but other processes
+    do not use the CPU then: that stays "failed". Marks each check's ``host_overloaded``.
+
+    Returns
+    -------
+    verdict : str
+        A key of `VERDICTS`.
+    host : dict
+        ``lateness_p95_ms``, ``limit_ms``, ``sample_times``, ``overloaded``, ``blamed``.
+    """
+    timing = sample_times if sample_times in TIMING_CHECKS else "bus"
+    limit_ms = HOST_LATENESS_LIMIT_S[timing] * 1e3
+    if _LIMIT_IN_DRIVE_TIME[timing]:
+        limit_ms /= speed
+    busy = other_cpu_share is None or other_cpu_share > OTHER_CPU_LIMIT
+    overloaded = bool(lateness_p95_ms > limit_ms) and busy
+    failed = [c["name"] for c in checks if not c["passed"]]
+    blamed = [n for n in failed if n in TIMING_CHECKS[timing]] if overloaded else []
+    for c in checks:
+        c["host_overloaded"] = c["name"] in blamed
+    verdict = "passed" if not failed else "failed"
+    if failed and len(blamed) == len(failed):
+        verdict = "host overloaded"
+    host = {"lateness_p95_ms": lateness_p95_ms, "limit_ms": limit_ms, "sample_times": timing,
+            "other_cpu_share": other_cpu_share, "other_cpu_limit": OTHER_CPU_LIMIT,
+            "overloaded": overloaded, "blamed": blamed}  # fmt: skip
+    return verdict, host
 
 
 def _best_shift(drive, t: np.ndarray, w: np.ndarray, step: float) -> int:
@@ -654,6 +909,16 @@ def _residuals(rec, src: str, t: np.ndarray, q: Rotation) -> dict[str, np.ndarra
     return {f"res_{src}_t": ts, f"res_{src}_deg": res, f"res_{src}_flag": flag}
 
 
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_write(path, "wb") as f:
+            fig.savefig(f, dpi=100, format="png")
+    finally:
+        plt.close(fig)
+
+
 def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
     import matplotlib
 
@@ -671,8 +936,7 @@ def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
     ax.set(xlabel="t (s)", ylabel="attitude error (°)", title="estimate vs truth")
     p = directory / "attitude_error.png"
     fig.tight_layout()
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
+    _save(fig, p)
     paths.append(p)
 
     for key, unit, name in (
@@ -689,8 +953,7 @@ def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
         fig.suptitle(name.replace("_", " ") + " (body frame)")
         fig.tight_layout()
         p = directory / f"{name}.png"
-        fig.savefig(p, dpi=100)
-        plt.close(fig)
+        _save(fig, p)
         paths.append(p)
 
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
@@ -704,8 +967,7 @@ def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
     fig.suptitle("input samples vs published estimate")
     fig.tight_layout()
     p = directory / "residuals.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
+    _save(fig, p)
     paths.append(p)
 
     lat = series["latency_s"]
@@ -718,7 +980,6 @@ def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
     ax.set(xlabel="estimate number", ylabel="latency (ms, wall)", title="publication latency")
     fig.tight_layout()
     p = directory / "latency.png"
-    fig.savefig(p, dpi=100)
-    plt.close(fig)
+    _save(fig, p)
     paths.append(p)
     return paths

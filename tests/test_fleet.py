@@ -22,13 +22,14 @@ pa_ds = pytest.importorskip("pyarrow.dataset")
 
 from fusion import AttitudeSmoother  # noqa: E402
 from ingest import Reason, decode_log, default_mapping, read_log  # noqa: E402
-from nearcubic import fleet, pipeline  # noqa: E402
+from nearcubic import fleet, pipeline, schema  # noqa: E402
 from nearcubic._fleet_read import read_window  # noqa: E402
 from replay import write_log  # noqa: E402
 from replay.synth import SensorSuite, make_drive  # noqa: E402
 
 FILES = Path(__file__).parent / "files" / "fleet"
-COLUMNS = ("t", "qx", "qy", "qz", "qw", "wx", "wy", "wz", "ax", "ay", "az", "bx", "by", "bz")
+#: The value columns of the estimates (nearcubic.schema names), compared with a serial run.
+COLUMNS = tuple(c for c in schema.column_names() if c != "track")
 #: Chunked vs serial: the blocks are solved from identical samples by identical code, so the
 #: numbers agree to rounding; 1e-9 is the bound the design promises (measured: 0 exactly).
 TOL = 1e-9
@@ -78,7 +79,9 @@ def client():
 @pytest.fixture(scope="module")
 def setup():
     mapping = default_mapping()
-    opts = pipeline.smoother_options()
+    # block-local smoother: chunks are exact (the default track-level pass makes a log one
+    # chunk: test_track_level_smoother_is_one_chunk_per_log)
+    opts = {**pipeline.smoother_options(), "track_level": False}
     return mapping, opts, AttitudeSmoother(**opts)
 
 
@@ -89,13 +92,14 @@ def _serial(path: Path, mapping, opts) -> tuple[np.ndarray, pipeline.SmoothRun]:
 
 def _estimates(output: Path, name: str) -> np.ndarray:
     t = pa_ds.dataset(output / "estimates", partitioning="hive").to_table()
-    t = t.filter(pa_ds.field("log") == name).sort_by("t")
+    t = t.filter(pa_ds.field("log") == name).sort_by("t_s")
     return {c: t[c].to_numpy() for c in (*COLUMNS, "track")}
 
 
 def _check_equal(got, want) -> None:
-    assert got["t"].size == want.size
-    assert np.unique(got["t"]).size == got["t"].size  # no duplicates
+    want = schema.to_table(want)  # serial structured rows → the dataset's columns
+    assert got["t_s"].size == want["t_s"].size
+    assert np.unique(got["t_s"]).size == got["t_s"].size  # no duplicates
     for c in COLUMNS:
         np.testing.assert_allclose(got[c], want[c], rtol=0, atol=TOL, err_msg=c)
     np.testing.assert_array_equal(got["track"], want["track"])
@@ -225,10 +229,12 @@ def test_cli_arguments():
     import argparse
 
     p = argparse.ArgumentParser()
-    fleet.add_fleet_arguments(p)
+    from nearcubic._cli._fleet import add_fleet_arguments, fleet_requested
+
+    add_fleet_arguments(p)
     a = p.parse_args(["--workers", "3", "--output-dataset", "d", "--chunk-duration", "60"])
-    assert fleet.fleet_requested(a) and a.workers == 3 and a.output_dataset == Path("d")
-    assert not fleet.fleet_requested(p.parse_args([]))
+    assert fleet_requested(a) and a.workers == 3 and a.output_dataset == Path("d")
+    assert not fleet_requested(p.parse_args([]))
     with pytest.raises(SystemExit):
         p.parse_args(["--workers", "0"])
 
@@ -254,4 +260,16 @@ def test_gaps_across_chunk_boundaries_keep_serial_tracks(logs, setup, tmp_path):
     )
     want, run = _serial(path, mapping, opts)
     assert len(run.result.tracks) == 3 and s.logs[0].chunks >= 4
+    _check_equal(_estimates(tmp_path / "o", s.logs[0].name), want)
+
+
+def test_track_level_smoother_is_one_chunk_per_log(logs, tmp_path):
+    """The default smoother couples a whole track: one chunk per log, equal to serial."""
+    mapping, opts = default_mapping(), pipeline.smoother_options()
+    s = fleet.run_serial(
+        [logs["long"]], mapping=mapping, smoother=AttitudeSmoother(**opts),
+        output=tmp_path / "o", chunk_duration=CHUNK,
+    )  # fmt: skip
+    assert s.ok and s.logs[0].chunks == 1
+    want, _ = _serial(logs["long"], mapping, opts)
     _check_equal(_estimates(tmp_path / "o", s.logs[0].name), want)

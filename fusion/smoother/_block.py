@@ -171,8 +171,8 @@ class SolverSettings:
     """Per-block problem settings (see `fusion.AttitudeSmoother`)."""
 
     knot_spacing: float
-    lam: dict  # λ per penalty ("acceleration", "jerk")
-    penalty: str  # "acceleration", "jerk" or "auto" (jerk in blocks with gyro samples)
+    lam: dict  # λ per penalty ("acceleration", "jerk", "snap")
+    penalty: str  # "acceleration", "jerk", "snap" or "auto" (snap in blocks with gyro samples)
     gyro_sigma: float
     robust: str | None
     robust_scale: float

@@ -10,20 +10,27 @@ from pathlib import Path
 from fusion import AttitudeSmoother
 
 from .. import fleet, pipeline
-from ._common import positive, progress_factory
+from ._common import SIGMA_BOUNDS, positive, progress_factory, sigma
+from ._fleet import add_fleet_arguments, fleet_requested
 
 
 def _noise(text: str) -> tuple[str, float]:
     source, sep, value = text.partition("=")
     try:
-        sigma = float(value)
+        degrees = float(value)
     except ValueError:
-        sigma = math.nan
-    if not sep or not source or not (math.isfinite(sigma) and sigma > 0):
+        degrees = math.nan
+    if not sep or not source or not (math.isfinite(degrees) and degrees > 0):
         raise argparse.ArgumentTypeError(
             f"expected SOURCE=DEGREES with a positive number, e.g. imu=0.2, got {text!r}"
         )
-    return source, math.radians(sigma)
+    lo, hi = SIGMA_BOUNDS
+    if not lo <= degrees <= hi:
+        raise argparse.ArgumentTypeError(
+            f"expected a σ between {lo:g} and {hi:g} degrees (the smoother weighs by 1/σ²), "
+            f"got {text!r}"
+        )
+    return source, math.radians(degrees)
 
 
 def _smoothing(text: str) -> float | str:
@@ -47,20 +54,33 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         nargs="*",
         type=Path,
         metavar="LOG",
-        help="log files (.log .asc .blf .csv .trc .mf4), decoded in order as one recording",
+        help="log files (.log .asc .blf .csv .trc .mf4) or quoted glob patterns; each log is "
+        "one drive, smoothed on its own (with several, -o/--plot files get the log's name: "
+        "out.csv → out_<log>.csv; --output-dataset writes one Parquet dataset partitioned "
+        "by log)",
     )
     parser.add_argument("--dbc", type=Path, help="DBC file (default: the shipped one)")
     parser.add_argument("--mapping", type=Path, help="TOML mapping of DBC messages to sources")
     parser.add_argument("--fd", action="store_true", help="use the shipped CAN FD message set")
     parser.add_argument(
-        "-o", "--output", type=Path, help="write the estimate to .csv or .parquet (pyarrow)"
+        "-o",
+        "--output",
+        type=Path,
+        help="write the estimate to .csv or .parquet (pyarrow); columns and units: "
+        "nearcubic.schema (t_s, track, qx..qw scalar last, omega_body_*_dps, …)",
+    )
+    parser.add_argument(
+        "--euler",
+        action="store_true",
+        help="add roll_deg, pitch_deg, yaw_deg columns (ZYX intrinsic, vehicle→world)",
     )
     parser.add_argument("--plot", type=Path, help="write a PNG of samples and estimate")
     parser.add_argument(
         "--truth",
         type=Path,
-        help="truth CSV (as written by `nearcubic synth --truth`) to compare with; the "
-        "bundled recording's truth is used when no LOG is given",
+        help="truth CSV to compare with: the output schema's columns (t_s, qx..qw or "
+        "roll_deg, pitch_deg, yaw_deg), or `nearcubic synth --truth` files; the bundled "
+        "recording's truth is used when no LOG is given",
     )
     parser.add_argument(
         "--rate",
@@ -94,9 +114,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="σ of an orientation source in degrees (repeatable; default imu=0.2 camera=1, "
         "or the noise_sigma of a --mapping file)",
     )
-    g.add_argument("--gyro-noise", type=positive, metavar="RAD_S", help="gyro σ in rad/s")
+    g.add_argument("--gyro-noise", type=sigma, metavar="RAD_S", help="gyro σ in rad/s")
     g.add_argument("--no-bias", action="store_true", help="do not estimate a gyro bias")
-    fleet.add_fleet_arguments(parser)
+    add_fleet_arguments(parser)
     parser.set_defaults(func=run)
 
 
@@ -114,8 +134,33 @@ def expand_logs(patterns: list[str]) -> list[str]:
     return logs
 
 
+def _check_noise_sources(noise: list[tuple[str, float]], mapping) -> None:
+    """Every ``--noise SOURCE=…`` names an orientation source of the message set."""
+    known = sorted(
+        {
+            mm.source
+            for mm in mapping.messages.values()
+            if mm.family == "orientation" and mm.kind in pipeline.SMOOTHER_INPUT_KINDS
+        }
+    )
+    for source, _ in noise:
+        if source not in known:
+            raise ValueError(
+                f"--noise {source}=…: unknown source {source!r}; the message set's orientation "
+                f"sources are {', '.join(known)}"
+            )
+
+
+def _per_log_path(path: Path | None, name: str, several: bool) -> Path | None:
+    """`path` for one log; with several logs ``<stem>_<log name><suffix>`` beside it."""
+    if path is None or not several:
+        return path
+    return path.with_name(f"{path.stem}_{name}{path.suffix}")
+
+
 def run(args: argparse.Namespace) -> int:
     mapping = pipeline.message_set(args.dbc, args.mapping, fd=args.fd)
+    _check_noise_sources(args.noise, mapping)
     if args.output is not None:
         pipeline.check_output(args.output)
     logs = expand_logs([str(p) for p in args.logs])
@@ -144,31 +189,76 @@ def run(args: argparse.Namespace) -> int:
         options["robust"] = None
     if args.no_bias:
         options["estimate_bias"] = False
-    if fleet.fleet_requested(args):
-        # Each log (or time chunk of a long one) is a Dask task; see nearcubic.fleet.
-        summary = fleet.run_fleet(
-            logs,
+    quiet = bool(getattr(args, "quiet", False))
+    if fleet_requested(args) or args.output_dataset is not None:
+        # Each log (or time chunk of a long one) is a task, on Dask with --workers or
+        # --scheduler, else in this process, one log after another; see nearcubic.fleet.
+        common = dict(
             mapping=mapping,
             smoother=AttitudeSmoother(**options),
-            scheduler=args.scheduler,
-            workers=args.workers,
             output=args.output_dataset or "fleet_output",
             chunk_duration=args.chunk_duration,
-            **({} if args.rate is None else {"rate": args.rate}),
+            rate=args.rate,
         )
+        if fleet_requested(args):
+            summary = fleet.run_fleet(
+                logs, scheduler=args.scheduler, workers=args.workers, progress=not quiet,
+                **common,
+            )  # fmt: skip
+        else:
+            summary = fleet.run_serial(logs, **common)
         print(summary.format())
         return 1 if summary.failures else 0
-    progress = progress_factory()
-    decoded = pipeline.decode_logs(logs, mapping, progress=progress)
-    print(decoded.report.format())
-    smoothed = pipeline.smooth(decoded, mapping, options, rate=args.rate)
-    print(pipeline.format_summary(smoothed))
-    if truth is not None:
-        print(pipeline.compare_truth(smoothed, truth))
-    if args.output is not None:
-        rows = pipeline.write_table(smoothed, args.output, progress=progress)
-        print(f"wrote {rows} rows to {args.output}")
-    if args.plot is not None:
-        pipeline.plot_run(smoothed, args.plot, truth)
-        print(f"plot written to {args.plot}")
+    # Several logs are several drives: each is decoded, smoothed and written on its own; a
+    # log that fails is reported and the others go on (as the fleet path), exit code 1.
+    progress = progress_factory(quiet)
+    several = len(logs) > 1
+    names = fleet.log_names(logs) if several else [Path(logs[0]).name]
+    if several:
+        for path in logs:  # every suffix before minutes of work (as decode_logs does)
+            pipeline.check_log_suffix(path)
+    failed: list[str] = []
+    for path, name in zip(logs, names, strict=True):
+        if not several:
+            _smooth_one(args, path, name, mapping, options, truth, progress, several)
+            continue
+        print(f"== {path}")
+        try:
+            _smooth_one(args, path, name, mapping, options, truth, progress, several)
+        except Exception as exc:  # this drive fails alone; KeyboardInterrupt still stops all
+            if getattr(args, "debug", False):
+                raise
+            message = " ".join(str(exc).split()) or type(exc).__name__
+            print(f"FAILED {path}: {message}")
+            failed.append(str(path))
+    if failed:
+        print(f"{len(failed)} of {len(logs)} logs failed: {', '.join(failed)}")
+        return 1
     return 0
+
+
+def _smooth_one(args, path, name, mapping, options, truth, progress, several) -> None:
+    """Decode, smooth, compare and write one drive."""
+    stages = progress(total=3, desc=f"{name}: decoding", unit="stage")
+    try:
+        decoded = pipeline.decode_logs([path], mapping)
+        print(decoded.report.format())
+        stages.update(1)
+        stages.set_description(f"{name}: smoothing")
+        smoothed = pipeline.smooth(decoded, mapping, options, rate=args.rate)
+        stages.update(1)
+        print(pipeline.format_summary(smoothed))
+        if truth is not None:
+            print(pipeline.compare_truth(smoothed, truth))
+        stages.set_description(f"{name}: writing")
+        output = _per_log_path(args.output, name, several)
+        if output is not None:
+            rows = pipeline.write_table(smoothed, output, progress=progress, euler=args.euler)
+            print(f"wrote {rows} rows to {output}")
+        plot = _per_log_path(args.plot, name, several)
+        if plot is not None:
+            pipeline.plot_run(smoothed, plot, truth)
+            print(f"plot written to {plot}")
+        stages.update(1)
+    finally:
+        stages.close()

@@ -5,9 +5,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ingest import add_bus_arguments
 from replay.synth import PROFILES
-from replay.validate import FAULTS, Thresholds, validate
+from replay.validate import (
+    DEFAULT_SPEED,
+    FAULTS,
+    TIMESTAMPS,
+    VERDICTS,
+    Thresholds,
+    validate,
+)
+
+from ._bus import add_bus_arguments, bus_options
+from ._common import positive
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -17,13 +26,21 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Play a seeded synthetic drive (1 kHz IMU, 200 Hz gyro, 30 Hz camera; "
         "or the 200 Hz standard suite with --suite standard) onto a CAN bus, smooth it live, "
         "read the published estimates back from the bus and compare them with the truth. Exit "
-        "code 0 when every check passes, 1 when one fails, 2 on errors. Default bus: "
+        "code 0 when every check passes, 1 when one fails, 2 on errors, 3 when only checks "
+        "that depend on wall-clock timing failed while the player measured this host running "
+        "it late ('host overloaded: lateness p95 X ms': not a verdict on the software). "
+        "Default bus: "
         "python-can virtual (player and smoother in threads); any other interface runs them in "
         "separate processes.",
     )
     add_bus_arguments(parser)
-    parser.add_argument("--duration", type=float, default=15.0, help="drive seconds (15)")
-    parser.add_argument("--speed", type=float, default=20.0, help="replay speed factor (20)")
+    parser.add_argument("--duration", type=positive, default=15.0, help="drive seconds (15)")
+    parser.add_argument(
+        "--speed",
+        type=positive,
+        default=DEFAULT_SPEED,
+        help=f"replay speed factor (default {DEFAULT_SPEED:g}; higher needs an idle host)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="drive and sensor seed (0)")
     parser.add_argument("--profile", choices=sorted(PROFILES), default="city")
     parser.add_argument("--report", type=Path, help="write the JSON report here")
@@ -41,14 +58,23 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default="fast_imu",
         help="sensor suite: 1 kHz IMU (default) or the 200 Hz standard suite (slow machines)",
     )
+    parser.add_argument(
+        "--timestamps",
+        choices=TIMESTAMPS,
+        default="sensor",
+        help="sample times: the sensor's own clock carried in the frames (default; immune to "
+        "a busy host) or the bus receive time (as logs without sensor time)",
+    )
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    interface = args.interface or "virtual"
+    options = bus_options(args)
+    interface = options.pop("interface", None) or "virtual"
+    channel = options.pop("channel", None)
+    fd = bool(options.pop("fd", False))
     if interface == "virtual" and args.bus_context:
         raise ValueError("Expected no --bus-context with the virtual bus")
-    options = {k: v for k in ("bitrate", "data_bitrate") if (v := getattr(args, k)) is not None}
     thresholds = Thresholds(latency_margin_s=args.latency_margin)
     result = validate(
         args.duration,
@@ -56,12 +82,13 @@ def run(args: argparse.Namespace) -> int:
         args.seed,
         args.profile,
         interface=interface,
-        channel=args.channel,
+        channel=channel,
         bus_options=options,
-        fd=bool(args.fd),
+        fd=fd,
         thresholds=thresholds,
         fault=args.fault,
         suite=args.suite,
+        timestamps=args.timestamps,
     )
     if args.plots:
         from nearcubic.plot import plot_validation
@@ -70,10 +97,13 @@ def run(args: argparse.Namespace) -> int:
     if args.report:
         result.write(args.report)
     for c in result.report["checks"]:
-        mark = "PASS" if c["passed"] else "FAIL"
-        print(f"{mark}  {c['name']:<26} {_fmt(c['value']):>14}  limit {_fmt(c['limit'])}")
-    print(f"validation {'passed' if result.passed else 'FAILED'}")
-    return 0 if result.passed else 1
+        mark = "PASS" if c["passed"] else ("HOST" if c.get("host_overloaded") else "FAIL")
+        line = f"{mark}  {c['name']:<26} {_fmt(c['value']):>14}  limit {_fmt(c['limit'])}"
+        if not c["passed"]:  # the reason on the line itself, not only in the JSON
+            line += f"  ({c['detail']})"
+        print(line)
+    print(result.verdict_text)
+    return VERDICTS[result.verdict]
 
 
 def _fmt(v) -> str:
