@@ -50,7 +50,9 @@ def workdir(tmp_path, monkeypatch):
          "'drop', 'corrupt', 'time-offset') (see 'nearcubic validate --help')"),
         (["frobnicate"],
          "error: nearcubic: argument COMMAND: invalid choice: 'frobnicate' (choose from "
-         + ", ".join(repr(m.__name__.rsplit(".", 1)[1]) for m in subcommand_modules())
+         + ", ".join(
+             repr(m.__name__.rsplit(".", 1)[1].replace("_", "-")) for m in subcommand_modules()
+         )
          + ") (see 'nearcubic --help')"),
         ([], "error: nearcubic: the following arguments are required: COMMAND "
              "(see 'nearcubic --help')"),
