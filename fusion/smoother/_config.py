@@ -16,6 +16,9 @@ __all__ = [
     "MIN_TRACK_SAMPLES",
     "SmootherConfig",
     "positive",
+    "within",
+    "SMOOTHING_RANGE",
+    "NOISE_RANGE",
 ]
 
 #: λ = 1 / q with q the power spectral density of the white noise that drives the penalised
@@ -98,6 +101,26 @@ class SmootherConfig:
         if self.smoothing == "auto":
             return {k: 1.0 / q for k, q in AUTO_PSD.items()}
         return dict.fromkeys(AUTO_PSD, float(self.smoothing))  # type: ignore[arg-type]
+
+
+#: Accepted penalty weights λ. The system weighs residuals by 1/σ² and the penalty by λ; a λ
+#: beyond this range drowns the data (or the penalty) by more than float64 can resolve, and
+#: 1e300 overflowed into NaN quaternions deep inside the solve (issue 10). Physical values
+#: are 1e-3…1e3 (`AUTO_PSD`).
+SMOOTHING_RANGE = (1e-12, 1e12)
+
+#: Accepted white-noise σ's (rad, rad/s): the solve weighs by 1/σ², which overflows float64
+#: for σ ≲ 1e-154; below 1e-12 rad no sensor exists, above 1e6 a sample carries nothing.
+NOISE_RANGE = (1e-12, 1e6)
+
+
+def within(name: str, value: object, bounds: tuple[float, float], why: str) -> float:
+    """`positive`, and inside `bounds` (inclusive), else a ValueError naming `name`."""
+    v = positive(name, value)
+    lo, hi = bounds
+    if not lo <= v <= hi:
+        raise ValueError(f"Expected `{name}` between {lo:g} and {hi:g} ({why}), got {value!r}")
+    return v
 
 
 def positive(name: str, value: object) -> float:

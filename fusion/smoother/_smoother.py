@@ -10,9 +10,12 @@ from .._samples import OrientationSamples, RateSamples
 from ._config import (
     DEFAULT_KNOT_SPACING,
     DEFAULT_PENALTY,
+    NOISE_RANGE,
+    SMOOTHING_RANGE,
     SmootherConfig,
     check_memory,
     positive,
+    within,
 )
 from ._engine import Engine
 from ._inputs import normalise_inputs
@@ -112,7 +115,7 @@ class AttitudeSmoother:
                 raise ValueError(
                     f'Expected `smoothing` to be None, a number or "auto", got {smoothing!r}'
                 )
-            smoothing = positive("smoothing", smoothing)
+            smoothing = within("smoothing", smoothing, SMOOTHING_RANGE, "the penalty weight λ")
         if sources is not None and not isinstance(sources, Mapping):
             raise TypeError(
                 f"Expected `sources` to be a mapping of source name to SourceModel, got "
@@ -126,7 +129,8 @@ class AttitudeSmoother:
                 f"(rad), got {orientation_noise!r}"
             )
         noise = {
-            str(k): positive(f"orientation_noise[{k!r}]", v) for k, v in orientation_noise.items()
+            str(k): within(f"orientation_noise[{k!r}]", v, NOISE_RANGE, "σ in rad")
+            for k, v in orientation_noise.items()
         }
         models = {}
         for name, sigma in noise.items():
@@ -139,7 +143,7 @@ class AttitudeSmoother:
             noise[str(name)] = model.sigma
         gyro_bias_random_walk = positive("gyro_bias_random_walk", gyro_bias_random_walk)
         gyro_bias_initial = positive("gyro_bias_initial", gyro_bias_initial)
-        gyro_noise = positive("gyro_noise", gyro_noise)
+        gyro_noise = within("gyro_noise", gyro_noise, NOISE_RANGE, "σ in rad/s")
         max_gap = positive("max_gap", max_gap)
         if robust not in ("huber", "cauchy", None):
             raise ValueError(f'Expected `robust` to be "huber", "cauchy" or None, got {robust!r}')
