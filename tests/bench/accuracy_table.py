@@ -317,12 +317,16 @@ def datasheet(suite) -> dict:
 def ours(rec, suite, grid, tr) -> tuple[dict[str, list[Tuned]], AttitudeSmoother]:
     imu, cam, gyro = rec.samples["imu"], rec.samples["camera"], rec.samples["gyro"]
     smoother = AttitudeSmoother(**datasheet(suite))
+    # The track level's contribution: the same fit with the blocks alone (an ablation row,
+    # not a baseline).
+    blocks_alone = AttitudeSmoother(**datasheet(suite), track_level=False)
     rows = {}
-    for name, (o, g) in {
-        "ours: IMU+camera+gyro (defaults, datasheet σ)": ([imu, cam], gyro),
-        "ours: IMU+gyro (camera left out)": ([imu], gyro),
+    for name, (o, g, sm) in {
+        "ours: IMU+camera+gyro (defaults, datasheet σ)": ([imu, cam], gyro, smoother),
+        "ours: IMU+gyro (camera left out)": ([imu], gyro, smoother),
+        "ours, blocks alone (track_level=False)": ([imu, cam], gyro, blocks_alone),
     }.items():
-        res = smoother.fit(o, g)
+        res = sm.fit(o, g)
         cols = [Tuned() for _ in COLUMNS]
         angle = (tr.rotations.inv() * res.attitude(grid)).magnitude()
         errs = (
