@@ -28,9 +28,12 @@ from replay._player import PlaybackStats, Player, iter_frames, play, write_log
 FIXTURE = pathlib.Path(__file__).parent / "files" / "player" / "mixed_2s.log"
 _channel_ids = itertools.count()
 
-# Median |error| allowed for inter-frame gaps and schedule offsets (see module docstring).
-TIMING_TOL_S = 3e-3
 STALL_S = 30e-3  # deliberate stall of the player thread in the real-time test
+# Median |error| allowed for inter-frame gaps and schedule offsets (see module docstring):
+# half the deliberate stall, so a delay carried over after it (≥ 30 ms on every later frame)
+# still fails, while a loaded 2-core CI host's scheduling delays (a few ms; 3 ms was exceeded
+# under load) do not.
+TIMING_TOL_S = STALL_S / 2
 
 
 def _channel(name: str) -> str:
@@ -130,8 +133,10 @@ def test_real_time_order_completeness_and_timing(buses):
     # time.sleep never returns early, so this lower bound is deterministic.
     assert stats.lateness_max_ms >= (STALL_S - 12e-3) * 1e3
     assert stats.log_duration_s == pytest.approx(log_t[-1] - log_t[0])
-    # Achieved speed over ~0.8 s: only the lateness of the last frame matters (2 % = 16 ms).
-    assert stats.achieved_speed == pytest.approx(1.0, rel=0.02)
+    # Achieved speed over ~0.8 s: never faster than asked (the player never sends early);
+    # slower only by the last frame's lateness, which a loaded host can make tens of ms, so
+    # the lower bound is loose (a 1×-vs-unpaced mix-up would be off by orders of magnitude).
+    assert 0.5 < stats.achieved_speed <= 1.0 + 1e-3
 
 
 @pytest.mark.parametrize("speed", [20.0, 0.5])
@@ -148,13 +153,13 @@ def test_speed_factor_scales_gaps(buses, speed):
     got = _drain(rx)
     assert len(got) == n == stats.sent
     gaps = np.diff([m.timestamp for m in got])
-    # Median gap within TIMING_TOL_S / 2 of dt/speed (2 or 10 ms): the spin ends within µs
-    # of the target when the thread is not preempted, and the median ignores preempted
-    # frames. Unpaced sending (gaps ~0) or 1× instead of 20× (40 ms) would fail.
-    assert np.median(gaps) == pytest.approx(dt / speed, abs=TIMING_TOL_S / 2)
-    # The wall span differs from (n-1)·dt/speed only by the last frame's lateness; allow
-    # 10 % (20 ms of 0.2 s at 20×).
-    assert stats.achieved_speed == pytest.approx(speed, rel=0.1)
+    # Median gap within half of dt/speed (2 or 10 ms): the spin ends within µs of the target
+    # when the thread is not preempted, and the median ignores preempted frames. Unpaced
+    # sending (gaps ~0) or 1× instead of 20× (40 ms) would fail.
+    assert np.median(gaps) == pytest.approx(dt / speed, abs=0.5 * dt / speed)
+    # The wall span differs from (n-1)·dt/speed only by the last frame's lateness: never
+    # faster than asked; the loose lower bound still tells 20× from 1× on a loaded host.
+    assert 0.5 * speed < stats.achieved_speed <= speed * (1 + 1e-3)
 
 
 def test_max_speed_sends_everything_unpaced(buses):
@@ -233,7 +238,8 @@ def test_start_stop_window_from_log_file(buses):
     # The schedule starts at the first frame in the window, not at the log's start: the
     # playback takes ~(stop-start)/10 s, not stop/10 s.
     assert stats.log_duration_s == pytest.approx(expected[-1].timestamp - expected[0].timestamp)
-    assert stats.wall_duration_s < (stop - start) / 10.0 + 0.05  # 50 ms slack for a busy VM
+    # (log_duration_s pins the window; the wall span adds only the host's lateness, which a
+    # loaded CI host makes unbounded, so it is not asserted.)
 
 
 def test_stop_from_another_thread_while_looping_forever(buses):
