@@ -51,10 +51,13 @@ def test_clean_chain_passes(good):
     # Every frame the player sent was read, decoded and smoothed; every estimate came back.
     assert checks["input_frames_delivered"]["value"] == good.report["config"]["frames_generated"]
     n = good.report["pipeline"]["estimates_out"]
-    if not checks["coverage"]["host_overloaded"]:
-        # 100 estimates/s over the drive (the first needs the first sample; ±2 for the ends).
-        # (A stall of the overloaded host can make the smoother drop late IMU samples: a
-        # hole the coverage check reports, blamed on the host only by its measurements.)
+    # Never more than 100 estimates/s over the drive (the first needs the first sample; +2
+    # for the ends), and exactly that on a host the player did not measure as overloaded.
+    # (A stall of an overloaded host can make the smoother drop late samples: a hole the
+    # coverage check reports and judges against its own limit, blamed on the host only by
+    # its measurements.)
+    assert n <= 100 * DURATION_S + 2
+    if not good.report["host"]["overloaded"]:
         assert abs(n - 100 * DURATION_S) <= 2
     assert checks["time_alignment"]["value"] in (-1, 0, 1)
     report = json.loads(json.dumps(good.report, default=float))
