@@ -523,11 +523,18 @@ def _signal_layout(message: Any, name: Any, where: str, key: str) -> SignalLayou
     return SignalLayout.from_cantools(sig)
 
 
+#: Roles a signal can hold only once per entry: a signal that is both a quaternion component
+#: and the checksum (say) cannot be decoded as both, and failed deep in the decoder with a bare
+#: ``KeyError: 'CRC'`` (issue 10). `valid` and `extra_signals` may name any signal.
+EXCLUSIVE_ROLES = frozenset({"signals", "counter", "checksum", "sensor_time"})
+
+
 class _Signals:
     """Resolves the signal names of one entry: local ones, and ``MESSAGE.SIGNAL`` companions."""
 
     def __init__(self, message: Any, db: Any, where: str) -> None:
         self.message, self.db, self.where = message, db, where
+        self.roles: dict[str, str] = {}  # signal → its exclusive role
         self.layouts: dict[str, SignalLayout] = {}
         self.companions: dict[str, tuple[str, str]] = {}
         self.dbc_signals: dict[str, Any] = {}  # name → cantools Signal (local and companion)
@@ -535,6 +542,13 @@ class _Signals:
     def add(self, name: Any, key: str, companion_ok: bool = True) -> str:
         if not isinstance(name, str):
             raise _fail(self.where, f"`{key}` must name a signal (string), got {name!r}")
+        if key in EXCLUSIVE_ROLES:
+            previous = self.roles.setdefault(name, key)
+            if previous != key:
+                raise _fail(
+                    self.where,
+                    f"`{key}` names {name!r}, which is also `{previous}`: a signal has one role",
+                )
         local = {sig.name for sig in self.message.signals}
         if name in local or "." not in name:
             self.layouts[name] = _signal_layout(self.message, name, self.where, key)

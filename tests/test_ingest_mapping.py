@@ -114,8 +114,14 @@ CASES = [
         "[messages.SMO_RATE]: source 'gyro' already used by [messages.IMU_RATE] for rate samples",
     ),
     (
-        BASE + 'sensor_time = { signal = "WX", units = "min" }\n',
+        BASE + 'sensor_time = { signal = "CNT", units = "min" }\n',
         "[messages.IMU_RATE]: `sensor_time` units must be one of s, ms, us, ns, got 'min'",
+    ),
+    # A signal with two roles failed deep in the decoder with "error: 'CRC'" (issue 10).
+    (
+        BASE.replace('"WZ"', '"CRC"') + 'units = "rad/s"\nchecksum = "CRC"\ncrc_data_id = 0x101\n',
+        "[messages.IMU_RATE]: `checksum` names 'CRC', which is also `signals`: a signal has "
+        "one role",
     ),
 ]
 
