@@ -1,6 +1,6 @@
 """Blocks of the attitude smoother: the penalised nearly cubic problem, many blocks at once.
 
-Within a block the attitude is x(t) = γ(t)·cay(V(t)), V = P·R₁(θ)·z (MATH.md §3), and z, the
+Within a block the attitude is x(t) = γ(t)·cay(V(t)), V = P·R₁(θ)·z (docs/maths.md §3), and z, the
 offset in γ's parallel frame, is a uniform cubic B-spline (C² by construction) minimising::
 
     Σ_i w_i |z(t_i) − f_i|²  +  Σ_j w^g |z'(t_j) + a e₁ × z(t_j) + M_j b − g_j|²

@@ -57,7 +57,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 #: A block whose inlier samples lie farther than this (rad) from its geodesic is split: the
-#: linearisation error of the gyro model and the penalty is O(µ²) (MATH.md §3).
+#: linearisation error of the gyro model and the penalty is O(µ²) (docs/maths.md §3).
 MU_SPLIT = 0.25
 
 #: Longest hole (s) in the gyro inside an orientation gap that the gyro still bridges (at 100
