@@ -231,6 +231,15 @@ def read_window(path: str | os.PathLike, start: float, stop: float) -> tuple[Fra
     return _read_streaming(p, start, stop), "stream"
 
 
+def _existing_log(path: str | os.PathLike) -> tuple[Path, str]:
+    """The path and its lower-case suffix, after checking the format is known and it exists."""
+    p = Path(path)
+    log_format(p)  # LogFormatError naming the known suffixes
+    if not p.is_file():
+        raise LogReadError(f"cannot open log file {str(p)!r}: no such file")
+    return p, p.suffix.lower()
+
+
 def log_time_range(path: str | os.PathLike) -> tuple[float, float, str]:
     """Approximate first and last frame timestamps of a log (s) and how they were found.
 
@@ -239,11 +248,7 @@ def log_time_range(path: str | os.PathLike) -> tuple[float, float, str]:
     ingest.LogFormatError, ingest.LogReadError
         Unknown suffix, missing or unreadable file.
     """
-    p = Path(path)
-    log_format(p)  # LogFormatError naming the known suffixes
-    suffix = p.suffix.lower()
-    if not p.is_file():
-        raise LogReadError(f"cannot open log file {str(p)!r}: no such file")
+    p, suffix = _existing_log(path)
     if suffix == ".log":
         size = p.stat().st_size
         with p.open("rb") as f:
@@ -328,11 +333,7 @@ def scan_timestamps(path: str | os.PathLike) -> tuple[np.ndarray, str]:
     ingest.LogFormatError, ingest.LogReadError
         Unknown suffix, missing or unreadable file.
     """
-    p = Path(path)
-    log_format(p)  # LogFormatError naming the known suffixes
-    suffix = p.suffix.lower()
-    if not p.is_file():
-        raise LogReadError(f"cannot open log file {str(p)!r}: no such file")
+    p, suffix = _existing_log(path)
     if suffix == ".log":
         return _candump_timestamps(p), "timestamp scan"
     if suffix == ".mf4":
