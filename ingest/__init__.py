@@ -14,7 +14,8 @@ Main entry points:
   :func:`encode_signals` — the inverse: samples → frames of the same message set (counters,
   E2E CRC, the sensor frame of the mounting); :func:`merge_batches` interleaves the batches of
   several messages by time, as on one bus.
-* :class:`BusReader`, :func:`add_bus_arguments`, :func:`bus_from_args` — live buses;
+* :class:`BusReader`, :func:`make_bus` — live buses from typed parameters (the command
+  line's bus options live in ``nearcubic``'s CLI);
   :func:`set_receive_buffer`, :func:`receive_drops` — kernel receive buffer and drop counter
   of socket-based buses; :class:`LoopbackBus` — a test/bench link between two processes
   over 127.0.0.1.
@@ -31,8 +32,6 @@ from ._bits import SignalLayout, extract_physical, extract_raw
 from ._bus import (
     DEFAULT_RECEIVE_BUFFER,
     BusReader,
-    add_bus_arguments,
-    bus_from_args,
     make_bus,
     receive_drops,
     set_receive_buffer,
@@ -137,10 +136,8 @@ __all__ = [
     "RejectExample",
     "SignalLayout",
     "SignalPattern",
-    "add_bus_arguments",
     "atomic_path",
     "atomic_write",
-    "bus_from_args",
     "crc8",
     "decode_frames",
     "decode_log",

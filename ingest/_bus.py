@@ -12,7 +12,6 @@ overflowed are read with :func:`receive_drops`; both return None for buses witho
 
 from __future__ import annotations
 
-import argparse
 import logging
 import socket
 import struct
@@ -30,8 +29,6 @@ from .exceptions import BusError
 __all__ = [
     "DEFAULT_RECEIVE_BUFFER",
     "BusReader",
-    "add_bus_arguments",
-    "bus_from_args",
     "make_bus",
     "receive_drops",
     "set_receive_buffer",
@@ -121,18 +118,6 @@ def receive_drops(bus: can.BusABC) -> int | None:
     return struct.unpack_from("I", raw, 4 * _SK_MEMINFO_DROPS)[0]
 
 
-def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--interface``, ``--channel``, ``--bitrate``, ``--fd``, ``--data-bitrate``,
-    ``--bus-context`` to `parser` (anything left out comes from python-can's config)."""
-    g = parser.add_argument_group("CAN bus (python-can; unset options come from can.rc/env)")
-    g.add_argument("--interface", "-i", help="python-can interface, e.g. socketcan, virtual, pcan")
-    g.add_argument("--channel", "-c", help="channel, e.g. can0, vcan0, PCAN_USBBUS1")
-    g.add_argument("--bitrate", "-b", type=int, help="nominal bitrate in bit/s (as can.logger -b)")
-    g.add_argument("--fd", action="store_true", default=None, help="open the bus in CAN FD mode")
-    g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bitrate in bit/s")
-    g.add_argument("--bus-context", help="section of the python-can config file to use")
-
-
 def make_bus(
     interface: str | None = None,
     channel: str | int | None = None,
@@ -164,29 +149,6 @@ def make_bus(
     kwargs = {k: v for k, v in kwargs.items() if v is not None}
     try:
         return can.Bus(config_context=config_context, **kwargs)
-    except (can.CanError, ValueError, ImportError, OSError, NotImplementedError) as exc:
-        raise BusError(
-            f"cannot open CAN bus (interface={kwargs.get('interface')!r}, "
-            f"channel={kwargs.get('channel')!r}): {type(exc).__name__}: {exc}"
-        ) from exc
-
-
-def bus_from_args(args: argparse.Namespace) -> can.BusABC:
-    """Open the bus described by :func:`add_bus_arguments` options.
-
-    Raises
-    ------
-    BusError
-        When python-can cannot create the bus (names interface and channel).
-    """
-    kwargs = {}
-    for key in ("interface", "channel", "bitrate", "fd", "data_bitrate"):
-        v = getattr(args, key, None)
-        if v is not None:
-            kwargs[key] = v
-    context = getattr(args, "bus_context", None)
-    try:
-        return can.Bus(config_context=context, **kwargs)
     except (can.CanError, ValueError, ImportError, OSError, NotImplementedError) as exc:
         raise BusError(
             f"cannot open CAN bus (interface={kwargs.get('interface')!r}, "

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import threading
 import uuid
 
@@ -17,12 +16,11 @@ from ingest import (
     BusReader,
     DecodeResult,
     FrameBatch,
-    add_bus_arguments,
-    bus_from_args,
     decode_frames,
     default_mapping,
     encode_orientations,
     encode_vectors,
+    make_bus,
     merge_batches,
 )
 
@@ -46,10 +44,7 @@ def test_bus_reader_decodes_sent_frames_with_bus_timestamps():
     msgs = batch.to_messages()
     msgs[10].data[3] ^= 0xFF  # one CRC failure
     ch = _channel()
-    parser = argparse.ArgumentParser()
-    add_bus_arguments(parser)
-    args = parser.parse_args(["--interface", "virtual", "--channel", ch])
-    with bus_from_args(args) as rx, can.Bus(interface="virtual", channel=ch) as tx:
+    with make_bus("virtual", ch) as rx, can.Bus(interface="virtual", channel=ch) as tx:
         reader = BusReader(rx, mapping, timeout=0.05, batch_size=50)
         sender = threading.Thread(target=lambda: [tx.send(m) for m in msgs])
         sender.start()
@@ -83,6 +78,5 @@ def test_bus_reader_idle_timeout_and_errors():
         assert list(reader.batches(idle_timeout=0.1)) == []
         with pytest.raises(ValueError, match="Expected `timeout` > 0 s, got 0"):
             BusReader(rx, default_mapping(), timeout=0)
-    args = argparse.Namespace(interface="no-such-interface", channel="x")
     with pytest.raises(BusError, match="cannot open CAN bus \\(interface='no-such-interface'"):
-        bus_from_args(args)
+        make_bus(interface="no-such-interface", channel="x")

@@ -10,9 +10,10 @@ import time
 
 import numpy as np
 
-from ingest import add_bus_arguments, bus_from_args, default_mapping, load_mapping
+from ingest import default_mapping, load_mapping
 from replay.live import DEFAULT_OUTPUT_STEP, LivePipeline, LiveStats
 
+from ._bus import add_bus_arguments, bus_from_args
 from ._live_view import ViewState, render_view, run_curses, run_plain
 from ._signals import SignalStop
 
@@ -32,7 +33,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "cleanly: the last window is published and the report printed, exit code 128 + the "
         "signal number (130, 143); exit code 1 when no frame arrived.",
     )
-    add_bus_arguments(parser)
+    add_bus_arguments(parser, python_can_group=False)
     parser.add_argument("--mapping", help="mapping TOML (default: the shipped message set)")
     parser.add_argument("--duration", type=float, help="stop after this many seconds")
     parser.add_argument(

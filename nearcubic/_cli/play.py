@@ -7,8 +7,7 @@ import math
 import sys
 from pathlib import Path
 
-from ingest import add_bus_arguments, bus_from_args
-
+from ._bus import add_bus_arguments, bus_from_args
 from ._common import number_type, progress_factory
 from ._signals import SignalStop
 from .synth import add_synth_arguments, check_log_suffix, describe, synthesize
@@ -42,7 +41,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("log", nargs="?", type=Path, metavar="LOG", help="log file to play")
     src.add_argument("--synth", action="store_true", help="play a synthetic drive (options below)")
-    add_bus_arguments(parser)
+    add_bus_arguments(parser, python_can_group=False)
     add_synth_arguments(parser, fd=False)
     g = parser.add_argument_group("playback (replay.Player)")
     g.add_argument(
