@@ -9,6 +9,9 @@ Main entry points:
   :func:`read_log_table` gives every flag and the line accounting, :func:`log_format` the
   format of a path; :func:`write_log` writes frames in any format of :data:`LOG_WRITERS`
   (python-can's writers, atomically), each format's reader and writer in one :class:`LogFormat`.
+* :func:`read_log_window` — the frames of one time window of a log (:class:`LogWindow`:
+  seeks in candump logs, streams others; frames read outside the window are counted),
+  :func:`log_time_range`, :func:`log_timestamps` — cheap time scans to plan windows.
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
 * :func:`encode_orientations`, :func:`encode_vectors`, :func:`encode_rates`,
   :func:`encode_signals` — the inverse: samples → frames of the same message set (counters,
@@ -46,6 +49,13 @@ from ._encode import (
     merge_batches,
 )
 from ._frames import FrameBatch, ReadProblem
+from ._log_window import (
+    STREAM_STOP_SLACK,
+    LogWindow,
+    log_time_range,
+    log_timestamps,
+    read_log_window,
+)
 from ._logs import (
     LOG_COMPRESSIONS,
     LOG_READERS,
@@ -106,6 +116,7 @@ __all__ = [
     "LOG_WRITERS",
     "LOOPBACK_HOST",
     "SIGNAL_PATTERNS",
+    "STREAM_STOP_SLACK",
     "UNIT_SPELLINGS",
     "MAX_TIMESTAMP_JUMP",
     "TIMESTAMP_WINDOW",
@@ -125,6 +136,7 @@ __all__ = [
     "LogFormatError",
     "LogReadError",
     "LogTable",
+    "LogWindow",
     "LoopbackBus",
     "LoopbackListener",
     "Mapping",
@@ -157,7 +169,10 @@ __all__ = [
     "make_bus",
     "propose_mapping",
     "log_format",
+    "log_time_range",
+    "log_timestamps",
     "read_log",
+    "read_log_window",
     "read_log_table",
     "receive_drops",
     "register_log_format",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -18,24 +19,58 @@ FD_WIDTH = 64
 class ReadProblem:
     """A record the reader could not turn into a frame (counted as a corrupt record).
 
+    Where it is comes as numbers (`line`, `frame` or `byte`: the one the format has) and,
+    for people, as the formatted :attr:`location`.
+
     Attributes
     ----------
     origin : str
         File name (or bus channel).
-    location : str
-        ``"file:line"`` for line-based formats, ``"file@frame N"`` for binary formats.
     detail : str
         What went wrong, with the offending text where there is one.
     reason : str
         The :class:`ingest.Reason` value it is counted under (``"corrupt record"``,
         ``"non-data record"``, ``"record too long"``, ``"non-finite timestamp"``,
         ``"implausible timestamp"``).
+    line : int or None
+        1-based line number (text formats), as :attr:`FrameBatch.locations` of a text log.
+    frame : int or None
+        0-based frame index (binary formats), as :attr:`FrameBatch.locations` of a binary log.
+    byte : int or None
+        Byte offset in the file (a binary file shorter than its header says: its end).
     """
 
     origin: str
-    location: str
     detail: str
     reason: str = "corrupt record"
+    line: int | None = None
+    frame: int | None = None
+    byte: int | None = None
+
+    def __post_init__(self) -> None:
+        given = [k for k in ("line", "frame", "byte") if getattr(self, k) is not None]
+        if len(given) > 1:
+            raise ValueError(
+                f"Expected at most one of `line`, `frame`, `byte`, got {', '.join(given)}"
+            )
+
+    @property
+    def location(self) -> str:
+        """``"file:line"``, ``"file@frame N"`` or ``"file@byte N"`` (``origin`` alone if none)."""
+        if self.line is not None:
+            return f"{self.origin}:{self.line}"
+        if self.frame is not None:
+            return f"{self.origin}@frame {self.frame}"
+        if self.byte is not None:
+            return f"{self.origin}@byte {self.byte}"
+        return self.origin
+
+    @property
+    def position(self) -> float:
+        """The line number or frame index, comparable with :attr:`FrameBatch.locations`;
+        ``inf`` (after every frame) for a byte offset or no position."""
+        index = self.line if self.line is not None else self.frame
+        return math.inf if index is None else float(index)
 
     def __str__(self) -> str:
         return f"{self.location}: {self.detail}"
@@ -89,9 +124,25 @@ class FrameBatch:
         """Payload bytes carried (sum of lengths)."""
         return int(self.length.sum())
 
-    def select(self, indices: np.ndarray) -> FrameBatch:
-        """The frames at `indices` (e.g. a slice of a log fed as live batches), no problems."""
-        i = np.asarray(indices, dtype=np.int64)
+    def select(
+        self,
+        indices: np.ndarray,
+        problems: Sequence[ReadProblem] = (),
+        warnings: Sequence[tuple[str, int]] = (),
+    ) -> FrameBatch:
+        """The frames at `indices` (e.g. a slice of a log fed as live batches).
+
+        Parameters
+        ----------
+        indices : ndarray of int, shape (M,), or of bool, shape (N,)
+            Frame indices, or a mask over the frames.
+        problems, warnings : sequence, optional
+            The read problems and reader warnings the selection carries (default none: the
+            batch's own belong to whichever part the caller counts them in).
+        """
+        i = np.asarray(indices)
+        if i.dtype != bool:
+            i = i.astype(np.int64, copy=False)
         return FrameBatch(
             timestamps=self.timestamps[i],
             arbitration_id=self.arbitration_id[i],
@@ -103,6 +154,8 @@ class FrameBatch:
             locations=self.locations[i],
             origin=self.origin,
             location_kind=self.location_kind,
+            problems=tuple(problems),
+            warnings=tuple(warnings),
         )
 
     def location(self, i: int) -> str:

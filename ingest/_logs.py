@@ -277,8 +277,9 @@ def _message(t, i: int) -> can.Message:
 
 
 # --- timestamp checks ------------------------------------------------------------------------
-def _location(origin: str, kind: str, loc: int) -> str:
-    return f"{origin}:{loc}" if kind == "line" else f"{origin}@frame {loc}"
+def _position(kind: str, loc: int) -> dict[str, int]:
+    """The :class:`ReadProblem` position keyword of location `loc` of a `kind` log."""
+    return {"line": loc} if kind == "line" else {"frame": loc}
 
 
 def implausible_times(
@@ -356,8 +357,8 @@ def _drop_non_finite(part: dict, origin: str, kind: str, sink: list[ReadProblem]
     if not bad.any():
         return part
     for i in np.flatnonzero(bad).tolist():
-        loc = _location(origin, kind, int(part["loc"][i]))
-        sink.append(ReadProblem(origin, loc, f"t={float(ts[i])!r}", Reason.NON_FINITE_TIMESTAMP))
+        at = _position(kind, int(part["loc"][i]))
+        sink.append(ReadProblem(origin, f"t={float(ts[i])!r}", Reason.NON_FINITE_TIMESTAMP, **at))
     return _take(part, ~bad)
 
 
@@ -368,11 +369,11 @@ def _implausible_problems(part: dict, pos, med, origin: str, kind: str) -> list[
         out.append(
             ReadProblem(
                 origin,
-                _location(origin, kind, int(part["loc"][j])),
                 f"t={t!r} s is {abs(t - m):.3g} s from the median {m!r} s of its"
                 f" {TIMESTAMP_WINDOW} neighbours each side"
                 f" (MAX_TIMESTAMP_JUMP = {MAX_TIMESTAMP_JUMP:g} s)",
                 Reason.IMPLAUSIBLE_TIMESTAMP,
+                **_position(kind, int(part["loc"][j])),
             )
         )
     return out
@@ -440,7 +441,7 @@ def _text_parts(
         try:
             for blk in parse_text(f, parser, counts):
                 for line, reason, detail in blk.problems:
-                    sink.append(ReadProblem(origin, f"{origin}:{line}", detail, reason))
+                    sink.append(ReadProblem(origin, detail, reason, line=int(line)))
                 part = dict(
                     zip(
                         _FIELDS,
@@ -455,8 +456,8 @@ def _text_parts(
             sink.append(
                 ReadProblem(
                     origin,
-                    f"{origin}:{counts.lines + 1}",
                     f"reading stopped: {type(exc).__name__}: {exc}",
+                    line=counts.lines + 1,
                 )
             )
 
@@ -481,11 +482,7 @@ def _binary_messages(
             yield msg, k
             k += 1
     except Exception as exc:  # broken block: binary formats cannot resynchronise
-        sink.append(
-            ReadProblem(
-                origin, f"{origin}@frame {k}", f"reading stopped: {type(exc).__name__}: {exc}"
-            )
-        )
+        sink.append(ReadProblem(origin, f"reading stopped: {type(exc).__name__}: {exc}", frame=k))
     finally:
         reader.stop()
     declared = getattr(reader, "file_size", None)  # BLF header: total file size
@@ -495,9 +492,9 @@ def _binary_messages(
             sink.append(
                 ReadProblem(
                     origin,
-                    f"{origin}@byte {actual}",
                     f"truncated: file has {actual} bytes, its header says {declared};"
                     f" frames after frame {k} are lost",
+                    byte=actual,
                 )
             )
 
@@ -569,7 +566,7 @@ def read_log_table(path: str | os.PathLike) -> LogTable:
     kind = "line" if fmt.text else "frame"
     cat = _drop_implausible(_concat_parts(parts), str(p), kind, problems)
     del parts
-    problems.sort(key=lambda q: _problem_order(q))
+    problems.sort(key=lambda q: q.position)
     return LogTable(
         timestamps=cat["ts"].astype(np.float64, copy=False),
         arbitration_id=cat["ident"],
@@ -584,15 +581,6 @@ def read_log_table(path: str | os.PathLike) -> LogTable:
         warnings=summarise_warnings(records),
         counts=counts if fmt.text else None,
     )
-
-
-def _problem_order(p: ReadProblem) -> float:
-    tail = p.location.rsplit(":", 1)[-1] if "@" not in p.location else ""
-    if tail.isdigit():
-        return float(tail)
-    if "@frame " in p.location:
-        return float(p.location.rsplit(" ", 1)[-1])
-    return float("inf")
 
 
 def read_log(path: str | os.PathLike) -> FrameBatch:

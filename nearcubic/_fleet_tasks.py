@@ -30,17 +30,19 @@ from pathlib import Path
 import numpy as np
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
-from ingest import Decoder, DecodeReport, DecodeResult, Mapping, atomic_write, schema
-from nearcubic import pipeline
-
-from ._fleet_read import (
+from ingest import (
     STREAM_STOP_SLACK,
+    Decoder,
+    DecodeReport,
+    DecodeResult,
+    Mapping,
+    atomic_write,
     log_time_range,
-    problem_position,
-    read_window,
-    scan_timestamps,
-    split_batch,
+    log_timestamps,
+    read_log_window,
+    schema,
 )
+from nearcubic import pipeline
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +126,7 @@ def plan_log(name: str, path: str, smoother: AttitudeSmoother, chunk_duration: f
     if not math.isfinite(chunk_duration):
         t0, t1, how = log_time_range(path)
         return LogPlan(name, str(path), t0, t1, how, (-math.inf, math.inf))
-    times, how = scan_timestamps(path)
+    times, how = log_timestamps(path)
     # candump windows are found by bisection (needs order); streaming readers read on
     # STREAM_STOP_SLACK past a window's end, which tolerates that much disorder.
     disorder = 0.0 if Path(path).suffix.lower() == ".log" else STREAM_STOP_SLACK / 2
@@ -184,10 +186,11 @@ def _decode_window(plan: LogPlan, c: int, mapping: Mapping, smoother: AttitudeSm
     margin = cfg.overlap  # rounding of k·step; any extra data is harmless
     d_lo = lo_own - cfg.step - cfg.max_gap - margin
     d_hi = hi_own - cfg.step + cfg.window + cfg.max_gap + margin
-    batch, method = read_window(plan.path, d_lo - DECODER_LEAD_IN, d_hi)
+    window = read_log_window(plan.path, d_lo - DECODER_LEAD_IN, d_hi)
+    batch, method = window.batch, window.method
     ts = batch.timestamps
     # problems belong to the chunk owning the frame before them
-    prev = np.searchsorted(batch.locations, [problem_position(p) for p in batch.problems]) - 1
+    prev = np.searchsorted(batch.locations, [p.position for p in batch.problems]) - 1
     p_time = np.where(prev >= 0, ts[np.maximum(prev, 0)] if ts.size else -math.inf, -math.inf)
     own_problems = [
         p for p, t in zip(batch.problems, p_time, strict=True) if lo_own <= t < hi_own
@@ -199,9 +202,9 @@ def _decode_window(plan: LogPlan, c: int, mapping: Mapping, smoother: AttitudeSm
     owned = (ts >= lo_own) & (ts < hi_own)
     dec = Decoder(mapping)
     parts = [
-        dec.decode(split_batch(batch, before)),
-        dec.decode(split_batch(batch, owned, own_problems)),
-        dec.decode(split_batch(batch, ts >= hi_own)),
+        dec.decode(batch.select(before, warnings=batch.warnings)),
+        dec.decode(batch.select(owned, own_problems, batch.warnings)),
+        dec.decode(batch.select(ts >= hi_own, warnings=batch.warnings)),
     ]
     report = parts[1].report
     decoded = DecodeResult.concatenate(parts)

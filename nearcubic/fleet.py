@@ -4,13 +4,14 @@ Needs the optional extra ``nearcubic[dask]`` (``dask[distributed]`` and ``pyarro
 imported only when a fleet run starts, so the rest of the package works without it.
 
 Work units
-    Every log is planned (a cheap time range, see :mod:`nearcubic._fleet_read`) and cut into
+    Every log is planned (a cheap time scan, :func:`ingest.log_timestamps`) and cut into
     chunks of about `chunk_duration` seconds on the smoother's absolute block grid; a short
-    log is one chunk. Each chunk reads its time window (seeking in candump ``.log``,
-    streaming and skipping in ``.blf``/``.mf4``/others), decodes it after a decoder lead-in,
-    smooths a window padded by the smoother's window + max_gap, and keeps only the times it
-    owns; the join is where the serial smoother blends, so the result equals one serial run
-    (see :mod:`nearcubic._fleet_tasks` for the argument).
+    log is one chunk. Each chunk reads its time window (:func:`ingest.read_log_window`:
+    seeking in candump ``.log``, streaming and skipping in ``.blf``/``.mf4``/others),
+    decodes it after a decoder lead-in, smooths a window padded by the smoother's window +
+    max_gap, and keeps only the times it owns; the join is where the serial smoother
+    blends, so the result equals one serial run (see :mod:`nearcubic._fleet_tasks` for the
+    argument).
 
 Output (one Parquet dataset, hive-partitioned by log)::
 

@@ -21,9 +21,8 @@ distributed = pytest.importorskip("distributed")
 pa_ds = pytest.importorskip("pyarrow.dataset")
 
 from fusion import AttitudeSmoother  # noqa: E402
-from ingest import Reason, decode_log, default_mapping, read_log  # noqa: E402
+from ingest import Reason, decode_log, default_mapping  # noqa: E402
 from nearcubic import fleet, pipeline, schema  # noqa: E402
-from nearcubic._fleet_read import read_window  # noqa: E402
 from replay import write_log  # noqa: E402
 from replay.synth import SensorSuite, make_drive  # noqa: E402
 
@@ -103,19 +102,6 @@ def _check_equal(got, want) -> None:
     for c in COLUMNS:
         np.testing.assert_allclose(got[c], want[c], rtol=0, atol=TOL, err_msg=c)
     np.testing.assert_array_equal(got["track"], want["track"])
-
-
-@pytest.mark.parametrize("suffix", [".log", ".blf", ".mf4"])
-def test_read_window_equals_slice_of_whole_read(logs, suffix):
-    path = {".log": logs["long"], ".blf": logs["small_b"], ".mf4": logs["small_c"]}[suffix]
-    full = read_log(path)
-    for a, b in [(2.0, 5.0), (-math.inf, 1.0), (3.5, math.inf)]:
-        w, method = read_window(path, a, b)
-        assert method == ("seek" if suffix == ".log" else "stream")
-        sel = (full.timestamps >= a) & (full.timestamps <= b)
-        np.testing.assert_array_equal(w.timestamps, full.timestamps[sel])
-        np.testing.assert_array_equal(w.data, full.data[sel])
-        np.testing.assert_array_equal(w.locations, full.locations[sel])
 
 
 def test_one_long_log_in_chunks_equals_serial(logs, client, setup, tmp_path):

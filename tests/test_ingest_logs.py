@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
@@ -160,6 +161,8 @@ def test_trc_skipped_line_and_csv_bad_line_counted(tmp_path):
         assert len(got) == len(batch) - 1
         [prob] = got.problems
         assert prob.location == f"{path}:{k + 1}"
+        # the position as numbers: the line, nothing else
+        assert (prob.line, prob.frame, prob.byte, prob.position) == (k + 1, None, None, k + 1)
         res = decode_frames(got, mapping)
         res.report.check()
         assert res.report.rejected[("(log)", Reason.CORRUPT_RECORD)] == 1
@@ -174,6 +177,8 @@ def test_truncated_blf_reported(tmp_path):
     got = read_log(cut)
     [prob] = got.problems
     assert prob.location == f"{cut}@byte {len(data) // 2}"
+    assert (prob.line, prob.frame, prob.byte) == (None, None, len(data) // 2)
+    assert prob.position == math.inf  # a byte offset: after every frame read
     assert prob.detail.startswith(
         f"truncated: file has {len(data) // 2} bytes, its header says {len(data)};"
     )
@@ -219,6 +224,7 @@ def test_gz_logs_read_like_the_plain_file(tmp_path):
     cut.write_bytes(gz.read_bytes()[:-12])
     got = read_log(cut)
     assert got.problems[-1].detail.startswith("reading stopped: EOFError")
+    assert got.problems[-1].line is not None and got.problems[-1].frame is None
     with pytest.raises(LogFormatError) as e:
         read_log(tmp_path / "x.pcap.gz")
     assert str(e.value) == (

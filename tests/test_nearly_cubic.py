@@ -20,14 +20,14 @@ from fusion import (
     PoorApproximationWarning,
 )
 from fusion._lspline import SERIES_THRESHOLD, NaturalLSpline
-from fusion._paper_examples import (
+from fusion.baselines import CayleyChartSpline
+from fusion.paper_examples import (
     EXAMPLE_6_1_J_CHART_SEGMENTS_PRINTED,
     EXAMPLE_6_1_J_NEARLY_CUBIC_PRINTED,
     EXAMPLE_6_1_J_NEARLY_CUBIC_SEGMENTS_PRINTED,
     EXAMPLE_6_1_OMEGA_PRINTED,
     example_6_1,
 )
-from fusion.baselines import CayleyChartSpline
 
 EPS = np.finfo(float).eps
 

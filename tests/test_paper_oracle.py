@@ -24,7 +24,7 @@ from paper_oracle import (
 )
 from scipy.spatial.transform import Rotation
 
-from fusion._paper_examples import (
+from fusion.paper_examples import (
     EXAMPLE_1_1_J_CHART_PRINTED,
     EXAMPLE_1_1_J_NEARLY_CUBIC_PRINTED,
     EXAMPLE_1_1_J_NORMALISED_PRINTED,

@@ -9,7 +9,7 @@ import pytest
 from paper_oracle import SphereOracle
 
 from fusion import FarFromGeodesicError, SphereGeodesic, SphereNearlyCubicSpline
-from fusion._paper_examples import EXAMPLE_1_1_J_NEARLY_CUBIC_PRINTED, example_1_1
+from fusion.paper_examples import EXAMPLE_1_1_J_NEARLY_CUBIC_PRINTED, example_1_1
 
 EPS = np.finfo(float).eps
 

@@ -1,6 +1,6 @@
 """Reading one time window of a CAN log, seeking where the format allows.
 
-What each format does (`read_window`):
+What each format does (:func:`read_log_window`):
 
 * ``.log`` (candump -L): **seeks**. Every record line starts with ``(<seconds>)`` and candump
   writes in reception order, so the byte offsets of the first record at or after `start`
@@ -10,17 +10,23 @@ What each format does (`read_window`):
   back to the original file's.
 * ``.blf`` (Vector BLF): **streams and skips**. python-can's ``BLFReader`` has no object
   index (LOG_CONTAINER objects follow each other and an object may continue in the next
-  container), so frames before `start` are read and dropped; reading stops at the first
-  frame later than `stop` + `STREAM_STOP_SLACK` (the tail is never read).
+  container), so frames before `start` are read and counted; reading stops at the first
+  frame later than `stop` + :data:`STREAM_STOP_SLACK` (the tail is never read).
 * ``.mf4`` (ASAM MDF4 via asammdf): **streams and skips**. python-can's ``MF4Reader`` merges
   its channel groups in time order and offers no start time, so frames before `start` are
-  dropped and reading stops after `stop` + `STREAM_STOP_SLACK`.
+  read and counted, and reading stops after `stop` + :data:`STREAM_STOP_SLACK`.
 * ``.asc``, ``.csv``, ``.trc`` and registered formats: stream and skip like ``.blf``.
 
-:func:`log_time_range` gives a cheap (approximate: only chunk sizes depend on it) time range:
-head and tail lines for ``.log``, the master channels for ``.mf4``; otherwise (``.blf``: the
-header's start/stop times are not written by every logger, python-can leaves them unset) a
-full streaming pass.
+Accounting: every frame read is in the window's batch or counted in
+:attr:`LogWindow.n_before` / :attr:`LogWindow.n_after`; every read problem met is in the
+batch's ``problems`` with its position in the whole file (:attr:`ReadProblem.position`).
+Frames skipped unread (before the seek offset, after the streaming stop) belong to other
+windows: windows covering the log account for each frame once.
+
+:func:`log_time_range` gives a cheap (approximate) time range: head and tail lines for
+``.log``, the master channels for ``.mf4``; otherwise (``.blf``: the header's start/stop
+times are not written by every logger, python-can leaves them unset) a full streaming pass.
+:func:`log_timestamps` gives every frame time in file order without decoding.
 """
 
 from __future__ import annotations
@@ -31,18 +37,21 @@ import math
 import os
 import re
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ingest import FrameBatch, LogReadError, ReadProblem, iter_log, log_format, read_log
+from ._frames import FrameBatch, ReadProblem
+from ._logs import iter_log, log_format, read_log
+from .exceptions import LogReadError
 
 __all__ = [
     "STREAM_STOP_SLACK",
+    "LogWindow",
     "log_time_range",
-    "problem_position",
-    "read_window",
-    "scan_timestamps",
+    "log_timestamps",
+    "read_log_window",
 ]
 
 log = logging.getLogger(__name__)
@@ -56,36 +65,37 @@ _COUNT_BLOCK = 1 << 24
 
 _CANDUMP_TS = re.compile(rb"^\s*\((\d+(?:\.\d+)?)\)")
 _CANDUMP_TS_ALL = re.compile(rb"^[ \t]*\((\d+(?:\.\d+)?)\)", re.MULTILINE)
-_LOCATION_INDEX = re.compile(r"(?::|@frame |@byte )(\d+)$")
 
 
-def _slice(batch: FrameBatch, mask: np.ndarray, problems: tuple[ReadProblem, ...]) -> FrameBatch:
-    """Rows `mask` of `batch` (the problems given instead of the batch's own)."""
-    return dataclasses.replace(
-        batch,
-        timestamps=batch.timestamps[mask],
-        arbitration_id=batch.arbitration_id[mask],
-        is_extended=batch.is_extended[mask],
-        length=batch.length[mask],
-        data=batch.data[mask],
-        is_remote=batch.is_remote[mask],
-        is_error=batch.is_error[mask],
-        locations=batch.locations[mask],
-        problems=problems,
-    )
+@dataclass(frozen=True)
+class LogWindow:
+    """The frames of a log with ``start ≤ timestamp ≤ stop`` and how they were read.
 
+    Attributes
+    ----------
+    batch : FrameBatch
+        The frames in the window, in reception order, locations as in the whole file;
+        ``problems`` holds every read problem met (attribute them with
+        :attr:`ReadProblem.position` against ``batch.locations``).
+    start, stop : float
+        The window (s, log time; ``-inf`` / ``inf`` for open ends).
+    method : str
+        ``"whole"`` (both ends open: the whole log), ``"seek"`` or ``"stream"``.
+    n_before, n_after : int
+        Frames read whose timestamps are before `start` / after `stop` (not in `batch`).
+    """
 
-def split_batch(batch: FrameBatch, mask: np.ndarray, problems=()) -> FrameBatch:
-    """Public alias of the row selection used by the fleet tasks."""
-    return _slice(batch, np.asarray(mask, dtype=bool), tuple(problems))
+    batch: FrameBatch
+    start: float
+    stop: float
+    method: str
+    n_before: int = 0
+    n_after: int = 0
 
-
-def problem_position(problem: ReadProblem) -> float:
-    """Line or frame index a problem's location names; ``inf`` for a byte offset (the end)."""
-    if "@byte " in problem.location:
-        return math.inf
-    m = _LOCATION_INDEX.search(problem.location)
-    return float(m.group(1)) if m else math.inf
+    @property
+    def n_read(self) -> int:
+        """Frames read: in the window plus counted outside it."""
+        return len(self.batch) + self.n_before + self.n_after
 
 
 # --- candump seek --------------------------------------------------------------------------
@@ -138,7 +148,17 @@ def _count_lines(path: Path, end: int) -> int:
     return n
 
 
-def _read_candump_window(path: Path, start: float, stop: float) -> FrameBatch:
+def _shifted(p: ReadProblem, origin: str, tmp: str, line0: int) -> ReadProblem:
+    """A problem of the window's temporary file as a problem of the original file."""
+    return dataclasses.replace(
+        p,
+        origin=origin,
+        detail=p.detail.replace(tmp, origin),
+        line=None if p.line is None else p.line + line0,
+    )
+
+
+def _read_candump_window(path: Path, start: float, stop: float) -> LogWindow:
     size = path.stat().st_size
     with path.open("rb") as f:
         a = 0 if start == -math.inf else _first_line_at(f, size, start, after=False)
@@ -154,81 +174,83 @@ def _read_candump_window(path: Path, start: float, stop: float) -> FrameBatch:
     finally:
         os.unlink(tmp)
     origin = str(path)
-    problems = []
-    for p in part.problems:
-        line = p.location.rsplit(":", 1)[-1]
-        loc = f"{origin}:{int(line) + line0}" if line.isdigit() else f"{origin}:?"
-        problems.append(
-            dataclasses.replace(
-                p, origin=origin, location=loc, detail=p.detail.replace(tmp, origin)
-            )
-        )
-    batch = dataclasses.replace(
-        part, origin=origin, locations=part.locations + line0, problems=tuple(problems)
-    )
+    problems = tuple(_shifted(p, origin, tmp, line0) for p in part.problems)
+    batch = dataclasses.replace(part, origin=origin, locations=part.locations + line0)
     # candump lines are in time order; a line out of order is kept only if inside the window
-    keep = (batch.timestamps >= start) & (batch.timestamps <= stop)
-    return _slice(batch, keep, batch.problems)
+    ts = batch.timestamps
+    keep = (ts >= start) & (ts <= stop)
+    return LogWindow(
+        batch.select(keep, problems=problems, warnings=batch.warnings),
+        start,
+        stop,
+        "seek",
+        n_before=int(np.count_nonzero(ts < start)),
+        n_after=int(np.count_nonzero(ts > stop)),
+    )
 
 
 # --- streaming -----------------------------------------------------------------------------
-def _read_streaming(path: Path, start: float, stop: float) -> FrameBatch:
+def _read_streaming(path: Path, start: float, stop: float) -> LogWindow:
     problems: list[ReadProblem] = []
     msgs, locs = [], []
+    n_before = n_after = 0
     it = iter_log(path, problems)
     try:
         for msg, loc in it:
             ts = msg.timestamp
-            if ts > stop + STREAM_STOP_SLACK:
-                break
-            if start <= ts <= stop:
+            if ts < start:
+                n_before += 1
+            elif ts > stop:
+                n_after += 1
+                if ts > stop + STREAM_STOP_SLACK:
+                    break
+            else:
                 msgs.append(msg)
                 locs.append(loc)
     finally:
         it.close()
     fmt = log_format(path)
-    return FrameBatch.from_messages(
+    batch = FrameBatch.from_messages(
         msgs,
         origin=str(path),
         locations=locs,
         location_kind="line" if fmt.text else "frame",
         problems=problems,
     )
+    return LogWindow(batch, start, stop, "stream", n_before=n_before, n_after=n_after)
 
 
-def read_window(path: str | os.PathLike, start: float, stop: float) -> tuple[FrameBatch, str]:
-    """Frames with ``start ≤ timestamp ≤ stop`` and the read problems met on the way.
+def read_log_window(path: str | os.PathLike, start: float, stop: float) -> LogWindow:
+    """Read the frames with ``start ≤ timestamp ≤ stop`` of a log, seeking where possible.
 
     Parameters
     ----------
-    path : path
+    path : str or PathLike
         A log of any suffix in :data:`ingest.LOG_READERS`.
     start, stop : float
         Window (s, log time); ``-inf`` / ``inf`` for open ends.
 
     Returns
     -------
-    batch : FrameBatch
-        The frames in reception order, locations as in the whole file. ``problems`` holds
-        every problem read: attribute them with :func:`problem_position`.
-    method : str
-        ``"seek"`` or ``"stream"``.
+    LogWindow
+        The frames (locations as in the whole file), every read problem met, the frames read
+        outside the window counted, and the method (see the module docstring).
 
     Raises
     ------
-    ingest.LogFormatError, ingest.LogReadError
+    ValueError
+        `start` after `stop` (or NaN).
+    LogFormatError, LogReadError
         As :func:`ingest.read_log`.
     """
     p = Path(path)
     if not (start <= stop):
         raise ValueError(f"Expected `start` ≤ `stop`, got start = {start}, stop = {stop}")
-    if p.suffix.lower() == ".log" and p.is_file():
-        if start == -math.inf and stop == math.inf:
-            return read_log(p), "whole"
-        return _read_candump_window(p, start, stop), "seek"
     if start == -math.inf and stop == math.inf:
-        return read_log(p), "whole"
-    return _read_streaming(p, start, stop), "stream"
+        return LogWindow(read_log(p), start, stop, "whole")
+    if p.suffix.lower() == ".log" and p.is_file():
+        return _read_candump_window(p, start, stop)
+    return _read_streaming(p, start, stop)
 
 
 def _existing_log(path: str | os.PathLike) -> tuple[Path, str]:
@@ -243,9 +265,16 @@ def _existing_log(path: str | os.PathLike) -> tuple[Path, str]:
 def log_time_range(path: str | os.PathLike) -> tuple[float, float, str]:
     """Approximate first and last frame timestamps of a log (s) and how they were found.
 
+    Returns
+    -------
+    first, last : float
+    method : str
+        ``"head/tail lines"`` (``.log``), ``"MDF4 master channels"`` (``.mf4``) or
+        ``"full pass"`` (a streaming read).
+
     Raises
     ------
-    ingest.LogFormatError, ingest.LogReadError
+    LogFormatError, LogReadError
         Unknown suffix, missing or unreadable file.
     """
     p, suffix = _existing_log(path)
@@ -321,16 +350,22 @@ def _candump_timestamps(p: Path) -> np.ndarray:
     return np.concatenate(parts) if parts else np.empty(0)
 
 
-def scan_timestamps(path: str | os.PathLike) -> tuple[np.ndarray, str]:
-    """Every frame timestamp of a log in file order (for chunk planning), and how.
+def log_timestamps(path: str | os.PathLike) -> tuple[np.ndarray, str]:
+    """Every frame timestamp of a log in file order (e.g. to plan windows), and how.
 
     ``.log``: a regex pass over the text (no decoding); ``.mf4``: the master channels
     (python-can's reader merges them in time order, so they are returned sorted); others:
     a streaming pass of the python-can reader.
 
+    Returns
+    -------
+    times : ndarray of float64, shape (N,)
+    method : str
+        ``"timestamp scan"``, ``"MDF4 master channels"`` or ``"full pass"``.
+
     Raises
     ------
-    ingest.LogFormatError, ingest.LogReadError
+    LogFormatError, LogReadError
         Unknown suffix, missing or unreadable file.
     """
     p, suffix = _existing_log(path)
