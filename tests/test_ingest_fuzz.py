@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from log_oracle import message_key
 
 from ingest import (
     Decoder,
@@ -167,22 +168,6 @@ def _mutate(line: str, edits) -> str:
     return "".join(s)
 
 
-def _key(m):
-    return (
-        m.timestamp,
-        m.arbitration_id,
-        m.is_extended_id,
-        m.is_remote_frame,
-        m.is_error_frame,
-        m.is_fd,
-        m.bitrate_switch,
-        m.error_state_indicator,
-        m.is_rx,
-        m.dlc,
-        bytes(m.data or b""),
-    )
-
-
 @settings(
     max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
@@ -206,11 +191,11 @@ def test_fast_readers_read_each_line_as_python_can(tmp_path, kind, which, edits)
     table.counts.check()
     try:
         with path.open() as f:
-            want = [_key(m) for m in LOG_READERS[suffix].reader(f)]
+            want = [message_key(m) for m in LOG_READERS[suffix].reader(f)]
         raised = False
     except Exception:
         want, raised = [], True
-    got = [_key(m) for m in table.to_messages()]
+    got = [message_key(m) for m in table.to_messages()]
     if suffix == ".trc" and line.strip().startswith(";"):
         # a comment; python-can parses the last header line as a record when the file has
         # no other line (its header scan returns it): a comment stays a comment here

@@ -17,41 +17,26 @@ import can
 import numpy as np
 import pytest
 from can.io.trc import TRCFileVersion
+from log_oracle import message_key
 
 from ingest import Reason, iter_log, read_log
 from ingest._logs import read_log_table
 
 
-def _key(m: can.Message) -> tuple:
-    return (
-        m.timestamp,
-        m.arbitration_id,
-        m.is_extended_id,
-        m.is_remote_frame,
-        m.is_error_frame,
-        m.is_fd,
-        m.bitrate_switch,
-        m.error_state_indicator,
-        m.is_rx,
-        m.dlc,
-        bytes(m.data or b""),
-    )
-
-
 def _python_can(path: Path) -> list[tuple]:
     with can.LogReader(str(path)) as reader:
-        return [_key(m) for m in reader]
+        return [message_key(m) for m in reader]
 
 
 def assert_same_as_python_can(path: Path) -> None:
     want = _python_can(path)
     table = read_log_table(path)
-    got = [_key(m) for m in table.to_messages()]
+    got = [message_key(m) for m in table.to_messages()]
     assert len(got) == len(want)
     for i, (g, w) in enumerate(zip(got, want, strict=True)):
         assert g == w, f"{path} frame {i} (line/frame {int(table.locations[i])}): {g} != {w}"
     # the streaming reader agrees too
-    assert [_key(m) for m, _ in iter_log(path)] == want
+    assert [message_key(m) for m, _ in iter_log(path)] == want
     batch = read_log(path)
     assert len(batch) == len(want)
     # every line accounted for
