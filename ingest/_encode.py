@@ -96,13 +96,12 @@ def encode_signals(
     return _interleave(parts)
 
 
-def _interleave(parts: list[FrameBatch]) -> FrameBatch:
-    """Row k of every part, in part order, then row k + 1 ...: companions precede their frame."""
-    n = len(parts[0])
-    order = np.arange(n * len(parts)).reshape(len(parts), n).T.ravel()
-    width = max(b.data.shape[1] for b in parts)
-    cat = lambda attr: np.concatenate([getattr(b, attr) for b in parts])[order]  # noqa: E731
-    data = np.concatenate([np.pad(b.data, ((0, 0), (0, width - b.data.shape[1]))) for b in parts])
+def _concatenated(batches: list[FrameBatch], order: np.ndarray, origin: str) -> FrameBatch:
+    """The frames of `batches` one after the other, then rows `order` of that (payloads
+    zero-padded to the widest), located 0, 1, … in the new order."""
+    width = max(b.data.shape[1] for b in batches)
+    data = np.concatenate([np.pad(b.data, ((0, 0), (0, width - b.data.shape[1]))) for b in batches])
+    cat = lambda attr: np.concatenate([getattr(b, attr) for b in batches])[order]  # noqa: E731
     return FrameBatch(
         timestamps=cat("timestamps"),
         arbitration_id=cat("arbitration_id"),
@@ -112,8 +111,15 @@ def _interleave(parts: list[FrameBatch]) -> FrameBatch:
         is_remote=cat("is_remote"),
         is_error=cat("is_error"),
         locations=np.arange(order.size, dtype=np.int64),
-        origin=parts[-1].origin,
+        origin=origin,
     )
+
+
+def _interleave(parts: list[FrameBatch]) -> FrameBatch:
+    """Row k of every part, in part order, then row k + 1 ...: companions precede their frame."""
+    n = len(parts[0])
+    order = np.arange(n * len(parts)).reshape(len(parts), n).T.ravel()
+    return _concatenated(parts, order, parts[-1].origin)
 
 
 def _encode_entry(
@@ -221,19 +227,5 @@ def encode_rates(samples: RateSamples, mapping: Mapping, message: str, **kwargs)
 
 def merge_batches(batches: list[FrameBatch]) -> FrameBatch:
     """Interleave batches by timestamp (stable), as frames would appear on one bus."""
-    width = max(b.data.shape[1] for b in batches)
-    data = np.concatenate([np.pad(b.data, ((0, 0), (0, width - b.data.shape[1]))) for b in batches])
-    ts = np.concatenate([b.timestamps for b in batches])
-    order = np.argsort(ts, kind="stable")
-    cat = lambda attr: np.concatenate([getattr(b, attr) for b in batches])[order]  # noqa: E731
-    return FrameBatch(
-        timestamps=ts[order],
-        arbitration_id=cat("arbitration_id"),
-        is_extended=cat("is_extended"),
-        length=cat("length"),
-        data=data[order],
-        is_remote=cat("is_remote"),
-        is_error=cat("is_error"),
-        locations=np.arange(ts.size, dtype=np.int64),
-        origin="<encoded>",
-    )
+    order = np.argsort(np.concatenate([b.timestamps for b in batches]), kind="stable")
+    return _concatenated(batches, order, "<encoded>")
