@@ -309,23 +309,10 @@ def log_time_range(path: str | os.PathLike) -> tuple[float, float, str]:
 
 
 def _mf4_range(p: Path) -> tuple[float, float]:
-    from asammdf import MDF
-
-    mdf = MDF(str(p))
-    try:
-        base = mdf.header.start_time.timestamp()
-        t0, t1 = math.inf, -math.inf
-        for i, g in enumerate(mdf.groups):
-            if not g.channel_group.cycles_nr:
-                continue
-            t = np.asarray(mdf.get_master(i))
-            if t.size:
-                t0, t1 = min(t0, float(t.min()) + base), max(t1, float(t.max()) + base)
-    finally:
-        mdf.close()
-    if not t0 <= t1:
+    t = _mf4_times(p)
+    if not t.size:
         raise ValueError("no timestamps")
-    return t0, t1
+    return float(t.min()), float(t.max())
 
 
 def _candump_timestamps(p: Path) -> np.ndarray:
