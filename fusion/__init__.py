@@ -15,6 +15,12 @@ AttitudeSmoother, StreamingSmoother, SmootherResult, OutsideTracksError
     (`fusion.smoother`); OUTPUT_DTYPE: the columns of its output table.
 ConjugateIntervalError, FarFromGeodesicError, PoorApproximationWarning
     Errors (both `ValueError`) and the warning for data far from the geodesic.
+
+Public namespaces besides this one: :mod:`fusion.smoother` (the smoother, its configuration
+and constants), :mod:`fusion.baselines` (the paper's comparison interpolants),
+:mod:`fusion.quaternion` (vectorised quaternion helpers for the other packages),
+:mod:`fusion.paper_examples` (the paper's worked examples as data). Every other module is
+private (``_name.py``); what it offers is re-exported here or in one of those.
 """
 
 from ._exceptions import (

@@ -24,6 +24,11 @@ Main entry points:
   over 127.0.0.1.
 * :mod:`ingest.apriltag` — AprilTag camera poses from images and video (imports OpenCV, so it
   is a submodule you import explicitly: ``from ingest import apriltag``).
+
+Public namespaces besides this one: :mod:`ingest.exceptions` (the exception tree, all
+re-exported here), :mod:`ingest.schema` (the column schema of estimate and truth files),
+:mod:`ingest.apriltag`, :mod:`ingest.data` (the shipped DBC and mapping files, package
+data). Every other module is private (``_name.py``); what it offers is re-exported here.
 """
 
 from __future__ import annotations

@@ -5,6 +5,13 @@
   python-can bus with the original timing, or into any python-can log format.
 * :mod:`replay.render_tags` — rendered AprilTag images and video through known poses
   (command line: ``nearcubic render-tags``).
+* :mod:`replay.live` — the live pipeline: bus → streaming smoother → estimates on the bus
+  (``nearcubic listen``).
+* :mod:`replay.validate` — end-to-end validation of the chain against a synthetic truth
+  (``nearcubic validate``).
+
+Those four are public namespaces you import by name (render_tags needs OpenCV); every other
+module is private (``_name.py``), what it offers re-exported here.
 """
 
 from . import synth
