@@ -16,9 +16,8 @@ import numpy as np
 import pytest
 
 import ingest._log_text as log_text
-from ingest import Reason, decode_frames, decode_log, default_mapping, read_log
+from ingest import Reason, decode_frames, decode_log, default_mapping, read_log, read_log_table
 from ingest._log_text import BLOCK_BYTES, MAX_RECORD_BYTES
-from ingest._logs import read_log_table
 from ingest._report import MAX_QUOTED_CHARS
 
 HEADER_ASC = (

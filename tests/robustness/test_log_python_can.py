@@ -19,8 +19,7 @@ import pytest
 from can.io.trc import TRCFileVersion
 from log_oracle import message_key
 
-from ingest import Reason, iter_log, read_log
-from ingest._logs import read_log_table
+from ingest import Reason, iter_log, read_log, read_log_table
 
 
 def _python_can(path: Path) -> list[tuple]:
