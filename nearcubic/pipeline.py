@@ -58,6 +58,7 @@ __all__ = [
     "smooth",
     "smoother_inputs",
     "smoother_options",
+    "synthesize",
     "write_table",
 ]
 
@@ -459,6 +460,26 @@ def plot_run(run: SmoothRun, path: str | os.PathLike, truth=None) -> None:
 
 
 # --- samples → frames (synth, tags) -------------------------------------------------------
+
+
+def synthesize(
+    duration: float,
+    seed: int = 0,
+    profile: str = "city",
+    suite: str = "standard",
+    fd: bool = False,
+) -> tuple[object, FrameBatch]:
+    """A synthetic drive and its frames: ``(recording, batch)``.
+
+    The drive and samples are :func:`replay.synth.simulate` of (`duration`, `seed`,
+    `profile`, `suite`), the seed rule ``nearcubic validate`` uses too; the batch encodes
+    every sensor's samples with the shipped message set (`fd`: the CAN FD one), bus-ordered.
+    ``recording.trajectory`` is the truth.
+    """
+    from replay.synth import simulate
+
+    rec = simulate(duration, seed, profile, suite)
+    return rec, encode_recording(rec.samples.values(), message_set(fd=fd))
 
 
 def _message_for(mapping: Mapping, source: str, family: str) -> str:

@@ -58,7 +58,7 @@ from .live import (
     receive_drops,
     set_receive_buffer,
 )
-from .synth import SensorSuite, make_drive
+from .synth import sensor_suite, simulate
 
 __all__ = [
     "DEFAULT_SPEED",
@@ -67,7 +67,6 @@ __all__ = [
     "OTHER_CPU_LIMIT",
     "TIMING_CHECKS",
     "VERDICTS",
-    "SUITES",
     "TIMESTAMPS",
     "Thresholds",
     "ValidationResult",
@@ -247,10 +246,6 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-#: Sensor suites `validate` can replay (`replay.synth.SensorSuite` constructors).
-SUITES = ("fast_imu", "standard")
-
-
 def drive_frames(
     duration: float,
     seed: int,
@@ -259,9 +254,12 @@ def drive_frames(
     suite: str = "fast_imu",
     sensor_clock_offset: float = 0.0,
 ) -> tuple[object, object, list[can.Message]]:
-    """The synthetic drive, its recording (1 kHz IMU, 200 Hz gyro, 30 Hz camera) and frames.
+    """The synthetic drive, its recording (by default 1 kHz IMU, 200 Hz gyro, 30 Hz camera)
+    and frames.
 
-    Deterministic in (`duration`, `seed`, `profile`): a player process rebuilds the same frames.
+    The drive and samples are :func:`replay.synth.simulate` of (`duration`, `seed`,
+    `profile`, `suite`) — the same as ``nearcubic synth`` with those arguments — so a player
+    process rebuilds the same frames. `suite` is a `replay.synth.SUITES` name.
     With a sensor-time mapping (``default_mapping(timestamps="sensor")``) the IMU and gyro
     frames carry the sensor's clock, which `sensor_clock_offset` (s) shifts against the
     truth (the ``"time-offset"`` fault); bus timestamps stay the drive's.
@@ -280,10 +278,8 @@ def drive_frames(
             f"Expected the mapping to have the input messages {missing} of the shipped set, "
             f"got {sorted(mapping.messages)}"
         )
-    drive = make_drive(duration, seed=seed, profile=profile)
-    if suite not in SUITES:
-        raise ValueError(f"Expected `suite` to be one of {SUITES}, got {suite!r}")
-    rec = getattr(SensorSuite, suite)().sample(drive, seed=seed)
+    rec = simulate(duration, seed, profile, suite)
+    drive = rec.trajectory
     batches = []
     for source, message in _SENSOR_MESSAGES.items():
         s = rec.samples[source]
@@ -491,9 +487,10 @@ def validate(
         One of `FAULTS`, to check that the validation catches it.
     timeout : float, optional
         Wall seconds to wait for the run (default: generous, from duration and speed).
-    suite : {"fast_imu", "standard"}
-        Sensors: 1 kHz IMU + 200 Hz gyro + 30 Hz camera (≈ 1230 frames/s), or the 200 Hz IMU
-        of the standard suite (≈ 430 frames/s; for slow, e.g. emulated, machines).
+    suite : str
+        A `replay.synth.SUITES` name. Default ``"fast_imu"``: 1 kHz IMU + 200 Hz gyro + 30 Hz
+        camera (≈ 1230 frames/s); ``"standard"`` has the 200 Hz IMU (≈ 430 frames/s; for slow,
+        e.g. emulated, machines); the drifting suites check the chain on a drifting AHRS.
     timestamps : {"sensor", "receive"}
         ``"sensor"`` (default): IMU and gyro frames carry the sensor's own clock (the shipped
         ``IMU_*_TIME`` companion messages, twice the IMU frames), so player lateness on a
@@ -752,8 +749,10 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
         series.update(attitude_error_deg=att_err, w=w * _DEG, w_true=truth.angular_velocity * _DEG,
                       a=a * _DEG, a_true=truth.angular_acceleration * _DEG)  # fmt: skip
         shift = _best_shift(drive, t, w, pipe["output_step"])
+        # The simulated sensors' white σ: a property of the suite, not the smoother's model.
+        sensor_sigma = {s.source: s.noise_std for s in sensor_suite(config["suite"]).sensors}
         for src in ("imu", "camera"):
-            series.update(_residuals(rec, src, t, q))
+            series.update(_residuals(rec, src, t, q, math.degrees(sensor_sigma[src])))
     else:
         shift = None
     for key, name, limit in (("attitude_deg", "attitude_rms_deg", th.attitude_rms_deg),
@@ -894,8 +893,11 @@ def _best_shift(drive, t: np.ndarray, w: np.ndarray, step: float) -> int:
 OUTLIER_SIGMAS = 5.0
 
 
-def _residuals(rec, src: str, t: np.ndarray, q: Rotation) -> dict[str, np.ndarray]:
-    """Angle between input samples and the estimate at the nearest grid time; 5σ flags."""
+def _residuals(
+    rec, src: str, t: np.ndarray, q: Rotation, sigma_deg: float
+) -> dict[str, np.ndarray]:
+    """Angle between input samples and the estimate at the nearest grid time; flags beyond
+    `OUTLIER_SIGMAS` × the simulated sensor's σ (`sigma_deg`)."""
     s = rec.samples[src]
     sel = (s.times >= t[0]) & (s.times <= t[-1])
     ts = s.times[sel]
@@ -903,9 +905,8 @@ def _residuals(rec, src: str, t: np.ndarray, q: Rotation) -> dict[str, np.ndarra
     k0 = np.clip(k - 1, 0, t.size - 1)
     k = np.where(np.abs(t[k0] - ts) < np.abs(t[k] - ts), k0, k)
     res = (q[k].inv() * s.rotations[sel]).magnitude() * _DEG
-    sigma = {"imu": 0.2, "camera": 1.0}[src]  # the suite's σ (deg), replay.synth.SensorSuite
     # Nearest-grid comparison adds up to half a step of motion (≤ 0.005 s × 30°/s = 0.15°).
-    flag = res > OUTLIER_SIGMAS * sigma + 0.15
+    flag = res > OUTLIER_SIGMAS * sigma_deg + 0.15
     return {f"res_{src}_t": ts, f"res_{src}_deg": res, f"res_{src}_flag": flag}
 
 

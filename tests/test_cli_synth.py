@@ -106,3 +106,29 @@ def test_every_registered_suite(workdir, capsys, suite):
         assert len(cam) < 0.97 * 360 and gaps.max() > 1.0
     else:
         assert len(cam) == 360
+
+
+@pytest.mark.parametrize("suite", ["fast_imu", "drifting_mild"])
+def test_synth_and_validate_build_the_same_drive(workdir, capsys, suite):
+    # One seed rule (replay.synth.simulate): `synth` and `validate` with the same seed,
+    # profile, suite and duration replay the same truth and the same sensor samples.
+    from ingest import default_mapping, read_log
+    from replay.validate import drive_frames
+
+    args = ["--duration", "2", "--seed", "1", "--profile", "highway", "--suite", suite]
+    code, _, err = run_cli(capsys, "synth", "-o", "s.log", "--truth", "t.csv", *args)
+    assert code == 0, err
+    drive, rec, messages = drive_frames(2.0, 1, "highway", default_mapping(), suite)
+    truth = read_truth_csv("t.csv")
+    # 17 significant digits in the truth CSV: the same drive to rounding
+    err_rad = (drive.evaluate(truth.times).rotations.inv() * truth.rotations).magnitude()
+    assert err_rad.max() < 1e-12
+    # the same frames: ids and payloads exact, times to the candump format's 1 µs
+    logged = read_log("s.log").to_messages()
+    assert [m.arbitration_id for m in logged] == [m.arbitration_id for m in messages]
+    assert [bytes(m.data) for m in logged] == [bytes(m.data) for m in messages]
+    dt = np.array([a.timestamp - b.timestamp for a, b in zip(logged, messages, strict=True)])
+    assert np.abs(dt).max() <= 1e-6
+    # and a different seed is a different drive
+    other, _, _ = drive_frames(2.0, 2, "highway", default_mapping(), suite)
+    assert (other.evaluate(truth.times).rotations.inv() * truth.rotations).magnitude().max() > 1e-3

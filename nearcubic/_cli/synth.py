@@ -11,14 +11,12 @@ from ._common import positive, progress_factory
 #: Truth CSV rate by default: 100 Hz is finer than any sensor-noise-limited error structure
 #: and keeps a 30 s truth file near 0.7 MB (17-digit columns).
 DEFAULT_TRUTH_RATE = 100.0
-#: Short CLI spellings of `replay.synth.SUITES` names (``fast`` predates the registry).
-SUITE_ALIASES = {"fast": "fast_imu"}
 
 
 def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> None:
     """``--duration --seed --profile --suite [--fd]`` (shared with ``nearcubic play``, whose
     bus ``--fd`` also selects the CAN FD message set)."""
-    from replay.synth import PROFILES, SUITES
+    from replay.synth import PROFILES, SUITE_ALIASES, SUITES
 
     g = parser.add_argument_group("synthetic drive (replay.synth)")
     g.add_argument("--duration", type=positive, default=30.0, help="seconds of drive (default 30)")
@@ -39,18 +37,12 @@ def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> Non
 
 
 def synthesize(args: argparse.Namespace):
-    """(trajectory, recording, frame batch) for the synth arguments in `args`."""
-    import numpy as np
-
-    from replay.synth import SUITES, make_drive
-
-    drive_seq, sensor_seq = np.random.SeedSequence(args.seed).spawn(2)
-    drive = make_drive(args.duration, np.random.default_rng(drive_seq), args.profile)
-    suite = SUITES[SUITE_ALIASES.get(args.suite, args.suite)]()
-    rec = suite.sample(drive, sensor_seq)
-    mapping = pipeline.message_set(fd=bool(args.fd))
-    batch = pipeline.encode_recording(rec.samples.values(), mapping)
-    return drive, rec, batch
+    """(trajectory, recording, frame batch): :func:`nearcubic.pipeline.synthesize` of the
+    synth arguments in `args`."""
+    rec, batch = pipeline.synthesize(
+        args.duration, args.seed, args.profile, args.suite, fd=bool(args.fd)
+    )
+    return rec.trajectory, rec, batch
 
 
 def describe(args: argparse.Namespace, rec, batch) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from replay.synth import PROFILES
+from replay.synth import PROFILES, SUITE_ALIASES, SUITES
 from replay.validate import (
     DEFAULT_SPEED,
     FAULTS,
@@ -41,7 +41,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_SPEED,
         help=f"replay speed factor (default {DEFAULT_SPEED:g}; higher needs an idle host)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="drive and sensor seed (0)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="drive and sensor seed (0); the same drive as `nearcubic synth` with the same "
+        "--seed --profile --suite --duration",
+    )
     parser.add_argument("--profile", choices=sorted(PROFILES), default="city")
     parser.add_argument("--report", type=Path, help="write the JSON report here")
     parser.add_argument("--plots", type=Path, help="write PNG plots into this directory")
@@ -54,9 +60,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--fault", choices=FAULTS, help="inject a fault (must make it fail)")
     parser.add_argument(
         "--suite",
-        choices=("fast_imu", "standard"),
+        choices=[*SUITES, *SUITE_ALIASES],
         default="fast_imu",
-        help="sensor suite: 1 kHz IMU (default) or the 200 Hz standard suite (slow machines)",
+        help="sensor suite (replay.synth.SUITES): fast_imu (default; alias fast: 1 kHz IMU), "
+        "standard (200 Hz IMU, for slow machines), drifting_mild / drifting_severe (drifting "
+        "AHRS, wandering gyro bias, camera in view 60 %% of the time)",
     )
     parser.add_argument(
         "--timestamps",

@@ -4,6 +4,9 @@
   and world frames) from closed-form Euler-angle derivatives; built from smooth `Signal` s.
 * `make_drive` — seeded random drives (``"city"``, ``"highway"``, ``"aggressive"``,
   ``"static"``; see `PROFILES`, `DriveProfile`).
+* `simulate` — the one seed rule: (duration, seed, profile, suite) → drive and samples, used
+  by ``nearcubic synth``, ``play --synth`` and ``validate`` alike (`seed_sequences`,
+  `sensor_suite`, `SUITE_ALIASES`).
 * `AttitudeSensor`, `AhrsSensor`, `GyroSensor`, `CameraSensor`, `SensorSuite` — seeded sensor
   models that return `fusion.OrientationSamples` / `fusion.RateSamples` and the injected truth
   (`AhrsTruth` holds a drifting AHRS's heading, tilt and offset states). `SUITES` names the
@@ -34,12 +37,14 @@ from ._sensors import (
     SensorSuite,
     SyntheticRecording,
 )
+from ._simulate import SUITE_ALIASES, seed_sequences, sensor_suite, simulate
 from ._signals import Constant, Signal, Sinusoid, TanhTrain
 from ._truth import Trajectory, TruthSamples
 
 __all__ = [
     "PROFILES",
     "SUITES",
+    "SUITE_ALIASES",
     "TRUTH_COLUMNS",
     "AhrsSensor",
     "AhrsTruth",
@@ -59,6 +64,9 @@ __all__ = [
     "TruthSamples",
     "make_drive",
     "read_truth_csv",
+    "seed_sequences",
+    "sensor_suite",
+    "simulate",
     "truth_from_table",
     "truth_table",
     "write_truth_csv",
