@@ -118,7 +118,7 @@ def test_synth_and_validate_build_the_same_drive(workdir, capsys, suite):
     args = ["--duration", "2", "--seed", "1", "--profile", "highway", "--suite", suite]
     code, _, err = run_cli(capsys, "synth", "-o", "s.log", "--truth", "t.csv", *args)
     assert code == 0, err
-    drive, rec, messages = drive_frames(2.0, 1, "highway", default_mapping(), suite)
+    drive, _, messages = drive_frames(2.0, 1, "highway", default_mapping(), suite)
     truth = read_truth_csv("t.csv")
     # 17 significant digits in the truth CSV: the same drive to rounding
     err_rad = (drive.evaluate(truth.times).rotations.inv() * truth.rotations).magnitude()

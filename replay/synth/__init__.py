@@ -37,8 +37,8 @@ from ._sensors import (
     SensorSuite,
     SyntheticRecording,
 )
-from ._simulate import SUITE_ALIASES, seed_sequences, sensor_suite, simulate
 from ._signals import Constant, Signal, Sinusoid, TanhTrain
+from ._simulate import SUITE_ALIASES, seed_sequences, sensor_suite, simulate
 from ._truth import Trajectory, TruthSamples
 
 __all__ = [
