@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples, SmootherResult
+from fusion.smoother import DEFAULT_ORIENTATION_NOISE
 from ingest import (
     DecodeResult,
     FrameBatch,
@@ -182,12 +183,13 @@ def smoother_options(
     """Keyword arguments for :class:`fusion.AttitudeSmoother`, with per-source noise.
 
     Noise σ per orientation source (rad), lowest to highest priority: the smoother's defaults
-    (IMU 0.2°, camera 1°: the synthetic sensor suite), the ``noise_sigma`` of every message
-    in `mapping` (pass a user's mapping here; the shipped mapping's figures are the same
-    defaults, so the CLI passes None for it), then `noise`. ``gyro_noise`` likewise
-    from the mapping's rate message, unless given in `options`.
+    (:data:`fusion.smoother.DEFAULT_ORIENTATION_NOISE`: IMU 0.2°, camera 1°), the
+    ``noise_sigma`` of every message in `mapping` (pass a user's mapping here; the shipped
+    mapping states the same defaults, so the CLI passes None for it), then `noise`.
+    ``gyro_noise`` likewise from the mapping's rate message, unless given in `options`
+    (default :data:`fusion.smoother.DEFAULT_GYRO_NOISE`).
     """
-    orient = {"imu": 0.2 * math.pi / 180, "camera": 1.0 * math.pi / 180}
+    orient = dict(DEFAULT_ORIENTATION_NOISE)
     gyro = None
     if mapping is not None:
         for mm in mapping.messages.values():

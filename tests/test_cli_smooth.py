@@ -224,3 +224,32 @@ def test_debug_prints_traceback(workdir):
     assert proc.returncode != 0
     assert proc.stderr.startswith("Traceback (most recent call last):")
     assert proc.stderr.rstrip().endswith("cannot open log file 'missing.log': no such file")
+
+
+def test_default_sigma_has_one_source(capsys):
+    # The default sensor σ's live in fusion.smoother; the smoother, the pipeline's options,
+    # the CLI help and the shipped message set all state those numbers.
+    import math
+
+    from fusion import AttitudeSmoother
+    from fusion.smoother import DEFAULT_GYRO_NOISE, DEFAULT_ORIENTATION_NOISE
+
+    assert AttitudeSmoother().config.orientation_noise == dict(DEFAULT_ORIENTATION_NOISE)
+    assert AttitudeSmoother().config.gyro_noise == DEFAULT_GYRO_NOISE
+    assert pipeline.smoother_options()["orientation_noise"] == dict(DEFAULT_ORIENTATION_NOISE)
+    assert "gyro_noise" not in pipeline.smoother_options()  # the smoother's default applies
+    with pytest.raises(TypeError):  # read-only: a caller cannot change everyone's default
+        DEFAULT_ORIENTATION_NOISE["imu"] = 1.0
+    code, out, _ = run_cli(capsys, "smooth", "--help")
+    assert code == 0
+    help_text = " ".join(out.split())
+    assert "default imu=0.2 camera=1," in help_text and "(default 0.01," in help_text
+    # The shipped message sets state the same σ's, to the 2 significant digits of the TOML
+    # (0.0035 rad for 0.2° = 0.00349 rad: 0.3 %; 0.0175 for 1° = 0.01745: 0.3 %).
+    for fd in (False, True):
+        mapping = pipeline.message_set(fd=fd)
+        stated = {mm.source: mm.noise_sigma for mm in mapping.messages.values()
+                  if mm.kind in pipeline.SMOOTHER_INPUT_KINDS and mm.noise_sigma is not None}  # fmt: skip
+        for source, sigma in DEFAULT_ORIENTATION_NOISE.items():
+            assert math.isclose(stated[source], sigma, rel_tol=5e-3), (fd, source)
+        assert math.isclose(stated["gyro"], DEFAULT_GYRO_NOISE, rel_tol=5e-3)

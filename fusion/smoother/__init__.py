@@ -3,7 +3,8 @@
 One concept per module:
 
 ``_config``
-    Defaults and the validated `SmootherConfig`.
+    Defaults (incl. the default sensor σ's `DEFAULT_ORIENTATION_NOISE`, `DEFAULT_GYRO_NOISE`)
+    and the validated `SmootherConfig`.
 ``_inputs``
     Input normalisation, sorting and duplicate merging.
 ``_block``
@@ -29,7 +30,14 @@ See ``docs/smoother.md`` for the maths.
 """
 
 from .._exceptions import OutsideTracksError
-from ._config import AUTO_PSD, DEFAULT_KNOT_SPACING, DEFAULT_PENALTY, SmootherConfig
+from ._config import (
+    AUTO_PSD,
+    DEFAULT_GYRO_NOISE,
+    DEFAULT_KNOT_SPACING,
+    DEFAULT_ORIENTATION_NOISE,
+    DEFAULT_PENALTY,
+    SmootherConfig,
+)
 from ._engine import MU_SPLIT
 from ._result import CSV_COLUMNS, OUTPUT_DTYPE, SmootherResult
 from ._smoother import AttitudeSmoother
@@ -49,8 +57,10 @@ __all__ = [
     "AUTO_PSD",
     "CSV_COLUMNS",
     "DEFAULT_GYRO_MODEL",
+    "DEFAULT_GYRO_NOISE",
     "DEFAULT_SOURCE_MODELS",
     "DEFAULT_KNOT_SPACING",
+    "DEFAULT_ORIENTATION_NOISE",
     "DEFAULT_PENALTY",
     "MU_SPLIT",
     "OUTPUT_DTYPE",

@@ -5,13 +5,18 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
+
+from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS
 
 __all__ = [
     "CHUNK_BLOCKS",
     "MEMORY_LIMIT_BYTES",
     "check_memory",
     "AUTO_PSD",
+    "DEFAULT_GYRO_NOISE",
     "DEFAULT_KNOT_SPACING",
+    "DEFAULT_ORIENTATION_NOISE",
     "DEFAULT_PENALTY",
     "MIN_TRACK_SAMPLES",
     "SmootherConfig",
@@ -42,6 +47,21 @@ DEFAULT_PENALTY = "auto"
 #: to 8.4 °/s² (α is piecewise linear between knots) and changes city/highway by < 7 %;
 #: 0.1 s makes the city α error 1.5× worse than 0.05 s.
 DEFAULT_KNOT_SPACING = 0.025
+
+#: The default white σ per orientation source (rad, per axis of one sample): the one place
+#: the application's default sensor σ's live (`AttitudeSmoother`'s ``orientation_noise``,
+#: ``nearcubic smooth --noise``, the live pipeline, ``nearcubic validate``). "imu" 0.2° is the
+#: attitude noise of the standard synthetic IMU (`replay.synth.AttitudeSensor`) and of the
+#: shipped message set's ``noise_sigma``; "camera" is `DEFAULT_SOURCE_MODELS`' camera (1°).
+#: (`DEFAULT_SOURCE_MODELS["imu"].sigma`, 0.1°, is the track stage's datasheet figure when
+#: `solve_track` is called on its own; `AttitudeSmoother` always takes the white σ from here or
+#: from ``orientation_noise``.) Read-only: copy it to change a value.
+DEFAULT_ORIENTATION_NOISE: Mapping[str, float] = MappingProxyType(
+    {"imu": math.radians(0.2), "camera": DEFAULT_SOURCE_MODELS["camera"].sigma}
+)
+
+#: The default gyro σ (rad/s, per axis of one sample): `DEFAULT_GYRO_MODEL`'s.
+DEFAULT_GYRO_NOISE: float = DEFAULT_GYRO_MODEL.noise
 
 #: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
 #: peak memory grows ~3 MB per block; any chunking gives the same

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Literal
 
 from .._samples import OrientationSamples, RateSamples
 from ._config import (
+    DEFAULT_GYRO_NOISE,
     DEFAULT_KNOT_SPACING,
+    DEFAULT_ORIENTATION_NOISE,
     DEFAULT_PENALTY,
     NOISE_RANGE,
     SMOOTHING_RANGE,
@@ -25,8 +26,6 @@ from ._streaming import StreamingSmoother
 from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, GyroModel, SourceModel
 
 __all__ = ["AttitudeSmoother"]
-
-_DEG = math.pi / 180.0
 
 
 class AttitudeSmoother:
@@ -46,9 +45,10 @@ class AttitudeSmoother:
         `fusion.smoother._block.LAMBDA_DERIVATIVE_FACTOR` (see there).
     orientation_noise : mapping of str to float
         Per-axis σ (rad) of each orientation source's rotation-vector noise. Default
-        ``{"imu": 0.2°, "camera": 1°}``. Samples of an unlisted source are an error.
+        `DEFAULT_ORIENTATION_NOISE` (``{"imu": 0.2°, "camera": 1°}``). Samples of an
+        unlisted source are an error.
     gyro_noise : float
-        Per-axis σ (rad/s) of the gyro (default 0.01).
+        Per-axis σ (rad/s) of the gyro (default `DEFAULT_GYRO_NOISE`, 0.01).
     max_gap : float
         Longest gap (s) between orientation samples that is bridged (default 0.5 s); longer
         gaps split the output into tracks.
@@ -91,7 +91,7 @@ class AttitudeSmoother:
         overlap: float = 0.5,
         smoothing: float | Literal["auto"] | None = "auto",
         orientation_noise: Mapping[str, float] | None = None,
-        gyro_noise: float = 0.01,
+        gyro_noise: float = DEFAULT_GYRO_NOISE,
         max_gap: float = 0.5,
         robust: Literal["huber", "cauchy"] | None = "huber",
         robust_scale: float = 2.5,
@@ -122,7 +122,7 @@ class AttitudeSmoother:
                 f"{type(sources).__name__}"
             )
         if orientation_noise is None:
-            orientation_noise = {} if sources else {"imu": 0.2 * _DEG, "camera": 1.0 * _DEG}
+            orientation_noise = {} if sources else dict(DEFAULT_ORIENTATION_NOISE)
         if not isinstance(orientation_noise, Mapping) or not (orientation_noise or sources):
             raise ValueError(
                 "Expected `orientation_noise` to be a non-empty mapping of source name to σ "

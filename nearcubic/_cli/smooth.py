@@ -14,6 +14,19 @@ from ._common import SIGMA_BOUNDS, positive, progress_factory, sigma
 from ._fleet import add_fleet_arguments, fleet_requested
 
 
+def _default_noise_text() -> str:
+    """``imu=0.2 camera=1``: `fusion.smoother.DEFAULT_ORIENTATION_NOISE` in degrees."""
+    from fusion.smoother import DEFAULT_ORIENTATION_NOISE
+
+    return " ".join(f"{k}={math.degrees(v):g}" for k, v in DEFAULT_ORIENTATION_NOISE.items())
+
+
+def _default_gyro_text() -> str:
+    from fusion.smoother import DEFAULT_GYRO_NOISE
+
+    return f"default {DEFAULT_GYRO_NOISE:g}, or the noise_sigma of a --mapping file"
+
+
 def _noise(text: str) -> tuple[str, float]:
     source, sep, value = text.partition("=")
     try:
@@ -111,10 +124,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="SOURCE=DEG",
-        help="σ of an orientation source in degrees (repeatable; default imu=0.2 camera=1, "
-        "or the noise_sigma of a --mapping file)",
+        help="σ of an orientation source in degrees (repeatable; default "
+        f"{_default_noise_text()}, or the noise_sigma of a --mapping file)",
     )
-    g.add_argument("--gyro-noise", type=sigma, metavar="RAD_S", help="gyro σ in rad/s")
+    g.add_argument(
+        "--gyro-noise",
+        type=sigma,
+        metavar="RAD_S",
+        help=f"gyro σ in rad/s ({_default_gyro_text()})",
+    )
     g.add_argument("--no-bias", action="store_true", help="do not estimate a gyro bias")
     add_fleet_arguments(parser)
     parser.set_defaults(func=run)
