@@ -248,8 +248,10 @@ def test_default_sigma_has_one_source(capsys):
     # (0.0035 rad for 0.2° = 0.00349 rad: 0.3 %; 0.0175 for 1° = 0.01745: 0.3 %).
     for fd in (False, True):
         mapping = pipeline.message_set(fd=fd)
-        stated = {mm.source: mm.noise_sigma for mm in mapping.messages.values()
-                  if mm.kind in pipeline.SMOOTHER_INPUT_KINDS and mm.noise_sigma is not None}  # fmt: skip
+        inputs = [
+            mm for mm in mapping.messages.values() if mm.kind in pipeline.SMOOTHER_INPUT_KINDS
+        ]
+        stated = {mm.source: mm.noise_sigma for mm in inputs if mm.noise_sigma is not None}
         for source, sigma in DEFAULT_ORIENTATION_NOISE.items():
             assert math.isclose(stated[source], sigma, rel_tol=5e-3), (fd, source)
         assert math.isclose(stated["gyro"], DEFAULT_GYRO_NOISE, rel_tol=5e-3)
