@@ -48,7 +48,8 @@ __all__ = [
     "to_table",
 ]
 
-_DEG = 180.0 / math.pi
+#: Radians → degrees (a factor *to* degrees; `_DEG` in other modules is 1° in radians).
+_TO_DEG = 180.0 / math.pi
 
 #: scipy's sequence for the Euler columns: intrinsic yaw (Z), pitch (Y'), roll (X'').
 EULER_SEQUENCE = "ZYX"
@@ -109,20 +110,21 @@ COLUMNS: tuple[Column, ...] = (
         for c in "xyz"
     ],
     Column("qw", "", "vehicle→world", "attitude quaternion, scalar (last)", ("qw",)),
-    Column("roll_deg", "°", "vehicle→world", "roll, ZYX intrinsic (yaw-pitch-roll)", (), _DEG,
+    Column("roll_deg", "°", "vehicle→world", "roll, ZYX intrinsic (yaw-pitch-roll)", (), _TO_DEG,
            optional=True),
-    Column("pitch_deg", "°", "vehicle→world", "pitch, ZYX intrinsic", (), _DEG, optional=True),
-    Column("yaw_deg", "°", "vehicle→world", "yaw, ZYX intrinsic", (), _DEG, optional=True),
-    *_axes("omega_body_{c}_dps", "°/s", "body", "angular velocity about body {c}", ("w{c}",), _DEG),
+    Column("pitch_deg", "°", "vehicle→world", "pitch, ZYX intrinsic", (), _TO_DEG, optional=True),
+    Column("yaw_deg", "°", "vehicle→world", "yaw, ZYX intrinsic", (), _TO_DEG, optional=True),
+    *_axes("omega_body_{c}_dps", "°/s", "body", "angular velocity about body {c}", ("w{c}",),
+           _TO_DEG),
     *_axes("alpha_body_{c}_dps2", "°/s²", "body", "angular acceleration about body {c}",
-           ("a{c}",), _DEG),
-    *_axes("gyro_bias_{c}_dps", "°/s", "body", "estimated gyro bias, body {c}", ("b{c}",), _DEG),
+           ("a{c}",), _TO_DEG),
+    *_axes("gyro_bias_{c}_dps", "°/s", "body", "estimated gyro bias, body {c}", ("b{c}",), _TO_DEG),
     *_axes("sigma_att_{c}_deg", "°", "body", "1σ attitude error about body {c}",
-           ("sig_r{c}", "sigma_att_{c}"), _DEG, True),
+           ("sig_r{c}", "sigma_att_{c}"), _TO_DEG, True),
     *_axes("sigma_omega_{c}_dps", "°/s", "body", "1σ of omega_body_{c}",
-           ("sig_w{c}", "sigma_omega_{c}"), _DEG, True),
+           ("sig_w{c}", "sigma_omega_{c}"), _TO_DEG, True),
     *_axes("sigma_alpha_{c}_dps2", "°/s²", "body", "1σ of alpha_body_{c}",
-           ("sig_a{c}", "sigma_alpha_{c}"), _DEG, True),
+           ("sig_a{c}", "sigma_alpha_{c}"), _TO_DEG, True),
 )  # fmt: skip
 
 #: The optional Euler-angle columns.
@@ -191,7 +193,9 @@ def to_table(rows: np.ndarray, euler: bool = False) -> dict[str, np.ndarray]:
         out[name] = rows[src] * col.scale if col.scale != 1.0 else np.array(rows[src])
     if euler:
         q = np.column_stack([rows[f"q{c}"] for c in "xyzw"])
-        ypr = Rotation.from_quat(q).as_euler(EULER_SEQUENCE) * _DEG if len(q) else np.empty((0, 3))
+        ypr = (
+            Rotation.from_quat(q).as_euler(EULER_SEQUENCE) * _TO_DEG if len(q) else np.empty((0, 3))
+        )
         ordered = {}
         for name, v in out.items():
             ordered[name] = v
@@ -243,13 +247,13 @@ class TruthTable:
 _TRUTH_LAYOUTS = {
     "nearcubic schema": (
         "t_s", ("qx", "qy", "qz", "qw"), None,
-        tuple(f"omega_body_{c}_dps" for c in "xyz"), 1 / _DEG,
-        tuple(f"alpha_body_{c}_dps2" for c in "xyz"), 1 / _DEG,
+        tuple(f"omega_body_{c}_dps" for c in "xyz"), 1 / _TO_DEG,
+        tuple(f"alpha_body_{c}_dps2" for c in "xyz"), 1 / _TO_DEG,
     ),
     "nearcubic schema, Euler angles": (
         "t_s", None, ("roll_deg", "pitch_deg", "yaw_deg"),
-        tuple(f"omega_body_{c}_dps" for c in "xyz"), 1 / _DEG,
-        tuple(f"alpha_body_{c}_dps2" for c in "xyz"), 1 / _DEG,
+        tuple(f"omega_body_{c}_dps" for c in "xyz"), 1 / _TO_DEG,
+        tuple(f"alpha_body_{c}_dps2" for c in "xyz"), 1 / _TO_DEG,
     ),
     "synthetic truth (t, qw, qx, qy, qz, rad/s)": (
         "t", ("qx", "qy", "qz", "qw"), None, ("wx", "wy", "wz"), 1.0, ("ax", "ay", "az"), 1.0,

@@ -38,6 +38,7 @@ from ingest import (
     read_log,
     schema,
 )
+from replay.accuracy import error_summary
 
 __all__ = [
     "BUNDLED_RECORDING",
@@ -331,8 +332,9 @@ def format_summary(run: SmoothRun) -> str:
 def compare_truth(run: SmoothRun, truth_csv: str | os.PathLike) -> str:
     """Errors of the estimate against a truth CSV (any layout :func:`schema.read_truth` reads).
 
-    Compared at the truth times inside the tracks: attitude angle error (°, RMS and max),
-    body ω error norm (°/s, RMS) and body α error norm (°/s², RMS) when the truth has them.
+    Compared at the truth times inside the tracks, by :func:`replay.accuracy.error_summary`
+    (the rule ``nearcubic validate`` uses): attitude angle error (°, RMS and max), body ω
+    error norm (°/s, RMS) and body α error norm (°/s², RMS) when the truth has them.
     Returns the line to print.
     """
     truth = schema.read_truth(truth_csv)
@@ -343,15 +345,20 @@ def compare_truth(run: SmoothRun, truth_csv: str | os.PathLike) -> str:
     if not inside.any():
         raise ValueError(f"no truth time of {str(truth_csv)!r} lies inside a smoothed track")
     ti = t[inside]
-    err = (run.result.attitude(ti).inv() * truth.rotations[inside]).magnitude()
-    rms = lambda v: math.degrees(math.sqrt(np.mean(np.sum(v**2, axis=-1))))  # noqa: E731
-    parts = [f"attitude RMS {rms(err[:, None]):.4f}° max {math.degrees(err.max()):.4f}°"]
+    res = run.result
+    w = (None, None)
     if truth.angular_velocity is not None:
-        dw = run.result.angular_velocity(ti) - truth.angular_velocity[inside]
-        parts.append(f"ω RMS {rms(dw):.4f}°/s")
+        w = (res.angular_velocity(ti), truth.angular_velocity[inside])
+    a = (None, None)
     if truth.angular_acceleration is not None:
-        da = run.result.angular_acceleration(ti) - truth.angular_acceleration[inside]
-        parts.append(f"α RMS {rms(da):.3f}°/s²")
+        a = (res.angular_acceleration(ti), truth.angular_acceleration[inside])
+    summary, _ = error_summary(res.attitude(ti), truth.rotations[inside], *w, *a)
+    att = summary["attitude_deg"]
+    parts = [f"attitude RMS {att['rms']:.4f}° max {att['max']:.4f}°"]
+    if "rate_dps" in summary:
+        parts.append(f"ω RMS {summary['rate_dps']['rms']:.4f}°/s")
+    if "accel_dps2" in summary:
+        parts.append(f"α RMS {summary['accel_dps2']['rms']:.3f}°/s²")
     return (
         f"against truth ({int(inside.sum())} of {t.size} truth times inside tracks): "
         + ", ".join(parts)

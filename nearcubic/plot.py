@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from replay.accuracy import attitude_error, rms
+
 __all__ = [
     "COLUMN_ALIASES",
     "UNIT_SUFFIXES",
@@ -92,7 +94,8 @@ CAMERA_GAP_FACTOR = 5.0
 #: between tracks: nothing is estimated there).
 TRACK_GAP_FACTOR = 1.5
 
-_DEG = 180 / math.pi
+#: Radians → degrees (a factor *to* degrees; `_DEG` in other modules is 1° in radians).
+_TO_DEG = 180.0 / math.pi
 _AXES = "xyz"
 _EULER = ("roll", "pitch", "yaw")
 
@@ -400,8 +403,8 @@ def _attitude_error_deg(est: Trace, truth: Trace) -> tuple[np.ndarray, np.ndarra
     if not ti.size or est.times.size < 2:
         return ti, np.empty(0), np.empty((0, 3))
     est_at = Slerp(est.times, est.rotations)(ti)
-    rel = est_at.inv() * truth.rotations[np.flatnonzero(inside)]
-    return ti, rel.magnitude() * _DEG, rel.as_rotvec() * _DEG
+    rel = attitude_error(est_at, truth.rotations[np.flatnonzero(inside)])
+    return ti, np.linalg.norm(rel, axis=1) * _TO_DEG, rel * _TO_DEG
 
 
 def estimate_figure(est: Trace, truth: Trace | None = None, title: str | None = None):
@@ -447,18 +450,18 @@ def estimate_figure(est: Trace, truth: Trace | None = None, title: str | None = 
 
     # Roll and pitch of a vehicle are a few degrees, its yaw turns through hundreds: one
     # panel each, or the yaw's scale flattens the tilt into a line.
-    draw(ax["tilt"], euler, est.sigma_attitude, _EULER, _DEG, "of attitude", (0, 1))
+    draw(ax["tilt"], euler, est.sigma_attitude, _EULER, _TO_DEG, "of attitude", (0, 1))
     ax["tilt"].set_ylabel("roll, pitch (°)\nZYX")
-    draw(ax["attitude"], euler, est.sigma_attitude, _EULER, _DEG, "of attitude", (2,))
+    draw(ax["attitude"], euler, est.sigma_attitude, _EULER, _TO_DEG, "of attitude", (2,))
     ax["attitude"].set_ylabel("yaw (°)\nunwrapped")
     if est.omega is not None:
-        draw(ax["omega"], est.omega * _DEG, est.sigma_omega, [f"ω{c}" for c in _AXES], _DEG,
+        draw(ax["omega"], est.omega * _TO_DEG, est.sigma_omega, [f"ω{c}" for c in _AXES], _TO_DEG,
              "of ω")  # fmt: skip
     else:
         ax["omega"].plot([], [], " ", label=f"no ω in {est.source or 'the data'}")
     ax["omega"].set_ylabel("ω body (°/s)")
     if est.alpha is not None:
-        draw(ax["alpha"], est.alpha * _DEG, est.sigma_alpha, [f"α{c}" for c in _AXES], _DEG,
+        draw(ax["alpha"], est.alpha * _TO_DEG, est.sigma_alpha, [f"α{c}" for c in _AXES], _TO_DEG,
              "of α")  # fmt: skip
     else:
         ax["alpha"].plot([], [], " ", label=f"no α in {est.source or 'the data'}")
@@ -477,11 +480,11 @@ def estimate_figure(est: Trace, truth: Trace | None = None, title: str | None = 
                          label="truth" if i in (0, 2) else None)  # fmt: skip
         if truth.omega is not None:
             for i in range(3):
-                ax["omega"].plot(truth.times, truth.omega[:, i] * _DEG, "--", lw=0.8, color="k",
+                ax["omega"].plot(truth.times, truth.omega[:, i] * _TO_DEG, "--", lw=0.8, color="k",
                                  label="truth" if i == 0 else None)  # fmt: skip
         if truth.alpha is not None:
             for i in range(3):
-                ax["alpha"].plot(truth.times, truth.alpha[:, i] * _DEG, "--", lw=0.8, color="k",
+                ax["alpha"].plot(truth.times, truth.alpha[:, i] * _TO_DEG, "--", lw=0.8, color="k",
                                  label="truth" if i == 0 else None)  # fmt: skip
         te, angle, per_axis = _attitude_error_deg(est, truth)
         axe = ax["attitude_error"]
@@ -489,8 +492,7 @@ def estimate_figure(est: Trace, truth: Trace | None = None, title: str | None = 
         for i, c in enumerate(_AXES):
             axe.plot(te, per_axis[:, i], "-", lw=0.6, color=colours[i], label=f"body {c}")
         if angle.size:
-            rms = float(np.sqrt(np.mean(angle**2)))
-            axe.plot([], [], " ", label=f"RMS {rms:.3g}°")
+            axe.plot([], [], " ", label=f"RMS {rms(angle):.3g}°")
         axe.set_ylabel("attitude error (°)")
         axw = ax["omega_error"]
         if est.omega is not None and truth.omega is not None and te.size:
@@ -498,9 +500,10 @@ def estimate_figure(est: Trace, truth: Trace | None = None, title: str | None = 
                 truth.times, truth.omega, te
             )
             for i, c in enumerate(_AXES):
-                axw.plot(te, err[:, i] * _DEG, "-", lw=0.7, color=colours[i], label=f"ω{c} error")
-            rms = float(np.sqrt(np.mean(np.sum(err**2, axis=1)))) * _DEG
-            axw.plot([], [], " ", label=f"RMS |error| {rms:.3g}°/s")
+                axw.plot(
+                    te, err[:, i] * _TO_DEG, "-", lw=0.7, color=colours[i], label=f"ω{c} error"
+                )
+            axw.plot([], [], " ", label=f"RMS |error| {rms(err) * _TO_DEG:.3g}°/s")
         else:
             axw.plot([], [], " ", label="no ω in the estimate or the truth")
         axw.set_ylabel("ω error (°/s)")
@@ -511,7 +514,7 @@ def estimate_figure(est: Trace, truth: Trace | None = None, title: str | None = 
             continue
         # Place each flagged sample at the estimate's unwrapped angle plus its wrapped
         # difference, so it shows where it lies relative to the curve.
-        e = rots.as_euler("ZYX")[:, ::-1] * _DEG
+        e = rots.as_euler("ZYX")[:, ::-1] * _TO_DEG
         base = _interp_rows(est.times, euler, ts)
         shown = base + (e - base + 180.0) % 360.0 - 180.0
         marker = ("x", "+", "1")[n_src % 3]
@@ -613,7 +616,7 @@ def validation_figures(series: Mapping[str, np.ndarray], report: Mapping) -> dic
         return figs
     fig, (ax,) = _figure(1, 3.5)
     err = series["attitude_error_deg"]
-    ax.plot(t, err, "k-", lw=0.8, label=f"published vs truth, RMS {np.sqrt(np.mean(err**2)):.3g}°")
+    ax.plot(t, err, "k-", lw=0.8, label=f"published vs truth, RMS {rms(err):.3g}°")
     ax.set(xlabel="t (s)", ylabel="attitude error (°)", title="estimate vs truth")
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
@@ -629,7 +632,7 @@ def validation_figures(series: Mapping[str, np.ndarray], report: Mapping) -> dic
             axes[i].plot(t, series[key][:, i], "k-", lw=0.7, label="published estimate")
             e = series[key][:, i] - series[f"{key}_true"][:, i]
             axes[i].plot(t, e, "-", lw=0.6, color="tab:blue",
-                         label=f"error, RMS {np.sqrt(np.mean(e**2)):.3g} {unit}")  # fmt: skip
+                         label=f"error, RMS {rms(e):.3g} {unit}")  # fmt: skip
             axes[i].set_ylabel(f"{sym}{c} ({unit})")
             axes[i].legend(loc="upper right", fontsize=7, ncol=3)
         axes[-1].set_xlabel("t (s)")
@@ -667,7 +670,10 @@ def validation_figures(series: Mapping[str, np.ndarray], report: Mapping) -> dic
 
 def plot_validation(result, directory: str | os.PathLike) -> list[Path]:
     """Save :func:`validation_figures` of a :class:`replay.validate.ValidationResult` as
-    PNGs in `directory` (each written atomically); returns the paths."""
+    PNGs in `directory` (each written atomically); returns the paths, also recorded in the
+    result's ``report["plots"]``."""
     d = Path(directory)
     figs = validation_figures(result.series, result.report)
-    return [save_figure(fig, d / f"{name}.png") for name, fig in figs.items()]
+    paths = [save_figure(fig, d / f"{name}.png") for name, fig in figs.items()]
+    result.report["plots"] = [str(p) for p in paths]
+    return paths

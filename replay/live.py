@@ -11,14 +11,18 @@ out, latency and throughput.
 
 Time base
 ---------
-A frame replayed at ``speed`` × real time arrives compressed in wall time. With bus
-timestamps, the sample time of a frame is ``origin + (ts - ts0) * speed`` where ``ts0`` is the
-bus timestamp of the first frame read and ``origin`` defaults to ``ts0`` (so ``speed=1`` keeps
-the bus timestamps as they are). Messages with a sensor-time signal keep their sensor time.
+:class:`TimeBase` is the one statement of this rule (the pipeline and
+:mod:`replay.validate` use it). A frame replayed at ``speed`` × real time arrives compressed
+in wall time. With bus timestamps, the sample time of a frame is
+``t0 + (ts - ts0) * speed`` where ``ts0`` is the bus timestamp of the first frame read and
+``t0`` (the pipeline's ``time_origin``) defaults to ``ts0`` (so ``speed=1`` keeps the bus
+timestamps as they are). Messages with a sensor-time signal keep their sensor time (which
+messages carry one is the mapping's ``sensor_time``, decoded by :mod:`ingest`).
 
 Latency of an estimate at sample time ``t`` is ``wall time of its publication − wall time at
 which t happened on the bus``; the latter is ``ts0 + (t − t0) / speed`` with ``(ts0, t0)`` the
-bus timestamp and sample time of the first frame (a live bus: ``speed = 1``, ``t0 = ts0``).
+bus timestamp and sample time of the first frame (a live bus: ``speed = 1``, ``t0 = ts0``);
+:func:`latency_percentiles` summarises them.
 The bus clock is assumed to be :func:`time.time` (true for python-can's ``virtual`` bus and the
 kernel's ``socketcan`` receive timestamps).
 """
@@ -62,6 +66,8 @@ __all__ = [
     "LivePipeline",
     "LiveStats",
     "OutputMessages",
+    "TimeBase",
+    "latency_percentiles",
     "output_messages",
     "receive_drops",
     "set_receive_buffer",
@@ -92,6 +98,46 @@ DEFAULT_OUTPUT_STEP = 0.01
 #: Wall seconds between checks of the stop event, duration and idle timeout while no frame
 #: arrives.
 _SLICE_S = 0.05
+
+
+@dataclass(frozen=True)
+class TimeBase:
+    """Bus time ↔ sample time of a stream replayed at `speed` × real time (module docstring).
+
+    Attributes
+    ----------
+    ts0 : float
+        Bus timestamp (s, :func:`time.time` clock) of the anchor frame.
+    t0 : float
+        Its sample time (s).
+    speed : float
+        Replay speed (1: a live bus).
+    """
+
+    ts0: float
+    t0: float
+    speed: float = 1.0
+
+    def sample_time(self, bus_time):
+        """Sample time of bus timestamp(s) `bus_time`: ``t0 + (ts − ts0) · speed`` (unchanged
+        when ``speed = 1`` and ``t0 = ts0``, so a live bus keeps its timestamps bit for bit)."""
+        if self.speed == 1.0 and self.t0 == self.ts0:
+            return bus_time
+        return self.t0 + (bus_time - self.ts0) * self.speed
+
+    def bus_time(self, sample_time):
+        """Bus (wall) time at which sample time(s) `sample_time` happened on the bus:
+        ``ts0 + (t − t0) / speed``."""
+        return self.ts0 + (sample_time - self.t0) / self.speed
+
+
+def latency_percentiles(latency_s: np.ndarray) -> dict[str, float]:
+    """``{"median", "p95", "max"}`` of latencies (s); NaN each without any."""
+    lat = np.asarray(latency_s, dtype=float)
+    if not lat.size:
+        return {"median": math.nan, "p95": math.nan, "max": math.nan}
+    med, p95, mx = np.percentile(lat, [50.0, 95.0, 100.0])
+    return {"median": float(med), "p95": float(p95), "max": float(mx)}
 
 
 class _Receiver:
@@ -301,11 +347,12 @@ class LiveStats:
 
     def latency_percentiles(self) -> dict[str, float]:
         """Median, p95 and max latency in seconds (NaN without estimates)."""
-        lat = self.latency_s[: self.latency_s.size - self.flushed]
-        if not lat.size:
-            return {"median": math.nan, "p95": math.nan, "max": math.nan}
-        med, p95, mx = np.percentile(lat, [50.0, 95.0, 100.0])
-        return {"median": float(med), "p95": float(p95), "max": float(mx)}
+        return latency_percentiles(self.latency_s[: self.latency_s.size - self.flushed])
+
+    @property
+    def time_base(self) -> TimeBase | None:
+        """The run's :class:`TimeBase` (from `anchor` and `speed`; None before a frame)."""
+        return None if self.anchor is None else TimeBase(*self.anchor, self.speed)
 
     def grid_runs(self, step: float) -> list[tuple[float, int]]:
         """Published estimate times as runs ``(t_first, count)`` of consecutive grid points.
@@ -618,8 +665,7 @@ class LivePipeline:
 
     def _sample_time(self, ts: float) -> float:
         """Sample time a bus-stamped frame received at bus time `ts` gets."""
-        ts0, origin = self.stats.anchor
-        return origin + (ts - ts0) * self.speed
+        return self.stats.time_base.sample_time(ts)
 
     def _take(self, rx: _Receiver) -> None:
         """Decode and smooth the frames the receive thread has read."""
@@ -691,10 +737,7 @@ class LivePipeline:
         """Sample times of decoded `times` (bus timestamps, or sensor times)."""
         if not self._bus_stamped.get(source, True):
             return times
-        ts0, origin = self.stats.anchor
-        if self.speed == 1.0 and origin == ts0:
-            return times
-        return origin + (times - ts0) * self.speed
+        return self.stats.time_base.sample_time(times)
 
     def _publish(self, rows: np.ndarray) -> None:
         if not rows.size:
@@ -705,10 +748,10 @@ class LivePipeline:
             done = self._send(rows, t)
         else:
             done = np.full(t.size, time.time())
-        ts0, t0 = stats.anchor if stats.anchor else (math.nan, math.nan)
+        base = stats.time_base or TimeBase(math.nan, math.nan, self.speed)
         self._times.append(t)
         self._pub.append(done)
-        self._lat.append(done - (ts0 + (t - t0) / self.speed))
+        self._lat.append(done - base.bus_time(t))
         stats.estimate_times = np.concatenate(self._times)
         stats.published_wall = np.concatenate(self._pub)
         stats.latency_s = np.concatenate(self._lat)

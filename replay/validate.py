@@ -4,9 +4,10 @@
 attitude, 200 Hz gyro and 30 Hz camera samples as frames of the mapping, plays them onto a bus
 with :class:`replay.Player` at `speed` × real time, runs a :class:`replay.live.LivePipeline` on
 the same bus, reads the published estimates back from the bus (decoded with :mod:`ingest`, so
-counters and CRCs are checked), compares them with the truth and returns a
-:class:`ValidationResult` whose ``report`` is JSON-ready (every check with its measured value,
-threshold and verdict).
+counters and CRCs are checked), compares them with the truth (:mod:`replay.accuracy`) and
+returns a :class:`ValidationResult` whose ``report`` is JSON-ready (every check with its
+measured value, threshold and verdict). Its plots are drawn by :mod:`nearcubic.plot`
+(``nearcubic validate --plots``; :func:`nearcubic.plot.plot_validation`).
 
 On python-can's ``virtual`` bus, player and pipeline run in threads of this process; on any
 other interface (e.g. ``socketcan`` on ``vcan0``) the player and the pipeline run in separate
@@ -50,10 +51,13 @@ from ingest import (
 from ingest import merge_batches as encode_batch
 
 from ._player import Player
+from .accuracy import error_angle, error_summary
 from .live import (
     DEFAULT_OUTPUT_STEP,
     DEFAULT_RECEIVE_BUFFER,
     LivePipeline,
+    TimeBase,
+    latency_percentiles,
     output_messages,
     receive_drops,
     set_receive_buffer,
@@ -77,8 +81,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-_DEG = 180.0 / math.pi
 
 #: Faults `validate` can inject to prove that its checks fail on a broken chain:
 #: ``"drop"`` the player leaves out every 50th frame; ``"corrupt"`` one payload byte of every
@@ -190,11 +192,13 @@ class ValidationResult:
     report : dict
         JSON-ready: ``passed``, ``config``, ``thresholds``, ``checks`` (list of ``name``,
         ``value``, ``limit``, ``passed``, ``detail``), ``player``, ``pipeline``, ``readback``,
-        ``errors`` (RMS and max per quantity), ``plots``.
+        ``errors`` (RMS and max per quantity, :func:`replay.accuracy.error_summary`),
+        ``plots`` (the PNGs :func:`nearcubic.plot.plot_validation` wrote).
     series : dict of str to ndarray
-        Per-estimate arrays for plotting: ``t``, ``attitude_error_deg``, ``w``, ``w_true``,
-        ``a``, ``a_true`` (deg/s, deg/s²), ``latency_s``; and input residuals
-        ``res_<source>_t``, ``res_<source>_deg``, ``res_<source>_flag``.
+        Per-estimate arrays for plotting (:func:`nearcubic.plot.validation_figures`):
+        ``t``, ``attitude_error_deg``, ``w``, ``w_true``, ``a``, ``a_true`` (deg/s, deg/s²),
+        ``latency_s``; and input residuals ``res_<source>_t``, ``res_<source>_deg``,
+        ``res_<source>_flag``.
     """
 
     passed: bool
@@ -224,12 +228,6 @@ class ValidationResult:
         text = json.dumps(self.report, indent=2, default=_json_default) + "\n"
         with atomic_write(path, "w", encoding="utf-8") as f:
             f.write(text)
-
-    def plot(self, directory: str | Path) -> list[Path]:
-        """Write the PNG plots into `directory` (created); returns their paths."""
-        paths = _plot(self.series, Path(directory), self.report)
-        self.report["plots"] = [str(p) for p in paths]
-        return paths
 
 
 def _share(x: float | None) -> str:
@@ -659,10 +657,6 @@ def _check(checks: list, name: str, value, limit, passed: bool, detail: str) -> 
     )
 
 
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
-
-
 def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, config):
     player, pipe = results["player"], results["pipeline"]
     ps = pipe["summary"]
@@ -710,13 +704,7 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     if sensor_timed:
         t = back.orientations["smoother"].times[:n]
     else:
-        runs = pipe["grid_runs"]
-        step = pipe["output_step"]
-        t = (
-            np.concatenate([t0 + step * np.arange(c) for t0, c in runs])[:n]
-            if runs
-            else np.empty(0)
-        )
+        t = _grid_times(pipe["grid_runs"], pipe["output_step"])[:n]
     q = back.orientations["smoother"].rotations[:n] if n else Rotation.identity(0)
     w = back.rates["smoother"].rates[:n] if n else np.empty((0, 3))
     a = back.accelerations["smoother"].accelerations[:n] if n else np.empty((0, 3))
@@ -738,16 +726,10 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     errors = {}
     if t.size:
         truth = drive.evaluate(t)
-        att_err = (truth.rotations.inv() * q).magnitude() * _DEG
-        dw = np.linalg.norm(w - truth.angular_velocity, axis=1) * _DEG
-        da = np.linalg.norm(a - truth.angular_acceleration, axis=1) * _DEG
-        errors = {
-            "attitude_deg": {"rms": _rms(att_err), "max": float(att_err.max())},
-            "rate_dps": {"rms": _rms(dw), "max": float(dw.max())},
-            "accel_dps2": {"rms": _rms(da), "max": float(da.max())},
-        }
-        series.update(attitude_error_deg=att_err, w=w * _DEG, w_true=truth.angular_velocity * _DEG,
-                      a=a * _DEG, a_true=truth.angular_acceleration * _DEG)  # fmt: skip
+        wt, at = truth.angular_velocity, truth.angular_acceleration
+        errors, per_sample = error_summary(q, truth.rotations, w, wt, a, at)
+        series.update(attitude_error_deg=per_sample["attitude_deg"], w=np.degrees(w),
+                      w_true=np.degrees(wt), a=np.degrees(a), a_true=np.degrees(at))  # fmt: skip
         shift = _best_shift(drive, t, w, pipe["output_step"])
         # The simulated sensors' white σ: a property of the suite, not the smoother's model.
         sensor_sigma = {s.source: s.noise_std for s in sensor_suite(config["suite"]).sensors}
@@ -775,18 +757,18 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     # time of its sample time. The rows of the final flush waited for the end of the stream.
     latency = np.empty(0)
     if collected and pipe["anchor"] is not None and n:
-        ts0, t0 = pipe["anchor"]
+        base = TimeBase(*pipe["anchor"], config["speed"])  # the pipeline's time base
         last = outs.names()[-1]
         fid = mapping.messages[last].frame_id
         rx = np.array([m.timestamp for m in collected if m.arbitration_id == fid])[:n]
-        t_all = (back.accelerations["smoother"].times[:n] if sensor_timed else
-                 np.concatenate([t0_ + pipe["output_step"] * np.arange(c)
-                                 for t0_, c in pipe["grid_runs"]])[:n])  # fmt: skip
-        latency = rx - (ts0 + (t_all - t0) / config["speed"])
+        t_all = (back.accelerations["smoother"].times[:n] if sensor_timed
+                 else _grid_times(pipe["grid_runs"], pipe["output_step"])[:n])  # fmt: skip
+        latency = rx - base.bus_time(t_all)
         latency = latency[: max(latency.size - pipe["flushed"], 0)]
     series["latency_s"] = latency
     lat_limit = pipe["window"] / config["speed"] + th.latency_margin_s
-    p95 = float(np.percentile(latency, 95)) if latency.size else math.nan
+    lat_stats = latency_percentiles(latency)
+    p95 = lat_stats["p95"]
     _check(checks, "latency_p95_s", p95, lat_limit, p95 < lat_limit,
            f"bus-observed, wall seconds, {latency.size} estimates (final flush excluded); limit "
            f"= (window {pipe['window']} s) / speed {config['speed']} + "
@@ -796,17 +778,6 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
     verdict, host = judge(checks, config.get("sample_times", "bus"), lateness, config["speed"],
                           config.get("other_cpu_share"))  # fmt: skip
     passed = verdict == "passed"
-    lat_stats = (
-        dict(
-            zip(
-                ("median", "p95", "max"),
-                np.percentile(latency, [50, 95, 100]).tolist(),
-                strict=True,
-            )
-        )
-        if latency.size
-        else {}
-    )
     report = {
         "passed": passed,
         "verdict": verdict,
@@ -815,7 +786,7 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
         "thresholds": asdict(th),
         "checks": checks,
         "errors": errors,
-        "latency_s": lat_stats,
+        "latency_s": lat_stats if latency.size else {},
         "player": player["summary"],
         "pipeline": ps,
         "readback": {"frames": rep.read, "decoded": dict(rep.decoded),
@@ -830,6 +801,14 @@ def _evaluate(drive, rec, mapping, outs, collected, results, th: Thresholds, con
         "plots": [],
     }  # fmt: skip
     return ValidationResult(passed, report, series)
+
+
+def _grid_times(runs: list[tuple[float, int]], step: float) -> np.ndarray:
+    """Times of the published estimates from the pipeline's grid runs (`LiveStats.grid_runs`):
+    the classic output messages carry no time, the counters prove none was lost."""
+    if not runs:
+        return np.empty(0)
+    return np.concatenate([t0 + step * np.arange(c) for t0, c in runs])
 
 
 def judge(
@@ -904,83 +883,7 @@ def _residuals(
     k = np.clip(np.searchsorted(t, ts), 0, t.size - 1)
     k0 = np.clip(k - 1, 0, t.size - 1)
     k = np.where(np.abs(t[k0] - ts) < np.abs(t[k] - ts), k0, k)
-    res = (q[k].inv() * s.rotations[sel]).magnitude() * _DEG
+    res = np.degrees(error_angle(q[k], s.rotations[sel]))
     # Nearest-grid comparison adds up to half a step of motion (≤ 0.005 s × 30°/s = 0.15°).
     flag = res > OUTLIER_SIGMAS * sigma_deg + 0.15
     return {f"res_{src}_t": ts, f"res_{src}_deg": res, f"res_{src}_flag": flag}
-
-
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    try:
-        with atomic_write(path, "wb") as f:
-            fig.savefig(f, dpi=100, format="png")
-    finally:
-        plt.close(fig)
-
-
-def _plot(series: dict, directory: Path, report: dict) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    directory.mkdir(parents=True, exist_ok=True)
-    t = series["t"]
-    paths = []
-    if not t.size:
-        return paths
-
-    fig, ax = plt.subplots(figsize=(9, 3.5))
-    ax.plot(t, series["attitude_error_deg"], "k-", lw=0.8)
-    ax.set(xlabel="t (s)", ylabel="attitude error (°)", title="estimate vs truth")
-    p = directory / "attitude_error.png"
-    fig.tight_layout()
-    _save(fig, p)
-    paths.append(p)
-
-    for key, unit, name in (
-        ("w", "°/s", "angular_velocity"),
-        ("a", "°/s²", "angular_acceleration"),
-    ):
-        fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-        for i, c in enumerate("xyz"):
-            axes[i].plot(t, series[f"{key}_true"][:, i], "r-", lw=1.2, label="truth")
-            axes[i].plot(t, series[key][:, i], "k-", lw=0.7, label="published estimate")
-            axes[i].set_ylabel(f"{key}{c} ({unit})")
-        axes[0].legend(loc="upper right", fontsize=8)
-        axes[-1].set_xlabel("t (s)")
-        fig.suptitle(name.replace("_", " ") + " (body frame)")
-        fig.tight_layout()
-        p = directory / f"{name}.png"
-        _save(fig, p)
-        paths.append(p)
-
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    for ax, src in zip(axes, ("imu", "camera"), strict=True):
-        ts, r, f = series[f"res_{src}_t"], series[f"res_{src}_deg"], series[f"res_{src}_flag"]
-        ax.semilogy(ts[~f], np.maximum(r[~f], 1e-4), ".", ms=1.5, color="0.4", label="inlier")
-        ax.semilogy(ts[f], r[f], "rx", ms=5, label=f"flagged ({int(f.sum())})")
-        ax.set_ylabel(f"{src} residual (°)")
-        ax.legend(loc="upper right", fontsize=8)
-    axes[-1].set_xlabel("t (s)")
-    fig.suptitle("input samples vs published estimate")
-    fig.tight_layout()
-    p = directory / "residuals.png"
-    _save(fig, p)
-    paths.append(p)
-
-    lat = series["latency_s"]
-    fig, ax = plt.subplots(figsize=(9, 3.5))
-    if lat.size:
-        ax.plot(np.arange(lat.size), lat * 1e3, "k.", ms=2)
-        limit = next(c["limit"] for c in report["checks"] if c["name"] == "latency_p95_s")
-        ax.axhline(limit * 1e3, color="r", label="p95 limit")
-        ax.legend(fontsize=8)
-    ax.set(xlabel="estimate number", ylabel="latency (ms, wall)", title="publication latency")
-    fig.tight_layout()
-    p = directory / "latency.png"
-    _save(fig, p)
-    paths.append(p)
-    return paths

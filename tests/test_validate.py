@@ -65,7 +65,9 @@ def test_clean_chain_passes(good):
 
 
 def test_report_and_plots_are_written(good, tmp_path):
-    paths = good.plot(tmp_path / "plots")
+    from nearcubic.plot import plot_validation
+
+    paths = plot_validation(good, tmp_path / "plots")
     good.write(tmp_path / "report.json")
     names = sorted(p.name for p in paths)
     assert names == sorted(
