@@ -1,10 +1,12 @@
 """The output schema: the one definition of every column nearcubic writes, with unit and frame.
 
 Every table the application writes (``smooth -o`` CSV and Parquet, the fleet's
-``estimates/`` dataset) takes its column names, units and order from :data:`COLUMNS`, and
-the truth readers accept the same names. It lives in :mod:`ingest`, the lowest package that
-does I/O, so :mod:`replay` (truth files of synthetic drives) can write the same columns;
-:mod:`nearcubic.schema` re-exports it. Conventions:
+``estimates/`` dataset) takes its column names, units and order from :data:`COLUMNS`; the
+``nearcubic tags -o samples.csv`` table starts with the same :data:`TIME_COLUMN` and
+:data:`QUATERNION_COLUMNS`; the truth readers accept the same names. It lives in
+:mod:`ingest`, the lowest package that does I/O, so :mod:`replay` (truth files of
+synthetic drives) can write the same columns; :mod:`nearcubic.schema` re-exports it.
+Conventions:
 
 * Time ``t_s``: seconds on the log's clock (the bus timestamps, or the sensor's own time
   when the mapping carries one).
@@ -38,6 +40,8 @@ from scipy.spatial.transform import Rotation
 
 __all__ = [
     "COLUMNS",
+    "QUATERNION_COLUMNS",
+    "TIME_COLUMN",
     "EULER_COLUMNS",
     "EULER_SEQUENCE",
     "Column",
@@ -50,6 +54,12 @@ __all__ = [
 
 #: Radians → degrees (a factor *to* degrees; `_DEG` in other modules is 1° in radians).
 _TO_DEG = 180.0 / math.pi
+
+#: The time column of every table nearcubic writes (seconds on the log's clock).
+TIME_COLUMN = "t_s"
+#: The attitude columns of every table nearcubic writes: the vehicle → world unit quaternion,
+#: **scalar last** (scipy's ``as_quat()`` order).
+QUATERNION_COLUMNS = ("qx", "qy", "qz", "qw")
 
 #: scipy's sequence for the Euler columns: intrinsic yaw (Z), pitch (Y'), roll (X'').
 EULER_SEQUENCE = "ZYX"
@@ -103,7 +113,7 @@ def _axes(fmt, unit, frame, desc, sources, scale, optional=False):
 
 #: Every column, in file order.
 COLUMNS: tuple[Column, ...] = (
-    Column("t_s", "s", "", "sample time on the log's clock", ("t",)),
+    Column(TIME_COLUMN, "s", "", "sample time on the log's clock", ("t",)),
     Column("track", "", "", "index of the contiguous data stretch (track)", ("track",)),
     *[
         Column(f"q{c}", "", "vehicle→world", f"attitude quaternion, {c} component", (f"q{c}",))

@@ -45,6 +45,7 @@ __all__ = [
     "BUNDLED_TRUTH",
     "DEFAULT_OUTPUT_RATE",
     "SMOOTHER_INPUT_KINDS",
+    "TAG_SAMPLE_COLUMNS",
     "SmoothRun",
     "bundled_recording",
     "check_log_suffix",
@@ -62,6 +63,7 @@ __all__ = [
     "smoother_options",
     "synthesize",
     "write_table",
+    "write_tag_samples",
 ]
 
 log = logging.getLogger(__name__)
@@ -459,6 +461,45 @@ def write_table(
 #: CSV number formats: ns-resolution times, integer tracks; 12 significant digits elsewhere
 #: (1e-12 relative: far below any sensor's resolution).
 _CSV_FORMATS = {"t_s": "%.9f", "track": "%d"}
+
+
+#: Columns of the AprilTag samples CSV (``nearcubic tags -o samples.csv``): the schema's time
+#: and vehicle → world quaternion (scalar last, :mod:`nearcubic.schema`), then the per-sample
+#: diagnostics of `ingest.apriltag.TagAttitudes` (σ in degrees, reprojection error in pixels).
+TAG_SAMPLE_COLUMNS = (
+    schema.TIME_COLUMN,
+    *schema.QUATERNION_COLUMNS,
+    "tag_id",
+    "frame",
+    "sigma_deg",
+    "ambiguity_ratio",
+    "ambiguous",
+    "reprojection_error_px",
+)
+
+
+def write_tag_samples(path: str | os.PathLike, tags: object) -> int:
+    """Write :class:`ingest.apriltag.TagAttitudes` as CSV (`TAG_SAMPLE_COLUMNS`), atomically;
+    returns the rows written."""
+    n = len(tags)  # type: ignore[arg-type]
+    q = tags.rotations.as_quat() if n else np.empty((0, 4))  # type: ignore[attr-defined]
+    table = np.column_stack(
+        [
+            tags.times,  # type: ignore[attr-defined]
+            q,
+            tags.tag_ids,  # type: ignore[attr-defined]
+            tags.frame_indices,  # type: ignore[attr-defined]
+            np.degrees(tags.sigmas),  # type: ignore[attr-defined]
+            tags.ambiguity_ratios,  # type: ignore[attr-defined]
+            np.asarray(tags.ambiguous).astype(int),  # type: ignore[attr-defined]
+            tags.reprojection_errors,  # type: ignore[attr-defined]
+        ]
+    )
+    fmt = ["%.9f"] + ["%.12g"] * 4 + ["%d", "%d"] + ["%.6g"] * 2 + ["%d", "%.6g"]
+    with atomic_write(path, "w", encoding="ascii", newline="") as f:
+        f.write(",".join(TAG_SAMPLE_COLUMNS) + "\n")
+        np.savetxt(f, table, fmt=fmt, delimiter=",")
+    return n
 
 
 def plot_run(run: SmoothRun, path: str | os.PathLike, truth=None) -> None:

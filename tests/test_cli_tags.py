@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from test_cli_golden import check_error, check_golden, run_cli
 
-from nearcubic import pipeline
+from nearcubic import pipeline, schema
 
 APRILTAG = Path(__file__).resolve().parents[1] / "recordings" / "apriltag"
 
@@ -27,6 +27,10 @@ def test_tags_csv_and_log_agree(workdir, capsys):
     code, out, err = run_cli(capsys, "tags", "tags.avi", "--config", "camera.toml", "-o", "s.csv")
     assert code == 0, err
     check_golden("tags_csv.txt", out)
+    header = Path("s.csv").read_text().split("\n", 1)[0].split(",")
+    # the schema's time and quaternion columns (scalar last), then the tag diagnostics
+    assert header == list(pipeline.TAG_SAMPLE_COLUMNS)
+    assert header[:5] == [schema.TIME_COLUMN, *schema.QUATERNION_COLUMNS]
     table = np.loadtxt("s.csv", delimiter=",", skiprows=1, ndmin=2)
     code, out, err = run_cli(capsys, "tags", "tags.avi", "--config", "camera.toml", "-o", "c.log")
     assert code == 0, err
@@ -35,7 +39,7 @@ def test_tags_csv_and_log_agree(workdir, capsys):
     cam = decoded.orientations["camera"]
     assert len(cam) == table.shape[0] > 0
     np.testing.assert_allclose(cam.times, table[:, 0], atol=1e-6)  # candump stores 1 µs
-    csv_rot = Rotation.from_quat(table[:, 1:5], scalar_first=True)
+    csv_rot = Rotation.from_quat(table[:, 1:5])
     err_deg = np.degrees((csv_rot.inv() * cam.rotations).magnitude())
     # 16-bit quaternion components (resolution 3.05e-5): angle error ≤ 2·√3·1.5e-5 rad ≈ 0.003°
     assert err_deg.max() < 0.005

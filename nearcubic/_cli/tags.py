@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -15,22 +13,6 @@ from .synth import check_log_suffix
 
 #: Suffixes read as video with ``cv2.VideoCapture``; anything else is an image, folder or glob.
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg")
-
-#: Columns of the samples CSV: time, vehicle → world quaternion (scalar first, like the truth
-#: CSV), then the per-sample diagnostics of `ingest.apriltag.TagAttitudes`.
-SAMPLE_COLUMNS = (
-    "t",
-    "qw",
-    "qx",
-    "qy",
-    "qz",
-    "tag_id",
-    "frame",
-    "sigma_deg",
-    "ambiguity_ratio",
-    "ambiguous",
-    "reprojection_error_px",
-)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -54,7 +36,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "-o",
         "--output",
         type=Path,
-        help="samples .csv, or a CAN log (.log .asc .blf .trc .mf4; python-can .csv is "
+        help="samples .csv (columns: nearcubic.pipeline.TAG_SAMPLE_COLUMNS, t_s, qx..qw scalar "
+        "last, tag_id, …), or a CAN log (.log .asc .blf .trc .mf4; python-can .csv is "
         "not offered since .csv means samples here)",
     )
     parser.add_argument("--fps", type=float, help="frame rate for times (index / fps)")
@@ -105,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     if out is None:
         return 0
     if out.suffix.lower() == ".csv":
-        write_samples_csv(out, tags)
+        pipeline.write_tag_samples(out, tags)
         print(f"wrote {n} samples to {out}")
     else:
         from replay import write_log
@@ -116,37 +99,3 @@ def run(args: argparse.Namespace) -> int:
         frames = write_log(batch.to_messages(), out)
         print(f"wrote {frames} frames to {out}")
     return 0
-
-
-def write_samples_csv(path: Path, tags) -> None:
-    """The samples of `tags` (``ingest.apriltag.TagAttitudes``) as CSV, `SAMPLE_COLUMNS`."""
-    q = tags.rotations.as_quat() if len(tags) else np.empty((0, 4))
-    table = np.column_stack(
-        [
-            tags.times,
-            q[:, 3],
-            q[:, :3],
-            tags.tag_ids,
-            tags.frame_indices,
-            np.degrees(tags.sigmas),
-            tags.ambiguity_ratios,
-            tags.ambiguous.astype(int),
-            tags.reprojection_errors,
-        ]
-    )
-    fmt = ["%.9f"] + ["%.12g"] * 4 + ["%d", "%d"] + ["%.6g"] * 2 + ["%d", "%.6g"]
-    # Atomic: a temporary file beside the target, fsynced, renamed over it when complete.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", newline="") as f:
-            f.write(",".join(SAMPLE_COLUMNS) + "\n")
-            np.savetxt(f, table, fmt=fmt, delimiter=",")
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
