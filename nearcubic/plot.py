@@ -39,6 +39,7 @@ __all__ = [
     "Trace",
     "camera_gaps",
     "estimate_figure",
+    "example_6_1_figure",
     "legend_texts",
     "plot_files",
     "plot_run",
@@ -677,3 +678,52 @@ def plot_validation(result, directory: str | os.PathLike) -> list[Path]:
     paths = [save_figure(fig, d / f"{name}.png") for name, fig in figs.items()]
     result.report["plots"] = [str(p) for p in paths]
     return paths
+
+
+# -- the paper's Example 6.1 (``nearcubic demo``) -------------------------------------------
+
+
+def example_6_1_figure():
+    """The curves of the paper's Example 6.1 on S² (the geodesic γ, the nearly cubic spline,
+    the Cayley-chart spline) and their |ω̇|.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from fusion import Geodesic, NearlyCubicSpline
+    from fusion.baselines import CayleyChartSpline
+    from fusion.paper_examples import example_6_1
+
+    ex = example_6_1()
+    geodesic = Geodesic(ex.t_ref, ex.start, ex.rate)
+    nearly = NearlyCubicSpline(ex.times, ex.rotations, geodesic)
+    chart = CayleyChartSpline(ex.times, ex.rotations, base=ex.start)
+    t = np.linspace(ex.times[0], ex.times[-1], 400)
+    ref = np.array([0.0, 1.0, 0.0])  # the paper's reference point p_r
+    fig = Figure(figsize=(10, 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    for curve, label, style in [
+        (geodesic(t), "geodesic γ", "r-"),
+        (nearly(t), "nearly cubic", "k-"),
+        (chart(t), "Cayley chart", "g-"),
+    ]:
+        p = curve.apply(ref)
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], style, label=label)
+    knots = ex.rotations.apply(ref)
+    ax.plot(knots[:, 0], knots[:, 1], knots[:, 2], "bo")
+    ax.set_title("x(t)·(0, 1, 0) on S²")
+    ax.legend(loc="lower left", fontsize=8)
+    ax2 = fig.add_subplot(1, 2, 2)
+    ax2.semilogy(t, np.linalg.norm(nearly(t, 2), axis=1), "k-", label="nearly cubic")
+    ax2.semilogy(t, np.linalg.norm(chart(t, 2), axis=1), "g-", label="Cayley chart")
+    ax2.set_xlabel("t")
+    ax2.set_ylabel("|ω̇| (rad/s²)")
+    ax2.set_title("angular acceleration")
+    ax2.legend()
+    fig.tight_layout()
+    return fig
