@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
-from ingest import MappingError, propose_mapping
+from ingest import MappingError, atomic_write, propose_mapping
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -28,20 +26,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="write the mapping TOML here (default: print it to stdout, summary to stderr)",
     )
     parser.set_defaults(func=run)
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Write `text` to `path` through a temporary file beside it: fsync, then rename."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
         )
         text = proposal.toml(dbc_ref)
         proposal.mapping(dbc_ref, args.output)  # the proposal must load as written
-        write_atomic(args.output, text)
+        with atomic_write(args.output, "w", encoding="utf-8") as f:  # temp, fsync, rename
+            f.write(text)
         print(proposal.summary())
         print(f"wrote {args.output}: check it, then use --mapping {args.output}")
     else:
