@@ -18,7 +18,6 @@ __all__ = [
     "DEFAULT_KNOT_SPACING",
     "DEFAULT_ORIENTATION_NOISE",
     "DEFAULT_PENALTY",
-    "MIN_TRACK_SAMPLES",
     "SmootherConfig",
     "positive",
     "within",
@@ -79,10 +78,6 @@ STORED_BYTES_PER_COEFFICIENT = 8.0
 #: Largest allocation the smoother plans for (bytes) before refusing the settings with a
 #: clear error instead of being killed by the OS (issue 10: ``knot_spacing=1e-6``).
 MEMORY_LIMIT_BYTES = 2 * 2**30
-
-#: Minimum orientation samples for a track to be estimated (a B-spline fit needs two
-#: distinct times; three keeps a one-off glitch from becoming a track).
-MIN_TRACK_SAMPLES = 3
 
 
 @dataclass(frozen=True)
