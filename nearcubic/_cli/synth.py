@@ -13,24 +13,43 @@ from ._common import positive, progress_factory
 DEFAULT_TRUTH_RATE = 100.0
 
 
-def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> None:
-    """``--duration --seed --profile --suite [--fd]`` (shared with ``nearcubic play``, whose
-    bus ``--fd`` also selects the CAN FD message set)."""
+def add_synth_arguments(
+    parser: argparse.ArgumentParser,
+    fd: bool = True,
+    duration: float = 30.0,
+    suite: str = "standard",
+) -> None:
+    """``--duration --seed --profile --suite [--fd]``: the arguments of
+    :func:`replay.synth.simulate`, spelt alike in ``synth``, ``play --synth`` and ``validate``
+    (``play`` and ``validate`` take ``--fd`` from the bus arguments, where it also selects the
+    CAN FD message set)."""
     from replay.synth import PROFILES, SUITE_ALIASES, SUITES
 
-    g = parser.add_argument_group("synthetic drive (replay.synth)")
-    g.add_argument("--duration", type=positive, default=30.0, help="seconds of drive (default 30)")
-    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g = parser.add_argument_group("synthetic drive (replay.synth.simulate)")
+    g.add_argument(
+        "--duration",
+        type=positive,
+        default=duration,
+        help=f"seconds of drive (default {duration:g})",
+    )
+    g.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="random seed of the drive and the sensors (default 0); the same --seed --profile "
+        "--suite --duration give the same drive in synth, play and validate",
+    )
     g.add_argument(
         "--profile", choices=sorted(PROFILES), default="city", help="drive profile (city)"
     )
     g.add_argument(
         "--suite",
         choices=[*SUITES, *SUITE_ALIASES],
-        default="standard",
-        help="sensors: standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz), fast_imu (alias "
-        "fast: IMU 1 kHz), drifting_mild / drifting_severe (drifting AHRS attitude, wandering "
-        "gyro bias, camera in view 60 %% of the time); see replay.synth.SensorSuite",
+        default=suite,
+        help=f"sensors (default {suite}): standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz), "
+        "fast_imu (alias fast: IMU 1 kHz), drifting_mild / drifting_severe (drifting AHRS "
+        "attitude, wandering gyro bias, camera in view 60 %% of the time); see "
+        "replay.synth.SUITES",
     )
     if fd:
         g.add_argument("--fd", action="store_true", help="encode with the shipped CAN FD DBC")

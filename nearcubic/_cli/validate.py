@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from replay.synth import PROFILES, SUITE_ALIASES, SUITES
 from replay.validate import (
     DEFAULT_SPEED,
     FAULTS,
@@ -17,6 +16,7 @@ from replay.validate import (
 
 from ._bus import add_bus_arguments, bus_options
 from ._common import positive
+from .synth import add_synth_arguments
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -34,21 +34,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "separate processes.",
     )
     add_bus_arguments(parser)
-    parser.add_argument("--duration", type=positive, default=15.0, help="drive seconds (15)")
+    # The drive: the arguments of `nearcubic synth` (one seed rule, replay.synth.simulate);
+    # 15 s of the 1 kHz IMU suite by default.
+    add_synth_arguments(parser, fd=False, duration=15.0, suite="fast_imu")
     parser.add_argument(
         "--speed",
         type=positive,
         default=DEFAULT_SPEED,
         help=f"replay speed factor (default {DEFAULT_SPEED:g}; higher needs an idle host)",
     )
-    parser.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="drive and sensor seed (0); the same drive as `nearcubic synth` with the same "
-        "--seed --profile --suite --duration",
-    )
-    parser.add_argument("--profile", choices=sorted(PROFILES), default="city")
     parser.add_argument("--report", type=Path, help="write the JSON report here")
     parser.add_argument("--plots", type=Path, help="write PNG plots into this directory")
     parser.add_argument(
@@ -58,14 +52,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="allowed p95 latency beyond window/speed, seconds (default %(default)s)",
     )
     parser.add_argument("--fault", choices=FAULTS, help="inject a fault (must make it fail)")
-    parser.add_argument(
-        "--suite",
-        choices=[*SUITES, *SUITE_ALIASES],
-        default="fast_imu",
-        help="sensor suite (replay.synth.SUITES): fast_imu (default; alias fast: 1 kHz IMU), "
-        "standard (200 Hz IMU, for slow machines), drifting_mild / drifting_severe (drifting "
-        "AHRS, wandering gyro bias, camera in view 60 %% of the time)",
-    )
     parser.add_argument(
         "--timestamps",
         choices=TIMESTAMPS,
