@@ -1,13 +1,16 @@
-"""Library-level post-processing behind the CLI: logs → decoded samples → smoother → outputs.
+"""The offline workflow behind ``nearcubic smooth`` / ``synth`` / ``tags``: logs → decoded
+samples → smoother → outputs, and synthetic drives / AprilTag samples → frames.
 
-Thin glue over :mod:`ingest` (decoding), :mod:`fusion` (the smoother) and :mod:`replay`
-(synthetic drives, encoding); every function here is usable without the command line::
+It puts :mod:`ingest` (decoding, encoding, the output schema), :mod:`fusion` (the smoother)
+and :mod:`replay` (synthetic drives, errors against a truth) to work; every function here is
+usable without the command line::
 
     from nearcubic import pipeline
     mapping = pipeline.message_set()
     decoded = pipeline.decode_logs(["drive.log"], mapping)
-    run = pipeline.smooth(decoded, pipeline.smoother_options(mapping=None))
+    run = pipeline.smooth(decoded, mapping, pipeline.smoother_options())
     print(pipeline.format_summary(run))
+    print(pipeline.compare_truth(run, "drive_truth.csv"))
     pipeline.write_table(run, "drive_smoothed.csv")
 """
 

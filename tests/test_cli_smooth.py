@@ -255,3 +255,20 @@ def test_default_sigma_has_one_source(capsys):
         for source, sigma in DEFAULT_ORIENTATION_NOISE.items():
             assert math.isclose(stated[source], sigma, rel_tol=5e-3), (fd, source)
         assert math.isclose(stated["gyro"], DEFAULT_GYRO_NOISE, rel_tol=5e-3)
+
+
+def test_pipeline_docstring_example_runs(workdir, capsys):
+    # The usage example of nearcubic.pipeline's docstring, on the bundled recording.
+    for name, to in ((pipeline.BUNDLED_RECORDING, "drive.log"),
+                     (pipeline.BUNDLED_TRUTH, "drive_truth.csv")):  # fmt: skip
+        shutil.copy(RECORDINGS / name, workdir / to)
+    doc = pipeline.__doc__
+    code = "\n".join(
+        line[4:] for line in doc[doc.index("::\n") + 3 :].splitlines() if line.startswith("    ")
+    )
+    assert "pipeline.smooth(decoded, mapping," in code
+    exec(compile(code, "nearcubic.pipeline docstring", "exec"), {})
+    out = capsys.readouterr().out
+    assert "against truth" in out and "orientation imu" in out
+    header = (workdir / "drive_smoothed.csv").read_text().split("\n", 1)[0]
+    assert header.startswith("t_s,track,qx,qy,qz,qw,")
