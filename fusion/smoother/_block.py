@@ -9,9 +9,12 @@ offset in γ's parallel frame, is a uniform cubic B-spline (C² by construction)
 with f_i the samples' frame coordinates, g_j = R₁(θ_j)ᵀPᵀ ω_meas,j − ω e₁ the gyro rates in
 frame coordinates, M_j = R₁(θ_j)ᵀ and b the block's constant gyro bias (in γ's frame P).
 m = 2 (``penalty="acceleration"``, ∫|Lz|² ≈ ∫|α|²: a priori α is white noise) or m = 3
-(``penalty="jerk"``, ∫|D Lz|² ≈ ∫|α̇|²: α is Brownian). With a gyro measuring ω directly, the
-acceleration penalty makes ω a *linear* smoothing spline of the gyro and α = ω' rough; the
-jerk penalty is the matching prior one order up (measured: `tests/bench/accuracy_table.py`).
+(``penalty="jerk"``, ∫|D Lz|² ≈ ∫|α̇|²: α is Brownian); ``penalty="snap"`` is ∫|z⁗|² ≈
+∫|α̈|² (α' Brownian, `_snap_band`). The default, ``"auto"``, is snap in blocks with gyro
+samples and acceleration in blocks without. With a gyro measuring ω directly, the
+acceleration penalty makes ω a *linear* smoothing spline of the gyro and α = ω' rough; jerk
+and snap are the matching priors one and two orders up, snap the more accurate on α and ω
+(measured: `tests/bench/accuracy_table.py`, `fusion.smoother.DEFAULT_PENALTY`).
 
 Many blocks at once
 -------------------
