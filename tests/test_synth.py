@@ -430,3 +430,26 @@ def test_truth_csv_rejects_a_wrong_header(tmp_path):
     path.write_text(",".join(TRUTH_COLUMNS) + "\n0,2,0,0,0,0,0,0,0,0,0\n")
     with pytest.raises(ValueError, match="unit quaternions"):
         read_truth_csv(path)
+
+
+def test_simulate_is_the_one_seed_rule():
+    from replay.synth import SUITES, seed_sequences, sensor_suite, simulate
+
+    a = simulate(3.0, seed=5, profile="aggressive", suite="standard")
+    b = simulate(3.0, seed=5, profile="aggressive", suite="fast")  # alias of fast_imu
+    t = np.linspace(0.0, 3.0, 31)
+    # the drive depends on (duration, seed, profile) only: the suite leaves it unchanged
+    assert np.array_equal(a.trajectory.evaluate(t).rotations.as_quat(),
+                          b.trajectory.evaluate(t).rotations.as_quat())  # fmt: skip
+    drive_seq, sensor_seq = seed_sequences(5)
+    want = make_drive(3.0, np.random.default_rng(drive_seq), "aggressive")
+    assert np.array_equal(want.evaluate(t).rotations.as_quat(),
+                          a.trajectory.evaluate(t).rotations.as_quat())  # fmt: skip
+    rec = SUITES["standard"]().sample(want, sensor_seq)
+    assert np.array_equal(rec.samples["imu"].rotations.as_quat(),
+                          a.samples["imu"].rotations.as_quat())  # fmt: skip
+    assert len(b.samples["imu"]) == 3000  # 1 kHz
+    with pytest.raises(ValueError, match=r"Expected `suite` to be one of \['standard', "):
+        sensor_suite("fast_imu2")
+    with pytest.raises(ValueError, match="Expected `seed` to be a non-negative integer, got -1"):
+        simulate(1.0, seed=-1)
