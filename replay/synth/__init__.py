@@ -15,6 +15,14 @@
 
 Examples
 --------
+The drive and samples ``nearcubic synth --duration 60 --seed 1 --suite standard`` encodes:
+
+>>> from replay.synth import simulate
+>>> rec = simulate(60.0, seed=1, profile="city", suite="standard")
+>>> truth = rec.trajectory.evaluate(rec.samples["imu"].times)
+
+The parts, with seeds of your own:
+
 >>> from replay.synth import SensorSuite, make_drive
 >>> drive = make_drive(60.0, seed=1, profile="city")
 >>> rec = SensorSuite.standard().sample(drive, seed=2)
