@@ -1,10 +1,12 @@
 """The output schema: the one definition of every column nearcubic writes, with unit and frame.
 
 Every table the application writes (``smooth -o`` CSV and Parquet, the fleet's
-``estimates/`` dataset) takes its column names, units and order from :data:`COLUMNS`, and
-the truth readers accept the same names. It lives in :mod:`ingest`, the lowest package that
-does I/O, so :mod:`replay` (truth files of synthetic drives) can write the same columns;
-:mod:`nearcubic.schema` re-exports it. Conventions:
+``estimates/`` dataset) takes its column names, units and order from :data:`COLUMNS`; the
+``nearcubic tags -o samples.csv`` table starts with the same :data:`TIME_COLUMN` and
+:data:`QUATERNION_COLUMNS`; the truth readers accept the same names. It lives in
+:mod:`ingest`, the lowest package that does I/O, so :mod:`replay` (truth files of
+synthetic drives) can write the same columns; :mod:`nearcubic.schema` re-exports it.
+Conventions:
 
 * Time ``t_s``: seconds on the log's clock (the bus timestamps, or the sensor's own time
   when the mapping carries one).
@@ -38,6 +40,8 @@ from scipy.spatial.transform import Rotation
 
 __all__ = [
     "COLUMNS",
+    "QUATERNION_COLUMNS",
+    "TIME_COLUMN",
     "EULER_COLUMNS",
     "EULER_SEQUENCE",
     "Column",
@@ -48,7 +52,14 @@ __all__ = [
     "to_table",
 ]
 
-_DEG = 180.0 / math.pi
+#: Radians → degrees (a factor *to* degrees; `_DEG` in other modules is 1° in radians).
+_TO_DEG = 180.0 / math.pi
+
+#: The time column of every table nearcubic writes (seconds on the log's clock).
+TIME_COLUMN = "t_s"
+#: The attitude columns of every table nearcubic writes: the vehicle → world unit quaternion,
+#: **scalar last** (scipy's ``as_quat()`` order).
+QUATERNION_COLUMNS = ("qx", "qy", "qz", "qw")
 
 #: scipy's sequence for the Euler columns: intrinsic yaw (Z), pitch (Y'), roll (X'').
 EULER_SEQUENCE = "ZYX"
@@ -102,27 +113,28 @@ def _axes(fmt, unit, frame, desc, sources, scale, optional=False):
 
 #: Every column, in file order.
 COLUMNS: tuple[Column, ...] = (
-    Column("t_s", "s", "", "sample time on the log's clock", ("t",)),
+    Column(TIME_COLUMN, "s", "", "sample time on the log's clock", ("t",)),
     Column("track", "", "", "index of the contiguous data stretch (track)", ("track",)),
     *[
         Column(f"q{c}", "", "vehicle→world", f"attitude quaternion, {c} component", (f"q{c}",))
         for c in "xyz"
     ],
     Column("qw", "", "vehicle→world", "attitude quaternion, scalar (last)", ("qw",)),
-    Column("roll_deg", "°", "vehicle→world", "roll, ZYX intrinsic (yaw-pitch-roll)", (), _DEG,
+    Column("roll_deg", "°", "vehicle→world", "roll, ZYX intrinsic (yaw-pitch-roll)", (), _TO_DEG,
            optional=True),
-    Column("pitch_deg", "°", "vehicle→world", "pitch, ZYX intrinsic", (), _DEG, optional=True),
-    Column("yaw_deg", "°", "vehicle→world", "yaw, ZYX intrinsic", (), _DEG, optional=True),
-    *_axes("omega_body_{c}_dps", "°/s", "body", "angular velocity about body {c}", ("w{c}",), _DEG),
+    Column("pitch_deg", "°", "vehicle→world", "pitch, ZYX intrinsic", (), _TO_DEG, optional=True),
+    Column("yaw_deg", "°", "vehicle→world", "yaw, ZYX intrinsic", (), _TO_DEG, optional=True),
+    *_axes("omega_body_{c}_dps", "°/s", "body", "angular velocity about body {c}", ("w{c}",),
+           _TO_DEG),
     *_axes("alpha_body_{c}_dps2", "°/s²", "body", "angular acceleration about body {c}",
-           ("a{c}",), _DEG),
-    *_axes("gyro_bias_{c}_dps", "°/s", "body", "estimated gyro bias, body {c}", ("b{c}",), _DEG),
+           ("a{c}",), _TO_DEG),
+    *_axes("gyro_bias_{c}_dps", "°/s", "body", "estimated gyro bias, body {c}", ("b{c}",), _TO_DEG),
     *_axes("sigma_att_{c}_deg", "°", "body", "1σ attitude error about body {c}",
-           ("sig_r{c}", "sigma_att_{c}"), _DEG, True),
+           ("sig_r{c}", "sigma_att_{c}"), _TO_DEG, True),
     *_axes("sigma_omega_{c}_dps", "°/s", "body", "1σ of omega_body_{c}",
-           ("sig_w{c}", "sigma_omega_{c}"), _DEG, True),
+           ("sig_w{c}", "sigma_omega_{c}"), _TO_DEG, True),
     *_axes("sigma_alpha_{c}_dps2", "°/s²", "body", "1σ of alpha_body_{c}",
-           ("sig_a{c}", "sigma_alpha_{c}"), _DEG, True),
+           ("sig_a{c}", "sigma_alpha_{c}"), _TO_DEG, True),
 )  # fmt: skip
 
 #: The optional Euler-angle columns.
@@ -191,7 +203,9 @@ def to_table(rows: np.ndarray, euler: bool = False) -> dict[str, np.ndarray]:
         out[name] = rows[src] * col.scale if col.scale != 1.0 else np.array(rows[src])
     if euler:
         q = np.column_stack([rows[f"q{c}"] for c in "xyzw"])
-        ypr = Rotation.from_quat(q).as_euler(EULER_SEQUENCE) * _DEG if len(q) else np.empty((0, 3))
+        ypr = (
+            Rotation.from_quat(q).as_euler(EULER_SEQUENCE) * _TO_DEG if len(q) else np.empty((0, 3))
+        )
         ordered = {}
         for name, v in out.items():
             ordered[name] = v
@@ -243,13 +257,13 @@ class TruthTable:
 _TRUTH_LAYOUTS = {
     "nearcubic schema": (
         "t_s", ("qx", "qy", "qz", "qw"), None,
-        tuple(f"omega_body_{c}_dps" for c in "xyz"), 1 / _DEG,
-        tuple(f"alpha_body_{c}_dps2" for c in "xyz"), 1 / _DEG,
+        tuple(f"omega_body_{c}_dps" for c in "xyz"), 1 / _TO_DEG,
+        tuple(f"alpha_body_{c}_dps2" for c in "xyz"), 1 / _TO_DEG,
     ),
     "nearcubic schema, Euler angles": (
         "t_s", None, ("roll_deg", "pitch_deg", "yaw_deg"),
-        tuple(f"omega_body_{c}_dps" for c in "xyz"), 1 / _DEG,
-        tuple(f"alpha_body_{c}_dps2" for c in "xyz"), 1 / _DEG,
+        tuple(f"omega_body_{c}_dps" for c in "xyz"), 1 / _TO_DEG,
+        tuple(f"alpha_body_{c}_dps2" for c in "xyz"), 1 / _TO_DEG,
     ),
     "synthetic truth (t, qw, qx, qy, qz, rad/s)": (
         "t", ("qx", "qy", "qz", "qw"), None, ("wx", "wy", "wz"), 1.0, ("ax", "ay", "az"), 1.0,

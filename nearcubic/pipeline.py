@@ -1,13 +1,16 @@
-"""Library-level post-processing behind the CLI: logs → decoded samples → smoother → outputs.
+"""The offline workflow behind ``nearcubic smooth`` / ``synth`` / ``tags``: logs → decoded
+samples → smoother → outputs, and synthetic drives / AprilTag samples → frames.
 
-Thin glue over :mod:`ingest` (decoding), :mod:`fusion` (the smoother) and :mod:`replay`
-(synthetic drives, encoding); every function here is usable without the command line::
+It puts :mod:`ingest` (decoding, encoding, the output schema), :mod:`fusion` (the smoother)
+and :mod:`replay` (synthetic drives, errors against a truth) to work; every function here is
+usable without the command line::
 
     from nearcubic import pipeline
     mapping = pipeline.message_set()
     decoded = pipeline.decode_logs(["drive.log"], mapping)
-    run = pipeline.smooth(decoded, pipeline.smoother_options(mapping=None))
+    run = pipeline.smooth(decoded, mapping, pipeline.smoother_options())
     print(pipeline.format_summary(run))
+    print(pipeline.compare_truth(run, "drive_truth.csv"))
     pipeline.write_table(run, "drive_smoothed.csv")
 """
 
@@ -25,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples, SmootherResult
+from fusion.smoother import DEFAULT_ORIENTATION_NOISE
 from ingest import (
     DecodeResult,
     FrameBatch,
@@ -37,12 +41,14 @@ from ingest import (
     read_log,
     schema,
 )
+from replay.accuracy import error_summary
 
 __all__ = [
     "BUNDLED_RECORDING",
     "BUNDLED_TRUTH",
     "DEFAULT_OUTPUT_RATE",
     "SMOOTHER_INPUT_KINDS",
+    "TAG_SAMPLE_COLUMNS",
     "SmoothRun",
     "bundled_recording",
     "check_log_suffix",
@@ -58,7 +64,9 @@ __all__ = [
     "smooth",
     "smoother_inputs",
     "smoother_options",
+    "synthesize",
     "write_table",
+    "write_tag_samples",
 ]
 
 log = logging.getLogger(__name__)
@@ -181,12 +189,13 @@ def smoother_options(
     """Keyword arguments for :class:`fusion.AttitudeSmoother`, with per-source noise.
 
     Noise σ per orientation source (rad), lowest to highest priority: the smoother's defaults
-    (IMU 0.2°, camera 1°: the synthetic sensor suite), the ``noise_sigma`` of every message
-    in `mapping` (pass a user's mapping here; the shipped mapping's figures are the same
-    defaults, so the CLI passes None for it), then `noise`. ``gyro_noise`` likewise
-    from the mapping's rate message, unless given in `options`.
+    (:data:`fusion.smoother.DEFAULT_ORIENTATION_NOISE`: IMU 0.2°, camera 1°), the
+    ``noise_sigma`` of every message in `mapping` (pass a user's mapping here; the shipped
+    mapping states the same defaults, so the CLI passes None for it), then `noise`.
+    ``gyro_noise`` likewise from the mapping's rate message, unless given in `options`
+    (default :data:`fusion.smoother.DEFAULT_GYRO_NOISE`).
     """
-    orient = {"imu": 0.2 * math.pi / 180, "camera": 1.0 * math.pi / 180}
+    orient = dict(DEFAULT_ORIENTATION_NOISE)
     gyro = None
     if mapping is not None:
         for mm in mapping.messages.values():
@@ -328,8 +337,9 @@ def format_summary(run: SmoothRun) -> str:
 def compare_truth(run: SmoothRun, truth_csv: str | os.PathLike) -> str:
     """Errors of the estimate against a truth CSV (any layout :func:`schema.read_truth` reads).
 
-    Compared at the truth times inside the tracks: attitude angle error (°, RMS and max),
-    body ω error norm (°/s, RMS) and body α error norm (°/s², RMS) when the truth has them.
+    Compared at the truth times inside the tracks, by :func:`replay.accuracy.error_summary`
+    (the rule ``nearcubic validate`` uses): attitude angle error (°, RMS and max), body ω
+    error norm (°/s, RMS) and body α error norm (°/s², RMS) when the truth has them.
     Returns the line to print.
     """
     truth = schema.read_truth(truth_csv)
@@ -340,15 +350,20 @@ def compare_truth(run: SmoothRun, truth_csv: str | os.PathLike) -> str:
     if not inside.any():
         raise ValueError(f"no truth time of {str(truth_csv)!r} lies inside a smoothed track")
     ti = t[inside]
-    err = (run.result.attitude(ti).inv() * truth.rotations[inside]).magnitude()
-    rms = lambda v: math.degrees(math.sqrt(np.mean(np.sum(v**2, axis=-1))))  # noqa: E731
-    parts = [f"attitude RMS {rms(err[:, None]):.4f}° max {math.degrees(err.max()):.4f}°"]
+    res = run.result
+    w = (None, None)
     if truth.angular_velocity is not None:
-        dw = run.result.angular_velocity(ti) - truth.angular_velocity[inside]
-        parts.append(f"ω RMS {rms(dw):.4f}°/s")
+        w = (res.angular_velocity(ti), truth.angular_velocity[inside])
+    a = (None, None)
     if truth.angular_acceleration is not None:
-        da = run.result.angular_acceleration(ti) - truth.angular_acceleration[inside]
-        parts.append(f"α RMS {rms(da):.3f}°/s²")
+        a = (res.angular_acceleration(ti), truth.angular_acceleration[inside])
+    summary, _ = error_summary(res.attitude(ti), truth.rotations[inside], *w, *a)
+    att = summary["attitude_deg"]
+    parts = [f"attitude RMS {att['rms']:.4f}° max {att['max']:.4f}°"]
+    if "rate_dps" in summary:
+        parts.append(f"ω RMS {summary['rate_dps']['rms']:.4f}°/s")
+    if "accel_dps2" in summary:
+        parts.append(f"α RMS {summary['accel_dps2']['rms']:.3f}°/s²")
     return (
         f"against truth ({int(inside.sum())} of {t.size} truth times inside tracks): "
         + ", ".join(parts)
@@ -451,6 +466,45 @@ def write_table(
 _CSV_FORMATS = {"t_s": "%.9f", "track": "%d"}
 
 
+#: Columns of the AprilTag samples CSV (``nearcubic tags -o samples.csv``): the schema's time
+#: and vehicle → world quaternion (scalar last, :mod:`nearcubic.schema`), then the per-sample
+#: diagnostics of `ingest.apriltag.TagAttitudes` (σ in degrees, reprojection error in pixels).
+TAG_SAMPLE_COLUMNS = (
+    schema.TIME_COLUMN,
+    *schema.QUATERNION_COLUMNS,
+    "tag_id",
+    "frame",
+    "sigma_deg",
+    "ambiguity_ratio",
+    "ambiguous",
+    "reprojection_error_px",
+)
+
+
+def write_tag_samples(path: str | os.PathLike, tags: object) -> int:
+    """Write :class:`ingest.apriltag.TagAttitudes` as CSV (`TAG_SAMPLE_COLUMNS`), atomically;
+    returns the rows written."""
+    n = len(tags)  # type: ignore[arg-type]
+    q = tags.rotations.as_quat() if n else np.empty((0, 4))  # type: ignore[attr-defined]
+    table = np.column_stack(
+        [
+            tags.times,  # type: ignore[attr-defined]
+            q,
+            tags.tag_ids,  # type: ignore[attr-defined]
+            tags.frame_indices,  # type: ignore[attr-defined]
+            np.degrees(tags.sigmas),  # type: ignore[attr-defined]
+            tags.ambiguity_ratios,  # type: ignore[attr-defined]
+            np.asarray(tags.ambiguous).astype(int),  # type: ignore[attr-defined]
+            tags.reprojection_errors,  # type: ignore[attr-defined]
+        ]
+    )
+    fmt = ["%.9f"] + ["%.12g"] * 4 + ["%d", "%d"] + ["%.6g"] * 2 + ["%d", "%.6g"]
+    with atomic_write(path, "w", encoding="ascii", newline="") as f:
+        f.write(",".join(TAG_SAMPLE_COLUMNS) + "\n")
+        np.savetxt(f, table, fmt=fmt, delimiter=",")
+    return n
+
+
 def plot_run(run: SmoothRun, path: str | os.PathLike, truth=None) -> None:
     """Figure of the run (and a truth CSV), saved atomically: see :mod:`nearcubic.plot`."""
     from .plot import plot_run as _plot_run
@@ -459,6 +513,26 @@ def plot_run(run: SmoothRun, path: str | os.PathLike, truth=None) -> None:
 
 
 # --- samples → frames (synth, tags) -------------------------------------------------------
+
+
+def synthesize(
+    duration: float,
+    seed: int = 0,
+    profile: str = "city",
+    suite: str = "standard",
+    fd: bool = False,
+) -> tuple[object, FrameBatch]:
+    """A synthetic drive and its frames: ``(recording, batch)``.
+
+    The drive and samples are :func:`replay.synth.simulate` of (`duration`, `seed`,
+    `profile`, `suite`), the seed rule ``nearcubic validate`` uses too; the batch encodes
+    every sensor's samples with the shipped message set (`fd`: the CAN FD one), bus-ordered.
+    ``recording.trajectory`` is the truth.
+    """
+    from replay.synth import simulate
+
+    rec = simulate(duration, seed, profile, suite)
+    return rec, encode_recording(rec.samples.values(), message_set(fd=fd))
 
 
 def _message_for(mapping: Mapping, source: str, family: str) -> str:

@@ -11,46 +11,57 @@ from ._common import positive, progress_factory
 #: Truth CSV rate by default: 100 Hz is finer than any sensor-noise-limited error structure
 #: and keeps a 30 s truth file near 0.7 MB (17-digit columns).
 DEFAULT_TRUTH_RATE = 100.0
-#: Short CLI spellings of `replay.synth.SUITES` names (``fast`` predates the registry).
-SUITE_ALIASES = {"fast": "fast_imu"}
 
 
-def add_synth_arguments(parser: argparse.ArgumentParser, fd: bool = True) -> None:
-    """``--duration --seed --profile --suite [--fd]`` (shared with ``nearcubic play``, whose
-    bus ``--fd`` also selects the CAN FD message set)."""
-    from replay.synth import PROFILES, SUITES
+def add_synth_arguments(
+    parser: argparse.ArgumentParser,
+    fd: bool = True,
+    duration: float = 30.0,
+    suite: str = "standard",
+) -> None:
+    """``--duration --seed --profile --suite [--fd]``: the arguments of
+    :func:`replay.synth.simulate`, spelt alike in ``synth``, ``play --synth`` and ``validate``
+    (``play`` and ``validate`` take ``--fd`` from the bus arguments, where it also selects the
+    CAN FD message set)."""
+    from replay.synth import PROFILES, SUITE_ALIASES, SUITES
 
-    g = parser.add_argument_group("synthetic drive (replay.synth)")
-    g.add_argument("--duration", type=positive, default=30.0, help="seconds of drive (default 30)")
-    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g = parser.add_argument_group("synthetic drive (replay.synth.simulate)")
+    g.add_argument(
+        "--duration",
+        type=positive,
+        default=duration,
+        help=f"seconds of drive (default {duration:g})",
+    )
+    g.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="random seed of the drive and the sensors (default 0); the same --seed --profile "
+        "--suite --duration give the same drive in synth, play and validate",
+    )
     g.add_argument(
         "--profile", choices=sorted(PROFILES), default="city", help="drive profile (city)"
     )
     g.add_argument(
         "--suite",
         choices=[*SUITES, *SUITE_ALIASES],
-        default="standard",
-        help="sensors: standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz), fast_imu (alias "
-        "fast: IMU 1 kHz), drifting_mild / drifting_severe (drifting AHRS attitude, wandering "
-        "gyro bias, camera in view 60 %% of the time); see replay.synth.SensorSuite",
+        default=suite,
+        help=f"sensors (default {suite}): standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz), "
+        "fast_imu (alias fast: IMU 1 kHz), drifting_mild / drifting_severe (drifting AHRS "
+        "attitude, wandering gyro bias, camera in view 60 %% of the time); see "
+        "replay.synth.SUITES",
     )
     if fd:
         g.add_argument("--fd", action="store_true", help="encode with the shipped CAN FD DBC")
 
 
 def synthesize(args: argparse.Namespace):
-    """(trajectory, recording, frame batch) for the synth arguments in `args`."""
-    import numpy as np
-
-    from replay.synth import SUITES, make_drive
-
-    drive_seq, sensor_seq = np.random.SeedSequence(args.seed).spawn(2)
-    drive = make_drive(args.duration, np.random.default_rng(drive_seq), args.profile)
-    suite = SUITES[SUITE_ALIASES.get(args.suite, args.suite)]()
-    rec = suite.sample(drive, sensor_seq)
-    mapping = pipeline.message_set(fd=bool(args.fd))
-    batch = pipeline.encode_recording(rec.samples.values(), mapping)
-    return drive, rec, batch
+    """(trajectory, recording, frame batch): :func:`nearcubic.pipeline.synthesize` of the
+    synth arguments in `args`."""
+    rec, batch = pipeline.synthesize(
+        args.duration, args.seed, args.profile, args.suite, fd=bool(args.fd)
+    )
+    return rec.trajectory, rec, batch
 
 
 def describe(args: argparse.Namespace, rec, batch) -> str:

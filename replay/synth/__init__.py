@@ -4,6 +4,9 @@
   and world frames) from closed-form Euler-angle derivatives; built from smooth `Signal` s.
 * `make_drive` — seeded random drives (``"city"``, ``"highway"``, ``"aggressive"``,
   ``"static"``; see `PROFILES`, `DriveProfile`).
+* `simulate` — the one seed rule: (duration, seed, profile, suite) → drive and samples, used
+  by ``nearcubic synth``, ``play --synth`` and ``validate`` alike (`seed_sequences`,
+  `sensor_suite`, `SUITE_ALIASES`).
 * `AttitudeSensor`, `AhrsSensor`, `GyroSensor`, `CameraSensor`, `SensorSuite` — seeded sensor
   models that return `fusion.OrientationSamples` / `fusion.RateSamples` and the injected truth
   (`AhrsTruth` holds a drifting AHRS's heading, tilt and offset states). `SUITES` names the
@@ -12,6 +15,14 @@
 
 Examples
 --------
+The drive and samples ``nearcubic synth --duration 60 --seed 1 --suite standard`` encodes:
+
+>>> from replay.synth import simulate
+>>> rec = simulate(60.0, seed=1, profile="city", suite="standard")
+>>> truth = rec.trajectory.evaluate(rec.samples["imu"].times)
+
+The parts, with seeds of your own:
+
 >>> from replay.synth import SensorSuite, make_drive
 >>> drive = make_drive(60.0, seed=1, profile="city")
 >>> rec = SensorSuite.standard().sample(drive, seed=2)
@@ -35,11 +46,13 @@ from ._sensors import (
     SyntheticRecording,
 )
 from ._signals import Constant, Signal, Sinusoid, TanhTrain
+from ._simulate import SUITE_ALIASES, seed_sequences, sensor_suite, simulate
 from ._truth import Trajectory, TruthSamples
 
 __all__ = [
     "PROFILES",
     "SUITES",
+    "SUITE_ALIASES",
     "TRUTH_COLUMNS",
     "AhrsSensor",
     "AhrsTruth",
@@ -59,6 +72,9 @@ __all__ = [
     "TruthSamples",
     "make_drive",
     "read_truth_csv",
+    "seed_sequences",
+    "sensor_suite",
+    "simulate",
     "truth_from_table",
     "truth_table",
     "write_truth_csv",
