@@ -6,6 +6,13 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (seeded randomness): a landing never
+# fails on an example no earlier run saw. NEARCUBIC_HYPOTHESIS=explore draws new ones.
+settings.register_profile("derandomized", derandomize=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("NEARCUBIC_HYPOTHESIS", "derandomized"))
 
 #: The repository root (tests/ is directly below it).
 REPO_ROOT = Path(__file__).resolve().parents[1]

@@ -202,11 +202,13 @@ def test_fast_readers_read_each_line_as_python_can(tmp_path, kind, which, edits)
         assert got == [] and table.problems == []
     elif raised:
         assert got == [] and table.problems
+    elif want and not np.isfinite(want[0][0]):
+        # checked first: a line whose timestamp python-can reads as inf (e.g. "(1E400)") is
+        # reported for its timestamp, whatever else is wrong with it
+        assert got == [] and table.problems[0].reason == Reason.NON_FINITE_TIMESTAMP
     elif suffix == ".log" and want and not CANDUMP_PATTERN.match(line.strip()):
         # deliberate: python-can misreads e.g. odd hex digit counts; counted as corrupt
         assert got == [] and table.problems[0].reason == Reason.CORRUPT_RECORD
-    elif want and not np.isfinite(want[0][0]):
-        assert got == [] and table.problems[0].reason == Reason.NON_FINITE_TIMESTAMP
     else:
         assert got == want
         # the one line is a frame, or exactly one of: problem, header/comment line, blank
