@@ -34,6 +34,7 @@ import numpy as np
 from scipy.special import gammaincinv
 
 from .._quat import qconj, qexp, qlog, qmul
+from ._config import positive
 from ._track_kernels import (
     accumulate,
     assemble_intervals,
@@ -55,6 +56,7 @@ __all__ = [
     "HUBER_THRESHOLD",
     "MAX_BRIDGE_SIGMA",
     "MAX_GYRO_GAP",
+    "SOLVE_OPTIONS",
     "DriftModel",
     "FixedLagTrackSolver",
     "GyroGapError",
@@ -131,16 +133,6 @@ class GyroGapError(ValueError):
     """The gyro has a gap longer than the bridge limit inside the track (see `gyro_gaps`)."""
 
 
-def _positive(name: str, value: object) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise TypeError(f"Expected `{name}` to be a number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"Expected `{name}` to be positive and finite, got {value!r}")
-    return v
-
-
 @dataclass(frozen=True)
 class DriftModel:
     """Slowly varying rotation offset of a drifting source (AHRS/INS attitude output).
@@ -170,7 +162,7 @@ class DriftModel:
             "tilt_sigma_deg",
             "tilt_time_constant_s",
         ):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+            object.__setattr__(self, name, positive(name, getattr(self, name)))
 
     @property
     def heading_psd(self) -> float:
@@ -205,7 +197,7 @@ class SourceModel:
     drift: DriftModel | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "sigma", _positive("sigma", self.sigma))
+        object.__setattr__(self, "sigma", positive("sigma", self.sigma))
         if self.drift is not None and not isinstance(self.drift, DriftModel):
             raise TypeError(f"Expected `drift` to be a DriftModel or None, got {self.drift!r}")
 
@@ -232,7 +224,7 @@ class GyroModel:
 
     def __post_init__(self) -> None:
         for name in ("noise", "bias_random_walk", "bias_initial"):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+            object.__setattr__(self, name, positive(name, getattr(self, name)))
 
 
 #: Default source models per source kind (the one place these numbers live).
@@ -822,9 +814,9 @@ def solve_track(
     UnobservableHeadingWarning
         Once, naming the drifting sources, when no absolute source has a sample in the track.
     """
-    spacing = _positive("node_spacing", node_spacing)
-    max_bridge_sigma = _positive("max_bridge_sigma", max_bridge_sigma)
-    max_gyro_gap = _positive("max_gyro_gap", max_gyro_gap)
+    spacing = positive("node_spacing", node_spacing)
+    max_bridge_sigma = positive("max_bridge_sigma", max_bridge_sigma)
+    max_gyro_gap = positive("max_gyro_gap", max_gyro_gap)
     if robust not in ("gate", None):
         raise ValueError(f'Expected `robust` to be "gate" or None, got {robust!r}')
     sources = list(sources)
@@ -1075,6 +1067,16 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
     )
 
 
+#: The keyword options of `solve_track` and their defaults (also `FixedLagTrackSolver`'s).
+SOLVE_OPTIONS: dict[str, object] = {
+    "node_spacing": DEFAULT_NODE_SPACING,
+    "robust": "gate",
+    "max_iterations": DEFAULT_MAX_ITERATIONS,
+    "max_gyro_gap": MAX_GYRO_GAP,
+    "max_bridge_sigma": MAX_BRIDGE_SIGMA,
+    "source_names": None,
+}
+
 #: Default lag of `FixedLagTrackSolver` (s): nodes older than this behind the newest
 #: orientation sample are marginalised. 30 s covers camera gaps of several seconds with the
 #: camera segments on both sides (the offsets are smoothed across a gap only within the lag).
@@ -1099,10 +1101,13 @@ class FixedLagTrackSolver:
 
     Parameters
     ----------
-    sources, gyro, node_spacing, robust, max_iterations, max_gyro_gap, max_bridge_sigma,
-    source_names : as `solve_track`.
+    sources, gyro : as `solve_track`.
     lag : float
         Window length kept behind the newest orientation sample (s), default `DEFAULT_LAG`.
+    **options
+        The keyword options of `solve_track` (`SOLVE_OPTIONS`: ``node_spacing``,
+        ``robust``, ``max_iterations``, ``max_gyro_gap``, ``max_bridge_sigma``,
+        ``source_names``), with its defaults; each window is solved with them.
     """
 
     def __init__(
@@ -1111,22 +1116,20 @@ class FixedLagTrackSolver:
         gyro: GyroModel = DEFAULT_GYRO_MODEL,
         *,
         lag: float = DEFAULT_LAG,
-        node_spacing: float = DEFAULT_NODE_SPACING,
-        robust: str | None = "gate",
-        max_iterations: int = DEFAULT_MAX_ITERATIONS,
-        max_gyro_gap: float = MAX_GYRO_GAP,
-        max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
-        source_names: Sequence[str] | None = None,
+        **options: object,
     ) -> None:
-        self.lag = _positive("lag", lag)
-        self.spacing = _positive("node_spacing", node_spacing)
+        unknown = sorted(set(options) - set(SOLVE_OPTIONS))
+        if unknown:
+            raise TypeError(
+                f"Expected keyword options of `solve_track` {list(SOLVE_OPTIONS)}, got "
+                f"{unknown[0]!r}"
+            )
+        self.lag = positive("lag", lag)
+        self._kw = {**SOLVE_OPTIONS, **options}
+        self.spacing = positive("node_spacing", self._kw["node_spacing"])
+        self._kw["node_spacing"] = self.spacing
         self.sources = list(sources)
         self.gyro = gyro
-        self._kw = dict(
-            node_spacing=self.spacing, robust=robust, max_iterations=max_iterations,
-            max_gyro_gap=max_gyro_gap, max_bridge_sigma=max_bridge_sigma,
-            source_names=source_names,
-        )  # fmt: skip
         self._g = np.empty(0)
         self._w = np.empty((0, 3))
         self._t = np.empty(0)

@@ -80,39 +80,15 @@ def _cho_solve_vec(lower: np.ndarray, x: np.ndarray) -> None:
 
 
 @njit(cache=True, inline="always")
-def _tn(a, b, out):
-    """out = aᵀ b."""
+def _matmul(a, b, out, add):
+    """out = a b, or out ← out + a b with `add` (transposes are passed as ``.T`` views)."""
     n = a.shape[0]
     for i in range(n):
         for j in range(n):
-            acc = 0.0
-            for m in range(n):
-                acc += a[m, i] * b[m, j]
-            out[i, j] = acc
-
-
-@njit(cache=True, inline="always")
-def _nn(a, b, out):
-    """out = a b."""
-    n = a.shape[0]
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
+            acc = out[i, j] if add else 0.0
             for m in range(n):
                 acc += a[i, m] * b[m, j]
             out[i, j] = acc
-
-
-@njit(cache=True, inline="always")
-def _nt_add(a, b, out):
-    """out ← out + a bᵀ."""
-    n = a.shape[0]
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for m in range(n):
-                acc += a[i, m] * b[j, m]
-            out[i, j] += acc
 
 
 @njit(cache=True)
@@ -149,7 +125,7 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
     status = -1
     for k in range(K):
         if k > 0:
-            _tn(upper[k - 1], gains[k - 1], tmp)
+            _matmul(upper[k - 1].T, gains[k - 1], tmp, False)
             for i in range(n):
                 acc = 0.0
                 for j in range(n):
@@ -184,10 +160,10 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
         cov[K - 1] = eye
         _cho_solve(factors[K - 1], cov[K - 1])
         for k in range(K - 2, -1, -1):
-            _nn(gains[k], cov[k + 1], tmp)
+            _matmul(gains[k], cov[k + 1], tmp, False)
             c[:, :] = eye
             _cho_solve(factors[k], c)
-            _nt_add(tmp, gains[k], c)  # c ← S⁻¹ + (G Σ) Gᵀ, symmetrised below
+            _matmul(tmp, gains[k].T, c, True)  # c ← S⁻¹ + (G Σ) Gᵀ, symmetrised below
             for i in range(n):
                 for j in range(n):
                     cov_next[k, i, j] = -tmp[i, j]
