@@ -50,6 +50,17 @@ Additions (version 1, all optional; older files mean what they meant before)::
     join_max_age = 0.01                 # seconds, for "MESSAGE.SIGNAL" companion signals
     join_counter = true                 # companions must carry this entry's counter value
 
+Error models of the orientation sources for the smoother (optional; `SOURCE_KINDS`,
+`SOURCE_KEYS`; physical units, defaults from ``fusion.smoother.DEFAULT_SOURCE_MODELS``)::
+
+    [sources.imu]                       # the samples' `source` name
+    kind = "drifting"                   # "drifting" (AHRS/INS output) or "absolute" (tags)
+    sigma_deg = 0.1                     # white σ per axis (default: the message's noise_sigma)
+    heading_random_walk_deg_per_sqrt_min = 0.5   # drifting only, each optional
+    heading_initial_deg = 10.0
+    tilt_sigma_deg = 2.0
+    tilt_time_constant_s = 3.0
+
 Any signal name (in `signals`, `valid`, `sensor_time`) may be ``"MESSAGE.SIGNAL"``: a signal
 of another DBC message (a *companion*), e.g. heading in one message and pitch/roll in another,
 or a timestamp message. Join rule: a frame of the entry's message takes the values of the
@@ -80,6 +91,7 @@ sensor-frame rate ``ω_s`` becomes ``ω_v = M ω_s``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import tomllib
@@ -92,6 +104,8 @@ import cantools
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from fusion.smoother import DriftModel
+
 from ._bits import SignalLayout
 from .exceptions import MappingError
 
@@ -103,6 +117,9 @@ __all__ = [
     "UNIT_SPELLINGS",
     "Mapping",
     "MessageMapping",
+    "SOURCE_KEYS",
+    "SOURCE_KINDS",
+    "SourceSettings",
     "default_mapping",
     "load_dbc",
     "load_mapping",
@@ -225,7 +242,15 @@ _CANONICAL_UNITS = {
     "time": ("s", "ms", "us", "ns"),
 }
 _QUAT_ORDERS = ("wxyz", "xyzw", "xyz")
-_TOP_KEYS = {"format", "version", "dbc", "messages", "timestamps"}
+_TOP_KEYS = {"format", "version", "dbc", "messages", "timestamps", "sources"}
+
+#: Kinds of orientation-source error model (`SourceSettings.kind`).
+SOURCE_KINDS = ("drifting", "absolute")
+#: Drift parameters of a drifting source: the `fusion.smoother.DriftModel` fields (physical
+#: units in their names).
+DRIFT_KEYS = tuple(f.name for f in dataclasses.fields(DriftModel))
+#: Keys of a ``[sources.NAME]`` table (and of the CLI's ``--source``), besides ``kind``.
+SOURCE_KEYS = ("sigma_deg", *DRIFT_KEYS)
 _TIMESTAMPS = ("sensor", "receive")
 _MSG_KEYS = {
     "kind",
@@ -403,6 +428,65 @@ def frame_key(frame_id: int | np.ndarray, is_extended: bool | np.ndarray) -> int
     return int(frame_id) | (int(bool(is_extended)) << 31)
 
 
+@dataclass(frozen=True)
+class SourceSettings:
+    """Error-model settings of one orientation source, as written (``[sources.NAME]``).
+
+    Attributes
+    ----------
+    kind : str or None
+        ``"drifting"``, ``"absolute"`` or None (not given: the smoother's default for the name).
+    values : dict of str to float
+        Given `SOURCE_KEYS` entries, in their physical units (deg, deg/√min, s).
+    """
+
+    kind: str | None = None
+    values: dict[str, float] = field(default_factory=dict)
+
+
+def parse_source_settings(tbl: Any, where: str) -> SourceSettings:
+    """Validate one source's settings (a ``[sources.NAME]`` table or a CLI ``--source``).
+
+    Raises `MappingError` naming `where`, the key and the value: unknown keys, a kind not in
+    `SOURCE_KINDS`, values that are not positive finite numbers, drift keys on an absolute
+    source.
+    """
+    if not isinstance(tbl, dict):
+        raise _fail(where, f"must be a table of settings, got {tbl!r}")
+    allowed = ("kind", *SOURCE_KEYS)
+    unknown = [k for k in tbl if k not in allowed]
+    if unknown:
+        raise _fail(where, f"unknown key {unknown[0]!r} (allowed: {', '.join(allowed)})")
+    kind = tbl.get("kind")
+    if kind is not None and kind not in SOURCE_KINDS:
+        raise _fail(where, f"`kind` must be one of {', '.join(SOURCE_KINDS)}, got {kind!r}")
+    values = {}
+    for key in SOURCE_KEYS:
+        if key not in tbl:
+            continue
+        v = tbl[key]
+        if not (_is_num(v) and math.isfinite(v) and v > 0):
+            raise _fail(where, f"`{key}` must be a positive finite number, got {v!r}")
+        values[key] = float(v)
+    if kind == "absolute":
+        drift = [k for k in DRIFT_KEYS if k in values]
+        if drift:
+            raise _fail(where, f"`{drift[0]}` is a drift parameter: not allowed with kind = "
+                        '"absolute"')  # fmt: skip
+    return SourceSettings(kind, values)
+
+
+def _parse_sources(doc: Any, where: str) -> dict[str, SourceSettings]:
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise _fail(where, f"`sources` must be a table of [sources.NAME] tables, got {doc!r}")
+    return {
+        str(name): parse_source_settings(tbl, f"{where} [sources.{name}]")
+        for name, tbl in doc.items()
+    }
+
+
 @dataclass(frozen=True, eq=False)
 class Mapping:
     """A validated mapping: DBC database plus mapped messages.
@@ -424,6 +508,8 @@ class Mapping:
         By DBC message name: the entry whose accepted frames feed joins of that message.
     timestamps : str
         ``"sensor"`` or ``"receive"`` (see the module docstring).
+    sources : dict of str to SourceSettings
+        The ``[sources.NAME]`` tables, by source name, in file order.
     """
 
     path: Path | None
@@ -434,6 +520,7 @@ class Mapping:
     entries_by_key: dict[int, tuple[MessageMapping, ...]] = field(default_factory=dict, repr=False)
     companion_readers: dict[str, MessageMapping] = field(default_factory=dict, repr=False)
     timestamps: str = "sensor"
+    sources: dict[str, SourceSettings] = field(default_factory=dict, repr=False)
 
     def noise(self) -> dict[str, float]:
         """1σ noise by source, SI units, for messages that state one."""
@@ -1090,6 +1177,14 @@ def mapping_from_dict(
                 )
             seen_sources[(m.family, m.source)] = name
         parsed[name] = m
+    sources = _parse_sources(doc.get("sources"), where)
+    known = sorted({m.source for m in parsed.values() if m.family == "orientation"})
+    for name in sources:
+        if name not in known:
+            raise _fail(
+                f"{where} [sources.{name}]",
+                f"no orientation message has source {name!r} (sources: {', '.join(known)})",
+            )
     readers = _companion_readers(parsed, db, where)
     entries: dict[int, list[MessageMapping]] = {}
     for m in list(parsed.values()) + [r for r in readers.values() if r.implicit]:
@@ -1103,6 +1198,7 @@ def mapping_from_dict(
         entries_by_key={k: tuple(v) for k, v in entries.items()},
         companion_readers=readers,
         timestamps=timestamps,
+        sources=sources,
     )
 
 

@@ -283,8 +283,16 @@ def format_summary(run: SmoothRun) -> str:
     noise = ", ".join(
         f"{k} {math.degrees(v):.3g}°" for k, v in sorted(opts["orientation_noise"].items())
     )
-    shown = {k: v for k, v in opts.items() if k != "orientation_noise"}
+    shown = {k: v for k, v in opts.items() if k not in ("orientation_noise", "sources")}
     lines.append(f"smoother: {_options_text(shown)}; σ {noise}")
+    for name, model in opts.get("sources", {}).items():
+        drift = model.drift
+        how = "absolute" if drift is None else (
+            f"drifting: heading {drift.heading_random_walk_deg_per_sqrt_min:g}°/√min, initial "
+            f"{drift.heading_initial_deg:g}°; tilt {drift.tilt_sigma_deg:g}°, "
+            f"τ {drift.tilt_time_constant_s:g} s"
+        )  # fmt: skip
+        lines.append(f"  source {name}: σ {math.degrees(model.sigma):.3g}°, {how}")
     covered = sum(b - a for a, b in res.tracks)
     lines.append(f"  tracks: {len(res.tracks)} covering {covered:.3f} s")
     for i, (a, b) in enumerate(res.tracks[:10]):

@@ -12,6 +12,7 @@ from fusion import AttitudeSmoother
 from .. import fleet, pipeline
 from ._common import SIGMA_BOUNDS, positive, progress_factory, sigma
 from ._fleet import add_fleet_arguments, fleet_requested
+from ._sources import add_source_arguments, resolve_sources
 
 
 def _noise(text: str) -> tuple[str, float]:
@@ -116,6 +117,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     g.add_argument("--gyro-noise", type=sigma, metavar="RAD_S", help="gyro σ in rad/s")
     g.add_argument("--no-bias", action="store_true", help="do not estimate a gyro bias")
+    add_source_arguments(g)
     add_fleet_arguments(parser)
     parser.set_defaults(func=run)
 
@@ -134,15 +136,19 @@ def expand_logs(patterns: list[str]) -> list[str]:
     return logs
 
 
-def _check_noise_sources(noise: list[tuple[str, float]], mapping) -> None:
-    """Every ``--noise SOURCE=…`` names an orientation source of the message set."""
-    known = sorted(
+def _orientation_sources(mapping) -> list[str]:
+    return sorted(
         {
             mm.source
             for mm in mapping.messages.values()
             if mm.family == "orientation" and mm.kind in pipeline.SMOOTHER_INPUT_KINDS
         }
     )
+
+
+def _check_noise_sources(noise: list[tuple[str, float]], mapping) -> None:
+    """Every ``--noise SOURCE=…`` names an orientation source of the message set."""
+    known = _orientation_sources(mapping)
     for source, _ in noise:
         if source not in known:
             raise ValueError(
@@ -189,6 +195,14 @@ def run(args: argparse.Namespace) -> int:
         options["robust"] = None
     if args.no_bias:
         options["estimate_bias"] = False
+    models, described = resolve_sources(
+        mapping.sources, args.source, options["orientation_noise"], dict(args.noise),
+        _orientation_sources(mapping),
+    )  # fmt: skip
+    if models:
+        options["sources"] = models
+        print("source models (value and origin; --source > --noise > mapping > defaults):")
+        print("\n".join(f"  {line}" for line in described))
     quiet = bool(getattr(args, "quiet", False))
     if fleet_requested(args) or args.output_dataset is not None:
         # Each log (or time chunk of a long one) is a task, on Dask with --workers or
