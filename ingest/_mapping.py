@@ -1178,7 +1178,7 @@ def mapping_from_dict(
             seen_sources[(m.family, m.source)] = name
         parsed[name] = m
     sources = _parse_sources(doc.get("sources"), where)
-    known = sorted({m.source for m in parsed.values() if m.family == "orientation"})
+    known = sorted({m.source for m in parsed.values() if m.kind in ("attitude", "camera_pose")})
     for name in sources:
         if name not in known:
             raise _fail(

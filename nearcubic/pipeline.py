@@ -280,9 +280,11 @@ def format_summary(run: SmoothRun) -> str:
     for s in run.rates:
         lines.append(f"  rate        {s.source:<12} {len(s):>8}  {_rate_hz(s.times)}")
     opts = run.options
-    noise = ", ".join(
-        f"{k} {math.degrees(v):.3g}°" for k, v in sorted(opts["orientation_noise"].items())
-    )
+    white = {
+        **opts["orientation_noise"],
+        **{k: m.sigma for k, m in opts.get("sources", {}).items()},
+    }
+    noise = ", ".join(f"{k} {math.degrees(v):.3g}°" for k, v in sorted(white.items()))
     shown = {k: v for k, v in opts.items() if k not in ("orientation_noise", "sources")}
     lines.append(f"smoother: {_options_text(shown)}; σ {noise}")
     for name, model in opts.get("sources", {}).items():

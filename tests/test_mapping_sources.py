@@ -79,7 +79,7 @@ def test_sources_section_is_parsed_in_physical_units(tmp_path):
         (
             '[sources.gps]\nkind = "absolute"\n',
             "[sources.gps]: no orientation message has source 'gps' (sources: camera, imu, "
-            "imu_euler, smoother)",
+            "imu_euler)",
         ),
         ("[sources]\nimu = 3\n", "[sources.imu]: must be a table of settings, got 3"),
     ],

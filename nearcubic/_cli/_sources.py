@@ -133,7 +133,7 @@ def resolve_sources(
             sigma, sigma_from = math.degrees(noise[name]), "noise_sigma or default"
         else:
             sigma, sigma_from = math.degrees(default.sigma) if default else 1.0, "default"
-        parts = [f"{name}: {kind} ({kind_from})", f"sigma_deg={sigma:g} ({sigma_from})"]
+        parts = [f"{name}: {kind} ({kind_from})", f"sigma_deg={float(sigma):.4g} ({sigma_from})"]
         drift = None
         if kind == "drifting":
             base = default.drift if default and default.drift else DEFAULT_DRIFT
