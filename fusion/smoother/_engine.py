@@ -313,6 +313,17 @@ class Engine:
                 self.tracks.append(self.track)
                 self.k = math.floor(t0 / step)
                 self.finished_until = t0
+            elif (
+                not (self.track.blocks or self.track.queued)
+                and self.o_start < ot.size
+                and ot[self.o_start] < self.track.t0
+            ):
+                # A slower source's sample older than the open track's start arrived (not late:
+                # nothing after it is solved yet): the track starts there. Else the track would
+                # close at a time before its start (reported as skipped [t0, t1], t1 < t0).
+                self.track.t0 = float(ot[self.o_start])
+                self.k = math.floor(self.track.t0 / step)
+                self.finished_until = self.track.t0
             track = self.track
             lo = max(track.t0, self.k * step)
             # Samples of this track from the live start: find the first gap.
