@@ -399,6 +399,9 @@ class LivePipeline:
         Output grid spacing in sample seconds.
     arrival_slack : float
         See :class:`fusion.StreamingSmoother`.
+    lag : float, optional
+        Fixed lag (s) of the track-level model (source drift models, gyro bias random walk;
+        see :class:`fusion.StreamingSmoother`); None (default): blocks alone.
     publish : bool
         Send the estimates on the bus (else only compute and count them).
     publish_bus : can.BusABC, optional
@@ -430,6 +433,7 @@ class LivePipeline:
         *,
         output_step: float = DEFAULT_OUTPUT_STEP,
         arrival_slack: float = 0.0,
+        lag: float | None = None,
         publish: bool = True,
         publish_bus: can.BusABC | None = None,
         speed: float = 1.0,
@@ -447,7 +451,10 @@ class LivePipeline:
         self.bus = bus
         self.mapping = mapping if mapping is not None else default_mapping()
         self.smoother = smoother if smoother is not None else AttitudeSmoother()
-        self.stream = self.smoother.stream(output_step=output_step, arrival_slack=arrival_slack)
+        self.lag = lag
+        self.stream = self.smoother.stream(
+            output_step=output_step, arrival_slack=arrival_slack, lag=lag
+        )
         self.output_step = self.stream.output_step
         self.outputs = output_messages(self.mapping)
         if publish and not self.outputs.names():
@@ -601,7 +608,7 @@ class LivePipeline:
         t = np.arange(n) * 0.01
         rot = Rotation.from_rotvec(np.outer(t, [0.0, 0.0, 0.1]))
         w = np.tile([0.0, 0.0, 0.1], (n, 1))
-        stream = self.smoother.stream(output_step=self.output_step)
+        stream = self.smoother.stream(output_step=self.output_step, lag=self.lag)
         rates = [RateSamples(t, w, "gyro")] if cfg.smoothing is not None else []
         stream.push([OrientationSamples(t, rot, s) for s in cfg.orientation_noise], rates)
         stream.finish()

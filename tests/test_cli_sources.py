@@ -15,7 +15,7 @@ from test_mapping_sources import SECTION, mapping_with
 
 from fusion.smoother import DEFAULT_SOURCE_MODELS, DriftModel, SourceModel
 from ingest import load_mapping
-from nearcubic._cli._sources import resolve_sources, source_argument
+from nearcubic._cli._sources import live_smoother, resolve_sources, source_argument
 
 DEG = math.pi / 180
 KNOWN = ["camera", "imu", "imu_euler"]
@@ -91,3 +91,36 @@ def test_smooth_prints_the_models_and_builds_the_smoother_with_them(tmp_path, ca
 )
 def test_bad_source_argument_is_one_error_line(capsys, name, argv):
     check_error(capsys, name, "smooth", *argv)
+
+
+def test_listen_uses_the_models_only_with_a_lag(tmp_path, capsys):
+    import can
+
+    from replay.live import LivePipeline
+
+    mapping = load_mapping(mapping_with(tmp_path, SECTION.read_text(encoding="utf-8")))
+    noise = {"imu": 0.2 * DEG, "camera": 1.0 * DEG, "imu_euler": 0.2 * DEG}
+    cli = [source_argument("imu:heading_initial_deg=30")]
+    with pytest.raises(ValueError, match=r"^--source needs --lag: the live smoother uses"):
+        live_smoother(mapping, cli, None, noise)
+    assert live_smoother(mapping, [], None, noise) == (
+        None,
+        ["note: the mapping's [sources] (imu, camera) are unused without --lag (blocks-alone "
+         "live smoother)"],
+    )  # fmt: skip
+    smoother, lines = live_smoother(mapping, cli, 5.0, noise)
+    assert lines[0] == "source models (value and origin; --source > mapping > defaults):"
+    assert smoother.config.source_models["imu"].drift.heading_initial_deg == 30.0
+    assert smoother.config.source_models["camera"] == SourceModel(0.8 * DEG, None)
+    bus = can.Bus(interface="virtual", channel="test_cli_sources_lag")
+    try:
+        pipe = LivePipeline(bus, mapping, smoother, lag=5.0, publish=False)
+        assert pipe.stream.latency > 5.0  # the fixed-lag track level is on
+        pipe.warm_up()
+    finally:
+        bus.shutdown()
+    code, _, err = run_cli(capsys, "listen", "-i", "virtual", "--source", "imu:drifting")
+    assert code == 2 and err == (
+        "error: --source needs --lag: the live smoother uses source drift models only in its "
+        "fixed-lag track-level model (e.g. --lag 5)\n"
+    )

@@ -19,6 +19,7 @@ import argparse
 import math
 from collections.abc import Mapping as MappingABC
 
+from fusion import AttitudeSmoother
 from fusion.smoother import DEFAULT_SOURCE_MODELS, DriftModel, SourceModel
 from ingest import SOURCE_KEYS, SOURCE_KINDS, MappingError, SourceSettings, parse_source_settings
 
@@ -151,3 +152,47 @@ def resolve_sources(
         models[name] = SourceModel(math.radians(float(sigma)), drift)
         lines.append(", ".join(parts))
     return models, lines
+
+
+def add_lag_argument(parser: argparse.ArgumentParser) -> None:
+    """``--lag S``: the streaming track-level model (where the drift models act live)."""
+    parser.add_argument(
+        "--lag",
+        type=float,
+        metavar="S",
+        help="fixed lag (s) of the track-level model in the live smoother: source drift "
+        "models (--source, the mapping's [sources]) and the gyro bias random walk act only "
+        "with it; latency grows by about 1.25 × lag (default: none, blocks alone)",
+    )
+
+
+def live_smoother(
+    mapping, cli_sources: list[tuple[str, SourceSettings]], lag: float | None, noise: dict
+) -> tuple[AttitudeSmoother | None, list[str]]:
+    """The live smoother for ``listen`` (None: the pipeline's default) and the lines to print.
+
+    ``--source`` without ``--lag`` is an error (the blocks-alone stream has no drift models:
+    it would be silently ignored); the mapping's ``[sources]`` without ``--lag`` are reported
+    as unused.
+    """
+    if lag is not None and not (math.isfinite(lag) and lag > 0):
+        raise ValueError(f"Expected --lag > 0 s, got {lag}")
+    if lag is None:
+        if cli_sources:
+            raise ValueError(
+                "--source needs --lag: the live smoother uses source drift models only in its "
+                "fixed-lag track-level model (e.g. --lag 5)"
+            )
+        if mapping.sources:
+            return None, [
+                f"note: the mapping's [sources] ({', '.join(mapping.sources)}) are unused "
+                "without --lag (blocks-alone live smoother)"
+            ]
+        return None, []
+    known = sorted(
+        {m.source for m in mapping.messages.values() if m.kind in ("attitude", "camera_pose")}
+    )
+    models, lines = resolve_sources(mapping.sources, cli_sources, noise, {}, known)
+    smoother = AttitudeSmoother(orientation_noise=dict(noise), sources=models or None)
+    shown = ["source models (value and origin; --source > mapping > defaults):"]
+    return smoother, (shown + [f"  {line}" for line in lines]) if models else []

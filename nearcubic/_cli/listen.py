@@ -13,8 +13,10 @@ import numpy as np
 from ingest import add_bus_arguments, bus_from_args, default_mapping, load_mapping
 from replay.live import DEFAULT_OUTPUT_STEP, LivePipeline, LiveStats
 
+from .. import pipeline
 from ._live_view import ViewState, render_view, run_curses, run_plain
 from ._signals import SignalStop
+from ._sources import add_lag_argument, add_source_arguments, live_smoother
 
 #: Seconds between two printed estimates: a terminal cannot show 100 rows/s usefully.
 PRINT_INTERVAL_S = 0.5
@@ -56,6 +58,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_OUTPUT_STEP,
         help=f"estimate spacing in seconds (default {DEFAULT_OUTPUT_STEP})",
     )
+    add_source_arguments(parser)
+    add_lag_argument(parser)
     parser.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
     parser.add_argument(
         "--view",
@@ -111,9 +115,13 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     with SignalStop(stop.set) as signals:
         mapping = load_mapping(args.mapping) if args.mapping else default_mapping(fd=bool(args.fd))
+        noise = pipeline.smoother_options(mapping)["orientation_noise"]
+        smoother, lines = live_smoother(mapping, args.source, args.lag, noise)
+        if lines:
+            print("\n".join(lines))
         bus = bus_from_args(args)
         try:
-            stats = _listen(args, bus, mapping, stop, signals)
+            stats = _listen(args, bus, mapping, stop, signals, smoother)
         finally:
             bus.shutdown()
     print(stats.summary())
@@ -131,7 +139,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _listen(args, bus, mapping, stop: threading.Event, signals: SignalStop) -> LiveStats:
+def _listen(
+    args, bus, mapping, stop: threading.Event, signals: SignalStop, smoother=None
+) -> LiveStats:
     next_print = [0.0]
     view = ViewState(str(getattr(bus, "channel_info", args.channel))) if args.view else None
 
@@ -148,6 +158,8 @@ def _listen(args, bus, mapping, stop: threading.Event, signals: SignalStop) -> L
     pipe = LivePipeline(
         bus,
         mapping,
+        smoother,
+        lag=args.lag,
         publish=args.publish,
         speed=args.speed,
         output_step=args.output_step,
