@@ -14,7 +14,12 @@ from track_oracle import DEG, body_rate, make_drive
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
 from fusion._quat import qconj, qlog, qmul
-from fusion.smoother import DriftModel, SourceModel, UnobservableHeadingWarning
+from fusion.smoother import (
+    DEFAULT_SOURCE_MODELS,
+    DriftModel,
+    SourceModel,
+    UnobservableHeadingWarning,
+)
 
 NOISE = {"camera": 1.0 * DEG, "imu": 0.1 * DEG}
 
@@ -64,32 +69,107 @@ def test_track_level_removes_the_ahrs_drift(drives):
         assert flag[np.flatnonzero(d.cam_flip[order])].mean() > 0.9
 
 
-def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(drives):
-    # Pooled over 3 seeds × 58 s, per axis: |error| < 1σ in 68 % ± 10 % of the samples (the
-    # issue's criterion) for ω everywhere and for the attitude in camera segments, gaps and
-    # turns alike. Samples of one drive are correlated over seconds, so the pooled fraction
-    # itself scatters by a few % between seeds.
-    t = np.arange(1.0, 59.0, 0.01)
-    cover = {"view": [], "gap": [], "turn": [], "w": []}
-    for d, res in drives:
-        e, ew = errors(res, d, t)
+#: Calibration pool (`test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns`): seeds
+#: × 60 s city drives per suite. Errors are correlated over seconds (a 60 s drive is a few
+#: independent looks per axis and region): with 3 seeds the pooled fraction of one
+#: axis/region scattered 0.23–0.93 (seeds 0–2 of drifting_mild, roll in turns 0.31), with 12
+#: it is within 0.60–0.78 everywhere (measured, see the test).
+CALIBRATION_SEEDS = range(12)
+
+#: The suites and their settings: datasheet σ's (`_datasheet`) and default models, except for
+#: drifting_severe's AHRS heading and gyro bias, whose datasheet figures exceed the defaults.
+#: Its heading process (drift 1.5°/min, walk 0.6°/√min, a Gauss–Markov disturbance of 0.5°
+#: and 20 s) has, over Δt = 10 s (its camera gaps are ~6 s, segments ~9 s), the increment
+#: variance (1.5·Δt/60)² + 0.6²·Δt/60 + 2·0.5²·(1 − e^(−Δt/20)) ≈ 0.32 deg², that of a walk
+#: of 1.4°/√min — derived from the suite's parameters, not tuned against truth; its gyro bias
+#: walk is 3e-4 rad/s/√s. With the defaults (0.5°/√min, 2e-4) its heading σ is optimistic:
+#: 0.50–0.56 within 1σ, ω z 0.56–0.59 (seeds 0–11).
+CALIBRATION_SUITES = {
+    "standard": {},
+    "drifting_mild": {},
+    "drifting_severe": {"heading_random_walk_deg_per_sqrt_min": 1.4, "bias_random_walk": 3e-4},
+}
+
+
+def _datasheet(suite) -> dict:
+    """The σ's a user reads off the suite's datasheets (as tests/bench/accuracy_table.py)."""
+    from replay.synth import AttitudeSensor, CameraSensor, GyroSensor
+
+    orient, gyro = {}, 0.01
+    for s in suite.sensors:
+        if isinstance(s, AttitudeSensor | CameraSensor):  # AhrsSensor: its white σ
+            orient[s.source] = s.noise_std
+        elif isinstance(s, GyroSensor):
+            gyro = s.noise_std
+    return {"orientation_noise": orient, "gyro_noise": gyro}
+
+
+def _calibration_smoother(suite_name: str, suite) -> AttitudeSmoother:
+    sheet = _datasheet(suite)
+    extra = CALIBRATION_SUITES[suite_name]
+    if not extra:
+        return AttitudeSmoother(**sheet)
+    default = DEFAULT_SOURCE_MODELS["imu"].drift
+    drift = DriftModel(
+        extra["heading_random_walk_deg_per_sqrt_min"],
+        default.heading_initial_deg,
+        default.tilt_sigma_deg,
+        default.tilt_time_constant_s,
+    )
+    imu = SourceModel(sheet["orientation_noise"]["imu"], drift)
+    return AttitudeSmoother(
+        **sheet, sources={"imu": imu}, gyro_bias_random_walk=extra["bias_random_walk"]
+    )
+
+
+@pytest.mark.parametrize("suite_name", list(CALIBRATION_SUITES))
+def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name):
+    """|error| < 1σ in 68 % ± 10 % of the samples, per axis, attitude (body frame) and ω, in
+    camera segments, camera gaps and turns (|ω_z| > 0.1 rad/s), pooled over 12 seeds × 58 s of
+    replay.synth city drives (the issue's criterion; ±10 % is the issue's tolerance, and with
+    12 seeds the pooled fraction's scatter between seed sets is a few % — see
+    `CALIBRATION_SEEDS`).
+
+    Measured (seeds 0–11): standard attitude 0.69–0.71 in view and turns, ω 0.68–0.74;
+    drifting_mild attitude 0.61–0.72, ω 0.61–0.72; drifting_severe attitude 0.62–0.77 (the
+    heading in gaps 0.77), ω 0.61–0.67. The standard suite's camera is always in view (no gap
+    region).
+    """
+    from replay.synth import SUITES
+    from replay.synth import make_drive as synth_drive
+
+    suite = SUITES[suite_name]()
+    smoother = _calibration_smoother(suite_name, suite)
+    pool: dict[str, list[np.ndarray]] = {}
+    for seed in CALIBRATION_SEEDS:
+        drive = synth_drive(60.0, seed=seed, profile="city")
+        rec = suite.sample(drive, seed=seed + 100)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UnobservableHeadingWarning)
+            res = smoother.fit(rec.orientations, rec.rates)
+        t = np.arange(1.0, 59.0, 0.01)
+        t = t[np.any([(t >= a) & (t <= b) for a, b in res.tracks], axis=0)]
+        truth = drive.evaluate(t)
+        e = qlog(qmul(qconj(res.attitude(t).as_quat()), truth.rotations.as_quat()))
+        ew = res.angular_velocity(t) - truth.angular_velocity
         sr, sw = res.sigma(t)
-        inside = np.abs(e) < sr
-        view = d.in_view(t)
-        turn = np.abs(body_rate(t)[:, 2]) > 0.2
-        cover["view"].append(inside[view])
-        cover["gap"].append(inside[~view])
-        cover["turn"].append(inside[turn])
-        cover["w"].append(np.abs(ew) < sw)
-    fractions = {k: np.concatenate(v).mean(axis=0) for k, v in cover.items()}
-    # Measured (seeds 0–2): ω 0.60–0.68 (inside the issue's ±10 %); attitude 0.65–0.82: the
-    # track-level marginal is conservative on the heading axis (0.77–0.82 in camera segments
-    # and turns) because the blocks re-smooth the corrected samples and beat the track-level
-    # estimate whose σ it is. The attitude bound is therefore ±15 % (a known gap, see
-    # docs/smoother.md); ω keeps ±10 %.
-    assert np.all(np.abs(fractions["w"] - 0.68) <= 0.10), fractions
-    for where in ("view", "gap", "turn"):
-        assert np.all(np.abs(fractions[where] - 0.68) <= 0.15), fractions
+        hidden = np.zeros(t.size, dtype=bool)
+        for a, b in rec.truths["camera"].hidden:
+            hidden |= (t >= a) & (t < b)
+        regions = {
+            "view": ~hidden,
+            "gap": hidden,
+            "turn": np.abs(truth.angular_velocity[:, 2]) > 0.1,
+        }
+        for where, m in regions.items():
+            pool.setdefault(f"attitude {where}", []).append(np.abs(e[m]) < sr[m])
+            pool.setdefault(f"ω {where}", []).append(np.abs(ew[m]) < sw[m])
+    fractions = {k: np.concatenate(v) for k, v in pool.items()}
+    fractions = {k: v.mean(axis=0) for k, v in fractions.items() if v.shape[0] > 1000}
+    print(suite_name, {k: v.round(3).tolist() for k, v in fractions.items()})
+    assert len(fractions) == (4 if suite_name == "standard" else 6)
+    for what, frac in fractions.items():
+        assert np.all(np.abs(frac - 0.68) <= 0.10), (suite_name, what, frac)
 
 
 def test_sigma_columns_in_the_output(drives):
@@ -211,3 +291,49 @@ def test_fixed_lag_stream_equals_batch_with_default_models(heading0_deg):
     imu = list(sm.config.source_models).index("imu")
     drifting = res.slow_states[0].solution.drifting
     assert (imu in drifting) == (heading0_deg > 1)  # the drift test decided as expected
+
+
+def test_five_second_gap_error_grows_as_the_gyro_model_says():
+    """A 5 s gap in every orientation source inside a track (max_gap 6 s), the gyro running:
+    the reported σ at the gap centre is the endpoints' plus the bridging growth of the gyro's
+    noise and bias model, and the observed errors there match it.
+
+    Growth at the centre of a gap of length T bridged from both ends (docs/track.md, *Gaps*):
+    angle random walk q·T/4 (q = σ_g²·h) plus the pinned bias walk q_b·T³/48, added to
+    ¼(σ_a² + σ_b²) … ¼(σ_a + σ_b)² of the endpoints. A 0.05 rad/s gyro makes the growth
+    (0.23° at the centre) dominate the endpoints (~0.05°). Error check: over 8 seeds × 3
+    axes, the RMS of error/σ at the centre is 1 for a calibrated σ; for 24 independent
+    normal values sqrt(χ²₂₄/24) lies in [0.72, 1.27] with 95 % probability (seeds are
+    independent; the axes nearly so), asserted with a little margin: [0.65, 1.35].
+    """
+    gyro_noise, bias_walk, gap = 0.05, 2e-4, (20.0, 25.0)
+    smoother = AttitudeSmoother(
+        orientation_noise=NOISE, gyro_noise=gyro_noise, gyro_bias_random_walk=bias_walk,
+        max_gap=6.0,
+    )  # fmt: skip
+    z2 = []
+    for seed in range(8):
+        d = make_drive(seed, 45.0, gyro_noise=gyro_noise, gap=gap)
+        res = smoother.fit(*inputs(d))
+        ((t0, t1),) = res.tracks  # one track across the gap: bridged, not ended
+        assert t0 < gap[0] and t1 > gap[1]
+        t_all = np.sort(np.concatenate([d.imu_times, d.cam_times]))
+        a, b = t_all[t_all < gap[0]][-1], t_all[t_all > gap[1]][0]
+        centre = np.array([0.5 * (a + b)])
+        sig_c = res.sigma(centre)[0][0]
+        sa, sb = res.sigma([a])[0][0], res.sigma([b])[0][0]
+        T = b - a
+        growth = gyro_noise**2 * 0.005 * T / 4 + bias_walk**2 * T**3 / 48  # h = 1/200 s
+        low = np.sqrt(growth + (sa**2 + sb**2) / 4)
+        high = np.sqrt(growth + (sa + sb) ** 2 / 4)
+        # 20 %: the endpoints are the nodes next to the gap, σ grows over their intervals too
+        assert np.all(sig_c >= low / 1.2) and np.all(sig_c <= high * 1.2), (seed, sig_c, low, high)
+        # the growth shows on the heading beyond even fully correlated endpoints (tilt at an
+        # end away from the camera carries the AHRS's tilt-offset uncertainty, which can
+        # exceed what bridging adds; docs/track.md)
+        assert sig_c[2] ** 2 - ((sa[2] + sb[2]) / 2) ** 2 > 0.5 * growth
+        e, _ = errors(res, d, centre)
+        z2.append((e[0] / sig_c) ** 2)
+    rms_z = float(np.sqrt(np.mean(z2)))
+    print("RMS error/σ at the gap centre", rms_z)
+    assert 0.65 <= rms_z <= 1.35, rms_z
