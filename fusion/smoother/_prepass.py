@@ -204,7 +204,7 @@ def prepare(
                         SourceModel(m.sigma) if k in testable else m
                         for k, m in enumerate(model_list_)
                     ]
-                    sol = _solve(args, trial, gyro, robust, names, None)
+                    sol = _solve(args, trial, gyro, robust, names, None, trial=True)
                     if not consistent(sol, su[a:b], testable):
                         sol = None
                 if sol is None:
@@ -300,14 +300,19 @@ def prepare(
     )
 
 
-def _solve(args, models, gyro, robust, names, unobservable_caught):
+def _solve(args, models, gyro, robust, names, unobservable_caught, trial=False):
     """`solve_track`, retried without the gate if the gated system loses definiteness (a
     stretch whose samples are all rejected, fast motion; the blocks' robust loss still guards
-    them). Unobservable-heading warnings go to `unobservable_caught` (None: dropped)."""
+    them). Unobservable-heading warnings go to `unobservable_caught` (None: dropped). A
+    `trial` solve (the drift test) does not log its gate widening: a drifting source taken
+    as absolute there is expected to misfit, the solution kept says what it needs."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UnobservableHeadingWarning)
         try:
-            sol = solve_track(*args, models, gyro, robust=robust, source_names=names)
+            sol = solve_track(
+                *args, models, gyro, robust=robust, source_names=names,
+                _warn_gate_scale=not trial,
+            )  # fmt: skip
         except ValueError as exc:
             if robust is None:
                 raise

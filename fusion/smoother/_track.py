@@ -784,6 +784,7 @@ def solve_track(
     _prior: tuple | None = None,
     _build_only: bool = False,
     _start: float | None = None,
+    _warn_gate_scale: bool = True,
 ) -> TrackSolution:
     """Solve the slow states (attitude, gyro bias, drifting-source offsets) of one track.
 
@@ -907,7 +908,10 @@ def solve_track(
         state.heading_ref[: len(drifting)] = _prior[5]
     if _build_only:
         return problem, state  # type: ignore[return-value]
-    return _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or)
+    return _iterate(
+        problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
+        _warn_gate_scale,
+    )  # fmt: skip
 
 
 def _solve(diag, upper, rhs, want_cov: bool):
@@ -982,7 +986,9 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mask, scale
 
 
-def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or):
+def _iterate(
+    problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or, warn=True
+):
     N = problem.orient.quat.shape[0]
     names = problem.names
     gate_scale = np.ones(len(problem.sources))
@@ -1035,7 +1041,7 @@ def _iterate(problem, state, robust, max_iterations, max_bridge_sigma, unobserva
             "Track solve on [%.3f, %.3f] stopped after %d iterations with a last attitude "
             "step of %.3g rad (not converged)", problem.tau[0], problem.tau[-1], it, step,
         )  # fmt: skip
-    if robust == "gate":
+    if robust == "gate" and warn:  # not for a trial solve (`_prepass`: the drift test)
         for src, sc in enumerate(gate_scale):
             if sc > GATE_SCALE_WARN:
                 logger.warning(
