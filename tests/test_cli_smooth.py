@@ -243,7 +243,7 @@ def test_default_sigma_has_one_source(capsys):
     code, out, _ = run_cli(capsys, "smooth", "--help")
     assert code == 0
     help_text = " ".join(out.split())
-    assert "default imu=0.2 camera=1," in help_text and "(default 0.01," in help_text
+    assert "default camera=1 imu=0.2," in help_text and "(default 0.01," in help_text
     # The shipped message sets state the same σ's, to the 2 significant digits of the TOML
     # (0.0035 rad for 0.2° = 0.00349 rad: 0.3 %; 0.0175 for 1° = 0.01745: 0.3 %).
     for fd in (False, True):

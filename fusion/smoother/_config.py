@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from ._checks import positive, within
 from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS
 
 __all__ = [
@@ -47,16 +47,14 @@ DEFAULT_PENALTY = "auto"
 #: 0.1 s makes the city α error 1.5× worse than 0.05 s.
 DEFAULT_KNOT_SPACING = 0.025
 
-#: The default white σ per orientation source (rad, per axis of one sample): the one place
-#: the application's default sensor σ's live (`AttitudeSmoother`'s ``orientation_noise``,
-#: ``nearcubic smooth --noise``, the live pipeline, ``nearcubic validate``). "imu" 0.2° is the
-#: attitude noise of the standard synthetic IMU (`replay.synth.AttitudeSensor`) and of the
-#: shipped message set's ``noise_sigma``; "camera" is `DEFAULT_SOURCE_MODELS`' camera (1°).
-#: (`DEFAULT_SOURCE_MODELS["imu"].sigma`, 0.1°, is the track stage's datasheet figure when
-#: `solve_track` is called on its own; `AttitudeSmoother` always takes the white σ from here or
-#: from ``orientation_noise``.) Read-only: copy it to change a value.
+#: The default white σ per orientation source (rad, per axis of one sample): the white part
+#: of `DEFAULT_SOURCE_MODELS` (imu 0.2°, camera 1°), the one place the application's default
+#: sensor σ's live (`AttitudeSmoother`'s ``orientation_noise``, ``nearcubic smooth --noise``,
+#: the live pipeline, ``nearcubic validate``). "imu" 0.2° is the attitude noise of the
+#: standard synthetic IMU and of the shipped message set's ``noise_sigma``.
+#: Read-only: copy it to change a value.
 DEFAULT_ORIENTATION_NOISE: Mapping[str, float] = MappingProxyType(
-    {"imu": math.radians(0.2), "camera": DEFAULT_SOURCE_MODELS["camera"].sigma}
+    {name: model.sigma for name, model in DEFAULT_SOURCE_MODELS.items()}
 )
 
 #: The default gyro σ (rad/s, per axis of one sample): `DEFAULT_GYRO_MODEL`'s.
@@ -127,25 +125,6 @@ SMOOTHING_RANGE = (1e-12, 1e12)
 #: Accepted white-noise σ's (rad, rad/s): the solve weighs by 1/σ², which overflows float64
 #: for σ ≲ 1e-154; below 1e-12 rad no sensor exists, above 1e6 a sample carries nothing.
 NOISE_RANGE = (1e-12, 1e6)
-
-
-def within(name: str, value: object, bounds: tuple[float, float], why: str) -> float:
-    """`positive`, and inside `bounds` (inclusive), else a ValueError naming `name`."""
-    v = positive(name, value)
-    lo, hi = bounds
-    if not lo <= v <= hi:
-        raise ValueError(f"Expected `{name}` between {lo:g} and {hi:g} ({why}), got {value!r}")
-    return v
-
-
-def positive(name: str, value: object) -> float:
-    try:
-        v = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise TypeError(f"Expected `{name}` to be a number, got {value!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"Expected `{name}` to be positive and finite, got {value!r}")
-    return v
 
 
 def check_memory(

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.special import gammaincinv
 
 from .._quat import qconj, qexp, qlog, qmul
-from ._config import positive
+from ._checks import positive
 from ._track_kernels import (
     accumulate,
     assemble_intervals,
@@ -242,7 +242,7 @@ class GyroModel:
 DEFAULT_SOURCE_MODELS: dict[str, SourceModel] = {
     "camera": SourceModel(sigma=1.0 * _DEG, drift=None),
     "imu": SourceModel(
-        sigma=0.1 * _DEG,
+        sigma=0.2 * _DEG,
         drift=DriftModel(
             heading_random_walk_deg_per_sqrt_min=0.5,
             heading_initial_deg=10.0,
