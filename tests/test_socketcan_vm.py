@@ -107,12 +107,23 @@ def test_module_load_order_puts_dependencies_first():
         vmrun.module_load_order(dep, builtin=[], wanted=["nosuch"])
 
 
+def _module_file(name: str) -> Path:
+    spec = importlib.util.find_spec(name)
+    assert spec is not None and spec.origin, f"{name} is a dependency and must be installed"
+    return Path(spec.origin).resolve()
+
+
 def test_runner_exit_code_streams_and_rw_share(tmp_path):
     _require_runner()
+    # The snapshot is a layer above the 9p share: its files (numpy) and the files it lacks
+    # (OpenCV: the socketcan suite does not import it) are both there.
+    in_image, not_in_image = _module_file("numpy"), _module_file("cv2")
     script = (
         "echo to-stdout; echo to-stderr >&2; "
         f"echo written-inside > {tmp_path}/from_guest.txt; "
-        "test -e /sys/class/net/vcan0 || exit 99; exit 7"
+        "test -e /sys/class/net/vcan0 || exit 99; "
+        "grep -q ' / overlay .*lowerdir=/images/vda:/lower' /proc/mounts || exit 98; "
+        f"test -s {in_image} && test -s {not_in_image} || exit 97; exit 7"
     )
     proc = _run(["--rw", str(tmp_path), "--", "sh", "-c", script])
     assert proc.returncode == 7, proc.stdout + proc.stderr
@@ -154,3 +165,82 @@ def test_vm_cache_lives_in_the_user_cache_dir_not_the_checkout(monkeypatch, tmp_
     assert REPO not in vmrun.default_cache_dir().parents
     monkeypatch.setenv(vmrun.CACHE_DIR_ENV, str(tmp_path / "explicit"))
     assert vmrun.default_cache_dir() == (tmp_path / "explicit").resolve()
+
+
+def test_import_closure_is_what_the_suite_reads_not_the_whole_installation():
+    roots = vmrun.default_image_dirs()
+    files = vmrun.import_closure(roots)
+    assert files == sorted(set(files))
+    assert all(any(r in f.parents for r in roots) for f in files), "only files under the roots"
+    assert all(f.is_file() or f.is_symlink() for f in files)
+    # Imported when the suite is collected: python-can, cantools, numpy, pytest, the stdlib.
+    for name in ("can", "cantools", "numpy", "_pytest", "json"):
+        assert _module_file(name) in files, name
+    assert _module_file("can.interfaces.socketcan.socketcan") in files
+    # Compiled bytecode and extension modules with the libraries they load (/proc/self/maps).
+    assert any(f.suffix == ".pyc" and "numpy" in f.parts for f in files)
+    assert any(f.name.startswith("_multiarray_umath") for f in files)
+    wheel_libs = _module_file("numpy").parents[1] / "numpy.libs"  # OpenBLAS of the wheel
+    if wheel_libs.is_dir():
+        assert any(wheel_libs in f.parents for f in files)
+    # Installed dependencies of the project the socketcan suite never imports stay out.
+    for name in ("cv2", "matplotlib"):
+        package_dir = _module_file(name).parent
+        assert not any(package_dir in f.parents for f in files), name
+    assert sum(f.lstat().st_size for f in files) < sum(
+        f.stat().st_size for r in roots for f in r.rglob("*") if f.is_file() and not f.is_symlink()
+    )
+
+
+def _need_mksquashfs() -> None:
+    if vmrun._which("mksquashfs") is None:
+        reason = "mksquashfs (squashfs-tools) is not installed"
+        if _in_ci():
+            pytest.fail(f"CI must test the VM snapshot: {reason}")
+        pytest.skip(reason)
+
+
+def _listing(image: Path) -> list[str]:
+    unsquashfs = vmrun._which("unsquashfs")
+    proc = subprocess.run(
+        [unsquashfs, "-lc", "-d", "", str(image)], capture_output=True, text=True, check=True
+    )
+    return sorted(ln for ln in proc.stdout.splitlines() if ln.startswith("/"))
+
+
+def test_closure_image_holds_the_files_at_their_paths_and_is_reused(tmp_path):
+    _need_mksquashfs()
+    tree = tmp_path / "prefix" / "lib"
+    tree.mkdir(parents=True)
+    (tree / "a.py").write_text("A = 1\n")
+    (tree / "b.so").write_bytes(b"\x7fELF" + bytes(1000))
+    (tree / "c.py").symlink_to("a.py")
+    files = sorted(tree.iterdir())
+    cache = tmp_path / "cache"
+    image = vmrun.closure_image(cache, files)
+    assert image.suffix == ".squashfs" and image.parent == cache / "images"
+    assert _listing(image) == sorted(str(f) for f in files)
+    assert sorted(p.name for p in (cache / "images").iterdir()) == [image.name]  # no leftovers
+    built = image.stat().st_mtime_ns
+    assert vmrun.closure_image(cache, files) == image
+    assert image.stat().st_mtime_ns == built, "an unchanged file list reuses the image"
+
+    (tree / "a.py").write_text("A = 2  # changed\n")
+    newer = vmrun.closure_image(cache, files)
+    assert newer != image and not image.exists(), "a changed file makes a new image"
+    assert sorted(p.name for p in (cache / "images").iterdir()) == [newer.name]
+
+
+def test_closure_image_creation_is_atomic(tmp_path, monkeypatch):
+    _need_mksquashfs()
+    (tmp_path / "x.py").write_text("X = 1\n")
+    files = [tmp_path / "x.py"]
+    cache = tmp_path / "cache"
+    kept = vmrun.closure_image(cache, files)
+    (tmp_path / "x.py").write_text("X = 2\n")
+    # mksquashfs fails (an option it rejects): no half-made image, no staging tree, and the
+    # previous image is still there for the next run.
+    monkeypatch.setattr(vmrun, "SQUASHFS_OPTIONS", ("-comp", "no-such-compressor"))
+    with pytest.raises(vmrun.VmUnavailableError, match="no-such-compressor"):
+        vmrun.closure_image(cache, files)
+    assert [p.name for p in (cache / "images").iterdir()] == [kept.name]

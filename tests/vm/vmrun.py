@@ -22,13 +22,18 @@ The kernel (Debian's current ``linux-image-amd64``), its modules and a busybox i
 prepared once in a cache directory outside the checkout: ``$XDG_CACHE_HOME/nearcubic/vm``
 (default ``~/.cache/nearcubic/vm``; override with ``NEARCUBIC_VM_DIR`` or ``--cache-dir``).
 Only what a boot needs is kept there: the kernel image and the initramfs (the few modules the
-guest loads; 14 MB together), and one read-only ext4 snapshot per imaged directory (the
-running Python's prefix, as large as that installation), replaced when that tree changes;
-the downloaded ``.deb`` is deleted once unpacked. ``--no-image`` (env
+guest loads; 14 MB together), and one compressed read-only snapshot (squashfs, zstd) of just
+the files of the running Python installation that the socketcan suite reads -- found by
+tracing ``pytest --collect-only tests/socketcan`` on the host in a subprocess (audit hook on
+every open, every imported module, every mapped shared library), ~200 MB rather than the
+whole installation's 2.7 GB. It is rebuilt, not added to, when any of those files changes;
+the downloaded ``.deb`` is deleted once unpacked. In the guest the snapshot is a lower layer
+of the root overlay above the 9p share of ``/``, so a file it lacks (a module imported only
+at run time, say) is still read, over 9p, only more slowly. ``--no-image`` (env
 ``NEARCUBIC_VM_NO_IMAGE=1``) skips the snapshot at the price of slower imports over 9p;
 ``--clean`` deletes the cache.
-Missing Debian packages (``qemu-system-x86``, ``busybox-static``, ``kmod``, ``e2fsprogs``)
-are installed with ``apt-get`` when running as root.
+Missing Debian packages (``qemu-system-x86``, ``busybox-static``, ``kmod``,
+``squashfs-tools``) are installed with ``apt-get`` when running as root.
 
 Exit codes besides CMD's own: 124 when the hard time limit (``--timeout``, default 20 min,
 env ``NEARCUBIC_VM_TIMEOUT``) killed the VM, 125 when the VM could not be prepared or started
@@ -79,13 +84,14 @@ POLL_INTERVAL_S = 0.1
 EXIT_TIMEOUT = 124  # as timeout(1)
 EXIT_VM_FAILURE = 125  # as `docker run`: the runner failed, not the command
 
-APT_PACKAGES = ("qemu-system-x86", "busybox-static", "kmod", "e2fsprogs")
+APT_PACKAGES = ("qemu-system-x86", "busybox-static", "kmod", "squashfs-tools")
 KERNEL_META_PACKAGE = "linux-image-amd64"
 # Guest kernel modules; their dependencies are added in load order from modules.dep.
 REQUIRED_MODULES = ("virtio_pci", "9pnet_virtio", "9p", "can", "can_raw", "can_bcm", "vcan")
 # Loaded when present: overlay makes the whole root writable (else only tmpfs dirs are),
 # virtio-rng seeds the guest's entropy pool from the host.
-OPTIONAL_MODULES = ("overlay", "virtio_rng", "virtio_blk", "crc32c_generic", "ext4")
+# virtio_blk and squashfs read the snapshot of the Python files the tests use.
+OPTIONAL_MODULES = ("overlay", "virtio_rng", "virtio_blk", "squashfs")
 
 QEMU = "qemu-system-x86_64"
 # Only used in the guest's serial log; anything that names the VM when debugging.
@@ -147,13 +153,25 @@ echo "$(cut -d' ' -f1 /proc/uptime)" > /io/uptime_at_io
 # cache=loose: the host's files do not change under a test run, and caching them in the guest
 # saves a slow 9p round trip per stat/read (Python imports do thousands).
 mount -t 9p -o "$NINEP,ro,cache=loose" hostroot /lower || die "cannot mount the host root"
+# Each image holds some of the host's files at their own paths (the Python files the tests
+# read); stacked above the 9p share, it answers for those and every other file falls through
+# to the share (overlayfs: the leftmost lower layer is the top one).
+LOWER=/lower
+for entry in $IMAGES; do
+    dev="${entry%%=*}"
+    fstype="${entry#*=}"
+    mkdir -p "/images/$dev" && mount -t "$fstype" -o ro "/dev/$dev" "/images/$dev" \
+        && LOWER="/images/$dev:$LOWER" \
+        || echo "vmrun-init: image /dev/$dev not mounted; its files come over 9p"
+done
 if grep -qw overlay /proc/filesystems \
     && mount -t tmpfs -o mode=0755 rw /rw \
     && mkdir /rw/upper /rw/work \
-    && mount -t overlay -o lowerdir=/lower,upperdir=/rw/upper,workdir=/rw/work overlay /newroot
+    && mount -t overlay -o "lowerdir=$LOWER,upperdir=/rw/upper,workdir=/rw/work" overlay /newroot
 then
-    echo "vmrun-init: root is the host's / under a tmpfs overlay"
+    echo "vmrun-init: root is the host's / under a tmpfs overlay (lower layers $LOWER)"
 else
+    # Without overlayfs the snapshot cannot sit above the share: everything comes over 9p.
     echo "vmrun-init: no overlay; root is the host's / read-only with tmpfs /tmp /var/tmp /run"
     mount -o bind /lower /newroot || die "cannot bind the host root"
     mount -t tmpfs -o mode=1777 vartmp /newroot/var/tmp || die "cannot mount /var/tmp"
@@ -187,13 +205,6 @@ for entry in $RW_MOUNTS; do
     dir="${entry#*=}"
     mkdir -p "/newroot$dir" && mount -t 9p -o "$NINEP" "$tag" "/newroot$dir" \
         || die "cannot mount --rw directory $dir (tag $tag)"
-done
-
-for entry in $IMAGES; do
-    dev="${entry%%=*}"
-    dir="${entry#*=}"
-    mkdir -p "/newroot$dir" && mount -t ext4 -o ro,noload "/dev/$dev" "/newroot$dir" \
-        || die "cannot mount image /dev/$dev at $dir"
 done
 
 hostname "@HOSTNAME@"
@@ -269,8 +280,8 @@ def _missing_tools() -> list[str]:
         missing.append("busybox-static")
     if _which("depmod") is None:
         missing.append("kmod")
-    if _which("mkfs.ext4") is None:
-        missing.append("e2fsprogs")
+    if _which("mksquashfs") is None:
+        missing.append("squashfs-tools")
     if _which("dpkg-deb") is None or _which("apt-get") is None:
         missing.append("dpkg/apt (a Debian-based host)")
     return missing
@@ -505,7 +516,19 @@ def _build_initramfs(unpacked: Path, busybox: Path) -> tuple[bytes, Path, str]:
             log(f"optional module {name} is not in this kernel; skipped")
 
     cpio = CpioWriter()
-    for d in ("bin", "dev", "proc", "sys", "io", "lower", "rw", "newroot", "tmp", "modules"):
+    for d in (
+        "bin",
+        "dev",
+        "proc",
+        "sys",
+        "io",
+        "lower",
+        "rw",
+        "newroot",
+        "tmp",
+        "modules",
+        "images",
+    ):
         cpio.directory(d)
     cpio.char_device("dev/console", 5, 1)
     cpio.char_device("dev/null", 1, 3)
@@ -616,63 +639,258 @@ def prepare(cache_dir: Path, rebuild: bool = False) -> dict:
 
 
 # --------------------------------------------------------------------------------------------
-# Directory images
+# The Python snapshot: only the files the socketcan suite reads
 
-# ext4 needs room beyond the file data for its own metadata and per-file block rounding.
-IMAGE_SLACK_FACTOR = 1.15
-IMAGE_SLACK_BYTES = 64 * 2**20
+# Only for the size in the log line: files rounded up to whole blocks.
 IMAGE_BLOCK = 4096
-IMAGES_KEPT_PER_DIR = 1
+# Bumped when what goes into an image changes, so that older images are not reused.
+IMAGE_LAYOUT = "closure-1"
+SYMLINK_HOPS_MAX = 40
+# zstd level 3: 195 MiB in 9 s here; the default level 15 saves 14 % more (168 MiB) but
+# takes 175 s, lz4 is 2 s but 275 MiB, uncompressed ext4 587 MiB (measured on this suite).
+SQUASHFS_OPTIONS = ("-comp", "zstd", "-Xcompression-level", "3", "-no-xattrs")
+# What the image is cut to: the files this pytest run reads on the host (collection imports
+# every test module and, through them, nearcubic, python-can, numpy, scipy, numba...).
+CLOSURE_PYTEST_ARGS = (
+    "--collect-only", "-q", "-p", "no:cacheprovider", "-m", "socketcan", "tests/socketcan",
+)  # fmt: skip
+# Imported by the tests only while they run (collection does not reach them); a module left
+# out is not an error, only read over 9p in the guest.
+CLOSURE_RUNTIME_MODULES = (
+    "can.interfaces.socketcan",
+    "can.interfaces.virtual",
+    "multiprocessing.popen_fork",
+    "multiprocessing.popen_spawn_posix",
+    "multiprocessing.resource_tracker",
+    "multiprocessing.synchronize",
+    "multiprocessing.queues",
+    "multiprocessing.connection",
+    "concurrent.futures.process",
+    "concurrent.futures.thread",
+    "xml.etree.ElementTree",
+    "_pytest.junitxml",
+)
+
+# Runs in a subprocess of the Python to be imaged. Prints, as JSON, every file it opened
+# (audit hook: source, bytecode, metadata, data files), every module's file and bytecode,
+# and every file mapped into the process (extension modules and the libraries they load).
+CLOSURE_SCRIPT = r"""
+import importlib, importlib.util, json, os, sys
+opened = set()
+def _hook(event, args):
+    if event == "open" and isinstance(args[0], (str, bytes)):
+        opened.add(os.path.abspath(os.fsdecode(args[0])))
+sys.addaudithook(_hook)
+out, modules, pytest_args = sys.argv[1], sys.argv[2].split(","), sys.argv[3:]
+import pytest
+code = pytest.main(pytest_args)
+for name in modules:
+    try:
+        importlib.import_module(name)
+    except Exception:
+        pass
+files = set(opened)
+for module in list(sys.modules.values()):
+    path = getattr(module, "__file__", None)
+    if isinstance(path, str):
+        files.add(os.path.abspath(path))
+        if path.endswith(".py"):
+            files.add(importlib.util.cache_from_source(path))
+with open("/proc/self/maps") as maps:
+    for line in maps:
+        fields = line.split(None, 5)
+        if len(fields) == 6 and fields[5].startswith("/"):
+            files.add(fields[5].strip())
+files.update([sys.executable, os.path.realpath(sys.executable)])
+with open(out, "w") as f:
+    json.dump({"exit_code": int(code), "files": sorted(files)}, f)
+"""
 
 
-def _tree_digest(root: Path) -> tuple[str, int, int]:
-    """Digest of every entry's path, type, size, mtime and link target; total bytes, count."""
-    h = hashlib.sha256()
+def import_closure(
+    roots: Sequence[Path],
+    *,
+    cwd: Path = REPO_ROOT,
+    pytest_args: Sequence[str] = CLOSURE_PYTEST_ARGS,
+    runtime_modules: Sequence[str] = CLOSURE_RUNTIME_MODULES,
+    python: str = sys.executable,
+) -> list[Path]:
+    """Files under ``roots`` that ``python -m pytest *pytest_args`` reads, found by running it.
+
+    Parameters
+    ----------
+    roots : sequence of Path
+        Directories whose files are kept (the Python installation); files elsewhere, such as
+        the checkout's own, are dropped.
+    cwd : Path
+        Where pytest runs (the repository root).
+    pytest_args : sequence of str
+        The pytest run to trace; ``--collect-only`` imports every test module.
+    runtime_modules : sequence of str
+        Modules imported after the run as well: those the tests import only while running.
+    python : str
+        The interpreter to trace, the one the guest runs.
+
+    Returns
+    -------
+    list of Path
+        Sorted existing files and symlinks under ``roots`` (symlinks along the way to a file,
+        such as ``bin/python`` -> ``python3.11``, and their targets included).
+
+    Raises
+    ------
+    VmUnavailableError
+        If the traced run fails (pytest exit code other than 0, or no output).
+    """
+    roots = [Path(r).resolve() for r in roots]
+    with tempfile.TemporaryDirectory(prefix="vmrun-closure-") as tmp:
+        out = Path(tmp) / "closure.json"
+        cmd = [python, "-c", CLOSURE_SCRIPT, str(out), ",".join(runtime_modules), *pytest_args]
+        proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, check=False)
+        if proc.returncode != 0 or not out.exists():
+            raise VmUnavailableError(
+                f"Expected the traced run `pytest {shlex.join(pytest_args)}` in {cwd} to exit "
+                f"with 0, got {proc.returncode}:\n{proc.stdout[-2000:]}{proc.stderr[-2000:]}"
+            )
+        listed = json.loads(out.read_text())["files"]
+    kept: set[Path] = set()
+    for name in listed:
+        path = Path(name)
+        # Every symlink on the way (a venv's bin/python, lib64 -> lib) is kept with its target;
+        # the hop limit is the kernel's (ELOOP), for a cycle of links.
+        for _hop in range(SYMLINK_HOPS_MAX):
+            if not path.is_symlink():
+                break
+            if any(r == path or r in path.parents for r in roots):
+                kept.add(path)
+            path = (path.parent / os.readlink(path)).absolute()
+        else:
+            continue
+        if path.is_file() and any(r in path.parents for r in roots):
+            kept.add(Path(os.path.normpath(path)))
+    return sorted(kept)
+
+
+# What, when changed, may change the traced file list: the installation's import
+# directories (installing or removing a package changes their listing) and the checkout's
+# Python files.
+CLOSURE_SOURCE_DIRS = ("fusion", "ingest", "replay", "nearcubic", "tests")
+
+
+def _closure_fingerprint(roots: Sequence[Path]) -> str:
+    h = hashlib.sha256(f"{IMAGE_LAYOUT}\0{sys.executable}\0{roots}".encode())
+    watched = [Path(p) for p in sys.path if p and any(r in Path(p).parents for r in roots)]
+    for d in sorted({p.resolve() for p in watched if p.is_dir()}):
+        h.update(f"{d}\0{d.stat().st_mtime_ns}\n".encode())
+    for name in CLOSURE_SOURCE_DIRS:
+        for path in sorted((REPO_ROOT / name).rglob("*.py")):
+            st = path.stat()
+            h.update(f"{path}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()[:16]
+
+
+def cached_import_closure(cache_dir: Path, roots: Sequence[Path]) -> list[Path]:
+    """:func:`import_closure`, traced again only when a package or the checkout changed.
+
+    The list is kept in ``closure.json`` of the cache with a fingerprint of what it depends
+    on; the image's own digest still covers every listed file's size and mtime.
+    """
+    roots = [Path(r).resolve() for r in roots]
+    record_path = cache_dir / "closure.json"
+    fingerprint = _closure_fingerprint(roots)
+    with contextlib.suppress(OSError, ValueError, KeyError):
+        record = json.loads(record_path.read_text())
+        if record["fingerprint"] == fingerprint:
+            return [Path(f) for f in record["files"]]
+    started = time.monotonic()
+    files = import_closure(roots)
+    log(f"traced the files the suite reads: {len(files)} in {time.monotonic() - started:.1f} s")
+    partial = record_path.with_suffix(".partial")
+    partial.write_text(json.dumps({"fingerprint": fingerprint, "files": [str(f) for f in files]}))
+    partial.rename(record_path)
+    return files
+
+
+def _files_digest(files: Sequence[Path]) -> tuple[str, int]:
+    """Digest of every file's path, type, size, mtime and link target; their size in blocks."""
+    h = hashlib.sha256(IMAGE_LAYOUT.encode())
     total = 0
-    count = 0
-    for dirpath, dirnames, filenames in os.walk(root):
-        dirnames.sort()
-        for name in sorted(dirnames + filenames):
-            path = os.path.join(dirpath, name)
-            st = os.lstat(path)
-            count += 1
-            total += -(-st.st_size // IMAGE_BLOCK) * IMAGE_BLOCK + IMAGE_BLOCK
-            link = os.readlink(path) if os.path.islink(path) else ""
-            h.update(f"{path}\0{st.st_mode}\0{st.st_size}\0{st.st_mtime_ns}\0{link}\n".encode())
-    return h.hexdigest()[:16], total, count
+    for path in files:
+        st = os.lstat(path)
+        total += -(-st.st_size // IMAGE_BLOCK) * IMAGE_BLOCK + IMAGE_BLOCK
+        link = os.readlink(path) if path.is_symlink() else ""
+        h.update(f"{path}\0{st.st_mode}\0{st.st_size}\0{st.st_mtime_ns}\0{link}\n".encode())
+    return h.hexdigest()[:16], total
 
 
-def directory_image(cache_dir: Path, directory: Path) -> Path:
-    """Read-only ext4 snapshot of ``directory``, rebuilt only when the tree changed.
+def _stage(files: Sequence[Path], stage: Path) -> None:
+    """Recreate ``files`` at their absolute paths under ``stage`` (hard links where possible).
 
-    The guest reads a block device far faster than the 9p share: a stat or open over 9p is a
-    round trip through emulated virtio (milliseconds under TCG), while ext4 metadata comes in
-    whole blocks into the guest's own cache. Python's imports are thousands of stats and opens.
+    Directories on the way get the host directory's mode and times; files keep their own
+    (a hard link is the same inode), which Python's bytecode check compares with the source.
+    """
+    made: set[Path] = set()
+    for path in files:
+        for parent in reversed(path.parents):
+            if parent == Path("/") or parent in made:
+                continue
+            target = stage / parent.relative_to("/")
+            target.mkdir(exist_ok=True)
+            made.add(parent)
+        target = stage / path.relative_to("/")
+        if path.is_symlink():
+            os.symlink(os.readlink(path), target)
+            continue
+        try:
+            os.link(path, target)
+        except OSError:  # another file system, or links not allowed: a copy with its times
+            shutil.copy2(path, target)
+    for parent in sorted(made, key=lambda p: len(p.parts), reverse=True):
+        shutil.copystat(parent, stage / parent.relative_to("/"))
+
+
+def closure_image(cache_dir: Path, files: Sequence[Path]) -> Path:
+    """Read-only squashfs image of ``files`` at their absolute paths; reused while unchanged.
+
+    The guest stacks it above the 9p share of the host's ``/`` (overlayfs: the image's files
+    hide nothing, every other file still comes from the share), so a file missing here is
+    read over 9p, only more slowly. A 9p stat or open is a round trip through emulated virtio
+    (milliseconds under TCG); the image is read in whole compressed blocks into the guest's
+    own cache. Python's imports are thousands of stats and opens.
+
+    Made as ``.partial`` and renamed, under the cache lock of the caller; an image of an
+    earlier file list is deleted once the new one exists.
     """
     images = cache_dir / "images"
     images.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    digest, total, count = _tree_digest(directory)
-    stem = hashlib.sha256(str(directory).encode()).hexdigest()[:12]
-    image = images / f"{stem}-{digest}.ext4"
+    digest, total = _files_digest(files)
+    image = images / f"python-{digest}.squashfs"
     if image.exists():
         return image
-    size = int(total * IMAGE_SLACK_FACTOR) + IMAGE_SLACK_BYTES
     partial = image.with_suffix(".partial")
+    stage = images / f"python-{digest}.stage"
     partial.unlink(missing_ok=True)
-    with open(partial, "wb") as f:
-        f.truncate(size)  # sparse: only what mkfs writes takes disk space
-    mkfs = _which("mkfs.ext4") or "mkfs.ext4"
-    cmd = [mkfs, "-q", "-F", "-O", "^has_journal", "-N", str(count + 1024), "-d", str(directory)]
-    proc = subprocess.run([*cmd, str(partial)], capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        stage.mkdir()
+        _stage(files, stage)
+        cmd = [_which("mksquashfs") or "mksquashfs", str(stage), str(partial), "-noappend"]
+        cmd += ["-quiet", "-no-progress", *SQUASHFS_OPTIONS]
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            raise VmUnavailableError(f"{shlex.join(cmd)} failed: {proc.stderr[-2000:]}")
+        partial.rename(image)
+    finally:
         partial.unlink(missing_ok=True)
-        raise VmUnavailableError(f"mkfs.ext4 -d {directory} failed: {proc.stderr[-2000:]}")
-    partial.rename(image)
-    for old in images.glob(f"{stem}-*.ext4"):
+        shutil.rmtree(stage, ignore_errors=True)
+    for old in images.iterdir():
         if old != image:
-            old.unlink()
-    log(f"imaged {directory} ({count} entries) in {time.monotonic() - started:.1f} s")
+            shutil.rmtree(old) if old.is_dir() else old.unlink()
+    log(
+        f"imaged {len(files)} files ({total / 2**20:.0f} MiB) of the Python installation "
+        f"in {time.monotonic() - started:.1f} s"
+    )
     return image
 
 
@@ -810,16 +1028,16 @@ def run_in_vm(
 
     rw_tags = {f"rw{i}": d for i, d in enumerate(rw_dirs)}
     image_dirs = [Path(d).resolve() for d in image_dirs]
-    with _locked(cache_dir):
-        image_devs = {
-            f"vd{chr(ord('a') + i)}": (d, directory_image(cache_dir, d))
-            for i, d in enumerate(image_dirs)
-        }
+    images = []
+    if image_dirs:
+        with _locked(cache_dir):
+            images.append(closure_image(cache_dir, cached_import_closure(cache_dir, image_dirs)))
+    image_devs = [f"vd{chr(ord('a') + i)}=squashfs" for i in range(len(images))]
     (run_dir / "guest.conf").write_text(
         f"IO_PATH={shlex.quote(str(run_dir))}\n"
         f"WORK_DIR={shlex.quote(str(cwd))}\n"
         f"RW_MOUNTS={shlex.quote(' '.join(f'{t}={d}' for t, d in rw_tags.items()))}\n"
-        f"IMAGES={shlex.quote(' '.join(f'{dev}={d}' for dev, (d, _) in image_devs.items()))}\n"
+        f"IMAGES={shlex.quote(' '.join(image_devs))}\n"
     )
     env = _guest_env({})
     script = [f"cd -- {shlex.quote(str(cwd))} || exit {EXIT_VM_FAILURE}"]
@@ -851,7 +1069,7 @@ def run_in_vm(
         "-virtfs",
         f"local,path={_qemu_path_arg(run_dir)},mount_tag=vmio,security_model=none,multidevs=remap",
     ]  # fmt: skip
-    for _dev, (_d, img) in image_devs.items():
+    for img in images:
         qemu += [
             "-drive",
             f"file={_qemu_path_arg(img)},if=virtio,format=raw,readonly=on,cache=unsafe",
@@ -958,15 +1176,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="append",
         default=None,
         type=Path,
-        help="give the guest DIR as a fast read-only ext4 snapshot instead of over 9p "
+        help="snapshot the files of DIR that the socketcan suite reads (a fast read-only "
+        "squashfs layer above the 9p share) "
         "(repeatable; default: this Python's prefix)",
     )
     parser.add_argument(
         "--no-image",
         action="store_true",
         default=bool(os.environ.get(NO_IMAGE_ENV)),
-        help="read everything over 9p: no snapshot of the Python installation in the cache "
-        f"(as large as that installation), slower imports (env {NO_IMAGE_ENV}=1)",
+        help="read everything over 9p: no snapshot of the Python files in the cache, "
+        f"slower imports (env {NO_IMAGE_ENV}=1)",
     )
     parser.add_argument("--clean", action="store_true", help="delete the cache directory and exit")
     parser.add_argument(
