@@ -16,6 +16,7 @@ import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from fusion import OrientationSamples, RateSamples
+from ingest import schema
 from replay.synth import (
     PROFILES,
     TRUTH_COLUMNS,
@@ -402,13 +403,29 @@ def test_truth_csv_round_trip_is_exact(tmp_path):
     truth = drive.sample(100.0)
     path = tmp_path / "truth.csv"
     write_truth_csv(path, truth)
-    assert path.read_text().splitlines()[0] == ",".join(TRUTH_COLUMNS)
+    header = path.read_text().splitlines()[0]
+    assert header == ",".join(TRUTH_COLUMNS)
+    # The output schema's names, quaternion scalar last: a truth and a `smooth -o` estimate
+    # share their columns.
+    rates = [f"omega_body_{c}_dps" for c in "xyz"] + [f"alpha_body_{c}_dps2" for c in "xyz"]
+    assert header == ",".join(["t_s", "qx", "qy", "qz", "qw", *rates])
+    names = schema.column_names()
+    assert [n for n in names if n in TRUTH_COLUMNS] == list(TRUTH_COLUMNS)
     back = read_truth_csv(path)
-    # 17 significant digits round-trip every double exactly; only the quaternion columns may
-    # move by 1 ulp, because scipy renormalises quaternions on construction.
-    table, table_back = truth_table(truth), truth_table(back)
-    np.testing.assert_array_equal(table_back[:, [0, *range(5, 11)]], table[:, [0, *range(5, 11)]])
-    np.testing.assert_allclose(table_back[:, 1:5], table[:, 1:5], rtol=0, atol=3e-16)
+    # 17 significant digits round-trip every double exactly: times to the bit; quaternions
+    # to 1 ulp, because scipy renormalises on construction; ω, α to a few ulp, from the
+    # rad -> degree -> rad conversion (a rounded product each way).
+    np.testing.assert_array_equal(back.times, truth.times)
+    np.testing.assert_allclose(back.rotations.as_quat(), truth.rotations.as_quat(), atol=3e-16)
+    for got, want in (
+        (back.angular_velocity, truth.angular_velocity),
+        (back.angular_acceleration, truth.angular_acceleration),
+    ):
+        np.testing.assert_allclose(got, want, rtol=4 * np.finfo(float).eps, atol=0)
+    table = np.loadtxt(path, delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(truth_table(truth), table)
+    np.testing.assert_allclose(table[:, 5:8], np.degrees(truth.angular_velocity), rtol=1e-15)
+    np.testing.assert_array_equal(table[:, 1:5], truth.rotations.as_quat())  # scalar last
     assert len(back) == 501
 
 
@@ -424,9 +441,37 @@ def test_truth_csv_column_order_from_a_hand_written_file():
 
 def test_truth_csv_rejects_a_wrong_header(tmp_path):
     path = tmp_path / "bad.csv"
-    path.write_text("t,qx,qy,qz,qw,wx,wy,wz,ax,ay,az\n0,0,0,0,1,0,0,0,0,0,0\n")
-    with pytest.raises(ValueError, match="header"):
+    path.write_text("time_s,a,b,c,d,wx,wy,wz,ax,ay,az\n0,0,0,0,1,0,0,0,0,0,0\n")
+    with pytest.raises(ValueError, match=r"header of truth file .* t_s,qx,qy,qz,qw"):
         read_truth_csv(path)
     path.write_text(",".join(TRUTH_COLUMNS) + "\n0,2,0,0,0,0,0,0,0,0,0\n")
     with pytest.raises(ValueError, match="unit quaternions"):
         read_truth_csv(path)
+    # Attitude alone (an AprilTag truth.csv, say) is a truth, but not one of TruthSamples.
+    path.write_text("t_s,qx,qy,qz,qw\n0,0,0,0,1\n")
+    with pytest.raises(ValueError, match=r"angular velocity and acceleration columns \(omega_"):
+        read_truth_csv(path)
+
+
+def test_truth_csv_reads_either_quaternion_order_by_header(tmp_path):
+    """The older scalar-first layout (rad/s) and the schema's scalar-last one, with columns in
+    any order, give the same truth."""
+    truth = make_drive(1.0, seed=81).sample(50.0)
+    new = tmp_path / "new.csv"
+    write_truth_csv(new, truth)
+    table = np.loadtxt(new, delimiter=",", skiprows=1)
+    rad = np.radians(table[:, 5:])
+    old = tmp_path / "old.csv"
+    with old.open("w") as f:
+        f.write("t,qw,qx,qy,qz,wx,wy,wz,ax,ay,az\n")
+        np.savetxt(f, np.column_stack([table[:, [0, 4, 1, 2, 3]], rad]), "%.17g", ",")
+    shuffled = tmp_path / "shuffled.csv"
+    order = [4, 0, 3, 2, 1, *range(5, 11)]
+    with shuffled.open("w") as f:
+        f.write(",".join(TRUTH_COLUMNS[i] for i in order) + "\n")
+        np.savetxt(f, table[:, order], "%.17g", ",")
+    for path in (old, shuffled):
+        back = read_truth_csv(path)
+        np.testing.assert_array_equal(back.times, truth.times)
+        np.testing.assert_allclose(back.rotations.as_quat(), truth.rotations.as_quat(), atol=3e-16)
+        np.testing.assert_allclose(back.angular_velocity, truth.angular_velocity, rtol=1e-14)

@@ -85,12 +85,22 @@ def test_documentation_lists_every_column():
 # --- truth files ------------------------------------------------------------------------------
 
 
-def test_old_truth_files_read_in_either_quaternion_order():
-    synth = schema.read_truth(ROOT / "recordings" / "city_30s_truth.csv")  # t,qw,qx,qy,qz
+def test_old_truth_files_read_in_either_quaternion_order(tmp_path):
+    synth = schema.read_truth(ROOT / "recordings" / "city_30s_truth.csv")  # t_s,qx,..,qw
     raw = np.loadtxt(ROOT / "recordings" / "city_30s_truth.csv", delimiter=",", skiprows=1)
     # scipy renormalises: equal to the last bit or two (1e-15)
-    np.testing.assert_allclose(synth.rotations.as_quat()[:, 3], raw[:, 1], atol=1e-15)
-    assert synth.angular_velocity is not None and "synthetic" in synth.layout
+    np.testing.assert_allclose(synth.rotations.as_quat(), raw[:, 1:5], atol=1e-15)
+    assert synth.angular_velocity is not None and synth.layout == "nearcubic schema"
+    # The same truth in the older synthetic layout (t, qw, qx, qy, qz, rad/s): scalar first.
+    old = tmp_path / "old.csv"
+    with old.open("w") as f:
+        f.write("t,qw,qx,qy,qz,wx,wy,wz,ax,ay,az\n")
+        np.savetxt(f, np.column_stack([raw[:, [0, 4, 1, 2, 3]], np.radians(raw[:, 5:])]),
+                   "%.17g", ",")  # fmt: skip
+    back = schema.read_truth(old)
+    assert "synthetic" in back.layout
+    np.testing.assert_allclose(back.rotations.as_quat(), synth.rotations.as_quat(), atol=1e-15)
+    np.testing.assert_allclose(back.angular_velocity, synth.angular_velocity, rtol=1e-14)
     tag = schema.read_truth(ROOT / "recordings" / "apriltag" / "truth.csv")  # time,qx,..,qw
     raw = np.loadtxt(ROOT / "recordings" / "apriltag" / "truth.csv", delimiter=",", skiprows=1)
     np.testing.assert_allclose(tag.rotations.as_quat(), raw[:, 1:5], atol=1e-15)
