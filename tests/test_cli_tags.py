@@ -10,6 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from test_cli_golden import check_error, check_golden, run_cli
 
+from ingest import schema
 from nearcubic import pipeline
 
 APRILTAG = Path(__file__).resolve().parents[1] / "recordings" / "apriltag"
@@ -27,7 +28,12 @@ def test_tags_csv_and_log_agree(workdir, capsys):
     code, out, err = run_cli(capsys, "tags", "tags.avi", "--config", "camera.toml", "-o", "s.csv")
     assert code == 0, err
     check_golden("tags_csv.txt", out)
+    header = Path("s.csv").read_text().splitlines()[0].split(",")
+    assert header[:5] == ["t_s", "qx", "qy", "qz", "qw"]  # ingest.schema's names, scalar last
     table = np.loadtxt("s.csv", delimiter=",", skiprows=1, ndmin=2)
+    as_truth = schema.read_truth("s.csv")
+    assert as_truth.layout == "nearcubic schema"
+    np.testing.assert_array_equal(as_truth.times, table[:, 0])
     code, out, err = run_cli(capsys, "tags", "tags.avi", "--config", "camera.toml", "-o", "c.log")
     assert code == 0, err
     decoded = pipeline.decode_logs(["c.log"], pipeline.message_set())
@@ -35,7 +41,7 @@ def test_tags_csv_and_log_agree(workdir, capsys):
     cam = decoded.orientations["camera"]
     assert len(cam) == table.shape[0] > 0
     np.testing.assert_allclose(cam.times, table[:, 0], atol=1e-6)  # candump stores 1 µs
-    csv_rot = Rotation.from_quat(table[:, 1:5], scalar_first=True)
+    csv_rot = Rotation.from_quat(table[:, 1:5])
     err_deg = np.degrees((csv_rot.inv() * cam.rotations).magnitude())
     # 16-bit quaternion components (resolution 3.05e-5): angle error ≤ 2·√3·1.5e-5 rad ≈ 0.003°
     assert err_deg.max() < 0.005

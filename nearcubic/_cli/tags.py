@@ -16,14 +16,15 @@ from .synth import check_log_suffix
 #: Suffixes read as video with ``cv2.VideoCapture``; anything else is an image, folder or glob.
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg")
 
-#: Columns of the samples CSV: time, vehicle → world quaternion (scalar first, like the truth
-#: CSV), then the per-sample diagnostics of `ingest.apriltag.TagAttitudes`.
+#: Columns of the samples CSV: time and vehicle → world quaternion (scalar last) named as in
+#: ``ingest.schema`` (so the file also reads as a truth), then the per-sample diagnostics of
+#: `ingest.apriltag.TagAttitudes`.
 SAMPLE_COLUMNS = (
-    "t",
-    "qw",
+    "t_s",
     "qx",
     "qy",
     "qz",
+    "qw",
     "tag_id",
     "frame",
     "sigma_deg",
@@ -124,8 +125,7 @@ def write_samples_csv(path: Path, tags) -> None:
     table = np.column_stack(
         [
             tags.times,
-            q[:, 3],
-            q[:, :3],
+            q,
             tags.tag_ids,
             tags.frame_indices,
             np.degrees(tags.sigmas),
