@@ -1,0 +1,117 @@
+"""The README's "Smoother settings in physical terms" table says what the code does.
+
+Each row names a setting of :class:`fusion.AttitudeSmoother`, its command-line option and its
+default; the defaults and the numbers derived from them in the text (20 Hz knot resolution,
+1.33x work from the overlap, 0.57 deg/s gyro sigma) are checked against the smoother's own
+configuration and ``nearcubic smooth --help``, so a changed default cannot leave the guide
+behind.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import fusion
+
+REPO = Path(__file__).resolve().parents[1]
+SECTION = "### Smoother settings in physical terms"
+
+
+def _rows() -> dict[str, tuple[list[str], str, str]]:
+    """Setting name -> (CLI options, default cell, meaning cell) of the table."""
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    start = text.index(SECTION)
+    body = text[start : text.index("\n#", start + len(SECTION))]
+    rows = {}
+    for line in body.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 3 or not cells[0].startswith("`"):
+            continue
+        names = re.findall(r"^`(\w+)`|, `(\w+)`", cells[0])
+        options = re.findall(r"`(--[\w-]+)", cells[0])
+        for name in (a or b for a, b in names):
+            rows[name] = (options, cells[1], cells[2])
+    return rows
+
+
+ROWS = _rows()
+CONFIG = fusion.AttitudeSmoother().config
+
+
+def _number(cell: str, index: int = 0) -> float:
+    return float(re.findall(r"[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?", cell)[index])
+
+
+def test_the_table_covers_every_setting_of_the_constructor():
+    params = set(inspect.signature(fusion.AttitudeSmoother.__init__).parameters) - {"self"}
+    assert params <= set(ROWS), f"settings without a row: {sorted(params - set(ROWS))}"
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [
+        ("window", CONFIG.window),
+        ("overlap", CONFIG.overlap),
+        ("knot_spacing", CONFIG.knot_spacing),
+        ("max_gap", CONFIG.max_gap),
+        ("gyro_noise", CONFIG.gyro_noise),
+        ("gyro_bias_random_walk", CONFIG.gyro_model.bias_random_walk),
+    ],
+)
+def test_numeric_defaults_match_the_smoother(name, value):
+    assert _number(ROWS[name][1]) == value, ROWS[name][1]
+
+
+def test_other_defaults_match_the_smoother():
+    assert _number(ROWS["gyro_bias_initial"][1], 1) == CONFIG.gyro_model.bias_initial
+    assert ROWS["smoothing"][1] == f'`"{CONFIG.smoothing}"`'
+    assert ROWS["penalty"][1] == f'`"{CONFIG.penalty}"`'
+    robust, scale = ROWS["robust_scale"][1].split(",")
+    assert robust.strip().lower() == CONFIG.robust and float(scale) == CONFIG.robust_scale
+    assert ROWS["estimate_bias"][1] == "on" and CONFIG.estimate_bias
+    assert ROWS["track_level"][1] == "on" and CONFIG.track_level
+    stream_lag = inspect.signature(fusion.AttitudeSmoother.stream).parameters["lag"].default
+    assert ROWS["lag"][1] == f"`{stream_lag}`"
+    # "imu 0.2°, camera 1° (in rad)": the per-source σ, in degrees in the table.
+    sigma_deg = {
+        k: float(v) for k, v in re.findall(r"(\w+) ([\d.]+)°", ROWS["orientation_noise"][1])
+    }
+    assert sigma_deg == {k: round(math.degrees(v), 9) for k, v in CONFIG.orientation_noise.items()}
+
+
+def test_numbers_derived_from_the_defaults_in_the_text():
+    # gyro σ in °/s, as printed beside the rad/s default
+    assert math.isclose(
+        _number(ROWS["gyro_noise"][1], 1), math.degrees(CONFIG.gyro_noise), abs_tol=0.005
+    )
+    # knot spacing → the fastest motion represented, 1 / (2 · spacing)
+    fastest = re.search(r"= (\d+) Hz", ROWS["knot_spacing"][2])
+    assert float(fastest.group(1)) == 1 / (2 * CONFIG.knot_spacing)
+    # overlap → how often each sample is solved, window / (window − overlap)
+    work = re.search(r"([\d.]+)× at the defaults", ROWS["overlap"][2])
+    assert math.isclose(
+        float(work.group(1)), CONFIG.window / (CONFIG.window - CONFIG.overlap), abs_tol=0.005
+    )
+
+
+def test_every_option_in_the_table_is_an_option_of_smooth():
+    env = dict(os.environ, PYTHONPATH=str(REPO), COLUMNS="200")
+    proc = subprocess.run(
+        [sys.executable, "-m", "nearcubic", "smooth", "--help"],
+        capture_output=True, text=True, env=env, cwd=REPO, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    options = sorted({o for opts, _, _ in ROWS.values() for o in opts})
+    assert options, "the table names no command-line option"
+    missing = [
+        o for o in options if not re.search(rf"(?<![\w-]){re.escape(o)}(?![\w-])", proc.stdout)
+    ]
+    assert not missing, f"options in the README's table that smooth does not have: {missing}"
