@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ingest import schema
+
 __all__ = [
     "COLUMN_ALIASES",
     "UNIT_SUFFIXES",
@@ -259,6 +261,10 @@ def _read_parquet(path: Path) -> tuple[list[str], np.ndarray]:
 def read_table(path: str | os.PathLike) -> Trace:
     """Read an estimate or truth table by column names into a :class:`Trace` (SI units).
 
+    A CSV in nearcubic's output schema (``t_s`` with ``qx…qw`` or ``roll_deg…``) is read
+    through :func:`ingest.schema.read_truth` (its errors included); other tables through
+    :data:`COLUMN_ALIASES`.
+
     Accepted: a quaternion (``qx qy qz qw`` in any order, or aliases) or roll/pitch/yaw
     (ZYX Euler angles, e.g. ``roll_deg``); optional body ω, α, their σ, a track id.
     Unknown columns are ignored. ``#`` comment lines and a units row under the header are
@@ -291,7 +297,20 @@ def read_table(path: str | os.PathLike) -> Trace:
     t = cols[("t", False)]
     quat = vec([f"q{c}" for c in "xyzw"])
     euler = vec(["yaw", "pitch", "roll"])
-    if quat is not None:
+    omega, alpha = vec([f"w{c}" for c in _AXES]), vec([f"a{c}" for c in _AXES])
+    names = {n.strip() for n in header}
+    if (
+        p.suffix.lower() == ".csv"
+        and "t_s" in names
+        and ({"qx", "qy", "qz", "qw"} <= names or set(schema.EULER_COLUMNS) <= names)
+    ):
+        # A CSV in the output schema (what smooth -o and synth --truth write): time, attitude,
+        # ω and α come from the schema's own reader, so every file nearcubic writes is read
+        # one way; σ and track columns still come from the names above.
+        truth = schema.read_truth(p)
+        t, rotations = truth.times, truth.rotations
+        omega, alpha = truth.angular_velocity, truth.angular_acceleration
+    elif quat is not None:
         rotations = Rotation.from_quat(quat) if t.size else Rotation.identity(0)
     elif euler is not None:
         rotations = Rotation.from_euler("ZYX", euler) if t.size else Rotation.identity(0)
@@ -307,8 +326,8 @@ def read_table(path: str | os.PathLike) -> Trace:
     return Trace(
         times=t,
         rotations=rotations,
-        omega=vec([f"w{c}" for c in _AXES]),
-        alpha=vec([f"a{c}" for c in _AXES]),
+        omega=omega,
+        alpha=alpha,
         sigma_attitude=sigma_att,
         sigma_omega=vec([f"w{c}" for c in _AXES], sigma=True),
         sigma_alpha=vec([f"a{c}" for c in _AXES], sigma=True),

@@ -4,12 +4,14 @@ labels and legends are inspected (Agg canvas, no display), and the files checked
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from matplotlib.collections import PolyCollection
 from scipy.spatial.transform import Rotation
 
+from ingest import schema
 from nearcubic import pipeline, plot
 from nearcubic.__main__ import main
 
@@ -266,3 +268,18 @@ def test_reads_the_unit_labelled_schema_with_sigma(tmp_path):
     assert plot.sigma_columns(["sigma_wx", "sigma_wy", "sigma_wz", "sigma_qx"]) == {
         "omega": (["sigma_wx", "sigma_wy", "sigma_wz"], [1.0, 1.0, 1.0])
     }
+
+
+def test_files_in_the_schema_are_read_by_ingest_schemas_reader(tmp_path):
+    """One reader for what nearcubic writes: a schema CSV (the bundled synth truth here) gives
+    the same attitude and rates as `ingest.schema.read_truth`, and its errors."""
+    truth_csv = Path(__file__).resolve().parents[1] / "recordings" / "city_30s_truth.csv"
+    tr, ref = plot.read_table(truth_csv), schema.read_truth(truth_csv)
+    np.testing.assert_array_equal(tr.times, ref.times)
+    np.testing.assert_array_equal(tr.rotations.as_quat(), ref.rotations.as_quat())
+    np.testing.assert_array_equal(tr.omega, ref.angular_velocity)
+    np.testing.assert_array_equal(tr.alpha, ref.angular_acceleration)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t_s,qx,qy,qz,qw\n0,0,0,0,1\n0.1,0,0,0,2\n")
+    with pytest.raises(ValueError, match=r"unit quaternions in truth file .* on line 3"):
+        plot.read_table(bad)
