@@ -1,10 +1,11 @@
-"""The README's "Smoother settings in physical terms" table says what the code does.
+"""The README's reference tables say what the code does.
 
-Each row names a setting of :class:`fusion.AttitudeSmoother`, its command-line option and its
-default; the defaults and the numbers derived from them in the text (20 Hz knot resolution,
-1.33x work from the overlap, 0.57 deg/s gyro sigma) are checked against the smoother's own
-configuration and ``nearcubic smooth --help``, so a changed default cannot leave the guide
-behind.
+"Output schema": every column of ``ingest.schema.COLUMNS`` has a row with its unit and frame,
+and no row names a column the schema lacks. "Smoother settings in physical terms": each row
+names a setting of :class:`fusion.AttitudeSmoother`, its command-line option and its default;
+the defaults and the numbers derived from them in the text (20 Hz knot resolution, 1.33x work
+from the overlap, 0.57 deg/s gyro sigma) are checked against the smoother's own configuration
+and ``nearcubic smooth --help``, so a changed default cannot leave the guide behind.
 """
 
 from __future__ import annotations
@@ -20,21 +21,55 @@ from pathlib import Path
 import pytest
 
 import fusion
+from ingest import schema
 
 REPO = Path(__file__).resolve().parents[1]
 SECTION = "### Smoother settings in physical terms"
+SCHEMA_SECTION = "### Output schema"
+
+
+def _table(section: str, n_cells: int) -> list[list[str]]:
+    """Cells of the rows of the first table under `section` whose first cell is code."""
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    start = text.index(section)
+    body = text[start : text.index("\n#", start + len(section))]
+    rows = []
+    for line in body.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == n_cells and cells[0].startswith("`"):
+            rows.append(cells)
+    return rows
+
+
+def _expand(cell: str) -> list[str]:
+    """Column names of a first cell: ``a, b`` lists and ``{x,y,z}`` groups expanded."""
+    names = []
+    for code in re.findall(r"`([^`]+)`", cell):
+        for name in (n.strip() for n in code.split(", ")):
+            group = re.search(r"\{([^}]+)\}", name)
+            parts = group.group(1).split(",") if group else [""]
+            names += [name.replace(group.group(0), p) if group else name for p in parts]
+    return names
+
+
+def test_output_schema_table_lists_every_column_with_unit_and_frame():
+    documented = {}
+    for cells in _table(SCHEMA_SECTION, 4):
+        for name in _expand(cells[0]):
+            documented[name] = (cells[1], cells[2])
+    by_name = {c.name: c for c in schema.COLUMNS}
+    assert sorted(set(by_name) - set(documented)) == [], "schema columns without a README row"
+    assert sorted(set(documented) - set(by_name)) == [], "README rows of no schema column"
+    for name, (unit, frame) in documented.items():
+        col = by_name[name]
+        assert unit == (col.unit or "–"), (name, unit, col.unit)
+        assert frame.replace(" ", "") == (col.frame or "–").replace(" ", ""), (name, frame)
 
 
 def _rows() -> dict[str, tuple[list[str], str, str]]:
-    """Setting name -> (CLI options, default cell, meaning cell) of the table."""
-    text = (REPO / "README.md").read_text(encoding="utf-8")
-    start = text.index(SECTION)
-    body = text[start : text.index("\n#", start + len(SECTION))]
+    """Setting name -> (CLI options, default cell, meaning cell) of the settings table."""
     rows = {}
-    for line in body.splitlines():
-        cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if len(cells) != 3 or not cells[0].startswith("`"):
-            continue
+    for cells in _table(SECTION, 3):
         names = re.findall(r"^`(\w+)`|, `(\w+)`", cells[0])
         options = re.findall(r"`(--[\w-]+)", cells[0])
         for name in (a or b for a, b in names):
