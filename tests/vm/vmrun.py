@@ -1030,8 +1030,14 @@ def run_in_vm(
     image_dirs = [Path(d).resolve() for d in image_dirs]
     images = []
     if image_dirs:
-        with _locked(cache_dir):
-            images.append(closure_image(cache_dir, cached_import_closure(cache_dir, image_dirs)))
+        # Without the snapshot the guest reads the same files over 9p: slower, not wrong, so
+        # a failed trace (the checkout's tests do not collect, say) does not stop the run.
+        try:
+            with _locked(cache_dir):
+                files = cached_import_closure(cache_dir, image_dirs)
+                images.append(closure_image(cache_dir, files))
+        except VmUnavailableError as error:
+            log(f"no Python snapshot, the guest reads it over 9p: {error}")
     image_devs = [f"vd{chr(ord('a') + i)}=squashfs" for i in range(len(images))]
     (run_dir / "guest.conf").write_text(
         f"IO_PATH={shlex.quote(str(run_dir))}\n"
