@@ -16,7 +16,8 @@
   (command line: ``nearcubic render-tags``).
 
 Those five (``synth``, ``live``, ``validate``, ``accuracy``, ``render_tags``) are public
-namespaces you import by name (``render_tags`` needs OpenCV); every other module is private (``_name.py``), what it offers re-exported here.
+namespaces you import by name (``render_tags`` needs OpenCV); every other module is private
+(``_name.py``), what it offers re-exported here.
 """
 
 from . import synth

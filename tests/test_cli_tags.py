@@ -32,6 +32,9 @@ def test_tags_csv_and_log_agree(workdir, capsys):
     assert header == list(pipeline.TAG_SAMPLE_COLUMNS)
     assert header[:5] == [schema.TIME_COLUMN, *schema.QUATERNION_COLUMNS]
     table = np.loadtxt("s.csv", delimiter=",", skiprows=1, ndmin=2)
+    as_truth = schema.read_truth("s.csv")
+    assert as_truth.layout == "nearcubic schema"
+    np.testing.assert_array_equal(as_truth.times, table[:, 0])
     code, out, err = run_cli(capsys, "tags", "tags.avi", "--config", "camera.toml", "-o", "c.log")
     assert code == 0, err
     decoded = pipeline.decode_logs(["c.log"], pipeline.message_set())
