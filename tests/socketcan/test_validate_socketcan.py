@@ -34,7 +34,7 @@ VM_SPEED = 0.5
 VM_THRESHOLDS = Thresholds(latency_margin_s=3.0)
 
 #: Growth of the peak latency, first to second half of the drive, of a pipeline that keeps up
-#: (reported, not asserted: wall-clock). Largest growth expected from the first to the second half of the drive.
+#: (reported, not asserted: wall-clock).
 #: Latency is a sawtooth (window down to window − block step, plus the solve) whose peak each
 #: half contains; a pipeline that keeps up has equal peaks (± the solve-time jitter of up to
 #: ~0.9 s under TCG), one that falls behind at the 0.75 busy fraction we measured under load
