@@ -29,11 +29,14 @@ __all__ = [
     "nearly_cubic_fit",
     "nearly_cubic_moments",
     "offset_coordinates",
+    "qlog_components",
+    "qmul_components",
 ]
 
 
 @njit(cache=True)
-def _qmul(px, py, pz, pw, qx, qy, qz, qw):
+def qmul_components(px, py, pz, pw, qx, qy, qz, qw):
+    """Hamilton product p ⊗ q of two quaternions given by components (scalar last)."""
     return (
         pw * qx + px * qw + py * qz - pz * qy,
         pw * qy - px * qz + py * qw + pz * qx,
@@ -42,13 +45,13 @@ def _qmul(px, py, pz, pw, qx, qy, qz, qw):
     )
 
 
-#: Below this |q_xyz| / q_w, `_qlog` replaces atan2 by its series (to r⁸: the first neglected
+#: Below this |q_xyz| / q_w, `qlog_components` replaces atan2 by its series (to r⁸: the first neglected
 #: term r¹⁰/11 < 1e-21 relative), the common case of small steps and residuals.
 QLOG_SERIES = 0.01
 
 
 @njit(cache=True)
-def _qlog(x, y, z, w):
+def qlog_components(x, y, z, w):
     """Rotation vector of a unit quaternion, as `qlog` (angle/|q_xyz| → 2/q_w near 0)."""
     if w < 0.0:
         x, y, z, w = -x, -y, -z, -w
@@ -83,11 +86,11 @@ def accumulated_rate(t, quat):
     stt = 0.0
     for i in range(n):
         if i > 0:
-            rx, ry, rz, rw = _qmul(
+            rx, ry, rz, rw = qmul_components(
                 -quat[i - 1, 0], -quat[i - 1, 1], -quat[i - 1, 2], quat[i - 1, 3],
                 quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
             )  # fmt: skip
-            dx, dy, dz = _qlog(rx, ry, rz, rw)
+            dx, dy, dz = qlog_components(rx, ry, rz, rw)
             cx += dx
             cy += dy
             cz += dz
@@ -135,9 +138,9 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
         sh = sin_half * inv_omega if omega > 0.0 else 0.5 * si
         # exp(−s r) = (−sin(ωs/2) r/ω, cos(ωs/2))
         ex, ey, ez, ew = -sh * rate[0], -sh * rate[1], -sh * rate[2], cos_half
-        y = _qmul(cx, cy, cz, cw, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
-        yx, yy, yz, yw = _qmul(y[0], y[1], y[2], y[3], ex, ey, ez, ew)
-        wx, wy, wz = _qlog(yx, yy, yz, yw)
+        y = qmul_components(cx, cy, cz, cw, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
+        yx, yy, yz, yw = qmul_components(y[0], y[1], y[2], y[3], ex, ey, ez, ew)
+        wx, wy, wz = qlog_components(yx, yy, yz, yw)
         if theta < series_threshold:
             t2 = theta * theta
             p = 0.5 - t2 * ((1 / 24) - t2 * ((1 / 720) - t2 * (1 / 40320)))
@@ -178,9 +181,9 @@ def _offset_into(i, t, quat, t_ref, start, rate, omega, inv_omega, frame, margin
     half = 0.5 * si * omega
     sn, c = math.sin(half), math.cos(half)
     sh = sn * inv_omega if omega > 0.0 else 0.5 * si
-    g = _qmul(start[0], start[1], start[2], start[3], sh * rate[0], sh * rate[1],
+    g = qmul_components(start[0], start[1], start[2], start[3], sh * rate[0], sh * rate[1],
               sh * rate[2], c)  # fmt: skip
-    rx, ry, rz, rw = _qmul(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
+    rx, ry, rz, rw = qmul_components(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
                            quat[i, 3])  # fmt: skip
     norm_xyz = math.sqrt(rx * rx + ry * ry + rz * rz)
     if abs(rw) < margin:
@@ -503,7 +506,7 @@ def evaluate_attitude(
     omega = 2.0 * a
     inv_omega = 1.0 / omega if omega > 0.0 else 0.0
     # start ⊗ (r̂, 0)
-    ux, uy, uz, uw = _qmul(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
+    ux, uy, uz, uw = qmul_components(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
                            rate[1] * inv_omega, rate[2] * inv_omega, 0.0)  # fmt: skip
     i, last = 0, -1
     h = inv_h = h2 = x = sx = cx = inv_sin = inv_den = s_theta_i = c_theta_i = 0.0
@@ -583,7 +586,7 @@ def evaluate_attitude(
         gz = ct * start[2] + st * uz
         gw = ct * start[3] + st * uw
         # γ ⊗ cay(V) = (γ + γ ⊗ (V/2, 0)) / √(1 + |V|²/4)
-        px, py, pz, pw = _qmul(gx, gy, gz, gw, 0.5 * vx, 0.5 * vy, 0.5 * vz, 0.0)
+        px, py, pz, pw = qmul_components(gx, gy, gz, gw, 0.5 * vx, 0.5 * vy, 0.5 * vz, 0.0)
         out[p, 0] = (gx + px) * inv
         out[p, 1] = (gy + py) * inv
         out[p, 2] = (gz + pz) * inv
@@ -619,7 +622,7 @@ def evaluate_rates(
     out = np.empty((times.size, 3))
     omega = 2.0 * a
     inv_omega = 1.0 / omega if omega > 0.0 else 0.0
-    ux, uy, uz, uw = _qmul(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
+    ux, uy, uz, uw = qmul_components(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
                            rate[1] * inv_omega, rate[2] * inv_omega, 0.0)  # fmt: skip
     i, last = 0, -1
     h = inv_h = h2 = x = sx = cx = inv_sin = inv_den_c = s_theta_i = c_theta_i = 0.0
@@ -742,7 +745,7 @@ def evaluate_rates(
             gy = ct * start[1] + st * uy
             gz = ct * start[2] + st * uz
             gw = ct * start[3] + st * uw
-            xx, xy, xz, xw = _qmul(gx, gy, gz, gw, qx, qy, qz, qw)
+            xx, xy, xz, xw = qmul_components(gx, gy, gz, gw, qx, qy, qz, qw)
             tx = 2.0 * (xy * oz - xz * oy)
             ty = 2.0 * (xz * ox - xx * oz)
             tz = 2.0 * (xx * oy - xy * ox)

@@ -53,6 +53,7 @@ from scipy.spatial.transform import Rotation
 from .._geodesic import Geodesic
 from .._quat import cross, qangle, qapply_inv, qconj, qexp, qlog, qmul
 from .._spline import NearlyCubicSpline, curve_from_offset, frame_coordinates
+from . import _block_kernels as kernels
 from ._posterior import selected_inverse
 
 __all__ = [
@@ -357,13 +358,19 @@ def _log_relative(c: np.ndarray, blk: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 def _fit_geodesics(
-    t: np.ndarray, q: np.ndarray, w: np.ndarray, blk: np.ndarray, t_ref: np.ndarray
+    t: np.ndarray,
+    q: np.ndarray,
+    w: np.ndarray,
+    blk: np.ndarray,
+    t_ref: np.ndarray,
+    compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Weighted least-squares geodesics of all blocks: centres (B, 4) and rates (B, 3).
 
     `Geodesic.fit`'s chart iteration with per-sample weights, per block: φ_i = log(C⁻¹x_i),
     weighted line φ_i ≈ c + (t_i − t_ref) r, move C to C·exp(c), until c vanishes (a block
     that has converged is frozen). Zero weights exclude samples; each block needs one live.
+    `compiled`: the chart sums of a pass in one kernel (`_block_kernels`), else numpy.
     """
     n = t_ref.size
     s = t - t_ref[blk]
@@ -380,12 +387,16 @@ def _fit_geodesics(
     rate = np.zeros((n, 3))
     live = np.ones(n, dtype=bool)
     ws = w * s_c
-    e = slice(None)  # entries of the live blocks (frozen blocks' sums are not needed)
+    e = np.arange(t.size)  # entries of the live blocks (frozen blocks' sums are not needed)
     for _ in range(GEODESIC_PASSES):
-        be = blk[e]
-        phi = _log_relative(centre, be, q[e])
-        phi_mean = _segsum(w[e, None] * phi, be, n) / wsum[:, None]
-        r = np.where((ss > 0)[:, None], _segsum(ws[e, None] * phi, be, n), 0.0)
+        if compiled:
+            phi_sum, r_sum = kernels.geodesic_chart_sums(centre, blk, q, w, ws, e, n)
+        else:
+            be = blk[e]
+            phi = _log_relative(centre, be, q[e])
+            phi_sum, r_sum = _segsum(w[e, None] * phi, be, n), _segsum(ws[e, None] * phi, be, n)
+        phi_mean = phi_sum / wsum[:, None]
+        r = np.where((ss > 0)[:, None], r_sum, 0.0)
         r /= ss_safe[:, None]
         intercept = phi_mean - s_mean[:, None] * r
         moved = qmul(centre, qexp(intercept))
@@ -572,7 +583,7 @@ def _snap_band(layout: _Layout, h: np.ndarray, use: np.ndarray) -> np.ndarray:
 class _GyroEntries:
     """The chunk's gyro entries (a sample in two overlapping blocks is two entries), (G, ·).
 
-    times, weight : t_j and 1/σ_g²; geodesic : each entry's block geodesic (`_EntryGeodesic`);
+    times, weight : t_j and 1/σ_g²; omega : each entry's block geodesic rate |r|;
     basis, dbasis : B-spline weights b_r(u_j) and derivatives d_r(u_j)/h (G, 4); coef0 : first
     coefficient of the entry's interval; a : the block's normal-plane turn rate ω/2;
     target : measured rates in frame coordinates minus ω e₁ (G, 3); rhs_index : flat rhs
@@ -581,13 +592,13 @@ class _GyroEntries:
 
     times: np.ndarray
     weight: np.ndarray
-    geodesic: _EntryGeodesic
+    omega: np.ndarray
     basis: np.ndarray
     dbasis: np.ndarray
     coef0: np.ndarray
     a: np.ndarray
     target: np.ndarray
-    rhs_index: np.ndarray
+    rhs_index: np.ndarray | None  # None in the compiled path
     cos_theta: np.ndarray | None = None
     sin_theta: np.ndarray | None = None
 
@@ -662,7 +673,9 @@ def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.n
     return [np.einsum("mr,mrc->mc", b, c) for b in bases]
 
 
-def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) -> list[BlockFit]:
+def fit_blocks(
+    buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings, compiled: bool = True
+) -> list[BlockFit]:
     """Solve a chunk of blocks at once (see the module docstring for the problem).
 
     Parameters
@@ -673,6 +686,9 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         Blocks in any order; each is divided into ceil((end − start)/knot_spacing) equal
         knot intervals starting at its `start`.
     cfg : SolverSettings
+    compiled : bool
+        Run the per-sample passes in the compiled kernels of `_block_kernels` (default);
+        False runs the numpy implementation, their test oracle (equal to ~1e-15 relative).
 
     Returns
     -------
@@ -696,9 +712,15 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
 
     # Geodesics; samples beyond OUTLIER_GATE of the first fit are excluded and the fit redone
     # (only in blocks that keep some live weight).
-    centre, rate = _fit_geodesics(t, quat, w0, blk, t_ref)
+    centre, rate = _fit_geodesics(t, quat, w0, blk, t_ref, compiled)
 
-    def distances(centre: np.ndarray, rate: np.ndarray, e: np.ndarray | slice = slice(None)):
+    def distances(centre: np.ndarray, rate: np.ndarray, e: np.ndarray | None = None):
+        if compiled:
+            out = np.empty(t.size)
+            e = np.arange(t.size) if e is None else e
+            kernels.geodesic_distance(t, quat, blk, centre, rate, t_ref, e, out)
+            return out[e]
+        e = slice(None) if e is None else e
         b = blk[e]
         g = qmul(centre[b], qexp((t[e] - t_ref[b])[:, None] * rate[b]))
         return qangle(qmul(qconj(g), quat[e]))
@@ -714,7 +736,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
             e = np.flatnonzero(redo[blk])
             sub_blk = (np.cumsum(redo) - 1)[blk[e]]
             w_e = np.where(gated[e], 0.0, w0[e])
-            c2, r2 = _fit_geodesics(t[e], quat[e], w_e, sub_blk, t_ref[redo])
+            c2, r2 = _fit_geodesics(t[e], quat[e], w_e, sub_blk, t_ref[redo], compiled)
             centre[redo], rate[redo] = c2, r2
             dist[e] = distances(centre, rate, e)
             gated = (dist > OUTLIER_GATE) & keeps_live[blk]
@@ -731,19 +753,27 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         turn = np.column_stack([np.sin(half), np.zeros((tt.size, 2)), np.cos(half)])
         return _EntryGeodesic(t_ref[bb], omega[bb], qmul(c_conj[bb], turn))
 
-    geo_o = entry_geodesic(t, blk)
-    data_c = qmul(qmul(qconj(p_quat[blk]), quat), p_quat[blk])  # samples in the block frame
-    rel = qmul(qconj(geo_o.quat(t)), data_c)
-    rel[gated] = (0.0, 0.0, 0.0, 1.0)  # gated samples: chart value unused (weight 0)
-    rel *= np.where(rel[:, 3:] < 0, -1.0, 1.0)
-    f = frame_coordinates(geo_o, t, 2.0 * rel[:, :3] / rel[:, 3:])
+    def data_in_frame(sel: np.ndarray | slice) -> np.ndarray:
+        """Samples `sel` in their block frame, Pᵀ x P."""
+        pq = p_quat[blk[sel]]
+        return qmul(qmul(qconj(pq), quat[sel]), pq)
+
+    if compiled:
+        f = kernels.chart_coordinates(t, quat, blk, t_ref, omega, p_quat, c_conj, gated)
+    else:
+        geo_o = entry_geodesic(t, blk)
+        rel = qmul(qconj(geo_o.quat(t)), data_in_frame(slice(None)))
+        rel[gated] = (0.0, 0.0, 0.0, 1.0)  # gated samples: chart value unused (weight 0)
+        rel *= np.where(rel[:, 3:] < 0, -1.0, 1.0)
+        f = frame_coordinates(geo_o, t, 2.0 * rel[:, :3] / rel[:, 3:])
     xo = (t - start[blk]) / h[blk]
     j_o = np.clip(np.floor(xo).astype(np.intp), 0, n_int[blk] - 1)
     u_o = xo - j_o
     b_o = _basis(u_o)[0]
     gi_o = lay.istart[blk] + j_o
     cb_o = lay.cstart[blk] + j_o
-    rhs_idx_o = (3 * (cb_o[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
+    if not compiled:
+        rhs_idx_o = (3 * (cb_o[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
 
     # Gyro entries.
     gpos, gblk = _segments(np.array([s.g0 for s in specs]), np.array([s.g1 for s in specs]))
@@ -770,7 +800,6 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     if gpos.size:
         tg = buf.gyro_t[gpos]
         wg = np.full(tg.size, 1.0 / cfg.gyro_sigma**2)
-        geo_g = entry_geodesic(tg, gblk)
         xg = (tg - start[gblk]) / h[gblk]
         j_g = np.clip(np.floor(xg).astype(np.intp), 0, n_int[gblk] - 1)
         u_g = xg - j_g
@@ -779,9 +808,12 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         gi_g = lay.istart[gblk] + j_g
         cb_g = lay.cstart[gblk] + j_g
         ag = a[gblk]
-        w_meas = qapply_inv(p_quat[gblk], buf.gyro_w[gpos])  # Pᵀ ω_meas
-        g_meas = frame_coordinates(geo_g, tg, w_meas)
-        g_meas[:, 0] -= omega[gblk]
+        if compiled:
+            g_meas, cs, sn = kernels.gyro_targets(tg, buf.gyro_w[gpos], gblk, t_ref, omega, p_quat)
+        else:
+            w_meas = qapply_inv(p_quat[gblk], buf.gyro_w[gpos])  # Pᵀ ω_meas
+            g_meas = frame_coordinates(entry_geodesic(tg, gblk), tg, w_meas)
+            g_meas[:, 0] -= omega[gblk]
         hi_ = h[lay.int_blk][:, None]  # d_g carries 1/h; the polynomial grams do not
         gdd = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _D_POLY, _D_POLY) / hi_**2
         gbb = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _B_POLY, _B_POLY)
@@ -793,12 +825,15 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         diag = gdd + ai * ai * gbb
         cross_t = cross_g.reshape(-1, 4, 4).transpose(0, 2, 1).reshape(-1, 16)
         items += [(gdd, 0, 0), (diag, 1, 1), (diag, 2, 2), (cross_g, 1, 2), (cross_t, 2, 1)]
-        rhs_idx_g = (3 * (cb_g[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
-        gyro = _GyroEntries(tg, wg, geo_g, b_g, d_g, cb_g, ag, g_meas, rhs_idx_g)
+        rhs_idx_g = None
+        if not compiled:
+            rhs_idx_g = (3 * (cb_g[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
+        gyro = _GyroEntries(tg, wg, omega[gblk], b_g, d_g, cb_g, ag, g_meas, rhs_idx_g)
         if with_bias:
             # ∂r/∂b = M_j = R₁(θ_j)ᵀ; border row (r, c) = Σ_j w_j (∂r_j/∂coef_{r,c})ᵀ M_j.
-            theta = ag * (tg - t_ref[gblk])
-            cs, sn = np.cos(theta), np.sin(theta)
+            if not compiled:
+                theta = ag * (tg - t_ref[gblk])
+                cs, sn = np.cos(theta), np.sin(theta)
             # M = [[1, 0, 0], [0, c, −s], [0, s, c]]: of the 3×3 (comp, k) entries per basis
             # function only five are non-zero, two of them twice (up to sign).
             wc, wsn = wg * cs, wg * sn
@@ -823,12 +858,15 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         border_1, border_23 = border[rows_1, 0], border[rows_23, 1:]
 
     # Per-entry products that do not change between IRLS iterations.
-    bf_o = (b_o[:, :, None] * f[:, None, :]).reshape(-1, 12)  # b_r(u_i) f_i,c
+    if compiled:
+        base_1, base_23 = lay.split(base)  # the orientation terms are added per iteration
+    else:
+        bf_o = (b_o[:, :, None] * f[:, None, :]).reshape(-1, 12)  # b_r(u_i) f_i,c
     if gyro is not None:
         wd_g = wg[:, None] * d_g
         wab_g = (wg * ag)[:, None] * b_g
-        if border is not None:
-            cs_g, sn_g = gyro.cos_theta, gyro.sin_theta
+        if border is not None or compiled:
+            cs_g, sn_g = cs, sn
 
     def gyro_rhs(g: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Gyro terms of the rhs (n,) and bias rhs (B, 3) for targets g (G, 3) (linear in g).
@@ -836,6 +874,11 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         Row (r, c): w (d_r g_c + a b_r τ_c) with τ = (0, g₃, −g₂); bias row: w Mᵀ g,
         M = R₁(θ)ᵀ. The measured part is computed once, the correction part per iteration.
         """
+        if compiled:
+            rhs, rhs_b = kernels.gyro_rhs(
+                g, wd_g, wab_g, cb_g, wg, cs_g, sn_g, gblk, lay.n, nb, border is not None
+            )
+            return rhs, (rhs_b if border is not None else None)
         vals = wd_g[:, :, None] * g[:, None, :]
         vals[:, :, 1] += wab_g * g[:, None, 2]
         vals[:, :, 2] -= wab_g * g[:, None, 1]
@@ -856,9 +899,16 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
 
         `correction` (G, 3) is subtracted from the gyro targets (None: no correction yet).
         """
-        goo = _interval_gram(gi_o, lay.n_int_total, u_o, w, _B_POLY, _B_POLY)
-        ab = base + lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])
-        rhs = np.bincount(rhs_idx_o, (w[:, None] * bf_o).ravel(), minlength=lay.n)
+        if compiled:
+            band_1, band_23, rhs = base_1.copy(), base_23.copy(), np.zeros(lay.n)
+            kernels.orientation_bands(
+                band_1, band_23, rhs, BANDWIDTH_1, BANDWIDTH_23, cb_o, b_o, w, f
+            )
+        else:
+            goo = _interval_gram(gi_o, lay.n_int_total, u_o, w, _B_POLY, _B_POLY)
+            ab = base + lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])
+            band_1, band_23 = lay.split(ab)
+            rhs = np.bincount(rhs_idx_o, (w[:, None] * bf_o).ravel(), minlength=lay.n)
         rhs_bias = None
         if gyro is not None:
             rhs += rhs_meas
@@ -868,7 +918,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 rhs -= rhs_c
                 if rhs_bias_c is not None:
                     rhs_bias = rhs_bias - rhs_bias_c
-        return _System(*lay.split(ab), rhs, rhs_bias)
+        return _System(band_1, band_23, rhs, rhs_bias)
 
     factors: dict = {}  # the last solve's factors (S = 1), for the posterior covariance
 
@@ -973,28 +1023,32 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     def chart_residual(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """|z(t_i) − f_i|/σ_i: the Cayley-chart residual, for IRLS weights (it equals the
         manifold residual to O(|V|²) relative, 0.2 % at |V| = 0.1 rad)."""
+        if compiled:
+            return kernels.chart_residual(coef, sel, cb_o, b_o, f, sigma)
         z = _gather_z(coef, cb_o[sel], b_o[sel])[0]
         return np.linalg.norm(z - f[sel], axis=1) / sigma[sel]
 
-    def orientation_residual(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
+    def orientation_residual(coef: np.ndarray) -> np.ndarray:
         """d(x(t_i), sample_i)/σ_i on the manifold.
 
         x = γ'·cay(R₁z) and the sample is γ'·cay(R₁f), so conjugating by γ'R₁ (which keeps
         angles) leaves cay(z)⁻¹·cay(f) ∝ ((f − z)/2 − z × f/4, 1 + z·f/4): no quaternions
         of γ, and no cancellation in f − z. Gated samples (f unset) take the general path.
+        Every sample (N,).
         """
-        z = _gather_z(coef, cb_o[sel], b_o[sel])[0]
-        fs = f[sel]
-        vec = 0.5 * (fs - z) - 0.25 * cross(z, fs)
-        scalar = 1.0 + 0.25 * np.einsum("ij,ij->i", z, fs)
-        angle = 2.0 * np.arctan2(np.linalg.norm(vec, axis=1), np.abs(scalar))
-        far = np.flatnonzero(gated[sel])
+        if compiled:
+            out = kernels.orientation_residual(coef, cb_o, b_o, f, sigma)
+        else:
+            z = _gather_z(coef, cb_o, b_o)[0]
+            vec = 0.5 * (f - z) - 0.25 * cross(z, f)
+            scalar = 1.0 + 0.25 * np.einsum("ij,ij->i", z, f)
+            out = 2.0 * np.arctan2(np.linalg.norm(vec, axis=1), np.abs(scalar)) / sigma
+        far = np.flatnonzero(gated)
         if far.size:
-            sub = sel[far]
-            zf = [z[far]]
-            q = curve_from_offset(geo_o.subset(sub), t[sub], zf)[0]
-            angle[far] = qangle(qmul(qconj(q), data_c[sub]))
-        return angle / sigma[sel]
+            zf = _gather_z(coef, cb_o[far], b_o[far])
+            q = curve_from_offset(entry_geodesic(t[far], blk[far]), t[far], zf)[0]
+            out[far] = qangle(qmul(qconj(q), data_in_frame(far))) / sigma[far]
+        return out
 
     def gyro_correction(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """(ω_exact − ω_lin) of the current estimate at gyro entries, frame coordinates.
@@ -1010,7 +1064,10 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         Both are O(|z|²): no trigonometry, and no cancellation against ω e₁ (the results
         agree with the general formula to 1e-17 rad/s).
         """
-        geo_g, b_g, d_g, cb_g, ag = gyro.geodesic, gyro.basis, gyro.dbasis, gyro.coef0, gyro.a
+        b_g, d_g, cb_g, ag = gyro.basis, gyro.dbasis, gyro.coef0, gyro.a
+        if compiled:
+            kernels.gyro_correction(coef, sel, cb_g, b_g, d_g, ag, gyro.omega, correction)
+            return correction[sel]
         z, z1 = _gather_z(coef, cb_g[sel], b_g[sel], d_g[sel])
         p, q, r = z[:, 0], z[:, 1], z[:, 2]
         a_s = ag[sel]
@@ -1019,7 +1076,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         w1[:, 2] -= a_s * q
         zz = p * p + q * q + r * r
         inv_n = 1.0 / (1.0 + 0.25 * zz)
-        om = geo_g.omega[sel] * inv_n
+        om = gyro.omega[sel] * inv_n
         zw = cross(z, w1)
         out = -(0.5 * zw + (0.25 * zz)[:, None] * w1) * inv_n[:, None]
         out[:, 0] -= 0.5 * om * (q * q + r * r)
@@ -1062,7 +1119,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
         # its own (same coefficients; only the factors are kept).
         solve(system, lam[None])
     knot_cov = _knot_covariance(factors, lay, n_int, h)
-    resid = orientation_residual(coef, np.arange(t.size))
+    resid = orientation_residual(coef)
     outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
     # µ over the samples kept as data: a flagged outlier says nothing about the geodesic.
     mu = np.full(nb, -np.inf)

@@ -1,0 +1,260 @@
+"""Compiled (numba) per-sample kernels of the block solve (`fusion.smoother._block`).
+
+Each kernel fuses a chain of numpy passes of `fit_blocks` over the chunk's orientation or gyro
+entries into one loop without temporaries: the geodesic chart sums, the distances to the
+geodesics, the Cayley-chart coordinates of the samples and the gyro targets, the orientation
+grams written straight into the two split bands, the gyro right-hand side, the gyro
+re-linearisation and the residuals. Everything per block or per coefficient (λ grid, banded
+factorisations, Schur border) stays numpy/LAPACK in `_block`.
+
+The numpy path of `fit_blocks` (``compiled=False``) is the oracle:
+``tests/test_block_kernels.py`` asserts both paths agree to 1e-12 relative. Quaternions are
+scalar last. Sums run over the entries in buffer order, as `np.bincount` does.
+``cache=True``: machine code is cached on disk (see `fusion._kernels`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .._kernels import qlog_components, qmul_components
+
+__all__ = [
+    "chart_coordinates",
+    "chart_residual",
+    "geodesic_chart_sums",
+    "geodesic_distance",
+    "gyro_correction",
+    "gyro_rhs",
+    "gyro_targets",
+    "orientation_bands",
+    "orientation_residual",
+]
+
+
+@njit(cache=True)
+def geodesic_chart_sums(centre, blk, quat, w, ws, entries, n_blocks):
+    """Σ w φ and Σ w s_c φ per block over `entries`, φ = log(centre[blk]⁻¹ q), each (B, 3).
+
+    The pass of `_block._fit_geodesics` (`_log_relative` and two segment sums) fused.
+    """
+    phi_sum = np.zeros((n_blocks, 3))
+    r_sum = np.zeros((n_blocks, 3))
+    for e in entries:
+        b = blk[e]
+        x, y, z, wq = qmul_components(
+            -centre[b, 0], -centre[b, 1], -centre[b, 2], centre[b, 3],
+            quat[e, 0], quat[e, 1], quat[e, 2], quat[e, 3],
+        )  # fmt: skip
+        px, py, pz = qlog_components(x, y, z, wq)
+        we, wse = w[e], ws[e]
+        phi_sum[b, 0] += we * px
+        phi_sum[b, 1] += we * py
+        phi_sum[b, 2] += we * pz
+        r_sum[b, 0] += wse * px
+        r_sum[b, 1] += wse * py
+        r_sum[b, 2] += wse * pz
+    return phi_sum, r_sum
+
+
+@njit(cache=True)
+def geodesic_distance(t, quat, blk, centre, rate, t_ref, entries, out):
+    """out[e] = angle(γ_b(t_e)⁻¹ q_e), γ_b(t) = centre_b · exp((t − t_ref_b) rate_b)."""
+    for e in entries:
+        b = blk[e]
+        s = t[e] - t_ref[b]
+        vx, vy, vz = s * rate[b, 0], s * rate[b, 1], s * rate[b, 2]
+        angle = math.sqrt(vx * vx + vy * vy + vz * vz)
+        k = 0.5 if angle == 0.0 else math.sin(0.5 * angle) / angle
+        gx, gy, gz, gw = qmul_components(
+            centre[b, 0], centre[b, 1], centre[b, 2], centre[b, 3],
+            k * vx, k * vy, k * vz, math.cos(0.5 * angle),
+        )  # fmt: skip
+        x, y, z, wq = qmul_components(
+            -gx, -gy, -gz, gw, quat[e, 0], quat[e, 1], quat[e, 2], quat[e, 3]
+        )
+        out[e] = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(wq))
+
+
+@njit(cache=True)
+def _conjugate_by(p, q):
+    """p̄ ⊗ q ⊗ p of one quaternion q (4 components) by p (4,)."""
+    x, y, z, w = qmul_components(-p[0], -p[1], -p[2], p[3], q[0], q[1], q[2], q[3])
+    return qmul_components(x, y, z, w, p[0], p[1], p[2], p[3])
+
+
+@njit(cache=True)
+def chart_coordinates(t, quat, blk, t_ref, omega, p_quat, c_conj, gated):
+    """Frame coordinates f (N, 3) of the samples in their block's Cayley chart.
+
+    As `fit_blocks`: the sample in the block frame Pᵀ x P, relative to the geodesic
+    γ'(t) = c' ⊗ (sin θ, 0, 0, cos θ) with θ = ω (t − t_ref)/2, Cayley coordinates 2 q_xyz/q_w
+    of the relative quaternion (sign fixed to q_w ≥ 0) turned by R₁(θ)ᵀ. Gated samples: 0.
+    """
+    n = t.size
+    f = np.zeros((n, 3))
+    for i in range(n):
+        if gated[i]:
+            continue
+        b = blk[i]
+        th = 0.5 * (t[i] - t_ref[b]) * omega[b]
+        s, c = math.sin(th), math.cos(th)
+        gx, gy, gz, gw = qmul_components(
+            c_conj[b, 0], c_conj[b, 1], c_conj[b, 2], c_conj[b, 3], s, 0.0, 0.0, c
+        )
+        dx, dy, dz, dw = _conjugate_by(p_quat[b], quat[i])
+        x, y, z, w = qmul_components(-gx, -gy, -gz, gw, dx, dy, dz, dw)
+        k = 2.0 / w  # the sign of w cancels in q_xyz / q_w
+        vx, vy, vz = k * x, k * y, k * z
+        f[i, 0] = vx
+        f[i, 1] = c * vy - s * vz
+        f[i, 2] = s * vy + c * vz
+    return f
+
+
+@njit(cache=True)
+def gyro_targets(tg, rates, gblk, t_ref, omega, p_quat):
+    """Gyro targets g = R₁(θ)ᵀ Pᵀ ω_meas − ω e₁ (G, 3) and cos θ, sin θ (G,) of the border,
+    θ = ω (t − t_ref)/2 (`fit_blocks`'s `g_meas`, `cos_theta`, `sin_theta`)."""
+    n = tg.size
+    g = np.empty((n, 3))
+    cs = np.empty(n)
+    sn = np.empty(n)
+    for j in range(n):
+        b = gblk[j]
+        ux, uy, uz, uw = -p_quat[b, 0], -p_quat[b, 1], -p_quat[b, 2], p_quat[b, 3]
+        vx, vy, vz = rates[j, 0], rates[j, 1], rates[j, 2]
+        # q̄ v q with q = P (u = −q_xyz): v + w t + u × t, t = 2 u × v
+        tx = 2.0 * (uy * vz - uz * vy)
+        ty = 2.0 * (uz * vx - ux * vz)
+        tz = 2.0 * (ux * vy - uy * vx)
+        wx = vx + uw * tx + (uy * tz - uz * ty)
+        wy = vy + uw * ty + (uz * tx - ux * tz)
+        wz = vz + uw * tz + (ux * ty - uy * tx)
+        th = 0.5 * omega[b] * (tg[j] - t_ref[b])
+        c, s = math.cos(th), math.sin(th)
+        g[j, 0] = wx - omega[b]
+        g[j, 1] = c * wy - s * wz
+        g[j, 2] = s * wy + c * wz
+        cs[j], sn[j] = c, s
+    return g, cs, sn
+
+
+@njit(cache=True)
+def orientation_bands(band_1, band_23, rhs, bw_1, bw_23, cb, basis, w, f):
+    """Add the orientation terms Σ w_i b_r b_q (every component) to the split upper bands and
+    Σ w_i b_r f_i,c to the interleaved rhs, in place (one pass over the entries).
+
+    band_1 (bw_1 + 1, K) is z₁ (row k), band_23 (bw_23 + 1, 2K) is (z₂, z₃) interleaved (rows
+    2k, 2k + 1), rhs (3K,) row 3k + c; entry (i ≤ j) at [bw + i − j, j] (upper storage).
+    """
+    for i in range(w.size):
+        wi = w[i]
+        k0 = cb[i]
+        for r in range(4):
+            wb = wi * basis[i, r]
+            row = 3 * (k0 + r)
+            rhs[row] += wb * f[i, 0]
+            rhs[row + 1] += wb * f[i, 1]
+            rhs[row + 2] += wb * f[i, 2]
+            for q in range(r, 4):
+                v = wb * basis[i, q]
+                col = k0 + q
+                band_1[bw_1 + r - q, col] += v
+                band_23[bw_23 + 2 * (r - q), 2 * col] += v
+                band_23[bw_23 + 2 * (r - q), 2 * col + 1] += v
+
+
+@njit(cache=True)
+def gyro_rhs(g, wd, wab, cb, wg, cs, sn, gblk, n, n_blocks, with_bias):
+    """Gyro terms of the rhs (n,) and the bias rhs (B, 3) for targets g (G, 3), linear in g.
+
+    Row (r, c): w (d_r g_c + a b_r τ_c), τ = (0, g₃, −g₂) (`wd` = w d, `wab` = w a b, (G, 4));
+    bias row: w Mᵀ g, M = R₁(θ)ᵀ (`_block.fit_blocks`'s `gyro_rhs`).
+    """
+    rhs = np.zeros(n)
+    rhs_bias = np.zeros((n_blocks, 3))
+    for j in range(wg.size):
+        g0, g1, g2 = g[j, 0], g[j, 1], g[j, 2]
+        k0 = cb[j]
+        for r in range(4):
+            row = 3 * (k0 + r)
+            d = wd[j, r]
+            ab = wab[j, r]
+            rhs[row] += d * g0
+            rhs[row + 1] += d * g1 + ab * g2
+            rhs[row + 2] += d * g2 - ab * g1
+        if with_bias:
+            b = gblk[j]
+            c, s = cs[j], sn[j]
+            rhs_bias[b, 0] += wg[j] * g0
+            rhs_bias[b, 1] += wg[j] * (c * g1 + s * g2)
+            rhs_bias[b, 2] += wg[j] * (c * g2 - s * g1)
+    return rhs, rhs_bias
+
+
+@njit(cache=True)
+def _z_at(coef, k0, basis, i):
+    """Σ_r basis[i, r] coef[k0 + r] (3 components)."""
+    z0 = z1 = z2 = 0.0
+    for r in range(4):
+        br = basis[i, r]
+        z0 += br * coef[k0 + r, 0]
+        z1 += br * coef[k0 + r, 1]
+        z2 += br * coef[k0 + r, 2]
+    return z0, z1, z2
+
+
+@njit(cache=True)
+def gyro_correction(coef, entries, cb, basis, dbasis, a, omega, out):
+    """out[j] = ω_exact − ω_lin of the current estimate at gyro entries j (frame coordinates),
+    the closed form of `_block.fit_blocks`'s `gyro_correction` (O(|z|²), no trigonometry)."""
+    for j in entries:
+        p, q, r = _z_at(coef, cb[j], basis, j)
+        w0, w1, w2 = _z_at(coef, cb[j], dbasis, j)
+        aj = a[j]
+        w1 += aj * r
+        w2 -= aj * q
+        zz = p * p + q * q + r * r
+        inv_n = 1.0 / (1.0 + 0.25 * zz)
+        om = omega[j] * inv_n
+        # z × w₁
+        c0 = q * w2 - r * w1
+        c1 = r * w0 - p * w2
+        c2 = p * w1 - q * w0
+        h = 0.25 * zz
+        out[j, 0] = -(0.5 * c0 + h * w0) * inv_n - 0.5 * om * (q * q + r * r)
+        out[j, 1] = -(0.5 * c1 + h * w1) * inv_n + om * (0.5 * p * q + h * r)
+        out[j, 2] = -(0.5 * c2 + h * w2) * inv_n + om * (0.5 * p * r - h * q)
+
+
+@njit(cache=True)
+def chart_residual(coef, entries, cb, basis, f, sigma):
+    """|z(t_i) − f_i| / σ_i at `entries` (M,): the Cayley-chart residual of the IRLS weights."""
+    out = np.empty(entries.size)
+    for m in range(entries.size):
+        i = entries[m]
+        z0, z1, z2 = _z_at(coef, cb[i], basis, i)
+        d0, d1, d2 = z0 - f[i, 0], z1 - f[i, 1], z2 - f[i, 2]
+        out[m] = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) / sigma[i]
+    return out
+
+
+@njit(cache=True)
+def orientation_residual(coef, cb, basis, f, sigma):
+    """d(x(t_i), sample_i)/σ_i (N,) via cay(z)⁻¹·cay(f) ∝ ((f − z)/2 − z × f/4, 1 + z·f/4)
+    (`_block.fit_blocks`'s `orientation_residual`; gated samples are the caller's)."""
+    n = sigma.size
+    out = np.empty(n)
+    for i in range(n):
+        z0, z1, z2 = _z_at(coef, cb[i], basis, i)
+        f0, f1, f2 = f[i, 0], f[i, 1], f[i, 2]
+        v0 = 0.5 * (f0 - z0) - 0.25 * (z1 * f2 - z2 * f1)
+        v1 = 0.5 * (f1 - z1) - 0.25 * (z2 * f0 - z0 * f2)
+        v2 = 0.5 * (f2 - z2) - 0.25 * (z0 * f1 - z1 * f0)
+        scalar = 1.0 + 0.25 * (z0 * f0 + z1 * f1 + z2 * f2)
+        out[i] = 2.0 * math.atan2(math.sqrt(v0 * v0 + v1 * v1 + v2 * v2), abs(scalar)) / sigma[i]
+    return out
