@@ -667,6 +667,50 @@ def _knot_covariance(factors: dict, lay: _Layout, n_int: np.ndarray, h: np.ndarr
     return out
 
 
+def _knot_sigma_chunk(
+    coef: np.ndarray,
+    lay: _Layout,
+    start: np.ndarray,
+    h: np.ndarray,
+    knot_cov: np.ndarray,
+    frames: np.ndarray,
+    entry_geodesic,
+) -> np.ndarray:
+    """`BlockFit.set_knot_sigma` for every block of a chunk at once, (Σ_b (K_b + 1), 6).
+
+    The same forward differences, evaluated in each block's parallel frame (x' = Pᵀ x P,
+    `entry_geodesic`) where all blocks share one `curve_from_offset` call, and carried back:
+    the attitude error log(x₀⁻¹ x) and the body rate are vectors that conjugation by P turns
+    by P, so J = diag(P, P) J'. Agrees with the per-block path to the rounding of the
+    differences (~1e-16 / SIGMA_JACOBIAN_STEP ≈ 1e-9 relative in J).
+    """
+    nk = lay.n_int + 1
+    kb = np.repeat(np.arange(nk.size), nk)
+    m = np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
+    j = np.minimum(m, lay.n_int[kb] - 1)
+    b, d, _ = _basis((m - j).astype(float))
+    z, z1 = _gather_z(coef, lay.cstart[kb] + j, b, d / h[kb][:, None])
+    t = start[kb] + h[kb] * m  # the knots, as `BlockFit.set_knot_sigma`
+    n = t.size
+    zz = np.tile(np.concatenate([z, z1], axis=1), (7, 1))
+    eps = SIGMA_JACOBIAN_STEP
+    for i in range(6):
+        zz[(i + 1) * n : (i + 2) * n, i] += eps
+    tt, kk = np.tile(t, 7), np.tile(kb, 7)
+    q, w = curve_from_offset(entry_geodesic(tt, kk), tt, [zz[:, :3], zz[:, 3:]])
+    q0, w0 = q[:n], w[:n]
+    jac = np.empty((n, 6, 6))
+    for i in range(6):
+        sl = slice((i + 1) * n, (i + 2) * n)
+        jac[:, :3, i] = qlog(qmul(qconj(q0), q[sl])) / eps
+        jac[:, 3:, i] = (w[sl] - w0) / eps
+    pk = frames[kb]
+    jac[:, :3] = np.einsum("nij,njk->nik", pk, jac[:, :3])
+    jac[:, 3:] = np.einsum("nij,njk->nik", pk, jac[:, 3:])
+    var = np.einsum("nij,njk,nik->ni", jac, knot_cov, jac)
+    return np.sqrt(np.maximum(var, 0.0))
+
+
 def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.ndarray]:
     """Σ_r basis[:, r] coef[cb + r] for each basis (M, 4): list of (M, 3)."""
     c = np.take(coef, cb[:, None] + np.arange(4), axis=0)  # (M, 4, 3); 2× fancy indexing
@@ -1158,9 +1202,14 @@ def fit_blocks(
     # motion): its σ is at least the RMS angle of its residuals (a per-sample quality flag).
     n_flag = np.bincount(blk, outlier, minlength=nb)
     angle2 = np.bincount(blk, (resid * sigma) ** 2, minlength=nb)
+    if compiled:
+        knot_sigma = _knot_sigma_chunk(coef, lay, start, h, knot_cov, frames, entry_geodesic)
     for b, fit in enumerate(fits):
         k0 = lay.cstart[b] - 2 * b  # the chunk's knot arrays hold K_b + 1 entries per block
-        fit.set_knot_sigma(knot_cov[k0 : k0 + n_int[b] + 1])
+        if compiled:
+            fit.knot_sigma = knot_sigma[k0 : k0 + n_int[b] + 1]
+        else:
+            fit.set_knot_sigma(knot_cov[k0 : k0 + n_int[b] + 1])
         if n_o[b] and n_flag[b] > FAILED_BLOCK_FRACTION * n_o[b]:
             floor = np.sqrt(angle2[b] / n_o[b] / 3.0)  # per axis
             fit.knot_sigma[:, :3] = np.maximum(fit.knot_sigma[:, :3], floor)

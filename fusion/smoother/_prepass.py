@@ -157,7 +157,9 @@ def prepare(
     q = np.concatenate([p[1] for p in parts])
     cont = np.concatenate([np.full(p[0].size, p[2]) for p in parts])
     pos = np.concatenate([np.arange(p[0].size) for p in parts])
-    src = np.array([names.index(orientations[c].source) for c in cont], dtype=np.int64)
+    src = np.concatenate(
+        [np.full(p[0].size, names.index(orientations[p[2]].source), np.int64) for p in parts]
+    )
     order = np.lexsort((src, t))
     t, q, cont, pos, src = t[order], q[order], cont[order], pos[order], src[order]
     # Duplicates (equal time and source) are one sample to the model, as to the engine
