@@ -45,8 +45,8 @@ def qmul_components(px, py, pz, pw, qx, qy, qz, qw):
     )
 
 
-#: Below this |q_xyz| / q_w, `qlog_components` replaces atan2 by its series (to r⁸: the first neglected
-#: term r¹⁰/11 < 1e-21 relative), the common case of small steps and residuals.
+#: Below this |q_xyz| / q_w, `qlog_components` replaces atan2 by its series (to r⁸: the
+#: first neglected term r¹⁰/11 < 1e-21 relative), the common case of small steps and residuals.
 QLOG_SERIES = 0.01
 
 

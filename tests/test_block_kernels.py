@@ -85,7 +85,8 @@ def specs_for(buf, edges):
     out = []
     for start, end in edges:
         i0, i1 = np.searchsorted(buf.t, start, "left"), np.searchsorted(buf.t, end, "right")
-        g0, g1 = np.searchsorted(buf.gyro_t, start, "left"), np.searchsorted(buf.gyro_t, end, "right")
+        g0 = np.searchsorted(buf.gyro_t, start, "left")
+        g1 = np.searchsorted(buf.gyro_t, end, "right")
         out.append(BlockSpec(start, end, int(i0), int(i1), int(g0), int(g1)))
     return out
 
