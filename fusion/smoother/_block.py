@@ -232,10 +232,16 @@ class BlockFit:
     #: (`set_knot_sigma`, from `_knot_covariance`)
     knot_sigma: np.ndarray = field(repr=False)
     outlier: np.ndarray = field(repr=False)  # (N,) bool, flagged samples
-    gated: np.ndarray = field(repr=False)  # (N,) bool, beyond OUTLIER_GATE (weight 0)
-    index: np.ndarray = field(repr=False)  # (N,) sample ids
-    source: np.ndarray = field(repr=False)  # (N,) source index of the samples
-    sample_t: np.ndarray = field(repr=False)  # (N,) sample times
+    # Per-sample data the engine needs while it splits blocks and counts outliers; None after
+    # `release_samples` (the result keeps only `outlier`: 1 byte per sample, not 26).
+    gated: np.ndarray | None = field(repr=False)  # (N,) bool, beyond OUTLIER_GATE (weight 0)
+    index: np.ndarray | None = field(repr=False)  # (N,) sample ids
+    source: np.ndarray | None = field(repr=False)  # (N,) source index of the samples
+    sample_t: np.ndarray | None = field(repr=False)  # (N,) sample times
+
+    def release_samples(self) -> None:
+        """Drop the per-sample ids, sources, times and gate flags (counted already)."""
+        self.gated = self.index = self.source = self.sample_t = None
 
     def z(self, t: np.ndarray, max_order: int = 2) -> list[np.ndarray]:
         """z and derivatives at `t` (M,), each (M, 3)."""

@@ -505,6 +505,8 @@ class Engine:
             for fit in fits:
                 track.blocks.append(fit)
                 self._count_outliers(fit)
+                if isinstance(fit, BlockFit):
+                    fit.release_samples()  # the result holds what it returns
         self.queue = []
 
     def _count_outliers(self, fit: BlockFit) -> None:

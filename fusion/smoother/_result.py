@@ -192,19 +192,26 @@ class SmootherResult:
         outlier_ids = (
             np.unique(np.concatenate(engine.outlier_ids)) if engine.outlier_ids else np.empty(0)
         )
-        self._samples: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        # The input containers themselves (references, no copy) and the flagged ids: the
+        # merged per-source samples of `residuals` are built when asked for, so the result
+        # holds what it returns and no copy of its input.
+        self._orientations = list(orientations)
+        self._outlier_ids = outlier_ids
+
+    def _source_samples(self, source: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Times, quaternions and outlier flags of one source, sorted, duplicates merged."""
         offset = 0
-        per_source: dict[str, list] = {}
-        for o in orientations:
-            ids = offset + np.arange(len(o), dtype=np.int64)
+        parts = []
+        for o in self._orientations:
+            if o.source == source:
+                ids = offset + np.arange(len(o), dtype=np.int64)
+                parts.append((o.times, o.rotations.as_quat(), ids))
             offset += len(o)
-            per_source.setdefault(o.source, []).append((o.times, o.rotations.as_quat(), ids))
-        for source, parts in per_source.items():
-            t = np.concatenate([p[0] for p in parts])
-            q = np.concatenate([p[1] for p in parts])
-            ids = np.concatenate([p[2] for p in parts])
-            t, q, _, ids, _ = sort_merge(t, q, np.zeros(t.size, np.int64), ids, True)
-            self._samples[source] = (t, q, np.isin(ids, outlier_ids))
+        t = np.concatenate([p[0] for p in parts])
+        q = np.concatenate([p[1] for p in parts])
+        ids = np.concatenate([p[2] for p in parts])
+        t, q, _, ids, _ = sort_merge(t, q, np.zeros(t.size, np.int64), ids, True)
+        return t, q, np.isin(ids, self._outlier_ids)
 
     def _locate(self, t: object) -> tuple[np.ndarray, np.ndarray]:
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -275,11 +282,10 @@ class SmootherResult:
         outlier : ndarray of bool (N,)
             Flagged by the robust fit (or gated as gross outliers).
         """
-        if source not in self._samples:
-            raise ValueError(
-                f"Expected `source` to be one of {sorted(self._samples)}, got {source!r}"
-            )
-        t, q, flag = self._samples[source]
+        known = sorted({o.source for o in self._orientations})
+        if source not in known:
+            raise ValueError(f"Expected `source` to be one of {known}, got {source!r}")
+        t, q, flag = self._source_samples(source)
         res = np.full(t.size, np.nan)
         k = np.searchsorted(self._t0, t, side="right") - 1
         inside = (k >= 0) & (t <= self._t1[np.maximum(k, 0)]) if self.tracks else k < -1
