@@ -486,6 +486,62 @@ def _small_sincos(y):
 
 
 @njit(cache=True)
+def _locate(knots, t, i, n):
+    """Interval j with knots[j] ≤ t < knots[j + 1] (last one closed), as `interval_index`,
+    starting from the previous interval `i`: sorted times mostly stay in it or move to the
+    next one; otherwise a binary search."""
+    if knots[i] <= t < knots[i + 1]:
+        return i
+    if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
+        return i + 1
+    lo, hi = 0, n + 1
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if knots[mid] <= t:
+            lo = mid + 1
+        else:
+            hi = mid
+    return min(max(lo - 1, 0), n - 1)
+
+
+@njit(cache=True)
+def _interval_state(knots, values, moments, a, t_ref, i, term_limits, series_threshold):
+    """What the evaluators load once per interval i: h, 1/h, h², the knot values and moments
+    at both ends, and for a > 0 x = a·h, sin x, cos x, 1/sin x, 1/(2x sin² x), whether the
+    Taylor branch applies and its term count, and sin, cos of θ_i = a (knots[i] − t_ref)."""
+    h = knots[i + 1] - knots[i]
+    x = sx = cx = inv_sin = inv_den = s_theta_i = c_theta_i = 0.0
+    terms = 1
+    small = True
+    if a > 0.0:
+        x = a * h
+        sx, cx = math.sin(x), math.cos(x)
+        inv_sin = 1.0 / sx
+        inv_den = 1.0 / (2.0 * x * sx * sx)
+        small = x < series_threshold
+        terms = _series_terms(x, term_limits)
+        theta_i = a * (knots[i] - t_ref)
+        s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+    return (
+        h, 1.0 / h, h * h, values[i, 0], values[i, 1], values[i, 2], values[i + 1, 0],
+        values[i + 1, 1], values[i + 1, 2], moments[i, 0], moments[i, 1], moments[i, 2],
+        moments[i + 1, 0], moments[i + 1, 1], moments[i + 1, 2], x, sx, cx, inv_sin, inv_den,
+        small, terms, s_theta_i, c_theta_i,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _axis_turn(start, rate, a):
+    """start ⊗ (r̂, 0), r̂ = rate/ω (0 for ω = 2a = 0): γ(t) = cos θ·start + sin θ·that."""
+    omega = 2.0 * a
+    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
+    return qmul_components(
+        start[0], start[1], start[2], start[3],
+        rate[0] * inv_omega, rate[1] * inv_omega, rate[2] * inv_omega, 0.0,
+    )  # fmt: skip
+
+
+@njit(cache=True)
 def evaluate_attitude(
     times, knots, values, moments, a, t_ref, start, rate, frame, phi_odd, term_limits,
     series_threshold,
@@ -503,50 +559,17 @@ def evaluate_attitude(
     """
     n = knots.size - 1
     out = np.empty((times.size, 4))
-    omega = 2.0 * a
-    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
-    # start ⊗ (r̂, 0)
-    ux, uy, uz, uw = qmul_components(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
-                           rate[1] * inv_omega, rate[2] * inv_omega, 0.0)  # fmt: skip
+    ux, uy, uz, uw = _axis_turn(start, rate, a)
     i, last = 0, -1
-    h = inv_h = h2 = x = sx = cx = inv_sin = inv_den = s_theta_i = c_theta_i = 0.0
-    fa0 = fa1 = fa2 = fb0 = fb1 = fb2 = ma0 = ma1 = ma2 = mb0 = mb1 = mb2 = 0.0
-    terms = 1
-    small = True
     for p in range(times.size):
         t = times[p]
-        # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`:
-        # sorted times mostly stay in the previous interval or move to the next one
-        if not (knots[i] <= t < knots[i + 1]):
-            if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
-                i += 1
-            else:
-                lo, hi = 0, n + 1
-                while lo < hi:
-                    mid = (lo + hi) >> 1
-                    if knots[mid] <= t:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                i = min(max(lo - 1, 0), n - 1)
+        i = _locate(knots, t, i, n)
         if i != last:
             last = i
-            h = knots[i + 1] - knots[i]
-            inv_h = 1.0 / h
-            h2 = h * h
-            fa0, fa1, fa2 = values[i, 0], values[i, 1], values[i, 2]
-            fb0, fb1, fb2 = values[i + 1, 0], values[i + 1, 1], values[i + 1, 2]
-            ma0, ma1, ma2 = moments[i, 0], moments[i, 1], moments[i, 2]
-            mb0, mb1, mb2 = moments[i + 1, 0], moments[i + 1, 1], moments[i + 1, 2]
-            if a > 0.0:
-                x = a * h
-                sx, cx = math.sin(x), math.cos(x)
-                inv_sin = 1.0 / sx
-                inv_den = 1.0 / (2.0 * x * sx * sx)
-                small = x < series_threshold
-                terms = _series_terms(x, term_limits)
-                theta_i = a * (knots[i] - t_ref)
-                s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+            (_h, inv_h, h2, fa0, fa1, fa2, fb0, fb1, fb2, ma0, ma1, ma2, mb0, mb1, mb2, x, sx,
+             cx, inv_sin, inv_den, small, terms, s_theta_i, c_theta_i) = _interval_state(
+                knots, values, moments, a, t_ref, i, term_limits, series_threshold
+            )  # fmt: skip
         v = (t - knots[i]) * inv_h
         w = 1.0 - v
         g_l = h2 * (w * w * w - w) * (1 / 6)
@@ -620,49 +643,17 @@ def evaluate_rates(
     """
     n = knots.size - 1
     out = np.empty((times.size, 3))
-    omega = 2.0 * a
-    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
-    ux, uy, uz, uw = qmul_components(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
-                           rate[1] * inv_omega, rate[2] * inv_omega, 0.0)  # fmt: skip
+    ux, uy, uz, uw = _axis_turn(start, rate, a)
     i, last = 0, -1
-    h = inv_h = h2 = x = sx = cx = inv_sin = inv_den_c = s_theta_i = c_theta_i = 0.0
-    fa0 = fa1 = fa2 = fb0 = fb1 = fb2 = ma0 = ma1 = ma2 = mb0 = mb1 = mb2 = 0.0
-    terms = 1
-    small = True
     for p in range(times.size):
         t = times[p]
-        # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`:
-        # sorted times mostly stay in the previous interval or move to the next one
-        if not (knots[i] <= t < knots[i + 1]):
-            if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
-                i += 1
-            else:
-                lo, hi = 0, n + 1
-                while lo < hi:
-                    mid = (lo + hi) >> 1
-                    if knots[mid] <= t:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                i = min(max(lo - 1, 0), n - 1)
+        i = _locate(knots, t, i, n)
         if i != last:
             last = i
-            h = knots[i + 1] - knots[i]
-            inv_h = 1.0 / h
-            h2 = h * h
-            fa0, fa1, fa2 = values[i, 0], values[i, 1], values[i, 2]
-            fb0, fb1, fb2 = values[i + 1, 0], values[i + 1, 1], values[i + 1, 2]
-            ma0, ma1, ma2 = moments[i, 0], moments[i, 1], moments[i, 2]
-            mb0, mb1, mb2 = moments[i + 1, 0], moments[i + 1, 1], moments[i + 1, 2]
-            if a > 0.0:
-                x = a * h
-                sx, cx = math.sin(x), math.cos(x)
-                inv_sin = 1.0 / sx
-                inv_den_c = 1.0 / (2.0 * x * sx * sx)
-                small = x < series_threshold
-                terms = _series_terms(x, term_limits)
-                theta_i = a * (knots[i] - t_ref)
-                s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+            (h, inv_h, h2, fa0, fa1, fa2, fb0, fb1, fb2, ma0, ma1, ma2, mb0, mb1, mb2, x, sx,
+             cx, inv_sin, inv_den_c, small, terms, s_theta_i, c_theta_i) = _interval_state(
+                knots, values, moments, a, t_ref, i, term_limits, series_threshold
+            )  # fmt: skip
         v = (t - knots[i]) * inv_h
         w = 1.0 - v
         # the cubic basis (component 0, and all three when a = 0)

@@ -1,30 +1,83 @@
 """Throughput, memory and latency of fusion.AttitudeSmoother (batch and streaming).
 
 Run: python tests/bench/bench_smoother.py [--duration 240] [--stream 120] [--lag 10]
+     python tests/bench/bench_smoother.py --memory [--memory-durations 30 120 480]
 
 Stream: 1 kHz IMU attitude + 1 kHz gyro + 30 Hz camera (replay.synth sensors), city drive.
-Prints batch samples/s at duration/4 and duration (best of 2 runs, the first warms caches),
-tracemalloc peak of the batch fit, and for streaming (0.1 s pushes) samples/s, tracemalloc
-peak at stream/4 and stream seconds (flat = bounded memory) and latency (the lag of each
-emitted row behind the newest pushed sample). Target: 1e6 samples/s per core.
+
+Default mode, side by side in one process: the whole batch fit with the block solve's
+compiled kernels (`fusion.smoother._block_kernels`, the default) and with its numpy path
+(``compiled=False``, the kernels' oracle), for the default track-level model and for the
+blocks alone, at duration/4 and duration: samples/s by CPU time (time.process_time, less
+sensitive to a shared machine) and wall time, best of 2 after a warm-up, and the ratio
+compiled / numpy. Before that, the first call's numba compile (or cache load) time, kept out of
+the steady-state figures. Then streaming (0.1 s pushes): samples/s, tracemalloc peak at
+stream/4 and stream seconds (flat = bounded memory) and latency (the lag of each emitted row
+behind the newest pushed sample). Target: 1e6 samples/s per core.
+
+``--memory``: each duration in a fresh subprocess (so one run's allocations do not hide
+another's): after a warm-up fit (imports, kernels loaded), tracemalloc over one batch fit of
+the default smoother: the peak (the fit's transient allocations), what the result still holds
+after the fit (gc collected), and the peak RSS growth (ru_maxrss) of the fit, each relative to
+the input's bytes (orientation t + quaternion 40 B, gyro t + rate 32 B per sample). The peak
+grows linearly in the duration (the track-level pass solves a whole track at once): the line
+through the measured sizes extrapolates it to 10⁷ samples.
 """
 
 import argparse
+import json
+import resource
+import subprocess
+import sys
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 
-from fusion import AttitudeSmoother
-from replay.synth import AttitudeSensor, CameraSensor, GyroSensor, SensorSuite, make_drive
+# this checkout's packages, whatever the install points at
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from fusion import AttitudeSmoother  # noqa: E402
+from fusion.smoother import _block, _engine  # noqa: E402
+from replay.synth import (  # noqa: E402
+    AttitudeSensor,
+    CameraSensor,
+    GyroSensor,
+    SensorSuite,
+    make_drive,
+)
 
 TARGET = 1e6  # samples/s per core
+MEMORY_TARGET = 2.0  # peak ≤ 2× the input
+MEMORY_AT = 1e7  # samples, where the memory target applies
 
 
 def recording(duration, seed=0):
     drive = make_drive(duration, seed=seed, profile="city")
     suite = SensorSuite((AttitudeSensor(rate=1000.0), GyroSensor(rate=1000.0), CameraSensor()))
     return suite.sample(drive, seed=seed)
+
+
+def input_bytes(rec):
+    o = sum(len(s) * 40 for s in rec.orientations)
+    g = sum(len(r) * 32 for r in rec.rates)
+    return o + g
+
+
+def use_compiled(flag):
+    """Route the engine's block solves through the compiled kernels or the numpy path."""
+    _engine.fit_blocks = lambda buf, specs, cfg: _block.fit_blocks(buf, specs, cfg, flag)
+
+
+def best_of(n, fn):
+    wall, cpu = np.inf, np.inf
+    for _ in range(n):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return wall, cpu
 
 
 def stream(sm, rec, duration, push=0.1, lag=None):
@@ -43,13 +96,23 @@ def stream(sm, rec, duration, push=0.1, lag=None):
     return time.perf_counter() - t0, np.array(lags)
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--duration", type=float, default=240.0)
-    ap.add_argument("--stream", type=float, default=120.0)
-    ap.add_argument("--lag", type=float, default=10.0, help="fixed lag of the streaming rows")
-    args = ap.parse_args()
-    # Side by side in one process: the default (track-level model) and the blocks alone.
+def first_call():
+    """Wall time of the first fit in this process (numba compile or cache load included),
+    then of the same fit again (steady state)."""
+    rec = recording(5.0)
+    sm = AttitudeSmoother()
+    out = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        sm.fit(rec.orientations, rec.rates)
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def throughput(args):
+    first, again = first_call()
+    print(f"first fit in this process (5 s drive): {first:.2f} s wall, again {again:.3f} s: "
+          f"{first - again:.2f} s of kernel compile / cache load, excluded below")  # fmt: skip
     setups = {
         "track-level": AttitudeSmoother(),
         "blocks alone": AttitudeSmoother(track_level=False),
@@ -58,18 +121,17 @@ def main():
         for dur in (args.duration / 4, args.duration):
             rec = recording(dur)
             n = sum(len(s) for s in rec.samples.values())
-            el = np.inf
-            for _ in range(2):
-                t0 = time.perf_counter()
-                sm.fit(rec.orientations, rec.rates)
-                el = min(el, time.perf_counter() - t0)
-            tracemalloc.start()
-            sm.fit(rec.orientations, rec.rates)
-            peak = tracemalloc.get_traced_memory()[1]
-            tracemalloc.stop()
-            print(f"batch [{name}] {dur:.0f} s: {n} samples in {el:.2f} s = {n / el:.3g} "
-                  f"samples/s ({n / el / TARGET:.2f} of target); tracemalloc peak "
-                  f"{peak / 1e6:.1f} MB (input {n * 40 / 1e6:.0f} MB)")  # fmt: skip
+            rows = {}
+            for flag in (False, True):
+                use_compiled(flag)
+                sm.fit(rec.orientations, rec.rates)  # warm-up
+                rows[flag] = best_of(2, lambda sm=sm, rec=rec: sm.fit(rec.orientations, rec.rates))
+            use_compiled(True)
+            (w0, c0), (w1, c1) = rows[False], rows[True]
+            print(f"batch [{name}] {dur:.0f} s, {n} samples: compiled {n / c1:.3g} samples/s "
+                  f"CPU ({n / w1:.3g} wall, {n / c1 / TARGET:.2f} of target); numpy path "
+                  f"{n / c0:.3g} CPU ({n / w0:.3g} wall); compiled/numpy {c0 / c1:.2f}× CPU, "
+                  f"{w0 / w1:.2f}× wall")  # fmt: skip
     for name, sm, lag in (
         ("blocks alone", setups["blocks alone"], None),
         (f"fixed lag {args.lag:g} s", setups["track-level"], args.lag),
@@ -89,6 +151,71 @@ def main():
             print(f"streaming [{name}] {dur:.0f} s (0.1 s pushes): {n / el:.3g} samples/s "
                   f"under tracemalloc; tracemalloc peak {peak / 1e6:.1f} MB; {lat} (window "
                   f"{sm.config.window} s)")  # fmt: skip
+
+
+def memory_probe(duration):
+    """One measurement (runs in its own subprocess): JSON on stdout."""
+    import gc
+
+    sm = AttitudeSmoother()
+    warm = recording(5.0)
+    sm.fit(warm.orientations, warm.rates)  # imports, kernels, caches: not the fit's memory
+    rec = recording(duration)
+    n = sum(len(s) for s in rec.samples.values())
+    nbytes = input_bytes(rec)
+    del warm
+    gc.collect()
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    tracemalloc.start()
+    res = sm.fit(rec.orientations, rec.rates)
+    gc.collect()
+    held, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    del res
+    return dict(duration=duration, samples=n, input=nbytes, peak=peak, held=held, rss=rss1 - rss0)
+
+
+def memory(args):
+    rows = []
+    for dur in args.memory_durations:
+        out = subprocess.run(
+            [sys.executable, __file__, "--memory-probe", str(dur)],
+            capture_output=True, text=True, check=True,
+        ).stdout  # fmt: skip
+        r = json.loads(out.strip().splitlines()[-1])
+        rows.append(r)
+        print(f"batch memory {r['duration']:.0f} s, {r['samples']} samples, input "
+              f"{r['input'] / 1e6:.1f} MB: tracemalloc peak {r['peak'] / 1e6:.1f} MB "
+              f"({r['peak'] / r['input']:.2f}× input), held by the result "
+              f"{r['held'] / 1e6:.1f} MB ({r['held'] / r['input']:.2f}×), RSS growth "
+              f"{r['rss'] / 1e6:.1f} MB ({r['rss'] / r['input']:.2f}×)")  # fmt: skip
+    if len(rows) >= 2:
+        n = np.array([r["samples"] for r in rows], float)
+        for key in ("peak", "held"):
+            y = np.array([r[key] for r in rows], float)
+            slope, icpt = np.polyfit(n, y, 1)
+            at = slope * MEMORY_AT + icpt
+            per_input = at / (MEMORY_AT * rows[-1]["input"] / rows[-1]["samples"])
+            print(f"{key} extrapolated linearly to {MEMORY_AT:.0e} samples: {at / 1e9:.2f} GB "
+                  f"= {per_input:.2f}× input (target peak ≤ {MEMORY_TARGET:g}×)")  # fmt: skip
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=240.0)
+    ap.add_argument("--stream", type=float, default=120.0)
+    ap.add_argument("--lag", type=float, default=10.0, help="fixed lag of the streaming rows")
+    ap.add_argument("--memory", action="store_true", help="batch memory against input size")
+    ap.add_argument("--memory-durations", type=float, nargs="+", default=[30.0, 120.0, 480.0])
+    ap.add_argument("--memory-probe", type=float, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.memory_probe is not None:
+        print(json.dumps(memory_probe(args.memory_probe)))
+    elif args.memory:
+        memory(args)
+    else:
+        throughput(args)
 
 
 if __name__ == "__main__":
