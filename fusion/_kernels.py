@@ -29,9 +29,10 @@ __all__ = [
     "nearly_cubic_fit",
     "nearly_cubic_moments",
     "offset_coordinates",
-    "qlog_components",
-    "qmul_components",
 ]
+
+# `qmul_components` and `qlog_components` are building blocks of other kernels (here and in
+# `fusion.smoother._block_kernels`), compiled into their callers: not entry points.
 
 
 @njit(cache=True)

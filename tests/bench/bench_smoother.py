@@ -10,10 +10,11 @@ compiled kernels (`fusion.smoother._block_kernels`, the default) and with its nu
 (``compiled=False``, the kernels' oracle), for the default track-level model and for the
 blocks alone, at duration/4 and duration: samples/s by CPU time (time.process_time, less
 sensitive to a shared machine) and wall time, best of 2 after a warm-up, and the ratio
-compiled / numpy. Before that, the first call's numba compile (or cache load) time, kept out of
-the steady-state figures. Then streaming (0.1 s pushes): samples/s, tracemalloc peak at
-stream/4 and stream seconds (flat = bounded memory) and latency (the lag of each emitted row
-behind the newest pushed sample). Target: 1e6 samples/s per core.
+compiled / numpy. Before that, the first call's numba compile (fresh cache) and cache-load
+time in fresh interpreters, kept out of the steady-state figures. Then streaming (0.1 s
+pushes): samples/s, tracemalloc peak at stream/4 and stream seconds (flat = bounded memory)
+and latency (the lag of each emitted row behind the newest pushed sample). Target: 1e6
+samples/s per core.
 
 ``--memory``: each duration in a fresh subprocess (so one run's allocations do not hide
 another's): after a warm-up fit (imports, kernels loaded), tracemalloc over one batch fit of
@@ -26,9 +27,11 @@ through the measured sizes extrapolates it to 10⁷ samples.
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -38,9 +41,9 @@ import numpy as np
 # this checkout's packages, whatever the install points at
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from fusion import AttitudeSmoother  # noqa: E402
-from fusion.smoother import _block, _engine  # noqa: E402
-from replay.synth import (  # noqa: E402
+from fusion import AttitudeSmoother
+from fusion.smoother import _block, _engine
+from replay.synth import (
     AttitudeSensor,
     CameraSensor,
     GyroSensor,
@@ -96,23 +99,49 @@ def stream(sm, rec, duration, push=0.1, lag=None):
     return time.perf_counter() - t0, np.array(lags)
 
 
-def first_call():
-    """Wall time of the first fit in this process (numba compile or cache load included),
-    then of the same fit again (steady state)."""
-    rec = recording(5.0)
-    sm = AttitudeSmoother()
-    out = []
-    for _ in range(2):
-        t0 = time.perf_counter()
-        sm.fit(rec.orientations, rec.rates)
-        out.append(time.perf_counter() - t0)
-    return out
+_COMPILE_PROBE = """
+import sys, time
+sys.path.insert(0, sys.argv[1])
+start = time.perf_counter()
+from fusion import AttitudeSmoother
+sys.path.insert(0, sys.argv[2])
+from bench_smoother import recording
+imported = time.perf_counter()
+rec = recording(5.0)
+sm = AttitudeSmoother()
+t0 = time.perf_counter()
+sm.fit(rec.orientations, rec.rates)
+t1 = time.perf_counter()
+sm.fit(rec.orientations, rec.rates)
+t2 = time.perf_counter()
+print(imported - start, (t1 - t0) - (t2 - t1))
+"""
+
+
+def compile_table():
+    """First-call cost of the numba kernels a fit uses (spline, track and block kernels): a
+    fresh NUMBA_CACHE_DIR (cold: compile), then the same cache again (warm: load), each in its
+    own interpreter; the first fit of a 5 s drive minus the same fit repeated."""
+    print("first-call cost of the compiled kernels (fresh interpreter each, seconds)")
+    print("| numba cache | import fusion | first fit beyond steady state |")
+    print("|---|---|---|")
+    here = Path(__file__).resolve()
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label in ("cold (empty cache)", "warm (cache filled by the run above)"):
+            out = subprocess.run(
+                [sys.executable, "-c", _COMPILE_PROBE, str(here.parents[2]), str(here.parent)],
+                env=env, capture_output=True, text=True, check=True, cwd=cache,
+            ).stdout.split()  # fmt: skip
+            print(f"| {label} | {float(out[0]):.3f} | {float(out[1]):.3f} |")
 
 
 def throughput(args):
-    first, again = first_call()
-    print(f"first fit in this process (5 s drive): {first:.2f} s wall, again {again:.3f} s: "
-          f"{first - again:.2f} s of kernel compile / cache load, excluded below")  # fmt: skip
+    if not args.skip_compile:
+        compile_table()
+    sm = AttitudeSmoother()
+    warm = recording(5.0)
+    sm.fit(warm.orientations, warm.rates)  # this process's kernels loaded: not in the rows
     setups = {
         "track-level": AttitudeSmoother(),
         "blocks alone": AttitudeSmoother(track_level=False),
@@ -206,6 +235,7 @@ def main():
     ap.add_argument("--duration", type=float, default=240.0)
     ap.add_argument("--stream", type=float, default=120.0)
     ap.add_argument("--lag", type=float, default=10.0, help="fixed lag of the streaming rows")
+    ap.add_argument("--skip-compile", action="store_true", help="no compile-time table")
     ap.add_argument("--memory", action="store_true", help="batch memory against input size")
     ap.add_argument("--memory-durations", type=float, nargs="+", default=[30.0, 120.0, 480.0])
     ap.add_argument("--memory-probe", type=float, help=argparse.SUPPRESS)
