@@ -172,32 +172,6 @@ def _line_has_high(buf, a, b):
     return False
 
 
-@njit(cache=True, inline="always")
-def _line(buf, a, b, high):
-    """Line [a, b) stripped of whitespace and its first status: SLOW (the parser may set
-    FRAME later; a line with a byte ≥ 128 goes to Python whole: returned empty) or BLANK
-    (returned empty)."""
-    if high and _line_has_high(buf, a, b):
-        return a, a, SLOW
-    a = _skip_ws(buf, a, b)
-    while b > a and _is_ws(buf[b - 1]):
-        b -= 1
-    return a, b, (BLANK if a == b else SLOW)
-
-
-@njit(cache=True, inline="always")
-def _store(r, t, cid, f, code, n, ts, ident, flags, dlc, length, data, status):
-    """Row r is a frame: time, id, flags, DLC code, data length n (payload already in
-    data[r, :n]; the classic width is zero-padded here)."""
-    ts[r] = t
-    ident[r] = cid
-    flags[r] = f
-    dlc[r] = code
-    length[r] = n
-    _zero_pad(data, r, n)
-    status[r] = FRAME
-
-
 @njit(cache=True)
 def parse_candump(buf, starts, ends, high, status, ts, ident, flags, dlc, length, data):
     """candump -L: ``(<s>) <channel> <id>#<hex>`` / ``<id>##<flag><hex>`` [`` R``/`` T``].
@@ -205,9 +179,18 @@ def parse_candump(buf, starts, ends, high, status, ts, ident, flags, dlc, length
     Remote frames, error frames and odd digit counts go to Python.
     """
     for r in range(starts.size):
-        a, b, status[r] = _line(buf, starts[r], ends[r], high)
-        if a == b:
+        a = starts[r]
+        b = ends[r]
+        if high and _line_has_high(buf, a, b):
+            status[r] = SLOW
             continue
+        a = _skip_ws(buf, a, b)
+        while b > a and _is_ws(buf[b - 1]):
+            b -= 1
+        if a == b:
+            status[r] = BLANK
+            continue
+        status[r] = SLOW
         # token 1: (<seconds>)
         e1 = _tok_end(buf, a, b)
         if e1 - a < 3 or buf[a] != 40 or buf[e1 - 1] != 41:
@@ -281,8 +264,13 @@ def parse_candump(buf, starts, ends, high, status, ts, ident, flags, dlc, length
                         okdata = False
             if not okdata:
                 continue
-            _store(r, t, 0, F_ERROR | F_EXT | F_RX, 0, 0, ts, ident, flags, dlc,
-                   length, data, status)  # fmt: skip
+            ts[r] = t
+            ident[r] = 0
+            flags[r] = F_ERROR | F_EXT | F_RX
+            dlc[r] = 0
+            length[r] = 0
+            _zero_pad(data, r, 0)
+            status[r] = FRAME
             continue
         if p < e3 and buf[p] == 82 and not f & F_FD:
             # remote frame 'R[<decimal dlc>]' (the pattern python-can is given allows no more)
@@ -291,8 +279,13 @@ def parse_candump(buf, starts, ends, high, status, ts, ident, flags, dlc, length
                 code, ok = _int_base(buf, p + 1, e3, 10)
                 if not ok:
                     continue
-            _store(r, t, cid & 0x1FFFFFFF, f | F_REMOTE, code, 0, ts, ident, flags, dlc,
-                   length, data, status)  # fmt: skip
+            ts[r] = t
+            ident[r] = cid & 0x1FFFFFFF
+            flags[r] = f | F_REMOTE
+            dlc[r] = code
+            length[r] = 0
+            _zero_pad(data, r, 0)
+            status[r] = FRAME
             continue
         nhex = e3 - p
         if nhex % 2 or nhex // 2 > MAX_PAYLOAD:
@@ -309,8 +302,13 @@ def parse_candump(buf, starts, ends, high, status, ts, ident, flags, dlc, length
             data[r, j] = hi * 16 + lo
         if bad:
             continue
-        _store(r, t, cid & 0x1FFFFFFF, f, nhex // 2, nhex // 2, ts, ident, flags, dlc,
-               length, data, status)  # fmt: skip
+        ts[r] = t
+        ident[r] = cid & 0x1FFFFFFF
+        flags[r] = f
+        dlc[r] = nhex // 2
+        length[r] = nhex // 2
+        _zero_pad(data, r, length[r])
+        status[r] = FRAME
 
 
 @njit(cache=True)
@@ -322,9 +320,18 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
     (ids, DLCs, bytes) as the header's ``base hex|dec`` says; the FD data length is decimal.
     """
     for r in range(starts.size):
-        a, b, status[r] = _line(buf, starts[r], ends[r], high)
-        if a == b:
+        a = starts[r]
+        b = ends[r]
+        if high and _line_has_high(buf, a, b):
+            status[r] = SLOW
             continue
+        a = _skip_ws(buf, a, b)
+        while b > a and _is_ws(buf[b - 1]):
+            b -= 1
+        if a == b:
+            status[r] = BLANK
+            continue
+        status[r] = SLOW
         e0 = _tok_end(buf, a, b)
         t, ok = _decimal(buf, a, e0, _POW10)
         if not ok:
@@ -424,8 +431,13 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
                 # python-can needs at least one token after the length; fewer bytes than
                 # the length says is what it reads too, but it is rare: let Python decide
                 continue
-            _store(r, t, cid, f, n, n, ts, ident, flags, dlc,
-                   length, data, status)  # fmt: skip
+            ts[r] = t
+            ident[r] = cid
+            flags[r] = f
+            dlc[r] = n
+            length[r] = n
+            _zero_pad(data, r, length[r])
+            status[r] = FRAME
             continue
         # classic: <ch> <id>[x] <dir> <d> <dlc> <bytes>
         _, ok = _int_base(buf, s1, e1, 10)
@@ -441,8 +453,13 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
                 if buf[s2 + k] != _ERRORFRAME[k]:
                     word = False
             if word:  # "<t> <ch> ErrorFrame …": python-can keeps time and channel
-                _store(r, t, 0, F_ERROR | F_EXT | F_RX, 0, 0, ts, ident, flags, dlc,
-                       length, data, status)  # fmt: skip
+                ts[r] = t
+                ident[r] = 0
+                flags[r] = F_ERROR | F_EXT | F_RX
+                dlc[r] = 0
+                length[r] = 0
+                _zero_pad(data, r, 0)
+                status[r] = FRAME
                 continue
         f = 0
         idend = e2
@@ -475,8 +492,13 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
                 code, ok = _int_base(buf, s5, e5, base)
                 if not ok:
                     continue
-            _store(r, t, cid, f | F_REMOTE, code, 0, ts, ident, flags, dlc,
-                   length, data, status)  # fmt: skip
+            ts[r] = t
+            ident[r] = cid
+            flags[r] = f | F_REMOTE
+            dlc[r] = code
+            length[r] = 0
+            _zero_pad(data, r, 0)
+            status[r] = FRAME
             continue
         code, ok = _int_base(buf, s5, e5, base)
         if not ok:
@@ -500,8 +522,13 @@ def parse_asc(buf, starts, ends, high, base, status, ts, ident, flags, dlc, leng
             p = q
         if bad:
             continue
-        _store(r, t, cid, f, n_dlc, got, ts, ident, flags, dlc,
-               length, data, status)  # fmt: skip
+        ts[r] = t
+        ident[r] = cid
+        flags[r] = f
+        dlc[r] = n_dlc
+        length[r] = got
+        _zero_pad(data, r, length[r])
+        status[r] = FRAME
 
 
 _B64 = np.full(256, -1, dtype=np.int64)
@@ -592,8 +619,13 @@ def parse_csv(buf, starts, ends, high, b64, status, ts, ident, flags, dlc, lengt
             continue
         if bits and (acc & ((1 << bits) - 1)):
             continue  # non-zero padding bits: let Python's b64decode decide
-        _store(r, t, cid, f, code, out, ts, ident, flags, dlc,
-               length, data, status)  # fmt: skip
+        ts[r] = t
+        ident[r] = cid
+        flags[r] = f
+        dlc[r] = code
+        length[r] = out
+        _zero_pad(data, r, length[r])
+        status[r] = FRAME
 
 
 @njit(cache=True)
@@ -621,9 +653,18 @@ def parse_trc(
     toks_s = np.empty(64, dtype=np.int64)
     toks_e = np.empty(64, dtype=np.int64)
     for r in range(starts.size):
-        a, b, status[r] = _line(buf, starts[r], ends[r], high)
-        if a == b:
+        a = starts[r]
+        b = ends[r]
+        if high and _line_has_high(buf, a, b):
+            status[r] = SLOW
             continue
+        a = _skip_ws(buf, a, b)
+        while b > a and _is_ws(buf[b - 1]):
+            b -= 1
+        if a == b:
+            status[r] = BLANK
+            continue
+        status[r] = SLOW
         if buf[a] == 59:  # ';' comment
             continue
         nt = 0
@@ -697,8 +738,13 @@ def parse_trc(
                         break
                 if bad:
                     continue
-            _store(r, off / 1000 + start_time, cid, f, code, got, ts, ident, flags, dlc,
-                   length, data, status)  # fmt: skip
+            ts[r] = off / 1000 + start_time
+            ident[r] = cid
+            flags[r] = f
+            dlc[r] = code
+            length[r] = got
+            _zero_pad(data, r, length[r])
+            status[r] = FRAME
             continue
         # 1.x: fixed columns
         if version == 100:
@@ -754,5 +800,10 @@ def parse_trc(
             data[r, j] = v
         if bad:
             continue
-        _store(r, off / 1000 + tadd, cid, f, code, code, ts, ident, flags, dlc,
-               length, data, status)  # fmt: skip
+        ts[r] = off / 1000 + tadd
+        ident[r] = cid
+        flags[r] = f
+        dlc[r] = code
+        length[r] = code
+        _zero_pad(data, r, length[r])
+        status[r] = FRAME
