@@ -468,8 +468,9 @@ class Engine:
         """Queue block [lo, hi] of `track`; solved in chunks by `_flush`."""
         i0 = max(int(np.searchsorted(self.ot, lo, side="left")), self.o_start)
         i1 = int(np.searchsorted(self.ot, hi, side="right"))
-        n_distinct = np.unique(self.ot[i0:i1]).size
-        if n_distinct < 2 or (hi - lo) <= 0:
+        # ≥ 2 distinct times in the sorted slice iff its last time exceeds its first
+        two_times = i1 - i0 >= 2 and self.ot[i1 - 1] > self.ot[i0]
+        if not two_times or (hi - lo) <= 0:
             if track.blocks or track.queued:
                 return  # the previous block already covers [lo, hi] (degenerate tail)
             logger.warning("Skipping track [%.6f, %.6f]: fewer than 2 sample times", lo, hi)

@@ -16,9 +16,9 @@ pushes): samples/s, tracemalloc peak at stream/4 and stream seconds (flat = boun
 and latency (the lag of each emitted row behind the newest pushed sample). Target: 1e6
 samples/s per core.
 
-``--memory``: each duration in a fresh subprocess (so one run's allocations do not hide
-another's): after a warm-up fit (imports, kernels loaded), tracemalloc over one batch fit of
-the default smoother: the peak (the fit's transient allocations), what the result still holds
+``--memory``: for the default smoother and the blocks alone, each duration in a fresh
+subprocess (so one run's allocations do not hide another's): after a warm-up fit (imports,
+kernels loaded), tracemalloc over one batch fit: the peak (the fit's transient allocations), what the result still holds
 after the fit (gc collected), and the peak RSS growth (ru_maxrss) of the fit, each relative to
 the input's bytes (orientation t + quaternion 40 B, gyro t + rate 32 B per sample). The peak
 grows linearly in the duration (the track-level pass solves a whole track at once): the line
@@ -182,11 +182,11 @@ def throughput(args):
                   f"{sm.config.window} s)")  # fmt: skip
 
 
-def memory_probe(duration):
+def memory_probe(duration, track_level):
     """One measurement (runs in its own subprocess): JSON on stdout."""
     import gc
 
-    sm = AttitudeSmoother()
+    sm = AttitudeSmoother(track_level=track_level)
     warm = recording(5.0)
     sm.fit(warm.orientations, warm.rates)  # imports, kernels, caches: not the fit's memory
     rec = recording(duration)
@@ -206,15 +206,21 @@ def memory_probe(duration):
 
 
 def memory(args):
+    for track_level in (True, False):
+        memory_rows(args, track_level)
+
+
+def memory_rows(args, track_level):
+    name = "track-level" if track_level else "blocks alone"
     rows = []
     for dur in args.memory_durations:
+        probe = ["--memory-probe", str(dur)] + ([] if track_level else ["--blocks-alone"])
         out = subprocess.run(
-            [sys.executable, __file__, "--memory-probe", str(dur)],
-            capture_output=True, text=True, check=True,
-        ).stdout  # fmt: skip
+            [sys.executable, __file__, *probe], capture_output=True, text=True, check=True
+        ).stdout
         r = json.loads(out.strip().splitlines()[-1])
         rows.append(r)
-        print(f"batch memory {r['duration']:.0f} s, {r['samples']} samples, input "
+        print(f"batch memory [{name}] {r['duration']:.0f} s, {r['samples']} samples, input "
               f"{r['input'] / 1e6:.1f} MB: tracemalloc peak {r['peak'] / 1e6:.1f} MB "
               f"({r['peak'] / r['input']:.2f}× input), held by the result "
               f"{r['held'] / 1e6:.1f} MB ({r['held'] / r['input']:.2f}×), RSS growth "
@@ -226,7 +232,8 @@ def memory(args):
             slope, icpt = np.polyfit(n, y, 1)
             at = slope * MEMORY_AT + icpt
             per_input = at / (MEMORY_AT * rows[-1]["input"] / rows[-1]["samples"])
-            print(f"{key} extrapolated linearly to {MEMORY_AT:.0e} samples: {at / 1e9:.2f} GB "
+            print(f"[{name}] {key} extrapolated linearly to {MEMORY_AT:.0e} samples: "
+                  f"{at / 1e9:.2f} GB "
                   f"= {per_input:.2f}× input (target peak ≤ {MEMORY_TARGET:g}×)")  # fmt: skip
 
 
@@ -239,9 +246,10 @@ def main():
     ap.add_argument("--memory", action="store_true", help="batch memory against input size")
     ap.add_argument("--memory-durations", type=float, nargs="+", default=[30.0, 120.0, 480.0])
     ap.add_argument("--memory-probe", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--blocks-alone", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_probe is not None:
-        print(json.dumps(memory_probe(args.memory_probe)))
+        print(json.dumps(memory_probe(args.memory_probe, not args.blocks_alone)))
     elif args.memory:
         memory(args)
     else:
