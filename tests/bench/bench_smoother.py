@@ -18,11 +18,12 @@ samples/s per core.
 
 ``--memory``: for the default smoother and the blocks alone, each duration in a fresh
 subprocess (so one run's allocations do not hide another's): after a warm-up fit (imports,
-kernels loaded), tracemalloc over one batch fit: the peak (the fit's transient allocations), what the result still holds
-after the fit (gc collected), and the peak RSS growth (ru_maxrss) of the fit, each relative to
-the input's bytes (orientation t + quaternion 40 B, gyro t + rate 32 B per sample). The peak
-grows linearly in the duration (the track-level pass solves a whole track at once): the line
-through the measured sizes extrapolates it to 10⁷ samples.
+kernels loaded), tracemalloc over one batch fit: the peak (the fit's transient
+allocations), what the result still holds after the fit (gc collected), and the peak RSS
+growth (ru_maxrss) of the fit, each relative to the input's bytes (orientation t +
+quaternion 40 B, gyro t + rate 32 B per sample). The peak grows linearly in the duration (the
+track-level pass solves a whole track at once): the line through the measured sizes
+extrapolates it to 10⁷ samples.
 """
 
 import argparse
