@@ -197,14 +197,30 @@ class Engine:
             t, q, key, s_new = t[~late], q[~late], key[~late], s_new[~late]
             ids = self.next_id + np.arange(t.size, dtype=np.int64)
             self.next_id += t.size
-            t_all, q_all, k_all, id_all, dup, s_all = sort_merge(
-                np.concatenate([self.ot[self.o_start :], t]),
-                np.concatenate([self.oq[self.o_start :], q]),
-                np.concatenate([self.okey[self.o_start :], key]),
-                np.concatenate([self.oid[self.o_start :], ids]),
-                quaternion=True,
-                aux=np.concatenate([self.osig[self.o_start :], s_new]),
-            )
+            held = slice(self.o_start, None)
+            if t.size and (self.ot.size == self.o_start or t.min() > self.ot[-1]):
+                # All new samples come after the buffered ones (the live case): the buffer is
+                # sorted and merged already, so only the new part is (same order and groups
+                # as merging everything; no Python-level work per buffered sample).
+                t_n, q_n, k_n, id_n, dup, s_n = sort_merge(t, q, key, ids, True, s_new)
+                t_all, q_all = (
+                    np.concatenate([self.ot[held], t_n]),
+                    np.concatenate([self.oq[held], q_n]),
+                )
+                k_all, id_all = (
+                    np.concatenate([self.okey[held], k_n]),
+                    np.concatenate([self.oid[held], id_n]),
+                )
+                s_all = np.concatenate([self.osig[held], s_n])
+            else:
+                t_all, q_all, k_all, id_all, dup, s_all = sort_merge(
+                    np.concatenate([self.ot[held], t]),
+                    np.concatenate([self.oq[held], q]),
+                    np.concatenate([self.okey[held], key]),
+                    np.concatenate([self.oid[held], ids]),
+                    quaternion=True,
+                    aux=np.concatenate([self.osig[held], s_new]),
+                )
             for i in np.flatnonzero(dup):
                 self._count("duplicates", self.sources[i], int(dup[i]))
             self.ot, self.oq, self.okey, self.oid = t_all, q_all, k_all, id_all
@@ -223,12 +239,21 @@ class Engine:
             late = t < self.solved_until
             self._late(late, "gyro")
             t, w = t[~late], w[~late]
-            t_all = np.concatenate([self.gt[self.g_start :], t])
-            w_all = np.concatenate([self.gw[self.g_start :], w])
-            k_all = np.zeros(t_all.size, dtype=np.int64)
-            t_all, w_all, k_all, _, dup = sort_merge(
-                t_all, w_all, k_all, np.zeros(t_all.size, dtype=np.int64), quaternion=False
-            )
+            held = slice(self.g_start, None)
+            if t.size and (self.gt.size == self.g_start or t.min() > self.gt[-1]):
+                # after everything buffered: merge the new part alone (as above)
+                zeros = np.zeros(t.size, dtype=np.int64)
+                t_n, w_n, _, _, dup = sort_merge(t, w, zeros, zeros, quaternion=False)
+                t_all = np.concatenate([self.gt[held], t_n])
+                w_all = np.concatenate([self.gw[held], w_n])
+                k_all = np.zeros(t_all.size, dtype=np.int64)
+            else:
+                t_all = np.concatenate([self.gt[held], t])
+                w_all = np.concatenate([self.gw[held], w])
+                k_all = np.zeros(t_all.size, dtype=np.int64)
+                t_all, w_all, k_all, _, dup = sort_merge(
+                    t_all, w_all, k_all, np.zeros(t_all.size, dtype=np.int64), quaternion=False
+                )
             self._count("duplicates", "gyro", int(dup.sum()))
             self.gt, self.gw, self.gkey = t_all, w_all, k_all
             self.g_start = 0
