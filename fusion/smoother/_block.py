@@ -376,7 +376,7 @@ def _fit_geodesics(
     `Geodesic.fit`'s chart iteration with per-sample weights, per block: φ_i = log(C⁻¹x_i),
     weighted line φ_i ≈ c + (t_i − t_ref) r, move C to C·exp(c), until c vanishes (a block
     that has converged is frozen). Zero weights exclude samples; each block needs one live.
-    `compiled`: the chart sums of a pass in one kernel (`_block_kernels`), else numpy.
+    `compiled`: all passes in one kernel (`_block_kernels.geodesic_passes`), else numpy.
     """
     n = t_ref.size
     s = t - t_ref[blk]
@@ -393,16 +393,17 @@ def _fit_geodesics(
     rate = np.zeros((n, 3))
     live = np.ones(n, dtype=bool)
     ws = w * s_c
-    e = np.arange(t.size)  # entries of the live blocks (frozen blocks' sums are not needed)
+    if compiled:
+        kernels.geodesic_passes(
+            blk, q, w, ws, s_mean, wsum, ss, centre, rate, GEODESIC_PASSES, GEODESIC_TOLERANCE
+        )
+        return centre, rate
+    e = slice(None)  # entries of the live blocks (frozen blocks' sums are not needed)
     for _ in range(GEODESIC_PASSES):
-        if compiled:
-            phi_sum, r_sum = kernels.geodesic_chart_sums(centre, blk, q, w, ws, e, n)
-        else:
-            be = blk[e]
-            phi = _log_relative(centre, be, q[e])
-            phi_sum, r_sum = _segsum(w[e, None] * phi, be, n), _segsum(ws[e, None] * phi, be, n)
-        phi_mean = phi_sum / wsum[:, None]
-        r = np.where((ss > 0)[:, None], r_sum, 0.0)
+        be = blk[e]
+        phi = _log_relative(centre, be, q[e])
+        phi_mean = _segsum(w[e, None] * phi, be, n) / wsum[:, None]
+        r = np.where((ss > 0)[:, None], _segsum(ws[e, None] * phi, be, n), 0.0)
         r /= ss_safe[:, None]
         intercept = phi_mean - s_mean[:, None] * r
         moved = qmul(centre, qexp(intercept))

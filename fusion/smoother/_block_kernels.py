@@ -1,7 +1,7 @@
 """Compiled (numba) per-sample kernels of the block solve (`fusion.smoother._block`).
 
 Each kernel fuses a chain of numpy passes of `fit_blocks` over the chunk's orientation or gyro
-entries into one loop without temporaries: the geodesic chart sums, the distances to the
+entries into one loop without temporaries: the geodesic fit's passes, the distances to the
 geodesics, the Cayley-chart coordinates of the samples and the gyro targets, the orientation
 grams written straight into the two split bands, the gyro right-hand side, the gyro
 re-linearisation and the residuals. Everything per block or per coefficient (λ grid, banded
@@ -25,39 +25,14 @@ from .._kernels import qlog_components, qmul_components
 __all__ = [
     "chart_coordinates",
     "chart_residual",
-    "geodesic_chart_sums",
     "geodesic_distance",
+    "geodesic_passes",
     "gyro_correction",
     "gyro_rhs",
     "gyro_targets",
     "orientation_bands",
     "orientation_residual",
 ]
-
-
-@njit(cache=True)
-def geodesic_chart_sums(centre, blk, quat, w, ws, entries, n_blocks):
-    """Σ w φ and Σ w s_c φ per block over `entries`, φ = log(centre[blk]⁻¹ q), each (B, 3).
-
-    The pass of `_block._fit_geodesics` (`_log_relative` and two segment sums) fused.
-    """
-    phi_sum = np.zeros((n_blocks, 3))
-    r_sum = np.zeros((n_blocks, 3))
-    for e in entries:
-        b = blk[e]
-        x, y, z, wq = qmul_components(
-            -centre[b, 0], -centre[b, 1], -centre[b, 2], centre[b, 3],
-            quat[e, 0], quat[e, 1], quat[e, 2], quat[e, 3],
-        )  # fmt: skip
-        px, py, pz = qlog_components(x, y, z, wq)
-        we, wse = w[e], ws[e]
-        phi_sum[b, 0] += we * px
-        phi_sum[b, 1] += we * py
-        phi_sum[b, 2] += we * pz
-        r_sum[b, 0] += wse * px
-        r_sum[b, 1] += wse * py
-        r_sum[b, 2] += wse * pz
-    return phi_sum, r_sum
 
 
 @njit(cache=True)
@@ -258,3 +233,60 @@ def orientation_residual(coef, cb, basis, f, sigma):
         scalar = 1.0 + 0.25 * (z0 * f0 + z1 * f1 + z2 * f2)
         out[i] = 2.0 * math.atan2(math.sqrt(v0 * v0 + v1 * v1 + v2 * v2), abs(scalar)) / sigma[i]
     return out
+
+
+@njit(cache=True)
+def geodesic_passes(blk, quat, w, ws, s_mean, wsum, ss, centre, rate, passes, tolerance):
+    """The Gauss–Newton passes of `_block._fit_geodesics` for every block, in place.
+
+    Per pass and live block: φ_i = log(C⁻¹ x_i), weighted line φ ≈ c + s r (sums over the
+    block's entries), C ← C·exp(c), until |c| < `tolerance` (the block is then frozen).
+    `centre` (B, 4) and `rate` (B, 3) hold the start and receive the result.
+    """
+    n = centre.shape[0]
+    live = np.ones(n, dtype=np.bool_)
+    phi_sum = np.zeros((n, 3))
+    r_sum = np.zeros((n, 3))
+    for _ in range(passes):
+        phi_sum[:] = 0.0
+        r_sum[:] = 0.0
+        for e in range(blk.size):
+            b = blk[e]
+            if not live[b]:
+                continue
+            x, y, z, wq = qmul_components(
+                -centre[b, 0], -centre[b, 1], -centre[b, 2], centre[b, 3],
+                quat[e, 0], quat[e, 1], quat[e, 2], quat[e, 3],
+            )  # fmt: skip
+            px, py, pz = qlog_components(x, y, z, wq)
+            we, wse = w[e], ws[e]
+            phi_sum[b, 0] += we * px
+            phi_sum[b, 1] += we * py
+            phi_sum[b, 2] += we * pz
+            r_sum[b, 0] += wse * px
+            r_sum[b, 1] += wse * py
+            r_sum[b, 2] += wse * pz
+        any_live = False
+        for b in range(n):
+            if not live[b]:
+                continue
+            c = np.empty(3)
+            for k in range(3):
+                r = r_sum[b, k] / ss[b] if ss[b] > 0 else 0.0
+                c[k] = phi_sum[b, k] / wsum[b] - s_mean[b] * r
+                rate[b, k] = r
+            angle = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+            k = 0.5 if angle == 0.0 else math.sin(0.5 * angle) / angle
+            mx, my, mz, mw = qmul_components(
+                centre[b, 0], centre[b, 1], centre[b, 2], centre[b, 3],
+                k * c[0], k * c[1], k * c[2], math.cos(0.5 * angle),
+            )  # fmt: skip
+            norm = math.sqrt(mx * mx + my * my + mz * mz + mw * mw)
+            centre[b, 0], centre[b, 1] = mx / norm, my / norm
+            centre[b, 2], centre[b, 3] = mz / norm, mw / norm
+            if angle < tolerance:
+                live[b] = False
+            else:
+                any_live = True
+        if not any_live:
+            break
