@@ -281,22 +281,31 @@ class BlockFit:
         O(step · |V|)).
         """
         t = self.t0 + self.h * np.arange(knot_cov.shape[0])
-        n = t.size
         z, z1 = self.z(t, 1)
-        # The estimate and its 6 perturbations in one call (7 stacked copies of the knots).
-        zz = np.tile(np.concatenate([z, z1], axis=1), (7, 1))
-        eps = SIGMA_JACOBIAN_STEP
-        for i in range(6):
-            zz[(i + 1) * n : (i + 2) * n, i] += eps
-        q, w = curve_from_offset(self.geodesic, np.tile(t, 7), [zz[:, :3], zz[:, 3:]])
-        q0, w0 = q[:n], w[:n]
-        jac = np.empty((n, 6, 6))
-        for i in range(6):
-            sl = slice((i + 1) * n, (i + 2) * n)
-            jac[:, :3, i] = qlog(qmul(qconj(q0), q[sl])) / eps
-            jac[:, 3:, i] = (w[sl] - w0) / eps
+        jac = _forward_jacobian(lambda tt: self.geodesic, t, z, z1)
         var = np.einsum("nij,njk,nik->ni", jac, knot_cov, jac)
         self.knot_sigma = np.sqrt(np.maximum(var, 0.0))
+
+
+def _forward_jacobian(geodesic_at, t: np.ndarray, z: np.ndarray, z1: np.ndarray) -> np.ndarray:
+    """∂(attitude error, body ω)/∂(z, z′) at times t (n,) by forward differences of step
+    `SIGMA_JACOBIAN_STEP`, (n, 6, 6). `geodesic_at(tt)` gives the geodesic (as
+    `curve_from_offset` wants it) for the 7 stacked copies tt of t: the estimate and its 6
+    perturbations are evaluated in one call."""
+    n = t.size
+    zz = np.tile(np.concatenate([z, z1], axis=1), (7, 1))
+    eps = SIGMA_JACOBIAN_STEP
+    for i in range(6):
+        zz[(i + 1) * n : (i + 2) * n, i] += eps
+    tt = np.tile(t, 7)
+    q, w = curve_from_offset(geodesic_at(tt), tt, [zz[:, :3], zz[:, 3:]])
+    q0, w0 = q[:n], w[:n]
+    jac = np.empty((n, 6, 6))
+    for i in range(6):
+        sl = slice((i + 1) * n, (i + 2) * n)
+        jac[:, :3, i] = qlog(qmul(qconj(q0), q[sl])) / eps
+        jac[:, 3:, i] = (w[sl] - w0) / eps
+    return jac
 
 
 class _EntryGeodesic:
@@ -698,19 +707,8 @@ def _knot_sigma_chunk(
     b, d, _ = _basis((m - j).astype(float))
     z, z1 = _gather_z(coef, lay.cstart[kb] + j, b, d / h[kb][:, None])
     t = start[kb] + h[kb] * m  # the knots, as `BlockFit.set_knot_sigma`
-    n = t.size
-    zz = np.tile(np.concatenate([z, z1], axis=1), (7, 1))
-    eps = SIGMA_JACOBIAN_STEP
-    for i in range(6):
-        zz[(i + 1) * n : (i + 2) * n, i] += eps
-    tt, kk = np.tile(t, 7), np.tile(kb, 7)
-    q, w = curve_from_offset(entry_geodesic(tt, kk), tt, [zz[:, :3], zz[:, 3:]])
-    q0, w0 = q[:n], w[:n]
-    jac = np.empty((n, 6, 6))
-    for i in range(6):
-        sl = slice((i + 1) * n, (i + 2) * n)
-        jac[:, :3, i] = qlog(qmul(qconj(q0), q[sl])) / eps
-        jac[:, 3:, i] = (w[sl] - w0) / eps
+    kk = np.tile(kb, 7)
+    jac = _forward_jacobian(lambda tt: entry_geodesic(tt, kk), t, z, z1)
     pk = frames[kb]
     jac[:, :3] = np.einsum("nij,njk->nik", pk, jac[:, :3])
     jac[:, 3:] = np.einsum("nij,njk->nik", pk, jac[:, 3:])
