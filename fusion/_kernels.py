@@ -31,9 +31,13 @@ __all__ = [
     "offset_coordinates",
 ]
 
+# `qmul_components` and `qlog_components` are building blocks of other kernels (here and in
+# `fusion.smoother._block_kernels`), compiled into their callers: not entry points.
+
 
 @njit(cache=True)
-def _qmul(px, py, pz, pw, qx, qy, qz, qw):
+def qmul_components(px, py, pz, pw, qx, qy, qz, qw):
+    """Hamilton product p ⊗ q of two quaternions given by components (scalar last)."""
     return (
         pw * qx + px * qw + py * qz - pz * qy,
         pw * qy - px * qz + py * qw + pz * qx,
@@ -42,13 +46,13 @@ def _qmul(px, py, pz, pw, qx, qy, qz, qw):
     )
 
 
-#: Below this |q_xyz| / q_w, `_qlog` replaces atan2 by its series (to r⁸: the first neglected
-#: term r¹⁰/11 < 1e-21 relative), the common case of small steps and residuals.
+#: Below this |q_xyz| / q_w, `qlog_components` replaces atan2 by its series (to r⁸: the
+#: first neglected term r¹⁰/11 < 1e-21 relative), the common case of small steps and residuals.
 QLOG_SERIES = 0.01
 
 
 @njit(cache=True)
-def _qlog(x, y, z, w):
+def qlog_components(x, y, z, w):
     """Rotation vector of a unit quaternion, as `qlog` (angle/|q_xyz| → 2/q_w near 0)."""
     if w < 0.0:
         x, y, z, w = -x, -y, -z, -w
@@ -83,11 +87,11 @@ def accumulated_rate(t, quat):
     stt = 0.0
     for i in range(n):
         if i > 0:
-            rx, ry, rz, rw = _qmul(
+            rx, ry, rz, rw = qmul_components(
                 -quat[i - 1, 0], -quat[i - 1, 1], -quat[i - 1, 2], quat[i - 1, 3],
                 quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3],
             )  # fmt: skip
-            dx, dy, dz = _qlog(rx, ry, rz, rw)
+            dx, dy, dz = qlog_components(rx, ry, rz, rw)
             cx += dx
             cy += dy
             cz += dz
@@ -135,9 +139,9 @@ def geodesic_normal_sums(s, quat, centre, rate, series_threshold):
         sh = sin_half * inv_omega if omega > 0.0 else 0.5 * si
         # exp(−s r) = (−sin(ωs/2) r/ω, cos(ωs/2))
         ex, ey, ez, ew = -sh * rate[0], -sh * rate[1], -sh * rate[2], cos_half
-        y = _qmul(cx, cy, cz, cw, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
-        yx, yy, yz, yw = _qmul(y[0], y[1], y[2], y[3], ex, ey, ez, ew)
-        wx, wy, wz = _qlog(yx, yy, yz, yw)
+        y = qmul_components(cx, cy, cz, cw, quat[i, 0], quat[i, 1], quat[i, 2], quat[i, 3])
+        yx, yy, yz, yw = qmul_components(y[0], y[1], y[2], y[3], ex, ey, ez, ew)
+        wx, wy, wz = qlog_components(yx, yy, yz, yw)
         if theta < series_threshold:
             t2 = theta * theta
             p = 0.5 - t2 * ((1 / 24) - t2 * ((1 / 720) - t2 * (1 / 40320)))
@@ -178,9 +182,9 @@ def _offset_into(i, t, quat, t_ref, start, rate, omega, inv_omega, frame, margin
     half = 0.5 * si * omega
     sn, c = math.sin(half), math.cos(half)
     sh = sn * inv_omega if omega > 0.0 else 0.5 * si
-    g = _qmul(start[0], start[1], start[2], start[3], sh * rate[0], sh * rate[1],
+    g = qmul_components(start[0], start[1], start[2], start[3], sh * rate[0], sh * rate[1],
               sh * rate[2], c)  # fmt: skip
-    rx, ry, rz, rw = _qmul(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
+    rx, ry, rz, rw = qmul_components(-g[0], -g[1], -g[2], g[3], quat[i, 0], quat[i, 1], quat[i, 2],
                            quat[i, 3])  # fmt: skip
     norm_xyz = math.sqrt(rx * rx + ry * ry + rz * rz)
     if abs(rw) < margin:
@@ -483,6 +487,62 @@ def _small_sincos(y):
 
 
 @njit(cache=True)
+def _locate(knots, t, i, n):
+    """Interval j with knots[j] ≤ t < knots[j + 1] (last one closed), as `interval_index`,
+    starting from the previous interval `i`: sorted times mostly stay in it or move to the
+    next one; otherwise a binary search."""
+    if knots[i] <= t < knots[i + 1]:
+        return i
+    if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
+        return i + 1
+    lo, hi = 0, n + 1
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if knots[mid] <= t:
+            lo = mid + 1
+        else:
+            hi = mid
+    return min(max(lo - 1, 0), n - 1)
+
+
+@njit(cache=True)
+def _interval_state(knots, values, moments, a, t_ref, i, term_limits, series_threshold):
+    """What the evaluators load once per interval i: h, 1/h, h², the knot values and moments
+    at both ends, and for a > 0 x = a·h, sin x, cos x, 1/sin x, 1/(2x sin² x), whether the
+    Taylor branch applies and its term count, and sin, cos of θ_i = a (knots[i] − t_ref)."""
+    h = knots[i + 1] - knots[i]
+    x = sx = cx = inv_sin = inv_den = s_theta_i = c_theta_i = 0.0
+    terms = 1
+    small = True
+    if a > 0.0:
+        x = a * h
+        sx, cx = math.sin(x), math.cos(x)
+        inv_sin = 1.0 / sx
+        inv_den = 1.0 / (2.0 * x * sx * sx)
+        small = x < series_threshold
+        terms = _series_terms(x, term_limits)
+        theta_i = a * (knots[i] - t_ref)
+        s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+    return (
+        h, 1.0 / h, h * h, values[i, 0], values[i, 1], values[i, 2], values[i + 1, 0],
+        values[i + 1, 1], values[i + 1, 2], moments[i, 0], moments[i, 1], moments[i, 2],
+        moments[i + 1, 0], moments[i + 1, 1], moments[i + 1, 2], x, sx, cx, inv_sin, inv_den,
+        small, terms, s_theta_i, c_theta_i,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def _axis_turn(start, rate, a):
+    """start ⊗ (r̂, 0), r̂ = rate/ω (0 for ω = 2a = 0): γ(t) = cos θ·start + sin θ·that."""
+    omega = 2.0 * a
+    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
+    return qmul_components(
+        start[0], start[1], start[2], start[3],
+        rate[0] * inv_omega, rate[1] * inv_omega, rate[2] * inv_omega, 0.0,
+    )  # fmt: skip
+
+
+@njit(cache=True)
 def evaluate_attitude(
     times, knots, values, moments, a, t_ref, start, rate, frame, phi_odd, term_limits,
     series_threshold,
@@ -500,50 +560,17 @@ def evaluate_attitude(
     """
     n = knots.size - 1
     out = np.empty((times.size, 4))
-    omega = 2.0 * a
-    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
-    # start ⊗ (r̂, 0)
-    ux, uy, uz, uw = _qmul(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
-                           rate[1] * inv_omega, rate[2] * inv_omega, 0.0)  # fmt: skip
+    ux, uy, uz, uw = _axis_turn(start, rate, a)
     i, last = 0, -1
-    h = inv_h = h2 = x = sx = cx = inv_sin = inv_den = s_theta_i = c_theta_i = 0.0
-    fa0 = fa1 = fa2 = fb0 = fb1 = fb2 = ma0 = ma1 = ma2 = mb0 = mb1 = mb2 = 0.0
-    terms = 1
-    small = True
     for p in range(times.size):
         t = times[p]
-        # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`:
-        # sorted times mostly stay in the previous interval or move to the next one
-        if not (knots[i] <= t < knots[i + 1]):
-            if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
-                i += 1
-            else:
-                lo, hi = 0, n + 1
-                while lo < hi:
-                    mid = (lo + hi) >> 1
-                    if knots[mid] <= t:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                i = min(max(lo - 1, 0), n - 1)
+        i = _locate(knots, t, i, n)
         if i != last:
             last = i
-            h = knots[i + 1] - knots[i]
-            inv_h = 1.0 / h
-            h2 = h * h
-            fa0, fa1, fa2 = values[i, 0], values[i, 1], values[i, 2]
-            fb0, fb1, fb2 = values[i + 1, 0], values[i + 1, 1], values[i + 1, 2]
-            ma0, ma1, ma2 = moments[i, 0], moments[i, 1], moments[i, 2]
-            mb0, mb1, mb2 = moments[i + 1, 0], moments[i + 1, 1], moments[i + 1, 2]
-            if a > 0.0:
-                x = a * h
-                sx, cx = math.sin(x), math.cos(x)
-                inv_sin = 1.0 / sx
-                inv_den = 1.0 / (2.0 * x * sx * sx)
-                small = x < series_threshold
-                terms = _series_terms(x, term_limits)
-                theta_i = a * (knots[i] - t_ref)
-                s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+            (_h, inv_h, h2, fa0, fa1, fa2, fb0, fb1, fb2, ma0, ma1, ma2, mb0, mb1, mb2, x, sx,
+             cx, inv_sin, inv_den, small, terms, s_theta_i, c_theta_i) = _interval_state(
+                knots, values, moments, a, t_ref, i, term_limits, series_threshold
+            )  # fmt: skip
         v = (t - knots[i]) * inv_h
         w = 1.0 - v
         g_l = h2 * (w * w * w - w) * (1 / 6)
@@ -583,7 +610,7 @@ def evaluate_attitude(
         gz = ct * start[2] + st * uz
         gw = ct * start[3] + st * uw
         # γ ⊗ cay(V) = (γ + γ ⊗ (V/2, 0)) / √(1 + |V|²/4)
-        px, py, pz, pw = _qmul(gx, gy, gz, gw, 0.5 * vx, 0.5 * vy, 0.5 * vz, 0.0)
+        px, py, pz, pw = qmul_components(gx, gy, gz, gw, 0.5 * vx, 0.5 * vy, 0.5 * vz, 0.0)
         out[p, 0] = (gx + px) * inv
         out[p, 1] = (gy + py) * inv
         out[p, 2] = (gz + pz) * inv
@@ -617,49 +644,17 @@ def evaluate_rates(
     """
     n = knots.size - 1
     out = np.empty((times.size, 3))
-    omega = 2.0 * a
-    inv_omega = 1.0 / omega if omega > 0.0 else 0.0
-    ux, uy, uz, uw = _qmul(start[0], start[1], start[2], start[3], rate[0] * inv_omega,
-                           rate[1] * inv_omega, rate[2] * inv_omega, 0.0)  # fmt: skip
+    ux, uy, uz, uw = _axis_turn(start, rate, a)
     i, last = 0, -1
-    h = inv_h = h2 = x = sx = cx = inv_sin = inv_den_c = s_theta_i = c_theta_i = 0.0
-    fa0 = fa1 = fa2 = fb0 = fb1 = fb2 = ma0 = ma1 = ma2 = mb0 = mb1 = mb2 = 0.0
-    terms = 1
-    small = True
     for p in range(times.size):
         t = times[p]
-        # interval i with knots[i] <= t < knots[i + 1] (last one closed), as `interval_index`:
-        # sorted times mostly stay in the previous interval or move to the next one
-        if not (knots[i] <= t < knots[i + 1]):
-            if i + 2 <= n and knots[i + 1] <= t < knots[i + 2]:
-                i += 1
-            else:
-                lo, hi = 0, n + 1
-                while lo < hi:
-                    mid = (lo + hi) >> 1
-                    if knots[mid] <= t:
-                        lo = mid + 1
-                    else:
-                        hi = mid
-                i = min(max(lo - 1, 0), n - 1)
+        i = _locate(knots, t, i, n)
         if i != last:
             last = i
-            h = knots[i + 1] - knots[i]
-            inv_h = 1.0 / h
-            h2 = h * h
-            fa0, fa1, fa2 = values[i, 0], values[i, 1], values[i, 2]
-            fb0, fb1, fb2 = values[i + 1, 0], values[i + 1, 1], values[i + 1, 2]
-            ma0, ma1, ma2 = moments[i, 0], moments[i, 1], moments[i, 2]
-            mb0, mb1, mb2 = moments[i + 1, 0], moments[i + 1, 1], moments[i + 1, 2]
-            if a > 0.0:
-                x = a * h
-                sx, cx = math.sin(x), math.cos(x)
-                inv_sin = 1.0 / sx
-                inv_den_c = 1.0 / (2.0 * x * sx * sx)
-                small = x < series_threshold
-                terms = _series_terms(x, term_limits)
-                theta_i = a * (knots[i] - t_ref)
-                s_theta_i, c_theta_i = math.sin(theta_i), math.cos(theta_i)
+            (h, inv_h, h2, fa0, fa1, fa2, fb0, fb1, fb2, ma0, ma1, ma2, mb0, mb1, mb2, x, sx,
+             cx, inv_sin, inv_den_c, small, terms, s_theta_i, c_theta_i) = _interval_state(
+                knots, values, moments, a, t_ref, i, term_limits, series_threshold
+            )  # fmt: skip
         v = (t - knots[i]) * inv_h
         w = 1.0 - v
         # the cubic basis (component 0, and all three when a = 0)
@@ -742,7 +737,7 @@ def evaluate_rates(
             gy = ct * start[1] + st * uy
             gz = ct * start[2] + st * uz
             gw = ct * start[3] + st * uw
-            xx, xy, xz, xw = _qmul(gx, gy, gz, gw, qx, qy, qz, qw)
+            xx, xy, xz, xw = qmul_components(gx, gy, gz, gw, qx, qy, qz, qw)
             tx = 2.0 * (xy * oz - xz * oy)
             ty = 2.0 * (xz * ox - xx * oz)
             tz = 2.0 * (xx * oy - xy * ox)

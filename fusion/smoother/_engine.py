@@ -197,14 +197,30 @@ class Engine:
             t, q, key, s_new = t[~late], q[~late], key[~late], s_new[~late]
             ids = self.next_id + np.arange(t.size, dtype=np.int64)
             self.next_id += t.size
-            t_all, q_all, k_all, id_all, dup, s_all = sort_merge(
-                np.concatenate([self.ot[self.o_start :], t]),
-                np.concatenate([self.oq[self.o_start :], q]),
-                np.concatenate([self.okey[self.o_start :], key]),
-                np.concatenate([self.oid[self.o_start :], ids]),
-                quaternion=True,
-                aux=np.concatenate([self.osig[self.o_start :], s_new]),
-            )
+            held = slice(self.o_start, None)
+            if t.size and (self.ot.size == self.o_start or t.min() > self.ot[-1]):
+                # All new samples come after the buffered ones (the live case): the buffer is
+                # sorted and merged already, so only the new part is (same order and groups
+                # as merging everything; no Python-level work per buffered sample).
+                t_n, q_n, k_n, id_n, dup, s_n = sort_merge(t, q, key, ids, True, s_new)
+                t_all, q_all = (
+                    np.concatenate([self.ot[held], t_n]),
+                    np.concatenate([self.oq[held], q_n]),
+                )
+                k_all, id_all = (
+                    np.concatenate([self.okey[held], k_n]),
+                    np.concatenate([self.oid[held], id_n]),
+                )
+                s_all = np.concatenate([self.osig[held], s_n])
+            else:
+                t_all, q_all, k_all, id_all, dup, s_all = sort_merge(
+                    np.concatenate([self.ot[held], t]),
+                    np.concatenate([self.oq[held], q]),
+                    np.concatenate([self.okey[held], key]),
+                    np.concatenate([self.oid[held], ids]),
+                    quaternion=True,
+                    aux=np.concatenate([self.osig[held], s_new]),
+                )
             for i in np.flatnonzero(dup):
                 self._count("duplicates", self.sources[i], int(dup[i]))
             self.ot, self.oq, self.okey, self.oid = t_all, q_all, k_all, id_all
@@ -223,12 +239,21 @@ class Engine:
             late = t < self.solved_until
             self._late(late, "gyro")
             t, w = t[~late], w[~late]
-            t_all = np.concatenate([self.gt[self.g_start :], t])
-            w_all = np.concatenate([self.gw[self.g_start :], w])
-            k_all = np.zeros(t_all.size, dtype=np.int64)
-            t_all, w_all, k_all, _, dup = sort_merge(
-                t_all, w_all, k_all, np.zeros(t_all.size, dtype=np.int64), quaternion=False
-            )
+            held = slice(self.g_start, None)
+            if t.size and (self.gt.size == self.g_start or t.min() > self.gt[-1]):
+                # after everything buffered: merge the new part alone (as above)
+                zeros = np.zeros(t.size, dtype=np.int64)
+                t_n, w_n, _, _, dup = sort_merge(t, w, zeros, zeros, quaternion=False)
+                t_all = np.concatenate([self.gt[held], t_n])
+                w_all = np.concatenate([self.gw[held], w_n])
+                k_all = np.zeros(t_all.size, dtype=np.int64)
+            else:
+                t_all = np.concatenate([self.gt[held], t])
+                w_all = np.concatenate([self.gw[held], w])
+                k_all = np.zeros(t_all.size, dtype=np.int64)
+                t_all, w_all, k_all, _, dup = sort_merge(
+                    t_all, w_all, k_all, np.zeros(t_all.size, dtype=np.int64), quaternion=False
+                )
             self._count("duplicates", "gyro", int(dup.sum()))
             self.gt, self.gw, self.gkey = t_all, w_all, k_all
             self.g_start = 0
@@ -479,8 +504,9 @@ class Engine:
         """Queue block [lo, hi] of `track`; solved in chunks by `_flush`."""
         i0 = max(int(np.searchsorted(self.ot, lo, side="left")), self.o_start)
         i1 = int(np.searchsorted(self.ot, hi, side="right"))
-        n_distinct = np.unique(self.ot[i0:i1]).size
-        if n_distinct < 2 or (hi - lo) <= 0:
+        # ≥ 2 distinct times in the sorted slice iff its last time exceeds its first
+        two_times = i1 - i0 >= 2 and self.ot[i1 - 1] > self.ot[i0]
+        if not two_times or (hi - lo) <= 0:
             if track.blocks or track.queued:
                 return  # the previous block already covers [lo, hi] (degenerate tail)
             logger.warning("Skipping track [%.6f, %.6f]: fewer than 2 sample times", lo, hi)
@@ -516,6 +542,8 @@ class Engine:
             for fit in fits:
                 track.blocks.append(fit)
                 self._count_outliers(fit)
+                if isinstance(fit, BlockFit):
+                    fit.release_samples()  # the result holds what it returns
         self.queue = []
 
     def _count_outliers(self, fit: BlockFit) -> None:
