@@ -11,7 +11,8 @@ least-squares problem from independent pieces:
   `scipy.spatial.transform.Rotation` from the block's geodesic γ (the linearisation point is an
   input of the least-squares problem, so it is taken from the fit);
 - penalty rows from the definitions: snap = jumps of z‴ at interior knots (z‴ from scipy, per
-  interval), acceleration = ∫|z_c'' + a_c² z_c|² by 6-point Gauss–Legendre quadrature;
+  interval), crackle and pop = their first and second differences over h, acceleration =
+  ∫|z_c'' + a_c² z_c|² by 6-point Gauss–Legendre quadrature;
 - the bias prior as 3 rows of weight 1/BIAS_PRIOR_SIGMA.
 
 The dense problem is solved with `numpy.linalg.lstsq` (QR/SVD on the weighted rows, not normal
@@ -80,7 +81,7 @@ def spec_for(buf, start, end):
 def settings(penalty, lam, knot_spacing=0.1, estimate_bias=True):
     return SolverSettings(
         knot_spacing,
-        dict.fromkeys(("acceleration", "jerk", "snap"), lam),
+        dict.fromkeys(("acceleration", "jerk", "snap", "crackle", "pop"), lam),
         penalty,
         GYRO_SIGMA,
         None,  # robust=None: a plain weighted least-squares problem
@@ -156,11 +157,15 @@ def dense_problem(fit, buf, spec, cfg, gyro_target_shift=None):
     # Penalty.
     lam = fit.lam
     penalty = cfg.penalty if cfg.penalty != "auto" else ("snap" if tg.size else "acceleration")
-    if penalty == "snap":
-        # z‴ is constant per interval; its jumps at the n_int − 1 interior knots.
+    if penalty in ("snap", "crackle", "pop"):
+        # z‴ is constant per interval; its jumps J at the n_int − 1 interior knots. Higher
+        # orders k difference the jumps k − 4 more times, divided by h each (z⁽ᵏ⁾ ≈ Δᵏ⁻⁴J/hᵏ⁻⁴
+        # per knot, weight h as the snap rows).
         mid = fit.start + (np.arange(n_int) + 0.5) * fit.h
         d3 = spline.derivative(3)(mid)
         jump = d3[1:] - d3[:-1]
+        extra = {"snap": 0, "crackle": 1, "pop": 2}[penalty]
+        jump = np.diff(jump, n=extra, axis=0) / fit.h**extra
         for c in range(3):
             rows.append(np.sqrt(lam / fit.h) * kron_rows(jump, c))
             rhs.append(np.zeros(jump.shape[0]))
@@ -193,7 +198,13 @@ def dense_solve(fit, buf, spec, cfg, gyro_target_shift=None):
 
 @pytest.mark.parametrize(
     ("penalty", "lam", "gyro"),
-    [("snap", 1e-3, True), ("jerk", 2.0, True), ("acceleration", 200.0, False)],
+    [
+        ("snap", 1e-3, True),
+        ("crackle", 1e-5, True),
+        ("pop", 1e-7, True),
+        ("jerk", 2.0, True),
+        ("acceleration", 200.0, False),
+    ],
 )
 def test_banded_block_equals_dense_least_squares(monkeypatch, penalty, lam, gyro):
     # One solve (IRLS_MAX_ITER = 1): with robust=None and the gyro not yet re-linearised the

@@ -10,8 +10,10 @@ with f_i the samples' frame coordinates, g_j = R₁(θ_j)ᵀPᵀ ω_meas,j − �
 frame coordinates, M_j = R₁(θ_j)ᵀ and b the block's constant gyro bias (in γ's frame P).
 m = 2 (``penalty="acceleration"``, ∫|Lz|² ≈ ∫|α|²: a priori α is white noise) or m = 3
 (``penalty="jerk"``, ∫|D Lz|² ≈ ∫|α̇|²: α is Brownian). With a gyro measuring ω directly, the
-acceleration penalty makes ω a *linear* smoothing spline of the gyro and α = ω' rough; the
-jerk penalty is the matching prior one order up (measured: `tests/bench/accuracy_table.py`).
+acceleration penalty makes ω a *linear* smoothing spline of the gyro and α = ω' rough; higher
+orders are difference (P-spline) penalties Σ|Δᵏc|²/h²ᵏ⁻¹ ≈ ∫|z⁽ᵏ⁾|² on the coefficients:
+``"snap"`` (k = 4), ``"crackle"`` (5) and ``"pop"`` (6, the default with a gyro,
+`fusion.smoother._config.DEFAULT_PENALTY`).
 
 Many blocks at once
 -------------------
@@ -44,6 +46,7 @@ weights of the robust loss.
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,15 +68,25 @@ __all__ = [
     "interpolate_block",
 ]
 
-#: Upper bandwidth of the interleaved assembly band: 3 components per knot, and the snap
-#: penalty's Δ⁴ couples knots ≤ 4 apart (a cubic B-spline alone: 3), so rows 3j + c and
-#: 3(j + 4) + c' are ≤ 14 apart.
-BANDWIDTH = 14
+#: Difference order k of the B-spline roughness penalties Σ |Δᵏc|² / h²ᵏ⁻¹ ≈ ∫|z⁽ᵏ⁾|² dt
+#: (P-splines): "snap" z⁗ ≈ ω‴, "crackle" z⁽⁵⁾ ≈ ω⁗, "pop" z⁽⁶⁾ ≈ ω⁽⁵⁾. Their Bayesian reading
+#: is a prior under which z⁽ᵏ⁾ is white: with a gyro the implied filter on ω is
+#: 1 / (1 + λσ²(2πf)²ᵏ⁻²), so a higher order has a flatter pass band and a steeper cut-off
+#: (a Butterworth of order k − 1).
+DIFFERENCE_ORDER = {"snap": 4, "crackle": 5, "pop": 6}
+#: ``penalty="auto"`` in blocks with gyro samples (`fusion.smoother._config.DEFAULT_PENALTY`).
+AUTO_GYRO_PENALTY = "pop"
+MAX_DIFFERENCE_ORDER = max(DIFFERENCE_ORDER.values())
+
+#: Upper bandwidth of the interleaved assembly band: 3 components per knot, and the highest
+#: difference penalty couples knots ≤ `MAX_DIFFERENCE_ORDER` apart (a cubic B-spline alone:
+#: 3), so rows 3j + c and 3(j + k) + c' are ≤ 3k + 2 apart.
+BANDWIDTH = 3 * MAX_DIFFERENCE_ORDER + 2
 #: Upper bandwidths of the two systems it splits into (z₁ is coupled to neither z₂ nor z₃,
-#: see `_Layout.split_index`): z₁ alone, 1 per knot (4), and (z₂, z₃) interleaved, 2 per
-#: knot (2·4 + 1 = 9). Banded Cholesky costs ~n·k²: 14²·n against 4²·n/3 + 9²·2n/3, 3.3×.
-BANDWIDTH_1 = 4
-BANDWIDTH_23 = 9
+#: see `_Layout.split_index`): z₁ alone, 1 per knot (k), and (z₂, z₃) interleaved, 2 per
+#: knot (2k + 1). Banded Cholesky costs ~n·p²: 20²·n against 6²·n/3 + 13²·2n/3, 3.3×.
+BANDWIDTH_1 = MAX_DIFFERENCE_ORDER
+BANDWIDTH_23 = 2 * MAX_DIFFERENCE_ORDER + 1
 
 #: Gauss–Legendre nodes and weights on [0, 1], 4 points: exact for the degree-6 integrands of
 #: the penalty (products of two cubics).
@@ -109,14 +122,18 @@ IRLS_TOLERANCE = 1e-6
 #: `LAMBDA_SELECT_ITERATIONS` IRLS iterations (later ones keep it, so IRLS converges).
 #: Measured: re-selecting in iteration 2 (IRLS weights, gyro re-linearised) changes the α
 #: error by < 1e-4 relative on city/highway/aggressive seed 0, so one selection suffices.
-LAMBDA_GRID_STEP = 0.5
+#: ±3 decades: the pop penalty's evidence maximisers span 3·10⁷ (city) to 6·10⁹ (aggressive)
+#: in q = 1/λ (seeds 10–12); ±2 decades (step 0.5) left aggressive blocks on the grid edge.
+LAMBDA_GRID_STEP = 0.75
 LAMBDA_GRID_HALF = 4
 LAMBDA_SELECT_ITERATIONS = 1
 #: The evidence maximiser targets the fitted curve; derivatives want more smoothing (their
-#: risk-optimal λ is larger, as for kernel bandwidths). Measured with the snap penalty
-#: (`tests/bench/accuracy_table.py`, city/highway/aggressive, seeds 0–2): the α-optimal λ is
-#: 2–5× the evidence maximiser; 2 beats the tuned Savitzky–Golay α on every run, 3 loses on
-#: highway, 1 loses on city. Attitude and ω change by < 2 % over 1–3.
+#: risk-optimal λ is larger, as for kernel bandwidths, when the motion is smoother than the
+#: prior says). Measured with the pop penalty on seeds 10–12 (30 s drives, not the table's
+#: 0–2; α error against the truth-tuned Savitzky–Golay): the α-optimal factor is ≈ 1 on
+#: highway, 3–4 on city, ≥ 6 on aggressive; 2 is the only one tried (1, 2, 3, 4, 6) that
+#: beats the Savitzky–Golay α on every run (1.02–1.19), 3 loses on highway (0.93–1.02).
+#: Attitude changes by < 1 % and ω by < 5 % over 1–4.
 LAMBDA_DERIVATIVE_FACTOR = 2.0
 
 #: Standardised residual |r|/σ (a 3-vector norm) above which a sample is flagged as an
@@ -235,6 +252,8 @@ class BlockFit:
     index: np.ndarray = field(repr=False)  # (N,) sample ids
     source: np.ndarray = field(repr=False)  # (N,) source index of the samples
     sample_t: np.ndarray = field(repr=False)  # (N,) sample times
+    #: The penalty the block was solved with ("snap", "pop", …; "auto" resolved per block)
+    penalty: str = ""
 
     def z(self, t: np.ndarray, max_order: int = 2) -> list[np.ndarray]:
         """z and derivatives at `t` (M,), each (M, 3)."""
@@ -540,32 +559,37 @@ def _penalty_grams(
     return items
 
 
-def _snap_band(layout: _Layout, h: np.ndarray, use: np.ndarray) -> np.ndarray:
-    """Σ_knots |[z‴]|² / h per component at λ = 1, as an upper band (BANDWIDTH + 1, n).
+def _difference_band(layout: _Layout, h: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """Σ |Δᵏc|² / h²ᵏ⁻¹ per component at λ = 1, as an upper band (BANDWIDTH + 1, n).
 
-    The third derivative of a cubic B-spline jumps at interior knot k by Δ⁴c/h³ (c the
-    coefficients of the 5 B-splines around the knot), so Σ_k (Δ⁴c_k)² / h⁷ is the discrete
-    ∫|z⁗|² dt ≈ ∫|ω‴|² (the ``"snap"`` prior: α' Brownian). Blocks with ``use`` False
-    get no entries.
+    `order` (B,) is each block's difference order k (`DIFFERENCE_ORDER`; 0: no entries).
+    For k = 4: the third derivative of a cubic B-spline jumps at interior knot j by Δ⁴c/h³
+    (c the coefficients of the 5 B-splines around the knot), so Σ_j (Δ⁴c_j)² / h⁷ is the
+    discrete ∫|z⁗|² dt ≈ ∫|ω‴|² (the ``"snap"`` prior: α' Brownian); higher k are the same
+    P-spline construction one derivative up each.
     """
-    d = np.array([1.0, -4.0, 6.0, -4.0, 1.0])
-    r, q = np.divmod(np.arange(25), 5)
-    keep = r <= q
-    loc = np.outer(d, d).ravel()[keep]
-    nk = np.where(use, layout.n_int - 1, 0)
-    kb = np.repeat(np.arange(layout.n_blocks), nk)
-    base = np.repeat(layout.cstart, nk) + np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
-    vals = (h[kb] ** -7.0)[:, None] * loc
-    idx, val = [], []
-    for comp in range(3):
-        row = 3 * (base[:, None] + r[keep]) + comp
-        col = 3 * (base[:, None] + q[keep]) + comp
-        idx.append(((BANDWIDTH + row - col) * layout.n + col).ravel())
-        val.append(vals.ravel())
     size = (BANDWIDTH + 1) * layout.n
-    return np.bincount(np.concatenate(idx), np.concatenate(val), minlength=size).reshape(
-        BANDWIDTH + 1, layout.n
-    )
+    out = np.zeros(size)
+    for k in np.unique(order[order > 0]):
+        k = int(k)
+        d = np.array([(-1.0) ** i * math.comb(k, i) for i in range(k + 1)])
+        r, q = np.divmod(np.arange((k + 1) ** 2), k + 1)
+        keep = r <= q
+        loc = np.outer(d, d).ravel()[keep]
+        nk = np.where(order == k, np.maximum(layout.n_int + 3 - k, 0), 0)
+        kb = np.repeat(np.arange(layout.n_blocks), nk)
+        base = (
+            np.repeat(layout.cstart, nk) + np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
+        )
+        vals = (h[kb] ** (1.0 - 2.0 * k))[:, None] * loc
+        idx, val = [], []
+        for comp in range(3):
+            row = 3 * (base[:, None] + r[keep]) + comp
+            col = 3 * (base[:, None] + q[keep]) + comp
+            idx.append(((BANDWIDTH + row - col) * layout.n + col).ravel())
+            val.append(vals.ravel())
+        out += np.bincount(np.concatenate(idx), np.concatenate(val), minlength=size)
+    return out.reshape(BANDWIDTH + 1, layout.n)
 
 
 @dataclass
@@ -749,20 +773,22 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
     gpos, gblk = _segments(np.array([s.g0 for s in specs]), np.array([s.g1 for s in specs]))
     n_g = np.bincount(gblk, minlength=nb)
     if cfg.penalty == "auto":
-        kind = np.where(n_g > 0, "snap", "acceleration")
+        kind = np.where(n_g > 0, AUTO_GYRO_PENALTY, "acceleration")
     else:
         kind = np.full(nb, cfg.penalty)
-    jerk, snap = kind == "jerk", kind == "snap"
+    jerk = kind == "jerk"
+    order = np.array([DIFFERENCE_ORDER.get(k, 0) for k in kind], dtype=np.intp)
+    diff = order > 0
     lam = np.array([cfg.lam[k] for k in kind], dtype=float)
     # Penalty band at λ = 1 (scaled per block by its λ in `solve`).
-    pen_band = lay.add(_penalty_grams(lay, h, a, (~snap).astype(float), jerk))
-    if snap.any():
-        pen_band += _snap_band(lay, h, snap)
+    pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
+    if diff.any():
+        pen_band += _difference_band(lay, h, order)
     # Rank of each block's penalty (for the marginal likelihood): the null space of
     # Dᵐ⁻² L per component is {1, t, t²} (jerk) or {1, t} (acceleration) for the along-track
-    # component and nearly so across it (a = ω/2 is small), so 3 or 2 per component; Δ⁴
-    # (snap) annihilates cubic coefficient sequences, 4 per component.
-    pen_rank = 3.0 * (n_int + 3 - np.select([snap, jerk], [4, 3], 2))
+    # component and nearly so across it (a = ω/2 is small), so 3 or 2 per component; Δᵏ
+    # annihilates coefficient sequences of degree < k, k per component.
+    pen_rank = 3.0 * np.maximum(n_int + 3 - np.where(diff, order, np.where(jerk, 3, 2)), 0)
     items = []
     with_bias = cfg.estimate_bias and gpos.size > 0
     gyro = None
@@ -1095,6 +1121,7 @@ def fit_blocks(buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings) 
                 buf.index[pos[sl]],
                 buf.source[pos[sl]],
                 t[sl],
+                penalty=str(kind[b]),
             )
         )
     # A block that flags a large part of its own samples failed (its chart does not fit the

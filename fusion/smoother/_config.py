@@ -26,15 +26,27 @@ __all__ = [
 #: when the penalised derivative is white with PSD q and the samples have their stated σ
 #: (residuals are weighted by 1/σ²). q is a property of the vehicle's motion, not of the
 #: sensors: z″ ≈ α for ``penalty="acceleration"``, z‴ ≈ α̇ for ``"jerk"``, z⁗ ≈ α̈ for
-#: ``"snap"``. With ``smoothing="auto"`` these are only the centres of the per-block evidence
-#: search (`fusion.smoother._block.LAMBDA_GRID_STEP`); a number λ is used for every penalty.
-AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5, "snap": 1000.0}
+#: ``"snap"``, z⁽⁶⁾ ≈ α⁽⁴⁾ for ``"pop"`` (``"crackle"``, z⁽⁵⁾, between). With
+#: ``smoothing="auto"`` these are only the centres of the per-block evidence search
+#: (±3 decades, `fusion.smoother._block.LAMBDA_GRID_STEP`); a number λ is used for every
+#: penalty. The pop centre is the geometric middle of the evidence maximisers measured on
+#: seeds 10–12 (3·10⁷ city … 6·10⁹ aggressive); crackle's is between snap and pop.
+AUTO_PSD = {"acceleration": 0.005, "jerk": 0.5, "snap": 1000.0, "crackle": 3e5, "pop": 1e8}
 
-#: Default penalty: "auto" = snap in blocks with gyro samples, acceleration in blocks without.
-#: Measured (accuracy table, city/highway/aggressive, 3 seeds each, λ by evidence): with the
-#: gyro, snap (prior: α' Brownian) beats jerk on α and ω (the synthetic motion, road
-#: undulations and smooth manoeuvres, is smoother than a Brownian α) and beats the per-run
-#: tuned Savitzky–Golay α; without the gyro, acceleration keeps the lowest attitude error.
+#: Default penalty: "auto" = pop (`fusion.smoother._block.AUTO_GYRO_PENALTY`) in blocks with
+#: gyro samples, acceleration in blocks without. Why pop: the gyro's noise is white, so its
+#: α noise grows as f² and the α error is set by how sharply the filter cuts off above the
+#: motion's band (road noise up to 3–4 Hz); the difference penalty of order k acts on ω as
+#: 1 / (1 + c f²ᵏ⁻²), a Butterworth of order k − 1, and snap's (k = 4) passed noise at 4–6 Hz
+#: (error spectrum vs the tuned Savitzky–Golay, city seed 0). Measured on seeds 10–12 (30 s,
+#: not the table's 0–2), α error against the truth-tuned Savitzky–Golay (ratio, > 1 ours
+#: better), snap → pop: city 0.81–0.93 → 1.12–1.19, highway 0.96–0.99 → 1.03–1.09,
+#: aggressive 0.61–0.66 → 1.02–1.08, city:drifting_severe 0.78–0.92 → 1.06–1.16; ω improves
+#: by 6–16 % and attitude is unchanged. k = 7 is no better (city seed 0) and k = 8 worse
+#: (the cubic basis and float64 conditioning limit the order). The evidence itself prefers
+#: snap over crackle and pop (by 20–70 in −2 log evidence per block): it scores the fit to
+#: the samples, not to the derivatives, so the order is fixed here rather than selected.
+#: Without the gyro, acceleration keeps the lowest attitude error.
 DEFAULT_PENALTY = "auto"
 
 #: Default knot spacing (s) of the B-spline offset field. Measured (standard scenario, snap

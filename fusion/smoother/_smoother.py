@@ -61,11 +61,12 @@ class AttitudeSmoother:
     estimate_bias : bool
         Estimate the gyro bias when orientation and gyro are both present (default True): a
         random walk over the track with `track_level`, else a constant per block (blended).
-    penalty : {"auto", "snap", "jerk", "acceleration"}
-        Roughness penalty: Σ_knots |[z‴]|²/h ≈ ∫|α̈|² ("snap", prior: α' Brownian),
-        ∫|D Lz|² ≈ ∫|α̇|² ("jerk", prior: α Brownian) or ∫|Lz|² ≈ ∫|α|² ("acceleration",
-        prior: α white). "auto" (default, `DEFAULT_PENALTY`) uses snap in blocks with gyro
-        samples and acceleration in blocks without.
+    penalty : {"auto", "pop", "crackle", "snap", "jerk", "acceleration"}
+        Roughness penalty: ≈ ∫|z⁽⁶⁾|² ≈ ∫|α⁽⁴⁾|² ("pop"), ∫|z⁽⁵⁾|² ("crackle"),
+        Σ_knots |[z‴]|²/h ≈ ∫|α̈|² ("snap", prior: α' Brownian), ∫|D Lz|² ≈ ∫|α̇|² ("jerk",
+        prior: α Brownian) or ∫|Lz|² ≈ ∫|α|² ("acceleration", prior: α white). "auto"
+        (default, `DEFAULT_PENALTY`) uses pop in blocks with gyro samples and acceleration in
+        blocks without.
     sources : mapping of str to SourceModel, optional
         Error model per source: absolute (``drift=None``, e.g. AprilTag camera) or drifting
         (a `DriftModel`: heading random walk, tilt Gauss–Markov, physical units). Default per
@@ -97,7 +98,9 @@ class AttitudeSmoother:
         robust_scale: float = 2.5,
         knot_spacing: float = DEFAULT_KNOT_SPACING,
         estimate_bias: bool = True,
-        penalty: Literal["auto", "snap", "jerk", "acceleration"] = DEFAULT_PENALTY,
+        penalty: Literal[
+            "auto", "pop", "crackle", "snap", "jerk", "acceleration"
+        ] = DEFAULT_PENALTY,
         sources: Mapping[str, SourceModel] | None = None,
         gyro_bias_random_walk: float = DEFAULT_GYRO_MODEL.bias_random_walk,
         gyro_bias_initial: float = DEFAULT_GYRO_MODEL.bias_initial,
@@ -149,10 +152,10 @@ class AttitudeSmoother:
             raise ValueError(f'Expected `robust` to be "huber", "cauchy" or None, got {robust!r}')
         robust_scale = positive("robust_scale", robust_scale)
         knot_spacing = positive("knot_spacing", knot_spacing)
-        if penalty not in ("auto", "snap", "jerk", "acceleration"):
+        if penalty not in ("auto", "pop", "crackle", "snap", "jerk", "acceleration"):
             raise ValueError(
-                f'Expected `penalty` to be "auto", "snap", "jerk" or "acceleration", got '
-                f"{penalty!r}"
+                f'Expected `penalty` to be "auto", "pop", "crackle", "snap", "jerk" or '
+                f'"acceleration", got {penalty!r}'
             )
         if knot_spacing > overlap:
             raise ValueError(f"Expected `knot_spacing` ≤ `overlap`, got {knot_spacing} > {overlap}")

@@ -240,9 +240,14 @@ class GyroModel:
 #: camera: absolute, 1° per axis (AprilTag pose at a few metres; `AttitudeSmoother`'s default).
 #: imu: 0.1° white (the datasheet "resolution/noise" line of automotive/industrial AHRS such as
 #: Xsens MTi-3, VectorNav VN-100, Bosch BNO055) plus a drift model: heading random walk
-#: 0.5°/√min (the order of the in-run heading drift of a MEMS AHRS without a trustworthy
-#: magnetometer, ~0.5°/min, which over camera gaps of seconds to a minute is covered by a
-#: random walk of that size), 10° initial heading (magnetic heading near steel and motors is
+#: 2°/√min (datasheet heading accuracy of such units is 1–2° RMS in a clean field and worse
+#: near steel and motors, where the error changes over tens of seconds as the vehicle moves:
+#: a walk of 2°/√min reaches 1° in 15 s; a prior tighter than the source's real wander makes
+#: the track follow the AHRS heading and gate good camera samples. Measured with
+#: tests/bench/accuracy_table.py's drives on seeds 10–12, not the table's 0–2: 0.5°/√min
+#: gave 0.74° attitude error on city:drifting_mild seed 11 against 0.13° with 2°/√min, and
+#: 4–27 % more on drifting_severe; 2 loses ≤ 7 % on drifting_mild's other seeds; 3 and 5
+#: are within 2 % of 2), 10° initial heading (magnetic heading near steel and motors is
 #: off by degrees to tens of degrees; datasheets quote 1–2° only in a clean field),
 #: tilt 2° stationary σ (datasheet dynamic roll/pitch accuracy 0.5–1°, several degrees in
 #: sustained vehicle turns where accelerometer levelling takes centripetal acceleration for
@@ -252,7 +257,7 @@ DEFAULT_SOURCE_MODELS: dict[str, SourceModel] = {
     "imu": SourceModel(
         sigma=0.1 * _DEG,
         drift=DriftModel(
-            heading_random_walk_deg_per_sqrt_min=0.5,
+            heading_random_walk_deg_per_sqrt_min=2.0,
             heading_initial_deg=10.0,
             tilt_sigma_deg=2.0,
             tilt_time_constant_s=3.0,
