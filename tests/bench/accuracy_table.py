@@ -1,7 +1,10 @@
 """Accuracy of fusion.AttitudeSmoother vs truth-tuned baselines on seeded synthetic drives.
 
-Run: python tests/bench/accuracy_table.py [--duration 60] [--seeds 3]
+Run: python tests/bench/accuracy_table.py [--duration 60] [--seeds 3] [--first-seed 0]
      [--profiles city,highway,aggressive,city:drifting_mild,city:drifting_severe,...]
+
+``--first-seed 10`` runs held-out seeds (10, 11, …): defaults are chosen on other seeds than
+the table's, and this checks them there.
 
 A profile is ``DRIVE[:SUITE]``: a `replay.synth.make_drive` profile and a `replay.synth.SUITES`
 sensor suite (default ``standard``: IMU 200 Hz σ 0.2°, gyro 200 Hz σ 0.01 rad/s + 0.005 rad/s
@@ -471,6 +474,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per drive (60)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds per profile (3)")
+    ap.add_argument("--first-seed", type=int, default=0, help="first seed (0)")
     ap.add_argument("--profiles", default=DEFAULT_PROFILES, help="DRIVE[:SUITE],...")
     ap.add_argument("--no-runtime", action="store_true", help="skip the runtime comparison")
     ap.add_argument(
@@ -483,14 +487,15 @@ def main() -> None:
     if args.baseline_cache is not None:
         cache = json.loads(args.baseline_cache.read_text()) if args.baseline_cache.exists() else {}
     print(
-        f"duration {args.duration:g} s, seeds 0–{args.seeds - 1}; mean ± std over seeds. "
+        f"duration {args.duration:g} s, seeds {args.first_seed}–"
+        f"{args.first_seed + args.seeds - 1}; mean ± std over seeds. "
         "Baselines are tuned against truth per column and per seed (chosen settings shown); "
         "ours uses defaults and the suite's datasheet σ's, no truth tuning.\n"
     )
     edges: list[str] = []
     for profile in args.profiles.split(","):
         results = []
-        for seed in range(args.seeds):
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             log(f"{profile}: seed {seed}")
             results.append(run(profile, args.duration, seed, cache))
             if cache is not None:
