@@ -326,15 +326,17 @@ def test_interpolation_mode():
 
 def test_penalty_argument():
     with pytest.raises(ValueError, match="penalty"):
-        AttitudeSmoother(penalty="crackle")
+        AttitudeSmoother(penalty="wobble")
     ori, gyro = make_data(16, duration=4.0)
     tt = np.linspace(0.5, 3.5, 50)
     a = AttitudeSmoother(penalty="acceleration").fit(ori, gyro).attitude(tt)
     j = AttitudeSmoother(penalty="jerk").fit(ori, gyro).attitude(tt)
     s = AttitudeSmoother(penalty="snap").fit(ori, gyro).attitude(tt)
-    # Three priors, one truth: the estimates agree to within the noise level (σ = 0.2°).
+    p = AttitudeSmoother(penalty="pop").fit(ori, gyro).attitude(tt)
+    # Four priors, one truth: the estimates agree to within the noise level (σ = 0.2°).
     assert (a.inv() * j).magnitude().max() < 0.1 * DEG
     assert (s.inv() * j).magnitude().max() < 0.1 * DEG
+    assert (p.inv() * j).magnitude().max() < 0.1 * DEG
 
 
 def test_next_due_tracks_the_block_grid():

@@ -83,6 +83,14 @@ MAX_BIAS_PRIOR_SIGMAS = 10.0
 #: standard suite imu 2.94, camera 2.97; drifting_mild camera 5.01 (imu 2.92: the dense
 #: AHRS pulls the solution onto itself); drifting_severe camera 12.5.
 CONSISTENT_CHI2 = 3.6
+#: ... and at most 3 + this many standard errors √(6/n) of a mean of n χ²₃ values: with the
+#: thousands of samples of a long span a fixed 3.6 let a drifting AHRS through (replay.synth
+#: city:drifting_mild seed 11, 60 s: camera mean 3.52 over n = 1026, 6.8 standard errors
+#: above 3, accepted as clean, 0.74° attitude error; with the drift model 0.13°). Clean
+#: sources on seeds 10–12 (city, highway, aggressive, 60 s): camera 2.92–3.06 over n ≈ 1770
+#: (≤ 1 standard error), imu 2.95–2.97. 4 standard errors: a clean source fails with
+#: probability ≈ 3e-5 (normal approximation).
+CONSISTENT_STANDARD_ERRORS = 4.0
 
 #: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
 GATED_SIGMA = 1e3
@@ -338,7 +346,8 @@ def testable_sources(
 
 def consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
     """Whether every source's inlier samples fit the all-absolute solution as white noise:
-    mean squared normalised residual at most `CONSISTENT_CHI2` (χ²₃ has mean 3).
+    mean squared normalised residual at most `CONSISTENT_CHI2` (χ²₃ has mean 3) and within
+    `CONSISTENT_STANDARD_ERRORS` standard errors of 3.
 
     Every source, not only the tested ones: a dense drifting AHRS pulls the all-absolute
     solution onto itself, and then it is the sparser camera that disagrees. Inliers only:
@@ -346,7 +355,9 @@ def consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
     del testable  # all present sources are checked
     for k in np.unique(src):
         m = (src == k) & sol.inlier
-        if not m.any() or float(np.mean(sol.normalised_residual[m] ** 2)) > CONSISTENT_CHI2:
+        n = int(m.sum())
+        limit = min(CONSISTENT_CHI2, 3.0 + CONSISTENT_STANDARD_ERRORS * np.sqrt(6.0 / max(n, 1)))
+        if not n or float(np.mean(sol.normalised_residual[m] ** 2)) > limit:
             return False
     return True
 

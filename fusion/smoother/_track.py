@@ -243,12 +243,12 @@ class GyroModel:
 #: 2°/√min (datasheet heading accuracy of such units is 1–2° RMS in a clean field and worse
 #: near steel and motors, where the error changes over tens of seconds as the vehicle moves:
 #: a walk of 2°/√min reaches 1° in 15 s; a prior tighter than the source's real wander makes
-#: the track follow the AHRS heading and gate good camera samples. Measured with
-#: tests/bench/accuracy_table.py's drives on seeds 10–12, not the table's 0–2: 0.5°/√min
-#: gave 0.74° attitude error on city:drifting_mild seed 11 against 0.13° with 2°/√min, and
-#: 4–27 % more on drifting_severe; 2 loses ≤ 7 % on drifting_mild's other seeds; 3 and 5
-#: are within 2 % of 2), 10° initial heading (magnetic heading near steel and motors is
-#: off by degrees to tens of degrees; datasheets quote 1–2° only in a clean field),
+#: the track follow the AHRS heading. Measured on tests/bench/accuracy_table.py's drives,
+#: 60 s, seeds 10–12 (not the table's 0–2), against 0.5°/√min: drifting_severe 4–27 % lower
+#: attitude error (city and aggressive; the heading error halves where the AHRS heading
+#: wanders), drifting_mild 4–7 % higher; 3 and 5°/√min are within 2 % of 2), 10° initial
+#: heading (magnetic heading near steel and motors is off by degrees to tens of degrees;
+#: datasheets quote 1–2° only in a clean field),
 #: tilt 2° stationary σ (datasheet dynamic roll/pitch accuracy 0.5–1°, several degrees in
 #: sustained vehicle turns where accelerometer levelling takes centripetal acceleration for
 #: gravity) with a 3 s time constant (the AHRS filter's levelling time constant, seconds).
