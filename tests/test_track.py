@@ -306,7 +306,9 @@ def test_unobservable_heading_warns_once_and_sigma_shows_it():
     prior = SOURCES[1].drift.heading_initial
     assert np.all(sig[:, 2] >= 0.95 * prior)  # heading: the initial-offset prior …
     assert sig[1, 2] > sig[0, 2]  # … growing with the random walk
-    assert np.all(sig[:, :2] < 0.2 * prior)  # tilt is still observed (gravity reference)
+    # tilt stays bounded (its Gauss–Markov prior) and well below the unobservable heading
+    assert np.all(sig[:, :2] < SOURCES[1].drift.tilt_sigma)
+    assert np.all(sig[:, :2] < 0.5 * prior)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         solve(drive)  # with the camera: no warning

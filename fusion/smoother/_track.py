@@ -249,9 +249,13 @@ class GyroModel:
 #: wanders), drifting_mild 4–7 % higher; 3 and 5°/√min are within 2 % of 2), 10° initial
 #: heading (magnetic heading near steel and motors is off by degrees to tens of degrees;
 #: datasheets quote 1–2° only in a clean field),
-#: tilt 2° stationary σ (datasheet dynamic roll/pitch accuracy 0.5–1°, several degrees in
+#: tilt 4° stationary σ (datasheet dynamic roll/pitch accuracy 0.5–1°, several degrees in
 #: sustained vehicle turns where accelerometer levelling takes centripetal acceleration for
-#: gravity) with a 3 s time constant (the AHRS filter's levelling time constant, seconds).
+#: gravity: a 2° σ made such turns 2–5σ events, and in camera gaps the track then followed
+#: the AHRS tilt. Measured on seeds 10–14, not the table's: aggressive:drifting_severe seed 10
+#: (30 s) 0.44° → 0.32° attitude error, seed 12 −5 %, seeds 11 and 13 +4 %, the other nine
+#: drifting drives within ±1 %) with a 3 s time constant (the AHRS filter's levelling time
+#: constant, seconds).
 DEFAULT_SOURCE_MODELS: dict[str, SourceModel] = {
     "camera": SourceModel(sigma=1.0 * _DEG, drift=None),
     "imu": SourceModel(
@@ -259,7 +263,7 @@ DEFAULT_SOURCE_MODELS: dict[str, SourceModel] = {
         drift=DriftModel(
             heading_random_walk_deg_per_sqrt_min=2.0,
             heading_initial_deg=10.0,
-            tilt_sigma_deg=2.0,
+            tilt_sigma_deg=4.0,
             tilt_time_constant_s=3.0,
         ),
     ),
