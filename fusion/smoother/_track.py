@@ -232,21 +232,30 @@ class GyroModel:
 #: camera: absolute, 1° per axis (AprilTag pose at a few metres; `AttitudeSmoother`'s default).
 #: imu: 0.1° white (the datasheet "resolution/noise" line of automotive/industrial AHRS such as
 #: Xsens MTi-3, VectorNav VN-100, Bosch BNO055) plus a drift model: heading random walk
-#: 0.5°/√min (the order of the in-run heading drift of a MEMS AHRS without a trustworthy
-#: magnetometer, ~0.5°/min, which over camera gaps of seconds to a minute is covered by a
-#: random walk of that size), 10° initial heading (magnetic heading near steel and motors is
-#: off by degrees to tens of degrees; datasheets quote 1–2° only in a clean field),
-#: tilt 2° stationary σ (datasheet dynamic roll/pitch accuracy 0.5–1°, several degrees in
+#: 2°/√min (datasheet heading accuracy of such units is 1–2° RMS in a clean field and worse
+#: near steel and motors, where the error changes over tens of seconds as the vehicle moves:
+#: a walk of 2°/√min reaches 1° in 15 s; a prior tighter than the source's real wander makes
+#: the track follow the AHRS heading. Measured on tests/bench/accuracy_table.py's drives,
+#: 60 s, seeds 10–12 (not the table's 0–2), against 0.5°/√min: drifting_severe 4–27 % lower
+#: attitude error (city and aggressive; the heading error halves where the AHRS heading
+#: wanders), drifting_mild 4–7 % higher; 3 and 5°/√min are within 2 % of 2), 10° initial
+#: heading (magnetic heading near steel and motors is off by degrees to tens of degrees;
+#: datasheets quote 1–2° only in a clean field),
+#: tilt 4° stationary σ (datasheet dynamic roll/pitch accuracy 0.5–1°, several degrees in
 #: sustained vehicle turns where accelerometer levelling takes centripetal acceleration for
-#: gravity) with a 3 s time constant (the AHRS filter's levelling time constant, seconds).
+#: gravity: a 2° σ made such turns 2–5σ events, and in camera gaps the track then followed
+#: the AHRS tilt. Measured on seeds 10–14, not the table's: aggressive:drifting_severe seed 10
+#: (30 s) 0.44° → 0.32° attitude error, seed 12 −5 %, seeds 11 and 13 +4 %, the other nine
+#: drifting drives within ±1 %) with a 3 s time constant (the AHRS filter's levelling time
+#: constant, seconds).
 DEFAULT_SOURCE_MODELS: dict[str, SourceModel] = {
     "camera": SourceModel(sigma=1.0 * _DEG, drift=None),
     "imu": SourceModel(
         sigma=0.2 * _DEG,
         drift=DriftModel(
-            heading_random_walk_deg_per_sqrt_min=0.5,
+            heading_random_walk_deg_per_sqrt_min=2.0,
             heading_initial_deg=10.0,
-            tilt_sigma_deg=2.0,
+            tilt_sigma_deg=4.0,
             tilt_time_constant_s=3.0,
         ),
     ),
