@@ -5,15 +5,19 @@
 same equations with the same LAPACK calls; they differ only in the order of floating-point
 operations (a gram summed per sample instead of through interval moments, fused quaternion
 products, sin(x)/x instead of numpy's sinc, ...): ~1e-16 relative per entry of the normal
-equations. Carried through a banded Cholesky of condition ≲ 1e4 (the penalty against the data;
-measured with `numpy.linalg.cond` on these blocks) that is ≲ 1e-12 relative in the solution:
+equations. Carried through a banded Cholesky of condition ≲ 1e4 for snap (the penalty against
+the data; measured with `numpy.linalg.cond` on these blocks) that is ≲ 1e-12 relative in the
+solution; the default with a gyro, pop (Σ|Δ⁶c|²/h¹¹), is conditioned worse, and the two paths
+then differ by up to 1.8e-11 (measured, Cauchy IRLS and a gyro gap):
 
-- coefficients, bias, µ: `RTOL` = 1e-12 relative to the largest entry of the block;
+- coefficients, bias: `RTOL` = 1e-10 relative to the largest entry of the block; µ and the
+  geodesics (no penalty in them): `GEODESIC_RTOL` = 1e-12;
 - λ of the evidence search: its parabola vertex is a ratio of differences of −2 log p (values
   of order 1e3–1e5 whose rounding is ~1e-16 · 1e5): measured ≤ 2e-12 relative in λ;
   `LAM_RTOL` = 1e-9. The coefficients are sensitive to λ at that level: perturbing λ by
   7.5e-14 relative moves the numpy path's own coefficients by 1e-10 relative on these blocks
-  (measured), and the compiled path differs by ≤ 3.5e-10: `LAM_COEF_RTOL` = 1e-8;
+  (measured: a sensitivity of ~1e3), and the compiled path differs by ≤ 3.5e-10 with snap and
+  ≤ 5e-8 with pop (measured): `LAM_COEF_RTOL` = `LAM_RTOL` × 1e3 = 1e-6;
 - posterior σ at the knots: forward differences of step `SIGMA_JACOBIAN_STEP` = 1e-7 amplify
   the rounding of the curve (~1e-16) by 1/step, 1e-9 per Jacobian entry (measured ≤ 5.5e-9
   relative in σ): `SIGMA_RTOL` = 1e-7.
@@ -30,6 +34,8 @@ from scipy.spatial.transform import Rotation
 
 from fusion.smoother import _block_kernels
 from fusion.smoother._block import (
+    LAMBDA_GRID_HALF,
+    LAMBDA_GRID_STEP,
     SIGMA_JACOBIAN_STEP,
     BlockSpec,
     SampleBuffers,
@@ -41,9 +47,10 @@ DEG = np.pi / 180
 GYRO_SIGMA = 0.01
 SIGMA = np.array([0.2 * DEG, 1.0 * DEG])  # imu, camera
 
-RTOL = 1e-12  # see the module docstring
+RTOL = 1e-10  # see the module docstring
+GEODESIC_RTOL = 1e-12
 LAM_RTOL = 1e-9
-LAM_COEF_RTOL = 1e-8
+LAM_COEF_RTOL = 1e-6
 SIGMA_RTOL = 1e-7
 assert SIGMA_JACOBIAN_STEP == 1e-7  # the step SIGMA_RTOL is derived from
 
@@ -97,7 +104,8 @@ EDGES = [(0.0, 2.0), (1.5, 3.5), (3.0, 5.0), (4.5, 6.0)]
 
 def settings(penalty="auto", robust="huber", select=False, bias=True, lam=1e-3):
     return SolverSettings(
-        0.05, dict(acceleration=200.0, jerk=2.0, snap=lam), penalty, GYRO_SIGMA, robust, 2.5,
+        0.05, dict(acceleration=200.0, jerk=2.0, snap=lam, crackle=lam, pop=lam), penalty,
+        GYRO_SIGMA, robust, 2.5,
         bias, select,
     )  # fmt: skip
 
@@ -119,14 +127,14 @@ def compare(buf, specs, cfg, coef_rtol=RTOL):
         np.testing.assert_allclose(f.lam, r.lam, rtol=LAM_RTOL if cfg.select_lambda else RTOL)
         assert_close(f.coef, r.coef, coef_rtol)
         assert_close(f.bias, r.bias, coef_rtol)
-        np.testing.assert_allclose(f.mu, r.mu, rtol=RTOL)
-        assert_close(f.geodesic.rate, r.geodesic.rate, RTOL)
-        assert_close(f.geodesic.start.as_quat(), r.geodesic.start.as_quat(), RTOL)
+        np.testing.assert_allclose(f.mu, r.mu, rtol=GEODESIC_RTOL)
+        assert_close(f.geodesic.rate, r.geodesic.rate, GEODESIC_RTOL)
+        assert_close(f.geodesic.start.as_quat(), r.geodesic.start.as_quat(), GEODESIC_RTOL)
         assert_close(f.knot_sigma, r.knot_sigma, SIGMA_RTOL)
     return fast, ref
 
 
-@pytest.mark.parametrize("penalty", ["auto", "snap", "jerk", "acceleration"])
+@pytest.mark.parametrize("penalty", ["auto", "pop", "crackle", "snap", "jerk", "acceleration"])
 def test_compiled_equals_numpy_fixed_lambda(penalty):
     buf = buffers(0)
     compare(buf, specs_for(buf, EDGES), settings(penalty))
@@ -159,8 +167,9 @@ def test_compiled_equals_numpy_lambda_search():
     buf = buffers(4, flips=1, outliers=3)
     fast, _ = compare(buf, specs_for(buf, EDGES), settings(select=True, lam=1.0), LAM_COEF_RTOL)
     lams = [f.lam for f in fast]
-    # chosen per block inside the grid (1e-2 … 1e2 around the centre 1), not at an edge
-    assert len(set(lams)) == len(lams) and all(0.02 < lam < 200 for lam in lams)
+    # chosen per block inside the grid around the centre 1, not at an edge
+    half = 10.0 ** (LAMBDA_GRID_HALF * LAMBDA_GRID_STEP)
+    assert len(set(lams)) == len(lams) and all(1.01 / half < lam < 0.99 * half for lam in lams)
 
 
 def test_block_kernels_are_cached():
