@@ -84,7 +84,7 @@ MAX_DIFFERENCE_ORDER = max(DIFFERENCE_ORDER.values())
 BANDWIDTH = 3 * MAX_DIFFERENCE_ORDER + 2
 #: Upper bandwidths of the two systems it splits into (z₁ is coupled to neither z₂ nor z₃,
 #: see `_Layout.split_index`): z₁ alone, 1 per knot (k), and (z₂, z₃) interleaved, 2 per
-#: knot (2k + 1). Banded Cholesky costs ~n·p²: 20²·n against 6²·n/3 + 13²·2n/3, 3.3×.
+#: knot (2k + 1). Banded Cholesky costs ~n·p²: 20²·n against 6²·n/3 + 13²·2n/3, 3.2×.
 BANDWIDTH_1 = MAX_DIFFERENCE_ORDER
 BANDWIDTH_23 = 2 * MAX_DIFFERENCE_ORDER + 1
 
