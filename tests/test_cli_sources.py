@@ -50,8 +50,10 @@ def test_precedence_cli_over_noise_over_mapping_over_defaults(tmp_path):
         "tilt_sigma_deg=1.5 (--source), tilt_time_constant_s=5 (mapping)",
         "camera: absolute (mapping), sigma_deg=0.9 (--noise)",
         "imu_euler: drifting (--source), sigma_deg=0.3 (noise_sigma or default), "
-        "heading_random_walk_deg_per_sqrt_min=0.5 (default), heading_initial_deg=10 (default), "
-        "tilt_sigma_deg=2 (default), tilt_time_constant_s=3 (default)",
+        f"heading_random_walk_deg_per_sqrt_min={default.heading_random_walk_deg_per_sqrt_min:g} "
+        f"(default), heading_initial_deg={default.heading_initial_deg:g} (default), "
+        f"tilt_sigma_deg={default.tilt_sigma_deg:g} (default), "
+        f"tilt_time_constant_s={default.tilt_time_constant_s:g} (default)",
     ]
     # nothing configured: no models (the smoother's own defaults apply)
     assert resolve_sources({}, [], noise, {}, KNOWN) == ({}, [])
@@ -68,12 +70,15 @@ def test_smooth_prints_the_models_and_builds_the_smoother_with_them(tmp_path, ca
     assert lines[i + 1 : i + 3] == [
         "  imu: drifting (mapping), sigma_deg=0.2005 (noise_sigma or default), "
         "heading_random_walk_deg_per_sqrt_min=1.5 (mapping), heading_initial_deg=5 (mapping), "
-        "tilt_sigma_deg=2 (default), tilt_time_constant_s=5 (mapping)",
+        f"tilt_sigma_deg={DEFAULT_SOURCE_MODELS['imu'].drift.tilt_sigma_deg:g} (default), "
+        "tilt_time_constant_s=5 (mapping)",
         "  camera: absolute (mapping), sigma_deg=0.7 (--source)",
     ]
     # the summary shows what the smoother was built with
+    tilt = DEFAULT_SOURCE_MODELS["imu"].drift.tilt_sigma_deg  # not in the mapping: default
     assert (
-        "  source imu: σ 0.201°, drifting: heading 1.5°/√min, initial 5°; tilt 2°, τ 5 s" in lines
+        f"  source imu: σ 0.201°, drifting: heading 1.5°/√min, initial 5°; tilt {tilt:g}°, τ 5 s"
+        in lines
     )
     assert "  source camera: σ 0.7°, absolute" in lines
 

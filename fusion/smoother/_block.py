@@ -259,6 +259,7 @@ class BlockFit:
     def release_samples(self) -> None:
         """Drop the per-sample ids, sources, times and gate flags (counted already)."""
         self.gated = self.index = self.source = self.sample_t = None
+
     #: The penalty the block was solved with ("snap", "pop", …; "auto" resolved per block)
     penalty: str = ""
 
