@@ -190,7 +190,7 @@ class SolverSettings:
 
     knot_spacing: float
     lam: dict  # λ per penalty ("acceleration", "jerk", "snap")
-    penalty: str  # "acceleration", "jerk", "snap" or "auto" (snap in blocks with gyro samples)
+    penalty: str  # "acceleration", "jerk", "snap", "crackle", "pop" or "auto" (pop with a gyro)
     gyro_sigma: float
     robust: str | None
     robust_scale: float
