@@ -26,8 +26,10 @@ private (``_name.py``); what it offers is re-exported here or in one of those.
 from ._exceptions import (
     ConjugateIntervalError,
     FarFromGeodesicError,
+    GyroGapError,
     OutsideTracksError,
     PoorApproximationWarning,
+    UnobservableHeadingWarning,
 )
 from ._geodesic import Geodesic, SphereGeodesic
 from ._samples import OrientationSamples, RateSamples
@@ -44,10 +46,12 @@ __all__ = [
     "ConjugateIntervalError",
     "FarFromGeodesicError",
     "Geodesic",
+    "GyroGapError",
     "NearlyCubicSpline",
     "OrientationSamples",
     "PoorApproximationWarning",
     "RateSamples",
+    "UnobservableHeadingWarning",
     "SphereGeodesic",
     "SphereNearlyCubicSpline",
 ]

@@ -29,7 +29,7 @@ One concept per module:
 See ``docs/smoother.md`` for the maths.
 """
 
-from .._exceptions import OutsideTracksError
+from .._exceptions import GyroGapError, OutsideTracksError, UnobservableHeadingWarning
 from ._config import (
     AUTO_PSD,
     DEFAULT_GYRO_NOISE,
@@ -49,11 +49,11 @@ from ._track import (
     GyroModel,
     SourceModel,
     TrackSolution,
-    UnobservableHeadingWarning,
     solve_track,
 )
 
 __all__ = [
+    "GyroGapError",
     "AUTO_PSD",
     "CSV_COLUMNS",
     "DEFAULT_GYRO_MODEL",

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.special import gammaincinv
 
+from .._exceptions import GyroGapError, UnobservableHeadingWarning
 from .._quat import qconj, qexp, qlog, qmul
 from ._checks import positive
 from ._track_kernels import (
@@ -59,11 +60,9 @@ __all__ = [
     "SOLVE_OPTIONS",
     "DriftModel",
     "FixedLagTrackSolver",
-    "GyroGapError",
     "GyroModel",
     "SourceModel",
     "TrackSolution",
-    "UnobservableHeadingWarning",
     "gyro_gaps",
     "solve_track",
 ]
@@ -123,14 +122,6 @@ STEP_TOLERANCE = 1e-5
 
 #: The warm-up ends early once an iteration moves the attitude less than this (rad).
 HUBER_SWITCH_STEP = 1e-4
-
-
-class UnobservableHeadingWarning(UserWarning):
-    """A drifting source's heading offset has no absolute reference in the track."""
-
-
-class GyroGapError(ValueError):
-    """The gyro has a gap longer than the bridge limit inside the track (see `gyro_gaps`)."""
 
 
 @dataclass(frozen=True)
