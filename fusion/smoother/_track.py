@@ -42,6 +42,7 @@ from ._track_kernels import (
     orientation_residuals,
     preintegrate,
     quat_chain,
+    segment_products,
     solve_block_tridiagonal,
 )
 
@@ -376,6 +377,16 @@ class _Gyro:
     noise_var: np.ndarray  # (K-1,) per-axis variance of the preintegrated angle noise
 
 
+@dataclass(frozen=True)
+class _HeldGyro:
+    """What `TrackSolution.attitude` needs of the gyro segments: the segment lengths, node
+    intervals and partial products are recomputed from these (`segment_products`)."""
+
+    start: np.ndarray  # (S,) segment start times
+    rate: np.ndarray  # (S, 3)
+    noise_var: np.ndarray  # (K-1,)
+
+
 def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) -> _Gyro:
     inside = g[(g > tau[0]) & (g < tau[-1])]
     bp = np.union1d(tau, inside)
@@ -588,10 +599,9 @@ class TrackSolution:
     gate_scale: np.ndarray
     bridge_sigma_exceeded: np.ndarray
     unobservable_heading: tuple[int, ...]
-    _gyro: _Gyro = field(repr=False)
+    _gyro: _HeldGyro = field(repr=False)
     _delta: np.ndarray = field(repr=False)  # (D, K, 3) offsets less the heading reference
     _heading_ref: np.ndarray = field(repr=False)  # (D,)
-    _before: np.ndarray = field(repr=False)
     _gyro_residual: np.ndarray = field(repr=False)
     _bias_interval: np.ndarray = field(repr=False)
 
@@ -623,14 +633,17 @@ class TrackSolution:
     def attitude(self, t: object) -> np.ndarray:
         """Attitude quaternions (M, 4) at times `t` (M,): gyro-propagated from the node before."""
         t, k, w = self._locate(t)
-        gy = self._gyro
+        gy, tau = self._gyro, self.node_times
         seg = np.clip(np.searchsorted(gy.start, t, side="right") - 1, 0, gy.start.size - 1)
+        # as `_gyro_segments`: the node interval of each segment, its first segment
+        interval = np.clip(np.searchsorted(tau, gy.start[seg], side="right") - 1, 0, tau.size - 2)
+        first = np.searchsorted(gy.start, tau[:-1])
+        before = segment_products(
+            gy.rate, gy.start, tau[-1], first, interval, self._bias_interval, seg
+        )
         part = qmul(
-            self._before[seg],
-            qexp(
-                (gy.rate[seg] - self._bias_interval[gy.interval[seg]])
-                * (t - gy.start[seg])[:, None]
-            ),
+            before,
+            qexp((gy.rate[seg] - self._bias_interval[interval]) * (t - gy.start[seg])[:, None]),
         )
         q = qmul(qmul(self.node_quat[k], part), qexp(w[:, None] * self._gyro_residual[k]))
         return q / np.linalg.norm(q, axis=1, keepdims=True)
@@ -1075,8 +1088,7 @@ def _iterate(
         gate_scale=np.sqrt(gate_scale),
         bridge_sigma_exceeded=exceeded,
         unobservable_heading=unobservable,
-        _gyro=gy,
-        _before=before,
+        _gyro=_HeldGyro(gy.start, gy.rate, gy.noise_var),
         _gyro_residual=r,
         _bias_interval=bias_int,
     )

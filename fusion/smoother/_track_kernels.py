@@ -20,6 +20,7 @@ __all__ = [
     "orientation_residuals",
     "preintegrate",
     "quat_chain",
+    "segment_products",
     "solve_block_tridiagonal",
 ]
 
@@ -281,6 +282,34 @@ def preintegrate(rate, length, interval, bias_int, n_intervals):
     if prev >= 0:
         dR[prev, 0], dR[prev, 1], dR[prev, 2], dR[prev, 3] = qx, qy, qz, qw
     return before, dR
+
+
+@njit(cache=True)
+def segment_products(rate, start, end, first, interval, bias_int, seg):
+    """`preintegrate`'s product *before* segment ``seg[i]``, recomputed (M, 4).
+
+    The same operations in the same order as `preintegrate` (identical numbers), over the
+    segments ``first[interval[i]] … seg[i] − 1`` only, so the solution need not keep the
+    (S, 4) array: segment lengths are ``start[j + 1] − start[j]`` (``end`` after the last),
+    exactly `_track._gyro_segments`'s ``np.diff``.
+    """
+    n = seg.shape[0]
+    m = start.shape[0]
+    out = np.empty((n, 4))
+    for i in range(n):
+        s = seg[i]
+        k = interval[i]
+        qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
+        for j in range(first[k], s):
+            h = (start[j + 1] if j + 1 < m else end) - start[j]
+            ex, ey, ez, ew = _qe(
+                (rate[j, 0] - bias_int[k, 0]) * h,
+                (rate[j, 1] - bias_int[k, 1]) * h,
+                (rate[j, 2] - bias_int[k, 2]) * h,
+            )
+            qx, qy, qz, qw = _qm(qx, qy, qz, qw, ex, ey, ez, ew)
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = qx, qy, qz, qw
+    return out
 
 
 @njit(cache=True)
