@@ -457,7 +457,7 @@ class _Problem:
         q = state.quat
         r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
         o, gy = self.orient, self.gyro
-        e, _ = orientation_residuals(
+        e = orientation_residuals(
             q, before, gy.rate, gy.interval, bias_int, r, state.offset, state.heading_ref,
             o.quat, o.segment, o.frac, o.into, o.drift,
         )  # fmt: skip
@@ -1008,6 +1008,14 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mask, scale
 
 
+def _residuals(problem: _Problem, state: _State):
+    """ΔR_k, interval biases, gyro and orientation residuals at `state`; the (S, 4) partial
+    products are freed here (the solution recomputes the few it needs)."""
+    before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
+    r, e = problem.reference(state, before, dR, bias_int)
+    return dR, bias_int, r, e
+
+
 def _iterate(
     problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or, warn=True
 ):
@@ -1019,8 +1027,7 @@ def _iterate(
     inlier = np.ones(N, dtype=bool)
     phase = "huber" if robust == "gate" else "plain"
     it = 0
-    before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
-    r, e = problem.reference(state, before, dR, bias_int)
+    dR, bias_int, r, e = _residuals(problem, state)
     while True:
         it += 1
         diag, upper, grad = problem.assemble(state, dR, r, e, weight)
@@ -1039,8 +1046,8 @@ def _iterate(
         logger.debug("iteration %d (%s): step %.3g rad", it, phase, step)
         # residuals at the updated state (also the next linearisation), normalised by the
         # predicted covariance of this solve
-        before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
-        r, e = problem.reference(state, before, dR, bias_int)
+        del e  # the (N, 3) residuals of the last linearisation: not alive beside the new ones
+        dR, bias_int, r, e = _residuals(problem, state)
         d2 = problem.normalised_squared(state, e, cov, cov_next)
         converged = False
         if phase == "plain":
@@ -1246,8 +1253,7 @@ class FixedLagTrackSolver:
         if j < 1:
             return
         weight = sol.inlier.astype(float)
-        before, dR, bias_int = _preintegrate(problem.gyro, state, tau.size)
-        r, e = problem.reference(state, before, dR, bias_int)
+        dR, _, r, e = _residuals(problem, state)
         diag, upper, grad = problem.assemble(state, dR, r, e, weight, upto=j)
         status, _, _, _, pivot, pivot_rhs = _solve(diag, upper, -grad, False)
         if status >= 0:

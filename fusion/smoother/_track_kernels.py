@@ -317,7 +317,7 @@ def orientation_residuals(
     node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
     meas, seg, frac, into, drift,
 ):  # fmt: skip
-    """e_i = log(exp(−δ̂(t_i)) Rz(−ψ_d) R_meas,i R̂(t_i)ᵀ) and R̂(t_i).
+    """e_i = log(exp(−δ̂(t_i)) Rz(−ψ_d) R_meas,i R̂(t_i)ᵀ) (N, 3).
 
     R̂(t_i) = R̂_k ⊗ P(t_i) ⊗ exp(w_i r_k), P(t_i) the partial product to t_i; ψ_d the
     drifting source's heading reference (`heading_ref`, 0 for absolute sources).
@@ -325,7 +325,6 @@ def orientation_residuals(
     """
     n = meas.shape[0]
     e = np.empty((n, 3))
-    ref = np.empty((n, 4))
     for i in range(n):
         s = seg[i]
         k = seg_interval[s]
@@ -340,7 +339,6 @@ def orientation_residuals(
         px, py, pz, pw = _qm(node_q[k, 0], node_q[k, 1], node_q[k, 2], node_q[k, 3], px, py, pz, pw)
         cx, cy, cz, cw = _qe(w * gyro_res[k, 0], w * gyro_res[k, 1], w * gyro_res[k, 2])
         px, py, pz, pw = _qm(px, py, pz, pw, cx, cy, cz, cw)
-        ref[i, 0], ref[i, 1], ref[i, 2], ref[i, 3] = px, py, pz, pw
         # R_meas R̂ᵀ
         mx, my, mz, mw = _qm(meas[i, 0], meas[i, 1], meas[i, 2], meas[i, 3], -px, -py, -pz, pw)
         d = drift[i]
@@ -355,7 +353,7 @@ def orientation_residuals(
             dx, dy, dz, dw = _qe(-ox, -oy, -oz)
             mx, my, mz, mw = _qm(dx, dy, dz, dw, mx, my, mz, mw)
         e[i, 0], e[i, 1], e[i, 2] = _ql(mx, my, mz, mw)
-    return e, ref
+    return e
 
 
 @njit(cache=True)
