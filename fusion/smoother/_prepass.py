@@ -163,11 +163,13 @@ def prepare(
     parts = [(o.times, o.rotations.as_quat(), i) for i, o in enumerate(orientations) if len(o)]
     t = np.concatenate([p[0] for p in parts])
     q = np.concatenate([p[1] for p in parts])
-    cont = np.concatenate([np.full(p[0].size, p[2]) for p in parts])
-    pos = np.concatenate([np.arange(p[0].size) for p in parts])
+    # int32 positions: a container holds < 2³¹ samples (its times alone would be 16 GB)
+    cont = np.concatenate([np.full(p[0].size, p[2], np.int32) for p in parts])
+    pos = np.concatenate([np.arange(p[0].size, dtype=np.int32) for p in parts])
     src = np.concatenate(
         [np.full(p[0].size, names.index(orientations[p[2]].source), np.int64) for p in parts]
     )
+    del parts  # its (N, 4) quaternion copies: not alive through the track solves
     order = np.lexsort((src, t))
     t, q, cont, pos, src = t[order], q[order], cont[order], pos[order], src[order]
     # Duplicates (equal time and source) are one sample to the model, as to the engine
