@@ -176,12 +176,19 @@ def prepare(
     # (`sort_merge`): solve on the merged stream, map the corrections back to every copy.
     new = np.concatenate([[True], (np.diff(t) != 0) | (np.diff(src) != 0)]) if t.size else t
     group = np.cumsum(new) - 1  # merged sample of each entry
-    tu, qu, su, _, _ = sort_merge(t, q, src, np.zeros(t.size, np.int64), True)
+    if new.all():  # no duplicates: `sort_merge` would return copies of the same arrays
+        tu, qu, su = t, q, src
+    else:
+        tu, qu, su, _, _ = sort_merge(t, q, src, np.zeros(t.size, np.int64), True)
     # Gyro: one sorted stream with distinct times (the track model needs them increasing).
-    gts = [r.times for r in rates if len(r)]
-    if gts:
-        gt = np.concatenate(gts)
-        gw = np.concatenate([r.rates for r in rates if len(r)])
+    gyro_parts = [r for r in rates if len(r)]
+    if len(gyro_parts) == 1 and np.all(np.diff(gyro_parts[0].times) > 0):
+        # one container, already strictly increasing: `sort_merge` would return copies of
+        # the same arrays (they are only read below)
+        gt, gw = gyro_parts[0].times, gyro_parts[0].rates
+    elif gyro_parts:
+        gt = np.concatenate([r.times for r in gyro_parts])
+        gw = np.concatenate([r.rates for r in gyro_parts])
         gt, gw, _, _, _ = sort_merge(
             gt, gw, np.zeros(gt.size, np.int64), np.zeros(gt.size, np.int64), False
         )
