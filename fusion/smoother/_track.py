@@ -73,6 +73,11 @@ logger = logging.getLogger(__name__)
 
 _DEG = math.pi / 180.0
 
+#: dtype of the per-sample and per-segment index arrays of the solve (half of int64's
+#: memory); `solve_track` refuses inputs of 2³¹ samples or more (which would need > 100 GB).
+_INDEX = np.int32
+_MAX_INDEX = np.iinfo(_INDEX).max
+
 #: Node spacing (s). Measured (tests/bench/bench_track.py --spacing, drifting IMU 200 Hz +
 #: camera 30 Hz): 0.02, 0.05 and 0.1 s give the same attitude error within 2 % (the slow
 #: states are slow; the attitude between nodes comes from the gyro at full rate), while the
@@ -399,7 +404,7 @@ def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) 
     # Held sample: angle noise over a segment of length l of a hold h is l·n, var σ²·l·h
     # summed as a white process (density σ²·h), see GyroModel.
     noise_var = sigma**2 * np.bincount(interval, length * hold, minlength=tau.size - 1)
-    return _Gyro(start, length, w[j], interval.astype(np.int64), noise_var)
+    return _Gyro(start, length, w[j], interval.astype(_INDEX), noise_var)
 
 
 @dataclass
@@ -880,6 +885,11 @@ def solve_track(
             f"Expected `orientation_quats` to be unit quaternions, got norm {norm[bad[0]]:.9g} at "
             f"index {bad[0]}"
         )
+    if g.size + t_or.size >= _MAX_INDEX:  # segments ≤ gyro samples + nodes ≤ this
+        raise ValueError(
+            f"Expected fewer than {_MAX_INDEX} gyro + orientation samples in one track, got "
+            f"{g.size} + {t_or.size}"
+        )
     start, end = float(t_or[0]), float(t_or[-1])
     if _start is not None:
         start = float(_start)
@@ -906,6 +916,7 @@ def solve_track(
     tau = _node_grid(start, end, spacing)
     gy = _gyro_segments(tau, g, w, gyro.noise)
     seg = np.clip(np.searchsorted(gy.start, t_or, side="right") - 1, 0, gy.start.size - 1)
+    seg = seg.astype(_INDEX)
     k = gy.interval[seg]
     frac = (t_or - tau[k]) / (tau[k + 1] - tau[k])
     sigma = np.array([s.sigma for s in sources])[src]
@@ -913,8 +924,8 @@ def solve_track(
     drift_of[drifting] = np.arange(len(drifting))
     orient = _Orientation(
         quat=q_or / norm[:, None],
-        source=src.astype(np.int64),
-        drift=drift_of[src],
+        source=src.astype(_INDEX),
+        drift=drift_of[src].astype(_INDEX),
         segment=seg,
         interval=k,
         frac=frac,
