@@ -380,15 +380,18 @@ class _Gyro:
     rate: np.ndarray  # (S, 3) raw gyro rate of the segment
     interval: np.ndarray  # (S,) node interval of the segment
     noise_var: np.ndarray  # (K-1,) per-axis variance of the preintegrated angle noise
+    times: np.ndarray  # (G,) the gyro samples the segments come from
+    rates: np.ndarray  # (G, 3)
 
 
 @dataclass(frozen=True)
 class _HeldGyro:
-    """What `TrackSolution.attitude` needs of the gyro segments: the segment lengths, node
-    intervals and partial products are recomputed from these (`segment_products`)."""
+    """What `TrackSolution.attitude` needs of the gyro segments: the segment lengths, rates,
+    node intervals and partial products are recomputed from these (`segment_products`)."""
 
     start: np.ndarray  # (S,) segment start times
-    rate: np.ndarray  # (S, 3)
+    times: np.ndarray  # (G,) the gyro samples given (not copied)
+    rates: np.ndarray  # (G, 3)
     noise_var: np.ndarray  # (K-1,)
 
 
@@ -404,7 +407,7 @@ def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) 
     # Held sample: angle noise over a segment of length l of a hold h is l·n, var σ²·l·h
     # summed as a white process (density σ²·h), see GyroModel.
     noise_var = sigma**2 * np.bincount(interval, length * hold, minlength=tau.size - 1)
-    return _Gyro(start, length, w[j], interval.astype(_INDEX), noise_var)
+    return _Gyro(start, length, w[j], interval.astype(_INDEX), noise_var, g, w)
 
 
 @dataclass
@@ -589,6 +592,9 @@ class TrackSolution:
     bridge_sigma_exceeded : (J, 2) time intervals inside all-source gaps where the attitude
         σ added by gyro bridging exceeds `max_bridge_sigma` on some world axis.
     unobservable_heading : source indices whose heading offset had no absolute reference.
+
+    The gyro samples the solve was given are referenced, not copied (`attitude` integrates
+    them between the nodes): modifying them afterwards changes `attitude`.
     """
 
     node_times: np.ndarray
@@ -644,11 +650,15 @@ class TrackSolution:
         interval = np.clip(np.searchsorted(tau, gy.start[seg], side="right") - 1, 0, tau.size - 2)
         first = np.searchsorted(gy.start, tau[:-1])
         before = segment_products(
-            gy.rate, gy.start, tau[-1], first, interval, self._bias_interval, seg
+            gy.times, gy.rates, gy.start, tau[-1], first, interval, self._bias_interval, seg
+        )
+        # the gyro sample held in each segment, as `_gyro_segments`
+        held = np.clip(
+            np.searchsorted(gy.times, gy.start[seg], side="right") - 1, 0, gy.times.size - 1
         )
         part = qmul(
             before,
-            qexp((gy.rate[seg] - self._bias_interval[interval]) * (t - gy.start[seg])[:, None]),
+            qexp((gy.rates[held] - self._bias_interval[interval]) * (t - gy.start[seg])[:, None]),
         )
         q = qmul(qmul(self.node_quat[k], part), qexp(w[:, None] * self._gyro_residual[k]))
         return q / np.linalg.norm(q, axis=1, keepdims=True)
@@ -836,6 +846,8 @@ def solve_track(
     Returns
     -------
     TrackSolution
+        It refers to `gyro_times` and `gyro_rates` (float64 arrays are not copied):
+        `TrackSolution.attitude` reads them, so they must not be modified while it is used.
 
     Warns
     -----
@@ -1106,7 +1118,7 @@ def _iterate(
         gate_scale=np.sqrt(gate_scale),
         bridge_sigma_exceeded=exceeded,
         unobservable_heading=unobservable,
-        _gyro=_HeldGyro(gy.start, gy.rate, gy.noise_var),
+        _gyro=_HeldGyro(gy.start, gy.times, gy.rates, gy.noise_var),
         _gyro_residual=r,
         _bias_interval=bias_int,
     )

@@ -284,14 +284,28 @@ def preintegrate(rate, length, interval, bias_int, n_intervals):
     return before, dR
 
 
+@njit(cache=True, inline="always")
+def _held_sample(times, x):
+    """Index of the gyro sample held at time x: searchsorted(times, x, "right") − 1, ≥ 0."""
+    lo, hi = 0, times.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if times[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return max(lo - 1, 0)
+
+
 @njit(cache=True)
-def segment_products(rate, start, end, first, interval, bias_int, seg):
+def segment_products(times, rates, start, end, first, interval, bias_int, seg):
     """`preintegrate`'s product *before* segment ``seg[i]``, recomputed (M, 4).
 
     The same operations in the same order as `preintegrate` (identical numbers), over the
     segments ``first[interval[i]] … seg[i] − 1`` only, so the solution need not keep the
     (S, 4) array: segment lengths are ``start[j + 1] − start[j]`` (``end`` after the last),
-    exactly `_track._gyro_segments`'s ``np.diff``.
+    exactly `_track._gyro_segments`'s ``np.diff``, and a segment's rate is that of the gyro
+    sample (`times`, `rates`) held at its start, as there.
     """
     n = seg.shape[0]
     m = start.shape[0]
@@ -302,10 +316,11 @@ def segment_products(rate, start, end, first, interval, bias_int, seg):
         qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
         for j in range(first[k], s):
             h = (start[j + 1] if j + 1 < m else end) - start[j]
+            g = _held_sample(times, start[j])
             ex, ey, ez, ew = _qe(
-                (rate[j, 0] - bias_int[k, 0]) * h,
-                (rate[j, 1] - bias_int[k, 1]) * h,
-                (rate[j, 2] - bias_int[k, 2]) * h,
+                (rates[g, 0] - bias_int[k, 0]) * h,
+                (rates[g, 1] - bias_int[k, 1]) * h,
+                (rates[g, 2] - bias_int[k, 2]) * h,
             )
             qx, qy, qz, qw = _qm(qx, qy, qz, qw, ex, ey, ez, ew)
         out[i, 0], out[i, 1], out[i, 2], out[i, 3] = qx, qy, qz, qw
