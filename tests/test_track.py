@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from track_oracle import DEG, attitude_error, body_rate, dense_system, make_drive
 
-from fusion._quat import qexp
+from fusion._quat import qexp, qmul
 from fusion.smoother import _track as T
 from fusion.smoother._track import (
     DEFAULT_GYRO_MODEL,
@@ -453,3 +453,35 @@ def test_covariance_frames_and_offset_sigma():
     # with the camera in the track the offset is pinned far below its priors (10°, 2°)
     sig = sol.offset_sigma(1, tt)
     assert np.all(sig < 0.5 * DEG)
+
+
+def test_attitude_recomputes_the_gyro_products_it_no_longer_keeps():
+    """`attitude` between the nodes equals the formula on the solve's own (S, 4) partial
+    products at the final state — which the solution no longer keeps (memory: issue 13) but
+    recomputes per query with the same operations in the same order, so the numbers are
+    identical (exact equality, no tolerance). Queries at segment starts, node times, the ends
+    and in between; a 333 Hz gyro so that node and sample times interleave irregularly."""
+    drive = make_drive(4, 6.0, gyro_rate=333, imu_rate=50, cam_rate=30)
+    t, q, s = drive.merged()
+    args = (drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES)
+    sol = solve_track(*args)
+    problem, state = solve_track(*args, _build_only=True)
+    state.quat, state.bias = sol.node_quat, sol.node_bias
+    before, _, bias_int = T._preintegrate(problem.gyro, state, problem.tau.size)
+    gy = problem.gyro
+    tq = np.concatenate(
+        [np.linspace(sol.start, sol.end, 2001), gy.start[::5], sol.node_times, [sol.end]]
+    )
+    seg = np.clip(np.searchsorted(gy.start, tq, side="right") - 1, 0, gy.start.size - 1)
+    part = qmul(
+        before[seg],
+        qexp((gy.rate[seg] - bias_int[gy.interval[seg]]) * (tq - gy.start[seg])[:, None]),
+    )
+    _, k, w = sol._locate(tq)
+    expect = qmul(qmul(sol.node_quat[k], part), qexp(w[:, None] * sol._gyro_residual[k]))
+    expect /= np.linalg.norm(expect, axis=1, keepdims=True)
+    np.testing.assert_array_equal(sol.attitude(tq), expect)
+    # nothing (S, 3) or (S, 4) is held; the gyro rates are the caller's array, not a copy
+    held = [v for v in vars(sol._gyro).values() if isinstance(v, np.ndarray)]
+    assert not any(v.ndim == 2 and v.shape[0] == gy.start.size for v in held)
+    assert np.shares_memory(sol._gyro.rates, drive.gyro_rates)
