@@ -43,6 +43,7 @@ from ._track_kernels import (
     orientation_residuals,
     preintegrate,
     quat_chain,
+    segment_products,
     solve_block_tridiagonal,
 )
 
@@ -70,6 +71,11 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _DEG = math.pi / 180.0
+
+#: dtype of the per-sample and per-segment index arrays of the solve (half of int64's
+#: memory); `solve_track` refuses inputs of 2³¹ samples or more (which would need > 100 GB).
+_INDEX = np.int32
+_MAX_INDEX = np.iinfo(_INDEX).max
 
 #: Node spacing (s). Measured (tests/bench/bench_track.py --spacing, drifting IMU 200 Hz +
 #: camera 30 Hz): 0.02, 0.05 and 0.1 s give the same attitude error within 2 % (the slow
@@ -365,6 +371,19 @@ class _Gyro:
     rate: np.ndarray  # (S, 3) raw gyro rate of the segment
     interval: np.ndarray  # (S,) node interval of the segment
     noise_var: np.ndarray  # (K-1,) per-axis variance of the preintegrated angle noise
+    times: np.ndarray  # (G,) the gyro samples the segments come from
+    rates: np.ndarray  # (G, 3)
+
+
+@dataclass(frozen=True)
+class _HeldGyro:
+    """What `TrackSolution.attitude` needs of the gyro segments: the segment lengths, rates,
+    node intervals and partial products are recomputed from these (`segment_products`)."""
+
+    start: np.ndarray  # (S,) segment start times
+    times: np.ndarray  # (G,) the gyro samples given (not copied)
+    rates: np.ndarray  # (G, 3)
+    noise_var: np.ndarray  # (K-1,)
 
 
 def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) -> _Gyro:
@@ -379,7 +398,7 @@ def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) 
     # Held sample: angle noise over a segment of length l of a hold h is l·n, var σ²·l·h
     # summed as a white process (density σ²·h), see GyroModel.
     noise_var = sigma**2 * np.bincount(interval, length * hold, minlength=tau.size - 1)
-    return _Gyro(start, length, w[j], interval.astype(np.int64), noise_var)
+    return _Gyro(start, length, w[j], interval.astype(_INDEX), noise_var, g, w)
 
 
 @dataclass
@@ -437,7 +456,7 @@ class _Problem:
         q = state.quat
         r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
         o, gy = self.orient, self.gyro
-        e, _ = orientation_residuals(
+        e = orientation_residuals(
             q, before, gy.rate, gy.interval, bias_int, r, state.offset, state.heading_ref,
             o.quat, o.segment, o.frac, o.into, o.drift,
         )  # fmt: skip
@@ -564,6 +583,9 @@ class TrackSolution:
     bridge_sigma_exceeded : (J, 2) time intervals inside all-source gaps where the attitude
         σ added by gyro bridging exceeds `max_bridge_sigma` on some world axis.
     unobservable_heading : source indices whose heading offset had no absolute reference.
+
+    The gyro samples the solve was given are referenced, not copied (`attitude` integrates
+    them between the nodes): modifying them afterwards changes `attitude`.
     """
 
     node_times: np.ndarray
@@ -579,10 +601,9 @@ class TrackSolution:
     gate_scale: np.ndarray
     bridge_sigma_exceeded: np.ndarray
     unobservable_heading: tuple[int, ...]
-    _gyro: _Gyro = field(repr=False)
+    _gyro: _HeldGyro = field(repr=False)
     _delta: np.ndarray = field(repr=False)  # (D, K, 3) offsets less the heading reference
     _heading_ref: np.ndarray = field(repr=False)  # (D,)
-    _before: np.ndarray = field(repr=False)
     _gyro_residual: np.ndarray = field(repr=False)
     _bias_interval: np.ndarray = field(repr=False)
 
@@ -614,14 +635,21 @@ class TrackSolution:
     def attitude(self, t: object) -> np.ndarray:
         """Attitude quaternions (M, 4) at times `t` (M,): gyro-propagated from the node before."""
         t, k, w = self._locate(t)
-        gy = self._gyro
+        gy, tau = self._gyro, self.node_times
         seg = np.clip(np.searchsorted(gy.start, t, side="right") - 1, 0, gy.start.size - 1)
+        # as `_gyro_segments`: the node interval of each segment, its first segment
+        interval = np.clip(np.searchsorted(tau, gy.start[seg], side="right") - 1, 0, tau.size - 2)
+        first = np.searchsorted(gy.start, tau[:-1])
+        before = segment_products(
+            gy.times, gy.rates, gy.start, tau[-1], first, interval, self._bias_interval, seg
+        )
+        # the gyro sample held in each segment, as `_gyro_segments`
+        held = np.clip(
+            np.searchsorted(gy.times, gy.start[seg], side="right") - 1, 0, gy.times.size - 1
+        )
         part = qmul(
-            self._before[seg],
-            qexp(
-                (gy.rate[seg] - self._bias_interval[gy.interval[seg]])
-                * (t - gy.start[seg])[:, None]
-            ),
+            before,
+            qexp((gy.rates[held] - self._bias_interval[interval]) * (t - gy.start[seg])[:, None]),
         )
         q = qmul(qmul(self.node_quat[k], part), qexp(w[:, None] * self._gyro_residual[k]))
         return q / np.linalg.norm(q, axis=1, keepdims=True)
@@ -809,6 +837,8 @@ def solve_track(
     Returns
     -------
     TrackSolution
+        It refers to `gyro_times` and `gyro_rates` (float64 arrays are not copied):
+        `TrackSolution.attitude` reads them, so they must not be modified while it is used.
 
     Warns
     -----
@@ -858,6 +888,11 @@ def solve_track(
             f"Expected `orientation_quats` to be unit quaternions, got norm {norm[bad[0]]:.9g} at "
             f"index {bad[0]}"
         )
+    if g.size + t_or.size >= _MAX_INDEX:  # segments ≤ gyro samples + nodes ≤ this
+        raise ValueError(
+            f"Expected fewer than {_MAX_INDEX} gyro + orientation samples in one track, got "
+            f"{g.size} + {t_or.size}"
+        )
     start, end = float(t_or[0]), float(t_or[-1])
     if _start is not None:
         start = float(_start)
@@ -884,6 +919,7 @@ def solve_track(
     tau = _node_grid(start, end, spacing)
     gy = _gyro_segments(tau, g, w, gyro.noise)
     seg = np.clip(np.searchsorted(gy.start, t_or, side="right") - 1, 0, gy.start.size - 1)
+    seg = seg.astype(_INDEX)
     k = gy.interval[seg]
     frac = (t_or - tau[k]) / (tau[k + 1] - tau[k])
     sigma = np.array([s.sigma for s in sources])[src]
@@ -891,8 +927,8 @@ def solve_track(
     drift_of[drifting] = np.arange(len(drifting))
     orient = _Orientation(
         quat=q_or / norm[:, None],
-        source=src.astype(np.int64),
-        drift=drift_of[src],
+        source=src.astype(_INDEX),
+        drift=drift_of[src].astype(_INDEX),
         segment=seg,
         interval=k,
         frac=frac,
@@ -986,6 +1022,14 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mask, scale
 
 
+def _residuals(problem: _Problem, state: _State):
+    """ΔR_k, interval biases, gyro and orientation residuals at `state`; the (S, 4) partial
+    products are freed here (the solution recomputes the few it needs)."""
+    before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
+    r, e = problem.reference(state, before, dR, bias_int)
+    return dR, bias_int, r, e
+
+
 def _iterate(
     problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or, warn=True
 ):
@@ -997,8 +1041,7 @@ def _iterate(
     inlier = np.ones(N, dtype=bool)
     phase = "huber" if robust == "gate" else "plain"
     it = 0
-    before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
-    r, e = problem.reference(state, before, dR, bias_int)
+    dR, bias_int, r, e = _residuals(problem, state)
     while True:
         it += 1
         diag, upper, grad = problem.assemble(state, dR, r, e, weight)
@@ -1017,8 +1060,8 @@ def _iterate(
         logger.debug("iteration %d (%s): step %.3g rad", it, phase, step)
         # residuals at the updated state (also the next linearisation), normalised by the
         # predicted covariance of this solve
-        before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
-        r, e = problem.reference(state, before, dR, bias_int)
+        del e  # the (N, 3) residuals of the last linearisation: not alive beside the new ones
+        dR, bias_int, r, e = _residuals(problem, state)
         d2 = problem.normalised_squared(state, e, cov, cov_next)
         converged = False
         if phase == "plain":
@@ -1066,8 +1109,7 @@ def _iterate(
         gate_scale=np.sqrt(gate_scale),
         bridge_sigma_exceeded=exceeded,
         unobservable_heading=unobservable,
-        _gyro=gy,
-        _before=before,
+        _gyro=_HeldGyro(gy.start, gy.times, gy.rates, gy.noise_var),
         _gyro_residual=r,
         _bias_interval=bias_int,
     )
@@ -1225,8 +1267,7 @@ class FixedLagTrackSolver:
         if j < 1:
             return
         weight = sol.inlier.astype(float)
-        before, dR, bias_int = _preintegrate(problem.gyro, state, tau.size)
-        r, e = problem.reference(state, before, dR, bias_int)
+        dR, _, r, e = _residuals(problem, state)
         diag, upper, grad = problem.assemble(state, dR, r, e, weight, upto=j)
         status, _, _, _, pivot, pivot_rhs = _solve(diag, upper, -grad, False)
         if status >= 0:

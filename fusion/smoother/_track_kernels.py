@@ -20,6 +20,7 @@ __all__ = [
     "orientation_residuals",
     "preintegrate",
     "quat_chain",
+    "segment_products",
     "solve_block_tridiagonal",
 ]
 
@@ -283,12 +284,55 @@ def preintegrate(rate, length, interval, bias_int, n_intervals):
     return before, dR
 
 
+@njit(cache=True, inline="always")
+def _held_sample(times, x):
+    """Index of the gyro sample held at time x: searchsorted(times, x, "right") − 1, ≥ 0."""
+    lo, hi = 0, times.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if times[mid] <= x:
+            lo = mid + 1
+        else:
+            hi = mid
+    return max(lo - 1, 0)
+
+
+@njit(cache=True)
+def segment_products(times, rates, start, end, first, interval, bias_int, seg):
+    """`preintegrate`'s product *before* segment ``seg[i]``, recomputed (M, 4).
+
+    The same operations in the same order as `preintegrate` (identical numbers), over the
+    segments ``first[interval[i]] … seg[i] − 1`` only, so the solution need not keep the
+    (S, 4) array: segment lengths are ``start[j + 1] − start[j]`` (``end`` after the last),
+    exactly `_track._gyro_segments`'s ``np.diff``, and a segment's rate is that of the gyro
+    sample (`times`, `rates`) held at its start, as there.
+    """
+    n = seg.shape[0]
+    m = start.shape[0]
+    out = np.empty((n, 4))
+    for i in range(n):
+        s = seg[i]
+        k = interval[i]
+        qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
+        for j in range(first[k], s):
+            h = (start[j + 1] if j + 1 < m else end) - start[j]
+            g = _held_sample(times, start[j])
+            ex, ey, ez, ew = _qe(
+                (rates[g, 0] - bias_int[k, 0]) * h,
+                (rates[g, 1] - bias_int[k, 1]) * h,
+                (rates[g, 2] - bias_int[k, 2]) * h,
+            )
+            qx, qy, qz, qw = _qm(qx, qy, qz, qw, ex, ey, ez, ew)
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = qx, qy, qz, qw
+    return out
+
+
 @njit(cache=True)
 def orientation_residuals(
     node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
     meas, seg, frac, into, drift,
 ):  # fmt: skip
-    """e_i = log(exp(−δ̂(t_i)) Rz(−ψ_d) R_meas,i R̂(t_i)ᵀ) and R̂(t_i).
+    """e_i = log(exp(−δ̂(t_i)) Rz(−ψ_d) R_meas,i R̂(t_i)ᵀ) (N, 3).
 
     R̂(t_i) = R̂_k ⊗ P(t_i) ⊗ exp(w_i r_k), P(t_i) the partial product to t_i; ψ_d the
     drifting source's heading reference (`heading_ref`, 0 for absolute sources).
@@ -296,7 +340,6 @@ def orientation_residuals(
     """
     n = meas.shape[0]
     e = np.empty((n, 3))
-    ref = np.empty((n, 4))
     for i in range(n):
         s = seg[i]
         k = seg_interval[s]
@@ -311,7 +354,6 @@ def orientation_residuals(
         px, py, pz, pw = _qm(node_q[k, 0], node_q[k, 1], node_q[k, 2], node_q[k, 3], px, py, pz, pw)
         cx, cy, cz, cw = _qe(w * gyro_res[k, 0], w * gyro_res[k, 1], w * gyro_res[k, 2])
         px, py, pz, pw = _qm(px, py, pz, pw, cx, cy, cz, cw)
-        ref[i, 0], ref[i, 1], ref[i, 2], ref[i, 3] = px, py, pz, pw
         # R_meas R̂ᵀ
         mx, my, mz, mw = _qm(meas[i, 0], meas[i, 1], meas[i, 2], meas[i, 3], -px, -py, -pz, pw)
         d = drift[i]
@@ -326,7 +368,7 @@ def orientation_residuals(
             dx, dy, dz, dw = _qe(-ox, -oy, -oz)
             mx, my, mz, mw = _qm(dx, dy, dz, dw, mx, my, mz, mw)
         e[i, 0], e[i, 1], e[i, 2] = _ql(mx, my, mz, mw)
-    return e, ref
+    return e
 
 
 @njit(cache=True)
