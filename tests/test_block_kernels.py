@@ -18,9 +18,11 @@ then differ by up to 1.8e-11 (measured, Cauchy IRLS and a gyro gap):
   7.5e-14 relative moves the numpy path's own coefficients by 1e-10 relative on these blocks
   (measured: a sensitivity of ~1e3), and the compiled path differs by ≤ 3.5e-10 with snap and
   ≤ 5e-8 with pop (measured): `LAM_COEF_RTOL` = `LAM_RTOL` × 1e3 = 1e-6;
-- posterior σ at the knots: forward differences of step `SIGMA_JACOBIAN_STEP` = 1e-7 amplify
-  the rounding of the curve (~1e-16) by 1/step, 1e-9 per Jacobian entry (measured ≤ 5.5e-9
-  relative in σ): `SIGMA_RTOL` = 1e-7.
+- posterior σ at the knots: the numpy path's Jacobian is forward differences of step
+  `SIGMA_JACOBIAN_STEP` = 1e-7, the compiled path's the closed form (`_frame_jacobian`); they
+  differ by the differences' truncation, O(step · second derivative / first) ~1e-8 relative,
+  plus their rounding (~1e-16 amplified by 1/step, 1e-9) (measured ≤ 4.3e-8 relative in σ):
+  `SIGMA_RTOL` = 1e-7.
 
 Any formula error (a wrong sign, a basis row off by one, a missed weight) shows at 1e-4 or
 worse, far above these bounds. Flags (outlier, gated) and iteration counts must agree exactly.

@@ -328,6 +328,59 @@ def _forward_jacobian(geodesic_at, t: np.ndarray, z: np.ndarray, z1: np.ndarray)
     return jac
 
 
+def _hat(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices hat(v) (M, 3, 3) of vectors v (M, 3): hat(v) x = v × x."""
+    out = np.zeros((v.shape[0], 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
+
+
+def _frame_jacobian(
+    z: np.ndarray, z1: np.ndarray, omega: np.ndarray, theta: np.ndarray
+) -> np.ndarray:
+    """∂(attitude error, body ω)/∂(z, z′) (n, 6, 6) of `curve_from_offset` in a block's
+    parallel frame (geodesic rate ω e₁, frame I), closed form.
+
+    With R₁ = R₁(θ), V = R₁z, V′ = R₁(z′ − a e₁ × z) (a = ω/2), Q = cay(V), n = 1 + |V|²/4,
+    M = (I − ½ hat V)/n (cay(V + δV) = Q exp(M δV) to first order) and the body rate
+    ω_b = Qᵀ ω e₁ + u/n, u = V′ − ½ V × V′::
+
+        ∂err/∂z = M R₁,   ∂err/∂z′ = 0,   ∂ω_b/∂z′ = M R₁,
+        ∂ω_b/∂z = (hat(Qᵀ ω e₁) M + ½ hat(V′)/n − u Vᵀ/(2n²)) R₁ − a M R₁ hat(e₁).
+
+    `_forward_jacobian` (the per-block path) is its oracle: they agree to its truncation
+    (O(SIGMA_JACOBIAN_STEP), ~1e-8 relative in σ).
+    """
+    c, s = np.cos(theta), np.sin(theta)
+    r1 = np.zeros((z.shape[0], 3, 3))
+    r1[:, 0, 0] = 1.0
+    r1[:, 1, 1], r1[:, 1, 2], r1[:, 2, 1], r1[:, 2, 2] = c, s, -s, c
+    a = 0.5 * omega
+    zw = z1.copy()
+    zw[:, 1] += a * z[:, 2]  # z′ − a e₁ × z
+    zw[:, 2] -= a * z[:, 1]
+    v = np.einsum("nij,nj->ni", r1, z)
+    v1 = np.einsum("nij,nj->ni", r1, zw)
+    n = 1.0 + 0.25 * np.einsum("ni,ni->n", v, v)
+    hv = _hat(v)
+    m = (np.eye(3) - 0.5 * hv) / n[:, None, None]
+    mr = m @ r1
+    rate = np.zeros_like(v)
+    rate[:, 0] = omega
+    vr = cross(v, rate)
+    carried = rate + (-vr + 0.5 * cross(v, vr)) / n[:, None]  # Qᵀ ω e₁ (Cayley matrix)
+    u = v1 - 0.5 * cross(v, v1)
+    dv = _hat(carried) @ m + 0.5 * _hat(v1) / n[:, None, None]
+    dv -= u[:, :, None] * v[:, None, :] / (2.0 * n * n)[:, None, None]
+    e1_hat = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    jac = np.zeros((z.shape[0], 6, 6))
+    jac[:, :3, :3] = mr
+    jac[:, 3:, 3:] = mr
+    jac[:, 3:, :3] = dv @ r1 - a[:, None, None] * (mr @ e1_hat)
+    return jac
+
+
 class _EntryGeodesic:
     """Per-sample view of the chunk's block geodesics, each in its block's parallel frame.
 
@@ -715,15 +768,16 @@ def _knot_sigma_chunk(
     h: np.ndarray,
     knot_cov: np.ndarray,
     frames: np.ndarray,
-    entry_geodesic,
+    t_ref: np.ndarray,
+    omega: np.ndarray,
 ) -> np.ndarray:
     """`BlockFit.set_knot_sigma` for every block of a chunk at once, (Σ_b (K_b + 1), 6).
 
-    The same forward differences, evaluated in each block's parallel frame (x' = Pᵀ x P,
-    `entry_geodesic`) where all blocks share one `curve_from_offset` call, and carried back:
-    the attitude error log(x₀⁻¹ x) and the body rate are vectors that conjugation by P turns
-    by P, so J = diag(P, P) J'. Agrees with the per-block path to the rounding of the
-    differences (~1e-16 / SIGMA_JACOBIAN_STEP ≈ 1e-9 relative in J).
+    The Jacobian in each block's parallel frame (x' = Pᵀ x P) in closed form
+    (`_frame_jacobian`), carried back: the attitude error log(x₀⁻¹ x) and the body rate are
+    vectors that conjugation by P turns by P, so J = diag(P, P) J'. The per-block path
+    (forward differences) is its oracle: they agree to the differences' truncation and
+    rounding (O(SIGMA_JACOBIAN_STEP) + 1e-16 / SIGMA_JACOBIAN_STEP, ~1e-8 relative in σ).
     """
     nk = lay.n_int + 1
     kb = np.repeat(np.arange(nk.size), nk)
@@ -732,8 +786,8 @@ def _knot_sigma_chunk(
     b, d, _ = _basis((m - j).astype(float))
     z, z1 = _gather_z(coef, lay.cstart[kb] + j, b, d / h[kb][:, None])
     t = start[kb] + h[kb] * m  # the knots, as `BlockFit.set_knot_sigma`
-    kk = np.tile(kb, 7)
-    jac = _forward_jacobian(lambda tt: entry_geodesic(tt, kk), t, z, z1)
+    om = omega[kb]
+    jac = _frame_jacobian(z, z1, om, 0.5 * om * (t - t_ref[kb]))
     pk = frames[kb]
     jac[:, :3] = np.einsum("nij,njk->nik", pk, jac[:, :3])
     jac[:, 3:] = np.einsum("nij,njk->nik", pk, jac[:, 3:])
@@ -1236,7 +1290,7 @@ def fit_blocks(
     n_flag = np.bincount(blk, outlier, minlength=nb)
     angle2 = np.bincount(blk, (resid * sigma) ** 2, minlength=nb)
     if compiled:
-        knot_sigma = _knot_sigma_chunk(coef, lay, start, h, knot_cov, frames, entry_geodesic)
+        knot_sigma = _knot_sigma_chunk(coef, lay, start, h, knot_cov, frames, t_ref, omega)
     for b, fit in enumerate(fits):
         k0 = lay.cstart[b] - 2 * b  # the chunk's knot arrays hold K_b + 1 entries per block
         if compiled:
