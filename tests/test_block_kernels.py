@@ -42,6 +42,7 @@ from fusion.smoother._block import (
     BlockSpec,
     SampleBuffers,
     SolverSettings,
+    _basis,
     fit_blocks,
 )
 
@@ -172,6 +173,13 @@ def test_compiled_equals_numpy_lambda_search():
     # chosen per block inside the grid around the centre 1, not at an edge
     half = 10.0 ** (LAMBDA_GRID_HALF * LAMBDA_GRID_STEP)
     assert len(set(lams)) == len(lams) and all(1.01 / half < lam < 0.99 * half for lam in lams)
+
+
+def test_basis_kernel_is_bit_identical_to_numpy():
+    # the same operations in the same order: equal bits, ends of the interval included
+    u = np.concatenate([[0.0, 1.0, 0.5, 1e-300, 1.0 - 1e-16], np.random.default_rng(0).random(999)])
+    for fast, ref in zip(_basis(u, compiled=True), _basis(u, compiled=False), strict=True):
+        np.testing.assert_array_equal(fast, ref)
 
 
 def test_block_kernels_are_cached():

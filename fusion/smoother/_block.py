@@ -173,8 +173,17 @@ _B_POLY = np.array([[1, -3, 3, -1], [4, 0, -6, 3], [1, 3, 3, -3], [0, 0, 0, 1]])
 _D_POLY = np.array([[-1, 2, -1], [0, -4, 3], [1, 2, -3], [0, 0, 1]]) / 2.0
 
 
-def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Uniform cubic B-spline weights and u-derivatives, each (M, 4), at u ∈ [0, 1]."""
+def _basis(u: np.ndarray, compiled: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Uniform cubic B-spline weights and u-derivatives, each (M, 4), at u ∈ [0, 1] (M,).
+
+    `compiled`: one pass of `kernels.basis` (bit-identical to the numpy expressions below, its
+    test oracle, without their ~20 (M,) temporaries and three stacks).
+    """
+    if compiled:
+        u = np.ascontiguousarray(u, dtype=float)
+        out = np.empty((3, u.size, 4))
+        kernels.basis(u, out[0], out[1], out[2])
+        return out[0], out[1], out[2]
     u2 = u * u
     u3 = u2 * u
     w = 1.0 - u
@@ -897,7 +906,7 @@ def fit_blocks(
     xo = (t - start[blk]) / h[blk]
     j_o = np.clip(np.floor(xo).astype(np.intp), 0, n_int[blk] - 1)
     u_o = xo - j_o
-    b_o = _basis(u_o)[0]
+    b_o = _basis(u_o, compiled)[0]
     gi_o = lay.istart[blk] + j_o
     cb_o = lay.cstart[blk] + j_o
     if not compiled:
@@ -933,7 +942,7 @@ def fit_blocks(
         xg = (tg - start[gblk]) / h[gblk]
         j_g = np.clip(np.floor(xg).astype(np.intp), 0, n_int[gblk] - 1)
         u_g = xg - j_g
-        b_g, d_g, _ = _basis(u_g)
+        b_g, d_g, _ = _basis(u_g, compiled)
         d_g = d_g / h[gblk][:, None]
         gi_g = lay.istart[gblk] + j_g
         cb_g = lay.cstart[gblk] + j_g

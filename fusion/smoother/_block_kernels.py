@@ -23,6 +23,7 @@ from numba import njit
 from .._kernels import qlog_components, qmul_components
 
 __all__ = [
+    "basis",
     "chart_coordinates",
     "chart_residual",
     "geodesic_distance",
@@ -290,3 +291,27 @@ def geodesic_passes(blk, quat, w, ws, s_mean, wsum, ss, centre, rate, passes, to
                 any_live = True
         if not any_live:
             break
+
+
+@njit(cache=True)
+def basis(u, b, d, dd):
+    """Uniform cubic B-spline weights b, u-derivatives d and second u-derivatives dd (each
+    (M, 4), filled) at u (M,): `_block._basis` in one pass, the same operations in the same
+    order (bit-identical)."""
+    for i in range(u.size):
+        x = u[i]
+        x2 = x * x
+        x3 = x2 * x
+        w = 1.0 - x
+        b[i, 0] = w * w * w / 6
+        b[i, 1] = (3 * x3 - 6 * x2 + 4) / 6
+        b[i, 2] = (-3 * x3 + 3 * x2 + 3 * x + 1) / 6
+        b[i, 3] = x3 / 6
+        d[i, 0] = -w * w / 2
+        d[i, 1] = (3 * x2 - 4 * x) / 2
+        d[i, 2] = (-3 * x2 + 2 * x + 1) / 2
+        d[i, 3] = x2 / 2
+        dd[i, 0] = w
+        dd[i, 1] = 3 * x - 2
+        dd[i, 2] = 1 - 3 * x
+        dd[i, 3] = x
