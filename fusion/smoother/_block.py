@@ -754,15 +754,16 @@ def _knot_covariance(factors: dict, lay: _Layout, n_int: np.ndarray, h: np.ndarr
         c0 = c0 + e1[:, :, None] * e1[:, None, :] / schur[blk, 0, 0][:, None, None]
         e23 = factors["ainv_23"][rows]  # (N, 8, 2)
         s_inv = np.linalg.inv(schur[blk][:, 1:, 1:])  # (N, 2, 2)
-        c23 = c23 + np.einsum("nik,nkl,njl->nij", e23, s_inv, e23)
+        c23 = c23 + e23 @ s_inv @ e23.transpose(0, 2, 1)
     t0 = np.stack([b, d], axis=1)  # (N, 2, 4): rows z, z′ of one component
-    y0 = np.einsum("nar,nrs,nbs->nab", t0, c0, t0)  # (N, 2, 2)
+    # Stacked matmuls, not 3-operand einsums (those run unoptimised: 5× slower here).
+    y0 = t0 @ c0 @ t0.transpose(0, 2, 1)  # (N, 2, 2)
     # (z₂, z₃, z₂′, z₃′) from the 8 (r, c) coefficients.
     t23 = np.zeros((u.size, 4, 8))
     for c in range(2):
         t23[:, c, c::2] = b
         t23[:, 2 + c, c::2] = d
-    y23 = np.einsum("nar,nrs,nbs->nab", t23, c23, t23)  # (N, 4, 4)
+    y23 = t23 @ c23 @ t23.transpose(0, 2, 1)  # (N, 4, 4)
     out = np.zeros((u.size, 6, 6))
     i0, i23 = np.array([0, 3]), np.array([1, 2, 4, 5])
     out[:, i0[:, None], i0[None, :]] = y0
@@ -798,9 +799,9 @@ def _knot_sigma_chunk(
     om = omega[kb]
     jac = _frame_jacobian(z, z1, om, 0.5 * om * (t - t_ref[kb]))
     pk = frames[kb]
-    jac[:, :3] = np.einsum("nij,njk->nik", pk, jac[:, :3])
-    jac[:, 3:] = np.einsum("nij,njk->nik", pk, jac[:, 3:])
-    var = np.einsum("nij,njk,nik->ni", jac, knot_cov, jac)
+    jac[:, :3] = pk @ jac[:, :3]
+    jac[:, 3:] = pk @ jac[:, 3:]
+    var = ((jac @ knot_cov) * jac).sum(axis=2)  # diag(J C Jᵀ)
     return np.sqrt(np.maximum(var, 0.0))
 
 
