@@ -1190,8 +1190,9 @@ def fit_blocks(
             out[far] = qangle(qmul(qconj(q), data_in_frame(far))) / sigma[far]
         return out
 
-    def gyro_correction(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
-        """(ω_exact − ω_lin) of the current estimate at gyro entries, frame coordinates.
+    def gyro_correction(coef: np.ndarray, sel: np.ndarray) -> np.ndarray | None:
+        """(ω_exact − ω_lin) of the current estimate at gyro entries `sel`, frame coordinates
+        (G_sel, 3); the compiled path writes them into `correction` and returns None.
 
         Closed form of `curve_from_offset`'s body rate minus the linear model, in γ's
         rotating frame (conjugating by R₁(θ), which fixes e₁, turns V into z and R₁ᵀV' into
@@ -1205,9 +1206,9 @@ def fit_blocks(
         agree with the general formula to 1e-17 rad/s).
         """
         b_g, d_g, cb_g, ag = gyro.basis, gyro.dbasis, gyro.coef0, gyro.a
-        if compiled:
+        if compiled:  # in place: no (G, 3) gather and scatter back
             kernels.gyro_correction(coef, sel, cb_g, b_g, d_g, ag, gyro.omega, correction)
-            return correction[sel]
+            return None
         z, z1 = _gather_z(coef, cb_g[sel], b_g[sel], d_g[sel])
         p, q, r = z[:, 0], z[:, 1], z[:, 2]
         a_s = ag[sel]
@@ -1251,7 +1252,9 @@ def fit_blocks(
             irls[sel] = _robust_weight(chart_residual(coef, sel), cfg.robust, cfg.robust_scale)
         if gyro is not None:
             sel = np.flatnonzero(active[gblk])
-            correction[sel] = gyro_correction(coef, sel)
+            out = gyro_correction(coef, sel)
+            if out is not None:
+                correction[sel] = out
 
     if (iterations < iterations.max()).any():
         # Blocks that froze early were last solved with the system they still have; the
