@@ -182,6 +182,20 @@ def test_basis_kernel_is_bit_identical_to_numpy():
         np.testing.assert_array_equal(fast, ref)
 
 
+def test_first_minimum_is_lexsorts_first_per_block():
+    # ties (small integer keys) and blocks without live samples (all keys inf) included
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        n = int(rng.integers(1, 8))
+        blk = np.sort(np.concatenate([np.arange(n), rng.integers(0, n, 200)]))
+        key = np.where(rng.random(blk.size) < 0.3, np.inf, rng.integers(0, 4, blk.size) * 1.0)
+        key[blk == 0] = np.inf
+        order = np.lexsort((key, blk))
+        out = np.empty(n, dtype=np.intp)
+        _block_kernels.first_minimum(blk, key, n, out)
+        np.testing.assert_array_equal(out, order[np.searchsorted(blk[order], np.arange(n))])
+
+
 def test_block_kernels_are_cached():
     # cache=True on every kernel: a fresh process loads machine code instead of compiling
     for name in _block_kernels.__all__:

@@ -26,6 +26,7 @@ __all__ = [
     "basis",
     "chart_coordinates",
     "chart_residual",
+    "first_minimum",
     "geodesic_distance",
     "geodesic_passes",
     "gyro_correction",
@@ -315,3 +316,17 @@ def basis(u, b, d, dd):
         dd[i, 1] = 3 * x - 2
         dd[i, 2] = 1 - 3 * x
         dd[i, 3] = x
+
+
+@njit(cache=True)
+def first_minimum(blk, key, n, out):
+    """out[b] = the first entry (lowest index) of block b with the smallest `key`, −1 for a
+    block without entries: ``np.lexsort((key, blk))``'s first entry per block (a stable
+    sort), in one pass instead of a sort."""
+    best = np.full(n, np.inf)
+    out[:] = -1
+    for i in range(blk.size):
+        b = blk[i]
+        if out[b] < 0 or key[i] < best[b]:
+            best[b] = key[i]
+            out[b] = i
