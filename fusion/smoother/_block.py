@@ -433,6 +433,12 @@ def _segsum(x: np.ndarray, blk: np.ndarray, n: int) -> np.ndarray:
     return np.bincount(idx, x.ravel(), minlength=n * k).reshape((n, *x.shape[1:]))
 
 
+def _copies(a: np.ndarray, n: int, axis: int = 0) -> np.ndarray:
+    """n copies of `a` side by side along `axis` (`np.tile` without its Python overhead,
+    ~20 µs a call, 40 calls per chunk); `a` itself when n = 1 (callers only read it)."""
+    return a if n == 1 else np.concatenate([a] * n, axis=axis)
+
+
 def _log_relative(c: np.ndarray, blk: np.ndarray, q: np.ndarray) -> np.ndarray:
     """log(c[blk]⁻¹ q), rotation vectors (E, 3): `qlog(qmul(qconj(c)[blk], q))` fused.
 
@@ -1094,10 +1100,10 @@ def fit_blocks(
         shift = nb * np.arange(n_s)[:, None]
         sb_1 = (blk_1 + shift).ravel()  # stacked block ids of the rows
         sb_23 = (blk_23 + shift).ravel()
-        m_1 = np.tile(ab_1, (1, n_s)) + np.tile(pen_1, (1, n_s)) * lam_f[sb_1]
-        m_23 = np.tile(ab_23, (1, n_s)) + np.tile(pen_23, (1, n_s)) * lam_f[sb_23]
+        m_1 = _copies(ab_1, n_s, 1) + _copies(pen_1, n_s, 1) * lam_f[sb_1]
+        m_23 = _copies(ab_23, n_s, 1) + _copies(pen_23, n_s, 1) * lam_f[sb_23]
         d_1, d_23 = m_1[BANDWIDTH_1], m_23[BANDWIDTH_23]
-        mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / np.tile(n_rows, n_s)
+        mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / _copies(n_rows, n_s)
         m_1[BANDWIDTH_1] = d_1 + RIDGE_RELATIVE * mean_diag[sb_1]
         m_23[BANDWIDTH_23] = d_23 + RIDGE_RELATIVE * mean_diag[sb_23]
         chol_1 = cholesky_banded(m_1, lower=False, check_finite=False)
@@ -1106,9 +1112,9 @@ def fit_blocks(
             _segsum(np.log(chol_1[BANDWIDTH_1]), sb_1, nbs)
             + _segsum(np.log(chol_23[BANDWIDTH_23]), sb_23, nbs)
         )
-        r_1, r_23 = np.tile(rhs[rows_1], n_s), np.tile(rhs[rows_23], n_s)
+        r_1, r_23 = _copies(rhs[rows_1], n_s), _copies(rhs[rows_23], n_s)
         x = np.empty((n_s, lay.n_coef_total, 3))
-        penalty_term = np.tile(pen_rank, n_s) * np.log(lam_f)
+        penalty_term = _copies(pen_rank, n_s) * np.log(lam_f)
         if border is None:
             x_1 = cho_solve_banded((chol_1, False), r_1, check_finite=False)
             x_23 = cho_solve_banded((chol_23, False), r_23, check_finite=False)
@@ -1119,15 +1125,15 @@ def fit_blocks(
                 factors.update(chol_1=chol_1, chol_23=chol_23, schur=None)
             return x, np.zeros((n_s, nb, 3)), nll.reshape(n_s, nb)
         # The border's other entries are 0 (z₁ rows × bias 1, 2 and z₂, z₃ rows × bias 0).
-        e_1, e_23 = np.tile(border_1, n_s), np.tile(border_23, (n_s, 1))
+        e_1, e_23 = _copies(border_1, n_s), _copies(border_23, n_s)
         s_1 = cho_solve_banded((chol_1, False), np.column_stack([r_1, e_1]), check_finite=False)
         s_23 = cho_solve_banded((chol_23, False), np.column_stack([r_23, e_23]), check_finite=False)
         x0_1, ainv_1 = s_1[:, 0], s_1[:, 1]
         x0_23, ainv_23 = s_23[:, 0], s_23[:, 1:]
-        schur = np.tile(d_bias, (n_s, 1, 1))
+        schur = _copies(d_bias, n_s).copy()  # updated in place
         schur[:, 0, 0] -= _segsum(e_1 * ainv_1, sb_1, nbs)
         schur[:, 1:, 1:] -= _segsum(e_23[:, :, None] * ainv_23[:, None, :], sb_23, nbs)
-        rb_s = np.tile(rhs_bias, (n_s, 1))
+        rb_s = _copies(rhs_bias, n_s)
         rb = rb_s.copy()
         rb[:, 0] -= _segsum(e_1 * x0_1, sb_1, nbs)
         rb[:, 1:] -= _segsum(e_23 * x0_23[:, None], sb_23, nbs)
