@@ -43,6 +43,8 @@ from fusion.smoother._block import (
     SampleBuffers,
     SolverSettings,
     _basis,
+    _difference_band,
+    _Layout,
     fit_blocks,
 )
 
@@ -194,6 +196,17 @@ def test_first_minimum_is_lexsorts_first_per_block():
         out = np.empty(n, dtype=np.intp)
         _block_kernels.first_minimum(blk, key, n, out)
         np.testing.assert_array_equal(out, order[np.searchsorted(blk[order], np.arange(n))])
+
+
+def test_difference_band_kernel_is_bit_identical_to_bincount():
+    # blocks of several orders (pop, crackle, snap, none) and lengths in one chunk
+    n_int = np.array([40, 3, 25, 7, 12])
+    order = np.array([6, 6, 5, 0, 4])
+    h = np.array([0.05, 0.04, 0.05, 0.03, 0.045])
+    lay = _Layout(n_int)
+    fast = _difference_band(lay, h, order, compiled=True)
+    np.testing.assert_array_equal(fast, _difference_band(lay, h, order, compiled=False))
+    assert np.count_nonzero(fast) > 0
 
 
 def test_block_kernels_are_cached():

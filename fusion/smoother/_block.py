@@ -659,14 +659,17 @@ def _penalty_grams(
     return items
 
 
-def _difference_band(layout: _Layout, h: np.ndarray, order: np.ndarray) -> np.ndarray:
+def _difference_band(
+    layout: _Layout, h: np.ndarray, order: np.ndarray, compiled: bool = True
+) -> np.ndarray:
     """Σ |Δᵏc|² / h²ᵏ⁻¹ per component at λ = 1, as an upper band (BANDWIDTH + 1, n).
 
     `order` (B,) is each block's difference order k (`DIFFERENCE_ORDER`; 0: no entries).
     For k = 4: the third derivative of a cubic B-spline jumps at interior knot j by Δ⁴c/h³
     (c the coefficients of the 5 B-splines around the knot), so Σ_j (Δ⁴c_j)² / h⁷ is the
     discrete ∫|z⁗|² dt ≈ ∫|ω‴|² (the ``"snap"`` prior: α' Brownian); higher k are the same
-    P-spline construction one derivative up each.
+    P-spline construction one derivative up each. `compiled`: the bincount's sums in
+    `kernels.difference_band` (bit-identical).
     """
     size = (BANDWIDTH + 1) * layout.n
     out = np.zeros(size)
@@ -677,6 +680,14 @@ def _difference_band(layout: _Layout, h: np.ndarray, order: np.ndarray) -> np.nd
         keep = r <= q
         loc = np.outer(d, d).ravel()[keep]
         nk = np.where(order == k, np.maximum(layout.n_int + 3 - k, 0), 0)
+        if compiled:  # the same sums in the same order, without the index arrays
+            part = np.zeros(size)
+            kernels.difference_band(
+                part, layout.n, BANDWIDTH, layout.cstart, nk, h ** (1.0 - 2.0 * k), loc,
+                r[keep], q[keep],
+            )  # fmt: skip
+            out += part
+            continue
         kb = np.repeat(np.arange(layout.n_blocks), nk)
         base = (
             np.repeat(layout.cstart, nk) + np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
@@ -937,7 +948,7 @@ def fit_blocks(
     # Penalty band at λ = 1 (scaled per block by its λ in `solve`).
     pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
     if diff.any():
-        pen_band += _difference_band(lay, h, order)
+        pen_band += _difference_band(lay, h, order, compiled)
     # Rank of each block's penalty (for the marginal likelihood): the null space of
     # Dᵐ⁻² L per component is {1, t, t²} (jerk) or {1, t} (acceleration) for the along-track
     # component and nearly so across it (a = ω/2 is small), so 3 or 2 per component; Δᵏ

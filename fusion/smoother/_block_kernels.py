@@ -26,6 +26,7 @@ __all__ = [
     "basis",
     "chart_coordinates",
     "chart_residual",
+    "difference_band",
     "first_minimum",
     "geodesic_distance",
     "geodesic_passes",
@@ -330,3 +331,20 @@ def first_minimum(blk, key, n, out):
         if out[b] < 0 or key[i] < best[b]:
             best[b] = key[i]
             out[b] = i
+
+
+@njit(cache=True)
+def difference_band(out, n, bandwidth, cstart, n_rows, scale, loc, rr, qq):
+    """Add Σ_j scale_b loc_p at band entries (row 3(j + rr_p) + c, col 3(j + qq_p) + c) of
+    the flat upper band `out` ((bandwidth + 1)·n), rows j = cstart_b … cstart_b + n_rows_b − 1
+    of every block b, for each component c: `_block._difference_band`'s bincount for one
+    difference order, summing in its order (component, block, row, stencil entry)."""
+    for c in range(3):
+        for b in range(cstart.size):
+            s = scale[b]
+            for m in range(n_rows[b]):
+                j = cstart[b] + m
+                for p in range(loc.size):
+                    row = 3 * (j + rr[p]) + c
+                    col = 3 * (j + qq[p]) + c
+                    out[(bandwidth + row - col) * n + col] += s * loc[p]
