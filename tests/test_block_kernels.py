@@ -18,9 +18,11 @@ then differ by up to 1.8e-11 (measured, Cauchy IRLS and a gyro gap):
   7.5e-14 relative moves the numpy path's own coefficients by 1e-10 relative on these blocks
   (measured: a sensitivity of ~1e3), and the compiled path differs by ≤ 3.5e-10 with snap and
   ≤ 5e-8 with pop (measured): `LAM_COEF_RTOL` = `LAM_RTOL` × 1e3 = 1e-6;
-- posterior σ at the knots: forward differences of step `SIGMA_JACOBIAN_STEP` = 1e-7 amplify
-  the rounding of the curve (~1e-16) by 1/step, 1e-9 per Jacobian entry (measured ≤ 5.5e-9
-  relative in σ): `SIGMA_RTOL` = 1e-7.
+- posterior σ at the knots: the numpy path's Jacobian is forward differences of step
+  `SIGMA_JACOBIAN_STEP` = 1e-7, the compiled path's the closed form (`_frame_jacobian`); they
+  differ by the differences' truncation, O(step · second derivative / first) ~1e-8 relative,
+  plus their rounding (~1e-16 amplified by 1/step, 1e-9) (measured ≤ 4.3e-8 relative in σ):
+  `SIGMA_RTOL` = 1e-7.
 
 Any formula error (a wrong sign, a basis row off by one, a missed weight) shows at 1e-4 or
 worse, far above these bounds. Flags (outlier, gated) and iteration counts must agree exactly.
@@ -40,6 +42,9 @@ from fusion.smoother._block import (
     BlockSpec,
     SampleBuffers,
     SolverSettings,
+    _basis,
+    _difference_band,
+    _Layout,
     fit_blocks,
 )
 
@@ -170,6 +175,38 @@ def test_compiled_equals_numpy_lambda_search():
     # chosen per block inside the grid around the centre 1, not at an edge
     half = 10.0 ** (LAMBDA_GRID_HALF * LAMBDA_GRID_STEP)
     assert len(set(lams)) == len(lams) and all(1.01 / half < lam < 0.99 * half for lam in lams)
+
+
+def test_basis_kernel_is_bit_identical_to_numpy():
+    # the same operations in the same order: equal bits, ends of the interval included
+    u = np.concatenate([[0.0, 1.0, 0.5, 1e-300, 1.0 - 1e-16], np.random.default_rng(0).random(999)])
+    for fast, ref in zip(_basis(u, compiled=True), _basis(u, compiled=False), strict=True):
+        np.testing.assert_array_equal(fast, ref)
+
+
+def test_first_minimum_is_lexsorts_first_per_block():
+    # ties (small integer keys) and blocks without live samples (all keys inf) included
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        n = int(rng.integers(1, 8))
+        blk = np.sort(np.concatenate([np.arange(n), rng.integers(0, n, 200)]))
+        key = np.where(rng.random(blk.size) < 0.3, np.inf, rng.integers(0, 4, blk.size) * 1.0)
+        key[blk == 0] = np.inf
+        order = np.lexsort((key, blk))
+        out = np.empty(n, dtype=np.intp)
+        _block_kernels.first_minimum(blk, key, n, out)
+        np.testing.assert_array_equal(out, order[np.searchsorted(blk[order], np.arange(n))])
+
+
+def test_difference_band_kernel_is_bit_identical_to_bincount():
+    # blocks of several orders (pop, crackle, snap, none) and lengths in one chunk
+    n_int = np.array([40, 3, 25, 7, 12])
+    order = np.array([6, 6, 5, 0, 4])
+    h = np.array([0.05, 0.04, 0.05, 0.03, 0.045])
+    lay = _Layout(n_int)
+    fast = _difference_band(lay, h, order, compiled=True)
+    np.testing.assert_array_equal(fast, _difference_band(lay, h, order, compiled=False))
+    assert np.count_nonzero(fast) > 0
 
 
 def test_block_kernels_are_cached():

@@ -173,8 +173,17 @@ _B_POLY = np.array([[1, -3, 3, -1], [4, 0, -6, 3], [1, 3, 3, -3], [0, 0, 0, 1]])
 _D_POLY = np.array([[-1, 2, -1], [0, -4, 3], [1, 2, -3], [0, 0, 1]]) / 2.0
 
 
-def _basis(u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Uniform cubic B-spline weights and u-derivatives, each (M, 4), at u ∈ [0, 1]."""
+def _basis(u: np.ndarray, compiled: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Uniform cubic B-spline weights and u-derivatives, each (M, 4), at u ∈ [0, 1] (M,).
+
+    `compiled`: one pass of `kernels.basis` (bit-identical to the numpy expressions below, its
+    test oracle, without their ~20 (M,) temporaries and three stacks).
+    """
+    if compiled:
+        u = np.ascontiguousarray(u, dtype=float)
+        out = np.empty((3, u.size, 4))
+        kernels.basis(u, out[0], out[1], out[2])
+        return out[0], out[1], out[2]
     u2 = u * u
     u3 = u2 * u
     w = 1.0 - u
@@ -328,6 +337,59 @@ def _forward_jacobian(geodesic_at, t: np.ndarray, z: np.ndarray, z1: np.ndarray)
     return jac
 
 
+def _hat(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices hat(v) (M, 3, 3) of vectors v (M, 3): hat(v) x = v × x."""
+    out = np.zeros((v.shape[0], 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
+
+
+def _frame_jacobian(
+    z: np.ndarray, z1: np.ndarray, omega: np.ndarray, theta: np.ndarray
+) -> np.ndarray:
+    """∂(attitude error, body ω)/∂(z, z′) (n, 6, 6) of `curve_from_offset` in a block's
+    parallel frame (geodesic rate ω e₁, frame I), closed form.
+
+    With R₁ = R₁(θ), V = R₁z, V′ = R₁(z′ − a e₁ × z) (a = ω/2), Q = cay(V), n = 1 + |V|²/4,
+    M = (I − ½ hat V)/n (cay(V + δV) = Q exp(M δV) to first order) and the body rate
+    ω_b = Qᵀ ω e₁ + u/n, u = V′ − ½ V × V′::
+
+        ∂err/∂z = M R₁,   ∂err/∂z′ = 0,   ∂ω_b/∂z′ = M R₁,
+        ∂ω_b/∂z = (hat(Qᵀ ω e₁) M + ½ hat(V′)/n − u Vᵀ/(2n²)) R₁ − a M R₁ hat(e₁).
+
+    `_forward_jacobian` (the per-block path) is its oracle: they agree to its truncation
+    (O(SIGMA_JACOBIAN_STEP), ~1e-8 relative in σ).
+    """
+    c, s = np.cos(theta), np.sin(theta)
+    r1 = np.zeros((z.shape[0], 3, 3))
+    r1[:, 0, 0] = 1.0
+    r1[:, 1, 1], r1[:, 1, 2], r1[:, 2, 1], r1[:, 2, 2] = c, s, -s, c
+    a = 0.5 * omega
+    zw = z1.copy()
+    zw[:, 1] += a * z[:, 2]  # z′ − a e₁ × z
+    zw[:, 2] -= a * z[:, 1]
+    v = np.einsum("nij,nj->ni", r1, z)
+    v1 = np.einsum("nij,nj->ni", r1, zw)
+    n = 1.0 + 0.25 * np.einsum("ni,ni->n", v, v)
+    hv = _hat(v)
+    m = (np.eye(3) - 0.5 * hv) / n[:, None, None]
+    mr = m @ r1
+    rate = np.zeros_like(v)
+    rate[:, 0] = omega
+    vr = cross(v, rate)
+    carried = rate + (-vr + 0.5 * cross(v, vr)) / n[:, None]  # Qᵀ ω e₁ (Cayley matrix)
+    u = v1 - 0.5 * cross(v, v1)
+    dv = _hat(carried) @ m + 0.5 * _hat(v1) / n[:, None, None]
+    dv -= u[:, :, None] * v[:, None, :] / (2.0 * n * n)[:, None, None]
+    e1_hat = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    jac = np.zeros((z.shape[0], 6, 6))
+    jac[:, :3, :3] = mr
+    jac[:, 3:, 3:] = mr
+    jac[:, 3:, :3] = dv @ r1 - a[:, None, None] * (mr @ e1_hat)
+    return jac
+
+
 class _EntryGeodesic:
     """Per-sample view of the chunk's block geodesics, each in its block's parallel frame.
 
@@ -369,6 +431,12 @@ def _segsum(x: np.ndarray, blk: np.ndarray, n: int) -> np.ndarray:
     k = int(np.prod(x.shape[1:]))
     idx = (blk[:, None] * k + np.arange(k)).ravel()
     return np.bincount(idx, x.ravel(), minlength=n * k).reshape((n, *x.shape[1:]))
+
+
+def _copies(a: np.ndarray, n: int, axis: int = 0) -> np.ndarray:
+    """n copies of `a` side by side along `axis` (`np.tile` without its Python overhead,
+    ~20 µs a call, 40 calls per chunk); `a` itself when n = 1 (callers only read it)."""
+    return a if n == 1 else np.concatenate([a] * n, axis=axis)
 
 
 def _log_relative(c: np.ndarray, blk: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -416,8 +484,12 @@ def _fit_geodesics(
     ss_safe = np.where(ss > 0, ss, 1.0)
     # Centre: the live sample nearest t_ref (first in (block, |s|) order).
     key = np.where(w > 0, np.abs(s), np.inf)
-    order = np.lexsort((key, blk))
-    first = order[np.searchsorted(blk[order], np.arange(n))]
+    if compiled:
+        first = np.empty(n, dtype=np.intp)
+        kernels.first_minimum(blk, key, n, first)  # one pass, not a sort (10× faster)
+    else:
+        order = np.lexsort((key, blk))
+        first = order[np.searchsorted(blk[order], np.arange(n))]
     centre = q[first].copy()
     rate = np.zeros((n, 3))
     live = np.ones(n, dtype=bool)
@@ -587,14 +659,17 @@ def _penalty_grams(
     return items
 
 
-def _difference_band(layout: _Layout, h: np.ndarray, order: np.ndarray) -> np.ndarray:
+def _difference_band(
+    layout: _Layout, h: np.ndarray, order: np.ndarray, compiled: bool = True
+) -> np.ndarray:
     """Σ |Δᵏc|² / h²ᵏ⁻¹ per component at λ = 1, as an upper band (BANDWIDTH + 1, n).
 
     `order` (B,) is each block's difference order k (`DIFFERENCE_ORDER`; 0: no entries).
     For k = 4: the third derivative of a cubic B-spline jumps at interior knot j by Δ⁴c/h³
     (c the coefficients of the 5 B-splines around the knot), so Σ_j (Δ⁴c_j)² / h⁷ is the
     discrete ∫|z⁗|² dt ≈ ∫|ω‴|² (the ``"snap"`` prior: α' Brownian); higher k are the same
-    P-spline construction one derivative up each.
+    P-spline construction one derivative up each. `compiled`: the bincount's sums in
+    `kernels.difference_band` (bit-identical).
     """
     size = (BANDWIDTH + 1) * layout.n
     out = np.zeros(size)
@@ -605,6 +680,14 @@ def _difference_band(layout: _Layout, h: np.ndarray, order: np.ndarray) -> np.nd
         keep = r <= q
         loc = np.outer(d, d).ravel()[keep]
         nk = np.where(order == k, np.maximum(layout.n_int + 3 - k, 0), 0)
+        if compiled:  # the same sums in the same order, without the index arrays
+            part = np.zeros(size)
+            kernels.difference_band(
+                part, layout.n, BANDWIDTH, layout.cstart, nk, h ** (1.0 - 2.0 * k), loc,
+                r[keep], q[keep],
+            )  # fmt: skip
+            out += part
+            continue
         kb = np.repeat(np.arange(layout.n_blocks), nk)
         base = (
             np.repeat(layout.cstart, nk) + np.arange(nk.sum()) - np.repeat(np.cumsum(nk) - nk, nk)
@@ -692,15 +775,16 @@ def _knot_covariance(factors: dict, lay: _Layout, n_int: np.ndarray, h: np.ndarr
         c0 = c0 + e1[:, :, None] * e1[:, None, :] / schur[blk, 0, 0][:, None, None]
         e23 = factors["ainv_23"][rows]  # (N, 8, 2)
         s_inv = np.linalg.inv(schur[blk][:, 1:, 1:])  # (N, 2, 2)
-        c23 = c23 + np.einsum("nik,nkl,njl->nij", e23, s_inv, e23)
+        c23 = c23 + e23 @ s_inv @ e23.transpose(0, 2, 1)
     t0 = np.stack([b, d], axis=1)  # (N, 2, 4): rows z, z′ of one component
-    y0 = np.einsum("nar,nrs,nbs->nab", t0, c0, t0)  # (N, 2, 2)
+    # Stacked matmuls, not 3-operand einsums (those run unoptimised: 5× slower here).
+    y0 = t0 @ c0 @ t0.transpose(0, 2, 1)  # (N, 2, 2)
     # (z₂, z₃, z₂′, z₃′) from the 8 (r, c) coefficients.
     t23 = np.zeros((u.size, 4, 8))
     for c in range(2):
         t23[:, c, c::2] = b
         t23[:, 2 + c, c::2] = d
-    y23 = np.einsum("nar,nrs,nbs->nab", t23, c23, t23)  # (N, 4, 4)
+    y23 = t23 @ c23 @ t23.transpose(0, 2, 1)  # (N, 4, 4)
     out = np.zeros((u.size, 6, 6))
     i0, i23 = np.array([0, 3]), np.array([1, 2, 4, 5])
     out[:, i0[:, None], i0[None, :]] = y0
@@ -715,15 +799,16 @@ def _knot_sigma_chunk(
     h: np.ndarray,
     knot_cov: np.ndarray,
     frames: np.ndarray,
-    entry_geodesic,
+    t_ref: np.ndarray,
+    omega: np.ndarray,
 ) -> np.ndarray:
     """`BlockFit.set_knot_sigma` for every block of a chunk at once, (Σ_b (K_b + 1), 6).
 
-    The same forward differences, evaluated in each block's parallel frame (x' = Pᵀ x P,
-    `entry_geodesic`) where all blocks share one `curve_from_offset` call, and carried back:
-    the attitude error log(x₀⁻¹ x) and the body rate are vectors that conjugation by P turns
-    by P, so J = diag(P, P) J'. Agrees with the per-block path to the rounding of the
-    differences (~1e-16 / SIGMA_JACOBIAN_STEP ≈ 1e-9 relative in J).
+    The Jacobian in each block's parallel frame (x' = Pᵀ x P) in closed form
+    (`_frame_jacobian`), carried back: the attitude error log(x₀⁻¹ x) and the body rate are
+    vectors that conjugation by P turns by P, so J = diag(P, P) J'. The per-block path
+    (forward differences) is its oracle: they agree to the differences' truncation and
+    rounding (O(SIGMA_JACOBIAN_STEP) + 1e-16 / SIGMA_JACOBIAN_STEP, ~1e-8 relative in σ).
     """
     nk = lay.n_int + 1
     kb = np.repeat(np.arange(nk.size), nk)
@@ -732,12 +817,12 @@ def _knot_sigma_chunk(
     b, d, _ = _basis((m - j).astype(float))
     z, z1 = _gather_z(coef, lay.cstart[kb] + j, b, d / h[kb][:, None])
     t = start[kb] + h[kb] * m  # the knots, as `BlockFit.set_knot_sigma`
-    kk = np.tile(kb, 7)
-    jac = _forward_jacobian(lambda tt: entry_geodesic(tt, kk), t, z, z1)
+    om = omega[kb]
+    jac = _frame_jacobian(z, z1, om, 0.5 * om * (t - t_ref[kb]))
     pk = frames[kb]
-    jac[:, :3] = np.einsum("nij,njk->nik", pk, jac[:, :3])
-    jac[:, 3:] = np.einsum("nij,njk->nik", pk, jac[:, 3:])
-    var = np.einsum("nij,njk,nik->ni", jac, knot_cov, jac)
+    jac[:, :3] = pk @ jac[:, :3]
+    jac[:, 3:] = pk @ jac[:, 3:]
+    var = ((jac @ knot_cov) * jac).sum(axis=2)  # diag(J C Jᵀ)
     return np.sqrt(np.maximum(var, 0.0))
 
 
@@ -843,7 +928,7 @@ def fit_blocks(
     xo = (t - start[blk]) / h[blk]
     j_o = np.clip(np.floor(xo).astype(np.intp), 0, n_int[blk] - 1)
     u_o = xo - j_o
-    b_o = _basis(u_o)[0]
+    b_o = _basis(u_o, compiled)[0]
     gi_o = lay.istart[blk] + j_o
     cb_o = lay.cstart[blk] + j_o
     if not compiled:
@@ -863,7 +948,7 @@ def fit_blocks(
     # Penalty band at λ = 1 (scaled per block by its λ in `solve`).
     pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
     if diff.any():
-        pen_band += _difference_band(lay, h, order)
+        pen_band += _difference_band(lay, h, order, compiled)
     # Rank of each block's penalty (for the marginal likelihood): the null space of
     # Dᵐ⁻² L per component is {1, t, t²} (jerk) or {1, t} (acceleration) for the along-track
     # component and nearly so across it (a = ω/2 is small), so 3 or 2 per component; Δᵏ
@@ -879,7 +964,7 @@ def fit_blocks(
         xg = (tg - start[gblk]) / h[gblk]
         j_g = np.clip(np.floor(xg).astype(np.intp), 0, n_int[gblk] - 1)
         u_g = xg - j_g
-        b_g, d_g, _ = _basis(u_g)
+        b_g, d_g, _ = _basis(u_g, compiled)
         d_g = d_g / h[gblk][:, None]
         gi_g = lay.istart[gblk] + j_g
         cb_g = lay.cstart[gblk] + j_g
@@ -1026,10 +1111,10 @@ def fit_blocks(
         shift = nb * np.arange(n_s)[:, None]
         sb_1 = (blk_1 + shift).ravel()  # stacked block ids of the rows
         sb_23 = (blk_23 + shift).ravel()
-        m_1 = np.tile(ab_1, (1, n_s)) + np.tile(pen_1, (1, n_s)) * lam_f[sb_1]
-        m_23 = np.tile(ab_23, (1, n_s)) + np.tile(pen_23, (1, n_s)) * lam_f[sb_23]
+        m_1 = _copies(ab_1, n_s, 1) + _copies(pen_1, n_s, 1) * lam_f[sb_1]
+        m_23 = _copies(ab_23, n_s, 1) + _copies(pen_23, n_s, 1) * lam_f[sb_23]
         d_1, d_23 = m_1[BANDWIDTH_1], m_23[BANDWIDTH_23]
-        mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / np.tile(n_rows, n_s)
+        mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / _copies(n_rows, n_s)
         m_1[BANDWIDTH_1] = d_1 + RIDGE_RELATIVE * mean_diag[sb_1]
         m_23[BANDWIDTH_23] = d_23 + RIDGE_RELATIVE * mean_diag[sb_23]
         chol_1 = cholesky_banded(m_1, lower=False, check_finite=False)
@@ -1038,9 +1123,9 @@ def fit_blocks(
             _segsum(np.log(chol_1[BANDWIDTH_1]), sb_1, nbs)
             + _segsum(np.log(chol_23[BANDWIDTH_23]), sb_23, nbs)
         )
-        r_1, r_23 = np.tile(rhs[rows_1], n_s), np.tile(rhs[rows_23], n_s)
+        r_1, r_23 = _copies(rhs[rows_1], n_s), _copies(rhs[rows_23], n_s)
         x = np.empty((n_s, lay.n_coef_total, 3))
-        penalty_term = np.tile(pen_rank, n_s) * np.log(lam_f)
+        penalty_term = _copies(pen_rank, n_s) * np.log(lam_f)
         if border is None:
             x_1 = cho_solve_banded((chol_1, False), r_1, check_finite=False)
             x_23 = cho_solve_banded((chol_23, False), r_23, check_finite=False)
@@ -1051,15 +1136,15 @@ def fit_blocks(
                 factors.update(chol_1=chol_1, chol_23=chol_23, schur=None)
             return x, np.zeros((n_s, nb, 3)), nll.reshape(n_s, nb)
         # The border's other entries are 0 (z₁ rows × bias 1, 2 and z₂, z₃ rows × bias 0).
-        e_1, e_23 = np.tile(border_1, n_s), np.tile(border_23, (n_s, 1))
+        e_1, e_23 = _copies(border_1, n_s), _copies(border_23, n_s)
         s_1 = cho_solve_banded((chol_1, False), np.column_stack([r_1, e_1]), check_finite=False)
         s_23 = cho_solve_banded((chol_23, False), np.column_stack([r_23, e_23]), check_finite=False)
         x0_1, ainv_1 = s_1[:, 0], s_1[:, 1]
         x0_23, ainv_23 = s_23[:, 0], s_23[:, 1:]
-        schur = np.tile(d_bias, (n_s, 1, 1))
+        schur = _copies(d_bias, n_s).copy()  # updated in place
         schur[:, 0, 0] -= _segsum(e_1 * ainv_1, sb_1, nbs)
         schur[:, 1:, 1:] -= _segsum(e_23[:, :, None] * ainv_23[:, None, :], sb_23, nbs)
-        rb_s = np.tile(rhs_bias, (n_s, 1))
+        rb_s = _copies(rhs_bias, n_s)
         rb = rb_s.copy()
         rb[:, 0] -= _segsum(e_1 * x0_1, sb_1, nbs)
         rb[:, 1:] -= _segsum(e_23 * x0_23[:, None], sb_23, nbs)
@@ -1126,8 +1211,9 @@ def fit_blocks(
             out[far] = qangle(qmul(qconj(q), data_in_frame(far))) / sigma[far]
         return out
 
-    def gyro_correction(coef: np.ndarray, sel: np.ndarray) -> np.ndarray:
-        """(ω_exact − ω_lin) of the current estimate at gyro entries, frame coordinates.
+    def gyro_correction(coef: np.ndarray, sel: np.ndarray) -> np.ndarray | None:
+        """(ω_exact − ω_lin) of the current estimate at gyro entries `sel`, frame coordinates
+        (G_sel, 3); the compiled path writes them into `correction` and returns None.
 
         Closed form of `curve_from_offset`'s body rate minus the linear model, in γ's
         rotating frame (conjugating by R₁(θ), which fixes e₁, turns V into z and R₁ᵀV' into
@@ -1141,9 +1227,9 @@ def fit_blocks(
         agree with the general formula to 1e-17 rad/s).
         """
         b_g, d_g, cb_g, ag = gyro.basis, gyro.dbasis, gyro.coef0, gyro.a
-        if compiled:
+        if compiled:  # in place: no (G, 3) gather and scatter back
             kernels.gyro_correction(coef, sel, cb_g, b_g, d_g, ag, gyro.omega, correction)
-            return correction[sel]
+            return None
         z, z1 = _gather_z(coef, cb_g[sel], b_g[sel], d_g[sel])
         p, q, r = z[:, 0], z[:, 1], z[:, 2]
         a_s = ag[sel]
@@ -1187,7 +1273,9 @@ def fit_blocks(
             irls[sel] = _robust_weight(chart_residual(coef, sel), cfg.robust, cfg.robust_scale)
         if gyro is not None:
             sel = np.flatnonzero(active[gblk])
-            correction[sel] = gyro_correction(coef, sel)
+            out = gyro_correction(coef, sel)
+            if out is not None:
+                correction[sel] = out
 
     if (iterations < iterations.max()).any():
         # Blocks that froze early were last solved with the system they still have; the
@@ -1236,7 +1324,7 @@ def fit_blocks(
     n_flag = np.bincount(blk, outlier, minlength=nb)
     angle2 = np.bincount(blk, (resid * sigma) ** 2, minlength=nb)
     if compiled:
-        knot_sigma = _knot_sigma_chunk(coef, lay, start, h, knot_cov, frames, entry_geodesic)
+        knot_sigma = _knot_sigma_chunk(coef, lay, start, h, knot_cov, frames, t_ref, omega)
     for b, fit in enumerate(fits):
         k0 = lay.cstart[b] - 2 * b  # the chunk's knot arrays hold K_b + 1 entries per block
         if compiled:

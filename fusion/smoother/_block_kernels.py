@@ -23,8 +23,11 @@ from numba import njit
 from .._kernels import qlog_components, qmul_components
 
 __all__ = [
+    "basis",
     "chart_coordinates",
     "chart_residual",
+    "difference_band",
+    "first_minimum",
     "geodesic_distance",
     "geodesic_passes",
     "gyro_correction",
@@ -290,3 +293,58 @@ def geodesic_passes(blk, quat, w, ws, s_mean, wsum, ss, centre, rate, passes, to
                 any_live = True
         if not any_live:
             break
+
+
+@njit(cache=True)
+def basis(u, b, d, dd):
+    """Uniform cubic B-spline weights b, u-derivatives d and second u-derivatives dd (each
+    (M, 4), filled) at u (M,): `_block._basis` in one pass, the same operations in the same
+    order (bit-identical)."""
+    for i in range(u.size):
+        x = u[i]
+        x2 = x * x
+        x3 = x2 * x
+        w = 1.0 - x
+        b[i, 0] = w * w * w / 6
+        b[i, 1] = (3 * x3 - 6 * x2 + 4) / 6
+        b[i, 2] = (-3 * x3 + 3 * x2 + 3 * x + 1) / 6
+        b[i, 3] = x3 / 6
+        d[i, 0] = -w * w / 2
+        d[i, 1] = (3 * x2 - 4 * x) / 2
+        d[i, 2] = (-3 * x2 + 2 * x + 1) / 2
+        d[i, 3] = x2 / 2
+        dd[i, 0] = w
+        dd[i, 1] = 3 * x - 2
+        dd[i, 2] = 1 - 3 * x
+        dd[i, 3] = x
+
+
+@njit(cache=True)
+def first_minimum(blk, key, n, out):
+    """out[b] = the first entry (lowest index) of block b with the smallest `key`, −1 for a
+    block without entries: ``np.lexsort((key, blk))``'s first entry per block (a stable
+    sort), in one pass instead of a sort."""
+    best = np.full(n, np.inf)
+    out[:] = -1
+    for i in range(blk.size):
+        b = blk[i]
+        if out[b] < 0 or key[i] < best[b]:
+            best[b] = key[i]
+            out[b] = i
+
+
+@njit(cache=True)
+def difference_band(out, n, bandwidth, cstart, n_rows, scale, loc, rr, qq):
+    """Add Σ_j scale_b loc_p at band entries (row 3(j + rr_p) + c, col 3(j + qq_p) + c) of
+    the flat upper band `out` ((bandwidth + 1)·n), rows j = cstart_b … cstart_b + n_rows_b − 1
+    of every block b, for each component c: `_block._difference_band`'s bincount for one
+    difference order, summing in its order (component, block, row, stencil entry)."""
+    for c in range(3):
+        for b in range(cstart.size):
+            s = scale[b]
+            for m in range(n_rows[b]):
+                j = cstart[b] + m
+                for p in range(loc.size):
+                    row = 3 * (j + rr[p]) + c
+                    col = 3 * (j + qq[p]) + c
+                    out[(bandwidth + row - col) * n + col] += s * loc[p]
