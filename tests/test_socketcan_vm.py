@@ -244,3 +244,17 @@ def test_closure_image_creation_is_atomic(tmp_path, monkeypatch):
     with pytest.raises(vmrun.VmUnavailableError, match="no-such-compressor"):
         vmrun.closure_image(cache, files)
     assert [p.name for p in (cache / "images").iterdir()] == [kept.name]
+
+
+def test_numba_cache_is_warmed_for_the_guests_cpu(tmp_path):
+    # The guest's emulated CPU is not the host's: both compile for numba's generic target into
+    # one cache that the host fills before the boot (else the guest compiles every kernel under
+    # TCG: the live pipeline missed its 120 s start-up limit in CI).
+    env = vmrun.warm_numba_cache(tmp_path, REPO)
+    assert env["NUMBA_CPU_NAME"] == "generic"
+    cache = Path(env["NUMBA_CACHE_DIR"])
+    assert cache.parent == tmp_path
+    index = list(cache.rglob("*.nbi"))  # one index per compiled function's source
+    assert any("_block_kernels" in p.name for p in index), index
+    assert any(p.name.startswith("_kernels.") for p in index), index  # spline evaluation
+    assert "NUMBA_CPU_NAME" in vmrun._guest_env(env)

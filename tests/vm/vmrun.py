@@ -936,6 +936,42 @@ def _qemu_path_arg(path: Path) -> str:
     return str(path).replace(",", ",,")  # QEMU option syntax escapes commas by doubling
 
 
+#: numba compiles for the CPU it runs on and keys its cache by that CPU: the guest's emulated
+#: CPU is not the host's, so the guest recompiled every kernel under TCG (minutes: the live
+#: pipeline missed its 120 s start-up limit in CI). Host and guest both compile for numba's
+#: generic x86-64 target into one cache outside the checkout, filled on the host first.
+NUMBA_GUEST_ENV = {"NUMBA_CPU_NAME": "generic"}
+#: The host-side warm-up (a short validation on the virtual bus).
+WARM_KERNELS = Path(__file__).with_name("warm_kernels.py")
+#: Bound on the warm-up (a cold numba compile took ~2 min at load 8.5).
+WARM_TIMEOUT_S = 900
+
+
+def warm_numba_cache(cache_dir: Path, cwd: Path) -> dict[str, str]:
+    """Fill the guest's numba cache on the host; the environment the guest needs for it.
+
+    A failed warm-up is logged, not raised: the guest then compiles what it needs (slower).
+    """
+    env = {**NUMBA_GUEST_ENV, "NUMBA_CACHE_DIR": str(cache_dir / "numba")}
+    if not (cwd / "fusion").is_dir():  # not a nearcubic checkout: nothing of ours to compile
+        return env
+    started = time.monotonic()
+    host_env = {**os.environ, **env, "PYTHONPATH": str(cwd), "MPLBACKEND": "Agg"}
+    try:
+        proc = subprocess.run(
+            [sys.executable, str(WARM_KERNELS)], cwd=cwd, env=host_env, capture_output=True,
+            text=True, timeout=WARM_TIMEOUT_S, check=False,
+        )  # fmt: skip
+    except subprocess.TimeoutExpired:
+        log(f"numba warm-up exceeded {WARM_TIMEOUT_S} s; the guest compiles what it needs")
+        return env
+    if proc.returncode != 0:
+        log(f"numba warm-up failed, the guest compiles what it needs: {proc.stderr[-1000:]}")
+    else:
+        log(f"numba kernels compiled for the guest in {time.monotonic() - started:.1f} s")
+    return env
+
+
 def _guest_env(extra: dict[str, str]) -> dict[str, str]:
     env = {
         k: v
@@ -1045,7 +1081,7 @@ def run_in_vm(
         f"RW_MOUNTS={shlex.quote(' '.join(f'{t}={d}' for t, d in rw_tags.items()))}\n"
         f"IMAGES={shlex.quote(' '.join(image_devs))}\n"
     )
-    env = _guest_env({})
+    env = _guest_env(warm_numba_cache(cache_dir, cwd))
     script = [f"cd -- {shlex.quote(str(cwd))} || exit {EXIT_VM_FAILURE}"]
     script += [f"export {k}={shlex.quote(v)}" for k, v in sorted(env.items())]
     script.append("exec " + shlex.join(cmd))
