@@ -23,7 +23,6 @@ import csv
 import itertools
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ingest import schema
+from ingest import atomic_write, schema
 from replay.accuracy import attitude_error, rms
 
 __all__ = [
@@ -572,19 +571,8 @@ def save_figure(fig, path: str | os.PathLike, dpi: int = 100) -> Path:
     p = Path(path)
     fmt = p.suffix.lstrip(".").lower() or "png"
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format=fmt, dpi=dpi)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a plot is an ordinary file
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(p, "wb") as f:
+        fig.savefig(f, format=fmt, dpi=dpi)
     return p
 
 
