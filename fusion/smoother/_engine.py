@@ -41,10 +41,11 @@ from ._block import (
     interpolate_block,
 )
 from ._config import CHUNK_BLOCKS, SmootherConfig
-from ._inputs import sort_merge
+from ._inputs import sort_merge, time_slices
 from ._prepass import BRIDGE_SOURCE, Prepared
 
 __all__ = [
+    "BATCH_SLICE_SAMPLES",
     "BRIDGE_MAX_DEVIATION",
     "BRIDGE_MAX_GYRO_GAP",
     "BRIDGE_MAX_TURN",
@@ -72,6 +73,13 @@ BRIDGE_MAX_DEVIATION = 0.5
 #: orientation samples on both sides, which cannot tell a turn θ from θ − 2π (nor resolve a
 #: turn near π); 1 rad (57°) keeps the fit unambiguous with a wide margin.
 BRIDGE_MAX_TURN = 1.0
+
+#: Samples (orientation and gyro together) per time slice of a batch push
+#: (`Engine.push_batch`): the engine's buffers and sort-merge copies are bounded by a slice
+#: plus the open block instead of growing with the recording (2¹⁶ samples: ~5 MB of buffers,
+#: ~30 s at 1 kHz attitude + 1 kHz gyro, 15 blocks of the default window: per-slice overhead
+#: one more, shorter block chunk).
+BATCH_SLICE_SAMPLES = 1 << 16
 
 
 @dataclass
@@ -129,6 +137,7 @@ class Engine:
         self.watermark = -math.inf
         self.solved_until = -math.inf  # samples before this are late
         self.track: Track | None = None
+        self.gyro_between_tracks = False  # see `_close_track`
         self.k = 0  # next block of the current track
         self.last_orient = -math.inf  # latest orientation time of the current track
         self.tracks: list[Track] = []
@@ -157,6 +166,40 @@ class Engine:
     ) -> None:
         """Add samples; `sigmas` optionally gives per-sample σ (rad) per container (default:
         the source's σ from `orientation_noise`)."""
+        self._check_input(orientations, rates)
+        ts, qs, keys, sig = [], [], [], []
+        if sigmas is None:
+            sigmas = [None] * len(orientations)
+        for o, o_sigma in zip(orientations, sigmas, strict=True):
+            key = self._source_key(o)
+            if not len(o):
+                continue
+            ts.append(o.times)
+            qs.append(o.rotations.as_quat())
+            keys.append(np.full(len(o), key, dtype=np.int64))
+            sig.append(np.full(len(o), self.sigma[key]) if o_sigma is None else o_sigma)
+            self._count("unsorted", o.source, _unsorted(o.times))
+        if ts:
+            t = np.concatenate(ts)
+            ids = self.next_id + np.arange(t.size, dtype=np.int64)
+            self.next_id += t.size
+            self._append_orientation(
+                t, np.concatenate(qs), np.concatenate(keys), np.concatenate(sig), ids
+            )
+        gts, gws = [], []
+        for r in rates:
+            if not len(r):
+                continue
+            gts.append(r.times)
+            gws.append(r.rates)
+            self._count("unsorted", r.source, _unsorted(r.times))
+        if gts:
+            self._append_gyro(np.concatenate(gts), np.concatenate(gws))
+        self.watermark = self.newest
+
+    def _check_input(
+        self, orientations: list[OrientationSamples], rates: list[RateSamples]
+    ) -> None:
         if self.interpolate and any(len(r) for r in rates):
             raise ValueError(
                 "Expected no gyro `rates` with smoothing=None (interpolation uses orientation "
@@ -171,94 +214,161 @@ class Engine:
                     f"{sorted(sources)}; pass a smoothing λ or 'auto' to fuse them"
                 )
             self.seen_sources = sources
-        ts, qs, keys, sig = [], [], [], []
+        for o in orientations:
+            self._source_key(o)
+
+    def _source_key(self, o: OrientationSamples) -> int:
+        if o.source not in self.sources:
+            raise ValueError(
+                f"Expected every orientation source to have a noise in "
+                f"`orientation_noise` (known: {sorted(self.config.orientation_noise)}), "
+                f"got source {o.source!r}"
+            )
+        return self.sources.index(o.source)
+
+    def _append_orientation(
+        self, t: np.ndarray, q: np.ndarray, key: np.ndarray, s_new: np.ndarray, ids: np.ndarray
+    ) -> None:
+        """Merge orientation samples (times, quaternions, source keys, σ, ids) into the buffer."""
+        late = t < self.solved_until
+        self._late(late, "orientation")
+        if late.any():
+            t, q, key, s_new, ids = t[~late], q[~late], key[~late], s_new[~late], ids[~late]
+        held = slice(self.o_start, None)
+        if t.size and (self.ot.size == self.o_start or t.min() > self.ot[-1]):
+            # All new samples come after the buffered ones (the live case): the buffer is
+            # sorted and merged already, so only the new part is (same order and groups
+            # as merging everything; no Python-level work per buffered sample).
+            t_n, q_n, k_n, id_n, dup, s_n = sort_merge(t, q, key, ids, True, s_new)
+            t_all, q_all = (
+                np.concatenate([self.ot[held], t_n]),
+                np.concatenate([self.oq[held], q_n]),
+            )
+            k_all, id_all = (
+                np.concatenate([self.okey[held], k_n]),
+                np.concatenate([self.oid[held], id_n]),
+            )
+            s_all = np.concatenate([self.osig[held], s_n])
+        else:
+            t_all, q_all, k_all, id_all, dup, s_all = sort_merge(
+                np.concatenate([self.ot[held], t]),
+                np.concatenate([self.oq[held], q]),
+                np.concatenate([self.okey[held], key]),
+                np.concatenate([self.oid[held], ids]),
+                quaternion=True,
+                aux=np.concatenate([self.osig[held], s_new]),
+            )
+        for i in np.flatnonzero(dup):
+            self._count("duplicates", self.sources[i], int(dup[i]))
+        self.ot, self.oq, self.okey, self.oid = t_all, q_all, k_all, id_all
+        self.osig = s_all
+        self.o_start = 0
+        self.newest = max(self.newest, float(t.max(initial=-math.inf)))
+
+    def _append_gyro(self, t: np.ndarray, w: np.ndarray) -> None:
+        """Merge gyro samples (times, rates) into the buffer."""
+        late = t < self.solved_until
+        self._late(late, "gyro")
+        if late.any():
+            t, w = t[~late], w[~late]
+        held = slice(self.g_start, None)
+        if t.size and (self.gt.size == self.g_start or t.min() > self.gt[-1]):
+            # after everything buffered: merge the new part alone (as above)
+            zeros = np.zeros(t.size, dtype=np.int64)
+            t_n, w_n, _, _, dup = sort_merge(t, w, zeros, zeros, quaternion=False)
+            t_all = np.concatenate([self.gt[held], t_n])
+            w_all = np.concatenate([self.gw[held], w_n])
+            k_all = np.zeros(t_all.size, dtype=np.int64)
+        else:
+            t_all = np.concatenate([self.gt[held], t])
+            w_all = np.concatenate([self.gw[held], w])
+            k_all = np.zeros(t_all.size, dtype=np.int64)
+            t_all, w_all, k_all, _, dup = sort_merge(
+                t_all, w_all, k_all, np.zeros(t_all.size, dtype=np.int64), quaternion=False
+            )
+        self._count("duplicates", "gyro", int(dup.sum()))
+        self.gt, self.gw, self.gkey = t_all, w_all, k_all
+        self.g_start = 0
+        self.newest = max(self.newest, float(t.max(initial=-math.inf)))
+
+    def push_batch(
+        self,
+        orientations: list[OrientationSamples],
+        rates: list[RateSamples],
+        sigmas: list[np.ndarray | None] | None = None,
+        gated: list[np.ndarray] | None = None,
+        breaks: np.ndarray | None = None,
+    ) -> None:
+        """Push a whole recording and solve it to its end (`finish` closes the last track).
+
+        The samples go in as consecutive time slices of about `BATCH_SLICE_SAMPLES` each,
+        every slice processed before the next: the buffers (and the sort-merge's copies) hold
+        one slice plus the open block instead of the whole recording. The result equals one
+        `push` of everything: a slice holds every sample of its time range, so sorting, merged
+        duplicates and ids are the same, and the blocks are solved as they would be live.
+        `sigmas` as in `push`; `gated` (per container, boolean) and `breaks` as in
+        `push_corrected`.
+        """
+        self._check_input(orientations, rates)
         if sigmas is None:
             sigmas = [None] * len(orientations)
-        for o, o_sigma in zip(orientations, sigmas, strict=True):
-            if o.source not in self.sources:
-                raise ValueError(
-                    f"Expected every orientation source to have a noise in "
-                    f"`orientation_noise` (known: {sorted(self.config.orientation_noise)}), "
-                    f"got source {o.source!r}"
-                )
-            if not len(o):
-                continue
-            ts.append(o.times)
-            qs.append(o.rotations.as_quat())
-            key = self.sources.index(o.source)
-            keys.append(np.full(len(o), key, dtype=np.int64))
-            sig.append(np.full(len(o), self.sigma[key]) if o_sigma is None else o_sigma)
-            self._count("unsorted", o.source, int(np.count_nonzero(np.diff(o.times) < 0)))
-        if ts:
-            t, q, key = np.concatenate(ts), np.concatenate(qs), np.concatenate(keys)
-            s_new = np.concatenate(sig)
-            late = t < self.solved_until
-            self._late(late, "orientation")
-            t, q, key, s_new = t[~late], q[~late], key[~late], s_new[~late]
-            ids = self.next_id + np.arange(t.size, dtype=np.int64)
-            self.next_id += t.size
-            held = slice(self.o_start, None)
-            if t.size and (self.ot.size == self.o_start or t.min() > self.ot[-1]):
-                # All new samples come after the buffered ones (the live case): the buffer is
-                # sorted and merged already, so only the new part is (same order and groups
-                # as merging everything; no Python-level work per buffered sample).
-                t_n, q_n, k_n, id_n, dup, s_n = sort_merge(t, q, key, ids, True, s_new)
-                t_all, q_all = (
-                    np.concatenate([self.ot[held], t_n]),
-                    np.concatenate([self.oq[held], q_n]),
-                )
-                k_all, id_all = (
-                    np.concatenate([self.okey[held], k_n]),
-                    np.concatenate([self.oid[held], id_n]),
-                )
-                s_all = np.concatenate([self.osig[held], s_n])
-            else:
-                t_all, q_all, k_all, id_all, dup, s_all = sort_merge(
-                    np.concatenate([self.ot[held], t]),
-                    np.concatenate([self.oq[held], q]),
-                    np.concatenate([self.okey[held], key]),
-                    np.concatenate([self.oid[held], ids]),
-                    quaternion=True,
-                    aux=np.concatenate([self.osig[held], s_new]),
-                )
-            for i in np.flatnonzero(dup):
-                self._count("duplicates", self.sources[i], int(dup[i]))
-            self.ot, self.oq, self.okey, self.oid = t_all, q_all, k_all, id_all
-            self.osig = s_all
-            self.o_start = 0
-            self.newest = max(self.newest, float(t.max(initial=-math.inf)))
-        gts, gws = [], []
+        if breaks is not None and breaks.size:
+            self.forced_breaks = np.concatenate([self.forced_breaks, breaks])
+        offsets = self.next_id + np.cumsum([0] + [len(o) for o in orientations])
+        self.next_id = int(offsets[-1])
+        for o in orientations:
+            self._count("unsorted", o.source, _unsorted(o.times))
         for r in rates:
-            if not len(r):
-                continue
-            gts.append(r.times)
-            gws.append(r.rates)
-            self._count("unsorted", r.source, int(np.count_nonzero(np.diff(r.times) < 0)))
-        if gts:
-            t, w = np.concatenate(gts), np.concatenate(gws)
-            late = t < self.solved_until
-            self._late(late, "gyro")
-            t, w = t[~late], w[~late]
-            held = slice(self.g_start, None)
-            if t.size and (self.gt.size == self.g_start or t.min() > self.gt[-1]):
-                # after everything buffered: merge the new part alone (as above)
-                zeros = np.zeros(t.size, dtype=np.int64)
-                t_n, w_n, _, _, dup = sort_merge(t, w, zeros, zeros, quaternion=False)
-                t_all = np.concatenate([self.gt[held], t_n])
-                w_all = np.concatenate([self.gw[held], w_n])
-                k_all = np.zeros(t_all.size, dtype=np.int64)
-            else:
-                t_all = np.concatenate([self.gt[held], t])
-                w_all = np.concatenate([self.gw[held], w])
-                k_all = np.zeros(t_all.size, dtype=np.int64)
-                t_all, w_all, k_all, _, dup = sort_merge(
-                    t_all, w_all, k_all, np.zeros(t_all.size, dtype=np.int64), quaternion=False
+            self._count("unsorted", r.source, _unsorted(r.times))
+        if gated is not None:
+            for o, g in zip(orientations, gated, strict=True):
+                self.report["outliers"][o.source] += int(np.count_nonzero(g))
+        o_live = [k for k, o in enumerate(orientations) if len(o)]
+        r_live = [r for r in rates if len(r)]
+        edges = time_slices(
+            [orientations[k].times for k in o_live] + [r.times for r in r_live],
+            BATCH_SLICE_SAMPLES,
+        )
+        o_cut = [_slice_positions(orientations[k].times, edges) for k in o_live]
+        r_cut = [_slice_positions(r.times, edges) for r in r_live]
+        for s in range(edges.size - 1):
+            ts, qs, keys, sig, ids, pre = [], [], [], [], [], []
+            for k, cut in zip(o_live, o_cut, strict=True):
+                o, at = orientations[k], cut(s)
+                n = _count_of(at)
+                if not n:
+                    continue
+                key = self.sources.index(o.source)
+                ts.append(o.times[at])
+                qs.append(o.rotations[at].as_quat())
+                keys.append(np.full(n, key, dtype=np.int64))
+                o_sigma = sigmas[k]
+                sig.append(np.full(n, self.sigma[key]) if o_sigma is None else o_sigma[at])
+                pos = np.arange(at.start, at.stop) if isinstance(at, slice) else at
+                ids.append(offsets[k] + pos)
+                if gated is not None:
+                    pre.append(offsets[k] + pos[gated[k][at]])
+            if pre:
+                self._pre_gate(np.concatenate(pre))
+            if ts:
+                self._append_orientation(
+                    np.concatenate(ts), np.concatenate(qs), np.concatenate(keys),
+                    np.concatenate(sig), np.concatenate(ids).astype(np.int64, copy=False),
+                )  # fmt: skip
+            del ts, qs, keys, sig, ids, pre
+            parts = []
+            for r, cut in zip(r_live, r_cut, strict=True):
+                at = cut(s)
+                if _count_of(at):
+                    parts.append((r.times[at], r.rates[at]))
+            if parts:
+                self._append_gyro(
+                    np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
                 )
-            self._count("duplicates", "gyro", int(dup.sum()))
-            self.gt, self.gw, self.gkey = t_all, w_all, k_all
-            self.g_start = 0
-            self.newest = max(self.newest, float(t.max(initial=-math.inf)))
-        self.watermark = self.newest
+            del parts
+            self.watermark = self.newest
+            self.process()
+        self.finish()
 
     def push_prepared(self, prepared: Prepared) -> None:
         """Push the batch track-level pass's corrected inputs (`fusion.smoother._prepass`)."""
@@ -274,7 +384,7 @@ class Engine:
             "bridge_limit_breaks": int(prepared.breaks.shape[0]),
             "uncorrected_gyro": prepared.uncorrected_gyro,
         }
-        self.push_corrected(orientations, sigmas, gated, prepared.rates, prepared.breaks)
+        self.push_batch(orientations, prepared.rates, sigmas, gated, prepared.breaks)
 
     def push_corrected(
         self,
@@ -294,12 +404,16 @@ class Engine:
             ids.append(offset + np.flatnonzero(g))
             self.report["outliers"][o.source] += int(np.count_nonzero(g))
             offset += len(o)
-        new = np.concatenate(ids) if ids else np.empty(0, dtype=np.int64)
-        if new.size:
-            self.pre_gated = np.concatenate([self.pre_gated, new])
-            if self.record_outliers:
-                self.outlier_ids.append(new)
+        if ids:
+            self._pre_gate(np.concatenate(ids))
         self.push(orientations, rates, sigmas)
+
+    def _pre_gate(self, ids: np.ndarray) -> None:
+        """Sample ids the track-level gate flagged (counted there, not again by the blocks)."""
+        if ids.size:
+            self.pre_gated = np.concatenate([self.pre_gated, ids])
+            if self.record_outliers:
+                self.outlier_ids.append(ids)
 
     def _count(self, what: str, source: str, n: int) -> None:
         if n:
@@ -319,6 +433,17 @@ class Engine:
     def finish(self) -> None:
         self.watermark = math.inf
         self.process()
+        if self.track is None:
+            self._count_gyro_between_tracks(math.inf)
+
+    def _count_gyro_between_tracks(self, t_next: float) -> None:
+        """Count the buffered gyro samples before `t_next` that arrived after the previous
+        track closed with no next orientation sample buffered (`_close_track`)."""
+        if self.gyro_between_tracks:
+            g_hi = max(int(np.searchsorted(self.gt, t_next, side="left")), self.g_start)
+            self.report["gyro_outside_tracks"] += g_hi - self.g_start
+            self.g_start = g_hi
+            self.gyro_between_tracks = False
 
     def process(self) -> None:
         """Queue every block the data so far allow, then solve the queue."""
@@ -334,6 +459,7 @@ class Engine:
                 if self.o_start >= ot.size or ot[self.o_start] > self.watermark:
                     return
                 t0 = float(ot[self.o_start])
+                self._count_gyro_between_tracks(t0)
                 self.track = Track(-1, t0)  # numbered when it gets its first block
                 self.tracks.append(self.track)
                 self.k = math.floor(t0 / step)
@@ -497,6 +623,9 @@ class Engine:
         self.report["gyro_outside_tracks"] += max(g_hi - g_lo, 0)
         self.o_start = i_next
         self.g_start = g_hi if t_next < math.inf else self.gt.size
+        # No next track start buffered yet: gyro samples still to come before it are
+        # outside tracks too (counted when it starts, or at the end).
+        self.gyro_between_tracks = t_next == math.inf
         if not track.blocks:
             self.report["skipped_tracks"].append((track.t0, t1))
 
@@ -618,3 +747,23 @@ class Engine:
             for k, part in zip(owner, self._solve_chunk(buf, subs), strict=True):
                 out[k].extend(part)
         return out
+
+
+def _unsorted(t: np.ndarray) -> int:
+    """How many times in `t` (N,) are earlier than their predecessor."""
+    return int(np.count_nonzero(t[1:] < t[:-1]))
+
+
+def _slice_positions(t: np.ndarray, edges: np.ndarray):
+    """Positions of `t` (N,) in each slice [edges[s], edges[s + 1]): ``cut(s)`` is a slice
+    (sorted `t`) or the ascending positions (unsorted `t`: container order kept)."""
+    if not _unsorted(t):
+        bounds = np.searchsorted(t, edges, side="left")
+        return lambda s: slice(int(bounds[s]), int(bounds[s + 1]))
+    order = np.argsort(t, kind="stable")
+    bounds = np.searchsorted(t[order], edges, side="left")
+    return lambda s: np.sort(order[bounds[s] : bounds[s + 1]])
+
+
+def _count_of(at: slice | np.ndarray) -> int:
+    return at.stop - at.start if isinstance(at, slice) else at.size

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .._samples import OrientationSamples, RateSamples
 
-__all__ = ["normalise_inputs", "sort_merge"]
+__all__ = ["normalise_inputs", "sort_merge", "time_slices"]
 
 
 def normalise_inputs(
@@ -74,3 +76,32 @@ def sort_merge(
     if aux is not None:
         tail = (np.bincount(group, aux) / counts,)
     return (t[first], merged, key[first], ids[first], dup, *tail)
+
+
+#: Histogram bins per slice of `time_slices`: slices hold their target count to within an
+#: eighth of it where the sample rate is steady.
+BINS_PER_SLICE = 8
+
+
+def time_slices(times: list[np.ndarray], per_slice: int) -> np.ndarray:
+    """Edges of consecutive half-open time slices [e_s, e_{s+1}) that hold about `per_slice`
+    of the samples at `times` (a list of (N_i,) arrays, any order) together.
+
+    The first edge is −inf and the last +inf, so every sample is in exactly one slice; a
+    burst denser than a histogram bin makes its slice longer, never splits equal times.
+    The histogram is accumulated blockwise by numpy: no per-sample copy of `times`.
+    """
+    n = sum(t.size for t in times)
+    live = [t for t in times if t.size]
+    if n <= per_slice or not live:
+        return np.array([-math.inf, math.inf])
+    lo = min(float(t.min()) for t in live)
+    hi = max(float(t.max()) for t in live)
+    if not hi > lo:
+        return np.array([-math.inf, math.inf])
+    bins = BINS_PER_SLICE * math.ceil(n / per_slice)
+    counts = sum(np.histogram(t, bins, (lo, hi))[0] for t in live)
+    grid = np.linspace(lo, hi, bins + 1)
+    # cut at the bin edge where the running count passes a multiple of `per_slice`
+    cuts = np.flatnonzero(np.diff(np.cumsum(counts) // per_slice)) + 1
+    return np.concatenate([[-math.inf], grid[cuts], [math.inf]])

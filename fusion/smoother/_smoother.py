@@ -199,11 +199,10 @@ class AttitudeSmoother:
                 cfg.declared_sources,
             )  # fmt: skip
         engine = Engine(self.config, record_outliers=True, prepared=prepared is not None)
-        if prepared is None:
-            engine.push(orientations, rates)
+        if prepared is None:  # in time slices: the engine never holds the whole recording
+            engine.push_batch(orientations, rates)
         else:
             engine.push_prepared(prepared)
-        engine.finish()
         return SmootherResult(self.config, engine, orientations, prepared)
 
     def stream(
