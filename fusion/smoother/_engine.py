@@ -42,7 +42,7 @@ from ._block import (
 )
 from ._config import CHUNK_BLOCKS, SmootherConfig
 from ._inputs import sort_merge, time_slices
-from ._prepass import BRIDGE_SOURCE, Prepared
+from ._prepass import BRIDGE_SOURCE, GATED_SIGMA, Prepared
 
 __all__ = [
     "BATCH_SLICE_SAMPLES",
@@ -298,6 +298,7 @@ class Engine:
         sigmas: list[np.ndarray | None] | None = None,
         gated: list[np.ndarray] | None = None,
         breaks: np.ndarray | None = None,
+        normalise: list[bool] | None = None,
     ) -> None:
         """Push a whole recording and solve it to its end (`finish` closes the last track).
 
@@ -307,7 +308,9 @@ class Engine:
         `push` of everything: a slice holds every sample of its time range, so sorting, merged
         duplicates and ids are the same, and the blocks are solved as they would be live.
         `sigmas` as in `push`; `gated` (per container, boolean) and `breaks` as in
-        `push_corrected`.
+        `push_corrected`; a gated sample whose container has no `sigmas` gets `GATED_SIGMA`.
+        `normalise` (per container): its quaternions are normalised as `Rotation.from_quat`
+        does (q / |q|, row by row: equal to the bit) as they are pushed.
         """
         self._check_input(orientations, rates)
         if sigmas is None:
@@ -340,14 +343,23 @@ class Engine:
                     continue
                 key = self.sources.index(o.source)
                 ts.append(o.times[at])
-                qs.append(o.rotations[at].as_quat())
+                q = o.rotations[at].as_quat()
+                if normalise is not None and normalise[k]:
+                    q /= np.linalg.norm(q, axis=1)[:, None]
+                qs.append(q)
                 keys.append(np.full(n, key, dtype=np.int64))
-                o_sigma = sigmas[k]
-                sig.append(np.full(n, self.sigma[key]) if o_sigma is None else o_sigma[at])
                 pos = np.arange(at.start, at.stop) if isinstance(at, slice) else at
                 ids.append(offsets[k] + pos)
+                o_sigma = sigmas[k]
+                if o_sigma is not None:
+                    sig.append(o_sigma[at])
+                else:
+                    sig.append(np.full(n, self.sigma[key]))
                 if gated is not None:
-                    pre.append(offsets[k] + pos[gated[k][at]])
+                    flagged = gated[k][at]
+                    pre.append(offsets[k] + pos[flagged])
+                    if o_sigma is None:
+                        sig[-1][flagged] = GATED_SIGMA
             if pre:
                 self._pre_gate(np.concatenate(pre))
             if ts:
@@ -384,7 +396,13 @@ class Engine:
             "bridge_limit_breaks": int(prepared.breaks.shape[0]),
             "uncorrected_gyro": prepared.uncorrected_gyro,
         }
-        self.push_batch(orientations, prepared.rates, sigmas, gated, prepared.breaks)
+        # The corrected containers and the passed-through ones are normalised as they are
+        # pushed (as `Rotation.from_quat` would; the pass does not copy them to do it); the
+        # bridge's quaternions are from `Rotation.from_quat` already.
+        normalise = [True] * len(prepared.orientations) + [False] * (
+            len(orientations) - len(prepared.orientations)
+        )
+        self.push_batch(orientations, prepared.rates, sigmas, gated, prepared.breaks, normalise)
 
     def push_corrected(
         self,

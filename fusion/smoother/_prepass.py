@@ -95,6 +95,13 @@ CONSISTENT_STANDARD_ERRORS = 4.0
 #: σ (rad) given to gated samples: weight (σ_source/GATED_SIGMA)² ≈ 1e-10, i.e. none.
 GATED_SIGMA = 1e3
 
+#: Samples per call of a per-sample correction (`TrackSolution.correct_orientation`,
+#: `correct_gyro`): their temporaries (~10 arrays per sample) stay a few MB instead of
+#: several times the input; the corrections are per sample, so the values do not change.
+CORRECTION_CHUNK = 1 << 16
+#: dtype of the merged stream's source indices (`solve_track` takes any integers).
+_SOURCE_INDEX = np.int32
+
 
 @dataclass
 class TrackSpan:
@@ -109,16 +116,19 @@ class TrackSpan:
 class Prepared:
     """Corrected inputs of the block solves (see the module docstring).
 
-    orientations, sigmas : corrected containers in the input order (same lengths) and their
-        per-sample σ; bridge, bridge_sigma : the pseudo-samples (or None) and their σ;
-        gated : per input container, the samples rejected by the track-level gate;
-        rates : corrected gyro containers (input order and lengths); spans : solved spans;
+    orientations : corrected containers in the input order (same lengths; a container with
+        nothing to correct is the input's own; quaternions unit to rounding, normalised
+        as pushed, see `_as_rotations`); sigmas : per container None (the source's σ,
+        `GATED_SIGMA` where gated: `Engine.push_batch`); bridge, bridge_sigma : the
+        pseudo-samples (or None) and their σ; gated : per input container, the samples
+        rejected by the track-level gate; rates : corrected gyro containers (input order and
+        lengths; one with nothing to correct is the input's own); spans : solved spans;
         breaks : (J, 2) gaps beyond the bridge σ limit (the engine ends the track there);
         uncorrected_gyro : gyro samples outside every solved span.
     """
 
     orientations: list[OrientationSamples]
-    sigmas: list[np.ndarray]
+    sigmas: list[np.ndarray | None]
     gated: list[np.ndarray]
     bridge: OrientationSamples | None
     bridge_sigma: np.ndarray
@@ -159,27 +169,28 @@ def prepare(
         defaults, tested per span against an absolute source (`CONSISTENT_CHI2`).
     """
     names, model_list_ = model_list(models)
-    # Merged orientation stream: time, quaternion, source index, (container, position).
-    parts = [(o.times, o.rotations.as_quat(), i) for i, o in enumerate(orientations) if len(o)]
-    t = np.concatenate([p[0] for p in parts])
-    q = np.concatenate([p[1] for p in parts])
-    # int32 positions: a container holds < 2³¹ samples (its times alone would be 16 GB)
-    cont = np.concatenate([np.full(p[0].size, p[2], np.int32) for p in parts])
-    pos = np.concatenate([np.arange(p[0].size, dtype=np.int32) for p in parts])
+    # Merged orientation stream: time and source index sorted by (time, source), and `order`,
+    # each entry's place in the concatenation of the containers. No merged quaternion copy:
+    # a span gathers its own (`_Entries.quats`), corrections go into one array per drifting
+    # container (`q_out`), so the whole-stream copies are 16 B a sample, not ~100.
+    entries = _Entries(orientations)
     src = np.concatenate(
-        [np.full(p[0].size, names.index(orientations[p[2]].source), np.int64) for p in parts]
+        [np.full(len(o), names.index(o.source), _SOURCE_INDEX) for o in entries.containers]
     )
-    del parts  # its (N, 4) quaternion copies: not alive through the track solves
+    t = np.concatenate([o.times for o in entries.containers])
     order = np.lexsort((src, t))
-    t, q, cont, pos, src = t[order], q[order], cont[order], pos[order], src[order]
+    t, src = t[order], src[order]
+    entries.order = order.astype(entries.index_dtype)
+    del order
     # Duplicates (equal time and source) are one sample to the model, as to the engine
     # (`sort_merge`): solve on the merged stream, map the corrections back to every copy.
     new = np.concatenate([[True], (np.diff(t) != 0) | (np.diff(src) != 0)]) if t.size else t
-    group = np.cumsum(new) - 1  # merged sample of each entry
-    if new.all():  # no duplicates: `sort_merge` would return copies of the same arrays
-        tu, qu, su = t, q, src
+    if new.all():  # no duplicates: entry k is merged sample k
+        tu, su, group = t, src, None
     else:
-        tu, qu, su, _, _ = sort_merge(t, q, src, np.zeros(t.size, np.int64), True)
+        group = np.cumsum(new) - 1  # merged sample of each entry
+        tu, su = t[new], src[new]
+    del new
     # Gyro: one sorted stream with distinct times (the track model needs them increasing).
     gyro_parts = [r for r in rates if len(r)]
     if len(gyro_parts) == 1 and np.all(np.diff(gyro_parts[0].times) > 0):
@@ -195,8 +206,8 @@ def prepare(
     else:
         gt, gw = np.empty(0), np.empty((0, 3))
 
-    q_out = [o.rotations.as_quat() for o in orientations]
-    sig_out = [np.full(len(o), models[o.source].sigma) for o in orientations]
+    # Corrected quaternions: allocated for a container when a span de-drifts its samples.
+    q_out: list[np.ndarray | None] = [None] * len(orientations)
     gated = [np.zeros(len(o), dtype=bool) for o in orientations]
     spans: list[TrackSpan] = []
     bridge_t, bridge_q, bridge_s, breaks = [], [], [], []
@@ -209,9 +220,22 @@ def prepare(
             ts = tu[a:b]
             if ts.size < 2 or ts[-1] <= ts[0]:
                 continue
+            # the span's entries e0 … e1 − 1 (merged samples a … b − 1)
+            if group is None:
+                e0, e1 = a, b
+                qs = entries.quats(*entries.locate(e0, e1))
+            else:
+                e0 = int(np.searchsorted(group, a, side="left"))
+                e1 = int(np.searchsorted(group, b, side="left"))
+                zeros = np.zeros(e1 - e0, np.int64)
+                qe = entries.quats(*entries.locate(e0, e1))
+                _, qs, _, _, _ = sort_merge(t[e0:e1], qe, src[e0:e1], zeros, True)
+                del qe
+                del zeros
             g0 = int(np.searchsorted(gt, ts[0] - MAX_GYRO_GAP, side="left"))
             g1 = int(np.searchsorted(gt, ts[-1] + MAX_GYRO_GAP, side="right"))
-            args = (gt[g0:g1], gw[g0:g1], ts, qu[a:b], su[a:b])
+            args = (gt[g0:g1], gw[g0:g1], ts, qs, su[a:b])
+            del qs  # `args` holds it; released with it after the solves
             try:
                 sol = None
                 testable = testable_sources(su[a:b], model_list_, names, declared)
@@ -238,6 +262,8 @@ def prepare(
                     "smoothed without it", ts[0], ts[-1], exc,
                 )  # fmt: skip
                 continue
+            finally:
+                del args
             problem = implausible(sol, gyro)
             if problem:
                 logger.warning(
@@ -246,28 +272,34 @@ def prepare(
                 )  # fmt: skip
                 continue
             spans.append(TrackSpan(float(ts[0]), float(ts[-1]), sol))
-            # Every entry of the merged samples a … b − 1: de-drift drifting sources; gate.
-            e0 = int(np.searchsorted(group, a, side="left"))
-            e1 = int(np.searchsorted(group, b, side="left"))
-            sl = slice(e0, e1)
-            te, qs, se = t[sl], q[sl].copy(), src[sl]
-            inlier = sol.inlier[group[sl] - a]
+            # Every entry of the span: de-drift drifting sources; gate.
+            cont, pos = entries.locate(e0, e1)
+            se = src[e0:e1]
             for s in sol.drifting:
-                m = se == s
-                if m.any():
-                    qs[m] = sol.correct_orientation(te[m], qs[m], s)
-            for c in np.unique(cont[sl]):
-                m = cont[sl] == c
-                q_out[c][pos[sl][m]] = qs[m]
-                bad = ~inlier[m]
-                gated[c][pos[sl][m][bad]] = True
-                sig_out[c][pos[sl][m][bad]] = GATED_SIGMA
+                sel = np.flatnonzero(se == s)
+                for k in range(0, sel.size, CORRECTION_CHUNK):
+                    part = sel[k : k + CORRECTION_CHUNK]
+                    fixed = sol.correct_orientation(
+                        t[e0:e1][part], entries.quats(cont[part], pos[part]), s
+                    )
+                    for c in np.unique(cont[part]):
+                        m = cont[part] == c
+                        if q_out[c] is None:
+                            q_out[c] = orientations[c].rotations.as_quat()
+                        q_out[c][pos[part[m]]] = fixed[m]
+                    del fixed
+            inlier = sol.inlier if group is None else sol.inlier[group[e0:e1] - a]
+            bad = np.flatnonzero(~inlier)
+            for c in np.unique(cont[bad]):
+                gated[c][pos[bad[cont[bad] == c]]] = True
+            del cont, pos, se, inlier, bad
             tp, qp, sp, br = bridge_samples(sol, ts, min_bridge_gap)
             if tp.size:
                 bridge_t.append(tp)
                 bridge_q.append(qp)
                 bridge_s.append(sp)
             breaks += br
+    del t, src, tu, su, group, entries
 
     if unobservable:
         # Once per fit, however many tracks (the model warns per solve).
@@ -281,9 +313,10 @@ def prepare(
             stacklevel=3,
         )
     out = [
-        OrientationSamples(o.times, Rotation.from_quat(qq), o.source) if len(o) else o
+        o if qq is None else OrientationSamples(o.times, _as_rotations(qq), o.source)
         for o, qq in zip(orientations, q_out, strict=True)
     ]
+    del q_out
     bridge = None
     bridge_sigma = np.empty(0)
     if bridge_t:
@@ -291,24 +324,30 @@ def prepare(
         bridge = OrientationSamples(bt, Rotation.from_quat(np.concatenate(bridge_q)), BRIDGE_SOURCE)
         bridge_sigma = np.concatenate(bridge_s)
     # Gyro: the bias removed inside the spans, every container kept as it came (order and
-    # duplicates too: the engine counts them as without the pass).
+    # duplicates too: the engine counts them as without the pass). Chunked: the correction's
+    # temporaries stay small (ω − b̂(t) is per sample, so the values are the same).
     rates_out, uncorrected = [], 0
     for r in rates:
-        if not len(r):
-            rates_out.append(r)
-            continue
-        w = r.rates.copy()
-        done = np.zeros(len(r), dtype=bool)
-        for span in spans:
-            m = ~done & (r.times >= span.start) & (r.times <= span.end)
-            if m.any():
-                w[m] = span.solution.correct_gyro(r.times[m], w[m])
-                done |= m
-        uncorrected += int(np.count_nonzero(~done))
-        rates_out.append(RateSamples(r.times, w, r.source))
+        w = None  # copied at its first correction
+        for k in range(0, len(r), CORRECTION_CHUNK):
+            tk = r.times[k : k + CORRECTION_CHUNK]
+            t_lo, t_hi = float(tk.min()), float(tk.max())
+            done = np.zeros(tk.size, dtype=bool)
+            for span in spans:  # the first span containing a sample corrects it
+                if span.start > t_hi or span.end < t_lo:
+                    continue
+                m = ~done & (tk >= span.start) & (tk <= span.end)
+                if m.any():
+                    if w is None:
+                        w = r.rates.copy()
+                    wk = w[k : k + CORRECTION_CHUNK]
+                    wk[m] = span.solution.correct_gyro(tk[m], wk[m])
+                    done |= m
+            uncorrected += int(np.count_nonzero(~done))
+        rates_out.append(r if w is None else RateSamples(r.times, w, r.source))
     return Prepared(
         out,
-        sig_out,
+        [None] * len(out),
         gated,
         bridge,
         bridge_sigma,
@@ -317,6 +356,42 @@ def prepare(
         np.array(breaks, dtype=float).reshape(-1, 2),
         uncorrected,
     )
+
+
+class _Entries:
+    """The orientation containers with samples and the map of the merged stream's entries
+    (`order`: each entry's place in their concatenation) back to them."""
+
+    def __init__(self, orientations: Sequence[OrientationSamples]) -> None:
+        self.orientations = orientations
+        self.index = np.array([i for i, o in enumerate(orientations) if len(o)], dtype=np.intp)
+        self.containers = [orientations[i] for i in self.index]
+        self.offsets = np.cumsum([0] + [len(o) for o in self.containers])
+        # int32 when it fits: < 2³¹ samples (their times alone would be 16 GB)
+        self.index_dtype = np.int32 if self.offsets[-1] < 2**31 else np.int64
+        self.order = np.empty(0, self.index_dtype)
+
+    def locate(self, e0: int, e1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Container (index into the input sequence) and position of entries e0 … e1 − 1."""
+        at = self.order[e0:e1]
+        live = np.searchsorted(self.offsets, at, side="right") - 1
+        return self.index[live], at - self.offsets[live]
+
+    def quats(self, cont: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """Quaternions (M, 4) of the samples at (`cont`, `pos`), in that order."""
+        out = np.empty((cont.size, 4))
+        for c in np.unique(cont):
+            m = cont == c
+            out[m] = self.orientations[c].rotations[pos[m]].as_quat()
+        return out
+
+
+def _as_rotations(q: np.ndarray) -> Rotation:
+    """`q` (N, 4) wrapped as a Rotation without a copy and, unlike `Rotation.from_quat`,
+    without normalising: the engine normalises the prepared containers slice by slice as it
+    pushes them (`Engine.push_prepared`), by from_quat's formula, so the values are the
+    same."""
+    return Rotation(q, normalize=False, copy=False)
 
 
 def _solve(args, models, gyro, robust, names, unobservable_caught, trial=False):
