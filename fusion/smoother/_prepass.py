@@ -378,11 +378,14 @@ class _Entries:
         return self.index[live], at - self.offsets[live]
 
     def quats(self, cont: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """Quaternions (M, 4) of the samples at (`cont`, `pos`), in that order."""
+        """Quaternions (M, 4) of the samples at (`cont`, `pos`), in that order; in chunks
+        (a Rotation's own copy is outside tracemalloc's view, so keep it small too)."""
         out = np.empty((cont.size, 4))
-        for c in np.unique(cont):
-            m = cont == c
-            out[m] = self.orientations[c].rotations[pos[m]].as_quat()
+        for k in range(0, cont.size, CORRECTION_CHUNK):
+            c_k, p_k, o_k = (a[k : k + CORRECTION_CHUNK] for a in (cont, pos, out))
+            for c in np.unique(c_k):
+                m = c_k == c
+                o_k[m] = self.orientations[c].rotations[p_k[m]].as_quat()
         return out
 
 
