@@ -21,9 +21,14 @@ subprocess (so one run's allocations do not hide another's): after a warm-up fit
 kernels loaded), tracemalloc over one batch fit: the peak (the fit's transient
 allocations), what the result still holds after the fit (gc collected), and the peak RSS
 growth (ru_maxrss) of the fit, each relative to the input's bytes (orientation t +
-quaternion 40 B, gyro t + rate 32 B per sample). The peak grows linearly in the duration (the
-track-level pass solves a whole track at once): the line through the measured sizes
-extrapolates it to 10⁷ samples.
+quaternion 40 B, gyro t + rate 32 B per sample). With the track-level pass also the peak
+inside the pass (`_prepass.prepare`; it solves a whole track at once, so this part grows
+with the track) and the peak after it (the engine's blocks, fed in time slices, with the
+pass's corrected inputs and solution alive). The peaks grow linearly in the duration: the
+line through the measured sizes extrapolates them to 10⁷ samples. tracemalloc does not see
+the quaternion buffers of scipy `Rotation` objects (its Cython backend allocates them
+outside Python's allocator); the fit makes Rotation copies only of a slice or a chunk at a
+time, and the RSS column is the check.
 """
 
 import argparse
@@ -43,7 +48,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from fusion import AttitudeSmoother
-from fusion.smoother import _block, _engine
+from fusion.smoother import _block, _engine, _smoother
 from replay.synth import (
     AttitudeSensor,
     CameraSensor,
@@ -196,14 +201,33 @@ def memory_probe(duration, track_level):
     del warm
     gc.collect()
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    phase = {}
+    prepare = _smoother.prepare
+
+    def timed_prepare(*args, **kwargs):  # the peak inside the pass, then the rest's own
+        tracemalloc.reset_peak()
+        out = prepare(*args, **kwargs)
+        phase["in_pass"] = tracemalloc.get_traced_memory()[1]
+        tracemalloc.reset_peak()
+        return out
+
+    _smoother.prepare = timed_prepare
     tracemalloc.start()
-    res = sm.fit(rec.orientations, rec.rates)
-    gc.collect()
-    held, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
+    try:
+        res = sm.fit(rec.orientations, rec.rates)
+        after = tracemalloc.get_traced_memory()[1]
+        gc.collect()
+        held, _ = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+        _smoother.prepare = prepare
+    peak = max(after, phase.get("in_pass", 0))
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     del res
-    return dict(duration=duration, samples=n, input=nbytes, peak=peak, held=held, rss=rss1 - rss0)
+    return dict(
+        duration=duration, samples=n, input=nbytes, peak=peak, held=held, rss=rss1 - rss0,
+        in_pass=phase.get("in_pass"), after_pass=after if phase else None,
+    )  # fmt: skip
 
 
 def memory(args):
@@ -226,9 +250,14 @@ def memory_rows(args, track_level):
               f"({r['peak'] / r['input']:.2f}× input), held by the result "
               f"{r['held'] / 1e6:.1f} MB ({r['held'] / r['input']:.2f}×), RSS growth "
               f"{r['rss'] / 1e6:.1f} MB ({r['rss'] / r['input']:.2f}×)")  # fmt: skip
+        if r["in_pass"] is not None:
+            print(f"    peak inside the track-level pass {r['in_pass'] / 1e6:.1f} MB "
+                  f"({r['in_pass'] / r['input']:.2f}×), after it {r['after_pass'] / 1e6:.1f} MB "
+                  f"({r['after_pass'] / r['input']:.2f}×)")  # fmt: skip
     if len(rows) >= 2:
         n = np.array([r["samples"] for r in rows], float)
-        for key in ("peak", "held"):
+        keys = ("peak", "in_pass", "after_pass", "held") if rows[0]["in_pass"] else ("peak", "held")
+        for key in keys:
             y = np.array([r[key] for r in rows], float)
             slope, icpt = np.polyfit(n, y, 1)
             at = slope * MEMORY_AT + icpt
