@@ -19,7 +19,9 @@ Algorithm (one code path for batch and streaming; batch is the streaming engine 
 
 Because blocks depend only on the samples inside them and the grid is absolute, an estimate
 at time t is final once the block after t's block is solved: the streaming latency is about
-one window, and its numbers equal the batch numbers.
+one window, and its numbers equal the batch numbers. The batch fit uses this too: it feeds
+the recording in time slices (`Engine.push_batch`), so its buffers hold one slice and the open
+block, not the whole input.
 """
 
 from __future__ import annotations
@@ -300,7 +302,7 @@ class Engine:
         breaks: np.ndarray | None = None,
         normalise: list[bool] | None = None,
     ) -> None:
-        """Push a whole recording and solve it to its end (`finish` closes the last track).
+        """Push a whole recording and solve it to its end (this calls `finish`).
 
         The samples go in as consecutive time slices of about `BATCH_SLICE_SAMPLES` each,
         every slice processed before the next: the buffers (and the sort-merge's copies) hold
