@@ -36,6 +36,13 @@ from scipy.special import gammaincinv
 from .._exceptions import GyroGapError, UnobservableHeadingWarning
 from .._quat import qconj, qexp, qlog, qmul
 from ._checks import positive
+from ._levelling import (
+    LEVELLING_INFORMATIVE,
+    LEVELLING_MIN_NODES,
+    LEVELLING_TIME_CONSTANTS,
+    fit_levelling,
+    heading_frame,
+)
 from ._track_kernels import (
     accumulate,
     assemble_intervals,
@@ -441,6 +448,18 @@ class _Problem:
     prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, δ, info, grad, ψ)
     present: list[int] = field(default_factory=list)  # sources with samples
     names: list[str] = field(default_factory=list)  # source names for messages
+    # Second solve of the levelling pass (`_relevel`): the world-frame tilt (x, y) the
+    # levelling model predicts per drifting source and node (D, K, 2), around which the tilt
+    # Gauss–Markov process runs, and its stationary σ per drifting source (D,).
+    tilt_centre: np.ndarray | None = None
+    tilt_sigma: np.ndarray | None = None
+    tilt_tau: np.ndarray | None = None
+
+    def tilt_stationary_sigma(self, d: int) -> float:
+        """Stationary σ (rad) of drifting source d's tilt process in this solve."""
+        if self.tilt_sigma is not None:
+            return float(self.tilt_sigma[d])
+        return self.sources[self.drifting[d]].drift.tilt_sigma
 
     @property
     def n(self) -> int:
@@ -483,12 +502,17 @@ class _Problem:
         info = np.empty((D, m, 3))
         for d, src in enumerate(self.drifting):
             model = self.sources[src].drift
-            coef[d, :, :2] = np.exp(-dt / model.tilt_time_constant_s)[:, None]
-            tilt = model.tilt_sigma**2 * -np.expm1(-2 * dt / model.tilt_time_constant_s)
+            tc = model.tilt_time_constant_s if self.tilt_tau is None else self.tilt_tau[d]
+            coef[d, :, :2] = np.exp(-dt / tc)[:, None]
+            sd = self.tilt_stationary_sigma(d)
+            tilt = sd**2 * -np.expm1(-2 * dt / tc)
             info[d, :, :2] = 1.0 / tilt[:, None]
             info[d, :, 2] = 1.0 / (model.heading_psd * dt)
         off = state.offset[:D]
         res = off[:, 1:] - coef * off[:, :-1]
+        if self.tilt_centre is not None:  # the process runs around the levelling prediction
+            c = self.tilt_centre
+            res[:, :, :2] -= c[:, 1:] - coef[:, :, :2] * c[:, :-1]
         # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + dδ_s (see _local_jacobian)
         o = self.orient
         sums, v0, v1 = accumulate(
@@ -510,9 +534,11 @@ class _Problem:
             for d, s in enumerate(self.drifting):
                 model = self.sources[s].drift
                 for a in range(3):
-                    var = model.heading_initial**2 if a == 2 else model.tilt_sigma**2
+                    var = model.heading_initial**2 if a == 2 else self.tilt_stationary_sigma(d) ** 2
                     # the prior is on the whole heading offset ψ_d + δ_z
                     total = state.offset[d, 0, a] + (state.heading_ref[d] if a == 2 else 0.0)
+                    if a < 2 and self.tilt_centre is not None:
+                        total -= self.tilt_centre[d, 0, a]
                     diag[0, 6 + 3 * d + a, 6 + 3 * d + a] += 1 / var
                     grad[0, 6 + 3 * d + a] += total / var
         else:
@@ -944,10 +970,16 @@ def solve_track(
         state.heading_ref[: len(drifting)] = _prior[5]
     if _build_only:
         return problem, state  # type: ignore[return-value]
-    return _iterate(
+    sol = _iterate(
         problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
         _warn_gate_scale,
     )  # fmt: skip
+    if _relevel(problem, state, sol):
+        sol = _iterate(
+            problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
+            _warn_gate_scale,
+        )  # fmt: skip
+    return sol
 
 
 def _solve(diag, upper, rhs, want_cov: bool):
@@ -1028,6 +1060,63 @@ def _residuals(problem: _Problem, state: _State):
     before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
     r, e = problem.reference(state, before, dR, bias_int)
     return dR, bias_int, r, e
+
+
+def _yaw(quat: np.ndarray) -> np.ndarray:
+    """Heading ψ (K,) of body → world attitudes (K, 4), scalar last (ZYX yaw)."""
+    x, y, z, w = quat.T
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
+    """Fit the levelling model (`fusion.smoother._levelling`) to the tilt offsets of the
+    first solve and centre the tilt processes on its prediction; True if the track must be
+    solved again.
+
+    Only where an absolute source constrains the tilt: the fit's residual σ comes from the
+    nodes whose tilt offset σ is below `LEVELLING_INFORMATIVE` of the prior's, and a source
+    with fewer than `LEVELLING_MIN_NODES` such nodes keeps its Gauss–Markov model.
+    """
+    if not problem.drifting or problem.tilt_centre is not None:
+        return False
+    if not any(problem.sources[s].drift is None for s in problem.present):
+        return False
+    D, K = len(problem.drifting), problem.tau.size
+    centre = np.zeros((D, K, 2))
+    sigma = np.array([problem.tilt_stationary_sigma(d) for d in range(D)])
+    taus = np.array([problem.sources[s].drift.tilt_time_constant_s for s in problem.drifting])
+    yaw = _yaw(state.quat)
+    changed = False
+    for d, src in enumerate(problem.drifting):
+        if src not in problem.present:
+            continue
+        model = problem.sources[src].drift
+        cols = slice(6 + 3 * d, 8 + 3 * d)
+        var = np.diagonal(sol.node_cov[:, cols, cols], axis1=1, axis2=2)
+        tilt_sigma = np.sqrt(var.mean(axis=1))
+        informative = tilt_sigma < LEVELLING_INFORMATIVE * model.tilt_sigma
+        if np.count_nonzero(informative) < LEVELLING_MIN_NODES:
+            continue
+        tilt = heading_frame(yaw, state.offset[d, :, :2])
+        # τ of the AHRS's levelling filter is rarely on a datasheet: fit it (the model's τ
+        # only serves the first solve), choosing the grid value whose prediction fits best.
+        fits = [
+            fit_levelling(problem.tau, yaw, tilt, tilt_sigma, tc, _solve, informative)
+            for tc in LEVELLING_TIME_CONSTANTS
+        ]
+        fit = min(fits, key=lambda f: f.misfit)
+        centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
+        sigma[d] = min(fit.residual_sigma, model.tilt_sigma)
+        taus[d] = fit.time_constant
+        changed = True
+        logger.debug(
+            "levelling fit of %s: gain %.3g, misalignment %s°, residual σ %.3g°",
+            problem.names[src], fit.gain, np.round(fit.misalignment / _DEG, 3),
+            fit.residual_sigma / _DEG,
+        )  # fmt: skip
+    if changed:
+        problem.tilt_centre, problem.tilt_sigma, problem.tilt_tau = centre, sigma, taus
+    return changed
 
 
 def _iterate(
@@ -1256,6 +1345,11 @@ class FixedLagTrackSolver:
             problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
             unobservable, self._t,
         )  # fmt: skip
+        if _relevel(problem, state, sol):
+            sol = _iterate(
+                problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
+                unobservable, self._t,
+            )  # fmt: skip
         self._marginalise(problem, state, sol)
         return sol
 

@@ -1,0 +1,280 @@
+"""Accelerometer-levelling model of a drifting source's tilt error (roll and pitch offsets).
+
+An AHRS levels itself with its accelerometer, which reads the specific force: in a vehicle
+that accelerates, part of the horizontal acceleration is taken for gravity. With a levelling
+gain k (0: perfect, 1: pure accelerometer levelling) and the filter's time constant τ, the
+roll and pitch errors in the vehicle's heading frame follow
+
+    ė = (u − e) / τ,   u = k · (atan(a_lat / g), −atan(a_lon / g)),
+
+with ``a_lat = v ψ'`` (speed times yaw rate) and ``a_lon = v'``. The speed is not measured
+here, so ``c = v / g`` (s) is a state: ``u = k (atan(c ψ'), −atan(ċ))``. Plus a constant
+mounting misalignment m (the tilt part, heading frame). The yaw rate ψ' comes from the
+track's gyro-propagated attitude.
+
+`fit_levelling` fits this model to the tilt offsets a first track-level solve estimated (the
+Gauss–Markov model of `DriftModel`): a Gauss–Newton smoother over the node grid with the
+per-node state ``(e_roll, e_pitch, c, ċ, m_roll, m_pitch, k)``, ċ a random walk (c integrated),
+m and k constant, e driven by u plus a white residual. It returns the tilt the mechanism
+predicts (m + e driven by û alone, not the smoothed e that follows the first solve) and the
+RMS of what it leaves unexplained; the second track-level solve then centres the tilt
+Gauss–Markov process on that prediction with that σ (`fusion.smoother._track`). The maths is
+in ``docs/track.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+__all__ = [
+    "LEVELLING_INFORMATIVE",
+    "LEVELLING_ITERATIONS",
+    "LEVELLING_MIN_NODES",
+    "LEVELLING_TIME_CONSTANTS",
+    "LevellingFit",
+    "MIN_RESIDUAL_SIGMA",
+    "fit_levelling",
+]
+
+_DEG = math.pi / 180.0
+
+#: Gauss–Newton iterations of the levelling fit (it converges in 3–5 from the priors below).
+LEVELLING_ITERATIONS = 8
+#: Convergence: largest change of the predicted tilt (rad) in an iteration.
+LEVELLING_TOLERANCE = 1e-6
+#: Density (rad/√s) of the tilt error the mechanism does not explain (e's white drive): lets
+#: e follow the first solve's offsets where they disagree with the mechanism, so the fit of
+#: c, k and m is not forced by them.
+RESIDUAL_DENSITY = 0.2 * _DEG
+#: Density (1/√s) of the random walk of ċ = a_lon / g: longitudinal acceleration changes by
+#: ~0.2 g within a second in city driving.
+ACCELERATION_DENSITY = 0.2
+#: Priors: c = v/g ~ N(1 s, (2 s)²) (0–70 km/h within 1σ), ċ ~ N(0, 0.3²), k ~ N(0.5, 0.5²),
+#: m ~ N(0, (3°)²). Wide: the data decide.
+PRIOR_C = (1.0, 2.0)
+PRIOR_CDOT = (0.0, 0.3)
+PRIOR_GAIN = (0.5, 0.5)
+PRIOR_MISALIGNMENT = 3.0 * _DEG
+#: m and k are constant over a track: random walks this small (per √s) only keep the chain
+#: positive definite.
+CONSTANT_DENSITY = 1e-7
+#: The residual σ handed to the second solve is at least this (rad): the first solve's
+#: offsets are themselves uncertain, and a σ far below them would make the prediction exact.
+MIN_RESIDUAL_SIGMA = 0.02 * _DEG
+
+#: Nodes whose first-solve tilt σ is below this fraction of the drift model's stationary σ
+#: (an absolute source in view, or recently) give the residual σ; fewer than
+#: `LEVELLING_MIN_NODES` of them (2 s at the default node spacing) and the fit is not made.
+LEVELLING_INFORMATIVE = 0.25
+LEVELLING_MIN_NODES = 40
+
+#: Levelling filter time constants (s) tried; the best-fitting one is used. Measured on
+#: city:drifting_mild/severe seeds 0–2 (suite τ 5 s and 3 s): the misfit has its minimum
+#: at the suite's τ, and a fixed τ = 3 s on the τ = 5 s suite made the attitude 20 % worse.
+LEVELLING_TIME_CONSTANTS = (0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 13.0)
+
+_E, _C, _CD, _M, _K = slice(0, 2), 2, 3, slice(4, 6), 6
+_N = 7
+
+
+@dataclass(frozen=True)
+class LevellingFit:
+    """Result of `fit_levelling`.
+
+    Attributes
+    ----------
+    predicted : ndarray, shape (K, 2)
+        Tilt offset (roll, pitch; heading frame, rad) the levelling mechanism predicts at the
+        nodes: misalignment plus the filter's response to the fitted acceleration drive.
+    residual_sigma : float
+        RMS (rad) of the first solve's tilt offsets about `predicted` beyond their own σ
+        (at least `MIN_RESIDUAL_SIGMA`).
+    gain, misalignment : float, ndarray (2,)
+        Fitted k and m.
+    speed_over_g : ndarray, shape (K,)
+        Fitted c = v / g (s).
+    """
+
+    predicted: np.ndarray
+    residual_sigma: float
+    gain: float
+    misalignment: np.ndarray
+    speed_over_g: np.ndarray
+    time_constant: float
+    misfit: float
+
+
+def heading_frame(yaw: np.ndarray, xy: np.ndarray, inverse: bool = False) -> np.ndarray:
+    """Rotate world-frame tilt vectors (K, 2) into the heading frame (roll, pitch) at `yaw`
+    (K,), or back with `inverse`: ``δ_world,xy = Rz(ψ) (roll, pitch)``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    if inverse:
+        return np.column_stack([c * xy[:, 0] - s * xy[:, 1], s * xy[:, 0] + c * xy[:, 1]])
+    return np.column_stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]])
+
+
+def _drive(x: np.ndarray, yaw_rate: np.ndarray):
+    """u (K, 2) and its partials du/dc, du/dċ, du/dk at the states `x` (K, 7)."""
+    c, cd, k = x[:, _C], x[:, _CD], x[:, _K]
+    a_lat = c * yaw_rate
+    u = np.column_stack([k * np.arctan(a_lat), -k * np.arctan(cd)])
+    du_dc = np.column_stack([k * yaw_rate / (1.0 + a_lat**2), np.zeros_like(c)])
+    du_dcd = np.column_stack([np.zeros_like(c), -k / (1.0 + cd**2)])
+    du_dk = np.column_stack([np.arctan(a_lat), -np.arctan(cd)])
+    return u, du_dc, du_dcd, du_dk
+
+
+def _predict(x: np.ndarray, yaw_rate: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """m + the filter's response to û alone from ê₀, (K, 2): e_{k+1} = a_k e_k + (1 − a_k) u_k.
+
+    The node grid is uniform but for its last interval (`_node_grid` stretches it), so the
+    recursion is one `lfilter` pass with a₀ and the last step by hand.
+    """
+    u = _drive(x, yaw_rate)[0]
+    K = x.shape[0]
+    e = np.empty((K, 2))
+    e[0] = x[0, _E]
+    if K > 2:
+        a0 = float(a[0])
+        e[1:-1] = _recursion(e[0], u[:-2], a0)
+    if K > 1:
+        e[-1] = a[-1] * e[-2] + (1.0 - a[-1]) * u[-2]
+    return x[:, _M] + e
+
+
+def _recursion(e0: np.ndarray, u: np.ndarray, a0: float) -> np.ndarray:
+    """e_1 … e_n of e_{k+1} = a0 e_k + (1 − a0) u_k from e_0, u (n, 2)."""
+    y, _ = lfilter([1.0 - a0], [1.0, -a0], u, axis=0, zi=(a0 * e0)[None, :])
+    return y
+
+
+def fit_levelling(
+    times: np.ndarray,
+    yaw: np.ndarray,
+    tilt: np.ndarray,
+    tilt_sigma: np.ndarray,
+    time_constant: float,
+    solve,
+    informative: np.ndarray | None = None,
+) -> LevellingFit:
+    """Fit the levelling model to first-solve tilt offsets.
+
+    Parameters
+    ----------
+    times : (K,) node times (s), strictly increasing.
+    yaw : (K,) heading ψ of the vehicle at the nodes (rad, unwrapped or not).
+    tilt : (K, 2) the first solve's tilt offsets in the heading frame (roll, pitch; rad).
+    tilt_sigma : (K,) their σ (rad).
+    time_constant : τ (s) of the levelling filter.
+    informative : (K,) bool, optional
+        Nodes whose offsets give the residual σ (default all).
+    solve : the block-tridiagonal solver ``solve(diag, upper, rhs, want_cov)`` returning
+        ``(status, x, …)`` (`fusion.smoother._track`'s scaled solve).
+
+    Returns
+    -------
+    LevellingFit
+    """
+    K = times.size
+    dt = np.diff(times)
+    a = np.exp(-dt / time_constant)
+    yaw_u = np.unwrap(yaw)
+    yaw_rate = np.gradient(yaw_u, times) if K > 1 else np.zeros(K)
+    w_data = 1.0 / tilt_sigma**2
+    x = np.zeros((K, _N))
+    x[:, _E] = tilt
+    x[:, _C] = PRIOR_C[0]
+    x[:, _K] = PRIOR_GAIN[0]
+    # factor informations per interval
+    w_e = 1.0 / (RESIDUAL_DENSITY**2 * dt)
+    q = ACCELERATION_DENSITY**2
+    irw = np.empty((K - 1, 2, 2))
+    irw[:, 0, 0] = q * dt**3 / 3
+    irw[:, 0, 1] = irw[:, 1, 0] = q * dt**2 / 2
+    irw[:, 1, 1] = q * dt
+    irw_info = np.linalg.inv(irw)
+    w_const = 1.0 / (CONSTANT_DENSITY**2 * dt)
+    eye2 = np.eye(2)
+    prev = None
+    for _ in range(LEVELLING_ITERATIONS):
+        diag = np.zeros((K, _N, _N))
+        upper = np.zeros((K - 1, _N, _N))
+        grad = np.zeros((K, _N))
+        # data: e + m − h
+        r = x[:, _E] + x[:, _M] - tilt
+        for ax in range(2):
+            for i in (ax, 4 + ax):
+                grad[:, i] += w_data * r[:, ax]
+                for j in (ax, 4 + ax):
+                    diag[:, i, j] += w_data
+        # dynamics: e_{k+1} − a e_k − (1 − a) u(x_k)
+        u, du_dc, du_dcd, du_dk = _drive(x[:-1], yaw_rate[:-1])
+        b = 1.0 - a
+        r = x[1:, _E] - a[:, None] * x[:-1, _E] - b[:, None] * u
+        J0 = np.zeros((K - 1, 2, _N))
+        J0[:, :, _E] = -a[:, None, None] * eye2
+        J0[:, :, _C] = -b[:, None] * du_dc
+        J0[:, :, _CD] = -b[:, None] * du_dcd
+        J0[:, :, _K] = -b[:, None] * du_dk
+        J1 = np.zeros((K - 1, 2, _N))
+        J1[:, :, _E] = eye2
+        _add(diag, upper, grad, J0, J1, w_e[:, None, None] * eye2, r)
+        # (c, ċ): integrated random walk
+        r = np.column_stack([x[1:, _C] - x[:-1, _C] - dt * x[:-1, _CD], x[1:, _CD] - x[:-1, _CD]])
+        J0 = np.zeros((K - 1, 2, _N))
+        J0[:, 0, _C], J0[:, 0, _CD], J0[:, 1, _CD] = -1.0, -dt, -1.0
+        J1 = np.zeros((K - 1, 2, _N))
+        J1[:, 0, _C], J1[:, 1, _CD] = 1.0, 1.0
+        _add(diag, upper, grad, J0, J1, irw_info, r)
+        # m, k constant
+        for i in (4, 5, 6):
+            r = (x[1:, i] - x[:-1, i])[:, None]
+            J0 = np.zeros((K - 1, 1, _N))
+            J0[:, 0, i] = -1.0
+            J1 = np.zeros((K - 1, 1, _N))
+            J1[:, 0, i] = 1.0
+            _add(diag, upper, grad, J0, J1, w_const[:, None, None], r)
+        # priors on the first node
+        for i, (mean, sd) in (
+            (_C, PRIOR_C),
+            (_CD, PRIOR_CDOT),
+            (_K, PRIOR_GAIN),
+            (4, (0.0, PRIOR_MISALIGNMENT)),
+            (5, (0.0, PRIOR_MISALIGNMENT)),
+        ):
+            diag[0, i, i] += 1.0 / sd**2
+            grad[0, i] += (x[0, i] - mean) / sd**2
+        status, dx = solve(diag, upper, -grad, False)[:2]
+        if status >= 0:
+            raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
+        x = x + dx
+        pred = _predict(x, yaw_rate, a)
+        if prev is not None and np.abs(pred - prev).max() < LEVELLING_TOLERANCE:
+            break
+        prev = pred
+    pred = _predict(x, yaw_rate, a)
+    sel = slice(None) if informative is None else informative
+    excess = (tilt[sel] - pred[sel]) ** 2 - tilt_sigma[sel, None] ** 2
+    var = float(excess.mean())
+    sigma = max(math.sqrt(max(var, 0.0)), MIN_RESIDUAL_SIGMA)
+    misfit = float(np.mean((tilt[sel] - pred[sel]) ** 2 / tilt_sigma[sel, None] ** 2))
+    return LevellingFit(
+        pred, sigma, float(x[0, _K]), x[0, _M].copy(), x[:, _C].copy(), time_constant, misfit
+    )
+
+
+def _add(diag, upper, grad, J0, J1, W, r) -> None:
+    """Add a factor between nodes k and k+1 (Jacobians J0, J1 (K−1, r, n), information W
+    (K−1, r, r), residual r (K−1, r)) to the normal equations."""
+    WJ0 = W @ J0
+    WJ1 = W @ J1
+    diag[:-1] += np.einsum("kri,krj->kij", J0, WJ0)
+    diag[1:] += np.einsum("kri,krj->kij", J1, WJ1)
+    upper += np.einsum("kri,krj->kij", J0, WJ1)
+    Wr = np.einsum("krs,ks->kr", W, r)
+    grad[:-1] += np.einsum("kri,kr->ki", J0, Wr)
+    grad[1:] += np.einsum("kri,kr->ki", J1, Wr)
