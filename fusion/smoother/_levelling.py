@@ -42,10 +42,12 @@ __all__ = [
 
 _DEG = math.pi / 180.0
 
-#: Gauss–Newton iterations of the levelling fit (it converges in 3–5 from the priors below).
-LEVELLING_ITERATIONS = 8
-#: Convergence: largest change of the predicted tilt (rad) in an iteration.
-LEVELLING_TOLERANCE = 1e-6
+#: Levenberg–Marquardt iterations of the levelling fit at most.
+LEVELLING_ITERATIONS = 20
+#: Convergence: relative decrease of the cost in an accepted step.
+LEVELLING_TOLERANCE = 1e-9
+#: Initial Marquardt damping (fraction of the diagonal).
+LM_INITIAL_DAMPING = 1e-3
 #: Density (rad/√s) of the tilt error the mechanism does not explain (e's white drive): lets
 #: e follow the first solve's offsets where they disagree with the mechanism, so the fit of
 #: c, k and m is not forced by them.
@@ -59,9 +61,10 @@ PRIOR_C = (1.0, 2.0)
 PRIOR_CDOT = (0.0, 0.3)
 PRIOR_GAIN = (0.5, 0.5)
 PRIOR_MISALIGNMENT = 3.0 * _DEG
-#: m and k are constant over a track: random walks this small (per √s) only keep the chain
-#: positive definite.
-CONSTANT_DENSITY = 1e-7
+#: m and k are constant over a track: random walks this small (per √s: 0.03° of m in an
+#: hour) only keep the chain positive definite; 1e-7 made its pivots lose positivity in
+#: rounding (links 1e15 times stiffer than the first node's prior).
+CONSTANT_DENSITY = 1e-5
 #: The residual σ handed to the second solve is at least this (rad): the first solve's
 #: offsets are themselves uncertain, and a σ far below them would make the prediction exact.
 MIN_RESIDUAL_SIGMA = 0.02 * _DEG
@@ -199,13 +202,16 @@ def fit_levelling(
     irw_info = np.linalg.inv(irw)
     w_const = 1.0 / (CONSTANT_DENSITY**2 * dt)
     eye2 = np.eye(2)
-    prev = None
-    for _ in range(LEVELLING_ITERATIONS):
+
+    def normal_equations(x):
+        """diag, upper, grad of the fit at x and its cost (half the weighted SSR)."""
         diag = np.zeros((K, _N, _N))
         upper = np.zeros((K - 1, _N, _N))
         grad = np.zeros((K, _N))
+        cost = 0.0
         # data: e + m − h
         r = x[:, _E] + x[:, _M] - tilt
+        cost += 0.5 * float(np.sum(w_data[:, None] * r**2))
         for ax in range(2):
             for i in (ax, 4 + ax):
                 grad[:, i] += w_data * r[:, ax]
@@ -222,14 +228,14 @@ def fit_levelling(
         J0[:, :, _K] = -b[:, None] * du_dk
         J1 = np.zeros((K - 1, 2, _N))
         J1[:, :, _E] = eye2
-        _add(diag, upper, grad, J0, J1, w_e[:, None, None] * eye2, r)
+        cost += _add(diag, upper, grad, J0, J1, w_e[:, None, None] * eye2, r)
         # (c, ċ): integrated random walk
         r = np.column_stack([x[1:, _C] - x[:-1, _C] - dt * x[:-1, _CD], x[1:, _CD] - x[:-1, _CD]])
         J0 = np.zeros((K - 1, 2, _N))
         J0[:, 0, _C], J0[:, 0, _CD], J0[:, 1, _CD] = -1.0, -dt, -1.0
         J1 = np.zeros((K - 1, 2, _N))
         J1[:, 0, _C], J1[:, 1, _CD] = 1.0, 1.0
-        _add(diag, upper, grad, J0, J1, irw_info, r)
+        cost += _add(diag, upper, grad, J0, J1, irw_info, r)
         # m, k constant
         for i in (4, 5, 6):
             r = (x[1:, i] - x[:-1, i])[:, None]
@@ -237,7 +243,7 @@ def fit_levelling(
             J0[:, 0, i] = -1.0
             J1 = np.zeros((K - 1, 1, _N))
             J1[:, 0, i] = 1.0
-            _add(diag, upper, grad, J0, J1, w_const[:, None, None], r)
+            cost += _add(diag, upper, grad, J0, J1, w_const[:, None, None], r)
         # priors on the first node
         for i, (mean, sd) in (
             (_C, PRIOR_C),
@@ -248,14 +254,32 @@ def fit_levelling(
         ):
             diag[0, i, i] += 1.0 / sd**2
             grad[0, i] += (x[0, i] - mean) / sd**2
-        status, dx = solve(diag, upper, -grad, False)[:2]
+            cost += 0.5 * (x[0, i] - mean) ** 2 / sd**2
+        return diag, upper, grad, cost
+
+    # Levenberg–Marquardt (Marquardt's diagonal scaling): k · atan(c ψ') is bilinear, and
+    # where the data carry no levelling (k ≈ 0) c is only held by its priors; plain
+    # Gauss–Newton steps then oscillate.
+    damping = LM_INITIAL_DAMPING
+    diag, upper, grad, cost = normal_equations(x)
+    for _ in range(LEVELLING_ITERATIONS):
+        d_lm = diag.copy()
+        idx = np.arange(_N)
+        d_lm[:, idx, idx] *= 1.0 + damping
+        status, dx = solve(d_lm, upper, -grad, False)[:2]
         if status >= 0:
             raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
-        x = x + dx
-        pred = _predict(x, yaw_rate, a)
-        if prev is not None and np.abs(pred - prev).max() < LEVELLING_TOLERANCE:
-            break
-        prev = pred
+        trial = x + dx
+        t_diag, t_upper, t_grad, t_cost = normal_equations(trial)
+        if t_cost <= cost:
+            x, diag, upper, grad = trial, t_diag, t_upper, t_grad
+            done = cost - t_cost <= LEVELLING_TOLERANCE * max(cost, 1.0)
+            cost = t_cost
+            damping *= 0.1
+            if done:
+                break
+        else:
+            damping *= 10.0
     pred = _predict(x, yaw_rate, a)
     sel = slice(None) if informative is None else informative
     excess = (tilt[sel] - pred[sel]) ** 2 - tilt_sigma[sel, None] ** 2
@@ -267,9 +291,9 @@ def fit_levelling(
     )
 
 
-def _add(diag, upper, grad, J0, J1, W, r) -> None:
+def _add(diag, upper, grad, J0, J1, W, r) -> float:
     """Add a factor between nodes k and k+1 (Jacobians J0, J1 (K−1, r, n), information W
-    (K−1, r, r), residual r (K−1, r)) to the normal equations."""
+    (K−1, r, r), residual r (K−1, r)) to the normal equations; returns its cost."""
     WJ0 = W @ J0
     WJ1 = W @ J1
     diag[:-1] += np.einsum("kri,krj->kij", J0, WJ0)
@@ -278,3 +302,4 @@ def _add(diag, upper, grad, J0, J1, W, r) -> None:
     Wr = np.einsum("krs,ks->kr", W, r)
     grad[:-1] += np.einsum("kri,kr->ki", J0, Wr)
     grad[1:] += np.einsum("kri,kr->ki", J1, Wr)
+    return 0.5 * float(np.sum(r * Wr))

@@ -1100,10 +1100,16 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         tilt = heading_frame(yaw, state.offset[d, :, :2])
         # τ of the AHRS's levelling filter is rarely on a datasheet: fit it (the model's τ
         # only serves the first solve), choosing the grid value whose prediction fits best.
-        fits = [
-            fit_levelling(problem.tau, yaw, tilt, tilt_sigma, tc, _solve, informative)
-            for tc in LEVELLING_TIME_CONSTANTS
-        ]
+        fits = []
+        for tc in LEVELLING_TIME_CONSTANTS:
+            try:
+                fits.append(
+                    fit_levelling(problem.tau, yaw, tilt, tilt_sigma, tc, _solve, informative)
+                )
+            except np.linalg.LinAlgError as exc:  # that τ does not fit; the others may
+                logger.debug("levelling fit with τ = %g s failed: %s", tc, exc)
+        if not fits:
+            continue
         fit = min(fits, key=lambda f: f.misfit)
         centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
         sigma[d] = min(fit.residual_sigma, model.tilt_sigma)
