@@ -93,9 +93,14 @@ class LevellingFit:
     predicted : ndarray, shape (K, 2)
         Tilt offset (roll, pitch; heading frame, rad) the levelling mechanism predicts at the
         nodes: misalignment plus the filter's response to the fitted acceleration drive.
-    residual_sigma : float
-        RMS (rad) of the first solve's tilt offsets about `predicted` beyond their own σ
-        (at least `MIN_RESIDUAL_SIGMA`).
+    residual_sigma : ndarray, shape (2,)
+        RMS (rad) per axis of the first solve's tilt offsets about `predicted` beyond their
+        own σ (at least `MIN_RESIDUAL_SIGMA`).
+    predicted_variance : ndarray, shape (K, 2)
+        Variance (rad²) of `predicted` from the fit's own uncertainty (c, ċ, k and m): large
+        where the data leave the speed or the acceleration unknown.
+    time_constant, misfit : float
+        τ used and the mean squared normalised misfit of `predicted` (how τ is chosen).
     gain, misalignment : float, ndarray (2,)
         Fitted k and m.
     speed_over_g : ndarray, shape (K,)
@@ -103,12 +108,13 @@ class LevellingFit:
     """
 
     predicted: np.ndarray
-    residual_sigma: float
+    residual_sigma: np.ndarray
     gain: float
     misalignment: np.ndarray
     speed_over_g: np.ndarray
     time_constant: float
     misfit: float
+    predicted_variance: np.ndarray
 
 
 def heading_frame(yaw: np.ndarray, xy: np.ndarray, inverse: bool = False) -> np.ndarray:
@@ -281,13 +287,27 @@ def fit_levelling(
         else:
             damping *= 10.0
     pred = _predict(x, yaw_rate, a)
+    status, _, cov = solve(diag, upper, -grad, True)[:3]
+    if status >= 0:
+        raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
+    _, du_dc, du_dcd, du_dk = _drive(x, yaw_rate)
+    J = np.zeros((K, 2, _N))  # d(m + u)/dx: how the prediction moves with the slow states
+    J[:, :, _C], J[:, :, _CD], J[:, :, _K] = du_dc, du_dcd, du_dk
+    J[:, 0, 4] = J[:, 1, 5] = 1.0
+    var_pred = np.einsum("kai,kij,kaj->ka", J, cov, J)
     sel = slice(None) if informative is None else informative
     excess = (tilt[sel] - pred[sel]) ** 2 - tilt_sigma[sel, None] ** 2
-    var = float(excess.mean())
-    sigma = max(math.sqrt(max(var, 0.0)), MIN_RESIDUAL_SIGMA)
+    sigma = np.sqrt(np.maximum(excess.mean(axis=0), MIN_RESIDUAL_SIGMA**2))  # per axis
     misfit = float(np.mean((tilt[sel] - pred[sel]) ** 2 / tilt_sigma[sel, None] ** 2))
     return LevellingFit(
-        pred, sigma, float(x[0, _K]), x[0, _M].copy(), x[:, _C].copy(), time_constant, misfit
+        pred,
+        sigma,
+        float(x[0, _K]),
+        x[0, _M].copy(),
+        x[:, _C].copy(),
+        time_constant,
+        misfit,
+        var_pred,
     )
 
 

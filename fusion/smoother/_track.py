@@ -452,14 +452,11 @@ class _Problem:
     # levelling model predicts per drifting source and node (D, K, 2), around which the tilt
     # Gauss–Markov process runs, and its stationary σ per drifting source (D,).
     tilt_centre: np.ndarray | None = None
+    # Its σ per drifting source, node and heading-frame axis (roll, pitch) (D, K, 2): the
+    # fit's residual plus the prediction's own uncertainty, and the yaw (K,) of that frame.
     tilt_sigma: np.ndarray | None = None
+    tilt_yaw: np.ndarray | None = None
     tilt_tau: np.ndarray | None = None
-
-    def tilt_stationary_sigma(self, d: int) -> float:
-        """Stationary σ (rad) of drifting source d's tilt process in this solve."""
-        if self.tilt_sigma is not None:
-            return float(self.tilt_sigma[d])
-        return self.sources[self.drifting[d]].drift.tilt_sigma
 
     @property
     def n(self) -> int:
@@ -504,9 +501,10 @@ class _Problem:
             model = self.sources[src].drift
             tc = model.tilt_time_constant_s if self.tilt_tau is None else self.tilt_tau[d]
             coef[d, :, :2] = np.exp(-dt / tc)[:, None]
-            sd = self.tilt_stationary_sigma(d)
-            tilt = sd**2 * -np.expm1(-2 * dt / tc)
-            info[d, :, :2] = 1.0 / tilt[:, None]
+            tilt = model.tilt_sigma**2 * -np.expm1(-2 * dt / tc)
+            # with the levelling centre the tilt information is a full 2×2 block (per-axis σ
+            # in the heading frame), added below instead
+            info[d, :, :2] = 0.0 if self.tilt_sigma is not None else 1.0 / tilt[:, None]
             info[d, :, 2] = 1.0 / (model.heading_psd * dt)
         off = state.offset[:D]
         res = off[:, 1:] - coef * off[:, :-1]
@@ -525,6 +523,8 @@ class _Problem:
             state.bias[1:] - state.bias[:-1], 1.0 / (gm.bias_random_walk**2 * dt),
             coef, res, info, sums, v0, v1, source_drift,
         )  # fmt: skip
+        if self.tilt_sigma is not None:
+            self._add_tilt_blocks(diag, upper, grad, coef, res, upto, state.offset[:D, 0, :2])
         # priors at the first node
         gm = self.gyro_model
         if self.prior is None:
@@ -534,11 +534,11 @@ class _Problem:
             for d, s in enumerate(self.drifting):
                 model = self.sources[s].drift
                 for a in range(3):
-                    var = model.heading_initial**2 if a == 2 else self.tilt_stationary_sigma(d) ** 2
+                    if a < 2 and self.tilt_sigma is not None:
+                        continue  # `_add_tilt_blocks` has the first node's tilt prior
+                    var = model.heading_initial**2 if a == 2 else model.tilt_sigma**2
                     # the prior is on the whole heading offset ψ_d + δ_z
                     total = state.offset[d, 0, a] + (state.heading_ref[d] if a == 2 else 0.0)
-                    if a < 2 and self.tilt_centre is not None:
-                        total -= self.tilt_centre[d, 0, a]
                     diag[0, 6 + 3 * d + a, 6 + 3 * d + a] += 1 / var
                     grad[0, 6 + 3 * d + a] += total / var
         else:
@@ -550,6 +550,32 @@ class _Problem:
             diag[0] += pinfo
             grad[0] += pinfo @ dz - pgrad
         return diag, upper, grad
+
+    def _add_tilt_blocks(self, diag, upper, grad, coef, res, upto, offset0) -> None:
+        """The tilt processes around the levelling centre, intervals < `upto`, and (without a
+        fixed-lag prior) the first node's stationary prior: per-axis σ in the heading frame
+        at the node's yaw ψ, so the information in the world frame is Rz(ψ) diag(1/v) Rz(ψ)ᵀ.
+        """
+        c, s = np.cos(self.tilt_yaw), np.sin(self.tilt_yaw)
+        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (K, 2, 2)
+        for d in range(len(self.drifting)):
+            cols = slice(6 + 3 * d, 8 + 3 * d)
+            var = self.tilt_sigma[d] ** 2  # (K, 2)
+            a = coef[d, :upto, 0]
+            v = 0.5 * (var[:-1] + var[1:])[:upto] * (1.0 - a * a)[:, None]
+            W = np.einsum("kij,kj,klj->kil", rot[:upto], 1.0 / v, rot[:upto])
+            rho = res[d, :upto, :2]
+            Wr = np.einsum("kij,kj->ki", W, rho)
+            diag[:upto, cols, cols] += (a * a)[:, None, None] * W
+            diag[1 : upto + 1, cols, cols] += W
+            upper[:upto, cols, cols] -= a[:, None, None] * W
+            grad[:upto, cols] -= a[:, None] * Wr
+            grad[1 : upto + 1, cols] += Wr
+            if self.prior is None:
+                W0 = rot[0] @ np.diag(1.0 / var[0]) @ rot[0].T
+                dev = offset0[d] - self.tilt_centre[d, 0]
+                diag[0, cols, cols] += W0
+                grad[0, cols] += W0 @ dev
 
     def _local_jacobian(self, state: _State, s: int):
         """E per interval (K-1, 3, c) and the node-local columns of (x, δ_s): e ≈ E (x, dδ).
@@ -835,6 +861,7 @@ def solve_track(
     max_gyro_gap: float = MAX_GYRO_GAP,
     max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
     source_names: Sequence[str] | None = None,
+    levelling: bool = True,
     _prior: tuple | None = None,
     _build_only: bool = False,
     _start: float | None = None,
@@ -859,6 +886,9 @@ def solve_track(
     max_gyro_gap : longest gyro gap bridged (s), see `gyro_gaps`; longer raises GyroGapError.
     max_bridge_sigma : bridge limit (rad) reported in `TrackSolution.bridge_sigma_exceeded`.
     source_names : names of the sources for messages (default "source <i>").
+    levelling : fit the accelerometer-levelling model of drifting sources' tilt
+        (`fusion.smoother._levelling`) after the first solve and solve again with the tilt
+        processes centred on its prediction (default); False keeps the Gauss–Markov model.
 
     Returns
     -------
@@ -974,7 +1004,7 @@ def solve_track(
         problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
         _warn_gate_scale,
     )  # fmt: skip
-    if _relevel(problem, state, sol):
+    if levelling and _relevel(problem, state, sol):
         sol = _iterate(
             problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
             _warn_gate_scale,
@@ -1083,7 +1113,9 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         return False
     D, K = len(problem.drifting), problem.tau.size
     centre = np.zeros((D, K, 2))
-    sigma = np.array([problem.tilt_stationary_sigma(d) for d in range(D)])
+    sigma = np.empty((D, K, 2))  # sources without a fit keep their model's σ
+    for d, src in enumerate(problem.drifting):
+        sigma[d] = problem.sources[src].drift.tilt_sigma
     taus = np.array([problem.sources[s].drift.tilt_time_constant_s for s in problem.drifting])
     yaw = _yaw(state.quat)
     changed = False
@@ -1112,16 +1144,19 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
             continue
         fit = min(fits, key=lambda f: f.misfit)
         centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
-        sigma[d] = min(fit.residual_sigma, model.tilt_sigma)
+        sigma[d] = np.minimum(
+            np.sqrt(fit.residual_sigma**2 + fit.predicted_variance), model.tilt_sigma
+        )  # (K, 2): never looser than the Gauss–Markov model it replaces
         taus[d] = fit.time_constant
         changed = True
         logger.debug(
-            "levelling fit of %s: gain %.3g, misalignment %s°, residual σ %.3g°",
+            "levelling fit of %s: gain %.3g, misalignment %s°, residual σ %s°, τ %g s",
             problem.names[src], fit.gain, np.round(fit.misalignment / _DEG, 3),
-            fit.residual_sigma / _DEG,
+            np.round(fit.residual_sigma / _DEG, 4), fit.time_constant,
         )  # fmt: skip
     if changed:
         problem.tilt_centre, problem.tilt_sigma, problem.tilt_tau = centre, sigma, taus
+        problem.tilt_yaw = yaw
     return changed
 
 
@@ -1218,6 +1253,7 @@ SOLVE_OPTIONS: dict[str, object] = {
     "max_gyro_gap": MAX_GYRO_GAP,
     "max_bridge_sigma": MAX_BRIDGE_SIGMA,
     "source_names": None,
+    "levelling": True,
 }
 
 #: Default lag of `FixedLagTrackSolver` (s): nodes older than this behind the newest
@@ -1351,7 +1387,7 @@ class FixedLagTrackSolver:
             problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
             unobservable, self._t,
         )  # fmt: skip
-        if _relevel(problem, state, sol):
+        if kw["levelling"] and _relevel(problem, state, sol):
             sol = _iterate(
                 problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
                 unobservable, self._t,
