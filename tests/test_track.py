@@ -421,11 +421,15 @@ def test_fixed_lag_window_equals_batch_with_bounded_memory():
     equals the batch solution on all the data up to the linearisation of the eliminated
     factors (kept at their estimate when eliminated). Measured 8e-6 rad attitude, 3e-5
     relative σ: tolerances 5e-5 rad (≈ σ/30) and 1e-3 relative. Memory: the buffers hold
-    the lag + one push (5 s at 200 + 200 + 30 Hz ≈ 2100 samples) however long the stream."""
+    the lag + one push (5 s at 200 + 200 + 30 Hz ≈ 2100 samples) however long the stream.
+    Without the levelling fit: it is nonlinear, and fitted per window it sees only the
+    window (`test_fixed_lag_window_with_levelling` checks that case)."""
     drive = make_drive(7, 20.0, flip_fraction=0.0)
     t, q, s = drive.merged()
-    batch = solve_track(drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES, robust=None)
-    solver = T.FixedLagTrackSolver(SOURCES, lag=4.0, robust=None)
+    batch = solve_track(
+        drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES, robust=None, levelling=False
+    )
+    solver = T.FixedLagTrackSolver(SOURCES, lag=4.0, robust=None, levelling=False)
     sol, sizes = _stream(drive, t, q, s, solver)
     assert solver.marginalised_nodes > 250 and sol.start > 14.0
     tt = np.linspace(sol.start, sol.end, 500)
@@ -436,6 +440,25 @@ def test_fixed_lag_window_equals_batch_with_bounded_memory():
     assert max(sizes[6:]) - min(sizes[6:]) < 200  # flat, not growing
     with pytest.raises(ValueError, match=r"Expected `gyro_times` after the last pushed"):
         solver.push(drive.gyro_times[:2], drive.gyro_rates[:2])
+
+
+def test_fixed_lag_window_with_levelling():
+    """With the levelling fit (default) each 4 s window fits its own levelling model, so the
+    window differs from the batch solve, but stays within its uncertainty: measured at most
+    0.32 σ apart (σ of the batch solve), σ 0.76–1.0× the batch's. Tolerances 0.5 σ and
+    0.6–1.25× (margins of ~1.5× on what was measured)."""
+    drive = make_drive(7, 20.0, flip_fraction=0.0)
+    t, q, s = drive.merged()
+    batch = solve_track(drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES, robust=None)
+    solver = T.FixedLagTrackSolver(SOURCES, lag=4.0, robust=None)
+    sol, _ = _stream(drive, t, q, s, solver)
+    assert solver.marginalised_nodes > 250
+    tt = np.linspace(sol.start, sol.end, 500)
+    sigma = batch.attitude_sigma(tt)
+    apart = np.abs(attitude_error(sol.attitude(tt), batch.attitude(tt))) / sigma
+    assert apart.max() < 0.5
+    ratio = sol.attitude_sigma(tt) / sigma
+    assert 0.6 < ratio.min() and ratio.max() < 1.25
 
 
 def test_covariance_frames_and_offset_sigma():
