@@ -164,16 +164,19 @@ def test_speed_factor_scales_gaps(buses, speed):
 
 def test_max_speed_sends_everything_unpaced(buses):
     tx, rx = buses
-    frames = _synthetic(500, seed=2)  # ~1.5 s of log
+    frames = _synthetic(500, seed=2)
+    for i, m in enumerate(frames):  # 10 s apart: 5000 s of log, so pacing could not pass
+        m.timestamp = 10.0 * i
     for speed in (None, math.inf):
         stats = Player(tx, speed=speed).play(frames)
         got = _drain(rx)
         assert [bytes(m.data) for m in got] == [bytes(m.data) for m in frames]
         assert stats.sent == 500
-        # No target times, so no lateness; the log is much faster than real time (sending a
-        # frame on a virtual bus takes ~10 µs, the log has ≥ 1 ms gaps).
+        # No target times, so no lateness; far faster than the log: 500 sends on a virtual
+        # bus take ~10 ms idle (4× that beside a busy loop), the log 5000 s, so the bound
+        # of 100× leaves a margin of 10⁴ for load instead of the 10× that failed at 4.3×.
         assert stats.lateness_ms.size == 0 and math.isnan(stats.lateness_median_ms)
-        assert stats.achieved_speed > 10.0
+        assert stats.achieved_speed > 100.0
 
 
 def test_loop_timestamps_monotonic_and_periodic(request):
@@ -255,9 +258,10 @@ def test_stop_from_another_thread_while_looping_forever(buses):
     got = _drain(rx)
     assert stats.stopped_early and player.stopped
     assert len(got) == stats.sent > 0
-    # Stop arrives at 0.3 s; the player notices within one frame gap (≤ 5 ms). 0.3 s slack
-    # for thread scheduling on a loaded VM.
-    assert 0.3 <= elapsed < 0.6
+    # Stop arrives at 0.3 s (the timer: a lower bound load cannot break); the player notices
+    # within one frame gap (≤ 5 ms idle). The upper bound only tells "stopped" from "looped
+    # on": a loaded CI host can delay the timer thread by seconds, so it is 30 s, not 0.6.
+    assert 0.3 <= elapsed < 30.0
     # A stopped player stays stopped.
     assert player.play(frames).sent == 0
 
@@ -278,7 +282,9 @@ def test_stop_interrupts_a_long_gap(buses):
     timer.join()
     assert [m.arbitration_id for m in _drain(rx)] == [1, 2]
     assert stats.sent == 2 and stats.stopped_early
-    assert elapsed < 1.0  # the sleep is an Event.wait, woken by stop()
+    # the sleep is an Event.wait, woken by stop(): well before the 60 s gap ends (~0.2 s
+    # idle; 30 s leaves load its margin)
+    assert elapsed < 30.0
 
 
 def test_timestamp_rewriting(request):
