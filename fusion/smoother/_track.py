@@ -1007,7 +1007,7 @@ def solve_track(
     if levelling and _relevel(problem, state, sol):
         sol = _iterate(
             problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
-            _warn_gate_scale,
+            _warn_gate_scale, start=sol,
         )  # fmt: skip
     return sol
 
@@ -1161,8 +1161,18 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
 
 
 def _iterate(
-    problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or, warn=True
+    problem,
+    state,
+    robust,
+    max_iterations,
+    max_bridge_sigma,
+    unobservable,
+    t_or,
+    warn=True,
+    start: TrackSolution | None = None,
 ):
+    """Gauss–Newton from `state`; with `start` (a converged solve of the same samples) the
+    warm-up is skipped: the gate phase starts from its mask and gate scale."""
     N = problem.orient.quat.shape[0]
     names = problem.names
     gate_scale = np.ones(len(problem.sources))
@@ -1170,6 +1180,10 @@ def _iterate(
     weight = np.ones(N)
     inlier = np.ones(N, dtype=bool)
     phase = "huber" if robust == "gate" else "plain"
+    if start is not None and robust == "gate":
+        phase, inlier = "gate", start.inlier.copy()
+        gate_scale = start.gate_scale**2
+        weight = inlier.astype(float)
     it = 0
     dR, bias_int, r, e = _residuals(problem, state)
     while True:
@@ -1390,7 +1404,7 @@ class FixedLagTrackSolver:
         if kw["levelling"] and _relevel(problem, state, sol):
             sol = _iterate(
                 problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
-                unobservable, self._t,
+                unobservable, self._t, start=sol,
             )  # fmt: skip
         self._marginalise(problem, state, sol)
         return sol
