@@ -48,10 +48,13 @@ LEVELLING_ITERATIONS = 20
 LEVELLING_TOLERANCE = 1e-9
 #: Initial Marquardt damping (fraction of the diagonal).
 LM_INITIAL_DAMPING = 1e-3
-#: Density (rad/√s) of the tilt error the mechanism does not explain (e's white drive): lets
-#: e follow the first solve's offsets where they disagree with the mechanism, so the fit of
-#: c, k and m is not forced by them.
-RESIDUAL_DENSITY = 0.2 * _DEG
+#: Density (rad/√s) of the tilt error the mechanism does not explain (e's white drive in
+#: the fit): how closely e follows the first solve's offsets where they disagree with the
+#: mechanism. Chosen on held-out drives (tests/bench/accuracy_table.py's, 60 s, seeds 10–12,
+#: not the table's 0–2); mean attitude RMS of city:drifting_mild, city:drifting_severe and
+#: aggressive:drifting_severe: 0.2 → 0.117, 0.178, 0.179°; 0.1 → 0.111, 0.177, 0.179°;
+#: 0.05 → 0.109, 0.178, 0.180°.
+RESIDUAL_DENSITY = 0.1 * _DEG
 #: Density (1/√s) of the random walk of ċ = a_lon / g: longitudinal acceleration changes by
 #: ~0.2 g within a second in city driving.
 ACCELERATION_DENSITY = 0.2
