@@ -1,0 +1,83 @@
+"""The accelerometer-levelling fit (`fusion.smoother._levelling`) on data of known truth."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.signal import lfilter
+
+from fusion.smoother import _levelling as L
+from fusion.smoother import _track as T
+
+DEG = math.pi / 180.0
+G = 9.80665
+
+
+def _drive(seed: int, tau_true: float, gain: float, mis=(0.8 * DEG, -0.4 * DEG)):
+    """Node-grid truth: speed steps, turns, the levelling filter's tilt error plus m."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 60.0, 0.05)
+    # speed 6 → 14 → 9 m/s in logistic steps; yaw rate: turns of ±25°/s and lane changes
+    v = 6 + 8 / (1 + np.exp(-(t - 15) / 1.5)) - 5 / (1 + np.exp(-(t - 40) / 2.0))
+    yaw_rate = sum(
+        a * np.exp(-0.5 * ((t - c) / w) ** 2)
+        for a, c, w in ((0.45, 10, 1.5), (-0.4, 25, 2.0), (0.35, 33, 1.2), (-0.3, 50, 1.8))
+    )
+    yaw = np.cumsum(yaw_rate) * 0.05
+    a_lat, a_lon = v * yaw_rate, np.gradient(v, t)
+    u = gain * np.column_stack([np.arctan(a_lat / G), -np.arctan(a_lon / G)])
+    a = math.exp(-0.05 / tau_true)
+    e = lfilter([1 - a], [1, -a], u, axis=0, zi=a * u[:1])[0]
+    e = np.vstack([e[:1], e[:-1]])  # e_{k+1} = a e_k + (1 − a) u_k
+    truth = e + np.asarray(mis)
+    sigma = np.full(t.size, 0.05 * DEG)
+    h = truth + rng.normal(0.0, 0.05 * DEG, truth.shape)
+    return t, yaw, h, sigma, truth, v / G
+
+
+def test_the_fit_recovers_a_levelling_error_and_its_time_constant():
+    """Tilt offsets from the levelling mechanism (gain 0.5, τ 3 s, misalignment 0.8°/−0.4°,
+    5–10° of roll in the turns) with 0.05° white noise: the best-fitting τ of the grid is the
+    true one, and the mechanism's prediction is within 0.1° RMS of the truth (measured 0.03°;
+    the noise alone is 0.05°, the tilt itself 3° RMS) and the misalignment within 0.1°."""
+    t, yaw, h, sigma, truth, _ = _drive(0, 3.0, 0.5)
+    fits = [L.fit_levelling(t, yaw, h, sigma, tc, T._solve) for tc in L.LEVELLING_TIME_CONSTANTS]
+    best = min(fits, key=lambda f: f.misfit)
+    assert best.time_constant == 3.0
+    rms = np.sqrt(np.mean((best.predicted - truth) ** 2, axis=0))
+    assert np.all(rms < 0.1 * DEG), rms / DEG
+    assert np.abs(best.misalignment - [0.8 * DEG, -0.4 * DEG]).max() < 0.1 * DEG
+    assert np.all(best.residual_sigma < 0.1 * DEG)
+
+
+def test_a_tilt_error_that_is_not_levelling_error_keeps_a_covering_sigma():
+    """A first-order Gauss–Markov tilt error (σ 2°, 10 s) unrelated to the motion, 5 seeds:
+    the mechanism cannot predict it (the fit bends c and ċ to it in part), and the σ it hands
+    to the second solve, √(residual² + prediction variance), covers the prediction's error as
+    a 1σ should: measured 61–73 % of the nodes within it for roll and 100 % for pitch (its
+    acceleration term is the loosest), residual σ 1.4–1.8° for roll. Asserted: ≥ 55 % per
+    seed and axis, roll residual ≥ 1°."""
+    t, yaw, _, sigma, _, _ = _drive(1, 3.0, 0.0, mis=(0.0, 0.0))
+    a = math.exp(-0.05 / 10.0)
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        w = rng.normal(0.0, 2 * DEG * math.sqrt(1 - a * a), (t.size, 2))
+        gm = lfilter([1.0], [1.0, -a], w, axis=0)
+        fit = L.fit_levelling(t, yaw, gm, sigma, 3.0, T._solve)
+        total = np.sqrt(fit.residual_sigma**2 + fit.predicted_variance)
+        within = (np.abs(fit.predicted - gm) < total).mean(axis=0)
+        assert np.all(within >= 0.55), (seed, within)
+        assert fit.residual_sigma[0] > 1.0 * DEG
+
+
+def test_prediction_variance_grows_where_the_data_do_not_inform():
+    """Offsets known only on the first half (the second half's σ 5°, as in a long camera
+    gap): the prediction's own variance there is larger than where the data are."""
+    t, yaw, h, sigma, _, _ = _drive(2, 3.0, 0.5)
+    sigma = sigma.copy()
+    sigma[t > 30] = 5 * DEG
+    fit = L.fit_levelling(t, yaw, h, sigma, 3.0, T._solve, informative=t <= 30)
+    inside = fit.predicted_variance[(t > 5) & (t < 28)].mean()
+    beyond = fit.predicted_variance[t > 35].mean()
+    assert beyond > 2 * inside
