@@ -36,6 +36,13 @@ from scipy.special import gammaincinv
 from .._exceptions import GyroGapError, UnobservableHeadingWarning
 from .._quat import qconj, qexp, qlog, qmul
 from ._checks import positive
+from ._levelling import (
+    LEVELLING_INFORMATIVE,
+    LEVELLING_MIN_NODES,
+    LEVELLING_TIME_CONSTANTS,
+    fit_levelling,
+    heading_frame,
+)
 from ._track_kernels import (
     accumulate,
     assemble_intervals,
@@ -441,6 +448,15 @@ class _Problem:
     prior: tuple | None = None  # fixed-lag prior on node 0: (quat, bias, δ, info, grad, ψ)
     present: list[int] = field(default_factory=list)  # sources with samples
     names: list[str] = field(default_factory=list)  # source names for messages
+    # Second solve of the levelling pass (`_relevel`): the world-frame tilt (x, y) the
+    # levelling model predicts per drifting source and node (D, K, 2), around which the tilt
+    # Gauss–Markov process runs, and its stationary σ per drifting source (D,).
+    tilt_centre: np.ndarray | None = None
+    # Its σ per drifting source, node and heading-frame axis (roll, pitch) (D, K, 2): the
+    # fit's residual plus the prediction's own uncertainty, and the yaw (K,) of that frame.
+    tilt_sigma: np.ndarray | None = None
+    tilt_yaw: np.ndarray | None = None
+    tilt_tau: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -483,12 +499,18 @@ class _Problem:
         info = np.empty((D, m, 3))
         for d, src in enumerate(self.drifting):
             model = self.sources[src].drift
-            coef[d, :, :2] = np.exp(-dt / model.tilt_time_constant_s)[:, None]
-            tilt = model.tilt_sigma**2 * -np.expm1(-2 * dt / model.tilt_time_constant_s)
-            info[d, :, :2] = 1.0 / tilt[:, None]
+            tc = model.tilt_time_constant_s if self.tilt_tau is None else self.tilt_tau[d]
+            coef[d, :, :2] = np.exp(-dt / tc)[:, None]
+            tilt = model.tilt_sigma**2 * -np.expm1(-2 * dt / tc)
+            # with the levelling centre the tilt information is a full 2×2 block (per-axis σ
+            # in the heading frame), added below instead
+            info[d, :, :2] = 0.0 if self.tilt_sigma is not None else 1.0 / tilt[:, None]
             info[d, :, 2] = 1.0 / (model.heading_psd * dt)
         off = state.offset[:D]
         res = off[:, 1:] - coef * off[:, :-1]
+        if self.tilt_centre is not None:  # the process runs around the levelling prediction
+            c = self.tilt_centre
+            res[:, :, :2] -= c[:, 1:] - coef[:, :, :2] * c[:, :-1]
         # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + dδ_s (see _local_jacobian)
         o = self.orient
         sums, v0, v1 = accumulate(
@@ -501,6 +523,8 @@ class _Problem:
             state.bias[1:] - state.bias[:-1], 1.0 / (gm.bias_random_walk**2 * dt),
             coef, res, info, sums, v0, v1, source_drift,
         )  # fmt: skip
+        if self.tilt_sigma is not None:
+            self._add_tilt_blocks(diag, upper, grad, coef, res, upto, state.offset[:D, 0, :2])
         # priors at the first node
         gm = self.gyro_model
         if self.prior is None:
@@ -510,6 +534,8 @@ class _Problem:
             for d, s in enumerate(self.drifting):
                 model = self.sources[s].drift
                 for a in range(3):
+                    if a < 2 and self.tilt_sigma is not None:
+                        continue  # `_add_tilt_blocks` has the first node's tilt prior
                     var = model.heading_initial**2 if a == 2 else model.tilt_sigma**2
                     # the prior is on the whole heading offset ψ_d + δ_z
                     total = state.offset[d, 0, a] + (state.heading_ref[d] if a == 2 else 0.0)
@@ -524,6 +550,32 @@ class _Problem:
             diag[0] += pinfo
             grad[0] += pinfo @ dz - pgrad
         return diag, upper, grad
+
+    def _add_tilt_blocks(self, diag, upper, grad, coef, res, upto, offset0) -> None:
+        """The tilt processes around the levelling centre, intervals < `upto`, and (without a
+        fixed-lag prior) the first node's stationary prior: per-axis σ in the heading frame
+        at the node's yaw ψ, so the information in the world frame is Rz(ψ) diag(1/v) Rz(ψ)ᵀ.
+        """
+        c, s = np.cos(self.tilt_yaw), np.sin(self.tilt_yaw)
+        rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (K, 2, 2)
+        for d in range(len(self.drifting)):
+            cols = slice(6 + 3 * d, 8 + 3 * d)
+            var = self.tilt_sigma[d] ** 2  # (K, 2)
+            a = coef[d, :upto, 0]
+            v = 0.5 * (var[:-1] + var[1:])[:upto] * (1.0 - a * a)[:, None]
+            W = np.einsum("kij,kj,klj->kil", rot[:upto], 1.0 / v, rot[:upto])
+            rho = res[d, :upto, :2]
+            Wr = np.einsum("kij,kj->ki", W, rho)
+            diag[:upto, cols, cols] += (a * a)[:, None, None] * W
+            diag[1 : upto + 1, cols, cols] += W
+            upper[:upto, cols, cols] -= a[:, None, None] * W
+            grad[:upto, cols] -= a[:, None] * Wr
+            grad[1 : upto + 1, cols] += Wr
+            if self.prior is None:
+                W0 = rot[0] @ np.diag(1.0 / var[0]) @ rot[0].T
+                dev = offset0[d] - self.tilt_centre[d, 0]
+                diag[0, cols, cols] += W0
+                grad[0, cols] += W0 @ dev
 
     def _local_jacobian(self, state: _State, s: int):
         """E per interval (K-1, 3, c) and the node-local columns of (x, δ_s): e ≈ E (x, dδ).
@@ -809,6 +861,7 @@ def solve_track(
     max_gyro_gap: float = MAX_GYRO_GAP,
     max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
     source_names: Sequence[str] | None = None,
+    levelling: bool = True,
     _prior: tuple | None = None,
     _build_only: bool = False,
     _start: float | None = None,
@@ -833,6 +886,9 @@ def solve_track(
     max_gyro_gap : longest gyro gap bridged (s), see `gyro_gaps`; longer raises GyroGapError.
     max_bridge_sigma : bridge limit (rad) reported in `TrackSolution.bridge_sigma_exceeded`.
     source_names : names of the sources for messages (default "source <i>").
+    levelling : fit the accelerometer-levelling model of drifting sources' tilt
+        (`fusion.smoother._levelling`) after the first solve and solve again with the tilt
+        processes centred on its prediction (default); False keeps the Gauss–Markov model.
 
     Returns
     -------
@@ -944,10 +1000,16 @@ def solve_track(
         state.heading_ref[: len(drifting)] = _prior[5]
     if _build_only:
         return problem, state  # type: ignore[return-value]
-    return _iterate(
+    sol = _iterate(
         problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
         _warn_gate_scale,
     )  # fmt: skip
+    if levelling and _relevel(problem, state, sol):
+        sol = _iterate(
+            problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
+            _warn_gate_scale, start=sol,
+        )  # fmt: skip
+    return sol
 
 
 def _solve(diag, upper, rhs, want_cov: bool):
@@ -1030,9 +1092,87 @@ def _residuals(problem: _Problem, state: _State):
     return dR, bias_int, r, e
 
 
+def _yaw(quat: np.ndarray) -> np.ndarray:
+    """Heading ψ (K,) of body → world attitudes (K, 4), scalar last (ZYX yaw)."""
+    x, y, z, w = quat.T
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
+    """Fit the levelling model (`fusion.smoother._levelling`) to the tilt offsets of the
+    first solve and centre the tilt processes on its prediction; True if the track must be
+    solved again.
+
+    Only where an absolute source constrains the tilt: the fit's residual σ comes from the
+    nodes whose tilt offset σ is below `LEVELLING_INFORMATIVE` of the prior's, and a source
+    with fewer than `LEVELLING_MIN_NODES` such nodes keeps its Gauss–Markov model.
+    """
+    if not problem.drifting or problem.tilt_centre is not None:
+        return False
+    if not any(problem.sources[s].drift is None for s in problem.present):
+        return False
+    D, K = len(problem.drifting), problem.tau.size
+    centre = np.zeros((D, K, 2))
+    sigma = np.empty((D, K, 2))  # sources without a fit keep their model's σ
+    for d, src in enumerate(problem.drifting):
+        sigma[d] = problem.sources[src].drift.tilt_sigma
+    taus = np.array([problem.sources[s].drift.tilt_time_constant_s for s in problem.drifting])
+    yaw = _yaw(state.quat)
+    changed = False
+    for d, src in enumerate(problem.drifting):
+        if src not in problem.present:
+            continue
+        model = problem.sources[src].drift
+        cols = slice(6 + 3 * d, 8 + 3 * d)
+        var = np.diagonal(sol.node_cov[:, cols, cols], axis1=1, axis2=2)
+        tilt_sigma = np.sqrt(var.mean(axis=1))
+        informative = tilt_sigma < LEVELLING_INFORMATIVE * model.tilt_sigma
+        if np.count_nonzero(informative) < LEVELLING_MIN_NODES:
+            continue
+        tilt = heading_frame(yaw, state.offset[d, :, :2])
+        # τ of the AHRS's levelling filter is rarely on a datasheet: fit it (the model's τ
+        # only serves the first solve), choosing the grid value whose prediction fits best.
+        fits = []
+        for tc in LEVELLING_TIME_CONSTANTS:
+            try:
+                fits.append(
+                    fit_levelling(problem.tau, yaw, tilt, tilt_sigma, tc, _solve, informative)
+                )
+            except np.linalg.LinAlgError as exc:  # that τ does not fit; the others may
+                logger.debug("levelling fit with τ = %g s failed: %s", tc, exc)
+        if not fits:
+            continue
+        fit = min(fits, key=lambda f: f.misfit)
+        centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
+        sigma[d] = np.minimum(
+            np.sqrt(fit.residual_sigma**2 + fit.predicted_variance), model.tilt_sigma
+        )  # (K, 2): never looser than the Gauss–Markov model it replaces
+        taus[d] = fit.time_constant
+        changed = True
+        logger.debug(
+            "levelling fit of %s: gain %.3g, misalignment %s°, residual σ %s°, τ %g s",
+            problem.names[src], fit.gain, np.round(fit.misalignment / _DEG, 3),
+            np.round(fit.residual_sigma / _DEG, 4), fit.time_constant,
+        )  # fmt: skip
+    if changed:
+        problem.tilt_centre, problem.tilt_sigma, problem.tilt_tau = centre, sigma, taus
+        problem.tilt_yaw = yaw
+    return changed
+
+
 def _iterate(
-    problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or, warn=True
+    problem,
+    state,
+    robust,
+    max_iterations,
+    max_bridge_sigma,
+    unobservable,
+    t_or,
+    warn=True,
+    start: TrackSolution | None = None,
 ):
+    """Gauss–Newton from `state`; with `start` (a converged solve of the same samples) the
+    warm-up is skipped: the gate phase starts from its mask and gate scale."""
     N = problem.orient.quat.shape[0]
     names = problem.names
     gate_scale = np.ones(len(problem.sources))
@@ -1040,6 +1180,10 @@ def _iterate(
     weight = np.ones(N)
     inlier = np.ones(N, dtype=bool)
     phase = "huber" if robust == "gate" else "plain"
+    if start is not None and robust == "gate":
+        phase, inlier = "gate", start.inlier.copy()
+        gate_scale = start.gate_scale**2
+        weight = inlier.astype(float)
     it = 0
     dR, bias_int, r, e = _residuals(problem, state)
     while True:
@@ -1123,6 +1267,7 @@ SOLVE_OPTIONS: dict[str, object] = {
     "max_gyro_gap": MAX_GYRO_GAP,
     "max_bridge_sigma": MAX_BRIDGE_SIGMA,
     "source_names": None,
+    "levelling": True,
 }
 
 #: Default lag of `FixedLagTrackSolver` (s): nodes older than this behind the newest
@@ -1256,6 +1401,11 @@ class FixedLagTrackSolver:
             problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
             unobservable, self._t,
         )  # fmt: skip
+        if kw["levelling"] and _relevel(problem, state, sol):
+            sol = _iterate(
+                problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
+                unobservable, self._t, start=sol,
+            )  # fmt: skip
         self._marginalise(problem, state, sol)
         return sol
 
