@@ -119,6 +119,10 @@ GATE_SCALE_WARN = 2.0
 #: without discarding samples the initial guess merely fits badly.
 HUBER_THRESHOLD = 3.0
 
+#: |‖q‖ − 1| up to which orientation quaternions are taken as unit (a few ulps: what
+#: normalising in float64 leaves); the residuals then err by as much (1e-15 rad).
+UNIT_ROUNDING = 1e-15
+
 #: Gauss–Newton iterations at most; typical convergence is 3–5 (warm-up + gate).
 DEFAULT_MAX_ITERATIONS = 8
 
@@ -978,19 +982,27 @@ def solve_track(
     seg = seg.astype(_INDEX)
     k = gy.interval[seg]
     frac = (t_or - tau[k]) / (tau[k + 1] - tau[k])
-    sigma = np.array([s.sigma for s in sources])[src]
+    # white σ² plus the gyro's Brownian bridge between the nodes, built in place: every
+    # (N,) float array alive through the solve is 0.11× the fit's input at 1 kHz
+    var = gy.noise_var[k]
+    var *= frac
+    var *= 1.0 - frac
+    var += np.square([s.sigma for s in sources])[src]
     drift_of = np.full(len(sources), len(drifting))
     drift_of[drifting] = np.arange(len(drifting))
     orient = _Orientation(
-        quat=q_or / norm[:, None],
+        # Unit to rounding (scipy's Rotation output is): used as given, not copied; the
+        # (N, 4) quaternions are the solve's largest per-sample input (0.45× the fit's input).
+        quat=q_or if np.abs(norm - 1).max() <= UNIT_ROUNDING else q_or / norm[:, None],
         source=src.astype(_INDEX),
         drift=drift_of[src].astype(_INDEX),
         segment=seg,
         interval=k,
         frac=frac,
         into=t_or - gy.start[seg],
-        var=sigma**2 + gy.noise_var[k] * frac * (1 - frac),
+        var=var,
     )
+    del norm, var  # not alive through the iterations beside `orient`'s copies
     present = [int(v) for v in np.unique(src)]
     problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present, names)
     state = _initial_state(problem, t_or, len(drifting), None if _prior is None else _prior[0])

@@ -25,7 +25,8 @@ unwrapped IMU rotation vectors (λ tuned); Savitzky–Golay on the gyro for ω a
 window tuned); and a GTSAM factor-graph smoother (tests/bench/gtsam_baseline.py: gyro
 preintegration with random-walk bias keys, Huber camera priors, the IMU as a prior with its σ
 and the bias random walk tuned, ω and α from a tuned smoothing spline of the bias-corrected
-gyro). The script ends with the runtime of GTSAM (build + one solve) against ours on one drive,
+gyro, and from Savitzky–Golay (order and window tuned) on that gyro: the strongest rate
+baselines). The script ends with the runtime of GTSAM (build + one solve) against ours on one drive,
 side by side in this process.
 """
 
@@ -201,11 +202,9 @@ def imu_baselines(imu, grid, tr) -> dict[str, list[Tuned]]:
     return rows
 
 
-def gyro_baselines(gyro, grid, tr) -> dict[str, list[Tuned]]:
-    dt = float(np.median(np.diff(gyro.times)))
-    raw = [Tuned() for _ in COLUMNS]
-    w = np.column_stack([np.interp(grid, gyro.times, gyro.rates[:, k]) for k in range(3)])
-    raw[1].offer(vec_err(w, tr.angular_velocity), "—", False)
+def savgol_baseline(times, rates, grid, tr) -> list[Tuned]:
+    """Savitzky–Golay on gyro rates (G, 3) for ω and α, order and window tuned on truth."""
+    dt = float(np.median(np.diff(times)))
     sg = [Tuned() for _ in COLUMNS]
     for io, order in enumerate(SG_ORDERS):
         for iw, win in enumerate(SG_WINDOWS):
@@ -216,10 +215,18 @@ def gyro_baselines(gyro, grid, tr) -> dict[str, list[Tuned]]:
             for col, deriv, ref in ((1, 0, tr.angular_velocity), (2, 1, tr.angular_acceleration)):
                 if deriv > order:
                     continue
-                d = savgol_filter(gyro.rates, win, order, deriv=deriv, delta=dt, axis=0)
-                v = np.column_stack([np.interp(grid, gyro.times, d[:, k]) for k in range(3)])
+                d = savgol_filter(rates, win, order, deriv=deriv, delta=dt, axis=0)
+                v = np.column_stack([np.interp(grid, times, d[:, k]) for k in range(3)])
                 # Order 0 cannot differentiate: its edge in the α column is order 1.
                 sg[col].offer(vec_err(v, ref), setting, edge and not (col == 2 and io == 1))
+    return sg
+
+
+def gyro_baselines(gyro, grid, tr) -> dict[str, list[Tuned]]:
+    raw = [Tuned() for _ in COLUMNS]
+    w = np.column_stack([np.interp(grid, gyro.times, gyro.rates[:, k]) for k in range(3)])
+    raw[1].offer(vec_err(w, tr.angular_velocity), "—", False)
+    sg = savgol_baseline(gyro.times, gyro.rates, grid, tr)
     return {"raw gyro": raw, "Savitzky–Golay gyro (order, window tuned)": sg}
 
 
@@ -300,7 +307,15 @@ def gtsam_baseline(graph, grid, tr, camera_sigma, offsets: bool) -> tuple[list[T
         lam0 = int(np.argmin(np.abs(LAMBDAS - LAMBDA_START)))
         local_search(evaluate, LAMBDAS.size, lam0, 2)
     best = min(solved, key=lambda k: solved[k][0])
-    return cols, {"setting": describe(best)[0], "n_solves": len(solved), "best": best}
+    # The strongest rate baseline: Savitzky–Golay (order, window tuned) on the gyro with the
+    # bias of the solution whose raw ω is best removed.
+    first = min(raw_w, key=raw_w.get)
+    sol = solved[first][1]
+    sg = savgol_baseline(sol.gyro.times, sol.corrected_rates(), grid, tr)
+    text, edge = describe(first)
+    for c in sg[1:]:
+        c.setting, c.edge = f"{text}, {c.setting}", c.edge or edge
+    return cols, {"setting": describe(best)[0], "n_solves": len(solved), "best": best, "savgol": sg}
 
 
 # --------------------------------------------------------------------------- ours
@@ -382,6 +397,7 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
     ):
         rows[name], info = gtsam_baseline(graph, grid, tr, cam_sigma, offsets)
         n_solves += info["n_solves"]
+        rows[name.replace("λ tuned", "Savitzky–Golay on its bias-corrected gyro")] = info["savgol"]
     t3 = time.perf_counter()
     log(
         f"  {profile} seed {seed}: ours {t1 - t0:.1f} s, simple baselines {t2 - t1:.1f} s, "
