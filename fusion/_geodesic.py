@@ -9,7 +9,7 @@ from . import _kernels
 from ._quat import qangle, qconj, qexp, qlog, qmul
 from ._so3 import as_rotation, as_times
 
-__all__ = ["Geodesic", "SphereGeodesic", "parallel_frame"]
+__all__ = ["Geodesic", "SphereGeodesic", "parallel_frame", "parallel_frames"]
 
 #: `Geodesic.fit` iterates Gauss–Newton until the step (rad: max(|δc|, |δr|·max|t − t_ref|))
 #: is below this. γ is only the linearisation point (the spline through the data is exact
@@ -36,6 +36,19 @@ def parallel_frame(axis: np.ndarray) -> np.ndarray:
     return np.column_stack([n, e2, np.cross(n, e2)])
 
 
+def parallel_frames(axes: np.ndarray) -> np.ndarray:
+    """`parallel_frame` of each row of `axes` (B, 3) at once, (B, 3, 3).
+
+    The same construction (helper axis, two cross products) on rows: it equals the per-row
+    function to rounding (~1e-16; numpy's reductions along an axis sum in another order).
+    """
+    n = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    helper = np.eye(3)[np.argmin(np.abs(n), axis=1)]
+    e2 = np.cross(n, helper)
+    e2 /= np.linalg.norm(e2, axis=1, keepdims=True)
+    return np.stack([n, e2, np.cross(n, e2)], axis=2)
+
+
 class Geodesic:
     """A geodesic of bi-invariant SO(3): γ(t) = start · exp((t − t_ref)·hat(rate)).
 
@@ -58,13 +71,46 @@ class Geodesic:
         if not np.isfinite(t_ref):
             raise ValueError(f"Expected `t_ref` to be finite, got {t_ref}")
         self.t_ref = float(t_ref)
-        self.start = start
+        self._start = start
         self._start_quat = start.as_quat()
         self.rate = rate
         self.omega = float(np.linalg.norm(rate))
         # With ω = 0 every direction is parallel; e₁ is as good as any.
         axis = rate if self.omega > 0 else np.array([1.0, 0.0, 0.0])
         self.frame = parallel_frame(axis)
+
+    @classmethod
+    def _many(cls, t_ref: np.ndarray, quat: np.ndarray, rate: np.ndarray) -> list[Geodesic]:
+        """Geodesics (t_ref_b, quat_b, rate_b) of B blocks at once, from finite arrays (B,),
+        (B, 4), (B, 3) (callers' own fits: not validated again).
+
+        One vectorised pass for the rotations and the parallel frames (`parallel_frames`)
+        instead of B constructors (~0.2 ms each, of which the frames' small cross products
+        are most).
+        """
+        rot = Rotation.from_quat(quat)
+        start_quat = rot.as_quat()
+        omega = np.linalg.norm(rate, axis=1)
+        axes = np.where((omega > 0)[:, None], rate, np.array([1.0, 0.0, 0.0]))
+        frames = parallel_frames(axes)
+        out = []
+        for b in range(t_ref.size):
+            g = cls.__new__(cls)
+            g.t_ref = float(t_ref[b])
+            g._start = None  # a Rotation on first use of `start`
+            g._start_quat = start_quat[b]
+            g.rate = rate[b].copy()
+            g.omega = float(omega[b])
+            g.frame = frames[b]
+            out.append(g)
+        return out
+
+    @property
+    def start(self) -> Rotation:
+        """γ(t_ref), a single Rotation."""
+        if self._start is None:
+            self._start = Rotation.from_quat(self._start_quat)
+        return self._start
 
     def __repr__(self) -> str:
         return (

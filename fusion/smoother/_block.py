@@ -900,7 +900,7 @@ def fit_blocks(
             dist[e] = distances(centre, rate, e)
             gated = (dist > OUTLIER_GATE) & keeps_live[blk]
     w_base = np.where(gated, 0.0, w0)
-    geos = [Geodesic(t_ref[b], Rotation.from_quat(centre[b]), rate[b]) for b in range(nb)]
+    geos = Geodesic._many(t_ref, centre, rate)
     frames = np.stack([g.frame for g in geos])  # P per block
     p_quat = Rotation.from_matrix(frames).as_quat()
     omega = np.linalg.norm(rate, axis=1)
@@ -945,10 +945,14 @@ def fit_blocks(
     order = np.array([DIFFERENCE_ORDER.get(k, 0) for k in kind], dtype=np.intp)
     diff = order > 0
     lam = np.array([cfg.lam[k] for k in kind], dtype=float)
-    # Penalty band at λ = 1 (scaled per block by its λ in `solve`).
-    pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
-    if diff.any():
-        pen_band += _difference_band(lay, h, order, compiled)
+    # Penalty band at λ = 1 (scaled per block by its λ in `solve`); the integral penalties'
+    # grams only where a block uses one (with a gyro every block has a difference penalty).
+    if diff.all():
+        pen_band = _difference_band(lay, h, order, compiled)
+    else:
+        pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
+        if diff.any():
+            pen_band += _difference_band(lay, h, order, compiled)
     # Rank of each block's penalty (for the marginal likelihood): the null space of
     # Dᵐ⁻² L per component is {1, t, t²} (jerk) or {1, t} (acceleration) for the along-track
     # component and nearly so across it (a = ω/2 is small), so 3 or 2 per component; Δᵏ

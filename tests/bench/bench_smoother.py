@@ -162,6 +162,8 @@ def throughput(args):
                   f"CPU ({n / w1:.3g} wall, {n / c1 / TARGET:.2f} of target); numpy path "
                   f"{n / c0:.3g} CPU ({n / w0:.3g} wall); compiled/numpy {c0 / c1:.2f}× CPU, "
                   f"{w0 / w1:.2f}× wall")  # fmt: skip
+    if args.stream <= 0:
+        return
     for name, sm, lag in (
         ("blocks alone", setups["blocks alone"], None),
         (f"fixed lag {args.lag:g} s", setups["track-level"], args.lag),
@@ -241,7 +243,7 @@ def memory_rows(args, track_level):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=240.0)
-    ap.add_argument("--stream", type=float, default=120.0)
+    ap.add_argument("--stream", type=float, default=120.0, help="seconds; 0: no streaming rows")
     ap.add_argument("--lag", type=float, default=10.0, help="fixed lag of the streaming rows")
     ap.add_argument("--skip-compile", action="store_true", help="no compile-time table")
     ap.add_argument("--memory", action="store_true", help="batch memory against input size")
