@@ -527,15 +527,34 @@ def _interval_gram(
     l_r r_q is a polynomial in u, so G is a fixed combination of the interval moments
     Σ w uᵖ (one bincount per power instead of 16 products per sample).
     """
-    conv = _product_poly(left.tobytes(), right.tobytes(), left.shape[1], right.shape[1])
-    deg = conv.shape[1] - 1
-    moments = np.empty((n_int, deg + 1))
-    pw = w
-    for p in range(deg + 1):
-        moments[:, p] = np.bincount(gi, pw, minlength=n_int)
-        if p < deg:
-            pw = pw * u
-    return moments @ conv.T
+    return _interval_grams(gi, n_int, u, w, [(left, right)], False)[0]
+
+
+def _interval_grams(
+    gi: np.ndarray,
+    n_int: int,
+    u: np.ndarray,
+    w: np.ndarray,
+    pairs: list[tuple[np.ndarray, np.ndarray]],
+    compiled: bool = True,
+) -> list[np.ndarray]:
+    """`_interval_gram` for several basis pairs of the same entries: the moments Σ w uᵖ are
+    computed once up to the highest degree. `compiled`: in one pass of
+    `kernels.interval_moments` (the same products and sums in the same order as the
+    bincounts: bit-identical)."""
+    convs = [_product_poly(lp.tobytes(), rp.tobytes(), lp.shape[1], rp.shape[1]) for lp, rp in pairs]
+    deg = max(c.shape[1] for c in convs) - 1
+    if compiled:
+        moments = np.zeros((n_int, deg + 1))
+        kernels.interval_moments(gi, u, w, moments)
+    else:
+        moments = np.empty((n_int, deg + 1))
+        pw = w
+        for p in range(deg + 1):
+            moments[:, p] = np.bincount(gi, pw, minlength=n_int)
+            if p < deg:
+                pw = pw * u
+    return [moments[:, : c.shape[1]] @ c.T for c in convs]
 
 
 @functools.lru_cache(maxsize=8)
@@ -980,9 +999,12 @@ def fit_blocks(
             g_meas = frame_coordinates(entry_geodesic(tg, gblk), tg, w_meas)
             g_meas[:, 0] -= omega[gblk]
         hi_ = h[lay.int_blk][:, None]  # d_g carries 1/h; the polynomial grams do not
-        gdd = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _D_POLY, _D_POLY) / hi_**2
-        gbb = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _B_POLY, _B_POLY)
-        gbd = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _B_POLY, _D_POLY) / hi_
+        gdd, gbb, gbd = _interval_grams(
+            gi_g, lay.n_int_total, u_g, wg,
+            [(_D_POLY, _D_POLY), (_B_POLY, _B_POLY), (_B_POLY, _D_POLY)], compiled,
+        )  # fmt: skip
+        gdd = gdd / hi_**2
+        gbd = gbd / hi_
         gbd = gbd.reshape(-1, 4, 4)
         ai = a[lay.int_blk][:, None]
         # comp 2 row r, comp 3 col q: a (b_r d_q − d_r b_q); and its transpose (3 row, 2 col).

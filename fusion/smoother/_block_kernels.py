@@ -33,6 +33,7 @@ __all__ = [
     "gyro_correction",
     "gyro_rhs",
     "gyro_targets",
+    "interval_moments",
     "orientation_bands",
     "orientation_residual",
 ]
@@ -348,3 +349,18 @@ def difference_band(out, n, bandwidth, cstart, n_rows, scale, loc, rr, qq):
                     row = 3 * (j + rr[p]) + c
                     col = 3 * (j + qq[p]) + c
                     out[(bandwidth + row - col) * n + col] += s * loc[p]
+
+
+@njit(cache=True)
+def interval_moments(gi, u, w, out):
+    """out[gi_i, p] += w_i u_iᵖ for p = 0 … out.shape[1] − 1 (`_block._interval_grams`'s
+    bincounts: the power w uᵖ built by the same repeated products, summed in entry order)."""
+    deg = out.shape[1] - 1
+    for i in range(w.size):
+        k = gi[i]
+        pw = w[i]
+        x = u[i]
+        for p in range(deg + 1):
+            out[k, p] += pw
+            if p < deg:
+                pw = pw * x
