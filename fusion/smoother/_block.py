@@ -1109,7 +1109,9 @@ def fit_blocks(
 
     factors: dict = {}  # the last solve's factors (S = 1), for the posterior covariance
 
-    def solve(system: _System, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve(
+        system: _System, lam: np.ndarray, skip: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Coefficients (S, K, 3), biases (S, B, 3) and −2 log marginal likelihoods (S, B)
         up to a λ-independent constant, at per-block weights `lam` (S, B): S trial λ at once.
 
@@ -1129,6 +1131,10 @@ def fit_blocks(
         The S systems are independent copies of the chunk with other λ, so they are stacked
         along the diagonal and factored in one call per part, as the blocks of a chunk are
         (the λ search costs one call instead of S; each copy's arithmetic is its own).
+        `compiled`: the copies are factored one after the other in `kernels.factor_solve`
+        (same matrices; the factors equal LAPACK's to rounding); blocks with ``skip[s, b]``
+        (S, B) are not factored there, their results are garbage (the LAPACK path ignores
+        `skip` and solves them).
         """
         ab_1, ab_23, rhs, rhs_bias = system.band_1, system.band_23, system.rhs, system.rhs_bias
         n_s = lam.shape[0]
@@ -1137,24 +1143,53 @@ def fit_blocks(
         shift = nb * np.arange(n_s)[:, None]
         sb_1 = (blk_1 + shift).ravel()  # stacked block ids of the rows
         sb_23 = (blk_23 + shift).ravel()
-        m_1 = _copies(ab_1, n_s, 1) + _copies(pen_1, n_s, 1) * lam_f[sb_1]
-        m_23 = _copies(ab_23, n_s, 1) + _copies(pen_23, n_s, 1) * lam_f[sb_23]
-        d_1, d_23 = m_1[BANDWIDTH_1], m_23[BANDWIDTH_23]
-        mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / _copies(n_rows, n_s)
-        m_1[BANDWIDTH_1] = d_1 + RIDGE_RELATIVE * mean_diag[sb_1]
-        m_23[BANDWIDTH_23] = d_23 + RIDGE_RELATIVE * mean_diag[sb_23]
-        chol_1 = cholesky_banded(m_1, lower=False, check_finite=False)
-        chol_23 = cholesky_banded(m_23, lower=False, check_finite=False)
-        logdet = 2.0 * (
-            _segsum(np.log(chol_1[BANDWIDTH_1]), sb_1, nbs)
-            + _segsum(np.log(chol_23[BANDWIDTH_23]), sb_23, nbs)
-        )
         r_1, r_23 = _copies(rhs[rows_1], n_s), _copies(rhs[rows_23], n_s)
         x = np.empty((n_s, lay.n_coef_total, 3))
         penalty_term = _copies(pen_rank, n_s) * np.log(lam_f)
+        if compiled:
+            # One copy at a time in `kernels.factor_solve` (no stacked bands; blocks in
+            # `skip` are not factored). The ridge from the diagonals alone.
+            skip = np.zeros(lam.shape, dtype=bool) if skip is None else skip
+            d_1 = ab_1[BANDWIDTH_1] + pen_1[BANDWIDTH_1] * lam[:, blk_1]  # (S, K)
+            d_23 = ab_23[BANDWIDTH_23] + pen_23[BANDWIDTH_23] * lam[:, blk_23]
+            mean_diag = (
+                _segsum(d_1.ravel(), sb_1, nbs) + _segsum(d_23.ravel(), sb_23, nbs)
+            ) / _copies(n_rows, n_s)
+            ridge = (RIDGE_RELATIVE * mean_diag).reshape(n_s, nb)
+            e_1 = rhs[rows_1, None] if border is None else np.column_stack([rhs[rows_1], border_1])
+            e_23 = (
+                rhs[rows_23, None] if border is None else np.column_stack([rhs[rows_23], border_23])
+            )
+            st_1, ld_1, s_1, chol_1 = kernels.factor_solve(ab_1, pen_1, lam, ridge, blk_1, e_1, skip)
+            st_23, ld_23, s_23, chol_23 = kernels.factor_solve(
+                ab_23, pen_23, lam, ridge, blk_23, e_23, skip
+            )
+            if st_1 >= 0 or st_23 >= 0:
+                raise np.linalg.LinAlgError("block system not positive definite")
+            logdet = (ld_1 + ld_23).ravel()
+            s_1 = s_1.reshape(n_s * lay.n_coef_total, -1)
+            s_23 = s_23.reshape(2 * n_s * lay.n_coef_total, -1)
+        else:
+            m_1 = _copies(ab_1, n_s, 1) + _copies(pen_1, n_s, 1) * lam_f[sb_1]
+            m_23 = _copies(ab_23, n_s, 1) + _copies(pen_23, n_s, 1) * lam_f[sb_23]
+            d_1, d_23 = m_1[BANDWIDTH_1], m_23[BANDWIDTH_23]
+            mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / _copies(
+                n_rows, n_s
+            )
+            m_1[BANDWIDTH_1] = d_1 + RIDGE_RELATIVE * mean_diag[sb_1]
+            m_23[BANDWIDTH_23] = d_23 + RIDGE_RELATIVE * mean_diag[sb_23]
+            chol_1 = cholesky_banded(m_1, lower=False, check_finite=False)
+            chol_23 = cholesky_banded(m_23, lower=False, check_finite=False)
+            logdet = 2.0 * (
+                _segsum(np.log(chol_1[BANDWIDTH_1]), sb_1, nbs)
+                + _segsum(np.log(chol_23[BANDWIDTH_23]), sb_23, nbs)
+            )
         if border is None:
-            x_1 = cho_solve_banded((chol_1, False), r_1, check_finite=False)
-            x_23 = cho_solve_banded((chol_23, False), r_23, check_finite=False)
+            if compiled:
+                x_1, x_23 = s_1[:, 0], s_23[:, 0]
+            else:
+                x_1 = cho_solve_banded((chol_1, False), r_1, check_finite=False)
+                x_23 = cho_solve_banded((chol_23, False), r_23, check_finite=False)
             fit = _segsum(r_1 * x_1, sb_1, nbs) + _segsum(r_23 * x_23, sb_23, nbs)
             nll = logdet - fit - penalty_term
             x[:, :, 0], x[:, :, 1:] = x_1.reshape(n_s, -1), x_23.reshape(n_s, -1, 2)
@@ -1163,8 +1198,11 @@ def fit_blocks(
             return x, np.zeros((n_s, nb, 3)), nll.reshape(n_s, nb)
         # The border's other entries are 0 (z₁ rows × bias 1, 2 and z₂, z₃ rows × bias 0).
         e_1, e_23 = _copies(border_1, n_s), _copies(border_23, n_s)
-        s_1 = cho_solve_banded((chol_1, False), np.column_stack([r_1, e_1]), check_finite=False)
-        s_23 = cho_solve_banded((chol_23, False), np.column_stack([r_23, e_23]), check_finite=False)
+        if not compiled:
+            s_1 = cho_solve_banded((chol_1, False), np.column_stack([r_1, e_1]), check_finite=False)
+            s_23 = cho_solve_banded(
+                (chol_23, False), np.column_stack([r_23, e_23]), check_finite=False
+            )
         x0_1, ainv_1 = s_1[:, 0], s_1[:, 1]
         x0_23, ainv_23 = s_23[:, 0], s_23[:, 1:]
         schur = _copies(d_bias, n_s).copy()  # updated in place

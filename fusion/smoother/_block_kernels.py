@@ -27,6 +27,7 @@ __all__ = [
     "chart_coordinates",
     "chart_residual",
     "difference_band",
+    "factor_solve",
     "first_minimum",
     "geodesic_distance",
     "geodesic_passes",
@@ -364,3 +365,107 @@ def interval_moments(gi, u, w, out):
             out[k, p] += pw
             if p < deg:
                 pw = pw * x
+
+
+@njit(cache=True)
+def factor_solve(data, pen, lam, ridge, blk, rhs, skip):
+    """Banded Cholesky, log-determinants and solves of S stacked copies of a chunk's system.
+
+    Copy s of the symmetric band (upper storage (p + 1, n), ``[p + i − j, j] = A[i, j]``) is
+    A_s = data + λ_{s,b} pen (b = `blk` of the column) plus `ridge` (S, B) on the diagonal —
+    `_block.fit_blocks`'s stacked matrices, one copy at a time in one work array instead of
+    S copies side by side, rounded as numpy rounds them (this function has no fused
+    multiply-adds). Each copy is then factored A_s = UᵀU and the rhs (n, m) solved by
+    `_factor_solve_copy`, bit-identical to LAPACK. Blocks with ``skip[s, b]`` are left out
+    (their results are unused).
+
+    Returns the status (the first column whose pivot is not positive, or −1), log|A_s| per
+    block (S, B; 2 Σ log U_jj), the solutions (S, n, m) and the last copy's factor U in the
+    same upper storage (p + 1, n).
+    """
+    p = data.shape[0] - 1
+    n = data.shape[1]
+    n_s = lam.shape[0]
+    logdet = np.zeros((n_s, lam.shape[1]))
+    x = np.zeros((n_s, n, rhs.shape[1]))
+    u = np.zeros((p + 1, n))
+    status = -1
+    for s in range(n_s):
+        for j in range(n):
+            b = blk[j]
+            if skip[s, b]:
+                continue
+            lj = lam[s, b]
+            for d in range(p + 1):
+                u[d, j] = data[d, j] + pen[d, j] * lj
+            u[p, j] = u[p, j] + ridge[s, b]
+        st = _factor_solve_copy(u, blk, skip[s], rhs, logdet[s], x[s])
+        if status < 0:
+            status = st
+    return status, logdet, x, u
+
+
+@njit(cache=True, fastmath={"contract"})
+def _factor_solve_copy(u, blk, skip, rhs, logdet, x):
+    """Factor the band u (p + 1, n) in place, U of A = UᵀU, add 2 log U_jj to `logdet` (B,)
+    per block and solve x (n, m) = A⁻¹ rhs, with LAPACK's own algorithms, operation for
+    operation: ``dpbtf2`` (the unblocked right-looking factorisation ``dpbtrf`` runs at
+    these bandwidths: pivot square root, row scaled by its reciprocal, rank-1 update of the
+    trailing band) and ``dpbtrs`` (``dtbsv``: a dot product per row forward, an axpy per
+    column back, divisions by the pivots). With ``contract`` (fused multiply-adds, as
+    OpenBLAS's kernels use) the factors and solutions are bit-identical to
+    `scipy.linalg.cholesky_banded` / `cho_solve_banded` (tested) — which matters: the pop
+    penalty's systems are so ill-conditioned that a left-looking order moves the
+    coefficients by 1e-7 relative. The blocks' systems decouple and entries coupling blocks
+    are zero, so each block's numbers do not depend on its neighbours. Columns of blocks in
+    `skip` are left alone. Returns the first column with a non-positive pivot, or −1.
+    """
+    p = u.shape[0] - 1
+    n = u.shape[1]
+    status = -1
+    for j in range(n):
+        b = blk[j]
+        if skip[b]:
+            continue
+        ajj = u[p, j]
+        if not ajj > 0.0:
+            if status < 0:
+                status = j
+            ajj = math.nan
+        ajj = math.sqrt(ajj)
+        u[p, j] = ajj
+        logdet[b] += 2.0 * math.log(ajj)
+        kn = min(p, n - 1 - j)
+        r = 1.0 / ajj
+        for c in range(1, kn + 1):
+            u[p - c, j + c] *= r  # U[j, j + c]
+        for c in range(1, kn + 1):
+            temp = -u[p - c, j + c]
+            if temp != 0.0:
+                for q in range(1, c + 1):  # A[j + q, j + c] −= U[j, j + q] U[j, j + c]
+                    u[p + q - c, j + c] = u[p + q - c, j + c] + u[p - q, j + q] * temp
+    for c in range(rhs.shape[1]):
+        for j in range(n):
+            if not skip[blk[j]]:
+                x[j, c] = rhs[j, c]
+        for i in range(n):  # Uᵀ y = r: a dot product per row
+            if skip[blk[i]]:
+                continue
+            ln = min(i, p)
+            if ln > 0:
+                dot = 0.0
+                for t in range(ln):
+                    k = i - ln + t
+                    dot = dot + u[p + k - i, i] * x[k, c]
+                x[i, c] -= dot
+            x[i, c] /= u[p, i]
+        for i in range(n - 1, -1, -1):  # U x = y: an axpy per column
+            if skip[blk[i]]:
+                continue
+            x[i, c] /= u[p, i]
+            ln = min(i, p)
+            t0 = -x[i, c]
+            for t in range(ln):
+                k = i - ln + t
+                x[k, c] = x[k, c] + t0 * u[p + k - i, i]
+    return status
