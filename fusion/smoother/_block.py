@@ -1234,14 +1234,45 @@ def fit_blocks(
     def select(system: _System, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """λ of blocks `sel` (bool, B): the evidence maximiser on a log grid around the
         settings' λ, refined by a parabola through the best grid point and its neighbours,
-        times `LAMBDA_DERIVATIVE_FACTOR`; other blocks keep `lam`."""
+        times `LAMBDA_DERIVATIVE_FACTOR`; other blocks keep `lam`.
+
+        The grid is searched in stages: every other point first, then the
+        best one's neighbours, the side of its better neighbour first, the other side only
+        where the first is no better. For an evidence unimodal in log λ this finds the
+        grid's minimum and the parabola's three points, as the full grid does, with 6–7
+        of its 9 solves (the unused ones are skipped in the compiled path).
+        """
         steps = np.arange(-LAMBDA_GRID_HALF, LAMBDA_GRID_HALF + 1) * LAMBDA_GRID_STEP
-        nll = solve(system, lam_prior * 10.0 ** steps[:, None])[2]  # (S, B)
-        k = np.clip(np.argmin(nll, axis=0), 1, steps.size - 2)
+        n_grid = steps.size
+        grid = lam_prior * 10.0 ** steps[:, None]  # (G, B)
         cols = np.arange(nb)
+        nll = np.full((n_grid, nb), np.inf)
+        even = np.arange(0, n_grid, 2)
+        nll[even] = solve(system, grid[even], np.broadcast_to(~sel, (even.size, nb)))[2]
+        e = even[np.argmin(nll[even], axis=0)]  # best of the coarse grid (G, B) → (B,)
+        left = np.where(e >= 2, nll[np.maximum(e - 2, 0), cols], np.inf)
+        right = np.where(e + 2 < n_grid, nll[np.minimum(e + 2, n_grid - 1), cols], np.inf)
+        side = np.where(right < left, 1, -1)
+        side = np.where(e + side < 0, 1, np.where(e + side >= n_grid, -1, side))
+        best_k = e.copy()
+        for stage in range(2):
+            # stage 0: the better side; stage 1: the other side where that was no better
+            k = e + side if stage == 0 else e - side
+            need = sel & (k >= 0) & (k < n_grid)
+            if stage == 1:
+                need &= best_k == e
+            if not need.any():
+                continue
+            kc = np.clip(k, 0, n_grid - 1)
+            val = solve(system, grid[kc, cols][None], ~need[None])[2][0]
+            nll[kc[need], cols[need]] = val[need]
+            better = need & (val < nll[e, cols])
+            best_k = np.where(better, kc, best_k)
+        k = np.clip(best_k, 1, n_grid - 2)
         f0, f1, f2 = nll[k - 1, cols], nll[k, cols], nll[k + 1, cols]
         curv = f0 - 2 * f1 + f2
-        shift = np.where(curv > 0, 0.5 * (f0 - f2) / np.where(curv > 0, curv, 1.0), 0.0)
+        with np.errstate(invalid="ignore"):  # blocks outside `sel` (inf) are not used
+            shift = np.where(curv > 0, 0.5 * (f0 - f2) / np.where(curv > 0, curv, 1.0), 0.0)
         best = steps[k] + np.clip(shift, -1.0, 1.0) * LAMBDA_GRID_STEP
         return np.where(sel, lam_prior * 10.0**best * LAMBDA_DERIVATIVE_FACTOR, lam)
 
