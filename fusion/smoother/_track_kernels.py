@@ -13,6 +13,10 @@ from numba import njit
 #: < 5e-12): most increments and residuals are that small and sin/cos/atan cost 5× more.
 SERIES_ANGLE = 0.05
 
+#: Reciprocals of the series' denominators (multiplications instead of divisions).
+_INV_3, _INV_5, _INV_7 = 1.0 / 3.0, 1.0 / 5.0, 1.0 / 7.0
+_INV_48, _INV_384, _INV_3840 = 1.0 / 48.0, 1.0 / 384.0, 1.0 / 3840.0
+
 __all__ = [
     "accumulate",
     "assemble_intervals",
@@ -226,9 +230,10 @@ def _qe(vx, vy, vz):
     """Quaternion of the rotation vector v."""
     a2 = vx * vx + vy * vy + vz * vz
     if a2 < SERIES_ANGLE**2:
-        # sin(a/2)/a and cos(a/2) to a⁴; the next terms are < 4e-13 at SERIES_ANGLE
-        k = 0.5 - a2 / 48.0 + a2 * a2 / 3840.0
-        c = 1.0 - a2 / 8.0 + a2 * a2 / 384.0
+        # sin(a/2)/a and cos(a/2) to a⁴; the next terms are < 4e-13 at SERIES_ANGLE. Horner
+        # with reciprocal constants: no division (a division costs ~10 multiplications)
+        k = 0.5 + a2 * (-_INV_48 + a2 * _INV_3840)
+        c = 1.0 + a2 * (-0.125 + a2 * _INV_384)
     else:
         a = np.sqrt(a2)
         k = np.sin(0.5 * a) / a
@@ -243,9 +248,11 @@ def _ql(x, y, z, w):
         x, y, z, w = -x, -y, -z, -w
     s2 = x * x + y * y + z * z
     if s2 < (SERIES_ANGLE * w) ** 2:
-        # 2 atan(u)/s with u = s/w: (2/w)(1 − u²/3 + u⁴/5 − u⁶/7); next term u⁸/9 < 5e-12
-        u2 = s2 / (w * w)
-        r = (2.0 / w) * (1.0 - u2 / 3.0 + u2 * u2 / 5.0 - u2 * u2 * u2 / 7.0)
+        # 2 atan(u)/s with u = s/w: (2/w)(1 − u²/3 + u⁴/5 − u⁶/7); next term u⁸/9 < 5e-12.
+        # One division (1/w), the rest Horner with reciprocal constants.
+        iw = 1.0 / w
+        u2 = s2 * (iw * iw)
+        r = (2.0 * iw) * (1.0 + u2 * (-_INV_3 + u2 * (_INV_5 - u2 * _INV_7)))
     else:
         s = np.sqrt(s2)
         r = 2.0 * np.arctan2(s, w) / s
