@@ -1377,7 +1377,18 @@ def fit_blocks(
         # factors of the last solve are the other blocks'. One more solve gives every block
         # its own (same coefficients; only the factors are kept).
         solve(system, lam[None])
-    knot_cov = _knot_covariance(factors, lay, n_int, h)
+    if compiled:  # the covariance and its Jacobian per knot in one kernel
+        schur = factors.get("schur")
+        with_schur = schur is not None
+        knot_sigma = kernels.knot_sigma(
+            selected_inverse(factors["chol_1"]), selected_inverse(factors["chol_23"]),
+            n_int, lay.cstart, h, start, t_ref, omega, frames, coef, with_schur,
+            schur if with_schur else np.zeros((nb, 3, 3)),
+            factors["ainv_1"] if with_schur else np.zeros(1),
+            factors["ainv_23"] if with_schur else np.zeros((1, 2)),
+        )  # fmt: skip
+    else:
+        knot_cov = _knot_covariance(factors, lay, n_int, h)
     resid = orientation_residual(coef)
     outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
     # µ over the samples kept as data: a flagged outlier says nothing about the geodesic.
@@ -1418,8 +1429,6 @@ def fit_blocks(
     # motion): its σ is at least the RMS angle of its residuals (a per-sample quality flag).
     n_flag = np.bincount(blk, outlier, minlength=nb)
     angle2 = np.bincount(blk, (resid * sigma) ** 2, minlength=nb)
-    if compiled:
-        knot_sigma = _knot_sigma_chunk(coef, lay, start, h, knot_cov, frames, t_ref, omega)
     for b, fit in enumerate(fits):
         k0 = lay.cstart[b] - 2 * b  # the chunk's knot arrays hold K_b + 1 entries per block
         if compiled:

@@ -35,6 +35,7 @@ __all__ = [
     "gyro_rhs",
     "gyro_targets",
     "interval_moments",
+    "knot_sigma",
     "orientation_bands",
     "orientation_residual",
 ]
@@ -469,3 +470,209 @@ def _factor_solve_copy(u, blk, skip, rhs, logdet, x):
                 k = i - ln + t
                 x[k, c] = x[k, c] + t0 * u[p + k - i, i]
     return status
+
+
+@njit(cache=True, inline="always")
+def _band_entry(z, p, i, j):
+    """Z[i, j] of a symmetric matrix in upper band storage (p + 1, n), |i − j| ≤ p."""
+    if i <= j:
+        return z[p + i - j, j]
+    return z[p + j - i, i]
+
+
+@njit(cache=True)
+def knot_sigma(
+    z1, z23, n_int, cstart, h, start, t_ref, omega, frames, coef,
+    with_schur, schur, ainv_1, ainv_23,
+):  # fmt: skip
+    """Posterior 1σ of the attitude (3) and ω (3) at every knot of the chunk, (Σ (K_b + 1), 6):
+    `_block._knot_covariance` and `_block._knot_sigma_chunk` fused per knot.
+
+    The covariance of (z, z′) at knot m of block b from the selected inverses `z1` (of z₁,
+    upper band (BANDWIDTH_1 + 1, K)) and `z23` (of (z₂, z₃) interleaved), plus the bias's
+    Schur term when `with_schur` (schur (B, 3, 3), A⁻¹E columns `ainv_1` (K,), `ainv_23`
+    (2K, 2)); carried to the attitude and ω by the closed-form Jacobian of
+    `_block._frame_jacobian` in the block's parallel frame, turned by diag(P, P).
+    """
+    p1 = z1.shape[0] - 1
+    p23 = z23.shape[0] - 1
+    nb = n_int.size
+    total = 0
+    for b in range(nb):
+        total += n_int[b] + 1
+    out = np.empty((total, 6))
+    bv = np.empty(4)
+    dv = np.empty(4)
+    c0 = np.empty((4, 4))
+    c23 = np.empty((8, 8))
+    rows = np.empty(8, dtype=np.int64)
+    cov = np.zeros((6, 6))
+    jac = np.zeros((6, 6))
+    r1 = np.zeros((3, 3))
+    m3 = np.empty((3, 3))
+    mr = np.empty((3, 3))
+    dvm = np.empty((3, 3))
+    jl = np.empty((3, 3))
+    i23 = (1, 2, 4, 5)
+    row = 0
+    for b in range(nb):
+        hb = h[b]
+        om = omega[b]
+        a = 0.5 * om
+        if with_schur:
+            s00 = schur[b, 0, 0]
+            det = schur[b, 1, 1] * schur[b, 2, 2] - schur[b, 1, 2] * schur[b, 2, 1]
+            si00 = schur[b, 2, 2] / det
+            si01 = -schur[b, 1, 2] / det
+            si10 = -schur[b, 2, 1] / det
+            si11 = schur[b, 1, 1] / det
+        for m in range(n_int[b] + 1):
+            j = min(m, n_int[b] - 1)
+            x = float(m - j)
+            x2 = x * x
+            x3 = x2 * x
+            w = 1.0 - x
+            bv[0] = w * w * w / 6
+            bv[1] = (3 * x3 - 6 * x2 + 4) / 6
+            bv[2] = (-3 * x3 + 3 * x2 + 3 * x + 1) / 6
+            bv[3] = x3 / 6
+            dv[0] = -w * w / 2 / hb
+            dv[1] = (3 * x2 - 4 * x) / 2 / hb
+            dv[2] = (-3 * x2 + 2 * x + 1) / 2 / hb
+            dv[3] = x2 / 2 / hb
+            g = cstart[b] + j
+            for r in range(4):
+                for q in range(4):
+                    c0[r, q] = _band_entry(z1, p1, g + r, g + q)
+                rows[2 * r] = 2 * (g + r)
+                rows[2 * r + 1] = 2 * (g + r) + 1
+            for r in range(8):
+                for q in range(8):
+                    c23[r, q] = _band_entry(z23, p23, rows[r], rows[q])
+            if with_schur:
+                for r in range(4):
+                    for q in range(4):
+                        c0[r, q] += ainv_1[g + r] * ainv_1[g + q] / s00
+                for r in range(8):
+                    e0, e1 = ainv_23[rows[r], 0], ainv_23[rows[r], 1]
+                    f0 = e0 * si00 + e1 * si10
+                    f1 = e0 * si01 + e1 * si11
+                    for q in range(8):
+                        c23[r, q] += f0 * ainv_23[rows[q], 0] + f1 * ainv_23[rows[q], 1]
+            # covariance of (z₁, z₂, z₃, z₁′, z₂′, z₃′)
+            yzz = yzd = ydd = 0.0
+            for r in range(4):
+                for q in range(4):
+                    c = c0[r, q]
+                    yzz += bv[r] * c * bv[q]
+                    yzd += bv[r] * c * dv[q]
+                    ydd += dv[r] * c * dv[q]
+            cov[0, 0], cov[0, 3], cov[3, 0], cov[3, 3] = yzz, yzd, yzd, ydd
+            for ca in range(2):
+                for cb in range(2):
+                    szz = szd = sdz = sdd = 0.0
+                    for r in range(4):
+                        for q in range(4):
+                            c = c23[2 * r + ca, 2 * q + cb]
+                            szz += bv[r] * c * bv[q]
+                            szd += bv[r] * c * dv[q]
+                            sdz += dv[r] * c * bv[q]
+                            sdd += dv[r] * c * dv[q]
+                    cov[i23[ca], i23[cb]] = szz
+                    cov[i23[ca], i23[2 + cb]] = szd
+                    cov[i23[2 + ca], i23[cb]] = sdz
+                    cov[i23[2 + ca], i23[2 + cb]] = sdd
+            # z, z′ at the knot
+            z = np.zeros(3)
+            zd = np.zeros(3)
+            for r in range(4):
+                for c in range(3):
+                    z[c] += bv[r] * coef[g + r, c]
+                    zd[c] += dv[r] * coef[g + r, c]
+            t = start[b] + hb * m
+            th = 0.5 * om * (t - t_ref[b])
+            cs, sn = math.cos(th), math.sin(th)
+            r1[0, 0] = 1.0
+            r1[1, 1], r1[1, 2], r1[2, 1], r1[2, 2] = cs, sn, -sn, cs
+            zw0 = zd[0]
+            zw1 = zd[1] + a * z[2]
+            zw2 = zd[2] - a * z[1]
+            v0 = z[0]
+            v1 = cs * z[1] + sn * z[2]
+            v2 = -sn * z[1] + cs * z[2]
+            w0 = zw0
+            w1 = cs * zw1 + sn * zw2
+            w2 = -sn * zw1 + cs * zw2
+            nn = 1.0 + 0.25 * (v0 * v0 + v1 * v1 + v2 * v2)
+            # m = (I − ½ hat v)/n
+            m3[0, 0], m3[0, 1], m3[0, 2] = 1.0 / nn, 0.5 * v2 / nn, -0.5 * v1 / nn
+            m3[1, 0], m3[1, 1], m3[1, 2] = -0.5 * v2 / nn, 1.0 / nn, 0.5 * v0 / nn
+            m3[2, 0], m3[2, 1], m3[2, 2] = 0.5 * v1 / nn, -0.5 * v0 / nn, 1.0 / nn
+            for r in range(3):
+                for q in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += m3[r, k] * r1[k, q]
+                    mr[r, q] = acc
+            # carried = rate + (−v × rate + ½ v × (v × rate))/n, rate = (ω, 0, 0)
+            vr0, vr1, vr2 = 0.0, v2 * om, -v1 * om
+            x0 = v1 * vr2 - v2 * vr1
+            x1 = v2 * vr0 - v0 * vr2
+            x2_ = v0 * vr1 - v1 * vr0
+            k0 = om + (-vr0 + 0.5 * x0) / nn
+            k1 = (-vr1 + 0.5 * x1) / nn
+            k2 = (-vr2 + 0.5 * x2_) / nn
+            # u = v1 − ½ v × v1
+            u0 = w0 - 0.5 * (v1 * w2 - v2 * w1)
+            u1 = w1 - 0.5 * (v2 * w0 - v0 * w2)
+            u2 = w2 - 0.5 * (v0 * w1 - v1 * w0)
+            # dv = hat(carried) m + ½ hat(v′)/n − u vᵀ/(2n²)
+            for q in range(3):
+                dvm[0, q] = -k2 * m3[1, q] + k1 * m3[2, q]
+                dvm[1, q] = k2 * m3[0, q] - k0 * m3[2, q]
+                dvm[2, q] = -k1 * m3[0, q] + k0 * m3[1, q]
+            hn = 0.5 / nn
+            dvm[0, 1] -= hn * w2
+            dvm[0, 2] += hn * w1
+            dvm[1, 0] += hn * w2
+            dvm[1, 2] -= hn * w0
+            dvm[2, 0] -= hn * w1
+            dvm[2, 1] += hn * w0
+            u2n = 1.0 / (2.0 * nn * nn)
+            vv = (v0, v1, v2)
+            uu = (u0, u1, u2)
+            for r in range(3):
+                for q in range(3):
+                    dvm[r, q] -= uu[r] * vv[q] * u2n
+            # lower-left block: dv r1 − a (mr hat(e₁)); hat(e₁) columns: (0, e₃, −e₂)
+            for r in range(3):
+                for q in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += dvm[r, k] * r1[k, q]
+                    jl[r, q] = acc
+                jl[r, 1] -= a * mr[r, 2]
+                jl[r, 2] += a * mr[r, 1]
+            # J = diag(P, P) [[mr, 0], [jl, mr]]
+            pb = frames[b]
+            for r in range(3):
+                for q in range(3):
+                    s_mr = 0.0
+                    s_jl = 0.0
+                    for k in range(3):
+                        s_mr += pb[r, k] * mr[k, q]
+                        s_jl += pb[r, k] * jl[k, q]
+                    jac[r, q] = s_mr
+                    jac[r, 3 + q] = 0.0
+                    jac[3 + r, q] = s_jl
+                    jac[3 + r, 3 + q] = s_mr
+            for r in range(6):
+                var = 0.0
+                for k in range(6):
+                    acc = 0.0
+                    for q in range(6):
+                        acc += cov[k, q] * jac[r, q]
+                    var += jac[r, k] * acc
+                out[row, r] = math.sqrt(max(var, 0.0))
+            row += 1
+    return out
