@@ -542,7 +542,7 @@ def _interval_grams(
     computed once up to the highest degree. `compiled`: in one pass of
     `kernels.interval_moments` (the same products and sums in the same order as the
     bincounts: bit-identical)."""
-    convs = [_product_poly(lp.tobytes(), rp.tobytes(), lp.shape[1], rp.shape[1]) for lp, rp in pairs]
+    convs = [_product_poly(a.tobytes(), b.tobytes(), a.shape[1], b.shape[1]) for a, b in pairs]
     deg = max(c.shape[1] for c in convs) - 1
     if compiled:
         moments = np.zeros((n_int, deg + 1))
@@ -1160,7 +1160,9 @@ def fit_blocks(
             e_23 = (
                 rhs[rows_23, None] if border is None else np.column_stack([rhs[rows_23], border_23])
             )
-            st_1, ld_1, s_1, chol_1 = kernels.factor_solve(ab_1, pen_1, lam, ridge, blk_1, e_1, skip)
+            st_1, ld_1, s_1, chol_1 = kernels.factor_solve(
+                ab_1, pen_1, lam, ridge, blk_1, e_1, skip
+            )
             st_23, ld_23, s_23, chol_23 = kernels.factor_solve(
                 ab_23, pen_23, lam, ridge, blk_23, e_23, skip
             )
@@ -1173,9 +1175,7 @@ def fit_blocks(
             m_1 = _copies(ab_1, n_s, 1) + _copies(pen_1, n_s, 1) * lam_f[sb_1]
             m_23 = _copies(ab_23, n_s, 1) + _copies(pen_23, n_s, 1) * lam_f[sb_23]
             d_1, d_23 = m_1[BANDWIDTH_1], m_23[BANDWIDTH_23]
-            mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / _copies(
-                n_rows, n_s
-            )
+            mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / _copies(n_rows, n_s)
             m_1[BANDWIDTH_1] = d_1 + RIDGE_RELATIVE * mean_diag[sb_1]
             m_23[BANDWIDTH_23] = d_23 + RIDGE_RELATIVE * mean_diag[sb_23]
             chol_1 = cholesky_banded(m_1, lower=False, check_finite=False)
