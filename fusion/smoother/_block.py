@@ -851,6 +851,42 @@ def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.n
     return [np.einsum("mr,mrc->mc", b, c) for b in bases]
 
 
+def _grid_search(evaluate, n_grid: int, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-block minimum of a function on a grid of `n_grid` points, in stages.
+
+    `evaluate(k, skip)` returns the values (S, B) at grid indices k (S, B) (blocks with
+    ``skip`` may return anything); only blocks `sel` (B,) are searched. Every other point
+    first (one call), then the best one's neighbour on the side of its better even
+    neighbour, and the other neighbour only where that one was no better (≤ 2 calls of one
+    row). For values unimodal along the grid this finds the grid's minimum, and the values
+    at its neighbours are then known (the full grid's parabola refinement needs them), with
+    ⌈n/2⌉ + 1…2 evaluations instead of n (6–7 of 9).
+
+    Returns the index of the minimum (B,) and the values (n_grid, B), inf where not
+    evaluated.
+    """
+    nb = sel.size
+    cols = np.arange(nb)
+    nll = np.full((n_grid, nb), np.inf)
+    even = np.arange(0, n_grid, 2)
+    nll[even] = evaluate(np.repeat(even[:, None], nb, axis=1), np.tile(~sel, (even.size, 1)))
+    e = even[np.argmin(nll[even], axis=0)]
+    left = np.where(e >= 2, nll[np.maximum(e - 2, 0), cols], np.inf)
+    right = np.where(e + 2 < n_grid, nll[np.minimum(e + 2, n_grid - 1), cols], np.inf)
+    side = np.where(right < left, 1, -1)
+    side = np.where(e + side < 0, 1, np.where(e + side >= n_grid, -1, side))
+    best_k = e.copy()
+    for k in (e + side, e - side):  # the better side; then the other where no better
+        need = sel & (k >= 0) & (k < n_grid) & (best_k == e)
+        if not need.any():
+            continue
+        kc = np.clip(k, 0, n_grid - 1)
+        val = evaluate(kc[None], ~need[None])[0]
+        nll[kc[need], cols[need]] = val[need]
+        best_k = np.where(need & (val < nll[e, cols]), kc, best_k)
+    return best_k, nll
+
+
 def fit_blocks(
     buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings, compiled: bool = True
 ) -> list[BlockFit]:
@@ -1233,42 +1269,18 @@ def fit_blocks(
 
     def select(system: _System, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """λ of blocks `sel` (bool, B): the evidence maximiser on a log grid around the
-        settings' λ, refined by a parabola through the best grid point and its neighbours,
-        times `LAMBDA_DERIVATIVE_FACTOR`; other blocks keep `lam`.
-
-        The grid is searched in stages: every other point first, then the
-        best one's neighbours, the side of its better neighbour first, the other side only
-        where the first is no better. For an evidence unimodal in log λ this finds the
-        grid's minimum and the parabola's three points, as the full grid does, with 6–7
-        of its 9 solves (the unused ones are skipped in the compiled path).
-        """
+        settings' λ (`_grid_search`: 6–7 of its 9 solves), refined by a parabola through the
+        best grid point and its neighbours, times `LAMBDA_DERIVATIVE_FACTOR`; other blocks
+        keep `lam`."""
         steps = np.arange(-LAMBDA_GRID_HALF, LAMBDA_GRID_HALF + 1) * LAMBDA_GRID_STEP
-        n_grid = steps.size
         grid = lam_prior * 10.0 ** steps[:, None]  # (G, B)
         cols = np.arange(nb)
-        nll = np.full((n_grid, nb), np.inf)
-        even = np.arange(0, n_grid, 2)
-        nll[even] = solve(system, grid[even], np.broadcast_to(~sel, (even.size, nb)))[2]
-        e = even[np.argmin(nll[even], axis=0)]  # best of the coarse grid (G, B) → (B,)
-        left = np.where(e >= 2, nll[np.maximum(e - 2, 0), cols], np.inf)
-        right = np.where(e + 2 < n_grid, nll[np.minimum(e + 2, n_grid - 1), cols], np.inf)
-        side = np.where(right < left, 1, -1)
-        side = np.where(e + side < 0, 1, np.where(e + side >= n_grid, -1, side))
-        best_k = e.copy()
-        for stage in range(2):
-            # stage 0: the better side; stage 1: the other side where that was no better
-            k = e + side if stage == 0 else e - side
-            need = sel & (k >= 0) & (k < n_grid)
-            if stage == 1:
-                need &= best_k == e
-            if not need.any():
-                continue
-            kc = np.clip(k, 0, n_grid - 1)
-            val = solve(system, grid[kc, cols][None], ~need[None])[2][0]
-            nll[kc[need], cols[need]] = val[need]
-            better = need & (val < nll[e, cols])
-            best_k = np.where(better, kc, best_k)
-        k = np.clip(best_k, 1, n_grid - 2)
+
+        def evaluate(k: np.ndarray, skip: np.ndarray) -> np.ndarray:
+            return solve(system, grid[k, cols], skip)[2]
+
+        best_k, nll = _grid_search(evaluate, steps.size, sel)
+        k = np.clip(best_k, 1, steps.size - 2)
         f0, f1, f2 = nll[k - 1, cols], nll[k, cols], nll[k + 1, cols]
         curv = f0 - 2 * f1 + f2
         with np.errstate(invalid="ignore"):  # blocks outside `sel` (inf) are not used

@@ -1,0 +1,233 @@
+"""The block solve's factorisation, λ search and posterior kernels against their oracles.
+
+`tests/test_block_kernels.py` checks whole chunks (compiled against numpy path); this file
+checks the pieces on their own, where the oracle is exact or a textbook routine:
+
+- `_block_kernels.factor_solve` against `scipy.linalg.cholesky_banded` / `cho_solve_banded`
+  on stacked copies of block-diagonal band matrices. The kernel runs LAPACK's own algorithms
+  (dpbtf2, dpbtrs) operation for operation; on this machine its results are bit-identical
+  (OpenBLAS with fused multiply-adds), but whether the BLAS fuses is the BLAS's choice, so the
+  test allows rounding: `FACTOR_RTOL` = 1e-13 relative on matrices of condition ≲ 1e2 (a few
+  hundred operations per entry at 1.1e-16 each, amplified by the condition). Skipping blocks,
+  and which other blocks share the chunk, must not change a block's numbers at all (the
+  entries coupling blocks are zero): asserted bit for bit.
+- `_block._grid_search` (the staged λ search) against the full grid on unimodal sequences:
+  the same minimum, the neighbours' values known, 6–7 evaluations of 9.
+- `_block_kernels.knot_sigma` against `_block._knot_covariance` + `_block._knot_sigma_chunk`
+  (the same closed forms in numpy): `SIGMA_RTOL` = 1e-12 relative (a few hundred products
+  per σ, each rounded at 1.1e-16).
+- `Geodesic._many` against the per-block constructor, `_interval_grams` compiled against
+  its bincounts (bit-identical: the same products summed in the same order).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import cho_solve_banded, cholesky_banded
+from scipy.spatial.transform import Rotation
+
+from fusion import Geodesic
+from fusion.smoother import _block_kernels as kernels
+from fusion.smoother._block import (
+    _B_POLY,
+    _D_POLY,
+    BANDWIDTH_1,
+    BANDWIDTH_23,
+    _grid_search,
+    _interval_grams,
+    _knot_covariance,
+    _knot_sigma_chunk,
+    _Layout,
+)
+from fusion.smoother._posterior import selected_inverse
+
+FACTOR_RTOL = 1e-13  # see the module docstring
+SIGMA_RTOL = 1e-12
+
+
+def band_system(rng, p, sizes, scale=1.0):
+    """Block-diagonal SPD band (p + 1, n) in upper storage (diagonally dominant: condition
+    ≲ 1e2), blocks of `sizes` columns, and the block id of each column."""
+    n = int(sum(sizes))
+    blk = np.repeat(np.arange(len(sizes)), sizes)
+    ab = np.zeros((p + 1, n))
+    for d in range(1, p + 1):  # A[j − d, j], zero where j − d is in another block
+        j = np.arange(d, n)
+        same = blk[j - d] == blk[j]
+        ab[p - d, d:] = np.where(same, rng.uniform(-1, 1, j.size), 0.0) * scale
+    ab[p] = (2.0 * p + 1.0 + rng.uniform(0, 1, n)) * scale
+    return ab, blk
+
+
+def dense(ab):
+    p, n = ab.shape[0] - 1, ab.shape[1]
+    a = np.zeros((n, n))
+    for d in range(p + 1):
+        j = np.arange(p - d, n)
+        a[j - (p - d), j] = ab[d, p - d :]
+    return np.triu(a) + np.triu(a, 1).T
+
+
+@pytest.mark.parametrize("p", [BANDWIDTH_1, BANDWIDTH_23])
+def test_factor_solve_equals_lapack_per_copy(p):
+    rng = np.random.default_rng(p)
+    sizes = [40, 55, 31]
+    data, blk = band_system(rng, p, sizes)
+    pen, _ = band_system(rng, p, sizes, scale=0.3)
+    lam = rng.uniform(0.1, 3.0, (4, len(sizes)))
+    ridge = rng.uniform(0.0, 1e-3, lam.shape)
+    rhs = rng.normal(size=(data.shape[1], 3))
+    skip = np.zeros(lam.shape, dtype=bool)
+    status, logdet, x, u = kernels.factor_solve(data, pen, lam, ridge, blk, rhs, skip)
+    assert status == -1
+    for s in range(lam.shape[0]):
+        a = data + pen * lam[s, blk]
+        a[p] = a[p] + ridge[s, blk]
+        chol = cholesky_banded(a, lower=False, check_finite=False)
+        ref = cho_solve_banded((chol, False), rhs, check_finite=False)
+        np.testing.assert_allclose(x[s], ref, rtol=0, atol=FACTOR_RTOL * np.abs(ref).max())
+        if s == lam.shape[0] - 1:
+            np.testing.assert_allclose(u, chol, rtol=0, atol=FACTOR_RTOL * np.abs(chol).max())
+        full = dense(a)
+        for b in range(len(sizes)):
+            sl = blk == b
+            sign, ld = np.linalg.slogdet(full[np.ix_(sl, sl)])
+            assert sign == 1.0
+            np.testing.assert_allclose(logdet[s, b], ld, rtol=FACTOR_RTOL * 10)
+
+
+def test_factor_solve_blocks_do_not_see_their_neighbours_or_skipped_blocks():
+    """Bit for bit: a block's numbers alone, with neighbours, and with neighbours skipped."""
+    rng = np.random.default_rng(7)
+    p = BANDWIDTH_23
+    sizes = [30, 44, 26]
+    data, blk = band_system(rng, p, sizes)
+    pen, _ = band_system(rng, p, sizes, scale=0.5)
+    lam = rng.uniform(0.5, 2.0, (2, 3))
+    ridge = np.zeros(lam.shape)
+    rhs = rng.normal(size=(data.shape[1], 2))
+    _, ld_all, x_all, _ = kernels.factor_solve(
+        data, pen, lam, ridge, blk, rhs, np.zeros(lam.shape, bool)
+    )
+    skip = np.array([[True, False, True], [False, False, True]])
+    _, ld_skip, x_skip, _ = kernels.factor_solve(data, pen, lam, ridge, blk, rhs, skip)
+    mid = blk == 1
+    np.testing.assert_array_equal(x_skip[:, mid], x_all[:, mid])
+    np.testing.assert_array_equal(ld_skip[:, 1], ld_all[:, 1])
+    np.testing.assert_array_equal(ld_skip[1, 0], ld_all[1, 0])
+    # the middle block as a chunk of its own
+    cols = np.flatnonzero(mid)
+    alone = kernels.factor_solve(
+        np.ascontiguousarray(data[:, cols]), np.ascontiguousarray(pen[:, cols]),
+        lam[:, 1:2], ridge[:, 1:2], np.zeros(cols.size, np.int64),
+        np.ascontiguousarray(rhs[cols]), np.zeros((2, 1), bool),
+    )  # fmt: skip
+    np.testing.assert_array_equal(alone[2], x_all[:, mid])
+    np.testing.assert_array_equal(alone[1][:, 0], ld_all[:, 1])
+
+
+def test_factor_solve_reports_a_matrix_that_is_not_positive_definite():
+    rng = np.random.default_rng(3)
+    data, blk = band_system(rng, 6, [20, 20])
+    data[6, 25] = -1.0
+    status = kernels.factor_solve(
+        data, np.zeros_like(data), np.ones((1, 2)), np.zeros((1, 2)), blk,
+        np.ones((40, 1)), np.zeros((1, 2), bool),
+    )[0]  # fmt: skip
+    assert status == 25
+
+
+def unimodal(rng, n_grid, n_blocks):
+    """Values (n_grid, n_blocks): strictly decreasing then increasing (or monotone)."""
+    out = np.empty((n_grid, n_blocks))
+    for b in range(n_blocks):
+        m = rng.integers(0, n_grid)
+        steps = rng.uniform(0.1, 5.0, n_grid)
+        x = np.abs(np.arange(n_grid) - m)
+        out[:, b] = np.array([steps[: k + 1].sum() for k in x]) + (b % 3) * 100.0
+    return out
+
+
+def test_grid_search_finds_the_full_grids_minimum_and_its_neighbours():
+    rng = np.random.default_rng(0)
+    n_grid, n_blocks = 9, 400
+    f = unimodal(rng, n_grid, n_blocks)
+    sel = rng.uniform(size=n_blocks) < 0.9
+    calls = []
+
+    def evaluate(k, skip):
+        calls.append((~skip).sum(axis=1))
+        return f[k, np.arange(n_blocks)]
+
+    best, seen = _grid_search(evaluate, n_grid, sel)
+    ref = np.argmin(f, axis=0)
+    np.testing.assert_array_equal(best[sel], ref[sel])
+    cols = np.flatnonzero(sel)
+    k = np.clip(best[cols], 1, n_grid - 2)
+    for d in (-1, 0, 1):  # the parabola's points are exact
+        np.testing.assert_array_equal(seen[k + d, cols], f[k + d, cols])
+    np.testing.assert_array_equal(calls[0], sel.sum())  # 5 coarse points, searched blocks only
+    evaluated = np.isfinite(seen[:, cols]).sum(axis=0)
+    assert evaluated.max() <= 7 and evaluated.min() >= 6  # of 9
+    assert len(calls) <= 3
+
+
+def test_knot_sigma_kernel_equals_the_numpy_closed_form():
+    rng = np.random.default_rng(5)
+    n_int = np.array([12, 9, 15])
+    lay = _Layout(n_int)
+    k = lay.n_coef_total
+    a1, _ = band_system(rng, BANDWIDTH_1, [int(c) for c in n_int + 3])
+    a23, _ = band_system(rng, BANDWIDTH_23, [int(2 * c) for c in n_int + 3])
+    chol_1 = cholesky_banded(a1, lower=False)
+    chol_23 = cholesky_banded(a23, lower=False)
+    h = np.array([0.05, 0.04, 0.025])
+    start = np.array([0.0, 0.45, 0.8])
+    t_ref = start + 0.5 * h * n_int
+    omega = np.array([0.3, 0.0, 1.2])
+    frames = Rotation.random(3, random_state=1).as_matrix()
+    coef = rng.normal(scale=0.05, size=(k, 3))
+    schur = np.array([np.eye(3) * 4.0 + 0.3 * np.outer(v, v) for v in rng.normal(size=(3, 3))])
+    ainv_1 = rng.normal(scale=0.1, size=k)
+    ainv_23 = rng.normal(scale=0.1, size=(2 * k, 2))
+    for with_schur in (False, True):
+        factors = dict(chol_1=chol_1, chol_23=chol_23, schur=schur if with_schur else None)
+        factors.update(ainv_1=ainv_1, ainv_23=ainv_23)
+        cov = _knot_covariance(factors, lay, n_int, h)
+        ref = _knot_sigma_chunk(coef, lay, start, h, cov, frames, t_ref, omega)
+        out = kernels.knot_sigma(
+            selected_inverse(chol_1), selected_inverse(chol_23), n_int, lay.cstart, h, start,
+            t_ref, omega, frames, coef, with_schur, schur, ainv_1, ainv_23,
+        )  # fmt: skip
+        np.testing.assert_allclose(out, ref, rtol=SIGMA_RTOL, atol=0)
+
+
+def test_geodesic_many_equals_the_constructor():
+    rng = np.random.default_rng(2)
+    t_ref = rng.uniform(0, 10, 5)
+    quat = Rotation.random(5, random_state=3).as_quat()
+    rate = rng.normal(size=(5, 3))
+    rate[2] = 0.0  # ω = 0: e₁ as the axis, as the constructor
+    many = Geodesic._many(t_ref, quat, rate)
+    for b, g in enumerate(many):
+        ref = Geodesic(t_ref[b], Rotation.from_quat(quat[b]), rate[b])
+        assert g.t_ref == ref.t_ref and g.omega == pytest.approx(ref.omega, rel=1e-15)
+        np.testing.assert_array_equal(g.rate, ref.rate)
+        np.testing.assert_array_equal(g._start_quat, ref._start_quat)
+        np.testing.assert_allclose(g.start.as_quat(), ref.start.as_quat(), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(g.frame, ref.frame, rtol=0, atol=1e-15)
+        t = np.linspace(-1, 1, 7) + t_ref[b]
+        np.testing.assert_allclose(g.quat(t), ref.quat(t), rtol=0, atol=1e-15)
+
+
+def test_interval_moments_kernel_is_bit_identical_to_the_bincounts():
+    rng = np.random.default_rng(4)
+    gi = np.sort(rng.integers(0, 50, 3000))
+    u = rng.uniform(size=gi.size)
+    w = rng.uniform(0.5, 2.0, gi.size)
+    pairs = [(_D_POLY, _D_POLY), (_B_POLY, _B_POLY), (_B_POLY, _D_POLY)]
+    fast = _interval_grams(gi, 50, u, w, pairs, compiled=True)
+    ref = _interval_grams(gi, 50, u, w, pairs, compiled=False)
+    for a, b in zip(fast, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
