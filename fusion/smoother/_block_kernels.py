@@ -376,20 +376,21 @@ def factor_solve(data, pen, lam, ridge, blk, rhs, skip):
     A_s = data + λ_{s,b} pen (b = `blk` of the column) plus `ridge` (S, B) on the diagonal —
     `_block.fit_blocks`'s stacked matrices, one copy at a time in one work array instead of
     S copies side by side, rounded as numpy rounds them (this function has no fused
-    multiply-adds). Each copy is then factored A_s = UᵀU and the rhs (n, m) solved by
-    `_factor_solve_copy`, bit-identical to LAPACK. Blocks with ``skip[s, b]`` are left out
-    (their results are unused).
+    multiply-adds). The work array is column-major (``w[j, p + i − j] = A[i, j]``: a
+    column's band is contiguous). Each copy is then factored A_s = UᵀU and the rhs (n, m)
+    solved by `_factor_solve_copy`, bit-identical to LAPACK. Blocks with ``skip[s, b]`` are
+    left out (their results are unused).
 
     Returns the status (the first column whose pivot is not positive, or −1), log|A_s| per
     block (S, B; 2 Σ log U_jj), the solutions (S, n, m) and the last copy's factor U in the
-    same upper storage (p + 1, n).
+    upper storage of the input (p + 1, n).
     """
     p = data.shape[0] - 1
     n = data.shape[1]
     n_s = lam.shape[0]
     logdet = np.zeros((n_s, lam.shape[1]))
     x = np.zeros((n_s, n, rhs.shape[1]))
-    u = np.zeros((p + 1, n))
+    w = np.zeros((n, p + 1))
     status = -1
     for s in range(n_s):
         for j in range(n):
@@ -398,53 +399,67 @@ def factor_solve(data, pen, lam, ridge, blk, rhs, skip):
                 continue
             lj = lam[s, b]
             for d in range(p + 1):
-                u[d, j] = data[d, j] + pen[d, j] * lj
-            u[p, j] = u[p, j] + ridge[s, b]
-        st = _factor_solve_copy(u, blk, skip[s], rhs, logdet[s], x[s])
+                w[j, d] = data[d, j] + pen[d, j] * lj
+            w[j, p] = w[j, p] + ridge[s, b]
+        st = _factor_solve_copy(w, blk, skip[s], rhs, logdet[s], x[s])
         if status < 0:
             status = st
+    u = np.zeros((p + 1, n))
+    for j in range(n):
+        for d in range(p + 1):
+            u[d, j] = w[j, d]
     return status, logdet, x, u
 
 
 @njit(cache=True, fastmath={"contract"})
-def _factor_solve_copy(u, blk, skip, rhs, logdet, x):
-    """Factor the band u (p + 1, n) in place, U of A = UᵀU, add 2 log U_jj to `logdet` (B,)
-    per block and solve x (n, m) = A⁻¹ rhs, with LAPACK's own algorithms, operation for
-    operation: ``dpbtf2`` (the unblocked right-looking factorisation ``dpbtrf`` runs at
-    these bandwidths: pivot square root, row scaled by its reciprocal, rank-1 update of the
-    trailing band) and ``dpbtrs`` (``dtbsv``: a dot product per row forward, an axpy per
-    column back, divisions by the pivots). With ``contract`` (fused multiply-adds, as
-    OpenBLAS's kernels use) the factors and solutions are bit-identical to
-    `scipy.linalg.cholesky_banded` / `cho_solve_banded` (tested) — which matters: the pop
-    penalty's systems are so ill-conditioned that a left-looking order moves the
-    coefficients by 1e-7 relative. The blocks' systems decouple and entries coupling blocks
-    are zero, so each block's numbers do not depend on its neighbours. Columns of blocks in
-    `skip` are left alone. Returns the first column with a non-positive pivot, or −1.
+def _factor_solve_copy(w, blk, skip, rhs, logdet, x):
+    """Factor the column-major band w (n, p + 1) in place (``w[j, p + i − j] = U[i, j]`` of
+    A = UᵀU), add 2 log U_jj to `logdet` (B,) per block and solve x (n, m) = A⁻¹ rhs, with
+    LAPACK's own algorithms, operation for operation: ``dpbtf2`` (the unblocked
+    right-looking factorisation ``dpbtrf`` runs at these bandwidths: pivot square root, row
+    scaled by its reciprocal, rank-1 update of the trailing band) and ``dpbtrs`` (``dtbsv``:
+    a dot product per row forward, an axpy per column back, divisions by the pivots). With
+    ``contract`` (fused multiply-adds, as OpenBLAS's kernels use) the factors and solutions
+    are bit-identical to `scipy.linalg.cholesky_banded` / `cho_solve_banded` here (tested to
+    rounding) — which matters: the pop penalty's systems are so ill-conditioned that a
+    left-looking order moves the coefficients by 1e-7 relative. The rank-1 update reads the
+    pivot row from a contiguous copy (as OpenBLAS's ``dsyr`` copies a strided vector), so
+    every inner loop runs over contiguous memory; its products are element-wise, so
+    vectorising them changes no rounding. The blocks' systems decouple and entries coupling
+    blocks are zero, so each block's numbers do not depend on its neighbours. Columns of
+    blocks in `skip` are left alone. Returns the first column with a non-positive pivot, or
+    −1.
     """
-    p = u.shape[0] - 1
-    n = u.shape[1]
+    n = w.shape[0]
+    p = w.shape[1] - 1
     status = -1
+    row = np.empty(p + 1)
     for j in range(n):
         b = blk[j]
         if skip[b]:
             continue
-        ajj = u[p, j]
+        ajj = w[j, p]
         if not ajj > 0.0:
             if status < 0:
                 status = j
             ajj = math.nan
         ajj = math.sqrt(ajj)
-        u[p, j] = ajj
+        w[j, p] = ajj
         logdet[b] += 2.0 * math.log(ajj)
         kn = min(p, n - 1 - j)
         r = 1.0 / ajj
         for c in range(1, kn + 1):
-            u[p - c, j + c] *= r  # U[j, j + c]
+            v = w[j + c, p - c] * r  # U[j, j + c]
+            w[j + c, p - c] = v
+            row[c] = v
         for c in range(1, kn + 1):
-            temp = -u[p - c, j + c]
+            temp = -row[c]
             if temp != 0.0:
-                for q in range(1, c + 1):  # A[j + q, j + c] −= U[j, j + q] U[j, j + c]
-                    u[p + q - c, j + c] = u[p + q - c, j + c] + u[p - q, j + q] * temp
+                # A[j + q, j + c] −= U[j, j + q] U[j, j + c], q = 1 … c
+                jc = j + c
+                o = p - c
+                for q in range(1, c + 1):
+                    w[jc, o + q] = w[jc, o + q] + row[q] * temp
     for c in range(rhs.shape[1]):
         for j in range(n):
             if not skip[blk[j]]:
@@ -456,19 +471,18 @@ def _factor_solve_copy(u, blk, skip, rhs, logdet, x):
             if ln > 0:
                 dot = 0.0
                 for t in range(ln):
-                    k = i - ln + t
-                    dot = dot + u[p + k - i, i] * x[k, c]
+                    dot = dot + w[i, p - ln + t] * x[i - ln + t, c]
                 x[i, c] -= dot
-            x[i, c] /= u[p, i]
+            x[i, c] /= w[i, p]
         for i in range(n - 1, -1, -1):  # U x = y: an axpy per column
             if skip[blk[i]]:
                 continue
-            x[i, c] /= u[p, i]
+            x[i, c] /= w[i, p]
             ln = min(i, p)
             t0 = -x[i, c]
             for t in range(ln):
                 k = i - ln + t
-                x[k, c] = x[k, c] + t0 * u[p + k - i, i]
+                x[k, c] = x[k, c] + t0 * w[i, p - ln + t]
     return status
 
 
