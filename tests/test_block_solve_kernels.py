@@ -231,3 +231,24 @@ def test_interval_moments_kernel_is_bit_identical_to_the_bincounts():
     ref = _interval_grams(gi, 50, u, w, pairs, compiled=False)
     for a, b in zip(fast, ref, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_bias_border_kernel_is_bit_identical_to_the_bincount():
+    """`fit_blocks`'s numpy expressions for the border, against the kernel (same order)."""
+    rng = np.random.default_rng(8)
+    g, n = 500, 3 * 40
+    d_g, b_g = rng.normal(size=(g, 4)), rng.uniform(size=(g, 4))
+    ag, wg = rng.uniform(0, 0.5, g), np.full(g, 1e4)
+    theta = rng.uniform(-1, 1, g)
+    cs, sn = np.cos(theta), np.sin(theta)
+    cb = np.sort(rng.integers(0, 36, g))
+    wc, wsn = wg * cs, wg * sn
+    ab_ = ag[:, None] * b_g
+    pp = d_g * wc[:, None] + ab_ * wsn[:, None]
+    qq = ab_ * wc[:, None] - d_g * wsn[:, None]
+    rows = 3 * (cb[:, None] + np.arange(4))
+    parts = ((0, 0, d_g * wg[:, None]), (1, 1, pp), (1, 2, qq), (2, 1, -qq), (2, 2, pp))
+    bidx = np.concatenate([((rows + c) * 3 + k).ravel() for c, k, _ in parts])
+    bval = np.concatenate([v.ravel() for _, _, v in parts])
+    ref = np.bincount(bidx, bval, minlength=3 * n).reshape(n, 3)
+    np.testing.assert_array_equal(kernels.bias_border(d_g, b_g, ag, wg, cs, sn, cb, n), ref)

@@ -1059,16 +1059,19 @@ def fit_blocks(
                 cs, sn = np.cos(theta), np.sin(theta)
             # M = [[1, 0, 0], [0, c, −s], [0, s, c]]: of the 3×3 (comp, k) entries per basis
             # function only five are non-zero, two of them twice (up to sign).
-            wc, wsn = wg * cs, wg * sn
-            dd = d_g
-            ab_ = ag[:, None] * b_g
-            pp = dd * wc[:, None] + ab_ * wsn[:, None]
-            qq = ab_ * wc[:, None] - dd * wsn[:, None]
-            rows = 3 * (cb_g[:, None] + np.arange(4))  # (G, 4): row of component 0
-            parts = ((0, 0, dd * wg[:, None]), (1, 1, pp), (1, 2, qq), (2, 1, -qq), (2, 2, pp))
-            bidx = np.concatenate([((rows + c) * 3 + k).ravel() for c, k, _ in parts])
-            bval = np.concatenate([v.ravel() for _, _, v in parts])
-            border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
+            if compiled:  # the same products and sums in the same order (bit-identical)
+                border = kernels.bias_border(d_g, b_g, ag, wg, cs, sn, cb_g, lay.n)
+            else:
+                wc, wsn = wg * cs, wg * sn
+                dd = d_g
+                ab_ = ag[:, None] * b_g
+                pp = dd * wc[:, None] + ab_ * wsn[:, None]
+                qq = ab_ * wc[:, None] - dd * wsn[:, None]
+                rows = 3 * (cb_g[:, None] + np.arange(4))  # (G, 4): row of component 0
+                parts = ((0, 0, dd * wg[:, None]), (1, 1, pp), (1, 2, qq), (2, 1, -qq), (2, 2, pp))
+                bidx = np.concatenate([((rows + c) * 3 + k).ravel() for c, k, _ in parts])
+                bval = np.concatenate([v.ravel() for _, _, v in parts])
+                border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
             gyro.cos_theta, gyro.sin_theta = cs, sn
     base = lay.add(items) if items else np.zeros_like(pen_band)

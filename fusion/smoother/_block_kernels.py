@@ -24,6 +24,7 @@ from .._kernels import qlog_components, qmul_components
 
 __all__ = [
     "basis",
+    "bias_border",
     "chart_coordinates",
     "chart_residual",
     "difference_band",
@@ -689,4 +690,29 @@ def knot_sigma(
                     var += jac[r, k] * acc
                 out[row, r] = math.sqrt(max(var, 0.0))
             row += 1
+    return out
+
+
+@njit(cache=True)
+def bias_border(dbasis, basis, a, wg, cs, sn, cb, n):
+    """The gyro bias border (n, 3) of `_block.fit_blocks`: row (r, c), column k,
+    Σ_j w_j (∂r_j/∂coef_{r,c})ᵀ M_j with M = R₁(θ)ᵀ; per basis function the five non-zero
+    (c, k) entries d w, p, q, −q, p (p = d w c + a b w s, q = a b w c − d w s). Each entry
+    receives its terms in the bincount's order (entries, then basis functions): bit-identical.
+    """
+    out = np.zeros((n, 3))
+    for j in range(wg.size):
+        wc = wg[j] * cs[j]
+        ws = wg[j] * sn[j]
+        for r in range(4):
+            d = dbasis[j, r]
+            ab = a[j] * basis[j, r]
+            pp = d * wc + ab * ws
+            qq = ab * wc - d * ws
+            row = 3 * (cb[j] + r)
+            out[row, 0] += d * wg[j]
+            out[row + 1, 1] += pp
+            out[row + 1, 2] += qq
+            out[row + 2, 1] += -qq
+            out[row + 2, 2] += pp
     return out
