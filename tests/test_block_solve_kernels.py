@@ -252,3 +252,39 @@ def test_bias_border_kernel_is_bit_identical_to_the_bincount():
     bval = np.concatenate([v.ravel() for _, _, v in parts])
     ref = np.bincount(bidx, bval, minlength=3 * n).reshape(n, 3)
     np.testing.assert_array_equal(kernels.bias_border(d_g, b_g, ag, wg, cs, sn, cb, n), ref)
+
+
+def test_gated_residual_kernel_equals_the_numpy_general_path():
+    """`fit_blocks`'s numpy path for gated samples (x = γ'·cay(R₁z) against the sample in the
+    block frame), its expressions copied here, against the kernel: 1e-12 relative (a few
+    quaternion products, each rounded at 1e-16; the angles are well conditioned)."""
+    from fusion._quat import qangle, qconj, qmul
+    from fusion._spline import curve_from_offset
+    from fusion.smoother._block import _basis, _EntryGeodesic, _gather_z
+
+    rng = np.random.default_rng(9)
+    nb, n, k = 3, 60, 40
+    t_ref = np.array([1.0, 2.5, 4.0])
+    omega = np.array([0.4, 0.0, 1.1])
+    p_quat = Rotation.random(nb, random_state=4).as_quat()
+    c_conj = Rotation.random(nb, random_state=5).as_quat()
+    blk = np.sort(rng.integers(0, nb, n))
+    t = t_ref[blk] + rng.uniform(-1, 1, n)
+    quat = Rotation.random(n, random_state=6).as_quat()  # far from γ, as gated samples are
+    sigma = rng.uniform(0.003, 0.02, n)
+    coef = rng.normal(scale=0.1, size=(k, 3))
+    cb = rng.integers(0, k - 4, n)
+    b_o = _basis(rng.uniform(size=n))[0]
+    far = np.flatnonzero(rng.uniform(size=n) < 0.5)
+    out = np.full(n, np.nan)
+    kernels.gated_residual(coef, far, cb, b_o, t, quat, blk, t_ref, omega, p_quat, c_conj,
+                           sigma, out)  # fmt: skip
+    half = 0.5 * (t[far] - t_ref[blk[far]]) * omega[blk[far]]
+    turn = np.column_stack([np.sin(half), np.zeros((far.size, 2)), np.cos(half)])
+    geo = _EntryGeodesic(t_ref[blk[far]], omega[blk[far]], qmul(c_conj[blk[far]], turn))
+    zf = _gather_z(coef, cb[far], b_o[far])
+    q = curve_from_offset(geo, t[far], zf)[0]
+    pq = p_quat[blk[far]]
+    ref = qangle(qmul(qconj(q), qmul(qmul(qconj(pq), quat[far]), pq))) / sigma[far]
+    np.testing.assert_allclose(out[far], ref, rtol=1e-12)
+    assert np.isnan(np.delete(out, far)).all()  # only the entries asked for

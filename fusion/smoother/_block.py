@@ -467,8 +467,12 @@ def _fit_geodesics(
     blk: np.ndarray,
     t_ref: np.ndarray,
     compiled: bool = True,
+    start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Weighted least-squares geodesics of all blocks: centres (B, 4) and rates (B, 3).
+
+    `start` (B, 4): the centres to start the chart iteration from (a refit after gating
+    starts from the first fit, ~1 pass fewer); default: the live sample nearest t_ref.
 
     `Geodesic.fit`'s chart iteration with per-sample weights, per block: φ_i = log(C⁻¹x_i),
     weighted line φ_i ≈ c + (t_i − t_ref) r, move C to C·exp(c), until c vanishes (a block
@@ -483,14 +487,18 @@ def _fit_geodesics(
     ss = _segsum(w * s_c * s_c, blk, n)
     ss_safe = np.where(ss > 0, ss, 1.0)
     # Centre: the live sample nearest t_ref (first in (block, |s|) order).
-    key = np.where(w > 0, np.abs(s), np.inf)
-    if compiled:
+    if start is not None:
+        centre = np.array(start, dtype=float)
+    elif compiled:
+        key = np.where(w > 0, np.abs(s), np.inf)
         first = np.empty(n, dtype=np.intp)
         kernels.first_minimum(blk, key, n, first)  # one pass, not a sort (10× faster)
+        centre = q[first].copy()
     else:
+        key = np.where(w > 0, np.abs(s), np.inf)
         order = np.lexsort((key, blk))
         first = order[np.searchsorted(blk[order], np.arange(n))]
-    centre = q[first].copy()
+        centre = q[first].copy()
     rate = np.zeros((n, 3))
     live = np.ones(n, dtype=bool)
     ws = w * s_c
@@ -950,7 +958,9 @@ def fit_blocks(
             e = np.flatnonzero(redo[blk])
             sub_blk = (np.cumsum(redo) - 1)[blk[e]]
             w_e = np.where(gated[e], 0.0, w0[e])
-            c2, r2 = _fit_geodesics(t[e], quat[e], w_e, sub_blk, t_ref[redo], compiled)
+            c2, r2 = _fit_geodesics(
+                t[e], quat[e], w_e, sub_blk, t_ref[redo], compiled, centre[redo]
+            )
             centre[redo], rate[redo] = c2, r2
             dist[e] = distances(centre, rate, e)
             gated = (dist > OUTLIER_GATE) & keeps_live[blk]
@@ -1315,7 +1325,11 @@ def fit_blocks(
             scalar = 1.0 + 0.25 * np.einsum("ij,ij->i", z, f)
             out = 2.0 * np.arctan2(np.linalg.norm(vec, axis=1), np.abs(scalar)) / sigma
         far = np.flatnonzero(gated)
-        if far.size:
+        if far.size and compiled:
+            kernels.gated_residual(
+                coef, far, cb_o, b_o, t, quat, blk, t_ref, omega, p_quat, c_conj, sigma, out
+            )
+        elif far.size:
             zf = _gather_z(coef, cb_o[far], b_o[far])
             q = curve_from_offset(entry_geodesic(t[far], blk[far]), t[far], zf)[0]
             out[far] = qangle(qmul(qconj(q), data_in_frame(far))) / sigma[far]

@@ -39,6 +39,7 @@ __all__ = [
     "knot_sigma",
     "orientation_bands",
     "orientation_residual",
+    "gated_residual",
 ]
 
 
@@ -716,3 +717,29 @@ def bias_border(dbasis, basis, a, wg, cs, sn, cb, n):
             out[row + 2, 1] += -qq
             out[row + 2, 2] += pp
     return out
+
+
+@njit(cache=True)
+def gated_residual(
+    coef, entries, cb, basis, t, quat, blk, t_ref, omega, p_quat, c_conj, sigma, out
+):
+    """out[i] = d(x(t_i), sample_i)/σ_i at `entries` (the gated samples, whose chart value is
+    unset): `_block.fit_blocks`'s general path, x = γ'(t)·cay(R₁(θ) z) with γ'(t) =
+    c' ⊗ (sin θ, 0, 0, cos θ), θ = ω (t − t_ref)/2, against the sample in the block frame
+    Pᵀ x P: 2 atan2(|q_xyz|, |q_w|) of x⁻¹ ⊗ sample."""
+    for i in entries:
+        b = blk[i]
+        z0, z1, z2 = _z_at(coef, cb[i], basis, i)
+        th = 0.5 * (t[i] - t_ref[b]) * omega[b]
+        s, c = math.sin(th), math.cos(th)
+        v0, v1, v2 = z0, c * z1 + s * z2, -s * z1 + c * z2  # R₁(θ) z (turns 2, 3 by −θ)
+        k = 1.0 / math.sqrt(1.0 + 0.25 * (v0 * v0 + v1 * v1 + v2 * v2))
+        gx, gy, gz, gw = qmul_components(
+            c_conj[b, 0], c_conj[b, 1], c_conj[b, 2], c_conj[b, 3], s, 0.0, 0.0, c
+        )
+        xx, xy, xz, xw = qmul_components(
+            gx, gy, gz, gw, 0.5 * v0 * k, 0.5 * v1 * k, 0.5 * v2 * k, k
+        )
+        dx, dy, dz, dw = _conjugate_by(p_quat[b], quat[i])
+        rx, ry, rz, rw = qmul_components(-xx, -xy, -xz, xw, dx, dy, dz, dw)
+        out[i] = 2.0 * math.atan2(math.sqrt(rx * rx + ry * ry + rz * rz), abs(rw)) / sigma[i]
