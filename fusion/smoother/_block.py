@@ -666,6 +666,30 @@ class _Layout:
         return b1, b23
 
 
+@functools.lru_cache(maxsize=16)
+def _layout(n_int: bytes) -> _Layout:
+    """The `_Layout` of a chunk with these intervals per block ((B,) intp as bytes), cached:
+    consecutive chunks of a stream mostly repeat one layout, and its index arrays (band
+    positions, split gathers) are then built once."""
+    return _Layout(np.frombuffer(n_int, dtype=np.intp).copy())
+
+
+@functools.lru_cache(maxsize=16)
+def _difference_split(
+    n_int: bytes, h: bytes, order: bytes, compiled: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """`_difference_band` of a chunk split into the z₁ and (z₂, z₃) bands (read-only),
+    cached on the chunk's intervals, knot spacings and orders (as bytes): the same blocks
+    recur chunk after chunk."""
+    lay = _layout(n_int)
+    bands = lay.split(
+        _difference_band(lay, np.frombuffer(h), np.frombuffer(order, dtype=np.intp), compiled)
+    )
+    for band in bands:
+        band.flags.writeable = False
+    return bands
+
+
 def _penalty_grams(
     layout: _Layout, h: np.ndarray, a: np.ndarray, lam: np.ndarray, jerk: np.ndarray
 ) -> list[tuple[np.ndarray, int, int]]:
@@ -922,7 +946,7 @@ def fit_blocks(
     n_int = np.maximum(np.ceil((end - start) / cfg.knot_spacing - 1e-9).astype(np.intp), 1)
     h = (end - start) / n_int
     t_ref = 0.5 * (start + end)
-    lay = _Layout(n_int)
+    lay = _layout(n_int.tobytes())
 
     # Orientation entries (a sample in two overlapping blocks is two entries).
     pos, blk = _segments(np.array([s.i0 for s in specs]), np.array([s.i1 for s in specs]))
@@ -1012,8 +1036,9 @@ def fit_blocks(
     lam = np.array([cfg.lam[k] for k in kind], dtype=float)
     # Penalty band at λ = 1 (scaled per block by its λ in `solve`); the integral penalties'
     # grams only where a block uses one (with a gyro every block has a difference penalty).
-    if diff.all():
-        pen_band = _difference_band(lay, h, order, compiled)
+    pen_split = None
+    if diff.all():  # depends on the layout and the knots only: cached across chunks
+        pen_split = _difference_split(n_int.tobytes(), h.tobytes(), order.tobytes(), compiled)
     else:
         pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
         if diff.any():
@@ -1084,11 +1109,11 @@ def fit_blocks(
                 border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
             gyro.cos_theta, gyro.sin_theta = cs, sn
-    base = lay.add(items) if items else np.zeros_like(pen_band)
+    base = lay.add(items) if items else np.zeros(((BANDWIDTH + 1), lay.n))
     # The two decoupled systems (`_Layout.split_index`): z₁ rows 3k, (z₂, z₃) rows 3k + 1, 2.
     rows_1, rows_23 = 3 * np.arange(lay.n_coef_total), lay.rows_23
     blk_1, blk_23 = lay.coef_blk, np.repeat(lay.coef_blk, 2)
-    pen_1, pen_23 = lay.split(pen_band)
+    pen_1, pen_23 = lay.split(pen_band) if pen_split is None else pen_split
     n_rows = np.maximum(3 * np.bincount(lay.coef_blk, minlength=nb), 1)  # per block, all comps
     if border is not None:
         border_1, border_23 = border[rows_1, 0], border[rows_23, 1:]
