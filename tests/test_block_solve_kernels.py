@@ -288,3 +288,18 @@ def test_gated_residual_kernel_equals_the_numpy_general_path():
     ref = qangle(qmul(qconj(q), qmul(qmul(qconj(pq), quat[far]), pq))) / sigma[far]
     np.testing.assert_allclose(out[far], ref, rtol=1e-12)
     assert np.isnan(np.delete(out, far)).all()  # only the entries asked for
+
+
+def test_interval_bands_kernel_is_bit_identical_to_layout_add_and_split():
+    rng = np.random.default_rng(10)
+    lay = _Layout(np.array([7, 12, 5]))
+    comps = [(0, 0), (1, 1), (2, 2), (1, 2), (2, 1)]
+    grams = rng.normal(size=(len(comps), lay.n_int_total, 16))
+    ref_1, ref_23 = lay.split(lay.add([(g, *c) for g, c in zip(grams, comps, strict=True)]))
+    band_1 = np.zeros_like(ref_1)
+    band_23 = np.zeros_like(ref_23)
+    kernels.interval_bands(
+        band_1, band_23, BANDWIDTH_1, BANDWIDTH_23, lay.int_base, grams, np.array(comps)
+    )
+    np.testing.assert_array_equal(band_1, ref_1)
+    np.testing.assert_array_equal(band_23, ref_23)

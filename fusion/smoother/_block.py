@@ -1109,7 +1109,16 @@ def fit_blocks(
                 border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
             gyro.cos_theta, gyro.sin_theta = cs, sn
-    base = lay.add(items) if items else np.zeros(((BANDWIDTH + 1), lay.n))
+    if compiled:  # straight into the split bands (the orientation terms come per iteration)
+        base_1 = np.zeros((BANDWIDTH_1 + 1, lay.n_coef_total))
+        base_23 = np.zeros((BANDWIDTH_23 + 1, 2 * lay.n_coef_total))
+        if items:
+            kernels.interval_bands(
+                base_1, base_23, BANDWIDTH_1, BANDWIDTH_23, lay.int_base,
+                np.stack([g for g, _, _ in items]), np.array([c[1:] for c in items]),
+            )  # fmt: skip
+    else:
+        base = lay.add(items) if items else np.zeros(((BANDWIDTH + 1), lay.n))
     # The two decoupled systems (`_Layout.split_index`): z₁ rows 3k, (z₂, z₃) rows 3k + 1, 2.
     rows_1, rows_23 = 3 * np.arange(lay.n_coef_total), lay.rows_23
     blk_1, blk_23 = lay.coef_blk, np.repeat(lay.coef_blk, 2)
@@ -1119,9 +1128,7 @@ def fit_blocks(
         border_1, border_23 = border[rows_1, 0], border[rows_23, 1:]
 
     # Per-entry products that do not change between IRLS iterations.
-    if compiled:
-        base_1, base_23 = lay.split(base)  # the orientation terms are added per iteration
-    else:
+    if not compiled:
         bf_o = (b_o[:, :, None] * f[:, None, :]).reshape(-1, 12)  # b_r(u_i) f_i,c
     if gyro is not None:
         wd_g = wg[:, None] * d_g

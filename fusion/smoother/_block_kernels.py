@@ -35,6 +35,7 @@ __all__ = [
     "gyro_correction",
     "gyro_rhs",
     "gyro_targets",
+    "interval_bands",
     "interval_moments",
     "knot_sigma",
     "orientation_bands",
@@ -743,3 +744,27 @@ def gated_residual(
         dx, dy, dz, dw = _conjugate_by(p_quat[b], quat[i])
         rx, ry, rz, rw = qmul_components(-xx, -xy, -xz, xw, dx, dy, dz, dw)
         out[i] = 2.0 * math.atan2(math.sqrt(rx * rx + ry * ry + rz * rz), abs(rw)) / sigma[i]
+
+
+@njit(cache=True)
+def interval_bands(band_1, band_23, bw_1, bw_23, int_base, grams, comps):
+    """Add interval grams to the split upper bands in place: item m adds grams[m, k, 4r + q]
+    at (row 3(base_k + r) + c_r, column 3(base_k + q) + c_q), (c_r, c_q) = comps[m], for the
+    upper entries (3r + c_r ≤ 3q + c_q) — `_block._Layout.add` followed by `split`, without
+    the index arrays, summing in the same order (items, intervals, (r, q)): bit-identical.
+    Component 0 goes to band_1 (row k), components 1, 2 to band_23 (rows 2k, 2k + 1)."""
+    for m in range(grams.shape[0]):
+        cr, cq = comps[m, 0], comps[m, 1]
+        for k in range(int_base.size):
+            base = int_base[k]
+            for r in range(4):
+                for q in range(4):
+                    if 3 * r + cr > 3 * q + cq:
+                        continue
+                    v = grams[m, k, 4 * r + q]
+                    if cr == 0:
+                        band_1[bw_1 + r - q, base + q] += v
+                    else:
+                        row = 2 * (base + r) + cr - 1
+                        col = 2 * (base + q) + cq - 1
+                        band_23[bw_23 + row - col, col] += v
