@@ -303,3 +303,32 @@ def test_interval_bands_kernel_is_bit_identical_to_layout_add_and_split():
     )
     np.testing.assert_array_equal(band_1, ref_1)
     np.testing.assert_array_equal(band_23, ref_23)
+
+
+def test_orientation_bands_kernel_equals_the_numpy_grams():
+    """The numpy path's orientation terms (interval gram through bincount moments, then
+    `_Layout.add` + `split`; the rhs by bincount) against the kernel: 1e-13 relative (the
+    moments are the same sums; the gram's 7-term products are rounded in another order)."""
+    from fusion.smoother._block import _basis, _interval_gram, _product_poly
+
+    rng = np.random.default_rng(11)
+    lay = _Layout(np.array([20, 31, 12]))
+    n = 2500
+    gi = np.sort(rng.integers(0, lay.n_int_total, n))
+    u = rng.uniform(size=n)
+    w = rng.uniform(0.0, 3.0, n) * (rng.uniform(size=n) > 0.05)  # some weights 0 (gated)
+    f = rng.normal(scale=0.02, size=(n, 3))
+    b_o = _basis(u)[0]
+    cb = lay.int_base[gi]
+    goo = _interval_gram(gi, lay.n_int_total, u, w, _B_POLY, _B_POLY)
+    ref_1, ref_23 = lay.split(lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)]))
+    rhs_idx = (3 * (cb[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
+    bf = (b_o[:, :, None] * f[:, None, :]).reshape(-1, 12)
+    ref_rhs = np.bincount(rhs_idx, (w[:, None] * bf).ravel(), minlength=lay.n)
+    band_1, band_23, rhs = np.zeros_like(ref_1), np.zeros_like(ref_23), np.zeros(lay.n)
+    conv = _product_poly(_B_POLY.tobytes(), _B_POLY.tobytes(), 4, 4)
+    kernels.orientation_bands(
+        band_1, band_23, rhs, BANDWIDTH_1, BANDWIDTH_23, cb, gi, lay.int_base, u, b_o, w, f, conv
+    )
+    for a, b in ((band_1, ref_1), (band_23, ref_23), (rhs, ref_rhs)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max())

@@ -1128,7 +1128,9 @@ def fit_blocks(
         border_1, border_23 = border[rows_1, 0], border[rows_23, 1:]
 
     # Per-entry products that do not change between IRLS iterations.
-    if not compiled:
+    if compiled:
+        conv_bb = _product_poly(_B_POLY.tobytes(), _B_POLY.tobytes(), 4, 4)
+    else:
         bf_o = (b_o[:, :, None] * f[:, None, :]).reshape(-1, 12)  # b_r(u_i) f_i,c
     if gyro is not None:
         wd_g = wg[:, None] * d_g
@@ -1170,8 +1172,9 @@ def fit_blocks(
         if compiled:
             band_1, band_23, rhs = base_1.copy(), base_23.copy(), np.zeros(lay.n)
             kernels.orientation_bands(
-                band_1, band_23, rhs, BANDWIDTH_1, BANDWIDTH_23, cb_o, b_o, w, f
-            )
+                band_1, band_23, rhs, BANDWIDTH_1, BANDWIDTH_23, cb_o, gi_o, lay.int_base, u_o,
+                b_o, w, f, conv_bb,
+            )  # fmt: skip
         else:
             goo = _interval_gram(gi_o, lay.n_int_total, u_o, w, _B_POLY, _B_POLY)
             ab = base + lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])

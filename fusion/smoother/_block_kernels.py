@@ -128,31 +128,6 @@ def gyro_targets(tg, rates, gblk, t_ref, omega, p_quat):
 
 
 @njit(cache=True)
-def orientation_bands(band_1, band_23, rhs, bw_1, bw_23, cb, basis, w, f):
-    """Add the orientation terms Σ w_i b_r b_q (every component) to the split upper bands and
-    Σ w_i b_r f_i,c to the interleaved rhs, in place (one pass over the entries).
-
-    band_1 (bw_1 + 1, K) is z₁ (row k), band_23 (bw_23 + 1, 2K) is (z₂, z₃) interleaved (rows
-    2k, 2k + 1), rhs (3K,) row 3k + c; entry (i ≤ j) at [bw + i − j, j] (upper storage).
-    """
-    for i in range(w.size):
-        wi = w[i]
-        k0 = cb[i]
-        for r in range(4):
-            wb = wi * basis[i, r]
-            row = 3 * (k0 + r)
-            rhs[row] += wb * f[i, 0]
-            rhs[row + 1] += wb * f[i, 1]
-            rhs[row + 2] += wb * f[i, 2]
-            for q in range(r, 4):
-                v = wb * basis[i, q]
-                col = k0 + q
-                band_1[bw_1 + r - q, col] += v
-                band_23[bw_23 + 2 * (r - q), 2 * col] += v
-                band_23[bw_23 + 2 * (r - q), 2 * col + 1] += v
-
-
-@njit(cache=True)
 def gyro_rhs(g, wd, wab, cb, wg, cs, sn, gblk, n, n_blocks, with_bias):
     """Gyro terms of the rhs (n,) and the bias rhs (B, 3) for targets g (G, 3), linear in g.
 
@@ -768,3 +743,50 @@ def interval_bands(band_1, band_23, bw_1, bw_23, int_base, grams, comps):
                         row = 2 * (base + r) + cr - 1
                         col = 2 * (base + q) + cq - 1
                         band_23[bw_23 + row - col, col] += v
+
+
+@njit(cache=True)
+def orientation_bands(
+    band_1, band_23, rhs, bw_1, bw_23, cb, gi, int_base, u, basis, w, f, conv
+):  # fmt: skip
+    """Add the orientation terms Σ w_i b_r b_q (every component) to the split upper bands and
+    Σ w_i b_r f_i,c to the interleaved rhs, in place, through interval moments as the numpy
+    path assembles the grams: per entry the moments Σ w uᵖ of its interval (p ≤ 6, the same
+    products summed in the same order as `interval_moments`) and the rhs; per interval the gram
+    G[r, q] = Σ_p moments_p conv[4r + q, p] (`_block._product_poly` of the basis with
+    itself), added to the split bands (1.3× faster than a per-entry gram at 1 kHz, 25
+    samples per knot interval). band_1 (bw_1 + 1, K) is z₁ (row k), band_23 (bw_23 + 1, 2K)
+    is (z₂, z₃) interleaved (rows 2k, 2k + 1), rhs (3K,) row 3k + c; entry (i ≤ j) at
+    [bw + i − j, j] (upper storage)."""
+    n_int = int_base.size
+    deg = conv.shape[1] - 1
+    mom = np.zeros((n_int, deg + 1))
+    for i in range(w.size):
+        wi = w[i]
+        k = gi[i]
+        x = u[i]
+        pw = wi
+        for p in range(deg + 1):
+            mom[k, p] += pw
+            if p < deg:
+                pw = pw * x
+        k0 = cb[i]
+        for r in range(4):
+            wb = wi * basis[i, r]
+            row = 3 * (k0 + r)
+            rhs[row] += wb * f[i, 0]
+            rhs[row + 1] += wb * f[i, 1]
+            rhs[row + 2] += wb * f[i, 2]
+    for k in range(n_int):
+        if mom[k, 0] == 0.0:
+            continue  # no weighted entries in this interval
+        base = int_base[k]
+        for r in range(4):
+            for q in range(r, 4):
+                v = 0.0
+                for p in range(deg + 1):
+                    v += mom[k, p] * conv[4 * r + q, p]
+                col = base + q
+                band_1[bw_1 + r - q, col] += v
+                band_23[bw_23 + 2 * (r - q), 2 * col] += v
+                band_23[bw_23 + 2 * (r - q), 2 * col + 1] += v
