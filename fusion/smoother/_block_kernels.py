@@ -1,14 +1,18 @@
-"""Compiled (numba) per-sample kernels of the block solve (`fusion.smoother._block`).
+"""Compiled (numba) kernels of the block solve (`fusion.smoother._block`).
 
-Each kernel fuses a chain of numpy passes of `fit_blocks` over the chunk's orientation or gyro
-entries into one loop without temporaries: the geodesic fit's passes, the distances to the
-geodesics, the Cayley-chart coordinates of the samples and the gyro targets, the orientation
-grams written straight into the two split bands, the gyro right-hand side, the gyro
-re-linearisation and the residuals. Everything per block or per coefficient (λ grid, banded
-factorisations, Schur border) stays numpy/LAPACK in `_block`.
+Per-sample kernels fuse a chain of numpy passes of `fit_blocks` over the chunk's orientation
+or gyro entries into one loop without temporaries: the geodesic fit's passes, the distances to
+the geodesics, the Cayley-chart coordinates of the samples and the gyro targets, the
+orientation terms (through interval moments) and the gyro grams written straight into the two
+split bands, the bias border, the gyro right-hand side, the gyro re-linearisation and the
+residuals (the gated samples' on the manifold). Per-coefficient kernels: `factor_solve` runs
+the λ copies' banded Cholesky factorisations and solves one copy at a time, LAPACK's
+algorithms operation for operation (bit-identical factors here), and `knot_sigma` the
+posterior σ at the knots. The λ search logic and the Schur border stay numpy in `_block`.
 
 The numpy path of `fit_blocks` (``compiled=False``) is the oracle:
-``tests/test_block_kernels.py`` asserts both paths agree to 1e-12 relative. Quaternions are
+``tests/test_block_kernels.py`` asserts both paths agree (tolerances explained there);
+``tests/test_block_solve_kernels.py`` checks the newer kernels one by one. Quaternions are
 scalar last. Sums run over the entries in buffer order, as `np.bincount` does.
 ``cache=True``: machine code is cached on disk (see `fusion._kernels`).
 """
