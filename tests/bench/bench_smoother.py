@@ -1,6 +1,7 @@
 """Throughput, memory and latency of fusion.AttitudeSmoother (batch and streaming).
 
 Run: python tests/bench/bench_smoother.py [--duration 240] [--stream 120] [--lag 10]
+         [--skip-compile]  (``--stream 0``: batch rows only)
      python tests/bench/bench_smoother.py --memory [--memory-durations 30 120 480]
 
 Stream: 1 kHz IMU attitude + 1 kHz gyro + 30 Hz camera (replay.synth sensors), city drive.
