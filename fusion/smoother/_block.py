@@ -666,7 +666,13 @@ class _Layout:
         return b1, b23
 
 
-@functools.lru_cache(maxsize=16)
+#: Chunk layouts (and their split penalty bands) kept between chunks: a batch fit repeats a
+#: few (full chunks, the chunk a buffer compaction flushes early, the last one, split
+#: blocks); ~0.4 MB each for 8 blocks of 2 s at 25 ms knots, so the cache stays ≤ 2 MB.
+LAYOUT_CACHE_SIZE = 4
+
+
+@functools.lru_cache(maxsize=LAYOUT_CACHE_SIZE)
 def _layout(n_int: bytes) -> _Layout:
     """The `_Layout` of a chunk with these intervals per block ((B,) intp as bytes), cached:
     consecutive chunks of a stream mostly repeat one layout, and its index arrays (band
@@ -674,7 +680,7 @@ def _layout(n_int: bytes) -> _Layout:
     return _Layout(np.frombuffer(n_int, dtype=np.intp).copy())
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=LAYOUT_CACHE_SIZE)
 def _difference_split(
     n_int: bytes, h: bytes, order: bytes, compiled: bool
 ) -> tuple[np.ndarray, np.ndarray]:
