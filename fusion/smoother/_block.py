@@ -467,8 +467,12 @@ def _fit_geodesics(
     blk: np.ndarray,
     t_ref: np.ndarray,
     compiled: bool = True,
+    start: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Weighted least-squares geodesics of all blocks: centres (B, 4) and rates (B, 3).
+
+    `start` (B, 4): the centres to start the chart iteration from (a refit after gating
+    starts from the first fit, ~1 pass fewer); default: the live sample nearest t_ref.
 
     `Geodesic.fit`'s chart iteration with per-sample weights, per block: φ_i = log(C⁻¹x_i),
     weighted line φ_i ≈ c + (t_i − t_ref) r, move C to C·exp(c), until c vanishes (a block
@@ -483,14 +487,18 @@ def _fit_geodesics(
     ss = _segsum(w * s_c * s_c, blk, n)
     ss_safe = np.where(ss > 0, ss, 1.0)
     # Centre: the live sample nearest t_ref (first in (block, |s|) order).
-    key = np.where(w > 0, np.abs(s), np.inf)
-    if compiled:
+    if start is not None:
+        centre = np.array(start, dtype=float)
+    elif compiled:
+        key = np.where(w > 0, np.abs(s), np.inf)
         first = np.empty(n, dtype=np.intp)
         kernels.first_minimum(blk, key, n, first)  # one pass, not a sort (10× faster)
+        centre = q[first].copy()
     else:
+        key = np.where(w > 0, np.abs(s), np.inf)
         order = np.lexsort((key, blk))
         first = order[np.searchsorted(blk[order], np.arange(n))]
-    centre = q[first].copy()
+        centre = q[first].copy()
     rate = np.zeros((n, 3))
     live = np.ones(n, dtype=bool)
     ws = w * s_c
@@ -527,15 +535,34 @@ def _interval_gram(
     l_r r_q is a polynomial in u, so G is a fixed combination of the interval moments
     Σ w uᵖ (one bincount per power instead of 16 products per sample).
     """
-    conv = _product_poly(left.tobytes(), right.tobytes(), left.shape[1], right.shape[1])
-    deg = conv.shape[1] - 1
-    moments = np.empty((n_int, deg + 1))
-    pw = w
-    for p in range(deg + 1):
-        moments[:, p] = np.bincount(gi, pw, minlength=n_int)
-        if p < deg:
-            pw = pw * u
-    return moments @ conv.T
+    return _interval_grams(gi, n_int, u, w, [(left, right)], False)[0]
+
+
+def _interval_grams(
+    gi: np.ndarray,
+    n_int: int,
+    u: np.ndarray,
+    w: np.ndarray,
+    pairs: list[tuple[np.ndarray, np.ndarray]],
+    compiled: bool = True,
+) -> list[np.ndarray]:
+    """`_interval_gram` for several basis pairs of the same entries: the moments Σ w uᵖ are
+    computed once up to the highest degree. `compiled`: in one pass of
+    `kernels.interval_moments` (the same products and sums in the same order as the
+    bincounts: bit-identical)."""
+    convs = [_product_poly(a.tobytes(), b.tobytes(), a.shape[1], b.shape[1]) for a, b in pairs]
+    deg = max(c.shape[1] for c in convs) - 1
+    if compiled:
+        moments = np.zeros((n_int, deg + 1))
+        kernels.interval_moments(gi, u, w, moments)
+    else:
+        moments = np.empty((n_int, deg + 1))
+        pw = w
+        for p in range(deg + 1):
+            moments[:, p] = np.bincount(gi, pw, minlength=n_int)
+            if p < deg:
+                pw = pw * u
+    return [moments[:, : c.shape[1]] @ c.T for c in convs]
 
 
 @functools.lru_cache(maxsize=8)
@@ -637,6 +664,36 @@ class _Layout:
         b23 = np.take(flat, idx23)
         b23[out23] = 0.0
         return b1, b23
+
+
+#: Chunk layouts (and their split penalty bands) kept between chunks: a batch fit repeats a
+#: few (full chunks, the chunk a buffer compaction flushes early, the last one, split
+#: blocks); ~0.4 MB each for 8 blocks of 2 s at 25 ms knots, so the cache stays ≤ 2 MB.
+LAYOUT_CACHE_SIZE = 4
+
+
+@functools.lru_cache(maxsize=LAYOUT_CACHE_SIZE)
+def _layout(n_int: bytes) -> _Layout:
+    """The `_Layout` of a chunk with these intervals per block ((B,) intp as bytes), cached:
+    consecutive chunks of a stream mostly repeat one layout, and its index arrays (band
+    positions, split gathers) are then built once."""
+    return _Layout(np.frombuffer(n_int, dtype=np.intp).copy())
+
+
+@functools.lru_cache(maxsize=LAYOUT_CACHE_SIZE)
+def _difference_split(
+    n_int: bytes, h: bytes, order: bytes, compiled: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """`_difference_band` of a chunk split into the z₁ and (z₂, z₃) bands (read-only),
+    cached on the chunk's intervals, knot spacings and orders (as bytes): the same blocks
+    recur chunk after chunk."""
+    lay = _layout(n_int)
+    bands = lay.split(
+        _difference_band(lay, np.frombuffer(h), np.frombuffer(order, dtype=np.intp), compiled)
+    )
+    for band in bands:
+        band.flags.writeable = False
+    return bands
 
 
 def _penalty_grams(
@@ -832,6 +889,42 @@ def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.n
     return [np.einsum("mr,mrc->mc", b, c) for b in bases]
 
 
+def _grid_search(evaluate, n_grid: int, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-block minimum of a function on a grid of `n_grid` points, in stages.
+
+    `evaluate(k, skip)` returns the values (S, B) at grid indices k (S, B) (blocks with
+    ``skip`` may return anything); only blocks `sel` (B,) are searched. Every other point
+    first (one call), then the best one's neighbour on the side of its better even
+    neighbour, and the other neighbour only where that one was no better (≤ 2 calls of one
+    row). For values unimodal along the grid this finds the grid's minimum, and the values
+    at its neighbours are then known (the full grid's parabola refinement needs them), with
+    ⌈n/2⌉ + 1…2 evaluations instead of n (6–7 of 9).
+
+    Returns the index of the minimum (B,) and the values (n_grid, B), inf where not
+    evaluated.
+    """
+    nb = sel.size
+    cols = np.arange(nb)
+    nll = np.full((n_grid, nb), np.inf)
+    even = np.arange(0, n_grid, 2)
+    nll[even] = evaluate(np.repeat(even[:, None], nb, axis=1), np.tile(~sel, (even.size, 1)))
+    e = even[np.argmin(nll[even], axis=0)]
+    left = np.where(e >= 2, nll[np.maximum(e - 2, 0), cols], np.inf)
+    right = np.where(e + 2 < n_grid, nll[np.minimum(e + 2, n_grid - 1), cols], np.inf)
+    side = np.where(right < left, 1, -1)
+    side = np.where(e + side < 0, 1, np.where(e + side >= n_grid, -1, side))
+    best_k = e.copy()
+    for k in (e + side, e - side):  # the better side; then the other where no better
+        need = sel & (k >= 0) & (k < n_grid) & (best_k == e)
+        if not need.any():
+            continue
+        kc = np.clip(k, 0, n_grid - 1)
+        val = evaluate(kc[None], ~need[None])[0]
+        nll[kc[need], cols[need]] = val[need]
+        best_k = np.where(need & (val < nll[e, cols]), kc, best_k)
+    return best_k, nll
+
+
 def fit_blocks(
     buf: SampleBuffers, specs: list[BlockSpec], cfg: SolverSettings, compiled: bool = True
 ) -> list[BlockFit]:
@@ -859,7 +952,7 @@ def fit_blocks(
     n_int = np.maximum(np.ceil((end - start) / cfg.knot_spacing - 1e-9).astype(np.intp), 1)
     h = (end - start) / n_int
     t_ref = 0.5 * (start + end)
-    lay = _Layout(n_int)
+    lay = _layout(n_int.tobytes())
 
     # Orientation entries (a sample in two overlapping blocks is two entries).
     pos, blk = _segments(np.array([s.i0 for s in specs]), np.array([s.i1 for s in specs]))
@@ -895,12 +988,14 @@ def fit_blocks(
             e = np.flatnonzero(redo[blk])
             sub_blk = (np.cumsum(redo) - 1)[blk[e]]
             w_e = np.where(gated[e], 0.0, w0[e])
-            c2, r2 = _fit_geodesics(t[e], quat[e], w_e, sub_blk, t_ref[redo], compiled)
+            c2, r2 = _fit_geodesics(
+                t[e], quat[e], w_e, sub_blk, t_ref[redo], compiled, centre[redo]
+            )
             centre[redo], rate[redo] = c2, r2
             dist[e] = distances(centre, rate, e)
             gated = (dist > OUTLIER_GATE) & keeps_live[blk]
     w_base = np.where(gated, 0.0, w0)
-    geos = [Geodesic(t_ref[b], Rotation.from_quat(centre[b]), rate[b]) for b in range(nb)]
+    geos = Geodesic._many(t_ref, centre, rate)
     frames = np.stack([g.frame for g in geos])  # P per block
     p_quat = Rotation.from_matrix(frames).as_quat()
     omega = np.linalg.norm(rate, axis=1)
@@ -945,10 +1040,15 @@ def fit_blocks(
     order = np.array([DIFFERENCE_ORDER.get(k, 0) for k in kind], dtype=np.intp)
     diff = order > 0
     lam = np.array([cfg.lam[k] for k in kind], dtype=float)
-    # Penalty band at λ = 1 (scaled per block by its λ in `solve`).
-    pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
-    if diff.any():
-        pen_band += _difference_band(lay, h, order, compiled)
+    # Penalty band at λ = 1 (scaled per block by its λ in `solve`); the integral penalties'
+    # grams only where a block uses one (with a gyro every block has a difference penalty).
+    pen_split = None
+    if diff.all():  # depends on the layout and the knots only: cached across chunks
+        pen_split = _difference_split(n_int.tobytes(), h.tobytes(), order.tobytes(), compiled)
+    else:
+        pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
+        if diff.any():
+            pen_band += _difference_band(lay, h, order, compiled)
     # Rank of each block's penalty (for the marginal likelihood): the null space of
     # Dᵐ⁻² L per component is {1, t, t²} (jerk) or {1, t} (acceleration) for the along-track
     # component and nearly so across it (a = ω/2 is small), so 3 or 2 per component; Δᵏ
@@ -976,9 +1076,12 @@ def fit_blocks(
             g_meas = frame_coordinates(entry_geodesic(tg, gblk), tg, w_meas)
             g_meas[:, 0] -= omega[gblk]
         hi_ = h[lay.int_blk][:, None]  # d_g carries 1/h; the polynomial grams do not
-        gdd = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _D_POLY, _D_POLY) / hi_**2
-        gbb = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _B_POLY, _B_POLY)
-        gbd = _interval_gram(gi_g, lay.n_int_total, u_g, wg, _B_POLY, _D_POLY) / hi_
+        gdd, gbb, gbd = _interval_grams(
+            gi_g, lay.n_int_total, u_g, wg,
+            [(_D_POLY, _D_POLY), (_B_POLY, _B_POLY), (_B_POLY, _D_POLY)], compiled,
+        )  # fmt: skip
+        gdd = gdd / hi_**2
+        gbd = gbd / hi_
         gbd = gbd.reshape(-1, 4, 4)
         ai = a[lay.int_blk][:, None]
         # comp 2 row r, comp 3 col q: a (b_r d_q − d_r b_q); and its transpose (3 row, 2 col).
@@ -997,30 +1100,42 @@ def fit_blocks(
                 cs, sn = np.cos(theta), np.sin(theta)
             # M = [[1, 0, 0], [0, c, −s], [0, s, c]]: of the 3×3 (comp, k) entries per basis
             # function only five are non-zero, two of them twice (up to sign).
-            wc, wsn = wg * cs, wg * sn
-            dd = d_g
-            ab_ = ag[:, None] * b_g
-            pp = dd * wc[:, None] + ab_ * wsn[:, None]
-            qq = ab_ * wc[:, None] - dd * wsn[:, None]
-            rows = 3 * (cb_g[:, None] + np.arange(4))  # (G, 4): row of component 0
-            parts = ((0, 0, dd * wg[:, None]), (1, 1, pp), (1, 2, qq), (2, 1, -qq), (2, 2, pp))
-            bidx = np.concatenate([((rows + c) * 3 + k).ravel() for c, k, _ in parts])
-            bval = np.concatenate([v.ravel() for _, _, v in parts])
-            border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
+            if compiled:  # the same products and sums in the same order (bit-identical)
+                border = kernels.bias_border(d_g, b_g, ag, wg, cs, sn, cb_g, lay.n)
+            else:
+                wc, wsn = wg * cs, wg * sn
+                dd = d_g
+                ab_ = ag[:, None] * b_g
+                pp = dd * wc[:, None] + ab_ * wsn[:, None]
+                qq = ab_ * wc[:, None] - dd * wsn[:, None]
+                rows = 3 * (cb_g[:, None] + np.arange(4))  # (G, 4): row of component 0
+                parts = ((0, 0, dd * wg[:, None]), (1, 1, pp), (1, 2, qq), (2, 1, -qq), (2, 2, pp))
+                bidx = np.concatenate([((rows + c) * 3 + k).ravel() for c, k, _ in parts])
+                bval = np.concatenate([v.ravel() for _, _, v in parts])
+                border = np.bincount(bidx, bval, minlength=3 * lay.n).reshape(lay.n, 3)
             d_bias = np.eye(3) * (_segsum(wg, gblk, nb) + 1.0 / BIAS_PRIOR_SIGMA**2)[:, None, None]
             gyro.cos_theta, gyro.sin_theta = cs, sn
-    base = lay.add(items) if items else np.zeros_like(pen_band)
+    if compiled:  # straight into the split bands (the orientation terms come per iteration)
+        base_1 = np.zeros((BANDWIDTH_1 + 1, lay.n_coef_total))
+        base_23 = np.zeros((BANDWIDTH_23 + 1, 2 * lay.n_coef_total))
+        if items:
+            kernels.interval_bands(
+                base_1, base_23, BANDWIDTH_1, BANDWIDTH_23, lay.int_base,
+                np.stack([g for g, _, _ in items]), np.array([c[1:] for c in items]),
+            )  # fmt: skip
+    else:
+        base = lay.add(items) if items else np.zeros(((BANDWIDTH + 1), lay.n))
     # The two decoupled systems (`_Layout.split_index`): z₁ rows 3k, (z₂, z₃) rows 3k + 1, 2.
     rows_1, rows_23 = 3 * np.arange(lay.n_coef_total), lay.rows_23
     blk_1, blk_23 = lay.coef_blk, np.repeat(lay.coef_blk, 2)
-    pen_1, pen_23 = lay.split(pen_band)
+    pen_1, pen_23 = lay.split(pen_band) if pen_split is None else pen_split
     n_rows = np.maximum(3 * np.bincount(lay.coef_blk, minlength=nb), 1)  # per block, all comps
     if border is not None:
         border_1, border_23 = border[rows_1, 0], border[rows_23, 1:]
 
     # Per-entry products that do not change between IRLS iterations.
     if compiled:
-        base_1, base_23 = lay.split(base)  # the orientation terms are added per iteration
+        conv_bb = _product_poly(_B_POLY.tobytes(), _B_POLY.tobytes(), 4, 4)
     else:
         bf_o = (b_o[:, :, None] * f[:, None, :]).reshape(-1, 12)  # b_r(u_i) f_i,c
     if gyro is not None:
@@ -1063,8 +1178,9 @@ def fit_blocks(
         if compiled:
             band_1, band_23, rhs = base_1.copy(), base_23.copy(), np.zeros(lay.n)
             kernels.orientation_bands(
-                band_1, band_23, rhs, BANDWIDTH_1, BANDWIDTH_23, cb_o, b_o, w, f
-            )
+                band_1, band_23, rhs, BANDWIDTH_1, BANDWIDTH_23, cb_o, gi_o, lay.int_base, u_o,
+                b_o, w, f, conv_bb,
+            )  # fmt: skip
         else:
             goo = _interval_gram(gi_o, lay.n_int_total, u_o, w, _B_POLY, _B_POLY)
             ab = base + lay.add([(goo, 0, 0), (goo, 1, 1), (goo, 2, 2)])
@@ -1083,7 +1199,9 @@ def fit_blocks(
 
     factors: dict = {}  # the last solve's factors (S = 1), for the posterior covariance
 
-    def solve(system: _System, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def solve(
+        system: _System, lam: np.ndarray, skip: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Coefficients (S, K, 3), biases (S, B, 3) and −2 log marginal likelihoods (S, B)
         up to a λ-independent constant, at per-block weights `lam` (S, B): S trial λ at once.
 
@@ -1103,6 +1221,10 @@ def fit_blocks(
         The S systems are independent copies of the chunk with other λ, so they are stacked
         along the diagonal and factored in one call per part, as the blocks of a chunk are
         (the λ search costs one call instead of S; each copy's arithmetic is its own).
+        `compiled`: the copies are factored one after the other in `kernels.factor_solve`
+        (same matrices; the factors equal LAPACK's to rounding); blocks with ``skip[s, b]``
+        (S, B) are not factored there, their results are garbage (the LAPACK path ignores
+        `skip` and solves them).
         """
         ab_1, ab_23, rhs, rhs_bias = system.band_1, system.band_23, system.rhs, system.rhs_bias
         n_s = lam.shape[0]
@@ -1111,24 +1233,53 @@ def fit_blocks(
         shift = nb * np.arange(n_s)[:, None]
         sb_1 = (blk_1 + shift).ravel()  # stacked block ids of the rows
         sb_23 = (blk_23 + shift).ravel()
-        m_1 = _copies(ab_1, n_s, 1) + _copies(pen_1, n_s, 1) * lam_f[sb_1]
-        m_23 = _copies(ab_23, n_s, 1) + _copies(pen_23, n_s, 1) * lam_f[sb_23]
-        d_1, d_23 = m_1[BANDWIDTH_1], m_23[BANDWIDTH_23]
-        mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / _copies(n_rows, n_s)
-        m_1[BANDWIDTH_1] = d_1 + RIDGE_RELATIVE * mean_diag[sb_1]
-        m_23[BANDWIDTH_23] = d_23 + RIDGE_RELATIVE * mean_diag[sb_23]
-        chol_1 = cholesky_banded(m_1, lower=False, check_finite=False)
-        chol_23 = cholesky_banded(m_23, lower=False, check_finite=False)
-        logdet = 2.0 * (
-            _segsum(np.log(chol_1[BANDWIDTH_1]), sb_1, nbs)
-            + _segsum(np.log(chol_23[BANDWIDTH_23]), sb_23, nbs)
-        )
         r_1, r_23 = _copies(rhs[rows_1], n_s), _copies(rhs[rows_23], n_s)
         x = np.empty((n_s, lay.n_coef_total, 3))
         penalty_term = _copies(pen_rank, n_s) * np.log(lam_f)
+        if compiled:
+            # One copy at a time in `kernels.factor_solve` (no stacked bands; blocks in
+            # `skip` are not factored). The ridge from the diagonals alone.
+            skip = np.zeros(lam.shape, dtype=bool) if skip is None else skip
+            d_1 = ab_1[BANDWIDTH_1] + pen_1[BANDWIDTH_1] * lam[:, blk_1]  # (S, K)
+            d_23 = ab_23[BANDWIDTH_23] + pen_23[BANDWIDTH_23] * lam[:, blk_23]
+            mean_diag = (
+                _segsum(d_1.ravel(), sb_1, nbs) + _segsum(d_23.ravel(), sb_23, nbs)
+            ) / _copies(n_rows, n_s)
+            ridge = (RIDGE_RELATIVE * mean_diag).reshape(n_s, nb)
+            e_1 = rhs[rows_1, None] if border is None else np.column_stack([rhs[rows_1], border_1])
+            e_23 = (
+                rhs[rows_23, None] if border is None else np.column_stack([rhs[rows_23], border_23])
+            )
+            st_1, ld_1, s_1, chol_1 = kernels.factor_solve(
+                ab_1, pen_1, lam, ridge, blk_1, e_1, skip
+            )
+            st_23, ld_23, s_23, chol_23 = kernels.factor_solve(
+                ab_23, pen_23, lam, ridge, blk_23, e_23, skip
+            )
+            if st_1 >= 0 or st_23 >= 0:
+                raise np.linalg.LinAlgError("block system not positive definite")
+            logdet = (ld_1 + ld_23).ravel()
+            s_1 = s_1.reshape(n_s * lay.n_coef_total, -1)
+            s_23 = s_23.reshape(2 * n_s * lay.n_coef_total, -1)
+        else:
+            m_1 = _copies(ab_1, n_s, 1) + _copies(pen_1, n_s, 1) * lam_f[sb_1]
+            m_23 = _copies(ab_23, n_s, 1) + _copies(pen_23, n_s, 1) * lam_f[sb_23]
+            d_1, d_23 = m_1[BANDWIDTH_1], m_23[BANDWIDTH_23]
+            mean_diag = (_segsum(d_1, sb_1, nbs) + _segsum(d_23, sb_23, nbs)) / _copies(n_rows, n_s)
+            m_1[BANDWIDTH_1] = d_1 + RIDGE_RELATIVE * mean_diag[sb_1]
+            m_23[BANDWIDTH_23] = d_23 + RIDGE_RELATIVE * mean_diag[sb_23]
+            chol_1 = cholesky_banded(m_1, lower=False, check_finite=False)
+            chol_23 = cholesky_banded(m_23, lower=False, check_finite=False)
+            logdet = 2.0 * (
+                _segsum(np.log(chol_1[BANDWIDTH_1]), sb_1, nbs)
+                + _segsum(np.log(chol_23[BANDWIDTH_23]), sb_23, nbs)
+            )
         if border is None:
-            x_1 = cho_solve_banded((chol_1, False), r_1, check_finite=False)
-            x_23 = cho_solve_banded((chol_23, False), r_23, check_finite=False)
+            if compiled:
+                x_1, x_23 = s_1[:, 0], s_23[:, 0]
+            else:
+                x_1 = cho_solve_banded((chol_1, False), r_1, check_finite=False)
+                x_23 = cho_solve_banded((chol_23, False), r_23, check_finite=False)
             fit = _segsum(r_1 * x_1, sb_1, nbs) + _segsum(r_23 * x_23, sb_23, nbs)
             nll = logdet - fit - penalty_term
             x[:, :, 0], x[:, :, 1:] = x_1.reshape(n_s, -1), x_23.reshape(n_s, -1, 2)
@@ -1137,8 +1288,11 @@ def fit_blocks(
             return x, np.zeros((n_s, nb, 3)), nll.reshape(n_s, nb)
         # The border's other entries are 0 (z₁ rows × bias 1, 2 and z₂, z₃ rows × bias 0).
         e_1, e_23 = _copies(border_1, n_s), _copies(border_23, n_s)
-        s_1 = cho_solve_banded((chol_1, False), np.column_stack([r_1, e_1]), check_finite=False)
-        s_23 = cho_solve_banded((chol_23, False), np.column_stack([r_23, e_23]), check_finite=False)
+        if not compiled:
+            s_1 = cho_solve_banded((chol_1, False), np.column_stack([r_1, e_1]), check_finite=False)
+            s_23 = cho_solve_banded(
+                (chol_23, False), np.column_stack([r_23, e_23]), check_finite=False
+            )
         x0_1, ainv_1 = s_1[:, 0], s_1[:, 1]
         x0_23, ainv_23 = s_23[:, 0], s_23[:, 1:]
         schur = _copies(d_bias, n_s).copy()  # updated in place
@@ -1169,15 +1323,22 @@ def fit_blocks(
 
     def select(system: _System, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """λ of blocks `sel` (bool, B): the evidence maximiser on a log grid around the
-        settings' λ, refined by a parabola through the best grid point and its neighbours,
-        times `LAMBDA_DERIVATIVE_FACTOR`; other blocks keep `lam`."""
+        settings' λ (`_grid_search`: 6–7 of its 9 solves), refined by a parabola through the
+        best grid point and its neighbours, times `LAMBDA_DERIVATIVE_FACTOR`; other blocks
+        keep `lam`."""
         steps = np.arange(-LAMBDA_GRID_HALF, LAMBDA_GRID_HALF + 1) * LAMBDA_GRID_STEP
-        nll = solve(system, lam_prior * 10.0 ** steps[:, None])[2]  # (S, B)
-        k = np.clip(np.argmin(nll, axis=0), 1, steps.size - 2)
+        grid = lam_prior * 10.0 ** steps[:, None]  # (G, B)
         cols = np.arange(nb)
+
+        def evaluate(k: np.ndarray, skip: np.ndarray) -> np.ndarray:
+            return solve(system, grid[k, cols], skip)[2]
+
+        best_k, nll = _grid_search(evaluate, steps.size, sel)
+        k = np.clip(best_k, 1, steps.size - 2)
         f0, f1, f2 = nll[k - 1, cols], nll[k, cols], nll[k + 1, cols]
         curv = f0 - 2 * f1 + f2
-        shift = np.where(curv > 0, 0.5 * (f0 - f2) / np.where(curv > 0, curv, 1.0), 0.0)
+        with np.errstate(invalid="ignore"):  # blocks outside `sel` (inf) are not used
+            shift = np.where(curv > 0, 0.5 * (f0 - f2) / np.where(curv > 0, curv, 1.0), 0.0)
         best = steps[k] + np.clip(shift, -1.0, 1.0) * LAMBDA_GRID_STEP
         return np.where(sel, lam_prior * 10.0**best * LAMBDA_DERIVATIVE_FACTOR, lam)
 
@@ -1205,7 +1366,11 @@ def fit_blocks(
             scalar = 1.0 + 0.25 * np.einsum("ij,ij->i", z, f)
             out = 2.0 * np.arctan2(np.linalg.norm(vec, axis=1), np.abs(scalar)) / sigma
         far = np.flatnonzero(gated)
-        if far.size:
+        if far.size and compiled:
+            kernels.gated_residual(
+                coef, far, cb_o, b_o, t, quat, blk, t_ref, omega, p_quat, c_conj, sigma, out
+            )
+        elif far.size:
             zf = _gather_z(coef, cb_o[far], b_o[far])
             q = curve_from_offset(entry_geodesic(t[far], blk[far]), t[far], zf)[0]
             out[far] = qangle(qmul(qconj(q), data_in_frame(far))) / sigma[far]
@@ -1282,7 +1447,18 @@ def fit_blocks(
         # factors of the last solve are the other blocks'. One more solve gives every block
         # its own (same coefficients; only the factors are kept).
         solve(system, lam[None])
-    knot_cov = _knot_covariance(factors, lay, n_int, h)
+    if compiled:  # the covariance and its Jacobian per knot in one kernel
+        schur = factors.get("schur")
+        with_schur = schur is not None
+        knot_sigma = kernels.knot_sigma(
+            selected_inverse(factors["chol_1"]), selected_inverse(factors["chol_23"]),
+            n_int, lay.cstart, h, start, t_ref, omega, frames, coef, with_schur,
+            schur if with_schur else np.zeros((nb, 3, 3)),
+            factors["ainv_1"] if with_schur else np.zeros(1),
+            factors["ainv_23"] if with_schur else np.zeros((1, 2)),
+        )  # fmt: skip
+    else:
+        knot_cov = _knot_covariance(factors, lay, n_int, h)
     resid = orientation_residual(coef)
     outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
     # µ over the samples kept as data: a flagged outlier says nothing about the geodesic.
@@ -1323,8 +1499,6 @@ def fit_blocks(
     # motion): its σ is at least the RMS angle of its residuals (a per-sample quality flag).
     n_flag = np.bincount(blk, outlier, minlength=nb)
     angle2 = np.bincount(blk, (resid * sigma) ** 2, minlength=nb)
-    if compiled:
-        knot_sigma = _knot_sigma_chunk(coef, lay, start, h, knot_cov, frames, t_ref, omega)
     for b, fit in enumerate(fits):
         k0 = lay.cstart[b] - 2 * b  # the chunk's knot arrays hold K_b + 1 entries per block
         if compiled:

@@ -1,14 +1,18 @@
-"""Compiled (numba) per-sample kernels of the block solve (`fusion.smoother._block`).
+"""Compiled (numba) kernels of the block solve (`fusion.smoother._block`).
 
-Each kernel fuses a chain of numpy passes of `fit_blocks` over the chunk's orientation or gyro
-entries into one loop without temporaries: the geodesic fit's passes, the distances to the
-geodesics, the Cayley-chart coordinates of the samples and the gyro targets, the orientation
-grams written straight into the two split bands, the gyro right-hand side, the gyro
-re-linearisation and the residuals. Everything per block or per coefficient (λ grid, banded
-factorisations, Schur border) stays numpy/LAPACK in `_block`.
+Per-sample kernels fuse a chain of numpy passes of `fit_blocks` over the chunk's orientation
+or gyro entries into one loop without temporaries: the geodesic fit's passes, the distances to
+the geodesics, the Cayley-chart coordinates of the samples and the gyro targets, the
+orientation terms (through interval moments) and the gyro grams written straight into the two
+split bands, the bias border, the gyro right-hand side, the gyro re-linearisation and the
+residuals (the gated samples' on the manifold). Per-coefficient kernels: `factor_solve` runs
+the λ copies' banded Cholesky factorisations and solves one copy at a time, LAPACK's
+algorithms operation for operation (bit-identical factors here), and `knot_sigma` the
+posterior σ at the knots. The λ search logic and the Schur border stay numpy in `_block`.
 
 The numpy path of `fit_blocks` (``compiled=False``) is the oracle:
-``tests/test_block_kernels.py`` asserts both paths agree to 1e-12 relative. Quaternions are
+``tests/test_block_kernels.py`` asserts both paths agree (tolerances explained there);
+``tests/test_block_solve_kernels.py`` checks the newer kernels one by one. Quaternions are
 scalar last. Sums run over the entries in buffer order, as `np.bincount` does.
 ``cache=True``: machine code is cached on disk (see `fusion._kernels`).
 """
@@ -24,17 +28,23 @@ from .._kernels import qlog_components, qmul_components
 
 __all__ = [
     "basis",
+    "bias_border",
     "chart_coordinates",
     "chart_residual",
     "difference_band",
+    "factor_solve",
     "first_minimum",
     "geodesic_distance",
     "geodesic_passes",
     "gyro_correction",
     "gyro_rhs",
     "gyro_targets",
+    "interval_bands",
+    "interval_moments",
+    "knot_sigma",
     "orientation_bands",
     "orientation_residual",
+    "gated_residual",
 ]
 
 
@@ -119,31 +129,6 @@ def gyro_targets(tg, rates, gblk, t_ref, omega, p_quat):
         g[j, 2] = s * wy + c * wz
         cs[j], sn[j] = c, s
     return g, cs, sn
-
-
-@njit(cache=True)
-def orientation_bands(band_1, band_23, rhs, bw_1, bw_23, cb, basis, w, f):
-    """Add the orientation terms Σ w_i b_r b_q (every component) to the split upper bands and
-    Σ w_i b_r f_i,c to the interleaved rhs, in place (one pass over the entries).
-
-    band_1 (bw_1 + 1, K) is z₁ (row k), band_23 (bw_23 + 1, 2K) is (z₂, z₃) interleaved (rows
-    2k, 2k + 1), rhs (3K,) row 3k + c; entry (i ≤ j) at [bw + i − j, j] (upper storage).
-    """
-    for i in range(w.size):
-        wi = w[i]
-        k0 = cb[i]
-        for r in range(4):
-            wb = wi * basis[i, r]
-            row = 3 * (k0 + r)
-            rhs[row] += wb * f[i, 0]
-            rhs[row + 1] += wb * f[i, 1]
-            rhs[row + 2] += wb * f[i, 2]
-            for q in range(r, 4):
-                v = wb * basis[i, q]
-                col = k0 + q
-                band_1[bw_1 + r - q, col] += v
-                band_23[bw_23 + 2 * (r - q), 2 * col] += v
-                band_23[bw_23 + 2 * (r - q), 2 * col + 1] += v
 
 
 @njit(cache=True)
@@ -348,3 +333,464 @@ def difference_band(out, n, bandwidth, cstart, n_rows, scale, loc, rr, qq):
                     row = 3 * (j + rr[p]) + c
                     col = 3 * (j + qq[p]) + c
                     out[(bandwidth + row - col) * n + col] += s * loc[p]
+
+
+@njit(cache=True)
+def interval_moments(gi, u, w, out):
+    """out[gi_i, p] += w_i u_iᵖ for p = 0 … out.shape[1] − 1 (`_block._interval_grams`'s
+    bincounts: the power w uᵖ built by the same repeated products, summed in entry order)."""
+    deg = out.shape[1] - 1
+    for i in range(w.size):
+        k = gi[i]
+        pw = w[i]
+        x = u[i]
+        for p in range(deg + 1):
+            out[k, p] += pw
+            if p < deg:
+                pw = pw * x
+
+
+@njit(cache=True)
+def factor_solve(data, pen, lam, ridge, blk, rhs, skip):
+    """Banded Cholesky, log-determinants and solves of S stacked copies of a chunk's system.
+
+    Copy s of the symmetric band (upper storage (p + 1, n), ``[p + i − j, j] = A[i, j]``) is
+    A_s = data + λ_{s,b} pen (b = `blk` of the column) plus `ridge` (S, B) on the diagonal —
+    `_block.fit_blocks`'s stacked matrices, one copy at a time in one work array instead of
+    S copies side by side, rounded as numpy rounds them (this function has no fused
+    multiply-adds). The work array is column-major (``w[j, p + i − j] = A[i, j]``: a
+    column's band is contiguous). Each copy is then factored A_s = UᵀU and the rhs (n, m)
+    solved by `_factor_solve_copy`, bit-identical to LAPACK. Blocks with ``skip[s, b]`` are
+    left out (their results are unused).
+
+    Returns the status (the first column whose pivot is not positive, or −1), log|A_s| per
+    block (S, B; 2 Σ log U_jj), the solutions (S, n, m) and the last copy's factor U in the
+    upper storage of the input (p + 1, n).
+    """
+    p = data.shape[0] - 1
+    n = data.shape[1]
+    n_s = lam.shape[0]
+    logdet = np.zeros((n_s, lam.shape[1]))
+    x = np.zeros((n_s, n, rhs.shape[1]))
+    w = np.zeros((n, p + 1))
+    status = -1
+    for s in range(n_s):
+        for j in range(n):
+            b = blk[j]
+            if skip[s, b]:
+                continue
+            lj = lam[s, b]
+            for d in range(p + 1):
+                w[j, d] = data[d, j] + pen[d, j] * lj
+            w[j, p] = w[j, p] + ridge[s, b]
+        st = _factor_solve_copy(w, blk, skip[s], rhs, logdet[s], x[s])
+        if status < 0:
+            status = st
+    u = np.zeros((p + 1, n))
+    for j in range(n):
+        for d in range(p + 1):
+            u[d, j] = w[j, d]
+    return status, logdet, x, u
+
+
+@njit(cache=True, fastmath={"contract"})
+def _factor_solve_copy(w, blk, skip, rhs, logdet, x):
+    """Factor the column-major band w (n, p + 1) in place (``w[j, p + i − j] = U[i, j]`` of
+    A = UᵀU), add 2 log U_jj to `logdet` (B,) per block and solve x (n, m) = A⁻¹ rhs, with
+    LAPACK's own algorithms, operation for operation: ``dpbtf2`` (the unblocked
+    right-looking factorisation ``dpbtrf`` runs at these bandwidths: pivot square root, row
+    scaled by its reciprocal, rank-1 update of the trailing band) and ``dpbtrs`` (``dtbsv``:
+    a dot product per row forward, an axpy per column back, divisions by the pivots). With
+    ``contract`` (fused multiply-adds, as OpenBLAS's kernels use) the factors and solutions
+    are bit-identical to `scipy.linalg.cholesky_banded` / `cho_solve_banded` here (tested to
+    rounding) — which matters: the pop penalty's systems are so ill-conditioned that a
+    left-looking order moves the coefficients by 1e-7 relative. The rank-1 update reads the
+    pivot row from a contiguous copy (as OpenBLAS's ``dsyr`` copies a strided vector), so
+    every inner loop runs over contiguous memory; its products are element-wise, so
+    vectorising them changes no rounding. The blocks' systems decouple and entries coupling
+    blocks are zero, so each block's numbers do not depend on its neighbours. Columns of
+    blocks in `skip` are left alone. Returns the first column with a non-positive pivot, or
+    −1.
+    """
+    n = w.shape[0]
+    p = w.shape[1] - 1
+    status = -1
+    row = np.empty(p + 1)
+    for j in range(n):
+        b = blk[j]
+        if skip[b]:
+            continue
+        ajj = w[j, p]
+        if not ajj > 0.0:
+            if status < 0:
+                status = j
+            ajj = math.nan
+        ajj = math.sqrt(ajj)
+        w[j, p] = ajj
+        logdet[b] += 2.0 * math.log(ajj)
+        kn = min(p, n - 1 - j)
+        r = 1.0 / ajj
+        for c in range(1, kn + 1):
+            v = w[j + c, p - c] * r  # U[j, j + c]
+            w[j + c, p - c] = v
+            row[c] = v
+        for c in range(1, kn + 1):
+            temp = -row[c]
+            if temp != 0.0:
+                # A[j + q, j + c] −= U[j, j + q] U[j, j + c], q = 1 … c
+                jc = j + c
+                o = p - c
+                for q in range(1, c + 1):
+                    w[jc, o + q] = w[jc, o + q] + row[q] * temp
+    for c in range(rhs.shape[1]):
+        for j in range(n):
+            if not skip[blk[j]]:
+                x[j, c] = rhs[j, c]
+        for i in range(n):  # Uᵀ y = r: a dot product per row
+            if skip[blk[i]]:
+                continue
+            ln = min(i, p)
+            if ln > 0:
+                dot = 0.0
+                for t in range(ln):
+                    dot = dot + w[i, p - ln + t] * x[i - ln + t, c]
+                x[i, c] -= dot
+            x[i, c] /= w[i, p]
+        for i in range(n - 1, -1, -1):  # U x = y: an axpy per column
+            if skip[blk[i]]:
+                continue
+            x[i, c] /= w[i, p]
+            ln = min(i, p)
+            t0 = -x[i, c]
+            for t in range(ln):
+                k = i - ln + t
+                x[k, c] = x[k, c] + t0 * w[i, p - ln + t]
+    return status
+
+
+@njit(cache=True, inline="always")
+def _band_entry(z, p, i, j):
+    """Z[i, j] of a symmetric matrix in upper band storage (p + 1, n), |i − j| ≤ p."""
+    if i <= j:
+        return z[p + i - j, j]
+    return z[p + j - i, i]
+
+
+@njit(cache=True)
+def knot_sigma(
+    z1, z23, n_int, cstart, h, start, t_ref, omega, frames, coef,
+    with_schur, schur, ainv_1, ainv_23,
+):  # fmt: skip
+    """Posterior 1σ of the attitude (3) and ω (3) at every knot of the chunk, (Σ (K_b + 1), 6):
+    `_block._knot_covariance` and `_block._knot_sigma_chunk` fused per knot.
+
+    The covariance of (z, z′) at knot m of block b from the selected inverses `z1` (of z₁,
+    upper band (BANDWIDTH_1 + 1, K)) and `z23` (of (z₂, z₃) interleaved), plus the bias's
+    Schur term when `with_schur` (schur (B, 3, 3), A⁻¹E columns `ainv_1` (K,), `ainv_23`
+    (2K, 2)); carried to the attitude and ω by the closed-form Jacobian of
+    `_block._frame_jacobian` in the block's parallel frame, turned by diag(P, P).
+    """
+    p1 = z1.shape[0] - 1
+    p23 = z23.shape[0] - 1
+    nb = n_int.size
+    total = 0
+    for b in range(nb):
+        total += n_int[b] + 1
+    out = np.empty((total, 6))
+    bv = np.empty(4)
+    dv = np.empty(4)
+    c0 = np.empty((4, 4))
+    c23 = np.empty((8, 8))
+    rows = np.empty(8, dtype=np.int64)
+    cov = np.zeros((6, 6))
+    jac = np.zeros((6, 6))
+    r1 = np.zeros((3, 3))
+    m3 = np.empty((3, 3))
+    mr = np.empty((3, 3))
+    dvm = np.empty((3, 3))
+    jl = np.empty((3, 3))
+    i23 = (1, 2, 4, 5)
+    row = 0
+    for b in range(nb):
+        hb = h[b]
+        om = omega[b]
+        a = 0.5 * om
+        if with_schur:
+            s00 = schur[b, 0, 0]
+            det = schur[b, 1, 1] * schur[b, 2, 2] - schur[b, 1, 2] * schur[b, 2, 1]
+            si00 = schur[b, 2, 2] / det
+            si01 = -schur[b, 1, 2] / det
+            si10 = -schur[b, 2, 1] / det
+            si11 = schur[b, 1, 1] / det
+        for m in range(n_int[b] + 1):
+            j = min(m, n_int[b] - 1)
+            x = float(m - j)
+            x2 = x * x
+            x3 = x2 * x
+            w = 1.0 - x
+            bv[0] = w * w * w / 6
+            bv[1] = (3 * x3 - 6 * x2 + 4) / 6
+            bv[2] = (-3 * x3 + 3 * x2 + 3 * x + 1) / 6
+            bv[3] = x3 / 6
+            dv[0] = -w * w / 2 / hb
+            dv[1] = (3 * x2 - 4 * x) / 2 / hb
+            dv[2] = (-3 * x2 + 2 * x + 1) / 2 / hb
+            dv[3] = x2 / 2 / hb
+            g = cstart[b] + j
+            for r in range(4):
+                for q in range(4):
+                    c0[r, q] = _band_entry(z1, p1, g + r, g + q)
+                rows[2 * r] = 2 * (g + r)
+                rows[2 * r + 1] = 2 * (g + r) + 1
+            for r in range(8):
+                for q in range(8):
+                    c23[r, q] = _band_entry(z23, p23, rows[r], rows[q])
+            if with_schur:
+                for r in range(4):
+                    for q in range(4):
+                        c0[r, q] += ainv_1[g + r] * ainv_1[g + q] / s00
+                for r in range(8):
+                    e0, e1 = ainv_23[rows[r], 0], ainv_23[rows[r], 1]
+                    f0 = e0 * si00 + e1 * si10
+                    f1 = e0 * si01 + e1 * si11
+                    for q in range(8):
+                        c23[r, q] += f0 * ainv_23[rows[q], 0] + f1 * ainv_23[rows[q], 1]
+            # covariance of (z₁, z₂, z₃, z₁′, z₂′, z₃′)
+            yzz = yzd = ydd = 0.0
+            for r in range(4):
+                for q in range(4):
+                    c = c0[r, q]
+                    yzz += bv[r] * c * bv[q]
+                    yzd += bv[r] * c * dv[q]
+                    ydd += dv[r] * c * dv[q]
+            cov[0, 0], cov[0, 3], cov[3, 0], cov[3, 3] = yzz, yzd, yzd, ydd
+            for ca in range(2):
+                for cb in range(2):
+                    szz = szd = sdz = sdd = 0.0
+                    for r in range(4):
+                        for q in range(4):
+                            c = c23[2 * r + ca, 2 * q + cb]
+                            szz += bv[r] * c * bv[q]
+                            szd += bv[r] * c * dv[q]
+                            sdz += dv[r] * c * bv[q]
+                            sdd += dv[r] * c * dv[q]
+                    cov[i23[ca], i23[cb]] = szz
+                    cov[i23[ca], i23[2 + cb]] = szd
+                    cov[i23[2 + ca], i23[cb]] = sdz
+                    cov[i23[2 + ca], i23[2 + cb]] = sdd
+            # z, z′ at the knot
+            z = np.zeros(3)
+            zd = np.zeros(3)
+            for r in range(4):
+                for c in range(3):
+                    z[c] += bv[r] * coef[g + r, c]
+                    zd[c] += dv[r] * coef[g + r, c]
+            t = start[b] + hb * m
+            th = 0.5 * om * (t - t_ref[b])
+            cs, sn = math.cos(th), math.sin(th)
+            r1[0, 0] = 1.0
+            r1[1, 1], r1[1, 2], r1[2, 1], r1[2, 2] = cs, sn, -sn, cs
+            zw0 = zd[0]
+            zw1 = zd[1] + a * z[2]
+            zw2 = zd[2] - a * z[1]
+            v0 = z[0]
+            v1 = cs * z[1] + sn * z[2]
+            v2 = -sn * z[1] + cs * z[2]
+            w0 = zw0
+            w1 = cs * zw1 + sn * zw2
+            w2 = -sn * zw1 + cs * zw2
+            nn = 1.0 + 0.25 * (v0 * v0 + v1 * v1 + v2 * v2)
+            # m = (I − ½ hat v)/n
+            m3[0, 0], m3[0, 1], m3[0, 2] = 1.0 / nn, 0.5 * v2 / nn, -0.5 * v1 / nn
+            m3[1, 0], m3[1, 1], m3[1, 2] = -0.5 * v2 / nn, 1.0 / nn, 0.5 * v0 / nn
+            m3[2, 0], m3[2, 1], m3[2, 2] = 0.5 * v1 / nn, -0.5 * v0 / nn, 1.0 / nn
+            for r in range(3):
+                for q in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += m3[r, k] * r1[k, q]
+                    mr[r, q] = acc
+            # carried = rate + (−v × rate + ½ v × (v × rate))/n, rate = (ω, 0, 0)
+            vr0, vr1, vr2 = 0.0, v2 * om, -v1 * om
+            x0 = v1 * vr2 - v2 * vr1
+            x1 = v2 * vr0 - v0 * vr2
+            x2_ = v0 * vr1 - v1 * vr0
+            k0 = om + (-vr0 + 0.5 * x0) / nn
+            k1 = (-vr1 + 0.5 * x1) / nn
+            k2 = (-vr2 + 0.5 * x2_) / nn
+            # u = v1 − ½ v × v1
+            u0 = w0 - 0.5 * (v1 * w2 - v2 * w1)
+            u1 = w1 - 0.5 * (v2 * w0 - v0 * w2)
+            u2 = w2 - 0.5 * (v0 * w1 - v1 * w0)
+            # dv = hat(carried) m + ½ hat(v′)/n − u vᵀ/(2n²)
+            for q in range(3):
+                dvm[0, q] = -k2 * m3[1, q] + k1 * m3[2, q]
+                dvm[1, q] = k2 * m3[0, q] - k0 * m3[2, q]
+                dvm[2, q] = -k1 * m3[0, q] + k0 * m3[1, q]
+            hn = 0.5 / nn
+            dvm[0, 1] -= hn * w2
+            dvm[0, 2] += hn * w1
+            dvm[1, 0] += hn * w2
+            dvm[1, 2] -= hn * w0
+            dvm[2, 0] -= hn * w1
+            dvm[2, 1] += hn * w0
+            u2n = 1.0 / (2.0 * nn * nn)
+            vv = (v0, v1, v2)
+            uu = (u0, u1, u2)
+            for r in range(3):
+                for q in range(3):
+                    dvm[r, q] -= uu[r] * vv[q] * u2n
+            # lower-left block: dv r1 − a (mr hat(e₁)); hat(e₁) columns: (0, e₃, −e₂)
+            for r in range(3):
+                for q in range(3):
+                    acc = 0.0
+                    for k in range(3):
+                        acc += dvm[r, k] * r1[k, q]
+                    jl[r, q] = acc
+                jl[r, 1] -= a * mr[r, 2]
+                jl[r, 2] += a * mr[r, 1]
+            # J = diag(P, P) [[mr, 0], [jl, mr]]
+            pb = frames[b]
+            for r in range(3):
+                for q in range(3):
+                    s_mr = 0.0
+                    s_jl = 0.0
+                    for k in range(3):
+                        s_mr += pb[r, k] * mr[k, q]
+                        s_jl += pb[r, k] * jl[k, q]
+                    jac[r, q] = s_mr
+                    jac[r, 3 + q] = 0.0
+                    jac[3 + r, q] = s_jl
+                    jac[3 + r, 3 + q] = s_mr
+            for r in range(6):
+                var = 0.0
+                for k in range(6):
+                    acc = 0.0
+                    for q in range(6):
+                        acc += cov[k, q] * jac[r, q]
+                    var += jac[r, k] * acc
+                out[row, r] = math.sqrt(max(var, 0.0))
+            row += 1
+    return out
+
+
+@njit(cache=True)
+def bias_border(dbasis, basis, a, wg, cs, sn, cb, n):
+    """The gyro bias border (n, 3) of `_block.fit_blocks`: row (r, c), column k,
+    Σ_j w_j (∂r_j/∂coef_{r,c})ᵀ M_j with M = R₁(θ)ᵀ; per basis function the five non-zero
+    (c, k) entries d w, p, q, −q, p (p = d w c + a b w s, q = a b w c − d w s). Each entry
+    receives its terms in the bincount's order (entries, then basis functions): bit-identical.
+    """
+    out = np.zeros((n, 3))
+    for j in range(wg.size):
+        wc = wg[j] * cs[j]
+        ws = wg[j] * sn[j]
+        for r in range(4):
+            d = dbasis[j, r]
+            ab = a[j] * basis[j, r]
+            pp = d * wc + ab * ws
+            qq = ab * wc - d * ws
+            row = 3 * (cb[j] + r)
+            out[row, 0] += d * wg[j]
+            out[row + 1, 1] += pp
+            out[row + 1, 2] += qq
+            out[row + 2, 1] += -qq
+            out[row + 2, 2] += pp
+    return out
+
+
+@njit(cache=True)
+def gated_residual(
+    coef, entries, cb, basis, t, quat, blk, t_ref, omega, p_quat, c_conj, sigma, out
+):
+    """out[i] = d(x(t_i), sample_i)/σ_i at `entries` (the gated samples, whose chart value is
+    unset): `_block.fit_blocks`'s general path, x = γ'(t)·cay(R₁(θ) z) with γ'(t) =
+    c' ⊗ (sin θ, 0, 0, cos θ), θ = ω (t − t_ref)/2, against the sample in the block frame
+    Pᵀ x P: 2 atan2(|q_xyz|, |q_w|) of x⁻¹ ⊗ sample."""
+    for i in entries:
+        b = blk[i]
+        z0, z1, z2 = _z_at(coef, cb[i], basis, i)
+        th = 0.5 * (t[i] - t_ref[b]) * omega[b]
+        s, c = math.sin(th), math.cos(th)
+        v0, v1, v2 = z0, c * z1 + s * z2, -s * z1 + c * z2  # R₁(θ) z (turns 2, 3 by −θ)
+        k = 1.0 / math.sqrt(1.0 + 0.25 * (v0 * v0 + v1 * v1 + v2 * v2))
+        gx, gy, gz, gw = qmul_components(
+            c_conj[b, 0], c_conj[b, 1], c_conj[b, 2], c_conj[b, 3], s, 0.0, 0.0, c
+        )
+        xx, xy, xz, xw = qmul_components(
+            gx, gy, gz, gw, 0.5 * v0 * k, 0.5 * v1 * k, 0.5 * v2 * k, k
+        )
+        dx, dy, dz, dw = _conjugate_by(p_quat[b], quat[i])
+        rx, ry, rz, rw = qmul_components(-xx, -xy, -xz, xw, dx, dy, dz, dw)
+        out[i] = 2.0 * math.atan2(math.sqrt(rx * rx + ry * ry + rz * rz), abs(rw)) / sigma[i]
+
+
+@njit(cache=True)
+def interval_bands(band_1, band_23, bw_1, bw_23, int_base, grams, comps):
+    """Add interval grams to the split upper bands in place: item m adds grams[m, k, 4r + q]
+    at (row 3(base_k + r) + c_r, column 3(base_k + q) + c_q), (c_r, c_q) = comps[m], for the
+    upper entries (3r + c_r ≤ 3q + c_q) — `_block._Layout.add` followed by `split`, without
+    the index arrays, summing in the same order (items, intervals, (r, q)): bit-identical.
+    Component 0 goes to band_1 (row k), components 1, 2 to band_23 (rows 2k, 2k + 1)."""
+    for m in range(grams.shape[0]):
+        cr, cq = comps[m, 0], comps[m, 1]
+        for k in range(int_base.size):
+            base = int_base[k]
+            for r in range(4):
+                for q in range(4):
+                    if 3 * r + cr > 3 * q + cq:
+                        continue
+                    v = grams[m, k, 4 * r + q]
+                    if cr == 0:
+                        band_1[bw_1 + r - q, base + q] += v
+                    else:
+                        row = 2 * (base + r) + cr - 1
+                        col = 2 * (base + q) + cq - 1
+                        band_23[bw_23 + row - col, col] += v
+
+
+@njit(cache=True)
+def orientation_bands(
+    band_1, band_23, rhs, bw_1, bw_23, cb, gi, int_base, u, basis, w, f, conv
+):  # fmt: skip
+    """Add the orientation terms Σ w_i b_r b_q (every component) to the split upper bands and
+    Σ w_i b_r f_i,c to the interleaved rhs, in place, through interval moments as the numpy
+    path assembles the grams: per entry the moments Σ w uᵖ of its interval (p ≤ 6, the same
+    products summed in the same order as `interval_moments`) and the rhs; per interval the gram
+    G[r, q] = Σ_p moments_p conv[4r + q, p] (`_block._product_poly` of the basis with
+    itself), added to the split bands (1.3× faster than a per-entry gram at 1 kHz, 25
+    samples per knot interval). band_1 (bw_1 + 1, K) is z₁ (row k), band_23 (bw_23 + 1, 2K)
+    is (z₂, z₃) interleaved (rows 2k, 2k + 1), rhs (3K,) row 3k + c; entry (i ≤ j) at
+    [bw + i − j, j] (upper storage)."""
+    n_int = int_base.size
+    deg = conv.shape[1] - 1
+    mom = np.zeros((n_int, deg + 1))
+    for i in range(w.size):
+        wi = w[i]
+        k = gi[i]
+        x = u[i]
+        pw = wi
+        for p in range(deg + 1):
+            mom[k, p] += pw
+            if p < deg:
+                pw = pw * x
+        k0 = cb[i]
+        for r in range(4):
+            wb = wi * basis[i, r]
+            row = 3 * (k0 + r)
+            rhs[row] += wb * f[i, 0]
+            rhs[row + 1] += wb * f[i, 1]
+            rhs[row + 2] += wb * f[i, 2]
+    for k in range(n_int):
+        if mom[k, 0] == 0.0:
+            continue  # no weighted entries in this interval
+        base = int_base[k]
+        for r in range(4):
+            for q in range(r, 4):
+                v = 0.0
+                for p in range(deg + 1):
+                    v += mom[k, p] * conv[4 * r + q, p]
+                col = base + q
+                band_1[bw_1 + r - q, col] += v
+                band_23[bw_23 + 2 * (r - q), 2 * col] += v
+                band_23[bw_23 + 2 * (r - q), 2 * col + 1] += v

@@ -1,6 +1,7 @@
 """Throughput, memory and latency of fusion.AttitudeSmoother (batch and streaming).
 
 Run: python tests/bench/bench_smoother.py [--duration 240] [--stream 120] [--lag 10]
+         [--skip-compile]  (``--stream 0``: batch rows only)
      python tests/bench/bench_smoother.py --memory [--memory-durations 30 120 480]
 
 Stream: 1 kHz IMU attitude + 1 kHz gyro + 30 Hz camera (replay.synth sensors), city drive.
@@ -167,6 +168,8 @@ def throughput(args):
                   f"CPU ({n / w1:.3g} wall, {n / c1 / TARGET:.2f} of target); numpy path "
                   f"{n / c0:.3g} CPU ({n / w0:.3g} wall); compiled/numpy {c0 / c1:.2f}× CPU, "
                   f"{w0 / w1:.2f}× wall")  # fmt: skip
+    if args.stream <= 0:
+        return
     for name, sm, lag in (
         ("blocks alone", setups["blocks alone"], None),
         (f"fixed lag {args.lag:g} s", setups["track-level"], args.lag),
@@ -270,7 +273,7 @@ def memory_rows(args, track_level):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=240.0)
-    ap.add_argument("--stream", type=float, default=120.0)
+    ap.add_argument("--stream", type=float, default=120.0, help="seconds; 0: no streaming rows")
     ap.add_argument("--lag", type=float, default=10.0, help="fixed lag of the streaming rows")
     ap.add_argument("--skip-compile", action="store_true", help="no compile-time table")
     ap.add_argument("--memory", action="store_true", help="batch memory against input size")
