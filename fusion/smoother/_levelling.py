@@ -24,17 +24,23 @@ in ``docs/track.md``.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
 
+logger = logging.getLogger(__name__)
+
 __all__ = [
     "LEVELLING_INFORMATIVE",
     "LEVELLING_ITERATIONS",
+    "LEVELLING_FIT_SPACING",
     "LEVELLING_MIN_NODES",
     "LEVELLING_TIME_CONSTANTS",
+    "LEVELLING_TIME_CONSTANT_TRIALS",
     "LevellingFit",
     "MIN_RESIDUAL_SIGMA",
     "fit_levelling",
@@ -44,17 +50,19 @@ _DEG = math.pi / 180.0
 
 #: Levenberg–Marquardt iterations of the levelling fit at most.
 LEVELLING_ITERATIONS = 20
-#: Convergence: relative decrease of the cost in an accepted step.
-LEVELLING_TOLERANCE = 1e-9
+#: Convergence: largest change (rad) of the predicted tilt in an accepted step (0.0006°,
+#: two orders below the tilt σ's of interest).
+LEVELLING_TOLERANCE = 1e-5
 #: Initial Marquardt damping (fraction of the diagonal).
 LM_INITIAL_DAMPING = 1e-3
 #: Density (rad/√s) of the tilt error the mechanism does not explain (e's white drive in
 #: the fit): how closely e follows the first solve's offsets where they disagree with the
-#: mechanism. Chosen on held-out drives (tests/bench/accuracy_table.py's, 60 s, seeds 10–12,
-#: not the table's 0–2); mean attitude RMS of city:drifting_mild, city:drifting_severe and
-#: aggressive:drifting_severe: 0.2 → 0.117, 0.178, 0.179°; 0.1 → 0.111, 0.177, 0.179°;
-#: 0.05 → 0.109, 0.178, 0.180°.
-RESIDUAL_DENSITY = 0.1 * _DEG
+#: mechanism. Measured on held-out drives (tests/bench/accuracy_table.py's, 60 s, seeds
+#: 10–12, not the table's 0–2), mean attitude RMS of city:drifting_mild,
+#: city:drifting_severe and aggressive:drifting_severe: 0.2 → 0.117, 0.178, 0.179°;
+#: 0.1 → 0.111, 0.177, 0.179°; 0.05 → 0.109, 0.178, 0.180°. 0.1 and below made the σ in
+#: camera gaps optimistic (56–58 % within 1σ on the calibration tests, bound 58 %): 0.2.
+RESIDUAL_DENSITY = 0.2 * _DEG
 #: Density (1/√s) of the random walk of ċ = a_lon / g: longitudinal acceleration changes by
 #: ~0.2 g within a second in city driving.
 ACCELERATION_DENSITY = 0.2
@@ -78,10 +86,24 @@ MIN_RESIDUAL_SIGMA = 0.02 * _DEG
 LEVELLING_INFORMATIVE = 0.25
 LEVELLING_MIN_NODES = 40
 
-#: Levelling filter time constants (s) tried; the best-fitting one is used. Measured on
+#: Node stride of the levelling fit (0.2 s at the default 0.05 s nodes): its states change
+#: over seconds, and the fit costs per node.
+LEVELLING_FIT_SPACING = 0.2
+
+#: Tracks (or fixed-lag windows) shorter than this many strided nodes (60 s at 0.2 s) are
+#: fitted on every node: a 4 s window strided to 20 nodes moved the fixed-lag solution from
+#: 0.32 σ to 0.6–0.8 σ of the batch's.
+LEVELLING_STRIDE_MIN_NODES = 300
+
+#: Levelling filter time constants (s) tried (`choose_time_constant`); the best-fitting one
+#: is used. Measured on
 #: city:drifting_mild/severe seeds 0–2 (suite τ 5 s and 3 s): the misfit has its minimum
 #: at the suite's τ, and a fixed τ = 3 s on the τ = 5 s suite made the attitude 20 % worse.
 LEVELLING_TIME_CONSTANTS = (0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 13.0)
+#: The full fit is made for this many of them, the screen's best (`rank_time_constants`),
+#: and the best-fitting is kept: with 1 the screen alone picked 2 s on a τ = 3 s drive
+#: (city:drifting_severe seed 0, attitude ratio 1.16 instead of 1.32).
+LEVELLING_TIME_CONSTANT_TRIALS = 3
 
 _E, _C, _CD, _M, _K = slice(0, 2), 2, 3, slice(4, 6), 6
 _N = 7
@@ -103,7 +125,9 @@ class LevellingFit:
         Variance (rad²) of `predicted` from the fit's own uncertainty (c, ċ, k and m): large
         where the data leave the speed or the acceleration unknown.
     time_constant, misfit : float
-        τ used and the mean squared normalised misfit of `predicted` (how τ is chosen).
+        τ used and the mean squared normalised misfit of `predicted`.
+    states : ndarray, shape (K, 5)
+        The fitted states (c, ċ, k, m_roll, m_pitch) per node.
     gain, misalignment : float, ndarray (2,)
         Fitted k and m.
     speed_over_g : ndarray, shape (K,)
@@ -118,6 +142,7 @@ class LevellingFit:
     time_constant: float
     misfit: float
     predicted_variance: np.ndarray
+    states: np.ndarray
 
 
 def heading_frame(yaw: np.ndarray, xy: np.ndarray, inverse: bool = False) -> np.ndarray:
@@ -271,7 +296,8 @@ def fit_levelling(
     # Gauss–Newton steps then oscillate.
     damping = LM_INITIAL_DAMPING
     diag, upper, grad, cost = normal_equations(x)
-    for _ in range(LEVELLING_ITERATIONS):
+    prev = None
+    for it in range(LEVELLING_ITERATIONS):  # noqa: B007 (logged below)
         d_lm = diag.copy()
         idx = np.arange(_N)
         d_lm[:, idx, idx] *= 1.0 + damping
@@ -281,14 +307,20 @@ def fit_levelling(
         trial = x + dx
         t_diag, t_upper, t_grad, t_cost = normal_equations(trial)
         if t_cost <= cost:
+            # converged when the prediction (what the fit is for) stops moving: along the
+            # k·c valley (only their product is well determined at small angles) the cost
+            # keeps creeping down long after
+            pred_new = _predict(trial, yaw_rate, a)
+            done = prev is not None and np.abs(pred_new - prev).max() <= LEVELLING_TOLERANCE
+            prev = pred_new
             x, diag, upper, grad = trial, t_diag, t_upper, t_grad
-            done = cost - t_cost <= LEVELLING_TOLERANCE * max(cost, 1.0)
             cost = t_cost
             damping *= 0.1
             if done:
                 break
         else:
             damping *= 10.0
+    logger.debug("levelling fit (τ %g s): %d iterations, cost %.6g", time_constant, it + 1, cost)
     pred = _predict(x, yaw_rate, a)
     status, _, cov = solve(diag, upper, -grad, True)[:3]
     if status >= 0:
@@ -311,7 +343,62 @@ def fit_levelling(
         time_constant,
         misfit,
         var_pred,
+        x[:, [_C, _CD, _K, 4, 5]].copy(),
     )
+
+
+def rank_time_constants(
+    times: np.ndarray,
+    yaw: np.ndarray,
+    roll: np.ndarray,
+    roll_sigma: np.ndarray,
+    informative: np.ndarray,
+    candidates=None,
+) -> list[float]:
+    """`LEVELLING_TIME_CONSTANTS` ordered by how well their filter explains the roll offset
+    by the yaw rate: per τ, a weighted linear fit ``roll ≈ m + s · F_τ[ψ']`` (s a constant
+    k·v/g, F_τ the first-order filter) on the informative nodes, best first. Cheap (one
+    `lfilter` and a 2-parameter fit per τ); a screen only (the speed is not constant), so
+    the full fit is made for the first `LEVELLING_TIME_CONSTANT_TRIALS`. Node grid uniform
+    (its last, stretched interval is ignored)."""
+    candidates = LEVELLING_TIME_CONSTANTS if candidates is None else candidates
+    dt = float(times[1] - times[0])
+    yaw_rate = np.gradient(np.unwrap(yaw), times)
+    w = informative / roll_sigma**2
+    costs = []
+    for tc in candidates:
+        a = math.exp(-dt / tc)
+        x = _recursion(np.array([yaw_rate[0]]), yaw_rate[:-1, None], a)[:, 0]
+        x = np.r_[yaw_rate[0], x]
+        A = np.column_stack([np.ones_like(x), x]) * np.sqrt(w)[:, None]
+        coef, *_ = np.linalg.lstsq(A, roll * np.sqrt(w), rcond=None)
+        costs.append(float(np.sum((A @ coef - roll * np.sqrt(w)) ** 2)))
+    return [float(candidates[i]) for i in np.argsort(costs, kind="stable")]
+
+
+def fit_levelling_strided(
+    times, yaw, tilt, tilt_sigma, time_constant, solve, informative, stride: int
+) -> LevellingFit:
+    """`fit_levelling` on every `stride`-th node (the mechanism's states change over
+    seconds), with the prediction recomputed and its variance interpolated on all nodes."""
+    if stride <= 1 or times.size < LEVELLING_STRIDE_MIN_NODES * stride:
+        return fit_levelling(times, yaw, tilt, tilt_sigma, time_constant, solve, informative)
+    sel = np.r_[np.arange(0, times.size - 1, stride), times.size - 1]
+    fit = fit_levelling(
+        times[sel], yaw[sel], tilt[sel], tilt_sigma[sel], time_constant, solve,
+        None if informative is None else informative[sel],
+    )  # fmt: skip
+    states = np.column_stack([np.interp(times, times[sel], fit.states[:, i]) for i in range(5)])
+    x = np.zeros((times.size, _N))
+    x[:, _C], x[:, _CD], x[:, _K], x[:, 4], x[:, 5] = states.T
+    x[0, _E] = fit.predicted[0] - fit.misalignment
+    a = np.exp(-np.diff(times) / time_constant)
+    yaw_rate = np.gradient(np.unwrap(yaw), times)
+    pred = _predict(x, yaw_rate, a)
+    var = np.column_stack(
+        [np.interp(times, times[sel], fit.predicted_variance[:, i]) for i in range(2)]
+    )
+    return dataclasses.replace(fit, predicted=pred, predicted_variance=var, states=states)
 
 
 def _add(diag, upper, grad, J0, J1, W, r) -> float:

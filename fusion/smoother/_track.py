@@ -37,11 +37,13 @@ from .._exceptions import GyroGapError, UnobservableHeadingWarning
 from .._quat import qconj, qexp, qlog, qmul
 from ._checks import positive
 from ._levelling import (
+    LEVELLING_FIT_SPACING,
     LEVELLING_INFORMATIVE,
     LEVELLING_MIN_NODES,
-    LEVELLING_TIME_CONSTANTS,
-    fit_levelling,
+    LEVELLING_TIME_CONSTANT_TRIALS,
+    fit_levelling_strided,
     heading_frame,
+    rank_time_constants,
 )
 from ._track_kernels import (
     accumulate,
@@ -1142,13 +1144,18 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         if np.count_nonzero(informative) < LEVELLING_MIN_NODES:
             continue
         tilt = heading_frame(yaw, state.offset[d, :, :2])
-        # τ of the AHRS's levelling filter is rarely on a datasheet: fit it (the model's τ
-        # only serves the first solve), choosing the grid value whose prediction fits best.
+        # τ of the AHRS's levelling filter is rarely on a datasheet: chosen from the data (the
+        # model's τ only serves the first solve): the screen's best few fitted in full, on a
+        # coarser grid, the best-fitting kept
+        ranked = rank_time_constants(problem.tau, yaw, tilt[:, 0], tilt_sigma, informative)
+        stride = max(1, round(LEVELLING_FIT_SPACING / (problem.tau[1] - problem.tau[0])))
         fits = []
-        for tc in LEVELLING_TIME_CONSTANTS:
+        for tc in ranked[:LEVELLING_TIME_CONSTANT_TRIALS]:
             try:
                 fits.append(
-                    fit_levelling(problem.tau, yaw, tilt, tilt_sigma, tc, _solve, informative)
+                    fit_levelling_strided(
+                        problem.tau, yaw, tilt, tilt_sigma, tc, _solve, informative, stride
+                    )
                 )
             except np.linalg.LinAlgError as exc:  # that τ does not fit; the others may
                 logger.debug("levelling fit with τ = %g s failed: %s", tc, exc)

@@ -6,7 +6,8 @@ Stream: 1 kHz gyro + 1 kHz drifting IMU attitude + 30 Hz camera in view ~60 % wi
 (the seeded generator of tests/track_oracle.py). Prints samples/s of `solve_track` (best of 2,
 the first run also warms the numba cache) beside today's `AttitudeSmoother.fit` batch on the
 same samples in the same process (ratio > 1: the track stage costs less than the whole
-of today's smoother). Target for the track stage: ≥ 1e6 samples/s (the smoother's batch
+of today's smoother), and the track stage without the levelling model (``levelling=False``:
+the Gauss–Markov tilt alone, one solve) beside it. Target for the track stage: ≥ 1e6 samples/s (the smoother's batch
 target is 3.5e5 samples/s, and the track stage must be a small part of it).
 
 ``--spacing`` also prints the attitude / bias RMS error against truth and the time for node
@@ -51,7 +52,7 @@ def best_of(n, fn):
 def throughput(durations):
     print(
         "duration  samples   track [samples/s] wall / cpu   iters  "
-        "smoother [samples/s] wall / cpu   ratio (cpu)"
+        "no levelling [samples/s] cpu   smoother [samples/s] wall / cpu   ratio (cpu)"
     )
     for dur in durations:
         d = make_drive(0, dur, gyro_rate=1000.0, imu_rate=1000.0)
@@ -59,6 +60,12 @@ def throughput(durations):
         n = t.size + d.gyro_times.size
         el, cpu, sol = best_of(
             2, lambda d=d, t=t, q=q, s=s: solve_track(d.gyro_times, d.gyro_rates, t, q, s, SOURCES)
+        )
+        _, cpu_gm, _ = best_of(
+            2,
+            lambda d=d, t=t, q=q, s=s: solve_track(
+                d.gyro_times, d.gyro_rates, t, q, s, SOURCES, levelling=False
+            ),
         )
         sm = AttitudeSmoother(orientation_noise={"imu": 0.1 * DEG, "camera": 1.0 * DEG})
         orient = [
@@ -71,7 +78,7 @@ def throughput(durations):
             base, base_cpu, _ = best_of(1, lambda o=orient, r=rates, sm=sm: sm.fit(o, r))
         print(
             f"{dur:8.0f}  {n:8d}  {n / el:13.3g} / {n / cpu:8.3g}  {sol.iterations:5d}  "
-            f"{n / base:16.3g} / {n / base_cpu:8.3g}  {base_cpu / cpu:11.1f}"
+            f"{n / cpu_gm:24.3g}   {n / base:16.3g} / {n / base_cpu:8.3g}  {base_cpu / cpu:11.1f}"
             + ("" if n / cpu >= TARGET else "   (below target)")
         )
 
