@@ -39,12 +39,15 @@ def _drive(seed: int, tau_true: float, gain: float, mis=(0.8 * DEG, -0.4 * DEG))
 def test_the_fit_recovers_a_levelling_error_and_its_time_constant():
     """Tilt offsets from the levelling mechanism (gain 0.5, τ 3 s, misalignment 0.8°/−0.4°,
     5–10° of roll in the turns) with 0.05° white noise: the best-fitting τ of the grid is the
-    true one, and the mechanism's prediction is within 0.1° RMS of the truth (measured 0.03°;
+    true one, and the mechanism's prediction is within 0.1° RMS of the truth (measured 0.063°;
     the noise alone is 0.05°, the tilt itself 3° RMS) and the misalignment within 0.1°."""
     t, yaw, h, sigma, truth, _ = _drive(0, 3.0, 0.5)
     fits = [L.fit_levelling(t, yaw, h, sigma, tc, T._solve) for tc in L.LEVELLING_TIME_CONSTANTS]
     best = min(fits, key=lambda f: f.misfit)
     assert best.time_constant == 3.0
+    # the cheap screen keeps the true τ among the ones fitted in full
+    ranked = L.rank_time_constants(t, yaw, h[:, 0], sigma, np.ones(t.size, bool))
+    assert 3.0 in ranked[: L.LEVELLING_TIME_CONSTANT_TRIALS]
     rms = np.sqrt(np.mean((best.predicted - truth) ** 2, axis=0))
     assert np.all(rms < 0.1 * DEG), rms / DEG
     assert np.abs(best.misalignment - [0.8 * DEG, -0.4 * DEG]).max() < 0.1 * DEG
@@ -69,6 +72,20 @@ def test_a_tilt_error_that_is_not_levelling_error_keeps_a_covering_sigma():
         within = (np.abs(fit.predicted - gm) < total).mean(axis=0)
         assert np.all(within >= 0.55), (seed, within)
         assert fit.residual_sigma[0] > 1.0 * DEG
+
+
+def test_the_strided_fit_predicts_on_every_node():
+    """The fit on every 4th node (`fit_levelling_strided`, used for long tracks) predicts on
+    all nodes as well as the fit on every node: RMS against the truth 0.051° per axis
+    against 0.063° (the noise is 0.05°); asserted < 0.1° and at most 1.2× the full fit's."""
+    t, yaw, h, sigma, truth, _ = _drive(0, 3.0, 0.5)
+    full = L.fit_levelling(t, yaw, h, sigma, 3.0, T._solve)
+    strided = L.fit_levelling_strided(t, yaw, h, sigma, 3.0, T._solve, None, 4)
+    assert strided.predicted.shape == full.predicted.shape == truth.shape
+    rms = np.sqrt(np.mean((strided.predicted - truth) ** 2, axis=0))
+    rms_full = np.sqrt(np.mean((full.predicted - truth) ** 2, axis=0))
+    assert np.all(rms < 0.1 * DEG) and np.all(rms < 1.2 * rms_full), (rms / DEG, rms_full / DEG)
+    assert strided.predicted_variance.shape == (t.size, 2)
 
 
 def test_prediction_variance_grows_where_the_data_do_not_inform():
