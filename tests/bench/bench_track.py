@@ -7,8 +7,9 @@ Stream: 1 kHz gyro + 1 kHz drifting IMU attitude + 30 Hz camera in view ~60 % wi
 the first run also warms the numba cache) beside today's `AttitudeSmoother.fit` batch on the
 same samples in the same process (ratio > 1: the track stage costs less than the whole
 of today's smoother), and the track stage without the levelling model (``levelling=False``:
-the Gauss–Markov tilt alone, one solve) beside it. Target for the track stage: ≥ 1e6 samples/s (the smoother's batch
-target is 3.5e5 samples/s, and the track stage must be a small part of it).
+the Gauss–Markov tilt alone, one solve) beside it. Target for the track stage: ≥ 1e6
+samples/s (the smoother's batch target is 3.5e5 samples/s, and the track stage must be a
+small part of it).
 
 ``--spacing`` also prints the attitude / bias RMS error against truth and the time for node
 spacings 0.02, 0.05 and 0.1 s (200 Hz IMU and gyro, 3 seeds × 120 s), the measurement behind
