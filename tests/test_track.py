@@ -445,8 +445,8 @@ def test_fixed_lag_window_equals_batch_with_bounded_memory():
 def test_fixed_lag_window_with_levelling():
     """With the levelling fit (default) each 4 s window fits its own levelling model, so the
     window differs from the batch solve, but stays within its uncertainty: measured at most
-    0.32 σ apart (σ of the batch solve), σ 0.76–1.0× the batch's. Tolerances 0.5 σ and
-    0.6–1.25× (margins of ~1.5× on what was measured)."""
+    0.31 σ apart (σ of the batch solve), σ 0.68–1.0× the batch's. Tolerances 0.5 σ and
+    0.6–1.25×."""
     drive = make_drive(7, 20.0, flip_fraction=0.0)
     t, q, s = drive.merged()
     batch = solve_track(drive.gyro_times, drive.gyro_rates, t, q, s, SOURCES, robust=None)
