@@ -13,13 +13,14 @@ mounting misalignment m (the tilt part, heading frame). The yaw rate ψ' comes f
 track's gyro-propagated attitude.
 
 `fit_levelling` fits this model to the tilt offsets a first track-level solve estimated (the
-Gauss–Markov model of `DriftModel`): a Gauss–Newton smoother over the node grid with the
-per-node state ``(e_roll, e_pitch, c, ċ, m_roll, m_pitch, k)``, ċ a random walk (c integrated),
-m and k constant, e driven by u plus a white residual. It returns the tilt the mechanism
-predicts (m + e driven by û alone, not the smoothed e that follows the first solve) and the
-RMS of what it leaves unexplained; the second track-level solve then centres the tilt
-Gauss–Markov process on that prediction with that σ (`fusion.smoother._track`). The maths is
-in ``docs/track.md``.
+Gauss–Markov model of `DriftModel`): a Levenberg–Marquardt smoother over the node grid with
+the per-node state ``(e_roll, e_pitch, c, ċ, m_roll, m_pitch, k)``, ċ a random walk (c
+integrated), m and k constant, e driven by u plus a white residual. It returns the tilt the
+mechanism predicts (m + e driven by û alone, not the smoothed e that follows the first
+solve), what it leaves unexplained and the prediction's own variance; `rank_time_constants`
+screens τ, `fit_levelling_strided` fits long tracks on a coarser grid. The second track-level
+solve centres the tilt process on the prediction with that σ (`fusion.smoother._track`).
+The maths is in ``docs/track.md``.
 """
 
 from __future__ import annotations
@@ -35,15 +36,20 @@ from scipy.signal import lfilter
 logger = logging.getLogger(__name__)
 
 __all__ = [
+    "LEVELLING_FIT_SPACING",
     "LEVELLING_INFORMATIVE",
     "LEVELLING_ITERATIONS",
-    "LEVELLING_FIT_SPACING",
     "LEVELLING_MIN_NODES",
+    "LEVELLING_STRIDE_MIN_NODES",
     "LEVELLING_TIME_CONSTANTS",
     "LEVELLING_TIME_CONSTANT_TRIALS",
+    "LEVELLING_TOLERANCE",
     "LevellingFit",
     "MIN_RESIDUAL_SIGMA",
     "fit_levelling",
+    "fit_levelling_strided",
+    "heading_frame",
+    "rank_time_constants",
 ]
 
 _DEG = math.pi / 180.0
@@ -95,10 +101,10 @@ LEVELLING_FIT_SPACING = 0.2
 #: 0.32 σ to 0.6–0.8 σ of the batch's.
 LEVELLING_STRIDE_MIN_NODES = 300
 
-#: Levelling filter time constants (s) tried (`choose_time_constant`); the best-fitting one
-#: is used. Measured on
-#: city:drifting_mild/severe seeds 0–2 (suite τ 5 s and 3 s): the misfit has its minimum
-#: at the suite's τ, and a fixed τ = 3 s on the τ = 5 s suite made the attitude 20 % worse.
+#: Levelling filter time constants (s) tried (`rank_time_constants`); the best-fitting one
+#: is used. Measured on city:drifting_mild/severe seeds 0–2 (suite τ 5 s and 3 s): the
+#: misfit has its minimum at the suite's τ, and a fixed τ = 3 s on the τ = 5 s suite made
+#: the attitude 20 % worse.
 LEVELLING_TIME_CONSTANTS = (0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 13.0)
 #: The full fit is made for this many of them, the screen's best (`rank_time_constants`),
 #: and the best-fitting is kept: with 1 the screen alone picked 2 s on a τ = 3 s drive
@@ -128,21 +134,29 @@ class LevellingFit:
         τ used and the mean squared normalised misfit of `predicted`.
     states : ndarray, shape (K, 5)
         The fitted states (c, ċ, k, m_roll, m_pitch) per node.
-    gain, misalignment : float, ndarray (2,)
-        Fitted k and m.
-    speed_over_g : ndarray, shape (K,)
-        Fitted c = v / g (s).
     """
 
     predicted: np.ndarray
     residual_sigma: np.ndarray
-    gain: float
-    misalignment: np.ndarray
-    speed_over_g: np.ndarray
     time_constant: float
     misfit: float
     predicted_variance: np.ndarray
     states: np.ndarray
+
+    @property
+    def gain(self) -> float:
+        """Fitted levelling gain k."""
+        return float(self.states[0, 2])
+
+    @property
+    def misalignment(self) -> np.ndarray:
+        """Fitted tilt misalignment m (roll, pitch; rad), shape (2,)."""
+        return self.states[0, 3:5]
+
+    @property
+    def speed_over_g(self) -> np.ndarray:
+        """Fitted c = v / g (s) per node, shape (K,)."""
+        return self.states[:, 0]
 
 
 def heading_frame(yaw: np.ndarray, xy: np.ndarray, inverse: bool = False) -> np.ndarray:
@@ -207,10 +221,10 @@ def fit_levelling(
     tilt : (K, 2) the first solve's tilt offsets in the heading frame (roll, pitch; rad).
     tilt_sigma : (K,) their σ (rad).
     time_constant : τ (s) of the levelling filter.
-    informative : (K,) bool, optional
-        Nodes whose offsets give the residual σ (default all).
     solve : the block-tridiagonal solver ``solve(diag, upper, rhs, want_cov)`` returning
         ``(status, x, …)`` (`fusion.smoother._track`'s scaled solve).
+    informative : (K,) bool, optional
+        Nodes whose offsets give the residual σ and the misfit (default all).
 
     Returns
     -------
@@ -297,9 +311,9 @@ def fit_levelling(
     damping = LM_INITIAL_DAMPING
     diag, upper, grad, cost = normal_equations(x)
     prev = None
+    idx = np.arange(_N)
     for it in range(LEVELLING_ITERATIONS):  # noqa: B007 (logged below)
         d_lm = diag.copy()
-        idx = np.arange(_N)
         d_lm[:, idx, idx] *= 1.0 + damping
         status, dx = solve(d_lm, upper, -grad, False)[:2]
         if status >= 0:
@@ -334,17 +348,7 @@ def fit_levelling(
     excess = (tilt[sel] - pred[sel]) ** 2 - tilt_sigma[sel, None] ** 2
     sigma = np.sqrt(np.maximum(excess.mean(axis=0), MIN_RESIDUAL_SIGMA**2))  # per axis
     misfit = float(np.mean((tilt[sel] - pred[sel]) ** 2 / tilt_sigma[sel, None] ** 2))
-    return LevellingFit(
-        pred,
-        sigma,
-        float(x[0, _K]),
-        x[0, _M].copy(),
-        x[:, _C].copy(),
-        time_constant,
-        misfit,
-        var_pred,
-        x[:, [_C, _CD, _K, 4, 5]].copy(),
-    )
+    return LevellingFit(pred, sigma, time_constant, misfit, var_pred, x[:, [_C, _CD, _K, 4, 5]])
 
 
 def rank_time_constants(

@@ -17,6 +17,10 @@ at its time (the reference attitude propagated by the gyro from the node before 
 state interpolated linearly between the nodes). Orientation samples are gated relative to the
 model (χ²(3) on the residual normalised by its predicted covariance). The solve returns the
 marginal covariance of every node (selected inversion), so σ is available at any time.
+With ``levelling`` (default) a track with an absolute source is solved twice: the tilt
+offsets of the first solve are fitted by the accelerometer-levelling model
+(`fusion.smoother._levelling`) and the second solve centres the tilt process on its
+prediction (`_relevel`).
 
 Units at the API: physical units in `DriftModel` (deg, deg/√min, s), SI in `SourceModel` and
 `GyroModel` (rad, rad/s, rad/s/√s).
@@ -157,7 +161,8 @@ class DriftModel:
     tilt_sigma_deg : float
         Stationary 1σ of the roll/pitch offset (deg), a first-order Gauss–Markov process.
     tilt_time_constant_s : float
-        Its correlation time (s).
+        Its correlation time (s). With the levelling model (`solve_track`'s ``levelling``,
+        default) this is the first solve's only: the second fits its own τ.
     """
 
     heading_random_walk_deg_per_sqrt_min: float
@@ -456,10 +461,10 @@ class _Problem:
     names: list[str] = field(default_factory=list)  # source names for messages
     # Second solve of the levelling pass (`_relevel`): the world-frame tilt (x, y) the
     # levelling model predicts per drifting source and node (D, K, 2), around which the tilt
-    # Gauss–Markov process runs, and its stationary σ per drifting source (D,).
+    # Gauss–Markov process runs; its σ per drifting source, node and heading-frame axis
+    # (roll, pitch) (D, K, 2), the fit's residual plus the prediction's own uncertainty; the
+    # yaw (K,) of that frame; the fitted τ per drifting source (D,).
     tilt_centre: np.ndarray | None = None
-    # Its σ per drifting source, node and heading-frame axis (roll, pitch) (D, K, 2): the
-    # fit's residual plus the prediction's own uncertainty, and the yaw (K,) of that frame.
     tilt_sigma: np.ndarray | None = None
     tilt_yaw: np.ndarray | None = None
     tilt_tau: np.ndarray | None = None
@@ -1319,7 +1324,8 @@ class FixedLagTrackSolver:
     **options
         The keyword options of `solve_track` (`SOLVE_OPTIONS`: ``node_spacing``,
         ``robust``, ``max_iterations``, ``max_gyro_gap``, ``max_bridge_sigma``,
-        ``source_names``), with its defaults; each window is solved with them.
+        ``source_names``, ``levelling``), with its defaults; each window is solved with
+        them (with ``levelling``, each window fits its own levelling model).
     """
 
     def __init__(
