@@ -113,6 +113,9 @@ class SmootherConfig:
     track_level: bool = True
     #: Sources whose model the user declared (`sources=`); the others are defaults.
     declared_sources: frozenset = frozenset()
+    #: Batch ω and α from the bias-corrected gyro under its fitted motion spectrum
+    #: (`fusion.smoother._rates`), where the track level ran.
+    rate_refinement: bool = True
 
     @property
     def step(self) -> float:

@@ -8,7 +8,7 @@ import numpy as np
 
 from .._samples import OrientationSamples, RateSamples
 
-__all__ = ["normalise_inputs", "sort_merge", "time_slices"]
+__all__ = ["merged_gyro", "normalise_inputs", "sort_merge", "time_slices"]
 
 
 def normalise_inputs(
@@ -105,3 +105,20 @@ def time_slices(times: list[np.ndarray], per_slice: int) -> np.ndarray:
     # cut at the bin edge where the running count passes a multiple of `per_slice`
     cuts = np.flatnonzero(np.diff(np.cumsum(counts) // per_slice)) + 1
     return np.concatenate([[-math.inf], grid[cuts], [math.inf]])
+
+
+def merged_gyro(rates) -> tuple[np.ndarray, np.ndarray]:
+    """One gyro stream from `rates` (sequence of RateSamples): times (G,) strictly increasing
+    and rates (G, 3), duplicates averaged (`sort_merge`). A single container that is already
+    strictly increasing is returned as is (its arrays are only read)."""
+    parts = [r for r in rates if len(r)]
+    if len(parts) == 1 and np.all(np.diff(parts[0].times) > 0):
+        return parts[0].times, parts[0].rates
+    if not parts:
+        return np.empty(0), np.empty((0, 3))
+    gt = np.concatenate([r.times for r in parts])
+    gw = np.concatenate([r.rates for r in parts])
+    gt, gw, _, _, _ = sort_merge(
+        gt, gw, np.zeros(gt.size, np.int64), np.zeros(gt.size, np.int64), False
+    )
+    return gt, gw

@@ -14,7 +14,8 @@ from .._quat import qconj, qlog, qmul
 from .._samples import OrientationSamples
 from ._blend import evaluate_track, track_sigma
 from ._config import SmootherConfig
-from ._inputs import sort_merge
+from ._inputs import merged_gyro, sort_merge
+from ._rates import RateSegment, refine_rates
 
 if TYPE_CHECKING:
     from ._engine import Engine
@@ -24,7 +25,9 @@ __all__ = [
     "CSV_COLUMNS",
     "OUTPUT_DTYPE",
     "SmootherResult",
+    "apply_rate_segments",
     "apply_slow_states",
+    "refined_rates",
     "slow_sigma",
     "table",
 ]
@@ -154,6 +157,45 @@ def slow_sigma(
         sig_w[sel] = np.hypot(base, sol.bias_sigma(ts))
 
 
+def refined_rates(spans: Sequence[TrackSpan], rates, gyro_noise: float) -> list[RateSegment]:
+    """`fusion.smoother._rates.refine_rates` on each track-level span's gyro, corrected by
+    the span's bias estimate (the blocks saw the same corrected gyro)."""
+    gt, gw = merged_gyro(rates)
+    out: list[RateSegment] = []
+    for span in spans:
+        a = int(np.searchsorted(gt, span.start, side="left"))
+        b = int(np.searchsorted(gt, span.end, side="right"))
+        if b - a < 3:
+            continue
+        ts = gt[a:b]
+        out.extend(refine_rates(ts, gw[a:b] - span.solution.bias(ts), gyro_noise))
+    return out
+
+
+def apply_rate_segments(
+    segments: Sequence[RateSegment],
+    t: np.ndarray,
+    w: np.ndarray,
+    a: np.ndarray,
+    fallback: np.ndarray,
+    sig_w: np.ndarray | None = None,
+) -> None:
+    """Blend the refined ω, α (and, given `sig_w`, ω's σ before the bias σ is added) into
+    the block estimates at `t` (M,), in place, with each segment's edge weight. Rows that
+    fell back to the track-level estimate (`apply_slow_states`) are left as they are."""
+    for seg in segments:
+        sel = np.flatnonzero((t >= seg.start) & (t <= seg.end) & (fallback[:, 0] == 0))
+        if not sel.size:
+            continue
+        u = seg.weight(t[sel])[:, None]
+        if sig_w is None:
+            omega, alpha = seg.evaluate(t[sel])
+            w[sel] += u * (omega - w[sel])
+            a[sel] += u * (alpha - a[sel])
+        else:
+            sig_w[sel] += u * (seg.sigma_omega - sig_w[sel])
+
+
 class SmootherResult:
     """The smoothed recording: attitude, ω and α inside tracks, residuals and diagnostics.
 
@@ -180,8 +222,11 @@ class SmootherResult:
         engine: Engine,
         orientations: list[OrientationSamples],
         prepared: Prepared | None = None,
+        rate_segments: Sequence[RateSegment] = (),
     ) -> None:
         self.config = config
+        #: Gyro segments whose ω and α come from the spectral refinement (`_rates`).
+        self.rate_segments = list(rate_segments)
         self.slow_states: list[TrackSpan] = list(prepared.spans) if prepared is not None else []
         self._tracks = [tr for tr in engine.tracks if tr.blocks]
         self.tracks = [(tr.blocks[0].start, tr.t1) for tr in self._tracks]
@@ -244,6 +289,7 @@ class SmootherResult:
             sel = np.flatnonzero(k == i)
             q[sel], w[sel], a[sel], b[sel] = evaluate_track(self._tracks[i].blocks, t[sel])
         fallback = apply_slow_states(self.slow_states, t, q, w, a, b)
+        apply_rate_segments(self.rate_segments, t, w, a, fallback)
         return t, k, (q, w, a, b, fallback)
 
     def attitude(self, t: object) -> Rotation:
@@ -318,6 +364,7 @@ class SmootherResult:
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             sig_r[sel], sig_w[sel] = track_sigma(self._tracks[i].blocks, t[sel])
+        apply_rate_segments(self.rate_segments, t, None, None, fallback, sig_w)
         slow_sigma(self.slow_states, t, sig_r, sig_w, fallback, self.config.gyro_noise)
         return sig_r, sig_w
 

@@ -21,7 +21,7 @@ from ._config import (
 from ._engine import Engine
 from ._inputs import normalise_inputs
 from ._prepass import BRIDGE_MIN_GAP, gyro_model_for, prepare
-from ._result import SmootherResult
+from ._result import SmootherResult, refined_rates
 from ._streaming import StreamingSmoother
 from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, GyroModel, SourceModel
 
@@ -84,6 +84,13 @@ class AttitudeSmoother:
         random walk, drifting-source offsets, model-relative outlier gate, gyro bridging of
         all-source gaps) over each track, and run the blocks on the corrected inputs
         (`fusion.smoother._prepass`; default True). False: blocks alone, as before.
+    rate_refinement : bool
+        Batch fits with the track level: ω and α (and ω's σ) from the bias-corrected gyro
+        under a motion spectrum fitted per axis to the gyro itself (Whittle likelihood with
+        `gyro_noise` as the noise floor), on uniformly sampled gyro segments of at least
+        `fusion.smoother._rates.MIN_SEGMENT_DURATION`; the blocks' ω and α elsewhere and near
+        segment ends (`fusion.smoother._rates`; default True). The attitude is the blocks'.
+        Streaming keeps the blocks' ω and α.
     """
 
     def __init__(
@@ -105,6 +112,7 @@ class AttitudeSmoother:
         gyro_bias_random_walk: float = DEFAULT_GYRO_MODEL.bias_random_walk,
         gyro_bias_initial: float = DEFAULT_GYRO_MODEL.bias_initial,
         track_level: bool = True,
+        rate_refinement: bool = True,
     ) -> None:
         window = positive("window", window)
         overlap = positive("overlap", overlap)
@@ -164,7 +172,7 @@ class AttitudeSmoother:
         self.config = SmootherConfig(
             window, overlap, smoothing, noise, gyro_noise, max_gap, robust, robust_scale,
             knot_spacing, bool(estimate_bias), penalty, models, gyro_model, bool(track_level),
-            frozenset(str(k) for k in (sources or {})),
+            frozenset(str(k) for k in (sources or {})), bool(rate_refinement),
         )  # fmt: skip
 
     def fit(
@@ -203,7 +211,10 @@ class AttitudeSmoother:
             engine.push_batch(orientations, rates)
         else:
             engine.push_prepared(prepared)
-        return SmootherResult(self.config, engine, orientations, prepared)
+        segments = []
+        if prepared is not None and cfg.rate_refinement:
+            segments = refined_rates(prepared.spans, rates, cfg.gyro_noise)
+        return SmootherResult(self.config, engine, orientations, prepared, segments)
 
     def stream(
         self, output_step: float = 0.01, arrival_slack: float = 0.0, lag: float | None = None

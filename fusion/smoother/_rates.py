@@ -1,0 +1,325 @@
+"""Rate refinement: ω and α from the bias-corrected gyro under a motion spectrum fitted to it.
+
+The blocks' motion prior is one penalty order with one λ for all three axes: a spectrum shape
+fixed in advance. Vehicle motion is not that shape: a manoeuvre band below ~1 Hz, a body/road
+band at 1–5 Hz, different per axis (yaw carries the manoeuvres, roll and pitch the body
+modes). For ω and α, which the gyro dominates, the estimate that is best under a Gaussian
+motion model is the Wiener smoother of the gyro with the motion's own spectrum, and the
+optimal α is the derivative of the optimal ω (one posterior, consistent). The spectrum is
+fitted per axis and per uniformly sampled gyro segment, by maximising the Whittle likelihood
+of the periodogram with the gyro's datasheet white noise σ as the noise floor (empirical
+Bayes: no truth, no tuning), in the rational family
+
+    S_ω(f) ∝ 1 / q(x),   q(x) = Σ_{1≤j≤SPECTRUM_DEGREE} b_j x^j,   x = (f / f_ref)²,
+
+with every b_j ≥ 0: the spectrum of a continuous-time autoregressive process (ω integrated
+white noise at the lowest frequencies, ever steeper above), monotone in f, whose fall-off
+is fitted piece by piece (the power law of each decade is free) instead of fixed to one
+order and one corner as the blocks' penalty is. No band or line is
+modelled (a q with signed coefficients could place narrow bands: tried, a signed refinement
+from this fit never raised the likelihood, 0 of 6 axis fits on city and aggressive seed 0).
+Degree 7: measured on the synthetic drives (seeds 0–1 of the accuracy table's profiles),
+degree 5 gave α errors 10–25 % higher.
+
+The smoother is applied in the frequency domain to each segment, extended by its mirror image
+(no wrap-around jump); within `EDGE_BLEND` of a segment's ends, where the mirror's
+assumption of symmetry biases α, the result is blended into the blocks' estimate. The
+posterior σ is the stationary one of the fitted model (σ_g² · mean H for ω). Batch only:
+the streaming smoother keeps the blocks' ω and α (it has no whole segment to fit on).
+
+Pure numpy/scipy on arrays: a few FFTs per segment and a small smooth optimisation (a few
+parameters per axis), no loop over samples.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.fft import next_fast_len
+from scipy.optimize import minimize
+from scipy.signal import oaconvolve, periodogram
+
+__all__ = [
+    "EDGE_BLEND",
+    "MAX_SPACING_DEVIATION",
+    "MIN_SEGMENT_DURATION",
+    "SPECTRUM_BAND_RATIO",
+    "SPECTRUM_DEGREE",
+    "SPECTRUM_REFERENCE_FREQUENCY",
+    "SPECTRUM_RESOLVED_FREQUENCY",
+    "RateSegment",
+    "KERNEL_MAX_HALF",
+    "KERNEL_TAIL",
+    "filter_rates",
+    "fit_rate_spectrum",
+    "refine_rates",
+    "uniform_segments",
+    "wiener_kernels",
+    "wiener_rates",
+]
+
+logger = logging.getLogger(__name__)
+
+#: Degree of the polynomial q of the fitted spectrum 1/q(x) in x = f² (terms x¹ … x⁷; no
+#: constant: S → ∞ as f → 0, so the smoother passes a steady rate unshrunk, as the blocks'
+#: penalties leave the constant-rate geodesic free).
+SPECTRUM_DEGREE = 7
+#: Frequency (Hz) that scales x = (f / f_ref)² so the coefficients are of comparable size for
+#: the optimiser (the middle of the vehicle body band; only conditioning depends on it).
+SPECTRUM_REFERENCE_FREQUENCY = 3.0
+#: Shortest gyro segment (s) the spectrum is fitted on: its periodogram must resolve the
+#: motion bands (0.1 Hz bins at 10 s) and average enough bins per band.
+MIN_SEGMENT_DURATION = 10.0
+#: A segment is uniformly sampled: every spacing within this fraction of the median (the FFT
+#: takes sample k at k·dt; a dropout or a rate change starts a new segment).
+MAX_SPACING_DEVIATION = 0.25
+#: Within this time (s) of a segment's ends the estimate is blended (quintic smoothstep) from
+#: the blocks' into the refined one: the mirror extension assumes α is 0 at the ends.
+EDGE_BLEND = 1.0
+#: The smoother's impulse responses are computed over ±`KERNEL_MAX_HALF` s and cut where
+#: what lies beyond holds less than `KERNEL_TAIL` of their absolute sum (so the cut changes
+#: ω and α by less than that fraction of the largest |rate| times the kernel's gain sum).
+KERNEL_MAX_HALF = 30.0
+KERNEL_TAIL = 1e-9
+#: Below this frequency (Hz) the fit uses every periodogram bin; above it, bands.
+SPECTRUM_RESOLVED_FREQUENCY = 10.0
+#: Relative width of the frequency bands the periodogram is averaged over for the fit.
+SPECTRUM_BAND_RATIO = 1.03
+#: Bound on log b_j (exp overflows past ~709; a coefficient of e^±300 is 0 or ∞ to the fit).
+_LOG_LIMIT = 300.0
+#: Starting points of the positive fit: the high-order coefficients relative to the
+#: low-frequency level, in decades (the optimiser is local; the best of them is kept).
+_START_DECADES = (0.0, 1.0, 2.0, 3.0, 4.0)
+
+
+@dataclass(frozen=True)
+class RateSegment:
+    """The refined rates of one uniformly sampled gyro segment.
+
+    Attributes
+    ----------
+    times : ndarray (N,)
+        Gyro sample times (s).
+    omega, alpha : ndarray (N, 3)
+        Body ω (rad/s) and α (rad/s²) at `times`.
+    sigma_omega, sigma_alpha : ndarray (3,)
+        Stationary posterior 1σ per body axis of the fitted model (rad/s, rad/s²).
+    coefficients : ndarray (3, SPECTRUM_DEGREE)
+        Per axis, b_j of q(x) (see the module docstring).
+    """
+
+    times: np.ndarray
+    omega: np.ndarray
+    alpha: np.ndarray
+    sigma_omega: np.ndarray
+    sigma_alpha: np.ndarray
+    coefficients: np.ndarray
+
+    @property
+    def start(self) -> float:
+        return float(self.times[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.times[-1])
+
+    def weight(self, t: np.ndarray) -> np.ndarray:
+        """Blend weight (M,) of the refined estimate at `t`: 1 inside, smoothstep to 0 over
+        `EDGE_BLEND` at the ends, 0 outside."""
+        u = np.clip(np.minimum(t - self.start, self.end - t) / EDGE_BLEND, 0.0, 1.0)
+        return u**3 * (10.0 - 15.0 * u + 6.0 * u**2)
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ω and α (M, 3) at `t` inside the segment: cubic Hermite in ω with α as its
+        derivative at the samples, α linear between them."""
+        ts = self.times
+        i = np.clip(np.searchsorted(ts, t, side="right") - 1, 0, ts.size - 2)
+        h = ts[i + 1] - ts[i]
+        u = ((t - ts[i]) / h)[:, None]
+        w0, w1 = self.omega[i], self.omega[i + 1]
+        a0, a1 = self.alpha[i], self.alpha[i + 1]
+        hh = h[:, None]
+        omega = (
+            (2 * u**3 - 3 * u**2 + 1) * w0
+            + (u**3 - 2 * u**2 + u) * hh * a0
+            + (-2 * u**3 + 3 * u**2) * w1
+            + (u**3 - u**2) * hh * a1
+        )
+        return omega, (1.0 - u) * a0 + u * a1
+
+
+def uniform_segments(times: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [i, j) of `times` (N,) sampled uniformly (`MAX_SPACING_DEVIATION`) and at
+    least `MIN_SEGMENT_DURATION` long."""
+    if times.size < 3:
+        return []
+    dt = np.diff(times)
+    step = float(np.median(dt))
+    cuts = np.flatnonzero(np.abs(dt - step) > MAX_SPACING_DEVIATION * step) + 1
+    out = []
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, times.size], strict=True):
+        if b - a >= 3 and times[b - 1] - times[a] >= MIN_SEGMENT_DURATION:
+            out.append((int(a), int(b)))
+    return out
+
+
+def _design(freq: np.ndarray) -> np.ndarray:
+    x = (freq / SPECTRUM_REFERENCE_FREQUENCY) ** 2
+    return x[:, None] ** np.arange(1, SPECTRUM_DEGREE + 1)
+
+
+def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
+    """Whittle fit of the spectrum 1/q of one axis of rates `x` (N,) sampled every `dt` with
+    white noise of σ `sigma` (per sample, the same units).
+
+    Returns
+    -------
+    ndarray (SPECTRUM_DEGREE,)
+        b_j ≥ 0 of q(x): the signal's periodogram level at frequency f is 1/q((f/f_ref)²) in
+        per-sample units (the noise's is σ²).
+    """
+    # Periodogram of the whole segment (its resolution, 1/duration, is what separates the
+    # motion's bands; 20 s Welch segments cost 50 % of the yaw ω gain on city seed 0), Hann
+    # taper: the low-frequency motion (10⁴ × the noise floor) must not leak into the bands
+    # where the fit decides. One-sided density → per-sample units (the noise's is σ²).
+    freq, power = periodogram(x, 1.0 / dt, window="hann", detrend="constant")
+    freq, power = freq[1:], 0.5 * power[1:] / dt
+    # Whittle likelihood of band means: every bin below `SPECTRUM_RESOLVED_FREQUENCY`, bands
+    # of relative width `SPECTRUM_BAND_RATIO` above (noise-dominated; a band of L bins counts
+    # L times): ~10³ terms whatever the rate and length.
+    resolved = int(np.searchsorted(freq, SPECTRUM_RESOLVED_FREQUENCY))
+    rest = np.floor(
+        np.log(np.maximum(freq / freq[max(resolved - 1, 0)], 1.0)) / np.log(SPECTRUM_BAND_RATIO)
+    ).astype(np.int64)
+    band = np.where(np.arange(freq.size) < resolved, np.arange(freq.size), resolved + rest)
+    count = np.bincount(band).astype(float)
+    keep = count > 0
+    count = count[keep]
+    power = np.bincount(band, power)[keep] / count
+    design = _design(np.bincount(band, freq)[keep] / count)
+    noise = sigma**2
+
+    def nll(theta):
+        # b = exp(θ): q > 0 at every frequency, no constraint needed
+        b = np.exp(np.clip(theta, -_LOG_LIMIT, _LOG_LIMIT))
+        s = 1.0 / (design @ b)
+        tot = s + noise
+        value = float(count @ (np.log(tot) + power / tot))
+        grad = ((count * (1.0 / tot - power / tot**2) * -(s**2)) @ design) * b
+        return value, grad
+
+    level = 1.0 / max(float(np.mean(power[: max(1, power.size // 100)])), noise)
+    best = None
+    for dec in _START_DECADES:
+        start = np.log(np.r_[level, np.full(SPECTRUM_DEGREE - 1, level * 10.0**dec)])
+        r = minimize(nll, start, jac=True, method="BFGS")
+        if np.isfinite(r.fun) and (best is None or r.fun < best.fun):
+            best = r
+    if best is None:
+        raise ValueError(f"the rate spectrum fit found no finite likelihood ({x.size} samples)")
+    return np.exp(np.clip(best.x, -_LOG_LIMIT, _LOG_LIMIT))
+
+
+def wiener_rates(
+    x: np.ndarray, dt: float, sigma: float, coefficients: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Wiener smoother of rates `x` (N,) with the fitted spectrum: ω (N,), α (N,) and their
+    stationary posterior σ, by one FFT of the mirror-extended samples. The reference
+    implementation (the tests' oracle for `wiener_kernels` + `filter_rates`, which need
+    memory of a few kernel lengths instead of 3N)."""
+    n = x.size
+    ext = np.concatenate([x[::-1], x, x[::-1]])  # mirror: no jump where the FFT wraps
+    m = ext.size
+    spec = np.fft.rfft(ext)
+    freq = np.fft.rfftfreq(m, dt)
+    gain = _gain(freq, sigma, coefficients)
+    omega = np.fft.irfft(spec * gain, m)[n : 2 * n]
+    alpha = np.fft.irfft(spec * gain * 2j * np.pi * freq, m)[n : 2 * n]
+    return omega, alpha, *_stationary_sigma(freq, gain, m, sigma)
+
+
+def _gain(freq: np.ndarray, sigma: float, coefficients: np.ndarray) -> np.ndarray:
+    if np.any(coefficients < 0.0) or not np.any(coefficients > 0.0):
+        raise ValueError(f"Expected `coefficients` ≥ 0, not all 0, got {coefficients}")
+    # H = S / (S + σ²) with S = 1/q: 1 at f = 0, where q = 0
+    return 1.0 / (1.0 + sigma**2 * (_design(freq) @ coefficients))
+
+
+def _stationary_sigma(freq: np.ndarray, gain: np.ndarray, m: int, sigma: float):
+    """Posterior σ of ω and α: σ²·H per frequency averaged over the two-sided grid of `m`
+    points (rfft bins other than 0 and Nyquist stand for two)."""
+    weight = np.full(freq.size, 2.0)
+    weight[0] = 1.0
+    if m % 2 == 0:
+        weight[-1] = 1.0
+    post = sigma**2 * gain * weight / m
+    return float(np.sqrt(np.sum(post))), float(np.sqrt(np.sum(post * (2.0 * np.pi * freq) ** 2)))
+
+
+def wiener_kernels(
+    dt: float, sigma: float, coefficients: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Impulse responses of the Wiener smoother for ω and α (each (2K + 1,), lag −K … K
+    samples) and the stationary posterior σ of ω and α."""
+    m = next_fast_len(2 * round(KERNEL_MAX_HALF / dt))
+    freq = np.fft.rfftfreq(m, dt)
+    gain = _gain(freq, sigma, coefficients)
+    h_w = np.fft.irfft(gain, m)
+    h_a = np.fft.irfft(gain * 2j * np.pi * freq, m)
+    # smallest K with the tails beyond ±K holding < KERNEL_TAIL of each kernel's absolute sum
+    k = 0
+    for h in (h_w, h_a):
+        mag = np.abs(h)
+        by_lag = mag[: m // 2 + 1].copy()  # |h| at lag j and −j, summed
+        by_lag[1 : (m + 1) // 2] += mag[::-1][: (m + 1) // 2 - 1]
+        beyond = np.cumsum(by_lag[::-1])[::-1] - by_lag  # Σ over |lag| > j
+        k = max(k, int(np.argmax(beyond < KERNEL_TAIL * mag.sum())))
+    k = min(max(k, 1), m // 2 - 1)
+    idx = np.r_[m - k : m, 0 : k + 1]
+    return h_w[idx], h_a[idx], *_stationary_sigma(freq, gain, m, sigma)
+
+
+def filter_rates(x: np.ndarray, h_w: np.ndarray, h_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ω and α (N,) of rates `x` (N,) through the kernels of `wiener_kernels`: overlap-add
+    convolution of the mirror-extended samples (memory of a few kernel lengths, not N)."""
+    k = h_w.size // 2
+    ext = np.pad(x, k, mode="symmetric")
+    return oaconvolve(ext, h_w, mode="valid"), oaconvolve(ext, h_a, mode="valid")
+
+
+def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[RateSegment]:
+    """Refined ω and α on every uniformly sampled segment of a bias-corrected gyro.
+
+    Parameters
+    ----------
+    times : ndarray (N,)
+        Strictly increasing gyro times (s).
+    rates : ndarray (N, 3)
+        Bias-corrected body rates (rad/s).
+    sigma : float
+        The gyro's white noise σ per sample and axis (rad/s).
+
+    Returns
+    -------
+    list of RateSegment
+        Segments where the fit succeeded; elsewhere the caller keeps its own estimate.
+    """
+    out = []
+    for a, b in uniform_segments(times):
+        t = times[a:b]
+        dt = float(np.median(np.diff(t)))
+        omega = np.empty((b - a, 3))
+        alpha = np.empty((b - a, 3))
+        sig_w, sig_a, coef = np.empty(3), np.empty(3), np.empty((3, SPECTRUM_DEGREE))
+        try:
+            for k in range(3):
+                coef[k] = fit_rate_spectrum(rates[a:b, k], dt, sigma)
+                h_w, h_a, sig_w[k], sig_a[k] = wiener_kernels(dt, sigma, coef[k])
+                omega[:, k], alpha[:, k] = filter_rates(rates[a:b, k], h_w, h_a)
+        except ValueError as exc:  # the blocks' rates stand there
+            logger.debug("rate refinement on [%.3f, %.3f] skipped: %s", t[0], t[-1], exc)
+            continue
+        out.append(RateSegment(t, omega, alpha, sig_w, sig_a, coef))
+    return out

@@ -1,0 +1,155 @@
+"""Rate refinement (`fusion.smoother._rates`): the Whittle-fitted motion spectrum and the
+Wiener smoother of the gyro, against an oracle that knows the true spectrum."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from fusion import AttitudeSmoother
+from fusion.smoother._rates import (
+    EDGE_BLEND,
+    MIN_SEGMENT_DURATION,
+    RateSegment,
+    _design,
+    filter_rates,
+    fit_rate_spectrum,
+    refine_rates,
+    uniform_segments,
+    wiener_kernels,
+    wiener_rates,
+)
+
+DT = 0.005  # 200 Hz, the suites' gyro
+SIGMA = 0.01  # rad/s per sample, the suites' datasheet σ
+
+
+def gaussian_motion(seed: int, n: int, coefficients: np.ndarray) -> tuple[np.ndarray, ...]:
+    """A stationary Gaussian rate with periodogram level 1/q (per-sample units, the module's
+    convention), its exact derivative, and the same plus white noise σ = SIGMA.
+    Generated circularly in the frequency domain (so the truth is exactly that process)."""
+    rng = np.random.default_rng(seed)
+    freq = np.fft.rfftfreq(n, DT)
+    q = _design(freq) @ coefficients
+    level = np.divide(1.0, q, out=np.zeros_like(q), where=q > 0)  # the f = 0 bin: 0 below
+    spec = (rng.standard_normal(freq.size) + 1j * rng.standard_normal(freq.size)) * np.sqrt(
+        level * n / 2.0
+    )
+    spec[0] = 0.0
+    x = np.fft.irfft(spec, n)
+    dx = np.fft.irfft(spec * 2j * np.pi * freq, n)
+    return x, dx, x + SIGMA * rng.standard_normal(n)
+
+
+# A motion spectrum of the vehicle kind (in the fitted family): 1/f² at the lowest
+# frequencies, 50× the noise floor at 1.5 Hz, below it from ~2.5 Hz, falling ever faster.
+TRUE_Q = np.array([50.0, 2e3, 0.0, 1e4, 0.0, 0.0, 1e5])
+
+
+def oracle_mse(x, dx, y):
+    om, al, _, _ = wiener_rates(y, DT, SIGMA, TRUE_Q)
+    return np.mean((om - x) ** 2), np.mean((al - dx) ** 2)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fitted_spectrum_is_nearly_as_good_as_the_true_one(seed):
+    """With 60 s of samples the fitted model's ω and α errors are within 10 % of the Wiener
+    smoother that knows the true spectrum (the MSE-optimal linear estimate). The tolerance is
+    the estimation cost of 8 coefficients from 60 s of data (measured 0–4 % on these seeds)."""
+    x, dx, y = gaussian_motion(seed, 12000, TRUE_Q)
+    fitted = fit_rate_spectrum(y, DT, SIGMA)
+    assert np.all(fitted >= 0) and fitted.any()
+    om, al, sig_w, sig_a = wiener_rates(y, DT, SIGMA, fitted)
+    mw, ma = oracle_mse(x, dx, y)
+    inner = slice(400, -400)  # away from the mirror-extended ends
+    assert np.mean((om - x)[inner] ** 2) < 1.1 * mw
+    assert np.mean((al - dx)[inner] ** 2) < 1.1 * ma
+    # Stationary σ of the fitted model vs the realised RMS error: within 20 % (one 60 s
+    # realisation of a correlated error, a few hundred independent looks).
+    assert np.sqrt(np.mean((om - x)[inner] ** 2)) == pytest.approx(sig_w, rel=0.2)
+    assert np.sqrt(np.mean((al - dx)[inner] ** 2)) == pytest.approx(sig_a, rel=0.2)
+
+
+def test_wiener_rejects_negative_coefficients():
+    bad = np.zeros(TRUE_Q.size)
+    bad[0], bad[1] = 1.0, -1.0
+    with pytest.raises(ValueError, match=r"Expected `coefficients` ≥ 0, not all 0, got \[ 1. -1."):
+        wiener_rates(np.zeros(1000), DT, SIGMA, bad)
+    with pytest.raises(ValueError, match=r"Expected `coefficients` ≥ 0, not all 0"):
+        wiener_kernels(DT, SIGMA, np.zeros(TRUE_Q.size))
+
+
+def test_uniform_segments_split_at_dropouts_and_drop_short_ones():
+    t = np.arange(0.0, 40.0, DT)
+    t = np.delete(t, np.r_[2400:2410, 5000:5001])  # 50 ms dropout at 12 s, one at 25 s
+    t[3000] += 0.2 * DT  # jitter within MAX_SPACING_DEVIATION: no cut
+    seg = uniform_segments(t)
+    assert seg == [(0, 2400), (2400, 4990), (4990, t.size)]
+    short = np.arange(0.0, 0.9 * MIN_SEGMENT_DURATION, DT)
+    assert uniform_segments(short) == []
+
+
+def test_segment_weight_and_evaluation():
+    _, _, y = gaussian_motion(4, 4000, TRUE_Q)
+    t = np.arange(4000) * DT
+    rates = np.column_stack([y, y, y])
+    (seg,) = refine_rates(t, rates, SIGMA)
+    assert isinstance(seg, RateSegment)
+    w = seg.weight(np.array([t[0], t[0] + 0.5 * EDGE_BLEND, t[0] + EDGE_BLEND, 10.0, t[-1]]))
+    np.testing.assert_allclose(w, [0.0, 0.5, 1.0, 1.0, 0.0], atol=1e-12)
+    # At the samples the Hermite evaluation returns the sample values (to rounding).
+    om, al = seg.evaluate(t[100:110])
+    np.testing.assert_allclose(om, seg.omega[100:110], atol=1e-15)
+    np.testing.assert_allclose(al, seg.alpha[100:110], atol=1e-15)
+    # Between samples: ω's Hermite interpolant has α as its derivative (finite difference).
+    tm = t[200] + 0.37 * DT
+    h = 1e-6
+    (wp, _), (wm, _) = seg.evaluate(np.array([tm + h])), seg.evaluate(np.array([tm - h]))
+    am = seg.evaluate(np.array([tm]))[1]
+    # the derivative of the cubic Hermite differs from the linear α by O(DT² α'') at most
+    np.testing.assert_allclose((wp - wm) / (2 * h), am, rtol=0.05, atol=0.05)
+
+
+def test_smoother_uses_refined_rates_and_keeps_attitude():
+    """In the fit: attitude identical with and without the refinement; α error lower with it
+    on a synthetic drive (measured 2.67 → 2.17 °/s² on this drive; asserted with margin)."""
+    from replay.synth import SUITES, make_drive
+
+    drive = make_drive(30.0, seed=1, profile="city")
+    rec = SUITES["standard"]().sample(drive, seed=101)
+    orient, gyro = [rec.samples["imu"], rec.samples["camera"]], rec.samples["gyro"]
+    sig = {"orientation_noise": {"imu": 0.1 * np.pi / 180, "camera": np.pi / 180}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        on = AttitudeSmoother(**sig, gyro_noise=SIGMA).fit(orient, gyro)
+        off = AttitudeSmoother(**sig, gyro_noise=SIGMA, rate_refinement=False).fit(orient, gyro)
+    assert len(on.rate_segments) == 1 and not off.rate_segments
+    grid = np.arange(2.0, 28.0, 0.01)
+    truth = drive.evaluate(grid)
+    assert np.abs((on.attitude(grid).inv() * off.attitude(grid)).magnitude()).max() == 0.0
+    err_on = np.sqrt(np.mean((on.angular_acceleration(grid) - truth.angular_acceleration) ** 2))
+    err_off = np.sqrt(np.mean((off.angular_acceleration(grid) - truth.angular_acceleration) ** 2))
+    assert err_on < 0.9 * err_off
+    # ω's σ is the refined model's (plus the bias σ) inside the segment
+    _, sw_on = on.sigma(grid)
+    _, sw_off = off.sigma(grid)
+    assert not np.allclose(sw_on, sw_off)
+
+
+@pytest.mark.parametrize("n", [2500, 12000])
+def test_overlap_add_filter_equals_the_fft_oracle(n):
+    """`wiener_kernels` + `filter_rates` (cut kernels, overlap-add) against the one-FFT
+    reference `wiener_rates`: equal to 1e-7 of the output's range everywhere, ends included
+    (the kernels are cut where the tails hold < KERNEL_TAIL = 1e-9 of their absolute sum, so
+    the cut moves the output by ≲ 1e-9 × its gain sum × max |rate|; measured 2–4e-9)."""
+    _, _, y = gaussian_motion(5, n, TRUE_Q)
+    coef = fit_rate_spectrum(y, DT, SIGMA)
+    om, al, sw, sa = wiener_rates(y, DT, SIGMA, coef)
+    h_w, h_a, sw2, sa2 = wiener_kernels(DT, SIGMA, coef)
+    w, a = filter_rates(y, h_w, h_a)
+    assert np.abs(w - om).max() < 1e-7 * np.ptp(om)
+    assert np.abs(a - al).max() < 1e-7 * np.ptp(al)
+    # the σ's come from different frequency grids of the same gain: equal to 1 %
+    assert sw2 == pytest.approx(sw, rel=0.01) and sa2 == pytest.approx(sa, rel=0.01)
