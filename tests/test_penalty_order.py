@@ -93,7 +93,10 @@ def test_pop_beats_snap_on_alpha_with_road_noise():
     noise = {"imu": 0.2 * DEG, "camera": 1.0 * DEG}
     errors = {}
     for penalty in ("snap", "pop"):
-        res = AttitudeSmoother(orientation_noise=noise, penalty=penalty).fit([imu, cam], gyro)
+        # the blocks' α (the batch rate refinement would replace it on this 12 s track)
+        res = AttitudeSmoother(orientation_noise=noise, penalty=penalty, rate_refinement=False).fit(
+            [imu, cam], gyro
+        )
         e = res.angular_acceleration(grid) - truth
         errors[penalty] = float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
     assert errors["pop"] < 0.85 * errors["snap"], errors

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.fft import next_fast_len
-from scipy.optimize import minimize
+from scipy.optimize import nnls
 from scipy.signal import oaconvolve, periodogram
 
 __all__ = [
@@ -50,6 +50,9 @@ __all__ = [
     "SPECTRUM_REFERENCE_FREQUENCY",
     "SPECTRUM_RESOLVED_FREQUENCY",
     "RateSegment",
+    "FISHER_HALVINGS",
+    "FISHER_MAX_ITERATIONS",
+    "FISHER_TOLERANCE",
     "KERNEL_MAX_HALF",
     "KERNEL_TAIL",
     "filter_rates",
@@ -81,17 +84,25 @@ EDGE_BLEND = 1.0
 #: The smoother's impulse responses are computed over ±`KERNEL_MAX_HALF` s and cut where
 #: what lies beyond holds less than `KERNEL_TAIL` of their absolute sum (so the cut changes
 #: ω and α by less than that fraction of the largest |rate| times the kernel's gain sum).
-KERNEL_MAX_HALF = 30.0
+KERNEL_MAX_HALF = 15.0
 KERNEL_TAIL = 1e-9
 #: Below this frequency (Hz) the fit uses every periodogram bin; above it, bands.
 SPECTRUM_RESOLVED_FREQUENCY = 10.0
 #: Relative width of the frequency bands the periodogram is averaged over for the fit.
 SPECTRUM_BAND_RATIO = 1.03
-#: Bound on log b_j (exp overflows past ~709; a coefficient of e^±300 is 0 or ∞ to the fit).
-_LOG_LIMIT = 300.0
-#: Starting points of the positive fit: the high-order coefficients relative to the
-#: low-frequency level, in decades (the optimiser is local; the best of them is kept).
-_START_DECADES = (0.0, 1.0, 2.0, 3.0, 4.0)
+#: Fisher scoring of the fit: iterations, the decrease of −log L that ends it (likelihood
+#: units: 1e-4 moves no estimate visibly; the seeds' optima differ by units).
+FISHER_MAX_ITERATIONS = 100
+FISHER_TOLERANCE = 1e-4
+#: Step halvings tried before a scoring step is given up.
+FISHER_HALVINGS = 40
+#: Level factors tried on a start (and on a stalled fit): 10⁻⁸ … 10⁸ in half decades.
+_SCALE_GRID = 10.0 ** np.arange(-8.0, 8.01, 0.5)
+#: Starting points of the fit: the high-order coefficients relative to the low-frequency
+#: level, in decades (the optimiser is local; the best is kept). With the level matched
+#: first (`_best_scale`) five starts 0 … 4 reached the same optimum (to 0.07 in −log L) on
+#: every axis of the accuracy table's drives (seeds 0–1); two are kept as a guard.
+_START_DECADES = (0.0, 4.0)
 
 
 @dataclass(frozen=True)
@@ -201,25 +212,76 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     design = _design(np.bincount(band, freq)[keep] / count)
     noise = sigma**2
 
-    def nll(theta):
-        # b = exp(θ): q > 0 at every frequency, no constraint needed
-        b = np.exp(np.clip(theta, -_LOG_LIMIT, _LOG_LIMIT))
-        s = 1.0 / (design @ b)
-        tot = s + noise
-        value = float(count @ (np.log(tot) + power / tot))
-        grad = ((count * (1.0 / tot - power / tot**2) * -(s**2)) @ design) * b
-        return value, grad
-
     level = 1.0 / max(float(np.mean(power[: max(1, power.size // 100)])), noise)
-    best = None
+    best_value, best = np.inf, None
     for dec in _START_DECADES:
-        start = np.log(np.r_[level, np.full(SPECTRUM_DEGREE - 1, level * 10.0**dec)])
-        r = minimize(nll, start, jac=True, method="BFGS")
-        if np.isfinite(r.fun) and (best is None or r.fun < best.fun):
-            best = r
+        start = np.r_[level, np.full(SPECTRUM_DEGREE - 1, level * 10.0**dec)]
+        b, value = _fisher_scoring(start, design, count, power, noise)
+        if value < best_value:
+            best_value, best = value, b
     if best is None:
         raise ValueError(f"the rate spectrum fit found no finite likelihood ({x.size} samples)")
-    return np.exp(np.clip(best.x, -_LOG_LIMIT, _LOG_LIMIT))
+    return best
+
+
+def _whittle(b, design, count, power, noise) -> float:
+    """−log Whittle likelihood at coefficients b (∞ where q ≤ 0)."""
+    q = design @ b
+    if np.any(q <= 0.0):
+        return np.inf
+    tot = 1.0 / q + noise
+    return float(count @ (np.log(tot) + power / tot))
+
+
+def _best_scale(b, design, count, power, noise):
+    """b·c for the c on a grid of `_SCALE_GRID` (decades) that minimises `_whittle`: the
+    level of a start (or of a stalled fit) matched to the data before scoring refines the
+    shape."""
+    values = [_whittle(b * c, design, count, power, noise) for c in _SCALE_GRID]
+    i = int(np.argmin(values))
+    return b * _SCALE_GRID[i], values[i]
+
+
+def _fisher_scoring(b, design, count, power, noise):
+    """Minimise `_whittle` over b ≥ 0: Fisher scoring in q = V·b, each step a non-negative
+    least-squares problem (`scipy.optimize.nnls`, Lawson–Hanson: the active set is exact, so
+    coefficients can leave and return to 0), halved until −log L decreases. The per-bin
+    Fisher weight of q_k is w_k S_k⁴ / T_k² and its scoring target q_k + (T_k − P_k) / S_k²
+    (S = 1/q, T = S + σ²). Columns are scaled to unit norm under the weights (their scales
+    span tens of decades). Returns b and the value."""
+    b, value = _best_scale(b, design, count, power, noise)
+    for _ in range(FISHER_MAX_ITERATIONS):
+        q = design @ b
+        s = 1.0 / q
+        tot = s + noise
+        root_w = np.sqrt(count) * s**2 / tot
+        target = q + (tot - power) / s**2
+        a = design * root_w[:, None]
+        scale = np.linalg.norm(a, axis=0)
+        scale[scale == 0.0] = 1.0
+        try:
+            u, _ = nnls(a / scale, target * root_w, maxiter=50 * SPECTRUM_DEGREE)
+        except RuntimeError:  # Lawson–Hanson did not terminate: keep what we have
+            break
+        proposal = u / scale
+        if not proposal.any():  # far from the data (the linearisation says "no q"): rescale
+            scaled, s_value = _best_scale(b, design, count, power, noise)
+            if s_value >= value - FISHER_TOLERANCE:
+                break
+            b, value = scaled, s_value
+            continue
+        for _ in range(FISHER_HALVINGS):
+            t_value = _whittle(proposal, design, count, power, noise)
+            if t_value < value:
+                break
+            proposal = 0.5 * (proposal + b)
+        else:
+            break
+        converged = value - t_value <= FISHER_TOLERANCE
+        b, value = proposal, t_value
+        if converged:
+            break
+    return b, value
 
 
 def wiener_rates(

@@ -338,11 +338,14 @@ def ours(rec, suite, grid, tr) -> tuple[dict[str, list[Tuned]], AttitudeSmoother
     # The track level's contribution: the same fit with the blocks alone (an ablation row,
     # not a baseline).
     blocks_alone = AttitudeSmoother(**datasheet(suite), track_level=False)
+    # The rate refinement's contribution: the blocks' ω and α (another ablation row).
+    blocks_rates = AttitudeSmoother(**datasheet(suite), rate_refinement=False)
     rows = {}
     for name, (o, g, sm) in {
         "ours: IMU+camera+gyro (defaults, datasheet σ)": ([imu, cam], gyro, smoother),
         "ours: IMU+gyro (camera left out)": ([imu], gyro, smoother),
         "ours, blocks alone (track_level=False)": ([imu, cam], gyro, blocks_alone),
+        "ours, blocks' ω and α (rate_refinement=False)": ([imu, cam], gyro, blocks_rates),
     }.items():
         res = sm.fit(o, g)
         cols = [Tuned() for _ in COLUMNS]

@@ -85,7 +85,11 @@ def test_blocks_alone_bridge_a_gap_by_merging_blocks():
 
 def test_bridged_streaming_equals_batch():
     ori, gyro = camera_with_gap(1)
-    sm = AttitudeSmoother(orientation_noise={"camera": 0.0175}, gyro_noise=0.01, max_gap=5.0)
+    # The stream keeps the blocks' ω and α: it equals the batch fit without the (batch-only)
+    # rate refinement, which this 12 s track would otherwise get.
+    sm = AttitudeSmoother(
+        orientation_noise={"camera": 0.0175}, gyro_noise=0.01, max_gap=5.0, rate_refinement=False
+    )
     rows = stream_all(sm, ori, gyro, 12.0, lag=12.0)
     batch = sm.fit(ori, gyro).to_structured(rows["t"])
     assert rows.size > 1000
