@@ -153,3 +153,28 @@ def test_overlap_add_filter_equals_the_fft_oracle(n):
     assert np.abs(a - al).max() < 1e-7 * np.ptp(al)
     # the σ's come from different frequency grids of the same gain: equal to 1 %
     assert sw2 == pytest.approx(sw, rel=0.01) and sa2 == pytest.approx(sa, rel=0.01)
+
+
+def test_only_long_gyro_segments_are_refined():
+    """Two tracks (a 3 s gap in every orientation source and in the gyro): the 16 s one is
+    refined, the 8 s one (< MIN_SEGMENT_DURATION) keeps the blocks' ω and α exactly."""
+    from replay.synth import SUITES, make_drive
+
+    drive = make_drive(27.0, seed=2, profile="city")
+    rec = SUITES["standard"]().sample(drive, seed=102)
+    keep = lambda s: s.select((s.times < 16.0) | (s.times > 19.0))  # noqa: E731
+    orient = [keep(rec.samples["imu"]), keep(rec.samples["camera"])]
+    gyro = keep(rec.samples["gyro"])
+    sig = {"orientation_noise": {"imu": 0.1 * np.pi / 180, "camera": np.pi / 180}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        on = AttitudeSmoother(**sig, gyro_noise=SIGMA).fit(orient, gyro)
+        off = AttitudeSmoother(**sig, gyro_noise=SIGMA, rate_refinement=False).fit(orient, gyro)
+    assert len(on.tracks) == 2
+    (seg,) = on.rate_segments
+    assert seg.start < 0.1 and 15.9 < seg.end < 16.0
+    short = np.arange(on.tracks[1][0], on.tracks[1][1], 0.01)
+    np.testing.assert_array_equal(on.angular_acceleration(short), off.angular_acceleration(short))
+    np.testing.assert_array_equal(on.sigma(short)[1], off.sigma(short)[1])
+    inside = np.arange(3.0, 13.0, 0.01)
+    assert not np.allclose(on.angular_acceleration(inside), off.angular_acceleration(inside))
