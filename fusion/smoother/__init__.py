@@ -25,6 +25,11 @@ One concept per module:
 ``_track``, ``_track_kernels``
     Track-level slow states (attitude, random-walk gyro bias, drifting-source offsets): source
     and gyro error models, `solve_track` (helper h1's module).
+``_levelling``
+    The accelerometer-levelling model of a drifting source's tilt (fitted per track).
+``_rates``
+    Rate refinement: batch ω and α from the bias-corrected gyro under a motion spectrum fitted
+    per axis (Whittle likelihood), `RateSegment`.
 
 See ``docs/smoother.md`` for the maths.
 """
@@ -39,6 +44,7 @@ from ._config import (
     SmootherConfig,
 )
 from ._engine import MU_SPLIT
+from ._rates import RateSegment
 from ._result import CSV_COLUMNS, OUTPUT_DTYPE, SmootherResult
 from ._smoother import AttitudeSmoother
 from ._streaming import StreamingSmoother
@@ -68,6 +74,7 @@ __all__ = [
     "DriftModel",
     "GyroModel",
     "OutsideTracksError",
+    "RateSegment",
     "SmootherConfig",
     "SmootherResult",
     "SourceModel",

@@ -214,6 +214,11 @@ class SmootherResult:
     slow_states : list of TrackSpan
         The track-level solutions (``start``, ``end``, ``solution``: a `TrackSolution` with
         bias, offsets, inlier flags and marginal σ's); empty without the track-level pass.
+    rate_segments : list of RateSegment
+        The gyro segments whose ω and α (and ω's σ) come from the rate refinement
+        (`fusion.smoother._rates`: ``start``, ``end``, per-axis ``coefficients`` of the fitted
+        spectrum, ``sigma_omega``, ``sigma_alpha``); empty with ``rate_refinement=False``,
+        without the track-level pass, or where no gyro segment is 10 s long.
     """
 
     def __init__(
@@ -225,7 +230,6 @@ class SmootherResult:
         rate_segments: Sequence[RateSegment] = (),
     ) -> None:
         self.config = config
-        #: Gyro segments whose ω and α come from the spectral refinement (`_rates`).
         self.rate_segments = list(rate_segments)
         self.slow_states: list[TrackSpan] = list(prepared.spans) if prepared is not None else []
         self._tracks = [tr for tr in engine.tracks if tr.blocks]
