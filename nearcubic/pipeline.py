@@ -311,6 +311,12 @@ def format_summary(run: SmoothRun) -> str:
     if len(res.tracks) > 10:
         lines.append(f"    ... {len(res.tracks) - 10} more")
     lines.append(f"  blocks: {len(res.blocks)} ({res.report.get('split_blocks', 0)} split)")
+    if res.rate_segments:
+        refined = sum(seg.end - seg.start for seg in res.rate_segments)
+        lines.append(
+            f"  ω and α: rate refinement on {len(res.rate_segments)} gyro segment(s) covering "
+            f"{refined:.3f} s (the blocks' elsewhere)"
+        )
     skipped = res.report.get("skipped_tracks", [])
     if skipped:
         lines.append(f"  skipped tracks (too few samples): {len(skipped)}")
