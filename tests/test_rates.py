@@ -141,16 +141,16 @@ def test_smoother_uses_refined_rates_and_keeps_attitude():
 @pytest.mark.parametrize("n", [2500, 12000])
 def test_overlap_add_filter_equals_the_fft_oracle(n):
     """`wiener_kernels` + `filter_rates` (cut kernels, overlap-add) against the one-FFT
-    reference `wiener_rates`: equal to 1e-7 of the output's range everywhere, ends included
-    (the kernels are cut where the tails hold < KERNEL_TAIL = 1e-9 of their absolute sum, so
-    the cut moves the output by ≲ 1e-9 × its gain sum × max |rate|; measured 2–4e-9)."""
+    reference `wiener_rates`: equal to 1e-6 of the output's range everywhere, ends included
+    (the kernels are cut where the tails hold < KERNEL_TAIL = 1e-7 of their absolute sum, so
+    the cut moves the output by ≲ 1e-7 × its gain sum × max |rate|)."""
     _, _, y = gaussian_motion(5, n, TRUE_Q)
     coef = fit_rate_spectrum(y, DT, SIGMA)
     om, al, sw, sa = wiener_rates(y, DT, SIGMA, coef)
     h_w, h_a, sw2, sa2 = wiener_kernels(DT, SIGMA, coef)
     w, a = filter_rates(y, h_w, h_a)
-    assert np.abs(w - om).max() < 1e-7 * np.ptp(om)
-    assert np.abs(a - al).max() < 1e-7 * np.ptp(al)
+    assert np.abs(w - om).max() < 1e-6 * np.ptp(om)
+    assert np.abs(a - al).max() < 1e-6 * np.ptp(al)
     # the σ's come from different frequency grids of the same gain: equal to 1 %
     assert sw2 == pytest.approx(sw, rel=0.01) and sa2 == pytest.approx(sa, rel=0.01)
 

@@ -37,14 +37,15 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.fft import next_fast_len
+from scipy.fft import next_fast_len, rfft, rfftfreq
 from scipy.optimize import nnls
-from scipy.signal import oaconvolve, periodogram
+from scipy.signal import get_window, oaconvolve
 
 __all__ = [
     "EDGE_BLEND",
     "MAX_SPACING_DEVIATION",
     "MIN_SEGMENT_DURATION",
+    "REFINE_STEP",
     "SPECTRUM_BAND_RATIO",
     "SPECTRUM_DEGREE",
     "SPECTRUM_REFERENCE_FREQUENCY",
@@ -78,14 +79,18 @@ MIN_SEGMENT_DURATION = 10.0
 #: A segment is uniformly sampled: every spacing within this fraction of the median (the FFT
 #: takes sample k at k·dt; a dropout or a rate change starts a new segment).
 MAX_SPACING_DEVIATION = 0.25
+#: Gyros faster than 1 / `REFINE_STEP` are averaged in groups down to this spacing (s)
+#: before the fit and the smoother (`_block_means`).
+REFINE_STEP = 0.005
 #: Within this time (s) of a segment's ends the estimate is blended (quintic smoothstep) from
 #: the blocks' into the refined one: the mirror extension assumes α is 0 at the ends.
 EDGE_BLEND = 1.0
 #: The smoother's impulse responses are computed over ±`KERNEL_MAX_HALF` s and cut where
 #: what lies beyond holds less than `KERNEL_TAIL` of their absolute sum (so the cut changes
-#: ω and α by less than that fraction of the largest |rate| times the kernel's gain sum).
+#: ω and α by less than that fraction of the largest |rate| times the kernel's gain sum:
+#: 1e-7 of a 1 rad/s range is 10⁻⁴ of the gyro's white σ).
 KERNEL_MAX_HALF = 15.0
-KERNEL_TAIL = 1e-9
+KERNEL_TAIL = 1e-7
 #: Below this frequency (Hz) the fit uses every periodogram bin; above it, bands.
 SPECTRUM_RESOLVED_FREQUENCY = 10.0
 #: Relative width of the frequency bands the periodogram is averaged over for the fit.
@@ -112,7 +117,8 @@ class RateSegment:
     Attributes
     ----------
     times : ndarray (N,)
-        Gyro sample times (s).
+        Gyro sample times (s), or the times of their group means for gyros faster than
+        1 / `REFINE_STEP`.
     omega, alpha : ndarray (N, 3)
         Body ω (rad/s) and α (rad/s²) at `times`.
     sigma_omega, sigma_alpha : ndarray (3,)
@@ -194,9 +200,13 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     # Periodogram of the whole segment (its resolution, 1/duration, is what separates the
     # motion's bands; 20 s Welch segments cost 50 % of the yaw ω gain on city seed 0), Hann
     # taper: the low-frequency motion (10⁴ × the noise floor) must not leak into the bands
-    # where the fit decides. One-sided density → per-sample units (the noise's is σ²).
-    freq, power = periodogram(x, 1.0 / dt, window="hann", detrend="constant")
-    freq, power = freq[1:], 0.5 * power[1:] / dt
+    # where the fit decides. |X|²/Σw²: per-sample units (white noise of variance σ² has
+    # level σ²), scipy.signal.periodogram's density × fs/2 without its setup, which costs 7×
+    # this one FFT at 10⁴–10⁵ samples.
+    taper = get_window("hann", x.size)
+    spec = rfft((x - x.mean()) * taper)
+    power = (spec.real**2 + spec.imag**2)[1:] / float(taper @ taper)
+    freq = rfftfreq(x.size, dt)[1:]
     # Whittle likelihood of band means: every bin below `SPECTRUM_RESOLVED_FREQUENCY`, bands
     # of relative width `SPECTRUM_BAND_RATIO` above (noise-dominated; a band of L bins counts
     # L times): ~10³ terms whatever the rate and length.
@@ -351,6 +361,24 @@ def filter_rates(x: np.ndarray, h_w: np.ndarray, h_a: np.ndarray) -> tuple[np.nd
     return oaconvolve(ext, h_w, mode="valid"), oaconvolve(ext, h_a, mode="valid")
 
 
+def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
+    """Means of consecutive groups of M = ⌊`REFINE_STEP` / dt⌋ samples (M = 1: the samples
+    as they are): times (N // M,), rates (N // M, 3), their spacing M·dt and noise σ/√M.
+
+    Faster gyros are averaged down to ~`REFINE_STEP`: the refined ω and α hold nothing above
+    ~10 Hz (H < 1e-12 there on the drives), the mean of M white samples is white with σ²/M,
+    and the mean's own low-pass, sinc(π f M dt), is 0.999 at 5 Hz for M dt = 5 ms. The last
+    N mod M samples (< M dt at the segment's end, inside its `EDGE_BLEND`) are not averaged:
+    the blocks' estimate covers them."""
+    m = max(1, int(np.floor(REFINE_STEP / dt + 1e-9)))
+    if m == 1:
+        return times, rates, dt, sigma
+    n = (times.size // m) * m
+    t = times[:n].reshape(-1, m).mean(axis=1)
+    x = rates[:n].reshape(-1, m, 3).mean(axis=1)
+    return t, x, m * dt, sigma / np.sqrt(m)
+
+
 def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[RateSegment]:
     """Refined ω and α on every uniformly sampled segment of a bias-corrected gyro.
 
@@ -370,16 +398,16 @@ def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[Rat
     """
     out = []
     for a, b in uniform_segments(times):
-        t = times[a:b]
-        dt = float(np.median(np.diff(t)))
-        omega = np.empty((b - a, 3))
-        alpha = np.empty((b - a, 3))
+        dt = float(np.median(np.diff(times[a:b])))
+        t, x, step, noise = _block_means(times[a:b], rates[a:b], dt, sigma)
+        omega = np.empty((t.size, 3))
+        alpha = np.empty((t.size, 3))
         sig_w, sig_a, coef = np.empty(3), np.empty(3), np.empty((3, SPECTRUM_DEGREE))
         try:
             for k in range(3):
-                coef[k] = fit_rate_spectrum(rates[a:b, k], dt, sigma)
-                h_w, h_a, sig_w[k], sig_a[k] = wiener_kernels(dt, sigma, coef[k])
-                omega[:, k], alpha[:, k] = filter_rates(rates[a:b, k], h_w, h_a)
+                coef[k] = fit_rate_spectrum(x[:, k], step, noise)
+                h_w, h_a, sig_w[k], sig_a[k] = wiener_kernels(step, noise, coef[k])
+                omega[:, k], alpha[:, k] = filter_rates(x[:, k], h_w, h_a)
         except ValueError as exc:  # the blocks' rates stand there
             logger.debug("rate refinement on [%.3f, %.3f] skipped: %s", t[0], t[-1], exc)
             continue
