@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
+from . import _levelling_kernels as kernels
+
 logger = logging.getLogger(__name__)
 
 __all__ = [
@@ -134,6 +136,8 @@ class LevellingFit:
         τ used and the mean squared normalised misfit of `predicted`.
     states : ndarray, shape (K, 5)
         The fitted states (c, ċ, k, m_roll, m_pitch) per node.
+    iterations : int
+        Levenberg–Marquardt iterations made (at most `LEVELLING_ITERATIONS`).
     """
 
     predicted: np.ndarray
@@ -142,6 +146,7 @@ class LevellingFit:
     misfit: float
     predicted_variance: np.ndarray
     states: np.ndarray
+    iterations: int = 0
 
     @property
     def gain(self) -> float:
@@ -168,14 +173,22 @@ def heading_frame(yaw: np.ndarray, xy: np.ndarray, inverse: bool = False) -> np.
     return np.column_stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]])
 
 
+#: The numpy path's arctan. A name of its own so that tests can swap in libm's ``atan`` (the
+#: compiled path's): numpy's SIMD arctan differs from it by 1–2 ulp on ~0.3 % of arguments
+#: on AVX-512 machines, and the Levenberg–Marquardt iterations amplify that (see
+#: ``tests/test_levelling_kernels.py``).
+_arctan = np.arctan
+
+
 def _drive(x: np.ndarray, yaw_rate: np.ndarray):
     """u (K, 2) and its partials du/dc, du/dċ, du/dk at the states `x` (K, 7)."""
     c, cd, k = x[:, _C], x[:, _CD], x[:, _K]
     a_lat = c * yaw_rate
-    u = np.column_stack([k * np.arctan(a_lat), -k * np.arctan(cd)])
+    at_lat, at_cd = _arctan(a_lat), _arctan(cd)
+    u = np.column_stack([k * at_lat, -k * at_cd])
     du_dc = np.column_stack([k * yaw_rate / (1.0 + a_lat**2), np.zeros_like(c)])
     du_dcd = np.column_stack([np.zeros_like(c), -k / (1.0 + cd**2)])
-    du_dk = np.column_stack([np.arctan(a_lat), -np.arctan(cd)])
+    du_dk = np.column_stack([at_lat, -at_cd])
     return u, du_dc, du_dcd, du_dk
 
 
@@ -203,14 +216,174 @@ def _recursion(e0: np.ndarray, u: np.ndarray, a0: float) -> np.ndarray:
     return y
 
 
+@dataclass(frozen=True)
+class _Factors:
+    """The fit's data and factor weights on a node grid (K nodes), shared by both paths.
+
+    Attributes
+    ----------
+    tilt : (K, 2) first-solve tilt offsets (heading frame, rad); w_data : (K,) their
+        information 1/σ².
+    yaw_rate : (K,) ψ' at the nodes (rad/s); a : (K-1,) exp(−Δt/τ); dt : (K-1,) Δt (s).
+    w_e : (K-1,) information of e's white drive per interval; irw_info : (K-1, 2, 2) of the
+        (c, ċ) integrated random walk; w_const : (K-1,) of the m, k links.
+    prior_index, prior_mean, prior_var : (5,) the first node's priors (state, mean, σ²).
+    """
+
+    tilt: np.ndarray
+    w_data: np.ndarray
+    yaw_rate: np.ndarray
+    a: np.ndarray
+    dt: np.ndarray
+    w_e: np.ndarray
+    irw_info: np.ndarray
+    w_const: np.ndarray
+    prior_index: np.ndarray
+    prior_mean: np.ndarray
+    prior_var: np.ndarray
+
+    @classmethod
+    def build(cls, times, yaw, tilt, tilt_sigma, time_constant) -> _Factors:
+        K = times.size
+        dt = np.diff(times)
+        yaw_u = np.unwrap(yaw)
+        q = ACCELERATION_DENSITY**2
+        irw = np.empty((K - 1, 2, 2))
+        irw[:, 0, 0] = q * dt**3 / 3
+        irw[:, 0, 1] = irw[:, 1, 0] = q * dt**2 / 2
+        irw[:, 1, 1] = q * dt
+        priors = (
+            (_C, PRIOR_C),
+            (_CD, PRIOR_CDOT),
+            (_K, PRIOR_GAIN),
+            (4, (0.0, PRIOR_MISALIGNMENT)),
+            (5, (0.0, PRIOR_MISALIGNMENT)),
+        )
+        return cls(
+            tilt=tilt,
+            w_data=1.0 / tilt_sigma**2,
+            yaw_rate=np.gradient(yaw_u, times) if K > 1 else np.zeros(K),
+            a=np.exp(-dt / time_constant),
+            dt=dt,
+            w_e=1.0 / (RESIDUAL_DENSITY**2 * dt),
+            irw_info=np.linalg.inv(irw),
+            w_const=1.0 / (CONSTANT_DENSITY**2 * dt),
+            prior_index=np.array([i for i, _ in priors], dtype=np.int64),
+            prior_mean=np.array([m for _, (m, _) in priors]),
+            prior_var=np.array([sd**2 for _, (_, sd) in priors]),
+        )
+
+    def kernel_args(self) -> tuple:
+        """The fields in `_levelling_kernels.normal_equations`' argument order (after x)."""
+        return (
+            self.tilt, self.w_data, self.yaw_rate, self.a, self.w_e, self.irw_info, self.dt,
+            self.w_const, self.prior_index, self.prior_mean, self.prior_var,
+        )  # fmt: skip
+
+
+def _normal_equations(x: np.ndarray, f: _Factors):
+    """diag (K, 7, 7), upper (K-1, 7, 7), grad (K, 7) of the fit at x (K, 7) and its cost
+    (half the weighted SSR): the numpy oracle of `_levelling_kernels.normal_equations`."""
+    K = x.shape[0]
+    a, dt, eye2 = f.a, f.dt, np.eye(2)
+    diag = np.zeros((K, _N, _N))
+    upper = np.zeros((K - 1, _N, _N))
+    grad = np.zeros((K, _N))
+    cost = 0.0
+    # data: e + m − h
+    r = x[:, _E] + x[:, _M] - f.tilt
+    cost += 0.5 * float(np.sum(f.w_data[:, None] * r**2))
+    for ax in range(2):
+        for i in (ax, 4 + ax):
+            grad[:, i] += f.w_data * r[:, ax]
+            for j in (ax, 4 + ax):
+                diag[:, i, j] += f.w_data
+    # dynamics: e_{k+1} − a e_k − (1 − a) u(x_k)
+    u, du_dc, du_dcd, du_dk = _drive(x[:-1], f.yaw_rate[:-1])
+    b = 1.0 - a
+    r = x[1:, _E] - a[:, None] * x[:-1, _E] - b[:, None] * u
+    J0 = np.zeros((K - 1, 2, _N))
+    J0[:, :, _E] = -a[:, None, None] * eye2
+    J0[:, :, _C] = -b[:, None] * du_dc
+    J0[:, :, _CD] = -b[:, None] * du_dcd
+    J0[:, :, _K] = -b[:, None] * du_dk
+    J1 = np.zeros((K - 1, 2, _N))
+    J1[:, :, _E] = eye2
+    cost += _add(diag, upper, grad, J0, J1, f.w_e[:, None, None] * eye2, r)
+    # (c, ċ): integrated random walk
+    r = np.column_stack([x[1:, _C] - x[:-1, _C] - dt * x[:-1, _CD], x[1:, _CD] - x[:-1, _CD]])
+    J0 = np.zeros((K - 1, 2, _N))
+    J0[:, 0, _C], J0[:, 0, _CD], J0[:, 1, _CD] = -1.0, -dt, -1.0
+    J1 = np.zeros((K - 1, 2, _N))
+    J1[:, 0, _C], J1[:, 1, _CD] = 1.0, 1.0
+    cost += _add(diag, upper, grad, J0, J1, f.irw_info, r)
+    # m, k constant
+    for i in (4, 5, 6):
+        r = (x[1:, i] - x[:-1, i])[:, None]
+        J0 = np.zeros((K - 1, 1, _N))
+        J0[:, 0, i] = -1.0
+        J1 = np.zeros((K - 1, 1, _N))
+        J1[:, 0, i] = 1.0
+        cost += _add(diag, upper, grad, J0, J1, f.w_const[:, None, None], r)
+    # priors on the first node
+    for i, mean, var in zip(f.prior_index, f.prior_mean, f.prior_var, strict=True):
+        diag[0, i, i] += 1.0 / var
+        grad[0, i] += (x[0, i] - mean) / var
+        cost += 0.5 * (x[0, i] - mean) ** 2 / var
+    return diag, upper, grad, cost
+
+
+def _levenberg_marquardt(x: np.ndarray, f: _Factors, solve):
+    """The numpy Levenberg–Marquardt loop (oracle of `_levelling_kernels.levenberg_marquardt`):
+    (x, diag, upper, grad, cost, iterations) at the last accepted step.
+
+    Marquardt's diagonal scaling: k · atan(c ψ') is bilinear, and where the data carry no
+    levelling (k ≈ 0) c is only held by its priors; plain Gauss–Newton steps then oscillate.
+    """
+    damping = LM_INITIAL_DAMPING
+    diag, upper, grad, cost = _normal_equations(x, f)
+    prev = None
+    idx = np.arange(_N)
+    for it in range(LEVELLING_ITERATIONS):  # noqa: B007 (returned)
+        d_lm = diag.copy()
+        d_lm[:, idx, idx] *= 1.0 + damping
+        status, dx = solve(d_lm, upper, -grad, False)[:2]
+        if status >= 0:
+            raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
+        trial = x + dx
+        t_diag, t_upper, t_grad, t_cost = _normal_equations(trial, f)
+        if t_cost <= cost:
+            # converged when the prediction (what the fit is for) stops moving: along the
+            # k·c valley (only their product is well determined at small angles) the cost
+            # keeps creeping down long after
+            pred_new = _predict(trial, f.yaw_rate, f.a)
+            done = prev is not None and np.abs(pred_new - prev).max() <= LEVELLING_TOLERANCE
+            prev = pred_new
+            x, diag, upper, grad = trial, t_diag, t_upper, t_grad
+            cost = t_cost
+            damping *= 0.1
+            if done:
+                break
+        else:
+            damping *= 10.0
+    return x, diag, upper, grad, cost, it + 1
+
+
+def _compiled_solve(diag, upper, rhs, want_cov):
+    """`_levelling_kernels.scaled_solve` in the ``solve(diag, upper, rhs, want_cov)`` form."""
+    return kernels.scaled_solve(diag, upper, rhs, want_cov)
+
+
 def fit_levelling(
     times: np.ndarray,
     yaw: np.ndarray,
     tilt: np.ndarray,
     tilt_sigma: np.ndarray,
     time_constant: float,
-    solve,
+    solve=None,
     informative: np.ndarray | None = None,
+    *,
+    compiled: bool = True,
 ) -> LevellingFit:
     """Fit the levelling model to first-solve tilt offsets.
 
@@ -221,125 +394,49 @@ def fit_levelling(
     tilt : (K, 2) the first solve's tilt offsets in the heading frame (roll, pitch; rad).
     tilt_sigma : (K,) their σ (rad).
     time_constant : τ (s) of the levelling filter.
-    solve : the block-tridiagonal solver ``solve(diag, upper, rhs, want_cov)`` returning
-        ``(status, x, …)`` (`fusion.smoother._track`'s scaled solve).
+    solve : optional
+        The numpy path's block-tridiagonal solver ``solve(diag, upper, rhs, want_cov)``
+        returning ``(status, x, cov, …)``, e.g. `fusion.smoother._track`'s scaled solve; by
+        default `_levelling_kernels.scaled_solve`, the same Jacobi-scaled
+        `solve_block_tridiagonal`. The compiled path always runs that one, inside its loop.
     informative : (K,) bool, optional
         Nodes whose offsets give the residual σ and the misfit (default all).
+    compiled : bool
+        Run the Levenberg–Marquardt loop in `_levelling_kernels` (default); False runs the
+        numpy implementation, its oracle (``tests/test_levelling_kernels.py``).
 
     Returns
     -------
     LevellingFit
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If the damped system loses positive definiteness.
     """
     K = times.size
-    dt = np.diff(times)
-    a = np.exp(-dt / time_constant)
-    yaw_u = np.unwrap(yaw)
-    yaw_rate = np.gradient(yaw_u, times) if K > 1 else np.zeros(K)
-    w_data = 1.0 / tilt_sigma**2
+    f = _Factors.build(times, yaw, tilt, tilt_sigma, time_constant)
     x = np.zeros((K, _N))
     x[:, _E] = tilt
     x[:, _C] = PRIOR_C[0]
     x[:, _K] = PRIOR_GAIN[0]
-    # factor informations per interval
-    w_e = 1.0 / (RESIDUAL_DENSITY**2 * dt)
-    q = ACCELERATION_DENSITY**2
-    irw = np.empty((K - 1, 2, 2))
-    irw[:, 0, 0] = q * dt**3 / 3
-    irw[:, 0, 1] = irw[:, 1, 0] = q * dt**2 / 2
-    irw[:, 1, 1] = q * dt
-    irw_info = np.linalg.inv(irw)
-    w_const = 1.0 / (CONSTANT_DENSITY**2 * dt)
-    eye2 = np.eye(2)
-
-    def normal_equations(x):
-        """diag, upper, grad of the fit at x and its cost (half the weighted SSR)."""
-        diag = np.zeros((K, _N, _N))
-        upper = np.zeros((K - 1, _N, _N))
-        grad = np.zeros((K, _N))
-        cost = 0.0
-        # data: e + m − h
-        r = x[:, _E] + x[:, _M] - tilt
-        cost += 0.5 * float(np.sum(w_data[:, None] * r**2))
-        for ax in range(2):
-            for i in (ax, 4 + ax):
-                grad[:, i] += w_data * r[:, ax]
-                for j in (ax, 4 + ax):
-                    diag[:, i, j] += w_data
-        # dynamics: e_{k+1} − a e_k − (1 − a) u(x_k)
-        u, du_dc, du_dcd, du_dk = _drive(x[:-1], yaw_rate[:-1])
-        b = 1.0 - a
-        r = x[1:, _E] - a[:, None] * x[:-1, _E] - b[:, None] * u
-        J0 = np.zeros((K - 1, 2, _N))
-        J0[:, :, _E] = -a[:, None, None] * eye2
-        J0[:, :, _C] = -b[:, None] * du_dc
-        J0[:, :, _CD] = -b[:, None] * du_dcd
-        J0[:, :, _K] = -b[:, None] * du_dk
-        J1 = np.zeros((K - 1, 2, _N))
-        J1[:, :, _E] = eye2
-        cost += _add(diag, upper, grad, J0, J1, w_e[:, None, None] * eye2, r)
-        # (c, ċ): integrated random walk
-        r = np.column_stack([x[1:, _C] - x[:-1, _C] - dt * x[:-1, _CD], x[1:, _CD] - x[:-1, _CD]])
-        J0 = np.zeros((K - 1, 2, _N))
-        J0[:, 0, _C], J0[:, 0, _CD], J0[:, 1, _CD] = -1.0, -dt, -1.0
-        J1 = np.zeros((K - 1, 2, _N))
-        J1[:, 0, _C], J1[:, 1, _CD] = 1.0, 1.0
-        cost += _add(diag, upper, grad, J0, J1, irw_info, r)
-        # m, k constant
-        for i in (4, 5, 6):
-            r = (x[1:, i] - x[:-1, i])[:, None]
-            J0 = np.zeros((K - 1, 1, _N))
-            J0[:, 0, i] = -1.0
-            J1 = np.zeros((K - 1, 1, _N))
-            J1[:, 0, i] = 1.0
-            cost += _add(diag, upper, grad, J0, J1, w_const[:, None, None], r)
-        # priors on the first node
-        for i, (mean, sd) in (
-            (_C, PRIOR_C),
-            (_CD, PRIOR_CDOT),
-            (_K, PRIOR_GAIN),
-            (4, (0.0, PRIOR_MISALIGNMENT)),
-            (5, (0.0, PRIOR_MISALIGNMENT)),
-        ):
-            diag[0, i, i] += 1.0 / sd**2
-            grad[0, i] += (x[0, i] - mean) / sd**2
-            cost += 0.5 * (x[0, i] - mean) ** 2 / sd**2
-        return diag, upper, grad, cost
-
-    # Levenberg–Marquardt (Marquardt's diagonal scaling): k · atan(c ψ') is bilinear, and
-    # where the data carry no levelling (k ≈ 0) c is only held by its priors; plain
-    # Gauss–Newton steps then oscillate.
-    damping = LM_INITIAL_DAMPING
-    diag, upper, grad, cost = normal_equations(x)
-    prev = None
-    idx = np.arange(_N)
-    for it in range(LEVELLING_ITERATIONS):  # noqa: B007 (logged below)
-        d_lm = diag.copy()
-        d_lm[:, idx, idx] *= 1.0 + damping
-        status, dx = solve(d_lm, upper, -grad, False)[:2]
+    if compiled:
+        solve = _compiled_solve
+        x, diag, upper, grad, cost, it, status = kernels.levenberg_marquardt(
+            x, *f.kernel_args(), LEVELLING_ITERATIONS, LEVELLING_TOLERANCE, LM_INITIAL_DAMPING
+        )
         if status >= 0:
             raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
-        trial = x + dx
-        t_diag, t_upper, t_grad, t_cost = normal_equations(trial)
-        if t_cost <= cost:
-            # converged when the prediction (what the fit is for) stops moving: along the
-            # k·c valley (only their product is well determined at small angles) the cost
-            # keeps creeping down long after
-            pred_new = _predict(trial, yaw_rate, a)
-            done = prev is not None and np.abs(pred_new - prev).max() <= LEVELLING_TOLERANCE
-            prev = pred_new
-            x, diag, upper, grad = trial, t_diag, t_upper, t_grad
-            cost = t_cost
-            damping *= 0.1
-            if done:
-                break
-        else:
-            damping *= 10.0
-    logger.debug("levelling fit (τ %g s): %d iterations, cost %.6g", time_constant, it + 1, cost)
-    pred = _predict(x, yaw_rate, a)
+        pred = kernels.predict(x, f.yaw_rate, f.a)
+    else:
+        solve = _compiled_solve if solve is None else solve
+        x, diag, upper, grad, cost, it = _levenberg_marquardt(x, f, solve)
+        pred = _predict(x, f.yaw_rate, f.a)
+    logger.debug("levelling fit (τ %g s): %d iterations, cost %.6g", time_constant, it, cost)
     status, _, cov = solve(diag, upper, -grad, True)[:3]
     if status >= 0:
         raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
-    _, du_dc, du_dcd, du_dk = _drive(x, yaw_rate)
+    _, du_dc, du_dcd, du_dk = _drive(x, f.yaw_rate)
     J = np.zeros((K, 2, _N))  # d(m + u)/dx: how the prediction moves with the slow states
     J[:, :, _C], J[:, :, _CD], J[:, :, _K] = du_dc, du_dcd, du_dk
     J[:, 0, 4] = J[:, 1, 5] = 1.0
@@ -348,7 +445,9 @@ def fit_levelling(
     excess = (tilt[sel] - pred[sel]) ** 2 - tilt_sigma[sel, None] ** 2
     sigma = np.sqrt(np.maximum(excess.mean(axis=0), MIN_RESIDUAL_SIGMA**2))  # per axis
     misfit = float(np.mean((tilt[sel] - pred[sel]) ** 2 / tilt_sigma[sel, None] ** 2))
-    return LevellingFit(pred, sigma, time_constant, misfit, var_pred, x[:, [_C, _CD, _K, 4, 5]])
+    return LevellingFit(
+        pred, sigma, time_constant, misfit, var_pred, x[:, [_C, _CD, _K, 4, 5]], iterations=it
+    )
 
 
 def rank_time_constants(
@@ -381,16 +480,20 @@ def rank_time_constants(
 
 
 def fit_levelling_strided(
-    times, yaw, tilt, tilt_sigma, time_constant, solve, informative, stride: int
-) -> LevellingFit:
+    times, yaw, tilt, tilt_sigma, time_constant, solve, informative, stride: int,
+    *, compiled: bool = True,
+) -> LevellingFit:  # fmt: skip
     """`fit_levelling` on every `stride`-th node (the mechanism's states change over
-    seconds), with the prediction recomputed and its variance interpolated on all nodes."""
+    seconds), with the prediction recomputed and its variance interpolated on all nodes.
+    `solve` and `compiled` as there."""
     if stride <= 1 or times.size < LEVELLING_STRIDE_MIN_NODES * stride:
-        return fit_levelling(times, yaw, tilt, tilt_sigma, time_constant, solve, informative)
+        return fit_levelling(
+            times, yaw, tilt, tilt_sigma, time_constant, solve, informative, compiled=compiled
+        )
     sel = np.r_[np.arange(0, times.size - 1, stride), times.size - 1]
     fit = fit_levelling(
         times[sel], yaw[sel], tilt[sel], tilt_sigma[sel], time_constant, solve,
-        None if informative is None else informative[sel],
+        None if informative is None else informative[sel], compiled=compiled,
     )  # fmt: skip
     states = np.column_stack([np.interp(times, times[sel], fit.states[:, i]) for i in range(5)])
     x = np.zeros((times.size, _N))
@@ -398,7 +501,7 @@ def fit_levelling_strided(
     x[0, _E] = fit.predicted[0] - fit.misalignment
     a = np.exp(-np.diff(times) / time_constant)
     yaw_rate = np.gradient(np.unwrap(yaw), times)
-    pred = _predict(x, yaw_rate, a)
+    pred = kernels.predict(x, yaw_rate, a) if compiled else _predict(x, yaw_rate, a)
     var = np.column_stack(
         [np.interp(times, times[sel], fit.predicted_variance[:, i]) for i in range(2)]
     )

@@ -1,15 +1,21 @@
 """Throughput of the track-level slow-state solve (fusion.smoother._track.solve_track).
 
-Run: python tests/bench/bench_track.py [--durations 60 300 600] [--spacing]
+Run: python tests/bench/bench_track.py [--durations 60 300 600] [--repeat 3] [--spacing]
 
 Stream: 1 kHz gyro + 1 kHz drifting IMU attitude + 30 Hz camera in view ~60 % with 2 % flips
-(the seeded generator of tests/track_oracle.py). Prints samples/s of `solve_track` (best of 2,
-the first run also warms the numba cache) beside today's `AttitudeSmoother.fit` batch on the
-same samples in the same process (ratio > 1: the track stage costs less than the whole
-of today's smoother), and the track stage without the levelling model (``levelling=False``:
-the Gauss–Markov tilt alone, one solve) beside it. Target for the track stage: ≥ 1e6
-samples/s (the smoother's batch target is 3.5e5 samples/s, and the track stage must be a
-small part of it).
+(the seeded generator of tests/track_oracle.py). Every figure is the best of `--repeat` runs
+after one untimed warm-up run (it loads or compiles the numba kernels); samples/s by CPU time
+(``process_time``: the figure to read on a shared machine), the track stage also by wall time.
+Columns, all on the same samples in the same process:
+
+- track: `solve_track` with the levelling model (default), and its Gauss–Newton iterations;
+- no levelling: `solve_track(levelling=False)` (the Gauss–Markov tilt alone, one solve);
+- numpy lvl: the track stage with the levelling fit's numpy path (``compiled=False``, the
+  oracle of `fusion.smoother._levelling_kernels`, the implementation before the kernels);
+- smoother: the whole `AttitudeSmoother.fit` batch (prepass, track, blocks), then the same
+  with the numpy levelling fit; ratio: the track stage's share of the whole fit.
+
+Targets: track stage ≥ 1e6 samples/s, whole smoother ≥ 3.5e5 samples/s (issue 9).
 
 ``--spacing`` also prints the attitude / bias RMS error against truth and the time for node
 spacings 0.02, 0.05 and 0.1 s (200 Hz IMU and gyro, 3 seeds × 120 s), the measurement behind
@@ -19,6 +25,8 @@ spacings 0.02, 0.05 and 0.1 s (200 Hz IMU and gyro, 3 seeds × 120 s), the measu
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import sys
 import time
 import warnings
@@ -33,15 +41,19 @@ sys.path[:0] = [str(Path(__file__).resolve().parents[2]), str(Path(__file__).res
 from track_oracle import DEG, attitude_error, make_drive  # noqa: E402
 
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples  # noqa: E402
+from fusion.smoother import _track  # noqa: E402
 from fusion.smoother._track import DEFAULT_SOURCE_MODELS, solve_track  # noqa: E402
 
-TARGET = 1e6  # samples/s
+TARGET = 1e6  # samples/s, track stage
+SMOOTHER_TARGET = 3.5e5  # samples/s, whole batch fit
 SOURCES = [DEFAULT_SOURCE_MODELS["camera"], DEFAULT_SOURCE_MODELS["imu"]]
 
 
 def best_of(n, fn):
-    """Best wall time and best CPU time (process_time: less sensitive to a shared machine)."""
-    el, cpu, out = np.inf, np.inf, None
+    """Best wall time and best CPU time (process_time: less sensitive to a shared machine)
+    of `n` runs after an untimed warm-up run."""
+    out = fn()
+    el, cpu = np.inf, np.inf
     for _ in range(n):
         t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
@@ -50,24 +62,34 @@ def best_of(n, fn):
     return el, cpu, out
 
 
-def throughput(durations):
+@contextlib.contextmanager
+def numpy_levelling():
+    """The track stage's levelling fit on its numpy path (``compiled=False``)."""
+    original = _track.fit_levelling_strided
+    _track.fit_levelling_strided = functools.partial(original, compiled=False)
+    try:
+        yield
+    finally:
+        _track.fit_levelling_strided = original
+
+
+def throughput(durations, repeat):
     print(
-        "duration  samples   track [samples/s] wall / cpu   iters  "
-        "no levelling [samples/s] cpu   smoother [samples/s] wall / cpu   ratio (cpu)"
+        "duration  samples  track [samples/s] wall / cpu  iters  no levelling  numpy lvl  "
+        "smoother [samples/s] cpu  numpy lvl  ratio"
     )
     for dur in durations:
         d = make_drive(0, dur, gyro_rate=1000.0, imu_rate=1000.0)
         t, q, s = d.merged()
         n = t.size + d.gyro_times.size
-        el, cpu, sol = best_of(
-            2, lambda d=d, t=t, q=q, s=s: solve_track(d.gyro_times, d.gyro_rates, t, q, s, SOURCES)
-        )
-        _, cpu_gm, _ = best_of(
-            2,
-            lambda d=d, t=t, q=q, s=s: solve_track(
-                d.gyro_times, d.gyro_rates, t, q, s, SOURCES, levelling=False
-            ),
-        )
+
+        def track(d=d, t=t, q=q, s=s, **kw):
+            return solve_track(d.gyro_times, d.gyro_rates, t, q, s, SOURCES, **kw)
+
+        el, cpu, sol = best_of(repeat, track)
+        _, cpu_gm, _ = best_of(repeat, functools.partial(track, levelling=False))
+        with numpy_levelling():
+            _, cpu_np, _ = best_of(repeat, track)
         sm = AttitudeSmoother(orientation_noise={"imu": 0.1 * DEG, "camera": 1.0 * DEG})
         orient = [
             OrientationSamples(d.imu_times, Rotation.from_quat(d.imu_quats), "imu"),
@@ -76,11 +98,16 @@ def throughput(durations):
         rates = RateSamples(d.gyro_times, d.gyro_rates, "gyro")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            base, base_cpu, _ = best_of(1, lambda o=orient, r=rates, sm=sm: sm.fit(o, r))
+            _, base_cpu, _ = best_of(repeat, lambda o=orient, r=rates, sm=sm: sm.fit(o, r))
+            with numpy_levelling():
+                _, base_np, _ = best_of(repeat, lambda o=orient, r=rates, sm=sm: sm.fit(o, r))
+        flags = ("" if n / cpu >= TARGET else "   (track below target)") + (
+            "" if n / base_cpu >= SMOOTHER_TARGET else "   (smoother below target)"
+        )
         print(
-            f"{dur:8.0f}  {n:8d}  {n / el:13.3g} / {n / cpu:8.3g}  {sol.iterations:5d}  "
-            f"{n / cpu_gm:24.3g}   {n / base:16.3g} / {n / base_cpu:8.3g}  {base_cpu / cpu:11.1f}"
-            + ("" if n / cpu >= TARGET else "   (below target)")
+            f"{dur:8.0f}  {n:7d}  {n / el:12.3g} / {n / cpu:8.3g}  {sol.iterations:5d}  "
+            f"{n / cpu_gm:12.3g}  {n / cpu_np:9.3g}  {n / base_cpu:24.3g}  {n / base_np:9.3g}  "
+            f"{cpu / base_cpu:5.2f}" + flags
         )
 
 
@@ -106,9 +133,10 @@ def spacing():
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--durations", type=float, nargs="+", default=[60.0, 300.0, 600.0])
+    ap.add_argument("--repeat", type=int, default=3, help="timed runs per figure (best kept)")
     ap.add_argument("--spacing", action="store_true")
     args = ap.parse_args()
-    throughput(args.durations)
+    throughput(args.durations, args.repeat)
     if args.spacing:
         spacing()
 
