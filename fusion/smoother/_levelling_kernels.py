@@ -223,24 +223,36 @@ def predict(x, yaw_rate, a):
 
 
 @njit(cache=True)
+def _scale_system(diag, upper, rhs, factor, d_s, u_s, r_s, scale):
+    """The Jacobi-scaled system of `_track._solve` into `d_s`, `u_s`, `r_s` (and the scale),
+    with the diagonal of `diag` multiplied by `factor` first (Marquardt's damping): the
+    operations of ``d = diag.copy(); d[:, i, i] *= factor`` then ``d * sᵢ * sⱼ``."""
+    K, n = rhs.shape
+    for k in range(K):
+        for i in range(n):
+            scale[k, i] = 1.0 / np.sqrt(diag[k, i, i] * factor)
+    for k in range(K):
+        for i in range(n):
+            r_s[k, i] = rhs[k, i] * scale[k, i]
+            for j in range(n):
+                v = diag[k, i, j] * factor if i == j else diag[k, i, j]
+                d_s[k, i, j] = v * scale[k, i] * scale[k, j]
+    for k in range(K - 1):
+        for i in range(n):
+            for j in range(n):
+                u_s[k, i, j] = upper[k, i, j] * scale[k, i] * scale[k + 1, j]
+
+
+@njit(cache=True)
 def scaled_solve(diag, upper, rhs, want_cov):
     """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½, the operations of
     `_track._solve`: (status, x (K, n), cov (K, n, n))."""
     K, n = rhs.shape
     scale = np.empty((K, n))
-    for k in range(K):
-        for i in range(n):
-            scale[k, i] = 1.0 / np.sqrt(diag[k, i, i])
     d_s = np.empty_like(diag)
     u_s = np.empty_like(upper)
     r_s = np.empty_like(rhs)
-    for k in range(K):
-        for i in range(n):
-            r_s[k, i] = rhs[k, i] * scale[k, i]
-            for j in range(n):
-                d_s[k, i, j] = diag[k, i, j] * scale[k, i] * scale[k, j]
-                if k < K - 1:
-                    u_s[k, i, j] = upper[k, i, j] * scale[k, i] * scale[k + 1, j]
+    _scale_system(diag, upper, rhs, 1.0, d_s, u_s, r_s, scale)
     status, x, cov = solve_block_tridiagonal(d_s, u_s, r_s, want_cov)[:3]
     for k in range(K):
         for i in range(n):
@@ -268,19 +280,25 @@ def levenberg_marquardt(
     )  # fmt: skip
     prev = np.zeros((K, 2))
     have_prev = False
-    d_lm = np.empty_like(diag)
+    # the scaled system's buffers, reused by every iteration
+    scale = np.empty((K, _N))
+    d_s = np.empty_like(diag)
+    u_s = np.empty_like(upper)
+    r_s = np.empty_like(grad)
     neg = np.empty_like(grad)
     it = 0
     for it in range(iterations):
-        d_lm[:] = diag
         for k in range(K):
             for i in range(_N):
-                d_lm[k, i, i] *= 1.0 + damping
                 neg[k, i] = -grad[k, i]
-        status, dx, _ = scaled_solve(d_lm, upper, neg, False)
+        _scale_system(diag, upper, neg, 1.0 + damping, d_s, u_s, r_s, scale)
+        status, dx = solve_block_tridiagonal(d_s, u_s, r_s, False)[:2]
         if status >= 0:
             return x, diag, upper, grad, cost, it + 1, status
-        trial = x + dx
+        trial = np.empty_like(x)
+        for k in range(K):
+            for i in range(_N):
+                trial[k, i] = x[k, i] + dx[k, i] * scale[k, i]
         t_diag, t_upper, t_grad, t_cost = normal_equations(
             trial, tilt, w_data, yaw_rate, a, w_e, irw_info, dt, w_const, prior_index,
             prior_mean, prior_var,

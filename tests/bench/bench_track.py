@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import functools
+import logging
 import sys
 import time
 import warnings
@@ -136,6 +137,8 @@ def main():
     ap.add_argument("--repeat", type=int, default=3, help="timed runs per figure (best kept)")
     ap.add_argument("--spacing", action="store_true")
     args = ap.parse_args()
+    # the drive's unsplittable blocks log a warning on every fit: not what is measured here
+    logging.getLogger("fusion").setLevel(logging.ERROR)
     throughput(args.durations, args.repeat)
     if args.spacing:
         spacing()
