@@ -21,6 +21,11 @@ solve), what it leaves unexplained and the prediction's own variance; `rank_time
 screens τ, `fit_levelling_strided` fits long tracks on a coarser grid. The second track-level
 solve centres the tilt process on the prediction with that σ (`fusion.smoother._track`).
 The maths is in ``docs/track.md``.
+
+The Levenberg–Marquardt loop runs compiled (`fusion.smoother._levelling_kernels`: the
+normal equations, the prediction and the Jacobi-scaled block-tridiagonal solve, 20
+iterations in one call); the numpy implementation here (``compiled=False``) is its oracle,
+bit-identical to it but for numpy's SIMD arctan (``tests/test_levelling_kernels.py``).
 """
 
 from __future__ import annotations
