@@ -156,8 +156,8 @@ def assert_fits_match(compiled: L.LevellingFit, reference: L.LevellingFit, rtol=
     assert compiled.misfit == pytest.approx(reference.misfit, rel=rtol, abs=0)
 
 
-def fit_case(seed, time_constant, informative):
-    t, yaw, tilt, sigma = drive(seed, duration=30.0)
+def fit_case(seed, time_constant, informative, duration=30.0):
+    t, yaw, tilt, sigma = drive(seed, duration=duration)
     inf = np.random.default_rng(seed).random(t.size) < 0.7 if informative else None
     compiled = L.fit_levelling(t, yaw, tilt, sigma, time_constant, T._solve, inf)
     reference = L.fit_levelling(t, yaw, tilt, sigma, time_constant, T._solve, inf, compiled=False)
@@ -168,11 +168,14 @@ def fit_case(seed, time_constant, informative):
 @pytest.mark.parametrize("seed", range(3))
 @pytest.mark.parametrize("time_constant", [1.0, 3.0, 8.0])
 @pytest.mark.parametrize("informative", [False, True])
-def test_fit_matches_numpy(seed, time_constant, informative, libm_arctan):
-    """A whole fit (20 LM iterations on 30 s, 600 nodes): prediction, its variance, the
-    states, residual σ, misfit and the iteration count; `informative` all or 70 % of the
-    nodes (σ and the misfit from those)."""
-    assert_fits_match(*fit_case(seed, time_constant, informative))
+@pytest.mark.parametrize("duration", [2.5, 30.0])
+def test_fit_matches_numpy(seed, time_constant, informative, duration, libm_arctan):
+    """A whole fit (up to 20 LM iterations) on 30 s (600 nodes) and on a fixed-lag window's
+    2.5 s (50 nodes): prediction, its variance, the states, residual σ, misfit and the
+    iteration count; `informative` all or 70 % of the nodes (σ and the misfit from those).
+    The short windows stop early on `LEVELLING_TOLERANCE` (15–19 iterations, measured), the
+    long fits make all 20."""
+    assert_fits_match(*fit_case(seed, time_constant, informative, duration))
 
 
 @pytest.mark.parametrize("seed", range(3))
