@@ -3,9 +3,10 @@
 Run: python tests/bench/bench_track.py [--durations 60 300 600] [--repeat 3] [--spacing]
 
 Stream: 1 kHz gyro + 1 kHz drifting IMU attitude + 30 Hz camera in view ~60 % with 2 % flips
-(the seeded generator of tests/track_oracle.py). Every figure is the best of `--repeat` runs
-after one untimed warm-up run (it loads or compiles the numba kernels); samples/s by CPU time
-(``process_time``: the figure to read on a shared machine), the track stage also by wall time.
+(the seeded generator of tests/track_oracle.py). Every figure is the best of `--repeat` rounds
+after one untimed warm-up run (it loads or compiles the numba kernels), the configurations
+run in turn within each round; samples/s by CPU time (``process_time``: the figure to read on
+a shared machine), the track stage also by wall time.
 Columns, all on the same samples in the same process:
 
 - track: `solve_track` with the levelling model (default), and its Gauss–Newton iterations;
@@ -50,17 +51,20 @@ SMOOTHER_TARGET = 3.5e5  # samples/s, whole batch fit
 SOURCES = [DEFAULT_SOURCE_MODELS["camera"], DEFAULT_SOURCE_MODELS["imu"]]
 
 
-def best_of(n, fn):
-    """Best wall time and best CPU time (process_time: less sensitive to a shared machine)
-    of `n` runs after an untimed warm-up run."""
-    out = fn()
-    el, cpu = np.inf, np.inf
+def best_of(n, fns):
+    """Best wall and CPU times (process_time: less sensitive to a shared machine) of each of
+    `fns` (name → callable) over `n` rounds after an untimed warm-up of each; the rounds run
+    the callables in turn, so a slow spell of the machine hits them alike."""
+    out = {name: fn() for name, fn in fns.items()}
+    wall = dict.fromkeys(fns, np.inf)
+    cpu = dict.fromkeys(fns, np.inf)
     for _ in range(n):
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        el = min(el, time.perf_counter() - t0)
-        cpu = min(cpu, time.process_time() - c0)
-    return el, cpu, out
+        for name, fn in fns.items():
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            wall[name] = min(wall[name], time.perf_counter() - t0)
+            cpu[name] = min(cpu[name], time.process_time() - c0)
+    return wall, cpu, out
 
 
 @contextlib.contextmanager
@@ -72,6 +76,14 @@ def numpy_levelling():
         yield
     finally:
         _track.fit_levelling_strided = original
+
+
+def with_numpy_levelling(fn):
+    def run():
+        with numpy_levelling():
+            return fn()
+
+    return run
 
 
 def throughput(durations, repeat):
@@ -87,28 +99,37 @@ def throughput(durations, repeat):
         def track(d=d, t=t, q=q, s=s, **kw):
             return solve_track(d.gyro_times, d.gyro_rates, t, q, s, SOURCES, **kw)
 
-        el, cpu, sol = best_of(repeat, track)
-        _, cpu_gm, _ = best_of(repeat, functools.partial(track, levelling=False))
-        with numpy_levelling():
-            _, cpu_np, _ = best_of(repeat, track)
         sm = AttitudeSmoother(orientation_noise={"imu": 0.1 * DEG, "camera": 1.0 * DEG})
         orient = [
             OrientationSamples(d.imu_times, Rotation.from_quat(d.imu_quats), "imu"),
             OrientationSamples(d.cam_times, Rotation.from_quat(d.cam_quats), "camera"),
         ]
         rates = RateSamples(d.gyro_times, d.gyro_rates, "gyro")
+
+        def fit(o=orient, r=rates, sm=sm):
+            return sm.fit(o, r)
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            _, base_cpu, _ = best_of(repeat, lambda o=orient, r=rates, sm=sm: sm.fit(o, r))
-            with numpy_levelling():
-                _, base_np, _ = best_of(repeat, lambda o=orient, r=rates, sm=sm: sm.fit(o, r))
-        flags = ("" if n / cpu >= TARGET else "   (track below target)") + (
-            "" if n / base_cpu >= SMOOTHER_TARGET else "   (smoother below target)"
+            wall, cpu, out = best_of(
+                repeat,
+                {
+                    "track": track,
+                    "no levelling": functools.partial(track, levelling=False),
+                    "track, numpy lvl": with_numpy_levelling(track),
+                    "smoother": fit,
+                    "smoother, numpy lvl": with_numpy_levelling(fit),
+                },
+            )
+        c_tr, c_sm = cpu["track"], cpu["smoother"]
+        flags = ("" if n / c_tr >= TARGET else "   (track below target)") + (
+            "" if n / c_sm >= SMOOTHER_TARGET else "   (smoother below target)"
         )
         print(
-            f"{dur:8.0f}  {n:7d}  {n / el:12.3g} / {n / cpu:8.3g}  {sol.iterations:5d}  "
-            f"{n / cpu_gm:12.3g}  {n / cpu_np:9.3g}  {n / base_cpu:24.3g}  {n / base_np:9.3g}  "
-            f"{cpu / base_cpu:5.2f}" + flags
+            f"{dur:8.0f}  {n:7d}  {n / wall['track']:12.3g} / {n / c_tr:8.3g}  "
+            f"{out['track'].iterations:5d}  {n / cpu['no levelling']:12.3g}  "
+            f"{n / cpu['track, numpy lvl']:9.3g}  {n / c_sm:24.3g}  "
+            f"{n / cpu['smoother, numpy lvl']:9.3g}  {c_tr / c_sm:5.2f}" + flags
         )
 
 
