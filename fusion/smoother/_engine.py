@@ -700,8 +700,12 @@ class Engine:
         keep = self.recent_t >= fit.start  # older flags cannot recur: blocks come in order
         self.recent_ids, self.recent_t = self.recent_ids[keep], self.recent_t[keep]
         flagged = fit.outlier
-        if self.pre_gated.size:
-            flagged = flagged & ~np.isin(fit.index, self.pre_gated)  # counted by the pass
+        if self.pre_gated.size and flagged.any():
+            # counted by the pass; membership tested for the flagged samples only (the rest
+            # stay unflagged whatever it says)
+            at = np.flatnonzero(flagged)
+            flagged = flagged.copy()
+            flagged[at[np.isin(fit.index[at], self.pre_gated)]] = False
         ids = fit.index[flagged]
         if not ids.size:
             return

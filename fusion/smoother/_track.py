@@ -52,12 +52,17 @@ from ._levelling import (
 from ._track_kernels import (
     accumulate,
     assemble_intervals,
+    gyro_segments,
+    locate_samples,
     normalised_squared,
     orientation_residuals,
+    predicted_variance,
     preintegrate,
     quat_chain,
+    quat_norms,
+    segment_noise,
     segment_products,
-    solve_block_tridiagonal,
+    solve_scaled,
 )
 
 __all__ = [
@@ -361,7 +366,10 @@ def _as_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.nda
     ):
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"Expected `{name}` to have shape {want}, got {a.shape}")
-    bad = np.flatnonzero(~np.isfinite(a).all(axis=tuple(range(1, a.ndim))))
+    finite = np.isfinite(a)
+    if finite.all():  # the common case, without the per-row reduction below
+        return a
+    bad = np.flatnonzero(~finite.all(axis=tuple(range(1, a.ndim))))
     if bad.size:
         raise ValueError(f"Expected `{name}` to be finite, got NaN/inf at index {bad[0]}")
     return a
@@ -405,18 +413,17 @@ class _HeldGyro:
 
 
 def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) -> _Gyro:
-    inside = g[(g > tau[0]) & (g < tau[-1])]
-    bp = np.union1d(tau, inside)
-    start, length = bp[:-1], np.diff(bp)
-    j = np.clip(np.searchsorted(g, start, side="right") - 1, 0, g.size - 1)
-    hold = np.diff(g)
-    typical = float(np.median(hold)) if hold.size else float(length.max())
-    hold = np.append(hold, typical)[j]
-    interval = np.clip(np.searchsorted(tau, start, side="right") - 1, 0, tau.size - 2)
+    # segments: the node times and the gyro samples inside, merged (`gyro_segments`)
+    start, length, j, interval = gyro_segments(tau, g)
     # Held sample: angle noise over a segment of length l of a hold h is l·n, var σ²·l·h
-    # summed as a white process (density σ²·h), see GyroModel.
-    noise_var = sigma**2 * np.bincount(interval, length * hold, minlength=tau.size - 1)
-    return _Gyro(start, length, w[j], interval.astype(_INDEX), noise_var, g, w)
+    # summed as a white process (density σ²·h), see GyroModel. The hold of the last gyro
+    # sample is the typical one (the median spacing), needed only if a segment holds it.
+    typical = 0.0
+    if j[-1] == g.size - 1:
+        hold = np.diff(g)
+        typical = float(np.median(hold)) if hold.size else float(length.max())
+    noise_var = sigma**2 * segment_noise(g, j, length, interval, typical, tau.size - 1)
+    return _Gyro(start, length, w[j], interval, noise_var, g, w)
 
 
 @dataclass
@@ -606,16 +613,25 @@ class _Problem:
         return emat, np.r_[0:3, 6 + 3 * d : 9 + 3 * d]
 
     def normalised_squared(self, state, e, cov, cov_next) -> np.ndarray:
-        """d²_i (N,): e_i normalised per axis by its predicted variance σ² + Var(u(t_i))."""
+        """d²_i (N,): e_i normalised per axis by its predicted variance σ² + Var(u(t_i)).
+
+        Var(u(t_i)) from E Σ Eᵀ at the interval's nodes (`predicted_variance`; E as
+        `_local_jacobian`)."""
         o = self.orient
-        m = self.tau.size - 1
-        parts = np.zeros((3, m, len(self.sources), 3))
-        for src in self.present:
-            emat, cols = self._local_jacobian(state, src)
-            for p, c in enumerate((cov[:-1], cov[1:], cov_next)):
-                c = c[:, cols[:, None], cols[None, :]]
-                parts[p, :, src] = np.einsum("kai,kaj->ka", emat @ c, emat)
+        parts = predicted_variance(cov, cov_next, self._drift_columns(), self._present_mask())
         return normalised_squared(e, o.var, o.frac, o.interval, o.source, *parts)
+
+    def _drift_columns(self) -> np.ndarray:
+        """Per source, the first state column of its offset δ (6 + 3d), −1 if absolute."""
+        cols = np.full(len(self.sources), -1, dtype=np.int64)
+        for d, s in enumerate(self.drifting):
+            cols[s] = 6 + 3 * d
+        return cols
+
+    def _present_mask(self) -> np.ndarray:
+        mask = np.zeros(len(self.sources), dtype=np.bool_)
+        mask[self.present] = True
+        return mask
 
 
 # --------------------------------------------------------------------------------------
@@ -948,7 +964,7 @@ def solve_track(
     _sorted("orientation_times", t_or, strict=False)
     if t_or.size < 2 or t_or[-1] <= t_or[0]:
         raise ValueError("Expected at least two orientation samples at distinct times in the track")
-    norm = np.linalg.norm(q_or, axis=1)
+    norm = quat_norms(q_or)  # np.linalg.norm(q_or, axis=1), bit for bit
     bad = np.flatnonzero(np.abs(norm - 1) > 1e-6)
     if bad.size:
         raise ValueError(
@@ -971,7 +987,8 @@ def solve_track(
         )
 
     drifting = [i for i, s in enumerate(sources) if s.drift is not None]
-    absolute_present = any(sources[s].drift is None for s in np.unique(src))
+    present = [int(v) for v in np.flatnonzero(np.bincount(src, minlength=len(sources)))]
+    absolute_present = any(sources[s].drift is None for s in present)
     unobservable = tuple(d for d in drifting if not absolute_present and np.any(src == d))
     if unobservable and _prior is None:
         warnings.warn(
@@ -985,16 +1002,13 @@ def solve_track(
 
     tau = _node_grid(start, end, spacing)
     gy = _gyro_segments(tau, g, w, gyro.noise)
-    seg = np.clip(np.searchsorted(gy.start, t_or, side="right") - 1, 0, gy.start.size - 1)
-    seg = seg.astype(_INDEX)
-    k = gy.interval[seg]
-    frac = (t_or - tau[k]) / (tau[k + 1] - tau[k])
-    # white σ² plus the gyro's Brownian bridge between the nodes, built in place: every
-    # (N,) float array alive through the solve is 0.11× the fit's input at 1 kHz
-    var = gy.noise_var[k]
-    var *= frac
-    var *= 1.0 - frac
-    var += np.square([s.sigma for s in sources])[src]
+    # per sample: segment, interval k, w, time into the segment, and its variance: white σ²
+    # plus the gyro's Brownian bridge between the nodes (`locate_samples`); every (N,) float
+    # array alive through the solve is 0.11× the fit's input at 1 kHz
+    seg, k, frac, into, var = locate_samples(
+        t_or, gy.start, gy.interval, tau, gy.noise_var,
+        np.square([s.sigma for s in sources]), src,
+    )  # fmt: skip
     drift_of = np.full(len(sources), len(drifting))
     drift_of[drifting] = np.arange(len(drifting))
     orient = _Orientation(
@@ -1006,11 +1020,10 @@ def solve_track(
         segment=seg,
         interval=k,
         frac=frac,
-        into=t_or - gy.start[seg],
+        into=into,
         var=var,
     )
-    del norm, var  # not alive through the iterations beside `orient`'s copies
-    present = [int(v) for v in np.unique(src)]
+    del norm
     problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present, names)
     state = _initial_state(problem, t_or, len(drifting), None if _prior is None else _prior[0])
     if _prior is not None:
@@ -1040,17 +1053,7 @@ def _solve(diag, upper, rhs, want_cov: bool):
     although A is positive definite. The scaling costs O(K n²) and returns the same
     solution, inverse blocks and last pivot in the original variables.
     """
-    scale = 1.0 / np.sqrt(np.diagonal(diag, axis1=1, axis2=2))  # (K, n)
-    d_s = diag * scale[:, :, None] * scale[:, None, :]
-    u_s = upper * scale[:-1, :, None] * scale[1:, None, :]
-    status, x, cov, cov_next, pivot, pivot_rhs = solve_block_tridiagonal(
-        d_s, u_s, rhs * scale, want_cov
-    )
-    last = scale[-1]
-    x = x * scale
-    cov = cov * scale[:, :, None] * scale[:, None, :]
-    cov_next = cov_next * scale[:-1, :, None] * scale[1:, None, :]
-    return status, x, cov, cov_next, pivot / np.outer(last, last), pivot_rhs / last
+    return solve_scaled(diag, upper, rhs, want_cov)
 
 
 def _total_offset(delta: np.ndarray, heading_ref: np.ndarray) -> np.ndarray:

@@ -20,12 +20,18 @@ _INV_48, _INV_384, _INV_3840 = 1.0 / 48.0, 1.0 / 384.0, 1.0 / 3840.0
 __all__ = [
     "accumulate",
     "assemble_intervals",
+    "gyro_segments",
+    "locate_samples",
     "normalised_squared",
     "orientation_residuals",
+    "predicted_variance",
     "preintegrate",
     "quat_chain",
+    "quat_norms",
+    "segment_noise",
     "segment_products",
     "solve_block_tridiagonal",
+    "solve_scaled",
 ]
 
 
@@ -177,6 +183,188 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
                     cov[k, i, j] = acc
                     cov[k, j, i] = acc
     return status, x, cov, cov_next, pivot, pivot_rhs
+
+
+@njit(cache=True)
+def solve_scaled(diag, upper, rhs, want_cov):
+    """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½ (see
+    `_track._solve`), results in the original variables.
+
+    The same element-wise products in the same order as the numpy expressions it replaces
+    (``diag * scale[:, :, None] * scale[:, None, :]`` is (a·sᵢ)·sⱼ, …): bit-identical to
+    them, without the (K, n, n) temporaries. Returns what `solve_block_tridiagonal` returns.
+    """
+    K, n = rhs.shape
+    scale = np.empty((K, n))
+    for k in range(K):
+        for i in range(n):
+            scale[k, i] = 1.0 / np.sqrt(diag[k, i, i])
+    d_s = np.empty_like(diag)
+    u_s = np.empty_like(upper)
+    r_s = np.empty_like(rhs)
+    for k in range(K):
+        for i in range(n):
+            r_s[k, i] = rhs[k, i] * scale[k, i]
+            for j in range(n):
+                d_s[k, i, j] = diag[k, i, j] * scale[k, i] * scale[k, j]
+                if k < K - 1:
+                    u_s[k, i, j] = upper[k, i, j] * scale[k, i] * scale[k + 1, j]
+    status, x, cov, cov_next, pivot, pivot_rhs = solve_block_tridiagonal(d_s, u_s, r_s, want_cov)
+    for k in range(K):
+        for i in range(n):
+            x[k, i] = x[k, i] * scale[k, i]
+            for j in range(n):
+                cov[k, i, j] = cov[k, i, j] * scale[k, i] * scale[k, j]
+                if k < K - 1:
+                    cov_next[k, i, j] = cov_next[k, i, j] * scale[k, i] * scale[k + 1, j]
+    for i in range(n):
+        pivot_rhs[i] = pivot_rhs[i] / scale[K - 1, i]
+        for j in range(n):
+            pivot[i, j] = pivot[i, j] / (scale[K - 1, i] * scale[K - 1, j])
+    return status, x, cov, cov_next, pivot, pivot_rhs
+
+
+@njit(cache=True, inline="always")
+def _row_sum(c, a, d, dc):
+    """Σ over the local columns (x: 0, 1, 2; δ: dc … dc + 2, or none) of (E c) row a."""
+    if dc < 0:
+        return (c[a, 0] + c[a, 2]) + c[a, 1]
+    m0, m1, m2 = c[a, 0] + c[d, 0], c[a, 1] + c[d, 1], c[a, 2] + c[d, 2]
+    m3, m4, m5 = c[a, dc] + c[d, dc], c[a, dc + 1] + c[d, dc + 1], c[a, dc + 2] + c[d, dc + 2]
+    return 2.0 * ((m0 + m2 + m4) + (m1 + m3 + m5))
+
+
+@njit(cache=True)
+def predicted_variance(cov, cov_next, drift_col, present):
+    """Per-axis variance parts of the error state at a sample, per interval and source.
+
+    For a sample of source s in interval k at w, the predicted variance per axis a is
+    (1−w)² A + w² B + 2w(1−w) C, A, B, C from Σ = cov[k], cov[k+1], cov_next[k] and E = [I]
+    on x (absolute source, ``drift_col[s] < 0``) or [I, I] on (x, δ_d) (``drift_col[s]`` =
+    6 + 3d), as `_track._Problem.normalised_squared` has always computed them:
+    ``einsum("kai,kaj->ka", E Σ, E)``, which sums over i and j alike, i.e.
+    (Σ_j E_aj) · Σ_i (E Σ)_ai — the row sum of E Σ over the local columns times 1 (absolute)
+    or 2 (drifting), not the diagonal (E Σ Eᵀ)_aa (see docs/notes/trk.md). The same sums
+    to rounding (the einsum's summation order is numpy's own). Returns (3, K−1, S, 3):
+    A, B, C; zero for sources not `present`.
+    """
+    m = cov_next.shape[0]
+    n_src = drift_col.shape[0]
+    out = np.zeros((3, m, n_src, 3))
+    for s in range(n_src):
+        if not present[s]:
+            continue
+        dc = drift_col[s]
+        for k in range(m):
+            for a in range(3):
+                d = dc + a
+                out[0, k, s, a] = _row_sum(cov[k], a, d, dc)
+                out[1, k, s, a] = _row_sum(cov[k + 1], a, d, dc)
+                out[2, k, s, a] = _row_sum(cov_next[k], a, d, dc)
+    return out
+
+
+@njit(cache=True)
+def quat_norms(q):
+    """‖q_i‖ (N,) of quaternions (N, 4): √(((x² + y²) + z²) + w²), numpy's
+    ``np.linalg.norm(q, axis=1)`` operation for operation (bit-identical)."""
+    n = q.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        acc = q[i, 0] * q[i, 0]
+        acc = acc + q[i, 1] * q[i, 1]
+        acc = acc + q[i, 2] * q[i, 2]
+        acc = acc + q[i, 3] * q[i, 3]
+        out[i] = np.sqrt(acc)
+    return out
+
+
+@njit(cache=True)
+def gyro_segments(tau, g):
+    """The gyro segments of `_track._gyro_segments`: the node times and the gyro times
+    strictly inside (τ₀, τ_last), merged without duplicates (``np.union1d``), as segment
+    starts (S,) and lengths (S,) (``np.diff``), the gyro sample held at each start
+    (``searchsorted(g, start, "right") − 1`` clipped to [0, G − 1]) and the node interval
+    of each start (``searchsorted(tau, start, "right") − 1`` clipped to [0, K − 2]). One
+    merge pass over the two sorted arrays instead of a sort and two binary searches.
+    """
+    K, G = tau.size, g.size
+    lo, hi = tau[0], tau[K - 1]
+    bp = np.empty(K + G)
+    n, i, p = 0, 0, 0
+    while p < G and not g[p] > lo:
+        p += 1
+    while i < K or (p < G and g[p] < hi):
+        inside = p < G and g[p] < hi
+        if inside and (i >= K or g[p] < tau[i]):
+            x = g[p]
+            p += 1
+        else:
+            x = tau[i]
+            i += 1
+            if inside and g[p] == x:
+                p += 1
+        bp[n] = x
+        n += 1
+    m = n - 1
+    start = bp[:m].copy()
+    length = np.empty(m)
+    held = np.empty(m, dtype=np.int64)
+    interval = np.empty(m, dtype=np.int32)
+    c_g, c_t = 0, 0  # samples / nodes ≤ the current start
+    for s in range(m):
+        x = bp[s]
+        length[s] = bp[s + 1] - x
+        while c_g < G and g[c_g] <= x:
+            c_g += 1
+        while c_t < K and tau[c_t] <= x:
+            c_t += 1
+        held[s] = min(max(c_g - 1, 0), G - 1)
+        interval[s] = min(max(c_t - 1, 0), K - 2)
+    return start, length, held, interval
+
+
+@njit(cache=True)
+def segment_noise(g, held, length, interval, typical, n_intervals):
+    """Σ over each interval's segments of length · hold (``np.bincount`` in segment order),
+    the hold of a segment being the gap after its gyro sample (`typical` after the last)."""
+    out = np.zeros(n_intervals)
+    last = g.size - 1
+    for s in range(held.size):
+        j = held[s]
+        h = g[j + 1] - g[j] if j < last else typical
+        out[interval[s]] += length[s] * h
+    return out
+
+
+@njit(cache=True)
+def locate_samples(t, seg_start, seg_interval, tau, noise_var, white_var, source):
+    """Per orientation sample: its gyro segment (``searchsorted(seg_start, t, "right") − 1``
+    clipped), node interval k, fraction w = (t − τ_k)/(τ_{k+1} − τ_k), time into the
+    segment and variance noise_var[k]·w·(1 − w) + σ²_source — `_track.solve_track`'s numpy
+    expressions operation for operation (bit-identical); `t` sorted."""
+    n, S = t.size, seg_start.size
+    seg = np.empty(n, dtype=np.int32)
+    interval = np.empty(n, dtype=np.int32)
+    frac = np.empty(n)
+    into = np.empty(n)
+    var = np.empty(n)
+    c = 0  # segment starts ≤ t[i]
+    for i in range(n):
+        x = t[i]
+        while c < S and seg_start[c] <= x:
+            c += 1
+        s = min(max(c - 1, 0), S - 1)
+        k = seg_interval[s]
+        w = (x - tau[k]) / (tau[k + 1] - tau[k])
+        seg[i] = s
+        interval[i] = k
+        frac[i] = w
+        into[i] = x - seg_start[s]
+        v = noise_var[k] * w
+        v = v * (1.0 - w)
+        var[i] = v + white_var[source[i]]
+    return seg, interval, frac, into, var
 
 
 @njit(cache=True)
