@@ -56,6 +56,7 @@ from ._track_kernels import (
     locate_samples,
     normalised_squared,
     orientation_residuals,
+    orientation_residuals_normalised,
     predicted_variance,
     preintegrate,
     quat_chain,
@@ -480,21 +481,26 @@ class _Problem:
     def n(self) -> int:
         return 6 + 3 * len(self.drifting)
 
-    def reference(self, state: _State, before: np.ndarray, dR: np.ndarray, bias_int):
+    def reference(self, state: _State, before: np.ndarray, dR: np.ndarray, bias_int, variance=None):
         """Gyro residuals r_k (K-1, 3) and the orientation residuals e_i (N, 3).
 
         r_k = log(ΔR_kᵀ R̂_kᵀ R̂_{k+1}) (body frame at τ_{k+1});
         e_i = log(exp(−δ̂(t_i)) Rz(−ψ) R_meas,i R̂(t_i)ᵀ) (world frame), with the reference
         R̂(t_i) = R̂_k P(t_i) exp(w_i r_k), P the partial gyro product from τ_k to t_i.
+        With `variance` (the `predicted_variance` parts of a solve) also d²_i of the
+        residuals as `normalised_squared`, in the same pass: r, e, d².
         """
         q = state.quat
         r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
         o, gy = self.orient, self.gyro
-        e = orientation_residuals(
+        args = (
             q, before, gy.rate, gy.interval, bias_int, r, state.offset, state.heading_ref,
             o.quat, o.segment, o.frac, o.into, o.drift,
         )  # fmt: skip
-        return r, e
+        if variance is None:
+            return r, orientation_residuals(*args)
+        e, d2 = orientation_residuals_normalised(*args, o.var, o.source, *variance)
+        return r, e, d2
 
     def assemble(self, state, dR, r, e, weight, upto: int | None = None):
         """Normal equations: diagonal (K, n, n), upper (K-1, n, n), gradient (K, n).
@@ -618,8 +624,12 @@ class _Problem:
         Var(u(t_i)) from E Σ Eᵀ at the interval's nodes (`predicted_variance`; E as
         `_local_jacobian`)."""
         o = self.orient
-        parts = predicted_variance(cov, cov_next, self._drift_columns(), self._present_mask())
+        parts = self.predicted_variance(cov, cov_next)
         return normalised_squared(e, o.var, o.frac, o.interval, o.source, *parts)
+
+    def predicted_variance(self, cov, cov_next) -> np.ndarray:
+        """`predicted_variance` parts (3, K-1, S, 3) of a solve's covariances."""
+        return predicted_variance(cov, cov_next, self._drift_columns(), self._present_mask())
 
     def _drift_columns(self) -> np.ndarray:
         """Per source, the first state column of its offset δ (6 + 3d), −1 if absolute."""
@@ -1106,12 +1116,12 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mask, scale
 
 
-def _residuals(problem: _Problem, state: _State):
-    """ΔR_k, interval biases, gyro and orientation residuals at `state`; the (S, 4) partial
-    products are freed here (the solution recomputes the few it needs)."""
+def _residuals(problem: _Problem, state: _State, variance=None):
+    """ΔR_k, interval biases, gyro and orientation residuals at `state` (and with `variance`
+    their d², see `_Problem.reference`); the (S, 4) partial products are freed here (the
+    solution recomputes the few it needs)."""
     before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
-    r, e = problem.reference(state, before, dR, bias_int)
-    return dR, bias_int, r, e
+    return dR, bias_int, *problem.reference(state, before, dR, bias_int, variance)
 
 
 def _yaw(quat: np.ndarray) -> np.ndarray:
@@ -1232,8 +1242,9 @@ def _iterate(
         # residuals at the updated state (also the next linearisation), normalised by the
         # predicted covariance of this solve
         del e  # the (N, 3) residuals of the last linearisation: not alive beside the new ones
-        dR, bias_int, r, e = _residuals(problem, state)
-        d2 = problem.normalised_squared(state, e, cov, cov_next)
+        dR, bias_int, r, e, d2 = _residuals(
+            problem, state, problem.predicted_variance(cov, cov_next)
+        )
         converged = False
         if phase == "plain":
             converged = step < STEP_TOLERANCE

@@ -24,6 +24,7 @@ __all__ = [
     "locate_samples",
     "normalised_squared",
     "orientation_residuals",
+    "orientation_residuals_normalised",
     "predicted_variance",
     "preintegrate",
     "quat_chain",
@@ -522,6 +523,41 @@ def segment_products(times, rates, start, end, first, interval, bias_int, seg):
     return out
 
 
+@njit(cache=True, inline="always")
+def _residual(
+    i, node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
+    meas, seg, frac, into, drift,
+):  # fmt: skip
+    """Sample i's residual e_i (3 floats), see `orientation_residuals`."""
+    s = seg[i]
+    k = seg_interval[s]
+    h = into[i]
+    w = frac[i]
+    ex, ey, ez, ew = _qe(
+        (seg_rate[s, 0] - bias_int[k, 0]) * h,
+        (seg_rate[s, 1] - bias_int[k, 1]) * h,
+        (seg_rate[s, 2] - bias_int[k, 2]) * h,
+    )
+    px, py, pz, pw = _qm(before[s, 0], before[s, 1], before[s, 2], before[s, 3], ex, ey, ez, ew)
+    px, py, pz, pw = _qm(node_q[k, 0], node_q[k, 1], node_q[k, 2], node_q[k, 3], px, py, pz, pw)
+    cx, cy, cz, cw = _qe(w * gyro_res[k, 0], w * gyro_res[k, 1], w * gyro_res[k, 2])
+    px, py, pz, pw = _qm(px, py, pz, pw, cx, cy, cz, cw)
+    # R_meas R̂ᵀ
+    mx, my, mz, mw = _qm(meas[i, 0], meas[i, 1], meas[i, 2], meas[i, 3], -px, -py, -pz, pw)
+    d = drift[i]
+    psi = heading_ref[d]
+    if psi != 0.0:
+        hz, hw = -np.sin(0.5 * psi), np.cos(0.5 * psi)
+        mx, my, mz, mw = _qm(0.0, 0.0, hz, hw, mx, my, mz, mw)
+    ox = (1.0 - w) * offset[d, k, 0] + w * offset[d, k + 1, 0]
+    oy = (1.0 - w) * offset[d, k, 1] + w * offset[d, k + 1, 1]
+    oz = (1.0 - w) * offset[d, k, 2] + w * offset[d, k + 1, 2]
+    if ox != 0.0 or oy != 0.0 or oz != 0.0:
+        dx, dy, dz, dw = _qe(-ox, -oy, -oz)
+        mx, my, mz, mw = _qm(dx, dy, dz, dw, mx, my, mz, mw)
+    return _ql(mx, my, mz, mw)
+
+
 @njit(cache=True)
 def orientation_residuals(
     node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
@@ -536,34 +572,43 @@ def orientation_residuals(
     n = meas.shape[0]
     e = np.empty((n, 3))
     for i in range(n):
-        s = seg[i]
-        k = seg_interval[s]
-        h = into[i]
-        w = frac[i]
-        ex, ey, ez, ew = _qe(
-            (seg_rate[s, 0] - bias_int[k, 0]) * h,
-            (seg_rate[s, 1] - bias_int[k, 1]) * h,
-            (seg_rate[s, 2] - bias_int[k, 2]) * h,
-        )
-        px, py, pz, pw = _qm(before[s, 0], before[s, 1], before[s, 2], before[s, 3], ex, ey, ez, ew)
-        px, py, pz, pw = _qm(node_q[k, 0], node_q[k, 1], node_q[k, 2], node_q[k, 3], px, py, pz, pw)
-        cx, cy, cz, cw = _qe(w * gyro_res[k, 0], w * gyro_res[k, 1], w * gyro_res[k, 2])
-        px, py, pz, pw = _qm(px, py, pz, pw, cx, cy, cz, cw)
-        # R_meas R̂ᵀ
-        mx, my, mz, mw = _qm(meas[i, 0], meas[i, 1], meas[i, 2], meas[i, 3], -px, -py, -pz, pw)
-        d = drift[i]
-        psi = heading_ref[d]
-        if psi != 0.0:
-            hz, hw = -np.sin(0.5 * psi), np.cos(0.5 * psi)
-            mx, my, mz, mw = _qm(0.0, 0.0, hz, hw, mx, my, mz, mw)
-        ox = (1.0 - w) * offset[d, k, 0] + w * offset[d, k + 1, 0]
-        oy = (1.0 - w) * offset[d, k, 1] + w * offset[d, k + 1, 1]
-        oz = (1.0 - w) * offset[d, k, 2] + w * offset[d, k + 1, 2]
-        if ox != 0.0 or oy != 0.0 or oz != 0.0:
-            dx, dy, dz, dw = _qe(-ox, -oy, -oz)
-            mx, my, mz, mw = _qm(dx, dy, dz, dw, mx, my, mz, mw)
-        e[i, 0], e[i, 1], e[i, 2] = _ql(mx, my, mz, mw)
+        e[i, 0], e[i, 1], e[i, 2] = _residual(
+            i, node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset,
+            heading_ref, meas, seg, frac, into, drift,
+        )  # fmt: skip
     return e
+
+
+@njit(cache=True)
+def orientation_residuals_normalised(
+    node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
+    meas, seg, frac, into, drift, var, slot, da, db, dc,
+):  # fmt: skip
+    """`orientation_residuals` and `normalised_squared` of them in one pass: (N, 3), (N,),
+    each the same operations as the two kernels (bit-identical)."""
+    n = meas.shape[0]
+    e = np.empty((n, 3))
+    d2 = np.empty(n)
+    for i in range(n):
+        ex, ey, ez = _residual(
+            i, node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset,
+            heading_ref, meas, seg, frac, into, drift,
+        )  # fmt: skip
+        e[i, 0], e[i, 1], e[i, 2] = ex, ey, ez
+        d2[i] = _normalised(ex, ey, ez, var[i], frac[i], seg_interval[seg[i]], slot[i], da, db, dc)
+    return e, d2
+
+
+@njit(cache=True, inline="always")
+def _normalised(ex, ey, ez, var, w, k, j, da, db, dc):
+    """Σ_a e_a² / (σ² + (1−w)² A_a + w² B_a + 2w(1−w) C_a) of one sample."""
+    u = 1.0 - w
+    acc = 0.0
+    for a in range(3):
+        ea = ex if a == 0 else (ey if a == 1 else ez)
+        p = var + u * u * da[k, j, a] + w * w * db[k, j, a] + 2.0 * u * w * dc[k, j, a]
+        acc += ea * ea / p
+    return acc
 
 
 @njit(cache=True)
@@ -593,15 +638,9 @@ def normalised_squared(e, var, frac, interval, slot, da, db, dc):
     n = e.shape[0]
     out = np.empty(n)
     for i in range(n):
-        k = interval[i]
-        j = slot[i]
-        w = frac[i]
-        u = 1.0 - w
-        acc = 0.0
-        for a in range(3):
-            p = var[i] + u * u * da[k, j, a] + w * w * db[k, j, a] + 2.0 * u * w * dc[k, j, a]
-            acc += e[i, a] * e[i, a] / p
-        out[i] = acc
+        out[i] = _normalised(
+            e[i, 0], e[i, 1], e[i, 2], var[i], frac[i], interval[i], slot[i], da, db, dc
+        )
     return out
 
 
