@@ -157,3 +157,28 @@ def test_locate_samples_and_norms_equal_the_numpy_expressions():
     for scale in (1.0, 1e-4, 1e4):
         x = rng.normal(size=(5000, 4)) * scale
         np.testing.assert_array_equal(K.quat_norms(x), np.linalg.norm(x, axis=1))
+
+
+@pytest.mark.parametrize("sizes", [(20001, 9000, 77), (20000, 8192, 3)])
+def test_source_medians_equal_numpy_median(sizes):
+    """The band selection's medians are `np.median`'s, for odd and even counts, a guess from
+    the subsample, a good previous guess, a far one (the band misses: np.median) and NaN."""
+    rng = np.random.default_rng(sum(sizes))
+    src = rng.permutation(np.repeat(np.arange(3), sizes)).astype(np.int32)
+    d2 = rng.chisquare(3, src.size) * np.array([1.0, 4.0, 0.5])[src]
+
+    from types import SimpleNamespace
+
+    # what `_source_medians` reads of a `_Problem`
+    problem = SimpleNamespace(
+        sources=[None] * 3, present=[0, 1, 2], orient=SimpleNamespace(source=src), median_guess={}
+    )
+    for guess in ({}, None, {0: 100.0, 1: 0.0}):  # none, the previous result, far off
+        if guess is not None:
+            problem.median_guess = guess
+        got = T._source_medians(problem, d2)
+        expect = {s: float(np.median(d2[src == s])) for s in range(3)}
+        assert got == expect
+    d2[np.flatnonzero(src == 1)[5]] = np.nan
+    got = T._source_medians(problem, d2)
+    assert np.isnan(got[1]) and got[0] == float(np.median(d2[src == 0]))

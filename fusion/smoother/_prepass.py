@@ -341,7 +341,10 @@ def prepare(
                     if w is None:
                         w = r.rates.copy()
                     wk = w[k : k + CORRECTION_CHUNK]
-                    wk[m] = span.solution.correct_gyro(tk[m], wk[m])
+                    if m.all():  # the whole chunk in the span: no gathers
+                        wk -= span.solution.bias(tk)
+                    else:
+                        wk[m] = span.solution.correct_gyro(tk[m], wk[m])
                     done |= m
             uncorrected += int(np.count_nonzero(~done))
         rates_out.append(r if w is None else RateSamples(r.times, w, r.source))

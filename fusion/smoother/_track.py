@@ -52,8 +52,10 @@ from ._levelling import (
 from ._track_kernels import (
     accumulate,
     assemble_intervals,
+    band_counts,
     gyro_segments,
     locate_samples,
+    node_interpolate,
     normalised_squared,
     orientation_residuals,
     orientation_residuals_normalised,
@@ -476,6 +478,8 @@ class _Problem:
     tilt_sigma: np.ndarray | None = None
     tilt_yaw: np.ndarray | None = None
     tilt_tau: np.ndarray | None = None
+    # the last gate's d² median per source (the next one's guess, `_source_medians`)
+    median_guess: dict[int, float] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -705,9 +709,20 @@ class TrackSolution:
         return float(self.node_times[-1])
 
     def _locate(self, t: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = self._inside(t)
+        k = np.clip(
+            np.searchsorted(self.node_times, t, side="right") - 1, 0, self.node_times.size - 2
+        )
+        w = (t - self.node_times[k]) / (self.node_times[k + 1] - self.node_times[k])
+        return t, k, w
+
+    def _inside(self, t: object) -> np.ndarray:
+        """`t` as a float array (M,), checked to lie inside the track."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if t.ndim != 1:
             raise ValueError(f"Expected `t` to have shape (M,), got {t.shape}")
+        if t.size and t.min() >= self.start and t.max() <= self.end:  # (NaN fails these)
+            return t
         bad = np.flatnonzero(~((t >= self.start) & (t <= self.end)))
         if bad.size:
             i = bad[0]
@@ -715,11 +730,7 @@ class TrackSolution:
                 f"Expected `t` inside the track [{self.start}, {self.end}], got {t[i]} at "
                 f"index {i} (no extrapolation)"
             )
-        k = np.clip(
-            np.searchsorted(self.node_times, t, side="right") - 1, 0, self.node_times.size - 2
-        )
-        w = (t - self.node_times[k]) / (self.node_times[k + 1] - self.node_times[k])
-        return t, k, w
+        return t
 
     def attitude(self, t: object) -> np.ndarray:
         """Attitude quaternions (M, 4) at times `t` (M,): gyro-propagated from the node before."""
@@ -769,8 +780,7 @@ class TrackSolution:
 
     def bias(self, t: object) -> np.ndarray:
         """Gyro bias (M, 3), body frame, rad/s, linear between nodes."""
-        _, k, w = self._locate(t)
-        return self.node_bias[k] * (1 - w[:, None]) + self.node_bias[k + 1] * w[:, None]
+        return node_interpolate(self._inside(t), self.node_times, self.node_bias)
 
     def bias_sigma(self, t: object) -> np.ndarray:
         """1σ (M, 3) of the gyro bias (rad/s)."""
@@ -788,9 +798,7 @@ class TrackSolution:
         """Offset (M, 3) of drifting source `source`: the world-frame rotation vector of
         Rz(ψ) exp(δ(t)), R_meas = offset · R_true (rad)."""
         d = self._drift_index(source)
-        _, k, w = self._locate(t)
-        off = self._delta[d]
-        small = off[k] * (1 - w[:, None]) + off[k + 1] * w[:, None]
+        small = node_interpolate(self._inside(t), self.node_times, self._delta[d])
         return _total_offset(small[None], self._heading_ref[d : d + 1])[0]
 
     def offset_sigma(self, source: int, t: object) -> np.ndarray:
@@ -807,7 +815,9 @@ class TrackSolution:
 
     def correct_gyro(self, t: object, rates: np.ndarray) -> np.ndarray:
         """ω − b̂(t) (M, 3)."""
-        return np.asarray(rates, dtype=float) - self.bias(t)
+        out = np.array(rates, dtype=float)  # a copy: ω − b̂ in place below
+        out -= self.bias(t)
+        return out
 
 
 # --------------------------------------------------------------------------------------
@@ -1103,9 +1113,8 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     src = problem.orient.source
     scale = np.ones(len(problem.sources))
-    for s in problem.present:
-        sel = d2[src == s]
-        scale[s] = max(1.0, float(np.median(sel)) / CHI2_3_MEDIAN)
+    for s, median in _source_medians(problem, d2).items():
+        scale[s] = max(1.0, median / CHI2_3_MEDIAN)
     mask = d2 <= GATE_THRESHOLD * scale[src]
     if not mask.any():
         # nothing would anchor the attitude: say so rather than fail in the factorisation
@@ -1114,6 +1123,52 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             f"failed the outlier gate (smallest normalised residual {np.sqrt(d2.min()):.3g}σ)"
         )
     return mask, scale
+
+
+#: Sources with fewer samples than this get their median by `np.median` directly.
+MEDIAN_BAND_MIN = 8192
+#: Half-width of the band around a median's guess (relative) that `_source_medians` selects
+#: in: about 5 % of χ²(3) samples lie in it.
+MEDIAN_BAND = 0.05
+#: Stride of the subsample whose median is the first guess.
+MEDIAN_GUESS_STRIDE = 16
+
+
+def _source_medians(problem: _Problem, d2: np.ndarray) -> dict[int, float]:
+    """``np.median(d2[source == s])`` per present source, exactly, selecting only in a
+    band around a guess (the source's median at the previous gate call, else a subsample's):
+    where the band holds the middle order statistic(s) (counted), those are the ones
+    `np.median` averages, found by partitioning the band alone; else `np.median` itself."""
+    src = problem.orient.source
+    n_src = len(problem.sources)
+    counts = np.bincount(src, minlength=n_src)
+    guess = problem.median_guess
+    big = [s for s in problem.present if counts[s] >= MEDIAN_BAND_MIN]
+    out: dict[int, float] = {}
+    if big:
+        g = np.full(n_src, np.nan)
+        for s in big:
+            if s in guess:
+                g[s] = guess[s]
+            else:
+                sub = d2[::MEDIAN_GUESS_STRIDE][src[::MEDIAN_GUESS_STRIDE] == s]
+                g[s] = np.median(sub) if sub.size else np.nan
+        lo, hi = g * (1.0 - MEDIAN_BAND), g * (1.0 + MEDIAN_BAND)
+        below, inside, nan, band, offsets = band_counts(d2, src, lo, hi)
+        for s in big:
+            n = int(counts[s])
+            kth = [n // 2 - 1, n // 2] if n % 2 == 0 else [n // 2]
+            first, last = kth[0] - below[s], kth[-1] - below[s]
+            if nan[s] or not np.isfinite(g[s]) or first < 0 or last >= inside[s]:
+                continue  # the band misses the middle (or NaN): np.median below
+            part = np.partition(band[offsets[s] : offsets[s + 1]], [first, last])
+            # as np.median: the middle value, or the mean of the two middle ones
+            out[s] = float(np.mean(part[first : last + 1]))
+    for s in problem.present:
+        if s not in out:
+            out[s] = float(np.median(d2[src == s]))
+    problem.median_guess = {s: out[s] for s in big}
+    return out
 
 
 def _residuals(problem: _Problem, state: _State, variance=None):

@@ -20,8 +20,10 @@ _INV_48, _INV_384, _INV_3840 = 1.0 / 48.0, 1.0 / 384.0, 1.0 / 3840.0
 __all__ = [
     "accumulate",
     "assemble_intervals",
+    "band_counts",
     "gyro_segments",
     "locate_samples",
+    "node_interpolate",
     "normalised_squared",
     "orientation_residuals",
     "orientation_residuals_normalised",
@@ -366,6 +368,64 @@ def locate_samples(t, seg_start, seg_interval, tau, noise_var, white_var, source
         v = v * (1.0 - w)
         var[i] = v + white_var[source[i]]
     return seg, interval, frac, into, var
+
+
+@njit(cache=True)
+def node_interpolate(t, tau, values):
+    """values[k]·(1 − w) + values[k+1]·w (M, C) at times `t` (M,) inside [τ₀, τ_last]:
+    k = ``searchsorted(tau, t, "right") − 1`` clipped to [0, K − 2], w = (t − τ_k) /
+    (τ_{k+1} − τ_k) — `_track.TrackSolution`'s numpy expressions operation for operation
+    (bit-identical), without their (M, C) temporaries."""
+    m, c = t.size, values.shape[1]
+    K = tau.size
+    out = np.empty((m, c))
+    for i in range(m):
+        x = t[i]
+        lo, hi = 0, K
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if tau[mid] <= x:
+                lo = mid + 1
+            else:
+                hi = mid
+        k = min(max(lo - 1, 0), K - 2)
+        w = (x - tau[k]) / (tau[k + 1] - tau[k])
+        u = 1 - w
+        for a in range(c):
+            out[i, a] = values[k, a] * u + values[k + 1, a] * w
+    return out
+
+
+@njit(cache=True)
+def band_counts(x, slot, lo, hi):
+    """Per slot s: how many x (of that slot) are < lo[s], how many lie in [lo[s], hi[s]],
+    how many are NaN, and the values in the band, grouped by slot (offsets (S + 1,)); for an
+    exact order statistic by selecting in the band only (`_track._source_medians`)."""
+    n_s = lo.size
+    below = np.zeros(n_s, dtype=np.int64)
+    inside = np.zeros(n_s, dtype=np.int64)
+    nan = np.zeros(n_s, dtype=np.int64)
+    for i in range(x.size):
+        j = slot[i]
+        v = x[i]
+        if v < lo[j]:
+            below[j] += 1
+        elif v <= hi[j]:
+            inside[j] += 1
+        elif v != v:
+            nan[j] += 1
+    offsets = np.zeros(n_s + 1, dtype=np.int64)
+    for j in range(n_s):
+        offsets[j + 1] = offsets[j] + inside[j]
+    band = np.empty(offsets[n_s])
+    fill = offsets[:-1].copy()
+    for i in range(x.size):
+        j = slot[i]
+        v = x[i]
+        if v >= lo[j] and v <= hi[j]:
+            band[fill[j]] = v
+            fill[j] += 1
+    return below, inside, nan, band, offsets
 
 
 @njit(cache=True)
