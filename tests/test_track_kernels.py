@@ -171,7 +171,11 @@ def test_source_medians_equal_numpy_median(sizes):
 
     # what `_source_medians` reads of a `_Problem`
     problem = SimpleNamespace(
-        sources=[None] * 3, present=[0, 1, 2], orient=SimpleNamespace(source=src), median_guess={}
+        sources=[None] * 3,
+        present=[0, 1, 2],
+        orient=SimpleNamespace(source=src),
+        median_guess={},
+        source_counts=np.bincount(src, minlength=3),
     )
     for guess in ({}, None, {0: 100.0, 1: 0.0}):  # none, the previous result, far off
         if guess is not None:

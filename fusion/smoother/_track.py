@@ -480,6 +480,14 @@ class _Problem:
     tilt_tau: np.ndarray | None = None
     # the last gate's d² median per source (the next one's guess, `_source_medians`)
     median_guess: dict[int, float] = field(default_factory=dict)
+    _counts: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def source_counts(self) -> np.ndarray:
+        """Orientation samples per source (S,)."""
+        if self._counts is None:
+            self._counts = np.bincount(self.orient.source, minlength=len(self.sources))
+        return self._counts
 
     @property
     def n(self) -> int:
@@ -1140,30 +1148,29 @@ def _source_medians(problem: _Problem, d2: np.ndarray) -> dict[int, float]:
     where the band holds the middle order statistic(s) (counted), those are the ones
     `np.median` averages, found by partitioning the band alone; else `np.median` itself."""
     src = problem.orient.source
-    n_src = len(problem.sources)
-    counts = np.bincount(src, minlength=n_src)
+    counts = problem.source_counts
     guess = problem.median_guess
     big = [s for s in problem.present if counts[s] >= MEDIAN_BAND_MIN]
     out: dict[int, float] = {}
-    if big:
-        g = np.full(n_src, np.nan)
-        for s in big:
-            if s in guess:
-                g[s] = guess[s]
-            else:
-                sub = d2[::MEDIAN_GUESS_STRIDE][src[::MEDIAN_GUESS_STRIDE] == s]
-                g[s] = np.median(sub) if sub.size else np.nan
-        lo, hi = g * (1.0 - MEDIAN_BAND), g * (1.0 + MEDIAN_BAND)
-        below, inside, nan, band, offsets = band_counts(d2, src, lo, hi)
-        for s in big:
-            n = int(counts[s])
-            kth = [n // 2 - 1, n // 2] if n % 2 == 0 else [n // 2]
-            first, last = kth[0] - below[s], kth[-1] - below[s]
-            if nan[s] or not np.isfinite(g[s]) or first < 0 or last >= inside[s]:
-                continue  # the band misses the middle (or NaN): np.median below
-            part = np.partition(band[offsets[s] : offsets[s + 1]], [first, last])
-            # as np.median: the middle value, or the mean of the two middle ones
-            out[s] = float(np.mean(part[first : last + 1]))
+    for s in big:
+        if s in guess:
+            g = guess[s]
+        else:
+            sub = d2[::MEDIAN_GUESS_STRIDE][src[::MEDIAN_GUESS_STRIDE] == s]
+            g = float(np.median(sub)) if sub.size else math.nan
+        if not math.isfinite(g):
+            continue
+        below, inside, nan, band = band_counts(
+            d2, src, s, g * (1.0 - MEDIAN_BAND), g * (1.0 + MEDIAN_BAND)
+        )
+        n = int(counts[s])
+        kth = [n // 2 - 1, n // 2] if n % 2 == 0 else [n // 2]
+        first, last = kth[0] - below, kth[-1] - below
+        if nan or first < 0 or last >= inside:
+            continue  # the band misses the middle (or NaN): np.median below
+        part = np.partition(band, [first, last])
+        # as np.median: the middle value, or the mean of the two middle ones
+        out[s] = float(np.mean(part[first : last + 1]))
     for s in problem.present:
         if s not in out:
             out[s] = float(np.median(d2[src == s]))

@@ -397,35 +397,27 @@ def node_interpolate(t, tau, values):
 
 
 @njit(cache=True)
-def band_counts(x, slot, lo, hi):
-    """Per slot s: how many x (of that slot) are < lo[s], how many lie in [lo[s], hi[s]],
-    how many are NaN, and the values in the band, grouped by slot (offsets (S + 1,)); for an
-    exact order statistic by selecting in the band only (`_track._source_medians`)."""
-    n_s = lo.size
-    below = np.zeros(n_s, dtype=np.int64)
-    inside = np.zeros(n_s, dtype=np.int64)
-    nan = np.zeros(n_s, dtype=np.int64)
+def band_counts(x, slot, s, lo, hi):
+    """Of the x with ``slot == s``: how many are < lo, how many lie in [lo, hi] and how
+    many are NaN (scalar accumulators, branch-free: the comparisons are coin flips near a
+    median), and the values in the band; for an exact order statistic by selecting in the
+    band only (`_track._source_medians`)."""
+    below, inside, nan = 0, 0, 0
     for i in range(x.size):
-        j = slot[i]
         v = x[i]
-        if v < lo[j]:
-            below[j] += 1
-        elif v <= hi[j]:
-            inside[j] += 1
-        elif v != v:
-            nan[j] += 1
-    offsets = np.zeros(n_s + 1, dtype=np.int64)
-    for j in range(n_s):
-        offsets[j + 1] = offsets[j] + inside[j]
-    band = np.empty(offsets[n_s])
-    fill = offsets[:-1].copy()
+        mine = slot[i] == s
+        a = v < lo
+        below += mine and a
+        inside += mine and (v <= hi) and not a
+        nan += mine and v != v
+    band = np.empty(inside)
+    n = 0
     for i in range(x.size):
-        j = slot[i]
         v = x[i]
-        if v >= lo[j] and v <= hi[j]:
-            band[fill[j]] = v
-            fill[j] += 1
-    return below, inside, nan, band, offsets
+        if slot[i] == s and v >= lo and v <= hi:
+            band[n] = v
+            n += 1
+    return below, inside, nan, band
 
 
 @njit(cache=True)
