@@ -65,8 +65,8 @@ def test_banded_solve_equals_dense_least_squares(spacing):
     state.bias = rng.normal(0, 0.01, state.bias.shape)
     state.heading_ref[0] = 0.7  # an AHRS heading reference far from zero (rad)
     weight = rng.uniform(0.2, 1.0, t.size)
-    before, dR, bias_int = T._preintegrate(problem.gyro, state, problem.tau.size)
-    r, e = problem.reference(state, before, dR, bias_int)
+    dR, bias_int = T._interval_products(problem.gyro, state, problem.tau.size)
+    r, e = problem.reference(state, dR, bias_int)
     diag, upper, grad = problem.assemble(state, dR, r, e, weight)
 
     J, r0, _ = dense_system(problem, state, weight)

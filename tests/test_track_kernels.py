@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from numba import njit
 from track_oracle import make_drive
 
 from fusion.smoother import _track as T
@@ -186,3 +187,55 @@ def test_source_medians_equal_numpy_median(sizes):
     d2[np.flatnonzero(src == 1)[5]] = np.nan
     got = T._source_medians(problem, d2)
     assert np.isnan(got[1]) and got[0] == float(np.median(d2[src == 0]))
+
+
+@njit
+def residuals_from_products(before, problem_args):
+    """The residuals from the stored (S, 4) partial products of `preintegrate` (what the
+    solve did before it rebuilt them while walking the segments), with the same per-sample
+    function `_residual`."""
+    (node_q, rates, held, start, seg_interval, bias_int, gyro_res, offset, heading_ref,
+     meas, t, seg, tau, drift_of, source) = problem_args  # fmt: skip
+    e = np.empty((meas.shape[0], 3))
+    for i in range(meas.shape[0]):
+        s, k, w, h = K._located(i, t, seg, start, seg_interval, tau)
+        g = held[s]
+        e[i, 0], e[i, 1], e[i, 2] = K._residual(
+            before[s, 0], before[s, 1], before[s, 2], before[s, 3], rates[g, 0], rates[g, 1],
+            rates[g, 2], k, h, w, i, node_q, bias_int, gyro_res, offset, heading_ref, meas,
+            drift_of[source[i]],
+        )  # fmt: skip
+    return e
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_residuals_rebuild_the_partial_products_exactly(seed):
+    """`interval_products` and the residual kernels' segment walk reproduce `preintegrate`'s
+    ΔR and partial products bit for bit (the same operations in the same order), so the
+    residuals and their d² equal those from the stored (S, 4) products exactly."""
+    problem, state, diag, upper, grad = problem_at_random_state(seed, spacing=0.05)
+    state.heading_ref[0] = 0.4  # the heading-reference branch too
+    before, dR_stored, bias_int = T._preintegrate(problem.gyro, state, problem.tau.size)
+    dR, bias_walk = T._interval_products(problem.gyro, state, problem.tau.size)
+    np.testing.assert_array_equal(dR, dR_stored)
+    np.testing.assert_array_equal(bias_walk, bias_int)
+    _, _, cov, cov_next, _, _ = K.solve_scaled(diag, upper, -grad, True)
+    parts = problem.predicted_variance(cov, cov_next)
+    r, e, d2 = problem.reference(state, dR, bias_int, parts)
+    gy, o = problem.gyro, problem.orient
+    args = (
+        state.quat, gy.rates, gy.held, gy.start, gy.interval, bias_int, r, state.offset,
+        state.heading_ref, o.quat, o.t, o.segment, problem.tau, o.drift_of, o.source,
+    )  # fmt: skip
+    np.testing.assert_array_equal(e, residuals_from_products(before, args))
+    np.testing.assert_array_equal(problem.reference(state, dR, bias_int)[1], e)
+    np.testing.assert_array_equal(d2, problem.normalised_squared(state, e, cov, cov_next))
+    # and d² from the located arrays, as the kernel before computed it
+    var, w, k = o.var, o.frac, o.interval
+    u = (1.0 - w)[:, None]
+    pa, pb, pc = (p[k, o.source] for p in parts)
+    expect = np.zeros_like(d2)
+    for a in range(3):
+        den = var + u[:, 0] ** 2 * pa[:, a] + w**2 * pb[:, a] + 2.0 * u[:, 0] * w * pc[:, a]
+        expect += e[:, a] * e[:, a] / den
+    np.testing.assert_allclose(d2, expect, rtol=1e-14)  # numpy's order of the sum over a

@@ -54,6 +54,7 @@ from ._track_kernels import (
     assemble_intervals,
     band_counts,
     gyro_segments,
+    interval_products,
     locate_samples,
     node_interpolate,
     normalised_squared,
@@ -63,6 +64,7 @@ from ._track_kernels import (
     preintegrate,
     quat_chain,
     quat_norms,
+    segment_index,
     segment_noise,
     segment_products,
     solve_scaled,
@@ -393,15 +395,30 @@ def _sorted(name: str, t: np.ndarray, strict: bool) -> None:
 
 @dataclass
 class _Gyro:
-    """Gyro segments: the gyro held piecewise constant, split at every node time."""
+    """Gyro segments: the gyro held piecewise constant, split at every node time.
+
+    Per segment only its start, the gyro sample it holds and its node interval are kept
+    (16 B a segment); its length and rate are recomputed where needed (the kernels read
+    ``rates[held]`` and ``start[s + 1] − start[s]``; `length` and `rate` build the arrays,
+    for the oracles)."""
 
     start: np.ndarray  # (S,) segment start times
-    length: np.ndarray  # (S,)
-    rate: np.ndarray  # (S, 3) raw gyro rate of the segment
-    interval: np.ndarray  # (S,) node interval of the segment
+    held: np.ndarray  # (S,) int32, the gyro sample (index into `times`) of the segment
+    interval: np.ndarray  # (S,) int32, node interval of the segment
+    end: float  # the last segment's end (the last node time)
     noise_var: np.ndarray  # (K-1,) per-axis variance of the preintegrated angle noise
     times: np.ndarray  # (G,) the gyro samples the segments come from
     rates: np.ndarray  # (G, 3)
+
+    @property
+    def length(self) -> np.ndarray:
+        """(S,) segment lengths."""
+        return np.diff(np.append(self.start, self.end))
+
+    @property
+    def rate(self) -> np.ndarray:
+        """(S, 3) raw gyro rate of each segment."""
+        return self.rates[self.held]
 
 
 @dataclass(frozen=True)
@@ -426,21 +443,58 @@ def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) 
         hold = np.diff(g)
         typical = float(np.median(hold)) if hold.size else float(length.max())
     noise_var = sigma**2 * segment_noise(g, j, length, interval, typical, tau.size - 1)
-    return _Gyro(start, length, w[j], interval, noise_var, g, w)
+    del length
+    return _Gyro(start, j.astype(_INDEX), interval, float(tau[-1]), noise_var, g, w)
 
 
 @dataclass
 class _Orientation:
-    """Orientation samples located on the node grid (fixed over the iterations)."""
+    """Orientation samples located on the node grid (fixed over the iterations).
+
+    Per sample only its time, quaternion, source (the caller's arrays, not copied when
+    they have the dtypes) and gyro segment are kept; its node interval, fraction w, time
+    into the segment and variance are recomputed by the kernels from these
+    (`locate_samples`' expressions; the properties build the arrays, for the oracles)."""
 
     quat: np.ndarray  # (N, 4) measured
-    source: np.ndarray  # (N,) int, index into `sources`
-    drift: np.ndarray  # (N,) int, index of the drifting source's offset, D for absolute
-    segment: np.ndarray  # (N,) gyro segment containing the sample
-    interval: np.ndarray  # (N,)
-    frac: np.ndarray  # (N,) w = (t − τ_k)/Δ_k
-    into: np.ndarray  # (N,) t − segment start
-    var: np.ndarray  # (N,) white σ² plus the gyro's within-interval bridge variance
+    source: np.ndarray  # (N,) int32, index into `sources`
+    t: np.ndarray  # (N,) sample times, sorted
+    segment: np.ndarray  # (N,) int32, gyro segment containing the sample
+    gyro: _Gyro
+    tau: np.ndarray  # (K,)
+    white_var: np.ndarray  # (S,) white σ² per source
+    drift_of: np.ndarray  # (S,) per source its offset row: d, or D for absolute sources
+
+    def _located(self) -> tuple:
+        gy = self.gyro
+        return locate_samples(
+            self.t, gy.start, gy.interval, self.tau, gy.noise_var, self.white_var, self.source
+        )
+
+    @property
+    def interval(self) -> np.ndarray:
+        """(N,) node interval k of each sample."""
+        return self.gyro.interval[self.segment]
+
+    @property
+    def frac(self) -> np.ndarray:
+        """(N,) w = (t − τ_k)/Δ_k."""
+        return self._located()[2]
+
+    @property
+    def into(self) -> np.ndarray:
+        """(N,) t − segment start."""
+        return self._located()[3]
+
+    @property
+    def var(self) -> np.ndarray:
+        """(N,) white σ² plus the gyro's within-interval bridge variance."""
+        return self._located()[4]
+
+    @property
+    def drift(self) -> np.ndarray:
+        """(N,) index of the drifting source's offset, D for absolute sources."""
+        return self.drift_of[self.source]
 
 
 @dataclass
@@ -451,9 +505,22 @@ class _State:
     heading_ref: np.ndarray  # (D + 1,) ψ_d, R_meas = Rz(ψ_d) exp(δ) R_true; last row 0
 
 
+def _interval_bias(state: _State) -> np.ndarray:
+    """Interval bias (K-1, 3): the mean of its two nodes."""
+    return 0.5 * (state.bias[:-1] + state.bias[1:])
+
+
+def _interval_products(gy: _Gyro, state: _State, n_nodes: int):
+    """Per-interval ΔR_k with the interval's bias (`interval_products`) and that bias."""
+    bias_int = _interval_bias(state)
+    dR = interval_products(gy.rates, gy.held, gy.start, gy.end, gy.interval, bias_int, n_nodes - 1)
+    return dR, bias_int
+
+
 def _preintegrate(gy: _Gyro, state: _State, n_nodes: int):
-    """Segment-start partial products and per-interval ΔR_k with the interval's bias."""
-    bias_int = 0.5 * (state.bias[:-1] + state.bias[1:])  # interval bias: mean of the nodes
+    """Segment-start partial products (S, 4) and per-interval ΔR_k with the interval's bias
+    (`preintegrate`): what the solve recomputes on the fly; for the tests' oracles."""
+    bias_int = _interval_bias(state)
     before, dR = preintegrate(gy.rate, gy.length, gy.interval, bias_int, n_nodes - 1)
     return before, dR, bias_int
 
@@ -493,7 +560,7 @@ class _Problem:
     def n(self) -> int:
         return 6 + 3 * len(self.drifting)
 
-    def reference(self, state: _State, before: np.ndarray, dR: np.ndarray, bias_int, variance=None):
+    def reference(self, state: _State, dR: np.ndarray, bias_int, variance=None):
         """Gyro residuals r_k (K-1, 3) and the orientation residuals e_i (N, 3).
 
         r_k = log(ΔR_kᵀ R̂_kᵀ R̂_{k+1}) (body frame at τ_{k+1});
@@ -506,12 +573,12 @@ class _Problem:
         r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
         o, gy = self.orient, self.gyro
         args = (
-            q, before, gy.rate, gy.interval, bias_int, r, state.offset, state.heading_ref,
-            o.quat, o.segment, o.frac, o.into, o.drift,
+            q, gy.rates, gy.held, gy.start, gy.end, gy.interval, bias_int, r, state.offset,
+            state.heading_ref, o.quat, o.t, o.segment, self.tau, o.drift_of, o.source,
         )  # fmt: skip
         if variance is None:
             return r, orientation_residuals(*args)
-        e, d2 = orientation_residuals_normalised(*args, o.var, o.source, *variance)
+        e, d2 = orientation_residuals_normalised(*args, gy.noise_var, o.white_var, *variance)
         return r, e, d2
 
     def assemble(self, state, dR, r, e, weight, upto: int | None = None):
@@ -549,9 +616,11 @@ class _Problem:
             res[:, :, :2] -= c[:, 1:] - coef[:, :, :2] * c[:, :-1]
         # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + dδ_s (see _local_jacobian)
         o = self.orient
+        gy = self.gyro
         sums, v0, v1 = accumulate(
-            e, weight / o.var, o.frac, o.interval, o.source, m, len(self.sources)
-        )
+            e, weight, o.t, o.segment, gy.start, gy.interval, self.tau, gy.noise_var,
+            o.white_var, o.source, m,
+        )  # fmt: skip
         source_drift = np.full(len(self.sources), -1, dtype=np.int64)
         source_drift[self.drifting] = np.arange(D)
         diag, upper, grad = assemble_intervals(
@@ -637,7 +706,11 @@ class _Problem:
         `_local_jacobian`)."""
         o = self.orient
         parts = self.predicted_variance(cov, cov_next)
-        return normalised_squared(e, o.var, o.frac, o.interval, o.source, *parts)
+        gy = self.gyro
+        return normalised_squared(
+            e, o.t, o.segment, gy.start, gy.interval, self.tau, gy.noise_var, o.white_var,
+            o.source, *parts,
+        )  # fmt: skip
 
     def predicted_variance(self, cov, cov_next) -> np.ndarray:
         """`predicted_variance` parts (3, K-1, S, 3) of a solve's covariances."""
@@ -861,7 +934,7 @@ def _initial_state(
         have |= near
     state = _State(quat, np.zeros((K, 3)), np.zeros((n_drift + 1, K, 3)), np.zeros(n_drift + 1))
     if not have.all():
-        _, dR, _ = _preintegrate(problem.gyro, state, K)
+        dR, _ = _interval_products(problem.gyro, state, K)
         # chain: node k = anchor ⊗ ΔR ⋯ from the last node with a sample
         reset = np.where(have[:-1], np.arange(K - 1), -1)
         _, after = quat_chain(quat, dR, reset)
@@ -1030,26 +1103,21 @@ def solve_track(
 
     tau = _node_grid(start, end, spacing)
     gy = _gyro_segments(tau, g, w, gyro.noise)
-    # per sample: segment, interval k, w, time into the segment, and its variance: white σ²
-    # plus the gyro's Brownian bridge between the nodes (`locate_samples`); every (N,) float
-    # array alive through the solve is 0.11× the fit's input at 1 kHz
-    seg, k, frac, into, var = locate_samples(
-        t_or, gy.start, gy.interval, tau, gy.noise_var,
-        np.square([s.sigma for s in sources]), src,
-    )  # fmt: skip
+    # per sample its gyro segment; interval, w, time into the segment and variance (white σ²
+    # plus the gyro's Brownian bridge between the nodes) are recomputed by the kernels
     drift_of = np.full(len(sources), len(drifting))
     drift_of[drifting] = np.arange(len(drifting))
     orient = _Orientation(
         # Unit to rounding (scipy's Rotation output is): used as given, not copied; the
         # (N, 4) quaternions are the solve's largest per-sample input (0.45× the fit's input).
         quat=q_or if np.abs(norm - 1).max() <= UNIT_ROUNDING else q_or / norm[:, None],
-        source=src.astype(_INDEX),
-        drift=drift_of[src].astype(_INDEX),
-        segment=seg,
-        interval=k,
-        frac=frac,
-        into=into,
-        var=var,
+        source=src.astype(_INDEX, copy=False),
+        t=t_or,
+        segment=segment_index(t_or, gy.start),
+        gyro=gy,
+        tau=tau,
+        white_var=np.square([s.sigma for s in sources]),
+        drift_of=drift_of,
     )
     del norm
     problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present, names)
@@ -1180,10 +1248,11 @@ def _source_medians(problem: _Problem, d2: np.ndarray) -> dict[int, float]:
 
 def _residuals(problem: _Problem, state: _State, variance=None):
     """ΔR_k, interval biases, gyro and orientation residuals at `state` (and with `variance`
-    their d², see `_Problem.reference`); the (S, 4) partial products are freed here (the
-    solution recomputes the few it needs)."""
-    before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
-    return dR, bias_int, *problem.reference(state, before, dR, bias_int, variance)
+    their d², see `_Problem.reference`); the (S, 4) partial products are never stored (the
+    residual kernels rebuild them segment by segment; the solution recomputes the few it
+    needs)."""
+    dR, bias_int = _interval_products(problem.gyro, state, problem.tau.size)
+    return dR, bias_int, *problem.reference(state, dR, bias_int, variance)
 
 
 def _yaw(quat: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ __all__ = [
     "assemble_intervals",
     "band_counts",
     "gyro_segments",
+    "interval_products",
     "locate_samples",
     "node_interpolate",
     "normalised_squared",
@@ -31,6 +32,7 @@ __all__ = [
     "preintegrate",
     "quat_chain",
     "quat_norms",
+    "segment_index",
     "segment_noise",
     "segment_products",
     "solve_block_tridiagonal",
@@ -421,6 +423,50 @@ def band_counts(x, slot, s, lo, hi):
 
 
 @njit(cache=True)
+def segment_index(t, seg_start):
+    """``searchsorted(seg_start, t, "right") − 1`` clipped to [0, S − 1] (N,) int32, `t`
+    sorted (one merge pass)."""
+    n, m = t.size, seg_start.size
+    out = np.empty(n, dtype=np.int32)
+    c = 0
+    for i in range(n):
+        while c < m and seg_start[c] <= t[i]:
+            c += 1
+        out[i] = min(max(c - 1, 0), m - 1)
+    return out
+
+
+@njit(cache=True)
+def interval_products(rates, held, start, end, interval, bias_int, n_intervals):
+    """ΔR per interval (K-1, 4): `preintegrate`'s products with the same operations in the
+    same order (bit-identical), from the gyro samples (`rates` (G, 3), the sample `held` at
+    each segment start) and the segment starts (length ``start[j + 1] − start[j]``, `end`
+    after the last, as `segment_products`), without the (S, 4) partial products."""
+    m = held.shape[0]
+    dR = np.empty((n_intervals, 4))
+    qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
+    prev = -1
+    for i in range(m):
+        k = interval[i]
+        if k != prev:
+            if prev >= 0:
+                dR[prev, 0], dR[prev, 1], dR[prev, 2], dR[prev, 3] = qx, qy, qz, qw
+            qx, qy, qz, qw = 0.0, 0.0, 0.0, 1.0
+            prev = k
+        h = (start[i + 1] if i + 1 < m else end) - start[i]
+        g = held[i]
+        ex, ey, ez, ew = _qe(
+            (rates[g, 0] - bias_int[k, 0]) * h,
+            (rates[g, 1] - bias_int[k, 1]) * h,
+            (rates[g, 2] - bias_int[k, 2]) * h,
+        )
+        qx, qy, qz, qw = _qm(qx, qy, qz, qw, ex, ey, ez, ew)
+    if prev >= 0:
+        dR[prev, 0], dR[prev, 1], dR[prev, 2], dR[prev, 3] = qx, qy, qz, qw
+    return dR
+
+
+@njit(cache=True)
 def quat_chain(start, increments, reset):
     """Running products q ← q ⊗ incᵢ (scalar-last), restarting at `start[j]` where reset ≥ 0.
 
@@ -577,26 +623,22 @@ def segment_products(times, rates, start, end, first, interval, bias_int, seg):
 
 @njit(cache=True, inline="always")
 def _residual(
-    i, node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
-    meas, seg, frac, into, drift,
+    bx, by, bz, bw, rx, ry, rz, k, h, w, i, node_q, bias_int, gyro_res, offset, heading_ref,
+    meas, d,
 ):  # fmt: skip
-    """Sample i's residual e_i (3 floats), see `orientation_residuals`."""
-    s = seg[i]
-    k = seg_interval[s]
-    h = into[i]
-    w = frac[i]
+    """Sample i's residual e_i (3 floats), see `orientation_residuals`: (bx, by, bz, bw) the
+    partial product before its segment, (rx, ry, rz) the gyro rate held there, k its node
+    interval, h the time into the segment, w its fraction of the interval, d its offset
+    row."""
     ex, ey, ez, ew = _qe(
-        (seg_rate[s, 0] - bias_int[k, 0]) * h,
-        (seg_rate[s, 1] - bias_int[k, 1]) * h,
-        (seg_rate[s, 2] - bias_int[k, 2]) * h,
+        (rx - bias_int[k, 0]) * h, (ry - bias_int[k, 1]) * h, (rz - bias_int[k, 2]) * h
     )
-    px, py, pz, pw = _qm(before[s, 0], before[s, 1], before[s, 2], before[s, 3], ex, ey, ez, ew)
+    px, py, pz, pw = _qm(bx, by, bz, bw, ex, ey, ez, ew)
     px, py, pz, pw = _qm(node_q[k, 0], node_q[k, 1], node_q[k, 2], node_q[k, 3], px, py, pz, pw)
     cx, cy, cz, cw = _qe(w * gyro_res[k, 0], w * gyro_res[k, 1], w * gyro_res[k, 2])
     px, py, pz, pw = _qm(px, py, pz, pw, cx, cy, cz, cw)
     # R_meas R̂ᵀ
     mx, my, mz, mw = _qm(meas[i, 0], meas[i, 1], meas[i, 2], meas[i, 3], -px, -py, -pz, pw)
-    d = drift[i]
     psi = heading_ref[d]
     if psi != 0.0:
         hz, hw = -np.sin(0.5 * psi), np.cos(0.5 * psi)
@@ -610,45 +652,99 @@ def _residual(
     return _ql(mx, my, mz, mw)
 
 
+@njit(cache=True, inline="always")
+def _located(i, t, seg, start, seg_interval, tau):
+    """Sample i's segment s, node interval k, fraction w of the interval and time h into
+    the segment: `locate_samples`' expressions."""
+    s = seg[i]
+    k = seg_interval[s]
+    x = t[i]
+    w = (x - tau[k]) / (tau[k + 1] - tau[k])
+    return s, k, w, x - start[s]
+
+
+@njit(cache=True, inline="always")
+def _variance(k, w, noise_var, white_var):
+    """noise_var[k]·w·(1 − w) + σ²: `locate_samples`' expression."""
+    v = noise_var[k] * w
+    v = v * (1.0 - w)
+    return v + white_var
+
+
+@njit(cache=True)
+def _residual_pass(
+    node_q, rates, held, start, end, seg_interval, bias_int, gyro_res, offset, heading_ref,
+    meas, t, seg, tau, drift_of, source, noise_var, white_var, da, db, dc, with_d2,
+):  # fmt: skip
+    n = meas.shape[0]
+    e = np.empty((n, 3))
+    d2 = np.empty(n if with_d2 else 0)
+    # the partial product before segment `cs`, built as `preintegrate` builds it (the same
+    # operations in the same order: bit-identical) while walking the segments in time order
+    cs = 0
+    bx, by, bz, bw = 0.0, 0.0, 0.0, 1.0
+    for i in range(n):
+        s, k, w, h = _located(i, t, seg, start, seg_interval, tau)
+        while cs < s:
+            k0 = seg_interval[cs]
+            if seg_interval[cs + 1] != k0:
+                bx, by, bz, bw = 0.0, 0.0, 0.0, 1.0
+            else:
+                g0 = held[cs]
+                h0 = start[cs + 1] - start[cs]
+                ex, ey, ez, ew = _qe(
+                    (rates[g0, 0] - bias_int[k0, 0]) * h0,
+                    (rates[g0, 1] - bias_int[k0, 1]) * h0,
+                    (rates[g0, 2] - bias_int[k0, 2]) * h0,
+                )
+                bx, by, bz, bw = _qm(bx, by, bz, bw, ex, ey, ez, ew)
+            cs += 1
+        g = held[s]
+        src = source[i]
+        ex, ey, ez = _residual(
+            bx, by, bz, bw, rates[g, 0], rates[g, 1], rates[g, 2], k, h, w, i, node_q,
+            bias_int, gyro_res, offset, heading_ref, meas, drift_of[src],
+        )  # fmt: skip
+        e[i, 0], e[i, 1], e[i, 2] = ex, ey, ez
+        if with_d2:
+            var = _variance(k, w, noise_var, white_var[src])
+            d2[i] = _normalised(ex, ey, ez, var, w, k, src, da, db, dc)
+    return e, d2
+
+
 @njit(cache=True)
 def orientation_residuals(
-    node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
-    meas, seg, frac, into, drift,
+    node_q, rates, held, start, end, seg_interval, bias_int, gyro_res, offset, heading_ref,
+    meas, t, seg, tau, drift_of, source,
 ):  # fmt: skip
     """e_i = log(exp(−δ̂(t_i)) Rz(−ψ_d) R_meas,i R̂(t_i)ᵀ) (N, 3).
 
-    R̂(t_i) = R̂_k ⊗ P(t_i) ⊗ exp(w_i r_k), P(t_i) the partial product to t_i; ψ_d the
-    drifting source's heading reference (`heading_ref`, 0 for absolute sources).
-    See `_track._Problem.reference`.
+    R̂(t_i) = R̂_k ⊗ P(t_i) ⊗ exp(w_i r_k), P(t_i) the partial gyro product from τ_k to t_i
+    (recomputed while walking the segments in time order: `t` sorted; the gyro rate of a
+    segment is ``rates[held[s]]``, its length ``start[s + 1] − start[s]``); ψ_d the drifting
+    source's heading reference (`heading_ref`, 0 for absolute sources), d =
+    ``drift_of[source[i]]``. See `_track._Problem.reference`.
     """
-    n = meas.shape[0]
-    e = np.empty((n, 3))
-    for i in range(n):
-        e[i, 0], e[i, 1], e[i, 2] = _residual(
-            i, node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset,
-            heading_ref, meas, seg, frac, into, drift,
-        )  # fmt: skip
+    e, _ = _residual_pass(
+        node_q, rates, held, start, end, seg_interval, bias_int, gyro_res, offset,
+        heading_ref, meas, t, seg, tau, drift_of, source, tau, tau,
+        np.zeros((1, 1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1, 1)), False,
+    )  # fmt: skip
     return e
 
 
 @njit(cache=True)
 def orientation_residuals_normalised(
-    node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset, heading_ref,
-    meas, seg, frac, into, drift, var, slot, da, db, dc,
+    node_q, rates, held, start, end, seg_interval, bias_int, gyro_res, offset, heading_ref,
+    meas, t, seg, tau, drift_of, source, noise_var, white_var, da, db, dc,
 ):  # fmt: skip
     """`orientation_residuals` and `normalised_squared` of them in one pass: (N, 3), (N,),
     each the same operations as the two kernels (bit-identical)."""
-    n = meas.shape[0]
-    e = np.empty((n, 3))
-    d2 = np.empty(n)
-    for i in range(n):
-        ex, ey, ez = _residual(
-            i, node_q, before, seg_rate, seg_interval, bias_int, gyro_res, offset,
-            heading_ref, meas, seg, frac, into, drift,
-        )  # fmt: skip
-        e[i, 0], e[i, 1], e[i, 2] = ex, ey, ez
-        d2[i] = _normalised(ex, ey, ez, var[i], frac[i], seg_interval[seg[i]], slot[i], da, db, dc)
-    return e, d2
+    return _residual_pass(
+        node_q, rates, held, start, end, seg_interval, bias_int, gyro_res, offset,
+        heading_ref, meas, t, seg, tau, drift_of, source, noise_var, white_var, da, db, dc,
+        True,
+    )  # fmt: skip
 
 
 @njit(cache=True, inline="always")
@@ -664,16 +760,19 @@ def _normalised(ex, ey, ez, var, w, k, j, da, db, dc):
 
 
 @njit(cache=True)
-def accumulate(e, c, frac, interval, slot, n_intervals, n_slots):
-    """Per (interval, slot) sums Σc(1−w)², Σc w(1−w), Σc w² (m, S, 3) and Σc(1−w)e, Σc w e."""
+def accumulate(
+    e, weight, t, seg, start, seg_interval, tau, noise_var, white_var, slot, n_intervals
+):
+    """Per (interval, slot) sums Σc(1−w)², Σc w(1−w), Σc w² (m, S, 3) and Σc(1−w)e, Σc w e,
+    c = weight / σ², σ² and w as `locate_samples` computes them."""
+    n_slots = white_var.size
     s = np.zeros((n_intervals, n_slots, 3))
     v0 = np.zeros((n_intervals, n_slots, 3))
     v1 = np.zeros((n_intervals, n_slots, 3))
     for i in range(e.shape[0]):
-        k = interval[i]
+        _, k, w, _ = _located(i, t, seg, start, seg_interval, tau)
         j = slot[i]
-        w = frac[i]
-        ci = c[i]
+        ci = weight[i] / _variance(k, w, noise_var, white_var[j])
         u = 1.0 - w
         s[k, j, 0] += ci * u * u
         s[k, j, 1] += ci * u * w
@@ -685,14 +784,15 @@ def accumulate(e, c, frac, interval, slot, n_intervals, n_slots):
 
 
 @njit(cache=True)
-def normalised_squared(e, var, frac, interval, slot, da, db, dc):
+def normalised_squared(e, t, seg, start, seg_interval, tau, noise_var, white_var, slot, da, db, dc):
     """d²_i = Σ_a e_a² / (σ_i² + (1−w)² A_a + w² B_a + 2w(1−w) C_a), per-axis predicted var."""
     n = e.shape[0]
     out = np.empty(n)
     for i in range(n):
-        out[i] = _normalised(
-            e[i, 0], e[i, 1], e[i, 2], var[i], frac[i], interval[i], slot[i], da, db, dc
-        )
+        _, k, w, _ = _located(i, t, seg, start, seg_interval, tau)
+        j = slot[i]
+        var = _variance(k, w, noise_var, white_var[j])
+        out[i] = _normalised(e[i, 0], e[i, 1], e[i, 2], var, w, k, j, da, db, dc)
     return out
 
 
