@@ -53,6 +53,7 @@ from ._track_kernels import (
     accumulate,
     assemble_intervals,
     band_counts,
+    gate_mask,
     gyro_segments,
     interval_products,
     locate_samples,
@@ -1140,16 +1141,18 @@ def solve_track(
     return sol
 
 
-def _solve(diag, upper, rhs, want_cov: bool):
+def _solve(diag, upper, rhs, want_cov: bool, overwrite: bool = False):
     """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½.
 
     The unknowns span many orders of magnitude of information (at 1 kHz the gyro factor
     gives ~1e11 rad⁻², a tilt prior ~1e4; a bias prior of 1e-9 rad/s, used to switch the bias
     off, 1e18): unscaled, rounding in the Schur complements can push a pivot below zero
     although A is positive definite. The scaling costs O(K n²) and returns the same
-    solution, inverse blocks and last pivot in the original variables.
+    solution, inverse blocks and last pivot in the original variables. With `overwrite`
+    `diag` and `upper` are scaled in place and become the covariance blocks (see
+    `solve_scaled`): no copies of the system.
     """
-    return solve_scaled(diag, upper, rhs, want_cov)
+    return solve_scaled(diag, upper, rhs, want_cov, overwrite)
 
 
 def _total_offset(delta: np.ndarray, heading_ref: np.ndarray) -> np.ndarray:
@@ -1191,7 +1194,7 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     scale = np.ones(len(problem.sources))
     for s, median in _source_medians(problem, d2).items():
         scale[s] = max(1.0, median / CHI2_3_MEDIAN)
-    mask = d2 <= GATE_THRESHOLD * scale[src]
+    mask = gate_mask(d2, src, GATE_THRESHOLD * scale)  # d2 <= GATE_THRESHOLD * scale[src]
     if not mask.any():
         # nothing would anchor the attitude: say so rather than fail in the factorisation
         raise ValueError(
@@ -1351,13 +1354,18 @@ def _iterate(
     if start is not None and robust == "gate":
         phase, inlier = "gate", start.inlier.copy()
         gate_scale = start.gate_scale**2
-        weight = inlier.astype(float)
+        weight = inlier.view(np.uint8)
     it = 0
     dR, bias_int, r, e = _residuals(problem, state)
     while True:
         it += 1
+        cov = cov_next = None  # the last solve's: not alive beside this one's system
         diag, upper, grad = problem.assemble(state, dR, r, e, weight)
-        status, dz, cov, cov_next, _, _ = _solve(diag, upper, -grad, True)
+        # the (N, 3) residuals of this linearisation and the last d²: not alive beside the
+        # solve and the new ones
+        e = d2 = None
+        status, dz, cov, cov_next, _, _ = _solve(diag, upper, -grad, True, overwrite=True)
+        del diag, upper  # they are `cov`, `cov_next` now
         if status >= 0:
             raise np.linalg.LinAlgError(
                 f"Track system not positive definite at node {status} (t = {problem.tau[status]})"
@@ -1372,7 +1380,6 @@ def _iterate(
         logger.debug("iteration %d (%s): step %.3g rad", it, phase, step)
         # residuals at the updated state (also the next linearisation), normalised by the
         # predicted covariance of this solve
-        del e  # the (N, 3) residuals of the last linearisation: not alive beside the new ones
         dR, bias_int, r, e, d2 = _residuals(
             problem, state, problem.predicted_variance(cov, cov_next)
         )
@@ -1380,18 +1387,23 @@ def _iterate(
         if phase == "plain":
             converged = step < STEP_TOLERANCE
         elif phase == "huber":
-            weight = np.minimum(1.0, HUBER_THRESHOLD / np.maximum(np.sqrt(d2), 1e-300))
+            # min(1, H / max(√d², 1e-300)), in place (one (N,) array)
+            weight = np.sqrt(d2)
+            np.maximum(weight, 1e-300, out=weight)
+            np.divide(HUBER_THRESHOLD, weight, out=weight)
+            np.minimum(1.0, weight, out=weight)
             if it >= HUBER_ITERATIONS or step < HUBER_SWITCH_STEP:
                 phase = "gate"
                 inlier, gate_scale = _gate(problem, d2)
-                weight = inlier.astype(float)
+                weight = inlier.view(np.uint8)  # 0/1 weights: the mask itself, no copy
         else:
             new, gate_scale = _gate(problem, d2)
             converged = np.array_equal(new, inlier) and step < STEP_TOLERANCE
             inlier = new
-            weight = inlier.astype(float)
+            weight = inlier.view(np.uint8)
         if converged or it >= max_iterations:
             break
+    del e, weight
     if not converged and step > 100 * STEP_TOLERANCE:
         logger.warning(
             "Track solve on [%.3f, %.3f] stopped after %d iterations with a last attitude "
@@ -1417,7 +1429,7 @@ def _iterate(
         node_cov_next=cov_next,
         drifting=tuple(problem.drifting),
         inlier=inlier,
-        normalised_residual=np.sqrt(d2),
+        normalised_residual=np.sqrt(d2, out=d2),  # d² is not needed any more
         iterations=it,
         gate_scale=np.sqrt(gate_scale),
         bridge_sigma_exceeded=exceeded,

@@ -21,6 +21,7 @@ __all__ = [
     "accumulate",
     "assemble_intervals",
     "band_counts",
+    "gate_mask",
     "gyro_segments",
     "interval_products",
     "locate_samples",
@@ -120,6 +121,18 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
     bench's 2400-node track); equal to that to ~5e-14 relative.
     """
     K, n = rhs.shape
+    return _solve_into(
+        diag, upper, rhs, want_cov, np.zeros((K, n, n)), np.zeros((max(K - 1, 0), n, n))
+    )
+
+
+@njit(cache=True)
+def _solve_into(diag, upper, rhs, want_cov, cov, cov_next):
+    """`solve_block_tridiagonal` writing Σ[k, k] into `cov` and Σ[k, k+1] into `cov_next`
+    (zero-filled by the caller), which may be `diag` and `upper` themselves: these are read
+    in the forward recursion only, the covariances written in the backward one. On failure
+    (status ≥ 0) or without `want_cov` they are zeroed (as the fresh arrays would be)."""
+    K, n = rhs.shape
     inv = np.zeros((K, n, n))
     lower = np.zeros((n, n))  # the node's Cholesky factor, only needed for its inverse
     gains = np.zeros((max(K - 1, 0), n, n))
@@ -151,13 +164,14 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
                         acc += inv[k, i, m] * upper[k, m, j]
                     gains[k, i, j] = acc
     x = np.zeros((K, n))
-    cov = np.zeros((K, n, n))
-    cov_next = np.zeros((max(K - 1, 0), n, n))
     pivot = s.copy()
     for i in range(n):
         for j in range(i + 1, n):
             pivot[i, j] = pivot[j, i]
     pivot_rhs = y[K - 1].copy()
+    if status >= 0 or not want_cov:
+        cov[:] = 0.0
+        cov_next[:] = 0.0
     if status >= 0:
         return status, x, cov, cov_next, pivot, pivot_rhs
     for k in range(K - 1, -1, -1):
@@ -191,21 +205,23 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
 
 
 @njit(cache=True)
-def solve_scaled(diag, upper, rhs, want_cov):
+def solve_scaled(diag, upper, rhs, want_cov, overwrite=False):
     """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½ (see
     `_track._solve`), results in the original variables.
 
     The same element-wise products in the same order as the numpy expressions it replaces
     (``diag * scale[:, :, None] * scale[:, None, :]`` is (a·sᵢ)·sⱼ, …): bit-identical to
-    them, without the (K, n, n) temporaries. Returns what `solve_block_tridiagonal` returns.
+    them, without their temporaries: the scaled system is built in one copy of `diag` and
+    `upper` (with `overwrite`, in them: their contents are lost) and the covariances are
+    written into it (`_solve_into`). Returns what `solve_block_tridiagonal` returns.
     """
     K, n = rhs.shape
     scale = np.empty((K, n))
     for k in range(K):
         for i in range(n):
             scale[k, i] = 1.0 / np.sqrt(diag[k, i, i])
-    d_s = np.empty_like(diag)
-    u_s = np.empty_like(upper)
+    d_s = diag if overwrite else np.empty_like(diag)
+    u_s = upper if overwrite else np.empty_like(upper)
     r_s = np.empty_like(rhs)
     for k in range(K):
         for i in range(n):
@@ -214,7 +230,7 @@ def solve_scaled(diag, upper, rhs, want_cov):
                 d_s[k, i, j] = diag[k, i, j] * scale[k, i] * scale[k, j]
                 if k < K - 1:
                     u_s[k, i, j] = upper[k, i, j] * scale[k, i] * scale[k + 1, j]
-    status, x, cov, cov_next, pivot, pivot_rhs = solve_block_tridiagonal(d_s, u_s, r_s, want_cov)
+    status, x, cov, cov_next, pivot, pivot_rhs = _solve_into(d_s, u_s, r_s, want_cov, d_s, u_s)
     for k in range(K):
         for i in range(n):
             x[k, i] = x[k, i] * scale[k, i]
@@ -464,6 +480,15 @@ def interval_products(rates, held, start, end, interval, bias_int, n_intervals):
     if prev >= 0:
         dR[prev, 0], dR[prev, 1], dR[prev, 2], dR[prev, 3] = qx, qy, qz, qw
     return dR
+
+
+@njit(cache=True)
+def gate_mask(d2, slot, threshold):
+    """``d2 <= threshold[slot]`` (N,) bool, without the (N,) gathered thresholds."""
+    out = np.empty(d2.size, dtype=np.bool_)
+    for i in range(d2.size):
+        out[i] = d2[i] <= threshold[slot[i]]
+    return out
 
 
 @njit(cache=True)
@@ -764,7 +789,8 @@ def accumulate(
     e, weight, t, seg, start, seg_interval, tau, noise_var, white_var, slot, n_intervals
 ):
     """Per (interval, slot) sums Σc(1−w)², Σc w(1−w), Σc w² (m, S, 3) and Σc(1−w)e, Σc w e,
-    c = weight / σ², σ² and w as `locate_samples` computes them."""
+    c = weight / σ², σ² and w as `locate_samples` computes them; `weight` (N,) float, or
+    uint8 for 0/1 weights (1/σ² and 0/σ²: the same numbers as with their float array)."""
     n_slots = white_var.size
     s = np.zeros((n_intervals, n_slots, 3))
     v0 = np.zeros((n_intervals, n_slots, 3))
