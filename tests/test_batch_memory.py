@@ -189,3 +189,32 @@ def test_engine_phase_of_the_track_level_fit(halves, monkeypatch):
     sm = AttitudeSmoother()
     slope = _slope(halves, lambda o, r: _traced_peak(lambda: sm.fit(o, r)))
     assert slope < 2.0
+
+
+def test_track_level_pass_peak_within_twice_the_input(halves, monkeypatch):
+    # The peak inside `prepare` (the whole-track solve: per sample the merged times, source
+    # indices and entry order, the gathered quaternions, the segment starts, held samples
+    # and intervals, the residuals and d²; per node the system and its covariances) over
+    # what was allocated before it. Measured slope 1.77 at these sizes (bench_smoother
+    # --memory: 1.89× at 120 s); with the (S, 4) partial products, (S, 3) segment rates,
+    # the located per-sample arrays and the system copies of the solve (the code before)
+    # 3.37.
+    prepare = _smoother.prepare
+    peaks = []
+
+    def peak_of(*args, **kwargs):
+        base = tracemalloc.get_traced_memory()[0]
+        tracemalloc.reset_peak()
+        out = prepare(*args, **kwargs)
+        peaks.append(tracemalloc.get_traced_memory()[1] - base)
+        return out
+
+    monkeypatch.setattr(_smoother, "prepare", peak_of)
+    sm = AttitudeSmoother()
+
+    def measure(o, r):
+        peaks.clear()
+        _traced_peak(lambda: sm.fit(o, r))
+        return peaks[0]
+
+    assert _slope(halves, measure) < 2.0
