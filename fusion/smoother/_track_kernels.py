@@ -120,60 +120,94 @@ def solve_block_tridiagonal(diag, upper, rhs, want_cov):
     2.5× fewer cycles than solving with the factor column by column (measured on the
     bench's 2400-node track); equal to that to ~5e-14 relative.
     """
-    K, n = rhs.shape
-    return _solve_into(
-        diag, upper, rhs, want_cov, np.zeros((K, n, n)), np.zeros((max(K - 1, 0), n, n))
-    )
+    return _solve_in_place(diag.copy(), upper.copy(), rhs, want_cov)
 
 
 @njit(cache=True)
-def _solve_into(diag, upper, rhs, want_cov, cov, cov_next):
-    """`solve_block_tridiagonal` writing Σ[k, k] into `cov` and Σ[k, k+1] into `cov_next`
-    (zero-filled by the caller), which may be `diag` and `upper` themselves: these are read
-    in the forward recursion only, the covariances written in the backward one. On failure
-    (status ≥ 0) or without `want_cov` they are zeroed (as the fresh arrays would be)."""
+def _solve_in_place(work, coupling, rhs, want_cov):
+    """`solve_block_tridiagonal` in the system's own storage: `work` (K, n, n) holds A[k, k]
+    and `coupling` (K-1, n, n) A[k, k+1]; both are overwritten — `work[k]` by Sₖ⁻¹ once Sₖ
+    is formed, `coupling[k]` by Gₖ once Sₖ₊₁ is formed from it, then by Σ[k, k] and
+    Σ[k, k+1] in the backward pass — and returned as cov, cov_next (zeros on failure or
+    without `want_cov`). The same operations in the same order as with separate arrays
+    (bit-identical); Sₖ₊₁ and yₖ₊₁ are formed right after Gₖ, while A[k, k+1] is still there.
+    """
     K, n = rhs.shape
-    inv = np.zeros((K, n, n))
     lower = np.zeros((n, n))  # the node's Cholesky factor, only needed for its inverse
-    gains = np.zeros((max(K - 1, 0), n, n))
+    g = np.zeros((n, n))  # Gₖ before it replaces A[k, k+1]
     y = rhs.copy()
-    s = diag[0].copy()
+    s = work[0].copy()
     status = -1
     for k in range(K):
-        if k > 0:
-            # S_k = D_k − U_{k−1}ᵀ G_{k−1} (lower triangle; Cholesky reads only it)
-            for i in range(n):
-                for j in range(i + 1):
-                    acc = 0.0
-                    for m in range(n):
-                        acc += upper[k - 1, m, i] * gains[k - 1, m, j]
-                    s[i, j] = diag[k, i, j] - acc
-                acc = 0.0
-                for j in range(n):
-                    acc += gains[k - 1, j, i] * y[k - 1, j]
-                y[k, i] -= acc
         if not _cholesky(s, lower):
             status = k
             break
-        _spd_inverse(lower, inv[k])
+        _spd_inverse(lower, work[k])  # A[k, k] was only needed for Sₖ
         if k < K - 1:
             for i in range(n):
                 for j in range(n):
                     acc = 0.0
                     for m in range(n):
-                        acc += inv[k, i, m] * upper[k, m, j]
-                    gains[k, i, j] = acc
+                        acc += work[k, i, m] * coupling[k, m, j]
+                    g[i, j] = acc
+            # S_{k+1} = D_{k+1} − U_kᵀ G_k (lower triangle; Cholesky reads only it)
+            for i in range(n):
+                for j in range(i + 1):
+                    acc = 0.0
+                    for m in range(n):
+                        acc += coupling[k, m, i] * g[m, j]
+                    s[i, j] = work[k + 1, i, j] - acc
+                acc = 0.0
+                for j in range(n):
+                    acc += g[j, i] * y[k, j]
+                y[k + 1, i] -= acc
+            coupling[k] = g
     x = np.zeros((K, n))
     pivot = s.copy()
     for i in range(n):
         for j in range(i + 1, n):
             pivot[i, j] = pivot[j, i]
     pivot_rhs = y[K - 1].copy()
-    if status >= 0 or not want_cov:
-        cov[:] = 0.0
-        cov_next[:] = 0.0
     if status >= 0:
-        return status, x, cov, cov_next, pivot, pivot_rhs
+        work[:] = 0.0
+        coupling[:] = 0.0
+        return status, x, work, coupling, pivot, pivot_rhs
+    inv, gains = work, coupling
+    for k in range(K - 1, -1, -1):
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += inv[k, i, j] * y[k, j]
+            if k < K - 1:
+                for j in range(n):
+                    acc -= gains[k, i, j] * x[k + 1, j]
+            x[k, i] = acc
+    if not want_cov:
+        work[:] = 0.0
+        coupling[:] = 0.0
+        return status, x, work, coupling, pivot, pivot_rhs
+    # Σ[K−1, K−1] = S⁻¹ is in place; Σ[k, k] replaces Sₖ⁻¹ (each entry read before it is
+    # written; the upper triangle, written early, is not read), Σ[k, k+1] replaces Gₖ
+    # (copied first: Σ[k, k] needs it after)
+    cov, cov_next = work, coupling
+    tmp = np.empty((n, n))
+    for k in range(K - 2, -1, -1):
+        g[:, :] = gains[k]
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for m in range(n):
+                    acc += g[i, m] * cov[k + 1, m, j]
+                tmp[i, j] = acc
+                cov_next[k, i, j] = -acc
+        for i in range(n):
+            for j in range(i + 1):
+                acc = inv[k, i, j]
+                for m in range(n):
+                    acc += tmp[i, m] * g[j, m]
+                cov[k, i, j] = acc
+                cov[k, j, i] = acc
+    return status, x, cov, cov_next, pivot, pivot_rhs
     for k in range(K - 1, -1, -1):
         for i in range(n):
             acc = 0.0
@@ -212,8 +246,9 @@ def solve_scaled(diag, upper, rhs, want_cov, overwrite=False):
     The same element-wise products in the same order as the numpy expressions it replaces
     (``diag * scale[:, :, None] * scale[:, None, :]`` is (a·sᵢ)·sⱼ, …): bit-identical to
     them, without their temporaries: the scaled system is built in one copy of `diag` and
-    `upper` (with `overwrite`, in them: their contents are lost) and the covariances are
-    written into it (`_solve_into`). Returns what `solve_block_tridiagonal` returns.
+    `upper` (with `overwrite`, in them: their contents are lost) and solved in it, the
+    covariances ending up there (`_solve_in_place`). Returns what
+    `solve_block_tridiagonal` returns.
     """
     K, n = rhs.shape
     scale = np.empty((K, n))
@@ -230,7 +265,7 @@ def solve_scaled(diag, upper, rhs, want_cov, overwrite=False):
                 d_s[k, i, j] = diag[k, i, j] * scale[k, i] * scale[k, j]
                 if k < K - 1:
                     u_s[k, i, j] = upper[k, i, j] * scale[k, i] * scale[k + 1, j]
-    status, x, cov, cov_next, pivot, pivot_rhs = _solve_into(d_s, u_s, r_s, want_cov, d_s, u_s)
+    status, x, cov, cov_next, pivot, pivot_rhs = _solve_in_place(d_s, u_s, r_s, want_cov)
     for k in range(K):
         for i in range(n):
             x[k, i] = x[k, i] * scale[k, i]
