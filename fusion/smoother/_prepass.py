@@ -282,7 +282,7 @@ def prepare(
                     fixed = sol.correct_orientation(
                         t[e0:e1][part], entries.quats(cont[part], pos[part]), s
                     )
-                    for c in np.unique(cont[part]):
+                    for c in _distinct(cont[part]):
                         m = cont[part] == c
                         if q_out[c] is None:
                             q_out[c] = orientations[c].rotations.as_quat()
@@ -290,7 +290,7 @@ def prepare(
                     del fixed
             inlier = sol.inlier if group is None else sol.inlier[group[e0:e1] - a]
             bad = np.flatnonzero(~inlier)
-            for c in np.unique(cont[bad]):
+            for c in _distinct(cont[bad]):
                 gated[c][pos[bad[cont[bad] == c]]] = True
             del cont, pos, se, inlier, bad
             tp, qp, sp, br = bridge_samples(sol, ts, min_bridge_gap)
@@ -386,10 +386,18 @@ class _Entries:
         out = np.empty((cont.size, 4))
         for k in range(0, cont.size, CORRECTION_CHUNK):
             c_k, p_k, o_k = (a[k : k + CORRECTION_CHUNK] for a in (cont, pos, out))
-            for c in np.unique(c_k):
+            for c in _distinct(c_k):
                 m = c_k == c
                 o_k[m] = self.orientations[c].rotations[p_k[m]].as_quat()
         return out
+
+
+def _distinct(index: np.ndarray) -> np.ndarray:
+    """``np.unique`` of small non-negative integers (container or source indices), ascending,
+    by counting instead of sorting."""
+    if not index.size:
+        return index[:0]
+    return np.flatnonzero(np.bincount(index))
 
 
 def _as_rotations(q: np.ndarray) -> Rotation:
@@ -435,7 +443,7 @@ def testable_sources(
 ) -> list:
     """Default-drifting sources (not declared by the user) with samples in a span that also
     has an absolute source: their drift can be tested against it."""
-    present = set(np.unique(src).tolist())
+    present = set(_distinct(src).tolist())
     if not any(models[k].drift is None for k in present):
         return []
     return [k for k in present if models[k].drift is not None and names[k] not in declared]
@@ -450,7 +458,7 @@ def consistent(sol: TrackSolution, src: np.ndarray, testable: list) -> bool:
     solution onto itself, and then it is the sparser camera that disagrees. Inliers only:
     gated tag flips say nothing about drift."""
     del testable  # all present sources are checked
-    for k in np.unique(src):
+    for k in _distinct(src):
         m = (src == k) & sol.inlier
         n = int(m.sum())
         limit = min(CONSISTENT_CHI2, 3.0 + CONSISTENT_STANDARD_ERRORS * np.sqrt(6.0 / max(n, 1)))

@@ -445,7 +445,7 @@ def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) 
         typical = float(np.median(hold)) if hold.size else float(length.max())
     noise_var = sigma**2 * segment_noise(g, j, length, interval, typical, tau.size - 1)
     del length
-    return _Gyro(start, j.astype(_INDEX), interval, float(tau[-1]), noise_var, g, w)
+    return _Gyro(start, j, interval, float(tau[-1]), noise_var, g, w)
 
 
 @dataclass

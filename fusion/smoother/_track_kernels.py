@@ -340,7 +340,7 @@ def gyro_segments(tau, g):
     """The gyro segments of `_track._gyro_segments`: the node times and the gyro times
     strictly inside (τ₀, τ_last), merged without duplicates (``np.union1d``), as segment
     starts (S,) and lengths (S,) (``np.diff``), the gyro sample held at each start
-    (``searchsorted(g, start, "right") − 1`` clipped to [0, G − 1]) and the node interval
+    (int32, ``searchsorted(g, start, "right") − 1`` clipped to [0, G − 1]) and the node interval
     of each start (``searchsorted(tau, start, "right") − 1`` clipped to [0, K − 2]). One
     merge pass over the two sorted arrays instead of a sort and two binary searches.
     """
@@ -365,7 +365,7 @@ def gyro_segments(tau, g):
     m = n - 1
     start = bp[:m].copy()
     length = np.empty(m)
-    held = np.empty(m, dtype=np.int64)
+    held = np.empty(m, dtype=np.int32)
     interval = np.empty(m, dtype=np.int32)
     c_g, c_t = 0, 0  # samples / nodes ≤ the current start
     for s in range(m):
