@@ -703,12 +703,13 @@ def _residual(
     if psi != 0.0:
         hz, hw = -np.sin(0.5 * psi), np.cos(0.5 * psi)
         mx, my, mz, mw = _qm(0.0, 0.0, hz, hw, mx, my, mz, mw)
-    ox = (1.0 - w) * offset[d, k, 0] + w * offset[d, k + 1, 0]
-    oy = (1.0 - w) * offset[d, k, 1] + w * offset[d, k + 1, 1]
-    oz = (1.0 - w) * offset[d, k, 2] + w * offset[d, k + 1, 2]
-    if ox != 0.0 or oy != 0.0 or oz != 0.0:
-        dx, dy, dz, dw = _qe(-ox, -oy, -oz)
-        mx, my, mz, mw = _qm(dx, dy, dz, dw, mx, my, mz, mw)
+    if d < offset.shape[0] - 1:  # the last row (absolute sources) is zero: no offset
+        ox = (1.0 - w) * offset[d, k, 0] + w * offset[d, k + 1, 0]
+        oy = (1.0 - w) * offset[d, k, 1] + w * offset[d, k + 1, 1]
+        oz = (1.0 - w) * offset[d, k, 2] + w * offset[d, k + 1, 2]
+        if ox != 0.0 or oy != 0.0 or oz != 0.0:
+            dx, dy, dz, dw = _qe(-ox, -oy, -oz)
+            mx, my, mz, mw = _qm(dx, dy, dz, dw, mx, my, mz, mw)
     return _ql(mx, my, mz, mw)
 
 
