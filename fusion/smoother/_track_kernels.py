@@ -1,7 +1,11 @@
 """Compiled kernels of the track-level slow-state solve (`fusion.smoother._track`).
 
-Sequential recursions only; everything vectorisable stays numpy in `_track`. The dense
-oracle in ``tests/track_oracle.py`` checks these against `numpy.linalg` on small problems.
+The recursions (block-tridiagonal solve, gyro products) and the per-sample passes of each
+Gauss–Newton iteration (residuals and their normalised squares, normal-equation sums),
+which recompute what they need per sample from its time and segment instead of reading
+stored per-sample arrays (memory: issue 13). The dense oracle in ``tests/track_oracle.py``
+checks them against `numpy.linalg` on small problems; ``tests/test_track_kernels.py``
+checks each against the numpy expressions it replaced.
 """
 
 from __future__ import annotations
