@@ -96,9 +96,10 @@ CONSISTENT_STANDARD_ERRORS = 4.0
 GATED_SIGMA = 1e3
 
 #: Samples per call of a per-sample correction (`TrackSolution.correct_orientation`,
-#: `correct_gyro`): their temporaries (~10 arrays per sample) stay a few MB instead of
-#: several times the input; the corrections are per sample, so the values do not change.
-CORRECTION_CHUNK = 1 << 16
+#: `correct_gyro`): their temporaries (~10 (M, 4) arrays) stay ~5 MB instead of several
+#: times the input (2¹⁶ made them 20 MB: half the input of a 4-minute drifting track at
+#: 1 kHz, the pass's peak); the corrections are per sample, so the values do not change.
+CORRECTION_CHUNK = 1 << 14
 #: dtype of the merged stream's source indices (`solve_track` takes any integers).
 _SOURCE_INDEX = np.int32
 

@@ -1134,9 +1134,11 @@ def solve_track(
         _warn_gate_scale,
     )  # fmt: skip
     if levelling and _relevel(problem, state, sol):
+        start = _GateStart.of(sol)
+        sol = None  # the first solve's covariances: not alive beside the second solve
         sol = _iterate(
             problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
-            _warn_gate_scale, start=sol,
+            _warn_gate_scale, start=start,
         )  # fmt: skip
     return sol
 
@@ -1331,6 +1333,19 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
     return changed
 
 
+@dataclass(frozen=True)
+class _GateStart:
+    """What a second solve of the same samples takes from the first (`_iterate`'s
+    ``start``): its inlier mask and gate scale, not its (K, n, n) covariances."""
+
+    inlier: np.ndarray
+    gate_scale: np.ndarray
+
+    @classmethod
+    def of(cls, sol: TrackSolution) -> _GateStart:
+        return cls(sol.inlier, sol.gate_scale)
+
+
 def _iterate(
     problem,
     state,
@@ -1340,10 +1355,10 @@ def _iterate(
     unobservable,
     t_or,
     warn=True,
-    start: TrackSolution | None = None,
+    start: _GateStart | None = None,
 ):
-    """Gauss–Newton from `state`; with `start` (a converged solve of the same samples) the
-    warm-up is skipped: the gate phase starts from its mask and gate scale."""
+    """Gauss–Newton from `state`; with `start` (of a converged solve of the same samples)
+    the warm-up is skipped: the gate phase starts from its mask and gate scale."""
     N = problem.orient.quat.shape[0]
     names = problem.names
     gate_scale = np.ones(len(problem.sources))
@@ -1584,9 +1599,11 @@ class FixedLagTrackSolver:
             unobservable, self._t,
         )  # fmt: skip
         if kw["levelling"] and _relevel(problem, state, sol):
+            start = _GateStart.of(sol)
+            sol = None  # not alive beside the second solve
             sol = _iterate(
                 problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
-                unobservable, self._t, start=sol,
+                unobservable, self._t, start=start,
             )  # fmt: skip
         self._marginalise(problem, state, sol)
         return sol
