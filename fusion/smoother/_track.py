@@ -52,12 +52,23 @@ from ._levelling import (
 from ._track_kernels import (
     accumulate,
     assemble_intervals,
+    band_counts,
+    gate_mask,
+    gyro_segments,
+    interval_products,
+    locate_samples,
+    node_interpolate,
     normalised_squared,
     orientation_residuals,
+    orientation_residuals_normalised,
+    predicted_variance,
     preintegrate,
     quat_chain,
+    quat_norms,
+    segment_index,
+    segment_noise,
     segment_products,
-    solve_block_tridiagonal,
+    solve_scaled,
 )
 
 __all__ = [
@@ -361,7 +372,10 @@ def _as_array(name: str, value: object, shape: tuple[int | None, ...]) -> np.nda
     ):
         want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
         raise ValueError(f"Expected `{name}` to have shape {want}, got {a.shape}")
-    bad = np.flatnonzero(~np.isfinite(a).all(axis=tuple(range(1, a.ndim))))
+    finite = np.isfinite(a)
+    if finite.all():  # the common case, without the per-row reduction below
+        return a
+    bad = np.flatnonzero(~finite.all(axis=tuple(range(1, a.ndim))))
     if bad.size:
         raise ValueError(f"Expected `{name}` to be finite, got NaN/inf at index {bad[0]}")
     return a
@@ -382,15 +396,30 @@ def _sorted(name: str, t: np.ndarray, strict: bool) -> None:
 
 @dataclass
 class _Gyro:
-    """Gyro segments: the gyro held piecewise constant, split at every node time."""
+    """Gyro segments: the gyro held piecewise constant, split at every node time.
+
+    Per segment only its start, the gyro sample it holds and its node interval are kept
+    (16 B a segment); its length and rate are recomputed where needed (the kernels read
+    ``rates[held]`` and ``start[s + 1] − start[s]``; `length` and `rate` build the arrays,
+    for the oracles)."""
 
     start: np.ndarray  # (S,) segment start times
-    length: np.ndarray  # (S,)
-    rate: np.ndarray  # (S, 3) raw gyro rate of the segment
-    interval: np.ndarray  # (S,) node interval of the segment
+    held: np.ndarray  # (S,) int32, the gyro sample (index into `times`) of the segment
+    interval: np.ndarray  # (S,) int32, node interval of the segment
+    end: float  # the last segment's end (the last node time)
     noise_var: np.ndarray  # (K-1,) per-axis variance of the preintegrated angle noise
     times: np.ndarray  # (G,) the gyro samples the segments come from
     rates: np.ndarray  # (G, 3)
+
+    @property
+    def length(self) -> np.ndarray:
+        """(S,) segment lengths."""
+        return np.diff(np.append(self.start, self.end))
+
+    @property
+    def rate(self) -> np.ndarray:
+        """(S, 3) raw gyro rate of each segment."""
+        return self.rates[self.held]
 
 
 @dataclass(frozen=True)
@@ -405,32 +434,68 @@ class _HeldGyro:
 
 
 def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) -> _Gyro:
-    inside = g[(g > tau[0]) & (g < tau[-1])]
-    bp = np.union1d(tau, inside)
-    start, length = bp[:-1], np.diff(bp)
-    j = np.clip(np.searchsorted(g, start, side="right") - 1, 0, g.size - 1)
-    hold = np.diff(g)
-    typical = float(np.median(hold)) if hold.size else float(length.max())
-    hold = np.append(hold, typical)[j]
-    interval = np.clip(np.searchsorted(tau, start, side="right") - 1, 0, tau.size - 2)
+    # segments: the node times and the gyro samples inside, merged (`gyro_segments`)
+    start, length, j, interval = gyro_segments(tau, g)
     # Held sample: angle noise over a segment of length l of a hold h is l·n, var σ²·l·h
-    # summed as a white process (density σ²·h), see GyroModel.
-    noise_var = sigma**2 * np.bincount(interval, length * hold, minlength=tau.size - 1)
-    return _Gyro(start, length, w[j], interval.astype(_INDEX), noise_var, g, w)
+    # summed as a white process (density σ²·h), see GyroModel. The hold of the last gyro
+    # sample is the typical one (the median spacing), needed only if a segment holds it.
+    typical = 0.0
+    if j[-1] == g.size - 1:
+        hold = np.diff(g)
+        typical = float(np.median(hold)) if hold.size else float(length.max())
+    noise_var = sigma**2 * segment_noise(g, j, length, interval, typical, tau.size - 1)
+    del length
+    return _Gyro(start, j, interval, float(tau[-1]), noise_var, g, w)
 
 
 @dataclass
 class _Orientation:
-    """Orientation samples located on the node grid (fixed over the iterations)."""
+    """Orientation samples located on the node grid (fixed over the iterations).
+
+    Per sample only its time, quaternion, source (the caller's arrays, not copied when
+    they have the dtypes) and gyro segment are kept; its node interval, fraction w, time
+    into the segment and variance are recomputed by the kernels from these
+    (`locate_samples`' expressions; the properties build the arrays, for the oracles)."""
 
     quat: np.ndarray  # (N, 4) measured
-    source: np.ndarray  # (N,) int, index into `sources`
-    drift: np.ndarray  # (N,) int, index of the drifting source's offset, D for absolute
-    segment: np.ndarray  # (N,) gyro segment containing the sample
-    interval: np.ndarray  # (N,)
-    frac: np.ndarray  # (N,) w = (t − τ_k)/Δ_k
-    into: np.ndarray  # (N,) t − segment start
-    var: np.ndarray  # (N,) white σ² plus the gyro's within-interval bridge variance
+    source: np.ndarray  # (N,) int32, index into `sources`
+    t: np.ndarray  # (N,) sample times, sorted
+    segment: np.ndarray  # (N,) int32, gyro segment containing the sample
+    gyro: _Gyro
+    tau: np.ndarray  # (K,)
+    white_var: np.ndarray  # (S,) white σ² per source
+    drift_of: np.ndarray  # (S,) per source its offset row: d, or D for absolute sources
+
+    def _located(self) -> tuple:
+        gy = self.gyro
+        return locate_samples(
+            self.t, gy.start, gy.interval, self.tau, gy.noise_var, self.white_var, self.source
+        )
+
+    @property
+    def interval(self) -> np.ndarray:
+        """(N,) node interval k of each sample."""
+        return self.gyro.interval[self.segment]
+
+    @property
+    def frac(self) -> np.ndarray:
+        """(N,) w = (t − τ_k)/Δ_k."""
+        return self._located()[2]
+
+    @property
+    def into(self) -> np.ndarray:
+        """(N,) t − segment start."""
+        return self._located()[3]
+
+    @property
+    def var(self) -> np.ndarray:
+        """(N,) white σ² plus the gyro's within-interval bridge variance."""
+        return self._located()[4]
+
+    @property
+    def drift(self) -> np.ndarray:
+        """(N,) index of the drifting source's offset, D for absolute sources."""
+        return self.drift_of[self.source]
 
 
 @dataclass
@@ -441,9 +506,22 @@ class _State:
     heading_ref: np.ndarray  # (D + 1,) ψ_d, R_meas = Rz(ψ_d) exp(δ) R_true; last row 0
 
 
+def _interval_bias(state: _State) -> np.ndarray:
+    """Interval bias (K-1, 3): the mean of its two nodes."""
+    return 0.5 * (state.bias[:-1] + state.bias[1:])
+
+
+def _interval_products(gy: _Gyro, state: _State, n_nodes: int):
+    """Per-interval ΔR_k with the interval's bias (`interval_products`) and that bias."""
+    bias_int = _interval_bias(state)
+    dR = interval_products(gy.rates, gy.held, gy.start, gy.end, gy.interval, bias_int, n_nodes - 1)
+    return dR, bias_int
+
+
 def _preintegrate(gy: _Gyro, state: _State, n_nodes: int):
-    """Segment-start partial products and per-interval ΔR_k with the interval's bias."""
-    bias_int = 0.5 * (state.bias[:-1] + state.bias[1:])  # interval bias: mean of the nodes
+    """Segment-start partial products (S, 4) and per-interval ΔR_k with the interval's bias
+    (`preintegrate`): what the solve recomputes on the fly; for the tests' oracles."""
+    bias_int = _interval_bias(state)
     before, dR = preintegrate(gy.rate, gy.length, gy.interval, bias_int, n_nodes - 1)
     return before, dR, bias_int
 
@@ -468,26 +546,41 @@ class _Problem:
     tilt_sigma: np.ndarray | None = None
     tilt_yaw: np.ndarray | None = None
     tilt_tau: np.ndarray | None = None
+    # the last gate's d² median per source (the next one's guess, `_source_medians`)
+    median_guess: dict[int, float] = field(default_factory=dict)
+    _counts: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def source_counts(self) -> np.ndarray:
+        """Orientation samples per source (S,)."""
+        if self._counts is None:
+            self._counts = np.bincount(self.orient.source, minlength=len(self.sources))
+        return self._counts
 
     @property
     def n(self) -> int:
         return 6 + 3 * len(self.drifting)
 
-    def reference(self, state: _State, before: np.ndarray, dR: np.ndarray, bias_int):
+    def reference(self, state: _State, dR: np.ndarray, bias_int, variance=None):
         """Gyro residuals r_k (K-1, 3) and the orientation residuals e_i (N, 3).
 
         r_k = log(ΔR_kᵀ R̂_kᵀ R̂_{k+1}) (body frame at τ_{k+1});
         e_i = log(exp(−δ̂(t_i)) Rz(−ψ) R_meas,i R̂(t_i)ᵀ) (world frame), with the reference
         R̂(t_i) = R̂_k P(t_i) exp(w_i r_k), P the partial gyro product from τ_k to t_i.
+        With `variance` (the `predicted_variance` parts of a solve) also d²_i of the
+        residuals as `normalised_squared`, in the same pass: r, e, d².
         """
         q = state.quat
         r = qlog(qmul(qconj(dR), qmul(qconj(q[:-1]), q[1:])))
         o, gy = self.orient, self.gyro
-        e = orientation_residuals(
-            q, before, gy.rate, gy.interval, bias_int, r, state.offset, state.heading_ref,
-            o.quat, o.segment, o.frac, o.into, o.drift,
+        args = (
+            q, gy.rates, gy.held, gy.start, gy.end, gy.interval, bias_int, r, state.offset,
+            state.heading_ref, o.quat, o.t, o.segment, self.tau, o.drift_of, o.source,
         )  # fmt: skip
-        return r, e
+        if variance is None:
+            return r, orientation_residuals(*args)
+        e, d2 = orientation_residuals_normalised(*args, gy.noise_var, o.white_var, *variance)
+        return r, e, d2
 
     def assemble(self, state, dR, r, e, weight, upto: int | None = None):
         """Normal equations: diagonal (K, n, n), upper (K-1, n, n), gradient (K, n).
@@ -524,9 +617,11 @@ class _Problem:
             res[:, :, :2] -= c[:, 1:] - coef[:, :, :2] * c[:, :-1]
         # orientation samples: e − [(1−w) u_k + w u_{k+1}], u = x + dδ_s (see _local_jacobian)
         o = self.orient
+        gy = self.gyro
         sums, v0, v1 = accumulate(
-            e, weight / o.var, o.frac, o.interval, o.source, m, len(self.sources)
-        )
+            e, weight, o.t, o.segment, gy.start, gy.interval, self.tau, gy.noise_var,
+            o.white_var, o.source, m,
+        )  # fmt: skip
         source_drift = np.full(len(self.sources), -1, dtype=np.int64)
         source_drift[self.drifting] = np.arange(D)
         diag, upper, grad = assemble_intervals(
@@ -606,16 +701,33 @@ class _Problem:
         return emat, np.r_[0:3, 6 + 3 * d : 9 + 3 * d]
 
     def normalised_squared(self, state, e, cov, cov_next) -> np.ndarray:
-        """d²_i (N,): e_i normalised per axis by its predicted variance σ² + Var(u(t_i))."""
+        """d²_i (N,): e_i normalised per axis by its predicted variance σ² + Var(u(t_i)).
+
+        Var(u(t_i)) from E Σ Eᵀ at the interval's nodes (`predicted_variance`; E as
+        `_local_jacobian`)."""
         o = self.orient
-        m = self.tau.size - 1
-        parts = np.zeros((3, m, len(self.sources), 3))
-        for src in self.present:
-            emat, cols = self._local_jacobian(state, src)
-            for p, c in enumerate((cov[:-1], cov[1:], cov_next)):
-                c = c[:, cols[:, None], cols[None, :]]
-                parts[p, :, src] = np.einsum("kai,kaj->ka", emat @ c, emat)
-        return normalised_squared(e, o.var, o.frac, o.interval, o.source, *parts)
+        parts = self.predicted_variance(cov, cov_next)
+        gy = self.gyro
+        return normalised_squared(
+            e, o.t, o.segment, gy.start, gy.interval, self.tau, gy.noise_var, o.white_var,
+            o.source, *parts,
+        )  # fmt: skip
+
+    def predicted_variance(self, cov, cov_next) -> np.ndarray:
+        """`predicted_variance` parts (3, K-1, S, 3) of a solve's covariances."""
+        return predicted_variance(cov, cov_next, self._drift_columns(), self._present_mask())
+
+    def _drift_columns(self) -> np.ndarray:
+        """Per source, the first state column of its offset δ (6 + 3d), −1 if absolute."""
+        cols = np.full(len(self.sources), -1, dtype=np.int64)
+        for d, s in enumerate(self.drifting):
+            cols[s] = 6 + 3 * d
+        return cols
+
+    def _present_mask(self) -> np.ndarray:
+        mask = np.zeros(len(self.sources), dtype=np.bool_)
+        mask[self.present] = True
+        return mask
 
 
 # --------------------------------------------------------------------------------------
@@ -679,9 +791,20 @@ class TrackSolution:
         return float(self.node_times[-1])
 
     def _locate(self, t: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = self._inside(t)
+        k = np.clip(
+            np.searchsorted(self.node_times, t, side="right") - 1, 0, self.node_times.size - 2
+        )
+        w = (t - self.node_times[k]) / (self.node_times[k + 1] - self.node_times[k])
+        return t, k, w
+
+    def _inside(self, t: object) -> np.ndarray:
+        """`t` as a float array (M,), checked to lie inside the track."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         if t.ndim != 1:
             raise ValueError(f"Expected `t` to have shape (M,), got {t.shape}")
+        if t.size and t.min() >= self.start and t.max() <= self.end:  # (NaN fails these)
+            return t
         bad = np.flatnonzero(~((t >= self.start) & (t <= self.end)))
         if bad.size:
             i = bad[0]
@@ -689,11 +812,7 @@ class TrackSolution:
                 f"Expected `t` inside the track [{self.start}, {self.end}], got {t[i]} at "
                 f"index {i} (no extrapolation)"
             )
-        k = np.clip(
-            np.searchsorted(self.node_times, t, side="right") - 1, 0, self.node_times.size - 2
-        )
-        w = (t - self.node_times[k]) / (self.node_times[k + 1] - self.node_times[k])
-        return t, k, w
+        return t
 
     def attitude(self, t: object) -> np.ndarray:
         """Attitude quaternions (M, 4) at times `t` (M,): gyro-propagated from the node before."""
@@ -743,8 +862,7 @@ class TrackSolution:
 
     def bias(self, t: object) -> np.ndarray:
         """Gyro bias (M, 3), body frame, rad/s, linear between nodes."""
-        _, k, w = self._locate(t)
-        return self.node_bias[k] * (1 - w[:, None]) + self.node_bias[k + 1] * w[:, None]
+        return node_interpolate(self._inside(t), self.node_times, self.node_bias)
 
     def bias_sigma(self, t: object) -> np.ndarray:
         """1σ (M, 3) of the gyro bias (rad/s)."""
@@ -762,9 +880,7 @@ class TrackSolution:
         """Offset (M, 3) of drifting source `source`: the world-frame rotation vector of
         Rz(ψ) exp(δ(t)), R_meas = offset · R_true (rad)."""
         d = self._drift_index(source)
-        _, k, w = self._locate(t)
-        off = self._delta[d]
-        small = off[k] * (1 - w[:, None]) + off[k + 1] * w[:, None]
+        small = node_interpolate(self._inside(t), self.node_times, self._delta[d])
         return _total_offset(small[None], self._heading_ref[d : d + 1])[0]
 
     def offset_sigma(self, source: int, t: object) -> np.ndarray:
@@ -781,7 +897,9 @@ class TrackSolution:
 
     def correct_gyro(self, t: object, rates: np.ndarray) -> np.ndarray:
         """ω − b̂(t) (M, 3)."""
-        return np.asarray(rates, dtype=float) - self.bias(t)
+        out = np.array(rates, dtype=float)  # a copy: ω − b̂ in place below
+        out -= self.bias(t)
+        return out
 
 
 # --------------------------------------------------------------------------------------
@@ -817,7 +935,7 @@ def _initial_state(
         have |= near
     state = _State(quat, np.zeros((K, 3)), np.zeros((n_drift + 1, K, 3)), np.zeros(n_drift + 1))
     if not have.all():
-        _, dR, _ = _preintegrate(problem.gyro, state, K)
+        dR, _ = _interval_products(problem.gyro, state, K)
         # chain: node k = anchor ⊗ ΔR ⋯ from the last node with a sample
         reset = np.where(have[:-1], np.arange(K - 1), -1)
         _, after = quat_chain(quat, dR, reset)
@@ -948,7 +1066,7 @@ def solve_track(
     _sorted("orientation_times", t_or, strict=False)
     if t_or.size < 2 or t_or[-1] <= t_or[0]:
         raise ValueError("Expected at least two orientation samples at distinct times in the track")
-    norm = np.linalg.norm(q_or, axis=1)
+    norm = quat_norms(q_or)  # np.linalg.norm(q_or, axis=1), bit for bit
     bad = np.flatnonzero(np.abs(norm - 1) > 1e-6)
     if bad.size:
         raise ValueError(
@@ -971,7 +1089,8 @@ def solve_track(
         )
 
     drifting = [i for i, s in enumerate(sources) if s.drift is not None]
-    absolute_present = any(sources[s].drift is None for s in np.unique(src))
+    present = [int(v) for v in np.flatnonzero(np.bincount(src, minlength=len(sources)))]
+    absolute_present = any(sources[s].drift is None for s in present)
     unobservable = tuple(d for d in drifting if not absolute_present and np.any(src == d))
     if unobservable and _prior is None:
         warnings.warn(
@@ -985,32 +1104,23 @@ def solve_track(
 
     tau = _node_grid(start, end, spacing)
     gy = _gyro_segments(tau, g, w, gyro.noise)
-    seg = np.clip(np.searchsorted(gy.start, t_or, side="right") - 1, 0, gy.start.size - 1)
-    seg = seg.astype(_INDEX)
-    k = gy.interval[seg]
-    frac = (t_or - tau[k]) / (tau[k + 1] - tau[k])
-    # white σ² plus the gyro's Brownian bridge between the nodes, built in place: every
-    # (N,) float array alive through the solve is 0.11× the fit's input at 1 kHz
-    var = gy.noise_var[k]
-    var *= frac
-    var *= 1.0 - frac
-    var += np.square([s.sigma for s in sources])[src]
+    # per sample its gyro segment; interval, w, time into the segment and variance (white σ²
+    # plus the gyro's Brownian bridge between the nodes) are recomputed by the kernels
     drift_of = np.full(len(sources), len(drifting))
     drift_of[drifting] = np.arange(len(drifting))
     orient = _Orientation(
         # Unit to rounding (scipy's Rotation output is): used as given, not copied; the
         # (N, 4) quaternions are the solve's largest per-sample input (0.45× the fit's input).
         quat=q_or if np.abs(norm - 1).max() <= UNIT_ROUNDING else q_or / norm[:, None],
-        source=src.astype(_INDEX),
-        drift=drift_of[src].astype(_INDEX),
-        segment=seg,
-        interval=k,
-        frac=frac,
-        into=t_or - gy.start[seg],
-        var=var,
+        source=src.astype(_INDEX, copy=False),
+        t=t_or,
+        segment=segment_index(t_or, gy.start),
+        gyro=gy,
+        tau=tau,
+        white_var=np.square([s.sigma for s in sources]),
+        drift_of=drift_of,
     )
-    del norm, var  # not alive through the iterations beside `orient`'s copies
-    present = [int(v) for v in np.unique(src)]
+    del norm
     problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present, names)
     state = _initial_state(problem, t_or, len(drifting), None if _prior is None else _prior[0])
     if _prior is not None:
@@ -1024,33 +1134,27 @@ def solve_track(
         _warn_gate_scale,
     )  # fmt: skip
     if levelling and _relevel(problem, state, sol):
+        start = _GateStart.of(sol)
+        sol = None  # the first solve's covariances: not alive beside the second solve
         sol = _iterate(
             problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
-            _warn_gate_scale, start=sol,
+            _warn_gate_scale, start=start,
         )  # fmt: skip
     return sol
 
 
-def _solve(diag, upper, rhs, want_cov: bool):
+def _solve(diag, upper, rhs, want_cov: bool, overwrite: bool = False):
     """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½.
 
     The unknowns span many orders of magnitude of information (at 1 kHz the gyro factor
     gives ~1e11 rad⁻², a tilt prior ~1e4; a bias prior of 1e-9 rad/s, used to switch the bias
     off, 1e18): unscaled, rounding in the Schur complements can push a pivot below zero
     although A is positive definite. The scaling costs O(K n²) and returns the same
-    solution, inverse blocks and last pivot in the original variables.
+    solution, inverse blocks and last pivot in the original variables. With `overwrite`
+    `diag` and `upper` are scaled in place and become the covariance blocks (see
+    `solve_scaled`): no copies of the system.
     """
-    scale = 1.0 / np.sqrt(np.diagonal(diag, axis1=1, axis2=2))  # (K, n)
-    d_s = diag * scale[:, :, None] * scale[:, None, :]
-    u_s = upper * scale[:-1, :, None] * scale[1:, None, :]
-    status, x, cov, cov_next, pivot, pivot_rhs = solve_block_tridiagonal(
-        d_s, u_s, rhs * scale, want_cov
-    )
-    last = scale[-1]
-    x = x * scale
-    cov = cov * scale[:, :, None] * scale[:, None, :]
-    cov_next = cov_next * scale[:-1, :, None] * scale[1:, None, :]
-    return status, x, cov, cov_next, pivot / np.outer(last, last), pivot_rhs / last
+    return solve_scaled(diag, upper, rhs, want_cov, overwrite)
 
 
 def _total_offset(delta: np.ndarray, heading_ref: np.ndarray) -> np.ndarray:
@@ -1090,10 +1194,9 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     src = problem.orient.source
     scale = np.ones(len(problem.sources))
-    for s in problem.present:
-        sel = d2[src == s]
-        scale[s] = max(1.0, float(np.median(sel)) / CHI2_3_MEDIAN)
-    mask = d2 <= GATE_THRESHOLD * scale[src]
+    for s, median in _source_medians(problem, d2).items():
+        scale[s] = max(1.0, median / CHI2_3_MEDIAN)
+    mask = gate_mask(d2, src, GATE_THRESHOLD * scale)  # d2 <= GATE_THRESHOLD * scale[src]
     if not mask.any():
         # nothing would anchor the attitude: say so rather than fail in the factorisation
         raise ValueError(
@@ -1103,12 +1206,58 @@ def _gate(problem: _Problem, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mask, scale
 
 
-def _residuals(problem: _Problem, state: _State):
-    """ΔR_k, interval biases, gyro and orientation residuals at `state`; the (S, 4) partial
-    products are freed here (the solution recomputes the few it needs)."""
-    before, dR, bias_int = _preintegrate(problem.gyro, state, problem.tau.size)
-    r, e = problem.reference(state, before, dR, bias_int)
-    return dR, bias_int, r, e
+#: Sources with fewer samples than this get their median by `np.median` directly.
+MEDIAN_BAND_MIN = 8192
+#: Half-width of the band around a median's guess (relative) that `_source_medians` selects
+#: in: about 5 % of χ²(3) samples lie in it.
+MEDIAN_BAND = 0.05
+#: Stride of the subsample whose median is the first guess.
+MEDIAN_GUESS_STRIDE = 16
+
+
+def _source_medians(problem: _Problem, d2: np.ndarray) -> dict[int, float]:
+    """``np.median(d2[source == s])`` per present source, exactly, selecting only in a
+    band around a guess (the source's median at the previous gate call, else a subsample's):
+    where the band holds the middle order statistic(s) (counted), those are the ones
+    `np.median` averages, found by partitioning the band alone; else `np.median` itself."""
+    src = problem.orient.source
+    counts = problem.source_counts
+    guess = problem.median_guess
+    big = [s for s in problem.present if counts[s] >= MEDIAN_BAND_MIN]
+    out: dict[int, float] = {}
+    for s in big:
+        if s in guess:
+            g = guess[s]
+        else:
+            sub = d2[::MEDIAN_GUESS_STRIDE][src[::MEDIAN_GUESS_STRIDE] == s]
+            g = float(np.median(sub)) if sub.size else math.nan
+        if not math.isfinite(g):
+            continue
+        below, inside, nan, band = band_counts(
+            d2, src, s, g * (1.0 - MEDIAN_BAND), g * (1.0 + MEDIAN_BAND)
+        )
+        n = int(counts[s])
+        kth = [n // 2 - 1, n // 2] if n % 2 == 0 else [n // 2]
+        first, last = kth[0] - below, kth[-1] - below
+        if nan or first < 0 or last >= inside:
+            continue  # the band misses the middle (or NaN): np.median below
+        part = np.partition(band, [first, last])
+        # as np.median: the middle value, or the mean of the two middle ones
+        out[s] = float(np.mean(part[first : last + 1]))
+    for s in problem.present:
+        if s not in out:
+            out[s] = float(np.median(d2[src == s]))
+    problem.median_guess = {s: out[s] for s in big}
+    return out
+
+
+def _residuals(problem: _Problem, state: _State, variance=None):
+    """ΔR_k, interval biases, gyro and orientation residuals at `state` (and with `variance`
+    their d², see `_Problem.reference`); the (S, 4) partial products are never stored (the
+    residual kernels rebuild them segment by segment; the solution recomputes the few it
+    needs)."""
+    dR, bias_int = _interval_products(problem.gyro, state, problem.tau.size)
+    return dR, bias_int, *problem.reference(state, dR, bias_int, variance)
 
 
 def _yaw(quat: np.ndarray) -> np.ndarray:
@@ -1184,6 +1333,19 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
     return changed
 
 
+@dataclass(frozen=True)
+class _GateStart:
+    """What a second solve of the same samples takes from the first (`_iterate`'s
+    ``start``): its inlier mask and gate scale, not its (K, n, n) covariances."""
+
+    inlier: np.ndarray
+    gate_scale: np.ndarray
+
+    @classmethod
+    def of(cls, sol: TrackSolution) -> _GateStart:
+        return cls(sol.inlier, sol.gate_scale)
+
+
 def _iterate(
     problem,
     state,
@@ -1193,10 +1355,10 @@ def _iterate(
     unobservable,
     t_or,
     warn=True,
-    start: TrackSolution | None = None,
+    start: _GateStart | None = None,
 ):
-    """Gauss–Newton from `state`; with `start` (a converged solve of the same samples) the
-    warm-up is skipped: the gate phase starts from its mask and gate scale."""
+    """Gauss–Newton from `state`; with `start` (of a converged solve of the same samples)
+    the warm-up is skipped: the gate phase starts from its mask and gate scale."""
     N = problem.orient.quat.shape[0]
     names = problem.names
     gate_scale = np.ones(len(problem.sources))
@@ -1207,13 +1369,18 @@ def _iterate(
     if start is not None and robust == "gate":
         phase, inlier = "gate", start.inlier.copy()
         gate_scale = start.gate_scale**2
-        weight = inlier.astype(float)
+        weight = inlier.view(np.uint8)
     it = 0
     dR, bias_int, r, e = _residuals(problem, state)
     while True:
         it += 1
+        cov = cov_next = None  # the last solve's: not alive beside this one's system
         diag, upper, grad = problem.assemble(state, dR, r, e, weight)
-        status, dz, cov, cov_next, _, _ = _solve(diag, upper, -grad, True)
+        # the (N, 3) residuals of this linearisation and the last d²: not alive beside the
+        # solve and the new ones
+        e = d2 = None
+        status, dz, cov, cov_next, _, _ = _solve(diag, upper, -grad, True, overwrite=True)
+        del diag, upper  # they are `cov`, `cov_next` now
         if status >= 0:
             raise np.linalg.LinAlgError(
                 f"Track system not positive definite at node {status} (t = {problem.tau[status]})"
@@ -1228,25 +1395,30 @@ def _iterate(
         logger.debug("iteration %d (%s): step %.3g rad", it, phase, step)
         # residuals at the updated state (also the next linearisation), normalised by the
         # predicted covariance of this solve
-        del e  # the (N, 3) residuals of the last linearisation: not alive beside the new ones
-        dR, bias_int, r, e = _residuals(problem, state)
-        d2 = problem.normalised_squared(state, e, cov, cov_next)
+        dR, bias_int, r, e, d2 = _residuals(
+            problem, state, problem.predicted_variance(cov, cov_next)
+        )
         converged = False
         if phase == "plain":
             converged = step < STEP_TOLERANCE
         elif phase == "huber":
-            weight = np.minimum(1.0, HUBER_THRESHOLD / np.maximum(np.sqrt(d2), 1e-300))
+            # min(1, H / max(√d², 1e-300)), in place (one (N,) array)
+            weight = np.sqrt(d2)
+            np.maximum(weight, 1e-300, out=weight)
+            np.divide(HUBER_THRESHOLD, weight, out=weight)
+            np.minimum(1.0, weight, out=weight)
             if it >= HUBER_ITERATIONS or step < HUBER_SWITCH_STEP:
                 phase = "gate"
                 inlier, gate_scale = _gate(problem, d2)
-                weight = inlier.astype(float)
+                weight = inlier.view(np.uint8)  # 0/1 weights: the mask itself, no copy
         else:
             new, gate_scale = _gate(problem, d2)
             converged = np.array_equal(new, inlier) and step < STEP_TOLERANCE
             inlier = new
-            weight = inlier.astype(float)
+            weight = inlier.view(np.uint8)
         if converged or it >= max_iterations:
             break
+    del e, weight
     if not converged and step > 100 * STEP_TOLERANCE:
         logger.warning(
             "Track solve on [%.3f, %.3f] stopped after %d iterations with a last attitude "
@@ -1272,7 +1444,7 @@ def _iterate(
         node_cov_next=cov_next,
         drifting=tuple(problem.drifting),
         inlier=inlier,
-        normalised_residual=np.sqrt(d2),
+        normalised_residual=np.sqrt(d2, out=d2),  # d² is not needed any more
         iterations=it,
         gate_scale=np.sqrt(gate_scale),
         bridge_sigma_exceeded=exceeded,
@@ -1427,9 +1599,11 @@ class FixedLagTrackSolver:
             unobservable, self._t,
         )  # fmt: skip
         if kw["levelling"] and _relevel(problem, state, sol):
+            start = _GateStart.of(sol)
+            sol = None  # not alive beside the second solve
             sol = _iterate(
                 problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
-                unobservable, self._t, start=sol,
+                unobservable, self._t, start=start,
             )  # fmt: skip
         self._marginalise(problem, state, sol)
         return sol
