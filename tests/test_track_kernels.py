@@ -44,7 +44,7 @@ def numpy_parts(problem, state, cov, cov_next):
         emat, cols = problem._local_jacobian(state, src)
         for p, c in enumerate((cov[:-1], cov[1:], cov_next)):
             c = c[:, cols[:, None], cols[None, :]]
-            parts[p, :, src] = np.einsum("kai,kaj->ka", emat @ c, emat)
+            parts[p, :, src] = np.einsum("kai,kai->ka", emat @ c, emat)
     return parts
 
 
@@ -99,13 +99,13 @@ def test_predicted_variance_equals_the_einsum(seed):
     _, _, cov, cov_next, _, _ = K.solve_scaled(diag, upper, -grad, True)
     got = K.predicted_variance(cov, cov_next, problem._drift_columns(), problem._present_mask())
     expect = numpy_parts(problem, state, cov, cov_next)
-    # magnitude of the summed terms: the row sums of |E Σ| (times 2 for the drifting source)
+    # magnitude of the summed terms: the diagonal of E |Σ| Eᵀ
     size = np.zeros_like(expect)
     for src in problem.present:
         emat, cols = problem._local_jacobian(state, src)
         for p, c in enumerate((cov[:-1], cov[1:], cov_next)):
             c = np.abs(c[:, cols[:, None], cols[None, :]])
-            size[p, :, src] = np.einsum("kai,kaj->ka", emat @ c, emat)
+            size[p, :, src] = np.einsum("kai,kai->ka", emat @ c, emat)
     assert np.all(np.abs(got - expect) <= 1e-12 * size)
     # the absolute source's three-term sums are in numpy's order: equal to the bit here
     np.testing.assert_array_equal(got[:, :, 0], expect[:, :, 0])

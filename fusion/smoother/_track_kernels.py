@@ -285,13 +285,12 @@ def solve_scaled(diag, upper, rhs, want_cov, overwrite=False):
 
 
 @njit(cache=True, inline="always")
-def _row_sum(c, a, d, dc):
-    """Σ over the local columns (x: 0, 1, 2; δ: dc … dc + 2, or none) of (E c) row a."""
+def _variance_diagonal(c, a, d, dc):
+    """(E c Eᵀ)_aa with E = [I] on x (``dc < 0``) or [I, I] on (x, δ) (δ's axis a at row and
+    column d): Var(x_a) or Var(x_a + δ_a)."""
     if dc < 0:
-        return (c[a, 0] + c[a, 2]) + c[a, 1]
-    m0, m1, m2 = c[a, 0] + c[d, 0], c[a, 1] + c[d, 1], c[a, 2] + c[d, 2]
-    m3, m4, m5 = c[a, dc] + c[d, dc], c[a, dc + 1] + c[d, dc + 1], c[a, dc + 2] + c[d, dc + 2]
-    return 2.0 * ((m0 + m2 + m4) + (m1 + m3 + m5))
+        return c[a, a]
+    return (c[a, a] + c[d, a]) + (c[a, d] + c[d, d])
 
 
 @njit(cache=True)
@@ -301,12 +300,10 @@ def predicted_variance(cov, cov_next, drift_col, present):
     For a sample of source s in interval k at w, the predicted variance per axis a is
     (1−w)² A + w² B + 2w(1−w) C, A, B, C from Σ = cov[k], cov[k+1], cov_next[k] and E = [I]
     on x (absolute source, ``drift_col[s] < 0``) or [I, I] on (x, δ_d) (``drift_col[s]`` =
-    6 + 3d), as `_track._Problem.normalised_squared` has always computed them:
-    ``einsum("kai,kaj->ka", E Σ, E)``, which sums over i and j alike, i.e.
-    (Σ_j E_aj) · Σ_i (E Σ)_ai — the row sum of E Σ over the local columns times 1 (absolute)
-    or 2 (drifting), not the diagonal (E Σ Eᵀ)_aa (see docs/notes/trk.md). The same sums
-    to rounding (the einsum's summation order is numpy's own). Returns (3, K−1, S, 3):
-    A, B, C; zero for sources not `present`.
+    6 + 3d): the diagonal (E Σ Eᵀ)_aa, ``einsum("kai,kai->ka", E Σ, E)``. (Until this
+    session the numpy code summed ``"kai,kaj->ka"``, the row sums of E Σ, twice Var(x + δ)
+    plus cross terms for a drifting source: found by the trk helper, docs/notes/trk.md.)
+    Returns (3, K−1, S, 3): A, B, C; zero for sources not `present`.
     """
     m = cov_next.shape[0]
     n_src = drift_col.shape[0]
@@ -318,9 +315,9 @@ def predicted_variance(cov, cov_next, drift_col, present):
         for k in range(m):
             for a in range(3):
                 d = dc + a
-                out[0, k, s, a] = _row_sum(cov[k], a, d, dc)
-                out[1, k, s, a] = _row_sum(cov[k + 1], a, d, dc)
-                out[2, k, s, a] = _row_sum(cov_next[k], a, d, dc)
+                out[0, k, s, a] = _variance_diagonal(cov[k], a, d, dc)
+                out[1, k, s, a] = _variance_diagonal(cov[k + 1], a, d, dc)
+                out[2, k, s, a] = _variance_diagonal(cov_next[k], a, d, dc)
     return out
 
 
