@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from .._samples import OrientationSamples, RateSamples
 from ._config import SmootherConfig
-from ._inputs import sort_merge
+from ._inputs import merged_gyro, sort_merge
 from ._track import (
     MAX_GYRO_GAP,
     GyroModel,
@@ -193,19 +193,7 @@ def prepare(
         tu, su = t[new], src[new]
     del new
     # Gyro: one sorted stream with distinct times (the track model needs them increasing).
-    gyro_parts = [r for r in rates if len(r)]
-    if len(gyro_parts) == 1 and np.all(np.diff(gyro_parts[0].times) > 0):
-        # one container, already strictly increasing: `sort_merge` would return copies of
-        # the same arrays (they are only read below)
-        gt, gw = gyro_parts[0].times, gyro_parts[0].rates
-    elif gyro_parts:
-        gt = np.concatenate([r.times for r in gyro_parts])
-        gw = np.concatenate([r.rates for r in gyro_parts])
-        gt, gw, _, _, _ = sort_merge(
-            gt, gw, np.zeros(gt.size, np.int64), np.zeros(gt.size, np.int64), False
-        )
-    else:
-        gt, gw = np.empty(0), np.empty((0, 3))
+    gt, gw = merged_gyro(rates)
 
     # Corrected quaternions: allocated for a container when a span de-drifts its samples.
     q_out: list[np.ndarray | None] = [None] * len(orientations)
