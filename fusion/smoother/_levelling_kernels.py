@@ -26,7 +26,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ._track_kernels import solve_block_tridiagonal
+from ._track_kernels import solve_block_tridiagonal, solve_scaled
 
 __all__ = ["levenberg_marquardt", "normal_equations", "predict", "scaled_solve"]
 
@@ -245,21 +245,9 @@ def _scale_system(diag, upper, rhs, factor, d_s, u_s, r_s, scale):
 
 @njit(cache=True)
 def scaled_solve(diag, upper, rhs, want_cov):
-    """`solve_block_tridiagonal` on the Jacobi-scaled system D^-½ A D^-½, the operations of
-    `_track._solve`: (status, x (K, n), cov (K, n, n))."""
-    K, n = rhs.shape
-    scale = np.empty((K, n))
-    d_s = np.empty_like(diag)
-    u_s = np.empty_like(upper)
-    r_s = np.empty_like(rhs)
-    _scale_system(diag, upper, rhs, 1.0, d_s, u_s, r_s, scale)
-    status, x, cov = solve_block_tridiagonal(d_s, u_s, r_s, want_cov)[:3]
-    for k in range(K):
-        for i in range(n):
-            x[k, i] = x[k, i] * scale[k, i]
-            if want_cov:
-                for j in range(n):
-                    cov[k, i, j] = cov[k, i, j] * scale[k, i] * scale[k, j]
+    """`_track_kernels.solve_scaled` (the Jacobi-scaled solve of `_track._solve`) in the
+    ``(status, x (K, n), cov (K, n, n))`` form of the levelling fit's ``solve``."""
+    status, x, cov = solve_scaled(diag, upper, rhs, want_cov)[:3]
     return status, x, cov
 
 
