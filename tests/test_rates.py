@@ -178,3 +178,15 @@ def test_only_long_gyro_segments_are_refined():
     np.testing.assert_array_equal(on.sigma(short)[1], off.sigma(short)[1])
     inside = np.arange(3.0, 13.0, 0.01)
     assert not np.allclose(on.angular_acceleration(inside), off.angular_acceleration(inside))
+
+
+def test_columns_are_fitted_each_on_its_own():
+    """The (N, k) form shares the FFT and the band layout only: each column's coefficients
+    equal the 1-D fit's (to 1e-10 relative: the 2-D FFT and mean round in a different order,
+    last bits only, measured 5e-16; the fit's iterations carry that, not more)."""
+    y = np.column_stack([gaussian_motion(s, 6000, TRUE_Q)[2] for s in (6, 7)])
+    both = fit_rate_spectrum(y, DT, SIGMA)
+    for k in range(2):
+        np.testing.assert_allclose(
+            both[k], fit_rate_spectrum(y[:, k].copy(), DT, SIGMA), rtol=1e-10, atol=0
+        )

@@ -188,25 +188,32 @@ def _design(freq: np.ndarray) -> np.ndarray:
 
 
 def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
-    """Whittle fit of the spectrum 1/q of one axis of rates `x` (N,) sampled every `dt` with
-    white noise of σ `sigma` (per sample, the same units).
+    """Whittle fit of the spectrum 1/q of rates `x` sampled every `dt` with white noise of σ
+    `sigma` (per sample, the same units), per column.
+
+    Parameters
+    ----------
+    x : ndarray (N,) or (N, k)
+        One axis, or k axes fitted each on its own (one FFT and one band layout for all).
 
     Returns
     -------
-    ndarray (SPECTRUM_DEGREE,)
+    ndarray (SPECTRUM_DEGREE,) or (k, SPECTRUM_DEGREE)
         b_j ≥ 0 of q(x): the signal's periodogram level at frequency f is 1/q((f/f_ref)²) in
         per-sample units (the noise's is σ²).
     """
+    cols = x.reshape(x.shape[0], -1)
     # Periodogram of the whole segment (its resolution, 1/duration, is what separates the
     # motion's bands; 20 s Welch segments cost 50 % of the yaw ω gain on city seed 0), Hann
     # taper: the low-frequency motion (10⁴ × the noise floor) must not leak into the bands
     # where the fit decides. |X|²/Σw²: per-sample units (white noise of variance σ² has
     # level σ²), scipy.signal.periodogram's density × fs/2 without its setup, which costs 7×
     # this one FFT at 10⁴–10⁵ samples.
-    taper = get_window("hann", x.size)
-    spec = rfft((x - x.mean()) * taper)
+    n = cols.shape[0]
+    taper = get_window("hann", n)
+    spec = rfft((cols - cols.mean(axis=0)) * taper[:, None], axis=0)
     power = (spec.real**2 + spec.imag**2)[1:] / float(taper @ taper)
-    freq = rfftfreq(x.size, dt)[1:]
+    freq = rfftfreq(n, dt)[1:]
     # Whittle likelihood of band means: every bin below `SPECTRUM_RESOLVED_FREQUENCY`, bands
     # of relative width `SPECTRUM_BAND_RATIO` above (noise-dominated; a band of L bins counts
     # L times): ~10³ terms whatever the rate and length.
@@ -218,20 +225,22 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     count = np.bincount(band).astype(float)
     keep = count > 0
     count = count[keep]
-    power = np.bincount(band, power)[keep] / count
     design = _design(np.bincount(band, freq)[keep] / count)
     noise = sigma**2
-
-    level = 1.0 / max(float(np.mean(power[: max(1, power.size // 100)])), noise)
-    best_value, best = np.inf, None
-    for dec in _START_DECADES:
-        start = np.r_[level, np.full(SPECTRUM_DEGREE - 1, level * 10.0**dec)]
-        b, value = _fisher_scoring(start, design, count, power, noise)
-        if value < best_value:
-            best_value, best = value, b
-    if best is None:
-        raise ValueError(f"the rate spectrum fit found no finite likelihood ({x.size} samples)")
-    return best
+    out = np.empty((cols.shape[1], SPECTRUM_DEGREE))
+    for k in range(cols.shape[1]):
+        p = np.bincount(band, power[:, k])[keep] / count
+        level = 1.0 / max(float(np.mean(p[: max(1, p.size // 100)])), noise)
+        best_value, best = np.inf, None
+        for dec in _START_DECADES:
+            start = np.r_[level, np.full(SPECTRUM_DEGREE - 1, level * 10.0**dec)]
+            b, value = _fisher_scoring(start, design, count, p, noise)
+            if value < best_value:
+                best_value, best = value, b
+        if best is None:
+            raise ValueError(f"the rate spectrum fit found no finite likelihood ({n} samples)")
+        out[k] = best
+    return out[0] if x.ndim == 1 else out
 
 
 def _whittle(b, design, count, power, noise) -> float:
@@ -402,10 +411,10 @@ def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[Rat
         t, x, step, noise = _block_means(times[a:b], rates[a:b], dt, sigma)
         omega = np.empty((t.size, 3))
         alpha = np.empty((t.size, 3))
-        sig_w, sig_a, coef = np.empty(3), np.empty(3), np.empty((3, SPECTRUM_DEGREE))
+        sig_w, sig_a = np.empty(3), np.empty(3)
         try:
+            coef = fit_rate_spectrum(x, step, noise)
             for k in range(3):
-                coef[k] = fit_rate_spectrum(x[:, k], step, noise)
                 h_w, h_a, sig_w[k], sig_a[k] = wiener_kernels(step, noise, coef[k])
                 omega[:, k], alpha[:, k] = filter_rates(x[:, k], h_w, h_a)
         except ValueError as exc:  # the blocks' rates stand there
