@@ -43,6 +43,11 @@ from scipy.signal import get_window, oaconvolve
 
 __all__ = [
     "EDGE_BLEND",
+    "FISHER_HALVINGS",
+    "FISHER_MAX_ITERATIONS",
+    "FISHER_TOLERANCE",
+    "KERNEL_MAX_HALF",
+    "KERNEL_TAIL",
     "MAX_SPACING_DEVIATION",
     "MIN_SEGMENT_DURATION",
     "REFINE_STEP",
@@ -51,11 +56,6 @@ __all__ = [
     "SPECTRUM_REFERENCE_FREQUENCY",
     "SPECTRUM_RESOLVED_FREQUENCY",
     "RateSegment",
-    "FISHER_HALVINGS",
-    "FISHER_MAX_ITERATIONS",
-    "FISHER_TOLERANCE",
-    "KERNEL_MAX_HALF",
-    "KERNEL_TAIL",
     "filter_rates",
     "fit_rate_spectrum",
     "refine_rates",
