@@ -190,3 +190,32 @@ def test_columns_are_fitted_each_on_its_own():
         np.testing.assert_allclose(
             both[k], fit_rate_spectrum(y[:, k].copy(), DT, SIGMA), rtol=1e-10, atol=0
         )
+
+
+def test_rows_take_their_own_segment():
+    """A 50 ms gyro dropout splits one track into two refined segments: rows well inside each
+    (weight 1) carry exactly that segment's ω and α, rows near the cut (weight 0 at both
+    segments' ends) the blocks'."""
+    from replay.synth import SUITES, make_drive
+
+    drive = make_drive(32.0, seed=3, profile="city")
+    rec = SUITES["standard"]().sample(drive, seed=103)
+    gyro = rec.samples["gyro"]
+    gyro = gyro.select((gyro.times < 15.0) | (gyro.times > 15.05))
+    orient = [rec.samples["imu"], rec.samples["camera"]]
+    sig = {"orientation_noise": {"imu": 0.1 * np.pi / 180, "camera": np.pi / 180}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        on = AttitudeSmoother(**sig, gyro_noise=SIGMA).fit(orient, gyro)
+        off = AttitudeSmoother(**sig, gyro_noise=SIGMA, rate_refinement=False).fit(orient, gyro)
+    assert len(on.tracks) == 1
+    first, second = on.rate_segments
+    assert first.end < 15.0 < 15.05 < second.start
+    for seg in (first, second):
+        t = np.arange(seg.start + EDGE_BLEND + 0.5, seg.end - EDGE_BLEND - 0.5, 0.013)
+        omega, alpha = seg.evaluate(t)
+        # the blend w + 1·(ω − w) rounds to ω within an ulp of the block value (~1e-16 here)
+        np.testing.assert_allclose(on.angular_velocity(t), omega, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(on.angular_acceleration(t), alpha, rtol=0, atol=1e-13)
+    cut = np.array([15.02])
+    np.testing.assert_array_equal(on.angular_velocity(cut), off.angular_velocity(cut))

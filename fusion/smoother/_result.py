@@ -27,6 +27,7 @@ __all__ = [
     "SmootherResult",
     "apply_rate_segments",
     "apply_slow_states",
+    "rate_segment_sigma",
     "refined_rates",
     "slow_sigma",
     "table",
@@ -172,28 +173,43 @@ def refined_rates(spans: Sequence[TrackSpan], rates, gyro_noise: float) -> list[
     return out
 
 
+def _segment_rows(segments: Sequence[RateSegment], t: np.ndarray, fallback: np.ndarray):
+    """(segment, rows of `t` inside it that did not fall back, their blend weight (R, 1)).
+    Segments are time-ordered and disjoint: each t is located once (searchsorted), not
+    tested against every segment."""
+    if not segments:
+        return
+    starts = np.array([seg.start for seg in segments])
+    ends = np.array([seg.end for seg in segments])
+    k = np.searchsorted(starts, t, side="right") - 1
+    inside = (k >= 0) & (t <= ends[np.maximum(k, 0)]) & (fallback[:, 0] == 0)
+    for i in np.unique(k[inside]):
+        sel = np.flatnonzero(inside & (k == i))
+        yield segments[i], sel, segments[i].weight(t[sel])[:, None]
+
+
 def apply_rate_segments(
     segments: Sequence[RateSegment],
     t: np.ndarray,
     w: np.ndarray,
     a: np.ndarray,
     fallback: np.ndarray,
-    sig_w: np.ndarray | None = None,
 ) -> None:
-    """Blend the refined ω, α (and, given `sig_w`, ω's σ before the bias σ is added) into
-    the block estimates at `t` (M,), in place, with each segment's edge weight. Rows that
-    fell back to the track-level estimate (`apply_slow_states`) are left as they are."""
-    for seg in segments:
-        sel = np.flatnonzero((t >= seg.start) & (t <= seg.end) & (fallback[:, 0] == 0))
-        if not sel.size:
-            continue
-        u = seg.weight(t[sel])[:, None]
-        if sig_w is None:
-            omega, alpha = seg.evaluate(t[sel])
-            w[sel] += u * (omega - w[sel])
-            a[sel] += u * (alpha - a[sel])
-        else:
-            sig_w[sel] += u * (seg.sigma_omega - sig_w[sel])
+    """Blend the refined ω and α into the block estimates at `t` (M,), in place, with each
+    segment's edge weight. Rows that fell back to the track-level estimate
+    (`apply_slow_states`) are left as they are."""
+    for seg, sel, u in _segment_rows(segments, t, fallback):
+        omega, alpha = seg.evaluate(t[sel])
+        w[sel] += u * (omega - w[sel])
+        a[sel] += u * (alpha - a[sel])
+
+
+def rate_segment_sigma(
+    segments: Sequence[RateSegment], t: np.ndarray, sig_w: np.ndarray, fallback: np.ndarray
+) -> None:
+    """ω's σ (before the bias σ is added) of the refined rows, blended like the estimate."""
+    for seg, sel, u in _segment_rows(segments, t, fallback):
+        sig_w[sel] += u * (seg.sigma_omega - sig_w[sel])
 
 
 class SmootherResult:
@@ -368,7 +384,7 @@ class SmootherResult:
         for i in np.unique(k):
             sel = np.flatnonzero(k == i)
             sig_r[sel], sig_w[sel] = track_sigma(self._tracks[i].blocks, t[sel])
-        apply_rate_segments(self.rate_segments, t, None, None, fallback, sig_w)
+        rate_segment_sigma(self.rate_segments, t, sig_w, fallback)
         slow_sigma(self.slow_states, t, sig_r, sig_w, fallback, self.config.gyro_noise)
         return sig_r, sig_w
 
