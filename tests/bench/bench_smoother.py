@@ -168,6 +168,7 @@ def throughput(args):
                   f"CPU ({n / w1:.3g} wall, {n / c1 / TARGET:.2f} of target); numpy path "
                   f"{n / c0:.3g} CPU ({n / w0:.3g} wall); compiled/numpy {c0 / c1:.2f}× CPU, "
                   f"{w0 / w1:.2f}× wall")  # fmt: skip
+    refinement_cost(args.duration)
     if args.stream <= 0:
         return
     for name, sm, lag in (
@@ -189,6 +190,23 @@ def throughput(args):
             print(f"streaming [{name}] {dur:.0f} s (0.1 s pushes): {n / el:.3g} samples/s "
                   f"under tracemalloc; tracemalloc peak {peak / 1e6:.1f} MB; {lat} (window "
                   f"{sm.config.window} s)")  # fmt: skip
+
+
+def refinement_cost(duration):
+    """The default fit with and without the rate refinement, side by side (alternating,
+    best of 5 CPU times): what the refinement of ω and α costs."""
+    rec = recording(duration)
+    n = sum(len(s) for s in rec.samples.values())
+    fits = {flag: AttitudeSmoother(rate_refinement=flag) for flag in (False, True)}
+    best = dict.fromkeys(fits, np.inf)
+    for _ in range(5):
+        for flag, sm in fits.items():
+            best[flag] = min(
+                best[flag], best_of(1, lambda sm=sm: sm.fit(rec.orientations, rec.rates))[1]
+            )
+    print(f"rate refinement [track-level] {duration:.0f} s: off {best[False]:.3f} s CPU "
+          f"({n / best[False]:.3g} samples/s), on {best[True]:.3f} s ({n / best[True]:.3g} "
+          f"samples/s): +{best[True] / best[False] - 1:.0%}")  # fmt: skip
 
 
 def memory_probe(duration, track_level):
