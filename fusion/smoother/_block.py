@@ -889,16 +889,20 @@ def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.n
     return [np.einsum("mr,mrc->mc", b, c) for b in bases]
 
 
-def _grid_search(evaluate, n_grid: int, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-block minimum of a function on a grid of `n_grid` points, in stages.
+def _grid_search(
+    evaluate, n_grid: int, sel: np.ndarray, start: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-block minimum of a function on a grid of `n_grid` ≥ 3 points, by descent.
 
     `evaluate(k, skip)` returns the values (S, B) at grid indices k (S, B) (blocks with
-    ``skip`` may return anything); only blocks `sel` (B,) are searched. Every other point
-    first (one call), then the best one's neighbour on the side of its better even
-    neighbour, and the other neighbour only where that one was no better (≤ 2 calls of one
-    row). For values unimodal along the grid this finds the grid's minimum, and the values
-    at its neighbours are then known (the full grid's parabola refinement needs them), with
-    ⌈n/2⌉ + 1…2 evaluations instead of n (6–7 of 9).
+    ``skip`` may return anything); only blocks `sel` (B,) are searched. First the point
+    `start` (B,; default the grid's centre, clipped to the interior) and its two neighbours
+    (one call of three rows); then, while a block's smallest value is at the end of the
+    points it has, the next point beyond that end (one call of one row per step, only for
+    the blocks still descending). For values unimodal along the grid this finds the grid's
+    minimum, and the values at its neighbours are then known (the parabola refinement needs
+    them): 3 evaluations where the minimum is next to the start, one more per grid step it
+    lies beyond (the staged even-points search it replaces took 6–7 of 9 everywhere).
 
     Returns the index of the minimum (B,) and the values (n_grid, B), inf where not
     evaluated.
@@ -906,22 +910,24 @@ def _grid_search(evaluate, n_grid: int, sel: np.ndarray) -> tuple[np.ndarray, np
     nb = sel.size
     cols = np.arange(nb)
     nll = np.full((n_grid, nb), np.inf)
-    even = np.arange(0, n_grid, 2)
-    nll[even] = evaluate(np.repeat(even[:, None], nb, axis=1), np.tile(~sel, (even.size, 1)))
-    e = even[np.argmin(nll[even], axis=0)]
-    left = np.where(e >= 2, nll[np.maximum(e - 2, 0), cols], np.inf)
-    right = np.where(e + 2 < n_grid, nll[np.minimum(e + 2, n_grid - 1), cols], np.inf)
-    side = np.where(right < left, 1, -1)
-    side = np.where(e + side < 0, 1, np.where(e + side >= n_grid, -1, side))
-    best_k = e.copy()
-    for k in (e + side, e - side):  # the better side; then the other where no better
-        need = sel & (k >= 0) & (k < n_grid) & (best_k == e)
+    centre = np.full(nb, n_grid // 2) if start is None else np.asarray(start, dtype=np.intp)
+    centre = np.clip(centre, 1, n_grid - 2)
+    k3 = centre[None, :] + np.arange(-1, 2)[:, None]  # (3, B)
+    nll[k3, cols] = evaluate(k3, np.tile(~sel, (3, 1)))
+    lo, hi = centre - 1, centre + 1  # the evaluated range of each block
+    best_k = k3[np.argmin(nll[k3, cols], axis=0), cols]
+    while True:
+        down = sel & (best_k == lo) & (lo > 0)
+        up = sel & (best_k == hi) & (hi < n_grid - 1)
+        need = down | up
         if not need.any():
-            continue
-        kc = np.clip(k, 0, n_grid - 1)
-        val = evaluate(kc[None], ~need[None])[0]
-        nll[kc[need], cols[need]] = val[need]
-        best_k = np.where(need & (val < nll[e, cols]), kc, best_k)
+            break
+        k = np.where(down, lo - 1, np.where(up, hi + 1, best_k))
+        val = evaluate(k[None], ~need[None])[0]
+        nll[k[need], cols[need]] = val[need]
+        lo = np.where(down, lo - 1, lo)
+        hi = np.where(up, hi + 1, hi)
+        best_k = np.where(need & (val < nll[best_k, cols]), k, best_k)
     return best_k, nll
 
 
@@ -1323,7 +1329,8 @@ def fit_blocks(
 
     def select(system: _System, lam: np.ndarray, sel: np.ndarray) -> np.ndarray:
         """λ of blocks `sel` (bool, B): the evidence maximiser on a log grid around the
-        settings' λ (`_grid_search`: 6–7 of its 9 solves), refined by a parabola through the
+        settings' λ (`_grid_search`: 3 of its 9 solves near the centre, one more per step
+        beyond), refined by a parabola through the
         best grid point and its neighbours, times `LAMBDA_DERIVATIVE_FACTOR`; other blocks
         keep `lam`."""
         steps = np.arange(-LAMBDA_GRID_HALF, LAMBDA_GRID_HALF + 1) * LAMBDA_GRID_STEP
