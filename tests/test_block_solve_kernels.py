@@ -340,3 +340,37 @@ def test_orientation_bands_kernel_equals_the_numpy_grams():
     )
     for a, b in ((band_1, ref_1), (band_23, ref_23), (rhs, ref_rhs)):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.abs(b).max())
+
+
+def test_chart_distance_is_the_angle_to_the_geodesic():
+    """`chart_and_distance`'s tan(d/2) against the numpy path's distance (`qangle` of
+    γ(t)⁻¹ x, `fit_blocks(compiled=False)`): 2·atan(tan(d/2)) = d to 1e-14 rad (a dozen
+    rounded products per sample); a half turn (r_w = 0 in exact arithmetic) and samples on
+    both sides of the gate included."""
+    from fusion._quat import qangle, qconj, qexp, qmul
+    from fusion.smoother._block import _block_frames
+
+    rng = np.random.default_rng(7)
+    nb, per = 4, 60
+    blk = np.repeat(np.arange(nb), per)
+    t = np.tile(np.linspace(0.0, 2.0, per), nb) + np.repeat(np.arange(nb) * 1.5, per)
+    t_ref = np.arange(nb) * 1.5 + 1.0
+    centre = Rotation.random(nb, random_state=3).as_quat()
+    rate = rng.normal(scale=0.5, size=(nb, 3))
+    rate[1] = 0.0  # a block at rest (ω = 0: the frame's axis is e₁)
+    geo = qmul(centre[blk], qexp((t - t_ref[blk])[:, None] * rate[blk]))
+    noise = rng.normal(scale=0.2, size=(t.size, 3))  # up to ~0.6 rad: both sides of 0.3
+    quat = qmul(geo, qexp(noise))
+    quat[5] = qmul(geo[5], np.array([1.0, 0.0, 0.0, 0.0]))  # a half turn
+    geos, frames, p_quat, omega, c_conj = _block_frames(t_ref, centre, rate)
+    f, tan_half = np.empty((t.size, 3)), np.empty(t.size)
+    kernels.chart_and_distance(
+        t, quat, blk, t_ref, omega, p_quat, c_conj, np.arange(t.size), f, tan_half
+    )
+    ref = qangle(qmul(qconj(geo), quat))
+    np.testing.assert_allclose(2.0 * np.arctan(tan_half), ref, rtol=0, atol=1e-14)
+    assert (ref > 0.3).any() and (ref < 0.3).any()
+    assert tan_half[5] > 1e12  # ∞ or its rounding
+    # the chart coordinates are the Cayley map's: |f| = 2 tan(d/2)
+    ok = tan_half < 1e6
+    np.testing.assert_allclose(np.linalg.norm(f[ok], axis=1), 2.0 * tan_half[ok], rtol=1e-12)

@@ -104,6 +104,8 @@ GEODESIC_TOLERANCE = 1e-10  # γ is only the linearisation point (as `Geodesic.f
 #: they get weight 0 and are flagged. Real manoeuvres this far from γ make µ large instead
 #: and split the block (`OUTLIER_GATE_FRACTION`).
 OUTLIER_GATE = 0.3
+#: The gate on tan(d/2) (the compiled path's distance measure, monotone in d).
+TAN_HALF_GATE = math.tan(0.5 * OUTLIER_GATE)
 #: If more than this fraction of a block's orientation samples lies beyond `OUTLIER_GATE` it
 #: is motion, not outliers: the caller splits the block instead.
 OUTLIER_GATE_FRACTION = 0.2
@@ -883,6 +885,20 @@ def _knot_sigma_chunk(
     return np.sqrt(np.maximum(var, 0.0))
 
 
+def _block_frames(
+    t_ref: np.ndarray, centre: np.ndarray, rate: np.ndarray
+) -> tuple[list[Geodesic], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per block (B,): its `Geodesic`, parallel frame P (B, 3, 3) and as a quaternion
+    (B, 4), ω = |rate| (B,) and γ'(t_ref) = Pᵀ γ(t_ref) P (B, 4). Row by row: a subset of
+    blocks gets the same numbers as in the whole set."""
+    geos = Geodesic._many(t_ref, centre, rate)
+    frames = np.stack([g.frame for g in geos])
+    p_quat = Rotation.from_matrix(frames).as_quat()
+    omega = np.linalg.norm(rate, axis=1)
+    c_conj = qmul(qmul(qconj(p_quat), centre), p_quat)
+    return geos, frames, p_quat, omega, c_conj
+
+
 def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.ndarray]:
     """Σ_r basis[:, r] coef[cb + r] for each basis (M, 4): list of (M, 3)."""
     c = np.take(coef, cb[:, None] + np.arange(4), axis=0)  # (M, 4, 3); 2× fancy indexing
@@ -973,18 +989,25 @@ def fit_blocks(
     centre, rate = _fit_geodesics(t, quat, w0, blk, t_ref, compiled)
 
     def distances(centre: np.ndarray, rate: np.ndarray, e: np.ndarray | None = None):
-        if compiled:
-            out = np.empty(t.size)
-            e = np.arange(t.size) if e is None else e
-            kernels.geodesic_distance(t, quat, blk, centre, rate, t_ref, e, out)
-            return out[e]
+        """Angles (rad) of samples `e` (default all) to their block's geodesic (numpy path;
+        the compiled one measures tan(d/2) in `kernels.chart_and_distance`)."""
         e = slice(None) if e is None else e
         b = blk[e]
         g = qmul(centre[b], qexp((t[e] - t_ref[b])[:, None] * rate[b]))
         return qangle(qmul(qconj(g), quat[e]))
 
-    dist = distances(centre, rate)
-    gated = dist > OUTLIER_GATE
+    if compiled:
+        # The chart coordinates of every sample, and from the same relative quaternion the
+        # tangent of half its distance to the geodesic (`kernels.chart_and_distance`).
+        geos, frames, p_quat, omega, c_conj = _block_frames(t_ref, centre, rate)
+        f, tan_half = np.empty((t.size, 3)), np.empty(t.size)
+        kernels.chart_and_distance(
+            t, quat, blk, t_ref, omega, p_quat, c_conj, np.arange(t.size), f, tan_half
+        )
+        gated = tan_half > TAN_HALF_GATE
+    else:
+        dist = distances(centre, rate)
+        gated = dist > OUTLIER_GATE
     if gated.any():
         keeps_live = _segsum((~gated).astype(float), blk, nb) > 0
         gated &= keeps_live[blk]
@@ -998,15 +1021,23 @@ def fit_blocks(
                 t[e], quat[e], w_e, sub_blk, t_ref[redo], compiled, centre[redo]
             )
             centre[redo], rate[redo] = c2, r2
-            dist[e] = distances(centre, rate, e)
-            gated = (dist > OUTLIER_GATE) & keeps_live[blk]
+            if compiled:
+                g2, frames[redo], p_quat[redo], omega[redo], c_conj[redo] = _block_frames(
+                    t_ref[redo], c2, r2
+                )
+                for b, g in zip(np.flatnonzero(redo), g2, strict=True):
+                    geos[b] = g
+                kernels.chart_and_distance(
+                    t, quat, blk, t_ref, omega, p_quat, c_conj, e, f, tan_half
+                )
+                gated = (tan_half > TAN_HALF_GATE) & keeps_live[blk]
+            else:
+                dist[e] = distances(centre, rate, e)
+                gated = (dist > OUTLIER_GATE) & keeps_live[blk]
     w_base = np.where(gated, 0.0, w0)
-    geos = Geodesic._many(t_ref, centre, rate)
-    frames = np.stack([g.frame for g in geos])  # P per block
-    p_quat = Rotation.from_matrix(frames).as_quat()
-    omega = np.linalg.norm(rate, axis=1)
+    if not compiled:
+        geos, frames, p_quat, omega, c_conj = _block_frames(t_ref, centre, rate)
     a = 0.5 * omega  # normal-plane turn rate of the parallel frame (Lemma 6.1)
-    c_conj = qmul(qmul(qconj(p_quat), centre), p_quat)  # γ'(t_ref) = Pᵀ γ(t_ref) P
 
     def entry_geodesic(tt: np.ndarray, bb: np.ndarray) -> _EntryGeodesic:
         half = 0.5 * (tt - t_ref[bb]) * omega[bb]
@@ -1019,7 +1050,7 @@ def fit_blocks(
         return qmul(qmul(qconj(pq), quat[sel]), pq)
 
     if compiled:
-        f = kernels.chart_coordinates(t, quat, blk, t_ref, omega, p_quat, c_conj, gated)
+        f[gated] = 0.0  # gated samples: chart value unused (weight 0)
     else:
         geo_o = entry_geodesic(t, blk)
         rel = qmul(qconj(geo_o.quat(t)), data_in_frame(slice(None)))
@@ -1470,7 +1501,9 @@ def fit_blocks(
     outlier = gated | (resid > OUTLIER_FLAG_SIGMA)
     # µ over the samples kept as data: a flagged outlier says nothing about the geodesic.
     mu = np.full(nb, -np.inf)
-    np.maximum.at(mu, blk[~outlier], dist[~outlier])
+    np.maximum.at(mu, blk[~outlier], (tan_half if compiled else dist)[~outlier])
+    if compiled:  # tan(d/2) → d (monotone: the maximum carries over)
+        mu = np.where(mu == -np.inf, -np.inf, 2.0 * np.arctan(mu))
     mu[~np.isfinite(mu)] = np.nan
     bias_body = np.einsum("bij,bj->bi", frames, bias)  # P b'
     o_off = np.cumsum(n_o) - n_o

@@ -1,8 +1,8 @@
 """Compiled (numba) kernels of the block solve (`fusion.smoother._block`).
 
 Per-sample kernels fuse a chain of numpy passes of `fit_blocks` over the chunk's orientation
-or gyro entries into one loop without temporaries: the geodesic fit's passes, the distances to
-the geodesics, the Cayley-chart coordinates of the samples and the gyro targets, the
+or gyro entries into one loop without temporaries: the geodesic fit's passes, the Cayley-chart
+coordinates of the samples with their distances to the geodesics, the gyro targets, the
 orientation terms (through interval moments) and the gyro grams written straight into the two
 split bands, the bias border, the gyro right-hand side, the gyro re-linearisation and the
 residuals (the gated samples' on the manifold). Per-coefficient kernels: `factor_solve` runs
@@ -29,12 +29,11 @@ from .._kernels import qlog_components, qmul_components
 __all__ = [
     "basis",
     "bias_border",
-    "chart_coordinates",
+    "chart_and_distance",
     "chart_residual",
     "difference_band",
     "factor_solve",
     "first_minimum",
-    "geodesic_distance",
     "geodesic_passes",
     "gyro_correction",
     "gyro_rhs",
@@ -49,25 +48,6 @@ __all__ = [
 
 
 @njit(cache=True)
-def geodesic_distance(t, quat, blk, centre, rate, t_ref, entries, out):
-    """out[e] = angle(γ_b(t_e)⁻¹ q_e), γ_b(t) = centre_b · exp((t − t_ref_b) rate_b)."""
-    for e in entries:
-        b = blk[e]
-        s = t[e] - t_ref[b]
-        vx, vy, vz = s * rate[b, 0], s * rate[b, 1], s * rate[b, 2]
-        angle = math.sqrt(vx * vx + vy * vy + vz * vz)
-        k = 0.5 if angle == 0.0 else math.sin(0.5 * angle) / angle
-        gx, gy, gz, gw = qmul_components(
-            centre[b, 0], centre[b, 1], centre[b, 2], centre[b, 3],
-            k * vx, k * vy, k * vz, math.cos(0.5 * angle),
-        )  # fmt: skip
-        x, y, z, wq = qmul_components(
-            -gx, -gy, -gz, gw, quat[e, 0], quat[e, 1], quat[e, 2], quat[e, 3]
-        )
-        out[e] = 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(wq))
-
-
-@njit(cache=True)
 def _conjugate_by(p, q):
     """p̄ ⊗ q ⊗ p of one quaternion q (4 components) by p (4,)."""
     x, y, z, w = qmul_components(-p[0], -p[1], -p[2], p[3], q[0], q[1], q[2], q[3])
@@ -75,32 +55,37 @@ def _conjugate_by(p, q):
 
 
 @njit(cache=True)
-def chart_coordinates(t, quat, blk, t_ref, omega, p_quat, c_conj, gated):
-    """Frame coordinates f (N, 3) of the samples in their block's Cayley chart.
+def chart_and_distance(t, quat, blk, t_ref, omega, p_quat, c_conj, entries, f, tan_half):
+    """Frame coordinates f (N, 3) of samples `entries` in their block's Cayley chart, and
+    the tangent of half their angle to the block's geodesic, `tan_half` (N,), in place.
 
     As `fit_blocks`: the sample in the block frame Pᵀ x P, relative to the geodesic
-    γ'(t) = c' ⊗ (sin θ, 0, 0, cos θ) with θ = ω (t − t_ref)/2, Cayley coordinates 2 q_xyz/q_w
-    of the relative quaternion (sign fixed to q_w ≥ 0) turned by R₁(θ)ᵀ. Gated samples: 0.
+    γ'(t) = c' ⊗ (sin θ, 0, 0, cos θ) with θ = ω (t − t_ref)/2, Cayley coordinates 2 r_xyz/r_w
+    of the relative quaternion r turned by R₁(θ)ᵀ. r is the conjugate by P of γ(t)⁻¹ x, so
+    its angle is the sample's distance d to the geodesic, and tan(d/2) = |r_xyz| / |r_w|
+    (∞ at r_w = 0, f then 0): the outlier gate compares it with tan(gate/2) instead of
+    taking an arctangent per sample, and the chart comes from the same quaternion.
     """
-    n = t.size
-    f = np.zeros((n, 3))
-    for i in range(n):
-        if gated[i]:
-            continue
-        b = blk[i]
-        th = 0.5 * (t[i] - t_ref[b]) * omega[b]
+    for e in entries:
+        b = blk[e]
+        th = 0.5 * (t[e] - t_ref[b]) * omega[b]
         s, c = math.sin(th), math.cos(th)
         gx, gy, gz, gw = qmul_components(
             c_conj[b, 0], c_conj[b, 1], c_conj[b, 2], c_conj[b, 3], s, 0.0, 0.0, c
         )
-        dx, dy, dz, dw = _conjugate_by(p_quat[b], quat[i])
+        dx, dy, dz, dw = _conjugate_by(p_quat[b], quat[e])
         x, y, z, w = qmul_components(-gx, -gy, -gz, gw, dx, dy, dz, dw)
+        v = math.sqrt(x * x + y * y + z * z)
+        if w == 0.0:
+            tan_half[e] = math.inf
+            f[e, 0] = f[e, 1] = f[e, 2] = 0.0
+            continue
+        tan_half[e] = v / abs(w)
         k = 2.0 / w  # the sign of w cancels in q_xyz / q_w
         vx, vy, vz = k * x, k * y, k * z
-        f[i, 0] = vx
-        f[i, 1] = c * vy - s * vz
-        f[i, 2] = s * vy + c * vz
-    return f
+        f[e, 0] = vx
+        f[e, 1] = c * vy - s * vz
+        f[e, 2] = s * vy + c * vz
 
 
 @njit(cache=True)
