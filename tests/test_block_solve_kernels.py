@@ -362,7 +362,7 @@ def test_chart_distance_is_the_angle_to_the_geodesic():
     noise = rng.normal(scale=0.2, size=(t.size, 3))  # up to ~0.6 rad: both sides of 0.3
     quat = qmul(geo, qexp(noise))
     quat[5] = qmul(geo[5], np.array([1.0, 0.0, 0.0, 0.0]))  # a half turn
-    geos, frames, p_quat, omega, c_conj = _block_frames(t_ref, centre, rate)
+    _, _, p_quat, omega, c_conj = _block_frames(t_ref, centre, rate)
     f, tan_half = np.empty((t.size, 3)), np.empty(t.size)
     kernels.chart_and_distance(
         t, quat, blk, t_ref, omega, p_quat, c_conj, np.arange(t.size), f, tan_half
