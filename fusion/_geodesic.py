@@ -80,19 +80,28 @@ class Geodesic:
         self.frame = parallel_frame(axis)
 
     @classmethod
-    def _many(cls, t_ref: np.ndarray, quat: np.ndarray, rate: np.ndarray) -> list[Geodesic]:
+    def _many(
+        cls,
+        t_ref: np.ndarray,
+        quat: np.ndarray,
+        rate: np.ndarray,
+        frames: np.ndarray | None = None,
+        omega: np.ndarray | None = None,
+    ) -> list[Geodesic]:
         """Geodesics (t_ref_b, quat_b, rate_b) of B blocks at once, from finite arrays (B,),
         (B, 4), (B, 3) (callers' own fits: not validated again).
 
         One vectorised pass for the rotations and the parallel frames (`parallel_frames`)
         instead of B constructors (~0.2 ms each, of which the frames' small cross products
-        are most).
+        are most). A caller that has computed the frames (B, 3, 3) and ω = |rate| (B,) the
+        same way passes them.
         """
         rot = Rotation.from_quat(quat)
         start_quat = rot.as_quat()
-        omega = np.linalg.norm(rate, axis=1)
-        axes = np.where((omega > 0)[:, None], rate, np.array([1.0, 0.0, 0.0]))
-        frames = parallel_frames(axes)
+        if frames is None or omega is None:
+            omega = np.linalg.norm(rate, axis=1)
+            axes = np.where((omega > 0)[:, None], rate, np.array([1.0, 0.0, 0.0]))
+            frames = parallel_frames(axes)
         out = []
         for b in range(t_ref.size):
             g = cls.__new__(cls)

@@ -374,3 +374,27 @@ def test_chart_distance_is_the_angle_to_the_geodesic():
     # the chart coordinates are the Cayley map's: |f| = 2 tan(d/2)
     ok = tan_half < 1e6
     np.testing.assert_allclose(np.linalg.norm(f[ok], axis=1), 2.0 * tan_half[ok], rtol=1e-12)
+
+
+def test_block_frames_kernel_equals_the_numpy_passes():
+    """`kernels.block_frames` against `_block_frames(compiled=False)` (parallel_frames,
+    scipy's from_matrix, qmul): frames, quaternions and ω bit-identical (the same formulas
+    in the same order, scipy's choice of formula on ties included: rates along the axes
+    and ω = 0); c' to 1e-15 (two quaternion products, associated in another order)."""
+    from fusion.smoother._block import _block_frames
+
+    rng = np.random.default_rng(11)
+    nb = 500
+    centre = Rotation.random(nb, random_state=2).as_quat()
+    rate = rng.normal(size=(nb, 3))
+    rate[:3] = 0.0
+    rate[3:8] = [[1, 0, 0], [0, -1, 0], [0, 0, 2], [1, 1, 0], [0, 1, 1]]
+    t_ref = np.arange(nb, dtype=float)
+    ref = _block_frames(t_ref, centre, rate, compiled=False)
+    out = _block_frames(t_ref, centre, rate, compiled=True)
+    for a, b in zip(ref[1:4], out[1:4], strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(out[4], ref[4], rtol=0, atol=1e-15)
+    for g, h in zip(ref[0], out[0], strict=True):
+        np.testing.assert_array_equal(g.frame, h.frame)
+        assert g.omega == h.omega and g.t_ref == h.t_ref

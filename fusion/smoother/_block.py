@@ -886,11 +886,15 @@ def _knot_sigma_chunk(
 
 
 def _block_frames(
-    t_ref: np.ndarray, centre: np.ndarray, rate: np.ndarray
+    t_ref: np.ndarray, centre: np.ndarray, rate: np.ndarray, compiled: bool = True
 ) -> tuple[list[Geodesic], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per block (B,): its `Geodesic`, parallel frame P (B, 3, 3) and as a quaternion
     (B, 4), ω = |rate| (B,) and γ'(t_ref) = Pᵀ γ(t_ref) P (B, 4). Row by row: a subset of
-    blocks gets the same numbers as in the whole set."""
+    blocks gets the same numbers as in the whole set. `compiled`: in one kernel
+    (`kernels.block_frames`, the same numbers: ``tests/test_block_solve_kernels.py``)."""
+    if compiled:
+        frames, p_quat, omega, c_conj = kernels.block_frames(centre, rate)
+        return Geodesic._many(t_ref, centre, rate, frames, omega), frames, p_quat, omega, c_conj
     geos = Geodesic._many(t_ref, centre, rate)
     frames = np.stack([g.frame for g in geos])
     p_quat = Rotation.from_matrix(frames).as_quat()
@@ -1036,7 +1040,7 @@ def fit_blocks(
                 gated = (dist > OUTLIER_GATE) & keeps_live[blk]
     w_base = np.where(gated, 0.0, w0)
     if not compiled:
-        geos, frames, p_quat, omega, c_conj = _block_frames(t_ref, centre, rate)
+        geos, frames, p_quat, omega, c_conj = _block_frames(t_ref, centre, rate, False)
     a = 0.5 * omega  # normal-plane turn rate of the parallel frame (Lemma 6.1)
 
     def entry_geodesic(tt: np.ndarray, bb: np.ndarray) -> _EntryGeodesic:

@@ -29,6 +29,7 @@ from .._kernels import qlog_components, qmul_components
 __all__ = [
     "basis",
     "bias_border",
+    "block_frames",
     "chart_and_distance",
     "chart_residual",
     "difference_band",
@@ -86,6 +87,74 @@ def chart_and_distance(t, quat, blk, t_ref, omega, p_quat, c_conj, entries, f, t
         f[e, 0] = vx
         f[e, 1] = c * vy - s * vz
         f[e, 2] = s * vy + c * vz
+
+
+@njit(cache=True)
+def block_frames(centre, rate):
+    """Per block of a chunk: the parallel frame P (B, 3, 3) of its geodesic's rate (e₁ at
+    ω = 0), P as a unit quaternion (B, 4), ω = |rate| (B,) and c' = P̄ ⊗ centre ⊗ P (B, 4):
+    `_block._block_frames`'s numpy passes (`fusion._geodesic.parallel_frames`, scipy's
+    `Rotation.from_matrix`, two `qmul`) in one loop over the blocks. The same formulas:
+    the frame equals numpy's to rounding, the quaternion scipy's (the first largest of the
+    diagonal and the trace picks the formula, as there) to rounding."""
+    nb = rate.shape[0]
+    frames = np.empty((nb, 3, 3))
+    p_quat = np.empty((nb, 4))
+    omega = np.empty(nb)
+    c_conj = np.empty((nb, 4))
+    for b in range(nb):
+        ax, ay, az = rate[b, 0], rate[b, 1], rate[b, 2]
+        om = math.sqrt(ax * ax + ay * ay + az * az)
+        omega[b] = om
+        if not om > 0.0:
+            ax, ay, az = 1.0, 0.0, 0.0
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
+        nx, ny, nz = ax / norm, ay / norm, az / norm
+        # helper axis: the coordinate axis of the smallest |n_i| (the first on ties)
+        m = 0
+        if abs(ny) < abs(nx):
+            m = 1
+        if abs(nz) < (abs(nx) if m == 0 else abs(ny)):
+            m = 2
+        hx, hy, hz = (1.0 if m == 0 else 0.0), (1.0 if m == 1 else 0.0), (1.0 if m == 2 else 0.0)
+        ex, ey, ez = ny * hz - nz * hy, nz * hx - nx * hz, nx * hy - ny * hx
+        norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+        ex, ey, ez = ex / norm, ey / norm, ez / norm
+        fx, fy, fz = ny * ez - nz * ey, nz * ex - nx * ez, nx * ey - ny * ex
+        f = frames[b]
+        f[0, 0], f[1, 0], f[2, 0] = nx, ny, nz
+        f[0, 1], f[1, 1], f[2, 1] = ex, ey, ez
+        f[0, 2], f[1, 2], f[2, 2] = fx, fy, fz
+        trace = f[0, 0] + f[1, 1] + f[2, 2]
+        # scipy's choice: the first largest of (P₀₀, P₁₁, P₂₂, trace)
+        choice = 0
+        best = f[0, 0]
+        for i in range(1, 3):
+            if f[i, i] > best:
+                best = f[i, i]
+                choice = i
+        if trace > best:
+            choice = 3
+        q = p_quat[b]
+        if choice == 3:
+            q[0] = f[2, 1] - f[1, 2]
+            q[1] = f[0, 2] - f[2, 0]
+            q[2] = f[1, 0] - f[0, 1]
+            q[3] = 1.0 + trace
+        else:
+            i = choice
+            j = (i + 1) % 3
+            k = (j + 1) % 3
+            q[i] = 1.0 - trace + 2.0 * f[i, i]
+            q[j] = f[j, i] + f[i, j]
+            q[k] = f[k, i] + f[i, k]
+            q[3] = f[k, j] - f[j, k]
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        for i in range(4):
+            q[i] = q[i] / norm
+        x, y, z, w = _conjugate_by(q, centre[b])
+        c_conj[b, 0], c_conj[b, 1], c_conj[b, 2], c_conj[b, 3] = x, y, z, w
+    return frames, p_quat, omega, c_conj
 
 
 @njit(cache=True)
