@@ -683,19 +683,29 @@ def _layout(n_int: bytes) -> _Layout:
 
 
 @functools.lru_cache(maxsize=LAYOUT_CACHE_SIZE)
-def _difference_split(
-    n_int: bytes, h: bytes, order: bytes, compiled: bool
+def _difference_pattern(
+    n_int: bytes, order: bytes, compiled: bool
 ) -> tuple[np.ndarray, np.ndarray]:
-    """`_difference_band` of a chunk split into the z₁ and (z₂, z₃) bands (read-only),
-    cached on the chunk's intervals, knot spacings and orders (as bytes): the same blocks
-    recur chunk after chunk."""
+    """`_difference_band` at h = 1 split into the z₁ and (z₂, z₃) bands (read-only; integer
+    entries, exact), cached on the chunk's intervals and orders (as bytes): the same blocks
+    recur chunk after chunk, while their knot spacings differ in the last bits."""
     lay = _layout(n_int)
-    bands = lay.split(
-        _difference_band(lay, np.frombuffer(h), np.frombuffer(order, dtype=np.intp), compiled)
-    )
+    order_ = np.frombuffer(order, dtype=np.intp)
+    bands = lay.split(_difference_band(lay, np.ones(order_.size), order_, compiled))
     for band in bands:
         band.flags.writeable = False
     return bands
+
+
+def _difference_split(
+    lay: _Layout, n_int: np.ndarray, h: np.ndarray, order: np.ndarray, compiled: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """`_difference_band` of a chunk split into the z₁ and (z₂, z₃) bands: the cached
+    pattern at h = 1 (`_difference_pattern`) with each block's columns scaled by its
+    1/h²ᵏ⁻¹ (the blocks do not couple, so a column's entries are its block's)."""
+    pat_1, pat_23 = _difference_pattern(n_int.tobytes(), order.tobytes(), compiled)
+    scale = (h ** (1.0 - 2.0 * order))[lay.coef_blk]
+    return pat_1 * scale, pat_23 * np.repeat(scale, 2)
 
 
 def _penalty_grams(
@@ -1084,8 +1094,8 @@ def fit_blocks(
     # Penalty band at λ = 1 (scaled per block by its λ in `solve`); the integral penalties'
     # grams only where a block uses one (with a gyro every block has a difference penalty).
     pen_split = None
-    if diff.all():  # depends on the layout and the knots only: cached across chunks
-        pen_split = _difference_split(n_int.tobytes(), h.tobytes(), order.tobytes(), compiled)
+    if diff.all():  # the layout's pattern is cached across chunks, scaled per block
+        pen_split = _difference_split(lay, n_int, h, order, compiled)
     else:
         pen_band = lay.add(_penalty_grams(lay, h, a, (~diff).astype(float), jerk))
         if diff.any():
