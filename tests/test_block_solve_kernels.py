@@ -398,3 +398,38 @@ def test_block_frames_kernel_equals_the_numpy_passes():
     for g, h in zip(ref[0], out[0], strict=True):
         np.testing.assert_array_equal(g.frame, h.frame)
         assert g.omega == h.omega and g.t_ref == h.t_ref
+
+
+def test_gyro_groups_keep_every_sample_and_never_straddle_a_gap():
+    """`_gyro_groups`: a 1 kHz block (with a 20 ms dropout) becomes 5-sample means, the
+    group before the dropout short; a 200 Hz block is left as it is; every sample's weight
+    and value is in exactly one group (Σ weights and Σ weight·mean per block equal the
+    samples' to rounding)."""
+    from fusion.smoother._block import GYRO_GROUP_SPACING, _gyro_groups
+
+    rng = np.random.default_rng(4)
+    t0 = np.arange(0.0, 1.0, 0.001)
+    t0 = t0[(t0 < 0.4032) | (t0 > 0.4232)]  # a 20 ms dropout after a partial group
+    t1 = 1.0 + np.arange(0.0, 1.0, 0.005)  # 200 Hz: not grouped
+    t2 = 2.0 + np.arange(0.0, 1.0, 0.001) + rng.uniform(-1e-4, 1e-4, 1000)  # jittered
+    t = np.concatenate([t0, t1, t2])
+    blk = np.repeat([0, 1, 2], [t0.size, t1.size, t2.size])
+    w = rng.normal(size=(t.size, 3))
+    sigma = 0.01
+    tg, wg_mean, bg, weight = _gyro_groups(t, w, blk, 3, sigma)
+    for b, tb in enumerate((t0, t1, t2)):
+        sel = bg == b
+        np.testing.assert_allclose(weight[sel].sum() * sigma**2, tb.size, rtol=1e-12)
+        np.testing.assert_allclose(
+            (weight[sel, None] * wg_mean[sel]).sum(axis=0) * sigma**2,
+            w[blk == b].sum(axis=0),
+            rtol=1e-12,
+        )
+    np.testing.assert_array_equal(tg[bg == 1], t1)  # unchanged
+    assert (weight[bg == 1] == 1.0 / sigma**2).all()
+    size = np.rint(weight * sigma**2).astype(int)
+    assert (size[bg == 0] <= round(GYRO_GROUP_SPACING / 0.001)).all()
+    assert np.count_nonzero(size[bg == 0] < 5) == 2  # before the dropout and at the end
+    gap_lo, gap_hi = t0[t0 < 0.41].max(), t0[t0 > 0.41].min()
+    assert not ((tg > gap_lo) & (tg < gap_hi)).any()  # no group mean inside the dropout
+    assert np.all(np.diff(tg[bg == 0]) > 0) and np.all(np.diff(tg[bg == 2]) > 0)
