@@ -405,7 +405,8 @@ def test_gyro_groups_keep_every_sample_and_never_straddle_a_gap():
     group before the dropout short; a 200 Hz block is left as it is; every sample's weight
     and value is in exactly one group (Σ weights and Σ weight·mean per block equal the
     samples' to rounding)."""
-    from fusion.smoother._block import GYRO_GROUP_SPACING, _gyro_groups
+    from fusion.smoother._block import _gyro_groups
+    from fusion.smoother._inputs import GYRO_GROUP_SPACING
 
     rng = np.random.default_rng(4)
     t0 = np.arange(0.0, 1.0, 0.001)

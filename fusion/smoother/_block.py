@@ -57,6 +57,7 @@ from .._geodesic import Geodesic
 from .._quat import cross, qangle, qapply_inv, qconj, qexp, qlog, qmul
 from .._spline import NearlyCubicSpline, curve_from_offset, frame_coordinates
 from . import _block_kernels as kernels
+from ._inputs import gyro_groups
 from ._posterior import selected_inverse
 
 __all__ = [
@@ -107,15 +108,6 @@ OUTLIER_GATE = 0.3
 #: The gate on tan(d/2) (the compiled path's distance measure, monotone in d).
 TAN_HALF_GATE = math.tan(0.5 * OUTLIER_GATE)
 
-#: Gyro samples closer than this (s) enter a block as means of consecutive samples
-#: (`_gyro_groups`): a 1 kHz gyro as 200 Hz means, with their weight. The rate refinement
-#: averages to the same spacing (`fusion.smoother._rates.REFINE_STEP`).
-GYRO_GROUP_SPACING = 0.005
-#: A spacing above this multiple of a block's median gyro spacing is a gap: groups restart
-#: after it.
-GYRO_GROUP_GAP = 1.5
-#: Spacings whose median is a block's Δ (the first ones: one vectorised median per chunk).
-GYRO_GROUP_PROBE = 64
 #: If more than this fraction of a block's orientation samples lies beyond `OUTLIER_GATE` it
 #: is motion, not outliers: the caller splits the block instead.
 OUTLIER_GATE_FRACTION = 0.2
@@ -909,41 +901,14 @@ def _gyro_groups(
     t: np.ndarray, w: np.ndarray, blk: np.ndarray, nb: int, sigma: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A chunk's gyro entries (times (G,), rates (G, 3), block ids (G,), time order within
-    each block) as group means where a block's gyro is faster than 1/`GYRO_GROUP_SPACING`.
-
-    Per block, M = ⌊GYRO_GROUP_SPACING / Δ⌋ with Δ its median spacing; groups of M
-    consecutive samples, restarted after a gap (spacing > `GYRO_GROUP_GAP` Δ), so a group
-    never straddles a gap; a run's last group may hold fewer. A group's mean has σ²/count
-    (white noise), its weight count/σ²: the same information as its samples to within
-    the model's change over 5 ms (its mean's low-pass, sinc(π f M Δ), is 0.9996 at 2 Hz and
-    0.99 at 10 Hz; the blocks' knots are 50 ms apart). Returns times, rates, block ids and
-    weights (1/σ² per sample where nothing is grouped).
-    """
-    n = t.size
-    first = np.ones(n, dtype=bool)
-    first[1:] = blk[1:] != blk[:-1]
-    starts = np.flatnonzero(first)
-    counts = np.diff(np.r_[starts, n])
-    # Δ: the median spacing of a block's first GYRO_GROUP_PROBE + 1 samples (one
-    # vectorised median; a dropout among them does not move it); shorter blocks (< 30 Hz
-    # over a 2 s window) are not grouped.
-    probe = counts > GYRO_GROUP_PROBE
-    dt = np.full(starts.size, np.inf)
-    if probe.any():
-        idx = starts[probe][:, None] + np.arange(GYRO_GROUP_PROBE + 1)
-        dt[probe] = np.median(np.diff(t[idx], axis=1), axis=1)
-    m = np.maximum(np.floor(GYRO_GROUP_SPACING / dt + 1e-9), 1).astype(np.intp)
-    if (m <= 1).all():
-        return t, w, blk, np.full(n, 1.0 / sigma**2)
-    mb = np.zeros(nb, dtype=np.intp)
-    mb[blk[starts]] = m
-    gap = np.zeros(n, dtype=bool)
-    gap[1:] = np.diff(t) > GYRO_GROUP_GAP * np.repeat(dt, counts)[1:]
-    run = first | gap
-    run_start = np.maximum.accumulate(np.where(run, np.arange(n), 0))
-    new = (np.arange(n) - run_start) % mb[blk] == 0
-    gid = np.cumsum(new) - 1
-    size = np.bincount(gid).astype(float)
+    each block) as the means of `gyro_groups` (per block): times and rates the groups'
+    means, weight count/σ² (the mean of `count` white samples has σ²/count), 1/σ² per
+    sample where nothing is grouped. The blocks' knots are 50 ms apart: a 5 ms mean carries
+    what its samples say about them (its low-pass, sinc(π f · 5 ms), is 0.99 at 10 Hz)."""
+    groups = gyro_groups(t, blk)
+    if groups is None:
+        return t, w, blk, np.full(t.size, 1.0 / sigma**2)
+    new, gid, size = groups
     t_g = np.bincount(gid, t) / size
     w_g = np.column_stack([np.bincount(gid, w[:, c]) for c in range(3)]) / size[:, None]
     return t_g, w_g, blk[new], size / sigma**2
@@ -1164,7 +1129,7 @@ def fit_blocks(
     gyro = None
     border = d_bias = None
     if gpos.size:
-        # Gyros faster than 1 / GYRO_GROUP_SPACING enter as means of consecutive samples
+        # Gyros faster than 1 / `GYRO_GROUP_SPACING` enter as means of consecutive samples
         # (`_gyro_groups`; weight count / σ²): the blocks' knots are 20× coarser.
         tg, w_meas_body, gblk, wg = _gyro_groups(
             buf.gyro_t[gpos], buf.gyro_w[gpos], gblk, nb, cfg.gyro_sigma

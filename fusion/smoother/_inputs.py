@@ -8,7 +8,28 @@ import numpy as np
 
 from .._samples import OrientationSamples, RateSamples
 
-__all__ = ["merged_gyro", "normalise_inputs", "sort_merge", "time_slices"]
+__all__ = [
+    "GYRO_GROUP_GAP",
+    "GYRO_GROUP_PROBE",
+    "GYRO_GROUP_SPACING",
+    "gyro_groups",
+    "merged_gyro",
+    "normalise_inputs",
+    "sort_merge",
+    "time_slices",
+]
+
+#: Gyro samples closer than this (s) enter the solves as groups of consecutive samples
+#: (`gyro_groups`): a 1 kHz gyro as 200 Hz means, with their weight; slower gyros as they
+#: are. The blocks' knots are 50 ms apart and the track's nodes 50 ms; the rate refinement
+#: averages to the same spacing (`fusion.smoother._rates.REFINE_STEP`).
+GYRO_GROUP_SPACING = 0.005
+#: A spacing above this multiple of the median spacing is a gap: groups restart after it.
+GYRO_GROUP_GAP = 1.5
+#: The median spacing is taken over a stream's first this many spacings (one vectorised
+#: median for all streams; a dropout among them does not move it). Shorter streams are not
+#: grouped.
+GYRO_GROUP_PROBE = 64
 
 
 def normalise_inputs(
@@ -122,3 +143,48 @@ def merged_gyro(rates) -> tuple[np.ndarray, np.ndarray]:
         gt, gw, np.zeros(gt.size, np.int64), np.zeros(gt.size, np.int64), False
     )
     return gt, gw
+
+
+def gyro_groups(
+    t: np.ndarray, stream: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Groups of consecutive gyro samples for streams faster than 1/`GYRO_GROUP_SPACING`.
+
+    Parameters
+    ----------
+    t : ndarray (G,)
+        Sample times, increasing within each stream.
+    stream : ndarray (G,) int
+        Stream id of each sample (e.g. a block of a chunk); a stream's samples are
+        contiguous.
+
+    Returns
+    -------
+    (new, gid, size) or None
+        None where no stream is grouped. Else `new` (G,) bool marks each group's first
+        sample, `gid` (G,) is each sample's group and `size` (n_groups,) float the group's
+        sample count. Per stream M = ⌊GYRO_GROUP_SPACING / Δ⌋, Δ its median spacing
+        (`GYRO_GROUP_PROBE`); groups of M consecutive samples, restarted after a gap
+        (spacing > `GYRO_GROUP_GAP` Δ), so a group never straddles a gap; a run's last group
+        may hold fewer. Every sample is in exactly one group.
+    """
+    n = t.size
+    first = np.ones(n, dtype=bool)
+    first[1:] = stream[1:] != stream[:-1]
+    starts = np.flatnonzero(first)
+    counts = np.diff(np.r_[starts, n])
+    probe = counts > GYRO_GROUP_PROBE
+    dt = np.full(starts.size, np.inf)
+    if probe.any():
+        idx = starts[probe][:, None] + np.arange(GYRO_GROUP_PROBE + 1)
+        dt[probe] = np.median(np.diff(t[idx], axis=1), axis=1)
+    m = np.maximum(np.floor(GYRO_GROUP_SPACING / dt + 1e-9), 1).astype(np.intp)
+    if (m <= 1).all():
+        return None
+    gap = np.zeros(n, dtype=bool)
+    dt_s = np.repeat(dt, counts)
+    gap[1:] = np.diff(t) > GYRO_GROUP_GAP * dt_s[1:]
+    run_start = np.maximum.accumulate(np.where(first | gap, np.arange(n), 0))
+    new = (np.arange(n) - run_start) % np.repeat(m, counts) == 0
+    gid = np.cumsum(new) - 1
+    return new, gid, np.bincount(gid).astype(float)
