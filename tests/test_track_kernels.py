@@ -17,6 +17,7 @@ from track_oracle import make_drive
 
 from fusion.smoother import _track as T
 from fusion.smoother import _track_kernels as K
+from fusion.smoother._inputs import gyro_groups
 
 SOURCES = [T.DEFAULT_SOURCE_MODELS["camera"], T.DEFAULT_SOURCE_MODELS["imu"]]
 
@@ -49,7 +50,14 @@ def numpy_parts(problem, state, cov, cov_next):
 
 
 def numpy_segments(tau, g, w, sigma):
-    """`_track._gyro_segments` before `gyro_segments` / `segment_noise`."""
+    """`_track._gyro_segments` before `gyro_segments` / `segment_noise` (fast gyros' groups
+    by the rule under test in `test_block_solve_kernels`, `gyro_groups`)."""
+    scale = np.ones(g.size)
+    groups = gyro_groups(g, np.zeros(g.size, dtype=np.intp))
+    if groups is not None:
+        new, gid, size = groups
+        w = np.stack([np.bincount(gid, w[:, c]) for c in range(3)], axis=1) / size[:, None]
+        g, scale = g[new], 1.0 / size
     inside = g[(g > tau[0]) & (g < tau[-1])]
     bp = np.union1d(tau, inside)
     start, length = bp[:-1], np.diff(bp)
@@ -58,7 +66,8 @@ def numpy_segments(tau, g, w, sigma):
     typical = float(np.median(hold)) if hold.size else float(length.max())
     hold = np.append(hold, typical)[j]
     interval = np.clip(np.searchsorted(tau, start, side="right") - 1, 0, tau.size - 2)
-    noise_var = sigma**2 * np.bincount(interval, length * hold, minlength=tau.size - 1)
+    weight = length * hold if groups is None else length * hold * scale[j]
+    noise_var = sigma**2 * np.bincount(interval, weight, minlength=tau.size - 1)
     return start, length, w[j], interval, noise_var
 
 
@@ -112,12 +121,15 @@ def test_predicted_variance_equals_the_einsum(seed):
     assert np.all(got[:, :, 1] != 0) and np.all(got[:, :, 0, :] != 0)
 
 
-@pytest.mark.parametrize("case", ["drive", "coincident", "one_sample", "short_gyro"])
+@pytest.mark.parametrize("case", ["drive", "coincident", "one_sample", "short_gyro", "1kHz"])
 def test_gyro_segments_equal_the_numpy_merge(case):
     rng = np.random.default_rng(5)
     tau = T._node_grid(1.0, 3.0, 0.05)
     if case == "drive":  # irregular gyro beyond both ends
-        g = np.sort(rng.uniform(0.9, 3.1, 700))
+        g = np.sort(rng.uniform(0.9, 3.1, 300))
+    elif case == "1kHz":  # grouped into 5 ms means, a dropout inside
+        g = np.arange(0.9, 3.1, 0.001) + rng.uniform(-1e-4, 1e-4, 2200)
+        g = g[(g < 2.0) | (g > 2.03)]
     elif case == "coincident":  # gyro samples exactly at node times and at the ends
         g = np.unique(np.concatenate([tau[::3], rng.uniform(0.95, 3.05, 200)]))
     elif case == "one_sample":
@@ -133,6 +145,8 @@ def test_gyro_segments_equal_the_numpy_merge(case):
     np.testing.assert_array_equal(gy.interval, interval)
     np.testing.assert_array_equal(gy.noise_var, noise_var)
     assert gy.interval.dtype == np.int32
+    grouped = gyro_groups(g, np.zeros(g.size, dtype=np.intp)) is not None
+    assert grouped == (case == "1kHz")
 
 
 def test_locate_samples_and_norms_equal_the_numpy_expressions():

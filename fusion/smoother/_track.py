@@ -40,6 +40,7 @@ from scipy.special import gammaincinv
 from .._exceptions import GyroGapError, UnobservableHeadingWarning
 from .._quat import qconj, qexp, qlog, qmul
 from ._checks import positive
+from ._inputs import gyro_groups
 from ._levelling import (
     LEVELLING_FIT_SPACING,
     LEVELLING_INFORMATIVE,
@@ -434,6 +435,17 @@ class _HeldGyro:
 
 
 def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) -> _Gyro:
+    # Gyros faster than 1 / GYRO_GROUP_SPACING: the means of consecutive samples
+    # (`gyro_groups`), each held from its group's first sample to the next group's: the
+    # integral of the held samples over a group of equal spacings, with the noise of a
+    # mean (σ²/count, `scale`).
+    scale = np.empty(0)
+    groups = gyro_groups(g, np.zeros(g.size, dtype=np.intp))
+    if groups is not None:
+        new, gid, size = groups
+        w = np.column_stack([np.bincount(gid, w[:, c]) for c in range(3)]) / size[:, None]
+        g = g[new]
+        scale = 1.0 / size
     # segments: the node times and the gyro samples inside, merged (`gyro_segments`)
     start, length, j, interval = gyro_segments(tau, g)
     # Held sample: angle noise over a segment of length l of a hold h is l·n, var σ²·l·h
@@ -443,7 +455,7 @@ def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) 
     if j[-1] == g.size - 1:
         hold = np.diff(g)
         typical = float(np.median(hold)) if hold.size else float(length.max())
-    noise_var = sigma**2 * segment_noise(g, j, length, interval, typical, tau.size - 1)
+    noise_var = sigma**2 * segment_noise(g, j, length, interval, typical, tau.size - 1, scale)
     del length
     return _Gyro(start, j, interval, float(tau[-1]), noise_var, g, w)
 

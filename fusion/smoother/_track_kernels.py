@@ -382,15 +382,20 @@ def gyro_segments(tau, g):
 
 
 @njit(cache=True)
-def segment_noise(g, held, length, interval, typical, n_intervals):
+def segment_noise(g, held, length, interval, typical, n_intervals, scale):
     """Σ over each interval's segments of length · hold (``np.bincount`` in segment order),
-    the hold of a segment being the gap after its gyro sample (`typical` after the last)."""
+    the hold of a segment being the gap after its gyro sample (`typical` after the last),
+    times ``scale[j]`` of its sample j where `scale` (G,) is given (empty: 1)."""
     out = np.zeros(n_intervals)
     last = g.size - 1
+    scaled = scale.size > 0
     for s in range(held.size):
         j = held[s]
         h = g[j + 1] - g[j] if j < last else typical
-        out[interval[s]] += length[s] * h
+        if scaled:
+            out[interval[s]] += length[s] * h * scale[j]
+        else:
+            out[interval[s]] += length[s] * h
     return out
 
 
