@@ -406,7 +406,7 @@ def test_gyro_groups_keep_every_sample_and_never_straddle_a_gap():
     and value is in exactly one group (Σ weights and Σ weight·mean per block equal the
     samples' to rounding)."""
     from fusion.smoother._block import _gyro_groups
-    from fusion.smoother._inputs import GYRO_GROUP_SPACING
+    from fusion.smoother._inputs import GYRO_GROUP_SPACING, gyro_groups
 
     rng = np.random.default_rng(4)
     t0 = np.arange(0.0, 1.0, 0.001)
@@ -418,6 +418,15 @@ def test_gyro_groups_keep_every_sample_and_never_straddle_a_gap():
     w = rng.normal(size=(t.size, 3))
     sigma = 0.01
     tg, wg_mean, bg, weight = _gyro_groups(t, w, blk, 3, sigma)
+    # the compiled pass against numpy's bincount over the same groups
+    first, t_mean, w_mean, size = gyro_groups(t, w, blk)
+    gid = np.cumsum(np.isin(np.arange(t.size), first)) - 1
+    np.testing.assert_array_equal(size, np.bincount(gid))
+    np.testing.assert_allclose(t_mean, np.bincount(gid, t) / size, rtol=1e-15)
+    for c in range(3):
+        np.testing.assert_allclose(
+            w_mean[:, c], np.bincount(gid, w[:, c]) / size, rtol=1e-13, atol=1e-15
+        )
     for b, tb in enumerate((t0, t1, t2)):
         sel = bg == b
         np.testing.assert_allclose(weight[sel].sum() * sigma**2, tb.size, rtol=1e-12)

@@ -905,13 +905,11 @@ def _gyro_groups(
     means, weight count/σ² (the mean of `count` white samples has σ²/count), 1/σ² per
     sample where nothing is grouped. The blocks' knots are 50 ms apart: a 5 ms mean carries
     what its samples say about them (its low-pass, sinc(π f · 5 ms), is 0.99 at 10 Hz)."""
-    groups = gyro_groups(t, blk)
+    groups = gyro_groups(t, w, blk)
     if groups is None:
         return t, w, blk, np.full(t.size, 1.0 / sigma**2)
-    new, gid, size = groups
-    t_g = np.bincount(gid, t) / size
-    w_g = np.column_stack([np.bincount(gid, w[:, c]) for c in range(3)]) / size[:, None]
-    return t_g, w_g, blk[new], size / sigma**2
+    first, t_g, w_g, size = groups
+    return t_g, w_g, blk[first], size / sigma**2
 
 
 def _block_frames(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from .._samples import OrientationSamples, RateSamples
 
@@ -146,27 +147,30 @@ def merged_gyro(rates) -> tuple[np.ndarray, np.ndarray]:
 
 
 def gyro_groups(
-    t: np.ndarray, stream: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Groups of consecutive gyro samples for streams faster than 1/`GYRO_GROUP_SPACING`.
+    t: np.ndarray, w: np.ndarray, stream: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """Means of groups of consecutive gyro samples for streams faster than
+    1/`GYRO_GROUP_SPACING`.
 
     Parameters
     ----------
     t : ndarray (G,)
         Sample times, increasing within each stream.
+    w : ndarray (G, 3)
+        Rates.
     stream : ndarray (G,) int
         Stream id of each sample (e.g. a block of a chunk); a stream's samples are
         contiguous.
 
     Returns
     -------
-    (new, gid, size) or None
-        None where no stream is grouped. Else `new` (G,) bool marks each group's first
-        sample, `gid` (G,) is each sample's group and `size` (n_groups,) float the group's
-        sample count. Per stream M = ⌊GYRO_GROUP_SPACING / Δ⌋, Δ its median spacing
-        (`GYRO_GROUP_PROBE`); groups of M consecutive samples, restarted after a gap
-        (spacing > `GYRO_GROUP_GAP` Δ), so a group never straddles a gap; a run's last group
-        may hold fewer. Every sample is in exactly one group.
+    (first, t_mean, w_mean, size) or None
+        None where no stream is grouped. Else per group: the index of its first sample,
+        its mean time and rate ((n,), (n, 3)) and its sample count (float). Per stream
+        M = ⌊GYRO_GROUP_SPACING / Δ⌋, Δ its median spacing (`GYRO_GROUP_PROBE`); groups of M
+        consecutive samples, restarted after a gap (spacing > `GYRO_GROUP_GAP` Δ), so a
+        group never straddles a gap; a run's last group may hold fewer. Every sample is in
+        exactly one group; means are sums in sample order over the count.
     """
     n = t.size
     first = np.ones(n, dtype=bool)
@@ -181,10 +185,33 @@ def gyro_groups(
     m = np.maximum(np.floor(GYRO_GROUP_SPACING / dt + 1e-9), 1).astype(np.intp)
     if (m <= 1).all():
         return None
-    gap = np.zeros(n, dtype=bool)
-    dt_s = np.repeat(dt, counts)
-    gap[1:] = np.diff(t) > GYRO_GROUP_GAP * dt_s[1:]
-    run_start = np.maximum.accumulate(np.where(first | gap, np.arange(n), 0))
-    new = (np.arange(n) - run_start) % np.repeat(m, counts) == 0
-    gid = np.cumsum(new) - 1
-    return new, gid, np.bincount(gid).astype(float)
+    return _group_means(t, w, starts, counts, m, GYRO_GROUP_GAP * dt)
+
+
+@njit(cache=True)
+def _group_means(t, w, starts, counts, m, gap):  # pragma: no cover - compiled
+    """`gyro_groups`' groups in one pass: per stream s (samples starts[s] …
+    starts[s] + counts[s] − 1) groups of m[s], restarted after a spacing > gap[s]."""
+    n = t.size
+    first = np.empty(n, dtype=np.intp)
+    t_sum = np.zeros(n)
+    w_sum = np.zeros((n, 3))
+    size = np.zeros(n)
+    g = -1
+    for s in range(starts.size):
+        a = starts[s]
+        pos = 0
+        for i in range(a, a + counts[s]):
+            if i > a and t[i] - t[i - 1] > gap[s]:
+                pos = 0
+            if pos % m[s] == 0:
+                g += 1
+                first[g] = i
+            t_sum[g] += t[i]
+            w_sum[g, 0] += w[i, 0]
+            w_sum[g, 1] += w[i, 1]
+            w_sum[g, 2] += w[i, 2]
+            size[g] += 1.0
+            pos += 1
+    k = g + 1
+    return first[:k], t_sum[:k] / size[:k], w_sum[:k] / size[:k, None], size[:k]

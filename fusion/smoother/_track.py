@@ -440,11 +440,10 @@ def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) 
     # integral of the held samples over a group of equal spacings, with the noise of a
     # mean (σ²/count, `scale`).
     scale = np.empty(0)
-    groups = gyro_groups(g, np.zeros(g.size, dtype=np.intp))
+    groups = gyro_groups(g, w, np.zeros(g.size, dtype=np.intp))
     if groups is not None:
-        new, gid, size = groups
-        w = np.column_stack([np.bincount(gid, w[:, c]) for c in range(3)]) / size[:, None]
-        g = g[new]
+        first, _, w, size = groups
+        g = g[first]
         scale = 1.0 / size
     # segments: the node times and the gyro samples inside, merged (`gyro_segments`)
     start, length, j, interval = gyro_segments(tau, g)
