@@ -443,3 +443,22 @@ def test_gyro_groups_keep_every_sample_and_never_straddle_a_gap():
     gap_lo, gap_hi = t0[t0 < 0.41].max(), t0[t0 > 0.41].min()
     assert not ((tg > gap_lo) & (tg < gap_hi)).any()  # no group mean inside the dropout
     assert np.all(np.diff(tg[bg == 0]) > 0) and np.all(np.diff(tg[bg == 2]) > 0)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_difference_split_equals_the_chunks_own_band(compiled):
+    """The chunk's difference penalty from its blocks' cached patterns at h = 1, side by
+    side and scaled (`_difference_split`), against `_difference_band` of the whole chunk
+    at its knot spacings, split: equal to 1e-15 relative (one rounding of the scale per
+    entry instead of one per summed stencil product)."""
+    from fusion.smoother._block import _difference_band, _difference_split, _layout
+
+    n_int = np.array([40, 41, 40, 39, 7], dtype=np.intp)
+    h = np.array([0.05, 0.049, 0.0501, 0.0512, 0.03])
+    order = np.array([6, 6, 5, 4, 6], dtype=np.intp)
+    lay = _layout(n_int.tobytes())
+    ref = lay.split(_difference_band(lay, h, order, compiled))
+    out = _difference_split(lay, n_int, h, order, compiled)
+    for a, b in zip(ref, out, strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-15 * np.abs(a).max())

@@ -674,6 +674,8 @@ class _Layout:
 #: few (full chunks, the chunk a buffer compaction flushes early, the last one, split
 #: blocks); ~0.4 MB each for 8 blocks of 2 s at 25 ms knots, so the cache stays ≤ 2 MB.
 LAYOUT_CACHE_SIZE = 4
+#: Distinct (intervals, order) of single blocks whose difference pattern is kept.
+DIFFERENCE_CACHE_SIZE = 64
 
 
 @functools.lru_cache(maxsize=LAYOUT_CACHE_SIZE)
@@ -684,16 +686,14 @@ def _layout(n_int: bytes) -> _Layout:
     return _Layout(np.frombuffer(n_int, dtype=np.intp).copy())
 
 
-@functools.lru_cache(maxsize=LAYOUT_CACHE_SIZE)
-def _difference_pattern(
-    n_int: bytes, order: bytes, compiled: bool
-) -> tuple[np.ndarray, np.ndarray]:
-    """`_difference_band` at h = 1 split into the z₁ and (z₂, z₃) bands (read-only; integer
-    entries, exact), cached on the chunk's intervals and orders (as bytes): the same blocks
-    recur chunk after chunk, while their knot spacings differ in the last bits."""
-    lay = _layout(n_int)
-    order_ = np.frombuffer(order, dtype=np.intp)
-    bands = lay.split(_difference_band(lay, np.ones(order_.size), order_, compiled))
+@functools.lru_cache(maxsize=DIFFERENCE_CACHE_SIZE)
+def _difference_pattern(n_int: int, order: int, compiled: bool) -> tuple[np.ndarray, np.ndarray]:
+    """`_difference_band` of one block at h = 1 split into the z₁ and (z₂, z₃) bands
+    (read-only; integer entries, exact), cached on its intervals and order: the same
+    blocks recur chunk after chunk (in chunks of varying composition), while their knot
+    spacings differ in the last bits."""
+    lay = _layout(np.array([n_int], dtype=np.intp).tobytes())
+    bands = lay.split(_difference_band(lay, np.ones(1), np.array([order], dtype=np.intp), compiled))
     for band in bands:
         band.flags.writeable = False
     return bands
@@ -702,11 +702,16 @@ def _difference_pattern(
 def _difference_split(
     lay: _Layout, n_int: np.ndarray, h: np.ndarray, order: np.ndarray, compiled: bool
 ) -> tuple[np.ndarray, np.ndarray]:
-    """`_difference_band` of a chunk split into the z₁ and (z₂, z₃) bands: the cached
-    pattern at h = 1 (`_difference_pattern`) with each block's columns scaled by its
-    1/h²ᵏ⁻¹ (the blocks do not couple, so a column's entries are its block's)."""
-    pat_1, pat_23 = _difference_pattern(n_int.tobytes(), order.tobytes(), compiled)
+    """`_difference_band` of a chunk split into the z₁ and (z₂, z₃) bands: its blocks'
+    cached patterns at h = 1 (`_difference_pattern`) side by side (blocks do not couple:
+    a block's first columns have no entries in the rows before it), each block's columns
+    scaled by its 1/h²ᵏ⁻¹."""
+    parts = [
+        _difference_pattern(int(k), int(o), compiled) for k, o in zip(n_int, order, strict=True)
+    ]
     scale = (h ** (1.0 - 2.0 * order))[lay.coef_blk]
+    pat_1 = np.concatenate([p[0] for p in parts], axis=1)
+    pat_23 = np.concatenate([p[1] for p in parts], axis=1)
     return pat_1 * scale, pat_23 * np.repeat(scale, 2)
 
 
