@@ -402,9 +402,12 @@ def test_block_frames_kernel_equals_the_numpy_passes():
 
 def test_gyro_groups_keep_every_sample_and_never_straddle_a_gap():
     """`_gyro_groups`: a 1 kHz block (with a 20 ms dropout) becomes 5-sample means, the
-    group before the dropout short; a 200 Hz block is left as it is; every sample's weight
-    and value is in exactly one group (Σ weights and Σ weight·mean per block equal the
-    samples' to rounding)."""
+    group before the dropout short; a 200 Hz block is left as it is; a block overlapping
+    the first (as blocks of a chunk do) gets its own groups; every sample's weight and
+    value is in exactly one group of each block (Σ weights and Σ weight·mean per block
+    equal the samples' to rounding)."""
+    from types import SimpleNamespace
+
     from fusion.smoother._block import _gyro_groups
     from fusion.smoother._inputs import GYRO_GROUP_SPACING, gyro_groups
 
@@ -414,35 +417,41 @@ def test_gyro_groups_keep_every_sample_and_never_straddle_a_gap():
     t1 = 1.0 + np.arange(0.0, 1.0, 0.005)  # 200 Hz: not grouped
     t2 = 2.0 + np.arange(0.0, 1.0, 0.001) + rng.uniform(-1e-4, 1e-4, 1000)  # jittered
     t = np.concatenate([t0, t1, t2])
-    blk = np.repeat([0, 1, 2], [t0.size, t1.size, t2.size])
     w = rng.normal(size=(t.size, 3))
+    n0, n1 = t0.size, t1.size
+    g0 = np.array([0, n0, n0 + n1, n0 - 300])  # the last: t0's last 300 samples again
+    g1 = np.array([n0, n0 + n1, t.size, n0])
+    buf = SimpleNamespace(gyro_t=t, gyro_w=w)
     sigma = 0.01
-    tg, wg_mean, bg, weight = _gyro_groups(t, w, blk, 3, sigma)
-    # the compiled pass against numpy's bincount over the same groups
-    first, t_mean, w_mean, size = gyro_groups(t, w, blk)
-    gid = np.cumsum(np.isin(np.arange(t.size), first)) - 1
-    np.testing.assert_array_equal(size, np.bincount(gid))
-    np.testing.assert_allclose(t_mean, np.bincount(gid, t) / size, rtol=1e-15)
-    for c in range(3):
-        np.testing.assert_allclose(
-            w_mean[:, c], np.bincount(gid, w[:, c]) / size, rtol=1e-13, atol=1e-15
-        )
-    for b, tb in enumerate((t0, t1, t2)):
-        sel = bg == b
-        np.testing.assert_allclose(weight[sel].sum() * sigma**2, tb.size, rtol=1e-12)
+    tg, wg_mean, bg, weight = _gyro_groups(buf, g0, g1, sigma)
+    # the compiled pass against numpy's bincount over the same groups, stream by stream
+    first, t_mean, w_mean, size, stream = gyro_groups(t, w, g0, g1)
+    np.testing.assert_array_equal(stream, bg)
+    for b in range(4):
+        idx = np.arange(g0[b], g1[b])
+        gid = np.cumsum(np.isin(idx, first[stream == b])) - 1
+        sel = stream == b
+        np.testing.assert_array_equal(size[sel], np.bincount(gid))
+        np.testing.assert_allclose(t_mean[sel], np.bincount(gid, t[idx]) / size[sel], rtol=1e-15)
+        for c in range(3):
+            np.testing.assert_allclose(
+                w_mean[sel, c], np.bincount(gid, w[idx, c]) / size[sel], rtol=1e-13, atol=1e-15
+            )
+        np.testing.assert_allclose(weight[sel].sum() * sigma**2, idx.size, rtol=1e-12)
         np.testing.assert_allclose(
             (weight[sel, None] * wg_mean[sel]).sum(axis=0) * sigma**2,
-            w[blk == b].sum(axis=0),
+            w[idx].sum(axis=0),
             rtol=1e-12,
         )
     np.testing.assert_array_equal(tg[bg == 1], t1)  # unchanged
     assert (weight[bg == 1] == 1.0 / sigma**2).all()
-    size = np.rint(weight * sigma**2).astype(int)
-    assert (size[bg == 0] <= round(GYRO_GROUP_SPACING / 0.001)).all()
-    assert np.count_nonzero(size[bg == 0] < 5) == 2  # before the dropout and at the end
+    count = np.rint(weight * sigma**2).astype(int)
+    assert (count[bg == 0] <= round(GYRO_GROUP_SPACING / 0.001)).all()
+    assert np.count_nonzero(count[bg == 0] < 5) == 2  # before the dropout and at the end
     gap_lo, gap_hi = t0[t0 < 0.41].max(), t0[t0 > 0.41].min()
     assert not ((tg > gap_lo) & (tg < gap_hi)).any()  # no group mean inside the dropout
-    assert np.all(np.diff(tg[bg == 0]) > 0) and np.all(np.diff(tg[bg == 2]) > 0)
+    for b in (0, 2, 3):
+        assert np.all(np.diff(tg[bg == b]) > 0)
 
 
 @pytest.mark.parametrize("compiled", [True, False])

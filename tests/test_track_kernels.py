@@ -53,9 +53,9 @@ def numpy_segments(tau, g, w, sigma):
     """`_track._gyro_segments` before `gyro_segments` / `segment_noise` (fast gyros' groups
     by the rule under test in `test_block_solve_kernels`, `gyro_groups`)."""
     scale = np.ones(g.size)
-    groups = gyro_groups(g, w, np.zeros(g.size, dtype=np.intp))
+    groups = gyro_groups(g, w, np.zeros(1, dtype=np.intp), np.array([g.size]))
     if groups is not None:
-        first, _, w, size = groups
+        first, _, w, size, _ = groups
         g, scale = g[first], 1.0 / size
     inside = g[(g > tau[0]) & (g < tau[-1])]
     bp = np.union1d(tau, inside)
@@ -144,7 +144,7 @@ def test_gyro_segments_equal_the_numpy_merge(case):
     np.testing.assert_array_equal(gy.interval, interval)
     np.testing.assert_array_equal(gy.noise_var, noise_var)
     assert gy.interval.dtype == np.int32
-    grouped = gyro_groups(g, w, np.zeros(g.size, dtype=np.intp)) is not None
+    grouped = gyro_groups(g, w, np.zeros(1, dtype=np.intp), np.array([g.size])) is not None
     assert grouped == (case == "1kHz")
 
 

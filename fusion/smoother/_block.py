@@ -903,18 +903,19 @@ def _knot_sigma_chunk(
 
 
 def _gyro_groups(
-    t: np.ndarray, w: np.ndarray, blk: np.ndarray, nb: int, sigma: float
+    buf: SampleBuffers, g0: np.ndarray, g1: np.ndarray, sigma: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A chunk's gyro entries (times (G,), rates (G, 3), block ids (G,), time order within
-    each block) as the means of `gyro_groups` (per block): times and rates the groups'
-    means, weight count/σ² (the mean of `count` white samples has σ²/count), 1/σ² per
-    sample where nothing is grouped. The blocks' knots are 50 ms apart: a 5 ms mean carries
-    what its samples say about them (its low-pass, sinc(π f · 5 ms), is 0.99 at 10 Hz)."""
-    groups = gyro_groups(t, w, blk)
+    """A chunk's gyro entries (block b: buffer samples g0[b] … g1[b] − 1) as the means of
+    `gyro_groups` per block: times (G,), rates (G, 3), block ids (G,) and weights
+    count/σ² (the mean of `count` white samples has σ²/count); every sample with 1/σ²
+    where nothing is grouped. The blocks' knots are 50 ms apart: a 5 ms mean carries what
+    its samples say about them (its low-pass, sinc(π f · 5 ms), is 0.99 at 10 Hz)."""
+    groups = gyro_groups(buf.gyro_t, buf.gyro_w, g0, g1)
     if groups is None:
-        return t, w, blk, np.full(t.size, 1.0 / sigma**2)
-    first, t_g, w_g, size = groups
-    return t_g, w_g, blk[first], size / sigma**2
+        gpos, gblk = _segments(g0, g1)
+        return buf.gyro_t[gpos], buf.gyro_w[gpos], gblk, np.full(gpos.size, 1.0 / sigma**2)
+    _, t_g, w_g, size, gblk = groups
+    return t_g, w_g, gblk, size / sigma**2
 
 
 def _block_frames(
@@ -1103,8 +1104,11 @@ def fit_blocks(
         rhs_idx_o = (3 * (cb_o[:, None] + np.arange(4))[:, :, None] + np.arange(3)).ravel()
 
     # Gyro entries.
-    gpos, gblk = _segments(np.array([s.g0 for s in specs]), np.array([s.g1 for s in specs]))
-    n_g = np.bincount(gblk, minlength=nb)
+    g0 = np.array([s.g0 for s in specs], dtype=np.intp)
+    g1 = np.array([s.g1 for s in specs], dtype=np.intp)
+    n_g = np.maximum(g1 - g0, 0)  # gyro samples per block
+    n_gyro = int(n_g.sum())
+    gblk = np.empty(0, dtype=np.intp)  # each gyro entry's block (a group's where grouped)
     if cfg.penalty == "auto":
         kind = np.where(n_g > 0, AUTO_GYRO_PENALTY, "acceleration")
     else:
@@ -1128,15 +1132,13 @@ def fit_blocks(
     # annihilates coefficient sequences of degree < k, k per component.
     pen_rank = 3.0 * np.maximum(n_int + 3 - np.where(diff, order, np.where(jerk, 3, 2)), 0)
     items = []
-    with_bias = cfg.estimate_bias and gpos.size > 0
+    with_bias = cfg.estimate_bias and n_gyro > 0
     gyro = None
     border = d_bias = None
-    if gpos.size:
+    if n_gyro:
         # Gyros faster than 1 / `GYRO_GROUP_SPACING` enter as means of consecutive samples
         # (`_gyro_groups`; weight count / σ²): the blocks' knots are 20× coarser.
-        tg, w_meas_body, gblk, wg = _gyro_groups(
-            buf.gyro_t[gpos], buf.gyro_w[gpos], gblk, nb, cfg.gyro_sigma
-        )
+        tg, w_meas_body, gblk, wg = _gyro_groups(buf, g0, g1, cfg.gyro_sigma)
         xg = (tg - start[gblk]) / h[gblk]
         j_g = np.clip(np.floor(xg).astype(np.intp), 0, n_int[gblk] - 1)
         u_g = xg - j_g

@@ -147,36 +147,33 @@ def merged_gyro(rates) -> tuple[np.ndarray, np.ndarray]:
 
 
 def gyro_groups(
-    t: np.ndarray, w: np.ndarray, stream: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    t: np.ndarray, w: np.ndarray, starts: np.ndarray, ends: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """Means of groups of consecutive gyro samples for streams faster than
     1/`GYRO_GROUP_SPACING`.
 
     Parameters
     ----------
     t : ndarray (G,)
-        Sample times, increasing within each stream.
+        Sample times.
     w : ndarray (G, 3)
         Rates.
-    stream : ndarray (G,) int
-        Stream id of each sample (e.g. a block of a chunk); a stream's samples are
-        contiguous.
+    starts, ends : ndarray (S,) int
+        Stream s is samples ``starts[s] … ends[s] − 1`` (increasing times; e.g. the blocks
+        of a chunk, which may overlap).
 
     Returns
     -------
-    (first, t_mean, w_mean, size) or None
-        None where no stream is grouped. Else per group: the index of its first sample,
-        its mean time and rate ((n,), (n, 3)) and its sample count (float). Per stream
-        M = ⌊GYRO_GROUP_SPACING / Δ⌋, Δ its median spacing (`GYRO_GROUP_PROBE`); groups of M
-        consecutive samples, restarted after a gap (spacing > `GYRO_GROUP_GAP` Δ), so a
-        group never straddles a gap; a run's last group may hold fewer. Every sample is in
-        exactly one group; means are sums in sample order over the count.
+    (first, t_mean, w_mean, size, stream) or None
+        None where no stream is grouped. Else per group (n,): the index of its first
+        sample, its mean time and rate ((n,), (n, 3)), its sample count (float) and its
+        stream. Per stream M = ⌊GYRO_GROUP_SPACING / Δ⌋, Δ its median spacing
+        (`GYRO_GROUP_PROBE`); groups of M consecutive samples, restarted after a gap
+        (spacing > `GYRO_GROUP_GAP` Δ), so a group never straddles a gap; a run's last
+        group may hold fewer. Every sample of a stream is in exactly one of its groups;
+        means are sums in sample order over the count.
     """
-    n = t.size
-    first = np.ones(n, dtype=bool)
-    first[1:] = stream[1:] != stream[:-1]
-    starts = np.flatnonzero(first)
-    counts = np.diff(np.r_[starts, n])
+    counts = ends - starts
     probe = counts > GYRO_GROUP_PROBE
     dt = np.full(starts.size, np.inf)
     if probe.any():
@@ -185,33 +182,44 @@ def gyro_groups(
     m = np.maximum(np.floor(GYRO_GROUP_SPACING / dt + 1e-9), 1).astype(np.intp)
     if (m <= 1).all():
         return None
-    return _group_means(t, w, starts, counts, m, GYRO_GROUP_GAP * dt)
+    return _group_means(t, w, starts, ends, m, GYRO_GROUP_GAP * dt)
 
 
 @njit(cache=True)
-def _group_means(t, w, starts, counts, m, gap):  # pragma: no cover - compiled
-    """`gyro_groups`' groups in one pass: per stream s (samples starts[s] …
-    starts[s] + counts[s] − 1) groups of m[s], restarted after a spacing > gap[s]."""
-    n = t.size
-    first = np.empty(n, dtype=np.intp)
-    t_sum = np.zeros(n)
-    w_sum = np.zeros((n, 3))
-    size = np.zeros(n)
+def _group_means(t, w, starts, ends, m, gap):  # pragma: no cover - compiled
+    """`gyro_groups`' groups in one pass over the streams' samples (no gathered copy)."""
+    bound = 0
+    for s in range(starts.size):
+        bound += ends[s] - starts[s]
+    first = np.empty(bound, dtype=np.intp)
+    stream = np.empty(bound, dtype=np.intp)
+    t_mean = np.empty(bound)
+    w_mean = np.empty((bound, 3))
+    size = np.empty(bound)
     g = -1
     for s in range(starts.size):
         a = starts[s]
         pos = 0
-        for i in range(a, a + counts[s]):
+        for i in range(a, ends[s]):
             if i > a and t[i] - t[i - 1] > gap[s]:
                 pos = 0
             if pos % m[s] == 0:
                 g += 1
                 first[g] = i
-            t_sum[g] += t[i]
-            w_sum[g, 0] += w[i, 0]
-            w_sum[g, 1] += w[i, 1]
-            w_sum[g, 2] += w[i, 2]
+                stream[g] = s
+                t_mean[g] = 0.0
+                w_mean[g, 0] = w_mean[g, 1] = w_mean[g, 2] = 0.0
+                size[g] = 0.0
+            t_mean[g] += t[i]
+            w_mean[g, 0] += w[i, 0]
+            w_mean[g, 1] += w[i, 1]
+            w_mean[g, 2] += w[i, 2]
             size[g] += 1.0
             pos += 1
     k = g + 1
-    return first[:k], t_sum[:k] / size[:k], w_sum[:k] / size[:k, None], size[:k]
+    for j in range(k):
+        t_mean[j] /= size[j]
+        w_mean[j, 0] /= size[j]
+        w_mean[j, 1] /= size[j]
+        w_mean[j, 2] /= size[j]
+    return first[:k], t_mean[:k], w_mean[:k], size[:k], stream[:k]

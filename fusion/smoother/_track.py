@@ -440,9 +440,9 @@ def _gyro_segments(tau: np.ndarray, g: np.ndarray, w: np.ndarray, sigma: float) 
     # integral of the held samples over a group of equal spacings, with the noise of a
     # mean (σ²/count, `scale`).
     scale = np.empty(0)
-    groups = gyro_groups(g, w, np.zeros(g.size, dtype=np.intp))
+    groups = gyro_groups(g, w, np.zeros(1, dtype=np.intp), np.array([g.size]))
     if groups is not None:
-        first, _, w, size = groups
+        first, _, w, size, _ = groups
         g = g[first]
         scale = 1.0 / size
     # segments: the node times and the gyro samples inside, merged (`gyro_segments`)
