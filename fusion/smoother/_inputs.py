@@ -71,8 +71,19 @@ def sort_merge(
 
     Returns t, values, key, ids (the first id of each merged group) and, per key, the number
     of samples merged away (an array indexed by key); with `aux` (N,) (e.g. per-sample σ) also
-    its sorted, group-averaged values last.
+    its sorted, group-averaged values last. Input already in strictly increasing time is
+    returned as it is (no copy: nothing to sort or merge).
     """
+    if t.size >= 2 and bool((t[1:] > t[:-1]).all()):
+        n_keys = int(key.max(initial=-1)) + 1
+        return (
+            t,
+            values,
+            key,
+            ids,
+            np.zeros(n_keys, dtype=np.int64),
+            *(() if aux is None else (aux,)),
+        )
     order = np.lexsort((key, t))
     t, values, key, ids = t[order], values[order], key[order], ids[order]
     aux = None if aux is None else aux[order]
