@@ -218,3 +218,23 @@ def test_track_level_pass_peak_within_twice_the_input(halves, monkeypatch):
         return peaks[0]
 
     assert _slope(halves, measure) < 2.0
+
+
+@pytest.mark.parametrize("bins", [8, 64, 1000])
+def test_slice_counts_by_binary_search_equal_numpys_histogram(bins):
+    """`time_slices`' counts of sorted times by a binary search per bin edge: numpy's
+    histogram exactly (samples on the edges included, the last bin closed); unsorted times
+    take the histogram itself."""
+    from fusion.smoother._inputs import _bin_counts
+
+    rng = np.random.default_rng(bins)
+    lo, hi = 0.0, 100.0
+    grid = np.linspace(lo, hi, bins + 1)
+    t = np.sort(np.concatenate([rng.uniform(lo, hi, 5000), grid, grid[:7], [lo, hi]]))
+    np.testing.assert_array_equal(
+        _bin_counts(t, bins, lo, hi, grid), np.histogram(t, bins, (lo, hi))[0]
+    )
+    u = rng.permutation(t)
+    np.testing.assert_array_equal(
+        _bin_counts(u, bins, lo, hi, grid), np.histogram(u, bins, (lo, hi))[0]
+    )

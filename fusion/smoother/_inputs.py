@@ -133,11 +133,22 @@ def time_slices(times: list[np.ndarray], per_slice: int) -> np.ndarray:
     if not hi > lo:
         return np.array([-math.inf, math.inf])
     bins = BINS_PER_SLICE * math.ceil(n / per_slice)
-    counts = sum(np.histogram(t, bins, (lo, hi))[0] for t in live)
     grid = np.linspace(lo, hi, bins + 1)
+    counts = sum(_bin_counts(t, bins, lo, hi, grid) for t in live)
     # cut at the bin edge where the running count passes a multiple of `per_slice`
     cuts = np.flatnonzero(np.diff(np.cumsum(counts) // per_slice)) + 1
     return np.concatenate([[-math.inf], grid[cuts], [math.inf]])
+
+
+def _bin_counts(t: np.ndarray, bins: int, lo: float, hi: float, grid: np.ndarray) -> np.ndarray:
+    """``np.histogram(t, bins, (lo, hi))[0]``; for sorted `t` by a binary search per bin edge
+    (half-open bins, the last closed, as numpy's) instead of a pass over the samples."""
+    if t.size > 1 and bool((t[1:] >= t[:-1]).all()):
+        edges = np.searchsorted(t, grid, side="left")
+        edges[-1] = np.searchsorted(t, hi, side="right")
+        edges[0] = np.searchsorted(t, lo, side="left")
+        return np.diff(edges)
+    return np.histogram(t, bins, (lo, hi))[0]
 
 
 def merged_gyro(rates) -> tuple[np.ndarray, np.ndarray]:
@@ -198,15 +209,23 @@ def gyro_groups(
 
 @njit(cache=True)
 def _group_means(t, w, starts, ends, m, gap):  # pragma: no cover - compiled
-    """`gyro_groups`' groups in one pass over the streams' samples (no gathered copy)."""
-    bound = 0
+    """`gyro_groups`' groups over the streams' samples (no gathered copy): a counting pass,
+    then the groups' sums into arrays of their own size (no per-sample buffer is left
+    behind: the track solve holds the result)."""
+    k = 0
     for s in range(starts.size):
-        bound += ends[s] - starts[s]
-    first = np.empty(bound, dtype=np.intp)
-    stream = np.empty(bound, dtype=np.intp)
-    t_mean = np.empty(bound)
-    w_mean = np.empty((bound, 3))
-    size = np.empty(bound)
+        pos = 0
+        for i in range(starts[s], ends[s]):
+            if i > starts[s] and t[i] - t[i - 1] > gap[s]:
+                pos = 0
+            if pos % m[s] == 0:
+                k += 1
+            pos += 1
+    first = np.empty(k, dtype=np.intp)
+    stream = np.empty(k, dtype=np.intp)
+    t_mean = np.zeros(k)
+    w_mean = np.zeros((k, 3))
+    size = np.zeros(k)
     g = -1
     for s in range(starts.size):
         a = starts[s]
@@ -218,19 +237,15 @@ def _group_means(t, w, starts, ends, m, gap):  # pragma: no cover - compiled
                 g += 1
                 first[g] = i
                 stream[g] = s
-                t_mean[g] = 0.0
-                w_mean[g, 0] = w_mean[g, 1] = w_mean[g, 2] = 0.0
-                size[g] = 0.0
             t_mean[g] += t[i]
             w_mean[g, 0] += w[i, 0]
             w_mean[g, 1] += w[i, 1]
             w_mean[g, 2] += w[i, 2]
             size[g] += 1.0
             pos += 1
-    k = g + 1
     for j in range(k):
         t_mean[j] /= size[j]
         w_mean[j, 0] /= size[j]
         w_mean[j, 1] /= size[j]
         w_mean[j, 2] /= size[j]
-    return first[:k], t_mean[:k], w_mean[:k], size[:k], stream[:k]
+    return first, t_mean, w_mean, size, stream
