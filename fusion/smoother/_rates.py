@@ -37,12 +37,12 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.fft import next_fast_len, rfft, rfftfreq
+from scipy.fft import irfft, next_fast_len, rfft, rfftfreq
 from scipy.optimize import nnls
-from scipy.signal import get_window, oaconvolve
 
 __all__ = [
     "EDGE_BLEND",
+    "FILTER_BLOCK",
     "FISHER_HALVINGS",
     "FISHER_MAX_ITERATIONS",
     "FISHER_TOLERANCE",
@@ -91,6 +91,11 @@ EDGE_BLEND = 1.0
 #: 1e-7 of a 1 rad/s range is 10⁻⁴ of the gyro's white σ).
 KERNEL_MAX_HALF = 15.0
 KERNEL_TAIL = 1e-7
+#: Samples per FFT block of the smoother's overlap-save convolution (`filter_rates`; rounded
+#: up to a fast FFT length, at least 4 kernel lengths): a 10⁷-sample gyro averaged to 200 Hz
+#: holds 2·10⁶ samples, ~30 such blocks (memory of a block, not of the segment), and a 120 s
+#: segment is one block (the per-block FFT calls cost more than the 2¹⁶-point FFTs' log).
+FILTER_BLOCK = 2**16
 #: Below this frequency (Hz) the fit uses every periodogram bin; above it, bands.
 SPECTRUM_RESOLVED_FREQUENCY = 10.0
 #: Relative width of the frequency bands the periodogram is averaged over for the fit.
@@ -170,8 +175,14 @@ class RateSegment:
 def uniform_segments(times: np.ndarray) -> list[tuple[int, int]]:
     """Index ranges [i, j) of `times` (N,) sampled uniformly (`MAX_SPACING_DEVIATION`) and at
     least `MIN_SEGMENT_DURATION` long."""
+    return _uniform_segments(times)[0]
+
+
+def _uniform_segments(times: np.ndarray) -> tuple[list[tuple[int, int]], np.ndarray, float]:
+    """`uniform_segments`, with the spacings (N − 1,) and their median (NaN below 3 times),
+    which `refine_rates` reuses for the segments' own spacing."""
     if times.size < 3:
-        return []
+        return [], np.diff(times), np.nan
     dt = np.diff(times)
     step = float(np.median(dt))
     cuts = np.flatnonzero(np.abs(dt - step) > MAX_SPACING_DEVIATION * step) + 1
@@ -179,12 +190,48 @@ def uniform_segments(times: np.ndarray) -> list[tuple[int, int]]:
     for a, b in zip(np.r_[0, cuts], np.r_[cuts, times.size], strict=True):
         if b - a >= 3 and times[b - 1] - times[a] >= MIN_SEGMENT_DURATION:
             out.append((int(a), int(b)))
-    return out
+    return out, dt, step
 
 
 def _design(freq: np.ndarray) -> np.ndarray:
     x = (freq / SPECTRUM_REFERENCE_FREQUENCY) ** 2
     return x[:, None] ** np.arange(1, SPECTRUM_DEGREE + 1)
+
+
+def _hann(n: int) -> np.ndarray:
+    """The periodic Hann window (n,) (``scipy.signal.get_window("hann", n)`` to rounding), from
+    the cosines of its first half (w_k = w_{n−k}): the cosine costs 6 ns a sample here, the
+    window's generic setup in scipy twice that."""
+    half = 0.5 - 0.5 * np.cos((2.0 * np.pi / n) * np.arange(n // 2 + 1))
+    return np.concatenate([half, half[1 : (n + 1) // 2][::-1]])
+
+
+@dataclass(frozen=True)
+class _Whittle:
+    """The Whittle terms of one axis: band design (L, SPECTRUM_DEGREE), its transpose squared
+    (for the Fisher columns' norms), √count, band counts, powers (L,) and the noise level."""
+
+    design: np.ndarray
+    design_sq_t: np.ndarray
+    root_count: np.ndarray
+    count: np.ndarray
+    power: np.ndarray
+    noise: float
+
+    def value(self, b: np.ndarray):
+        """−log Whittle likelihood at coefficients b (∞ where q ≤ 0), with q, S = 1/q and
+        T = S + σ² (L,) for the next scoring step (None where ∞)."""
+        q = self.design @ b
+        if q.min() <= 0.0:
+            return np.inf, None
+        s = 1.0 / q
+        tot = s + self.noise
+        return float(self.count @ (np.log(tot) + self.power / tot)), (q, s, tot)
+
+    def values(self, q: np.ndarray) -> np.ndarray:
+        """−log L (C,) at the columns of q (L, C) (all > 0)."""
+        tot = 1.0 / q + self.noise
+        return self.count @ (np.log(tot) + self.power[:, None] / tot)
 
 
 def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
@@ -208,11 +255,15 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     # taper: the low-frequency motion (10⁴ × the noise floor) must not leak into the bands
     # where the fit decides. |X|²/Σw²: per-sample units (white noise of variance σ² has
     # level σ²), scipy.signal.periodogram's density × fs/2 without its setup, which costs 7×
-    # this one FFT at 10⁴–10⁵ samples.
+    # this one FFT at 10⁴–10⁵ samples. The columns are transposed first: the centring, the
+    # taper and the FFT run along contiguous rows.
     n = cols.shape[0]
-    taper = get_window("hann", n)
-    spec = rfft((cols - cols.mean(axis=0)) * taper[:, None], axis=0)
-    power = (spec.real**2 + spec.imag**2)[1:] / float(taper @ taper)
+    taper = _hann(n)
+    rows = cols.T.copy()  # C order (k, N), never a view of `x`
+    rows -= rows.mean(axis=1)[:, None]
+    rows *= taper
+    spec = rfft(rows, axis=-1)[:, 1:]
+    power = (spec.real**2 + spec.imag**2) / float(taper @ taper)
     freq = rfftfreq(n, dt)[1:]
     # Whittle likelihood of band means: every bin below `SPECTRUM_RESOLVED_FREQUENCY`, bands
     # of relative width `SPECTRUM_BAND_RATIO` above (noise-dominated; a band of L bins counts
@@ -226,15 +277,18 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     keep = count > 0
     count = count[keep]
     design = _design(np.bincount(band, freq)[keep] / count)
+    design_sq_t = np.ascontiguousarray((design * design).T)
+    root_count = np.sqrt(count)
     noise = sigma**2
     out = np.empty((cols.shape[1], SPECTRUM_DEGREE))
     for k in range(cols.shape[1]):
-        p = np.bincount(band, power[:, k])[keep] / count
+        p = np.bincount(band, power[k])[keep] / count
+        terms = _Whittle(design, design_sq_t, root_count, count, p, noise)
         level = 1.0 / max(float(np.mean(p[: max(1, p.size // 100)])), noise)
         best_value, best = np.inf, None
         for dec in _START_DECADES:
             start = np.r_[level, np.full(SPECTRUM_DEGREE - 1, level * 10.0**dec)]
-            b, value = _fisher_scoring(start, design, count, p, noise)
+            b, value = _fisher_scoring(start, terms)
             if value < best_value:
                 best_value, best = value, b
         if best is None:
@@ -243,61 +297,61 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     return out[0] if x.ndim == 1 else out
 
 
-def _whittle(b, design, count, power, noise) -> float:
-    """−log Whittle likelihood at coefficients b (∞ where q ≤ 0)."""
-    q = design @ b
-    if np.any(q <= 0.0):
-        return np.inf
-    tot = 1.0 / q + noise
-    return float(count @ (np.log(tot) + power / tot))
+def _best_scale(b, terms: _Whittle):
+    """b·c for the c on a grid of `_SCALE_GRID` (decades) that minimises −log L, its value and
+    its cache (`_Whittle.value`): the level of a start (or of a stalled fit) matched to the
+    data before scoring refines the shape. All the grid's q = c·(V·b) in one product (equal to
+    V·(b·c) to rounding), the chosen one's value evaluated as b·c (as the scoring does)."""
+    q = terms.design @ b
+    if q.min() > 0.0:
+        i = int(np.argmin(terms.values(q[:, None] * _SCALE_GRID)))
+    else:  # q ≤ 0 somewhere for every c > 0: ∞ on the whole grid, the first is kept
+        i = 0
+    scaled = b * _SCALE_GRID[i]
+    return scaled, *terms.value(scaled)
 
 
-def _best_scale(b, design, count, power, noise):
-    """b·c for the c on a grid of `_SCALE_GRID` (decades) that minimises `_whittle`: the
-    level of a start (or of a stalled fit) matched to the data before scoring refines the
-    shape."""
-    values = [_whittle(b * c, design, count, power, noise) for c in _SCALE_GRID]
-    i = int(np.argmin(values))
-    return b * _SCALE_GRID[i], values[i]
-
-
-def _fisher_scoring(b, design, count, power, noise):
-    """Minimise `_whittle` over b ≥ 0: Fisher scoring in q = V·b, each step a non-negative
-    least-squares problem (`scipy.optimize.nnls`, Lawson–Hanson: the active set is exact, so
-    coefficients can leave and return to 0), halved until −log L decreases. The per-bin
-    Fisher weight of q_k is w_k S_k⁴ / T_k² and its scoring target q_k + (T_k − P_k) / S_k²
-    (S = 1/q, T = S + σ²). Columns are scaled to unit norm under the weights (their scales
-    span tens of decades). Returns b and the value."""
-    b, value = _best_scale(b, design, count, power, noise)
+def _fisher_scoring(b, terms: _Whittle):
+    """Minimise −log L (`_Whittle.value`) over b ≥ 0: Fisher scoring in q = V·b, each step a
+    non-negative least-squares problem (`scipy.optimize.nnls`, Lawson–Hanson: the active set
+    is exact, so coefficients can leave and return to 0), halved until −log L decreases. The
+    per-bin Fisher weight of q_k is w_k S_k⁴ / T_k² and its scoring target
+    q_k + (T_k − P_k) / S_k² (S = 1/q, T = S + σ²). Columns are scaled to unit norm under the
+    weights (their scales span tens of decades; the norms from V² and the squared weights, one
+    matrix-vector product). q, S and T of the accepted b come from its evaluation. Returns b
+    and the value."""
+    design, power = terms.design, terms.power
+    b, value, cache = _best_scale(b, terms)
     for _ in range(FISHER_MAX_ITERATIONS):
-        q = design @ b
-        s = 1.0 / q
-        tot = s + noise
-        root_w = np.sqrt(count) * s**2 / tot
-        target = q + (tot - power) / s**2
-        a = design * root_w[:, None]
-        scale = np.linalg.norm(a, axis=0)
+        if cache is None:  # ∞ at the start: no step to linearise about
+            break
+        q, s, tot = cache
+        s2 = s * s
+        root_w = terms.root_count * s2 / tot
+        target = q + (tot - power) / s2
+        scale = np.sqrt(terms.design_sq_t @ (root_w * root_w))
         scale[scale == 0.0] = 1.0
+        a = design * (root_w[:, None] * (1.0 / scale))
         try:
-            u, _ = nnls(a / scale, target * root_w, maxiter=50 * SPECTRUM_DEGREE)
+            u, _ = nnls(a, target * root_w, maxiter=50 * SPECTRUM_DEGREE)
         except RuntimeError:  # Lawson–Hanson did not terminate: keep what we have
             break
         proposal = u / scale
         if not proposal.any():  # far from the data (the linearisation says "no q"): rescale
-            scaled, s_value = _best_scale(b, design, count, power, noise)
+            scaled, s_value, s_cache = _best_scale(b, terms)
             if s_value >= value - FISHER_TOLERANCE:
                 break
-            b, value = scaled, s_value
+            b, value, cache = scaled, s_value, s_cache
             continue
         for _ in range(FISHER_HALVINGS):
-            t_value = _whittle(proposal, design, count, power, noise)
+            t_value, t_cache = terms.value(proposal)
             if t_value < value:
                 break
             proposal = 0.5 * (proposal + b)
         else:
             break
         converged = value - t_value <= FISHER_TOLERANCE
-        b, value = proposal, t_value
+        b, value, cache = proposal, t_value, t_cache
         if converged:
             break
     return b, value
@@ -322,10 +376,12 @@ def wiener_rates(
 
 
 def _gain(freq: np.ndarray, sigma: float, coefficients: np.ndarray) -> np.ndarray:
-    if np.any(coefficients < 0.0) or not np.any(coefficients > 0.0):
-        raise ValueError(f"Expected `coefficients` ≥ 0, not all 0, got {coefficients}")
+    """H (F,) at `freq` (F,) of `coefficients` (SPECTRUM_DEGREE,), or (k, F) of k rows."""
+    for c in coefficients.reshape(-1, SPECTRUM_DEGREE):
+        if np.any(c < 0.0) or not np.any(c > 0.0):
+            raise ValueError(f"Expected `coefficients` ≥ 0, not all 0, got {c}")
     # H = S / (S + σ²) with S = 1/q: 1 at f = 0, where q = 0
-    return 1.0 / (1.0 + sigma**2 * (_design(freq) @ coefficients))
+    return 1.0 / (1.0 + sigma**2 * (coefficients @ _design(freq).T))
 
 
 def _stationary_sigma(freq: np.ndarray, gain: np.ndarray, m: int, sigma: float):
@@ -344,30 +400,50 @@ def wiener_kernels(
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Impulse responses of the Wiener smoother for ω and α (each (2K + 1,), lag −K … K
     samples) and the stationary posterior σ of ω and α."""
+    return _wiener_kernels(dt, sigma, coefficients[None, :])[0]
+
+
+def _wiener_kernels(dt: float, sigma: float, coefficients: np.ndarray) -> list[tuple]:
+    """`wiener_kernels` for each row of `coefficients` (k, SPECTRUM_DEGREE): one frequency
+    grid and design, one inverse FFT of all 2k responses."""
     m = next_fast_len(2 * round(KERNEL_MAX_HALF / dt))
     freq = np.fft.rfftfreq(m, dt)
-    gain = _gain(freq, sigma, coefficients)
-    h_w = np.fft.irfft(gain, m)
-    h_a = np.fft.irfft(gain * 2j * np.pi * freq, m)
+    gain = _gain(freq, sigma, coefficients)  # (k, m // 2 + 1)
+    h = np.fft.irfft(np.concatenate([gain, gain * (2j * np.pi * freq)]), m)  # ω's, then α's
     # smallest K with the tails beyond ±K holding < KERNEL_TAIL of each kernel's absolute sum
-    k = 0
-    for h in (h_w, h_a):
-        mag = np.abs(h)
-        by_lag = mag[: m // 2 + 1].copy()  # |h| at lag j and −j, summed
-        by_lag[1 : (m + 1) // 2] += mag[::-1][: (m + 1) // 2 - 1]
-        beyond = np.cumsum(by_lag[::-1])[::-1] - by_lag  # Σ over |lag| > j
-        k = max(k, int(np.argmax(beyond < KERNEL_TAIL * mag.sum())))
-    k = min(max(k, 1), m // 2 - 1)
-    idx = np.r_[m - k : m, 0 : k + 1]
-    return h_w[idx], h_a[idx], *_stationary_sigma(freq, gain, m, sigma)
+    mag = np.abs(h)
+    by_lag = mag[:, : m // 2 + 1].copy()  # |h| at lag j and −j, summed
+    by_lag[:, 1 : (m + 1) // 2] += mag[:, ::-1][:, : (m + 1) // 2 - 1]
+    beyond = np.cumsum(by_lag[:, ::-1], axis=1)[:, ::-1] - by_lag  # Σ over |lag| > j
+    cut = np.argmax(beyond < KERNEL_TAIL * mag.sum(axis=1)[:, None], axis=1)
+    rows = coefficients.shape[0]
+    out = []
+    for i in range(rows):
+        k = min(max(int(cut[i]), int(cut[rows + i]), 1), m // 2 - 1)
+        idx = np.r_[m - k : m, 0 : k + 1]
+        out.append((h[i, idx], h[rows + i, idx], *_stationary_sigma(freq, gain[i], m, sigma)))
+    return out
 
 
 def filter_rates(x: np.ndarray, h_w: np.ndarray, h_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ω and α (N,) of rates `x` (N,) through the kernels of `wiener_kernels`: overlap-add
-    convolution of the mirror-extended samples (memory of a few kernel lengths, not N)."""
+    """ω and α (N,) of rates `x` (N,) through the kernels of `wiener_kernels`: overlap-save
+    convolution of the mirror-extended samples, in FFT blocks of at most ~`FILTER_BLOCK`
+    samples (memory of a few blocks, not N), each block's spectrum shared by both kernels.
+    The convolution is exact (`scipy.signal.oaconvolve` of the extension, "valid", to
+    rounding)."""
     k = h_w.size // 2
+    n = x.size
     ext = np.pad(x, k, mode="symmetric")
-    return oaconvolve(ext, h_w, mode="valid"), oaconvolve(ext, h_a, mode="valid")
+    size = next_fast_len(min(ext.size, max(FILTER_BLOCK, 4 * h_w.size)), real=True)
+    hop = size - 2 * k  # outputs per block: its first 2k circular outputs wrap around
+    kernels = rfft(np.stack([h_w, h_a]), size, axis=-1)
+    out = np.empty((2, n))
+    for start in range(0, n, hop):
+        stop = min(start + hop, n)
+        # the last block is zero-padded to `size` by rfft: its outputs read ext only
+        y = irfft(rfft(ext[start : start + size], size) * kernels, size, axis=-1)
+        out[:, start:stop] = y[:, 2 * k : 2 * k + stop - start]
+    return out[0], out[1]
 
 
 def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
@@ -378,13 +454,19 @@ def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
     ~10 Hz (H < 1e-12 there on the drives), the mean of M white samples is white with σ²/M,
     and the mean's own low-pass, sinc(π f M dt), is 0.999 at 5 Hz for M dt = 5 ms. The last
     N mod M samples (< M dt at the segment's end, inside its `EDGE_BLEND`) are not averaged:
-    the blocks' estimate covers them."""
+    the blocks' estimate covers them. The sums run over the M strided slices (a reduction
+    over the middle axis of (N // M, M, 3) costs 3× as much)."""
     m = max(1, int(np.floor(REFINE_STEP / dt + 1e-9)))
     if m == 1:
         return times, rates, dt, sigma
     n = (times.size // m) * m
-    t = times[:n].reshape(-1, m).mean(axis=1)
-    x = rates[:n].reshape(-1, m, 3).mean(axis=1)
+    t = times[0:n:m].copy()
+    x = rates[0:n:m].copy()
+    for j in range(1, m):
+        t += times[j:n:m]
+        x += rates[j:n:m]
+    t /= m
+    x /= m
     return t, x, m * dt, sigma / np.sqrt(m)
 
 
@@ -406,16 +488,17 @@ def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[Rat
         Segments where the fit succeeded; elsewhere the caller keeps its own estimate.
     """
     out = []
-    for a, b in uniform_segments(times):
-        dt = float(np.median(np.diff(times[a:b])))
+    segments, spacing, step = _uniform_segments(times)
+    for a, b in segments:
+        # the segment's own median spacing (that of all `times` when it is all of them)
+        dt = step if b - a == times.size else float(np.median(spacing[a : b - 1]))
         t, x, step, noise = _block_means(times[a:b], rates[a:b], dt, sigma)
         omega = np.empty((t.size, 3))
         alpha = np.empty((t.size, 3))
         sig_w, sig_a = np.empty(3), np.empty(3)
         try:
             coef = fit_rate_spectrum(x, step, noise)
-            for k in range(3):
-                h_w, h_a, sig_w[k], sig_a[k] = wiener_kernels(step, noise, coef[k])
+            for k, (h_w, h_a, sig_w[k], sig_a[k]) in enumerate(_wiener_kernels(step, noise, coef)):
                 omega[:, k], alpha[:, k] = filter_rates(x[:, k], h_w, h_a)
         except ValueError as exc:  # the blocks' rates stand there
             logger.debug("rate refinement on [%.3f, %.3f] skipped: %s", t[0], t[-1], exc)
