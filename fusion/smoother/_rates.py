@@ -40,6 +40,8 @@ import numpy as np
 from scipy.fft import irfft, next_fast_len, rfft, rfftfreq
 from scipy.optimize import nnls
 
+from . import _rates_kernels as kernels
+
 __all__ = [
     "EDGE_BLEND",
     "FILTER_BLOCK",
@@ -209,7 +211,9 @@ def _hann(n: int) -> np.ndarray:
 @dataclass(frozen=True)
 class _Whittle:
     """The Whittle terms of one axis: band design (L, SPECTRUM_DEGREE), its transpose squared
-    (for the Fisher columns' norms), √count, band counts, powers (L,) and the noise level."""
+    (for the Fisher columns' norms), √count, band counts, powers (L,) and the noise level.
+    `compiled`: `value` and `system` in one loop each (`_rates_kernels`), else numpy (the
+    kernels' oracle)."""
 
     design: np.ndarray
     design_sq_t: np.ndarray
@@ -217,10 +221,16 @@ class _Whittle:
     count: np.ndarray
     power: np.ndarray
     noise: float
+    compiled: bool = True
 
     def value(self, b: np.ndarray):
         """−log Whittle likelihood at coefficients b (∞ where q ≤ 0), with q, S = 1/q and
         T = S + σ² (L,) for the next scoring step (None where ∞)."""
+        if self.compiled:
+            value, q, s, tot = kernels.whittle_value(
+                self.design, self.count, self.power, self.noise, b
+            )
+            return (value, (q, s, tot)) if value < np.inf else (np.inf, None)
         q = self.design @ b
         if q.min() <= 0.0:
             return np.inf, None
@@ -233,8 +243,26 @@ class _Whittle:
         tot = 1.0 / q + self.noise
         return self.count @ (np.log(tot) + self.power[:, None] / tot)
 
+    def system(self, q: np.ndarray, s: np.ndarray, tot: np.ndarray):
+        """The scoring step's least-squares system at q, S, T (L,): the weighted design with
+        columns of unit norm (L, SPECTRUM_DEGREE), the weighted target (L,) and the column
+        norms (SPECTRUM_DEGREE,). Per term the Fisher weight of q_k is w_k S_k⁴ / T_k² and its
+        scoring target q_k + (T_k − P_k) / S_k²; the columns are scaled to unit norm under
+        the weights (their scales span tens of decades; the norms from V² and the squared
+        weights, one matrix-vector product)."""
+        if self.compiled:
+            return kernels.scoring_system(self.design, self.root_count, self.power, q, s, tot)
+        s2 = s * s
+        root_w = self.root_count * s2 / tot
+        target = q + (tot - self.power) / s2
+        scale = np.sqrt(self.design_sq_t @ (root_w * root_w))
+        scale[scale == 0.0] = 1.0
+        return self.design * (root_w[:, None] * (1.0 / scale)), target * root_w, scale
 
-def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
+
+def fit_rate_spectrum(
+    x: np.ndarray, dt: float, sigma: float, *, compiled: bool = True
+) -> np.ndarray:
     """Whittle fit of the spectrum 1/q of rates `x` sampled every `dt` with white noise of σ
     `sigma` (per sample, the same units), per column.
 
@@ -242,6 +270,9 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     ----------
     x : ndarray (N,) or (N, k)
         One axis, or k axes fitted each on its own (one FFT and one band layout for all).
+    compiled : bool
+        The scoring's per-term passes in compiled kernels (`_rates_kernels`), else numpy
+        (their oracle; equal to rounding).
 
     Returns
     -------
@@ -283,7 +314,7 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     out = np.empty((cols.shape[1], SPECTRUM_DEGREE))
     for k in range(cols.shape[1]):
         p = np.bincount(band, power[k])[keep] / count
-        terms = _Whittle(design, design_sq_t, root_count, count, p, noise)
+        terms = _Whittle(design, design_sq_t, root_count, count, p, noise, compiled)
         level = 1.0 / max(float(np.mean(p[: max(1, p.size // 100)])), noise)
         best_value, best = np.inf, None
         for dec in _START_DECADES:
@@ -313,27 +344,17 @@ def _best_scale(b, terms: _Whittle):
 
 def _fisher_scoring(b, terms: _Whittle):
     """Minimise −log L (`_Whittle.value`) over b ≥ 0: Fisher scoring in q = V·b, each step a
-    non-negative least-squares problem (`scipy.optimize.nnls`, Lawson–Hanson: the active set
-    is exact, so coefficients can leave and return to 0), halved until −log L decreases. The
-    per-bin Fisher weight of q_k is w_k S_k⁴ / T_k² and its scoring target
-    q_k + (T_k − P_k) / S_k² (S = 1/q, T = S + σ²). Columns are scaled to unit norm under the
-    weights (their scales span tens of decades; the norms from V² and the squared weights, one
-    matrix-vector product). q, S and T of the accepted b come from its evaluation. Returns b
-    and the value."""
-    design, power = terms.design, terms.power
+    non-negative least-squares problem (`_Whittle.system`, solved by `scipy.optimize.nnls`,
+    Lawson–Hanson: the active set is exact, so coefficients can leave and return to 0),
+    halved until −log L decreases. q, S and T of the accepted b come from its evaluation.
+    Returns b and the value."""
     b, value, cache = _best_scale(b, terms)
     for _ in range(FISHER_MAX_ITERATIONS):
         if cache is None:  # ∞ at the start: no step to linearise about
             break
-        q, s, tot = cache
-        s2 = s * s
-        root_w = terms.root_count * s2 / tot
-        target = q + (tot - power) / s2
-        scale = np.sqrt(terms.design_sq_t @ (root_w * root_w))
-        scale[scale == 0.0] = 1.0
-        a = design * (root_w[:, None] * (1.0 / scale))
+        a, y, scale = terms.system(*cache)
         try:
-            u, _ = nnls(a, target * root_w, maxiter=50 * SPECTRUM_DEGREE)
+            u, _ = nnls(a, y, maxiter=50 * SPECTRUM_DEGREE)
         except RuntimeError:  # Lawson–Hanson did not terminate: keep what we have
             break
         proposal = u / scale
@@ -430,19 +451,27 @@ def filter_rates(x: np.ndarray, h_w: np.ndarray, h_a: np.ndarray) -> tuple[np.nd
     convolution of the mirror-extended samples, in FFT blocks of at most ~`FILTER_BLOCK`
     samples (memory of a few blocks, not N), each block's spectrum shared by both kernels.
     The convolution is exact (`scipy.signal.oaconvolve` of the extension, "valid", to
-    rounding)."""
+    rounding).
+
+    ω's kernel is even in the lag and α's odd (H real and odd × H, the derivative's
+    2πif·H): centred at lag 0, their spectra are real and imaginary, so one FFT of their sum
+    yields both (its real and imaginary parts)."""
     k = h_w.size // 2
     n = x.size
     ext = np.pad(x, k, mode="symmetric")
     size = next_fast_len(min(ext.size, max(FILTER_BLOCK, 4 * h_w.size)), real=True)
-    hop = size - 2 * k  # outputs per block: its first 2k circular outputs wrap around
-    kernels = rfft(np.stack([h_w, h_a]), size, axis=-1)
+    hop = size - 2 * k  # outputs per block: the first and last k circular outputs wrap
+    centred = np.zeros(size)
+    centred[: k + 1] = h_w[k:] + h_a[k:]  # lags 0 … k
+    centred[size - k :] = h_w[:k] + h_a[:k]  # lags −k … −1
+    both = rfft(centred)
+    kernels = np.stack([both.real, 1j * both.imag])
     out = np.empty((2, n))
     for start in range(0, n, hop):
         stop = min(start + hop, n)
         # the last block is zero-padded to `size` by rfft: its outputs read ext only
         y = irfft(rfft(ext[start : start + size], size) * kernels, size, axis=-1)
-        out[:, start:stop] = y[:, 2 * k : 2 * k + stop - start]
+        out[:, start:stop] = y[:, k : k + stop - start]
     return out[0], out[1]
 
 
