@@ -40,8 +40,6 @@ import numpy as np
 from scipy.fft import irfft, next_fast_len, rfft, rfftfreq
 from scipy.optimize import nnls
 
-from . import _rates_kernels as kernels
-
 __all__ = [
     "EDGE_BLEND",
     "FILTER_BLOCK",
@@ -211,9 +209,7 @@ def _hann(n: int) -> np.ndarray:
 @dataclass(frozen=True)
 class _Whittle:
     """The Whittle terms of one axis: band design (L, SPECTRUM_DEGREE), its transpose squared
-    (for the Fisher columns' norms), √count, band counts, powers (L,) and the noise level.
-    `compiled`: `value` and `system` in one loop each (`_rates_kernels`), else numpy (the
-    kernels' oracle)."""
+    (for the Fisher columns' norms), √count, band counts, powers (L,) and the noise level."""
 
     design: np.ndarray
     design_sq_t: np.ndarray
@@ -221,16 +217,10 @@ class _Whittle:
     count: np.ndarray
     power: np.ndarray
     noise: float
-    compiled: bool = True
 
     def value(self, b: np.ndarray):
         """−log Whittle likelihood at coefficients b (∞ where q ≤ 0), with q, S = 1/q and
         T = S + σ² (L,) for the next scoring step (None where ∞)."""
-        if self.compiled:
-            value, q, s, tot = kernels.whittle_value(
-                self.design, self.count, self.power, self.noise, b
-            )
-            return (value, (q, s, tot)) if value < np.inf else (np.inf, None)
         q = self.design @ b
         if q.min() <= 0.0:
             return np.inf, None
@@ -238,10 +228,16 @@ class _Whittle:
         tot = s + self.noise
         return float(self.count @ (np.log(tot) + self.power / tot)), (q, s, tot)
 
-    def values(self, q: np.ndarray) -> np.ndarray:
-        """−log L (C,) at the columns of q (L, C) (all > 0)."""
-        tot = 1.0 / q + self.noise
-        return self.count @ (np.log(tot) + self.power[:, None] / tot)
+    def values(self, q: np.ndarray, factors: np.ndarray) -> np.ndarray:
+        """−log L (C,) at c·q for each c of `factors` (C,) and q (L,) (all > 0), in place in
+        one (C, L) array."""
+        tot = factors[:, None] * q
+        np.reciprocal(tot, out=tot)
+        tot += self.noise
+        log_tot = np.log(tot)
+        np.divide(self.power, tot, out=tot)
+        tot += log_tot
+        return tot @ self.count
 
     def system(self, q: np.ndarray, s: np.ndarray, tot: np.ndarray):
         """The scoring step's least-squares system at q, S, T (L,): the weighted design with
@@ -250,8 +246,6 @@ class _Whittle:
         scoring target q_k + (T_k − P_k) / S_k²; the columns are scaled to unit norm under
         the weights (their scales span tens of decades; the norms from V² and the squared
         weights, one matrix-vector product)."""
-        if self.compiled:
-            return kernels.scoring_system(self.design, self.root_count, self.power, q, s, tot)
         s2 = s * s
         root_w = self.root_count * s2 / tot
         target = q + (tot - self.power) / s2
@@ -260,9 +254,7 @@ class _Whittle:
         return self.design * (root_w[:, None] * (1.0 / scale)), target * root_w, scale
 
 
-def fit_rate_spectrum(
-    x: np.ndarray, dt: float, sigma: float, *, compiled: bool = True
-) -> np.ndarray:
+def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     """Whittle fit of the spectrum 1/q of rates `x` sampled every `dt` with white noise of σ
     `sigma` (per sample, the same units), per column.
 
@@ -270,9 +262,6 @@ def fit_rate_spectrum(
     ----------
     x : ndarray (N,) or (N, k)
         One axis, or k axes fitted each on its own (one FFT and one band layout for all).
-    compiled : bool
-        The scoring's per-term passes in compiled kernels (`_rates_kernels`), else numpy
-        (their oracle; equal to rounding).
 
     Returns
     -------
@@ -314,7 +303,7 @@ def fit_rate_spectrum(
     out = np.empty((cols.shape[1], SPECTRUM_DEGREE))
     for k in range(cols.shape[1]):
         p = np.bincount(band, power[k])[keep] / count
-        terms = _Whittle(design, design_sq_t, root_count, count, p, noise, compiled)
+        terms = _Whittle(design, design_sq_t, root_count, count, p, noise)
         level = 1.0 / max(float(np.mean(p[: max(1, p.size // 100)])), noise)
         best_value, best = np.inf, None
         for dec in _START_DECADES:
@@ -335,7 +324,7 @@ def _best_scale(b, terms: _Whittle):
     V·(b·c) to rounding), the chosen one's value evaluated as b·c (as the scoring does)."""
     q = terms.design @ b
     if q.min() > 0.0:
-        i = int(np.argmin(terms.values(q[:, None] * _SCALE_GRID)))
+        i = int(np.argmin(terms.values(q, _SCALE_GRID)))
     else:  # q ≤ 0 somewhere for every c > 0: ∞ on the whole grid, the first is kept
         i = 0
     scaled = b * _SCALE_GRID[i]
@@ -483,18 +472,18 @@ def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
     ~10 Hz (H < 1e-12 there on the drives), the mean of M white samples is white with σ²/M,
     and the mean's own low-pass, sinc(π f M dt), is 0.999 at 5 Hz for M dt = 5 ms. The last
     N mod M samples (< M dt at the segment's end, inside its `EDGE_BLEND`) are not averaged:
-    the blocks' estimate covers them. The sums run over the M strided slices (a reduction
-    over the middle axis of (N // M, M, 3) costs 3× as much)."""
+    the blocks' estimate covers them. Sums in sample order: the times' over the M strided
+    slices, the rates' by `np.einsum` (a `mean` over the middle axis of (N // M, M, 3)
+    costs 5× as much)."""
     m = max(1, int(np.floor(REFINE_STEP / dt + 1e-9)))
     if m == 1:
         return times, rates, dt, sigma
     n = (times.size // m) * m
     t = times[0:n:m].copy()
-    x = rates[0:n:m].copy()
     for j in range(1, m):
         t += times[j:n:m]
-        x += rates[j:n:m]
     t /= m
+    x = np.einsum("imk->ik", rates[:n].reshape(-1, m, 3))
     x /= m
     return t, x, m * dt, sigma / np.sqrt(m)
 
