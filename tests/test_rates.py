@@ -7,13 +7,26 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.fft import next_fast_len
+from scipy.optimize import nnls
+from scipy.signal import get_window, oaconvolve
 
 from fusion import AttitudeSmoother
+from fusion.smoother import _rates
 from fusion.smoother._rates import (
     EDGE_BLEND,
+    FISHER_HALVINGS,
+    FISHER_MAX_ITERATIONS,
+    FISHER_TOLERANCE,
     MIN_SEGMENT_DURATION,
+    SPECTRUM_BAND_RATIO,
+    SPECTRUM_DEGREE,
+    SPECTRUM_RESOLVED_FREQUENCY,
     RateSegment,
+    _block_means,
     _design,
+    _hann,
+    _median,
     filter_rates,
     fit_rate_spectrum,
     refine_rates,
@@ -219,3 +232,150 @@ def test_rows_take_their_own_segment():
         np.testing.assert_allclose(on.angular_acceleration(t), alpha, rtol=0, atol=1e-13)
     cut = np.array([15.02])
     np.testing.assert_array_equal(on.angular_velocity(cut), off.angular_velocity(cut))
+
+
+def plain_fit(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
+    """The oracle of `fit_rate_spectrum` (k columns): the same fit written plainly, one
+    likelihood evaluation per call (the grid's levels one by one, q recomputed at every
+    step), scipy's Hann window, the columns' norms by `np.linalg.norm`."""
+
+    def whittle(b, design, count, power, noise):
+        q = design @ b
+        if np.any(q <= 0.0):
+            return np.inf
+        tot = 1.0 / q + noise
+        return float(count @ (np.log(tot) + power / tot))
+
+    def best_scale(b, *terms):
+        values = [whittle(b * c, *terms) for c in _rates._SCALE_GRID]
+        i = int(np.argmin(values))
+        return b * _rates._SCALE_GRID[i], values[i]
+
+    def scoring(b, design, count, power, noise):
+        terms = (design, count, power, noise)
+        b, value = best_scale(b, *terms)
+        for _ in range(FISHER_MAX_ITERATIONS):
+            q = design @ b
+            s = 1.0 / q
+            tot = s + noise
+            root_w = np.sqrt(count) * s**2 / tot
+            a = design * root_w[:, None]
+            scale = np.linalg.norm(a, axis=0)
+            scale[scale == 0.0] = 1.0
+            target = (q + (tot - power) / s**2) * root_w
+            try:
+                u, _ = nnls(a / scale, target, maxiter=50 * SPECTRUM_DEGREE)
+            except RuntimeError:
+                break
+            proposal = u / scale
+            if not proposal.any():
+                scaled, s_value = best_scale(b, *terms)
+                if s_value >= value - FISHER_TOLERANCE:
+                    break
+                b, value = scaled, s_value
+                continue
+            for _ in range(FISHER_HALVINGS):
+                t_value = whittle(proposal, *terms)
+                if t_value < value:
+                    break
+                proposal = 0.5 * (proposal + b)
+            else:
+                break
+            converged = value - t_value <= FISHER_TOLERANCE
+            b, value = proposal, t_value
+            if converged:
+                break
+        return b, value
+
+    n = x.shape[0]
+    taper = get_window("hann", n)
+    spec = np.fft.rfft((x - x.mean(axis=0)) * taper[:, None], axis=0)
+    power = (np.abs(spec) ** 2)[1:] / float(taper @ taper)
+    freq = np.fft.rfftfreq(n, dt)[1:]
+    resolved = int(np.searchsorted(freq, SPECTRUM_RESOLVED_FREQUENCY))
+    rest = np.floor(
+        np.log(np.maximum(freq / freq[resolved - 1], 1.0)) / np.log(SPECTRUM_BAND_RATIO)
+    ).astype(np.int64)
+    band = np.where(np.arange(freq.size) < resolved, np.arange(freq.size), resolved + rest)
+    count = np.bincount(band).astype(float)
+    keep = count > 0
+    count = count[keep]
+    design = _design(np.bincount(band, freq)[keep] / count)
+    out = []
+    for k in range(x.shape[1]):
+        p = np.bincount(band, power[:, k])[keep] / count
+        level = 1.0 / max(float(np.mean(p[: max(1, p.size // 100)])), sigma**2)
+        starts = [
+            np.r_[level, np.full(SPECTRUM_DEGREE - 1, level * 10.0**dec)]
+            for dec in _rates._START_DECADES
+        ]
+        fits = [scoring(b, design, count, p, sigma**2) for b in starts]
+        out.append(min(fits, key=lambda f: f[1])[0])
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [8, 9])
+def test_fit_equals_the_plain_scoring(seed):
+    """The fit's shared terms, cached q/S/T, in-place grid and norms from V² reorder the
+    arithmetic only: its coefficients equal the plain implementation's to 1e-9 relative to
+    each axis' largest (rounding, ~1e-16, carried through ~10 scoring steps that stop on a
+    likelihood tolerance: measured ≤ 1e-13 here and on the accuracy table's drives)."""
+    rng = np.random.default_rng(seed)
+    q_axes = [TRUE_Q, TRUE_Q * np.r_[0.3, 1, 1, 1, 1, 1, 1], TRUE_Q[::-1] + 1.0]
+    y = np.column_stack([gaussian_motion(seed + 10 * k, 9000, c)[2] for k, c in enumerate(q_axes)])
+    y += rng.standard_normal(3) * 0.1  # an offset: centred away by both
+    fitted = fit_rate_spectrum(y, DT, SIGMA)
+    oracle = plain_fit(y, DT, SIGMA)
+    assert np.all(oracle >= 0) and np.all(oracle.max(axis=1) > 0)
+    np.testing.assert_allclose(fitted, oracle, rtol=0, atol=1e-9 * oracle.max())
+    for k in range(3):
+        assert np.abs(fitted[k] - oracle[k]).max() <= 1e-9 * oracle[k].max()
+
+
+def test_fit_leaves_its_input_alone():
+    """One column reshaped to (N, 1) is contiguous as its transpose: the fit copies it before
+    centring in place."""
+    _, _, y = gaussian_motion(3, 4000, TRUE_Q)
+    kept = y.copy()
+    fit_rate_spectrum(y, DT, SIGMA)
+    np.testing.assert_array_equal(y, kept)
+
+
+@pytest.mark.parametrize("block", [None, 2048])
+def test_overlap_save_blocks_equal_overlap_add(monkeypatch, block):
+    """`filter_rates` in one block (the default at this length) and in many (`FILTER_BLOCK`
+    lowered: the kernels' 4 lengths then set the block) against scipy's overlap-add of the
+    mirror extension, "valid": the same convolution, equal to 1e-12 of each output's range
+    (FFT rounding, ~1e-15 measured)."""
+    if block is not None:
+        monkeypatch.setattr(_rates, "FILTER_BLOCK", block)
+    _, _, y = gaussian_motion(6, 12000, TRUE_Q)
+    h_w, h_a, _, _ = wiener_kernels(DT, SIGMA, fit_rate_spectrum(y, DT, SIGMA))
+    k = h_w.size // 2
+    if block is not None:  # blocks of 4 kernel lengths, each 2k shorter in output: three
+        assert 12000 > 2 * (next_fast_len(4 * h_w.size, real=True) - 2 * k)
+    ext = np.pad(y, k, mode="symmetric")
+    w, a = filter_rates(y, h_w, h_a)
+    for got, kernel in ((w, h_w), (a, h_a)):
+        ref = oaconvolve(ext, kernel, mode="valid")
+        assert got.shape == ref.shape == y.shape
+        assert np.abs(got - ref).max() < 1e-12 * np.ptp(ref)
+
+
+def test_helpers_equal_numpy_and_scipy():
+    """The median by one partition is `np.median` exactly (odd and even sizes, ties, NaN);
+    the Hann window is scipy's periodic one to 1e-15 (cosines of half the points); the block
+    means are the groups' means (sums in the same order: exactly)."""
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 4, 7, 8, 1001, 1002):
+        for v in (rng.standard_normal(n), rng.integers(0, 3, n).astype(float)):
+            assert _median(v) == np.median(v)
+    assert np.isnan(_median(np.array([1.0, np.nan, 2.0])))
+    for n in (2, 3, 10, 11, 23999):
+        np.testing.assert_allclose(_hann(n), get_window("hann", n), rtol=0, atol=1e-15)
+    t = np.cumsum(rng.uniform(0.9e-3, 1.1e-3, 1003))
+    x = rng.standard_normal((1003, 3))
+    tm, xm, step, noise = _block_means(t, x, 1e-3, 0.01)
+    np.testing.assert_array_equal(tm, t[:1000].reshape(-1, 5).mean(axis=1))
+    np.testing.assert_array_equal(xm, x[:1000].reshape(-1, 5, 3).mean(axis=1))
+    assert step == pytest.approx(5e-3) and noise == pytest.approx(0.01 / np.sqrt(5))

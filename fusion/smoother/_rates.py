@@ -92,9 +92,11 @@ EDGE_BLEND = 1.0
 KERNEL_MAX_HALF = 15.0
 KERNEL_TAIL = 1e-7
 #: Samples per FFT block of the smoother's overlap-save convolution (`filter_rates`; rounded
-#: up to a fast FFT length, at least 4 kernel lengths): a 10⁷-sample gyro averaged to 200 Hz
-#: holds 2·10⁶ samples, ~30 such blocks (memory of a block, not of the segment), and a 120 s
-#: segment is one block (the per-block FFT calls cost more than the 2¹⁶-point FFTs' log).
+#: up to a fast FFT length, at least 4 kernel lengths): memory of a block, not of the
+#: segment (a 10⁷-sample gyro averaged to 200 Hz is 2·10⁶ samples, ~30 blocks), while a
+#: segment of up to ~5 min at 200 Hz is one block (3 FFTs of its length per axis; shorter
+#: blocks, as `scipy.signal.oaconvolve` picks for the kernel, cost more calls and 1.5–2× the
+#: time on the bench stream).
 FILTER_BLOCK = 2**16
 #: Below this frequency (Hz) the fit uses every periodogram bin; above it, bands.
 SPECTRUM_RESOLVED_FREQUENCY = 10.0
@@ -211,9 +213,9 @@ def _design(freq: np.ndarray) -> np.ndarray:
 
 
 def _hann(n: int) -> np.ndarray:
-    """The periodic Hann window (n,) (``scipy.signal.get_window("hann", n)`` to rounding), from
-    the cosines of its first half (w_k = w_{n−k}): the cosine costs 6 ns a sample here, the
-    window's generic setup in scipy twice that."""
+    """The periodic Hann window (n,), n ≥ 2 (``scipy.signal.get_window("hann", n)`` to
+    rounding), from the cosines of its first half (w_k = w_{n−k}): the cosine costs 6 ns a
+    sample here, scipy's generic window setup twice that."""
     half = 0.5 - 0.5 * np.cos((2.0 * np.pi / n) * np.arange(n // 2 + 1))
     return np.concatenate([half, half[1 : (n + 1) // 2][::-1]])
 
@@ -454,9 +456,9 @@ def filter_rates(x: np.ndarray, h_w: np.ndarray, h_a: np.ndarray) -> tuple[np.nd
     The convolution is exact (`scipy.signal.oaconvolve` of the extension, "valid", to
     rounding).
 
-    ω's kernel is even in the lag and α's odd (H real and odd × H, the derivative's
-    2πif·H): centred at lag 0, their spectra are real and imaginary, so one FFT of their sum
-    yields both (its real and imaginary parts)."""
+    ω's kernel is even in the lag (its spectrum H is real) and α's odd (2πif·H, imaginary):
+    centred at lag 0, one FFT of their sum yields both spectra, its real and imaginary
+    parts."""
     k = h_w.size // 2
     n = x.size
     ext = np.pad(x, k, mode="symmetric")
@@ -518,10 +520,10 @@ def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[Rat
         Segments where the fit succeeded; elsewhere the caller keeps its own estimate.
     """
     out = []
-    segments, spacing, step = _uniform_segments(times)
+    segments, spacing, median_spacing = _uniform_segments(times)
     for a, b in segments:
         # the segment's own median spacing (that of all `times` when it is all of them)
-        dt = step if b - a == times.size else _median(spacing[a : b - 1])
+        dt = median_spacing if b - a == times.size else _median(spacing[a : b - 1])
         t, x, step, noise = _block_means(times[a:b], rates[a:b], dt, sigma)
         omega = np.empty((t.size, 3))
         alpha = np.empty((t.size, 3))
