@@ -152,8 +152,8 @@ def test_smoother_uses_refined_rates_and_keeps_attitude():
 
 
 @pytest.mark.parametrize("n", [2500, 12000])
-def test_overlap_add_filter_equals_the_fft_oracle(n):
-    """`wiener_kernels` + `filter_rates` (cut kernels, overlap-add) against the one-FFT
+def test_cut_kernel_filter_equals_the_fft_oracle(n):
+    """`wiener_kernels` + `filter_rates` (cut kernels, overlap-save) against the one-FFT
     reference `wiener_rates`: equal to 1e-6 of the output's range everywhere, ends included
     (the kernels are cut where the tails hold < KERNEL_TAIL = 1e-7 of their absolute sum, so
     the cut moves the output by ≲ 1e-7 × its gain sum × max |rate|)."""
@@ -379,3 +379,19 @@ def test_helpers_equal_numpy_and_scipy():
     np.testing.assert_array_equal(tm, t[:1000].reshape(-1, 5).mean(axis=1))
     np.testing.assert_array_equal(xm, x[:1000].reshape(-1, 5, 3).mean(axis=1))
     assert step == pytest.approx(5e-3) and noise == pytest.approx(0.01 / np.sqrt(5))
+
+
+def test_kernels_of_several_axes_are_each_axis_kernels():
+    """`refine_rates` takes the three axes' kernels from one call (one grid, one inverse FFT
+    of all): each equals `wiener_kernels` of its row (same cut; values to 1e-13 of the
+    kernel's peak, the matrix products' rounding for another shape)."""
+    rows = np.array(
+        [TRUE_Q, TRUE_Q * np.r_[10.0, 1, 1, 1, 1, 1, 1], np.r_[1.0, 0, 0, 0, 0, 0, 1e3]]
+    )
+    for row, (h_w, h_a, sw, sa) in zip(rows, _rates._wiener_kernels(DT, SIGMA, rows), strict=True):
+        r_w, r_a, rsw, rsa = wiener_kernels(DT, SIGMA, row)
+        assert h_w.shape == r_w.shape and h_a.shape == r_a.shape
+        np.testing.assert_allclose(h_w, r_w, rtol=0, atol=1e-13 * np.abs(r_w).max())
+        np.testing.assert_allclose(h_a, r_a, rtol=0, atol=1e-13 * np.abs(r_a).max())
+        assert sw == pytest.approx(rsw, rel=1e-13) and sa == pytest.approx(rsa, rel=1e-13)
+    assert len({h[0].size for h in _rates._wiener_kernels(DT, SIGMA, rows)}) > 1  # own cuts
