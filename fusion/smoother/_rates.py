@@ -293,7 +293,7 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     # taper and the FFT run along contiguous rows.
     n = cols.shape[0]
     taper = _hann(n)
-    rows = cols.T.copy()  # C order (k, N), never a view of `x`
+    rows = np.array(cols.T, dtype=float, order="C")  # a copy (k, N), never a view of `x`
     rows -= rows.mean(axis=1)[:, None]
     rows *= taper
     spec = rfft(rows, axis=-1)[:, 1:]
@@ -530,7 +530,8 @@ def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[Rat
         sig_w, sig_a = np.empty(3), np.empty(3)
         try:
             coef = fit_rate_spectrum(x, step, noise)
-            for k, (h_w, h_a, sig_w[k], sig_a[k]) in enumerate(_wiener_kernels(step, noise, coef)):
+            for k, (h_w, h_a, s_w, s_a) in enumerate(_wiener_kernels(step, noise, coef)):
+                sig_w[k], sig_a[k] = s_w, s_a
                 omega[:, k], alpha[:, k] = filter_rates(x[:, k], h_w, h_a)
         except ValueError as exc:  # the blocks' rates stand there
             logger.debug("rate refinement on [%.3f, %.3f] skipped: %s", t[0], t[-1], exc)
