@@ -112,8 +112,9 @@ FISHER_HALVINGS = 40
 _SCALE_GRID = 10.0 ** np.arange(-8.0, 8.01, 0.5)
 #: Starting points of the fit: the high-order coefficients relative to the low-frequency
 #: level, in decades (the optimiser is local; the best is kept). With the level matched
-#: first (`_best_scale`) five starts 0 … 4 reached the same optimum (to 0.07 in −log L) on
-#: every axis of the accuracy table's drives (seeds 0–1); two are kept as a guard.
+#: first (`_best_scale`) these two end within 0.002 of each other in −log L on every axis of
+#: the accuracy table's drives (its 6 profiles, seeds 0–2 and 10–12, 60 s) but the z axis
+#: of 5 of the 12 aggressive ones, where either ends the better, by 0.7 to 37: both needed.
 _START_DECADES = (0.0, 4.0)
 
 
