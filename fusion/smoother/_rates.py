@@ -40,6 +40,8 @@ import numpy as np
 from scipy.fft import irfft, next_fast_len, rfft, rfftfreq
 from scipy.optimize import nnls
 
+from ._inputs import GYRO_GROUP_SPACING
+
 __all__ = [
     "EDGE_BLEND",
     "FILTER_BLOCK",
@@ -80,8 +82,11 @@ MIN_SEGMENT_DURATION = 10.0
 #: takes sample k at k·dt; a dropout or a rate change starts a new segment).
 MAX_SPACING_DEVIATION = 0.25
 #: Gyros faster than 1 / `REFINE_STEP` are averaged in groups down to this spacing (s)
-#: before the fit and the smoother (`_block_means`).
-REFINE_STEP = 0.005
+#: before the fit and the smoother (`_block_means`): the spacing the blocks and the track
+#: average to (`fusion.smoother._inputs.GYRO_GROUP_SPACING`). The refinement's own groups
+#: are whole ones only (the FFT needs uniform samples; the segment's last samples are left
+#: to the blocks), the solves' keep every sample.
+REFINE_STEP = GYRO_GROUP_SPACING
 #: Within this time (s) of a segment's ends the estimate is blended (quintic smoothstep) from
 #: the blocks' into the refined one: the mirror extension assumes α is 0 at the ends.
 EDGE_BLEND = 1.0
