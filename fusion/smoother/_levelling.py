@@ -135,8 +135,9 @@ class LevellingFit:
         RMS (rad) per axis of the first solve's tilt offsets about `predicted` beyond their
         own σ (at least `MIN_RESIDUAL_SIGMA`).
     predicted_variance : ndarray, shape (K, 2)
-        Variance (rad²) of `predicted` from the fit's own uncertainty (c, ċ, k and m): large
-        where the data leave the speed or the acceleration unknown.
+        Variance (rad²) of `predicted` from the fit's own uncertainty (c, ċ, k, m and the
+        filter's start), propagated through the filter (`_prediction_variance`): large where
+        the data leave the speed or the acceleration unknown.
     time_constant, misfit : float
         τ used and the mean squared normalised misfit of `predicted`.
     states : ndarray, shape (K, 5)
@@ -176,6 +177,23 @@ def heading_frame(yaw: np.ndarray, xy: np.ndarray, inverse: bool = False) -> np.
     if inverse:
         return np.column_stack([c * xy[:, 0] - s * xy[:, 1], s * xy[:, 0] + c * xy[:, 1]])
     return np.column_stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]])
+
+
+def _yaw_rate(times: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Yaw rate ψ' (K,) driving each interval, from the unwrapped `yaw` (K,) at `times` (K,),
+    K ≥ 2: the interval's mean (ψ_{k+1} − ψ_k)/Δ_k (the last node: the last interval's).
+
+    The recursion e_{k+1} = a e_k + (1 − a) u_k holds u_k over [τ_k, τ_{k+1}], so the rate
+    of that interval is the one to use. The central difference (`np.gradient`) used before
+    was the mean over [τ_{k−1}, τ_{k+1}]: half an interval late and twice as wide (0.1 s
+    and 0.4 s on the strided 0.2 s grid); on the aggressive:drifting_severe drives of
+    tests/bench/accuracy_table.py (seeds 0–2) it left a roll misfit (residual σ) of 0.19°
+    where the drive's short turns change the yaw rate quickly, 0.03° with this one.
+    """
+    rate = np.empty(times.size)
+    rate[:-1] = np.diff(yaw) / np.diff(times)
+    rate[-1] = rate[-2]
+    return rate
 
 
 #: The numpy path's arctan. A name of its own so that tests can swap in libm's ``atan`` (the
@@ -267,7 +285,7 @@ class _Factors:
         return cls(
             tilt=tilt,
             w_data=1.0 / tilt_sigma**2,
-            yaw_rate=np.gradient(yaw_u, times) if K > 1 else np.zeros(K),
+            yaw_rate=_yaw_rate(times, yaw_u) if K > 1 else np.zeros(K),
             a=np.exp(-dt / time_constant),
             dt=dt,
             w_e=1.0 / (RESIDUAL_DENSITY**2 * dt),
@@ -438,14 +456,13 @@ def fit_levelling(
         x, diag, upper, grad, cost, it = _levenberg_marquardt(x, f, solve)
         pred = _predict(x, f.yaw_rate, f.a)
     logger.debug("levelling fit (τ %g s): %d iterations, cost %.6g", time_constant, it, cost)
-    status, _, cov = solve(diag, upper, -grad, True)[:3]
+    status, _, cov, cov_next = solve(diag, upper, -grad, True)[:4]
     if status >= 0:
         raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
-    _, du_dc, du_dcd, du_dk = _drive(x, f.yaw_rate)
-    J = np.zeros((K, 2, _N))  # d(m + u)/dx: how the prediction moves with the slow states
-    J[:, :, _C], J[:, :, _CD], J[:, :, _K] = du_dc, du_dcd, du_dk
-    J[:, 0, 4] = J[:, 1, 5] = 1.0
-    var_pred = np.einsum("kai,kij,kaj->ka", J, cov, J)
+    if compiled:
+        var_pred = kernels.prediction_variance(x, f.yaw_rate, f.a, cov, cov_next)
+    else:
+        var_pred = _prediction_variance(x, f.yaw_rate, f.a, cov, cov_next)
     sel = slice(None) if informative is None else informative
     excess = (tilt[sel] - pred[sel]) ** 2 - tilt_sigma[sel, None] ** 2
     sigma = np.sqrt(np.maximum(excess.mean(axis=0), MIN_RESIDUAL_SIGMA**2))  # per axis
@@ -453,6 +470,43 @@ def fit_levelling(
     return LevellingFit(
         pred, sigma, time_constant, misfit, var_pred, x[:, [_C, _CD, _K, 4, 5]], iterations=it
     )
+
+
+def _prediction_variance(x, yaw_rate, a, cov, cov_next) -> np.ndarray:
+    """Variance (K, 2) of the prediction m_k + e_k, e_{k+1} = a_k e_k + (1 − a_k) u(x_k),
+    e_0 = x_0[e], linearised at `x` (K, 7), under the fit's posterior, whose marginal and
+    consecutive-node covariances are `cov` (K, 7, 7) and `cov_next` (K-1, 7, 7).
+
+    The posterior of a block-tridiagonal system is a Markov chain: for any linear function
+    f of x_0 … x_k, Cov(f, x_{k+1}) = Cov(f, x_k) Σ_k⁻¹ Σ_{k,k+1}. So C_k = Cov(e_k, x_k)
+    (2, 7) and V_k = Var(e_k) (2, 2) follow one forward recursion:
+
+        C_{k+1} = a C_k Σ_k⁻¹ Σ_{k,k+1} + (1 − a) J_k Σ_{k,k+1}
+        V_{k+1} = a² V_k + a (1 − a) (C_k J_kᵀ + J_k C_kᵀ) + (1 − a)² J_k Σ_k J_kᵀ
+
+    with J_k = du/dx_k (2, 7); Var(m_k + e_k) adds Σ_k[m, m] and the cross terms C_k[:, m].
+    """
+    K = x.shape[0]
+    _, du_dc, du_dcd, du_dk = _drive(x, yaw_rate)
+    J = np.zeros((K, 2, _N))
+    J[:, :, _C], J[:, :, _CD], J[:, :, _K] = du_dc, du_dcd, du_dk
+    out = np.empty((K, 2))
+    C = cov[0, _E, :].copy()
+    V = cov[0, _E, _E].copy()
+    for k in range(K):
+        S = cov[k]
+        Cm = C[:, 4:6]
+        out[k] = np.diag(V) + np.diag(S[4:6, 4:6]) + 2.0 * np.diag(Cm)
+        if k == K - 1:
+            break
+        ak = a[k]
+        X = cov_next[k]
+        Jk = J[k]
+        C_next = ak * (np.linalg.solve(S, C.T).T @ X) + (1.0 - ak) * (Jk @ X)
+        CJ = C @ Jk.T
+        V = ak * ak * V + ak * (1.0 - ak) * (CJ + CJ.T) + (1.0 - ak) ** 2 * (Jk @ S @ Jk.T)
+        C = C_next
+    return out
 
 
 def rank_time_constants(
@@ -471,7 +525,7 @@ def rank_time_constants(
     (its last, stretched interval is ignored)."""
     candidates = LEVELLING_TIME_CONSTANTS if candidates is None else candidates
     dt = float(times[1] - times[0])
-    yaw_rate = np.gradient(np.unwrap(yaw), times)
+    yaw_rate = _yaw_rate(times, np.unwrap(yaw))
     w = informative / roll_sigma**2
     costs = []
     for tc in candidates:
@@ -505,7 +559,7 @@ def fit_levelling_strided(
     x[:, _C], x[:, _CD], x[:, _K], x[:, 4], x[:, 5] = states.T
     x[0, _E] = fit.predicted[0] - fit.misalignment
     a = np.exp(-np.diff(times) / time_constant)
-    yaw_rate = np.gradient(np.unwrap(yaw), times)
+    yaw_rate = _yaw_rate(times, np.unwrap(yaw))
     pred = kernels.predict(x, yaw_rate, a) if compiled else _predict(x, yaw_rate, a)
     var = np.column_stack(
         [np.interp(times, times[sel], fit.predicted_variance[:, i]) for i in range(2)]
