@@ -125,7 +125,7 @@ def test_short_turns_are_fitted_on_the_strided_grid():
     """Turns of ~1 s on an 80 s track, fitted on every 4th node (0.2 s): the drive of each
     interval uses that interval's mean yaw rate (`_yaw_rate`), so the roll misfit stays at
     the noise: measured residual σ 0.03–0.05° and prediction RMS 0.04–0.06° (3 seeds); the
-    central difference used before (half an interval late, over two) left 0.21° and
+    central difference used before (centred half an interval early, over two) left 0.21° and
     0.073–0.079°. Asserted: residual < 0.1°, RMS < 0.065°."""
     for seed in range(3):
         t, yaw, h, sigma, truth = _fast_turns(seed)

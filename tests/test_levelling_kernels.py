@@ -130,18 +130,16 @@ def test_normal_equations_match_numpy_with_its_simd_arctan(seed):
 
 def test_scaled_solve_is_the_track_solve():
     """The kernel's Jacobi-scaled solve is `_track._solve`'s operations: bit-identical
-    solution, covariance and consecutive-node covariance blocks, and the same status when a
-    pivot is not SPD."""
+    solution and covariance blocks, and the same status when a pivot is not SPD."""
     t, yaw, tilt, sigma = drive(4, duration=20.0)
     f = L._Factors.build(t, yaw, tilt, sigma, 3.0)
     diag, upper, grad, _ = L._normal_equations(states(5, tilt), f)
     for want_cov in (False, True):
-        status, x, cov, cov_next = kernels.scaled_solve(diag, upper, -grad, want_cov)
+        status, x, cov = kernels.scaled_solve(diag, upper, -grad, want_cov)
         ref = T._solve(diag, upper, -grad, want_cov)
         assert status == ref[0] == -1
         np.testing.assert_array_equal(x, ref[1])
         np.testing.assert_array_equal(cov, ref[2])
-        np.testing.assert_array_equal(cov_next, ref[3])
     bad = diag.copy()  # node 7's (c, ċ) block made indefinite
     bad[7, 2, 3] = bad[7, 3, 2] = 2.0 * math.sqrt(diag[7, 2, 2] * diag[7, 3, 3])
     status = kernels.scaled_solve(bad, upper, -grad, False)[0]
@@ -210,63 +208,3 @@ def test_default_solver_is_the_track_solve():
     b = L.fit_levelling(t, yaw, tilt, sigma, 2.0, T._solve, compiled=False)
     np.testing.assert_array_equal(a.predicted, b.predicted)
     np.testing.assert_array_equal(a.predicted_variance, b.predicted_variance)
-
-
-#: Compiled against numpy variance recursion: both solve the same 7×7 systems
-#: (cond(Σ_k) ≤ 2.2e5 on these drives) with different LAPACK builds and sum products in
-#: different orders; measured ≤ 5e-14 relative to the largest entry. 1e-10 leaves room for
-#: another BLAS; a formula error shows at 1e-3 or worse.
-VARIANCE_RTOL = 1e-10
-
-
-def _converged(seed: int, time_constant: float, duration: float):
-    t, yaw, tilt, sigma = drive(seed, duration=duration)
-    f = L._Factors.build(t, yaw, tilt, sigma, time_constant)
-    x = np.zeros((t.size, 7))
-    x[:, :2], x[:, 2], x[:, 6] = tilt, L.PRIOR_C[0], L.PRIOR_GAIN[0]
-    x, diag, upper, grad, _, _ = L._levenberg_marquardt(x, f, T._solve)
-    _, _, cov, cov_next = T._solve(diag, upper, -grad, True)[:4]
-    return f, x, diag, upper, cov, cov_next
-
-
-@pytest.mark.parametrize("seed, time_constant", [(0, 3.0), (1, 8.0), (2, 1.0)])
-def test_prediction_variance_kernel_matches_numpy(seed, time_constant):
-    f, x, _, _, cov, cov_next = _converged(seed, time_constant, 30.0)
-    got = kernels.prediction_variance(x, f.yaw_rate, f.a, cov, cov_next)
-    ref = L._prediction_variance(x, f.yaw_rate, f.a, cov, cov_next)
-    assert_close(got, ref, VARIANCE_RTOL, "prediction variance")
-
-
-@pytest.mark.parametrize("seed, time_constant", [(3, 3.0), (4, 1.0)])
-def test_prediction_variance_is_the_dense_one(seed, time_constant):
-    """The recursion against L A⁻¹ Lᵀ, A the fit's whole (dense) normal matrix and L the
-    linearised prediction m_k + e_k as a function of every node's state (e_0 and the drives
-    of all earlier intervals): equal to 1e-5 relative to the largest variance (measured
-    5e-7 and 9e-7: the dense inverse of the 2100 × 2100 system, condition ~1e13 after Jacobi
-    scaling, is the less accurate side)."""
-    f, x, diag, upper, cov, cov_next = _converged(seed, time_constant, 15.0)
-    K, n = x.shape
-    A = np.zeros((K * n, K * n))
-    for k in range(K):
-        A[k * n : (k + 1) * n, k * n : (k + 1) * n] = diag[k]
-        if k < K - 1:
-            A[k * n : (k + 1) * n, (k + 1) * n : (k + 2) * n] = upper[k]
-            A[(k + 1) * n : (k + 2) * n, k * n : (k + 1) * n] = upper[k].T
-    d = np.sqrt(np.diag(A))
-    cov_dense = np.linalg.inv(A / d[:, None] / d[None, :]) / d[:, None] / d[None, :]
-    _, du_dc, du_dcd, du_dk = L._drive(x, f.yaw_rate)
-    J = np.zeros((K, 2, n))
-    J[:, :, 2], J[:, :, 3], J[:, :, 6] = du_dc, du_dcd, du_dk
-    lin = np.zeros((K, 2, K * n))
-    e = np.zeros((2, K * n))  # d e_k / d x (all nodes)
-    e[0, 0] = e[1, 1] = 1.0
-    for k in range(K):
-        lin[k] = e
-        lin[k, 0, k * n + 4] += 1.0
-        lin[k, 1, k * n + 5] += 1.0
-        if k < K - 1:
-            e = f.a[k] * e
-            e[:, k * n : (k + 1) * n] += (1.0 - f.a[k]) * J[k]
-    dense = np.einsum("kai,ij,kaj->ka", lin, cov_dense, lin)
-    got = L._prediction_variance(x, f.yaw_rate, f.a, cov, cov_next)
-    assert np.abs(got - dense).max() <= 1e-5 * dense.max()

@@ -135,9 +135,8 @@ class LevellingFit:
         RMS (rad) per axis of the first solve's tilt offsets about `predicted` beyond their
         own σ (at least `MIN_RESIDUAL_SIGMA`).
     predicted_variance : ndarray, shape (K, 2)
-        Variance (rad²) of `predicted` from the fit's own uncertainty (c, ċ, k, m and the
-        filter's start), propagated through the filter (`_prediction_variance`): large where
-        the data leave the speed or the acceleration unknown.
+        Variance (rad²) of `predicted` from the fit's own uncertainty (c, ċ, k and m): large
+        where the data leave the speed or the acceleration unknown.
     time_constant, misfit : float
         τ used and the mean squared normalised misfit of `predicted`.
     states : ndarray, shape (K, 5)
@@ -185,8 +184,8 @@ def _yaw_rate(times: np.ndarray, yaw: np.ndarray) -> np.ndarray:
 
     The recursion e_{k+1} = a e_k + (1 − a) u_k holds u_k over [τ_k, τ_{k+1}], so the rate
     of that interval is the one to use. The central difference (`np.gradient`) used before
-    was the mean over [τ_{k−1}, τ_{k+1}]: half an interval late and twice as wide (0.1 s
-    and 0.4 s on the strided 0.2 s grid); on the aggressive:drifting_severe drives of
+    was the mean over [τ_{k−1}, τ_{k+1}]: centred half an interval before the interval it
+    drove and twice as wide (0.1 s and 0.4 s on the strided 0.2 s grid); on the aggressive:drifting_severe drives of
     tests/bench/accuracy_table.py (seeds 0–2) it left a roll misfit (residual σ) of 0.19°
     where the drive's short turns change the yaw rate quickly, 0.03° with this one.
     """
@@ -456,13 +455,14 @@ def fit_levelling(
         x, diag, upper, grad, cost, it = _levenberg_marquardt(x, f, solve)
         pred = _predict(x, f.yaw_rate, f.a)
     logger.debug("levelling fit (τ %g s): %d iterations, cost %.6g", time_constant, it, cost)
-    status, _, cov, cov_next = solve(diag, upper, -grad, True)[:4]
+    status, _, cov = solve(diag, upper, -grad, True)[:3]
     if status >= 0:
         raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
-    if compiled:
-        var_pred = kernels.prediction_variance(x, f.yaw_rate, f.a, cov, cov_next)
-    else:
-        var_pred = _prediction_variance(x, f.yaw_rate, f.a, cov, cov_next)
+    _, du_dc, du_dcd, du_dk = _drive(x, f.yaw_rate)
+    J = np.zeros((K, 2, _N))  # d(m + u)/dx: how the prediction moves with the slow states
+    J[:, :, _C], J[:, :, _CD], J[:, :, _K] = du_dc, du_dcd, du_dk
+    J[:, 0, 4] = J[:, 1, 5] = 1.0
+    var_pred = np.einsum("kai,kij,kaj->ka", J, cov, J)
     sel = slice(None) if informative is None else informative
     excess = (tilt[sel] - pred[sel]) ** 2 - tilt_sigma[sel, None] ** 2
     sigma = np.sqrt(np.maximum(excess.mean(axis=0), MIN_RESIDUAL_SIGMA**2))  # per axis
@@ -470,43 +470,6 @@ def fit_levelling(
     return LevellingFit(
         pred, sigma, time_constant, misfit, var_pred, x[:, [_C, _CD, _K, 4, 5]], iterations=it
     )
-
-
-def _prediction_variance(x, yaw_rate, a, cov, cov_next) -> np.ndarray:
-    """Variance (K, 2) of the prediction m_k + e_k, e_{k+1} = a_k e_k + (1 − a_k) u(x_k),
-    e_0 = x_0[e], linearised at `x` (K, 7), under the fit's posterior, whose marginal and
-    consecutive-node covariances are `cov` (K, 7, 7) and `cov_next` (K-1, 7, 7).
-
-    The posterior of a block-tridiagonal system is a Markov chain: for any linear function
-    f of x_0 … x_k, Cov(f, x_{k+1}) = Cov(f, x_k) Σ_k⁻¹ Σ_{k,k+1}. So C_k = Cov(e_k, x_k)
-    (2, 7) and V_k = Var(e_k) (2, 2) follow one forward recursion:
-
-        C_{k+1} = a C_k Σ_k⁻¹ Σ_{k,k+1} + (1 − a) J_k Σ_{k,k+1}
-        V_{k+1} = a² V_k + a (1 − a) (C_k J_kᵀ + J_k C_kᵀ) + (1 − a)² J_k Σ_k J_kᵀ
-
-    with J_k = du/dx_k (2, 7); Var(m_k + e_k) adds Σ_k[m, m] and the cross terms C_k[:, m].
-    """
-    K = x.shape[0]
-    _, du_dc, du_dcd, du_dk = _drive(x, yaw_rate)
-    J = np.zeros((K, 2, _N))
-    J[:, :, _C], J[:, :, _CD], J[:, :, _K] = du_dc, du_dcd, du_dk
-    out = np.empty((K, 2))
-    C = cov[0, _E, :].copy()
-    V = cov[0, _E, _E].copy()
-    for k in range(K):
-        S = cov[k]
-        Cm = C[:, 4:6]
-        out[k] = np.diag(V) + np.diag(S[4:6, 4:6]) + 2.0 * np.diag(Cm)
-        if k == K - 1:
-            break
-        ak = a[k]
-        X = cov_next[k]
-        Jk = J[k]
-        C_next = ak * (np.linalg.solve(S, C.T).T @ X) + (1.0 - ak) * (Jk @ X)
-        CJ = C @ Jk.T
-        V = ak * ak * V + ak * (1.0 - ak) * (CJ + CJ.T) + (1.0 - ak) ** 2 * (Jk @ S @ Jk.T)
-        C = C_next
-    return out
 
 
 def rank_time_constants(

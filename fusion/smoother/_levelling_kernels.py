@@ -28,13 +28,7 @@ from numba import njit
 
 from ._track_kernels import solve_block_tridiagonal, solve_scaled
 
-__all__ = [
-    "levenberg_marquardt",
-    "normal_equations",
-    "predict",
-    "prediction_variance",
-    "scaled_solve",
-]
+__all__ = ["levenberg_marquardt", "normal_equations", "predict", "scaled_solve"]
 
 # state layout per node, as `_levelling`: e_roll, e_pitch, c, ċ, m_roll, m_pitch, k
 _C, _CD, _K = 2, 3, 6
@@ -229,54 +223,6 @@ def predict(x, yaw_rate, a):
 
 
 @njit(cache=True)
-def prediction_variance(x, yaw_rate, a, cov, cov_next):
-    """Variance (K, 2) of the prediction m_k + e_k under the fit's posterior (marginal
-    covariances `cov` (K, 7, 7), consecutive-node ones `cov_next` (K-1, 7, 7)): the forward
-    recursion of `_levelling._prediction_variance` (see there), its oracle."""
-    K = x.shape[0]
-    out = np.empty((K, 2))
-    C = np.empty((2, _N))
-    for i in range(2):
-        for j in range(_N):
-            C[i, j] = cov[0, i, j]
-    V = np.empty((2, 2))
-    for i in range(2):
-        for j in range(2):
-            V[i, j] = cov[0, i, j]
-    J = np.zeros((2, _N))
-    Ct = np.empty((_N, 2))
-    for k in range(K):
-        S = cov[k]
-        for ax in range(2):
-            out[k, ax] = V[ax, ax] + S[4 + ax, 4 + ax] + 2.0 * C[ax, 4 + ax]
-        if k == K - 1:
-            break
-        # J_k = du/dx_k (as `_levelling._drive`)
-        c, cd, gain, yr = x[k, _C], x[k, _CD], x[k, _K], yaw_rate[k]
-        a_lat = c * yr
-        J[0, _C] = gain * yr / (1.0 + a_lat * a_lat)
-        J[1, _CD] = -gain / (1.0 + cd * cd)
-        J[0, _K] = math.atan(a_lat)
-        J[1, _K] = -math.atan(cd)
-        ak = a[k]
-        b = 1.0 - ak
-        X = cov_next[k]
-        for i in range(2):
-            for j in range(_N):
-                Ct[j, i] = C[i, j]
-        Y = np.linalg.solve(np.ascontiguousarray(S), Ct)  # Σ_k⁻¹ C_kᵀ (7, 2)
-        CJ = C @ J.T
-        JS = J @ S
-        JSJ = JS @ J.T
-        Cn = ak * (Y.T @ X) + b * (J @ X)
-        for i in range(2):
-            for j in range(2):
-                V[i, j] = ak * ak * V[i, j] + ak * b * (CJ[i, j] + CJ[j, i]) + b * b * JSJ[i, j]
-        C = Cn
-    return out
-
-
-@njit(cache=True)
 def _scale_system(diag, upper, rhs, factor, d_s, u_s, r_s, scale):
     """The Jacobi-scaled system of `_track._solve` into `d_s`, `u_s`, `r_s` (and the scale),
     with the diagonal of `diag` multiplied by `factor` first (Marquardt's damping): the
@@ -300,10 +246,9 @@ def _scale_system(diag, upper, rhs, factor, d_s, u_s, r_s, scale):
 @njit(cache=True)
 def scaled_solve(diag, upper, rhs, want_cov):
     """`_track_kernels.solve_scaled` (the Jacobi-scaled solve of `_track._solve`) in the
-    ``(status, x (K, n), cov (K, n, n), cov_next (K-1, n, n))`` form of the levelling fit's
-    ``solve``."""
-    status, x, cov, cov_next = solve_scaled(diag, upper, rhs, want_cov)[:4]
-    return status, x, cov, cov_next
+    ``(status, x (K, n), cov (K, n, n))`` form of the levelling fit's ``solve``."""
+    status, x, cov = solve_scaled(diag, upper, rhs, want_cov)[:3]
+    return status, x, cov
 
 
 @njit(cache=True)
