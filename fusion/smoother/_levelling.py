@@ -185,9 +185,10 @@ def _yaw_rate(times: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     The recursion e_{k+1} = a e_k + (1 − a) u_k holds u_k over [τ_k, τ_{k+1}], so the rate
     of that interval is the one to use. The central difference (`np.gradient`) used before
     was the mean over [τ_{k−1}, τ_{k+1}]: centred half an interval before the interval it
-    drove and twice as wide (0.1 s and 0.4 s on the strided 0.2 s grid); on the aggressive:drifting_severe drives of
-    tests/bench/accuracy_table.py (seeds 0–2) it left a roll misfit (residual σ) of 0.19°
-    where the drive's short turns change the yaw rate quickly, 0.03° with this one.
+    drove and twice as wide (0.1 s and 0.4 s on the strided 0.2 s grid); on the
+    aggressive:drifting_severe drives of tests/bench/accuracy_table.py (seeds 0–2) it left
+    a roll misfit (residual σ) of 0.19° where the drive's short turns change the yaw rate
+    quickly, 0.03° with this one.
     """
     rate = np.empty(times.size)
     rate[:-1] = np.diff(yaw) / np.diff(times)
@@ -517,7 +518,11 @@ def fit_levelling_strided(
         times[sel], yaw[sel], tilt[sel], tilt_sigma[sel], time_constant, solve,
         None if informative is None else informative[sel], compiled=compiled,
     )  # fmt: skip
-    states = np.column_stack([np.interp(times, times[sel], fit.states[:, i]) for i in range(5)])
+    # each node's (c, ċ) drives its interval (`_yaw_rate`): interpolated between the coarse
+    # intervals' midpoints at the fine intervals' midpoints
+    mid = np.r_[0.5 * (times[:-1] + times[1:]), times[-1]]
+    mid_sel = np.r_[0.5 * (times[sel][:-1] + times[sel][1:]), times[-1]]
+    states = np.column_stack([np.interp(mid, mid_sel, fit.states[:, i]) for i in range(5)])
     x = np.zeros((times.size, _N))
     x[:, _C], x[:, _CD], x[:, _K], x[:, 4], x[:, 5] = states.T
     x[0, _E] = fit.predicted[0] - fit.misalignment
