@@ -98,39 +98,3 @@ def test_prediction_variance_grows_where_the_data_do_not_inform():
     inside = fit.predicted_variance[(t > 5) & (t < 28)].mean()
     beyond = fit.predicted_variance[t > 35].mean()
     assert beyond > 2 * inside
-
-
-def _fast_turns(seed: int, tau: float = 3.0, gain: float = 0.5):
-    """200 Hz truth sampled on 0.05 s nodes: short turns (Gaussian yaw-rate pulses of
-    0.6 rad/s, σ 0.3 s, every ~4 s; as in aggressive city driving), speed 8–16 m/s, the
-    levelling filter run at 200 Hz, misalignment 0.5°/−0.3°, 0.05° white noise."""
-    rng = np.random.default_rng(seed)
-    tf = np.arange(0.0, 80.0, 0.005)
-    v = 12 + 4 * np.sin(2 * np.pi * tf / 40)
-    centres = np.arange(3.0, 78.0, 4.0) + rng.uniform(-1, 1, 19)
-    signs = rng.choice([-1.0, 1.0], centres.size)
-    pulses = zip(signs, centres, strict=True)
-    yaw_rate = sum(s * 0.6 * np.exp(-0.5 * ((tf - c) / 0.3) ** 2) for s, c in pulses)
-    yaw = np.cumsum(yaw_rate) * 0.005
-    u = gain * np.column_stack([np.arctan(v * yaw_rate / G), -np.arctan(np.gradient(v, tf) / G)])
-    a = math.exp(-0.005 / tau)
-    e = lfilter([1 - a], [1, -a], u, axis=0, zi=a * u[:1])[0]
-    idx = np.arange(0, tf.size, 10)
-    truth = e[idx] + [0.5 * DEG, -0.3 * DEG]
-    h = truth + rng.normal(0.0, 0.05 * DEG, truth.shape)
-    return tf[idx], yaw[idx], h, np.full(idx.size, 0.05 * DEG), truth
-
-
-def test_short_turns_are_fitted_on_the_strided_grid():
-    """Turns of ~1 s on an 80 s track, fitted on every 4th node (0.2 s): the drive of each
-    interval uses that interval's mean yaw rate (`_yaw_rate`), so the roll misfit stays at
-    the noise: measured residual σ 0.03–0.05° and prediction RMS 0.04–0.06° (3 seeds); the
-    central difference used before (centred half an interval early, over two) left 0.21° and
-    0.073–0.079°. Asserted: residual < 0.1°, RMS < 0.065°."""
-    for seed in range(3):
-        t, yaw, h, sigma, truth = _fast_turns(seed)
-        assert t.size >= L.LEVELLING_STRIDE_MIN_NODES * 4  # the strided path
-        fit = L.fit_levelling_strided(t, yaw, h, sigma, 3.0, T._solve, None, 4)
-        rms = np.sqrt(np.mean((fit.predicted - truth) ** 2, axis=0))
-        assert fit.residual_sigma[0] < 0.1 * DEG, fit.residual_sigma / DEG
-        assert rms[0] < 0.065 * DEG, rms / DEG

@@ -178,24 +178,6 @@ def heading_frame(yaw: np.ndarray, xy: np.ndarray, inverse: bool = False) -> np.
     return np.column_stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]])
 
 
-def _yaw_rate(times: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Yaw rate ψ' (K,) driving each interval, from the unwrapped `yaw` (K,) at `times` (K,),
-    K ≥ 2: the interval's mean (ψ_{k+1} − ψ_k)/Δ_k (the last node: the last interval's).
-
-    The recursion e_{k+1} = a e_k + (1 − a) u_k holds u_k over [τ_k, τ_{k+1}], so the rate
-    of that interval is the one to use. The central difference (`np.gradient`) used before
-    was the mean over [τ_{k−1}, τ_{k+1}]: centred half an interval before the interval it
-    drove and twice as wide (0.1 s and 0.4 s on the strided 0.2 s grid); on the
-    aggressive:drifting_severe drives of tests/bench/accuracy_table.py (seeds 0–2) it left
-    a roll misfit (residual σ) of 0.19° where the drive's short turns change the yaw rate
-    quickly, 0.03° with this one.
-    """
-    rate = np.empty(times.size)
-    rate[:-1] = np.diff(yaw) / np.diff(times)
-    rate[-1] = rate[-2]
-    return rate
-
-
 #: The numpy path's arctan. A name of its own so that tests can swap in libm's ``atan`` (the
 #: compiled path's): numpy's SIMD arctan differs from it by 1–2 ulp on ~0.3 % of arguments
 #: on AVX-512 machines, and the Levenberg–Marquardt iterations amplify that (see
@@ -285,7 +267,7 @@ class _Factors:
         return cls(
             tilt=tilt,
             w_data=1.0 / tilt_sigma**2,
-            yaw_rate=_yaw_rate(times, yaw_u) if K > 1 else np.zeros(K),
+            yaw_rate=np.gradient(yaw_u, times) if K > 1 else np.zeros(K),
             a=np.exp(-dt / time_constant),
             dt=dt,
             w_e=1.0 / (RESIDUAL_DENSITY**2 * dt),
@@ -489,7 +471,7 @@ def rank_time_constants(
     (its last, stretched interval is ignored)."""
     candidates = LEVELLING_TIME_CONSTANTS if candidates is None else candidates
     dt = float(times[1] - times[0])
-    yaw_rate = _yaw_rate(times, np.unwrap(yaw))
+    yaw_rate = np.gradient(np.unwrap(yaw), times)
     w = informative / roll_sigma**2
     costs = []
     for tc in candidates:
@@ -518,16 +500,12 @@ def fit_levelling_strided(
         times[sel], yaw[sel], tilt[sel], tilt_sigma[sel], time_constant, solve,
         None if informative is None else informative[sel], compiled=compiled,
     )  # fmt: skip
-    # each node's (c, ċ) drives its interval (`_yaw_rate`): interpolated between the coarse
-    # intervals' midpoints at the fine intervals' midpoints
-    mid = np.r_[0.5 * (times[:-1] + times[1:]), times[-1]]
-    mid_sel = np.r_[0.5 * (times[sel][:-1] + times[sel][1:]), times[-1]]
-    states = np.column_stack([np.interp(mid, mid_sel, fit.states[:, i]) for i in range(5)])
+    states = np.column_stack([np.interp(times, times[sel], fit.states[:, i]) for i in range(5)])
     x = np.zeros((times.size, _N))
     x[:, _C], x[:, _CD], x[:, _K], x[:, 4], x[:, 5] = states.T
     x[0, _E] = fit.predicted[0] - fit.misalignment
     a = np.exp(-np.diff(times) / time_constant)
-    yaw_rate = _yaw_rate(times, np.unwrap(yaw))
+    yaw_rate = np.gradient(np.unwrap(yaw), times)
     pred = kernels.predict(x, yaw_rate, a) if compiled else _predict(x, yaw_rate, a)
     var = np.column_stack(
         [np.interp(times, times[sel], fit.predicted_variance[:, i]) for i in range(2)]
