@@ -19,7 +19,7 @@ from ._rates import RateSegment, refine_rates
 
 if TYPE_CHECKING:
     from ._engine import Engine
-    from ._prepass import Prepared, TrackSpan
+    from ._prepass import TrackSpan
 
 __all__ = [
     "CSV_COLUMNS",
@@ -169,7 +169,10 @@ def refined_rates(spans: Sequence[TrackSpan], rates, gyro_noise: float) -> list[
         if b - a < 3:
             continue
         ts = gt[a:b]
-        out.extend(refine_rates(ts, gw[a:b] - span.solution.bias(ts), gyro_noise))
+        corrected = span.solution.bias(ts)  # (N, 3), turned into ω − b in place
+        np.subtract(gw[a:b], corrected, out=corrected)
+        out.extend(refine_rates(ts, corrected, gyro_noise))
+        del corrected
     return out
 
 
@@ -242,12 +245,12 @@ class SmootherResult:
         config: SmootherConfig,
         engine: Engine,
         orientations: list[OrientationSamples],
-        prepared: Prepared | None = None,
+        slow_states: Sequence[TrackSpan] = (),
         rate_segments: Sequence[RateSegment] = (),
     ) -> None:
         self.config = config
         self.rate_segments = list(rate_segments)
-        self.slow_states: list[TrackSpan] = list(prepared.spans) if prepared is not None else []
+        self.slow_states: list[TrackSpan] = list(slow_states)
         self._tracks = [tr for tr in engine.tracks if tr.blocks]
         self.tracks = [(tr.blocks[0].start, tr.t1) for tr in self._tracks]
         self.blocks = [b for tr in self._tracks for b in tr.blocks]

@@ -207,14 +207,18 @@ class AttitudeSmoother:
                 cfg.declared_sources,
             )  # fmt: skip
         engine = Engine(self.config, record_outliers=True, prepared=prepared is not None)
+        spans = []
         if prepared is None:  # in time slices: the engine never holds the whole recording
             engine.push_batch(orientations, rates)
         else:
             engine.push_prepared(prepared)
+            # the corrected inputs are the engine's, consumed: only the spans live on
+            spans = prepared.spans
+            del prepared
         segments = []
-        if prepared is not None and cfg.rate_refinement:
-            segments = refined_rates(prepared.spans, rates, cfg.gyro_noise)
-        return SmootherResult(self.config, engine, orientations, prepared, segments)
+        if spans and cfg.rate_refinement:
+            segments = refined_rates(spans, rates, cfg.gyro_noise)
+        return SmootherResult(self.config, engine, orientations, spans, segments)
 
     def stream(
         self, output_step: float = 0.01, arrival_slack: float = 0.0, lag: float | None = None

@@ -3,6 +3,7 @@
 Run: python tests/bench/bench_smoother.py [--duration 240] [--stream 120] [--lag 10]
          [--skip-compile]  (``--stream 0``: batch rows only)
      python tests/bench/bench_smoother.py --memory [--memory-durations 30 120 480]
+         [--memory-stream drifting]
 
 Stream: 1 kHz IMU attitude + 1 kHz gyro + 30 Hz camera (replay.synth sensors), city drive.
 
@@ -33,6 +34,7 @@ time, and the RSS column is the check.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -51,6 +53,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from fusion import AttitudeSmoother
 from fusion.smoother import _block, _engine, _smoother
 from replay.synth import (
+    SUITES,
     AttitudeSensor,
     CameraSensor,
     GyroSensor,
@@ -63,8 +66,18 @@ MEMORY_TARGET = 2.0  # peak ≤ 2× the input
 MEMORY_AT = 1e7  # samples, where the memory target applies
 
 
-def recording(duration, seed=0):
+def recording(duration, seed=0, stream="clean"):
+    """The bench stream; ``stream="drifting"``: the `drifting_severe` suite (drifting AHRS,
+    wandering gyro bias, camera in view 60 %) with the IMU attitude and the gyro at 1 kHz."""
     drive = make_drive(duration, seed=seed, profile="city")
+    if stream == "drifting":
+        sensors = tuple(
+            dataclasses.replace(s, rate=1000.0)
+            if isinstance(s, GyroSensor) or (isinstance(s, AttitudeSensor) and s.source == "imu")
+            else s
+            for s in SUITES["drifting_severe"]().sensors
+        )
+        return SensorSuite(sensors).sample(drive, seed=seed)
     suite = SensorSuite((AttitudeSensor(rate=1000.0), GyroSensor(rate=1000.0), CameraSensor()))
     return suite.sample(drive, seed=seed)
 
@@ -209,14 +222,14 @@ def refinement_cost(duration):
           f"samples/s): +{best[True] / best[False] - 1:.0%}")  # fmt: skip
 
 
-def memory_probe(duration, track_level):
+def memory_probe(duration, track_level, stream="clean"):
     """One measurement (runs in its own subprocess): JSON on stdout."""
     import gc
 
     sm = AttitudeSmoother(track_level=track_level)
-    warm = recording(5.0)
+    warm = recording(5.0, stream=stream)
     sm.fit(warm.orientations, warm.rates)  # imports, kernels, caches: not the fit's memory
-    rec = recording(duration)
+    rec = recording(duration, stream=stream)
     n = sum(len(s) for s in rec.samples.values())
     nbytes = input_bytes(rec)
     del warm
@@ -252,15 +265,18 @@ def memory_probe(duration, track_level):
 
 
 def memory(args):
-    for track_level in (True, False):
+    for track_level in (True, False) if args.memory_stream == "clean" else (True,):
         memory_rows(args, track_level)
 
 
 def memory_rows(args, track_level):
     name = "track-level" if track_level else "blocks alone"
+    if args.memory_stream != "clean":
+        name += f", {args.memory_stream} stream"
     rows = []
     for dur in args.memory_durations:
-        probe = ["--memory-probe", str(dur)] + ([] if track_level else ["--blocks-alone"])
+        probe = ["--memory-probe", str(dur), "--memory-stream", args.memory_stream]
+        probe += [] if track_level else ["--blocks-alone"]
         out = subprocess.run(
             [sys.executable, __file__, *probe], capture_output=True, text=True, check=True
         ).stdout
@@ -296,11 +312,19 @@ def main():
     ap.add_argument("--skip-compile", action="store_true", help="no compile-time table")
     ap.add_argument("--memory", action="store_true", help="batch memory against input size")
     ap.add_argument("--memory-durations", type=float, nargs="+", default=[30.0, 120.0, 480.0])
+    ap.add_argument(
+        "--memory-stream",
+        choices=("clean", "drifting"),
+        default="clean",
+        help="the bench stream, or drifting_severe with a 1 kHz IMU and gyro (track level only)",
+    )
     ap.add_argument("--memory-probe", type=float, help=argparse.SUPPRESS)
     ap.add_argument("--blocks-alone", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_probe is not None:
-        print(json.dumps(memory_probe(args.memory_probe, not args.blocks_alone)))
+        print(
+            json.dumps(memory_probe(args.memory_probe, not args.blocks_alone, args.memory_stream))
+        )
     elif args.memory:
         memory(args)
     else:
