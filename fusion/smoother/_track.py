@@ -1413,15 +1413,17 @@ def _iterate(
         if phase == "plain":
             converged = step < STEP_TOLERANCE
         elif phase == "huber":
-            # min(1, H / max(√d², 1e-300)), in place (one (N,) array)
-            weight = np.sqrt(d2)
-            np.maximum(weight, 1e-300, out=weight)
-            np.divide(HUBER_THRESHOLD, weight, out=weight)
-            np.minimum(1.0, weight, out=weight)
             if it >= HUBER_ITERATIONS or step < HUBER_SWITCH_STEP:
                 phase = "gate"
+                weight = None  # the last Huber weights: not alive beside the gate's work
                 inlier, gate_scale = _gate(problem, d2)
                 weight = inlier.view(np.uint8)  # 0/1 weights: the mask itself, no copy
+            else:
+                # min(1, H / max(√d², 1e-300)), in place (one (N,) array)
+                weight = np.sqrt(d2)
+                np.maximum(weight, 1e-300, out=weight)
+                np.divide(HUBER_THRESHOLD, weight, out=weight)
+                np.minimum(1.0, weight, out=weight)
         else:
             new, gate_scale = _gate(problem, d2)
             converged = np.array_equal(new, inlier) and step < STEP_TOLERANCE
@@ -1429,6 +1431,7 @@ def _iterate(
             weight = inlier.view(np.uint8)
         if converged or it >= max_iterations:
             break
+        d2 = None  # the weights are taken: not alive beside the next system (N floats)
     del e, weight
     if not converged and step > 100 * STEP_TOLERANCE:
         logger.warning(
