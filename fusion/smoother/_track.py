@@ -1419,7 +1419,9 @@ def _iterate(
                 inlier, gate_scale = _gate(problem, d2)
                 weight = inlier.view(np.uint8)  # 0/1 weights: the mask itself, no copy
             else:
-                # min(1, H / max(√d², 1e-300)), in place (one (N,) array)
+                # min(1, H / max(√d², 1e-300)), in place (one (N,) array; the last
+                # iteration's released first)
+                weight = None
                 weight = np.sqrt(d2)
                 np.maximum(weight, 1e-300, out=weight)
                 np.divide(HUBER_THRESHOLD, weight, out=weight)
