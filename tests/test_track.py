@@ -207,7 +207,10 @@ def test_sigma_is_calibrated_in_camera_segments_gaps_and_turns():
 
     Errors are correlated over seconds, so one seed is ~60 independent looks per axis
     (per-seed fractions range 0.35–0.85); pooling six seeds brings the standard error of the
-    fraction to ~0.03, inside the ±0.10 band with margin. Measured: 0.64–0.71 everywhere.
+    fraction to ~0.03, inside the ±0.10 band. Measured (since the levelling model): camera
+    0.66–0.67, gap 0.58–0.66, turn 0.62–0.70: the gap's y axis sits at the bound (0.5804, σ
+    there slightly optimistic; `docs/notes/att.md`), and the levelling fit's residual density
+    moves it non-monotonically (0.25°/√s: 0.570, 0.3°/√s: 0.595), so it is no knob to tune.
     """
     cats: dict[str, list[np.ndarray]] = {"camera": [], "gap": [], "turn": []}
     for seed in range(6):
