@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numba import njit
+from scipy.spatial.transform import Rotation
 from track_oracle import make_drive
 
 from fusion.smoother import _track as T
@@ -252,3 +253,25 @@ def test_residuals_rebuild_the_partial_products_exactly(seed):
         den = var + u[:, 0] ** 2 * pa[:, a] + w**2 * pb[:, a] + 2.0 * u[:, 0] * w * pc[:, a]
         expect += e[:, a] * e[:, a] / den
     np.testing.assert_allclose(d2, expect, rtol=1e-14)  # numpy's order of the sum over a
+
+
+def test_interval_jacobians_equal_the_numpy_expressions():
+    """`interval_jacobians` against `_quat_matrix(q[1:])ᵀ` and `−Δ J_r(qlog(ΔR))` (the
+    expressions `_Problem.assemble` used): equal to 1e-15 (a few dozen rounded operations per
+    entry, associated differently in the matrix square); angles on both sides of the
+    series switch, a negative scalar part and the identity included."""
+    from fusion._quat import QLOG_SMALL, qexp, qlog
+
+    rng = np.random.default_rng(9)
+    k = 400
+    quat = Rotation.random(k, random_state=4).as_quat()
+    angles = np.concatenate([[0.0, 1e-13, 5e-5, 2e-4], rng.uniform(0, 0.3, k - 5)])
+    axes = rng.normal(size=(k - 1, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    dR = qexp(angles[:, None] * axes)
+    dR[7] *= -1.0  # the same rotation, scalar part < 0
+    dt = rng.uniform(0.02, 0.06, k - 1)
+    mt, jb = K.interval_jacobians(quat, dR, dt, QLOG_SMALL, T.RIGHT_JACOBIAN_SERIES)
+    np.testing.assert_allclose(mt, T._quat_matrix(quat[1:]).transpose(0, 2, 1), rtol=0, atol=1e-15)
+    expect = -dt[:, None, None] * T.right_jacobian(qlog(dR))
+    np.testing.assert_allclose(jb, expect, rtol=0, atol=1e-15)

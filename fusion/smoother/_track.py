@@ -38,7 +38,7 @@ import numpy as np
 from scipy.special import gammaincinv
 
 from .._exceptions import GyroGapError, UnobservableHeadingWarning
-from .._quat import qconj, qexp, qlog, qmul
+from .._quat import QLOG_SMALL, qconj, qexp, qlog, qmul
 from ._checks import positive
 from ._inputs import gyro_groups
 from ._levelling import (
@@ -56,6 +56,7 @@ from ._track_kernels import (
     band_counts,
     gate_mask,
     gyro_segments,
+    interval_jacobians,
     interval_products,
     locate_samples,
     node_interpolate,
@@ -306,6 +307,11 @@ def _hat(v: np.ndarray) -> np.ndarray:
     )
 
 
+#: Below this angle (rad) `right_jacobian` takes its coefficients' series (exact to
+#: rounding there: the next terms are θ⁴/720 and θ⁴/5040).
+RIGHT_JACOBIAN_SERIES = 1e-4
+
+
 def right_jacobian(phi: np.ndarray) -> np.ndarray:
     """J_r(φ) = I − (1 − cos θ)/θ² φ^ + (θ − sin θ)/θ³ φ^², (M, 3) → (M, 3, 3).
 
@@ -313,7 +319,7 @@ def right_jacobian(phi: np.ndarray) -> np.ndarray:
     """
     theta2 = np.einsum("...i,...i->...", phi, phi)
     theta = np.sqrt(theta2)
-    small = theta < 1e-4
+    small = theta < RIGHT_JACOBIAN_SERIES
     safe = np.where(small, 1.0, theta)
     a = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
     b = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / safe**3)
@@ -606,8 +612,9 @@ class _Problem:
         gm = self.gyro_model
         # gyro: r ≈ r0 + M (x_{k+1} − x_k) − J_b (db_k + db_{k+1})/2, M = R̂_{k+1}ᵀ,
         # J_b = −Δ_k J_r(log ΔR_k) (exact for a constant rate over the interval)
-        mt = _quat_matrix(state.quat[1:]).transpose(0, 2, 1)
-        jb = -dt[:, None, None] * right_jacobian(qlog(dR))
+        # (`interval_jacobians` is `_quat_matrix(state.quat[1:]).transpose(0, 2, 1)` and
+        # `-dt[:, None, None] * right_jacobian(qlog(dR))` in one loop)
+        mt, jb = interval_jacobians(state.quat, dR, dt, QLOG_SMALL, RIGHT_JACOBIAN_SERIES)
         # offset processes per drifting source: δ_{k+1} − c δ_k ~ N(0, var)
         D = len(self.drifting)
         coef = np.ones((D, m, 3))

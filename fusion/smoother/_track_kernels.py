@@ -38,6 +38,7 @@ __all__ = [
     "quat_chain",
     "quat_norms",
     "segment_index",
+    "interval_jacobians",
     "segment_noise",
     "segment_products",
     "solve_block_tridiagonal",
@@ -379,6 +380,53 @@ def gyro_segments(tau, g):
         held[s] = min(max(c_g - 1, 0), G - 1)
         interval[s] = min(max(c_t - 1, 0), K - 2)
     return start, length, held, interval
+
+
+@njit(cache=True)
+def interval_jacobians(quat, dR, dt, small_log, small_angle):
+    """`_Problem.assemble`'s per-interval matrices in one loop: Mᵀ_k = R(q_{k+1})ᵀ (K−1, 3, 3)
+    of the node attitudes `quat` (K, 4), and J_b,k = −Δ_k J_r(log ΔR_k) (K−1, 3, 3) of the
+    preintegrated products `dR` (K−1, 4) over the node spacings `dt` (K−1,). The same
+    formulas as `_quat_matrix`, `fusion._quat.qlog` (`small_log`: its QLOG_SMALL) and
+    `right_jacobian` (`small_angle`: its series switch), to rounding
+    (``tests/test_track_kernels.py``)."""
+    m = dR.shape[0]
+    mt = np.empty((m, 3, 3))
+    jb = np.empty((m, 3, 3))
+    for k in range(m):
+        x, y, z, w = quat[k + 1, 0], quat[k + 1, 1], quat[k + 1, 2], quat[k + 1, 3]
+        # R(q)ᵀ: the transpose of `_quat_matrix`'s rows
+        mt[k, 0, 0] = 1 - 2 * (y * y + z * z)
+        mt[k, 1, 0] = 2 * (x * y - z * w)
+        mt[k, 2, 0] = 2 * (x * z + y * w)
+        mt[k, 0, 1] = 2 * (x * y + z * w)
+        mt[k, 1, 1] = 1 - 2 * (x * x + z * z)
+        mt[k, 2, 1] = 2 * (y * z - x * w)
+        mt[k, 0, 2] = 2 * (x * z - y * w)
+        mt[k, 1, 2] = 2 * (y * z + x * w)
+        mt[k, 2, 2] = 1 - 2 * (x * x + y * y)
+        qx, qy, qz, qw = dR[k, 0], dR[k, 1], dR[k, 2], dR[k, 3]
+        if qw < 0.0:
+            qx, qy, qz, qw = -qx, -qy, -qz, -qw
+        sn = np.sqrt(qx * qx + qy * qy + qz * qz)
+        ratio = 2.0 / qw if sn <= small_log else 2.0 * np.arctan2(sn, qw) / sn
+        px, py, pz = ratio * qx, ratio * qy, ratio * qz
+        theta2 = px * px + py * py + pz * pz
+        theta = np.sqrt(theta2)
+        if theta < small_angle:
+            a = 0.5 - theta2 / 24.0
+            b = 1.0 / 6.0 - theta2 / 120.0
+        else:
+            a = (1.0 - np.cos(theta)) / theta**2
+            b = (theta - np.sin(theta)) / theta**3
+        # J_r = I − a φ^ + b φ^²; φ^² = φφᵀ − θ² I
+        h = ((0.0, -pz, py), (pz, 0.0, -px), (-py, px, 0.0))
+        for i in range(3):
+            for j in range(3):
+                hh = h[i][0] * h[0][j] + h[i][1] * h[1][j] + h[i][2] * h[2][j]
+                eye = 1.0 if i == j else 0.0
+                jb[k, i, j] = -dt[k] * (eye - a * h[i][j] + b * hh)
+    return mt, jb
 
 
 @njit(cache=True)
