@@ -1,4 +1,5 @@
-"""Input containers of the smoother: normalisation, sorting and duplicate merging."""
+"""Inputs of the smoother: normalisation, sorting and duplicate merging, the batch fit's time
+slices, and the 5 ms groups in which the solves take a fast gyro (`gyro_groups`)."""
 
 from __future__ import annotations
 
