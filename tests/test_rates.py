@@ -125,6 +125,17 @@ def test_segment_weight_and_evaluation():
     np.testing.assert_allclose((wp - wm) / (2 * h), am, rtol=0.05, atol=0.05)
 
 
+def fit_with_and_without_refinement(orient, gyro):
+    """The default fit and the same with ``rate_refinement=False`` (IMU σ 0.1°, camera 1°,
+    the gyro's σ), warnings silenced (these tests check the rates, not the log)."""
+    sig = {"orientation_noise": {"imu": 0.1 * np.pi / 180, "camera": np.pi / 180}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        on = AttitudeSmoother(**sig, gyro_noise=SIGMA).fit(orient, gyro)
+        off = AttitudeSmoother(**sig, gyro_noise=SIGMA, rate_refinement=False).fit(orient, gyro)
+    return on, off
+
+
 def test_smoother_uses_refined_rates_and_keeps_attitude():
     """In the fit: attitude identical with and without the refinement; α error lower with it
     on a synthetic drive (measured 2.67 → 2.17 °/s² on this drive; asserted with margin)."""
@@ -133,11 +144,7 @@ def test_smoother_uses_refined_rates_and_keeps_attitude():
     drive = make_drive(30.0, seed=1, profile="city")
     rec = SUITES["standard"]().sample(drive, seed=101)
     orient, gyro = [rec.samples["imu"], rec.samples["camera"]], rec.samples["gyro"]
-    sig = {"orientation_noise": {"imu": 0.1 * np.pi / 180, "camera": np.pi / 180}}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        on = AttitudeSmoother(**sig, gyro_noise=SIGMA).fit(orient, gyro)
-        off = AttitudeSmoother(**sig, gyro_noise=SIGMA, rate_refinement=False).fit(orient, gyro)
+    on, off = fit_with_and_without_refinement(orient, gyro)
     assert len(on.rate_segments) == 1 and not off.rate_segments
     grid = np.arange(2.0, 28.0, 0.01)
     truth = drive.evaluate(grid)
@@ -178,11 +185,7 @@ def test_only_long_gyro_segments_are_refined():
     keep = lambda s: s.select((s.times < 16.0) | (s.times > 19.0))  # noqa: E731
     orient = [keep(rec.samples["imu"]), keep(rec.samples["camera"])]
     gyro = keep(rec.samples["gyro"])
-    sig = {"orientation_noise": {"imu": 0.1 * np.pi / 180, "camera": np.pi / 180}}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        on = AttitudeSmoother(**sig, gyro_noise=SIGMA).fit(orient, gyro)
-        off = AttitudeSmoother(**sig, gyro_noise=SIGMA, rate_refinement=False).fit(orient, gyro)
+    on, off = fit_with_and_without_refinement(orient, gyro)
     assert len(on.tracks) == 2
     (seg,) = on.rate_segments
     assert seg.start < 0.1 and 15.9 < seg.end < 16.0
@@ -216,11 +219,7 @@ def test_rows_take_their_own_segment():
     gyro = rec.samples["gyro"]
     gyro = gyro.select((gyro.times < 15.0) | (gyro.times > 15.05))
     orient = [rec.samples["imu"], rec.samples["camera"]]
-    sig = {"orientation_noise": {"imu": 0.1 * np.pi / 180, "camera": np.pi / 180}}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        on = AttitudeSmoother(**sig, gyro_noise=SIGMA).fit(orient, gyro)
-        off = AttitudeSmoother(**sig, gyro_noise=SIGMA, rate_refinement=False).fit(orient, gyro)
+    on, off = fit_with_and_without_refinement(orient, gyro)
     assert len(on.tracks) == 1
     first, second = on.rate_segments
     assert first.end < 15.0 < 15.05 < second.start
