@@ -251,11 +251,16 @@ def test_sources_override_the_default_models():
     assert np.sqrt((e_good**2).mean()) < np.sqrt((e**2).mean()) / 3
 
 
-@pytest.mark.parametrize("heading0_deg", [4.0, 1e-3], ids=["drifting", "clean"])
-def test_fixed_lag_stream_equals_batch_with_default_models(heading0_deg):
+@pytest.mark.parametrize(
+    ("heading0_deg", "rate"),
+    [(4.0, 200.0), (1e-3, 200.0), (4.0, 1000.0)],
+    ids=["drifting", "clean", "drifting-1kHz"],
+)
+def test_fixed_lag_stream_equals_batch_with_default_models(heading0_deg, rate):
     # Default models (imu drifting by default, camera absolute): the drift test of the batch
     # pass (a default-drifting source that agrees with the camera is taken as absolute) is made
-    # by the stream too, on the same data when the lag covers the track.
+    # by the stream too, on the same data when the lag covers the track. At 1 kHz the solves
+    # take the gyro in 5 ms groups (`gyro_groups`), the same ones in the stream as in batch.
     kw = (
         {}
         if heading0_deg > 1
@@ -266,7 +271,7 @@ def test_fixed_lag_stream_equals_batch_with_default_models(heading0_deg):
             turn_tilt_deg_per_rad_s=0.0,
         )
     )
-    d = make_drive(7, duration=8.0, heading0_deg=heading0_deg, **kw)
+    d = make_drive(7, duration=8.0, heading0_deg=heading0_deg, gyro_rate=rate, imu_rate=rate, **kw)
     ori, gyro = inputs(d)
     sm = AttitudeSmoother(orientation_noise=NOISE)
     res = sm.fit(ori, gyro)
