@@ -13,7 +13,7 @@ checks the pieces on their own, where the oracle is exact or a textbook routine:
   entries coupling blocks are zero): asserted bit for bit.
 - `_block._grid_search` (the λ search by descent) against the full grid on unimodal sequences:
   the same minimum, the neighbours' values known, 3 evaluations plus one per step from the
-  start.
+  centre.
 - `_block_kernels.knot_sigma` against `_block._knot_covariance` + `_block._knot_sigma_chunk`
   (the same closed forms in numpy): `SIGMA_RTOL` = 1e-12 relative (a few hundred products
   per σ, each rounded at 1.1e-16).
@@ -150,20 +150,19 @@ def unimodal(rng, n_grid, n_blocks):
     return out
 
 
-@pytest.mark.parametrize("start", [None, "random"])
-def test_grid_search_finds_the_full_grids_minimum_and_its_neighbours(start):
-    rng = np.random.default_rng(0)
-    n_grid, n_blocks = 9, 400
+@pytest.mark.parametrize("n_grid", [3, 9, 12])
+def test_grid_search_finds_the_full_grids_minimum_and_its_neighbours(n_grid):
+    rng = np.random.default_rng(n_grid)
+    n_blocks = 400
     f = unimodal(rng, n_grid, n_blocks)
     sel = rng.uniform(size=n_blocks) < 0.9
-    first = None if start is None else rng.integers(0, n_grid, n_blocks)
     calls = []
 
     def evaluate(k, skip):
         calls.append((~skip).sum(axis=1))
         return f[k, np.arange(n_blocks)]
 
-    best, seen = _grid_search(evaluate, n_grid, sel, first)
+    best, seen = _grid_search(evaluate, n_grid, sel)
     ref = np.argmin(f, axis=0)
     np.testing.assert_array_equal(best[sel], ref[sel])
     cols = np.flatnonzero(sel)
@@ -171,10 +170,9 @@ def test_grid_search_finds_the_full_grids_minimum_and_its_neighbours(start):
     for d in (-1, 0, 1):  # the parabola's points are exact
         np.testing.assert_array_equal(seen[k + d, cols], f[k + d, cols])
     np.testing.assert_array_equal(calls[0], sel.sum())  # 3 points, searched blocks only
-    # descent from the start (clipped to the interior): 3 points, one more per grid step
-    # the minimum lies beyond the start (to see that it is one), none past the grid's end
-    c = np.clip(n_grid // 2 if first is None else first, 1, n_grid - 2)
-    c = np.broadcast_to(c, (n_blocks,))[cols]
+    # descent from the centre: 3 points, one more per grid step the minimum lies beyond it
+    # (to see that it is one), none past the grid's end
+    c = n_grid // 2
     evaluated = np.isfinite(seen[:, cols]).sum(axis=0)
     assert (evaluated >= 3).all()
     assert (evaluated <= 3 + np.abs(ref[cols] - c)).all()

@@ -942,20 +942,18 @@ def _gather_z(coef: np.ndarray, cb: np.ndarray, *bases: np.ndarray) -> list[np.n
     return [np.einsum("mr,mrc->mc", b, c) for b in bases]
 
 
-def _grid_search(
-    evaluate, n_grid: int, sel: np.ndarray, start: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+def _grid_search(evaluate, n_grid: int, sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-block minimum of a function on a grid of `n_grid` ≥ 3 points, by descent.
 
     `evaluate(k, skip)` returns the values (S, B) at grid indices k (S, B) (blocks with
-    ``skip`` may return anything); only blocks `sel` (B,) are searched. First the point
-    `start` (B,; default the grid's centre, clipped to the interior) and its two neighbours
-    (one call of three rows); then, while a block's smallest value is at the end of the
-    points it has, the next point beyond that end (one call of one row per step, only for
-    the blocks still descending). For values unimodal along the grid this finds the grid's
-    minimum, and the values at its neighbours are then known (the parabola refinement needs
-    them): 3 evaluations where the minimum is next to the start, one more per grid step it
-    lies beyond (the staged even-points search it replaces took 6–7 of 9 everywhere).
+    ``skip`` may return anything); only blocks `sel` (B,) are searched. First the grid's
+    centre and its two neighbours (one call of three rows); then, while a block's smallest
+    value is at the end of the points it has, the next point beyond that end (one call of
+    one row per step, only for the blocks still descending). For values unimodal along the
+    grid this finds the grid's minimum, and the values at its neighbours are then known (the
+    parabola refinement needs them): 3 evaluations where the minimum is next to the centre,
+    one more per grid step it lies beyond (the staged even-points search it replaces took
+    6–7 of 9 everywhere).
 
     Returns the index of the minimum (B,) and the values (n_grid, B), inf where not
     evaluated.
@@ -963,8 +961,7 @@ def _grid_search(
     nb = sel.size
     cols = np.arange(nb)
     nll = np.full((n_grid, nb), np.inf)
-    centre = np.full(nb, n_grid // 2) if start is None else np.asarray(start, dtype=np.intp)
-    centre = np.clip(centre, 1, n_grid - 2)
+    centre = np.full(nb, n_grid // 2)
     k3 = centre[None, :] + np.arange(-1, 2)[:, None]  # (3, B)
     nll[k3, cols] = evaluate(k3, np.tile(~sel, (3, 1)))
     lo, hi = centre - 1, centre + 1  # the evaluated range of each block
