@@ -6,7 +6,8 @@ Gyro samples closer than `fusion.smoother._inputs.GYRO_GROUP_SPACING` (5 ms) ent
 blocks and the track-level solve as the means of consecutive groups (`gyro_groups`: weight
 count/σ², restarted after gaps, every sample in exactly one group). This bench fits the same
 1 kHz recordings with the groups (the default) and without them (the spacing set to 0 for
-the run: every sample on its own), side by side in one process, and prints per drive:
+the run: every sample on its own; the rate refinement keeps its own 5 ms averaging either
+way, `fusion.smoother._rates.REFINE_STEP`), side by side in one process, and prints per drive:
 
 - attitude, ω and α RMS against the analytic truth (100 Hz grid, first/last second out),
   with the rate refinement (the default) and without it (``rate_refinement=False``: the
@@ -39,6 +40,7 @@ from replay.synth import SUITES, AttitudeSensor, GyroSensor, SensorSuite, make_d
 
 DEG = 180.0 / np.pi
 CASES = (("city", "standard"), ("aggressive", "standard"), ("city", "drifting_severe"))
+DEFAULT_SPACING = _inputs.GYRO_GROUP_SPACING
 
 
 def recording(profile: str, suite: str, duration: float, seed: int):
@@ -65,10 +67,8 @@ def errors(result, drive, grid) -> tuple[float, float, float]:
 
 
 def grouped(on: bool) -> None:
+    """The solves' groups on (the default spacing) or off (0: every sample on its own)."""
     _inputs.GYRO_GROUP_SPACING = DEFAULT_SPACING if on else 0.0
-
-
-DEFAULT_SPACING = _inputs.GYRO_GROUP_SPACING
 
 
 def main() -> None:
