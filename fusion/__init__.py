@@ -8,7 +8,7 @@ Geodesic, SphereGeodesic
     Geodesics of bi-invariant SO(3) and of Sᵐ, with least-squares ``fit``.
 NearlyCubicSpline, SphereNearlyCubicSpline
     L. Noakes' nearly cubic interpolating splines, O(n).
-OrientationSamples, RateSamples
+OrientationSamples, RateSamples, SpeedSamples
     Vectorised sample containers.
 AttitudeSmoother, StreamingSmoother, SmootherResult, OutsideTracksError
     The windowed smoother of noisy multi-sensor streams, batch and streaming
@@ -32,7 +32,7 @@ from ._exceptions import (
     UnobservableHeadingWarning,
 )
 from ._geodesic import Geodesic, SphereGeodesic
-from ._samples import OrientationSamples, RateSamples
+from ._samples import OrientationSamples, RateSamples, SpeedSamples
 from ._sphere import SphereNearlyCubicSpline
 from ._spline import NearlyCubicSpline
 from .smoother import OUTPUT_DTYPE, AttitudeSmoother, SmootherResult, StreamingSmoother
@@ -51,6 +51,7 @@ __all__ = [
     "OrientationSamples",
     "PoorApproximationWarning",
     "RateSamples",
+    "SpeedSamples",
     "UnobservableHeadingWarning",
     "SphereGeodesic",
     "SphereNearlyCubicSpline",

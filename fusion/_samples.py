@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from ._so3 import as_times
 
-__all__ = ["OrientationSamples", "RateSamples"]
+__all__ = ["OrientationSamples", "RateSamples", "SpeedSamples"]
 
 
 @dataclass(frozen=True)
@@ -91,3 +91,47 @@ class RateSamples:
     def select(self, mask: np.ndarray) -> RateSamples:
         """Samples where `mask` selects, same source."""
         return RateSamples(self.times[mask], self.rates[mask], self.source)
+
+
+@dataclass(frozen=True)
+class SpeedSamples:
+    """Forward-speed samples of the vehicle (wheel speed, odometry), m/s.
+
+    The smoother's levelling model of a drifting AHRS uses them: an AHRS that levels with
+    its accelerometer takes the centripetal (speed × yaw rate) and longitudinal (speed rate)
+    acceleration for gravity, and the speed makes both known.
+
+    Parameters
+    ----------
+    times : array_like, shape (N,)
+        Sample times in seconds (same clock as the attitude and gyro samples).
+    speed : array_like, shape (N,)
+        Forward speed in m/s, signed (negative when reversing). A constant scale error (tyre
+        radius) is absorbed by the levelling gain the smoother fits.
+    source : str
+        Name of the source (default ``"speed"``).
+    """
+
+    times: np.ndarray
+    speed: np.ndarray = field(repr=False)
+    source: str = "speed"
+
+    def __post_init__(self) -> None:
+        t = as_times(self.times, minimum=0, increasing=False)
+        v = np.asarray(self.speed, dtype=float)
+        if v.shape != t.shape:
+            raise ValueError(
+                f"Expected `speed` to have shape {t.shape} (as `times`), got {v.shape}"
+            )
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            raise ValueError(f"Expected `speed` to be finite, got {v[bad[0]]} at index {bad[0]}")
+        object.__setattr__(self, "times", t)
+        object.__setattr__(self, "speed", v)
+
+    def __len__(self) -> int:
+        return self.times.size
+
+    def select(self, mask: np.ndarray) -> SpeedSamples:
+        """Samples where `mask` selects, same source."""
+        return SpeedSamples(self.times[mask], self.speed[mask], self.source)
