@@ -50,7 +50,7 @@ def libm_arctan(monkeypatch):
     monkeypatch.setattr(L, "_arctan", LIBM_ATAN)
 
 
-def drive(seed: int, duration: float = 60.0, spacing: float = 0.05, tau: float = 3.0):
+def drive(seed: int, duration: float = 60.0, spacing: float = 0.05, tau: float = 3.0, speed=False):
     """Node-grid levelling data: random speed and yaw-rate profiles, the filter's tilt error
     (gain 0.5, misalignment 0.6°/−0.3°) plus a 1° Gauss–Markov part the mechanism cannot
     explain, 0.05°…0.5° white noise; the last interval stretched as `_node_grid` does."""
@@ -68,7 +68,15 @@ def drive(seed: int, duration: float = 60.0, spacing: float = 0.05, tau: float =
     gm = lfilter([1.0], [1.0, -b], rng.normal(0, DEG * math.sqrt(1 - b * b), (t.size, 2)), axis=0)
     sigma = rng.uniform(0.05, 0.5, t.size) * DEG
     tilt = e + gm + [0.6 * DEG, -0.3 * DEG] + sigma[:, None] * rng.normal(size=(t.size, 2))
-    return t, np.angle(np.exp(1j * yaw)), tilt, sigma  # yaw wrapped: the fit unwraps it
+    out = t, np.angle(np.exp(1j * yaw)), tilt, sigma  # yaw wrapped: the fit unwraps it
+    if not speed:
+        return out
+    # wheel speed: 50 Hz, 0.05 m/s white noise, 1 % scale error, a 3 s dropout at 40 % of
+    # the drive (nodes without a sample: information 0)
+    ts = np.arange(0.0, duration, 0.02)
+    vs = 1.01 * np.interp(ts, t, v) + rng.normal(0, 0.05, ts.size)
+    keep = np.abs(ts - 0.4 * duration) > 1.5
+    return (*out, (ts[keep], vs[keep], 0.05))
 
 
 def states(seed: int, tilt: np.ndarray) -> np.ndarray:
@@ -92,21 +100,26 @@ def assert_close(compiled, reference, rtol=RTOL, name=""):
     )
 
 
-def normal_equations_case(seed, n_nodes):
-    t, yaw, tilt, sigma = drive(seed)
+def normal_equations_case(seed, n_nodes, speed=False):
+    t, yaw, tilt, sigma, samples = drive(seed, speed=True)
     if n_nodes is not None:
         t, yaw, tilt, sigma = t[:n_nodes], yaw[:n_nodes], tilt[:n_nodes], sigma[:n_nodes]
-    f = L._Factors.build(t, yaw, tilt, sigma, 2.0)
+    node = L.node_speed(t, *samples) if speed else None
+    f = L._Factors.build(t, yaw, tilt, sigma, 2.0, node)
     x = states(seed + 10, tilt)
     return f, x, L._normal_equations(x, f), kernels.normal_equations(x, *f.kernel_args())
 
 
 @pytest.mark.parametrize("seed", range(3))
 @pytest.mark.parametrize("n_nodes", [2, 3, 50, None])
-def test_normal_equations_and_prediction_match_numpy(seed, n_nodes, libm_arctan):
-    """Normal equations (every entry of diag, upper, grad), cost and the prediction at random
-    states, on grids of 2, 3, 50 nodes and a whole 60 s drive (1200 nodes)."""
-    f, x, reference, compiled = normal_equations_case(seed, n_nodes)
+@pytest.mark.parametrize("speed", [False, True])
+def test_normal_equations_and_prediction_match_numpy(seed, n_nodes, speed, libm_arctan):
+    """Normal equations (every entry of diag, upper, grad), cost, the nonlinear factors'
+    diagonal and the prediction at random states, on grids of 2, 3, 50 nodes and a whole
+    60 s drive (1200 nodes), with and without a speed input."""
+    f, x, reference, compiled = normal_equations_case(seed, n_nodes, speed)
+    assert compiled[4].shape == reference[4].shape
+    assert_close(compiled[4], reference[4])
     for c, r in zip(compiled[:3], reference[:3], strict=True):
         assert c.shape == r.shape
         assert_close(c, r)
@@ -133,7 +146,7 @@ def test_scaled_solve_is_the_track_solve():
     solution and covariance blocks, and the same status when a pivot is not SPD."""
     t, yaw, tilt, sigma = drive(4, duration=20.0)
     f = L._Factors.build(t, yaw, tilt, sigma, 3.0)
-    diag, upper, grad, _ = L._normal_equations(states(5, tilt), f)
+    diag, upper, grad, *_ = L._normal_equations(states(5, tilt), f)
     for want_cov in (False, True):
         status, x, cov = kernels.scaled_solve(diag, upper, -grad, want_cov)
         ref = T._solve(diag, upper, -grad, want_cov)
@@ -156,11 +169,14 @@ def assert_fits_match(compiled: L.LevellingFit, reference: L.LevellingFit, rtol=
     assert compiled.misfit == pytest.approx(reference.misfit, rel=rtol, abs=0)
 
 
-def fit_case(seed, time_constant, informative, duration=30.0):
-    t, yaw, tilt, sigma = drive(seed, duration=duration)
+def fit_case(seed, time_constant, informative, duration=30.0, speed=False):
+    t, yaw, tilt, sigma, samples = drive(seed, duration=duration, speed=True)
+    samples = samples if speed else None
     inf = np.random.default_rng(seed).random(t.size) < 0.7 if informative else None
-    compiled = L.fit_levelling(t, yaw, tilt, sigma, time_constant, T._solve, inf)
-    reference = L.fit_levelling(t, yaw, tilt, sigma, time_constant, T._solve, inf, compiled=False)
+    compiled = L.fit_levelling(t, yaw, tilt, sigma, time_constant, T._solve, inf, speed=samples)
+    reference = L.fit_levelling(
+        t, yaw, tilt, sigma, time_constant, T._solve, inf, compiled=False, speed=samples
+    )
     assert 1 <= reference.iterations <= L.LEVELLING_ITERATIONS
     return compiled, reference
 
@@ -176,6 +192,15 @@ def test_fit_matches_numpy(seed, time_constant, informative, duration, libm_arct
     The short windows stop early on `LEVELLING_TOLERANCE` (15–19 iterations, measured), the
     long fits make all 20."""
     assert_fits_match(*fit_case(seed, time_constant, informative, duration))
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("time_constant", [1.0, 3.0, 8.0])
+@pytest.mark.parametrize("duration", [2.5, 30.0])
+def test_fit_with_speed_matches_numpy(seed, time_constant, duration, libm_arctan):
+    """The same with a speed input (the speed factor, the start from it and the damping of
+    the nonlinear curvature), a 3 s speed dropout on the 30 s drives."""
+    assert_fits_match(*fit_case(seed, time_constant, True, duration, speed=True))
 
 
 @pytest.mark.parametrize("seed", range(3))

@@ -15,6 +15,7 @@ __all__ = [
     "check_memory",
     "AUTO_PSD",
     "DEFAULT_GYRO_NOISE",
+    "DEFAULT_SPEED_NOISE",
     "DEFAULT_KNOT_SPACING",
     "DEFAULT_ORIENTATION_NOISE",
     "DEFAULT_PENALTY",
@@ -72,6 +73,12 @@ DEFAULT_ORIENTATION_NOISE: Mapping[str, float] = MappingProxyType(
 #: The default gyro σ (rad/s, per axis of one sample): `DEFAULT_GYRO_MODEL`'s.
 DEFAULT_GYRO_NOISE: float = DEFAULT_GYRO_MODEL.noise
 
+#: The default white σ (m/s) of one forward-speed sample (`fusion.SpeedSamples`): wheel-speed
+#: signals on vehicle CAN buses resolve 0.01–0.06 km/h per bit and jitter by a few cm/s at a
+#: steady speed; 0.05 m/s. A constant scale error (tyre radius) is not noise: the levelling
+#: gain absorbs it.
+DEFAULT_SPEED_NOISE: float = 0.05
+
 #: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
 #: peak memory grows ~3 MB per block; any chunking gives the same
 #: numbers because blocks are independent).
@@ -116,6 +123,8 @@ class SmootherConfig:
     #: Batch ω and α from the bias-corrected gyro under its fitted motion spectrum
     #: (`fusion.smoother._rates`), where the track level ran.
     rate_refinement: bool = True
+    #: White σ (m/s) of one forward-speed sample.
+    speed_noise: float = DEFAULT_SPEED_NOISE
 
     @property
     def step(self) -> float:

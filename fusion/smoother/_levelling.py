@@ -7,10 +7,12 @@ roll and pitch errors in the vehicle's heading frame follow
 
     ė = (u − e) / τ,   u = k · (atan(a_lat / g), −atan(a_lon / g)),
 
-with ``a_lat = v ψ'`` (speed times yaw rate) and ``a_lon = v'``. The speed is not measured
-here, so ``c = v / g`` (s) is a state: ``u = k (atan(c ψ'), −atan(ċ))``. Plus a constant
-mounting misalignment m (the tilt part, heading frame). The yaw rate ψ' comes from the
-track's gyro-propagated attitude.
+with ``a_lat = v ψ'`` (speed times yaw rate) and ``a_lon = v'``. ``c = v / g`` (s) is a
+state: ``u = k (atan(c ψ'), −atan(ċ))``. Plus a constant mounting misalignment m (the tilt
+part, heading frame). The yaw rate ψ' comes from the track's gyro-propagated attitude.
+Without a speed input c is only held by what the tilt offsets say of it in turns; with one
+(wheel speed, `fusion.SpeedSamples`) each node's mean speed is a measurement of c, and the
+mechanism predicts the pitch offset (ċ) between turns too.
 
 `fit_levelling` fits this model to the tilt offsets a first track-level solve estimated (the
 Gauss–Markov model of `DriftModel`): a Levenberg–Marquardt smoother over the node grid with
@@ -51,15 +53,19 @@ __all__ = [
     "LEVELLING_TIME_CONSTANTS",
     "LEVELLING_TIME_CONSTANT_TRIALS",
     "LEVELLING_TOLERANCE",
+    "LM_DAMPING_FLOOR",
     "LevellingFit",
     "MIN_RESIDUAL_SIGMA",
     "fit_levelling",
     "fit_levelling_strided",
     "heading_frame",
+    "node_speed",
     "rank_time_constants",
 ]
 
 _DEG = math.pi / 180.0
+#: Standard gravity (m/s²): c = v / g.
+G_STANDARD = 9.80665
 
 #: Levenberg–Marquardt iterations of the levelling fit at most.
 LEVELLING_ITERATIONS = 20
@@ -68,6 +74,15 @@ LEVELLING_ITERATIONS = 20
 LEVELLING_TOLERANCE = 1e-5
 #: Initial Marquardt damping (fraction of the diagonal).
 LM_INITIAL_DAMPING = 1e-3
+#: With a speed input the damping scales the curvature of the nonlinear factors only (data
+#: and dynamics; the random-walk links and priors are exactly quadratic and need none), plus
+#: this fraction of the whole diagonal to keep the damped system definite. Marquardt's
+#: scaling of the whole diagonal includes the near-constant k's links (1/(CONSTANT_DENSITY²
+#: Δt) ≈ 10¹¹ per node): it froze k at its prior (0.500) and stopped the loop after 2–3
+#: accepted steps on city:drifting_mild seed 1 (true k 0.2), where scaling the nonlinear
+#: curvature alone reached k = 0.195 in 5. Without speed the fit keeps Marquardt's scaling
+#: (its calibrated σ's were measured with it).
+LM_DAMPING_FLOOR = 1e-12
 #: Density (rad/√s) of the tilt error the mechanism does not explain (e's white drive in
 #: the fit): how closely e follows the first solve's offsets where they disagree with the
 #: mechanism. Measured on held-out drives (tests/bench/accuracy_table.py's, 60 s, seeds
@@ -233,6 +248,10 @@ class _Factors:
     w_e : (K-1,) information of e's white drive per interval; irw_info : (K-1, 2, 2) of the
         (c, ċ) integrated random walk; w_const : (K-1,) of the m, k links.
     prior_index, prior_mean, prior_var : (5,) the first node's priors (state, mean, σ²).
+    speed_c, speed_w : (K,) measured c = v/g (s) per node and its information (1/s²; 0
+        where no speed sample falls in the node's bin, and everywhere without speed).
+    damp_nonlinear : damping on the nonlinear factors' curvature (with speed, see
+        `LM_DAMPING_FLOOR`) instead of Marquardt's scaling of the whole diagonal.
     """
 
     tilt: np.ndarray
@@ -246,10 +265,17 @@ class _Factors:
     prior_index: np.ndarray
     prior_mean: np.ndarray
     prior_var: np.ndarray
+    speed_c: np.ndarray
+    speed_w: np.ndarray
+    damp_nonlinear: bool
 
     @classmethod
-    def build(cls, times, yaw, tilt, tilt_sigma, time_constant) -> _Factors:
+    def build(cls, times, yaw, tilt, tilt_sigma, time_constant, speed=None) -> _Factors:
         K = times.size
+        if speed is None:
+            speed_c, speed_w = np.zeros(K), np.zeros(K)
+        else:
+            speed_c, speed_w = (np.asarray(v, dtype=float) for v in speed)
         dt = np.diff(times)
         yaw_u = np.unwrap(yaw)
         q = ACCELERATION_DENSITY**2
@@ -276,19 +302,25 @@ class _Factors:
             prior_index=np.array([i for i, _ in priors], dtype=np.int64),
             prior_mean=np.array([m for _, (m, _) in priors]),
             prior_var=np.array([sd**2 for _, (_, sd) in priors]),
+            speed_c=speed_c,
+            speed_w=speed_w,
+            damp_nonlinear=speed is not None,
         )
 
     def kernel_args(self) -> tuple:
         """The fields in `_levelling_kernels.normal_equations`' argument order (after x)."""
         return (
             self.tilt, self.w_data, self.yaw_rate, self.a, self.w_e, self.irw_info, self.dt,
-            self.w_const, self.prior_index, self.prior_mean, self.prior_var,
+            self.w_const, self.prior_index, self.prior_mean, self.prior_var, self.speed_c,
+            self.speed_w,
         )  # fmt: skip
 
 
 def _normal_equations(x: np.ndarray, f: _Factors):
-    """diag (K, 7, 7), upper (K-1, 7, 7), grad (K, 7) of the fit at x (K, 7) and its cost
-    (half the weighted SSR): the numpy oracle of `_levelling_kernels.normal_equations`."""
+    """diag (K, 7, 7), upper (K-1, 7, 7), grad (K, 7) of the fit at x (K, 7), its cost
+    (half the weighted SSR) and the diagonal (K, 7) of the nonlinear factors' part (data and
+    dynamics; the damping's scale with speed): the numpy oracle of
+    `_levelling_kernels.normal_equations`."""
     K = x.shape[0]
     a, dt, eye2 = f.a, f.dt, np.eye(2)
     diag = np.zeros((K, _N, _N))
@@ -315,6 +347,12 @@ def _normal_equations(x: np.ndarray, f: _Factors):
     J1 = np.zeros((K - 1, 2, _N))
     J1[:, :, _E] = eye2
     cost += _add(diag, upper, grad, J0, J1, f.w_e[:, None, None] * eye2, r)
+    curvature = np.diagonal(diag, axis1=1, axis2=2).copy()
+    # measured speed: c − v/g
+    r = x[:, _C] - f.speed_c
+    diag[:, _C, _C] += f.speed_w
+    grad[:, _C] += f.speed_w * r
+    cost += 0.5 * float(np.sum(f.speed_w * r**2))
     # (c, ċ): integrated random walk
     r = np.column_stack([x[1:, _C] - x[:-1, _C] - dt * x[:-1, _CD], x[1:, _CD] - x[:-1, _CD]])
     J0 = np.zeros((K - 1, 2, _N))
@@ -335,7 +373,7 @@ def _normal_equations(x: np.ndarray, f: _Factors):
         diag[0, i, i] += 1.0 / var
         grad[0, i] += (x[0, i] - mean) / var
         cost += 0.5 * (x[0, i] - mean) ** 2 / var
-    return diag, upper, grad, cost
+    return diag, upper, grad, cost, curvature
 
 
 def _levenberg_marquardt(x: np.ndarray, f: _Factors, solve):
@@ -346,17 +384,20 @@ def _levenberg_marquardt(x: np.ndarray, f: _Factors, solve):
     levelling (k ≈ 0) c is only held by its priors; plain Gauss–Newton steps then oscillate.
     """
     damping = LM_INITIAL_DAMPING
-    diag, upper, grad, cost = _normal_equations(x, f)
+    diag, upper, grad, cost, curv = _normal_equations(x, f)
     prev = None
     idx = np.arange(_N)
     for it in range(LEVELLING_ITERATIONS):  # noqa: B007 (returned)
         d_lm = diag.copy()
-        d_lm[:, idx, idx] *= 1.0 + damping
+        if f.damp_nonlinear:
+            d_lm[:, idx, idx] += damping * (curv + LM_DAMPING_FLOOR * diag[:, idx, idx])
+        else:
+            d_lm[:, idx, idx] *= 1.0 + damping
         status, dx = solve(d_lm, upper, -grad, False)[:2]
         if status >= 0:
             raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
         trial = x + dx
-        t_diag, t_upper, t_grad, t_cost = _normal_equations(trial, f)
+        t_diag, t_upper, t_grad, t_cost, t_curv = _normal_equations(trial, f)
         if t_cost <= cost:
             # converged when the prediction (what the fit is for) stops moving: along the
             # k·c valley (only their product is well determined at small angles) the cost
@@ -364,7 +405,7 @@ def _levenberg_marquardt(x: np.ndarray, f: _Factors, solve):
             pred_new = _predict(trial, f.yaw_rate, f.a)
             done = prev is not None and np.abs(pred_new - prev).max() <= LEVELLING_TOLERANCE
             prev = pred_new
-            x, diag, upper, grad = trial, t_diag, t_upper, t_grad
+            x, diag, upper, grad, curv = trial, t_diag, t_upper, t_grad, t_curv
             cost = t_cost
             damping *= 0.1
             if done:
@@ -389,6 +430,7 @@ def fit_levelling(
     informative: np.ndarray | None = None,
     *,
     compiled: bool = True,
+    speed: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> LevellingFit:
     """Fit the levelling model to first-solve tilt offsets.
 
@@ -409,6 +451,10 @@ def fit_levelling(
     compiled : bool
         Run the Levenberg–Marquardt loop in `_levelling_kernels` (default); False runs the
         numpy implementation, its oracle (``tests/test_levelling_kernels.py``).
+    speed : (times (S,), speed (S,), noise), optional
+        Measured forward speed: sample times (s), speed (m/s) and its white σ per sample
+        (m/s). Each node's mean (`node_speed`) measures c = v/g; c and ċ start from it, and
+        the damping scales the nonlinear curvature only (`LM_DAMPING_FLOOR`).
 
     Returns
     -------
@@ -420,16 +466,28 @@ def fit_levelling(
         If the damped system loses positive definiteness.
     """
     K = times.size
-    f = _Factors.build(times, yaw, tilt, tilt_sigma, time_constant)
+    f = _Factors.build(
+        times,
+        yaw,
+        tilt,
+        tilt_sigma,
+        time_constant,
+        None if speed is None else node_speed(times, *speed),
+    )
     x = np.zeros((K, _N))
     x[:, _E] = tilt
     x[:, _C] = PRIOR_C[0]
     x[:, _K] = PRIOR_GAIN[0]
+    measured = f.speed_w > 0
+    if np.count_nonzero(measured) >= 2:  # start c, ċ from the speed (interpolated over gaps)
+        x[:, _C] = np.interp(times, times[measured], f.speed_c[measured])
+        x[:, _CD] = np.gradient(x[:, _C], times)
     if compiled:
         solve = _compiled_solve
         x, diag, upper, grad, cost, it, status = kernels.levenberg_marquardt(
-            x, *f.kernel_args(), LEVELLING_ITERATIONS, LEVELLING_TOLERANCE, LM_INITIAL_DAMPING
-        )
+            x, *f.kernel_args(), f.damp_nonlinear, LEVELLING_ITERATIONS, LEVELLING_TOLERANCE,
+            LM_INITIAL_DAMPING, LM_DAMPING_FLOOR,
+        )  # fmt: skip
         if status >= 0:
             raise np.linalg.LinAlgError(f"Levelling system not positive definite at node {status}")
         pred = kernels.predict(x, f.yaw_rate, f.a)
@@ -453,6 +511,38 @@ def fit_levelling(
     return LevellingFit(
         pred, sigma, time_constant, misfit, var_pred, x[:, [_C, _CD, _K, 4, 5]], iterations=it
     )
+
+
+def node_speed(
+    times: np.ndarray, speed_times: np.ndarray, speed: np.ndarray, noise: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Measured c = v/g per node: the mean of the speed samples nearest each node.
+
+    Parameters
+    ----------
+    times : (K,) node times (s), strictly increasing.
+    speed_times, speed : (S,) sample times (s) and forward speed (m/s).
+    noise : white σ (m/s) of one sample.
+
+    Returns
+    -------
+    c : (K,) mean speed / g (s) of the samples whose nearest node it is (0 where none).
+    information : (K,) n g² / σ² (1/s²): 0 where no sample is nearest; samples farther than
+        half a node interval beyond the first or last node are not used.
+    """
+    K = times.size
+    half = 0.5 * (times[1] - times[0]) if K > 1 else 0.0
+    edges = np.r_[
+        times[0] - half,
+        0.5 * (times[1:] + times[:-1]),
+        times[-1] + (0.5 * (times[-1] - times[-2]) if K > 1 else 0.0),
+    ]
+    pos = np.searchsorted(edges, speed_times, side="right") - 1
+    use = (pos >= 0) & (pos < K)
+    n = np.bincount(pos[use], minlength=K).astype(float)
+    total = np.bincount(pos[use], weights=speed[use], minlength=K)
+    c = np.divide(total, n * G_STANDARD, out=np.zeros(K), where=n > 0)
+    return c, n * (G_STANDARD / noise) ** 2
 
 
 def rank_time_constants(
@@ -486,19 +576,20 @@ def rank_time_constants(
 
 def fit_levelling_strided(
     times, yaw, tilt, tilt_sigma, time_constant, solve, informative, stride: int,
-    *, compiled: bool = True,
+    *, compiled: bool = True, speed=None,
 ) -> LevellingFit:  # fmt: skip
     """`fit_levelling` on every `stride`-th node (the mechanism's states change over
     seconds), with the prediction recomputed and its variance interpolated on all nodes.
-    `solve` and `compiled` as there."""
+    `solve`, `compiled` and `speed` as there."""
     if stride <= 1 or times.size < LEVELLING_STRIDE_MIN_NODES * stride:
         return fit_levelling(
-            times, yaw, tilt, tilt_sigma, time_constant, solve, informative, compiled=compiled
-        )
+            times, yaw, tilt, tilt_sigma, time_constant, solve, informative, compiled=compiled,
+            speed=speed,
+        )  # fmt: skip
     sel = np.r_[np.arange(0, times.size - 1, stride), times.size - 1]
     fit = fit_levelling(
         times[sel], yaw[sel], tilt[sel], tilt_sigma[sel], time_constant, solve,
-        None if informative is None else informative[sel], compiled=compiled,
+        None if informative is None else informative[sel], compiled=compiled, speed=speed,
     )  # fmt: skip
     states = np.column_stack([np.interp(times, times[sel], fit.states[:, i]) for i in range(5)])
     x = np.zeros((times.size, _N))

@@ -37,15 +37,20 @@ _N = 7
 
 @njit(cache=True)
 def normal_equations(
-    x, tilt, w_data, yaw_rate, a, w_e, irw_info, dt, w_const, prior_index, prior_mean, prior_var
+    x, tilt, w_data, yaw_rate, a, w_e, irw_info, dt, w_const, prior_index, prior_mean, prior_var,
+    speed_c, speed_w,
 ):  # fmt: skip
-    """diag (K, 7, 7), upper (K-1, 7, 7), grad (K, 7) and cost of the levelling fit at `x`.
+    """diag (K, 7, 7), upper (K-1, 7, 7), grad (K, 7), cost and the nonlinear factors'
+    diagonal (K, 7) of the levelling fit at `x`.
 
     The factors of `_levelling._normal_equations` (see there; the same arguments as its
     `_Factors` fields): data e + m − h, dynamics e_{k+1} − a e_k − (1 − a) u(x_k), the
-    integrated random walk of (c, ċ), the near-constant m and k, priors on the first node.
+    measured speed c − v/g, the integrated random walk of (c, ċ), the near-constant m and k,
+    priors on the first node.
     """
     K = x.shape[0]
+    curvature = np.empty((K, _N))
+    s_speed = 0.0
     diag = np.zeros((K, _N, _N))
     upper = np.zeros((max(K - 1, 0), _N, _N))
     grad = np.zeros((K, _N))
@@ -129,6 +134,13 @@ def normal_equations(
             gk[1] += l_wr1
         if not last:
             l_w, l_wr0, l_wr1 = w, wr0, wr1
+        for i in range(_N):  # node k's data and dynamics are complete here
+            curvature[k, i] = d[i, i]
+        # measured speed: c − v/g, information speed_w
+        r = x[k, _C] - speed_c[k]
+        s_speed += speed_w[k] * r**2
+        d[_C, _C] += speed_w[k]
+        gk[_C] += speed_w[k] * r
         # (c, ċ): integrated random walk, information W (2×2)
         if not last:
             h = dt[k]
@@ -184,6 +196,7 @@ def normal_equations(
     cost = 0.0
     cost += 0.5 * s_data
     cost += 0.5 * s_dyn
+    cost += 0.5 * s_speed
     cost += 0.5 * s_irw
     for j in range(3):
         cost += 0.5 * s_const[j]
@@ -193,7 +206,7 @@ def normal_equations(
         diag[0, i, i] += 1.0 / prior_var[p]
         grad[0, i] += dev / prior_var[p]
         cost += 0.5 * dev**2 / prior_var[p]
-    return diag, upper, grad, cost
+    return diag, upper, grad, cost, curvature
 
 
 @njit(cache=True)
@@ -223,19 +236,19 @@ def predict(x, yaw_rate, a):
 
 
 @njit(cache=True)
-def _scale_system(diag, upper, rhs, factor, d_s, u_s, r_s, scale):
+def _scale_system(diag, upper, rhs, damped, d_s, u_s, r_s, scale):
     """The Jacobi-scaled system of `_track._solve` into `d_s`, `u_s`, `r_s` (and the scale),
-    with the diagonal of `diag` multiplied by `factor` first (Marquardt's damping): the
-    operations of ``d = diag.copy(); d[:, i, i] *= factor`` then ``d * sᵢ * sⱼ``."""
+    with the diagonal of `diag` replaced by `damped` (K, n) first: the operations of
+    ``d = diag.copy(); d[:, i, i] = damped`` then ``d * sᵢ * sⱼ``."""
     K, n = rhs.shape
     for k in range(K):
         for i in range(n):
-            scale[k, i] = 1.0 / np.sqrt(diag[k, i, i] * factor)
+            scale[k, i] = 1.0 / np.sqrt(damped[k, i])
     for k in range(K):
         for i in range(n):
             r_s[k, i] = rhs[k, i] * scale[k, i]
             for j in range(n):
-                v = diag[k, i, j] * factor if i == j else diag[k, i, j]
+                v = damped[k, i] if i == j else diag[k, i, j]
                 d_s[k, i, j] = v * scale[k, i] * scale[k, j]
     for k in range(K - 1):
         for i in range(n):
@@ -254,17 +267,20 @@ def scaled_solve(diag, upper, rhs, want_cov):
 @njit(cache=True)
 def levenberg_marquardt(
     x, tilt, w_data, yaw_rate, a, w_e, irw_info, dt, w_const, prior_index, prior_mean,
-    prior_var, iterations, tolerance, damping,
+    prior_var, speed_c, speed_w, damp_nonlinear, iterations, tolerance, damping, floor,
 ):  # fmt: skip
     """The Levenberg–Marquardt loop of `_levelling._levenberg_marquardt` from `x` (K, 7).
+
+    `damp_nonlinear`: the damping adds ``damping (curvature + floor · diag)`` to the
+    diagonal (with speed) instead of multiplying it by ``1 + damping``.
 
     Returns the accepted state, its normal equations (diag, upper, grad, cost), the number
     of iterations made and the status (-1, or the node whose pivot lost definiteness).
     """
     K = x.shape[0]
-    diag, upper, grad, cost = normal_equations(
+    diag, upper, grad, cost, curv = normal_equations(
         x, tilt, w_data, yaw_rate, a, w_e, irw_info, dt, w_const, prior_index, prior_mean,
-        prior_var,
+        prior_var, speed_c, speed_w,
     )  # fmt: skip
     prev = np.zeros((K, 2))
     have_prev = False
@@ -274,12 +290,20 @@ def levenberg_marquardt(
     u_s = np.empty_like(upper)
     r_s = np.empty_like(grad)
     neg = np.empty_like(grad)
+    damped = np.empty_like(grad)
     it = 0
     for it in range(iterations):
         for k in range(K):
             for i in range(_N):
                 neg[k, i] = -grad[k, i]
-        _scale_system(diag, upper, neg, 1.0 + damping, d_s, u_s, r_s, scale)
+        factor = 1.0 + damping
+        for k in range(K):
+            for i in range(_N):
+                if damp_nonlinear:
+                    damped[k, i] = diag[k, i, i] + damping * (curv[k, i] + floor * diag[k, i, i])
+                else:
+                    damped[k, i] = diag[k, i, i] * factor
+        _scale_system(diag, upper, neg, damped, d_s, u_s, r_s, scale)
         status, dx = solve_block_tridiagonal(d_s, u_s, r_s, False)[:2]
         if status >= 0:
             return x, diag, upper, grad, cost, it + 1, status
@@ -287,9 +311,9 @@ def levenberg_marquardt(
         for k in range(K):
             for i in range(_N):
                 trial[k, i] = x[k, i] + dx[k, i] * scale[k, i]
-        t_diag, t_upper, t_grad, t_cost = normal_equations(
+        t_diag, t_upper, t_grad, t_cost, t_curv = normal_equations(
             trial, tilt, w_data, yaw_rate, a, w_e, irw_info, dt, w_const, prior_index,
-            prior_mean, prior_var,
+            prior_mean, prior_var, speed_c, speed_w,
         )  # fmt: skip
         if t_cost <= cost:
             pred_new = predict(trial, yaw_rate, a)
@@ -302,7 +326,7 @@ def levenberg_marquardt(
                 done = change <= tolerance
             prev = pred_new
             have_prev = True
-            x, diag, upper, grad, cost = trial, t_diag, t_upper, t_grad, t_cost
+            x, diag, upper, grad, cost, curv = trial, t_diag, t_upper, t_grad, t_cost, t_curv
             damping *= 0.1
             if done:
                 break

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .._samples import OrientationSamples, RateSamples
+from .._samples import OrientationSamples, RateSamples, SpeedSamples
 from ._config import SmootherConfig
 from ._inputs import merged_gyro, sort_merge
 from ._track import (
@@ -148,6 +148,8 @@ def prepare(
     min_bridge_gap: float = BRIDGE_MIN_GAP,
     robust: str | None = "gate",
     declared: frozenset = frozenset(),
+    speed: SpeedSamples | None = None,
+    speed_noise: float = 0.05,
 ) -> Prepared:
     """Solve the track-level model on every gyro-covered track and correct the inputs.
 
@@ -168,6 +170,9 @@ def prepare(
     declared : set of str
         Sources whose model the user gave: used as given. The others' drift models are
         defaults, tested per span against an absolute source (`CONSISTENT_CHI2`).
+    speed : SpeedSamples, optional
+        Forward speed for the levelling model (`solve_track`'s ``speed``), with its white σ
+        `speed_noise` (m/s).
     """
     names, model_list_ = model_list(models)
     # Merged orientation stream: time and source index sorted by (time, source), and `order`,
@@ -194,6 +199,12 @@ def prepare(
     del new
     # Gyro: one sorted stream with distinct times (the track model needs them increasing).
     gt, gw = merged_gyro(rates)
+    # Speed: sorted by time (each span takes its slice; duplicates just average per node)
+    if speed is not None and len(speed):
+        by_time = np.argsort(speed.times, kind="stable")
+        st, sv = speed.times[by_time], speed.speed[by_time]
+    else:
+        st = sv = np.zeros(0)
 
     # Corrected quaternions: allocated for a container when a span de-drifts its samples.
     q_out: list[np.ndarray | None] = [None] * len(orientations)
@@ -225,6 +236,9 @@ def prepare(
             g1 = int(np.searchsorted(gt, ts[-1] + MAX_GYRO_GAP, side="right"))
             args = (gt[g0:g1], gw[g0:g1], ts, qs, su[a:b])
             del qs  # `args` holds it; released with it after the solves
+            s0 = int(np.searchsorted(st, ts[0], side="left"))
+            s1 = int(np.searchsorted(st, ts[-1], side="right"))
+            span_speed = (st[s0:s1], sv[s0:s1], speed_noise) if s1 > s0 else None
             try:
                 sol = None
                 testable = testable_sources(su[a:b], model_list_, names, declared)
@@ -236,12 +250,12 @@ def prepare(
                         SourceModel(m.sigma) if k in testable else m
                         for k, m in enumerate(model_list_)
                     ]
-                    sol = _solve(args, trial, gyro, robust, names, None, trial=True)
+                    sol = _solve(args, trial, gyro, robust, names, None, True, span_speed)
                     if not consistent(sol, su[a:b], testable):
                         sol = None
                 if sol is None:
                     caught: list = []
-                    sol = _solve(args, model_list_, gyro, robust, names, caught)
+                    sol = _solve(args, model_list_, gyro, robust, names, caught, speed=span_speed)
                     if caught:
                         unobservable.update(names[d] for d in sol.unobservable_heading)
                         n_unobservable += 1
@@ -397,7 +411,7 @@ def _as_rotations(q: np.ndarray) -> Rotation:
     return Rotation(q, normalize=False, copy=False)
 
 
-def _solve(args, models, gyro, robust, names, unobservable_caught, trial=False):
+def _solve(args, models, gyro, robust, names, unobservable_caught, trial=False, speed=None):
     """`solve_track`, retried without the gate if the gated system loses definiteness (a
     stretch whose samples are all rejected, fast motion; the blocks' robust loss still guards
     them). Unobservable-heading warnings go to `unobservable_caught` (None: dropped). A
@@ -408,7 +422,7 @@ def _solve(args, models, gyro, robust, names, unobservable_caught, trial=False):
         try:
             sol = solve_track(
                 *args, models, gyro, robust=robust, source_names=names,
-                _warn_gate_scale=not trial,
+                _warn_gate_scale=not trial, speed=speed,
             )  # fmt: skip
         except ValueError as exc:
             if robust is None:
@@ -417,7 +431,7 @@ def _solve(args, models, gyro, robust, names, unobservable_caught, trial=False):
                 "Track-level model on [%.3f, %.3f] failed with its outlier gate (%s); solved "
                 "without it", args[2][0], args[2][-1], exc,
             )  # fmt: skip
-            sol = solve_track(*args, models, gyro, robust=None, source_names=names)
+            sol = solve_track(*args, models, gyro, robust=None, source_names=names, speed=speed)
     for w in caught:
         if issubclass(w.category, UnobservableHeadingWarning):
             if unobservable_caught is not None:

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping, Sequence
 from typing import Literal
 
-from .._samples import OrientationSamples, RateSamples
+from .._samples import OrientationSamples, RateSamples, SpeedSamples
 from ._config import (
     DEFAULT_GYRO_NOISE,
     DEFAULT_KNOT_SPACING,
     DEFAULT_ORIENTATION_NOISE,
     DEFAULT_PENALTY,
+    DEFAULT_SPEED_NOISE,
     NOISE_RANGE,
     SMOOTHING_RANGE,
     SmootherConfig,
@@ -26,6 +28,8 @@ from ._streaming import StreamingSmoother
 from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, GyroModel, SourceModel
 
 __all__ = ["AttitudeSmoother"]
+
+logger = logging.getLogger(__name__)
 
 
 class AttitudeSmoother:
@@ -91,6 +95,9 @@ class AttitudeSmoother:
         `fusion.smoother._rates.MIN_SEGMENT_DURATION`; the blocks' ω and α elsewhere and near
         segment ends (`fusion.smoother._rates`; default True). The attitude is the blocks'.
         Streaming keeps the blocks' ω and α.
+    speed_noise : float
+        White σ (m/s) of one forward-speed sample given to `fit` (default
+        `DEFAULT_SPEED_NOISE`, 0.05).
     """
 
     def __init__(
@@ -113,6 +120,7 @@ class AttitudeSmoother:
         gyro_bias_initial: float = DEFAULT_GYRO_MODEL.bias_initial,
         track_level: bool = True,
         rate_refinement: bool = True,
+        speed_noise: float = DEFAULT_SPEED_NOISE,
     ) -> None:
         window = positive("window", window)
         overlap = positive("overlap", overlap)
@@ -155,6 +163,7 @@ class AttitudeSmoother:
         gyro_bias_random_walk = positive("gyro_bias_random_walk", gyro_bias_random_walk)
         gyro_bias_initial = positive("gyro_bias_initial", gyro_bias_initial)
         gyro_noise = within("gyro_noise", gyro_noise, NOISE_RANGE, "σ in rad/s")
+        speed_noise = within("speed_noise", speed_noise, NOISE_RANGE, "σ in m/s")
         max_gap = positive("max_gap", max_gap)
         if robust not in ("huber", "cauchy", None):
             raise ValueError(f'Expected `robust` to be "huber", "cauchy" or None, got {robust!r}')
@@ -172,13 +181,14 @@ class AttitudeSmoother:
         self.config = SmootherConfig(
             window, overlap, smoothing, noise, gyro_noise, max_gap, robust, robust_scale,
             knot_spacing, bool(estimate_bias), penalty, models, gyro_model, bool(track_level),
-            frozenset(str(k) for k in (sources or {})), bool(rate_refinement),
+            frozenset(str(k) for k in (sources or {})), bool(rate_refinement), speed_noise,
         )  # fmt: skip
 
     def fit(
         self,
         orientations: OrientationSamples | Sequence[OrientationSamples],
         rates: RateSamples | Sequence[RateSamples] | None = None,
+        speed: SpeedSamples | None = None,
     ) -> SmootherResult:
         """Smooth a whole recording.
 
@@ -188,12 +198,22 @@ class AttitudeSmoother:
             One container per source (vehicle frame, seconds).
         rates : RateSamples or sequence of them, optional
             Gyro samples (body frame, rad/s).
+        speed : SpeedSamples, optional
+            The vehicle's forward speed (wheel speed, m/s). The levelling model of drifting
+            sources takes it as a measurement of its speed state, which makes their
+            acceleration-induced tilt error predictable between turns and in camera gaps
+            (``docs/track.md``). Used by the track level only (a drifting source next to an
+            absolute one); otherwise it is not needed and is logged as unused.
 
         Returns
         -------
         SmootherResult
         """
         orientations, rates = normalise_inputs(orientations, rates, require_orientation=True)
+        if speed is not None and not isinstance(speed, SpeedSamples):
+            raise TypeError(
+                f"Expected `speed` to be SpeedSamples or None, got {type(speed).__name__}"
+            )
         cfg = self.config
         times = [o.times for o in orientations if len(o)]
         span = max(float(t.max()) for t in times) - min(float(t.min()) for t in times)
@@ -204,7 +224,12 @@ class AttitudeSmoother:
             prepared = prepare(
                 orientations, rates, cfg.source_models, gyro_model_for(cfg), cfg.max_gap,
                 min(BRIDGE_MIN_GAP, 0.5 * cfg.overlap), "gate" if cfg.robust else None,
-                cfg.declared_sources,
+                cfg.declared_sources, speed, cfg.speed_noise,
+            )  # fmt: skip
+        elif speed is not None and len(speed):
+            logger.info(
+                "%d speed samples not used: the levelling model needs the track level (a gyro, "
+                "track_level=True, smoothing not None)", len(speed),
             )  # fmt: skip
         engine = Engine(self.config, record_outliers=True, prepared=prepared is not None)
         spans = []

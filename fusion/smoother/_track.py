@@ -565,6 +565,8 @@ class _Problem:
     tilt_tau: np.ndarray | None = None
     # the last gate's d² median per source (the next one's guess, `_source_medians`)
     median_guess: dict[int, float] = field(default_factory=dict)
+    # forward speed for the levelling fit: (times (S,), speed (S,), σ) or None
+    speed: tuple | None = None
     _counts: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -1009,6 +1011,7 @@ def solve_track(
     max_bridge_sigma: float = MAX_BRIDGE_SIGMA,
     source_names: Sequence[str] | None = None,
     levelling: bool = True,
+    speed: tuple[np.ndarray, np.ndarray, float] | None = None,
     _prior: tuple | None = None,
     _build_only: bool = False,
     _start: float | None = None,
@@ -1036,6 +1039,11 @@ def solve_track(
     levelling : fit the accelerometer-levelling model of drifting sources' tilt
         (`fusion.smoother._levelling`) after the first solve and solve again with the tilt
         processes centred on its prediction (default); False keeps the Gauss–Markov model.
+    speed : (times (S,), speed (S,), noise), optional
+        Forward speed samples (s, m/s) and their white σ (m/s) for the levelling fit
+        (`fusion.smoother._levelling.fit_levelling`'s ``speed``). With it the second solve's
+        tilt σ is the fit's residual σ alone: the speed makes the mechanism's drive a
+        measurement, not an inference from the tilt offsets (``docs/track.md``).
 
     Returns
     -------
@@ -1140,6 +1148,7 @@ def solve_track(
     )
     del norm
     problem = _Problem(tau, gy, orient, sources, drifting, gyro, _prior, present, names)
+    problem.speed = _speed_input(speed)
     state = _initial_state(problem, t_or, len(drifting), None if _prior is None else _prior[0])
     if _prior is not None:
         state.bias[:] = _prior[1]
@@ -1284,6 +1293,19 @@ def _yaw(quat: np.ndarray) -> np.ndarray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def _speed_input(speed) -> tuple | None:
+    """`solve_track`'s ``speed`` checked: (times (S,), speed (S,) finite, σ > 0) or None."""
+    if speed is None:
+        return None
+    times, values, noise = speed
+    t = _as_array("speed times", times, (None,))
+    v = _as_array("speed", values, (t.size,))
+    noise = positive("speed noise", noise)
+    if t.size == 0:
+        return None
+    return t, v, noise
+
+
 def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
     """Fit the levelling model (`fusion.smoother._levelling`) to the tilt offsets of the
     first solve and centre the tilt processes on its prediction; True if the track must be
@@ -1326,7 +1348,15 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
             try:
                 fits.append(
                     fit_levelling_strided(
-                        problem.tau, yaw, tilt, tilt_sigma, tc, _solve, informative, stride
+                        problem.tau,
+                        yaw,
+                        tilt,
+                        tilt_sigma,
+                        tc,
+                        _solve,
+                        informative,
+                        stride,
+                        speed=problem.speed,
                     )
                 )
             except np.linalg.LinAlgError as exc:  # that τ does not fit; the others may
@@ -1335,9 +1365,12 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
             continue
         fit = min(fits, key=lambda f: f.misfit)
         centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
-        sigma[d] = np.minimum(
-            np.sqrt(fit.residual_sigma**2 + fit.predicted_variance), model.tilt_sigma
-        )  # (K, 2): never looser than the Gauss–Markov model it replaces
+        # (K, 2): never looser than the Gauss–Markov model it replaces. With a speed input the
+        # drive is measured and the residual σ is the prediction's error: the fit's
+        # J Σ Jᵀ is the variance of the unfiltered drive at one node (1° of pitch from ċ's
+        # node-to-node noise), not of its filtered response.
+        extra = 0.0 if problem.speed is not None else fit.predicted_variance
+        sigma[d] = np.minimum(np.sqrt(fit.residual_sigma**2 + extra), model.tilt_sigma)
         taus[d] = fit.time_constant
         changed = True
         logger.debug(
