@@ -104,6 +104,15 @@ def _datasheet(suite) -> dict:
     return {"orientation_noise": orient, "gyro_noise": gyro}
 
 
+def _speed(rec):
+    """The recording's wheel speed: 50 Hz, 0.05 m/s white, 1 % scale error."""
+    from fusion import SpeedSamples
+
+    rng = np.random.default_rng(7)
+    ts = np.arange(0.0, rec.trajectory.duration, 0.02)
+    return SpeedSamples(ts, 1.01 * rec.trajectory.speed(ts) + rng.normal(0, 0.05, ts.size))
+
+
 def _calibration_smoother(suite_name: str, suite) -> AttitudeSmoother:
     sheet = _datasheet(suite)
     extra = CALIBRATION_SUITES[suite_name]
@@ -122,8 +131,12 @@ def _calibration_smoother(suite_name: str, suite) -> AttitudeSmoother:
     )
 
 
-@pytest.mark.parametrize("suite_name", list(CALIBRATION_SUITES))
-def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name):
+@pytest.mark.parametrize(
+    ("suite_name", "speed"),
+    [(name, False) for name in CALIBRATION_SUITES]
+    + [("drifting_mild", True), ("drifting_severe", True)],
+)
+def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name, speed):
     """|error| < 1σ in 68 % ± 10 % of the samples, per axis, attitude (body frame) and ω, in
     camera segments, camera gaps and turns (|ω_z| > 0.1 rad/s), pooled over 12 seeds × 58 s of
     replay.synth city drives (the issue's criterion; ±10 % is the issue's tolerance, and with
@@ -146,7 +159,7 @@ def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name):
         rec = suite.sample(drive, seed=seed + 100)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UnobservableHeadingWarning)
-            res = smoother.fit(rec.orientations, rec.rates)
+            res = smoother.fit(rec.orientations, rec.rates, speed=_speed(rec) if speed else None)
         t = np.arange(1.0, 59.0, 0.01)
         t = t[np.any([(t >= a) & (t <= b) for a, b in res.tracks], axis=0)]
         truth = drive.evaluate(t)
@@ -166,7 +179,7 @@ def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name):
             pool.setdefault(f"ω {where}", []).append(np.abs(ew[m]) < sw[m])
     fractions = {k: np.concatenate(v) for k, v in pool.items()}
     fractions = {k: v.mean(axis=0) for k, v in fractions.items() if v.shape[0] > 1000}
-    print(suite_name, {k: v.round(3).tolist() for k, v in fractions.items()})
+    print(suite_name, speed, {k: v.round(3).tolist() for k, v in fractions.items()})
     assert len(fractions) == (4 if suite_name == "standard" else 6)
     for what, frac in fractions.items():
         assert np.all(np.abs(frac - 0.68) <= 0.10), (suite_name, what, frac)

@@ -1366,11 +1366,20 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         fit = min(fits, key=lambda f: f.misfit)
         centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
         # (K, 2): never looser than the Gauss–Markov model it replaces. With a speed input the
-        # drive is measured and the residual σ is the prediction's error: the fit's
-        # J Σ Jᵀ is the variance of the unfiltered drive at one node (1° of pitch from ċ's
-        # node-to-node noise), not of its filtered response.
-        extra = 0.0 if problem.speed is not None else fit.predicted_variance
-        sigma[d] = np.minimum(np.sqrt(fit.residual_sigma**2 + extra), model.tilt_sigma)
+        # drive is measured: the σ is the RMS of the first solve's offsets about the
+        # prediction on the informative nodes (per axis), an upper bound of the prediction's
+        # error (it holds the first solve's own). Not J Σ Jᵀ: that is the variance of the
+        # unfiltered drive at one node (1° of pitch from ċ's node-to-node noise), not of its
+        # filtered response; not the residual σ: its excess over the first solve's σ sat at
+        # its 0.02° floor and made σ optimistic (drifting_mild roll 0.38 within 1σ, seeds
+        # 0–11 of the calibration test; 0.61–0.75 with this σ).
+        if problem.speed is not None:
+            spread = np.sqrt(np.mean((tilt[informative] - fit.predicted[informative]) ** 2, axis=0))
+            sigma[d] = np.minimum(np.broadcast_to(spread, (K, 2)), model.tilt_sigma)
+        else:
+            sigma[d] = np.minimum(
+                np.sqrt(fit.residual_sigma**2 + fit.predicted_variance), model.tilt_sigma
+            )
         taus[d] = fit.time_constant
         changed = True
         logger.debug(
