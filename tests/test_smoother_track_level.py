@@ -355,3 +355,44 @@ def test_five_second_gap_error_grows_as_the_gyro_model_says():
     rms_z = float(np.sqrt(np.mean(z2)))
     print("RMS error/σ at the gap centre", rms_z)
     assert 0.65 <= rms_z <= 1.35, rms_z
+
+
+def test_wheel_speed_makes_the_ahrs_tilt_error_predictable():
+    """A speed input lets the levelling model predict the AHRS's acceleration-induced tilt
+    between turns and in camera gaps. City drives, seeds 20–25 (not the accuracy table's),
+    drifting_mild and drifting_severe: the attitude RMS falls on every drive (with/without
+    speed measured 0.67–0.94, mean 0.84; without speed 0.110–0.208°); bounds 0.95 per drive
+    and 0.90 on the mean leave room for a platform's rounding, not for a lost effect. ω and α
+    come from the gyro: within 1 %."""
+    from replay.synth import SUITES
+    from replay.synth import make_drive as synth_drive
+
+    t = np.arange(1.0, 59.0, 0.01)
+    ratios = []
+    for suite_name in ("drifting_mild", "drifting_severe"):
+        suite = SUITES[suite_name]()
+        smoother = AttitudeSmoother(**_datasheet(suite))
+        for seed in range(20, 26):
+            drive = synth_drive(60.0, seed=seed, profile="city")
+            rec = suite.sample(drive, seed=seed + 100)
+            truth = drive.evaluate(t)
+            errs = []
+            for speed in (None, _speed(rec)):
+                res = smoother.fit(rec.orientations, rec.rates, speed=speed)
+                angle = (truth.rotations.inv() * res.attitude(t)).magnitude()
+                w = res.angular_velocity(t) - truth.angular_velocity
+                a = res.angular_acceleration(t) - truth.angular_acceleration
+                errs.append([np.sqrt(np.mean(x**2)) for x in (angle, w, a)])
+            (att0, w0, a0), (att1, w1, a1) = errs
+            ratios.append(att1 / att0)
+            assert att1 <= 0.95 * att0, (suite_name, seed, att0, att1)
+            assert abs(w1 / w0 - 1) < 0.01 and abs(a1 / a0 - 1) < 0.01, (seed, w0, w1, a0, a1)
+    assert np.mean(ratios) <= 0.90, ratios
+
+
+def test_speed_input_errors_name_the_argument():
+    ori, gyro = inputs(make_drive(1, duration=5.0))
+    with pytest.raises(TypeError, match="^Expected `speed` to be SpeedSamples or None, got list$"):
+        AttitudeSmoother(orientation_noise=NOISE).fit(ori, gyro, speed=[1.0, 2.0])
+    with pytest.raises(ValueError, match="speed_noise"):
+        AttitudeSmoother(speed_noise=-0.1)

@@ -44,7 +44,7 @@ from scipy.signal import savgol_filter
 from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 
 from fusion import AttitudeSmoother
-from replay.synth import SUITES, AttitudeSensor, CameraSensor, GyroSensor, make_drive
+from replay.synth import SUITES, AttitudeSensor, CameraSensor, GyroSensor, SpeedSensor, make_drive
 
 sys.path.insert(1, str(Path(__file__).parent))  # after the repo root: gtsam_baseline beside us
 
@@ -323,13 +323,15 @@ def gtsam_baseline(graph, grid, tr, camera_sigma, offsets: bool) -> tuple[list[T
 
 def datasheet(suite) -> dict:
     """The σ's a user reads off the datasheets of the suite's sensors (no truth)."""
-    orient, gyro_sigma = {}, 0.01
+    orient, gyro_sigma, sheet_speed = {}, 0.01, {}
     for s in suite.sensors:
         if isinstance(s, AttitudeSensor | CameraSensor):  # AhrsSensor: its white σ
             orient[s.source] = s.noise_std
         elif isinstance(s, GyroSensor):
             gyro_sigma = s.noise_std
-    return {"orientation_noise": orient, "gyro_noise": gyro_sigma}
+        elif isinstance(s, SpeedSensor):
+            sheet_speed = {"speed_noise": s.noise_std}
+    return {"orientation_noise": orient, "gyro_noise": gyro_sigma, **sheet_speed}
 
 
 def ours(rec, suite, grid, tr) -> tuple[dict[str, list[Tuned]], AttitudeSmoother]:
@@ -341,13 +343,17 @@ def ours(rec, suite, grid, tr) -> tuple[dict[str, list[Tuned]], AttitudeSmoother
     # The rate refinement's contribution: the blocks' ω and α (another ablation row).
     blocks_rates = AttitudeSmoother(**datasheet(suite), rate_refinement=False)
     rows = {}
-    for name, (o, g, sm) in {
-        "ours: IMU+camera+gyro (defaults, datasheet σ)": ([imu, cam], gyro, smoother),
-        "ours: IMU+gyro (camera left out)": ([imu], gyro, smoother),
-        "ours, blocks alone (track_level=False)": ([imu, cam], gyro, blocks_alone),
-        "ours, blocks' ω and α (rate_refinement=False)": ([imu, cam], gyro, blocks_rates),
-    }.items():
-        res = sm.fit(o, g)
+    runs = {
+        OURS: ([imu, cam], gyro, smoother, None),
+        "ours: IMU+gyro (camera left out)": ([imu], gyro, smoother, None),
+        "ours, blocks alone (track_level=False)": ([imu, cam], gyro, blocks_alone, None),
+        "ours, blocks' ω and α (rate_refinement=False)": ([imu, cam], gyro, blocks_rates, None),
+    }
+    speed = rec.samples.get("speed")
+    if speed is not None:  # the suite has a wheel-speed sensor: the same fit with it too
+        runs = {OURS_SPEED: ([imu, cam], gyro, smoother, speed), **runs}
+    for name, (o, g, sm, sp) in runs.items():
+        res = sm.fit(o, g, speed=sp)
         cols = [Tuned() for _ in COLUMNS]
         angle = (tr.rotations.inv() * res.attitude(grid)).magnitude()
         errs = (
@@ -366,6 +372,11 @@ def ours(rec, suite, grid, tr) -> tuple[dict[str, list[Tuned]], AttitudeSmoother
 
 
 OURS = "ours: IMU+camera+gyro (defaults, datasheet σ)"
+#: Our row with the suite's wheel speed as well (drifting suites): the baselines have no
+#: speed input, so its ratio is stated apart from `OURS`'s.
+OURS_SPEED = "ours: IMU+camera+gyro + wheel speed (defaults, datasheet σ)"
+#: The rows whose ratio to the best tuned baseline the table states.
+OURS_ROWS = (OURS, OURS_SPEED)
 
 
 def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[str, list[Tuned]]:
@@ -446,18 +457,24 @@ def table(profile: str, results: list[dict[str, list[Tuned]]], edges: list[str])
                 settings.append(f"{col}: " + "; ".join(flagged))
         cells = " | ".join(fmt(vals[:, c]) for c in range(3))
         print(f"| {name} | {cells} | {' — '.join(settings) or '—'} |")
-    ours_vals = np.array([[r[OURS][c].value for c in range(3)] for r in results])
-    print(f"\nbest tuned baseline / ours per seed, mean ± std (> 1: ours better; ours = {OURS})\n")
-    print("| column | best baseline | ratio |")
-    print("|---|---|---|")
-    for c, col in enumerate(COLUMNS):
-        ratios, who = [], []
-        for i, r in enumerate(results):
-            base = {k: v[c].value for k, v in r.items() if not k.startswith("ours")}
-            k = min(base, key=base.get)
-            ratios.append(base[k] / ours_vals[i, c])
-            who.append(k)
-        print(f"| {col} | {', '.join(sorted(set(who)))} | {fmt(np.array(ratios))} |")
+    for ours_row in OURS_ROWS:
+        if ours_row not in results[0]:
+            continue
+        ours_vals = np.array([[r[ours_row][c].value for c in range(3)] for r in results])
+        print(
+            f"\nbest tuned baseline / ours per seed, mean ± std (> 1: ours better; ours = "
+            f"{ours_row})\n"
+        )
+        print("| column | best baseline | ratio |")
+        print("|---|---|---|")
+        for c, col in enumerate(COLUMNS):
+            ratios, who = [], []
+            for i, r in enumerate(results):
+                base = {k: v[c].value for k, v in r.items() if not k.startswith("ours")}
+                k = min(base, key=base.get)
+                ratios.append(base[k] / ours_vals[i, c])
+                who.append(k)
+            print(f"| {col} | {', '.join(sorted(set(who)))} | {fmt(np.array(ratios))} |")
     print()
 
 
