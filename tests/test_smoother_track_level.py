@@ -363,7 +363,8 @@ def test_wheel_speed_makes_the_ahrs_tilt_error_predictable():
     drifting_mild and drifting_severe: the attitude RMS falls on every drive (with/without
     speed measured 0.67–0.94, mean 0.84; without speed 0.110–0.208°); bounds 0.95 per drive
     and 0.90 on the mean leave room for a platform's rounding, not for a lost effect. ω and α
-    come from the gyro: within 1 %."""
+    come from the gyro: not worse by more than 1 % (a better bias makes ω up to 1.1 %
+    better)."""
     from replay.synth import SUITES
     from replay.synth import make_drive as synth_drive
 
@@ -386,13 +387,13 @@ def test_wheel_speed_makes_the_ahrs_tilt_error_predictable():
             (att0, w0, a0), (att1, w1, a1) = errs
             ratios.append(att1 / att0)
             assert att1 <= 0.95 * att0, (suite_name, seed, att0, att1)
-            assert abs(w1 / w0 - 1) < 0.01 and abs(a1 / a0 - 1) < 0.01, (seed, w0, w1, a0, a1)
+            assert w1 <= 1.01 * w0 and a1 <= 1.01 * a0, (seed, w0, w1, a0, a1)
     assert np.mean(ratios) <= 0.90, ratios
 
 
 def test_speed_input_errors_name_the_argument():
     ori, gyro = inputs(make_drive(1, duration=5.0))
-    with pytest.raises(TypeError, match="^Expected `speed` to be SpeedSamples or None, got list$"):
+    with pytest.raises(TypeError, match=r"^Expected `speed` to be SpeedSamples or None, got list$"):
         AttitudeSmoother(orientation_noise=NOISE).fit(ori, gyro, speed=[1.0, 2.0])
     with pytest.raises(ValueError, match="speed_noise"):
         AttitudeSmoother(speed_noise=-0.1)
