@@ -397,3 +397,50 @@ def test_speed_input_errors_name_the_argument():
         AttitudeSmoother(orientation_noise=NOISE).fit(ori, gyro, speed=[1.0, 2.0])
     with pytest.raises(ValueError, match="speed_noise"):
         AttitudeSmoother(speed_noise=-0.1)
+
+
+def test_fixed_lag_stream_with_speed_equals_batch():
+    """With a speed input the stream's fixed-lag track level (lag over the whole track) gets
+    the same speed samples into the same levelling fit as the batch pass: equal to
+    round-off. The speed changes the answer (it is used: ≥ 0.01° apart from the fit
+    without it)."""
+    from replay.synth import SUITES
+    from replay.synth import make_drive as synth_drive
+
+    suite = SUITES["drifting_severe"]()
+    drive = synth_drive(30.0, seed=3, profile="city")
+    rec = suite.sample(drive, seed=103)
+    speed = _speed(rec)
+    # the stream keeps the blocks' ω and α: the batch reference without the rate refinement
+    sm = AttitudeSmoother(**_datasheet(suite), rate_refinement=False)
+    res = sm.fit(rec.orientations, rec.rates, speed=speed)
+    without = sm.fit(rec.orientations, rec.rates)
+    st = sm.stream(output_step=0.01, lag=40.0)
+    rows = []
+    for lo in np.arange(0.0, 30.0, 0.5):
+        rows.append(
+            st.push(
+                [o.select((o.times >= lo) & (o.times < lo + 0.5)) for o in rec.orientations],
+                [g.select((g.times >= lo) & (g.times < lo + 0.5)) for g in rec.rates],
+                speed.select((speed.times >= lo) & (speed.times < lo + 0.5)),
+            )
+        )
+    rows.append(st.finish())
+    out = np.concatenate(rows)
+    assert out.size > 2500
+    q = Rotation.from_quat(np.column_stack([out[f"q{c}"] for c in "xyzw"]))
+    assert (q.inv() * res.attitude(out["t"])).magnitude().max() < 1e-9
+    ref = res.to_structured(out["t"])
+    for name in ("wx", "wy", "wz", "bx", "by", "bz", "sig_rx", "sig_ry"):
+        assert np.abs(out[name] - ref[name]).max() < 1e-9, name
+    apart = (without.attitude(out["t"]).inv() * res.attitude(out["t"])).magnitude().max()
+    assert apart > 0.01 * DEG
+
+
+def test_stream_without_track_level_counts_unused_speed():
+    from fusion import SpeedSamples
+
+    ori, gyro = inputs(make_drive(1, duration=5.0))
+    st = AttitudeSmoother(orientation_noise=NOISE).stream()
+    st.push(ori, gyro, SpeedSamples([0.0, 0.1, 0.2], [5.0, 5.0, 5.1]))
+    assert st.report["speed_unused"] == 3

@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .._samples import OrientationSamples, RateSamples
+from .._samples import OrientationSamples, RateSamples, SpeedSamples
 from ._config import SmootherConfig
 from ._inputs import sort_merge
 from ._prepass import (
@@ -85,6 +85,9 @@ class FixedLagFront:
         self.os = np.empty(0, dtype=np.int64)
         self.gt = np.empty(0)
         self.gw = np.empty((0, 3))
+        # held forward speed (for the solver's levelling fit only, never released)
+        self.st = np.empty(0)
+        self.sv = np.empty(0)
         self.newest = -math.inf
         self.solver: FixedLagTrackSolver | None = None
         self.in_track = False
@@ -98,7 +101,17 @@ class FixedLagFront:
         self.last_solve = -math.inf
 
     # -- input -------------------------------------------------------------------------------
-    def push(self, orientations: list[OrientationSamples], rates: list[RateSamples]) -> None:
+    def push(
+        self,
+        orientations: list[OrientationSamples],
+        rates: list[RateSamples],
+        speed: SpeedSamples | None = None,
+    ) -> None:
+        if speed is not None and len(speed):
+            # kept sorted; pushed to the solver with the gyro (`_feed`)
+            st = np.concatenate([self.st, speed.times])
+            order = np.argsort(st, kind="stable")
+            self.st, self.sv = st[order], np.concatenate([self.sv, speed.speed])[order]
         parts = [(o.times, o.rotations.as_quat(), o.source) for o in orientations if len(o)]
         if parts:
             t = np.concatenate([p[0] for p in parts])
@@ -184,11 +197,14 @@ class FixedLagFront:
         if k:
             self.release([], [], [], [RateSamples(self.gt[:k], self.gw[:k], "gyro")])
             self.gt, self.gw = self.gt[k:], self.gw[k:]
+        k = int(np.searchsorted(self.st, self.track_start, side="left"))
+        self.st, self.sv = self.st[k:], self.sv[k:]  # before the track: no node uses them
 
     def _new_solver(self, models, names) -> FixedLagTrackSolver:
         return FixedLagTrackSolver(
-            models, self.gyro, lag=2.0 * self.lag, robust=self.robust, source_names=names
-        )
+            models, self.gyro, lag=2.0 * self.lag, robust=self.robust, source_names=names,
+            speed_noise=self.config.speed_noise,
+        )  # fmt: skip
 
     def _feed(self, solver: FixedLagTrackSolver, o_from: int, o_to: int, g_after: float, g_hi: int):
         """Push held orientation samples [o_from, o_to) and gyro after `g_after` up to g_hi."""
@@ -200,6 +216,12 @@ class FixedLagFront:
         g_lo = int(np.searchsorted(self.gt, g_after, side="right"))
         if g_hi > g_lo:
             solver.push(gyro_times=self.gt[g_lo:g_hi], gyro_rates=self.gw[g_lo:g_hi])
+        # speed over the same stretch of time as that gyro
+        upto = float(self.gt[g_hi - 1]) if g_hi > g_lo else g_after
+        s_lo = int(np.searchsorted(self.st, g_after, side="right"))
+        s_hi = int(np.searchsorted(self.st, upto, side="right"))
+        if s_hi > s_lo:
+            solver.push(speed_times=self.st[s_lo:s_hi], speed=self.sv[s_lo:s_hi])
 
     def _first_solution(self, n_track: int, g_hi: int):
         """The track's first solve: like the batch pass, default-drifting sources that agree
@@ -244,6 +266,9 @@ class FixedLagFront:
         self.pushed_o = n_track
         if g_hi:
             self.pushed_g_until = max(self.pushed_g_until, float(self.gt[g_hi - 1]))
+        # speed up to there is in the solver: not held twice (memory stays bounded)
+        k = int(np.searchsorted(self.st, self.pushed_g_until, side="right"))
+        self.st, self.sv = self.st[k:], self.sv[k:]
         if sol is not None:
             problem = implausible(sol, self.gyro)
             if problem:

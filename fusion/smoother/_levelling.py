@@ -527,18 +527,14 @@ def node_speed(
     Returns
     -------
     c : (K,) mean speed / g (s) of the samples whose nearest node it is (0 where none).
-    information : (K,) n g² / σ² (1/s²): 0 where no sample is nearest; samples farther than
-        half a node interval beyond the first or last node are not used.
+    information : (K,) n g² / σ² (1/s²): 0 where no sample is nearest. Only samples within
+        [first node, last node] are used (the track's span: a fixed-lag window and the batch
+        pass then see the same ones).
     """
     K = times.size
-    half = 0.5 * (times[1] - times[0]) if K > 1 else 0.0
-    edges = np.r_[
-        times[0] - half,
-        0.5 * (times[1:] + times[:-1]),
-        times[-1] + (0.5 * (times[-1] - times[-2]) if K > 1 else 0.0),
-    ]
+    edges = np.r_[times[0], 0.5 * (times[1:] + times[:-1])]
     pos = np.searchsorted(edges, speed_times, side="right") - 1
-    use = (pos >= 0) & (pos < K)
+    use = (pos >= 0) & (speed_times <= times[-1])
     n = np.bincount(pos[use], minlength=K).astype(float)
     total = np.bincount(pos[use], weights=speed[use], minlength=K)
     c = np.divide(total, n * G_STANDARD, out=np.zeros(K), where=n > 0)

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .._samples import OrientationSamples, RateSamples
+from .._samples import OrientationSamples, RateSamples, SpeedSamples
 from ._blend import evaluate_track, track_sigma
 from ._config import positive
 from ._engine import Engine
@@ -69,6 +69,8 @@ class StreamingSmoother:
         self.arrival_slack = slack
         self._front: FixedLagFront | None = None
         self._spans: list[TrackSpan] = []
+        #: Speed samples pushed without a fixed-lag track level (no levelling fit uses them).
+        self.speed_unused = 0
         if lag is not None:
             lag = positive("lag", lag)
             if not self.config.track_level or self.config.smoothing is None:
@@ -106,23 +108,37 @@ class StreamingSmoother:
 
     @property
     def report(self) -> dict:
-        """Counts as in `SmootherResult.report` (so far)."""
-        return self._engine.report
+        """Counts as in `SmootherResult.report` (so far), plus ``speed_unused`` when speed
+        samples were pushed that no levelling fit uses (no `lag`)."""
+        report = self._engine.report
+        return {**report, "speed_unused": self.speed_unused} if self.speed_unused else report
 
     def push(
         self,
         orientations: OrientationSamples | Sequence[OrientationSamples] = (),
         rates: RateSamples | Sequence[RateSamples] | None = None,
+        speed: SpeedSamples | None = None,
     ) -> np.ndarray:
-        """Add samples; return the newly final rows (structured, `OUTPUT_DTYPE`)."""
+        """Add samples; return the newly final rows (structured, `OUTPUT_DTYPE`).
+
+        `speed` (forward speed, as `AttitudeSmoother.fit`'s) goes to the track level's
+        levelling fit; without the track level it is not needed (counted in
+        ``report["speed_unused"]``).
+        """
         orientations, rates = normalise_inputs(orientations, rates, require_orientation=False)
+        if speed is not None and not isinstance(speed, SpeedSamples):
+            raise TypeError(
+                f"Expected `speed` to be SpeedSamples or None, got {type(speed).__name__}"
+            )
         eng = self._engine
+        if speed is not None and self._front is None:
+            self.speed_unused += len(speed)
         if self._front is None:
             eng.push(orientations, rates)
             eng.watermark = eng.newest - self.arrival_slack
         else:
             self._check_sources(orientations)
-            self._front.push(orientations, rates)
+            self._front.push(orientations, rates, speed)
             self._front.advance(final=False)
             newest = max(self._front.newest, eng.newest)
             eng.watermark = min(newest - self.arrival_slack, self._front.held_from)

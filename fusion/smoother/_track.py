@@ -1571,6 +1571,7 @@ class FixedLagTrackSolver:
         gyro: GyroModel = DEFAULT_GYRO_MODEL,
         *,
         lag: float = DEFAULT_LAG,
+        speed_noise: float = 0.05,
         **options: object,
     ) -> None:
         unknown = sorted(set(options) - set(SOLVE_OPTIONS))
@@ -1580,6 +1581,7 @@ class FixedLagTrackSolver:
                 f"{unknown[0]!r}"
             )
         self.lag = positive("lag", lag)
+        self.speed_noise = positive("speed_noise", speed_noise)
         self._kw = {**SOLVE_OPTIONS, **options}
         self.spacing = positive("node_spacing", self._kw["node_spacing"])
         self._kw["node_spacing"] = self.spacing
@@ -1590,6 +1592,8 @@ class FixedLagTrackSolver:
         self._t = np.empty(0)
         self._q = np.empty((0, 4))
         self._s = np.empty(0, dtype=np.int64)
+        self._st = np.empty(0)  # forward speed samples: times, m/s
+        self._sv = np.empty(0)
         self._start: float | None = None  # time of the window's first node
         self._prior: tuple | None = None
         self._warned = False
@@ -1597,8 +1601,8 @@ class FixedLagTrackSolver:
 
     @property
     def buffered(self) -> int:
-        """Samples held (gyro + orientation): bounded by (lag + push size) × rates."""
-        return self._g.size + self._t.size
+        """Samples held (gyro + orientation + speed): bounded by (lag + push size) × rates."""
+        return self._g.size + self._t.size + self._st.size
 
     def push(
         self,
@@ -1607,8 +1611,20 @@ class FixedLagTrackSolver:
         orientation_times: np.ndarray | None = None,
         orientation_quats: np.ndarray | None = None,
         orientation_source: np.ndarray | None = None,
+        speed_times: np.ndarray | None = None,
+        speed: np.ndarray | None = None,
     ) -> None:
-        """Append samples (each stream after everything pushed before, in time order)."""
+        """Append samples (each stream after everything pushed before, in time order); the
+        forward speed (s, m/s, σ `speed_noise`) goes to the levelling fit."""
+        if speed_times is not None:
+            st = _as_array("speed_times", speed_times, (None,))
+            sv = _as_array("speed", speed, (st.size,))
+            if st.size and self._st.size and st[0] < self._st[-1]:
+                raise ValueError(
+                    f"Expected `speed_times` after the last pushed {self._st[-1]}, got {st[0]}"
+                )
+            self._st = np.concatenate([self._st, st])
+            self._sv = np.concatenate([self._sv, sv])
         if gyro_times is not None:
             g = _as_array("gyro_times", gyro_times, (None,))
             w = _as_array("gyro_rates", gyro_rates, (g.size, 3))
@@ -1640,9 +1656,11 @@ class FixedLagTrackSolver:
             self._start = float(self._t[0])
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", UnobservableHeadingWarning)
+            speed = (self._st, self._sv, self.speed_noise) if self._st.size else None
             problem, state = solve_track(
                 self._g, self._w, self._t, self._q, self._s, self.sources, self.gyro,
-                **self._kw, _prior=self._prior, _build_only=True, _start=self._start,
+                **self._kw, speed=speed, _prior=self._prior, _build_only=True,
+                _start=self._start,
             )  # fmt: skip
         drifting = problem.drifting
         absolute_seen = self._prior is not None and getattr(self, "_absolute_seen", False)
@@ -1702,3 +1720,6 @@ class FixedLagTrackSolver:
         self._g, self._w = self._g[g0:], self._w[g0:]
         o0 = int(np.searchsorted(self._t, self._start, side="left"))
         self._t, self._q, self._s = self._t[o0:], self._q[o0:], self._s[o0:]
+        # speed samples nearest the new first node or later (`node_speed`'s bins)
+        s0 = int(np.searchsorted(self._st, self._start - 0.5 * self.spacing, side="left"))
+        self._st, self._sv = self._st[s0:], self._sv[s0:]
