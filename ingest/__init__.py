@@ -14,9 +14,9 @@ Main entry points:
   :func:`log_time_range`, :func:`log_timestamps` — cheap time scans to plan windows.
 * :class:`Decoder`, :func:`decode_frames` — vectorised decoding with a :class:`DecodeReport`.
 * :func:`encode_orientations`, :func:`encode_vectors`, :func:`encode_rates`,
-  :func:`encode_signals` — the inverse: samples → frames of the same message set (counters,
-  E2E CRC, the sensor frame of the mounting); :func:`merge_batches` interleaves the batches of
-  several messages by time, as on one bus.
+  :func:`encode_speed`, :func:`encode_signals` — the inverse: samples → frames of the same
+  message set (counters, E2E CRC, the sensor frame of the mounting); :func:`merge_batches`
+  interleaves the batches of several messages by time, as on one bus.
 * :class:`BusReader`, :func:`make_bus` — live buses from typed parameters (the command
   line's bus options live in ``nearcubic``'s CLI);
   :func:`set_receive_buffer`, :func:`receive_drops` — kernel receive buffer and drop counter
@@ -50,6 +50,7 @@ from ._encode import (
     encode_orientations,
     encode_rates,
     encode_signals,
+    encode_speed,
     encode_vectors,
     merge_batches,
 )
@@ -169,6 +170,7 @@ __all__ = [
     "encode_orientations",
     "encode_rates",
     "encode_signals",
+    "encode_speed",
     "encode_vectors",
     "e2e_crc",
     "e2e_crc_rows",

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fusion import OrientationSamples, RateSamples
+from fusion import OrientationSamples, RateSamples, SpeedSamples
 
 from ._bits import extract_physical
 from ._crc import e2e_crc_rows
@@ -59,6 +59,8 @@ class DecodeResult:
     rates : dict of str to RateSamples
         By source (``"gyro"``, ``"smoother"``), vehicle frame, rad/s.
     accelerations : dict of str to AccelerationSamples
+    speeds : dict of str to SpeedSamples
+        By source (``"speed"``): signed forward speed, m/s.
     extras : dict of str to dict of str to ndarray
         By message name: ``"times"`` and every extra signal's physical values, shape (N,).
     report : DecodeReport
@@ -74,6 +76,7 @@ class DecodeResult:
     orientations: dict[str, OrientationSamples] = field(default_factory=dict)
     rates: dict[str, RateSamples] = field(default_factory=dict)
     accelerations: dict[str, AccelerationSamples] = field(default_factory=dict)
+    speeds: dict[str, SpeedSamples] = field(default_factory=dict)
     extras: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
     report: DecodeReport = field(default_factory=DecodeReport)
     receive_times: dict[str, np.ndarray] = field(default_factory=dict)
@@ -86,20 +89,12 @@ class DecodeResult:
         for r in results:
             out.report.merge(r.report)
             out.entry_rejected.update(r.entry_rejected)
-        for attr in ("orientations", "rates", "accelerations"):
+        for attr, join in _JOINS.items():
             keys = dict.fromkeys(k for r in results for k in getattr(r, attr))
             for k in keys:
                 parts = [getattr(r, attr)[k] for r in results if k in getattr(r, attr)]
                 t = np.concatenate([p.times for p in parts])
-                if attr == "orientations":
-                    rots = Rotation.concatenate([p.rotations for p in parts])
-                    getattr(out, attr)[k] = OrientationSamples(t, rots, k)
-                elif attr == "rates":
-                    w = np.concatenate([p.rates for p in parts])
-                    getattr(out, attr)[k] = RateSamples(t, w, k)
-                else:
-                    a = np.concatenate([p.accelerations for p in parts])
-                    getattr(out, attr)[k] = AccelerationSamples(t, a, k)
+                getattr(out, attr)[k] = join(t, parts, k)
         for name in dict.fromkeys(k for r in results for k in r.receive_times):
             out.receive_times[name] = np.concatenate(
                 [r.receive_times[name] for r in results if name in r.receive_times]
@@ -109,6 +104,27 @@ class DecodeResult:
             out.extras[name] = {s: np.concatenate([p[s] for p in parts]) for s in parts[0]}
         return out
 
+
+#: Sample attribute of `DecodeResult` → joins its containers of consecutive batches:
+#: ``join(times, parts, source)``. One entry per output family (see `FAMILY_ATTRIBUTES`).
+_JOINS: dict[str, Callable[[np.ndarray, list, str], object]] = {
+    "orientations": lambda t, parts, k: OrientationSamples(
+        t, Rotation.concatenate([p.rotations for p in parts]), k
+    ),
+    "rates": lambda t, parts, k: RateSamples(t, np.concatenate([p.rates for p in parts]), k),
+    "accelerations": lambda t, parts, k: AccelerationSamples(
+        t, np.concatenate([p.accelerations for p in parts]), k
+    ),
+    "speeds": lambda t, parts, k: SpeedSamples(t, np.concatenate([p.speed for p in parts]), k),
+}
+
+#: Mapping family → the `DecodeResult` attribute holding its samples (auxiliary: `extras`).
+FAMILY_ATTRIBUTES: dict[str, str] = {
+    "orientation": "orientations",
+    "rate": "rates",
+    "acceleration": "accelerations",
+    "speed": "speeds",
+}
 
 #: Message name under which corrupt log records are counted.
 CORRUPT_SOURCE = "(log)"
@@ -137,39 +153,60 @@ def build_outputs(
     result : DecodeResult
         Filled in place.
     """
-    if mm.family == "orientation":
-        cols = (
-            np.stack([values[s] for s in mm.signals], axis=1)
-            if times.size
-            else np.empty((0, len(mm.signals)))
-        )
-        if mm.quaternion_order is not None:
-            q = quaternion_xyzw(cols, mm.quaternion_order)
-            rot_s = Rotation.from_quat(q) if times.size else _empty_rotation()
-        else:
-            rot_s = (
-                Rotation.from_euler(mm.euler_convention, cols * mm.unit_scale)
-                if times.size
-                else _empty_rotation()
-            )
-        # R_wv = R_ws M⁻¹: vehicle attitude from sensor attitude and sensor→vehicle mounting.
-        rot_v = rot_s * mm.mounting.inv() if times.size else rot_s
-        result.orientations[mm.source] = OrientationSamples(times, rot_v, mm.source)
-    elif mm.family in ("rate", "acceleration"):
-        cols = (
-            np.stack([values[s] for s in mm.signals], axis=1) * mm.unit_scale
-            if times.size
-            else np.empty((0, 3))
-        )
-        vec = mm.mounting.apply(cols) if times.size else cols
-        if mm.family == "rate":
-            result.rates[mm.source] = RateSamples(times, vec, mm.source)
-        else:
-            result.accelerations[mm.source] = AccelerationSamples(times, vec, mm.source)
+    build = _BUILDERS.get(mm.family)
+    if build is not None:
+        attr = FAMILY_ATTRIBUTES[mm.family]
+        getattr(result, attr)[mm.source] = build(mm, times, values)
     if mm.extra_signals:
         ex = {"times": times}
         ex.update({s: values[s] for s in mm.extra_signals})
         result.extras[mm.name] = ex
+
+
+def _orientations(mm: MessageMapping, times: np.ndarray, values: dict) -> OrientationSamples:
+    cols = (
+        np.stack([values[s] for s in mm.signals], axis=1)
+        if times.size
+        else np.empty((0, len(mm.signals)))
+    )
+    if mm.quaternion_order is not None:
+        q = quaternion_xyzw(cols, mm.quaternion_order)
+        rot_s = Rotation.from_quat(q) if times.size else _empty_rotation()
+    else:
+        rot_s = (
+            Rotation.from_euler(mm.euler_convention, cols * mm.unit_scale)
+            if times.size
+            else _empty_rotation()
+        )
+    # R_wv = R_ws M⁻¹: vehicle attitude from sensor attitude and sensor→vehicle mounting.
+    rot_v = rot_s * mm.mounting.inv() if times.size else rot_s
+    return OrientationSamples(times, rot_v, mm.source)
+
+
+def _vectors(mm: MessageMapping, times: np.ndarray, values: dict) -> np.ndarray:
+    """Vehicle-frame vectors (K, 3) in SI units: ``v_v = M v_s``."""
+    cols = (
+        np.stack([values[s] for s in mm.signals], axis=1) * mm.unit_scale
+        if times.size
+        else np.empty((0, 3))
+    )
+    return mm.mounting.apply(cols) if times.size else cols
+
+
+def _speeds(mm: MessageMapping, times: np.ndarray, values: dict) -> SpeedSamples:
+    (signal,) = mm.signals  # the mapping checks: kind "speed" has one signal
+    v = values[signal] * mm.unit_scale if times.size else np.empty(0)
+    return SpeedSamples(times, v, mm.source)
+
+
+#: Output family → ``build(entry, times, values)``, its sample container. Auxiliary entries
+#: have none (their signals go to `DecodeResult.extras`).
+_BUILDERS: dict[str, Callable[[MessageMapping, np.ndarray, dict], object]] = {
+    "orientation": _orientations,
+    "rate": lambda mm, t, v: RateSamples(t, _vectors(mm, t, v), mm.source),
+    "acceleration": lambda mm, t, v: AccelerationSamples(t, _vectors(mm, t, v), mm.source),
+    "speed": _speeds,
+}
 
 
 def quaternion_xyzw(cols: np.ndarray, order: str) -> np.ndarray:

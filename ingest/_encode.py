@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fusion import OrientationSamples, RateSamples
+from fusion import OrientationSamples, RateSamples, SpeedSamples
 
 from ._bits import SignalLayout, insert_raw, physical_to_raw
 from ._crc import e2e_crc_rows
@@ -23,6 +23,7 @@ __all__ = [
     "encode_orientations",
     "encode_rates",
     "encode_signals",
+    "encode_speed",
     "encode_vectors",
     "merge_batches",
 ]
@@ -223,6 +224,22 @@ def encode_vectors(
 def encode_rates(samples: RateSamples, mapping: Mapping, message: str, **kwargs) -> FrameBatch:
     """Encode :class:`fusion.RateSamples` into a rate message (see :func:`encode_vectors`)."""
     return encode_vectors(samples.times, samples.rates, mapping, message, **kwargs)
+
+
+def encode_speed(samples: SpeedSamples, mapping: Mapping, message: str, **kwargs) -> FrameBatch:
+    """Encode :class:`fusion.SpeedSamples` (m/s) into a ``speed`` message, in its units.
+
+    Keyword arguments go to :func:`encode_signals` (``extra``: more signal values).
+    """
+    mm = _entry(mapping, message)
+    if mm.family != "speed":
+        raise ValueError(f"Expected a speed message, got {message!r} of kind {mm.kind!r}")
+    if not isinstance(samples, SpeedSamples):
+        raise TypeError(f"Expected `samples` to be SpeedSamples, got {type(samples).__name__}")
+    (signal,) = mm.signals
+    vals = {signal: samples.speed / mm.unit_scale}
+    vals.update(kwargs.pop("extra", {}))
+    return encode_signals(mapping, message, samples.times, vals, **kwargs)
 
 
 def merge_batches(batches: list[FrameBatch]) -> FrameBatch:

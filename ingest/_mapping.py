@@ -14,7 +14,8 @@ A mapping is a TOML file (read with :mod:`tomllib`) next to a DBC::
     # euler_convention = "ZYX"          # instead of quaternion_order: scipy sequence; the
     #                                   # signals are the angles in that sequence's order
     units = "rad"                       # attitude: rad|deg; rates: rad/s|deg/s;
-    #                                   # accelerations: rad/s^2|deg/s^2 (quaternions: none)
+    #                                   # accelerations: rad/s^2|deg/s^2 (quaternions: none);
+    #                                   # speed: m/s|km/h|mph
     mounting = { quaternion = [1, 0, 0, 0], order = "wxyz" }   # sensor → vehicle rotation M
     # mounting = { euler = [0, 0, 90], convention = "xyz", units = "deg" }
     noise_sigma = 0.002                 # 1σ noise in `units` (rad for quaternions)
@@ -82,7 +83,9 @@ reference is the median offset over the batch's frames and the 15 frames before 
 
 Kinds: ``attitude``, ``camera_pose``, ``smoother_attitude`` (→ OrientationSamples),
 ``angular_rate``, ``smoother_rate`` (→ RateSamples), ``smoother_acceleration``
-(→ AccelerationSamples), ``auxiliary`` (only `signals` as extra arrays).
+(→ AccelerationSamples), ``speed`` (one signal: the signed forward speed, e.g. a wheel or
+vehicle speed → SpeedSamples, m/s; no `mounting`), ``auxiliary`` (only `signals` as extra
+arrays).
 
 Frames: the mounting ``M`` maps sensor-frame vectors to vehicle-frame vectors. A sensor's
 attitude ``R_ws`` (sensor → world) becomes the vehicle attitude ``R_wv = R_ws M⁻¹``; a
@@ -156,12 +159,14 @@ KINDS: dict[str, tuple[str, str]] = {
     "angular_rate": ("rate", "gyro"),
     "smoother_rate": ("rate", "smoother"),
     "smoother_acceleration": ("acceleration", "smoother"),
+    "speed": ("speed", "speed"),
     "auxiliary": ("auxiliary", ""),
 }
 
 _DEG = math.pi / 180
 #: Unit spellings (compared case-insensitively, spaces removed) → (dimension, factor to SI).
-#: Dimensions: angle (rad), angular_rate (rad/s), angular_acceleration (rad/s²), time (s).
+#: Dimensions: angle (rad), angular_rate (rad/s), angular_acceleration (rad/s²), time (s),
+#: speed (m/s).
 #: DBCs spell units many ways ("degrees/s" Race Technology, "rad.s-1" SBG, "°/s", "dps").
 UNIT_SPELLINGS: dict[str, tuple[str, float]] = {
     **dict.fromkeys(("rad", "radian", "radians"), ("angle", 1.0)),
@@ -225,6 +230,10 @@ UNIT_SPELLINGS: dict[str, tuple[str, float]] = {
         ),
         ("angular_acceleration", _DEG),
     ),
+    **dict.fromkeys(("m/s", "m.s-1", "ms-1", "mps", "m/sec", "meter/s", "metres/s"), ("speed", 1.0)),
+    **dict.fromkeys(("km/h", "kph", "kmh", "km/hr", "kmph", "km.h-1"), ("speed", 1.0 / 3.6)),
+    # international mile (1609.344 m) per hour
+    **dict.fromkeys(("mph", "mi/h", "mile/h", "miles/h"), ("speed", 1609.344 / 3600.0)),
     **dict.fromkeys(("s", "sec", "second", "seconds"), ("time", 1.0)),
     **dict.fromkeys(("ms", "msec", "millisecond", "milliseconds"), ("time", 1e-3)),
     **dict.fromkeys(("us", "µs", "μs", "usec", "microsecond", "microseconds"), ("time", 1e-6)),
@@ -234,12 +243,22 @@ _FAMILY_DIMENSION = {
     "orientation": "angle",
     "rate": "angular_rate",
     "acceleration": "angular_acceleration",
+    "speed": "speed",
 }
+#: Signals a vector or scalar family takes, and what they are (the message of a wrong count).
+_FAMILY_SIGNALS = {
+    "rate": (3, "x, y, z"),
+    "acceleration": (3, "x, y, z"),
+    "speed": (1, "the forward speed"),
+}
+#: Families of scalar quantities: a sensor-to-vehicle rotation does not apply to them.
+_NO_MOUNTING = ("auxiliary", "speed")
 _CANONICAL_UNITS = {
     "angle": ("rad", "deg"),
     "angular_rate": ("rad/s", "deg/s"),
     "angular_acceleration": ("rad/s^2", "deg/s^2"),
     "time": ("s", "ms", "us", "ns"),
+    "speed": ("m/s", "km/h", "mph"),
 }
 _QUAT_ORDERS = ("wxyz", "xyzw", "xyz")
 _TOP_KEYS = {"format", "version", "dbc", "messages", "timestamps", "sources"}
@@ -285,7 +304,7 @@ def unit_scale(unit: str | None, dimension: str) -> float | None:
     unit : str or None
         A unit as written in a DBC or mapping (``"degrees/s"``, ``"°"``, ``"rad.s-1"``...).
     dimension : str
-        ``"angle"``, ``"angular_rate"``, ``"angular_acceleration"`` or ``"time"``.
+        ``"angle"``, ``"angular_rate"``, ``"angular_acceleration"``, ``"time"`` or ``"speed"``.
     """
     if not unit:
         return None
@@ -320,14 +339,15 @@ class MessageMapping:
     length : int
         Payload length in bytes the DBC declares; frames of another length are rejected.
     kind, family, source : str
-        Mapping kind, its output family (orientation, rate, acceleration, auxiliary), source.
+        Mapping kind, its output family (orientation, rate, acceleration, speed, auxiliary),
+        source.
     signals : tuple of str
         Quantity signals in mapping order.
     quaternion_order : str or None
         ``"wxyz"``, ``"xyzw"``, ``"xyz"`` for quaternion attitude, else None.
     euler_convention : str or None
     unit_scale : float
-        Factor from signal units to SI (rad, rad/s, rad/s²); 1 for quaternions.
+        Factor from signal units to SI (rad, rad/s, rad/s², m/s); 1 for quaternions.
     mounting : Rotation
         Sensor → vehicle rotation.
     noise_sigma : float or None
@@ -884,8 +904,12 @@ def _parse_message(
         for key, val in (("quaternion_order", qorder), ("euler_convention", conv)):
             if val is not None:
                 raise _fail(where, f"`{key}` only applies to attitude kinds, not {kind!r}")
-        if family in ("rate", "acceleration") and len(signals) != 3:
-            raise _fail(where, f"kind {kind!r} needs 3 signals (x, y, z), got {len(signals)}")
+        count, what = _FAMILY_SIGNALS.get(family, (len(signals), ""))
+        if len(signals) != count:
+            plural = "s" if count > 1 else ""
+            raise _fail(
+                where, f"kind {kind!r} needs {count} signal{plural} ({what}), got {len(signals)}"
+            )
 
     if family == "auxiliary" or qorder is not None:
         if tbl.get("units") is not None:
@@ -897,8 +921,8 @@ def _parse_message(
         scale = _units_scale(tbl, family, kind, sigs, signals, where)
 
     mounting = _rotation_from(tbl["mounting"], where) if "mounting" in tbl else Rotation.identity()
-    if "mounting" in tbl and family in ("auxiliary",):
-        raise _fail(where, "`mounting` does not apply to auxiliary messages")
+    if "mounting" in tbl and family in _NO_MOUNTING:
+        raise _fail(where, f"`mounting` does not apply to {family} messages")
 
     sigma = tbl.get("noise_sigma")
     if sigma is not None and not (_is_num(sigma) and sigma > 0):

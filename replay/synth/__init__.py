@@ -1,4 +1,5 @@
-"""Synthetic drives and sensors: exact attitude truth and seeded IMU, gyro and camera samples.
+"""Synthetic drives and sensors: exact attitude truth and seeded IMU, gyro, camera and wheel-speed
+samples.
 
 * `Trajectory` — analytic vehicle attitude ``R = Rz(ψ) Ry(θ) Rx(φ)`` with exact ω and α (body
   and world frames) from closed-form Euler-angle derivatives; built from smooth `Signal` s.
@@ -7,10 +8,12 @@
 * `simulate` — the one seed rule: (duration, seed, profile, suite) → drive and samples, used
   by ``nearcubic synth``, ``play --synth`` and ``validate`` alike (`seed_sequences`,
   `sensor_suite`, `SUITE_ALIASES`).
-* `AttitudeSensor`, `AhrsSensor`, `GyroSensor`, `CameraSensor`, `SensorSuite` — seeded sensor
-  models that return `fusion.OrientationSamples` / `fusion.RateSamples` and the injected truth
-  (`AhrsTruth` holds a drifting AHRS's heading, tilt and offset states). `SUITES` names the
-  suites: ``standard``, ``fast_imu``, ``drifting_mild``, ``drifting_severe``.
+* `AttitudeSensor`, `AhrsSensor`, `GyroSensor`, `CameraSensor`, `SpeedSensor`, `SensorSuite` —
+  seeded sensor models that return `fusion.OrientationSamples` / `fusion.RateSamples` /
+  `fusion.SpeedSamples` and the injected truth (`AhrsTruth` holds a drifting AHRS's heading,
+  tilt and offset states, `SpeedTruth` a wheel speed's). `SUITES` names the suites:
+  ``standard``, ``fast_imu``, ``drifting_mild``, ``drifting_severe`` (the drifting ones with
+  a 50 Hz wheel speed).
 * `truth_table`, `write_truth_csv`, `read_truth_csv` — truth as a table / CSV file.
 
 Examples
@@ -43,6 +46,8 @@ from ._sensors import (
     OrientationTruth,
     RateTruth,
     SensorSuite,
+    SpeedSensor,
+    SpeedTruth,
     SyntheticRecording,
 )
 from ._signals import Constant, Signal, Sinusoid, TanhTrain
@@ -66,6 +71,8 @@ __all__ = [
     "SensorSuite",
     "Signal",
     "Sinusoid",
+    "SpeedSensor",
+    "SpeedTruth",
     "SyntheticRecording",
     "TanhTrain",
     "Trajectory",

@@ -1,4 +1,5 @@
-"""Seeded sensor models: IMU attitude, gyro and AprilTag camera poses from a `Trajectory`.
+"""Seeded sensor models: IMU attitude, gyro, wheel speed and AprilTag camera poses from a
+`Trajectory`.
 
 Every sensor samples on a uniform grid ``phase + k / rate`` inside the drive, draws its
 randomness on that full grid from one independent stream per stage (phase, noise, flips or
@@ -14,6 +15,9 @@ Noise conventions
   error angle ``|n|`` is σ times a chi(3) variable (mean 1.596 σ).
 * Gyro: ``ω_meas = ω_true + b(t) + n``, ``n ~ N(0, σ² I₃)`` per sample, bias ``b`` constant
   plus a random walk of density ``σ_b`` rad/s/√s.
+* Wheel speed (`SpeedSensor`): ``v_meas = (1 + s) v_true + n``, ``n ~ N(0, σ²)`` per sample,
+  ``s`` a constant scale error (tyre radius against the one the ECU assumes), then rounded
+  to the output resolution; ``v`` is the signed forward speed (m/s) of `Trajectory.speed`.
 * AHRS drift (`AhrsSensor`): ``R_meas = Rz(ψ+δψ) Ry(θ+δθ) Rx(φ+δφ) · Exp(m) · Exp(n)``. The
   heading error ``δψ(t) = δψ₀ + r t + W(t) + G(t)`` is an initial offset, a constant drift
   rate, a random walk ``W`` of density ``σ_ψ`` rad/√s and a first-order Gauss–Markov
@@ -44,7 +48,7 @@ import numpy as np
 from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
-from fusion import OrientationSamples, RateSamples
+from fusion import OrientationSamples, RateSamples, SpeedSamples
 from fusion.quaternion import qconj, qexp, qlog, qmul
 
 from . import _quat
@@ -60,6 +64,8 @@ __all__ = [
     "OrientationTruth",
     "RateTruth",
     "SensorSuite",
+    "SpeedSensor",
+    "SpeedTruth",
     "SyntheticRecording",
 ]
 
@@ -179,6 +185,37 @@ class RateTruth:
     true_times: np.ndarray
     rates: np.ndarray = field(repr=False)
     bias: np.ndarray = field(repr=False)
+    noise: np.ndarray = field(repr=False)
+    errors: np.ndarray = field(repr=False)
+    gaps: np.ndarray = field(repr=False)
+
+    def __len__(self) -> int:
+        return self.true_times.size
+
+
+@dataclass(frozen=True, eq=False)
+class SpeedTruth:
+    """What a wheel-speed sensor injected, one row per emitted sample.
+
+    Attributes
+    ----------
+    true_times : ndarray, shape (N,)
+        Instants the sensor measured at.
+    speed : ndarray, shape (N,)
+        True forward speed (m/s, signed) at `true_times`.
+    scale_error : float
+        The constant scale error ``s`` (dimensionless): ``(1 + s) v`` before noise.
+    noise : ndarray, shape (N,)
+        White noise drawn (m/s).
+    errors : ndarray, shape (N,)
+        Total error ``measured − true`` (m/s): scale, noise and quantisation.
+    gaps : ndarray, shape (K, 2)
+        Dropout intervals ``[start, end)`` in true time (s).
+    """
+
+    true_times: np.ndarray
+    speed: np.ndarray = field(repr=False)
+    scale_error: float
     noise: np.ndarray = field(repr=False)
     errors: np.ndarray = field(repr=False)
     gaps: np.ndarray = field(repr=False)
@@ -700,7 +737,87 @@ class GyroSensor(_Sensor):
         return samples, truth
 
 
-Sensor = AttitudeSensor | CameraSensor | GyroSensor  # AhrsSensor is an AttitudeSensor
+@dataclass(frozen=True, kw_only=True)
+class SpeedSensor(_Sensor):
+    """Wheel speed (vehicle forward speed, e.g. from the ABS ECU) with noise and scale error.
+
+    ``v_meas = (1 + scale_error) · v_true + n``, ``n ~ N(0, noise_std²)`` per sample, rounded
+    to `quantization`; ``v_true`` is `Trajectory.speed` (signed, m/s).
+
+    Parameters
+    ----------
+    rate : float
+        Hz (default 50, a typical wheel-speed message cycle of 20 ms).
+    noise_std : float
+        σ (m/s) of the white noise per sample (default 0.05 m/s = 0.18 km/h).
+    scale_error : float
+        Constant relative scale error ``s`` (dimensionless, > −1; default 0.01: a tyre 1 %
+        larger than the ECU assumes, a few mm of radius from wear or pressure).
+    quantization : float
+        Output resolution (m/s per LSB); 0 = none (default).
+    source, dropout_rate, dropout_length, jitter_std, latency, phase
+        See the timing parameters of all sensors (`_Sensor`).
+    """
+
+    rate: float = 50.0
+    source: str = "speed"
+    noise_std: float = 0.05
+    scale_error: float = 0.01
+    quantization: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("noise_std", "quantization"):
+            _check_nonneg(name, getattr(self, name))
+        scale = float(self.scale_error)
+        if not (np.isfinite(scale) and scale > -1.0):
+            raise ValueError(f"Expected `scale_error` to be finite and > -1, got {self.scale_error}")
+
+    def sample(
+        self, trajectory: Trajectory, rng: int | np.random.Generator = 0
+    ) -> tuple[SpeedSamples, SpeedTruth]:
+        """Measure `trajectory`'s forward speed.
+
+        Parameters
+        ----------
+        trajectory : Trajectory
+            The truth (its `speed` signal; a trajectory without one stands still, 0 m/s).
+        rng : int or numpy Generator
+            Randomness (seed or generator).
+
+        Returns
+        -------
+        samples : fusion.SpeedSamples
+            Measured forward speed (m/s) with stamped times.
+        truth : SpeedTruth
+            True speed, injected noise and errors, aligned with `samples`.
+        """
+        _check_trajectory(trajectory)
+        # One independent stream per stage: toggling dropouts or jitter keeps the noise.
+        r_grid, r_noise, r_drop, r_jitter = _rng(rng).spawn(4)
+        times = self._grid(trajectory.duration, r_grid)
+        v_true = np.asarray(trajectory.speed(times), dtype=float)
+        noise = r_noise.normal(0.0, self.noise_std, times.size)
+        measured = _quantise((1.0 + self.scale_error) * v_true + noise, self.quantization)
+        gaps, keep = self._dropouts(times, trajectory.duration, r_drop)
+        stamps = self._stamps(times, r_jitter)
+        samples = SpeedSamples(stamps[keep], measured[keep], self.source)
+        truth = SpeedTruth(
+            true_times=times[keep],
+            speed=v_true[keep],
+            scale_error=float(self.scale_error),
+            noise=noise[keep],
+            errors=(measured - v_true)[keep],
+            gaps=gaps,
+        )
+        return samples, truth
+
+
+#: Every sensor model (AhrsSensor is an AttitudeSensor).
+Sensor = AttitudeSensor | CameraSensor | GyroSensor | SpeedSensor
+#: A sensor's samples and truth record (what `SensorSuite.sample` collects).
+Samples = OrientationSamples | RateSamples | SpeedSamples
+Truth = OrientationTruth | RateTruth | SpeedTruth
 
 
 @dataclass(frozen=True, eq=False)
@@ -711,15 +828,15 @@ class SyntheticRecording:
     ----------
     trajectory : Trajectory
         The drive.
-    samples : dict of str to OrientationSamples or RateSamples
+    samples : dict of str to OrientationSamples, RateSamples or SpeedSamples
         Keyed by sensor `source`, in suite order.
-    truths : dict of str to OrientationTruth or RateTruth
+    truths : dict of str to OrientationTruth, RateTruth or SpeedTruth
         Keyed like `samples`.
     """
 
     trajectory: Trajectory
-    samples: dict[str, OrientationSamples | RateSamples]
-    truths: dict[str, OrientationTruth | RateTruth]
+    samples: dict[str, Samples]
+    truths: dict[str, Truth]
 
     @property
     def orientations(self) -> list[OrientationSamples]:
@@ -731,6 +848,11 @@ class SyntheticRecording:
         """The gyro sources, suite order."""
         return [s for s in self.samples.values() if isinstance(s, RateSamples)]
 
+    @property
+    def speed(self) -> SpeedSamples | None:
+        """The wheel-speed source (the first, suite order), or None without a `SpeedSensor`."""
+        return next((s for s in self.samples.values() if isinstance(s, SpeedSamples)), None)
+
 
 @dataclass(frozen=True)
 class SensorSuite:
@@ -738,8 +860,9 @@ class SensorSuite:
 
     Parameters
     ----------
-    sensors : tuple of AttitudeSensor, CameraSensor, GyroSensor
-        Sources must have distinct `source` names.
+    sensors : tuple of AttitudeSensor, CameraSensor, GyroSensor, SpeedSensor
+        Sources must have distinct `source` names. Sensor ``i`` draws from child ``i`` of the
+        seed (`sample`), so appending a sensor leaves the others' samples unchanged.
     """
 
     sensors: tuple[Sensor, ...]
@@ -750,7 +873,7 @@ class SensorSuite:
         if dup:
             raise ValueError(f"Expected distinct sensor `source` names, got duplicates {dup}")
         for s in self.sensors:
-            if not isinstance(s, AttitudeSensor | CameraSensor | GyroSensor):  # incl. AhrsSensor
+            if not isinstance(s, Sensor):  # incl. AhrsSensor
                 raise TypeError(f"Expected sensors, got {type(s).__name__}")
 
     @classmethod
@@ -779,6 +902,8 @@ class SensorSuite:
           walk of 1·10⁻⁴ rad/s/√s (≈ 0.05°/s of wander per minute).
         * Camera 30 Hz, σ = 1°, 2 % pose flips, in view in segments of mean 6 s, out of view
           for mean 4 s (60 % in view).
+        * Wheel speed 50 Hz, σ = 0.05 m/s, scale error +1 % (`SpeedSensor` defaults); last, so
+          the other sensors' samples are those of the suite without it.
         """
         return cls(
             (
@@ -793,6 +918,7 @@ class SensorSuite:
                 ),
                 GyroSensor(bias_random_walk=1e-4),
                 CameraSensor(mean_visible=6.0, mean_hidden=4.0),
+                SpeedSensor(),
             )
         )
 
@@ -811,6 +937,8 @@ class SensorSuite:
           walk of 3·10⁻⁴ rad/s/√s.
         * Camera 30 Hz, σ = 1°, 2 % pose flips, in view in segments of mean 9 s, out of view
           for mean 6 s (60 % in view, gaps 1.5× as long as in `drifting_mild`).
+        * Wheel speed 50 Hz, σ = 0.05 m/s, scale error +1 % (`SpeedSensor` defaults); last, so
+          the other sensors' samples are those of the suite without it.
         """
         return cls(
             (
@@ -827,6 +955,7 @@ class SensorSuite:
                 ),
                 GyroSensor(bias_random_walk=3e-4),
                 CameraSensor(mean_visible=9.0, mean_hidden=6.0),
+                SpeedSensor(),
             )
         )
 
@@ -839,8 +968,8 @@ class SensorSuite:
         unchanged.
         """
         seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        samples: dict[str, OrientationSamples | RateSamples] = {}
-        truths: dict[str, OrientationTruth | RateTruth] = {}
+        samples: dict[str, Samples] = {}
+        truths: dict[str, Truth] = {}
         for sensor, child in zip(self.sensors, seq.spawn(len(self.sensors)), strict=True):
             samples[sensor.source], truths[sensor.source] = sensor.sample(
                 trajectory, np.random.default_rng(child)
