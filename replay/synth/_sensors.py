@@ -771,7 +771,9 @@ class SpeedSensor(_Sensor):
             _check_nonneg(name, getattr(self, name))
         scale = float(self.scale_error)
         if not (np.isfinite(scale) and scale > -1.0):
-            raise ValueError(f"Expected `scale_error` to be finite and > -1, got {self.scale_error}")
+            raise ValueError(
+                f"Expected `scale_error` to be finite and > -1, got {self.scale_error}"
+            )
 
     def sample(
         self, trajectory: Trajectory, rng: int | np.random.Generator = 0
