@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion import AttitudeSmoother, OrientationSamples, RateSamples
+from fusion import AttitudeSmoother
 from ingest import (
     STREAM_STOP_SLACK,
     Decoder,
@@ -214,10 +214,8 @@ def _decode_window(plan: LogPlan, c: int, mapping: Mapping, smoother: AttitudeSm
 
 
 def _clip_samples(s, lo: float, hi: float):
-    m = (s.times >= lo) & (s.times <= hi)
-    if isinstance(s, OrientationSamples):
-        return OrientationSamples(s.times[m], s.rotations[m], s.source)
-    return RateSamples(s.times[m], s.rates[m], s.source)
+    """The samples of any `fusion` container (orientation, rate, speed) in ``[lo, hi]``."""
+    return s.select((s.times >= lo) & (s.times <= hi))
 
 
 def smooth_chunk(
@@ -227,8 +225,9 @@ def smooth_chunk(
     decoded, report, method, (d_lo, d_hi), frange = _decode_window(plan, c, mapping, smoother)
     lo_own, hi_own = plan.bounds[c], plan.bounds[c + 1]
     orient, rates = pipeline.smoother_inputs(decoded, mapping)
+    speed = pipeline.speed_input(decoded, mapping)
     if plan.n_chunks > 1:
-        for s in [*orient, *rates]:
+        for s in [*orient, *rates, *([speed] if speed is not None else [])]:
             bad = (s.times < d_lo - DECODER_LEAD_IN - SENSOR_TIME_SLACK) | (
                 s.times > d_hi + SENSOR_TIME_SLACK
             )
@@ -243,12 +242,14 @@ def smooth_chunk(
         # lead-in samples go: the smoother's data starts where exactness needs it
         orient = [_clip_samples(s, d_lo, d_hi) for s in orient]
         rates = [_clip_samples(s, d_lo, d_hi) for s in rates]
+        speed = _clip_samples(speed, d_lo, d_hi) if speed is not None else None
     orient = [o for o in orient if len(o)]
     rates = [r for r in rates if len(r)]
+    speed = speed if speed is not None and len(speed) else None
     meta = ChunkMeta(plan.name, c, (lo_own, hi_own), method, report, *frange, [], False)
     if not orient:
         return ChunkResult(meta, None, np.empty(0))
-    result = smoother.fit(orient, rates)
+    result = pipeline.fit_smoother(smoother, orient, rates, speed)
     times = pipeline.output_times(result, rate)
     times = times[(times >= lo_own) & (times < hi_own)]
     local_to_own = {}

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion import AttitudeSmoother, OrientationSamples, RateSamples, SmootherResult
+from fusion import AttitudeSmoother, OrientationSamples, RateSamples, SmootherResult, SpeedSamples
 from fusion.smoother import DEFAULT_ORIENTATION_NOISE
 from ingest import (
     DecodeResult,
@@ -57,6 +57,7 @@ __all__ = [
     "decode_logs",
     "encode_recording",
     "encode_tag_attitudes",
+    "fit_smoother",
     "format_summary",
     "message_set",
     "output_times",
@@ -64,6 +65,7 @@ __all__ = [
     "smooth",
     "smoother_inputs",
     "smoother_options",
+    "speed_input",
     "synthesize",
     "write_table",
     "write_tag_samples",
@@ -82,7 +84,7 @@ DEFAULT_OUTPUT_RATE = 100.0
 
 #: Mapping kinds whose samples feed the smoother. ``smoother_*`` kinds are the smoother's own
 #: output sent back on the bus: feeding them in again would fit the result to itself.
-SMOOTHER_INPUT_KINDS = ("attitude", "camera_pose", "angular_rate")
+SMOOTHER_INPUT_KINDS = ("attitude", "camera_pose", "angular_rate", "speed")
 
 #: Output rows evaluated per progress step (bounded memory and a responsive progress bar).
 _ROWS_PER_STEP = 20_000
@@ -181,6 +183,25 @@ def smoother_inputs(
     return orient, rates
 
 
+def speed_input(decoded: DecodeResult, mapping: Mapping) -> SpeedSamples | None:
+    """The forward-speed samples for the smoother's levelling model, or None when none decoded.
+
+    Raises
+    ------
+    ValueError
+        Samples of more than one speed source were decoded: the smoother takes one (map one
+        speed message, e.g. the vehicle speed rather than each wheel's).
+    """
+    sources = {mm.source for mm in mapping.messages.values() if mm.kind == "speed"}
+    found = [v for k, v in decoded.speeds.items() if k in sources and len(v)]
+    if len(found) > 1:
+        names = ", ".join(f"{v.source!r} ({len(v)})" for v in found)
+        raise ValueError(
+            f"Expected samples of one speed source for the smoother, got {len(found)}: {names}"
+        )
+    return found[0] if found else None
+
+
 def smoother_options(
     mapping: Mapping | None = None,
     noise: MappingABC[str, float] | None = None,
@@ -192,25 +213,31 @@ def smoother_options(
     (:data:`fusion.smoother.DEFAULT_ORIENTATION_NOISE`: IMU 0.2°, camera 1°), the
     ``noise_sigma`` of every message in `mapping` (pass a user's mapping here; the shipped
     mapping states the same defaults, so the CLI passes None for it), then `noise`.
-    ``gyro_noise`` likewise from the mapping's rate message, unless given in `options`
-    (default :data:`fusion.smoother.DEFAULT_GYRO_NOISE`).
+    ``gyro_noise`` (rad/s) likewise from the mapping's rate message and ``speed_noise`` (m/s)
+    from its speed message, unless given in `options` (defaults
+    :data:`fusion.smoother.DEFAULT_GYRO_NOISE`, ``fusion.smoother.DEFAULT_SPEED_NOISE``).
     """
     orient = dict(DEFAULT_ORIENTATION_NOISE)
-    gyro = None
+    scalar: dict[str, float] = {}  # gyro_noise, speed_noise from the mapping
     if mapping is not None:
         for mm in mapping.messages.values():
             if mm.noise_sigma is None or mm.kind not in SMOOTHER_INPUT_KINDS:
                 continue
             if mm.family == "orientation":
                 orient[mm.source] = mm.noise_sigma
-            elif mm.family == "rate":
-                gyro = mm.noise_sigma
+            elif mm.family in _NOISE_OPTIONS:
+                scalar[_NOISE_OPTIONS[mm.family]] = mm.noise_sigma
     orient.update(noise or {})
     out = {k: v for k, v in options.items() if v is not None}
     out["orientation_noise"] = orient
-    if gyro is not None and "gyro_noise" not in out:
-        out["gyro_noise"] = gyro
+    for key, sigma in scalar.items():
+        out.setdefault(key, sigma)
     return out
+
+
+#: Mapping family → the `fusion.AttitudeSmoother` option its message's ``noise_sigma`` sets
+#: (orientation sources go into ``orientation_noise`` by name).
+_NOISE_OPTIONS = {"rate": "gyro_noise", "speed": "speed_noise"}
 
 
 @dataclass
@@ -228,6 +255,8 @@ class SmoothRun:
         Output grid (inside tracks only).
     options : dict
         Arguments the smoother was built with.
+    speed : SpeedSamples or None
+        The forward speed the smoother's levelling model was given (None: none decoded).
     """
 
     decoded: DecodeResult
@@ -236,6 +265,12 @@ class SmoothRun:
     result: SmootherResult
     times: np.ndarray
     options: dict
+    speed: SpeedSamples | None = None
+
+    @property
+    def inputs(self) -> list[OrientationSamples | RateSamples | SpeedSamples]:
+        """Every input container: orientations, rates, then the speed (if any)."""
+        return [*self.orientations, *self.rates, *([self.speed] if self.speed else [])]
 
 
 def output_times(result: SmootherResult, rate: float = DEFAULT_OUTPUT_RATE) -> np.ndarray:
@@ -265,22 +300,37 @@ def smooth(
         No orientation samples were decoded (naming what was decoded instead).
     """
     orient, rates = smoother_inputs(decoded, mapping)
+    speed = speed_input(decoded, mapping)
     if not orient:
         got = decoded.report.n_decoded
         raise ValueError(
             f"no orientation samples to smooth: {got} frames decoded, none of an attitude or "
             "camera-pose message (check the mapping)"
         )
-    result = AttitudeSmoother(**options).fit(orient, rates)
-    return SmoothRun(decoded, orient, rates, result, output_times(result, rate), options)
+    result = fit_smoother(AttitudeSmoother(**options), orient, rates, speed)
+    return SmoothRun(decoded, orient, rates, result, output_times(result, rate), options, speed)
+
+
+def fit_smoother(
+    smoother: AttitudeSmoother,
+    orientations: list[OrientationSamples],
+    rates: list[RateSamples],
+    speed: SpeedSamples | None,
+) -> SmootherResult:
+    """``smoother.fit`` with the forward speed when there is one: the one smoother call of the
+    offline workflow (`smooth` and the fleet's chunks), so a log without a speed message
+    fits exactly as before."""
+    if speed is None:
+        return smoother.fit(orientations, rates)
+    return smoother.fit(orientations, rates, speed=speed)
 
 
 def format_summary(run: SmoothRun) -> str:
     """Multi-line summary: span, samples per source, tracks, outliers, residuals, bias."""
     res = run.result
     lines = []
-    starts = [s.times[0] for s in [*run.orientations, *run.rates]]
-    ends = [s.times[-1] for s in [*run.orientations, *run.rates]]
+    starts = [s.times[0] for s in run.inputs]
+    ends = [s.times[-1] for s in run.inputs]
     lines.append(
         f"samples: {min(starts):.3f} s to {max(ends):.3f} s ({max(ends) - min(starts):.3f} s)"
     )
@@ -288,6 +338,9 @@ def format_summary(run: SmoothRun) -> str:
         lines.append(f"  orientation {s.source:<12} {len(s):>8}  {_rate_hz(s.times)}")
     for s in run.rates:
         lines.append(f"  rate        {s.source:<12} {len(s):>8}  {_rate_hz(s.times)}")
+    if run.speed is not None:
+        s = run.speed
+        lines.append(f"  speed       {s.source:<12} {len(s):>8}  {_rate_hz(s.times)}")
     opts = run.options
     white = {
         **opts["orientation_noise"],
@@ -564,20 +617,33 @@ def _message_for(mapping: Mapping, source: str, family: str) -> str:
     )
 
 
+def _encoders() -> dict[type, tuple[str, Callable[..., FrameBatch]]]:
+    """Sample container type → (mapping family, ``ingest`` encoder) of `encode_recording`."""
+    import ingest
+
+    return {
+        OrientationSamples: ("orientation", ingest.encode_orientations),
+        RateSamples: ("rate", ingest.encode_rates),
+        SpeedSamples: ("speed", ingest.encode_speed),
+    }
+
+
 def encode_recording(
-    samples: Iterable[OrientationSamples | RateSamples], mapping: Mapping
+    samples: Iterable[OrientationSamples | RateSamples | SpeedSamples], mapping: Mapping
 ) -> FrameBatch:
     """Encode sample containers into one bus-ordered batch (message chosen by ``source``)."""
     import ingest as encode
 
+    encoders = _encoders()
     batches = []
     for s in samples:
-        if isinstance(s, OrientationSamples):
-            name = _message_for(mapping, s.source, "orientation")
-            batches.append(encode.encode_orientations(s, mapping, name))
-        else:
-            name = _message_for(mapping, s.source, "rate")
-            batches.append(encode.encode_rates(s, mapping, name))
+        if type(s) not in encoders:
+            raise TypeError(
+                "Expected OrientationSamples, RateSamples or SpeedSamples to encode, got "
+                f"{type(s).__name__}"
+            )
+        family, encoder = encoders[type(s)]
+        batches.append(encoder(s, mapping, _message_for(mapping, s.source, family)))
     if not batches:
         raise ValueError("Expected at least one sample container to encode, got none")
     return encode.merge_batches(batches)

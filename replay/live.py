@@ -256,7 +256,10 @@ class LiveStats:
         Decoded samples pushed into the smoother, by source.
     unused : Counter
         Decoded samples not pushed, by source (e.g. another smoother's outputs, or a source
-        the smoother has no noise for).
+        the smoother has no noise for). Speed samples are counted here too.
+    speed_unused : Counter
+        Decoded forward-speed samples, by source: the streaming smoother does not take a speed
+        (only the offline `fusion.AttitudeSmoother` does), so none is used (`speed_note`).
     estimates_out : int
         Estimate rows published (each row is one frame of every output message).
     frames_out, publish_errors : int
@@ -302,6 +305,7 @@ class LiveStats:
     decode: DecodeReport = field(default_factory=DecodeReport)
     used: Counter = field(default_factory=Counter)
     unused: Counter = field(default_factory=Counter)
+    speed_unused: Counter = field(default_factory=Counter)
     estimates_out: int = 0
     frames_out: int = 0
     publish_errors: int = 0
@@ -380,6 +384,7 @@ class LiveStats:
             "frames_lost_by_counter": dict(self.decode.frames_lost),
             "used_samples": dict(self.used),
             "unused_samples": dict(self.unused),
+            "speed_samples_unused": dict(self.speed_unused),
             "estimates_out": self.estimates_out,
             "frames_out": self.frames_out,
             "publish_errors": self.publish_errors,
@@ -400,6 +405,16 @@ class LiveStats:
             "kernel_drops": self.kernel_drops,
             "max_backlog": self.max_backlog,
         }
+
+    def speed_note(self) -> str:
+        """One line saying the decoded speed samples were not used ("" when none decoded)."""
+        if not self.speed_unused:
+            return ""
+        counts = ", ".join(f"{src} {n}" for src, n in sorted(self.speed_unused.items()))
+        return (
+            f"speed samples decoded but not used by the streaming smoother: {counts} "
+            "(the offline `nearcubic smooth` uses them)"
+        )
 
     def summary(self) -> str:
         """One line; figures that need data the run did not have (a rate needs two batches
@@ -641,6 +656,8 @@ class LivePipeline:
         stats.stop_reason = reason
         stats.smoother_report = self.stream.report
         log.info("Live pipeline ended (%s): %s", reason, stats.summary())
+        if stats.speed_note():
+            log.info("%s", stats.speed_note())
         return stats
 
     def warm_up(self) -> float:
@@ -715,6 +732,11 @@ class LivePipeline:
             stats.used[src] += len(r)
         for src, a in result.accelerations.items():
             stats.unused[src] += len(a)
+        for src, v in result.speeds.items():
+            # decoded and counted; the streaming smoother's levelling takes no speed (yet)
+            stats.unused[src] += len(v)
+            if len(v):
+                stats.speed_unused[src] += len(v)
         if orientations or rates:
             self._publish(self.stream.push(orientations, rates))
 

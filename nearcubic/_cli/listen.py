@@ -126,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             bus.shutdown()
     print(stats.summary())
+    if stats.speed_note():
+        print(stats.speed_note())
     print(stats.decode.format())
     if signals.signum is not None:
         print(
