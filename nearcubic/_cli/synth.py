@@ -48,7 +48,8 @@ def add_synth_arguments(
         default=suite,
         help=f"sensors (default {suite}): standard (IMU 200 Hz, gyro 200 Hz, camera 30 Hz), "
         "fast_imu (alias fast: IMU 1 kHz), drifting_mild / drifting_severe (drifting AHRS "
-        "attitude, wandering gyro bias, camera in view 60 %% of the time); see "
+        "attitude, wandering gyro bias, camera in view 60 %% of the time, wheel speed "
+        "50 Hz); see "
         "replay.synth.SUITES",
     )
     if fd:
@@ -77,8 +78,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "synth",
         help="write a synthetic drive as a CAN log (+ truth CSV)",
-        description="Simulate a seeded vehicle drive (exact attitude truth) with IMU, gyro "
-        "and camera sensor models, encode the samples with the shipped DBC (counters, E2E "
+        description="Simulate a seeded vehicle drive (exact attitude truth) with IMU, gyro, "
+        "camera (and, in the drifting suites, wheel-speed) sensor models, encode the samples with the shipped DBC (counters, E2E "
         "CRC) and write them to a python-can log of any format. The same arguments always "
         "give the same frames.",
     )
