@@ -1,4 +1,4 @@
-"""DBC → mapping proposal: find attitude, rate, counter, validity and timestamp signals.
+"""DBC → mapping proposal: find attitude, rate, speed, counter, validity and timestamp signals.
 
 Signals are classified by a registry of :class:`SignalPattern` (name tokens, unit dimension,
 layout), tried in order, first match wins; no per-vendor code. A signal whose name matches no
@@ -9,8 +9,9 @@ gyro, rate, x) and units are read with :data:`ingest.UNIT_SPELLINGS`.
 Matched signals are grouped per message (per multiplexer value for multiplexed messages) into
 mapping entries: a quaternion (4 components, or the vector part), Euler angles (roll, pitch
 and yaw/heading, the missing one taken from another message when a message carries two), or
-a rate vector; plus the message's counter, the validity bits of the axes used, and a
-timestamp of the same or of a timestamp-only message. The best candidate of each kind is
+a rate vector, or a forward speed (a signal named like ``VehicleSpeed`` / ``WheelSpeed_FL``
+with a speed unit: m/s, km/h, mph); plus the message's counter, the validity bits of the axes
+used, and a timestamp of the same or of a timestamp-only message. The best candidate of each kind is
 proposed, the others are written as commented-out alternatives, and what matched nothing is
 listed.
 """
@@ -50,6 +51,8 @@ _QUAT_TOKENS = {
 _AXIS_NAMES = {"x": "roll", "y": "pitch", "z": "yaw"}
 _RATE_WORDS = {"gyro", "rate", "omega", "angular", "gyr"}
 _QUAT_WORDS = {"q", "quat", "quaternion"}
+_SPEED_WORDS = frozenset({"speed", "spd"})
+_VEHICLE_WORDS = {"vehicle", "veh", "vhcl"}
 _QUAT_INDEX = {"0": "w", "1": "x", "2": "y", "3": "z", "w": "w", "x": "x", "y": "y", "z": "z"}
 
 
@@ -66,7 +69,7 @@ class SignalPattern:
     ----------
     role : str
         ``checksum``, ``counter``, ``validity``, ``accuracy``, ``timestamp``, ``quaternion``,
-        ``euler``, ``rate``.
+        ``euler``, ``rate``, ``speed``.
     words : frozenset of str
         The rule applies when the name has one of these tokens (empty: any name).
     dimension : str or None
@@ -116,6 +119,11 @@ def _quaternion_component(toks: list[str]) -> str | None:
     return None
 
 
+#: Kinds a proposal has one entry of each (the best candidate; the others commented out).
+PROPOSED_KINDS = ("attitude", "angular_rate", "speed")
+#: Kinds the smoother needs one of at least: a proposal without them is "nothing found".
+_SMOOTHABLE_KINDS = ("attitude", "angular_rate")
+
 #: The classification rules, in order (first match wins).
 SIGNAL_PATTERNS: tuple[SignalPattern, ...] = (
     SignalPattern(
@@ -153,6 +161,7 @@ SIGNAL_PATTERNS: tuple[SignalPattern, ...] = (
     SignalPattern(
         "rate", frozenset(), dimension="angular_rate", accept=_has_axis, note="angular rate"
     ),
+    SignalPattern("speed", _SPEED_WORDS, dimension="speed", note="forward speed"),
 )
 
 
@@ -189,6 +198,8 @@ class _Entry:
             if self.quaternion_order
             else f"Euler {self.euler_convention}"
             if self.euler_convention
+            else "forward speed"
+            if self.kind == "speed"
             else "rate x, y, z"
         )
         mux = f" (multiplexer {self.mux})" if self.mux is not None else ""
@@ -231,6 +242,11 @@ class Proposal:
     n_signals: int
     quiet_messages: int
 
+    @property
+    def usable(self) -> bool:
+        """The proposal has an attitude or angular-rate entry (a speed alone smooths nothing)."""
+        return any(e.kind in _SMOOTHABLE_KINDS for e in self.entries)
+
     def toml(self, dbc_ref: str) -> str:
         """The proposal as a mapping TOML document; `dbc_ref` is written as its ``dbc``."""
         lines = [
@@ -258,7 +274,7 @@ class Proposal:
             "proposed:",
         ]
         out.extend(f"  {e.describe()}" for e in self.entries)
-        if not self.entries:
+        if not self.usable:
             out.append("  nothing: no attitude or angular-rate signals recognised")
         if self.alternatives:
             out.append("alternatives (commented out in the TOML):")
@@ -350,6 +366,19 @@ def _time_entry(sig: _Signal, ref: str) -> dict | None:
     return {"signal": ref, "units": units, "wrap": wrap}
 
 
+def _speed_entries(sigs: list[_Signal], table: str, msg: str, mux: int | None) -> list[_Entry]:
+    """One ``speed`` entry per speed signal of a message (four wheels: four candidates); a
+    vehicle speed ranks above a single wheel's."""
+    speeds = [s for s in sigs if s.role == "speed"]
+    out = []
+    for s in speeds:
+        name = table if len(speeds) == 1 else f"{table}_{s.sig.name}"
+        e = _Entry("speed", name, msg, mux, [s.sig.name], units=s.sig.unit)
+        e.score = 20 + 3 * bool(set(tokens(s.sig.name)) & _VEHICLE_WORDS)
+        out.append(e)
+    return out
+
+
 def propose_mapping(dbc: str | Path) -> Proposal:
     """Propose a mapping for the DBC at `dbc` (see the module docstring for the rules).
 
@@ -396,6 +425,7 @@ def propose_mapping(dbc: str | Path) -> Proposal:
             ("attitude", "quaternion"),
             ("attitude", "euler"),
             ("angular_rate", "rate"),
+            ("speed", "speed"),
         ):
             comps = [s for s in sigs if s.role == role and s.axis]
             by_axis: dict[str, _Signal] = {}
@@ -409,6 +439,7 @@ def propose_mapping(dbc: str | Path) -> Proposal:
                 else:
                     continue
                 e = _Entry(kind, table, msg, mux, [by_axis[a].sig.name for a in order])
+                e.axes = by_axis
                 e.quaternion_order = order
                 e.score = 30
                 if "w" in by_axis and {"0", "q0"} & set(tokens(by_axis["w"].sig.name)):
@@ -420,48 +451,51 @@ def propose_mapping(dbc: str | Path) -> Proposal:
                 e.euler_convention = "ZYX"
                 e.score = 20 + len(by_axis)
                 e.axes = by_axis
-            else:
+            elif role == "rate":
                 if set(by_axis) != {"x", "y", "z"}:
                     continue
                 e = _Entry(kind, table, msg, mux, [by_axis[a].sig.name for a in "xyz"])
+                e.axes = by_axis
                 words = {t for a in "xyz" for t in tokens(by_axis[a].sig.name)}
                 # a gyro's rates beat rate-unit look-alikes (SBG's "delta angle" per second)
                 e.score = 20 + 3 * bool(words & _RATE_WORDS) - 5 * bool(words & {"delta"})
                 e.units = _unit_of([by_axis[a] for a in "xyz"], "angular_rate")
-            e.counter = counter
-            axes_used = set(by_axis)
-            for s in pool:
-                if (
-                    s.role == "validity"
-                    and (s.axis is None or s.axis in axes_used)
-                    and s.sig.length == 1
-                ):
-                    e.valid.append(s.sig.name)
-            if e.valid:
-                e.score += 5
-            ts = next((s for s in pool if s.role == "timestamp"), None)
-            if ts is not None:
-                e.sensor_time = _time_entry(ts, ts.sig.name)
-            else:
-                own = set(tokens(msg)) - common
-                best = max(
-                    time_messages.items(),
-                    key=lambda kv: len(own & (set(tokens(kv[0])) - common)),
-                    default=None,
-                )
-                if best is not None and own & (set(tokens(best[0])) - common):
-                    e.sensor_time = _time_entry(best[1], f"{best[0]}.{best[1].sig.name}")
-                elif lone_clock is not None:
-                    e.sensor_time = _time_entry(
-                        lone_clock[1], f"{lone_clock[0]}.{lone_clock[1].sig.name}"
+            made = [e] if role != "speed" else _speed_entries(sigs, table, msg, mux)
+            for e in made:
+                e.counter = counter
+                axes_used = set(e.axes)
+                for s in pool:
+                    if (
+                        s.role == "validity"
+                        and (s.axis is None or s.axis in axes_used)
+                        and s.sig.length == 1
+                    ):
+                        e.valid.append(s.sig.name)
+                if e.valid:
+                    e.score += 5
+                ts = next((s for s in pool if s.role == "timestamp"), None)
+                if ts is not None:
+                    e.sensor_time = _time_entry(ts, ts.sig.name)
+                else:
+                    own = set(tokens(msg)) - common
+                    best = max(
+                        time_messages.items(),
+                        key=lambda kv: len(own & (set(tokens(kv[0])) - common)),
+                        default=None,
                     )
-            candidates.append(e)
-            for s in pool:
-                if s.role == "checksum":
-                    attention.append(
-                        f"{msg}.{s.sig.name}: checksum found; nearcubic checks E2E CRC-8 "
-                        "(SAE J1850 + data id): set `checksum` and `crc_data_id` if it is that"
-                    )
+                    if best is not None and own & (set(tokens(best[0])) - common):
+                        e.sensor_time = _time_entry(best[1], f"{best[0]}.{best[1].sig.name}")
+                    elif lone_clock is not None:
+                        e.sensor_time = _time_entry(
+                            lone_clock[1], f"{lone_clock[0]}.{lone_clock[1].sig.name}"
+                        )
+                candidates.append(e)
+                for s in pool:
+                    if s.role == "checksum":
+                        attention.append(
+                            f"{msg}.{s.sig.name}: checksum found; nearcubic checks E2E CRC-8 "
+                            "(SAE J1850 + data id): set `checksum` and `crc_data_id` if it is that"
+                        )
 
     # Euler entries: complete missing axes from another message (heading elsewhere)
     eulers = [e for e in candidates if e.euler_convention]
@@ -506,7 +540,7 @@ def propose_mapping(dbc: str | Path) -> Proposal:
 
     entries: list[_Entry] = []
     alternatives: list[_Entry] = []
-    for kind in ("attitude", "angular_rate"):
+    for kind in PROPOSED_KINDS:
         group = [e for e in candidates if e.kind == kind]
         group.sort(key=lambda e: -e.score)  # stable: DBC order among equals
         entries.extend(group[:1])

@@ -37,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
         raise
     except Exception as exc:  # cantools raises several parse error types
         raise MappingError(f"{args.dbc}: cannot parse DBC ({exc})") from exc
-    if not proposal.entries:  # nothing to write: say what was seen
+    if not proposal.usable:  # nothing to smooth with: say what was seen
         print(proposal.summary(), file=sys.stderr)
         return 1
     if args.output is not None:

@@ -79,9 +79,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "synth",
         help="write a synthetic drive as a CAN log (+ truth CSV)",
         description="Simulate a seeded vehicle drive (exact attitude truth) with IMU, gyro, "
-        "camera (and, in the drifting suites, wheel-speed) sensor models, encode the samples with the shipped DBC (counters, E2E "
-        "CRC) and write them to a python-can log of any format. The same arguments always "
-        "give the same frames.",
+        "camera (and, in the drifting suites, wheel-speed) sensor models, encode the samples "
+        "with the shipped DBC (counters, E2E CRC) and write them to a python-can log of any "
+        "format. The same arguments always give the same frames.",
     )
     parser.add_argument(
         "-o",
