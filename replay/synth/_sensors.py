@@ -870,13 +870,13 @@ class SensorSuite:
     sensors: tuple[Sensor, ...]
 
     def __post_init__(self) -> None:
+        for s in self.sensors:  # types first: a non-sensor has no `source`
+            if not isinstance(s, Sensor):  # incl. AhrsSensor
+                raise TypeError(f"Expected sensors, got {type(s).__name__}")
         names = [s.source for s in self.sensors]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ValueError(f"Expected distinct sensor `source` names, got duplicates {dup}")
-        for s in self.sensors:
-            if not isinstance(s, Sensor):  # incl. AhrsSensor
-                raise TypeError(f"Expected sensors, got {type(s).__name__}")
 
     @classmethod
     def standard(cls) -> SensorSuite:
