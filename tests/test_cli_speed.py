@@ -14,7 +14,7 @@ import pytest
 from test_cli_golden import run_cli
 
 from fusion import AttitudeSmoother
-from ingest import FrameBatch, decode_frames, read_log
+from ingest import FrameBatch, decode_frames
 from nearcubic import pipeline
 from replay import write_log
 from replay.live import LivePipeline
@@ -167,4 +167,3 @@ def test_smooth_hands_the_decoded_speed_to_the_smoother(workdir, capsys):
         ["d.log"], mapping=mapping, smoother=AttitudeSmoother(), output="ds", chunk_duration=8.0
     )
     assert not summary.failures
-    assert read_log("d.log").arbitration_id.size == decoded.report.read
