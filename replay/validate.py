@@ -47,6 +47,7 @@ from ingest import (
     default_mapping,
     encode_orientations,
     encode_rates,
+    encode_speed,
 )
 from ingest import merge_batches as encode_batch
 
@@ -148,6 +149,9 @@ _QUIET_S = 0.5
 
 #: Input message of each synthetic sensor in the shipped classic message set.
 _SENSOR_MESSAGES = {"imu": "IMU_QUAT", "gyro": "IMU_RATE", "camera": "CAM_POSE"}
+#: The wheel speed's message, sent when the suite has one (the drifting suites), as
+#: ``nearcubic synth`` does; the live pipeline decodes and counts it, without using it.
+_SPEED_MESSAGE = "VEH_SPEED"
 
 
 @dataclass(frozen=True)
@@ -252,8 +256,8 @@ def drive_frames(
     suite: str = "fast_imu",
     sensor_clock_offset: float = 0.0,
 ) -> tuple[object, object, list[can.Message]]:
-    """The synthetic drive, its recording (by default 1 kHz IMU, 200 Hz gyro, 30 Hz camera)
-    and frames.
+    """The synthetic drive, its recording (by default 1 kHz IMU, 200 Hz gyro, 30 Hz camera;
+    the drifting suites add a 50 Hz wheel speed, sent as ``VEH_SPEED``) and frames.
 
     The drive and samples are :func:`replay.synth.simulate` of (`duration`, `seed`,
     `profile`, `suite`) — the same as ``nearcubic synth`` with those arguments — so a player
@@ -270,13 +274,14 @@ def drive_frames(
         Bus order, timestamps in drive seconds.
     """
     mapping = mapping if mapping is not None else default_mapping()
-    missing = [m for m in _SENSOR_MESSAGES.values() if m not in mapping.messages]
+    rec = simulate(duration, seed, profile, suite)
+    wanted = [*_SENSOR_MESSAGES.values(), *([_SPEED_MESSAGE] if rec.speed is not None else [])]
+    missing = [m for m in wanted if m not in mapping.messages]
     if missing:
         raise ValueError(
             f"Expected the mapping to have the input messages {missing} of the shipped set, "
             f"got {sorted(mapping.messages)}"
         )
-    rec = simulate(duration, seed, profile, suite)
     drive = rec.trajectory
     batches = []
     for source, message in _SENSOR_MESSAGES.items():
@@ -285,6 +290,9 @@ def drive_frames(
             s = _shifted(s, sensor_clock_offset)
         enc = encode_rates if source == "gyro" else encode_orientations
         batches.append(enc(s, mapping, message))
+    if rec.speed is not None:
+        s = _shifted(rec.speed, sensor_clock_offset) if sensor_clock_offset else rec.speed
+        batches.append(encode_speed(s, mapping, _SPEED_MESSAGE))
     messages = encode_batch(batches).to_messages()
     if sensor_clock_offset:  # the frames go out at the true times; only their clocks are off
         for m in messages:
@@ -331,11 +339,8 @@ def replay_mapping(fd: bool, timestamps: str, duration: float) -> Mapping:
 
 
 def _shifted(samples, offset: float):
-    from fusion import OrientationSamples, RateSamples
-
-    if isinstance(samples, OrientationSamples):
-        return OrientationSamples(samples.times + offset, samples.rotations, samples.source)
-    return RateSamples(samples.times + offset, samples.rates, samples.source)
+    """Any `fusion` sample container with its times shifted by `offset` (s)."""
+    return dataclasses.replace(samples, times=samples.times + offset)
 
 
 def _fault_offset(fault: str | None) -> float:

@@ -15,7 +15,8 @@ RECORDINGS = Path(__file__).parents[1] / "recordings"
 def test_shipped_mappings_load_and_recordings_copies_match():
     for fd in (False, True):
         m = default_mapping(fd)
-        assert len(m.messages) == (10 if not fd else 7)  # classic: + 2 sensor-time messages
+        # classic: + 2 sensor-time messages; both: + the vehicle speed
+        assert len(m.messages) == (11 if not fd else 8)
         # the shipped σ are those of replay.synth's standard sensors (0.2° IMU, 1° camera)
         assert m.noise()["imu"] == pytest.approx(0.0035)
         # 0.2 deg in the mapping → rad
@@ -44,13 +45,13 @@ CASES = [
         BASE.replace("IMU_RATE", "NOPE"),
         "[messages.NOPE]: no message 'NOPE' in the DBC (messages: "
         "IMU_QUAT, IMU_RATE, IMU_EULER, IMU_QUAT_TIME, IMU_RATE_TIME, CAM_POSE, CAM_POSE_INFO, "
-        "SMO_QUAT, SMO_RATE, SMO_ACC)",
+        "SMO_QUAT, SMO_RATE, SMO_ACC, VEH_SPEED)",
     ),
     (
-        BASE.replace("angular_rate", "speed"),
+        BASE.replace("angular_rate", "wheel_speed"),
         "[messages.IMU_RATE]: `kind` must be one of attitude, "
         "camera_pose, smoother_attitude, angular_rate, smoother_rate, smoother_acceleration, "
-        "auxiliary; got 'speed'",
+        "speed, auxiliary; got 'wheel_speed'",
     ),
     (
         BASE + 'units = "rpm"\n',

@@ -23,6 +23,7 @@ from replay.synth import (
     Constant,
     GyroSensor,
     SensorSuite,
+    SpeedSensor,
     TanhTrain,
     Trajectory,
     make_drive,
@@ -286,8 +287,9 @@ def test_suite_registry_and_drifting_suites():
     drive = make_drive(60.0, seed=18, profile="city")
     for name in ("drifting_mild", "drifting_severe"):
         suite = SUITES[name]()
-        imu, gyro, cam = suite.sensors
+        imu, gyro, cam, speed = suite.sensors
         assert isinstance(imu, AhrsSensor) and isinstance(gyro, GyroSensor)
+        assert isinstance(speed, SpeedSensor) and (speed.rate, speed.noise_std) == (50.0, 0.05)
         assert (imu.rate, imu.noise_std, gyro.rate, gyro.noise_std) == (
             200.0,
             0.1 * DEG,
@@ -297,7 +299,7 @@ def test_suite_registry_and_drifting_suites():
         assert (cam.rate, cam.noise_std, cam.flip_probability) == (30.0, 1.0 * DEG, 0.02)
         assert cam.mean_visible / (cam.mean_visible + cam.mean_hidden) == pytest.approx(0.6)
         rec = suite.sample(drive, 19)
-        assert sorted(rec.samples) == ["camera", "gyro", "imu"]
+        assert sorted(rec.samples) == ["camera", "gyro", "imu", "speed"]
         # Truth of the slow states is there for the smoother's estimates to be checked.
         assert rec.truths["imu"].offsets.shape == (len(rec.samples["imu"]), 3)
         assert np.ptp(rec.truths["gyro"].bias, axis=0).min() > 0  # the bias wanders
