@@ -105,12 +105,10 @@ def _datasheet(suite) -> dict:
 
 
 def _speed(rec):
-    """The recording's wheel speed: 50 Hz, 0.05 m/s white, 1 % scale error."""
-    from fusion import SpeedSamples
-
-    rng = np.random.default_rng(7)
-    ts = np.arange(0.0, rec.trajectory.duration, 0.02)
-    return SpeedSamples(ts, 1.01 * rec.trajectory.speed(ts) + rng.normal(0, 0.05, ts.size))
+    """The recording's wheel speed: the drifting suites' `SpeedSensor` (50 Hz, 0.05 m/s
+    white, 1 % scale error)."""
+    assert rec.speed is not None
+    return rec.speed
 
 
 def _calibration_smoother(suite_name: str, suite) -> AttitudeSmoother:
