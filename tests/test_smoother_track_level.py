@@ -143,8 +143,10 @@ def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name, s
 
     Measured (seeds 0–11): standard attitude 0.69–0.71 in view and turns, ω 0.68–0.74;
     drifting_mild attitude 0.61–0.72, ω 0.61–0.72; drifting_severe attitude 0.62–0.77 (the
-    heading in gaps 0.77), ω 0.61–0.67. The standard suite's camera is always in view (no gap
-    region).
+    heading in gaps 0.77), ω 0.61–0.67. With the suites' wheel speed (`speed`: the levelling
+    fit's σ is then its offsets' RMS about the prediction): drifting_mild attitude 0.61–0.75,
+    ω 0.66–0.72; drifting_severe attitude 0.62–0.77, ω 0.67–0.72. The standard suite's camera
+    is always in view (no gap region).
     """
     from replay.synth import SUITES
     from replay.synth import make_drive as synth_drive
