@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import make_smoothing_spline
-from scipy.signal import savgol_filter
+from scipy.signal import lfilter, savgol_filter
 from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 
 from fusion import AttitudeSmoother
@@ -68,13 +68,28 @@ SG_WINDOWS = np.unique(np.round(np.geomspace(3, 501, 36) / 2).astype(int) * 2 + 
 GTSAM_IMU_SIGMAS_DEG = (0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, np.inf)
 GTSAM_BIAS_RW = (1e-9, 1e-7, 1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
 GTSAM_OFFSET_RW = (1e-8, 1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1, 3e-1)
+#: With a wheel speed (the drifting suites): the AHRS's Euler roll and pitch corrected by the
+#: levelling mechanism the suites simulate, ``(δφ, δθ) = F_τ[k (atan(v ψ'/g), −atan(v'/g))]``
+#: (`delevelled_imu`), before the graph: its gain k (0: no correction; 1: pure accelerometer
+#: levelling, the physical limit) and filter τ (s) tuned against truth with the graph's σ's.
+GTSAM_LEVELLING_GAINS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
+GTSAM_LEVELLING_TAUS = (0.3, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 10.0, 15.0, 25.0)
+#: The wheel-speed derivative v' for that correction: Savitzky–Golay, order 2, over this
+#: many seconds (50 Hz speed, 0.05 m/s noise: v' to ~0.02 m/s², 0.1° of pitch at k = 0.5).
+SPEED_DERIVATIVE_WINDOW = 0.5
 #: Grid ends that are limits (dimension, index): see above.
 GTSAM_CLOSED_ENDS = {
     (0, len(GTSAM_IMU_SIGMAS_DEG) - 1),
     (1, 0),
     (2, 0),
     (2, len(GTSAM_OFFSET_RW) - 1),
+    (3, 0),
+    (3, len(GTSAM_LEVELLING_GAINS) - 1),
 }
+G = 9.80665
+#: Marks the baseline rows that use the wheel speed: only our with-speed row is compared with
+#: them.
+SPEED_TAG = "+ wheel speed"
 
 
 def log(msg: str) -> None:
@@ -230,19 +245,76 @@ def gyro_baselines(gyro, grid, tr) -> dict[str, list[Tuned]]:
     return {"raw gyro": raw, "Savitzky–Golay gyro (order, window tuned)": sg}
 
 
-def gtsam_baseline(graph, grid, tr, camera_sigma, offsets: bool) -> tuple[list[Tuned], dict]:
+def delevelled_imu(imu, gyro, speed, gain: float, tau: float):
+    """The AHRS attitude with the levelling mechanism's Euler roll/pitch error removed, from
+    the wheel speed v (its derivative by Savitzky–Golay, `SPEED_DERIVATIVE_WINDOW`) and the
+    gyro's z rate as ψ', through the first-order filter of time constant `tau` (started in
+    steady state): the correction an expert would apply given k and τ."""
+    from fusion import OrientationSamples
+
+    if gain == 0.0:
+        return imu
+    t = imu.times
+    ds = float(np.median(np.diff(speed.times)))
+    win = max(5, round(SPEED_DERIVATIVE_WINDOW / ds) // 2 * 2 + 1)
+    dv = savgol_filter(speed.speed, win, 2, deriv=1, delta=ds)
+    v = np.interp(t, speed.times, speed.speed)
+    a_lon = np.interp(t, speed.times, dv)
+    yaw_rate = np.interp(t, gyro.times, gyro.rates[:, 2])
+    u = gain * np.column_stack([np.arctan(v * yaw_rate / G), -np.arctan(a_lon / G)])
+    a = float(np.exp(-np.median(np.diff(t)) / tau))
+    e = lfilter([1.0 - a], [1.0, -a], u, axis=0, zi=a * u[:1])[0]
+    eul = imu.rotations.as_euler("ZYX")  # ψ, θ, φ
+    eul[:, 1] -= e[:, 1]
+    eul[:, 2] -= e[:, 0]
+    return OrientationSamples(t, Rotation.from_euler("ZYX", eul), imu.source)
+
+
+def levelled_graphs(graph, imu, gyro, speed):
+    """``graph_for(i_k, i_τ)``: `graph` with its IMU priors from `delevelled_imu` at the
+    grid's k and τ (the gyro factors shared; the last one kept)."""
+    import copy
+
+    last: dict = {}
+
+    def graph_for(ik: int, it: int):
+        key = (ik, it)
+        if key not in last:
+            corrected = delevelled_imu(
+                imu, gyro, speed, GTSAM_LEVELLING_GAINS[ik], GTSAM_LEVELLING_TAUS[it]
+            )
+            g = copy.copy(graph)
+            g.imu = corrected
+            g.priors = {**graph.priors, "imu": graph._attach(corrected)}
+            last.clear()
+            last[key] = g
+        return last[key]
+
+    return graph_for
+
+
+def gtsam_baseline(
+    graph, grid, tr, camera_sigma, offsets: bool, graph_for=None
+) -> tuple[list[Tuned], dict]:
     """Coordinate descent over the graph's σ's on the attitude error (1-D scans, alternated
     until the point stops moving), then ω and α from a smoothing spline of the bias-corrected
-    gyro (λ searched) for the 2 visited solutions with the best raw ω; best per column."""
+    gyro (λ searched) for the 2 visited solutions with the best raw ω; best per column. With
+    `graph_for` (`levelled_graphs`) the levelling correction's k and τ are two more
+    dimensions of the descent (offset states on)."""
+    levelling = graph_for is not None
+    offsets = offsets or levelling
     sizes = [len(GTSAM_IMU_SIGMAS_DEG), len(GTSAM_BIAS_RW)] + (
         [len(GTSAM_OFFSET_RW)] if offsets else []
     )
-    names = ["σ_imu", "σ_b", "σ_off"]
+    if levelling:
+        sizes += [len(GTSAM_LEVELLING_GAINS), len(GTSAM_LEVELLING_TAUS)]
+    names = ["σ_imu", "σ_b", "σ_off", "k", "τ"]
     solved: dict[tuple[int, ...], tuple[float, object]] = {}
 
     def solve(idx: tuple[int, ...]) -> float:
         if idx not in solved:
-            sol = graph.solve(
+            g = graph_for(idx[3], idx[4]) if levelling else graph
+            sol = g.solve(
                 GTSAM_IMU_SIGMAS_DEG[idx[0]] / DEG,
                 GTSAM_BIAS_RW[idx[1]],
                 camera_sigma=camera_sigma,
@@ -255,6 +327,9 @@ def gtsam_baseline(graph, grid, tr, camera_sigma, offsets: bool) -> tuple[list[T
     order = [0, 1]
     if offsets:  # scan the offset first: with a wrong offset model the IMU only hurts
         point, order = (*point, GTSAM_OFFSET_RW.index(1e-2)), [2, 0, 1]
+    if levelling:  # the correction first: it decides how much the IMU can be trusted
+        point = (*point, GTSAM_LEVELLING_GAINS.index(0.2), GTSAM_LEVELLING_TAUS.index(3.0))
+        order = [3, 4, 2, 0, 1]
     for rnd in range(5):
         old = point
         for d in order:
@@ -279,9 +354,14 @@ def gtsam_baseline(graph, grid, tr, camera_sigma, offsets: bool) -> tuple[list[T
     def describe(idx: tuple[int, ...]) -> tuple[str, bool]:
         parts, edge = [], False
         for d, k in enumerate(idx):
-            v = (GTSAM_IMU_SIGMAS_DEG, GTSAM_BIAS_RW, GTSAM_OFFSET_RW)[d][k]
+            v = (
+                GTSAM_IMU_SIGMAS_DEG, GTSAM_BIAS_RW, GTSAM_OFFSET_RW, GTSAM_LEVELLING_GAINS,
+                GTSAM_LEVELLING_TAUS,
+            )[d][k]  # fmt: skip
             if d == 0:
                 parts.append("σ_imu=∞ (IMU left out)" if np.isinf(v) else f"σ_imu={v:g}°")
+            elif d >= 3:
+                parts.append(f"{names[d]}={v:g}" + (" s" if d == 4 else ""))
             else:
                 parts.append(f"{names[d]}={v:.0e}")
             edge |= (k == 0 or k == sizes[d] - 1) and (d, k) not in GTSAM_CLOSED_ENDS
@@ -395,6 +475,15 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
     key = f"{profile}|{duration:g}|{seed}"
     if cache is not None and key in cache:
         rows.update({name: [Tuned.load(c) for c in cols] for name, cols in cache[key].items()})
+        if rec.samples.get("speed") is not None and not any(SPEED_TAG in k for k in rows):
+            # a cache from before the speed baseline: add it (the rest does not change)
+            from gtsam_baseline import GtsamAttitudeSmoother
+
+            cam_sigma = datasheet(suite)["orientation_noise"]["camera"]
+            graph = GtsamAttitudeSmoother(imu, gyro, cam, gyro_sigma=datasheet(suite)["gyro_noise"])
+            extra = gtsam_speed_rows(graph, rec, grid, tr, cam_sigma)
+            rows.update(extra)
+            cache[key].update({n: [c.dump() for c in cols] for n, cols in extra.items()})
         log(f"  {profile} seed {seed}: ours {t1 - t0:.1f} s, baselines from the cache")
         return rows
     rows.update(imu_baselines(imu, grid, tr))
@@ -412,6 +501,8 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
         rows[name], info = gtsam_baseline(graph, grid, tr, cam_sigma, offsets)
         n_solves += info["n_solves"]
         rows[name.replace("λ tuned", "Savitzky–Golay on its bias-corrected gyro")] = info["savgol"]
+    if rec.samples.get("speed") is not None:
+        rows.update(gtsam_speed_rows(graph, rec, grid, tr, cam_sigma))
     t3 = time.perf_counter()
     log(
         f"  {profile} seed {seed}: ours {t1 - t0:.1f} s, simple baselines {t2 - t1:.1f} s, "
@@ -424,6 +515,24 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
             if not name.startswith("ours")
         }
     return rows
+
+
+def gtsam_speed_rows(graph, rec, grid, tr, cam_sigma) -> dict[str, list[Tuned]]:
+    """The GTSAM rows with the wheel speed: the IMU de-levelled (`delevelled_imu`), k and τ
+    tuned with the σ's."""
+    imu, gyro, speed = rec.samples["imu"], rec.samples["gyro"], rec.samples["speed"]
+    name = (
+        f"GTSAM factor graph {SPEED_TAG}: IMU de-levelled, offset states "
+        "(σ_imu, σ_b, σ_off, k, τ, λ tuned)"
+    )
+    cols, info = gtsam_baseline(
+        graph, grid, tr, cam_sigma, True, levelled_graphs(graph, imu, gyro, speed)
+    )
+    log(f"    GTSAM {SPEED_TAG}: {info['n_solves']} solves, best {info['setting']}")
+    return {
+        name: cols,
+        name.replace("λ tuned", "Savitzky–Golay on its bias-corrected gyro"): info["savgol"],
+    }
 
 
 def fmt(values: np.ndarray) -> str:
@@ -470,7 +579,11 @@ def table(profile: str, results: list[dict[str, list[Tuned]]], edges: list[str])
         for c, col in enumerate(COLUMNS):
             ratios, who = [], []
             for i, r in enumerate(results):
-                base = {k: v[c].value for k, v in r.items() if not k.startswith("ours")}
+                base = {
+                    k: v[c].value
+                    for k, v in r.items()
+                    if not k.startswith("ours") and (ours_row == OURS_SPEED or SPEED_TAG not in k)
+                }
                 k = min(base, key=base.get)
                 ratios.append(base[k] / ours_vals[i, c])
                 who.append(k)
