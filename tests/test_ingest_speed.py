@@ -29,6 +29,7 @@ from ingest import (
     propose_mapping,
     unit_scale,
 )
+from ingest._reference import decode_frames_reference
 from nearcubic import pipeline
 
 DATA = Path(__file__).resolve().parents[1] / "ingest" / "data"
@@ -142,6 +143,29 @@ def test_bad_speed_frames_are_rejected_and_counted(vehicle):
     np.testing.assert_array_equal(res.speeds["speed_f"].speed, [5.0, -7.5])
     text = rep.format()
     assert "SpeedMps=150.0 outside [-100.0, 100.0]" in text and "SpeedMps=nan" in text
+
+
+def test_fast_decoder_equals_the_cantools_reference_on_speed(vehicle):
+    """The vectorised decoder and the frame-by-frame cantools oracle agree on speed frames,
+    good and bad (km/h with a counter that repeats and jumps, a float with NaN and range)."""
+    db, mapping = vehicle
+    counters = [0, 1, 1, 2, 7, 8]  # a repeat and a jump
+    kmh = [10.0, -20.5, 30.0, 327.0, 1.0, 0.01]  # 327 km/h > the DBC's 300
+    frames = _frames(db, "WHEEL_SPEED", [{"VehicleSpeed": v, "Cnt": c}
+                                         for v, c in zip(kmh, counters, strict=True)])  # fmt: skip
+    floats = [{"SpeedMps": x} for x in (1.0, math.nan, -101.0, 2.0)]
+    frames += _frames(db, "SPEED_F", floats, t0=0.005)
+    batch = FrameBatch.from_messages(sorted(frames, key=lambda m: m.timestamp))
+    fast, slow = decode_frames(batch, mapping), decode_frames_reference(batch, mapping)
+    assert fast.report.decoded == slow.report.decoded
+    assert fast.report.rejected == slow.report.rejected
+    assert fast.report.rejected[("WHEEL_SPEED", Reason.COUNTER_REPEAT)] == 1
+    assert fast.report.rejected[("WHEEL_SPEED", Reason.COUNTER_JUMP)] == 1
+    assert fast.report.rejected[("WHEEL_SPEED", Reason.OUT_OF_RANGE)] == 1
+    for source in ("speed", "speed_f"):
+        np.testing.assert_array_equal(fast.speeds[source].times, slow.speeds[source].times)
+        np.testing.assert_allclose(fast.speeds[source].speed, slow.speeds[source].speed,
+                                   rtol=1e-15)  # fmt: skip
 
 
 def test_shipped_speed_message_round_trips_and_rejects_out_of_range():
