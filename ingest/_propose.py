@@ -11,9 +11,9 @@ mapping entries: a quaternion (4 components, or the vector part), Euler angles (
 and yaw/heading, the missing one taken from another message when a message carries two), or
 a rate vector, or a forward speed (a signal named like ``VehicleSpeed`` / ``WheelSpeed_FL``
 with a speed unit: m/s, km/h, mph); plus the message's counter, the validity bits of the axes
-used, and a timestamp of the same or of a timestamp-only message. The best candidate of each kind is
-proposed, the others are written as commented-out alternatives, and what matched nothing is
-listed.
+used, and a timestamp of the same or of a timestamp-only message. The best candidate of each
+kind is proposed, the others are written as commented-out alternatives, and what matched
+nothing is listed. A speed alone is not a proposal (the smoother needs an attitude or a rate).
 """
 
 from __future__ import annotations

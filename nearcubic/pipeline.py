@@ -270,7 +270,7 @@ class SmoothRun:
     @property
     def inputs(self) -> list[OrientationSamples | RateSamples | SpeedSamples]:
         """Every input container: orientations, rates, then the speed (if any)."""
-        return [*self.orientations, *self.rates, *([self.speed] if self.speed else [])]
+        return [*self.orientations, *self.rates, *([self.speed] if self.speed is not None else [])]
 
 
 def output_times(result: SmootherResult, rate: float = DEFAULT_OUTPUT_RATE) -> np.ndarray:
