@@ -6,6 +6,7 @@ offline workflow hands it to the smoother."""
 from __future__ import annotations
 
 import dataclasses
+import re
 import uuid
 
 import can
@@ -167,3 +168,43 @@ def test_smooth_hands_the_decoded_speed_to_the_smoother(workdir, capsys):
         ["d.log"], mapping=mapping, smoother=AttitudeSmoother(), output="ds", chunk_duration=8.0
     )
     assert not summary.failures
+
+
+def test_listen_prints_that_speed_was_not_used(capsys):
+    """``nearcubic listen`` on a virtual bus fed by a player thread in this process."""
+    import threading
+    import time
+
+    import can.interfaces.virtual as virtual
+
+    from replay import Player
+    from replay.validate import drive_frames
+
+    _, rec, frames = drive_frames(2.0, 3, "city", suite="drifting_mild")
+    channel = f"nearcubic-test-listen-speed-{uuid.uuid4().hex}"
+    player_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+
+    def play() -> None:
+        # a virtual bus delivers only to buses open at send time: wait (bounded) for the
+        # listener's bus beside ours, then send everything unpaced
+        deadline = time.monotonic() + 60.0
+        while len(virtual.channels.get(channel, [])) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        Player(player_bus, speed=None).play(frames)
+
+    player = threading.Thread(target=play, daemon=True)
+    player.start()
+    try:
+        code, out, err = run_cli(
+            capsys, "listen", "-i", "virtual", "-c", channel, "--idle-timeout", "3", "-q"
+        )
+    finally:
+        player.join(60.0)
+        player_bus.shutdown()
+    assert code == 0, err
+    n = len(rec.speed)
+    assert (
+        f"speed samples decoded but not used by the streaming smoother: speed {n} "
+        "(the offline `nearcubic smooth` uses them)"
+    ) in out.splitlines()
+    assert re.search(rf"decoded\s+VEH_SPEED\s+{n}\b", out)
