@@ -286,7 +286,7 @@ class Proposal:
             out.append("not matched (in messages with matches):")
             out.extend(f"  {u}" for u in self.unmatched)
         if self.quiet_messages:
-            out.append(f"messages without attitude or rate signals: {self.quiet_messages}")
+            out.append(f"messages without attitude, rate or speed signals: {self.quiet_messages}")
         return "\n".join(out)
 
     def mapping(self, dbc_ref: str, path: Path | None = None) -> Mapping:

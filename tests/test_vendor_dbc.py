@@ -38,7 +38,7 @@ def _frame(msg, t, values):
 
 def test_race_technology(tmp_path, shared):
     prop = propose_mapping(_dbc(shared, "racetech_vehicle.dbc"))
-    att, rate = prop.entries
+    att, rate, speed = prop.entries
     assert (att.kind, att.message, att.signals) == (
         "attitude",
         "RT_SB_INS_Attitude",
@@ -51,7 +51,20 @@ def test_race_technology(tmp_path, shared):
         "RT_IMU06_Gyro_Rates",
         ["Gyro_Rate_Roll", "Gyro_Rate_Pitch", "Gyro_Rate_Yaw"],
     )
-    assert {e.message for e in prop.alternatives} == {"RT_SB_RTK_Attitude", "RT_SB_Gyro_Rates"}
+    # the data logger's signed speed, the first of the DBC's speed signals (its INS speed,
+    # GPS and trigger speeds are the alternatives; the user picks)
+    assert (speed.kind, speed.message, speed.signals, speed.units, speed.valid) == (
+        "speed",
+        "RT_DL1MK3_Speed",
+        ["Speed"],
+        "m/s",
+        ["Validity_Speed"],
+    )
+    assert {e.message for e in prop.alternatives if e.kind != "speed"} == {
+        "RT_SB_RTK_Attitude",
+        "RT_SB_Gyro_Rates",
+    }
+    assert "RT_SB_Speed" in {e.message for e in prop.alternatives if e.kind == "speed"}
     mapping = _load(prop, tmp_path)
     db = load_dbc(prop.dbc_path)
     ma = db.get_message_by_name("RT_SB_INS_Attitude")
@@ -90,8 +103,16 @@ def test_race_technology(tmp_path, shared):
                 },
             )
         )
+    ms = db.get_message_by_name("RT_DL1MK3_Speed")
+    v = [12.34567, -1.5, 0.0]  # m/s; reversing is negative (a signed signal)
+    frames += [
+        _frame(ms, 0.2 + 0.01 * k, {"Speed": x, "Validity_Speed": 1, "Accuracy_Speed": 0})
+        for k, x in enumerate(v)
+    ]
     res = decode_frames(FrameBatch.from_messages(frames), mapping)
     assert res.report.rejected == {("RT_SB_INS_Attitude", Reason.FLAGGED_INVALID): 1}
+    # to half the signal's 1e-5 m/s resolution
+    np.testing.assert_allclose(res.speeds["speed"].speed, v, rtol=0, atol=5e-6 + 1e-12)
     keep = np.delete(np.arange(20), 4)
     want = Rotation.from_euler("ZYX", ypr[keep], degrees=True)
     assert np.max((res.orientations["imu"].rotations * want.inv()).magnitude()) < 1e-9
