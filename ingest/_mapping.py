@@ -231,7 +231,7 @@ UNIT_SPELLINGS: dict[str, tuple[str, float]] = {
         ("angular_acceleration", _DEG),
     ),
     **dict.fromkeys(
-        ("m/s", "m.s-1", "ms-1", "mps", "m/sec", "meter/s", "metres/s"), ("speed", 1.0)
+        ("m/s", "m.s-1", "mps", "m/sec", "meter/s", "metres/s", "meters/s"), ("speed", 1.0)
     ),
     **dict.fromkeys(("km/h", "kph", "kmh", "km/hr", "kmph", "km.h-1"), ("speed", 1.0 / 3.6)),
     # international mile (1609.344 m) per hour
