@@ -141,12 +141,6 @@ def test_summary_lists_the_speed_source(tmp_path):
     assert f"  speed       speed        {n:>8}  ~50.0 Hz" in text.splitlines()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason="AttitudeSmoother.fit(speed=) lands with the lead's levelling branch: remove this "
-    "mark at merge (strict: the test then fails until it is removed)",
-)
 def test_smooth_hands_the_decoded_speed_to_the_smoother(workdir, capsys):
     code, _, err = run_cli(
         capsys, "synth", "-o", "d.log", "--suite", "drifting_severe", "--duration", "20"
