@@ -41,7 +41,7 @@ import can
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from fusion import AttitudeSmoother, OrientationSamples, RateSamples
+from fusion import AttitudeSmoother, OrientationSamples, RateSamples, SpeedSamples
 from ingest import (
     DEFAULT_RECEIVE_BUFFER,
     BusError,
@@ -256,10 +256,11 @@ class LiveStats:
         Decoded samples pushed into the smoother, by source.
     unused : Counter
         Decoded samples not pushed, by source (e.g. another smoother's outputs, or a source
-        the smoother has no noise for). Speed samples are counted here too.
+        the smoother has no noise for). Unused speed samples are counted here too.
     speed_unused : Counter
-        Decoded forward-speed samples, by source: the streaming smoother does not take a speed
-        (only the offline `fusion.AttitudeSmoother` does), so none is used (`speed_note`).
+        Decoded forward-speed samples not pushed, by source: the streaming smoother's
+        levelling fit takes one speed source, and only with a track-level `lag`
+        (`speed_note`).
     estimates_out : int
         Estimate rows published (each row is one frame of every output message).
     frames_out, publish_errors : int
@@ -413,7 +414,8 @@ class LiveStats:
         counts = ", ".join(f"{src} {n}" for src, n in sorted(self.speed_unused.items()))
         return (
             f"speed samples decoded but not used by the streaming smoother: {counts} "
-            "(the offline `nearcubic smooth` uses them)"
+            "(it uses one speed source with a track-level lag; the offline `nearcubic smooth` "
+            "uses them)"
         )
 
     def summary(self) -> str:
@@ -732,13 +734,20 @@ class LivePipeline:
             stats.used[src] += len(r)
         for src, a in result.accelerations.items():
             stats.unused[src] += len(a)
+        speed = None
         for src, v in result.speeds.items():
-            # decoded and counted; the streaming smoother's levelling takes no speed (yet)
-            stats.unused[src] += len(v)
-            if len(v):
+            if not len(v):
+                continue
+            # With a lag the fixed-lag levelling fit takes one speed source; without one no
+            # levelling fit runs: decoded, counted, not used (`speed_note`).
+            if self.lag is not None and speed is None and len(result.speeds) == 1:
+                speed = SpeedSamples(self._time(src, v.times), v.speed, src)
+                stats.used[src] += len(v)
+            else:
+                stats.unused[src] += len(v)
                 stats.speed_unused[src] += len(v)
-        if orientations or rates:
-            self._publish(self.stream.push(orientations, rates))
+        if orientations or rates or speed is not None:
+            self._publish(self.stream.push(orientations, rates, speed))
 
     def _set_anchor(self, result) -> None:
         """Pair the earliest bus timestamp of the first decoded batch with its sample time."""

@@ -122,9 +122,33 @@ def test_live_pipeline_counts_speed_and_says_it_is_not_used():
     assert "speed" not in stats.used
     assert stats.speed_note() == (
         f"speed samples decoded but not used by the streaming smoother: speed {n} "
-        "(the offline `nearcubic smooth` uses them)"
+        "(it uses one speed source with a track-level lag; the offline `nearcubic smooth` "
+        "uses them)"
     )
     assert stats.to_dict()["speed_samples_unused"] == {"speed": n}
+
+
+def test_live_pipeline_with_a_lag_feeds_the_speed_to_the_levelling_fit():
+    """With a track-level lag the streaming smoother's fixed-lag levelling fit takes the speed:
+    every speed sample is used, none reported unused."""
+    rec = simulate(3.0, seed=2, profile="city", suite="drifting_severe")
+    mapping = pipeline.message_set()
+    messages = pipeline.encode_recording(rec.samples.values(), mapping).to_messages()
+    channel = f"nearcubic-test-live-speed-lag-{uuid.uuid4().hex}"
+    rx = can.Bus(interface="virtual", channel=channel)
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+    try:
+        pipe = LivePipeline(rx, mapping, publish=False, receive_buffer=None, lag=2.0)
+        for m in messages:
+            tx.send(m)
+        stats = pipe.run(max_frames=len(messages), idle_timeout=10.0)
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    n = len(rec.speed)
+    assert stats.frames_in == len(messages) == stats.decode.n_decoded
+    assert stats.used["speed"] == n and "speed" not in stats.unused
+    assert not stats.speed_unused and stats.speed_note() == ""
 
 
 def test_summary_lists_the_speed_source(tmp_path):
@@ -199,6 +223,7 @@ def test_listen_prints_that_speed_was_not_used(capsys):
     n = len(rec.speed)
     assert (
         f"speed samples decoded but not used by the streaming smoother: speed {n} "
-        "(the offline `nearcubic smooth` uses them)"
+        "(it uses one speed source with a track-level lag; the offline `nearcubic smooth` "
+        "uses them)"
     ) in out.splitlines()
     assert re.search(rf"decoded\s+VEH_SPEED\s+{n}\b", out)
