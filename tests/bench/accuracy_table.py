@@ -475,7 +475,7 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
     key = f"{profile}|{duration:g}|{seed}"
     if cache is not None and key in cache:
         rows.update({name: [Tuned.load(c) for c in cols] for name, cols in cache[key].items()})
-        if rec.samples.get("speed") is not None and not any(SPEED_TAG in k for k in rows):
+        if rec.samples.get("speed") is not None and not any(SPEED_TAG in k for k in cache[key]):
             # a cache from before the speed baseline: add it (the rest does not change)
             from gtsam_baseline import GtsamAttitudeSmoother
 
