@@ -99,7 +99,9 @@ def test_play_synth_puts_speed_frames_on_a_virtual_bus(workdir, capsys):
     )
 
 
-def test_live_pipeline_counts_speed_and_says_it_is_not_used():
+def _live_run(lag=None):
+    """A 3 s drifting_severe drive (with its wheel speed) through `LivePipeline` on a
+    python-can virtual bus: the recording, the frames sent and the run's stats."""
     rec = simulate(3.0, seed=2, profile="city", suite="drifting_severe")
     mapping = pipeline.message_set()
     messages = pipeline.encode_recording(rec.samples.values(), mapping).to_messages()
@@ -107,13 +109,18 @@ def test_live_pipeline_counts_speed_and_says_it_is_not_used():
     rx = can.Bus(interface="virtual", channel=channel)
     tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
     try:
-        pipe = LivePipeline(rx, mapping, publish=False, receive_buffer=None)
+        pipe = LivePipeline(rx, mapping, publish=False, receive_buffer=None, lag=lag)
         for m in messages:  # queued in the receiving bus before the pipeline reads
             tx.send(m)
         stats = pipe.run(max_frames=len(messages), idle_timeout=10.0)
     finally:
         tx.shutdown()
         rx.shutdown()
+    return rec, messages, stats
+
+
+def test_live_pipeline_counts_speed_and_says_it_is_not_used():
+    rec, messages, stats = _live_run()
     n = len(rec.speed)
     # every frame accounted for: the speed frames decoded like the others
     assert stats.frames_in == len(messages) == stats.decode.n_decoded
@@ -131,20 +138,7 @@ def test_live_pipeline_counts_speed_and_says_it_is_not_used():
 def test_live_pipeline_with_a_lag_feeds_the_speed_to_the_levelling_fit():
     """With a track-level lag the streaming smoother's fixed-lag levelling fit takes the speed:
     every speed sample is used, none reported unused."""
-    rec = simulate(3.0, seed=2, profile="city", suite="drifting_severe")
-    mapping = pipeline.message_set()
-    messages = pipeline.encode_recording(rec.samples.values(), mapping).to_messages()
-    channel = f"nearcubic-test-live-speed-lag-{uuid.uuid4().hex}"
-    rx = can.Bus(interface="virtual", channel=channel)
-    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    try:
-        pipe = LivePipeline(rx, mapping, publish=False, receive_buffer=None, lag=2.0)
-        for m in messages:
-            tx.send(m)
-        stats = pipe.run(max_frames=len(messages), idle_timeout=10.0)
-    finally:
-        tx.shutdown()
-        rx.shutdown()
+    rec, messages, stats = _live_run(lag=2.0)
     n = len(rec.speed)
     assert stats.frames_in == len(messages) == stats.decode.n_decoded
     assert stats.used["speed"] == n and "speed" not in stats.unused
