@@ -370,6 +370,17 @@ def format_summary(run: SmoothRun) -> str:
             f"  ω and α: rate refinement on {len(res.rate_segments)} gyro segment(s) covering "
             f"{refined:.3f} s (the blocks' elsewhere)"
         )
+    names = list(res.config.source_models)  # the track level's source indices
+    for i, span in enumerate(res.slow_states[:10]):
+        for lv in span.solution.levelling:
+            roll, pitch = np.degrees(lv.misalignment)
+            s_roll, s_pitch = np.degrees(lv.tilt_sigma)
+            speed = f"{lv.speed_samples} speed samples" if lv.speed_samples else "no speed input"
+            lines.append(
+                f"  levelling of {names[lv.source]} (span {i}): gain {lv.gain:.3g}, "
+                f"τ {lv.time_constant:g} s, misalignment roll {roll:+.3f}° pitch {pitch:+.3f}°, "
+                f"tilt σ {s_roll:.3f}°/{s_pitch:.3f}°, {speed}"
+            )
     skipped = res.report.get("skipped_tracks", [])
     if skipped:
         lines.append(f"  skipped tracks (too few samples): {len(skipped)}")

@@ -168,7 +168,15 @@ def test_smooth_hands_the_decoded_speed_to_the_smoother(workdir, capsys):
     decoded = pipeline.decode_logs(["d.log"], mapping)
     run = pipeline.smooth(decoded, mapping, pipeline.smoother_options())
     assert run.speed is decoded.speeds["speed"]
-    assert f"  speed       speed        {len(run.speed):>8}" in pipeline.format_summary(run)
+    summary = pipeline.format_summary(run)
+    assert f"  speed       speed        {len(run.speed):>8}" in summary
+    # the levelling fit used them: one line per drifting source and span
+    (line,) = [ln for ln in summary.splitlines() if ln.startswith("  levelling of imu")]
+    assert re.fullmatch(
+        r"  levelling of imu \(span 0\): gain [\d.]+, τ [\d.]+ s, misalignment roll [-+][\d.]+° "
+        r"pitch [-+][\d.]+°, tilt σ [\d.]+°/[\d.]+°, (\d+) speed samples",
+        line,
+    ), line
     # the CLI runs the same call and prints the same line
     code, out, err = run_cli(capsys, "smooth", "d.log")
     assert code == 0, err

@@ -380,6 +380,8 @@ def test_wheel_speed_makes_the_ahrs_tilt_error_predictable():
             errs = []
             for speed in (None, _speed(rec)):
                 res = smoother.fit(rec.orientations, rec.rates, speed=speed)
+                if speed is not None:
+                    _check_levelling_recovers_the_ahrs(res, suite, speed)
                 angle = (truth.rotations.inv() * res.attitude(t)).magnitude()
                 w = res.angular_velocity(t) - truth.angular_velocity
                 a = res.angular_acceleration(t) - truth.angular_acceleration
@@ -389,6 +391,24 @@ def test_wheel_speed_makes_the_ahrs_tilt_error_predictable():
             assert att1 <= 0.95 * att0, (suite_name, seed, att0, att1)
             assert w1 <= 1.01 * w0 and a1 <= 1.01 * a0, (seed, w0, w1, a0, a1)
     assert np.mean(ratios) <= 0.90, ratios
+
+
+def _check_levelling_recovers_the_ahrs(res, suite, speed):
+    """With the speed the levelling fit finds the suite's AHRS mechanism: its gain k to
+    ±0.03 (measured within 0.012 of 0.2 and 0.5 on seeds 20–25; without speed the k·c valley
+    leaves it at 1.2–1.7 and 0.71–0.75) and its filter τ on the candidate grid exactly, with
+    every speed sample of the track used (`TrackSolution.levelling`)."""
+    from replay.synth import AhrsSensor
+
+    ahrs = next(s for s in suite.sensors if isinstance(s, AhrsSensor))
+    found = [lv for span in res.slow_states for lv in span.solution.levelling]
+    assert len(found) == 1, found
+    (lv,) = found
+    assert abs(lv.gain - ahrs.tilt_gain) <= 0.03, (lv.gain, ahrs.tilt_gain)
+    assert lv.time_constant == ahrs.tilt_time_constant
+    span = res.slow_states[0]
+    inside = (speed.times >= span.start) & (speed.times <= span.end)
+    assert lv.speed_samples == np.count_nonzero(inside) > 0.98 * len(speed)
 
 
 def test_speed_input_errors_name_the_argument():

@@ -88,6 +88,7 @@ __all__ = [
     "DriftModel",
     "FixedLagTrackSolver",
     "GyroModel",
+    "LevellingSummary",
     "SourceModel",
     "TrackSolution",
     "gyro_gaps",
@@ -567,6 +568,8 @@ class _Problem:
     median_guess: dict[int, float] = field(default_factory=dict)
     # forward speed for the levelling fit: (times (S,), speed (S,), σ) or None
     speed: tuple | None = None
+    # what `_relevel` fitted, one summary per drifting source (`TrackSolution.levelling`)
+    levelling: list = field(default_factory=list)
     _counts: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -754,6 +757,32 @@ class _Problem:
 # the result
 
 
+@dataclass(frozen=True, eq=False)
+class LevellingSummary:
+    """What the levelling fit (`fusion.smoother._levelling`) found for one drifting source in
+    one track (`TrackSolution.levelling`).
+
+    Attributes
+    ----------
+    source : index of the source (as `TrackSolution.drifting`'s entries; for
+        `AttitudeSmoother` results, into ``config.source_models`` in its order).
+    gain : fitted levelling gain k (0: perfect levelling, 1: pure accelerometer levelling).
+    time_constant : the levelling filter's τ (s) chosen from `LEVELLING_TIME_CONSTANTS`.
+    misalignment : (2,) fitted constant tilt (roll, pitch; heading frame, rad).
+    tilt_sigma : (2,) σ (rad) of the tilt process around the prediction in the second solve,
+        mean over the nodes (roll, pitch).
+    speed_samples : forward-speed samples the fit used (0: the speed was inferred from the
+        tilt in turns).
+    """
+
+    source: int
+    gain: float
+    time_constant: float
+    misalignment: np.ndarray
+    tilt_sigma: np.ndarray
+    speed_samples: int
+
+
 @dataclass(frozen=True)
 class TrackSolution:
     """Solved slow states of one track; every method refuses times outside the track.
@@ -778,6 +807,8 @@ class TrackSolution:
     bridge_sigma_exceeded : (J, 2) time intervals inside all-source gaps where the attitude
         σ added by gyro bridging exceeds `max_bridge_sigma` on some world axis.
     unobservable_heading : source indices whose heading offset had no absolute reference.
+    levelling : one `LevellingSummary` per drifting source whose tilt the levelling model
+        described in this track (empty: the Gauss–Markov model alone).
 
     The gyro samples the solve was given are referenced, not copied (`attitude` integrates
     them between the nodes): modifying them afterwards changes `attitude`.
@@ -801,6 +832,7 @@ class TrackSolution:
     _heading_ref: np.ndarray = field(repr=False)  # (D,)
     _gyro_residual: np.ndarray = field(repr=False)
     _bias_interval: np.ndarray = field(repr=False)
+    levelling: tuple[LevellingSummary, ...] = ()
 
     @property
     def start(self) -> float:
@@ -1382,6 +1414,16 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
             )
         taus[d] = fit.time_constant
         changed = True
+        n_speed = 0
+        if problem.speed is not None:
+            st = problem.speed[0]
+            n_speed = int(np.count_nonzero((st >= problem.tau[0]) & (st <= problem.tau[-1])))
+        problem.levelling.append(
+            LevellingSummary(
+                src, fit.gain, fit.time_constant, fit.misalignment.copy(),
+                sigma[d].mean(axis=0), n_speed,
+            )
+        )  # fmt: skip
         logger.debug(
             "levelling fit of %s: gain %.3g, misalignment %s°, residual σ %s°, τ %g s",
             problem.names[src], fit.gain, np.round(fit.misalignment / _DEG, 3),
@@ -1514,6 +1556,7 @@ def _iterate(
         gate_scale=np.sqrt(gate_scale),
         bridge_sigma_exceeded=exceeded,
         unobservable_heading=unobservable,
+        levelling=tuple(problem.levelling),
         _gyro=_HeldGyro(gy.start, gy.times, gy.rates, gy.noise_var),
         _gyro_residual=r,
         _bias_interval=bias_int,
