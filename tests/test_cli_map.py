@@ -97,6 +97,8 @@ def test_map_nothing_found_exits_1(tmp_path, capsys):
     code, out, err = run_cli(capsys, "map", str(dbc))
     assert out == ""
     assert code == 1
+    # a speed alone is proposed, but is not enough for a mapping
+    assert "  speed         SPEED: forward speed [VehicleSpeed]; units 'km/h'" in err
     assert "nothing: no attitude or angular-rate signals recognised" in err
 
 

@@ -317,16 +317,3 @@ def test_map_proposes_the_vehicle_speed(tmp_path, capsys):
                                          for k in range(4)])  # fmt: skip
     res = decode_frames(FrameBatch.from_messages(frames), mapping)
     np.testing.assert_allclose(res.speeds["speed"].speed, 20.0, rtol=1e-14)
-
-
-def test_map_with_only_a_speed_is_still_nothing_found(tmp_path, capsys):
-    dbc = tmp_path / "speed.dbc"
-    dbc.write_text(
-        'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: ECU\n\nBO_ 100 SPEED: 2 ECU\n'
-        ' SG_ VehicleSpeed : 0|16@1+ (0.01,0) [0|655] "km/h" Vector__XXX\n',
-        encoding="utf-8",
-    )
-    code, out, err = run_cli(capsys, "map", str(dbc))
-    assert (code, out) == (1, "")
-    assert "  speed         SPEED: forward speed [VehicleSpeed]; units 'km/h'" in err
-    assert "nothing: no attitude or angular-rate signals recognised" in err
