@@ -430,7 +430,7 @@ def fit_levelling(
     informative: np.ndarray | None = None,
     *,
     compiled: bool = True,
-    speed: tuple[np.ndarray, np.ndarray] | None = None,
+    speed: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> LevellingFit:
     """Fit the levelling model to first-solve tilt offsets.
 

@@ -1074,8 +1074,9 @@ def solve_track(
     speed : (times (S,), speed (S,), noise), optional
         Forward speed samples (s, m/s) and their white σ (m/s) for the levelling fit
         (`fusion.smoother._levelling.fit_levelling`'s ``speed``). With it the second solve's
-        tilt σ is the fit's residual σ alone: the speed makes the mechanism's drive a
-        measurement, not an inference from the tilt offsets (``docs/track.md``).
+        tilt σ is the RMS of the first solve's offsets about the prediction: the speed makes
+        the mechanism's drive a measurement, not an inference from the tilt offsets
+        (``docs/track.md``).
 
     Returns
     -------
