@@ -15,7 +15,6 @@ from track_oracle import DEG, body_rate, make_drive
 from fusion import AttitudeSmoother, OrientationSamples, RateSamples
 from fusion._quat import qconj, qlog, qmul
 from fusion.smoother import (
-    DEFAULT_SOURCE_MODELS,
     DriftModel,
     SourceModel,
     UnobservableHeadingWarning,
@@ -76,32 +75,15 @@ def test_track_level_removes_the_ahrs_drift(drives):
 #: it is within 0.60–0.78 everywhere (measured, see the test).
 CALIBRATION_SEEDS = range(12)
 
-#: The suites and their settings: datasheet σ's (`_datasheet`) and default models, except for
-#: drifting_severe's AHRS heading and gyro bias, whose datasheet figures exceed the defaults.
-#: Its heading process (drift 1.5°/min, walk 0.6°/√min, a Gauss–Markov disturbance of 0.5°
-#: and 20 s) has, over Δt = 10 s (its camera gaps are ~6 s, segments ~9 s), the increment
-#: variance (1.5·Δt/60)² + 0.6²·Δt/60 + 2·0.5²·(1 − e^(−Δt/20)) ≈ 0.32 deg², that of a walk
-#: of 1.4°/√min — derived from the suite's parameters, not tuned against truth; its gyro bias
-#: walk is 3e-4 rad/s/√s. With the defaults (0.5°/√min, 2e-4) its heading σ is optimistic:
-#: 0.50–0.56 within 1σ, ω z 0.56–0.59 (seeds 0–11).
-CALIBRATION_SUITES = {
-    "standard": {},
-    "drifting_mild": {},
-    "drifting_severe": {"heading_random_walk_deg_per_sqrt_min": 1.4, "bias_random_walk": 3e-4},
-}
+#: The suites of the calibration test; each is fitted with its datasheet settings
+#: (`SensorSuite.smoother_settings`: the white σ's, and for the drifting suites the AHRS's
+#: heading drift as an equivalent random walk and the gyro's bias random walk).
+CALIBRATION_SUITES = ("standard", "drifting_mild", "drifting_severe")
 
 
 def _datasheet(suite) -> dict:
-    """The σ's a user reads off the suite's datasheets (as tests/bench/accuracy_table.py)."""
-    from replay.synth import AttitudeSensor, CameraSensor, GyroSensor
-
-    orient, gyro = {}, 0.01
-    for s in suite.sensors:
-        if isinstance(s, AttitudeSensor | CameraSensor):  # AhrsSensor: its white σ
-            orient[s.source] = s.noise_std
-        elif isinstance(s, GyroSensor):
-            gyro = s.noise_std
-    return {"orientation_noise": orient, "gyro_noise": gyro}
+    """The settings a user reads off the suite's datasheets (as tests/bench/accuracy_table.py)."""
+    return suite.smoother_settings()
 
 
 def _speed(rec):
@@ -109,24 +91,6 @@ def _speed(rec):
     white, 1 % scale error)."""
     assert rec.speed is not None
     return rec.speed
-
-
-def _calibration_smoother(suite_name: str, suite) -> AttitudeSmoother:
-    sheet = _datasheet(suite)
-    extra = CALIBRATION_SUITES[suite_name]
-    if not extra:
-        return AttitudeSmoother(**sheet)
-    default = DEFAULT_SOURCE_MODELS["imu"].drift
-    drift = DriftModel(
-        extra["heading_random_walk_deg_per_sqrt_min"],
-        default.heading_initial_deg,
-        default.tilt_sigma_deg,
-        default.tilt_time_constant_s,
-    )
-    imu = SourceModel(sheet["orientation_noise"]["imu"], drift)
-    return AttitudeSmoother(
-        **sheet, sources={"imu": imu}, gyro_bias_random_walk=extra["bias_random_walk"]
-    )
 
 
 @pytest.mark.parametrize(
@@ -141,18 +105,18 @@ def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name, s
     12 seeds the pooled fraction's scatter between seed sets is a few % — see
     `CALIBRATION_SEEDS`).
 
-    Measured (seeds 0–11): standard attitude 0.69–0.71 in view and turns, ω 0.68–0.74;
-    drifting_mild attitude 0.61–0.72, ω 0.61–0.72; drifting_severe attitude 0.62–0.77 (the
-    heading in gaps 0.77), ω 0.61–0.67. With the suites' wheel speed (`speed`: the levelling
-    fit's σ is then its offsets' RMS about the prediction): drifting_mild attitude 0.61–0.75,
-    ω 0.66–0.72; drifting_severe attitude 0.62–0.77, ω 0.67–0.72. The standard suite's camera
+    Measured (seeds 0–11, `SensorSuite.smoother_settings`): standard attitude 0.68–0.71,
+    ω 0.67–0.72; drifting_mild attitude 0.65–0.76, ω 0.65–0.72; drifting_severe attitude
+    0.61–0.77, ω 0.67–0.72. With the suites' wheel speed (`speed`: the levelling fit's σ is
+    then its offsets' RMS about the prediction): drifting_mild attitude 0.61–0.76, ω
+    0.65–0.72; drifting_severe attitude 0.62–0.77, ω 0.67–0.72. The standard suite's camera
     is always in view (no gap region).
     """
     from replay.synth import SUITES
     from replay.synth import make_drive as synth_drive
 
     suite = SUITES[suite_name]()
-    smoother = _calibration_smoother(suite_name, suite)
+    smoother = AttitudeSmoother(**_datasheet(suite))
     pool: dict[str, list[np.ndarray]] = {}
     for seed in CALIBRATION_SEEDS:
         drive = synth_drive(60.0, seed=seed, profile="city")
@@ -361,7 +325,7 @@ def test_wheel_speed_makes_the_ahrs_tilt_error_predictable():
     """A speed input lets the levelling model predict the AHRS's acceleration-induced tilt
     between turns and in camera gaps. City drives, seeds 20–25 (not the accuracy table's),
     drifting_mild and drifting_severe: the attitude RMS falls on every drive (with/without
-    speed measured 0.67–0.94, mean 0.84; without speed 0.110–0.208°); bounds 0.95 per drive
+    speed measured 0.67–0.92, mean 0.85; without speed 0.105–0.199°); bounds 0.95 per drive
     and 0.90 on the mean leave room for a platform's rounding, not for a lost effect. ω and α
     come from the gyro: not worse by more than 1 % (a better bias makes ω up to 1.1 %
     better)."""

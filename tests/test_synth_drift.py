@@ -321,3 +321,33 @@ def test_standard_suite_unchanged_by_the_drift_models():
     child = np.random.SeedSequence(21).spawn(3)[2]
     _, plain = cam.sample(drive, np.random.default_rng(child))
     np.testing.assert_array_equal(plain.noise, rec.truths["camera"].noise)
+
+
+def test_smoother_settings_are_the_datasheet_figures():
+    """`SensorSuite.smoother_settings`: the white σ's as given, the AHRS heading error as the
+    random walk of equal variance over `HEADING_MATCH_INTERVAL` (10 s), the gyro's bias walk
+    and the wheel speed's σ; the clean suite has no drift model."""
+    import math
+
+    from fusion import AttitudeSmoother
+    from replay.synth import SUITES
+
+    deg = math.pi / 180
+    severe = SUITES["drifting_severe"]().smoother_settings()
+    # (1.5°/min · 10 s)² + (0.6°/√min)² · 10 s + 2 (0.5°)² (1 − e^(−10/20)) over 10/60 min
+    var = (1.5 / 6) ** 2 + 0.6**2 / 6 + 2 * 0.25 * (1 - math.exp(-0.5))
+    drift = severe["sources"]["imu"].drift
+    assert drift.heading_random_walk_deg_per_sqrt_min == pytest.approx(
+        math.sqrt(var * 6), rel=1e-12
+    )
+    assert severe["sources"]["imu"].sigma == severe["orientation_noise"]["imu"] == 0.1 * deg
+    assert severe["orientation_noise"]["camera"] == deg
+    assert (severe["gyro_noise"], severe["gyro_bias_random_walk"]) == (0.01, 3e-4)
+    assert severe["speed_noise"] == 0.05
+    mild = SUITES["drifting_mild"]().smoother_settings()
+    walk = mild["sources"]["imu"].drift.heading_random_walk_deg_per_sqrt_min
+    assert walk == pytest.approx(math.sqrt(((0.5 / 6) ** 2 + 0.2**2 / 6) * 6), rel=1e-12)
+    standard = SUITES["standard"]().smoother_settings()
+    assert set(standard) == {"orientation_noise", "gyro_noise"}
+    for settings in (severe, mild, standard):
+        AttitudeSmoother(**settings)  # valid settings

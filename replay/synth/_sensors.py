@@ -41,6 +41,7 @@ Noise conventions
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -72,6 +73,11 @@ __all__ = [
 _DEG = np.pi / 180.0
 #: Standard gravity (m/s²): the accelerometer levelling reference of `AhrsSensor`.
 GRAVITY = 9.80665
+#: Interval (s) over which `SensorSuite.smoother_settings` matches an `AhrsSensor`'s heading
+#: error (drift rate + random walk + Gauss–Markov disturbance) by the smoother's heading random
+#: walk: the variance of the change over it. The suites' camera gaps are ~4–6 s and their
+#: segments 6–9 s, so 10 s is the scale over which the heading must be carried.
+HEADING_MATCH_INTERVAL = 10.0
 
 
 def _rng(seed: int | np.random.Generator | np.random.SeedSequence) -> np.random.Generator:
@@ -960,6 +966,50 @@ class SensorSuite:
                 SpeedSensor(),
             )
         )
+
+    def smoother_settings(self) -> dict:
+        """`fusion.AttitudeSmoother` keyword arguments as a user reads them off the suite's
+        datasheets: no truth, no tuning (the accuracy table's and the tests' "ours" settings).
+
+        * ``orientation_noise``: each attitude source's white σ (an `AhrsSensor`'s white part);
+          ``gyro_noise``: the gyro's σ; ``speed_noise``: the wheel speed's σ.
+        * An `AhrsSensor` (drifting): ``sources`` with its `fusion.smoother.DriftModel`, the
+          heading random walk whose variance over `HEADING_MATCH_INTERVAL` equals that of the
+          datasheet's drift rate r, random walk σ_ψ and disturbance (σ_G, T):
+          ``(r Δ)² + σ_ψ² Δ + 2 σ_G² (1 − e^(−Δ/T))``; the heading prior and the tilt
+          process stay the defaults' (the levelling model fits the tilt mechanism).
+        * A gyro with a bias random walk: ``gyro_bias_random_walk`` (its datasheet rate random
+          walk); without one the default.
+        """
+        from fusion.smoother import DEFAULT_SOURCE_MODELS, DriftModel, SourceModel
+
+        out: dict = {"orientation_noise": {}}
+        for s in self.sensors:
+            if isinstance(s, AttitudeSensor | CameraSensor):
+                out["orientation_noise"][s.source] = s.noise_std
+            elif isinstance(s, GyroSensor):
+                out["gyro_noise"] = s.noise_std
+                if s.bias_random_walk > 0:
+                    out["gyro_bias_random_walk"] = s.bias_random_walk
+            elif isinstance(s, SpeedSensor):
+                out["speed_noise"] = s.noise_std
+            if isinstance(s, AhrsSensor):
+                dt = HEADING_MATCH_INTERVAL
+                var = (
+                    (s.heading_drift_rate * dt) ** 2
+                    + s.heading_random_walk**2 * dt
+                    + 2
+                    * s.heading_disturbance_std**2
+                    * (1 - math.exp(-dt / s.heading_disturbance_time))
+                )
+                default = DEFAULT_SOURCE_MODELS["imu"].drift
+                walk = math.sqrt(var / (dt / 60.0)) / _DEG  # deg/√min
+                drift = DriftModel(
+                    walk, default.heading_initial_deg, default.tilt_sigma_deg,
+                    default.tilt_time_constant_s,
+                )  # fmt: skip
+                out.setdefault("sources", {})[s.source] = SourceModel(s.noise_std, drift)
+        return out
 
     def sample(
         self, trajectory: Trajectory, seed: int | np.random.SeedSequence = 0

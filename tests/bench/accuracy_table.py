@@ -44,7 +44,7 @@ from scipy.signal import lfilter, savgol_filter
 from scipy.spatial.transform import Rotation, RotationSpline, Slerp
 
 from fusion import AttitudeSmoother
-from replay.synth import SUITES, AttitudeSensor, CameraSensor, GyroSensor, SpeedSensor, make_drive
+from replay.synth import SUITES, make_drive
 
 sys.path.insert(1, str(Path(__file__).parent))  # after the repo root: gtsam_baseline beside us
 
@@ -402,16 +402,9 @@ def gtsam_baseline(
 
 
 def datasheet(suite) -> dict:
-    """The σ's a user reads off the datasheets of the suite's sensors (no truth)."""
-    orient, gyro_sigma, sheet_speed = {}, 0.01, {}
-    for s in suite.sensors:
-        if isinstance(s, AttitudeSensor | CameraSensor):  # AhrsSensor: its white σ
-            orient[s.source] = s.noise_std
-        elif isinstance(s, GyroSensor):
-            gyro_sigma = s.noise_std
-        elif isinstance(s, SpeedSensor):
-            sheet_speed = {"speed_noise": s.noise_std}
-    return {"orientation_noise": orient, "gyro_noise": gyro_sigma, **sheet_speed}
+    """The settings a user reads off the suite's datasheets (no truth):
+    `replay.synth.SensorSuite.smoother_settings`."""
+    return suite.smoother_settings()
 
 
 def ours(rec, suite, grid, tr) -> tuple[dict[str, list[Tuned]], AttitudeSmoother]:
