@@ -18,7 +18,8 @@ Fairness rules (the table is meant to be unflattering to us):
 * every baseline is tuned against truth, separately per column and per seed, on grids wide
   enough that the optimum is interior; the chosen setting is printed per row, and any optimum
   on a grid edge is flagged (EDGE) and listed at the end;
-* ours uses defaults and the suite's datasheet σ's only — no truth tuning.
+* ours uses the suite's datasheet settings only (`SensorSuite.smoother_settings`: white σ's,
+  the AHRS heading drift, the gyro bias walk, the speed σ) and defaults — no truth tuning.
 
 Baselines: scipy `RotationSpline` / `Slerp` through the IMU; a smoothing spline on the
 unwrapped IMU rotation vectors (λ tuned); Savitzky–Golay on the gyro for ω and α (order and
@@ -444,10 +445,10 @@ def ours(rec, suite, grid, tr) -> tuple[dict[str, list[Tuned]], AttitudeSmoother
     return rows, smoother
 
 
-OURS = "ours: IMU+camera+gyro (defaults, datasheet σ)"
+OURS = "ours: IMU+camera+gyro (datasheet settings)"
 #: Our row with the suite's wheel speed as well (drifting suites): the baselines have no
 #: speed input, so its ratio is stated apart from `OURS`'s.
-OURS_SPEED = "ours: IMU+camera+gyro + wheel speed (defaults, datasheet σ)"
+OURS_SPEED = "ours: IMU+camera+gyro + wheel speed (datasheet settings)"
 #: The rows whose ratio to the best tuned baseline the table states.
 OURS_ROWS = (OURS, OURS_SPEED)
 
@@ -632,7 +633,7 @@ def main() -> None:
         f"duration {args.duration:g} s, seeds {args.first_seed}–"
         f"{args.first_seed + args.seeds - 1}; mean ± std over seeds. "
         "Baselines are tuned against truth per column and per seed (chosen settings shown); "
-        "ours uses defaults and the suite's datasheet σ's, no truth tuning.\n"
+        "ours uses the suite's datasheet settings and defaults, no truth tuning.\n"
     )
     edges: list[str] = []
     for profile in args.profiles.split(","):
