@@ -41,6 +41,7 @@ from ._config import (
     DEFAULT_KNOT_SPACING,
     DEFAULT_ORIENTATION_NOISE,
     DEFAULT_PENALTY,
+    DEFAULT_SPEED_NOISE,
     SmootherConfig,
 )
 from ._engine import MU_SPLIT
@@ -69,6 +70,7 @@ __all__ = [
     "DEFAULT_KNOT_SPACING",
     "DEFAULT_ORIENTATION_NOISE",
     "DEFAULT_PENALTY",
+    "DEFAULT_SPEED_NOISE",
     "MU_SPLIT",
     "OUTPUT_DTYPE",
     "AttitudeSmoother",

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 from ._checks import positive, within
-from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS
+from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, DEFAULT_SPEED_NOISE
 
 __all__ = [
     "CHUNK_BLOCKS",
@@ -72,12 +72,6 @@ DEFAULT_ORIENTATION_NOISE: Mapping[str, float] = MappingProxyType(
 
 #: The default gyro σ (rad/s, per axis of one sample): `DEFAULT_GYRO_MODEL`'s.
 DEFAULT_GYRO_NOISE: float = DEFAULT_GYRO_MODEL.noise
-
-#: The default white σ (m/s) of one forward-speed sample (`fusion.SpeedSamples`): wheel-speed
-#: signals on vehicle CAN buses resolve 0.01–0.06 km/h per bit and jitter by a few cm/s at a
-#: steady speed; 0.05 m/s. A constant scale error (tyre radius) is not noise: the levelling
-#: gain absorbs it.
-DEFAULT_SPEED_NOISE: float = 0.05
 
 #: Blocks solved together as one banded system (measured at 1 kHz: 4…64 give the same speed,
 #: peak memory grows ~3 MB per block; any chunking gives the same

@@ -8,7 +8,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .._samples import OrientationSamples, RateSamples
+from .._samples import OrientationSamples, RateSamples, SpeedSamples
 
 __all__ = [
     "GYRO_GROUP_GAP",
@@ -17,6 +17,7 @@ __all__ = [
     "gyro_groups",
     "merged_gyro",
     "normalise_inputs",
+    "normalise_speed",
     "sort_merge",
     "time_slices",
 ]
@@ -32,6 +33,13 @@ GYRO_GROUP_GAP = 1.5
 #: median for all streams; a dropout among them does not move it). Shorter streams are not
 #: grouped.
 GYRO_GROUP_PROBE = 64
+
+
+def normalise_speed(speed: object) -> SpeedSamples | None:
+    """`fit`'s and `push`'s ``speed``: SpeedSamples or None, else a TypeError naming it."""
+    if speed is not None and not isinstance(speed, SpeedSamples):
+        raise TypeError(f"Expected `speed` to be SpeedSamples or None, got {type(speed).__name__}")
+    return speed
 
 
 def normalise_inputs(

@@ -34,6 +34,7 @@ from .._samples import OrientationSamples, RateSamples, SpeedSamples
 from ._config import SmootherConfig
 from ._inputs import merged_gyro, sort_merge
 from ._track import (
+    DEFAULT_SPEED_NOISE,
     MAX_GYRO_GAP,
     GyroModel,
     SourceModel,
@@ -149,7 +150,7 @@ def prepare(
     robust: str | None = "gate",
     declared: frozenset = frozenset(),
     speed: SpeedSamples | None = None,
-    speed_noise: float = 0.05,
+    speed_noise: float = DEFAULT_SPEED_NOISE,
 ) -> Prepared:
     """Solve the track-level model on every gyro-covered track and correct the inputs.
 

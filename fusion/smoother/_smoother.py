@@ -21,7 +21,7 @@ from ._config import (
     within,
 )
 from ._engine import Engine
-from ._inputs import normalise_inputs
+from ._inputs import normalise_inputs, normalise_speed
 from ._prepass import BRIDGE_MIN_GAP, gyro_model_for, prepare
 from ._result import SmootherResult, refined_rates
 from ._streaming import StreamingSmoother
@@ -210,10 +210,7 @@ class AttitudeSmoother:
         SmootherResult
         """
         orientations, rates = normalise_inputs(orientations, rates, require_orientation=True)
-        if speed is not None and not isinstance(speed, SpeedSamples):
-            raise TypeError(
-                f"Expected `speed` to be SpeedSamples or None, got {type(speed).__name__}"
-            )
+        speed = normalise_speed(speed)
         cfg = self.config
         times = [o.times for o in orientations if len(o)]
         span = max(float(t.max()) for t in times) - min(float(t.min()) for t in times)

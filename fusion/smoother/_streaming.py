@@ -13,7 +13,7 @@ from ._blend import evaluate_track, track_sigma
 from ._config import positive
 from ._engine import Engine
 from ._fixed_lag import RELEASE_FRACTION, FixedLagFront
-from ._inputs import normalise_inputs
+from ._inputs import normalise_inputs, normalise_speed
 from ._prepass import TrackSpan, gyro_model_for
 from ._result import OUTPUT_DTYPE, apply_slow_states, slow_sigma, table
 
@@ -126,10 +126,7 @@ class StreamingSmoother:
         ``report["speed_unused"]``).
         """
         orientations, rates = normalise_inputs(orientations, rates, require_orientation=False)
-        if speed is not None and not isinstance(speed, SpeedSamples):
-            raise TypeError(
-                f"Expected `speed` to be SpeedSamples or None, got {type(speed).__name__}"
-            )
+        speed = normalise_speed(speed)
         eng = self._engine
         if speed is not None and self._front is None:
             self.speed_unused += len(speed)

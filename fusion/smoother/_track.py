@@ -79,6 +79,7 @@ __all__ = [
     "DEFAULT_MAX_ITERATIONS",
     "DEFAULT_NODE_SPACING",
     "DEFAULT_SOURCE_MODELS",
+    "DEFAULT_SPEED_NOISE",
     "GATE_PROBABILITY",
     "GATE_THRESHOLD",
     "HUBER_THRESHOLD",
@@ -294,6 +295,12 @@ DEFAULT_SOURCE_MODELS: dict[str, SourceModel] = {
 #: 2e-4 rad/s/√s (a MEMS gyro's bias wanders by ~0.1°/s over minutes: 2e-4·√100 s ≈ 0.11°/s),
 #: initial bias 0.02 rad/s ≈ 1.1°/s (consumer/automotive MEMS turn-on bias, ±1–3°/s).
 DEFAULT_GYRO_MODEL = GyroModel(noise=0.01, bias_random_walk=2e-4, bias_initial=0.02)
+
+#: The default white σ (m/s) of one forward-speed sample (`fusion.SpeedSamples`): wheel-speed
+#: signals on vehicle CAN buses resolve 0.01–0.06 km/h per bit and jitter by a few cm/s at a
+#: steady speed; 0.05 m/s. A constant scale error (tyre radius) is not noise: the levelling
+#: gain absorbs it.
+DEFAULT_SPEED_NOISE = 0.05
 
 
 # --------------------------------------------------------------------------------------
@@ -1615,7 +1622,7 @@ class FixedLagTrackSolver:
         gyro: GyroModel = DEFAULT_GYRO_MODEL,
         *,
         lag: float = DEFAULT_LAG,
-        speed_noise: float = 0.05,
+        speed_noise: float = DEFAULT_SPEED_NOISE,
         **options: object,
     ) -> None:
         unknown = sorted(set(options) - set(SOLVE_OPTIONS))
