@@ -462,7 +462,7 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
     rec = suite.sample(drive, seed=100 + seed)
     grid = np.arange(1.0, duration - 1.0, 0.01)
     tr = drive.evaluate(grid)
-    imu, cam, gyro = rec.samples["imu"], rec.samples["camera"], rec.samples["gyro"]
+    imu, gyro = rec.samples["imu"], rec.samples["gyro"]
     t0 = time.perf_counter()
     rows, _ = ours(rec, suite, grid, tr)
     t1 = time.perf_counter()
@@ -471,10 +471,7 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
         rows.update({name: [Tuned.load(c) for c in cols] for name, cols in cache[key].items()})
         if rec.samples.get("speed") is not None and not any(SPEED_TAG in k for k in cache[key]):
             # a cache from before the speed baseline: add it (the rest does not change)
-            from gtsam_baseline import GtsamAttitudeSmoother
-
-            cam_sigma = datasheet(suite)["orientation_noise"]["camera"]
-            graph = GtsamAttitudeSmoother(imu, gyro, cam, gyro_sigma=datasheet(suite)["gyro_noise"])
+            graph, cam_sigma = gtsam_graph(rec, suite)
             extra = gtsam_speed_rows(graph, rec, grid, tr, cam_sigma)
             rows.update(extra)
             cache[key].update({n: [c.dump() for c in cols] for n, cols in extra.items()})
@@ -483,10 +480,7 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
     rows.update(imu_baselines(imu, grid, tr))
     rows.update(gyro_baselines(gyro, grid, tr))
     t2 = time.perf_counter()
-    from gtsam_baseline import GtsamAttitudeSmoother
-
-    cam_sigma = datasheet(suite)["orientation_noise"]["camera"]
-    graph = GtsamAttitudeSmoother(imu, gyro, cam, gyro_sigma=datasheet(suite)["gyro_noise"])
+    graph, cam_sigma = gtsam_graph(rec, suite)
     n_solves = 0
     for name, offsets in (
         ("GTSAM factor graph, IMU prior (σ_imu, σ_b, λ tuned)", False),
@@ -509,6 +503,17 @@ def run(profile: str, duration: float, seed: int, cache: dict | None) -> dict[st
             if not name.startswith("ours")
         }
     return rows
+
+
+def gtsam_graph(rec, suite):
+    """The drive's GTSAM graph (IMU, gyro, camera; the gyro's datasheet σ) and the camera's
+    datasheet σ its priors take."""
+    from gtsam_baseline import GtsamAttitudeSmoother
+
+    sheet = datasheet(suite)
+    imu, cam, gyro = rec.samples["imu"], rec.samples["camera"], rec.samples["gyro"]
+    graph = GtsamAttitudeSmoother(imu, gyro, cam, gyro_sigma=sheet["gyro_noise"])
+    return graph, sheet["orientation_noise"]["camera"]
 
 
 def gtsam_speed_rows(graph, rec, grid, tr, cam_sigma) -> dict[str, list[Tuned]]:
