@@ -708,7 +708,13 @@ class _Problem:
             grad[:upto, cols] -= a[:, None] * Wr
             grad[1 : upto + 1, cols] += Wr
             if self.prior is None:
-                W0 = rot[0] @ np.diag(1.0 / var[0]) @ rot[0].T
+                # The levelling filter's state at the track's start is not observed: before
+                # the first absolute sample the first solve's offsets carry the gyro bias's
+                # ambiguity, and the fit's e₀ follows them. Its error decays with τ, as the
+                # process's own; the first node keeps the drift model's stationary σ (the
+                # first solve's prior), so the second solve finds that transient from data.
+                start = np.maximum(var[0], self.sources[self.drifting[d]].drift.tilt_sigma ** 2)
+                W0 = rot[0] @ np.diag(1.0 / start) @ rot[0].T
                 dev = offset0[d] - self.tilt_centre[d, 0]
                 diag[0, cols, cols] += W0
                 grad[0, cols] += W0 @ dev
