@@ -373,13 +373,14 @@ def format_summary(run: SmoothRun) -> str:
     names = list(res.config.source_models)  # the track level's source indices
     for i, span in enumerate(res.slow_states[:10]):
         for lv in span.solution.levelling:
-            roll, pitch = np.degrees(lv.misalignment)
+            roll, pitch, heading = np.degrees(lv.misalignment)
             s_roll, s_pitch = np.degrees(lv.tilt_sigma)
             speed = f"{lv.speed_samples} speed samples" if lv.speed_samples else "no speed input"
+            mount = f" heading {heading:+.3f}°" if np.isfinite(heading) else ""
             lines.append(
                 f"  levelling of {names[lv.source]} (span {i}): gain {lv.gain:.3g}, "
-                f"τ {lv.time_constant:g} s, misalignment roll {roll:+.3f}° pitch {pitch:+.3f}°, "
-                f"tilt σ {s_roll:.3f}°/{s_pitch:.3f}°, {speed}"
+                f"τ {lv.time_constant:g} s, misalignment roll {roll:+.3f}° pitch {pitch:+.3f}°"
+                f"{mount}, tilt σ {s_roll:.3f}°/{s_pitch:.3f}°, {speed}"
             )
     skipped = res.report.get("skipped_tracks", [])
     if skipped:

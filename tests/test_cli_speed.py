@@ -174,7 +174,7 @@ def test_smooth_hands_the_decoded_speed_to_the_smoother(workdir, capsys):
     (line,) = [ln for ln in summary.splitlines() if ln.startswith("  levelling of imu")]
     assert re.fullmatch(
         r"  levelling of imu \(span 0\): gain [\d.]+, τ [\d.]+ s, misalignment roll [-+][\d.]+° "
-        r"pitch [-+][\d.]+°, tilt σ [\d.]+°/[\d.]+°, (\d+) speed samples",
+        r"pitch [-+][\d.]+° heading [-+][\d.]+°, tilt σ [\d.]+°/[\d.]+°, (\d+) speed samples",
         line,
     ), line
     # the CLI runs the same call and prints the same line

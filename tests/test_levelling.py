@@ -98,3 +98,53 @@ def test_prediction_variance_grows_where_the_data_do_not_inform():
     inside = fit.predicted_variance[(t > 5) & (t < 28)].mean()
     beyond = fit.predicted_variance[t > 35].mean()
     assert beyond > 2 * inside
+
+
+def _vehicle(seed: int, n: int = 400):
+    """Node attitudes of a vehicle (heading sweeping, roll and pitch ±5°) and an AHRS's own
+    Euler errors: heading 3°, roll/pitch swinging to ±10° as in aggressive driving."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 40.0, n)
+    yaw = 0.8 * np.sin(0.1 * t) + rng.uniform(-np.pi, np.pi)
+    pitch = 5 * DEG * np.sin(0.7 * t + 1.0)
+    roll = 5 * DEG * np.sin(0.5 * t)
+    quat = Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll])).as_quat()
+    heading = 3 * DEG + 0.5 * DEG * np.sin(0.2 * t)
+    tilt = np.column_stack([10 * DEG * np.sin(0.31 * t), 6 * DEG * np.cos(0.23 * t)])
+    return quat, heading, tilt
+
+
+def test_euler_errors_round_trip_through_the_world_frame_offset():
+    """`euler_offset` inverts `euler_tilt` to rounding (measured 1e-15 rad; the bound 1e-12
+    leaves room for other platforms' trigonometry); and at these sizes the world-frame offset's
+    heading-frame tilt differs from the Euler errors by tenths of a degree — the reason the
+    fit uses the latter."""
+    quat, heading, tilt = _vehicle(0)
+    for mount, ref in ((0.0, 0.0), (1.5 * DEG, 0.7)):
+        delta = L.euler_offset(quat, heading, tilt, ref, mount)
+        h2, t2 = L.euler_tilt(quat, delta, ref, mount)
+        np.testing.assert_allclose(h2, heading, atol=1e-12)
+        np.testing.assert_allclose(t2, tilt, atol=1e-12)
+    delta = L.euler_offset(quat, heading, tilt, 0.0, 1.5 * DEG)
+    yaw = T._yaw(quat)
+    apart = np.abs(L.heading_frame(yaw, delta[:, :2]) - tilt).max()
+    assert apart > 0.2 * DEG, apart / DEG
+
+
+def test_mount_heading_step_finds_the_mounting_heading():
+    """With the tilt errors known, a Gauss–Newton step from 0 finds a 1.5° mounting heading:
+    the map is near linear (measured 2e-5° off after one step, 4e-5° after two: the finite
+    difference's curvature and the 3° prior, negligible against 400 nodes of 0.05°; bound
+    1e-4°)."""
+    quat, heading, tilt = _vehicle(1)
+    mount = 1.5 * DEG
+    delta = L.euler_offset(quat, heading, tilt, 0.2, mount)
+    weight = np.full(quat.shape[0], 1.0 / (0.05 * DEG) ** 2)
+    m1 = L.mount_heading_step(quat, delta, 0.2, 0.0, tilt, weight)
+    m2 = L.mount_heading_step(quat, delta, 0.2, m1, tilt, weight)
+    assert abs(m1 - mount) < 1e-4 * DEG, m1 / DEG
+    assert abs(m2 - mount) < 1e-4 * DEG, m2 / DEG
+    # no weight: the prior alone keeps it at 0
+    assert L.mount_heading_step(quat, delta, 0.2, 0.0, tilt, np.zeros(quat.shape[0])) == 0.0

@@ -375,6 +375,45 @@ def _check_levelling_recovers_the_ahrs(res, suite, speed):
     assert lv.speed_samples == np.count_nonzero(inside) > 0.98 * len(speed)
 
 
+def test_mounting_heading_estimate_helps_in_aggressive_driving(monkeypatch):
+    """With a speed input the levelling fit runs on the AHRS's own roll and pitch errors,
+    and finds the mounting misalignment's heading part m_z through them (it turns with the
+    tilt errors of up to 10° into the tilt the AHRS reports). Aggressive drives, seeds
+    20–25 (not the accuracy table's), drifting_severe (m_z 1.5°): the estimate (measured
+    0.64–1.34°: one step, the fit absorbs part of it) lowers the attitude RMS on every
+    drive against the same fit with m_z held at 0 (measured 0.867–0.948, mean 0.924;
+    bounds 0.97 per drive and 0.95 on the mean)."""
+    from fusion.smoother import _track
+    from replay.synth import SUITES
+    from replay.synth import make_drive as synth_drive
+
+    suite = SUITES["drifting_severe"]()
+    smoother = AttitudeSmoother(**_datasheet(suite))
+    t = np.arange(1.0, 59.0, 0.01)
+    step = _track.mount_heading_step
+    ratios = []
+    for seed in range(20, 26):
+        drive = synth_drive(60.0, seed=seed, profile="aggressive")
+        rec = suite.sample(drive, seed=seed + 100)
+        truth = drive.evaluate(t)
+        errs = []
+        for found in (False, True):
+            monkeypatch.setattr(_track, "mount_heading_step", step if found else _zero)
+            res = smoother.fit(rec.orientations, rec.rates, speed=_speed(rec))
+            errs.append(
+                np.sqrt(np.mean((truth.rotations.inv() * res.attitude(t)).magnitude() ** 2))
+            )
+        (lv,) = res.slow_states[0].solution.levelling
+        assert 0.3 * DEG < lv.misalignment[2] < 2.5 * DEG, (seed, lv.misalignment / DEG)
+        ratios.append(errs[1] / errs[0])
+        assert ratios[-1] <= 0.97, (seed, errs)
+    assert np.mean(ratios) <= 0.95, ratios
+
+
+def _zero(*args, **kwargs) -> float:
+    return 0.0
+
+
 def test_speed_input_errors_name_the_argument():
     ori, gyro = inputs(make_drive(1, duration=5.0))
     with pytest.raises(TypeError, match=r"^Expected `speed` to be SpeedSamples or None, got list$"):

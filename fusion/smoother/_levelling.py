@@ -39,12 +39,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
+from scipy.spatial.transform import Rotation
 
 from . import _levelling_kernels as kernels
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
+    "EULER_PITCH_LIMIT",
     "LEVELLING_FIT_SPACING",
     "LEVELLING_INFORMATIVE",
     "LEVELLING_ITERATIONS",
@@ -54,11 +56,15 @@ __all__ = [
     "LEVELLING_TIME_CONSTANT_TRIALS",
     "LEVELLING_TOLERANCE",
     "LM_DAMPING_FLOOR",
-    "LevellingFit",
     "MIN_RESIDUAL_SIGMA",
+    "MOUNT_HEADING_STEP",
+    "LevellingFit",
+    "euler_offset",
+    "euler_tilt",
     "fit_levelling",
     "fit_levelling_strided",
     "heading_frame",
+    "mount_heading_step",
     "node_speed",
     "rank_time_constants",
 ]
@@ -191,6 +197,117 @@ def heading_frame(yaw: np.ndarray, xy: np.ndarray, inverse: bool = False) -> np.
     if inverse:
         return np.column_stack([c * xy[:, 0] - s * xy[:, 1], s * xy[:, 0] + c * xy[:, 1]])
     return np.column_stack([c * xy[:, 0] + s * xy[:, 1], -s * xy[:, 0] + c * xy[:, 1]])
+
+
+#: Finite-difference step (rad) of the tilt errors' derivative by the mounting heading
+#: (`mount_heading_step`): the map is smooth at the scale of degrees, and 0.5° keeps the
+#: difference far above the rounding of the Euler angles (1e-16 rad).
+MOUNT_HEADING_STEP = 0.5 * _DEG
+#: Vehicle pitch (rad) beyond which ZYX Euler angles approach their singularity at ±90°
+#: (`euler_tilt` is then not used: the tilt offsets stay in the heading frame).
+EULER_PITCH_LIMIT = 60.0 * _DEG
+
+
+def _rz(angle: float) -> Rotation:
+    return Rotation.from_rotvec([0.0, 0.0, angle])
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def euler_tilt(
+    quat: np.ndarray, offset: np.ndarray, heading_ref: float, mount_heading: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The errors of a drifting source's own Euler angles (ZYX) from its track-level offset.
+
+    An AHRS reports roll, pitch and heading, and its levelling errors are errors of those
+    angles: about its own axes, not about world-horizontal ones. With a mounting
+    misalignment, whose heading part ``m_z`` turns with those errors, the source reports
+    ``R' = Rz(ψ_d) exp(δ) R̂ = Euler(ψ̂ + Δψ, θ̂ + Δθ, φ̂ + Δφ) · Rz(m_z)`` (body frame).
+
+    Parameters
+    ----------
+    quat : ndarray, shape (K, 4)
+        Attitude R̂ at the nodes (scalar last).
+    offset : ndarray, shape (K, 3)
+        World-frame offset δ (rad) beyond the heading reference.
+    heading_ref : float
+        The source's constant heading reference ψ_d (rad).
+    mount_heading : float
+        ``m_z`` (rad), the mounting misalignment's heading part.
+
+    Returns
+    -------
+    heading : ndarray, shape (K,)
+        Δψ (rad), wrapped to [−π, π).
+    tilt : ndarray, shape (K, 2)
+        (Δφ, Δθ): roll and pitch errors (rad).
+    """
+    rot = Rotation.from_quat(quat)
+    source = _rz(heading_ref) * Rotation.from_rotvec(offset) * rot * _rz(-mount_heading)
+    diff = _wrap(source.as_euler("ZYX") - rot.as_euler("ZYX"))
+    return diff[:, 0], diff[:, [2, 1]]
+
+
+def euler_offset(
+    quat: np.ndarray,
+    heading: np.ndarray,
+    tilt: np.ndarray,
+    heading_ref: float,
+    mount_heading: float = 0.0,
+) -> np.ndarray:
+    """The world-frame offset δ (K, 3) of given Euler errors: the inverse of `euler_tilt`.
+
+    ``exp(δ) = Rz(−ψ_d) · Euler(ψ̂ + Δψ, θ̂ + Δθ, φ̂ + Δφ) · Rz(m_z) · R̂ᵀ``; `heading` (K,),
+    `tilt` (K, 2) (roll, pitch), the rest as `euler_tilt`.
+    """
+    rot = Rotation.from_quat(quat)
+    e = rot.as_euler("ZYX")
+    e += np.column_stack([heading, tilt[:, 1], tilt[:, 0]])
+    source = Rotation.from_euler("ZYX", e) * _rz(mount_heading)
+    return (_rz(-heading_ref) * source * rot.inv()).as_rotvec()
+
+
+def mount_heading_step(
+    quat: np.ndarray,
+    offset: np.ndarray,
+    heading_ref: float,
+    mount_heading: float,
+    predicted: np.ndarray,
+    weight: np.ndarray,
+) -> float:
+    """One Gauss–Newton step for the mounting heading ``m_z`` (rad) on a levelling fit.
+
+    ``m_z`` is not seen in the heading (the heading reference takes it) but in the tilt the
+    source reports, where it turns with the tilt errors and the vehicle's roll and pitch
+    (0.26° of pitch at 10° of roll error and a 1.5° mount). It minimises
+    ``Σ w ‖tilt(m_z) − predicted‖²`` (`euler_tilt`'s tilt, the derivative by a finite
+    difference of `MOUNT_HEADING_STEP`) with the fit's `PRIOR_MISALIGNMENT` as a prior.
+
+    Parameters
+    ----------
+    quat, offset, heading_ref
+        As `euler_tilt`.
+    mount_heading : float
+        The current ``m_z`` (rad).
+    predicted : ndarray, shape (K, 2)
+        A levelling fit's prediction of the tilt errors (roll, pitch; rad).
+    weight : ndarray, shape (K,)
+        Per-node weight (1/rad²), 0 where the node does not count.
+
+    Returns
+    -------
+    float
+        The stepped ``m_z`` (rad).
+    """
+    _, tilt = euler_tilt(quat, offset, heading_ref, mount_heading)
+    _, moved = euler_tilt(quat, offset, heading_ref, mount_heading + MOUNT_HEADING_STEP)
+    jac = (moved - tilt) / MOUNT_HEADING_STEP
+    w = weight[:, None]
+    num = np.sum(w * jac * (tilt - predicted)) + mount_heading / PRIOR_MISALIGNMENT**2
+    den = np.sum(w * jac * jac) + 1.0 / PRIOR_MISALIGNMENT**2
+    return float(mount_heading - num / den)
 
 
 #: The numpy path's arctan. A name of its own so that tests can swap in libm's ``atan`` (the

@@ -42,12 +42,16 @@ from .._quat import QLOG_SMALL, qconj, qexp, qlog, qmul
 from ._checks import positive
 from ._inputs import gyro_groups
 from ._levelling import (
+    EULER_PITCH_LIMIT,
     LEVELLING_FIT_SPACING,
     LEVELLING_INFORMATIVE,
     LEVELLING_MIN_NODES,
     LEVELLING_TIME_CONSTANT_TRIALS,
+    euler_offset,
+    euler_tilt,
     fit_levelling_strided,
     heading_frame,
+    mount_heading_step,
     rank_time_constants,
 )
 from ._track_kernels import (
@@ -781,7 +785,10 @@ class LevellingSummary:
         `AttitudeSmoother` results, into ``config.source_models`` in its order).
     gain : fitted levelling gain k (0: perfect levelling, 1: pure accelerometer levelling).
     time_constant : the levelling filter's τ (s) chosen from `LEVELLING_TIME_CONSTANTS`.
-    misalignment : (2,) fitted constant tilt (roll, pitch; heading frame, rad).
+    misalignment : (3,) fitted mounting misalignment (rad): the constant roll and pitch
+        errors, and the heading part m_z found through the tilt (NaN where it is not
+        estimated: without a speed input, or where the vehicle's pitch exceeds
+        `EULER_PITCH_LIMIT`).
     tilt_sigma : (2,) σ (rad) of the tilt process around the prediction in the second solve,
         mean over the nodes (roll, pitch).
     speed_samples : forward-speed samples the fit used (0: the speed was inferred from the
@@ -1333,6 +1340,12 @@ def _residuals(problem: _Problem, state: _State, variance=None):
     return dR, bias_int, *problem.reference(state, dR, bias_int, variance)
 
 
+def _pitch(quat: np.ndarray) -> np.ndarray:
+    """ZYX Euler pitch (K,) of unit quaternions (K, 4) (scalar last)."""
+    x, y, z, w = quat.T
+    return np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0))
+
+
 def _yaw(quat: np.ndarray) -> np.ndarray:
     """Heading ψ (K,) of body → world attitudes (K, 4), scalar last (ZYX yaw)."""
     x, y, z, w = quat.T
@@ -1383,7 +1396,21 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         informative = tilt_sigma < LEVELLING_INFORMATIVE * model.tilt_sigma
         if np.count_nonzero(informative) < LEVELLING_MIN_NODES:
             continue
-        tilt = heading_frame(yaw, state.offset[d, :, :2])
+        # With a speed input the fit runs on the source's own roll and pitch errors
+        # (`euler_tilt`): an AHRS's levelling errors turn about its own axes, and at 10° of
+        # roll error the heading-frame components of δ differ from them by 0.1–0.3°
+        # (aggressive:drifting_severe), which matters where the prediction is trusted to a
+        # tenth of a degree. Without speed its σ is degrees (measured: within ±0.8 % on the
+        # drives below), and near the Euler angles' singularity, the heading-frame
+        # components stand in for them.
+        euler = problem.speed is not None and bool(
+            np.all(np.abs(_pitch(state.quat)) < EULER_PITCH_LIMIT)
+        )
+        ref = float(state.heading_ref[d])
+        if euler:
+            heading, tilt = euler_tilt(state.quat, state.offset[d], ref)
+        else:
+            tilt = heading_frame(yaw, state.offset[d, :, :2])
         # τ of the AHRS's levelling filter is rarely on a datasheet: chosen from the data (the
         # model's τ only serves the first solve): the screen's best few fitted in full, on a
         # coarser grid, the best-fitting kept
@@ -1410,7 +1437,31 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         if not fits:
             continue
         fit = min(fits, key=lambda f: f.misfit)
-        centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
+        mount = 0.0
+        if euler:
+            # The mounting misalignment's heading part m_z turns with the tilt errors and the
+            # vehicle's roll and pitch into the tilt the source reports: one Gauss–Newton step
+            # on the fit's residual, then the fit again at its τ on the tilt without it.
+            # Measured on tests/bench/accuracy_table.py's drives, 60 s, seeds 0–2 and 10–12,
+            # with speed: aggressive:drifting_severe 0.1824° → 0.1585° (a second step:
+            # 0.1572°, the true m_z: 0.1554°), city:drifting_severe 0.1489° → 0.1469°,
+            # city:drifting_mild 0.0984° → 0.0993°.
+            weight = informative / tilt_sigma**2
+            mount = mount_heading_step(state.quat, state.offset[d], ref, 0.0, fit.predicted, weight)
+            heading, tilt_m = euler_tilt(state.quat, state.offset[d], ref, mount)
+            try:
+                fit = fit_levelling_strided(
+                    problem.tau, yaw, tilt_m, tilt_sigma, fit.time_constant, _solve,
+                    informative, stride, speed=problem.speed,
+                )  # fmt: skip
+                tilt = tilt_m
+            except np.linalg.LinAlgError as exc:  # keep the fit without the mount
+                logger.debug("levelling fit with the mounting heading failed: %s", exc)
+                mount = 0.0
+                heading, _ = euler_tilt(state.quat, state.offset[d], ref)
+            centre[d] = euler_offset(state.quat, heading, fit.predicted, ref, mount)[:, :2]
+        else:
+            centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
         # (K, 2): never looser than the Gauss–Markov model it replaces. With a speed input the
         # drive is measured: the σ is the RMS of the first solve's offsets about the
         # prediction on the informative nodes (per axis), an upper bound of the prediction's
@@ -1434,7 +1485,8 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
             n_speed = int(np.count_nonzero((st >= problem.tau[0]) & (st <= problem.tau[-1])))
         problem.levelling.append(
             LevellingSummary(
-                src, fit.gain, fit.time_constant, fit.misalignment.copy(),
+                src, fit.gain, fit.time_constant,
+                np.r_[fit.misalignment, mount if euler else np.nan],
                 sigma[d].mean(axis=0), n_speed,
             )
         )  # fmt: skip
