@@ -39,8 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.signal import lfilter
-from scipy.spatial.transform import Rotation
 
+from .._quat import qconj, qexp, qlog, qmul
 from . import _levelling_kernels as kernels
 
 logger = logging.getLogger(__name__)
@@ -208,12 +208,42 @@ MOUNT_HEADING_STEP = 0.5 * _DEG
 EULER_PITCH_LIMIT = 60.0 * _DEG
 
 
-def _rz(angle: float) -> Rotation:
-    return Rotation.from_rotvec([0.0, 0.0, angle])
+def _rz(angle: float) -> np.ndarray:
+    """Quaternion (4,) of a turn by `angle` (rad) about z (scalar last)."""
+    return np.array([0.0, 0.0, math.sin(0.5 * angle), math.cos(0.5 * angle)])
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def _zyx(q: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles (K, 3) (yaw, pitch, roll) of unit quaternions (K, 4): scipy's
+    ``as_euler("ZYX")`` away from the singularity at pitch ±90°, without its per-call cost."""
+    x, y, z, w = q.T
+    return np.column_stack(
+        [
+            np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+            np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0)),
+            np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+        ]
+    )
+
+
+def _from_zyx(e: np.ndarray) -> np.ndarray:
+    """Unit quaternions (K, 4) of ZYX Euler angles (K, 3): Rz(ψ) Ry(θ) Rx(φ)."""
+    h = 0.5 * e
+    cy, sy = np.cos(h[:, 0]), np.sin(h[:, 0])
+    cp, sp = np.cos(h[:, 1]), np.sin(h[:, 1])
+    cr, sr = np.cos(h[:, 2]), np.sin(h[:, 2])
+    return np.column_stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
 
 
 def euler_tilt(
@@ -244,9 +274,8 @@ def euler_tilt(
     tilt : ndarray, shape (K, 2)
         (Δφ, Δθ): roll and pitch errors (rad).
     """
-    rot = Rotation.from_quat(quat)
-    source = _rz(heading_ref) * Rotation.from_rotvec(offset) * rot * _rz(-mount_heading)
-    diff = _wrap(source.as_euler("ZYX") - rot.as_euler("ZYX"))
+    source = qmul(qmul(_rz(heading_ref), qexp(offset)), qmul(quat, _rz(-mount_heading)))
+    diff = _wrap(_zyx(source) - _zyx(quat))
     return diff[:, 0], diff[:, [2, 1]]
 
 
@@ -262,11 +291,9 @@ def euler_offset(
     ``exp(δ) = Rz(−ψ_d) · Euler(ψ̂ + Δψ, θ̂ + Δθ, φ̂ + Δφ) · Rz(m_z) · R̂ᵀ``; `heading` (K,),
     `tilt` (K, 2) (roll, pitch), the rest as `euler_tilt`.
     """
-    rot = Rotation.from_quat(quat)
-    e = rot.as_euler("ZYX")
-    e += np.column_stack([heading, tilt[:, 1], tilt[:, 0]])
-    source = Rotation.from_euler("ZYX", e) * _rz(mount_heading)
-    return (_rz(-heading_ref) * source * rot.inv()).as_rotvec()
+    e = _zyx(quat) + np.column_stack([heading, tilt[:, 1], tilt[:, 0]])
+    source = qmul(_from_zyx(e), _rz(mount_heading))
+    return qlog(qmul(qmul(_rz(-heading_ref), source), qconj(quat)))
 
 
 def mount_heading_step(
