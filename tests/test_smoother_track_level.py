@@ -108,9 +108,10 @@ def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name, s
     Measured (seeds 0–11, `SensorSuite.smoother_settings`): standard attitude 0.68–0.71,
     ω 0.67–0.72; drifting_mild attitude 0.65–0.76, ω 0.65–0.72; drifting_severe attitude
     0.61–0.77, ω 0.67–0.72. With the suites' wheel speed (`speed`: the levelling fit's σ is
-    then its offsets' RMS about the prediction): drifting_mild attitude 0.61–0.76, ω
-    0.65–0.72; drifting_severe attitude 0.62–0.77, ω 0.67–0.72. The standard suite's camera
-    is always in view (no gap region).
+    then its offsets' RMS about the prediction): drifting_mild attitude 0.59–0.76, ω
+    0.65–0.72; drifting_severe attitude 0.59–0.77, ω 0.67–0.72 (the low ends in turns, roll
+    on drifting_mild and pitch on drifting_severe: 0.587, 0.591). The standard suite's
+    camera is always in view (no gap region).
     """
     from replay.synth import SUITES
     from replay.synth import make_drive as synth_drive
@@ -325,7 +326,7 @@ def test_wheel_speed_makes_the_ahrs_tilt_error_predictable():
     """A speed input lets the levelling model predict the AHRS's acceleration-induced tilt
     between turns and in camera gaps. City drives, seeds 20–25 (not the accuracy table's),
     drifting_mild and drifting_severe: the attitude RMS falls on every drive (with/without
-    speed measured 0.67–0.92, mean 0.85; without speed 0.105–0.199°); bounds 0.95 per drive
+    speed measured 0.68–0.90, mean 0.83; without speed 0.105–0.199°); bounds 0.95 per drive
     and 0.90 on the mean leave room for a platform's rounding, not for a lost effect. ω and α
     come from the gyro: not worse by more than 1 % (a better bias makes ω up to 1.1 %
     better)."""
