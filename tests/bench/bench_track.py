@@ -11,6 +11,8 @@ Columns, all on the same samples in the same process:
 
 - track: `solve_track` with the levelling model (default), and its Gauss–Newton iterations;
 - no levelling: `solve_track(levelling=False)` (the Gauss–Markov tilt alone, one solve);
+- + speed: the track stage with a 50 Hz forward speed (10 m/s ± 2, σ 0.05 m/s: the
+  levelling fit's speed factors, its Euler-error form and the mounting-heading step);
 - numpy lvl: the track stage with the levelling fit's numpy path (``compiled=False``, the
   oracle of `fusion.smoother._levelling_kernels`, the implementation before the kernels);
 - smoother: the whole `AttitudeSmoother.fit` batch (prepass, track, blocks), then the same
@@ -88,8 +90,8 @@ def with_numpy_levelling(fn):
 
 def throughput(durations, repeat):
     print(
-        "duration  samples  track [samples/s] wall / cpu  iters  no levelling  numpy lvl  "
-        "smoother [samples/s] cpu  numpy lvl  ratio"
+        "duration  samples  track [samples/s] wall / cpu  iters  no levelling  + speed  "
+        "numpy lvl  smoother [samples/s] cpu  numpy lvl  ratio"
     )
     for dur in durations:
         d = make_drive(0, dur, gyro_rate=1000.0, imu_rate=1000.0)
@@ -99,6 +101,8 @@ def throughput(durations, repeat):
         def track(d=d, t=t, q=q, s=s, **kw):
             return solve_track(d.gyro_times, d.gyro_rates, t, q, s, SOURCES, **kw)
 
+        ts = np.arange(0.0, dur, 0.02)
+        speed = (ts, 10.0 + 2.0 * np.sin(0.1 * ts), 0.05)
         sm = AttitudeSmoother(orientation_noise={"imu": 0.1 * DEG, "camera": 1.0 * DEG})
         orient = [
             OrientationSamples(d.imu_times, Rotation.from_quat(d.imu_quats), "imu"),
@@ -116,6 +120,7 @@ def throughput(durations, repeat):
                 {
                     "track": track,
                     "no levelling": functools.partial(track, levelling=False),
+                    "speed": functools.partial(track, speed=speed),
                     "track, numpy lvl": with_numpy_levelling(track),
                     "smoother": fit,
                     "smoother, numpy lvl": with_numpy_levelling(fit),
@@ -128,6 +133,7 @@ def throughput(durations, repeat):
         print(
             f"{dur:8.0f}  {n:7d}  {n / wall['track']:12.3g} / {n / c_tr:8.3g}  "
             f"{out['track'].iterations:5d}  {n / cpu['no levelling']:12.3g}  "
+            f"{n / cpu['speed']:7.3g}  "
             f"{n / cpu['track, numpy lvl']:9.3g}  {n / c_sm:24.3g}  "
             f"{n / cpu['smoother, numpy lvl']:9.3g}  {c_tr / c_sm:5.2f}" + flags
         )
