@@ -34,15 +34,18 @@ parameters per axis), no loop over samples.
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.fft import irfft, next_fast_len, rfft, rfftfreq
 from scipy.optimize import nnls
 
+from .._quat import qconj, qexp, qlog, qmul
 from ._inputs import GYRO_GROUP_SPACING
 
 __all__ = [
+    "ATTITUDE_BAND_RATIO",
     "EDGE_BLEND",
     "FILTER_BLOCK",
     "FISHER_HALVINGS",
@@ -57,7 +60,9 @@ __all__ = [
     "SPECTRUM_DEGREE",
     "SPECTRUM_REFERENCE_FREQUENCY",
     "SPECTRUM_RESOLVED_FREQUENCY",
+    "AttitudeChannel",
     "RateSegment",
+    "attitude_channel",
     "filter_rates",
     "fit_rate_spectrum",
     "refine_rates",
@@ -113,6 +118,11 @@ FISHER_MAX_ITERATIONS = 100
 FISHER_TOLERANCE = 1e-4
 #: Step halvings tried before a scoring step is given up.
 FISHER_HALVINGS = 40
+#: Relative width of the log-frequency bands over which the periodogram of an attitude
+#: channel's difference with the gyro (signal-free: the two error processes) is averaged
+#: into the channel's error spectrum (`attitude_channel`). Chosen on seeds 10–12 of the
+#: accuracy table's drifting profiles (not the table's 0–2), see docs/notes/om.md.
+ATTITUDE_BAND_RATIO = 1.2
 #: Level factors tried on a start (and on a stalled fit): 10⁻⁸ … 10⁸ in half decades.
 _SCALE_GRID = 10.0 ** np.arange(-8.0, 8.01, 0.5)
 #: Starting points of the fit: the high-order coefficients relative to the low-frequency
@@ -138,6 +148,9 @@ class RateSegment:
         Stationary posterior 1σ per body axis of the fitted model (rad/s, rad/s²).
     coefficients : ndarray (3, SPECTRUM_DEGREE)
         Per axis, b_j of q(x) (see the module docstring).
+    attitude_source : int or None
+        Index (in the `refine_rates` ``attitude`` sequence) of the attitude source used as
+        the second ω channel, None for the gyro alone.
     """
 
     times: np.ndarray
@@ -146,6 +159,7 @@ class RateSegment:
     sigma_omega: np.ndarray
     sigma_alpha: np.ndarray
     coefficients: np.ndarray
+    attitude_source: int | None = None
 
     @property
     def start(self) -> float:
@@ -388,21 +402,37 @@ def _fisher_scoring(b, terms: _Whittle):
 
 
 def wiener_rates(
-    x: np.ndarray, dt: float, sigma: float, coefficients: np.ndarray
+    x: np.ndarray,
+    dt: float,
+    sigma: float,
+    coefficients: np.ndarray,
+    attitude: tuple[np.ndarray, AttitudeChannel, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float, float]:
     """Wiener smoother of rates `x` (N,) with the fitted spectrum: ω (N,), α (N,) and their
     stationary posterior σ, by one FFT of the mirror-extended samples. The reference
     implementation (the tests' oracle for `wiener_kernels` + `filter_rates`, which need
-    memory of a few kernel lengths instead of 3N)."""
+    memory of a few kernel lengths instead of 3N).
+
+    `attitude`: (a, channel, axis), the attitude source's rate a (N,) of this axis on the
+    same samples and its `AttitudeChannel`: the two-channel smoother (`_two_channel`),
+    H_eff·(x + W_a·(a − x)) with the noise N_eff in the σ's.
+    """
     n = x.size
     ext = np.concatenate([x[::-1], x, x[::-1]])  # mirror: no jump where the FFT wraps
     m = ext.size
     spec = np.fft.rfft(ext)
     freq = np.fft.rfftfreq(m, dt)
-    gain = _gain(freq, sigma, coefficients)
+    if attitude is None:
+        gain = _gain(freq, sigma, coefficients)
+        noise = sigma**2
+    else:
+        a, channel, axis = attitude
+        gain, share, noise = _two_channel(freq, sigma, coefficients, channel.noise(freq)[axis])
+        d = a - x
+        spec = spec + np.fft.rfft(np.concatenate([d[::-1], d, d[::-1]])) * share
     omega = np.fft.irfft(spec * gain, m)[n : 2 * n]
     alpha = np.fft.irfft(spec * gain * 2j * np.pi * freq, m)[n : 2 * n]
-    return omega, alpha, *_stationary_sigma(freq, gain, m, sigma)
+    return omega, alpha, *_stationary_sigma(freq, gain, m, noise)
 
 
 def _gain(freq: np.ndarray, sigma: float, coefficients: np.ndarray) -> np.ndarray:
@@ -414,14 +444,37 @@ def _gain(freq: np.ndarray, sigma: float, coefficients: np.ndarray) -> np.ndarra
     return 1.0 / (1.0 + sigma**2 * (coefficients @ _design(freq).T))
 
 
+def _two_channel(freq: np.ndarray, sigma: float, coefficients: np.ndarray, noise_a: np.ndarray):
+    """The two-channel Wiener smoother at `freq` (F,), for `coefficients` (SPECTRUM_DEGREE,)
+    or (k, SPECTRUM_DEGREE) and the attitude channel's error spectrum `noise_a` (F,) or
+    (k, F) (per-sample units, independent of the gyro's white σ² = N_g): the best linear
+    combination per frequency of the two observations of ω is x + W_a·(a − x) with
+    W_a = N_g / (N_g + N_a), its noise N_eff = N_g N_a / (N_g + N_a), and the gain
+    H_eff = S / (S + N_eff). Returns H_eff, W_a and N_eff (each as `noise_a`)."""
+    var = sigma**2
+    share = var / (var + noise_a)
+    noise = noise_a * share
+    return _gain_noise(freq, noise, coefficients), share, noise
+
+
+def _gain_noise(freq: np.ndarray, noise: np.ndarray, coefficients: np.ndarray) -> np.ndarray:
+    """H = S / (S + N) (F,) or (k, F) for a noise spectrum `noise` (F,) or (k, F)."""
+    for c in coefficients.reshape(-1, SPECTRUM_DEGREE):
+        if np.any(c < 0.0) or not np.any(c > 0.0):
+            raise ValueError(f"Expected `coefficients` ≥ 0, not all 0, got {c}")
+    return 1.0 / (1.0 + noise * (coefficients @ _design(freq).T))
+
+
 def _stationary_sigma(freq: np.ndarray, gain: np.ndarray, m: int, sigma: float):
-    """Posterior σ of ω and α: σ²·H per frequency averaged over the two-sided grid of `m`
-    points (rfft bins other than 0 and Nyquist stand for two)."""
+    """Posterior σ of ω and α: N·H per frequency averaged over the two-sided grid of `m`
+    points (rfft bins other than 0 and Nyquist stand for two). `sigma`: the gyro's σ (the
+    noise N = σ²), or an array (F,) of the noise variance N(f) itself (two channels)."""
     weight = np.full(freq.size, 2.0)
     weight[0] = 1.0
     if m % 2 == 0:
         weight[-1] = 1.0
-    post = sigma**2 * gain * weight / m
+    var = sigma**2 if np.ndim(sigma) == 0 else sigma
+    post = var * gain * weight / m
     return float(np.sqrt(np.sum(post))), float(np.sqrt(np.sum(post * (2.0 * np.pi * freq) ** 2)))
 
 
@@ -433,26 +486,53 @@ def wiener_kernels(
     return _wiener_kernels(dt, sigma, coefficients[None, :])[0]
 
 
-def _wiener_kernels(dt: float, sigma: float, coefficients: np.ndarray) -> list[tuple]:
-    """`wiener_kernels` for each row of `coefficients` (k, SPECTRUM_DEGREE): one frequency
-    grid and design, one inverse FFT of all 2k responses."""
+def _kernel_grid(dt: float) -> tuple[int, np.ndarray]:
     m = next_fast_len(2 * round(KERNEL_MAX_HALF / dt))
-    freq = np.fft.rfftfreq(m, dt)
-    gain = _gain(freq, sigma, coefficients)  # (k, m // 2 + 1)
-    h = np.fft.irfft(np.concatenate([gain, gain * (2j * np.pi * freq)]), m)  # ω's, then α's
-    # smallest K with the tails beyond ±K holding < KERNEL_TAIL of each kernel's absolute sum
+    return m, np.fft.rfftfreq(m, dt)
+
+
+def _wiener_kernels(
+    dt: float, sigma: float, coefficients: np.ndarray, channel: AttitudeChannel | None = None
+) -> list[tuple]:
+    """`wiener_kernels` for each row of `coefficients` (k, SPECTRUM_DEGREE): one frequency
+    grid and design, one inverse FFT of all 2k responses. With an attitude `channel` (k
+    axes), the two-channel smoother (`_two_channel`): per axis also the kernels of ω and α
+    applied to the difference a − x (the gain H_eff·W_a), and the σ's under N_eff."""
+    m, freq = _kernel_grid(dt)
+    if channel is None:
+        gain = _gain(freq, sigma, coefficients)  # (k, m // 2 + 1)
+        noise = [sigma] * coefficients.shape[0]
+        gains = gain
+    else:
+        gain, share, noise = _two_channel(freq, sigma, coefficients, channel.noise(freq))
+        gains = np.concatenate([gain, gain * share])
+    cuts, h = _cut_kernels(gains, freq, m)
+    rows = coefficients.shape[0]
+    out = []
+    for i in range(rows):
+        kernels = [h[0][i, cuts[0][i]], h[1][i, cuts[1][i]]]
+        if channel is not None:
+            kernels += [h[0][rows + i, cuts[0][rows + i]], h[1][rows + i, cuts[1][rows + i]]]
+        out.append((*kernels[:2], *_stationary_sigma(freq, gain[i], m, noise[i]), *kernels[2:]))
+    return out
+
+
+def _cut_kernels(gains: np.ndarray, freq: np.ndarray, m: int):
+    """Impulse responses of ω and α for each gain row (r, F) on the grid of `m` points,
+    with the lags kept per row (pairs of ω's and α's: one K for both, the smallest with the
+    tails beyond ±K holding < `KERNEL_TAIL` of each kernel's absolute sum)."""
+    r = gains.shape[0]
+    h = np.fft.irfft(np.concatenate([gains, gains * (2j * np.pi * freq)]), m)  # ω's, then α's
     mag = np.abs(h)
     by_lag = mag[:, : m // 2 + 1].copy()  # |h| at lag j and −j, summed
     by_lag[:, 1 : (m + 1) // 2] += mag[:, ::-1][:, : (m + 1) // 2 - 1]
     beyond = np.cumsum(by_lag[:, ::-1], axis=1)[:, ::-1] - by_lag  # Σ over |lag| > j
     cut = np.argmax(beyond < KERNEL_TAIL * mag.sum(axis=1)[:, None], axis=1)
-    rows = coefficients.shape[0]
-    out = []
-    for i in range(rows):
-        k = min(max(int(cut[i]), int(cut[rows + i]), 1), m // 2 - 1)
-        idx = np.r_[m - k : m, 0 : k + 1]
-        out.append((h[i, idx], h[rows + i, idx], *_stationary_sigma(freq, gain[i], m, sigma)))
-    return out
+    idx = []
+    for i in range(r):
+        k = min(max(int(cut[i]), int(cut[r + i]), 1), m // 2 - 1)
+        idx.append(np.r_[m - k : m, 0 : k + 1])
+    return (idx, idx), (h[:r], h[r:])
 
 
 def filter_rates(x: np.ndarray, h_w: np.ndarray, h_a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -508,7 +588,128 @@ def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
     return t, x, m * dt, sigma / np.sqrt(m)
 
 
-def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[RateSegment]:
+@dataclass(frozen=True)
+class AttitudeChannel:
+    """An attitude source's body rate as a second observation of ω on a segment's samples.
+
+    Attributes
+    ----------
+    rates : ndarray (N, 3)
+        a_k = log(R(e_k)ᵀ R(e_{k+1})) / (e_{k+1} − e_k) over the samples' intervals
+        [e_k, e_{k+1}] (midpoints between sample times), R slerped between the source's
+        samples (rad/s).
+    knots : ndarray (B,)
+        Frequencies (Hz) of the error spectrum's bands.
+    excess : ndarray (3, B)
+        Per axis, the band means of the periodogram of a − x less the gyro's white σ²: the
+        source's error spectrum (per-sample units, the module's convention), estimated
+        from data (a − x holds no motion, only the two independent errors).
+    floor_level, phase : float
+        The source's datasheet white σ² (rad²) and the mean of u(1 − u) of its slerp
+        weights u: the floor of the error spectrum (`noise`).
+    step : float
+        The samples' spacing (s).
+    """
+
+    rates: np.ndarray
+    knots: np.ndarray
+    excess: np.ndarray
+    floor_level: float
+    phase: float
+    step: float
+
+    def noise(self, freq: np.ndarray) -> np.ndarray:
+        """The error spectrum N_a (3, F) at `freq` (F,): the band estimate interpolated in
+        log f (held at the end bands' values beyond them), at least the white noise of the
+        source's samples through the slerp and the difference quotient,
+        σ²·(1 − 2 ū(1 − u)·(1 − cos ω))·(2 − 2 cos ω) / step², ω = 2π f step: the
+        source cannot be better than its datasheet σ."""
+        w = 2.0 * np.pi * freq * self.step
+        floor = (
+            self.floor_level
+            * (1.0 - 2.0 * self.phase * (1.0 - np.cos(w)))
+            * (2.0 - 2.0 * np.cos(w))
+            / self.step**2
+        )
+        lf = np.log(np.maximum(freq, self.knots[0]))
+        lk = np.log(self.knots)
+        est = np.stack([np.interp(lf, lk, e) for e in self.excess])
+        return np.maximum(est, floor)
+
+
+def attitude_channel(
+    times: np.ndarray,
+    rates: np.ndarray,
+    step: float,
+    sigma: float,
+    source: tuple[np.ndarray, np.ndarray, float],
+) -> AttitudeChannel | None:
+    """The `AttitudeChannel` of one attitude source on a uniform segment, or None where the
+    source does not qualify: its samples must cover the segment's intervals without a gap
+    and be spaced like the segment (each spacing within `MAX_SPACING_DEVIATION` of `step`:
+    the white floor of `AttitudeChannel.noise` is that of a source at the segment's rate;
+    a faster or slower source, or one with a dropout, leaves the gyro alone there).
+
+    Parameters
+    ----------
+    times : ndarray (N,)
+        The segment's (uniform) sample times (s).
+    rates : ndarray (N, 3)
+        Its bias-corrected gyro rates (rad/s), white noise σ `sigma` per sample.
+    step : float
+        Their spacing (s).
+    source : (ndarray (M,), ndarray (M, 4), float)
+        The source's increasing sample times, its quaternions (scalar last) and its white σ.
+    """
+    ta, qa, sigma_a = source
+    edges = np.empty(times.size + 1)
+    edges[1:-1] = 0.5 * (times[1:] + times[:-1])
+    edges[0] = times[0] - 0.5 * step
+    edges[-1] = times[-1] + 0.5 * step
+    if ta.size < 2 or edges[0] < ta[0] - step or edges[-1] > ta[-1] + step:
+        return None
+    # the source may start or end up to a step inside the segment (the track begins at its
+    # first orientation sample): the end intervals are shortened to its samples there
+    # (inside `EDGE_BLEND`, where the blocks' estimate is blended in)
+    np.clip(edges, ta[0], ta[-1], out=edges)
+    i0 = max(int(np.searchsorted(ta, edges[0], side="right")) - 1, 0)
+    i1 = min(int(np.searchsorted(ta, edges[-1], side="left")) + 1, ta.size)
+    sub = ta[i0:i1]
+    if sub.size < 2 or np.any(np.abs(np.diff(sub) - step) > MAX_SPACING_DEVIATION * step):
+        return None
+    if np.any(np.diff(edges) <= 0.0):
+        return None
+    j = np.clip(np.searchsorted(sub, edges, side="right") - 1, 0, sub.size - 2)
+    h = sub[j + 1] - sub[j]
+    u = (edges - sub[j]) / h
+    q0 = qa[i0:i1][j]
+    rel = qlog(qmul(qconj(q0), qa[i0:i1][j + 1]))
+    q = qmul(q0, qexp(u[:, None] * rel))
+    a = qlog(qmul(qconj(q[:-1]), q[1:])) / np.diff(edges)[:, None]
+    # error spectrum of a − x: the periodogram of `fit_rate_spectrum` (Hann, per-sample
+    # units), averaged in log-frequency bands of `ATTITUDE_BAND_RATIO`, less the gyro's σ²
+    n = times.size
+    taper = _hann(n)
+    d = np.array((a - rates).T, order="C")
+    d -= d.mean(axis=1)[:, None]
+    d *= taper
+    spec = rfft(d, axis=-1)[:, 1:]
+    power = (spec.real**2 + spec.imag**2) / float(taper @ taper)
+    freq = rfftfreq(n, step)[1:]
+    band = np.floor(np.log(freq / freq[0]) / np.log(ATTITUDE_BAND_RATIO)).astype(np.int64)
+    count = np.bincount(band).astype(float)
+    keep = count > 0
+    knots = np.bincount(band, freq)[keep] / count[keep]
+    excess = np.stack([np.bincount(band, p)[keep] / count[keep] for p in power]) - sigma**2
+    return AttitudeChannel(a, knots, excess, sigma_a**2, float(np.mean(u * (1.0 - u))), step)
+
+
+def refine_rates(
+    times: np.ndarray,
+    rates: np.ndarray,
+    sigma: float,
+    attitude: Sequence[tuple[np.ndarray, np.ndarray, float]] = (),
+) -> list[RateSegment]:
     """Refined ω and α on every uniformly sampled segment of a bias-corrected gyro.
 
     Parameters
@@ -519,6 +720,11 @@ def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[Rat
         Bias-corrected body rates (rad/s).
     sigma : float
         The gyro's white noise σ per sample and axis (rad/s).
+    attitude : sequence of (ndarray (M,), ndarray (M, 4), float)
+        Attitude sources as second ω channels (`attitude_channel`): increasing times,
+        quaternions (scalar last), white σ (rad), each independent of the gyro. On a
+        segment the first that qualifies is used (pass them by increasing σ); none: the
+        gyro alone.
 
     Returns
     -------
@@ -534,13 +740,25 @@ def refine_rates(times: np.ndarray, rates: np.ndarray, sigma: float) -> list[Rat
         omega = np.empty((t.size, 3))
         alpha = np.empty((t.size, 3))
         sig_w, sig_a = np.empty(3), np.empty(3)
+        channel, used = None, None
+        for i, src in enumerate(attitude):
+            channel = attitude_channel(t, x, step, noise, src)
+            if channel is not None:
+                used = i
+                break
         try:
             coef = fit_rate_spectrum(x, step, noise)
-            for k, (h_w, h_a, s_w, s_a) in enumerate(_wiener_kernels(step, noise, coef)):
+            for k, (h_w, h_a, s_w, s_a, *h_d) in enumerate(
+                _wiener_kernels(step, noise, coef, channel)
+            ):
                 sig_w[k], sig_a[k] = s_w, s_a
                 omega[:, k], alpha[:, k] = filter_rates(x[:, k], h_w, h_a)
+                if h_d:
+                    dw, da = filter_rates(channel.rates[:, k] - x[:, k], *h_d)
+                    omega[:, k] += dw
+                    alpha[:, k] += da
         except ValueError as exc:  # the blocks' rates stand there
             logger.debug("rate refinement on [%.3f, %.3f] skipped: %s", t[0], t[-1], exc)
             continue
-        out.append(RateSegment(t, omega, alpha, sig_w, sig_a, coef))
+        out.append(RateSegment(t, omega, alpha, sig_w, sig_a, coef, used))
     return out

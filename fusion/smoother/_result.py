@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -27,6 +27,7 @@ __all__ = [
     "SmootherResult",
     "apply_rate_segments",
     "apply_slow_states",
+    "attitude_sources",
     "rate_segment_sigma",
     "refined_rates",
     "slow_sigma",
@@ -158,10 +159,23 @@ def slow_sigma(
         sig_w[sel] = np.hypot(base, sol.bias_sigma(ts))
 
 
-def refined_rates(spans: Sequence[TrackSpan], rates, gyro_noise: float) -> list[RateSegment]:
+def refined_rates(
+    spans: Sequence[TrackSpan],
+    rates,
+    gyro_noise: float,
+    orientations: Sequence[OrientationSamples] = (),
+    orientation_noise: Mapping[str, float] | None = None,
+) -> list[RateSegment]:
     """`fusion.smoother._rates.refine_rates` on each track-level span's gyro, corrected by
-    the span's bias estimate (the blocks saw the same corrected gyro)."""
+    the span's bias estimate (the blocks saw the same corrected gyro).
+
+    `orientations` (the input containers, as measured: not de-drifted, whose errors are
+    independent of the gyro) with their σ's `orientation_noise`: the attitude sources offered
+    to the refinement as a second ω channel, by increasing σ (each segment takes the first
+    sampled at its rate and covering it, see `fusion.smoother._rates.attitude_channel`).
+    """
     gt, gw = merged_gyro(rates)
+    attitude = attitude_sources(orientations, orientation_noise or {})
     out: list[RateSegment] = []
     for span in spans:
         a = int(np.searchsorted(gt, span.start, side="left"))
@@ -171,9 +185,27 @@ def refined_rates(spans: Sequence[TrackSpan], rates, gyro_noise: float) -> list[
         ts = gt[a:b]
         corrected = span.solution.bias(ts)  # (N, 3), turned into ω − b in place
         np.subtract(gw[a:b], corrected, out=corrected)
-        out.extend(refine_rates(ts, corrected, gyro_noise))
+        out.extend(refine_rates(ts, corrected, gyro_noise, attitude))
         del corrected
     return out
+
+
+def attitude_sources(
+    orientations: Sequence[OrientationSamples], noise: Mapping[str, float]
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """Per source with a σ in `noise` and samples: its containers merged (times (M,)
+    increasing, a repeated time's first sample kept; quaternions (M, 4)) and its σ, by
+    increasing σ (the order `refine_rates` tries them in)."""
+    out = []
+    for name in sorted({o.source for o in orientations if len(o) and o.source in noise}):
+        parts = [o for o in orientations if o.source == name and len(o)]
+        t = np.concatenate([o.times for o in parts])
+        q = np.concatenate([o.rotations.as_quat() for o in parts])
+        order = np.argsort(t, kind="stable")
+        t, q = t[order], q[order]
+        keep = np.r_[True, np.diff(t) > 0]
+        out.append((t[keep], q[keep], float(noise[name])))
+    return sorted(out, key=lambda s: s[2])
 
 
 def _segment_rows(segments: Sequence[RateSegment], t: np.ndarray, fallback: np.ndarray):

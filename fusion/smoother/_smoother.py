@@ -239,7 +239,9 @@ class AttitudeSmoother:
             del prepared
         segments = []
         if spans and cfg.rate_refinement:
-            segments = refined_rates(spans, rates, cfg.gyro_noise)
+            segments = refined_rates(
+                spans, rates, cfg.gyro_noise, orientations, cfg.orientation_noise
+            )
         return SmootherResult(self.config, engine, orientations, spans, segments)
 
     def stream(
