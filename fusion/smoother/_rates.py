@@ -45,6 +45,7 @@ from .._quat import qconj, qexp, qlog, qmul
 from ._inputs import GYRO_GROUP_SPACING
 
 __all__ = [
+    "ATTITUDE_BAND_BINS",
     "ATTITUDE_BAND_RATIO",
     "EDGE_BLEND",
     "FILTER_BLOCK",
@@ -123,6 +124,11 @@ FISHER_HALVINGS = 40
 #: into the channel's error spectrum (`attitude_channel`). Chosen on seeds 10–12 of the
 #: accuracy table's drifting profiles (not the table's 0–2), see docs/notes/om.md.
 ATTITUDE_BAND_RATIO = 1.2
+#: The bands hold at least this many periodogram bins (of 1/duration): the estimate's scatter
+#: at the lowest frequencies (single bins scatter by 100 %) would put features of a few bins'
+#: width into the gain, whose impulse responses outlast `KERNEL_MAX_HALF` (the kernel path
+#: then departs from the oracle `wiener_rates`).
+ATTITUDE_BAND_BINS = 10
 #: Level factors tried on a start (and on a stalled fit): 10⁻⁸ … 10⁸ in half decades.
 _SCALE_GRID = 10.0 ** np.arange(-8.0, 8.01, 0.5)
 #: Starting points of the fit: the high-order coefficients relative to the low-frequency
@@ -696,7 +702,10 @@ def attitude_channel(
     spec = rfft(d, axis=-1)[:, 1:]
     power = (spec.real**2 + spec.imag**2) / float(taper @ taper)
     freq = rfftfreq(n, step)[1:]
-    band = np.floor(np.log(freq / freq[0]) / np.log(ATTITUDE_BAND_RATIO)).astype(np.int64)
+    # bands of relative width ATTITUDE_BAND_RATIO, but at least ATTITUDE_BAND_BINS bins wide
+    # (every bin's own band index in the finer of the two layouts, the coarser kept)
+    width = np.maximum(freq * (ATTITUDE_BAND_RATIO - 1.0), ATTITUDE_BAND_BINS * freq[0])
+    band = np.cumsum(np.r_[0.0, np.diff(freq) / width[1:]]).astype(np.int64)
     count = np.bincount(band).astype(float)
     keep = count > 0
     knots = np.bincount(band, freq)[keep] / count[keep]
