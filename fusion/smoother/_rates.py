@@ -430,7 +430,7 @@ def wiener_rates(
     freq = np.fft.rfftfreq(m, dt)
     if attitude is None:
         gain = _gain(freq, sigma, coefficients)
-        noise = sigma**2
+        noise = sigma  # `_stationary_sigma` squares a scalar σ
     else:
         a, channel, axis = attitude
         gain, share, noise = _two_channel(freq, sigma, coefficients, channel.noise(freq)[axis])
