@@ -249,14 +249,15 @@ def _hann(n: int) -> np.ndarray:
 @dataclass(frozen=True)
 class _Whittle:
     """The Whittle terms of one axis: band design (L, SPECTRUM_DEGREE), its transpose squared
-    (for the Fisher columns' norms), √count, band counts, powers (L,) and the noise level."""
+    (for the Fisher columns' norms), √count, band counts, powers (L,) and the noise level
+    (a scalar, or per band (L,): the two-channel N_eff)."""
 
     design: np.ndarray
     design_sq_t: np.ndarray
     root_count: np.ndarray
     count: np.ndarray
     power: np.ndarray
-    noise: float
+    noise: float | np.ndarray
 
     def value(self, b: np.ndarray):
         """−log Whittle likelihood at coefficients b (∞ where q ≤ 0), with q, S = 1/q and
@@ -294,9 +295,16 @@ class _Whittle:
         return self.design * (root_w[:, None] * (1.0 / scale)), target * root_w, scale
 
 
-def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
+def fit_rate_spectrum(
+    x: np.ndarray, dt: float, sigma: float, channel: AttitudeChannel | None = None
+) -> np.ndarray:
     """Whittle fit of the spectrum 1/q of rates `x` sampled every `dt` with white noise of σ
     `sigma` (per sample, the same units), per column.
+
+    With an attitude `channel` (x of shape (N, 3)), the fit is on the two-channel
+    observation x + W_a·(a − x) (`_two_channel`; W_a applied to the tapered spectra) with
+    its noise N_eff(f) as the floor: the motion spectrum is resolved down to N_eff where the
+    attitude source lowers the noise below σ².
 
     Parameters
     ----------
@@ -323,8 +331,18 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     rows -= rows.mean(axis=1)[:, None]
     rows *= taper
     spec = rfft(rows, axis=-1)[:, 1:]
-    power = (spec.real**2 + spec.imag**2) / float(taper @ taper)
     freq = rfftfreq(n, dt)[1:]
+    floor = None
+    if channel is not None:
+        d = np.array((channel.rates - cols).T, order="C")
+        d -= d.mean(axis=1)[:, None]
+        d *= taper
+        noise_a = channel.noise(freq)
+        share = sigma**2 / (sigma**2 + noise_a)  # W_a and N_eff as `_two_channel`
+        floor = noise_a * share
+        spec += share * rfft(d, axis=-1)[:, 1:]
+        del d
+    power = (spec.real**2 + spec.imag**2) / float(taper @ taper)
     # Whittle likelihood of band means: every bin below `SPECTRUM_RESOLVED_FREQUENCY`, bands
     # of relative width `SPECTRUM_BAND_RATIO` above (noise-dominated; a band of L bins counts
     # L times): ~10³ terms whatever the rate and length.
@@ -343,8 +361,10 @@ def fit_rate_spectrum(x: np.ndarray, dt: float, sigma: float) -> np.ndarray:
     out = np.empty((cols.shape[1], SPECTRUM_DEGREE))
     for k in range(cols.shape[1]):
         p = np.bincount(band, power[k])[keep] / count
+        if floor is not None:  # the two-channel noise N_eff, band means (L,)
+            noise = np.bincount(band, floor[k])[keep] / count
         terms = _Whittle(design, design_sq_t, root_count, count, p, noise)
-        level = 1.0 / max(float(np.mean(p[: max(1, p.size // 100)])), noise)
+        level = 1.0 / max(float(np.mean(p[: max(1, p.size // 100)])), float(np.mean(noise)))
         best_value, best = np.inf, None
         for dec in _START_DECADES:
             start = np.r_[level, np.full(SPECTRUM_DEGREE - 1, level * 10.0**dec)]
@@ -756,7 +776,7 @@ def refine_rates(
                 used = i
                 break
         try:
-            coef = fit_rate_spectrum(x, step, noise)
+            coef = fit_rate_spectrum(x, step, noise, channel)
             for k, (h_w, h_a, s_w, s_a, *h_d) in enumerate(
                 _wiener_kernels(step, noise, coef, channel)
             ):
