@@ -109,9 +109,10 @@ def test_two_channels_beat_the_gyro_alone(drive):
 
 
 def test_sources_that_do_not_qualify_leave_the_gyro_alone(drive):
-    """A 30 Hz source (not the gyro grid's rate), one with a dropout of 3 samples, and one
-    that starts 1 s into the segment: no channel, and `refine_rates` returns exactly the
-    gyro-only result (bit-identical: the gyro-only code path)."""
+    """A 30 Hz source (not the gyro grid's rate), one with a dropout of 3 samples, one that
+    starts 1 s into the segment, and one integrated from the gyro itself: no channel, and
+    `refine_rates` returns exactly the gyro-only result (bit-identical: the gyro-only code
+    path)."""
     t, _, _, y, (ta, qa, s) = drive
     slow = (ta[::7], qa[::7], s)  # 35 ms spacing, beyond MAX_SPACING_DEVIATION of DT
     assert 7 * DT > (1 + MAX_SPACING_DEVIATION) * DT
@@ -125,6 +126,13 @@ def test_sources_that_do_not_qualify_leave_the_gyro_alone(drive):
         np.testing.assert_array_equal(seg.omega, ref.omega)
         np.testing.assert_array_equal(seg.alpha, ref.alpha)
         np.testing.assert_array_equal(seg.sigma_omega, ref.sigma_omega)
+    # an attitude integrated from this very gyro (an AHRS fed by it): not independent
+    step = qexp(y * DT)
+    q = np.empty((N + 1, 4))
+    q[0] = [0.0, 0.0, 0.0, 1.0]
+    for k in range(N):
+        q[k + 1] = qmul(q[k], step[k])
+    assert attitude_channel(t, y, DT, SIGMA, (ta, q, s)) is None
     # the first source that qualifies is taken
     (seg,) = refine_rates(t, y, SIGMA, [slow, (ta, qa, s)])
     assert seg.attitude_source == 1

@@ -24,7 +24,14 @@ degree 5 gave α errors 10–25 % higher.
 The smoother is applied in the frequency domain to each segment, extended by its mirror image
 (no wrap-around jump); within `EDGE_BLEND` of a segment's ends, where the mirror's
 assumption of symmetry biases α, the result is blended into the blocks' estimate. The
-posterior σ is the stationary one of the fitted model (σ_g² · mean H for ω). Batch only:
+posterior σ is the stationary one of the fitted model (σ_g² · mean H for ω).
+
+An orientation source sampled at the grid's rate is a second observation of ω
+(`attitude_channel`): its body rate over the grid's intervals, whose error spectrum N_a is
+estimated from the signal-free difference with the gyro (raw samples: independent of the
+gyro, unlike the de-drifted ones, see docs/smoother.md). Per frequency the two combine into
+x + W_a·(a − x), W_a = σ²/(σ² + N_a), of noise N_eff = σ² N_a/(σ² + N_a); fit and smoother
+then take N_eff for σ² (`_two_channel`). Batch only:
 the streaming smoother keeps the blocks' ω and α (it has no whole segment to fit on).
 
 Pure numpy/scipy on arrays: a few FFTs per segment and a small smooth optimisation (a few
@@ -674,7 +681,9 @@ def attitude_channel(
     source does not qualify: its samples must cover the segment's intervals without a gap
     and be spaced like the segment (each spacing within `MAX_SPACING_DEVIATION` of `step`:
     the white floor of `AttitudeChannel.noise` is that of a source at the segment's rate;
-    a faster or slower source, or one with a dropout, leaves the gyro alone there).
+    a faster or slower source, or one with a dropout, leaves the gyro alone there), and its
+    errors must be independent of the gyro's (a − x at least at the gyro's level above
+    `SPECTRUM_RESOLVED_FREQUENCY`: an AHRS integrating this gyro fails that).
 
     Parameters
     ----------
@@ -726,6 +735,13 @@ def attitude_channel(
     # (every bin's own band index in the finer of the two layouts, the coarser kept)
     width = np.maximum(freq * (ATTITUDE_BAND_RATIO - 1.0), ATTITUDE_BAND_BINS * freq[0])
     band = np.cumsum(np.r_[0.0, np.diff(freq) / width[1:]]).astype(np.int64)
+    # independence: a − x holds both errors, so its level is at least the gyro's σ² at
+    # every frequency; an attitude that integrates this very gyro (an AHRS fed by it) has
+    # a − x ≈ 0 there instead. Checked above SPECTRUM_RESOLVED_FREQUENCY, where the motion
+    # is gone and thousands of bins average the level to a few %.
+    high = freq > SPECTRUM_RESOLVED_FREQUENCY
+    if not high.any() or np.mean(power[:, high]) < sigma**2:
+        return None
     count = np.bincount(band).astype(float)
     keep = count > 0
     knots = np.bincount(band, freq)[keep] / count[keep]
