@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.fft import irfft, next_fast_len, rfft, rfftfreq
@@ -341,14 +341,10 @@ def fit_rate_spectrum(
     freq = rfftfreq(n, dt)[1:]
     floor = None
     if channel is not None:
-        d = np.array((channel.rates - cols).T, order="C")
-        d -= d.mean(axis=1)[:, None]
-        d *= taper
         noise_a = channel.noise(freq)
         share = sigma**2 / (sigma**2 + noise_a)  # W_a and N_eff as `_two_channel`
         floor = noise_a * share
-        spec += share * rfft(d, axis=-1)[:, 1:]
-        del d
+        spec += share * channel.spectrum
     power = (spec.real**2 + spec.imag**2) / float(taper @ taper)
     # Whittle likelihood of band means: every bin below `SPECTRUM_RESOLVED_FREQUENCY`, bands
     # of relative width `SPECTRUM_BAND_RATIO` above (noise-dominated; a band of L bins counts
@@ -650,6 +646,9 @@ class AttitudeChannel:
     floor_level: float
     phase: float
     step: float
+    #: the Hann-tapered, centred a − x's rfft (3, N // 2), bins 1 …: `fit_rate_spectrum`
+    #: combines it with the gyro's (the same taper) without a second FFT
+    spectrum: np.ndarray = field(repr=False, default=None)  # type: ignore[assignment]
 
     def noise(self, freq: np.ndarray) -> np.ndarray:
         """The error spectrum N_a (3, F) at `freq` (F,): the band estimate interpolated in
@@ -746,7 +745,8 @@ def attitude_channel(
     keep = count > 0
     knots = np.bincount(band, freq)[keep] / count[keep]
     excess = np.stack([np.bincount(band, p)[keep] / count[keep] for p in power]) - sigma**2
-    return AttitudeChannel(a, knots, excess, sigma_a**2, float(np.mean(u * (1.0 - u))), step)
+    phase = float(np.mean(u * (1.0 - u)))
+    return AttitudeChannel(a, knots, excess, sigma_a**2, phase, step, spec)
 
 
 def refine_rates(
