@@ -268,7 +268,9 @@ class SmootherResult:
     rate_segments : list of RateSegment
         The gyro segments whose ω and α (and ω's σ) come from the rate refinement
         (`fusion.smoother._rates`: ``start``, ``end``, per-axis ``coefficients`` of the fitted
-        spectrum, ``sigma_omega``, ``sigma_alpha``); empty with ``rate_refinement=False``,
+        spectrum, ``sigma_omega``, ``sigma_alpha``, ``attitude_source``: the index, among the
+        orientation sources by increasing σ, of the one used as a second ω channel, or None);
+        empty with ``rate_refinement=False``,
         without the track-level pass, or where no gyro segment is 10 s long.
     """
 
