@@ -11,6 +11,8 @@ import numpy as np
 __all__ = [
     "QLOG_SMALL",
     "cross",
+    "euler_zyx",
+    "from_euler_zyx",
     "matvec",
     "qangle",
     "qapply",
@@ -100,3 +102,30 @@ def qapply(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 def qangle(q: np.ndarray) -> np.ndarray:
     """Rotation angle in [0, π] of unit quaternions (M, 4)."""
     return 2.0 * np.arctan2(np.linalg.norm(q[..., :3], axis=-1), np.abs(q[..., 3]))
+
+
+def from_euler_zyx(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """Quaternions (M, 4) of ``Rz(yaw) · Ry(pitch) · Rx(roll)`` (intrinsic ZYX), angles (M,)."""
+    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    q = np.empty((np.size(yaw), 4))
+    q[:, 0] = cy * cp * sr - sy * sp * cr
+    q[:, 1] = cy * sp * cr + sy * cp * sr
+    q[:, 2] = sy * cp * cr - cy * sp * sr
+    q[:, 3] = cy * cp * cr + sy * sp * sr
+    return q
+
+
+def euler_zyx(q: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles (M, 3) (yaw, pitch, roll) of unit quaternions (M, 4), the inverse of
+    `from_euler_zyx`: scipy's ``as_euler("ZYX")`` away from the singularity at pitch ±90°,
+    without its per-call cost."""
+    x, y, z, w = q.T
+    return np.column_stack(
+        [
+            np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+            np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0)),
+            np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+        ]
+    )

@@ -17,8 +17,30 @@ qapply(q, v), qapply_inv(q, v)
     Rotate vectors (..., 3) by `q`, or by its inverse.
 qangle(q)
     Rotation angle (rad, in [0, π]) of `q`, shape (...).
+from_euler_zyx(yaw, pitch, roll), euler_zyx(q)
+    ``Rz(yaw) Ry(pitch) Rx(roll)`` from angles (M,) → (M, 4), and back → (M, 3).
 """
 
-from ._quat import qangle, qapply, qapply_inv, qconj, qexp, qlog, qmul
+from ._quat import (
+    euler_zyx,
+    from_euler_zyx,
+    qangle,
+    qapply,
+    qapply_inv,
+    qconj,
+    qexp,
+    qlog,
+    qmul,
+)
 
-__all__ = ["qangle", "qapply", "qapply_inv", "qconj", "qexp", "qlog", "qmul"]
+__all__ = [
+    "euler_zyx",
+    "from_euler_zyx",
+    "qangle",
+    "qapply",
+    "qapply_inv",
+    "qconj",
+    "qexp",
+    "qlog",
+    "qmul",
+]

@@ -148,3 +148,26 @@ def test_mount_heading_step_finds_the_mounting_heading():
     assert abs(m2 - mount) < 1e-4 * DEG, m2 / DEG
     # no weight: the prior alone keeps it at 0
     assert L.mount_heading_step(quat, delta, 0.2, 0.0, tilt, np.zeros(quat.shape[0])) == 0.0
+
+
+def test_zyx_euler_helpers_match_scipy():
+    """`fusion.quaternion.from_euler_zyx` / `euler_zyx` are scipy's ``from_euler("ZYX")`` /
+    ``as_euler("ZYX")`` (to rounding: measured ≤ 2e-15; bound 1e-12) away from pitch ±90°
+    (pitch drawn within ±85°), and invert each other."""
+    from scipy.spatial.transform import Rotation
+
+    from fusion.quaternion import euler_zyx, from_euler_zyx
+
+    rng = np.random.default_rng(3)
+    e = np.column_stack(
+        [
+            rng.uniform(-np.pi, np.pi, 500),
+            rng.uniform(-1.48, 1.48, 500),
+            rng.uniform(-np.pi, np.pi, 500),
+        ]
+    )
+    q = from_euler_zyx(e[:, 0], e[:, 1], e[:, 2])
+    ref = Rotation.from_euler("ZYX", e).as_quat()
+    np.testing.assert_allclose(np.abs(np.sum(q * ref, axis=1)), 1.0, atol=1e-12)
+    np.testing.assert_allclose(euler_zyx(ref), Rotation.from_quat(ref).as_euler("ZYX"), atol=1e-12)
+    np.testing.assert_allclose(euler_zyx(q), e, atol=1e-12)

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-from .._quat import qconj, qexp, qlog, qmul
+from .._quat import euler_zyx, from_euler_zyx, qconj, qexp, qlog, qmul
 from . import _levelling_kernels as kernels
 
 logger = logging.getLogger(__name__)
@@ -217,35 +217,6 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def _zyx(q: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles (K, 3) (yaw, pitch, roll) of unit quaternions (K, 4): scipy's
-    ``as_euler("ZYX")`` away from the singularity at pitch ±90°, without its per-call cost."""
-    x, y, z, w = q.T
-    return np.column_stack(
-        [
-            np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
-            np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0)),
-            np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
-        ]
-    )
-
-
-def _from_zyx(e: np.ndarray) -> np.ndarray:
-    """Unit quaternions (K, 4) of ZYX Euler angles (K, 3): Rz(ψ) Ry(θ) Rx(φ)."""
-    h = 0.5 * e
-    cy, sy = np.cos(h[:, 0]), np.sin(h[:, 0])
-    cp, sp = np.cos(h[:, 1]), np.sin(h[:, 1])
-    cr, sr = np.cos(h[:, 2]), np.sin(h[:, 2])
-    return np.column_stack(
-        [
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy,
-        ]
-    )
-
-
 def euler_tilt(
     quat: np.ndarray, offset: np.ndarray, heading_ref: float, mount_heading: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -275,7 +246,7 @@ def euler_tilt(
         (Δφ, Δθ): roll and pitch errors (rad).
     """
     source = qmul(qmul(_rz(heading_ref), qexp(offset)), qmul(quat, _rz(-mount_heading)))
-    diff = _wrap(_zyx(source) - _zyx(quat))
+    diff = _wrap(euler_zyx(source) - euler_zyx(quat))
     return diff[:, 0], diff[:, [2, 1]]
 
 
@@ -291,8 +262,8 @@ def euler_offset(
     ``exp(δ) = Rz(−ψ_d) · Euler(ψ̂ + Δψ, θ̂ + Δθ, φ̂ + Δφ) · Rz(m_z) · R̂ᵀ``; `heading` (K,),
     `tilt` (K, 2) (roll, pitch), the rest as `euler_tilt`.
     """
-    e = _zyx(quat) + np.column_stack([heading, tilt[:, 1], tilt[:, 0]])
-    source = qmul(_from_zyx(e), _rz(mount_heading))
+    e = euler_zyx(quat) + np.column_stack([heading, tilt[:, 1], tilt[:, 0]])
+    source = qmul(from_euler_zyx(e[:, 0], e[:, 1], e[:, 2]), _rz(mount_heading))
     return qlog(qmul(qmul(_rz(-heading_ref), source), qconj(quat)))
 
 

@@ -38,7 +38,7 @@ import numpy as np
 from scipy.special import gammaincinv
 
 from .._exceptions import GyroGapError, UnobservableHeadingWarning
-from .._quat import QLOG_SMALL, qconj, qexp, qlog, qmul
+from .._quat import QLOG_SMALL, euler_zyx, qconj, qexp, qlog, qmul
 from ._checks import positive
 from ._inputs import gyro_groups
 from ._levelling import (
@@ -1340,12 +1340,6 @@ def _residuals(problem: _Problem, state: _State, variance=None):
     return dR, bias_int, *problem.reference(state, dR, bias_int, variance)
 
 
-def _pitch(quat: np.ndarray) -> np.ndarray:
-    """ZYX Euler pitch (K,) of unit quaternions (K, 4) (scalar last)."""
-    x, y, z, w = quat.T
-    return np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0))
-
-
 def _yaw(quat: np.ndarray) -> np.ndarray:
     """Heading ψ (K,) of body → world attitudes (K, 4), scalar last (ZYX yaw)."""
     x, y, z, w = quat.T
@@ -1404,7 +1398,7 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         # drives below), and near the Euler angles' singularity, the heading-frame
         # components stand in for them.
         euler = problem.speed is not None and bool(
-            np.all(np.abs(_pitch(state.quat)) < EULER_PITCH_LIMIT)
+            np.all(np.abs(euler_zyx(state.quat)[:, 1]) < EULER_PITCH_LIMIT)
         )
         ref = float(state.heading_ref[d])
         if euler:

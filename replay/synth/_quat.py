@@ -2,26 +2,15 @@
 
 scipy's `Rotation` composition, `from_euler` and `as_rotvec` cost seconds for millions of
 samples (scipy 1.17), while `from_quat` is cheap; hour-long 1 kHz drives therefore do their
-arithmetic on plain arrays and build one `Rotation` at the end. Products, exp and log are
-`fusion._quat`'s; this module adds the Euler construction and sign conventions.
+arithmetic on plain arrays and build one `Rotation` at the end. Products, exp, log and the
+ZYX Euler construction are `fusion.quaternion`'s; this module adds the sign conventions.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-
-def from_euler_zyx(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
-    """Quaternions (M, 4) of ``Rz(yaw) · Ry(pitch) · Rx(roll)`` (intrinsic ZYX)."""
-    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
-    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
-    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
-    q = np.empty((np.size(yaw), 4))
-    q[:, 0] = cy * cp * sr - sy * sp * cr
-    q[:, 1] = cy * sp * cr + sy * cp * sr
-    q[:, 2] = sy * cp * cr - cy * sp * sr
-    q[:, 3] = cy * cp * cr + sy * sp * sr
-    return q
+__all__ = ["canonical", "continuous"]
 
 
 def canonical(q: np.ndarray) -> np.ndarray:

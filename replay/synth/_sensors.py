@@ -50,7 +50,7 @@ from scipy.signal import lfilter
 from scipy.spatial.transform import Rotation
 
 from fusion import OrientationSamples, RateSamples, SpeedSamples
-from fusion.quaternion import qconj, qexp, qlog, qmul
+from fusion.quaternion import from_euler_zyx, qconj, qexp, qlog, qmul
 
 from . import _quat
 from ._truth import Trajectory
@@ -516,7 +516,7 @@ class AhrsSensor(AttitudeSensor):
         )
         tilt = _first_order(drive, self.tilt_time_constant, 1.0 / self.rate)
         e = trajectory.euler(times)[0]  # (N, 3): yaw, pitch, roll
-        q = _quat.from_euler_zyx(e[:, 0] + heading, e[:, 1] + tilt[:, 1], e[:, 2] + tilt[:, 0])
+        q = from_euler_zyx(e[:, 0] + heading, e[:, 1] + tilt[:, 1], e[:, 2] + tilt[:, 0])
         m = np.asarray(self.mounting_misalignment, dtype=float)
         if np.any(m != 0.0):
             q = qmul(q, qexp(np.broadcast_to(m, (times.size, 3))))

@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from fusion import RateSamples
+from fusion.quaternion import from_euler_zyx
 
 from . import _quat
 from ._signals import Constant, Signal, _as_time_array
@@ -188,7 +189,7 @@ class Trajectory:
 
         def fn(tc: np.ndarray) -> np.ndarray:
             e = self._euler(tc, 0)
-            return _quat.from_euler_zyx(e[0, 0], e[1, 0], e[2, 0])
+            return from_euler_zyx(e[0, 0], e[1, 0], e[2, 0])
 
         return _quat.continuous(self._chunked(t, 4, fn))
 
@@ -229,7 +230,7 @@ class Trajectory:
 
         def fn(tc: np.ndarray) -> np.ndarray:
             e = self._euler(tc, 2)
-            q = _quat.from_euler_zyx(e[0, 0], e[1, 0], e[2, 0])
+            q = from_euler_zyx(e[0, 0], e[1, 0], e[2, 0])
             return np.concatenate((q, _omega(e, "body"), _alpha(e, "body")), axis=1)
 
         out = self._chunked(t, 10, fn)
