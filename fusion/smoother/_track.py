@@ -1394,9 +1394,10 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         # (`euler_tilt`): an AHRS's levelling errors turn about its own axes, and at 10° of
         # roll error the heading-frame components of δ differ from them by 0.1–0.3°
         # (aggressive:drifting_severe), which matters where the prediction is trusted to a
-        # tenth of a degree. Without speed its σ is degrees (measured: within ±0.8 % on the
-        # drives below), and near the Euler angles' singularity, the heading-frame
-        # components stand in for them.
+        # tenth of a degree. Without speed its σ is degrees and the form made no difference
+        # (within ±0.8 % on the accuracy table's drifting drives, seeds 0–2 and 10–12,
+        # docs/notes/e8.md); there, and near the Euler angles' singularity, the
+        # heading-frame components stand in for them.
         euler = problem.speed is not None and bool(
             np.all(np.abs(euler_zyx(state.quat)[:, 1]) < EULER_PITCH_LIMIT)
         )
