@@ -74,7 +74,9 @@ GTSAM_OFFSET_RW = (1e-8, 1e-6, 1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1
 #: (`delevelled_imu`), before the graph: its gain k (0: no correction; 1: pure accelerometer
 #: levelling, the physical limit) and filter τ (s) tuned against truth with the graph's σ's.
 GTSAM_LEVELLING_GAINS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.8, 1.0)
-GTSAM_LEVELLING_TAUS = (0.3, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 10.0, 15.0, 25.0)
+#: τ = 0 (the correction without lag) is a limit, a closed end like k's; the grid once
+#: stopped at 0.3 s, which aggressive:drifting_severe seed 1's ω and α columns chose (EDGE).
+GTSAM_LEVELLING_TAUS = (0.0, 0.1, 0.2, 0.3, 0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 10.0, 15.0, 25.0)
 #: The wheel-speed derivative v' for that correction: Savitzky–Golay, order 2, over this
 #: many seconds (50 Hz speed, 0.05 m/s noise: v' to ~0.02 m/s², 0.1° of pitch at k = 0.5).
 SPEED_DERIVATIVE_WINDOW = 0.5
@@ -86,6 +88,7 @@ GTSAM_CLOSED_ENDS = {
     (2, len(GTSAM_OFFSET_RW) - 1),
     (3, 0),
     (3, len(GTSAM_LEVELLING_GAINS) - 1),
+    (4, 0),
 }
 G = 9.80665
 #: Marks the baseline rows that use the wheel speed: only our with-speed row is compared with
@@ -263,7 +266,7 @@ def delevelled_imu(imu, gyro, speed, gain: float, tau: float):
     a_lon = np.interp(t, speed.times, dv)
     yaw_rate = np.interp(t, gyro.times, gyro.rates[:, 2])
     u = gain * np.column_stack([np.arctan(v * yaw_rate / G), -np.arctan(a_lon / G)])
-    a = float(np.exp(-np.median(np.diff(t)) / tau))
+    a = float(np.exp(-np.median(np.diff(t)) / tau)) if tau > 0 else 0.0  # τ = 0: e = u
     e = lfilter([1.0 - a], [1.0, -a], u, axis=0, zi=a * u[:1])[0]
     eul = imu.rotations.as_euler("ZYX")  # ψ, θ, φ
     eul[:, 1] -= e[:, 1]
