@@ -10,7 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .._exceptions import OutsideTracksError
-from .._quat import qconj, qlog, qmul
+from .._quat import qconj, qexp, qlog, qmul
 from .._samples import OrientationSamples
 from ._blend import evaluate_track, track_sigma
 from ._config import SmootherConfig
@@ -28,6 +28,7 @@ __all__ = [
     "apply_rate_segments",
     "apply_slow_states",
     "attitude_sources",
+    "levelled_samples",
     "rate_segment_sigma",
     "refined_rates",
     "slow_sigma",
@@ -165,6 +166,7 @@ def refined_rates(
     gyro_noise: float,
     orientations: Sequence[OrientationSamples] = (),
     orientation_noise: Mapping[str, float] | None = None,
+    source_names: Sequence[str] = (),
 ) -> list[RateSegment]:
     """`fusion.smoother._rates.refine_rates` on each track-level span's gyro, corrected by
     the span's bias estimate (the blocks saw the same corrected gyro).
@@ -173,9 +175,13 @@ def refined_rates(
     independent of the gyro) with their σ's `orientation_noise`: the attitude sources offered
     to the refinement as a second ω channel, by increasing σ (each segment takes the first
     sampled at its rate and covering it, see `fusion.smoother._rates.attitude_channel`).
+    `source_names`: the source names in the order the spans' solutions index them
+    (`fusion.smoother._prepass.model_list`); a drifting source with a levelling fit in a
+    span is offered with that fit's predicted tilt removed (`levelled_samples`).
     """
     gt, gw = merged_gyro(rates)
     attitude = attitude_sources(orientations, orientation_noise or {})
+    index = {name: i for i, name in enumerate(source_names)}
     out: list[RateSegment] = []
     for span in spans:
         a = int(np.searchsorted(gt, span.start, side="left"))
@@ -185,16 +191,69 @@ def refined_rates(
         ts = gt[a:b]
         corrected = span.solution.bias(ts)  # (N, 3), turned into ω − b in place
         np.subtract(gw[a:b], corrected, out=corrected)
-        out.extend(refine_rates(ts, corrected, gyro_noise, attitude))
-        del corrected
+        channels = [
+            (*levelled_samples(span, index.get(name), t, q), sigma)
+            for name, t, q, sigma in attitude
+        ]
+        out.extend(refine_rates(ts, corrected, gyro_noise, channels))
+        del corrected, channels
     return out
+
+
+#: Samples beyond a span's ends offered with it by `levelled_samples` (s): the rate
+#: refinement's channel reads the source over the grid's intervals, whose outer edges lie
+#: half a 5 ms step beyond the span's gyro.
+LEVELLED_MARGIN = 0.05
+
+
+def levelled_samples(
+    span: TrackSpan, source: int | None, t: np.ndarray, q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One attitude source's samples for the rate refinement of `span`.
+
+    Parameters
+    ----------
+    span : TrackSpan
+        The span and its track-level solution.
+    source : int or None
+        The source's index in the solution (None: not one of its sources).
+    t : ndarray (M,)
+        The source's increasing sample times (s).
+    q : ndarray (M, 4)
+        Its quaternions, scalar last.
+
+    Returns
+    -------
+    (ndarray (L,), ndarray (L, 4))
+        The samples within `LEVELLED_MARGIN` of the span; where `source` is a drifting
+        source with a levelling fit in the span, with the fit's predicted tilt offset
+        removed, exp(−T̂(t))·R (`TrackSolution.levelling_tilt`, held at the span's ends
+        beyond them); otherwise as given.
+
+    Notes
+    -----
+    An AHRS's levelling error (the horizontal specific force through its filter) is most of
+    its rate error at 0.3–3 Hz. The prediction is driven by the speed and the yaw rate and
+    removes much of it without following the gyro, as the solved offset does (which would
+    count the gyro twice). Measured: docs/smoother.md, *Second channel*.
+    """
+    lo = int(np.searchsorted(t, span.start - LEVELLED_MARGIN, side="left"))
+    hi = int(np.searchsorted(t, span.end + LEVELLED_MARGIN, side="right"))
+    t, q = t[lo:hi], q[lo:hi]
+    sol = span.solution
+    if source is None or source not in sol.drifting or not t.size:
+        return t, q
+    tilt = sol.levelling_tilt(source, np.clip(t, sol.start, sol.end))
+    if tilt is None:
+        return t, q
+    return t, qmul(qexp(-tilt), q)
 
 
 def attitude_sources(
     orientations: Sequence[OrientationSamples], noise: Mapping[str, float]
-) -> list[tuple[np.ndarray, np.ndarray, float]]:
-    """Per source with a σ in `noise` and samples: its containers merged (times (M,)
-    increasing, a repeated time's first sample kept; quaternions (M, 4)) and its σ, by
+) -> list[tuple[str, np.ndarray, np.ndarray, float]]:
+    """Per source with a σ in `noise` and samples: its name, its containers merged (times
+    (M,) increasing, a repeated time's first sample kept; quaternions (M, 4)) and its σ, by
     increasing σ (the order `refine_rates` tries them in)."""
     out = []
     for name in sorted({o.source for o in orientations if len(o) and o.source in noise}):
@@ -204,8 +263,8 @@ def attitude_sources(
         order = np.argsort(t, kind="stable")
         t, q = t[order], q[order]
         keep = np.r_[True, np.diff(t) > 0]
-        out.append((t[keep], q[keep], float(noise[name])))
-    return sorted(out, key=lambda s: s[2])
+        out.append((name, t[keep], q[keep], float(noise[name])))
+    return sorted(out, key=lambda s: s[3])
 
 
 def _segment_rows(segments: Sequence[RateSegment], t: np.ndarray, fallback: np.ndarray):

@@ -22,7 +22,7 @@ from ._config import (
 )
 from ._engine import Engine
 from ._inputs import normalise_inputs, normalise_speed
-from ._prepass import BRIDGE_MIN_GAP, gyro_model_for, prepare
+from ._prepass import BRIDGE_MIN_GAP, gyro_model_for, model_list, prepare
 from ._result import SmootherResult, refined_rates
 from ._streaming import StreamingSmoother
 from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, GyroModel, SourceModel
@@ -240,8 +240,9 @@ class AttitudeSmoother:
         segments = []
         if spans and cfg.rate_refinement:
             segments = refined_rates(
-                spans, rates, cfg.gyro_noise, orientations, cfg.orientation_noise
-            )
+                spans, rates, cfg.gyro_noise, orientations, cfg.orientation_noise,
+                model_list(cfg.source_models)[0],
+            )  # fmt: skip
         return SmootherResult(self.config, engine, orientations, spans, segments)
 
     def stream(

@@ -853,6 +853,7 @@ class TrackSolution:
     _gyro_residual: np.ndarray = field(repr=False)
     _bias_interval: np.ndarray = field(repr=False)
     levelling: tuple[LevellingSummary, ...] = ()
+    _tilt_centre: np.ndarray | None = field(default=None, repr=False)  # (D, K, 2) or None
 
     @property
     def start(self) -> float:
@@ -961,6 +962,26 @@ class TrackSolution:
         _, k, w = self._locate(t)
         cols = np.arange(6 + 3 * d, 9 + 3 * d)
         return np.sqrt(np.diagonal(self._interp_cov(k, w, cols), axis1=1, axis2=2))
+
+    def levelling_tilt(self, source: int, t: object) -> np.ndarray | None:
+        """The levelling model's prediction of the tilt part of drifting source `source`'s
+        offset (M, 3): the world-frame rotation vector Rz(ψ)·(T̂_x, T̂_y, 0) of the second
+        solve's centre (heading reference ψ applied, linear between nodes), or None where
+        the source had no levelling fit in this track.
+
+        It is the mechanism alone (measured speed or the fit's inferred one, yaw rate,
+        fitted gain, τ and misalignment), not the solved offset: removed from the source's
+        samples it leaves their own fast content, which the solved offset (following the
+        gyro-propagated attitude at 0.1–2 Hz) would replace by the gyro's.
+        """
+        d = self._drift_index(source)
+        if self._tilt_centre is None or all(s.source != source for s in self.levelling):
+            return None
+        tilt = node_interpolate(self._inside(t), self.node_times, self._tilt_centre[d])
+        c, s = math.cos(self._heading_ref[d]), math.sin(self._heading_ref[d])
+        return np.column_stack(
+            [c * tilt[:, 0] - s * tilt[:, 1], s * tilt[:, 0] + c * tilt[:, 1], np.zeros(len(tilt))]
+        )
 
     def correct_orientation(self, t: object, quats: np.ndarray, source: int) -> np.ndarray:
         """offset(t)⁻¹ R_meas (M, 4): a drifting source's samples with the offset removed."""
@@ -1618,6 +1639,7 @@ def _iterate(
         bridge_sigma_exceeded=exceeded,
         unobservable_heading=unobservable,
         levelling=tuple(problem.levelling),
+        _tilt_centre=None if problem.tilt_centre is None else problem.tilt_centre.copy(),
         _gyro=_HeldGyro(gy.start, gy.times, gy.rates, gy.noise_var),
         _gyro_residual=r,
         _bias_interval=bias_int,
