@@ -575,6 +575,9 @@ class _Problem:
     tilt_sigma: np.ndarray | None = None
     tilt_yaw: np.ndarray | None = None
     tilt_tau: np.ndarray | None = None
+    # the part of `tilt_centre` (D, K, 2, world frame) its fit drives by measured signals,
+    # for the rate refinement's second channel (`TrackSolution.levelling_tilt`)
+    rate_centre: np.ndarray | None = None
     # the last gate's d² median per source (the next one's guess, `_source_medians`)
     median_guess: dict[int, float] = field(default_factory=dict)
     # forward speed for the levelling fit: (times (S,), speed (S,), σ) or None
@@ -853,7 +856,7 @@ class TrackSolution:
     _gyro_residual: np.ndarray = field(repr=False)
     _bias_interval: np.ndarray = field(repr=False)
     levelling: tuple[LevellingSummary, ...] = ()
-    _tilt_centre: np.ndarray | None = field(default=None, repr=False)  # (D, K, 2) or None
+    _rate_centre: np.ndarray | None = field(default=None, repr=False)  # (D, K, 2) or None
 
     @property
     def start(self) -> float:
@@ -964,20 +967,22 @@ class TrackSolution:
         return np.sqrt(np.diagonal(self._interp_cov(k, w, cols), axis1=1, axis2=2))
 
     def levelling_tilt(self, source: int, t: object) -> np.ndarray | None:
-        """The levelling model's prediction of the tilt part of drifting source `source`'s
-        offset (M, 3): the world-frame rotation vector Rz(ψ)·(T̂_x, T̂_y, 0) of the second
-        solve's centre (heading reference ψ applied, linear between nodes), or None where
-        the source had no levelling fit in this track.
+        """The tilt part of drifting source `source`'s offset that its levelling fit
+        predicts from measured signals (M, 3), as the world-frame rotation vector
+        Rz(ψ)·(T_x, T_y, 0) (heading reference ψ applied, linear between nodes), or None
+        where the source had no levelling fit in this track.
 
-        It is the mechanism alone (measured speed or the fit's inferred one, yaw rate,
-        fitted gain, τ and misalignment), not the solved offset: removed from the source's
-        samples it leaves their own fast content, which the solved offset (following the
-        gyro-propagated attitude at 0.1–2 Hz) would replace by the gyro's.
+        With a speed input it is the whole prediction (the second solve's tilt centre);
+        without one its roll only (the yaw rate times the speed inferred in turns): the
+        pitch prediction there repeats the first solve's pitch offset. It is the mechanism
+        alone, not the solved offset: removed from the source's samples it leaves their own
+        fast content, which the solved offset (following the gyro-propagated attitude at
+        0.1–2 Hz) would replace by the gyro's.
         """
         d = self._drift_index(source)
-        if self._tilt_centre is None or all(s.source != source for s in self.levelling):
+        if self._rate_centre is None or all(s.source != source for s in self.levelling):
             return None
-        tilt = node_interpolate(self._inside(t), self.node_times, self._tilt_centre[d])
+        tilt = node_interpolate(self._inside(t), self.node_times, self._rate_centre[d])
         c, s = math.cos(self._heading_ref[d]), math.sin(self._heading_ref[d])
         return np.column_stack(
             [c * tilt[:, 0] - s * tilt[:, 1], s * tilt[:, 0] + c * tilt[:, 1], np.zeros(len(tilt))]
@@ -1395,6 +1400,7 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         return False
     D, K = len(problem.drifting), problem.tau.size
     centre = np.zeros((D, K, 2))
+    rate_centre = np.zeros((D, K, 2))
     sigma = np.empty((D, K, 2))  # sources without a fit keep their model's σ
     for d, src in enumerate(problem.drifting):
         sigma[d] = problem.sources[src].drift.tilt_sigma
@@ -1478,6 +1484,16 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
             centre[d] = euler_offset(state.quat, heading, fit.predicted, ref, mount)[:, :2]
         else:
             centre[d] = heading_frame(yaw, fit.predicted, inverse=True)
+        # With a speed the whole prediction is the mechanism's response to measured signals;
+        # without one only its roll is (the yaw rate times the speed inferred in turns): its
+        # pitch repeats the first solve's pitch offset, which follows the gyro, and removed
+        # from the AHRS it made ω worse (city:drifting_mild, held-out seeds 10–12, 60 s:
+        # 0.1281 → 0.1351 °/s with both axes).
+        if problem.speed is not None:
+            rate_centre[d] = centre[d]
+        else:
+            roll = np.column_stack([fit.predicted[:, 0], np.zeros(K)])
+            rate_centre[d] = heading_frame(yaw, roll, inverse=True)
         # (K, 2): never looser than the Gauss–Markov model it replaces. With a speed input the
         # drive is measured: the σ is the RMS of the first solve's offsets about the
         # prediction on the informative nodes (per axis), an upper bound of the prediction's
@@ -1513,6 +1529,7 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         )  # fmt: skip
     if changed:
         problem.tilt_centre, problem.tilt_sigma, problem.tilt_tau = centre, sigma, taus
+        problem.rate_centre = rate_centre
         problem.tilt_yaw = yaw
     return changed
 
@@ -1639,7 +1656,7 @@ def _iterate(
         bridge_sigma_exceeded=exceeded,
         unobservable_heading=unobservable,
         levelling=tuple(problem.levelling),
-        _tilt_centre=None if problem.tilt_centre is None else problem.tilt_centre.copy(),
+        _rate_centre=problem.rate_centre,
         _gyro=_HeldGyro(gy.start, gy.times, gy.rates, gy.noise_var),
         _gyro_residual=r,
         _bias_interval=bias_int,
