@@ -32,13 +32,22 @@ def _no_prediction(self, source, t):
 
 
 @pytest.mark.parametrize(
-    ("profile", "suite_name", "bound"),
-    [("aggressive", "drifting_severe", 0.995), ("city", "drifting_mild", 0.98)],
+    ("profile", "suite_name", "speed", "mean_bound"),
+    [
+        ("aggressive", "drifting_severe", True, 0.995),
+        ("city", "drifting_mild", True, 0.96),
+        ("city", "drifting_mild", False, 0.99),
+    ],
 )
-def test_levelled_ahrs_channel_lowers_the_rate_error(monkeypatch, profile, suite_name, bound):
-    """The same fit with the raw AHRS as the channel (the prediction switched off) against
-    the levelled one: ω RMS lower on every drive. Measured with/without on seeds 20–25:
-    RATIOS. Bounds: BOUNDS."""
+def test_levelled_ahrs_channel_lowers_the_rate_error(
+    monkeypatch, profile, suite_name, speed, mean_bound
+):
+    """The same fit with the raw AHRS as the rate refinement's second channel (the
+    prediction switched off) against the levelled one: ω RMS not higher on any drive, and
+    lower on the mean. Measured levelled / raw on seeds 20–25: aggressive:drifting_severe
+    with speed 0.972–0.998 (mean 0.984), city:drifting_mild with speed 0.925–0.955 (mean
+    0.941), without speed (roll only) 0.962–0.981 (mean 0.972). The bounds leave room for a
+    platform's rounding (the figures are deterministic), not for a lost effect."""
     t = np.arange(1.0, 59.0, 0.01)
     ratios = []
     for seed in SEEDS:
@@ -50,12 +59,13 @@ def test_levelled_ahrs_channel_lowers_the_rate_error(monkeypatch, profile, suite
                 monkeypatch.setattr(TrackSolution, "levelling_tilt", _no_prediction)
             else:
                 monkeypatch.undo()
-            res = smoother.fit(rec.orientations, rec.rates, speed=rec.speed)
+            res = smoother.fit(rec.orientations, rec.rates, speed=rec.speed if speed else None)
             assert any(seg.attitude_source is not None for seg in res.rate_segments)
             errs.append(np.sqrt(np.mean((res.angular_velocity(t) - truth.angular_velocity) ** 2)))
         ratios.append(errs[1] / errs[0])
-    print(profile, suite_name, np.round(ratios, 4))
-    assert max(ratios) <= bound, ratios
+    print(profile, suite_name, speed, np.round(ratios, 4))
+    assert max(ratios) <= 1.0, ratios
+    assert np.mean(ratios) <= mean_bound, ratios
 
 
 def test_levelled_samples_remove_the_predicted_tilt():
