@@ -89,15 +89,15 @@ def test_channel_error_spectrum_is_the_white_floor_without_drift(drive):
 
 
 def test_two_channels_beat_the_gyro_alone(drive):
-    """The attitude channel's white noise (0.1°) lies below the gyro's (0.01 rad/s) up to
-    ~1 Hz: refined ω's error falls by more than 10 % (measured 21–26 % per axis on seeds 0–1
-    of this motion), α's by more than 2 % (measured 8–14 %), and the stationary σ under
-    N_eff matches the realised RMS error within 20 % (as the gyro-only σ in test_rates.py;
-    measured within 10 %)."""
+    """The stationary smoother (`refine_rates(local=False)`): the attitude channel's white
+    noise (0.1°) lies below the gyro's (0.01 rad/s) up to ~1 Hz: refined ω's error falls by
+    more than 10 % (measured 21–26 % per axis on seeds 0–1 of this motion), α's by more
+    than 2 % (measured 8–14 %), and the stationary σ under N_eff matches the realised RMS
+    error within 20 % (as the gyro-only σ in test_rates.py; measured within 10 %)."""
     t, w, dw, y, src = drive
     inner = slice(400, -400)  # away from the mirror-extended ends
-    (one,) = refine_rates(t, y, SIGMA)
-    (two,) = refine_rates(t, y, SIGMA, [src])
+    (one,) = refine_rates(t, y, SIGMA, local=False)
+    (two,) = refine_rates(t, y, SIGMA, [src], local=False)
     assert one.attitude_source is None and two.attitude_source == 0
     e1 = np.sqrt(np.mean((one.omega - w)[inner] ** 2, axis=0))
     e2 = np.sqrt(np.mean((two.omega - w)[inner] ** 2, axis=0))
@@ -136,3 +136,26 @@ def test_sources_that_do_not_qualify_leave_the_gyro_alone(drive):
     # the first source that qualifies is taken
     (seg,) = refine_rates(t, y, SIGMA, [slow, (ta, qa, s)])
     assert seg.attitude_source == 1
+
+
+def test_two_channels_beat_the_gyro_alone_in_the_local_smoother(drive):
+    """The same with the locally stationary smoother (the default): refined ω's error falls
+    by more than 10 % (measured 18–24 % per axis), α's by more than 2 % (measured 6–13 %).
+    Its σ (N·H of the detected bands) is below the realised error here by up to 35 %
+    (measured 0.76–0.88 ×: on this smooth Gaussian spectrum the bands near the noise level
+    hold signal below the detection level, an error N·H does not count; on the accuracy
+    table's held-out drives its coverage is 0.64–0.74, see docs/notes/ns.md): asserted
+    between 0.6 and 1.1 ×."""
+    t, w, dw, y, src = drive
+    inner = slice(400, -400)
+    (one,) = refine_rates(t, y, SIGMA)
+    (two,) = refine_rates(t, y, SIGMA, [src])
+    assert one.attitude_source is None and two.attitude_source == 0
+    e1 = np.sqrt(np.mean((one.omega - w)[inner] ** 2, axis=0))
+    e2 = np.sqrt(np.mean((two.omega - w)[inner] ** 2, axis=0))
+    a1 = np.sqrt(np.mean((one.alpha - dw)[inner] ** 2, axis=0))
+    a2 = np.sqrt(np.mean((two.alpha - dw)[inner] ** 2, axis=0))
+    print("ω", e1, e2, "α", a1, a2, "σ/err", two.sigma_omega / e2)
+    assert np.all(e2 < 0.9 * e1)
+    assert np.all(a2 < 0.98 * a1)
+    assert np.all((two.sigma_omega > 0.6 * e2) & (two.sigma_omega < 1.1 * e2))

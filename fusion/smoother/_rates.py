@@ -26,6 +26,15 @@ The smoother is applied in the frequency domain to each segment, extended by its
 assumption of symmetry biases α, the result is blended into the blocks' estimate. The
 posterior σ is the stationary one of the fitted model (σ_g² · mean H for ω).
 
+That is the stationary smoother (`refine_rates(..., local=False)`). The default is locally
+stationary (`local_wiener`): pieces of `LOCAL_WINDOW` s blended by a partition of unity,
+each with the Wiener gain of its own band spectrum (the periodogram's band means less the
+noise, where they exceed what noise alone reaches), and a posterior σ per sample. On the
+accuracy table's held-out drives it lowers ω's error by 15–27 % and α's by 32–38 % against
+the stationary fit: mostly because the band spectrum follows the motion's lines and its
+steep fall-off above them, which the monotone rational family cannot; the locality adds a
+few % (docs/notes/ns.md).
+
 An orientation source sampled at the grid's rate is a second observation of ω
 (`attitude_channel`): its body rate over the grid's intervals, whose error spectrum N_a is
 estimated from the signal-free difference with the gyro (raw samples: independent of the
@@ -47,6 +56,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.fft import irfft, next_fast_len, rfft, rfftfreq
 from scipy.optimize import nnls
+from scipy.special import gammaincinv
 
 from .._quat import qconj, qexp, qlog, qmul
 from ._inputs import GYRO_GROUP_SPACING
@@ -60,6 +70,11 @@ __all__ = [
     "FISHER_MAX_ITERATIONS",
     "FISHER_TOLERANCE",
     "KERNEL_MAX_HALF",
+    "LOCAL_BAND_BINS",
+    "LOCAL_BAND_RATIO",
+    "LOCAL_BATCH",
+    "LOCAL_FALSE_ALARM",
+    "LOCAL_WINDOW",
     "KERNEL_TAIL",
     "MAX_SPACING_DEVIATION",
     "MIN_SEGMENT_DURATION",
@@ -72,6 +87,7 @@ __all__ = [
     "RateSegment",
     "attitude_channel",
     "filter_rates",
+    "local_wiener",
     "fit_rate_spectrum",
     "refine_rates",
     "uniform_segments",
@@ -136,6 +152,38 @@ ATTITUDE_BAND_RATIO = 1.2
 #: width into the gain, whose impulse responses outlast `KERNEL_MAX_HALF` (the kernel path
 #: then departs from the oracle `wiener_rates`).
 ATTITUDE_BAND_BINS = 10
+#: Length (s) of the pieces of the locally stationary smoother (`local_wiener`): cos²
+#: pieces at half overlap (a partition of unity); each piece's gain comes from the
+#: periodogram over twice this length around it. The constants of `local_wiener` were
+#: chosen on the held-out seeds 10–12 of the accuracy table's drives (never on its seeds
+#: 0–2), 60 s, with speed, ω RMS ratio stationary fit / local pooled over the 3 seeds
+#: (aggressive:drifting_severe / city:drifting_mild; docs/notes/ns.md, /tmp/ns/eval.py
+#: there): 8 s 1.169 / 1.322, 16 s 1.183 / 1.333, 24 s 1.174 / 1.288, 32 s 1.162 / 1.261.
+LOCAL_WINDOW = 16.0
+#: Relative width of the frequency bands over which each piece's periodogram is averaged
+#: (at every bin, the mean of the bins within ±width/2 of it), and the fewest bins (of
+#: 1/(2 `LOCAL_WINDOW`)) a band holds. Ratio 0.1 / 0.2 / 0.3: ω ratios 1.171 / 1.183 /
+#: 1.153 and 1.360 / 1.333 / 1.234 (0.1 also lowered x's 1σ coverage on city:drifting_mild
+#: to 0.64 from 0.74); bins 3 / 6 / 10 (ratio 0.2): 1.183 / 1.186 / 1.188 and
+#: 1.333 / 1.365 / 1.357.
+LOCAL_BAND_RATIO = 0.2
+LOCAL_BAND_BINS = 6
+#: A band's signal power is counted only where its mean exceeds the level that noise alone
+#: reaches in some band of a piece (and axis) with this probability (`_band_means`, a
+#: Bonferroni bound over the piece's bands); below, S = 0. Without a threshold the noise's
+#: own scatter keeps S > 0 wherever the noise dominates (ω's error above 8 Hz rose from 0.03
+#: to 7 (°/s)²·10⁻³ on aggressive:drifting_severe); a fixed 3σ per band still passed noise
+#: bands at 8–30 Hz in a few % of the pieces, which α weighs by f² (α RMS 1.8 → 2.7 °/s²
+#: on city:drifting_mild seed 10). 1e-2 / 1e-3 / 1e-4: ω ratios 1.187 / 1.183 / 1.176 and
+#: 1.342 / 1.333 / 1.317, α ratios 1.433 / 1.482 / 1.482 and 1.348 / 1.597 / 1.607 (bins 3).
+LOCAL_FALSE_ALARM = 1e-3
+#: Pieces per FFT batch of `local_wiener` (memory of a batch: LOCAL_BATCH × 3 axes × 4 hops
+#: of complex spectra, ~20 MB at 200 Hz; a segment of hours is many batches).
+LOCAL_BATCH = 64
+#: Variance of the mean of K adjacent periodogram bins of a Hann-tapered white noise, in
+#: units of (level²/K): 1 + 2·(2/3)² + 2·(1/6)² = 35/18 (the taper's spectral correlations
+#: of adjacent bins −2/3 and of bins two apart 1/6; the power's are their squares).
+_HANN_BAND_VARIANCE = 35.0 / 18.0
 #: Level factors tried on a start (and on a stalled fit): 10⁻⁸ … 10⁸ in half decades.
 _SCALE_GRID = 10.0 ** np.arange(-8.0, 8.01, 0.5)
 #: Starting points of the fit: the high-order coefficients relative to the low-frequency
@@ -159,11 +207,15 @@ class RateSegment:
         Body ω (rad/s) and α (rad/s²) at `times`.
     sigma_omega, sigma_alpha : ndarray (3,)
         Stationary posterior 1σ per body axis of the fitted model (rad/s, rad/s²).
-    coefficients : ndarray (3, SPECTRUM_DEGREE)
-        Per axis, b_j of q(x) (see the module docstring).
+    coefficients : ndarray (3, SPECTRUM_DEGREE) or None
+        Per axis, b_j of q(x) (see the module docstring); None from the locally stationary
+        smoother (`local_wiener`, no parametric fit).
     attitude_source : int or None
         Index (in the `refine_rates` ``attitude`` sequence) of the attitude source used as
         the second ω channel, None for the gyro alone.
+    sigma_omega_samples : ndarray (N, 3) or None
+        The locally stationary smoother's posterior σ of ω at `times` (`sigma_omega` is its
+        RMS over the segment); None from the stationary one.
     """
 
     times: np.ndarray
@@ -171,8 +223,16 @@ class RateSegment:
     alpha: np.ndarray
     sigma_omega: np.ndarray
     sigma_alpha: np.ndarray
-    coefficients: np.ndarray
+    coefficients: np.ndarray | None
     attitude_source: int | None = None
+    sigma_omega_samples: np.ndarray | None = field(default=None, repr=False)
+
+    def sigma_omega_at(self, t: np.ndarray) -> np.ndarray:
+        """ω's posterior σ (M, 3) at `t` (M,) inside the segment: the per-sample σ linearly
+        interpolated, or the stationary `sigma_omega` on every row."""
+        if self.sigma_omega_samples is None:
+            return np.broadcast_to(self.sigma_omega, (t.size, 3)).copy()
+        return np.stack([np.interp(t, self.times, s) for s in self.sigma_omega_samples.T], axis=1)
 
     @property
     def start(self) -> float:
@@ -593,6 +653,192 @@ def filter_rates(x: np.ndarray, h_w: np.ndarray, h_a: np.ndarray) -> tuple[np.nd
     return out[0], out[1]
 
 
+def _band_means(
+    power: np.ndarray, m: int, df: float, length: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Running band means of `power` (..., F) along its last axis (F = m // 2 + 1 rfft bins
+    of spacing `df`, the periodogram of a Hann taper of `length` ≤ m samples zero-padded to
+    m; or of m samples of which only `length` are independent): at each bin the mean over
+    the bins within ±width/2 of it, width
+    max(`LOCAL_BAND_RATIO` f, `LOCAL_BAND_BINS` df); and the detection level (F,): the factor
+    on the noise level that such a mean of noise alone exceeds with probability
+    `LOCAL_FALSE_ALARM` / (the number of disjoint bands), so that over all bands of a
+    piece (and axis) noise alone passes with probability ≲ `LOCAL_FALSE_ALARM`
+    (Bonferroni). A band mean of noise is taken as Gamma-distributed with mean 1 and
+    K_eff = K·(length / m) / `_HANN_BAND_VARIANCE` degrees of freedom (shape) for K bins:
+    the variance of the mean of K Hann periodogram bins, whose padding to m oversamples by
+    m / length."""
+    f = np.arange(power.shape[-1]) * df
+    half = 0.5 * np.maximum(LOCAL_BAND_RATIO * f, LOCAL_BAND_BINS * df)
+    lo = np.searchsorted(f, f - half * (1.0 + 1e-9), side="left")
+    hi = np.searchsorted(f, f + half * (1.0 + 1e-9), side="right")
+    c = np.zeros((*power.shape[:-1], power.shape[-1] + 1))
+    np.cumsum(power, axis=-1, out=c[..., 1:])
+    count = (hi - lo).astype(float)
+    shape = count * (length / m) / _HANN_BAND_VARIANCE
+    bands = float(np.sum(1.0 / count))
+    level = gammaincinv(shape, 1.0 - LOCAL_FALSE_ALARM / bands) / shape
+    return (c[..., hi] - c[..., lo]) / count, level
+
+
+def local_wiener(
+    x: np.ndarray, step: float, sigma: float, channel: AttitudeChannel | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Locally stationary Wiener smoother of rates `x` (N, 3) sampled every `step` with white
+    noise σ `sigma` (per sample), optionally with an attitude `channel` (`_two_channel`).
+
+    The rates are cut into pieces by cos² windows of length `LOCAL_WINDOW` at half overlap
+    (a partition of unity); each piece is filtered with the Wiener gain H_j = S_j/(S_j + N)
+    of its own signal spectrum S_j and the pieces' outputs are added (overlap-add): a steady
+    spectrum gives the stationary smoother, a spectrum that changes (a burst of turning, a
+    stretch of rough road) is followed with a resolution of a piece. S_j is nonparametric:
+    the running band mean (`_band_means`) of the Hann periodogram over 2 × `LOCAL_WINDOW`
+    around the piece, less the noise N, where it exceeds the level that noise alone reaches
+    in some band with probability `LOCAL_FALSE_ALARM` (0 elsewhere): an empirical Bayes
+    estimate per band that follows lines and steep fall-offs the rational family of
+    `fit_rate_spectrum` cannot (the suites' road noise is a few sinusoids at 1–4 Hz with
+    nothing above: most of the gain over the stationary fit is this, not the locality, see
+    docs/notes/ns.md).
+
+    Each piece's filter is a gain's impulse response cut to |τ| < ½ `LOCAL_WINDOW` by a cos²
+    lag window (the gain smoothed over ±2/`LOCAL_WINDOW` Hz; H = 1 below that, where a piece
+    resolves nothing, as the rational family's S → ∞ at f → 0), ω's rescaled to sum 1: a
+    steady rate, and a ramp (the kernel is even), pass exactly. The blended ω is
+    Σ_j w_j (k_j ∗ y) and α its exact derivative Σ_j (w_j (k_j' ∗ y) + w_j' (k_j ∗ y)),
+    k_j' = (λh)' = λ'h + λh'. Applied by one FFT of a block of 4 half-windows per piece
+    (the piece's support is the middle half, the kernel reaches a quarter beyond): the
+    circular convolution there is the linear one (tests/test_rates_local.py: an oracle
+    convolving each window's kernel with the whole signal). The ends are extended by the
+    mirror image, as in `wiener_rates`; a block that holds part of the mirror counts only
+    the taper's share on the segment's own samples as independent in its detection level.
+
+    Parameters
+    ----------
+    x : ndarray (N, 3)
+        Rates (rad/s), N ≥ 2.
+    step : float
+        Their spacing (s).
+    sigma : float
+        White noise σ per sample (rad/s).
+    channel : AttitudeChannel or None
+        A second observation of ω on the same samples.
+
+    Returns
+    -------
+    omega, alpha : ndarray (N, 3)
+        Smoothed ω (rad/s) and α (rad/s²).
+    var_omega, var_alpha : ndarray (N, 3)
+        Posterior variance per sample: each piece's stationary N·H (and N·H·(2πf)²)
+        averaged over frequency, blended by the pieces' weights.
+    """
+    n = x.shape[0]
+    hop = max(1, round(0.5 * LOCAL_WINDOW / step))
+    m = 4 * hop
+    n_win = -(-(n - 1) // hop) + 1  # centres 0, hop, …, the last at or after n − 1
+    pad_l = 2 * hop
+    pad_r = (n_win + 3) * hop - n - pad_l
+    freq = rfftfreq(m, step)
+    var = sigma**2
+    if channel is None:
+        noise = np.full((3, freq.size), var)
+        share = None
+        d_ext = None
+    else:
+        noise_a = channel.noise(freq)
+        share = var / (var + noise_a)
+        noise = noise_a * share
+        d_ext = np.pad(channel.rates - x, ((pad_l, pad_r), (0, 0)), mode="symmetric")
+    x_ext = np.pad(x, ((pad_l, pad_r), (0, 0)), mode="symmetric")
+    taper = _hann(m)
+    norm = float(taper @ taper)
+    # the detection level per bin (`_band_means`); near the ends a block holds the mirror
+    # image, which repeats the segment's own samples (their noise too): its band means have
+    # the degrees of freedom of the share of the taper's energy on the segment's samples
+    zeros = np.zeros((1, freq.size))
+    level = _band_means(zeros, m, freq[1], m)[1]
+    energy = np.r_[0.0, np.cumsum(taper * taper)]  # block j holds samples j·hop − 2 hop + k
+    start = np.arange(n_win) * hop - 2 * hop
+    own = (energy[np.clip(n - start, 0, m)] - energy[np.clip(-start, 0, m)]) / norm
+    levels = {o: _band_means(zeros, m, freq[1], o * m)[1] for o in np.unique(own[own < 1.0])}
+    # the piece's weight on the block's middle half (its outer quarters are 0) and its
+    # derivative (1/s): w = sin²(π(k − hop)/(2 hop)), w' = π/(2 hop step)·sin(π(k − hop)/hop)
+    k = np.arange(2 * hop)
+    piece = np.sin(np.pi * k / (2 * hop)) ** 2
+    d_piece = np.pi / (2 * hop * step) * np.sin(np.pi * k / hop)
+    # the lag window on the m grid's circular lags τ (samples): cos²(πτ/(2 hop)) over
+    # |τ| < hop, 0 beyond, and its derivative in τ (1/s)
+    lag = np.arange(m)
+    lag = np.where(lag < m - lag, lag, lag - m)
+    inside = np.abs(lag) < hop
+    lag_window = np.where(inside, np.cos(0.5 * np.pi * lag / hop) ** 2, 0.0)
+    d_lag_window = np.where(inside, -np.pi / (2 * hop * step) * np.sin(np.pi * lag / hop), 0.0)
+    passed = freq <= 1.0 / (hop * step)  # the lag window's main lobe: H = 1 there
+    two_pi_if = 2j * np.pi * freq
+    weight = np.full(freq.size, 2.0)  # two-sided sum of the rfft bins (`_stationary_sigma`)
+    weight[0] = 1.0
+    if m % 2 == 0:
+        weight[-1] = 1.0
+    weight /= m
+    out = np.zeros((2, (n_win + 3) * hop, 3))
+    var_w = np.empty((n_win, 3))
+    var_a = np.empty((n_win, 3))
+    for j0 in range(0, n_win, LOCAL_BATCH):
+        j1 = min(j0 + LOCAL_BATCH, n_win)
+        b = j1 - j0
+        span = slice(j0 * hop, (j1 + 3) * hop)
+        bx = np.lib.stride_tricks.sliding_window_view(x_ext[span], m, axis=0)[::hop]
+        est = rfft(bx * taper, axis=-1)  # (B, 3, F)
+        if d_ext is not None:
+            bd = np.lib.stride_tricks.sliding_window_view(d_ext[span], m, axis=0)[::hop]
+            est += share * rfft(bd * taper, axis=-1)
+        power = (est.real**2 + est.imag**2) / norm
+        mean = _band_means(power, m, freq[1], m)[0]
+        floor = np.stack([levels.get(o, level) for o in own[j0:j1]])[:, None, :] * noise
+        signal = np.where(mean > floor, mean - noise, 0.0)
+        gain = signal / (signal + noise)
+        gain[..., passed] = 1.0
+        # posterior variance N·H (the signal of bands below the detection level is not
+        # counted: adding its unbiased estimate, the band mean less the noise, raised the
+        # 1σ coverage of ω to 0.80–0.97 on the held-out drives, from 0.64–0.74)
+        post = noise * gain * weight
+        var_w[j0:j1] = post.sum(axis=-1)
+        var_a[j0:j1] = (post * (2.0 * np.pi * freq) ** 2).sum(axis=-1)
+        # the gains' impulse responses h cut to |τ| < hop by the lag window (the gain
+        # smoothed over the window's main lobe, ±1/(hop step)): on the block's middle half
+        # the circular convolution is then the linear one. α's kernel is the derivative of
+        # ω's, (λh)' = λ'h + λh' (h' = the gain × 2πif's response). ω's kernel is rescaled
+        # to sum 1: a steady rate and (the kernel is even) a ramp pass exactly.
+        rows = np.stack([gain] if d_ext is None else [gain, gain * share])
+        h = irfft(np.stack([rows, rows * two_pi_if]), m, axis=-1)
+        k_w = h[0] * lag_window
+        k_a = h[0] * d_lag_window + h[1] * lag_window
+        scale = 1.0 / k_w[0].sum(axis=-1, keepdims=True)
+        k_w[0] *= scale
+        k_a[0] *= scale
+        filt = rfft(np.stack([k_w, k_a]), axis=-1)  # (2, rows, B, 3, F)
+        spec = rfft(bx, axis=-1)
+        syn = spec * filt[:, 0]
+        if d_ext is not None:
+            syn += rfft(bd, axis=-1) * filt[:, 1]
+        w_a = irfft(syn, m, axis=-1)[..., hop : 3 * hop]
+        # ω = Σ w_j ω_j, α = Σ (w_j α_j + w_j' ω_j): the derivative of ω exactly
+        om = w_a[0] * piece
+        al = w_a[1] * piece + w_a[0] * d_piece
+        both = np.stack([om, al]).reshape(2, b, 3, 2, hop)
+        acc = np.zeros((2, b + 3, 3, hop))
+        acc[:, 1 : b + 1] += both[:, :, :, 0]  # block j's middle half: hops j + 1, j + 2
+        acc[:, 2 : b + 2] += both[:, :, :, 1]
+        out[:, span] += acc.transpose(0, 1, 3, 2).reshape(2, (b + 3) * hop, 3)
+    # the pieces' weights at the samples (window j's cos² centred on sample j·hop)
+    pos = np.arange(n)
+    j = pos // hop
+    u = (pos - j * hop) / hop  # in [0, 1): weight cos²(πu/2) for window j, sin² for j + 1
+    c2 = np.cos(0.5 * np.pi * u)[:, None] ** 2
+    vw = c2 * var_w[j] + (1.0 - c2) * var_w[np.minimum(j + 1, n_win - 1)]
+    va = c2 * var_a[j] + (1.0 - c2) * var_a[np.minimum(j + 1, n_win - 1)]
+    return out[0, pad_l : pad_l + n], out[1, pad_l : pad_l + n], vw, va
+
+
 def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
     """Means of consecutive groups of M = ⌊`REFINE_STEP` / dt⌋ samples (M = 1: the samples
     as they are): times (N // M,), rates (N // M, 3), their spacing M·dt and noise σ/√M.
@@ -754,6 +1000,7 @@ def refine_rates(
     rates: np.ndarray,
     sigma: float,
     attitude: Sequence[tuple[np.ndarray, np.ndarray, float]] = (),
+    local: bool = True,
 ) -> list[RateSegment]:
     """Refined ω and α on every uniformly sampled segment of a bias-corrected gyro.
 
@@ -770,6 +1017,10 @@ def refine_rates(
         quaternions (scalar last), white σ (rad), each independent of the gyro. On a
         segment the first that qualifies is used (pass them by increasing σ); none: the
         gyro alone.
+    local : bool
+        True (default): the locally stationary smoother with band spectra per piece
+        (`local_wiener`); False: the stationary one with the spectrum fitted in the
+        rational family (`fit_rate_spectrum`, `wiener_kernels`, `filter_rates`).
 
     Returns
     -------
@@ -791,6 +1042,22 @@ def refine_rates(
             if channel is not None:
                 used = i
                 break
+        if local:
+            omega, alpha, var_w, var_a = local_wiener(x, step, noise, channel)
+            sig_t = np.sqrt(var_w)
+            out.append(
+                RateSegment(
+                    t,
+                    omega,
+                    alpha,
+                    np.sqrt(var_w.mean(axis=0)),
+                    np.sqrt(var_a.mean(axis=0)),
+                    None,
+                    used,
+                    sig_t,
+                )
+            )
+            continue
         try:
             coef = fit_rate_spectrum(x, step, noise, channel)
             for k, (h_w, h_a, s_w, s_a, *h_d) in enumerate(
