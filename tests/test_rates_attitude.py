@@ -140,9 +140,9 @@ def test_sources_that_do_not_qualify_leave_the_gyro_alone(drive):
 
 def test_two_channels_beat_the_gyro_alone_in_the_local_smoother(drive):
     """The same with the locally stationary smoother (the default): refined ω's error falls
-    by more than 10 % (measured 18–24 % per axis), α's by more than 2 % (measured 6–13 %).
+    by more than 10 % (measured 16–22 % per axis), α's by more than 2 % (measured 4–12 %).
     Its σ (N·H of the detected bands) is below the realised error here by up to 35 %
-    (measured 0.76–0.88 ×: on this smooth Gaussian spectrum the bands near the noise level
+    (measured 0.79–0.90 ×: on this smooth Gaussian spectrum the bands near the noise level
     hold signal below the detection level, an error N·H does not count; on the accuracy
     table's held-out drives its coverage is 0.64–0.74, see docs/notes/ns.md): asserted
     between 0.6 and 1.1 ×."""

@@ -27,7 +27,9 @@ from fusion.smoother._rates import (
 def reference(x, step, sigma, channel=None):
     """`local_wiener` the plain way: per window j and axis, the periodogram of the mirror-
     extended block around it (a loop), band means by a (F, F) membership matrix, the
-    detection level by `gammaincinv` with the block's own share of independent samples, the
+    detection level by `gammaincinv` with the block's own share of independent samples (with
+    a channel: its error spectrum the larger of N_a and the block's a − x band means less
+    σ²), the
     gain's impulse response cut by the lag window, and the whole extended signal convolved
     with that kernel (`np.convolve`, no wrap-around), blended by the window's cos² weight
     (α: the kernel's derivative, plus the weight's derivative times ω)."""
@@ -68,9 +70,12 @@ def reference(x, step, sigma, channel=None):
             if channel is None:
                 nz = np.full(freq.size, var)
             else:
-                sh = var / (var + noise_a[ax])
-                nz = noise_a[ax] * sh
-                obs = obs + sh * np.fft.rfft(d_ext[sel, ax] * taper)
+                ds = np.fft.rfft(d_ext[sel, ax] * taper)
+                pd = np.abs(ds) ** 2 / float(taper @ taper)
+                na = np.maximum(noise_a[ax], (inband * pd[None, :]).sum(1) / cnt - var)
+                sh = var / (var + na)
+                nz = na * sh
+                obs = obs + sh * ds
             p = np.abs(obs) ** 2 / float(taper @ taper)
             mean = (inband * p[None, :]).sum(1) / cnt
             sig = np.where(mean > nz * level, mean - nz, 0.0)

@@ -712,6 +712,16 @@ def local_wiener(
     mirror image, as in `wiener_rates`; a block that holds part of the mirror counts only
     the taper's share on the segment's own samples as independent in its detection level.
 
+    With a `channel`, each piece takes the channel's error spectrum as the larger of the
+    segment's N_a and the piece's own band means of a − x less σ² (a − x holds no motion):
+    an AHRS's error grows in turns (its tilt error couples into its rates), which the
+    segment's average hides. Only ever larger: the piece's estimate scatters (a few bins at
+    the lowest frequencies), and a scale of N_a fitted per piece instead (a ratio of a − x's
+    power to N_a where N_a < σ²) came out between −0.6 and 2 on one drive and lowered ω's 1σ
+    coverage in turns to 0.43. With the segment's N_a alone the yaw coverage in turns was
+    0.54 on city:drifting_mild (tests/test_smoother_track_level.py's calibration, seeds
+    0–11), with the larger of the two 0.61; ω's error changed by < 1 % (held-out drives).
+
     Parameters
     ----------
     x : ndarray (N, 3)
@@ -790,7 +800,15 @@ def local_wiener(
         est = rfft(bx * taper, axis=-1)  # (B, 3, F)
         if d_ext is not None:
             bd = np.lib.stride_tricks.sliding_window_view(d_ext[span], m, axis=0)[::hop]
-            est += share * rfft(bd * taper, axis=-1)
+            d_spec = rfft(bd * taper, axis=-1)
+            # the channel's error where the piece shows more of it than the segment's
+            # average N_a (in turns, the AHRS's tilt error couples into its rates): the band
+            # means of a − x's periodogram (signal-free) less the gyro's σ², never below N_a
+            p_d = (d_spec.real**2 + d_spec.imag**2) / norm
+            noise_aj = np.maximum(noise_a, _band_means(p_d, m, freq[1], m)[0] - var)
+            share = var / (var + noise_aj)
+            noise = noise_aj * share
+            est += share * d_spec
         power = (est.real**2 + est.imag**2) / norm
         mean = _band_means(power, m, freq[1], m)[0]
         floor = np.stack([levels.get(o, level) for o in own[j0:j1]])[:, None, :] * noise
