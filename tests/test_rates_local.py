@@ -238,3 +238,20 @@ def test_segments_carry_the_per_sample_sigma():
         0.5 * (loc.sigma_omega_samples[10:20] + loc.sigma_omega_samples[11:21]),
     )
     np.testing.assert_array_equal(sta.sigma_omega_at(mid), np.tile(sta.sigma_omega, (10, 1)))
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_batches_of_pieces_equal_one_batch(monkeypatch, batch):
+    """The pieces are filtered in batches of LOCAL_BATCH (memory): any batch size gives the
+    same ω and α (pieces overlap across a batch's end; the sums differ in order only:
+    1e-12 of the range)."""
+    from fusion.smoother import _rates
+
+    y = bursts(6, 12000)[3]
+    monkeypatch.setattr(_rates, "LOCAL_BATCH", 10**6)
+    om, al, vw, _ = local_wiener(y, DT, SIGMA)
+    monkeypatch.setattr(_rates, "LOCAL_BATCH", batch)
+    om_b, al_b, vw_b, _ = local_wiener(y, DT, SIGMA)
+    assert np.abs(om_b - om).max() < 1e-12 * np.ptp(om)
+    assert np.abs(al_b - al).max() < 1e-12 * np.ptp(al)
+    np.testing.assert_array_equal(vw_b, vw)

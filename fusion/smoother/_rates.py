@@ -177,9 +177,11 @@ LOCAL_BAND_BINS = 6
 #: on city:drifting_mild seed 10). 1e-2 / 1e-3 / 1e-4: ω ratios 1.187 / 1.183 / 1.176 and
 #: 1.342 / 1.333 / 1.317, α ratios 1.433 / 1.482 / 1.482 and 1.348 / 1.597 / 1.607 (bins 3).
 LOCAL_FALSE_ALARM = 1e-3
-#: Pieces per FFT batch of `local_wiener` (memory of a batch: LOCAL_BATCH × 3 axes × 4 hops
-#: of complex spectra, ~20 MB at 200 Hz; a segment of hours is many batches).
-LOCAL_BATCH = 64
+#: Pieces per FFT batch of `local_wiener`: memory of a batch, not of the segment. Measured
+#: on a 600 s segment at 200 Hz (`tracemalloc` peak, process time, one run each on a shared
+#: machine): 8 pieces 37 MB 0.14 s, 16 64 MB 0.13–0.15 s, 32 118 MB 0.14–0.27 s, 64 192 MB
+#: 0.20–0.40 s.
+LOCAL_BATCH = 8
 #: Variance of the mean of K adjacent periodogram bins of a Hann-tapered white noise, in
 #: units of (level²/K): 1 + 2·(2/3)² + 2·(1/6)² = 35/18 (the taper's spectral correlations
 #: of adjacent bins −2/3 and of bins two apart 1/6; the power's are their squares).
