@@ -255,3 +255,13 @@ def test_batches_of_pieces_equal_one_batch(monkeypatch, batch):
     assert np.abs(om_b - om).max() < 1e-12 * np.ptp(om)
     assert np.abs(al_b - al).max() < 1e-12 * np.ptp(al)
     np.testing.assert_array_equal(vw_b, vw)
+
+
+def test_rejects_bad_arguments():
+    y = np.zeros((100, 3))
+    with pytest.raises(ValueError, match=r"Expected `x` of shape \(N ≥ 2, 3\), got \(100, 2\)"):
+        local_wiener(y[:, :2], DT, SIGMA)
+    with pytest.raises(ValueError, match=r"Expected `step` > 0, got 0.0"):
+        local_wiener(y, 0.0, SIGMA)
+    with pytest.raises(ValueError, match=r"Expected `sigma` > 0, got -1"):
+        local_wiener(y, DT, -1)

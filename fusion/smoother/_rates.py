@@ -743,6 +743,12 @@ def local_wiener(
         Posterior variance per sample: each piece's stationary N·H (and N·H·(2πf)²)
         averaged over frequency, blended by the pieces' weights.
     """
+    if x.ndim != 2 or x.shape[1] != 3 or x.shape[0] < 2:
+        raise ValueError(f"Expected `x` of shape (N ≥ 2, 3), got {x.shape}")
+    if not step > 0.0:
+        raise ValueError(f"Expected `step` > 0, got {step}")
+    if not sigma > 0.0:
+        raise ValueError(f"Expected `sigma` > 0, got {sigma}")
     n = x.shape[0]
     hop = max(1, round(0.5 * LOCAL_WINDOW / step))
     m = 4 * hop
