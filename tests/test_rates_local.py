@@ -21,6 +21,7 @@ from fusion.smoother._rates import (
     attitude_channel,
     local_wiener,
     refine_rates,
+    wiener_rates,
 )
 
 
@@ -265,3 +266,24 @@ def test_rejects_bad_arguments():
         local_wiener(y, 0.0, SIGMA)
     with pytest.raises(ValueError, match=r"Expected `sigma` > 0, got -1"):
         local_wiener(y, DT, -1)
+
+
+def test_cost_on_a_stationary_spectrum_of_the_rational_family():
+    """Where the stationary fit is right (test_rates.py's Gaussian motion, a spectrum in its
+    rational family), the band spectra cost a little: ω's error within 10 % and α's within
+    20 % of the oracle Wiener smoother that knows the true spectrum (measured ω 2–6 % and
+    α 7–14 % above it on seeds 0–2; the stationary fit is within 0–2 %)."""
+    for seed in (0, 1, 2):
+        cols = [gaussian_motion(seed * 10 + k, 12000, TRUE_Q) for k in range(3)]
+        w, dw, y = (np.column_stack([c[i] for c in cols]) for i in range(3))
+        om, al, _, _ = local_wiener(y, DT, SIGMA)
+        ref = [wiener_rates(y[:, k], DT, SIGMA, TRUE_Q) for k in range(3)]
+        om_o = np.column_stack([r[0] for r in ref])
+        al_o = np.column_stack([r[1] for r in ref])
+        assert _inner_rms(om - w) < 1.10 * _inner_rms(om_o - w)
+        assert _inner_rms(al - dw) < 1.20 * _inner_rms(al_o - dw)
+
+
+def _inner_rms(e: np.ndarray) -> float:
+    """RMS of `e` (N, 3) away from the mirror-extended ends (400 samples, 2 s)."""
+    return float(np.sqrt(np.mean(e[400:-400] ** 2)))
