@@ -70,12 +70,12 @@ __all__ = [
     "FISHER_MAX_ITERATIONS",
     "FISHER_TOLERANCE",
     "KERNEL_MAX_HALF",
+    "KERNEL_TAIL",
     "LOCAL_BAND_BINS",
     "LOCAL_BAND_RATIO",
     "LOCAL_BATCH",
     "LOCAL_FALSE_ALARM",
     "LOCAL_WINDOW",
-    "KERNEL_TAIL",
     "MAX_SPACING_DEVIATION",
     "MIN_SEGMENT_DURATION",
     "REFINE_STEP",
@@ -87,8 +87,8 @@ __all__ = [
     "RateSegment",
     "attitude_channel",
     "filter_rates",
-    "local_wiener",
     "fit_rate_spectrum",
+    "local_wiener",
     "refine_rates",
     "uniform_segments",
     "wiener_kernels",
@@ -157,8 +157,8 @@ ATTITUDE_BAND_BINS = 10
 #: periodogram over twice this length around it. The constants of `local_wiener` were
 #: chosen on the held-out seeds 10–12 of the accuracy table's drives (never on its seeds
 #: 0–2), 60 s, with speed, ω RMS ratio stationary fit / local pooled over the 3 seeds
-#: (aggressive:drifting_severe / city:drifting_mild; docs/notes/ns.md, /tmp/ns/eval.py
-#: there): 8 s 1.169 / 1.322, 16 s 1.183 / 1.333, 24 s 1.174 / 1.288, 32 s 1.162 / 1.261.
+#: (aggressive:drifting_severe / city:drifting_mild; docs/notes/ns.md): 8 s 1.169 / 1.322,
+#: 16 s 1.183 / 1.333, 24 s 1.174 / 1.288, 32 s 1.162 / 1.261.
 LOCAL_WINDOW = 16.0
 #: Relative width of the frequency bands over which each piece's periodogram is averaged
 #: (at every bin, the mean of the bins within ±width/2 of it), and the fewest bins (of
