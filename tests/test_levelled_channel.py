@@ -34,9 +34,9 @@ def _no_prediction(self, source, t):
 @pytest.mark.parametrize(
     ("profile", "suite_name", "speed", "mean_bound"),
     [
-        ("aggressive", "drifting_severe", True, 0.995),
-        ("city", "drifting_mild", True, 0.96),
-        ("city", "drifting_mild", False, 0.99),
+        ("aggressive", "drifting_severe", True, 0.985),
+        ("city", "drifting_mild", True, 0.95),
+        ("city", "drifting_mild", False, 0.98),
     ],
 )
 def test_levelled_ahrs_channel_lowers_the_rate_error(
@@ -44,10 +44,12 @@ def test_levelled_ahrs_channel_lowers_the_rate_error(
 ):
     """The same fit with the raw AHRS as the rate refinement's second channel (the
     prediction switched off) against the levelled one: ω RMS not higher on any drive, and
-    lower on the mean. Measured levelled / raw on seeds 20–25: aggressive:drifting_severe
-    with speed 0.972–0.998 (mean 0.984), city:drifting_mild with speed 0.925–0.955 (mean
-    0.941), without speed (roll only) 0.962–0.981 (mean 0.972). The bounds leave room for a
-    platform's rounding (the figures are deterministic), not for a lost effect."""
+    lower on the mean. Measured levelled / raw on seeds 20–25 (the local rate smoother):
+    aggressive:drifting_severe with speed 0.961–0.979 (mean 0.971), city:drifting_mild with
+    speed 0.900–0.950 (mean 0.925), without speed (roll only) 0.949–0.971 (mean 0.959); with
+    the stationary smoother (`refine_rates(local=False)`) 0.972–0.998, 0.925–0.955 and
+    0.962–0.981. The bounds leave room for a platform's rounding (the figures are
+    deterministic), not for a lost effect."""
     t = np.arange(1.0, 59.0, 0.01)
     ratios = []
     for seed in SEEDS:
