@@ -49,6 +49,7 @@ parameters per axis), no loop over samples.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -670,17 +671,37 @@ def _band_means(
     K_eff = K·(length / m) / `_HANN_BAND_VARIANCE` degrees of freedom (shape) for K bins:
     the variance of the mean of K Hann periodogram bins, whose padding to m oversamples by
     m / length."""
-    f = np.arange(power.shape[-1]) * df
+    lo, hi, count = _band_layout(power.shape[-1], df)
+    c = np.zeros((*power.shape[:-1], power.shape[-1] + 1))
+    np.cumsum(power, axis=-1, out=c[..., 1:])
+    return (c[..., hi] - c[..., lo]) / count, _band_level(power.shape[-1], df, m, length)
+
+
+# The band layout and the detection level depend on the grid alone, and the level's inverse
+# incomplete gamma function per bin was 55 % of `local_wiener`'s time (a 30 s segment, one
+# call per batch of pieces): both are computed once per grid (read-only arrays).
+@functools.lru_cache(maxsize=16)
+def _band_layout(n_bins: int, df: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per rfft bin the first and one-past-last bin of its band, and the band's bin count."""
+    f = np.arange(n_bins) * df
     half = 0.5 * np.maximum(LOCAL_BAND_RATIO * f, LOCAL_BAND_BINS * df)
     lo = np.searchsorted(f, f - half * (1.0 + 1e-9), side="left")
     hi = np.searchsorted(f, f + half * (1.0 + 1e-9), side="right")
-    c = np.zeros((*power.shape[:-1], power.shape[-1] + 1))
-    np.cumsum(power, axis=-1, out=c[..., 1:])
     count = (hi - lo).astype(float)
+    for a in (lo, hi, count):
+        a.flags.writeable = False
+    return lo, hi, count
+
+
+@functools.lru_cache(maxsize=64)
+def _band_level(n_bins: int, df: float, m: int, length: float) -> np.ndarray:
+    """The detection level per bin of `_band_means` (read-only)."""
+    count = _band_layout(n_bins, df)[2]
     shape = count * (length / m) / _HANN_BAND_VARIANCE
     bands = float(np.sum(1.0 / count))
     level = gammaincinv(shape, 1.0 - LOCAL_FALSE_ALARM / bands) / shape
-    return (c[..., hi] - c[..., lo]) / count, level
+    level.flags.writeable = False
+    return level
 
 
 def local_wiener(
