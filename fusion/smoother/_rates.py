@@ -178,11 +178,12 @@ LOCAL_BAND_BINS = 6
 #: on city:drifting_mild seed 10). 1e-2 / 1e-3 / 1e-4: ω ratios 1.187 / 1.183 / 1.176 and
 #: 1.342 / 1.333 / 1.317, α ratios 1.433 / 1.482 / 1.482 and 1.348 / 1.597 / 1.607 (bins 3).
 LOCAL_FALSE_ALARM = 1e-3
-#: Pieces per FFT batch of `local_wiener`: memory of a batch, not of the segment. Measured
-#: on a 600 s segment at 200 Hz (`tracemalloc` peak, process time, one run each on a shared
-#: machine): 8 pieces 37 MB 0.14 s, 16 64 MB 0.13–0.15 s, 32 118 MB 0.14–0.27 s, 64 192 MB
-#: 0.20–0.40 s.
-LOCAL_BATCH = 8
+#: Pieces per FFT batch of `local_wiener`: its memory is a batch's (each batch's arrays freed
+#: before the next's are made), not the segment's. On a 600 s segment at 200 Hz
+#: (`tracemalloc` peak, process time): 6 pieces 24.6 MB 0.143–0.145 s, 8 pieces 30.2 MB
+#: 0.143–0.146 s (16: 64 MB, 64: 192 MB and slower, helper `ns`'s runs). 6 holds a 40 s
+#: segment in one batch.
+LOCAL_BATCH = 6
 #: Variance of the mean of K adjacent periodogram bins of a Hann-tapered white noise, in
 #: units of (level²/K): 1 + 2·(2/3)² + 2·(1/6)² = 35/18 (the taper's spectral correlations
 #: of adjacent bins −2/3 and of bins two apart 1/6; the power's are their squares).
@@ -306,6 +307,16 @@ def _median(v: np.ndarray) -> float:
 def _design(freq: np.ndarray) -> np.ndarray:
     x = (freq / SPECTRUM_REFERENCE_FREQUENCY) ** 2
     return x[:, None] ** np.arange(1, SPECTRUM_DEGREE + 1)
+
+
+def _mirrored(v: np.ndarray, span: slice, offset: int) -> np.ndarray:
+    """Rows `span` of `v` (N, …) extended by its mirror image at both ends and shifted by
+    `offset` rows, as ``np.pad(v, ((offset, …), …), mode="symmetric")[span]`` (the
+    symmetric sequence's periodic extension, also for pads longer than N), without the
+    extension of the whole of `v`."""
+    n = v.shape[0]
+    r = np.mod(np.arange(span.start, span.stop) - offset, 2 * n)
+    return v[np.where(r < n, r, 2 * n - 1 - r)]
 
 
 def _hann(n: int) -> np.ndarray:
@@ -775,7 +786,6 @@ def local_wiener(
     m = 4 * hop
     n_win = -(-(n - 1) // hop) + 1  # centres 0, hop, …, the last at or after n − 1
     pad_l = 2 * hop
-    pad_r = (n_win + 3) * hop - n - pad_l
     freq = rfftfreq(m, step)
     var = sigma**2
     if channel is None:
@@ -786,8 +796,8 @@ def local_wiener(
         noise_a = channel.noise(freq)
         share = var / (var + noise_a)
         noise = noise_a * share
-        d_ext = np.pad(channel.rates - x, ((pad_l, pad_r), (0, 0)), mode="symmetric")
-    x_ext = np.pad(x, ((pad_l, pad_r), (0, 0)), mode="symmetric")
+        d_ext = channel.rates - x
+
     taper = _hann(m)
     norm = float(taper @ taper)
     # the detection level per bin (`_band_means`); near the ends a block holds the mirror
@@ -825,10 +835,12 @@ def local_wiener(
         j1 = min(j0 + LOCAL_BATCH, n_win)
         b = j1 - j0
         span = slice(j0 * hop, (j1 + 3) * hop)
-        bx = np.lib.stride_tricks.sliding_window_view(x_ext[span], m, axis=0)[::hop]
+        bx = np.lib.stride_tricks.sliding_window_view(_mirrored(x, span, pad_l), m, axis=0)[::hop]
         est = rfft(bx * taper, axis=-1)  # (B, 3, F)
         if d_ext is not None:
-            bd = np.lib.stride_tricks.sliding_window_view(d_ext[span], m, axis=0)[::hop]
+            bd = np.lib.stride_tricks.sliding_window_view(_mirrored(d_ext, span, pad_l), m, axis=0)[
+                ::hop
+            ]
             d_spec = rfft(bd * taper, axis=-1)
             # the channel's error where the piece shows more of it than the segment's
             # average N_a (in turns, the AHRS's tilt error couples into its rates): the band
@@ -876,14 +888,28 @@ def local_wiener(
         acc[:, 1 : b + 1] += both[:, :, :, 0]  # block j's middle half: hops j + 1, j + 2
         acc[:, 2 : b + 2] += both[:, :, :, 1]
         out[:, span] += acc.transpose(0, 1, 3, 2).reshape(2, (b + 3) * hop, 3)
+        # a batch's arrays go before the next batch's are made (rebinding frees the old
+        # ones only after the new exist): the peak is one batch's, whatever the length
+        del est, power, mean, signal, gain, post, rows, h, k_w, k_a, filt, spec, syn, w_a
+        del om, al, both, acc, floor
+        if d_ext is not None:  # (`share` and `noise` stay: without a channel they are fixed)
+            del d_spec, p_d, noise_aj
+    del d_ext
     # the pieces' weights at the samples (window j's cos² centred on sample j·hop)
     pos = np.arange(n)
     j = pos // hop
     u = (pos - j * hop) / hop  # in [0, 1): weight cos²(πu/2) for window j, sin² for j + 1
     c2 = np.cos(0.5 * np.pi * u)[:, None] ** 2
-    vw = c2 * var_w[j] + (1.0 - c2) * var_w[np.minimum(j + 1, n_win - 1)]
-    va = c2 * var_a[j] + (1.0 - c2) * var_a[np.minimum(j + 1, n_win - 1)]
-    return out[0, pad_l : pad_l + n], out[1, pad_l : pad_l + n], vw, va
+    j_next = np.minimum(j + 1, n_win - 1)
+    blended = []
+    for v in (var_w, var_a):  # c2·v[j] + (1 − c2)·v[j + 1], one (N, 3) temporary at a time
+        b = np.subtract(v[j], v[j_next])
+        b *= c2
+        b += v[j_next]
+        blended.append(b)
+    omega = out[0, pad_l : pad_l + n].copy()
+    alpha = out[1, pad_l : pad_l + n].copy()
+    return omega, alpha, blended[0], blended[1]
 
 
 def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
@@ -1080,9 +1106,6 @@ def refine_rates(
         # the segment's own median spacing (that of all `times` when it is all of them)
         dt = median_spacing if b - a == times.size else _median(spacing[a : b - 1])
         t, x, step, noise = _block_means(times[a:b], rates[a:b], dt, sigma)
-        omega = np.empty((t.size, 3))
-        alpha = np.empty((t.size, 3))
-        sig_w, sig_a = np.empty(3), np.empty(3)
         channel, used = None, None
         for i, src in enumerate(attitude):
             channel = attitude_channel(t, x, step, noise, src)
@@ -1091,20 +1114,16 @@ def refine_rates(
                 break
         if local:
             omega, alpha, var_w, var_a = local_wiener(x, step, noise, channel)
-            sig_t = np.sqrt(var_w)
+            del x, channel
+            sig_w, sig_a = np.sqrt(var_w.mean(axis=0)), np.sqrt(var_a.mean(axis=0))
+            del var_a
             out.append(
-                RateSegment(
-                    t,
-                    omega,
-                    alpha,
-                    np.sqrt(var_w.mean(axis=0)),
-                    np.sqrt(var_a.mean(axis=0)),
-                    None,
-                    used,
-                    sig_t,
-                )
+                RateSegment(t, omega, alpha, sig_w, sig_a, None, used, np.sqrt(var_w, out=var_w))
             )
             continue
+        omega = np.empty((t.size, 3))
+        alpha = np.empty((t.size, 3))
+        sig_w, sig_a = np.empty(3), np.empty(3)
         try:
             coef = fit_rate_spectrum(x, step, noise, channel)
             for k, (h_w, h_a, s_w, s_a, *h_d) in enumerate(
