@@ -983,10 +983,8 @@ class TrackSolution:
         if self._rate_centre is None or all(s.source != source for s in self.levelling):
             return None
         tilt = node_interpolate(self._inside(t), self.node_times, self._rate_centre[d])
-        c, s = math.cos(self._heading_ref[d]), math.sin(self._heading_ref[d])
-        return np.column_stack(
-            [c * tilt[:, 0] - s * tilt[:, 1], s * tilt[:, 0] + c * tilt[:, 1], np.zeros(len(tilt))]
-        )
+        world = heading_frame(np.full(len(tilt), self._heading_ref[d]), tilt, inverse=True)
+        return np.column_stack([world, np.zeros(len(tilt))])
 
     def correct_orientation(self, t: object, quats: np.ndarray, source: int) -> np.ndarray:
         """offset(t)⁻¹ R_meas (M, 4): a drifting source's samples with the offset removed."""
