@@ -106,13 +106,14 @@ def test_one_sigma_is_calibrated_in_camera_segments_gaps_and_turns(suite_name, s
     `CALIBRATION_SEEDS`).
 
     Measured (seeds 0–11, `SensorSuite.smoother_settings`): standard attitude 0.68–0.71,
-    ω 0.66–0.74; drifting_mild attitude 0.65–0.76, ω 0.61–0.73; drifting_severe attitude
-    0.61–0.77, ω 0.63–0.73. With the suites' wheel speed (`speed`: the levelling fit's σ is
+    ω 0.66–0.73; drifting_mild attitude 0.65–0.76, ω 0.61–0.72; drifting_severe attitude
+    0.61–0.77, ω 0.64–0.72. With the suites' wheel speed (`speed`: the levelling fit's σ is
     then its offsets' RMS about the prediction): drifting_mild attitude 0.59–0.76, ω
-    0.61–0.73; drifting_severe attitude 0.59–0.77, ω 0.63–0.73 (the low ends in turns:
+    0.61–0.72; drifting_severe attitude 0.59–0.77, ω 0.64–0.73 (the low ends in turns:
     attitude roll on drifting_mild and pitch on drifting_severe, 0.587 and 0.591; ω yaw on
-    drifting_mild, 0.607–0.612: the local rate smoother takes each piece's AHRS error, which
-    is largest in turns). The standard suite's camera is always in view (no gap region).
+    drifting_mild, 0.607–0.610: the band-spectrum rate smoother's σ per piece, with each
+    piece's AHRS error, which is largest in turns). The standard suite's camera is always in
+    view (no gap region).
     """
     from replay.synth import SUITES
     from replay.synth import make_drive as synth_drive

@@ -301,9 +301,12 @@ def apply_rate_segments(
 def rate_segment_sigma(
     segments: Sequence[RateSegment], t: np.ndarray, sig_w: np.ndarray, fallback: np.ndarray
 ) -> None:
-    """ω's σ (before the bias σ is added) of the refined rows, blended like the estimate."""
+    """ω's σ (before the bias σ is added) of the refined rows, blended like the estimate:
+    the segment's own σ at each row (`RateSegment.sigma_omega_at`: per 16 s piece from the
+    band-spectrum smoother, which follows a stretch of turns or of rough road; stationary
+    from the parametric one)."""
     for seg, sel, u in _segment_rows(segments, t, fallback):
-        sig_w[sel] += u * (seg.sigma_omega - sig_w[sel])
+        sig_w[sel] += u * (seg.sigma_omega_at(t[sel]) - sig_w[sel])
 
 
 class SmootherResult:
