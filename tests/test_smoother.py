@@ -374,3 +374,34 @@ def test_block_too_sparse_for_the_penalty_still_solves():
     # the samples carry 0.2° (3.5 mrad) noise: the estimate stays within a few σ of them
     assert (res.attitude(t).inv() * x).magnitude().max() < 0.02
     assert np.isfinite(res.angular_acceleration(np.linspace(t[0], t[-1], 5))).all()
+
+
+def test_rate_spectrum_selects_the_refinement_s_spectrum():
+    """``rate_spectrum``: the band spectra per piece (default, no fitted coefficients) or the
+    parametric fit (its coefficients per axis); anything else is refused, naming it."""
+    from replay.synth import SUITES
+    from replay.synth import make_drive as synth_drive
+
+    with pytest.raises(
+        ValueError,
+        match=r"^Expected `rate_spectrum` to be one of \['bands', 'parametric'\], got 'fft'$",
+    ):
+        AttitudeSmoother(rate_spectrum="fft")
+    suite = SUITES["standard"]()
+    rec = suite.sample(synth_drive(20.0, seed=3, profile="city"), seed=103)
+    t = np.arange(2.0, 18.0, 0.01)
+    fits = {
+        name: AttitudeSmoother(**suite.smoother_settings(), rate_spectrum=name).fit(
+            rec.orientations, rec.rates
+        )
+        for name in ("bands", "parametric")
+    }
+    assert fits["bands"].rate_segments and fits["parametric"].rate_segments
+    assert all(seg.coefficients is None for seg in fits["bands"].rate_segments)
+    assert all(seg.coefficients.shape[0] == 3 for seg in fits["parametric"].rate_segments)
+    w_b, w_p = (fits[k].angular_velocity(t) for k in ("bands", "parametric"))
+    assert np.all(np.isfinite(w_b)) and not np.allclose(w_b, w_p)
+    # the attitude is the blocks', whichever spectrum the rates use
+    np.testing.assert_array_equal(
+        fits["bands"].attitude(t).as_quat(), fits["parametric"].attitude(t).as_quat()
+    )

@@ -119,6 +119,9 @@ class SmootherConfig:
     rate_refinement: bool = True
     #: White σ (m/s) of one forward-speed sample.
     speed_noise: float = DEFAULT_SPEED_NOISE
+    #: The refinement's motion spectrum: ``"bands"`` (estimated per piece, `local_wiener`)
+    #: or ``"parametric"`` (one fitted rational spectrum per segment), `RATE_SPECTRA`.
+    rate_spectrum: str = "bands"
 
     @property
     def step(self) -> float:

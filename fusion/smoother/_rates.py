@@ -79,6 +79,7 @@ __all__ = [
     "LOCAL_WINDOW",
     "MAX_SPACING_DEVIATION",
     "MIN_SEGMENT_DURATION",
+    "RATE_SPECTRA",
     "REFINE_STEP",
     "SPECTRUM_BAND_RATIO",
     "SPECTRUM_DEGREE",
@@ -178,6 +179,10 @@ LOCAL_BAND_BINS = 6
 #: on city:drifting_mild seed 10). 1e-2 / 1e-3 / 1e-4: ω ratios 1.187 / 1.183 / 1.176 and
 #: 1.342 / 1.333 / 1.317, α ratios 1.433 / 1.482 / 1.482 and 1.348 / 1.597 / 1.607 (bins 3).
 LOCAL_FALSE_ALARM = 1e-3
+#: The rate refinement's spectrum estimates (`AttitudeSmoother(rate_spectrum=)`): per piece
+#: from the data (`local_wiener`, the default) or the parametric fit (`fit_rate_spectrum`).
+RATE_SPECTRA = ("bands", "parametric")
+
 #: Pieces per FFT batch of `local_wiener`: its memory is a batch's (each batch's arrays freed
 #: before the next's are made), not the segment's. On a 600 s segment at 200 Hz
 #: (`tracemalloc` peak, process time): 6 pieces 24.6 MB 0.143–0.145 s, 8 pieces 30.2 MB

@@ -167,6 +167,7 @@ def refined_rates(
     orientations: Sequence[OrientationSamples] = (),
     orientation_noise: Mapping[str, float] | None = None,
     source_names: Sequence[str] = (),
+    local: bool = True,
 ) -> list[RateSegment]:
     """`fusion.smoother._rates.refine_rates` on each track-level span's gyro, corrected by
     the span's bias estimate (the blocks saw the same corrected gyro).
@@ -177,7 +178,8 @@ def refined_rates(
     sampled at its rate and covering it, see `fusion.smoother._rates.attitude_channel`).
     `source_names`: the source names in the order the spans' solutions index them
     (`fusion.smoother._prepass.model_list`); a drifting source with a levelling fit in a
-    span is offered with that fit's predicted tilt removed (`levelled_samples`).
+    span is offered with that fit's predicted tilt removed (`levelled_samples`). `local`:
+    `refine_rates`'s (band spectra per piece; False: the parametric fit).
     """
     gt, gw = merged_gyro(rates)
     attitude = attitude_sources(orientations, orientation_noise or {})
@@ -195,7 +197,7 @@ def refined_rates(
             (*levelled_samples(span, index.get(name), t, q), sigma)
             for name, t, q, sigma in attitude
         ]
-        out.extend(refine_rates(ts, corrected, gyro_noise, channels))
+        out.extend(refine_rates(ts, corrected, gyro_noise, channels, local=local))
         del corrected, channels
     return out
 

@@ -23,6 +23,7 @@ from ._config import (
 from ._engine import Engine
 from ._inputs import normalise_inputs, normalise_speed
 from ._prepass import BRIDGE_MIN_GAP, gyro_model_for, model_list, prepare
+from ._rates import RATE_SPECTRA
 from ._result import SmootherResult, refined_rates
 from ._streaming import StreamingSmoother
 from ._track import DEFAULT_GYRO_MODEL, DEFAULT_SOURCE_MODELS, GyroModel, SourceModel
@@ -95,6 +96,12 @@ class AttitudeSmoother:
         `fusion.smoother._rates.MIN_SEGMENT_DURATION`; the blocks' ω and α elsewhere and near
         segment ends (`fusion.smoother._rates`; default True). The attitude is the blocks'.
         Streaming keeps the blocks' ω and α.
+    rate_spectrum : {"bands", "parametric"}
+        The refinement's motion spectrum: ``"bands"`` (default) estimates it from the data
+        per 16 s piece (band means above a noise detection level; it follows the motion's
+        bands and the drop above them, and its σ follows a stretch of turns); ``"parametric"``
+        fits one monotone rational spectrum per segment (2–6 % better ω where that family is
+        the truth, and the refinement about half as costly; `fusion.smoother._rates`).
     speed_noise : float
         White σ (m/s) of one forward-speed sample given to `fit` (default
         `DEFAULT_SPEED_NOISE`, 0.05).
@@ -120,6 +127,7 @@ class AttitudeSmoother:
         gyro_bias_initial: float = DEFAULT_GYRO_MODEL.bias_initial,
         track_level: bool = True,
         rate_refinement: bool = True,
+        rate_spectrum: str = "bands",
         speed_noise: float = DEFAULT_SPEED_NOISE,
     ) -> None:
         window = positive("window", window)
@@ -174,6 +182,10 @@ class AttitudeSmoother:
                 f'Expected `penalty` to be "auto", "pop", "crackle", "snap", "jerk" or '
                 f'"acceleration", got {penalty!r}'
             )
+        if rate_spectrum not in RATE_SPECTRA:
+            raise ValueError(
+                f"Expected `rate_spectrum` to be one of {list(RATE_SPECTRA)}, got {rate_spectrum!r}"
+            )
         if knot_spacing > overlap:
             raise ValueError(f"Expected `knot_spacing` ≤ `overlap`, got {knot_spacing} > {overlap}")
         check_memory(window, overlap, max_gap, knot_spacing)
@@ -182,6 +194,7 @@ class AttitudeSmoother:
             window, overlap, smoothing, noise, gyro_noise, max_gap, robust, robust_scale,
             knot_spacing, bool(estimate_bias), penalty, models, gyro_model, bool(track_level),
             frozenset(str(k) for k in (sources or {})), bool(rate_refinement), speed_noise,
+            rate_spectrum,
         )  # fmt: skip
 
     def fit(
@@ -241,7 +254,7 @@ class AttitudeSmoother:
         if spans and cfg.rate_refinement:
             segments = refined_rates(
                 spans, rates, cfg.gyro_noise, orientations, cfg.orientation_noise,
-                model_list(cfg.source_models)[0],
+                model_list(cfg.source_models)[0], local=cfg.rate_spectrum == "bands",
             )  # fmt: skip
         return SmootherResult(self.config, engine, orientations, spans, segments)
 

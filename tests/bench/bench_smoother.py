@@ -206,20 +206,28 @@ def throughput(args):
 
 
 def refinement_cost(duration):
-    """The default fit with and without the rate refinement, side by side (alternating,
-    best of 5 CPU times): what the refinement of ω and α costs."""
+    """The default fit without the rate refinement, with it (band spectra, the default) and
+    with its parametric spectrum, side by side (alternating, best of 5 CPU times): what the
+    refinement of ω and α costs."""
     rec = recording(duration)
     n = sum(len(s) for s in rec.samples.values())
-    fits = {flag: AttitudeSmoother(rate_refinement=flag) for flag in (False, True)}
+    fits = {
+        "off": AttitudeSmoother(rate_refinement=False),
+        "on": AttitudeSmoother(),
+        "parametric": AttitudeSmoother(rate_spectrum="parametric"),
+    }
     best = dict.fromkeys(fits, np.inf)
     for _ in range(5):
-        for flag, sm in fits.items():
-            best[flag] = min(
-                best[flag], best_of(1, lambda sm=sm: sm.fit(rec.orientations, rec.rates))[1]
+        for name, sm in fits.items():
+            best[name] = min(
+                best[name], best_of(1, lambda sm=sm: sm.fit(rec.orientations, rec.rates))[1]
             )
-    print(f"rate refinement [track-level] {duration:.0f} s: off {best[False]:.3f} s CPU "
-          f"({n / best[False]:.3g} samples/s), on {best[True]:.3f} s ({n / best[True]:.3g} "
-          f"samples/s): +{best[True] / best[False] - 1:.0%}")  # fmt: skip
+    off = best["off"]
+    print(f"rate refinement [track-level] {duration:.0f} s: off {off:.3f} s CPU "
+          f"({n / off:.3g} samples/s), on {best['on']:.3f} s ({n / best['on']:.3g} "
+          f"samples/s): +{best['on'] / off - 1:.0%}; rate_spectrum=\"parametric\" "
+          f"{best['parametric']:.3f} s ({n / best['parametric']:.3g} samples/s): "
+          f"+{best['parametric'] / off - 1:.0%}")  # fmt: skip
 
 
 def memory_probe(duration, track_level, stream="clean"):
