@@ -72,9 +72,9 @@ def test_levelled_ahrs_channel_lowers_the_rate_error(
 
 def test_levelled_samples_remove_the_predicted_tilt():
     """The levelled AHRS's tilt error changes much less over 1 s than the raw one's (its
-    levelling error is gone, its white noise and the prediction's error stay): measured
-    RATIO on city:drifting_severe seed 21; the attitude increments over 1 s of the raw and
-    the levelled samples against the truth's."""
+    levelling error is gone, its white noise and the prediction's error stay): the RMS error
+    of the attitude increments over 1 s against the truth's, city:drifting_severe seed 21,
+    measured 0.308° levelled against 1.091° raw (0.28); bound 0.5, far from both."""
     smoother, drive, rec = _fit("city", "drifting_severe", 21)
     res = smoother.fit(rec.orientations, rec.rates, speed=rec.speed)
     (span,) = res.slow_states

@@ -324,6 +324,12 @@ def _mirrored(v: np.ndarray, span: slice, offset: int) -> np.ndarray:
     return v[np.where(r < n, r, 2 * n - 1 - r)]
 
 
+def _blocks(v: np.ndarray, span: slice, offset: int, m: int, hop: int) -> np.ndarray:
+    """The blocks (B, …, m) of `m` rows every `hop` of `_mirrored`(v, span, offset): a view
+    of one gathered array, the block axis first and the rows last."""
+    return np.lib.stride_tricks.sliding_window_view(_mirrored(v, span, offset), m, axis=0)[::hop]
+
+
 def _hann(n: int) -> np.ndarray:
     """The periodic Hann window (n,), n ≥ 2 (``scipy.signal.get_window("hann", n)`` to
     rounding), from the cosines of its first half (w_k = w_{n−k}): the cosine costs 6 ns a
@@ -808,12 +814,11 @@ def local_wiener(
     # the detection level per bin (`_band_means`); near the ends a block holds the mirror
     # image, which repeats the segment's own samples (their noise too): its band means have
     # the degrees of freedom of the share of the taper's energy on the segment's samples
-    zeros = np.zeros((1, freq.size))
-    level = _band_means(zeros, m, freq[1], m)[1]
+    level = _band_level(freq.size, freq[1], m, m)
     energy = np.r_[0.0, np.cumsum(taper * taper)]  # block j holds samples j·hop − 2 hop + k
     start = np.arange(n_win) * hop - 2 * hop
     own = (energy[np.clip(n - start, 0, m)] - energy[np.clip(-start, 0, m)]) / norm
-    levels = {o: _band_means(zeros, m, freq[1], o * m)[1] for o in np.unique(own[own < 1.0])}
+    levels = {o: _band_level(freq.size, freq[1], m, o * m) for o in np.unique(own[own < 1.0])}
     # the piece's weight on the block's middle half (its outer quarters are 0) and its
     # derivative (1/s): w = sin²(π(k − hop)/(2 hop)), w' = π/(2 hop step)·sin(π(k − hop)/hop)
     k = np.arange(2 * hop)
@@ -840,12 +845,10 @@ def local_wiener(
         j1 = min(j0 + LOCAL_BATCH, n_win)
         b = j1 - j0
         span = slice(j0 * hop, (j1 + 3) * hop)
-        bx = np.lib.stride_tricks.sliding_window_view(_mirrored(x, span, pad_l), m, axis=0)[::hop]
+        bx = _blocks(x, span, pad_l, m, hop)
         est = rfft(bx * taper, axis=-1)  # (B, 3, F)
         if d_ext is not None:
-            bd = np.lib.stride_tricks.sliding_window_view(_mirrored(d_ext, span, pad_l), m, axis=0)[
-                ::hop
-            ]
+            bd = _blocks(d_ext, span, pad_l, m, hop)
             d_spec = rfft(bd * taper, axis=-1)
             # the channel's error where the piece shows more of it than the segment's
             # average N_a (in turns, the AHRS's tilt error couples into its rates): the band
@@ -908,10 +911,10 @@ def local_wiener(
     j_next = np.minimum(j + 1, n_win - 1)
     blended = []
     for v in (var_w, var_a):  # c2·v[j] + (1 − c2)·v[j + 1], one (N, 3) temporary at a time
-        b = np.subtract(v[j], v[j_next])
-        b *= c2
-        b += v[j_next]
-        blended.append(b)
+        mix = np.subtract(v[j], v[j_next])
+        mix *= c2
+        mix += v[j_next]
+        blended.append(mix)
     omega = out[0, pad_l : pad_l + n].copy()
     alpha = out[1, pad_l : pad_l + n].copy()
     return omega, alpha, blended[0], blended[1]

@@ -237,7 +237,7 @@ def levelled_samples(
     An AHRS's levelling error (the horizontal specific force through its filter) is most of
     its rate error at 0.3–3 Hz. The prediction is driven by the speed and the yaw rate and
     removes much of it without following the gyro, as the solved offset does (which would
-    count the gyro twice). Measured: docs/smoother.md, *Second channel*.
+    count the gyro twice). Measured: docs/smoother.md, *Levelled channel*.
     """
     lo = int(np.searchsorted(t, span.start - LEVELLED_MARGIN, side="left"))
     hi = int(np.searchsorted(t, span.end + LEVELLED_MARGIN, side="right"))

@@ -91,8 +91,8 @@ class AttitudeSmoother:
         (`fusion.smoother._prepass`; default True). False: blocks alone, as before.
     rate_refinement : bool
         Batch fits with the track level: ω and α (and ω's σ) from the bias-corrected gyro
-        under a motion spectrum fitted per axis to the gyro itself (Whittle likelihood with
-        `gyro_noise` as the noise floor), on uniformly sampled gyro segments of at least
+        under the motion's spectrum estimated per axis from the gyro itself (`rate_spectrum`,
+        with `gyro_noise` as the noise level), on uniformly sampled gyro segments of at least
         `fusion.smoother._rates.MIN_SEGMENT_DURATION`; the blocks' ω and α elsewhere and near
         segment ends (`fusion.smoother._rates`; default True). The attitude is the blocks'.
         Streaming keeps the blocks' ω and α.
