@@ -1237,13 +1237,33 @@ def solve_track(
         problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
         _warn_gate_scale,
     )  # fmt: skip
-    if levelling and _relevel(problem, state, sol):
-        start = _GateStart.of(sol)
-        sol = None  # the first solve's covariances: not alive beside the second solve
-        sol = _iterate(
-            problem, state, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
-            _warn_gate_scale, start=start,
+    if levelling:
+        sol = _level_and_solve(
+            problem, state, sol, robust, max_iterations, max_bridge_sigma, unobservable, t_or,
+            _warn_gate_scale,
         )  # fmt: skip
+    return sol
+
+
+def _level_and_solve(problem, state, sol, *iterate_args) -> TrackSolution:
+    """The levelling passes after a first solve `sol` (`_relevel`): fit, solve again around
+    the prediction, fit again on that solve's offsets and solve a third time (`_iterate`
+    with `iterate_args` after the problem and state). Returns the last solution.
+
+    The second fit is one more round of the alternation between the track solve and the
+    levelling fit: before the first and after the last absolute sample the first solve's
+    tilt offsets carry the gyro bias's ambiguity (the fit's start follows them, e8.md);
+    the second solve's are drawn to the mechanism. Measured with speed (60 s, held-out
+    seeds 10–12, attitude RMS): city:drifting_mild 0.0846° → 0.0838°, city:drifting_severe
+    0.1452° → 0.1413°, aggressive:drifting_severe 0.1542° → 0.1527°; 30 s, seeds 10–11:
+    0.1012° → 0.1007°, 0.1392° → 0.1355°, 0.1523° → 0.1239°; more rounds gained nothing.
+    """
+    for refit in (False, True):
+        if not _relevel(problem, state, sol, refit=refit):
+            break
+        start = _GateStart.of(sol)
+        sol = None  # the previous solve's covariances: not alive beside the next
+        sol = _iterate(problem, state, *iterate_args, start=start)
     return sol
 
 
@@ -1383,7 +1403,7 @@ def _speed_input(speed) -> tuple | None:
     return t, v, noise
 
 
-def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
+def _relevel(problem: _Problem, state: _State, sol: TrackSolution, refit: bool = False) -> bool:
     """Fit the levelling model (`fusion.smoother._levelling`) to the tilt offsets of the
     first solve and centre the tilt processes on its prediction; True if the track must be
     solved again.
@@ -1391,22 +1411,39 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
     Only where an absolute source constrains the tilt: the fit's residual σ comes from the
     nodes whose tilt offset σ is below `LEVELLING_INFORMATIVE` of the prior's, and a source
     with fewer than `LEVELLING_MIN_NODES` such nodes keeps its Gauss–Markov model.
+
+    With `refit` (after the second solve, `_level_and_solve`; with a speed input only) the
+    fit is made again on the second solve's offsets at the τ the first fit chose, and only
+    the centre changes: the tilt σ stay the first fit's, since the spread of offsets drawn
+    towards the first prediction by its own prior about the new one understates its error
+    (measured: 0.42 of the attitude errors within 1σ in turns, drifting_mild with speed,
+    against 0.59–0.66). Without speed the pitch prediction repeats the offsets it is fitted
+    to, so a second fit gains ≤ 2 % (30 s, seeds 10–11) and it moved the gap's y axis of
+    ``tests/test_track.py``'s calibration test past its bound (0.580 → 0.574).
     """
-    if not problem.drifting or problem.tilt_centre is not None:
+    if not problem.drifting or (problem.tilt_centre is not None) != refit:
+        return False
+    if refit and problem.speed is None:
         return False
     if not any(problem.sources[s].drift is None for s in problem.present):
         return False
     D, K = len(problem.drifting), problem.tau.size
-    centre = np.zeros((D, K, 2))
-    rate_centre = np.zeros((D, K, 2))
-    sigma = np.empty((D, K, 2))  # sources without a fit keep their model's σ
-    for d, src in enumerate(problem.drifting):
-        sigma[d] = problem.sources[src].drift.tilt_sigma
-    taus = np.array([problem.sources[s].drift.tilt_time_constant_s for s in problem.drifting])
+    if refit:
+        centre, sigma = problem.tilt_centre.copy(), problem.tilt_sigma
+        rate_centre, taus = problem.rate_centre.copy(), problem.tilt_tau
+        fitted = {s.source for s in problem.levelling}
+    else:
+        centre = np.zeros((D, K, 2))
+        rate_centre = np.zeros((D, K, 2))
+        sigma = np.empty((D, K, 2))  # sources without a fit keep their model's σ
+        for d, src in enumerate(problem.drifting):
+            sigma[d] = problem.sources[src].drift.tilt_sigma
+        taus = np.array([problem.sources[s].drift.tilt_time_constant_s for s in problem.drifting])
+        fitted = set(problem.drifting)
     yaw = _yaw(state.quat)
     changed = False
     for d, src in enumerate(problem.drifting):
-        if src not in problem.present:
+        if src not in problem.present or src not in fitted:
             continue
         model = problem.sources[src].drift
         cols = slice(6 + 3 * d, 8 + 3 * d)
@@ -1434,7 +1471,10 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         # τ of the AHRS's levelling filter is rarely on a datasheet: chosen from the data (the
         # model's τ only serves the first solve): the screen's best few fitted in full, on a
         # coarser grid, the best-fitting kept
-        ranked = rank_time_constants(problem.tau, yaw, tilt[:, 0], tilt_sigma, informative)
+        if refit:
+            ranked = np.array([taus[d]])
+        else:
+            ranked = rank_time_constants(problem.tau, yaw, tilt[:, 0], tilt_sigma, informative)
         stride = max(1, round(LEVELLING_FIT_SPACING / (problem.tau[1] - problem.tau[0])))
         fits = []
         for tc in ranked[:LEVELLING_TIME_CONSTANT_TRIALS]:
@@ -1500,7 +1540,9 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         # filtered response; not the residual σ: its excess over the first solve's σ sat at
         # its 0.02° floor and made σ optimistic (drifting_mild roll 0.38 within 1σ, seeds
         # 0–11 of the calibration test; 0.61–0.75 with this σ).
-        if problem.speed is not None:
+        if refit:
+            pass  # the first fit's σ (see the docstring)
+        elif problem.speed is not None:
             spread = np.sqrt(np.mean((tilt[informative] - fit.predicted[informative]) ** 2, axis=0))
             sigma[d] = np.minimum(np.broadcast_to(spread, (K, 2)), model.tilt_sigma)
         else:
@@ -1513,6 +1555,7 @@ def _relevel(problem: _Problem, state: _State, sol: TrackSolution) -> bool:
         if problem.speed is not None:
             st = problem.speed[0]
             n_speed = int(np.count_nonzero((st >= problem.tau[0]) & (st <= problem.tau[-1])))
+        problem.levelling = [s for s in problem.levelling if s.source != src]
         problem.levelling.append(
             LevellingSummary(
                 src, fit.gain, fit.time_constant,
@@ -1822,12 +1865,10 @@ class FixedLagTrackSolver:
             problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
             unobservable, self._t,
         )  # fmt: skip
-        if kw["levelling"] and _relevel(problem, state, sol):
-            start = _GateStart.of(sol)
-            sol = None  # not alive beside the second solve
-            sol = _iterate(
-                problem, state, kw["robust"], kw["max_iterations"], kw["max_bridge_sigma"],
-                unobservable, self._t, start=start,
+        if kw["levelling"]:
+            sol = _level_and_solve(
+                problem, state, sol, kw["robust"], kw["max_iterations"],
+                kw["max_bridge_sigma"], unobservable, self._t,
             )  # fmt: skip
         self._marginalise(problem, state, sol)
         return sol
