@@ -20,7 +20,8 @@ marginal covariance of every node (selected inversion), so σ is available at an
 With ``levelling`` (default) a track with an absolute source is solved twice: the tilt
 offsets of the first solve are fitted by the accelerometer-levelling model
 (`fusion.smoother._levelling`) and the second solve centres the tilt process on its
-prediction (`_relevel`).
+prediction (`_relevel`); with a speed input the fit is made again on the second solve's
+offsets and the track solved a third time (`_level_and_solve`).
 
 Units at the API: physical units in `DriftModel` (deg, deg/√min, s), SI in `SourceModel` and
 `GyroModel` (rad, rad/s, rad/s/√s).
