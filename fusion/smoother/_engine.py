@@ -394,7 +394,9 @@ class Engine:
             gated.append(np.zeros(len(prepared.bridge), dtype=bool))
         self.report["track_level"] = {
             "spans": len(prepared.spans),
-            "bridge_samples": len(prepared.bridge) if prepared.bridge is not None else 0,
+            "bridge_samples": (len(prepared.bridge) if prepared.bridge is not None else 0)
+            - prepared.support_samples,
+            "support_samples": prepared.support_samples,
             "bridge_limit_breaks": int(prepared.breaks.shape[0]),
             "uncorrected_gyro": prepared.uncorrected_gyro,
         }

@@ -33,6 +33,7 @@ from ._prepass import (
     consistent,
     implausible,
     model_list,
+    support_samples,
     testable_sources,
 )
 from ._track import MAX_GYRO_GAP, FixedLagTrackSolver, GyroModel, SourceModel
@@ -95,7 +96,8 @@ class FixedLagFront:
         self.track_start = math.nan
         self.pushed_o = 0  # held samples already given to the solver (prefix of ot)
         self.n_pushed = 0  # samples given to the solver in this track, in total
-        self.window: list[tuple[np.ndarray, int]] = []  # (times, first solver index) blocks
+        # (times, first solver index, source indices) blocks of the samples given to the solver
+        self.window: list[tuple[np.ndarray, int, np.ndarray]] = []
         self.pushed_g_until = -math.inf
         self.frontier = -math.inf  # everything at or before it has been released
         self.last_solve = -math.inf
@@ -250,7 +252,13 @@ class FixedLagFront:
         g_hi = int(np.searchsorted(self.gt, end + MAX_GYRO_GAP, side="right"))
         first = self.solver is None
         if n_track > self.pushed_o:
-            self.window.append((self.ot[self.pushed_o : n_track].copy(), self.n_pushed))
+            self.window.append(
+                (
+                    self.ot[self.pushed_o : n_track].copy(),
+                    self.n_pushed,
+                    self.os[self.pushed_o : n_track].copy(),
+                )
+            )
             self.n_pushed += n_track - self.pushed_o
         try:
             if first:
@@ -303,6 +311,16 @@ class FixedLagFront:
             win_t = np.concatenate([w[0] for w in self.window])[-n_win:]
             tu = np.unique(win_t)
             tp, qp, sp, breaks = bridge_samples(sol, tu, self.min_gap, lo, target)
+            win_s = np.concatenate([w[2] for w in self.window])[-n_win:]
+            white = np.array([m.sigma for m in self.models]) ** -2.0
+            by_time = np.argsort(win_t, kind="stable")
+            tk, qk, sk = support_samples(
+                sol, win_t[by_time], (sol.inlier * white[win_s])[by_time], self.min_gap, lo,
+                target,
+            )  # fmt: skip
+            if tk.size:
+                by_time = np.argsort(np.r_[tp, tk], kind="stable")
+                tp, qp, sp = np.r_[tp, tk][by_time], np.r_[qp, qk][by_time], np.r_[sp, sk][by_time]
             if tp.size:
                 bridge = (tp, qp, sp)
             spans.append(TrackSpan(max(lo, sol.start), target if not closed else end, sol))

@@ -14,7 +14,10 @@ cubic block solves, which then carry the motion at full rate:
 - all-source gaps longer than `BRIDGE_MIN_GAP` get pseudo-samples of the gyro-bridged attitude
   `TrackSolution.attitude` at `BRIDGE_RATE`, σ from `TrackSolution.attitude_sigma`; where the
   bridge σ exceeds the limit (`TrackSolution.bridge_sigma_exceeded`) there are none, and the
-  engine ends the track at that gap.
+  engine ends the track at that gap;
+- where the samples themselves carry less information than the track solution (only a
+  camera, say), the blocks get the track's attitude as support samples too
+  (`support_samples`), in the same pseudo-source.
 
 Samples outside every solved span pass through unchanged (counted).
 """
@@ -48,10 +51,13 @@ __all__ = [
     "BRIDGE_MIN_GAP",
     "BRIDGE_RATE",
     "BRIDGE_SOURCE",
+    "SUPPORT_SHARE",
+    "SUPPORT_SPAN",
     "GATED_SIGMA",
     "Prepared",
     "TrackSpan",
     "bridge_samples",
+    "support_samples",
     "gyro_model_for",
     "implausible",
     "model_list",
@@ -65,6 +71,15 @@ BRIDGE_SOURCE = "gyro bridge"
 #: Rate (Hz) of the bridge pseudo-samples: a few per knot interval of the block (0.025 s
 #: default) would only repeat the gyro the blocks already have; 20 Hz pins the chart.
 BRIDGE_RATE = 20.0
+#: Support samples (`support_samples`): the span (s) over which the blocks' own information
+#: is summed and over which the support samples carry the track's once. Measured with
+#: camera + gyro only (drifting_severe's camera and gyro, city and aggressive, seeds 20–25,
+#: 60 s; the track solution's own RMS 0.1829°): 2 s (the block window) 0.1911°, 1 s
+#: 0.1841°, 0.5 s 0.1822°; without support 0.2498°. Shorter spans would weigh the track
+#: beyond what it knows.
+SUPPORT_SPAN = 0.5
+#: ... and where the blocks' information there is below 1 − this share of the track's.
+SUPPORT_SHARE = 0.2
 #: All-source gaps longer than this (s) are filled with bridge samples (shorter ones are
 #: covered by the blocks' own samples and the gyro: no block is ever without data).
 BRIDGE_MIN_GAP = 0.2
@@ -126,7 +141,8 @@ class Prepared:
         rejected by the track-level gate; rates : corrected gyro containers (input order and
         lengths; one with nothing to correct is the input's own); spans : solved spans;
         breaks : (J, 2) gaps beyond the bridge σ limit (the engine ends the track there);
-        uncorrected_gyro : gyro samples outside every solved span.
+        uncorrected_gyro : gyro samples outside every solved span; support_samples : how
+        many of `bridge`'s samples are `support_samples`' (the rest bridge gaps).
     """
 
     orientations: list[OrientationSamples]
@@ -138,6 +154,7 @@ class Prepared:
     spans: list[TrackSpan]
     breaks: np.ndarray
     uncorrected_gyro: int
+    support_samples: int = 0
 
 
 def prepare(
@@ -212,6 +229,8 @@ def prepare(
     gated = [np.zeros(len(o), dtype=bool) for o in orientations]
     spans: list[TrackSpan] = []
     bridge_t, bridge_q, bridge_s, breaks = [], [], [], []
+    white = np.array([m.sigma for m in model_list_]) ** -2.0  # information of one sample
+    n_support = 0
     unobservable: set[str] = set()
     n_unobservable = 0
 
@@ -298,6 +317,11 @@ def prepare(
                 gated[c][pos[bad[cont[bad] == c]]] = True
             del cont, pos, se, inlier, bad
             tp, qp, sp, br = bridge_samples(sol, ts, min_bridge_gap)
+            tk, qk, sk = support_samples(sol, ts, sol.inlier * white[su[a:b]], min_bridge_gap)
+            n_support += tk.size
+            if tk.size:
+                by_time = np.argsort(np.r_[tp, tk], kind="stable")
+                tp, qp, sp = np.r_[tp, tk][by_time], np.r_[qp, qk][by_time], np.r_[sp, sk][by_time]
             if tp.size:
                 bridge_t.append(tp)
                 bridge_q.append(qp)
@@ -362,6 +386,7 @@ def prepare(
         spans,
         np.array(breaks, dtype=float).reshape(-1, 2),
         uncorrected,
+        n_support,
     )
 
 
@@ -516,6 +541,47 @@ def _covered_spans(t: np.ndarray, lo: int, hi: int, gt: np.ndarray) -> list[tupl
     if hi > a:
         out.append((a, hi))
     return out
+
+
+def support_samples(
+    sol: TrackSolution,
+    ts: np.ndarray,
+    info: np.ndarray,
+    min_gap: float,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pseudo-samples of the track attitude where the blocks' own samples know less than the
+    track solution: times (P,) on the `BRIDGE_RATE` grid over `ts` (sorted orientation
+    times; the gaps longer than `min_gap`, which `bridge_samples` fills, left out),
+    restricted to (lo, hi], attitudes (P, 4) and σ (P,).
+
+    A block solves over a few seconds, the track over all of it: with only a weak source
+    (a camera, 1° at 30 Hz, and the gyro) a block's attitude is the camera's average over
+    its window, 0.13°, where the track's is 0.08° (and its σ, the track's, was optimistic:
+    0.44–0.49 of the errors within 1σ). Where the samples within `SUPPORT_SPAN` of a time
+    carry information Σ 1/σ² (`info`, 0 where gated) below `1 − SUPPORT_SHARE` of the
+    track's 1/σ_t² (its least certain axis), the block gets the track's attitude as samples
+    that carry 1/σ_t² once per `SUPPORT_SPAN`. A dense source (an AHRS at 200 Hz: Σ 1/σ² is
+    25–100× the track's) gets none, and its fit is unchanged.
+    """
+    if ts.size < 2:
+        return np.empty(0), np.empty((0, 4)), np.empty(0)
+    step = 1.0 / BRIDGE_RATE
+    grid = ts[0] + step * np.arange(1, math.ceil((ts[-1] - ts[0]) / step))
+    keep = (grid > lo) & (grid <= hi) & (grid < ts[-1])
+    for k in np.flatnonzero(np.diff(ts) > min_gap):
+        keep &= (grid <= ts[k]) | (grid >= ts[k + 1])
+    grid = grid[keep]
+    if not grid.size:
+        return np.empty(0), np.empty((0, 4)), np.empty(0)
+    cum = np.r_[0.0, np.cumsum(info)]
+    local = cum[np.searchsorted(ts, grid + 0.5 * SUPPORT_SPAN, side="right")]
+    local -= cum[np.searchsorted(ts, grid - 0.5 * SUPPORT_SPAN, side="left")]
+    track = sol.attitude_sigma(grid, frame="body").max(axis=1) ** -2.0
+    keep = local <= (1.0 - SUPPORT_SHARE) * track
+    grid = grid[keep]
+    return grid, sol.attitude(grid), np.sqrt(SUPPORT_SPAN * BRIDGE_RATE / track[keep])
 
 
 def bridge_samples(

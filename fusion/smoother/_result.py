@@ -325,7 +325,8 @@ class SmootherResult:
         Counts: ``unsorted`` and ``duplicates`` (per source), ``late``, ``outliers`` (per
         source), ``gyro_outside_tracks``, ``skipped_tracks``, ``split_blocks``,
         ``unsplit_blocks``, ``bridged_gaps`` and, with the track-level pass, ``track_level``
-        (``spans``, ``bridge_samples``, ``bridge_limit_breaks``, ``uncorrected_gyro``).
+        (``spans``, ``bridge_samples``, ``support_samples``, ``bridge_limit_breaks``,
+        ``uncorrected_gyro``).
     slow_states : list of TrackSpan
         The track-level solutions (``start``, ``end``, ``solution``: a `TrackSolution` with
         bias, offsets, inlier flags and marginal σ's); empty without the track-level pass.
