@@ -78,7 +78,11 @@ BRIDGE_RATE = 20.0
 #: 0.1841°, 0.5 s 0.1822°; without support 0.2498°. Shorter spans would weigh the track
 #: beyond what it knows.
 SUPPORT_SPAN = 0.5
-#: ... and where the blocks' information there is below 1 − this share of the track's.
+#: ... and where the blocks' information there is below 1 − this share of the track's: a
+#: margin, so that samples about as informative as the track are not doubled. The standard
+#: suite's IMU (0.2° at 200 Hz) has 0.72 of its track's there: with 0 or 0.2 it gets
+#: support, attitude 0.0286° → 0.0279° (city, seeds 10–12, 60 s; aggressive 0.0289° →
+#: 0.0284°), with 0.5 none.
 SUPPORT_SHARE = 0.2
 #: All-source gaps longer than this (s) are filled with bridge samples (shorter ones are
 #: covered by the blocks' own samples and the gyro: no block is ever without data).
