@@ -60,6 +60,7 @@ from scipy.optimize import nnls
 from scipy.special import gammaincinv
 
 from .._quat import qconj, qexp, qlog, qmul
+from . import _rates_kernels as _rk
 from ._inputs import GYRO_GROUP_SPACING
 
 __all__ = [
@@ -727,7 +728,11 @@ def _band_level(n_bins: int, df: float, m: int, length: float) -> np.ndarray:
 
 
 def local_wiener(
-    x: np.ndarray, step: float, sigma: float, channel: AttitudeChannel | None = None
+    x: np.ndarray,
+    step: float,
+    sigma: float,
+    channel: AttitudeChannel | None = None,
+    compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Locally stationary Wiener smoother of rates `x` (N, 3) sampled every `step` with white
     noise σ `sigma` (per sample), optionally with an attitude `channel` (`_two_channel`).
@@ -777,6 +782,10 @@ def local_wiener(
         White noise σ per sample (rad/s).
     channel : AttitudeChannel or None
         A second observation of ω on the same samples.
+    compiled : bool
+        True (default): the numba kernels between the FFTs (`_rates_kernels`, for even
+        block lengths m, which every step of the refinement gives); False: the numpy path,
+        the kernels' oracle (equal to rounding, tests/test_rates_local.py).
 
     Returns
     -------
@@ -792,8 +801,10 @@ def local_wiener(
         raise ValueError(f"Expected `step` > 0, got {step}")
     if not sigma > 0.0:
         raise ValueError(f"Expected `sigma` > 0, got {sigma}")
-    n = x.shape[0]
     hop = max(1, round(0.5 * LOCAL_WINDOW / step))
+    if compiled:
+        return _local_wiener_compiled(x, step, sigma, channel, hop)
+    n = x.shape[0]
     m = 4 * hop
     n_win = -(-(n - 1) // hop) + 1  # centres 0, hop, …, the last at or after n − 1
     pad_l = 2 * hop
@@ -918,6 +929,132 @@ def local_wiener(
     omega = out[0, pad_l : pad_l + n].copy()
     alpha = out[1, pad_l : pad_l + n].copy()
     return omega, alpha, blended[0], blended[1]
+
+
+@dataclass(frozen=True)
+class _LocalGrid:
+    """The arrays of `local_wiener` that depend on its grid alone (hop, step), read-only:
+    the rfft frequencies (F,), the Hann taper (m,) and Σ w², the taper's energy before each
+    sample (m + 1,), the piece's window and its derivative on the block's middle half
+    (2 hop,), the lag window and its derivative at lags 0 … hop − 1, the bins where H = 1,
+    the variance sums' two-sided weights / m and (2πf)², 2πf, the band layout."""
+
+    freq: np.ndarray
+    taper: np.ndarray
+    norm: float
+    energy: np.ndarray
+    piece: np.ndarray
+    d_piece: np.ndarray
+    lag_window: np.ndarray
+    d_lag_window: np.ndarray
+    passed: np.ndarray
+    weight: np.ndarray
+    w2: np.ndarray
+    two_pi_f: np.ndarray
+    layout: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+@functools.lru_cache(maxsize=8)
+def _local_grid(hop: int, step: float) -> _LocalGrid:
+    """`_LocalGrid` of `hop` and `step` (computed as the numpy path of `local_wiener` does)."""
+    m = 4 * hop
+    freq = rfftfreq(m, step)
+    taper = _hann(m)
+    k = np.arange(2 * hop)
+    lag = np.arange(hop)
+    weight = np.full(freq.size, 2.0)
+    weight[0] = 1.0
+    if m % 2 == 0:
+        weight[-1] = 1.0
+    weight /= m
+    grid = _LocalGrid(
+        freq=freq,
+        taper=taper,
+        norm=float(taper @ taper),
+        energy=np.r_[0.0, np.cumsum(taper * taper)],
+        piece=np.sin(np.pi * k / (2 * hop)) ** 2,
+        d_piece=np.pi / (2 * hop * step) * np.sin(np.pi * k / hop),
+        lag_window=np.cos(0.5 * np.pi * lag / hop) ** 2,
+        d_lag_window=-np.pi / (2 * hop * step) * np.sin(np.pi * lag / hop),
+        passed=freq <= 1.0 / (hop * step),
+        weight=weight,
+        w2=(2.0 * np.pi * freq) ** 2,
+        two_pi_f=2.0 * np.pi * freq,
+        layout=_band_layout(freq.size, freq[1]),
+    )
+    for a in (grid.freq, grid.taper, grid.energy, grid.piece, grid.d_piece, grid.lag_window,
+              grid.d_lag_window, grid.passed, grid.weight, grid.w2, grid.two_pi_f):  # fmt: skip
+        a.flags.writeable = False
+    return grid
+
+
+#: The kernels' dummy arrays without an attitude channel (never read).
+_NO_SPECTRUM = np.zeros((0, 3, 0), dtype=complex)
+_NO_NOISE = np.zeros((3, 0))
+
+
+def _local_wiener_compiled(
+    x: np.ndarray, step: float, sigma: float, channel: AttitudeChannel | None, hop: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`local_wiener` with the numba kernels of `_rates_kernels` between the FFTs (the same
+    batches, the same results to rounding): per batch one rfft of the blocks (of a − x's
+    too with a channel), whose tapered spectra come from the taps, one inverse FFT of the
+    gains (ω's and α's impulse responses as its even and odd parts), one rfft of the cut
+    kernels (ω's and α's spectra as its real and imaginary parts) and one inverse FFT of
+    ω's and α's products."""
+    n = x.shape[0]
+    m = 4 * hop
+    n_win = -(-(n - 1) // hop) + 1
+    pad_l = 2 * hop
+    grid = _local_grid(hop, step)
+    freq = grid.freq
+    var = sigma**2
+    with_channel = channel is not None
+    if with_channel:
+        noise = _NO_NOISE
+        noise_a = np.ascontiguousarray(channel.noise(freq))
+        d_ext = channel.rates - x
+    else:
+        noise = np.full((3, freq.size), var)
+        noise_a = _NO_NOISE
+        d_ext = None
+    # the detection level per block (`local_wiener`'s numpy path: the share of the taper's
+    # energy on the segment's own samples)
+    level = _band_level(freq.size, freq[1], m, m)
+    start = np.arange(n_win) * hop - 2 * hop
+    energy = grid.energy
+    own = (energy[np.clip(n - start, 0, m)] - energy[np.clip(-start, 0, m)]) / grid.norm
+    levels = {o: _band_level(freq.size, freq[1], m, o * m) for o in np.unique(own[own < 1.0])}
+    lo, hi, count = grid.layout
+    omega = np.zeros((n, 3))
+    alpha = np.zeros((n, 3))
+    var_w = np.empty((n_win, 3))
+    var_a = np.empty((n_win, 3))
+    for j0 in range(0, n_win, LOCAL_BATCH):
+        j1 = min(j0 + LOCAL_BATCH, n_win)
+        b = j1 - j0
+        spec = rfft(_rk.mirrored_blocks(x, j0 * hop, pad_l, m, hop, b), axis=-1)
+        d_spec = _NO_SPECTRUM
+        if d_ext is not None:
+            d_spec = rfft(_rk.mirrored_blocks(d_ext, j0 * hop, pad_l, m, hop, b), axis=-1)
+        lv = np.stack([levels.get(o, level) for o in own[j0:j1]])
+        g, var_w[j0:j1], var_a[j0:j1] = _rk.band_gains(
+            spec, d_spec, grid.norm, lo, hi, count, lv, noise, noise_a, var, grid.passed,
+            grid.weight, grid.w2, grid.two_pi_f, with_channel,
+        )  # fmt: skip
+        kernels = _rk.cut_kernels(irfft(g, m, axis=-1), grid.lag_window, grid.d_lag_window, hop)
+        del g
+        filt = rfft(kernels, axis=-1)
+        del kernels
+        y = irfft(_rk.synthesis(spec, d_spec, filt, with_channel), m, axis=-1)
+        del spec, d_spec, filt
+        _rk.overlap_add(y, grid.piece, grid.d_piece, hop, j0, pad_l, omega, alpha)
+        del y
+    del d_ext
+    pos = np.arange(n)
+    u = (pos - (pos // hop) * hop) / hop
+    c2 = np.cos(0.5 * np.pi * u) ** 2
+    return omega, alpha, _rk.blend_variances(var_w, c2, hop), _rk.blend_variances(var_a, c2, hop)
 
 
 def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
