@@ -262,10 +262,12 @@ def attitude_sources(
         parts = [o for o in orientations if o.source == name and len(o)]
         t = np.concatenate([o.times for o in parts])
         q = np.concatenate([o.rotations.as_quat() for o in parts])
-        order = np.argsort(t, kind="stable")
-        t, q = t[order], q[order]
-        keep = np.r_[True, np.diff(t) > 0]
-        out.append((name, t[keep], q[keep], float(noise[name])))
+        if not (np.diff(t) > 0).all():  # increasing already (one container, as a rule): kept
+            order = np.argsort(t, kind="stable")
+            t, q = t[order], q[order]
+            keep = np.r_[True, np.diff(t) > 0]
+            t, q = t[keep], q[keep]
+        out.append((name, t, q, float(noise[name])))
     return sorted(out, key=lambda s: s[3])
 
 
