@@ -17,6 +17,7 @@ from fusion.smoother._rates import (
     LOCAL_BAND_RATIO,
     LOCAL_FALSE_ALARM,
     LOCAL_WINDOW,
+    AttitudeChannel,
     _hann,
     attitude_channel,
     local_wiener,
@@ -122,29 +123,63 @@ def bursts(seed: int, n: int):
     return t, w, dw, w + SIGMA * rng.standard_normal((n, 3))
 
 
+@pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("n", [2500, 12000])
-def test_fast_path_equals_the_oracle(n):
-    """The batched path (blocks of 4 hops, circular FFTs) against `reference`: the kernels
-    are cut to |τ| < hop, so on each block's middle half the circular convolution is the
-    linear one and the two agree to rounding: 1e-9 of the output's range (measured 1e-14 for
-    ω, 1e-13 for α). 2500 samples (12.5 s): shorter than a block, the mirror repeats."""
+def test_fast_path_equals_the_oracle(n, compiled):
+    """The batched path (blocks of 4 hops, circular FFTs; its numba kernels and its numpy
+    path) against `reference`: the kernels are cut to |τ| < hop, so on each block's middle
+    half the circular convolution is the linear one and the two agree to rounding: 1e-9 of
+    the output's range (measured 1e-14 for ω, 1e-13 for α). 2500 samples (12.5 s): shorter
+    than a block, the mirror repeats."""
     y = bursts(3, n)[3]
-    om, al, _, _ = local_wiener(y, DT, SIGMA)
+    om, al, _, _ = local_wiener(y, DT, SIGMA, compiled=compiled)
     om_ref, al_ref = reference(y, DT, SIGMA)
     assert np.abs(om - om_ref).max() < 1e-9 * np.ptp(om_ref)
     assert np.abs(al - al_ref).max() < 1e-9 * np.ptp(al_ref)
 
 
-def test_fast_path_equals_the_oracle_with_an_attitude_channel():
+@pytest.mark.parametrize("compiled", [True, False])
+def test_fast_path_equals_the_oracle_with_an_attitude_channel(compiled):
     """The same with the second ω channel (its difference a − x filtered by H·W_a): 1e-9
     of the range (measured ~1e-13)."""
     t, _, _, y, src = motion(0)
     channel = attitude_channel(t, y, DT, SIGMA, src)
     assert channel is not None
-    om, al, _, _ = local_wiener(y, DT, SIGMA, channel)
+    om, al, _, _ = local_wiener(y, DT, SIGMA, channel, compiled=compiled)
     om_ref, al_ref = reference(y, DT, SIGMA, channel)
     assert np.abs(om - om_ref).max() < 1e-9 * np.ptp(om_ref)
     assert np.abs(al - al_ref).max() < 1e-9 * np.ptp(al_ref)
+
+
+@pytest.mark.parametrize("n", [900, 2500, 6001, 40000])
+@pytest.mark.parametrize("with_channel", [False, True])
+def test_compiled_kernels_equal_the_numpy_path(n, with_channel):
+    """The numba kernels between the FFTs (`fusion.smoother._rates_kernels`) against the numpy
+    path (``compiled=False``, their oracle): ω, α and both variances. The two differ by
+    rounding only (the taper by its three taps instead of a product and an FFT, ω's and α's
+    responses and kernel spectra as the even / odd and real / imaginary parts of one FFT,
+    sequential sums): 1e-12 of each output's largest magnitude (measured 1e-15 to 5e-15 on
+    these lengths: shorter than a block, one batch, several batches). With a channel: its
+    rates are the signal plus an independent error (the drives' AHRS channel: its error
+    spectrum above σ² at low frequencies, the per-piece N_a exercised)."""
+    rng = np.random.default_rng(n)
+    y = bursts(7, n)[3]
+    channel = None
+    if with_channel:
+        err = np.cumsum(rng.standard_normal((n, 3)), axis=0) * 2e-4
+        channel = AttitudeChannel(
+            rates=y + err + SIGMA * rng.standard_normal((n, 3)),
+            knots=np.geomspace(0.05, 90.0, 30),
+            excess=np.tile(np.geomspace(1e-3, 1e-7, 30), (3, 1)),
+            floor_level=SIGMA**2 * DT**2,
+            phase=0.0,
+            step=DT,
+        )
+    got = local_wiener(y, DT, SIGMA, channel)
+    want = local_wiener(y, DT, SIGMA, channel, compiled=False)
+    for g, w in zip(got, want, strict=True):
+        assert g.shape == w.shape == (n, 3)
+        assert np.abs(g - w).max() <= 1e-12 * np.abs(w).max()
 
 
 def test_steady_rate_and_ramp_pass_exactly():
