@@ -937,7 +937,8 @@ class _LocalGrid:
     the rfft frequencies (F,), the Hann taper (m,) and Σ w², the taper's energy before each
     sample (m + 1,), the piece's window and its derivative on the block's middle half
     (2 hop,), the lag window and its derivative at lags 0 … hop − 1, the bins where H = 1,
-    the variance sums' two-sided weights / m and (2πf)², 2πf, the band layout."""
+    the variance sums' two-sided weights / m and (2πf)², 2πf, the band layout, the blend
+    weights of the variances at the samples (hop,)."""
 
     freq: np.ndarray
     taper: np.ndarray
@@ -952,6 +953,7 @@ class _LocalGrid:
     w2: np.ndarray
     two_pi_f: np.ndarray
     layout: tuple[np.ndarray, np.ndarray, np.ndarray]
+    blend: np.ndarray
 
 
 @functools.lru_cache(maxsize=8)
@@ -981,9 +983,12 @@ def _local_grid(hop: int, step: float) -> _LocalGrid:
         w2=(2.0 * np.pi * freq) ** 2,
         two_pi_f=2.0 * np.pi * freq,
         layout=_band_layout(freq.size, freq[1]),
+        # the weight cos²(πu/2) of window j at the samples j·hop + i, u = i / hop (i < hop)
+        blend=np.cos(0.5 * np.pi * (np.arange(hop) / hop)) ** 2,
     )
     for a in (grid.freq, grid.taper, grid.energy, grid.piece, grid.d_piece, grid.lag_window,
-              grid.d_lag_window, grid.passed, grid.weight, grid.w2, grid.two_pi_f):  # fmt: skip
+              grid.d_lag_window, grid.passed, grid.weight, grid.w2, grid.two_pi_f,
+              grid.blend):  # fmt: skip
         a.flags.writeable = False
     return grid
 
@@ -1051,10 +1056,8 @@ def _local_wiener_compiled(
         _rk.overlap_add(y, grid.piece, grid.d_piece, hop, j0, pad_l, omega, alpha)
         del y
     del d_ext
-    pos = np.arange(n)
-    u = (pos - (pos // hop) * hop) / hop
-    c2 = np.cos(0.5 * np.pi * u) ** 2
-    return omega, alpha, _rk.blend_variances(var_w, c2, hop), _rk.blend_variances(var_a, c2, hop)
+    var_w = _rk.blend_variances(var_w, grid.blend, hop, n)
+    return omega, alpha, var_w, _rk.blend_variances(var_a, grid.blend, hop, n)
 
 
 def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
@@ -1260,7 +1263,7 @@ def refine_rates(
         if local:
             omega, alpha, var_w, var_a = local_wiener(x, step, noise, channel)
             del x, channel
-            sig_w, sig_a = np.sqrt(var_w.mean(axis=0)), np.sqrt(var_a.mean(axis=0))
+            sig_w, sig_a = np.sqrt(_rk.column_means(var_w)), np.sqrt(_rk.column_means(var_a))
             del var_a
             out.append(
                 RateSegment(t, omega, alpha, sig_w, sig_a, None, used, np.sqrt(var_w, out=var_w))

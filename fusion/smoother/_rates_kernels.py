@@ -18,7 +18,7 @@ instead of ~40 numpy operations on (B, 3, F) and (2, B, 3, m) temporaries:
 - `synthesis`: the block spectra times the kernels' spectra (ω's and α's rows);
 - `overlap_add`: the middle halves weighted by the pieces' cos² windows (α with the
   window's derivative), added into the outputs;
-- `blend_variances`: the pieces' variances at the samples.
+- `blend_variances`: the pieces' variances at the samples (`column_means`: their means).
 
 The numpy path of `local_wiener` (``compiled=False``) is the oracle:
 ``tests/test_rates_local.py`` asserts both paths agree to rounding (tolerance explained
@@ -35,6 +35,7 @@ from numba import njit
 __all__ = [
     "band_gains",
     "blend_variances",
+    "column_means",
     "cut_kernels",
     "mirrored_blocks",
     "overlap_add",
@@ -60,13 +61,15 @@ def mirrored_blocks(x, first, offset, m, hop, b):
 
 
 @njit(cache=True)
-def _tapered(spec, j, a, f, last):
-    """The periodic Hann taper's spectrum at bin f of row (j, a) of the untapered rfft
-    `spec` (…, F), from its neighbours (bins −1 and F are the conjugates of 1 and F − 2,
-    the Hermitian spectrum of a real row of m = 2(F − 1) samples)."""
-    lo = np.conj(spec[j, a, 1]) if f == 0 else spec[j, a, f - 1]
-    hi = np.conj(spec[j, a, last - 1]) if f == last else spec[j, a, f + 1]
-    return 0.5 * spec[j, a, f] - 0.25 * (lo + hi)
+def _tapered(row, out):
+    """The periodic Hann taper's spectrum `out` (F,) from the untapered rfft `row` (F,) of m =
+    2(F − 1) samples: ½ X[f] − ¼ (X[f − 1] + X[f + 1]), bins −1 and F the conjugates of 1 and
+    F − 2 (the Hermitian spectrum of a real row)."""
+    last = row.size - 1
+    out[0] = 0.5 * row[0] - 0.25 * (np.conj(row[1]) + row[1])
+    for f in range(1, last):
+        out[f] = 0.5 * row[f] - 0.25 * (row[f - 1] + row[f + 1])
+    out[last] = 0.5 * row[last] - 0.25 * (row[last - 1] + np.conj(row[last - 1]))
 
 
 @njit(cache=True)
@@ -119,7 +122,6 @@ def band_gains(
         Σ N·H·weight, Σ N·H·weight·(2πf)².
     """
     b, _, nf = spec.shape
-    last = nf - 1
     rows = 2 if channel else 1
     g = np.empty((rows, b, 3, nf), dtype=np.complex128)
     var_w = np.empty((b, 3))
@@ -128,29 +130,30 @@ def band_gains(
     mean = np.empty(nf)
     cum = np.empty(nf + 1)
     est = np.empty(nf, dtype=np.complex128)
+    d_est = np.empty(nf, dtype=np.complex128)
     nz = np.empty(nf)
     share = np.empty(nf)
     for j in range(b):
         for a in range(3):
+            _tapered(spec[j, a], est)
             if channel:
+                _tapered(d_spec[j, a], d_est)
                 for f in range(nf):
-                    d = _tapered(d_spec, j, a, f, last)
+                    d = d_est[f]
                     power[f] = (d.real**2 + d.imag**2) / norm
-                    est[f] = d  # a − x's tapered spectrum, kept until the share is known
                 _band_mean(power, lo, hi, count, mean, cum)
                 for f in range(nf):
                     na = max(noise_a[a, f], mean[f] - var)
                     sh = var / (var + na)
                     share[f] = sh
                     nz[f] = na * sh
-                for f in range(nf):
-                    e = _tapered(spec, j, a, f, last) + share[f] * est[f]
-                    power[f] = (e.real**2 + e.imag**2) / norm
+                    est[f] += sh * d_est[f]
             else:
                 for f in range(nf):
-                    e = _tapered(spec, j, a, f, last)
-                    power[f] = (e.real**2 + e.imag**2) / norm
                     nz[f] = noise[a, f]
+            for f in range(nf):
+                e = est[f]
+                power[f] = (e.real**2 + e.imag**2) / norm
             _band_mean(power, lo, hi, count, mean, cum)
             sw = 0.0
             sa = 0.0
@@ -251,15 +254,27 @@ def overlap_add(y, piece, d_piece, hop, j0, pad_l, omega, alpha):
 
 
 @njit(cache=True)
-def blend_variances(v, c2, hop):
-    """(N, 3): c2·(v[j] − v[j + 1]) + v[j + 1] at sample p, j = p // hop (the last piece
-    held), from the pieces' variances `v` (J, 3) and the weights `c2` (N,)."""
-    n = c2.size
+def blend_variances(v, c2, hop, n):
+    """(n, 3): c2·(v[j] − v[j + 1]) + v[j + 1] at sample p, j = p // hop (the last piece
+    held), from the pieces' variances `v` (J, 3) and the weights `c2` (hop,) at p − j·hop."""
     n_win = v.shape[0]
     out = np.empty((n, 3))
     for p in range(n):
         j = p // hop
         jn = min(j + 1, n_win - 1)
+        c = c2[p - j * hop]
         for a in range(3):
-            out[p, a] = (v[j, a] - v[jn, a]) * c2[p] + v[jn, a]
+            out[p, a] = (v[j, a] - v[jn, a]) * c + v[jn, a]
     return out
+
+
+@njit(cache=True)
+def column_means(v):
+    """The mean (3,) of each column of `v` (N, 3), the rows added in order (as numpy's
+    reduction over the first axis of a C-ordered (N, 3) array adds them, at a tenth of its
+    cost at N = 6000)."""
+    out = np.zeros(3)
+    for p in range(v.shape[0]):
+        for a in range(3):
+            out[a] += v[p, a]
+    return out / v.shape[0]
