@@ -1163,21 +1163,30 @@ def attitude_channel(
         The source's increasing sample times, its quaternions (scalar last) and its white σ.
     """
     ta, qa, sigma_a = source
-    edges = np.empty(times.size + 1)
-    edges[1:-1] = 0.5 * (times[1:] + times[:-1])
-    edges[0] = times[0] - 0.5 * step
-    edges[-1] = times[-1] + 0.5 * step
-    if ta.size < 2 or edges[0] < ta[0] - step or edges[-1] > ta[-1] + step:
+    # the outer edges and the source's samples they span first: a source that does not
+    # qualify (another rate, a dropout) is told apart before the (N + 1,) edges are made
+    first = times[0] - 0.5 * step
+    last = times[-1] + 0.5 * step
+    if ta.size < 2 or first < ta[0] - step or last > ta[-1] + step:
         return None
     # the source may start or end up to a step inside the segment (the track begins at its
     # first orientation sample): the end intervals are shortened to its samples there
     # (inside `EDGE_BLEND`, where the blocks' estimate is blended in)
-    np.clip(edges, ta[0], ta[-1], out=edges)
-    i0 = max(int(np.searchsorted(ta, edges[0], side="right")) - 1, 0)
-    i1 = min(int(np.searchsorted(ta, edges[-1], side="left")) + 1, ta.size)
+    first = min(max(first, ta[0]), ta[-1])
+    last = min(max(last, ta[0]), ta[-1])
+    i0 = max(int(np.searchsorted(ta, first, side="right")) - 1, 0)
+    i1 = min(int(np.searchsorted(ta, last, side="left")) + 1, ta.size)
     sub = ta[i0:i1]
-    if sub.size < 2 or np.any(np.abs(np.diff(sub) - step) > MAX_SPACING_DEVIATION * step):
+    tol = MAX_SPACING_DEVIATION * step
+    if sub.size < 2 or abs(sub[1] - sub[0] - step) > tol:  # (its first spacing: at once)
         return None
+    if np.any(np.abs(np.diff(sub) - step) > tol):
+        return None
+    edges = np.empty(times.size + 1)
+    edges[1:-1] = 0.5 * (times[1:] + times[:-1])
+    edges[0] = first
+    edges[-1] = last
+    np.clip(edges, ta[0], ta[-1], out=edges)
     if np.any(np.diff(edges) <= 0.0):
         return None
     j = np.clip(np.searchsorted(sub, edges, side="right") - 1, 0, sub.size - 2)
