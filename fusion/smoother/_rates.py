@@ -1035,27 +1035,42 @@ def _local_wiener_compiled(
     alpha = np.zeros((n, 3))
     var_w = np.empty((n_win, 3))
     var_a = np.empty((n_win, 3))
+    # one batch's buffers, reused by every batch and every step of a batch (each FFT writes
+    # into the buffer whose contents the step before consumed; `np.fft`'s ``out``, scipy's
+    # pocketfft): a third of the fresh memory the steps' own results took
+    size = min(n_win, LOCAL_BATCH) * 3
+    f = freq.size
+    real = np.empty(2 * size * m)  # blocks (of a − x: second half) → kernels → ω, α blocks
+    cplx = np.empty(2 * size * f, dtype=complex)  # gains → kernels' spectra → products
+    spec_buf = np.empty(size * f, dtype=complex)
+    d_buf = np.empty(size * f, dtype=complex) if with_channel else None
+    rows = 2 if with_channel else 1
     for j0 in range(0, n_win, LOCAL_BATCH):
         j1 = min(j0 + LOCAL_BATCH, n_win)
         b = j1 - j0
-        spec = rfft(_rk.mirrored_blocks(x, j0 * hop, pad_l, m, hop, b), axis=-1)
+        blocks = real[: 2 * b * 3 * m].reshape(2, b, 3, m)
+        both = cplx[: 2 * b * 3 * f].reshape(2, b, 3, f)
+        spec = spec_buf[: b * 3 * f].reshape(b, 3, f)
+        _rk.mirrored_blocks(x, j0 * hop, pad_l, hop, blocks[0])
+        np.fft.rfft(blocks[0], axis=-1, out=spec)
         d_spec = _NO_SPECTRUM
         if d_ext is not None:
-            d_spec = rfft(_rk.mirrored_blocks(d_ext, j0 * hop, pad_l, m, hop, b), axis=-1)
+            d_spec = d_buf[: b * 3 * f].reshape(b, 3, f)
+            _rk.mirrored_blocks(d_ext, j0 * hop, pad_l, hop, blocks[1])
+            np.fft.rfft(blocks[1], axis=-1, out=d_spec)
         lv = np.stack([levels.get(o, level) for o in own[j0:j1]])
-        g, var_w[j0:j1], var_a[j0:j1] = _rk.band_gains(
+        _rk.band_gains(
             spec, d_spec, grid.norm, lo, hi, count, lv, noise, noise_a, var, grid.passed,
-            grid.weight, grid.w2, grid.two_pi_f, with_channel,
+            grid.weight, grid.w2, grid.two_pi_f, with_channel, both[:rows], var_w[j0:j1],
+            var_a[j0:j1],
         )  # fmt: skip
-        kernels = _rk.cut_kernels(irfft(g, m, axis=-1), grid.lag_window, grid.d_lag_window, hop)
-        del g
-        filt = rfft(kernels, axis=-1)
-        del kernels
-        y = irfft(_rk.synthesis(spec, d_spec, filt, with_channel), m, axis=-1)
-        del spec, d_spec, filt
-        _rk.overlap_add(y, grid.piece, grid.d_piece, hop, j0, pad_l, omega, alpha)
-        del y
-    del d_ext
+        np.fft.irfft(both[:rows], m, axis=-1, out=blocks[:rows])
+        _rk.cut_kernels(blocks[:rows], grid.lag_window, grid.d_lag_window, hop)
+        np.fft.rfft(blocks[:rows], axis=-1, out=both[:rows])
+        _rk.synthesis(spec, d_spec, both, with_channel)
+        np.fft.irfft(both, m, axis=-1, out=blocks)
+        _rk.overlap_add(blocks, grid.piece, grid.d_piece, hop, j0, pad_l, omega, alpha)
+    del d_ext, real, cplx, spec_buf, d_buf
     var_w = _rk.blend_variances(var_w, grid.blend, hop, n)
     return omega, alpha, var_w, _rk.blend_variances(var_a, grid.blend, hop, n)
 

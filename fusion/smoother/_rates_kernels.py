@@ -44,11 +44,12 @@ __all__ = [
 
 
 @njit(cache=True)
-def mirrored_blocks(x, first, offset, m, hop, b):
-    """(b, 3, m): block j's rows r = first + j·hop + k (k < m) of `x` (N, 3) extended by its
-    mirror image at both ends and shifted by `offset` rows (`_rates._mirrored`), per axis."""
+def mirrored_blocks(x, first, offset, hop, out):
+    """Into `out` (b, 3, m): block j's rows r = first + j·hop + k (k < m) of `x` (N, 3)
+    extended by its mirror image at both ends and shifted by `offset` rows
+    (`_rates._mirrored`), per axis."""
     n = x.shape[0]
-    out = np.empty((b, 3, m))
+    b, _, m = out.shape
     for j in range(b):
         base = first + j * hop - offset
         for k in range(m):
@@ -57,7 +58,6 @@ def mirrored_blocks(x, first, offset, m, hop, b):
                 r = 2 * n - 1 - r
             for a in range(3):
                 out[j, a, k] = x[r, a]
-    return out
 
 
 @njit(cache=True)
@@ -85,7 +85,7 @@ def _band_mean(power, lo, hi, count, out, cum):
 @njit(cache=True)
 def band_gains(
     spec, d_spec, norm, lo, hi, count, levels, noise, noise_a, var, passed, weight, w2,
-    two_pi_f, channel,
+    two_pi_f, channel, g, var_w, var_a,
 ):  # fmt: skip
     """The gains of a batch of blocks.
 
@@ -113,19 +113,12 @@ def band_gains(
         The two-sided weights / m of the variance sums, (2πf)² and 2πf.
     channel : bool
         With an attitude channel.
-
-    Returns
-    -------
     g : complex ndarray (R, B, 3, F)
-        R = 1 (R = 2 with `channel`): H·(1 + 2πif), and with a channel H·W_a·(1 + 2πif).
+        Out: R ≥ 1 (R ≥ 2 with `channel`): H·(1 + 2πif), and with a channel H·W_a·(1 + 2πif).
     var_w, var_a : ndarray (B, 3)
-        Σ N·H·weight, Σ N·H·weight·(2πf)².
+        Out: Σ N·H·weight, Σ N·H·weight·(2πf)².
     """
     b, _, nf = spec.shape
-    rows = 2 if channel else 1
-    g = np.empty((rows, b, 3, nf), dtype=np.complex128)
-    var_w = np.empty((b, 3))
-    var_a = np.empty((b, 3))
     power = np.empty(nf)
     mean = np.empty(nf)
     cum = np.empty(nf + 1)
@@ -173,24 +166,22 @@ def band_gains(
                     g[1, j, a, f] = complex(gs, gs * two_pi_f[f])
             var_w[j, a] = sw
             var_a[j, a] = sa
-    return g, var_w, var_a
 
 
 @njit(cache=True)
 def cut_kernels(s, lag_window, d_lag_window, hop):
-    """The kernels (R, B, 3, m) from `s` (R, B, 3, m), the inverse FFT of H·(1 + 2πif): its
-    even part h (ω's impulse response) and odd part h' (α's) times the lag window
-    `lag_window` (at lags 0 … hop − 1; its derivative `d_lag_window`), ω's k = λh and α's
-    k' = λ'h + λh' in one row (k even, k' odd), zero at |lag| ≥ hop; row 0 (the gain's)
-    rescaled so ω's kernel sums to 1."""
+    """The kernels, in place of `s` (R, B, 3, m), the inverse FFT of H·(1 + 2πif): its even
+    part h (ω's impulse response) and odd part h' (α's) times the lag window `lag_window`
+    (at lags 0 … hop − 1; its derivative `d_lag_window`), ω's k = λh and α's k' = λ'h + λh'
+    in one row (k even, k' odd), zero at |lag| ≥ hop; row 0 (the gain's) rescaled so ω's
+    kernel sums to 1."""
     rows, b, _, m = s.shape
-    out = np.zeros((rows, b, 3, m))
+    even = np.empty(hop)
+    odd = np.empty(hop)
     for r in range(rows):
         for j in range(b):
             for a in range(3):
                 row = s[r, j, a]
-                even = np.empty(hop)
-                odd = np.empty(hop)
                 even[0] = row[0]
                 odd[0] = 0.0
                 total = lag_window[0] * even[0]
@@ -199,38 +190,37 @@ def cut_kernels(s, lag_window, d_lag_window, hop):
                     odd[t] = 0.5 * (row[t] - row[m - t])
                     total += 2.0 * (lag_window[t] * even[t])
                 scale = 1.0 / total if r == 0 else 1.0
-                o = out[r, j, a]
-                o[0] = scale * (lag_window[0] * even[0])
+                row[0] = scale * (lag_window[0] * even[0])
                 for t in range(1, hop):
                     kw = lag_window[t] * even[t]
                     ka = d_lag_window[t] * even[t] + lag_window[t] * odd[t]
-                    o[t] = scale * (kw + ka)
-                    o[m - t] = scale * (kw - ka)
-    return out
+                    row[t] = scale * (kw + ka)
+                    row[m - t] = scale * (kw - ka)
+                for t in range(hop, m - hop + 1):
+                    row[t] = 0.0
 
 
 @njit(cache=True)
-def synthesis(spec, d_spec, filt, channel):
-    """(2, B, 3, F): the block spectra `spec` (B, 3, F) times ω's kernel spectrum (the real
-    part of `filt` (R, B, 3, F)) and times α's (i times its imaginary part); with `channel`
-    plus a − x's spectra `d_spec` times row 1's."""
+def synthesis(spec, d_spec, c, channel):
+    """In place of `c` (2, B, 3, F), whose rows hold the kernels' spectra (row 0, with
+    `channel` row 1 too): the block spectra `spec` (B, 3, F) times ω's kernel spectrum (the
+    real part of row 0) into row 0 and times α's (i times its imaginary part) into row 1;
+    with `channel` plus a − x's spectra `d_spec` times row 1's."""
     b, _, nf = spec.shape
-    out = np.empty((2, b, 3, nf), dtype=np.complex128)
     for j in range(b):
         for a in range(3):
             for f in range(nf):
                 x = spec[j, a, f]
-                k = filt[0, j, a, f]
+                k = c[0, j, a, f]
                 w = x * k.real
                 al = x * complex(0.0, k.imag)
                 if channel:
                     d = d_spec[j, a, f]
-                    k1 = filt[1, j, a, f]
+                    k1 = c[1, j, a, f]
                     w += d * k1.real
                     al += d * complex(0.0, k1.imag)
-                out[0, j, a, f] = w
-                out[1, j, a, f] = al
-    return out
+                c[0, j, a, f] = w
+                c[1, j, a, f] = al
 
 
 @njit(cache=True)
