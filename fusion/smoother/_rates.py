@@ -44,7 +44,9 @@ then take N_eff for σ² (`_two_channel`). Batch only:
 the streaming smoother keeps the blocks' ω and α (it has no whole segment to fit on).
 
 Pure numpy/scipy on arrays: a few FFTs per segment and a small smooth optimisation (a few
-parameters per axis), no loop over samples.
+parameters per axis), no loop over samples; `local_wiener`'s steps between its FFTs run by
+default in the numba kernels of `fusion.smoother._rates_kernels` (its numpy path,
+``compiled=False``, their oracle).
 """
 
 from __future__ import annotations
@@ -186,9 +188,10 @@ RATE_SPECTRA = ("bands", "parametric")
 
 #: Pieces per FFT batch of `local_wiener`: its memory is a batch's (each batch's arrays freed
 #: before the next's are made), not the segment's. On a 600 s segment at 200 Hz
-#: (`tracemalloc` peak, process time): 6 pieces 24.6 MB 0.143–0.145 s, 8 pieces 30.2 MB
-#: 0.143–0.146 s (16: 64 MB, 64: 192 MB and slower, helper `ns`'s runs). 6 holds a 40 s
-#: segment in one batch.
+#: (`tracemalloc` peak, process time, the numpy path): 6 pieces 24.6 MB 0.143–0.145 s, 8
+#: pieces 30.2 MB 0.143–0.146 s (16: 64 MB, 64: 192 MB and slower, helper `ns`'s runs). 6
+#: holds a 40 s segment in one batch. (The compiled path reuses one batch's buffers: 16.3
+#: MB, 11.5 MB of it the results, docs/notes/pf.md.)
 LOCAL_BATCH = 6
 #: Variance of the mean of K adjacent periodogram bins of a Hann-tapered white noise, in
 #: units of (level²/K): 1 + 2·(2/3)² + 2·(1/6)² = 35/18 (the taper's spectral correlations
@@ -1035,9 +1038,11 @@ def _local_wiener_compiled(
     alpha = np.zeros((n, 3))
     var_w = np.empty((n_win, 3))
     var_a = np.empty((n_win, 3))
-    # one batch's buffers, reused by every batch and every step of a batch (each FFT writes
-    # into the buffer whose contents the step before consumed; `np.fft`'s ``out``, scipy's
-    # pocketfft): a third of the fresh memory the steps' own results took
+    # one batch's buffers, reused by every batch and every step of a batch (each FFT writes,
+    # by `np.fft`'s ``out``, into the buffer whose contents the step before consumed): on
+    # the bench's 30 s fit the numpy path's fresh arrays cost ~350 page faults a call (0.3
+    # ms), these none; a 600 s segment's tracemalloc peak is 16.3 MB (numpy path 24.5 MB),
+    # 11.5 MB of it the four (N, 3) results
     size = min(n_win, LOCAL_BATCH) * 3
     f = freq.size
     real = np.empty(2 * size * m)  # blocks (of a − x: second half) → kernels → ω, α blocks

@@ -1,8 +1,10 @@
 """Compiled (numba) kernels of the locally stationary rate smoother
 (`fusion.smoother._rates.local_wiener`).
 
-The FFTs stay in scipy; what lies between them runs here, one pass per batch of pieces
-instead of ~40 numpy operations on (B, 3, F) and (2, B, 3, m) temporaries:
+The FFTs stay in pocketfft (`np.fft`, whose ``out`` lets `_rates._local_wiener_compiled`
+reuse one batch's buffers throughout); what lies between them runs here, one pass per
+batch of pieces instead of ~40 numpy operations on fresh (B, 3, F) and (2, B, 3, m)
+temporaries, writing into the caller's buffers:
 
 - `mirrored_blocks`: the blocks of the mirror-extended rates, gathered straight into
   (B, 3, m) rows (no extended copy, no stack);
