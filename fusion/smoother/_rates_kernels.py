@@ -156,9 +156,11 @@ def band_gains(
                 n_f = nz[f]
                 if passed[f]:
                     gain = 1.0
-                else:
-                    signal = mean[f] - n_f if mean[f] > levels[j, f] * n_f else 0.0
+                elif mean[f] > levels[j, f] * n_f:
+                    signal = mean[f] - n_f
                     gain = signal / (signal + n_f)
+                else:  # (0 / N: no division)
+                    gain = 0.0
                 post = n_f * gain * weight[f]
                 sw += post
                 sa += post * w2[f]
