@@ -158,10 +158,13 @@ def test_compiled_kernels_equal_the_numpy_path(n, with_channel):
     path (``compiled=False``, their oracle): ω, α and both variances. The two differ by
     rounding only (the taper by its three taps instead of a product and an FFT, ω's and α's
     responses and kernel spectra as the even / odd and real / imaginary parts of one FFT,
-    sequential sums): 1e-12 of each output's largest magnitude (measured 1e-15 to 5e-15 on
-    these lengths: shorter than a block, one batch, several batches). With a channel: its
-    rates are the signal plus an independent error (the drives' AHRS channel: its error
-    spectrum above σ² at low frequencies, the per-piece N_a exercised)."""
+    sequential sums), on lengths shorter than a block, of one batch and of several: per
+    output, max |Δ| ≤ 1e-12 of its largest magnitude for the gyro alone (measured 2e-16 to
+    5e-15), 1e-11 with a channel (measured 1.5e-15 to 2.5e-13; the numpy path itself moves
+    by as much, 2.5e-13 of α at 6001 samples, when the rates are perturbed by one ulp: with
+    this channel the outputs amplify rounding, and the paths differ by rounding). The
+    channel's rates are the signal plus an independent error (a random walk and white
+    noise: its error spectrum above σ² at low frequencies, the per-piece N_a exercised)."""
     rng = np.random.default_rng(n)
     y = bursts(7, n)[3]
     channel = None
@@ -177,9 +180,10 @@ def test_compiled_kernels_equal_the_numpy_path(n, with_channel):
         )
     got = local_wiener(y, DT, SIGMA, channel)
     want = local_wiener(y, DT, SIGMA, channel, compiled=False)
+    tolerance = 1e-11 if with_channel else 1e-12
     for g, w in zip(got, want, strict=True):
         assert g.shape == w.shape == (n, 3)
-        assert np.abs(g - w).max() <= 1e-12 * np.abs(w).max()
+        assert np.abs(g - w).max() <= tolerance * np.abs(w).max()
 
 
 def test_steady_rate_and_ramp_pass_exactly():
