@@ -786,9 +786,8 @@ def local_wiener(
     channel : AttitudeChannel or None
         A second observation of ω on the same samples.
     compiled : bool
-        True (default): the numba kernels between the FFTs (`_rates_kernels`, for even
-        block lengths m, which every step of the refinement gives); False: the numpy path,
-        the kernels' oracle (equal to rounding, tests/test_rates_local.py).
+        True (default): the numba kernels between the FFTs (`_rates_kernels`); False: the
+        numpy path, the kernels' oracle (equal to rounding, tests/test_rates_local.py).
 
     Returns
     -------
