@@ -326,3 +326,12 @@ def test_cost_on_a_stationary_spectrum_of_the_rational_family():
 def _inner_rms(e: np.ndarray) -> float:
     """RMS of `e` (N, 3) away from the mirror-extended ends (400 samples, 2 s)."""
     return float(np.sqrt(np.mean(e[400:-400] ** 2)))
+
+
+def test_rate_kernels_are_cached():
+    # cache=True on every kernel: a fresh process loads machine code instead of compiling
+    from fusion.smoother import _rates_kernels
+
+    for name in _rates_kernels.__all__:
+        kernel = getattr(_rates_kernels, name)
+        assert kernel._cache.__class__.__name__ != "NullCache", name
