@@ -44,7 +44,9 @@ then take N_eff for σ² (`_two_channel`). Batch only:
 the streaming smoother keeps the blocks' ω and α (it has no whole segment to fit on).
 
 Pure numpy/scipy on arrays: a few FFTs per segment and a small smooth optimisation (a few
-parameters per axis), no loop over samples.
+parameters per axis), no loop over samples; `local_wiener`'s steps between its FFTs run by
+default in the numba kernels of `fusion.smoother._rates_kernels` (its numpy path,
+``compiled=False``, their oracle).
 """
 
 from __future__ import annotations
@@ -60,6 +62,7 @@ from scipy.optimize import nnls
 from scipy.special import gammaincinv
 
 from .._quat import qconj, qexp, qlog, qmul
+from . import _rates_kernels as _rk
 from ._inputs import GYRO_GROUP_SPACING
 
 __all__ = [
@@ -185,9 +188,10 @@ RATE_SPECTRA = ("bands", "parametric")
 
 #: Pieces per FFT batch of `local_wiener`: its memory is a batch's (each batch's arrays freed
 #: before the next's are made), not the segment's. On a 600 s segment at 200 Hz
-#: (`tracemalloc` peak, process time): 6 pieces 24.6 MB 0.143–0.145 s, 8 pieces 30.2 MB
-#: 0.143–0.146 s (16: 64 MB, 64: 192 MB and slower, helper `ns`'s runs). 6 holds a 40 s
-#: segment in one batch.
+#: (`tracemalloc` peak, process time, the numpy path): 6 pieces 24.6 MB 0.143–0.145 s, 8
+#: pieces 30.2 MB 0.143–0.146 s (16: 64 MB, 64: 192 MB and slower, helper `ns`'s runs). 6
+#: holds a 40 s segment in one batch. (The compiled path reuses one batch's buffers: 16.3
+#: MB, 11.5 MB of it the results, docs/notes/pf.md.)
 LOCAL_BATCH = 6
 #: Variance of the mean of K adjacent periodogram bins of a Hann-tapered white noise, in
 #: units of (level²/K): 1 + 2·(2/3)² + 2·(1/6)² = 35/18 (the taper's spectral correlations
@@ -727,7 +731,11 @@ def _band_level(n_bins: int, df: float, m: int, length: float) -> np.ndarray:
 
 
 def local_wiener(
-    x: np.ndarray, step: float, sigma: float, channel: AttitudeChannel | None = None
+    x: np.ndarray,
+    step: float,
+    sigma: float,
+    channel: AttitudeChannel | None = None,
+    compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Locally stationary Wiener smoother of rates `x` (N, 3) sampled every `step` with white
     noise σ `sigma` (per sample), optionally with an attitude `channel` (`_two_channel`).
@@ -777,6 +785,9 @@ def local_wiener(
         White noise σ per sample (rad/s).
     channel : AttitudeChannel or None
         A second observation of ω on the same samples.
+    compiled : bool
+        True (default): the numba kernels between the FFTs (`_rates_kernels`); False: the
+        numpy path, the kernels' oracle (equal to rounding, tests/test_rates_local.py).
 
     Returns
     -------
@@ -792,8 +803,10 @@ def local_wiener(
         raise ValueError(f"Expected `step` > 0, got {step}")
     if not sigma > 0.0:
         raise ValueError(f"Expected `sigma` > 0, got {sigma}")
-    n = x.shape[0]
     hop = max(1, round(0.5 * LOCAL_WINDOW / step))
+    if compiled:
+        return _local_wiener_compiled(x, step, sigma, channel, hop)
+    n = x.shape[0]
     m = 4 * hop
     n_win = -(-(n - 1) // hop) + 1  # centres 0, hop, …, the last at or after n − 1
     pad_l = 2 * hop
@@ -920,6 +933,152 @@ def local_wiener(
     return omega, alpha, blended[0], blended[1]
 
 
+@dataclass(frozen=True)
+class _LocalGrid:
+    """The arrays of `local_wiener` that depend on its grid alone (hop, step), read-only:
+    the rfft frequencies (F,), the Hann taper (m,) and Σ w², the taper's energy before each
+    sample (m + 1,), the piece's window and its derivative on the block's middle half
+    (2 hop,), the lag window and its derivative at lags 0 … hop − 1, the bins where H = 1,
+    the variance sums' two-sided weights / m and (2πf)², 2πf, the band layout, the blend
+    weights of the variances at the samples (hop,)."""
+
+    freq: np.ndarray
+    taper: np.ndarray
+    norm: float
+    energy: np.ndarray
+    piece: np.ndarray
+    d_piece: np.ndarray
+    lag_window: np.ndarray
+    d_lag_window: np.ndarray
+    passed: np.ndarray
+    weight: np.ndarray
+    w2: np.ndarray
+    two_pi_f: np.ndarray
+    layout: tuple[np.ndarray, np.ndarray, np.ndarray]
+    blend: np.ndarray
+
+
+@functools.lru_cache(maxsize=8)
+def _local_grid(hop: int, step: float) -> _LocalGrid:
+    """`_LocalGrid` of `hop` and `step` (computed as the numpy path of `local_wiener` does)."""
+    m = 4 * hop
+    freq = rfftfreq(m, step)
+    taper = _hann(m)
+    k = np.arange(2 * hop)
+    lag = np.arange(hop)
+    weight = np.full(freq.size, 2.0)
+    weight[0] = 1.0
+    if m % 2 == 0:
+        weight[-1] = 1.0
+    weight /= m
+    grid = _LocalGrid(
+        freq=freq,
+        taper=taper,
+        norm=float(taper @ taper),
+        energy=np.r_[0.0, np.cumsum(taper * taper)],
+        piece=np.sin(np.pi * k / (2 * hop)) ** 2,
+        d_piece=np.pi / (2 * hop * step) * np.sin(np.pi * k / hop),
+        lag_window=np.cos(0.5 * np.pi * lag / hop) ** 2,
+        d_lag_window=-np.pi / (2 * hop * step) * np.sin(np.pi * lag / hop),
+        passed=freq <= 1.0 / (hop * step),
+        weight=weight,
+        w2=(2.0 * np.pi * freq) ** 2,
+        two_pi_f=2.0 * np.pi * freq,
+        layout=_band_layout(freq.size, freq[1]),
+        # the weight cos²(πu/2) of window j at the samples j·hop + i, u = i / hop (i < hop)
+        blend=np.cos(0.5 * np.pi * (np.arange(hop) / hop)) ** 2,
+    )
+    for a in (grid.freq, grid.taper, grid.energy, grid.piece, grid.d_piece, grid.lag_window,
+              grid.d_lag_window, grid.passed, grid.weight, grid.w2, grid.two_pi_f,
+              grid.blend):  # fmt: skip
+        a.flags.writeable = False
+    return grid
+
+
+#: The kernels' dummy arrays without an attitude channel (never read).
+_NO_SPECTRUM = np.zeros((0, 3, 0), dtype=complex)
+_NO_NOISE = np.zeros((3, 0))
+
+
+def _local_wiener_compiled(
+    x: np.ndarray, step: float, sigma: float, channel: AttitudeChannel | None, hop: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`local_wiener` with the numba kernels of `_rates_kernels` between the FFTs (the same
+    batches, the same results to rounding): per batch one rfft of the blocks (of a − x's
+    too with a channel), whose tapered spectra come from the taps, one inverse FFT of the
+    gains (ω's and α's impulse responses as its even and odd parts), one rfft of the cut
+    kernels (ω's and α's spectra as its real and imaginary parts) and one inverse FFT of
+    ω's and α's products."""
+    n = x.shape[0]
+    m = 4 * hop
+    n_win = -(-(n - 1) // hop) + 1
+    pad_l = 2 * hop
+    grid = _local_grid(hop, step)
+    freq = grid.freq
+    var = sigma**2
+    with_channel = channel is not None
+    if with_channel:
+        noise = _NO_NOISE
+        noise_a = np.ascontiguousarray(channel.noise(freq))
+        d_ext = channel.rates - x
+    else:
+        noise = np.full((3, freq.size), var)
+        noise_a = _NO_NOISE
+        d_ext = None
+    # the detection level per block (`local_wiener`'s numpy path: the share of the taper's
+    # energy on the segment's own samples)
+    level = _band_level(freq.size, freq[1], m, m)
+    start = np.arange(n_win) * hop - 2 * hop
+    energy = grid.energy
+    own = (energy[np.clip(n - start, 0, m)] - energy[np.clip(-start, 0, m)]) / grid.norm
+    levels = {o: _band_level(freq.size, freq[1], m, o * m) for o in np.unique(own[own < 1.0])}
+    lo, hi, count = grid.layout
+    omega = np.zeros((n, 3))
+    alpha = np.zeros((n, 3))
+    var_w = np.empty((n_win, 3))
+    var_a = np.empty((n_win, 3))
+    # one batch's buffers, reused by every batch and every step of a batch (each FFT writes,
+    # by `np.fft`'s ``out``, into the buffer whose contents the step before consumed): on
+    # the bench's 30 s fit the numpy path's fresh arrays cost ~350 page faults a call (0.3
+    # ms), these none; a 600 s segment's tracemalloc peak is 16.3 MB (numpy path 24.5 MB),
+    # 11.5 MB of it the four (N, 3) results
+    size = min(n_win, LOCAL_BATCH) * 3
+    f = freq.size
+    real = np.empty(2 * size * m)  # blocks (of a − x: second half) → kernels → ω, α blocks
+    cplx = np.empty(2 * size * f, dtype=complex)  # gains → kernels' spectra → products
+    spec_buf = np.empty(size * f, dtype=complex)
+    d_buf = np.empty(size * f, dtype=complex) if with_channel else None
+    rows = 2 if with_channel else 1
+    for j0 in range(0, n_win, LOCAL_BATCH):
+        j1 = min(j0 + LOCAL_BATCH, n_win)
+        b = j1 - j0
+        blocks = real[: 2 * b * 3 * m].reshape(2, b, 3, m)
+        both = cplx[: 2 * b * 3 * f].reshape(2, b, 3, f)
+        spec = spec_buf[: b * 3 * f].reshape(b, 3, f)
+        _rk.mirrored_blocks(x, j0 * hop, pad_l, hop, blocks[0])
+        np.fft.rfft(blocks[0], axis=-1, out=spec)
+        d_spec = _NO_SPECTRUM
+        if d_ext is not None:
+            d_spec = d_buf[: b * 3 * f].reshape(b, 3, f)
+            _rk.mirrored_blocks(d_ext, j0 * hop, pad_l, hop, blocks[1])
+            np.fft.rfft(blocks[1], axis=-1, out=d_spec)
+        lv = np.stack([levels.get(o, level) for o in own[j0:j1]])
+        _rk.band_gains(
+            spec, d_spec, grid.norm, lo, hi, count, lv, noise, noise_a, var, grid.passed,
+            grid.weight, grid.w2, grid.two_pi_f, with_channel, both[:rows], var_w[j0:j1],
+            var_a[j0:j1],
+        )  # fmt: skip
+        np.fft.irfft(both[:rows], m, axis=-1, out=blocks[:rows])
+        _rk.cut_kernels(blocks[:rows], grid.lag_window, grid.d_lag_window, hop)
+        np.fft.rfft(blocks[:rows], axis=-1, out=both[:rows])
+        _rk.synthesis(spec, d_spec, both, with_channel)
+        np.fft.irfft(both, m, axis=-1, out=blocks)
+        _rk.overlap_add(blocks, grid.piece, grid.d_piece, hop, j0, pad_l, omega, alpha)
+    del d_ext, real, cplx, spec_buf, d_buf
+    var_w = _rk.blend_variances(var_w, grid.blend, hop, n)
+    return omega, alpha, var_w, _rk.blend_variances(var_a, grid.blend, hop, n)
+
+
 def _block_means(times: np.ndarray, rates: np.ndarray, dt: float, sigma: float):
     """Means of consecutive groups of M = ⌊`REFINE_STEP` / dt⌋ samples (M = 1: the samples
     as they are): times (N // M,), rates (N // M, 3), their spacing M·dt and noise σ/√M.
@@ -1023,21 +1182,30 @@ def attitude_channel(
         The source's increasing sample times, its quaternions (scalar last) and its white σ.
     """
     ta, qa, sigma_a = source
-    edges = np.empty(times.size + 1)
-    edges[1:-1] = 0.5 * (times[1:] + times[:-1])
-    edges[0] = times[0] - 0.5 * step
-    edges[-1] = times[-1] + 0.5 * step
-    if ta.size < 2 or edges[0] < ta[0] - step or edges[-1] > ta[-1] + step:
+    # the outer edges and the source's samples they span first: a source that does not
+    # qualify (another rate, a dropout) is told apart before the (N + 1,) edges are made
+    first = times[0] - 0.5 * step
+    last = times[-1] + 0.5 * step
+    if ta.size < 2 or first < ta[0] - step or last > ta[-1] + step:
         return None
     # the source may start or end up to a step inside the segment (the track begins at its
     # first orientation sample): the end intervals are shortened to its samples there
     # (inside `EDGE_BLEND`, where the blocks' estimate is blended in)
-    np.clip(edges, ta[0], ta[-1], out=edges)
-    i0 = max(int(np.searchsorted(ta, edges[0], side="right")) - 1, 0)
-    i1 = min(int(np.searchsorted(ta, edges[-1], side="left")) + 1, ta.size)
+    first = min(max(first, ta[0]), ta[-1])
+    last = min(max(last, ta[0]), ta[-1])
+    i0 = max(int(np.searchsorted(ta, first, side="right")) - 1, 0)
+    i1 = min(int(np.searchsorted(ta, last, side="left")) + 1, ta.size)
     sub = ta[i0:i1]
-    if sub.size < 2 or np.any(np.abs(np.diff(sub) - step) > MAX_SPACING_DEVIATION * step):
+    tol = MAX_SPACING_DEVIATION * step
+    if sub.size < 2 or abs(sub[1] - sub[0] - step) > tol:  # (its first spacing: at once)
         return None
+    if np.any(np.abs(np.diff(sub) - step) > tol):
+        return None
+    edges = np.empty(times.size + 1)
+    edges[1:-1] = 0.5 * (times[1:] + times[:-1])
+    edges[0] = first
+    edges[-1] = last
+    np.clip(edges, ta[0], ta[-1], out=edges)
     if np.any(np.diff(edges) <= 0.0):
         return None
     j = np.clip(np.searchsorted(sub, edges, side="right") - 1, 0, sub.size - 2)
@@ -1123,7 +1291,7 @@ def refine_rates(
         if local:
             omega, alpha, var_w, var_a = local_wiener(x, step, noise, channel)
             del x, channel
-            sig_w, sig_a = np.sqrt(var_w.mean(axis=0)), np.sqrt(var_a.mean(axis=0))
+            sig_w, sig_a = np.sqrt(_rk.column_means(var_w)), np.sqrt(_rk.column_means(var_a))
             del var_a
             out.append(
                 RateSegment(t, omega, alpha, sig_w, sig_a, None, used, np.sqrt(var_w, out=var_w))
