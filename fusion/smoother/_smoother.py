@@ -101,7 +101,8 @@ class AttitudeSmoother:
         per 16 s piece (band means above a noise detection level; it follows the motion's
         bands and the drop above them, and its σ follows a stretch of turns); ``"parametric"``
         fits one monotone rational spectrum per segment (2–6 % better ω where that family is
-        the truth, and the refinement about half as costly; `fusion.smoother._rates`).
+        the truth; since the band smoother's kernels were compiled the two cost about the
+        same; `fusion.smoother._rates`).
     speed_noise : float
         White σ (m/s) of one forward-speed sample given to `fit` (default
         `DEFAULT_SPEED_NOISE`, 0.05).
