@@ -574,8 +574,9 @@ def support_samples(
     step = 1.0 / BRIDGE_RATE
     grid = ts[0] + step * np.arange(1, math.ceil((ts[-1] - ts[0]) / step))
     keep = (grid > lo) & (grid <= hi) & (grid < ts[-1])
-    for k in np.flatnonzero(np.diff(ts) > min_gap):
-        keep &= (grid <= ts[k]) | (grid >= ts[k + 1])
+    # inside a gap longer than min_gap: between its two samples (bridge_samples' territory)
+    k = np.clip(np.searchsorted(ts, grid, side="right") - 1, 0, ts.size - 2)
+    keep &= ~((ts[k + 1] - ts[k] > min_gap) & (grid > ts[k]) & (grid < ts[k + 1]))
     grid = grid[keep]
     if not grid.size:
         return np.empty(0), np.empty((0, 4)), np.empty(0)
