@@ -29,11 +29,10 @@ from ._prepass import (
     BRIDGE_SOURCE,
     GATED_SIGMA,
     TrackSpan,
-    bridge_samples,
     consistent,
     implausible,
     model_list,
-    support_samples,
+    pseudo_samples,
     testable_sources,
 )
 from ._track import MAX_GYRO_GAP, FixedLagTrackSolver, GyroModel, SourceModel
@@ -78,6 +77,7 @@ class FixedLagFront:
         self.lag = lag
         self.release = release
         self.names, self.models = model_list(config.source_models)
+        self.information = np.array([m.sigma for m in self.models]) ** -2.0  # of one sample
         self.robust = "gate" if config.robust else None
         self.min_gap = min(BRIDGE_MIN_GAP, 0.5 * config.overlap)
         # Held orientation samples (unique by (t, source)) and gyro, sorted.
@@ -309,18 +309,12 @@ class FixedLagFront:
             inside = (gt >= sol.start) & (gt <= sol.end)
             gw[inside] = sol.correct_gyro(gt[inside], gw[inside])
             win_t = np.concatenate([w[0] for w in self.window])[-n_win:]
-            tu = np.unique(win_t)
-            tp, qp, sp, breaks = bridge_samples(sol, tu, self.min_gap, lo, target)
             win_s = np.concatenate([w[2] for w in self.window])[-n_win:]
-            white = np.array([m.sigma for m in self.models]) ** -2.0
             by_time = np.argsort(win_t, kind="stable")
-            tk, qk, sk = support_samples(
-                sol, win_t[by_time], (sol.inlier * white[win_s])[by_time], self.min_gap, lo,
-                target,
-            )  # fmt: skip
-            if tk.size:
-                by_time = np.argsort(np.r_[tp, tk], kind="stable")
-                tp, qp, sp = np.r_[tp, tk][by_time], np.r_[qp, qk][by_time], np.r_[sp, sk][by_time]
+            info = (sol.inlier * self.information[win_s])[by_time]
+            tp, qp, sp, breaks, _ = pseudo_samples(
+                sol, win_t[by_time], info, self.min_gap, lo, target
+            )
             if tp.size:
                 bridge = (tp, qp, sp)
             spans.append(TrackSpan(max(lo, sol.start), target if not closed else end, sol))

@@ -57,6 +57,7 @@ __all__ = [
     "Prepared",
     "TrackSpan",
     "bridge_samples",
+    "pseudo_samples",
     "support_samples",
     "gyro_model_for",
     "implausible",
@@ -320,12 +321,8 @@ def prepare(
             for c in _distinct(cont[bad]):
                 gated[c][pos[bad[cont[bad] == c]]] = True
             del cont, pos, se, inlier, bad
-            tp, qp, sp, br = bridge_samples(sol, ts, min_bridge_gap)
-            tk, qk, sk = support_samples(sol, ts, sol.inlier * white[su[a:b]], min_bridge_gap)
-            n_support += tk.size
-            if tk.size:
-                by_time = np.argsort(np.r_[tp, tk], kind="stable")
-                tp, qp, sp = np.r_[tp, tk][by_time], np.r_[qp, qk][by_time], np.r_[sp, sk][by_time]
+            tp, qp, sp, br, n = pseudo_samples(sol, ts, sol.inlier * white[su[a:b]], min_bridge_gap)
+            n_support += n
             if tp.size:
                 bridge_t.append(tp)
                 bridge_q.append(qp)
@@ -545,6 +542,25 @@ def _covered_spans(t: np.ndarray, lo: int, hi: int, gt: np.ndarray) -> list[tupl
     if hi > a:
         out.append((a, hi))
     return out
+
+
+def pseudo_samples(
+    sol: TrackSolution,
+    ts: np.ndarray,
+    info: np.ndarray,
+    min_gap: float,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[float, float]], int]:
+    """`bridge_samples` and `support_samples` of one solution, merged in time order: times
+    (P,), attitudes (P, 4), σ (P,), the gaps beyond the bridge σ limit, and how many of the
+    P are support samples. `ts` sorted (repeated times allowed), `info` per sample."""
+    tp, qp, sp, breaks = bridge_samples(sol, ts, min_gap, lo, hi)
+    tk, qk, sk = support_samples(sol, ts, info, min_gap, lo, hi)
+    if tk.size:
+        by_time = np.argsort(np.r_[tp, tk], kind="stable")
+        tp, qp, sp = np.r_[tp, tk][by_time], np.r_[qp, qk][by_time], np.r_[sp, sk][by_time]
+    return tp, qp, sp, breaks, tk.size
 
 
 def support_samples(
